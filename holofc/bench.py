@@ -2,7 +2,8 @@
 
 Figures are medians and percentiles over many steps on whatever machine runs it
 (a shared 2-core box in CI): compare ratios measured in one run, not absolute
-numbers across runs.
+numbers across runs. With the compiled inner loops in use (holofc.native), the
+Python float paths are measured in the same run, for the ratio.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ import time
 
 import numpy as np
 
+from holofc import native as native_sel
 from holofc.control.tracking import ControllerInput, TrackingController
 from holofc.control.trajectory import eight_shape
 from holofc.params import Params
@@ -69,9 +71,7 @@ def _plant_times(params: Params, steps: int) -> np.ndarray:
     return out
 
 
-def run_bench(params: Params | None = None, steps: int = 20000, duration_s: float = 20.0) -> dict:
-    params = params or Params()
-    load = os.getloadavg()
+def _measure(params: Params, steps: int, duration_s: float) -> dict:
     ctrl = _controller_times(params, steps)
     plant = _plant_times(params, steps)
     rt = {}
@@ -79,5 +79,28 @@ def run_bench(params: Params | None = None, steps: int = 20000, duration_s: floa
         r = run_sim(SimConfig(scenario="eight", mode=mode, duration_s=duration_s), params)
         rt[f"{mode}_eight"] = r.summary["realtime_factor"]
     return {"controller_step_us": _pct(ctrl), "plant_step_us": _pct(plant),
-            "realtime_factor": rt, "steps": steps, "duration_s": duration_s,
-            "loadavg": [round(v, 2) for v in load], "cpu_count": os.cpu_count()}
+            "realtime_factor": rt}
+
+
+def run_bench(params: Params | None = None, steps: int = 20000, duration_s: float = 20.0,
+              compare: bool = True) -> dict:
+    """The figures of the paths in use; with compare (and holofc._native in use) also
+    those of the Python float paths, measured in the same run, and the ratios."""
+    params = params or Params()
+    load = os.getloadavg()
+    res = _measure(params, steps, duration_s)
+    res.update(native=native_sel.native_enabled(), steps=steps, duration_s=duration_s)
+    if compare and native_sel.native_enabled():
+        with native_sel.python_paths():
+            py = _measure(params, steps, duration_s)
+        res["python_paths"] = py
+        res["speedup"] = {
+            "controller_step_p50": py["controller_step_us"]["p50"]
+            / res["controller_step_us"]["p50"],
+            "plant_step_p50": py["plant_step_us"]["p50"] / res["plant_step_us"]["p50"],
+            "ideal_eight": res["realtime_factor"]["ideal_eight"]
+            / py["realtime_factor"]["ideal_eight"],
+            "realistic_eight": res["realtime_factor"]["realistic_eight"]
+            / py["realtime_factor"]["realistic_eight"]}
+    res.update(loadavg=[round(v, 2) for v in load], cpu_count=os.cpu_count())
+    return res

@@ -80,6 +80,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--steps", type=_int_arg("--steps", 100, 10 ** 7), default=20000)
     b.add_argument("--duration", type=_positive_float("--duration", 0.0, 3600.0), default=20.0,
                    metavar="S", help="simulated seconds of each eight-shape run")
+    b.add_argument("--no-compare", action="store_true",
+                   help="skip measuring the Python float paths beside the compiled ones")
     b.add_argument("--json", action="store_true")
 
     p = sub.add_parser("params", help="print the default parameters as TOML, or check a file")
@@ -135,18 +137,32 @@ def cmd_sim(args, params) -> int:
 def cmd_bench(args, params) -> int:
     from holofc.bench import run_bench
 
-    res = run_bench(params, steps=args.steps, duration_s=args.duration)
+    res = run_bench(params, steps=args.steps, duration_s=args.duration,
+                    compare=not args.no_compare)
     if args.json:
         print(json.dumps(res))
-    else:
-        c, p = res["controller_step_us"], res["plant_step_us"]
-        print(f"controller step  p50 {c['p50']:.1f} us  p99 {c['p99']:.1f} us  "
+        return 0
+
+    def show(r: dict, label: str) -> None:
+        c, p = r["controller_step_us"], r["plant_step_us"]
+        print(f"{label}:")
+        print(f"  controller step  p50 {c['p50']:.1f} us  p99 {c['p99']:.1f} us  "
               f"max {c['max']:.1f} us  ({res['steps']} steps)")
-        print(f"plant step       p50 {p['p50']:.1f} us  p99 {p['p99']:.1f} us  (ideal, 1 RK4)")
-        rt = res["realtime_factor"]
-        print(f"real-time factor ideal eight {rt['ideal_eight']:.1f}x, realistic eight "
+        print(f"  plant step       p50 {p['p50']:.1f} us  p99 {p['p99']:.1f} us  "
+              "(ideal, 1 RK4)")
+        rt = r["realtime_factor"]
+        print(f"  real-time factor ideal eight {rt['ideal_eight']:.1f}x, realistic eight "
               f"{rt['realistic_eight']:.1f}x ({res['duration_s']:.0f} s each)")
-        print(f"load average at start {res['loadavg']}")
+
+    show(res, "compiled inner loops (holofc._native)" if res["native"]
+         else "Python float paths (holofc._native not in use)")
+    if "python_paths" in res:
+        show(res["python_paths"], "Python float paths, same run")
+        sp = res["speedup"]
+        print(f"  ratio: controller {sp['controller_step_p50']:.1f}x, plant "
+              f"{sp['plant_step_p50']:.1f}x, ideal eight {sp['ideal_eight']:.1f}x, "
+              f"realistic eight {sp['realistic_eight']:.1f}x")
+    print(f"load average at start {res['loadavg']}")
     return 0
 
 

@@ -16,8 +16,8 @@ they are compared with omega_B (PAPER_NOTES 13); at zero error they are unchange
 A^+ is the Moore-Penrose inverse ('unweighted', the paper) or the inverse weighted by
 S = diag(w_rest I_4, I_4) ('w_rest', PAPER_NOTES 14): u = S (A S)^+ (nu - b) +
 S N S^-1 z with N = I - (A S)^+ (A S), which is still a projection onto null(A), so
-k_H keeps its meaning. Both use one Cholesky solve of (A S)(A S)^T with two
-right-hand sides.
+k_H keeps its meaning. Both are computed as u = S (zb + M^+ (nu - b - M zb)), M = A S,
+zb = S^-1 z, with M^+ by Householder (LAPACK dgels in _solve_qr; in C: holofc._native).
 
 Saturation is never silent: tilt rates beyond the servo's maximum and spins outside
 [wbar_min, wbar_max] are clipped and flagged per propeller in the output and counted.
@@ -29,8 +29,9 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.linalg.lapack import dposv
+from scipy.linalg.lapack import dgels
 
+from holofc import native as native_sel
 from holofc.control.nullspace import NullspaceCost
 from holofc.model.decoupling import Decoupling
 from holofc.model.propeller import w_rest as compute_w_rest
@@ -127,11 +128,15 @@ class TrackingController:
         self._K = self._gain_arrays(self._gains)
         # preallocated work arrays
         self._nu = np.zeros(6)
-        self._rhs = np.zeros((6, 2), order="F")
         self._zb = np.zeros(2 * n)
         self._s_inv_w = 1.0 / w_scale
         self._omega_stack = np.zeros((3, 3))
         self.sigma_l = self.sigma.tolist()
+        self._nu_b = np.zeros(6)
+        self._rhs = np.zeros(2 * n)
+        self._u = np.zeros(2 * n)
+        nat = native_sel.native
+        self._solve = self._solve_qr if nat is None else nat.weighted_solve
         self.reset()
 
     # -- gains ---------------------------------------------------------------------------
@@ -168,7 +173,7 @@ class TrackingController:
         n = self.n
         w = self.w
         R = x.R_WB
-        m.update_fast(x.alpha_rad.tolist(), w, R, x.omega_B.tolist())
+        m.update_step(x.alpha_rad, w, R, x.omega_B)
         # (18): position, with p_dd from (24)
         pd, vd, ad, jd = ref.p_W.tolist(), ref.v_W.tolist(), ref.a_W.tolist(), ref.j_W.tolist()
         p, v, pdd = x.p_W.tolist(), x.v_W.tolist(), m.p_ddot_W.tolist()
@@ -196,22 +201,17 @@ class TrackingController:
         for i in range(n):
             zb[i] = -k_H * gH[i] * s_inv
         # (16) with weighting S
-        M = m.A * self.S
-        rhs = self._rhs
-        rhs[:, 0] = nu
-        rhs[:, 0] -= m.b
-        rhs[:, 1] = M @ zb
-        _, X, info = dposv(M @ M.T, rhs, lower=0, overwrite_a=1, overwrite_b=0)
+        np.subtract(nu, m.b, out=self._nu_b)
         sat = 0
+        info = self._solve(m.A, self.S, self._nu_b, zb, self._u)
         if info == 0:
-            u_bar = M.T @ (X[:, 0] - X[:, 1])
-            u_bar += zb
+            u = self._u.tolist()
         else:  # A lost rank (a propeller at w = 0): least squares, flagged
             sat |= SAT_RANK
             self.counters.rank += 1
+            M = m.A * self.S
             Mp = np.linalg.pinv(M, rcond=1e-10)
-            u_bar = Mp @ rhs[:, 0] + zb - Mp @ (M @ zb)
-        u = (u_bar * self.S).tolist()
+            u = ((Mp @ self._nu_b + zb - Mp @ (M @ zb)) * self.S).tolist()
         w_dot = u[:n]
         w_alpha = u[n:]
         if not all(map(math.isfinite, u)):
@@ -263,6 +263,24 @@ class TrackingController:
         out.saturation = sat
         out.H = self.cost.H_list(w_new)
         return out
+
+    def _solve_qr(self, A, S, nu_b, zb, u_out) -> int:
+        """(16) with the weighting S: M = A S, u = S (zb + M^+ (nu - b - M zb)), the
+        minimum-norm solution by a Householder factorization (LAPACK dgels: M = L Q).
+        Householder rather than a Cholesky of M M^T, which squares the condition number
+        (~3e6 for the paper's unweighted inverse). Returns 0 (solved into u_out) or
+        j + 1 when |L_jj| < 1e-10 max|L_kk| (A lost rank). holofc._native.weighted_solve
+        is the same computation in C (a QR of M^T)."""
+        M = A * S
+        rhs = self._rhs
+        rhs[:6] = nu_b - M @ zb
+        lq, x, info = dgels(M, rhs)
+        d = np.abs(np.diag(lq))
+        low = np.flatnonzero(~(d >= 1e-10 * d.max()))
+        if info != 0 or low.size:
+            return int(low[0]) + 1 if low.size else int(abs(info))
+        np.multiply(x + zb, S, out=u_out)
+        return 0
 
     def H(self) -> float:
         return self.cost.H(self.w)

@@ -22,6 +22,7 @@ import math
 
 import numpy as np
 
+from holofc import native as _native_sel
 from holofc.model.geometry import RotorSet, rotors_from_params
 from holofc.model.propeller import PropellerMaps
 from holofc.params import Params
@@ -40,12 +41,8 @@ class Decoupling:
         self.rotors = RotorSet(rotors_from_params(params))
         self.maps = PropellerMaps.from_params(params)
         n = self.rotors.n
-        self.A = np.zeros((6, 2 * n))
-        self.b = np.zeros(6)
-        self.p_ddot_W = np.zeros(3)
-        self.omega_dot_B = np.zeros(3)
-        self.F_B = np.zeros(3)
-        self.tau_B = np.zeros(3)
+        self._buf = np.zeros(12 * n + 18)
+        self._views()
         self._O = self.rotors.O
         self._sigma = self.rotors.sigma
         rs = self.rotors
@@ -56,6 +53,43 @@ class Decoupling:
         self._cQ = tuple(float(c) * self.maps.drag_sign for c in self.maps.c_Q)
         self._IBi = tuple(float(self.I_B_inv[i, i]) for i in range(3))
         self._A_rows = [[0.0] * (2 * n) for _ in range(6)]
+        self._native = self._make_native()
+        # the 500 Hz path: compiled when built, else the float transcription below
+        self.update_step = self.update_native if self._native is not None else self.update_fast
+
+    def _views(self) -> None:
+        """The outputs are views of one flat buffer, the layout holofc._native writes:
+        A (6 x 2n) | b (6) | p_ddot_W (3) | omega_dot_B (3) | F_B (3) | tau_B (3)."""
+        buf, n = self._buf, self.rotors.n
+        m = 12 * n
+        self.A = buf[:m].reshape(6, 2 * n)
+        self.b = buf[m:m + 6]
+        self.p_ddot_W = buf[m + 6:m + 9]
+        self.omega_dot_B = buf[m + 9:m + 12]
+        self.F_B = buf[m + 12:m + 15]
+        self.tau_B = buf[m + 15:m + 18]
+
+    # copies and pickles rebuild the views (numpy copies a view as a separate array)
+    # and the compiled object
+    _VIEWS = ("A", "b", "p_ddot_W", "omega_dot_B", "F_B", "tau_B", "update_step")
+
+    def __getstate__(self) -> dict:
+        state = {k: v for k, v in self.__dict__.items() if k not in self._VIEWS}
+        state["_native"] = state["_native"] is not None
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._views()
+        self._native = self._make_native() if state["_native"] else None
+        self.update_step = self.update_native if self._native is not None else self.update_fast
+
+    def _make_native(self):
+        nat = _native_sel.native
+        if nat is None:
+            return None
+        return nat.Decoupling([(*c[0], *c[1], *c[2], *c[3], c[4]) for c in self._consts],
+                              self._cT, self._cQ, self._IBi, 1.0 / self.mass_kg, self.g_W)
 
     def wrench(self, alpha, w):
         """F_B and tau_B of the simplified model (10)-(11) at tilt alpha, spin w."""
@@ -96,11 +130,22 @@ class Decoupling:
         self.p_ddot_W[:] = self.g_W + Rm @ F_B     # (24), first row
         self.omega_dot_B[:] = self.I_B_inv @ tau_B  # (24), second row
 
+    def update_native(self, alpha, w, R_WB, omega_B) -> None:
+        """update_fast() in C (holofc._native; tests pin the two together)."""
+        self._native.update(alpha, w, R_WB, omega_B, self._buf)
+
     def update_fast(self, alpha, w, R_WB, omega_B) -> None:
         """update() on floats: the same equations, ~4x cheaper (tests pin them together).
 
         alpha, w: sequences of floats; R_WB: 3x3 array; omega_B: 3 floats.
         """
+        # numpy scalars would make every float operation below ~10x dearer
+        if isinstance(alpha, np.ndarray):
+            alpha = alpha.tolist()
+        if isinstance(w, np.ndarray):
+            w = w.tolist()
+        if isinstance(omega_B, np.ndarray):
+            omega_B = omega_B.tolist()
         (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R_WB.tolist()
         c3, c2, c1 = self._cT
         d3, d2, d1 = self._cQ

@@ -22,6 +22,7 @@ import math
 
 import numpy as np
 
+from holofc import native as native_sel
 from holofc.model.dynamics import BodyState, JointMotion, VehicleModel
 from holofc.model.fast_dynamics import ScalarDynamics
 from holofc.model.so3 import R_to_quat, quat_to_R
@@ -89,10 +90,38 @@ class Plant:
         self._k = [np.zeros(IDX.N) for _ in range(4)]
         self._ytmp = np.zeros(IDX.N)
         self._fast = ScalarDynamics(self.model)
+        # the compiled RK4 step (holofc._native) when built; else the float path below
+        self._native = None if self._use_reference else self._native_body()
         self._n = n
         self._zeros_l = [0.0] * n
         self._w_alpha_l = [0.0] * n
         self._w_dot_l = [0.0] * n
+
+    # copies and pickles rebuild the compiled body from the constants (the emulator
+    # deep-copies its plant for the warm-up)
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state["_native"] = state["_native"] is not None
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._native = self._native_body() if state["_native"] else None
+
+    def _native_body(self):
+        nat = native_sel.native
+        if nat is None:
+            return None
+        f = self._fast
+        body = nat.Body(f.rotors, (f.Ixx, f.Iyy, f.Izz), (f.IBx, f.IBy, f.IBz), f.inv_m, f.g,
+                        f.cT, f.cQ)
+        if self.realistic:
+            sv, mo = self.servo, self.motor
+            body.set_servo(sv.b1, sv.b0, sv.a1, sv.a0, sv.rate_max_rad_s, sv.alpha_min_rad,
+                           sv.alpha_max_rad, sv.rate_limit, sv.end_stops,
+                           sv.hold_x2_when_clipped)
+            body.set_motor(mo.tau_up_s, mo.tau_down_s, mo.wbar_max_rad_s, mo.directions)
+        return body
 
     # -- state access ----------------------------------------------------------------------
     def set_state(self, p_W, v_W, R_WB, omega_B, alpha, wbar) -> None:
@@ -180,6 +209,11 @@ class Plant:
             y = self.y
             if self._use_reference:
                 y[IDX.omega] += self.model.tilt_jump_domega(y[IDX.alpha], delta_alpha_dot)
+            elif self._native is not None:
+                dw = self._native.tilt_jump(y[IDX.alpha], delta_alpha_dot)
+                y[10] += dw[0]
+                y[11] += dw[1]
+                y[12] += dw[2]
             else:
                 dw = self._fast.tilt_jump(y.tolist(), list(delta_alpha_dot))
                 y[10] += dw[0]
@@ -234,6 +268,15 @@ class Plant:
         if self._use_reference:
             self.step_reference(dt, substeps)
             return
+        if self._native is not None:
+            if self.realistic:
+                self._native.step(self.y, self.servo_u, self.motor_cmd, dt, substeps, True)
+                self._clamp_end_stops()
+            else:
+                self._native.step(self.y, self.w_alpha, self.w_dot, dt, substeps, False)
+            self._ground_contact()
+            self.t_s += dt
+            return
         h = dt / substeps
         self._w_alpha_l = self.w_alpha.tolist()
         self._w_dot_l = self.w_dot.tolist()
@@ -278,6 +321,13 @@ class Plant:
             body.R_WB, body.omega_B = quat_to_R(y[IDX.q]), y[IDX.omega]
             z_ddot = self.model.accelerations(body, y[IDX.alpha], y[IDX.wbar],
                                               self.joint_motion())[0][2]
+        elif self._native is not None:
+            k = self._k[0]
+            if self.realistic:
+                self._native.derivative(y, self.servo_u, self.motor_cmd, True, k)
+            else:
+                self._native.derivative(y, self.w_alpha, self.w_dot, False, k)
+            z_ddot = k[5]
         else:
             out = self._k[0].tolist()
             self._stage(y.tolist(), out)

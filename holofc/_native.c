@@ -1,0 +1,818 @@
+/*
+ * holofc._native: the simulator's and the controller's inner loops, compiled.
+ *
+ * Each function here is a line-by-line transcription of a Python float path that
+ * stays in the tree as the readable definition and the fallback when this module is
+ * not built (HOLOFC_NATIVE=0 selects it on purpose):
+ *
+ *   Body.rhs        <- holofc/model/fast_dynamics.py  ScalarDynamics.rhs   (1')-(5)
+ *   Body.tilt_jump  <- ScalarDynamics.tilt_jump   (momentum-conserving rate jump)
+ *   Body.step       <- holofc/sim/plant.py  Plant.step / Plant._stage   (RK4, inputs held;
+ *                      servo (28) with rate limit and end stops, BL-Ctrl lag)
+ *   Decoupling.update <- holofc/model/decoupling.py  Decoupling.update_fast   (14)-(15), (24)
+ *   weighted_solve  <- the A^+ step of TrackingController.step   (16), (23)
+ *
+ * The operations are done in the Python code's order, and the extension is built
+ * with -ffp-contract=off, so that the results agree with the Python float paths to
+ * the last bit or so; tests/test_native.py pins them to each other and to the numpy
+ * reference model.  Change both or neither.
+ *
+ * Arrays are passed as objects with the buffer protocol (numpy float64 arrays,
+ * C-contiguous); read-only inputs may also be sequences of floats.
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <math.h>
+#include <string.h>
+
+#define MAXR 8 /* propeller groups */
+
+/* ---------------------------------------------------------------- argument helpers */
+
+static int is_f64(const Py_buffer *v)
+{
+    const char *f = v->format;
+    return f && (strcmp(f, "d") == 0 || strcmp(f, "@d") == 0 || strcmp(f, "=d") == 0 ||
+                 strcmp(f, "<d") == 0);
+}
+
+/* Copy n doubles from a float64 buffer (any strides) or a sequence of numbers into dst. */
+static int read_doubles(PyObject *o, double *dst, Py_ssize_t n, const char *what)
+{
+    Py_ssize_t nbytes = n * (Py_ssize_t)sizeof(double);
+    if (PyObject_CheckBuffer(o)) {
+        Py_buffer v;
+        if (PyObject_GetBuffer(o, &v, PyBUF_FULL_RO) == 0) {
+            int rc = 1; /* 1: not usable as a buffer, try the sequence protocol */
+            if (is_f64(&v)) {
+                if (PyBuffer_IsContiguous(&v, 'C') && v.len >= nbytes) {
+                    memcpy(dst, v.buf, (size_t)nbytes);
+                    rc = 0;
+                } else if (v.len == nbytes) {
+                    rc = PyBuffer_ToContiguous(dst, &v, nbytes, 'C');
+                } else {
+                    PyErr_Format(PyExc_ValueError, "%s: need %zd float64 values, got %zd",
+                                 what, n, v.len / (Py_ssize_t)sizeof(double));
+                    rc = -1;
+                }
+            }
+            PyBuffer_Release(&v);
+            if (rc <= 0)
+                return rc;
+        } else {
+            PyErr_Clear();
+        }
+    }
+    PyObject *seq = PySequence_Fast(o, what);
+    if (!seq)
+        return -1;
+    if (PySequence_Fast_GET_SIZE(seq) < n) {
+        Py_DECREF(seq);
+        PyErr_Format(PyExc_ValueError, "%s: need %zd values", what, n);
+        return -1;
+    }
+    PyObject **items = PySequence_Fast_ITEMS(seq);
+    for (Py_ssize_t i = 0; i < n; i++) {
+        double d = PyFloat_AsDouble(items[i]);
+        if (d == -1.0 && PyErr_Occurred()) {
+            Py_DECREF(seq);
+            return -1;
+        }
+        dst[i] = d;
+    }
+    Py_DECREF(seq);
+    return 0;
+}
+
+/* A writable float64 C-contiguous buffer of at least n doubles. */
+static double *get_out(PyObject *o, Py_buffer *v, Py_ssize_t n, const char *what)
+{
+    if (PyObject_GetBuffer(o, v, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | PyBUF_WRITABLE) < 0) {
+        PyErr_Format(PyExc_TypeError, "%s: need a writable float64 array", what);
+        return NULL;
+    }
+    if (!is_f64(v) || v->len < n * (Py_ssize_t)sizeof(double)) {
+        PyBuffer_Release(v);
+        PyErr_Format(PyExc_TypeError, "%s: need a float64 array of >= %zd values", what, n);
+        return NULL;
+    }
+    return (double *)v->buf;
+}
+
+static int check_nargs(Py_ssize_t nargs, Py_ssize_t want, const char *name)
+{
+    if (nargs != want) {
+        PyErr_Format(PyExc_TypeError, "%s() takes %zd arguments (%zd given)", name, want, nargs);
+        return -1;
+    }
+    return 0;
+}
+
+/* ---------------------------------------------------------------------------- Body */
+
+typedef struct {
+    PyObject_HEAD
+    int n;
+    /* per rotor: X_Pi, z0, y0, O x z0, O x y0 (B frame), sigma */
+    double X[MAXR][3], z0[MAXR][3], y0[MAXR][3], oz0[MAXR][3], oy0[MAXR][3], sigma[MAXR];
+    double Ixx, Iyy, Izz, IBx, IBy, IBz, inv_m, g;
+    double c3, c2, c1, d3, d2, d1; /* thrust (25), drag (26) x drag_sign */
+    /* realistic actuators (ServoDynamics, MotorLoop) */
+    int has_servo, rate_limit, end_stops, hold_x2;
+    double b1, b0, a1, a0, rate_max, alpha_min, alpha_max;
+    int has_motor;
+    double tau_up, tau_down, wbar_max, dir[MAXR];
+} BodyObject;
+
+static int Body_init(BodyObject *self, PyObject *args, PyObject *kw)
+{
+    PyObject *rotors, *I_P, *I_B, *cT, *cQ;
+    double inv_m, g;
+    if (!PyArg_ParseTuple(args, "OOOddOO", &rotors, &I_P, &I_B, &inv_m, &g, &cT, &cQ))
+        return -1;
+    PyObject *seq = PySequence_Fast(rotors, "rotors: a sequence of 16-float records");
+    if (!seq)
+        return -1;
+    Py_ssize_t n = PySequence_Fast_GET_SIZE(seq);
+    if (n < 1 || n > MAXR) {
+        Py_DECREF(seq);
+        PyErr_Format(PyExc_ValueError, "rotors: 1..%d records, got %zd", MAXR, n);
+        return -1;
+    }
+    for (Py_ssize_t i = 0; i < n; i++) {
+        double r[16];
+        if (read_doubles(PySequence_Fast_GET_ITEM(seq, i), r, 16, "rotor record") < 0) {
+            Py_DECREF(seq);
+            return -1;
+        }
+        for (int k = 0; k < 3; k++) {
+            self->X[i][k] = r[k];
+            self->z0[i][k] = r[3 + k];
+            self->y0[i][k] = r[6 + k];
+            self->oz0[i][k] = r[9 + k];
+            self->oy0[i][k] = r[12 + k];
+        }
+        self->sigma[i] = r[15];
+    }
+    Py_DECREF(seq);
+    self->n = (int)n;
+    double ip[3], ib[3], t[3], q[3];
+    if (read_doubles(I_P, ip, 3, "I_P") < 0 || read_doubles(I_B, ib, 3, "I_B") < 0 ||
+        read_doubles(cT, t, 3, "c_T") < 0 || read_doubles(cQ, q, 3, "c_Q") < 0)
+        return -1;
+    self->Ixx = ip[0], self->Iyy = ip[1], self->Izz = ip[2];
+    self->IBx = ib[0], self->IBy = ib[1], self->IBz = ib[2];
+    self->inv_m = inv_m, self->g = g;
+    self->c3 = t[0], self->c2 = t[1], self->c1 = t[2];
+    self->d3 = q[0], self->d2 = q[1], self->d1 = q[2];
+    self->has_servo = self->has_motor = 0;
+    return 0;
+}
+
+static PyObject *Body_set_servo(BodyObject *self, PyObject *args)
+{
+    double b1, b0, a1, a0, rmax, amin, amax;
+    int rl, es, hold;
+    if (!PyArg_ParseTuple(args, "dddddddppp", &b1, &b0, &a1, &a0, &rmax, &amin, &amax, &rl,
+                          &es, &hold))
+        return NULL;
+    self->b1 = b1, self->b0 = b0, self->a1 = a1, self->a0 = a0;
+    self->rate_max = rmax, self->alpha_min = amin, self->alpha_max = amax;
+    self->rate_limit = rl, self->end_stops = es, self->hold_x2 = hold;
+    self->has_servo = 1;
+    Py_RETURN_NONE;
+}
+
+static PyObject *Body_set_motor(BodyObject *self, PyObject *args)
+{
+    double tu, td, wmax;
+    PyObject *dirs;
+    if (!PyArg_ParseTuple(args, "dddO", &tu, &td, &wmax, &dirs))
+        return NULL;
+    if (read_doubles(dirs, self->dir, self->n, "directions") < 0)
+        return NULL;
+    self->tau_up = tu, self->tau_down = td, self->wbar_max = wmax;
+    self->has_motor = 1;
+    Py_RETURN_NONE;
+}
+
+/* J(alpha) x = b, J = I_B + n I_xx I + (I_zz - I_xx) Z Z^T, by cofactors (_solve_J). */
+static void solve_J(const BodyObject *B, const double Z[6], double bx, double by, double bz,
+                    double x[3])
+{
+    double Ixx = B->Ixx, base = B->n * Ixx, k = B->Izz - Ixx;
+    double a11 = B->IBx + base + k * Z[0];
+    double a22 = B->IBy + base + k * Z[3];
+    double a33 = B->IBz + base + k * Z[5];
+    double a12 = k * Z[1], a13 = k * Z[2], a23 = k * Z[4];
+    double c11 = a22 * a33 - a23 * a23;
+    double c12 = a13 * a23 - a12 * a33;
+    double c13 = a12 * a23 - a13 * a22;
+    double c22 = a11 * a33 - a13 * a13;
+    double c23 = a12 * a13 - a11 * a23;
+    double c33 = a11 * a22 - a12 * a12;
+    double inv_det = 1.0 / (a11 * c11 + a12 * c12 + a13 * c13);
+    x[0] = (c11 * bx + c12 * by + c13 * bz) * inv_det;
+    x[1] = (c12 * bx + c22 * by + c23 * bz) * inv_det;
+    x[2] = (c13 * bx + c23 * by + c33 * bz) * inv_det;
+}
+
+/* ScalarDynamics.rhs: out[0:13] = (v_W, p_ddot_W, q_dot, omega_dot_B). */
+static void body_rhs(const BodyObject *B, const double *y, const double *ad_in,
+                     const double *add_in, const double *wbd_in, double *out)
+{
+    double qw = y[6], qx = y[7], qy = y[8], qz = y[9];
+    double wx = y[10], wy = y[11], wz = y[12];
+    double Ixx = B->Ixx, Iyy = B->Iyy, Izz = B->Izz;
+    double c3 = B->c3, c2 = B->c2, c1 = B->c1, d3 = B->d3, d2 = B->d2, d1 = B->d1;
+    double Fx = 0, Fy = 0, Fz = 0, Tx = 0, Ty = 0, Tz = 0;
+    double Z[6] = {0, 0, 0, 0, 0, 0}; /* xx xy xz yy yz zz */
+    for (int i = 0; i < B->n; i++) {
+        const double *X = B->X[i], *z0 = B->z0[i], *y0 = B->y0[i];
+        const double *oz = B->oz0[i], *oy = B->oy0[i];
+        double a = y[13 + i], wb = y[17 + i], ad = ad_in[i];
+        double c = cos(a), s = sin(a);
+        double zx = z0[0] * c + y0[0] * s;
+        double zy = z0[1] * c + y0[1] * s;
+        double zz = z0[2] * c + y0[2] * s;
+        double yx = z0[0] * s - y0[0] * c;
+        double yy = z0[1] * s - y0[1] * c;
+        double yz = z0[2] * s - y0[2] * c;
+        double w_x = X[0] * wx + X[1] * wy + X[2] * wz;
+        double w_y = yx * wx + yy * wy + yz * wz;
+        double w_z = zx * wx + zy * wy + zz * wz;
+        double Ox = w_x + ad;
+        double wPz = w_z + wb;
+        double hx = Ixx * Ox, hy = Iyy * w_y, hz = Izz * wPz;
+        double aq = wPz * wPz;
+        double tau_ext_z = -copysign(((d3 * aq + d2) * aq + d1) * aq, wPz);
+        double r_x = Ixx * add_in[i] + (w_y * hz - w_z * hy);
+        double r_y = Iyy * ad * w_z + (w_z * hx - Ox * hz);
+        double r_z = Izz * (wbd_in[i] - ad * w_y) + (Ox * hy - w_y * hx) - tau_ext_z;
+        double aw = wb * wb;
+        double f = B->sigma[i] * copysign(((c3 * aw + c2) * aw + c1) * aw, wb);
+        Tx += f * (oz[0] * c + oy[0] * s) - (X[0] * r_x + yx * r_y + zx * r_z);
+        Ty += f * (oz[1] * c + oy[1] * s) - (X[1] * r_x + yy * r_y + zy * r_z);
+        Tz += f * (oz[2] * c + oy[2] * s) - (X[2] * r_x + yz * r_y + zz * r_z);
+        Fx += f * zx;
+        Fy += f * zy;
+        Fz += f * zz;
+        Z[0] += zx * zx;
+        Z[1] += zx * zy;
+        Z[2] += zx * zz;
+        Z[3] += zy * zy;
+        Z[4] += zy * zz;
+        Z[5] += zz * zz;
+    }
+    double IBx = B->IBx, IBy = B->IBy, IBz = B->IBz;
+    Tx -= wy * IBz * wz - wz * IBy * wy;
+    Ty -= wz * IBx * wx - wx * IBz * wz;
+    Tz -= wx * IBy * wy - wy * IBx * wx;
+    double dw[3];
+    solve_J(B, Z, Tx, Ty, Tz, dw);
+    double r00 = 1 - 2 * (qy * qy + qz * qz);
+    double r01 = 2 * (qx * qy - qw * qz);
+    double r02 = 2 * (qx * qz + qw * qy);
+    double r10 = 2 * (qx * qy + qw * qz);
+    double r11 = 1 - 2 * (qx * qx + qz * qz);
+    double r12 = 2 * (qy * qz - qw * qx);
+    double r20 = 2 * (qx * qz - qw * qy);
+    double r21 = 2 * (qy * qz + qw * qx);
+    double r22 = 1 - 2 * (qx * qx + qy * qy);
+    double im = B->inv_m;
+    out[0] = y[3];
+    out[1] = y[4];
+    out[2] = y[5];
+    out[3] = (r00 * Fx + r01 * Fy + r02 * Fz) * im;
+    out[4] = (r10 * Fx + r11 * Fy + r12 * Fz) * im;
+    out[5] = (r20 * Fx + r21 * Fy + r22 * Fz) * im - B->g;
+    out[6] = -0.5 * (qx * wx + qy * wy + qz * wz);
+    out[7] = 0.5 * (qw * wx + qy * wz - qz * wy);
+    out[8] = 0.5 * (qw * wy + qz * wx - qx * wz);
+    out[9] = 0.5 * (qw * wz + qx * wy - qy * wx);
+    out[10] = dw[0];
+    out[11] = dw[1];
+    out[12] = dw[2];
+}
+
+/* ServoDynamics._rate: alpha_dot for one channel and its saturation sign. */
+static double servo_rate(const BodyObject *B, double alpha, double x2, double u, int *sat)
+{
+    double v = -B->a1 * alpha + x2 + B->b1 * u;
+    *sat = 0;
+    if (B->rate_limit) {
+        double r = B->rate_max;
+        if (v > r)
+            v = r, *sat = 1;
+        else if (v < -r)
+            v = -r, *sat = -1;
+    }
+    if (B->end_stops) {
+        if (alpha >= B->alpha_max && v > 0.0)
+            v = 0.0, *sat = 1;
+        else if (alpha <= B->alpha_min && v < 0.0)
+            v = 0.0, *sat = -1;
+    }
+    return v;
+}
+
+/* Plant._stage: the whole state derivative k[0:N] at y.  Ideal actuators: u = w_alpha
+ * (tilt rate), v = w_dot (d/dt of the signed square).  Realistic: u = servo input
+ * [rad], v = |wbar| setpoint [rad/s]. */
+static void stage(const BodyObject *B, int realistic, const double *y, const double *u,
+                  const double *v, double *k)
+{
+    int n = B->n;
+    double ad[MAXR], add[MAXR], wd[MAXR];
+    if (realistic) {
+        double a1 = B->a1, a0 = B->a0, b0 = B->b0;
+        for (int i = 0; i < n; i++) {
+            double a = y[13 + i];
+            int sat;
+            double r = servo_rate(B, a, y[21 + i], u[i], &sat);
+            double xd = -a0 * a + b0 * u[i];
+            if (sat && B->hold_x2 && xd * sat > 0.0)
+                xd = 0.0;
+            ad[i] = r;
+            k[21 + i] = xd;
+            add[i] = sat ? 0.0 : -a1 * r + xd;
+            /* MotorLoop.derivatives */
+            double w = y[17 + i];
+            double cmd = v[i];
+            double tgt = B->dir[i] * fmin(fmax(cmd, 0.0), B->wbar_max);
+            double tau = fabs(tgt) > fabs(w) ? B->tau_up : B->tau_down;
+            wd[i] = (tgt - w) / tau;
+        }
+    } else {
+        for (int i = 0; i < n; i++) {
+            ad[i] = u[i];
+            add[i] = 0.0;
+            double w = fabs(y[17 + i]);
+            wd[i] = v[i] / (2.0 * (w > 1e-6 ? w : 1e-6));
+        }
+    }
+    body_rhs(B, y, ad, add, wd, k);
+    for (int i = 0; i < n; i++) {
+        k[13 + i] = ad[i];
+        k[17 + i] = wd[i];
+    }
+}
+
+/* rhs(y, alpha_dot, alpha_ddot, wbar_dot, out) */
+static PyObject *Body_rhs(BodyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (check_nargs(nargs, 5, "rhs") < 0)
+        return NULL;
+    int n = self->n;
+    double y[13 + 2 * MAXR], ad[MAXR], add[MAXR], wbd[MAXR];
+    if (read_doubles(args[0], y, 13 + 2 * n, "y") < 0 ||
+        read_doubles(args[1], ad, n, "alpha_dot") < 0 ||
+        read_doubles(args[2], add, n, "alpha_ddot") < 0 ||
+        read_doubles(args[3], wbd, n, "wbar_dot") < 0)
+        return NULL;
+    Py_buffer vo;
+    double *out = get_out(args[4], &vo, 13, "out");
+    if (!out)
+        return NULL;
+    body_rhs(self, y, ad, add, wbd, out);
+    PyBuffer_Release(&vo);
+    Py_RETURN_NONE;
+}
+
+/* tilt_jump(alpha, delta_alpha_dot) -> (dwx, dwy, dwz):  J d_omega = -I_xx sum X_Pi d_ad */
+static PyObject *Body_tilt_jump(BodyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (check_nargs(nargs, 2, "tilt_jump") < 0)
+        return NULL;
+    int n = self->n;
+    double alpha[MAXR], d[MAXR];
+    if (read_doubles(args[0], alpha, n, "alpha") < 0 ||
+        read_doubles(args[1], d, n, "delta_alpha_dot") < 0)
+        return NULL;
+    double Ixx = self->Ixx, bx = 0, by = 0, bz = 0;
+    double Z[6] = {0, 0, 0, 0, 0, 0};
+    for (int i = 0; i < n; i++) {
+        const double *X = self->X[i], *z0 = self->z0[i], *y0 = self->y0[i];
+        double c = cos(alpha[i]), s = sin(alpha[i]);
+        double zx = z0[0] * c + y0[0] * s;
+        double zy = z0[1] * c + y0[1] * s;
+        double zz = z0[2] * c + y0[2] * s;
+        bx -= Ixx * X[0] * d[i];
+        by -= Ixx * X[1] * d[i];
+        bz -= Ixx * X[2] * d[i];
+        Z[0] += zx * zx;
+        Z[1] += zx * zy;
+        Z[2] += zx * zz;
+        Z[3] += zy * zy;
+        Z[4] += zy * zz;
+        Z[5] += zz * zz;
+    }
+    double x[3];
+    solve_J(self, Z, bx, by, bz, x);
+    return Py_BuildValue("(ddd)", x[0], x[1], x[2]);
+}
+
+/* step(y, u, v, h, substeps, realistic): classical RK4 in place on y (Plant.step). */
+static PyObject *Body_step(BodyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (check_nargs(nargs, 6, "step") < 0)
+        return NULL;
+    int n = self->n;
+    double u[MAXR], v[MAXR];
+    if (read_doubles(args[1], u, n, "u") < 0 || read_doubles(args[2], v, n, "v") < 0)
+        return NULL;
+    double h = PyFloat_AsDouble(args[3]);
+    long substeps = PyLong_AsLong(args[4]);
+    int realistic = PyObject_IsTrue(args[5]);
+    if (PyErr_Occurred() || realistic < 0)
+        return NULL;
+    if (substeps < 1) {
+        PyErr_SetString(PyExc_ValueError, "substeps must be >= 1");
+        return NULL;
+    }
+    if (realistic && !(self->has_servo && self->has_motor)) {
+        PyErr_SetString(PyExc_RuntimeError, "realistic step: set_servo and set_motor first");
+        return NULL;
+    }
+    int N = 13 + (realistic ? 3 : 2) * n; /* the servo states x2 only when realistic */
+    Py_buffer vy;
+    double *yb = get_out(args[0], &vy, N, "y");
+    if (!yb)
+        return NULL;
+    double y[13 + 3 * MAXR], yt[13 + 3 * MAXR];
+    double k1[13 + 3 * MAXR], k2[13 + 3 * MAXR], k3[13 + 3 * MAXR], k4[13 + 3 * MAXR];
+    memcpy(y, yb, (size_t)N * sizeof(double));
+    double hs = h / (double)substeps;
+    for (long s = 0; s < substeps; s++) {
+        double h2 = 0.5 * hs;
+        stage(self, realistic, y, u, v, k1);
+        for (int i = 0; i < N; i++)
+            yt[i] = y[i] + h2 * k1[i];
+        stage(self, realistic, yt, u, v, k2);
+        for (int i = 0; i < N; i++)
+            yt[i] = y[i] + h2 * k2[i];
+        stage(self, realistic, yt, u, v, k3);
+        for (int i = 0; i < N; i++)
+            yt[i] = y[i] + hs * k3[i];
+        stage(self, realistic, yt, u, v, k4);
+        double h6 = hs / 6.0;
+        for (int i = 0; i < N; i++)
+            y[i] = y[i] + h6 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i]);
+        double nq = 1.0 / sqrt(y[6] * y[6] + y[7] * y[7] + y[8] * y[8] + y[9] * y[9]);
+        y[6] *= nq;
+        y[7] *= nq;
+        y[8] *= nq;
+        y[9] *= nq;
+    }
+    memcpy(yb, y, (size_t)N * sizeof(double));
+    PyBuffer_Release(&vy);
+    Py_RETURN_NONE;
+}
+
+/* derivative(y, u, v, realistic, out): Plant._stage at y into out[0:N]. */
+static PyObject *Body_derivative(BodyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (check_nargs(nargs, 5, "derivative") < 0)
+        return NULL;
+    int n = self->n;
+    int realistic = PyObject_IsTrue(args[3]);
+    if (realistic < 0)
+        return NULL;
+    if (realistic && !(self->has_servo && self->has_motor)) {
+        PyErr_SetString(PyExc_RuntimeError, "realistic: set_servo and set_motor first");
+        return NULL;
+    }
+    int N = 13 + (realistic ? 3 : 2) * n;
+    double y[13 + 3 * MAXR], u[MAXR], v[MAXR], k[13 + 3 * MAXR];
+    if (read_doubles(args[0], y, N, "y") < 0 || read_doubles(args[1], u, n, "u") < 0 ||
+        read_doubles(args[2], v, n, "v") < 0)
+        return NULL;
+    Py_buffer vo;
+    double *out = get_out(args[4], &vo, N, "out");
+    if (!out)
+        return NULL;
+    stage(self, realistic, y, u, v, k);
+    memcpy(out, k, (size_t)N * sizeof(double));
+    PyBuffer_Release(&vo);
+    Py_RETURN_NONE;
+}
+
+static PyMethodDef Body_methods[] = {
+    {"set_servo", (PyCFunction)Body_set_servo, METH_VARARGS,
+     "set_servo(b1, b0, a1, a0, rate_max, alpha_min, alpha_max, rate_limit, end_stops, "
+     "hold_x2): the servo (28) of the realistic step (ServoDynamics)."},
+    {"set_motor", (PyCFunction)Body_set_motor, METH_VARARGS,
+     "set_motor(tau_up, tau_down, wbar_max, directions): the BL-Ctrl lag (MotorLoop)."},
+    {"rhs", (PyCFunction)(void (*)(void))Body_rhs, METH_FASTCALL,
+     "rhs(y, alpha_dot, alpha_ddot, wbar_dot, out): ScalarDynamics.rhs into out[0:13]."},
+    {"tilt_jump", (PyCFunction)(void (*)(void))Body_tilt_jump, METH_FASTCALL,
+     "tilt_jump(alpha, delta_alpha_dot) -> body-rate jump (3 floats)."},
+    {"derivative", (PyCFunction)(void (*)(void))Body_derivative, METH_FASTCALL,
+     "derivative(y, u, v, realistic, out): the plant's state derivative (Plant._stage)."},
+    {"step", (PyCFunction)(void (*)(void))Body_step, METH_FASTCALL,
+     "step(y, u, v, h, substeps, realistic): RK4 in place on y (Plant.step)."},
+    {NULL, NULL, 0, NULL},
+};
+
+static PyTypeObject BodyType = {
+    PyVarObject_HEAD_INIT(NULL, 0).tp_name = "holofc._native.Body",
+    .tp_basicsize = sizeof(BodyObject),
+    .tp_flags = Py_TPFLAGS_DEFAULT,
+    .tp_doc = "Body(rotors, I_P, I_B_diag, inv_m, g, c_T, c_Q): the complete model (1')-(5).",
+    .tp_new = PyType_GenericNew,
+    .tp_init = (initproc)Body_init,
+    .tp_methods = Body_methods,
+};
+
+/* ---------------------------------------------------------------------- Decoupling */
+
+typedef struct {
+    PyObject_HEAD
+    int n;
+    double z0[MAXR][3], y0[MAXR][3], oz0[MAXR][3], oy0[MAXR][3], sigma[MAXR];
+    double c3, c2, c1, d3, d2, d1;
+    double ix, iy, iz, inv_m, gW[3];
+} DecObject;
+
+static int Dec_init(DecObject *self, PyObject *args, PyObject *kw)
+{
+    PyObject *rotors, *cT, *cQ, *IBi, *gW;
+    double inv_m;
+    if (!PyArg_ParseTuple(args, "OOOOdO", &rotors, &cT, &cQ, &IBi, &inv_m, &gW))
+        return -1;
+    PyObject *seq = PySequence_Fast(rotors, "rotors: a sequence of 13-float records");
+    if (!seq)
+        return -1;
+    Py_ssize_t n = PySequence_Fast_GET_SIZE(seq);
+    if (n < 1 || n > MAXR) {
+        Py_DECREF(seq);
+        PyErr_Format(PyExc_ValueError, "rotors: 1..%d records, got %zd", MAXR, n);
+        return -1;
+    }
+    for (Py_ssize_t i = 0; i < n; i++) {
+        double r[13];
+        if (read_doubles(PySequence_Fast_GET_ITEM(seq, i), r, 13, "rotor record") < 0) {
+            Py_DECREF(seq);
+            return -1;
+        }
+        for (int k = 0; k < 3; k++) {
+            self->z0[i][k] = r[k];
+            self->y0[i][k] = r[3 + k];
+            self->oz0[i][k] = r[6 + k];
+            self->oy0[i][k] = r[9 + k];
+        }
+        self->sigma[i] = r[12];
+    }
+    Py_DECREF(seq);
+    self->n = (int)n;
+    double t[3], q[3], ib[3];
+    if (read_doubles(cT, t, 3, "c_T") < 0 || read_doubles(cQ, q, 3, "c_Q") < 0 ||
+        read_doubles(IBi, ib, 3, "I_B_inv") < 0 || read_doubles(gW, self->gW, 3, "g_W") < 0)
+        return -1;
+    self->c3 = t[0], self->c2 = t[1], self->c1 = t[2];
+    self->d3 = q[0], self->d2 = q[1], self->d1 = q[2];
+    self->ix = ib[0], self->iy = ib[1], self->iz = ib[2];
+    self->inv_m = inv_m;
+    return 0;
+}
+
+/* update(alpha, w, R_WB, omega_B, out): Decoupling.update_fast.  out (flat float64):
+ * A (6 x 2n, row-major) | b (6) | p_ddot_W (3) | omega_dot_B (3) | F_B (3) | tau_B (3). */
+static PyObject *Dec_update(DecObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (check_nargs(nargs, 5, "update") < 0)
+        return NULL;
+    int n = self->n, m = 2 * n;
+    double alpha[MAXR], w[MAXR], R[9], om[3];
+    if (read_doubles(args[0], alpha, n, "alpha") < 0 || read_doubles(args[1], w, n, "w") < 0 ||
+        read_doubles(args[2], R, 9, "R_WB") < 0 || read_doubles(args[3], om, 3, "omega_B") < 0)
+        return NULL;
+    Py_buffer vo;
+    double *o = get_out(args[4], &vo, 6 * m + 18, "out");
+    if (!o)
+        return NULL;
+    double r00 = R[0], r01 = R[1], r02 = R[2], r10 = R[3], r11 = R[4], r12 = R[5];
+    double r20 = R[6], r21 = R[7], r22 = R[8];
+    double c3 = self->c3, c2 = self->c2, c1 = self->c1, d3 = self->d3, d2 = self->d2,
+           d1 = self->d1;
+    double ix = self->ix, iy = self->iy, iz = self->iz;
+    double im = self->inv_m;
+    double *A0 = o, *A1 = o + m, *A2 = o + 2 * m, *A3 = o + 3 * m, *A4 = o + 4 * m,
+           *A5 = o + 5 * m;
+    double Fx = 0, Fy = 0, Fz = 0, Tx = 0, Ty = 0, Tz = 0;
+    for (int i = 0; i < n; i++) {
+        const double *z0 = self->z0[i], *y0 = self->y0[i], *oz0 = self->oz0[i],
+                     *oy0 = self->oy0[i];
+        double sg = self->sigma[i];
+        double c = cos(alpha[i]), s = sin(alpha[i]);
+        double wi = w[i];
+        double a = fabs(wi);
+        double sgn = wi >= 0.0 ? 1.0 : -1.0;
+        double st = sg * sgn * ((c3 * a + c2) * a + c1) * a;  /* sigma t(w), (25) */
+        double skf = sg * ((3.0 * c3 * a + 2.0 * c2) * a + c1); /* sigma k_f(w) */
+        double d = sgn * ((d3 * a + d2) * a + d1) * a;        /* d(w), (26) */
+        double km = (3.0 * d3 * a + 2.0 * d2) * a + d1;       /* k_m(w) */
+        double zx = z0[0] * c + y0[0] * s;
+        double zy = z0[1] * c + y0[1] * s;
+        double zz = z0[2] * c + y0[2] * s;
+        double dzx = y0[0] * c - z0[0] * s;
+        double dzy = y0[1] * c - z0[1] * s;
+        double dzz = y0[2] * c - z0[2] * s;
+        double ozx = oz0[0] * c + oy0[0] * s;
+        double ozy = oz0[1] * c + oy0[1] * s;
+        double ozz = oz0[2] * c + oy0[2] * s;
+        double odx = oy0[0] * c - oz0[0] * s;
+        double ody = oy0[1] * c - oz0[1] * s;
+        double odz = oy0[2] * c - oz0[2] * s;
+        Fx += st * zx;
+        Fy += st * zy;
+        Fz += st * zz;
+        Tx += st * ozx - d * zx;
+        Ty += st * ozy - d * zy;
+        Tz += st * ozz - d * zz;
+        double ux = zx * skf * im, uy = zy * skf * im, uz = zz * skf * im;
+        A0[i] = r00 * ux + r01 * uy + r02 * uz;
+        A1[i] = r10 * ux + r11 * uy + r12 * uz;
+        A2[i] = r20 * ux + r21 * uy + r22 * uz;
+        A3[i] = ix * (ozx * skf - zx * km);
+        A4[i] = iy * (ozy * skf - zy * km);
+        A5[i] = iz * (ozz * skf - zz * km);
+        ux = dzx * st * im, uy = dzy * st * im, uz = dzz * st * im;
+        int j = n + i;
+        A0[j] = r00 * ux + r01 * uy + r02 * uz;
+        A1[j] = r10 * ux + r11 * uy + r12 * uz;
+        A2[j] = r20 * ux + r21 * uy + r22 * uz;
+        A3[j] = ix * (odx * st - dzx * d);
+        A4[j] = iy * (ody * st - dzy * d);
+        A5[j] = iz * (odz * st - dzz * d);
+    }
+    double wx = om[0], wy = om[1], wz = om[2];
+    double cx = wy * Fz - wz * Fy, cy = wz * Fx - wx * Fz, cz = wx * Fy - wy * Fx;
+    double *b = o + 6 * m, *pdd = b + 6, *od = pdd + 3, *F = od + 3, *T = F + 3;
+    b[0] = (r00 * cx + r01 * cy + r02 * cz) * im;
+    b[1] = (r10 * cx + r11 * cy + r12 * cz) * im;
+    b[2] = (r20 * cx + r21 * cy + r22 * cz) * im;
+    b[3] = b[4] = b[5] = 0.0;
+    pdd[0] = self->gW[0] + (r00 * Fx + r01 * Fy + r02 * Fz) * im;
+    pdd[1] = self->gW[1] + (r10 * Fx + r11 * Fy + r12 * Fz) * im;
+    pdd[2] = self->gW[2] + (r20 * Fx + r21 * Fy + r22 * Fz) * im;
+    od[0] = ix * Tx, od[1] = iy * Ty, od[2] = iz * Tz;
+    F[0] = Fx, F[1] = Fy, F[2] = Fz;
+    T[0] = Tx, T[1] = Ty, T[2] = Tz;
+    PyBuffer_Release(&vo);
+    Py_RETURN_NONE;
+}
+
+static PyMethodDef Dec_methods[] = {
+    {"update", (PyCFunction)(void (*)(void))Dec_update, METH_FASTCALL,
+     "update(alpha, w, R_WB, omega_B, out): A, b (14)-(15), (24), F_B, tau_B into out."},
+    {NULL, NULL, 0, NULL},
+};
+
+static PyTypeObject DecType = {
+    PyVarObject_HEAD_INIT(NULL, 0).tp_name = "holofc._native.Decoupling",
+    .tp_basicsize = sizeof(DecObject),
+    .tp_flags = Py_TPFLAGS_DEFAULT,
+    .tp_doc = "Decoupling(rotors, c_T, c_Q, I_B_inv_diag, inv_m, g_W): A, b of (14)-(15).",
+    .tp_new = PyType_GenericNew,
+    .tp_init = (initproc)Dec_init,
+    .tp_methods = Dec_methods,
+};
+
+/* ------------------------------------------------------------------ weighted_solve */
+
+/* weighted_solve(A, S, nu_minus_b, zb, u_out) -> info
+ *
+ * (16) with the weighting S (TrackingController._solve_qr, the same steps in numpy):
+ * M = A S (6 x m), u = S (zb + M^+ (nu - b - M zb)) = S (M^+ (nu - b) + (I - M^+ M) zb),
+ * the minimum-norm solution through a Householder QR of M^T = Q R: M^+ r = Q R^-T r.
+ * QR, not Cholesky of M M^T, because M M^T squares the condition number (~3e6 for the
+ * paper's unweighted inverse).  info = 0: solved into u_out; info = j + 1 when
+ * |R_jj| < 1e-10 max|R_kk| (A lost rank, e.g. a propeller at w = 0): u_out untouched,
+ * the caller falls back to the least-squares inverse and flags it. */
+static PyObject *weighted_solve(PyObject *mod, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (check_nargs(nargs, 5, "weighted_solve") < 0)
+        return NULL;
+    Py_buffer va;
+    if (PyObject_GetBuffer(args[0], &va, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | PyBUF_ND) < 0)
+        return NULL;
+    if (!is_f64(&va) || va.ndim != 2 || va.shape[0] != 6 || va.shape[1] < 6 ||
+        va.shape[1] > 2 * MAXR) {
+        PyBuffer_Release(&va);
+        PyErr_SetString(PyExc_TypeError, "A: need a C-contiguous 6 x m float64 array, m >= 6");
+        return NULL;
+    }
+    int m = (int)va.shape[1];
+    double Bt[2 * MAXR][6]; /* M^T, overwritten by the reflectors and R */
+    double S[2 * MAXR], r[6], zb[2 * MAXR];
+    const double *A = (const double *)va.buf;
+    if (read_doubles(args[1], S, m, "S") < 0 || read_doubles(args[2], r, 6, "nu_minus_b") < 0 ||
+        read_doubles(args[3], zb, m, "zb") < 0) {
+        PyBuffer_Release(&va);
+        return NULL;
+    }
+    for (int i = 0; i < 6; i++) {
+        double acc = 0.0;
+        for (int c = 0; c < m; c++) {
+            double v = A[i * m + c] * S[c];
+            Bt[c][i] = v;
+            acc += v * zb[c];
+        }
+        r[i] -= acc; /* r = nu - b - M zb */
+    }
+    PyBuffer_Release(&va);
+    Py_buffer vu;
+    double *u = get_out(args[4], &vu, m, "u_out");
+    if (!u)
+        return NULL;
+    /* Householder QR of Bt (m x 6): reflector j is I - 2 v_j v_j^T on rows j..m-1 */
+    double V[6][2 * MAXR], Rd[6];
+    for (int j = 0; j < 6; j++) {
+        double nrm = 0.0;
+        for (int i = j; i < m; i++)
+            nrm += Bt[i][j] * Bt[i][j];
+        nrm = sqrt(nrm);
+        double alpha = Bt[j][j] > 0.0 ? -nrm : nrm;
+        double vn = 0.0;
+        for (int i = j; i < m; i++) {
+            V[j][i] = Bt[i][j] - (i == j ? alpha : 0.0);
+            vn += V[j][i] * V[j][i];
+        }
+        vn = sqrt(vn);
+        if (vn > 0.0)
+            for (int i = j; i < m; i++)
+                V[j][i] /= vn;
+        for (int c = j; c < 6; c++) {
+            double dot = 0.0;
+            for (int i = j; i < m; i++)
+                dot += V[j][i] * Bt[i][c];
+            for (int i = j; i < m; i++)
+                Bt[i][c] -= 2.0 * V[j][i] * dot;
+        }
+        Rd[j] = Bt[j][j];
+    }
+    double rmax = 0.0;
+    for (int j = 0; j < 6; j++)
+        rmax = fmax(rmax, fabs(Rd[j]));
+    long info = 0;
+    for (int j = 0; j < 6; j++)
+        if (!(fabs(Rd[j]) >= 1e-10 * rmax)) {
+            info = j + 1;
+            break;
+        }
+    if (!info) {
+        /* R^T y = r (forward substitution; R is the upper triangle of Bt) */
+        double z[2 * MAXR];
+        for (int i = 0; i < 6; i++) {
+            double e = r[i];
+            for (int k = 0; k < i; k++)
+                e -= Bt[k][i] * z[k];
+            z[i] = e / Bt[i][i];
+        }
+        for (int i = 6; i < m; i++)
+            z[i] = 0.0;
+        /* Q [y; 0] = H_0 ... H_5 [y; 0] */
+        for (int j = 5; j >= 0; j--) {
+            double dot = 0.0;
+            for (int i = j; i < m; i++)
+                dot += V[j][i] * z[i];
+            for (int i = j; i < m; i++)
+                z[i] -= 2.0 * V[j][i] * dot;
+        }
+        for (int c = 0; c < m; c++)
+            u[c] = (z[c] + zb[c]) * S[c];
+    }
+    PyBuffer_Release(&vu);
+    return PyLong_FromLong(info);
+}
+
+static PyMethodDef module_methods[] = {
+    {"weighted_solve", (PyCFunction)(void (*)(void))weighted_solve, METH_FASTCALL,
+     "weighted_solve(A, S, nu_minus_b, zb, u_out) -> info: the weighted A^+ step of (16)."},
+    {NULL, NULL, 0, NULL},
+};
+
+static struct PyModuleDef native_module = {
+    PyModuleDef_HEAD_INIT, "holofc._native",
+    "Compiled inner loops of the holofc simulator and controller (see the source's header).",
+    -1, module_methods,
+};
+
+PyMODINIT_FUNC PyInit__native(void)
+{
+    if (PyType_Ready(&BodyType) < 0 || PyType_Ready(&DecType) < 0)
+        return NULL;
+    PyObject *m = PyModule_Create(&native_module);
+    if (!m)
+        return NULL;
+    Py_INCREF(&BodyType);
+    Py_INCREF(&DecType);
+    if (PyModule_AddObject(m, "Body", (PyObject *)&BodyType) < 0 ||
+        PyModule_AddObject(m, "Decoupling", (PyObject *)&DecType) < 0) {
+        Py_DECREF(m);
+        return NULL;
+    }
+    PyModule_AddIntConstant(m, "MAX_ROTORS", MAXR);
+    return m;
+}
