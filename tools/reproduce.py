@@ -257,6 +257,7 @@ def main(argv=None) -> int:
           f"{cm(hn.summary['position_error_m']['mean'])} / "
           f"{cm(hn.summary['position_error_m']['max'])}", "same"))
     w("")
+    _speed_rows(w, quick=q)
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
     Path(a.out).write_text("\n".join(out) + "\n" + _discussion())
     print(f"wrote {a.out}", file=sys.stderr)
@@ -299,6 +300,46 @@ def _demo_rows(w, offline: dict) -> None:
       "~2.5 ms) nor the loop's stalls; 3 ms more delay on the tilt path alone moves the "
       "offline error only from 0.023 to 0.027 rad, so the cause is not pinned down yet "
       "(issue 4).\n")
+
+
+def _speed_rows(w, quick: bool) -> None:
+    """holofc bench in this run: the compiled inner loops and the Python float paths."""
+    print("  bench (holofc bench --json) ...", file=sys.stderr)
+    steps, dur = ("2000", "5") if quick else ("20000", "20")
+    r = subprocess.run([sys.executable, "-m", "holofc.cli", "bench", "--json", "--steps", steps,
+                        "--duration", dur], capture_output=True, text=True, timeout=900)
+    import json
+
+    try:
+        b = json.loads(r.stdout)
+    except ValueError:
+        w(f"## Speed\n\n`holofc bench` did not produce a report (exit {r.returncode}).\n")
+        return
+    w("## Speed (`holofc bench --json`)\n")
+    w(f"This machine, this run: {b['cpu_count']} CPUs, load average {b['loadavg']} at the "
+      f"start; {b['steps']} steps per step-time figure, {b['duration_s']:.0f} s per eight-shape "
+      "run. Medians and percentiles; the ratio column compares two paths measured in the same "
+      "run. Goals (issue 2): controller step p99 <= 150 us, ideal eight >= 20x real time.\n")
+    py = b.get("python_paths")
+    label = "compiled (holofc._native)" if b["native"] else "Python float paths"
+    w(row("quantity", label, "Python float paths" if py else "", "ratio" if py else ""))
+    w(row("---", "---", "---", "---"))
+
+    def pair(get, unit, fmt="{:.1f}"):
+        a = get(b)
+        if not py:
+            return [fmt.format(a) + unit, "", ""]
+        c = get(py)
+        return [fmt.format(a) + unit, fmt.format(c) + unit, f"{max(a, c) / min(a, c):.1f}x"]
+
+    for name, key in (("controller step", "controller_step_us"), ("plant step (1 RK4)",
+                                                                  "plant_step_us")):
+        for pct in ("p50", "p99"):
+            w(row(f"{name} {pct}", *pair(lambda d, k=key, p=pct: d[k][p], " us")))
+    for mode in ("ideal", "realistic"):
+        w(row(f"{mode} eight, real-time factor",
+              *pair(lambda d, m=mode: d["realtime_factor"][f"{m}_eight"], "x")))
+    w("")
 
 
 def _axis(o: dict) -> str:
