@@ -59,9 +59,23 @@ def test_uc_link_frames_status_and_refusals():
     assert [type(f.msg) for f in frames] == [SpinCmd, TiltCmd, Stop]
     assert [f.seq for f in frames] == [0, 1, 2]  # one SEQ for every frame sent
     assert frames[0].msg.spin_code == (113, 113, 255, 0)  # 112.5 rounds half up
+    # both due: one write, the same bytes as send_spin then send_tilt
+    other = UcLink()
+    other.encoder = Encoder(Link.HOST_TO_UC, seq=uc.encoder.next_seq)
+    ref = []
+    other.write = lambda b: ref.append(b) or True
+    sent.clear()
+    w, a = [450.0, -300.0, 2000.0, 10.0], [0.0, 0.1, -0.1, 2.0]
+    assert uc.send_spin_tilt(w, a, 80) == (True, True) and len(sent) == 1
+    other.send_spin(w, 80)
+    other.send_tilt(a)
+    assert sent[0] == b"".join(ref) and uc.t_spin_ok_ns == 80
+    assert uc.frames_sent == 5 and uc.spin_saturated == 2 and uc.tilt_saturated == 2
+    assert uc.send_spin_tilt([math.nan] * 4, a, 81) == (None, True) and uc.t_spin_ok_ns == 80
     uc.write = lambda b: False
-    assert uc.send_spin([0.0] * 4, 99) is False and uc.t_spin_ok_ns == 77
+    assert uc.send_spin([0.0] * 4, 99) is False and uc.t_spin_ok_ns == 80
     assert uc.frames_failed == 1
+    assert uc.send_spin_tilt(w, a, 99) == (False, False) and uc.frames_failed == 3
     status = Encoder().encode(UcStatus(1, 1, 1, 2, 10, 0, 0))
     uc.on_state(True, "opened")
     uc.on_bytes(status[:7], 1000)

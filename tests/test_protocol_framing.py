@@ -394,6 +394,18 @@ def test_encoder_link_refuses_foreign_messages():
     assert Link.UC_TO_HOST.types == {0x30}
 
 
+def test_encoder_encode_payload_is_encode_without_the_message():
+    a, b = Encoder(Link.HOST_TO_UC, seq=254), Encoder(Link.HOST_TO_UC, seq=254)
+    for msg in (SpinCmd([1, 2, 3, 255]), TiltCmd([0, 511, 512, 1023]), Stop(), SpinCmd([0] * 4)):
+        assert b.encode_payload(msg.TYPE, msg.encode_payload()) == a.encode(msg)
+    assert b.next_seq == a.next_seq == 2 and b.frames_sent == 4
+    with pytest.raises(ValueError, match="not carried"):
+        b.encode_payload(ImuData.TYPE, bytes(13))
+    with pytest.raises(ValueError, match="does not match"):
+        b.encode_payload(SpinCmd.TYPE, bytes(5))
+    assert b.next_seq == 2  # a refused payload takes no SEQ
+
+
 def test_encode_frame_layout():
     f = encode_frame(SpinCmd([1, 2, 3, 4]), 0x33)
     assert f[:6] == bytes([SYNC0, 0x5A, 0x01, 0x10, 0x33, 0x04])

@@ -119,6 +119,38 @@ def test_command_helpers_report_saturation():
         sc.spin_cmd_from_rad_s([0.0, math.nan, 0.0, 0.0])
 
 
+_EDGES = [0.0, -0.0, 1.999999, 2.0, 2.0000001, 1019.9, 1020.0, 1022.0, 1e9, -1e9,
+          math.pi / 2, -math.pi / 2, 1.5707, 1.58, -1.58, 0.5 * math.pi / 1023]
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.one_of(st.floats(-1200.0, 1200.0), st.floats(-2.0, 2.0),
+                          st.sampled_from(_EDGES)), min_size=4, max_size=4))
+def test_command_payload_fast_paths_match_the_messages(values):
+    """The daemon's per-tick payloads are the bytes of the message path, saturation too."""
+    msg, sat = sc.spin_cmd_from_rad_s(values)
+    assert sc.spin_cmd_payload(values) == (msg.encode_payload(), any(sat))
+    msg, sat = sc.tilt_cmd_from_rad(values)
+    assert sc.tilt_cmd_payload(values) == (msg.encode_payload(), any(sat))
+
+
+def test_command_payload_fast_paths_at_every_half_code():
+    for k in range(1024):  # x exactly on (or next to) the rounding boundary of code k
+        for x in ((k - 0.5 - 511.5) * sc.ALPHA_LSB_RAD, (k - 511.5) * sc.ALPHA_LSB_RAD):
+            a = [x, -x, 0.0, x]
+            assert sc.tilt_cmd_payload(a)[0] == sc.tilt_cmd_from_rad(a)[0].encode_payload()
+    for k in range(260):
+        w = [(k - 0.5) * 4.0, (k + 0.5) * 4.0, -k * 4.0, k * 4.0 - 1e-9]
+        assert sc.spin_cmd_payload(w)[0] == sc.spin_cmd_from_rad_s(w)[0].encode_payload()
+    for f in (sc.spin_cmd_payload, sc.tilt_cmd_payload):
+        with pytest.raises(ValueError, match="not finite"):
+            f([0.0, math.nan, 0.0, 0.0])
+        with pytest.raises(ValueError, match="not finite"):
+            f([0.0, 0.0, 0.0, -math.inf])
+        with pytest.raises(ValueError):
+            f([0.0, 0.0, 0.0])
+
+
 def test_imu_data_si_round_trip():
     alpha = [-1.5, -0.2, 0.3, 1.5]
     wbar = [100.0, 300.0, 500.0, 1019.0]

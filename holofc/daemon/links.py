@@ -11,7 +11,16 @@ import math
 
 from holofc.control.servo import Butterworth2
 from holofc.protocol.framing import Encoder, FrameDecoder, Link
-from holofc.protocol.messages import Arm, Disarm, ImuData, ImuStatus, Stop, UcStatus
+from holofc.protocol.messages import (
+    Arm,
+    Disarm,
+    ImuData,
+    ImuStatus,
+    SpinCmd,
+    Stop,
+    TiltCmd,
+    UcStatus,
+)
 from holofc.protocol.mocap import MocapDecodeError, MocapPose
 from holofc.protocol.mocap import decode as decode_mocap
 from holofc.protocol.scales import (
@@ -20,8 +29,8 @@ from holofc.protocol.scales import (
     GYRO_CODE_ZERO,
     GYRO_LSB_RAD_S,
     SPIN_LSB_RAD_S,
-    spin_cmd_from_rad_s,
-    tilt_cmd_from_rad,
+    spin_cmd_payload,
+    tilt_cmd_payload,
 )
 
 __all__ = ["ImuInput", "UcLink", "MocapInput", "RateFromPose", "MOCAP_REASONS"]
@@ -29,6 +38,8 @@ __all__ = ["ImuInput", "UcLink", "MocapInput", "RateFromPose", "MOCAP_REASONS"]
 _IMU_DATA = ImuData.TYPE
 _IMU_STATUS = ImuStatus.TYPE
 _UC_STATUS = UcStatus.TYPE
+_SPIN_CMD = SpinCmd.TYPE
+_TILT_CMD = TiltCmd.TYPE
 
 
 class ImuInput:
@@ -143,29 +154,62 @@ class UcLink:
         self.frames_failed += 1
         return False
 
-    def send_spin(self, wbar_rad_s, t_ns: int) -> bool | None:
-        """SPIN_CMD from 4 signed speeds; None if refused (non-finite), else written?"""
+    def _write(self, frames: bytes, n: int) -> bool:
+        if self.write is not None and self.write(frames):
+            self.frames_sent += n
+            return True
+        self.frames_failed += n
+        return False
+
+    def _spin_frame(self, wbar_rad_s) -> bytes | None:
         try:
-            cmd, sat = spin_cmd_from_rad_s(wbar_rad_s)
+            payload, sat = spin_cmd_payload(wbar_rad_s)
         except ValueError:
             self.encode_refused += 1
             return None
-        if True in sat:
+        if sat:
             self.spin_saturated += 1
-        ok = self._send(cmd)
+        return self.encoder.encode_payload(_SPIN_CMD, payload)
+
+    def _tilt_frame(self, alpha_rad) -> bytes | None:
+        try:
+            payload, sat = tilt_cmd_payload(alpha_rad)
+        except ValueError:
+            self.encode_refused += 1
+            return None
+        if sat:
+            self.tilt_saturated += 1
+        return self.encoder.encode_payload(_TILT_CMD, payload)
+
+    def send_spin(self, wbar_rad_s, t_ns: int) -> bool | None:
+        """SPIN_CMD from 4 signed speeds; None if refused (non-finite), else written?"""
+        frame = self._spin_frame(wbar_rad_s)
+        if frame is None:
+            return None
+        ok = self._write(frame, 1)
         if ok:
             self.t_spin_ok_ns = t_ns
         return ok
 
     def send_tilt(self, alpha_rad) -> bool | None:
-        try:
-            cmd, sat = tilt_cmd_from_rad(alpha_rad)
-        except ValueError:
-            self.encode_refused += 1
+        frame = self._tilt_frame(alpha_rad)
+        if frame is None:
             return None
-        if True in sat:
-            self.tilt_saturated += 1
-        return self._send(cmd)
+        return self._write(frame, 1)
+
+    def send_spin_tilt(self, wbar_rad_s, alpha_rad, t_ns: int) -> tuple[bool | None, bool | None]:
+        """SPIN_CMD then TILT_CMD in one write (one syscall instead of two; the same bytes
+        on the wire as send_spin then send_tilt). Each: None refused, else written?"""
+        spin = self._spin_frame(wbar_rad_s)
+        tilt = self._tilt_frame(alpha_rad)
+        if spin is None or tilt is None:
+            s_ok = None if spin is None else self._write(spin, 1)
+            t_ok = None if tilt is None else self._write(tilt, 1)
+        else:
+            s_ok = t_ok = self._write(spin + tilt, 2)
+        if s_ok:
+            self.t_spin_ok_ns = t_ns
+        return s_ok, t_ok
 
     def send_arm(self) -> bool:
         return self._send(self._arm)
@@ -289,11 +333,18 @@ class RateFromPose:
         self._t_s = t_s
         if P is None or not 0.0 < dt < 0.1:
             return
-        # M = P^T R
-        M = [[P[0][i] * R[0][j] + P[1][i] * R[1][j] + P[2][i] * R[2][j] for j in range(3)]
-             for i in range(3)]
-        w = [(M[2][1] - M[1][2]) / (2 * dt), (M[0][2] - M[2][0]) / (2 * dt),
-             (M[1][0] - M[0][1]) / (2 * dt)]
+        # M = P^T R, only the six off-diagonal entries the vee needs:
+        # M[i][j] = P[0][i] R[0][j] + P[1][i] R[1][j] + P[2][i] R[2][j]
+        (p00, p01, p02), (p10, p11, p12), (p20, p21, p22) = P
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R
+        m21 = p02 * r01 + p12 * r11 + p22 * r21
+        m12 = p01 * r02 + p11 * r12 + p21 * r22
+        m02 = p00 * r02 + p10 * r12 + p20 * r22
+        m20 = p02 * r00 + p12 * r10 + p22 * r20
+        m10 = p01 * r00 + p11 * r10 + p21 * r20
+        m01 = p00 * r01 + p10 * r11 + p20 * r21
+        dt2 = 2 * dt
+        w = [(m21 - m12) / dt2, (m02 - m20) / dt2, (m10 - m01) / dt2]
         if all(map(math.isfinite, w)):
             self.omega_B_rad_s = self._filt.step_floats(w)
             self.samples += 1

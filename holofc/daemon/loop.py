@@ -71,6 +71,14 @@ _NAN2, _NAN4, _NAN15 = [_NAN] * 2, [_NAN] * 4, [_NAN] * 15  # no reference while
 _STOP_REPEAT_NS = 100_000_000      # STOP again every 0.1 s while stopped (a lost frame)
 _UC_IDLE_FLUSH_NS = 20_000_000     # give up a cut UC_STATUS after 20 ms of silence
 _LANDING_PHASES = frozenset({"return", "land", "landed", "brake", "descend", "down"})
+_PHASE_CODES = logrow.PHASE_CODES
+
+
+def _rpy(R) -> tuple[float, float, float]:
+    """so3.rpy_from_R on a nested list (R.tolist()): the same operations, the same values."""
+    r2 = R[2]
+    pitch = math.asin(max(-1.0, min(1.0, -r2[0])))
+    return math.atan2(r2[1], r2[2]), pitch, math.atan2(R[1][0], R[0][0])
 
 
 class Daemon:
@@ -383,14 +391,14 @@ class Daemon:
         h.uc_write_age_s = (t_ns - uc.t_spin_ok_ns) * 1e-9 if uc.t_spin_ok_ns else math.inf
         h.missed = missed
         est = st.estimator
-        p, v, R = est.p_W, est.v_W, est.R_WB
-        h.z_m = float(p[2])
-        vx, vy, vz = float(v[0]), float(v[1]), float(v[2])
+        p = est.p_W.tolist()
+        vx, vy, vz = est.v_W.tolist()
+        h.z_m = p[2]
         h.speed_m_s = math.sqrt(vx * vx + vy * vy + vz * vz)
-        h.tilt_rad = math.acos(max(-1.0, min(1.0, float(R[2, 2]))))
-        w = est.omega_B
-        h.rate_rad_s = math.sqrt(float(w[0]) ** 2 + float(w[1]) ** 2 + float(w[2]) ** 2)
-        h.finite = math.isfinite(h.z_m + h.speed_m_s + h.tilt_rad + float(p[0] + p[1]))
+        h.tilt_rad = math.acos(max(-1.0, min(1.0, float(est.R_WB[2, 2]))))
+        wx, wy, wz = est.omega_B.tolist()
+        h.rate_rad_s = math.sqrt(wx ** 2 + wy ** 2 + wz ** 2)
+        h.finite = math.isfinite(h.z_m + h.speed_m_s + h.tilt_rad + (p[0] + p[1]))
         if not sup.action.flying:
             h.nonfinite = False
             h.saturated = False
@@ -418,27 +426,23 @@ class Daemon:
             h.reference_done = t_s - self.plan_t0_s >= self.plan.duration_s
             out = st.step(t_s, self.ref, tilt_due)
             cout = out.control
-            wc, ac = out.wbar_cmd_rad_s, out.alpha_cmd_rad
-            finite = math.isfinite(float(wc.sum()) + float(ac.sum()))
+            wc, ac = out.wbar_cmd_rad_s.tolist(), out.alpha_cmd_rad.tolist()
+            # summed in numpy's order for 4 elements (0 + w0 + w1 + w2 + w3)
+            finite = math.isfinite((0.0 + wc[0] + wc[1] + wc[2] + wc[3])
+                                   + (0.0 + ac[0] + ac[1] + ac[2] + ac[3]))
             h.nonfinite = (not finite) or bool(cout.saturation & SAT_NONFINITE)
             h.saturated = bool(cout.saturation & _SAT_TRACKING)
             e = cout.e_P_W
             h.position_error_m = math.sqrt(float(e[0]) ** 2 + float(e[1]) ** 2
                                            + float(e[2]) ** 2)
             if finite:  # otherwise the last finite command is sent again
-                self._cmd_wbar = wc.tolist()
-                self._cmd_alpha = ac.tolist()
-            if spin_due:
-                self._spin_sent = self._send_spin(self._cmd_wbar, t_ns)
-            if tilt_due:
-                self._tilt_sent = 1 if uc.send_tilt(self._cmd_alpha) else -1
+                self._cmd_wbar = wc
+                self._cmd_alpha = ac
+            self._send_commands(spin_due, tilt_due, self._cmd_wbar, self._cmd_alpha, t_ns)
             if self.phase == self.scenario and act is Action.MISSION:
                 self.flight.add(t_s, e, cout.e_R)
         elif act is Action.IDLE:
-            if spin_due:
-                self._spin_sent = self._send_spin(_ZERO4, t_ns)
-            if tilt_due:
-                self._tilt_sent = 1 if uc.send_tilt(_ZERO4) else -1
+            self._send_commands(spin_due, tilt_due, _ZERO4, _ZERO4, t_ns)
         elif act is Action.STOP:
             if t_ns >= self._next_stop_ns:
                 self._next_stop_ns = t_ns + _STOP_REPEAT_NS
@@ -474,8 +478,23 @@ class Daemon:
         self._spin_parity = q
         self.spin_rephases += 1
 
+    def _send_commands(self, spin_due: bool, tilt_due: bool, wbar, alpha, t_ns: int) -> None:
+        """SPIN_CMD and/or TILT_CMD as due; both due: one write for the two frames."""
+        if spin_due:
+            if tilt_due:
+                s_ok, t_ok = self.uc.send_spin_tilt(wbar, alpha, t_ns)
+                self._tilt_sent = 1 if t_ok else -1
+                self._spin_sent = self._spin_written(s_ok)
+            else:
+                self._spin_sent = self._send_spin(wbar, t_ns)
+        elif tilt_due:
+            self._tilt_sent = 1 if self.uc.send_tilt(alpha) else -1
+
     def _send_spin(self, wbar, t_ns: int) -> int:
-        ok = self.uc.send_spin(wbar, t_ns)
+        return self._spin_written(self.uc.send_spin(wbar, t_ns))
+
+    def _spin_written(self, ok: bool | None) -> int:
+        """1 and the input-to-command latencies if the SPIN_CMD was written, else -1."""
         if not ok:
             return -1
         t_sent = time.monotonic_ns()
@@ -569,52 +588,37 @@ class Daemon:
 
     # -- after the tick ------------------------------------------------------------------------
     def _log_row(self, t_s: float, tick: int, missed: int, t_ns: int) -> None:
-        """One row in logrow.GROUPS order (one struct.pack_into in FlightLog.append)."""
+        """One row in logrow.GROUPS order, built as one tuple for one struct.pack_into in
+        FlightLog.append (plain floats from tolist(): no numpy scalar per column)."""
         st = self.stack
         sup = self.sup
-        flying = sup.action.flying
+        act = sup.action
         est = st.estimator
         h = self.health
-        v = [t_s, tick, sup.state, sup.action, logrow.PHASE_CODES.get(self.phase, -1)]
-        if flying:
+        dc = self.imu.decoder.counters
+        ec = est.counters
+        uc = self.uc
+        head = (t_s, tick, sup.state, act, _PHASE_CODES.get(self.phase, -1))
+        tail = (self._spin_sent, self._tilt_sent, self.timer.last_period_error_ns * 1e-3,
+                missed, self._compute_prev_ns * 1e-3, h.imu_age_s * 1e3, h.mocap_age_s * 1e3,
+                dc.ok, dc.crc_errors, dc.lost, ec.accepted, ec.rejected + self.mocap.n_rejected,
+                uc.frames_sent, uc.state, sup.failsafe_events, self.param_gen)
+        if act.flying:
             x = st.x
             out = st.out
             c = out.control
             ref = self.ref
-            v += x.p_W.tolist()
-            v += x.v_W.tolist()
-            v += rpy_from_R(x.R_WB)
-            v += est.omega_B.tolist()
-            v += ref.p_W.tolist()
-            v += ref.v_W.tolist()
-            v += rpy_from_R(ref.R_WD)
-            v += c.e_P_W.tolist()
-            v += c.e_R.tolist()
-            v += st.alpha_meas_rad.tolist()
-            v += out.alpha_des_rad.tolist()
-            v += self._cmd_alpha
-            v += st.wbar_meas_rad_s.tolist()
-            v += self._cmd_wbar
-            v += (c.H, c.saturation)
+            self.flightlog.append(t_ns, (
+                *head, *x.p_W.tolist(), *x.v_W.tolist(), *_rpy(x.R_WB.tolist()),
+                *est.omega_B.tolist(), *ref.p_W.tolist(), *ref.v_W.tolist(),
+                *_rpy(ref.R_WD.tolist()), *c.e_P_W.tolist(), *c.e_R.tolist(),
+                *st.alpha_meas_rad.tolist(), *out.alpha_des_rad.tolist(), *self._cmd_alpha,
+                *st.wbar_meas_rad_s.tolist(), *self._cmd_wbar, c.H, c.saturation, *tail))
         else:
-            v += est.p_W.tolist()
-            v += est.v_W.tolist()
-            v += rpy_from_R(est.R_WB)
-            v += est.omega_B.tolist()
-            v += _NAN15
-            v += st.alpha_meas_rad.tolist()
-            v += _NAN4
-            v += self._cmd_alpha
-            v += st.wbar_meas_rad_s.tolist()
-            v += _ZERO4
-            v += _NAN2
-        dc = self.imu.decoder.counters
-        ec = est.counters
-        v += (self._spin_sent, self._tilt_sent, self.timer.last_period_error_ns * 1e-3, missed,
-              self._compute_prev_ns * 1e-3, h.imu_age_s * 1e3, h.mocap_age_s * 1e3, dc.ok,
-              dc.crc_errors, dc.lost, ec.accepted, ec.rejected + self.mocap.n_rejected,
-              self.uc.frames_sent, self.uc.state, sup.failsafe_events, self.param_gen)
-        self.flightlog.append(t_ns, v)
+            self.flightlog.append(t_ns, (
+                *head, *est.p_W.tolist(), *est.v_W.tolist(), *_rpy(est.R_WB.tolist()),
+                *est.omega_B.tolist(), *_NAN15, *st.alpha_meas_rad.tolist(), *_NAN4,
+                *self._cmd_alpha, *st.wbar_meas_rad_s.tolist(), *_ZERO4, *_NAN2, *tail))
 
     def _maybe_flush(self, t_ns: int) -> None:
         fl = self.flightlog

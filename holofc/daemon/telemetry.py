@@ -12,6 +12,7 @@ import gc
 import logging
 import math
 import time
+from array import array
 
 import numpy as np
 
@@ -19,24 +20,28 @@ __all__ = ["Ring", "Hist", "TimingStats", "FlightStats", "RateLimitedLog", "pct"
 
 
 class Ring:
-    """The last n int64 samples (ns)."""
+    """The last n int64 samples (ns). Stored in an array.array (a Python-level store
+    costs ~40 ns there against ~150 ns into a numpy array); read as numpy, zero-copy."""
 
-    __slots__ = ("a", "i", "n")
+    __slots__ = ("a", "_np", "i", "n", "size")
 
     def __init__(self, n: int):
-        self.a = np.zeros(n, dtype=np.int64)
+        self.a = array("q", bytes(8 * n))
+        self._np = np.frombuffer(self.a, dtype=np.int64)
+        self.size = n
         self.i = 0
         self.n = 0
 
     def push(self, v: int) -> None:
-        a = self.a
-        a[self.i] = v
-        self.i = (self.i + 1) % a.shape[0]
-        if self.n < a.shape[0]:
+        i = self.i
+        self.a[i] = v
+        i += 1
+        self.i = 0 if i == self.size else i
+        if self.n < self.size:
             self.n += 1
 
     def values(self) -> np.ndarray:
-        return self.a[: self.n]
+        return self._np[: self.n]
 
     def clear(self) -> None:
         self.i = self.n = 0
@@ -56,12 +61,14 @@ def pct(values_ns: np.ndarray, qs=(50, 99)) -> list[float]:
 
 
 class Hist:
-    """Counts in 1 us bins from 0 to n_bins - 1 us (the last bin collects the rest)."""
+    """Counts in 1 us bins from 0 to n_bins - 1 us (the last bin collects the rest).
+    Counts in an array.array (cheap to increment from Python), read as numpy."""
 
-    __slots__ = ("c", "n", "max_ns", "nb")
+    __slots__ = ("c", "_np", "n", "max_ns", "nb")
 
     def __init__(self, n_bins: int = 20000):
-        self.c = np.zeros(n_bins, dtype=np.int64)
+        self.c = array("q", bytes(8 * n_bins))
+        self._np = np.frombuffer(self.c, dtype=np.int64)
         self.nb = n_bins
         self.n = 0
         self.max_ns = 0
@@ -78,7 +85,7 @@ class Hist:
             self.max_ns = v_ns
 
     def reset(self) -> None:
-        self.c[:] = 0
+        self._np[:] = 0
         self.n = 0
         self.max_ns = 0
 
@@ -86,13 +93,33 @@ class Hist:
         """The q-th percentile, to the middle of its 1 us bin (nan when empty)."""
         if self.n == 0:
             return math.nan
-        cs = np.cumsum(self.c)
+        cs = np.cumsum(self._np)
         k = int(np.searchsorted(cs, q / 100.0 * self.n, side="left"))
         return min(k, self.nb - 1) + 0.5
 
     def summary(self) -> dict:
         return {"p50": self.percentile_us(50), "p99": self.percentile_us(99),
                 "max": self.max_ns / 1e3 if self.n else math.nan}
+
+
+def _add2(pair: tuple[Hist, Hist], v_ns: int) -> None:
+    """Hist.add on the run's and the flight's histogram at once (one call per sample)."""
+    run, fl = pair
+    b = v_ns // 1000
+    if b >= run.nb:
+        b = run.nb - 1
+    elif b < 0:
+        b = 0
+    run.c[b] += 1
+    run.n += 1
+    if v_ns > run.max_ns:
+        run.max_ns = v_ns
+    if b >= fl.nb:
+        b = fl.nb - 1
+    fl.c[b] += 1
+    fl.n += 1
+    if v_ns > fl.max_ns:
+        fl.max_ns = v_ns
 
 
 class TimingStats:
@@ -104,6 +131,9 @@ class TimingStats:
         self.compute_ring = Ring(n)
         self.cpu_ring = Ring(n)
         self.hists = {k: (Hist(), Hist()) for k in ("period", "compute", "cpu", "mocap", "imu")}
+        self._period = self.hists["period"]
+        self._compute = self.hists["compute"]
+        self._cpu = self.hists["cpu"]
         self.deadline_misses = 0       # since start
         self.flight_misses = 0
         self.ticks = 0
@@ -111,28 +141,20 @@ class TimingStats:
 
     def add_period(self, err_ns: int) -> None:
         self.period_ring.push(err_ns)
-        run, fl = self.hists["period"]
-        run.add(err_ns)
-        fl.add(err_ns)
+        _add2(self._period, err_ns)
         if err_ns > self.max_period_error_ns:
             self.max_period_error_ns = err_ns
 
     def add_compute(self, ns: int, cpu_ns: int = -1) -> None:
         """Wall time of a tick (wake-up to end) and, if given, the thread's CPU time in it."""
         self.compute_ring.push(ns)
-        run, fl = self.hists["compute"]
-        run.add(ns)
-        fl.add(ns)
+        _add2(self._compute, ns)
         if cpu_ns >= 0:
             self.cpu_ring.push(cpu_ns)
-            run, fl = self.hists["cpu"]
-            run.add(cpu_ns)
-            fl.add(cpu_ns)
+            _add2(self._cpu, cpu_ns)
 
     def add_latency(self, which: str, ns: int) -> None:
-        run, fl = self.hists[which]
-        run.add(ns)
-        fl.add(ns)
+        _add2(self.hists[which], ns)
 
     def add_missed(self, n: int) -> None:
         self.deadline_misses += n

@@ -116,6 +116,25 @@ class Encoder:
         self.frames_sent += 1
         return frame
 
+    def encode_payload(self, msg_type: int, payload: bytes) -> bytes:
+        """Frame for a payload already packed (e.g. scales.spin_cmd_payload): the same bytes
+        as ``encode(msg)`` for the message whose ``encode_payload()`` is ``payload``, without
+        building the message. The per-tick path of the daemon's commands."""
+        if self._allowed is not None and msg_type not in self._allowed:
+            raise ValueError(f"TYPE 0x{msg_type:02X} is not carried on this link")
+        n = len(payload)
+        if _LENGTHS.get(msg_type) != n:
+            raise ValueError(f"TYPE 0x{msg_type:02X}: payload of {n} bytes does not match "
+                             "the message table")
+        seq = self._seq
+        body = bytes((VERSION, msg_type, seq, n)) + payload
+        crc = crc_hqx(body, 0xFFFF)
+        self._seq = (seq + 1) & 0xFF
+        self.frames_sent += 1
+        return SYNC + body + bytes((crc >> 8, crc & 0xFF))
+
+
+_LENGTHS = {t: spec.length for t, spec in MESSAGE_TABLE.items()}
 
 # TYPE -> (LEN, decode_payload) for the hot loop.
 _DECODE = {t: (spec.length, spec.cls.decode_payload) for t, spec in MESSAGE_TABLE.items()}

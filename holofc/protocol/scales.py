@@ -134,6 +134,55 @@ def spin_cmd_from_rad_s(wbar_rad_s: Sequence[float]) -> tuple[SpinCmd, tuple[boo
     return SpinCmd(codes), sat
 
 
+# The daemon's per-tick path: payload bytes straight from SI, no message object. Same
+# expression as _quantize (x * scale + offset + 0.5, floor, saturate), hence the same codes.
+_SPIN_SCALE = 1.0 / SPIN_LSB_RAD_S
+_ALPHA_SCALE = 1.0 / ALPHA_LSB_RAD
+_isfinite = math.isfinite
+_floor = math.floor
+
+
+def spin_cmd_payload(wbar_rad_s: Sequence[float]) -> tuple[bytes, bool]:
+    """SPIN_CMD payload (4 bytes) from 4 signed spin speeds [rad/s], and whether any code
+    saturated: the bytes of ``spin_cmd_from_rad_s(w)[0].encode_payload()``, ~10x cheaper.
+    ValueError on a non-finite value or a count other than 4."""
+    w0, w1, w2, w3 = wbar_rad_s
+    codes = []
+    sat = False
+    for x in (float(w0), float(w1), float(w2), float(w3)):
+        if not _isfinite(x):
+            raise ValueError(f"wbar_rad_s = {x!r} is not finite")
+        code = _floor(abs(x) * _SPIN_SCALE + 0.0 + 0.5)
+        if code > SPIN_CODE_MAX:
+            code = SPIN_CODE_MAX
+            sat = True
+        codes.append(code)
+    return bytes(codes), sat
+
+
+def tilt_cmd_payload(alpha_rad: Sequence[float]) -> tuple[bytes, bool]:
+    """TILT_CMD payload (5 bytes: four 10-bit codes LSB-first) from 4 tilt angles [rad], and
+    whether any code saturated: the bytes of ``tilt_cmd_from_rad(a)[0].encode_payload()``.
+    ValueError on a non-finite value or a count other than 4."""
+    a0, a1, a2, a3 = alpha_rad
+    acc = 0
+    shift = 0
+    sat = False
+    for x in (float(a0), float(a1), float(a2), float(a3)):
+        if not _isfinite(x):
+            raise ValueError(f"alpha_rad = {x!r} is not finite")
+        code = _floor(x * _ALPHA_SCALE + ALPHA_CODE_OFFSET + 0.5)
+        if code < 0:
+            code = 0
+            sat = True
+        elif code > ALPHA_CODE_MAX:
+            code = ALPHA_CODE_MAX
+            sat = True
+        acc |= code << shift
+        shift += 10
+    return acc.to_bytes(5, "little"), sat
+
+
 def imu_data_from_si(alpha_rad: Sequence[float], wbar_rad_s: Sequence[float],
                      omega_B_rad_s: Sequence[float]) -> tuple[ImuData, tuple[bool, ...]]:
     """IMU_DATA as the IMU board would send it (for the emulated board).
@@ -158,5 +207,6 @@ __all__ = [
     "ALPHA_CODE_MAX", "ALPHA_CODE_OFFSET", "ALPHA_LSB_RAD", "GYRO_CODE_MAX", "GYRO_CODE_ZERO",
     "GYRO_LSB_RAD_S", "SPIN_CODE_MAX", "SPIN_LSB_RAD_S", "alpha_code_to_rad", "alpha_rad_to_code",
     "gyro_code_to_rad_s", "gyro_rad_s_to_code", "imu_data_from_si", "imu_data_to_si",
-    "spin_cmd_from_rad_s", "spin_code_to_rad_s", "spin_rad_s_to_code", "tilt_cmd_from_rad",
+    "spin_cmd_from_rad_s", "spin_cmd_payload", "spin_code_to_rad_s", "spin_rad_s_to_code",
+    "tilt_cmd_from_rad", "tilt_cmd_payload",
 ]
