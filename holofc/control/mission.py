@@ -48,22 +48,38 @@ class _Move:
 
     def __post_init__(self) -> None:
         self._k, self._th = axis_angle(self.R0.T @ self.R1)
+        k = self._k
+        K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+        # R_d(a) = R0 exp(a K) = R0 + sin(a) R0 K + (1 - cos(a)) R0 K^2 (Rodrigues)
+        self._R0K, self._R0K2 = self.R0 @ K, self.R0 @ K @ K
+        # the 500 Hz path works on floats (numpy costs ~1 us a call on 3-vectors)
+        self._p0, self._d = self.p0.tolist(), (self.p1 - self.p0).tolist()
+        self._kth = (k * self._th).tolist()
+        self._still = self._th == 0.0
 
     def fill(self, t: float, ref: Reference) -> None:
         T = self.duration_s
         s, sd, sdd, sddd = step7(t / T) if T > 0 else (1.0, 0.0, 0.0, 0.0)
-        d = self.p1 - self.p0
-        ref.p_W[:] = self.p0 + d * s
-        ref.v_W[:] = d * (sd / T)
-        ref.a_W[:] = d * (sdd / T ** 2)
-        ref.j_W[:] = d * (sddd / T ** 3)
-        k, th = self._k, self._th
-        K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-        a = th * s
-        ref.R_WD[:] = self.R0 @ (np.eye(3) + math.sin(a) * K + (1 - math.cos(a)) * (K @ K))
-        ref.omega_D[:] = k * th * sd / T
-        ref.omega_dot_D[:] = k * th * sdd / T ** 2
-        ref.omega_ddot_D[:] = k * th * sddd / T ** 3
+        (p0x, p0y, p0z), (dx, dy, dz) = self._p0, self._d
+        iT = 1.0 / T if T > 0 else 0.0
+        v, a, j = sd * iT, sdd * iT * iT, sddd * iT * iT * iT
+        ref.p_W[:] = (p0x + dx * s, p0y + dy * s, p0z + dz * s)
+        ref.v_W[:] = (dx * v, dy * v, dz * v)
+        ref.a_W[:] = (dx * a, dy * a, dz * a)
+        ref.j_W[:] = (dx * j, dy * j, dz * j)
+        if self._still:
+            ref.R_WD[:] = self.R0
+            ref.omega_D[:] = ref.omega_dot_D[:] = ref.omega_ddot_D[:] = 0.0
+            return
+        ang = self._th * s
+        R = ref.R_WD
+        np.multiply(self._R0K, math.sin(ang), out=R)
+        R += self.R0
+        R += (1.0 - math.cos(ang)) * self._R0K2
+        kx, ky, kz = self._kth
+        ref.omega_D[:] = (kx * v, ky * v, kz * v)
+        ref.omega_dot_D[:] = (kx * a, ky * a, kz * a)
+        ref.omega_ddot_D[:] = (kx * j, ky * j, kz * j)
 
 
 class _Warped:
@@ -72,6 +88,7 @@ class _Warped:
     def __init__(self, traj: Trajectory, offset_W: np.ndarray, ramp_s: float):
         self.traj = traj
         self.offset_W = offset_W
+        self._offset_l = np.asarray(offset_W, dtype=float).tolist()
         self.ramp_s = ramp_s
         # full speed in the middle; the two ramps together lose one ramp of scenario time
         self.duration_s = traj.duration_s + ramp_s
@@ -95,15 +112,23 @@ class _Warped:
     def fill(self, t: float, ref: Reference) -> None:
         tau, td, tdd, tddd = self.tau(t)
         r = self.traj.sample(tau, self._inner)
-        ref.p_W[:] = r.p_W + self.offset_W
-        ref.v_W[:] = r.v_W * td
-        ref.a_W[:] = r.a_W * td * td + r.v_W * tdd
-        ref.j_W[:] = r.j_W * td ** 3 + 3 * r.a_W * td * tdd + r.v_W * tddd
+        # chain rule (module docstring) on floats: 3-vectors cost numpy ~1 us a call
+        td2, td3, c3 = td * td, td * td * td, 3.0 * td * tdd
+        ox, oy, oz = self._offset_l
+        (px, py, pz), (vx, vy, vz) = r.p_W.tolist(), r.v_W.tolist()
+        (ax, ay, az), (jx, jy, jz) = r.a_W.tolist(), r.j_W.tolist()
+        ref.p_W[:] = (px + ox, py + oy, pz + oz)
+        ref.v_W[:] = (vx * td, vy * td, vz * td)
+        ref.a_W[:] = (ax * td2 + vx * tdd, ay * td2 + vy * tdd, az * td2 + vz * tdd)
+        ref.j_W[:] = (jx * td3 + c3 * ax + vx * tddd, jy * td3 + c3 * ay + vy * tddd,
+                      jz * td3 + c3 * az + vz * tddd)
         ref.R_WD[:] = r.R_WD
-        ref.omega_D[:] = r.omega_D * td
-        ref.omega_dot_D[:] = r.omega_dot_D * td * td + r.omega_D * tdd
-        ref.omega_ddot_D[:] = (r.omega_ddot_D * td ** 3 + 3 * r.omega_dot_D * td * tdd
-                               + r.omega_D * tddd)
+        (wx, wy, wz), (dx, dy, dz) = r.omega_D.tolist(), r.omega_dot_D.tolist()
+        ex, ey, ez = r.omega_ddot_D.tolist()
+        ref.omega_D[:] = (wx * td, wy * td, wz * td)
+        ref.omega_dot_D[:] = (dx * td2 + wx * tdd, dy * td2 + wy * tdd, dz * td2 + wz * tdd)
+        ref.omega_ddot_D[:] = (ex * td3 + c3 * dx + wx * tddd, ey * td3 + c3 * dy + wy * tddd,
+                               ez * td3 + c3 * dz + wz * tddd)
 
 
 class Mission:
