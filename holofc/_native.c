@@ -11,6 +11,8 @@
  *                      servo (28) with rate limit and end stops, BL-Ctrl lag)
  *   Decoupling.update <- holofc/model/decoupling.py  Decoupling.update_fast   (14)-(15), (24)
  *   weighted_solve  <- the A^+ step of TrackingController.step   (16), (23)
+ *   Law.step        <- TrackingController.step up to the solve, (16)-(20), (23)
+ *                      (TrackingController._law_inputs_py)
  *
  * The operations are done in the Python code's order, and the extension is built
  * with -ffp-contract=off, so that the results agree with the Python float paths to
@@ -578,19 +580,10 @@ static int Dec_init(DecObject *self, PyObject *args, PyObject *kw)
 
 /* update(alpha, w, R_WB, omega_B, out): Decoupling.update_fast.  out (flat float64):
  * A (6 x 2n, row-major) | b (6) | p_ddot_W (3) | omega_dot_B (3) | F_B (3) | tau_B (3). */
-static PyObject *Dec_update(DecObject *self, PyObject *const *args, Py_ssize_t nargs)
+static void dec_update_core(const DecObject *self, const double *alpha, const double *w,
+                            const double *R, const double *om, double *o)
 {
-    if (check_nargs(nargs, 5, "update") < 0)
-        return NULL;
     int n = self->n, m = 2 * n;
-    double alpha[MAXR], w[MAXR], R[9], om[3];
-    if (read_doubles(args[0], alpha, n, "alpha") < 0 || read_doubles(args[1], w, n, "w") < 0 ||
-        read_doubles(args[2], R, 9, "R_WB") < 0 || read_doubles(args[3], om, 3, "omega_B") < 0)
-        return NULL;
-    Py_buffer vo;
-    double *o = get_out(args[4], &vo, 6 * m + 18, "out");
-    if (!o)
-        return NULL;
     double r00 = R[0], r01 = R[1], r02 = R[2], r10 = R[3], r11 = R[4], r12 = R[5];
     double r20 = R[6], r21 = R[7], r22 = R[8];
     double c3 = self->c3, c2 = self->c2, c1 = self->c1, d3 = self->d3, d2 = self->d2,
@@ -659,6 +652,22 @@ static PyObject *Dec_update(DecObject *self, PyObject *const *args, Py_ssize_t n
     od[0] = ix * Tx, od[1] = iy * Ty, od[2] = iz * Tz;
     F[0] = Fx, F[1] = Fy, F[2] = Fz;
     T[0] = Tx, T[1] = Ty, T[2] = Tz;
+}
+
+static PyObject *Dec_update(DecObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (check_nargs(nargs, 5, "update") < 0)
+        return NULL;
+    int n = self->n, m = 2 * n;
+    double alpha[MAXR], w[MAXR], R[9], om[3];
+    if (read_doubles(args[0], alpha, n, "alpha") < 0 || read_doubles(args[1], w, n, "w") < 0 ||
+        read_doubles(args[2], R, 9, "R_WB") < 0 || read_doubles(args[3], om, 3, "omega_B") < 0)
+        return NULL;
+    Py_buffer vo;
+    double *o = get_out(args[4], &vo, 6 * m + 18, "out");
+    if (!o)
+        return NULL;
+    dec_update_core(self, alpha, w, R, om, o);
     PyBuffer_Release(&vo);
     Py_RETURN_NONE;
 }
@@ -690,28 +699,12 @@ static PyTypeObject DecType = {
  * paper's unweighted inverse).  info = 0: solved into u_out; info = j + 1 when
  * |R_jj| < 1e-10 max|R_kk| (A lost rank, e.g. a propeller at w = 0): u_out untouched,
  * the caller falls back to the least-squares inverse and flags it. */
-static PyObject *weighted_solve(PyObject *mod, PyObject *const *args, Py_ssize_t nargs)
+/* M = A S, r = nu - b - M zb, u = S (zb + M^+ r); returns info (see weighted_solve). */
+static long weighted_solve_core(const double *A, int m, const double *S, const double *nu_b,
+                                const double *zb, double *u)
 {
-    if (check_nargs(nargs, 5, "weighted_solve") < 0)
-        return NULL;
-    Py_buffer va;
-    if (PyObject_GetBuffer(args[0], &va, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | PyBUF_ND) < 0)
-        return NULL;
-    if (!is_f64(&va) || va.ndim != 2 || va.shape[0] != 6 || va.shape[1] < 6 ||
-        va.shape[1] > 2 * MAXR) {
-        PyBuffer_Release(&va);
-        PyErr_SetString(PyExc_TypeError, "A: need a C-contiguous 6 x m float64 array, m >= 6");
-        return NULL;
-    }
-    int m = (int)va.shape[1];
     double Bt[2 * MAXR][6]; /* M^T, overwritten by the reflectors and R */
-    double S[2 * MAXR], r[6], zb[2 * MAXR];
-    const double *A = (const double *)va.buf;
-    if (read_doubles(args[1], S, m, "S") < 0 || read_doubles(args[2], r, 6, "nu_minus_b") < 0 ||
-        read_doubles(args[3], zb, m, "zb") < 0) {
-        PyBuffer_Release(&va);
-        return NULL;
-    }
+    double r[6];
     for (int i = 0; i < 6; i++) {
         double acc = 0.0;
         for (int c = 0; c < m; c++) {
@@ -719,13 +712,8 @@ static PyObject *weighted_solve(PyObject *mod, PyObject *const *args, Py_ssize_t
             Bt[c][i] = v;
             acc += v * zb[c];
         }
-        r[i] -= acc; /* r = nu - b - M zb */
+        r[i] = nu_b[i] - acc;
     }
-    PyBuffer_Release(&va);
-    Py_buffer vu;
-    double *u = get_out(args[4], &vu, m, "u_out");
-    if (!u)
-        return NULL;
     /* Householder QR of Bt (m x 6): reflector j is I - 2 v_j v_j^T on rows j..m-1 */
     double V[6][2 * MAXR], Rd[6];
     for (int j = 0; j < 6; j++) {
@@ -755,37 +743,262 @@ static PyObject *weighted_solve(PyObject *mod, PyObject *const *args, Py_ssize_t
     double rmax = 0.0;
     for (int j = 0; j < 6; j++)
         rmax = fmax(rmax, fabs(Rd[j]));
-    long info = 0;
     for (int j = 0; j < 6; j++)
-        if (!(fabs(Rd[j]) >= 1e-10 * rmax)) {
-            info = j + 1;
-            break;
-        }
-    if (!info) {
-        /* R^T y = r (forward substitution; R is the upper triangle of Bt) */
-        double z[2 * MAXR];
-        for (int i = 0; i < 6; i++) {
-            double e = r[i];
-            for (int k = 0; k < i; k++)
-                e -= Bt[k][i] * z[k];
-            z[i] = e / Bt[i][i];
-        }
-        for (int i = 6; i < m; i++)
-            z[i] = 0.0;
-        /* Q [y; 0] = H_0 ... H_5 [y; 0] */
-        for (int j = 5; j >= 0; j--) {
-            double dot = 0.0;
-            for (int i = j; i < m; i++)
-                dot += V[j][i] * z[i];
-            for (int i = j; i < m; i++)
-                z[i] -= 2.0 * V[j][i] * dot;
-        }
-        for (int c = 0; c < m; c++)
-            u[c] = (z[c] + zb[c]) * S[c];
+        if (!(fabs(Rd[j]) >= 1e-10 * rmax))
+            return j + 1;
+    /* R^T y = r (forward substitution; R is the upper triangle of Bt) */
+    double z[2 * MAXR];
+    for (int i = 0; i < 6; i++) {
+        double e = r[i];
+        for (int k = 0; k < i; k++)
+            e -= Bt[k][i] * z[k];
+        z[i] = e / Bt[i][i];
     }
+    for (int i = 6; i < m; i++)
+        z[i] = 0.0;
+    /* Q [y; 0] = H_0 ... H_5 [y; 0] */
+    for (int j = 5; j >= 0; j--) {
+        double dot = 0.0;
+        for (int i = j; i < m; i++)
+            dot += V[j][i] * z[i];
+        for (int i = j; i < m; i++)
+            z[i] -= 2.0 * V[j][i] * dot;
+    }
+    for (int c = 0; c < m; c++)
+        u[c] = (z[c] + zb[c]) * S[c];
+    return 0;
+}
+
+/* weighted_solve(A, S, nu_minus_b, zb, u_out) -> info
+ *
+ * (16) with the weighting S (TrackingController._solve_qr, the same steps in numpy):
+ * M = A S (6 x m), u = S (zb + M^+ (nu - b - M zb)) = S (M^+ (nu - b) + (I - M^+ M) zb),
+ * the minimum-norm solution through a Householder QR of M^T = Q R: M^+ r = Q R^-T r.
+ * QR, not Cholesky of M M^T, because M M^T squares the condition number (~3e6 for the
+ * paper's unweighted inverse).  info = 0: solved into u_out; info = j + 1 when
+ * |R_jj| < 1e-10 max|R_kk| (A lost rank, e.g. a propeller at w = 0): u_out untouched,
+ * the caller falls back to the least-squares inverse and flags it. */
+static PyObject *weighted_solve(PyObject *mod, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (check_nargs(nargs, 5, "weighted_solve") < 0)
+        return NULL;
+    Py_buffer va;
+    if (PyObject_GetBuffer(args[0], &va, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | PyBUF_ND) < 0)
+        return NULL;
+    if (!is_f64(&va) || va.ndim != 2 || va.shape[0] != 6 || va.shape[1] < 6 ||
+        va.shape[1] > 2 * MAXR) {
+        PyBuffer_Release(&va);
+        PyErr_SetString(PyExc_TypeError, "A: need a C-contiguous 6 x m float64 array, m >= 6");
+        return NULL;
+    }
+    int m = (int)va.shape[1];
+    double A[6 * 2 * MAXR], S[2 * MAXR], r[6], zb[2 * MAXR];
+    memcpy(A, va.buf, (size_t)(6 * m) * sizeof(double));
+    PyBuffer_Release(&va);
+    if (read_doubles(args[1], S, m, "S") < 0 || read_doubles(args[2], r, 6, "nu_minus_b") < 0 ||
+        read_doubles(args[3], zb, m, "zb") < 0)
+        return NULL;
+    Py_buffer vu;
+    double *u = get_out(args[4], &vu, m, "u_out");
+    if (!u)
+        return NULL;
+    double ut[2 * MAXR];
+    long info = weighted_solve_core(A, m, S, r, zb, ut);
+    if (!info)
+        memcpy(u, ut, (size_t)m * sizeof(double));
     PyBuffer_Release(&vu);
     return PyLong_FromLong(info);
 }
+
+/* ----------------------------------------------------------------------------- Law */
+
+/* The input side of TrackingController.step, (16)-(20) and (23): A, b and (24) for this
+ * state, nu of (18) and (20) with e_R of (19), z of (23) from grad H (21)
+ * (NullspaceCost.grad_list), and the weighted solve.  The saturation, the dynamic
+ * extension and the counters stay in Python (tracking.py): they are cheap there and
+ * are the part people change. */
+typedef struct {
+    PyObject_HEAD
+    DecObject *dec;
+    int n;
+    double S[2 * MAXR], s_inv_w;
+    double K[18], k_H; /* K_p1, K_p2, K_p3, K_w1, K_w2, K_w3 (3 each), k_H */
+    double w_rest, k_h1, k_h2, gamma1, gamma2, x_floor;
+} LawObject;
+
+static void Law_dealloc(LawObject *self)
+{
+    Py_XDECREF(self->dec);
+    Py_TYPE(self)->tp_free((PyObject *)self);
+}
+
+static PyObject *Law_set_gains(LawObject *self, PyObject *arg)
+{
+    double k[19];
+    if (read_doubles(arg, k, 19, "gains (K_p1..K_w3 flat, k_H)") < 0)
+        return NULL;
+    memcpy(self->K, k, sizeof(self->K));
+    self->k_H = k[18];
+    Py_RETURN_NONE;
+}
+
+static PyObject *Law_set_cost(LawObject *self, PyObject *args)
+{
+    double w_rest, k_h1, k_h2, g1, g2, xf;
+    if (!PyArg_ParseTuple(args, "dddddd", &w_rest, &k_h1, &k_h2, &g1, &g2, &xf))
+        return NULL;
+    self->w_rest = w_rest, self->k_h1 = k_h1, self->k_h2 = k_h2;
+    self->gamma1 = g1, self->gamma2 = g2, self->x_floor = xf;
+    Py_RETURN_NONE;
+}
+
+static int Law_init(LawObject *self, PyObject *args, PyObject *kw)
+{
+    PyObject *dec, *S, *gains, *cost;
+    double s_inv_w;
+    if (!PyArg_ParseTuple(args, "O!OdOO", &DecType, &dec, &S, &s_inv_w, &gains, &cost))
+        return -1;
+    Py_INCREF(dec);
+    Py_XSETREF(self->dec, (DecObject *)dec);
+    self->n = self->dec->n;
+    if (read_doubles(S, self->S, 2 * self->n, "S") < 0)
+        return -1;
+    self->s_inv_w = s_inv_w;
+    PyObject *r = Law_set_gains(self, gains);
+    if (!r)
+        return -1;
+    Py_DECREF(r);
+    r = Law_set_cost(self, cost);
+    if (!r)
+        return -1;
+    Py_DECREF(r);
+    return 0;
+}
+
+/* step(alpha, w, R_WB, omega_B, dec_out, p_d, v_d, a_d, j_d, R_WD, omega_D, omega_dot_D,
+ *      omega_ddot_D, p_W, v_W, nu_b_out, zb_out, u_out, e_p_out, e_R_out) -> info */
+static PyObject *Law_step(LawObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (check_nargs(nargs, 20, "step") < 0)
+        return NULL;
+    int n = self->n, m = 2 * n;
+    double alpha[MAXR], w[MAXR], R[9], om[3];
+    double pd[3], vd[3], ad[3], jd[3], Rd[9], oD[3], odD[3], oddD[3], p[3], v[3];
+    if (read_doubles(args[0], alpha, n, "alpha") < 0 || read_doubles(args[1], w, n, "w") < 0 ||
+        read_doubles(args[2], R, 9, "R_WB") < 0 || read_doubles(args[3], om, 3, "omega_B") < 0 ||
+        read_doubles(args[5], pd, 3, "p_d") < 0 || read_doubles(args[6], vd, 3, "v_d") < 0 ||
+        read_doubles(args[7], ad, 3, "a_d") < 0 || read_doubles(args[8], jd, 3, "j_d") < 0 ||
+        read_doubles(args[9], Rd, 9, "R_WD") < 0 || read_doubles(args[10], oD, 3, "omega_D") < 0 ||
+        read_doubles(args[11], odD, 3, "omega_dot_D") < 0 ||
+        read_doubles(args[12], oddD, 3, "omega_ddot_D") < 0 ||
+        read_doubles(args[13], p, 3, "p_W") < 0 || read_doubles(args[14], v, 3, "v_W") < 0)
+        return NULL;
+    Py_buffer vb[6];
+    const char *names[6] = {"dec_out", "nu_b_out", "zb_out", "u_out", "e_p_out", "e_R_out"};
+    const int idx[6] = {4, 15, 16, 17, 18, 19};
+    const Py_ssize_t need[6] = {6 * m + 18, 6, m, m, 3, 3};
+    double *o[6];
+    for (int i = 0; i < 6; i++) {
+        o[i] = get_out(args[idx[i]], &vb[i], need[i], names[i]);
+        if (!o[i]) {
+            for (int k = 0; k < i; k++)
+                PyBuffer_Release(&vb[k]);
+            return NULL;
+        }
+    }
+    double *dec = o[0], *nu_b = o[1], *zb = o[2], *u = o[3], *e_p = o[4], *e_R = o[5];
+    dec_update_core(self->dec, alpha, w, R, om, dec);
+    const double *A = dec, *b = dec + 6 * m, *pdd = b + 6, *od = pdd + 3;
+    const double *Kp1 = self->K, *Kp2 = self->K + 3, *Kp3 = self->K + 6;
+    const double *Kw1 = self->K + 9, *Kw2 = self->K + 12, *Kw3 = self->K + 15;
+    double nu[6];
+    /* (18): position, with p_dd from (24) */
+    for (int i = 0; i < 3; i++) {
+        e_p[i] = pd[i] - p[i];
+        nu[i] = jd[i] + Kp1[i] * (ad[i] - pdd[i]) + Kp2[i] * (vd[i] - v[i]) + Kp3[i] * e_p[i];
+    }
+    /* (19)-(20): R_BD = R^T R_d; e_R; omega_d and its derivatives expressed in B */
+    double E[3][3];
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++)
+            E[i][j] = R[0 * 3 + i] * Rd[0 * 3 + j] + R[1 * 3 + i] * Rd[1 * 3 + j] +
+                      R[2 * 3 + i] * Rd[2 * 3 + j];
+    e_R[0] = 0.5 * (E[2][1] - E[1][2]);
+    e_R[1] = 0.5 * (E[0][2] - E[2][0]);
+    e_R[2] = 0.5 * (E[1][0] - E[0][1]);
+    for (int i = 0; i < 3; i++) {
+        double W0 = E[i][0] * oddD[0] + E[i][1] * oddD[1] + E[i][2] * oddD[2];
+        double W1 = E[i][0] * odD[0] + E[i][1] * odD[1] + E[i][2] * odD[2];
+        double W2 = E[i][0] * oD[0] + E[i][1] * oD[1] + E[i][2] * oD[2];
+        nu[3 + i] = W0 + Kw1[i] * (W1 - od[i]) + Kw2[i] * (W2 - om[i]) + Kw3[i] * e_R[i];
+    }
+    /* (23): z = -k_H [grad H; 0] (NullspaceCost.grad_list), weighted: S^-1 z */
+    for (int i = 0; i < n; i++) {
+        double a = fabs(w[i]), g;
+        if (a <= self->w_rest) {
+            double x = self->gamma1 * a + self->gamma2;
+            double t = tan(self->x_floor > x ? self->x_floor : x);
+            g = self->k_h1 * 2.0 * t * (1.0 + t * t) * self->gamma1;
+        } else {
+            g = 2.0 * self->k_h2 * (a - self->w_rest);
+        }
+        zb[i] = -self->k_H * (w[i] >= 0 ? g : -g) * self->s_inv_w;
+        zb[n + i] = 0.0;
+    }
+    for (int i = 0; i < 6; i++)
+        nu_b[i] = nu[i] - b[i];
+    double ut[2 * MAXR];
+    long info = weighted_solve_core(A, m, self->S, nu_b, zb, ut);
+    if (!info)
+        memcpy(u, ut, (size_t)m * sizeof(double));
+    for (int i = 0; i < 6; i++)
+        PyBuffer_Release(&vb[i]);
+    return PyLong_FromLong(info);
+}
+
+/* H(w) = sum h(w_i) (21), NullspaceCost.H_list */
+static PyObject *Law_H(LawObject *self, PyObject *arg)
+{
+    double w[MAXR];
+    if (read_doubles(arg, w, self->n, "w") < 0)
+        return NULL;
+    double H = 0.0;
+    for (int i = 0; i < self->n; i++) {
+        double a = fabs(w[i]);
+        if (a <= self->w_rest) {
+            double x = self->gamma1 * a + self->gamma2;
+            double t = tan(self->x_floor > x ? self->x_floor : x);
+            H += self->k_h1 * (t * t);
+        } else {
+            double d = a - self->w_rest;
+            H += self->k_h2 * (d * d);
+        }
+    }
+    return PyFloat_FromDouble(H);
+}
+
+static PyMethodDef Law_methods[] = {
+    {"set_gains", (PyCFunction)Law_set_gains, METH_O,
+     "set_gains(19 floats: K_p1, K_p2, K_p3, K_w1, K_w2, K_w3 (3 each), k_H)."},
+    {"set_cost", (PyCFunction)Law_set_cost, METH_VARARGS,
+     "set_cost(w_rest, k_h1, k_h2, gamma1, gamma2, x_floor): H of (21)."},
+    {"step", (PyCFunction)(void (*)(void))Law_step, METH_FASTCALL,
+     "step(alpha, w, R_WB, omega_B, dec_out, p_d, v_d, a_d, j_d, R_WD, omega_D, omega_dot_D, "
+     "omega_ddot_D, p_W, v_W, nu_b_out, zb_out, u_out, e_p_out, e_R_out) -> info."},
+    {"H", (PyCFunction)Law_H, METH_O, "H(w): the null-space cost (21)."},
+    {NULL, NULL, 0, NULL},
+};
+
+static PyTypeObject LawType = {
+    PyVarObject_HEAD_INIT(NULL, 0).tp_name = "holofc._native.Law",
+    .tp_basicsize = sizeof(LawObject),
+    .tp_flags = Py_TPFLAGS_DEFAULT,
+    .tp_doc = "Law(decoupling, S, s_inv_w, gains, cost): the input side of (16)-(23).",
+    .tp_new = PyType_GenericNew,
+    .tp_init = (initproc)Law_init,
+    .tp_dealloc = (destructor)Law_dealloc,
+    .tp_methods = Law_methods,
+};
 
 static PyMethodDef module_methods[] = {
     {"weighted_solve", (PyCFunction)(void (*)(void))weighted_solve, METH_FASTCALL,
@@ -801,15 +1014,18 @@ static struct PyModuleDef native_module = {
 
 PyMODINIT_FUNC PyInit__native(void)
 {
-    if (PyType_Ready(&BodyType) < 0 || PyType_Ready(&DecType) < 0)
+    if (PyType_Ready(&BodyType) < 0 || PyType_Ready(&DecType) < 0 ||
+        PyType_Ready(&LawType) < 0)
         return NULL;
     PyObject *m = PyModule_Create(&native_module);
     if (!m)
         return NULL;
     Py_INCREF(&BodyType);
     Py_INCREF(&DecType);
+    Py_INCREF(&LawType);
     if (PyModule_AddObject(m, "Body", (PyObject *)&BodyType) < 0 ||
-        PyModule_AddObject(m, "Decoupling", (PyObject *)&DecType) < 0) {
+        PyModule_AddObject(m, "Decoupling", (PyObject *)&DecType) < 0 ||
+        PyModule_AddObject(m, "Law", (PyObject *)&LawType) < 0) {
         Py_DECREF(m);
         return NULL;
     }

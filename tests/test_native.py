@@ -248,3 +248,69 @@ def test_copied_decoupling_writes_its_own_outputs():
     ref.update(np.full(4, 0.3), SIGMA * 2.5e5, np.eye(3), np.zeros(3))
     np.testing.assert_allclose(twin.A, ref.A, rtol=1e-12)
     assert np.all(d.A == 0.0), "the copy shares no buffer with the original"
+
+
+def _flown_pair(weighting="w_rest"):
+    """Two controllers, compiled law and Python law, and a state along the eight."""
+    params = P.replace(controller=P.controller.replace(weighting=weighting))
+    c = TrackingController(params)
+    with native_sel.python_paths():
+        py = TrackingController(params)
+    assert py._law is None and py.model._native is None
+    return params, c, py
+
+
+@needs_native
+@pytest.mark.parametrize("weighting", ["w_rest", "unweighted"])
+def test_law_step_equals_the_python_law(weighting):
+    """Whole controller steps along random states, references and live changes of the
+    gains and of H's weights: the compiled input side equals _law_inputs_py."""
+    from holofc.control.nullspace import NullspaceCost
+    from holofc.control.trajectory import eight_shape
+
+    params, c, py = _flown_pair(weighting)
+    assert c._law is not None
+    rng = np.random.default_rng(21)
+    traj = eight_shape()
+    ref = Reference()
+    for k in range(300):
+        traj.sample(0.37 * k, ref)
+        x = ControllerInput()
+        x.p_W[:] = ref.p_W + rng.normal(scale=0.05, size=3)
+        x.v_W[:] = ref.v_W + rng.normal(scale=0.05, size=3)
+        x.R_WB[:] = ref.R_WD @ exp_so3(rng.normal(scale=0.1, size=3))
+        x.omega_B[:] = rng.normal(scale=0.3, size=3)
+        x.alpha_rad[:] = rng.uniform(-1.0, 1.0, 4)
+        if k == 100:  # live gain change
+            g = params.gains.replace(K_w3=tuple(2.0 * v for v in params.gains.K_w3))
+            c.set_gains(g)
+            py.set_gains(g)
+        if k == 200:  # live change of the H weights
+            for ctl in (c, py):
+                ctl.cost = NullspaceCost(ctl.w_min, ctl.w_rest, 9.0, 0.3)
+        oc = c.step(0.002, ref, x)
+        op = py.step(0.002, ref, x)
+        for name in ("w", "w_dot", "w_alpha", "e_P_W", "e_R"):
+            a, b = getattr(oc, name), getattr(op, name)
+            np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9 * (np.abs(b).max() + 1e-12),
+                                       err_msg=f"step {k}: {name}")
+        assert oc.saturation == op.saturation
+        assert oc.H == pytest.approx(op.H, rel=1e-8)  # steep near w_min: tan(.)^2
+        np.testing.assert_allclose(c.model.A, py.model.A, rtol=1e-9, atol=1e-12)
+    assert c.counters == py.counters
+
+
+@needs_native
+def test_law_argument_errors():
+    _, c, _ = _flown_pair()
+    args = [np.zeros(4), [0.0] * 4, np.eye(3), np.zeros(3), c.model._buf] + \
+        [np.zeros(3)] * 4 + [np.eye(3)] + [np.zeros(3)] * 5 + \
+        [np.zeros(6), np.zeros(8), np.zeros(8), np.zeros(3), np.zeros(3)]
+    with pytest.raises(TypeError, match="step\\(\\) takes 20 arguments"):
+        c._law.step(*args[:-1])
+    bad = list(args)
+    bad[17] = np.zeros(2)
+    with pytest.raises(TypeError, match="u_out"):
+        c._law.step(*bad)
+    with pytest.raises(ValueError, match="gains"):
+        c._law.set_gains([1.0] * 5)

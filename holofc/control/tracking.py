@@ -114,6 +114,7 @@ class TrackingController:
         self.w_min = pp.wbar_min_rad_s ** 2
         self.w_max = pp.wbar_max_rad_s ** 2
         ns = params.nullspace
+        self._law = None
         self.cost = NullspaceCost(self.w_min, self.w_rest, ns.k_h2, ns.k_h1_ratio)
         self.sigma = np.array(pp.spin_sign)
         self.tilt_rate_max = params.actuators.tilt_rate_max_rad_s
@@ -137,6 +138,8 @@ class TrackingController:
         self._u = np.zeros(2 * n)
         nat = native_sel.native
         self._solve = self._solve_qr if nat is None else nat.weighted_solve
+        # the compiled input side of the law when built (Law.step = _law_inputs_py in C)
+        self._law = self._make_law()
         self.reset()
 
     # -- gains ---------------------------------------------------------------------------
@@ -147,7 +150,45 @@ class TrackingController:
     def set_gains(self, gains: Gains) -> None:
         """Swap the gains; takes effect at the next step (one reference assignment)."""
         arrays = self._gain_arrays(gains)
+        if self._law is not None:
+            self._law.set_gains(self._flat_gains(arrays))
         self._gains, self._K = gains, arrays
+
+    @staticmethod
+    def _flat_gains(K: tuple) -> list[float]:
+        return [float(v) for k in K[:6] for v in k] + [K[6]]
+
+    @property
+    def cost(self) -> NullspaceCost:
+        """H of (21); assigning a new NullspaceCost takes effect at the next step."""
+        return self._cost
+
+    @cost.setter
+    def cost(self, cost: NullspaceCost) -> None:
+        self._cost = cost
+        if getattr(self, "_law", None) is not None:
+            self._law.set_cost(*self._cost_consts(cost))
+
+    @staticmethod
+    def _cost_consts(c: NullspaceCost) -> tuple:
+        return (c.w_rest, c.k_h1, c.k_h2, c.gamma1, c.gamma2, c._x_floor)
+
+    # copies and pickles rebuild the compiled law (its Decoupling is the model's)
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state["_law"] = state["_law"] is not None
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._law = self._make_law() if state["_law"] else None
+
+    def _make_law(self):
+        nat = native_sel.native
+        if nat is None or self.model._native is None:
+            return None
+        return nat.Law(self.model._native, self.S, self._s_inv_w, self._flat_gains(self._K),
+                       self._cost_consts(self._cost))
 
     def _gain_arrays(self, g: Gains) -> tuple:
         return (g.K_p1, g.K_p2, g.K_p3, g.K_w1, g.K_w2, g.K_w3, float(g.k_H))
@@ -167,43 +208,19 @@ class TrackingController:
         Scalar Python where the vectors have 3 or 4 entries (numpy costs ~1 us a call
         there); numpy for the 6x8 algebra.
         """
-        Kp1, Kp2, Kp3, Kw1, Kw2, Kw3, k_H = self._K
         m = self.model
         out = self.out
         n = self.n
         w = self.w
-        R = x.R_WB
-        m.update_step(x.alpha_rad, w, R, x.omega_B)
-        # (18): position, with p_dd from (24)
-        pd, vd, ad, jd = ref.p_W.tolist(), ref.v_W.tolist(), ref.a_W.tolist(), ref.j_W.tolist()
-        p, v, pdd = x.p_W.tolist(), x.v_W.tolist(), m.p_ddot_W.tolist()
-        nu = self._nu
-        e_p = [pd[i] - p[i] for i in range(3)]
-        for i in range(3):
-            nu[i] = (jd[i] + Kp1[i] * (ad[i] - pdd[i]) + Kp2[i] * (vd[i] - v[i])
-                     + Kp3[i] * e_p[i])
-        # (19)-(20): orientation on SO(3); omega_d and derivatives expressed in B
-        R_BD = R.T @ ref.R_WD
-        E = R_BD.tolist()
-        e_R = (0.5 * (E[2][1] - E[1][2]), 0.5 * (E[0][2] - E[2][0]), 0.5 * (E[1][0] - E[0][1]))
-        self._omega_stack[:, 0] = ref.omega_ddot_D
-        self._omega_stack[:, 1] = ref.omega_dot_D
-        self._omega_stack[:, 2] = ref.omega_D
-        W = (R_BD @ self._omega_stack).tolist()
-        od, om = m.omega_dot_B.tolist(), x.omega_B.tolist()
-        for i in range(3):
-            nu[3 + i] = (W[i][0] + Kw1[i] * (W[i][1] - od[i]) + Kw2[i] * (W[i][2] - om[i])
-                         + Kw3[i] * e_R[i])
-        # (23): z = -k_H [grad H; 0], and its weighted image S^-1 z
-        gH = self.cost.grad_list(w)
+        if self._law is not None:
+            info = self._law.step(x.alpha_rad, w, x.R_WB, x.omega_B, m._buf, ref.p_W, ref.v_W,
+                                  ref.a_W, ref.j_W, ref.R_WD, ref.omega_D, ref.omega_dot_D,
+                                  ref.omega_ddot_D, x.p_W, x.v_W, self._nu_b, self._zb,
+                                  self._u, out.e_P_W, out.e_R)
+        else:
+            info = self._law_inputs_py(ref, x)
         zb = self._zb
-        s_inv = self._s_inv_w
-        for i in range(n):
-            zb[i] = -k_H * gH[i] * s_inv
-        # (16) with weighting S
-        np.subtract(nu, m.b, out=self._nu_b)
         sat = 0
-        info = self._solve(m.A, self.S, self._nu_b, zb, self._u)
         if info == 0:
             u = self._u.tolist()
         else:  # A lost rank (a propeller at w = 0): least squares, flagged
@@ -258,11 +275,51 @@ class TrackingController:
         out.w[:] = w_new
         out.w_dot[:] = w_dot
         out.w_alpha[:] = w_alpha
-        out.e_P_W[:] = e_p
-        out.e_R[:] = e_R
         out.saturation = sat
-        out.H = self.cost.H_list(w_new)
+        out.H = self.cost.H_list(w_new) if self._law is None else self._law.H(w_new)
         return out
+
+    def _law_inputs_py(self, ref: Reference, x: ControllerInput) -> int:
+        """(16)-(20), (23) up to the solve, on floats: A, b, (24) into the model, nu - b,
+        S^-1 z and u into self._nu_b, self._zb, self._u, e_P and e_R into self.out.
+        Returns the solver's info. holofc._native.Law.step is the same code in C."""
+        Kp1, Kp2, Kp3, Kw1, Kw2, Kw3, k_H = self._K
+        m = self.model
+        n = self.n
+        w = self.w
+        R = x.R_WB
+        m.update_step(x.alpha_rad, w, R, x.omega_B)
+        # (18): position, with p_dd from (24)
+        pd, vd, ad, jd = ref.p_W.tolist(), ref.v_W.tolist(), ref.a_W.tolist(), ref.j_W.tolist()
+        p, v, pdd = x.p_W.tolist(), x.v_W.tolist(), m.p_ddot_W.tolist()
+        nu = self._nu
+        e_p = [pd[i] - p[i] for i in range(3)]
+        for i in range(3):
+            nu[i] = (jd[i] + Kp1[i] * (ad[i] - pdd[i]) + Kp2[i] * (vd[i] - v[i])
+                     + Kp3[i] * e_p[i])
+        # (19)-(20): orientation on SO(3); omega_d and derivatives expressed in B
+        R_BD = R.T @ ref.R_WD
+        E = R_BD.tolist()
+        e_R = (0.5 * (E[2][1] - E[1][2]), 0.5 * (E[0][2] - E[2][0]), 0.5 * (E[1][0] - E[0][1]))
+        self._omega_stack[:, 0] = ref.omega_ddot_D
+        self._omega_stack[:, 1] = ref.omega_dot_D
+        self._omega_stack[:, 2] = ref.omega_D
+        W = (R_BD @ self._omega_stack).tolist()
+        od, om = m.omega_dot_B.tolist(), x.omega_B.tolist()
+        for i in range(3):
+            nu[3 + i] = (W[i][0] + Kw1[i] * (W[i][1] - od[i]) + Kw2[i] * (W[i][2] - om[i])
+                         + Kw3[i] * e_R[i])
+        # (23): z = -k_H [grad H; 0], and its weighted image S^-1 z
+        gH = self.cost.grad_list(w)
+        zb = self._zb
+        s_inv = self._s_inv_w
+        for i in range(n):
+            zb[i] = -k_H * gH[i] * s_inv
+        # (16) with weighting S
+        np.subtract(nu, m.b, out=self._nu_b)
+        self.out.e_P_W[:] = e_p
+        self.out.e_R[:] = e_R
+        return self._solve(m.A, self.S, self._nu_b, zb, self._u)
 
     def _solve_qr(self, A, S, nu_b, zb, u_out) -> int:
         """(16) with the weighting S: M = A S, u = S (zb + M^+ (nu - b - M zb)), the
