@@ -395,3 +395,36 @@ def test_access_control_user_password_alternative(tmp_path):
     assert viewer["telemetry"]
     assert wrong == {"connected": False}
     assert anonymous == {"connected": False}
+
+
+def test_holofc_param_over_tls_with_the_deploy_configs(pki, tmp_path):
+    """`holofc param get` as an operator runs it, with deploy/zenoh-ground.json5 and the
+    ground certificate: answered over mTLS. With the viewer's certificate the same command
+    gets no answer (the vehicle's access control drops the query) and says so."""
+    port = _free_port()
+    vehicle = _Vehicle(_onboard(pki, port))
+    asked = []
+
+    def on_param(q):
+        asked.append(str(q.key_expr))
+        q.reply(str(q.key_expr), json.dumps({"ok": True, "values": {"gains.K_p1": [1, 2, 3]}}))
+
+    vehicle.session.declare_queryable(vehicle.k.param, on_param)
+
+    def run_as(cn):
+        conf = tmp_path / f"zenoh-{cn}.json5"
+        conf.write_text(str(_ground(pki, port, cn)))
+        return subprocess.run([sys.executable, "-m", "holofc.cli", "param", "get", "gains.K_p1",
+                               "--zenoh-config", str(conf), "--timeout", "3", "--json"],
+                              capture_output=True, text=True, timeout=60)
+
+    try:
+        ground = run_as("holofc-ground")
+        viewer = run_as("holofc-viewer")
+    finally:
+        vehicle.close()
+    assert ground.returncode == 0, ground.stderr
+    assert json.loads(ground.stdout)["values"] == {"gains.K_p1": [1, 2, 3]}
+    assert viewer.returncode != 0
+    assert "no daemon answered" in viewer.stderr
+    assert asked == [vehicle.k.param_key("get")], "only the ground's query reached the vehicle"
