@@ -212,7 +212,41 @@ def test_truth_round_trip():
         decode_truth(data[:-1])
 
 
+def test_uc_board_motor_grid_phase():
+    """uc_phase_ms: the uC board's 4 ms BL-Ctrl grid relative to the IMU board's samples."""
+    for phase, writes in ((0, [0, 4, 8, 12]), (2, [0, 2, 6, 10, 14])):
+        b = UcBoard(RESET_PORF, -phase)
+        assert [m for m in range(0, 16, 2) if b.step(m).write_motors] == writes
+
+
+@pytest.mark.parametrize("phase, wait_ticks", [(0, 1), (2, 0)])
+def test_spin_cmd_after_an_imu_frame_waits_for_the_bl_ctrl_grid(tmp_path, phase, wait_ticks):
+    """Issue 4: a SPIN_CMD sent after the IMU_DATA of tick j is read at tick j + 1; with the
+    two boards' grids aligned (uc_phase_ms 0) it reaches the motors only at tick j + 2, 4 ms
+    after the gyro sample it was computed from (the offline loop: 0 ms). That wait doubled
+    the daemon's attitude error on emulated boards."""
+    emu = _hand_stepped(tmp_path, uc_phase_ms=phase)
+    try:
+        with serial.Serial(emu.uc_port.link_path, 115200, timeout=0) as uc:
+            h = Host()
+            uc.write(h(Arm(), SpinCmd((10, 10, 10, 10))))
+            time.sleep(0.01)
+            for k in range(3):  # ARMED, first setpoints written; IMU_DATA at 4 ms = tick 2
+                emu._on_tick(k, 1, 0)
+            assert emu.imu_data_emitted == 1
+            uc.write(h(SpinCmd((50, 50, 50, 50))))  # the host's answer to that frame
+            time.sleep(0.01)
+            emu._on_tick(3, 1, 0)  # tick j + 1 = 3 reads it
+            assert emu.plant.motor_cmd[0] == pytest.approx((50 if wait_ticks == 0 else 10) * 4.0)
+            emu._on_tick(4, 1, 0)
+            assert emu.plant.motor_cmd[0] == pytest.approx(50 * 4.0)
+    finally:
+        emu.close()
+
+
 def test_config_refuses_bad_values():
+    with pytest.raises(ValueError, match="uc_phase_ms"):
+        EmulatorConfig("/tmp/a", "/tmp/b", uc_phase_ms=4)
     with pytest.raises(ValueError, match="below the ground"):
         EmulatorConfig("/tmp/a", "/tmp/b", start_p_W=(0.0, 0.0, -1.0))
     with pytest.raises(ValueError, match="vehicle"):

@@ -178,3 +178,20 @@ def test_demo_default_durations_make_a_sensible_run():
     eight = DemoConfig()
     assert eight.scenario_s == pytest.approx(46.54, abs=0.01)  # one lap
     assert 60 < eight.expected_flight_s < 75
+
+
+def test_save_truth_writes_the_samples_as_arrays(tmp_path):
+    from holofc.ground.demo import save_truth
+    from holofc.protocol.messages import UcState
+    from holofc.sim.emulate import Truth as EmuTruth
+
+    samples = [EmuTruth(seq=i, t_ns=10**9 + i * 20_000_000, t_emu_s=0.02 * i,
+                        uc_state=UcState.ARMED, on_ground=i == 0, diverged=False,
+                        p_W=(0.0, 0.0, 0.1 * i), v_W=(0.0, 0.0, 5.0), q_WB=(1.0, 0.0, 0.0, 0.0),
+                        omega_B=(0.0, 0.0, 0.0), alpha_rad=(0.0,) * 4, wbar_rad_s=(450.0,) * 4)
+               for i in range(3)]
+    path = save_truth(tmp_path / "truth.npz", samples)
+    z = np.load(path)
+    assert z["t_ns"].tolist() == [10**9, 10**9 + 20_000_000, 10**9 + 40_000_000]
+    assert z["p_W"].shape == (3, 3) and z["p_W"][2, 2] == pytest.approx(0.2)
+    assert z["q_WB"].shape == (3, 4) and z["on_ground"].tolist() == [True, False, False]

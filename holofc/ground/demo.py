@@ -474,6 +474,8 @@ def _finish(report: dict, run: _Run, codes: dict, emu_summary: dict | None,
             obs: Observer) -> dict:
     cfg, say = run.cfg, run.say
     report["exit_codes"] = codes
+    if cfg.keep_dir and obs.truth:
+        report["truth_path"] = save_truth(run.run_dir / "truth.npz", obs.truth)
     report["emulator"]["summary"] = emu_summary
     # The flight log (closed now) has the reference at 500 Hz with R_d: preferred.
     ref = reference_from_log(report["log_path"], cfg.scenario) if report.get("log_path") else None
@@ -826,6 +828,21 @@ def truth_errors(ref: ReferenceTrack | None, truth: list, scenario: str) -> dict
     out["orientation_error_rad"] = {"max_roll": float(m[0]), "max_pitch": float(m[1]),
                                     "max_yaw": float(m[2])}
     return out
+
+
+def save_truth(path: Path, truth: list) -> str:
+    """The emulator's truth samples as arrays (t_ns, t_emu_s, p_W, v_W, q_WB, omega_B,
+    alpha_rad, wbar_rad_s, uc_state, on_ground), for analysis next to the flight log."""
+    np.savez(path, t_ns=np.array([s.t_ns for s in truth], dtype=np.int64),
+             t_emu_s=np.array([s.t_emu_s for s in truth]),
+             p_W=np.array([s.p_W for s in truth]), v_W=np.array([s.v_W for s in truth]),
+             q_WB=np.array([s.q_WB for s in truth]),
+             omega_B=np.array([s.omega_B for s in truth]),
+             alpha_rad=np.array([s.alpha_rad for s in truth]),
+             wbar_rad_s=np.array([s.wbar_rad_s for s in truth]),
+             uc_state=np.array([int(s.uc_state) for s in truth]),
+             on_ground=np.array([s.on_ground for s in truth]))
+    return str(path)
 
 
 # -- signals --------------------------------------------------------------------------------

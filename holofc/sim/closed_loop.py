@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 import sys
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -67,6 +68,16 @@ class SimConfig:
     noise: bool = True                    # realistic: sensor noise (off for ablations)
     quantization: bool = True             # realistic: 8/10-bit links (off for ablations)
     progress: bool = False
+    # realistic: the emulated path's latencies, to compare with `holofc demo` (issue 4).
+    # All 0: the paper's loop, sensors read and commands applied within the same tick.
+    imu_latency_ticks: int = 0            # IMU_DATA reaches the stack N ticks after sampling
+    mocap_latency_ticks: int = 0          # a pose reaches it N ticks after capture (same t)
+    command_latency_ticks: int = 0        # SPIN_CMD/TILT_CMD reach the uC board N ticks later
+    # > 0: the uC board writes the BL-Ctrl setpoints every N ticks (firmware: 4 ms = 2), on
+    # the ticks k with k % N == phase, instead of when a SPIN_CMD arrives; phase 0 is the
+    # emulator's default, where those ticks are the IMU board's sample ticks
+    bl_ctrl_period_ticks: int = 0
+    bl_ctrl_phase_ticks: int = 0
 
     def __post_init__(self) -> None:
         if self.scenario not in SCENARIOS:
@@ -81,6 +92,15 @@ class SimConfig:
             raise ValueError(f"servo delay {self.servo_delay_s!r} s: must be in [0, 0.2]")
         if self.record_every < 1:
             raise ValueError("record_every must be >= 1")
+        for name in ("imu_latency_ticks", "mocap_latency_ticks", "command_latency_ticks",
+                     "bl_ctrl_period_ticks"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and 0 <= v <= 50):
+                raise ValueError(f"{name} = {v!r}: must be an integer in [0, 50]")
+        if not (isinstance(self.bl_ctrl_phase_ticks, int)
+                and 0 <= self.bl_ctrl_phase_ticks < max(1, self.bl_ctrl_period_ticks)):
+            raise ValueError(f"bl_ctrl_phase_ticks = {self.bl_ctrl_phase_ticks!r}: must be an "
+                             "integer in [0, bl_ctrl_period_ticks)")
 
 
 @dataclass
@@ -184,13 +204,51 @@ def run_sim(cfg: SimConfig, params: Params | None = None) -> SimResult:
         stack.on_imu(0.0, plant.alpha, np.abs(plant.wbar), plant.omega_B)
         stack.start(np.zeros(4))
         plant.set_motor_setpoint(np.abs(wbar0))
+        # the emulated path's latencies (SimConfig): queues of (due tick, payload)
+        lat_imu, lat_mocap = cfg.imu_latency_ticks, cfg.mocap_latency_ticks
+        lat_cmd, bl_n, bl_ph = (cfg.command_latency_ticks, cfg.bl_ctrl_period_ticks,
+                                cfg.bl_ctrl_phase_ticks)
+        delayed = bool(lat_imu or lat_mocap or lat_cmd or bl_n)
+        imu_q: deque = deque()
+        mocap_q: deque = deque()
+        spin_q: deque = deque()
+        tilt_q: deque = deque()
+        spin_set = np.abs(wbar0)
 
     t_wall0 = time.perf_counter()
     show = cfg.progress and sys.stderr.isatty()
     for k in range(n_ticks):
         t = k * dt
         traj.sample(t, ref)
-        if realistic:
+        if realistic and delayed:
+            if imu_s.due(t):
+                imu_q.append((k + lat_imu, t, *sensors.imu(plant)))
+            if mocap_s.due(t):
+                mocap_q.append((k + lat_mocap, t, *sensors.mocap(plant)))
+            while imu_q and imu_q[0][0] <= k:
+                _, ts, am, wm, gm = imu_q.popleft()
+                stack.on_imu(ts, am, wm, gm)
+            while mocap_q and mocap_q[0][0] <= k:
+                _, ts, pm, qm = mocap_q.popleft()
+                stack.on_mocap(ts, pm, qm)
+            tilt_due = tilt_s.due(t)
+            out = stack.step(t, ref, tilt_due)
+            cout = out.control
+            if tilt_due:
+                tilt_q.append((k + lat_cmd, sensors.link_alpha(out.alpha_cmd_rad)))
+            if spin_s.due(t):
+                spin_q.append((k + lat_cmd, sensors.link_spin(out.wbar_cmd_rad_s)))
+            while tilt_q and tilt_q[0][0] <= k:
+                delay.push(t, tilt_q.popleft()[1])
+            while spin_q and spin_q[0][0] <= k:
+                spin_set = spin_q.popleft()[1]
+                if not bl_n:
+                    plant.set_motor_setpoint(spin_set)
+            if bl_n and k % bl_n == bl_ph:
+                plant.set_motor_setpoint(spin_set)
+            plant.set_servo_input(delay.value_at(t))
+            alpha_des = out.alpha_des_rad
+        elif realistic:
             if imu_s.due(t):
                 am, wm, gm = sensors.imu(plant)
                 stack.on_imu(t, am, wm, gm)
@@ -293,4 +351,8 @@ def run_sim(cfg: SimConfig, params: Params | None = None) -> SimResult:
         summary["mocap"] = {"accepted": stack.estimator.counters.accepted,
                             "rejected": stack.estimator.counters.rejected}
         summary["tilt_clip_steps"] = int(stack.tilt.clip_total)
+        summary["latency_ticks"] = {"imu": cfg.imu_latency_ticks, "mocap": cfg.mocap_latency_ticks,
+                                    "command": cfg.command_latency_ticks,
+                                    "bl_ctrl_period": cfg.bl_ctrl_period_ticks,
+                                    "bl_ctrl_phase": cfg.bl_ctrl_phase_ticks}
     return SimResult(cfg, tuple(COLUMNS), data, summary)

@@ -169,6 +169,10 @@ class EmulatorConfig:
     rt: bool = False
     faults: FaultPlan = field(default_factory=FaultPlan)
     ground_z_m: float = 0.0
+    # The uC board's 4 ms BL-Ctrl write grid relative to the IMU board's 4 ms sample grid
+    # (ms, 0-3): the two boards boot independently, so on the vehicle this is arbitrary.
+    # With 0 both grids coincide and a SPIN_CMD sent after an IMU_DATA waits a full period.
+    uc_phase_ms: int = 0
 
     def __post_init__(self) -> None:
         from holofc.io.zenoh_session import keys
@@ -181,6 +185,8 @@ class EmulatorConfig:
                              f"(z = {self.ground_z_m:g} m)")
         if self.duration_s is not None and not (0.0 < self.duration_s <= 1e6):
             raise ValueError(f"duration_s = {self.duration_s!r}: must be in (0, 1e6] s")
+        if not (isinstance(self.uc_phase_ms, int) and 0 <= self.uc_phase_ms < 4):
+            raise ValueError(f"uc_phase_ms = {self.uc_phase_ms!r}: must be an integer in [0, 3]")
         if not 0 <= self.seed < 2 ** 32:
             raise ValueError(f"seed = {self.seed}: must be in [0, 2**32)")
         if os.path.abspath(self.imu_port) == os.path.abspath(self.uc_port):
@@ -236,7 +242,8 @@ class EmulatedBoards:
         self.mocap_s = RateSampler(params.rates.mocap_hz)
         self.truth_s = RateSampler(TRUTH_HZ)
         self.status_s = RateSampler(STATUS_HZ, phase_s=1.0 / STATUS_HZ)  # t = 0: in start()
-        self.uc = UcBoard(RESET_PORF, 0)   # start = power-on reset of both boards
+        # start = power-on reset of both boards; the uC board's came uc_phase_ms earlier
+        self.uc = UcBoard(RESET_PORF, -config.uc_phase_ms)
         self.imu = ImuBoard(RESET_PORF, 0)
         self.imu_port = PtyPort(config.imu_port, "imu")
         self.uc_port = PtyPort(config.uc_port, "uc")
@@ -744,6 +751,9 @@ def register(subparsers) -> dict:
     e.add_argument("--rt", action="store_true",
                    help="mlockall, SCHED_FIFO (loop 45, Zenoh threads 30: below the daemon's)")
     e.add_argument("--no-noise", action="store_true", help="sensors without noise (codes only)")
+    e.add_argument("--uc-phase-ms", type=int, choices=range(4), default=0, metavar="MS",
+                   help="the uC board's 4 ms BL-Ctrl write grid this many ms before the IMU "
+                   "board's sample grid (0-3, default 0: the grids coincide)")
     e.add_argument("--status-json", action="store_true",
                    help="print one JSON summary on stdout at the end")
     g = e.add_argument_group("faults (times T in seconds from the emulator's start)")
@@ -780,7 +790,7 @@ def config_from_args(args) -> EmulatorConfig:
                           zenoh_listen=tuple(args.zenoh_listen), zenoh_config=args.zenoh_config,
                           seed=args.seed, start_p_W=tuple(args.start_p),
                           duration_s=args.duration, sensor_noise=not args.no_noise, rt=args.rt,
-                          faults=plan)
+                          faults=plan, uc_phase_ms=args.uc_phase_ms)
 
 
 async def _run_cli(params: Params, cfg: EmulatorConfig, status_json: bool) -> int:
