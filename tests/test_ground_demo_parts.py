@@ -195,3 +195,29 @@ def test_save_truth_writes_the_samples_as_arrays(tmp_path):
     assert z["t_ns"].tolist() == [10**9, 10**9 + 20_000_000, 10**9 + 40_000_000]
     assert z["p_W"].shape == (3, 3) and z["p_W"][2, 2] == pytest.approx(0.2)
     assert z["q_WB"].shape == (3, 4) and z["on_ground"].tolist() == [True, False, False]
+
+
+def test_reference_from_log_skips_rows_without_a_reference(tmp_path):
+    """After a failsafe STOP mid-scenario the log keeps the phase code with p_d = NaN: those
+    rows are not the reference (they made the demo's truth errors NaN, reported as null)."""
+    from holofc.daemon.logrow import COLUMNS, PHASE_CODES
+    from holofc.flightlog import FlightLog
+    from holofc.ground.demo import reference_from_log
+
+    path = str(tmp_path / "f.mcap")
+    ix = {c: i for i, c in enumerate(COLUMNS)}
+    with FlightLog(path, COLUMNS) as log:
+        for k in range(20):
+            row = [0.0] * len(COLUMNS)
+            row[ix["phase"]] = PHASE_CODES["eight"]
+            row[ix["pd_x"]] = 0.01 * k
+            if k >= 15:  # stopped: no reference any more
+                for c in ("pd_x", "pd_y", "pd_z", "rpyd_roll", "rpyd_pitch", "rpyd_yaw"):
+                    row[ix[c]] = math.nan
+            log.append(10**9 + k * 2_000_000, row)
+    ref = reference_from_log(path, "eight")
+    assert ref is not None and len(ref.t_s) == 15 and np.all(np.isfinite(ref.p_d_W))
+    truth = [Truth(10**9 + k * 2_000_000, (0.01 * k, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0))
+             for k in range(20)]
+    out = truth_errors(ref, truth, "eight")
+    assert out["samples"] == 15 and out["position_error_m"]["max"] == pytest.approx(0.0, abs=1e-12)

@@ -766,9 +766,13 @@ def reference_from_log(path: str, scenario: str) -> ReferenceTrack | None:
 
     try:
         log = read_flightlog(path)
-        sel = log["phase"] == PHASE_CODES[scenario]
-        p_d = np.column_stack([log[f"pd_{a}"][sel] for a in "xyz"])
-        rpy_d = np.column_stack([log[f"rpyd_{a}"][sel] for a in ("roll", "pitch", "yaw")])
+        p_d = np.column_stack([log[f"pd_{a}"] for a in "xyz"])
+        rpy_d = np.column_stack([log[f"rpyd_{a}"] for a in ("roll", "pitch", "yaw")])
+        # the scenario's rows that have a reference: after a failsafe STOP the phase name
+        # stays but p_d is NaN, which made every error NaN (reported as null)
+        sel = ((log["phase"] == PHASE_CODES[scenario]) & np.all(np.isfinite(p_d), axis=1)
+               & np.all(np.isfinite(rpy_d), axis=1))
+        p_d, rpy_d = p_d[sel], rpy_d[sel]
     except (OSError, ValueError, KeyError):
         return None
     if sel.sum() < 2:
