@@ -65,8 +65,9 @@ def test_reset_reports_at_once_and_keeps_motors_stopped_until_arm():
     (st,) = statuses(out)
     assert st.state == UcState.ARMED and out.motor_code == (0, 0, 0, 0)  # 0 until SPIN_CMD
     out = uc.step(6, h(SPIN))
-    assert out.motor_code == SPIN.spin_code and not out.write_motors  # written at 250 Hz
-    assert uc.step(8).write_motors
+    assert out.motor_code == SPIN.spin_code and out.write_motors  # written when it arrives
+    assert not uc.step(8).write_motors  # the 4 ms refresh restarts from the command
+    assert uc.step(10).write_motors
 
 
 def test_timeout_is_100_ms_after_the_last_spin_cmd_not_99():
@@ -219,12 +220,13 @@ def test_uc_board_motor_grid_phase():
         assert [m for m in range(0, 16, 2) if b.step(m).write_motors] == writes
 
 
-@pytest.mark.parametrize("phase, wait_ticks", [(0, 1), (2, 0)])
-def test_spin_cmd_after_an_imu_frame_waits_for_the_bl_ctrl_grid(tmp_path, phase, wait_ticks):
-    """Issue 4: a SPIN_CMD sent after the IMU_DATA of tick j is read at tick j + 1; with the
-    two boards' grids aligned (uc_phase_ms 0) it reaches the motors only at tick j + 2, 4 ms
-    after the gyro sample it was computed from (the offline loop: 0 ms). That wait doubled
-    the daemon's attitude error on emulated boards."""
+@pytest.mark.parametrize("phase", [0, 2])
+def test_spin_cmd_reaches_the_motors_on_the_step_that_reads_it(tmp_path, phase):
+    """Issue 4: a SPIN_CMD sent after the IMU_DATA of tick j is read at tick j + 1 and
+    written to the motors then, whatever the phase of the uC board's 4 ms refresh grid.
+    Waiting for that grid (the boards' grids aligned, uc_phase_ms 0) put the motors 4 ms
+    after the gyro sample (offline: 0 ms) and doubled the daemon's attitude error on
+    emulated boards."""
     emu = _hand_stepped(tmp_path, uc_phase_ms=phase)
     try:
         with serial.Serial(emu.uc_port.link_path, 115200, timeout=0) as uc:
@@ -234,11 +236,10 @@ def test_spin_cmd_after_an_imu_frame_waits_for_the_bl_ctrl_grid(tmp_path, phase,
             for k in range(3):  # ARMED, first setpoints written; IMU_DATA at 4 ms = tick 2
                 emu._on_tick(k, 1, 0)
             assert emu.imu_data_emitted == 1
+            assert emu.plant.motor_cmd[0] == pytest.approx(10 * 4.0)
             uc.write(h(SpinCmd((50, 50, 50, 50))))  # the host's answer to that frame
             time.sleep(0.01)
-            emu._on_tick(3, 1, 0)  # tick j + 1 = 3 reads it
-            assert emu.plant.motor_cmd[0] == pytest.approx((50 if wait_ticks == 0 else 10) * 4.0)
-            emu._on_tick(4, 1, 0)
+            emu._on_tick(3, 1, 0)  # tick j + 1 = 3 reads it and writes it
             assert emu.plant.motor_cmd[0] == pytest.approx(50 * 4.0)
     finally:
         emu.close()

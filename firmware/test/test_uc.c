@@ -470,6 +470,47 @@ static void test_app_after_watchdog_reset(void)
     CHECK_EQ(fake.i2c[0x29].last_written, 42);
 }
 
+/* A SPIN_CMD accepted while ARMED is written to the BL-Ctrls in the same step (not at the
+ * next 4 ms refresh: that wait added up to 4 ms of spin latency, issue 4); the refresh
+ * restarts from it, so a 250 Hz command stream gives 250 writes a second, and with no
+ * command the refresh keeps its 4 ms. Before ARM a SPIN_CMD writes nothing. */
+static void test_spin_cmd_is_written_when_it_arrives(void)
+{
+    uc_state_t st;
+    uint8_t f[PROTO_MAX_FRAME];
+    uc_init(&st, 0, 0);
+    uc_out_t out;
+    uc_step(&st, 0, NULL, 0, &out); /* zeros at boot, refresh due at 4 */
+    size_t n = enc_spin(f, 9, 9, 9, 9);
+    uc_step(&st, 1, f, n, &out);
+    CHECK(!out.write_motors); /* DISARMED: not written */
+    n = enc_arm(f);
+    uc_step(&st, 2, f, n, &out);
+    n = enc_spin(f, 10, 20, 30, 40);
+    uc_step(&st, 3, f, n, &out); /* off the 4 ms grid (4, 8, ...) */
+    CHECK(out.write_motors);
+    CHECK_EQ(out.motor_code[0], 10);
+    CHECK_EQ(out.motor_code[3], 40);
+    uc_step(&st, 4, NULL, 0, &out);
+    CHECK(!out.write_motors); /* the grid's 4 ms restarted at 3 */
+    uc_step(&st, 6, NULL, 0, &out);
+    CHECK(!out.write_motors);
+    uc_step(&st, 7, NULL, 0, &out);
+    CHECK(out.write_motors); /* refreshed 4 ms after the last write */
+    /* a command stream every 4 ms, phase 1: written on arrival, never twice a period */
+    unsigned writes = 0;
+    for (uint32_t t = 8; t < 1008; ++t) {
+        n = (t % 4u == 1u) ? enc_spin(f, 50, 50, 50, 50) : 0;
+        uc_step(&st, t, n ? f : NULL, n, &out);
+        writes += out.write_motors;
+        if (n) {
+            CHECK(out.write_motors);
+        }
+    }
+    CHECK_EQ(writes, 250);
+    CHECK_EQ(st.state, PROTO_UC_ARMED);
+}
+
 int main(void)
 {
     RUN(test_reset_keeps_motors_stopped_until_arm);
@@ -481,6 +522,7 @@ int main(void)
     RUN(test_stop_latches_until_arm);
     RUN(test_arm_stop_in_one_chunk_reports_both);
     RUN(test_schedules_250hz_motors_10hz_status);
+    RUN(test_spin_cmd_is_written_when_it_arrives);
     RUN(test_servo_pwm_mapping);
     RUN(test_app_on_fake_hal);
     RUN(test_app_after_watchdog_reset);

@@ -67,6 +67,12 @@ static void on_frame(void *ctx, const proto_msg_t *m)
         if (s->state == PROTO_UC_ARMED) {
             memcpy(s->spin_code, m->u.spin_cmd.spin_code, sizeof s->spin_code);
             s->last_cmd_ms = s->now_ms;
+            /* Written now, not at the next 4 ms refresh: waiting for the grid adds up to
+             * 4 ms between the gyro sample and the motors, which halves the attitude
+             * loop's damping (issue 4). The refresh restarts from here, so a command
+             * stream at 250 Hz still means 250 I2C writes a second. */
+            s->out->write_motors = true;
+            s->next_motor_ms = s->now_ms + UC_MOTOR_PERIOD_MS;
         }
         break;
     case PROTO_T_TILT_CMD:

@@ -62,7 +62,8 @@ class UcBoard:
     """uC board state machine (firmware/uc_board/uc_logic.h).
 
     DISARMED after any reset and after DISARM; ARMED: motors follow SPIN_CMD (0
-    until the first SPIN_CMD after ARM); STOPPED_TIMEOUT: no accepted SPIN_CMD
+    until the first SPIN_CMD after ARM), written when it arrives and refreshed 4 ms
+    after the last write; STOPPED_TIMEOUT: no accepted SPIN_CMD
     (or ARM) for 100 ms; STOPPED_CMD after STOP, latched until ARM. Only ARM starts
     the motors. Leaving ARMED writes zeros at once; UC_STATUS at 10 Hz and on every
     state change.
@@ -144,6 +145,10 @@ class UcBoard:
             if self.state == UcState.ARMED:
                 self.spin_code = msg.spin_code
                 self.last_cmd_ms = self._now_ms
+                # written now, the 4 ms refresh restarting from here (uc_logic.c: waiting
+                # for the grid added up to 4 ms of spin latency, issue 4)
+                self._out.write_motors = True
+                self._next_motor_ms = self._now_ms + self.MOTOR_PERIOD_MS
         elif msg_type == _T_TILT:
             # Servos follow in every state: tilting with stopped props is harmless.
             self.tilt_code = msg.alpha_code
