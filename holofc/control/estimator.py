@@ -124,10 +124,13 @@ class PoseEstimator:
     def fill(self, t_s: float, x: ControllerInput) -> None:
         """The estimate at time t_s into x (p, v, R, omega)."""
         dt = max(0.0, t_s - self.t_mocap_s) if self._n_pose else 0.0
-        x.p_W[:] = self.p_W + self.v_W * dt
+        # floats, not numpy expressions: this runs every tick (~1 us per numpy call)
+        (px, py, pz), (vx, vy, vz) = self.p_W.tolist(), self.v_W.tolist()
+        x.p_W[:] = (px + vx * dt, py + vy * dt, pz + vz * dt)
         x.v_W[:] = self.v_W
         if dt > 0.0:
-            x.R_WB[:] = self.R_WB @ exp_so3(self.omega_B * dt)
+            wx, wy, wz = self.omega_B.tolist()
+            np.matmul(self.R_WB, exp_so3((wx * dt, wy * dt, wz * dt)), out=x.R_WB)
         else:
             x.R_WB[:] = self.R_WB
         x.omega_B[:] = self.omega_B
