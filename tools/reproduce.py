@@ -294,12 +294,15 @@ def _demo_rows(w, offline: dict) -> None:
           f"{oo['max_yaw']:.3f} rad", f"{o.get('max_roll', 0):.3f} / {o.get('max_pitch', 0):.3f}"
           f" / {o.get('max_yaw', 0):.3f} rad", "0.097 / 0.061 / 0.039 rad"))
     w("")
-    w("The emulated flight's orientation error is about twice the offline run's: a "
-      "roll/pitch oscillation near 1.7 Hz that the offline loop does not show. The offline "
-      "loop has none of the links' latency (IMU frame to command 1-2 ms, mocap to command "
-      "~2.5 ms) nor the loop's stalls; 3 ms more delay on the tilt path alone moves the "
-      "offline error only from 0.023 to 0.027 rad, so the cause is not pinned down yet "
-      "(issue 4).\n")
+    w("What the emulated path adds is the links: the IMU frame reaches the daemon 0.4-1.7 ms "
+      "after its sample, a SPIN_CMD reaches the emulated uC board at its next 2 ms step, and "
+      "the tick grid has no common phase with the boards'. Until the uC board wrote each "
+      "SPIN_CMD on arrival (firmware and emulator, this session), it waited for its own 4 ms "
+      "BL-Ctrl grid, which the emulator lined up with the IMU samples: 4 ms from gyro sample "
+      "to motors, against 0 offline, and the emulated e_R was twice the offline one (0.038-"
+      "0.053 rad). The offline run with that latency injected "
+      "(`SimConfig(command_latency_ticks=1, bl_ctrl_period_ticks=2)`, "
+      "`tools/investigate_eR.py`) reproduced it: 0.039/0.040 rad.\n")
 
 
 def _speed_rows(w, quick: bool) -> None:
