@@ -54,6 +54,8 @@ def test_round_trip_through_toml(tmp_path):
     ({"rt": {"fifo_priority": 30, "zenoh_fifo_priority": 40}},
      r"rt\.zenoh_fifo_priority = 40 must be below rt\.fifo_priority = 30"),
     ({"rt": {"cpus": [1, "x"]}}, r"rt\.cpus: expected a list of integers"),
+    ({"rt": {"cpu_dma_latency_us": -2}},
+     r"rt\.cpu_dma_latency_us = -2 us is below its minimum -1"),
     ({"zenoh": {"listen": "tcp/127.0.0.1:7447"}}, r"zenoh\.listen: expected a list"),
     ({"zenoh": {"mode": "mesh"}}, r"zenoh\.mode: must be one of peer, client, router"),
     ({"log": {"enabled": "yes"}}, r"log\.enabled: expected true/false"),

@@ -75,3 +75,29 @@ def test_affinity_to_the_current_set_and_result_text():
     r = rt.set_cpu_affinity(allowed)
     assert r.ok and "affinity" in str(r)
     assert not rt.set_cpu_affinity(set()).ok
+
+
+def test_cpu_latency_request_writes_the_bound_and_holds_the_file(tmp_path):
+    from holofc.io.rt import CpuLatencyRequest
+
+    f = tmp_path / "cpu_dma_latency"
+    f.write_bytes(b"")
+    req = CpuLatencyRequest(str(f))
+    res = req.hold(0)
+    assert res.ok and req.held
+    assert f.read_bytes() == b"\x00\x00\x00\x00"  # the kernel's format: a binary s32
+    req.release()
+    assert not req.held
+    req.release()  # twice is harmless
+    assert req.hold(25).ok and f.read_bytes()[-4:] == (25).to_bytes(4, "little")
+    req.release()
+
+
+def test_cpu_latency_request_refusals_say_why(tmp_path):
+    from holofc.io.rt import CpuLatencyRequest
+
+    missing = CpuLatencyRequest(str(tmp_path / "nope"))
+    res = missing.hold(0)
+    assert not res.ok and "ENOENT" in res.reason and not missing.held
+    bad = CpuLatencyRequest(str(tmp_path / "x")).hold(-5)
+    assert not bad.ok and "[0, 2000000]" in bad.reason

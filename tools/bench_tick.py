@@ -172,7 +172,8 @@ def _pcts(ns) -> dict:
             "p99": float(np.percentile(a, 99)), "mean": float(a.mean())}
 
 
-def run(scenario: str, duration_s: float, sections: bool, seed: int = 0) -> dict:
+def run(scenario: str, duration_s: float, sections: bool, seed: int = 0,
+        pace_us: float = 0.0) -> dict:
     params = Params()
     tmp = tempfile.TemporaryDirectory(prefix="bench_tick-")
     d_tmp = Path(tmp.name)
@@ -185,14 +186,14 @@ def run(scenario: str, duration_s: float, sections: bool, seed: int = 0) -> dict
                                 "serial": {"imu": {"path": str(d_tmp / "imu")},
                                            "uc": {"path": str(d_tmp / "uc")}}})
         d = Daemon(cfg, params)
-        return _run(emu, d, clock, scenario, duration_s, sections)
+        return _run(emu, d, clock, scenario, duration_s, sections, pace_us * 1e-6)
     finally:
         loopmod.time = time
         tmp.cleanup()
 
 
 def _run(emu: EmulatedBoards, d: Daemon, clock: _VClock, scenario: str, duration_s: float,
-         sections: bool) -> dict:
+         sections: bool, pace_s: float = 0.0) -> dict:
     t0 = 10_000_000_000
     clock.set(t0)
     loop = _Loop()
@@ -290,6 +291,8 @@ def _run(emu: EmulatedBoards, d: Daemon, clock: _VClock, scenario: str, duration
                 sec.recording = flying
                 sec.reset_tick()
             clock.set(t_ns)
+            if pace_s:  # idle before the tick, as the real loop sleeps until its deadline
+                time.sleep(pace_s)
             c0 = time.thread_time_ns()
             w0 = time.perf_counter_ns()
             d._tick(j, 1, t_ns)
@@ -393,11 +396,16 @@ def main(argv=None) -> int:
     ap.add_argument("--duration", type=float, default=10.0, help="scenario seconds")
     ap.add_argument("--no-sections", action="store_true", help="no wrappers: totals only")
     ap.add_argument("--repeat", type=int, default=1, help="runs (each printed)")
+    ap.add_argument("--pace-us", type=float, default=0.0, metavar="US",
+                    help="sleep US before each tick (the real loop idles until its deadline; "
+                         "0: ticks back to back, warm caches)")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
+    if not 0.0 <= a.pace_us <= 100_000.0:
+        ap.error(f"--pace-us {a.pace_us}: must be in [0, 100000]")
     results = []
     for _ in range(a.repeat):
-        r = run(a.scenario, a.duration, not a.no_sections)
+        r = run(a.scenario, a.duration, not a.no_sections, pace_us=a.pace_us)
         results.append(r)
         if not a.json:
             _print(r)

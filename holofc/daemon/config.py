@@ -64,6 +64,15 @@ class DaemonSection(Section):
     params_save: str = param("", "-", doc="where param/save writes; empty: the params file. "
                              "A save request may name another file in the same directory only")
     telemetry_hz: float = param(50.0, "Hz", 1.0, 250.0, "rate of telemetry/state")
+    imu_phase_lock: bool = param(True, "-", doc="move the tick's phase so that it wakes "
+                                 "imu_phase_target_us after the IMU frames arrive "
+                                 "(holofc.daemon.phase); only when control_hz = 2 imu_hz")
+    imu_phase_target_us: float = param(400.0, "us", 0.0, 1500.0,
+                                       "IMU_DATA arrival to the tick that uses it: room for "
+                                       "the arrival's jitter, the command out soon after")
+    imu_phase_max_step_us: float = param(200.0, "us", 10.0, 500.0,
+                                         "largest move of the tick's phase (one per 0.5 s at "
+                                         "most; that period is this much longer or shorter)")
 
     def _check_relations(self) -> None:
         if not self.vehicle or set(self.vehicle) & set("/*$#?@ "):
@@ -133,6 +142,11 @@ class RtSection(Section):
                                      "opens, below the loop's); 0: off")
     cpus: tuple[int, ...] = field(default=(), metadata={})
     gc_freeze: bool = param(True, "-", doc="gc.freeze() after start-up")
+    cpu_dma_latency_us: int = param(0, "us", -1, 2_000_000,
+                                    "PM QoS request on /dev/cpu_dma_latency held while the "
+                                    "daemon runs: idle CPUs stay in states that wake within "
+                                    "this (0: polling idle; ticks start with warm caches, "
+                                    "holofc.io.rt.CpuLatencyRequest); -1: no request")
 
     def _check_relations(self) -> None:
         object.__setattr__(self, "cpus", _int_list("rt.cpus", self.cpus, 0, 1023))

@@ -46,6 +46,7 @@ from holofc.daemon import logrow
 from holofc.daemon.config import DaemonConfig, check_against_params
 from holofc.daemon.links import DeadReckoner, ImuInput, MocapInput, RateFromPose, UcLink
 from holofc.daemon.params_tx import is_live, plan, prepare
+from holofc.daemon.phase import ImuPhaseLock
 from holofc.daemon.reference import Hold, land_in_place, return_and_land
 from holofc.daemon.services import Services
 from holofc.daemon.supervisor import Action, Event, Health, State, Supervisor
@@ -99,6 +100,8 @@ class Daemon:
         self.timing = TimingStats(cfg.daemon.rate_hz)
         self.flight = FlightStats()
         self.gc_watch = GcWatch()
+        self.cpu_latency = rt.CpuLatencyRequest()
+        self.phase_lock: ImuPhaseLock | None = None
         self.services = Services(self)
         self.sd = SdNotifier(environ)
         self.rlog = RateLimitedLog(log, cfg.log.rate_limit_s)
@@ -227,10 +230,17 @@ class Daemon:
             self._rt(rt.set_fifo_priority(cfg.rt.fifo_priority))
         if cfg.rt.gc_freeze:
             self._rt(rt.freeze_gc())
+        if cfg.rt.cpu_dma_latency_us >= 0:
+            self._rt(self.cpu_latency.hold(cfg.rt.cpu_dma_latency_us))
         self.gc_watch.install()
         for sig in (signal.SIGTERM, signal.SIGINT):
             loop.add_signal_handler(sig, self._on_signal, sig.name)
         self.timer = PeriodicTimer(1.0 / cfg.daemon.rate_hz, self._tick, loop=loop)
+        dc = cfg.daemon
+        if dc.imu_phase_lock and self._spin_align:
+            self.phase_lock = ImuPhaseLock(self.timer.period_ns,
+                                           round(dc.imu_phase_target_us * 1e3),
+                                           round(dc.imu_phase_max_step_us * 1e3))
         self.timer.start()
         self.event("start", f"vehicle {cfg.daemon.vehicle}, {cfg.daemon.rate_hz:g} Hz, "
                             f"config {cfg.source}")
@@ -320,6 +330,10 @@ class Daemon:
                 self.log_failures += 1
                 self.rlog.log("flightlog", logging.ERROR, "flight log row: %r", exc)
         self.sd.watchdog_due(t_ns)
+        if self.phase_lock is not None:
+            shift = self.phase_lock.adjustment()
+            if shift:
+                timer.shift(shift)
         loop = self._loop
         if t_ns >= self._next_tel_ns:
             self._next_tel_ns = max(self._next_tel_ns + self._tel_period_ns, t_ns)
@@ -348,6 +362,8 @@ class Daemon:
             st.on_imu((imu.t_ns - self.t0_ns) * 1e-9, imu.alpha_rad, imu.wbar_rad_s,
                       imu.omega_B_rad_s)
             self._lat_imu_ns = imu.t_ns
+            if self.phase_lock is not None:
+                self.phase_lock.on_frame(t_ns - imu.t_ns)
             if self._spin_align:
                 self._align_spin(tick)
         pose = self.mocap.take(t_ns)
@@ -807,8 +823,17 @@ class Daemon:
             "log_path": self.log_path,
             "latency_us": rep["latency_us"],
             "gc": self.gc_watch.report(),
+            "imu_phase": self._phase_report(),
         })
         return s
+
+    def _phase_report(self) -> dict:
+        pl = self.phase_lock
+        if pl is None:
+            return {"locked": False}
+        return {"locked": True, "target_us": pl.target_ns / 1e3, "shifts": pl.shifts,
+                "shifted_us": pl.shifted_ns / 1e3,
+                "lag_median_us": None if pl.last_median_ns < 0 else pl.last_median_ns / 1e3}
 
     # -- between ticks: services' host interface ------------------------------------------------
     def _on_query(self, query) -> None:
@@ -996,6 +1021,7 @@ class Daemon:
     def _shutdown(self) -> None:
         self.sd.stopping("shutting down")
         self.gc_watch.remove()
+        self.cpu_latency.release()
         if self.timer is not None:
             self.timer.close()
         self._publish_events()

@@ -116,6 +116,49 @@ def set_cpu_affinity(cpus: set[int] | list[int]) -> RtResult:
     return RtResult(name, True, "set")
 
 
+class CpuLatencyRequest:
+    """A PM QoS request on /dev/cpu_dma_latency, held while this object is open.
+
+    The kernel keeps idle CPUs out of states whose exit latency exceeds max_us while the
+    file stays open (cyclictest does the same by default). Why: idle between two ticks
+    (~1.8 ms), the CPU sinks into a deep idle state (or, in a VM, the guest halts its vCPU)
+    and the next tick starts with cold caches: tools/bench_tick.py --pace-us 1500 measured
+    tick CPU p50 163-190 us against 135-140 us with the request at 0 us, p99 320-434
+    against 305-318 (warm, back-to-back ticks: 115 / 236 us). The price is power: the
+    idle CPUs poll instead of sleeping.
+    """
+
+    def __init__(self, path: str = "/dev/cpu_dma_latency") -> None:
+        self.path = path
+        self._fd: int | None = None
+
+    def hold(self, max_us: int) -> RtResult:
+        name = f"cpu_dma_latency({max_us} us)"
+        if not 0 <= max_us <= 2_000_000:
+            return RtResult(name, False, "max_us must be in [0, 2000000]")
+        self.release()
+        try:
+            fd = os.open(self.path, os.O_WRONLY)
+        except OSError as e:
+            return RtResult(name, False, f"{self.path}: {_errno_reason(e.errno)}")
+        try:
+            os.write(fd, max_us.to_bytes(4, "little", signed=True))
+        except OSError as e:
+            os.close(fd)
+            return RtResult(name, False, f"{self.path}: {_errno_reason(e.errno)}")
+        self._fd = fd
+        return RtResult(name, True, "held while the daemon runs")
+
+    @property
+    def held(self) -> bool:
+        return self._fd is not None
+
+    def release(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+
 def freeze_gc(disable: bool = False) -> RtResult:
     """gc.freeze(): objects made at start-up are never scanned again.
 

@@ -161,6 +161,17 @@ class PeriodicTimer:
             raise
         self._fd = fd
 
+    def shift(self, delta_ns: int) -> None:
+        """Move every future deadline by delta_ns (the tick indices keep counting): the
+        next period is delta_ns longer (later) or shorter (earlier). For phase-locking the
+        tick to another clock (holofc.daemon.phase)."""
+        if self._fd < 0:
+            raise RuntimeError("PeriodicTimer not started")
+        if abs(delta_ns) >= self.period_ns:
+            raise ValueError(f"shift {delta_ns} ns: must be below one period")
+        self.start_ns += delta_ns
+        timerfd_settime_abs(self._fd, self.deadline_ns(self.tick_index + 1), self.period_ns)
+
     def close(self) -> None:
         if self._fd < 0:
             return
