@@ -197,6 +197,11 @@ def _register_modules(sub) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
+    try:  # the environment's choice of inner loops, refused before anything runs
+        from holofc import native  # noqa: F401
+    except ValueError as exc:
+        print(f"holofc: {exc}", file=sys.stderr)
+        return 2
     parser = build_parser()
     COMMANDS.update(_register_modules(parser._subparsers._group_actions[0]))
     args = parser.parse_args(argv)

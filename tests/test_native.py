@@ -314,3 +314,14 @@ def test_law_argument_errors():
         c._law.step(*bad)
     with pytest.raises(ValueError, match="gains"):
         c._law.set_gains([1.0] * 5)
+
+
+def test_cli_refuses_a_bad_switch_with_a_message():
+    import subprocess
+    import sys
+
+    env = dict(os.environ, HOLOFC_NATIVE="yes")
+    r = subprocess.run([sys.executable, "-m", "holofc.cli", "sim", "hover", "--duration", "0.1"],
+                       capture_output=True, text=True, env=env, timeout=60)
+    assert r.returncode == 2
+    assert "HOLOFC_NATIVE='yes': must be 0" in r.stderr and "Traceback" not in r.stderr
