@@ -10,7 +10,7 @@
  *   Body.step       <- holofc/sim/plant.py  Plant.step / Plant._stage   (RK4, inputs held;
  *                      servo (28) with rate limit and end stops, BL-Ctrl lag)
  *   Decoupling.update <- holofc/model/decoupling.py  Decoupling.update_fast   (14)-(15), (24)
- *   weighted_solve  <- the A^+ step of TrackingController.step   (16), (23)
+ *   weighted_solve  <- TrackingController._solve_qr, the A^+ step of (16), (23)
  *   Law.step        <- TrackingController.step up to the solve, (16)-(20), (23)
  *                      (TrackingController._law_inputs_py)
  *
@@ -110,6 +110,29 @@ static int check_nargs(Py_ssize_t nargs, Py_ssize_t want, const char *name)
     return 0;
 }
 
+/* Per-rotor records: a sequence of 1..MAXR records of `width` floats each into
+ * out[i][0..width-1]; returns the number of records, or -1 with an exception set. */
+static int read_records(PyObject *rotors, int width, double out[MAXR][16])
+{
+    PyObject *seq = PySequence_Fast(rotors, "rotors: a sequence of float records");
+    if (!seq)
+        return -1;
+    Py_ssize_t n = PySequence_Fast_GET_SIZE(seq);
+    if (n < 1 || n > MAXR) {
+        Py_DECREF(seq);
+        PyErr_Format(PyExc_ValueError, "rotors: 1..%d records, got %zd", MAXR, n);
+        return -1;
+    }
+    for (Py_ssize_t i = 0; i < n; i++) {
+        if (read_doubles(PySequence_Fast_GET_ITEM(seq, i), out[i], width, "rotor record") < 0) {
+            Py_DECREF(seq);
+            return -1;
+        }
+    }
+    Py_DECREF(seq);
+    return (int)n;
+}
+
 /* ---------------------------------------------------------------------------- Body */
 
 typedef struct {
@@ -132,32 +155,21 @@ static int Body_init(BodyObject *self, PyObject *args, PyObject *kw)
     double inv_m, g;
     if (!PyArg_ParseTuple(args, "OOOddOO", &rotors, &I_P, &I_B, &inv_m, &g, &cT, &cQ))
         return -1;
-    PyObject *seq = PySequence_Fast(rotors, "rotors: a sequence of 16-float records");
-    if (!seq)
+    double r[MAXR][16];
+    int n = read_records(rotors, 16, r);
+    if (n < 0)
         return -1;
-    Py_ssize_t n = PySequence_Fast_GET_SIZE(seq);
-    if (n < 1 || n > MAXR) {
-        Py_DECREF(seq);
-        PyErr_Format(PyExc_ValueError, "rotors: 1..%d records, got %zd", MAXR, n);
-        return -1;
-    }
-    for (Py_ssize_t i = 0; i < n; i++) {
-        double r[16];
-        if (read_doubles(PySequence_Fast_GET_ITEM(seq, i), r, 16, "rotor record") < 0) {
-            Py_DECREF(seq);
-            return -1;
-        }
+    for (int i = 0; i < n; i++) {
         for (int k = 0; k < 3; k++) {
-            self->X[i][k] = r[k];
-            self->z0[i][k] = r[3 + k];
-            self->y0[i][k] = r[6 + k];
-            self->oz0[i][k] = r[9 + k];
-            self->oy0[i][k] = r[12 + k];
+            self->X[i][k] = r[i][k];
+            self->z0[i][k] = r[i][3 + k];
+            self->y0[i][k] = r[i][6 + k];
+            self->oz0[i][k] = r[i][9 + k];
+            self->oy0[i][k] = r[i][12 + k];
         }
-        self->sigma[i] = r[15];
+        self->sigma[i] = r[i][15];
     }
-    Py_DECREF(seq);
-    self->n = (int)n;
+    self->n = n;
     double ip[3], ib[3], t[3], q[3];
     if (read_doubles(I_P, ip, 3, "I_P") < 0 || read_doubles(I_B, ib, 3, "I_B") < 0 ||
         read_doubles(cT, t, 3, "c_T") < 0 || read_doubles(cQ, q, 3, "c_Q") < 0)
@@ -542,31 +554,20 @@ static int Dec_init(DecObject *self, PyObject *args, PyObject *kw)
     double inv_m;
     if (!PyArg_ParseTuple(args, "OOOOdO", &rotors, &cT, &cQ, &IBi, &inv_m, &gW))
         return -1;
-    PyObject *seq = PySequence_Fast(rotors, "rotors: a sequence of 13-float records");
-    if (!seq)
+    double r[MAXR][16];
+    int n = read_records(rotors, 13, r);
+    if (n < 0)
         return -1;
-    Py_ssize_t n = PySequence_Fast_GET_SIZE(seq);
-    if (n < 1 || n > MAXR) {
-        Py_DECREF(seq);
-        PyErr_Format(PyExc_ValueError, "rotors: 1..%d records, got %zd", MAXR, n);
-        return -1;
-    }
-    for (Py_ssize_t i = 0; i < n; i++) {
-        double r[13];
-        if (read_doubles(PySequence_Fast_GET_ITEM(seq, i), r, 13, "rotor record") < 0) {
-            Py_DECREF(seq);
-            return -1;
-        }
+    for (int i = 0; i < n; i++) {
         for (int k = 0; k < 3; k++) {
-            self->z0[i][k] = r[k];
-            self->y0[i][k] = r[3 + k];
-            self->oz0[i][k] = r[6 + k];
-            self->oy0[i][k] = r[9 + k];
+            self->z0[i][k] = r[i][k];
+            self->y0[i][k] = r[i][3 + k];
+            self->oz0[i][k] = r[i][6 + k];
+            self->oy0[i][k] = r[i][9 + k];
         }
-        self->sigma[i] = r[12];
+        self->sigma[i] = r[i][12];
     }
-    Py_DECREF(seq);
-    self->n = (int)n;
+    self->n = n;
     double t[3], q[3], ib[3];
     if (read_doubles(cT, t, 3, "c_T") < 0 || read_doubles(cQ, q, 3, "c_Q") < 0 ||
         read_doubles(IBi, ib, 3, "I_B_inv") < 0 || read_doubles(gW, self->gW, 3, "g_W") < 0)

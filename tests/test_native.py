@@ -163,15 +163,20 @@ def test_rank_loss_is_reported_and_flagged(use_native):
     report it, and the controller falls back to least squares and flags SAT_RANK."""
     if use_native and nat is None:
         pytest.skip("holofc._native not in use")
-    ctrl = TrackingController(P)
-    if not use_native:
-        ctrl._solve = ctrl._solve_qr
+    if use_native:
+        ctrl = TrackingController(P)
+        solve = nat.weighted_solve
+    else:  # the whole Python law, not only its solver
+        with native_sel.python_paths():
+            ctrl = TrackingController(P)
+        solve = ctrl._solve_qr
+    assert (ctrl._law is not None) == use_native
     d = Decoupling(P)
     w = SIGMA * np.array([0.0, 2.5e5, 0.0, 2.5e5])
     d.update(np.zeros(4), w, np.eye(3), np.zeros(3))
     assert np.linalg.matrix_rank(d.A) == 5
     u = np.full(8, 7.0)
-    assert ctrl._solve(d.A, ctrl.S, np.ones(6), np.zeros(8), u) > 0
+    assert solve(d.A, ctrl.S, np.ones(6), np.zeros(8), u) > 0
     assert np.all(u == 7.0), "a refused solve must leave u_out untouched"
     ctrl.reset(w)
     out = ctrl.step(0.002, Reference(), ControllerInput())
@@ -243,11 +248,14 @@ def test_copied_decoupling_writes_its_own_outputs():
 
     d = Decoupling(P)
     twin = copy.deepcopy(d)
-    twin.update_step(np.full(4, 0.3), SIGMA * 2.5e5, np.eye(3), np.zeros(3))
     ref = Decoupling(P)
     ref.update(np.full(4, 0.3), SIGMA * 2.5e5, np.eye(3), np.zeros(3))
-    np.testing.assert_allclose(twin.A, ref.A, rtol=1e-12)
-    assert np.all(d.A == 0.0), "the copy shares no buffer with the original"
+    updates = [twin.update_fast] + ([twin.update_native] if twin._native is not None else [])
+    for update in updates:
+        twin.A[:] = 0.0
+        update(np.full(4, 0.3), SIGMA * 2.5e5, np.eye(3), np.zeros(3))
+        np.testing.assert_allclose(twin.A, ref.A, rtol=1e-12)
+        assert np.all(d.A == 0.0), "the copy shares no buffer with the original"
 
 
 def _flown_pair(weighting="w_rest"):

@@ -459,33 +459,10 @@ class SmithPredictor:
         xm2, xd1, xd2 = self._xm2, self._xd1, self._xd2
         adv = self._advance
         g_none, g_m, g_0, g_1 = (0.0, 0.0), self._gam, self._g0, self._g1
-        # _advance inlined for its common case (linear, inside the rate limit and the end
-        # stops: the same operations), the call kept for the others: 8 calls a step
-        # were a third of this method's time
-        p00, p01, p10, p11 = self._phi
-        gm0, gm1 = g_m
-        g00, g01 = g_0
-        g10, g11 = g_1
-        rmax, a1, b1 = self._rmax, self.a1, self.b1
         for c in range(n):
             u = uu[c]
-            x1, x2 = xm1[c], xm2[c]
-            n1 = p00 * x1 + p01 * x2 + 0.0 * u + gm0 * u
-            n2 = p10 * x1 + p11 * x2 + 0.0 * u + gm1 * u
-            if (-rmax <= -a1 * x1 + x2 + b1 * u <= rmax
-                    and -rmax <= -a1 * n1 + n2 + b1 * u <= rmax and lo <= n1 <= hi):
-                xm1[c], xm2[c], rsat[c] = n1, n2, 0
-            else:
-                xm1[c], xm2[c], rsat[c] = adv(x1, x2, u, u, g_none, g_m)
-            ua, ub = u_n1[c], u_n[c]
-            x1, x2 = xd1[c], xd2[c]
-            n1 = p00 * x1 + p01 * x2 + g10 * ua + g00 * ub
-            n2 = p10 * x1 + p11 * x2 + g11 * ua + g01 * ub
-            if (-rmax <= -a1 * x1 + x2 + b1 * ua <= rmax
-                    and -rmax <= -a1 * n1 + n2 + b1 * ub <= rmax and lo <= n1 <= hi):
-                xd1[c], xd2[c] = n1, n2
-            else:
-                xd1[c], xd2[c], _ = adv(x1, x2, ua, ub, g_1, g_0)
+            xm1[c], xm2[c], rsat[c] = adv(xm1[c], xm2[c], u, u, g_none, g_m)
+            xd1[c], xd2[c], _ = adv(xd1[c], xd2[c], u_n1[c], u_n[c], g_1, g_0)
 
         self.alpha_cmd_rad[:] = uu
         self.mismatch_rad[:] = mism

@@ -136,9 +136,8 @@ class TrackingController:
         self._nu_b = np.zeros(6)
         self._rhs = np.zeros(2 * n)
         self._u = np.zeros(2 * n)
-        nat = native_sel.native
-        self._solve = self._solve_qr if nat is None else nat.weighted_solve
-        # the compiled input side of the law when built (Law.step = _law_inputs_py in C)
+        # the compiled input side of the law when built (Law.step = _law_inputs_py in C,
+        # its solve holofc._native.weighted_solve = _solve_qr)
         self._law = self._make_law()
         self.reset()
 
@@ -288,7 +287,7 @@ class TrackingController:
         n = self.n
         w = self.w
         R = x.R_WB
-        m.update_step(x.alpha_rad, w, R, x.omega_B)
+        m.update_fast(x.alpha_rad, w, R, x.omega_B)
         # (18): position, with p_dd from (24)
         pd, vd, ad, jd = ref.p_W.tolist(), ref.v_W.tolist(), ref.a_W.tolist(), ref.j_W.tolist()
         p, v, pdd = x.p_W.tolist(), x.v_W.tolist(), m.p_ddot_W.tolist()
@@ -319,7 +318,7 @@ class TrackingController:
         np.subtract(nu, m.b, out=self._nu_b)
         self.out.e_P_W[:] = e_p
         self.out.e_R[:] = e_R
-        return self._solve(m.A, self.S, self._nu_b, zb, self._u)
+        return self._solve_qr(m.A, self.S, self._nu_b, zb, self._u)
 
     def _solve_qr(self, A, S, nu_b, zb, u_out) -> int:
         """(16) with the weighting S: M = A S, u = S (zb + M^+ (nu - b - M zb)), the

@@ -103,23 +103,10 @@ class Hist:
 
 
 def _add2(pair: tuple[Hist, Hist], v_ns: int) -> None:
-    """Hist.add on the run's and the flight's histogram at once (one call per sample)."""
+    """Hist.add on the run's and the flight's histogram."""
     run, fl = pair
-    b = v_ns // 1000
-    if b >= run.nb:
-        b = run.nb - 1
-    elif b < 0:
-        b = 0
-    run.c[b] += 1
-    run.n += 1
-    if v_ns > run.max_ns:
-        run.max_ns = v_ns
-    if b >= fl.nb:
-        b = fl.nb - 1
-    fl.c[b] += 1
-    fl.n += 1
-    if v_ns > fl.max_ns:
-        fl.max_ns = v_ns
+    run.add(v_ns)
+    fl.add(v_ns)
 
 
 class TimingStats:

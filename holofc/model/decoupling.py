@@ -53,9 +53,8 @@ class Decoupling:
         self._cQ = tuple(float(c) * self.maps.drag_sign for c in self.maps.c_Q)
         self._IBi = tuple(float(self.I_B_inv[i, i]) for i in range(3))
         self._A_rows = [[0.0] * (2 * n) for _ in range(6)]
+        # compiled update when built (the controller's Law calls it from C)
         self._native = self._make_native()
-        # the 500 Hz path: compiled when built, else the float transcription below
-        self.update_step = self.update_native if self._native is not None else self.update_fast
 
     def _views(self) -> None:
         """The outputs are views of one flat buffer, the layout holofc._native writes:
@@ -71,7 +70,7 @@ class Decoupling:
 
     # copies and pickles rebuild the views (numpy copies a view as a separate array)
     # and the compiled object
-    _VIEWS = ("A", "b", "p_ddot_W", "omega_dot_B", "F_B", "tau_B", "update_step")
+    _VIEWS = ("A", "b", "p_ddot_W", "omega_dot_B", "F_B", "tau_B")
 
     def __getstate__(self) -> dict:
         state = {k: v for k, v in self.__dict__.items() if k not in self._VIEWS}
@@ -82,7 +81,6 @@ class Decoupling:
         self.__dict__.update(state)
         self._views()
         self._native = self._make_native() if state["_native"] else None
-        self.update_step = self.update_native if self._native is not None else self.update_fast
 
     def _make_native(self):
         nat = _native_sel.native
