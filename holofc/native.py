@@ -1,10 +1,12 @@
 """Which inner loops run: the compiled holofc._native or the Python float paths.
 
-holofc._native (holofc/_native.c) transcribes three hot float paths -- the complete
+holofc._native (holofc/_native.c) transcribes four hot float paths -- the complete
 model's right-hand side and RK4 step (fast_dynamics.py, sim/plant.py), Decoupling's
-A, b, (24) (model/decoupling.py) and the weighted A^+ solve of (16) (control/tracking.py)
--- and is pinned to them and to the numpy reference by tests/test_native.py. The Python
-paths stay the readable definition and run where the module was not built.
+A, b, (24) (model/decoupling.py), the weighted A^+ solve of (16) (control/tracking.py)
+and the tilt servos' Smith predictor with its PID, rate-limited model and Butterworth
+(SmithPredictor, control/servo.py) -- and is pinned to them and to the numpy reference
+by tests/test_native.py. The Python paths stay the readable definition and run where
+the module was not built. Objects consult `native` when they are constructed.
 
 HOLOFC_NATIVE=0 in the environment selects the Python paths on purpose (to compare, or
 to rule the C code out); 1 or unset: the compiled module when it is importable.

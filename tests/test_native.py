@@ -333,3 +333,262 @@ def test_cli_refuses_a_bad_switch_with_a_message():
                        capture_output=True, text=True, env=env, timeout=60)
     assert r.returncode == 2
     assert "HOLOFC_NATIVE='yes': must be 0" in r.stderr and "Traceback" not in r.stderr
+
+
+# ------------------------------------------------------------------ Smith predictor
+def _smith_pair(**kw):
+    """Two SmithPredictors with the same arguments: compiled (if built) and Python."""
+    from holofc.control.servo import SmithPredictor
+
+    c = SmithPredictor(**kw)
+    with native_sel.python_paths():
+        py = SmithPredictor(**kw)
+    assert py._c is None
+    return c, py
+
+
+_SMITH_OUTS = ("alpha_cmd_rad", "predicted_alpha_rad", "mismatch_rad", "saturated",
+               "saturation_count", "rate_saturated")
+
+
+def _smith_same(a, b, where):
+    for name in _SMITH_OUTS:
+        x, y = getattr(a, name), getattr(b, name)
+        assert x.dtype == y.dtype, f"{where}: {name} dtype"
+        np.testing.assert_array_equal(x, y, err_msg=f"{where}: {name}")
+    assert a.delayed_model_alpha_rad == b.delayed_model_alpha_rad, where
+
+
+class _SmithDrive:
+    """A long input sequence for a SmithPredictor: reference steps every 1 s, of
+    alternating sign, every other pair far beyond the end stops; a plant (first-order lag of the
+    command sent 18 ms earlier) measured with noise; the 55 Hz servo clock; inputs
+    alternate between arrays, lists and tuples."""
+
+    def __init__(self, n, seed=5):
+        from holofc.model.actuators import RateSampler
+
+        self.n = n
+        self.rng = np.random.default_rng(seed)
+        self.rs = RateSampler(55.0, phase_s=0.0013)
+        self.y = np.zeros(n)
+        self.sent = [np.zeros(n)] * 9
+        self.ref = np.zeros(n)
+
+    def inputs(self, k):
+        if k % 500 == 0:  # each channel: +-2.2 rad, then +-(0.2..1.4) rad, and again
+            j = k // 500
+            big = (j // 2 + np.arange(self.n)) % 2 == 0
+            self.ref = (-1.0) ** j * np.where(big, 2.2, self.rng.uniform(0.2, 1.4, self.n))
+        meas = self.y + self.rng.normal(scale=0.01, size=self.n)
+        due = self.rs.due(k * 0.002)
+        if k % 3 == 1:
+            return self.ref.tolist(), tuple(meas.tolist()), due
+        return self.ref.copy(), meas, due
+
+    def plant(self, u):
+        self.sent.append(np.array(u))
+        self.y += 0.08 * (self.sent.pop(0) - self.y)
+
+
+@needs_native
+@pytest.mark.parametrize("n, delay_s, rate", [(4, 0.018, 4.1), (4, 0.017, 4.1), (1, 0.0173, 4.1),
+                                               (1, 0.018, None), (4, 0.0171, None),
+                                               (4, 0.0, 4.1)])
+def test_smith_equals_the_python_path(n, delay_s, rate):
+    """6 s at 500 Hz through both paths, every output compared every step (bit for bit),
+    with live gain changes (kd 0 -> 0.05 -> 0.1) and a reset in the middle; the sequence
+    must reach the rate limit (and its substeps), both end stops, the anti-windup in both
+    of its causes and command saturation, else the comparison would prove little."""
+    from holofc.control.servo import PidGains
+
+    c, py = _smith_pair(n_channels=n, delay_s=delay_s, model_rate_max_rad_s=rate)
+    assert c._c is not None
+    assert c.delay_steps == py.delay_steps and c.delay_frac_s == py.delay_frac_s
+    assert (c.delay_frac_s == 0.0) == (delay_s in (0.018, 0.0))
+    n_sub = [0]
+    substeps = py._substeps
+
+    def counted(*a):
+        n_sub[0] += 1
+        return substeps(*a)
+
+    py._substeps = counted  # the Python twin counts the substepped model steps
+    drive = _SmithDrive(n)
+    seen = dict.fromkeys(("rate", "stop_hi", "stop_lo", "frozen_clip", "frozen_rate"), 0)
+    hi = c.alpha_max_rad
+    for k in range(3000):
+        if k == 1000:
+            g = PidGains(kp=8.0, ki=15.0, kd=0.05, tf_s=0.004)
+            c.set_gains(g)
+            py.set_gains(g)
+        if k == 1800:  # a kd change: the filtered D state is rescaled
+            g = PidGains(kp=5.0, ki=40.0, kd=0.1, tf_s=0.01)
+            c.set_gains(g)
+            py.set_gains(g)
+            assert c._d == py._d and c._i == py._i
+        if k == 2200:
+            meas = drive.y.copy()
+            c.reset(meas)
+            py.reset(meas)
+            _smith_same(c, py, "after reset")
+        r, y, due = drive.inputs(k)
+        i_before = list(py._i)
+        u = c.step(r, y, due)
+        assert py.step(r, y, due) is py.alpha_cmd_rad
+        assert u is c.alpha_cmd_rad
+        _smith_same(c, py, f"step {k}")
+        drive.plant(u)
+        seen["rate"] += int(c.rate_saturated.any())
+        seen["stop_hi"] += int((c.predicted_alpha_rad == hi).any())
+        seen["stop_lo"] += int((c.predicted_alpha_rad == -hi).any())
+        for ch in range(n):
+            if py._i[ch] == i_before[ch] and py._e[ch] != 0.0:
+                if abs(py._v[ch]) > hi:
+                    seen["frozen_clip"] += 1
+                elif py._rsat[ch] != 0:
+                    seen["frozen_rate"] += 1
+    # the whole state, not only the outputs
+    for name in py._STATE:
+        assert getattr(c, name) == getattr(py, name), name
+    assert c._bw._z1 == py._bw._z1 and c._bw._z2 == py._bw._z2
+    assert c.saturation_count.sum() > 0 and seen["frozen_clip"] > 0
+    assert seen["stop_hi"] > 0 and seen["stop_lo"] > 0, seen
+    if rate is None:
+        assert seen["rate"] == 0 and n_sub[0] == 0
+    else:
+        assert seen["rate"] > 0 and seen["frozen_rate"] > 0 and n_sub[0] > 0, (seen, n_sub)
+
+
+@needs_native
+def test_smith_scalar_and_odd_inputs_as_the_python_path():
+    """_floats' forms: a scalar for every channel, a 0-d array, ints, strided and
+    non-float64 arrays, memoryviews."""
+    c, py = _smith_pair()
+    base = np.linspace(-0.3, 0.4, 8)
+    forms = [(0.3, 0.1), (np.float64(-0.2), 1), (np.array(0.25), [0, 0, 0, 0]),
+             (base[::2], np.arange(4)), (np.arange(4, dtype=np.float32) / 7, memoryview(base[:4])),
+             (True, (0.1, 0.2, 0.3, 0.4))]
+    for k, (r, y) in enumerate(forms * 20):
+        c.step(r, y, k % 3 == 0)
+        py.step(r, y, k % 3 == 0)
+        _smith_same(c, py, f"form {k % len(forms)}")
+    c.reset(0.2)
+    py.reset(0.2)
+    _smith_same(c, py, "reset(scalar)")
+
+
+def test_smith_copies_and_pickles_continue_identically():
+    """deepcopy and pickle mid-sequence (of the predictor and of a whole FlightStack):
+    the twin continues exactly as the original, with outputs of its own; a compiled
+    predictor's pickle loads as a Python one where the module is not in use."""
+    import copy
+    import pickle
+
+    from holofc.control.servo import PidGains
+    from holofc.control.stack import FlightStack
+
+    sp = _smith_pair(kd=0.02)[0]
+    drive = _SmithDrive(4, seed=9)
+    for k in range(700):
+        r, y, due = drive.inputs(k)
+        drive.plant(sp.step(r, y, due))
+    with native_sel.python_paths():
+        as_py = pickle.loads(pickle.dumps(sp))
+    assert as_py._c is None
+    twins = [copy.deepcopy(sp), pickle.loads(pickle.dumps(sp)), as_py,
+             copy.deepcopy(copy.deepcopy(as_py))]
+    for t in twins[:2]:
+        assert (t._c is None) == (sp._c is None)
+    for t in twins:
+        assert t.alpha_cmd_rad is not sp.alpha_cmd_rad
+        _smith_same(t, sp, "copied")
+    for k in range(700, 1400):
+        if k == 1000:
+            for s in [sp] + twins:
+                s.set_gains(PidGains(kp=6.0, ki=20.0, kd=0.04, tf_s=0.005))
+        r, y, due = drive.inputs(k)
+        u = sp.step(r, y, due).copy()
+        for t in twins:
+            np.testing.assert_array_equal(t.step(r, y, due), u)
+            _smith_same(t, sp, f"twin at step {k}")
+        drive.plant(u)
+    stack = FlightStack(P)
+    stack.smith.reset([0.1, -0.2, 0.3, 0.0])
+    for k in range(100):
+        stack.smith.step([0.5, -1.0, 2.0, 0.0], [0.1, -0.2, 0.3, 0.0], k % 9 == 0)
+    for st2 in (copy.deepcopy(stack), pickle.loads(pickle.dumps(stack))):
+        assert (st2.smith._c is None) == (stack.smith._c is None)
+        a = copy.deepcopy(stack.smith)
+        before = stack.smith.alpha_cmd_rad.copy()
+        for k in range(50):
+            st2.smith.step([0.5, -1.0, 2.0, 0.0], [0.2, -0.1, 0.3, 0.0], k % 9 == 0)
+            a.step([0.5, -1.0, 2.0, 0.0], [0.2, -0.1, 0.3, 0.0], k % 9 == 0)
+        _smith_same(st2.smith, a, "copied stack")
+        np.testing.assert_array_equal(stack.smith.alpha_cmd_rad, before)
+
+
+@needs_native
+def test_smith_bad_arguments_raise_clear_errors():
+    c, py = _smith_pair()
+    for sp in (c, py):
+        sp.step(np.full(4, 0.3), np.zeros(4), True)
+    snap = c._native_state()
+    bad = [(([0.0] * 3, np.zeros(4), True), ValueError, "channels"),
+           ((np.zeros(4), np.zeros(5), True), ValueError, "channels"),
+           ((np.zeros((4, 1)), np.zeros(4), True), (TypeError, ValueError), None),
+           ((None, np.zeros(4), True), TypeError, None),
+           ((["a"] * 4, np.zeros(4), True), ValueError, "float"),
+           (([object()] * 4, np.zeros(4), True), TypeError, "float"),
+           ((np.zeros(4, dtype=complex), np.zeros(4), True), TypeError, "complex"),
+           ((np.zeros(4), np.zeros(4), np.ones(3)), ValueError, "ambiguous")]
+    for args, exc, match in bad:
+        for sp in (c, py):
+            with pytest.raises(exc, match=match):
+                sp.step(*args)
+    with pytest.raises(TypeError, match="takes 3 arguments"):
+        c._c.step(np.zeros(4), np.zeros(4))
+    with pytest.raises(ValueError, match="channels"):
+        c.reset([0.0, 1.0])
+    with pytest.raises(AttributeError):  # as the Python path: not a PidGains
+        c.set_gains(None)
+    with pytest.raises(TypeError):
+        c._c.set_gains("a", 1.0, 0.0, 0.0)
+    # nothing changed by the refused calls (the compiled step reads all inputs first)
+    assert c._native_state().keys() == snap.keys()
+    for name in c._STATE:
+        assert getattr(c, name) == snap[name], name
+    # the state loader refuses what does not fit, whole
+    st = c._c.state()
+    for i, v in ((0, [0.0] * 3), (4, st[4][:-1]), (5, c._hist_len), (12, [2, 0, 0, 0]),
+                 (13, [0.0] * 4)):
+        broken = list(st)
+        broken[i] = v
+        with pytest.raises(ValueError):
+            c._c.set_state(broken)
+    with pytest.raises(ValueError, match="15 items"):
+        c._c.set_state(st[:14])
+    assert c._c.state() == st
+    # the constructor checks its output arrays; an uninitialized object refuses to step
+    outs = [np.zeros(4)] * 3 + [np.zeros(4, bool), np.zeros(4, np.int64), np.zeros(4, bool)]
+    nat.Smith(4, 9, 10, [0.0] * 31, [1.0, 1.0, 0.0, 0.0], outs)
+    for i, arr in ((0, np.zeros(3)), (3, np.zeros(4)), (4, np.zeros(4, np.int32)),
+                   (1, np.zeros(8)[::2]), (2, np.zeros(4).astype("f4"))):
+        wrong = list(outs)
+        wrong[i] = arr
+        with pytest.raises(TypeError, match="need a"):
+            nat.Smith(4, 9, 10, [0.0] * 31, [1.0, 1.0, 0.0, 0.0], wrong)
+    with pytest.raises(TypeError, match="writable"):
+        ro = np.zeros(4)
+        ro.flags.writeable = False
+        nat.Smith(4, 9, 10, [0.0] * 31, [1.0, 1.0, 0.0, 0.0], [ro] + outs[1:])
+    with pytest.raises(ValueError, match="consts"):
+        nat.Smith(4, 9, 10, [0.0] * 30, [1.0, 1.0, 0.0, 0.0], outs)
+    with pytest.raises(ValueError, match="delay_steps"):
+        nat.Smith(4, -1, 10, [0.0] * 31, [1.0, 1.0, 0.0, 0.0], outs)
+    with pytest.raises(ValueError, match="n_channels"):
+        nat.Smith(-1, 9, 10, [0.0] * 31, [1.0, 1.0, 0.0, 0.0], outs)
+    with pytest.raises(RuntimeError, match="not initialized"):
+        nat.Smith.__new__(nat.Smith).step(np.zeros(4), np.zeros(4), True)
+    with pytest.raises(RuntimeError, match="already initialized"):
+        c._c.__init__(4, 9, 10, [0.0] * 31, [1.0, 1.0, 0.0, 0.0], outs)

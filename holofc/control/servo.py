@@ -5,6 +5,10 @@ never reads a clock. State is kept as plain Python floats: for four channels a s
 loop costs a few microseconds, a chain of small numpy calls several times more
 (docs/servo.md, "Cost"). Outputs are written into preallocated numpy arrays that are
 returned to the caller and overwritten by the next step (copy them to keep them).
+
+SmithPredictor runs compiled when holofc._native is built (holofc.native): its state then
+lives in a holofc._native.Smith, a transcription of the Python methods below, which stay
+the definition and the fallback (tests/test_native.py pins the two together).
 """
 
 from __future__ import annotations
@@ -14,6 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.linalg import expm
+
+from holofc import native as _native_sel
 
 # Eq. (28), normalized: G_est(s) = (b1 s + b0) / (s^2 + a1 s + a0).
 G_EST_B1 = 0.4 / 0.06
@@ -231,7 +237,17 @@ class SmithPredictor:
     Anti-windup (conditional integration): the integral stops while the command is
     clipped to an end stop, or the predicted servo is rate-saturated, in the direction
     the error pushes.
+
+    With holofc._native (chosen at construction, holofc.native) the state lives in a
+    compiled holofc._native.Smith and step, reset, set_gains and delayed_model_alpha_rad
+    delegate to it; the state lists of the Python path (_xm1, _e, _hist, _bw, ...) can
+    still be read, as a snapshot.
     """
+
+    # the Python path's state: what the compiled object holds instead, and what copies
+    # and pickles carry (in this form, whichever path made them)
+    _STATE = ("_xm1", "_xm2", "_xd1", "_xd2", "_hist", "_head", "_u", "_i", "_d",
+              "_yfb_prev", "_e", "_v", "_rsat")
 
     def __init__(
         self,
@@ -300,7 +316,8 @@ class SmithPredictor:
         self._gam_sub = (float(gam_s[0]), float(gam_s[1]))
 
         # B2 on [alpha_meas, y_d] as one 2n-channel filter.
-        self._bw = Butterworth2(butter_fc_hz, 1.0 / dt_s, 2 * n_channels)
+        self.butter_fc_hz = float(butter_fc_hz)
+        butterworth2_coefficients(butter_fc_hz, 1.0 / dt_s)  # refuses a bad fc on both paths
 
         # Outputs / diagnostics (overwritten every step).
         self.alpha_cmd_rad = np.zeros(n_channels)  # command held at the servos
@@ -309,7 +326,61 @@ class SmithPredictor:
         self.saturated = np.zeros(n_channels, dtype=bool)  # last sent command was clipped
         self.saturation_count = np.zeros(n_channels, dtype=np.int64)  # clipped samples sent
         self.rate_saturated = np.zeros(n_channels, dtype=bool)  # model at its rate limit
+        # the compiled predictor when built (its state replaces _bw and the _STATE lists)
+        self._c = self._make_native()
+        if self._c is None:
+            self._bw = Butterworth2(butter_fc_hz, 1.0 / dt_s, 2 * n_channels)
         self.reset(alpha0_rad)
+
+    # -- the compiled twin -----------------------------------------------------------------
+    def _make_native(self):
+        nat = _native_sel.native
+        if nat is None:
+            return None
+        (b0, b1, b2), (_, a1, a2) = butterworth2_coefficients(self.butter_fc_hz, 1.0 / self.dt_s)
+        consts = (self.dt_s, self.delay_frac_s, self._h_sub, self._rmax, self.a1, self.b1,
+                  self.a0, self.b0, self.alpha_min_rad, self.alpha_max_rad, *self._phi,
+                  *self._gam, *self._g0, *self._g1, *self._phi_sub, *self._gam_sub,
+                  b0, b1, b2, a1, a2)
+        g = self._gains
+        return nat.Smith(self.n_channels, self.delay_steps, self._n_sub, consts,
+                         (g.kp, g.ki, g.kd, g.tf_s),
+                         (self.alpha_cmd_rad, self.predicted_alpha_rad, self.mismatch_rad,
+                          self.saturated, self.saturation_count, self.rate_saturated))
+
+    def _native_state(self) -> dict:
+        """The compiled object's state as the Python path keeps it (lists, a Butterworth2)."""
+        *lists, z1, z2 = self._c.state()
+        state = dict(zip(self._STATE, lists, strict=True))
+        bw = Butterworth2(self.butter_fc_hz, 1.0 / self.dt_s, 2 * self.n_channels)
+        bw._z1, bw._z2 = z1, z2
+        state["_bw"] = bw
+        return state
+
+    def __getattr__(self, name: str):
+        # only reached for names not in __dict__: on the compiled path, the state lists
+        c = self.__dict__.get("_c")
+        if c is not None and (name in self._STATE or name == "_bw"):
+            return self._native_state()[name]
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+
+    # copies and pickles carry the Python path's state and rebuild the compiled object
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        c = state.pop("_c")
+        if c is not None:
+            state.update(self._native_state())
+        state["_c"] = c is not None
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        state = dict(state)
+        native = state.pop("_c", False)  # False: a pickle from before the compiled path
+        self.__dict__.update(state)
+        self._c = self._make_native() if native else None
+        if self._c is not None:
+            bw = self.__dict__.pop("_bw")
+            self._c.set_state([self.__dict__.pop(k) for k in self._STATE] + [bw._z1, bw._z2])
 
     # -- gains ---------------------------------------------------------------------------
     @property
@@ -318,6 +389,10 @@ class SmithPredictor:
 
     def set_gains(self, gains: PidGains) -> None:
         """Swap gains at a tick boundary, bumplessly (the unclipped output is kept)."""
+        if self._c is not None:
+            self._c.set_gains(gains.kp, gains.ki, gains.kd, gains.tf_s)
+            self._gains = gains
+            return
         old = self._gains
         scale = gains.kd / old.kd if old.kd > 0.0 else 0.0
         for i in range(self.n_channels):
@@ -331,10 +406,15 @@ class SmithPredictor:
     def delayed_model_alpha_rad(self) -> list[float]:
         """y_d: the model's tilt delayed by T, i.e. the predicted *measured* angle (the
         daemon substitutes it for the measurement while the IMU link is silent)."""
+        if self._c is not None:
+            return self._c.delayed_model_alpha()
         return list(self._xd1)
 
     def reset(self, alpha_rad) -> None:
         """Everything at rest at alpha (model, delay history, filters, PID)."""
+        if self._c is not None:
+            self._c.reset(alpha_rad)
+            return
         a = _floats(alpha_rad, self.n_channels)
         a = [min(max(v, self.alpha_min_rad), self.alpha_max_rad) for v in a]
         u = [v * self.a0 / self.b0 for v in a]
@@ -414,6 +494,8 @@ class SmithPredictor:
 
     def step(self, alpha_ref_rad, alpha_meas_rad, servo_sample_due: bool) -> np.ndarray:
         """One controller step; returns the command to send (internal array, do not keep)."""
+        if self._c is not None:
+            return self._c.step(alpha_ref_rad, alpha_meas_rad, servo_sample_due)
         n = self.n_channels
         r = _floats(alpha_ref_rad, n)
         y = _floats(alpha_meas_rad, n)
