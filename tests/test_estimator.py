@@ -68,3 +68,38 @@ def test_attitude_jump_is_rejected_and_gyro_propagates_between_samples():
     x = ControllerInput()
     est.fill(0.004, x)
     np.testing.assert_allclose(x.R_WB, exp_so3([0, 0, 0.5 * 0.004]), atol=1e-12)
+
+
+def test_float_paths_match_an_independent_scipy_computation():
+    """The per-tick float arithmetic (quaternion -> R, the attitude-jump angle, the
+    filtered velocity, exp([omega dt]x) propagation) against scipy's Rotation and
+    lfilter on the same samples."""
+    from scipy.signal import butter, lfilter
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(7)
+    rate, fc = 200.0, 15.0
+    est = PoseEstimator(rate, fc)
+    n = 400
+    t = np.arange(n) / rate
+    p = np.stack([0.4 * np.sin(1.3 * t), 0.3 * np.cos(0.7 * t), 1.0 + 0.1 * t], axis=1)
+    p += rng.normal(0.0, 1e-4, p.shape)
+    rotvec = np.stack([0.2 * np.sin(t), 0.1 * np.cos(2 * t), 0.5 * t], axis=1)
+    rots = Rotation.from_rotvec(rotvec)
+    q_xyzw = rots.as_quat() * 1.01  # not unit: the estimator normalizes
+    x = ControllerInput()
+    omega = np.array([0.3, -0.2, 0.5])
+    est.on_gyro(0.0, omega)
+    for k in range(n):
+        assert est.on_mocap(t[k], p[k], np.r_[q_xyzw[k, 3], q_xyzw[k, :3]])
+    np.testing.assert_allclose(est.R_WB, rots[-1].as_matrix(), atol=1e-14)
+    b, a = butter(2, fc, fs=rate)
+    v_ref = lfilter(b, a, np.diff(p, axis=0) * rate, axis=0)[-1]
+    # the filter starts at rest on 0 (first difference after the second pose)
+    np.testing.assert_allclose(est.v_W, v_ref, rtol=1e-9, atol=1e-12)
+    dt = 0.0037
+    est.fill(t[-1] + dt, x)
+    R_ref = rots[-1].as_matrix() @ Rotation.from_rotvec(omega * dt).as_matrix()
+    np.testing.assert_allclose(x.R_WB, R_ref, atol=1e-14)
+    np.testing.assert_allclose(x.p_W, p[-1] + v_ref * dt, rtol=1e-9, atol=1e-12)
+    np.testing.assert_array_equal(x.omega_B, omega)

@@ -20,7 +20,7 @@ import numpy as np
 
 from holofc.control.servo import Butterworth2
 from holofc.control.tracking import ControllerInput
-from holofc.model.so3 import exp_so3, quat_to_R
+from holofc.model.so3 import exp_so3_rows, mul33_rows, quat_to_R_rows
 
 __all__ = ["PoseEstimator", "MocapCounters"]
 
@@ -57,16 +57,23 @@ class PoseEstimator:
     def reset(self) -> None:
         self.t_mocap_s = -math.inf
         self.t_gyro_s = -math.inf
+        # the estimate as arrays (read by the daemon, the tests) and as floats (the
+        # per-tick arithmetic: ~1 us per numpy call on 3-vectors); written together
         self.p_W = np.zeros(3)
         self.v_W = np.zeros(3)
         self.R_WB = np.eye(3)
         self.omega_B = np.zeros(3)
+        self._p = [0.0, 0.0, 0.0]
+        self._v = [0.0, 0.0, 0.0]
+        self._R = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]  # R_WB row-major
+        self._w = [0.0, 0.0, 0.0]
         self._n_pose = 0
         self._vfilt.reset(0.0)
 
     # -- inputs --------------------------------------------------------------------------
     def on_gyro(self, t_s: float, omega_B) -> None:
         self.omega_B[:] = omega_B
+        self._w = self.omega_B.tolist()
         self.t_gyro_s = t_s
 
     def on_mocap(self, t_s: float, p_W, q_WB, valid: bool = True) -> bool:
@@ -75,34 +82,43 @@ class PoseEstimator:
         if not valid:
             c.rejected_invalid += 1
             return False
-        p = [float(v) for v in p_W]
-        q = [float(v) for v in q_WB]
-        if not (math.isfinite(t_s) and all(map(math.isfinite, p)) and all(map(math.isfinite, q))):
+        p = _floats(p_W, 3)
+        qw, qx, qy, qz = _floats(q_WB, 4)
+        isf = math.isfinite
+        if not (isf(t_s) and isf(p[0]) and isf(p[1]) and isf(p[2]) and isf(qw) and isf(qx)
+                and isf(qy) and isf(qz)):
             c.rejected_nonfinite += 1
             return False
-        nq = math.sqrt(sum(v * v for v in q))
+        nq = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
         if not 0.5 < nq < 1.5:
             c.rejected_invalid += 1
             return False
         if t_s <= self.t_mocap_s:
             c.rejected_out_of_order += 1
             return False
-        R = quat_to_R(q)
+        R = quat_to_R_rows(qw / nq, qx / nq, qy / nq, qz / nq)
         if self._n_pose > 0:
             dt = t_s - self.t_mocap_s
-            dp = math.dist(p, self.p_W)
-            if dp > self.max_speed_m_s * dt + self.jump_margin_m:
+            p0 = self._p
+            if math.dist(p, p0) > self.max_speed_m_s * dt + self.jump_margin_m:
                 c.rejected_jump += 1
                 return False
-            cos_th = (float(np.trace(self.R_WB.T @ R)) - 1.0) / 2.0
-            dth = math.acos(max(-1.0, min(1.0, cos_th)))
+            # the angle between the two attitudes: trace(R0^T R) = sum of R0_ij R_ij
+            R0 = self._R
+            tr = (R0[0] * R[0] + R0[1] * R[1] + R0[2] * R[2] + R0[3] * R[3] + R0[4] * R[4]
+                  + R0[5] * R[5] + R0[6] * R[6] + R0[7] * R[7] + R0[8] * R[8])
+            dth = math.acos(max(-1.0, min(1.0, (tr - 1.0) / 2.0)))
             if dth > self.max_rate_rad_s * dt + self.jump_margin_rad:
                 c.rejected_jump += 1
                 return False
-            v_raw = [(p[i] - self.p_W[i]) / dt for i in range(3)]
-            self.v_W[:] = self._vfilt.step_floats(v_raw)
+            v = self._vfilt.step_floats([(p[0] - p0[0]) / dt, (p[1] - p0[1]) / dt,
+                                         (p[2] - p0[2]) / dt])
+            self._v = v
+            self.v_W[:] = v
+        self._p = p
+        self._R = R
         self.p_W[:] = p
-        self.R_WB[:] = R
+        self.R_WB.flat = R
         self.t_mocap_s = t_s
         self._n_pose += 1
         c.accepted += 1
@@ -113,6 +129,9 @@ class PoseEstimator:
         self.p_W[:] = p_W
         self.v_W[:] = v_W
         self.R_WB[:] = R_WB
+        self._p = self.p_W.tolist()
+        self._v = self.v_W.tolist()
+        self._R = self.R_WB.ravel().tolist()
         self.t_mocap_s = t_s
         self._n_pose = 1
         self._vfilt.reset(np.asarray(v_W, dtype=float))
@@ -122,15 +141,25 @@ class PoseEstimator:
         return t_s - self.t_mocap_s
 
     def fill(self, t_s: float, x: ControllerInput) -> None:
-        """The estimate at time t_s into x (p, v, R, omega)."""
+        """The estimate at time t_s into x (p, v, R, omega): p extrapolated with v, R
+        propagated with omega_B over the time since the pose, R_WB exp([omega_B dt]x)."""
         dt = max(0.0, t_s - self.t_mocap_s) if self._n_pose else 0.0
-        # floats, not numpy expressions: this runs every tick (~1 us per numpy call)
-        (px, py, pz), (vx, vy, vz) = self.p_W.tolist(), self.v_W.tolist()
+        (px, py, pz), (vx, vy, vz) = self._p, self._v
         x.p_W[:] = (px + vx * dt, py + vy * dt, pz + vz * dt)
-        x.v_W[:] = self.v_W
+        x.v_W[:] = self._v
         if dt > 0.0:
-            wx, wy, wz = self.omega_B.tolist()
-            np.matmul(self.R_WB, exp_so3((wx * dt, wy * dt, wz * dt)), out=x.R_WB)
+            wx, wy, wz = self._w
+            x.R_WB.flat = mul33_rows(self._R, exp_so3_rows(wx * dt, wy * dt, wz * dt))
         else:
-            x.R_WB[:] = self.R_WB
-        x.omega_B[:] = self.omega_B
+            x.R_WB.flat = self._R
+        x.omega_B[:] = self._w
+
+
+def _floats(v, n: int) -> list[float]:
+    if isinstance(v, np.ndarray):
+        f = v.tolist()
+    else:
+        f = [float(e) for e in v]
+    if len(f) != n:
+        raise ValueError(f"expected {n} values, got {len(f)}")
+    return f

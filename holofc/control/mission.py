@@ -92,7 +92,6 @@ class _Warped:
         self.ramp_s = ramp_s
         # full speed in the middle; the two ramps together lose one ramp of scenario time
         self.duration_s = traj.duration_s + ramp_s
-        self._inner = Reference()
 
     def tau(self, t: float) -> tuple[float, float, float, float]:
         Tr, T = self.ramp_s, self.duration_s
@@ -111,20 +110,17 @@ class _Warped:
 
     def fill(self, t: float, ref: Reference) -> None:
         tau, td, tdd, tddd = self.tau(t)
-        r = self.traj.sample(tau, self._inner)
+        (px, py, pz), (vx, vy, vz), (ax, ay, az), (jx, jy, jz), R_WD, (wx, wy, wz), \
+            (dx, dy, dz), (ex, ey, ez) = self.traj.values(tau)
         # chain rule (module docstring) on floats: 3-vectors cost numpy ~1 us a call
         td2, td3, c3 = td * td, td * td * td, 3.0 * td * tdd
         ox, oy, oz = self._offset_l
-        (px, py, pz), (vx, vy, vz) = r.p_W.tolist(), r.v_W.tolist()
-        (ax, ay, az), (jx, jy, jz) = r.a_W.tolist(), r.j_W.tolist()
         ref.p_W[:] = (px + ox, py + oy, pz + oz)
         ref.v_W[:] = (vx * td, vy * td, vz * td)
         ref.a_W[:] = (ax * td2 + vx * tdd, ay * td2 + vy * tdd, az * td2 + vz * tdd)
         ref.j_W[:] = (jx * td3 + c3 * ax + vx * tddd, jy * td3 + c3 * ay + vy * tddd,
                       jz * td3 + c3 * az + vz * tddd)
-        ref.R_WD[:] = r.R_WD
-        (wx, wy, wz), (dx, dy, dz) = r.omega_D.tolist(), r.omega_dot_D.tolist()
-        ex, ey, ez = r.omega_ddot_D.tolist()
+        ref.R_WD.flat = R_WD
         ref.omega_D[:] = (wx * td, wy * td, wz * td)
         ref.omega_dot_D[:] = (dx * td2 + wx * tdd, dy * td2 + wy * tdd, dz * td2 + wz * tdd)
         ref.omega_ddot_D[:] = (ex * td3 + c3 * dx + wx * tddd, ey * td3 + c3 * dy + wy * tddd,

@@ -9,6 +9,7 @@ step this same object; only who calls on_imu / on_mocap / step, and when, differ
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -90,8 +91,9 @@ class FlightStack:
             out.alpha_cmd_rad[:] = self.smith.step(alpha_des, self.alpha_meas_rad, tilt_due)
         else:
             out.alpha_cmd_rad[:] = alpha_des
-        w = cout.w
-        out.wbar_cmd_rad_s[:] = np.sign(w) * np.sqrt(np.abs(w))
+        # signed square root of the signed squares w, on floats (3 numpy calls cost more)
+        sqrt = math.sqrt
+        out.wbar_cmd_rad_s[:] = [sqrt(v) if v >= 0.0 else -sqrt(-v) for v in cout.w.tolist()]
         return out
 
     def set_gains(self, gains: Gains) -> None:

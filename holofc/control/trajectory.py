@@ -21,6 +21,8 @@ __all__ = ["step7", "step7_integral", "SmoothStep", "JerkLimitedMove", "Sinusoid
            "Trajectory", "hover_at_attitude", "rotate_on_spot", "rotate_sinusoid", "eight_shape",
            "axis_angle"]
 
+_ZERO3 = (0.0, 0.0, 0.0)
+
 
 # ---- scalar profiles: value(t) -> (x, x_d, x_dd, x_ddd) ---------------------------------
 def step7(u: float) -> tuple[float, float, float, float]:
@@ -148,11 +150,13 @@ class Sinusoid:
 class FixedPoint:
     p_W: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
+    def values(self, t: float) -> tuple:
+        """p, v, a, j at t as float triples."""
+        p = self.p_W
+        return (float(p[0]), float(p[1]), float(p[2])), _ZERO3, _ZERO3, _ZERO3
+
     def fill(self, t: float, ref: Reference) -> None:
-        ref.p_W[:] = self.p_W
-        ref.v_W[:] = 0.0
-        ref.a_W[:] = 0.0
-        ref.j_W[:] = 0.0
+        _fill_path(self.values(t), ref)
 
 
 @dataclass(frozen=True)
@@ -165,14 +169,21 @@ class EightShape:
     wy_rad_s: float = 0.27
     z_m: float = 1.0
 
-    def fill(self, t: float, ref: Reference) -> None:
+    def values(self, t: float) -> tuple:
+        """p, v, a, j at t as float triples."""
         a, b, wx, wy = self.ax_m, self.ay_m, self.wx_rad_s, self.wy_rad_s
         sx, cx = math.sin(wx * t), math.cos(wx * t)
         sy, cy = math.sin(wy * t), math.cos(wy * t)
-        ref.p_W[:] = (a * sx, b * sy, self.z_m)
-        ref.v_W[:] = (a * wx * cx, b * wy * cy, 0.0)
-        ref.a_W[:] = (-a * wx * wx * sx, -b * wy * wy * sy, 0.0)
-        ref.j_W[:] = (-a * wx ** 3 * cx, -b * wy ** 3 * cy, 0.0)
+        return ((a * sx, b * sy, self.z_m), (a * wx * cx, b * wy * cy, 0.0),
+                (-a * wx * wx * sx, -b * wy * wy * sy, 0.0),
+                (-a * wx ** 3 * cx, -b * wy ** 3 * cy, 0.0))
+
+    def fill(self, t: float, ref: Reference) -> None:
+        _fill_path(self.values(t), ref)
+
+
+def _fill_path(pvaj: tuple, ref: Reference) -> None:
+    ref.p_W[:], ref.v_W[:], ref.a_W[:], ref.j_W[:] = pvaj
 
 
 # ---- trajectory = position path + attitude profile ---------------------------------------
@@ -194,18 +205,27 @@ class Trajectory:
         # R_d = R0 exp(th K) = R0 + sin(th) R0 K + (1 - cos(th)) R0 K^2 (Rodrigues)
         self._R0K = self.R0 @ K
         self._R0K2 = self.R0 @ K @ K
+        # row-major floats for sample(), which runs every tick (numpy ~1 us a call)
+        self._rows = tuple(zip(self.R0.ravel().tolist(), self._R0K.ravel().tolist(),
+                               self._R0K2.ravel().tolist(), strict=True))
+        self._axis_l = self.axis.tolist()
+
+    def values(self, t: float) -> tuple:
+        """(p, v, a, j, R_WD row-major, omega_D, omega_dot_D, omega_ddot_D) at t, floats:
+        what sample() writes into a Reference (the daemon's mission reads them as they
+        are, every tick)."""
+        p, v, a, j = self.path.values(t)
+        th, thd, thdd, thddd = self.angle(t)
+        s, c1 = math.sin(th), 1.0 - math.cos(th)
+        kx, ky, kz = self._axis_l
+        return (p, v, a, j, [rk * s + r0 + c1 * rk2 for r0, rk, rk2 in self._rows],
+                (kx * thd, ky * thd, kz * thd), (kx * thdd, ky * thdd, kz * thdd),
+                (kx * thddd, ky * thddd, kz * thddd))
 
     def sample(self, t: float, ref: Reference | None = None) -> Reference:
         ref = ref if ref is not None else Reference()
-        self.path.fill(t, ref)
-        th, thd, thdd, thddd = self.angle(t)
-        R = ref.R_WD
-        np.multiply(self._R0K, math.sin(th), out=R)
-        R += self.R0
-        R += (1.0 - math.cos(th)) * self._R0K2
-        ref.omega_D[:] = self.axis * thd
-        ref.omega_dot_D[:] = self.axis * thdd
-        ref.omega_ddot_D[:] = self.axis * thddd
+        (ref.p_W[:], ref.v_W[:], ref.a_W[:], ref.j_W[:], ref.R_WD.flat, ref.omega_D[:],
+         ref.omega_dot_D[:], ref.omega_ddot_D[:]) = self.values(t)
         return ref
 
 

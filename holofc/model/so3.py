@@ -10,8 +10,9 @@ import math
 
 import numpy as np
 
-__all__ = ["rot_x", "rot_y", "rot_z", "skew", "vee", "exp_so3", "quat_to_R", "R_to_quat",
-           "parse_attitude", "rpy_from_R", "orthonormalize"]
+__all__ = ["rot_x", "rot_y", "rot_z", "skew", "vee", "exp_so3", "exp_so3_rows", "mul33_rows",
+           "quat_to_R", "quat_to_R_rows", "R_to_quat", "parse_attitude", "rpy_from_R",
+           "orthonormalize"]
 
 
 def rot_x(a: float) -> np.ndarray:
@@ -41,9 +42,13 @@ def vee(S: np.ndarray) -> np.ndarray:
 
 
 def exp_so3(phi) -> np.ndarray:
-    """Rodrigues' formula: the rotation by angle |phi| about phi/|phi| (floats: it runs
-    every tick in the estimator)."""
+    """Rodrigues' formula: the rotation by angle |phi| about phi/|phi|."""
     x, y, z = (float(v) for v in phi)
+    return np.array(exp_so3_rows(x, y, z)).reshape(3, 3)
+
+
+def exp_so3_rows(x: float, y: float, z: float) -> list[float]:
+    """exp_so3 on floats, row-major (the estimator runs it every tick)."""
     th2 = x * x + y * y + z * z
     if th2 < 1e-16:
         a, b = 1.0 - th2 / 6.0, 0.5 - th2 / 24.0
@@ -51,10 +56,18 @@ def exp_so3(phi) -> np.ndarray:
         th = math.sqrt(th2)
         a, b = math.sin(th) / th, (1.0 - math.cos(th)) / th2
     # I + a K + b K^2, K = [phi]x, K^2 = phi phi^T - th2 I
-    return np.array([
-        [1.0 - b * (y * y + z * z), b * x * y - a * z, b * x * z + a * y],
-        [b * x * y + a * z, 1.0 - b * (x * x + z * z), b * y * z - a * x],
-        [b * x * z - a * y, b * y * z + a * x, 1.0 - b * (x * x + y * y)]])
+    return [1.0 - b * (y * y + z * z), b * x * y - a * z, b * x * z + a * y,
+            b * x * y + a * z, 1.0 - b * (x * x + z * z), b * y * z - a * x,
+            b * x * z - a * y, b * y * z + a * x, 1.0 - b * (x * x + y * y)]
+
+
+def mul33_rows(A: list[float], B: list[float]) -> list[float]:
+    """A B for row-major 3x3 float lists."""
+    a0, a1, a2, a3, a4, a5, a6, a7, a8 = A
+    b0, b1, b2, b3, b4, b5, b6, b7, b8 = B
+    return [a0 * b0 + a1 * b3 + a2 * b6, a0 * b1 + a1 * b4 + a2 * b7, a0 * b2 + a1 * b5 + a2 * b8,
+            a3 * b0 + a4 * b3 + a5 * b6, a3 * b1 + a4 * b4 + a5 * b7, a3 * b2 + a4 * b5 + a5 * b8,
+            a6 * b0 + a7 * b3 + a8 * b6, a6 * b1 + a7 * b4 + a8 * b7, a6 * b2 + a7 * b5 + a8 * b8]
 
 
 def orthonormalize(R: np.ndarray) -> np.ndarray:
@@ -65,14 +78,17 @@ def orthonormalize(R: np.ndarray) -> np.ndarray:
 
 
 def quat_to_R(q) -> np.ndarray:
-    """Unit quaternion (w, x, y, z) to rotation matrix."""
+    """Unit quaternion (w, x, y, z) to rotation matrix (normalized first)."""
     w, x, y, z = (float(v) for v in q)
     n = math.sqrt(w * w + x * x + y * y + z * z)
-    w, x, y, z = w / n, x / n, y / n, z / n
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+    return np.array(quat_to_R_rows(w / n, x / n, y / n, z / n)).reshape(3, 3)
+
+
+def quat_to_R_rows(w: float, x: float, y: float, z: float) -> list[float]:
+    """quat_to_R of a unit quaternion on floats, row-major (no normalization)."""
+    return [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]
 
 
 def R_to_quat(R: np.ndarray) -> np.ndarray:
