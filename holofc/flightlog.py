@@ -232,6 +232,10 @@ class FlightLog:
         elif self.auto_flush and t_ns >= self._next_flush_ns:
             self._flush(t_ns)
 
+    def flush_due(self, t_ns: int) -> bool:
+        """Whether maybe_flush(t_ns) would write (a cheap test for the tick)."""
+        return self._next_flush_ns is not None and t_ns >= self._next_flush_ns
+
     def maybe_flush(self, t_ns: int) -> bool:
         """With auto_flush=False: call when convenient (e.g. loop.call_soon after the tick)."""
         if self._next_flush_ns is not None and t_ns >= self._next_flush_ns:

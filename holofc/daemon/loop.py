@@ -340,7 +340,8 @@ class Daemon:
             loop.call_soon(self._publish_state)
         if self.sup.events:
             loop.call_soon(self._publish_events)
-        if self.flightlog is not None and self.flightlog.auto_flush is False:
+        fl = self.flightlog
+        if fl is not None and fl.auto_flush is False and fl.flush_due(t_ns):
             loop.call_soon(self._maybe_flush, t_ns)
         if self._exit_ticks >= 0:
             self._exit_ticks -= 1
@@ -448,15 +449,14 @@ class Daemon:
                                    + (0.0 + ac[0] + ac[1] + ac[2] + ac[3]))
             h.nonfinite = (not finite) or bool(cout.saturation & SAT_NONFINITE)
             h.saturated = bool(cout.saturation & _SAT_TRACKING)
-            e = cout.e_P_W
-            h.position_error_m = math.sqrt(float(e[0]) ** 2 + float(e[1]) ** 2
-                                           + float(e[2]) ** 2)
+            ex, ey, ez = e = cout.e_P_W.tolist()
+            h.position_error_m = math.sqrt(ex * ex + ey * ey + ez * ez)
             if finite:  # otherwise the last finite command is sent again
                 self._cmd_wbar = wc
                 self._cmd_alpha = ac
             self._send_commands(spin_due, tilt_due, self._cmd_wbar, self._cmd_alpha, t_ns)
             if self.phase == self.scenario and act is Action.MISSION:
-                self.flight.add(t_s, e, cout.e_R)
+                self.flight.add(t_s, e, cout.e_R.tolist())
         elif act is Action.IDLE:
             self._send_commands(spin_due, tilt_due, _ZERO4, _ZERO4, t_ns)
         elif act is Action.STOP:

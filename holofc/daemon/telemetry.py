@@ -199,6 +199,7 @@ class FlightStats:
         self.start_counts: dict = {}
 
     def add(self, t_s: float, e_P, e_R) -> None:
+        """One tick of the scenario; e_P, e_R as float sequences (lists from tolist())."""
         e = math.sqrt(e_P[0] * e_P[0] + e_P[1] * e_P[1] + e_P[2] * e_P[2])
         if self.n == 0:
             self.t_scn_start = t_s
