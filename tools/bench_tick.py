@@ -13,6 +13,8 @@ With sections on (default), methods on the tick's path are wrapped with
 perf_counter_ns accumulators (~0.2 us of overhead per wrapped call): per call p50/p99,
 calls per tick and the mean per tick, over the FLYING ticks only, plus the rest of the
 tick (total minus the outer sections). --no-sections gives the totals without wrappers.
+The tick wall time is also split by what the tick had to do (a pose accepted, a TILT_CMD
+written, both, neither): whether the tail is one kind of tick or all of them.
 
     .venv/bin/python tools/bench_tick.py                      # eight, 10 s of scenario
     .venv/bin/python tools/bench_tick.py --duration 30 --json
@@ -254,6 +256,8 @@ def _run(emu: EmulatedBoards, d: Daemon, clock: _VClock, scenario: str, duration
     tick_wall: list[int] = []
     tick_cpu: list[int] = []
     rest_ns: list[int] = []
+    kind_wall: dict[str, list[int]] = {}   # tick wall by what the tick had to do
+    acc = d.stack.estimator.counters
     gc.collect()
     gc.freeze()
     d.gc_watch.install()
@@ -293,6 +297,7 @@ def _run(emu: EmulatedBoards, d: Daemon, clock: _VClock, scenario: str, duration
             clock.set(t_ns)
             if pace_s:  # idle before the tick, as the real loop sleeps until its deadline
                 time.sleep(pace_s)
+            n_acc = acc.accepted
             c0 = time.thread_time_ns()
             w0 = time.perf_counter_ns()
             d._tick(j, 1, t_ns)
@@ -302,6 +307,9 @@ def _run(emu: EmulatedBoards, d: Daemon, clock: _VClock, scenario: str, duration
                 flight_ticks += 1
                 tick_wall.append(w1 - w0)
                 tick_cpu.append(c1 - c0)
+                kind = ("pose" if acc.accepted != n_acc else "no pose") + (
+                    ", TILT_CMD" if d._tilt_sent else "")
+                kind_wall.setdefault(kind, []).append(w1 - w0)
                 read_ns.append(read_dt)
                 if sec is not None:
                     rest_ns.append(w1 - w0 - sec.tick_outer_ns())
@@ -346,6 +354,7 @@ def _run(emu: EmulatedBoards, d: Daemon, clock: _VClock, scenario: str, duration
         "position_error_mean_mm": (summ.get("position_error_m", {}).get("mean", math.nan)
                                    * 1e3),
         "tick_wall_us": _pcts(tick_wall), "tick_cpu_us": _pcts(tick_cpu),
+        "tick_wall_by_kind_us": {k: _pcts(v) for k, v in sorted(kind_wall.items())},
         "daemon_tick_compute_us": rep["tick_compute_us"],
         "latency_us": rep["latency_us"],
         "readers_us": _pcts(read_ns),
@@ -375,6 +384,9 @@ def _print(r: dict) -> None:
     tw, tc = r["tick_wall_us"], r["tick_cpu_us"]
     print(f"  tick wall  p50 {f(tw['p50'])} p99 {f(tw['p99'])} mean {f(tw['mean'])} us"
           f"   (cpu p50 {f(tc['p50'])} p99 {f(tc['p99'])})")
+    for kind, p in r["tick_wall_by_kind_us"].items():
+        print(f"    {kind:18s} {p['n'] / max(1, r['flight_ticks']):5.1%} of ticks: "
+              f"p50 {f(p['p50'])} p99 {f(p['p99'])} us")
     lat = r["latency_us"]
     print(f"  latency imu->cmd p50 {lat['imu_to_command']['p50']:.0f} us, "
           f"mocap->cmd p50 {lat['mocap_to_command']['p50']:.0f} us (virtual clock)")
