@@ -221,3 +221,40 @@ def test_reference_from_log_skips_rows_without_a_reference(tmp_path):
              for k in range(20)]
     out = truth_errors(ref, truth, "eight")
     assert out["samples"] == 15 and out["position_error_m"]["max"] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_cpu_plan_gives_the_daemon_a_cpu_of_its_own(monkeypatch):
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1, 3})
+    assert DemoConfig().cpu_plan() == ((3,), (0, 1))
+    assert DemoConfig(pin_cpus=False).cpu_plan() == ((), ())
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {2})
+    assert DemoConfig().cpu_plan() == ((), ())            # auto: nothing to split
+    with pytest.raises(UsageError, match="needs 2 CPUs"):
+        DemoConfig(pin_cpus=True)
+
+
+def test_child_runs_on_the_cpus_it_is_given(tmp_path):
+    cpu = sorted(os.sched_getaffinity(0))[0]
+    c = Child("affinity", [sys.executable, "-c",
+                           "import os; print(sorted(os.sched_getaffinity(0)))"], tmp_path,
+              cpus=(cpu,))
+    assert c.proc.wait(10) == 0
+    assert c.stdout_path.read_text().strip() == f"[{cpu}]"
+
+
+def test_demo_cli_passes_pin_and_emulator_args(monkeypatch):
+    import holofc.ground.demo as demo
+    from holofc.cli import main
+
+    seen = {}
+
+    def fake_run_demo(cfg):
+        seen["cfg"] = cfg
+        raise demo.DemoError("stop here")
+
+    monkeypatch.setattr(demo, "run_demo", fake_run_demo)
+    code = main(["demo", "--pin", "off", "--emulator-arg=--uc-phase-ms",
+                 "--emulator-arg", "1.0"])
+    assert code != 0
+    assert seen["cfg"].pin_cpus is False
+    assert seen["cfg"].extra_emulator_args == ("--uc-phase-ms", "1.0")

@@ -101,3 +101,31 @@ def test_cpu_latency_request_refusals_say_why(tmp_path):
     assert not res.ok and "ENOENT" in res.reason and not missing.held
     bad = CpuLatencyRequest(str(tmp_path / "x")).hold(-5)
     assert not bad.ok and "[0, 2000000]" in bad.reason
+
+
+def test_affinity_pins_the_threads_already_running():
+    """Threads started before the call (Zenoh's, the executor's) are pinned too."""
+    import threading
+
+    allowed = sorted(os.sched_getaffinity(0))
+    target = {allowed[-1]}
+    ready, stop = threading.Event(), threading.Event()
+    seen = {}
+
+    def worker():
+        ready.set()
+        stop.wait(5)
+        seen["mask"] = os.sched_getaffinity(0)
+
+    t = threading.Thread(target=worker)
+    t.start()
+    ready.wait(5)
+    try:
+        r = rt.set_cpu_affinity(target)
+        assert r.ok, r
+        assert os.sched_getaffinity(0) == target
+    finally:
+        stop.set()
+        t.join(5)
+        os.sched_setaffinity(0, set(allowed))
+    assert seen["mask"] == target

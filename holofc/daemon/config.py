@@ -31,7 +31,8 @@ __all__ = [
 LIST_DOCS = {
     "zenoh.listen": "endpoints to listen on; default tcp/127.0.0.1:7447 when connect is empty",
     "zenoh.connect": "endpoints to connect to (routers, the ground station)",
-    "rt.cpus": "CPUs to pin the daemon to after start-up, e.g. [1]; empty: no pinning",
+    "rt.cpus": "CPUs to pin the daemon (all its threads) to after start-up, e.g. [1]; "
+               "empty: no pinning",
 }
 
 

@@ -124,6 +124,12 @@ def register(sub) -> dict:
     d.add_argument("--rt", choices=("auto", "on", "off"), default="auto",
                    help="SCHED_FIFO for daemon and emulator as deployed (auto: when "
                    "permitted)")
+    d.add_argument("--pin", choices=("auto", "on", "off"), default="auto",
+                   help="the daemon on a CPU of its own, emulator and ground client on the "
+                   "others, as on the vehicle (auto: when 2+ CPUs are allowed)")
+    d.add_argument("--emulator-arg", action="append", default=[], metavar="ARG",
+                   help="pass ARG to `holofc emulate` (repeatable; one argument each: "
+                   "--emulator-arg=--uc-phase-ms --emulator-arg=1.0)")
     d.add_argument("--failsafe", action="append", default=[], metavar="KEY=VALUE",
                    help="override a [failsafe] bound of the daemon's config (repeatable), "
                    "e.g. overrun_ticks=100 on a machine that stalls; the daemon validates it")
@@ -271,7 +277,8 @@ def cmd_demo(args, params) -> int:
         cfg = DemoConfig(scenario=args.scenario, duration_s=args.duration, keep_dir=args.keep,
                          vehicle=args.vehicle, params_path=args.params,
                          rt={"auto": None, "on": True, "off": False}[args.rt],
-                         failsafe=failsafe)
+                         pin_cpus={"auto": None, "on": True, "off": False}[args.pin],
+                         extra_emulator_args=tuple(args.emulator_arg), failsafe=failsafe)
     except UsageError as exc:
         print(f"holofc demo: {exc}", file=sys.stderr)
         return EXIT_USAGE

@@ -84,7 +84,10 @@ _WRAPPER = (
     "    pass\n"
     "if os.getppid() != int(sys.argv[1]):\n"
     "    sys.exit(70)\n"
-    "os.execv(sys.argv[2], sys.argv[2:])\n"
+    # the CPUs the child runs on (inherited by all its threads and kept across exec)
+    "if sys.argv[2]:\n"
+    "    os.sched_setaffinity(0, [int(c) for c in sys.argv[2].split(',')])\n"
+    "os.execv(sys.argv[3], sys.argv[3:])\n"
 )
 
 
@@ -127,6 +130,10 @@ class DemoConfig:
     rt: bool | None = None
     # [failsafe] overrides for the daemon's config (validated by the daemon when it starts)
     failsafe: dict = field(default_factory=dict)
+    # The daemon on a CPU of its own, the emulated world (emulator, this ground client) on
+    # the others, as on the vehicle, where the flight computer runs the daemon alone and
+    # boards, mocap and ground station are other machines. None = when 2+ CPUs are allowed.
+    pin_cpus: bool | None = None
 
     def __post_init__(self) -> None:
         if self.scenario not in DEMO_SCENARIOS:
@@ -140,6 +147,9 @@ class DemoConfig:
             raise UsageError(str(exc)) from None
         if self.params_path is not None and not Path(self.params_path).is_file():
             raise UsageError(f"params file {self.params_path}: no such file")
+        if self.pin_cpus and len(os.sched_getaffinity(0)) < 2:
+            raise UsageError(f"--pin on needs 2 CPUs; this process may use only "
+                             f"{sorted(os.sched_getaffinity(0))}")
 
     @property
     def use_rt(self) -> bool:
@@ -148,6 +158,16 @@ class DemoConfig:
         from holofc.io.rt import can_use_fifo
 
         return can_use_fifo()
+
+    def cpu_plan(self) -> tuple[tuple[int, ...], tuple[int, ...]]:
+        """(daemon CPUs, world CPUs); both () when not pinned."""
+        allowed = sorted(os.sched_getaffinity(0))
+        want = self.pin_cpus if self.pin_cpus is not None else len(allowed) >= 2
+        if not want:
+            return (), ()
+        if len(allowed) < 2:
+            return (), ()
+        return (allowed[-1],), tuple(allowed[:-1])
 
     @property
     def scenario_s(self) -> float:
@@ -171,15 +191,18 @@ def _free_port() -> int:
 class Child:
     """One `holofc ...` subprocess in its own process group, output to files in the run dir."""
 
-    def __init__(self, name: str, argv: list[str], run_dir: Path):
+    def __init__(self, name: str, argv: list[str], run_dir: Path,
+                 cpus: tuple[int, ...] = ()):
         self.name = name
+        self.cpus = cpus  # () : wherever the scheduler puts it
         self.stderr_path = run_dir / f"{name}.stderr.txt"
         self.stdout_path = run_dir / f"{name}.stdout.txt"
         self.argv = argv
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         with open(self.stdout_path, "wb") as out, open(self.stderr_path, "wb") as err:
             self.proc = subprocess.Popen(
-                [sys.executable, "-c", _WRAPPER, str(os.getpid()), *argv],
+                [sys.executable, "-c", _WRAPPER, str(os.getpid()),
+                 ",".join(map(str, cpus)), *argv],
                 stdin=subprocess.DEVNULL, stdout=out, stderr=err, env=env, cwd=run_dir,
                 start_new_session=True, close_fds=True)
         self.pgid = self.proc.pid  # start_new_session: the child leads its own group
@@ -365,6 +388,8 @@ class _Run:
     children: list[Child] = field(default_factory=list)
     marks: dict[str, float] = field(default_factory=dict)
     rt: bool = False
+    daemon_cpus: tuple[int, ...] = ()
+    world_cpus: tuple[int, ...] = ()
 
     def check_children(self, step: str) -> None:
         for c in self.children:
@@ -425,16 +450,22 @@ def run_demo(cfg: DemoConfig) -> dict:
     else:
         run_dir = Path(tempfile.mkdtemp(prefix="holofc-demo-"))
     run = _Run(cfg, say, run_dir, rt=cfg.use_rt)
+    run.daemon_cpus, run.world_cpus = cfg.cpu_plan()
     old_handlers = _install_signal_handlers()
+    old_affinity = os.sched_getaffinity(0)
     session = obs = client = None
     failed = True
     try:
+        if run.world_cpus:  # this thread and the ground session's threads, made after it
+            os.sched_setaffinity(0, run.world_cpus)
         d_port, g_port = _free_port(), _free_port()
         while g_port == d_port:
             g_port = _free_port()
         d_ep, g_ep = f"tcp/127.0.0.1:{d_port}", f"tcp/127.0.0.1:{g_port}"
         say(f"run directory {run_dir}; daemon Zenoh {d_ep}, ground {g_ep}; real-time "
-            f"scheduling {'on' if run.rt else 'off'}")
+            f"scheduling {'on' if run.rt else 'off'}; "
+            + (f"daemon on CPU {_cpus(run.daemon_cpus)}, emulator and ground on CPU "
+               f"{_cpus(run.world_cpus)}" if run.daemon_cpus else "CPUs not pinned"))
         session = open_ground_session(connect=d_ep, listen=g_ep)
         obs = Observer(session, cfg.vehicle)
         client = GroundClient(session, cfg.vehicle, d_ep)
@@ -460,6 +491,8 @@ def run_demo(cfg: DemoConfig) -> dict:
             with contextlib.suppress(Exception):
                 session.close()
         _restore_signal_handlers(old_handlers)
+        with contextlib.suppress(OSError):
+            os.sched_setaffinity(0, old_affinity)
         if failed and not cfg.keep_dir:  # what the children wrote is the evidence
             print(f"holofc demo: run directory kept for inspection: {run_dir}",
                   file=sys.stderr)
@@ -513,7 +546,7 @@ def _fly(run: _Run, client: GroundClient, obs: Observer, d_ep: str, g_ep: str) -
         ["emulate", "--imu-port", str(imu), "--uc-port", str(uc), "--vehicle", cfg.vehicle,
          "--zenoh-connect", d_ep, "--zenoh-connect", g_ep, "--seed", str(cfg.seed),
          "--status-json", *(["--rt"] if run.rt else []), *cfg.extra_emulator_args],
-        cfg.params_path), run_dir)
+        cfg.params_path), run_dir, cpus=run.world_cpus)
     run.children.append(emu)
     say(f"emulator started (pid {emu.proc.pid}); waiting for its ptys and status")
     run.wait_for("emulator start-up", lambda: imu.exists() and uc.exists(), cfg.ready_timeout_s)
@@ -527,7 +560,8 @@ def _fly(run: _Run, client: GroundClient, obs: Observer, d_ep: str, g_ep: str) -
     conf_path = run_dir / "daemon.toml"
     conf_path.write_text(_daemon_config(cfg, run_dir, imu, uc, int(d_ep.rsplit(":", 1)[1]),
                                         rt=run.rt))
-    daemon = Child("daemon", holofc_argv(["run", "--config", str(conf_path)]), run_dir)
+    daemon = Child("daemon", holofc_argv(["run", "--config", str(conf_path)]), run_dir,
+                   cpus=run.daemon_cpus)
     run.children.append(daemon)
     say(f"daemon started (pid {daemon.proc.pid}); waiting for links up and mocap fresh")
 
@@ -657,6 +691,10 @@ def _flight_summary(run: _Run, client: GroundClient, obs: Observer, n_before: in
     return reply
 
 
+def _cpus(cpus: tuple[int, ...]) -> str:
+    return ",".join(map(str, cpus))
+
+
 def _tracking_ok(truth: dict) -> bool:
     tp = truth.get("position_error_m") or {}
     return isinstance(tp.get("mean"), float) and tp["mean"] < TRACKING_LIMIT_M
@@ -681,6 +719,7 @@ def _report(cfg: DemoConfig, summary: dict, truth: dict, events: list[dict], run
                           "unparsable": obs.bad}
     m = run.marks
     report["realtime"] = run.rt
+    report["cpus"] = {"daemon": list(run.daemon_cpus), "world": list(run.world_cpus)}
     report["params"] = cfg.params_path or "built-in, controller.gains_preset = realistic"
     report["timing_s"] = {"emulator_ready": m.get("emulator_ready"),
                           "daemon_ready": m.get("daemon_ready"),
@@ -924,7 +963,9 @@ def format_report(r: dict) -> str:
         f" uC frames sent {_g(r, 'uc_frames_sent', fmt=i)}; mocap accepted "
         f"{_g(r, 'mocap_samples', 'accepted', fmt=i)}, rejected "
         f"{_g(r, 'mocap_samples', 'rejected', fmt=i)}",
-        f"  failsafe events {json.dumps(r.get('failsafe_events'))}",
+        f"  failsafe events {json.dumps(r.get('failsafe_events'))}; CPUs: "
+        + (f"daemon {_cpus(cp['daemon'])}, emulator and ground {_cpus(cp['world'])}"
+           if (cp := r.get("cpus") or {}).get("daemon") else "not pinned"),
         f"  time: daemon ready after {_g(r, 'timing_s', 'daemon_ready', fmt='{:.1f}')} s, flight "
         f"{_g(r, 'timing_s', 'flight', fmt='{:.1f}')} s, total "
         f"{_g(r, 'timing_s', 'total', fmt='{:.1f}')} s",

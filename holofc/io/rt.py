@@ -17,6 +17,7 @@ import errno
 import gc
 import os
 import resource
+import threading
 from dataclasses import dataclass
 
 MCL_CURRENT = 1
@@ -102,8 +103,13 @@ def set_fifo_priority(priority: int = 50) -> RtResult:
     return RtResult(name, True, "set")
 
 
-def set_cpu_affinity(cpus: set[int] | list[int]) -> RtResult:
-    """Pin the process to cpus (e.g. one core kept free of other work)."""
+def set_cpu_affinity(cpus: set[int] | list[int], task_dir: str = "/proc/self/task") -> RtResult:
+    """Pin the process, every thread of it, to cpus (e.g. one core kept free of other work).
+
+    sched_setaffinity(0) would pin the calling thread only: the threads already running
+    (Zenoh's, the executor's) are pinned one by one through task_dir; threads started
+    later inherit the mask of the thread that starts them.
+    """
     cpus = set(cpus)
     name = f"affinity{sorted(cpus)}"
     try:
@@ -111,9 +117,18 @@ def set_cpu_affinity(cpus: set[int] | list[int]) -> RtResult:
         if not cpus or not cpus <= available:
             return RtResult(name, False, f"cpus not in allowed set {sorted(available)}")
         os.sched_setaffinity(0, cpus)
+        n = 1
+        for tid in os.listdir(task_dir):
+            if int(tid) == threading.get_native_id():
+                continue
+            try:
+                os.sched_setaffinity(int(tid), cpus)
+                n += 1
+            except ProcessLookupError:  # the thread ended meanwhile
+                pass
     except OSError as e:
         return RtResult(name, False, _errno_reason(e.errno))
-    return RtResult(name, True, "set")
+    return RtResult(name, True, f"set on {n} threads")
 
 
 class CpuLatencyRequest:
