@@ -225,10 +225,11 @@ def test_reference_from_log_skips_rows_without_a_reference(tmp_path):
 
 def test_cpu_plan_gives_the_daemon_a_cpu_of_its_own(monkeypatch):
     monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1, 3})
-    assert DemoConfig().cpu_plan() == ((3,), (0, 1))
-    assert DemoConfig(pin_cpus=False).cpu_plan() == ((), ())
+    assert DemoConfig(pin_cpus=None).cpu_plan() == ((3,), (0, 1))
+    assert DemoConfig(pin_cpus=True).cpu_plan() == ((3,), (0, 1))
+    assert DemoConfig().cpu_plan() == ((), ())            # default: not pinned
     monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {2})
-    assert DemoConfig().cpu_plan() == ((), ())            # auto: nothing to split
+    assert DemoConfig(pin_cpus=None).cpu_plan() == ((), ())  # auto: nothing to split
     with pytest.raises(UsageError, match="needs 2 CPUs"):
         DemoConfig(pin_cpus=True)
 
@@ -258,3 +259,26 @@ def test_demo_cli_passes_pin_and_emulator_args(monkeypatch):
     assert code != 0
     assert seen["cfg"].pin_cpus is False
     assert seen["cfg"].extra_emulator_args == ("--uc-phase-ms", "1.0")
+
+
+def test_signals_during_the_clean_up_are_held_then_raised():
+    """A second SIGTERM/Ctrl-C must not cut the demo's clean-up short (a Zenoh subscriber
+    left declared keeps a thread that stops the interpreter from exiting)."""
+    from holofc.ground.demo import _signals_deferred
+
+    before = signal.getsignal(signal.SIGTERM)
+    steps = []
+    with pytest.raises(KeyboardInterrupt):
+        with _signals_deferred():
+            os.kill(os.getpid(), signal.SIGTERM)
+            os.kill(os.getpid(), signal.SIGINT)
+            steps.append("after the signals")   # the block ran on
+    assert steps == ["after the signals"]
+    assert signal.getsignal(signal.SIGTERM) is before
+    # an exception already on its way is the one that leaves the block
+    with pytest.raises(RuntimeError):
+        with _signals_deferred():
+            os.kill(os.getpid(), signal.SIGTERM)
+            raise RuntimeError("clean-up failed")
+    with _signals_deferred():  # no signal: nothing raised
+        pass

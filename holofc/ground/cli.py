@@ -124,9 +124,10 @@ def register(sub) -> dict:
     d.add_argument("--rt", choices=("auto", "on", "off"), default="auto",
                    help="SCHED_FIFO for daemon and emulator as deployed (auto: when "
                    "permitted)")
-    d.add_argument("--pin", choices=("auto", "on", "off"), default="auto",
+    d.add_argument("--pin", choices=("auto", "on", "off"), default="off",
                    help="the daemon on a CPU of its own, emulator and ground client on the "
-                   "others, as on the vehicle (auto: when 2+ CPUs are allowed)")
+                   "others, as on the vehicle (auto: when 2+ CPUs are allowed; default off, "
+                   "see docs/operations.md)")
     d.add_argument("--emulator-arg", action="append", default=[], metavar="ARG",
                    help="pass ARG to `holofc emulate` (repeatable; one argument each: "
                    "--emulator-arg=--uc-phase-ms --emulator-arg=1.0)")

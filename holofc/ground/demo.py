@@ -131,9 +131,10 @@ class DemoConfig:
     # [failsafe] overrides for the daemon's config (validated by the daemon when it starts)
     failsafe: dict = field(default_factory=dict)
     # The daemon on a CPU of its own, the emulated world (emulator, this ground client) on
-    # the others, as on the vehicle, where the flight computer runs the daemon alone and
-    # boards, mocap and ground station are other machines. None = when 2+ CPUs are allowed.
-    pin_cpus: bool | None = None
+    # the others, as on the vehicle, where the flight computer runs the daemon alone.
+    # Off by default: on the 2-CPU VM it did not shorten the tick and lengthened the
+    # period error's tail (docs/operations.md, "The tick"). None = when 2+ CPUs allowed.
+    pin_cpus: bool | None = False
 
     def __post_init__(self) -> None:
         if self.scenario not in DEMO_SCENARIOS:
@@ -477,25 +478,29 @@ def run_demo(cfg: DemoConfig) -> dict:
         # Ctrl-C / SIGTERM mid-flight: stop the motors now (it is an emulated vehicle)
         # rather than wait for the daemon's shutdown landing (up to 12 s) to end.
         if client is not None:
-            for name in ("kill", "disarm"):
-                with contextlib.suppress(GroundError):
-                    client.command(name, {}, 1.0)
+            with _signals_deferred():
+                for name in ("kill", "disarm"):
+                    with contextlib.suppress(GroundError):
+                        client.command(name, {}, 1.0)
             say("interrupted: motors stopped (kill), disarmed")
         raise
     finally:
-        codes = _stop_all(run)
-        emu_summary = _emulator_summary(run)
-        if obs is not None:
-            obs.close()
-        if session is not None:
-            with contextlib.suppress(Exception):
-                session.close()
-        _restore_signal_handlers(old_handlers)
-        with contextlib.suppress(OSError):
-            os.sched_setaffinity(0, old_affinity)
-        if failed and not cfg.keep_dir:  # what the children wrote is the evidence
-            print(f"holofc demo: run directory kept for inspection: {run_dir}",
-                  file=sys.stderr)
+        # A second signal must not cut the clean-up short: a Zenoh subscriber left
+        # declared keeps its callback thread, and the interpreter then never exits.
+        with _signals_deferred():
+            codes = _stop_all(run)
+            emu_summary = _emulator_summary(run)
+            if obs is not None:
+                obs.close()
+            if session is not None:
+                with contextlib.suppress(Exception):
+                    session.close()
+            _restore_signal_handlers(old_handlers)
+            with contextlib.suppress(OSError):
+                os.sched_setaffinity(0, old_affinity)
+            if failed and not cfg.keep_dir:  # what the children wrote is the evidence
+                print(f"holofc demo: run directory kept for inspection: {run_dir}",
+                      file=sys.stderr)
     try:
         return _finish(report, run, codes, emu_summary, obs)
     finally:
@@ -893,6 +898,24 @@ def save_truth(path: Path, truth: list) -> str:
 
 def _on_signal(signum, frame):
     raise KeyboardInterrupt(f"signal {signum}")
+
+
+@contextlib.contextmanager
+def _signals_deferred():
+    """SIGINT, SIGTERM and SIGHUP are held while the block runs (it is bounded: children
+    get SIGKILL after their grace time); one that came is raised at its end, unless an
+    exception is on its way already."""
+    got: list[int] = []
+    old = {}
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        with contextlib.suppress(ValueError):  # not the main thread
+            old[sig] = signal.signal(sig, lambda signum, _frame: got.append(signum))
+    try:
+        yield
+    finally:
+        _restore_signal_handlers(old)
+    if got:
+        raise KeyboardInterrupt(f"signal {got[0]}")
 
 
 def _install_signal_handlers():
