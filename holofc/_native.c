@@ -1270,6 +1270,22 @@ static int smith_ready(const SmithObject *self)
     return 1;
 }
 
+/* The bound output arrays, each checked for its kind and length; -1 with all released on
+ * an error. */
+static int smith_get_outs(SmithObject *self, Py_buffer vb[SO_N], void *o[SO_N])
+{
+    for (int k = 0; k < SO_N; k++) {
+        o[k] = get_out_kind(self->out[k], &vb[k], self->n, smith_out_kind[k],
+                            smith_out_names[k]);
+        if (!o[k]) {
+            for (int j = 0; j < k; j++)
+                PyBuffer_Release(&vb[j]);
+            return -1;
+        }
+    }
+    return 0;
+}
+
 /* _sat_step: h at the rate limit in direction sat */
 static void smith_sat_step(const SmithObject *S, double x1, double x2, double u, double h,
                            int sat, double *o1, double *o2)
@@ -1352,14 +1368,8 @@ static PyObject *Smith_step(SmithObject *self, PyObject *const *args, Py_ssize_t
         return NULL;
     Py_buffer vb[SO_N];
     void *o[SO_N];
-    for (int k = 0; k < SO_N; k++) {
-        o[k] = get_out_kind(self->out[k], &vb[k], n, smith_out_kind[k], smith_out_names[k]);
-        if (!o[k]) {
-            for (int j = 0; j < k; j++)
-                PyBuffer_Release(&vb[j]);
-            return NULL;
-        }
-    }
+    if (smith_get_outs(self, vb, o) < 0)
+        return NULL;
     double kp = self->kp, ki = self->ki, kd = self->kd, tf = self->tf;
     double dt = self->dt;
     double lo = self->lo, hi = self->hi;
@@ -1457,14 +1467,8 @@ static PyObject *Smith_reset(SmithObject *self, PyObject *arg)
         return NULL;
     Py_buffer vb[SO_N];
     void *o[SO_N];
-    for (int k = 0; k < SO_N; k++) {
-        o[k] = get_out_kind(self->out[k], &vb[k], n, smith_out_kind[k], smith_out_names[k]);
-        if (!o[k]) {
-            for (int j = 0; j < k; j++)
-                PyBuffer_Release(&vb[j]);
-            return NULL;
-        }
-    }
+    if (smith_get_outs(self, vb, o) < 0)
+        return NULL;
     double lo = self->lo, hi = self->hi, a0 = self->a0, b0 = self->b0, a1 = self->a1,
            b1 = self->b1;
     double c2 = self->bb2 - self->ba2; /* Butterworth2.reset: steady state on the value */
