@@ -58,7 +58,8 @@ class PoseEstimator:
         self.t_mocap_s = -math.inf
         self.t_gyro_s = -math.inf
         # the estimate as arrays (read by the daemon, the tests) and as floats (the
-        # per-tick arithmetic: ~1 us per numpy call on 3-vectors); written together
+        # per-tick arithmetic: ~1 us per numpy call on 3-vectors), written together by
+        # on_gyro, on_mocap and seed only: the arrays are for reading
         self.p_W = np.zeros(3)
         self.v_W = np.zeros(3)
         self.R_WB = np.eye(3)
