@@ -297,12 +297,16 @@ def _demo_rows(w, offline: dict) -> None:
     w("What the emulated path adds is the links: the IMU frame reaches the daemon 0.4-1.7 ms "
       "after its sample, a SPIN_CMD reaches the emulated uC board at its next 2 ms step, and "
       "the tick grid has no common phase with the boards'. Until the uC board wrote each "
-      "SPIN_CMD on arrival (firmware and emulator, this session), it waited for its own 4 ms "
+      "SPIN_CMD on arrival (firmware and emulator, issue 4), it waited for its own 4 ms "
       "BL-Ctrl grid, which the emulator lined up with the IMU samples: 4 ms from gyro sample "
       "to motors, against 0 offline, and the emulated e_R was twice the offline one (0.038-"
       "0.053 rad). The offline run with that latency injected "
-      "(`SimConfig(command_latency_ticks=1, bl_ctrl_period_ticks=2)`, "
-      "`tools/investigate_eR.py`) reproduced it: 0.039/0.040 rad.\n")
+      "(`run_sim(SimConfig(mode='realistic', command_latency_ticks=1, "
+      "bl_ctrl_period_ticks=2))`, holofc.sim.closed_loop) reproduces it: 0.039/0.040 rad; "
+      "with `command_latency_ticks=1` alone (the emulator's 2 ms read) 0.028/0.031 rad. "
+      "The other suspects (the mission, the demo's e_R metric, mocap stamping, the "
+      "emulator's catch-up, time-stamp jitter) were ruled out with a loop of their own, "
+      "tools/investigate_eR.py, since removed: `git show 55e384c` has it and its figures.\n")
 
 
 def _speed_rows(w, quick: bool) -> None:
