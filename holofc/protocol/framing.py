@@ -62,8 +62,12 @@ def encode_frame(msg: Message, seq: int) -> bytes:
     """Complete frame for ``msg`` with sender sequence number ``seq`` (0..255)."""
     if not 0 <= seq <= 255:
         raise ValueError(f"seq = {seq} out of range 0..255")
-    payload = msg.encode_payload()
-    body = bytes((VERSION, msg.TYPE, seq, len(payload))) + payload
+    return _frame(msg.TYPE, seq, msg.encode_payload())
+
+
+def _frame(msg_type: int, seq: int, payload: bytes) -> bytes:
+    """SYNC, the body (VERSION TYPE SEQ LEN payload) and its CRC-16/CCITT-FALSE."""
+    body = bytes((VERSION, msg_type, seq, len(payload))) + payload
     crc = crc_hqx(body, 0xFFFF)
     return SYNC + body + bytes((crc >> 8, crc & 0xFF))
 
@@ -126,12 +130,10 @@ class Encoder:
         if _LENGTHS.get(msg_type) != n:
             raise ValueError(f"TYPE 0x{msg_type:02X}: payload of {n} bytes does not match "
                              "the message table")
-        seq = self._seq
-        body = bytes((VERSION, msg_type, seq, n)) + payload
-        crc = crc_hqx(body, 0xFFFF)
-        self._seq = (seq + 1) & 0xFF
+        frame = _frame(msg_type, self._seq, payload)
+        self._seq = (self._seq + 1) & 0xFF
         self.frames_sent += 1
-        return SYNC + body + bytes((crc >> 8, crc & 0xFF))
+        return frame
 
 
 _LENGTHS = {t: spec.length for t, spec in MESSAGE_TABLE.items()}
