@@ -58,7 +58,7 @@ from holofc.io.serial_link import SerialLink
 from holofc.io.timer import PeriodicTimer
 from holofc.io.zenoh_session import LatestSlot, LoopInbox, keys, make_config, open_session
 from holofc.model.actuators import RateSampler
-from holofc.model.so3 import parse_attitude, quat_to_R, rpy_from_R
+from holofc.model.so3 import parse_attitude, quat_to_R, rpy_from_R, rpy_from_rows
 from holofc.params import ParamError, Params, params_to_toml
 
 __all__ = ["Daemon"]
@@ -73,13 +73,6 @@ _STOP_REPEAT_NS = 100_000_000      # STOP again every 0.1 s while stopped (a los
 _UC_IDLE_FLUSH_NS = 20_000_000     # give up a cut UC_STATUS after 20 ms of silence
 _LANDING_PHASES = frozenset({"return", "land", "landed", "brake", "descend", "down"})
 _PHASE_CODES = logrow.PHASE_CODES
-
-
-def _rpy(R) -> tuple[float, float, float]:
-    """so3.rpy_from_R on a nested list (R.tolist()): the same operations, the same values."""
-    r2 = R[2]
-    pitch = math.asin(max(-1.0, min(1.0, -r2[0])))
-    return math.atan2(r2[1], r2[2]), pitch, math.atan2(R[1][0], R[0][0])
 
 
 class Daemon:
@@ -625,16 +618,17 @@ class Daemon:
             c = out.control
             ref = self.ref
             self.flightlog.append(t_ns, (
-                *head, *x.p_W.tolist(), *x.v_W.tolist(), *_rpy(x.R_WB.tolist()),
+                *head, *x.p_W.tolist(), *x.v_W.tolist(), *rpy_from_rows(x.R_WB.tolist()),
                 *est.omega_B.tolist(), *ref.p_W.tolist(), *ref.v_W.tolist(),
-                *_rpy(ref.R_WD.tolist()), *c.e_P_W.tolist(), *c.e_R.tolist(),
+                *rpy_from_rows(ref.R_WD.tolist()), *c.e_P_W.tolist(), *c.e_R.tolist(),
                 *st.alpha_meas_rad.tolist(), *out.alpha_des_rad.tolist(), *self._cmd_alpha,
                 *st.wbar_meas_rad_s.tolist(), *self._cmd_wbar, c.H, c.saturation, *tail))
         else:
             self.flightlog.append(t_ns, (
-                *head, *est.p_W.tolist(), *est.v_W.tolist(), *_rpy(est.R_WB.tolist()),
-                *est.omega_B.tolist(), *_NAN15, *st.alpha_meas_rad.tolist(), *_NAN4,
-                *self._cmd_alpha, *st.wbar_meas_rad_s.tolist(), *_ZERO4, *_NAN2, *tail))
+                *head, *est.p_W.tolist(), *est.v_W.tolist(),
+                *rpy_from_rows(est.R_WB.tolist()), *est.omega_B.tolist(), *_NAN15,
+                *st.alpha_meas_rad.tolist(), *_NAN4, *self._cmd_alpha,
+                *st.wbar_meas_rad_s.tolist(), *_ZERO4, *_NAN2, *tail))
 
     def _maybe_flush(self, t_ns: int) -> None:
         fl = self.flightlog

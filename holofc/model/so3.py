@@ -12,7 +12,7 @@ import numpy as np
 
 __all__ = ["rot_x", "rot_y", "rot_z", "skew", "vee", "exp_so3", "exp_so3_rows", "mul33_rows",
            "quat_to_R", "quat_to_R_rows", "R_to_quat", "parse_attitude", "rpy_from_R",
-           "orthonormalize"]
+           "rpy_from_rows", "orthonormalize"]
 
 
 def rot_x(a: float) -> np.ndarray:
@@ -112,8 +112,14 @@ def R_to_quat(R: np.ndarray) -> np.ndarray:
 
 def rpy_from_R(R: np.ndarray) -> tuple[float, float, float]:
     """Roll, pitch, yaw with R = R_Z(yaw) R_Y(pitch) R_X(roll)."""
-    pitch = math.asin(max(-1.0, min(1.0, -R[2, 0])))
-    return math.atan2(R[2, 1], R[2, 2]), pitch, math.atan2(R[1, 0], R[0, 0])
+    return rpy_from_rows(np.asarray(R, dtype=float).tolist())
+
+
+def rpy_from_rows(R: list[list[float]]) -> tuple[float, float, float]:
+    """rpy_from_R of a nested list (R.tolist(): the daemon's log row, every tick)."""
+    r2 = R[2]
+    pitch = math.asin(max(-1.0, min(1.0, -r2[0])))
+    return math.atan2(r2[1], r2[2]), pitch, math.atan2(R[1][0], R[0][0])
 
 
 _ELEMENTARY = {"rx": rot_x, "ry": rot_y, "rz": rot_z}
