@@ -17,7 +17,6 @@ import errno
 import gc
 import os
 import resource
-import threading
 from dataclasses import dataclass
 
 MCL_CURRENT = 1
@@ -103,11 +102,11 @@ def set_fifo_priority(priority: int = 50) -> RtResult:
     return RtResult(name, True, "set")
 
 
-def set_cpu_affinity(cpus: set[int] | list[int], task_dir: str = "/proc/self/task") -> RtResult:
+def set_cpu_affinity(cpus: set[int] | list[int]) -> RtResult:
     """Pin the process, every thread of it, to cpus (e.g. one core kept free of other work).
 
     sched_setaffinity(0) would pin the calling thread only: the threads already running
-    (Zenoh's, the executor's) are pinned one by one through task_dir; threads started
+    (Zenoh's, the executor's) are pinned one by one (/proc/self/task); threads started
     later inherit the mask of the thread that starts them.
     """
     cpus = set(cpus)
@@ -116,11 +115,8 @@ def set_cpu_affinity(cpus: set[int] | list[int], task_dir: str = "/proc/self/tas
         available = os.sched_getaffinity(0)
         if not cpus or not cpus <= available:
             return RtResult(name, False, f"cpus not in allowed set {sorted(available)}")
-        os.sched_setaffinity(0, cpus)
-        n = 1
-        for tid in os.listdir(task_dir):
-            if int(tid) == threading.get_native_id():
-                continue
+        n = 0
+        for tid in os.listdir("/proc/self/task"):
             try:
                 os.sched_setaffinity(int(tid), cpus)
                 n += 1
@@ -139,8 +135,9 @@ class CpuLatencyRequest:
     (~1.8 ms), the CPU sinks into a deep idle state (or, in a VM, the guest halts its vCPU)
     and the next tick starts with cold caches: tools/bench_tick.py --pace-us 1500 measured
     tick CPU p50 163-190 us against 135-140 us with the request at 0 us, p99 320-434
-    against 305-318 (warm, back-to-back ticks: 115 / 236 us). The price is power: the
-    idle CPUs poll instead of sleeping.
+    against 305-318 (warm, back-to-back ticks: 115 / 236 us) on 2026-12-12, and no
+    difference a day later (docs/operations.md). The price is power: the idle CPUs poll
+    instead of sleeping.
     """
 
     def __init__(self, path: str = "/dev/cpu_dma_latency") -> None:
