@@ -204,11 +204,11 @@ def run_sim(cfg: SimConfig, params: Params | None = None) -> SimResult:
         stack.on_imu(0.0, plant.alpha, np.abs(plant.wbar), plant.omega_B)
         stack.start(np.zeros(4))
         plant.set_motor_setpoint(np.abs(wbar0))
-        # the emulated path's latencies (SimConfig): queues of (due tick, payload)
+        # the emulated path's latencies (SimConfig): queues of (due tick, payload); with
+        # all latencies 0 (the paper's loop) every item is taken in the tick it was made
         lat_imu, lat_mocap = cfg.imu_latency_ticks, cfg.mocap_latency_ticks
         lat_cmd, bl_n, bl_ph = (cfg.command_latency_ticks, cfg.bl_ctrl_period_ticks,
                                 cfg.bl_ctrl_phase_ticks)
-        delayed = bool(lat_imu or lat_mocap or lat_cmd or bl_n)
         imu_q: deque = deque()
         mocap_q: deque = deque()
         spin_q: deque = deque()
@@ -220,7 +220,7 @@ def run_sim(cfg: SimConfig, params: Params | None = None) -> SimResult:
     for k in range(n_ticks):
         t = k * dt
         traj.sample(t, ref)
-        if realistic and delayed:
+        if realistic:
             if imu_s.due(t):
                 imu_q.append((k + lat_imu, t, *sensors.imu(plant)))
             if mocap_s.due(t):
@@ -246,22 +246,6 @@ def run_sim(cfg: SimConfig, params: Params | None = None) -> SimResult:
                     plant.set_motor_setpoint(spin_set)
             if bl_n and k % bl_n == bl_ph:
                 plant.set_motor_setpoint(spin_set)
-            plant.set_servo_input(delay.value_at(t))
-            alpha_des = out.alpha_des_rad
-        elif realistic:
-            if imu_s.due(t):
-                am, wm, gm = sensors.imu(plant)
-                stack.on_imu(t, am, wm, gm)
-            if mocap_s.due(t):
-                pm, qm = sensors.mocap(plant)
-                stack.on_mocap(t, pm, qm)
-            tilt_due = tilt_s.due(t)
-            out = stack.step(t, ref, tilt_due)
-            cout = out.control
-            if tilt_due:
-                delay.push(t, sensors.link_alpha(out.alpha_cmd_rad))
-            if spin_s.due(t):
-                plant.set_motor_setpoint(sensors.link_spin(out.wbar_cmd_rad_s))
             plant.set_servo_input(delay.value_at(t))
             alpha_des = out.alpha_des_rad
         else:
