@@ -163,10 +163,7 @@ class DemoConfig:
     def cpu_plan(self) -> tuple[tuple[int, ...], tuple[int, ...]]:
         """(daemon CPUs, world CPUs); both () when not pinned."""
         allowed = sorted(os.sched_getaffinity(0))
-        want = self.pin_cpus if self.pin_cpus is not None else len(allowed) >= 2
-        if not want:
-            return (), ()
-        if len(allowed) < 2:
+        if self.pin_cpus is False or len(allowed) < 2:
             return (), ()
         return (allowed[-1],), tuple(allowed[:-1])
 
@@ -193,9 +190,8 @@ class Child:
     """One `holofc ...` subprocess in its own process group, output to files in the run dir."""
 
     def __init__(self, name: str, argv: list[str], run_dir: Path,
-                 cpus: tuple[int, ...] = ()):
+                 cpus: tuple[int, ...] = ()):  # (): wherever the scheduler puts it
         self.name = name
-        self.cpus = cpus  # () : wherever the scheduler puts it
         self.stderr_path = run_dir / f"{name}.stderr.txt"
         self.stdout_path = run_dir / f"{name}.stdout.txt"
         self.argv = argv
