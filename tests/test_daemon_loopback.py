@@ -37,10 +37,13 @@ K = keys(VEHICLE)
 MISSION = {"idle_s": 0.5, "takeoff_s": 2.5, "settle_s": 1.0, "ramp_s": 2.0, "land_s": 2.5}
 # The test machine is shared (2 cores, other suites, emulator and daemon unprivileged):
 # stalls of tens of ms happen there that the deployed daemon (SCHED_FIFO) does not see.
-# The staleness and overrun bounds are widened here so that only the injected faults trip
-# them; the default bounds are tested on an injected clock (test_daemon_supervisor.py).
+# The staleness, overrun and uC command-timeout bounds are widened here so that only the
+# injected faults trip them (stalls of both processes of 108 and 125 ms were seen in CI);
+# the default bounds are tested on an injected clock (test_daemon_supervisor.py), and the
+# board's own 100 ms timeout by the killed-daemon test below.
 LOADED_MACHINE_BOUNDS = {"imu_stale_s": 0.2, "mocap_stale_s": 0.3, "uc_status_stale_s": 1.0,
-                         "overrun_ticks": 100}
+                         "overrun_ticks": 100, "uc_timeout_s": 0.3}
+LOADED_MACHINE_UC_TIMEOUT_MS = 300
 
 
 def free_port() -> int:
@@ -56,7 +59,8 @@ def toml_value(v) -> str:
 class Rig:
     """Emulator + daemon subprocesses and the ground session of one test."""
 
-    def __init__(self, tmp: Path, emu_args=(), failsafe=None, mission=None, env=None):
+    def __init__(self, tmp: Path, emu_args=(), failsafe=None, mission=None, env=None,
+                 uc_timeout_ms=LOADED_MACHINE_UC_TIMEOUT_MS):
         self.tmp = tmp
         self.d_port, self.g_port = free_port(), free_port()
         while self.g_port == self.d_port:
@@ -77,7 +81,8 @@ class Rig:
         self.emu = subprocess.Popen(
             [sys.executable, "-m", "holofc.cli", "emulate", "--imu-port", str(imu), "--uc-port",
              str(uc), "--vehicle", VEHICLE, "--zenoh-connect", f"tcp/127.0.0.1:{self.d_port}",
-             "--zenoh-connect", f"tcp/127.0.0.1:{self.g_port}", "--seed", "3", *emu_args],
+             "--zenoh-connect", f"tcp/127.0.0.1:{self.g_port}", "--seed", "3",
+             "--uc-timeout-ms", str(uc_timeout_ms), *emu_args],
             stdout=subprocess.DEVNULL, stderr=open(tmp / "emu.err", "w"))
         self.wait(lambda: imu.exists() and uc.exists(), 30, "emulator ptys")
         self.log_dir = tmp / "log"
@@ -287,7 +292,9 @@ def test_clean_flight_hover_then_eight_tracks_and_counts(rig_factory):
 
 
 def test_corrupted_bytes_are_counted_and_a_killed_daemon_stops_the_motors(rig_factory):
-    rig = rig_factory("corrupt", emu_args=("--corrupt-rate", "3e-4"))
+    # the firmware's own command timeout, which this test measures
+    rig = rig_factory("corrupt", emu_args=("--corrupt-rate", "3e-4"), uc_timeout_ms=100,
+                      failsafe={"uc_timeout_s": 0.1})
     rig.arm()
     assert rig.ask("cmd/fly", {"scenario": "hover", "duration_s": 30.0})["ok"] is True
     rig.wait(lambda: rig.last().get("phase") == "hover", 10, "hover phase")

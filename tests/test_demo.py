@@ -40,8 +40,10 @@ def _processes_mentioning(text):
 
 
 #: faults a stall of this shared VM raises on its own (a loop or emulator wake-up tens of ms
-#: late): a flight that failed on these alone is flown once more, and the retry is reported
-TIMING_FAULTS = {"overrun", "imu_stale", "mocap_stale"}
+#: late; the uC board's command timeout behind a host stalled longer than it): a flight that
+#: failed on these alone, with the loop starved or the machine seen to stop both processes,
+#: is flown once more, and the retry is reported
+TIMING_FAULTS = {"overrun", "imu_stale", "mocap_stale", "uc_timeout", "uc_not_armed"}
 
 
 def _starved(report) -> float:
@@ -50,40 +52,53 @@ def _starved(report) -> float:
     return float(report.get("deadline_misses") or 0) / ticks
 
 
+def _machine_stopped(report) -> bool:
+    """The daemon and the emulator both woke up >= 50 ms late: the machine stopped them."""
+    return bool((report.get("machine_stall_ms") or {}).get("both_stalled"))
+
+
 def _demo(tmp_path, *args):
-    """Fly once; a flight whose loop was starved (> 1 % of deadlines missed: the shared
-    machine, not the code) is flown once more; starved twice, the test is skipped with the
-    measured reason, since a real-time flight cannot be judged on a machine that does not
-    keep real time. A flight that fails with its deadlines kept fails the test."""
+    """Fly once; a flight whose loop was starved (> 1 % of deadlines missed) or stopped with
+    the emulator (a stall of the shared machine, not the code) and that failed on timing
+    faults only is flown once more; failing so twice, the test is skipped with the measured
+    reason, since a real-time flight cannot be judged on a machine that does not keep real
+    time. A flight that fails otherwise fails the test."""
     report, keep = _demo_once(tmp_path / "run", *args)
     for attempt in (1, 2):
         faults = set(report.get("faults") or [])
         starved = _starved(report)
+        stopped = _machine_stopped(report)
         if report["passed"] and starved <= 0.01:
             break
-        if starved <= 0.01 and not (faults and faults <= TIMING_FAULTS):
-            break                      # deadlines kept: judge the flight as it is
+        if not (starved > 0.01 or stopped) or not (faults and faults <= TIMING_FAULTS):
+            break                      # real time kept, or a fault timing does not explain
+        why = (f"{starved:.1%} of the deadlines missed, longest wake-up delays "
+               f"{report.get('machine_stall_ms')} ms, faults {sorted(faults)}")
         if attempt == 2:
-            pytest.skip(f"the machine starved the 500 Hz loop twice ({starved:.1%} of the "
-                        f"deadlines missed, faults {sorted(faults)}): no real-time verdict")
+            pytest.skip(f"the machine starved or stopped the 500 Hz loop twice ({why}): "
+                        f"no real-time verdict")
         import warnings
 
-        warnings.warn(f"demo flight starved ({starved:.1%} of deadlines missed, faults "
-                      f"{sorted(faults)}): flown once more", stacklevel=2)
+        warnings.warn(f"demo flight starved or stopped by the machine ({why}): flown once "
+                      f"more", stacklevel=2)
         report, keep = _demo_once(tmp_path / "run_retry", *args)
     failed = {k: v for k, v in report["checks"].items() if not v}
     assert not failed, (f"failed checks {sorted(failed)}; estimate "
                         f"{report['orientation_error_rad']}, truth {report['truth']}, failsafe "
-                        f"events {report['failsafe_events']}, faults {report.get('faults')}")
+                        f"events {report['failsafe_events']}, faults {report.get('faults')}, "
+                        f"longest wake-up delays {report.get('machine_stall_ms')} ms")
     return report, keep
 
 
-#: The test machine is shared and stalls tens of ms at times (seen: 50-83 ms), which the
-#: deployed daemon under SCHED_FIFO on its own board does not see; as in
-#: test_daemon_loopback.py the overrun bound is widened so the flight pipeline is tested,
-#: not the VM. The default bounds are tested on an injected clock.
+#: The test machine is shared and stops both processes for tens of ms at times (seen: 50-125
+#: ms, in CI 108 and 125 ms), which the deployed daemon under SCHED_FIFO on its own board
+#: does not see; as in test_daemon_loopback.py the bounds a stall trips are widened so the
+#: flight pipeline is tested, not the VM: the overrun streak to 200 ms, and the uC command
+#: timeout to 300 ms on both sides (the daemon's uc_timeout_s and the emulated board's).
+#: The default bounds are tested on an injected clock and in test_emulate_units.py.
 LOADED_MACHINE = ("--failsafe", "overrun_ticks=100", "--failsafe", "imu_stale_s=0.2",
-                  "--failsafe", "mocap_stale_s=0.3")
+                  "--failsafe", "mocap_stale_s=0.3", "--failsafe", "uc_timeout_s=0.3",
+                  "--emulator-arg=--uc-timeout-ms", "--emulator-arg=300")
 
 
 def _demo_once(keep, *args):

@@ -98,6 +98,15 @@ def test_arm_opens_the_window_and_tilt_corrupt_and_duplicate_frames_do_not_refre
     assert c.crc_errors == 49 and c.duplicates == 49
 
 
+def test_the_command_timeout_can_be_widened():
+    uc, h = UcBoard(cmd_timeout_ms=300), Host()
+    uc.step(0, h(Arm()))
+    uc.step(10, h(SPIN))
+    assert uc.step(309).motor_code == SPIN.spin_code and uc.state == UcState.ARMED
+    uc.step(310)
+    assert uc.state == UcState.STOPPED_TIMEOUT and uc.timeouts == 1
+
+
 def test_a_stalled_loop_is_not_excused_by_buffered_bytes():
     uc, h = UcBoard(), Host()
     uc.step(0, h(Arm()))
@@ -248,6 +257,9 @@ def test_spin_cmd_reaches_the_motors_on_the_step_that_reads_it(tmp_path, phase):
 def test_config_refuses_bad_values():
     with pytest.raises(ValueError, match="uc_phase_ms"):
         EmulatorConfig("/tmp/a", "/tmp/b", uc_phase_ms=4)
+    for bad in (19, 1001, 100.0):
+        with pytest.raises(ValueError, match="uc_cmd_timeout_ms"):
+            EmulatorConfig("/tmp/a", "/tmp/b", uc_cmd_timeout_ms=bad)
     with pytest.raises(ValueError, match="below the ground"):
         EmulatorConfig("/tmp/a", "/tmp/b", start_p_W=(0.0, 0.0, -1.0))
     with pytest.raises(ValueError, match="vehicle"):
@@ -332,6 +344,30 @@ def test_a_late_wakeup_steps_every_elapsed_period_and_applies_bytes_last(tmp_pat
             assert emu.plant.t_s == pytest.approx(61 * 0.002)
             assert emu.late_wakeups == 1 and emu.uc.state == UcState.STOPPED_TIMEOUT
             assert emu.imu_data_emitted == 30  # IMU_DATA at 4, 8, ..., 120 ms: all sent
+    finally:
+        emu.close()
+
+
+def test_a_widened_command_timeout_rides_out_the_same_late_wakeup(tmp_path):
+    """uc_cmd_timeout_ms = 300 (the demo tests' setting on this VM): the same 120 ms late
+    wake-up leaves the board ARMED and the SPIN_CMD that waited reaches the motors; 300 ms
+    without a command still stops them."""
+    emu = _hand_stepped(tmp_path, uc_cmd_timeout_ms=300)
+    try:
+        with serial.Serial(emu.uc_port.link_path, 115200, timeout=0) as uc:
+            h = Host()
+            uc.write(h(Arm()))
+            time.sleep(0.01)
+            emu._on_tick(0, 1, 0)
+            uc.write(h(SPIN))
+            time.sleep(0.01)
+            emu._on_tick(60, 60, 0)
+            assert emu.uc.state == UcState.ARMED and emu.uc.timeouts == 0
+            assert emu.plant.motor_cmd[0] == pytest.approx(SPIN.spin_code[0] * 4.0)
+            emu._on_tick(209, 149, 0)  # 418 ms: 298 ms after the command, read at 120 ms
+            assert emu.uc.state == UcState.ARMED
+            emu._on_tick(210, 1, 0)  # 300 ms after it
+            assert emu.uc.state == UcState.STOPPED_TIMEOUT and emu.uc.timeouts == 1
     finally:
         emu.close()
 

@@ -282,3 +282,25 @@ def test_signals_during_the_clean_up_are_held_then_raised():
             raise RuntimeError("clean-up failed")
     with _signals_deferred():  # no signal: nothing raised
         pass
+
+
+def test_a_stall_of_both_processes_is_named_in_the_report():
+    """The CI flight of 2026-12-13 (aa3bacc): the daemon's worst period error 123 ms and the
+    emulator's worst lateness 117 ms, then uc_timeout: the report says the machine stopped
+    both. A stall of one process alone is not called the machine's."""
+    from holofc.ground.demo import format_report, machine_stall_ms
+
+    emu = {"ticks": {"max_lateness_us": 116615.2}}
+    st = machine_stall_ms({"loop_period_error_us": {"max": 123000.0}}, emu)
+    assert st == {"daemon": 123.0, "emulator": pytest.approx(116.6152), "both_stalled": True}
+    assert not machine_stall_ms({"loop_period_error_us": {"max": 4800.0}}, emu)["both_stalled"]
+    assert machine_stall_ms({}, None) == {"daemon": None, "emulator": None,
+                                          "both_stalled": False}
+    r = {"scenario": "eight", "passed": False, "checks": {"no_failsafe": False},
+         "machine_stall_ms": st}
+    text = format_report(r)
+    assert "FAILED (no_failsafe)" in text
+    assert "stopped both processes" in text and "daemon 123 ms, emulator 117 ms" in text
+    assert "failsafe doing its job" in text
+    r["machine_stall_ms"] = machine_stall_ms({"loop_period_error_us": {"max": 4800.0}}, emu)
+    assert "stopped both" not in format_report(r)

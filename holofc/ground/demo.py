@@ -72,6 +72,9 @@ TRACKING_LIMIT_M = 0.05      # a demo flight that tracks worse than 5 cm (mean, 
 # ... or whose true attitude is ever this far from R_d (the eight's own pitch swing is 0.17
 # rad; the offline realistic runs stay below 0.02 rad): a stable flight stays well inside
 ATTITUDE_LIMIT_RAD = 0.1
+# A wake-up this late in the daemon and in the emulator alike is the machine stopping both
+# (a VM stall), not either program: the report says so when a failsafe follows one
+MACHINE_STALL_MS = 50.0
 
 # Runs a child with PR_SET_PDEATHSIG, then execs it: if the demo is killed (even SIGKILL)
 # the kernel sends SIGTERM to the child. The ppid check closes the race with a demo that
@@ -511,6 +514,7 @@ def _finish(report: dict, run: _Run, codes: dict, emu_summary: dict | None,
     if cfg.keep_dir and obs.truth:
         report["truth_path"] = save_truth(run.run_dir / "truth.npz", obs.truth)
     report["emulator"]["summary"] = emu_summary
+    report["machine_stall_ms"] = machine_stall_ms(report, emu_summary)
     # The flight log (closed now) has the reference at 500 Hz with R_d: preferred.
     ref = reference_from_log(report["log_path"], cfg.scenario) if report.get("log_path") else None
     if ref is not None:
@@ -690,6 +694,18 @@ def _flight_summary(run: _Run, client: GroundClient, obs: Observer, n_before: in
                         f"{json.dumps(reply)[:300]}")
     run.say("summary taken by query (the put was not received)")
     return reply
+
+
+def machine_stall_ms(report: dict, emu_summary: dict | None) -> dict:
+    """The longest wake-up delay of each process (ms): the daemon's worst period error and
+    the emulator's worst timer lateness. Both at MACHINE_STALL_MS or more: the machine stopped
+    both, and a failsafe that followed (overrun, uC timeout) was the failsafe doing its job."""
+    d = (report.get("loop_period_error_us") or {}).get("max")
+    e = ((emu_summary or {}).get("ticks") or {}).get("max_lateness_us")
+    d_ms = float(d) / 1e3 if isinstance(d, (int, float)) else None
+    e_ms = float(e) / 1e3 if isinstance(e, (int, float)) else None
+    both = d_ms is not None and e_ms is not None and min(d_ms, e_ms) >= MACHINE_STALL_MS
+    return {"daemon": d_ms, "emulator": e_ms, "both_stalled": both}
 
 
 def _cpus(cpus: tuple[int, ...]) -> str:
@@ -993,4 +1009,10 @@ def format_report(r: dict) -> str:
     ]
     if r.get("figures"):
         lines.append(f"  figures {', '.join(r['figures'])}")
+    st = r.get("machine_stall_ms") or {}
+    if st.get("both_stalled"):
+        lines.append(f"  the machine stopped both processes: longest wake-up delay daemon "
+                     f"{_g(st, 'daemon', fmt=i)} ms, emulator {_g(st, 'emulator', fmt=i)} ms"
+                     + (" (a failsafe after such a stall is the failsafe doing its job; "
+                        "README, 'holofc demo')" if failed else ""))
     return "\n".join(lines)

@@ -74,7 +74,11 @@ class UcBoard:
     MOTOR_PERIOD_MS = 4
     STATUS_PERIOD_MS = 100
 
-    def __init__(self, reset_cause: int = RESET_PORF, now_ms: int = 0):
+    def __init__(self, reset_cause: int = RESET_PORF, now_ms: int = 0,
+                 cmd_timeout_ms: int = CMD_TIMEOUT_MS):
+        # cmd_timeout_ms: the firmware's UC_CMD_TIMEOUT_MS unless an emulator on a machine
+        # that stalls for longer widens it (EmulatorConfig.uc_cmd_timeout_ms)
+        self.cmd_timeout_ms = cmd_timeout_ms
         self.decoder = FrameDecoder()
         self.state = UcState.DISARMED  # after any reset: stopped until an explicit ARM
         self.reset_cause = reset_cause & RESET_MASK
@@ -99,7 +103,7 @@ class UcBoard:
         # The timeout is judged before the bytes: bytes that waited while the loop
         # stalled do not excuse the stall.
         if (self.state == UcState.ARMED
-                and now_ms - self.last_cmd_ms >= self.CMD_TIMEOUT_MS):
+                and now_ms - self.last_cmd_ms >= self.cmd_timeout_ms):
             self.timeouts += 1
             self._set_state(UcState.STOPPED_TIMEOUT)
         if rx:

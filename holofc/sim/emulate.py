@@ -173,6 +173,11 @@ class EmulatorConfig:
     # (ms, 0-3): the two boards boot independently, so on the vehicle this is arbitrary.
     # With 0 both grids coincide and a SPIN_CMD sent after an IMU_DATA waits a full period.
     uc_phase_ms: int = 0
+    # The uC board's command timeout (firmware: UC_CMD_TIMEOUT_MS = 100). A stall of the
+    # machine that runs the emulator stops the daemon too, and the board, catching up,
+    # times out as it would for a host stalled that long; a machine known to stall longer
+    # than 100 ms widens it (with the daemon's failsafe.uc_timeout_s) to test the rest.
+    uc_cmd_timeout_ms: int = UcBoard.CMD_TIMEOUT_MS
 
     def __post_init__(self) -> None:
         from holofc.io.zenoh_session import keys
@@ -187,6 +192,9 @@ class EmulatorConfig:
             raise ValueError(f"duration_s = {self.duration_s!r}: must be in (0, 1e6] s")
         if not (isinstance(self.uc_phase_ms, int) and 0 <= self.uc_phase_ms < 4):
             raise ValueError(f"uc_phase_ms = {self.uc_phase_ms!r}: must be an integer in [0, 3]")
+        if not (isinstance(self.uc_cmd_timeout_ms, int) and 20 <= self.uc_cmd_timeout_ms <= 1000):
+            raise ValueError(f"uc_cmd_timeout_ms = {self.uc_cmd_timeout_ms!r}: must be an "
+                             f"integer in [20, 1000] ms")
         if not 0 <= self.seed < 2 ** 32:
             raise ValueError(f"seed = {self.seed}: must be in [0, 2**32)")
         if os.path.abspath(self.imu_port) == os.path.abspath(self.uc_port):
@@ -243,7 +251,7 @@ class EmulatedBoards:
         self.truth_s = RateSampler(TRUTH_HZ)
         self.status_s = RateSampler(STATUS_HZ, phase_s=1.0 / STATUS_HZ)  # t = 0: in start()
         # start = power-on reset of both boards; the uC board's came uc_phase_ms earlier
-        self.uc = UcBoard(RESET_PORF, -config.uc_phase_ms)
+        self.uc = UcBoard(RESET_PORF, -config.uc_phase_ms, config.uc_cmd_timeout_ms)
         self.imu = ImuBoard(RESET_PORF, 0)
         self.imu_port = PtyPort(config.imu_port, "imu")
         self.uc_port = PtyPort(config.uc_port, "uc")
@@ -754,6 +762,10 @@ def register(subparsers) -> dict:
     e.add_argument("--uc-phase-ms", type=int, choices=range(4), default=0, metavar="MS",
                    help="the uC board's 4 ms BL-Ctrl write grid this many ms before the IMU "
                    "board's sample grid (0-3, default 0: the grids coincide)")
+    e.add_argument("--uc-timeout-ms", type=int, default=UcBoard.CMD_TIMEOUT_MS, metavar="MS",
+                   help="the uC board's command timeout (20-1000 ms; default "
+                   f"{UcBoard.CMD_TIMEOUT_MS}, the firmware's UC_CMD_TIMEOUT_MS): wider only on "
+                   "a machine that stalls longer than that")
     e.add_argument("--status-json", action="store_true",
                    help="print one JSON summary on stdout at the end")
     g = e.add_argument_group("faults (times T in seconds from the emulator's start)")
@@ -790,7 +802,8 @@ def config_from_args(args) -> EmulatorConfig:
                           zenoh_listen=tuple(args.zenoh_listen), zenoh_config=args.zenoh_config,
                           seed=args.seed, start_p_W=tuple(args.start_p),
                           duration_s=args.duration, sensor_noise=not args.no_noise, rt=args.rt,
-                          faults=plan, uc_phase_ms=args.uc_phase_ms)
+                          faults=plan, uc_phase_ms=args.uc_phase_ms,
+                          uc_cmd_timeout_ms=args.uc_timeout_ms)
 
 
 async def _run_cli(params: Params, cfg: EmulatorConfig, status_json: bool) -> int:
