@@ -14,8 +14,9 @@ $(STAMP): pyproject.toml setup.py holofc/_native.c
 
 # The main job: emulated boards + the daemon + a ground client fly one lap of the
 # eight-shape (~75 s); report on stdout, config, logs, flight log and figures in out/demo.
+# --shared-machine: the failsafe bounds widened for a machine that stalls (README)
 demo: $(STAMP)
-	$(BIN)/holofc demo --keep out/demo
+	$(BIN)/holofc demo --keep out/demo --shared-machine
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

@@ -26,6 +26,7 @@ import numpy as np
 import pytest
 
 from holofc.flightlog import read_flightlog
+from holofc.ground.demo import SHARED_MACHINE_FAILSAFE, SHARED_MACHINE_UC_TIMEOUT_MS
 from holofc.io.zenoh_session import keys, make_config, open_session
 from holofc.protocol.messages import UcState
 from holofc.sim.emulate import decode_truth, status_key, truth_key
@@ -36,14 +37,13 @@ VEHICLE = "lb1"
 K = keys(VEHICLE)
 MISSION = {"idle_s": 0.5, "takeoff_s": 2.5, "settle_s": 1.0, "ramp_s": 2.0, "land_s": 2.5}
 # The test machine is shared (2 cores, other suites, emulator and daemon unprivileged):
-# stalls of tens of ms happen there that the deployed daemon (SCHED_FIFO) does not see.
-# The staleness, overrun and uC command-timeout bounds are widened here so that only the
-# injected faults trip them (stalls of both processes of 108 and 125 ms were seen in CI);
-# the default bounds are tested on an injected clock (test_daemon_supervisor.py), and the
-# board's own 100 ms timeout by the killed-daemon test below.
-LOADED_MACHINE_BOUNDS = {"imu_stale_s": 0.2, "mocap_stale_s": 0.3, "uc_status_stale_s": 1.0,
-                         "overrun_ticks": 100, "uc_timeout_s": 0.3}
-LOADED_MACHINE_UC_TIMEOUT_MS = 300
+# stalls of tens of ms happen there that the deployed daemon (SCHED_FIFO) does not see
+# (in CI, 108 and 125 ms of both processes). The staleness, overrun and uC command-timeout
+# bounds are widened here, as `holofc demo --shared-machine` does, so that only the
+# injected faults trip them; the default bounds are tested on an injected clock
+# (test_daemon_supervisor.py), and the board's own 100 ms timeout by the killed-daemon test.
+LOADED_MACHINE_BOUNDS = {**SHARED_MACHINE_FAILSAFE, "uc_status_stale_s": 1.0}
+LOADED_MACHINE_UC_TIMEOUT_MS = SHARED_MACHINE_UC_TIMEOUT_MS
 
 
 def free_port() -> int:

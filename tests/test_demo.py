@@ -53,8 +53,14 @@ def _starved(report) -> float:
 
 
 def _machine_stopped(report) -> bool:
-    """The daemon and the emulator both woke up >= 50 ms late: the machine stopped them."""
-    return bool((report.get("machine_stall_ms") or {}).get("both_stalled"))
+    """The machine took a CPU away >= 50 ms (steal) or stopped both processes that long."""
+    return bool((report.get("machine") or {}).get("stalled"))
+
+
+def _machine(report) -> str:
+    m = report.get("machine") or {}
+    return (f"wake-up delays {m.get('wakeup_delay_max_ms')} ms, steal at most "
+            f"{m.get('steal_max_ms')} ms in 0.2 s")
 
 
 def _demo(tmp_path, *args):
@@ -72,8 +78,8 @@ def _demo(tmp_path, *args):
             break
         if not (starved > 0.01 or stopped) or not (faults and faults <= TIMING_FAULTS):
             break                      # real time kept, or a fault timing does not explain
-        why = (f"{starved:.1%} of the deadlines missed, longest wake-up delays "
-               f"{report.get('machine_stall_ms')} ms, faults {sorted(faults)}")
+        why = (f"{starved:.1%} of the deadlines missed, machine {_machine(report)}, faults "
+               f"{sorted(faults)}")
         if attempt == 2:
             pytest.skip(f"the machine starved or stopped the 500 Hz loop twice ({why}): "
                         f"no real-time verdict")
@@ -86,19 +92,17 @@ def _demo(tmp_path, *args):
     assert not failed, (f"failed checks {sorted(failed)}; estimate "
                         f"{report['orientation_error_rad']}, truth {report['truth']}, failsafe "
                         f"events {report['failsafe_events']}, faults {report.get('faults')}, "
-                        f"longest wake-up delays {report.get('machine_stall_ms')} ms")
+                        f"machine {_machine(report)}")
     return report, keep
 
 
-#: The test machine is shared and stops both processes for tens of ms at times (seen: 50-125
-#: ms, in CI 108 and 125 ms), which the deployed daemon under SCHED_FIFO on its own board
-#: does not see; as in test_daemon_loopback.py the bounds a stall trips are widened so the
-#: flight pipeline is tested, not the VM: the overrun streak to 200 ms, and the uC command
-#: timeout to 300 ms on both sides (the daemon's uc_timeout_s and the emulated board's).
-#: The default bounds are tested on an injected clock and in test_emulate_units.py.
-LOADED_MACHINE = ("--failsafe", "overrun_ticks=100", "--failsafe", "imu_stale_s=0.2",
-                  "--failsafe", "mocap_stale_s=0.3", "--failsafe", "uc_timeout_s=0.3",
-                  "--emulator-arg=--uc-timeout-ms", "--emulator-arg=300")
+#: The test machine is shared and stops processes for tens of ms at times (seen: 50-160 ms,
+#: CPU steal; in CI 108 and 125 ms), which the deployed daemon under SCHED_FIFO on its own
+#: board does not see; as in test_daemon_loopback.py the bounds a stall trips are widened
+#: (--shared-machine: overrun 200 ms, stale links, the uC command timeout on both sides 300
+#: ms) so the flight pipeline is tested, not the VM. The default bounds are tested on an
+#: injected clock and in test_emulate_units.py.
+LOADED_MACHINE = ("--shared-machine",)
 
 
 def _demo_once(keep, *args):

@@ -284,23 +284,47 @@ def test_signals_during_the_clean_up_are_held_then_raised():
         pass
 
 
-def test_a_stall_of_both_processes_is_named_in_the_report():
+def test_a_stall_of_the_machine_is_named_in_the_report():
     """The CI flight of 2026-12-13 (aa3bacc): the daemon's worst period error 123 ms and the
-    emulator's worst lateness 117 ms, then uc_timeout: the report says the machine stopped
-    both. A stall of one process alone is not called the machine's."""
-    from holofc.ground.demo import format_report, machine_stall_ms
+    emulator's worst lateness 117 ms, then uc_timeout: the report says the machine stalled
+    the flight. So does steal time >= 50 ms in 0.2 s on one CPU alone; a late wake-up of
+    one process alone, with no steal, is not called the machine's."""
+    from holofc.ground.demo import format_report, machine_report
 
     emu = {"ticks": {"max_lateness_us": 116615.2}}
-    st = machine_stall_ms({"loop_period_error_us": {"max": 123000.0}}, emu)
-    assert st == {"daemon": 123.0, "emulator": pytest.approx(116.6152), "both_stalled": True}
-    assert not machine_stall_ms({"loop_period_error_us": {"max": 4800.0}}, emu)["both_stalled"]
-    assert machine_stall_ms({}, None) == {"daemon": None, "emulator": None,
-                                          "both_stalled": False}
+    late = {"loop_period_error_us": {"max": 123000.0}}
+    quiet = {"total_ms": {"cpu0": 0.0, "cpu1": 10.0}, "max_in_window_ms": {"cpu0": 0.0,
+                                                                          "cpu1": 10.0}}
+    m = machine_report(late, emu, quiet)
+    assert m["wakeup_delay_max_ms"] == {"daemon": 123.0, "emulator": pytest.approx(116.6152)}
+    assert m["stalled"] is True and m["steal_max_ms"] == 10.0
+    assert machine_report({"loop_period_error_us": {"max": 4800.0}}, emu, quiet)["stalled"] \
+        is False
+    stolen = {"total_ms": {"cpu0": 60.0}, "max_in_window_ms": {"cpu0": 60.0}}
+    assert machine_report({"loop_period_error_us": {"max": 4800.0}}, None, stolen)["stalled"]
+    nothing = machine_report({}, None, None)
+    assert nothing["stalled"] is False and nothing["steal_max_ms"] is None
     r = {"scenario": "eight", "passed": False, "checks": {"no_failsafe": False},
-         "machine_stall_ms": st}
+         "machine": m, "shared_machine": True}
     text = format_report(r)
     assert "FAILED (no_failsafe)" in text
-    assert "stopped both processes" in text and "daemon 123 ms, emulator 117 ms" in text
-    assert "failsafe doing its job" in text
-    r["machine_stall_ms"] = machine_stall_ms({"loop_period_error_us": {"max": 4800.0}}, emu)
-    assert "stopped both" not in format_report(r)
+    assert "daemon 123.0 ms, emulator 116.6 ms; CPU steal at most 10 ms" in text
+    assert "the bounds for a shared machine" in text
+    assert "stalled the flight" in text and "failsafe doing its job" in text
+    r["machine"] = machine_report({"loop_period_error_us": {"max": 4800.0}}, emu, quiet)
+    assert "stalled the flight" not in format_report(r)
+
+
+def test_shared_machine_widens_the_bounds_and_explicit_ones_win(tmp_path):
+    from holofc.ground.demo import SHARED_MACHINE_FAILSAFE
+
+    cfg = DemoConfig(shared_machine=True, failsafe={"overrun_ticks": 50},
+                     extra_emulator_args=("--uc-timeout-ms", "150"))
+    assert cfg.daemon_failsafe == {**SHARED_MACHINE_FAILSAFE, "overrun_ticks": 50}
+    assert cfg.emulator_args == ("--uc-timeout-ms", "300", "--uc-timeout-ms", "150")
+    text = _daemon_config(cfg, tmp_path, tmp_path / "imu", tmp_path / "uc", 7447)
+    assert "uc_timeout_s = 0.3" in text and "overrun_ticks = 50" in text
+    plain = DemoConfig()
+    assert plain.daemon_failsafe == {} and plain.emulator_args == ()
+    assert "[failsafe]" not in _daemon_config(plain, tmp_path, tmp_path / "i", tmp_path / "u",
+                                              7447)

@@ -134,6 +134,11 @@ def register(sub) -> dict:
     d.add_argument("--failsafe", action="append", default=[], metavar="KEY=VALUE",
                    help="override a [failsafe] bound of the daemon's config (repeatable), "
                    "e.g. overrun_ticks=100 on a machine that stalls; the daemon validates it")
+    d.add_argument("--shared-machine", action="store_true",
+                   help="widen the bounds a stall of a shared, non-real-time machine trips: "
+                   "overrun 200 ms, IMU stale 0.2 s, mocap stale 0.3 s, uC command timeout "
+                   "0.3 s on the daemon and the emulated board (make demo and the tests; "
+                   "--failsafe still wins)")
     return {"param": cmd_param, "cmd": cmd_cmd, "top": cmd_top, "plot": cmd_plot,
             "demo": cmd_demo}
 
@@ -279,7 +284,8 @@ def cmd_demo(args, params) -> int:
                          vehicle=args.vehicle, params_path=args.params,
                          rt={"auto": None, "on": True, "off": False}[args.rt],
                          pin_cpus={"auto": None, "on": True, "off": False}[args.pin],
-                         extra_emulator_args=tuple(args.emulator_arg), failsafe=failsafe)
+                         extra_emulator_args=tuple(args.emulator_arg), failsafe=failsafe,
+                         shared_machine=args.shared_machine)
     except UsageError as exc:
         print(f"holofc demo: {exc}", file=sys.stderr)
         return EXIT_USAGE

@@ -51,6 +51,7 @@ from holofc.ground.client import (
     UsageError,
     open_ground_session,
 )
+from holofc.io.steal import StealMeter
 from holofc.io.zenoh_session import keys
 
 __all__ = ["DemoConfig", "DemoError", "run_demo", "format_report", "json_safe", "DEMO_SCENARIOS",
@@ -72,9 +73,15 @@ TRACKING_LIMIT_M = 0.05      # a demo flight that tracks worse than 5 cm (mean, 
 # ... or whose true attitude is ever this far from R_d (the eight's own pitch swing is 0.17
 # rad; the offline realistic runs stay below 0.02 rad): a stable flight stays well inside
 ATTITUDE_LIMIT_RAD = 0.1
-# A wake-up this late in the daemon and in the emulator alike is the machine stopping both
-# (a VM stall), not either program: the report says so when a failsafe follows one
+# The machine took a CPU away (CPU steal, holofc.io.steal) or stopped the daemon and the
+# emulator alike for this long: a failsafe that followed was the failsafe doing its job
 MACHINE_STALL_MS = 50.0
+# --shared-machine: the bounds a stall of a shared, non-real-time machine trips (this VM:
+# 50-160 ms, CPU steal), widened so that the demo tests the flight, not the machine; the
+# deployed bounds (docs/operations.md) are tested on an injected clock
+SHARED_MACHINE_FAILSAFE = {"overrun_ticks": 100, "imu_stale_s": 0.2, "mocap_stale_s": 0.3,
+                           "uc_timeout_s": 0.3}
+SHARED_MACHINE_UC_TIMEOUT_MS = 300   # the emulated board's, with failsafe.uc_timeout_s
 
 # Runs a child with PR_SET_PDEATHSIG, then execs it: if the demo is killed (even SIGKILL)
 # the kernel sends SIGTERM to the child. The ppid check closes the race with a demo that
@@ -138,6 +145,8 @@ class DemoConfig:
     # Off by default: on the 2-CPU VM it did not shorten the tick and lengthened the
     # period error's tail (docs/operations.md, "The tick"). None = when 2+ CPUs allowed.
     pin_cpus: bool | None = False
+    # Widen the bounds a machine stall trips (SHARED_MACHINE_FAILSAFE; `failsafe` still wins)
+    shared_machine: bool = False
 
     def __post_init__(self) -> None:
         if self.scenario not in DEMO_SCENARIOS:
@@ -154,6 +163,18 @@ class DemoConfig:
         if self.pin_cpus and len(os.sched_getaffinity(0)) < 2:
             raise UsageError(f"--pin on needs 2 CPUs; this process may use only "
                              f"{sorted(os.sched_getaffinity(0))}")
+
+    @property
+    def daemon_failsafe(self) -> dict:
+        """The [failsafe] overrides the daemon flies with."""
+        return {**SHARED_MACHINE_FAILSAFE, **self.failsafe} if self.shared_machine else \
+            dict(self.failsafe)
+
+    @property
+    def emulator_args(self) -> tuple[str, ...]:
+        shared = (("--uc-timeout-ms", str(SHARED_MACHINE_UC_TIMEOUT_MS))
+                  if self.shared_machine else ())
+        return shared + self.extra_emulator_args  # given later, an extra argument wins
 
     @property
     def use_rt(self) -> bool:
@@ -374,8 +395,8 @@ def _daemon_config(cfg: DemoConfig, run_dir: Path, imu: Path, uc: Path, port: in
         # RT as deployed when permitted; else none (a refusal would only be printed).
         "[rt]", f"lock_memory = {'true' if rt else 'false'}",
         f"fifo_priority = {50 if rt else 0}", f"zenoh_fifo_priority = {40 if rt else 0}",
-        *(["[failsafe]"] + [f"{k} = {json.dumps(v)}" for k, v in cfg.failsafe.items()]
-          if cfg.failsafe else []),
+        *(["[failsafe]"] + [f"{k} = {json.dumps(v)}" for k, v in failsafe.items()]
+          if (failsafe := cfg.daemon_failsafe) else []),
         "",
     ])
 
@@ -390,6 +411,8 @@ class _Run:
     rt: bool = False
     daemon_cpus: tuple[int, ...] = ()
     world_cpus: tuple[int, ...] = ()
+    steal: StealMeter = field(default_factory=StealMeter)   # over the flight
+    steal_report: dict | None = None
 
     def check_children(self, step: str) -> None:
         for c in self.children:
@@ -487,6 +510,8 @@ def run_demo(cfg: DemoConfig) -> dict:
         # A second signal must not cut the clean-up short: a Zenoh subscriber left
         # declared keeps its callback thread, and the interpreter then never exits.
         with _signals_deferred():
+            if run.steal_report is None:  # the flight did not land: stop the sampler
+                run.steal.stop()
             codes = _stop_all(run)
             emu_summary = _emulator_summary(run)
             if obs is not None:
@@ -514,7 +539,7 @@ def _finish(report: dict, run: _Run, codes: dict, emu_summary: dict | None,
     if cfg.keep_dir and obs.truth:
         report["truth_path"] = save_truth(run.run_dir / "truth.npz", obs.truth)
     report["emulator"]["summary"] = emu_summary
-    report["machine_stall_ms"] = machine_stall_ms(report, emu_summary)
+    report["machine"] = machine_report(report, emu_summary, run.steal_report)
     # The flight log (closed now) has the reference at 500 Hz with R_d: preferred.
     ref = reference_from_log(report["log_path"], cfg.scenario) if report.get("log_path") else None
     if ref is not None:
@@ -550,7 +575,7 @@ def _fly(run: _Run, client: GroundClient, obs: Observer, d_ep: str, g_ep: str) -
     emu = Child("emulator", holofc_argv(
         ["emulate", "--imu-port", str(imu), "--uc-port", str(uc), "--vehicle", cfg.vehicle,
          "--zenoh-connect", d_ep, "--zenoh-connect", g_ep, "--seed", str(cfg.seed),
-         "--status-json", *(["--rt"] if run.rt else []), *cfg.extra_emulator_args],
+         "--status-json", *(["--rt"] if run.rt else []), *cfg.emulator_args],
         cfg.params_path), run_dir, cpus=run.world_cpus)
     run.children.append(emu)
     say(f"emulator started (pid {emu.proc.pid}); waiting for its ptys and status")
@@ -617,6 +642,7 @@ def _fly(run: _Run, client: GroundClient, obs: Observer, d_ep: str, g_ep: str) -
     n_events_before = len(obs.events)
     n_summaries_before = len(obs.summaries)
     client.fly(cfg.scenario, cfg.scenario_s, None, 2.0)
+    run.steal.start()
     t_fly = time.monotonic()
     run.mark("fly")
     say(f"flying {cfg.scenario} ({cfg.scenario_s:.1f} s of scenario, about "
@@ -661,6 +687,7 @@ def _fly(run: _Run, client: GroundClient, obs: Observer, d_ep: str, g_ep: str) -
     run.wait_for("flight (until landed)", landed, cfg.expected_flight_s + LANDING_MARGIN_S,
                  period_s=0.1, detail=_ready_detail(obs))
     run.mark("landed")
+    run.steal_report = run.steal.stop()
     say(f"landed after {time.monotonic() - t_fly:.1f} s")
 
     # 5. disarm, summary
@@ -696,16 +723,22 @@ def _flight_summary(run: _Run, client: GroundClient, obs: Observer, n_before: in
     return reply
 
 
-def machine_stall_ms(report: dict, emu_summary: dict | None) -> dict:
-    """The longest wake-up delay of each process (ms): the daemon's worst period error and
-    the emulator's worst timer lateness. Both at MACHINE_STALL_MS or more: the machine stopped
-    both, and a failsafe that followed (overrun, uC timeout) was the failsafe doing its job."""
+def machine_report(report: dict, emu_summary: dict | None, steal: dict | None) -> dict:
+    """What the machine did to the flight: each process's longest wake-up delay (ms: the
+    daemon's worst period error, the emulator's worst timer lateness) and the CPU steal
+    over the flight (holofc.io.steal). `stalled`: a CPU was taken away for MACHINE_STALL_MS
+    within 0.2 s, or both processes woke that late; a failsafe that followed (overrun, a
+    stale link, the uC board's timeout) is then the failsafe doing its job."""
     d = (report.get("loop_period_error_us") or {}).get("max")
     e = ((emu_summary or {}).get("ticks") or {}).get("max_lateness_us")
-    d_ms = float(d) / 1e3 if isinstance(d, (int, float)) else None
-    e_ms = float(e) / 1e3 if isinstance(e, (int, float)) else None
-    both = d_ms is not None and e_ms is not None and min(d_ms, e_ms) >= MACHINE_STALL_MS
-    return {"daemon": d_ms, "emulator": e_ms, "both_stalled": both}
+    delays = {"daemon": float(d) / 1e3 if isinstance(d, (int, float)) else None,
+              "emulator": float(e) / 1e3 if isinstance(e, (int, float)) else None}
+    windows = (steal or {}).get("max_in_window_ms") or {}
+    steal_max = max(windows.values(), default=None)
+    both = all(v is not None and v >= MACHINE_STALL_MS for v in delays.values())
+    stolen = steal_max is not None and steal_max >= MACHINE_STALL_MS
+    return {"wakeup_delay_max_ms": delays, "steal": steal,
+            "steal_max_ms": steal_max, "stalled": bool(both or stolen)}
 
 
 def _cpus(cpus: tuple[int, ...]) -> str:
@@ -736,6 +769,8 @@ def _report(cfg: DemoConfig, summary: dict, truth: dict, events: list[dict], run
                           "unparsable": obs.bad}
     m = run.marks
     report["realtime"] = run.rt
+    report["shared_machine"] = cfg.shared_machine
+    report["failsafe_overrides"] = cfg.daemon_failsafe
     report["cpus"] = {"daemon": list(run.daemon_cpus), "world": list(run.world_cpus)}
     report["params"] = cfg.params_path or "built-in, controller.gains_preset = realistic"
     report["timing_s"] = {"emulator_ready": m.get("emulator_ready"),
@@ -1009,10 +1044,15 @@ def format_report(r: dict) -> str:
     ]
     if r.get("figures"):
         lines.append(f"  figures {', '.join(r['figures'])}")
-    st = r.get("machine_stall_ms") or {}
-    if st.get("both_stalled"):
-        lines.append(f"  the machine stopped both processes: longest wake-up delay daemon "
-                     f"{_g(st, 'daemon', fmt=i)} ms, emulator {_g(st, 'emulator', fmt=i)} ms"
-                     + (" (a failsafe after such a stall is the failsafe doing its job; "
-                        "README, 'holofc demo')" if failed else ""))
+    m = r.get("machine") or {}
+    if m:
+        lines.append(f"  machine: longest wake-up delay daemon "
+                     f"{_g(m, 'wakeup_delay_max_ms', 'daemon', fmt='{:.1f}')} ms, emulator "
+                     f"{_g(m, 'wakeup_delay_max_ms', 'emulator', fmt='{:.1f}')} ms; CPU steal "
+                     f"at most {_g(m, 'steal_max_ms', fmt=i)} ms in 0.2 s"
+                     + ("; the bounds for a shared machine" if r.get("shared_machine") else ""))
+    if m.get("stalled"):
+        lines.append("  the machine stalled the flight (>= 50 ms)"
+                     + (": a failsafe after such a stall is the failsafe doing its job "
+                        "(README, 'holofc demo')" if failed else ""))
     return "\n".join(lines)
