@@ -433,3 +433,32 @@ def test_uc_board_invariants_under_any_traffic(chunks):
         # every UC_STATUS decodes and carries the state it reports
         for msg in statuses(out):
             assert msg.state in tuple(UcState)
+
+
+def test_start_freezes_the_start_up_objects_before_the_timer_is_armed(tmp_path, monkeypatch):
+    """The collection takes ~28 ms here: done after the timer was armed (before this fix)
+    it made the first tick 17-38 ms late, the emulator's worst lateness in every demo."""
+    import asyncio
+    import socket
+
+    import holofc.io.rt as rt
+    from holofc.io.rt import RtResult
+    from holofc.params import Params
+    from holofc.sim.emulate import EmulatedBoards
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    emu = EmulatedBoards(Params(), EmulatorConfig(
+        str(tmp_path / "imu"), str(tmp_path / "uc"), zenoh_listen=(f"tcp/127.0.0.1:{port}",)))
+    seen = []
+    monkeypatch.setattr(rt, "freeze_gc",
+                        lambda: seen.append(emu.timer) or RtResult("gc", True, "test"))
+
+    async def main():
+        emu.start(freeze_gc=True)
+        emu.close()
+
+    asyncio.run(main())
+    assert seen == [None]  # frozen once, with no timer armed yet
+    assert any(r.name == "gc" for r in emu.rt_results)

@@ -297,8 +297,12 @@ class EmulatedBoards:
         self.zenoh_errors = 0
 
     # -- life cycle ------------------------------------------------------------------------
-    def start(self) -> None:
-        """Publish the ptys, open Zenoh, arm the timer. Call from inside the running loop."""
+    def start(self, freeze_gc: bool = False) -> None:
+        """Publish the ptys, open Zenoh, arm the timer. Call from inside the running loop.
+
+        freeze_gc: collect and gc.freeze() the start-up objects just before the timer is
+        armed (the CLI does): the collection takes ~28 ms, which the first tick would
+        otherwise wait, and it would then be the run's worst lateness."""
         if self.timer is not None:
             raise RuntimeError("EmulatedBoards already started")
         from holofc.io.timer import PeriodicTimer
@@ -319,6 +323,10 @@ class EmulatedBoards:
 
             self.rt_results.append(set_fifo_priority(RT_LOOP_PRIORITY))
         self._warm_up()
+        if freeze_gc:
+            from holofc.io.rt import freeze_gc as _freeze
+
+            self.rt_results.append(_freeze())
         self.timer = PeriodicTimer(self.dt_s, self._on_tick, loop=loop)
         self.timer.start()
         self.start_ns = self.timer.start_ns
@@ -807,18 +815,17 @@ def config_from_args(args) -> EmulatorConfig:
 
 
 async def _run_cli(params: Params, cfg: EmulatorConfig, status_json: bool) -> int:
-    from holofc.io.rt import freeze_gc, lock_memory
+    from holofc.io.rt import lock_memory
 
     loop = asyncio.get_running_loop()
     rt_pre = [lock_memory()] if cfg.rt else []  # before the ptys and Zenoh exist
     emu = EmulatedBoards(params, cfg)
     emu.rt_results.extend(rt_pre)
     try:
-        emu.start()
+        emu.start(freeze_gc=True)  # start-up objects are never scanned again
     except EmulatorError as exc:
         print(f"holofc emulate: {exc}", file=sys.stderr)
         return 1
-    emu.rt_results.append(freeze_gc())  # start-up objects are never scanned again
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, emu.stop)
     print(f"holofc emulate: IMU board {cfg.imu_port} -> {emu.imu_port.slave_path}, uC board "
