@@ -259,6 +259,11 @@ def test_demo_cli_passes_pin_and_emulator_args(monkeypatch):
     assert code != 0
     assert seen["cfg"].pin_cpus is False
     assert seen["cfg"].extra_emulator_args == ("--uc-phase-ms", "1.0")
+    assert seen["cfg"].shared_machine is False
+    main(["demo", "--shared-machine", "--failsafe", "imu_stale_s=0.1"])
+    assert seen["cfg"].shared_machine is True
+    assert seen["cfg"].daemon_failsafe["imu_stale_s"] == 0.1
+    assert seen["cfg"].daemon_failsafe["uc_timeout_s"] == 0.3
 
 
 def test_signals_during_the_clean_up_are_held_then_raised():
