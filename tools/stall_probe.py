@@ -36,7 +36,7 @@ def _stamp() -> str:
     return time.strftime("%H:%M:%S")
 
 
-def _sleeper(end: float, gap_s: float, gaps: list) -> None:
+def _sleeper(end: float, gap_s: float, gaps: list, longest: list) -> None:
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(60))
         policy = "SCHED_FIFO 60"
@@ -47,6 +47,8 @@ def _sleeper(end: float, gap_s: float, gaps: list) -> None:
     while last < end:
         time.sleep(0.001)
         now = time.monotonic()
+        if now - last > longest[0]:
+            longest[0] = now - last
         if now - last > gap_s:
             gaps.append(now - last)
             print(f"{_stamp()} gap   {1e3 * (now - last):6.1f} ms", flush=True)
@@ -63,7 +65,9 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("--seconds, --gap-ms and --steal-ms must be > 0")
     end = time.monotonic() + a.seconds
     gaps: list[float] = []
-    t = threading.Thread(target=_sleeper, args=(end, a.gap_ms / 1e3, gaps), daemon=True)
+    longest = [0.0]  # the longest gap of all, printed or not
+    t = threading.Thread(target=_sleeper, args=(end, a.gap_ms / 1e3, gaps, longest),
+                         daemon=True)
     t.start()
     first = prev = read_steal_ticks()
     if not first:
@@ -80,8 +84,8 @@ def main(argv: list[str] | None = None) -> int:
         prev = cur
     t.join(timeout=1.0)
     total = {c: round((prev.get(c, v) - v) * TICK_MS) for c, v in first.items()}
-    print(f"{a.seconds:g} s: {len(gaps)} gaps > {a.gap_ms:g} ms (longest "
-          f"{1e3 * max(gaps, default=0.0):.1f} ms), {bursts} steal bursts >= {a.steal_ms:g} ms;"
+    print(f"{a.seconds:g} s: {len(gaps)} gaps > {a.gap_ms:g} ms (longest gap "
+          f"{1e3 * longest[0]:.1f} ms), {bursts} steal bursts >= {a.steal_ms:g} ms;"
           f" steal per CPU {total} ms", flush=True)
     return 0
 
