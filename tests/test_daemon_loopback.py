@@ -43,7 +43,6 @@ MISSION = {"idle_s": 0.5, "takeoff_s": 2.5, "settle_s": 1.0, "ramp_s": 2.0, "lan
 # injected faults trip them; the default bounds are tested on an injected clock
 # (test_daemon_supervisor.py), and the board's own 100 ms timeout by the killed-daemon test.
 LOADED_MACHINE_BOUNDS = {**SHARED_MACHINE_FAILSAFE, "uc_status_stale_s": 1.0}
-LOADED_MACHINE_UC_TIMEOUT_MS = SHARED_MACHINE_UC_TIMEOUT_MS
 
 
 def free_port() -> int:
@@ -60,7 +59,7 @@ class Rig:
     """Emulator + daemon subprocesses and the ground session of one test."""
 
     def __init__(self, tmp: Path, emu_args=(), failsafe=None, mission=None, env=None,
-                 uc_timeout_ms=LOADED_MACHINE_UC_TIMEOUT_MS):
+                 uc_timeout_ms=SHARED_MACHINE_UC_TIMEOUT_MS):
         self.tmp = tmp
         self.d_port, self.g_port = free_port(), free_port()
         while self.g_port == self.d_port:

@@ -329,18 +329,23 @@ def _hand_stepped(tmp_path, **kw):
     return emu
 
 
+def _arm_then_spin_cmd_120_ms_late(emu, uc):
+    """ARM read at tick 0; a SPIN_CMD then waits while the next wake-up comes 120 ms late."""
+    h = Host()
+    uc.write(h(Arm()))
+    time.sleep(0.01)
+    emu._on_tick(0, 1, 0)
+    assert emu.uc.state == UcState.ARMED
+    uc.write(h(SPIN))
+    time.sleep(0.01)
+    emu._on_tick(60, 60, 0)
+
+
 def test_a_late_wakeup_steps_every_elapsed_period_and_applies_bytes_last(tmp_path):
     emu = _hand_stepped(tmp_path)
     try:
         with serial.Serial(emu.uc_port.link_path, 115200, timeout=0) as uc:
-            h = Host()
-            uc.write(h(Arm()))
-            time.sleep(0.01)
-            emu._on_tick(0, 1, 0)
-            assert emu.uc.state == UcState.ARMED
-            uc.write(h(SPIN))
-            time.sleep(0.01)
-            emu._on_tick(60, 60, 0)  # 120 ms late: the board timed out before the bytes
+            _arm_then_spin_cmd_120_ms_late(emu, uc)  # the board timed out before the bytes
             assert emu.plant.t_s == pytest.approx(61 * 0.002)
             assert emu.late_wakeups == 1 and emu.uc.state == UcState.STOPPED_TIMEOUT
             assert emu.imu_data_emitted == 30  # IMU_DATA at 4, 8, ..., 120 ms: all sent
@@ -355,13 +360,7 @@ def test_a_widened_command_timeout_rides_out_the_same_late_wakeup(tmp_path):
     emu = _hand_stepped(tmp_path, uc_cmd_timeout_ms=300)
     try:
         with serial.Serial(emu.uc_port.link_path, 115200, timeout=0) as uc:
-            h = Host()
-            uc.write(h(Arm()))
-            time.sleep(0.01)
-            emu._on_tick(0, 1, 0)
-            uc.write(h(SPIN))
-            time.sleep(0.01)
-            emu._on_tick(60, 60, 0)
+            _arm_then_spin_cmd_120_ms_late(emu, uc)
             assert emu.uc.state == UcState.ARMED and emu.uc.timeouts == 0
             assert emu.plant.motor_cmd[0] == pytest.approx(SPIN.spin_code[0] * 4.0)
             emu._on_tick(209, 149, 0)  # 418 ms: 298 ms after the command, read at 120 ms
