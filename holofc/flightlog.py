@@ -56,6 +56,8 @@ from mcap.data_stream import RecordBuilder
 from mcap.exceptions import McapError
 from mcap.opcode import Opcode
 from mcap.records import (
+    Attachment,
+    AttachmentIndex,
     Channel,
     ChunkIndex,
     DataEnd,
@@ -130,17 +132,29 @@ class FlightLog:
     or
         log.row[i] = value; ...            # fill the preallocated numpy row in place
         log.commit(t_ns)                   # and copy it into the chunk
+    Other channels (declared at construction with ``channels``: (topic, schema name,
+    ros2msg schema text)) take already encoded CDR messages: log.write(channel_id, t_ns,
+    data). Attachments (log.attach) and further metadata records (log.add_metadata) go
+    outside the chunks, at once.
+
+    clock="virtual": the tick times are a simulated clock (lockstep): log_time is the
+    tick time itself and no wall-clock time is written, so the same flight gives the
+    same file, byte for byte.
     """
 
     def __init__(self, path: str, columns: Sequence[str], *,
                  flush_period_s: float = 1.0, rate_hz: float = 500.0,
                  compression: str = "none", auto_flush: bool = True,
-                 metadata: dict[str, str] | None = None):
+                 metadata: dict[str, str] | None = None,
+                 channels: Sequence[tuple[str, str, bytes]] = (),
+                 clock: str = "monotonic"):
         self.columns = _check_columns(columns)
         if not flush_period_s > 0:
             raise ValueError(f"flush_period_s must be > 0, got {flush_period_s!r}")
         if not rate_hz > 0:
             raise ValueError(f"rate_hz must be > 0, got {rate_hz!r}")
+        if clock not in ("monotonic", "virtual"):
+            raise ValueError(f"clock {clock!r}: 'monotonic' or 'virtual'")
         self._compress = _compressor(compression)
         self.compression = "" if compression == "none" else compression
         self.path = path
@@ -155,42 +169,62 @@ class FlightLog:
         self._msg_len = _MSG_OVERHEAD + self.row_bytes
         self._rec_bytes = _MSG_HEADER.size + self.row_bytes
         self._full = struct.Struct(f"<BQHIQQ4s{n}d")  # a whole Message record, for append()
-        # Room for two flush periods; a full buffer is flushed at once (a backstop).
-        self._cap_rows = max(16, int(2 * rate_hz * flush_period_s))
-        self._chunk = bytearray(self._cap_rows * self._rec_bytes)
-        self._n_rows = 0            # rows in the chunk buffer
+        # Room for two flush periods of rows (more is appended when other channels or a
+        # late flush need it); a flush empties it.
+        self._chunk = bytearray(max(16, int(2 * rate_hz * flush_period_s)) * self._rec_bytes)
+        self._used = 0              # bytes of records in the chunk buffer
+        self._n_msgs = 0            # records in the chunk buffer
+        self._idx: dict[int, list[int]] = {}  # channel -> [log_time, offset, ...] this chunk
         self._t_first_ns = 0        # log_time range of the chunk buffer
         self._t_last_ns = 0
-        mono_ns, wall_ns = time.monotonic_ns(), time.time_ns()
-        self.wall_offset_ns = wall_ns - mono_ns
+        if clock == "virtual":
+            self.wall_offset_ns = 0
+            wall_ns = None
+        else:
+            mono_ns, wall_ns = time.monotonic_ns(), time.time_ns()
+            self.wall_offset_ns = wall_ns - mono_ns
+        self.clock = clock
         self.rows_written = 0
+        self._counts: dict[int, int] = {_CHANNEL_ID: 0}
+        self._seq: dict[int, int] = {}
         self.flushes = 0
         self.last_flush_cost_ns = 0
         self.max_flush_cost_ns = 0
         self._next_flush_ns: int | None = None
         self._chunk_indexes: list[ChunkIndex] = []
+        self._attachment_indexes: list[AttachmentIndex] = []
+        self._metadata_indexes: list[MetadataIndex] = []
         self._msg_start_ns = 0
         self._msg_end_ns = 0
         self._closed = False
 
-        self._schema = Schema(id=_SCHEMA_ID, name=SCHEMA_NAME, encoding="ros2msg",
-                              data=ros2msg_schema(self.columns))
-        self._channel = Channel(id=_CHANNEL_ID, topic=TOPIC, message_encoding="cdr",
-                                schema_id=_SCHEMA_ID, metadata={})
+        self._schemas = [Schema(id=_SCHEMA_ID, name=SCHEMA_NAME, encoding="ros2msg",
+                                data=ros2msg_schema(self.columns))]
+        self._channels = [Channel(id=_CHANNEL_ID, topic=TOPIC, message_encoding="cdr",
+                                  schema_id=_SCHEMA_ID, metadata={})]
+        self.channel_ids: dict[str, int] = {TOPIC: _CHANNEL_ID}
+        for k, (topic, schema_name, schema_data) in enumerate(channels, start=2):
+            if topic in self.channel_ids:
+                raise ValueError(f"channel {topic!r} declared twice")
+            self._schemas.append(Schema(id=k, name=schema_name, encoding="ros2msg",
+                                        data=schema_data))
+            self._channels.append(Channel(id=k, topic=topic, message_encoding="cdr",
+                                          schema_id=k, metadata={}))
+            self.channel_ids[topic] = k
+            self._counts[k] = 0
         meta = {"columns": json.dumps(self.columns), "format": "ros2msg/cdr float64 rows",
                 "wall_offset_ns": str(self.wall_offset_ns), "rate_hz": str(rate_hz),
-                "started_wall_ns": str(wall_ns)}
+                "clock": clock}
+        if wall_ns is not None:
+            meta["started_wall_ns"] = str(wall_ns)
         meta.update(metadata or {})
-        self._metadata = Metadata(name=METADATA_NAME, metadata=meta)
         self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_CLOEXEC, 0o644)
         self._pos = 0
         head = MCAP_MAGIC + _record(Header(profile="", library="holofc.flightlog"))
-        # Schema and channel outside chunks, first: a linear reader knows them at once.
-        self._write(head + _record(self._schema) + _record(self._channel))
-        self._metadata_offset = self._pos
-        meta_rec = _record(self._metadata)
-        self._metadata_length = len(meta_rec)
-        self._write(meta_rec)
+        # Schemas and channels outside chunks, first: a linear reader knows them at once.
+        self._write(head + b"".join(_record(r) for r in self._schemas)
+                    + b"".join(_record(r) for r in self._channels))
+        self.add_metadata(METADATA_NAME, meta)
 
     def col(self, name: str) -> int:
         """Index of column name in row (look it up once, at set-up)."""
@@ -198,39 +232,68 @@ class FlightLog:
 
     # -- tick path -----------------------------------------------------------------
 
-    def append(self, t_ns: int, values: Sequence[float]) -> None:
-        """Log values (len(columns) floats) for the tick at t_ns (time.monotonic_ns())."""
-        if self._n_rows == self._cap_rows:
-            self._flush(t_ns)
-        log_ns = t_ns + self.wall_offset_ns
-        # struct.error here (wrong number of values) leaves the log as it was.
-        self._full.pack_into(self._chunk, self._n_rows * self._rec_bytes, Opcode.MESSAGE,
-                             self._msg_len, _CHANNEL_ID, (self.rows_written + 1) & 0xFFFFFFFF,
-                             log_ns, t_ns, _CDR_LE_HEADER, *values)
-        self.rows_written += 1
-        self._after_row(t_ns, log_ns)
+    def _room(self, n: int, t_ns: int) -> int:
+        """Offset for a record of n bytes in the chunk buffer (grown if it must)."""
+        off = self._used
+        if off + n > len(self._chunk):
+            if self._n_msgs:  # full: flushed at once, also without auto_flush (a backstop)
+                self._flush(t_ns)
+                off = 0
+            if off + n > len(self._chunk):
+                self._chunk.extend(bytes(max(n, len(self._chunk) // 2)))
+        return off
 
-    def commit(self, t_ns: int) -> None:
-        """Log the current content of row for the tick at t_ns (time.monotonic_ns())."""
-        if self._n_rows == self._cap_rows:
-            self._flush(t_ns)
-        log_ns = t_ns + self.wall_offset_ns
-        self.rows_written += 1
-        off = self._n_rows * self._rec_bytes
-        _MSG_HEADER.pack_into(self._chunk, off, Opcode.MESSAGE, self._msg_len, _CHANNEL_ID,
-                              self.rows_written & 0xFFFFFFFF, log_ns, t_ns)
-        self._chunk[off + _MSG_HEADER.size: off + self._rec_bytes] = self._buf
-        self._after_row(t_ns, log_ns)
-
-    def _after_row(self, t_ns: int, log_ns: int) -> None:
-        if self._n_rows == 0:
+    def _indexed(self, channel: int, log_ns: int, off: int, n: int, t_ns: int) -> None:
+        lst = self._idx.get(channel)
+        if lst is None:
+            lst = self._idx[channel] = []
+        lst.append(log_ns)
+        lst.append(off)
+        self._used = off + n
+        if self._n_msgs == 0:
             self._t_first_ns = log_ns
         self._t_last_ns = log_ns
-        self._n_rows += 1
+        self._n_msgs += 1
+        self._counts[channel] += 1
         if self._next_flush_ns is None:
             self._next_flush_ns = t_ns + self.flush_period_ns
         elif self.auto_flush and t_ns >= self._next_flush_ns:
             self._flush(t_ns)
+
+    def append(self, t_ns: int, values: Sequence[float]) -> None:
+        """Log values (len(columns) floats) for the tick at t_ns (time.monotonic_ns())."""
+        off = self._room(self._rec_bytes, t_ns)
+        log_ns = t_ns + self.wall_offset_ns
+        # struct.error here (wrong number of values) leaves the log as it was.
+        self._full.pack_into(self._chunk, off, Opcode.MESSAGE, self._msg_len, _CHANNEL_ID,
+                             (self.rows_written + 1) & 0xFFFFFFFF, log_ns, t_ns,
+                             _CDR_LE_HEADER, *values)
+        self.rows_written += 1
+        self._indexed(_CHANNEL_ID, log_ns, off, self._rec_bytes, t_ns)
+
+    def commit(self, t_ns: int) -> None:
+        """Log the current content of row for the tick at t_ns (time.monotonic_ns())."""
+        off = self._room(self._rec_bytes, t_ns)
+        log_ns = t_ns + self.wall_offset_ns
+        self.rows_written += 1
+        _MSG_HEADER.pack_into(self._chunk, off, Opcode.MESSAGE, self._msg_len, _CHANNEL_ID,
+                              self.rows_written & 0xFFFFFFFF, log_ns, t_ns)
+        self._chunk[off + _MSG_HEADER.size: off + self._rec_bytes] = self._buf
+        self._indexed(_CHANNEL_ID, log_ns, off, self._rec_bytes, t_ns)
+
+    def write(self, channel: int, t_ns: int, data: bytes) -> None:
+        """One encoded message (CDR, with its 4-byte header) on a declared channel."""
+        if channel not in self._counts or channel == _CHANNEL_ID:
+            raise ValueError(f"channel {channel}: not a declared message channel")
+        n = _MSG_HEADER.size + len(data)
+        off = self._room(n, t_ns)
+        log_ns = t_ns + self.wall_offset_ns
+        seq = self._seq.get(channel, 0) + 1
+        self._seq[channel] = seq
+        _MSG_HEADER.pack_into(self._chunk, off, Opcode.MESSAGE, _MSG_OVERHEAD + len(data),
+                              channel, seq & 0xFFFFFFFF, log_ns, t_ns)
+        self._chunk[off + _MSG_HEADER.size: off + n] = data
+        self._indexed(channel, log_ns, off, n, t_ns)
 
     def flush_due(self, t_ns: int) -> bool:
         """Whether maybe_flush(t_ns) would write (a cheap test for the tick)."""
@@ -242,6 +305,26 @@ class FlightLog:
             self._flush(t_ns)
             return True
         return False
+
+    # -- outside the chunks -----------------------------------------------------------
+
+    def attach(self, name: str, media_type: str, data: bytes, t_ns: int = 0) -> None:
+        """An MCAP attachment (e.g. the flight core's state when the log opened)."""
+        log_ns = t_ns + self.wall_offset_ns if t_ns else 0
+        rec = _record(Attachment(log_time=log_ns, create_time=log_ns, name=name,
+                                 media_type=media_type, data=data))
+        off = self._pos
+        self._write(rec)
+        self._attachment_indexes.append(AttachmentIndex(
+            offset=off, length=len(rec), log_time=log_ns, create_time=log_ns,
+            data_size=len(data), name=name, media_type=media_type))
+
+    def add_metadata(self, name: str, metadata: dict[str, str]) -> None:
+        """A metadata record (str -> str), e.g. the parameters at each change."""
+        rec = _record(Metadata(name=name, metadata=dict(metadata)))
+        off = self._pos
+        self._write(rec)
+        self._metadata_indexes.append(MetadataIndex(offset=off, length=len(rec), name=name))
 
     # -- chunks ----------------------------------------------------------------------
 
@@ -257,10 +340,9 @@ class FlightLog:
         t0 = time.perf_counter_ns()
         if t_ns is not None:
             self._next_flush_ns = t_ns + self.flush_period_ns
-        n = self._n_rows
-        if n == 0:
+        if self._n_msgs == 0:
             return
-        used = n * self._rec_bytes
+        used = self._used
         records = memoryview(self._chunk)[:used]
         compressed = self._compress(records) if self._compress else records
         chunk_head = struct.pack("<BQQQQI", Opcode.CHUNK, 0, self._t_first_ns, self._t_last_ns,
@@ -269,26 +351,32 @@ class FlightLog:
         chunk_head += struct.pack("<I", len(comp)) + comp + struct.pack("<Q", len(compressed))
         chunk_len = len(chunk_head) + len(compressed)
         chunk_head = chunk_head[:1] + struct.pack("<Q", chunk_len - 9) + chunk_head[9:]
-        # Message index: (log_time, offset in the chunk's records), read back from the rows.
-        table = np.frombuffer(self._chunk, dtype=np.uint8, count=used).reshape(n, -1)
-        entries = np.empty((n, 2), dtype="<u8")
-        entries[:, 0] = table[:, _LOG_TIME_OFFSET:_LOG_TIME_OFFSET + 8].copy().view("<u8")[:, 0]
-        entries[:, 1] = np.arange(0, used, self._rec_bytes, dtype=np.uint64)
-        index_body = entries.tobytes()
-        index = struct.pack("<BQHI", Opcode.MESSAGE_INDEX, 6 + len(index_body), _CHANNEL_ID,
-                            len(index_body)) + index_body
+        # Message indexes: (log_time, offset in the chunk's records) per channel.
         chunk_start = self._pos
+        index_parts = []
+        offsets = {}
+        pos = chunk_start + chunk_len
+        for ch in sorted(self._idx):
+            body = np.array(self._idx[ch], dtype="<u8").tobytes()
+            part = struct.pack("<BQHI", Opcode.MESSAGE_INDEX, 6 + len(body), ch,
+                               len(body)) + body
+            offsets[ch] = pos
+            pos += len(part)
+            index_parts.append(part)
+        index = b"".join(index_parts)
         self._write(b"".join((chunk_head, compressed, index)))
         self._chunk_indexes.append(ChunkIndex(
             message_start_time=self._t_first_ns, message_end_time=self._t_last_ns,
             chunk_start_offset=chunk_start, chunk_length=chunk_len,
-            message_index_offsets={_CHANNEL_ID: chunk_start + chunk_len},
-            message_index_length=len(index), compression=self.compression,
-            compressed_size=len(compressed), uncompressed_size=used))
+            message_index_offsets=offsets, message_index_length=len(index),
+            compression=self.compression, compressed_size=len(compressed),
+            uncompressed_size=used))
         if not self._msg_start_ns:
             self._msg_start_ns = self._t_first_ns
         self._msg_end_ns = self._t_last_ns
-        self._n_rows = 0
+        self._n_msgs = 0
+        self._used = 0
+        self._idx = {}
         self.flushes += 1
         self.last_flush_cost_ns = time.perf_counter_ns() - t0
         if self.last_flush_cost_ns > self.max_flush_cost_ns:
@@ -313,21 +401,25 @@ class FlightLog:
     def _write_summary(self) -> None:
         summary_start = self._pos
         groups = [
-            (Opcode.SCHEMA, [self._schema]),
-            (Opcode.CHANNEL, [self._channel]),
+            (Opcode.SCHEMA, self._schemas),
+            (Opcode.CHANNEL, self._channels),
             (Opcode.STATISTICS, [Statistics(
-                message_count=self.rows_written, schema_count=1, channel_count=1,
-                attachment_count=0, metadata_count=1, chunk_count=len(self._chunk_indexes),
+                message_count=sum(self._counts.values()), schema_count=len(self._schemas),
+                channel_count=len(self._channels),
+                attachment_count=len(self._attachment_indexes),
+                metadata_count=len(self._metadata_indexes),
+                chunk_count=len(self._chunk_indexes),
                 message_start_time=self._msg_start_ns, message_end_time=self._msg_end_ns,
-                channel_message_counts={_CHANNEL_ID: self.rows_written})]),
+                channel_message_counts=dict(self._counts))]),
             (Opcode.CHUNK_INDEX, self._chunk_indexes),
-            (Opcode.METADATA_INDEX, [MetadataIndex(offset=self._metadata_offset,
-                                                   length=self._metadata_length,
-                                                   name=METADATA_NAME)]),
+            (Opcode.ATTACHMENT_INDEX, self._attachment_indexes),
+            (Opcode.METADATA_INDEX, self._metadata_indexes),
         ]
         body = bytearray()
         offsets = []
         for opcode, recs in groups:
+            if not recs:
+                continue
             group_start = summary_start + len(body)
             for r in recs:
                 body += _record(r)

@@ -1,18 +1,16 @@
 """Live parameters and commands: request checks, all-or-nothing transactions, atomic save.
 
-The Daemon is built without starting it (no ports, no Zenoh): the services' replies,
-the transaction and the save are the same code the running daemon calls between ticks.
+Requests go into the flight core as the daemon hands them over (a CoreInput's requests,
+decided at the next tick); param/save is written as the daemon's worker writes it.
 """
 
-import concurrent.futures
-import json
 import os
-import threading
 
 import pytest
+from core_rig import CoreRig
 
 from holofc.daemon.config import config_from_dict
-from holofc.daemon.loop import Daemon
+from holofc.daemon.core import FlightCore
 from holofc.daemon.params_tx import is_live, param_rows, plan, save_params
 from holofc.daemon.services import RequestError, parse_object
 from holofc.daemon.supervisor import Action, State
@@ -23,29 +21,20 @@ from holofc.params import ParamError, Params, load_params
 def daemon(tmp_path):
     pfile = tmp_path / "params.toml"
     save_params(Params(), pfile)
-    cfg = config_from_dict({"daemon": {"params": str(pfile)}, "log": {"enabled": False}})
-    d = Daemon(cfg, load_params(pfile))
-    d.executor = concurrent.futures.ThreadPoolExecutor(1)
-    yield d
-    d.executor.shutdown(wait=True)
+    (tmp_path / "daemon.toml").write_text(f'[daemon]\nparams = "{pfile}"\n[log]\nenabled = false\n')
+    cfg = config_from_dict({"daemon": {"params": str(pfile)}, "log": {"enabled": False}},
+                           source=str(tmp_path / "daemon.toml"))
+    rig = CoreRig(FlightCore(cfg, load_params(pfile)))
+    rig.step()
+    return rig
 
 
-def ask(d, path, obj=None, raw=None):
-    """One request as the Zenoh handler passes it; the reply object (waits for save)."""
-    done = threading.Event()
-    out = {}
-
-    def reply(o):
-        out["r"] = json.loads(json.dumps(o))  # what goes on the wire
-        done.set()
-
-    payload = raw if raw is not None else (None if obj is None else json.dumps(obj).encode())
-    d.services.handle(path, payload, reply)
-    assert done.wait(5)
-    return out["r"]
+def ask(rig, path, obj=None, raw=None):
+    return rig.ask(path, obj, raw)
 
 
-def snapshot(d):
+def snapshot(rig):
+    d = rig.core
     st = d.stack
     return (d.params, d.param_gen, st.controller.gains, st.controller.cost,
             st.smith.gains if st.smith else None, st)
@@ -74,7 +63,7 @@ def test_bad_payloads_are_refused_counted_and_change_nothing(daemon):
         assert r["ok"] is False and r["reason"], (path, raw)
         if path.startswith("cmd/"):
             assert r["state"] == "DISARMED"
-    assert d.services.rejected == len(cases)
+    assert d.core.services.rejected == len(cases)
     assert snapshot(d) == before
 
 
@@ -110,18 +99,19 @@ def test_a_set_with_one_bad_value_changes_nothing(daemon, changes, match):
     assert r["ok"] is False and r["in_force"] == {}
     assert __import__("re").search(match, r["reason"]), r["reason"]
     assert snapshot(d) == before
-    assert d.services.refused == 1
+    assert d.core.services.refused == 1
 
 
 def test_a_good_multi_key_set_takes_effect_at_once(daemon):
-    d = daemon
+    rig = daemon
+    d = rig.core
     st = d.stack
     old_cost, old_gains = st.controller.cost, st.controller.gains
     changes = {"gains.K_p1": [31.0, 31.0, 31.0], "gains.K_p2": [310.0, 310.0, 310.0],
                "gains.K_p3": [1050.0, 1050.0, 1050.0], "nullspace.k_h2": 2.0,
                "controller.smith_kp": 6.0}
     assert d.params.gains.K_p1 != (31.0,) * 3 and d.params.nullspace.k_h2 != 2.0
-    r = ask(d, "param/set", {"changes": changes})
+    r = ask(rig, "param/set", {"changes": changes})
     assert r == {"ok": True, "in_force": changes, "reason": ""}
     assert d.param_gen == 1  # one generation: one tick boundary
     assert d.stack is st  # live keys swap objects inside the running stack
@@ -129,23 +119,25 @@ def test_a_good_multi_key_set_takes_effect_at_once(daemon):
     assert st.controller.gains.K_p3 == (1050.0,) * 3
     assert st.controller.cost is not old_cost and st.controller.cost.k_h2 == 2.0
     assert st.smith.gains.kp == 6.0
-    assert ask(d, "param/get", {"keys": ["nullspace.k_h2"]})["values"] == {"nullspace.k_h2": 2.0}
+    assert ask(rig, "param/get", {"keys": ["nullspace.k_h2"]})["values"] == {"nullspace.k_h2": 2.0}
 
 
 def test_non_live_keys_only_while_disarmed(daemon):
-    d = daemon
-    r = ask(d, "param/set", {"changes": {"controller.velocity_filter_hz": 10.0}})
+    rig = daemon
+    d = rig.core
+    r = ask(rig, "param/set", {"changes": {"controller.velocity_filter_hz": 10.0}})
     assert r["ok"] is True and d.stack.params.controller.velocity_filter_hz == 10.0  # rebuilt
     for state, action in ((State.ARMED, Action.IDLE), (State.FLYING, Action.MISSION)):
+        # the supervisor put there by hand: apply_params asks it only for its state
         d.sup.state, d.sup.action = state, action
-        before = snapshot(d)
-        r = ask(d, "param/set", {"changes": {"gains.k_H": 0.5, "vehicle.mass_kg": 1.5}})
-        assert r["ok"] is False
-        assert r["reason"] == "vehicle.mass_kg is not live-settable; edit the file and restart"
-        assert snapshot(d) == before
-        assert ask(d, "param/set", {"changes": {"gains.k_H": 0.5}})["ok"] is True
+        before = snapshot(rig)
+        ok, why = d.apply_params({"gains.k_H": 0.5, "vehicle.mass_kg": 1.5})
+        assert ok is False
+        assert why == "vehicle.mass_kg is not live-settable; edit the file and restart"
+        assert snapshot(rig) == before
+        assert d.apply_params({"gains.k_H": 0.5})[0] is True
     d.sup.state, d.sup.action = State.DISARMED, Action.OFF
-    r = ask(d, "param/set", {"changes": {"rates.control_hz": 400.0}})
+    r = ask(rig, "param/set", {"changes": {"rates.control_hz": 400.0}})
     assert r["ok"] is False and "must equal rates.control_hz" in r["reason"]
     assert is_live("gains.K_w3") and not is_live("controller.tilt_feedback")
 
@@ -160,25 +152,41 @@ def test_plan_is_pure():
 
 
 def test_save_is_atomic_and_reloads_equal(daemon, tmp_path):
-    d = daemon
-    ask(d, "param/set", {"changes": {"gains.k_H": 0.25, "nullspace.k_h2": 3.0}})
+    rig = daemon
+    d = rig.core
+    ask(rig, "param/set", {"changes": {"gains.k_H": 0.25, "nullspace.k_h2": 3.0}})
     target = d.cfg.daemon.params
-    r = ask(d, "param/save", {})
+    r = ask(rig, "param/save", {})
     assert r == {"ok": True, "path": target, "reason": ""}
     assert load_params(target) == d.params
     assert [f for f in os.listdir(tmp_path) if f.endswith(".tmp")] == []
     other = str(tmp_path / "other.toml")
-    assert ask(d, "param/save", {"path": other})["ok"] is True
+    assert ask(rig, "param/save", {"path": other})["ok"] is True
     assert load_params(other) == d.params
-    for bad in ("relative.toml", "/etc/holofc-evil.toml", str(tmp_path / "x.txt")):
-        r = ask(d, "param/save", {"path": bad})
+    for bad in ("relative.toml", "/etc/holofc-evil.toml", str(tmp_path / "x.txt"),
+                str(tmp_path / "sub" / ".." / "y.toml")):
+        r = ask(rig, "param/save", {"path": bad})
         assert r["ok"] is False and r["reason"], bad
         assert not os.path.exists(bad if bad.startswith("/") else tmp_path / bad)
 
 
+def test_save_never_writes_over_the_config_or_a_foreign_file(daemon, tmp_path):
+    rig = daemon
+    cfg_file = tmp_path / "daemon.toml"
+    before = cfg_file.read_text()
+    r = ask(rig, "param/save", {"path": str(cfg_file)})
+    assert r["ok"] is False and "the daemon's configuration" in r["reason"]
+    assert cfg_file.read_text() == before
+    foreign = tmp_path / "notes.toml"
+    foreign.write_text("# my notes\nx = 1\n")
+    r = ask(rig, "param/save", {"path": str(foreign)})
+    assert r["ok"] is False and "not a holofc params file" in r["reason"]
+    assert foreign.read_text() == "# my notes\nx = 1\n"
+
+
 def test_a_failed_save_leaves_the_file_as_it_was(daemon, tmp_path, monkeypatch):
     d = daemon
-    target = d.cfg.daemon.params
+    target = d.core.cfg.daemon.params
     old = open(target).read()
     ask(d, "param/set", {"changes": {"gains.k_H": 0.75}})
 

@@ -1,22 +1,20 @@
-"""Daemon pieces without ports: link adapters, mocap checks, dead reckoning, landing references,
-timing statistics, the flight log's column set, and the tick on fake links."""
+"""Flight-core pieces without ports: link adapters, mocap checks, dead reckoning, landing
+references, timing statistics, the flight log's column set, and the core's ticks on bytes."""
 
 import math
-import time
 
 import numpy as np
 import pytest
+from core_rig import CoreRig
 
 from holofc.control.tracking import Reference
 from holofc.daemon import logrow
 from holofc.daemon.config import config_from_dict
+from holofc.daemon.core import FlightCore
 from holofc.daemon.links import DeadReckoner, ImuInput, MocapInput, RateFromPose, UcLink
-from holofc.daemon.loop import Daemon
 from holofc.daemon.reference import HermiteMove, land_in_place, return_and_land
 from holofc.daemon.supervisor import Action, State
 from holofc.daemon.telemetry import Hist, Ring, TimingStats
-from holofc.flightlog import read_flightlog
-from holofc.io.zenoh_session import LatestSlot
 from holofc.model.so3 import exp_so3, rot_x, rot_z
 from holofc.params import Params
 from holofc.protocol import mocap
@@ -51,10 +49,13 @@ def test_uc_link_frames_status_and_refusals():
     sent = []
     uc.write = lambda b: sent.append(b) or True
     assert uc.send_spin([450.0, -450.0, 1030.0, 0.0], 77) is True
-    assert uc.t_spin_ok_ns == 77 and uc.spin_saturated == 1
+    assert uc.t_spin_ok_ns is None and uc.frames_sent == 0  # handed over, not written yet
+    uc.confirm(True)
+    assert uc.t_spin_ok_ns == 77 and uc.spin_saturated == 1 and uc.frames_sent == 1
     assert uc.send_tilt([0.0, 0.1, -0.1, 2.0]) is True and uc.tilt_saturated == 1
     assert uc.send_spin([math.nan, 0.0, 0.0, 0.0], 88) is None and uc.encode_refused == 1
     uc.send_stop()
+    uc.confirm(True)
     frames = FrameDecoder().feed(b"".join(sent))
     assert [type(f.msg) for f in frames] == [SpinCmd, TiltCmd, Stop]
     assert [f.seq for f in frames] == [0, 1, 2]  # one SEQ for every frame sent
@@ -67,15 +68,22 @@ def test_uc_link_frames_status_and_refusals():
     sent.clear()
     w, a = [450.0, -300.0, 2000.0, 10.0], [0.0, 0.1, -0.1, 2.0]
     assert uc.send_spin_tilt(w, a, 80) == (True, True) and len(sent) == 1
+    uc.confirm(True)
     other.send_spin(w, 80)
     other.send_tilt(a)
     assert sent[0] == b"".join(ref) and uc.t_spin_ok_ns == 80
     assert uc.frames_sent == 5 and uc.spin_saturated == 2 and uc.tilt_saturated == 2
-    assert uc.send_spin_tilt([math.nan] * 4, a, 81) == (None, True) and uc.t_spin_ok_ns == 80
+    assert uc.send_spin_tilt([math.nan] * 4, a, 81) == (None, True)
+    uc.confirm(True)
+    assert uc.t_spin_ok_ns == 80
     uc.write = lambda b: False
     assert uc.send_spin([0.0] * 4, 99) is False and uc.t_spin_ok_ns == 80
     assert uc.frames_failed == 1
     assert uc.send_spin_tilt(w, a, 99) == (False, False) and uc.frames_failed == 3
+    uc.write = lambda b: True   # taken, but the shell reports the write failed
+    assert uc.send_spin([0.0] * 4, 100) is True
+    uc.confirm(False)
+    assert uc.frames_failed == 4 and uc.t_spin_ok_ns == 80
     status = Encoder().encode(UcStatus(1, 1, 1, 2, 10, 0, 0))
     uc.on_state(True, "opened")
     uc.on_bytes(status[:7], 1000)
@@ -88,15 +96,14 @@ def test_uc_link_frames_status_and_refusals():
 
 
 def test_mocap_input_rejects_by_reason_and_maps_the_senders_clock():
-    slot = LatestSlot()
-    m = MocapInput(slot, late_s=0.05)
+    m = MocapInput(late_s=0.05)
     now = 10_000_000_000
     offset = 5_000_000_000  # the sender's clock is 5 s behind ours
 
-    def put(seq, t_cap, arrival, valid=True, payload=None):
-        slot.put(payload if payload is not None else
-                 mocap.encode(seq, t_cap, [0.1, 0.2, 0.3], [1.0, 0.0, 0.0, 0.0], valid), arrival)
-        return m.take(arrival)
+    def put(seq, t_cap, arrival, valid=True, payload=None, t_now=None):
+        return m.on_payload(payload if payload is not None else
+                            mocap.encode(seq, t_cap, [0.1, 0.2, 0.3], [1.0, 0.0, 0.0, 0.0],
+                                         valid), arrival, arrival if t_now is None else t_now)
 
     p = put(1, now - offset, now + 400_000)
     assert p is not None and m.t_local_ns == now + 400_000  # first offset: this latency
@@ -107,8 +114,8 @@ def test_mocap_input_rejects_by_reason_and_maps_the_senders_clock():
     assert put(4, now - offset + 15_000_000, now + 15_300_000, valid=False) is None
     assert put(5, 0, 0, payload=b"\x01" * 44) is None
     assert put(6, 0, 0, payload=b"short") is None
-    slot.put(mocap.encode(7, now - offset + 20_000_000, [0, 0, 0], [1, 0, 0, 0]), now)
-    assert m.take(now + 60_000_000) is None  # waited 60 ms in the slot: the loop stalled
+    # waited 60 ms in the queue: the loop stalled
+    assert put(7, now - offset + 20_000_000, now, t_now=now + 60_000_000) is None
     assert m.rejected == {"decode": 2, "invalid": 1, "duplicate": 1, "out_of_order": 1,
                           "late": 1}
     assert m.n_rejected == 6 and m.last_error == "mocap pose is 5 bytes, expected 44"
@@ -209,72 +216,55 @@ def test_log_columns_are_unique_and_grouped():
     assert {"idle", "takeoff", "eight", "land", "brake", "descend"} <= set(logrow.PHASE_CODES)
 
 
-class _Timer:
-    wakeups = 2
-    last_period_error_ns = 1500
-    start_ns = 0
-    period_ns = 2_000_000
-
-
-class _Loop:
-    def __init__(self):
-        self.calls = []
-
-    def call_soon(self, fn, *args):
-        self.calls.append((fn, args))
-
-
-def test_the_tick_on_fake_links_arms_flies_and_kills(tmp_path):
-    """The tick without a loop: fake links, a pose and IMU frame each tick; the frames
-    written for the board decode to ARM, SPIN_CMD at 250 Hz, TILT_CMD at 55 Hz, STOP."""
-    cfg = config_from_dict({"log": {"dir": str(tmp_path)}})
-    d = Daemon(cfg, Params())
-    d.timer, d._loop = _Timer(), _Loop()
-    wire = bytearray()
-    d.uc.write = lambda b: wire.extend(b) or True
-    d.uc.up = d.imu.up = True
-    t0 = time.monotonic_ns()
-    d.t0_ns = d.timer.start_ns = t0
-    k = 0
+def test_the_core_on_bytes_arms_flies_and_kills():
+    """The core's ticks on real frames: IMU_DATA every other tick, a pose every 2.5 ticks,
+    UC_STATUS at 10 Hz; the bytes it sends decode to ARM, SPIN_CMD at 250 Hz, TILT_CMD at
+    55 Hz, STOP; the rows it makes fill the flight log's columns."""
+    rig = CoreRig(FlightCore(config_from_dict({"log": {"dir": "/nonexistent"}}), Params()))
+    d = rig.core
+    imu_enc, uc_enc = Encoder(Link.IMU_TO_HOST), Encoder(Link.UC_TO_HOST)
+    msg, _ = imu_data_from_si([0.0] * 4, [450.0] * 4, [0.0] * 3)
+    rig.inp.links += [(0, "imu", True, "opened"), (0, "uc", True, "opened")]
+    rows = []
 
     def ticks(n, board_state=1):
-        nonlocal k
         for _ in range(n):
-            t_ns = t0 + k * 2_000_000
-            if k % 2 == 0:
-                d.imu.n_data += 1
-                d.imu.t_ns = t_ns
-                d.imu.wbar_rad_s = [450.0] * 4
-            d.uc.t_status_ns, d.uc.state = t_ns, board_state
-            if k % 2 == 1:
-                d.mocap_slot.put(mocap.encode(k, t_ns, [0.0, 0.0, 0.0], [1, 0, 0, 0]), t_ns)
-            d._tick(k, 1, t_ns)
-            k += 1
+            t = rig.t_ns
+            if rig.tick % 2 == 0:
+                rig.inp.imu.append((t, imu_enc.encode(msg)))
+            if rig.tick % 5 in (1, 3):
+                rig.inp.mocap.append((t, mocap.encode(rig.tick, t, [0.0, 0.0, 0.0],
+                                                      [1, 0, 0, 0])))
+            if rig.tick % 50 == 0:
+                rig.inp.uc.append((t, uc_enc.encode(UcStatus(board_state, 1, 1, 0, 0, 0, 0))))
+            out = rig.step()
+            if out.row is not None:
+                rows.append(out.row)
 
     ticks(50, board_state=0)
     assert d.command("arm", {}) == (True, "")
     ticks(1)
-    assert d.flightlog is not None
+    assert d.logging and rig.out.row is not None
+    ticks(50)  # the board reports ARMED
     assert d.command("fly", {"scenario": "hover", "duration_s": 2.0}) == (True, "")
-    wire.clear()
+    rig.tx.clear()
     ticks(500)  # one second
     assert d.sup.state is State.FLYING and d.phase in ("idle", "takeoff")
-    frames = FrameDecoder().feed(bytes(wire))
+    frames = FrameDecoder().feed(b"".join(b for _, b in rig.tx))
     kinds = [type(f.msg).__name__ for f in frames]
     assert kinds.count("SpinCmd") == 250 and 54 <= kinds.count("TiltCmd") <= 56
     assert d.command("kill", {}) == (True, "")
-    wire.clear()
+    rig.tx.clear()
     ticks(1)
-    kinds = [type(f.msg).__name__ for f in FrameDecoder().feed(bytes(wire))]
+    kinds = [type(f.msg).__name__ for f in FrameDecoder().feed(rig.tx[0][1])]
     assert kinds == ["SpinCmd", "Stop"]  # at the next tick: spin 0, then STOP
-    assert FrameDecoder().feed(bytes(wire))[0].msg.spin_code == (0, 0, 0, 0)
+    assert FrameDecoder().feed(rig.tx[0][1])[0].msg.spin_code == (0, 0, 0, 0)
     assert d.sup.action is Action.STOP
     assert d.command("disarm", {})[0] is True
     ticks(1)
-    assert d.flightlog is None
-    log = read_flightlog(d.log_path)
-    assert log.complete and len(log) == 1 + 500 + 1 and list(log.columns) == logrow.COLUMNS
-    assert set(np.unique(log["state"])) == {1.0, 2.0, 4.0}
-    assert d.timing.report(flight=False)["latency_us"]["imu_to_command"]["n"] > 200
-    # IMU frames were consumed on even ticks: the spin commands moved there
+    assert not d.logging and rig.out.log_close
+    assert all(len(r) == logrow.CORE_COLUMNS for r in rows)
+    states = {r[logrow.col("state")] for r in rows}
+    assert states == {State.ARMED, State.FLYING, State.KILLED}
+    # IMU frames were consumed on even ticks: the spin commands stay there
     assert d._spin_parity == 0 and d.spin_rephases == 1

@@ -293,6 +293,9 @@ def load_config(path: str | Path) -> DaemonConfig:
         raise ParamError(f"{path}: cannot read: {exc.strerror}") from exc
     except tomllib.TOMLDecodeError as exc:
         raise ParamError(f"{path}: not valid TOML: {exc}") from exc
+    except UnicodeDecodeError as exc:
+        raise ParamError(f"{path}: not UTF-8 text (byte {exc.start}: "
+                         f"{exc.object[exc.start:exc.start + 1]!r})") from None
     return config_from_dict(data, source=str(path))
 
 

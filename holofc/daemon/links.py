@@ -1,8 +1,9 @@
-"""The daemon's three inputs/outputs, between bytes and SI: IMU link, uC link, mocap.
+"""The flight core's three inputs/outputs, between bytes and SI: IMU link, uC link, mocap.
 
-Each class is fed by its transport (SerialLink.on_bytes, a Zenoh LatestSlot) and read
-by the tick; none of them reads a clock (times come in as arguments). All of them
-count what they refuse, by reason, and never raise on bad input.
+Each class is fed the bytes (serial reads, Zenoh payloads) with their arrival times by
+the flight core (holofc.daemon.core) and read by its tick; none of them reads a clock or
+touches a port. All of them count what they refuse, by reason, and never raise on bad
+input.
 """
 
 from __future__ import annotations
@@ -53,7 +54,7 @@ class ImuInput:
         self.t_ns = 0          # arrival (read wake-up) of the latest IMU_DATA
         self.n_data = 0        # IMU_DATA accepted since start
         self.status: ImuStatus | None = None
-        self.t_status_ns = 0
+        self.t_status_ns: int | None = None   # arrival of the latest IMU_STATUS (None: none)
         self.wrong_type = 0    # good frames that do not belong on this link
         self.up = False
         self.state_changes = 0
@@ -102,11 +103,13 @@ class UcLink:
         self.up = False
         self.state = -1            # UcState of the last UC_STATUS since the link came up
         self.status: UcStatus | None = None
-        self.t_status_ns = 0
+        self.t_status_ns: int | None = None   # arrival of the latest UC_STATUS (None: none)
         self.t_rx_ns = 0
-        self.t_spin_ok_ns = 0      # last SPIN_CMD the link took
+        self.t_spin_ok_ns: int | None = None  # last SPIN_CMD the link took (queued then)
         self.frames_sent = 0       # taken by the link
         self.frames_failed = 0     # refused by the link (down, buffer full)
+        self._pending = 0          # frames given to write() whose fate confirm() tells
+        self._pending_spin_ns = -1  # time of the pending SPIN_CMD (-1: none pending)
         self.encode_refused = 0    # non-finite commands (never reach the wire)
         self.wrong_type = 0
         self.spin_saturated = 0    # SPIN_CMDs with a clipped code
@@ -146,20 +149,29 @@ class UcLink:
                     self.t_status_ns = t_ns
 
     # -- output ----------------------------------------------------------------------------
+    # write(frames) -> bool hands frames to the transport (the flight core queues them for
+    # the shell, which writes them after the tick); confirm(written) then says whether
+    # they reached the link, and only then are they counted sent and a SPIN_CMD dated.
     def _send(self, msg) -> bool:
-        frame = self.encoder.encode(msg)
-        if self.write is not None and self.write(frame):
-            self.frames_sent += 1
-            return True
-        self.frames_failed += 1
-        return False
+        return self._write(self.encoder.encode(msg), 1)
 
     def _write(self, frames: bytes, n: int) -> bool:
         if self.write is not None and self.write(frames):
-            self.frames_sent += n
+            self._pending += n
             return True
         self.frames_failed += n
         return False
+
+    def confirm(self, written: bool) -> None:
+        """The frames handed over since the last confirm: written by the link or not."""
+        n, t_spin = self._pending, self._pending_spin_ns
+        self._pending, self._pending_spin_ns = 0, -1
+        if written:
+            self.frames_sent += n
+            if t_spin >= 0:
+                self.t_spin_ok_ns = t_spin
+        else:
+            self.frames_failed += n
 
     def _spin_frame(self, wbar_rad_s) -> bytes | None:
         try:
@@ -188,7 +200,7 @@ class UcLink:
             return None
         ok = self._write(frame, 1)
         if ok:
-            self.t_spin_ok_ns = t_ns
+            self._pending_spin_ns = t_ns
         return ok
 
     def send_tilt(self, alpha_rad) -> bool | None:
@@ -208,7 +220,7 @@ class UcLink:
         else:
             s_ok = t_ok = self._write(spin + tilt, 2)
         if s_ok:
-            self.t_spin_ok_ns = t_ns
+            self._pending_spin_ns = t_ns
         return s_ok, t_ok
 
     def send_arm(self) -> bool:
@@ -237,7 +249,7 @@ MOCAP_REASONS = ("decode", "invalid", "duplicate", "out_of_order", "late")
 
 
 class MocapInput:
-    """Poses from the LatestSlot, checked, with their capture time on the daemon's clock.
+    """Mocap payloads, checked, with their capture time on the receiver's clock.
 
     The sender's clock (the Vicon PC's) is not ours: t_local = t_capture + offset, with
     offset the smallest arrival - capture seen (the fastest transport), allowed to creep
@@ -245,8 +257,7 @@ class MocapInput:
     spacing, without the transport's jitter, which the estimator differentiates.
     """
 
-    def __init__(self, slot, late_s: float = 0.05, drift_gain: float = 1e-3) -> None:
-        self.slot = slot
+    def __init__(self, late_s: float = 0.05, drift_gain: float = 1e-3) -> None:
         self.late_ns = int(late_s * 1e9)
         self.drift_gain = drift_gain
         self.rejected = dict.fromkeys(MOCAP_REASONS, 0)
@@ -262,12 +273,8 @@ class MocapInput:
     def n_rejected(self) -> int:
         return sum(self.rejected.values())
 
-    def take(self, t_now_ns: int) -> MocapPose | None:
-        """The newest sample if it passes decode, validity, order and age checks."""
-        item = self.slot.take()
-        if item is None:
-            return None
-        payload, t_arr_ns, _ = item
+    def on_payload(self, payload, t_arr_ns: int, t_now_ns: int) -> MocapPose | None:
+        """The pose if it passes decode, validity, order and age checks, else None."""
         self.received += 1
         try:
             pose = decode_mocap(payload)
@@ -290,7 +297,7 @@ class MocapInput:
         if not pose.valid:
             self.rejected["invalid"] += 1
             return None
-        if t_now_ns - t_arr_ns > self.late_ns:  # waited in the slot: the loop was stalled
+        if t_now_ns - t_arr_ns > self.late_ns:  # waited in the queue: the loop was stalled
             self.rejected["late"] += 1
             return None
         d = t_arr_ns - pose.t_ns
@@ -303,8 +310,7 @@ class MocapInput:
         return pose
 
     def counters(self) -> dict:
-        return dict(self.rejected, received=self.received,
-                    overwritten=getattr(self.slot, "overwritten", 0))
+        return dict(self.rejected, received=self.received)
 
 
 class RateFromPose:

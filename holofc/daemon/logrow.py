@@ -7,7 +7,7 @@ the integers of State, Action and PHASE_CODES.
 
 from __future__ import annotations
 
-__all__ = ["COLUMNS", "GROUPS", "PHASE_CODES", "slice_of", "col"]
+__all__ = ["COLUMNS", "CORE_COLUMNS", "GROUPS", "PHASE_CODES", "slice_of", "col"]
 
 _XYZ = ("x", "y", "z")
 _RPY = ("roll", "pitch", "yaw")
@@ -39,9 +39,7 @@ GROUPS: list[tuple[str, tuple[str, ...], str]] = [
     ("saturation", ("",), "controller saturation bits (tracking.SAT_*)"),
     ("spin_sent", ("",), "1: SPIN_CMD written this tick, 0: not due, -1: refused by the link"),
     ("tilt_sent", ("",), "1: TILT_CMD written this tick, 0: not due, -1: refused"),
-    ("period_error_us", ("",), "|wake-up interval - period| [us]"),
     ("missed", ("",), "deadlines missed before this tick"),
-    ("compute_prev_us", ("",), "compute time of the previous tick [us]"),
     ("imu_age_ms", ("",), "age of the latest IMU_DATA [ms]"),
     ("mocap_age_ms", ("",), "age of the latest accepted pose [ms]"),
     ("imu_ok", ("",), "frames accepted on the IMU link, IMU_DATA and IMU_STATUS (cumulative)"),
@@ -53,7 +51,12 @@ GROUPS: list[tuple[str, tuple[str, ...], str]] = [
     ("uc_state", ("",), "UcState of the last UC_STATUS (-1 unknown)"),
     ("failsafe_events", ("",), "failsafe entries and escalations (cumulative)"),
     ("param_gen", ("",), "parameter generation: +1 at each applied param/set"),
+    # measured by the shell around the flight core (the core's row ends before these)
+    ("period_error_us", ("",), "|wake-up interval - period| [us]"),
+    ("compute_prev_us", ("",), "compute time of the previous tick [us]"),
 ]
+#: columns the flight core fills (FlightCore's row); the shell appends the rest
+CORE_COLUMNS = len([1 for g, s, _ in GROUPS for _ in s]) - 2
 
 
 def _names(group: str, suffixes: tuple[str, ...]) -> list[str]:

@@ -24,7 +24,7 @@ from typing import Any
 from holofc.control.nullspace import NullspaceCost
 from holofc.control.servo import PidGains
 from holofc.control.stack import FlightStack
-from holofc.params import ParamError, Params, describe, params_to_toml
+from holofc.params import PARAMS_HEADER, ParamError, Params, describe, params_to_toml
 
 __all__ = ["LIVE_SECTIONS", "LIVE_KEYS", "is_live", "plan", "Prepared", "prepare",
            "param_rows", "param_value", "save_params"]
@@ -137,9 +137,24 @@ def prepare(stack: FlightStack, old: Params, new: Params, keys: list[str], *,
     return p
 
 
-def save_params(params: Params, path: str | Path) -> Path:
-    """Write params to path atomically (temp file in the same directory, fsync, rename)."""
+def save_params(params: Params, path: str | Path, *, protect: tuple[str, ...] = ()) -> Path:
+    """Write params to path atomically (temp file in the same directory, fsync, rename).
+
+    Never over a file holofc did not write as a params file (its first line is not
+    PARAMS_HEADER), nor over any path in protect (the daemon's config): ParamError."""
     path = Path(path)
+    for other in protect:
+        if other and other[0] != "<" and Path(other).resolve() == path.resolve():
+            raise ParamError(f"{path} is the daemon's configuration, not a params file")
+    if path.exists():
+        try:
+            with path.open("rb") as fh:
+                first = fh.readline(200)
+        except OSError as exc:
+            raise ParamError(f"{path}: cannot read it to check it: {exc.strerror}") from None
+        if not first.startswith(PARAMS_HEADER.encode()):
+            raise ParamError(f"{path} exists and is not a holofc params file (its first line "
+                             f"is not {PARAMS_HEADER!r}): not overwritten")
     directory = path.parent
     text = params_to_toml(params)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)

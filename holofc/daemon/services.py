@@ -3,9 +3,9 @@
 Queries reach handle_query() on the loop, between ticks (LoopInbox). A payload that
 does not parse, is not an object, or has unknown or missing fields is refused with
 "ok": false and a reason, changes nothing and is counted (rejected). Decisions are
-the host's (the Daemon's): services only parse, check shapes and format replies, so
-they are tested with a fake host. param/save writes on a worker thread (fsync may
-block for tens of ms) and replies from there.
+the host's (the FlightCore's): services only parse, check shapes and format replies, so
+they are tested with a fake host. param/save hands the file to the host, whose shell
+writes it on a worker thread (fsync may block for tens of ms) and replies from there.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import math
 from collections.abc import Callable
 from typing import Any, Protocol
 
-from holofc.daemon.params_tx import param_rows, param_value, save_params
+from holofc.daemon.params_tx import param_rows, param_value
 from holofc.params import ParamError, Params
 
 __all__ = ["RequestError", "parse_object", "Services", "Host", "COMMANDS", "PARAM_OPS"]
@@ -70,7 +70,7 @@ class Host(Protocol):
     def apply_params(self, changes: dict) -> tuple[bool, str]: ...
     def command(self, name: str, args: dict) -> tuple[bool, str]: ...
     def save_path(self, requested: str | None) -> tuple[str | None, str]: ...
-    def run_blocking(self, fn: Callable[[], None]) -> None: ...
+    def save(self, params: Params, path: str) -> None: ...
 
 
 class Services:
@@ -162,19 +162,8 @@ class Services:
             self._refuse(reason)
             reply({"ok": False, "path": requested, "reason": reason})
             return
-        snapshot = self.host.params  # immutable: what is in force now is what is saved
-
-        def work() -> None:
-            try:
-                save_params(snapshot, path)
-            except OSError as exc:
-                self._refuse(f"cannot write {path}: {exc.strerror or exc}")
-                reply({"ok": False, "path": path,
-                       "reason": f"cannot write {path}: {exc.strerror or exc}"})
-                return
-            reply({"ok": True, "path": path, "reason": ""})
-
-        self.host.run_blocking(work)
+        # the host writes the file off the loop and replies to the request itself
+        self.host.save(self.host.params, path)  # immutable: what is in force is saved
 
     # -- commands --------------------------------------------------------------------------
     def _cmd(self, name: str, obj: dict, reply) -> None:

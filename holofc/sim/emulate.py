@@ -40,22 +40,16 @@ import struct
 import sys
 import time
 import traceback
-from collections import deque
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
 
-from holofc.model.actuators import DelayLine, MotorLoop, RateSampler, ServoDynamics
+from holofc.model.actuators import RateSampler
 from holofc.params import Params
 from holofc.protocol import mocap
 from holofc.protocol.messages import UcState
-from holofc.protocol.scales import (
-    ALPHA_CODE_OFFSET,
-    ALPHA_LSB_RAD,
-    SPIN_LSB_RAD_S,
-)
-from holofc.sim.emu_boards import RESET_PORF, RESET_WDRF, ImuBoard, UcBoard
+from holofc.sim.emu_boards import ImuBoard, UcBoard
 from holofc.sim.emu_faults import (
     FaultInjector,
     FaultPlan,
@@ -66,8 +60,7 @@ from holofc.sim.emu_faults import (
     parse_time_duration,
 )
 from holofc.sim.emu_pty import PortError, PtyPort
-from holofc.sim.plant import Plant
-from holofc.sim.sensors_sim import SensorSuite
+from holofc.sim.world import IMU_BOOT_MS, IMU_WDT_MS, EmulatedWorld  # noqa: F401
 
 __all__ = ["EmulatorConfig", "EmulatedBoards", "EmulatorError", "Truth", "TRUTH_FORMAT",
            "decode_truth", "encode_truth", "truth_key", "status_key", "register", "cmd_emulate"]
@@ -77,8 +70,6 @@ TRUTH_HZ = 50.0
 STATUS_HZ = 1.0
 # ADXRS610 full scale (datasheet: +-300 deg/s); inside the 10-bit ADC's range, so the
 # emulated board clips here (docs/protocol.md, "Scales").
-IMU_WDT_MS = 30    # firmware: WDTO_30MS, a hung main loop is reset after 30 ms
-IMU_BOOT_MS = 1    # fuses: 16K CK + 14 CK start-up, ~1 ms (firmware/README.md, "Flashing")
 IMU_READ_EVERY = 10      # ticks between looks at the IMU pty (nobody should write to it)
 MAX_CATCHUP_TICKS = 500  # a stall longer than 1 s jumps emulated time (counted)
 COST_RING = 1 << 16      # tick costs kept for the percentiles (131 s at 500 Hz)
@@ -225,34 +216,17 @@ class EmulatedBoards:
     def __init__(self, params: Params, config: EmulatorConfig, *, session=None):
         self.params = params
         self.config = config
-        a = params.actuators
-        # The plant and its actuators exactly as run_sim builds them (realistic mode).
-        servo = ServoDynamics.from_tf(a.servo_num, a.servo_den,
-                                      rate_max_rad_s=a.tilt_rate_max_rad_s,
-                                      alpha_min_rad=a.tilt_min_rad, alpha_max_rad=a.tilt_max_rad)
-        motor = MotorLoop(a.motor_tau_s, params.propeller.wbar_max_rad_s,
-                          params.propeller.spin_sign)
-        self.plant = Plant(params, realistic=True, servo=servo, motor=motor)
-        self.plant.ground_z_m = config.ground_z_m  # starts resting on the ground
-        self.plant.set_state(np.array(config.start_p_W, dtype=float), np.zeros(3), np.eye(3),
-                             np.zeros(3), np.zeros(4), np.zeros(4))
-        self._substeps = params.rates.plant_substeps
-        self.sensors = SensorSuite(params, np.random.default_rng(config.seed),
-                                   noise=config.sensor_noise)
-        # faults draw from their own stream: the same seed gives the same sensor noise
-        # whichever faults are on
-        self.faults = FaultInjector(config.faults, np.random.default_rng([config.seed, 1]))
+        # the vehicle and the boards' logic: holofc.sim.world (lockstep steps the same)
+        self.world = EmulatedWorld(params, seed=config.seed, start_p_W=config.start_p_W,
+                                   ground_z_m=config.ground_z_m,
+                                   sensor_noise=config.sensor_noise, faults=config.faults,
+                                   uc_phase_ms=config.uc_phase_ms,
+                                   uc_cmd_timeout_ms=config.uc_cmd_timeout_ms)
         self.tick_hz = TICK_HZ
         self.period_ns = round(1e9 / TICK_HZ)
         self.dt_s = self.period_ns / 1e9
-        self.delay = DelayLine(4, a.servo_delay_s, capacity=int(a.servo_delay_s / self.dt_s) + 64,
-                               initial=0.0)  # servos hold 0 until the first TILT_CMD
-        self.mocap_s = RateSampler(params.rates.mocap_hz)
         self.truth_s = RateSampler(TRUTH_HZ)
         self.status_s = RateSampler(STATUS_HZ, phase_s=1.0 / STATUS_HZ)  # t = 0: in start()
-        # start = power-on reset of both boards; the uC board's came uc_phase_ms earlier
-        self.uc = UcBoard(RESET_PORF, -config.uc_phase_ms, config.uc_cmd_timeout_ms)
-        self.imu = ImuBoard(RESET_PORF, 0)
         self.imu_port = PtyPort(config.imu_port, "imu")
         self.uc_port = PtyPort(config.uc_port, "uc")
         self._session = session
@@ -263,30 +237,19 @@ class EmulatedBoards:
         self.start_ns = 0
         self._next_j = 0
         self._t_emu_s = 0.0
-        self._imu_boot_ms: int | None = None   # set while the IMU board hangs / reboots
-        self._stuck: list[float | None] = [None, None, None, None]
-        self._servo_u = np.zeros(4)
-        self._tilt_pending: deque[float] = deque()  # push times not yet out of the delay
-        self._mocap_seq = 0
         self._truth_seq = 0
         self._costs = np.zeros(COST_RING, dtype=np.int64)
         self._n_costs = 0
         self._plant_ns = 0
         self._plant_steps = 0
-        self.diverged = False
         self.finished = asyncio.Event()
         self._closed = False
         self._t_wall0 = 0.0
         self.rt_results: list = []
-        # counters
-        self.imu_data_emitted = 0
-        self.imu_status_emitted = 0
+        self._diverged_told = False
+        # counters of the transport (the world counts what the boards emit)
         self.imu_frames_written = 0
-        self.imu_frames_missed_in_reset = 0
         self.imu_stray_bytes = 0       # the host wrote to the IMU link (it never should)
-        self.sensor_errors = 0
-        self.mocap_published = 0
-        self.mocap_errors = 0
         self.truth_published = 0
         self.status_published = 0
         self.uc_status_written = 0
@@ -295,6 +258,18 @@ class EmulatedBoards:
         self.tick_errors = 0
         self.last_tick_error = ""
         self.zenoh_errors = 0
+
+    # the world's parts, for tests and reports
+    plant = property(lambda self: self.world.plant)
+    sensors = property(lambda self: self.world.sensors)
+    faults = property(lambda self: self.world.faults)
+    uc = property(lambda self: self.world.uc)
+    imu = property(lambda self: self.world.imu)
+    diverged = property(lambda self: self.world.diverged)
+    imu_data_emitted = property(lambda self: self.world.imu_data_emitted)
+    mocap_published = property(lambda self: self.world.mocap_published)
+    sensor_errors = property(lambda self: self.world.sensor_errors)
+    mocap_errors = property(lambda self: self.world.mocap_errors)
 
     # -- life cycle ------------------------------------------------------------------------
     def start(self, freeze_gc: bool = False) -> None:
@@ -330,6 +305,7 @@ class EmulatedBoards:
         self.timer = PeriodicTimer(self.dt_s, self._on_tick, loop=loop)
         self.timer.start()
         self.start_ns = self.timer.start_ns
+        self.world.mocap_clock_ns = self.start_ns  # poses stamped on CLOCK_MONOTONIC
         self._publish_status(0.0, self.start_ns)  # "up"; the periodic ones follow from 1 s
         self._t_wall0 = time.monotonic()
 
@@ -430,164 +406,51 @@ class EmulatedBoards:
     def _step(self, j: int, rx: bytes, board_ms: int | None = None) -> None:
         t = j * self.dt_s
         self._t_emu_s = t
-        now_ms = (j * self.period_ns) // 1_000_000
         mono_ns = self.start_ns + j * self.period_ns
-        f = self.faults
-        plan = f.plan
-        plant = self.plant
-
-        # 1. IMU board
-        if plan.imu_resets and f.imu_reset_due(t):
-            # main loop hangs; the watchdog resets the board, which boots ~1 ms later
-            self._imu_boot_ms = now_ms + IMU_WDT_MS + IMU_BOOT_MS
-        if self._imu_boot_ms is not None and now_ms >= self._imu_boot_ms:
-            self.imu = ImuBoard(RESET_WDRF, now_ms)  # boots on this tick
-            self._imu_boot_ms = None
-        if self.imu.tick_due(now_ms):
-            codes = self._imu_codes()  # sampled in every case: noise streams as in run_sim
-            if self._imu_boot_ms is not None:
-                self.imu_frames_missed_in_reset += 1
-                f.counters.imu_frames_missed_in_reset += 1
-            elif codes is not None:
-                self._send_imu(now_ms, t, codes)
-        elif plan.garbage_bursts:
-            g = f.garbage_due(t)
-            if g:
-                self.imu_port.write(g)
-
-        # 2. mocap
-        if self.mocap_s.due(t):
-            self._publish_mocap(t, mono_ns)
-
-        # 3. uC board
-        out = self.uc.step(now_ms if board_ms is None or board_ms < now_ms else board_ms, rx)
-        if out.tx:
-            if plan.corrupt_rate:
-                data = b"".join(f.uc_tx_frame(fr) for fr in out.tx)
-            else:
-                data = b"".join(out.tx)
-            if self.uc_port.write(data):
-                self.uc_status_written += len(out.tx)
-        if out.tilt_changed:
-            self.delay.push(t, [(c - ALPHA_CODE_OFFSET) * ALPHA_LSB_RAD for c in out.tilt_code])
-            self._tilt_pending.append(t)
-        if out.write_motors:
-            mc = out.motor_code
-            plant.set_motor_setpoint([mc[0] * SPIN_LSB_RAD_S, mc[1] * SPIN_LSB_RAD_S,
-                                      mc[2] * SPIN_LSB_RAD_S, mc[3] * SPIN_LSB_RAD_S])
-        # The servo input changes only when a command leaves the delay line (DelayLine's
-        # own test, same tolerance) or a servo sticks: only then is the plant told.
-        changed = False
-        pend = self._tilt_pending
-        t_out = t - self.delay.delay_s + self.delay.tol_s
-        while pend and pend[0] <= t_out:
-            pend.popleft()
-            changed = True
-        if plan.stuck_servos:
-            for i in f.servos_sticking(t):
-                self._stuck[i - 1] = float(plant.servo_u[i - 1])  # keeps what it had
-                changed = True
-        if changed:
-            u = self.delay.value_at(t)
-            if plan.stuck_servos and any(s is not None for s in self._stuck):
-                u = self._servo_u
-                u[:] = self.delay.value_at(t)
-                for i, s in enumerate(self._stuck):
-                    if s is not None:
-                        u[i] = s
-            plant.set_servo_input(u)
-
-        # 4. ground truth for demos and tests
-        if self.truth_s.due(t):
+        w = self.world
+        imu_bytes, pose = w.sense(j)                 # 1. IMU board, 2. mocap
+        if imu_bytes and self.imu_port.write(imu_bytes):
+            self.imu_frames_written = w.imu_frames_out
+        if pose is not None:
+            self._put(self._pub_mocap, pose)
+        if self.truth_s.due(t):                      # 4. ground truth for demos and tests
             self._publish_truth(t, mono_ns)
         if self.status_s.due(t):
             self._publish_status(t, mono_ns)
-
-        # 5. physics
-        if not self.diverged:
-            p0 = time.perf_counter_ns()
-            plant.step(self.dt_s, self._substeps)
-            self._plant_ns += time.perf_counter_ns() - p0
-            self._plant_steps += 1
-            if not math.isfinite(float(plant.y.sum())):
-                self.diverged = True
-                print(f"holofc emulate: plant state not finite at t = {t:.3f} s; physics "
-                      "stopped, IMU silent, mocap invalid", file=sys.stderr)
+        p0 = time.perf_counter_ns()
+        tx = w.actuate(j, rx, board_ms)              # 3. uC board, 5. physics
+        self._plant_ns += time.perf_counter_ns() - p0
+        self._plant_steps += 1
+        if tx and self.uc_port.write(tx):
+            self.uc_status_written = w.uc_status_out
+        if w.diverged and not self._diverged_told:
+            self._diverged_told = True
+            print(f"holofc emulate: plant state not finite at t = {w.diverged_t_s:.3f} s; "
+                  "physics stopped, IMU silent, mocap invalid", file=sys.stderr)
         if (self.config.duration_s is not None and t + self.dt_s >= self.config.duration_s
                 and not self.finished.is_set()):
             self.finished.set()
 
-    def _imu_codes(self):
-        """(alpha, spin, gyro) codes of one IMU_DATA from the sensor models, or None."""
-        if self.diverged:  # no physics any more: nothing the board could measure
-            self.sensor_errors += 1
-            return None
-        try:
-            return self.sensors.imu_codes(self.plant)
-        except ValueError:  # non-finite plant state: nothing sensible to send
-            self.sensor_errors += 1
-            return None
-
     def _warm_up(self) -> None:
-        """Run the tick's code paths once on scratch copies before the timer starts.
-
-        Without it the first ticks pay for first calls (measured: 15 ms, then 3.7 ms).
-        Copies, so that the plant and the noise streams are left as they were.
+        """Run the tick's code paths once on a scratch copy of the world before the timer
+        starts. Without it the first ticks pay for first calls (measured: 15 ms, then
+        3.7 ms). A copy, so that the plant and the noise streams are left as they were.
         """
         import copy
 
         from holofc.protocol.framing import Encoder, Link
         from holofc.protocol.messages import Arm, SpinCmd, TiltCmd
 
-        plant = copy.deepcopy(self.plant)
-        sensors = copy.deepcopy(self.sensors)
-        plant.set_motor_setpoint([4.0, 4.0, 4.0, 4.0])
-        plant.set_servo_input(np.full(4, 1e-3))
-        plant.step(self.dt_s, self._substeps)
-        sensors.mocap(plant)
-        ImuBoard().frames(4, *sensors.imu_codes(plant))
+        w = copy.deepcopy(self.world)
         enc = Encoder(Link.HOST_TO_UC)
-        UcBoard().step(0, enc.encode(Arm()) + enc.encode(SpinCmd((1, 1, 1, 1)))
-                       + enc.encode(TiltCmd((512, 512, 512, 512))))
-        mocap.encode(0, self.start_ns, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0))
-        encode_truth(0, 0, 0.0, self.uc.state, True, False, plant.y.tolist())
-        delay = copy.deepcopy(self.delay)
-        delay.push(0.0, [0.0] * 4)
-        delay.value_at(1.0)
+        rx = (enc.encode(Arm()) + enc.encode(SpinCmd((1, 1, 1, 1)))
+              + enc.encode(TiltCmd((512, 512, 512, 512))))
+        for j in range(3):
+            w.sense(j)
+            w.actuate(j, rx if j == 0 else b"")
+        encode_truth(0, 0, 0.0, w.uc.state, True, False, w.plant.y.tolist())
         FaultInjector(FaultPlan(corrupt_rate=0.5), np.random.default_rng(0)).corrupt(bytes(21))
         # (no read of the ports here: the bytes a fast daemon already wrote belong to tick 0)
-
-    def _send_imu(self, now_ms: int, t: float, codes) -> None:
-        f = self.faults
-        plan = f.plan
-        frames = self.imu.frames(now_ms, *codes)
-        self.imu_data_emitted += 1
-        self.imu_status_emitted += len(frames) - 1
-        chunk = f.garbage_due(t) if plan.garbage_bursts else b""
-        if plan.corrupt_rate or plan.drop_rate or plan.stalls:
-            sent = [x for x in (f.imu_frame(fr, t) for fr in frames) if x is not None]
-        else:
-            sent = frames
-        if sent or chunk:
-            if self.imu_port.write(chunk + b"".join(sent)):
-                self.imu_frames_written += len(sent)
-
-    def _publish_mocap(self, t: float, mono_ns: int) -> None:
-        try:
-            p, q = self.sensors.mocap(self.plant)  # drawn even in a dropout (as run_sim)
-            if self.faults.plan.mocap_dropouts and self.faults.mocap_suppressed(t):
-                return
-            if self.diverged:
-                payload = mocap.encode(self._mocap_seq, mono_ns, (0.0, 0.0, 0.0),
-                                       (1.0, 0.0, 0.0, 0.0), valid=False)
-            else:
-                payload = mocap.encode(self._mocap_seq, mono_ns, p.tolist(), q.tolist())
-        except ValueError:
-            self.mocap_errors += 1
-            return
-        self._put(self._pub_mocap, payload)
-        self._mocap_seq += 1
-        self.mocap_published += 1
 
     def _publish_truth(self, t: float, mono_ns: int) -> None:
         y = self.plant.y.tolist()
@@ -657,10 +520,11 @@ class EmulatedBoards:
                 "errors": self.tick_errors, "last_error": self.last_tick_error,
             },
             "imu": {
-                "data_emitted": self.imu_data_emitted, "status_emitted": self.imu_status_emitted,
+                "data_emitted": self.imu_data_emitted,
+                "status_emitted": self.world.imu_status_emitted,
                 "frames_written": self.imu_frames_written,
                 "data_rate_hz": self.imu_data_emitted / emu_s if emu_s > 0 else None,
-                "missed_in_reset": self.imu_frames_missed_in_reset,
+                "missed_in_reset": self.world.imu_frames_missed_in_reset,
                 "board_late_ticks": self.imu.late_ticks, "sensor_errors": self.sensor_errors,
                 "stray_bytes_from_host": self.imu_stray_bytes,
                 "port": self.imu_port.counters(),

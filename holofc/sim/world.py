@@ -1,0 +1,261 @@
+"""The emulated vehicle and its boards on emulated time: no port, no clock, no Zenoh.
+
+EmulatedWorld is what sits behind the serial links and the mocap stream: the plant
+(complete model, servo (28) with transport delay, BL-Ctrl speed loop), the sensor models,
+the two boards' logic (holofc.sim.emu_boards: the firmware's state machines), the motion
+capture publisher and the fault injector. One step is 2 ms of emulated time, in two
+halves so that a caller can put the flight core between them:
+
+  sense(j)          the IMU board (every 4 ms): sensors sampled from the plant at t_j,
+                    IMU_DATA (and IMU_STATUS every 100 ms) -> bytes for the IMU link,
+                    after the fault injector; mocap (200 Hz): a pose payload true for t_j
+  actuate(j, rx)    the uC board takes the bytes the host sent (rx), on its ms clock;
+                    BL-Ctrl set-points to the motor loop, TILT_CMD angles through the
+                    delay line to the servo input -> UC_STATUS bytes for the host;
+                    then the plant moves on to t_j + 2 ms
+
+holofc emulate (holofc.sim.emulate) steps it from a timerfd in real time and carries the
+bytes over pseudo-terminals and Zenoh; holofc.sim.lockstep steps it on one virtual
+clock with the flight core. Same seed, same faults, same bytes.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from holofc.model.actuators import DelayLine, MotorLoop, RateSampler, ServoDynamics
+from holofc.params import Params
+from holofc.protocol import mocap
+from holofc.protocol.messages import UcState
+from holofc.protocol.scales import ALPHA_CODE_OFFSET, ALPHA_LSB_RAD, SPIN_LSB_RAD_S
+from holofc.sim.emu_boards import RESET_PORF, RESET_WDRF, ImuBoard, UcBoard
+from holofc.sim.emu_faults import FaultInjector, FaultPlan
+from holofc.sim.plant import Plant
+from holofc.sim.sensors_sim import SensorSuite
+
+__all__ = ["EmulatedWorld", "Airborne", "STEP_NS", "IMU_WDT_MS", "IMU_BOOT_MS"]
+
+STEP_NS = 2_000_000   # one world step: 2 ms (the emulator's timer, the plant's step)
+IMU_WDT_MS = 30       # firmware: WDTO_30MS, a hung main loop is reset after 30 ms
+IMU_BOOT_MS = 1       # fuses: 16K CK + 14 CK start-up, ~1 ms (firmware/README.md, "Flashing")
+
+
+@dataclass(frozen=True)
+class Airborne:
+    """Start in flight (the paper's simulations start in hover on the trajectory): the
+    plant at this state in free flight, motors at wbar, the uC board ARMED on them."""
+
+    p_W: tuple
+    v_W: tuple
+    R_WB: tuple          # 3x3, row-major nested
+    omega_B: tuple
+    wbar_rad_s: tuple    # signed spin speeds
+
+
+class EmulatedWorld:
+    def __init__(self, params: Params, *, seed: int = 0, start_p_W=(0.0, 0.0, 0.0),
+                 ground_z_m: float | None = 0.0, sensor_noise: bool = True,
+                 faults: FaultPlan | None = None, uc_phase_ms: int = 0,
+                 uc_cmd_timeout_ms: int = UcBoard.CMD_TIMEOUT_MS,
+                 airborne: Airborne | None = None, servo=None, delay_s: float | None = None,
+                 tilt_rate_hz: float | None = None):
+        self.params = params
+        a = params.actuators
+        self.dt_s = STEP_NS / 1e9
+        # The plant and its actuators exactly as the offline simulator builds them.
+        if servo is None:
+            servo = ServoDynamics.from_tf(a.servo_num, a.servo_den,
+                                          rate_max_rad_s=a.tilt_rate_max_rad_s,
+                                          alpha_min_rad=a.tilt_min_rad,
+                                          alpha_max_rad=a.tilt_max_rad)
+        motor = MotorLoop(a.motor_tau_s, params.propeller.wbar_max_rad_s,
+                          params.propeller.spin_sign)
+        self.plant = Plant(params, realistic=True, servo=servo, motor=motor)
+        self._substeps = params.rates.plant_substeps
+        self.sensors = SensorSuite(params, np.random.default_rng(seed), noise=sensor_noise)
+        # faults draw from their own stream: the same seed gives the same sensor noise
+        # whichever faults are on
+        self.faults = FaultInjector(faults or FaultPlan(), np.random.default_rng([seed, 1]))
+        delay_s = a.servo_delay_s if delay_s is None else delay_s
+        self.delay = DelayLine(4, delay_s, capacity=int(delay_s / self.dt_s) + 64,
+                               initial=0.0)  # servos hold 0 until the first TILT_CMD
+        self.mocap_s = RateSampler(params.rates.mocap_hz)
+        # start = power-on reset of both boards; the uC board's came uc_phase_ms earlier
+        self.uc = UcBoard(RESET_PORF, -uc_phase_ms, uc_cmd_timeout_ms)
+        self.imu = ImuBoard(RESET_PORF, 0)
+        if airborne is None:
+            self.plant.ground_z_m = ground_z_m  # starts resting on the ground
+            self.plant.set_state(np.array(start_p_W, dtype=float), np.zeros(3), np.eye(3),
+                                 np.zeros(3), np.zeros(4), np.zeros(4))
+        else:
+            self._launch(airborne)
+        self.tilt_rate_hz = tilt_rate_hz   # informative (the host's TILT_CMD rate)
+        self._imu_boot_ms: int | None = None   # set while the IMU board hangs / reboots
+        self._stuck: list[float | None] = [None, None, None, None]
+        self._servo_u = np.zeros(4)
+        self._tilt_pending: deque[float] = deque()  # push times not yet out of the delay
+        self._mocap_seq = 0
+        self.mocap_clock_ns = 0  # the mocap PC's clock at world time 0 (its poses' t_ns)
+        self.t_s = 0.0
+        self.diverged = False
+        self.diverged_t_s: float | None = None
+        # counters
+        self.imu_data_emitted = 0
+        self.imu_status_emitted = 0
+        self.imu_frames_out = 0            # frames that left the board (not lost by faults)
+        self.imu_frames_missed_in_reset = 0
+        self.sensor_errors = 0
+        self.mocap_published = 0
+        self.mocap_errors = 0
+        self.uc_status_out = 0
+
+    def _launch(self, a: Airborne) -> None:
+        self.plant.ground_z_m = None  # free flight, as in the paper's simulations
+        self.plant.set_state(np.array(a.p_W, float), np.array(a.v_W, float),
+                             np.array(a.R_WB, float), np.array(a.omega_B, float),
+                             np.zeros(4), np.array(a.wbar_rad_s, float))
+        codes = [min(255, max(0, round(abs(w) / SPIN_LSB_RAD_S))) for w in a.wbar_rad_s]
+        self.plant.set_motor_setpoint([c * SPIN_LSB_RAD_S for c in codes])
+        uc = self.uc
+        uc.state = UcState.ARMED        # as if armed and commanded before t = 0
+        uc.spin_code = tuple(codes)
+        uc.last_cmd_ms = 0
+
+    # -- the two halves of a step ---------------------------------------------------------
+    def sense(self, j: int) -> tuple[bytes, bytes | None]:
+        """(bytes on the IMU link, mocap payload or None) at t_j = j * 2 ms."""
+        t = j * self.dt_s
+        self.t_s = t
+        now_ms = (j * STEP_NS) // 1_000_000
+        f = self.faults
+        plan = f.plan
+        imu_out = b""
+        if plan.imu_resets and f.imu_reset_due(t):
+            # main loop hangs; the watchdog resets the board, which boots ~1 ms later
+            self._imu_boot_ms = now_ms + IMU_WDT_MS + IMU_BOOT_MS
+        if self._imu_boot_ms is not None and now_ms >= self._imu_boot_ms:
+            self.imu = ImuBoard(RESET_WDRF, now_ms)  # boots on this tick
+            self._imu_boot_ms = None
+        if self.imu.tick_due(now_ms):
+            codes = self._imu_codes()  # sampled in every case: noise streams as offline
+            if self._imu_boot_ms is not None:
+                self.imu_frames_missed_in_reset += 1
+                f.counters.imu_frames_missed_in_reset += 1
+            elif codes is not None:
+                imu_out = self._imu_bytes(now_ms, t, codes)
+        elif plan.garbage_bursts:
+            imu_out = f.garbage_due(t)
+        pose = self._mocap(t, j) if self.mocap_s.due(t) else None
+        return imu_out, pose
+
+    def actuate(self, j: int, rx: bytes = b"", board_ms: int | None = None) -> bytes:
+        """The uC board with the host's bytes, then physics to t_j + 2 ms; UC_STATUS out.
+
+        board_ms: the board's ms clock when it reads rx (default t_j): a late reader
+        dates bytes by when it read them, as the firmware judges its timeout first."""
+        t = j * self.dt_s
+        now_ms = (j * STEP_NS) // 1_000_000
+        f = self.faults
+        plan = f.plan
+        plant = self.plant
+        if rx and plan.corrupt_rate:
+            rx = f.uc_rx_bytes(rx)
+        out = self.uc.step(now_ms if board_ms is None or board_ms < now_ms else board_ms, rx)
+        tx = b""
+        if out.tx:
+            self.uc_status_out += len(out.tx)
+            tx = (b"".join(f.uc_tx_frame(fr) for fr in out.tx) if plan.corrupt_rate
+                  else b"".join(out.tx))
+        if out.tilt_changed:
+            self.delay.push(t, [(c - ALPHA_CODE_OFFSET) * ALPHA_LSB_RAD for c in out.tilt_code])
+            self._tilt_pending.append(t)
+        if out.write_motors:
+            mc = out.motor_code
+            plant.set_motor_setpoint([mc[0] * SPIN_LSB_RAD_S, mc[1] * SPIN_LSB_RAD_S,
+                                      mc[2] * SPIN_LSB_RAD_S, mc[3] * SPIN_LSB_RAD_S])
+        # The servo input changes only when a command leaves the delay line (DelayLine's
+        # own test, same tolerance) or a servo sticks: only then is the plant told.
+        changed = False
+        pend = self._tilt_pending
+        t_out = t - self.delay.delay_s + self.delay.tol_s
+        while pend and pend[0] <= t_out:
+            pend.popleft()
+            changed = True
+        if plan.stuck_servos:
+            for i in f.servos_sticking(t):
+                self._stuck[i - 1] = float(plant.servo_u[i - 1])  # keeps what it had
+                changed = True
+        if changed:
+            u = self.delay.value_at(t)
+            if plan.stuck_servos and any(s is not None for s in self._stuck):
+                u = self._servo_u
+                u[:] = self.delay.value_at(t)
+                for i, s in enumerate(self._stuck):
+                    if s is not None:
+                        u[i] = s
+            plant.set_servo_input(u)
+        if not self.diverged:
+            plant.step(self.dt_s, self._substeps)
+            if not math.isfinite(float(plant.y.sum())):
+                self.diverged = True
+                self.diverged_t_s = t
+        return tx
+
+    # -- pieces ---------------------------------------------------------------------------
+    def _imu_codes(self):
+        """(alpha, spin, gyro) codes of one IMU_DATA from the sensor models, or None."""
+        if self.diverged:  # no physics any more: nothing the board could measure
+            self.sensor_errors += 1
+            return None
+        try:
+            return self.sensors.imu_codes(self.plant)
+        except ValueError:  # non-finite plant state: nothing sensible to send
+            self.sensor_errors += 1
+            return None
+
+    def _imu_bytes(self, now_ms: int, t: float, codes) -> bytes:
+        f = self.faults
+        plan = f.plan
+        frames = self.imu.frames(now_ms, *codes)
+        self.imu_data_emitted += 1
+        self.imu_status_emitted += len(frames) - 1
+        chunk = f.garbage_due(t) if plan.garbage_bursts else b""
+        if plan.corrupt_rate or plan.drop_rate or plan.stalls:
+            sent = [x for x in (f.imu_frame(fr, t) for fr in frames) if x is not None]
+        else:
+            sent = frames
+        self.imu_frames_out += len(sent)
+        return chunk + b"".join(sent)
+
+    def _mocap(self, t: float, j: int) -> bytes | None:
+        """The pose payload true for t (capture time on the world's clock: j * 2 ms)."""
+        try:
+            p, q = self.sensors.mocap(self.plant)  # drawn even in a dropout (as offline)
+            if self.faults.plan.mocap_dropouts and self.faults.mocap_suppressed(t):
+                return None
+            t_ns = self.mocap_clock_ns + j * STEP_NS
+            if self.diverged:
+                payload = mocap.encode(self._mocap_seq, t_ns, (0.0, 0.0, 0.0),
+                                       (1.0, 0.0, 0.0, 0.0), valid=False)
+            else:
+                payload = mocap.encode(self._mocap_seq, t_ns, p.tolist(), q.tolist())
+        except ValueError:
+            self.mocap_errors += 1
+            return None
+        self._mocap_seq += 1
+        self.mocap_published += 1
+        return payload
+
+    def counters(self) -> dict:
+        return {"imu_data_emitted": self.imu_data_emitted,
+                "imu_status_emitted": self.imu_status_emitted,
+                "imu_frames_out": self.imu_frames_out,
+                "imu_frames_missed_in_reset": self.imu_frames_missed_in_reset,
+                "sensor_errors": self.sensor_errors, "mocap_published": self.mocap_published,
+                "mocap_errors": self.mocap_errors, "uc_status_out": self.uc_status_out,
+                "uc_state": self.uc.state.name, "uc_timeouts": self.uc.timeouts,
+                "diverged": self.diverged, "faults": self.faults.counters.as_dict()}
