@@ -184,6 +184,7 @@ SUBCOMMAND_MODULES: tuple[str, ...] = (
     "holofc.ground.cli",
     "holofc.sim.emulate",
     "holofc.daemon.cli",
+    "holofc.daemon.replay",
 )
 
 

@@ -1,11 +1,11 @@
-"""Issue 4: the offline loop with the emulated path's latencies (SimConfig *_ticks).
+"""Latency between the boards and the flight core in the offline loop (SimConfig *_ticks).
 
-The daemon on emulated boards had about twice the offline orientation error. The cause is
-the spin path's latency: a SPIN_CMD is read by the emulator at its next 2 ms step and the
-uC board writes the BL-Ctrl setpoints on its own 4 ms grid, which in the emulator coincides
-with the IMU board's sample grid, so the command computed from a gyro sample reaches the
-motors 4 ms after it (offline: in the same tick). With those two latencies the offline loop
-reproduces the demo's error (e_R rms 0.017-0.018 rad over the eight in both).
+The daemon on emulated boards had about twice the offline orientation error; the cause
+was latency on the spin path (issue 4). The realistic loop runs the flight core in
+lockstep with the emulated boards (holofc.sim.lockstep), where the paths' latencies are
+a Transport: with none the core reads the sensors and its commands act in the same 2 ms
+step (the paper's loop); one tick on the command path is about what the emulator's ptys
+add. The attitude error grows with it.
 """
 
 import numpy as np
@@ -19,33 +19,28 @@ def _rms_eR(res):
     return float(np.sqrt((e ** 2).mean()))
 
 
-def test_zero_latency_path_is_the_plain_loop():
-    """The queued path with nothing delayed (BL-Ctrl written every tick) is the same loop."""
-    a = run_sim(SimConfig(mode="realistic", duration_s=2.0))
-    b = run_sim(SimConfig(mode="realistic", duration_s=2.0, bl_ctrl_period_ticks=1))
+def test_the_same_run_twice_is_the_same_run():
+    a = run_sim(SimConfig(mode="realistic", duration_s=2.0, seed=4))
+    b = run_sim(SimConfig(mode="realistic", duration_s=2.0, seed=4))
     np.testing.assert_array_equal(a.data, b.data)
 
 
-def test_the_emulated_spin_path_latency_doubles_the_attitude_error():
-    base = run_sim(SimConfig(mode="realistic", duration_s=10.0))
-    # the emulator's path: read one step late, then wait for the BL-Ctrl grid (phase 0)
-    emu = run_sim(SimConfig(mode="realistic", duration_s=10.0, command_latency_ticks=1,
-                            bl_ctrl_period_ticks=2, bl_ctrl_phase_ticks=0))
-    # the grid one tick later: the command is written as it arrives
-    best = run_sim(SimConfig(mode="realistic", duration_s=10.0, command_latency_ticks=1,
-                             bl_ctrl_period_ticks=2, bl_ctrl_phase_ticks=1))
-    r0, r1, r2 = _rms_eR(base), _rms_eR(emu), _rms_eR(best)
-    assert base.summary["stable"] and emu.summary["stable"] and best.summary["stable"]
-    assert r1 > 2.0 * r0          # measured 0.0088 -> 0.0204 rad
-    assert r0 < r2 < 0.8 * r1     # 0.0137
-    assert emu.summary["latency_ticks"]["command"] == 1
+@pytest.mark.parametrize("seed", [0, 1])
+def test_command_latency_degrades_the_attitude(seed):
+    base = run_sim(SimConfig(mode="realistic", duration_s=10.0, seed=seed))
+    late = run_sim(SimConfig(mode="realistic", duration_s=10.0, seed=seed,
+                             command_latency_ticks=1))
+    r0, r1 = _rms_eR(base), _rms_eR(late)
+    assert base.summary["stable"] and late.summary["stable"]
+    assert r1 > 1.15 * r0          # measured: 0.0065 -> 0.0083, 0.0079 -> 0.0114 rad
+    assert late.summary["latency_ticks"]["command"] == 1
+    assert base.summary["supervisor"]["failsafe_events"] == 0
 
 
 @pytest.mark.parametrize("kw, msg", [
     ({"imu_latency_ticks": -1}, "imu_latency_ticks"),
     ({"command_latency_ticks": 1.5}, "command_latency_ticks"),
-    ({"bl_ctrl_period_ticks": 2, "bl_ctrl_phase_ticks": 2}, "bl_ctrl_phase_ticks"),
-    ({"bl_ctrl_phase_ticks": 1}, "bl_ctrl_phase_ticks"),
+    ({"quantization": False}, "quantization"),
 ])
 def test_latency_options_are_checked(kw, msg):
     with pytest.raises(ValueError, match=msg):

@@ -31,7 +31,7 @@ from holofc.control.trajectory import (
     step7_integral,
 )
 
-__all__ = ["Mission", "mission_for", "MISSION_SCENARIOS"]
+__all__ = ["Mission", "AsIs", "mission_for", "MISSION_SCENARIOS"]
 
 MISSION_SCENARIOS = ("hover", "rotate", "eight")
 
@@ -125,6 +125,17 @@ class _Warped:
         ref.omega_dot_D[:] = (dx * td2 + wx * tdd, dy * td2 + wy * tdd, dz * td2 + wz * tdd)
         ref.omega_ddot_D[:] = (ex * td3 + c3 * dx + wx * tddd, ey * td3 + c3 * dy + wy * tddd,
                                ez * td3 + c3 * dz + wz * tddd)
+
+
+class AsIs:
+    """A trajectory as one mission segment, on its own clock (the paper's runs)."""
+
+    def __init__(self, traj: Trajectory):
+        self.traj = traj
+        self.duration_s = traj.duration_s
+
+    def fill(self, t: float, ref: Reference) -> None:
+        self.traj.sample(t, ref)
 
 
 class Mission:

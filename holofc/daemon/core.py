@@ -576,10 +576,16 @@ class FlightCore:
                                   land_s=mc.land_s)
         except ValueError as exc:
             return False, str(exc)
-        ok, why = sup.fly(t_s, self.health)
+        return self.fly_mission(t_s, scenario, mission, start + np.array([0.0, 0.0, mc.height_m]))
+
+    def fly_mission(self, t_s: float, scenario: str, mission: Mission, hover_p_W) -> tuple:
+        """Start a flight on a prepared Mission (cmd/fly builds one from the scenario; the
+        offline simulator passes the paper's trajectory as it is): the supervisor's fly
+        checks, then (27), the Smith predictor and the flight statistics start."""
+        ok, why = self.sup.fly(t_s, self.health)
         if not ok:
             return ok, why
-        self._begin_flight(t_s, scenario, mission, start + np.array([0.0, 0.0, mc.height_m]))
+        self._begin_flight(t_s, scenario, mission, hover_p_W)
         return True, ""
 
     def _begin_flight(self, t_s: float, scenario: str, mission: Mission, hover_p_W) -> None:

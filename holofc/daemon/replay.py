@@ -181,3 +181,91 @@ def replay(flight: LoggedFlight, params: Params | None = None) -> ReplayResult:
         d = d[np.isfinite(d)]
         maxdiff[name] = float(d.max()) if d.size else 0.0
     return ReplayResult(first is None, n, first, flown, again, t_s, changed, differing, maxdiff)
+
+
+# -- holofc replay -----------------------------------------------------------------------------
+def register(subparsers) -> dict:
+    r = subparsers.add_parser(
+        "replay", help="fly the flight core again on the inputs a flight log recorded",
+        description="Restore the flight core's state from a flight log (MCAP) and step it "
+                    "through the logged ticks' inputs: with the flight's parameters the "
+                    "commands must be the flown ones, bit for bit (the first difference is "
+                    "reported); with --params FILE, what those (live-settable) parameters "
+                    "would have commanded on the same inputs. Example: holofc replay "
+                    "/var/log/holofc/holo1-20261217-101500-1234.mcap --json")
+    r.add_argument("log", metavar="LOG.mcap", help="a flight log of holofc run or holofc demo")
+    r.add_argument("--params", dest="replay_params", metavar="TOML",
+                   help="fly these parameters instead (live-settable keys only)")
+    r.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    r.add_argument("--out", metavar="DIR",
+                   help="a figure of the flown and the replayed commands in DIR")
+    return {"replay": cmd_replay}
+
+
+def cmd_replay(args, params) -> int:
+    import json
+    import sys
+
+    from holofc.params import load_params
+
+    try:
+        other = load_params(args.replay_params) if args.replay_params else None
+        flight = load_log(args.log)
+        res = replay(flight, other)
+    except (ReplayError, ParamError) as exc:
+        print(f"holofc replay: {exc}", file=sys.stderr)
+        return 2
+    obj = res.as_dict()
+    obj["log"] = args.log
+    if args.out:
+        obj["figure"] = str(_figure(res, args.out, args.log))
+    if args.json:
+        print(json.dumps(obj))
+    else:
+        what = ("the flight's parameters" if not res.changed
+                else f"{args.replay_params} ({', '.join(res.changed)})")
+        print(f"holofc replay: {res.ticks} ticks with {what}: "
+              + ("commands identical on every tick" if res.identical else
+                 f"{res.differing_ticks} ticks differ; first at tick "
+                 f"{res.first_difference['tick']} (t = {res.first_difference['t_s']:.3f} s), "
+                 f"{res.first_difference['field']}: flown {res.first_difference['flown']}, "
+                 f"replayed {res.first_difference['replayed']}"))
+        if res.changed:
+            print("  largest command difference: " + ", ".join(
+                f"{k} {v:.3g}" for k, v in res.max_abs_difference.items()))
+        if args.out:
+            print(f"  figure {obj['figure']}")
+    if other is not None:
+        return 0
+    return 0 if res.identical else 1
+
+
+def _figure(res: ReplayResult, out_dir: str, log: str):
+    from pathlib import Path
+
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    d = Path(out_dir)
+    d.mkdir(parents=True, exist_ok=True)
+    fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    names = ["wbar_cmd", "alpha_cmd"]
+    units = ["|wbar| command [rad/s]", "tilt command [rad]"]
+    for a, (ax, unit) in enumerate(zip(axes, units, strict=True)):
+        for i in range(4):
+            c = a * 4 + i
+            y_f = np.abs(res.commands_flown[:, c]) if a == 0 else res.commands_flown[:, c]
+            y_r = np.abs(res.commands_replayed[:, c]) if a == 0 else res.commands_replayed[:, c]
+            ax.plot(res.t_s, y_f, color=f"C{i}", lw=1.0, label=f"{names[a]}_{i + 1} flown")
+            ax.plot(res.t_s, y_r, color=f"C{i}", lw=0.8, ls="--", label="replayed")
+        ax.set_ylabel(unit)
+        ax.grid(alpha=0.3)
+    axes[0].legend(ncol=4, fontsize=7)
+    axes[1].set_xlabel("t [s] (the daemon's clock)")
+    fig.suptitle(f"replay of {Path(log).name}" + (f": {', '.join(res.changed)}" if res.changed
+                                                   else ""), fontsize=9)
+    path = d / (Path(log).stem + "_replay.png")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -134,6 +134,14 @@ def register(sub) -> dict:
     d.add_argument("--failsafe", action="append", default=[], metavar="KEY=VALUE",
                    help="override a [failsafe] bound of the daemon's config (repeatable), "
                    "e.g. overrun_ticks=100 on a machine that stalls; the daemon validates it")
+    d.add_argument("--lockstep", action="store_true",
+                   help="fly it in lockstep instead: the emulated boards and the daemon's "
+                   "flight core in one process on a virtual clock (holofc.sim.lockstep), "
+                   "deterministic from --seed, faster than real time; the report gives the "
+                   "flight log's sha256")
+    d.add_argument("--seed", type=int, default=0, metavar="N",
+                   help="--lockstep: the seed of sensor noise, transport jitter and the "
+                   "tick's phase (default 0)")
     d.add_argument("--shared-machine", action="store_true",
                    help="widen the bounds a stall of a shared, non-real-time machine trips: "
                    "overrun 200 ms, IMU stale 0.2 s, mocap stale 0.3 s, uC command timeout "
@@ -280,6 +288,8 @@ def cmd_demo(args, params) -> int:
                 failsafe[key.strip()] = json.loads(value)
             except ValueError:
                 raise UsageError(f"--failsafe {item!r}: {value!r} is not a number") from None
+        if args.lockstep:
+            return _demo_lockstep(args, params, failsafe)
         cfg = DemoConfig(scenario=args.scenario, duration_s=args.duration, keep_dir=args.keep,
                          vehicle=args.vehicle, params_path=args.params,
                          rt={"auto": None, "on": True, "off": False}[args.rt],
@@ -301,3 +311,28 @@ def cmd_demo(args, params) -> int:
     else:
         print(format_report(report))
     return EXIT_OK if report.get("passed", True) else 1
+
+
+def _demo_lockstep(args, params, failsafe: dict) -> int:
+    from holofc.daemon.config import FailsafeSection
+    from holofc.params import GAIN_PRESETS, ParamError
+    from holofc.sim.lockstep import _json_safe, format_lockstep_report, lockstep_demo
+
+    if not 0 <= args.seed < 2 ** 32:
+        print(f"holofc demo: --seed {args.seed}: must be in [0, 2**32)", file=sys.stderr)
+        return EXIT_USAGE
+    try:
+        FailsafeSection.from_dict(failsafe)
+    except ParamError as exc:
+        print(f"holofc demo: --failsafe: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    if not args.params:  # as the real-time demo: the realistic gain preset (Sect. V-B)
+        params = params.replace(controller=params.controller.replace(gains_preset="realistic"),
+                                gains=GAIN_PRESETS["realistic"])
+    report = lockstep_demo(args.scenario, args.duration, args.seed, params,
+                           keep_dir=args.keep, failsafe=failsafe)
+    if args.json:
+        print(json.dumps(_json_safe(report), allow_nan=False))
+    else:
+        print(format_lockstep_report(report))
+    return EXIT_OK if report["passed"] else 1

@@ -5,12 +5,18 @@ Two modes (Sect. V):
 - ideal (V-A): the TrackingController at 500 Hz on the true state of the complete
   model (1)-(5); ideal actuators (alpha_dot = w_alpha, w integrated exactly); no
   noise, no delays, no end stops.
-- realistic (V-B): the FlightStack the daemon runs (estimator, controller, (27),
-  Smith predictor) fed by emulated sensors at their rates and resolutions (mocap
-  200 Hz with noise, IMU 250 Hz: tilt 10 bit, spin 8 bit, gyro 10 bit, with noise),
-  commanding through the links (spin 8 bit at 250 Hz, tilt 10 bit at the servo
-  rate) into the servo (28) with transport delay, rate limit and end stops and the
-  BL-Ctrl speed loop.
+- realistic (V-B): the flight core the daemon runs (holofc.daemon.core.FlightCore:
+  estimator, controller, (27), Smith predictor, and the supervisor with its failsafes)
+  in lockstep with the emulated boards (holofc.sim.lockstep): sensors at their rates
+  and resolutions through the boards' serial frames (mocap 200 Hz with noise, IMU
+  250 Hz: tilt 10 bit, spin 8 bit, gyro 10 bit, with noise), commands through the uC
+  board (spin 8 bit at 250 Hz, tilt 10 bit at the servo rate) into the servo (28) with
+  transport delay, rate limit and end stops and the BL-Ctrl speed loop. The paper's
+  runs start in hover on the trajectory: the vehicle is moved along it (on rails)
+  while the core arms, as it would after a take-off, and is released at t = 0, when
+  the core starts flying the trajectory as it is (FlightCore.fly_mission). The paths
+  add no latency by default (Transport.PAPER: the sensors read and the commands
+  applied within the same 2 ms step, the paper's loop); *_latency_ticks add some.
 
 Errors are measured against the true state, not the estimate.
 """
@@ -20,12 +26,11 @@ from __future__ import annotations
 import math
 import sys
 import time
-from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from holofc.control.stack import FlightStack
+from holofc.control.mission import AsIs, Mission
 from holofc.control.tracking import ControllerInput, Reference, TrackingController
 from holofc.control.trajectory import (
     Trajectory,
@@ -34,11 +39,9 @@ from holofc.control.trajectory import (
     rotate_on_spot,
     rotate_sinusoid,
 )
-from holofc.model.actuators import DelayLine, MotorLoop, RateSampler, ServoDynamics
 from holofc.model.so3 import rpy_from_R
 from holofc.params import GAIN_PRESETS, Params
 from holofc.sim.plant import Plant
-from holofc.sim.sensors_sim import SensorSuite
 
 __all__ = ["SimConfig", "SimResult", "build_trajectory", "run_sim", "SCENARIOS", "MODES"]
 
@@ -68,16 +71,12 @@ class SimConfig:
     noise: bool = True                    # realistic: sensor noise (off for ablations)
     quantization: bool = True             # realistic: 8/10-bit links (off for ablations)
     progress: bool = False
-    # realistic: the emulated path's latencies, to compare with `holofc demo` (issue 4).
-    # All 0: the paper's loop, sensors read and commands applied within the same tick.
-    imu_latency_ticks: int = 0            # IMU_DATA reaches the stack N ticks after sampling
-    mocap_latency_ticks: int = 0          # a pose reaches it N ticks after capture (same t)
+    # realistic: latencies on the paths between the boards and the core, in 2 ms ticks
+    # (holofc.sim.lockstep.Transport). All 0: the paper's loop, sensors read and commands
+    # applied within the same tick; the emulator on ptys is about command_latency_ticks=1.
+    imu_latency_ticks: int = 0            # IMU_DATA reaches the core N ticks after sampling
+    mocap_latency_ticks: int = 0          # a pose reaches it N ticks after capture
     command_latency_ticks: int = 0        # SPIN_CMD/TILT_CMD reach the uC board N ticks later
-    # > 0: the uC board writes the BL-Ctrl setpoints every N ticks (firmware: 4 ms = 2), on
-    # the ticks k with k % N == phase, instead of when a SPIN_CMD arrives; phase 0 is the
-    # emulator's default, where those ticks are the IMU board's sample ticks
-    bl_ctrl_period_ticks: int = 0
-    bl_ctrl_phase_ticks: int = 0
 
     def __post_init__(self) -> None:
         if self.scenario not in SCENARIOS:
@@ -92,15 +91,13 @@ class SimConfig:
             raise ValueError(f"servo delay {self.servo_delay_s!r} s: must be in [0, 0.2]")
         if self.record_every < 1:
             raise ValueError("record_every must be >= 1")
-        for name in ("imu_latency_ticks", "mocap_latency_ticks", "command_latency_ticks",
-                     "bl_ctrl_period_ticks"):
+        for name in ("imu_latency_ticks", "mocap_latency_ticks", "command_latency_ticks"):
             v = getattr(self, name)
             if not (isinstance(v, int) and 0 <= v <= 50):
                 raise ValueError(f"{name} = {v!r}: must be an integer in [0, 50]")
-        if not (isinstance(self.bl_ctrl_phase_ticks, int)
-                and 0 <= self.bl_ctrl_phase_ticks < max(1, self.bl_ctrl_period_ticks)):
-            raise ValueError(f"bl_ctrl_phase_ticks = {self.bl_ctrl_phase_ticks!r}: must be an "
-                             "integer in [0, bl_ctrl_period_ticks)")
+        if self.mode == "realistic" and not self.quantization:
+            raise ValueError("quantization=False: the realistic loop runs the boards' serial "
+                             "frames, whose codes are the quantization")
 
 
 @dataclass
@@ -140,128 +137,26 @@ def _gains(params: Params, cfg: SimConfig):
     return g if cfg.nullspace else g.replace(k_H=0.0)
 
 
-def run_sim(cfg: SimConfig, params: Params | None = None) -> SimResult:
-    """Run one scenario; returns traces and the summary of the issue's --json output."""
-    params = params or Params()
-    traj = build_trajectory(cfg)
-    dt = 1.0 / params.rates.control_hz
-    n_ticks = int(round(traj.duration_s / dt))
-    realistic = cfg.mode == "realistic"
-    gains = _gains(params, cfg)
+class _Errors:
+    """True tracking errors and the recorded traces, per control tick (both modes)."""
 
-    a = params.actuators
-    servo_rate = cfg.servo_rate_hz or a.servo_rate_hz
-    servo_delay = a.servo_delay_s if cfg.servo_delay_s is None else cfg.servo_delay_s
-    if realistic:
-        params = params.replace(actuators=a.replace(servo_delay_s=servo_delay,
-                                                    servo_rate_hz=servo_rate),
-                                rates=params.rates.replace(tilt_link_hz=servo_rate))
-        a = params.actuators
-        servo = ServoDynamics.from_tf(a.servo_num, a.servo_den,
-                                      rate_max_rad_s=a.tilt_rate_max_rad_s,
-                                      alpha_min_rad=a.tilt_min_rad, alpha_max_rad=a.tilt_max_rad)
-        motor = MotorLoop(a.motor_tau_s, params.propeller.wbar_max_rad_s,
-                          params.propeller.spin_sign)
-        plant = Plant(params, realistic=True, servo=servo, motor=motor)
-    else:
-        plant = Plant(params)
+    def __init__(self, cfg: SimConfig, n_ticks: int, dt: float):
+        self.cfg = cfg
+        self.data = np.full((n_ticks // cfg.record_every + 1, len(COLUMNS)), np.nan)
+        self.n_rec = 0
+        self.eP_sum = self.eP_sq = self.eP_max = 0.0
+        self.eR_max = [0.0, 0.0, 0.0]
+        self.n_err = 0
+        self.k = 0
+        self.spin_hist = []           # mean |wbar| over the last second
+        self.last_second_from = n_ticks - int(round(1.0 / dt))
+        self.sat_ticks = 0
+        self.stable = True
 
-    # start on the trajectory (so the eight-shape has no initial velocity error)
-    ref = Reference()
-    traj.sample(0.0, ref)
-    if realistic:
-        stack = FlightStack(params, gains)
-        ctrl = stack.controller
-    else:
-        ctrl = TrackingController(params, gains)
-    wbar0 = np.sqrt(ctrl.w_rest) * ctrl.sigma
-    plant.set_state(ref.p_W, ref.v_W, ref.R_WD, ref.omega_D, np.zeros(4), wbar0)
-
-    rec_rows = n_ticks // cfg.record_every + 1
-    data = np.full((rec_rows, len(COLUMNS)), np.nan)
-    n_rec = 0
-    eP_sum = 0.0
-    eP_sq = 0.0
-    eP_max = 0.0
-    eR_max = [0.0, 0.0, 0.0]
-    n_err = 0
-    spin_hist = []          # mean |wbar| over the last second
-    last_second = int(round(1.0 / dt))
-    sat_ticks = 0
-    stable = True
-    x = ControllerInput()
-
-    if realistic:
-        rng = np.random.default_rng(cfg.seed)
-        sensors = SensorSuite(params, rng, noise=cfg.noise, quantization=cfg.quantization)
-        mocap_s = RateSampler(params.rates.mocap_hz)
-        imu_s = RateSampler(params.rates.imu_hz)
-        spin_s = RateSampler(params.rates.spin_link_hz)
-        tilt_s = RateSampler(servo_rate)
-        delay = DelayLine(4, servo_delay, capacity=int(servo_delay / dt) + 64, initial=0.0)
-        # as if tracked before the run: the last pose one mocap period before t = 0
-        stack.estimator.seed(-1.0 / params.rates.mocap_hz, plant.p_W, plant.v_W, plant.R_WB)
-        stack.on_imu(0.0, plant.alpha, np.abs(plant.wbar), plant.omega_B)
-        stack.start(np.zeros(4))
-        plant.set_motor_setpoint(np.abs(wbar0))
-        # the emulated path's latencies (SimConfig): queues of (due tick, payload); with
-        # all latencies 0 (the paper's loop) every item is taken in the tick it was made
-        lat_imu, lat_mocap = cfg.imu_latency_ticks, cfg.mocap_latency_ticks
-        lat_cmd, bl_n, bl_ph = (cfg.command_latency_ticks, cfg.bl_ctrl_period_ticks,
-                                cfg.bl_ctrl_phase_ticks)
-        imu_q: deque = deque()
-        mocap_q: deque = deque()
-        spin_q: deque = deque()
-        tilt_q: deque = deque()
-        spin_set = np.abs(wbar0)
-
-    t_wall0 = time.perf_counter()
-    show = cfg.progress and sys.stderr.isatty()
-    for k in range(n_ticks):
-        t = k * dt
-        traj.sample(t, ref)
-        if realistic:
-            if imu_s.due(t):
-                imu_q.append((k + lat_imu, t, *sensors.imu(plant)))
-            if mocap_s.due(t):
-                mocap_q.append((k + lat_mocap, t, *sensors.mocap(plant)))
-            while imu_q and imu_q[0][0] <= k:
-                _, ts, am, wm, gm = imu_q.popleft()
-                stack.on_imu(ts, am, wm, gm)
-            while mocap_q and mocap_q[0][0] <= k:
-                _, ts, pm, qm = mocap_q.popleft()
-                stack.on_mocap(ts, pm, qm)
-            tilt_due = tilt_s.due(t)
-            out = stack.step(t, ref, tilt_due)
-            cout = out.control
-            if tilt_due:
-                tilt_q.append((k + lat_cmd, sensors.link_alpha(out.alpha_cmd_rad)))
-            if spin_s.due(t):
-                spin_q.append((k + lat_cmd, sensors.link_spin(out.wbar_cmd_rad_s)))
-            while tilt_q and tilt_q[0][0] <= k:
-                delay.push(t, tilt_q.popleft()[1])
-            while spin_q and spin_q[0][0] <= k:
-                spin_set = spin_q.popleft()[1]
-                if not bl_n:
-                    plant.set_motor_setpoint(spin_set)
-            if bl_n and k % bl_n == bl_ph:
-                plant.set_motor_setpoint(spin_set)
-            plant.set_servo_input(delay.value_at(t))
-            alpha_des = out.alpha_des_rad
-        else:
-            x.p_W[:] = plant.p_W
-            x.v_W[:] = plant.v_W
-            x.R_WB[:] = R = plant.R_WB
-            x.omega_B[:] = plant.omega_B
-            x.alpha_rad[:] = plant.alpha
-            cout = ctrl.step(dt, ref, x)
-            plant.set_ideal_inputs(cout.w_dot, cout.w_alpha)
-            alpha_des = plant.alpha
-        if cout.saturation:
-            sat_ticks += 1
-        # true errors at t (before the plant moves on)
-        if realistic:
-            R = plant.R_WB
+    def add(self, t: float, plant, ref: Reference, R, alpha_des, H: float, sat: int) -> bool:
+        """One tick at t (plant before it moves on); False when the run diverged."""
+        if sat:
+            self.sat_ticks += 1
         pW = plant.p_W
         e_p = ref.p_W - pW
         enorm = math.sqrt(float(e_p @ e_p))
@@ -269,20 +164,19 @@ def run_sim(cfg: SimConfig, params: Params | None = None) -> SimResult:
         e_R = (0.5 * (R_BD[2, 1] - R_BD[1, 2]), 0.5 * (R_BD[0, 2] - R_BD[2, 0]),
                0.5 * (R_BD[1, 0] - R_BD[0, 1]))
         if not math.isfinite(enorm) or enorm > 5.0:
-            stable = False
-            break
-        eP_sum += enorm
-        eP_sq += enorm * enorm
-        n_err += 1
-        if enorm > eP_max:
-            eP_max = enorm
+            self.stable = False
+            return False
+        self.eP_sum += enorm
+        self.eP_sq += enorm * enorm
+        self.n_err += 1
+        self.eP_max = max(self.eP_max, enorm)
         for i in range(3):
-            if abs(e_R[i]) > eR_max[i]:
-                eR_max[i] = abs(e_R[i])
-        if k >= n_ticks - last_second:
-            spin_hist.append(float(np.mean(np.abs(plant.wbar))))
-        if k % cfg.record_every == 0:
-            row = data[n_rec]
+            if abs(e_R[i]) > self.eR_max[i]:
+                self.eR_max[i] = abs(e_R[i])
+        if self.k >= self.last_second_from:
+            self.spin_hist.append(float(np.mean(np.abs(plant.wbar))))
+        if self.k % self.cfg.record_every == 0:
+            row = self.data[self.n_rec]
             row[0] = t
             row[1:4] = pW
             row[4:7] = ref.p_W
@@ -293,50 +187,214 @@ def run_sim(cfg: SimConfig, params: Params | None = None) -> SimResult:
             row[19:23] = plant.alpha
             row[23:27] = alpha_des
             row[27:31] = plant.wbar
-            row[31] = cout.H
+            row[31] = H
             w_true = plant.wbar * np.abs(plant.wbar)
             row[32] = math.sqrt(float(w_true @ w_true))
-            row[33] = cout.saturation
-            n_rec += 1
+            row[33] = sat
+            self.n_rec += 1
+        self.k += 1
+        return True
+
+    def summary(self, n_ticks: int, dt: float, plant) -> dict:
+        n = self.n_err
+        mean = self.eP_sum / n if n else math.nan
+        std = math.sqrt(max(self.eP_sq / n - mean * mean, 0.0)) if n else math.nan
+        finite = bool(np.all(np.isfinite(plant.y)))
+        return {"duration_s": round(n * dt, 6),
+                "stable": bool(self.stable and finite and n == n_ticks),
+                "position_error_m": {"mean": mean, "max": self.eP_max, "std": std},
+                "orientation_error_rad": {"max_roll": self.eR_max[0],
+                                          "max_pitch": self.eR_max[1],
+                                          "max_yaw": self.eR_max[2]},
+                "mean_spin_rad_s": float(np.mean(self.spin_hist)) if self.spin_hist else math.nan,
+                "final_alpha_rad": plant.alpha.tolist(),
+                "final_rpy_rad": list(rpy_from_R(plant.R_WB)),
+                "saturated_ticks": self.sat_ticks}
+
+
+def run_sim(cfg: SimConfig, params: Params | None = None) -> SimResult:
+    """Run one scenario; returns traces and the summary of the issue's --json output."""
+    params = params or Params()
+    traj = build_trajectory(cfg)
+    dt = 1.0 / params.rates.control_hz
+    n_ticks = int(round(traj.duration_s / dt))
+    gains = _gains(params, cfg)
+    t_wall0 = time.perf_counter()
+    if cfg.mode == "realistic":
+        summary, err, plant = _run_realistic(cfg, params.replace(gains=gains), traj, n_ticks, dt)
+    else:
+        summary, err, plant = _run_ideal(cfg, params, gains, traj, n_ticks, dt)
+    wall = time.perf_counter() - t_wall0
+    out = {"scenario": cfg.scenario, "mode": cfg.mode}
+    out.update(err.summary(n_ticks, dt, plant))
+    out.update(summary)
+    sim_time = err.n_err * dt
+    out.update({"nullspace": cfg.nullspace, "seed": cfg.seed, "wall_time_s": wall,
+                "realtime_factor": sim_time / wall if wall > 0 else math.inf})
+    return SimResult(cfg, tuple(COLUMNS), err.data[:err.n_rec], out)
+
+
+def _run_ideal(cfg, params, gains, traj, n_ticks, dt):
+    plant = Plant(params)
+    ctrl = TrackingController(params, gains)
+    # start on the trajectory (so the eight-shape has no initial velocity error)
+    ref = Reference()
+    traj.sample(0.0, ref)
+    wbar0 = np.sqrt(ctrl.w_rest) * ctrl.sigma
+    plant.set_state(ref.p_W, ref.v_W, ref.R_WD, ref.omega_D, np.zeros(4), wbar0)
+    err = _Errors(cfg, n_ticks, dt)
+    x = ControllerInput()
+    t_wall0 = time.perf_counter()
+    show = cfg.progress and sys.stderr.isatty()
+    for k in range(n_ticks):
+        t = k * dt
+        traj.sample(t, ref)
+        x.p_W[:] = plant.p_W
+        x.v_W[:] = plant.v_W
+        x.R_WB[:] = R = plant.R_WB
+        x.omega_B[:] = plant.omega_B
+        x.alpha_rad[:] = plant.alpha
+        cout = ctrl.step(dt, ref, x)
+        plant.set_ideal_inputs(cout.w_dot, cout.w_alpha)
+        if not err.add(t, plant, ref, R, plant.alpha, cout.H, cout.saturation):
+            break
         plant.step(dt, params.rates.plant_substeps)
         if show and k % 500 == 0:
             _progress(k / n_ticks, t_wall0)
-    wall = time.perf_counter() - t_wall0
     if show:
         _progress(1.0, t_wall0)
         sys.stderr.write("\n")
-    data = data[:n_rec]
-    sim_time = n_err * dt
-    mean = eP_sum / n_err if n_err else math.nan
-    std = math.sqrt(max(eP_sq / n_err - mean * mean, 0.0)) if n_err else math.nan
-    finite = np.all(np.isfinite(plant.y))
+    return ({"H_final": float(ctrl.H()), "saturation_counters": vars(ctrl.counters).copy(),
+             "servo_rate_hz": None, "servo_delay_s": None}, err, plant)
+
+
+class LaunchScript:
+    """The paper's run-up (module doc): arm on rails, release and fly at t_launch_s.
+
+    The core arms as in any flight (its checks, the uC board's ARMED report); the
+    simulator's daemon config lets it arm in the air and in motion."""
+
+    def __init__(self, traj: Trajectory, scenario: str, wbar0, t_launch_s: float = 0.4,
+                 t_arm_s: float = 0.1):
+        self.traj, self.scenario, self.wbar0 = traj, scenario, np.asarray(wbar0, float)
+        self.t_launch_s, self.t_arm_s = t_launch_s, t_arm_s
+        self.state = "rails"
+        self.flew = False
+        self.t_end_s = None
+        self.arm_refusals: list[str] = []
+        self._ref = Reference()
+        self._armed = False
+        self._asked = False
+
+    def rails(self, t_s: float):
+        """The vehicle's state on the trajectory at simulator time t_s (before launch)."""
+        ref = self._ref
+        self.traj.sample(t_s - self.t_launch_s, ref)
+        return ref.p_W, ref.v_W, ref.R_WD, ref.omega_D, self.wbar0
+
+    def attach(self, world, core) -> None:
+        self.world = world
+        world.plant.ground_z_m = None  # free flight, as in the paper's simulations
+        world.rails = self.rails
+        world.plant.set_state(*self.rails(0.0)[:4], np.zeros(4), self.wbar0)
+
+    def on_reply(self, rid: int, obj) -> None:
+        self._asked = False
+        if obj.get("ok"):
+            self._armed = True
+        else:
+            self.arm_refusals.append(obj.get("reason", ""))
+
+    def poll(self, t_s: float, core):
+        from holofc.daemon.core import Request
+        from holofc.protocol.messages import UcState
+
+        if self.state != "rails":
+            return None
+        if not self._armed:
+            if t_s >= self.t_arm_s and not self._asked:
+                self._asked = True
+                return Request(1, "cmd/arm", None)
+            return None
+        if t_s + 1e-9 >= self.t_launch_s:
+            if core.uc.state != UcState.ARMED:
+                raise RuntimeError("the uC board did not report ARMED before the launch")
+            mission = Mission([(self.scenario, AsIs(self.traj))])
+            ok, why = core.fly_mission(t_s, self.scenario, mission, self.rails(t_s)[0])
+            if not ok:
+                raise RuntimeError(f"the simulator's launch was refused: {why}")
+            self.world.rails = None
+            self.state = "flying"
+            self.flew = True
+        return None
+
+
+def _run_realistic(cfg, params, traj, n_ticks, dt):
+    from holofc.sim.lockstep import LockstepConfig, Transport, run_lockstep
+
+    a = params.actuators
+    servo_rate = cfg.servo_rate_hz or a.servo_rate_hz
+    servo_delay = a.servo_delay_s if cfg.servo_delay_s is None else cfg.servo_delay_s
+    params = params.replace(actuators=a.replace(servo_delay_s=servo_delay,
+                                                servo_rate_hz=servo_rate),
+                            rates=params.rates.replace(tilt_link_hz=servo_rate))
+    tick = 2_000_000
+    transport = Transport(imu_ns=cfg.imu_latency_ticks * tick, imu_jitter_ns=0,
+                          uc_ns=cfg.command_latency_ticks * tick, uc_jitter_ns=0,
+                          mocap_ns=cfg.mocap_latency_ticks * tick, mocap_jitter_ns=0,
+                          compute_ns=0)
+    ctrl = TrackingController(params, params.gains)  # for w_rest and the spin signs
+    wbar0 = np.sqrt(ctrl.w_rest) * ctrl.sigma
+    ref0 = Reference()
+    traj.sample(0.0, ref0)
+    if math.acos(max(-1.0, min(1.0, float(ref0.R_WD[2, 2])))) > 1.0:
+        raise ValueError("realistic runs arm as the daemon does: the trajectory must start "
+                         "within 1 rad of level")
+    script = LaunchScript(traj, cfg.scenario, wbar0)
+    t_launch = script.t_launch_s
+    lcfg = LockstepConfig(scenario="hover", seed=cfg.seed, transport=transport,
+                          core_phase_ns=0, sensor_noise=cfg.noise,
+                          # the run-up arms in the air and in motion, near the trajectory
+                          failsafe={"arm_max_height_m": 5.0, "arm_max_speed_m_s": 1.0,
+                                    "arm_max_rate_rad_s": 5.0, "arm_max_tilt_rad": 1.0},
+                          daemon={"imu_phase_lock": False})
+    err = _Errors(cfg, n_ticks, dt)
+    show = cfg.progress and sys.stderr.isatty()
+    t_wall0 = time.perf_counter()
+    state = {"k": 0}
+
+    def after_tick(core, world, t_s, out) -> bool:
+        if script.state != "flying":
+            return False
+        k = state["k"]
+        if k >= n_ticks:
+            return True
+        st = core.stack
+        c = st.out.control
+        state["k"] = k + 1
+        if show and k % 500 == 0:
+            _progress(k / n_ticks, t_wall0)
+        return not err.add(t_s - t_launch, world.plant, core.ref, world.plant.R_WB,
+                           st.out.alpha_des_rad, c.H, c.saturation)
+
+    res = run_lockstep(lcfg, params, script=script, after_tick=after_tick,
+                       until_s=t_launch + traj.duration_s + 0.01)
+    if show:
+        _progress(1.0, t_wall0)
+        sys.stderr.write("\n")
+    core = res.core
+    st = core.stack
     summary = {
-        "scenario": cfg.scenario,
-        "mode": cfg.mode,
-        "duration_s": round(sim_time, 6),
-        "stable": bool(stable and finite and n_err == n_ticks),
-        "position_error_m": {"mean": mean, "max": eP_max, "std": std},
-        "orientation_error_rad": {"max_roll": eR_max[0], "max_pitch": eR_max[1],
-                                  "max_yaw": eR_max[2]},
-        "mean_spin_rad_s": float(np.mean(spin_hist)) if spin_hist else math.nan,
-        "final_alpha_rad": plant.alpha.tolist(),
-        "final_rpy_rad": list(rpy_from_R(plant.R_WB)),
-        "H_final": float(ctrl.H()),
-        "saturated_ticks": sat_ticks,
-        "saturation_counters": vars(ctrl.counters).copy(),
-        "servo_rate_hz": servo_rate if realistic else None,
-        "servo_delay_s": servo_delay if realistic else None,
-        "nullspace": cfg.nullspace,
-        "seed": cfg.seed,
-        "wall_time_s": wall,
-        "realtime_factor": sim_time / wall if wall > 0 else math.inf,
+        "H_final": float(st.controller.H()),
+        "saturation_counters": vars(st.controller.counters).copy(),
+        "servo_rate_hz": servo_rate, "servo_delay_s": servo_delay,
+        "mocap": {"accepted": st.estimator.counters.accepted,
+                  "rejected": st.estimator.counters.rejected + core.mocap.n_rejected},
+        "tilt_clip_steps": int(st.tilt.clip_total),
+        "latency_ticks": {"imu": cfg.imu_latency_ticks, "mocap": cfg.mocap_latency_ticks,
+                          "command": cfg.command_latency_ticks},
+        "supervisor": {"final_state": core.sup.state.name,
+                       "failsafe_events": core.sup.failsafe_events,
+                       "faults": sorted(f.value for f in core.sup.faults)},
     }
-    if realistic:
-        summary["mocap"] = {"accepted": stack.estimator.counters.accepted,
-                            "rejected": stack.estimator.counters.rejected}
-        summary["tilt_clip_steps"] = int(stack.tilt.clip_total)
-        summary["latency_ticks"] = {"imu": cfg.imu_latency_ticks, "mocap": cfg.mocap_latency_ticks,
-                                    "command": cfg.command_latency_ticks,
-                                    "bl_ctrl_period": cfg.bl_ctrl_period_ticks,
-                                    "bl_ctrl_phase": cfg.bl_ctrl_phase_ticks}
-    return SimResult(cfg, tuple(COLUMNS), data, summary)
+    return summary, err, res.world.plant

@@ -35,6 +35,7 @@ import math
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -187,6 +188,8 @@ class LockstepResult:
     log_path: str | None = None
     log_sha256: str | None = None
     config: dict = field(default_factory=dict)
+    core: Any = field(default=None, repr=False)    # the core and the world as they ended
+    world: Any = field(default=None, repr=False)
 
     def as_dict(self) -> dict:
         return {"outcome": self.outcome, "reason": self.reason, "summary": self.summary,
@@ -390,11 +393,15 @@ def _default_duration(scenario: str) -> float:
 
 
 def run_lockstep(cfg: LockstepConfig, params: Params | None = None, *,
-                 airborne: Airborne | None = None, core_hook=None) -> LockstepResult:
-    """Fly cfg's scenario from the ground (or from `airborne`), start to disarm.
+                 airborne: Airborne | None = None, script=None, core_hook=None,
+                 after_tick=None, until_s: float | None = None) -> LockstepResult:
+    """Fly cfg's scenario from the ground, start to disarm (GroundScript), or what
+    `script` does (poll(t_s, core) -> Request | None, on_reply(rid, obj), state "done"
+    to end; the offline simulator's LaunchScript flies the paper's trajectory).
 
-    core_hook(core, t_s) -> None is called before each core tick (tests use it to break
-    things inside the core); it must not read clocks or draw random numbers."""
+    core_hook(core, t_s) is called before each core tick (tests use it to break things
+    inside the core), after_tick(core, world, t_s, out) -> stop? after it; neither may
+    read clocks or draw random numbers. until_s: end there (virtual time)."""
     params = params or Params()
     dcfg = lockstep_daemon_config(cfg)
     duration = cfg.duration_s if cfg.duration_s is not None else _default_duration(cfg.scenario)
@@ -404,6 +411,8 @@ def run_lockstep(cfg: LockstepConfig, params: Params | None = None, *,
                           sensor_noise=cfg.sensor_noise, uc_cmd_timeout_ms=cfg.uc_timeout_ms,
                           airborne=airborne)
     core = FlightCore(dcfg, params, t0_ns=0)
+    if script is not None and hasattr(script, "attach"):
+        script.attach(world, core)
     period = core.period_ns
     phase = (cfg.core_phase_ns if cfg.core_phase_ns is not None
              else int(rng.integers(0, period)))
@@ -421,9 +430,8 @@ def run_lockstep(cfg: LockstepConfig, params: Params | None = None, *,
     blackouts = [(int(t * 1e9), int((t + d) * 1e9)) for t, d in cf.uc_blackouts]
     extra_req = deque(sorted(((int(t * 1e9), path, payload) for t, path, payload in cf.requests),
                              key=lambda r: r[0]))
-    script = GroundScript(cfg.scenario, cfg.duration_s, cfg.attitude, cfg.start_s)
-    if airborne is not None:
-        script.state = "external"
+    if script is None:
+        script = GroundScript(cfg.scenario, cfg.duration_s, cfg.attitude, cfg.start_s)
     inp = CoreInput()
     inp.links.append((0, "imu", True, "opened"))
     inp.links.append((0, "uc", True, "opened"))
@@ -433,7 +441,7 @@ def run_lockstep(cfg: LockstepConfig, params: Params | None = None, *,
                                           flush_period_s=dcfg.log.flush_period_s,
                                           clock="virtual", auto_flush=True)
     mon = _TruthMonitor(world, core)
-    max_s = cfg.max_s if cfg.max_s is not None else (
+    max_s = until_s if until_s is not None else cfg.max_s if cfg.max_s is not None else (
         cfg.start_s + 10.0 + duration + _mission_overhead_s(dcfg) + 40.0)
     n_steps = int(max_s * 1e9 // STEP_NS)
     k_next = 0                      # the core timer's next deadline index
@@ -444,6 +452,7 @@ def run_lockstep(cfg: LockstepConfig, params: Params | None = None, *,
     ext_replies: list = []
     events: list = []
     done_at: int | None = None
+    stop = False
     for j in range(n_steps):
         t_w = j * STEP_NS
         # 1. the world's outputs at t_j
@@ -531,6 +540,8 @@ def run_lockstep(cfg: LockstepConfig, params: Params | None = None, *,
             t_last_tick_ns = t_tick
             k_next = k_tick + 1
             mon.after_tick(t_s)
+            if after_tick is not None and after_tick(core, world, t_s, out):
+                stop = True
         # 3. the uC board and the physics
         rx: list = []
         ucd_p.take(t_w, rx)
@@ -542,14 +553,15 @@ def run_lockstep(cfg: LockstepConfig, params: Params | None = None, *,
             done_at = j
         if done_at is not None and j - done_at >= 100:  # 0.2 s for the last frames
             break
-        if airborne is not None and t_w >= duration * 1e9:
+        if stop:
             break
     if recorder is not None:
         recorder.close()
     sim_s = (j + 1) * STEP_NS * 1e-9
-    res = _judge(cfg, core, world, script, mon, sim_s, events)
+    res = _judge(cfg, core, world, script, mon, sim_s, events, until_s)
     res.counters["extra_replies"] = [obj for _, obj in ext_replies]
     res.counters["mocap_faults_injected"] = mfaults.injected
+    res.core, res.world = core, world
     if cfg.log_path is not None and Path(cfg.log_path).exists():
         res.log_path = cfg.log_path
         res.log_sha256 = hashlib.sha256(Path(cfg.log_path).read_bytes()).hexdigest()
@@ -637,7 +649,7 @@ class _TruthMonitor:
                                                                          + y[8] * y[8]))))
 
 
-def _judge(cfg, core, world, script, mon, sim_s, event_list) -> LockstepResult:
+def _judge(cfg, core, world, script, mon, sim_s, event_list, until_s) -> LockstepResult:
     sup = core.sup
     events = [(e.t_s, e.kind, e.detail, e.state) for e in event_list]
     truth = {
@@ -671,7 +683,7 @@ def _judge(cfg, core, world, script, mon, sim_s, event_list) -> LockstepResult:
         outcome = "not_flown"
         reason = ("arming refused: " + script.arm_refusals[-1] if script.arm_refusals
                   else f"never armed ({script.state})")
-    elif script.state not in ("done", "external") and script.t_end_s is None:
+    elif script.state != "done" and script.t_end_s is None and until_s is None:
         outcome, reason = "lost_control", f"the flight did not end (script {script.state})"
     elif sup.failsafe_events or faults:
         outcome = "landed_failsafe"
@@ -712,3 +724,119 @@ def result_digest(res: LockstepResult) -> str:
     """A short fingerprint of what a flight did (outcome, counters, figures)."""
     blob = json.dumps([res.outcome, res.counters, res.truth], sort_keys=True, default=str)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+# -- holofc demo --lockstep -------------------------------------------------------------------
+def lockstep_demo(scenario: str, duration_s: float | None, seed: int, params: Params,
+                  keep_dir: str | None = None, failsafe: dict | None = None) -> dict:
+    """The demo's flight in lockstep: the report holofc demo --lockstep prints (the flight
+    log's sha256 in it: the same seed and parameters give the same file)."""
+    import tempfile
+    import time
+
+    from holofc.ground.demo import ATTITUDE_LIMIT_RAD, TRACKING_LIMIT_M
+
+    tmp = None
+    if keep_dir is None:
+        tmp = tempfile.TemporaryDirectory(prefix="holofc-lockstep-")
+        run_dir = Path(tmp.name)
+    else:
+        run_dir = Path(keep_dir)
+        run_dir.mkdir(parents=True, exist_ok=True)
+    log_path = str(run_dir / f"lockstep-{scenario}-seed{seed}.mcap")
+    cfg = LockstepConfig(scenario=scenario, duration_s=duration_s, seed=seed,
+                         log_path=log_path, failsafe=dict(failsafe or {}))
+    t0 = time.perf_counter()
+    res = run_lockstep(cfg, params)
+    wall = time.perf_counter() - t0
+    truth = res.truth
+    s = res.summary or {}
+    tp = truth["position_error_m"]
+    eR = truth["orientation_error_rad"]
+    report: dict[str, Any] = {"mode": "lockstep", "scenario": scenario, "seed": seed,
+                              "scenario_requested_s": duration_s
+                              if duration_s is not None else _default_duration(scenario)}
+    report.update(s)
+    report.update({
+        "outcome": res.outcome, "reason": res.reason, "truth": truth,
+        "events": [{"t_s": t, "kind": k, "detail": d, "state": st}
+                   for t, k, d, st in res.events],
+        "counters": res.counters,
+        "lockstep": {"sim_s": res.sim_s, "wall_s": wall,
+                     "realtime_factor": res.sim_s / wall if wall > 0 else None},
+        "log_path": log_path if keep_dir else None, "log_sha256": res.log_sha256,
+        "checks": {
+            "flew_and_landed": res.outcome == "completed",
+            "no_failsafe": not res.counters["faults"] and res.counters["failsafe_events"] == 0,
+            "tracking_truth": tp["mean"] is not None and tp["mean"] < TRACKING_LIMIT_M,
+            "attitude_truth": max(eR.values()) < ATTITUDE_LIMIT_RAD,
+            "no_internal_error": res.counters["internal_errors"] == 0,
+        },
+    })
+    report["passed"] = all(report["checks"].values())
+    if keep_dir:
+        from holofc.ground.plot import PlotError, plot_flightlog
+
+        try:
+            report["figures"] = [str(p) for p in plot_flightlog(
+                log_path, str(run_dir / "figures"), scenario=scenario)]
+        except PlotError as exc:
+            report["figures_error"] = str(exc)
+        (run_dir / "report.json").write_text(json.dumps(_json_safe(report), indent=1) + "\n")
+    if tmp is not None:
+        tmp.cleanup()
+    return report
+
+
+def _json_safe(o):
+    if isinstance(o, float):
+        return o if math.isfinite(o) else None
+    if isinstance(o, dict):
+        return {str(k): _json_safe(v) for k, v in o.items()}
+    if isinstance(o, list | tuple):
+        return [_json_safe(v) for v in o]
+    if isinstance(o, np.generic):
+        return _json_safe(o.item())
+    return o
+
+
+def format_lockstep_report(r: dict) -> str:
+    t = r["truth"]
+    failed = [k for k, v in r["checks"].items() if not v]
+    ls = r["lockstep"]
+
+    def mm(d, k):
+        v = d.get(k) if d else None
+        return "-" if v is None else f"{v * 1e3:.1f}"
+
+    est = r.get("position_error_m") or {}
+    eR = r.get("orientation_error_rad") or {}
+    lines = [
+        f"holofc demo --lockstep: {r['scenario']}, seed {r['seed']}, "
+        f"{r['scenario_requested_s']:.1f} s of scenario: "
+        + ("PASSED" if r["passed"] else f"FAILED ({', '.join(failed)})"),
+        f"  outcome {r['outcome']}: {r['reason']}",
+        "  tracking over the scenario      estimate          truth (plant)",
+    ]
+    for stat in ("mean", "max"):
+        lines.append(f"    position error {stat:<4} [mm]     {mm(est, stat):<17} "
+                     f"{mm(t['position_error_m'], stat)}")
+    for axis in ("roll", "pitch", "yaw"):
+        a = eR.get("max_" + axis)
+        lines.append(f"    orientation error [rad] {axis:<5} "
+                     f"{'-' if a is None else f'{a:.3f}':<17} "
+                     f"{t['orientation_error_rad']['max_' + axis]:.3f}")
+    c = r["counters"]
+    lines += [
+        f"  links: IMU frames ok {c['imu_decoder'].get('ok')}, CRC errors "
+        f"{c['imu_decoder'].get('crc_errors')}, lost {c['imu_decoder'].get('lost')}; uC frames "
+        f"sent {c['uc'].get('frames_sent')}; mocap rejected {sum(c['mocap_rejected'].values())}",
+        f"  failsafe events {c['failsafe_events']}; faults {c['faults'] or 'none'}",
+        f"  virtual time {ls['sim_s']:.1f} s in {ls['wall_s']:.1f} s wall: "
+        f"{ls['realtime_factor']:.1f}x real time",
+        f"  flight log sha256 {r['log_sha256']}"
+        + (f" ({r['log_path']})" if r.get("log_path") else " (removed: --keep DIR keeps it)"),
+    ]
+    if r.get("figures"):
+        lines.append(f"  figures {', '.join(r['figures'])}")
+    return "\n".join(lines)

@@ -94,6 +94,10 @@ class EmulatedWorld:
         else:
             self._launch(airborne)
         self.tilt_rate_hz = tilt_rate_hz   # informative (the host's TILT_CMD rate)
+        # rails(t_s) -> (p_W, v_W, R_WB, omega_B, wbar): the plant is moved along a given
+        # motion instead of by its dynamics (the offline simulator's run-up before the
+        # paper's trajectory starts); None: free
+        self.rails = None
         self._imu_boot_ms: int | None = None   # set while the IMU board hangs / reboots
         self._stuck: list[float | None] = [None, None, None, None]
         self._servo_u = np.zeros(4)
@@ -198,7 +202,10 @@ class EmulatedWorld:
                     if s is not None:
                         u[i] = s
             plant.set_servo_input(u)
-        if not self.diverged:
+        if self.rails is not None:
+            p, v, R, w, wbar = self.rails(t + self.dt_s)
+            plant.set_state(p, v, R, w, np.zeros(4), wbar)
+        elif not self.diverged:
             plant.step(self.dt_s, self._substeps)
             if not math.isfinite(float(plant.y.sum())):
                 self.diverged = True
