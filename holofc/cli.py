@@ -65,6 +65,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--servo-delay", type=_positive_float("--servo-delay", 0.0, 200.0,
                                                          inclusive_lo=True),
                    metavar="MS", help="servo transport delay (realistic; default 18 ms)")
+    s.add_argument("--realism", metavar="PROFILE", default="datasheet",
+                   help="realistic: how the simulated vehicle departs from the controller's "
+                        "model: ideal, datasheet (default), paper-sim, flight, or a TOML file "
+                        "(holofc/data/realism/*.toml are templates)")
     s.add_argument("--no-nullspace", action="store_true", help="k_H = 0: no null-space term (23)")
     s.add_argument("--attitude", type=_attitude, metavar="SPEC",
                    help="hover target, a product read left to right: 'ry:90,rz:45' = "
@@ -106,7 +110,18 @@ def cmd_sim(args, params) -> int:
     if args.mode == "ideal" and (args.servo_rate or args.servo_delay is not None):
         raise SystemExit("holofc: --servo-rate/--servo-delay apply to --mode realistic "
                          "(the ideal mode has no servo model)")
+    if args.mode == "ideal" and args.realism != "datasheet":
+        raise SystemExit("holofc: --realism applies to --mode realistic (the ideal mode has "
+                         "no plant mismatch)")
+    from holofc.params import ParamError
+    from holofc.sim.realism import load_realism
+
+    try:
+        realism = load_realism(args.realism)
+    except ParamError as exc:
+        raise SystemExit(f"holofc: {exc}") from None
     cfg = SimConfig(scenario=args.scenario, mode=args.mode, duration_s=args.duration,
+                    realism=realism if args.mode == "realistic" else "datasheet",
                     servo_rate_hz=args.servo_rate,
                     servo_delay_s=None if args.servo_delay is None else args.servo_delay / 1e3,
                     nullspace=not args.no_nullspace, attitude=args.attitude, seed=args.seed,
@@ -124,8 +139,9 @@ def cmd_sim(args, params) -> int:
         print(json.dumps(s, default=float))
     else:
         e, r = s["position_error_m"], s["orientation_error_rad"]
-        print(f"{s['scenario']} ({s['mode']}), {s['duration_s']:.1f} s, "
-              f"{'stable' if s['stable'] else 'UNSTABLE'}")
+        real = f", realism {s['realism']}" if s.get("realism") else ""
+        print(f"{s['scenario']} ({s['mode']}{real}), {s['duration_s']:.1f} s, "
+              f"{'stable' if s['stable'] else 'UNSTABLE: ' + str(s['unstable_reason'])}")
         print(f"  position error  mean {e['mean'] * 1e3:.4g} mm  max {e['max'] * 1e3:.4g} mm")
         print(f"  orientation err max roll {r['max_roll']:.4f}  pitch {r['max_pitch']:.4f}  "
               f"yaw {r['max_yaw']:.4f} rad")
@@ -185,6 +201,7 @@ SUBCOMMAND_MODULES: tuple[str, ...] = (
     "holofc.sim.emulate",
     "holofc.daemon.cli",
     "holofc.daemon.replay",
+    "holofc.sim.sweep",
 )
 
 

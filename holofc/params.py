@@ -33,6 +33,7 @@ __all__ = [
     "ControllerParams",
     "Params",
     "GAIN_PRESETS",
+    "NULLSPACE_PRESETS",
     "load_params",
     "params_from_dict",
     "params_to_toml",
@@ -279,6 +280,17 @@ class NullspaceParams(Section):
         "gives 516), the one parameter set from the paper's results (docs/results.md)")
 
 
+#: H's weights (21) per allocation law (controller.weighting), used when a parameter set
+#: has no [nullspace] section. The shipped k_h2 = 5, ratio 0.1 suit the w_rest-weighted
+#: inverse; with the paper's unweighted inverse they make the ideal pi flip diverge at
+#: 10.4 s (e_P 5 m), while k_h2 = 1, ratio 1 (h twice differentiable at w_rest) flies it
+#: (docs/results.md, "Weights per law"; tests/test_sim_realism.py).
+NULLSPACE_PRESETS: dict[str, NullspaceParams] = {
+    "w_rest": NullspaceParams(),
+    "unweighted": NullspaceParams(k_h2=1.0, k_h1_ratio=1.0),
+}
+
+
 @dataclass(frozen=True)
 class Gains(Section):
     """Gains of (18) and (20), diagonal per axis, and the null-space step k_H of (23).
@@ -344,6 +356,11 @@ class ControllerParams(Section):
         "desired", "-", doc="alpha used in A, b and (24): 'desired' (alpha_des of (27), as the "
         "paper's Smith-predictor scheme does, Sect. IV-C) or 'measured' (filtered)",
         choices=("desired", "measured"))
+    spin_feedback: str = param(
+        "integrated", "-", doc="spins that A, b, (24) and grad H are evaluated at: "
+        "'integrated' (the dynamic extension's own w) or 'measured' (the IMU board's 8-bit "
+        "spin readings, Sect. IV-A); docs/results.md measures both",
+        choices=("integrated", "measured"))
     smith_predictor: bool = param(True, "-", doc="realistic runs: Smith predictor of Fig. 11 on")
     butterworth_hz: float = param(20.0, "Hz", 1.0, 200.0, "cut-off of the filter on measured alpha")
     smith_kp: float = param(8.0, "-", 0.0, 100.0,
@@ -367,13 +384,15 @@ class Params:
     sensors: SensorParams = field(default_factory=SensorParams)
     aero: AeroParams = field(default_factory=AeroParams)
     rates: RateParams = field(default_factory=RateParams)
-    nullspace: NullspaceParams = field(default_factory=NullspaceParams)
+    nullspace: NullspaceParams | None = None   # None: NULLSPACE_PRESETS[weighting]
     controller: ControllerParams = field(default_factory=ControllerParams)
     gains: Gains | None = None
 
     def __post_init__(self) -> None:
         if self.gains is None:
             object.__setattr__(self, "gains", GAIN_PRESETS[self.controller.gains_preset])
+        if self.nullspace is None:
+            object.__setattr__(self, "nullspace", NULLSPACE_PRESETS[self.controller.weighting])
 
     def replace(self, **changes: Any) -> Params:
         return dataclasses.replace(self, **changes)

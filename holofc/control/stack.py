@@ -49,6 +49,8 @@ class FlightStack:
         # measured alpha, filtered (used when controller.tilt_feedback = 'measured')
         self.alpha_filter = Butterworth2(c.butterworth_hz, r.control_hz, 4)
         self.use_measured_alpha = c.tilt_feedback == "measured"
+        self.use_measured_spin = c.spin_feedback == "measured"
+        self._sigma = [float(v) for v in params.propeller.spin_sign]
         self.alpha_meas_rad = np.zeros(4)
         self.wbar_meas_rad_s = np.zeros(4)
         self.t_imu_s = -np.inf
@@ -83,6 +85,10 @@ class FlightStack:
         self.estimator.fill(t_s, x)
         a_filt = self.alpha_filter.step(self.alpha_meas_rad)
         x.alpha_rad[:] = a_filt if self.use_measured_alpha else self.tilt.alpha_des_rad
+        if self.use_measured_spin:  # Sect. IV-A: the model at the measured spins
+            x.w_meas[:] = [sg * v * v for sg, v in zip(self._sigma,
+                                                       self.wbar_meas_rad_s.tolist(),
+                                                       strict=True)]
         cout = self.controller.step(self.dt_s, ref, x)
         alpha_des = self.tilt.step(cout.w_alpha, self.dt_s)                     # (27)
         out = self.out

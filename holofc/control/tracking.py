@@ -21,6 +21,14 @@ zb = S^-1 z, with M^+ by Householder (LAPACK dgels in _solve_qr; in C: holofc._n
 
 Saturation is never silent: tilt rates beyond the servo's maximum and spins outside
 [wbar_min, wbar_max] are clipped and flagged per propeller in the output and counted.
+With limits=False (the ideal runs of Sect. V-A, which have no actuator limits) nothing
+is clipped; the same flags and counters then say where the prototype's limits would
+have been exceeded.
+
+The spins the model is evaluated at (A, b, (24), and grad H of (23)) are the
+controller's own integrated w by default; controller.spin_feedback = "measured" takes
+the measured spins instead (Sect. IV-A: k_f, k_m "evaluated upon the measured w_i"),
+as ControllerInput.w_meas. The dynamic extension integrates its own w either way.
 """
 
 from __future__ import annotations
@@ -77,6 +85,8 @@ class ControllerInput:
     R_WB: np.ndarray = field(default_factory=lambda: np.eye(3))
     omega_B: np.ndarray = field(default_factory=_v3)
     alpha_rad: np.ndarray = field(default_factory=lambda: np.zeros(4))
+    # measured spins as signed squares [rad^2/s^2] (spin_feedback = "measured")
+    w_meas: np.ndarray = field(default_factory=lambda: np.zeros(4))
 
 
 @dataclass
@@ -106,8 +116,10 @@ class SaturationCounters:
 class TrackingController:
     """The control law (16)-(23). Gains are an immutable object swapped between steps."""
 
-    def __init__(self, params: Params, gains: Gains | None = None):
+    def __init__(self, params: Params, gains: Gains | None = None, limits: bool = True):
         self.params = params
+        self.limits = limits          # False: flag, never clip (the ideal runs)
+        self.use_measured_spin = params.controller.spin_feedback == "measured"
         self.model = Decoupling(params)
         pp = params.propeller
         self.w_rest = compute_w_rest(params, self.model.maps)
@@ -211,8 +223,11 @@ class TrackingController:
         out = self.out
         n = self.n
         w = self.w
+        # the spins A, b, (24) and grad H are evaluated at (Sect. IV-A)
+        w_eval = x.w_meas.tolist() if self.use_measured_spin else w
+        self._w_eval = w_eval
         if self._law is not None:
-            info = self._law.step(x.alpha_rad, w, x.R_WB, x.omega_B, m._buf, ref.p_W, ref.v_W,
+            info = self._law.step(x.alpha_rad, w_eval, x.R_WB, x.omega_B, m._buf, ref.p_W, ref.v_W,
                                   ref.a_W, ref.j_W, ref.R_WD, ref.omega_D, ref.omega_dot_D,
                                   ref.omega_ddot_D, x.p_W, x.v_W, self._nu_b, self._zb,
                                   self._u, out.e_P_W, out.e_R)
@@ -239,10 +254,12 @@ class TrackingController:
         tr_max = self.tilt_rate_max
         tr_flags = out.tilt_rate_saturated
         any_tr = False
+        clip = self.limits
         for i in range(n):
             a = w_alpha[i]
             if a > tr_max or a < -tr_max:
-                w_alpha[i] = tr_max if a > 0 else -tr_max
+                if clip:
+                    w_alpha[i] = tr_max if a > 0 else -tr_max
                 tr_flags[i] = any_tr = True
             else:
                 tr_flags[i] = False
@@ -258,11 +275,15 @@ class TrackingController:
             mag = sg * (w[i] + w_dot[i] * dt)
             sp_flags[i] = False
             if mag < self.w_min:
-                mag, lo_any, sp_flags[i] = self.w_min, True, True
+                lo_any = sp_flags[i] = True
+                if clip:
+                    mag = self.w_min
             elif mag > self.w_max:
-                mag, hi_any, sp_flags[i] = self.w_max, True, True
+                hi_any = sp_flags[i] = True
+                if clip:
+                    mag = self.w_max
             w_new[i] = sg * mag
-            if sp_flags[i]:
+            if sp_flags[i] and clip:
                 w_dot[i] = (w_new[i] - w[i]) / dt
         if lo_any:
             sat |= SAT_SPIN_LOW
@@ -285,7 +306,7 @@ class TrackingController:
         Kp1, Kp2, Kp3, Kw1, Kw2, Kw3, k_H = self._K
         m = self.model
         n = self.n
-        w = self.w
+        w = self._w_eval
         R = x.R_WB
         m.update_fast(x.alpha_rad, w, R, x.omega_B)
         # (18): position, with p_dd from (24)

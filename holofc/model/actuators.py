@@ -169,6 +169,55 @@ class ServoDynamics:
         return out
 
 
+class ServoLinkage:
+    """Dead band and backlash between the tilt command a servo receives and the angle its
+    propeller group is driven to (the simulator's model mismatch, holofc.sim.realism).
+
+    dead band d: the servo's position loop ignores a new command within d of the target
+    it holds (a digital servo's dead band, a few us of pulse width);
+    backlash b: the group follows that target through a play of total width b (gears and
+    linkage): the angle moves only once the play is taken up, and stops b/2 short of the
+    target after each reversal (a play operator, Krasnosel'skii-Pokrovskii).
+
+    Both act on the command, the only input that changes between two servo updates, so
+    the servo's continuous model (ServoDynamics) is left as it is. With d = b = 0 it
+    passes the command through unchanged.
+    """
+
+    def __init__(self, n: int, dead_band_rad: float = 0.0, backlash_rad: float = 0.0) -> None:
+        if not (dead_band_rad >= 0.0 and backlash_rad >= 0.0):
+            raise ValueError(f"ServoLinkage: dead_band_rad={dead_band_rad}, backlash_rad="
+                             f"{backlash_rad} must be >= 0")
+        self.n = n
+        self.dead_band_rad = float(dead_band_rad)
+        self.half_play_rad = 0.5 * float(backlash_rad)
+        self.target = [0.0] * n
+        self.out = [0.0] * n
+
+    @property
+    def passthrough(self) -> bool:
+        return self.dead_band_rad == 0.0 and self.half_play_rad == 0.0
+
+    def reset(self, u_rad) -> None:
+        """At rest on u (play centred)."""
+        self.target = _floats(u_rad)
+        self.out = list(self.target)
+
+    def apply(self, u_rad) -> list[float]:
+        """The angle the servo drives its group to, for command u (a new list)."""
+        d, h = self.dead_band_rad, self.half_play_rad
+        tgt, out = self.target, self.out
+        for i, u in enumerate(_floats(u_rad)):
+            if abs(u - tgt[i]) > d:
+                tgt[i] = u
+            t = tgt[i]
+            if t > out[i] + h:
+                out[i] = t - h
+            elif t < out[i] - h:
+                out[i] = t + h
+        return list(out)
+
+
 class DelayLine:
     """Transport delay with zero-order hold: value_at(t) = last value pushed at <= t - delay.
 

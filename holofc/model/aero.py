@@ -23,14 +23,25 @@ class RotorAero:
         self.p = p
         self.area_m2 = math.pi * p.radius_m ** 2
 
+    def inflow_velocity(self, thrust_N, v_inplane_m_s):
+        """v1 of (6) [m/s] (momentum theory's sign, PAPER_NOTES 17)."""
+        p = self.p
+        T = np.abs(thrust_N)
+        V = np.asarray(v_inplane_m_s, dtype=float)
+        c = T / (2 * p.air_density_kg_m3 * self.area_m2)
+        return np.sqrt(-V * V / 2 + np.sqrt((V * V / 2) ** 2 + c * c))
+
     def coefficients(self, thrust_N, wbar_rad_s, v_inplane_m_s, v_axial_m_s):
         """(||F_H||, ||tau_R||) per rotor from (6)-(9); arrays of equal length."""
         p = self.p
         rho, A, R = p.air_density_kg_m3, self.area_m2, p.radius_m
         T = np.abs(thrust_N)
         V = np.asarray(v_inplane_m_s, dtype=float)
-        # (6): inflow velocity from momentum theory
-        v1 = np.sqrt(V * V / 2 + np.sqrt((V * V / 2) ** 2 + (T / (2 * rho * A)) ** 2))
+        # (6), inflow velocity, with momentum theory's sign (PAPER_NOTES 17): T = 2 rho A
+        # v1 sqrt(V^2 + v1^2) gives v1^4 + V^2 v1^2 - (T / 2 rho A)^2 = 0, whose positive
+        # root has -V^2/2 under the outer root (the paper prints +V^2/2, which makes v1
+        # grow with V instead of falling from sqrt(T / 2 rho A) at hover)
+        v1 = self.inflow_velocity(T, V)
         tip = np.maximum(np.abs(wbar_rad_s) * R, 1e-9)
         lam = (v1 - v_axial_m_s) / tip            # (8)
         mu = V / tip

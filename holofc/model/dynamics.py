@@ -67,7 +67,7 @@ class BodyState:
 class VehicleModel:
     """Mass, inertias, rotor records and propeller maps; pure functions of the state."""
 
-    def __init__(self, params: Params, aero=None):
+    def __init__(self, params: Params, aero=None, rotors: RotorSet | None = None):
         v = params.vehicle
         self.params = params
         self.mass_kg = v.mass_kg
@@ -77,7 +77,9 @@ class VehicleModel:
         if abs(self.I_P[0] - self.I_P[1]) > 1e-15:
             raise ValueError("vehicle.I_P_diag_kg_m2: the propeller group must be axisymmetric "
                              "about Z_Pi (I_xx == I_yy)")
-        self.rotors = RotorSet(rotors_from_params(params))
+        # rotors: the records as built from params, or given (a realism profile's shifted
+        # centre of mass and per-propeller thrust errors, holofc.sim.realism)
+        self.rotors = rotors if rotors is not None else RotorSet(rotors_from_params(params))
         self.maps = PropellerMaps.from_params(params)
         self.aero = aero  # optional hub force / rolling moment (6)-(9)
 
@@ -101,8 +103,10 @@ class VehicleModel:
                                 self.I_P[0] * (self.rotors.x @ delta_alpha_dot))
 
     def thrust_N(self, wbar):
-        """f_i along Z_Pi (3), (25)."""
-        return self.rotors.sigma * self.maps.thrust(wbar * np.abs(wbar))
+        """f_i along Z_Pi (3), (25) (times each rotor's thrust_scale, 1 unless a
+        realism profile says otherwise)."""
+        rs = self.rotors
+        return rs.sigma * rs.thrust_scale * self.maps.thrust(wbar * np.abs(wbar))
 
     # -- the dynamics -------------------------------------------------------------------
     def accelerations(self, body: BodyState, alpha, wbar, joints: JointMotion,

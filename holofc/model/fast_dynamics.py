@@ -22,10 +22,12 @@ class ScalarDynamics:
     def __init__(self, model: VehicleModel):
         rs = model.rotors
         self.n = rs.n
-        # one flat tuple of floats per rotor: X_Pi, z0, y0, O x z0, O x y0, sigma
+        # one flat tuple of floats per rotor: X_Pi, z0, y0, O x z0, O x y0, and the
+        # thrust's factor sigma_i (times the rotor's thrust_scale, 1 for the nominal model)
         self.rotors = [
             tuple(float(v) for v in (*rs.x[:, i], *rs.z0[:, i], *rs.y0[:, i],
-                                     *rs.O_z0[:, i], *rs.O_y0[:, i], rs.sigma[i]))
+                                     *rs.O_z0[:, i], *rs.O_y0[:, i],
+                                     rs.sigma[i] * rs.thrust_scale[i]))
             for i in range(rs.n)]
         self.Ixx, self.Iyy, self.Izz = (float(v) for v in model.I_P)
         self.IBx, self.IBy, self.IBz = (float(model.I_B[i, i]) for i in range(3))

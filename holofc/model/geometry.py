@@ -32,6 +32,8 @@ class Rotor:
     tilt_axis_B: tuple[float, float, float]   # X_Pi (unit)
     thrust_axis0_B: tuple[float, float, float]  # Z_Pi at alpha_i = 0 (unit, normal to X_Pi)
     spin_sign: float                          # sigma_i: sign of wbar_i in hover
+    thrust_scale: float = 1.0                 # true thrust / map (25): the simulator's
+                                              # model mismatch (holofc.sim.realism)
 
 
 def rotors_from_params(params: Params) -> tuple[Rotor, ...]:
@@ -64,6 +66,7 @@ class RotorSet:
         self.O_z0 = np.cross(self.O.T, self.z0.T).T
         self.O_y0 = np.cross(self.O.T, self.y0.T).T
         self.sigma = np.array([r.spin_sign for r in rotors])
+        self.thrust_scale = np.array([r.thrust_scale for r in rotors])
 
     def axes(self, alpha: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Z_Pi(alpha) and dZ_Pi/dalpha_i, each 3 x n, in F_B."""

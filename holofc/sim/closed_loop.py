@@ -46,6 +46,13 @@ from holofc.sim.plant import Plant
 __all__ = ["SimConfig", "SimResult", "build_trajectory", "run_sim", "SCENARIOS", "MODES"]
 
 SCENARIOS = ("hover", "rotate", "eight")
+
+# `stable` means all of these held over the whole run (the issue's criteria): a run that
+# chatters at 0.6 m is not stable, though it never reaches the 5 m where it is stopped.
+UNSTABLE_E_P_M = 0.5       # |e_P|
+UNSTABLE_E_R_RAD = 0.5     # any component of e_R (19)
+SAT_HELD_S = 1.0           # realistic: some saturation bit set for this long without a break
+DIVERGED_E_P_M = 5.0       # the run is stopped here
 MODES = ("ideal", "realistic")
 
 # columns recorded every `record_every` ticks
@@ -77,6 +84,10 @@ class SimConfig:
     imu_latency_ticks: int = 0            # IMU_DATA reaches the core N ticks after sampling
     mocap_latency_ticks: int = 0          # a pose reaches it N ticks after capture
     command_latency_ticks: int = 0        # SPIN_CMD/TILT_CMD reach the uC board N ticks later
+    # realistic: how the simulated vehicle departs from the controller's model: a profile
+    # name (holofc.sim.realism.PROFILES), a TOML path or a Realism; the paper-sim and flight
+    # profiles are calibrated in docs/results.md
+    realism: object = "datasheet"
 
     def __post_init__(self) -> None:
         if self.scenario not in SCENARIOS:
@@ -95,6 +106,9 @@ class SimConfig:
             v = getattr(self, name)
             if not (isinstance(v, int) and 0 <= v <= 50):
                 raise ValueError(f"{name} = {v!r}: must be an integer in [0, 50]")
+        if self.mode == "ideal" and self.realism not in ("datasheet", None):
+            raise ValueError("realism profiles apply to the realistic mode (the ideal mode "
+                             "is the controller on the true state of the nominal model)")
         if self.mode == "realistic" and not self.quantization:
             raise ValueError("quantization=False: the realistic loop runs the boards' serial "
                              "frames, whose codes are the quantization")
@@ -151,21 +165,39 @@ class _Errors:
         self.spin_hist = []           # mean |wbar| over the last second
         self.last_second_from = n_ticks - int(round(1.0 / dt))
         self.sat_ticks = 0
+        self.sat_run = 0                  # consecutive saturated ticks
+        self.sat_run_limit = int(round(SAT_HELD_S / dt))
         self.stable = True
+        self.unstable_reason = None       # first criterion that failed, with its time
+        self.count_saturation = cfg.mode == "realistic"  # ideal runs clip nothing
+
+    def _fail(self, t: float, why: str) -> None:
+        if self.stable:
+            self.stable = False
+            self.unstable_reason = f"{why} at t = {t:.3f} s"
 
     def add(self, t: float, plant, ref: Reference, R, alpha_des, H: float, sat: int) -> bool:
         """One tick at t (plant before it moves on); False when the run diverged."""
         if sat:
             self.sat_ticks += 1
-        pW = plant.p_W
+            self.sat_run += 1
+            if self.count_saturation and self.sat_run > self.sat_run_limit:
+                self._fail(t, f"saturated for more than {SAT_HELD_S:g} s")
+        else:
+            self.sat_run = 0
+        pW = plant.p_origin_W     # O_B, what the mocap measures (the CoM may be offset)
         e_p = ref.p_W - pW
         enorm = math.sqrt(float(e_p @ e_p))
         R_BD = R.T @ ref.R_WD
         e_R = (0.5 * (R_BD[2, 1] - R_BD[1, 2]), 0.5 * (R_BD[0, 2] - R_BD[2, 0]),
                0.5 * (R_BD[1, 0] - R_BD[0, 1]))
-        if not math.isfinite(enorm) or enorm > 5.0:
-            self.stable = False
+        if not math.isfinite(enorm) or enorm > DIVERGED_E_P_M:
+            self._fail(t, f"diverged (|e_P| > {DIVERGED_E_P_M:g} m)")
             return False
+        if enorm > UNSTABLE_E_P_M:
+            self._fail(t, f"|e_P| > {UNSTABLE_E_P_M:g} m")
+        if max(abs(e_R[0]), abs(e_R[1]), abs(e_R[2])) > UNSTABLE_E_R_RAD:
+            self._fail(t, f"|e_R| > {UNSTABLE_E_R_RAD:g} rad")
         self.eP_sum += enorm
         self.eP_sq += enorm * enorm
         self.n_err += 1
@@ -200,8 +232,12 @@ class _Errors:
         mean = self.eP_sum / n if n else math.nan
         std = math.sqrt(max(self.eP_sq / n - mean * mean, 0.0)) if n else math.nan
         finite = bool(np.all(np.isfinite(plant.y)))
+        stable = bool(self.stable and finite and n == n_ticks)
+        reason = self.unstable_reason
+        if not stable and reason is None:
+            reason = "non-finite state" if not finite else "ended early"
         return {"duration_s": round(n * dt, 6),
-                "stable": bool(self.stable and finite and n == n_ticks),
+                "stable": stable, "unstable_reason": reason,
                 "position_error_m": {"mean": mean, "max": self.eP_max, "std": std},
                 "orientation_error_rad": {"max_roll": self.eR_max[0],
                                           "max_pitch": self.eR_max[1],
@@ -236,7 +272,9 @@ def run_sim(cfg: SimConfig, params: Params | None = None) -> SimResult:
 
 def _run_ideal(cfg, params, gains, traj, n_ticks, dt):
     plant = Plant(params)
-    ctrl = TrackingController(params, gains)
+    # the paper's ideal runs have no actuator limits: nothing clipped; the flags and
+    # saturation_counters say where the prototype's limits would have been exceeded
+    ctrl = TrackingController(params, gains, limits=False)
     # start on the trajectory (so the eight-shape has no initial velocity error)
     ref = Reference()
     traj.sample(0.0, ref)
@@ -254,6 +292,9 @@ def _run_ideal(cfg, params, gains, traj, n_ticks, dt):
         x.R_WB[:] = R = plant.R_WB
         x.omega_B[:] = plant.omega_B
         x.alpha_rad[:] = plant.alpha
+        if ctrl.use_measured_spin:
+            wb = plant.wbar
+            x.w_meas[:] = wb * np.abs(wb)
         cout = ctrl.step(dt, ref, x)
         plant.set_ideal_inputs(cout.w_dot, cout.w_alpha)
         if not err.add(t, plant, ref, R, plant.alpha, cout.H, cout.saturation):
@@ -264,8 +305,9 @@ def _run_ideal(cfg, params, gains, traj, n_ticks, dt):
     if show:
         _progress(1.0, t_wall0)
         sys.stderr.write("\n")
-    return ({"H_final": float(ctrl.H()), "saturation_counters": vars(ctrl.counters).copy(),
-             "servo_rate_hz": None, "servo_delay_s": None}, err, plant)
+    return ({"H_final": float(ctrl.H()),
+             "limits_exceeded_counters": vars(ctrl.counters).copy(),
+             "servo_rate_hz": None, "servo_delay_s": None, "realism": None}, err, plant)
 
 
 class LaunchScript:
@@ -275,8 +317,9 @@ class LaunchScript:
     simulator's daemon config lets it arm in the air and in motion."""
 
     def __init__(self, traj: Trajectory, scenario: str, wbar0, t_launch_s: float = 0.4,
-                 t_arm_s: float = 0.1):
+                 t_arm_s: float = 0.1, realism=None):
         self.traj, self.scenario, self.wbar0 = traj, scenario, np.asarray(wbar0, float)
+        self.realism = realism
         self.t_launch_s, self.t_arm_s = t_launch_s, t_arm_s
         self.state = "rails"
         self.flew = False
@@ -294,6 +337,10 @@ class LaunchScript:
 
     def attach(self, world, core) -> None:
         self.world = world
+        if self.realism is not None:
+            # run_lockstep builds the world with the datasheet vehicle; rebuilt here
+            # before its first step
+            world.use_realism(self.realism)
         world.plant.ground_z_m = None  # free flight, as in the paper's simulations
         world.rails = self.rails
         world.plant.set_state(*self.rails(0.0)[:4], np.zeros(4), self.wbar0)
@@ -332,6 +379,9 @@ class LaunchScript:
 def _run_realistic(cfg, params, traj, n_ticks, dt):
     from holofc.sim.lockstep import LockstepConfig, Transport, run_lockstep
 
+    from holofc.sim.realism import load_realism
+
+    realism = load_realism(cfg.realism)
     a = params.actuators
     servo_rate = cfg.servo_rate_hz or a.servo_rate_hz
     servo_delay = a.servo_delay_s if cfg.servo_delay_s is None else cfg.servo_delay_s
@@ -341,7 +391,9 @@ def _run_realistic(cfg, params, traj, n_ticks, dt):
     tick = 2_000_000
     transport = Transport(imu_ns=cfg.imu_latency_ticks * tick, imu_jitter_ns=0,
                           uc_ns=cfg.command_latency_ticks * tick, uc_jitter_ns=0,
-                          mocap_ns=cfg.mocap_latency_ticks * tick, mocap_jitter_ns=0,
+                          mocap_ns=cfg.mocap_latency_ticks * tick
+                          + int(round(realism.mocap.latency_s * 1e9)),
+                          mocap_jitter_ns=int(round(realism.mocap.jitter_s * 1e9)),
                           compute_ns=0)
     ctrl = TrackingController(params, params.gains)  # for w_rest and the spin signs
     wbar0 = np.sqrt(ctrl.w_rest) * ctrl.sigma
@@ -350,7 +402,7 @@ def _run_realistic(cfg, params, traj, n_ticks, dt):
     if math.acos(max(-1.0, min(1.0, float(ref0.R_WD[2, 2])))) > 1.0:
         raise ValueError("realistic runs arm as the daemon does: the trajectory must start "
                          "within 1 rad of level")
-    script = LaunchScript(traj, cfg.scenario, wbar0)
+    script = LaunchScript(traj, cfg.scenario, wbar0, realism=realism)
     t_launch = script.t_launch_s
     lcfg = LockstepConfig(scenario="hover", seed=cfg.seed, transport=transport,
                           core_phase_ns=0, sensor_noise=cfg.noise,
@@ -388,6 +440,7 @@ def _run_realistic(cfg, params, traj, n_ticks, dt):
         "H_final": float(st.controller.H()),
         "saturation_counters": vars(st.controller.counters).copy(),
         "servo_rate_hz": servo_rate, "servo_delay_s": servo_delay,
+        "realism": realism.name,
         "mocap": {"accepted": st.estimator.counters.accepted,
                   "rejected": st.estimator.counters.rejected + core.mocap.n_rejected},
         "tilt_clip_steps": int(st.tilt.clip_total),

@@ -82,6 +82,9 @@ class Plant:
         self.motor_cmd = np.zeros(n)      # realistic: |wbar| setpoint [rad/s]
         self.external_force_W = None
         self.external_torque_B = None
+        # where the motion-capture markers' origin O_B is from the centre of mass, in F_B
+        # (0: the model's CoM at O_B, Sect. II-A; a realism profile's CoM offset c gives -c)
+        self.marker_offset_B = np.zeros(3)
         # flat ground at z = ground_z_m (None: free flight, the paper's simulations)
         self.ground_z_m: float | None = None
         self.on_ground = False
@@ -146,6 +149,15 @@ class Plant:
         return self.y[IDX.v]
 
     @property
+    def p_origin_W(self) -> np.ndarray:
+        """Position of O_B, the body frame's origin the mocap reports (= p_W unless the
+        centre of mass is offset)."""
+        off = self.marker_offset_B
+        if not off.any():
+            return self.y[IDX.p]
+        return self.y[IDX.p] + self.R_WB @ off
+
+    @property
     def R_WB(self) -> np.ndarray:
         return quat_to_R(self.y[IDX.q])
 
@@ -199,6 +211,25 @@ class Plant:
             dad = self.servo.velocity_jump(y[IDX.alpha], y[IDX.x2], self.servo_u, u)
             self._apply_tilt_rate_jump(dad)
             self.servo_u[:] = u
+
+    def set_motor_model(self, motor) -> None:
+        """Realistic: a new BL-Ctrl model from now on (a sagging battery's limits)."""
+        self.motor = motor
+        if self._native is not None:
+            self._native.set_motor(motor.tau_up_s, motor.tau_down_s, motor.wbar_max_rad_s,
+                                   motor.directions)
+
+    def apply_impulse(self, impulse_W, angular_impulse_B) -> None:
+        """Add a force and a torque held over the coming step as their impulses (N s in W,
+        N m s in B): v jumps by I/m, omega_B by J(alpha)^-1 L. First-order splitting of a
+        slowly varying disturbance (wind gusts), exact in the limit of short steps; the
+        compiled and float RK4 paths carry no external wrench."""
+        y = self.y
+        y[IDX.v] += np.asarray(impulse_W, dtype=float) / self.model.mass_kg
+        L = np.asarray(angular_impulse_B, dtype=float)
+        if L.any():
+            z, _ = self.model.rotors.axes(y[IDX.alpha])
+            y[IDX.omega] += np.linalg.solve(self.model.total_inertia(z), L)
 
     def set_motor_setpoint(self, wbar_cmd_rad_s) -> None:
         """Realistic: |wbar| setpoints received by the BL-Ctrls."""

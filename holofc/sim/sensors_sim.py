@@ -28,7 +28,8 @@ class SensorSuite:
     """IMU board (tilt 10 bit, spin 8 bit, gyro 10 bit) and mocap for one plant."""
 
     def __init__(self, params: Params, rng: np.random.Generator, noise: bool = True,
-                 quantization: bool = True):
+                 quantization: bool = True, pot_offset_sigma_rad: float = 0.0,
+                 gyro_bias_initial_sigma_rad_s: float = 0.0):
         s = params.sensors
         k = 1.0 if noise else 0.0
         self.quantization = quantization
@@ -36,8 +37,12 @@ class SensorSuite:
         self.gyro = GyroModel(rng=rng,
                               noise_density_rad_s_sqrt_hz=k * s.gyro_noise_density_rad_s_sqrt_hz,
                               bandwidth_hz=s.gyro_bandwidth_hz,
-                              bias_walk_rad_s_sqrt_s=k * s.gyro_bias_walk_rad_s_sqrt_s)
-        self.pot = PotentiometerNoise(rng=rng, sigma_rad=k * s.pot_noise_rad)
+                              bias_walk_rad_s_sqrt_s=k * s.gyro_bias_walk_rad_s_sqrt_s,
+                              bias_initial_sigma_rad_s=gyro_bias_initial_sigma_rad_s)
+        # the offsets and the turn-on bias are drawn in every case (zero sigma: zero), so
+        # the noise that follows is the same numbers whatever they are
+        self.pot = PotentiometerNoise(rng=rng, sigma_rad=k * s.pot_noise_rad,
+                                      offset_sigma_rad=pot_offset_sigma_rad)
         self.spin = WhiteNoise(k * s.motor_speed_noise_rad_s, 4, rng=rng)
         self.mocap_noise = MocapNoise(rng=rng, sigma_position_m=k * s.mocap_position_noise_m,
                                       sigma_angle_rad=k * s.mocap_angle_noise_rad)
@@ -72,7 +77,7 @@ class SensorSuite:
 
     def mocap(self, plant) -> tuple[np.ndarray, np.ndarray]:
         """(p_W, q_WB) with Vicon-like noise."""
-        p, R = self.mocap_noise.measure(plant.p_W, plant.R_WB)
+        p, R = self.mocap_noise.measure(plant.p_origin_W, plant.R_WB)
         return np.array(p), R_to_quat(np.asarray(R))
 
     def link_alpha(self, alpha_cmd_rad) -> np.ndarray:

@@ -1,7 +1,7 @@
 """The emulated vehicle and its boards on emulated time: no port, no clock, no Zenoh.
 
 EmulatedWorld is what sits behind the serial links and the mocap stream: the plant
-(complete model, servo (28) with transport delay, BL-Ctrl speed loop), the sensor models,
+(complete model, servo with transport delay, BL-Ctrl speed loop), the sensor models,
 the two boards' logic (holofc.sim.emu_boards: the firmware's state machines), the motion
 capture publisher and the fault injector. One step is 2 ms of emulated time, in two
 halves so that a caller can put the flight core between them:
@@ -14,6 +14,11 @@ halves so that a caller can put the flight core between them:
                     delay line to the servo input -> UC_STATUS bytes for the host;
                     then the plant moves on to t_j + 2 ms
 
+The vehicle departs from the nominal params as a realism profile says (realism=,
+holofc.sim.realism; default "datasheet": servo = G_est (28), data-sheet noise, no
+mismatch): true mass, inertia, CoM, propeller maps, servo dynamics, dead band and
+backlash, motor lag, sensor noise and offsets, battery sag, wind gusts.
+
 holofc emulate (holofc.sim.emulate) steps it from a timerfd in real time and carries the
 bytes over pseudo-terminals and Zenoh; holofc.sim.lockstep steps it on one virtual
 clock with the flight core. Same seed, same faults, same bytes.
@@ -21,13 +26,20 @@ clock with the flight core. Same seed, same faults, same bytes.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
 
-from holofc.model.actuators import DelayLine, MotorLoop, RateSampler, ServoDynamics
+from holofc.model.actuators import (
+    DelayLine,
+    MotorLoop,
+    RateSampler,
+    ServoDynamics,
+    ServoLinkage,
+)
 from holofc.params import Params
 from holofc.protocol import mocap
 from holofc.protocol.messages import UcState
@@ -62,27 +74,19 @@ class EmulatedWorld:
                  faults: FaultPlan | None = None, uc_phase_ms: int = 0,
                  uc_cmd_timeout_ms: int = UcBoard.CMD_TIMEOUT_MS,
                  airborne: Airborne | None = None, servo=None, delay_s: float | None = None,
-                 tilt_rate_hz: float | None = None):
+                 tilt_rate_hz: float | None = None, realism=None):
         self.params = params
-        a = params.actuators
         self.dt_s = STEP_NS / 1e9
-        # The plant and its actuators exactly as the offline simulator builds them.
-        if servo is None:
-            servo = ServoDynamics.from_tf(a.servo_num, a.servo_den,
-                                          rate_max_rad_s=a.tilt_rate_max_rad_s,
-                                          alpha_min_rad=a.tilt_min_rad,
-                                          alpha_max_rad=a.tilt_max_rad)
-        motor = MotorLoop(a.motor_tau_s, params.propeller.wbar_max_rad_s,
-                          params.propeller.spin_sign)
-        self.plant = Plant(params, realistic=True, servo=servo, motor=motor)
-        self._substeps = params.rates.plant_substeps
-        self.sensors = SensorSuite(params, np.random.default_rng(seed), noise=sensor_noise)
+        self._seed = seed
+        self._sensor_noise = sensor_noise
+        self._servo_arg, self._delay_arg = servo, delay_s
+        self._stepped = False
+        # the vehicle itself (plant, servos, motors, sensors, servo delay): the nominal
+        # params as the realism profile departs from them (holofc.sim.realism)
+        self._build_vehicle(realism)
         # faults draw from their own stream: the same seed gives the same sensor noise
         # whichever faults are on
         self.faults = FaultInjector(faults or FaultPlan(), np.random.default_rng([seed, 1]))
-        delay_s = a.servo_delay_s if delay_s is None else delay_s
-        self.delay = DelayLine(4, delay_s, capacity=int(delay_s / self.dt_s) + 64,
-                               initial=0.0)  # servos hold 0 until the first TILT_CMD
         self.mocap_s = RateSampler(params.rates.mocap_hz)
         # start = power-on reset of both boards; the uC board's came uc_phase_ms earlier
         self.uc = UcBoard(RESET_PORF, -uc_phase_ms, uc_cmd_timeout_ms)
@@ -116,6 +120,91 @@ class EmulatedWorld:
         self.mocap_published = 0
         self.mocap_errors = 0
         self.uc_status_out = 0
+
+    def _build_vehicle(self, realism) -> None:
+        """Plant, servo and motor models, sensors and the servo delay line from the params
+        and the realism profile (None: "datasheet", the nominal models and data-sheet
+        noise). An explicit servo= or delay_s= of the constructor wins over the profile's
+        servo dynamics / is scaled by its delay_scale."""
+        from holofc.model.dynamics import VehicleModel
+        from holofc.model.geometry import RotorSet, rotors_from_params
+        from holofc.sim import realism as rz
+
+        r = self.realism = rz.load_realism(realism)
+        tp = self.truth_params = rz.truth_params(self.params, r)
+        ta = tp.actuators
+        servo = self._servo_arg
+        if servo is None:
+            servo = ServoDynamics.from_tf(ta.servo_num, ta.servo_den,
+                                          rate_max_rad_s=ta.tilt_rate_max_rad_s,
+                                          alpha_min_rad=ta.tilt_min_rad,
+                                          alpha_max_rad=ta.tilt_max_rad)
+        a = self.params.actuators
+        self._motor0 = MotorLoop(a.motor_tau_s * r.motor.tau_scale,
+                                 self.params.propeller.wbar_max_rad_s,
+                                 self.params.propeller.spin_sign,
+                                 tau_down_s=a.motor_tau_s * r.motor.tau_down_scale)
+        self.draws = rz.draw(r, self._seed)
+        com = np.array(r.body.com_offset_m, dtype=float)
+        rotors = RotorSet(tuple(
+            dataclasses.replace(rot, position_B_m=tuple(float(v) for v in
+                                                         np.array(rot.position_B_m) - com),
+                                thrust_scale=self.draws.thrust_scale[i])
+            for i, rot in enumerate(rotors_from_params(tp))))
+        aero = None
+        if tp.aero.enabled:
+            from holofc.model.aero import RotorAero
+            aero = RotorAero(tp.aero)
+        model = VehicleModel(tp, aero=aero, rotors=rotors)
+        self.plant = Plant(tp, realistic=True, servo=servo, motor=self._motor0, model=model)
+        self.plant.marker_offset_B = -com
+        self._substeps = tp.rates.plant_substeps
+        noise = self._sensor_noise and r.noise
+        self.sensors = SensorSuite(
+            tp, np.random.default_rng(self._seed), noise=noise,
+            pot_offset_sigma_rad=r.servo.pot_offset_sigma_rad if noise else 0.0,
+            gyro_bias_initial_sigma_rad_s=r.gyro.bias_initial_sigma_rad_s if noise else 0.0)
+        delay_s = (ta.servo_delay_s if self._delay_arg is None
+                   else self._delay_arg * r.servo.delay_scale)
+        self.delay = DelayLine(4, delay_s, capacity=int(delay_s / self.dt_s) + 64,
+                               initial=0.0)  # servos hold 0 until the first TILT_CMD
+        self.linkage = ServoLinkage(4, r.servo.dead_band_rad, r.servo.backlash_rad)
+        w = r.wind
+        self._gusts = w.gust_force_sigma_N > 0.0 or w.gust_torque_sigma_Nm > 0.0
+        self._gust_rng = np.random.default_rng(list(self.draws.wind_rng_seed))
+        self._gust = np.zeros(6)       # force W (N), torque B (N m): Gauss-Markov state
+        self._gust_sigma = np.array([w.gust_force_sigma_N] * 3 + [w.gust_torque_sigma_Nm] * 3)
+        if self._gusts:  # start in the process's stationary distribution
+            self._gust[:] = self._gust_sigma * self._gust_rng.standard_normal(6)
+        self._sag_per_s = r.battery.sag_per_min / 60.0
+        self._sag_applied = 1.0
+
+    def use_realism(self, realism) -> None:
+        """Rebuild the vehicle from another realism profile, before the first step (a
+        caller that gets a world built by someone else, e.g. run_lockstep's)."""
+        if self._stepped:
+            raise RuntimeError("EmulatedWorld.use_realism: the world has already run")
+        state = self.plant.y.copy(), self.plant.ground_z_m
+        self._build_vehicle(realism)
+        self.plant.y[:] = state[0]
+        self.plant.ground_z_m = state[1]
+
+    def _environment(self, t: float) -> None:
+        """The battery's sag and the wind over the coming step (realism profile)."""
+        plant = self.plant
+        if self._sag_per_s > 0.0:
+            v = max(0.5, 1.0 - self._sag_per_s * t)        # V / V0
+            if abs(v - self._sag_applied) > 1e-3:           # every ~0.1 % of sag
+                m0 = self._motor0
+                plant.set_motor_model(MotorLoop(m0.tau_up_s / v, m0.wbar_max_rad_s * v,
+                                                m0.directions, tau_down_s=m0.tau_down_s / v))
+                self._sag_applied = v
+        if self._gusts:
+            a = math.exp(-self.dt_s / self.realism.wind.gust_tau_s)
+            g = self._gust
+            g *= a
+            g += self._gust_sigma * math.sqrt(1.0 - a * a) * self._gust_rng.standard_normal(6)
+            plant.apply_impulse(g[:3] * self.dt_s, g[3:] * self.dt_s)
 
     def _launch(self, a: Airborne) -> None:
         self.plant.ground_z_m = None  # free flight, as in the paper's simulations
@@ -162,6 +251,7 @@ class EmulatedWorld:
         board_ms: the board's ms clock when it reads rx (default t_j): a late reader
         dates bytes by when it read them, as the firmware judges its timeout first."""
         t = j * self.dt_s
+        self._stepped = True
         now_ms = (j * STEP_NS) // 1_000_000
         f = self.faults
         plan = f.plan
@@ -195,9 +285,12 @@ class EmulatedWorld:
                 changed = True
         if changed:
             u = self.delay.value_at(t)
+            if not self.linkage.passthrough:   # dead band and backlash (realism profile)
+                u = self.linkage.apply(u)
             if plan.stuck_servos and any(s is not None for s in self._stuck):
+                u0 = u
                 u = self._servo_u
-                u[:] = self.delay.value_at(t)
+                u[:] = u0
                 for i, s in enumerate(self._stuck):
                     if s is not None:
                         u[i] = s
@@ -206,6 +299,7 @@ class EmulatedWorld:
             p, v, R, w, wbar = self.rails(t + self.dt_s)
             plant.set_state(p, v, R, w, np.zeros(4), wbar)
         elif not self.diverged:
+            self._environment(t)
             plant.step(self.dt_s, self._substeps)
             if not math.isfinite(float(plant.y.sum())):
                 self.diverged = True

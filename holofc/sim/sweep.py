@@ -1,0 +1,449 @@
+"""Monte Carlo sweeps of the realistic simulation: `holofc sweep`.
+
+N runs of one scenario, each with its own seed and its own draw of the varied realism
+fields (holofc.sim.realism) from their distributions, e.g.
+
+    holofc sweep eight --runs 1000 --duration 5 \\
+        --vary body.mass_scale=uniform:0.95:1.05 \\
+        --vary servo.bandwidth_scale=uniform:0.8:1.2 --vary mocap.latency_s=uniform:0:0.01
+
+Run i flies seed `seed * 1_000_000 + i` with the values drawn from the generator
+[seed, i, 5]: a run depends on (spec, i) only, never on which process or machine flies
+it or in which order, so the local pool and a Dask cluster give the same result seed by
+seed (tests/test_sweep.py checks that). Engines:
+
+  local   a process pool on this machine's cores (the default)
+  dask    dask.distributed: a LocalCluster (one single-threaded worker process per core)
+          or, with --scheduler ADDRESS, the cluster behind that scheduler (many machines;
+          every worker needs holofc installed)
+
+The report (stdout, and summary.json / runs.json / figures under --out) gives the
+distributions of mean and max |e_P| and max |e_R|, the failure rate (stable = false,
+closed_loop's criteria), and the worst runs with the command that flies each again
+(its realism profile written as TOML beside it).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from holofc.params import ParamError, Params
+from holofc.sim.realism import Realism, load_realism, realism_to_toml
+
+__all__ = ["Dist", "SweepSpec", "run_one", "run_sweep", "SweepResult", "parse_dist",
+           "DEFAULT_VARY", "ENGINES", "register"]
+
+ENGINES = ("local", "dask")
+
+#: the issue's example: mass +-5 %, servo pole +-20 %, mocap latency 0-10 ms
+DEFAULT_VARY = ("body.mass_scale=uniform:0.95:1.05", "servo.bandwidth_scale=uniform:0.8:1.2",
+                "mocap.latency_s=uniform:0:0.01")
+
+
+@dataclass(frozen=True)
+class Dist:
+    """A distribution of one realism field: uniform:lo:hi, normal:mean:sigma (clipped to
+    the field's range by its validation: out-of-range draws are refused, so keep sigma
+    well inside), or choice:a:b:... ."""
+
+    kind: str
+    args: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        n = {"uniform": 2, "normal": 2}.get(self.kind)
+        if self.kind == "choice":
+            if not self.args:
+                raise ParamError("choice: needs at least one value")
+        elif n is None:
+            raise ParamError(f"distribution {self.kind!r}: one of uniform, normal, choice")
+        elif len(self.args) != n:
+            raise ParamError(f"{self.kind}: needs {n} numbers, got {len(self.args)}")
+        if self.kind == "uniform" and not self.args[0] <= self.args[1]:
+            raise ParamError(f"uniform:{self.args[0]}:{self.args[1]}: lo must be <= hi")
+        if self.kind == "normal" and not self.args[1] >= 0:
+            raise ParamError("normal: sigma must be >= 0")
+
+    def sample(self, rng: np.random.Generator) -> float:
+        if self.kind == "uniform":
+            return float(rng.uniform(self.args[0], self.args[1]))
+        if self.kind == "normal":
+            return float(self.args[0] + self.args[1] * rng.standard_normal())
+        return float(self.args[int(rng.integers(len(self.args)))])
+
+    def text(self) -> str:
+        return ":".join([self.kind, *(f"{a:g}" for a in self.args)])
+
+
+def parse_dist(text: str) -> tuple[str, Dist]:
+    """'section.field=kind:a:b' -> (key, Dist)."""
+    key, eq, spec = text.partition("=")
+    if not eq:
+        raise ParamError(f"--vary {text!r}: expected KEY=KIND:A:B, e.g. "
+                         "body.mass_scale=uniform:0.95:1.05")
+    kind, *rest = spec.split(":")
+    try:
+        args = tuple(float(a) for a in rest)
+    except ValueError:
+        raise ParamError(f"--vary {text!r}: the distribution's arguments must be "
+                         "numbers") from None
+    Realism().with_value(key.strip(), Dist(kind, args).sample(np.random.default_rng(0))
+                         if kind != "choice" else args[0])  # the key must exist
+    return key.strip(), Dist(kind, args)
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    scenario: str = "eight"
+    runs: int = 100
+    seed: int = 0
+    duration_s: float | None = 10.0
+    base: str = "datasheet"                   # realism profile name or TOML path
+    vary: tuple[tuple[str, Dist], ...] = ()
+    servo_rate_hz: float | None = None
+    servo_delay_s: float | None = None
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.runs <= 10 ** 6:
+            raise ParamError(f"runs = {self.runs}: must be in [1, 1e6]")
+        if not 0 <= self.seed < 4000:
+            raise ParamError(f"seed = {self.seed}: must be in [0, 4000) (run seeds are "
+                             "seed * 1e6 + i, below 2**32)")
+
+    def run_seed(self, i: int) -> int:
+        return self.seed * 1_000_000 + i
+
+    def values(self, i: int) -> dict[str, float]:
+        rng = np.random.default_rng([self.seed, i, 5])
+        return {k: d.sample(rng) for k, d in self.vary}  # in the spec's order
+
+    def realism(self, i: int) -> Realism:
+        r = load_realism(self.base)
+        for k, v in self.values(i).items():
+            r = r.with_value(k, v)
+        return r.replace(name=f"{r.name}+sweep{self.seed}/run{i}")
+
+    def as_dict(self) -> dict:
+        return {"scenario": self.scenario, "runs": self.runs, "seed": self.seed,
+                "duration_s": self.duration_s, "base": self.base,
+                "vary": {k: d.text() for k, d in self.vary},
+                "servo_rate_hz": self.servo_rate_hz, "servo_delay_s": self.servo_delay_s}
+
+
+def run_one(spec: SweepSpec, i: int, params: Params | None = None) -> dict:
+    """Fly run i of the sweep (a pure function of its arguments: any process may run it)."""
+    from holofc.sim.closed_loop import SimConfig, run_sim
+
+    try:
+        realism = spec.realism(i)
+    except ParamError as exc:  # a draw outside the field's range
+        return {"index": i, "seed": spec.run_seed(i), "values": spec.values(i),
+                "stable": False, "unstable_reason": f"draw refused: {exc}", "e_P_mean_m": None,
+                "e_P_max_m": None, "e_R_max_rad": None, "wall_s": 0.0}
+    cfg = SimConfig(scenario=spec.scenario, mode="realistic", duration_s=spec.duration_s,
+                    seed=spec.run_seed(i), realism=realism, servo_rate_hz=spec.servo_rate_hz,
+                    servo_delay_s=spec.servo_delay_s, record_every=10 ** 6)
+    t0 = time.perf_counter()
+    s = run_sim(cfg, params).summary
+    o = s["orientation_error_rad"]
+    return {"index": i, "seed": spec.run_seed(i), "values": spec.values(i),
+            "stable": s["stable"], "unstable_reason": s["unstable_reason"],
+            "e_P_mean_m": s["position_error_m"]["mean"], "e_P_max_m": s["position_error_m"]["max"],
+            "e_R_max_rad": max(o["max_roll"], o["max_pitch"], o["max_yaw"]),
+            "duration_s": s["duration_s"], "wall_s": time.perf_counter() - t0}
+
+
+def _run_one_star(args):
+    return run_one(*args)
+
+
+class _Progress:
+    def __init__(self, total: int, enabled: bool):
+        self.total, self.enabled = total, enabled and sys.stderr.isatty()
+        self.n = self.failed = 0
+        self.t0 = time.perf_counter()
+
+    def update(self, r: dict) -> None:
+        self.n += 1
+        self.failed += not r["stable"]
+        if not self.enabled:
+            return
+        el = time.perf_counter() - self.t0
+        rate = self.n / el if el > 0 else 0.0
+        eta = (self.total - self.n) / rate if rate > 0 else math.inf
+        bar = int(40 * self.n / self.total)
+        sys.stderr.write(f"\r[{'#' * bar}{'.' * (40 - bar)}] {self.n}/{self.total}  "
+                         f"{rate:5.2f} runs/s  failed {self.failed}  ETA {eta:6.0f} s ")
+        sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.enabled:
+            sys.stderr.write("\n")
+
+
+def _local(spec, params, workers, progress) -> list[dict]:
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    out = []
+    with ProcessPoolExecutor(max_workers=workers) as ex:
+        futs = [ex.submit(run_one, spec, i, params) for i in range(spec.runs)]
+        for f in as_completed(futs):
+            r = f.result()
+            out.append(r)
+            progress.update(r)
+    return out
+
+
+def _dask(spec, params, workers, progress, address) -> tuple[list[dict], dict]:
+    try:
+        from dask.distributed import Client, LocalCluster, as_completed
+    except ImportError:
+        raise SystemExit("holofc sweep --engine dask needs dask.distributed: "
+                         "pip install 'holofc[sweep]'") from None
+    cluster = None
+    if address is None:
+        # one single-threaded worker process per core: the runs are CPU-bound Python
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                               dashboard_address=None)
+        client = Client(cluster)
+    else:
+        client = Client(address)
+    out = []
+    try:
+        info = {"scheduler": client.scheduler.address,
+                "workers": len(client.scheduler_info()["workers"])}
+        futs = client.map(run_one, [spec] * spec.runs, range(spec.runs), params=params,
+                          pure=False)
+        for f in as_completed(futs):
+            r = f.result()
+            out.append(r)
+            progress.update(r)
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    return out, info
+
+
+@dataclass
+class SweepResult:
+    spec: SweepSpec
+    runs: list[dict]
+    engine: str
+    wall_s: float
+    engine_info: dict = field(default_factory=dict)
+
+    @property
+    def runs_per_s(self) -> float:
+        return len(self.runs) / self.wall_s if self.wall_s > 0 else math.inf
+
+    def per_seed(self) -> list[tuple]:
+        """What must agree between engines: every run's seed, draws and results."""
+        return [(r["seed"], tuple(sorted(r["values"].items())), r["stable"],
+                 r["unstable_reason"], r["e_P_mean_m"], r["e_P_max_m"], r["e_R_max_rad"])
+                for r in self.runs]
+
+    def worst(self, k: int) -> list[dict]:
+        """Failed runs first, then by max |e_P|."""
+        key = lambda r: (r["stable"], -(r["e_P_max_m"] or math.inf))  # noqa: E731
+        return sorted(self.runs, key=key)[:k]
+
+    def summary(self, k_worst: int = 5) -> dict:
+        def stats(name):
+            v = np.array([r[name] for r in self.runs if r["stable"] and r[name] is not None])
+            if v.size == 0:
+                return None
+            return {"mean": float(v.mean()), "p50": float(np.percentile(v, 50)),
+                    "p95": float(np.percentile(v, 95)), "max": float(v.max())}
+        n_fail = sum(not r["stable"] for r in self.runs)
+        return {"spec": self.spec.as_dict(), "engine": self.engine, **self.engine_info,
+                "runs": len(self.runs), "failed": n_fail,
+                "failure_rate": n_fail / len(self.runs), "wall_s": self.wall_s,
+                "runs_per_s": self.runs_per_s,
+                "e_P_mean_m": stats("e_P_mean_m"), "e_P_max_m": stats("e_P_max_m"),
+                "e_R_max_rad": stats("e_R_max_rad"),
+                "worst": [{k: r[k] for k in ("index", "seed", "values", "stable",
+                                              "unstable_reason", "e_P_max_m", "e_R_max_rad")}
+                          for r in self.worst(k_worst)]}
+
+
+def run_sweep(spec: SweepSpec, params: Params | None = None, *, engine: str = "local",
+              workers: int | None = None, address: str | None = None,
+              progress: bool = False) -> SweepResult:
+    if engine not in ENGINES:
+        raise ParamError(f"engine {engine!r}: one of {', '.join(ENGINES)}")
+    workers = workers or os.cpu_count() or 1
+    bar = _Progress(spec.runs, progress)
+    t0 = time.perf_counter()
+    info: dict = {"workers": workers}
+    if engine == "local":
+        runs = _local(spec, params, workers, bar)
+    else:
+        runs, info = _dask(spec, params, workers, bar, address)
+    wall = time.perf_counter() - t0
+    bar.close()
+    runs.sort(key=lambda r: r["index"])
+    return SweepResult(spec, runs, engine, wall, info)
+
+
+def reproducer(spec: SweepSpec, r: dict, toml_path: str) -> str:
+    cmd = [f"holofc sim {spec.scenario} --mode realistic --realism {toml_path}",
+           f"--seed {r['seed']}"]
+    if spec.duration_s is not None:
+        cmd.append(f"--duration {spec.duration_s:g}")
+    if spec.servo_rate_hz is not None:
+        cmd.append(f"--servo-rate {spec.servo_rate_hz:g}")
+    if spec.servo_delay_s is not None:
+        cmd.append(f"--servo-delay {spec.servo_delay_s * 1e3:g}")
+    return " ".join(cmd)
+
+
+def write_report(res: SweepResult, out_dir: str | Path, params: Params | None = None,
+                 k_worst: int = 5) -> dict:
+    """summary.json, runs.json, worst/run_NNNN.toml, histograms.png, worst_traces.png."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from holofc.sim.closed_loop import SimConfig, run_sim
+
+    out = Path(out_dir)
+    (out / "worst").mkdir(parents=True, exist_ok=True)
+    summary = res.summary(k_worst)
+    for w in summary["worst"]:
+        path = out / "worst" / f"run_{w['index']:06d}.toml"
+        path.write_text(realism_to_toml(res.spec.realism(w["index"])))
+        w["profile"] = str(path)
+        w["reproduce"] = reproducer(res.spec, w, str(path))
+    (out / "runs.json").write_text(json.dumps(res.runs, indent=1))
+    fig, axs = plt.subplots(1, 3, figsize=(13, 3.6))
+    for ax, (name, scale, unit) in zip(axs, (("e_P_mean_m", 100, "cm"), ("e_P_max_m", 100, "cm"),
+                                             ("e_R_max_rad", 1, "rad")), strict=True):
+        v = [r[name] * scale for r in res.runs if r["stable"] and r[name] is not None]
+        ax.hist(v, bins=min(50, max(5, len(v) // 10)), color="tab:blue")
+        ax.set_xlabel(f"{name.replace('_m', '').replace('_rad', '')} [{unit}]")
+        ax.set_ylabel("runs")
+    fig.suptitle(f"holofc sweep {res.spec.scenario}: {len(res.runs)} runs, "
+                 f"{summary['failed']} failed (base {res.spec.base})")
+    fig.tight_layout()
+    fig.savefig(out / "histograms.png", dpi=110)
+    plt.close(fig)
+    summary["figures"] = [str(out / "histograms.png")]
+    if summary["worst"]:
+        w = summary["worst"][0]
+        cfg = SimConfig(scenario=res.spec.scenario, mode="realistic",
+                        duration_s=res.spec.duration_s, seed=w["seed"],
+                        realism=res.spec.realism(w["index"]),
+                        servo_rate_hz=res.spec.servo_rate_hz,
+                        servo_delay_s=res.spec.servo_delay_s, record_every=5)
+        sim = run_sim(cfg, params)
+        fig, axs = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
+        t = sim.col("t")
+        for a in "xyz":
+            axs[0].plot(t, sim.col(f"eP_{a}") * 100, label=a)
+            axs[1].plot(t, sim.col(f"eR_{a}"), label=a)
+        for i in range(1, 5):
+            axs[2].plot(t, sim.col(f"alpha_{i}"), label=f"alpha_{i}")
+        axs[0].set_ylabel("e_P [cm]")
+        axs[1].set_ylabel("e_R [rad]")
+        axs[2].set_ylabel("alpha [rad]")
+        axs[2].set_xlabel("t [s]")
+        for ax in axs:
+            ax.legend(loc="upper right", fontsize=7)
+            ax.grid(alpha=0.3)
+        fig.suptitle(f"worst run {w['index']} (seed {w['seed']}): {w['reproduce']}", fontsize=8)
+        fig.tight_layout()
+        fig.savefig(out / "worst_traces.png", dpi=110)
+        plt.close(fig)
+        summary["figures"].append(str(out / "worst_traces.png"))
+    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    return summary
+
+
+# -- CLI ----------------------------------------------------------------------------------
+def register(sub) -> dict:
+    from holofc.cli import _int_arg, _positive_float
+
+    p = sub.add_parser("sweep", help="Monte Carlo: many realistic runs over parameter "
+                       "distributions and seeds, on local cores or a Dask cluster")
+    p.add_argument("scenario", choices=("hover", "rotate", "eight"))
+    p.add_argument("--runs", type=_int_arg("--runs", 1, 10 ** 6), default=100)
+    p.add_argument("--seed", type=_int_arg("--seed", 0, 3999), default=0,
+                   help="sweep seed: run i flies seed SEED*1e6+i")
+    p.add_argument("--duration", type=_positive_float("--duration", 0.0, 3600.0), default=10.0,
+                   metavar="S", help="simulated seconds per run (default 10)")
+    p.add_argument("--realism", default="datasheet", metavar="PROFILE",
+                   help="base profile (name or TOML) the varied fields are drawn around")
+    p.add_argument("--vary", action="append", metavar="KEY=KIND:A:B",
+                   help="a realism field and its distribution (repeatable), e.g. "
+                        "body.mass_scale=uniform:0.95:1.05; default: "
+                        + ", ".join(DEFAULT_VARY))
+    p.add_argument("--servo-rate", type=_positive_float("--servo-rate", 1.0, 2000.0,
+                                                        inclusive_lo=True), metavar="HZ")
+    p.add_argument("--servo-delay", type=_positive_float("--servo-delay", 0.0, 200.0,
+                                                         inclusive_lo=True), metavar="MS")
+    p.add_argument("--engine", choices=ENGINES, default="local",
+                   help="local process pool (default) or dask.distributed")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="with --engine dask: a running scheduler (tcp://host:8786); "
+                        "default: a LocalCluster on this machine")
+    p.add_argument("--workers", type=_int_arg("--workers", 1, 4096), metavar="N",
+                   help="processes (local) / LocalCluster workers (default: the cores)")
+    p.add_argument("--worst", type=_int_arg("--worst", 0, 1000), default=5,
+                   help="worst runs to list with their reproducer (default 5)")
+    p.add_argument("--out", metavar="DIR", help="summary.json, runs.json, figures, the worst "
+                   "runs' profiles")
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    return {"sweep": cmd_sweep}
+
+
+def cmd_sweep(args, params) -> int:
+    if args.scheduler and args.engine != "dask":
+        raise SystemExit("holofc: --scheduler needs --engine dask")
+    try:
+        vary = tuple(parse_dist(v) for v in (args.vary or DEFAULT_VARY))
+        load_realism(args.realism)
+        spec = SweepSpec(scenario=args.scenario, runs=args.runs, seed=args.seed,
+                         duration_s=args.duration, base=args.realism, vary=vary,
+                         servo_rate_hz=args.servo_rate,
+                         servo_delay_s=None if args.servo_delay is None
+                         else args.servo_delay / 1e3)
+    except ParamError as exc:
+        raise SystemExit(f"holofc: {exc}") from None
+    res = run_sweep(spec, params, engine=args.engine, workers=args.workers,
+                    address=args.scheduler, progress=True)
+    if args.out:
+        s = write_report(res, args.out, params, args.worst)
+    else:
+        s = res.summary(args.worst)
+    if args.json:
+        print(json.dumps(s))
+        return 0
+    print(f"sweep {spec.scenario}: {s['runs']} runs on {res.engine} ({s.get('workers')} "
+          f"workers), {s['wall_s']:.1f} s, {s['runs_per_s']:.2f} runs/s")
+    print(f"  failed {s['failed']} ({s['failure_rate'] * 100:.1f} %)")
+    for name, scale, unit in (("e_P_mean_m", 100, "cm"), ("e_P_max_m", 100, "cm"),
+                              ("e_R_max_rad", 1, "rad")):
+        st = s[name]
+        if st:
+            print(f"  {name:12s} p50 {st['p50'] * scale:.3g}  p95 {st['p95'] * scale:.3g}  "
+                  f"max {st['max'] * scale:.3g} {unit}")
+    for w in s["worst"]:
+        emax = "-" if w["e_P_max_m"] is None else f"{w['e_P_max_m'] * 100:.3g} cm"
+        print(f"  worst run {w['index']} seed {w['seed']}: "
+              f"{'stable' if w['stable'] else w['unstable_reason']}, max |e_P| {emax}, "
+              + ", ".join(f"{k}={v:.4g}" for k, v in w["values"].items()))
+        if "reproduce" in w:
+            print(f"    {w['reproduce']}")
+    if args.out:
+        for f in s["figures"]:
+            print(f"wrote {f}")
+    return 0
