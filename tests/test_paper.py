@@ -90,3 +90,41 @@ def test_servo_rate_sweep_error_falls_with_rate():
         assert r.summary["stable"]
         means.append(r.summary["position_error_m"]["mean"])
     assert means[0] > means[1] > means[2]
+
+
+# -- realism profiles (issue 12): calibrated rows and one prediction ----------------------
+def _e_P(profile, scenario, **kw):
+    s = run_sim(SimConfig(scenario=scenario, mode="realistic", realism=profile, **kw)).summary
+    assert s["stable"], s["unstable_reason"]
+    return s["position_error_m"]["mean"], s["position_error_m"]["max"]
+
+
+def test_profiles_order_the_errors_short():
+    """8 s of the realistic rotation: ideal < datasheet < paper-sim (more mismatch, more
+    error), and paper-sim's error is centimetres, as the paper's."""
+    e = {p: _e_P(p, "rotate", duration_s=8.0) for p in ("ideal", "datasheet", "paper-sim")}
+    assert e["ideal"][0] < e["datasheet"][0] < e["paper-sim"][0]
+    assert e["paper-sim"][1] > 0.01
+
+
+@pytest.mark.slow
+def test_paper_sim_profile_matches_its_calibration_row():
+    """paper-sim was calibrated on Fig. 17: mean/max |e_P| 1.6/4.4 cm within +-30 %."""
+    mean, mx = _e_P("paper-sim", "rotate")
+    assert mean == pytest.approx(0.016, rel=0.3) and mx == pytest.approx(0.044, rel=0.3)
+
+
+@pytest.mark.slow
+def test_flight_profile_matches_its_calibration_row():
+    """flight was calibrated on the eight-shape flight (Fig. 25): 2.2/3.9 cm within +-30 %."""
+    mean, mx = _e_P("flight", "eight")
+    assert mean == pytest.approx(0.022, rel=0.3) and mx == pytest.approx(0.039, rel=0.3)
+
+
+@pytest.mark.slow
+def test_paper_sim_predicts_the_eight_shapes_max_error():
+    """A prediction (not calibrated on): Fig. 18's max |e_P| 5.0 cm within +-30 %. Its mean
+    (3.4 cm) is not reached: docs/results.md says why."""
+    mean, mx = _e_P("paper-sim", "eight")
+    assert mx == pytest.approx(0.050, rel=0.3)
+    assert mean < 0.034 * 0.7

@@ -70,9 +70,16 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="short runs (smoke test only)")
     ap.add_argument("--no-demo", action="store_true",
                     help="skip the flight on emulated hardware (holofc demo, ~75 s)")
+    ap.add_argument("--section", choices=("realism",),
+                    help="print only this section's markdown on stdout (to splice it in)")
     a = ap.parse_args(argv)
     fig_dir = Path(a.fig_dir) if a.fig_dir else None
     R = Runner(fig_dir, a.quick)
+    if a.section == "realism":
+        lines: list[str] = []
+        _realism_rows(lines.append, R)
+        print("\n".join(lines))
+        return 0
     q = a.quick
     out: list[str] = []
     w = out.append
@@ -257,6 +264,7 @@ def main(argv=None) -> int:
           f"{cm(hn.summary['position_error_m']['mean'])} / "
           f"{cm(hn.summary['position_error_m']['max'])}", "same"))
     w("")
+    _realism_rows(w, R)
     _speed_rows(w, quick=q)
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
     Path(a.out).write_text("\n".join(out) + "\n" + _discussion())
@@ -309,6 +317,94 @@ def _demo_rows(w, offline: dict) -> None:
       "tools/investigate_eR.py, since removed: `git show 55e384c` has it and its figures.\n")
 
 
+#: (paper's realistic simulation, paper's flight) mean / max |e_P| in m; None: not given
+PAPER_ERRORS = {"rotate": ((0.016, 0.044), (None, 0.062)),   # Fig. 17; Sect. VI-B, Fig. 22
+                "eight": ((0.034, 0.050), (0.022, 0.039)),   # Fig. 18; Sect. VI-C, Fig. 25
+                "hover": ((None, None), (0.017, 0.047))}     # Sect. VI-A, Fig. 21
+#: which paper number each profile was calibrated on; every other one is a prediction
+CALIBRATED_ON = {"paper-sim": "rotate", "flight": "eight"}
+
+
+def _realism_rows(w, R) -> None:
+    """Model mismatch (issue 12): the profiles against the paper's realistic runs and flights."""
+    q = R.quick
+    profiles = ("datasheet", "paper-sim", "flight")
+    res: dict = {}
+    for prof in profiles:
+        for sc in ("rotate", "eight", "hover"):
+            kw = dict(scenario=sc, mode="realistic", realism=prof)
+            if q:
+                kw["duration_s"] = 8.0
+            res[prof, sc] = R.run(f"{sc}_realistic_{prof}", figures=False, **kw).summary
+    seeds = (1, 2)
+    spread = {}
+    for prof, sc in CALIBRATED_ON.items():
+        spread[prof] = [res[prof, sc]] + [R.run(f"{sc}_{prof}_seed{k}", figures=False,
+                                                 scenario=sc, mode="realistic", realism=prof,
+                                                 seed=k, duration_s=8.0 if q else None).summary
+                                          for k in seeds]
+    w("## Model mismatch: realism profiles against the paper's realistic runs and flights\n")
+    w("`holofc sim SCENARIO --mode realistic --realism PROFILE` (holofc.sim.realism, "
+      "holofc/data/realism/*.toml; docs/servo.md, 'Model mismatch'). `datasheet` is the "
+      "realistic mode as it was (servo = G_est, data-sheet noise). `paper-sim` was "
+      "calibrated on the paper's realistic rotation on the spot (Fig. 17) and `flight` on "
+      "the eight-shape flight (Fig. 25); the rows marked *predicted* were not used to set "
+      "anything. Seed 0 unless said; the calibrated rows give seeds 0-2.\n")
+    w(row("scenario, mean / max ‖e_P‖", "paper sim", "paper flight", "datasheet",
+          "paper-sim", "flight", "command"))
+    w(row(*["---"] * 7))
+
+    def pair(v):
+        a, b = v
+        f = lambda x: "-" if x is None else f"{x * 100:.1f}"  # noqa: E731
+        return f"{f(a)} / {f(b)} cm"
+
+    def got(prof, sc):
+        s = res[prof, sc]
+        e = s["position_error_m"]
+        txt = pair((e["mean"], e["max"])) if s["stable"] else f"unstable ({s['unstable_reason']})"
+        role = "calibrated" if CALIBRATED_ON.get(prof) == sc else "predicted"
+        return f"{txt} ({role})" if prof != "datasheet" else txt
+
+    for sc in ("rotate", "eight", "hover"):
+        ps, fl = PAPER_ERRORS[sc]
+        w(row(sc, pair(ps), pair(fl), got("datasheet", sc), got("paper-sim", sc),
+              got("flight", sc), f"`holofc sim {sc} --mode realistic --realism PROFILE`"))
+    w("")
+    for prof, runs in spread.items():
+        sc = CALIBRATED_ON[prof]
+        txt = ", ".join(pair((s["position_error_m"]["mean"], s["position_error_m"]["max"]))
+                        for s in runs)
+        w(f"Seeds 0, 1, 2 of the calibrated row ({prof}, {sc}): {txt} "
+          f"(`... --realism {prof} --seed N`).\n")
+    w("Orientation errors, max roll / pitch / yaw [rad]: " + "; ".join(
+        f"{prof} {sc} {_rpy3(res[prof, sc]['orientation_error_rad'])}"
+        for prof in profiles for sc in ("rotate", "eight")) + " (paper sim: rotate 0.240 / "
+        "0.079 / 0.144, eight 0.097 / 0.061 / 0.039; flight eight 0.10 / 0.06 / 0.15).\n")
+    # the servo-rate study (Fig. 19) with paper-sim: a prediction
+    w("### Servo update rate with `paper-sim` (Fig. 19, predicted)\n")
+    w(row("servo rate", "delay", "paper mean ‖e_P‖", "paper-sim mean / std", "command"))
+    w(row(*["---"] * 5))
+    means = []
+    for f in SWEEP_HZ:
+        T = 0.018 * 55.0 / f
+        kw = dict(scenario="eight", mode="realistic", realism="paper-sim", servo_rate_hz=f,
+                  servo_delay_s=T)
+        if q:
+            kw["duration_s"] = 8.0
+        s = R.run(f"servo_{int(f)}hz_paper-sim", figures=False, **kw).summary
+        e = s["position_error_m"]
+        means.append(e["mean"] if s["stable"] else float("nan"))
+        paper = {55.0: "4.2 cm", 500.0: "0.3 cm"}.get(f, "(Fig. 19)")
+        w(row(f"{f:.0f} Hz", f"{T * 1e3:.1f} ms", paper,
+              f"{cm(e['mean'])} / {cm(e['std'])}" if s["stable"] else "unstable",
+              f"`holofc sim eight --mode realistic --realism paper-sim --servo-rate {f:g} "
+              f"--servo-delay {T * 1e3:.2f}`"))
+    mono = all(a >= b for a, b in zip(means, means[1:], strict=False))
+    w(f"\n55 Hz / 500 Hz ratio of the mean: {means[0] / means[-1]:.2f} (paper: 14); monotone "
+      f"from 55 to 500 Hz: {'yes' if mono else 'no'}.\n")
+
+
 def _speed_rows(w, quick: bool) -> None:
     """holofc bench in this run: the compiled inner loops and the Python float paths."""
     print("  bench (holofc bench --json) ...", file=sys.stderr)
@@ -347,6 +443,10 @@ def _speed_rows(w, quick: bool) -> None:
         w(row(f"{mode} eight, real-time factor",
               *pair(lambda d, m=mode: d["realtime_factor"][f"{m}_eight"], "x")))
     w("")
+
+
+def _rpy3(o: dict) -> str:
+    return " / ".join(f"{o[k]:.3f}" for k in ("max_roll", "max_pitch", "max_yaw"))
 
 
 def _axis(o: dict) -> str:

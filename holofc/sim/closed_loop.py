@@ -378,7 +378,6 @@ class LaunchScript:
 
 def _run_realistic(cfg, params, traj, n_ticks, dt):
     from holofc.sim.lockstep import LockstepConfig, Transport, run_lockstep
-
     from holofc.sim.realism import load_realism
 
     realism = load_realism(cfg.realism)

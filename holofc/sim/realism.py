@@ -8,8 +8,8 @@ the truth departs from the nominal values. With every scale 1 and every offset 0
 the motors the 30 ms BL-Ctrl lag, the noise the data-sheet values of [sensors].
 
 Each field is a mismatch with its unit, range and where its magnitude comes from
-(STYLE 6); `holofc realism show NAME` is not needed: the TOML files in
-holofc/data/realism/ carry the same comments, and a lab copies one and edits it:
+(STYLE 6); the TOML files in holofc/data/realism/ carry the same comments, and a lab
+copies one and edits it:
 
     holofc sim eight --mode realistic --realism paper-sim
     holofc sim eight --mode realistic --realism ./my_vehicle.toml
@@ -50,8 +50,8 @@ class ServoTruth(Section):
     bandwidth_scale: float = param(
         1.0, "-", 0.05, 5.0,
         "time scale of the true servo against G_est (28): G(s) = G_est(s / k), poles and zero "
-        "times k. < 1: slower than the predictor's model. Fig. 10 shows the fitted model "
-        "leading the measured step by up to ~20 % of the rise")
+        "times k. < 1: slower than the predictor's model. (28) was fitted to one 45 deg "
+        "step at hover spin (Fig. 10); the paper does not give the fit's error")
     damping_scale: float = param(
         1.0, "-", 0.1, 5.0,
         "damping ratio of the true servo against G_est's 0.83 (a1 scaled at fixed wn)")
@@ -59,12 +59,12 @@ class ServoTruth(Section):
         1.0, "-", 0.0, 5.0,
         "true transport delay / the predictor's T (18 ms, 'about' in Sect. IV-B)")
     rate_max_scale: float = param(1.0, "-", 0.05, 5.0,
-                                  "true no-load speed / 4.1 rad/s (S3150 data sheet); under "
-                                  "the propeller's gyroscopic load it is lower")
+                                  "true maximum tilt rate / actuators.tilt_rate_max_rad_s "
+                                  "(4.1 rad/s, Sect. IV-A), which the predictor assumes")
     dead_band_rad: float = param(
         0.0, "rad", 0.0, 0.2,
-        "the servo ignores a command within this of the one it holds (digital servos: "
-        "1-4 us of a 1000 us pulse span over 180 deg = 0.2-0.7 deg)")
+        "the servo ignores a command within this of the one it holds (a servo's dead band; "
+        "not given by the paper or measured here)")
     backlash_rad: float = param(0.0, "rad", 0.0, 0.2,
                                 "total play of the gear train and the tilt linkage (a play "
                                 "operator on the angle the group follows)")
@@ -96,7 +96,7 @@ class PropellerTruth(Section):
     thrust_sigma: float = param(
         0.0, "-", 0.0, 0.2,
         "1-sigma relative thrust error of each propeller, drawn per run (blade and motor "
-        "spread; the scatter of Fig. 9a about (25) is ~2-3 %)")
+        "spread; (25) is one fit for all four)")
     drag_scale: float = param(1.0, "-", 0.5, 1.5, "true drag torque / (26)")
 
 
@@ -104,10 +104,10 @@ class PropellerTruth(Section):
 class BodyTruth(Section):
     SECTION = "body"
     mass_scale: float = param(1.0, "-", 0.5, 1.5,
-                              "true mass / vehicle.mass_kg (battery, cables: a few %)")
+                              "true mass / vehicle.mass_kg (1.32 kg nominal, Sect. IV-A)")
     inertia_scale: tuple[float, float, float] = param(
         (1.0, 1.0, 1.0), "-", 0.3, 3.0,
-        "true I_B / vehicle.I_B_diag_kg_m2 per axis (CAD models miss wiring: 5-15 %)")
+        "true I_B / vehicle.I_B_diag_kg_m2 per axis (the paper's are from CAD, Sect. IV-A)")
     com_offset_m: tuple[float, float, float] = param(
         (0.0, 0.0, 0.0), "m", -0.05, 0.05,
         "true centre of mass in F_B (the model puts it at O_B, Sect. II-A); the mocap "
@@ -122,7 +122,8 @@ class MocapTruth(Section):
     angle_noise_scale: float = param(1.0, "-", 0.0, 1000.0,
                                      "orientation noise / sensors.mocap_angle_noise_rad")
     latency_s: float = param(0.0, "s", 0.0, 0.1,
-                             "capture to arrival at the core (Vicon Tracker + network: 3-10 ms)")
+                             "capture to arrival at the core, on top of SimConfig's "
+                             "mocap_latency_ticks (processing and network)")
     jitter_s: float = param(0.0, "s", 0.0, 0.05, "uniform extra latency in [0, jitter)")
 
 
@@ -136,8 +137,7 @@ class GyroTruth(Section):
                                    "bias random walk / sensors.gyro_bias_walk_rad_s_sqrt_s")
     bias_initial_sigma_rad_s: float = param(
         0.0, "rad/s", 0.0, 0.5,
-        "1-sigma turn-on bias left after the start-up calibration, drawn per run (ADXRS610: "
-        "null drift over temperature ~ +-3 deg/s)")
+        "1-sigma turn-on bias left after the start-up calibration, drawn per run")
 
 
 @dataclass(frozen=True)
@@ -146,8 +146,7 @@ class BatteryTruth(Section):
     sag_per_min: float = param(
         0.0, "1/min", 0.0, 0.5,
         "fall of the pack voltage per minute of flight, relative: the BL-Ctrl's top speed "
-        "falls with it and its speed loop slows as V0/V (a 3S LiPo sags ~3-5 %/min at hover "
-        "current)")
+        "falls with it and its speed loop slows as V0/V (not in the paper)")
 
 
 @dataclass(frozen=True)
