@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from holofc.params import ParamError, Params, Section, param
+from holofc.params import ParamError, Params, Section, _toml_value, param
 
 __all__ = ["Realism", "ServoTruth", "MotorTruth", "PropellerTruth", "BodyTruth", "MocapTruth",
            "GyroTruth", "BatteryTruth", "WindTruth", "PROFILES", "load_realism",
@@ -249,16 +249,6 @@ def load_realism(name_or_path: str | Path | Realism | None) -> Realism:
         raise ParamError(f"{source}: not valid TOML: {exc}") from None
     d.setdefault("name", Path(text).stem if text not in PROFILES else text)
     return realism_from_dict(d, source)
-
-
-def _toml_value(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    if isinstance(v, list | tuple):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    return repr(v)
 
 
 def realism_to_toml(r: Realism, with_docs: bool = True) -> str:
