@@ -17,6 +17,10 @@ seed (tests/test_sweep.py checks that). Engines:
           or, with --scheduler ADDRESS, the cluster behind that scheduler (many machines;
           every worker needs holofc installed)
 
+Dask's LocalCluster starts its workers with multiprocessing's "spawn", which imports the
+caller's main module again in each worker: a script that calls run_sweep(engine="dask")
+must keep its work under `if __name__ == "__main__":` (the `holofc` command does).
+
 The report (stdout, and summary.json / runs.json / figures under --out) gives the
 distributions of mean and max |e_P| and max |e_R|, the failure rate (stable = false,
 closed_loop's criteria), and the worst runs with the command that flies each again

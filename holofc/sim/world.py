@@ -223,6 +223,7 @@ class EmulatedWorld:
         """(bytes on the IMU link, mocap payload or None) at t_j = j * 2 ms."""
         t = j * self.dt_s
         self.t_s = t
+        self._stepped = True
         now_ms = (j * STEP_NS) // 1_000_000
         f = self.faults
         plan = f.plan
