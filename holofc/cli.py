@@ -185,6 +185,7 @@ SUBCOMMAND_MODULES: tuple[str, ...] = (
     "holofc.sim.emulate",
     "holofc.daemon.cli",
     "holofc.daemon.replay",
+    "holofc.sim.campaign",
 )
 
 

@@ -7,13 +7,8 @@ def pytest_addoption(parser):
 
 
 def pytest_collection_modifyitems(config, items):
-    # Integration tests start the daemon and the emulated boards in real time; on a shared
-    # 2-core VM a stall of tens of ms can fail one of them. Rerun once (pytest reports
-    # every rerun as R); a real defect fails twice.
-    if config.pluginmanager.hasplugin("rerunfailures"):
-        for item in items:
-            if "integration" in item.keywords and "flaky" not in item.keywords:
-                item.add_marker(pytest.mark.flaky(reruns=1, reruns_delay=2))
+    # No reruns: a flight in a test runs in lockstep on a virtual clock from a seed; the few
+    # real-time tests assert only what a stall of the machine cannot change.
     if config.getoption("--run-slow"):
         return
     skip_slow = pytest.mark.skip(reason="slow: run with --run-slow")

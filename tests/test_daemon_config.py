@@ -100,3 +100,10 @@ def test_cli_refuses_bad_config_with_a_message_and_exit_2(tmp_path):
     assert proc.returncode == 2 and "not Hurwitz" in proc.stderr
     proc = _run("--config", str(good), "--check")
     assert proc.returncode == 0 and 'vehicle = "t1"' in proc.stdout
+
+
+def test_the_uc_timeout_cannot_outlast_the_boards_own():
+    with pytest.raises(ParamError, match="uc_board_timeout_s"):
+        config_from_dict({"failsafe": {"uc_timeout_s": 0.3}})
+    c = config_from_dict({"failsafe": {"uc_timeout_s": 0.3, "uc_board_timeout_s": 0.3}})
+    assert c.failsafe.uc_timeout_s == 0.3

@@ -52,7 +52,7 @@ def flying(cfg=None):
 
 @pytest.mark.parametrize("field, value, match", [
     ("uc_up", False, "uC link not alive"),
-    ("uc_status_age_s", 0.5, "uC link not alive"),
+    ("uc_status_age_s", 0.6, "uC link not alive"),
     ("imu_age_s", 0.06, "IMU link not alive"),
     ("mocap_age_s", 0.2, "mocap not fresh"),
     ("finite", False, "estimate not finite"),

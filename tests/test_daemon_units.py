@@ -117,8 +117,37 @@ def test_mocap_input_rejects_by_reason_and_maps_the_senders_clock():
     # waited 60 ms in the queue: the loop stalled
     assert put(7, now - offset + 20_000_000, now, t_now=now + 60_000_000) is None
     assert m.rejected == {"decode": 2, "invalid": 1, "duplicate": 1, "out_of_order": 1,
-                          "late": 1}
+                          "late": 1, "stamp": 0}
     assert m.n_rejected == 6 and m.last_error == "mocap pose is 5 bytes, expected 44"
+
+
+def test_a_pose_stamped_off_the_senders_clock_changes_nothing_and_a_step_resyncs():
+    """One pose an hour ahead (or behind) is refused ("stamp") and later poses are taken
+    as before; a step of the sender's clock is followed after resync_n poses agree."""
+    m = MocapInput(late_s=0.05, resync_n=10)
+    t, period = 1_000_000_000, 5_000_000
+    cap = 7_000_000_000  # the sender's clock
+
+    def pose(seq, t_cap, t_arr):
+        return m.on_payload(mocap.encode(seq, t_cap, [0.0, 0.0, 1.0], [1, 0, 0, 0]), t_arr, t_arr)
+
+    for k in range(5):
+        assert pose(k, cap + k * period, t + k * period + 150_000) is not None
+    k = 5
+    for ahead in (3600 * 10**9, -600 * 10**9):  # an hour ahead, ten minutes behind
+        assert pose(100 + k, cap + k * period + ahead, t + k * period + 150_000) is None
+        k += 1
+        assert pose(k, cap + k * period, t + k * period + 150_000) is not None
+        k += 1
+    assert m.rejected["stamp"] == 2 and m.clock_steps == 0
+    local = m.t_local_ns
+    cap -= 40 * 10**9  # the sender's clock steps 40 s back
+    results = [pose(k + j, cap + (k + j) * period, t + (k + j) * period + 150_000)
+               for j in range(12)]
+    assert results[:9] == [None] * 9 and all(r is not None for r in results[9:])
+    assert m.clock_steps == 1 and m.rejected["stamp"] == 2 + 9
+    # after the resync, local times go on from where they were (one period apart)
+    assert m.t_local_ns - local == pytest.approx((9 + 3) * period + 0, abs=period)
 
 
 def test_rate_from_pose_recovers_a_constant_rate():

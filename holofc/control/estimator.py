@@ -1,9 +1,14 @@
 """State estimate for the controller from motion capture and the IMU board (Sect. IV-B).
 
 - p_W and R_WB from motion capture (200 Hz). A pose that is non-finite, not newer
-  than the last one, or an implausible jump is rejected and counted, never used.
-- v_W by numerical differentiation of p_W, filtered by a 2nd-order Butterworth
-  (the paper differentiates numerically; the filter and its cut-off are ours).
+  than the last one, sooner after it than half a mocap period, or off the motion model
+  (a gate around the prediction that grows with the time since the last accepted pose)
+  is rejected and counted, never used: no single pose can poison the estimate.
+- v_W by numerical differentiation of consecutive accepted poses (never over less than
+  half a period), filtered by a 2nd-order Butterworth (the paper differentiates
+  numerically; the filter and its cut-off are ours). After a gap (the caller dead-
+  reckoned meanwhile and seeded the estimate), the pose is taken with the seeded
+  velocity and the filter restarts from it.
 - omega_B from the gyros (250 Hz).
 - Between mocap samples, p_W is extrapolated with v_W and R_WB propagated with the
   gyro rate, so the controller sees the pose at the tick time, not 0-5 ms old.
@@ -28,34 +33,58 @@ __all__ = ["PoseEstimator", "MocapCounters"]
 @dataclass
 class MocapCounters:
     accepted: int = 0
+    after_gap: int = 0             # accepted after a gap the caller bridged
     rejected_nonfinite: int = 0
     rejected_out_of_order: int = 0
-    rejected_jump: int = 0
+    rejected_early: int = 0        # within half a period of the last accepted pose
+    rejected_jump: int = 0         # off the motion model's prediction
     rejected_invalid: int = 0
+    reanchored: int = 0            # taken on a consistent track after refusals
 
     @property
     def rejected(self) -> int:
-        return (self.rejected_nonfinite + self.rejected_out_of_order + self.rejected_jump
-                + self.rejected_invalid)
+        return (self.rejected_nonfinite + self.rejected_out_of_order + self.rejected_early
+                + self.rejected_jump + self.rejected_invalid)
 
 
 class PoseEstimator:
-    """Mocap + gyro -> ControllerInput (without alpha, which the servo path provides)."""
+    """Mocap + gyro -> ControllerInput (without alpha, which the servo path provides).
+
+    The gate (on_mocap): a pose at t is compared with the estimate's prediction there,
+    p0 + v (t - t0) and R0 exp([omega_B (t - t0)]x), and refused when it is off by more
+    than margin + v_unc dt + a_unc dt^2 / 2 (position) or margin_rad + w_unc dt +
+    dw_unc dt^2 / 2 (attitude), with dt the time since the last accepted pose: the
+    prediction's own error bound (velocity and rate errors, the largest acceleration).
+    At 200 Hz that is 1.3 cm and 0.055 rad, against the poses' 0.2 mm / 1.5 mrad noise;
+    after 100 ms without a pose 5.5 cm and 0.25 rad; never more than gate_max_m and
+    gate_max_rad: a pose further from where the vehicle was reckoned to be is not taken in
+    flight at all (the failsafe lands blind; on the ground the core restarts the estimate,
+    FlightCore._reacquire). The defaults are bounds of this vehicle (a ~10 m/s^2
+    translational authority, Sect. IV-A's 4.1 rad/s servos) with margin."""
+
+    TRACK_N = 4    # poses off the gate but consistent with one another: a re-anchoring
 
     def __init__(self, mocap_rate_hz: float = 200.0, velocity_filter_hz: float = 15.0,
-                 max_speed_m_s: float = 5.0, jump_margin_m: float = 0.05,
-                 max_rate_rad_s: float = 10.0, jump_margin_rad: float = 0.3):
+                 margin_m: float = 0.01, v_unc_m_s: float = 0.3, a_unc_m_s2: float = 5.0,
+                 margin_rad: float = 0.05, w_unc_rad_s: float = 1.0,
+                 dw_unc_rad_s2: float = 20.0, gate_max_m: float = 0.1,
+                 gate_max_rad: float = 0.3):
         self.mocap_rate_hz = mocap_rate_hz
+        self.min_spacing_s = 0.5 / mocap_rate_hz
+        self._gap_s = 2.5 / mocap_rate_hz   # beyond: a gap (dead reckoning bridged it)
         self._vfilt = Butterworth2(velocity_filter_hz, mocap_rate_hz, 3)
-        self.max_speed_m_s = max_speed_m_s
-        self.jump_margin_m = jump_margin_m
-        self.max_rate_rad_s = max_rate_rad_s
-        self.jump_margin_rad = jump_margin_rad
+        self.margin_m, self.v_unc_m_s, self.a_unc_m_s2 = margin_m, v_unc_m_s, a_unc_m_s2
+        self.margin_rad, self.w_unc_rad_s, self.dw_unc_rad_s2 = (margin_rad, w_unc_rad_s,
+                                                                 dw_unc_rad_s2)
+        self.gate_max_m, self.gate_max_rad = gate_max_m, gate_max_rad
         self.counters = MocapCounters()
         self.reset()
 
     def reset(self) -> None:
-        self.t_mocap_s = -math.inf
+        """No estimate: the next pose is taken as it is (start-up, re-acquisition on the
+        ground)."""
+        self.t_mocap_s = -math.inf   # time of the estimate's anchor (a pose or a seed)
+        self.t_pose_s = -math.inf    # capture time of the last accepted pose
         self.t_gyro_s = -math.inf
         # the estimate as arrays (read by the daemon, the tests) and as floats (the
         # per-tick arithmetic: ~1 us per numpy call on 3-vectors), written together by
@@ -68,7 +97,11 @@ class PoseEstimator:
         self._v = [0.0, 0.0, 0.0]
         self._R = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]  # R_WB row-major
         self._w = [0.0, 0.0, 0.0]
+        self._p_pose = [0.0, 0.0, 0.0]   # the last accepted pose's position
         self._n_pose = 0
+        self._off: list = []             # the latest poses refused in a row (a track?)
+        self.reanchor_jump_m = 0.0       # set by a re-anchoring on_mocap, else 0
+        self.last_innovation_m = 0.0
         self._vfilt.reset(0.0)
 
     # -- inputs --------------------------------------------------------------------------
@@ -78,8 +111,10 @@ class PoseEstimator:
         self.t_gyro_s = t_s
 
     def on_mocap(self, t_s: float, p_W, q_WB, valid: bool = True) -> bool:
-        """Feed one pose (q_WB = w, x, y, z); returns whether it was accepted."""
+        """Feed one pose (q_WB = w, x, y, z); returns whether it was accepted (taken, or
+        re-anchored on: then reanchor_jump_m > 0)."""
         c = self.counters
+        self.reanchor_jump_m = 0.0
         if not valid:
             c.rejected_invalid += 1
             return False
@@ -94,39 +129,104 @@ class PoseEstimator:
         if not 0.5 < nq < 1.5:
             c.rejected_invalid += 1
             return False
-        if t_s <= self.t_mocap_s:
+        if t_s <= self.t_mocap_s or t_s <= self.t_pose_s:
             c.rejected_out_of_order += 1
             return False
         R = quat_to_R_rows(qw / nq, qx / nq, qy / nq, qz / nq)
+        gap = False
         if self._n_pose > 0:
+            dt_pose = t_s - self.t_pose_s
+            if dt_pose < self.min_spacing_s:  # no mocap sends twice within half a period
+                c.rejected_early += 1
+                return False
+            # the prediction at t_s from the anchor (a pose, or the caller's seed)
             dt = t_s - self.t_mocap_s
-            p0 = self._p
-            if math.dist(p, p0) > self.max_speed_m_s * dt + self.jump_margin_m:
-                c.rejected_jump += 1
-                return False
-            # the angle between the two attitudes: trace(R0^T R) = sum of R0_ij R_ij
-            R0 = self._R
-            tr = (R0[0] * R[0] + R0[1] * R[1] + R0[2] * R[2] + R0[3] * R[3] + R0[4] * R[4]
-                  + R0[5] * R[5] + R0[6] * R[6] + R0[7] * R[7] + R0[8] * R[8])
+            (px, py, pz), (vx, vy, vz) = self._p, self._v
+            ex, ey, ez = p[0] - (px + vx * dt), p[1] - (py + vy * dt), p[2] - (pz + vz * dt)
+            innov = math.sqrt(ex * ex + ey * ey + ez * ez)
+            self.last_innovation_m = innov
+            if innov > min(self.gate_max_m, self.margin_m + dt_pose * (
+                    self.v_unc_m_s + 0.5 * self.a_unc_m_s2 * dt_pose)):
+                return self._off_gate(t_s, p, R, innov)
+            wx, wy, wz = self._w
+            P = mul33_rows(self._R, exp_so3_rows(wx * dt, wy * dt, wz * dt))
+            # the angle between prediction and pose: trace(P^T R) = sum of P_ij R_ij
+            tr = (P[0] * R[0] + P[1] * R[1] + P[2] * R[2] + P[3] * R[3] + P[4] * R[4]
+                  + P[5] * R[5] + P[6] * R[6] + P[7] * R[7] + P[8] * R[8])
             dth = math.acos(max(-1.0, min(1.0, (tr - 1.0) / 2.0)))
-            if dth > self.max_rate_rad_s * dt + self.jump_margin_rad:
-                c.rejected_jump += 1
-                return False
-            v = self._vfilt.step_floats([(p[0] - p0[0]) / dt, (p[1] - p0[1]) / dt,
-                                         (p[2] - p0[2]) / dt])
+            if dth > min(self.gate_max_rad, self.margin_rad + dt_pose * (
+                    self.w_unc_rad_s + 0.5 * self.dw_unc_rad_s2 * dt_pose)):
+                return self._off_gate(t_s, p, R, innov)
+            gap = dt_pose > self._gap_s
+            if gap:  # bridged by the caller's seeds: their velocity, the filter from it
+                v = [vx, vy, vz]
+                self._vfilt.reset(np.asarray(v))
+            else:
+                p0 = self._p_pose
+                v = self._vfilt.step_floats([(p[0] - p0[0]) / dt_pose,
+                                             (p[1] - p0[1]) / dt_pose,
+                                             (p[2] - p0[2]) / dt_pose])
             self._v = v
             self.v_W[:] = v
+        self._take(t_s, p, R)
+        if gap:
+            c.after_gap += 1
+        return True
+
+    def _take(self, t_s: float, p: list, R: list) -> None:
         self._p = p
+        self._p_pose = p
         self._R = R
         self.p_W[:] = p
         self.R_WB.flat = R
         self.t_mocap_s = t_s
+        self.t_pose_s = t_s
         self._n_pose += 1
-        c.accepted += 1
+        self._off.clear()
+        self.counters.accepted += 1
+
+    def _off_gate(self, t_s: float, p: list, R: list, innov_m: float) -> bool:
+        """A pose off the prediction: refused, unless it completes a track of TRACK_N
+        such poses in a row that agree with one another (a constant velocity through
+        them within margin_m, attitude steps within margin_rad): then the estimate was
+        wrong (e.g. a gyro at its full scale during a violent motion), not the poses,
+        and it is re-anchored on the track (reanchor_jump_m says by how much; the flight
+        core lands on it). A single outlier, or a train of them between good poses,
+        never forms such a track."""
+        off = self._off
+        if off and not self.min_spacing_s <= t_s - off[-1][0] <= self._gap_s:
+            off.clear()
+        off.append((t_s, p, R))
+        if len(off) > self.TRACK_N:
+            del off[0]
+        if len(off) < self.TRACK_N or not self._consistent(off):
+            self.counters.rejected_jump += 1
+            return False
+        (t0, p0, _), (t1, p1, _) = off[0], off[-1]
+        v = [(p1[i] - p0[i]) / (t1 - t0) for i in range(3)]
+        self._take(t_s, p, R)
+        self._v = v
+        self.v_W[:] = v
+        self._vfilt.reset(np.asarray(v))
+        self.reanchor_jump_m = innov_m
+        self.counters.reanchored += 1
+        return True
+
+    def _consistent(self, off: list) -> bool:
+        for k in range(2, len(off)):
+            (ta, pa, _), (tb, pb, Rb), (tc, pc, Rc) = off[k - 2], off[k - 1], off[k]
+            f = (tc - tb) / (tb - ta)
+            e = math.sqrt(sum((pc[i] - (pb[i] + (pb[i] - pa[i]) * f)) ** 2 for i in range(3)))
+            if e > self.margin_m:
+                return False
+            tr = sum(Rb[i] * Rc[i] for i in range(9))
+            if math.acos(max(-1.0, min(1.0, (tr - 1.0) / 2.0))) > self.margin_rad:
+                return False
         return True
 
     def seed(self, t_s: float, p_W, v_W, R_WB) -> None:
-        """Start from a known state (simulation on the trajectory, or a tested hover)."""
+        """Anchor the estimate at a known state (dead reckoning, a simulation's start);
+        the last accepted pose stays what the gate's bound grows from."""
         self.p_W[:] = p_W
         self.v_W[:] = v_W
         self.R_WB[:] = R_WB
@@ -134,16 +234,24 @@ class PoseEstimator:
         self._v = self.v_W.tolist()
         self._R = self.R_WB.ravel().tolist()
         self.t_mocap_s = t_s
-        self._n_pose = 1
+        if self._n_pose == 0:   # nothing to differentiate against yet: this is the pose
+            self._p_pose = list(self._p)
+            self.t_pose_s = t_s
+            self._n_pose = 1
         self._vfilt.reset(np.asarray(v_W, dtype=float))
 
     # -- output --------------------------------------------------------------------------
+    @property
+    def has_pose(self) -> bool:
+        """Whether a pose (or a seed) anchors the estimate (False after reset())."""
+        return self._n_pose > 0
+
     def mocap_age_s(self, t_s: float) -> float:
-        return t_s - self.t_mocap_s
+        return t_s - self.t_pose_s
 
     def fill(self, t_s: float, x: ControllerInput) -> None:
         """The estimate at time t_s into x (p, v, R, omega): p extrapolated with v, R
-        propagated with omega_B over the time since the pose, R_WB exp([omega_B dt]x)."""
+        propagated with omega_B over the time since the anchor, R_WB exp([omega_B dt]x)."""
         dt = max(0.0, t_s - self.t_mocap_s) if self._n_pose else 0.0
         (px, py, pz), (vx, vy, vz) = self._p, self._v
         x.p_W[:] = (px + vx * dt, py + vy * dt, pz + vz * dt)

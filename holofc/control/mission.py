@@ -31,7 +31,7 @@ from holofc.control.trajectory import (
     step7_integral,
 )
 
-__all__ = ["Mission", "AsIs", "mission_for", "MISSION_SCENARIOS"]
+__all__ = ["Mission", "AsIs", "mission_for", "move_time_s", "MISSION_SCENARIOS"]
 
 MISSION_SCENARIOS = ("hover", "rotate", "eight")
 
@@ -165,6 +165,29 @@ class Mission:
         return name
 
 
+#: the joining moves' limits (take-off, return, landing): a shorter segment is stretched
+#: so that its 7th-order step stays inside them (peak speed 35/16 d/T, acceleration
+#: 7.51 d/T^2; rotation likewise); a config's short ramp_s must not make the return from
+#: the eight's end 0.8 m in 1 s (1.7 m/s, 5.7 m/s^2: saturated, then lost, in lockstep)
+MOVE_SPEED_MAX_M_S = 1.0
+MOVE_ACCEL_MAX_M_S2 = 2.0
+MOVE_RATE_MAX_RAD_S = 1.0
+MOVE_ANG_ACCEL_MAX_RAD_S2 = 2.0
+_STEP7_PEAK_V = 35.0 / 16.0
+_STEP7_PEAK_A = 7.5132
+
+
+def move_time_s(distance_m: float, angle_rad: float, at_least_s: float) -> float:
+    """The shortest duration >= at_least_s of a rest-to-rest 7th-order move within the
+    MOVE_* limits."""
+    d, a = abs(distance_m), abs(angle_rad)
+    return max(at_least_s,
+               _STEP7_PEAK_V * d / MOVE_SPEED_MAX_M_S,
+               math.sqrt(_STEP7_PEAK_A * d / MOVE_ACCEL_MAX_M_S2),
+               _STEP7_PEAK_V * a / MOVE_RATE_MAX_RAD_S,
+               math.sqrt(_STEP7_PEAK_A * a / MOVE_ANG_ACCEL_MAX_RAD_S2))
+
+
 def mission_for(scenario: str, start_p_W, height_m: float = 1.0, idle_s: float = 2.0,
                 takeoff_s: float = 4.0, settle_s: float = 2.0, ramp_s: float = 4.0,
                 duration_s: float | None = None, attitude: np.ndarray | None = None,
@@ -187,13 +210,16 @@ def mission_for(scenario: str, start_p_W, height_m: float = 1.0, idle_s: float =
     scn = _Warped(traj, offset, ramp_s)
     end = Reference()
     scn.fill(scn.duration_s, end)
+    back = float(np.linalg.norm(hover - end.p_W))
+    back_rad = axis_angle(end.R_WD.T)[1]
     segs: list[tuple[str, object]] = [
         ("idle", _Move(p0, p0, eye, eye, idle_s)),
-        ("takeoff", _Move(p0, hover, eye, eye, takeoff_s)),
+        ("takeoff", _Move(p0, hover, eye, eye, move_time_s(height_m, 0.0, takeoff_s))),
         ("settle", _Move(hover, hover, eye, eye, settle_s)),
         (scenario, scn),
-        ("return", _Move(end.p_W.copy(), hover, end.R_WD.copy(), eye, ramp_s)),
-        ("land", _Move(hover, p0, eye, eye, land_s)),
+        ("return", _Move(end.p_W.copy(), hover, end.R_WD.copy(), eye,
+                         move_time_s(back, back_rad, ramp_s))),
+        ("land", _Move(hover, p0, eye, eye, move_time_s(height_m, 0.0, land_s))),
         ("landed", _Move(p0, p0, eye, eye, 1.0)),
     ]
     return Mission(segs)

@@ -96,5 +96,18 @@ class FlightStack:
         out.wbar_cmd_rad_s[:] = [sqrt(v) if v >= 0.0 else -sqrt(-v) for v in cout.w.tolist()]
         return out
 
+    def catch_up(self, n_ticks: int) -> None:
+        """The loop missed n_ticks steps (a stall): the servos held the last TILT_CMD that
+        long, so the Smith predictor's model is advanced n_ticks with that command held
+        (a step with no sample due), as the servos were, instead of resuming the stall
+        behind them. (The ring the demo showed after a 100 ms stall is not this: it is a
+        lightly damped mode of the loop that a stall excites; docs/operations.md.)"""
+        sm = self.smith
+        if sm is None or n_ticks <= 0:
+            return
+        a_des, a_meas = self.out.alpha_des_rad, self.alpha_meas_rad
+        for _ in range(min(n_ticks, 1000)):
+            sm.step(a_des, a_meas, False)
+
     def set_gains(self, gains: Gains) -> None:
         self.controller.set_gains(gains)

@@ -223,11 +223,14 @@ class TrackingController:
         if info == 0:
             u = self._u.tolist()
         else:  # A lost rank (a propeller at w = 0): least squares, flagged
-            sat |= SAT_RANK
-            self.counters.rank += 1
             M = m.A * self.S
-            Mp = np.linalg.pinv(M, rcond=1e-10)
-            u = ((Mp @ self._nu_b + zb - Mp @ (M @ zb)) * self.S).tolist()
+            if np.isfinite(M).all() and np.isfinite(self._nu_b).all():
+                sat |= SAT_RANK
+                self.counters.rank += 1
+                Mp = np.linalg.pinv(M, rcond=1e-10)
+                u = ((Mp @ self._nu_b + zb - Mp @ (M @ zb)) * self.S).tolist()
+            else:  # non-finite inputs (the solver said so): no SVD of NaNs, flagged below
+                u = [math.nan] * (2 * n)
         w_dot = u[:n]
         w_alpha = u[n:]
         if not all(map(math.isfinite, u)):

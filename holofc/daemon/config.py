@@ -167,11 +167,22 @@ class FailsafeSection(Section):
     imu_stale_s: float = param(0.05, "s", 0.012, 0.5,
                                "no IMU_DATA for this long: 12 frames at 250 Hz. In flight -> "
                                "landing on body rates from the poses")
-    uc_status_stale_s: float = param(0.35, "s", 0.15, 2.0,
-                                     "no UC_STATUS (10 Hz) for this long: the uC link is lost")
+    uc_status_stale_s: float = param(0.55, "s", 0.15, 2.0,
+                                     "no UC_STATUS (10 Hz) for this long: the uC link is "
+                                     "lost. 5 statuses in a row: at a bit error rate of "
+                                     "1e-3 (12 % of frames lost) 3 in a row ended 3 of 200 "
+                                     "campaign flights on uc_lost; 5 in a row: 0.12^5 = 2.5e-5 "
+                                     "per status")
+    uc_board_timeout_s: float = param(0.1, "s", 0.02, 1.0,
+                                      "the uC board's own command timeout: the firmware's "
+                                      "UC_CMD_TIMEOUT_MS (100 ms, firmware/README.md); other "
+                                      "only for an emulated board built so (holofc emulate "
+                                      "--uc-timeout-ms)")
     uc_timeout_s: float = param(0.1, "s", 0.02, 1.0,
                                 "no SPIN_CMD written for this long: the uC board's own command "
-                                "timeout (firmware/README.md) has stopped the motors -> stop")
+                                "timeout has stopped the motors -> stop. At most "
+                                "uc_board_timeout_s: beyond it the board has stopped them "
+                                "already")
     overrun_ticks: int = param(25, "-", 2, 1000,
                                "missed deadlines in a row (50 ms at 500 Hz, half the uC board's "
                                "command timeout) -> landing while the loop still runs")
@@ -215,6 +226,14 @@ class FailsafeSection(Section):
     shutdown_land_max_s: float = param(12.0, "s", 1.0, 60.0,
                                        "SIGTERM in flight: land, stop motors after this at the "
                                        "latest (below the unit's TimeoutStopSec)")
+
+
+    def _check_relations(self) -> None:
+        if self.uc_timeout_s > self.uc_board_timeout_s:
+            raise ParamError(f"failsafe.uc_timeout_s = {self.uc_timeout_s} s is above "
+                             f"failsafe.uc_board_timeout_s = {self.uc_board_timeout_s} s: the "
+                             "board stops the motors after its own timeout, the daemon must "
+                             "not wait longer than that to know it")
 
 
 @dataclass(frozen=True)

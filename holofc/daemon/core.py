@@ -61,7 +61,7 @@ from holofc.daemon.services import Services
 from holofc.daemon.supervisor import Action, Event, Health, State, Supervisor
 from holofc.daemon.telemetry import FlightStats
 from holofc.model.actuators import RateSampler
-from holofc.model.so3 import parse_attitude, quat_to_R, rpy_from_R, rpy_from_rows
+from holofc.model.so3 import parse_attitude, rpy_from_R, rpy_from_rows
 from holofc.params import ParamError, Params, params_to_toml
 
 __all__ = ["FlightCore", "CoreInput", "CoreOutput", "Request", "SHUTDOWN_PATH",
@@ -194,7 +194,10 @@ class FlightCore:
                                         round(dc.imu_phase_max_step_us * 1e3))
                            if dc.imu_phase_lock and self._spin_align else None)
         self.dr = DeadReckoner()
-        self.mocap_reseeds = 0             # estimator restarted from a pose after a gap
+        self.mocap_reseeds = 0             # a pose accepted after dead reckoning bridged a gap
+        self.mocap_reacquired = 0          # estimator restarted on the ground (_reacquire)
+        self.mocap_jumps = 0               # re-anchored on mocap in flight (-> landing)
+        self._t_pose_seen_ns: int | None = None  # arrival of the last pose MocapInput passed
         self.imu_substituted_ticks = 0     # ticks flown on pose rates and modelled tilts
         self.ticks = 0
         self.t_s = 0.0                     # time of the current / last tick
@@ -305,6 +308,7 @@ class FlightCore:
         imu = self.imu
         uc = self.uc
         fs = self.cfg.failsafe
+        h.mocap_jump = False
         # -- links and bytes
         for t_ev, link, up, reason in inp.links:
             self._on_link(t_ev, link, up, reason)
@@ -350,6 +354,8 @@ class FlightCore:
         h.rate_rad_s = math.sqrt(wx ** 2 + wy ** 2 + wz ** 2)
         h.finite = math.isfinite(h.z_m + h.speed_m_s + h.tilt_rad + (p[0] + p[1]))
         if not sup.action.flying:
+            if self.stack.estimator.has_pose and h.mocap_age_s > fs.mocap_stale_s:
+                self._reacquire(t_ns)
             h.nonfinite = False
             h.saturated = False
             h.position_error_m = 0.0
@@ -363,6 +369,8 @@ class FlightCore:
         if act is not self._prev_action:
             self._enter(act, self._prev_action, t_s, t_ns)
             self._prev_action = act
+        elif h.mocap_jump and act is Action.LAND:
+            self._enter(act, act, t_s, t_ns)  # landing already: from where mocap says
         if sup.flight_ended:
             sup.flight_ended = False
             self._end_flight()
@@ -374,6 +382,8 @@ class FlightCore:
             spin_due = self.spin_sampler.due(t_s)
         self._spin_sent = self._tilt_sent = 0
         if act.flying:
+            if missed:
+                st.catch_up(missed)  # the servo path over the ticks the stall skipped
             if act is Action.BLIND or h.mocap_age_s > self._dr_after_s:
                 self._dead_reckon(t_s)
             if h.imu_age_s > self._gyro_after_s:
@@ -426,30 +436,46 @@ class FlightCore:
         pose = m.on_payload(payload, t_arr_ns, t_ns)
         if pose is None:
             return
+        self._t_pose_seen_ns = t_arr_ns
         st = self.stack
+        est = st.estimator
         t_pose = (m.t_local_ns - self.t0_ns) * 1e-9
-        good = True
+        # gated against the estimate, which dead reckoning anchors while poses are missing:
+        # a pose after a gap must agree with where the vehicle was reckoned to be
+        if not st.on_mocap(t_pose, pose.p_W, pose.q_WB, True):
+            return
+        if est.reanchor_jump_m and self.sup.action in (Action.MISSION, Action.LAND):
+            # the poses agree with one another, not with the estimate: it was wrong
+            self.health.mocap_jump = True
+            self.mocap_jumps += 1
         if self.sup.action is Action.BLIND:
-            self._last_pose, self._last_pose_t_s = pose, t_pose  # for the recovery
+            # blind landing: the dead reckoning follows the poses that agree with it (the
+            # landing goes on mocap once they have agreed for mocap_recover_s)
+            self._last_pose, self._last_pose_t_s = pose, t_pose
+            self.dr.start(t_pose, est.p_W, est.v_W, est.R_WB)
         elif self.dr.active:
-            # back after a gap: the estimator restarts from this pose with the
-            # dead-reckoned velocity (on_mocap would refuse it: older than the seed)
-            R = quat_to_R(pose.q_WB)
-            st.estimator.seed(t_pose, pose.p_W, self.dr.v, R)
             self.dr.stop()
             self.mocap_reseeds += 1
-            self.rates_from_pose.on_pose(t_pose, st.estimator.R_WB)
-            self._lat_mocap_ns = t_arr_ns
-        else:
-            good = st.on_mocap(t_pose, pose.p_W, pose.q_WB, True)
-            if good:
-                self.rates_from_pose.on_pose(t_pose, st.estimator.R_WB)
-                self._lat_mocap_ns = t_arr_ns
-        if good:
-            last = self._t_good_mocap_ns
-            if last is None or t_arr_ns - last > 3 * self._mocap_period_ns:
-                self._t_run_start_ns = t_arr_ns
-            self._t_good_mocap_ns = t_arr_ns
+        self.rates_from_pose.on_pose(t_pose, est.R_WB)
+        self._lat_mocap_ns = t_arr_ns
+        last = self._t_good_mocap_ns
+        if last is None or t_arr_ns - last > 3 * self._mocap_period_ns:
+            self._t_run_start_ns = t_arr_ns
+        self._t_good_mocap_ns = t_arr_ns
+
+    def _reacquire(self, t_ns: int) -> None:
+        """On the ground only: poses arrive but none has passed the estimator's gate for
+        mocap_stale_s (the vehicle was carried, mocap was recalibrated, the estimate was
+        wrong): the estimator starts again from the next pose. In flight this never
+        happens; there the failsafe lands blind instead."""
+        seen, good = self._t_pose_seen_ns, self._t_good_mocap_ns
+        if seen is None or t_ns - seen > 3 * self._mocap_period_ns:
+            return  # no poses arriving: nothing to start from
+        if good is not None and (t_ns - good) * 1e-9 <= self.cfg.failsafe.mocap_stale_s:
+            return
+        self.stack.estimator.reset()
+        self.mocap_reacquired += 1
+        self.event("mocap", "no pose passed the gate on the ground: estimator restarted")
 
     def _align_spin(self, tick: int) -> None:
         """Count which tick parity the IMU frames are consumed on; every 250 frames, send
@@ -732,10 +758,8 @@ class FlightCore:
                                          margin_m=fs.touchdown_margin_m, hold_s=0.0), t_s)
         elif act is Action.LAND:
             if prev is Action.BLIND and self._last_pose is not None:
-                # mocap is back: continue from the last pose, with the dead-reckoned speed
-                pose = self._last_pose
-                st.estimator.seed(self._last_pose_t_s, pose.p_W, self.dr.v,
-                                  quat_to_R(pose.q_WB))
+                # mocap is back (poses that agreed with the dead reckoning, which has
+                # followed them since, _on_pose): the landing goes on mocap from here
                 self.dr.stop()
                 self.mocap_reseeds += 1
                 self._last_pose = None

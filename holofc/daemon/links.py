@@ -245,7 +245,7 @@ class UcLink:
 
 
 #: why a mocap sample was not fed to the estimator (the estimator adds its own reasons)
-MOCAP_REASONS = ("decode", "invalid", "duplicate", "out_of_order", "late")
+MOCAP_REASONS = ("decode", "invalid", "duplicate", "out_of_order", "late", "stamp")
 
 
 class MocapInput:
@@ -255,17 +255,28 @@ class MocapInput:
     offset the smallest arrival - capture seen (the fastest transport), allowed to creep
     up slowly (clock drift). Differences of t_local are then the sender's sample
     spacing, without the transport's jitter, which the estimator differentiates.
+
+    A pose whose stamp disagrees with that offset by more than the transport can explain
+    (captured after it arrived, beyond step_tol; or more than late_s before) is refused
+    ("stamp") and changes nothing: a single pose stamped an hour ahead cannot make every
+    later pose look out of order. Only when resync_n poses in a row agree on a new offset
+    (within 5 ms) is it taken: the sender's clock has stepped (counted in clock_steps).
     """
 
-    def __init__(self, late_s: float = 0.05, drift_gain: float = 1e-3) -> None:
+    def __init__(self, late_s: float = 0.05, drift_gain: float = 1e-3,
+                 step_tol_s: float = 0.02, resync_n: int = 10) -> None:
         self.late_ns = int(late_s * 1e9)
+        self.step_tol_ns = int(step_tol_s * 1e9)
+        self.resync_n = resync_n
         self.drift_gain = drift_gain
         self.rejected = dict.fromkeys(MOCAP_REASONS, 0)
         self.received = 0
+        self.clock_steps = 0
         self.last_error = ""
         self.offset_ns: int | None = None
         self._last_seq: int | None = None
         self._last_capture_ns: int | None = None
+        self._cand: list[int] = []   # arrival - capture of consecutive off-offset poses
         self.t_arrival_ns = 0     # arrival of the last sample that passed the checks
         self.t_local_ns = 0       # its capture time on our clock
 
@@ -274,7 +285,7 @@ class MocapInput:
         return sum(self.rejected.values())
 
     def on_payload(self, payload, t_arr_ns: int, t_now_ns: int) -> MocapPose | None:
-        """The pose if it passes decode, validity, order and age checks, else None."""
+        """The pose if it passes decode, validity, order and time checks, else None."""
         self.received += 1
         try:
             pose = decode_mocap(payload)
@@ -289,28 +300,50 @@ class MocapInput:
         if self._last_seq is not None and pose.seq == self._last_seq:
             self.rejected["duplicate"] += 1
             return None
-        if self._last_capture_ns is not None and pose.t_ns <= self._last_capture_ns:
-            self.rejected["out_of_order"] += 1
-            return None
         self._last_seq = pose.seq
-        self._last_capture_ns = pose.t_ns
-        if not pose.valid:
+        if not pose.valid:  # tracking lost: its stamp and values mean nothing
             self.rejected["invalid"] += 1
             return None
         if t_now_ns - t_arr_ns > self.late_ns:  # waited in the queue: the loop was stalled
             self.rejected["late"] += 1
             return None
         d = t_arr_ns - pose.t_ns
-        if self.offset_ns is None or d < self.offset_ns:
-            self.offset_ns = d
+        off = self.offset_ns
+        if off is not None and not off - self.step_tol_ns <= d <= off + self.late_ns:
+            if not self._resync(d):
+                self.rejected["stamp"] += 1
+                self.last_error = (f"pose seq {pose.seq} stamped {(off - d) * 1e-9:+.3f} s "
+                                   "off the sender's clock")
+                return None
         else:
-            self.offset_ns += int((d - self.offset_ns) * self.drift_gain)
+            self._cand.clear()
+            if self._last_capture_ns is not None and pose.t_ns <= self._last_capture_ns:
+                self.rejected["out_of_order"] += 1
+                return None
+            if off is None or d < off:
+                self.offset_ns = d
+            else:
+                self.offset_ns = off + int((d - off) * self.drift_gain)
+        self._last_capture_ns = pose.t_ns
         self.t_arrival_ns = t_arr_ns
         self.t_local_ns = pose.t_ns + self.offset_ns
         return pose
 
+    def _resync(self, d: int) -> bool:
+        """d off the offset: a step of the sender's clock once resync_n agree."""
+        c = self._cand
+        if c and abs(d - c[0]) > 5_000_000:
+            c.clear()
+        c.append(d)
+        if len(c) < self.resync_n:
+            return False
+        self.offset_ns = min(c)
+        self.clock_steps += 1
+        c.clear()
+        return True
+
     def counters(self) -> dict:
-        return dict(self.rejected, received=self.received)
+        return dict(self.rejected, received=self.received, clock_steps=self.clock_steps)
 
 
 class RateFromPose:

@@ -16,7 +16,7 @@ import math
 
 import numpy as np
 
-from holofc.control.mission import Mission
+from holofc.control.mission import Mission, move_time_s
 from holofc.control.tracking import Reference
 from holofc.control.trajectory import axis_angle, step7
 from holofc.model.so3 import rot_z
@@ -154,9 +154,14 @@ def return_and_land(ref_now: Reference, hover_p_W, ground_z_m: float, *, return_
     eye = np.eye(3)
     ground = np.array([hover[0], hover[1], ground_z_m])
     z = np.zeros(3)
+    # within the mission's move limits (a longer way back takes longer than return_s);
+    # the start's speed counts as distance to brake from
+    d = float(np.linalg.norm(hover - ref_now.p_W) + np.linalg.norm(ref_now.v_W) * return_s)
+    t_ret = move_time_s(d, axis_angle(ref_now.R_WD.T)[1], return_s)
     return Mission([
         ("return", HermiteMove(ref_now.p_W, ref_now.v_W, ref_now.a_W, ref_now.j_W, hover,
-                               ref_now.R_WD, eye, return_s)),
-        ("land", HermiteMove(hover, z, z, z, ground, eye, eye, land_s)),
+                               ref_now.R_WD, eye, t_ret)),
+        ("land", HermiteMove(hover, z, z, z, ground, eye, eye,
+                             move_time_s(hover[2] - ground_z_m, 0.0, land_s))),
         ("landed", Hold(ground, eye, 1.0)),
     ])

@@ -48,6 +48,7 @@ class Action(IntEnum):
 
 class Fault(StrEnum):
     MOCAP_STALE = "mocap_stale"
+    MOCAP_JUMP = "mocap_jump"
     IMU_STALE = "imu_stale"
     UC_LOST = "uc_lost"
     UC_NOT_ARMED = "uc_not_armed"
@@ -66,6 +67,7 @@ class Fault(StrEnum):
 #: Action taken in flight for each fault. Order of severity: LAND < BLIND < STOP.
 FAULT_ACTION: dict[Fault, Action] = {
     Fault.MOCAP_STALE: Action.BLIND,          # no position: dead reckoning, descend
+    Fault.MOCAP_JUMP: Action.LAND,            # the estimate was wrong: land where mocap says
     Fault.IMU_STALE: Action.LAND,             # no gyro: body rates from the poses, descend
     Fault.UC_LOST: Action.LAND,               # commands may not arrive: descend meanwhile
     Fault.UC_NOT_ARMED: Action.STOP,          # the board has stopped the motors already
@@ -116,6 +118,7 @@ class Health:
     uc_state: int = -1                  # UcState of the last UC_STATUS since the link is up
     uc_write_age_s: float = 0.0         # since the last SPIN_CMD the link took
     missed: int = 0                     # deadlines missed before this tick
+    mocap_jump: bool = False            # the estimate was re-anchored on mocap this tick
     nonfinite: bool = False             # controller output not finite this tick
     saturated: bool = False             # controller saturation flags this tick
     position_error_m: float = 0.0
@@ -296,6 +299,8 @@ class Supervisor:
             out.append(Fault.UC_NOT_ARMED)
         if h.mocap_age_s > c.mocap_stale_s:
             out.append(Fault.MOCAP_STALE)
+        if h.mocap_jump:
+            out.append(Fault.MOCAP_JUMP)
         if h.imu_age_s > c.imu_stale_s:
             out.append(Fault.IMU_STALE)
         if h.uc_write_age_s > c.uc_timeout_s:

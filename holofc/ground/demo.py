@@ -80,7 +80,7 @@ MACHINE_STALL_MS = 50.0
 # 50-160 ms, CPU steal), widened so that the demo tests the flight, not the machine; the
 # deployed bounds (docs/operations.md) are tested on an injected clock
 SHARED_MACHINE_FAILSAFE = {"overrun_ticks": 100, "imu_stale_s": 0.2, "mocap_stale_s": 0.3,
-                           "uc_timeout_s": 0.3}
+                           "uc_timeout_s": 0.3, "uc_board_timeout_s": 0.3}
 SHARED_MACHINE_UC_TIMEOUT_MS = 300   # the emulated board's, with failsafe.uc_timeout_s
 
 # Runs a child with PR_SET_PDEATHSIG, then execs it: if the demo is killed (even SIGKILL)

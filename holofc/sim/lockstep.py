@@ -53,6 +53,7 @@ __all__ = ["Transport", "CoreFaults", "LockstepConfig", "LockstepResult", "run_l
            "GroundScript", "OUTCOMES", "lockstep_daemon_config"]
 
 _UART_NS_PER_BYTE = 86_806   # 115200 baud 8N1: 10 bits per byte
+_FOREIGN_SEQ = 0x4000_0000   # an injected pose's seq: another sender's numbering
 
 #: flight outcomes (holofc.sim.campaign judges them against the faults flown)
 OUTCOMES = ("completed", "landed_failsafe", "stopped_failsafe", "not_flown", "lost_control")
@@ -94,7 +95,8 @@ class CoreFaults:
     link_losses     (link, t, d): "imu" | "uc" port gone for d (down, then up again)
     uc_blackouts    (t, d): host -> uC bytes lost for d (a loose wire: the board times out)
     mocap           (kind, t, a, b): pose-stream faults, kind one of
-                    glitch_off_grid (a = offset m, an extra pose between two grid poses),
+                    glitch_off_grid (a = offset m, an extra pose b s after a grid pose,
+                    default 2.5 ms),
                     glitch (a = offset m, one grid pose displaced),
                     offset (a = offset m along x, for b s),
                     future (a = s ahead: one pose stamped in the future, tracking lost),
@@ -139,7 +141,6 @@ class LockstepConfig:
     failsafe: dict = field(default_factory=dict)   # [failsafe] overrides
     mission: dict = field(default_factory=dict)    # [mission] overrides
     daemon: dict = field(default_factory=dict)     # [daemon] overrides
-    uc_timeout_ms: int = 100             # the emulated board's (firmware: 100 ms)
     sensor_noise: bool = True
     log_path: str | None = None          # write the flight log (MCAP) here
     max_s: float | None = None           # give up after this much virtual time
@@ -161,8 +162,7 @@ class LockstepConfig:
                 "transport": self.transport.as_dict(), "core_phase_ns": self.core_phase_ns,
                 "faults": self.faults.as_dict(), "core_faults": self.core_faults.as_dict(),
                 "failsafe": dict(self.failsafe), "mission": dict(self.mission),
-                "daemon": dict(self.daemon), "uc_timeout_ms": self.uc_timeout_ms,
-                "sensor_noise": self.sensor_noise}
+                "daemon": dict(self.daemon), "sensor_noise": self.sensor_noise}
 
 
 def lockstep_daemon_config(cfg: LockstepConfig, vehicle: str = "lockstep") -> DaemonConfig:
@@ -357,11 +357,12 @@ class _MocapFaults:
             if kind == "glitch":
                 out[-1] = (0, _displace(p, a))
             elif kind == "glitch_off_grid":
-                out.append((2_500_000, _displace(_restamp(p, 2_500_000), a, seq_add=1)))
+                dt = int((b or 2.5e-3) * 1e9)   # b: its capture time after the grid pose
+                out.append((dt, _displace(_restamp(p, dt), a, seq_add=_FOREIGN_SEQ)))
             elif kind == "future":
-                out.append((100_000, _restamp(p, int(a * 1e9), valid=False, seq_add=1)))
+                out.append((100_000, _restamp(p, int(a * 1e9), valid=False, seq_add=_FOREIGN_SEQ)))
             elif kind == "past":
-                out.append((100_000, _restamp(p, -int(a * 1e9), seq_add=1)))
+                out.append((100_000, _restamp(p, -int(a * 1e9), seq_add=_FOREIGN_SEQ)))
             elif kind == "duplicate":
                 out.append((50_000, p))
             elif kind == "reorder":
@@ -407,8 +408,10 @@ def run_lockstep(cfg: LockstepConfig, params: Params | None = None, *,
     duration = cfg.duration_s if cfg.duration_s is not None else _default_duration(cfg.scenario)
     rng = np.random.default_rng([cfg.seed, 2])   # transport and phase: their own stream
     tr = cfg.transport
+    # the emulated board's command timeout is the one the daemon is told the board has
     world = EmulatedWorld(params, seed=cfg.seed, faults=cfg.faults,
-                          sensor_noise=cfg.sensor_noise, uc_cmd_timeout_ms=cfg.uc_timeout_ms,
+                          sensor_noise=cfg.sensor_noise,
+                          uc_cmd_timeout_ms=round(dcfg.failsafe.uc_board_timeout_s * 1000),
                           airborne=airborne)
     core = FlightCore(dcfg, params, t0_ns=0)
     if script is not None and hasattr(script, "attach"):
@@ -530,7 +533,7 @@ def run_lockstep(cfg: LockstepConfig, params: Params | None = None, *,
                 events.extend(out.events)
             for rid, obj in out.replies:
                 if rid > 1_000_000:
-                    ext_replies.append((rid, obj))
+                    ext_replies.append((rid, obj, core.sup.state.name))
                 else:
                     script.on_reply(rid, obj)
             if out.log_close and recorder is not None:
@@ -559,7 +562,8 @@ def run_lockstep(cfg: LockstepConfig, params: Params | None = None, *,
         recorder.close()
     sim_s = (j + 1) * STEP_NS * 1e-9
     res = _judge(cfg, core, world, script, mon, sim_s, events, until_s)
-    res.counters["extra_replies"] = [obj for _, obj in ext_replies]
+    res.counters["extra_replies"] = [dict(obj, state=st) if isinstance(obj, dict) else obj
+                                     for _, obj, st in ext_replies]
     res.counters["mocap_faults_injected"] = mfaults.injected
     res.core, res.world = core, world
     if cfg.log_path is not None and Path(cfg.log_path).exists():
@@ -672,13 +676,14 @@ def _judge(cfg, core, world, script, mon, sim_s, event_list, until_s) -> Lockste
     elif mon.max_att_err > _TruthMonitor.LOC_ATTITUDE_RAD:
         outcome, reason = "lost_control", (f"attitude error {mon.max_att_err:.2f} rad at "
                                            f"{mon.t_max_att_err:.2f} s")
+    elif mon.stop is not None and mon.stop[1] > _TruthMonitor.LOC_STOP_HEIGHT_M:
+        # (the fall that follows is the stop's; the campaign judges whether it was promised)
+        outcome = "stopped_failsafe"
+        reason = (f"motors stopped at {mon.stop[1]:.2f} m ({first_stop or 'no fault'})")
     elif any(v > _TruthMonitor.CRASH_SPEED_M_S or a > _TruthMonitor.CRASH_TILT_RAD
              for _, v, a in mon.touchdowns):
         t, v, a = max(mon.touchdowns, key=lambda x: x[1])
         outcome, reason = "lost_control", f"crash: touchdown at {v:.2f} m/s, tilt {a:.2f} rad"
-    elif mon.stop is not None and mon.stop[1] > _TruthMonitor.LOC_STOP_HEIGHT_M:
-        outcome = "stopped_failsafe"
-        reason = (f"motors stopped at {mon.stop[1]:.2f} m ({first_stop or 'no fault'})")
     elif not script.flew:
         outcome = "not_flown"
         reason = ("arming refused: " + script.arm_refusals[-1] if script.arm_refusals

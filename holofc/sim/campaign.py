@@ -1,0 +1,471 @@
+"""Fault campaigns: many lockstep flights, each with a fault schedule drawn from a seed.
+
+Every flight is a short mission (take-off, a hover or a piece of the eight-shape, return,
+landing) flown in lockstep (holofc.sim.lockstep) with one to three faults at random
+times in the air, drawn from FAULTS: mocap dropouts, pose glitches on and off the grid,
+poses stamped in the future or the past, clock steps, duplicated and reordered poses,
+IMU stalls, bit errors and garbage on both links, IMU board resets, uC board timeouts,
+link loss, stalls of the whole loop, bad parameter sets. Each fault kind says what the
+documented failsafes (docs/operations.md) promise for it:
+
+  completed         the fault is absorbed: the mission ends as planned, no failsafe
+  landed_failsafe   a failsafe lands the vehicle (blind, on pose rates, on mocap)
+  stopped_failsafe  the motors stop in the air: only where the uC board's own 100 ms
+                    command timeout acts (no SPIN_CMD reached it), or neither position
+                    nor rates are left (mocap and IMU both stale)
+
+Durations are drawn away from the bounds (not 80-150 ms for a mocap dropout, whose
+failsafe acts at 100 ms), so each fault has one promised outcome. A flight whose outcome
+is not among its faults' promises is a defect; a loss of control (attitude error over
+0.5 rad, motors stopped above 0.3 m where a landing was promised, a touchdown faster than
+a 0.3 m fall, a diverged plant) always is.
+
+Flight i of a campaign with seed S is flown from the seed SeedSequence([S, i]): the report
+names `holofc campaign --seed S --only i` as its reproducer (--keep DIR writes its flight
+log, which `holofc replay` flies again). Results do not depend on the number of workers.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from holofc.sim.emu_faults import FaultPlan
+from holofc.sim.lockstep import CoreFaults, LockstepConfig, run_lockstep
+
+__all__ = ["FAULTS", "FaultSpec", "draw_flight", "fly", "run_campaign", "register",
+           "PROMISES"]
+
+PROMISES = ("completed", "landed_failsafe", "stopped_failsafe")
+_RANK = {"completed": 0, "landed_failsafe": 1, "stopped_failsafe": 2}
+
+# the campaign's mission: short segments so that a flight is ~16 s of virtual time
+MISSION = {"idle_s": 0.5, "takeoff_s": 2.5, "settle_s": 0.5, "ramp_s": 1.0, "land_s": 2.5}
+SCENARIO_S = 8.0
+T_FLY_S = 1.0                 # the ground script's fly, about (arm at 0.5 s)
+T_FAULT_LO_S = 4.6            # in the air (take-off ends at ~4.5 s) ...
+T_FAULT_HI_S = 12.5           # ... until the scenario's end (the return starts ~14 s)
+
+
+@dataclass(frozen=True)
+class FaultSpec:
+    kind: str
+    t_s: float
+    params: dict
+    promise: str          # what the documented failsafes promise for it alone
+    input: str = ""       # "mocap" | "imu" | "uc" | "loop" | "" (which input it starves)
+    dur_s: float = 0.0    # how long it starves that input (0: a one-off)
+
+    def as_dict(self) -> dict:
+        return {"kind": self.kind, "t_s": round(self.t_s, 4), "params": self.params,
+                "promise": self.promise}
+
+
+def _u(rng, lo, hi) -> float:
+    return float(rng.uniform(lo, hi))
+
+
+def _logu(rng, lo, hi) -> float:
+    return float(math.exp(rng.uniform(math.log(lo), math.log(hi))))
+
+
+def _dropout(rng, t):
+    if rng.random() < 0.5:
+        d = _u(rng, 0.02, 0.08)
+        return {"d_s": d}, "completed", "mocap", d
+    d = _u(rng, 0.15, 1.0)
+    return {"d_s": d}, "landed_failsafe", "mocap", d
+
+
+def _imu_stall(rng, t):
+    if rng.random() < 0.5:
+        d = _u(rng, 0.005, 0.03)
+        return {"d_s": d}, "completed", "imu", d
+    d = _u(rng, 0.08, 1.0)
+    return {"d_s": d}, "landed_failsafe", "imu", d
+
+
+def _loop_stall(rng, t):
+    r = rng.random()
+    if r < 0.4:
+        d = _u(rng, 0.005, 0.04)      # under the overrun bound (25 ticks, 50 ms)
+        return {"d_s": d}, "completed", "", 0.0
+    if r < 0.7:
+        d = _u(rng, 0.06, 0.09)       # overrun -> landing; under the board's 100 ms
+        return {"d_s": d}, "landed_failsafe", "", 0.0
+    d = _u(rng, 0.12, 0.3)            # the board's own timeout stops the motors
+    return {"d_s": d}, "stopped_failsafe", "loop", d
+
+
+def _uc_blackout(rng, t):
+    if rng.random() < 0.5:
+        d = _u(rng, 0.01, 0.07)
+        return {"d_s": d}, "completed", "", 0.0
+    d = _u(rng, 0.15, 0.5)
+    return {"d_s": d}, "stopped_failsafe", "uc", d
+
+
+def _link_loss(rng, t):
+    link = "imu" if rng.random() < 0.5 else "uc"
+    if link == "imu":
+        if rng.random() < 0.5:
+            d = _u(rng, 0.005, 0.03)
+            return {"link": "imu", "d_s": d}, "completed", "imu", d
+        d = _u(rng, 0.08, 1.0)
+        return {"link": "imu", "d_s": d}, "landed_failsafe", "imu", d
+    # the uC port gone: UC_LOST lands at once; past the board's timeout it stops
+    if rng.random() < 0.5:
+        d = _u(rng, 0.01, 0.07)
+        return {"link": "uc", "d_s": d}, "landed_failsafe", "", 0.0
+    d = _u(rng, 0.15, 1.0)
+    return {"link": "uc", "d_s": d}, "stopped_failsafe", "uc", d
+
+
+def _glitch(rng, t):
+    return {"offset_m": _u(rng, 0.02, 0.5), "repeat": int(rng.integers(1, 6))}, \
+        "completed", "", 0.0
+
+
+def _glitch_off_grid(rng, t):
+    return {"offset_m": _u(rng, 0.01, 0.5), "after_s": _u(rng, 5e-5, 2.5e-3),
+            "repeat": int(rng.integers(1, 6))}, "completed", "", 0.0
+
+
+def _offset(rng, t):
+    d = _u(rng, 0.2, 2.0)
+    return ({"offset_m": _u(rng, 0.2, 2.0) * (1 if rng.random() < 0.5 else -1), "d_s": d},
+            "landed_failsafe", "mocap", d)
+
+
+def _stamp(kind):
+    def gen(rng, t):
+        if kind == "future":
+            return {"ahead_s": _logu(rng, 0.1, 3600.0)}, "completed", "", 0.0
+        if kind == "past":
+            return {"behind_s": _logu(rng, 0.06, 600.0)}, "completed", "", 0.0
+        return ({"step_s": _logu(rng, 0.1, 100.0) * (1 if rng.random() < 0.5 else -1)},
+                "completed", "", 0.0)
+    return gen
+
+
+def _simple(params=None):
+    def gen(rng, t):
+        return dict(params or {}), "completed", "", 0.0
+    return gen
+
+
+def _ber(rng, t):
+    return {"ber": _logu(rng, 1e-4, 1e-3)}, "completed", "", 0.0
+
+
+def _garbage(rng, t):
+    return {"bytes": int(rng.integers(1, 2000))}, "completed", "", 0.0
+
+
+# payloads of bad parameter sets (each must be refused and change nothing)
+_BAD_SETS = [
+    b'{"changes": {"gains.K_p3": [1e5, 1e5, 1e5]}}',          # not Hurwitz with K_p1 K_p2
+    b'{"changes": {"gains.k_H": ' + b"9" * 400 + b"}}",       # a 400-digit integer
+    b'\xff\xfe{"changes": {}}',                                # not UTF-8
+    b'{"changes": {"gains.K_x": 1.0}}',                        # unknown key
+    b'{"changes": {"vehicle.mass_kg": 1.5}}',                  # not live-settable in flight
+    b'{"changes": {"gains.K_w1": [55.5, "a", 55.5]}}',         # not a number
+    b'{"changes": {"nullspace.k_h2": NaN}}',                   # not JSON (NaN is not JSON)
+    b'[1, 2, 3]',                                              # not an object
+]
+
+
+def _bad_params(rng, t):
+    return {"payload": int(rng.integers(0, len(_BAD_SETS)))}, "completed", "", 0.0
+
+
+#: kind -> (weight, generator(rng, t) -> (params, promise, starved input, duration))
+FAULTS = {
+    "mocap_dropout": (3, _dropout),
+    "glitch": (2, _glitch),
+    "glitch_off_grid": (2, _glitch_off_grid),
+    "mocap_offset": (1, _offset),
+    "future": (1, _stamp("future")),
+    "past": (1, _stamp("past")),
+    "clock_step": (1, _stamp("clock_step")),
+    "duplicate": (1, _simple()),
+    "reorder": (1, _simple()),
+    "imu_stall": (2, _imu_stall),
+    "ber": (2, _ber),
+    "garbage": (1, _garbage),
+    "imu_reset": (1, _simple()),
+    "uc_blackout": (2, _uc_blackout),
+    "link_loss": (2, _link_loss),
+    "loop_stall": (3, _loop_stall),
+    "bad_params": (2, _bad_params),
+}
+
+
+@dataclass
+class Flight:
+    index: int
+    seed: int
+    scenario: str
+    faults: list = field(default_factory=list)
+
+    def allowed(self) -> set[str]:
+        """The outcomes the documented failsafes promise for this schedule."""
+        worst = max((_RANK[f.promise] for f in self.faults), default=0)
+        allowed = {PROMISES[worst]}
+        if worst == 2:  # a stop that found the vehicle already landing low, or down
+            allowed.add("landed_failsafe")
+        # mocap and IMU both gone (at once, or an IMU loss during a blind landing):
+        # nothing to fly on, motors stopped (supervisor: BLIND + imu_stale -> STOP)
+        mocap = [f for f in self.faults if f.input == "mocap" and f.promise != "completed"]
+        imu = [f for f in self.faults if f.input == "imu" and f.promise != "completed"]
+        for m in mocap:
+            for i in imu:
+                blind_until = m.t_s + m.dur_s + 8.0   # a blind landing lasts <= blind_max_s
+                if i.t_s <= blind_until and m.t_s <= i.t_s + i.dur_s:
+                    allowed.add("stopped_failsafe")
+        return allowed
+
+
+def draw_flight(campaign_seed: int, index: int) -> Flight:
+    """Flight `index` of the campaign: its own seed, scenario and fault schedule."""
+    ss = np.random.SeedSequence([campaign_seed, index])
+    seed = int(ss.generate_state(1)[0])
+    rng = np.random.default_rng(ss.spawn(1)[0])
+    scenario = "hover" if rng.random() < 0.5 else "eight"
+    kinds = list(FAULTS)
+    w = np.array([FAULTS[k][0] for k in kinds], dtype=float)
+    n = int(rng.integers(1, 4))
+    times: list[float] = []
+    faults = []
+    for _ in range(n):
+        for _try in range(20):  # spread in time: each fault is seen apart (>= 1.5 s)
+            t = _u(rng, T_FAULT_LO_S, T_FAULT_HI_S)
+            if all(abs(t - u) >= 1.5 for u in times):
+                break
+        else:
+            continue
+        times.append(t)
+        kind = kinds[int(rng.choice(len(kinds), p=w / w.sum()))]
+        params, promise, inp, dur = FAULTS[kind][1](rng, t)
+        faults.append(FaultSpec(kind, t, params, promise, inp, dur))
+    faults.sort(key=lambda f: f.t_s)
+    return Flight(index, seed, scenario, faults)
+
+
+def _configure(flight: Flight, log_path: str | None = None) -> LockstepConfig:
+    """The lockstep configuration that injects the flight's faults."""
+    core = {"stalls": [], "link_losses": [], "uc_blackouts": [], "mocap": [], "requests": []}
+    world = {"corrupt_rate": 0.0, "garbage_bursts": [], "stalls": [], "imu_resets": [],
+             "mocap_dropouts": []}
+    for f in flight.faults:
+        t, p = f.t_s, f.params
+        k = f.kind
+        if k == "mocap_dropout":
+            world["mocap_dropouts"].append((t, p["d_s"]))
+        elif k in ("glitch", "glitch_off_grid"):
+            for r in range(p["repeat"]):  # every 4th pose, repeat times
+                core["mocap"].append((k, t + r * 0.02, p["offset_m"], p.get("after_s", 0.0)))
+        elif k == "mocap_offset":
+            core["mocap"].append(("offset", t, p["offset_m"], p["d_s"]))
+        elif k == "future":
+            core["mocap"].append(("future", t, p["ahead_s"], 0.0))
+        elif k == "past":
+            core["mocap"].append(("past", t, p["behind_s"], 0.0))
+        elif k == "clock_step":
+            core["mocap"].append(("clock_step", t, p["step_s"], 0.0))
+        elif k in ("duplicate", "reorder"):
+            core["mocap"].append((k, t, 0.0, 0.0))
+        elif k == "imu_stall":
+            world["stalls"].append((t, p["d_s"]))
+        elif k == "ber":
+            world["corrupt_rate"] = max(world["corrupt_rate"], p["ber"] * 8)  # per byte
+        elif k == "garbage":
+            world["garbage_bursts"].append((t, p["bytes"]))
+        elif k == "imu_reset":
+            world["imu_resets"].append(t)
+        elif k == "uc_blackout":
+            core["uc_blackouts"].append((t, p["d_s"]))
+        elif k == "link_loss":
+            core["link_losses"].append((p["link"], t, p["d_s"]))
+        elif k == "loop_stall":
+            core["stalls"].append((t, p["d_s"]))
+        elif k == "bad_params":
+            core["requests"].append((t, "param/set", _BAD_SETS[p["payload"]]))
+    return LockstepConfig(scenario=flight.scenario, duration_s=SCENARIO_S, seed=flight.seed,
+                          faults=FaultPlan(**{k: tuple(v) if isinstance(v, list) else v
+                                              for k, v in world.items()}),
+                          core_faults=CoreFaults(**{k: tuple(v) for k, v in core.items()}),
+                          mission=dict(MISSION), log_path=log_path)
+
+
+def fly(campaign_seed: int, index: int, params=None, log_path: str | None = None) -> dict:
+    """Fly one flight of the campaign and judge it."""
+    from holofc.params import GAIN_PRESETS, Params
+
+    flight = draw_flight(campaign_seed, index)
+    if params is None:
+        params = Params()
+        params = params.replace(controller=params.controller.replace(gains_preset="realistic"),
+                                gains=GAIN_PRESETS["realistic"])
+    cfg = _configure(flight, log_path)
+    t0 = time.perf_counter()
+    try:
+        res = run_lockstep(cfg, params)
+        outcome, reason = res.outcome, res.reason
+        truth, counters, sim_s = res.truth, res.counters, res.sim_s
+    except Exception as exc:  # a crash of the simulation is a defect to report, not hide
+        outcome, reason = "error", f"{type(exc).__name__}: {exc}"
+        truth, counters, sim_s = {}, {}, 0.0
+    wall = time.perf_counter() - t0
+    allowed = flight.allowed()
+    defect = outcome not in allowed
+    # every bad set answered in flight must have been refused (one sent after the
+    # flight ended may be answered on the ground, where e.g. a mass may change)
+    taken = [r for r in counters.get("extra_replies", [])
+             if isinstance(r, dict) and r.get("ok") and r.get("state") in ("FLYING",
+                                                                              "FAILSAFE")]
+    if taken:
+        defect, reason = True, f"{reason}; a bad parameter set was taken in flight"
+    stop = truth.get("motors_stopped") if truth else None
+    return {
+        "index": index, "seed": flight.seed, "scenario": flight.scenario,
+        "faults": [f.as_dict() for f in flight.faults],
+        "allowed": sorted(allowed, key=_RANK.get), "outcome": outcome, "reason": reason,
+        "defect": defect,
+        "motors_stopped": stop,
+        "attitude_error_max_rad": truth.get("attitude_error_max_rad") if truth else None,
+        "position_error_m": truth.get("position_error_m") if truth else None,
+        "failsafes": counters.get("faults", []),
+        "internal_errors": counters.get("internal_errors"),
+        "sim_s": sim_s, "wall_s": wall,
+        "reproduce": f"holofc campaign --seed {campaign_seed} --only {index} --keep DIR",
+    }
+
+
+def _fly_star(args):
+    return fly(*args)
+
+
+def run_campaign(n_flights: int, seed: int, *, workers: int | None = None, first: int = 0,
+                 progress: bool = False, params=None) -> dict:
+    """Fly flights first .. first + n_flights - 1 of campaign `seed`; the report."""
+    workers = workers or os.cpu_count() or 1
+    t0 = time.perf_counter()
+    jobs = [(seed, i, params) for i in range(first, first + n_flights)]
+    results = []
+    show = progress and sys.stderr.isatty()
+    if workers <= 1 or n_flights <= 1:
+        for j in jobs:
+            results.append(fly(*j))
+            if show:
+                _bar(len(results), n_flights, t0)
+    else:
+        import multiprocessing as mp
+
+        with mp.get_context("spawn").Pool(workers) as pool:
+            for r in pool.imap_unordered(_fly_star, jobs, chunksize=1):
+                results.append(r)
+                if show:
+                    _bar(len(results), n_flights, t0)
+    if show:
+        sys.stderr.write("\n")
+    results.sort(key=lambda r: r["index"])
+    wall = time.perf_counter() - t0
+    outcomes: dict[str, int] = {}
+    for r in results:
+        outcomes[r["outcome"]] = outcomes.get(r["outcome"], 0) + 1
+    kinds: dict[str, int] = {}
+    for r in results:
+        for f in r["faults"]:
+            kinds[f["kind"]] = kinds.get(f["kind"], 0) + 1
+    defects = [r for r in results if r["defect"]]
+    lost = [r for r in results if r["outcome"] == "lost_control"]
+    sim_s = sum(r["sim_s"] for r in results)
+    return {
+        "seed": seed, "flights": len(results), "first": first,
+        "faults": sum(len(r["faults"]) for r in results), "fault_kinds": kinds,
+        "outcomes": outcomes, "defects": len(defects), "lost_control": len(lost),
+        "wall_s": wall, "workers": workers, "flights_per_s": len(results) / wall,
+        "sim_s": sim_s, "realtime_factor": sim_s / wall if wall > 0 else None,
+        "defect_flights": defects, "results": results,
+    }
+
+
+def _bar(k: int, n: int, t0: float) -> None:
+    w = int(40 * k / n)
+    sys.stderr.write(f"\r[{'#' * w}{'.' * (40 - w)}] {k}/{n} flights "
+                     f"{time.perf_counter() - t0:6.1f} s")
+    sys.stderr.flush()
+
+
+# -- holofc campaign ---------------------------------------------------------------------------
+def register(subparsers) -> dict:
+    c = subparsers.add_parser(
+        "campaign", help="fault campaign: many lockstep flights with random fault schedules",
+        description="Fly N short missions in lockstep, each with 1-3 faults drawn from the "
+                    "seed, and judge each outcome against what the documented failsafes "
+                    "promise; a loss of control or an outcome not promised is a defect. "
+                    "Example: holofc campaign --flights 200 --seed 7 --json > out.json; "
+                    "re-fly flight 42 with its flight log: holofc campaign --seed 7 --only 42 "
+                    "--keep out/")
+    c.add_argument("--flights", type=int, default=50, metavar="N",
+                   help="number of flights (default 50)")
+    c.add_argument("--seed", type=int, default=0, metavar="S", help="campaign seed (default 0)")
+    c.add_argument("--only", type=int, default=None, metavar="I",
+                   help="fly only flight I of the campaign (its reproducer)")
+    c.add_argument("--workers", type=int, default=None, metavar="K",
+                   help="processes (default: one per CPU); results do not depend on it")
+    c.add_argument("--keep", default=None, metavar="DIR",
+                   help="with --only: write the flight's log (MCAP) in DIR")
+    c.add_argument("--json", action="store_true", help="the whole report as one JSON object")
+    return {"campaign": cmd_campaign}
+
+
+def cmd_campaign(args, params) -> int:
+    if not 0 <= args.seed < 2 ** 32:
+        print(f"holofc campaign: --seed {args.seed}: must be in [0, 2**32)", file=sys.stderr)
+        return 2
+    if args.only is not None:
+        if args.only < 0:
+            print("holofc campaign: --only must be >= 0", file=sys.stderr)
+            return 2
+        log = None
+        if args.keep:
+            os.makedirs(args.keep, exist_ok=True)
+            log = os.path.join(args.keep, f"campaign-{args.seed}-{args.only}.mcap")
+        r = fly(args.seed, args.only, log_path=log)
+        r["log_path"] = log
+        print(json.dumps(r, default=str) if args.json else _flight_line(r))
+        return 1 if r["defect"] else 0
+    if not 1 <= args.flights <= 1_000_000:
+        print("holofc campaign: --flights must be in [1, 1000000]", file=sys.stderr)
+        return 2
+    if args.workers is not None and not 1 <= args.workers <= 256:
+        print("holofc campaign: --workers must be in [1, 256]", file=sys.stderr)
+        return 2
+    rep = run_campaign(args.flights, args.seed, workers=args.workers, progress=True)
+    if args.json:
+        print(json.dumps(rep, default=str))
+    else:
+        print(f"holofc campaign: seed {rep['seed']}, {rep['flights']} flights, {rep['faults']} "
+              f"faults, {rep['workers']} workers, {rep['wall_s']:.0f} s "
+              f"({rep['flights_per_s']:.2f} flights/s, {rep['realtime_factor']:.1f}x real "
+              "time)")
+        print("  outcomes: " + ", ".join(f"{k} {v}" for k, v in sorted(rep["outcomes"].items())))
+        print(f"  defects {rep['defects']} (losses of control {rep['lost_control']})")
+        for r in rep["defect_flights"][:20]:
+            print("  " + _flight_line(r))
+    return 1 if rep["defects"] else 0
+
+
+def _flight_line(r: dict) -> str:
+    faults = "; ".join(f"{f['kind']}@{f['t_s']:.2f}s {f['params']}" for f in r["faults"])
+    return (f"flight {r['index']} ({r['scenario']}): {r['outcome']} ({r['reason']}), promised "
+            f"{'/'.join(r['allowed'])}{' DEFECT' if r['defect'] else ''}; faults: {faults}; "
+            f"reproduce: {r['reproduce']}")
