@@ -1,14 +1,31 @@
 """Flight log: one MCAP file per flight, one message per control tick.
 
-Format. One channel, topic "/holofc/tick", schema encoding "ros2msg" with one
-`float64 <column>` line per column (names given at construction, by the
-daemon), message encoding "cdr": each message is the 4-byte CDR little-endian
-header 00 01 00 00 followed by the row's float64 values, packed (8-byte aligned
-from the header's end, so no padding). Foxglove and PlotJuggler decode
-ros2msg/cdr MCAP files without ROS installed and plot every column against
-time. log_time is wall-clock ns (the tick's monotonic time plus an offset fixed
-at open, so it never jumps); publish_time is the tick's time.monotonic_ns().
-read_flightlog() returns the columns as numpy arrays.
+Format. Every channel is ROS 2: schema encoding "ros2msg", message encoding "cdr",
+field names valid for ROS 2 (lower_snake_case), so strict readers decode every
+message (mcap-ros2-support, rosbags; tests/test_flightlog_strict.py) and Foxglove,
+PlotJuggler and `ros2 bag` open the file as it is, with no ROS installed.
+
+  /holofc/tick   holofc_msgs/msg/TickRow, one message per control tick: one
+                 `float64 <column>` per column (names given at construction, by the
+                 daemon: holofc.daemon.logrow); the 4-byte CDR little-endian header
+                 00 01 00 00 and the row's float64 values, packed (8-byte aligned from
+                 the header's end, so no padding);
+  the scene, for 3D playback (when the columns have the pose groups, as the daemon's
+  do; scene_hz, default 50 Hz, every rate_hz / scene_hz rows):
+  /tf                      tf2_msgs/msg/TFMessage: world -> base_link (the estimate),
+                           base_link -> prop1..prop4 (each group at its arm, tilted by its
+                           measured alpha: holofc.protocol.ros2.TFBuilder);
+  /holofc/pose             geometry_msgs/msg/PoseStamped, the estimate in "world";
+  /holofc/reference_pose   geometry_msgs/msg/PoseStamped, p_d and R_d while the controller
+                           runs;
+  further channels declared by the caller (the core's /holofc/core_io).
+
+log_time is wall-clock ns (the tick's monotonic time plus an offset fixed at open, so
+it never jumps); publish_time is the tick's time.monotonic_ns(); the scene messages'
+header.stamp is the log_time. Metadata "holofc_flightlog" (columns, rate, clock) and,
+for the daemon's columns, "holofc_codes": the integer codes of the state, action,
+phase and uc_state columns by name (JSON objects). read_flightlog() returns the columns
+as numpy arrays.
 
 Why this shape, measured on this machine, 40 columns, 500 Hz (per-tick numbers
 "cold" are from tools/bench_timer.py --log-columns 40, where ticks are 2 ms
@@ -43,6 +60,7 @@ as `mcap recover` does.
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 import struct
@@ -75,10 +93,23 @@ from mcap.stream_reader import StreamReader
 TOPIC = "/holofc/tick"
 SCHEMA_NAME = "holofc_msgs/msg/TickRow"
 METADATA_NAME = "holofc_flightlog"
+CODES_METADATA_NAME = "holofc_codes"
+TF_TOPIC = "/tf"
+POSE_TOPIC = "/holofc/pose"
+REFERENCE_POSE_TOPIC = "/holofc/reference_pose"
+WORLD_FRAME = "world"
+#: the columns the scene is made of (holofc.daemon.logrow's names)
+SCENE_COLUMNS = {"p": ("p_x", "p_y", "p_z"), "rpy": ("rpy_roll", "rpy_pitch", "rpy_yaw"),
+                 "pd": ("pd_x", "pd_y", "pd_z"),
+                 "rpyd": ("rpyd_roll", "rpyd_pitch", "rpyd_yaw"),
+                 "alpha": ("alpha_1", "alpha_2", "alpha_3", "alpha_4")}
+CODED_COLUMNS = ("state", "action", "phase")
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 _CDR_LE_HEADER = b"\x00\x01\x00\x00"
-# Foxglove's ros msg grammar: a letter, then letters, digits, underscores.
-_COLUMN_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
+# The ROS 2 msg field-name rule (rosidl), which mcap-ros2-support enforces; and the rule
+# of the logs of before (Foxglove's grammar: eP_x, H), for strict_names=False.
+_COLUMN_RE = re.compile(r"^(?!.*__)(?!.*_$)[a-z][a-z0-9_]*$")
+_LEGACY_COLUMN_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
 # Message record: opcode u8, length u64, channel u16, sequence u32, log_time u64, publish_time u64.
 _MSG_HEADER = struct.Struct("<BQHIQQ")
 _MSG_OVERHEAD = _MSG_HEADER.size - 9  # what the record length counts besides the data
@@ -105,13 +136,16 @@ def ros2msg_schema(columns: Sequence[str]) -> bytes:
     return ("\n".join(lines) + "\n").encode()
 
 
-def _check_columns(columns: Sequence[str]) -> list[str]:
+def _check_columns(columns: Sequence[str], strict: bool = True) -> list[str]:
     columns = list(columns)
     if not columns:
         raise ValueError("columns: at least one column is needed")
+    rule = _COLUMN_RE if strict else _LEGACY_COLUMN_RE
     for c in columns:
-        if not isinstance(c, str) or not _COLUMN_RE.match(c):
-            raise ValueError(f"column {c!r}: must match {_COLUMN_RE.pattern}")
+        if not isinstance(c, str) or not rule.match(c):
+            raise ValueError(f"column {c!r}: not a ROS 2 field name (lower_snake_case, "
+                             f"{rule.pattern})" if strict else
+                             f"column {c!r}: must match {rule.pattern}")
     dup = {c for c in columns if columns.count(c) > 1}
     if dup:
         raise ValueError(f"columns: duplicated {sorted(dup)}")
@@ -140,6 +174,11 @@ class FlightLog:
     clock="virtual": the tick times are a simulated clock (lockstep): log_time is the
     tick time itself and no wall-clock time is written, so the same flight gives the
     same file, byte for byte.
+
+    scene (None: when the columns have SCENE_COLUMNS) adds the 3D channels at scene_hz;
+    arm_length_m (None: the metadata's params_toml, else the default parameters') places
+    the propeller groups. strict_names=False accepts the column names of the logs of
+    before (eP_x, H), which strict ROS 2 readers refuse: for tests that write such logs.
     """
 
     def __init__(self, path: str, columns: Sequence[str], *,
@@ -147,8 +186,17 @@ class FlightLog:
                  compression: str = "none", auto_flush: bool = True,
                  metadata: dict[str, str] | None = None,
                  channels: Sequence[tuple[str, str, bytes]] = (),
-                 clock: str = "monotonic"):
-        self.columns = _check_columns(columns)
+                 clock: str = "monotonic", scene: bool | None = None,
+                 scene_hz: float = 50.0, arm_length_m: float | None = None,
+                 strict_names: bool = True):
+        self.columns = _check_columns(columns, strict_names)
+        has_scene = all(c in self.columns for g in SCENE_COLUMNS.values() for c in g)
+        if scene and not has_scene:
+            missing = [c for g in SCENE_COLUMNS.values() for c in g if c not in self.columns]
+            raise ValueError(f"scene: the columns lack {', '.join(missing)}")
+        scene_on = has_scene if scene is None else scene
+        if scene_on and not 0 < scene_hz <= rate_hz:
+            raise ValueError(f"scene_hz {scene_hz!r}: must be in (0, rate_hz = {rate_hz}]")
         if not flush_period_s > 0:
             raise ValueError(f"flush_period_s must be > 0, got {flush_period_s!r}")
         if not rate_hz > 0:
@@ -212,6 +260,26 @@ class FlightLog:
                                           schema_id=k, metadata={}))
             self.channel_ids[topic] = k
             self._counts[k] = 0
+        if scene_on:
+            from holofc.protocol import ros2
+
+            k = len(self._channels) + 1
+            for topic, typ in ((TF_TOPIC, ros2.TF_MESSAGE), (POSE_TOPIC, ros2.POSE_STAMPED),
+                               (REFERENCE_POSE_TOPIC, ros2.POSE_STAMPED)):
+                sid = next((sc.id for sc in self._schemas if sc.name == typ.name), None)
+                if sid is None:
+                    sid = len(self._schemas) + 1
+                    self._schemas.append(Schema(id=sid, name=typ.name, encoding="ros2msg",
+                                                data=typ.definition.encode()))
+                self._channels.append(Channel(id=k, topic=topic, message_encoding="cdr",
+                                              schema_id=sid, metadata={}))
+                self.channel_ids[topic] = k
+                self._counts[k] = 0
+                k += 1
+        self._scene = None
+        if scene_on:
+            self._scene = _Scene(self, scene_hz, rate_hz,
+                                 arm_length_m or _arm_length((metadata or {}).get("params_toml")))
         meta = {"columns": json.dumps(self.columns), "format": "ros2msg/cdr float64 rows",
                 "wall_offset_ns": str(self.wall_offset_ns), "rate_hz": str(rate_hz),
                 "clock": clock}
@@ -225,6 +293,11 @@ class FlightLog:
         self._write(head + b"".join(_record(r) for r in self._schemas)
                     + b"".join(_record(r) for r in self._channels))
         self.add_metadata(METADATA_NAME, meta)
+        if all(c in self.columns for c in CODED_COLUMNS):
+            from holofc.daemon.logrow import code_tables
+
+            self.add_metadata(CODES_METADATA_NAME,
+                              {k: json.dumps(v) for k, v in code_tables().items()})
 
     def col(self, name: str) -> int:
         """Index of column name in row (look it up once, at set-up)."""
@@ -270,6 +343,11 @@ class FlightLog:
                              _CDR_LE_HEADER, *values)
         self.rows_written += 1
         self._indexed(_CHANNEL_ID, log_ns, off, self._rec_bytes, t_ns)
+        sc = self._scene
+        if sc is not None:
+            c = sc.countdown = sc.countdown - 1
+            if c == sc.half or c <= 0:
+                sc.write(t_ns, log_ns, values, c)
 
     def commit(self, t_ns: int) -> None:
         """Log the current content of row for the tick at t_ns (time.monotonic_ns())."""
@@ -280,6 +358,11 @@ class FlightLog:
                               self.rows_written & 0xFFFFFFFF, log_ns, t_ns)
         self._chunk[off + _MSG_HEADER.size: off + self._rec_bytes] = self._buf
         self._indexed(_CHANNEL_ID, log_ns, off, self._rec_bytes, t_ns)
+        sc = self._scene
+        if sc is not None:
+            c = sc.countdown = sc.countdown - 1
+            if c == sc.half or c <= 0:
+                sc.write(t_ns, log_ns, self.row.tolist(), c)
 
     def write(self, channel: int, t_ns: int, data: bytes) -> None:
         """One encoded message (CDR, with its 4-byte header) on a declared channel."""
@@ -440,6 +523,66 @@ class FlightLog:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _arm_length(params_toml: str | None) -> float:
+    """vehicle.arm_length_m of the flight's parameters (the metadata's params_toml), or
+    the built-in default's."""
+    import tomllib
+
+    from holofc.params import Params
+
+    try:
+        v = tomllib.loads(params_toml)["vehicle"]["arm_length_m"] if params_toml else None
+    except (tomllib.TOMLDecodeError, KeyError, TypeError):
+        v = None
+    return float(v) if isinstance(v, int | float) and v > 0 else Params().vehicle.arm_length_m
+
+
+class _Scene:
+    """The 3D playback channels, made from the row every `every` rows (see module doc)."""
+
+    def __init__(self, fl: FlightLog, scene_hz: float, rate_hz: float, arm_length_m: float):
+        from holofc.protocol import ros2
+
+        self.fl = fl
+        # every `every` rows: the transforms on one row, the poses half a period later (so
+        # that no tick pays for both)
+        self.every = max(1, round(rate_hz / scene_hz))
+        self.half = self.every // 2
+        self.countdown = 1                       # the first row has its transforms
+        self.tf = ros2.TFBuilder(arm_length_m, world=WORLD_FRAME)
+        ix = {k: [fl.col(c) for c in cols] for k, cols in SCENE_COLUMNS.items()}
+        self.i_p, self.i_rpy, self.i_pd = ix["p"], ix["rpy"], ix["pd"]
+        self.i_rpyd, self.i_alpha = ix["rpyd"], ix["alpha"]
+        self.pose = ros2.PoseBuilder(WORLD_FRAME).encode
+        self.quat = ros2.quat_from_rpy
+        self.ch_tf = fl.channel_ids[TF_TOPIC]
+        self.ch_pose = fl.channel_ids[POSE_TOPIC]
+        self.ch_ref = fl.channel_ids[REFERENCE_POSE_TOPIC]
+        self.skipped = 0                         # rows whose estimate was not finite
+
+    def write(self, t_ns: int, log_ns: int, row: Sequence[float], c: int) -> None:
+        fl = self.fl
+        if c == self.half:
+            p = [row[i] for i in self.i_p]
+            rpy = [row[i] for i in self.i_rpy]
+            if math.isfinite(sum(p) + sum(rpy)):
+                fl.write(self.ch_pose, t_ns, self.pose(log_ns, p, self.quat(*rpy)))
+            pd = [row[i] for i in self.i_pd]
+            rpyd = [row[i] for i in self.i_rpyd]
+            if math.isfinite(sum(pd) + sum(rpyd)):
+                fl.write(self.ch_ref, t_ns, self.pose(log_ns, pd, self.quat(*rpyd)))
+        if c <= 0:
+            self.countdown = self.every
+            p = [row[i] for i in self.i_p]
+            rpy = [row[i] for i in self.i_rpy]
+            if not math.isfinite(sum(p) + sum(rpy)):
+                self.skipped += 1
+                return
+            # an alpha not measured yet (NaN) is drawn untilted rather than not at all
+            alpha = [a if math.isfinite(a) else 0.0 for a in (row[i] for i in self.i_alpha)]
+            fl.write(self.ch_tf, t_ns, self.tf.encode(log_ns, p, rpy, alpha))
 
 
 @dataclass

@@ -16,7 +16,7 @@ from mcap.stream_reader import StreamReader
 from holofc.flightlog import TOPIC, FlightLog, read_flightlog
 
 REPO = Path(__file__).resolve().parents[1]
-COLUMNS = ["p_W_x", "p_W_y", "p_W_z", "omega_B_x", "w_rad2_s2_0", "alpha_rad_0", "flags"]
+COLUMNS = ["p_w_x", "p_w_y", "p_w_z", "omega_b_x", "w_rad2_s2_0", "alpha_rad_0", "flags"]
 T0_NS = 1_000_000_000_000  # a monotonic time: tick k at T0 + k * 2 ms
 PERIOD_NS = 2_000_000
 
@@ -105,7 +105,7 @@ def test_killed_writer_loses_at_most_the_last_second(tmp_path):
     assert n - len(data) <= 500 + 1  # at most 1 s of rows lost
     assert len(data) >= 1500
     # What survived is exactly what was written, in order.
-    np.testing.assert_array_equal(data["p_W_x"], np.arange(len(data), dtype=float))
+    np.testing.assert_array_equal(data["p_w_x"], np.arange(len(data), dtype=float))
     np.testing.assert_array_equal(data.t_ns, T0_NS + np.arange(len(data)) * PERIOD_NS)
 
 
@@ -136,7 +136,7 @@ def test_full_buffer_is_flushed_without_auto_flush(tmp_path):
 
 def test_bad_columns_are_refused(tmp_path):
     path = str(tmp_path / "x.mcap")
-    for bad in ([], ["ok", "ok"], ["1x"], ["a-b"], ["_x"]):
+    for bad in ([], ["ok", "ok"], ["1x"], ["a-b"], ["_x"], ["eP_x"], ["a__b"], ["a_"], ["H"]):
         with pytest.raises(ValueError):
             FlightLog(path, bad)
     with pytest.raises(ValueError):

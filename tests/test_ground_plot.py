@@ -12,7 +12,8 @@ from holofc.ground.plot import FigureData, PlotError, plot_flightlog
 
 
 def _write_log(path, columns, n=200, close=True, metadata=None):
-    log = FlightLog(str(path), columns, flush_period_s=0.05, metadata=metadata)
+    log = FlightLog(str(path), columns, flush_period_s=0.05, metadata=metadata,
+                    strict_names=False)
     t0 = time.monotonic_ns()
     for i in range(n):
         t = i * 0.002
@@ -90,3 +91,24 @@ def test_log_with_nothing_plottable_is_refused(tmp_path):
     empty = _write_log(tmp_path / "e.mcap", FULL, n=1)
     with pytest.raises(PlotError, match="nothing to plot"):
         plot_flightlog(str(empty))
+
+
+@pytest.mark.parametrize("names", ["today", "before_ros2_names"])
+def test_daemon_logs_of_both_column_sets_plot(tmp_path, names):
+    """holofc plot reads the daemon's logs with the ROS 2-valid names (e_p_x, h_cost) and
+    those written before them (eP_x, H): holofc.daemon.logrow.RENAMED."""
+    from holofc.daemon import logrow
+    from holofc.flightlog import read_flightlog
+
+    old = {new: old for old, new in logrow.RENAMED.items()}
+    cols = list(logrow.COLUMNS) if names == "today" else [old.get(c, c) for c in
+                                                          logrow.COLUMNS]
+    assert ("eP_x" in cols) == (names != "today")
+    path = _write_log(tmp_path / f"{names}.mcap", cols)
+    log = read_flightlog(str(path))
+    d = FigureData(log, "hover", "flight log")
+    assert d.missing == []
+    src = "e_p_x" if names == "today" else "eP_x"
+    np.testing.assert_array_equal(d.col("eP_x"), log[src])
+    np.testing.assert_array_equal(d.col("H"), log["h_cost" if names == "today" else "H"])
+    assert len(plot_flightlog(str(path), str(tmp_path / "figs"))) == 2

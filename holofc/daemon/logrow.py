@@ -2,12 +2,21 @@
 
 Grouped so that the tick fills contiguous slices: a group of n columns named
 <prefix>_<suffix> is one slice assignment. Codes for state, action and phase are
-the integers of State, Action and PHASE_CODES.
+the integers of State, Action and PHASE_CODES; code_tables() gives all of them by name
+(the flight log stores it in its metadata).
+
+Every name is a valid ROS 2 msg field name (lower_snake_case: ``[a-z][a-z0-9_]*``, no
+``__``, no trailing ``_``), so strict readers (mcap-ros2-support, rosbags, Foxglove)
+decode the row. Until 2026-12 three groups were named eP, eR and H, which ROS 2 refuses;
+RENAMED maps the old names to the new (holofc plot reads logs of either).
 """
 
 from __future__ import annotations
 
-__all__ = ["COLUMNS", "CORE_COLUMNS", "GROUPS", "PHASE_CODES", "slice_of", "col"]
+import re
+
+__all__ = ["COLUMNS", "CORE_COLUMNS", "GROUPS", "PHASE_CODES", "RENAMED", "ROS2_FIELD_RE",
+           "code_tables", "slice_of", "col"]
 
 _XYZ = ("x", "y", "z")
 _RPY = ("roll", "pitch", "yaw")
@@ -28,14 +37,14 @@ GROUPS: list[tuple[str, tuple[str, ...], str]] = [
     ("pd", _XYZ, "reference position p_d [m]"),
     ("vd", _XYZ, "reference velocity [m/s]"),
     ("rpyd", _RPY, "reference attitude [rad]"),
-    ("eP", _XYZ, "position error p_d - p [m] (18)"),
-    ("eR", _XYZ, "orientation error e_R (19) [rad]"),
+    ("e_p", _XYZ, "position error p_d - p [m] (18)"),
+    ("e_r", _XYZ, "orientation error e_R (19) [rad]"),
     ("alpha", _P4, "measured tilt angles (IMU board) [rad]"),
     ("alpha_des", _P4, "alpha_des of (27) [rad]"),
     ("alpha_cmd", _P4, "tilt command after the Smith predictor [rad]"),
     ("wbar", _P4, "measured spin magnitudes (IMU board) [rad/s]"),
     ("wbar_cmd", _P4, "spin command, signed [rad/s]"),
-    ("H", ("",), "null-space cost H (21)"),
+    ("h_cost", ("",), "null-space cost H (21)"),
     ("saturation", ("",), "controller saturation bits (tracking.SAT_*)"),
     ("spin_sent", ("",), "1: SPIN_CMD written this tick, 0: not due, -1: refused by the link"),
     ("tilt_sent", ("",), "1: TILT_CMD written this tick, 0: not due, -1: refused"),
@@ -57,6 +66,13 @@ GROUPS: list[tuple[str, tuple[str, ...], str]] = [
 ]
 #: columns the flight core fills (FlightCore's row); the shell appends the rest
 CORE_COLUMNS = len([1 for g, s, _ in GROUPS for _ in s]) - 2
+
+
+#: the ROS 2 msg field-name rule (rosidl; mcap-ros2-support checks the same pattern)
+ROS2_FIELD_RE = re.compile(r"^(?!.*__)(?!.*_$)[a-z][a-z0-9_]*$")
+#: old column name -> new one (logs written before the ROS 2 names)
+RENAMED: dict[str, str] = {**{f"eP_{a}": f"e_p_{a}" for a in _XYZ},
+                           **{f"eR_{a}": f"e_r_{a}" for a in _XYZ}, "H": "h_cost"}
 
 
 def _names(group: str, suffixes: tuple[str, ...]) -> list[str]:
@@ -89,3 +105,14 @@ PHASE_CODES: dict[str, int] = {
     "idle": 0, "takeoff": 1, "settle": 2, "hover": 3, "rotate": 4, "eight": 5, "return": 6,
     "land": 7, "landed": 8, "brake": 9, "descend": 10, "down": 11,
 }
+
+
+def code_tables() -> dict[str, dict[str, int]]:
+    """The integer codes of the coded columns, by name: state, action, phase, uc_state."""
+    from holofc.daemon.supervisor import Action, State
+    from holofc.protocol.messages import UcState
+
+    return {"state": {s.name: int(s) for s in State},
+            "action": {a.name: int(a) for a in Action},
+            "phase": {**PHASE_CODES, "none": -1},
+            "uc_state": {**{u.name: int(u) for u in UcState}, "unknown": -1}}

@@ -4,7 +4,9 @@ The simulator's figures read named columns (eP_x, eR_x, alpha_1, H, w_norm, rpy_
 rpyd_roll, p_x, pd_x); a flight log names its columns as the daemon chose. FigureData
 maps the log's columns onto the simulator's names (several spellings accepted, derived
 where the log has the pieces: e_P = p_d - p, |w| from the signed squares or from wbar),
-so there is one plotting code for simulated and flown runs.
+so there is one plotting code for simulated and flown runs. Logs of both column sets
+are read: the ROS 2-valid names of today (e_p_x, e_r_x, h_cost) and those written before
+them (eP_x, eR_x, H; holofc.daemon.logrow.RENAMED).
 """
 
 from __future__ import annotations
@@ -34,8 +36,8 @@ def _spellings(kind: str, i: int) -> list[str]:
     table = {
         "p": [f"p_{a}", f"p_W_{a}", f"p_W{i}", f"p{i}"],
         "pd": [f"pd_{a}", f"p_d_{a}", f"p_d_W_{a}", f"p_d_W{i}", f"pd{i}"],
-        "eP": [f"eP_{a}", f"e_P_{a}", f"e_P_W_{a}", f"e_P_W{i}", f"eP{i}"],
-        "eR": [f"eR_{a}", f"e_R_{a}", f"e_R{i}", f"eR{i}", f"e_R_{r}"],
+        "eP": [f"e_p_{a}", f"eP_{a}", f"e_P_{a}", f"e_P_W_{a}", f"e_P_W{i}", f"eP{i}"],
+        "eR": [f"e_r_{a}", f"eR_{a}", f"e_R_{a}", f"e_R{i}", f"eR{i}", f"e_R_{r}"],
         "rpy": [f"rpy_{r}", r, f"rpy{i}"],
         "rpyd": [f"rpyd_{r}", f"rpy_d_{r}", f"{r}_d", f"rpyd{i}", f"rpy_d{i}"],
         "alpha": [f"alpha_{n}", f"alpha{n}", f"alpha_rad_{n}"],
@@ -78,9 +80,12 @@ class FigureData:
             v = find("alpha", i)
             if v is not None:
                 cols[f"alpha_{i + 1}"] = v
-        for name in ("H", "w_norm", "saturation"):
-            if name in log.columns:
-                cols[name] = log.columns[name]
+        for name, spellings in (("H", ("h_cost", "H")), ("w_norm", ("w_norm",)),
+                                ("saturation", ("saturation",))):
+            for sp in spellings:
+                if sp in log.columns:
+                    cols[name] = log.columns[sp]
+                    break
         if "w_norm" not in cols:
             if all(x is not None for x in w):
                 cols["w_norm"] = np.linalg.norm(np.column_stack(w), axis=1)
