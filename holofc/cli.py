@@ -197,6 +197,16 @@ def _register_modules(sub) -> dict:
     return handlers
 
 
+def _local_defaults(args) -> None:
+    """Zenoh endpoints nobody gave: the daemon's private Unix socket (holofc.io.zenoh_session),
+    for the emulator as for the ground tools (which look it up themselves)."""
+    if args.command == "emulate" and not (args.zenoh_connect or args.zenoh_listen
+                                          or args.zenoh_config):
+        from holofc.io.zenoh_session import local_endpoint
+
+        args.zenoh_connect = [local_endpoint(create=False)]
+
+
 def main(argv: list[str] | None = None) -> int:
     try:  # the environment's choice of inner loops, refused before anything runs
         from holofc import native  # noqa: F401
@@ -206,6 +216,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     COMMANDS.update(_register_modules(parser._subparsers._group_actions[0]))
     args = parser.parse_args(argv)
+    _local_defaults(args)
     params = _load_params(args.params)
     try:
         return COMMANDS[args.command](args, params)

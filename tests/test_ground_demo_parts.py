@@ -145,10 +145,11 @@ def test_generated_daemon_config_is_valid_toml_for_the_ptys(tmp_path):
     import tomllib
 
     cfg = DemoConfig(scenario="hover", duration_s=10)
-    text = _daemon_config(cfg, tmp_path, tmp_path / "imu.pty", tmp_path / "uc.pty", 17447)
+    text = _daemon_config(cfg, tmp_path, tmp_path / "imu.pty", tmp_path / "uc.pty",
+                          f"unixsock-stream/{tmp_path}/daemon.sock")
     d = tomllib.loads(text)
     assert d["serial"]["imu"]["path"] == str(tmp_path / "imu.pty")
-    assert d["zenoh"]["listen"] == ["tcp/127.0.0.1:17447"]
+    assert d["zenoh"]["listen"] == [f"unixsock-stream/{tmp_path}/daemon.sock"]
     assert d["rt"]["fifo_priority"] == 0 and d["rt"]["lock_memory"] is False
     # no --params: the realistic gains, in a file the daemon loads
     from holofc.params import GAIN_PRESETS, load_params
@@ -159,7 +160,8 @@ def test_generated_daemon_config_is_valid_toml_for_the_ptys(tmp_path):
     except ImportError:
         return  # the daemon's schema is not there yet; the TOML itself parsed
     config_from_dict(d, "demo")  # the daemon accepts what the demo writes
-    rt = tomllib.loads(_daemon_config(cfg, tmp_path, tmp_path / "i", tmp_path / "u", 1, rt=True))
+    rt = tomllib.loads(_daemon_config(cfg, tmp_path, tmp_path / "i", tmp_path / "u",
+                                      "tcp/127.0.0.1:1", rt=True))
     assert rt["rt"]["fifo_priority"] > rt["rt"]["zenoh_fifo_priority"] > 0
     config_from_dict(rt, "demo --rt on")
 

@@ -66,10 +66,14 @@ def test_keys_are_namespaced_and_validated():
         k.cmd("a/**")
 
 
-def test_make_config_defaults_loopback_peer_without_scouting():
+def test_make_config_defaults_local_socket_peer_without_scouting(tmp_path, monkeypatch):
+    run = tmp_path / "run"
+    monkeypatch.setenv("HOLOFC_RUN_DIR", str(run))
     conf = make_config()
     assert json.loads(conf.get_json("mode")) == "peer"
-    assert json.loads(conf.get_json("listen/endpoints")) == ["tcp/127.0.0.1:7447"]
+    assert json.loads(conf.get_json("listen/endpoints")) == [
+        f"unixsock-stream/{run}/zenoh.sock"]
+    assert (run.stat().st_mode & 0o777) == 0o700  # made private before anyone listens
     assert json.loads(conf.get_json("scouting/multicast/enabled")) is False
     assert json.loads(conf.get_json("scouting/gossip/enabled")) is False
     # Connecting only: no listening at all (zenoh's default would be tcp/[::]:0).

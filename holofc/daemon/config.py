@@ -29,7 +29,8 @@ __all__ = [
 
 #: documentation of the list-valued keys (param() metadata holds only scalar bounds)
 LIST_DOCS = {
-    "zenoh.listen": "endpoints to listen on; default tcp/127.0.0.1:7447 when connect is empty",
+    "zenoh.listen": "endpoints to listen on; default (connect empty): the private Unix socket "
+                    "unixsock-stream/<run dir>/zenoh.sock (holofc.io.zenoh_session)",
     "zenoh.connect": "endpoints to connect to (routers, the ground station)",
     "rt.cpus": "CPUs to pin the daemon (all its threads) to after start-up, e.g. [1]; "
                "empty: no pinning",
@@ -108,15 +109,30 @@ class SerialUcSection(Section):
 class ZenohSection(Section):
     SECTION = "zenoh"
     config: str = param("", "-", doc="Zenoh JSON5 config file (deploy/zenoh-onboard.json5: TLS, "
-                        "access control); empty: peer on the loopback, scouting off")
+                        "access control); empty: peer on a Unix socket only this user can "
+                        "reach, scouting off")
     mode: str = param("peer", "-", doc="session mode (overrides the file's)",
                       choices=("peer", "client", "router"))
     listen: tuple[str, ...] = field(default=(), metadata={})
     connect: tuple[str, ...] = field(default=(), metadata={})
+    ros2: bool = param(False, "-", doc="ROS 2 over Zenoh as rmw_zenoh (docs/zenoh_api.md): "
+                       "/holofc/<vehicle>/pose, reference_pose, state and /tf at telemetry_hz")
+    ros2_domain_id: int = param(0, "-", 0, 232, "ROS_DOMAIN_ID of the ROS 2 topics")
+    mocap_topic: str = param("", "-", doc="take mocap from this ROS 2 geometry_msgs/PoseStamped "
+                             "topic (e.g. /vrpn_mocap/holo1/pose) instead of "
+                             "holofc/<vehicle>/mocap/pose; empty: the holofc pose")
 
     def _check_relations(self) -> None:
         object.__setattr__(self, "listen", _str_list("zenoh.listen", self.listen))
         object.__setattr__(self, "connect", _str_list("zenoh.connect", self.connect))
+        if self.mocap_topic:
+            from holofc.protocol import ros2
+
+            try:
+                ros2.topic_key_any_hash(self.ros2_domain_id, self.mocap_topic,
+                                        ros2.POSE_STAMPED)
+            except ValueError as exc:
+                raise ParamError(f"zenoh.mocap_topic: {exc}") from None
 
 
 @dataclass(frozen=True)

@@ -24,6 +24,7 @@ from holofc.protocol.messages import (
 )
 from holofc.protocol.mocap import MocapDecodeError, MocapPose
 from holofc.protocol.mocap import decode as decode_mocap
+from holofc.protocol.ros2 import CDR_LE, mocap_from_cdr
 from holofc.protocol.scales import (
     ALPHA_CODE_OFFSET,
     ALPHA_LSB_RAD,
@@ -277,7 +278,9 @@ class MocapInput:
         """The pose if it passes decode, validity, order and age checks, else None."""
         self.received += 1
         try:
-            pose = decode_mocap(payload)
+            # a holofc pose is 44 bytes from 0x01; a ROS 2 PoseStamped (CDR) starts 00 01 00 00
+            decode = mocap_from_cdr if payload[:4] == CDR_LE else decode_mocap
+            pose = decode(payload)
         except MocapDecodeError as exc:
             self.rejected["decode"] += 1
             self.last_error = str(exc)

@@ -44,8 +44,18 @@ from holofc.io import rt
 from holofc.io.sdnotify import SdNotifier
 from holofc.io.serial_link import SerialLink
 from holofc.io.timer import PeriodicTimer
-from holofc.io.zenoh_session import LoopInbox, keys, make_config, open_session
+from holofc.io.zenoh_session import (
+    JSON,
+    LoopInbox,
+    Ros2Node,
+    keys,
+    make_config,
+    open_session,
+    ros2_name,
+)
+from holofc.model.so3 import rpy_from_R
 from holofc.params import ParamError, Params, params_to_toml
+from holofc.protocol import ros2
 
 __all__ = ["Daemon", "MocapQueue"]
 
@@ -121,6 +131,8 @@ class Daemon:
         self._inbox: LoopInbox | None = None
         self._pubs: dict = {}
         self._decls: list = []
+        self._ros2_node: Ros2Node | None = None
+        self._ros2: Ros2Out | None = None
         self.timer: PeriodicTimer | None = None
         self.imu_link: SerialLink | None = None
         self.uc_link: SerialLink | None = None
@@ -213,13 +225,22 @@ class Daemon:
         k = self.keys
         self._inbox = LoopInbox(loop, self._on_query, max_pending=64)
         self._decls = [
-            s.declare_subscriber(k.mocap_pose, self.mocap_q),
             s.declare_queryable(k.param, self._inbox),
             s.declare_queryable(k.cmd_all, self._inbox),
             s.declare_queryable(k.telemetry("summary"), self._inbox),
         ]
-        self._pubs = {n: s.declare_publisher(k.telemetry(n)) for n in ("state", "event",
-                                                                       "summary")}
+        if z.ros2 or z.mocap_topic:
+            self._ros2_node = Ros2Node(s, f"holofc_{ros2_name(self.cfg.daemon.vehicle)}",
+                                       z.ros2_domain_id)
+        if z.mocap_topic:  # a ROS 2 PoseStamped: the same queue, the same checks
+            self._ros2_node.subscriber(z.mocap_topic, ros2.POSE_STAMPED, self.mocap_q)
+        else:
+            self._decls.append(s.declare_subscriber(k.mocap_pose, self.mocap_q))
+        self._pubs = {n: s.declare_publisher(k.telemetry(n), encoding=JSON)
+                      for n in ("state", "event", "summary")}
+        if z.ros2:
+            self._ros2 = Ros2Out(self._ros2_node, self.cfg.daemon.vehicle,
+                                 self.params.vehicle.arm_length_m)
 
     def _warm_up(self) -> None:
         """First calls of the step, the telemetry and the row on a deep copy of the core
@@ -263,7 +284,7 @@ class Daemon:
 
     def _reply(self, query, key: str, obj) -> None:
         try:
-            query.reply(key, json.dumps(_clean(obj), default=_json_default))
+            query.reply(key, json.dumps(_clean(obj), default=_json_default), encoding=JSON)
         except Exception as exc:  # a wildcard key cannot be replied on, session closing
             self.query_reply_errors += 1
             self.rlog.log("reply", logging.WARNING, "reply on %s failed: %r", key, exc)
@@ -423,6 +444,8 @@ class Daemon:
         obj["mocap"]["overwritten"] = self.mocap_q.overwritten
         obj["gc"] = self.gc_watch.report()
         obj["log_path"] = self.log_path
+        core = self.core
+        obj["rpy_d"] = list(rpy_from_R(core.ref.R_WD)) if core.sup.action.flying else None
         return obj
 
     def _publish(self, name: str, obj) -> None:
@@ -436,7 +459,14 @@ class Daemon:
 
     def _publish_state(self) -> None:
         if self._pubs:
-            self._publish("state", self.state_obj())
+            obj = self.state_obj()
+            self._publish("state", obj)
+            if self._ros2 is not None:
+                try:
+                    self._ros2.publish(obj)
+                except Exception as exc:  # zenoh.ZError: session closing; a value out of range
+                    self.publish_errors += 1
+                    self.rlog.log("ros2", logging.WARNING, "ROS 2 publish: %r", exc)
         self._log_input_errors()
 
     def _log_input_errors(self) -> None:
@@ -488,6 +518,8 @@ class Daemon:
         for link in (self.imu_link, self.uc_link):
             if link is not None:
                 link.close()
+        if self._ros2_node is not None:
+            self._ros2_node.close()
         for d in self._decls:
             try:
                 d.undeclare()
@@ -502,6 +534,62 @@ class Daemon:
             self.executor.shutdown(wait=True)
         self.sd.close()
         log.info("stopped (%s)", self.core.sup.state.name)
+
+
+class Ros2Out:
+    """The daemon's state as ROS 2 topics (rmw_zenoh, holofc.protocol.ros2), from the
+    telemetry/state object, at telemetry_hz, after the tick like the JSON telemetry:
+
+      /holofc/<v>/pose            geometry_msgs/PoseStamped   the estimate, frame "world"
+      /holofc/<v>/reference_pose  geometry_msgs/PoseStamped   p_d, R_d (while flying)
+      /tf                         tf2_msgs/TFMessage          world -> base_link -> prop1..4
+      /holofc/<v>/state           diagnostic_msgs/DiagnosticStatus  state, action, phase, ...
+
+    header.stamp is the wall clock (ROS's convention). Measured with the loopback test's
+    daemon: one publish() of the four messages ~70 us, at 50 Hz."""
+
+    LEVEL = {"DISARMED": 0, "ARMED": 0, "FLYING": 0, "FAILSAFE": 1, "KILLED": 2}
+
+    def __init__(self, node: Ros2Node, vehicle: str, arm_length_m: float):
+        v = ros2_name(vehicle)
+        self.vehicle = vehicle
+        self.pose = node.publisher(f"/holofc/{v}/pose", ros2.POSE_STAMPED)
+        self.ref = node.publisher(f"/holofc/{v}/reference_pose", ros2.POSE_STAMPED)
+        self.tf = node.publisher("/tf", ros2.TF_MESSAGE)
+        self.state = node.publisher(f"/holofc/{v}/state", ros2.DIAGNOSTIC_STATUS)
+        self.tf_builder = ros2.TFBuilder(arm_length_m)
+        self.pose_builder = ros2.PoseBuilder("world")
+        self.published = 0
+
+    def publish(self, obj: dict) -> None:
+        t = time.time_ns()
+        p, rpy = obj.get("p_W"), obj.get("rpy")
+        alpha = [a if isinstance(a, float) and math.isfinite(a) else 0.0
+                 for a in obj.get("alpha") or (0.0,) * 4]
+        if _finite(p) and _finite(rpy):
+            self.tf.put(self.tf_builder.encode(t, p, rpy, alpha))
+            self.pose.put(self.pose_builder.encode(t, p, ros2.quat_from_rpy(*rpy)))
+        pd, rpyd = obj.get("p_d_W"), obj.get("rpy_d")
+        if _finite(pd) and _finite(rpyd):
+            self.ref.put(self.pose_builder.encode(t, pd, ros2.quat_from_rpy(*rpyd)))
+        links = obj.get("links") or {}
+        mocap = obj.get("mocap") or {}
+        state = str(obj.get("state"))
+        self.state.put(ros2.encode_diagnostic_status(
+            self.LEVEL.get(state, 3), f"holofc/{self.vehicle}", state, self.vehicle,
+            [("state", state), ("action", str(obj.get("action"))),
+             ("phase", str(obj.get("phase"))),
+             ("imu_up", str((links.get("imu") or {}).get("up"))),
+             ("uc_up", str((links.get("uc") or {}).get("up"))),
+             ("mocap_age_ms", f"{mocap.get('age_ms')}"),
+             ("failsafe_events", str(obj.get("failsafe_events"))),
+             ("param_gen", str(obj.get("param_gen")))]))
+        self.published += 1
+
+
+def _finite(v) -> bool:
+    return isinstance(v, list | tuple) and len(v) == 3 and all(
+        isinstance(x, int | float) and math.isfinite(x) for x in v)
 
 
 def _json_default(o):

@@ -172,7 +172,7 @@ def _fail(args, exc: GroundError) -> int:
 def _client(args):
     session = open_ground_session(connect=args.zenoh_connect, config_file=args.zenoh_config)
     hint = args.zenoh_connect or (args.zenoh_config and f"the endpoints of {args.zenoh_config}")
-    return session, GroundClient(session, args.vehicle, hint or DEFAULT_CONNECT)
+    return session, GroundClient(session, args.vehicle, hint or "")
 
 
 def _range(row: dict) -> str:

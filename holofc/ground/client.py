@@ -24,17 +24,24 @@ from typing import Any
 
 import zenoh
 
-from holofc.io.zenoh_session import keys, make_config, open_session
+from holofc.io.zenoh_session import keys, local_endpoint, make_config, open_session
 
 __all__ = [
     "EXIT_OK", "EXIT_REFUSED", "EXIT_USAGE", "EXIT_NO_REPLY", "EXIT_BAD_REPLY",
     "GroundError", "UsageError", "RefusedError", "NoReplyError", "BadReplyError",
     "GroundClient", "parse_assignment", "parse_value", "check_param_key", "open_ground_session",
-    "DEFAULT_CONNECT", "COMMANDS",
+    "DEFAULT_CONNECT", "default_connect", "COMMANDS",
 ]
 
 EXIT_OK, EXIT_REFUSED, EXIT_USAGE, EXIT_NO_REPLY, EXIT_BAD_REPLY = 0, 1, 2, 3, 4
-DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
+#: where the tools look for the daemon without --zenoh-connect / --zenoh-config: its
+#: private Unix socket in this user's run directory (holofc.io.zenoh_session)
+DEFAULT_CONNECT = "unixsock-stream/<run dir>/zenoh.sock"
+
+
+def default_connect() -> str:
+    """The daemon's local socket for this user (the run directory is not created)."""
+    return local_endpoint(create=False)
 _RETRY_PERIOD_S = 0.05
 COMMANDS = ("arm", "disarm", "kill", "land", "status", "fly")
 # section.name as holofc params prints them (e.g. gains.K_p1, nullspace.k_h2)
@@ -130,7 +137,8 @@ def parse_assignments(items: Iterable[str]) -> dict[str, Any]:
 
 def open_ground_session(connect: str | list[str] | None = None, config_file: str | None = None,
                         listen: str | list[str] | None = None) -> zenoh.Session:
-    """A session that connects to the daemon (default tcp/127.0.0.1:7447) or follows a file.
+    """A session that connects to the daemon (default: its local socket, default_connect())
+    or follows a file.
 
     Without a file the session listens nowhere unless listen is given (the demo listens so
     that the emulator can reach it directly: peers do not relay between other peers).
@@ -140,9 +148,9 @@ def open_ground_session(connect: str | list[str] | None = None, config_file: str
             conf = make_config(mode=None, scouting=None, config_file=config_file,
                                connect=connect, listen=listen)
         else:
-            conf = make_config(connect=connect or DEFAULT_CONNECT, listen=listen or [])
+            conf = make_config(connect=connect or default_connect(), listen=listen or [])
         return open_session(conf)
-    except zenoh.ZError as exc:
+    except (zenoh.ZError, OSError) as exc:
         where = f"Zenoh config {config_file}" if config_file else f"endpoint {connect}"
         raise UsageError(f"cannot open a Zenoh session ({where}): {exc}") from None
 
@@ -153,9 +161,14 @@ class GroundClient:
 
     session: zenoh.Session
     vehicle: str = "holo1"
-    endpoint_hint: str = DEFAULT_CONNECT
+    endpoint_hint: str = ""
 
     def __post_init__(self) -> None:
+        if not self.endpoint_hint:
+            try:
+                self.endpoint_hint = default_connect()
+            except OSError:
+                self.endpoint_hint = DEFAULT_CONNECT
         try:
             self.keys = keys(self.vehicle)
         except ValueError as exc:

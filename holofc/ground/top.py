@@ -18,7 +18,7 @@ import threading
 import time
 from typing import Any
 
-from holofc.ground.client import DEFAULT_CONNECT, EXIT_OK, NoReplyError, open_ground_session
+from holofc.ground.client import EXIT_OK, NoReplyError, default_connect, open_ground_session
 from holofc.io.zenoh_session import keys
 
 __all__ = ["TelemetryWatch", "render", "run_top"]
@@ -193,7 +193,7 @@ def run_top(vehicle: str = "holo1", connect: str | None = None, config_file: str
         watch = TelemetryWatch(session, vehicle)
         if once:
             if not watch.got_state.wait(timeout_s):
-                where = connect or config_file or DEFAULT_CONNECT
+                where = connect or config_file or default_connect()
                 extra = f" ({watch.bad} samples did not parse)" if watch.bad else ""
                 raise NoReplyError(f"no telemetry on {watch.keys.telemetry('state')} within "
                               f"{timeout_s:g} s{extra}: is `holofc run` up at {where}?")

@@ -3,11 +3,20 @@
 One session per process (each session has its own Rust runtime and threads;
 the daemon opens one and declares everything on it).
 
-make_config() defaults to what needs no infrastructure: peer mode on the
-loopback, multicast and gossip scouting off (so nothing is discovered, or
-exposed, beyond the endpoints named), listening on tcp/127.0.0.1:7447, or
-connecting to given endpoints. A deployment passes config_file (see
-deploy/zenoh-onboard.json5: TLS, user/password, access control).
+make_config() defaults to what needs no infrastructure and lets nobody else in:
+peer mode, multicast and gossip scouting off (so nothing is discovered, or
+exposed, beyond the endpoints named), listening on a Unix socket in the run
+directory (local_endpoint(): unixsock-stream/<run dir>/zenoh.sock, the directory
+0700 and the socket 0600, both owned by this user: another user's process cannot
+connect, the kernel refuses it, tests/test_local_only.py), or connecting to given
+endpoints. The daemon listens there; the emulator and the ground tools connect there
+by default. A deployment passes config_file (see deploy/zenoh-onboard.json5: TLS,
+user/password, access control), and TCP is asked for by name (tcp/127.0.0.1:7447).
+
+The run directory: $HOLOFC_RUN_DIR, else $RUNTIME_DIRECTORY (systemd's
+RuntimeDirectory=), else $XDG_RUNTIME_DIR/holofc, else /run/user/<uid>/holofc when
+that user runtime directory exists, else /tmp/holofc-<uid>. An existing directory
+that is not ours, is a symlink or is open to others is refused with a message.
 
 Threads. Zenoh calls subscriber and queryable callbacks on its own threads.
 The control loop must neither wait for them nor be woken by every sample:
@@ -35,15 +44,22 @@ from __future__ import annotations
 import asyncio
 import itertools
 import json
+import os
+import stat
+import tempfile
 import time
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import zenoh
 
 DEFAULT_PORT = 7447
 KEY_ROOT = "holofc"
+LOCAL_SOCKET_NAME = "zenoh.sock"
+UNIXSOCK = "unixsock-stream/"
+_SUN_PATH_MAX = 107           # sockaddr_un.sun_path, less its NUL
 _FORBIDDEN_IN_NAME = set("/*$#?@ ")
 _log_initialised = False
 
@@ -56,6 +72,90 @@ def _as_list(endpoints: str | Iterable[str] | None) -> list[str]:
     return list(endpoints)
 
 
+class LocalTransportError(OSError):
+    """The run directory or its socket cannot be made private (message says why)."""
+
+
+def run_dir(environ: Mapping[str, str] | None = None) -> Path:
+    """Where the local socket lives (module doc); not created here."""
+    env = os.environ if environ is None else environ
+    for var, sub in (("HOLOFC_RUN_DIR", ""), ("RUNTIME_DIRECTORY", ""),
+                     ("XDG_RUNTIME_DIR", "holofc")):
+        v = env.get(var)
+        if v:
+            # systemd may give several RuntimeDirectory= paths separated by ':'
+            first = v.split(":")[0] if var == "RUNTIME_DIRECTORY" else v
+            return Path(first) / sub if sub else Path(first)
+    uid = os.geteuid()
+    user_rt = Path(f"/run/user/{uid}")
+    if user_rt.is_dir():
+        return user_rt / "holofc"
+    return Path(tempfile.gettempdir()) / f"holofc-{uid}"
+
+
+def ensure_private_dir(path: Path) -> Path:
+    """path as a directory of this user's only (created 0700); LocalTransportError if it
+    exists and is a symlink, not a directory, someone else's, or open to group/others."""
+    try:
+        path.mkdir(mode=0o700, parents=True, exist_ok=True)
+        st = os.lstat(path)
+    except OSError as exc:
+        raise LocalTransportError(f"run directory {path}: {exc.strerror or exc}") from None
+    if stat.S_ISLNK(st.st_mode) or not stat.S_ISDIR(st.st_mode):
+        raise LocalTransportError(f"run directory {path}: not a directory (or a symlink)")
+    if st.st_uid != os.geteuid():
+        raise LocalTransportError(f"run directory {path} belongs to uid {st.st_uid}, not to "
+                                  f"this user (uid {os.geteuid()}): set HOLOFC_RUN_DIR")
+    if st.st_mode & 0o077:
+        raise LocalTransportError(f"run directory {path} is open to others (mode "
+                                  f"{stat.S_IMODE(st.st_mode):04o}): chmod 700 {path}")
+    return path
+
+
+def local_endpoint(directory: str | Path | None = None, name: str = LOCAL_SOCKET_NAME,
+                   create: bool = True) -> str:
+    """unixsock-stream/<dir>/<name>: the default, same-user-only transport (module doc).
+    create: make the directory private first (the listening side; connecting needs it
+    to exist)."""
+    d = Path(directory) if directory is not None else run_dir()
+    if create:
+        ensure_private_dir(d)
+    path = str((d / name).absolute())
+    if len(path.encode()) > _SUN_PATH_MAX:
+        raise LocalTransportError(f"socket path {path} is {len(path.encode())} bytes, a Unix "
+                                  f"socket path has at most {_SUN_PATH_MAX}: set "
+                                  "HOLOFC_RUN_DIR to a shorter directory")
+    return UNIXSOCK + path
+
+
+def unix_socket_paths(endpoints: Iterable[str]) -> list[str]:
+    """The socket paths of the unixsock-stream endpoints among endpoints."""
+    out = []
+    for ep in endpoints:
+        if ep.startswith(UNIXSOCK):
+            out.append(ep[len(UNIXSOCK):].split("#", 1)[0])
+    return out
+
+
+def restrict_sockets(conf: zenoh.Config) -> list[str]:
+    """chmod 0600 the Unix sockets conf listens on (after the session opened): on top
+    of the private directory, so that a socket in a shared directory is ours only too."""
+    try:
+        listen = json.loads(conf.get_json("listen/endpoints"))
+    except (ValueError, TypeError, zenoh.ZError):
+        return []
+    if isinstance(listen, dict):  # per-mode form {"peer": [...], ...}
+        listen = [e for v in listen.values() if isinstance(v, list) for e in v]
+    done = []
+    for path in unix_socket_paths(e for e in listen if isinstance(e, str)):
+        try:
+            os.chmod(path, 0o600)
+            done.append(path)
+        except OSError as exc:
+            raise LocalTransportError(f"cannot make {path} private: {exc.strerror}") from None
+    return done
+
+
 def make_config(mode: str | None = "peer",
                 listen: str | Iterable[str] | None = None,
                 connect: str | Iterable[str] | None = None,
@@ -65,11 +165,11 @@ def make_config(mode: str | None = "peer",
     """A zenoh.Config; raises zenoh.ZError naming the bad field on invalid values.
 
     Without config_file: mode (default "peer"), scouting off, and listen
-    defaulting to tcp/127.0.0.1:7447 when nothing is given to connect to, or
-    to nothing at all when connect is given (zenoh's own default would listen
-    on every interface). With config_file, the file is the base and only the
-    arguments that are not None override it (pass mode=None, scouting=None to
-    keep the file's).
+    defaulting to local_endpoint() (the private Unix socket, module doc) when
+    nothing is given to connect to, or to nothing at all when connect is given
+    (zenoh's own default would listen on every interface). With config_file, the
+    file is the base and only the arguments that are not None override it (pass
+    mode=None, scouting=None to keep the file's).
 
     extra_json5 maps config paths to Python values, each inserted as JSON,
     e.g. {"transport/auth/usrpwd/user": "ground"}; applied last.
@@ -79,7 +179,7 @@ def make_config(mode: str | None = "peer",
     else:
         conf = zenoh.Config()
         if listen is None:
-            listen = [] if connect else [f"tcp/127.0.0.1:{DEFAULT_PORT}"]
+            listen = [] if connect else [local_endpoint()]
     if mode is not None:
         conf.insert_json5("mode", json.dumps(mode))
     if listen is not None:
@@ -95,12 +195,19 @@ def make_config(mode: str | None = "peer",
 
 
 def open_session(conf: zenoh.Config, log_level: str = "error") -> zenoh.Session:
-    """zenoh.open with Zenoh's own logging routed once (RUST_LOG overrides log_level)."""
+    """zenoh.open with Zenoh's own logging routed once (RUST_LOG overrides log_level); the
+    Unix sockets it listens on made 0600 (restrict_sockets)."""
     global _log_initialised
     if not _log_initialised:
         zenoh.init_log_from_env_or(log_level)
         _log_initialised = True
-    return zenoh.open(conf)
+    session = zenoh.open(conf)
+    try:
+        restrict_sockets(conf)
+    except LocalTransportError:
+        session.close()
+        raise
+    return session
 
 
 @dataclass(frozen=True)
@@ -150,6 +257,12 @@ class VehicleKeys:
 
     def cmd(self, name: str) -> str:
         return f"{self.root}/cmd/{_check_name(name)}"
+
+
+def ros2_name(name: str) -> str:
+    """name as a ROS 2 name token (letters, digits, '_'; not starting with a digit)."""
+    out = "".join(c if c.isascii() and (c.isalnum() or c == "_") else "_" for c in name)
+    return out if out and not out[0].isdigit() else f"_{out}"
 
 
 def _check_name(name: str, what: str = "key name") -> str:
@@ -276,3 +389,76 @@ def _default_convert(obj: Any) -> Any:
     if isinstance(obj, zenoh.Sample):
         return (str(obj.key_expr), obj.payload.to_bytes(), time.monotonic_ns())
     return obj
+
+
+# -- encodings and ROS 2 ------------------------------------------------------------------
+
+#: what holofc's JSON puts and replies say they carry (generic Zenoh tools read it)
+JSON = zenoh.Encoding.APPLICATION_JSON
+
+
+def cdr_encoding(type_name: str) -> zenoh.Encoding:
+    """application/cdr;<pkg/msg/Name> (rmw_zenoh itself sets none and reads none)."""
+    return zenoh.Encoding.APPLICATION_CDR.with_schema(type_name)
+
+
+class Ros2Node:
+    """A ROS 2 node as rmw_zenoh shows one (holofc.protocol.ros2): liveliness tokens for
+    the node and each of its publishers and subscriptions, so `ros2 node list` and `ros2
+    topic list` see them, and samples with rmw_zenoh's attachment. Close it before the
+    session."""
+
+    def __init__(self, session: zenoh.Session, node: str, domain_id: int = 0,
+                 namespace: str = "/"):
+        from holofc.protocol import ros2
+
+        self._ros2 = ros2
+        self.session = session
+        self.node, self.domain_id, self.namespace = node, domain_id, namespace
+        self.zid = str(session.zid())
+        self._ids = itertools.count(1)
+        self._decls: list = []
+        self._decls.append(session.liveliness().declare_token(
+            ros2.liveliness_node(domain_id, self.zid, 0, node, namespace)))
+
+    def publisher(self, topic: str, typ) -> Ros2Publisher:
+        ros2 = self._ros2
+        token = ros2.liveliness_publisher(self.domain_id, self.zid, 0, next(self._ids),
+                                          self.node, topic, typ, self.namespace)
+        pub = self.session.declare_publisher(
+            ros2.topic_key(self.domain_id, topic, typ), encoding=cdr_encoding(typ.name),
+            congestion_control=zenoh.CongestionControl.DROP)
+        self._decls += [pub, self.session.liveliness().declare_token(token)]
+        return Ros2Publisher(pub, ros2.gid(token), ros2.attachment)
+
+    def subscriber(self, topic: str, typ, callback: Callable) -> Any:
+        """Samples of topic with any type hash (another message version still arrives;
+        its bytes are checked by the decoder)."""
+        ros2 = self._ros2
+        token = ros2.liveliness_subscriber(self.domain_id, self.zid, 0, next(self._ids),
+                                           self.node, topic, typ, self.namespace)
+        sub = self.session.declare_subscriber(
+            ros2.topic_key_any_hash(self.domain_id, topic, typ), callback)
+        self._decls += [sub, self.session.liveliness().declare_token(token)]
+        return sub
+
+    def close(self) -> None:
+        for d in reversed(self._decls):
+            try:
+                d.undeclare()
+            except Exception:  # noqa: BLE001 - the session is closing already
+                pass
+        self._decls = []
+
+
+class Ros2Publisher:
+    """put(cdr) with rmw_zenoh's attachment (sequence number from 1, wall-clock ns, GID)."""
+
+    __slots__ = ("_pub", "gid", "_attachment", "seq")
+
+    def __init__(self, pub, gid: bytes, attachment: Callable):
+        self._pub, self.gid, self._attachment, self.seq = pub, gid, attachment, 0
+
+    def put(self, cdr: bytes) -> None:
+        self.seq += 1
+        self._pub.put(cdr, attachment=self._attachment(self.seq, time.time_ns(), self.gid))

@@ -617,8 +617,9 @@ def register(subparsers) -> dict:
     e.add_argument("--vehicle", type=_arg(_parse_vehicle), default="holo1", metavar="NAME",
                    help="Zenoh keys holofc/NAME/... (default holo1)")
     e.add_argument("--zenoh-connect", action="append", default=[], metavar="EP",
-                   help=f"endpoint to connect to (repeatable; default {DEFAULT_ZENOH_CONNECT} "
-                        "when neither --zenoh-connect nor --zenoh-listen is given)")
+                   help="endpoint to connect to (repeatable; default: the daemon's local "
+                        "socket, unixsock-stream/<run dir>/zenoh.sock, when neither "
+                        "--zenoh-connect, --zenoh-listen nor --zenoh-config is given)")
     e.add_argument("--zenoh-listen", action="append", default=[], metavar="EP",
                    help="endpoint to listen on (repeatable)")
     e.add_argument("--zenoh-config", metavar="FILE", help="Zenoh JSON5 configuration file")
