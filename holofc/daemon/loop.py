@@ -445,7 +445,9 @@ class Daemon:
         obj["gc"] = self.gc_watch.report()
         obj["log_path"] = self.log_path
         core = self.core
-        obj["rpy_d"] = list(rpy_from_R(core.ref.R_WD)) if core.sup.action.flying else None
+        flying = core.sup.action.flying
+        obj["rpy_d"] = list(rpy_from_R(core.ref.R_WD)) if flying else None
+        obj["alpha_des"] = core.stack.out.alpha_des_rad.tolist() if flying else None
         return obj
 
     def _publish(self, name: str, obj) -> None:

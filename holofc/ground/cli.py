@@ -111,6 +111,35 @@ def register(sub) -> dict:
     lp.add_argument("--out", default=None, metavar="DIR",
                     help="directory for the PNGs (default: next to the log)")
 
+    w = sub.add_parser("view", help="Foxglove live view: 3D scene, plots, events, the "
+                       "daemon's parameters (foxglove-sdk WebSocket server)",
+                       description="Serve the daemon's telemetry (and the emulator's truth "
+                       "and the mocap poses when they reach this session) to Foxglove over "
+                       "its WebSocket protocol; the Parameters panel sets the daemon's "
+                       "parameters through param/set. Open Foxglove, connect to the printed "
+                       "ws:// URL, import the layout deploy/foxglove/holofc.json.")
+    w.add_argument("--vehicle", default="holo1", metavar="NAME",
+                   help="vehicle name in the keys holofc/<NAME>/... (default holo1)")
+    wg = w.add_mutually_exclusive_group()
+    wg.add_argument("--zenoh-connect", metavar="EP", default=None,
+                    help=f"Zenoh endpoint of the daemon (default {DEFAULT_CONNECT})")
+    wg.add_argument("--zenoh-config", metavar="FILE", default=None,
+                    help="Zenoh JSON5 config (e.g. deploy/zenoh-ground.json5) instead")
+    w.add_argument("--zenoh-listen", metavar="EP", default=None,
+                   help="also listen here, for an emulator to connect to (its truth reaches "
+                   "only the sessions it connects to), e.g. unixsock-stream//tmp/v.sock")
+    w.add_argument("--host", default="127.0.0.1", metavar="ADDR",
+                   help="address the WebSocket server binds (default 127.0.0.1: this machine "
+                   "only)")
+    w.add_argument("--port", type=int, default=8765, metavar="N",
+                   help="WebSocket port (default 8765, Foxglove's; 0: any free port)")
+    w.add_argument("--timeout", type=_number("--timeout", 0.0, 60.0), default=2.0,
+                   metavar="S", help="seconds to wait for the daemon's param/* replies "
+                   "(default 2)")
+    w.add_argument("--write-layout", metavar="PATH", default=None,
+                   help="write the Foxglove layout (as deploy/foxglove/holofc.json) to PATH "
+                   "and exit")
+
     d = sub.add_parser("demo", help="emulated boards + daemon + ground client: fly a scenario "
                        "end to end and report")
     d.add_argument("--scenario", choices=SCENARIOS, default="eight")
@@ -147,8 +176,17 @@ def register(sub) -> dict:
                    "overrun 200 ms, IMU stale 0.2 s, mocap stale 0.3 s, uC command timeout "
                    "0.3 s on the daemon and the emulated board (make demo and the tests; "
                    "--failsafe still wins)")
+    d.add_argument("--mocap", choices=("holofc", "ros2"), default="holofc",
+                   help="ros2: the daemon takes mocap from a ROS 2 PoseStamped topic (rmw_zenoh "
+                   "keys, CDR) that the demo publishes from the emulator's poses, and "
+                   "publishes its pose, TF and state as ROS 2 (default holofc: the 44-byte "
+                   "pose)")
+    d.add_argument("--view", action="store_true",
+                   help="serve the flight to Foxglove (holofc view) while it flies")
+    d.add_argument("--view-port", type=int, default=8765, metavar="N",
+                   help="--view: WebSocket port (default 8765; 0: any free port)")
     return {"param": cmd_param, "cmd": cmd_cmd, "top": cmd_top, "plot": cmd_plot,
-            "demo": cmd_demo}
+            "demo": cmd_demo, "view": cmd_view}
 
 
 # -- output -------------------------------------------------------------------------
@@ -275,6 +313,58 @@ def cmd_plot(args, params) -> int:
     return EXIT_OK
 
 
+def cmd_view(args, params) -> int:
+    from holofc.ground.view import View, ViewConfig, build_layout
+
+    if args.write_layout:
+        from pathlib import Path
+
+        Path(args.write_layout).write_text(build_layout())
+        print(f"wrote {args.write_layout}")
+        return EXIT_OK
+    if not 0 <= args.port <= 65535:
+        print(f"holofc view: --port {args.port}: must be in [0, 65535]", file=sys.stderr)
+        return EXIT_USAGE
+    import signal
+    import threading
+
+    try:
+        session = open_ground_session(connect=args.zenoh_connect,
+                                      config_file=args.zenoh_config, listen=args.zenoh_listen)
+    except GroundError as exc:
+        return _fail(args, exc)
+    done = threading.Event()
+    old = {sig: signal.signal(sig, lambda *_: done.set())
+           for sig in (signal.SIGINT, signal.SIGTERM)}
+    view = None
+    try:
+        try:
+            view = View(session, ViewConfig(vehicle=args.vehicle, host=args.host,
+                                            port=args.port, param_timeout_s=args.timeout,
+                                            arm_length_m=params.vehicle.arm_length_m))
+        except (OSError, RuntimeError, ValueError) as exc:  # the port in use, a bad host
+            print(f"holofc view: cannot serve on {args.host}:{args.port}: {exc}",
+                  file=sys.stderr)
+            return 1
+        from holofc.ground.view import LAYOUT_PATH
+
+        print(f"holofc view: Foxglove, open connection {view.url} (layout {LAYOUT_PATH}); "
+              f"vehicle {args.vehicle}; Ctrl-C stops", file=sys.stderr, flush=True)
+        while not done.wait(5.0):
+            if view.counters["telemetry"] == 0:
+                print("holofc view: no telemetry/state yet from the daemon", file=sys.stderr)
+        print(f"holofc view: stopped; {dict(view.counters)}"
+              + (f"; last problem: {view.last_error}" if view.last_error else ""),
+              file=sys.stderr)
+        return EXIT_OK
+    finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)
+        if view is not None:
+            view.close()
+        session.close()
+
+
 def cmd_demo(args, params) -> int:
     from holofc.ground.demo import DemoConfig, DemoError, run_demo
 
@@ -295,7 +385,9 @@ def cmd_demo(args, params) -> int:
                          rt={"auto": None, "on": True, "off": False}[args.rt],
                          pin_cpus={"auto": None, "on": True, "off": False}[args.pin],
                          extra_emulator_args=tuple(args.emulator_arg), failsafe=failsafe,
-                         shared_machine=args.shared_machine)
+                         shared_machine=args.shared_machine, mocap=args.mocap,
+                         ros2_mocap_topic=f"/mocap/{args.vehicle}/pose",
+                         view_port=args.view_port if args.view else None)
     except UsageError as exc:
         print(f"holofc demo: {exc}", file=sys.stderr)
         return EXIT_USAGE

@@ -433,6 +433,10 @@ class _Run:
     steal: StealMeter = field(default_factory=StealMeter)   # over the flight
     steal_report: dict | None = None
     extra_dirs: list[Path] = field(default_factory=list)    # removed at the end
+    closers: list = field(default_factory=list)             # the relay's, the view's close
+    relay: Any = None                                       # holofc.ground.mocap_relay
+    view: Any = None                                        # holofc.ground.view.View
+    ros2_out: Any = None                                    # _Ros2Watch
 
     def check_children(self, step: str) -> None:
         for c in self.children:
@@ -509,7 +513,9 @@ def run_demo(cfg: DemoConfig) -> dict:
         session = open_ground_session(connect=d_ep, listen=g_ep)
         obs = Observer(session, cfg.vehicle)
         client = GroundClient(session, cfg.vehicle, d_ep)
+        _extras(run, session, client, say)
         report = _fly(run, client, obs, d_ep, g_ep)
+        _extras_report(run, report)
         failed = False
     except GroundError as exc:
         raise DemoError(str(exc)) from None
@@ -531,6 +537,9 @@ def run_demo(cfg: DemoConfig) -> dict:
                 run.steal.stop()
             codes = _stop_all(run)
             emu_summary = _emulator_summary(run)
+            for x in run.closers:
+                with contextlib.suppress(Exception):
+                    x()
             if obs is not None:
                 obs.close()
             if session is not None:
@@ -572,6 +581,85 @@ def _finish(report: dict, run: _Run, codes: dict, emu_summary: dict | None,
     report["timing_s"]["total"] = round(say.elapsed_s, 2)
     say(f"done in {say.elapsed_s:.1f} s: {'PASSED' if report['passed'] else 'FAILED'}")
     return report
+
+
+class _Ros2Watch:
+    """The daemon's ROS 2 output as a ROS 2 node would see it: samples on its rmw_zenoh
+    keys, each decoded (holofc.protocol.ros2), the ones that do not decode counted."""
+
+    def __init__(self, session, vehicle: str):
+        from holofc.io.zenoh_session import ros2_name
+        from holofc.protocol import ros2
+
+        v = ros2_name(vehicle)
+        self.counts = {"pose": 0, "tf": 0, "state": 0, "bad": 0, "attachments": 0}
+        self.last_state = None
+        self._ros2 = ros2
+        self._subs = [session.declare_subscriber(ros2.topic_key(0, t, typ), self._cb(n))
+                      for n, t, typ in (("pose", f"/holofc/{v}/pose", ros2.POSE_STAMPED),
+                                        ("tf", "/tf", ros2.TF_MESSAGE),
+                                        ("state", f"/holofc/{v}/state",
+                                         ros2.DIAGNOSTIC_STATUS))]
+
+    def _cb(self, name: str):
+        def cb(sample) -> None:
+            data = sample.payload.to_bytes()
+            try:
+                if name == "pose":
+                    self._ros2.decode_pose_stamped(data)
+                elif data[:4] != self._ros2.CDR_LE:
+                    raise ValueError("not CDR")
+                if name == "state":
+                    self.last_state = data
+                if sample.attachment is not None:
+                    self._ros2.decode_attachment(sample.attachment.to_bytes())
+                    self.counts["attachments"] += 1
+                self.counts[name] += 1
+            except ValueError:
+                self.counts["bad"] += 1
+        return cb
+
+    def close(self) -> None:
+        for s in self._subs:
+            with contextlib.suppress(Exception):
+                s.undeclare()
+
+
+def _extras(run: _Run, session, client: GroundClient, say: _Progress) -> None:
+    """The ROS 2 mocap relay and the daemon's ROS 2 output watch (--mocap ros2), the
+    Foxglove view (--view): all on the demo's ground session, which hears everything."""
+    cfg = run.cfg
+    if cfg.mocap == "ros2":
+        from holofc.ground.mocap_relay import MocapRelay
+
+        run.relay = MocapRelay(session, cfg.vehicle, cfg.ros2_mocap_topic)
+        run.closers.append(run.relay.close)
+        run.ros2_out = _Ros2Watch(session, cfg.vehicle)
+        run.closers.append(run.ros2_out.close)
+        say(f"ROS 2 mocap: the emulator's poses as geometry_msgs/PoseStamped on "
+            f"{cfg.ros2_mocap_topic} (rmw_zenoh keys, CDR); the daemon takes only those")
+    if cfg.view_port is not None:
+        from holofc.ground.view import LAYOUT_PATH, View, ViewConfig
+
+        try:
+            run.view = View(session, ViewConfig(vehicle=cfg.vehicle, port=cfg.view_port),
+                            client=client)
+        except (OSError, RuntimeError) as exc:
+            raise DemoError(f"--view: cannot serve on port {cfg.view_port}: {exc}") from None
+        run.closers.append(run.view.close)
+        say(f"Foxglove live view: open connection {run.view.url} (layout {LAYOUT_PATH})")
+
+
+def _extras_report(run: _Run, report: dict) -> None:
+    if run.relay is not None:
+        report["ros2"] = {"mocap_relay": run.relay.counters(),
+                          "daemon_out": dict(run.ros2_out.counts)}
+        report["checks"]["ros2_mocap_flew"] = (run.relay.relayed > 0
+                                               and run.ros2_out.counts["pose"] > 0
+                                               and run.ros2_out.counts["bad"] == 0)
+    if run.view is not None:
+        report["view"] = {"url": run.view.url, "counters": dict(run.view.counters),
+                          "last_problem": run.view.last_error}
 
 
 def _stop_all(run: _Run) -> dict[str, int | None]:

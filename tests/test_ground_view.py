@@ -1,0 +1,216 @@
+"""holofc view, tested as Foxglove uses it: a client speaking the Foxglove WebSocket
+protocol (tests/foxglove_ws.py) subscribes, decodes the 3D messages from the advertised
+schemas and sets parameters through the daemon's validated param/set, accepted and
+refused (issue 13). The flight test also flies the demo on a ROS 2 mocap pose."""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import textwrap
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("foxglove")
+pytest.importorskip("google.protobuf")
+pytest.importorskip("websockets")
+
+from foxglove_ws import FoxgloveClient  # noqa: E402
+
+from holofc.ground.client import GroundClient, open_ground_session  # noqa: E402
+from holofc.ground.view import LAYOUT_PATH, TOPICS, View, ViewConfig, build_layout  # noqa: E402
+from holofc.io.zenoh_session import keys, local_endpoint  # noqa: E402
+
+pytestmark = pytest.mark.integration
+
+
+def test_committed_layout_is_the_generated_one():
+    """deploy/foxglove/holofc.json is what build_layout() makes (regenerate with
+    `holofc view --write-layout deploy/foxglove/holofc.json`)."""
+    assert LAYOUT_PATH.read_text() == build_layout()
+    text = LAYOUT_PATH.read_text()
+    panels = [p for p in text.split('"panelType": "')[1:]]
+    assert sorted({p.split('"')[0] for p in panels}) == ["Log", "Parameters", "Plot",
+                                                        "ThreeDee"]
+    for needle in ("/holofc/telemetry.e_P_W[0]", "/holofc/telemetry.e_R[2]",
+                   "/holofc/telemetry.alpha_des[3]", "/holofc/telemetry.wbar_cmd[0]",
+                   "/holofc/telemetry.H", "/holofc/telemetry.loop.period_error_us.p99",
+                   "/holofc/telemetry.links.imu.crc_errors"):
+        assert needle in text, needle
+
+
+@pytest.fixture
+def idle_daemon():
+    """`holofc run` with no boards (it waits for them) on its default, local transport."""
+    top = Path(tempfile.mkdtemp(prefix="holofc-view-", dir="/tmp"))
+    run = top / "run"
+    cfg = top / "daemon.toml"
+    cfg.write_text(textwrap.dedent(f"""\
+        [daemon]
+        vehicle = "holo1"
+        [serial.imu]
+        path = "{top}/no-imu"
+        [serial.uc]
+        path = "{top}/no-uc"
+        [log]
+        dir = "{top}/log"
+        [rt]
+        lock_memory = false
+        fifo_priority = 0
+        zenoh_fifo_priority = 0
+        """))
+    env = dict(os.environ, HOLOFC_RUN_DIR=str(run))
+    p = subprocess.Popen([sys.executable, "-m", "holofc.cli", "run", "--config", str(cfg)],
+                         env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        yield local_endpoint(run, create=False)
+    finally:
+        p.terminate()
+        try:
+            p.wait(15)
+        except subprocess.TimeoutExpired:
+            p.kill()
+        subprocess.run(["rm", "-rf", str(top)], check=False)
+
+
+def test_view_protocol_against_the_daemon(idle_daemon):
+    session = open_ground_session(connect=idle_daemon)
+    client = GroundClient(session, "holo1", idle_daemon)
+    client.command("status", {}, 20.0)              # the daemon is up
+    view = View(session, ViewConfig(port=0), client=client)
+    fx = None
+    try:
+        fx = FoxgloveClient(view.url)
+        fx.wait_for(lambda m: m[0] == "control" and m[1]["op"] == "advertise"
+                    and len(fx.channels) >= len(TOPICS), 10)
+        assert "parameters" in fx.server_info["capabilities"]
+        assert {c["topic"] for c in fx.channels.values()} == set(TOPICS)
+        fx.subscribe({"/tf", "/holofc/scene", "/holofc/pose", "/holofc/telemetry"})
+        got: dict = {}
+
+        def all_topics(m):
+            if m[0] == "data":
+                got.setdefault(m[1], m[2])
+            return {"/tf", "/holofc/scene", "/holofc/pose", "/holofc/telemetry"} <= set(got)
+        fx.wait_for(all_topics, 15)
+        tf = got["/tf"]["transforms"]
+        assert [(t["parent_frame_id"], t["child_frame_id"]) for t in tf[:5]] == \
+            [("world", "base_link")] + [("base_link", f"prop{i}") for i in range(1, 5)]
+        assert {e["id"] for e in got["/holofc/scene"]["entities"]} == \
+            {"body", "prop1", "prop2", "prop3", "prop4"}
+        assert got["/holofc/telemetry"]["state"] == "DISARMED"
+        assert got["/holofc/pose"]["frame_id"] == "world"
+
+        # parameters: read, set accepted, set refused (with the daemon's reason)
+        vals = {p["name"]: p for p in fx.get_parameters([], "get1")["parameters"]}
+        assert vals["gains.K_p1"]["value"] == [30.0, 30.0, 30.0]
+        assert vals["gains.K_p1"]["type"] == "float64_array"
+        ok = fx.set_parameters({"gains.K_p1": [32.0, 32.0, 32.0]}, "set1")
+        assert ok["parameters"] == [{"name": "gains.K_p1", "value": [32.0, 32.0, 32.0],
+                                     "type": "float64_array"}] or \
+            ok["parameters"][0]["value"] == [32.0, 32.0, 32.0]
+        assert client.param_get(["gains.K_p1"], 5.0)["values"]["gains.K_p1"] == [32, 32, 32]
+        bad = fx.set_parameters({"gains.K_p3": [20000.0, 20000.0, 20000.0]}, "set2")
+        assert bad["parameters"][0]["value"] == [1000.0, 1000.0, 1000.0]  # still in force
+        msg = " ".join(s["message"] for s in bad["statuses"])
+        assert bad["statuses"] and bad["statuses"][-1]["level"] == 2
+        assert "refused" in msg and "K_p1/2/3" in msg and "not Hurwitz" in msg, msg
+        unknown = fx.set_parameters({"bogus.k": 1.0}, "set3")
+        assert "not a parameter" in unknown["statuses"][-1]["message"]
+        wrong = fx.set_parameters({"gains.K_p1": "fast"}, "set4")
+        assert wrong["statuses"][-1]["level"] == 2
+        assert client.param_get(["gains.K_p1"], 5.0)["values"]["gains.K_p1"] == [32, 32, 32]
+
+        # bad input from the client and on Zenoh: told, counted, nothing lost
+        fx.send_raw(json.dumps({"op": "bogus"}))
+        fx.send_raw(b"\x99garbage")
+        bad_tel = view.counters["bad_telemetry"]
+        session.put(keys("holo1").telemetry("state"), b"{not json")
+        session.put(keys("holo1").telemetry("state"), b"[1, 2]")
+        again = fx.get_parameters(["gains.K_p1"], "get2")
+        assert again["parameters"][0]["value"] == [32.0, 32.0, 32.0]
+        t_end = time.monotonic() + 5
+        while view.counters["bad_telemetry"] < bad_tel + 2 and time.monotonic() < t_end:
+            time.sleep(0.05)
+        assert view.counters["bad_telemetry"] == bad_tel + 2
+        assert view.counters["param_refused"] == 3 and view.counters["param_accepted"] == 1
+        print("\n".join(fx.transcript))
+    finally:
+        if fx is not None:
+            fx.close()
+        view.close()
+        session.close()
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_demo_flies_hover_on_ros2_mocap_with_the_view(tmp_path):
+    """The Done-when proofs in one real-time flight: `holofc demo --mocap ros2 --view`
+    hovers on a ROS 2 PoseStamped fed over Zenoh; a Foxglove protocol client watches the
+    tilting groups and sets a gain in flight (accepted) and an unstable one (refused)."""
+    from holofc.ground.demo import DemoConfig, run_demo
+
+    port = _free_port()
+    seen = {"flying_tf": 0, "hot_prop": False, "errors": []}
+    fx_box: list = []
+
+    def watch():
+        try:
+            fx = FoxgloveClient(f"ws://127.0.0.1:{port}", timeout_s=60)
+            fx_box.append(fx)
+            fx.wait_for(lambda m: len(fx.channels) >= len(TOPICS), 20)
+            fx.subscribe({"/tf", "/holofc/scene", "/holofc/telemetry"})
+            state = {"flying": False}
+
+            def flying(m):
+                if m[0] != "data":
+                    return False
+                if m[1] == "/holofc/telemetry":
+                    state["flying"] = m[2].get("phase") == "hover"
+                elif m[1] == "/tf" and state["flying"] and len(m[2]["transforms"]) >= 5:
+                    seen["flying_tf"] += 1
+                elif m[1] == "/holofc/scene" and state["flying"]:
+                    for e in m[2]["entities"]:
+                        if e["id"].startswith("prop"):
+                            c = e["cylinders"][0]["color"]
+                            seen["hot_prop"] |= c.get("r", 0.0) > 0.3
+                return seen["flying_tf"] >= 20 and seen["hot_prop"]
+            fx.wait_for(flying, 60)
+            seen["accepted"] = fx.set_parameters({"gains.K_p1": [31.0, 31.0, 31.0]}, "a")
+            seen["refused"] = fx.set_parameters({"gains.K_p3": [20000.0] * 3}, "r")
+        except Exception as exc:  # noqa: BLE001 - reported by the test
+            seen["errors"].append(repr(exc))
+
+    t = threading.Thread(target=watch, daemon=True)
+    t.start()
+    cfg = DemoConfig(scenario="hover", duration_s=4.0, keep_dir=str(tmp_path / "demo"),
+                     shared_machine=True, mocap="ros2", ros2_mocap_topic="/mocap/holo1/pose",
+                     view_port=port, progress=False)
+    report = run_demo(cfg)
+    t.join(10)
+    for fx in fx_box:
+        print("\n".join(fx.transcript))
+        fx.close()
+    assert not seen["errors"], seen["errors"]
+    assert report["passed"], report["checks"]
+    assert report["checks"]["ros2_mocap_flew"]
+    r2 = report["ros2"]
+    assert r2["mocap_relay"]["relayed"] > 1000 and r2["mocap_relay"]["refused"] == 0
+    assert report["mocap_samples"]["accepted"] > 1000
+    assert r2["daemon_out"]["bad"] == 0 and r2["daemon_out"]["tf"] > 100
+    assert seen["flying_tf"] >= 20 and seen["hot_prop"]
+    assert seen["accepted"]["parameters"][0]["value"] == [31.0, 31.0, 31.0]
+    assert [s["level"] for s in seen["accepted"]["statuses"]] == [0]
+    refusal = [s for s in seen["refused"]["statuses"] if s["level"] == 2]
+    assert refusal and "not Hurwitz" in refusal[-1]["message"]
