@@ -97,7 +97,8 @@ class FoxgloveClient:
                 subs.append({"id": self._next_sub, "channelId": cid})
                 self._next_sub += 1
         self.ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
-        self.transcript.append(f"subscribe {sorted(self.channels[s['channelId']]['topic'] for s in subs)}")
+        topics = sorted(self.channels[s["channelId"]]["topic"] for s in subs)
+        self.transcript.append(f"subscribe {topics}")
 
     def decode(self, ch: dict, payload: bytes):
         if ch["encoding"] == "json":
