@@ -8,6 +8,7 @@
 #   deploy/install.sh --dry-run        # print what would be done, change nothing
 #   deploy/install.sh --root DIR       # only stage the files under DIR (packaging, tests)
 #   sudo deploy/install.sh --start     # also (re)start the service
+#   deploy/install.sh --prefix /srv/holofc  # venv and docs there; the unit says so too
 set -euo pipefail
 
 SRC="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -18,7 +19,7 @@ START=0
 SVC_USER=holofc
 
 usage() {
-    sed -n '2,11p' "$0" | sed 's/^# \{0,1\}//'
+    sed -n '2,12p' "$0" | sed 's/^# \{0,1\}//'
     echo "options: --dry-run  --root DIR  --prefix DIR (default $PREFIX)  --start  -h|--help"
 }
 
@@ -26,7 +27,15 @@ while [ $# -gt 0 ]; do
     case "$1" in
         --dry-run) DRY_RUN=1 ;;
         --root) ROOT="${2:?--root needs a directory}"; shift ;;
-        --prefix) PREFIX="${2:?--prefix needs a directory}"; shift ;;
+        --prefix) PREFIX="${2:?--prefix needs a directory}"; shift
+                  case "$PREFIX" in
+                      /*) PREFIX="${PREFIX%/}" ;;
+                      *) echo "install.sh: --prefix must be an absolute path, got '$PREFIX'" >&2
+                         exit 2 ;;
+                  esac
+                  case "$PREFIX" in *'#'*|*' '*)
+                      echo "install.sh: --prefix must not contain '#' or spaces" >&2; exit 2 ;;
+                  esac ;;
         --start) START=1 ;;
         -h|--help) usage; exit 0 ;;
         *) echo "install.sh: unknown option '$1'" >&2; usage >&2; exit 2 ;;
@@ -126,7 +135,14 @@ fi
 system "$PREFIX/venv/bin/pip" install --quiet --upgrade "$SRC"
 
 say "-- files"
-install_file "$SRC/deploy/holofc.service" /etc/systemd/system/holofc.service 0644
+# The unit names the prefix (ExecStart, Documentation): rendered for this one.
+UNIT_SRC="$SRC/deploy/holofc.service"
+if [ "$PREFIX" != /opt/holofc ]; then
+    UNIT_SRC="$(mktemp)"
+    trap 'rm -f "$UNIT_SRC"' EXIT
+    sed "s#/opt/holofc/#$PREFIX/#g" "$SRC/deploy/holofc.service" > "$UNIT_SRC"
+fi
+install_file "$UNIT_SRC" /etc/systemd/system/holofc.service 0644
 install_file "$SRC/deploy/99-holofc-serial.rules" /etc/udev/rules.d/99-holofc-serial.rules 0644
 install_file "$SRC/deploy/README.md" "$PREFIX/deploy/README.md" 0644
 install_dir /etc/holofc 0750 "root:$SVC_USER"

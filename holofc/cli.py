@@ -1,8 +1,9 @@
 """The `holofc` command.
 
-Arguments are parsed here and nowhere else; every subcommand calls an importable
-function with finished arguments (STYLE 11). Bad arguments exit non-zero with a
-message saying what is wrong.
+Every verb and option is declared here and nowhere else (build_parser); each verb calls
+an importable function with finished arguments (STYLE 11), imported when the verb runs.
+Every option has a help text and every verb an example (`holofc VERB -h`); --params may
+come before or after the verb. Bad arguments exit 2 with a message saying what is wrong.
 """
 
 from __future__ import annotations
@@ -50,15 +51,90 @@ def _int_arg(name: str, lo: int, hi: int):
     return parse
 
 
-def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="holofc", description="Flight control for the holocopter "
-                                 "(quadrotor with tilting propellers).")
-    ap.add_argument("--params", metavar="TOML", help="parameter file (default: built-in)")
-    sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
+def _number(name: str, lo: float, hi: float):
+    """A float in (lo, hi]."""
+    return _positive_float(name, lo, hi)
 
-    s = sub.add_parser("sim", help="offline closed-loop simulation of a scenario of the paper")
-    s.add_argument("scenario", choices=("hover", "rotate", "eight"))
-    s.add_argument("--mode", choices=("ideal", "realistic"), default="ideal")
+
+def _attitude_spec(text: str) -> str:
+    # Checked here so that a typo is a usage error; the daemon gets the text as typed.
+    _attitude(text)
+    return text
+
+
+def _port(text: str) -> int:
+    return _int_arg("--port", 0, 65535)(text)
+
+
+_FMT = argparse.RawDescriptionHelpFormatter
+
+
+def _verb(sub, name: str, help: str, example: str, description: str | None = None,
+          parents=(), **kw) -> argparse.ArgumentParser:
+    """A verb with its help, a description and an example (`holofc VERB -h` shows it)."""
+    ex = "\n".join(f"  {line}" for line in example.strip().splitlines())
+    return sub.add_parser(name, help=help, description=description or help,
+                          epilog=f"example:\n{ex}", formatter_class=_FMT,
+                          parents=list(parents), **kw)
+
+
+def _params_option(p: argparse.ArgumentParser, text: str) -> None:
+    """--params after the verb, as before it (holofc --params F VERB = holofc VERB --params F)."""
+    p.add_argument("--params", dest="params_after", default=argparse.SUPPRESS,
+                   metavar="TOML", help=text)
+
+
+def _link_options(timeout_s: float, json_help: str = "print the reply as one JSON object"
+                  ) -> argparse.ArgumentParser:
+    from holofc.ground.client import DEFAULT_CONNECT
+
+    p = argparse.ArgumentParser(add_help=False)
+    p.add_argument("--vehicle", default="holo1", metavar="NAME",
+                   help="vehicle name in the keys holofc/<NAME>/... (default holo1)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--zenoh-connect", metavar="EP", default=None,
+                   help=f"Zenoh endpoint of the daemon (default {DEFAULT_CONNECT}; e.g. "
+                   "tcp/192.168.1.10:7447)")
+    g.add_argument("--zenoh-config", metavar="FILE", default=None,
+                   help="Zenoh JSON5 config (e.g. deploy/zenoh-ground.json5) instead")
+    p.add_argument("--timeout", type=_number("--timeout", 0.0, 3600.0), default=timeout_s,
+                   metavar="S", help=f"seconds to wait for the reply (default {timeout_s:g})")
+    p.add_argument("--json", action="store_true", help=json_help)
+    return p
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Every verb and option of `holofc`, here and nowhere else."""
+    from holofc import __version__
+
+    ap = argparse.ArgumentParser(
+        prog="holofc", formatter_class=_FMT,
+        description="Flight control for the holocopter (quadrotor with tilting propellers).",
+        epilog="examples:\n  holofc demo                      fly one lap of the eight, "
+        "emulated, and report\n  holofc sim hover --mode realistic\n  holofc run --config "
+        "/etc/holofc/holofc.toml\n  holofc param list\n  holofc VERB -h                   "
+        "every option of a verb, with an example")
+    ap.add_argument("--version", action="version", version=f"holofc {__version__}",
+                    help="print the version and exit")
+    ap.add_argument("--params", metavar="TOML",
+                    help="parameter file (default: built-in); may also follow the verb")
+    sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    _add_offline(sub)
+    _add_ground(sub)
+    _add_emulate(sub)
+    _add_run(sub)
+    _add_replay(sub)
+    return ap
+
+
+def _add_offline(sub) -> None:
+    s = _verb(sub, "sim", "offline closed-loop simulation of a scenario of the paper",
+              "holofc sim eight --mode realistic --out out/eight")
+    s.add_argument("scenario", choices=("hover", "rotate", "eight"),
+                   help="the paper's scenario (Sect. V): hover, rotate or eight")
+    s.add_argument("--mode", choices=("ideal", "realistic"), default="ideal",
+                   help="ideal actuators (Sect. V-A) or servo rate, delay and noise (V-B); "
+                   "default ideal")
     s.add_argument("--servo-rate", type=_positive_float("--servo-rate", 1.0, 2000.0,
                                                         inclusive_lo=True),
                    metavar="HZ", help="servo update rate (realistic; default 55 Hz)")
@@ -69,24 +145,285 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--attitude", type=_attitude, metavar="SPEC",
                    help="hover target, a product read left to right: 'ry:90,rz:45' = "
                         "R_Y(90 deg) R_Z(45 deg)")
-    s.add_argument("--duration", type=_positive_float("--duration", 0.0, 3600.0), metavar="S")
-    s.add_argument("--seed", type=_int_arg("--seed", 0, 2 ** 32 - 1), default=0)
+    s.add_argument("--duration", type=_positive_float("--duration", 0.0, 3600.0), metavar="S",
+                   help="simulated seconds (default: the scenario's own length)")
+    s.add_argument("--seed", type=_int_arg("--seed", 0, 2 ** 32 - 1), default=0, metavar="N",
+                   help="seed of the sensor noise (realistic; default 0)")
     s.add_argument("--out", metavar="DIR", help="write figures (PNG), traces and summary here")
     s.add_argument("--format", choices=("csv", "npz", "none"), default="csv",
-                   help="trace format (none: figures and summary only)")
+                   help="trace format (none: figures and summary only; default csv)")
     s.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    _params_option(s, "parameter file (default: built-in)")
 
-    b = sub.add_parser("bench", help="controller and plant step times, real-time factors")
-    b.add_argument("--steps", type=_int_arg("--steps", 100, 10 ** 7), default=20000)
+    b = _verb(sub, "bench", "controller and plant step times, real-time factors",
+              "holofc bench --steps 5000 --duration 5 --json")
+    b.add_argument("--steps", type=_int_arg("--steps", 100, 10 ** 7), default=20000,
+                   metavar="N", help="controller and plant steps timed (default 20000)")
     b.add_argument("--duration", type=_positive_float("--duration", 0.0, 3600.0), default=20.0,
-                   metavar="S", help="simulated seconds of each eight-shape run")
+                   metavar="S", help="simulated seconds of each eight-shape run (default 20)")
     b.add_argument("--no-compare", action="store_true",
                    help="skip measuring the Python float paths beside the compiled ones")
-    b.add_argument("--json", action="store_true")
+    b.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    _params_option(b, "parameter file (default: built-in)")
 
-    p = sub.add_parser("params", help="print the default parameters as TOML, or check a file")
-    p.add_argument("--check", metavar="TOML", help="validate this file and print it back")
-    return ap
+    p = _verb(sub, "params", "deprecated: use `holofc param defaults` or `holofc param check "
+              "FILE`", "holofc param defaults > my.toml")
+    p.add_argument("--check", metavar="TOML", help="validate this file and print it back "
+                   "(now: holofc param check TOML)")
+
+
+def _add_ground(sub) -> None:
+    from holofc.ground.client import DEFAULT_CONNECT
+
+    scenarios = ("hover", "rotate", "eight")
+    link = _link_options(2.0)
+
+    p = _verb(sub, "param", "the parameters: the daemon's live (list, get, set, save) and "
+              "files (defaults, check)",
+              "holofc param set gains.K_p1=[32,32,32] gains.k_H=0.8\n"
+              "holofc param defaults > params.toml && holofc param check params.toml",
+              description="Live: list, get, set (one transaction: all or none take effect, "
+              "validated by the daemon) or save the daemon's parameters over Zenoh. Files: "
+              "print the built-in defaults, or check a parameter file. Exit codes: 0 "
+              "accepted, 1 refused (the daemon's reason is printed), 2 usage error, 3 no "
+              "reply within --timeout, 4 a reply that does not parse.")
+    ps = p.add_subparsers(dest="param_action", required=True, metavar="ACTION")
+    _verb(ps, "list", "every parameter with value, unit, range (live)",
+          "holofc param list --json", parents=[link])
+    g = _verb(ps, "get", "values of the given keys (live)", "holofc param get gains.K_p1",
+              parents=[link])
+    g.add_argument("keys", nargs="+", metavar="KEY", help="section.name, e.g. gains.K_p1")
+    s = _verb(ps, "set", "KEY=VALUE... as one transaction (all or none take effect; live)",
+              "holofc param set gains.K_p1=[32,32,32]", parents=[link])
+    s.add_argument("changes", nargs="+", metavar="KEY=VALUE",
+                   help="VALUE is JSON: 2.5, [30,30,30], true, \"text\" (or a bare word)")
+    v = _verb(ps, "save", "write the parameters in force to the daemon's file (live)",
+              "holofc param save", parents=[link])
+    v.add_argument("--path", default=None, metavar="P",
+                   help="file to write (default: the daemon's params file)")
+    _verb(ps, "defaults", "print the built-in parameters as TOML (a file to edit)",
+          "holofc param defaults > params.toml")
+    ck = _verb(ps, "check", "validate a parameter file and print it back",
+               "holofc param check /etc/holofc/params.toml")
+    ck.add_argument("file", metavar="TOML", help="the parameter file to check")
+
+    c = _verb(sub, "cmd", "arm, disarm, kill, land, status, fly: commands to the daemon",
+              "holofc cmd arm && holofc cmd fly eight --duration 30")
+    cs = c.add_subparsers(dest="cmd_action", required=True, metavar="COMMAND")
+    for name, text in (("arm", "arm (refused unless links alive, mocap fresh, level)"),
+                       ("disarm", "stop the motors (from ARMED or after landing)"),
+                       ("kill", "stop the motors at the next tick, from any state (latched)"),
+                       ("land", "cut the scenario short: return to the hover point, land"),
+                       ("status", "print the supervisor state")):
+        _verb(cs, name, text, f"holofc cmd {name}", parents=[link])
+    f = _verb(cs, "fly", "fly a scenario (from ARMED)", "holofc cmd fly hover --attitude ry:20",
+              parents=[link])
+    f.add_argument("scenario", choices=scenarios, help="hover, rotate or eight")
+    f.add_argument("--duration", type=_number("--duration", 0.0, 3600.0), default=None,
+                   metavar="S", help="scenario duration (default: the scenario's own)")
+    f.add_argument("--attitude", type=_attitude_spec, default=None, metavar="SPEC",
+                   help="hover attitude, e.g. 'ry:45' (R_Y(45 deg))")
+
+    t = _verb(sub, "top", "live view of the daemon's telemetry in the terminal (q or Ctrl-C "
+              "quits)", "holofc top --rate 10",
+              parents=[_link_options(5.0, "with --once: print the sample as JSON")])
+    t.add_argument("--once", action="store_true",
+                   help="print one telemetry/state sample and exit (with --json: as JSON)")
+    t.add_argument("--rate", type=_number("--rate", 0.0, 50.0), default=5.0, metavar="HZ",
+                   help="screen refresh rate (default 5 Hz)")
+
+    w = _verb(sub, "view", "Foxglove live view: 3D scene, plots, events, the daemon's "
+              "parameters (foxglove-sdk WebSocket server)",
+              "holofc view --port 8765    # then Foxglove: open connection ws://127.0.0.1:8765",
+              description="Serve the daemon's telemetry (and the emulator's truth and the "
+              "mocap poses when they reach this session) to Foxglove over its WebSocket "
+              "protocol; the Parameters panel sets the daemon's parameters through param/set. "
+              "Open Foxglove, connect to the printed ws:// URL, import the layout "
+              "deploy/foxglove/holofc.json.")
+    w.add_argument("--vehicle", default="holo1", metavar="NAME",
+                   help="vehicle name in the keys holofc/<NAME>/... (default holo1)")
+    wg = w.add_mutually_exclusive_group()
+    wg.add_argument("--zenoh-connect", metavar="EP", default=None,
+                    help=f"Zenoh endpoint of the daemon (default {DEFAULT_CONNECT})")
+    wg.add_argument("--zenoh-config", metavar="FILE", default=None,
+                    help="Zenoh JSON5 config (e.g. deploy/zenoh-ground.json5) instead")
+    w.add_argument("--zenoh-listen", metavar="EP", default=None,
+                   help="also listen here, for an emulator to connect to (its truth reaches "
+                   "only the sessions it connects to), e.g. unixsock-stream//tmp/v.sock")
+    w.add_argument("--host", default="127.0.0.1", metavar="ADDR",
+                   help="address the WebSocket server binds (default 127.0.0.1: this machine "
+                   "only)")
+    w.add_argument("--port", type=_port, default=8765, metavar="N",
+                   help="WebSocket port (default 8765, Foxglove's; 0: any free port)")
+    w.add_argument("--timeout", type=_number("--timeout", 0.0, 60.0), default=2.0,
+                   metavar="S", help="seconds to wait for the daemon's param/* replies "
+                   "(default 2)")
+    w.add_argument("--write-layout", metavar="PATH", default=None,
+                   help="write the Foxglove layout (as deploy/foxglove/holofc.json) to PATH "
+                   "and exit")
+
+    lp = _verb(sub, "plot", "figures of a flight log (MCAP) in the paper's style",
+               "holofc plot /var/log/holofc/holo1-20261217-101500-1234.mcap --out figs")
+    lp.add_argument("log", metavar="LOG", help="flight log written by the daemon (.mcap)")
+    lp.add_argument("--out", default=None, metavar="DIR",
+                    help="directory for the PNGs (default: next to the log)")
+
+    d = _verb(sub, "demo", "emulated boards + daemon + ground client: fly a scenario end to "
+              "end and report", "holofc demo --scenario hover --duration 10 --view\n"
+              "holofc demo --lockstep --seed 3 --json")
+    d.add_argument("--scenario", choices=scenarios, default="eight",
+                   help="hover, rotate or eight (default eight)")
+    d.add_argument("--duration", type=_number("--duration", 0.0, 600.0), default=None,
+                   metavar="S", help="scenario duration (default: eight 46.5 s = one lap, "
+                   "hover 20 s, rotate its own)")
+    d.add_argument("--json", action="store_true",
+                   help="print the report as one JSON object (with failed_checks and their "
+                   "reasons, also when the demo could not fly)")
+    d.add_argument("--keep", default=None, metavar="DIR",
+                   help="keep the config, logs, flight log and figures in DIR")
+    d.add_argument("--vehicle", default="holo1", metavar="NAME",
+                   help="vehicle name in the keys holofc/<NAME>/... (default holo1)")
+    d.add_argument("--rt", choices=("auto", "on", "off"), default="auto",
+                   help="SCHED_FIFO for daemon and emulator as deployed (auto: when "
+                   "permitted)")
+    d.add_argument("--pin", choices=("auto", "on", "off"), default="off",
+                   help="the daemon on a CPU of its own, emulator and ground client on the "
+                   "others, as on the vehicle (auto: when 2+ CPUs are allowed; default off, "
+                   "see docs/operations.md)")
+    d.add_argument("--emulator-arg", action="append", default=[], metavar="ARG",
+                   help="pass ARG to `holofc emulate` (repeatable; one argument each: "
+                   "--emulator-arg=--uc-phase-ms --emulator-arg=1.0)")
+    d.add_argument("--failsafe", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a [failsafe] bound of the daemon's config (repeatable), "
+                   "e.g. overrun_ticks=100 on a machine that stalls; the daemon validates it")
+    d.add_argument("--lockstep", action="store_true",
+                   help="fly it in lockstep instead: the emulated boards and the daemon's "
+                   "flight core in one process on a virtual clock (holofc.sim.lockstep), "
+                   "deterministic from --seed, faster than real time; the report gives the "
+                   "flight log's sha256")
+    d.add_argument("--seed", type=int, default=0, metavar="N",
+                   help="--lockstep: the seed of sensor noise, transport jitter and the "
+                   "tick's phase (default 0)")
+    d.add_argument("--shared-machine", action="store_true",
+                   help="widen the bounds a stall of a shared, non-real-time machine trips: "
+                   "overrun 200 ms, IMU stale 0.2 s, mocap stale 0.3 s, uC command timeout "
+                   "0.3 s on the daemon and the emulated board (make demo and the tests; "
+                   "--failsafe still wins)")
+    d.add_argument("--mocap", choices=("holofc", "ros2"), default="holofc",
+                   help="ros2: the daemon takes mocap from a ROS 2 PoseStamped topic (rmw_zenoh "
+                   "keys, CDR) that the demo publishes from the emulator's poses, and "
+                   "publishes its pose, TF and state as ROS 2 (default holofc: the 44-byte "
+                   "pose)")
+    d.add_argument("--view", action="store_true",
+                   help="serve the flight to Foxglove (holofc view) while it flies")
+    d.add_argument("--view-port", type=_port, default=8765, metavar="N",
+                   help="--view: WebSocket port (default 8765; 0: any free port)")
+    _params_option(d, "parameter file for the daemon and the emulator (default: built-in, "
+                   "the realistic gain preset)")
+
+
+def _add_emulate(sub) -> None:
+    from holofc.sim import emulate as em
+    from holofc.sim.emu_faults import (
+        parse_rate,
+        parse_servo_time,
+        parse_time,
+        parse_time_count,
+        parse_time_duration,
+    )
+
+    a = em._arg
+    e = _verb(sub, "emulate", "emulated IMU and uC boards on ptys, physics in real time, "
+              "mocap on Zenoh", "holofc emulate --imu-port /tmp/holofc/imu --uc-port "
+              "/tmp/holofc/uc --mocap-dropout 20:1.5",
+              description="Publish the two boards' serial endpoints as pseudo-terminals at the "
+              "given paths and drive them with the full plant and sensor models in real time; "
+              "publish motion-capture poses, ground truth and status on Zenoh. Times of "
+              "faults are seconds from the emulator's start. See docs/emulator.md.")
+    e.add_argument("--imu-port", required=True, metavar="PATH",
+                   help="symlink to create for the IMU board's pty (e.g. /tmp/holofc/imu)")
+    e.add_argument("--uc-port", required=True, metavar="PATH",
+                   help="symlink to create for the uC board's pty (e.g. /tmp/holofc/uc)")
+    e.add_argument("--vehicle", type=a(em._parse_vehicle), default="holo1", metavar="NAME",
+                   help="Zenoh keys holofc/NAME/... (default holo1)")
+    e.add_argument("--zenoh-connect", action="append", default=[], metavar="EP",
+                   help="endpoint to connect to (repeatable; default: the daemon's local "
+                        "socket, unixsock-stream/<run dir>/zenoh.sock, when neither "
+                        "--zenoh-connect, --zenoh-listen nor --zenoh-config is given)")
+    e.add_argument("--zenoh-listen", action="append", default=[], metavar="EP",
+                   help="endpoint to listen on (repeatable)")
+    e.add_argument("--zenoh-config", metavar="FILE", help="Zenoh JSON5 configuration file")
+    e.add_argument("--seed", type=a(em._parse_seed), default=0, metavar="N",
+                   help="noise and fault seed (default 0)")
+    e.add_argument("--start-p", type=a(em._parse_start_p), default=(0.0, 0.0, 0.0),
+                   metavar="X,Y,Z", help="initial position p_W in m (default 0,0,0: on the "
+                   "ground, which is at z = 0)")
+    e.add_argument("--duration", type=a(em._parse_duration), metavar="S",
+                   help="stop after S emulated seconds (default: until SIGINT/SIGTERM)")
+    e.add_argument("--rt", action="store_true",
+                   help="mlockall, SCHED_FIFO (loop 45, Zenoh threads 30: below the daemon's)")
+    e.add_argument("--no-noise", action="store_true", help="sensors without noise (codes only)")
+    e.add_argument("--uc-phase-ms", type=int, choices=range(4), default=0, metavar="MS",
+                   help="the uC board's 4 ms BL-Ctrl write grid this many ms before the IMU "
+                   "board's sample grid (0-3, default 0: the grids coincide)")
+    e.add_argument("--uc-timeout-ms", type=int, default=em.UcBoard.CMD_TIMEOUT_MS, metavar="MS",
+                   help="the uC board's command timeout (20-1000 ms; default "
+                   f"{em.UcBoard.CMD_TIMEOUT_MS}, the firmware's UC_CMD_TIMEOUT_MS): wider "
+                   "only on a machine that stalls longer than that")
+    e.add_argument("--status-json", action="store_true",
+                   help="print one JSON summary on stdout at the end")
+    g = e.add_argument_group("faults (times T in seconds from the emulator's start)")
+    g.add_argument("--corrupt-rate", type=a(parse_rate, "--corrupt-rate"), default=0.0,
+                   metavar="P", help="per-byte probability of a bit flip, both links, both "
+                   "directions")
+    g.add_argument("--drop-rate", type=a(parse_rate, "--drop-rate"), default=0.0,
+                   metavar="P", help="per-frame probability that an IMU frame is not sent")
+    g.add_argument("--garbage-burst", type=a(parse_time_count, "--garbage-burst"),
+                   action="append", default=[], metavar="T:N",
+                   help="N random bytes on the IMU line at T (repeatable)")
+    g.add_argument("--stall", type=a(parse_time_duration, "--stall"), action="append",
+                   default=[], metavar="T:D", help="IMU line silent from T for D s (repeatable)")
+    g.add_argument("--imu-reset", type=a(parse_time, "--imu-reset"), action="append",
+                   default=[], metavar="T",
+                   help="IMU board watchdog reset at T: SEQ from 0, reset_cause WDRF (repeatable)")
+    g.add_argument("--mocap-dropout", type=a(parse_time_duration, "--mocap-dropout"),
+                   action="append", default=[], metavar="T:D",
+                   help="no mocap publications from T for D s (repeatable)")
+    g.add_argument("--stuck-servo", type=a(parse_servo_time, "--stuck-servo"),
+                   action="append", default=[], metavar="I:T",
+                   help="servo I (1-4) stops following commands at T (repeatable)")
+    _params_option(e, "parameter file of the emulated vehicle (default: built-in)")
+
+
+def _add_run(sub) -> None:
+    p = _verb(sub, "run", "the flight-control daemon (systemd's ExecStart)",
+              "holofc run --config /etc/holofc/holofc.toml --check",
+              description="Run the 500 Hz flight-control daemon: serial links to the IMU and "
+              "uC boards, mocap and ground station over Zenoh (docs/operations.md). Exit "
+              "codes: 0 clean shutdown, 1 could not start, 2 configuration or parameters "
+              "refused.")
+    p.add_argument("--config", required=True, metavar="TOML",
+                   help="site configuration (deploy/holofc.toml)")
+    p.add_argument("--check", action="store_true",
+                   help="validate the configuration and parameters, print them, exit")
+    _params_option(p, "parameter file; overrides [daemon] params of the config")
+
+
+def _add_replay(sub) -> None:
+    r = _verb(sub, "replay", "fly the flight core again on the inputs a flight log recorded",
+              "holofc replay /var/log/holofc/holo1-20261217-101500-1234.mcap --json\n"
+              "holofc replay LOG.mcap --params softer.toml --out figs",
+              description="Restore the flight core's state from a flight log (MCAP) and step "
+              "it through the logged ticks' inputs: with the flight's parameters the commands "
+              "must be the flown ones, bit for bit (the first difference is reported); with "
+              "--params FILE, what those (live-settable) parameters would have commanded on "
+              "the same inputs.")
+    r.add_argument("log", metavar="LOG.mcap", help="a flight log of holofc run or holofc demo")
+    r.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    r.add_argument("--out", metavar="DIR",
+                   help="a figure of the flown and the replayed commands in DIR")
+    _params_option(r, "fly these parameters instead of the flight's (live-settable keys "
+                   "only)")
 
 
 def _load_params(path):
@@ -175,17 +512,20 @@ def cmd_params(args, params) -> int:
     return 0
 
 
-COMMANDS = {"sim": cmd_sim, "bench": cmd_bench, "params": cmd_params}
+#: verb -> "module:function"; each handler(args, params) -> exit code, with finished
+#: arguments (STYLE 11), imported only when its verb runs
+COMMANDS: dict[str, str] = {
+    "sim": "holofc.cli:cmd_sim", "bench": "holofc.cli:cmd_bench",
+    "params": "holofc.cli:cmd_params", "param": "holofc.ground.cli:cmd_param",
+    "cmd": "holofc.ground.cli:cmd_cmd", "top": "holofc.ground.cli:cmd_top",
+    "view": "holofc.ground.cli:cmd_view", "plot": "holofc.ground.cli:cmd_plot",
+    "demo": "holofc.ground.cli:cmd_demo", "emulate": "holofc.sim.emulate:cmd_emulate",
+    "run": "holofc.daemon.cli:cmd_run", "replay": "holofc.daemon.replay:cmd_replay",
+}
 
-#: Modules that add subcommands: each has register(subparsers) -> {name: handler}, where
-#: handler(args, params) -> exit code. One line per module; parsing stays in this file's
-#: parser tree.
-SUBCOMMAND_MODULES: tuple[str, ...] = (
-    "holofc.ground.cli",
-    "holofc.sim.emulate",
-    "holofc.daemon.cli",
-    "holofc.daemon.replay",
-)
+#: Modules that bring verbs of their own: register(subparsers) -> {name: handler}. New
+#: verbs belong in build_parser() above; this hook is for work in progress elsewhere.
+SUBCOMMAND_MODULES: tuple[str, ...] = ()
 
 
 def _register_modules(sub) -> dict:
@@ -195,6 +535,30 @@ def _register_modules(sub) -> dict:
     for name in SUBCOMMAND_MODULES:
         handlers.update(importlib.import_module(name).register(sub))
     return handlers
+
+
+def _handler(command: str, extra: dict):
+    if command in extra:
+        return extra[command]
+    import importlib
+
+    mod, fn = COMMANDS[command].split(":")
+    return getattr(importlib.import_module(mod), fn)
+
+
+def _settle_params(parser, args) -> None:
+    """--params before or after the verb: one file, the same meaning (the verb's)."""
+    after = getattr(args, "params_after", None)
+    if after is not None:
+        if args.params is not None and args.params != after:
+            parser.error(f"--params given twice ({args.params} before the verb, {after} "
+                         "after it): give it once")
+        args.params = after
+    # the daemon's and replay's own names for it
+    if args.command == "run":
+        args.run_params = args.params
+    elif args.command == "replay":
+        args.replay_params = args.params
 
 
 def _local_defaults(args) -> None:
@@ -214,12 +578,17 @@ def main(argv: list[str] | None = None) -> int:
         print(f"holofc: {exc}", file=sys.stderr)
         return 2
     parser = build_parser()
-    COMMANDS.update(_register_modules(parser._subparsers._group_actions[0]))
+    extra = _register_modules(parser._subparsers._group_actions[0])
     args = parser.parse_args(argv)
+    _settle_params(parser, args)
     _local_defaults(args)
-    params = _load_params(args.params)
+    if args.command == "params":
+        print("holofc params is deprecated: use `holofc param defaults` (print the built-in "
+              "parameters) or `holofc param check FILE`", file=sys.stderr)
+    # replay's --params are the ones to fly instead, the flight's own otherwise
+    params = _load_params(None if args.command == "replay" else args.params)
     try:
-        return COMMANDS[args.command](args, params)
+        return _handler(args.command, extra)(args, params)
     except KeyboardInterrupt:
         print("holofc: interrupted", file=sys.stderr)
         return 130

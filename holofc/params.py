@@ -444,7 +444,7 @@ PARAMS_HEADER = "# holofc parameters"
 def params_to_toml(params: Params, with_docs: bool = True) -> str:
     """Write every parameter as TOML, each preceded by its unit, range and description."""
     out: list[str] = [PARAMS_HEADER + " (units in the comments). Written by holofc "
-                      "(`holofc params` prints the defaults).", ""]
+                      "(`holofc param defaults` prints the defaults).", ""]
     for name in _SECTIONS:
         section = getattr(params, name)
         out.append(f"[{name}]")

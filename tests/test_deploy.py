@@ -167,3 +167,20 @@ def test_udev_rule_syntax_and_latency_timer():
     assert ("DRIVER", None, "==", "ftdi_sio") in latency[0]
     links = {v for r in rules for k, _, op, v in r if k == "SYMLINK"}
     assert links == {"holofc-imu", "holofc-uc"}
+
+
+def test_install_prefix_is_honoured_in_the_unit(tmp_path):
+    """--prefix: the venv and the docs go there, and the unit's ExecStart and
+    Documentation say so (issue 13: they said /opt/holofc whatever the prefix)."""
+    root = tmp_path / "root"
+    proc = _install("--root", str(root), "--prefix", "/srv/hfc/")
+    assert proc.returncode == 0, proc.stderr
+    unit = (root / "etc/systemd/system/holofc.service").read_text()
+    assert "ExecStart=/srv/hfc/venv/bin/holofc run --config /etc/holofc/holofc.toml" in unit
+    assert "Documentation=file:///srv/hfc/deploy/README.md" in unit
+    assert "/opt/holofc" not in unit
+    assert (root / "srv/hfc/deploy/README.md").exists()
+    assert "/srv/hfc/venv" in proc.stdout
+    # the same unit text as the repository's otherwise
+    assert unit == UNIT.read_text().replace("/opt/holofc/", "/srv/hfc/")
+    assert _install("--root", str(root), "--prefix", "relative/dir").returncode == 2

@@ -1,6 +1,6 @@
 """`holofc run --config FILE [--params FILE] [--check]`: the process systemd starts.
 
-Registered in holofc.cli.SUBCOMMAND_MODULES. Exit codes: 0 clean shutdown, 1 the
+Its options are declared in holofc.cli. Exit codes: 0 clean shutdown, 1 the
 daemon could not start (Zenoh session, ...), 2 the configuration or the parameters
 were refused (the message names the key and the bound).
 """
@@ -12,26 +12,11 @@ import asyncio
 import logging
 import sys
 
-__all__ = ["register", "cmd_run", "main_run"]
+__all__ = ["cmd_run", "main_run"]
 
 EXIT_OK = 0
 EXIT_START_FAILED = 1
 EXIT_CONFIG = 2
-
-
-def register(subparsers) -> dict:
-    p = subparsers.add_parser("run", help="the flight-control daemon (systemd's ExecStart)",
-                              description="Run the 500 Hz flight-control daemon: serial links "
-                              "to the IMU and uC boards, mocap and ground station over Zenoh "
-                              "(docs/operations.md).")
-    p.add_argument("--config", required=True, metavar="TOML",
-                   help="site configuration (deploy/holofc.toml)")
-    # dest differs from the global --params, which a subparser default would overwrite
-    p.add_argument("--params", dest="run_params", metavar="TOML",
-                   help="parameter file; overrides [daemon] params of the config")
-    p.add_argument("--check", action="store_true",
-                   help="validate the configuration and parameters, print them, exit")
-    return {"run": cmd_run}
 
 
 def _err(msg: str) -> None:

@@ -184,24 +184,6 @@ def replay(flight: LoggedFlight, params: Params | None = None) -> ReplayResult:
 
 
 # -- holofc replay -----------------------------------------------------------------------------
-def register(subparsers) -> dict:
-    r = subparsers.add_parser(
-        "replay", help="fly the flight core again on the inputs a flight log recorded",
-        description="Restore the flight core's state from a flight log (MCAP) and step it "
-                    "through the logged ticks' inputs: with the flight's parameters the "
-                    "commands must be the flown ones, bit for bit (the first difference is "
-                    "reported); with --params FILE, what those (live-settable) parameters "
-                    "would have commanded on the same inputs. Example: holofc replay "
-                    "/var/log/holofc/holo1-20261217-101500-1234.mcap --json")
-    r.add_argument("log", metavar="LOG.mcap", help="a flight log of holofc run or holofc demo")
-    r.add_argument("--params", dest="replay_params", metavar="TOML",
-                   help="fly these parameters instead (live-settable keys only)")
-    r.add_argument("--json", action="store_true", help="one JSON object on stdout")
-    r.add_argument("--out", metavar="DIR",
-                   help="a figure of the flown and the replayed commands in DIR")
-    return {"replay": cmd_replay}
-
-
 def cmd_replay(args, params) -> int:
     import json
     import sys

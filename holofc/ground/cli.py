@@ -1,4 +1,4 @@
-"""Subcommands param, cmd, top, plot, demo (registered by holofc.cli via SUBCOMMAND_MODULES).
+"""The ground verbs' handlers: param, cmd, top, view, plot, demo (their options: holofc.cli).
 
 Exit codes of param and cmd: 0 accepted, 1 refused (the daemon's reason is printed),
 2 usage error, 3 no reply within --timeout, 4 a reply that does not parse.
@@ -6,14 +6,11 @@ Exit codes of param and cmd: 0 accepted, 1 refused (the daemon's reason is print
 
 from __future__ import annotations
 
-import argparse
 import json
-import math
 import sys
 from typing import Any
 
 from holofc.ground.client import (
-    DEFAULT_CONNECT,
     EXIT_OK,
     EXIT_USAGE,
     GroundClient,
@@ -24,169 +21,8 @@ from holofc.ground.client import (
     parse_assignments,
 )
 
-__all__ = ["register"]
+__all__ = ["cmd_param", "cmd_cmd", "cmd_top", "cmd_view", "cmd_plot", "cmd_demo"]
 
-SCENARIOS = ("hover", "rotate", "eight")
-
-
-def _number(name: str, lo: float, hi: float):
-    def parse(text: str) -> float:
-        try:
-            v = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name}: {text!r} is not a number") from None
-        if not (math.isfinite(v) and lo < v <= hi):
-            raise argparse.ArgumentTypeError(f"{name}: {text} is outside ({lo:g}, {hi:g}]")
-        return v
-    return parse
-
-
-def _attitude_spec(text: str) -> str:
-    # Checked here so that a typo is a usage error; the daemon gets the text as typed.
-    from holofc.model.so3 import parse_attitude
-
-    try:
-        parse_attitude(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
-    return text
-
-
-def _link_options(timeout_s: float) -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(add_help=False)
-    p.add_argument("--vehicle", default="holo1", metavar="NAME",
-                   help="vehicle name in the keys holofc/<NAME>/... (default holo1)")
-    g = p.add_mutually_exclusive_group()
-    g.add_argument("--zenoh-connect", metavar="EP", default=None,
-                   help=f"Zenoh endpoint of the daemon (default {DEFAULT_CONNECT})")
-    g.add_argument("--zenoh-config", metavar="FILE", default=None,
-                   help="Zenoh JSON5 config (e.g. deploy/zenoh-ground.json5) instead")
-    p.add_argument("--timeout", type=_number("--timeout", 0.0, 3600.0), default=timeout_s,
-                   metavar="S", help=f"seconds to wait for the reply (default {timeout_s:g})")
-    p.add_argument("--json", action="store_true", help="print the reply as one JSON object")
-    return p
-
-
-def register(sub) -> dict:
-    link = _link_options(2.0)
-
-    p = sub.add_parser("param", help="list, get, set (one transaction) or save the daemon's "
-                       "parameters over Zenoh")
-    ps = p.add_subparsers(dest="param_action", required=True, metavar="ACTION")
-    ps.add_parser("list", parents=[link], help="every parameter with value, unit, range")
-    g = ps.add_parser("get", parents=[link], help="values of the given keys")
-    g.add_argument("keys", nargs="+", metavar="KEY", help="section.name, e.g. gains.K_p1")
-    s = ps.add_parser("set", parents=[link],
-                      help="KEY=VALUE... as one transaction (all or none take effect)")
-    s.add_argument("changes", nargs="+", metavar="KEY=VALUE",
-                   help="VALUE is JSON: 2.5, [30,30,30], true, \"text\" (or a bare word)")
-    v = ps.add_parser("save", parents=[link], help="write the parameters in force to the file")
-    v.add_argument("--path", default=None, metavar="P",
-                   help="file to write (default: the daemon's params file)")
-
-    c = sub.add_parser("cmd", help="arm, disarm, kill, land, status, fly: commands to the daemon")
-    cs = c.add_subparsers(dest="cmd_action", required=True, metavar="COMMAND")
-    for name, text in (("arm", "arm (refused unless links alive, mocap fresh, level)"),
-                       ("disarm", "stop the motors (from ARMED or after landing)"),
-                       ("kill", "stop the motors at the next tick, from any state (latched)"),
-                       ("land", "cut the scenario short: return to the hover point, land"),
-                       ("status", "print the supervisor state")):
-        cs.add_parser(name, parents=[link], help=text)
-    f = cs.add_parser("fly", parents=[link], help="fly a scenario (from ARMED)")
-    f.add_argument("scenario", choices=SCENARIOS)
-    f.add_argument("--duration", type=_number("--duration", 0.0, 3600.0), default=None,
-                   metavar="S", help="scenario duration (default: the scenario's own)")
-    f.add_argument("--attitude", type=_attitude_spec, default=None, metavar="SPEC",
-                   help="hover attitude, e.g. 'ry:45' (R_Y(45 deg))")
-
-    t = sub.add_parser("top", parents=[_link_options(5.0)],
-                       help="live view of the daemon's telemetry (q or Ctrl-C quits)")
-    t.add_argument("--once", action="store_true",
-                   help="print one telemetry/state sample and exit (with --json: as JSON)")
-    t.add_argument("--rate", type=_number("--rate", 0.0, 50.0), default=5.0, metavar="HZ",
-                   help="screen refresh rate (default 5 Hz)")
-
-    lp = sub.add_parser("plot", help="figures of a flight log (MCAP) in the paper's style")
-    lp.add_argument("log", metavar="LOG", help="flight log written by the daemon (.mcap)")
-    lp.add_argument("--out", default=None, metavar="DIR",
-                    help="directory for the PNGs (default: next to the log)")
-
-    w = sub.add_parser("view", help="Foxglove live view: 3D scene, plots, events, the "
-                       "daemon's parameters (foxglove-sdk WebSocket server)",
-                       description="Serve the daemon's telemetry (and the emulator's truth "
-                       "and the mocap poses when they reach this session) to Foxglove over "
-                       "its WebSocket protocol; the Parameters panel sets the daemon's "
-                       "parameters through param/set. Open Foxglove, connect to the printed "
-                       "ws:// URL, import the layout deploy/foxglove/holofc.json.")
-    w.add_argument("--vehicle", default="holo1", metavar="NAME",
-                   help="vehicle name in the keys holofc/<NAME>/... (default holo1)")
-    wg = w.add_mutually_exclusive_group()
-    wg.add_argument("--zenoh-connect", metavar="EP", default=None,
-                    help=f"Zenoh endpoint of the daemon (default {DEFAULT_CONNECT})")
-    wg.add_argument("--zenoh-config", metavar="FILE", default=None,
-                    help="Zenoh JSON5 config (e.g. deploy/zenoh-ground.json5) instead")
-    w.add_argument("--zenoh-listen", metavar="EP", default=None,
-                   help="also listen here, for an emulator to connect to (its truth reaches "
-                   "only the sessions it connects to), e.g. unixsock-stream//tmp/v.sock")
-    w.add_argument("--host", default="127.0.0.1", metavar="ADDR",
-                   help="address the WebSocket server binds (default 127.0.0.1: this machine "
-                   "only)")
-    w.add_argument("--port", type=int, default=8765, metavar="N",
-                   help="WebSocket port (default 8765, Foxglove's; 0: any free port)")
-    w.add_argument("--timeout", type=_number("--timeout", 0.0, 60.0), default=2.0,
-                   metavar="S", help="seconds to wait for the daemon's param/* replies "
-                   "(default 2)")
-    w.add_argument("--write-layout", metavar="PATH", default=None,
-                   help="write the Foxglove layout (as deploy/foxglove/holofc.json) to PATH "
-                   "and exit")
-
-    d = sub.add_parser("demo", help="emulated boards + daemon + ground client: fly a scenario "
-                       "end to end and report")
-    d.add_argument("--scenario", choices=SCENARIOS, default="eight")
-    d.add_argument("--duration", type=_number("--duration", 0.0, 600.0), default=None,
-                   metavar="S", help="scenario duration (default: eight 46.5 s = one lap, "
-                   "hover 10 s, rotate its own)")
-    d.add_argument("--json", action="store_true", help="print the report as one JSON object")
-    d.add_argument("--keep", default=None, metavar="DIR",
-                   help="keep the config, logs, flight log and figures in DIR")
-    d.add_argument("--vehicle", default="holo1", metavar="NAME")
-    d.add_argument("--rt", choices=("auto", "on", "off"), default="auto",
-                   help="SCHED_FIFO for daemon and emulator as deployed (auto: when "
-                   "permitted)")
-    d.add_argument("--pin", choices=("auto", "on", "off"), default="off",
-                   help="the daemon on a CPU of its own, emulator and ground client on the "
-                   "others, as on the vehicle (auto: when 2+ CPUs are allowed; default off, "
-                   "see docs/operations.md)")
-    d.add_argument("--emulator-arg", action="append", default=[], metavar="ARG",
-                   help="pass ARG to `holofc emulate` (repeatable; one argument each: "
-                   "--emulator-arg=--uc-phase-ms --emulator-arg=1.0)")
-    d.add_argument("--failsafe", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a [failsafe] bound of the daemon's config (repeatable), "
-                   "e.g. overrun_ticks=100 on a machine that stalls; the daemon validates it")
-    d.add_argument("--lockstep", action="store_true",
-                   help="fly it in lockstep instead: the emulated boards and the daemon's "
-                   "flight core in one process on a virtual clock (holofc.sim.lockstep), "
-                   "deterministic from --seed, faster than real time; the report gives the "
-                   "flight log's sha256")
-    d.add_argument("--seed", type=int, default=0, metavar="N",
-                   help="--lockstep: the seed of sensor noise, transport jitter and the "
-                   "tick's phase (default 0)")
-    d.add_argument("--shared-machine", action="store_true",
-                   help="widen the bounds a stall of a shared, non-real-time machine trips: "
-                   "overrun 200 ms, IMU stale 0.2 s, mocap stale 0.3 s, uC command timeout "
-                   "0.3 s on the daemon and the emulated board (make demo and the tests; "
-                   "--failsafe still wins)")
-    d.add_argument("--mocap", choices=("holofc", "ros2"), default="holofc",
-                   help="ros2: the daemon takes mocap from a ROS 2 PoseStamped topic (rmw_zenoh "
-                   "keys, CDR) that the demo publishes from the emulator's poses, and "
-                   "publishes its pose, TF and state as ROS 2 (default holofc: the 44-byte "
-                   "pose)")
-    d.add_argument("--view", action="store_true",
-                   help="serve the flight to Foxglove (holofc view) while it flies")
-    d.add_argument("--view-port", type=int, default=8765, metavar="N",
-                   help="--view: WebSocket port (default 8765; 0: any free port)")
-    return {"param": cmd_param, "cmd": cmd_cmd, "top": cmd_top, "plot": cmd_plot,
-            "demo": cmd_demo, "view": cmd_view}
 
 
 # -- output -------------------------------------------------------------------------
@@ -223,6 +59,19 @@ def _range(row: dict) -> str:
 
 
 def cmd_param(args, params) -> int:
+    if args.param_action in ("defaults", "check"):  # files: no daemon needed
+        from holofc.params import ParamError, load_params, params_to_toml
+
+        if args.param_action == "check":
+            try:
+                params = load_params(args.file)
+            except ParamError as exc:
+                print(f"holofc param check: {exc}", file=sys.stderr)
+                return EXIT_USAGE
+        elif args.params is None:
+            params = load_params(None)
+        print(params_to_toml(params))
+        return EXIT_OK
     session = None
     try:
         if args.param_action == "set":
@@ -395,9 +244,13 @@ def cmd_demo(args, params) -> int:
         report = run_demo(cfg)
     except DemoError as exc:
         print(f"holofc demo: FAILED: {exc}", file=sys.stderr)
+        if args.json:  # the same shape as a report: a tool reads passed and why
+            _print_json({"scenario": args.scenario, "passed": False, "error": str(exc),
+                         "failed_checks": [{"check": "completed", "reason": str(exc)}]})
         return exc.exit_code
-    from holofc.ground.demo import format_report, json_safe
+    from holofc.ground.demo import failed_checks, format_report, json_safe
 
+    report["failed_checks"] = failed_checks(report)
     if args.json:
         print(json.dumps(json_safe(report), allow_nan=False))
     else:
@@ -423,6 +276,9 @@ def _demo_lockstep(args, params, failsafe: dict) -> int:
                                 gains=GAIN_PRESETS["realistic"])
     report = lockstep_demo(args.scenario, args.duration, args.seed, params,
                            keep_dir=args.keep, failsafe=failsafe)
+    from holofc.ground.demo import failed_checks
+
+    report["failed_checks"] = failed_checks(report)
     if args.json:
         print(json.dumps(_json_safe(report), allow_nan=False))
     else:

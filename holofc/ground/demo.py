@@ -54,7 +54,7 @@ from holofc.io.steal import StealMeter
 from holofc.io.zenoh_session import keys, local_endpoint
 
 __all__ = ["DemoConfig", "DemoError", "run_demo", "format_report", "json_safe", "DEMO_SCENARIOS",
-           "missing_components"]
+           "missing_components", "failed_checks"]
 
 DEMO_SCENARIOS = ("hover", "rotate", "eight")
 # The demo's scenario lengths: eight one lap (the trajectory's own 2 pi / 0.135 s), hover
@@ -1094,6 +1094,39 @@ def _g(d: Any, *path, fmt="{:.3g}", scale=1.0) -> str:
     if isinstance(d, bool) or not isinstance(d, int | float):
         return "-" if d is None else str(d)
     return fmt.format(d * scale)
+
+
+def failed_checks(report: dict) -> list[dict]:
+    """[{"check", "reason"}] of the report's failed checks, each reason from the report's
+    own figures (what `holofc demo --json` adds, so a tool reads why, not only FAILED)."""
+    checks = report.get("checks") or {}
+    truth = report.get("truth") or {}
+    tp = truth.get("position_error_m") if isinstance(truth.get("position_error_m"), dict) \
+        else None
+    eR = truth.get("orientation_error_rad")
+
+    def reason(name: str) -> str:
+        if name == "flew_and_landed":
+            st = report.get("final_state")
+            return (f"the flight did not fly and land (final state {st}, failsafe events "
+                    f"{report.get('failsafe_events')})")
+        if name == "no_failsafe":
+            return f"failsafe events: {json.dumps(report.get('failsafe_events'))}"
+        if name == "tracking_truth":
+            if not tp or not isinstance(tp.get("mean"), float):
+                return f"position error vs truth not computed ({truth.get('note', '?')})"
+            return (f"mean position error vs truth {tp['mean'] * 1e3:.1f} mm, limit "
+                    f"{TRACKING_LIMIT_M * 1e3:.0f} mm")
+        if name == "attitude_truth" and isinstance(eR, dict):
+            return (f"largest orientation error vs truth {max(eR.values()):.3f} rad, limit "
+                    f"{ATTITUDE_LIMIT_RAD} rad")
+        if name == "clean_exit":
+            bad = {k: v for k, v in (report.get("exit_codes") or {}).items() if v != 0}
+            return f"exit codes {json.dumps(bad)} (None: killed after the grace period)"
+        if name == "ros2_mocap_flew":
+            return f"ROS 2 mocap and output: {json.dumps(report.get('ros2'))}"
+        return "see the report's figures"
+    return [{"check": k, "reason": reason(k)} for k, v in checks.items() if not v]
 
 
 def json_safe(obj: Any) -> Any:

@@ -53,17 +53,13 @@ from holofc.sim.emu_boards import ImuBoard, UcBoard
 from holofc.sim.emu_faults import (
     FaultInjector,
     FaultPlan,
-    parse_rate,
-    parse_servo_time,
     parse_time,
-    parse_time_count,
-    parse_time_duration,
 )
 from holofc.sim.emu_pty import PortError, PtyPort
 from holofc.sim.world import IMU_BOOT_MS, IMU_WDT_MS, EmulatedWorld  # noqa: F401
 
 __all__ = ["EmulatorConfig", "EmulatedBoards", "EmulatorError", "Truth", "TRUTH_FORMAT",
-           "decode_truth", "encode_truth", "truth_key", "status_key", "register", "cmd_emulate"]
+           "decode_truth", "encode_truth", "truth_key", "status_key", "cmd_emulate"]
 
 TICK_HZ = 500.0
 TRUTH_HZ = 50.0
@@ -600,68 +596,6 @@ def _parse_vehicle(text: str, what: str = "--vehicle") -> str:
 
     keys(text)  # ValueError with the reason
     return text
-
-
-def register(subparsers) -> dict:
-    """Add `holofc emulate` to the CLI (holofc.cli.SUBCOMMAND_MODULES)."""
-    e = subparsers.add_parser(
-        "emulate", help="emulated IMU and uC boards on ptys, physics in real time, mocap on Zenoh",
-        description="Publish the two boards' serial endpoints as pseudo-terminals at the given "
-                    "paths and drive them with the full plant and sensor models in real time; "
-                    "publish motion-capture poses, ground truth and status on Zenoh. Times of "
-                    "faults are seconds from the emulator's start. See docs/emulator.md.")
-    e.add_argument("--imu-port", required=True, metavar="PATH",
-                   help="symlink to create for the IMU board's pty (e.g. /tmp/holofc/imu)")
-    e.add_argument("--uc-port", required=True, metavar="PATH",
-                   help="symlink to create for the uC board's pty (e.g. /tmp/holofc/uc)")
-    e.add_argument("--vehicle", type=_arg(_parse_vehicle), default="holo1", metavar="NAME",
-                   help="Zenoh keys holofc/NAME/... (default holo1)")
-    e.add_argument("--zenoh-connect", action="append", default=[], metavar="EP",
-                   help="endpoint to connect to (repeatable; default: the daemon's local "
-                        "socket, unixsock-stream/<run dir>/zenoh.sock, when neither "
-                        "--zenoh-connect, --zenoh-listen nor --zenoh-config is given)")
-    e.add_argument("--zenoh-listen", action="append", default=[], metavar="EP",
-                   help="endpoint to listen on (repeatable)")
-    e.add_argument("--zenoh-config", metavar="FILE", help="Zenoh JSON5 configuration file")
-    e.add_argument("--seed", type=_arg(_parse_seed), default=0, help="noise and fault seed")
-    e.add_argument("--start-p", type=_arg(_parse_start_p), default=(0.0, 0.0, 0.0),
-                   metavar="X,Y,Z", help="initial position p_W in m (default 0,0,0: on the "
-                   "ground, which is at z = 0)")
-    e.add_argument("--duration", type=_arg(_parse_duration), metavar="S",
-                   help="stop after S emulated seconds (default: until SIGINT/SIGTERM)")
-    e.add_argument("--rt", action="store_true",
-                   help="mlockall, SCHED_FIFO (loop 45, Zenoh threads 30: below the daemon's)")
-    e.add_argument("--no-noise", action="store_true", help="sensors without noise (codes only)")
-    e.add_argument("--uc-phase-ms", type=int, choices=range(4), default=0, metavar="MS",
-                   help="the uC board's 4 ms BL-Ctrl write grid this many ms before the IMU "
-                   "board's sample grid (0-3, default 0: the grids coincide)")
-    e.add_argument("--uc-timeout-ms", type=int, default=UcBoard.CMD_TIMEOUT_MS, metavar="MS",
-                   help="the uC board's command timeout (20-1000 ms; default "
-                   f"{UcBoard.CMD_TIMEOUT_MS}, the firmware's UC_CMD_TIMEOUT_MS): wider only on "
-                   "a machine that stalls longer than that")
-    e.add_argument("--status-json", action="store_true",
-                   help="print one JSON summary on stdout at the end")
-    g = e.add_argument_group("faults (times T in seconds from the emulator's start)")
-    g.add_argument("--corrupt-rate", type=_arg(parse_rate, "--corrupt-rate"), default=0.0,
-                   metavar="P", help="per-byte probability of a bit flip, both links, both "
-                   "directions")
-    g.add_argument("--drop-rate", type=_arg(parse_rate, "--drop-rate"), default=0.0,
-                   metavar="P", help="per-frame probability that an IMU frame is not sent")
-    g.add_argument("--garbage-burst", type=_arg(parse_time_count, "--garbage-burst"),
-                   action="append", default=[], metavar="T:N",
-                   help="N random bytes on the IMU line at T (repeatable)")
-    g.add_argument("--stall", type=_arg(parse_time_duration, "--stall"), action="append",
-                   default=[], metavar="T:D", help="IMU line silent from T for D s (repeatable)")
-    g.add_argument("--imu-reset", type=_arg(parse_time, "--imu-reset"), action="append",
-                   default=[], metavar="T",
-                   help="IMU board watchdog reset at T: SEQ from 0, reset_cause WDRF (repeatable)")
-    g.add_argument("--mocap-dropout", type=_arg(parse_time_duration, "--mocap-dropout"),
-                   action="append", default=[], metavar="T:D",
-                   help="no mocap publications from T for D s (repeatable)")
-    g.add_argument("--stuck-servo", type=_arg(parse_servo_time, "--stuck-servo"),
-                   action="append", default=[], metavar="I:T",
-                   help="servo I (1-4) stops following commands at T (repeatable)")
-    return {"emulate": cmd_emulate}
 
 
 def config_from_args(args) -> EmulatorConfig:
