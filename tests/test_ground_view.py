@@ -9,9 +9,7 @@ import json
 import os
 import socket
 import subprocess
-import sys
 import tempfile
-import textwrap
 import threading
 import time
 from pathlib import Path
@@ -22,6 +20,7 @@ pytest.importorskip("foxglove")
 pytest.importorskip("google.protobuf")
 pytest.importorskip("websockets")
 
+import idle_daemon as idle_daemon_proc  # noqa: E402
 from foxglove_ws import FoxgloveClient  # noqa: E402
 
 from holofc.ground.client import GroundClient, open_ground_session  # noqa: E402
@@ -51,32 +50,11 @@ def idle_daemon():
     """`holofc run` with no boards (it waits for them) on its default, local transport."""
     top = Path(tempfile.mkdtemp(prefix="holofc-view-", dir="/tmp"))
     run = top / "run"
-    cfg = top / "daemon.toml"
-    cfg.write_text(textwrap.dedent(f"""\
-        [daemon]
-        vehicle = "holo1"
-        [serial.imu]
-        path = "{top}/no-imu"
-        [serial.uc]
-        path = "{top}/no-uc"
-        [log]
-        dir = "{top}/log"
-        [rt]
-        lock_memory = false
-        fifo_priority = 0
-        zenoh_fifo_priority = 0
-        """))
-    env = dict(os.environ, HOLOFC_RUN_DIR=str(run))
-    p = subprocess.Popen([sys.executable, "-m", "holofc.cli", "run", "--config", str(cfg)],
-                         env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    p = idle_daemon_proc.start(top, dict(os.environ, HOLOFC_RUN_DIR=str(run)))
     try:
         yield local_endpoint(run, create=False)
     finally:
-        p.terminate()
-        try:
-            p.wait(15)
-        except subprocess.TimeoutExpired:
-            p.kill()
+        idle_daemon_proc.stop(p)
         subprocess.run(["rm", "-rf", str(top)], check=False)
 
 

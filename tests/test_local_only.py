@@ -10,10 +10,10 @@ import stat
 import subprocess
 import sys
 import tempfile
-import textwrap
 import time
 from pathlib import Path
 
+import idle_daemon
 import pytest
 
 from holofc.io.zenoh_session import (
@@ -61,26 +61,6 @@ def test_private_dir_is_made_0700_and_refused_when_open_or_foreign(tmp_path):
         local_endpoint(tmp_path / ("x" * 120))
 
 
-def _daemon_config(d: Path) -> Path:
-    cfg = d / "daemon.toml"
-    cfg.write_text(textwrap.dedent(f"""\
-        # no [zenoh]: the default, local transport
-        [daemon]
-        vehicle = "holo1"
-        [serial.imu]
-        path = "{d}/no-imu-board"
-        [serial.uc]
-        path = "{d}/no-uc-board"
-        [log]
-        dir = "{d}/log"
-        [rt]
-        lock_memory = false
-        fifo_priority = 0
-        zenoh_fifo_priority = 0
-        """))
-    return cfg
-
-
 def _holofc(args, env, python=None, **kw):
     return subprocess.run([python or sys.executable, "-m", "holofc.cli", *args], env=env,
                           cwd="/tmp", capture_output=True, text=True, timeout=60, **kw)
@@ -115,9 +95,7 @@ def test_another_users_process_is_refused(tmp_path):
     try:
         run = top / "run"
         env = dict(os.environ, HOLOFC_RUN_DIR=str(run))
-        daemon = subprocess.Popen([sys.executable, "-m", "holofc.cli", "run", "--config",
-                                   str(_daemon_config(top))], env=env, cwd=top,
-                                  stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        daemon = idle_daemon.start(top, env)
         try:
             sock = run / "zenoh.sock"
             t_end = time.monotonic() + 30
@@ -172,12 +150,7 @@ def test_another_users_process_is_refused(tmp_path):
             assert other.returncode == 0, other.stderr
             assert "state DISARMED" in other.stdout
         finally:
-            daemon.terminate()
-            try:
-                daemon.wait(15)
-            except subprocess.TimeoutExpired:
-                daemon.kill()
-                daemon.wait(5)
+            idle_daemon.stop(daemon)
     finally:
         subprocess.run(["rm", "-rf", str(top)], check=False)
 
