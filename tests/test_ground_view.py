@@ -62,6 +62,11 @@ def test_view_protocol_against_the_daemon(idle_daemon):
     session = open_ground_session(connect=idle_daemon)
     client = GroundClient(session, "holo1", idle_daemon)
     client.command("status", {}, 20.0)              # the daemon is up
+    encodings = []
+    enc_sub = session.declare_subscriber(keys("holo1").telemetry("state"),
+                                         lambda smp: encodings.append(str(smp.encoding)))
+    replies = list(session.get(keys("holo1").cmd("status"), payload=b"{}", timeout=5.0))
+    assert str(replies[0].ok.encoding) == "application/json"   # query replies say so too
     view = View(session, ViewConfig(port=0), client=client)
     fx = None
     try:
@@ -119,6 +124,11 @@ def test_view_protocol_against_the_daemon(idle_daemon):
             time.sleep(0.05)
         assert view.counters["bad_telemetry"] == bad_tel + 2
         assert view.counters["param_refused"] == 3 and view.counters["param_accepted"] == 1
+        # the daemon's telemetry/state puts say application/json; the two without an
+        # encoding (zenoh/bytes) are this test's bad puts above
+        assert encodings.count("application/json") > 10
+        assert encodings.count("zenoh/bytes") == 2 and len(set(encodings)) == 2
+        enc_sub.undeclare()
         print("\n".join(fx.transcript))
     finally:
         if fx is not None:

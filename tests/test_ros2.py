@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 import struct
+import time
 
 import pytest
 from hypothesis import given, settings
@@ -158,3 +159,52 @@ def test_rmw_zenoh_keys_and_attachment():
     att = ros2.attachment(1, 1_700_000_000_000_000_000, g)
     assert len(att) == 33 and att[16] == 16
     assert ros2.decode_attachment(att) == (1, 1_700_000_000_000_000_000, g)
+
+
+def test_ros2_node_on_zenoh_tokens_keys_attachment_and_encoding(tmp_path):
+    """What a ROS 2 node on rmw_zenoh sees of holofc's: liveliness tokens of the node and
+    its publisher, samples on the topic key with the 33-byte attachment, CDR that decodes."""
+    import threading
+
+    from holofc.io.zenoh_session import Ros2Node, local_endpoint, make_config, open_session
+
+    ep = local_endpoint(tmp_path / "run")
+    a = open_session(make_config(listen=ep))
+    b = open_session(make_config(connect=ep))
+    node = None
+    try:
+        got, ready = [], threading.Event()
+
+        def on_sample(s):
+            got.append((str(s.key_expr), s.payload.to_bytes(), s.attachment.to_bytes(),
+                        str(s.encoding)))
+            ready.set()
+        key = ros2.topic_key_any_hash(0, "/holofc/holo1/pose", ros2.POSE_STAMPED)
+        sub = b.declare_subscriber(key, on_sample)
+        node = Ros2Node(a, "holofc_holo1")
+        pub = node.publisher("/holofc/holo1/pose", ros2.POSE_STAMPED)
+        data = ros2.encode_pose_stamped(1_700_000_000_000_000_000, "world", (1, 2, 3),
+                                        (0, 0, 0, 1))
+        t_end = time.monotonic() + 10
+        while not ready.is_set() and time.monotonic() < t_end:
+            pub.put(data)
+            ready.wait(0.1)
+        assert got, "no sample on the rmw_zenoh key"
+        k, payload, att, enc = got[0]
+        assert k == ros2.topic_key(0, "/holofc/holo1/pose", ros2.POSE_STAMPED)
+        assert payload == data and enc == "application/cdr;geometry_msgs/msg/PoseStamped"
+        seq, ts, g = ros2.decode_attachment(att)
+        assert seq >= 1 and abs(ts - time.time_ns()) < 60e9 and g == pub.gid
+        tokens = sorted(str(r.ok.key_expr) for r in b.liveliness().get("@ros2_lv/0/**",
+                                                                        timeout=5.0)
+                        if r.ok is not None)
+        zid = str(a.zid())
+        assert f"@ros2_lv/0/{zid}/0/0/NN/%/%/holofc_holo1" in tokens
+        assert ros2.liveliness_publisher(0, zid, 0, 1, "holofc_holo1", "/holofc/holo1/pose",
+                                         ros2.POSE_STAMPED) in tokens
+        sub.undeclare()
+    finally:
+        if node is not None:
+            node.close()
+        b.close()
+        a.close()
