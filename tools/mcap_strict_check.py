@@ -18,10 +18,10 @@ def main(path: str) -> int:
     decoders: dict = {}
     with open(path, "rb") as fh:
         for schema, ch, msg in make_reader(fh).iter_messages():
-            dec = decoders.get(ch.id)
-            if dec is None:
-                dec = decoders[ch.id] = factory.decoder_for(ch.message_encoding, schema)
             try:
+                dec = decoders.get(ch.id)
+                if dec is None:  # the schema itself may be refused (a field name)
+                    dec = decoders[ch.id] = factory.decoder_for(ch.message_encoding, schema)
                 dec(msg.data)
                 n[(ch.topic, schema.name)] += 1
             except Exception as exc:  # noqa: BLE001 - every refusal is counted and shown
