@@ -1183,6 +1183,17 @@ def format_report(r: dict) -> str:
     ]
     if r.get("figures"):
         lines.append(f"  figures {', '.join(r['figures'])}")
+    if r.get("ros2"):
+        rl, out = r["ros2"]["mocap_relay"], r["ros2"]["daemon_out"]
+        lines.append(f"  ROS 2: {rl['relayed']} PoseStamped relayed on {rl['topic']} "
+                     f"({rl['refused']} refused); the daemon's pose {out['pose']}, tf "
+                     f"{out['tf']}, state {out['state']} samples ({out['bad']} bad)")
+    if r.get("view"):
+        v = r["view"]
+        lines.append(f"  Foxglove view {v['url']}: {json.dumps(v['counters'])}"
+                     + (f"; last problem {v['last_problem']}" if v.get("last_problem") else ""))
+    for f in r.get("failed_checks") or []:
+        lines.append(f"  failed {f['check']}: {f['reason']}")
     m = r.get("machine") or {}
     if m:
         lines.append(f"  machine: longest wake-up delay daemon "
