@@ -585,8 +585,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "params":
         print("holofc params is deprecated: use `holofc param defaults` (print the built-in "
               "parameters) or `holofc param check FILE`", file=sys.stderr)
-    # replay's --params are the ones to fly instead, the flight's own otherwise
-    params = _load_params(None if args.command == "replay" else args.params)
+    # replay's --params are the ones to fly instead (the flight's own otherwise); run
+    # loads its own (the config may name them; a refusal is its exit code 2)
+    params = _load_params(None if args.command in ("replay", "run") else args.params)
     try:
         return _handler(args.command, extra)(args, params)
     except KeyboardInterrupt:
