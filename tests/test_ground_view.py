@@ -168,10 +168,15 @@ def test_demo_flies_hover_on_ros2_mocap_with_the_view(tmp_path):
                     state["flying"] = m[2].get("phase") == "hover"
                 elif m[1] == "/tf" and state["flying"] and len(m[2]["transforms"]) >= 5:
                     seen["flying_tf"] += 1
+                    if seen["flying_tf"] == 1:
+                        fx.transcript.append(f"in hover, /tf: {json.dumps(m[2])[:600]}")
                 elif m[1] == "/holofc/scene" and state["flying"]:
                     for e in m[2]["entities"]:
                         if e["id"].startswith("prop"):
                             c = e["cylinders"][0]["color"]
+                            if c.get("r", 0.0) > 0.3 and not seen["hot_prop"]:
+                                fx.transcript.append(f"in hover, {e['id']}: disc colour {c}, "
+                                                     f"thrust arrow {e['arrows'][0]}")
                             seen["hot_prop"] |= c.get("r", 0.0) > 0.3
                 return seen["flying_tf"] >= 20 and seen["hot_prop"]
             fx.wait_for(flying, 60)

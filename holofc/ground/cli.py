@@ -190,7 +190,8 @@ def cmd_view(args, params) -> int:
         try:
             view = View(session, ViewConfig(vehicle=args.vehicle, host=args.host,
                                             port=args.port, param_timeout_s=args.timeout,
-                                            arm_length_m=params.vehicle.arm_length_m))
+                                            arm_length_m=params.vehicle.arm_length_m,
+                                            wbar_max_rad_s=params.propeller.wbar_max_rad_s))
         except (OSError, RuntimeError, ValueError) as exc:  # the port in use, a bad host
             print(f"holofc view: cannot serve on {args.host}:{args.port}: {exc}",
                   file=sys.stderr)

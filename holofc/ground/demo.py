@@ -640,9 +640,13 @@ def _extras(run: _Run, session, client: GroundClient, say: _Progress) -> None:
             f"{cfg.ros2_mocap_topic} (rmw_zenoh keys, CDR); the daemon takes only those")
     if cfg.view_port is not None:
         from holofc.ground.view import LAYOUT_PATH, View, ViewConfig
+        from holofc.params import load_params
 
+        vp = load_params(cfg.params_path)  # the vehicle's arm length and spin range
         try:
-            run.view = View(session, ViewConfig(vehicle=cfg.vehicle, port=cfg.view_port),
+            run.view = View(session, ViewConfig(vehicle=cfg.vehicle, port=cfg.view_port,
+                                                arm_length_m=vp.vehicle.arm_length_m,
+                                                wbar_max_rad_s=vp.propeller.wbar_max_rad_s),
                             client=client)
         except (OSError, RuntimeError) as exc:
             raise DemoError(f"--view: cannot serve on port {cfg.view_port}: {exc}") from None

@@ -85,8 +85,7 @@ TOPICS = ("/tf", "/holofc/scene", "/holofc/pose", "/holofc/reference_pose",
           "/holofc/reference_path", "/holofc/mocap_pose", "/holofc/truth_pose",
           "/holofc/telemetry", "/holofc/events")
 WORLD, BODY = "world", "base_link"
-W_FULL_RAD_S = 150.0        # |w| drawn red (hover is ~100 rad/s on the default vehicle)
-THRUST_ARROW_M = 0.25       # arrow length at W_FULL_RAD_S
+THRUST_ARROW_M = 0.25       # arrow length at propeller.wbar_max_rad_s
 PATH_S, PATH_HZ = 60.0, 10.0
 SIDE_HZ = 20.0              # mocap and truth poses (they come at 200 and 50 Hz)
 
@@ -98,6 +97,9 @@ class ViewConfig:
     port: int = 8765            # 0: any free port (View.port tells which)
     param_timeout_s: float = 2.0
     arm_length_m: float = 0.3
+    # |w| drawn red, full thrust arrow: propeller.wbar_max_rad_s (750 rad/s by default;
+    # the default vehicle hovers at ~450 rad/s: 0.6, a 0.09 m arrow)
+    wbar_max_rad_s: float = 750.0
     name: str = "holofc"
 
 
@@ -121,9 +123,9 @@ def _vec(v: Any, n: int) -> list[float] | None:
     return None
 
 
-def _heat(w: float) -> Color:
-    """|w| / W_FULL_RAD_S from grey (stopped) through blue to red."""
-    f = max(0.0, min(1.0, abs(w) / W_FULL_RAD_S))
+def _heat(w: float, w_max: float) -> Color:
+    """|w| / w_max from grey (stopped) through blue to red."""
+    f = max(0.0, min(1.0, abs(w) / w_max))
     if f < 1e-3:
         return Color(r=0.5, g=0.5, b=0.5, a=0.8)
     return Color(r=f, g=0.2 * (1 - f), b=1.0 - f, a=0.85)
@@ -300,9 +302,10 @@ class View:
         ents = [body]
         up = _q(ros2.quat_mul(ros2.quat_about_z(0.0), (0.0, -math.sqrt(0.5), 0.0,
                                                         math.sqrt(0.5))))  # +x -> +z
+        w_max = self.cfg.wbar_max_rad_s
         for i, w in enumerate(wbar):
-            frac = min(1.0, (w / W_FULL_RAD_S) ** 2)   # thrust ~ w^2 (25)
-            col = _heat(w)
+            frac = min(1.0, (w / w_max) ** 2)   # thrust ~ w^2 (25)
+            col = _heat(w, w_max)
             ents.append(SceneEntity(
                 timestamp=ts, frame_id=f"prop{i + 1}", id=f"prop{i + 1}", frame_locked=True,
                 cylinders=[CylinderPrimitive(
