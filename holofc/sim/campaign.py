@@ -39,7 +39,7 @@ import numpy as np
 from holofc.sim.emu_faults import FaultPlan
 from holofc.sim.lockstep import CoreFaults, LockstepConfig, run_lockstep
 
-__all__ = ["FAULTS", "FaultSpec", "draw_flight", "fly", "run_campaign", "register",
+__all__ = ["FAULTS", "FaultSpec", "draw_flight", "fly", "run_campaign", "cmd_campaign",
            "PROMISES"]
 
 PROMISES = ("completed", "landed_failsafe", "stopped_failsafe")
@@ -404,37 +404,9 @@ def _bar(k: int, n: int, t0: float) -> None:
     sys.stderr.flush()
 
 
-# -- holofc campaign ---------------------------------------------------------------------------
-def register(subparsers) -> dict:
-    c = subparsers.add_parser(
-        "campaign", help="fault campaign: many lockstep flights with random fault schedules",
-        description="Fly N short missions in lockstep, each with 1-3 faults drawn from the "
-                    "seed, and judge each outcome against what the documented failsafes "
-                    "promise; a loss of control or an outcome not promised is a defect. "
-                    "Example: holofc campaign --flights 200 --seed 7 --json > out.json; "
-                    "re-fly flight 42 with its flight log: holofc campaign --seed 7 --only 42 "
-                    "--keep out/")
-    c.add_argument("--flights", type=int, default=50, metavar="N",
-                   help="number of flights (default 50)")
-    c.add_argument("--seed", type=int, default=0, metavar="S", help="campaign seed (default 0)")
-    c.add_argument("--only", type=int, default=None, metavar="I",
-                   help="fly only flight I of the campaign (its reproducer)")
-    c.add_argument("--workers", type=int, default=None, metavar="K",
-                   help="processes (default: one per CPU); results do not depend on it")
-    c.add_argument("--keep", default=None, metavar="DIR",
-                   help="with --only: write the flight's log (MCAP) in DIR")
-    c.add_argument("--json", action="store_true", help="the whole report as one JSON object")
-    return {"campaign": cmd_campaign}
-
-
+# -- holofc campaign (options: holofc.cli) ----------------------------------------------------
 def cmd_campaign(args, params) -> int:
-    if not 0 <= args.seed < 2 ** 32:
-        print(f"holofc campaign: --seed {args.seed}: must be in [0, 2**32)", file=sys.stderr)
-        return 2
     if args.only is not None:
-        if args.only < 0:
-            print("holofc campaign: --only must be >= 0", file=sys.stderr)
-            return 2
         log = None
         if args.keep:
             os.makedirs(args.keep, exist_ok=True)
@@ -443,12 +415,6 @@ def cmd_campaign(args, params) -> int:
         r["log_path"] = log
         print(json.dumps(r, default=str) if args.json else _flight_line(r))
         return 1 if r["defect"] else 0
-    if not 1 <= args.flights <= 1_000_000:
-        print("holofc campaign: --flights must be in [1, 1000000]", file=sys.stderr)
-        return 2
-    if args.workers is not None and not 1 <= args.workers <= 256:
-        print("holofc campaign: --workers must be in [1, 256]", file=sys.stderr)
-        return 2
     rep = run_campaign(args.flights, args.seed, workers=args.workers, progress=True)
     if args.json:
         print(json.dumps(rep, default=str))
