@@ -286,6 +286,69 @@ def test_uc_link_truncated_command_resolved_by_next_frame(cut_msg, after):
             assert got == [Frame(after.TYPE, (seq + 1) & 0xFF, after)], (k, seq)
 
 
+def _spin_ending_with(tail: bytes, seq: int) -> SpinCmd:
+    for k in range(1 << 24):
+        msg = SpinCmd([k & 0xFF, (k >> 8) & 0xFF, k >> 16, 0])
+        if encode_frame(msg, seq).endswith(tail):
+            return msg
+    raise AssertionError("no such frame")
+
+
+@pytest.mark.parametrize("tail", [b"\xa5", b"\xa5\x5a"], ids=["a5", "a55a"])
+@pytest.mark.parametrize("after", [Stop(), Disarm(), SpinCmd([0] * 4)])
+def test_cut_by_its_sync_valued_tail_keeps_the_frame_behind(tail, after):
+    """Rule 6 (the regression of issue 10): a frame cut short by exactly its last byte,
+    that byte 0xA5 (or by its CRC, A5 5A), is completed by the next frame's sync; the next
+    frame must still come out. Before the fix the STOP behind such a cut was lost."""
+    cut = _spin_ending_with(tail, 20)
+    cut_bytes = encode_frame(cut, 20)
+    nxt = encode_frame(after, 21)
+    last = encode_frame(Stop(), 22)
+    for whole in (False, True):  # whole: the same bytes, not cut: nothing changes
+        data = (cut_bytes if whole else cut_bytes[:-len(tail)]) + nxt + last
+        for chunks in (None, [1] * len(data), [len(cut_bytes) - 1, 3]):
+            got, dec = decode_all(data, chunks)
+            assert got == [Frame(0x10, 20, cut), Frame(after.TYPE, 21, after),
+                           Frame(0x22, 22, Stop())]
+            c = dec.counters
+            assert (c.garbage_bytes, c.resyncs, c.crc_errors, c.lost, dec.pending) == (0,) * 5
+
+
+def test_a_frame_ending_in_a5_before_garbage_counts_the_garbage_only():
+    cut = _spin_ending_with(b"\xa5", 3)
+    got, dec = decode_all(encode_frame(cut, 3) + b"\x5a\x01\x02" + encode_frame(Stop(), 4))
+    assert [f.seq for f in got] == [3, 4]
+    c = dec.counters
+    assert (c.garbage_bytes, c.resyncs, c.version_mismatch, c.crc_errors) == (3, 1, 0, 0)
+    assert dec.flush() == [] and c.truncated == 0
+
+
+@FUZZ
+@given(st.lists(st.tuples(messages, st.integers(1, 3)), min_size=1, max_size=30),
+       st.lists(st.integers(1, 40), max_size=30))
+def test_a_cut_never_costs_the_frame_behind_it(items, chunks):
+    """Cut each frame by 1..3 bytes and follow it by STOP: every STOP comes out, whatever
+    the cut bytes were (barring a 2**-16 CRC collision: none in these examples)."""
+    enc = Encoder()
+    data, stops = b"", []
+    for m, cut in items:
+        data += enc.encode(m)[:-cut]
+        stops.append(enc.next_seq)
+        data += enc.encode(Stop())
+    got, _ = decode_all(data, chunks)
+    assert [f.seq for f in got if f.type == Stop.TYPE] == stops
+
+
+def test_stop_and_disarm_are_never_duplicates():
+    """Rule 4: a host restarted at SEQ 0 opens with DISARM or STOP, which a repeated SEQ
+    does not drop; any other frame with the last SEQ is a duplicate."""
+    data = (encode_frame(TiltCmd([1, 2, 3, 4]), 0) + encode_frame(Disarm(), 0)
+            + encode_frame(Stop(), 0) + encode_frame(Arm(), 1) + encode_frame(Arm(), 1))
+    got, dec = decode_all(data)
+    assert [type(f.msg) for f in got] == [TiltCmd, Disarm, Stop, Arm]
+    assert dec.counters.duplicates == 1 and dec.counters.lost == 0
+
+
 def test_flush_gives_up_incomplete_frame():
     enc = Encoder()
     imu = enc.encode(ImuData([1] * 4, [2] * 4, [3] * 3))
@@ -408,7 +471,7 @@ def test_encoder_encode_payload_is_encode_without_the_message():
 
 def test_encode_frame_layout():
     f = encode_frame(SpinCmd([1, 2, 3, 4]), 0x33)
-    assert f[:6] == bytes([SYNC0, 0x5A, 0x01, 0x10, 0x33, 0x04])
+    assert f[:6] == bytes([SYNC0, 0x5A, 0x02, 0x10, 0x33, 0x04])
     assert f[6:10] == b"\x01\x02\x03\x04" and len(f) == 12
     with pytest.raises(ValueError, match="seq = 256"):
         encode_frame(Stop(), 256)

@@ -19,8 +19,9 @@ EXPECT_KEYS = ["ok", "crc_errors", "resyncs", "lost", "duplicates", "oversize", 
                "version_mismatch", "unknown_type"]
 REQUIRED_STREAMS = [
     "garbage_before_frame", "crc_corrupted_between_good", "truncated_frame_then_good",
-    "corrupted_len_short", "oversize_len", "wrong_version_2", "unknown_type",
-    "seq_wrap_254_255_0_1", "gap_lost_2", "duplicate",
+    "corrupted_len_short", "oversize_len", "wrong_version_1", "unknown_type",
+    "seq_wrap_254_255_0_1", "gap_lost_2", "duplicate", "host_restart_disarm_same_seq",
+    "stop_same_seq_twice", "cut_by_last_byte_a5_then_stop", "cut_by_crc_a55a_then_stop",
 ]
 
 

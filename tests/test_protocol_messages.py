@@ -37,7 +37,7 @@ DOC_LAYOUTS = {
     0x30: ("UC_STATUS", 12, [("state", 1, 8, 3), ("reset_cause", 1, 8, 255),
                              ("fw_version", 1, 8, 255), ("last_rx_seq", 1, 8, 255),
                              ("rx_ok", 1, 16, 65535), ("rx_crc_errors", 1, 16, 65535),
-                             ("timeouts", 1, 16, 65535), ("reserved", 1, 16, 0)]),
+                             ("timeouts", 1, 16, 65535), ("i2c_errors", 1, 16, 65535)]),
 }
 CONST = {("ARM", "magic"): [0x41, 0x52]}
 
@@ -131,7 +131,7 @@ def test_known_payload_bytes():
     (lambda: SpinCmd([0.5, 0, 0, 0]), r"SpinCmd.spin_code\[0\] = 0.5 is not an integer"),
     (lambda: ImuStatus(0, 0, 2**32, 0, 0, 0), r"ImuStatus.uptime_ms = 4294967296 .*4294967295"),
     (lambda: UcStatus(4, 0, 0, 0, 0, 0, 0), r"UcStatus.state = 4 out of range 0\.\.3"),
-    (lambda: UcStatus(0, 0, 0, 0, 0, 0, 0, reserved=1), r"UcStatus.reserved = 1"),
+    (lambda: UcStatus(0, 0, 0, 0, 0, 0, 0, i2c_errors=65536), r"UcStatus.i2c_errors = 65536"),
     (lambda: Arm((0x41, 0x41)), r"Arm.magic = \(65, 65\) must be \(65, 82\)"),
 ])
 def test_validation_names_field_and_bound(make, text):
@@ -159,13 +159,18 @@ def test_numpy_integers_accepted():
     (0x01, bytes(12)),                      # wrong length
     (0x20, b"AX"),                          # bad magic
     (0x30, b"\x04" + bytes(11)),            # state 4
-    (0x30, bytes(10) + b"\x00\x01"),        # reserved != 0
     (0x21, b"\x00"),                        # DISARM has no payload
     (0x7F, b""),                            # unknown type
 ])
 def test_decode_refuses(msg_type, payload):
     with pytest.raises(PayloadError):
         decode_payload(msg_type, payload)
+
+
+def test_uc_status_i2c_errors_is_the_last_u16():
+    # v1 had reserved = 0 here; v2 counts the failed BL-Ctrl transfers
+    msg = decode_payload(0x30, bytes(10) + b"\x02\x01")
+    assert msg.i2c_errors == 0x0102 and UcStatus(0, 0, 0, 0, 0, 0, 0).i2c_errors == 0
 
 
 def test_uc_state_enum():

@@ -21,7 +21,7 @@ if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
 from holofc.protocol.crc import crc16  # noqa: E402
-from holofc.protocol.framing import SYNC0, FrameDecoder, encode_frame  # noqa: E402
+from holofc.protocol.framing import SYNC0, SYNC1, VERSION, FrameDecoder, encode_frame  # noqa: E402
 from holofc.protocol.messages import (  # noqa: E402
     Arm,
     Disarm,
@@ -126,12 +126,24 @@ class Golden:
                                  f"decoder gave {got_expect}")
 
 
+def _with_crc_tail(n: int, make) -> Message:
+    """The first SPIN_CMD-like message (codes counted up) whose frame at SEQ 20 ends in
+    SYNC0 (n = 1) or SYNC0 SYNC1 (n = 2): the truncation cases of decoder rule 6."""
+    tail = bytes((SYNC0,)) if n == 1 else bytes((SYNC0, SYNC1))
+    for k in range(1 << 24):
+        msg = make([k & 0xFF, (k >> 8) & 0xFF, k >> 16, 0])
+        if encode_frame(msg, 20).endswith(tail):
+            return msg
+    raise SystemExit("no frame with that CRC tail")
+
+
 def imu(rng: SplitMix64) -> ImuData:
     return ImuData([rng.below(1024) for _ in range(4)], [rng.below(256) for _ in range(4)],
                    [rng.below(1024) for _ in range(3)])
 
 
 def build() -> dict:
+    V = VERSION  # noqa: N806 (the protocol's VERSION byte in the raw frames below)
     rng = SplitMix64(0x401C0F7E)
     g = Golden()
 
@@ -227,40 +239,42 @@ def build() -> dict:
     # Corrupted LEN (header rejected at once, the frame behind is not swallowed).
     a, c = imu_seq(10), imu_seq(12)
     payload = bytes.fromhex(g.frames[imu_seq(11)]["payload_hex"])
-    g.stream("corrupted_len_short", [a, raw_frame(1, 0x01, 11, 12, payload[:12]), c], [a, c],
+    g.stream("corrupted_len_short", [a, raw_frame(V, 0x01, 11, 12, payload[:12]), c], [a, c],
              ok=2, bad_length=1, resyncs=1, lost=1)
-    g.stream("corrupted_len_long", [a, raw_frame(1, 0x01, 11, 14, payload + b"\x00"), c], [a, c],
+    g.stream("corrupted_len_long", [a, raw_frame(V, 0x01, 11, 14, payload + b"\x00"), c], [a, c],
              ok=2, bad_length=1, resyncs=1, lost=1)
-    g.stream("corrupted_len_zero", [a, raw_frame(1, 0x01, 11, 0, b""), c], [a, c],
+    g.stream("corrupted_len_zero", [a, raw_frame(V, 0x01, 11, 0, b""), c], [a, c],
              ok=2, bad_length=1, resyncs=1, lost=1)
-    g.stream("oversize_len", [a, raw_frame(1, 0x01, 11, 200, payload), c], [a, c],
+    g.stream("oversize_len", [a, raw_frame(V, 0x01, 11, 200, payload), c], [a, c],
              ok=2, oversize=1, resyncs=1, lost=1)
-    g.stream("oversize_len_33", [a, raw_frame(1, 0x7E, 11, 33, bytes(33)), c], [a, c],
+    g.stream("oversize_len_33", [a, raw_frame(V, 0x7E, 11, 33, bytes(33)), c], [a, c],
              ok=2, oversize=1, resyncs=1, lost=1)
 
-    # Version refusal (even with a good CRC).
-    g.stream("wrong_version_2", [a, raw_frame(2, 0x01, 11, 13, payload), c], [a, c],
+    # Version refusal (even with a good CRC); 1 is the protocol before UC_STATUS.i2c_errors.
+    g.stream("wrong_version_1", [a, raw_frame(1, 0x01, 11, 13, payload), c], [a, c],
+             ok=2, version_mismatch=1, resyncs=1, lost=1)
+    g.stream("wrong_version_3", [a, raw_frame(3, 0x01, 11, 13, payload), c], [a, c],
              ok=2, version_mismatch=1, resyncs=1, lost=1)
     g.stream("wrong_version_0", [a, raw_frame(0, 0x01, 11, 13, payload), c], [a, c],
              ok=2, version_mismatch=1, resyncs=1, lost=1)
 
     # Unknown TYPE with a good CRC: skipped whole, its SEQ counts as received.
-    g.stream("unknown_type", [a, raw_frame(1, 0x7F, 11, 3, b"\x01\x02\x03"), c], [a, c],
+    g.stream("unknown_type", [a, raw_frame(V, 0x7F, 11, 3, b"\x01\x02\x03"), c], [a, c],
              ok=2, unknown_type=1)
-    g.stream("unknown_type_max_len", [a, raw_frame(1, 0x55, 11, 32, rng.bytes(32)), c], [a, c],
+    g.stream("unknown_type_max_len", [a, raw_frame(V, 0x55, 11, 32, rng.bytes(32)), c], [a, c],
              ok=2, unknown_type=1)
-    g.stream("unknown_type_bad_crc", [a, raw_frame(1, 0x7F, 11, 3, b"\x01\x02\x03", False), c],
+    g.stream("unknown_type_bad_crc", [a, raw_frame(V, 0x7F, 11, 3, b"\x01\x02\x03", False), c],
              [a, c], ok=2, crc_errors=1, resyncs=1, lost=1)
 
     # Good CRC, payload does not decode (bad_payload): dropped, SEQ counts as received.
     g.stream("imu_data_padding_bits_set",
-             [a, raw_frame(1, 0x01, 11, 13, payload[:12] + bytes([payload[12] | 0xC0])), c],
+             [a, raw_frame(V, 0x01, 11, 13, payload[:12] + bytes([payload[12] | 0xC0])), c],
              [a, c], ok=2)
-    g.stream("arm_bad_magic", [a, raw_frame(1, 0x20, 11, 2, b"AX"), c], [a, c], ok=2)
+    g.stream("arm_bad_magic", [a, raw_frame(V, 0x20, 11, 2, b"AX"), c], [a, c], ok=2)
     g.stream("uc_status_state_out_of_range",
-             [a, raw_frame(1, 0x30, 11, 12, bytes([4]) + bytes(11)), c], [a, c], ok=2)
-    g.stream("uc_status_reserved_nonzero",
-             [a, raw_frame(1, 0x30, 11, 12, bytes(10) + b"\x01\x00"), c], [a, c], ok=2)
+             [a, raw_frame(V, 0x30, 11, 12, bytes([4]) + bytes(11)), c], [a, c], ok=2)
+    i2c = g.frame("uc_status_i2c_errors_seq_11", UcStatus(1, 0, 2, 9, 100, 0, 0, 0x0102), 11)
+    g.stream("uc_status_i2c_errors", [a, i2c, c], [a, i2c, c], ok=3)
 
     # A false sync inside the payload of a corrupted frame: after the CRC error the
     # hunt stops at the false "A5 5A 00 00", refuses VERSION 0 and hunts on.
@@ -286,6 +300,32 @@ def build() -> dict:
              lost=2)
     run = [imu_seq(s & 0xFF) for s in range(250, 262)]
     g.stream("run_across_wrap", run, run, ok=len(run))
+
+    # DISARM and STOP are never duplicates (rule 4): a restarted host starts at SEQ 0
+    # again and opens with one of them, so its first frame cannot be dropped.
+    sp0 = g.frame("spin_cmd_seq_0_before_restart", SpinCmd([40, 41, 42, 43]), 0)
+    dis0, arm1 = g.frame("disarm_seq_0", Disarm(), 0), g.frame("arm_seq_1", Arm(), 1)
+    g.stream("host_restart_disarm_same_seq", [sp0, dis0, arm1], [sp0, dis0, arm1], ok=3)
+    st7 = g.frame("stop_seq_7", Stop(), 7)
+    g.stream("stop_same_seq_twice", [st7, st7], [st7, st7], ok=2)
+    sp7 = g.frame("spin_cmd_seq_7", SpinCmd([7, 7, 7, 7]), 7)
+    g.stream("spin_after_stop_same_seq_dropped", [st7, sp7], [st7], ok=1, duplicates=1)
+
+    # A frame cut short by exactly its last byte (or its last two), when they were SYNC0
+    # (SYNC0 SYNC1): the next frame's sync completes it, its CRC passes, and the same
+    # bytes start the next frame too (rule 6). The frame behind must not be lost.
+    cut1 = g.frame("spin_cmd_crc_ends_a5", _with_crc_tail(1, lambda v: SpinCmd(v)), 20)
+    cut2 = g.frame("spin_cmd_crc_a55a", _with_crc_tail(2, lambda v: SpinCmd(v)), 20)
+    stop21 = g.frame("stop_seq_21", Stop(), 21)
+    sp22 = g.frame("spin_cmd_seq_22", SpinCmd([9, 8, 7, 6]), 22)
+    g.stream("cut_by_last_byte_a5_then_stop", [g.frame_bytes(cut1)[:-1], stop21],
+             [cut1, stop21], ok=2)
+    g.stream("cut_by_crc_a55a_then_stop", [g.frame_bytes(cut2)[:-2], stop21, sp22],
+             [cut2, stop21, sp22], ok=3)
+    g.stream("ends_a5_then_frame", [cut1, stop21], [cut1, stop21], ok=2)
+    g.stream("ends_a55a_then_frame", [cut2, stop21], [cut2, stop21], ok=2)
+    g.stream("ends_a5_then_garbage_then_frame", [cut1, b"\x5a\x07\x07", stop21],
+             [cut1, stop21], ok=2, resyncs=1)
 
     return {"version": 1, "crc16": crc16_vectors, "frames": g.frames, "streams": g.streams}
 

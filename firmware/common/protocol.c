@@ -1,7 +1,16 @@
-/* holofc serial protocol v1 (docs/protocol.md); see protocol.h. */
+/* holofc serial protocol v2 (docs/protocol.md); see protocol.h. */
 #include "protocol.h"
 
 #include <string.h>
+
+#ifdef __AVR__
+#include <avr/pgmspace.h>
+#define PROTO_FLASH PROGMEM
+#define PROTO_FLASH_U16(p) pgm_read_word(p)
+#else
+#define PROTO_FLASH
+#define PROTO_FLASH_U16(p) (*(p))
+#endif
 
 /* ---------------------------------------------------------------- table -- */
 
@@ -58,18 +67,36 @@ const char *proto_type_name(uint8_t type)
 
 /* ------------------------------------------------------------------ CRC -- */
 
+/*
+ * The CRC register after shifting byte b through it from zero is linear in b
+ * (over GF(2)): entry b is the XOR of the entries of its set bits. Those eight
+ * are the poly shifted left (and reduced once it reaches bit 16); the whole
+ * table is checked against the bitwise definition by test_protocol.
+ */
+#define CRC_BIT(b, k, v) (((b) & (1u << (k))) ? (v) : 0u)
+#define CRC_E(b)                                                                          \
+    (uint16_t)(CRC_BIT(b, 0, 0x1021u) ^ CRC_BIT(b, 1, 0x2042u) ^ CRC_BIT(b, 2, 0x4084u) ^ \
+               CRC_BIT(b, 3, 0x8108u) ^ CRC_BIT(b, 4, 0x1231u) ^ CRC_BIT(b, 5, 0x2462u) ^ \
+               CRC_BIT(b, 6, 0x48C4u) ^ CRC_BIT(b, 7, 0x9188u))
+#define CRC_E4(b) CRC_E(b), CRC_E((b) + 1u), CRC_E((b) + 2u), CRC_E((b) + 3u)
+#define CRC_E16(b) CRC_E4(b), CRC_E4((b) + 4u), CRC_E4((b) + 8u), CRC_E4((b) + 12u)
+#define CRC_E64(b) CRC_E16(b), CRC_E16((b) + 16u), CRC_E16((b) + 32u), CRC_E16((b) + 48u)
+
+static const uint16_t crc_table[256] PROTO_FLASH = {
+    CRC_E64(0u), CRC_E64(64u), CRC_E64(128u), CRC_E64(192u),
+};
+
+uint16_t proto_crc16_table_entry(uint8_t i)
+{
+    return PROTO_FLASH_U16(&crc_table[i]);
+}
+
+/* One lookup per byte: ~15 cycles on the AVR instead of ~105 bit by bit (hostile
+ * garbage at line rate cost 64 % of the uC board's CPU with the bitwise loop). */
 uint16_t proto_crc16_update(uint16_t crc, uint8_t byte)
 {
-    /* Same recurrence as avr-libc's _crc_xmodem_update (MSB first, poly 0x1021). */
-    crc ^= (uint16_t)((uint16_t)byte << 8);
-    for (uint8_t i = 0; i < 8; ++i) {
-        bool carry = (crc & 0x8000u) != 0u;
-        crc = (uint16_t)((unsigned)crc << 1);
-        if (carry) {
-            crc = (uint16_t)(crc ^ 0x1021u);
-        }
-    }
-    return crc;
+    uint8_t ix = (uint8_t)((crc >> 8) ^ byte);
+    return (uint16_t)((uint16_t)(crc << 8) ^ PROTO_FLASH_U16(&crc_table[ix]));
 }
 
 uint16_t proto_crc16(const uint8_t *data, size_t len)
@@ -203,7 +230,7 @@ proto_result_t proto_encode_payload(const proto_msg_t *msg, uint8_t *payload, ui
         break;
     case PROTO_T_UC_STATUS: {
         const proto_uc_status_t *m = &msg->u.uc_status;
-        if (m->state >= PROTO_UC_STATE_COUNT || m->reserved != 0) {
+        if (m->state >= PROTO_UC_STATE_COUNT) {
             return PROTO_ERR_RANGE;
         }
         proto_bits_put(payload, &pos, m->state, 8);
@@ -213,7 +240,7 @@ proto_result_t proto_encode_payload(const proto_msg_t *msg, uint8_t *payload, ui
         proto_bits_put(payload, &pos, m->rx_ok, 16);
         proto_bits_put(payload, &pos, m->rx_crc_errors, 16);
         proto_bits_put(payload, &pos, m->timeouts, 16);
-        proto_bits_put(payload, &pos, m->reserved, 16);
+        proto_bits_put(payload, &pos, m->i2c_errors, 16);
         break;
     }
     default:
@@ -383,8 +410,8 @@ proto_result_t proto_decode_payload(uint8_t type, const uint8_t *payload, uint8_
         m->rx_ok = proto_bits_get(payload, &pos, 16);
         m->rx_crc_errors = proto_bits_get(payload, &pos, 16);
         m->timeouts = proto_bits_get(payload, &pos, 16);
-        m->reserved = proto_bits_get(payload, &pos, 16);
-        if (m->state >= PROTO_UC_STATE_COUNT || m->reserved != 0) {
+        m->i2c_errors = proto_bits_get(payload, &pos, 16);
+        if (m->state >= PROTO_UC_STATE_COUNT) {
             return PROTO_ERR_RANGE;
         }
         break;
@@ -446,10 +473,25 @@ static void dec_skip(proto_decoder_t *d)
  * A bad header or CRC: drop SYNC0 only and hunt again from the next byte, so a
  * corrupted header cannot swallow the good frame behind it. The dropped SYNC0
  * is garbage and starts a new hunt (SYNC0 SYNC1 was just found: not hunting).
+ * A start tried on bytes shared with the last good frame (rule 6) is dropped
+ * silently: those bytes were counted with that frame.
  */
-static void dec_reject(proto_decoder_t *d)
+static void dec_reject(proto_decoder_t *d, uint32_t *reason)
 {
+    if (d->shared > 0) {
+        d->shared--;
+        dec_shift(d, 1);
+        return;
+    }
+    (*reason)++;
     dec_skip(d);
+}
+
+/* DISARM and STOP only ever stop the motors: a repeated SEQ does not drop them, so the
+ * first frame of a restarted host (SEQ 0 again) is never lost (rule 4). */
+static bool never_duplicate(uint8_t type)
+{
+    return type == PROTO_T_DISARM || type == PROTO_T_STOP;
 }
 
 static void dec_accept(proto_decoder_t *d, uint8_t frame_len, proto_frame_cb cb, void *ctx)
@@ -459,17 +501,30 @@ static void dec_accept(proto_decoder_t *d, uint8_t frame_len, proto_frame_cb cb,
     uint8_t len = d->buf[5];
     proto_msg_t msg;
     proto_result_t r = proto_decode_payload(type, &d->buf[PROTO_HEADER_LEN], len, &msg);
-    dec_shift(d, frame_len); /* a good CRC consumes the whole frame, whatever follows */
+    /*
+     * A good CRC consumes the whole frame, except that its last bytes, when they read
+     * SYNC0 (SYNC1), may also start the next frame: a frame cut short by exactly those
+     * bytes was completed by the next frame's sync (rule 6).
+     */
+    uint8_t shared = 0;
+    if (d->buf[frame_len - 2u] == PROTO_SYNC0 && d->buf[frame_len - 1u] == PROTO_SYNC1) {
+        shared = 2;
+    } else if (d->buf[frame_len - 1u] == PROTO_SYNC0) {
+        shared = 1;
+    }
+    dec_shift(d, (uint8_t)(frame_len - shared));
+    d->shared = shared;
     /*
      * Every CRC-good frame carries the sender's SEQ, whatever its TYPE or
      * payload: sequence first, so an unknown or bad frame is not counted lost.
      */
     if (d->have_last_seq) {
-        if (seq == d->last_seq) {
+        if (seq != d->last_seq) {
+            d->c.lost += (uint8_t)(seq - d->last_seq - 1u); /* mod 256 */
+        } else if (!never_duplicate(type)) {
             d->c.duplicates++;
             return;
         }
-        d->c.lost += (uint8_t)(seq - d->last_seq - 1u); /* mod 256 */
     }
     d->have_last_seq = true;
     d->last_seq = seq;
@@ -495,18 +550,30 @@ static void dec_parse(proto_decoder_t *d, proto_frame_cb cb, void *ctx)
         if (d->len == 0) {
             return;
         }
-        if (d->buf[0] != PROTO_SYNC0) {
-            dec_skip(d);
-            continue;
+        if (d->shared > 0) {
+            /* bytes of the last good frame: a start only if they read SYNC0 SYNC1 */
+            if (d->buf[0] != PROTO_SYNC0 || (d->len >= 2 && d->buf[1] != PROTO_SYNC1)) {
+                d->shared--;
+                dec_shift(d, 1);
+                continue;
+            }
+            if (d->len < 2) {
+                return;
+            }
+        } else {
+            if (d->buf[0] != PROTO_SYNC0) {
+                dec_skip(d);
+                continue;
+            }
+            if (d->len < 2) {
+                return;
+            }
+            if (d->buf[1] != PROTO_SYNC1) {
+                dec_skip(d); /* the SYNC0 was not a sync; the next byte may be */
+                continue;
+            }
+            d->hunting = false; /* SYNC0 SYNC1: the hunt, if any, ends here */
         }
-        if (d->len < 2) {
-            return;
-        }
-        if (d->buf[1] != PROTO_SYNC1) {
-            dec_skip(d); /* the SYNC0 was not a sync; the next byte may be */
-            continue;
-        }
-        d->hunting = false; /* SYNC0 SYNC1: the hunt, if any, ends here */
         if (d->len < PROTO_HEADER_LEN) {
             return;
         }
@@ -514,19 +581,16 @@ static void dec_parse(proto_decoder_t *d, proto_frame_cb cb, void *ctx)
         uint8_t type = d->buf[3];
         uint8_t len = d->buf[5];
         if (version != PROTO_VERSION) {
-            d->c.version_mismatch++;
-            dec_reject(d);
+            dec_reject(d, &d->c.version_mismatch);
             continue;
         }
         if (len > PROTO_MAX_PAYLOAD) {
-            d->c.oversize++;
-            dec_reject(d);
+            dec_reject(d, &d->c.oversize);
             continue;
         }
         int want = proto_payload_len(type);
         if (want >= 0 && (uint8_t)want != len) {
-            d->c.bad_length++;
-            dec_reject(d);
+            dec_reject(d, &d->c.bad_length);
             continue;
         }
         uint8_t frame_len = (uint8_t)(PROTO_OVERHEAD + len);
@@ -537,8 +601,7 @@ static void dec_parse(proto_decoder_t *d, proto_frame_cb cb, void *ctx)
         uint16_t got = (uint16_t)(((uint16_t)d->buf[PROTO_HEADER_LEN + len] << 8) |
                                   d->buf[PROTO_HEADER_LEN + len + 1u]);
         if (crc != got) {
-            d->c.crc_errors++;
-            dec_reject(d);
+            dec_reject(d, &d->c.crc_errors);
             continue;
         }
         dec_accept(d, frame_len, cb, ctx);

@@ -1,5 +1,5 @@
 /*
- * holofc serial protocol, version 1: the one C implementation shared by the
+ * holofc serial protocol, version 2: the one C implementation shared by the
  * IMU board, the uC board and the host tests. Byte layouts: docs/protocol.md
  * (pinned by tests/golden/protocol_vectors.json, the same vectors the Python
  * codec passes).
@@ -22,12 +22,16 @@
 
 #define PROTO_SYNC0 0xA5u
 #define PROTO_SYNC1 0x5Au
-#define PROTO_VERSION 0x01u
+#define PROTO_VERSION 0x02u       /* 2: UC_STATUS.i2c_errors (v1: reserved = 0) */
 #define PROTO_HEADER_LEN 6u      /* SYNC0 SYNC1 VERSION TYPE SEQ LEN */
 #define PROTO_CRC_LEN 2u
 #define PROTO_OVERHEAD (PROTO_HEADER_LEN + PROTO_CRC_LEN)
 #define PROTO_MAX_PAYLOAD 32u
 #define PROTO_MAX_FRAME (PROTO_OVERHEAD + PROTO_MAX_PAYLOAD)
+#define PROTO_MIN_FRAME PROTO_OVERHEAD  /* DISARM, STOP */
+/* Bytes an accepted frame may share with the next one (decoder rule 6: its last
+ * byte(s) read SYNC0 [SYNC1] and start the next frame too). */
+#define PROTO_MAX_SHARED 2u
 
 #define PROTO_ARM_MAGIC0 0x41u   /* 'A' */
 #define PROTO_ARM_MAGIC1 0x52u   /* 'R' */
@@ -123,7 +127,7 @@ typedef struct {
     uint16_t rx_ok;
     uint16_t rx_crc_errors;
     uint16_t timeouts;
-    uint16_t reserved;
+    uint16_t i2c_errors; /* BL-Ctrl transfers that failed (wraps) */
 } proto_uc_status_t;
 
 /* One decoded message; DISARM and STOP carry no payload. */
@@ -142,8 +146,12 @@ typedef struct {
 
 /* ---- CRC-16/CCITT-FALSE: poly 0x1021, init 0xFFFF, no reflection, no xorout ---- */
 #define PROTO_CRC_INIT 0xFFFFu
+#define PROTO_CRC_POLY 0x1021u
+/* Table-driven, one lookup per byte (the table is in flash on the AVR). */
 uint16_t proto_crc16_update(uint16_t crc, uint8_t byte);
 uint16_t proto_crc16(const uint8_t *data, size_t len);
+/* Entry i of the table, for the tests (checked against the bitwise definition). */
+uint16_t proto_crc16_table_entry(uint8_t i);
 
 /* ---- LSB-first bit packing: bit j of the payload is bit (j % 8) of byte (j / 8) ---- */
 /* Writes the low nbits (1..16) of value at *bitpos and advances it; buf must be zeroed. */
@@ -217,6 +225,7 @@ typedef void (*proto_frame_cb)(void *ctx, const proto_msg_t *msg);
 typedef struct {
     uint8_t buf[PROTO_MAX_FRAME]; /* candidate frame, buf[0] is SYNC0 once len >= 1 */
     uint8_t len;
+    uint8_t shared;               /* leading bytes that also ended the last good frame */
     bool hunting;                 /* inside a hunt that has skipped a byte */
     bool have_last_seq;
     uint8_t last_seq;

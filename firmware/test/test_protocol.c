@@ -47,11 +47,39 @@ static bool bytes_eq(const uint8_t *a, size_t na, const char *hex)
     return na == nb && memcmp(a, b, na) == 0;
 }
 
+/* The definition, one bit at a time (MSB first, poly 0x1021). */
+static uint16_t crc_bitwise_update(uint16_t crc, uint8_t byte)
+{
+    crc ^= (uint16_t)((uint16_t)byte << 8);
+    for (uint8_t i = 0; i < 8; ++i) {
+        bool carry = (crc & 0x8000u) != 0u;
+        crc = (uint16_t)((unsigned)crc << 1);
+        if (carry) {
+            crc = (uint16_t)(crc ^ PROTO_CRC_POLY);
+        }
+    }
+    return crc;
+}
+
 static void test_crc(void)
 {
     const uint8_t check[] = "123456789";
     CHECK_EQ(proto_crc16(check, 9), 0x29B1);
     CHECK_EQ(proto_crc16(check, 0), 0xFFFF);
+    /* the table is the bitwise register of each byte, and the update agrees from every
+     * register value for every byte */
+    for (unsigned b = 0; b < 256; ++b) {
+        CHECK_EQ(proto_crc16_table_entry((uint8_t)b), crc_bitwise_update(0, (uint8_t)b));
+    }
+    for (uint32_t reg = 0; reg < 0x10000u; reg += 251u) {
+        for (unsigned b = 0; b < 256; ++b) {
+            uint16_t want = crc_bitwise_update((uint16_t)reg, (uint8_t)b);
+            if (proto_crc16_update((uint16_t)reg, (uint8_t)b) != want) {
+                CHECK_EQ(proto_crc16_update((uint16_t)reg, (uint8_t)b), want);
+                return;
+            }
+        }
+    }
 }
 
 static void test_bits(void)
@@ -77,20 +105,20 @@ static void test_encode_known_frames(void)
     size_t n = 0;
 
     CHECK_EQ(proto_encode_disarm(0, f, sizeof f, &n), PROTO_OK);
-    CHECK(bytes_eq(f, n, "a5 5a 01 21 00 00 43 82"));
+    CHECK(bytes_eq(f, n, "a5 5a 02 21 00 00 d8 5e"));
     CHECK_EQ(proto_encode_stop(7, f, sizeof f, &n), PROTO_OK);
-    CHECK(bytes_eq(f, n, "a5 5a 01 22 07 00 83 45"));
+    CHECK(bytes_eq(f, n, "a5 5a 02 22 07 00 18 99"));
     CHECK_EQ(proto_encode_arm(255, f, sizeof f, &n), PROTO_OK);
-    CHECK(bytes_eq(f, n, "a5 5a 01 20 ff 02 41 52 22 8d"));
+    CHECK(bytes_eq(f, n, "a5 5a 02 20 ff 02 41 52 ec 6d"));
 
     /* alpha 1,2,3,4 at bits 0, 10, 20, 30: 01 08 30 00 01 */
     proto_tilt_cmd_t tilt = {{1, 2, 3, 4}};
     CHECK_EQ(proto_encode_tilt_cmd(&tilt, 3, f, sizeof f, &n), PROTO_OK);
-    CHECK(bytes_eq(f, n, "a5 5a 01 11 03 05 01 08 30 00 01 e8 a3"));
+    CHECK(bytes_eq(f, n, "a5 5a 02 11 03 05 01 08 30 00 01 c5 e7"));
 
     proto_spin_cmd_t spin = {{10, 20, 30, 255}};
     CHECK_EQ(proto_encode_spin_cmd(&spin, 9, f, sizeof f, &n), PROTO_OK);
-    CHECK(bytes_eq(f, n, "a5 5a 01 10 09 04 0a 14 1e ff 49 f6"));
+    CHECK(bytes_eq(f, n, "a5 5a 02 10 09 04 0a 14 1e ff 81 83"));
 
     /* IMU_DATA: alpha0 = 1023 -> bits 0..9; gyro Z = 1023 -> bits 92..101. */
     proto_msg_t m;
@@ -124,8 +152,9 @@ static void test_encode_known_frames(void)
     m.u.uc_status.rx_ok = 0x1234;
     m.u.uc_status.rx_crc_errors = 2;
     m.u.uc_status.timeouts = 3;
+    m.u.uc_status.i2c_errors = 0x0405;
     CHECK_EQ(proto_encode_payload(&m, p, &len), PROTO_OK);
-    CHECK(bytes_eq(p, len, "02 01 01 7f 34 12 02 00 03 00 00 00"));
+    CHECK(bytes_eq(p, len, "02 01 01 7f 34 12 02 00 03 00 05 04"));
 }
 
 static void test_encode_refuses(void)
@@ -275,9 +304,9 @@ static void test_bad_headers_do_not_swallow(void)
         uint8_t version, type, len;
         size_t counter_index;
     } cases[] = {
-        {0x02, PROTO_T_DISARM, 0, 8},   /* version_mismatch */
-        {0x01, PROTO_T_DISARM, 33, 6},  /* oversize */
-        {0x01, PROTO_T_SPIN_CMD, 5, 7}, /* bad_length */
+        {0x01, PROTO_T_DISARM, 0, 8},            /* version_mismatch (the v1 protocol) */
+        {PROTO_VERSION, PROTO_T_DISARM, 33, 6},  /* oversize */
+        {PROTO_VERSION, PROTO_T_SPIN_CMD, 5, 7}, /* bad_length */
     };
     CHECK(strcmp(proto_counter_names[8], "version_mismatch") == 0);
     CHECK(strcmp(proto_counter_names[6], "oversize") == 0);
@@ -356,7 +385,7 @@ static void test_sequence_lost_wrap_duplicates(void)
     uint8_t s[256];
     size_t n = 0;
     for (unsigned i = 0; i < sizeof seqs; ++i) {
-        n += frame(&s[n], PROTO_T_DISARM, seqs[i]);
+        n += frame(&s[n], PROTO_T_TILT_CMD, seqs[i]);
     }
     proto_decoder_t d;
     proto_decoder_init(&d);
@@ -391,6 +420,80 @@ static void test_truncated_frame_then_good(void)
     CHECK_EQ(sink.msgs[0].seq, 2);
 }
 
+/* DISARM and STOP are never duplicates (rule 4): a host restarted at SEQ 0 opens with
+ * one of them, so its first frame is not dropped even if the board's last SEQ was 0. */
+static void test_stop_and_disarm_are_never_duplicates(void)
+{
+    uint8_t s[128];
+    size_t n = 0;
+    n += frame(&s[n], PROTO_T_TILT_CMD, 0); /* the old host's last frame */
+    n += frame(&s[n], PROTO_T_STOP, 0);     /* the restarted host's first */
+    n += frame(&s[n], PROTO_T_DISARM, 0);
+    n += frame(&s[n], PROTO_T_ARM, 1);
+    n += frame(&s[n], PROTO_T_ARM, 1);      /* a real duplicate: dropped */
+    proto_decoder_t d;
+    proto_decoder_init(&d);
+    sink_t sink = {.n = 0};
+    proto_decoder_feed(&d, s, n, sink_cb, &sink);
+    CHECK_EQ(sink.n, 4);
+    CHECK_EQ(sink.msgs[1].type, PROTO_T_STOP);
+    CHECK_EQ(sink.msgs[2].type, PROTO_T_DISARM);
+    CHECK_EQ(sink.msgs[3].type, PROTO_T_ARM);
+    CHECK_EQ(d.c.duplicates, 1);
+    CHECK_EQ(d.c.lost, 0);
+}
+
+/* Finds SPIN_CMD codes whose frame at seq ends with `tail` (1 or 2 bytes). */
+static size_t spin_frame_ending(uint8_t *out, uint8_t seq, const uint8_t *tail, size_t ntail)
+{
+    for (uint32_t k = 0; k < (1u << 24); ++k) {
+        proto_spin_cmd_t m = {{(uint8_t)k, (uint8_t)(k >> 8), (uint8_t)(k >> 16), 0}};
+        size_t n = 0;
+        proto_encode_spin_cmd(&m, seq, out, PROTO_MAX_FRAME, &n);
+        if (memcmp(&out[n - ntail], tail, ntail) == 0) {
+            return n;
+        }
+    }
+    return 0;
+}
+
+/* Rule 6: a frame cut short by exactly its last byte, that byte SYNC0 (or by its last
+ * two, SYNC0 SYNC1): the next frame's sync completes it and must still start the next
+ * frame. Before the fix the STOP behind such a cut was lost. */
+static void test_cut_by_its_sync_valued_tail(void)
+{
+    static const uint8_t tails[2][2] = {{PROTO_SYNC0, 0}, {PROTO_SYNC0, PROTO_SYNC1}};
+    for (unsigned t = 0; t < 2; ++t) {
+        size_t ntail = t + 1u;
+        uint8_t cut[PROTO_MAX_FRAME];
+        size_t ncut = spin_frame_ending(cut, 20, tails[t], ntail);
+        CHECK(ncut == 12);
+        for (unsigned whole = 0; whole < 2; ++whole) {
+            uint8_t s[128];
+            size_t n = whole ? ncut : ncut - ntail; /* whole: the tail bytes are just data */
+            memcpy(s, cut, n);
+            n += frame(&s[n], PROTO_T_STOP, 21);
+            n += frame(&s[n], PROTO_T_DISARM, 22);
+            for (size_t chunk = 1; chunk <= n; chunk += n - 1u) { /* byte by byte, whole */
+                proto_decoder_t d;
+                proto_decoder_init(&d);
+                sink_t sink = {.n = 0};
+                for (size_t k = 0; k < n; k += chunk) {
+                    proto_decoder_feed(&d, &s[k], n - k < chunk ? n - k : chunk, sink_cb, &sink);
+                }
+                CHECK_EQ(sink.n, 3);
+                CHECK_EQ(sink.msgs[0].type, PROTO_T_SPIN_CMD);
+                CHECK_EQ(sink.msgs[1].type, PROTO_T_STOP);
+                CHECK_EQ(sink.msgs[2].type, PROTO_T_DISARM);
+                /* the shared bytes are counted once, nothing as an error */
+                CHECK_EQ(d.c.garbage_bytes + d.c.resyncs + d.c.crc_errors + d.c.lost +
+                             d.c.version_mismatch, 0);
+                CHECK_EQ(d.len, 0);
+            }
+        }
+    }
+}
+
 int main(void)
 {
     RUN(test_crc);
@@ -404,5 +507,7 @@ int main(void)
     RUN(test_unknown_type_and_bad_payload);
     RUN(test_sequence_lost_wrap_duplicates);
     RUN(test_truncated_frame_then_good);
+    RUN(test_stop_and_disarm_are_never_duplicates);
+    RUN(test_cut_by_its_sync_valued_tail);
     return check_summary("test_protocol");
 }

@@ -211,7 +211,7 @@ static void test_only_corrupted_frames_stop_the_motors(void)
         f[6] ^= 0x80; /* payload bit: CRC fails */
         step(&st, t, f, n, &seen);
         n = enc_spin(f, 200, 200, 200, 200);
-        f[2] = 0x02; /* version */
+        f[2] = 0x01; /* version (the v1 protocol) */
         step(&st, t, f, n, &seen);
         n = enc_spin(f, 200, 200, 200, 200);
         f[5] = 5;    /* bad_length */
@@ -444,6 +444,20 @@ static void test_app_on_fake_hal(void)
     CHECK(seen.nstatus >= 3);
     CHECK_EQ(seen.status[0].reset_cause, PROTO_RESET_PORF);
     CHECK_EQ(last_state(&seen), PROTO_UC_ARMED);
+    /* the failed transfers are in UC_STATUS (the periodic one of t = 100 ms saw none;
+     * a state change reports them at once) */
+    uint16_t errors_before = uc_app_state()->i2c_errors;
+    CHECK(errors_before >= 4);
+    app_push(enc_stop);
+    app_run(131);
+    ntx = fake_tx_take(tx, sizeof tx);
+    seen_init(&seen);
+    proto_decoder_feed(&seen.dec, tx, ntx, status_cb, &seen);
+    CHECK_EQ(last_state(&seen), PROTO_UC_STOPPED_CMD);
+    CHECK(seen.status[(seen.nstatus - 1) % 32].i2c_errors >= errors_before);
+    app_push(enc_arm);
+    app_push(enc_spin_42);
+    app_run(132);
     /* no commands: the app stops the motors 100 ms after the last SPIN_CMD */
     app_run(300);
     CHECK_EQ(uc_app_state()->state, PROTO_UC_STOPPED_TIMEOUT);
@@ -511,6 +525,146 @@ static void test_spin_cmd_is_written_when_it_arrives(void)
     CHECK_EQ(st.state, PROTO_UC_ARMED);
 }
 
+/* ARM while ARMED does nothing: only SPIN_CMD keeps the window open, so a host that
+ * retries ARM cannot keep the motors on their last setpoints. */
+static void test_arm_while_armed_does_not_refresh_the_window(void)
+{
+    uc_state_t st;
+    seen_t seen;
+    uint8_t f[PROTO_MAX_FRAME];
+    seen_init(&seen);
+    uc_init(&st, 0, 0);
+    size_t n = enc_arm(f);
+    step(&st, 0, f, n, &seen);
+    n = enc_spin(f, 60, 60, 60, 60);
+    step(&st, 10, f, n, &seen); /* last SPIN_CMD at t = 10 */
+    uint32_t changes = st.state_changes;
+    for (uint32_t t = 20; t < 110; t += 10) {
+        n = enc_arm(f);
+        step(&st, t, f, n, &seen);
+        CHECK_EQ(st.state, PROTO_UC_ARMED);
+        CHECK(motors_are(&seen, 60, 60, 60, 60)); /* no state change: setpoints kept */
+    }
+    CHECK_EQ(st.state_changes, changes);
+    step(&st, 110, NULL, 0, &seen);
+    CHECK_EQ(st.state, PROTO_UC_STOPPED_TIMEOUT);
+    CHECK(motors_are(&seen, 0, 0, 0, 0));
+}
+
+/*
+ * BL-Ctrl writes per second with the bytes arriving as on the wire: one byte every
+ * 80 us (125000 baud 8N1), the main loop every 50 us, the ms clock advanced by the
+ * 0.8 ms tick (+1 ms on 4 of 5 ticks, hal_avr_core.c), a SPIN_CMD every 4 ms with
+ * +-0.4 ms of jitter and a TILT_CMD behind every 4.5th. Before the refresh waited for
+ * a frame that is arriving, a command completing just after the 4 ms deadline meant
+ * a second write in that period (410-482 writes a second measured in simavr).
+ */
+static unsigned writes_in_a_second(uint32_t phase_us, unsigned jitter_us)
+{
+    uc_state_t st;
+    uc_init(&st, 0, 0);
+    uint8_t line[64 * 1024];
+    uint32_t line_t_us[sizeof line];
+    size_t nline = 0;
+    uint32_t seed = 12345u + phase_us;
+    uint32_t free_us = 0;
+    for (unsigned k = 0; k < 320 && nline + 40 < sizeof line; ++k) {
+        seed = seed * 1103515245u + 12345u;
+        uint32_t t_us = phase_us + 4000u * k + (seed >> 16) % (2u * jitter_us + 1u);
+        t_us = t_us > jitter_us ? t_us - jitter_us : 0;
+        uint8_t f[2 * PROTO_MAX_FRAME];
+        size_t n = k == 0 ? enc_arm(f) : enc_spin(f, 50, 50, 50, 50);
+        if (k % 9 == 4 || k % 9 == 8) {
+            n += enc_tilt(&f[n], 500, 500, 500, 500);
+        }
+        uint32_t start = t_us > free_us ? t_us : free_us;
+        for (size_t b = 0; b < n; ++b) {
+            line[nline] = f[b];
+            line_t_us[nline++] = start + 80u * (uint32_t)(b + 1u); /* stop bit done */
+        }
+        free_us = start + 80u * (uint32_t)n;
+    }
+    unsigned writes = 0;
+    size_t next = 0;
+    uint32_t ms = 0;
+    uint8_t frac = 0;
+    for (uint32_t t_us = 0; t_us < 1300000u; t_us += 50u) {
+        if (t_us % 800u == 0u && t_us > 0u) {
+            frac = (uint8_t)(frac + 4u);
+            if (frac >= 5u) {
+                frac = (uint8_t)(frac - 5u);
+                ms++;
+            }
+        }
+        size_t first = next;
+        while (next < nline && line_t_us[next] <= t_us && next - first < UC_RX_CHUNK) {
+            next++;
+        }
+        uc_out_t out;
+        uc_step(&st, ms, &line[first], next - first, &out);
+        if (t_us >= 200000u && t_us < 1200000u) {
+            writes += out.write_motors;
+        }
+    }
+    CHECK_EQ(st.state, PROTO_UC_ARMED);
+    CHECK_EQ(st.timeouts, 0);
+    return writes;
+}
+
+static void test_250_writes_a_second_with_jittery_commands(void)
+{
+    for (uint32_t phase = 0; phase < 4000u; phase += 130u) {
+        unsigned w = writes_in_a_second(phase, 400u);
+        CHECK(w >= 249u && w <= 251u); /* 250 commands in the second, +-1 at its ends */
+        if (w < 249u || w > 251u) {
+            printf("phase %u us: %u writes\n", (unsigned)phase, w);
+        }
+    }
+}
+
+/*
+ * The worst step for UC_STATUS: a false header held PROTO_MAX_FRAME - 1 bytes with
+ * state-changing frames behind it; the chunk that fails its CRC releases them all in
+ * one uc_step, with the timeout and the periodic status of that ms. All reach the host.
+ */
+static void test_tx_holds_every_status_of_the_worst_step(void)
+{
+    uc_state_t st;
+    seen_t seen;
+    uint8_t f[128];
+    seen_init(&seen);
+    uc_init(&st, 0, 0);
+    size_t n = enc_arm(f);
+    step(&st, 0, f, n, &seen); /* ARMED, window open from t = 0 */
+    size_t m = 0;
+    const uint8_t false_header[6] = {PROTO_SYNC0, PROTO_SYNC1, PROTO_VERSION, 0x7E, 0, 32};
+    memcpy(f, false_header, sizeof false_header); /* unknown TYPE, LEN 32: waits for 40 */
+    m = sizeof false_header;
+    m += enc_stop(&f[m]);
+    m += enc_arm(&f[m]);
+    m += enc_disarm(&f[m]);
+    m += enc_stop(&f[m]);
+    m += enc_arm(&f[m]);
+    memset(&f[m], 0x11, 5); /* 6 + 44 + 5 = the 39 held bytes + one full chunk */
+    m += 5;
+    CHECK(m == PROTO_MAX_FRAME - 1u + UC_RX_CHUNK);
+    step(&st, 99, f, PROTO_MAX_FRAME - 1u, &seen); /* all held behind the false header */
+    CHECK_EQ(st.state, PROTO_UC_ARMED);
+    size_t before = seen.nstatus;
+    uc_out_t out;
+    size_t used = uc_step(&st, 100, &f[PROTO_MAX_FRAME - 1u], UC_RX_CHUNK, &out);
+    CHECK_EQ(used, UC_RX_CHUNK);
+    proto_decoder_feed(&seen.dec, out.tx, out.tx_len, status_cb, &seen);
+    /* timeout, STOP, ARM, DISARM, STOP, ARM, the periodic one: all in one step */
+    CHECK_EQ(seen.nstatus - before, 7);
+    CHECK_EQ(out.tx_len, 7u * UC_STATUS_FRAME_LEN);
+    CHECK_EQ(st.tx_dropped, 0);
+    CHECK_EQ(seen.dec.c.lost, 0);
+    CHECK_EQ(st.state, PROTO_UC_ARMED);
+    CHECK_EQ(st.timeouts, 1);
+    CHECK(UC_TX_MAX_FRAMES >= 7u);
+}
+
 int main(void)
 {
     RUN(test_reset_keeps_motors_stopped_until_arm);
@@ -526,5 +680,8 @@ int main(void)
     RUN(test_servo_pwm_mapping);
     RUN(test_app_on_fake_hal);
     RUN(test_app_after_watchdog_reset);
+    RUN(test_arm_while_armed_does_not_refresh_the_window);
+    RUN(test_250_writes_a_second_with_jittery_commands);
+    RUN(test_tx_holds_every_status_of_the_worst_step);
     return check_summary("test_uc");
 }

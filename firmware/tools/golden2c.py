@@ -21,7 +21,7 @@ from pathlib import Path
 FIELDS = {
     "alpha_code": 4, "spin_code": 4, "gyro_code": 3, "magic": 2,
     "state": 1, "reset_cause": 1, "fw_version": 1, "last_rx_seq": 1,
-    "rx_ok": 1, "rx_crc_errors": 1, "timeouts": 1, "reserved": 1,
+    "rx_ok": 1, "rx_crc_errors": 1, "timeouts": 1,
     "uptime_ms": 1, "i2c_errors": 1, "adc_overruns": 1, "frames_sent": 1,
 }
 # Same order as proto_counter_names in firmware/common/protocol.c.

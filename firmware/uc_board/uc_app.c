@@ -6,6 +6,8 @@
 
 PROTO_STATIC_ASSERT(BLCTRL_COUNT == UC_MOTORS, one_blctrl_per_motor);
 PROTO_STATIC_ASSERT(HAL_SERVO_CHANNELS == UC_MOTORS, one_servo_per_group);
+/* The worst step's UC_STATUS frames fit an empty TX ring (one slot stays empty). */
+PROTO_STATIC_ASSERT(UC_TX_MAX <= HAL_UART_TX_SIZE - 1u, tx_ring_holds_the_worst_step);
 
 static uc_state_t uc;
 

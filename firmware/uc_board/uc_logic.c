@@ -6,8 +6,8 @@
 PROTO_STATIC_ASSERT(UC_MOTORS == sizeof(((proto_spin_cmd_t *)0)->spin_code), motors_match_spin);
 PROTO_STATIC_ASSERT(UC_MOTORS == sizeof(((proto_tilt_cmd_t *)0)->alpha_code) / sizeof(uint16_t),
                     motors_match_tilt);
-PROTO_STATIC_ASSERT(UC_RX_CHUNK / (PROTO_OVERHEAD + PROTO_LEN_DISARM) + 2u <= UC_TX_MAX_FRAMES,
-                    tx_room_for_worst_step);
+PROTO_STATIC_ASSERT(PROTO_MIN_FRAME == PROTO_OVERHEAD + PROTO_LEN_DISARM, min_frame_is_disarm);
+PROTO_STATIC_ASSERT(UC_MOTOR_DEFER_MS < UC_MOTOR_PERIOD_MS, defer_inside_the_period);
 
 uint16_t uc_servo_pulse_tenth_us(uint16_t alpha_code)
 {
@@ -30,16 +30,17 @@ static void emit_status(uc_state_t *s)
     st.rx_ok = (uint16_t)s->dec.c.ok;            /* u16 on the wire: wraps */
     st.rx_crc_errors = (uint16_t)s->dec.c.crc_errors;
     st.timeouts = s->timeouts;
-    st.reserved = 0;
+    st.i2c_errors = s->i2c_errors;
     uc_out_t *o = s->out;
     size_t n = 0;
     if (proto_encode_uc_status(&st, s->tx_seq, &o->tx[o->tx_len], sizeof o->tx - o->tx_len, &n) ==
         PROTO_OK) {
         o->tx_len += n;
     } else {
-        s->tx_dropped++;
+        s->tx_dropped++; /* cannot happen: tx holds UC_TX_MAX_FRAMES, the worst step */
     }
     s->tx_seq++; /* a dropped frame still uses its number: the host sees it as lost */
+    s->tx_frames++;
 }
 
 static void set_state(uc_state_t *s, uint8_t state)
@@ -48,8 +49,10 @@ static void set_state(uc_state_t *s, uint8_t state)
         return;
     }
     s->state = state;
+    s->state_changes++;
     /* Entering ARMED: 0 until the first SPIN_CMD; any other state: motors stop. */
     memset(s->spin_code, 0, sizeof s->spin_code);
+    s->cmd_writes_in_row = 0;
     if (state == PROTO_UC_ARMED) {
         s->last_cmd_ms = s->now_ms; /* the 100 ms window starts at ARM */
     } else {
@@ -69,25 +72,27 @@ static void on_frame(void *ctx, const proto_msg_t *m)
             s->last_cmd_ms = s->now_ms;
             /* Written now, not at the next 4 ms refresh: waiting for the grid adds up to
              * 4 ms between the gyro sample and the motors, which halves the attitude
-             * loop's damping (issue 4). The refresh restarts from here, so a command
-             * stream at 250 Hz still means 250 I2C writes a second. */
+             * loop's damping (issue 4). The refresh grid restarts from the write. */
             s->out->write_motors = true;
-            s->next_motor_ms = s->now_ms + UC_MOTOR_PERIOD_MS;
+            if (s->cmd_writes_in_row < 2u) {
+                s->cmd_writes_in_row++;
+            }
+            s->next_motor_ms = s->now_ms + UC_MOTOR_PERIOD_MS +
+                               (s->cmd_writes_in_row >= 2u ? UC_MOTOR_STREAM_SLACK_MS : 0u);
         }
         break;
     case PROTO_T_TILT_CMD:
         /* Servos follow in every state: tilting with stopped props is harmless. */
         for (unsigned i = 0; i < UC_MOTORS; ++i) {
+            s->alpha_code[i] = m->u.tilt_cmd.alpha_code[i];
             s->servo_tenth_us[i] = uc_servo_pulse_tenth_us(m->u.tilt_cmd.alpha_code[i]);
         }
         s->out->servo_changed = true;
         break;
     case PROTO_T_ARM:
-        if (s->state == PROTO_UC_ARMED) {
-            s->last_cmd_ms = s->now_ms;
-        } else {
-            set_state(s, PROTO_UC_ARMED);
-        }
+        /* Only entering ARMED opens the window: a host that retries ARM while armed
+         * must not keep the motors on their last setpoints without SPIN_CMD. */
+        set_state(s, PROTO_UC_ARMED);
         break;
     case PROTO_T_DISARM:
         if (s->state != PROTO_UC_STOPPED_CMD) { /* STOP latches until ARM */
@@ -106,6 +111,7 @@ void uc_init(uc_state_t *s, uint8_t reset_cause, uint32_t now_ms)
 {
     memset(s, 0, sizeof *s);
     proto_decoder_init(&s->dec);
+    s->cmd_timeout_ms = UC_CMD_TIMEOUT_MS;
     s->state = PROTO_UC_DISARMED; /* after any reset: stopped until an explicit ARM */
     s->reset_cause = (uint8_t)(reset_cause & PROTO_RESET_MASK);
     s->last_cmd_ms = now_ms;
@@ -132,7 +138,7 @@ size_t uc_step(uc_state_t *s, uint32_t now_ms, const uint8_t *rx, size_t rx_len,
     s->out = out;
     s->now_ms = now_ms;
 
-    if (s->state == PROTO_UC_ARMED && (uint32_t)(now_ms - s->last_cmd_ms) >= UC_CMD_TIMEOUT_MS) {
+    if (s->state == PROTO_UC_ARMED && (uint32_t)(now_ms - s->last_cmd_ms) >= s->cmd_timeout_ms) {
         s->timeouts++;
         set_state(s, PROTO_UC_STOPPED_TIMEOUT);
     }
@@ -140,7 +146,11 @@ size_t uc_step(uc_state_t *s, uint32_t now_ms, const uint8_t *rx, size_t rx_len,
     size_t n = rx_len < UC_RX_CHUNK ? rx_len : UC_RX_CHUNK;
     proto_decoder_feed(&s->dec, rx, n, on_frame, s);
 
-    if (due(now_ms, &s->next_motor_ms, UC_MOTOR_PERIOD_MS)) {
+    /* The refresh, later by up to UC_MOTOR_DEFER_MS while a frame is arriving. */
+    int32_t past_ms = (int32_t)(now_ms - s->next_motor_ms);
+    if (past_ms >= 0 && (s->dec.len == 0 || past_ms >= (int32_t)UC_MOTOR_DEFER_MS)) {
+        (void)due(now_ms, &s->next_motor_ms, UC_MOTOR_PERIOD_MS);
+        s->cmd_writes_in_row = 0;
         out->write_motors = true;
     }
     if (due(now_ms, &s->next_status_ms, UC_STATUS_PERIOD_MS)) {
@@ -149,6 +159,7 @@ size_t uc_step(uc_state_t *s, uint32_t now_ms, const uint8_t *rx, size_t rx_len,
 
     for (unsigned i = 0; i < UC_MOTORS; ++i) {
         out->motor_code[i] = s->state == PROTO_UC_ARMED ? s->spin_code[i] : 0u;
+        out->alpha_code[i] = s->alpha_code[i];
         out->servo_tenth_us[i] = s->servo_tenth_us[i];
     }
     s->out = NULL;

@@ -8,7 +8,8 @@
  * States (UC_STATUS.state):
  *   DISARMED         after any reset and after DISARM; motors at 0.
  *   ARMED            motors follow SPIN_CMD (0 until the first SPIN_CMD after ARM).
- *   STOPPED_TIMEOUT  no accepted SPIN_CMD (or ARM) for UC_CMD_TIMEOUT_MS; motors 0.
+ *   STOPPED_TIMEOUT  no accepted SPIN_CMD for UC_CMD_TIMEOUT_MS (the window opens at
+ *                    the ARM that entered ARMED; ARM while ARMED does not refresh it).
  *   STOPPED_CMD      after STOP; latched: only ARM leaves it (DISARM does not).
  * Only ARM starts the motors, from every state.
  */
@@ -25,10 +26,27 @@
 #define UC_MOTORS 4u
 #define UC_CMD_TIMEOUT_MS 100u   /* motor stop without an accepted SPIN_CMD */
 #define UC_MOTOR_PERIOD_MS 4u    /* 250 Hz BL-Ctrl setpoints (paper Sect. IV-B) */
+/*
+ * The refresh must not fire just before a command that is a little late (the host's
+ * jitter, the 0.8 ms tick of the ms clock): that was two writes in the period, 410-482
+ * a second. While SPIN_CMD streams (the last two writes were commands) the refresh
+ * waits UC_MOTOR_STREAM_SLACK_MS longer, and at its deadline a frame that is arriving
+ * is waited for up to UC_MOTOR_DEFER_MS: the SPIN_CMD in it is that period's write.
+ */
+#define UC_MOTOR_STREAM_SLACK_MS 2u
+#define UC_MOTOR_DEFER_MS 2u
 #define UC_STATUS_PERIOD_MS 100u /* 10 Hz UC_STATUS */
-#define UC_RX_CHUNK 32u          /* bytes uc_step consumes per call: bounds the TX burst */
-/* One step: a timeout, 4 minimal (8-byte) frames each changing state, 1 periodic status. */
-#define UC_TX_MAX_FRAMES 6u
+#define UC_RX_CHUNK 16u          /* bytes uc_step consumes per call: bounds the TX burst */
+/*
+ * Worst step: the decoder may hold a false candidate of PROTO_MAX_FRAME - 1 bytes whose
+ * CRC fails when the chunk arrives; those bytes and the chunk may then hold frames of
+ * PROTO_MIN_FRAME bytes, each sharing up to PROTO_MAX_SHARED bytes with the one before
+ * (rule 6), each changing state (one UC_STATUS each); plus the timeout and the periodic
+ * status of the step.
+ */
+#define UC_MAX_FRAMES_PER_STEP \
+    (1u + (PROTO_MAX_FRAME - 1u + UC_RX_CHUNK - PROTO_MIN_FRAME) / (PROTO_MIN_FRAME - PROTO_MAX_SHARED))
+#define UC_TX_MAX_FRAMES (UC_MAX_FRAMES_PER_STEP + 2u)
 #define UC_STATUS_FRAME_LEN (PROTO_OVERHEAD + PROTO_LEN_UC_STATUS)
 #define UC_TX_MAX (UC_TX_MAX_FRAMES * UC_STATUS_FRAME_LEN)
 
@@ -41,15 +59,20 @@ typedef struct {
     uint8_t state;            /* proto_uc_state_t */
     uint8_t reset_cause;
     uint8_t tx_seq;
-    uint32_t last_cmd_ms;     /* last accepted SPIN_CMD or ARM */
-    uint32_t next_motor_ms;
+    uint32_t cmd_timeout_ms;  /* UC_CMD_TIMEOUT_MS (an emulator on a stalling host widens it) */
+    uint32_t last_cmd_ms;     /* last accepted SPIN_CMD, or the ARM that entered ARMED */
+    uint32_t next_motor_ms;   /* refresh deadline (4 ms grid; after a command: see above) */
+    uint8_t cmd_writes_in_row; /* SPIN_CMD writes since the last refresh, up to 2 */
     uint32_t next_status_ms;
     uint8_t spin_code[UC_MOTORS];
+    uint16_t alpha_code[UC_MOTORS];     /* last TILT_CMD */
     uint16_t servo_tenth_us[UC_MOTORS]; /* 0 = no pulse: servos stay unpowered until TILT_CMD */
     uint16_t timeouts;
     uint8_t last_rx_seq;
-    uint16_t i2c_errors;      /* diagnostic only: UC_STATUS has no field for it */
+    uint16_t i2c_errors;      /* failed BL-Ctrl transfers, reported in UC_STATUS */
     uint16_t tx_dropped;      /* frames that did not fit the UART TX ring */
+    uint32_t state_changes;
+    uint32_t tx_frames;       /* UC_STATUS frames made (sent or dropped) */
     /* per-step scratch, filled while the decoder runs */
     struct uc_out *out;
     uint32_t now_ms;
@@ -58,7 +81,8 @@ typedef struct {
 typedef struct uc_out {
     bool write_motors;                  /* write motor_code to the BL-Ctrls now */
     uint8_t motor_code[UC_MOTORS];      /* 8-bit setpoints, 0 = stop */
-    bool servo_changed;
+    bool servo_changed;                 /* a TILT_CMD arrived */
+    uint16_t alpha_code[UC_MOTORS];     /* its codes */
     uint16_t servo_tenth_us[UC_MOTORS]; /* pulse widths, 0.1 us units; 0 = off */
     uint8_t tx[UC_TX_MAX];              /* frames to send, in order */
     size_t tx_len;
@@ -70,7 +94,11 @@ void uc_init(uc_state_t *s, uint8_t reset_cause, uint32_t now_ms);
  * returns the number of bytes consumed (call again with the rest).
  * Order: the command timeout is judged first (bytes that waited in a buffer
  * while the loop stalled do not excuse the stall), then the bytes, then the
- * 250 Hz motor and 10 Hz status schedules.
+ * 250 Hz motor and 10 Hz status schedules. The BL-Ctrls are written once per
+ * accepted SPIN_CMD while ARMED (at once: waiting for a grid added up to 4 ms of
+ * spin latency, issue 4), at once with zeros when leaving ARMED, and refreshed
+ * on a 4 ms grid otherwise, the grid restarting at each command; a command stream
+ * at 250 Hz is 250 writes a second.
  */
 size_t uc_step(uc_state_t *s, uint32_t now_ms, const uint8_t *rx, size_t rx_len, uc_out_t *out);
 

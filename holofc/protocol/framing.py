@@ -7,8 +7,12 @@ no port, no clock, no thread; the transport hands bytes in and takes frames out.
 The decoder never raises on any input, never accepts a frame whose CRC fails,
 and after a rejected header or CRC drops only SYNC0 and hunts again from the
 next byte, so a corrupted frame cannot swallow the good frame behind it. The
-hunt uses ``bytearray.find`` (C speed); Python code runs once per candidate
-frame, not once per byte. Results do not depend on how the stream is chunked.
+last one or two bytes of an accepted frame, when they read SYNC0 (SYNC1), are
+also tried as the start of the next frame: a frame cut short by exactly those
+bytes was completed by the next frame's sync, which must not cost that frame
+(docs/protocol.md, rule 6). The hunt uses ``bytearray.find`` (C speed); Python
+code runs once per candidate frame, not once per byte. Results do not depend
+on how the stream is chunked.
 """
 
 from __future__ import annotations
@@ -23,7 +27,7 @@ from .messages import MAX_PAYLOAD_LEN, MESSAGE_TABLE, Message, PayloadError
 SYNC0 = 0xA5
 SYNC1 = 0x5A
 SYNC = bytes((SYNC0, SYNC1))
-VERSION = 0x01
+VERSION = 0x02  # 2: UC_STATUS carries i2c_errors where v1 had a reserved zero
 HEADER_LEN = 6  # SYNC0 SYNC1 VERSION TYPE SEQ LEN
 OVERHEAD = 8  # header + CRC16
 MAX_FRAME_LEN = OVERHEAD + MAX_PAYLOAD_LEN
@@ -138,6 +142,10 @@ class Encoder:
 
 _LENGTHS = {t: spec.length for t, spec in MESSAGE_TABLE.items()}
 
+# DISARM and STOP only ever stop the motors: a repeated SEQ does not drop them, so the
+# first frame of a restarted host (SEQ 0 again) is never lost (docs/protocol.md, rule 4).
+_NEVER_DUPLICATE = frozenset({0x21, 0x22})
+
 # TYPE -> (LEN, decode_payload) for the hot loop.
 _DECODE = {t: (spec.length, spec.cls.decode_payload) for t, spec in MESSAGE_TABLE.items()}
 
@@ -148,12 +156,13 @@ class FrameDecoder:
     Keeps at most one incomplete frame (< 40 bytes) between calls.
     """
 
-    __slots__ = ("_buf", "_hunting", "_last_seq", "counters")
+    __slots__ = ("_buf", "_hunting", "_last_seq", "_shared", "counters")
 
     def __init__(self) -> None:
         self._buf = bytearray()
         self._hunting = False  # inside a hunt that has already skipped a byte
         self._last_seq: int | None = None
+        self._shared = 0  # leading bytes of _buf that also ended the last accepted frame
         self.counters = DecoderCounters()
 
     @property
@@ -163,14 +172,16 @@ class FrameDecoder:
 
     @property
     def pending(self) -> int:
-        """Bytes buffered, waiting for the rest of a frame."""
-        return len(self._buf)
+        """Bytes buffered, waiting for the rest of a frame (not counting the last bytes of
+        an accepted frame kept because they read SYNC0 [SYNC1], rule 6)."""
+        return len(self._buf) - self._shared
 
     def reset(self) -> None:
         """Forget buffered bytes and the SEQ history (e.g. after reopening the port)."""
         self._buf.clear()
         self._hunting = False
         self._last_seq = None
+        self._shared = 0
 
     def flush(self) -> list[Frame]:
         """The line went idle: give up any incomplete frame and decode what is behind it.
@@ -188,10 +199,13 @@ class FrameDecoder:
             if buf.startswith(SYNC):
                 c.truncated += 1
             del buf[0]
-            c.garbage_bytes += 1
-            if not self._hunting:
-                self._hunting = True
-                c.resyncs += 1
+            if self._shared:  # part of an accepted frame: not garbage
+                self._shared -= 1
+            else:
+                c.garbage_bytes += 1
+                if not self._hunting:
+                    self._hunting = True
+                    c.resyncs += 1
             out += self.feed(b"")
         return out
 
@@ -204,36 +218,51 @@ class FrameDecoder:
         out: list[Frame] = []
         i = 0
         find = buf.find
+        shared = self._shared
         while True:
-            j = find(SYNC, i)
-            if j < 0:
-                # No sync pair: discard everything except a trailing SYNC0.
-                keep_from = n - 1 if n > i and buf[n - 1] == SYNC0 else n
-                if keep_from > i:
-                    c.garbage_bytes += keep_from - i
+            if shared:
+                # buf[i] (and buf[i + 1] when shared == 2) also ended the last good frame:
+                # a start only if they read SYNC0 SYNC1; otherwise dropped, counted nowhere
+                if buf[i] != SYNC0:
+                    i += 1
+                    shared -= 1
+                    continue
+                if n - i < 2:
+                    break
+                if buf[i + 1] != SYNC1:
+                    i += 1
+                    shared -= 1
+                    continue
+            else:
+                j = find(SYNC, i)
+                if j < 0:
+                    # No sync pair: discard everything except a trailing SYNC0.
+                    keep_from = n - 1 if n > i and buf[n - 1] == SYNC0 else n
+                    if keep_from > i:
+                        c.garbage_bytes += keep_from - i
+                        if not self._hunting:
+                            self._hunting = True
+                            c.resyncs += 1
+                    i = keep_from
+                    break
+                if j > i:
+                    c.garbage_bytes += j - i
                     if not self._hunting:
-                        self._hunting = True
                         c.resyncs += 1
-                i = keep_from
-                break
-            if j > i:
-                c.garbage_bytes += j - i
-                if not self._hunting:
-                    c.resyncs += 1
-            self._hunting = False
-            i = j
+                self._hunting = False
+                i = j
             if n - i < HEADER_LEN:
                 break
             length = buf[i + 5]
             if buf[i + 2] != VERSION:
-                c.version_mismatch += 1
+                bad = "version_mismatch"
             elif length > MAX_PAYLOAD_LEN:
-                c.oversize += 1
+                bad = "oversize"
             else:
                 msg_type = buf[i + 3]
                 entry = _DECODE.get(msg_type)
                 if entry is not None and entry[0] != length:
-                    c.bad_length += 1
+                    bad = "bad_length"
                 else:
                     end = i + OVERHEAD + length
                     if end > n:
@@ -241,13 +270,19 @@ class FrameDecoder:
                     if crc_hqx(buf[i + 2 : end - 2], 0xFFFF) == (buf[end - 2] << 8 | buf[end - 1]):
                         seq = buf[i + 4]
                         start = i
-                        i = end
+                        # the frame's last bytes may be the sync of the next one (rule 6)
+                        if buf[end - 2] == SYNC0 and buf[end - 1] == SYNC1:
+                            shared = 2
+                        else:
+                            shared = 1 if buf[end - 1] == SYNC0 else 0
+                        i = end - shared
                         last = self._last_seq
                         if last is not None:
-                            if seq == last:
+                            if seq != last:
+                                c.lost += (seq - last - 1) & 0xFF
+                            elif msg_type not in _NEVER_DUPLICATE:
                                 c.duplicates += 1
                                 continue
-                            c.lost += (seq - last - 1) & 0xFF
                         self._last_seq = seq
                         if entry is None:
                             c.unknown_type += 1
@@ -260,12 +295,20 @@ class FrameDecoder:
                         c.ok += 1
                         out.append(Frame(msg_type, seq, msg))
                         continue
-                    c.crc_errors += 1
+                    bad = "crc_errors"
+            if shared:
+                # a start tried on the bytes of the last good frame: dropped silently, the
+                # bytes behind it are hunted as usual
+                i += 1
+                shared -= 1
+                continue
             # Rejected header or CRC: drop SYNC0 only, hunt again from the next byte.
+            setattr(c, bad, getattr(c, bad) + 1)
             c.garbage_bytes += 1
             c.resyncs += 1
             self._hunting = True
             i += 1
+        self._shared = shared
         if i:
             del buf[:i]
         return out

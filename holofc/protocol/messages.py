@@ -228,7 +228,10 @@ class Stop(Message):
 
 @dataclass(frozen=True, slots=True)
 class UcStatus(Message):
-    """uC board -> onboard computer, 10 Hz and on every state change."""
+    """uC board -> onboard computer, 10 Hz and on every state change.
+
+    i2c_errors: BL-Ctrl transfers that failed (NACK, lost arbitration, bus stuck and
+    recovered); the u16 counters wrap."""
 
     state: int
     reset_cause: int
@@ -237,7 +240,7 @@ class UcStatus(Message):
     rx_ok: int
     rx_crc_errors: int
     timeouts: int
-    reserved: int = 0
+    i2c_errors: int = 0
     LAYOUT: ClassVar[tuple[Field, ...]] = (
         Field("state", 8, max_code=max(UcState)),
         Field("reset_cause", 8),
@@ -246,7 +249,7 @@ class UcStatus(Message):
         Field("rx_ok", 16),
         Field("rx_crc_errors", 16),
         Field("timeouts", 16),
-        Field("reserved", 16, const=0),
+        Field("i2c_errors", 16),
     )
 
     @property
