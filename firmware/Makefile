@@ -1,7 +1,9 @@
-# holofc firmware: host tests, AVR images, simavr harness.
-#   make test   host gcc build of the logic + fakes, runs the unit tests
-#   make avr    both ELFs for the ATmega1284P at 20 MHz, with a size report
-#   make sim    the simavr harness (firmware in the loop), needs libsimavr + libelf
+# holofc firmware: host tests, AVR images, simavr co-simulation.
+#   make test     host gcc build of the logic + fakes, runs the unit tests
+#   make logic    the boards' logic as a host shared library (holofc/sim/emu_boards.py)
+#   make avr      both ELFs for the ATmega1284P at 20 MHz, with a size report
+#   make sim      the co-simulation library + both ELFs (holofc/sim/fw_boards.py),
+#                 needs avr-gcc, libsimavr-dev, libelf-dev
 #   make flash-uc / flash-imu   avrdude, see README.md
 
 FW        := $(abspath $(dir $(lastword $(MAKEFILE_LIST))))
@@ -23,7 +25,7 @@ HOSTHAL    := hal/host/hal_host.c
 
 TESTS := test_protocol test_uc test_imu test_golden
 
-.PHONY: all test avr sim clean flash-uc flash-imu size
+.PHONY: all test logic avr sim clean flash-uc flash-imu size
 
 all: test avr
 
@@ -53,6 +55,15 @@ test: $(addprefix $(HB)/,$(TESTS))
 	@set -e; for t in $(TESTS); do $(HB)/$$t; done
 	@echo "host tests: all passed"
 
+# The same logic files the boards run, for the emulated boards (ctypes): no HAL, no app.
+LOGIC_LIB := $(HB)/libholofc_logic.so
+$(LOGIC_LIB): $(COMMON_SRC) uc_board/uc_logic.c imu_board/imu_logic.c common/*.h uc_board/*.h \
+              imu_board/*.h | $(HB)
+	$(CC) $(HOST_CFLAGS) -O2 -fPIC -shared -o $@.tmp $(COMMON_SRC) uc_board/uc_logic.c \
+	    imu_board/imu_logic.c && mv $@.tmp $@
+
+logic: $(LOGIC_LIB)
+
 # ----------------------------------------------------------------- AVR ----
 AVR_CC    := avr-gcc
 AVR_SIZE  := avr-size
@@ -66,7 +77,7 @@ AB        := $(BUILD)/avr
 HAL_AVR_CORE := hal/avr/hal_avr_core.c hal/avr/hal_avr_uart.c hal/avr/hal_avr_i2c.c
 UC_AVR_SRC   := $(COMMON_SRC) $(UC_SRC) uc_board/main_avr.c $(HAL_AVR_CORE) hal/avr/hal_avr_servo.c
 IMU_AVR_SRC  := $(COMMON_SRC) $(IMU_SRC) imu_board/main_avr.c $(HAL_AVR_CORE) hal/avr/hal_avr_adc.c
-AVR_HDRS     := $(wildcard common/*.h hal/*.h uc_board/*.h imu_board/*.h)
+AVR_HDRS     := $(wildcard common/*.h hal/*.h hal/avr/*.h uc_board/*.h imu_board/*.h)
 
 $(AB)/uc_board.elf: $(UC_AVR_SRC) $(AVR_HDRS) | $(BUILD)/avr
 	$(AVR_CC) $(AVR_CFLAGS) $(AVR_LDFLAGS) -o $@ $(UC_AVR_SRC)
@@ -88,12 +99,14 @@ size:
 
 # -------------------------------------------------------------- simavr ----
 SIMAVR_CFLAGS := $(shell pkg-config --cflags simavr 2>/dev/null || echo -I/usr/include/simavr)
-SIMAVR_LIBS   := $(shell pkg-config --libs simavr 2>/dev/null || echo -lsimavr) -lelf -lutil -lpthread
+SIMAVR_LIBS   := $(shell pkg-config --libs simavr 2>/dev/null || echo -lsimavr) -lelf
+COSIM_LIB     := $(BUILD)/sim/libholofc_cosim.so
 
-$(BUILD)/sim/uc_sim: sim/uc_sim.c | $(BUILD)/sim
-	$(CC) -std=gnu99 -O2 -g -Wall -Wextra -Werror $(SIMAVR_CFLAGS) -o $@ sim/uc_sim.c $(SIMAVR_LIBS)
+$(COSIM_LIB): sim/cosim.c sim/cosim.h | $(BUILD)/sim
+	$(CC) -std=gnu99 -O2 -g -Wall -Wextra -Werror -fPIC -shared $(SIMAVR_CFLAGS) -o $@.tmp \
+	    sim/cosim.c $(SIMAVR_LIBS) && mv $@.tmp $@
 
-sim: $(BUILD)/sim/uc_sim $(AB)/uc_board.elf $(AB)/imu_board.elf
+sim: $(COSIM_LIB) $(AB)/uc_board.elf $(AB)/imu_board.elf
 
 # ---------------------------------------------------------------- flash ----
 # Fuses for a 20 MHz crystal, BOD 4.3 V, JTAG off, SPI programming on: see README.md.

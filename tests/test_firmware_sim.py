@@ -1,408 +1,459 @@
-"""Firmware in the loop: the uC-board AVR ELF, as flashed, in simavr.
+"""Firmware in the loop: both boards' AVR ELFs, as flashed, in simavr (holofc.sim.fw_boards).
 
-firmware/sim/uc_sim bridges the AVR's USART0 to a pty, emulates the four
-BL-Ctrls on the TWI bus and logs every byte and setpoint with its simulated
-time. These tests talk to the board through the pty like the onboard
-computer does, and judge timing in simulated time (the harness paces it to
-the wall clock, so a slow host makes frames arrive denser, never sparser).
+The host side of each test is a few lines of Python on a simulated clock: it hands
+bytes to the uC board's UART, reads what both boards send, and watches the BL-Ctrl
+bus. Everything is deterministic (the same inputs give the same bytes at the same
+cycle), so times are asserted to the microsecond where the firmware fixes them.
 
-Frames are encoded and decoded with holofc.protocol, so this is also the
-Python codec against the C codec on a live link.
+Frames are encoded and decoded with holofc.protocol: the Python codec against the C
+codec on a live link.
 """
 
 from __future__ import annotations
 
-import os
-import shutil
-import subprocess
-import threading
-import time
+import math
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
-FIRMWARE = ROOT / "firmware"
-ELF = FIRMWARE / "build" / "avr" / "uc_board.elf"
-IMU_ELF = FIRMWARE / "build" / "avr" / "imu_board.elf"
-HARNESS = FIRMWARE / "build" / "sim" / "uc_sim"
+from holofc.protocol import scales
+from holofc.sim.fw_boards import IMU, UC, firmware_missing
 
-_missing = [tool for tool in ("make", "cc", "avr-gcc") if shutil.which(tool) is None]
-if not Path("/usr/include/simavr/sim_avr.h").exists():
-    _missing.append("simavr headers (libsimavr-dev)")
-try:
-    import serial  # noqa: F401
-except ImportError:  # pragma: no cover - pyserial is a dependency
-    _missing.append("pyserial")
-
+_missing = firmware_missing()
 pytestmark = [
     pytest.mark.firmware,
-    pytest.mark.integration,
-    pytest.mark.skipif(bool(_missing), reason=f"firmware-in-the-loop needs: {', '.join(_missing)}"),
+    pytest.mark.skipif(bool(_missing), reason=f"firmware in the loop needs: {', '.join(_missing)}"
+                       " (apt-get install gcc-avr avr-libc libsimavr-dev libelf-dev)"),
 ]
 
 if not _missing:
-    from holofc.protocol import Arm, Disarm, FrameDecoder, SpinCmd, Stop, TiltCmd, UcState
+    from holofc.protocol import (
+        Arm,
+        Disarm,
+        Encoder,
+        FrameDecoder,
+        Link,
+        SpinCmd,
+        Stop,
+        TiltCmd,
+        UcState,
+    )
     from holofc.protocol.framing import encode_frame
+    from holofc.sim.fw_boards import FirmwareBoards, build_firmware
 
-TYPE_UC_STATUS = 0x30
 PORF, EXTRF, WDRF = 0x01, 0x02, 0x08
-TIMEOUT_MS = 100.0
+MS = 1_000_000
+TICK_NS = 2 * MS
+BYTE_NS = 80_000  # 10 bit times at 125000 baud
 
 
 @dataclass
-class Log:
-    """What the harness reported, each with its simulated time in microseconds."""
+class Rig:
+    """The host's view of both boards, stepped 2 ms at a time (the daemon's tick)."""
 
-    rx: list[tuple[int, int]] = field(default_factory=list)  # (us, byte) into the AVR
-    tx: list[tuple[int, int]] = field(default_factory=list)  # (us, byte) out of the AVR
-    motors: list[tuple[int, tuple[int, ...]]] = field(default_factory=list)
-    rates: list[tuple[int, tuple[int, ...]]] = field(default_factory=list)
-    resets: list[tuple[int, int]] = field(default_factory=list)  # (us, MCUSR)
-    hangs: list[int] = field(default_factory=list)
-    now_us: int = 0
+    fw: FirmwareBoards
+    enc: Encoder = field(default_factory=lambda: Encoder(Link.HOST_TO_UC))
+    uc_dec: FrameDecoder = field(default_factory=FrameDecoder)
+    imu_dec: FrameDecoder = field(default_factory=FrameDecoder)
+    statuses: list = field(default_factory=list)   # (t_ns, UcStatus)
+    imu_frames: list = field(default_factory=list)  # (t_ns, Frame)
+    setpoints: list = field(default_factory=list)   # (t_ns, motor, code)
+    resets: list = field(default_factory=list)      # (t_ns, board, mcusr)
+    pending: list = field(default_factory=list)     # (bytes, a valid SPIN_CMD?)
+    spin_in_ns: list = field(default_factory=list)  # last byte of each valid SPIN_CMD in
+    line_free_ns: int = 0
 
+    @property
+    def t_ns(self) -> int:
+        return self.fw.now_ns
 
-class UcSim:
-    """One run of the harness: a pty to talk to and a log of simulated events."""
-
-    def __init__(self, elf: Path = ELF, args: tuple[str, ...] = ()) -> None:
-        self.proc = subprocess.Popen(
-            [str(HARNESS), str(elf), "--max-seconds", "30", *args],
-            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-            text=True, bufsize=1,
-        )
-        self.log = Log()
-        self.lock = threading.Lock()
-        self.pty_path: str | None = None
-        self._pty_ready = threading.Event()
-        self._reader = threading.Thread(target=self._read, daemon=True)
-        self._reader.start()
-        if not self._pty_ready.wait(10):
-            raise RuntimeError("uc_sim printed no PTY line: " + self.proc.stderr.read())
-        self.port = serial.Serial(self.pty_path, 115200, timeout=0)
-        self.seq = 0
-        self.decoder = FrameDecoder()  # the onboard computer's view of the pty
-
-    def _read(self) -> None:
-        for line in self.proc.stdout:
-            parts = line.split()
-            if not parts:
-                continue
-            kind = parts[0]
-            with self.lock:
-                if kind == "PTY":
-                    self.pty_path = parts[1]
-                    self._pty_ready.set()
-                    continue
-                us = int(parts[1])
-                self.log.now_us = max(self.log.now_us, us)
-                if kind == "RX":
-                    self.log.rx.append((us, int(parts[2], 16)))
-                elif kind == "TX":
-                    self.log.tx.append((us, int(parts[2], 16)))
-                elif kind == "MOT":
-                    self.log.motors.append((us, tuple(int(p) for p in parts[2:6])))
-                elif kind == "RATE":
-                    self.log.rates.append((us, tuple(int(p) for p in parts[2:6])))
-                elif kind == "RESET":
-                    self.log.resets.append((us, int(parts[2].split("=")[1], 16)))
-                elif kind == "HANG":
-                    self.log.hangs.append(us)
-
-    # -- talking to the board --------------------------------------------------------
-    def send(self, msg) -> None:
-        self.port.write(encode_frame(msg, self.seq))
-        self.seq = (self.seq + 1) & 0xFF
+    def send(self, *msgs) -> None:
+        for m in msgs:
+            self.pending.append((self.enc.encode(m), isinstance(m, SpinCmd)))
 
     def send_raw(self, data: bytes) -> None:
-        self.port.write(data)
+        self.pending.append((data, False))
 
-    def command(self, word: str) -> None:
-        self.proc.stdin.write(word + "\n")
-        self.proc.stdin.flush()
+    def run(self, ms: float, spin=None, every_ms: float = 4.0) -> None:
+        """Advance `ms`; with `spin`, a SPIN_CMD every `every_ms` (250 Hz)."""
+        end = self.t_ns + round(ms * MS)
+        next_spin = self.t_ns
+        while self.t_ns < end:
+            if spin is not None and self.t_ns >= next_spin:
+                self.send(SpinCmd(spin))
+                next_spin += round(every_ms * MS)
+            self.step(min(TICK_NS, end - self.t_ns))
 
-    def statuses(self) -> list:
-        """UC_STATUS messages received on the pty so far (consumes them)."""
-        data = self.port.read(65536)
-        return [f.msg for f in self.decoder.feed(data) if f.type == TYPE_UC_STATUS]
+    def step(self, dt_ns: int = TICK_NS) -> None:
+        # the bytes go out back to back from now: when each SPIN_CMD is complete at the board
+        for chunk, spin in self.pending:
+            self.line_free_ns = max(self.line_free_ns, self.t_ns) + BYTE_NS * len(chunk)
+            if spin:
+                self.spin_in_ns.append(self.line_free_ns)
+        data = b"".join(chunk for chunk, _ in self.pending)
+        self.pending = []
+        s = self.fw.advance(self.t_ns + dt_ns, data)
+        self.setpoints += s.setpoints
+        self.resets += s.resets
+        for f, t in _frames(self.uc_dec, s.uc_bytes, s.uc_times_ns):
+            self.statuses.append((t, f.msg))
+        self.imu_frames += [(t, f) for f, t in _frames(self.imu_dec, s.imu_bytes,
+                                                        s.imu_times_ns)]
 
-    def wait_status(self, pred, timeout_s: float = 3.0):
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            for st in self.statuses():
-                if pred(st):
-                    return st
-            time.sleep(0.002)
-        raise AssertionError(f"no matching UC_STATUS within {timeout_s:.1f} s")
+    def wait_state(self, state, within_ms: float = 50.0):
+        start = len(self.statuses)
+        end = self.t_ns + round(within_ms * MS)
+        while self.t_ns < end:
+            self.step()
+            for t, st in self.statuses[start:]:
+                if st.state == state:
+                    return t, st
+        raise AssertionError(f"no UC_STATUS with state {state!r} within {within_ms} ms")
 
-    def stream_spin(self, codes, seconds: float, period_s: float = 0.004) -> None:
-        """SPIN_CMD at 1 / period_s for a while (250 Hz, as the onboard computer sends)."""
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            self.send(SpinCmd(spin_code=codes))
-            time.sleep(period_s)
+    def motors_at(self, t_ns: int) -> tuple[int, ...]:
+        m = [0, 0, 0, 0]
+        for t, i, code in self.setpoints:
+            if t <= t_ns:
+                m[i] = code
+        return tuple(m)
 
-    def sim_now_us(self) -> int:
-        with self.lock:
-            return self.log.now_us
+    def first_all_zero_after(self, t_ns: int) -> int:
+        m = list(self.motors_at(t_ns))
+        for t, i, code in self.setpoints:
+            if t > t_ns:
+                m[i] = code
+                if m == [0, 0, 0, 0]:
+                    return t
+        raise AssertionError("the motors never all got 0")
 
-    def wait_sim(self, us: int, timeout_s: float = 5.0) -> None:
-        deadline = time.monotonic() + timeout_s
-        while self.sim_now_us() < us:
-            if time.monotonic() > deadline:
-                raise AssertionError(f"simulated time stuck at {self.sim_now_us()} us")
-            time.sleep(0.005)
 
-    # -- reading the log -------------------------------------------------------------
-    def accepted_rx_times(self) -> list[int]:
-        """Simulated time of the last byte of each frame the AVR received intact."""
-        with self.lock:
-            rx = list(self.log.rx)
-        dec = FrameDecoder()
-        times = []
-        for us, b in rx:
-            if dec.feed(bytes((b,))):
-                times.append(us)
-        return times
-
-    def tx_frames(self) -> tuple[list[tuple[int, object]], object]:
-        """(time of the last byte, Frame) for every frame the AVR sent; decoder counters."""
-        with self.lock:
-            tx = list(self.log.tx)
-        dec = FrameDecoder()
-        out = []
-        for us, b in tx:
-            for f in dec.feed(bytes((b,))):
-                out.append((us, f))
-        return out, dec.counters
-
-    def tx_statuses(self) -> list[tuple[int, object]]:
-        """(time of the last byte, UC_STATUS) for every status frame the AVR sent."""
-        return [(us, f.msg) for us, f in self.tx_frames()[0] if f.type == TYPE_UC_STATUS]
-
-    def motors(self) -> list[tuple[int, tuple[int, ...]]]:
-        with self.lock:
-            return list(self.log.motors)
-
-    def close(self) -> None:
-        try:
-            self.port.close()
-            if self.proc.poll() is None:
-                self.command("QUIT")
-                self.proc.wait(5)
-        except (OSError, subprocess.TimeoutExpired):
-            self.proc.kill()
-            self.proc.wait()
+def _frames(dec, data: bytes, times: list[int]):
+    """(frame, time of its last byte) for every frame completed by `data`."""
+    out = []
+    for b, t in zip(data, times, strict=True):
+        out += [(f, t) for f in dec.feed(bytes((b,)))]
+    return out
 
 
 @pytest.fixture(scope="module")
 def built() -> None:
-    env = dict(os.environ)
-    res = subprocess.run(["make", "-C", str(FIRMWARE), "sim"], capture_output=True, text=True,
-                         env=env, timeout=300)
-    assert res.returncode == 0, res.stdout + res.stderr
+    build_firmware("sim")
 
 
 @pytest.fixture
-def sim(built):
-    s = UcSim()
+def rig(built):
+    fw = FirmwareBoards(build=False)
     try:
-        yield s
+        yield Rig(fw)
     finally:
-        s.close()
+        fw.close()
 
 
-def arm(sim: UcSim) -> None:
-    sim.send(Arm())
-    sim.wait_status(lambda st: st.state == UcState.ARMED)
+def arm(rig: Rig) -> int:
+    rig.send(Arm())
+    return rig.wait_state(UcState.ARMED)[0]
 
 
-def test_boot_status_rate_and_reset_cause(sim):
-    st = sim.wait_status(lambda st: True)
-    assert st.state == UcState.DISARMED
-    assert st.reset_cause == PORF  # simavr powers up with PORF set
-    assert st.fw_version == 1
-    sim.wait_sim(1_300_000)
-    times = [us for us, _ in sim.tx_statuses() if us <= 1_000_000]
+def test_boot_status_baud_and_blctrl_refresh(rig):
+    rig.run(1300)
+    times = [t for t, _ in rig.statuses if t <= 1000 * MS]
     assert len(times) == 10  # 10 Hz, the first at boot
-    assert all(abs((b - a) - 100_000) < 1_000 for a, b in zip(times, times[1:], strict=False))
-    rates = sim.log.rates
-    assert rates and rates[0][1] == (250, 250, 250, 250)  # BL-Ctrl setpoints at 250 Hz
-    assert all(m == (0, 0, 0, 0) for _, m in sim.motors())
+    assert all(abs((b - a) - 100 * MS) < MS for a, b in zip(times, times[1:], strict=False))
+    st = rig.statuses[0][1]
+    assert st.state == UcState.DISARMED and st.reset_cause == PORF and st.fw_version == 1
+    assert st.i2c_errors == 0
+    # both UARTs at 125000 baud exactly: 10 bit times of 160 cycles (20 MHz / 125000)
+    assert rig.fw.stats(UC)["uart_byte_cycles"] == rig.fw.stats(IMU)["uart_byte_cycles"] == 1600
+    # zeros to every BL-Ctrl, 250 a second, while disarmed
+    last_second = [m for t, m, c in rig.setpoints if 200 * MS <= t < 1200 * MS]
+    assert [last_second.count(i) for i in range(4)] == [250] * 4
+    assert all(c == 0 for _, _, c in rig.setpoints)
+    assert [r[1:] for r in rig.resets] == [(UC, PORF), (IMU, PORF)]
 
 
-def test_arm_disarm_stop_transitions(sim):
-    sim.wait_status(lambda st: True)
-    sim.send(SpinCmd(spin_code=(50, 50, 50, 50)))  # not armed: ignored
-    arm(sim)
-    sim.stream_spin((10, 20, 30, 40), 0.15)
-    assert sim.motors()[-1][1] == (10, 20, 30, 40)
-    sim.send(Stop())
-    st = sim.wait_status(lambda st: st.state != UcState.ARMED)
-    assert st.state == UcState.STOPPED_CMD
-    sim.wait_sim(sim.sim_now_us() + 20_000)
-    assert sim.motors()[-1][1] == (0, 0, 0, 0)
+def test_arm_disarm_stop_transitions(rig):
+    rig.run(20)
+    rig.send(SpinCmd((50, 50, 50, 50)))  # not armed: ignored
+    rig.run(10)
+    assert rig.motors_at(rig.t_ns) == (0, 0, 0, 0)
+    arm(rig)
+    rig.run(100, spin=(10, 20, 30, 40))
+    assert rig.motors_at(rig.t_ns) == (10, 20, 30, 40)
+    rig.send(Stop())
+    t_stop, st = rig.wait_state(UcState.STOPPED_CMD)
+    rig.run(10)
+    assert rig.motors_at(rig.t_ns) == (0, 0, 0, 0)
     # STOP latches: DISARM and SPIN_CMD do not leave it, only ARM does
-    sim.send(Disarm())
-    sim.stream_spin((60, 60, 60, 60), 0.1)
-    assert sim.motors()[-1][1] == (0, 0, 0, 0)
-    sim.send(Disarm())
-    sim.wait_sim(sim.sim_now_us() + 150_000)
-    assert all(st.state == UcState.STOPPED_CMD for st in sim.statuses())
-    arm(sim)
-    sim.stream_spin((70, 71, 72, 73), 0.1)
-    assert sim.motors()[-1][1] == (70, 71, 72, 73)
-    sim.send(Disarm())
-    sim.wait_status(lambda st: st.state == UcState.DISARMED)
-    sim.wait_sim(sim.sim_now_us() + 20_000)
-    assert sim.motors()[-1][1] == (0, 0, 0, 0)
-    # the whole exchange went through the C decoder without a CRC error
-    assert sim.tx_statuses()[-1][1].rx_crc_errors == 0
+    rig.send(Disarm())
+    rig.run(100, spin=(60, 60, 60, 60))
+    assert rig.motors_at(rig.t_ns) == (0, 0, 0, 0)
+    assert rig.statuses[-1][1].state == UcState.STOPPED_CMD
+    arm(rig)
+    rig.run(50, spin=(70, 71, 72, 73))
+    assert rig.motors_at(rig.t_ns) == (70, 71, 72, 73)
+    rig.send(Disarm())
+    rig.wait_state(UcState.DISARMED)
+    rig.run(10)
+    assert rig.motors_at(rig.t_ns) == (0, 0, 0, 0)
+    assert rig.statuses[-1][1].rx_crc_errors == 0 and rig.uc_dec.counters.lost == 0
 
 
-def _assert_stopped_100ms_after_last_valid(sim, t_last_us: int) -> float:
-    """Motors go to 0 100 ms (+ one tick) after the last valid frame; returns the delay."""
-    zero = [(us, m) for us, m in sim.motors() if us > t_last_us and m == (0, 0, 0, 0)]
-    assert zero, "motors never stopped"
-    delay_ms = (zero[0][0] - t_last_us) / 1000.0
-    # window: ms counter quantisation (0.8 ms tick), one UART byte, the I2C write
-    assert TIMEOUT_MS - 1.0 <= delay_ms <= TIMEOUT_MS + 3.0, delay_ms
-    stopped = [(us, st) for us, st in sim.tx_statuses()
-               if us > t_last_us and st.state == UcState.STOPPED_TIMEOUT]
-    assert stopped, "no UC_STATUS with STOPPED_TIMEOUT"
-    # the report follows at once: 20 bytes at 97 us a byte (simavr: 11 bit times)
-    assert (stopped[0][0] - zero[0][0]) / 1000.0 < 4.0
-    assert stopped[0][1].timeouts == 1
-    return delay_ms
+def _stop_delay_ms(rig: Rig, t_last_ns: int) -> float:
+    """Motors all at 0 this long after the last valid SPIN_CMD; the UC_STATUS follows."""
+    zero_ns = rig.first_all_zero_after(t_last_ns)
+    stopped = [(t, st) for t, st in rig.statuses
+               if t > t_last_ns and st.state == UcState.STOPPED_TIMEOUT]
+    assert stopped and stopped[0][1].timeouts == 1
+    assert 0 < stopped[0][0] - zero_ns < 3 * MS  # reported at once (20 bytes = 1.6 ms)
+    return (zero_ns - t_last_ns) / MS
 
 
-def test_motor_stop_timeout_without_commands(sim):
-    sim.wait_status(lambda st: True)
-    arm(sim)
-    sim.stream_spin((100, 100, 100, 100), 0.3)
-    assert sim.motors()[-1][1] == (100, 100, 100, 100)
-    sim.wait_status(lambda st: st.state == UcState.STOPPED_TIMEOUT)
-    sim.wait_sim(sim.sim_now_us() + 10_000)
-    delay_ms = _assert_stopped_100ms_after_last_valid(sim, sim.accepted_rx_times()[-1])
-    print(f"motor stop {delay_ms:.2f} ms (simulated) after the last SPIN_CMD")
-    # only ARM restarts them
-    sim.stream_spin((100, 100, 100, 100), 0.1)
-    assert sim.motors()[-1][1] == (0, 0, 0, 0)
-    arm(sim)
+def test_motor_stop_100_ms_after_the_last_spin_cmd(rig):
+    rig.run(10)
+    arm(rig)
+    rig.run(200, spin=(100, 100, 100, 100))
+    assert rig.motors_at(rig.t_ns) == (100,) * 4
+    rig.run(150)
+    delay = _stop_delay_ms(rig, rig.spin_in_ns[-1])
+    # 100 ms judged on the ms clock (0.8 ms tick), then four writes of ~0.11 ms
+    assert 100.0 <= delay <= 101.5, delay
+    print(f"motor stop {delay:.3f} ms (simulated) after the last SPIN_CMD")
+    rig.run(100, spin=(100, 100, 100, 100))  # only ARM restarts them
+    assert rig.motors_at(rig.t_ns) == (0, 0, 0, 0)
 
 
-def test_motor_stop_when_only_corrupted_frames_arrive(sim):
-    sim.wait_status(lambda st: True)
-    arm(sim)
-    sim.stream_spin((80, 80, 80, 80), 0.2)
-    n_valid = len(sim.accepted_rx_times())
-    # the link stays busy, but every frame is damaged (CRC) or a stale duplicate
-    end = time.monotonic() + 0.4
-    k = 0
-    while time.monotonic() < end:
-        frame = bytearray(encode_frame(SpinCmd(spin_code=(200, 200, 200, 200)), sim.seq))
-        sim.seq = (sim.seq + 1) & 0xFF
-        frame[6 + (k % 4)] ^= 0x10  # flip a payload bit: CRC mismatch
-        sim.send_raw(bytes(frame))
-        if k % 5 == 0:  # and now and then a truncated one
-            sim.send_raw(encode_frame(SpinCmd(spin_code=(200,) * 4), sim.seq)[:9])
-        k += 1
-        time.sleep(0.01)
-    sim.wait_sim(sim.sim_now_us() + 20_000)
-    valid = sim.accepted_rx_times()
-    assert len(valid) == n_valid, "a corrupted frame passed as valid"
-    delay_ms = _assert_stopped_100ms_after_last_valid(sim, valid[-1])
-    print(f"motor stop {delay_ms:.2f} ms (simulated) after the last valid frame, "
-          f"corrupted frames arriving all along")
-    assert max(m for _, mm in sim.motors() for m in mm) == 80  # 200 never reached a motor
-    st = sim.tx_statuses()[-1][1]
-    assert st.rx_crc_errors >= 20
+def test_motor_stop_under_a_stream_of_bad_crc_frames(rig):
+    rig.run(10)
+    arm(rig)
+    rig.run(100, spin=(80, 80, 80, 80))
+    t_last = rig.spin_in_ns[-1]
+    for k in range(60):  # 240 ms of damaged SPIN_CMD at 250 Hz: none may count
+        frame = bytearray(rig.enc.encode(SpinCmd((200, 200, 200, 200))))
+        frame[6 + k % 4] ^= 0x10
+        rig.send_raw(bytes(frame))
+        rig.run(4)
+    delay = _stop_delay_ms(rig, t_last)
+    assert 100.0 <= delay <= 101.5, delay
+    print(f"motor stop {delay:.3f} ms after the last valid SPIN_CMD, bad CRCs all along")
+    assert max(c for _, _, c in rig.setpoints) == 80  # 200 never reached a BL-Ctrl
+    rig.run(110)
+    assert rig.statuses[-1][1].rx_crc_errors == 60
 
 
-def test_no_motor_output_after_reset_until_arm(sim):
-    sim.wait_status(lambda st: True)
-    arm(sim)
-    sim.stream_spin((90, 91, 92, 93), 0.15)
-    assert sim.motors()[-1][1] == (90, 91, 92, 93)
-    sim.command("RESET")  # an external reset while the host keeps streaming
-    sim.stream_spin((90, 91, 92, 93), 0.3)
-    t_reset = [us for us, mcusr in sim.log.resets if mcusr & EXTRF][0]
-    mot = sim.motors()
-    after = [(us, m) for us, m in mot if us > t_reset]
-    # MOT lines show the 4 setpoints each time one changes: after the reset,
-    # every setpoint written is 0, the first ones right after boot
-    prev = [m for us, m in mot if us <= t_reset][-1]
-    for _, m in after:
-        assert all(new in (0, old) for new, old in zip(m, prev, strict=True)), (prev, m)
-        prev = m
-    all_zero = [us for us, m in after if m == (0, 0, 0, 0)]
-    assert all_zero and (all_zero[0] - t_reset) < 2_000
-    assert all(m == (0, 0, 0, 0) for us, m in after if us >= all_zero[0])
-    boot = [st for us, st in sim.tx_statuses() if us > t_reset]
+def test_arm_while_armed_does_not_keep_the_motors_on(rig):
+    rig.run(10)
+    arm(rig)
+    rig.run(40, spin=(90, 90, 90, 90))
+    t_last = rig.spin_in_ns[-1]
+    for _ in range(20):  # a host that retries ARM every 10 ms, and nothing else
+        rig.send(Arm())
+        rig.run(10)
+    delay = _stop_delay_ms(rig, t_last)
+    assert 100.0 <= delay <= 101.5, delay
+
+
+def test_250_blctrl_writes_a_second_with_a_jittery_host(rig):
+    """SPIN_CMD at 250 Hz with the host's tick jitter (+-0.6 ms) and a TILT_CMD behind
+    every 4.5th: one write per command and motor, no refresh in between."""
+    rig.run(10)
+    arm(rig)
+    jitter = [0, 600, -600, 300, -300, 450, -150, 0, 500, -450]  # us, deterministic
+    t0 = rig.t_ns
+    for k in range(400):
+        due = t0 + k * 4 * MS + jitter[k % len(jitter)] * 1000 + MS
+        rig.step(due - rig.t_ns)
+        rig.send(SpinCmd((60, 61, 62, 63)))
+        if k % 9 in (4, 8):
+            rig.send(TiltCmd((500, 510, 520, 530)))
+    rig.run(4)
+    window = [m for t, m, c in rig.setpoints if t0 + 300 * MS <= t < t0 + 1300 * MS]
+    assert [window.count(i) for i in range(4)] == [250] * 4
+    assert rig.statuses[-1][1].state == UcState.ARMED
+
+
+def test_bus_recovery_when_a_blctrl_holds_sda_low(rig):
+    """A BL-Ctrl cut off mid-byte holds SDA low until it has seen 5 SCL clocks: both
+    boards' transfers time out (200 us), recover the bus (clocks + STOP), count the
+    error, and the zeros that stop the motors still reach every BL-Ctrl."""
+    rig.run(10)
+    arm(rig)
+    rig.run(100, spin=(100, 100, 100, 100))
+    t_last = rig.spin_in_ns[-1]
+    rig.fw.set_blctrl_fault(2, hold_sda_clocks=5)
+    rig.run(150)
+    bus = rig.fw.stats(UC)
+    assert bus["bus_gpio_stops"] >= 1 and bus["bus_stuck"] == 0
+    delay = _stop_delay_ms(rig, t_last)
+    assert 100.0 <= delay <= 102.0, delay
+    print(f"motor stop {delay:.3f} ms after the last SPIN_CMD, a BL-Ctrl having held SDA low")
+    rig.run(100)
+    assert rig.statuses[-1][1].i2c_errors >= 1  # counted, and now in UC_STATUS
+    # the IMU board's reads waited out the recovery (or failed once): its stream goes on
+    t_imu = [t for t, f in rig.imu_frames if f.type == 0x01]
+    assert max(b - a for a, b in zip(t_imu, t_imu[1:], strict=False)) < 5 * MS
+    n = len(rig.setpoints)
+    rig.run(40)
+    assert len(rig.setpoints) - n == 40  # the bus works again: 4 zeros every 4 ms
+
+
+def test_a_bus_held_low_for_ever_costs_bounded_time(rig):
+    """SDA held low for good: every transfer fails after its bounded wait and recovery,
+    the main loops stay far inside the 30 ms watchdog (no reset), errors are reported."""
+    rig.run(10)
+    arm(rig)
+    rig.run(40, spin=(100, 100, 100, 100))
+    rig.fw.set_blctrl_fault(1, hold_sda_clocks=0)
+    before = {b: rig.fw.stats(b)["loop_max_cycles"] for b in (UC, IMU)}
+    rig.run(300, spin=(100, 100, 100, 100))
+    for b in (UC, IMU):
+        st = rig.fw.stats(b)
+        assert st["resets"] == 0 and st["bus_stuck"] == 1
+        loop_ms = st["loop_max_cycles"] / 20_000
+        assert loop_ms < 5.0, (b, loop_ms)  # watchdog: 30 ms
+        print(f"board {b}: loop max {loop_ms:.2f} ms with the bus stuck "
+              f"(before: {before[b] / 20_000:.2f} ms)")
+    assert rig.statuses[-1][1].i2c_errors > 100
+    assert rig.statuses[-1][1].state == UcState.ARMED  # the link is fine; the bus is not
+
+
+def test_clock_stretching_blctrls_cost_bounded_time(rig):
+    rig.run(10)
+    arm(rig)
+    for i in range(4):
+        rig.fw.set_blctrl_fault(i, stretch_ns=150_000)  # 150 us a byte: within the wait
+    rig.run(200, spin=(30, 30, 30, 30))
+    for b in (UC, IMU):
+        assert rig.fw.stats(b)["loop_max_cycles"] / 20_000 < 5.0
+    assert rig.motors_at(rig.t_ns) == (30,) * 4
+    assert rig.statuses[-1][1].i2c_errors == 0
+
+
+def test_a_restarted_host_is_heard_at_seq_0(rig):
+    """The board's last SEQ is 0 and the host restarts (SEQ 0 again): a SPIN_CMD would be
+    a duplicate (dropped, 1 in 256 before this rule hit the STOP too); the restarted
+    host's session opener, STOP or DISARM, is taken."""
+    rig.enc = Encoder(Link.HOST_TO_UC, seq=254)
+    rig.run(10)
+    arm(rig)                                           # ARM: SEQ 254
+    rig.run(8, spin=(40, 40, 40, 40))                  # SEQ 255, 0
+    assert rig.motors_at(rig.t_ns) == (40,) * 4
+    rig.enc = Encoder(Link.HOST_TO_UC)                 # the host restarts
+    rig.send(SpinCmd((41, 41, 41, 41)))                # SEQ 0 again: a duplicate
+    rig.run(10)
+    assert rig.motors_at(rig.t_ns) == (40,) * 4
+    rig.enc = Encoder(Link.HOST_TO_UC)
+    rig.send(Stop())                                   # SEQ 0: never a duplicate
+    rig.wait_state(UcState.STOPPED_CMD, within_ms=10)
+    rig.run(5)
+    assert rig.motors_at(rig.t_ns) == (0, 0, 0, 0)
+
+
+def test_a_command_cut_by_its_a5_byte_does_not_swallow_the_stop(rig):
+    rig.run(10)
+    arm(rig)
+    rig.run(20, spin=(70, 70, 70, 70))
+    seq = rig.enc.next_seq
+    k = next(k for k in range(256) if encode_frame(SpinCmd((k, 0, 0, 0)), seq)[-1] == 0xA5)
+    cut = encode_frame(SpinCmd((k, 0, 0, 0)), seq)[:-1]
+    rig.enc = Encoder(Link.HOST_TO_UC, seq=(seq + 1) & 0xFF)
+    rig.send_raw(cut)
+    rig.send(Stop())
+    rig.wait_state(UcState.STOPPED_CMD, within_ms=10)
+
+
+def test_external_reset_while_flying(rig):
+    rig.run(10)
+    arm(rig)
+    rig.run(100, spin=(90, 91, 92, 93))
+    assert rig.motors_at(rig.t_ns) == (90, 91, 92, 93)
+    t_reset = rig.t_ns
+    rig.fw.reset(UC)
+    rig.run(200, spin=(90, 91, 92, 93))  # the host keeps streaming
+    assert (t_reset, UC, EXTRF) in rig.resets
+    zero = rig.first_all_zero_after(t_reset)
+    assert zero - t_reset < 2 * MS  # C start-up + init, then four writes
+    assert all(c == 0 for t, _, c in rig.setpoints if t > t_reset)
+    boot = [st for t, st in rig.statuses if t > t_reset]
     assert boot[0].state == UcState.DISARMED and boot[0].reset_cause == EXTRF
-    arm(sim)
-    sim.stream_spin((5, 6, 7, 8), 0.1)
-    assert sim.motors()[-1][1] == (5, 6, 7, 8)
+    print(f"zeros {(zero - t_reset) / 1000:.0f} us after the external reset")
+    arm(rig)
+    rig.run(40, spin=(5, 6, 7, 8))
+    assert rig.motors_at(rig.t_ns) == (5, 6, 7, 8)
 
 
-def test_watchdog_resets_a_hung_firmware_and_stops_the_motors(sim):
-    sim.wait_status(lambda st: True)
-    arm(sim)
-    sim.stream_spin((120, 120, 120, 120), 0.15)
-    sim.command("HANG")
-    sim.stream_spin((120, 120, 120, 120), 0.15)
-    sim.wait_sim(sim.sim_now_us() + 20_000)
-    t_hang = sim.log.hangs[0]
-    wdt = [us for us, mcusr in sim.log.resets if mcusr & WDRF]
+def test_watchdog_resets_a_hung_uc_board(rig):
+    rig.run(10)
+    arm(rig)
+    rig.run(100, spin=(120, 120, 120, 120))
+    t_hang = rig.t_ns
+    rig.fw.hang(UC)
+    rig.run(100, spin=(120, 120, 120, 120))
+    wdt = [t for t, b, m in rig.resets if b == UC and m & WDRF]
     assert wdt, "the watchdog did not reset the hung firmware"
-    wdt_ms = (wdt[0] - t_hang) / 1000.0
-    assert 25.0 <= wdt_ms <= 40.0, wdt_ms  # WDTO_30MS (128 kHz oscillator)
-    zero = [us for us, m in sim.motors() if us > t_hang and m == (0, 0, 0, 0)]
-    assert zero and (zero[0] - t_hang) / 1000.0 < 45.0  # well inside the 100 ms link timeout
-    boot = [st for us, st in sim.tx_statuses() if us > wdt[0]]
+    wdt_ms = (wdt[0] - t_hang) / MS
+    assert 29.0 <= wdt_ms <= 34.0, wdt_ms  # WDTO_30MS: 4096 cycles of the 128 kHz oscillator
+    zero_ms = (rig.first_all_zero_after(t_hang) - t_hang) / MS
+    assert zero_ms < wdt_ms + 2.0  # C start-up + init, then four writes
+    boot = [st for t, st in rig.statuses if t > wdt[0]]
     assert boot[0].reset_cause == WDRF and boot[0].state == UcState.DISARMED
-    print(f"watchdog reset {wdt_ms:.2f} ms (simulated) after the hang")
+    print(f"watchdog reset {wdt_ms:.2f} ms after the hang, zeros {zero_ms:.2f} ms after it")
 
 
-def test_tilt_cmd_reaches_the_board(sim):
-    # servo outputs are not observed by the harness; the frame must be accepted
-    sim.wait_status(lambda st: True)
-    sim.send(TiltCmd(alpha_code=(0, 1023, 511, 512)))
-    sim.wait_sim(sim.sim_now_us() + 250_000)
-    st = sim.tx_statuses()[-1][1]
-    assert st.rx_ok == 1 and st.last_rx_seq == 0 and st.rx_crc_errors == 0
+def test_imu_board_stream_from_the_adc_and_the_blctrls(rig):
+    # raw inputs: pots at 1..4 V, gyro X at 2.5 V, Y at 0 V, Z at 5 V (simavr's ADC
+    # scales by 1023: 1 V reads 204; the SI inputs below correct for that)
+    for ch, mv in enumerate((1000, 2000, 3000, 4000, 2500, 0, 5000)):
+        rig.fw.set_adc_mv(ch, mv)
+    for i, code in enumerate((10, 20, 30, 40)):
+        rig.fw._lib.cosim_set_blctrl_speed(rig.fw._c, i, code)
+    rig.run(1250)
+    data = [(t, f.msg) for t, f in rig.imu_frames if f.type == 0x01 and t <= 1000 * MS]
+    status = [(t, f.msg) for t, f in rig.imu_frames if f.type == 0x02 and t <= 1000 * MS]
+    assert rig.imu_dec.counters.lost == 0 and rig.imu_dec.counters.crc_errors == 0
+    assert len(data) == 249 and len(status) == 10  # 250 Hz, the first after 4 ms of ADC
+    gaps = [b[0] - a[0] for a, b in zip(data, data[1:], strict=False)]
+    assert 3_000_000 <= min(gaps) and max(gaps) <= 5_000_000  # 4 ms, +-0.8 ms tick jitter
+    msg = data[-1][1]
+    assert msg.alpha_code == (204, 409, 613, 818)
+    assert msg.gyro_code == (511, 0, 1023)
+    assert msg.spin_code == (10, 20, 30, 40)
+    st = status[-1][1]
+    assert st.reset_cause == PORF and st.i2c_errors == 0 and st.adc_overruns == 0
+    # SI inputs: the codes of the protocol's scales (and the ADXRS610's clipping)
+    alpha, omega, wbar = (0.3, -0.7, 1.2, 0.0), (0.5, -2.0, 9.0), (400.0, -412.0, 1.0, 99.0)
+    rig.fw.set_sensors(alpha, omega, wbar)
+    rig.run(20)
+    msg = [f.msg for _, f in rig.imu_frames if f.type == 0x01][-1]
+    assert list(msg.alpha_code) == [scales.alpha_rad_to_code(a)[0] for a in alpha]
+    assert list(msg.gyro_code) == [scales.gyro_rad_s_to_code(w)[0] for w in (0.5, -2.0)] + [881]
+    assert msg.spin_code == (100, 103, 0, 25)
 
 
-def test_imu_board_sends_its_sensors_at_250_hz(built):
-    # pots 1..4 V, gyro X at 2.5 V (zero rate), Y at 0 V, Z at 5 V; BL-Ctrls report 10..40
-    sim = UcSim(IMU_ELF, ("--adc-mv", "0=1000", "--adc-mv", "1=2000", "--adc-mv", "2=3000",
-                          "--adc-mv", "3=4000", "--adc-mv", "4=2500", "--adc-mv", "6=5000",
-                          "--blctrl-read", "10,20,30,40"))
-    try:
-        sim.wait_sim(1_250_000)
-        frames, counters = sim.tx_frames()
-        data = [(us, f) for us, f in frames if f.type == 0x01 and us <= 1_000_000]
-        status = [(us, f.msg) for us, f in frames if f.type == 0x02 and us <= 1_000_000]
-        assert counters.lost == 0 and counters.crc_errors == 0
-        assert len(data) in (248, 249)  # 250 Hz; the first tick waits 4 ms for the ADC
-        gaps = [b[0] - a[0] for a, b in zip(data, data[1:], strict=False)]
-        assert 3_000 <= min(gaps) and max(gaps) <= 5_000  # 4 ms, +-0.8 ms tick jitter
-        assert len(status) == 10
-        msg = data[-1][1].msg
-        # simavr converts with vin * 1023 / vref (the chip: * 1024): 1 V -> 204
-        assert msg.alpha_code == (204, 409, 613, 818)
-        assert msg.gyro_code == (511, 0, 1023)
-        assert msg.spin_code == (10, 20, 30, 40)
-        st = status[-1][1]
-        assert st.reset_cause == PORF and st.fw_version == 1
-        assert st.i2c_errors == 0 and st.adc_overruns == 0
-        # stamped at the tick; its last byte leaves after IMU_DATA + itself (41 bytes, 4 ms)
-        assert 0 <= status[-1][0] / 1000.0 - st.uptime_ms < 8.0
-        # and the pty carried the same stream (until its unread buffer, ~4 KiB, filled)
-        on_pty = FrameDecoder().feed(sim.port.read(65536))
-        assert len(on_pty) > 100
-        assert on_pty == [f for _, f in frames[: len(on_pty)]]
-    finally:
-        sim.close()
+def test_servo_pulses_follow_tilt_cmd(rig):
+    from holofc.sim.fw_boards import servo_alpha_rad
+    rig.run(20)
+    assert rig.fw.servo_pulse_us() == (0.0, 0.0, 0.0, 0.0)  # no pulse before a TILT_CMD
+    rig.send(TiltCmd((0, 1023, 511, 512)))
+    rig.run(4)
+    pulses = rig.fw.servo_pulse_us()
+    # 1000 us + code * 1000 us / 1023, on the timer's 0.4 us grid
+    assert pulses == pytest.approx((1000.0, 2000.0, 1499.6, 1500.4), abs=1e-9)
+    assert rig.fw.servo_period_us == pytest.approx(18181.6)
+    # back to angles: the ends exactly, and within a code (3.07 mrad) in between
+    assert servo_alpha_rad(pulses[0]) == pytest.approx(-math.pi / 2)
+    assert servo_alpha_rad(pulses[1]) == pytest.approx(math.pi / 2)
+    assert abs(servo_alpha_rad(pulses[3]) - scales.alpha_code_to_rad(512)) < scales.ALPHA_LSB_RAD
+    assert servo_alpha_rad(0.0) is None
+
+
+def test_same_inputs_same_bytes(built):
+    """Deterministic: two runs of the same host traffic give the same bytes, same times."""
+    runs = []
+    for _ in range(2):
+        with FirmwareBoards(build=False) as fw:
+            r = Rig(fw)
+            r.run(10)
+            arm(r)
+            r.run(60, spin=(50, 60, 70, 80))
+            runs.append((r.statuses, [(t, f) for t, f in r.imu_frames], r.setpoints))
+    assert runs[0] == runs[1]

@@ -14,7 +14,8 @@
 #include <stdint.h>
 
 #define HAL_F_CPU 20000000UL
-#define HAL_UART_BAUD 115200UL /* docs/protocol.md: U2X, UBRR = 21, 113636 baud (-1.4 %) */
+#define HAL_UART_BAUD 125000UL /* docs/protocol.md: UBRR = 9, U2X off: exact at 20 MHz */
+#define HAL_UART_UBRR (HAL_F_CPU / (16UL * HAL_UART_BAUD) - 1UL)
 #define HAL_UART_RX_SIZE 256u  /* power of two: u8 indices wrap by themselves */
 #define HAL_UART_TX_SIZE 256u
 #define HAL_I2C_HZ 200000UL    /* the MikroKopter FlightCtrl drives the BL-Ctrl bus at 200 kHz */
@@ -39,13 +40,20 @@ size_t hal_uart_read(uint8_t *buf, size_t max);       /* non-blocking, returns b
 bool hal_uart_write(const uint8_t *buf, size_t n);
 uint16_t hal_uart_rx_dropped(void);                   /* RX ring full or hardware overrun */
 
-/* ---- TWI master (BL-Ctrl bus), blocking with a bounded wait ---- */
+/*
+ * ---- TWI master (BL-Ctrl bus), blocking; every wait bounded in time ----
+ * One transfer, all its attempts, takes at most HAL_I2C_TRANSFER_US plus a bus
+ * recovery (~0.1 ms): four per main-loop iteration stay far inside HAL_WDT_TIMEOUT_MS.
+ */
+#define HAL_I2C_WAIT_US 200u     /* one wait: 4 bytes at 200 kHz, room for clock stretching
+                                  * or the other master's transfer (a START waits for it) */
+#define HAL_I2C_TRANSFER_US 600u /* one transfer, retries after lost arbitration included */
 typedef enum {
     HAL_I2C_OK = 0,
     HAL_I2C_NACK,     /* address or data not acknowledged */
-    HAL_I2C_ARB_LOST, /* the other board won the bus (both boards are masters) */
-    HAL_I2C_TIMEOUT,  /* TWINT never came: bus stuck; the TWI is reset */
-    HAL_I2C_BUS_ERROR
+    HAL_I2C_ARB_LOST, /* the other board kept winning the bus (both boards are masters) */
+    HAL_I2C_TIMEOUT,  /* TWINT never came: bus stuck; recovered (9 SCL clocks, STOP) */
+    HAL_I2C_BUS_ERROR /* illegal START/STOP seen: recovered as for a timeout */
 } hal_i2c_result_t;
 void hal_i2c_init(void);
 hal_i2c_result_t hal_i2c_write(uint8_t addr7, const uint8_t *buf, uint8_t n);

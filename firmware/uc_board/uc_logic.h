@@ -44,8 +44,9 @@
  * (rule 6), each changing state (one UC_STATUS each); plus the timeout and the periodic
  * status of the step.
  */
-#define UC_MAX_FRAMES_PER_STEP \
-    (1u + (PROTO_MAX_FRAME - 1u + UC_RX_CHUNK - PROTO_MIN_FRAME) / (PROTO_MIN_FRAME - PROTO_MAX_SHARED))
+#define UC_MAX_FRAMES_PER_STEP                                            \
+    (1u + (PROTO_MAX_FRAME - 1u + UC_RX_CHUNK - PROTO_MIN_FRAME) /       \
+              (PROTO_MIN_FRAME - PROTO_MAX_SHARED))
 #define UC_TX_MAX_FRAMES (UC_MAX_FRAMES_PER_STEP + 2u)
 #define UC_STATUS_FRAME_LEN (PROTO_OVERHEAD + PROTO_LEN_UC_STATUS)
 #define UC_TX_MAX (UC_TX_MAX_FRAMES * UC_STATUS_FRAME_LEN)

@@ -1,5 +1,6 @@
 /* ATmega1284P HAL: boot, reset cause, watchdog, 1 ms tick (hal.h). */
 #include "../hal.h"
+#include "hal_avr.h"
 
 #include <avr/interrupt.h>
 #include <avr/io.h>
@@ -61,10 +62,22 @@ void hal_init(void)
     cli();
     TCCR0A = (uint8_t)(1u << WGM01);                 /* CTC, TOP = OCR0A */
     TCCR0B = (uint8_t)((1u << CS01) | (1u << CS00)); /* clk / 64 */
-    OCR0A = 249u; /* after the mode is complete (simavr checks the mode on OCR writes) */
+    OCR0A = HAL_AVR_TICK_TOP; /* after the mode (simavr checks the mode on OCR writes) */
     TCNT0 = 0;
     TIMSK0 = (uint8_t)(1u << OCIE0A);
     sei();
+}
+
+uint8_t hal_avr_tick_count(void)
+{
+    return TCNT0;
+}
+
+uint8_t hal_avr_tick_elapsed(uint8_t start)
+{
+    uint8_t now = TCNT0;
+    uint16_t d = (uint16_t)((uint16_t)now + (HAL_AVR_TICK_TOP + 1u) - start);
+    return (uint8_t)(d > HAL_AVR_TICK_TOP ? d - (HAL_AVR_TICK_TOP + 1u) : d);
 }
 
 void hal_wdt_enable(void)

@@ -28,8 +28,8 @@ void hal_servo_init(void)
 
 void hal_servo_set(uint8_t channel, uint16_t pulse_tenth_us)
 {
-    /* High for OCR + 1 counts of 0.4 us. */
-    uint16_t ocr = pulse_tenth_us >= 4u ? (uint16_t)(pulse_tenth_us / 4u - 1u) : 0u;
+    /* High for OCR + 1 counts of 0.4 us, rounded to the nearest count. */
+    uint16_t ocr = pulse_tenth_us >= 4u ? (uint16_t)((pulse_tenth_us + 2u) / 4u - 1u) : 0u;
     bool on = pulse_tenth_us != 0u;
     switch (channel) {
     case 0:

@@ -6,6 +6,9 @@
 #include <string.h>
 #include <util/atomic.h>
 
+/* The baud rate is exact: no error to add to the host adapter's. */
+typedef char baud_is_exact[(HAL_F_CPU % (16UL * HAL_UART_BAUD)) == 0 ? 1 : -1];
+
 /* u8 indices into 256-byte rings wrap by themselves; one slot stays empty. */
 typedef char ring_sizes_are_256[(HAL_UART_RX_SIZE == 256u && HAL_UART_TX_SIZE == 256u) ? 1 : -1];
 
@@ -20,9 +23,12 @@ static volatile uint8_t tx_tail; /* written by the ISR */
 
 void hal_uart_init(void)
 {
-    /* U2X: UBRR = 20 MHz / (8 * 115200) - 1 = 20.7 -> 21: 113636 baud, -1.4 % (docs/protocol.md). */
-    UCSR0A = (uint8_t)(1u << U2X0); /* before UBRR0: simavr derives the baud rate on the UBRR write */
-    UBRR0 = 21u;
+    /* 125000 baud: 20 MHz / (16 * (9 + 1)), exact (0 %); FTDI adapters make it exactly too
+     * (3 MHz / 24). 115200 is not: -1.36 % here, against the +-1.5 % an U2X receiver
+     * tolerates (docs/protocol.md, "Baud rate"). Normal speed (U2X = 0): 16 samples a bit,
+     * +-2.0 % recommended receiver tolerance, all of it margin. */
+    UCSR0A = 0u; /* U2X off, before UBRR0: simavr derives the baud rate on the UBRR write */
+    UBRR0 = HAL_UART_UBRR;
     UCSR0C = (uint8_t)((1u << UCSZ01) | (1u << UCSZ00)); /* 8N1 */
     UCSR0B = (uint8_t)((1u << RXCIE0) | (1u << RXEN0) | (1u << TXEN0));
 }
