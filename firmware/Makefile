@@ -57,10 +57,9 @@ test: $(addprefix $(HB)/,$(TESTS))
 
 # The same logic files the boards run, for the emulated boards (ctypes): no HAL, no app.
 LOGIC_LIB := $(HB)/libholofc_logic.so
-$(LOGIC_LIB): $(COMMON_SRC) uc_board/uc_logic.c imu_board/imu_logic.c common/*.h uc_board/*.h \
-              imu_board/*.h | $(HB)
-	$(CC) $(HOST_CFLAGS) -O2 -fPIC -shared -o $@.tmp $(COMMON_SRC) uc_board/uc_logic.c \
-	    imu_board/imu_logic.c && mv $@.tmp $@
+LOGIC_SRC := $(COMMON_SRC) uc_board/uc_logic.c imu_board/imu_logic.c sim/logic_py.c
+$(LOGIC_LIB): $(LOGIC_SRC) common/*.h uc_board/*.h imu_board/*.h | $(HB)
+	$(CC) $(HOST_CFLAGS) -O2 -fPIC -shared -o $@.tmp $(LOGIC_SRC) && mv $@.tmp $@
 
 logic: $(LOGIC_LIB)
 

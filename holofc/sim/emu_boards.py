@@ -1,25 +1,35 @@
-"""The two microcontroller boards' logic, in Python, mirroring the firmware line by line.
+"""The two microcontroller boards' logic for the emulator: the firmware's own C, not a copy.
 
-UcBoard mirrors firmware/uc_board/uc_logic.c and ImuBoard mirrors
-firmware/imu_board/imu_logic.c (firmware/README.md, "Safety: states, timeout,
-watchdog" and "IMU board details"). Both are pure: time comes in as now_ms,
-bytes as a buffer, outputs go out; no port, no clock. The emulator feeds them
-from the ptys; tests feed them directly.
+UcBoard runs firmware/uc_board/uc_logic.c and ImuBoard firmware/imu_board/
+imu_logic.c, with firmware/common/protocol.c: the files the AVRs run, built for
+the host (firmware/build/host/libholofc_logic.so, `make -C firmware logic`, done
+here when missing or stale) and called through ctypes (firmware/sim/logic_py.c).
+There is no second implementation of the boards' rules to keep in step; the
+rules are in firmware/README.md ("Safety: states, timeout, watchdog", "IMU board
+details"). What stays in Python is the interface: time as a Python int (the C
+runs on its uint32 ms clock, which wraps after 49.7 days; negative start times
+work), outputs as Python objects, the decoder's counters as DecoderCounters.
 
-What differs from the C, and why it does not matter to the host:
-- uc_step consumes at most 32 bytes per call (the AVR main loop runs every
-  < 1 ms); UcBoard.step takes everything read in a 2 ms tick at once. The
-  order inside a call is the same (timeout first, then the bytes, then the
-  motor and status schedules), and each state change still gives one UC_STATUS.
-- A state-change UC_STATUS reports rx_ok / rx_crc_errors as of the end of the
-  chunk (the C decoder reports them as of that frame).
-- Time is a Python int: no uint32 wrap after 49.7 days.
+Differences from the boards themselves, and why they do not matter to the host:
+- UcBoard.step takes everything read in a tick at once and feeds it to uc_step
+  in UC_RX_CHUNK pieces at the same ms, as the main loop would if it had read
+  them in one iteration.
+- ImuBoard.frames takes the sensor readings as codes (the emulator's sensor
+  models) where the board reads ADC sweeps and the BL-Ctrls: every BL-Ctrl
+  answers, every period has fresh sweeps, so i2c_errors and adc_overruns stay 0.
+The boards' HAL and timing are exercised by the firmware in the loop instead
+(holofc.sim.fw_boards).
+
+Both boards' states are plain C structs: copy.deepcopy and pickle copy their bytes.
 """
 
 from __future__ import annotations
 
-from holofc.protocol.framing import Encoder, FrameDecoder, Link
-from holofc.protocol.messages import ImuData, ImuStatus, UcState, UcStatus
+import ctypes
+
+from holofc.protocol.framing import DecoderCounters
+from holofc.protocol.messages import UcState, UcStatus
+from holofc.sim import fw_build
 
 __all__ = ["RESET_PORF", "RESET_EXTRF", "RESET_BORF", "RESET_WDRF", "RESET_MASK",
            "UcBoard", "UcOutput", "ImuBoard"]
@@ -31,18 +41,42 @@ RESET_BORF = 0x04
 RESET_WDRF = 0x08
 RESET_MASK = 0x0F
 
-_T_SPIN, _T_TILT, _T_ARM, _T_DISARM, _T_STOP = 0x10, 0x11, 0x20, 0x21, 0x22
 _ZERO4 = (0, 0, 0, 0)
+_U32 = 0xFFFFFFFF
+_WROTE_MOTORS, _TILT = 1, 2  # logic_py.c UC_PY_*
+_COUNTERS = ("ok", "crc_errors", "resyncs", "garbage_bytes", "lost", "duplicates",
+             "oversize", "bad_length", "version_mismatch", "unknown_type", "bad_payload")
+
+_LIB: ctypes.CDLL | None = None
 
 
-def _due(now_ms: int, next_ms: int, period_ms: int) -> tuple[bool, int]:
-    """(due, next deadline): uc_logic.c / imu_logic.c due(), no burst after a stall."""
-    if now_ms < next_ms:
-        return False, next_ms
-    next_ms += period_ms
-    if now_ms >= next_ms:
-        next_ms = now_ms + period_ms
-    return True, next_ms
+def _lib() -> ctypes.CDLL:
+    global _LIB
+    if _LIB is None:
+        path = fw_build.ensure("logic", fw_build.BUILD / "host" / "libholofc_logic.so",
+                               ["common/*", "uc_board/uc_logic.*", "imu_board/imu_logic.*",
+                                "sim/logic_py.c"])
+        lib = ctypes.CDLL(str(path))
+        vp, u8, u32, sz = ctypes.c_void_p, ctypes.c_uint8, ctypes.c_uint32, ctypes.c_size_t
+        u8p, u16p, u32p = (ctypes.POINTER(t) for t in (u8, ctypes.c_uint16, u32))
+        sigs = {
+            "uc_py_size": (sz, []), "uc_py_tx_max": (sz, []),
+            "uc_py_init": (None, [vp, u8, u32, u32]),
+            "uc_py_step": (sz, [vp, u32, ctypes.c_char_p, sz, u8p, u8p, u16p, u8p, sz,
+                                ctypes.POINTER(sz)]),
+            "uc_py_view": (sz, [vp, u32p, sz]),
+            "imu_py_size": (sz, []),
+            "imu_py_init": (None, [vp, u8, u32]),
+            "imu_py_tick_due": (ctypes.c_int, [vp, u32]),
+            "imu_py_frames": (sz, [vp, u32, u16p, u8p, u16p, u8p, sz]),
+            "imu_py_view": (sz, [vp, u32p, sz]),
+        }
+        for name, (res, args) in sigs.items():
+            fn = getattr(lib, name)
+            fn.restype = res
+            fn.argtypes = args
+        _LIB = lib
+    return _LIB
 
 
 class UcOutput:
@@ -58,13 +92,24 @@ class UcOutput:
         self.tx: list[bytes] = []          # UC_STATUS frames to send, in order
 
 
-class UcBoard:
-    """uC board state machine (firmware/uc_board/uc_logic.h).
+class _DecoderView:
+    """The board's frame decoder, read-only: its counters and SEQ state."""
 
-    DISARMED after any reset and after DISARM; ARMED: motors follow SPIN_CMD (0
-    until the first SPIN_CMD after ARM), written when it arrives and refreshed 4 ms
-    after the last write; STOPPED_TIMEOUT: no accepted SPIN_CMD
-    (or ARM) for 100 ms; STOPPED_CMD after STOP, latched until ARM. Only ARM starts
+    __slots__ = ("counters", "last_seq", "pending")
+
+    def __init__(self) -> None:
+        self.counters = DecoderCounters()
+        self.last_seq: int | None = None
+        self.pending = 0
+
+
+class UcBoard:
+    """uC board state machine (firmware/uc_board/uc_logic.h), the firmware's C.
+
+    DISARMED after any reset and after DISARM; ARMED: motors follow SPIN_CMD (0 until
+    the first SPIN_CMD after ARM), written when it arrives and refreshed on a 4 ms grid;
+    STOPPED_TIMEOUT: no accepted SPIN_CMD for cmd_timeout_ms (the window opens at the
+    ARM that entered ARMED); STOPPED_CMD after STOP, latched until ARM. Only ARM starts
     the motors. Leaving ARMED writes zeros at once; UC_STATUS at 10 Hz and on every
     state change.
     """
@@ -78,101 +123,95 @@ class UcBoard:
                  cmd_timeout_ms: int = CMD_TIMEOUT_MS):
         # cmd_timeout_ms: the firmware's UC_CMD_TIMEOUT_MS unless an emulator on a machine
         # that stalls for longer widens it (EmulatorConfig.uc_cmd_timeout_ms)
+        lib = _lib()
         self.cmd_timeout_ms = cmd_timeout_ms
-        self.decoder = FrameDecoder()
-        self.state = UcState.DISARMED  # after any reset: stopped until an explicit ARM
-        self.reset_cause = reset_cause & RESET_MASK
-        self._enc = Encoder(Link.UC_TO_HOST)
-        self.last_cmd_ms = now_ms
-        self._next_motor_ms = now_ms   # write zeros at once
-        self._next_status_ms = now_ms  # tell the host about the reset at once
-        self.spin_code = _ZERO4
-        self.tilt_code: tuple[int, ...] | None = None  # None: no TILT_CMD since reset
-        self.timeouts = 0
-        self.last_rx_seq = 0
-        self.state_changes = 0
-        self.tx_frames = 0
+        self._s = ctypes.create_string_buffer(lib.uc_py_size())
+        lib.uc_py_init(self._s, reset_cause & RESET_MASK, now_ms & _U32, cmd_timeout_ms)
         self._now_ms = now_ms
-        self._out: UcOutput | None = None
+        self._tx = (ctypes.c_uint8 * 4096)()
+        self._tx_len = ctypes.c_size_t()
+        self._flags = ctypes.c_uint8()
+        self._motor = (ctypes.c_uint8 * 4)()
+        self._alpha = (ctypes.c_uint16 * 4)()
+        self._view = (ctypes.c_uint32 * 32)()
+        self.decoder = _DecoderView()
+        self.tilt_code: tuple[int, ...] | None = None  # None: no TILT_CMD since reset
+        self._read_view()
+
+    def _read_view(self) -> None:
+        v = self._view
+        _lib().uc_py_view(self._s, v, len(v))
+        self.state = UcState(v[0])
+        self.reset_cause = v[1]
+        self.timeouts = v[2]
+        self.last_rx_seq = v[3]
+        self.state_changes = v[4]
+        self.tx_frames = v[5]
+        # the C clock is a wrapping uint32; back to the caller's (Python int) time
+        self.last_cmd_ms = self._now_ms - ((self._now_ms - v[6]) & _U32)
+        self.i2c_errors = v[7]
+        self.spin_code = (v[8], v[9], v[10], v[11])
+        d = self.decoder
+        for k, name in enumerate(_COUNTERS):
+            setattr(d.counters, name, v[12 + k])
+        d.last_seq = v[24] if v[23] else None
+        d.pending = v[25]
 
     def step(self, now_ms: int, rx: bytes | bytearray = b"") -> UcOutput:
-        """Advance to now_ms and consume rx (uc_step)."""
+        """Advance to now_ms and consume rx (uc_step, UC_RX_CHUNK bytes at a time)."""
+        lib = _lib()
         out = UcOutput()
-        self._out = out
         self._now_ms = now_ms
-        # The timeout is judged before the bytes: bytes that waited while the loop
-        # stalled do not excuse the stall.
-        if (self.state == UcState.ARMED
-                and now_ms - self.last_cmd_ms >= self.cmd_timeout_ms):
-            self.timeouts += 1
-            self._set_state(UcState.STOPPED_TIMEOUT)
-        if rx:
-            for frame in self.decoder.feed(rx):
-                self._on_frame(frame.type, frame.seq, frame.msg)
-        due, self._next_motor_ms = _due(now_ms, self._next_motor_ms, self.MOTOR_PERIOD_MS)
-        if due:
-            out.write_motors = True
-        due, self._next_status_ms = _due(now_ms, self._next_status_ms, self.STATUS_PERIOD_MS)
-        if due:
-            self._emit_status()
-        out.motor_code = self.spin_code if self.state == UcState.ARMED else _ZERO4
-        self._out = None
+        data = bytes(rx)
+        off = 0
+        while True:
+            used = lib.uc_py_step(self._s, now_ms & _U32, data[off:], len(data) - off,
+                                  ctypes.byref(self._flags), self._motor, self._alpha,
+                                  self._tx, len(self._tx), ctypes.byref(self._tx_len))
+            off += used
+            flags = self._flags.value
+            if flags & _WROTE_MOTORS:
+                out.write_motors = True
+            if flags & _TILT:
+                out.tilt_changed = True
+                out.tilt_code = self.tilt_code = tuple(self._alpha)
+            n = self._tx_len.value
+            if n:
+                raw = bytes(self._tx[:n])
+                k = 0
+                while k < n:  # UC_STATUS frames, LEN byte at offset 5
+                    end = k + 8 + raw[k + 5]
+                    out.tx.append(raw[k:end])
+                    k = end
+            if off >= len(data):
+                break
+        out.motor_code = tuple(self._motor)
+        self._read_view()
         return out
 
     def status(self) -> UcStatus:
+        """The UC_STATUS the board would send now."""
         d = self.decoder.counters
         return UcStatus(state=int(self.state), reset_cause=self.reset_cause,
                         fw_version=self.FW_VERSION, last_rx_seq=self.last_rx_seq,
                         rx_ok=d.ok & 0xFFFF, rx_crc_errors=d.crc_errors & 0xFFFF,
-                        timeouts=self.timeouts & 0xFFFF)
+                        timeouts=self.timeouts & 0xFFFF, i2c_errors=self.i2c_errors & 0xFFFF)
 
-    def _emit_status(self) -> None:
-        self._out.tx.append(self._enc.encode(self.status()))
-        self.tx_frames += 1
+    # copy.deepcopy / pickle: the C state is plain bytes (its out pointer is NULL
+    # between steps)
+    def __getstate__(self) -> dict:
+        return {"s": bytes(self._s), "now_ms": self._now_ms, "tilt": self.tilt_code,
+                "timeout": self.cmd_timeout_ms}
 
-    def _set_state(self, state: UcState) -> None:
-        if self.state == state:
-            return
-        self.state = state
-        self.state_changes += 1
-        # Entering ARMED: 0 until the first SPIN_CMD; any other state: motors stop.
-        self.spin_code = _ZERO4
-        if state == UcState.ARMED:
-            self.last_cmd_ms = self._now_ms  # the 100 ms window starts at ARM
-        else:
-            self._out.write_motors = True    # stop now, not at the next 4 ms tick
-        self._emit_status()
-
-    def _on_frame(self, msg_type: int, seq: int, msg) -> None:
-        self.last_rx_seq = seq
-        if msg_type == _T_SPIN:
-            if self.state == UcState.ARMED:
-                self.spin_code = msg.spin_code
-                self.last_cmd_ms = self._now_ms
-                # written now, the 4 ms refresh restarting from here (uc_logic.c: waiting
-                # for the grid added up to 4 ms of spin latency, issue 4)
-                self._out.write_motors = True
-                self._next_motor_ms = self._now_ms + self.MOTOR_PERIOD_MS
-        elif msg_type == _T_TILT:
-            # Servos follow in every state: tilting with stopped props is harmless.
-            self.tilt_code = msg.alpha_code
-            self._out.tilt_changed = True
-            self._out.tilt_code = msg.alpha_code
-        elif msg_type == _T_ARM:
-            if self.state == UcState.ARMED:
-                self.last_cmd_ms = self._now_ms
-            else:
-                self._set_state(UcState.ARMED)
-        elif msg_type == _T_DISARM:
-            if self.state != UcState.STOPPED_CMD:  # STOP latches until ARM
-                self._set_state(UcState.DISARMED)
-        elif msg_type == _T_STOP:
-            self._set_state(UcState.STOPPED_CMD)
-        # IMU_* or UC_STATUS on this link: valid frames, not for us
+    def __setstate__(self, st: dict) -> None:
+        self.__init__(RESET_PORF, st["now_ms"], st["timeout"])
+        ctypes.memmove(self._s, st["s"], len(st["s"]))
+        self.tilt_code = st["tilt"]
+        self._read_view()
 
 
 class ImuBoard:
-    """IMU board framing and schedule (firmware/imu_board/imu_logic.h).
+    """IMU board framing and schedule (firmware/imu_board/imu_logic.h), the firmware's C.
 
     IMU_DATA every 4 ms, the first one 4 ms after boot; IMU_STATUS every 100 ms
     right after an IMU_DATA (the first one with the first IMU_DATA); one SEQ for
@@ -185,34 +224,52 @@ class ImuBoard:
     STATUS_PERIOD_MS = 100
 
     def __init__(self, reset_cause: int = RESET_PORF, now_ms: int = 0):
+        lib = _lib()
+        self._s = ctypes.create_string_buffer(lib.imu_py_size())
+        lib.imu_py_init(self._s, reset_cause & RESET_MASK, now_ms & _U32)
         self.reset_cause = reset_cause & RESET_MASK
-        self._enc = Encoder(Link.IMU_TO_HOST)
         self.boot_ms = now_ms
-        self._next_tick_ms = now_ms + self.PERIOD_MS  # one period for the first ADC sweeps
-        self._next_status_ms = now_ms + self.PERIOD_MS
-        self.late_ticks = 0
+        self.frames_sent = 0  # frames made since boot (the C one is the u16 on the wire)
+        self._tx = (ctypes.c_uint8 * 96)()
+        self._alpha = (ctypes.c_uint16 * 4)()
+        self._spin = (ctypes.c_uint8 * 4)()
+        self._gyro = (ctypes.c_uint16 * 3)()
+        self._view = (ctypes.c_uint32 * 6)()
 
     @property
-    def frames_sent(self) -> int:
-        return self._enc.frames_sent
+    def late_ticks(self) -> int:
+        _lib().imu_py_view(self._s, self._view, 6)
+        return self._view[2]
 
     def tick_due(self, now_ms: int) -> bool:
         """True when a 4 ms tick is due (imu_tick_due: skips missed ticks, no burst)."""
-        if now_ms < self._next_tick_ms:
-            return False
-        self._next_tick_ms += self.PERIOD_MS
-        if now_ms >= self._next_tick_ms:
-            self.late_ticks += 1
-            self._next_tick_ms = now_ms + self.PERIOD_MS
-        return True
+        return bool(_lib().imu_py_tick_due(self._s, now_ms & _U32))
 
     def frames(self, now_ms: int, alpha_code, spin_code, gyro_code) -> list[bytes]:
         """This tick's frames: IMU_DATA, and IMU_STATUS when due (imu_tick)."""
-        out = [self._enc.encode(ImuData(alpha_code, spin_code, gyro_code))]
-        due, self._next_status_ms = _due(now_ms, self._next_status_ms, self.STATUS_PERIOD_MS)
-        if due:
-            out.append(self._enc.encode(ImuStatus(
-                reset_cause=self.reset_cause, fw_version=self.FW_VERSION,
-                uptime_ms=(now_ms - self.boot_ms) & 0xFFFFFFFF, i2c_errors=0, adc_overruns=0,
-                frames_sent=self._enc.frames_sent & 0xFFFF)))
+        for name, codes, n, top, arr in (("alpha_code", alpha_code, 4, 1023, self._alpha),
+                                         ("spin_code", spin_code, 4, 255, self._spin),
+                                         ("gyro_code", gyro_code, 3, 1023, self._gyro)):
+            if len(codes) != n:
+                raise ValueError(f"ImuBoard.frames: {name} has {len(codes)} codes, expected {n}")
+            for k, c in enumerate(codes):
+                if not 0 <= c <= top:
+                    raise ValueError(f"ImuBoard.frames: {name}[{k}] = {c} out of range 0..{top}")
+                arr[k] = c
+        n = _lib().imu_py_frames(self._s, now_ms & _U32, self._alpha, self._spin, self._gyro,
+                                 self._tx, len(self._tx))
+        raw = bytes(self._tx[:n])
+        out = [raw[:21]]  # IMU_DATA: 8 + 13 bytes
+        if n > 21:
+            out.append(raw[21:])  # IMU_STATUS
+        self.frames_sent += len(out)
         return out
+
+    def __getstate__(self) -> dict:
+        return {"s": bytes(self._s), "boot": self.boot_ms, "cause": self.reset_cause,
+                "sent": self.frames_sent}
+
+    def __setstate__(self, st: dict) -> None:
+        self.__init__(st["cause"], st["boot"])
+        ctypes.memmove(self._s, st["s"], len(st["s"]))
+        self.frames_sent = st["sent"]

@@ -47,14 +47,12 @@ firmware/README.md). Needs avr-gcc, libsimavr-dev and libelf-dev
 from __future__ import annotations
 
 import ctypes
-import fcntl
 import math
-import shutil
-import subprocess
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from holofc.protocol import scales
+from holofc.sim.fw_build import BUILD, FirmwareUnavailableError, build, missing
 
 __all__ = ["FirmwareBoards", "FirmwareUnavailableError", "FwStep", "UC", "IMU", "HOST_BAUD",
            "build_firmware", "firmware_missing", "servo_alpha_rad", "adc_mv_for_code"]
@@ -68,45 +66,19 @@ GYRO_RANGE_RAD_S = math.radians(300.0)
 # below half an 8-bit LSB (2 rad/s) a BL-Ctrl reads 0 (sensors_sim.STOPPED_MOTOR_RAD_S)
 _STOPPED_RAD_S = 0.5 * scales.SPIN_LSB_RAD_S
 
-FIRMWARE = Path(__file__).resolve().parents[2] / "firmware"
-BUILD = FIRMWARE / "build"
 UC_ELF = BUILD / "avr" / "uc_board.elf"
 IMU_ELF = BUILD / "avr" / "imu_board.elf"
 COSIM_LIB = BUILD / "sim" / "libholofc_cosim.so"
 
 
-class FirmwareUnavailableError(RuntimeError):
-    """The toolchain or the firmware sources needed to build it are missing."""
-
-
 def firmware_missing() -> list[str]:
     """What `make -C firmware sim` needs and this machine lacks (empty: nothing)."""
-    missing = [t for t in ("make", "cc", "avr-gcc") if shutil.which(t) is None]
-    if not Path("/usr/include/simavr/sim_avr.h").exists():
-        missing.append("libsimavr-dev")
-    if not any(Path(p).exists() for p in ("/usr/include/libelf.h", "/usr/include/gelf.h")):
-        missing.append("libelf-dev")
-    if not (FIRMWARE / "Makefile").exists():
-        missing.append("firmware/ sources")
-    return missing
+    return missing("sim")
 
 
 def build_firmware(target: str = "sim") -> None:
-    """`make -C firmware <target>`, one build at a time (a lock file; make skips what is
-    up to date). Raises FirmwareUnavailableError when the tools are missing."""
-    missing = firmware_missing() if target == "sim" else [
-        t for t in ("make", "cc") if shutil.which(t) is None]
-    if missing:
-        raise FirmwareUnavailableError(f"firmware in the loop needs: {', '.join(missing)} "
-                                  "(apt-get install gcc-avr avr-libc libsimavr-dev libelf-dev)")
-    BUILD.mkdir(parents=True, exist_ok=True)
-    with open(BUILD / ".build.lock", "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
-        res = subprocess.run(["make", "-C", str(FIRMWARE), target], capture_output=True,
-                             text=True, timeout=600)
-    if res.returncode != 0:
-        raise FirmwareUnavailableError(f"make -C firmware {target} failed:\n"
-                                       f"{res.stdout}{res.stderr}")
+    """`make -C firmware <target>` (one build at a time; make skips what is up to date)."""
+    build(target)
 
 
 # -- the C side (firmware/sim/cosim.h) ----------------------------------------------------
