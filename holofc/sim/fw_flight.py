@@ -1,0 +1,268 @@
+"""Fly the plant on the boards in lockstep: the firmware in simavr, or the emulated boards.
+
+A small 500 Hz loop on one virtual clock, to prove and measure the firmware in the
+loop until the lockstep simulator of the flight-core work drives FirmwareBoards
+itself. Per tick t = k * 2 ms:
+
+1. the boards run to t: with ``boards="firmware"`` both ELFs in simavr
+   (holofc.sim.fw_boards) with the sensor codes sampled at the IMU rate held on
+   their inputs and the host's bytes of the last tick on the uC board's wire; with
+   ``boards="logic"`` the emulated boards (holofc.sim.emu_boards, the firmware's C
+   logic, bytes delivered at once, as holofc emulate does);
+2. the host decodes IMU_DATA into the FlightStack, mocap at 200 Hz;
+3. FlightStack.step; SPIN_CMD at 250 Hz and TILT_CMD at the servo rate encoded for
+   the next tick (the daemon's order: DISARM, ARM, then commands);
+4. BL-Ctrl setpoints into the plant's motors, servo commands (pulse widths read
+   from the uC board's timers, or its TILT_CMD codes) through the servo delay into
+   the plant; plant.step.
+
+Before t = 0 the boards boot and arm for ``PREFLIGHT_MS`` with the plant held at
+the start pose (as on a stand); errors are the true state against the reference.
+
+    python -m holofc.sim.fw_flight --scenario hover --duration 5 --boards firmware
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from holofc.control.stack import FlightStack
+from holofc.control.tracking import Reference
+from holofc.model.actuators import DelayLine, MotorLoop, RateSampler, ServoDynamics
+from holofc.params import GAIN_PRESETS, Params
+from holofc.protocol import Arm, Disarm, Encoder, FrameDecoder, Link, scales
+from holofc.protocol.messages import ImuData, ImuStatus, SpinCmd, TiltCmd, UcState, UcStatus
+from holofc.sim.closed_loop import SimConfig, build_trajectory
+from holofc.sim.plant import Plant
+from holofc.sim.sensors_sim import SensorSuite
+
+__all__ = ["FlightConfig", "fly", "PREFLIGHT_MS"]
+
+PREFLIGHT_MS = 60  # boot (< 2 ms), DISARM, ARM, hover SPIN_CMDs before the plant moves
+BOARDS = ("firmware", "logic")
+
+
+@dataclass
+class FlightConfig:
+    scenario: str = "hover"        # hover, rotate, eight (closed_loop's realistic ones)
+    duration_s: float | None = 2.0  # None: the scenario's own
+    boards: str = "firmware"       # firmware (simavr) or logic (the emulated boards)
+    seed: int = 0
+    noise: bool = True
+
+    def __post_init__(self) -> None:
+        if self.boards not in BOARDS:
+            raise ValueError(f"boards {self.boards!r}: must be one of {', '.join(BOARDS)}")
+
+
+class _LogicBoards:
+    """The emulated boards behind the same calls as FirmwareBoards (bytes at once)."""
+
+    def __init__(self) -> None:
+        from holofc.sim.emu_boards import ImuBoard, UcBoard
+
+        self.uc, self.imu = UcBoard(), ImuBoard()
+        self.codes = None
+        self.motor_code = [0, 0, 0, 0]
+        self.tilt_code: tuple[int, ...] | None = None
+
+    def set_imu_codes(self, *codes) -> None:
+        self.codes = codes
+
+    def advance(self, t_ns: int, host: bytes):
+        now_ms = t_ns // 1_000_000
+        imu = b""
+        if self.imu.tick_due(now_ms):
+            imu = b"".join(self.imu.frames(now_ms, *self.codes))
+        out = self.uc.step(now_ms, host)
+        if out.write_motors:
+            self.motor_code = list(out.motor_code)
+        if out.tilt_changed:
+            self.tilt_code = out.tilt_code
+        return imu, b"".join(out.tx)
+
+
+def fly(cfg: FlightConfig, params: Params | None = None) -> dict:
+    """Run one flight; returns its summary (tracking, link and board counters, speed)."""
+    params = params or Params()
+    a = params.actuators
+    traj = build_trajectory(SimConfig(scenario=cfg.scenario, mode="realistic",
+                                      duration_s=cfg.duration_s))
+    dt = 1.0 / params.rates.control_hz
+    dt_ns = round(dt * 1e9)
+    n_ticks = int(round(traj.duration_s / dt))
+    servo = ServoDynamics.from_tf(a.servo_num, a.servo_den, rate_max_rad_s=a.tilt_rate_max_rad_s,
+                                  alpha_min_rad=a.tilt_min_rad, alpha_max_rad=a.tilt_max_rad)
+    motor = MotorLoop(a.motor_tau_s, params.propeller.wbar_max_rad_s, params.propeller.spin_sign)
+    plant = Plant(params, realistic=True, servo=servo, motor=motor)
+    stack = FlightStack(params, GAIN_PRESETS["realistic"])
+    ref = Reference()
+    traj.sample(0.0, ref)
+    wbar0 = np.sqrt(stack.controller.w_rest) * stack.controller.sigma
+    plant.set_state(ref.p_W, ref.v_W, ref.R_WD, ref.omega_D, np.zeros(4), wbar0)
+    plant.set_motor_setpoint(np.abs(wbar0))
+    sensors = SensorSuite(params, np.random.default_rng(cfg.seed), noise=cfg.noise)
+    delay = DelayLine(4, a.servo_delay_s, capacity=int(a.servo_delay_s / dt) + 64, initial=0.0)
+
+    if cfg.boards == "firmware":
+        from holofc.sim.fw_boards import FirmwareBoards
+
+        boards = FirmwareBoards()
+    else:
+        boards = _LogicBoards()
+    enc = Encoder(Link.HOST_TO_UC)
+    imu_dec, uc_dec = FrameDecoder(), FrameDecoder()
+    last = {"uc": None, "imu": None, "imu_data": 0, "not_armed_ticks": 0}
+    servo_cmd = [None]
+
+    def run_boards(t_ns: int, host: bytes, t_s: float, flying: bool = True) -> None:
+        """Boards to t_ns (their clock), host time t_s; IMU_DATA to the stack if flying."""
+        if cfg.boards == "firmware":
+            step = boards.advance(t_ns, host)
+            imu_bytes, uc_bytes = step.imu_bytes, step.uc_bytes
+            cmd = tuple(_servo_angle(p) for p in step.servo_pulse_us)
+            motor_code = boards.motor_code
+        else:
+            imu_bytes, uc_bytes = boards.advance(t_ns, host)
+            cmd = (None if boards.tilt_code is None
+                   else tuple(scales.alpha_code_to_rad(c) for c in boards.tilt_code))
+            motor_code = boards.motor_code
+        for f in imu_dec.feed(imu_bytes):
+            m = f.msg
+            if isinstance(m, ImuData) and flying:
+                last["imu_data"] += 1
+                stack.on_imu(t_s, [scales.alpha_code_to_rad(c) for c in m.alpha_code],
+                             [scales.spin_code_to_rad_s(c) for c in m.spin_code],
+                             [scales.gyro_code_to_rad_s(c) for c in m.gyro_code])
+            elif isinstance(m, ImuStatus):
+                last["imu"] = m
+        for f in uc_dec.feed(uc_bytes):
+            if isinstance(f.msg, UcStatus):
+                last["uc"] = f.msg
+        plant.set_motor_setpoint([c * scales.SPIN_LSB_RAD_S for c in motor_code])
+        if cmd != servo_cmd[0] and None not in cmd:
+            servo_cmd[0] = cmd
+            delay.push(t_s, list(cmd))
+
+    # -- pre-flight: boot, DISARM (the session opener), ARM, hover commands; plant held --
+    spin_hover = SpinCmd(scales.spin_rad_s_to_code(wbar0)[0].tolist())
+    tilt_zero = TiltCmd(scales.alpha_rad_to_code(np.zeros(4))[0].tolist())
+    codes = sensors.imu_codes(plant)
+    boards.set_imu_codes(*codes)
+    for k in range(PREFLIGHT_MS * 1_000_000 // dt_ns):
+        host = b""
+        if k == 1:
+            host = enc.encode(Disarm()) + enc.encode(Arm())
+        elif k >= 2 and k % 2 == 0:
+            host = enc.encode(spin_hover) + (enc.encode(tilt_zero) if k == 2 else b"")
+        run_boards((k + 1) * dt_ns, host, (k + 1) * dt - PREFLIGHT_MS / 1000, flying=False)
+    t0_ns = PREFLIGHT_MS * 1_000_000  # the boards' time at the flight's t = 0
+    if last["uc"] is None or last["uc"].state != UcState.ARMED:
+        raise RuntimeError(f"the uC board did not arm before the flight: {last['uc']}")
+
+    # -- the flight --
+    stack.estimator.seed(-1.0 / params.rates.mocap_hz, plant.p_W, plant.v_W, plant.R_WB)
+    stack.on_imu(0.0, plant.alpha, np.abs(plant.wbar), plant.omega_B)
+    stack.start(np.zeros(4))
+    mocap_s = RateSampler(params.rates.mocap_hz)
+    imu_s = RateSampler(params.rates.imu_hz)
+    spin_s = RateSampler(params.rates.spin_link_hz)
+    tilt_s = RateSampler(a.servo_rate_hz)
+    host = b""
+    e_sum = e_max = 0.0
+    eR_max = [0.0, 0.0, 0.0]
+    n_err = 0
+    stable = True
+    wall0 = time.perf_counter()
+    for k in range(n_ticks):
+        t = k * dt
+        traj.sample(t, ref)
+        if imu_s.due(t):
+            boards.set_imu_codes(*sensors.imu_codes(plant))
+        run_boards(t0_ns + k * dt_ns, host, t)
+        if mocap_s.due(t):
+            stack.on_mocap(t, *sensors.mocap(plant))
+        tilt_due = tilt_s.due(t)
+        out = stack.step(t, ref, tilt_due)
+        host = b""
+        if spin_s.due(t):
+            host += enc.encode_payload(SpinCmd.TYPE, scales.spin_cmd_payload(
+                out.wbar_cmd_rad_s.tolist())[0])
+        if tilt_due:
+            host += enc.encode_payload(TiltCmd.TYPE, scales.tilt_cmd_payload(
+                out.alpha_cmd_rad.tolist())[0])
+        if last["uc"] is not None and last["uc"].state != UcState.ARMED:
+            last["not_armed_ticks"] += 1
+        e_p = ref.p_W - plant.p_W
+        en = math.sqrt(float(e_p @ e_p))
+        R_BD = plant.R_WB.T @ ref.R_WD
+        e_R = (0.5 * (R_BD[2, 1] - R_BD[1, 2]), 0.5 * (R_BD[0, 2] - R_BD[2, 0]),
+               0.5 * (R_BD[1, 0] - R_BD[0, 1]))
+        if not math.isfinite(en) or en > 5.0:
+            stable = False
+            break
+        e_sum += en
+        e_max = max(e_max, en)
+        n_err += 1
+        for i in range(3):
+            eR_max[i] = max(eR_max[i], abs(e_R[i]))
+        plant.set_servo_input(delay.value_at(t))
+        plant.step(dt, params.rates.plant_substeps)
+    wall_s = time.perf_counter() - wall0
+    sim_s = n_err * dt
+    summary = {
+        "scenario": cfg.scenario, "boards": cfg.boards, "duration_s": round(sim_s, 6),
+        "stable": stable and n_err == n_ticks,
+        "position_error_m": {"mean": e_sum / n_err if n_err else math.nan, "max": e_max},
+        "orientation_error_rad": {"max_roll": eR_max[0], "max_pitch": eR_max[1],
+                                  "max_yaw": eR_max[2]},
+        "imu_data_frames": last["imu_data"],
+        "uc_not_armed_ticks": last["not_armed_ticks"],
+        "host_imu_link": imu_dec.counters.as_dict(),
+        "host_uc_link": uc_dec.counters.as_dict(),
+        "uc_status": None if last["uc"] is None else last["uc"].fields(),
+        "imu_status": None if last["imu"] is None else last["imu"].fields(),
+        "wall_s": round(wall_s, 3), "realtime_factor": round(sim_s / wall_s, 3) if wall_s else None,
+    }
+    if cfg.boards == "firmware":
+        from holofc.sim.fw_boards import IMU, UC
+
+        uc, imu = boards.stats(UC), boards.stats(IMU)
+        summary["simavr"] = {
+            "uc_loop_max_ms": uc["loop_max_cycles"] / 20_000,
+            "imu_loop_max_ms": imu["loop_max_cycles"] / 20_000,
+            "bus_contests": uc["bus_contests"], "uc_arb_lost": uc["twi_arb_lost"],
+            "imu_arb_lost": imu["twi_arb_lost"], "bus_recoveries": uc["bus_gpio_stops"],
+            "blctrl_writes": uc["blctrl_writes"], "blctrl_reads": uc["blctrl_reads"],
+        }
+        boards.close()
+    return summary
+
+
+def _servo_angle(pulse_us: float):
+    from holofc.sim.fw_boards import servo_alpha_rad
+
+    return servo_alpha_rad(pulse_us)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--scenario", default="hover", choices=("hover", "rotate", "eight"))
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="seconds (default: the scenario's own)")
+    p.add_argument("--boards", default="firmware", choices=BOARDS)
+    p.add_argument("--seed", type=int, default=0)
+    args = p.parse_args(argv)
+    s = fly(FlightConfig(args.scenario, args.duration, args.boards, args.seed))
+    print(json.dumps(s, indent=1))
+    return 0 if s["stable"] else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
