@@ -12,7 +12,6 @@ codec on a live link.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
 
 import pytest
 
@@ -40,99 +39,9 @@ if not _missing:
     )
     from holofc.protocol.framing import encode_frame
     from holofc.sim.fw_boards import FirmwareBoards, build_firmware
+    from holofc.sim.fw_host import MS, HostRig
 
 PORF, EXTRF, WDRF = 0x01, 0x02, 0x08
-MS = 1_000_000
-TICK_NS = 2 * MS
-BYTE_NS = 80_000  # 10 bit times at 125000 baud
-
-
-@dataclass
-class Rig:
-    """The host's view of both boards, stepped 2 ms at a time (the daemon's tick)."""
-
-    fw: FirmwareBoards
-    enc: Encoder = field(default_factory=lambda: Encoder(Link.HOST_TO_UC))
-    uc_dec: FrameDecoder = field(default_factory=FrameDecoder)
-    imu_dec: FrameDecoder = field(default_factory=FrameDecoder)
-    statuses: list = field(default_factory=list)   # (t_ns, UcStatus)
-    imu_frames: list = field(default_factory=list)  # (t_ns, Frame)
-    setpoints: list = field(default_factory=list)   # (t_ns, motor, code)
-    resets: list = field(default_factory=list)      # (t_ns, board, mcusr)
-    pending: list = field(default_factory=list)     # (bytes, a valid SPIN_CMD?)
-    spin_in_ns: list = field(default_factory=list)  # last byte of each valid SPIN_CMD in
-    line_free_ns: int = 0
-
-    @property
-    def t_ns(self) -> int:
-        return self.fw.now_ns
-
-    def send(self, *msgs) -> None:
-        for m in msgs:
-            self.pending.append((self.enc.encode(m), isinstance(m, SpinCmd)))
-
-    def send_raw(self, data: bytes) -> None:
-        self.pending.append((data, False))
-
-    def run(self, ms: float, spin=None, every_ms: float = 4.0) -> None:
-        """Advance `ms`; with `spin`, a SPIN_CMD every `every_ms` (250 Hz)."""
-        end = self.t_ns + round(ms * MS)
-        next_spin = self.t_ns
-        while self.t_ns < end:
-            if spin is not None and self.t_ns >= next_spin:
-                self.send(SpinCmd(spin))
-                next_spin += round(every_ms * MS)
-            self.step(min(TICK_NS, end - self.t_ns))
-
-    def step(self, dt_ns: int = TICK_NS) -> None:
-        # the bytes go out back to back from now: when each SPIN_CMD is complete at the board
-        for chunk, spin in self.pending:
-            self.line_free_ns = max(self.line_free_ns, self.t_ns) + BYTE_NS * len(chunk)
-            if spin:
-                self.spin_in_ns.append(self.line_free_ns)
-        data = b"".join(chunk for chunk, _ in self.pending)
-        self.pending = []
-        s = self.fw.advance(self.t_ns + dt_ns, data)
-        self.setpoints += s.setpoints
-        self.resets += s.resets
-        for f, t in _frames(self.uc_dec, s.uc_bytes, s.uc_times_ns):
-            self.statuses.append((t, f.msg))
-        self.imu_frames += [(t, f) for f, t in _frames(self.imu_dec, s.imu_bytes,
-                                                        s.imu_times_ns)]
-
-    def wait_state(self, state, within_ms: float = 50.0):
-        start = len(self.statuses)
-        end = self.t_ns + round(within_ms * MS)
-        while self.t_ns < end:
-            self.step()
-            for t, st in self.statuses[start:]:
-                if st.state == state:
-                    return t, st
-        raise AssertionError(f"no UC_STATUS with state {state!r} within {within_ms} ms")
-
-    def motors_at(self, t_ns: int) -> tuple[int, ...]:
-        m = [0, 0, 0, 0]
-        for t, i, code in self.setpoints:
-            if t <= t_ns:
-                m[i] = code
-        return tuple(m)
-
-    def first_all_zero_after(self, t_ns: int) -> int:
-        m = list(self.motors_at(t_ns))
-        for t, i, code in self.setpoints:
-            if t > t_ns:
-                m[i] = code
-                if m == [0, 0, 0, 0]:
-                    return t
-        raise AssertionError("the motors never all got 0")
-
-
-def _frames(dec, data: bytes, times: list[int]):
-    """(frame, time of its last byte) for every frame completed by `data`."""
-    out = []
-    for b, t in zip(data, times, strict=True):
-        out += [(f, t) for f in dec.feed(bytes((b,)))]
-    return out
 
 
 @pytest.fixture(scope="module")
@@ -144,14 +53,13 @@ def built() -> None:
 def rig(built):
     fw = FirmwareBoards(build=False)
     try:
-        yield Rig(fw)
+        yield HostRig(fw)
     finally:
         fw.close()
 
 
-def arm(rig: Rig) -> int:
-    rig.send(Arm())
-    return rig.wait_state(UcState.ARMED)[0]
+def arm(rig: HostRig) -> int:
+    return rig.arm()
 
 
 def test_boot_status_baud_and_blctrl_refresh(rig):
@@ -162,8 +70,8 @@ def test_boot_status_baud_and_blctrl_refresh(rig):
     st = rig.statuses[0][1]
     assert st.state == UcState.DISARMED and st.reset_cause == PORF and st.fw_version == 1
     assert st.i2c_errors == 0
-    # both UARTs at 125000 baud exactly: 10 bit times of 160 cycles (20 MHz / 125000)
-    assert rig.fw.stats(UC)["uart_byte_cycles"] == rig.fw.stats(IMU)["uart_byte_cycles"] == 1600
+    # both UARTs at 250000 baud exactly: 10 bit times of 80 cycles (20 MHz / 250000)
+    assert rig.fw.stats(UC)["uart_byte_cycles"] == rig.fw.stats(IMU)["uart_byte_cycles"] == 800
     # zeros to every BL-Ctrl, 250 a second, while disarmed
     last_second = [m for t, m, c in rig.setpoints if 200 * MS <= t < 1200 * MS]
     assert [last_second.count(i) for i in range(4)] == [250] * 4
@@ -198,23 +106,13 @@ def test_arm_disarm_stop_transitions(rig):
     assert rig.statuses[-1][1].rx_crc_errors == 0 and rig.uc_dec.counters.lost == 0
 
 
-def _stop_delay_ms(rig: Rig, t_last_ns: int) -> float:
-    """Motors all at 0 this long after the last valid SPIN_CMD; the UC_STATUS follows."""
-    zero_ns = rig.first_all_zero_after(t_last_ns)
-    stopped = [(t, st) for t, st in rig.statuses
-               if t > t_last_ns and st.state == UcState.STOPPED_TIMEOUT]
-    assert stopped and stopped[0][1].timeouts == 1
-    assert 0 < stopped[0][0] - zero_ns < 3 * MS  # reported at once (20 bytes = 1.6 ms)
-    return (zero_ns - t_last_ns) / MS
-
-
 def test_motor_stop_100_ms_after_the_last_spin_cmd(rig):
     rig.run(10)
     arm(rig)
     rig.run(200, spin=(100, 100, 100, 100))
     assert rig.motors_at(rig.t_ns) == (100,) * 4
     rig.run(150)
-    delay = _stop_delay_ms(rig, rig.spin_in_ns[-1])
+    delay = rig.stop_delay_ms(rig.spin_in_ns[-1])
     # 100 ms judged on the ms clock (0.8 ms tick), then four writes of ~0.11 ms
     assert 100.0 <= delay <= 101.5, delay
     print(f"motor stop {delay:.3f} ms (simulated) after the last SPIN_CMD")
@@ -232,7 +130,7 @@ def test_motor_stop_under_a_stream_of_bad_crc_frames(rig):
         frame[6 + k % 4] ^= 0x10
         rig.send_raw(bytes(frame))
         rig.run(4)
-    delay = _stop_delay_ms(rig, t_last)
+    delay = rig.stop_delay_ms(t_last)
     assert 100.0 <= delay <= 101.5, delay
     print(f"motor stop {delay:.3f} ms after the last valid SPIN_CMD, bad CRCs all along")
     assert max(c for _, _, c in rig.setpoints) == 80  # 200 never reached a BL-Ctrl
@@ -248,7 +146,7 @@ def test_arm_while_armed_does_not_keep_the_motors_on(rig):
     for _ in range(20):  # a host that retries ARM every 10 ms, and nothing else
         rig.send(Arm())
         rig.run(10)
-    delay = _stop_delay_ms(rig, t_last)
+    delay = rig.stop_delay_ms(t_last)
     assert 100.0 <= delay <= 101.5, delay
 
 
@@ -283,11 +181,13 @@ def test_bus_recovery_when_a_blctrl_holds_sda_low(rig):
     rig.run(150)
     bus = rig.fw.stats(UC)
     assert bus["bus_gpio_stops"] >= 1 and bus["bus_stuck"] == 0
-    delay = _stop_delay_ms(rig, t_last)
+    delay = rig.stop_delay_ms(t_last)
     assert 100.0 <= delay <= 102.0, delay
     print(f"motor stop {delay:.3f} ms after the last SPIN_CMD, a BL-Ctrl having held SDA low")
     rig.run(100)
-    assert rig.statuses[-1][1].i2c_errors >= 1  # counted, and now in UC_STATUS
+    # counted by the board(s) whose transfer met the stuck bus, in UC_STATUS / IMU_STATUS
+    imu_errors = [f.msg.i2c_errors for _, f in rig.imu_frames if f.type == 0x02][-1]
+    assert rig.statuses[-1][1].i2c_errors + imu_errors >= 1
     # the IMU board's reads waited out the recovery (or failed once): its stream goes on
     t_imu = [t for t, f in rig.imu_frames if f.type == 0x01]
     assert max(b - a for a, b in zip(t_imu, t_imu[1:], strict=False)) < 5 * MS
@@ -316,16 +216,26 @@ def test_a_bus_held_low_for_ever_costs_bounded_time(rig):
     assert rig.statuses[-1][1].state == UcState.ARMED  # the link is fine; the bus is not
 
 
-def test_clock_stretching_blctrls_cost_bounded_time(rig):
+@pytest.mark.parametrize("stretch_us, ok", [(100, True), (1000, False)])
+def test_clock_stretching_blctrls_cost_bounded_time(rig, stretch_us, ok):
+    """100 us of stretching a byte fits the 200 us wait; 1 ms does not: every transfer
+    then fails (counted) and the loops stay bounded, far from the watchdog."""
     rig.run(10)
     arm(rig)
     for i in range(4):
-        rig.fw.set_blctrl_fault(i, stretch_ns=150_000)  # 150 us a byte: within the wait
+        rig.fw.set_blctrl_fault(i, stretch_ns=stretch_us * 1000)
     rig.run(200, spin=(30, 30, 30, 30))
     for b in (UC, IMU):
-        assert rig.fw.stats(b)["loop_max_cycles"] / 20_000 < 5.0
-    assert rig.motors_at(rig.t_ns) == (30,) * 4
-    assert rig.statuses[-1][1].i2c_errors == 0
+        st = rig.fw.stats(b)
+        assert st["loop_max_cycles"] / 20_000 < 5.0 and st["resets"] == 0
+    if ok:
+        assert rig.motors_at(rig.t_ns) == (30,) * 4
+        assert rig.statuses[-1][1].i2c_errors == 0
+    else:
+        assert rig.statuses[-1][1].i2c_errors > 100
+    print(f"stretching {stretch_us} us a byte: loop max "
+          f"{rig.fw.stats(UC)['loop_max_cycles'] / 20_000:.2f} ms (uC), "
+          f"{rig.fw.stats(IMU)['loop_max_cycles'] / 20_000:.2f} ms (IMU)")
 
 
 def test_a_restarted_host_is_heard_at_seq_0(rig):
@@ -369,7 +279,7 @@ def test_external_reset_while_flying(rig):
     t_reset = rig.t_ns
     rig.fw.reset(UC)
     rig.run(200, spin=(90, 91, 92, 93))  # the host keeps streaming
-    assert (t_reset, UC, EXTRF) in rig.resets
+    assert [(b, m) for t, b, m in rig.resets if 0 <= t - t_reset < 1000] == [(UC, EXTRF)]
     zero = rig.first_all_zero_after(t_reset)
     assert zero - t_reset < 2 * MS  # C start-up + init, then four writes
     assert all(c == 0 for t, _, c in rig.setpoints if t > t_reset)
@@ -451,9 +361,56 @@ def test_same_inputs_same_bytes(built):
     runs = []
     for _ in range(2):
         with FirmwareBoards(build=False) as fw:
-            r = Rig(fw)
+            r = HostRig(fw)
             r.run(10)
             arm(r)
             r.run(60, spin=(50, 60, 70, 80))
             runs.append((r.statuses, [(t, f) for t, f in r.imu_frames], r.setpoints))
     assert runs[0] == runs[1]
+
+
+def test_imu_path_delay(built):
+    """How old the body rate is when the host reads it: a 5 Hz sine on the X gyro's
+    ADXRS610, read at the host's 2 ms ticks with the IMU board's phase as fw_flight (and
+    the daemon's phase lock) sets it: the 4 ms ADC mean (2 ms), 21 bytes at 250000 baud
+    (0.84 ms), the wait for the tick. The emulated boards have none of it."""
+    import numpy as np
+
+    from holofc.sim.fw_flight import IMU_PHASE_NS
+
+    amp, f = 3.0, 5.0
+    with FirmwareBoards(build=False, imu_power_on_ns=IMU_PHASE_NS) as fw:
+        dec = FrameDecoder()
+        t_read, rate = [], []
+        for k in range(1, 701):
+            t = k * 2e-3  # the plant's state at the end of the step, held on the ADC
+            s = fw.advance(k * 2 * MS, alpha_rad=[0.0] * 4, wbar_rad_s=[0.0] * 4,
+                           omega_B_rad_s=[amp * math.sin(2 * math.pi * f * t), 0.0, 0.0])
+            for fr in dec.feed(s.imu_bytes):
+                if fr.type == 0x01 and k > 100:
+                    t_read.append(t)
+                    rate.append(scales.gyro_code_to_rad_s(fr.msg.gyro_code[0]))
+    t_read, rate = np.array(t_read), np.array(rate)
+    delays = np.arange(0.0, 8e-3, 1e-4)
+    err = [np.mean((rate - amp * np.sin(2 * math.pi * f * (t_read - d))) ** 2) for d in delays]
+    delay_ms = delays[int(np.argmin(err))] * 1e3
+    print(f"IMU path delay {delay_ms:.1f} ms (rms {math.sqrt(min(err)):.4f} rad/s)")
+    assert 2.5 <= delay_ms <= 3.6
+
+
+def test_hostile_bytes_at_line_rate_do_not_stall_the_board(rig):
+    """The line full of false headers (VERSION right, unknown TYPE, LEN 32, one every 6
+    bytes: each waits for 40 bytes and costs a CRC): the board keeps its loop short and
+    stops the motors 100 ms after the last valid SPIN_CMD."""
+    rig.run(10)
+    arm(rig)
+    rig.run(40, spin=(90, 90, 90, 90))
+    t_last = rig.spin_in_ns[-1]
+    unit = bytes((0xA5, 0x5A, 0x02, 0x7E, 0x00, 0x20))
+    for _ in range(100):  # 200 ms at 250000 baud: 50 bytes per 2 ms
+        rig.send_raw((unit * 9)[:50])
+        rig.step()
+    delay = rig.stop_delay_ms(t_last)
+    assert 100.0 <= delay <= 101.5, delay
+    assert rig.fw.stats(UC)["loop_max_cycles"] / 20_000 < 5.0
+    assert rig.fw.stats(UC)["rx_lost"] == 0

@@ -42,15 +42,31 @@ PROTO_STATIC_ASSERT(PROTO_LEN_IMU_STATUS == 1 + 1 + 4 + 2 + 2 + 2, imu_status_le
 PROTO_STATIC_ASSERT(PROTO_LEN_UC_STATUS == 4 + 2 + 2 + 2 + 2, uc_status_len);
 PROTO_STATIC_ASSERT(PROTO_LEN_IMU_DATA <= PROTO_MAX_PAYLOAD, max_payload);
 PROTO_STATIC_ASSERT(PROTO_MAX_FRAME < 256, frame_len_fits_u8);
+PROTO_STATIC_ASSERT(PROTO_DEC_BUF < 256, decoder_offsets_fit_u8);
 
+/* A switch, not a scan of the table: the decoder asks for every candidate header. */
 static const proto_info_t *proto_info(uint8_t type)
 {
-    for (unsigned i = 0; i < PROTO_IX_COUNT; ++i) {
-        if (proto_table[i].type == type) {
-            return &proto_table[i];
-        }
+    switch (type) {
+    case PROTO_T_IMU_DATA:
+        return &proto_table[PROTO_IX_IMU_DATA];
+    case PROTO_T_IMU_STATUS:
+        return &proto_table[PROTO_IX_IMU_STATUS];
+    case PROTO_T_SPIN_CMD:
+        return &proto_table[PROTO_IX_SPIN_CMD];
+    case PROTO_T_TILT_CMD:
+        return &proto_table[PROTO_IX_TILT_CMD];
+    case PROTO_T_ARM:
+        return &proto_table[PROTO_IX_ARM];
+    case PROTO_T_DISARM:
+        return &proto_table[PROTO_IX_DISARM];
+    case PROTO_T_STOP:
+        return &proto_table[PROTO_IX_STOP];
+    case PROTO_T_UC_STATUS:
+        return &proto_table[PROTO_IX_UC_STATUS];
+    default:
+        return NULL;
     }
-    return NULL;
 }
 
 int proto_payload_len(uint8_t type)
@@ -91,19 +107,23 @@ uint16_t proto_crc16_table_entry(uint8_t i)
     return PROTO_FLASH_U16(&crc_table[i]);
 }
 
-/* One lookup per byte: ~15 cycles on the AVR instead of ~105 bit by bit (hostile
- * garbage at line rate cost 64 % of the uC board's CPU with the bitwise loop). */
-uint16_t proto_crc16_update(uint16_t crc, uint8_t byte)
+/* One lookup per byte (the bit-by-bit loop it replaces took ~105 cycles a byte). */
+static inline uint16_t crc_step(uint16_t crc, uint8_t byte)
 {
     uint8_t ix = (uint8_t)((crc >> 8) ^ byte);
     return (uint16_t)((uint16_t)(crc << 8) ^ PROTO_FLASH_U16(&crc_table[ix]));
+}
+
+uint16_t proto_crc16_update(uint16_t crc, uint8_t byte)
+{
+    return crc_step(crc, byte);
 }
 
 uint16_t proto_crc16(const uint8_t *data, size_t len)
 {
     uint16_t crc = PROTO_CRC_INIT;
     for (size_t i = 0; i < len; ++i) {
-        crc = proto_crc16_update(crc, data[i]);
+        crc = crc_step(crc, data[i]);
     }
     return crc;
 }
@@ -447,11 +467,12 @@ void proto_decoder_init(proto_decoder_t *d)
     memset(d, 0, sizeof *d);
 }
 
-/* Removes the first n buffered bytes. */
+/* Removes the first n buffered bytes (the start moves: no copy). */
 static void dec_shift(proto_decoder_t *d, uint8_t n)
 {
-    memmove(d->buf, &d->buf[n], (size_t)(d->len - n));
     d->len = (uint8_t)(d->len - n);
+    d->start = d->len == 0 ? 0u : (uint8_t)(d->start + n);
+    d->need = 0; /* a new candidate: parse it */
 }
 
 /*
@@ -494,22 +515,23 @@ static bool never_duplicate(uint8_t type)
     return type == PROTO_T_DISARM || type == PROTO_T_STOP;
 }
 
-static void dec_accept(proto_decoder_t *d, uint8_t frame_len, proto_frame_cb cb, void *ctx)
+static void dec_accept(proto_decoder_t *d, const uint8_t *f, uint8_t frame_len,
+                       proto_frame_cb cb, void *ctx)
 {
-    uint8_t type = d->buf[3];
-    uint8_t seq = d->buf[4];
-    uint8_t len = d->buf[5];
+    uint8_t type = f[3];
+    uint8_t seq = f[4];
+    uint8_t len = f[5];
     proto_msg_t msg;
-    proto_result_t r = proto_decode_payload(type, &d->buf[PROTO_HEADER_LEN], len, &msg);
+    proto_result_t r = proto_decode_payload(type, &f[PROTO_HEADER_LEN], len, &msg);
     /*
      * A good CRC consumes the whole frame, except that its last bytes, when they read
      * SYNC0 (SYNC1), may also start the next frame: a frame cut short by exactly those
      * bytes was completed by the next frame's sync (rule 6).
      */
     uint8_t shared = 0;
-    if (d->buf[frame_len - 2u] == PROTO_SYNC0 && d->buf[frame_len - 1u] == PROTO_SYNC1) {
+    if (f[frame_len - 2u] == PROTO_SYNC0 && f[frame_len - 1u] == PROTO_SYNC1) {
         shared = 2;
-    } else if (d->buf[frame_len - 1u] == PROTO_SYNC0) {
+    } else if (f[frame_len - 1u] == PROTO_SYNC0) {
         shared = 1;
     }
     dec_shift(d, (uint8_t)(frame_len - shared));
@@ -547,12 +569,13 @@ static void dec_accept(proto_decoder_t *d, uint8_t frame_len, proto_frame_cb cb,
 static void dec_parse(proto_decoder_t *d, proto_frame_cb cb, void *ctx)
 {
     for (;;) {
+        const uint8_t *f = &d->buf[d->start];
         if (d->len == 0) {
             return;
         }
         if (d->shared > 0) {
             /* bytes of the last good frame: a start only if they read SYNC0 SYNC1 */
-            if (d->buf[0] != PROTO_SYNC0 || (d->len >= 2 && d->buf[1] != PROTO_SYNC1)) {
+            if (f[0] != PROTO_SYNC0 || (d->len >= 2 && f[1] != PROTO_SYNC1)) {
                 d->shared--;
                 dec_shift(d, 1);
                 continue;
@@ -561,14 +584,14 @@ static void dec_parse(proto_decoder_t *d, proto_frame_cb cb, void *ctx)
                 return;
             }
         } else {
-            if (d->buf[0] != PROTO_SYNC0) {
+            if (f[0] != PROTO_SYNC0) {
                 dec_skip(d);
                 continue;
             }
             if (d->len < 2) {
                 return;
             }
-            if (d->buf[1] != PROTO_SYNC1) {
+            if (f[1] != PROTO_SYNC1) {
                 dec_skip(d); /* the SYNC0 was not a sync; the next byte may be */
                 continue;
             }
@@ -577,9 +600,9 @@ static void dec_parse(proto_decoder_t *d, proto_frame_cb cb, void *ctx)
         if (d->len < PROTO_HEADER_LEN) {
             return;
         }
-        uint8_t version = d->buf[2];
-        uint8_t type = d->buf[3];
-        uint8_t len = d->buf[5];
+        uint8_t version = f[2];
+        uint8_t type = f[3];
+        uint8_t len = f[5];
         if (version != PROTO_VERSION) {
             dec_reject(d, &d->c.version_mismatch);
             continue;
@@ -595,16 +618,17 @@ static void dec_parse(proto_decoder_t *d, proto_frame_cb cb, void *ctx)
         }
         uint8_t frame_len = (uint8_t)(PROTO_OVERHEAD + len);
         if (d->len < frame_len) {
+            d->need = frame_len; /* the header is fine: judged again when complete */
             return;
         }
-        uint16_t crc = proto_crc16(&d->buf[2], (size_t)PROTO_HEADER_LEN - 2u + len);
-        uint16_t got = (uint16_t)(((uint16_t)d->buf[PROTO_HEADER_LEN + len] << 8) |
-                                  d->buf[PROTO_HEADER_LEN + len + 1u]);
+        uint16_t crc = proto_crc16(&f[2], (size_t)PROTO_HEADER_LEN - 2u + len);
+        uint16_t got = (uint16_t)(((uint16_t)f[PROTO_HEADER_LEN + len] << 8) |
+                                  f[PROTO_HEADER_LEN + len + 1u]);
         if (crc != got) {
             dec_reject(d, &d->c.crc_errors);
             continue;
         }
-        dec_accept(d, frame_len, cb, ctx);
+        dec_accept(d, f, frame_len, cb, ctx);
     }
 }
 
@@ -612,8 +636,15 @@ void proto_decoder_feed(proto_decoder_t *d, const uint8_t *data, size_t n, proto
                         void *ctx)
 {
     for (size_t i = 0; i < n; ++i) {
-        /* dec_parse leaves at most one incomplete candidate (< PROTO_MAX_FRAME bytes). */
-        d->buf[d->len++] = data[i];
-        dec_parse(d, cb, ctx);
+        /* dec_parse leaves at most one incomplete candidate (< PROTO_MAX_FRAME bytes) */
+        if (d->start + d->len == PROTO_DEC_BUF) {
+            memmove(d->buf, &d->buf[d->start], d->len);
+            d->start = 0;
+        }
+        d->buf[d->start + d->len] = data[i];
+        d->len++;
+        if (d->len >= d->need) {
+            dec_parse(d, cb, ctx);
+        }
     }
 }

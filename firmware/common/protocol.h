@@ -222,9 +222,15 @@ uint32_t proto_counter_get(const proto_counters_t *c, unsigned index);
 
 typedef void (*proto_frame_cb)(void *ctx, const proto_msg_t *msg);
 
+/* Twice a frame: bytes dropped from the front cost nothing until the end is reached,
+ * then one move (hostile bytes used to cost a move of the candidate per byte). */
+#define PROTO_DEC_BUF (2u * PROTO_MAX_FRAME)
+
 typedef struct {
-    uint8_t buf[PROTO_MAX_FRAME]; /* candidate frame, buf[0] is SYNC0 once len >= 1 */
+    uint8_t buf[PROTO_DEC_BUF];   /* the candidate is buf[start .. start + len) */
+    uint8_t start;
     uint8_t len;
+    uint8_t need;                 /* bytes the candidate needs before it is parsed again */
     uint8_t shared;               /* leading bytes that also ended the last good frame */
     bool hunting;                 /* inside a hunt that has skipped a byte */
     bool have_last_seq;

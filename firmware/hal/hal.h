@@ -14,7 +14,7 @@
 #include <stdint.h>
 
 #define HAL_F_CPU 20000000UL
-#define HAL_UART_BAUD 125000UL /* docs/protocol.md: UBRR = 9, U2X off: exact at 20 MHz */
+#define HAL_UART_BAUD 250000UL /* docs/protocol.md: UBRR = 4, U2X off: exact at 20 MHz */
 #define HAL_UART_UBRR (HAL_F_CPU / (16UL * HAL_UART_BAUD) - 1UL)
 #define HAL_UART_RX_SIZE 256u  /* power of two: u8 indices wrap by themselves */
 #define HAL_UART_TX_SIZE 256u
@@ -45,9 +45,10 @@ uint16_t hal_uart_rx_dropped(void);                   /* RX ring full or hardwar
  * One transfer, all its attempts, takes at most HAL_I2C_TRANSFER_US plus a bus
  * recovery (~0.1 ms): four per main-loop iteration stay far inside HAL_WDT_TIMEOUT_MS.
  */
-#define HAL_I2C_WAIT_US 200u     /* one wait: 4 bytes at 200 kHz, room for clock stretching
-                                  * or the other master's transfer (a START waits for it) */
-#define HAL_I2C_TRANSFER_US 600u /* one transfer, retries after lost arbitration included */
+#define HAL_I2C_WAIT_US 200u     /* one byte's wait: 45 us at 200 kHz, room for stretching */
+#define HAL_I2C_TRANSFER_US 750u /* one transfer, retries after lost arbitration included;
+                                  * a START may wait this long: the other master's whole
+                                  * transfer, clock stretching included */
 typedef enum {
     HAL_I2C_OK = 0,
     HAL_I2C_NACK,     /* address or data not acknowledged */

@@ -13,6 +13,11 @@ uint16_t imu_alpha_code(const imu_alpha_cal_t *cal, uint16_t adc)
 {
     int32_t lo = cal->adc_at_min;
     int32_t hi = cal->adc_at_max;
+    if (lo == 0 && hi == (int32_t)PROTO_CODE10_MAX) {
+        /* the default calibration is the identity: no 32-bit division (~800 cycles a
+         * servo, in front of every IMU_DATA) */
+        return adc > PROTO_CODE10_MAX ? PROTO_CODE10_MAX : adc;
+    }
     if (lo == hi) {
         return PROTO_CODE10_MAX / 2u; /* unusable calibration: report mid-scale, not garbage */
     }

@@ -816,7 +816,7 @@ cosim_t *cosim_new(const char *uc_elf, const char *imu_elf, const uint64_t power
     }
     c->owner = c->contender = -1;
     c->scl = c->sda = 1;
-    c->host_byte_cycles = 10u * (uint64_t)COSIM_HZ / (host_baud ? host_baud : 125000u);
+    c->host_byte_cycles = 10u * (uint64_t)COSIM_HZ / (host_baud ? host_baud : 250000u);
     q_init(&c->setpoints, sizeof(cosim_setpoint_t));
     q_init(&c->resets, sizeof(cosim_reset_t));
     for (int i = 0; i < COSIM_BLCTRLS; ++i) {

@@ -159,7 +159,7 @@ static void test_app_on_fake_hal(void)
         fake.now_ms++;
     }
     CHECK(fake.wdt_max_gap_ms <= 1);
-    CHECK_EQ(fake.i2c[0x29].reads, 249);
+    CHECK_EQ(fake.i2c[0x29].reads, 250); /* once at init, then after each of 249 frames */
     uint8_t tx[FAKE_TX_CAP];
     size_t n = fake_tx_take(tx, sizeof tx);
     rx_t r;
@@ -172,14 +172,35 @@ static void test_app_on_fake_hal(void)
     CHECK_EQ(r.data[10].gyro_code[0], 600);
     CHECK_EQ(r.status[0].reset_cause, PROTO_RESET_BORF);
     CHECK_EQ(imu_app_state()->tx_dropped, 0);
-    /* a BL-Ctrl that NACKs is counted once per 4 ms tick */
-    fake.i2c[0x2B].fail = HAL_I2C_NACK;
-    while (fake.now_ms < 1100) {
+    /* a speed read after a frame goes out with the next one */
+    fake.i2c[0x2A].read_value = 77;
+    for (unsigned frames = 0; frames < 2;) {
         fake.adc_sweeps = 7;
+        size_t before = fake.tx_len;
         imu_app_poll();
         fake.now_ms++;
+        frames += fake.tx_len != before;
     }
-    CHECK_EQ(imu_app_state()->i2c_errors, 25);
+    n = fake_tx_take(tx, sizeof tx);
+    memset(&r, 0, sizeof r);
+    proto_decoder_init(&r.dec);
+    proto_decoder_feed(&r.dec, tx, n, rx_cb, &r);
+    CHECK_EQ(r.ndata, 2);
+    CHECK_EQ(r.data[0].spin_code[1], 201); /* read before the change */
+    CHECK_EQ(r.data[1].spin_code[1], 77);
+    /* a BL-Ctrl that NACKs is counted once per 4 ms tick, from the frame after the
+     * first failed read */
+    fake.i2c[0x2B].fail = HAL_I2C_NACK;
+    unsigned frames = 0;
+    while (fake.now_ms < 1100) {
+        fake.adc_sweeps = 7;
+        uint16_t sent = imu_app_state()->frames_sent;
+        imu_app_poll();
+        fake.now_ms++;
+        frames += imu_app_state()->frames_sent != sent;
+    }
+    CHECK(frames >= 23);
+    CHECK_EQ(imu_app_state()->i2c_errors, frames - 1u);
 }
 
 int main(void)

@@ -553,13 +553,13 @@ static void test_arm_while_armed_does_not_refresh_the_window(void)
 
 /*
  * BL-Ctrl writes per second with the bytes arriving as on the wire: one byte every
- * 80 us (125000 baud 8N1), the main loop every 50 us, the ms clock advanced by the
+ * 40 us (250000 baud 8N1; 80 us at 125000 gives the same counts), the main loop every 50 us, the ms clock advanced by the
  * 0.8 ms tick (+1 ms on 4 of 5 ticks, hal_avr_core.c), a SPIN_CMD every 4 ms with
  * +-0.4 ms of jitter and a TILT_CMD behind every 4.5th. Before the refresh waited for
  * a frame that is arriving, a command completing just after the 4 ms deadline meant
  * a second write in that period (410-482 writes a second measured in simavr).
  */
-static unsigned writes_in_a_second(uint32_t phase_us, unsigned jitter_us)
+static unsigned writes_in_a_second(uint32_t phase_us, unsigned jitter_us, uint32_t byte_us)
 {
     uc_state_t st;
     uc_init(&st, 0, 0);
@@ -580,9 +580,9 @@ static unsigned writes_in_a_second(uint32_t phase_us, unsigned jitter_us)
         uint32_t start = t_us > free_us ? t_us : free_us;
         for (size_t b = 0; b < n; ++b) {
             line[nline] = f[b];
-            line_t_us[nline++] = start + 80u * (uint32_t)(b + 1u); /* stop bit done */
+            line_t_us[nline++] = start + byte_us * (uint32_t)(b + 1u); /* stop bit done */
         }
-        free_us = start + 80u * (uint32_t)n;
+        free_us = start + byte_us * (uint32_t)n;
     }
     unsigned writes = 0;
     size_t next = 0;
@@ -613,12 +613,19 @@ static unsigned writes_in_a_second(uint32_t phase_us, unsigned jitter_us)
 
 static void test_250_writes_a_second_with_jittery_commands(void)
 {
-    for (uint32_t phase = 0; phase < 4000u; phase += 130u) {
-        unsigned w = writes_in_a_second(phase, 400u);
-        CHECK(w >= 249u && w <= 251u); /* 250 commands in the second, +-1 at its ends */
-        if (w < 249u || w > 251u) {
-            printf("phase %u us: %u writes\n", (unsigned)phase, w);
+    /* the host's SEQ changes the frames' CRC bytes, hence rule 6's shared bytes */
+    for (unsigned seq0 = 0; seq0 < 256; seq0 += 51) {
+    for (uint32_t byte_us = 40u; byte_us <= 80u; byte_us += 40u) {
+        for (uint32_t phase = 0; phase < 4000u; phase += 130u) {
+            host_seq = (uint8_t)seq0;
+            unsigned w = writes_in_a_second(phase, 400u, byte_us);
+            CHECK(w >= 249u && w <= 251u); /* 250 commands in the second, +-1 at its ends */
+            if (w < 249u || w > 251u) {
+                printf("SEQ %u, phase %u us, %u us a byte: %u writes\n", seq0, (unsigned)phase,
+                       (unsigned)byte_us, w);
+            }
         }
+    }
     }
 }
 

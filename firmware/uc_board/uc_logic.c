@@ -52,7 +52,7 @@ static void set_state(uc_state_t *s, uint8_t state)
     s->state_changes++;
     /* Entering ARMED: 0 until the first SPIN_CMD; any other state: motors stop. */
     memset(s->spin_code, 0, sizeof s->spin_code);
-    s->cmd_writes_in_row = 0;
+    s->spin_seen = false;
     if (state == PROTO_UC_ARMED) {
         s->last_cmd_ms = s->now_ms; /* the 100 ms window starts at ARM */
     } else {
@@ -74,11 +74,12 @@ static void on_frame(void *ctx, const proto_msg_t *m)
              * 4 ms between the gyro sample and the motors, which halves the attitude
              * loop's damping (issue 4). The refresh grid restarts from the write. */
             s->out->write_motors = true;
-            if (s->cmd_writes_in_row < 2u) {
-                s->cmd_writes_in_row++;
-            }
-            s->next_motor_ms = s->now_ms + UC_MOTOR_PERIOD_MS +
-                               (s->cmd_writes_in_row >= 2u ? UC_MOTOR_STREAM_SLACK_MS : 0u);
+            bool stream = s->spin_seen && (uint32_t)(s->now_ms - s->last_spin_ms) <=
+                                              UC_MOTOR_PERIOD_MS + UC_MOTOR_STREAM_SLACK_MS;
+            s->spin_seen = true;
+            s->last_spin_ms = s->now_ms;
+            s->next_motor_ms =
+                s->now_ms + UC_MOTOR_PERIOD_MS + (stream ? UC_MOTOR_STREAM_SLACK_MS : 0u);
         }
         break;
     case PROTO_T_TILT_CMD:
@@ -134,7 +135,11 @@ static bool due(uint32_t now_ms, uint32_t *next_ms, uint32_t period_ms)
 
 size_t uc_step(uc_state_t *s, uint32_t now_ms, const uint8_t *rx, size_t rx_len, uc_out_t *out)
 {
-    memset(out, 0, sizeof *out);
+    /* out->tx is filled up to tx_len: clearing its 200 bytes every iteration cost ~450
+     * cycles of a main loop that runs every ~0.1 ms */
+    out->write_motors = false;
+    out->servo_changed = false;
+    out->tx_len = 0;
     s->out = out;
     s->now_ms = now_ms;
 
@@ -144,13 +149,14 @@ size_t uc_step(uc_state_t *s, uint32_t now_ms, const uint8_t *rx, size_t rx_len,
     }
 
     size_t n = rx_len < UC_RX_CHUNK ? rx_len : UC_RX_CHUNK;
-    proto_decoder_feed(&s->dec, rx, n, on_frame, s);
+    if (n > 0) {
+        proto_decoder_feed(&s->dec, rx, n, on_frame, s);
+    }
 
     /* The refresh, later by up to UC_MOTOR_DEFER_MS while a frame is arriving. */
     int32_t past_ms = (int32_t)(now_ms - s->next_motor_ms);
     if (past_ms >= 0 && (s->dec.len == 0 || past_ms >= (int32_t)UC_MOTOR_DEFER_MS)) {
         (void)due(now_ms, &s->next_motor_ms, UC_MOTOR_PERIOD_MS);
-        s->cmd_writes_in_row = 0;
         out->write_motors = true;
     }
     if (due(now_ms, &s->next_status_ms, UC_STATUS_PERIOD_MS)) {

@@ -29,11 +29,12 @@
 /*
  * The refresh must not fire just before a command that is a little late (the host's
  * jitter, the 0.8 ms tick of the ms clock): that was two writes in the period, 410-482
- * a second. While SPIN_CMD streams (the last two writes were commands) the refresh
- * waits UC_MOTOR_STREAM_SLACK_MS longer, and at its deadline a frame that is arriving
- * is waited for up to UC_MOTOR_DEFER_MS: the SPIN_CMD in it is that period's write.
+ * a second. While SPIN_CMD streams (this one came within a period and the slack of the
+ * one before) the refresh waits UC_MOTOR_STREAM_SLACK_MS longer, and at its deadline a
+ * frame that is arriving is waited for up to UC_MOTOR_DEFER_MS: the SPIN_CMD in it is
+ * that period's write.
  */
-#define UC_MOTOR_STREAM_SLACK_MS 2u
+#define UC_MOTOR_STREAM_SLACK_MS 3u
 #define UC_MOTOR_DEFER_MS 2u
 #define UC_STATUS_PERIOD_MS 100u /* 10 Hz UC_STATUS */
 #define UC_RX_CHUNK 16u          /* bytes uc_step consumes per call: bounds the TX burst */
@@ -63,7 +64,8 @@ typedef struct {
     uint32_t cmd_timeout_ms;  /* UC_CMD_TIMEOUT_MS (an emulator on a stalling host widens it) */
     uint32_t last_cmd_ms;     /* last accepted SPIN_CMD, or the ARM that entered ARMED */
     uint32_t next_motor_ms;   /* refresh deadline (4 ms grid; after a command: see above) */
-    uint8_t cmd_writes_in_row; /* SPIN_CMD writes since the last refresh, up to 2 */
+    uint32_t last_spin_ms;    /* the last accepted SPIN_CMD, if spin_seen */
+    bool spin_seen;           /* a SPIN_CMD since entering ARMED */
     uint32_t next_status_ms;
     uint8_t spin_code[UC_MOTORS];
     uint16_t alpha_code[UC_MOTORS];     /* last TILT_CMD */

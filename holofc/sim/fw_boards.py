@@ -10,7 +10,7 @@ caller gives. Around them, the vehicle's parts:
   slaves: the uC board's writes are the motor setpoints, the IMU board's reads
   return the speeds you set; faults: NACK, clock stretching, SDA held low;
 - each board's UART to the host, timed on the wire (10 bit times a byte at
-  125000 baud, the firmware's rate): the host's bytes enter the uC board one
+  250000 baud, the firmware's rate): the host's bytes enter the uC board one
   after the other from the moment you hand them over, the boards' bytes come
   out dated by their stop bit;
 - the IMU board's ADC inputs, from the plant's tilt angles (servo
@@ -58,7 +58,7 @@ __all__ = ["FirmwareBoards", "FirmwareUnavailableError", "FwStep", "UC", "IMU", 
            "build_firmware", "firmware_missing", "servo_alpha_rad", "adc_mv_for_code"]
 
 UC, IMU = 0, 1
-HOST_BAUD = 125000  # the firmware's rate (hal.h HAL_UART_BAUD); docs/protocol.md
+HOST_BAUD = 250000  # the firmware's rate (hal.h HAL_UART_BAUD); docs/protocol.md
 NS_PER_CYCLE = 50   # 20 MHz
 ADC_VREF_MV = 5000
 # ADXRS610 full scale: +-300 deg/s (datasheet); the 10-bit code would reach 7.3 rad/s

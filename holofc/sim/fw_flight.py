@@ -45,6 +45,7 @@ from holofc.sim.sensors_sim import SensorSuite
 __all__ = ["FlightConfig", "fly", "PREFLIGHT_MS"]
 
 PREFLIGHT_MS = 60  # boot (< 2 ms), DISARM, ARM, hover SPIN_CMDs before the plant moves
+IMU_PHASE_NS = 1_850_000  # the IMU board's power-on after the uC board's (see fly)
 BOARDS = ("firmware", "logic")
 
 
@@ -55,19 +56,25 @@ class FlightConfig:
     boards: str = "firmware"       # firmware (simavr) or logic (the emulated boards)
     seed: int = 0
     noise: bool = True
+    # logic boards only: their IMU frames reach the host this many ticks late (the
+    # firmware's IMU path takes 3.1 ms more: its 4 ms ADC mean, 0.84 ms on the wire)
+    imu_delay_ticks: int = 0
 
     def __post_init__(self) -> None:
         if self.boards not in BOARDS:
             raise ValueError(f"boards {self.boards!r}: must be one of {', '.join(BOARDS)}")
+        if self.imu_delay_ticks and self.boards != "logic":
+            raise ValueError("imu_delay_ticks is for boards='logic' (the firmware has its own)")
 
 
 class _LogicBoards:
     """The emulated boards behind the same calls as FirmwareBoards (bytes at once)."""
 
-    def __init__(self) -> None:
+    def __init__(self, imu_delay_ticks: int = 0) -> None:
         from holofc.sim.emu_boards import ImuBoard, UcBoard
 
         self.uc, self.imu = UcBoard(), ImuBoard()
+        self.imu_queue = [b""] * imu_delay_ticks  # bytes per tick, oldest first
         self.codes = None
         self.motor_code = [0, 0, 0, 0]
         self.tilt_code: tuple[int, ...] | None = None
@@ -80,6 +87,9 @@ class _LogicBoards:
         imu = b""
         if self.imu.tick_due(now_ms):
             imu = b"".join(self.imu.frames(now_ms, *self.codes))
+        if self.imu_queue:
+            self.imu_queue.append(imu)
+            imu = self.imu_queue.pop(0)
         out = self.uc.step(now_ms, host)
         if out.write_motors:
             self.motor_code = list(out.motor_code)
@@ -108,14 +118,20 @@ def fly(cfg: FlightConfig, params: Params | None = None) -> dict:
     plant.set_state(ref.p_W, ref.v_W, ref.R_WD, ref.omega_D, np.zeros(4), wbar0)
     plant.set_motor_setpoint(np.abs(wbar0))
     sensors = SensorSuite(params, np.random.default_rng(cfg.seed), noise=cfg.noise)
+    if cfg.boards == "firmware":
+        sensors.imu_dt_s = dt  # sampled every tick (the gyro model's bias walk per call)
     delay = DelayLine(4, a.servo_delay_s, capacity=int(a.servo_delay_s / dt) + 64, initial=0.0)
 
     if cfg.boards == "firmware":
         from holofc.sim.fw_boards import FirmwareBoards
 
-        boards = FirmwareBoards()
+        # the IMU board's 4 ms frames complete 1.8-2.0 ms after a host tick when both
+        # boards boot at 0 (the ms tick, 21 bytes at 250000 baud), some just after the
+        # next one: booted 1.85 ms later they complete 0.1-0.3 ms before a host tick, as
+        # the daemon's phase lock puts them
+        boards = FirmwareBoards(imu_power_on_ns=IMU_PHASE_NS)
     else:
-        boards = _LogicBoards()
+        boards = _LogicBoards(cfg.imu_delay_ticks)
     enc = Encoder(Link.HOST_TO_UC)
     imu_dec, uc_dec = FrameDecoder(), FrameDecoder()
     last = {"uc": None, "imu": None, "imu_data": 0, "not_armed_ticks": 0}
@@ -183,7 +199,9 @@ def fly(cfg: FlightConfig, params: Params | None = None) -> dict:
     for k in range(n_ticks):
         t = k * dt
         traj.sample(t, ref)
-        if imu_s.due(t):
+        if cfg.boards == "firmware" or imu_s.due(t):
+            # the firmware's ADC sweeps all the time (its IMU_DATA is a 4 ms mean): its
+            # inputs follow the plant every tick; the emulated board samples at 250 Hz
             boards.set_imu_codes(*sensors.imu_codes(plant))
         run_boards(t0_ns + k * dt_ns, host, t)
         if mocap_s.due(t):
@@ -217,7 +235,8 @@ def fly(cfg: FlightConfig, params: Params | None = None) -> dict:
     wall_s = time.perf_counter() - wall0
     sim_s = n_err * dt
     summary = {
-        "scenario": cfg.scenario, "boards": cfg.boards, "duration_s": round(sim_s, 6),
+        "scenario": cfg.scenario, "boards": cfg.boards, "imu_delay_ticks": cfg.imu_delay_ticks,
+        "duration_s": round(sim_s, 6),
         "stable": stable and n_err == n_ticks,
         "position_error_m": {"mean": e_sum / n_err if n_err else math.nan, "max": e_max},
         "orientation_error_rad": {"max_roll": eR_max[0], "max_pitch": eR_max[1],
@@ -258,8 +277,11 @@ def main(argv: list[str] | None = None) -> int:
                    help="seconds (default: the scenario's own)")
     p.add_argument("--boards", default="firmware", choices=BOARDS)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--imu-delay-ticks", type=int, default=0, metavar="N",
+                   help="logic boards: IMU frames N ticks late")
     args = p.parse_args(argv)
-    s = fly(FlightConfig(args.scenario, args.duration, args.boards, args.seed))
+    s = fly(FlightConfig(args.scenario, args.duration, args.boards, args.seed,
+                         imu_delay_ticks=args.imu_delay_ticks))
     print(json.dumps(s, indent=1))
     return 0 if s["stable"] else 1
 

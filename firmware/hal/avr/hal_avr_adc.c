@@ -12,6 +12,7 @@
  * mean delay).
  */
 #define ADMUX_REF ((uint8_t)(1u << REFS0)) /* AVCC (5 V) with a capacitor at AREF */
+typedef char sums_fit_u16[HAL_ADC_MAX_SWEEPS * 1023UL + HAL_ADC_MAX_SWEEPS / 2u <= 0xFFFFu ? 1 : -1];
 
 static uint16_t sweep[HAL_ADC_CHANNELS];           /* the sweep in progress (ISR only) */
 static volatile uint16_t sums[HAL_ADC_CHANNELS];  /* completed sweeps since the last take */
@@ -60,8 +61,10 @@ uint8_t hal_adc_take(uint16_t codes[HAL_ADC_CHANNELS])
     if (n == 0) {
         return 0;
     }
+    /* 16-bit: the sums stay below 64 * 1023 + 32; a 32-bit division per channel took
+     * ~650 cycles, 0.23 ms of the IMU frame's latency for the seven */
     for (uint8_t i = 0; i < HAL_ADC_CHANNELS; ++i) {
-        codes[i] = (uint16_t)(((uint32_t)s[i] + n / 2u) / n);
+        codes[i] = (uint16_t)((uint16_t)(s[i] + n / 2u) / n);
     }
     return n;
 }

@@ -26,10 +26,13 @@ static uint8_t twi_budget; /* counts of 3.2 us left for the transfer in progress
 #define RECOVERY_HALF_BIT_US 5u /* 100 kHz: slow enough for any slave */
 #define RECOVERY_CLOCKS 9u      /* a slave mid-byte needs at most 8 bits and the ACK */
 
-/* Waits while `busy` (TWINT low, or TWSTO high) within the wait and transfer bounds. */
-static bool twi_wait_while(uint8_t mask, uint8_t busy)
+/* Waits while `busy` (TWINT low, or TWSTO high) for at most `limit` and what is left of
+ * the transfer's time. */
+static bool twi_wait_while(uint8_t mask, uint8_t busy, uint8_t limit)
 {
-    uint8_t limit = twi_budget < TWI_WAIT_COUNTS ? twi_budget : TWI_WAIT_COUNTS;
+    if (limit > twi_budget) {
+        limit = twi_budget;
+    }
     uint8_t start = hal_avr_tick_count();
     uint8_t spent;
     bool done;
@@ -42,11 +45,6 @@ static bool twi_wait_while(uint8_t mask, uint8_t busy)
     }
     twi_budget = (uint8_t)(twi_budget - (spent < twi_budget ? spent : twi_budget));
     return done;
-}
-
-static bool twi_wait(void)
-{
-    return twi_wait_while((uint8_t)(1u << TWINT), 0u);
 }
 
 /*
@@ -84,7 +82,7 @@ static void twi_recover(void)
 static void twi_stop(void)
 {
     TWCR = (uint8_t)(TWCR_GO | (1u << TWSTO));
-    (void)twi_wait_while((uint8_t)(1u << TWSTO), (uint8_t)(1u << TWSTO));
+    (void)twi_wait_while((uint8_t)(1u << TWSTO), (uint8_t)(1u << TWSTO), TWI_WAIT_COUNTS);
 }
 
 /* The other master won: release the bus without a STOP (it is not ours to end). */
@@ -103,21 +101,27 @@ void hal_i2c_init(void)
     TWCR = (uint8_t)(1u << TWEN);
 }
 
-/* Waits for TWINT; on a timeout recovers the bus. */
-static bool twi_step_done(void)
+/* Waits for TWINT (at most `limit`); on a timeout recovers the bus. */
+static bool twi_step_done_within(uint8_t limit)
 {
-    if (twi_wait()) {
+    if (twi_wait_while((uint8_t)(1u << TWINT), 0u, limit)) {
         return true;
     }
     twi_recover();
     return false;
 }
 
+static bool twi_step_done(void)
+{
+    return twi_step_done_within(TWI_WAIT_COUNTS);
+}
+
 /* START + SLA; returns OK when the slave acknowledged its address. */
 static hal_i2c_result_t twi_begin(uint8_t sla, uint8_t ack_status)
 {
     TWCR = (uint8_t)(TWCR_GO | (1u << TWSTA));
-    if (!twi_step_done()) {
+    /* a START waits for a bus the other master uses: as long as the transfer may last */
+    if (!twi_step_done_within(TWI_TRANSFER_COUNTS)) {
         return HAL_I2C_TIMEOUT;
     }
     uint8_t st = TW_STATUS;

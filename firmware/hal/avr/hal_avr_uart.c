@@ -23,10 +23,11 @@ static volatile uint8_t tx_tail; /* written by the ISR */
 
 void hal_uart_init(void)
 {
-    /* 125000 baud: 20 MHz / (16 * (9 + 1)), exact (0 %); FTDI adapters make it exactly too
-     * (3 MHz / 24). 115200 is not: -1.36 % here, against the +-1.5 % an U2X receiver
+    /* 250000 baud: 20 MHz / (16 * (4 + 1)), exact (0 %); FTDI adapters make it exactly too
+     * (3 MHz / 12). 115200 is not: -1.36 % here, against the +-1.5 % an U2X receiver
      * tolerates (docs/protocol.md, "Baud rate"). Normal speed (U2X = 0): 16 samples a bit,
-     * +-2.0 % recommended receiver tolerance, all of it margin. */
+     * +-2.0 % recommended receiver tolerance, all of it margin. Twice 115200 also halves
+     * the time an IMU_DATA spends on the wire (0.84 ms), which the attitude loop feels. */
     UCSR0A = 0u; /* U2X off, before UBRR0: simavr derives the baud rate on the UBRR write */
     UBRR0 = HAL_UART_UBRR;
     UCSR0C = (uint8_t)((1u << UCSZ01) | (1u << UCSZ00)); /* 8N1 */
