@@ -18,11 +18,15 @@ $(STAMP): pyproject.toml setup.py holofc/_native.c
 demo: $(STAMP)
 	$(BIN)/holofc demo --keep out/demo --shared-machine
 
+# The firmware-in-the-loop tests need gcc-avr, avr-libc, simavr, libsimavr-dev, libelf-dev
+# (.ci/run installs them); without them one line says so, and how many skip, first.
 test: $(STAMP)
+	@$(BIN)/python tools/firmware_env.py
 	$(BIN)/python -m pytest -q
 
 # also the slow sweeps and soak runs
 test-all: $(STAMP)
+	@$(BIN)/python tools/firmware_env.py
 	$(BIN)/python -m pytest -q --run-slow
 
 lint: $(STAMP)
@@ -35,8 +39,9 @@ bench: $(STAMP)
 results: $(STAMP)
 	$(BIN)/python tools/reproduce.py --out docs/results.md --fig-dir docs/figures
 
+# host unit tests of the firmware (ASan/UBSan), then the AVR images and the co-simulation
 firmware:
-	$(MAKE) -C firmware test
+	$(MAKE) -C firmware test sim
 
 clean:
 	rm -rf $(VENV) out .pytest_cache

@@ -22,7 +22,7 @@ _missing = firmware_missing()
 pytestmark = [
     pytest.mark.firmware,
     pytest.mark.skipif(bool(_missing), reason=f"firmware in the loop needs: {', '.join(_missing)}"
-                       " (apt-get install gcc-avr avr-libc libsimavr-dev libelf-dev)"),
+                       " (apt-get install gcc-avr avr-libc simavr libsimavr-dev libelf-dev)"),
 ]
 
 if not _missing:

@@ -187,23 +187,28 @@ def loop_max() -> dict:
 
 
 def speed() -> dict:
-    """Simulated seconds per wall second, both cores, 2 ms steps from Python."""
+    """Simulated seconds per second of this process's CPU time (wall time on a shared
+    machine says more about the neighbours), both cores, 2 ms steps from Python."""
     out = {}
+
+    def timed(fn, sim_s: float) -> float:
+        c0 = time.process_time()
+        fn()
+        return round(sim_s / (time.process_time() - c0), 2)
+
     fw = FirmwareBoards(build=False)
-    w0 = time.perf_counter()
-    for k in range(1, 1001):
-        fw.advance(k * 2 * MS)
-    out["boot_idle_x_realtime"] = round(2.0 / (time.perf_counter() - w0), 2)
+    out["boot_idle_x_realtime"] = timed(lambda: [fw.advance(k * 2 * MS) for k in range(1, 1001)],
+                                        2.0)
     rig = _rig()
     rig.run(10)
     rig.arm()
-    w0 = time.perf_counter()
-    rig.run(2000, spin=(100, 100, 100, 100))
-    out["spin_250_hz_x_realtime"] = round(2.0 / (time.perf_counter() - w0), 2)
+    out["spin_250_hz_x_realtime"] = timed(lambda: rig.run(2000, spin=(100, 100, 100, 100)), 2.0)
     from holofc.sim.fw_flight import FlightConfig, fly
 
+    c0 = time.process_time()
     s = fly(FlightConfig("hover", 4.0, "firmware"))
-    out["hover_flight_x_realtime"] = s["realtime_factor"]
+    out["hover_flight_x_realtime"] = round(4.0 / (time.process_time() - c0), 2)
+    out["hover_flight_x_realtime_wall"] = s["realtime_factor"]
     return out
 
 

@@ -30,6 +30,15 @@ void hal_wdt_enable(void);        /* HAL_WDT_TIMEOUT_MS */
 void hal_wdt_kick(void);
 #define HAL_WDT_TIMEOUT_MS 30u
 
+/*
+ * Sleeps until the next interrupt (idle mode: the timers, UART, TWI and ADC run on)
+ * unless a received byte waits. The main loop calls it after each iteration: every
+ * interrupt that can give it work (a byte, the 0.8 ms tick) wakes it, so it reacts as
+ * fast as when it polled, and the CPU (and simavr, which skips a sleeping core ahead)
+ * idles meanwhile.
+ */
+void hal_idle(void);
+
 /* ---- time: 1 ms resolution, wraps after 49.7 days (callers use unsigned differences) ---- */
 uint32_t hal_millis(void);
 

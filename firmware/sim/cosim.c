@@ -136,6 +136,7 @@ typedef struct {
     uint64_t last_wdr, loop_max, loop_sum, loop_n;
     profile_t prof[MAX_PROFILES];
     int nprof;
+    uint8_t wake_tag[3]; /* params of the wake-up timers: host byte, TWI step, target */
     int hung;
     uint32_t hang_pc;
     uint8_t hang_saved[2];
@@ -225,12 +226,39 @@ static size_t q_take(queue_t *q, void *out, size_t cap)
 
 static uint64_t now_of(const board_t *b)
 {
+    /* the global time of a board: its core's cycles since its last reset, plus then */
     return b->powered ? b->base + b->avr->cycle : b->power_on;
 }
 
 static uint64_t ns_of(uint64_t cycles)
 {
     return cycles * NS_PER_CYCLE;
+}
+
+/* --------------------------------------------------------------- wake ---- */
+
+/*
+ * The firmware sleeps between interrupts (hal_idle), and simavr then skips a core
+ * ahead to its next cycle timer. The events this file makes (a host byte's start
+ * bit, a TWI step's end) and the caller's time are not simavr's: a no-op timer at
+ * each one keeps a sleeping core from skipping past it.
+ */
+static avr_cycle_count_t wake_noop(avr_t *avr, avr_cycle_count_t when, void *param)
+{
+    (void)avr;
+    (void)when;
+    (void)param;
+    return 0;
+}
+
+
+static void wake_at(board_t *b, uint64_t t, int kind)
+{
+    if (!b->powered || t == UINT64_MAX) {
+        return;
+    }
+    uint64_t now = now_of(b);
+    avr_cycle_timer_register(b->avr, t > now ? t - now : 0u, wake_noop, &b->wake_tag[kind]);
 }
 
 /* ---------------------------------------------------------------- log ---- */
@@ -293,6 +321,9 @@ static void uart_feed(board_t *b, uint64_t t)
             b->rx_lost++;
         }
         b->rx.head++;
+        if ((r = q_front(&b->rx)) != NULL) {
+            wake_at(b, r->start, 0);
+        }
     }
 }
 
@@ -317,6 +348,7 @@ static void tw_schedule(board_t *b, uint64_t at, uint8_t status)
 {
     b->tw.fire_at = at;
     b->tw.status = status;
+    wake_at(b, at, 1);
 }
 
 /* The bus is free: give it to the master that has waited longest. */
@@ -745,6 +777,10 @@ static void board_reset_bookkeeping(struct cosim *c, board_t *b, uint64_t at, ui
     if (b->index == COSIM_IMU) {
         apply_adc(c);
     }
+    rx_byte_t *r = q_front(&b->rx); /* the reset cleared simavr's timers */
+    if (r != NULL) {
+        wake_at(b, r->start, 0);
+    }
     bus_lines(c);
 }
 
@@ -861,6 +897,9 @@ void cosim_free(cosim_t *c)
 int cosim_advance(cosim_t *c, uint64_t t_ns)
 {
     uint64_t target = t_ns / NS_PER_CYCLE;
+    for (int k = 0; k < COSIM_BOARDS; ++k) {
+        wake_at(&c->b[k], target, 2); /* no core sleeps past the caller's time */
+    }
     for (;;) {
         board_t *b = NULL;
         uint64_t tb = NEVER;
@@ -878,6 +917,7 @@ int cosim_advance(cosim_t *c, uint64_t t_ns)
         if (!b->powered) { /* power-on reset at its time */
             b->powered = 1;
             b->base = b->power_on;
+            wake_at(b, target, 2);
             cosim_reset_t *e = q_push(&c->resets);
             e->t_ns = ns_of(b->base);
             e->board = (uint8_t)b->index;
@@ -918,6 +958,9 @@ void cosim_uart_send(cosim_t *c, int board, const uint8_t *data, size_t n)
 {
     board_t *b = &c->b[board];
     uint64_t t = b->line_free > c->now ? b->line_free : c->now;
+    if (n > 0 && q_front(&b->rx) == NULL) {
+        wake_at(b, t, 0);
+    }
     for (size_t i = 0; i < n; ++i) {
         rx_byte_t *r = q_push(&b->rx);
         r->start = t;

@@ -1,4 +1,5 @@
 /* uC board entry point on the ATmega1284P. */
+#include "../hal/hal.h"
 #include "uc_app.h"
 
 int main(void)
@@ -6,5 +7,6 @@ int main(void)
     uc_app_init();
     for (;;) {
         uc_app_poll();
+        hal_idle(); /* until the next interrupt: a byte, the tick, the ADC */
     }
 }

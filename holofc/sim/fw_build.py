@@ -8,6 +8,7 @@ sources. One build at a time (a lock file), make skips what is up to date.
 
 from __future__ import annotations
 
+import ctypes.util
 import fcntl
 import shutil
 import subprocess
@@ -17,7 +18,7 @@ __all__ = ["FIRMWARE", "BUILD", "FirmwareUnavailableError", "build", "missing", 
 
 FIRMWARE = Path(__file__).resolve().parents[2] / "firmware"
 BUILD = FIRMWARE / "build"
-INSTALL_HINT = "apt-get install gcc-avr avr-libc libsimavr-dev libelf-dev"
+INSTALL_HINT = "apt-get install gcc-avr avr-libc simavr libsimavr-dev libelf-dev"
 
 
 class FirmwareUnavailableError(RuntimeError):
@@ -32,6 +33,8 @@ def missing(target: str) -> list[str]:
     if target == "sim":
         if not Path("/usr/include/simavr/sim_avr.h").exists():
             out.append("libsimavr-dev")
+        if ctypes.util.find_library("simavr") is None:
+            out.append("simavr (libsimavr.so)")
         if not Path("/usr/include/libelf.h").exists():
             out.append("libelf-dev")
     if not (FIRMWARE / "Makefile").exists():

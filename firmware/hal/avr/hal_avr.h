@@ -2,6 +2,7 @@
 #ifndef HOLOFC_HAL_AVR_H
 #define HOLOFC_HAL_AVR_H
 
+#include <stdbool.h>
 #include <stdint.h>
 
 /*
@@ -14,5 +15,7 @@
 uint8_t hal_avr_tick_count(void);
 /* Counts of 3.2 us from `start` (a hal_avr_tick_count() value) to now, < 250. */
 uint8_t hal_avr_tick_elapsed(uint8_t start);
+/* A received byte waits in the UART ring (call with interrupts off for a stable answer). */
+bool hal_avr_uart_rx_pending(void);
 
 #endif /* HOLOFC_HAL_AVR_H */

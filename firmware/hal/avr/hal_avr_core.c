@@ -4,6 +4,7 @@
 
 #include <avr/interrupt.h>
 #include <avr/io.h>
+#include <avr/sleep.h>
 #include <avr/wdt.h>
 #include <util/atomic.h>
 
@@ -78,6 +79,19 @@ uint8_t hal_avr_tick_elapsed(uint8_t start)
     uint8_t now = TCNT0;
     uint16_t d = (uint16_t)((uint16_t)now + (HAL_AVR_TICK_TOP + 1u) - start);
     return (uint8_t)(d > HAL_AVR_TICK_TOP ? d - (HAL_AVR_TICK_TOP + 1u) : d);
+}
+
+void hal_idle(void)
+{
+    set_sleep_mode(SLEEP_MODE_IDLE);
+    cli();
+    if (!hal_avr_uart_rx_pending()) {
+        sleep_enable();
+        sei(); /* the instruction after SEI runs before any interrupt: no wake-up is lost */
+        sleep_cpu();
+        sleep_disable();
+    }
+    sei();
 }
 
 void hal_wdt_enable(void)

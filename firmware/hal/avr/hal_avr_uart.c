@@ -1,5 +1,6 @@
 /* ATmega1284P HAL: USART0, 115200 8N1, interrupt-driven rings (hal.h). */
 #include "../hal.h"
+#include "hal_avr.h"
 
 #include <avr/interrupt.h>
 #include <avr/io.h>
@@ -59,6 +60,11 @@ ISR(USART0_UDRE_vect)
     }
     UDR0 = tx_buf[tail];
     tx_tail = (uint8_t)(tail + 1u);
+}
+
+bool hal_avr_uart_rx_pending(void)
+{
+    return rx_head != rx_tail;
 }
 
 size_t hal_uart_read(uint8_t *buf, size_t max)

@@ -67,6 +67,11 @@ void hal_wdt_kick(void)
     fake.wdt_last_kick_ms = fake.now_ms;
 }
 
+void hal_idle(void)
+{
+    /* the host tests step the clock themselves */
+}
+
 uint32_t hal_millis(void)
 {
     return fake.now_ms;
