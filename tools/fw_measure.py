@@ -4,7 +4,8 @@ Runs both AVR ELFs in the co-simulation (holofc.sim.fw_boards) through scripted 
 traffic and faults, and prints each figure with what produced it: motor stop after
 the last valid command (silence, a stream of bad-CRC frames, a BL-Ctrl holding SDA
 low), BL-Ctrl writes per second, CPU cycles per SPIN_CMD and per IMU frame, the CRC
-per byte, the decoder's share of the uC board's CPU under hostile bytes at line rate,
+per byte, the interrupts, the decoder's share of the uC board's CPU under hostile
+bytes at line rate,
 the main loops' longest iteration against the 30 ms watchdog, and how fast the
 co-simulation runs against real time. Deterministic: the same ELFs give the same
 figures (wall times aside).
@@ -133,6 +134,36 @@ def cycles() -> dict:
     }
 
 
+ISRS = {UC: {"__vector_16": "TIMER0_COMPA (tick)", "__vector_20": "USART0_RX",
+             "__vector_21": "USART0_UDRE"},
+        IMU: {"__vector_16": "TIMER0_COMPA (tick)", "__vector_21": "USART0_UDRE",
+              "__vector_24": "ADC"}}
+
+
+def isrs() -> dict:
+    """Cycles per interrupt (entry to RETI) and their share of the CPU, over 1 s of SPIN_CMD
+    at 250 Hz and TILT_CMD at 55 Hz (uC) and the 250 Hz IMU stream (IMU)."""
+    rig = _rig()
+    slots = {(b, v): rig.fw.profile(b, v) for b, vs in ISRS.items() for v in vs}
+    rig.run(10)
+    rig.arm()
+    base = {k: rig.fw.profile_get(k[0], s_) for k, s_ in slots.items()}
+    for k in range(250):
+        rig.send(SpinCmd((100, 50, 60, 70)))
+        if k % 9 in (4, 8):
+            rig.send(TiltCmd((500, 510, 520, 530)))
+        rig.run(4)
+    out = {}
+    for (b, v), s_ in slots.items():
+        calls, cyc, mx = rig.fw.profile_get(b, s_)
+        calls -= base[(b, v)][0]
+        cyc -= base[(b, v)][1]
+        out[f"{('uc', 'imu')[b]} {ISRS[b][v]}"] = {
+            "per_s": calls, "mean_cycles": round(cyc / calls, 1) if calls else None,
+            "max_cycles": mx, "cpu_share": round(cyc / 20_000_000, 4)}
+    return out
+
+
 def hostile_bytes(uc_elf: Path | None, host_baud: int | None, version: int) -> dict:
     """The decoder's share of the uC board's CPU when the line carries, at its full rate,
     bytes made to cost the most: a false header (VERSION right, unknown TYPE, LEN 32)
@@ -182,7 +213,9 @@ def loop_max() -> dict:
             rig.run(4)
         out[name] = {"uc_ms": rig.fw.stats(UC)["loop_max_cycles"] / CYCLES_PER_MS,
                      "imu_ms": rig.fw.stats(IMU)["loop_max_cycles"] / CYCLES_PER_MS,
-                     "resets": rig.fw.stats(UC)["resets"] + rig.fw.stats(IMU)["resets"]}
+                     "resets": rig.fw.stats(UC)["resets"] + rig.fw.stats(IMU)["resets"],
+                     "stack_max_bytes": (rig.fw.stats(UC)["stack_max_bytes"],
+                                         rig.fw.stats(IMU)["stack_max_bytes"])}
     return out
 
 
@@ -220,10 +253,11 @@ def main(argv: list[str] | None = None) -> int:
                    help="VERSION byte of the hostile headers (1 for a v1 ELF)")
     p.add_argument("--json", action="store_true")
     p.add_argument("--only", default=None,
-                   help="comma-separated: motor_stop,writes,cycles,hostile,loop_max,speed")
+                   help="comma-separated: motor_stop,writes,cycles,isrs,hostile,loop_max,speed")
     args = p.parse_args(argv)
     build_firmware("sim")
     parts = {"motor_stop": motor_stop, "writes": writes_per_second, "cycles": cycles,
+             "isrs": isrs,
              "hostile": lambda: hostile_bytes(args.uc_elf, args.host_baud, args.proto_version),
              "loop_max": loop_max, "speed": speed}
     want = args.only.split(",") if args.only else list(parts)

@@ -140,6 +140,7 @@ typedef struct {
     int hung;
     uint32_t hang_pc;
     uint8_t hang_saved[2];
+    uint16_t sp_min;     /* deepest stack seen (0: not yet) */
     /* counters */
     uint64_t resets, wdt_resets, rx_lost, twi_starts, twi_arb_lost, twi_abandoned;
     elf_firmware_t fw;
@@ -794,6 +795,10 @@ static void board_step(struct cosim *c, board_t *b)
     }
     uint32_t pc = avr->pc;
     uint16_t op = (uint16_t)(avr->flash[pc] | (avr->flash[pc + 1u] << 8));
+    uint16_t sp = (uint16_t)(avr->data[SPL_ADDR] | (avr->data[SPL_ADDR + 1u] << 8));
+    if (sp != 0 && (b->sp_min == 0 || sp < b->sp_min)) {
+        b->sp_min = sp;
+    }
     if (op == OP_WDR) {
         if (b->last_wdr != NEVER) {
             uint64_t d = t - b->last_wdr;
@@ -806,7 +811,6 @@ static void board_step(struct cosim *c, board_t *b)
         b->last_wdr = t;
     }
     if (b->nprof) {
-        uint16_t sp = (uint16_t)(avr->data[SPL_ADDR] | (avr->data[SPL_ADDR + 1u] << 8));
         for (int k = 0; k < b->nprof; ++k) {
             profile_t *p = &b->prof[k];
             if (p->active && sp > p->sp_entry) { /* returned: the frame is popped */
@@ -1091,7 +1095,7 @@ static const char *const stat_names[] = {
     "cycles",      "resets",         "wdt_resets",      "loop_n",       "loop_max_cycles",
     "loop_sum_cycles", "uart_byte_cycles", "rx_lost",   "twi_starts",   "twi_arb_lost",
     "twi_abandoned", "crashed",      "bus_contests",    "bus_gpio_stops", "bus_gpio_clocks",
-    "bus_stuck",   "blctrl_writes",  "blctrl_reads",
+    "bus_stuck",   "blctrl_writes",  "blctrl_reads",    "stack_max_bytes",
 };
 
 size_t cosim_stat_count(void)
@@ -1117,6 +1121,7 @@ void cosim_stats(const cosim_t *c, int board, uint64_t *out)
         b->loop_sum,     b->byte_cycles,  b->rx_lost,         b->twi_starts,    b->twi_arb_lost,
         b->twi_abandoned, (uint64_t)b->crashed, c->contests,  c->gpio_stops,    c->gpio_clocks,
         (uint64_t)c->stuck, writes,       reads,
+        b->sp_min ? (uint64_t)(b->avr->ramend - b->sp_min) : 0u,
     };
     _Static_assert(sizeof v / sizeof v[0] == sizeof stat_names / sizeof stat_names[0],
                    "one name per counter");

@@ -342,7 +342,7 @@ class FirmwareBoards:
         uart_byte_cycles (the firmware's baud), rx_lost (host bytes while the receiver
         was off), twi_starts / twi_arb_lost / twi_abandoned, crashed, bus_contests,
         bus_gpio_stops / bus_gpio_clocks (bus recoveries), bus_stuck, blctrl_writes /
-        blctrl_reads."""
+        blctrl_reads, stack_max_bytes (the deepest stack seen)."""
         out = (ctypes.c_uint64 * len(self._stat_names))()
         self._lib.cosim_stats(self._c, board, out)
         return dict(zip(self._stat_names, out, strict=True))
