@@ -102,6 +102,16 @@ static uint8_t last_state(const seen_t *s)
     return s->nstatus ? s->status[(s->nstatus - 1) % 32].state : 0xFF;
 }
 
+/* A board armed at t = 0 (reset cause 0), its outputs collected in seen. */
+static void start_armed(uc_state_t *st, seen_t *seen)
+{
+    uint8_t f[PROTO_MAX_FRAME];
+    seen_init(seen);
+    uc_init(st, 0, 0);
+    size_t n = enc_arm(f);
+    step(st, 0, f, n, seen);
+}
+
 /* -------------------------------------------------------------- logic -- */
 
 static void test_reset_keeps_motors_stopped_until_arm(void)
@@ -195,11 +205,8 @@ static void test_only_corrupted_frames_stop_the_motors(void)
     uc_state_t st;
     seen_t seen;
     uint8_t f[PROTO_MAX_FRAME];
-    seen_init(&seen);
-    uc_init(&st, 0, 0);
-    size_t n = enc_arm(f);
-    step(&st, 0, f, n, &seen);
-    n = enc_spin(f, 90, 90, 90, 90);
+    start_armed(&st, &seen);
+    size_t n = enc_spin(f, 90, 90, 90, 90);
     step(&st, 2, f, n, &seen); /* last good SPIN_CMD at t = 2 */
     uint8_t dup_seq = (uint8_t)(host_seq - 1u);
     /* Then, every 4 ms, a stream of bad frames of every kind. */
@@ -238,11 +245,8 @@ static void test_tilt_alone_does_not_keep_motors_alive(void)
     uc_state_t st;
     seen_t seen;
     uint8_t f[PROTO_MAX_FRAME];
-    seen_init(&seen);
-    uc_init(&st, 0, 0);
-    size_t n = enc_arm(f);
-    step(&st, 0, f, n, &seen);
-    n = enc_spin(f, 1, 2, 3, 4);
+    start_armed(&st, &seen);
+    size_t n = enc_spin(f, 1, 2, 3, 4);
     step(&st, 1, f, n, &seen);
     for (uint32_t t = 19; t < 101; t += 18) { /* TILT_CMD at 55 Hz, no SPIN_CMD */
         n = enc_tilt(f, 500, 500, 500, 500);
@@ -257,12 +261,9 @@ static void test_stale_bytes_do_not_excuse_a_stall(void)
     uc_state_t st;
     seen_t seen;
     uint8_t f[PROTO_MAX_FRAME];
-    seen_init(&seen);
-    uc_init(&st, 0, 0);
-    size_t n = enc_arm(f);
-    step(&st, 0, f, n, &seen);
+    start_armed(&st, &seen);
     /* the loop stalls 150 ms; a SPIN_CMD waited in the RX ring meanwhile */
-    n = enc_spin(f, 9, 9, 9, 9);
+    size_t n = enc_spin(f, 9, 9, 9, 9);
     step(&st, 150, f, n, &seen);
     CHECK_EQ(st.state, PROTO_UC_STOPPED_TIMEOUT);
     CHECK(motors_are(&seen, 0, 0, 0, 0));
@@ -273,11 +274,8 @@ static void test_stop_latches_until_arm(void)
     uc_state_t st;
     seen_t seen;
     uint8_t f[PROTO_MAX_FRAME];
-    seen_init(&seen);
-    uc_init(&st, 0, 0);
-    size_t n = enc_arm(f);
-    step(&st, 0, f, n, &seen);
-    n = enc_spin(f, 100, 100, 100, 100);
+    start_armed(&st, &seen);
+    size_t n = enc_spin(f, 100, 100, 100, 100);
     step(&st, 4, f, n, &seen);
     CHECK(motors_are(&seen, 100, 100, 100, 100));
     seen.wrote_motors = false;
@@ -532,11 +530,8 @@ static void test_arm_while_armed_does_not_refresh_the_window(void)
     uc_state_t st;
     seen_t seen;
     uint8_t f[PROTO_MAX_FRAME];
-    seen_init(&seen);
-    uc_init(&st, 0, 0);
-    size_t n = enc_arm(f);
-    step(&st, 0, f, n, &seen);
-    n = enc_spin(f, 60, 60, 60, 60);
+    start_armed(&st, &seen);
+    size_t n = enc_spin(f, 60, 60, 60, 60);
     step(&st, 10, f, n, &seen); /* last SPIN_CMD at t = 10 */
     uint32_t changes = st.state_changes;
     for (uint32_t t = 20; t < 110; t += 10) {

@@ -56,7 +56,6 @@ def _lib() -> ctypes.CDLL:
         path = fw_build.ensure("logic", fw_build.BUILD / "host" / "libholofc_logic.so",
                                ["common/*", "uc_board/uc_logic.*", "imu_board/imu_logic.*",
                                 "sim/logic_py.c"])
-        lib = ctypes.CDLL(str(path))
         vp, u8, u32, sz = ctypes.c_void_p, ctypes.c_uint8, ctypes.c_uint32, ctypes.c_size_t
         u8p, u16p, u32p = (ctypes.POINTER(t) for t in (u8, ctypes.c_uint16, u32))
         sigs = {
@@ -71,11 +70,7 @@ def _lib() -> ctypes.CDLL:
             "imu_py_frames": (sz, [vp, u32, u16p, u8p, u16p, u8p, sz]),
             "imu_py_view": (sz, [vp, u32p, sz]),
         }
-        for name, (res, args) in sigs.items():
-            fn = getattr(lib, name)
-            fn.restype = res
-            fn.argtypes = args
-        _LIB = lib
+        _LIB = fw_build.load_library(path, sigs)
     return _LIB
 
 

@@ -52,7 +52,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from holofc.protocol import scales
-from holofc.sim.fw_build import BUILD, FirmwareUnavailableError, build, missing
+from holofc.sim.fw_build import BUILD, FirmwareUnavailableError, build, load_library, missing
 
 __all__ = ["FirmwareBoards", "FirmwareUnavailableError", "FwStep", "UC", "IMU", "HOST_BAUD",
            "build_firmware", "firmware_missing", "servo_alpha_rad", "adc_mv_for_code"]
@@ -101,7 +101,6 @@ _LIB: ctypes.CDLL | None = None
 def _lib() -> ctypes.CDLL:
     global _LIB
     if _LIB is None:
-        lib = ctypes.CDLL(str(COSIM_LIB))
         vp, u64, sz, i = ctypes.c_void_p, ctypes.c_uint64, ctypes.c_size_t, ctypes.c_int
         u64p = ctypes.POINTER(u64)
         sigs = {
@@ -127,11 +126,7 @@ def _lib() -> ctypes.CDLL:
             "cosim_profile": (i, [vp, i, ctypes.c_char_p]),
             "cosim_profile_get": (None, [vp, i, i, u64p, u64p, u64p]),
         }
-        for name, (res, args) in sigs.items():
-            fn = getattr(lib, name)
-            fn.restype = res
-            fn.argtypes = args
-        _LIB = lib
+        _LIB = load_library(COSIM_LIB, sigs)
     return _LIB
 
 

@@ -8,13 +8,15 @@ sources. One build at a time (a lock file), make skips what is up to date.
 
 from __future__ import annotations
 
+import ctypes
 import ctypes.util
 import fcntl
 import shutil
 import subprocess
 from pathlib import Path
 
-__all__ = ["FIRMWARE", "BUILD", "FirmwareUnavailableError", "build", "missing", "ensure"]
+__all__ = ["FIRMWARE", "BUILD", "FirmwareUnavailableError", "build", "missing", "ensure",
+           "load_library"]
 
 FIRMWARE = Path(__file__).resolve().parents[2] / "firmware"
 BUILD = FIRMWARE / "build"
@@ -68,3 +70,13 @@ def ensure(target: str, product: Path, sources: list[str]) -> Path:
             return product
     build(target)
     return product
+
+
+def load_library(path: Path, signatures: dict) -> ctypes.CDLL:
+    """A built library with each function's (restype, argtypes) set from `signatures`."""
+    lib = ctypes.CDLL(str(path))
+    for name, (res, args) in signatures.items():
+        fn = getattr(lib, name)
+        fn.restype = res
+        fn.argtypes = args
+    return lib
