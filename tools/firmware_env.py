@@ -1,8 +1,9 @@
 """One line before `make test`: do the firmware-in-the-loop tests run here, or what to install.
 
-The simavr tests (tests/test_firmware_sim.py, tests/test_fw_flight.py) need avr-gcc,
-avr-libc, libsimavr-dev and libelf-dev; without them they skip. This says so before
-the run, with their number, instead of a line in pytest's summary at the end.
+The simavr tests (tests/test_firmware_sim.py, tests/test_fw_flight.py) need gcc-avr,
+avr-libc, simavr, libsimavr-dev and libelf-dev; without them they skip. This says so
+before the run, with their number, instead of a line in pytest's summary at the end
+(and says when even the host C compiler that builds the emulated boards is missing).
 Exit status 0 either way (a machine without them still runs everything else).
 """
 
@@ -22,6 +23,10 @@ SIMAVR_TESTS = ["tests/test_firmware_sim.py", "tests/test_fw_flight.py"]
 
 
 def main() -> int:
+    if missing("logic"):
+        # the emulated boards are the firmware's C, built with the host compiler
+        print(f"firmware: the emulated boards need {', '.join(missing('logic'))} to build the "
+              "boards' logic: holofc emulate and its tests will fail without them")
     lacking = missing("sim")
     if not lacking:
         print("firmware: avr-gcc, simavr and libelf found: the firmware-in-the-loop tests run")
