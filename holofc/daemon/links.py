@@ -228,7 +228,8 @@ class UcLink:
         st = self.status
         if st is not None:
             d.update(board_rx_ok=st.rx_ok, board_rx_crc_errors=st.rx_crc_errors,
-                     board_timeouts=st.timeouts, board_reset_cause=st.reset_cause)
+                     board_timeouts=st.timeouts, board_reset_cause=st.reset_cause,
+                     board_i2c_errors=st.i2c_errors)
         return d
 
 
