@@ -19,29 +19,40 @@ caller gives. Around them, the vehicle's parts:
 
 Interface for a 500 Hz loop that steps ``holofc.sim.plant.Plant``::
 
-    fw = FirmwareBoards()                          # builds the ELFs if needed
-    for k in range(n):                             # t = k * 2 ms
-        step = fw.advance(t_ns, host_to_uc,        # bytes the host wrote since the last call
+    fw = FirmwareBoards(imu_power_on_ns=1_850_000)  # builds the ELFs if needed; the
+                                                    # IMU phase of fw_flight.IMU_PHASE_NS
+    for k in range(1, n + 1):                      # t_ns = k * 2 ms
+        step = fw.advance(t_ns, host_to_uc,        # the host's bytes: on the wire from now
                           alpha_rad=plant.alpha, omega_B_rad_s=plant.omega_B,
-                          wbar_rad_s=plant.wbar)   # held from the previous call to t_ns
-        step.imu_bytes, step.imu_times_ns          # IMU_DATA / IMU_STATUS on the IMU link
-        step.uc_bytes, step.uc_times_ns            # UC_STATUS on the uC link
+                          wbar_rad_s=plant.wbar)   # held on the sensors until t_ns
+        step.imu_bytes, step.imu_times_ns          # IMU_DATA / IMU_STATUS, each byte's time
+        step.uc_bytes, step.uc_times_ns            # UC_STATUS
         step.setpoints                             # [(t_ns, motor, code)] BL-Ctrl writes
-        step.servo_pulse_us                        # 4 pulse widths now (0.0: output off)
-    fw.close()
+        fw.motor_code                              # the setpoint each BL-Ctrl has now
+        step.servo_pulse_us                        # 4 pulse widths now (0.0: output off);
+                                                   # servo_alpha_rad(us) is the angle
+    fw.close()                                     # or: with FirmwareBoards() as fw:
 
+Times are ns since both boards' t = 0 (their power-on; a board given a later
+``*_power_on_ns`` stays in reset until then); ``advance`` only moves forward.
+Inputs set between two calls act from the first one (zero-order hold).
 ``set_imu_codes(alpha_code, spin_code, gyro_code)`` takes the sensor codes of
 ``holofc.sim.sensors_sim.SensorSuite.imu_codes`` instead of SI values (noise
 and quantization as the emulated IMU board), ``set_adc_mv`` a raw voltage.
 ``reset(board)``, ``hang(board)``, ``set_blctrl_fault`` inject faults;
 ``stats(board)``, ``profile(board, symbol)`` measure (cycles per call of a
-firmware function, main-loop maximum between watchdog kicks). Everything is
-deterministic: the same calls give the same bytes, at the same times.
+firmware function, main-loop maximum between watchdog kicks, deepest stack).
+Everything is deterministic: the same calls give the same bytes at the same
+times. ``holofc.sim.fw_host.HostRig`` is a host side for tests (encodes,
+decodes, keeps everything with its time); ``holofc.sim.fw_flight`` flies the
+FlightStack on it.
 
-Speed: the two cores run at about 1.6x real time on this machine (measured by
-tests/test_fw_boards.py::test_runs_faster_than_real_time; figures in
-firmware/README.md). Needs avr-gcc, libsimavr-dev and libelf-dev
-(``FirmwareUnavailableError`` says what is missing).
+Speed (``python tools/fw_measure.py --only speed``, simulated seconds per CPU
+second, both cores, 2 ms steps): 5.0x idle, 3.3x with SPIN_CMD at 250 Hz, 2.5x
+with the plant and the FlightStack in the loop (the firmware sleeps between
+interrupts; simavr skips a sleeping core ahead). Needs gcc-avr, avr-libc,
+simavr, libsimavr-dev and libelf-dev (``FirmwareUnavailableError`` says what
+is missing).
 """
 
 from __future__ import annotations
