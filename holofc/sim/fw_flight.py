@@ -39,6 +39,8 @@ from holofc.params import GAIN_PRESETS, Params
 from holofc.protocol import Arm, Disarm, Encoder, FrameDecoder, Link, scales
 from holofc.protocol.messages import ImuData, ImuStatus, SpinCmd, TiltCmd, UcState, UcStatus
 from holofc.sim.closed_loop import SimConfig, build_trajectory
+from holofc.sim.emu_boards import ImuBoard, UcBoard
+from holofc.sim.fw_boards import IMU, UC, FirmwareBoards, servo_alpha_rad
 from holofc.sim.plant import Plant
 from holofc.sim.sensors_sim import SensorSuite
 
@@ -71,8 +73,6 @@ class _LogicBoards:
     """The emulated boards behind the same calls as FirmwareBoards (bytes at once)."""
 
     def __init__(self, imu_delay_ticks: int = 0) -> None:
-        from holofc.sim.emu_boards import ImuBoard, UcBoard
-
         self.uc, self.imu = UcBoard(), ImuBoard()
         self.imu_queue = [b""] * imu_delay_ticks  # bytes per tick, oldest first
         self.codes = None
@@ -123,8 +123,6 @@ def fly(cfg: FlightConfig, params: Params | None = None) -> dict:
     delay = DelayLine(4, a.servo_delay_s, capacity=int(a.servo_delay_s / dt) + 64, initial=0.0)
 
     if cfg.boards == "firmware":
-        from holofc.sim.fw_boards import FirmwareBoards
-
         # the IMU board's 4 ms frames complete 1.8-2.0 ms after a host tick when both
         # boards boot at 0 (the ms tick, 21 bytes at 250000 baud), some just after the
         # next one: booted 1.85 ms later they complete 0.1-0.3 ms before a host tick, as
@@ -142,7 +140,7 @@ def fly(cfg: FlightConfig, params: Params | None = None) -> dict:
         if cfg.boards == "firmware":
             step = boards.advance(t_ns, host)
             imu_bytes, uc_bytes = step.imu_bytes, step.uc_bytes
-            cmd = tuple(_servo_angle(p) for p in step.servo_pulse_us)
+            cmd = tuple(servo_alpha_rad(p) for p in step.servo_pulse_us)
             motor_code = boards.motor_code
         else:
             imu_bytes, uc_bytes = boards.advance(t_ns, host)
@@ -250,8 +248,6 @@ def fly(cfg: FlightConfig, params: Params | None = None) -> dict:
         "wall_s": round(wall_s, 3), "realtime_factor": round(sim_s / wall_s, 3) if wall_s else None,
     }
     if cfg.boards == "firmware":
-        from holofc.sim.fw_boards import IMU, UC
-
         uc, imu = boards.stats(UC), boards.stats(IMU)
         summary["simavr"] = {
             "uc_loop_max_ms": uc["loop_max_cycles"] / 20_000,
@@ -262,12 +258,6 @@ def fly(cfg: FlightConfig, params: Params | None = None) -> dict:
         }
         boards.close()
     return summary
-
-
-def _servo_angle(pulse_us: float):
-    from holofc.sim.fw_boards import servo_alpha_rad
-
-    return servo_alpha_rad(pulse_us)
 
 
 def main(argv: list[str] | None = None) -> int:
