@@ -1,7 +1,16 @@
-/* holofc serial protocol v1 (docs/protocol.md); see protocol.h. */
+/* holofc serial protocol v2 (docs/protocol.md); see protocol.h. */
 #include "protocol.h"
 
 #include <string.h>
+
+#ifdef __AVR__
+#include <avr/pgmspace.h>
+#define PROTO_FLASH PROGMEM
+#define PROTO_FLASH_U16(p) pgm_read_word(p)
+#else
+#define PROTO_FLASH
+#define PROTO_FLASH_U16(p) (*(p))
+#endif
 
 /* ---------------------------------------------------------------- table -- */
 
@@ -33,15 +42,31 @@ PROTO_STATIC_ASSERT(PROTO_LEN_IMU_STATUS == 1 + 1 + 4 + 2 + 2 + 2, imu_status_le
 PROTO_STATIC_ASSERT(PROTO_LEN_UC_STATUS == 4 + 2 + 2 + 2 + 2, uc_status_len);
 PROTO_STATIC_ASSERT(PROTO_LEN_IMU_DATA <= PROTO_MAX_PAYLOAD, max_payload);
 PROTO_STATIC_ASSERT(PROTO_MAX_FRAME < 256, frame_len_fits_u8);
+PROTO_STATIC_ASSERT(PROTO_DEC_BUF < 256, decoder_offsets_fit_u8);
 
+/* A switch, not a scan of the table: the decoder asks for every candidate header. */
 static const proto_info_t *proto_info(uint8_t type)
 {
-    for (unsigned i = 0; i < PROTO_IX_COUNT; ++i) {
-        if (proto_table[i].type == type) {
-            return &proto_table[i];
-        }
+    switch (type) {
+    case PROTO_T_IMU_DATA:
+        return &proto_table[PROTO_IX_IMU_DATA];
+    case PROTO_T_IMU_STATUS:
+        return &proto_table[PROTO_IX_IMU_STATUS];
+    case PROTO_T_SPIN_CMD:
+        return &proto_table[PROTO_IX_SPIN_CMD];
+    case PROTO_T_TILT_CMD:
+        return &proto_table[PROTO_IX_TILT_CMD];
+    case PROTO_T_ARM:
+        return &proto_table[PROTO_IX_ARM];
+    case PROTO_T_DISARM:
+        return &proto_table[PROTO_IX_DISARM];
+    case PROTO_T_STOP:
+        return &proto_table[PROTO_IX_STOP];
+    case PROTO_T_UC_STATUS:
+        return &proto_table[PROTO_IX_UC_STATUS];
+    default:
+        return NULL;
     }
-    return NULL;
 }
 
 int proto_payload_len(uint8_t type)
@@ -58,25 +83,47 @@ const char *proto_type_name(uint8_t type)
 
 /* ------------------------------------------------------------------ CRC -- */
 
+/*
+ * The CRC register after shifting byte b through it from zero is linear in b
+ * (over GF(2)): entry b is the XOR of the entries of its set bits. Those eight
+ * are the poly shifted left (and reduced once it reaches bit 16); the whole
+ * table is checked against the bitwise definition by test_protocol.
+ */
+#define CRC_BIT(b, k, v) (((b) & (1u << (k))) ? (v) : 0u)
+#define CRC_E(b)                                                                          \
+    (uint16_t)(CRC_BIT(b, 0, 0x1021u) ^ CRC_BIT(b, 1, 0x2042u) ^ CRC_BIT(b, 2, 0x4084u) ^ \
+               CRC_BIT(b, 3, 0x8108u) ^ CRC_BIT(b, 4, 0x1231u) ^ CRC_BIT(b, 5, 0x2462u) ^ \
+               CRC_BIT(b, 6, 0x48C4u) ^ CRC_BIT(b, 7, 0x9188u))
+#define CRC_E4(b) CRC_E(b), CRC_E((b) + 1u), CRC_E((b) + 2u), CRC_E((b) + 3u)
+#define CRC_E16(b) CRC_E4(b), CRC_E4((b) + 4u), CRC_E4((b) + 8u), CRC_E4((b) + 12u)
+#define CRC_E64(b) CRC_E16(b), CRC_E16((b) + 16u), CRC_E16((b) + 32u), CRC_E16((b) + 48u)
+
+static const uint16_t crc_table[256] PROTO_FLASH = {
+    CRC_E64(0u), CRC_E64(64u), CRC_E64(128u), CRC_E64(192u),
+};
+
+uint16_t proto_crc16_table_entry(uint8_t i)
+{
+    return PROTO_FLASH_U16(&crc_table[i]);
+}
+
+/* One lookup per byte (the bit-by-bit loop it replaces took ~105 cycles a byte). */
+static inline uint16_t crc_step(uint16_t crc, uint8_t byte)
+{
+    uint8_t ix = (uint8_t)((crc >> 8) ^ byte);
+    return (uint16_t)((uint16_t)(crc << 8) ^ PROTO_FLASH_U16(&crc_table[ix]));
+}
+
 uint16_t proto_crc16_update(uint16_t crc, uint8_t byte)
 {
-    /* Same recurrence as avr-libc's _crc_xmodem_update (MSB first, poly 0x1021). */
-    crc ^= (uint16_t)((uint16_t)byte << 8);
-    for (uint8_t i = 0; i < 8; ++i) {
-        bool carry = (crc & 0x8000u) != 0u;
-        crc = (uint16_t)((unsigned)crc << 1);
-        if (carry) {
-            crc = (uint16_t)(crc ^ 0x1021u);
-        }
-    }
-    return crc;
+    return crc_step(crc, byte);
 }
 
 uint16_t proto_crc16(const uint8_t *data, size_t len)
 {
     uint16_t crc = PROTO_CRC_INIT;
     for (size_t i = 0; i < len; ++i) {
-        crc = proto_crc16_update(crc, data[i]);
+        crc = crc_step(crc, data[i]);
     }
     return crc;
 }
@@ -203,7 +250,7 @@ proto_result_t proto_encode_payload(const proto_msg_t *msg, uint8_t *payload, ui
         break;
     case PROTO_T_UC_STATUS: {
         const proto_uc_status_t *m = &msg->u.uc_status;
-        if (m->state >= PROTO_UC_STATE_COUNT || m->reserved != 0) {
+        if (m->state >= PROTO_UC_STATE_COUNT) {
             return PROTO_ERR_RANGE;
         }
         proto_bits_put(payload, &pos, m->state, 8);
@@ -213,7 +260,7 @@ proto_result_t proto_encode_payload(const proto_msg_t *msg, uint8_t *payload, ui
         proto_bits_put(payload, &pos, m->rx_ok, 16);
         proto_bits_put(payload, &pos, m->rx_crc_errors, 16);
         proto_bits_put(payload, &pos, m->timeouts, 16);
-        proto_bits_put(payload, &pos, m->reserved, 16);
+        proto_bits_put(payload, &pos, m->i2c_errors, 16);
         break;
     }
     default:
@@ -383,8 +430,8 @@ proto_result_t proto_decode_payload(uint8_t type, const uint8_t *payload, uint8_
         m->rx_ok = proto_bits_get(payload, &pos, 16);
         m->rx_crc_errors = proto_bits_get(payload, &pos, 16);
         m->timeouts = proto_bits_get(payload, &pos, 16);
-        m->reserved = proto_bits_get(payload, &pos, 16);
-        if (m->state >= PROTO_UC_STATE_COUNT || m->reserved != 0) {
+        m->i2c_errors = proto_bits_get(payload, &pos, 16);
+        if (m->state >= PROTO_UC_STATE_COUNT) {
             return PROTO_ERR_RANGE;
         }
         break;
@@ -420,11 +467,12 @@ void proto_decoder_init(proto_decoder_t *d)
     memset(d, 0, sizeof *d);
 }
 
-/* Removes the first n buffered bytes. */
+/* Removes the first n buffered bytes (the start moves: no copy). */
 static void dec_shift(proto_decoder_t *d, uint8_t n)
 {
-    memmove(d->buf, &d->buf[n], (size_t)(d->len - n));
     d->len = (uint8_t)(d->len - n);
+    d->start = d->len == 0 ? 0u : (uint8_t)(d->start + n);
+    d->need = 0; /* a new candidate: parse it */
 }
 
 /*
@@ -446,30 +494,59 @@ static void dec_skip(proto_decoder_t *d)
  * A bad header or CRC: drop SYNC0 only and hunt again from the next byte, so a
  * corrupted header cannot swallow the good frame behind it. The dropped SYNC0
  * is garbage and starts a new hunt (SYNC0 SYNC1 was just found: not hunting).
+ * A start tried on bytes shared with the last good frame (rule 6) is dropped
+ * silently: those bytes were counted with that frame.
  */
-static void dec_reject(proto_decoder_t *d)
+static void dec_reject(proto_decoder_t *d, uint32_t *reason)
 {
+    if (d->shared > 0) {
+        d->shared--;
+        dec_shift(d, 1);
+        return;
+    }
+    (*reason)++;
     dec_skip(d);
 }
 
-static void dec_accept(proto_decoder_t *d, uint8_t frame_len, proto_frame_cb cb, void *ctx)
+/* DISARM and STOP only ever stop the motors: a repeated SEQ does not drop them, so the
+ * first frame of a restarted host (SEQ 0 again) is never lost (rule 4). */
+static bool never_duplicate(uint8_t type)
 {
-    uint8_t type = d->buf[3];
-    uint8_t seq = d->buf[4];
-    uint8_t len = d->buf[5];
+    return type == PROTO_T_DISARM || type == PROTO_T_STOP;
+}
+
+static void dec_accept(proto_decoder_t *d, const uint8_t *f, uint8_t frame_len,
+                       proto_frame_cb cb, void *ctx)
+{
+    uint8_t type = f[3];
+    uint8_t seq = f[4];
+    uint8_t len = f[5];
     proto_msg_t msg;
-    proto_result_t r = proto_decode_payload(type, &d->buf[PROTO_HEADER_LEN], len, &msg);
-    dec_shift(d, frame_len); /* a good CRC consumes the whole frame, whatever follows */
+    proto_result_t r = proto_decode_payload(type, &f[PROTO_HEADER_LEN], len, &msg);
+    /*
+     * A good CRC consumes the whole frame, except that its last bytes, when they read
+     * SYNC0 (SYNC1), may also start the next frame: a frame cut short by exactly those
+     * bytes was completed by the next frame's sync (rule 6).
+     */
+    uint8_t shared = 0;
+    if (f[frame_len - 2u] == PROTO_SYNC0 && f[frame_len - 1u] == PROTO_SYNC1) {
+        shared = 2;
+    } else if (f[frame_len - 1u] == PROTO_SYNC0) {
+        shared = 1;
+    }
+    dec_shift(d, (uint8_t)(frame_len - shared));
+    d->shared = shared;
     /*
      * Every CRC-good frame carries the sender's SEQ, whatever its TYPE or
      * payload: sequence first, so an unknown or bad frame is not counted lost.
      */
     if (d->have_last_seq) {
-        if (seq == d->last_seq) {
+        if (seq != d->last_seq) {
+            d->c.lost += (uint8_t)(seq - d->last_seq - 1u); /* mod 256 */
+        } else if (!never_duplicate(type)) {
             d->c.duplicates++;
             return;
         }
-        d->c.lost += (uint8_t)(seq - d->last_seq - 1u); /* mod 256 */
     }
     d->have_last_seq = true;
     d->last_seq = seq;
@@ -492,56 +569,66 @@ static void dec_accept(proto_decoder_t *d, uint8_t frame_len, proto_frame_cb cb,
 static void dec_parse(proto_decoder_t *d, proto_frame_cb cb, void *ctx)
 {
     for (;;) {
+        const uint8_t *f = &d->buf[d->start];
         if (d->len == 0) {
             return;
         }
-        if (d->buf[0] != PROTO_SYNC0) {
-            dec_skip(d);
-            continue;
+        if (d->shared > 0) {
+            /* bytes of the last good frame: a start only if they read SYNC0 SYNC1 */
+            if (f[0] != PROTO_SYNC0 || (d->len >= 2 && f[1] != PROTO_SYNC1)) {
+                d->shared--;
+                dec_shift(d, 1);
+                continue;
+            }
+            if (d->len < 2) {
+                return;
+            }
+        } else {
+            if (f[0] != PROTO_SYNC0) {
+                dec_skip(d);
+                continue;
+            }
+            if (d->len < 2) {
+                return;
+            }
+            if (f[1] != PROTO_SYNC1) {
+                dec_skip(d); /* the SYNC0 was not a sync; the next byte may be */
+                continue;
+            }
+            d->hunting = false; /* SYNC0 SYNC1: the hunt, if any, ends here */
         }
-        if (d->len < 2) {
-            return;
-        }
-        if (d->buf[1] != PROTO_SYNC1) {
-            dec_skip(d); /* the SYNC0 was not a sync; the next byte may be */
-            continue;
-        }
-        d->hunting = false; /* SYNC0 SYNC1: the hunt, if any, ends here */
         if (d->len < PROTO_HEADER_LEN) {
             return;
         }
-        uint8_t version = d->buf[2];
-        uint8_t type = d->buf[3];
-        uint8_t len = d->buf[5];
+        uint8_t version = f[2];
+        uint8_t type = f[3];
+        uint8_t len = f[5];
         if (version != PROTO_VERSION) {
-            d->c.version_mismatch++;
-            dec_reject(d);
+            dec_reject(d, &d->c.version_mismatch);
             continue;
         }
         if (len > PROTO_MAX_PAYLOAD) {
-            d->c.oversize++;
-            dec_reject(d);
+            dec_reject(d, &d->c.oversize);
             continue;
         }
         int want = proto_payload_len(type);
         if (want >= 0 && (uint8_t)want != len) {
-            d->c.bad_length++;
-            dec_reject(d);
+            dec_reject(d, &d->c.bad_length);
             continue;
         }
         uint8_t frame_len = (uint8_t)(PROTO_OVERHEAD + len);
         if (d->len < frame_len) {
+            d->need = frame_len; /* the header is fine: judged again when complete */
             return;
         }
-        uint16_t crc = proto_crc16(&d->buf[2], (size_t)PROTO_HEADER_LEN - 2u + len);
-        uint16_t got = (uint16_t)(((uint16_t)d->buf[PROTO_HEADER_LEN + len] << 8) |
-                                  d->buf[PROTO_HEADER_LEN + len + 1u]);
+        uint16_t crc = proto_crc16(&f[2], (size_t)PROTO_HEADER_LEN - 2u + len);
+        uint16_t got = (uint16_t)(((uint16_t)f[PROTO_HEADER_LEN + len] << 8) |
+                                  f[PROTO_HEADER_LEN + len + 1u]);
         if (crc != got) {
-            d->c.crc_errors++;
-            dec_reject(d);
+            dec_reject(d, &d->c.crc_errors);
             continue;
         }
-        dec_accept(d, frame_len, cb, ctx);
+        dec_accept(d, f, frame_len, cb, ctx);
     }
 }
 
@@ -549,8 +636,15 @@ void proto_decoder_feed(proto_decoder_t *d, const uint8_t *data, size_t n, proto
                         void *ctx)
 {
     for (size_t i = 0; i < n; ++i) {
-        /* dec_parse leaves at most one incomplete candidate (< PROTO_MAX_FRAME bytes). */
-        d->buf[d->len++] = data[i];
-        dec_parse(d, cb, ctx);
+        /* dec_parse leaves at most one incomplete candidate (< PROTO_MAX_FRAME bytes) */
+        if (d->start + d->len == PROTO_DEC_BUF) {
+            memmove(d->buf, &d->buf[d->start], d->len);
+            d->start = 0;
+        }
+        d->buf[d->start + d->len] = data[i];
+        d->len++;
+        if (d->len >= d->need) {
+            dec_parse(d, cb, ctx);
+        }
     }
 }
