@@ -170,6 +170,46 @@ def _add_offline(sub) -> None:
     b.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     _params_option(b, "parameter file (default: built-in)")
 
+    w = _verb(sub, "sweep", "Monte Carlo: many realistic runs over parameter distributions "
+              "and seeds, on local cores or a Dask cluster",
+              "holofc sweep eight --runs 1000 --duration 5 --out out/sweep\n"
+              "holofc sweep eight --runs 1000 --engine dask --vary "
+              "body.mass_scale=uniform:0.95:1.05")
+    w.add_argument("scenario", choices=("hover", "rotate", "eight"),
+                   help="the paper's scenario, flown in the realistic mode")
+    w.add_argument("--runs", type=_int_arg("--runs", 1, 10 ** 6), default=100, metavar="N",
+                   help="number of runs (default 100)")
+    w.add_argument("--seed", type=_int_arg("--seed", 0, 3999), default=0, metavar="N",
+                   help="sweep seed: run i flies seed N*1e6+i (default 0)")
+    w.add_argument("--duration", type=_positive_float("--duration", 0.0, 3600.0), default=10.0,
+                   metavar="S", help="simulated seconds per run (default 10)")
+    w.add_argument("--realism", default="datasheet", metavar="PROFILE",
+                   help="base profile (name or TOML) the varied fields are drawn around")
+    w.add_argument("--vary", action="append", metavar="KEY=KIND:A:B",
+                   help="a realism field and its distribution (repeatable; uniform:lo:hi, "
+                        "normal:mean:sigma, choice:a:b...), e.g. body.mass_scale=uniform:0.95:"
+                        "1.05; default: mass +-5 %%, servo time scale +-20 %%, mocap latency "
+                        "0-10 ms")
+    w.add_argument("--servo-rate", type=_positive_float("--servo-rate", 1.0, 2000.0,
+                                                        inclusive_lo=True), metavar="HZ",
+                   help="servo update rate of every run (default 55 Hz)")
+    w.add_argument("--servo-delay", type=_positive_float("--servo-delay", 0.0, 200.0,
+                                                         inclusive_lo=True), metavar="MS",
+                   help="servo transport delay of every run (default 18 ms)")
+    w.add_argument("--engine", choices=("local", "dask"), default="local",
+                   help="local process pool (default) or dask.distributed")
+    w.add_argument("--scheduler", metavar="ADDRESS",
+                   help="with --engine dask: a running scheduler (tcp://host:8786); default: "
+                        "a LocalCluster on this machine")
+    w.add_argument("--workers", type=_int_arg("--workers", 1, 4096), metavar="N",
+                   help="processes (local) or LocalCluster workers (default: the cores)")
+    w.add_argument("--worst", type=_int_arg("--worst", 0, 1000), default=5, metavar="K",
+                   help="worst runs to list with their reproducer (default 5)")
+    w.add_argument("--out", metavar="DIR", help="summary.json, runs.json, figures, the worst "
+                   "runs' profiles")
+    w.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    _params_option(w, "parameter file (default: built-in)")
+
     p = _verb(sub, "params", "deprecated: use `holofc param defaults` or `holofc param check "
               "FILE`", "holofc param defaults > my.toml")
     p.add_argument("--check", metavar="TOML", help="validate this file and print it back "
@@ -559,11 +599,12 @@ COMMANDS: dict[str, str] = {
     "demo": "holofc.ground.cli:cmd_demo", "emulate": "holofc.sim.emulate:cmd_emulate",
     "run": "holofc.daemon.cli:cmd_run", "replay": "holofc.daemon.replay:cmd_replay",
     "campaign": "holofc.sim.campaign:cmd_campaign",
+    "sweep": "holofc.sim.sweep:cmd_sweep",
 }
 
 #: Modules that bring verbs of their own: register(subparsers) -> {name: handler}. New
 #: verbs belong in build_parser() above; this hook is for work in progress elsewhere.
-SUBCOMMAND_MODULES: tuple[str, ...] = ("holofc.sim.sweep",)
+SUBCOMMAND_MODULES: tuple[str, ...] = ()
 
 
 def _register_modules(sub) -> dict:

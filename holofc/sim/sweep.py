@@ -43,7 +43,7 @@ from holofc.params import ParamError, Params
 from holofc.sim.realism import Realism, load_realism, realism_to_toml
 
 __all__ = ["Dist", "SweepSpec", "run_one", "run_sweep", "SweepResult", "parse_dist",
-           "DEFAULT_VARY", "ENGINES", "register"]
+           "DEFAULT_VARY", "ENGINES", "cmd_sweep"]
 
 ENGINES = ("local", "dask")
 
@@ -372,43 +372,7 @@ def write_report(res: SweepResult, out_dir: str | Path, params: Params | None = 
     return summary
 
 
-# -- CLI ----------------------------------------------------------------------------------
-def register(sub) -> dict:
-    from holofc.cli import _int_arg, _positive_float
-
-    p = sub.add_parser("sweep", help="Monte Carlo: many realistic runs over parameter "
-                       "distributions and seeds, on local cores or a Dask cluster")
-    p.add_argument("scenario", choices=("hover", "rotate", "eight"))
-    p.add_argument("--runs", type=_int_arg("--runs", 1, 10 ** 6), default=100)
-    p.add_argument("--seed", type=_int_arg("--seed", 0, 3999), default=0,
-                   help="sweep seed: run i flies seed SEED*1e6+i")
-    p.add_argument("--duration", type=_positive_float("--duration", 0.0, 3600.0), default=10.0,
-                   metavar="S", help="simulated seconds per run (default 10)")
-    p.add_argument("--realism", default="datasheet", metavar="PROFILE",
-                   help="base profile (name or TOML) the varied fields are drawn around")
-    p.add_argument("--vary", action="append", metavar="KEY=KIND:A:B",
-                   help="a realism field and its distribution (repeatable), e.g. "
-                        "body.mass_scale=uniform:0.95:1.05; default: "
-                        + ", ".join(DEFAULT_VARY))
-    p.add_argument("--servo-rate", type=_positive_float("--servo-rate", 1.0, 2000.0,
-                                                        inclusive_lo=True), metavar="HZ")
-    p.add_argument("--servo-delay", type=_positive_float("--servo-delay", 0.0, 200.0,
-                                                         inclusive_lo=True), metavar="MS")
-    p.add_argument("--engine", choices=ENGINES, default="local",
-                   help="local process pool (default) or dask.distributed")
-    p.add_argument("--scheduler", metavar="ADDRESS",
-                   help="with --engine dask: a running scheduler (tcp://host:8786); "
-                        "default: a LocalCluster on this machine")
-    p.add_argument("--workers", type=_int_arg("--workers", 1, 4096), metavar="N",
-                   help="processes (local) / LocalCluster workers (default: the cores)")
-    p.add_argument("--worst", type=_int_arg("--worst", 0, 1000), default=5,
-                   help="worst runs to list with their reproducer (default 5)")
-    p.add_argument("--out", metavar="DIR", help="summary.json, runs.json, figures, the worst "
-                   "runs' profiles")
-    p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
-    return {"sweep": cmd_sweep}
-
-
+# -- CLI (the parser: holofc.cli, verb `sweep`) -----------------------------------------
 def cmd_sweep(args, params) -> int:
     if args.scheduler and args.engine != "dask":
         raise SystemExit("holofc: --scheduler needs --engine dask")
