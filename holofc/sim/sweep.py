@@ -329,11 +329,13 @@ def write_report(res: SweepResult, out_dir: str | Path, params: Params | None = 
         w["reproduce"] = reproducer(res.spec, w, str(path))
     (out / "runs.json").write_text(json.dumps(res.runs, indent=1))
     fig, axs = plt.subplots(1, 3, figsize=(13, 3.6))
-    for ax, (name, scale, unit) in zip(axs, (("e_P_mean_m", 100, "cm"), ("e_P_max_m", 100, "cm"),
-                                             ("e_R_max_rad", 1, "rad")), strict=True):
+    for ax, (name, scale, label) in zip(axs, (("e_P_mean_m", 100, "mean |e_P| [cm]"),
+                                              ("e_P_max_m", 100, "max |e_P| [cm]"),
+                                              ("e_R_max_rad", 1, "max |e_R| [rad]")),
+                                         strict=True):
         v = [r[name] * scale for r in res.runs if r["stable"] and r[name] is not None]
         ax.hist(v, bins=min(50, max(5, len(v) // 10)), color="tab:blue")
-        ax.set_xlabel(f"{name.replace('_m', '').replace('_rad', '')} [{unit}]")
+        ax.set_xlabel(label)
         ax.set_ylabel("runs")
     fig.suptitle(f"holofc sweep {res.spec.scenario}: {len(res.runs)} runs, "
                  f"{summary['failed']} failed (base {res.spec.base})")
