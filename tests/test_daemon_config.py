@@ -20,10 +20,10 @@ REPO = Path(__file__).resolve().parents[1]
 
 def test_defaults_and_the_deployed_file_are_valid():
     d = DaemonConfig()
-    assert d.serial_imu.baudrate == d.serial_uc.baudrate == 115200
+    assert d.serial_imu.baudrate == d.serial_uc.baudrate == 250000
     assert d.failsafe.mocap_stale_s == 0.1 and d.failsafe.imu_stale_s == 0.05
     cfg = load_config(REPO / "deploy" / "holofc.toml")
-    assert cfg.serial_imu.baudrate == cfg.serial_uc.baudrate == 115200  # docs/protocol.md
+    assert cfg.serial_imu.baudrate == cfg.serial_uc.baudrate == 250000  # docs/protocol.md
     assert cfg.serial_imu.path == "/dev/holofc-imu" and cfg.serial_uc.path == "/dev/holofc-uc"
     assert cfg.zenoh.config == "/etc/holofc/zenoh-onboard.json5"
     check_against_params(cfg, Params())
@@ -44,7 +44,7 @@ def test_round_trip_through_toml(tmp_path):
     ({"daemon": {"bogus": 1}}, r"daemon\.bogus: unknown key"),
     ({"deamon": {}}, r"unknown section \[deamon\]"),
     ({"serial": {"imu": {"baudrate": 500000}}},
-     r"serial\.imu\.baudrate = 500000 baud is above its maximum 115200"),
+     r"serial\.imu\.baudrate = 500000 baud is above its maximum 250000"),
     ({"serial": {"gps": {}}}, r"unknown section \[serial\.gps\]"),
     ({"serial": {"uc": {"path": 3}}}, r"serial\.uc\.path: expected a string"),
     ({"failsafe": {"mocap_stale_s": 0.0}},
@@ -86,7 +86,7 @@ def test_cli_refuses_bad_config_with_a_message_and_exit_2(tmp_path):
     bad.write_text('[serial.imu]\nbaudrate = 500000\n')
     proc = _run("--config", str(bad))
     assert proc.returncode == 2
-    assert "serial.imu.baudrate = 500000 baud is above its maximum 115200" in proc.stderr
+    assert "serial.imu.baudrate = 500000 baud is above its maximum 250000" in proc.stderr
     bad.write_text("[daemon\n")
     proc = _run("--config", str(bad))
     assert proc.returncode == 2 and "not valid TOML" in proc.stderr

@@ -2,7 +2,7 @@
 
 The emulator runs as a subprocess (the real command line); this test process
 plays the daemon: it opens the two published ptys with pyserial exactly as
-the daemon does (serial.Serial(path, 115200, timeout=0)), decodes with
+the daemon does (serial.Serial(path, 250000, timeout=0)), decodes with
 FrameDecoder, and holds the Zenoh session that listens on an ephemeral loopback
 port, which the emulator connects to (the deployed topology: the daemon
 listens, the emulator and the ground tools connect; docs/zenoh_api.md).
@@ -135,8 +135,8 @@ class Host:
     """The daemon's side of both links: pyserial as the daemon opens them, pure decoders."""
 
     def __init__(self, emu: Emulator):
-        self.imu = serial.Serial(emu.imu_path, 115200, timeout=0)
-        self.uc = serial.Serial(emu.uc_path, 115200, timeout=0)
+        self.imu = serial.Serial(emu.imu_path, 250000, timeout=0)
+        self.uc = serial.Serial(emu.uc_path, 250000, timeout=0)
         self.imu_dec, self.uc_dec = FrameDecoder(), FrameDecoder()
         self.enc = Encoder(Link.HOST_TO_UC)
         self.imu_frames: list = []   # (arrival ns, Frame, garbage_bytes, lost) after the frame

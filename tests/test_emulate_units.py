@@ -238,7 +238,7 @@ def test_spin_cmd_reaches_the_motors_on_the_step_that_reads_it(tmp_path, phase):
     emulated boards."""
     emu = _hand_stepped(tmp_path, uc_phase_ms=phase)
     try:
-        with serial.Serial(emu.uc_port.link_path, 115200, timeout=0) as uc:
+        with serial.Serial(emu.uc_port.link_path, 250000, timeout=0) as uc:
             h = Host()
             uc.write(h(Arm(), SpinCmd((10, 10, 10, 10))))
             time.sleep(0.01)
@@ -281,7 +281,7 @@ def test_pty_without_reader_discards_and_never_blocks(tmp_path):
             assert port.write(bytes(21))
         assert time.monotonic() - t0 < 1.0
         assert port.writes_no_reader == 10_000
-        with serial.Serial(port.link_path, 115200, timeout=0) as ser:
+        with serial.Serial(port.link_path, 250000, timeout=0) as ser:
             assert ser.in_waiting == 0  # nothing stale waiting for a late reader
             port.read()
             assert port.reader_attached and port.attaches == 1
@@ -344,7 +344,7 @@ def _arm_then_spin_cmd_120_ms_late(emu, uc):
 def test_a_late_wakeup_steps_every_elapsed_period_and_applies_bytes_last(tmp_path):
     emu = _hand_stepped(tmp_path)
     try:
-        with serial.Serial(emu.uc_port.link_path, 115200, timeout=0) as uc:
+        with serial.Serial(emu.uc_port.link_path, 250000, timeout=0) as uc:
             _arm_then_spin_cmd_120_ms_late(emu, uc)  # the board timed out before the bytes
             assert emu.plant.t_s == pytest.approx(61 * 0.002)
             assert emu.late_wakeups == 1 and emu.uc.state == UcState.STOPPED_TIMEOUT
@@ -359,7 +359,7 @@ def test_a_widened_command_timeout_rides_out_the_same_late_wakeup(tmp_path):
     without a command still stops them."""
     emu = _hand_stepped(tmp_path, uc_cmd_timeout_ms=300)
     try:
-        with serial.Serial(emu.uc_port.link_path, 115200, timeout=0) as uc:
+        with serial.Serial(emu.uc_port.link_path, 250000, timeout=0) as uc:
             _arm_then_spin_cmd_120_ms_late(emu, uc)
             assert emu.uc.state == UcState.ARMED and emu.uc.timeouts == 0
             assert emu.plant.motor_cmd[0] == pytest.approx(SPIN.spin_code[0] * 4.0)

@@ -33,7 +33,7 @@ from holofc.protocol.messages import ImuData, Message, SpinCmd  # noqa: E402
 from holofc.protocol.scales import spin_cmd_from_rad_s  # noqa: E402
 
 LINK_RATE_HZ = 250.0
-LINK_BYTES_PER_S = 11520.0  # 115200 baud, 8N1: 10 bits per byte
+LINK_BYTES_PER_S = 25000.0  # 250000 baud, 8N1: 10 bits per byte
 
 
 def _messages(kind: str, n: int) -> list[Message]:

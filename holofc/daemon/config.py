@@ -85,15 +85,16 @@ class DaemonSection(Section):
                              f"daemon.rate_hz / 2 = {self.rate_hz / 2} Hz")
 
 
-# Both links are 115200 8N1: the AVRs run UBRR 21 with U2X (docs/protocol.md).
-_BAUD_DOC = "baud rate; fixed at 115200 by the boards' firmware (docs/protocol.md)"
+# Both links are 250000 8N1: exact at the AVRs' 20 MHz and on an FTDI adapter (3 MHz / 12);
+# 115200 (protocol version 1) sat 1.36 % off on the AVR (docs/protocol.md, "Baud rate").
+_BAUD_DOC = "baud rate; fixed at 250000 by the boards' firmware (docs/protocol.md)"
 
 
 @dataclass(frozen=True)
 class SerialImuSection(Section):
     SECTION = "serial.imu"
     path: str = param("/dev/holofc-imu", "-", doc="IMU board port (udev symlink or pty)")
-    baudrate: int = param(115200, "baud", 115200, 115200, _BAUD_DOC)
+    baudrate: int = param(250000, "baud", 250000, 250000, _BAUD_DOC)
     reopen_period_s: float = param(0.2, "s", 0.01, 5.0, "retry period after the port is lost")
 
 
@@ -101,7 +102,7 @@ class SerialImuSection(Section):
 class SerialUcSection(Section):
     SECTION = "serial.uc"
     path: str = param("/dev/holofc-uc", "-", doc="uC board port (udev symlink or pty)")
-    baudrate: int = param(115200, "baud", 115200, 115200, _BAUD_DOC)
+    baudrate: int = param(250000, "baud", 250000, 250000, _BAUD_DOC)
     reopen_period_s: float = param(0.2, "s", 0.01, 5.0, "retry period after the port is lost")
 
 

@@ -34,7 +34,7 @@ StateCallback = Callable[[bool, str], None]
 
 class SerialLink:
     def __init__(self, path: str, on_bytes: BytesCallback, *,
-                 baudrate: int = 115200,
+                 baudrate: int = 250000,
                  on_state: StateCallback | None = None,
                  loop: asyncio.AbstractEventLoop | None = None,
                  max_out_bytes: int = 1024,

@@ -47,12 +47,12 @@ from holofc.params import Params, params_to_toml
 from holofc.protocol import mocap
 from holofc.protocol.messages import UcState
 from holofc.sim.emu_faults import FaultPlan
-from holofc.sim.world import STEP_NS, Airborne, EmulatedWorld
+from holofc.sim.world import STEP_NS, EmulatedWorld
 
 __all__ = ["Transport", "CoreFaults", "LockstepConfig", "LockstepResult", "run_lockstep",
            "GroundScript", "OUTCOMES", "lockstep_daemon_config"]
 
-_UART_NS_PER_BYTE = 86_806   # 115200 baud 8N1: 10 bits per byte
+_UART_NS_PER_BYTE = 40_000   # 250000 baud 8N1: 10 bits per byte
 _FOREIGN_SEQ = 0x4000_0000   # an injected pose's seq: another sender's numbering
 
 #: flight outcomes (holofc.sim.campaign judges them against the faults flown)
@@ -65,7 +65,7 @@ class Transport:
 
     PTY (default): what the emulator's pseudo-terminals and loopback Zenoh give on this
     machine's kind (no baud rate on a pty; Zenoh one-way ~150 us median, ARCHITECTURE.md);
-    UART: the boards' 115200 baud (each byte 86.8 us) on top; PAPER: none (the paper's
+    UART: the boards' 250000 baud (each byte 40 us) on top; PAPER: none (the paper's
     simulations: sensors read and commands applied within the same 2 ms step).
     """
 
@@ -76,7 +76,7 @@ class Transport:
     mocap_ns: int = 150_000
     mocap_jitter_ns: int = 100_000
     compute_ns: int = 150_000      # tick wake-up to the uC write (the daemon's p50 ~130 us)
-    uart: bool = False             # add the bytes' transmission time at 115200 baud
+    uart: bool = False             # add the bytes' transmission time at 250000 baud
 
     def as_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -394,7 +394,7 @@ def _default_duration(scenario: str) -> float:
 
 
 def run_lockstep(cfg: LockstepConfig, params: Params | None = None, *,
-                 airborne: Airborne | None = None, script=None, core_hook=None,
+                 script=None, core_hook=None,
                  after_tick=None, until_s: float | None = None) -> LockstepResult:
     """Fly cfg's scenario from the ground, start to disarm (GroundScript), or what
     `script` does (poll(t_s, core) -> Request | None, on_reply(rid, obj), state "done"
@@ -411,8 +411,7 @@ def run_lockstep(cfg: LockstepConfig, params: Params | None = None, *,
     # the emulated board's command timeout is the one the daemon is told the board has
     world = EmulatedWorld(params, seed=cfg.seed, faults=cfg.faults,
                           sensor_noise=cfg.sensor_noise,
-                          uc_cmd_timeout_ms=round(dcfg.failsafe.uc_board_timeout_s * 1000),
-                          airborne=airborne)
+                          uc_cmd_timeout_ms=round(dcfg.failsafe.uc_board_timeout_s * 1000))
     core = FlightCore(dcfg, params, t0_ns=0)
     if script is not None and hasattr(script, "attach"):
         script.attach(world, core)

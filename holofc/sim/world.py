@@ -23,46 +23,31 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass
 
 import numpy as np
 
 from holofc.model.actuators import DelayLine, MotorLoop, RateSampler, ServoDynamics
 from holofc.params import Params
 from holofc.protocol import mocap
-from holofc.protocol.messages import UcState
 from holofc.protocol.scales import ALPHA_CODE_OFFSET, ALPHA_LSB_RAD, SPIN_LSB_RAD_S
 from holofc.sim.emu_boards import RESET_PORF, RESET_WDRF, ImuBoard, UcBoard
 from holofc.sim.emu_faults import FaultInjector, FaultPlan
 from holofc.sim.plant import Plant
 from holofc.sim.sensors_sim import SensorSuite
 
-__all__ = ["EmulatedWorld", "Airborne", "STEP_NS", "IMU_WDT_MS", "IMU_BOOT_MS"]
+__all__ = ["EmulatedWorld", "STEP_NS", "IMU_WDT_MS", "IMU_BOOT_MS"]
 
 STEP_NS = 2_000_000   # one world step: 2 ms (the emulator's timer, the plant's step)
 IMU_WDT_MS = 30       # firmware: WDTO_30MS, a hung main loop is reset after 30 ms
 IMU_BOOT_MS = 1       # fuses: 16K CK + 14 CK start-up, ~1 ms (firmware/README.md, "Flashing")
 
 
-@dataclass(frozen=True)
-class Airborne:
-    """Start in flight (the paper's simulations start in hover on the trajectory): the
-    plant at this state in free flight, motors at wbar, the uC board ARMED on them."""
-
-    p_W: tuple
-    v_W: tuple
-    R_WB: tuple          # 3x3, row-major nested
-    omega_B: tuple
-    wbar_rad_s: tuple    # signed spin speeds
-
-
 class EmulatedWorld:
     def __init__(self, params: Params, *, seed: int = 0, start_p_W=(0.0, 0.0, 0.0),
                  ground_z_m: float | None = 0.0, sensor_noise: bool = True,
                  faults: FaultPlan | None = None, uc_phase_ms: int = 0,
-                 uc_cmd_timeout_ms: int = UcBoard.CMD_TIMEOUT_MS,
-                 airborne: Airborne | None = None, servo=None, delay_s: float | None = None,
-                 tilt_rate_hz: float | None = None):
+                 uc_cmd_timeout_ms: int = UcBoard.CMD_TIMEOUT_MS, servo=None,
+                 delay_s: float | None = None):
         self.params = params
         a = params.actuators
         self.dt_s = STEP_NS / 1e9
@@ -87,13 +72,9 @@ class EmulatedWorld:
         # start = power-on reset of both boards; the uC board's came uc_phase_ms earlier
         self.uc = UcBoard(RESET_PORF, -uc_phase_ms, uc_cmd_timeout_ms)
         self.imu = ImuBoard(RESET_PORF, 0)
-        if airborne is None:
-            self.plant.ground_z_m = ground_z_m  # starts resting on the ground
-            self.plant.set_state(np.array(start_p_W, dtype=float), np.zeros(3), np.eye(3),
-                                 np.zeros(3), np.zeros(4), np.zeros(4))
-        else:
-            self._launch(airborne)
-        self.tilt_rate_hz = tilt_rate_hz   # informative (the host's TILT_CMD rate)
+        self.plant.ground_z_m = ground_z_m  # starts resting on the ground (None: free)
+        self.plant.set_state(np.array(start_p_W, dtype=float), np.zeros(3), np.eye(3),
+                             np.zeros(3), np.zeros(4), np.zeros(4))
         # rails(t_s) -> (p_W, v_W, R_WB, omega_B, wbar): the plant is moved along a given
         # motion instead of by its dynamics (the offline simulator's run-up before the
         # paper's trajectory starts); None: free
@@ -116,18 +97,6 @@ class EmulatedWorld:
         self.mocap_published = 0
         self.mocap_errors = 0
         self.uc_status_out = 0
-
-    def _launch(self, a: Airborne) -> None:
-        self.plant.ground_z_m = None  # free flight, as in the paper's simulations
-        self.plant.set_state(np.array(a.p_W, float), np.array(a.v_W, float),
-                             np.array(a.R_WB, float), np.array(a.omega_B, float),
-                             np.zeros(4), np.array(a.wbar_rad_s, float))
-        codes = [min(255, max(0, round(abs(w) / SPIN_LSB_RAD_S))) for w in a.wbar_rad_s]
-        self.plant.set_motor_setpoint([c * SPIN_LSB_RAD_S for c in codes])
-        uc = self.uc
-        uc.state = UcState.ARMED        # as if armed and commanded before t = 0
-        uc.spin_code = tuple(codes)
-        uc.last_cmd_ms = 0
 
     # -- the two halves of a step ---------------------------------------------------------
     def sense(self, j: int) -> tuple[bytes, bytes | None]:
