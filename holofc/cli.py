@@ -304,6 +304,11 @@ def _add_ground(sub) -> None:
     d.add_argument("--seed", type=int, default=0, metavar="N",
                    help="--lockstep: the seed of sensor noise, transport jitter and the "
                    "tick's phase (default 0)")
+    d.add_argument("--baseline", action="store_true",
+                   help="run cyclictest (rt-tests) beside the flight with the daemon's period, "
+                   "policy, priority and CPUs, and report the daemon's wake-up lateness and "
+                   "period error as ratios to it: how close the loop comes to this machine's "
+                   "floor (docs/operations.md, \"The tick\")")
     d.add_argument("--shared-machine", action="store_true",
                    help="widen the bounds a stall of a shared, non-real-time machine trips: "
                    "overrun 200 ms, IMU stale 0.2 s, mocap stale 0.3 s, uC command timeout "

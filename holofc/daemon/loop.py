@@ -122,6 +122,7 @@ class Daemon:
         self.save_refusals = 0
         self._err_last: tuple | None = None
         self._shell_events: list = []      # the shell's own (start, rt, log): not the core's
+        self.after_max_ns: dict[str, int] = {}  # longest post-tick work per kind (_after)
         self._queries: dict[int, tuple] = {}
         self._rids = itertools.count(1)
         self._compute_prev_ns = 0
@@ -188,6 +189,7 @@ class Daemon:
             self._rt(rt.set_fifo_priority(cfg.rt.fifo_priority))
         if cfg.rt.gc_freeze:
             self._rt(rt.freeze_gc())
+
         if cfg.rt.cpu_dma_latency_us >= 0:
             self._rt(self.cpu_latency.hold(cfg.rt.cpu_dma_latency_us))
         self.gc_watch.install()
@@ -310,6 +312,7 @@ class Daemon:
             timing.add_missed(missed)
         if timer.wakeups > 1:
             timing.add_period(timer.last_period_error_ns)
+        timing.add_lateness(timer.last_lateness_ns)
         inp = self.inp
         self.mocap_q.drain(inp.mocap)
         out = self.core.step(t_ns, tick_index, missed, inp)
@@ -347,19 +350,31 @@ class Daemon:
         self.sd.watchdog_due(t_ns)
         loop = self._loop
         if out.telemetry_due:
-            loop.call_soon(self._publish_state)
+            loop.call_soon(self._after, "telemetry", self._publish_state)
         if out.events or self._shell_events:
-            loop.call_soon(self._publish_events, [*self._shell_events, *out.events])
+            loop.call_soon(self._after, "events", self._publish_events,
+                           [*self._shell_events, *out.events])
             self._shell_events = []
         if out.summary is not None:
-            loop.call_soon(self._end_flight, out.summary)
+            loop.call_soon(self._after, "summary", self._end_flight, out.summary)
         if self.recorder.flush_due(t_ns):
-            loop.call_soon(self._maybe_flush, t_ns)
+            loop.call_soon(self._after, "log_flush", self._maybe_flush, t_ns)
         if out.exit and not self._done.done():
             self._done.set_result(None)
         c = time.monotonic_ns() - t_ns
         timing.add_compute(c, time.thread_time_ns() - cpu0)
         self._compute_prev_ns = c
+
+    def _after(self, name: str, fn, *args) -> None:
+        """Work scheduled after a tick, timed: its longest run per kind is in the summary
+        (a long one delays the next wake-up: the loop's own share of its lateness)."""
+        t0 = time.perf_counter_ns()
+        try:
+            fn(*args)
+        finally:
+            dt = time.perf_counter_ns() - t0
+            if dt > self.after_max_ns.get(name, 0):
+                self.after_max_ns[name] = dt
 
     # -- flight log ----------------------------------------------------------------------------
     def _log(self, t_ns: int, tick: int, missed: int, out) -> None:
@@ -426,9 +441,11 @@ class Daemon:
         rep = self.timing.report(flight=True)
         s = dict(core_summary)
         s.update({"loop_period_error_us": rep["loop_period_error_us"],
+                  "loop_lateness_us": rep["loop_lateness_us"],
                   "tick_compute_us": rep["tick_compute_us"], "tick_cpu_us": rep["tick_cpu_us"],
                   "deadline_misses": rep["deadline_misses"], "latency_us": rep["latency_us"],
-                  "gc": self.gc_watch.report(), "log_path": self.log_path})
+                  "gc": self.gc_watch.report(), "log_path": self.log_path,
+                  "after_tick_max_us": {k: v / 1e3 for k, v in self.after_max_ns.items()}})
         self.last_summary = s
         if self._pubs:
             self._publish("summary", s)

@@ -117,8 +117,10 @@ class TimingStats:
         self.period_ring = Ring(n)
         self.compute_ring = Ring(n)
         self.cpu_ring = Ring(n)
-        self.hists = {k: (Hist(), Hist()) for k in ("period", "compute", "cpu", "mocap", "imu")}
+        self.hists = {k: (Hist(), Hist()) for k in ("period", "lateness", "compute", "cpu",
+                                                    "mocap", "imu")}
         self._period = self.hists["period"]
+        self._lateness = self.hists["lateness"]
         self._compute = self.hists["compute"]
         self._cpu = self.hists["cpu"]
         self.deadline_misses = 0       # since start
@@ -131,6 +133,10 @@ class TimingStats:
         _add2(self._period, err_ns)
         if err_ns > self.max_period_error_ns:
             self.max_period_error_ns = err_ns
+
+    def add_lateness(self, ns: int) -> None:
+        """How late a wake-up came after its deadline (what cyclictest measures)."""
+        _add2(self._lateness, ns)
 
     def add_compute(self, ns: int, cpu_ns: int = -1) -> None:
         """Wall time of a tick (wake-up to end) and, if given, the thread's CPU time in it."""
@@ -169,6 +175,7 @@ class TimingStats:
         comp = h["compute"].summary()
         return {
             "loop_period_error_us": h["period"].summary(),
+            "loop_lateness_us": h["lateness"].summary(),
             "tick_compute_us": {"p50": comp["p50"], "p99": comp["p99"], "max": comp["max"]},
             "tick_cpu_us": h["cpu"].summary(),
             "deadline_misses": self.flight_misses if flight else self.deadline_misses,

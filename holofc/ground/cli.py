@@ -237,7 +237,8 @@ def cmd_demo(args, params) -> int:
                          extra_emulator_args=tuple(args.emulator_arg), failsafe=failsafe,
                          shared_machine=args.shared_machine, mocap=args.mocap,
                          ros2_mocap_topic=f"/mocap/{args.vehicle}/pose",
-                         view_port=args.view_port if args.view else None)
+                         view_port=args.view_port if args.view else None,
+                         baseline=args.baseline)
     except UsageError as exc:
         print(f"holofc demo: {exc}", file=sys.stderr)
         return EXIT_USAGE

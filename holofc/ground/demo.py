@@ -153,6 +153,9 @@ class DemoConfig:
     ros2_mocap_topic: str = "/mocap/holo1/pose"
     # a Foxglove live view (holofc.ground.view) on this port beside the flight; None: none
     view_port: int | None = None
+    # cyclictest (rt-tests) beside the flight with the daemon's period, policy, priority and
+    # CPUs: the daemon's timing as ratios to this machine's floor (holofc.io.cyclictest)
+    baseline: bool = False
 
     def __post_init__(self) -> None:
         if self.scenario not in DEMO_SCENARIOS:
@@ -432,6 +435,7 @@ class _Run:
     world_cpus: tuple[int, ...] = ()
     steal: StealMeter = field(default_factory=StealMeter)   # over the flight
     steal_report: dict | None = None
+    baseline: dict | None = None                            # cyclictest's, --baseline
     extra_dirs: list[Path] = field(default_factory=list)    # removed at the end
     closers: list = field(default_factory=list)             # the relay's, the view's close
     relay: Any = None                                       # holofc.ground.mocap_relay
@@ -751,6 +755,16 @@ def _fly(run: _Run, client: GroundClient, obs: Observer, d_ep: str, g_ep: str) -
     # 4. fly and follow the flight
     n_events_before = len(obs.events)
     n_summaries_before = len(obs.summaries)
+    ct = None
+    if cfg.baseline:
+        from holofc.io.cyclictest import Cyclictest, CyclictestError
+
+        try:
+            ct = Cyclictest(period_us=2000, priority=50 if run.rt else 0,
+                            cpus=run.daemon_cpus)
+            ct.start()
+        except CyclictestError as exc:
+            raise DemoError(f"--baseline: {exc}") from None
     client.fly(cfg.scenario, cfg.scenario_s, None, 2.0)
     run.steal.start()
     t_fly = time.monotonic()
@@ -798,6 +812,8 @@ def _fly(run: _Run, client: GroundClient, obs: Observer, d_ep: str, g_ep: str) -
                  period_s=0.1, detail=_ready_detail(obs))
     run.mark("landed")
     run.steal_report = run.steal.stop()
+    if ct is not None:
+        run.baseline = ct.stop()
     say(f"landed after {time.monotonic() - t_fly:.1f} s")
 
     # 5. disarm, summary
@@ -867,6 +883,22 @@ def _attitude_ok(truth: dict) -> bool:
     return max(eR.values()) < ATTITUDE_LIMIT_RAD
 
 
+def baseline_ratios(ct: dict, summary: dict) -> dict:
+    """The daemon's flight timing beside cyclictest's in the same run, and their ratios
+    (daemon / cyclictest; None where cyclictest's figure is 0 or missing)."""
+    late = summary.get("loop_lateness_us") or {}
+    per = summary.get("loop_period_error_us") or {}
+
+    def ratio(a, b):
+        return (a / b) if isinstance(a, int | float) and isinstance(b, int | float) and b > 0 \
+            else None
+
+    return {"cyclictest_us": ct, "daemon_lateness_us": late, "daemon_period_error_us": per,
+            "lateness_ratio": {k: ratio(late.get(k), ct.get(k)) for k in ("p50", "p99", "max")},
+            "period_error_ratio": {k: ratio(per.get(k), ct.get(k))
+                                   for k in ("p50", "p99", "max")}}
+
+
 def _report(cfg: DemoConfig, summary: dict, truth: dict, events: list[dict], run: _Run,
             seen: dict, obs: Observer) -> dict:
     report: dict[str, Any] = {"scenario": cfg.scenario, "duration_s": cfg.scenario_s}
@@ -899,6 +931,8 @@ def _report(cfg: DemoConfig, summary: dict, truth: dict, events: list[dict], run
         "tracking_truth": _tracking_ok(truth),
         "attitude_truth": _attitude_ok(truth),
     }
+    if run.baseline is not None:
+        report["baseline"] = baseline_ratios(run.baseline, summary)
     return report
 
 
@@ -1209,4 +1243,18 @@ def format_report(r: dict) -> str:
         lines.append("  the machine stalled the flight (>= 50 ms)"
                      + (": a failsafe after such a stall is the failsafe doing its job "
                         "(README, 'holofc demo')" if failed else ""))
+    b = r.get("baseline")
+    if b:
+        def trio(d):
+            return " / ".join("-" if d.get(k) is None else f"{d[k]:.0f}" for k in
+                              ("p50", "p99", "max"))
+
+        def rat(d):
+            return " / ".join("-" if d.get(k) is None else f"{d[k]:.2f}" for k in
+                              ("p50", "p99", "max"))
+        lines.append(f"  baseline (cyclictest, same run) wake-up lateness p50 / p99 / max: "
+                     f"{trio(b['cyclictest_us'])} us; daemon {trio(b['daemon_lateness_us'])} "
+                     f"us, ratio {rat(b['lateness_ratio'])}; daemon period error "
+                     f"{trio(b['daemon_period_error_us'])} us, "
+                     f"ratio {rat(b['period_error_ratio'])}")
     return "\n".join(lines)
