@@ -286,17 +286,23 @@ class GroundScript:
 class _Path:
     """One direction of one link: FIFO items with arrival times (ns)."""
 
-    __slots__ = ("q", "last", "base", "jitter", "uart", "rng")
+    __slots__ = ("q", "last", "base", "jitter", "uart", "rng", "_draws", "_k")
 
     def __init__(self, base: int, jitter: int, uart: bool, rng):
         self.q: deque = deque()
         self.last = 0
         self.base, self.jitter, self.uart, self.rng = base, jitter, uart, rng
+        self._draws: list = []   # jitter drawn 4096 at a time (a numpy call costs ~3 us)
+        self._k = 0
 
     def send(self, t_ns: int, data) -> None:
         lat = self.base
         if self.jitter:
-            lat += int(self.rng.integers(0, self.jitter))
+            if self._k == len(self._draws):
+                self._draws = self.rng.integers(0, self.jitter, 4096).tolist()
+                self._k = 0
+            lat += self._draws[self._k]
+            self._k += 1
         if self.uart:
             lat += len(data) * _UART_NS_PER_BYTE
         t_arr = max(self.last, t_ns + lat)
@@ -608,7 +614,7 @@ class _TruthMonitor:
         if not core.sup.action.flying:
             return
         self._k += 1
-        if self._k % 2:          # every other tick (250 Hz) is plenty
+        if self._k % 5:          # every 5th tick (100 Hz) is plenty
             return
         pl = self.world.plant
         R = pl.R_WB
