@@ -216,7 +216,6 @@ class FlightCore:
         self._spin_sent = 0
         self._tilt_sent = 0
         self._last_pose = None
-        self._last_pose_t_s = 0.0
         self._next_stop_ns = 0
         self._next_tel_ns = 0
         self._tel_period_ns = int(1e9 / dc.telemetry_hz)
@@ -451,7 +450,7 @@ class FlightCore:
         if self.sup.action is Action.BLIND:
             # blind landing: the dead reckoning follows the poses that agree with it (the
             # landing goes on mocap once they have agreed for mocap_recover_s)
-            self._last_pose, self._last_pose_t_s = pose, t_pose
+            self._last_pose = pose
             self.dr.start(t_pose, est.p_W, est.v_W, est.R_WB)
         elif self.dr.active:
             self.dr.stop()
@@ -686,17 +685,17 @@ class FlightCore:
             if tilt_due:
                 s_ok, t_ok = uc.send_spin_tilt(wbar, alpha, t_ns)
                 self._tilt_sent = 1 if t_ok else -1
-                self._spin_sent = self._spin_queued(s_ok)
+                self._spin_sent = self._queued(s_ok)
             else:
-                self._spin_sent = self._spin_queued(uc.send_spin(wbar, t_ns))
+                self._spin_sent = self._queued(uc.send_spin(wbar, t_ns))
         elif tilt_due:
-            self._tilt_sent = self._tilt_queued(uc.send_tilt(alpha))
+            self._tilt_sent = self._queued(uc.send_tilt(alpha))
 
     @staticmethod
-    def _spin_queued(ok: bool | None) -> int:
-        return 1 if ok else -1  # None: refused by the encoder (non-finite)
-
-    _tilt_queued = _spin_queued
+    def _queued(ok: bool | None) -> int:
+        """The log's spin_sent / tilt_sent: 1 handed to the link, -1 refused (None: by
+        the encoder, a non-finite command; False: the link)."""
+        return 1 if ok else -1
 
     def _substitute_imu(self, t_s: float, h: Health) -> None:
         """The IMU is late: body rates from the poses, tilt angles from the servo model.

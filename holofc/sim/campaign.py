@@ -75,20 +75,20 @@ def _logu(rng, lo, hi) -> float:
     return float(math.exp(rng.uniform(math.log(lo), math.log(hi))))
 
 
-def _dropout(rng, t):
-    if rng.random() < 0.5:
-        d = _u(rng, 0.02, 0.08)
-        return {"d_s": d}, "completed", "mocap", d
-    d = _u(rng, 0.15, 1.0)
-    return {"d_s": d}, "landed_failsafe", "mocap", d
+def _starve(inp: str, short_s: tuple, long_s: tuple):
+    """An input silent for a while: half the time shorter than its failsafe's bound
+    (absorbed), half the time longer (its failsafe lands)."""
+    def gen(rng, t):
+        if rng.random() < 0.5:
+            d = _u(rng, *short_s)
+            return {"d_s": d}, "completed", inp, d
+        d = _u(rng, *long_s)
+        return {"d_s": d}, "landed_failsafe", inp, d
+    return gen
 
 
-def _imu_stall(rng, t):
-    if rng.random() < 0.5:
-        d = _u(rng, 0.005, 0.03)
-        return {"d_s": d}, "completed", "imu", d
-    d = _u(rng, 0.08, 1.0)
-    return {"d_s": d}, "landed_failsafe", "imu", d
+_dropout = _starve("mocap", (0.02, 0.08), (0.15, 1.0))      # mocap_stale_s 0.1 s
+_imu_stall = _starve("imu", (0.005, 0.03), (0.08, 1.0))     # imu_stale_s 0.05 s
 
 
 def _loop_stall(rng, t):
