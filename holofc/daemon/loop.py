@@ -357,7 +357,9 @@ class Daemon:
             self._shell_events = []
         if out.summary is not None:
             loop.call_soon(self._after, "summary", self._end_flight, out.summary)
-        if self.recorder.flush_due(t_ns):
+        # the log's chunk (~0.3-1 ms) never in the same slack as the telemetry JSON: both
+        # after one tick could outlast the period (the next tick, 2 ms later, flushes)
+        if self.recorder.flush_due(t_ns) and not out.telemetry_due:
             loop.call_soon(self._after, "log_flush", self._maybe_flush, t_ns)
         if out.exit and not self._done.done():
             self._done.set_result(None)
