@@ -297,3 +297,20 @@ def test_the_core_on_bytes_arms_flies_and_kills():
     assert states == {State.ARMED, State.FLYING, State.KILLED}
     # IMU frames were consumed on even ticks: the spin commands stay there
     assert d._spin_parity == 0 and d.spin_rephases == 1
+
+
+def test_a_slow_first_pose_does_not_make_the_next_ones_early():
+    """The first pose 15 ms in transit, the next ones 0.1 ms: the clock offset comes down
+    1 ms a pose, so the poses' local spacing never drops under half a period. (30 ms,
+    beyond step_tol, would count as a stamp off the sender's clock until 10 agree.)"""
+    rig = CoreRig(FlightCore(config_from_dict({"log": {"enabled": False}}), Params()))
+    period = 5_000_000
+    for k in range(20):
+        t_cap = k * period
+        lat = 15_000_000 if k == 0 else 100_000
+        rig.t_ns = t_cap + lat + 10_000
+        rig.inp.mocap.append((t_cap + lat, mocap.encode(k, t_cap, [0.0, 0.0, 0.0],
+                                                         [1, 0, 0, 0])))
+        rig.step()
+    c = rig.core.stack.estimator.counters
+    assert c.rejected_early == 0 and c.accepted == 20

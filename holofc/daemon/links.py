@@ -254,9 +254,10 @@ class MocapInput:
     """Mocap payloads, checked, with their capture time on the receiver's clock.
 
     The sender's clock (the Vicon PC's) is not ours: t_local = t_capture + offset, with
-    offset the smallest arrival - capture seen (the fastest transport), allowed to creep
-    up slowly (clock drift). Differences of t_local are then the sender's sample
-    spacing, without the transport's jitter, which the estimator differentiates.
+    offset the smallest arrival - capture seen (the fastest transport; reached at most
+    1 ms a pose), allowed to creep up slowly (clock drift). Differences of t_local are
+    then the sender's sample spacing, without the transport's jitter, which the
+    estimator differentiates.
 
     A pose whose stamp disagrees with that offset by more than the transport can explain
     (captured after it arrived, beyond step_tol; or more than late_s before) is refused
@@ -324,8 +325,12 @@ class MocapInput:
             if self._last_capture_ns is not None and pose.t_ns <= self._last_capture_ns:
                 self.rejected["out_of_order"] += 1
                 return None
-            if off is None or d < off:
+            if off is None:
                 self.offset_ns = d
+            elif d < off:
+                # toward a faster transport, by at most 1 ms a pose: a sudden drop would
+                # shrink the poses' local spacing by as much (under half a period: "early")
+                self.offset_ns = max(d, off - 1_000_000)
             else:
                 self.offset_ns = off + int((d - off) * self.drift_gain)
         self._last_capture_ns = pose.t_ns
