@@ -131,25 +131,27 @@ class ScalarDynamics:
         J(alpha) d_omega = -I_xx sum_i X_Pi d_alpha_dot_i."""
         Ixx = self.Ixx
         bx = by = bz = 0.0
+        for (X0, X1, X2, *_rest), d in zip(self.rotors, delta_alpha_dot, strict=True):
+            bx -= Ixx * X0 * d
+            by -= Ixx * X1 * d
+            bz -= Ixx * X2 * d
+        return self.solve_inertia(y[13:13 + self.n], bx, by, bz)
+
+    def solve_inertia(self, alpha: list, bx: float, by: float, bz: float):
+        """J(alpha)^-1 b: the body-rate change of an angular impulse b (body frame)."""
         Zxx = Zxy = Zxz = Zyy = Zyz = Zzz = 0.0
-        i = 0
-        for (X0, X1, X2, z00, z01, z02, y00, y01, y02, *_rest) in self.rotors:
-            a = y[13 + i]
+        for (_X0, _X1, _X2, z00, z01, z02, y00, y01, y02, *_rest), a in zip(
+                self.rotors, alpha, strict=True):
             c, s = math.cos(a), math.sin(a)
             zx = z00 * c + y00 * s
             zy = z01 * c + y01 * s
             zz = z02 * c + y02 * s
-            d = delta_alpha_dot[i]
-            bx -= Ixx * X0 * d
-            by -= Ixx * X1 * d
-            bz -= Ixx * X2 * d
             Zxx += zx * zx
             Zxy += zx * zy
             Zxz += zx * zz
             Zyy += zy * zy
             Zyz += zy * zz
             Zzz += zz * zz
-            i += 1
         return self._solve_J(Zxx, Zxy, Zxz, Zyy, Zyz, Zzz, bx, by, bz)
 
     def _solve_J(self, Zxx, Zxy, Zxz, Zyy, Zyz, Zzz, bx, by, bz):

@@ -225,11 +225,17 @@ class Plant:
         slowly varying disturbance (wind gusts), exact in the limit of short steps; the
         compiled and float RK4 paths carry no external wrench."""
         y = self.y
-        y[IDX.v] += np.asarray(impulse_W, dtype=float) / self.model.mass_kg
-        L = np.asarray(angular_impulse_B, dtype=float)
-        if L.any():
-            z, _ = self.model.rotors.axes(y[IDX.alpha])
-            y[IDX.omega] += np.linalg.solve(self.model.total_inertia(z), L)
+        m = self.model.mass_kg
+        ix, iy, iz = impulse_W
+        y[3] += ix / m
+        y[4] += iy / m
+        y[5] += iz / m
+        lx, ly, lz = (float(v) for v in angular_impulse_B)
+        if lx or ly or lz:
+            dw = self._fast.solve_inertia(y[IDX.alpha].tolist(), lx, ly, lz)
+            y[10] += dw[0]
+            y[11] += dw[1]
+            y[12] += dw[2]
 
     def set_motor_setpoint(self, wbar_cmd_rad_s) -> None:
         """Realistic: |wbar| setpoints received by the BL-Ctrls."""

@@ -153,10 +153,15 @@ class EmulatedWorld:
         w = r.wind
         self._gusts = w.gust_force_sigma_N > 0.0 or w.gust_torque_sigma_Nm > 0.0
         self._gust_rng = np.random.default_rng(list(self.draws.wind_rng_seed))
-        self._gust = np.zeros(6)       # force W (N), torque B (N m): Gauss-Markov state
-        self._gust_sigma = np.array([w.gust_force_sigma_N] * 3 + [w.gust_torque_sigma_Nm] * 3)
-        if self._gusts:  # start in the process's stationary distribution
-            self._gust[:] = self._gust_sigma * self._gust_rng.standard_normal(6)
+        sigma = [w.gust_force_sigma_N] * 3 + [w.gust_torque_sigma_Nm] * 3
+        self._gust_a = math.exp(-self.dt_s / w.gust_tau_s)
+        self._gust_k = [sg * math.sqrt(1.0 - self._gust_a ** 2) for sg in sigma]
+        # force W (N), torque B (N m): the Gauss-Markov state, started in its stationary
+        # distribution
+        self._gust = [0.0] * 6
+        if self._gusts:
+            self._gust = [sg * v for sg, v in zip(sigma, self._gust_rng.standard_normal(6),
+                                                  strict=True)]
         self._sag_per_s = r.battery.sag_per_min / 60.0
         self._sag_applied = 1.0
 
@@ -180,12 +185,14 @@ class EmulatedWorld:
                 plant.set_motor_model(MotorLoop(m0.tau_up_s / v, m0.wbar_max_rad_s * v,
                                                 m0.directions, tau_down_s=m0.tau_down_s / v))
                 self._sag_applied = v
-        if self._gusts:
-            a = math.exp(-self.dt_s / self.realism.wind.gust_tau_s)
-            g = self._gust
-            g *= a
-            g += self._gust_sigma * math.sqrt(1.0 - a * a) * self._gust_rng.standard_normal(6)
-            plant.apply_impulse(g[:3] * self.dt_s, g[3:] * self.dt_s)
+        if self._gusts:   # first-order Gauss-Markov, exact for the 2 ms step
+            g, a, k = self._gust, self._gust_a, self._gust_k
+            n = self._gust_rng.standard_normal(6).tolist()
+            for i in range(6):
+                g[i] = a * g[i] + k[i] * n[i]
+            dt = self.dt_s
+            plant.apply_impulse((g[0] * dt, g[1] * dt, g[2] * dt), (g[3] * dt, g[4] * dt,
+                                                                     g[5] * dt))
 
     # -- the two halves of a step ---------------------------------------------------------
     def sense(self, j: int) -> tuple[bytes, bytes | None]:
