@@ -114,6 +114,21 @@ def test_a_persistent_mocap_offset_is_never_taken_silently(params, offset_m):
     assert fs and fs[0][0] - T_AIR < 0.05  # within 50 ms of the first offset pose
 
 
+def test_mocap_back_after_a_blind_stretch_replans_the_landing(params):
+    """Campaign seed 2026, flight 418: mocap 1.5 m off (a landing on it), then a 1 s
+    dropout in which the offset ended; the true poses re-anchored the dead reckoning
+    1.5 m away from the blind landing's reference, which was not planned again: the
+    vehicle chased it, flipped and crashed 6 m away. Now the landing starts again from
+    where mocap says."""
+    r = fly(params, scenario="eight", duration=8.0,
+            faults=FaultPlan(mocap_dropouts=((6.74, 0.99),)),
+            core_faults=CoreFaults(mocap=(("offset", 5.23, -1.55, 1.58),)))
+    assert r.outcome == "landed_failsafe", r.reason
+    assert r.truth["attitude_error_max_rad"] < 0.3
+    stop = r.truth["motors_stopped"]
+    assert stop["height_m"] < 0.1 and r.core.mocap_jumps >= 2
+
+
 def test_a_glitch_train_between_good_poses_is_refused(params):
     specs = tuple(("glitch", T_AIR + 0.02 * k, 0.3, 0.0) for k in range(10))
     r = fly(params, core_faults=CoreFaults(mocap=specs))

@@ -368,7 +368,7 @@ class FlightCore:
         if act is not self._prev_action:
             self._enter(act, self._prev_action, t_s, t_ns)
             self._prev_action = act
-        elif h.mocap_jump and act is Action.LAND:
+        elif h.mocap_jump and act in (Action.LAND, Action.BLIND):
             self._enter(act, act, t_s, t_ns)  # landing already: from where mocap says
         if sup.flight_ended:
             sup.flight_ended = False
@@ -443,8 +443,10 @@ class FlightCore:
         # a pose after a gap must agree with where the vehicle was reckoned to be
         if not st.on_mocap(t_pose, pose.p_W, pose.q_WB, True):
             return
-        if est.reanchor_jump_m and self.sup.action in (Action.MISSION, Action.LAND):
-            # the poses agree with one another, not with the estimate: it was wrong
+        if est.reanchor_jump_m and self.sup.action.flying:
+            # the poses agree with one another, not with the estimate: it was wrong (the
+            # supervisor lands on it; a landing already under way is planned again from
+            # where mocap says, so that its reference does not lie the jump away)
             self.health.mocap_jump = True
             self.mocap_jumps += 1
         if self.sup.action is Action.BLIND:
