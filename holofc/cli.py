@@ -348,6 +348,10 @@ def _add_ground(sub) -> None:
     d.add_argument("--seed", type=int, default=0, metavar="N",
                    help="--lockstep: the seed of sensor noise, transport jitter and the "
                    "tick's phase (default 0)")
+    d.add_argument("--realism", default=None, metavar="PROFILE",
+                   help="the vehicle's departure from the nominal model the emulated boards "
+                   "fly (ideal, datasheet, paper-sim, flight, or a TOML file; default "
+                   "datasheet; holofc.sim.realism)")
     d.add_argument("--baseline", action="store_true",
                    help="run cyclictest (rt-tests) beside the flight with the daemon's period, "
                    "policy, priority and CPUs, and report the daemon's wake-up lateness and "
@@ -419,6 +423,10 @@ def _add_emulate(sub) -> None:
                    help="the uC board's command timeout (20-1000 ms; default "
                    f"{em.UcBoard.CMD_TIMEOUT_MS}, the firmware's UC_CMD_TIMEOUT_MS): wider "
                    "only on a machine that stalls longer than that")
+    e.add_argument("--realism", default=None, metavar="PROFILE",
+                   help="the vehicle's departure from the nominal model: a profile (ideal, "
+                   "datasheet, paper-sim, flight) or a TOML file (holofc/data/realism/; "
+                   "default datasheet)")
     e.add_argument("--status-json", action="store_true",
                    help="print one JSON summary on stdout at the end")
     g = e.add_argument_group("faults (times T in seconds from the emulator's start)")

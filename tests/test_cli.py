@@ -38,6 +38,10 @@ def test_sim_json_has_the_documented_keys(tmp_path):
     (("sim", "eight", "--mode", "realistic", "--servo-rate", "-5"), "outside"),
     (("sim", "hover", "--seed", "x"), "not an integer"),
     (("--params", "/nonexistent.toml", "sim", "hover"), "cannot read"),
+    (("demo", "--lockstep", "--realism", "windy"), "--realism windy: not one of"),
+    (("demo", "--realism", "windy"), "--realism windy: not one of"),
+    (("emulate", "--imu-port", "/tmp/holofc-x-imu", "--uc-port", "/tmp/holofc-x-uc",
+      "--realism", "windy"), "--realism windy: not one of"),
 ])
 def test_bad_arguments_exit_nonzero_with_a_message(args, msg):
     r = run(*args)

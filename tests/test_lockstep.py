@@ -36,12 +36,24 @@ def params():
 def fly(params, scenario="hover", duration=6.0, seed=1, **kw):
     kw.setdefault("mission", MISSION)
     hook = kw.pop("core_hook", None)
+    until = kw.pop("until_s", None)
     return run_lockstep(LockstepConfig(scenario=scenario, duration_s=duration, seed=seed, **kw),
-                        params, core_hook=hook)
+                        params, core_hook=hook, until_s=until)
 
 
 def events(res, kind=None):
     return [e for e in res.events if kind is None or e[1] == kind]
+
+
+def test_the_realism_profiles_mocap_latency_reaches_the_core(params):
+    # the flight profile's mocap system takes 5 ms plus up to 2 ms more (holofc.sim.realism);
+    # the core's clock-offset estimate (the fastest arrival - capture seen) grows by the 5 ms
+    offsets = {}
+    for realism in ("datasheet", "flight"):
+        res = fly(params, duration=2.0, realism=realism, until_s=2.0)
+        offsets[realism] = res.core.mocap.offset_ns
+        assert res.core.mocap.n_rejected == 0
+    assert (offsets["flight"] - offsets["datasheet"]) * 1e-9 == pytest.approx(5e-3, abs=2e-4)
 
 
 # -- determinism and replay ------------------------------------------------------------------

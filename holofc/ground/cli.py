@@ -238,7 +238,7 @@ def cmd_demo(args, params) -> int:
                          shared_machine=args.shared_machine, mocap=args.mocap,
                          ros2_mocap_topic=f"/mocap/{args.vehicle}/pose",
                          view_port=args.view_port if args.view else None,
-                         baseline=args.baseline)
+                         baseline=args.baseline, realism=args.realism)
     except UsageError as exc:
         print(f"holofc demo: {exc}", file=sys.stderr)
         return EXIT_USAGE
@@ -273,11 +273,19 @@ def _demo_lockstep(args, params, failsafe: dict) -> int:
     except ParamError as exc:
         print(f"holofc demo: --failsafe: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    if args.realism is not None:
+        from holofc.sim.realism import load_realism
+
+        try:
+            load_realism(args.realism)
+        except ParamError as exc:
+            print(f"holofc demo: {exc}", file=sys.stderr)
+            return EXIT_USAGE
     if not args.params:  # as the real-time demo: the realistic gain preset (Sect. V-B)
         params = params.replace(controller=params.controller.replace(gains_preset="realistic"),
                                 gains=GAIN_PRESETS["realistic"])
     report = lockstep_demo(args.scenario, args.duration, args.seed, params,
-                           keep_dir=args.keep, failsafe=failsafe)
+                           keep_dir=args.keep, failsafe=failsafe, realism=args.realism)
     from holofc.ground.demo import failed_checks
 
     report["failed_checks"] = failed_checks(report)

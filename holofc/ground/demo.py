@@ -156,6 +156,8 @@ class DemoConfig:
     # cyclictest (rt-tests) beside the flight with the daemon's period, policy, priority and
     # CPUs: the daemon's timing as ratios to this machine's floor (holofc.io.cyclictest)
     baseline: bool = False
+    # the realism profile the emulated boards fly (holofc.sim.realism; None: datasheet)
+    realism: str | None = None
 
     def __post_init__(self) -> None:
         if self.scenario not in DEMO_SCENARIOS:
@@ -173,6 +175,13 @@ class DemoConfig:
             raise UsageError(f"mocap {self.mocap!r}: holofc or ros2")
         if self.view_port is not None and not 0 <= self.view_port <= 65535:
             raise UsageError(f"view port {self.view_port}: must be in [0, 65535]")
+        if self.realism is not None:
+            from holofc.sim.realism import load_realism
+
+            try:
+                load_realism(self.realism)
+            except ValueError as exc:   # ParamError naming the profile or the field
+                raise UsageError(str(exc)) from None
         if self.pin_cpus and len(os.sched_getaffinity(0)) < 2:
             raise UsageError(f"--pin on needs 2 CPUs; this process may use only "
                              f"{sorted(os.sched_getaffinity(0))}")
@@ -187,6 +196,8 @@ class DemoConfig:
     def emulator_args(self) -> tuple[str, ...]:
         shared = (("--uc-timeout-ms", str(SHARED_MACHINE_UC_TIMEOUT_MS))
                   if self.shared_machine else ())
+        if self.realism is not None:
+            shared += ("--realism", self.realism)
         return shared + self.extra_emulator_args  # given later, an extra argument wins
 
     @property

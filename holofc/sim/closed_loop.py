@@ -317,9 +317,8 @@ class LaunchScript:
     simulator's daemon config lets it arm in the air and in motion."""
 
     def __init__(self, traj: Trajectory, scenario: str, wbar0, t_launch_s: float = 0.4,
-                 t_arm_s: float = 0.1, realism=None):
+                 t_arm_s: float = 0.1):
         self.traj, self.scenario, self.wbar0 = traj, scenario, np.asarray(wbar0, float)
-        self.realism = realism
         self.t_launch_s, self.t_arm_s = t_launch_s, t_arm_s
         self.state = "rails"
         self.flew = False
@@ -337,10 +336,6 @@ class LaunchScript:
 
     def attach(self, world, core) -> None:
         self.world = world
-        if self.realism is not None:
-            # run_lockstep builds the world with the datasheet vehicle; rebuilt here
-            # before its first step
-            world.use_realism(self.realism)
         world.plant.ground_z_m = None  # free flight, as in the paper's simulations
         world.rails = self.rails
         world.plant.set_state(*self.rails(0.0)[:4], np.zeros(4), self.wbar0)
@@ -388,11 +383,10 @@ def _run_realistic(cfg, params, traj, n_ticks, dt):
                                                 servo_rate_hz=servo_rate),
                             rates=params.rates.replace(tilt_link_hz=servo_rate))
     tick = 2_000_000
+    # (the realism profile's mocap latency and jitter lockstep adds to the mocap path)
     transport = Transport(imu_ns=cfg.imu_latency_ticks * tick, imu_jitter_ns=0,
                           uc_ns=cfg.command_latency_ticks * tick, uc_jitter_ns=0,
-                          mocap_ns=cfg.mocap_latency_ticks * tick
-                          + int(round(realism.mocap.latency_s * 1e9)),
-                          mocap_jitter_ns=int(round(realism.mocap.jitter_s * 1e9)),
+                          mocap_ns=cfg.mocap_latency_ticks * tick, mocap_jitter_ns=0,
                           compute_ns=0)
     ctrl = TrackingController(params, params.gains)  # for w_rest and the spin signs
     wbar0 = np.sqrt(ctrl.w_rest) * ctrl.sigma
@@ -401,10 +395,10 @@ def _run_realistic(cfg, params, traj, n_ticks, dt):
     if math.acos(max(-1.0, min(1.0, float(ref0.R_WD[2, 2])))) > 1.0:
         raise ValueError("realistic runs arm as the daemon does: the trajectory must start "
                          "within 1 rad of level")
-    script = LaunchScript(traj, cfg.scenario, wbar0, realism=realism)
+    script = LaunchScript(traj, cfg.scenario, wbar0)
     t_launch = script.t_launch_s
     lcfg = LockstepConfig(scenario="hover", seed=cfg.seed, transport=transport,
-                          core_phase_ns=0, sensor_noise=cfg.noise,
+                          core_phase_ns=0, sensor_noise=cfg.noise, realism=realism,
                           # the run-up arms in the air and in motion, near the trajectory
                           failsafe={"arm_max_height_m": 5.0, "arm_max_speed_m_s": 1.0,
                                     "arm_max_rate_rad_s": 5.0, "arm_max_tilt_rad": 1.0},

@@ -40,6 +40,7 @@ import struct
 import sys
 import time
 import traceback
+from collections import deque
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -165,6 +166,9 @@ class EmulatorConfig:
     # times out as it would for a host stalled that long; a machine known to stall longer
     # than 100 ms widens it (with the daemon's failsafe.uc_timeout_s) to test the rest.
     uc_cmd_timeout_ms: int = UcBoard.CMD_TIMEOUT_MS
+    # the vehicle's departure from the nominal model (holofc.sim.realism: a profile name or
+    # a TOML path; None: "datasheet"); its mocap latency and jitter delay the poses
+    realism: str | None = None
 
     def __post_init__(self) -> None:
         from holofc.io.zenoh_session import keys
@@ -186,6 +190,10 @@ class EmulatorConfig:
             raise ValueError(f"seed = {self.seed}: must be in [0, 2**32)")
         if os.path.abspath(self.imu_port) == os.path.abspath(self.uc_port):
             raise ValueError("imu_port and uc_port must be different paths")
+        if self.realism is not None:
+            from holofc.sim.realism import load_realism
+
+            load_realism(self.realism)  # ParamError (a ValueError) naming the profile or field
         object.__setattr__(self, "zenoh_connect", tuple(self.zenoh_connect))
         object.__setattr__(self, "zenoh_listen", tuple(self.zenoh_listen))
 
@@ -217,7 +225,14 @@ class EmulatedBoards:
                                    ground_z_m=config.ground_z_m,
                                    sensor_noise=config.sensor_noise, faults=config.faults,
                                    uc_phase_ms=config.uc_phase_ms,
-                                   uc_cmd_timeout_ms=config.uc_cmd_timeout_ms)
+                                   uc_cmd_timeout_ms=config.uc_cmd_timeout_ms,
+                                   realism=config.realism)
+        # the mocap system's own latency (realism), in whole steps: poses wait here
+        rm = self.world.realism.mocap
+        self._mocap_lat_ns, self._mocap_jit_ns = (round(rm.latency_s * 1e9),
+                                                  round(rm.jitter_s * 1e9))
+        self._mocap_rng = np.random.default_rng([config.seed, 3])
+        self._mocap_q: deque = deque()
         self.tick_hz = TICK_HZ
         self.period_ns = round(1e9 / TICK_HZ)
         self.dt_s = self.period_ns / 1e9
@@ -408,7 +423,14 @@ class EmulatedBoards:
         if imu_bytes and self.imu_port.write(imu_bytes):
             self.imu_frames_written = w.imu_frames_out
         if pose is not None:
-            self._put(self._pub_mocap, pose)
+            if self._mocap_lat_ns or self._mocap_jit_ns:
+                jit = int(self._mocap_rng.integers(0, self._mocap_jit_ns + 1))
+                self._mocap_q.append((mono_ns + self._mocap_lat_ns + jit, pose))
+            else:
+                self._put(self._pub_mocap, pose)
+        q = self._mocap_q
+        while q and q[0][0] <= mono_ns:
+            self._put(self._pub_mocap, q.popleft()[1])
         if self.truth_s.due(t):                      # 4. ground truth for demos and tests
             self._publish_truth(t, mono_ns)
         if self.status_s.due(t):
@@ -610,7 +632,7 @@ def config_from_args(args) -> EmulatorConfig:
                           seed=args.seed, start_p_W=tuple(args.start_p),
                           duration_s=args.duration, sensor_noise=not args.no_noise, rt=args.rt,
                           faults=plan, uc_phase_ms=args.uc_phase_ms,
-                          uc_cmd_timeout_ms=args.uc_timeout_ms)
+                          uc_cmd_timeout_ms=args.uc_timeout_ms, realism=args.realism)
 
 
 async def _run_cli(params: Params, cfg: EmulatorConfig, status_json: bool) -> int:

@@ -142,6 +142,10 @@ class LockstepConfig:
     mission: dict = field(default_factory=dict)    # [mission] overrides
     daemon: dict = field(default_factory=dict)     # [daemon] overrides
     sensor_noise: bool = True
+    # the vehicle's departure from the nominal model (holofc.sim.realism: a profile name,
+    # a TOML path or a Realism; None: "datasheet"); its mocap latency and jitter are added
+    # to the mocap path's
+    realism: Any = None
     log_path: str | None = None          # write the flight log (MCAP) here
     max_s: float | None = None           # give up after this much virtual time
     start_s: float = 0.5                 # the ground script's first look
@@ -162,7 +166,12 @@ class LockstepConfig:
                 "transport": self.transport.as_dict(), "core_phase_ns": self.core_phase_ns,
                 "faults": self.faults.as_dict(), "core_faults": self.core_faults.as_dict(),
                 "failsafe": dict(self.failsafe), "mission": dict(self.mission),
-                "daemon": dict(self.daemon), "sensor_noise": self.sensor_noise}
+                "daemon": dict(self.daemon), "sensor_noise": self.sensor_noise,
+                "realism": _realism_name(self.realism)}
+
+
+def _realism_name(r) -> str | None:
+    return r if r is None or isinstance(r, str) else getattr(r, "name", str(r))
 
 
 def lockstep_daemon_config(cfg: LockstepConfig, vehicle: str = "lockstep") -> DaemonConfig:
@@ -416,7 +425,7 @@ def run_lockstep(cfg: LockstepConfig, params: Params | None = None, *,
     tr = cfg.transport
     # the emulated board's command timeout is the one the daemon is told the board has
     world = EmulatedWorld(params, seed=cfg.seed, faults=cfg.faults,
-                          sensor_noise=cfg.sensor_noise,
+                          sensor_noise=cfg.sensor_noise, realism=cfg.realism,
                           uc_cmd_timeout_ms=round(dcfg.failsafe.uc_board_timeout_s * 1000))
     core = FlightCore(dcfg, params, t0_ns=0)
     if script is not None and hasattr(script, "attach"):
@@ -427,7 +436,9 @@ def run_lockstep(cfg: LockstepConfig, params: Params | None = None, *,
     imu_p = _Path(tr.imu_ns, tr.imu_jitter_ns, tr.uart, rng)
     ucd_p = _Path(tr.uc_ns, tr.uc_jitter_ns, tr.uart, rng)    # host -> uC board
     ucu_p = _Path(tr.uc_ns, tr.uc_jitter_ns, tr.uart, rng)    # uC board -> host
-    moc_p = _Path(tr.mocap_ns, tr.mocap_jitter_ns, False, rng)
+    rm = world.realism.mocap  # the mocap system's own latency and jitter (realism)
+    moc_p = _Path(tr.mocap_ns + int(round(rm.latency_s * 1e9)),
+                  tr.mocap_jitter_ns + int(round(rm.jitter_s * 1e9)), False, rng)
     mfaults = _MocapFaults(cfg.core_faults.mocap)
     cf = cfg.core_faults
     stalls = sorted((int(t * 1e9), int((t + d) * 1e9)) for t, d in cf.stalls)
@@ -738,7 +749,8 @@ def result_digest(res: LockstepResult) -> str:
 
 # -- holofc demo --lockstep -------------------------------------------------------------------
 def lockstep_demo(scenario: str, duration_s: float | None, seed: int, params: Params,
-                  keep_dir: str | None = None, failsafe: dict | None = None) -> dict:
+                  keep_dir: str | None = None, failsafe: dict | None = None,
+                  realism=None) -> dict:
     """The demo's flight in lockstep: the report holofc demo --lockstep prints (the flight
     log's sha256 in it: the same seed and parameters give the same file)."""
     import tempfile
@@ -755,7 +767,7 @@ def lockstep_demo(scenario: str, duration_s: float | None, seed: int, params: Pa
         run_dir.mkdir(parents=True, exist_ok=True)
     log_path = str(run_dir / f"lockstep-{scenario}-seed{seed}.mcap")
     cfg = LockstepConfig(scenario=scenario, duration_s=duration_s, seed=seed,
-                         log_path=log_path, failsafe=dict(failsafe or {}))
+                         log_path=log_path, failsafe=dict(failsafe or {}), realism=realism)
     t0 = time.perf_counter()
     res = run_lockstep(cfg, params)
     wall = time.perf_counter() - t0
@@ -764,6 +776,7 @@ def lockstep_demo(scenario: str, duration_s: float | None, seed: int, params: Pa
     tp = truth["position_error_m"]
     eR = truth["orientation_error_rad"]
     report: dict[str, Any] = {"mode": "lockstep", "scenario": scenario, "seed": seed,
+                              "realism": res.world.realism.name,
                               "scenario_requested_s": duration_s
                               if duration_s is not None else _default_duration(scenario)}
     report.update(s)

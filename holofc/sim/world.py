@@ -65,7 +65,6 @@ class EmulatedWorld:
         self._seed = seed
         self._sensor_noise = sensor_noise
         self._servo_arg, self._delay_arg = servo, delay_s
-        self._stepped = False
         # the vehicle itself (plant, servos, motors, sensors, servo delay): the nominal
         # params as the realism profile departs from them (holofc.sim.realism)
         self._build_vehicle(realism)
@@ -165,16 +164,6 @@ class EmulatedWorld:
         self._sag_per_s = r.battery.sag_per_min / 60.0
         self._sag_applied = 1.0
 
-    def use_realism(self, realism) -> None:
-        """Rebuild the vehicle from another realism profile, before the first step (a
-        caller that gets a world built by someone else, e.g. run_lockstep's)."""
-        if self._stepped:
-            raise RuntimeError("EmulatedWorld.use_realism: the world has already run")
-        state = self.plant.y.copy(), self.plant.ground_z_m
-        self._build_vehicle(realism)
-        self.plant.y[:] = state[0]
-        self.plant.ground_z_m = state[1]
-
     def _environment(self, t: float) -> None:
         """The battery's sag and the wind over the coming step (realism profile)."""
         plant = self.plant
@@ -199,7 +188,6 @@ class EmulatedWorld:
         """(bytes on the IMU link, mocap payload or None) at t_j = j * 2 ms."""
         t = j * self.dt_s
         self.t_s = t
-        self._stepped = True
         now_ms = (j * STEP_NS) // 1_000_000
         f = self.faults
         plan = f.plan
@@ -228,7 +216,6 @@ class EmulatedWorld:
         board_ms: the board's ms clock when it reads rx (default t_j): a late reader
         dates bytes by when it read them, as the firmware judges its timeout first."""
         t = j * self.dt_s
-        self._stepped = True
         now_ms = (j * STEP_NS) // 1_000_000
         f = self.faults
         plan = f.plan
