@@ -77,6 +77,9 @@
 /* A START requested later than this after another master's START condition finds the
  * bus busy and waits; earlier, both masters start (I2C fast mode t_HD;STA = 0.6 us). */
 #define START_HOLD_CYCLES 12u
+/* hal_servo_set writes OCRnx (two bytes) then TCCRnA per channel, the four channels one
+ * after the other within a few us: writes closer than this are one servo update */
+#define SERVO_SETTLE_CYCLES 400u
 
 /* ---------------------------------------------------------------- types -- */
 
@@ -162,6 +165,11 @@ struct cosim {
     blctrl_t bl[COSIM_BLCTRLS];
     queue_t setpoints;   /* cosim_setpoint_t */
     queue_t resets;      /* cosim_reset_t */
+    queue_t servos;      /* cosim_servo_t */
+    /* the uC board's servo registers: OCR1A/B, OCR3A/B (bytes) and TCCR1A/B, TCCR3A/B */
+    uint64_t servo_ocr_key, servo_tccr_key;
+    uint64_t servo_changed_at; /* last write seen (global cycles); NEVER: none pending */
+    uint32_t servo_pulse[4];   /* as last reported */
     /* the I2C bus */
     int owner;           /* master between its START and STOP, -1 none */
     int contender;       /* a master whose START overlapped the owner's (arbitration) */
@@ -777,12 +785,55 @@ static void board_reset_bookkeeping(struct cosim *c, board_t *b, uint64_t at, ui
     }
     if (b->index == COSIM_IMU) {
         apply_adc(c);
+    } else {
+        c->servo_changed_at = at; /* the reset cleared the timers: outputs off */
     }
     rx_byte_t *r = q_front(&b->rx); /* the reset cleared simavr's timers */
     if (r != NULL) {
         wake_at(b, r->start, 0);
     }
     bus_lines(c);
+}
+
+static void servo_pulses(const avr_t *avr, uint32_t pulse_ns[4]);
+
+/* An instruction that writes data space (STS, ST, STD; not PUSH): the only ones that
+ * reach the timers' registers above 0x5F */
+static int is_store(uint16_t op)
+{
+    return ((op & 0xFE00u) == 0x9200u && (op & 0x000Fu) != 0x000Fu) ||
+           (op & 0xD200u) == 0x8200u;
+}
+
+/* After each uC instruction: a change of the servo registers is dated by its last write
+ * and reported once they have been still for SERVO_SETTLE_CYCLES (cosim_take_servos). */
+static void servo_watch(struct cosim *c, board_t *b)
+{
+    const uint8_t *d = b->avr->data;
+    uint64_t ocr = 0, tccr = 0;
+    memcpy(&ocr, &d[OCR1A_ADDR], 4);  /* OCR1A OCR1B */
+    memcpy((uint8_t *)&ocr + 4, &d[OCR3A_ADDR], 4);
+    memcpy(&tccr, &d[TCCR1A_ADDR], 2);
+    memcpy((uint8_t *)&tccr + 2, &d[TCCR3A_ADDR], 2);
+    uint64_t t = now_of(b);
+    if (ocr != c->servo_ocr_key || tccr != c->servo_tccr_key) {
+        c->servo_ocr_key = ocr;
+        c->servo_tccr_key = tccr;
+        c->servo_changed_at = t;
+        return;
+    }
+    if (c->servo_changed_at == NEVER || t - c->servo_changed_at < SERVO_SETTLE_CYCLES) {
+        return;
+    }
+    uint32_t p[4];
+    servo_pulses(b->avr, p);
+    if (memcmp(p, c->servo_pulse, sizeof p) != 0) {
+        cosim_servo_t *e = q_push(&c->servos);
+        e->t_ns = ns_of(c->servo_changed_at);
+        memcpy(e->pulse_ns, p, sizeof p);
+        memcpy(c->servo_pulse, p, sizeof p);
+    }
+    c->servo_changed_at = NEVER;
 }
 
 static void board_step(struct cosim *c, board_t *b)
@@ -841,6 +892,9 @@ static void board_step(struct cosim *c, board_t *b)
     if (gpio_key(b) != b->gpio_key) {
         bus_lines(c);
     }
+    if (b->index == COSIM_UC && (is_store(op) || c->servo_changed_at != NEVER)) {
+        servo_watch(c, b);
+    }
 }
 
 /* ----------------------------------------------------------------- API --- */
@@ -859,6 +913,8 @@ cosim_t *cosim_new(const char *uc_elf, const char *imu_elf, const uint64_t power
     c->host_byte_cycles = 10u * (uint64_t)COSIM_HZ / (host_baud ? host_baud : 250000u);
     q_init(&c->setpoints, sizeof(cosim_setpoint_t));
     q_init(&c->resets, sizeof(cosim_reset_t));
+    q_init(&c->servos, sizeof(cosim_servo_t));
+    c->servo_changed_at = NEVER;
     for (int i = 0; i < COSIM_BLCTRLS; ++i) {
         c->bl[i].hold_clocks = -1;
     }
@@ -895,6 +951,7 @@ void cosim_free(cosim_t *c)
     }
     free(c->setpoints.data);
     free(c->resets.data);
+    free(c->servos.data);
     free(c);
 }
 
@@ -1056,6 +1113,11 @@ size_t cosim_take_resets(cosim_t *c, cosim_reset_t *out, size_t cap)
     return q_take(&c->resets, out, cap);
 }
 
+size_t cosim_take_servos(cosim_t *c, cosim_servo_t *out, size_t cap)
+{
+    return q_take(&c->servos, out, cap);
+}
+
 static uint16_t reg16(const avr_t *avr, unsigned addr)
 {
     return (uint16_t)(avr->data[addr] | (avr->data[addr + 1u] << 8));
@@ -1067,9 +1129,8 @@ static uint32_t prescale(uint8_t tccrb)
     return div[tccrb & 7u];
 }
 
-void cosim_servo_pulse_ns(const cosim_t *c, uint32_t pulse_ns[4], uint32_t *period_ns)
+static void servo_pulses(const avr_t *avr, uint32_t pulse_ns[4])
 {
-    const avr_t *avr = c->b[COSIM_UC].avr;
     struct {
         unsigned tccra, tccrb, ocr;
         uint8_t com;
@@ -1084,6 +1145,12 @@ void cosim_servo_pulse_ns(const cosim_t *c, uint32_t pulse_ns[4], uint32_t *peri
         uint64_t counts = (uint64_t)reg16(avr, ch[i].ocr) + 1u;
         pulse_ns[i] = on ? (uint32_t)(counts * ps * NS_PER_CYCLE) : 0u;
     }
+}
+
+void cosim_servo_pulse_ns(const cosim_t *c, uint32_t pulse_ns[4], uint32_t *period_ns)
+{
+    const avr_t *avr = c->b[COSIM_UC].avr;
+    servo_pulses(avr, pulse_ns);
     if (period_ns != NULL) {
         uint32_t ps = prescale(avr->data[TCCR1B_ADDR]);
         *period_ns = (uint32_t)(((uint64_t)reg16(avr, ICR1_ADDR) + 1u) * ps * NS_PER_CYCLE);

@@ -49,6 +49,11 @@ typedef struct {
     uint8_t mcusr; /* PORF 1, EXTRF 2, BORF 4, WDRF 8 */
 } cosim_reset_t;
 
+typedef struct {
+    uint64_t t_ns;        /* the uC board's last write of the change (OCR, TCCR) */
+    uint32_t pulse_ns[4]; /* the four pulse widths from then on, 0 = output off */
+} cosim_servo_t;
+
 /* power_on_ns[b]: when board b leaves reset (0: at t = 0). host_baud: both links. */
 cosim_t *cosim_new(const char *uc_elf, const char *imu_elf, const uint64_t power_on_ns[2],
                    uint32_t host_baud, char *err, size_t errlen);
@@ -74,6 +79,10 @@ void cosim_hang(cosim_t *c, int board);  /* the main loop stops where it is (rjm
 size_t cosim_take_uart(cosim_t *c, int board, cosim_byte_t *out, size_t cap);
 size_t cosim_take_setpoints(cosim_t *c, cosim_setpoint_t *out, size_t cap);
 size_t cosim_take_resets(cosim_t *c, cosim_reset_t *out, size_t cap);
+/* Changes of the uC board's servo pulse widths, dated by the firmware's register writes
+ * (the writes of one update, < 20 us apart, are one change). A change is reported once
+ * the registers have been still for 20 us of the board's running time. */
+size_t cosim_take_servos(cosim_t *c, cosim_servo_t *out, size_t cap);
 /* Servo pulse widths of the uC board from its compare registers, 0 = output off. */
 void cosim_servo_pulse_ns(const cosim_t *c, uint32_t pulse_ns[4], uint32_t *period_ns);
 

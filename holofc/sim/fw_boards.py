@@ -31,6 +31,7 @@ Interface for a 500 Hz loop that steps ``holofc.sim.plant.Plant``::
         fw.motor_code                              # the setpoint each BL-Ctrl has now
         step.servo_pulse_us                        # 4 pulse widths now (0.0: output off);
                                                    # servo_alpha_rad(us) is the angle
+        step.servo_changes                         # [(t_ns, 4 pulse widths)] as written
     fw.close()                                     # or: with FirmwareBoards() as fw:
 
 Times are ns since both boards' t = 0 (their power-on; a board given a later
@@ -106,6 +107,10 @@ class _Reset(ctypes.Structure):
     _fields_ = [("t_ns", ctypes.c_uint64), ("board", ctypes.c_uint8), ("mcusr", ctypes.c_uint8)]
 
 
+class _Servo(ctypes.Structure):
+    _fields_ = [("t_ns", ctypes.c_uint64), ("pulse_ns", ctypes.c_uint32 * 4)]
+
+
 _LIB: ctypes.CDLL | None = None
 
 
@@ -129,6 +134,7 @@ def _lib() -> ctypes.CDLL:
             "cosim_take_uart": (sz, [vp, i, ctypes.POINTER(_Byte), sz]),
             "cosim_take_setpoints": (sz, [vp, ctypes.POINTER(_Setpoint), sz]),
             "cosim_take_resets": (sz, [vp, ctypes.POINTER(_Reset), sz]),
+            "cosim_take_servos": (sz, [vp, ctypes.POINTER(_Servo), sz]),
             "cosim_servo_pulse_ns": (None, [vp, ctypes.POINTER(ctypes.c_uint32),
                                             ctypes.POINTER(ctypes.c_uint32)]),
             "cosim_stat_count": (sz, []),
@@ -194,6 +200,10 @@ class FwStep:
     setpoints: list[tuple[int, int, int]] = field(default_factory=list)  # (t_ns, motor, code)
     resets: list[tuple[int, int, int]] = field(default_factory=list)     # (t_ns, board, MCUSR)
     servo_pulse_us: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    # changes of the pulse widths, dated by the firmware's register writes (a change is
+    # reported 20 us after its last write, so one just before t_ns comes with the next call)
+    servo_changes: list[tuple[int, tuple[float, float, float, float]]] = field(
+        default_factory=list)
 
 
 class FirmwareBoards:
@@ -216,6 +226,7 @@ class FirmwareBoards:
         self._bytes = (_Byte * 4096)()
         self._setpoints = (_Setpoint * 1024)()
         self._resets = (_Reset * 16)()
+        self._servos = (_Servo * 64)()
         self._pulse = (ctypes.c_uint32 * 4)()
         self._period = ctypes.c_uint32()
         self._adc = [None] * 8
@@ -311,6 +322,13 @@ class FirmwareBoards:
         while n := self._lib.cosim_take_resets(self._c, self._resets, len(self._resets)):
             step.resets += [(r.t_ns, r.board, r.mcusr) for r in self._resets[:n]]
             if n < len(self._resets):
+                break
+        while n := self._lib.cosim_take_servos(self._c, self._servos, len(self._servos)):
+            for e in self._servos[:n]:
+                p = e.pulse_ns
+                step.servo_changes.append((e.t_ns, (p[0] / 1000.0, p[1] / 1000.0,
+                                                    p[2] / 1000.0, p[3] / 1000.0)))
+            if n < len(self._servos):
                 break
         step.servo_pulse_us = self.servo_pulse_us()
         if rc != 0:
