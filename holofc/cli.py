@@ -174,6 +174,7 @@ def _add_offline(sub) -> None:
 
 def _add_ground(sub) -> None:
     from holofc.ground.client import DEFAULT_CONNECT
+    from holofc.sim.fw_world import BOARDS
 
     scenarios = ("hover", "rotate", "eight")
     link = _link_options(2.0)
@@ -304,6 +305,11 @@ def _add_ground(sub) -> None:
     d.add_argument("--seed", type=int, default=0, metavar="N",
                    help="--lockstep: the seed of sensor noise, transport jitter and the "
                    "tick's phase (default 0)")
+    d.add_argument("--boards", choices=BOARDS, default="python",
+                   help="the boards behind the links: python (their C logic through ctypes, "
+                   "default) or firmware (both AVR ELFs in simavr, byte-timed UARTs, the "
+                   "BL-Ctrl bus; needs gcc-avr, avr-libc, simavr, libsimavr-dev, libelf-dev); "
+                   "also with --lockstep")
     d.add_argument("--shared-machine", action="store_true",
                    help="widen the bounds a stall of a shared, non-real-time machine trips: "
                    "overrun 200 ms, IMU stale 0.2 s, mocap stale 0.3 s, uC command timeout "
@@ -370,6 +376,11 @@ def _add_emulate(sub) -> None:
                    help="the uC board's command timeout (20-1000 ms; default "
                    f"{em.UcBoard.CMD_TIMEOUT_MS}, the firmware's UC_CMD_TIMEOUT_MS): wider "
                    "only on a machine that stalls longer than that")
+    e.add_argument("--boards", choices=em.BOARDS, default="python",
+                   help="python: the boards' C logic through ctypes, bytes at each 2 ms tick "
+                   "(default); firmware: both AVR ELFs in simavr on the emulator's clock, "
+                   "byte-timed UARTs, the BL-Ctrl bus, servo pulses (needs gcc-avr, avr-libc, "
+                   "simavr, libsimavr-dev, libelf-dev; --uc-timeout-ms stays 100)")
     e.add_argument("--status-json", action="store_true",
                    help="print one JSON summary on stdout at the end")
     g = e.add_argument_group("faults (times T in seconds from the emulator's start)")

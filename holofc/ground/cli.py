@@ -237,7 +237,8 @@ def cmd_demo(args, params) -> int:
                          extra_emulator_args=tuple(args.emulator_arg), failsafe=failsafe,
                          shared_machine=args.shared_machine, mocap=args.mocap,
                          ros2_mocap_topic=f"/mocap/{args.vehicle}/pose",
-                         view_port=args.view_port if args.view else None)
+                         view_port=args.view_port if args.view else None,
+                         boards=args.boards)
     except UsageError as exc:
         print(f"holofc demo: {exc}", file=sys.stderr)
         return EXIT_USAGE
@@ -275,8 +276,17 @@ def _demo_lockstep(args, params, failsafe: dict) -> int:
     if not args.params:  # as the real-time demo: the realistic gain preset (Sect. V-B)
         params = params.replace(controller=params.controller.replace(gains_preset="realistic"),
                                 gains=GAIN_PRESETS["realistic"])
-    report = lockstep_demo(args.scenario, args.duration, args.seed, params,
-                           keep_dir=args.keep, failsafe=failsafe)
+    from holofc.sim.fw_build import FirmwareUnavailableError
+
+    try:
+        report = lockstep_demo(args.scenario, args.duration, args.seed, params,
+                               keep_dir=args.keep, failsafe=failsafe, boards=args.boards)
+    except ValueError as exc:   # e.g. a --failsafe the firmware's board cannot follow
+        print(f"holofc demo: --boards {args.boards}: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except FirmwareUnavailableError as exc:
+        print(f"holofc demo: --boards firmware: {exc}", file=sys.stderr)
+        return 1
     from holofc.ground.demo import failed_checks
 
     report["failed_checks"] = failed_checks(report)

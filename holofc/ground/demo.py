@@ -52,6 +52,7 @@ from holofc.ground.client import (
 )
 from holofc.io.steal import StealMeter
 from holofc.io.zenoh_session import keys, local_endpoint
+from holofc.sim.fw_world import BOARDS, FW_CMD_TIMEOUT_MS
 
 __all__ = ["DemoConfig", "DemoError", "run_demo", "format_report", "json_safe", "DEMO_SCENARIOS",
            "missing_components", "failed_checks"]
@@ -81,6 +82,8 @@ MACHINE_STALL_MS = 50.0
 SHARED_MACHINE_FAILSAFE = {"overrun_ticks": 100, "imu_stale_s": 0.2, "mocap_stale_s": 0.3,
                            "uc_timeout_s": 0.3, "uc_board_timeout_s": 0.3}
 SHARED_MACHINE_UC_TIMEOUT_MS = 300   # the emulated board's, with failsafe.uc_timeout_s
+# the two of them the firmware's board cannot follow (its timeout is in the ELF)
+SHARED_MACHINE_UC_KEYS = ("uc_timeout_s", "uc_board_timeout_s")
 
 # Runs a child with PR_SET_PDEATHSIG, then execs it: if the demo is killed (even SIGKILL)
 # the kernel sends SIGTERM to the child. The ppid check closes the race with a demo that
@@ -153,6 +156,10 @@ class DemoConfig:
     ros2_mocap_topic: str = "/mocap/holo1/pose"
     # a Foxglove live view (holofc.ground.view) on this port beside the flight; None: none
     view_port: int | None = None
+    # the boards behind the ptys (holofc emulate --boards): "python" or "firmware" (both
+    # ELFs in simavr, whose command timeout is the firmware's 100 ms: --shared-machine
+    # cannot widen it)
+    boards: str = "python"
 
     def __post_init__(self) -> None:
         if self.scenario not in DEMO_SCENARIOS:
@@ -170,21 +177,35 @@ class DemoConfig:
             raise UsageError(f"mocap {self.mocap!r}: holofc or ros2")
         if self.view_port is not None and not 0 <= self.view_port <= 65535:
             raise UsageError(f"view port {self.view_port}: must be in [0, 65535]")
+        if self.boards not in BOARDS:
+            raise UsageError(f"boards {self.boards!r}: one of {', '.join(BOARDS)}")
+        board_timeout = self.daemon_failsafe.get("uc_board_timeout_s", FW_CMD_TIMEOUT_MS / 1e3)
+        if self.boards == "firmware" and board_timeout != FW_CMD_TIMEOUT_MS / 1e3:
+            raise UsageError(f"--failsafe uc_board_timeout_s={board_timeout}: the firmware's "
+                             f"command timeout is {FW_CMD_TIMEOUT_MS / 1e3:g} s "
+                             "(UC_CMD_TIMEOUT_MS, in the ELF)")
         if self.pin_cpus and len(os.sched_getaffinity(0)) < 2:
             raise UsageError(f"--pin on needs 2 CPUs; this process may use only "
                              f"{sorted(os.sched_getaffinity(0))}")
 
     @property
     def daemon_failsafe(self) -> dict:
-        """The [failsafe] overrides the daemon flies with."""
-        return {**SHARED_MACHINE_FAILSAFE, **self.failsafe} if self.shared_machine else \
-            dict(self.failsafe)
+        """The [failsafe] overrides the daemon flies with (the firmware's board keeps its
+        100 ms command timeout: the shared machine's wider uC timeouts are left out)."""
+        if not self.shared_machine:
+            return dict(self.failsafe)
+        shared = dict(SHARED_MACHINE_FAILSAFE)
+        if self.boards == "firmware":
+            for k in SHARED_MACHINE_UC_KEYS:
+                del shared[k]
+        return {**shared, **self.failsafe}
 
     @property
     def emulator_args(self) -> tuple[str, ...]:
         shared = (("--uc-timeout-ms", str(SHARED_MACHINE_UC_TIMEOUT_MS))
-                  if self.shared_machine else ())
-        return shared + self.extra_emulator_args  # given later, an extra argument wins
+                  if self.shared_machine and self.boards == "python" else ())
+        boards = ("--boards", self.boards) if self.boards != "python" else ()
+        return boards + shared + self.extra_emulator_args  # an extra argument wins
 
     @property
     def use_rt(self) -> bool:
@@ -879,6 +900,7 @@ def _report(cfg: DemoConfig, summary: dict, truth: dict, events: list[dict], run
                           "unparsable": obs.bad}
     m = run.marks
     report["realtime"] = run.rt
+    report["boards"] = cfg.boards
     report["shared_machine"] = cfg.shared_machine
     report["failsafe_overrides"] = cfg.daemon_failsafe
     report["cpus"] = {"daemon": list(run.daemon_cpus), "world": list(run.world_cpus)}
@@ -1147,6 +1169,23 @@ def json_safe(obj: Any) -> Any:
     return obj
 
 
+def firmware_line(fw: dict | None) -> str:
+    """One line of the firmware world's counters (holofc emulate's summary["firmware"],
+    lockstep's counters["world"])."""
+    if not fw:
+        return "firmware in simavr (no counters: the emulator printed no summary)"
+    sa, ub, ib = fw.get("simavr") or {}, fw.get("uc_board") or {}, fw.get("imu_board") or {}
+    n = "{:.0f}"
+    return (f"firmware in simavr: main loop max uC {_g(sa, 'uc_loop_max_ms', fmt='{:.2f}')} / "
+            f"IMU {_g(sa, 'imu_loop_max_ms', fmt='{:.2f}')} ms (watchdog 30), BL-Ctrl writes "
+            f"{_g(sa, 'blctrl_writes', fmt='{:.0f}')}, reads {_g(sa, 'blctrl_reads', fmt='{:.0f}')}"
+            f", bus contests {_g(sa, 'bus_contests', fmt='{:.0f}')}; I2C errors uC "
+            f"{_g(ub, 'i2c_errors', fmt='{:.0f}')} / IMU {_g(ib, 'i2c_errors', fmt='{:.0f}')}, "
+            f"ADC overruns {_g(ib, 'adc_overruns', fmt='{:.0f}')}, uC rx CRC errors "
+            f"{_g(ub, 'rx_crc_errors', fmt='{:.0f}')}, watchdog resets uC "
+            f"{_g(sa, 'uc_wdt_resets', fmt=n)} / IMU {_g(sa, 'imu_wdt_resets', fmt=n)}")
+
+
 def format_report(r: dict) -> str:
     t = r.get("truth") or {}
     failed = [k for k, v in (r.get("checks") or {}).items() if not v]
@@ -1185,6 +1224,9 @@ def format_report(r: dict) -> str:
         f"  flight log {r.get('log_path')}" + ("" if r.get("log_kept") else
                                                " (removed with the run directory: --keep DIR)"),
     ]
+    if r.get("boards") == "firmware":
+        lines.append("  boards: " + firmware_line(((r.get("emulator") or {}).get("summary")
+                                                  or {}).get("firmware")))
     if r.get("figures"):
         lines.append(f"  figures {', '.join(r['figures'])}")
     if r.get("ros2"):

@@ -56,6 +56,8 @@ from holofc.sim.emu_faults import (
     parse_time,
 )
 from holofc.sim.emu_pty import PortError, PtyPort
+from holofc.sim.fw_build import FirmwareUnavailableError
+from holofc.sim.fw_world import BOARDS, FW_CMD_TIMEOUT_MS, FirmwareWorld, make_world
 from holofc.sim.world import IMU_BOOT_MS, IMU_WDT_MS, EmulatedWorld  # noqa: F401
 
 __all__ = ["EmulatorConfig", "EmulatedBoards", "EmulatorError", "Truth", "TRUTH_FORMAT",
@@ -165,11 +167,21 @@ class EmulatorConfig:
     # times out as it would for a host stalled that long; a machine known to stall longer
     # than 100 ms widens it (with the daemon's failsafe.uc_timeout_s) to test the rest.
     uc_cmd_timeout_ms: int = UcBoard.CMD_TIMEOUT_MS
+    # behind the ptys: "python" (the boards' C logic through ctypes, bytes at each 2 ms
+    # tick) or "firmware" (both AVR ELFs in simavr, its cycle clock on the emulator's
+    # time: holofc.sim.fw_world)
+    boards: str = "python"
 
     def __post_init__(self) -> None:
         from holofc.io.zenoh_session import keys
 
         keys(self.vehicle)  # ValueError naming the vehicle if it cannot be a key chunk
+        if self.boards not in BOARDS:
+            raise ValueError(f"boards = {self.boards!r}: one of {', '.join(BOARDS)}")
+        if self.boards == "firmware" and self.uc_cmd_timeout_ms != FW_CMD_TIMEOUT_MS:
+            raise ValueError(f"uc_cmd_timeout_ms = {self.uc_cmd_timeout_ms}: the firmware's "
+                             f"command timeout is {FW_CMD_TIMEOUT_MS} ms (UC_CMD_TIMEOUT_MS, "
+                             "compiled into the ELF); only the python boards can widen it")
         if len(self.start_p_W) != 3 or not all(math.isfinite(v) for v in self.start_p_W):
             raise ValueError(f"start_p_W = {self.start_p_W!r}: need 3 finite numbers (m)")
         if self.start_p_W[2] < self.ground_z_m:
@@ -212,12 +224,14 @@ class EmulatedBoards:
     def __init__(self, params: Params, config: EmulatorConfig, *, session=None):
         self.params = params
         self.config = config
-        # the vehicle and the boards' logic: holofc.sim.world (lockstep steps the same)
-        self.world = EmulatedWorld(params, seed=config.seed, start_p_W=config.start_p_W,
-                                   ground_z_m=config.ground_z_m,
-                                   sensor_noise=config.sensor_noise, faults=config.faults,
-                                   uc_phase_ms=config.uc_phase_ms,
-                                   uc_cmd_timeout_ms=config.uc_cmd_timeout_ms)
+        # the vehicle and the boards: holofc.sim.world, or the firmware in simavr
+        # (holofc.sim.fw_world; FirmwareUnavailableError without its toolchain); lockstep
+        # steps the same worlds
+        self.world = make_world(config.boards, params, seed=config.seed,
+                                start_p_W=config.start_p_W, ground_z_m=config.ground_z_m,
+                                sensor_noise=config.sensor_noise, faults=config.faults,
+                                uc_phase_ms=config.uc_phase_ms,
+                                uc_cmd_timeout_ms=config.uc_cmd_timeout_ms)
         self.tick_hz = TICK_HZ
         self.period_ns = round(1e9 / TICK_HZ)
         self.dt_s = self.period_ns / 1e9
@@ -366,6 +380,9 @@ class EmulatedBoards:
             self._session.close()
         self._session = None
         self.finished.set()
+        if isinstance(self.world, FirmwareWorld):
+            self._fw_counters = self.world.counters()   # summary() after simavr is gone
+            self.world.close()
 
     # -- the tick --------------------------------------------------------------------------
     def _on_tick(self, tick_index: int, expirations: int, wake_ns: int) -> None:
@@ -382,8 +399,7 @@ class EmulatedBoards:
                 stray = self.imu_port.read()  # tells whether a reader is attached
                 if stray:
                     self.imu_stray_bytes += len(stray)
-            if rx and self.faults.plan.corrupt_rate:
-                rx = self.faults.uc_rx_bytes(rx)
+            # (corrupt_rate acts on rx inside the world, as in lockstep: not here again)
             for j in range(first, last):
                 self._step(j, b"")
             # The uC board reads the bytes at the wake-up, on its ms clock (hal_millis),
@@ -437,7 +453,14 @@ class EmulatedBoards:
         from holofc.protocol.framing import Encoder, Link
         from holofc.protocol.messages import Arm, SpinCmd, TiltCmd
 
-        w = copy.deepcopy(self.world)
+        if isinstance(self.world, FirmwareWorld):
+            # simavr's state cannot be copied: the plant, sensors and codecs warm up on a
+            # scratch EmulatedWorld (the same Python code paths); the C needs no warm-up
+            w = EmulatedWorld(self.params, seed=self.config.seed,
+                              start_p_W=self.config.start_p_W,
+                              ground_z_m=self.config.ground_z_m)
+        else:
+            w = copy.deepcopy(self.world)
         enc = Encoder(Link.HOST_TO_UC)
         rx = (enc.encode(Arm()) + enc.encode(SpinCmd((1, 1, 1, 1)))
               + enc.encode(TiltCmd((512, 512, 512, 512))))
@@ -545,7 +568,17 @@ class EmulatedBoards:
                       "wbar_rad_s": pl.wbar.tolist(), "on_ground": bool(pl.on_ground),
                       "diverged": self.diverged},
             "rt": [str(r) for r in self.rt_results],
+            "boards": self.config.boards,
+            **({"firmware": self._firmware_summary()}
+               if isinstance(self.world, FirmwareWorld) else {}),
         }
+
+    def _firmware_summary(self) -> dict:
+        """The firmware world's own counters: UC_STATUS / IMU_STATUS as the boards
+        reported them, resets, simavr's (loop maxima, bus, BL-Ctrl transfers)."""
+        c = getattr(self, "_fw_counters", None) or self.world.counters()
+        return {k: c[k] for k in ("uc_board", "imu_board", "board_resets", "simavr",
+                                  "uc_rx_bytes")}
 
 
 # -- command line ----------------------------------------------------------------------------
@@ -610,7 +643,7 @@ def config_from_args(args) -> EmulatorConfig:
                           seed=args.seed, start_p_W=tuple(args.start_p),
                           duration_s=args.duration, sensor_noise=not args.no_noise, rt=args.rt,
                           faults=plan, uc_phase_ms=args.uc_phase_ms,
-                          uc_cmd_timeout_ms=args.uc_timeout_ms)
+                          uc_cmd_timeout_ms=args.uc_timeout_ms, boards=args.boards)
 
 
 async def _run_cli(params: Params, cfg: EmulatorConfig, status_json: bool) -> int:
@@ -618,7 +651,11 @@ async def _run_cli(params: Params, cfg: EmulatorConfig, status_json: bool) -> in
 
     loop = asyncio.get_running_loop()
     rt_pre = [lock_memory()] if cfg.rt else []  # before the ptys and Zenoh exist
-    emu = EmulatedBoards(params, cfg)
+    try:
+        emu = EmulatedBoards(params, cfg)
+    except FirmwareUnavailableError as exc:
+        print(f"holofc emulate: --boards firmware: {exc}", file=sys.stderr)
+        return 1
     emu.rt_results.extend(rt_pre)
     try:
         emu.start(freeze_gc=True)  # start-up objects are never scanned again
@@ -627,6 +664,9 @@ async def _run_cli(params: Params, cfg: EmulatorConfig, status_json: bool) -> in
         return 1
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, emu.stop)
+    if cfg.boards == "firmware":
+        print("holofc emulate: the boards are the firmware: both AVR ELFs in simavr "
+              "(firmware/build/avr), its clock on the emulator's", file=sys.stderr)
     print(f"holofc emulate: IMU board {cfg.imu_port} -> {emu.imu_port.slave_path}, uC board "
           f"{cfg.uc_port} -> {emu.uc_port.slave_path}; mocap on {mocap.key(cfg.vehicle)}, "
           f"truth on {truth_key(cfg.vehicle)}", file=sys.stderr, flush=True)

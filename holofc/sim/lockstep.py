@@ -47,6 +47,7 @@ from holofc.params import Params, params_to_toml
 from holofc.protocol import mocap
 from holofc.protocol.messages import UcState
 from holofc.sim.emu_faults import FaultPlan
+from holofc.sim.fw_world import BOARDS, make_world
 from holofc.sim.world import STEP_NS, EmulatedWorld
 
 __all__ = ["Transport", "CoreFaults", "LockstepConfig", "LockstepResult", "run_lockstep",
@@ -145,9 +146,18 @@ class LockstepConfig:
     log_path: str | None = None          # write the flight log (MCAP) here
     max_s: float | None = None           # give up after this much virtual time
     start_s: float = 0.5                 # the ground script's first look
+    # behind the links: "python" (EmulatedWorld, the boards' C logic, bytes at each 2 ms
+    # step) or "firmware" (FirmwareWorld: both ELFs in simavr, each chunk at its time)
+    boards: str = "python"
 
     def __post_init__(self) -> None:
         from holofc.control.mission import MISSION_SCENARIOS
+
+        if self.boards not in BOARDS:
+            raise ValueError(f"boards {self.boards!r}: one of {', '.join(BOARDS)}")
+        if self.boards == "firmware" and self.transport.uart:
+            raise ValueError("transport.uart with boards='firmware': simavr times the bytes "
+                             "on the wire itself (the path would add them a second time)")
 
         if self.scenario not in MISSION_SCENARIOS:
             raise ValueError(f"scenario {self.scenario!r}: one of {', '.join(MISSION_SCENARIOS)}")
@@ -162,7 +172,9 @@ class LockstepConfig:
                 "transport": self.transport.as_dict(), "core_phase_ns": self.core_phase_ns,
                 "faults": self.faults.as_dict(), "core_faults": self.core_faults.as_dict(),
                 "failsafe": dict(self.failsafe), "mission": dict(self.mission),
-                "daemon": dict(self.daemon), "sensor_noise": self.sensor_noise}
+                "daemon": dict(self.daemon), "sensor_noise": self.sensor_noise,
+                # (the Python boards' flight logs stay as they were, byte for byte)
+                **({"boards": self.boards} if self.boards != "python" else {})}
 
 
 def lockstep_daemon_config(cfg: LockstepConfig, vehicle: str = "lockstep") -> DaemonConfig:
@@ -409,9 +421,12 @@ def run_lockstep(cfg: LockstepConfig, params: Params | None = None, *,
     rng = np.random.default_rng([cfg.seed, 2])   # transport and phase: their own stream
     tr = cfg.transport
     # the emulated board's command timeout is the one the daemon is told the board has
-    world = EmulatedWorld(params, seed=cfg.seed, faults=cfg.faults,
-                          sensor_noise=cfg.sensor_noise,
-                          uc_cmd_timeout_ms=round(dcfg.failsafe.uc_board_timeout_s * 1000))
+    world = make_world(cfg.boards, params, seed=cfg.seed, faults=cfg.faults,
+                       sensor_noise=cfg.sensor_noise,
+                       uc_cmd_timeout_ms=round(dcfg.failsafe.uc_board_timeout_s * 1000))
+    # a timed world (the firmware) dates each chunk of bytes; EmulatedWorld's come out
+    # at the step's instant
+    timed = hasattr(world, "sense_timed")
     core = FlightCore(dcfg, params, t0_ns=0)
     if script is not None and hasattr(script, "attach"):
         script.attach(world, core)
@@ -455,16 +470,20 @@ def run_lockstep(cfg: LockstepConfig, params: Params | None = None, *,
     events: list = []
     done_at: int | None = None
     stop = False
-    for j in range(n_steps):
-        t_w = j * STEP_NS
-        # 1. the world's outputs at t_j
-        imu_b, pose = world.sense(j)
-        if imu_b and not link_down["imu"]:
-            imu_p.send(t_w, imu_b)
-        if pose is not None:
-            for dt_send, p in mfaults.apply(t_w * 1e-9, pose, t_w):
-                moc_p.send(t_w + dt_send, p)
-        # 2. the core's ticks due by t_j
+
+    def next_tick_ns() -> int:
+        """When the core's next tick runs: its deadline, or the end of the stall it is in."""
+        t_c = start_ns + k_next * period
+        i = stall_i
+        while i < len(stalls) and stalls[i][1] <= t_c:
+            i += 1
+        if i < len(stalls) and stalls[i][0] <= t_c < stalls[i][1]:
+            return stalls[i][1]
+        return t_c
+
+    def run_ticks(t_w: int) -> None:
+        """The core's ticks due by t_w."""
+        nonlocal k_next, start_ns, t_last_tick_ns, rid_base, stall_i, stop
         while True:
             t_c = start_ns + k_next * period
             if t_c > t_w:
@@ -476,7 +495,7 @@ def run_lockstep(cfg: LockstepConfig, params: Params | None = None, *,
             if stall_i < len(stalls) and stalls[stall_i][0] <= t_c < stalls[stall_i][1]:
                 late = stalls[stall_i][1]
                 if late > t_w:
-                    break          # still stalled at t_j: the world goes on without it
+                    return         # still stalled at t_w: the world goes on without it
                 stall_i += 1
             t_tick = t_c if late is None else late
             k_tick = k_next if late is None else (late - start_ns) // period
@@ -544,12 +563,52 @@ def run_lockstep(cfg: LockstepConfig, params: Params | None = None, *,
             mon.after_tick(t_s)
             if after_tick is not None and after_tick(core, world, t_s, out):
                 stop = True
+
+    def to_host(path: _Path, link: str, chunks: list) -> None:
+        """A timed world's chunks [(t_ns, bytes)] onto a path, each leaving at its time."""
+        if not link_down[link]:
+            for t_ns, data in chunks:
+                path.send(t_ns, data)
+
+    def from_host() -> list:
+        """Everything the core has sent to the uC board, with its arrival time (a timed
+        world puts the bytes on the board's line then)."""
+        items = list(ucd_p.q)
+        ucd_p.q.clear()
+        return items
+
+    for j in range(n_steps):
+        t_w = j * STEP_NS
+        # 1. the world's outputs at t_j
+        if timed:
+            imu_chunks, pose = world.sense_timed(j)
+            to_host(imu_p, "imu", imu_chunks)
+        else:
+            imu_b, pose = world.sense(j)
+            if imu_b and not link_down["imu"]:
+                imu_p.send(t_w, imu_b)
+        if pose is not None:
+            for dt_send, p in mfaults.apply(t_w * 1e-9, pose, t_w):
+                moc_p.send(t_w + dt_send, p)
+        # 2. the core's ticks due by t_j
+        run_ticks(t_w)
         # 3. the uC board and the physics
-        rx: list = []
-        ucd_p.take(t_w, rx)
-        tx = world.actuate(j, b"".join(d for _, d in rx))
-        if tx and not link_down["uc"]:
-            ucu_p.send(t_w, tx)
+        if timed:
+            # the boards stop at each of the core's ticks inside the step: the tick reads
+            # what they sent by then, its bytes reach the board when they arrive
+            t_end = t_w + STEP_NS
+            while (t_next := next_tick_ns()) < t_end:
+                imu_chunks, uc_chunks = world.run_boards(t_next, from_host())
+                to_host(imu_p, "imu", imu_chunks)
+                to_host(ucu_p, "uc", uc_chunks)
+                run_ticks(t_next)
+            to_host(ucu_p, "uc", world.actuate_timed(j, from_host()))
+        else:
+            rx: list = []
+            ucd_p.take(t_w, rx)
+            tx = world.actuate(j, b"".join(d for _, d in rx))
+            if tx and not link_down["uc"]:
+                ucu_p.send(t_w, tx)
         mon.after_step(t_w)
         if script.state == "done" and done_at is None:
             done_at = j
@@ -732,7 +791,8 @@ def result_digest(res: LockstepResult) -> str:
 
 # -- holofc demo --lockstep -------------------------------------------------------------------
 def lockstep_demo(scenario: str, duration_s: float | None, seed: int, params: Params,
-                  keep_dir: str | None = None, failsafe: dict | None = None) -> dict:
+                  keep_dir: str | None = None, failsafe: dict | None = None,
+                  boards: str = "python") -> dict:
     """The demo's flight in lockstep: the report holofc demo --lockstep prints (the flight
     log's sha256 in it: the same seed and parameters give the same file)."""
     import tempfile
@@ -749,15 +809,18 @@ def lockstep_demo(scenario: str, duration_s: float | None, seed: int, params: Pa
         run_dir.mkdir(parents=True, exist_ok=True)
     log_path = str(run_dir / f"lockstep-{scenario}-seed{seed}.mcap")
     cfg = LockstepConfig(scenario=scenario, duration_s=duration_s, seed=seed,
-                         log_path=log_path, failsafe=dict(failsafe or {}))
+                         log_path=log_path, failsafe=dict(failsafe or {}), boards=boards)
     t0 = time.perf_counter()
+    cpu0 = time.process_time()
     res = run_lockstep(cfg, params)
     wall = time.perf_counter() - t0
+    cpu = time.process_time() - cpu0
     truth = res.truth
     s = res.summary or {}
     tp = truth["position_error_m"]
     eR = truth["orientation_error_rad"]
-    report: dict[str, Any] = {"mode": "lockstep", "scenario": scenario, "seed": seed,
+    report: dict[str, Any] = {"mode": "lockstep", "boards": boards, "scenario": scenario,
+                              "seed": seed,
                               "scenario_requested_s": duration_s
                               if duration_s is not None else _default_duration(scenario)}
     report.update(s)
@@ -766,8 +829,10 @@ def lockstep_demo(scenario: str, duration_s: float | None, seed: int, params: Pa
         "events": [{"t_s": t, "kind": k, "detail": d, "state": st}
                    for t, k, d, st in res.events],
         "counters": res.counters,
-        "lockstep": {"sim_s": res.sim_s, "wall_s": wall,
-                     "realtime_factor": res.sim_s / wall if wall > 0 else None},
+        # CPU time too: on a shared machine the wall clock counts the other processes
+        "lockstep": {"sim_s": res.sim_s, "wall_s": wall, "cpu_s": cpu,
+                     "realtime_factor": res.sim_s / wall if wall > 0 else None,
+                     "realtime_factor_cpu": res.sim_s / cpu if cpu > 0 else None},
         "log_path": log_path if keep_dir else None, "log_sha256": res.log_sha256,
         "checks": {
             "flew_and_landed": res.outcome == "completed",
@@ -805,6 +870,8 @@ def _json_safe(o):
 
 
 def format_lockstep_report(r: dict) -> str:
+    from holofc.ground.demo import firmware_line
+
     t = r["truth"]
     failed = [k for k, v in r["checks"].items() if not v]
     ls = r["lockstep"]
@@ -816,7 +883,8 @@ def format_lockstep_report(r: dict) -> str:
     est = r.get("position_error_m") or {}
     eR = r.get("orientation_error_rad") or {}
     lines = [
-        f"holofc demo --lockstep: {r['scenario']}, seed {r['seed']}, "
+        f"holofc demo --lockstep{' --boards firmware' if r.get('boards') == 'firmware' else ''}"
+        f": {r['scenario']}, seed {r['seed']}, "
         f"{r['scenario_requested_s']:.1f} s of scenario: "
         + ("PASSED" if r["passed"] else f"FAILED ({', '.join(failed)})"),
         f"  outcome {r['outcome']}: {r['reason']}",
@@ -836,8 +904,10 @@ def format_lockstep_report(r: dict) -> str:
         f"{c['imu_decoder'].get('crc_errors')}, lost {c['imu_decoder'].get('lost')}; uC frames "
         f"sent {c['uc'].get('frames_sent')}; mocap rejected {sum(c['mocap_rejected'].values())}",
         f"  failsafe events {c['failsafe_events']}; faults {c['faults'] or 'none'}",
-        f"  virtual time {ls['sim_s']:.1f} s in {ls['wall_s']:.1f} s wall: "
-        f"{ls['realtime_factor']:.1f}x real time",
+        *([f"  boards: {firmware_line(c['world'])}"] if r.get("boards") == "firmware" else []),
+        f"  virtual time {ls['sim_s']:.1f} s in {ls['wall_s']:.1f} s wall "
+        f"({ls['cpu_s']:.1f} s CPU): {ls['realtime_factor']:.1f}x real time "
+        f"({ls['realtime_factor_cpu']:.1f}x by CPU time)",
         f"  flight log sha256 {r['log_sha256']}"
         + (f" ({r['log_path']})" if r.get("log_path") else " (removed: --keep DIR keeps it)"),
     ]
