@@ -61,3 +61,222 @@ def test_eight_shape_on_the_firmware_beside_the_emulated_boards():
         worst = max(fw[key].values())
         assert worst <= 1.5 * max(delayed[key].values())
         assert worst >= max(logic[key].values())
+
+
+# -- the daemon's flight core on the firmware, in lockstep (holofc.sim.fw_world) -----------
+if not _missing:
+    from holofc.params import Params
+    from holofc.protocol import Arm, Disarm, Encoder, FrameDecoder, Link, SpinCmd, TiltCmd
+    from holofc.protocol.messages import ImuData, ImuStatus, UcStatus
+    from holofc.sim.emu_faults import FaultPlan
+    from holofc.sim.fw_boards import IMU
+    from holofc.sim.fw_flight import demo_params, imu_path_delay_us, lockstep_flight
+    from holofc.sim.fw_world import FirmwareWorld
+    from holofc.sim.lockstep import LockstepConfig, result_digest, run_lockstep
+
+MS = 1_000_000
+STEP = 2 * MS
+# a short mission around the scenario (the defaults take 20 s): idle, take-off, settle,
+# clock ramp, return, landing
+SHORT_MISSION = {"idle_s": 0.5, "takeoff_s": 2.0, "settle_s": 0.5, "ramp_s": 0.5,
+                 "land_s": 2.0}
+
+
+@pytest.mark.firmware
+@needs_firmware
+def test_the_flight_core_takes_off_hovers_and_lands_on_the_firmware_in_lockstep():
+    res = run_lockstep(LockstepConfig(scenario="hover", duration_s=2.0, seed=0,
+                                      boards="firmware", mission=SHORT_MISSION), demo_params())
+    t, c = res.truth, res.counters
+    w = c["world"]
+    print(res.outcome, t["position_error_m"], t["orientation_error_rad"], w["simavr"])
+    assert res.outcome == "completed" and c["failsafe_events"] == 0 and not c["faults"]
+    assert t["max_height_m"] > 0.9                                 # took off to ~1 m
+    assert t["motors_stopped"]["height_m"] < 0.02                  # ... and landed
+    assert t["touchdowns"][-1]["speed_m_s"] < 0.5
+    assert t["position_error_m"]["mean"] < 0.006
+    assert max(t["orientation_error_rad"].values()) < 0.1
+    # the links: every frame whole, none lost, both directions
+    imu, uc = c["imu_decoder"], c["uc"]
+    assert imu["crc_errors"] == imu["lost"] == imu["garbage_bytes"] == 0
+    assert imu["ok"] == w["imu_data_emitted"] + w["imu_status_emitted"] == w["imu_frames_out"]
+    assert abs(w["imu_data_emitted"] - res.sim_s * 250) <= 2
+    assert uc["rx_crc_errors"] == uc["rx_lost"] == uc["frames_failed"] == 0
+    assert uc["rx_ok"] == w["uc_status_out"] > 0
+    # the boards as they report themselves: every command taken, nothing timed out
+    assert uc["board_timeouts"] == uc["board_rx_crc_errors"] == uc["board_i2c_errors"] == 0
+    assert uc["frames_sent"] - 40 <= uc["board_rx_ok"] <= uc["frames_sent"]
+    assert w["imu_board"] == {"i2c_errors": 0, "adc_overruns": 0, "reset_cause": 1}
+    assert w["board_resets"] == [[0, 0, 1], [0, 1, 1]]             # power-on only
+    sim = w["simavr"]
+    assert sim["uc_rx_lost"] == sim["uc_wdt_resets"] == sim["imu_wdt_resets"] == 0
+    assert sim["uc_loop_max_ms"] < 5.0 and sim["imu_loop_max_ms"] < 5.0   # watchdog: 30 ms
+    # 250 BL-Ctrl writes a second and motor, armed or not; as many speed reads
+    assert abs(sim["blctrl_writes"] - 4 * 250 * res.sim_s) <= 8
+    assert abs(sim["blctrl_reads"] - 4 * 250 * res.sim_s) <= 8
+
+
+@pytest.mark.firmware
+@needs_firmware
+def test_lockstep_on_the_firmware_is_deterministic():
+    def flight():
+        res = run_lockstep(LockstepConfig(scenario="hover", duration_s=2.0, seed=5,
+                                          boards="firmware"), demo_params(), until_s=1.5)
+        return result_digest(res), res.world.plant.y.tobytes(), res.core.ticks
+
+    a, b = flight(), flight()
+    assert a == b and a[2] > 700
+
+
+def _host_world(**kw):
+    """A FirmwareWorld with a small host: DISARM, ARM at 2 ms, the IMU link decoded."""
+    w = FirmwareWorld(Params(), ground_z_m=None, start_p_W=(0.0, 0.0, 1.0),
+                      sensor_noise=False, **kw)
+    rec = {"setpoints": [], "servo": []}
+    collect = w._collect
+
+    def spy(step):   # what the boards did, with its times, before the world takes it in
+        rec["setpoints"] += step.setpoints
+        rec["servo"] += step.servo_changes
+        collect(step)
+
+    w._collect = spy
+    return w, rec
+
+
+@pytest.mark.firmware
+@needs_firmware
+def test_the_boards_bytes_come_out_as_frames_at_their_time_never_earlier():
+    w, rec = _host_world()
+    enc = Encoder(Link.HOST_TO_UC)
+    dec = FrameDecoder()
+    imu_t, spin_at = [], None
+    try:
+        for j in range(200):
+            t = j * STEP
+            chunks, _ = w.sense_timed(j)
+            for t_ns, data in chunks:
+                assert t - STEP < t_ns <= t                # sent in the last step, not later
+                frames = dec.feed(data)
+                assert len(frames) == 1                    # one chunk, one frame
+                if isinstance(frames[0].msg, ImuData):
+                    imu_t.append(t_ns)
+            rx = b""
+            if j == 1:
+                rx = enc.encode(Disarm()) + enc.encode(Arm())
+            elif j == 100:
+                spin_at = t + 300_000                      # arrives 0.3 ms into the step
+                w.actuate_timed(j, [(spin_at, enc.encode(SpinCmd((100, 110, 120, 130))))])
+                continue
+            elif j == 120:
+                w.actuate_timed(j, [(t, enc.encode(TiltCmd((100, 300, 700, 900))))])
+                continue
+            elif j % 2 == 0:                               # SPIN_CMD at 250 Hz
+                rx = enc.encode(SpinCmd((60,) * 4) if j < 100 else
+                                SpinCmd((100, 110, 120, 130)))
+            uc = w.actuate(j, rx)                          # (the plain interface)
+            for f in FrameDecoder().feed(uc):
+                assert isinstance(f.msg, UcStatus)
+        assert w.uc.state == UcState.ARMED and w.uc.timeouts == 0
+        # IMU_DATA every 4 ms, each dated by its last byte: the firmware's own jitter (the
+        # main loop's work when the 4 ms tick comes) within 0.2 ms, no drift
+        gaps = [b - a for a, b in zip(imu_t, imu_t[1:], strict=False)]
+        print("IMU_DATA intervals [us]: min", min(gaps) / 1e3, "max", max(gaps) / 1e3)
+        assert all(abs(g - 4 * MS) < 200_000 for g in gaps), gaps
+        assert abs((imu_t[-1] - imu_t[0]) / (len(imu_t) - 1) - 4 * MS) < 10_000
+        # the SPIN_CMD: on the line from its arrival, 12 bytes at 40 us, then the bus
+        first = min(t for t, m, c in rec["setpoints"] if t > spin_at)
+        assert spin_at + 12 * 40_000 < first < spin_at + 1_500_000
+        assert [c for t, m, c in sorted(rec["setpoints"]) if t >= first][:4] == \
+            [100, 110, 120, 130]
+        assert list(w.plant.motor_cmd) == [400.0, 440.0, 480.0, 520.0]
+        # the TILT_CMD: the servos take it at the register write, 18 ms later the plant
+        t_servo, pulses = rec["servo"][-1]
+        assert 120 * STEP < t_servo < 120 * STEP + 2 * MS
+        assert pulses[0] == pytest.approx(1000 + 100 * 1000 / 1023, abs=0.4)
+        assert w.plant.servo_u[0] == pytest.approx(
+            (100 - 511.5) * 3.141592653589793 / 1023, abs=2e-3)
+    finally:
+        w.close()
+
+
+@pytest.mark.firmware
+@needs_firmware
+def test_faults_act_on_the_firmware_world():
+    plan = FaultPlan(imu_resets=(0.2,), garbage_bursts=((0.4, 40),), stalls=((0.5, 0.04),),
+                     corrupt_rate=0.002, drop_rate=0.02)
+    w, _ = _host_world(faults=plan)
+    enc = Encoder(Link.HOST_TO_UC)
+    dec, uc_dec = FrameDecoder(), FrameDecoder()
+    statuses, uc_statuses = [], []
+    try:
+        for j in range(400):     # 0.8 s; SPIN_CMD at 250 Hz from 4 ms
+            chunks, _ = w.sense_timed(j)
+            for _, data in chunks:
+                statuses += [f.msg for f in dec.feed(data) if isinstance(f.msg, ImuStatus)]
+            rx = enc.encode(Disarm()) + enc.encode(Arm()) if j == 1 else (
+                enc.encode(SpinCmd((50,) * 4)) if j > 1 and j % 2 == 0 else b"")
+            for _, data in w.actuate_timed(j, [(j * STEP, rx)] if rx else []):
+                uc_statuses += [f.msg for f in uc_dec.feed(data)]
+        f = w.faults.counters
+        # the IMU board hung at 0.2 s: its own watchdog reset it (WDRF), it booted again
+        resets = [r for r in w.board_resets if r[1] == IMU and r[2] == 0x08]
+        assert len(resets) == 1 and 200 * MS + 30 * MS < resets[0][0] < 200 * MS + 34 * MS
+        assert f.imu_resets == 1 and 7 <= w.imu_frames_missed_in_reset <= 10
+        assert any(s.reset_cause == 0x08 for s in statuses)
+        # garbage between frames, a stalled line, dropped and corrupted frames: the host's
+        # decoder sees each and loses only those frames
+        assert f.garbage_bursts == 1 and f.garbage_bytes == 40
+        assert 9 <= f.imu_frames_stalled <= 11 and f.imu_frames_dropped > 0
+        assert dec.counters.garbage_bytes >= 40 and dec.counters.crc_errors >= 1
+        assert dec.counters.lost >= f.imu_frames_stalled + f.imu_frames_dropped
+        # corrupted host bytes: the uC board's decoder counts CRC errors (UC_STATUS) and
+        # stays ARMED (no 25 frames in a row lost)
+        assert f.uc_rx_bytes_corrupted > 0
+        assert uc_statuses[-1].rx_crc_errors > 0 and uc_statuses[-1].state == 1
+        assert w.uc.decoder.counters.crc_errors == uc_statuses[-1].rx_crc_errors
+    finally:
+        w.close()
+
+
+@pytest.mark.firmware
+@needs_firmware
+def test_the_firmware_imu_path_is_longer_than_the_python_boards():
+    """A body rate's way to the host, open loop (the plant on rails at 2 Hz): the python
+    boards send the sample of their 2 ms step at once; the firmware sends the mean of the
+    4 ms of ADC sweeps before its frame (2 ms), 0.84 ms of bytes, and the sensors' 0.5 ms
+    hold of the co-simulation; the gyro model's 40 Hz filter adds 2.3 ms sampled at the
+    python boards' 250 Hz, 3.75 ms sampled every 0.5 ms (nearer the analog filter)."""
+    py, fw = imu_path_delay_us("python"), imu_path_delay_us("firmware")
+    py_b = imu_path_delay_us("python", gyro_bandwidth_hz=2500.0)
+    fw_b = imu_path_delay_us("firmware", gyro_bandwidth_hz=2500.0)
+    print(f"IMU path delay [us]: python {py} ({py_b} without the gyro filter), firmware {fw} "
+          f"({fw_b})")
+    assert py_b == 0 and 3300 <= fw_b <= 4100
+    assert 2000 <= py <= 2600 and 7000 <= fw <= 8000
+
+
+@pytest.mark.firmware
+@pytest.mark.slow
+@needs_firmware
+def test_the_eight_through_the_flight_core_on_the_firmware_beside_the_python_boards():
+    """One lap in lockstep (holofc demo --lockstep [--boards firmware]): the firmware tracks
+    worse than the python boards, by its longer IMU path: given that delay (measured open
+    loop) the python boards come within 1.5x of it."""
+    d = imu_path_delay_us("firmware") - imu_path_delay_us("python")
+    fw = lockstep_flight("eight", None, "firmware")
+    py = lockstep_flight("eight", None, "python")
+    delayed = lockstep_flight("eight", None, "python", imu_delay_us=d)
+    for r in (fw, py, delayed):
+        print(r["boards"], r["imu_delay_us"], r["outcome"], r["position_error_m"],
+              r["orientation_error_rad"], r["realtime_factor_cpu"])
+        assert r["outcome"] == "completed" and r["failsafe_events"] == 0
+        il, ul = r["host_imu_link"], r["host_uc_link"]
+        assert il["crc_errors"] == il["lost"] == ul["rx_crc_errors"] == ul["rx_lost"] == 0
+        assert ul["board_timeouts"] == ul["board_i2c_errors"] == 0
+    assert fw["board"]["imu_board"] == {"i2c_errors": 0, "adc_overruns": 0, "reset_cause": 1}
+    for key in ("position_error_m", "orientation_error_rad"):
+        worst = max(v for v in fw[key].values())
+        assert worst > max(v for v in py[key].values())
+        assert worst <= 1.5 * max(v for v in delayed[key].values())
+    assert fw["position_error_m"]["mean"] <= 1.5 * delayed["position_error_m"]["mean"]

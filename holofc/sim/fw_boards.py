@@ -235,7 +235,7 @@ class FirmwareBoards:
 
     # -- life cycle --------------------------------------------------------------------------
     def close(self) -> None:
-        if self._c:
+        if getattr(self, "_c", None):   # (not set when the build or cosim_new failed)
             self._lib.cosim_free(self._c)
             self._c = None
 

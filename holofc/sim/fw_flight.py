@@ -25,6 +25,7 @@ the start pose (as on a stand); errors are the true state against the reference.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import time
@@ -260,16 +261,170 @@ def fly(cfg: FlightConfig, params: Params | None = None) -> dict:
     return summary
 
 
+# -- the daemon's flight core on the boards, in lockstep (holofc.sim.lockstep) ------------
+def demo_params() -> Params:
+    """The parameters `holofc demo --lockstep` flies without --params (realistic gains)."""
+    p = Params()
+    return p.replace(controller=p.controller.replace(gains_preset="realistic"),
+                     gains=GAIN_PRESETS["realistic"])
+
+
+def lockstep_flight(scenario: str = "eight", duration_s: float | None = None,
+                    boards: str = "firmware", *, seed: int = 0, imu_delay_us: int = 0,
+                    params: Params | None = None) -> dict:
+    """One `holofc demo --lockstep` flight (ground script, FlightCore, the demo's gains) on
+    the boards given; imu_delay_us is added to the IMU path's latency (python boards: the
+    firmware's own IMU path delay, measured by imu_path_delay_us). Its figures: tracking
+    against the plant, the links' and the boards' counters, the speed."""
+    from holofc.sim.lockstep import LockstepConfig, Transport, run_lockstep
+
+    if imu_delay_us and boards != "python":
+        raise ValueError("imu_delay_us is for boards='python' (the firmware has its own)")
+    tr = Transport.PTY
+    if imu_delay_us:
+        tr = dataclasses.replace(tr, imu_ns=tr.imu_ns + int(imu_delay_us) * 1000)
+    cfg = LockstepConfig(scenario=scenario, duration_s=duration_s, seed=seed, transport=tr,
+                         boards=boards)
+    wall0, cpu0 = time.perf_counter(), time.process_time()
+    res = run_lockstep(cfg, params or demo_params())
+    wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
+    c = res.counters
+    w = c["world"]
+    row = {
+        "boards": boards, "imu_delay_us": imu_delay_us, "scenario": scenario, "seed": seed,
+        "outcome": res.outcome, "reason": res.reason,
+        "position_error_m": res.truth["position_error_m"],
+        "orientation_error_rad": res.truth["orientation_error_rad"],
+        "host_imu_link": {k: c["imu_decoder"][k] for k in ("ok", "crc_errors", "lost",
+                                                           "garbage_bytes", "duplicates")},
+        "host_uc_link": {k: c["uc"][k] for k in ("frames_sent", "rx_ok", "rx_crc_errors",
+                                                 "rx_lost", "board_rx_ok",
+                                                 "board_rx_crc_errors", "board_timeouts",
+                                                 "board_i2c_errors")},
+        "board": {"uc_state": w["uc_state"], "uc_timeouts": w["uc_timeouts"],
+                  "imu_data_emitted": w["imu_data_emitted"],
+                  "uc_status_out": w["uc_status_out"]},
+        "failsafe_events": c["failsafe_events"], "faults": c["faults"],
+        "sim_s": res.sim_s, "wall_s": round(wall, 2), "cpu_s": round(cpu, 2),
+        "realtime_factor": round(res.sim_s / wall, 3), "realtime_factor_cpu": round(
+            res.sim_s / cpu, 3),
+    }
+    if boards == "firmware":
+        row["board"].update(uc_board=w["uc_board"], imu_board=w["imu_board"],
+                            simavr=w["simavr"], board_resets=w["board_resets"])
+        res.world.close()
+    return row
+
+
+def imu_path_delay_us(boards: str, *, f_hz: float = 2.0, gyro_bandwidth_hz: float | None = None,
+                      seconds: float = 3.0) -> int:
+    """How late a body rate reaches the host over the IMU link, open loop: the plant on
+    rails turning about x at A sin(2 pi f t), each IMU_DATA decoded when its last byte
+    arrives (the firmware: dated by simavr; python: at its 2 ms step), the delay that fits
+    the decoded gyro codes best (25 us grid). gyro_bandwidth_hz: the gyro model's output
+    filter (default 40 Hz; 2500 Hz takes it out and leaves the boards' own path)."""
+    from holofc.protocol.messages import ImuData as _ImuData
+    from holofc.sim.fw_world import make_world
+
+    params = Params()
+    if gyro_bandwidth_hz is not None:
+        params = params.replace(sensors=params.sensors.replace(
+            gyro_bandwidth_hz=gyro_bandwidth_hz))
+    amp = 1.0   # rad/s: 70 codes of the gyro's 10 bits
+
+    def rails(t_s: float):
+        w = amp * math.sin(2 * math.pi * f_hz * t_s)
+        return np.array([0.0, 0.0, 1.0]), np.zeros(3), np.eye(3), np.array([w, 0.0, 0.0]), \
+            np.zeros(4)
+
+    world = make_world(boards, params, sensor_noise=False, ground_z_m=None,
+                       start_p_W=(0.0, 0.0, 1.0))
+    world.rails = rails
+    dec = FrameDecoder()
+    got: list[tuple[float, float]] = []
+    timed = hasattr(world, "sense_timed")
+    for j in range(int(seconds / 0.002)):
+        if timed:
+            chunks, _ = world.sense_timed(j)
+        else:
+            data, _ = world.sense(j)
+            chunks = [(j * 2_000_000, data)] if data else []
+        for t_ns, data in chunks:
+            for f in dec.feed(data):
+                if isinstance(f.msg, _ImuData):
+                    got.append((t_ns * 1e-9, scales.gyro_code_to_rad_s(f.msg.gyro_code[0])))
+        world.actuate_timed(j) if timed else world.actuate(j)
+    if timed:
+        world.close()
+    a = np.array(got[len(got) // 10:])   # after the filter's start
+    best = min(range(0, 15000, 25), key=lambda d_us: float(np.mean(
+        (a[:, 1] - amp * np.sin(2 * math.pi * f_hz * (a[:, 0] - d_us * 1e-6))) ** 2)))
+    return best
+
+
+def compare_table(rows: list[dict]) -> str:
+    """The eight's figures side by side (markdown)."""
+    lines = ["| boards | outcome | position error mean / max [mm] | max roll / pitch / yaw "
+             "[mrad] | IMU frames ok / CRC / lost | uC frames sent / board rx ok / timeouts / "
+             "I2C errors | real time (wall, CPU) |", "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        pe, oe, il, ul = (r["position_error_m"], r["orientation_error_rad"],
+                          r["host_imu_link"], r["host_uc_link"])
+        name = r["boards"] + (f" + {r['imu_delay_us'] / 1000:g} ms IMU delay"
+                              if r["imu_delay_us"] else "")
+        mm = (f"{pe['mean'] * 1e3:.2f} / {pe['max'] * 1e3:.2f}" if pe["mean"] is not None
+              else "-")
+        lines.append(
+            f"| {name} | {r['outcome']} | {mm} | {oe['max_roll'] * 1e3:.1f} / "
+            f"{oe['max_pitch'] * 1e3:.1f} / {oe['max_yaw'] * 1e3:.1f} | {il['ok']} / "
+            f"{il['crc_errors']} / {il['lost']} | {ul['frames_sent']} / {ul['board_rx_ok']} / "
+            f"{ul['board_timeouts']} / {ul['board_i2c_errors']} | {r['realtime_factor']:.2f}x, "
+            f"{r['realtime_factor_cpu']:.2f}x |")
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--scenario", default="hover", choices=("hover", "rotate", "eight"))
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="seconds (default: the scenario's own)")
-    p.add_argument("--boards", default="firmware", choices=BOARDS)
+    p.add_argument("--boards", default="firmware", choices=(*BOARDS, "python"),
+                   help="firmware, logic (this loop); --lockstep: firmware or python")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--imu-delay-ticks", type=int, default=0, metavar="N",
                    help="logic boards: IMU frames N ticks late")
+    p.add_argument("--lockstep", action="store_true",
+                   help="fly the daemon's flight core in lockstep (holofc demo --lockstep) "
+                   "instead of this loop's FlightStack")
+    p.add_argument("--imu-delay-us", type=int, default=0, metavar="US",
+                   help="--lockstep, python boards: add US to the IMU path's latency")
+    p.add_argument("--compare", action="store_true",
+                   help="--lockstep: the firmware, the python boards, and the python boards "
+                   "with the firmware's IMU path delay (measured open loop first): a table")
     args = p.parse_args(argv)
+    if args.compare:
+        d_model = imu_path_delay_us("firmware") - imu_path_delay_us("python")
+        d_boards = (imu_path_delay_us("firmware", gyro_bandwidth_hz=2500.0)
+                    - imu_path_delay_us("python", gyro_bandwidth_hz=2500.0))
+        print(json.dumps({"imu_path_delay_extra_us": {"with_gyro_model": d_model,
+                                                       "boards_only": d_boards}}), flush=True)
+        rows = []
+        for boards, d in (("python", 0), ("python", d_boards), ("python", d_model),
+                          ("firmware", 0)):
+            rows.append(lockstep_flight(args.scenario, args.duration, boards, seed=args.seed,
+                                        imu_delay_us=d))
+            print(json.dumps(rows[-1]), flush=True)
+        print(compare_table(rows))
+        return 0 if all(r["outcome"] == "completed" for r in rows) else 1
+    if args.lockstep:
+        if args.boards not in ("python", "firmware"):
+            p.error("--lockstep: --boards python or firmware")
+        r = lockstep_flight(args.scenario, args.duration, args.boards, seed=args.seed,
+                            imu_delay_us=args.imu_delay_us)
+        print(json.dumps(r, indent=1))
+        return 0 if r["outcome"] == "completed" else 1
+    if args.boards == "python":
+        p.error("--boards python: with --lockstep (this loop's emulated boards are 'logic')")
     s = fly(FlightConfig(args.scenario, args.duration, args.boards, args.seed,
                          imu_delay_ticks=args.imu_delay_ticks))
     print(json.dumps(s, indent=1))
