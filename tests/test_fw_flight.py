@@ -280,3 +280,47 @@ def test_the_eight_through_the_flight_core_on_the_firmware_beside_the_python_boa
         assert worst > max(v for v in py[key].values())
         assert worst <= 1.5 * max(v for v in delayed[key].values())
     assert fw["position_error_m"]["mean"] <= 1.5 * delayed["position_error_m"]["mean"]
+
+
+@pytest.mark.firmware
+@needs_firmware
+def test_holofc_emulate_on_the_firmware_a_late_wakeup_times_the_board_out_by_its_clock(
+        tmp_path):
+    """EmulatedBoards with --boards firmware, stepped by hand (ptys, no timer, no Zenoh):
+    the host's ARM through the pty arms the ELF; a wake-up 120 ms late runs simavr through
+    every period (its cycle clock is the emulator's), and the firmware, with no SPIN_CMD
+    in 100 ms, stops the motors by itself (STOPPED_TIMEOUT in its UC_STATUS)."""
+    import time
+
+    import serial
+
+    from holofc.sim.emulate import EmulatedBoards, EmulatorConfig
+
+    emu = EmulatedBoards(Params(), EmulatorConfig(str(tmp_path / "imu"), str(tmp_path / "uc"),
+                                                  boards="firmware"))
+    emu.imu_port.open()
+    emu.uc_port.open()
+    enc = Encoder(Link.HOST_TO_UC)
+    dec = FrameDecoder()
+    try:
+        with serial.Serial(emu.uc_port.link_path, 250000, timeout=0) as uc:
+            for k in range(5):                    # booted (its UART on after ~1 ms)
+                emu._on_tick(k, 1, k * STEP)
+            uc.write(enc.encode(Disarm()) + enc.encode(Arm()) + enc.encode(SpinCmd((60,) * 4)))
+            time.sleep(0.01)
+            for k in range(5, 10):                # read at tick 5, on the line from 10 ms
+                emu._on_tick(k, 1, k * STEP)
+            assert emu.uc.state == UcState.ARMED and emu.plant.motor_cmd[0] == 240.0
+            emu._on_tick(70, 61, 70 * STEP)       # 120 ms late
+            time.sleep(0.01)
+            states = [f.msg.state for f in dec.feed(uc.read(4096))]
+        assert emu.world.boards.now_ns == 70 * STEP and emu.late_wakeups == 1
+        assert emu.uc.state == UcState.STOPPED_TIMEOUT and emu.uc.timeouts == 1
+        assert states[-1] == UcState.STOPPED_TIMEOUT and UcState.ARMED in states
+        assert list(emu.plant.motor_cmd) == [0.0] * 4
+        s = emu.summary()
+        assert s["boards"] == "firmware" and s["uc"]["timeouts"] == 1
+        assert s["imu"]["data_emitted"] == 34     # every 4 ms from ~5.6 ms: none skipped
+        assert s["firmware"]["simavr"]["uc_loop_max_ms"] < 5.0 and s["ticks"]["errors"] == 0
+    finally:
+        emu.close()

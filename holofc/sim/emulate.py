@@ -232,6 +232,10 @@ class EmulatedBoards:
                                 sensor_noise=config.sensor_noise, faults=config.faults,
                                 uc_phase_ms=config.uc_phase_ms,
                                 uc_cmd_timeout_ms=config.uc_cmd_timeout_ms)
+        self._fw = isinstance(self.world, FirmwareWorld)
+        self._uc_watched = False     # the uC pty's fd is in the loop (firmware world)
+        self._loop = None
+        self.uc_reads_early = 0      # host bytes taken between ticks (firmware world)
         self.tick_hz = TICK_HZ
         self.period_ns = round(1e9 / TICK_HZ)
         self.dt_s = self.period_ns / 1e9
@@ -293,6 +297,7 @@ class EmulatedBoards:
         from holofc.io.timer import PeriodicTimer
 
         loop = asyncio.get_running_loop()
+        self._loop = loop
         try:
             self.imu_port.open()
             self.uc_port.open()
@@ -368,6 +373,8 @@ class EmulatedBoards:
         self._t_wall_end = time.monotonic()
         if self.timer is not None:
             self.timer.close()
+        if self._uc_watched:
+            self._unwatch_uc()
         self.imu_port.close()
         self.uc_port.close()
         for pub in self._pubs:
@@ -416,6 +423,9 @@ class EmulatedBoards:
         self._n_costs += 1
 
     def _step(self, j: int, rx: bytes, board_ms: int | None = None) -> None:
+        if self._fw:
+            self._step_firmware(j, rx, board_ms)
+            return
         t = j * self.dt_s
         self._t_emu_s = t
         mono_ns = self.start_ns + j * self.period_ns
@@ -442,6 +452,74 @@ class EmulatedBoards:
         if (self.config.duration_s is not None and t + self.dt_s >= self.config.duration_s
                 and not self.finished.is_set()):
             self.finished.set()
+
+    # -- the firmware: simavr runs to the wall clock, the host's bytes enter at their time ---
+    def _step_firmware(self, j: int, rx: bytes, board_ms: int | None) -> None:
+        """Tick j of the firmware world: both boards and the plant to t_j (never ahead of
+        the wall clock), what they sent by then onto the ptys, the pose true for t_j; bytes
+        the host wrote that no read callback took (_on_uc_readable) enter the uC board's
+        line now (board_ms: the wake-up's, as the python board dates them)."""
+        t = j * self.dt_s
+        self._t_emu_s = t
+        mono_ns = self.start_ns + j * self.period_ns
+        w = self.world
+        p0 = time.perf_counter_ns()
+        imu_chunks, pose = w.sense_timed(j)
+        t_rx = j * self.period_ns if board_ms is None else max(j * self.period_ns,
+                                                               board_ms * 1_000_000)
+        more_imu, uc_chunks = w.run_boards(j * self.period_ns, [(t_rx, rx)] if rx else [])
+        self._plant_ns += time.perf_counter_ns() - p0
+        self._plant_steps += 1
+        self._write_chunks(imu_chunks + more_imu, uc_chunks)
+        if pose is not None:
+            self._put(self._pub_mocap, pose)
+        if self.truth_s.due(t):
+            self._publish_truth(t, mono_ns)
+        if self.status_s.due(t):
+            self._publish_status(t, mono_ns)
+        if w.diverged and not self._diverged_told:
+            self._diverged_told = True
+            print(f"holofc emulate: plant state not finite at t = {w.diverged_t_s:.3f} s; "
+                  "physics stopped", file=sys.stderr)
+        if (self.config.duration_s is not None and t >= self.config.duration_s
+                and not self.finished.is_set()):
+            self.finished.set()
+        if self._loop is not None and not self._uc_watched and self.uc_port.reader_attached:
+            # a daemon has the uC port open: take its bytes as they come, not at the tick
+            self._loop.add_reader(self.uc_port.master_fd, self._on_uc_readable)
+            self._uc_watched = True
+
+    def _on_uc_readable(self) -> None:
+        """The host wrote to the uC board: the boards run to now (emulated: the monotonic
+        clock since start) and the bytes enter the line at that time, as a UART would take
+        them; what the boards sent meanwhile goes out at once."""
+        try:
+            rx = self.uc_port.read()
+            if not rx:
+                if not self.uc_port.reader_attached:   # the daemon closed the port
+                    self._unwatch_uc()
+                return
+            t_ns = time.monotonic_ns() - self.start_ns
+            self.uc_reads_early += 1
+            imu_chunks, uc_chunks = self.world.run_boards(t_ns, [(t_ns, rx)])
+            self._write_chunks(imu_chunks, uc_chunks)
+        except Exception as exc:  # as in the tick: counted, shown once, the loop goes on
+            self.tick_errors += 1
+            self.last_tick_error = f"{type(exc).__name__}: {exc}"
+            if self.tick_errors == 1:
+                traceback.print_exc(file=sys.stderr)
+
+    def _unwatch_uc(self) -> None:
+        if self._uc_watched:
+            self._loop.remove_reader(self.uc_port.master_fd)
+            self._uc_watched = False
+
+    def _write_chunks(self, imu_chunks, uc_chunks) -> None:
+        w = self.world
+        if imu_chunks and self.imu_port.write(b"".join(d for _, d in imu_chunks)):
+            self.imu_frames_written = w.imu_frames_out
+        if uc_chunks and self.uc_port.write(b"".join(d for _, d in uc_chunks)):
+            self.uc_status_written = w.uc_status_out
 
     def _warm_up(self) -> None:
         """Run the tick's code paths once on a scratch copy of the world before the timer
@@ -569,7 +647,7 @@ class EmulatedBoards:
                       "diverged": self.diverged},
             "rt": [str(r) for r in self.rt_results],
             "boards": self.config.boards,
-            **({"firmware": self._firmware_summary()}
+            **({"firmware": dict(self._firmware_summary(), uc_reads_early=self.uc_reads_early)}
                if isinstance(self.world, FirmwareWorld) else {}),
         }
 
