@@ -238,7 +238,7 @@ def cmd_demo(args, params) -> int:
                          shared_machine=args.shared_machine, mocap=args.mocap,
                          ros2_mocap_topic=f"/mocap/{args.vehicle}/pose",
                          view_port=args.view_port if args.view else None,
-                         boards=args.boards)
+                         baseline=args.baseline, boards=args.boards)
     except UsageError as exc:
         print(f"holofc demo: {exc}", file=sys.stderr)
         return EXIT_USAGE
