@@ -289,7 +289,8 @@ def test_holofc_emulate_on_the_firmware_a_late_wakeup_times_the_board_out_by_its
     """EmulatedBoards with --boards firmware, stepped by hand (ptys, no timer, no Zenoh):
     the host's ARM through the pty arms the ELF; a wake-up 120 ms late runs simavr through
     every period (its cycle clock is the emulator's), and the firmware, with no SPIN_CMD
-    in 100 ms, stops the motors by itself (STOPPED_TIMEOUT in its UC_STATUS)."""
+    in 100 ms after the last one, stops the motors by itself (STOPPED_TIMEOUT in its
+    UC_STATUS)."""
     import time
 
     import serial
@@ -311,6 +312,13 @@ def test_holofc_emulate_on_the_firmware_a_late_wakeup_times_the_board_out_by_its
             for k in range(5, 10):                # read at tick 5, on the line from 10 ms
                 emu._on_tick(k, 1, k * STEP)
             assert emu.uc.state == UcState.ARMED and emu.plant.motor_cmd[0] == 240.0
+            # a host write taken between ticks (the read callback) runs the boards to now,
+            # never past the next tick not yet run (after a stall its catch-up does that)
+            uc.write(enc.encode(SpinCmd((61,) * 4)))
+            time.sleep(0.01)
+            emu.start_ns = time.monotonic_ns() - 10 * 10**9     # "now" is 10 s in
+            emu._on_uc_readable()
+            assert emu.uc_reads_early == 1 and emu.world.boards.now_ns == 10 * STEP
             emu._on_tick(70, 61, 70 * STEP)       # 120 ms late
             time.sleep(0.01)
             states = [f.msg.state for f in dec.feed(uc.read(4096))]

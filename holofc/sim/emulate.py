@@ -499,7 +499,9 @@ class EmulatedBoards:
                 if not self.uc_port.reader_attached:   # the daemon closed the port
                     self._unwatch_uc()
                 return
-            t_ns = time.monotonic_ns() - self.start_ns
+            # never past the next tick not yet run: after a stall its catch-up steps the
+            # boards, the plant and the poses through the stall in order
+            t_ns = min(time.monotonic_ns() - self.start_ns, self._next_j * self.period_ns)
             self.uc_reads_early += 1
             imu_chunks, uc_chunks = self.world.run_boards(t_ns, [(t_ns, rx)])
             self._write_chunks(imu_chunks, uc_chunks)

@@ -1,8 +1,15 @@
 """Fly the plant on the boards in lockstep: the firmware in simavr, or the emulated boards.
 
-A small 500 Hz loop on one virtual clock, to prove and measure the firmware in the
-loop until the lockstep simulator of the flight-core work drives FirmwareBoards
-itself. Per tick t = k * 2 ms:
+Two ways. `fly` is a small 500 Hz loop on one virtual clock around the FlightStack (the
+controller alone), the first proof of the firmware in the loop. `lockstep_flight` flies
+the daemon's whole flight core (holofc.sim.lockstep, as `holofc demo --lockstep`) on
+holofc.sim.fw_world.FirmwareWorld or on the python boards, and `imu_path_delay_us`
+measures how late each world's IMU link delivers a body rate; `--compare` puts the
+eight-shape's figures side by side (firmware/README.md, docs/emulator.md):
+
+    python -m holofc.sim.fw_flight --lockstep --compare --scenario eight
+
+`fly`, per tick t = k * 2 ms:
 
 1. the boards run to t: with ``boards="firmware"`` both ELFs in simavr
    (holofc.sim.fw_boards) with the sensor codes sampled at the IMU rate held on
