@@ -4,9 +4,10 @@ replaced by both AVR ELFs under simavr (holofc.sim.fw_boards.FirmwareBoards).
 FirmwareWorld keeps EmulatedWorld's plant, sensor models, servo delay line, motion
 capture and fault plan, and wires the firmware in where the boards' logic was:
 
-- the IMU board's ADC inputs (potentiometers, gyros) and BL-Ctrl speed reads are the
-  SensorSuite's codes of the plant at each step's start, held for the step (the
-  firmware's ADC sweeps all the time and sends a 4 ms mean: sampled every 2 ms here);
+- the plant follows the boards in sensor periods (0.5 ms): at each period's end the
+  SensorSuite's codes of the plant go onto the IMU board's ADC inputs
+  (potentiometers, gyros) and BL-Ctrl speed reads, held for the next period (the
+  firmware's ADC sweeps all the time and sends a 4 ms mean);
 - the uC board's BL-Ctrl setpoints go into the plant's motor loop at the time each
   write was acknowledged on the bus (the plant steps in pieces between them);
 - the uC board's servo pulse widths, dated by the firmware's timer-register writes,
@@ -18,11 +19,12 @@ capture and fault plan, and wires the firmware in where the boards' logic was:
 
 simavr's cycle clock is the world's time: step j runs both boards from t_j to t_j+1.
 
-Two interfaces. EmulatedWorld's (`sense(j)`, `actuate(j, rx)`, used by holofc
-emulate): bytes at the step's instant, never before the boards sent them: sense(j)
-gives the IMU bytes and actuate(j) the UC_STATUS bytes sent before t_j (later ones
-wait for the next call); rx enters the uC board's line at t_j. The timed one (used by
-holofc.sim.lockstep), chunks as (t_ns, bytes):
+Two interfaces. EmulatedWorld's (`sense(j)`, `actuate(j, rx)`): bytes at the step's
+instant, never before the boards sent them: sense(j) gives the IMU bytes and
+actuate(j) the UC_STATUS bytes sent before t_j (later ones wait for the next call);
+rx enters the uC board's line at t_j. The timed one (holofc.sim.lockstep, and
+holofc emulate, which runs the boards to each tick and to each host write), chunks
+as (t_ns, bytes):
 
   sense_timed(j)        -> (IMU chunks sent since the last call, mocap payload | None)
   run_boards(t, rx)     -> (IMU chunks, UC chunks) sent by t, t_j <= t <= t_j+1: the
