@@ -218,6 +218,7 @@ def _add_offline(sub) -> None:
 
 def _add_ground(sub) -> None:
     from holofc.ground.client import DEFAULT_CONNECT
+    from holofc.sim.fw_world import BOARDS
 
     scenarios = ("hover", "rotate", "eight")
     link = _link_options(2.0)
@@ -352,6 +353,11 @@ def _add_ground(sub) -> None:
                    help="the vehicle's departure from the nominal model the emulated boards "
                    "fly (ideal, datasheet, paper-sim, flight, or a TOML file; default "
                    "datasheet; holofc.sim.realism)")
+    d.add_argument("--boards", choices=BOARDS, default="python",
+                   help="the boards behind the links: python (their C logic through ctypes, "
+                   "default) or firmware (both AVR ELFs in simavr, byte-timed UARTs, the "
+                   "BL-Ctrl bus; needs gcc-avr, avr-libc, simavr, libsimavr-dev, libelf-dev); "
+                   "also with --lockstep")
     d.add_argument("--baseline", action="store_true",
                    help="run cyclictest (rt-tests) beside the flight with the daemon's period, "
                    "policy, priority and CPUs, and report the daemon's wake-up lateness and "
@@ -427,6 +433,11 @@ def _add_emulate(sub) -> None:
                    help="the vehicle's departure from the nominal model: a profile (ideal, "
                    "datasheet, paper-sim, flight) or a TOML file (holofc/data/realism/; "
                    "default datasheet)")
+    e.add_argument("--boards", choices=em.BOARDS, default="python",
+                   help="python: the boards' C logic through ctypes, bytes at each 2 ms tick "
+                   "(default); firmware: both AVR ELFs in simavr on the emulator's clock, "
+                   "byte-timed UARTs, the BL-Ctrl bus, servo pulses (needs gcc-avr, avr-libc, "
+                   "simavr, libsimavr-dev, libelf-dev; --uc-timeout-ms stays 100)")
     e.add_argument("--status-json", action="store_true",
                    help="print one JSON summary on stdout at the end")
     g = e.add_argument_group("faults (times T in seconds from the emulator's start)")

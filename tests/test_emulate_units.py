@@ -461,3 +461,54 @@ def test_start_freezes_the_start_up_objects_before_the_timer_is_armed(tmp_path, 
     asyncio.run(main())
     assert seen == [None]  # frozen once, with no timer armed yet
     assert any(r.name == "gc" for r in emu.rt_results)
+
+
+def test_a_tilted_touchdown_rolls_level_on_the_gear_with_its_heading_and_gyro():
+    """The plant's ground: a body that touches down tilted 0.085 rad at heading 0.8 rad is
+    rolled level by the gear at Plant.GEAR_LEVELLING_RAD_S, its heading kept, and its
+    omega_B is the rotation the attitude goes through (finite differences of R_WB), so
+    the estimator's gyro propagation and the next poses agree. (It was set level and to
+    heading 0 in one step: a jump off the mocap gate, the mocap_jump failsafe.)"""
+    from scipy.spatial.transform import Rotation
+
+    from holofc.model.so3 import exp_so3, rot_z
+    from holofc.params import Params
+    from holofc.sim.plant import Plant
+    from holofc.sim.world import EmulatedWorld
+
+    plant = EmulatedWorld(Params(), sensor_noise=False).plant
+    plant.ground_z_m = 0.0
+    R0 = rot_z(0.8) @ exp_so3([0.08, -0.03, 0.0])
+    plant.set_state(np.zeros(3), np.array([0.0, 0.0, -0.3]), R0, np.zeros(3), np.zeros(4),
+                    np.zeros(4))
+    dt = 5e-4
+    tilts, rates = [], []
+    heading0 = None
+    for k in range(100):
+        R_a, w_a = plant.R_WB.copy(), plant.omega_B.copy()
+        plant.step(dt, 1)
+        R_b = plant.R_WB.copy()
+        assert plant.on_ground
+        zb = R_b[:, 2]
+        tilts.append(float(np.arccos(min(1.0, zb[2]))))
+        # heading: R_WB = S Rz(h), S the swing that tilts e_z onto z_B about e_z x z_B
+        ax = np.cross([0.0, 0.0, 1.0], zb)
+        swing = (Rotation.from_rotvec(ax / np.linalg.norm(ax) * np.arccos(min(1.0, zb[2])))
+                 if np.linalg.norm(ax) > 1e-12 else Rotation.identity())
+        twist = swing.as_matrix().T @ R_b
+        h = float(np.arctan2(twist[1, 0], twist[0, 0]))
+        heading0 = h if heading0 is None else heading0
+        assert abs(h - heading0) < 1e-6
+        # the rotation over the step as the gyro says (omega_B) and as R_WB changed
+        turn_B = Rotation.from_matrix(R_a.T @ R_b).as_rotvec() / dt
+        rates.append(float(np.linalg.norm(turn_B)))
+        if k > 0:     # the gyro's rate (set by the last contact) is the turn of this step
+            np.testing.assert_allclose(turn_B, w_a, atol=1e-3)
+    tilt = np.array(tilts)
+    tilt0 = np.arccos(R0[2, 2])
+    # the touchdown step sets the gear's rate; the next ones turn at it
+    assert tilt[0] == pytest.approx(tilt0, abs=1e-9)
+    assert tilt[1] == pytest.approx(tilt0 - Plant.GEAR_LEVELLING_RAD_S * dt, abs=1e-5)
+    assert np.all(np.diff(tilt) <= 1e-9) and tilt[-1] < 1e-9     # level after ~30 ms
+    assert max(rates) <= Plant.GEAR_LEVELLING_RAD_S * 1.01
+    assert np.array_equal(plant.omega_B, np.zeros(3))

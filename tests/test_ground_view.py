@@ -144,9 +144,10 @@ def _free_port() -> int:
 
 
 def test_demo_flies_hover_on_ros2_mocap_with_the_view(tmp_path):
-    """The Done-when proofs in one real-time flight (its verdict is the lockstep demo's): `holofc demo --mocap ros2 --view`
+    """The Done-when proofs in one real-time flight: `holofc demo --mocap ros2 --view`
     hovers on a ROS 2 PoseStamped fed over Zenoh; a Foxglove protocol client watches the
-    tilting groups and sets a gain in flight (accepted) and an unstable one (refused)."""
+    tilting groups and sets a gain in flight (accepted) and an unstable one (refused).
+    The flight's verdict is the lockstep demo's."""
     from holofc.ground.demo import DemoConfig, run_demo
 
     port = _free_port()
