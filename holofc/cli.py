@@ -478,6 +478,8 @@ def _add_run(sub) -> None:
 
 
 def _add_replay(sub) -> None:
+    from holofc.sim.fw_world import BOARDS
+
     r = _verb(sub, "replay", "fly the flight core again on the inputs a flight log recorded",
               "holofc replay /var/log/holofc/holo1-20261217-101500-1234.mcap --json\n"
               "holofc replay LOG.mcap --params softer.toml --out figs",
@@ -496,7 +498,8 @@ def _add_replay(sub) -> None:
     c = _verb(sub, "campaign", "fault campaign: many lockstep flights with random fault "
               "schedules, each judged against what the failsafes promise",
               "holofc campaign --flights 200 --seed 7 --json > campaign.json\n"
-              "holofc campaign --seed 7 --only 42 --keep out/   # re-fly flight 42, keep its log",
+              "holofc campaign --seed 7 --only 42 --keep out/   # re-fly flight 42, keep its log\n"
+              "holofc campaign --flights 50 --boards firmware --realism flight",
               description="Fly N short missions in lockstep (holofc.sim.lockstep), each with "
               "1-3 faults drawn from the seed, and judge each outcome against what the "
               "documented failsafes promise (docs/operations.md); a loss of control or an "
@@ -512,6 +515,13 @@ def _add_replay(sub) -> None:
                    help="processes (default: one per CPU); results do not depend on it")
     c.add_argument("--keep", default=None, metavar="DIR",
                    help="with --only: write the flight's log (MCAP) in DIR, for holofc replay")
+    c.add_argument("--boards", choices=BOARDS, default="python",
+                   help="the boards the flights fly through: python (their C logic through "
+                   "ctypes, default) or firmware (both AVR ELFs in simavr, ~6x slower; "
+                   "needs gcc-avr, avr-libc, simavr, libsimavr-dev, libelf-dev)")
+    c.add_argument("--realism", default=None, metavar="PROFILE",
+                   help="the vehicle's departure from the nominal model (ideal, datasheet, "
+                   "paper-sim, flight, or a TOML file; default datasheet)")
     c.add_argument("--json", action="store_true", help="the whole report as one JSON object")
 
 

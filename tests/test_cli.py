@@ -42,6 +42,8 @@ def test_sim_json_has_the_documented_keys(tmp_path):
     (("demo", "--realism", "windy"), "--realism windy: not one of"),
     (("emulate", "--imu-port", "/tmp/holofc-x-imu", "--uc-port", "/tmp/holofc-x-uc",
       "--realism", "windy"), "--realism windy: not one of"),
+    (("campaign", "--only", "3", "--realism", "windy"), "--realism windy: not one of"),
+    (("campaign", "--boards", "avr"), "invalid choice"),
 ])
 def test_bad_arguments_exit_nonzero_with_a_message(args, msg):
     r = run(*args)

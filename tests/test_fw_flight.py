@@ -361,3 +361,32 @@ def test_the_firmware_world_flies_the_realism_profiles_environment():
     # 0.3 N sigma on ~1.3 kg for 0.2 s: ~5 cm/s; at least 1 mm/s on one axis
     assert np.max(np.abs(windy)) > 1e-3, windy
     assert np.array_equal(windy, drift("flight"))
+
+
+@pytest.mark.firmware
+@needs_firmware
+def test_a_campaign_flight_stopped_by_the_firmwares_own_command_timeout():
+    """Campaign seed 11, flight 39 on the firmware: the uC link blacked out for 265 ms in
+    the eight; the ELF's own 100 ms timeout stops the motors (UC_STATUS says so, the core
+    goes to FAILSAFE/STOP on uc_not_armed): the outcome the failsafes promise."""
+    from holofc.sim.campaign import fly
+
+    r = fly(11, 39, boards="firmware")
+    print(r["outcome"], r["reason"], r["failsafes"], r["motors_stopped"])
+    assert not r["defect"], r
+    assert r["outcome"] == "stopped_failsafe" and "uc_not_armed" in r["reason"]
+    assert r["reproduce"] == "holofc campaign --seed 11 --only 39 --boards firmware --keep DIR"
+
+
+@pytest.mark.firmware
+@pytest.mark.slow
+@needs_firmware
+def test_a_firmware_campaign_has_no_defect():
+    """30 campaign flights through both ELFs (bit errors on both links, the IMU board's
+    watchdog resets, uC blackouts, loop stalls, ...): every outcome the promised one."""
+    from holofc.sim.campaign import run_campaign
+
+    rep = run_campaign(30, seed=11, workers=2, boards="firmware")
+    print({k: rep[k] for k in ("flights", "faults", "outcomes", "wall_s", "flights_per_s")})
+    assert rep["defects"] == 0, [(d["index"], d["reason"]) for d in rep["defect_flights"]]
+    assert rep["boards"] == "firmware" and rep["flights"] == 30

@@ -258,7 +258,8 @@ def draw_flight(campaign_seed: int, index: int) -> Flight:
     return Flight(index, seed, scenario, faults)
 
 
-def _configure(flight: Flight, log_path: str | None = None) -> LockstepConfig:
+def _configure(flight: Flight, log_path: str | None = None, boards: str = "python",
+               realism=None) -> LockstepConfig:
     """The lockstep configuration that injects the flight's faults."""
     core = {"stalls": [], "link_losses": [], "uc_blackouts": [], "mocap": [], "requests": []}
     world = {"corrupt_rate": 0.0, "garbage_bursts": [], "stalls": [], "imu_resets": [],
@@ -301,11 +302,13 @@ def _configure(flight: Flight, log_path: str | None = None) -> LockstepConfig:
                           faults=FaultPlan(**{k: tuple(v) if isinstance(v, list) else v
                                               for k, v in world.items()}),
                           core_faults=CoreFaults(**{k: tuple(v) for k, v in core.items()}),
-                          mission=dict(MISSION), log_path=log_path)
+                          mission=dict(MISSION), log_path=log_path, boards=boards,
+                          realism=realism)
 
 
-def fly(campaign_seed: int, index: int, params=None, log_path: str | None = None) -> dict:
-    """Fly one flight of the campaign and judge it."""
+def fly(campaign_seed: int, index: int, params=None, log_path: str | None = None,
+        boards: str = "python", realism=None) -> dict:
+    """Fly one flight of the campaign and judge it (boards, realism: LockstepConfig's)."""
     from holofc.params import GAIN_PRESETS, Params
 
     flight = draw_flight(campaign_seed, index)
@@ -313,7 +316,7 @@ def fly(campaign_seed: int, index: int, params=None, log_path: str | None = None
         params = Params()
         params = params.replace(controller=params.controller.replace(gains_preset="realistic"),
                                 gains=GAIN_PRESETS["realistic"])
-    cfg = _configure(flight, log_path)
+    cfg = _configure(flight, log_path, boards, realism)
     t0 = time.perf_counter()
     try:
         res = run_lockstep(cfg, params)
@@ -344,8 +347,17 @@ def fly(campaign_seed: int, index: int, params=None, log_path: str | None = None
         "failsafes": counters.get("faults", []),
         "internal_errors": counters.get("internal_errors"),
         "sim_s": sim_s, "wall_s": wall,
-        "reproduce": f"holofc campaign --seed {campaign_seed} --only {index} --keep DIR",
+        "reproduce": (f"holofc campaign --seed {campaign_seed} --only {index}"
+                      f"{_variant_args(boards, realism)} --keep DIR"),
     }
+
+
+def _variant_args(boards: str, realism) -> str:
+    """The command-line options of a campaign that is not the default one."""
+    out = f" --boards {boards}" if boards != "python" else ""
+    if realism is not None:
+        out += f" --realism {realism if isinstance(realism, str) else realism.name}"
+    return out
 
 
 def _fly_star(args):
@@ -353,11 +365,13 @@ def _fly_star(args):
 
 
 def run_campaign(n_flights: int, seed: int, *, workers: int | None = None, first: int = 0,
-                 progress: bool = False, params=None) -> dict:
+                 progress: bool = False, params=None, boards: str = "python",
+                 realism=None) -> dict:
     """Fly flights first .. first + n_flights - 1 of campaign `seed`; the report."""
     workers = workers or os.cpu_count() or 1
     t0 = time.perf_counter()
-    jobs = [(seed, i, params) for i in range(first, first + n_flights)]
+    jobs = [(seed, i, params, None, boards, realism)
+            for i in range(first, first + n_flights)]
     results = []
     show = progress and sys.stderr.isatty()
     if workers <= 1 or n_flights <= 1:
@@ -388,7 +402,8 @@ def run_campaign(n_flights: int, seed: int, *, workers: int | None = None, first
     lost = [r for r in results if r["outcome"] == "lost_control"]
     sim_s = sum(r["sim_s"] for r in results)
     return {
-        "seed": seed, "flights": len(results), "first": first,
+        "seed": seed, "boards": boards, "realism": realism if realism is None or
+        isinstance(realism, str) else realism.name, "flights": len(results), "first": first,
         "faults": sum(len(r["faults"]) for r in results), "fault_kinds": kinds,
         "outcomes": outcomes, "defects": len(defects), "lost_control": len(lost),
         "wall_s": wall, "workers": workers, "flights_per_s": len(results) / wall,
@@ -406,20 +421,39 @@ def _bar(k: int, n: int, t0: float) -> None:
 
 # -- holofc campaign (options: holofc.cli) ----------------------------------------------------
 def cmd_campaign(args, params) -> int:
+    from holofc.params import ParamError
+    from holofc.sim.fw_build import FirmwareUnavailableError, missing
+
+    boards, realism = args.boards, args.realism
+    if realism is not None:
+        from holofc.sim.realism import load_realism
+
+        try:
+            load_realism(realism)
+        except ParamError as exc:
+            print(f"holofc campaign: {exc}", file=sys.stderr)
+            return 2
+    if boards == "firmware" and missing("sim"):
+        print(f"holofc campaign: --boards firmware: {FirmwareUnavailableError.__name__}: "
+              f"missing {', '.join(missing('sim'))}", file=sys.stderr)
+        return 1
     if args.only is not None:
         log = None
         if args.keep:
             os.makedirs(args.keep, exist_ok=True)
             log = os.path.join(args.keep, f"campaign-{args.seed}-{args.only}.mcap")
-        r = fly(args.seed, args.only, log_path=log)
+        r = fly(args.seed, args.only, log_path=log, boards=boards, realism=realism)
         r["log_path"] = log
         print(json.dumps(r, default=str) if args.json else _flight_line(r))
         return 1 if r["defect"] else 0
-    rep = run_campaign(args.flights, args.seed, workers=args.workers, progress=True)
+    rep = run_campaign(args.flights, args.seed, workers=args.workers, progress=True,
+                       boards=boards, realism=realism)
     if args.json:
         print(json.dumps(rep, default=str))
     else:
-        print(f"holofc campaign: seed {rep['seed']}, {rep['flights']} flights, {rep['faults']} "
+        variant = _variant_args(boards, realism)
+        print(f"holofc campaign{variant}: seed {rep['seed']}, {rep['flights']} flights, "
+              f"{rep['faults']} "
               f"faults, {rep['workers']} workers, {rep['wall_s']:.0f} s "
               f"({rep['flights_per_s']:.2f} flights/s, {rep['realtime_factor']:.1f}x real "
               "time)")
