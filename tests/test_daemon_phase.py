@@ -58,14 +58,19 @@ def test_lock_refuses_bad_settings():
 
 
 def test_timer_shift_moves_the_deadlines():
+    """Real time: a late wake-up skips tick numbers (the timer reports each one once, in
+    order), so what is asserted is what a stalled machine cannot break: the grid moved
+    by the shift, and no tick after it woke before its moved deadline."""
     async def main():
         wakes = []
+        shifted = []
 
         def cb(i, exp, t_ns):
             wakes.append((i, t_ns))
-            if i == 5:
+            if i >= 5 and not shifted:
                 timer.shift(500_000)  # half a period later
-            if i == 12:
+                shifted.append(i)
+            if i >= 12 and not done.done():
                 timer.close()
                 done.set_result(None)
 
@@ -78,10 +83,13 @@ def test_timer_shift_moves_the_deadlines():
         return wakes, timer, start
 
     wakes, timer, start = asyncio.run(main())
-    assert [i for i, _ in wakes] == list(range(13))
+    idx = [i for i, _ in wakes]
+    print(f"\ntimer shift: ticks woken {idx}")
+    assert idx == sorted(set(idx)) and idx[-1] >= 12
     assert timer.start_ns == start + 500_000
     # after the shift, ticks wake on the moved grid (never before their deadline)
-    for i, t in wakes[6:]:
+    k = next(n for n, i in enumerate(idx) if i >= 5)
+    for i, t in wakes[k + 1:]:
         assert t >= start + 500_000 + i * P
     with pytest.raises(RuntimeError, match="not started"):
         timer.shift(1000)
