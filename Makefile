@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 
 .PHONY: demo test test-all lint bench results firmware clean
 
-$(STAMP): pyproject.toml setup.py holofc/_native.c
+$(STAMP): pyproject.toml setup.py holofc/_native.c holofc/_probe.c
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
 	$(BIN)/pip install -q -e '.[test]'

@@ -17,6 +17,16 @@ setup(
                                 "-Wno-unused-parameter", "-Wno-missing-field-initializers",
                                 "-Wno-cast-function-type"],
             optional=True,
-        )
+        ),
+        # callgrind client requests and an allocation counter around one call: what
+        # `holofc bench` counts the flight core's tick with (holofc.tickcount)
+        Extension(
+            "holofc._probe",
+            ["holofc/_probe.c"],
+            extra_compile_args=["-O2", "-std=c11", "-Wall", "-Wextra",
+                                "-Wno-unused-parameter", "-Wno-missing-field-initializers",
+                                "-Wno-cast-function-type"],
+            optional=True,
+        ),
     ]
 )

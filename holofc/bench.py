@@ -14,6 +14,7 @@ import time
 import numpy as np
 
 from holofc import native as native_sel
+from holofc import tickcount
 from holofc.control.tracking import ControllerInput, TrackingController
 from holofc.control.trajectory import eight_shape
 from holofc.params import Params
@@ -82,13 +83,38 @@ def _measure(params: Params, steps: int, duration_s: float) -> dict:
             "realtime_factor": rt}
 
 
+def _ticks(native: bool, duration_s: float, sample: int, instructions: bool) -> dict:
+    """The flight core's tick on the eight in lockstep, counted (holofc.tickcount):
+    instructions per FLYING tick (callgrind) and allocations / GC collections."""
+    r = tickcount.count_ticks(duration_s, native=native, sample=sample,
+                              instructions=instructions)
+    out = {"tick_memory": r["tick_memory"]}
+    if "tick_instructions" in r:
+        ti = r["tick_instructions"]
+        out["tick_instructions"] = dict(ti["flying"], ticks=ti["flying_ticks"],
+                                        sampled=ti["sampled"],
+                                        replay_mismatched_ticks=ti["uc_tx_mismatched_ticks"])
+    return out
+
+
 def run_bench(params: Params | None = None, steps: int = 20000, duration_s: float = 20.0,
-              compare: bool = True) -> dict:
+              compare: bool = True, ticks: bool = True, tick_duration_s: float = 4.0,
+              tick_sample: int = 1000) -> dict:
     """The figures of the paths in use; with compare (and holofc._native in use) also
-    those of the Python float paths, measured in the same run, and the ratios."""
+    those of the Python float paths, measured in the same run, and the ratios.
+
+    ticks: also count the flight core's tick on the eight (tick_duration_s of it, in
+    lockstep, the demo's mission around it): instructions with callgrind where valgrind
+    is installed (tick_sample FLYING ticks on their own; the mean over all), allocations
+    and GC collections always."""
     params = params or Params()
     load = os.getloadavg()
     res = _measure(params, steps, duration_s)
+    if ticks:
+        cg = tickcount.have_valgrind()
+        res.update(_ticks(True, tick_duration_s, tick_sample, cg))
+        res["tick_flight"] = {"scenario": "eight", "duration_s": tick_duration_s,
+                              "instructions_counted": cg}
     res.update(native=native_sel.native_enabled(), steps=steps, duration_s=duration_s)
     if compare and native_sel.native_enabled():
         with native_sel.python_paths():
@@ -102,5 +128,12 @@ def run_bench(params: Params | None = None, steps: int = 20000, duration_s: floa
             / py["realtime_factor"]["ideal_eight"],
             "realistic_eight": res["realtime_factor"]["realistic_eight"]
             / py["realtime_factor"]["realistic_eight"]}
+        if ticks:
+            with native_sel.python_paths():
+                pt = _ticks(False, tick_duration_s, tick_sample, tickcount.have_valgrind())
+            py.update(pt)
+            if "tick_instructions" in pt and "tick_instructions" in res:
+                res["speedup"]["tick_instructions_mean"] = (
+                    pt["tick_instructions"]["mean"] / res["tick_instructions"]["mean"])
     res.update(loadavg=[round(v, 2) for v in load], cpu_count=os.cpu_count())
     return res

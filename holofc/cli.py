@@ -167,6 +167,17 @@ def _add_offline(sub) -> None:
                    metavar="S", help="simulated seconds of each eight-shape run (default 20)")
     b.add_argument("--no-compare", action="store_true",
                    help="skip measuring the Python float paths beside the compiled ones")
+    b.add_argument("--no-ticks", action="store_true",
+                   help="skip counting the flight core's tick (instructions under valgrind, "
+                        "allocations, GC) on the eight in lockstep")
+    b.add_argument("--tick-duration", type=_positive_float("--tick-duration", 0.0, 600.0),
+                   default=4.0, metavar="S",
+                   help="seconds of the eight in the counted lockstep flight, the demo's "
+                        "mission around them (default 4)")
+    b.add_argument("--tick-sample", type=_int_arg("--tick-sample", 0, 10 ** 6), default=1000,
+                   metavar="N", help="FLYING ticks counted on their own for p50/p99 (the "
+                   "mean is over all; 0: every tick, ~30 ms each under callgrind; "
+                   "default 1000)")
     b.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     _params_option(b, "parameter file (default: built-in)")
 
@@ -565,7 +576,8 @@ def cmd_bench(args, params) -> int:
     from holofc.bench import run_bench
 
     res = run_bench(params, steps=args.steps, duration_s=args.duration,
-                    compare=not args.no_compare)
+                    compare=not args.no_compare, ticks=not args.no_ticks,
+                    tick_duration_s=args.tick_duration, tick_sample=args.tick_sample)
     if args.json:
         print(json.dumps(res))
         return 0
@@ -580,6 +592,17 @@ def cmd_bench(args, params) -> int:
         rt = r["realtime_factor"]
         print(f"  real-time factor ideal eight {rt['ideal_eight']:.1f}x, realistic eight "
               f"{rt['realistic_eight']:.1f}x ({res['duration_s']:.0f} s each)")
+        ti = r.get("tick_instructions")
+        if ti:
+            print(f"  core tick        mean {ti['mean'] / 1e3:.1f}k  p50 {ti['p50'] / 1e3:.1f}k  "
+                  f"p99 {ti['p99'] / 1e3:.1f}k instructions ({ti['ticks']} FLYING ticks, "
+                  f"{ti['sampled']} on their own)")
+        tm = r.get("tick_memory")
+        if tm:
+            print(f"  core tick        {tm['alloc_blocks_per_tick']['mean']:.1f} blocks "
+                  f"allocated, {tm['net_blocks_per_tick']['mean']:+.2f} net, "
+                  f"{tm['gc_collections_flying']} GC collections in "
+                  f"{tm['flying_ticks']} FLYING ticks")
 
     show(res, "compiled inner loops (holofc._native)" if res["native"]
          else "Python float paths (holofc._native not in use)")
@@ -589,6 +612,10 @@ def cmd_bench(args, params) -> int:
         print(f"  ratio: controller {sp['controller_step_p50']:.1f}x, plant "
               f"{sp['plant_step_p50']:.1f}x, ideal eight {sp['ideal_eight']:.1f}x, "
               f"realistic eight {sp['realistic_eight']:.1f}x")
+    tf = res.get("tick_flight")
+    if tf and not tf["instructions_counted"]:
+        print("core tick instructions not counted: valgrind (Debian package) and holofc._probe "
+              "built with valgrind/callgrind.h are needed")
     print(f"load average at start {res['loadavg']}")
     return 0
 

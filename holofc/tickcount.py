@@ -1,0 +1,307 @@
+"""What one tick of the flight core costs, counted: instructions, allocations, collections.
+
+Wall time on a shared VM says little about the Atom Z5xx the vehicle carries (README,
+docs/operations.md); instructions do not depend on the machine's load or clock. The
+harness is the lockstep flight (holofc.sim.lockstep): the eight-shape flown from the
+ground, start to disarm, with the emulated boards. Each call of FlightCore.step is
+counted on its own:
+
+  instructions   the flight is flown natively and the core's inputs recorded; a child
+                 under valgrind's callgrind flies the core alone on them (record_flight)
+                 with collection off; the compiled holofc._probe turns it on around the
+                 step only (CALLGRIND_TOGGLE_COLLECT) and dumps after it; the child reads
+                 each dump's total and deletes it. Figures: Ir (instructions executed,
+                 interpreter, numpy and holofc._native included) per FLYING tick.
+  allocations    a native run (no valgrind): blocks allocated during the step (holofc.
+                 _probe's counting allocator: malloc/calloc of the raw, mem and object
+                 domains), net blocks (sys.getallocatedblocks after - before) and GC
+                 collections that started inside a FLYING step (gc.callbacks).
+
+count_ticks() returns both; `holofc bench` reports them as tick_instructions and
+tick_memory. HOLOFC_NATIVE=0 in the child's environment counts the numpy paths.
+"""
+
+from __future__ import annotations
+
+import gc
+import json
+import os
+import pickle
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["count_ticks", "count_instructions", "count_memory", "stats", "have_valgrind"]
+
+
+def have_valgrind() -> bool:
+    """valgrind on PATH and holofc._probe built with callgrind's client requests."""
+    try:
+        from holofc import _probe
+    except ImportError:
+        return False
+    return bool(_probe.has_callgrind) and shutil.which("valgrind") is not None
+
+
+def stats(v) -> dict:
+    """mean, p50, p99, max (and n) of a sequence of per-tick figures."""
+    a = np.asarray(v, dtype=float)
+    if a.size == 0:
+        return {"n": 0, "mean": None, "p50": None, "p99": None, "max": None}
+    return {"n": int(a.size), "mean": float(a.mean()), "p50": float(np.percentile(a, 50)),
+            "p99": float(np.percentile(a, 99)), "max": float(a.max())}
+
+
+def _lockstep_cfg(duration_s: float | None, seed: int):
+    from holofc.sim.lockstep import LockstepConfig
+
+    return LockstepConfig(scenario="eight", duration_s=duration_s, seed=seed)
+
+
+def _fly(duration_s, seed, wrap) -> tuple:
+    """The eight in lockstep, with FlightCore.step replaced by wrap(core, step) on the
+    first tick; returns (LockstepResult, flying flags per tick)."""
+    from holofc.daemon.supervisor import State
+    from holofc.sim.lockstep import run_lockstep
+
+    flying: list[bool] = []
+    installed = []
+
+    def hook(core, t_s):
+        if not installed:
+            core.step = wrap(core, core.step)
+            installed.append(True)
+
+    def after(core, world, t_s, out):
+        flying.append(core.sup.state is State.FLYING)
+        return False
+
+    res = run_lockstep(_lockstep_cfg(duration_s, seed), core_hook=hook, after_tick=after)
+    return res, flying
+
+
+# -- instructions -------------------------------------------------------------------
+# Under callgrind the emulated world would cost ~1000x its native time and every dump
+# walks every cost centre of the process; so the flight is flown natively first, the
+# core's inputs of every tick recorded with the core's snapshot before its first tick,
+# and the child under valgrind flies the core alone on those inputs (as `holofc replay`
+# does: the same inputs give the same outputs, checked tick by tick on the uC bytes),
+# with instrumentation started after the imports and the unpickling.
+def record_flight(path: str | Path, duration_s: float | None = None, seed: int = 0) -> dict:
+    """Fly the eight in lockstep and write what the core saw: its snapshot before tick
+    one, then per tick (t_ns, tick, missed, CoreInput) and what it sent to the uC."""
+    ticks: list = []
+    snap: list = []
+    flying: list[bool] = []
+    sent: list[bytes] = []
+
+    def wrap(core, step):
+        snap.append(core.snapshot())
+
+        def recording_step(t_ns, tick, missed, inp):
+            ticks.append((t_ns, tick, missed, pickle.dumps(inp)))
+            out = step(t_ns, tick, missed, inp)
+            sent.append(out.uc_tx)
+            return out
+        return recording_step
+
+    res, flying = _fly(duration_s, seed, wrap)
+    with open(path, "wb") as f:
+        pickle.dump({"snapshot": snap[0], "ticks": ticks, "flying": flying, "uc_tx": sent,
+                     "outcome": res.outcome, "sim_s": res.sim_s}, f,
+                    protocol=pickle.HIGHEST_PROTOCOL)
+    return {"outcome": res.outcome, "sim_s": res.sim_s, "ticks": len(ticks)}
+
+
+def _child_instructions(rec_path: str, out_prefix: str, sample: int, seed: int) -> dict:
+    """Under callgrind: the recorded ticks, FLYING ones counted. A dump costs ~25 ms
+    here (callgrind walks every cost centre of the process), the step ~6 ms, so the
+    per-tick figures come from a sample of FLYING ticks drawn at random (seeded: a
+    fixed stride would alias with the 2-tick spin, 2.5-tick mocap and ~9-tick tilt
+    periods), each closed by a dump of its own; the ticks between two samples are
+    counted too and dumped as one block, so that the total, hence the mean, is exact.
+    sample <= 0: every FLYING tick on its own."""
+    from holofc import _probe
+    from holofc import native as native_sel
+    from holofc.daemon.core import FlightCore
+
+    if not _probe.on_valgrind():
+        raise RuntimeError("not under valgrind")
+    with open(rec_path, "rb") as f:
+        rec = pickle.load(f)
+    core = FlightCore.restore(rec["snapshot"])
+    inputs = [(t, k, m, pickle.loads(b)) for t, k, m, b in rec["ticks"]]
+    flying = rec["flying"]
+    n_fly = sum(flying)
+    picked = np.zeros(len(inputs), dtype=bool)
+    if sample <= 0 or sample >= n_fly:
+        picked[:] = flying
+    else:
+        idx = np.flatnonzero(flying)
+        picked[np.random.default_rng([seed, 11]).choice(idx, sample, replace=False)] = True
+    sent = rec["uc_tx"]
+    pid = os.getpid()
+    dumps = [0]
+
+    def read_dump() -> int:
+        dumps[0] += 1
+        p = f"{out_prefix}.{pid}.{dumps[0]}"
+        with open(p, "rb") as f:   # the last line: "totals: N" (Python reading the
+            f.seek(max(0, os.fstat(f.fileno()).st_size - 64))   # whole file is slow here)
+            tail = f.read()
+        os.unlink(p)
+        k = tail.rfind(b"totals:")
+        if k < 0:
+            raise RuntimeError(f"{p}: no totals line")
+        return int(tail[k + 7:].split()[0])
+
+    sampled: list[int] = []
+    total = 0
+    pending = 0               # FLYING ticks counted since the last dump
+    mismatched = 0
+    counted, dump, step = _probe.counted_call, _probe.cg_dump, core.step
+    gc.collect()
+    _probe.cg_start()
+    _probe.cg_zero()
+    for i, (t_ns, tick, missed, inp) in enumerate(inputs):
+        if picked[i] and pending:
+            dump("block")
+            total += read_dump()
+            pending = 0
+        if flying[i]:
+            out = counted(step, t_ns, tick, missed, inp)
+            pending += 1
+        else:
+            out = step(t_ns, tick, missed, inp)
+        if picked[i]:
+            dump("tick")
+            ir = read_dump()
+            sampled.append(ir)
+            total += ir
+            pending = 0
+        if out.uc_tx != sent[i]:
+            mismatched += 1
+    if pending:
+        dump("block")
+        total += read_dump()
+    return {"sampled": sampled, "total": total, "flying_ticks": n_fly, "ticks": len(inputs),
+            "outcome": rec["outcome"], "sim_s": rec["sim_s"],
+            "native": native_sel.native_enabled(), "uc_tx_mismatched_ticks": mismatched}
+
+
+def count_instructions(duration_s: float | None = None, seed: int = 0, *,
+                       native: bool = True, sample: int = 1000,
+                       valgrind: str = "valgrind") -> dict:
+    """Instructions per FLYING tick of FlightCore.step over the eight in lockstep
+    (callgrind, on the recorded inputs; native=False: the numpy paths)."""
+    if not have_valgrind():
+        raise RuntimeError("tick instructions need valgrind and holofc._probe built with "
+                           "valgrind/callgrind.h (Debian: apt-get install valgrind)")
+    from holofc import native as native_sel
+
+    with tempfile.TemporaryDirectory(prefix="holofc-cg-") as d:
+        rec = str(Path(d) / "flight.pickle")
+        if native and native_sel.native_enabled():
+            record_flight(rec, duration_s, seed)
+        else:
+            with native_sel.python_paths():
+                record_flight(rec, duration_s, seed)
+        prefix = str(Path(d) / "cg")
+        result = str(Path(d) / "result.json")
+        env = dict(os.environ, HOLOFC_NATIVE="1" if native else "0")
+        cmd = [valgrind, "--tool=callgrind", "--instr-atstart=no", "--collect-atstart=no",
+               f"--callgrind-out-file={prefix}.%p", "--dump-line=no", "--dump-instr=no",
+               sys.executable, "-m", "holofc.tickcount", "--child", rec, prefix, result,
+               str(sample), str(seed)]
+        p = subprocess.run(cmd, env=env, capture_output=True, text=True)
+        if p.returncode != 0 or not Path(result).exists():
+            raise RuntimeError(f"callgrind run failed ({p.returncode}): {p.stderr[-2000:]}")
+        r = json.loads(Path(result).read_text())
+    st = stats(r["sampled"])
+    st["mean"] = r["total"] / r["flying_ticks"] if r["flying_ticks"] else None  # exact
+    st["mean_sampled"] = float(np.mean(r["sampled"])) if r["sampled"] else None
+    return {"native": r["native"], "outcome": r["outcome"], "sim_s": r["sim_s"],
+            "ticks": r["ticks"], "flying_ticks": r["flying_ticks"], "sampled": len(r["sampled"]),
+            "uc_tx_mismatched_ticks": r["uc_tx_mismatched_ticks"],
+            "total_flying": r["total"], "flying": st}
+
+
+# -- allocations and collections (native, no valgrind) ---------------------------------
+def count_memory(duration_s: float | None = None, seed: int = 0) -> dict:
+    """Allocations and GC collections of FlightCore.step per FLYING tick (this process,
+    holofc.native as selected)."""
+    from holofc import _probe
+
+    _probe.alloc_install()
+    gross: list[int] = []
+    net: list[int] = []
+    gcs = [0, 0]        # collections inside a step: all ticks, FLYING ticks
+    in_step = [False]
+    collected: list[bool] = []
+
+    def on_gc(phase, info):
+        if phase == "start" and in_step[0]:
+            gcs[0] += 1
+            collected[-1] = True
+
+    count, blocks, counting = _probe.alloc_count, sys.getallocatedblocks, _probe.alloc_counting
+
+    def wrap(core, step):
+        def measured_step(t_ns, tick, missed, inp):
+            collected.append(False)
+            in_step[0] = True
+            b0 = blocks()
+            counting(True)
+            n0 = count()
+            r = step(t_ns, tick, missed, inp)
+            n1 = count()
+            counting(False)
+            b1 = blocks()
+            in_step[0] = False
+            gross.append(n1 - n0)
+            net.append(b1 - b0)
+            return r
+        return measured_step
+
+    gc.callbacks.append(on_gc)
+    try:
+        res, flying = _fly(duration_s, seed, wrap)
+    finally:
+        gc.callbacks.remove(on_gc)
+        _probe.alloc_counting(False)
+    fly = np.asarray(flying, dtype=bool)
+    g, n, c = np.asarray(gross), np.asarray(net), np.asarray(collected)
+    return {"outcome": res.outcome, "ticks": int(fly.size), "flying_ticks": int(fly.sum()),
+            "alloc_blocks_per_tick": stats(g[fly]), "net_blocks_per_tick": stats(n[fly]),
+            "net_blocks_flying_total": int(n[fly].sum()),
+            "gc_collections_flying": int(c[fly].sum()), "gc_collections_all": int(c.sum())}
+
+
+def count_ticks(duration_s: float | None = None, seed: int = 0, *, native: bool = True,
+                instructions: bool = True, sample: int = 1000) -> dict:
+    """tick_instructions (callgrind) and tick_memory (native) of the same flight."""
+    out = {"scenario": "eight", "duration_s": duration_s, "seed": seed}
+    if instructions:
+        out["tick_instructions"] = count_instructions(duration_s, seed, native=native,
+                                                      sample=sample)
+    from holofc import native as native_sel
+
+    if native == native_sel.native_enabled():
+        out["tick_memory"] = count_memory(duration_s, seed)
+    else:
+        with native_sel.python_paths():
+            out["tick_memory"] = count_memory(duration_s, seed)
+    return out
+
+
+if __name__ == "__main__":
+    if len(sys.argv) == 7 and sys.argv[1] == "--child":
+        r = _child_instructions(sys.argv[2], sys.argv[3], int(sys.argv[5]), int(sys.argv[6]))
+        Path(sys.argv[4]).write_text(json.dumps(r))
+    else:
+        dur = float(sys.argv[1]) if len(sys.argv) > 1 else None
+        print(json.dumps(count_ticks(dur), indent=1))

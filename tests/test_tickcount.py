@@ -1,0 +1,72 @@
+"""The tick's cost counters (holofc._probe, holofc.tickcount): what they count is right.
+
+Counts are printed by `holofc bench`, never a pass/fail on wall time or a figure; here
+only that the counters count what they say: a known number of allocations, the recorded
+flight replayed gives the same uC bytes, callgrind's count of a known loop.
+"""
+
+import pickle
+
+import pytest
+
+from holofc import tickcount
+from holofc.daemon.core import FlightCore
+
+probe = pytest.importorskip("holofc._probe")
+
+
+def test_counted_call_passes_through():
+    assert probe.counted_call(divmod, 7, 3) == (2, 1)
+    assert probe.counted_call(sorted, [3, 1, 2], reverse=True) == [3, 2, 1]
+    with pytest.raises(ZeroDivisionError):
+        probe.counted_call(divmod, 1, 0)
+    assert probe.on_valgrind() == 0
+
+
+def test_allocation_counter_counts_objects_made():
+    probe.alloc_install()
+    keep = []
+    # each [i]: a list object, its item array and the int i (above the small ints)
+    probe.alloc_counting(True)
+    n0 = probe.alloc_count()
+    for i in range(1000, 2000):
+        keep.append([i])
+    n1 = probe.alloc_count()
+    probe.alloc_counting(False)
+    assert 2000 <= n1 - n0 <= 3500
+    n2 = probe.alloc_count()
+    keep.append([0] * 10)       # not counting now
+    assert probe.alloc_count() == n2
+
+
+def test_recorded_flight_replays_bit_for_bit(tmp_path):
+    """The instruction count flies the core alone on the recorded inputs: that replay
+    must send the uC board what the lockstep flight sent, tick by tick."""
+    p = tmp_path / "flight.pickle"
+    info = tickcount.record_flight(p, duration_s=2.0)
+    assert info["outcome"] == "completed"
+    rec = pickle.loads(p.read_bytes())
+    assert sum(rec["flying"]) > 5000
+    core = FlightCore.restore(rec["snapshot"])
+    for (t_ns, tick, missed, b), sent in zip(rec["ticks"], rec["uc_tx"], strict=True):
+        assert core.step(t_ns, tick, missed, pickle.loads(b)).uc_tx == sent
+
+
+@pytest.mark.slow
+def test_memory_counts_of_a_flight():
+    r = tickcount.count_memory(duration_s=2.0)
+    assert r["outcome"] == "completed"
+    assert r["flying_ticks"] > 5000
+    a = r["alloc_blocks_per_tick"]
+    assert a["n"] == r["flying_ticks"] and a["p50"] <= a["p99"] <= a["max"]
+    assert r["gc_collections_flying"] <= r["gc_collections_all"]
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not tickcount.have_valgrind(), reason="needs valgrind")
+def test_instruction_count_of_a_flight():
+    r = tickcount.count_instructions(duration_s=2.0, sample=50)
+    assert r["outcome"] == "completed" and r["uc_tx_mismatched_ticks"] == 0
+    f = r["flying"]
+    assert f["n"] == 50 and 1e3 < f["p50"] <= f["p99"] <= f["max"]
+    assert r["total_flying"] == pytest.approx(f["mean"] * r["flying_ticks"])
