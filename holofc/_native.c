@@ -829,7 +829,13 @@ typedef struct {
     double S[2 * MAXR], s_inv_w;
     double K[18], k_H; /* K_p1, K_p2, K_p3, K_w1, K_w2, K_w3 (3 each), k_H */
     double w_rest, k_h1, k_h2, gamma1, gamma2, x_floor;
+    /* the output side (control): spin signs, spin-square range, tilt-rate maximum,
+     * clip (1) or only flag (0, the ideal runs) */
+    double sigma[MAXR], w_min, w_max, tr_max;
+    int clip, has_limits;
 } LawObject;
+
+static void *get_out_kind(PyObject *o, Py_buffer *v, Py_ssize_t n, char kind, const char *what);
 
 static void Law_dealloc(LawObject *self)
 {
@@ -961,12 +967,8 @@ static PyObject *Law_step(LawObject *self, PyObject *const *args, Py_ssize_t nar
     return PyLong_FromLong(info);
 }
 
-/* H(w) = sum h(w_i) (21), NullspaceCost.H_list */
-static PyObject *Law_H(LawObject *self, PyObject *arg)
+static double law_H(const LawObject *self, const double *w)
 {
-    double w[MAXR];
-    if (read_doubles(arg, w, self->n, "w") < 0)
-        return NULL;
     double H = 0.0;
     for (int i = 0; i < self->n; i++) {
         double a = fabs(w[i]);
@@ -979,7 +981,138 @@ static PyObject *Law_H(LawObject *self, PyObject *arg)
             H += self->k_h2 * (d * d);
         }
     }
-    return PyFloat_FromDouble(H);
+    return H;
+}
+
+static PyObject *Law_set_limits(LawObject *self, PyObject *args)
+{
+    PyObject *sigma;
+    int clip;
+    if (!PyArg_ParseTuple(args, "Odddp", &sigma, &self->w_min, &self->w_max, &self->tr_max,
+                          &clip))
+        return NULL;
+    if (read_doubles(sigma, self->sigma, self->n, "sigma") < 0)
+        return NULL;
+    self->clip = clip;
+    self->has_limits = 1;
+    Py_RETURN_NONE;
+}
+
+/* control(<the 20 arguments of step>, w, dt, w_out, w_dot_out, w_alpha_out,
+ *         spin_saturated_out, tilt_rate_saturated_out) -> (info, saturation bits, H)
+ *
+ * The whole of TrackingController.step in one call: step() (the input side and the
+ * solve), then, when it solved (info 0), the output side as tracking.py writes it:
+ * non-finite u zeroed and flagged, tilt rates clipped to the servo maximum, the dynamic
+ * extension w + w_dot dt kept on its side and in [w_min, w_max] (w_dot made consistent
+ * with a clipped w), the flags per propeller, H (21) at the new w.  info != 0 (A lost
+ * rank): nothing written after step(); the caller takes its least-squares path. */
+static PyObject *Law_step(LawObject *self, PyObject *const *args, Py_ssize_t nargs);
+
+static PyObject *Law_control(LawObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (check_nargs(nargs, 27, "control") < 0)
+        return NULL;
+    if (!self->has_limits) {
+        PyErr_SetString(PyExc_RuntimeError, "control: set_limits() first");
+        return NULL;
+    }
+    PyObject *r = Law_step(self, args, 20);
+    if (!r)
+        return NULL;
+    long info = PyLong_AsLong(r);
+    Py_DECREF(r);
+    if (info != 0)
+        return Py_BuildValue("(lid)", info, 0, 0.0);
+    int n = self->n;
+    double w[MAXR], u[2 * MAXR];
+    if (read_doubles(args[20], w, n, "w") < 0 || read_doubles(args[17], u, 2 * n, "u") < 0)
+        return NULL;
+    double dt = PyFloat_AsDouble(args[21]);
+    if (dt == -1.0 && PyErr_Occurred())
+        return NULL;
+    Py_buffer vb[5];
+    void *o[5];
+    const char kinds[5] = {'d', 'd', 'd', '?', '?'};
+    const char *names[5] = {"w_out", "w_dot_out", "w_alpha_out", "spin_saturated_out",
+                            "tilt_rate_saturated_out"};
+    for (int i = 0; i < 5; i++) {
+        o[i] = get_out_kind(args[22 + i], &vb[i], n, kinds[i], names[i]);
+        if (!o[i]) {
+            for (int k = 0; k < i; k++)
+                PyBuffer_Release(&vb[k]);
+            return NULL;
+        }
+    }
+    double *w_out = o[0], *w_dot_out = o[1], *w_alpha_out = o[2];
+    char *sp = o[3], *tr = o[4];
+    double w_dot[MAXR], w_alpha[MAXR];
+    int sat = 0, finite = 1;
+    for (int i = 0; i < 2 * n; i++)
+        finite &= isfinite(u[i]) != 0;
+    for (int i = 0; i < n; i++) {
+        w_dot[i] = finite ? u[i] : 0.0;
+        w_alpha[i] = finite ? u[n + i] : 0.0;
+    }
+    if (!finite)
+        sat |= 16; /* SAT_NONFINITE */
+    /* tilt-rate saturation (servo maximum speed, Sect. IV-A) */
+    const double trm = self->tr_max;
+    int any_tr = 0;
+    for (int i = 0; i < n; i++) {
+        double a = w_alpha[i];
+        if (a > trm || a < -trm) {
+            if (self->clip)
+                w_alpha[i] = a > 0 ? trm : -trm;
+            tr[i] = 1;
+            any_tr = 1;
+        } else {
+            tr[i] = 0;
+        }
+    }
+    if (any_tr)
+        sat |= 4; /* SAT_TILT_RATE */
+    /* dynamic extension: integrate w, keep each spin on its side and in range */
+    int lo_any = 0, hi_any = 0;
+    for (int i = 0; i < n; i++) {
+        double sg = self->sigma[i];
+        double mag = sg * (w[i] + w_dot[i] * dt);
+        int flag = 0;
+        if (mag < self->w_min) {
+            lo_any = flag = 1;
+            if (self->clip)
+                mag = self->w_min;
+        } else if (mag > self->w_max) {
+            hi_any = flag = 1;
+            if (self->clip)
+                mag = self->w_max;
+        }
+        sp[i] = (char)flag;
+        w_out[i] = sg * mag;
+        if (flag && self->clip)
+            w_dot[i] = (w_out[i] - w[i]) / dt;
+    }
+    if (lo_any)
+        sat |= 1; /* SAT_SPIN_LOW */
+    if (hi_any)
+        sat |= 2; /* SAT_SPIN_HIGH */
+    for (int i = 0; i < n; i++) {
+        w_dot_out[i] = w_dot[i];
+        w_alpha_out[i] = w_alpha[i];
+    }
+    double H = law_H(self, w_out);
+    for (int i = 0; i < 5; i++)
+        PyBuffer_Release(&vb[i]);
+    return Py_BuildValue("(lid)", 0L, sat, H);
+}
+
+/* H(w) = sum h(w_i) (21), NullspaceCost.H_list */
+static PyObject *Law_H(LawObject *self, PyObject *arg)
+{
+    double w[MAXR];
+    if (read_doubles(arg, w, self->n, "w") < 0)
+        return NULL;
+    return PyFloat_FromDouble(law_H(self, w));
 }
 
 static PyMethodDef Law_methods[] = {
@@ -991,6 +1124,11 @@ static PyMethodDef Law_methods[] = {
      "step(alpha, w, R_WB, omega_B, dec_out, p_d, v_d, a_d, j_d, R_WD, omega_D, omega_dot_D, "
      "omega_ddot_D, p_W, v_W, nu_b_out, zb_out, u_out, e_p_out, e_R_out) -> info."},
     {"H", (PyCFunction)Law_H, METH_O, "H(w): the null-space cost (21)."},
+    {"set_limits", (PyCFunction)Law_set_limits, METH_VARARGS,
+     "set_limits(sigma, w_min, w_max, tilt_rate_max, clip): the output side of control()."},
+    {"control", (PyCFunction)(void (*)(void))Law_control, METH_FASTCALL,
+     "control(<step's 20 arguments>, w, dt, w_out, w_dot_out, w_alpha_out, "
+     "spin_saturated_out, tilt_rate_saturated_out) -> (info, saturation, H)."},
     {NULL, NULL, 0, NULL},
 };
 

@@ -230,6 +230,51 @@ def count_instructions(duration_s: float | None = None, seed: int = 0, *,
             "total_flying": r["total"], "flying": st}
 
 
+# -- the offline simulator ------------------------------------------------------------
+def _child_sim(mode: str, duration_s: float, out_prefix: str) -> dict:
+    from holofc import _probe
+    from holofc import native as native_sel
+    from holofc.sim.closed_loop import SimConfig, run_sim
+
+    if not _probe.on_valgrind():
+        raise RuntimeError("not under valgrind")
+    cfg = SimConfig(scenario="eight", mode=mode, duration_s=duration_s)
+    _probe.cg_zero()
+    r = _probe.counted_call(run_sim, cfg)
+    _probe.cg_dump("sim")
+    p = f"{out_prefix}.{os.getpid()}.1"
+    with open(p, "rb") as f:
+        f.seek(max(0, os.fstat(f.fileno()).st_size - 64))
+        tail = f.read()
+    k = tail.rfind(b"totals:")
+    ir = int(tail[k + 7:].split()[0])
+    sim_s = r.summary["realtime_factor"] * r.summary["wall_time_s"]   # the ticks flown
+    return {"mode": mode, "instructions": ir, "sim_s": sim_s,
+            "native": native_sel.native_enabled()}
+
+
+def count_sim_instructions(mode: str, duration_s: float = 5.0, *, native: bool = True,
+                           valgrind: str = "valgrind") -> dict:
+    """Instructions per simulated second of the offline simulator's eight (run_sim,
+    set-up included: everything inside the call), counted under callgrind."""
+    if not have_valgrind():
+        raise RuntimeError("needs valgrind and holofc._probe with callgrind's requests")
+    with tempfile.TemporaryDirectory(prefix="holofc-cg-") as d:
+        prefix = str(Path(d) / "cg")
+        result = str(Path(d) / "result.json")
+        env = dict(os.environ, HOLOFC_NATIVE="1" if native else "0")
+        cmd = [valgrind, "--tool=callgrind", "--collect-atstart=no",
+               f"--callgrind-out-file={prefix}.%p", "--dump-line=no", "--dump-instr=no",
+               sys.executable, "-m", "holofc.tickcount", "--sim", mode, str(duration_s),
+               prefix, result]
+        p = subprocess.run(cmd, env=env, capture_output=True, text=True)
+        if p.returncode != 0 or not Path(result).exists():
+            raise RuntimeError(f"callgrind run failed ({p.returncode}): {p.stderr[-2000:]}")
+        r = json.loads(Path(result).read_text())
+    r["per_sim_second"] = r["instructions"] / r["sim_s"]
+    return r
+
+
 # -- allocations and collections (native, no valgrind) ---------------------------------
 def count_memory(duration_s: float | None = None, seed: int = 0) -> dict:
     """Allocations and GC collections of FlightCore.step per FLYING tick (this process,
@@ -302,6 +347,9 @@ if __name__ == "__main__":
     if len(sys.argv) == 7 and sys.argv[1] == "--child":
         r = _child_instructions(sys.argv[2], sys.argv[3], int(sys.argv[5]), int(sys.argv[6]))
         Path(sys.argv[4]).write_text(json.dumps(r))
+    elif len(sys.argv) == 6 and sys.argv[1] == "--sim":
+        r = _child_sim(sys.argv[2], float(sys.argv[3]), sys.argv[4])
+        Path(sys.argv[5]).write_text(json.dumps(r))
     else:
         dur = float(sys.argv[1]) if len(sys.argv) > 1 else None
         print(json.dumps(count_ticks(dur), indent=1))

@@ -258,25 +258,28 @@ def test_copied_decoupling_writes_its_own_outputs():
         assert np.all(d.A == 0.0), "the copy shares no buffer with the original"
 
 
-def _flown_pair(weighting="w_rest"):
+def _flown_pair(weighting="w_rest", limits=True):
     """Two controllers, compiled law and Python law, and a state along the eight."""
     params = P.replace(controller=P.controller.replace(weighting=weighting))
-    c = TrackingController(params)
+    c = TrackingController(params, limits=limits)
     with native_sel.python_paths():
-        py = TrackingController(params)
+        py = TrackingController(params, limits=limits)
     assert py._law is None and py.model._native is None
     return params, c, py
 
 
 @needs_native
-@pytest.mark.parametrize("weighting", ["w_rest", "unweighted"])
-def test_law_step_equals_the_python_law(weighting):
+@pytest.mark.parametrize("weighting,limits", [("w_rest", True), ("unweighted", True),
+                                              ("w_rest", False)])
+def test_law_step_equals_the_python_law(weighting, limits):
     """Whole controller steps along random states, references and live changes of the
-    gains and of H's weights: the compiled input side equals _law_inputs_py."""
+    gains and of H's weights: the compiled law (Law.control: input side, solve, output
+    side) equals _law_inputs_py and the Python output side, saturation flags included
+    (spins pushed to their limits every 50 steps)."""
     from holofc.control.nullspace import NullspaceCost
     from holofc.control.trajectory import eight_shape
 
-    params, c, py = _flown_pair(weighting)
+    params, c, py = _flown_pair(weighting, limits)
     assert c._law is not None
     rng = np.random.default_rng(21)
     traj = eight_shape()
@@ -296,8 +299,15 @@ def test_law_step_equals_the_python_law(weighting):
         if k == 200:  # live change of the H weights
             for ctl in (c, py):
                 ctl.cost = NullspaceCost(ctl.w_min, ctl.w_rest, 9.0, 0.3)
+        if k % 50 == 25:  # at the spins' limits: the output side clips or flags
+            edge = c.w_min * 1.0001 if k % 100 == 25 else c.w_max * 0.9999
+            for ctl in (c, py):
+                ctl.reset(ctl.sigma * edge)
         oc = c.step(0.002, ref, x)
         op = py.step(0.002, ref, x)
+        np.testing.assert_array_equal(oc.spin_saturated, op.spin_saturated, err_msg=str(k))
+        np.testing.assert_array_equal(oc.tilt_rate_saturated, op.tilt_rate_saturated)
+        assert c.w == py.w or np.allclose(c.w, py.w, rtol=1e-9, atol=0.0)
         for name in ("w", "w_dot", "w_alpha", "e_P_W", "e_R"):
             a, b = getattr(oc, name), getattr(op, name)
             np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9 * (np.abs(b).max() + 1e-12),
@@ -306,6 +316,8 @@ def test_law_step_equals_the_python_law(weighting):
         assert oc.H == pytest.approx(op.H, rel=1e-8)  # steep near w_min: tan(.)^2
         np.testing.assert_allclose(c.model.A, py.model.A, rtol=1e-9, atol=1e-12)
     assert c.counters == py.counters
+    cn = c.counters
+    assert cn.tilt_rate > 0 and cn.spin_low > 0 and cn.spin_high > 0, cn
 
 
 @needs_native

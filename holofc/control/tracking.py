@@ -198,8 +198,10 @@ class TrackingController:
         nat = native_sel.native
         if nat is None or self.model._native is None:
             return None
-        return nat.Law(self.model._native, self.S, self._s_inv_w, self._flat_gains(self._K),
-                       self._cost_consts(self._cost))
+        law = nat.Law(self.model._native, self.S, self._s_inv_w, self._flat_gains(self._K),
+                      self._cost_consts(self._cost))
+        law.set_limits(self.sigma_l, self.w_min, self.w_max, self.tilt_rate_max, self.limits)
+        return law
 
     def _gain_arrays(self, g: Gains) -> tuple:
         return (g.K_p1, g.K_p2, g.K_p3, g.K_w1, g.K_w2, g.K_w3, float(g.k_H))
@@ -224,14 +226,27 @@ class TrackingController:
         n = self.n
         w = self.w
         # the spins A, b, (24) and grad H are evaluated at (Sect. IV-A)
-        w_eval = x.w_meas.tolist() if self.use_measured_spin else w
+        w_eval = x.w_meas if self.use_measured_spin else w
         self._w_eval = w_eval
-        if self._law is not None:
-            info = self._law.step(x.alpha_rad, w_eval, x.R_WB, x.omega_B, m._buf, ref.p_W, ref.v_W,
-                                  ref.a_W, ref.j_W, ref.R_WD, ref.omega_D, ref.omega_dot_D,
-                                  ref.omega_ddot_D, x.p_W, x.v_W, self._nu_b, self._zb,
-                                  self._u, out.e_P_W, out.e_R)
+        law = self._law
+        if law is not None:
+            # one compiled call: the input side, the solve and the output side below
+            info, sat, H = law.control(x.alpha_rad, w_eval, x.R_WB, x.omega_B, m._buf, ref.p_W,
+                                       ref.v_W, ref.a_W, ref.j_W, ref.R_WD, ref.omega_D,
+                                       ref.omega_dot_D, ref.omega_ddot_D, x.p_W, x.v_W,
+                                       self._nu_b, self._zb, self._u, out.e_P_W, out.e_R,
+                                       w, dt, out.w, out.w_dot, out.w_alpha,
+                                       out.spin_saturated, out.tilt_rate_saturated)
+            if info == 0:
+                if sat:
+                    self._count(sat)
+                self.w = out.w.tolist()
+                out.saturation = sat
+                out.H = H
+                return out
         else:
+            if self.use_measured_spin:
+                self._w_eval = w_eval.tolist()
             info = self._law_inputs_py(ref, x)
         zb = self._zb
         sat = 0
@@ -301,6 +316,17 @@ class TrackingController:
         out.saturation = sat
         out.H = self.cost.H_list(w_new) if self._law is None else self._law.H(w_new)
         return out
+
+    def _count(self, sat: int) -> None:
+        c = self.counters
+        if sat & SAT_NONFINITE:
+            c.nonfinite += 1
+        if sat & SAT_TILT_RATE:
+            c.tilt_rate += 1
+        if sat & SAT_SPIN_LOW:
+            c.spin_low += 1
+        if sat & SAT_SPIN_HIGH:
+            c.spin_high += 1
 
     def _law_inputs_py(self, ref: Reference, x: ControllerInput) -> int:
         """(16)-(20), (23) up to the solve, on floats: A, b, (24) into the model, nu - b,
