@@ -23,6 +23,8 @@ from holofc.sim.plant import Plant
 
 __all__ = ["run_bench"]
 
+SIM_COUNT_S = 2.0   # simulated seconds of each offline eight counted under callgrind
+
 
 def _pct(ns: np.ndarray) -> dict:
     us = ns / 1e3
@@ -89,6 +91,12 @@ def _ticks(native: bool, duration_s: float, sample: int, instructions: bool) -> 
     r = tickcount.count_ticks(duration_s, native=native, sample=sample,
                               instructions=instructions)
     out = {"tick_memory": r["tick_memory"]}
+    if instructions:
+        # the offline simulator's eight, everything inside run_sim counted (2 s of it)
+        out["sim_instructions_per_sim_s"] = {
+            f"{mode}_eight": tickcount.count_sim_instructions(
+                mode, SIM_COUNT_S, native=native)["per_sim_second"]
+            for mode in ("ideal", "realistic")}
     if "tick_instructions" in r:
         ti = r["tick_instructions"]
         out["tick_instructions"] = dict(ti["flying"], ticks=ti["flying_ticks"],

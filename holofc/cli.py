@@ -597,6 +597,10 @@ def cmd_bench(args, params) -> int:
             print(f"  core tick        mean {ti['mean'] / 1e3:.1f}k  p50 {ti['p50'] / 1e3:.1f}k  "
                   f"p99 {ti['p99'] / 1e3:.1f}k instructions ({ti['ticks']} FLYING ticks, "
                   f"{ti['sampled']} on their own)")
+        si = r.get("sim_instructions_per_sim_s")
+        if si:
+            print(f"  offline sim      ideal eight {si['ideal_eight'] / 1e6:.1f}M, realistic "
+                  f"eight {si['realistic_eight'] / 1e6:.1f}M instructions per simulated s")
         tm = r.get("tick_memory")
         if tm:
             print(f"  core tick        {tm['alloc_blocks_per_tick']['mean']:.1f} blocks "
