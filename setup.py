@@ -6,14 +6,21 @@ Python float paths it transcribes run instead (slower; `holofc bench` says which
 Python float paths round alike (tests/test_native.py compares them).
 """
 
+import platform
+
 from setuptools import Extension, setup
+
+# 32-bit x86: SSE2 doubles, not the x87's 80-bit registers, so that C rounds as the
+# Python float paths do (the Atom Z5xx has SSE2 and SSE3)
+_X86_32 = platform.machine() in ("i386", "i486", "i586", "i686")
+_FP = ["-msse2", "-mfpmath=sse"] if _X86_32 else []
 
 setup(
     ext_modules=[
         Extension(
             "holofc._native",
             ["holofc/_native.c"],
-            extra_compile_args=["-O2", "-ffp-contract=off", "-std=c11", "-Wall", "-Wextra",
+            extra_compile_args=["-O2", "-ffp-contract=off", *_FP, "-std=c11", "-Wall", "-Wextra",
                                 "-Wno-unused-parameter", "-Wno-missing-field-initializers",
                                 "-Wno-cast-function-type"],
             optional=True,

@@ -44,7 +44,9 @@ def test_round_trip_append_and_commit(tmp_path):
     assert data.complete and len(data) == len(rows)
     for i, c in enumerate(COLUMNS):
         np.testing.assert_array_equal(data[c], rows[:, i])
-    np.testing.assert_array_equal(data.t_ns, T0_NS + np.arange(len(rows)) * PERIOD_NS)
+    # int64: numpy's default integer is 32-bit on i386 (deploy/README.md)
+    t_ns = T0_NS + np.arange(len(rows), dtype=np.int64) * PERIOD_NS
+    np.testing.assert_array_equal(data.t_ns, t_ns)
     np.testing.assert_array_equal(data.log_time_ns - data.t_ns, log.wall_offset_ns)
     assert data.t_s[-1] == pytest.approx((len(rows) - 1) * 0.002)
     assert data.metadata["vehicle"] == "holo1"
@@ -106,7 +108,8 @@ def test_killed_writer_loses_at_most_the_last_second(tmp_path):
     assert len(data) >= 1500
     # What survived is exactly what was written, in order.
     np.testing.assert_array_equal(data["p_w_x"], np.arange(len(data), dtype=float))
-    np.testing.assert_array_equal(data.t_ns, T0_NS + np.arange(len(data)) * PERIOD_NS)
+    t_ns = T0_NS + np.arange(len(data), dtype=np.int64) * PERIOD_NS
+    np.testing.assert_array_equal(data.t_ns, t_ns)
 
 
 def test_cut_file_mid_chunk_is_read_up_to_the_cut(tmp_path):

@@ -2,6 +2,7 @@
 against the numpy reference model; its argument checking; the HOLOFC_NATIVE switch."""
 
 import os
+import platform
 
 import numpy as np
 import pytest
@@ -363,12 +364,35 @@ _SMITH_OUTS = ("alpha_cmd_rad", "predicted_alpha_rad", "mismatch_rad", "saturate
                "saturation_count", "rate_saturated")
 
 
+# CPython on 32-bit x86 (Debian i386) does its float arithmetic on the x87, every
+# operation rounded twice (to the x87's 64-bit mantissa, then to 53 bits); the compiled
+# paths use SSE2 (setup.py) and round once. There the two agree to within rounding, not
+# to the bit; everywhere else (SSE2 on both sides) to the bit.
+_X87_PYTHON = platform.machine() in ("i386", "i486", "i586", "i686")
+
+
+def _same_state(a, b, what):
+    """State lists of the compiled and the Python Smith predictor: the same (_X87_PYTHON:
+    within rounding)."""
+    if _X87_PYTHON and isinstance(a, list) and a and isinstance(a[0], float):
+        assert a == pytest.approx(b, rel=1e-9, abs=1e-12), what
+    else:
+        assert a == b, what
+
+
 def _smith_same(a, b, where):
     for name in _SMITH_OUTS:
         x, y = getattr(a, name), getattr(b, name)
         assert x.dtype == y.dtype, f"{where}: {name} dtype"
-        np.testing.assert_array_equal(x, y, err_msg=f"{where}: {name}")
-    assert a.delayed_model_alpha_rad == b.delayed_model_alpha_rad, where
+        if _X87_PYTHON and x.dtype.kind == "f":
+            np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12, err_msg=f"{where}: {name}")
+        else:
+            np.testing.assert_array_equal(x, y, err_msg=f"{where}: {name}")
+    if _X87_PYTHON:
+        assert a.delayed_model_alpha_rad == pytest.approx(b.delayed_model_alpha_rad,
+                                                          rel=1e-12, abs=1e-12), where
+    else:
+        assert a.delayed_model_alpha_rad == b.delayed_model_alpha_rad, where
 
 
 class _SmithDrive:
@@ -438,7 +462,11 @@ def test_smith_equals_the_python_path(n, delay_s, rate):
             g = PidGains(kp=5.0, ki=40.0, kd=0.1, tf_s=0.01)
             c.set_gains(g)
             py.set_gains(g)
-            assert c._d == py._d and c._i == py._i
+            if _X87_PYTHON:
+                assert c._d == pytest.approx(py._d, rel=1e-9, abs=1e-12)
+                assert c._i == pytest.approx(py._i, rel=1e-9, abs=1e-12)
+            else:
+                assert c._d == py._d and c._i == py._i
         if k == 2200:
             meas = drive.y.copy()
             c.reset(meas)
@@ -462,8 +490,9 @@ def test_smith_equals_the_python_path(n, delay_s, rate):
                     seen["frozen_rate"] += 1
     # the whole state, not only the outputs
     for name in py._STATE:
-        assert getattr(c, name) == getattr(py, name), name
-    assert c._bw._z1 == py._bw._z1 and c._bw._z2 == py._bw._z2
+        _same_state(getattr(c, name), getattr(py, name), name)
+    _same_state(c._bw._z1, py._bw._z1, "_bw._z1")
+    _same_state(c._bw._z2, py._bw._z2, "_bw._z2")
     assert c.saturation_count.sum() > 0 and seen["frozen_clip"] > 0
     assert seen["stop_hi"] > 0 and seen["stop_lo"] > 0, seen
     if rate is None:
