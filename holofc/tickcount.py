@@ -56,6 +56,19 @@ def stats(v) -> dict:
             "p99": float(np.percentile(a, 99)), "max": float(a.max())}
 
 
+def _dump_total(path: str) -> int:
+    """The "totals: N" of a callgrind dump (its last line; Python reading the whole file
+    line by line is slow under valgrind), and the file removed."""
+    with open(path, "rb") as f:
+        f.seek(max(0, os.fstat(f.fileno()).st_size - 64))
+        tail = f.read()
+    os.unlink(path)
+    k = tail.rfind(b"totals:")
+    if k < 0:
+        raise RuntimeError(f"{path}: no totals line")
+    return int(tail[k + 7:].split()[0])
+
+
 def _lockstep_cfg(duration_s: float | None, seed: int):
     from holofc.sim.lockstep import LockstepConfig
 
@@ -149,15 +162,7 @@ def _child_instructions(rec_path: str, out_prefix: str, sample: int, seed: int) 
 
     def read_dump() -> int:
         dumps[0] += 1
-        p = f"{out_prefix}.{pid}.{dumps[0]}"
-        with open(p, "rb") as f:   # the last line: "totals: N" (Python reading the
-            f.seek(max(0, os.fstat(f.fileno()).st_size - 64))   # whole file is slow here)
-            tail = f.read()
-        os.unlink(p)
-        k = tail.rfind(b"totals:")
-        if k < 0:
-            raise RuntimeError(f"{p}: no totals line")
-        return int(tail[k + 7:].split()[0])
+        return _dump_total(f"{out_prefix}.{pid}.{dumps[0]}")
 
     sampled: list[int] = []
     total = 0
@@ -239,15 +244,12 @@ def _child_sim(mode: str, duration_s: float, out_prefix: str) -> dict:
     if not _probe.on_valgrind():
         raise RuntimeError("not under valgrind")
     cfg = SimConfig(scenario="eight", mode=mode, duration_s=duration_s)
+    import scipy.linalg  # noqa: F401  imported where first used: not counted as the sim's
+    import scipy.optimize  # noqa: F401
     _probe.cg_zero()
     r = _probe.counted_call(run_sim, cfg)
     _probe.cg_dump("sim")
-    p = f"{out_prefix}.{os.getpid()}.1"
-    with open(p, "rb") as f:
-        f.seek(max(0, os.fstat(f.fileno()).st_size - 64))
-        tail = f.read()
-    k = tail.rfind(b"totals:")
-    ir = int(tail[k + 7:].split()[0])
+    ir = _dump_total(f"{out_prefix}.{os.getpid()}.1")
     sim_s = r.summary["realtime_factor"] * r.summary["wall_time_s"]   # the ticks flown
     return {"mode": mode, "instructions": ir, "sim_s": sim_s,
             "native": native_sel.native_enabled()}

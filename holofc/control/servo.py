@@ -17,7 +17,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import expm
 
 from holofc import native as _native_sel
 
@@ -200,6 +199,7 @@ DEFAULT_PID = PidGains(kp=3.25, ki=30.0, kd=0.0, tf_s=0.004)
 
 def _zoh_terms(a1: float, a0: float, b1: float, b0: float, t_s: float):
     """(Phi, Gamma) of x' = A x + B u over t_s with u held: exact ZOH discretization."""
+    from scipy.linalg import expm  # at construction only: a restored core needs no scipy
     m = np.zeros((3, 3))
     m[0, 0], m[0, 1], m[0, 2] = -a1, 1.0, b1
     m[1, 0], m[1, 2] = -a0, b0

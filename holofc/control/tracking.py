@@ -37,7 +37,6 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.linalg.lapack import dgels
 
 from holofc import native as native_sel
 from holofc.control.nullspace import NullspaceCost
@@ -380,6 +379,8 @@ class TrackingController:
         M = A * S
         rhs = self._rhs
         rhs[:6] = nu_b - M @ zb
+        from scipy.linalg.lapack import dgels  # here: the compiled path never needs scipy
+
         lq, x, info = dgels(M, rhs)
         d = np.abs(np.diag(lq))
         low = np.flatnonzero(~(d >= 1e-10 * d.max()))

@@ -199,6 +199,13 @@ class Daemon:
         self.timer.start()
         self._event("start", f"vehicle {cfg.daemon.vehicle}, {cfg.daemon.rate_hz:g} Hz, "
                              f"config {cfg.source}")
+        from holofc import native
+
+        if not native.native_enabled():
+            # flies, slower: ~2.6x the compiled tick's instructions (README, "Install")
+            log.warning("holofc._native is not in use (not built, or HOLOFC_NATIVE=0): the "
+                        "tick runs the Python paths, ~1.1M instructions against ~0.42M")
+            self._event("native", "holofc._native not in use: Python paths")
         try:
             await self._done
         finally:

@@ -10,7 +10,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import brentq
 
 from holofc.params import Params
 
@@ -69,6 +68,8 @@ class PropellerMaps:
 
     def hover_w(self, mass_kg: float, g: float, n: int = 4) -> float:
         """|w| at which n propellers carry m g with the polynomial (25)."""
+        from scipy.optimize import brentq  # at construction only
+
         f = lambda a: n * float(self.thrust(a)) - mass_kg * g  # noqa: E731
         hi = 1.0
         while f(hi) < 0:
