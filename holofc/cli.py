@@ -229,6 +229,7 @@ def _add_offline(sub) -> None:
 
 def _add_ground(sub) -> None:
     from holofc.ground.client import DEFAULT_CONNECT
+    from holofc.sim.fw_world import BOARDS
 
     scenarios = ("hover", "rotate", "eight")
     link = _link_options(2.0)
@@ -363,6 +364,11 @@ def _add_ground(sub) -> None:
                    help="the vehicle's departure from the nominal model the emulated boards "
                    "fly (ideal, datasheet, paper-sim, flight, or a TOML file; default "
                    "datasheet; holofc.sim.realism)")
+    d.add_argument("--boards", choices=BOARDS, default="python",
+                   help="the boards behind the links: python (their C logic through ctypes, "
+                   "default) or firmware (both AVR ELFs in simavr, byte-timed UARTs, the "
+                   "BL-Ctrl bus; needs gcc-avr, avr-libc, simavr, libsimavr-dev, libelf-dev); "
+                   "also with --lockstep")
     d.add_argument("--baseline", action="store_true",
                    help="run cyclictest (rt-tests) beside the flight with the daemon's period, "
                    "policy, priority and CPUs, and report the daemon's wake-up lateness and "
@@ -438,6 +444,11 @@ def _add_emulate(sub) -> None:
                    help="the vehicle's departure from the nominal model: a profile (ideal, "
                    "datasheet, paper-sim, flight) or a TOML file (holofc/data/realism/; "
                    "default datasheet)")
+    e.add_argument("--boards", choices=em.BOARDS, default="python",
+                   help="python: the boards' C logic through ctypes, bytes at each 2 ms tick "
+                   "(default); firmware: both AVR ELFs in simavr on the emulator's clock, "
+                   "byte-timed UARTs, the BL-Ctrl bus, servo pulses (needs gcc-avr, avr-libc, "
+                   "simavr, libsimavr-dev, libelf-dev; --uc-timeout-ms stays 100)")
     e.add_argument("--status-json", action="store_true",
                    help="print one JSON summary on stdout at the end")
     g = e.add_argument_group("faults (times T in seconds from the emulator's start)")
@@ -478,6 +489,8 @@ def _add_run(sub) -> None:
 
 
 def _add_replay(sub) -> None:
+    from holofc.sim.fw_world import BOARDS
+
     r = _verb(sub, "replay", "fly the flight core again on the inputs a flight log recorded",
               "holofc replay /var/log/holofc/holo1-20261217-101500-1234.mcap --json\n"
               "holofc replay LOG.mcap --params softer.toml --out figs",
@@ -496,7 +509,8 @@ def _add_replay(sub) -> None:
     c = _verb(sub, "campaign", "fault campaign: many lockstep flights with random fault "
               "schedules, each judged against what the failsafes promise",
               "holofc campaign --flights 200 --seed 7 --json > campaign.json\n"
-              "holofc campaign --seed 7 --only 42 --keep out/   # re-fly flight 42, keep its log",
+              "holofc campaign --seed 7 --only 42 --keep out/   # re-fly flight 42, keep its log\n"
+              "holofc campaign --flights 50 --boards firmware --realism flight",
               description="Fly N short missions in lockstep (holofc.sim.lockstep), each with "
               "1-3 faults drawn from the seed, and judge each outcome against what the "
               "documented failsafes promise (docs/operations.md); a loss of control or an "
@@ -512,6 +526,13 @@ def _add_replay(sub) -> None:
                    help="processes (default: one per CPU); results do not depend on it")
     c.add_argument("--keep", default=None, metavar="DIR",
                    help="with --only: write the flight's log (MCAP) in DIR, for holofc replay")
+    c.add_argument("--boards", choices=BOARDS, default="python",
+                   help="the boards the flights fly through: python (their C logic through "
+                   "ctypes, default) or firmware (both AVR ELFs in simavr, ~6x slower; "
+                   "needs gcc-avr, avr-libc, simavr, libsimavr-dev, libelf-dev)")
+    c.add_argument("--realism", default=None, metavar="PROFILE",
+                   help="the vehicle's departure from the nominal model (ideal, datasheet, "
+                   "paper-sim, flight, or a TOML file; default datasheet)")
     c.add_argument("--json", action="store_true", help="the whole report as one JSON object")
 
 

@@ -57,6 +57,8 @@ from holofc.sim.emu_faults import (
     parse_time,
 )
 from holofc.sim.emu_pty import PortError, PtyPort
+from holofc.sim.fw_build import FirmwareUnavailableError
+from holofc.sim.fw_world import BOARDS, FW_CMD_TIMEOUT_MS, FirmwareWorld, make_world
 from holofc.sim.world import IMU_BOOT_MS, IMU_WDT_MS, EmulatedWorld  # noqa: F401
 
 __all__ = ["EmulatorConfig", "EmulatedBoards", "EmulatorError", "Truth", "TRUTH_FORMAT",
@@ -169,11 +171,21 @@ class EmulatorConfig:
     # the vehicle's departure from the nominal model (holofc.sim.realism: a profile name or
     # a TOML path; None: "datasheet"); its mocap latency and jitter delay the poses
     realism: str | None = None
+    # behind the ptys: "python" (the boards' C logic through ctypes, bytes at each 2 ms
+    # tick) or "firmware" (both AVR ELFs in simavr, its cycle clock on the emulator's
+    # time: holofc.sim.fw_world)
+    boards: str = "python"
 
     def __post_init__(self) -> None:
         from holofc.io.zenoh_session import keys
 
         keys(self.vehicle)  # ValueError naming the vehicle if it cannot be a key chunk
+        if self.boards not in BOARDS:
+            raise ValueError(f"boards = {self.boards!r}: one of {', '.join(BOARDS)}")
+        if self.boards == "firmware" and self.uc_cmd_timeout_ms != FW_CMD_TIMEOUT_MS:
+            raise ValueError(f"uc_cmd_timeout_ms = {self.uc_cmd_timeout_ms}: the firmware's "
+                             f"command timeout is {FW_CMD_TIMEOUT_MS} ms (UC_CMD_TIMEOUT_MS, "
+                             "compiled into the ELF); only the python boards can widen it")
         if len(self.start_p_W) != 3 or not all(math.isfinite(v) for v in self.start_p_W):
             raise ValueError(f"start_p_W = {self.start_p_W!r}: need 3 finite numbers (m)")
         if self.start_p_W[2] < self.ground_z_m:
@@ -220,13 +232,19 @@ class EmulatedBoards:
     def __init__(self, params: Params, config: EmulatorConfig, *, session=None):
         self.params = params
         self.config = config
-        # the vehicle and the boards' logic: holofc.sim.world (lockstep steps the same)
-        self.world = EmulatedWorld(params, seed=config.seed, start_p_W=config.start_p_W,
-                                   ground_z_m=config.ground_z_m,
-                                   sensor_noise=config.sensor_noise, faults=config.faults,
-                                   uc_phase_ms=config.uc_phase_ms,
-                                   uc_cmd_timeout_ms=config.uc_cmd_timeout_ms,
-                                   realism=config.realism)
+        # the vehicle and the boards: holofc.sim.world, or the firmware in simavr
+        # (holofc.sim.fw_world; FirmwareUnavailableError without its toolchain); lockstep
+        # steps the same worlds
+        self.world = make_world(config.boards, params, seed=config.seed,
+                                start_p_W=config.start_p_W, ground_z_m=config.ground_z_m,
+                                sensor_noise=config.sensor_noise, faults=config.faults,
+                                uc_phase_ms=config.uc_phase_ms,
+                                uc_cmd_timeout_ms=config.uc_cmd_timeout_ms,
+                                realism=config.realism)
+        self._fw = isinstance(self.world, FirmwareWorld)
+        self._uc_watched = False     # the uC pty's fd is in the loop (firmware world)
+        self._loop = None
+        self.uc_reads_early = 0      # host bytes taken between ticks (firmware world)
         # the mocap system's own latency (realism), in whole steps: poses wait here
         rm = self.world.realism.mocap
         self._mocap_lat_ns, self._mocap_jit_ns = (round(rm.latency_s * 1e9),
@@ -294,6 +312,7 @@ class EmulatedBoards:
         from holofc.io.timer import PeriodicTimer
 
         loop = asyncio.get_running_loop()
+        self._loop = loop
         try:
             self.imu_port.open()
             self.uc_port.open()
@@ -369,6 +388,8 @@ class EmulatedBoards:
         self._t_wall_end = time.monotonic()
         if self.timer is not None:
             self.timer.close()
+        if self._uc_watched:
+            self._unwatch_uc()
         self.imu_port.close()
         self.uc_port.close()
         for pub in self._pubs:
@@ -381,6 +402,9 @@ class EmulatedBoards:
             self._session.close()
         self._session = None
         self.finished.set()
+        if isinstance(self.world, FirmwareWorld):
+            self._fw_counters = self.world.counters()   # summary() after simavr is gone
+            self.world.close()
 
     # -- the tick --------------------------------------------------------------------------
     def _on_tick(self, tick_index: int, expirations: int, wake_ns: int) -> None:
@@ -397,8 +421,7 @@ class EmulatedBoards:
                 stray = self.imu_port.read()  # tells whether a reader is attached
                 if stray:
                     self.imu_stray_bytes += len(stray)
-            if rx and self.faults.plan.corrupt_rate:
-                rx = self.faults.uc_rx_bytes(rx)
+            # (corrupt_rate acts on rx inside the world, as in lockstep: not here again)
             for j in range(first, last):
                 self._step(j, b"")
             # The uC board reads the bytes at the wake-up, on its ms clock (hal_millis),
@@ -415,6 +438,9 @@ class EmulatedBoards:
         self._n_costs += 1
 
     def _step(self, j: int, rx: bytes, board_ms: int | None = None) -> None:
+        if self._fw:
+            self._step_firmware(j, rx, board_ms)
+            return
         t = j * self.dt_s
         self._t_emu_s = t
         mono_ns = self.start_ns + j * self.period_ns
@@ -449,6 +475,76 @@ class EmulatedBoards:
                 and not self.finished.is_set()):
             self.finished.set()
 
+    # -- the firmware: simavr runs to the wall clock, the host's bytes enter at their time ---
+    def _step_firmware(self, j: int, rx: bytes, board_ms: int | None) -> None:
+        """Tick j of the firmware world: both boards and the plant to t_j (never ahead of
+        the wall clock), what they sent by then onto the ptys, the pose true for t_j; bytes
+        the host wrote that no read callback took (_on_uc_readable) enter the uC board's
+        line now (board_ms: the wake-up's, as the python board dates them)."""
+        t = j * self.dt_s
+        self._t_emu_s = t
+        mono_ns = self.start_ns + j * self.period_ns
+        w = self.world
+        p0 = time.perf_counter_ns()
+        imu_chunks, pose = w.sense_timed(j)
+        t_rx = j * self.period_ns if board_ms is None else max(j * self.period_ns,
+                                                               board_ms * 1_000_000)
+        more_imu, uc_chunks = w.run_boards(j * self.period_ns, [(t_rx, rx)] if rx else [])
+        self._plant_ns += time.perf_counter_ns() - p0
+        self._plant_steps += 1
+        self._write_chunks(imu_chunks + more_imu, uc_chunks)
+        if pose is not None:
+            self._put(self._pub_mocap, pose)
+        if self.truth_s.due(t):
+            self._publish_truth(t, mono_ns)
+        if self.status_s.due(t):
+            self._publish_status(t, mono_ns)
+        if w.diverged and not self._diverged_told:
+            self._diverged_told = True
+            print(f"holofc emulate: plant state not finite at t = {w.diverged_t_s:.3f} s; "
+                  "physics stopped", file=sys.stderr)
+        if (self.config.duration_s is not None and t >= self.config.duration_s
+                and not self.finished.is_set()):
+            self.finished.set()
+        if self._loop is not None and not self._uc_watched and self.uc_port.reader_attached:
+            # a daemon has the uC port open: take its bytes as they come, not at the tick
+            self._loop.add_reader(self.uc_port.master_fd, self._on_uc_readable)
+            self._uc_watched = True
+
+    def _on_uc_readable(self) -> None:
+        """The host wrote to the uC board: the boards run to now (emulated: the monotonic
+        clock since start) and the bytes enter the line at that time, as a UART would take
+        them; what the boards sent meanwhile goes out at once."""
+        try:
+            rx = self.uc_port.read()
+            if not rx:
+                if not self.uc_port.reader_attached:   # the daemon closed the port
+                    self._unwatch_uc()
+                return
+            # never past the next tick not yet run: after a stall its catch-up steps the
+            # boards, the plant and the poses through the stall in order
+            t_ns = min(time.monotonic_ns() - self.start_ns, self._next_j * self.period_ns)
+            self.uc_reads_early += 1
+            imu_chunks, uc_chunks = self.world.run_boards(t_ns, [(t_ns, rx)])
+            self._write_chunks(imu_chunks, uc_chunks)
+        except Exception as exc:  # as in the tick: counted, shown once, the loop goes on
+            self.tick_errors += 1
+            self.last_tick_error = f"{type(exc).__name__}: {exc}"
+            if self.tick_errors == 1:
+                traceback.print_exc(file=sys.stderr)
+
+    def _unwatch_uc(self) -> None:
+        if self._uc_watched:
+            self._loop.remove_reader(self.uc_port.master_fd)
+            self._uc_watched = False
+
+    def _write_chunks(self, imu_chunks, uc_chunks) -> None:
+        w = self.world
+        if imu_chunks and self.imu_port.write(b"".join(d for _, d in imu_chunks)):
+            self.imu_frames_written = w.imu_frames_out
+        if uc_chunks and self.uc_port.write(b"".join(d for _, d in uc_chunks)):
+            self.uc_status_written = w.uc_status_out
+
     def _warm_up(self) -> None:
         """Run the tick's code paths once on a scratch copy of the world before the timer
         starts. Without it the first ticks pay for first calls (measured: 15 ms, then
@@ -459,7 +555,14 @@ class EmulatedBoards:
         from holofc.protocol.framing import Encoder, Link
         from holofc.protocol.messages import Arm, SpinCmd, TiltCmd
 
-        w = copy.deepcopy(self.world)
+        if isinstance(self.world, FirmwareWorld):
+            # simavr's state cannot be copied: the plant, sensors and codecs warm up on a
+            # scratch EmulatedWorld (the same Python code paths); the C needs no warm-up
+            w = EmulatedWorld(self.params, seed=self.config.seed,
+                              start_p_W=self.config.start_p_W,
+                              ground_z_m=self.config.ground_z_m)
+        else:
+            w = copy.deepcopy(self.world)
         enc = Encoder(Link.HOST_TO_UC)
         rx = (enc.encode(Arm()) + enc.encode(SpinCmd((1, 1, 1, 1)))
               + enc.encode(TiltCmd((512, 512, 512, 512))))
@@ -567,7 +670,17 @@ class EmulatedBoards:
                       "wbar_rad_s": pl.wbar.tolist(), "on_ground": bool(pl.on_ground),
                       "diverged": self.diverged},
             "rt": [str(r) for r in self.rt_results],
+            "boards": self.config.boards,
+            **({"firmware": dict(self._firmware_summary(), uc_reads_early=self.uc_reads_early)}
+               if isinstance(self.world, FirmwareWorld) else {}),
         }
+
+    def _firmware_summary(self) -> dict:
+        """The firmware world's own counters: UC_STATUS / IMU_STATUS as the boards
+        reported them, resets, simavr's (loop maxima, bus, BL-Ctrl transfers)."""
+        c = getattr(self, "_fw_counters", None) or self.world.counters()
+        return {k: c[k] for k in ("uc_board", "imu_board", "board_resets", "simavr",
+                                  "uc_rx_bytes")}
 
 
 # -- command line ----------------------------------------------------------------------------
@@ -632,7 +745,8 @@ def config_from_args(args) -> EmulatorConfig:
                           seed=args.seed, start_p_W=tuple(args.start_p),
                           duration_s=args.duration, sensor_noise=not args.no_noise, rt=args.rt,
                           faults=plan, uc_phase_ms=args.uc_phase_ms,
-                          uc_cmd_timeout_ms=args.uc_timeout_ms, realism=args.realism)
+                          uc_cmd_timeout_ms=args.uc_timeout_ms, realism=args.realism,
+                          boards=args.boards)
 
 
 async def _run_cli(params: Params, cfg: EmulatorConfig, status_json: bool) -> int:
@@ -640,7 +754,11 @@ async def _run_cli(params: Params, cfg: EmulatorConfig, status_json: bool) -> in
 
     loop = asyncio.get_running_loop()
     rt_pre = [lock_memory()] if cfg.rt else []  # before the ptys and Zenoh exist
-    emu = EmulatedBoards(params, cfg)
+    try:
+        emu = EmulatedBoards(params, cfg)
+    except FirmwareUnavailableError as exc:
+        print(f"holofc emulate: --boards firmware: {exc}", file=sys.stderr)
+        return 1
     emu.rt_results.extend(rt_pre)
     try:
         emu.start(freeze_gc=True)  # start-up objects are never scanned again
@@ -649,6 +767,9 @@ async def _run_cli(params: Params, cfg: EmulatorConfig, status_json: bool) -> in
         return 1
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, emu.stop)
+    if cfg.boards == "firmware":
+        print("holofc emulate: the boards are the firmware: both AVR ELFs in simavr "
+              "(firmware/build/avr), its clock on the emulator's", file=sys.stderr)
     print(f"holofc emulate: IMU board {cfg.imu_port} -> {emu.imu_port.slave_path}, uC board "
           f"{cfg.uc_port} -> {emu.uc_port.slave_path}; mocap on {mocap.key(cfg.vehicle)}, "
           f"truth on {truth_key(cfg.vehicle)}", file=sys.stderr, flush=True)

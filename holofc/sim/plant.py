@@ -311,7 +311,7 @@ class Plant:
                 self._clamp_end_stops()
             else:
                 self._native.step(self.y, self.w_alpha, self.w_dot, dt, substeps, False)
-            self._ground_contact()
+            self._ground_contact(dt)
             self.t_s += dt
             return
         h = dt / substeps
@@ -338,13 +338,21 @@ class Plant:
         self.y[:N] = y
         if self.realistic:
             self._clamp_end_stops()
-        self._ground_contact()
+        self._ground_contact(dt)
         self.t_s += dt
 
-    def _ground_contact(self) -> None:
+    # how fast the landing gear rolls a body that touched down tilted onto its feet (rad/s;
+    # a ~0.3 m gear under gravity: a 0.1 rad tilt settles in ~30 ms)
+    GEAR_LEVELLING_RAD_S = 3.0
+
+    def _ground_contact(self, dt: float) -> None:
         """Flat ground: the vehicle cannot sink below it (a descent ends there, at rest),
-        and while the thrust does not lift it, it stays put, level (no sliding or tipping
-        model: enough for take-off and landing in the emulator)."""
+        and while the thrust does not lift it, it stays put, its heading kept, rolled level
+        by the gear at GEAR_LEVELLING_RAD_S (no sliding model: enough for take-off and
+        landing in the emulator). The levelling is a rotation the gyro and the mocap see
+        as one motion; a body set level (and to heading 0) in one step jumped in attitude
+        (a 0.07 rad touchdown tilt is off the estimator's 0.055 rad gate between two poses:
+        a re-anchoring, and the mocap_jump failsafe in the landing)."""
         if self.ground_z_m is None:
             self.on_ground = False
             return
@@ -376,11 +384,27 @@ class Plant:
         if z_ddot <= 0.0:
             y[2] = self.ground_z_m
             y[3:6] = 0.0
-            y[IDX.q] = (1.0, 0.0, 0.0, 0.0)   # landing gear levels the body
-            y[IDX.omega] = 0.0
+            self._level_on_gear(dt)
             self.on_ground = True
         else:
             self.on_ground = False
+
+    def _level_on_gear(self, dt: float) -> None:
+        """omega_B of the gear rolling the body towards level about the horizontal axis
+        z_B x z_W (heading kept): GEAR_LEVELLING_RAD_S, or what levels it within the next
+        step of dt. The next step's integration turns the body (the attitude and the gyro
+        agree); only this rate is kept of the body's own (the ground takes the torques)."""
+        y = self.y
+        R = quat_to_R(y[IDX.q])
+        z_B = R[:, 2]
+        axis = np.array([z_B[1], -z_B[0], 0.0])     # z_B x e_z, world frame
+        s = float(np.linalg.norm(axis))
+        if s < 1e-12 or dt <= 0.0:
+            y[IDX.omega] = 0.0
+            return
+        tilt = math.atan2(s, float(z_B[2]))
+        rate = min(self.GEAR_LEVELLING_RAD_S, tilt / dt)
+        y[IDX.omega] = R.T @ (axis * (rate / s))     # omega_B (body frame)
 
     def step_reference(self, dt: float, substeps: int = 1) -> None:
         """The same RK4 step on the numpy reference model (tests compare the two)."""
@@ -404,7 +428,7 @@ class Plant:
             q /= math.sqrt(float(q @ q))
         if self.realistic:
             self._clamp_end_stops()
-        self._ground_contact()
+        self._ground_contact(dt)
         self.t_s += dt
 
     def _clamp_end_stops(self) -> None:
