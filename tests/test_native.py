@@ -2,6 +2,7 @@
 against the numpy reference model; its argument checking; the HOLOFC_NATIVE switch."""
 
 import os
+import platform
 
 import numpy as np
 import pytest
@@ -258,25 +259,28 @@ def test_copied_decoupling_writes_its_own_outputs():
         assert np.all(d.A == 0.0), "the copy shares no buffer with the original"
 
 
-def _flown_pair(weighting="w_rest"):
+def _flown_pair(weighting="w_rest", limits=True):
     """Two controllers, compiled law and Python law, and a state along the eight."""
     params = P.replace(controller=P.controller.replace(weighting=weighting))
-    c = TrackingController(params)
+    c = TrackingController(params, limits=limits)
     with native_sel.python_paths():
-        py = TrackingController(params)
+        py = TrackingController(params, limits=limits)
     assert py._law is None and py.model._native is None
     return params, c, py
 
 
 @needs_native
-@pytest.mark.parametrize("weighting", ["w_rest", "unweighted"])
-def test_law_step_equals_the_python_law(weighting):
+@pytest.mark.parametrize("weighting,limits", [("w_rest", True), ("unweighted", True),
+                                              ("w_rest", False)])
+def test_law_step_equals_the_python_law(weighting, limits):
     """Whole controller steps along random states, references and live changes of the
-    gains and of H's weights: the compiled input side equals _law_inputs_py."""
+    gains and of H's weights: the compiled law (Law.control: input side, solve, output
+    side) equals _law_inputs_py and the Python output side, saturation flags included
+    (spins pushed to their limits every 50 steps)."""
     from holofc.control.nullspace import NullspaceCost
     from holofc.control.trajectory import eight_shape
 
-    params, c, py = _flown_pair(weighting)
+    params, c, py = _flown_pair(weighting, limits)
     assert c._law is not None
     rng = np.random.default_rng(21)
     traj = eight_shape()
@@ -296,8 +300,15 @@ def test_law_step_equals_the_python_law(weighting):
         if k == 200:  # live change of the H weights
             for ctl in (c, py):
                 ctl.cost = NullspaceCost(ctl.w_min, ctl.w_rest, 9.0, 0.3)
+        if k % 50 == 25:  # at the spins' limits: the output side clips or flags
+            edge = c.w_min * 1.0001 if k % 100 == 25 else c.w_max * 0.9999
+            for ctl in (c, py):
+                ctl.reset(ctl.sigma * edge)
         oc = c.step(0.002, ref, x)
         op = py.step(0.002, ref, x)
+        np.testing.assert_array_equal(oc.spin_saturated, op.spin_saturated, err_msg=str(k))
+        np.testing.assert_array_equal(oc.tilt_rate_saturated, op.tilt_rate_saturated)
+        assert c.w == py.w or np.allclose(c.w, py.w, rtol=1e-9, atol=0.0)
         for name in ("w", "w_dot", "w_alpha", "e_P_W", "e_R"):
             a, b = getattr(oc, name), getattr(op, name)
             np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9 * (np.abs(b).max() + 1e-12),
@@ -306,6 +317,8 @@ def test_law_step_equals_the_python_law(weighting):
         assert oc.H == pytest.approx(op.H, rel=1e-8)  # steep near w_min: tan(.)^2
         np.testing.assert_allclose(c.model.A, py.model.A, rtol=1e-9, atol=1e-12)
     assert c.counters == py.counters
+    cn = c.counters
+    assert cn.tilt_rate > 0 and cn.spin_low > 0 and cn.spin_high > 0, cn
 
 
 @needs_native
@@ -351,12 +364,35 @@ _SMITH_OUTS = ("alpha_cmd_rad", "predicted_alpha_rad", "mismatch_rad", "saturate
                "saturation_count", "rate_saturated")
 
 
+# CPython on 32-bit x86 (Debian i386) does its float arithmetic on the x87, every
+# operation rounded twice (to the x87's 64-bit mantissa, then to 53 bits); the compiled
+# paths use SSE2 (setup.py) and round once. There the two agree to within rounding, not
+# to the bit; everywhere else (SSE2 on both sides) to the bit.
+_X87_PYTHON = platform.machine() in ("i386", "i486", "i586", "i686")
+
+
+def _same_state(a, b, what):
+    """State lists of the compiled and the Python Smith predictor: the same (_X87_PYTHON:
+    within rounding)."""
+    if _X87_PYTHON and isinstance(a, list) and a and isinstance(a[0], float):
+        assert a == pytest.approx(b, rel=1e-9, abs=1e-12), what
+    else:
+        assert a == b, what
+
+
 def _smith_same(a, b, where):
     for name in _SMITH_OUTS:
         x, y = getattr(a, name), getattr(b, name)
         assert x.dtype == y.dtype, f"{where}: {name} dtype"
-        np.testing.assert_array_equal(x, y, err_msg=f"{where}: {name}")
-    assert a.delayed_model_alpha_rad == b.delayed_model_alpha_rad, where
+        if _X87_PYTHON and x.dtype.kind == "f":
+            np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12, err_msg=f"{where}: {name}")
+        else:
+            np.testing.assert_array_equal(x, y, err_msg=f"{where}: {name}")
+    if _X87_PYTHON:
+        assert a.delayed_model_alpha_rad == pytest.approx(b.delayed_model_alpha_rad,
+                                                          rel=1e-12, abs=1e-12), where
+    else:
+        assert a.delayed_model_alpha_rad == b.delayed_model_alpha_rad, where
 
 
 class _SmithDrive:
@@ -426,7 +462,11 @@ def test_smith_equals_the_python_path(n, delay_s, rate):
             g = PidGains(kp=5.0, ki=40.0, kd=0.1, tf_s=0.01)
             c.set_gains(g)
             py.set_gains(g)
-            assert c._d == py._d and c._i == py._i
+            if _X87_PYTHON:
+                assert c._d == pytest.approx(py._d, rel=1e-9, abs=1e-12)
+                assert c._i == pytest.approx(py._i, rel=1e-9, abs=1e-12)
+            else:
+                assert c._d == py._d and c._i == py._i
         if k == 2200:
             meas = drive.y.copy()
             c.reset(meas)
@@ -450,8 +490,9 @@ def test_smith_equals_the_python_path(n, delay_s, rate):
                     seen["frozen_rate"] += 1
     # the whole state, not only the outputs
     for name in py._STATE:
-        assert getattr(c, name) == getattr(py, name), name
-    assert c._bw._z1 == py._bw._z1 and c._bw._z2 == py._bw._z2
+        _same_state(getattr(c, name), getattr(py, name), name)
+    _same_state(c._bw._z1, py._bw._z1, "_bw._z1")
+    _same_state(c._bw._z2, py._bw._z2, "_bw._z2")
     assert c.saturation_count.sum() > 0 and seen["frozen_clip"] > 0
     assert seen["stop_hi"] > 0 and seen["stop_lo"] > 0, seen
     if rate is None:
