@@ -274,6 +274,13 @@ def test_bad_parameter_sets_in_flight_are_refused_and_fly_on(params):
     assert r.core.param_gen == 0
 
 
+def test_an_eight_shorter_than_its_ramp_flies_and_lands(params):
+    """`holofc demo --lockstep --scenario eight --duration 0.5` lost control (attitude
+    error 3.04 rad): the warp's ramps overlapped and the reference speed jumped."""
+    res = run_lockstep(LockstepConfig(scenario="eight", duration_s=0.5, seed=0), params)
+    assert res.outcome == "completed", (res.outcome, res.reason)
+
+
 # -- a short campaign ------------------------------------------------------------------------
 def test_a_short_campaign_has_no_defect():
     from holofc.sim.campaign import run_campaign

@@ -206,8 +206,20 @@ def mission_for(scenario: str, start_p_W, height_m: float = 1.0, idle_s: float =
         traj = hover_at_attitude(eye if attitude is None else attitude, duration_s=20.0)
     if duration_s is not None:
         traj.duration_s = duration_s
+    # The warp's two ramps each take half a ramp of scenario time, so they overlap when
+    # the scenario is shorter than a ramp: the speed factor jumped from 1 to ~0 there
+    # (`demo --lockstep --scenario eight --duration 0.5`: saturated, flipped, lost). A
+    # shorter scenario gets ramps as long as itself, but never so short that the ramp's
+    # acceleration (the scenario's speed at its ends times the step's peak slope over
+    # the ramp) passes the joining moves' limits; below that the scenario is lengthened.
+    a, b = traj.sample(0.0), traj.sample(traj.duration_s)
+    v_end = max(float(np.linalg.norm(a.v_W)), float(np.linalg.norm(b.v_W)))
+    w_end = max(float(np.linalg.norm(a.omega_D)), float(np.linalg.norm(b.omega_D)))
+    ramp_min_s = max(_STEP7_PEAK_V * v_end / MOVE_ACCEL_MAX_M_S2,
+                     _STEP7_PEAK_V * w_end / MOVE_ANG_ACCEL_MAX_RAD_S2)
+    traj.duration_s = max(traj.duration_s, min(ramp_s, ramp_min_s))
     offset = hover - traj.sample(0.0).p_W
-    scn = _Warped(traj, offset, ramp_s)
+    scn = _Warped(traj, offset, min(ramp_s, traj.duration_s))
     end = Reference()
     scn.fill(scn.duration_s, end)
     back = float(np.linalg.norm(hover - end.p_W))
