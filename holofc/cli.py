@@ -229,7 +229,6 @@ def _add_offline(sub) -> None:
 
 def _add_ground(sub) -> None:
     from holofc.ground.client import DEFAULT_CONNECT
-    from holofc.sim.fw_world import BOARDS
 
     scenarios = ("hover", "rotate", "eight")
     link = _link_options(2.0)
@@ -360,15 +359,7 @@ def _add_ground(sub) -> None:
     d.add_argument("--seed", type=int, default=0, metavar="N",
                    help="--lockstep: the seed of sensor noise, transport jitter and the "
                    "tick's phase (default 0)")
-    d.add_argument("--realism", default=None, metavar="PROFILE",
-                   help="the vehicle's departure from the nominal model the emulated boards "
-                   "fly (ideal, datasheet, paper-sim, flight, or a TOML file; default "
-                   "datasheet; holofc.sim.realism)")
-    d.add_argument("--boards", choices=BOARDS, default="python",
-                   help="the boards behind the links: python (their C logic through ctypes, "
-                   "default) or firmware (both AVR ELFs in simavr, byte-timed UARTs, the "
-                   "BL-Ctrl bus; needs gcc-avr, avr-libc, simavr, libsimavr-dev, libelf-dev); "
-                   "also with --lockstep")
+    _world_options(d, "also with --lockstep")
     d.add_argument("--baseline", action="store_true",
                    help="run cyclictest (rt-tests) beside the flight with the daemon's period, "
                    "policy, priority and CPUs, and report the daemon's wake-up lateness and "
@@ -440,10 +431,7 @@ def _add_emulate(sub) -> None:
                    help="the uC board's command timeout (20-1000 ms; default "
                    f"{em.UcBoard.CMD_TIMEOUT_MS}, the firmware's UC_CMD_TIMEOUT_MS): wider "
                    "only on a machine that stalls longer than that")
-    e.add_argument("--realism", default=None, metavar="PROFILE",
-                   help="the vehicle's departure from the nominal model: a profile (ideal, "
-                   "datasheet, paper-sim, flight) or a TOML file (holofc/data/realism/; "
-                   "default datasheet)")
+    _realism_option(e)
     e.add_argument("--boards", choices=em.BOARDS, default="python",
                    help="python: the boards' C logic through ctypes, bytes at each 2 ms tick "
                    "(default); firmware: both AVR ELFs in simavr on the emulator's clock, "
@@ -489,8 +477,6 @@ def _add_run(sub) -> None:
 
 
 def _add_replay(sub) -> None:
-    from holofc.sim.fw_world import BOARDS
-
     r = _verb(sub, "replay", "fly the flight core again on the inputs a flight log recorded",
               "holofc replay /var/log/holofc/holo1-20261217-101500-1234.mcap --json\n"
               "holofc replay LOG.mcap --params softer.toml --out figs",
@@ -526,14 +512,27 @@ def _add_replay(sub) -> None:
                    help="processes (default: one per CPU); results do not depend on it")
     c.add_argument("--keep", default=None, metavar="DIR",
                    help="with --only: write the flight's log (MCAP) in DIR, for holofc replay")
-    c.add_argument("--boards", choices=BOARDS, default="python",
-                   help="the boards the flights fly through: python (their C logic through "
-                   "ctypes, default) or firmware (both AVR ELFs in simavr, ~6x slower; "
-                   "needs gcc-avr, avr-libc, simavr, libsimavr-dev, libelf-dev)")
-    c.add_argument("--realism", default=None, metavar="PROFILE",
-                   help="the vehicle's departure from the nominal model (ideal, datasheet, "
-                   "paper-sim, flight, or a TOML file; default datasheet)")
+    _world_options(c, "~6x slower than python")
     c.add_argument("--json", action="store_true", help="the whole report as one JSON object")
+
+
+def _realism_option(p) -> None:
+    p.add_argument("--realism", default=None, metavar="PROFILE",
+                   help="the vehicle's departure from the nominal model: a profile (ideal, "
+                   "datasheet, paper-sim, flight) or a TOML file (holofc/data/realism/; "
+                   "default datasheet; holofc.sim.realism)")
+
+
+def _world_options(p, boards_note: str) -> None:
+    """--realism and --boards: the vehicle and the boards a world flies (demo, campaign)."""
+    from holofc.sim.fw_world import BOARDS
+
+    _realism_option(p)
+    p.add_argument("--boards", choices=BOARDS, default="python",
+                   help="the boards behind the links: python (their C logic through ctypes, "
+                   "default) or firmware (both AVR ELFs in simavr, byte-timed UARTs, the "
+                   "BL-Ctrl bus; needs gcc-avr, avr-libc, simavr, libsimavr-dev, libelf-dev); "
+                   + boards_note)
 
 
 def _load_params(path):
