@@ -1,9 +1,10 @@
 """Build of the one compiled module, holofc._native (the metadata is in pyproject.toml).
 
 The module is optional: where it cannot be compiled, pip still installs holofc and the
-Python float paths it transcribes run instead (slower; `holofc bench` says which ran).
--ffp-contract=off keeps the compiler from fusing multiply-adds, so that the C and the
-Python float paths round alike (tests/test_native.py compares them).
+Python definitions it computes (numpy) run instead (slower; `holofc bench` says which
+ran). -ffp-contract=off keeps the compiler from fusing multiply-adds, so that the C and
+the Python float code it transcribes (the Smith predictor, the law's output side) round
+alike (tests/test_native.py compares them).
 """
 
 import platform

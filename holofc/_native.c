@@ -1,26 +1,29 @@
 /*
  * holofc._native: the simulator's and the controller's inner loops, compiled.
  *
- * Each function here is a line-by-line transcription of a Python float path that
- * stays in the tree as the readable definition and the fallback when this module is
- * not built (HOLOFC_NATIVE=0 selects it on purpose):
+ * Each function here computes the equations of a Python definition that stays in the
+ * tree as the readable form and the fallback when this module is not built
+ * (HOLOFC_NATIVE=0 selects it on purpose):
  *
- *   Body.rhs        <- holofc/model/fast_dynamics.py  ScalarDynamics.rhs   (1')-(5)
- *   Body.tilt_jump  <- ScalarDynamics.tilt_jump   (momentum-conserving rate jump)
- *   Body.step       <- holofc/sim/plant.py  Plant.step / Plant._stage   (RK4, inputs held;
- *                      servo (28) with rate limit and end stops, BL-Ctrl lag)
- *   Decoupling.update <- holofc/model/decoupling.py  Decoupling.update_fast   (14)-(15), (24)
+ *   Body.rhs        <- holofc/model/dynamics.py  VehicleModel.accelerations   (1')-(5)
+ *                      (diagonal I_B, no aero terms; J(alpha) solved by cofactors)
+ *   Body.tilt_jump  <- VehicleModel.tilt_jump_domega (momentum-conserving rate jump)
+ *   Body.solve_inertia <- VehicleModel.solve_inertia (an angular impulse's rate change)
+ *   Body.step       <- holofc/sim/plant.py  Plant.step_reference / Plant.derivative (RK4,
+ *                      inputs held; servo (28) with rate limit and end stops, BL-Ctrl lag)
+ *   Decoupling.update <- holofc/model/decoupling.py  Decoupling.update   (14)-(15), (24)
  *   weighted_solve  <- TrackingController._solve_qr, the A^+ step of (16), (23)
  *   Law.step        <- TrackingController.step up to the solve, (16)-(20), (23)
- *                      (TrackingController._law_inputs_py)
+ *                      (TrackingController._law_inputs)
  *   Smith.step      <- holofc/control/servo.py  SmithPredictor.step (with _advance,
  *                      _substeps, _sat_step and B2's Butterworth2.step_floats); Smith.reset,
  *                      .set_gains <- SmithPredictor.reset, .set_gains
  *
- * The operations are done in the Python code's order, and the extension is built
- * with -ffp-contract=off, so that the results agree with the Python float paths to
- * the last bit or so; tests/test_native.py pins them to each other and to the numpy
- * reference model.  Change both or neither.
+ * Where a Python form is on floats (the Smith predictor, the law's output side) the
+ * operations are done in its order, and the extension is built with -ffp-contract=off,
+ * so that the results agree with it to the last bit or so; against the numpy
+ * definitions they agree to rounding (1e-12 to 1e-14).  tests/test_native.py and
+ * tests/test_model.py pin them together.  Change both or neither.
  *
  * Arrays are passed as objects with the buffer protocol (numpy float64 arrays,
  * C-contiguous); read-only inputs may also be sequences of floats.
@@ -235,7 +238,7 @@ static void solve_J(const BodyObject *B, const double Z[6], double bx, double by
     x[2] = (c13 * bx + c23 * by + c33 * bz) * inv_det;
 }
 
-/* ScalarDynamics.rhs: out[0:13] = (v_W, p_ddot_W, q_dot, omega_dot_B). */
+/* VehicleModel.accelerations: out[0:13] = (v_W, p_ddot_W, q_dot, omega_dot_B). */
 static void body_rhs(const BodyObject *B, const double *y, const double *ad_in,
                      const double *add_in, const double *wbd_in, double *out)
 {
@@ -334,7 +337,7 @@ static double servo_rate(const BodyObject *B, double alpha, double x2, double u,
     return v;
 }
 
-/* Plant._stage: the whole state derivative k[0:N] at y.  Ideal actuators: u = w_alpha
+/* Plant.derivative: the whole state derivative k[0:N] at y.  Ideal actuators: u = w_alpha
  * (tilt rate), v = w_dot (d/dt of the signed square).  Realistic: u = servo input
  * [rad], v = |wbar| setpoint [rad/s]. */
 static void stage(const BodyObject *B, int realistic, const double *y, const double *u,
@@ -430,6 +433,35 @@ static PyObject *Body_tilt_jump(BodyObject *self, PyObject *const *args, Py_ssiz
     return Py_BuildValue("(ddd)", x[0], x[1], x[2]);
 }
 
+/* solve_inertia(alpha, b) -> J(alpha)^-1 b: the body-rate change of an angular impulse b
+ * (body frame), VehicleModel.solve_inertia */
+static PyObject *Body_solve_inertia(BodyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (check_nargs(nargs, 2, "solve_inertia") < 0)
+        return NULL;
+    int n = self->n;
+    double alpha[MAXR], b[3];
+    if (read_doubles(args[0], alpha, n, "alpha") < 0 || read_doubles(args[1], b, 3, "b") < 0)
+        return NULL;
+    double Z[6] = {0, 0, 0, 0, 0, 0};
+    for (int i = 0; i < n; i++) {
+        const double *z0 = self->z0[i], *y0 = self->y0[i];
+        double c = cos(alpha[i]), s = sin(alpha[i]);
+        double zx = z0[0] * c + y0[0] * s;
+        double zy = z0[1] * c + y0[1] * s;
+        double zz = z0[2] * c + y0[2] * s;
+        Z[0] += zx * zx;
+        Z[1] += zx * zy;
+        Z[2] += zx * zz;
+        Z[3] += zy * zy;
+        Z[4] += zy * zz;
+        Z[5] += zz * zz;
+    }
+    double x[3];
+    solve_J(self, Z, b[0], b[1], b[2], x);
+    return Py_BuildValue("(ddd)", x[0], x[1], x[2]);
+}
+
 /* step(y, u, v, h, substeps, realistic): classical RK4 in place on y (Plant.step). */
 static PyObject *Body_step(BodyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
@@ -487,7 +519,7 @@ static PyObject *Body_step(BodyObject *self, PyObject *const *args, Py_ssize_t n
     Py_RETURN_NONE;
 }
 
-/* derivative(y, u, v, realistic, out): Plant._stage at y into out[0:N]. */
+/* derivative(y, u, v, realistic, out): Plant.derivative at y into out[0:N]. */
 static PyObject *Body_derivative(BodyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
     if (check_nargs(nargs, 5, "derivative") < 0)
@@ -522,11 +554,13 @@ static PyMethodDef Body_methods[] = {
     {"set_motor", (PyCFunction)Body_set_motor, METH_VARARGS,
      "set_motor(tau_up, tau_down, wbar_max, directions): the BL-Ctrl lag (MotorLoop)."},
     {"rhs", (PyCFunction)(void (*)(void))Body_rhs, METH_FASTCALL,
-     "rhs(y, alpha_dot, alpha_ddot, wbar_dot, out): ScalarDynamics.rhs into out[0:13]."},
+     "rhs(y, alpha_dot, alpha_ddot, wbar_dot, out): VehicleModel.accelerations into out[0:13]."},
     {"tilt_jump", (PyCFunction)(void (*)(void))Body_tilt_jump, METH_FASTCALL,
      "tilt_jump(alpha, delta_alpha_dot) -> body-rate jump (3 floats)."},
+    {"solve_inertia", (PyCFunction)(void (*)(void))Body_solve_inertia, METH_FASTCALL,
+     "solve_inertia(alpha, b) -> J(alpha)^-1 b (3 floats)."},
     {"derivative", (PyCFunction)(void (*)(void))Body_derivative, METH_FASTCALL,
-     "derivative(y, u, v, realistic, out): the plant's state derivative (Plant._stage)."},
+     "derivative(y, u, v, realistic, out): the plant's state derivative (Plant.derivative)."},
     {"step", (PyCFunction)(void (*)(void))Body_step, METH_FASTCALL,
      "step(y, u, v, h, substeps, realistic): RK4 in place on y (Plant.step)."},
     {NULL, NULL, 0, NULL},
@@ -583,7 +617,7 @@ static int Dec_init(DecObject *self, PyObject *args, PyObject *kw)
     return 0;
 }
 
-/* update(alpha, w, R_WB, omega_B, out): Decoupling.update_fast.  out (flat float64):
+/* update(alpha, w, R_WB, omega_B, out): Decoupling.update.  out (flat float64):
  * A (6 x 2n, row-major) | b (6) | p_ddot_W (3) | omega_dot_B (3) | F_B (3) | tau_B (3). */
 static void dec_update_core(const DecObject *self, const double *alpha, const double *w,
                             const double *R, const double *om, double *o)
@@ -819,7 +853,7 @@ static PyObject *weighted_solve(PyObject *mod, PyObject *const *args, Py_ssize_t
 
 /* The input side of TrackingController.step, (16)-(20) and (23): A, b and (24) for this
  * state, nu of (18) and (20) with e_R of (19), z of (23) from grad H (21)
- * (NullspaceCost.grad_list), and the weighted solve.  The saturation, the dynamic
+ * (NullspaceCost.grad), and the weighted solve.  The saturation, the dynamic
  * extension and the counters stay in Python (tracking.py): they are cheap there and
  * are the part people change. */
 typedef struct {
@@ -943,7 +977,7 @@ static PyObject *Law_step(LawObject *self, PyObject *const *args, Py_ssize_t nar
         double W2 = E[i][0] * oD[0] + E[i][1] * oD[1] + E[i][2] * oD[2];
         nu[3 + i] = W0 + Kw1[i] * (W1 - od[i]) + Kw2[i] * (W2 - om[i]) + Kw3[i] * e_R[i];
     }
-    /* (23): z = -k_H [grad H; 0] (NullspaceCost.grad_list), weighted: S^-1 z */
+    /* (23): z = -k_H [grad H; 0] (NullspaceCost.grad), weighted: S^-1 z */
     for (int i = 0; i < n; i++) {
         double a = fabs(w[i]), g;
         if (a <= self->w_rest) {
@@ -1106,7 +1140,7 @@ static PyObject *Law_control(LawObject *self, PyObject *const *args, Py_ssize_t 
     return Py_BuildValue("(lid)", 0L, sat, H);
 }
 
-/* H(w) = sum h(w_i) (21), NullspaceCost.H_list */
+/* H(w) = sum h(w_i) (21), NullspaceCost.H */
 static PyObject *Law_H(LawObject *self, PyObject *arg)
 {
     double w[MAXR];

@@ -3,7 +3,7 @@
 Figures are medians and percentiles over many steps on whatever machine runs it
 (a shared 2-core box in CI): compare ratios measured in one run, not absolute
 numbers across runs. With the compiled inner loops in use (holofc.native), the
-Python float paths are measured in the same run, for the ratio.
+Python (numpy) paths are measured in the same run, for the ratio.
 """
 
 from __future__ import annotations
@@ -109,7 +109,7 @@ def run_bench(params: Params | None = None, steps: int = 20000, duration_s: floa
               compare: bool = True, ticks: bool = True, tick_duration_s: float = 4.0,
               tick_sample: int = 1000) -> dict:
     """The figures of the paths in use; with compare (and holofc._native in use) also
-    those of the Python float paths, measured in the same run, and the ratios.
+    those of the Python (numpy) paths, measured in the same run, and the ratios.
 
     ticks: also count the flight core's tick on the eight (tick_duration_s of it, in
     lockstep, the demo's mission around it): instructions with callgrind where valgrind

@@ -166,7 +166,7 @@ def _add_offline(sub) -> None:
     b.add_argument("--duration", type=_positive_float("--duration", 0.0, 3600.0), default=20.0,
                    metavar="S", help="simulated seconds of each eight-shape run (default 20)")
     b.add_argument("--no-compare", action="store_true",
-                   help="skip measuring the Python float paths beside the compiled ones")
+                   help="skip measuring the Python (numpy) paths beside the compiled ones")
     b.add_argument("--no-ticks", action="store_true",
                    help="skip counting the flight core's tick (instructions under valgrind, "
                         "allocations, GC) on the eight in lockstep")
@@ -630,9 +630,9 @@ def cmd_bench(args, params) -> int:
                   f"{tm['flying_ticks']} FLYING ticks")
 
     show(res, "compiled inner loops (holofc._native)" if res["native"]
-         else "Python float paths (holofc._native not in use)")
+         else "Python (numpy) paths (holofc._native not in use)")
     if "python_paths" in res:
-        show(res["python_paths"], "Python float paths, same run")
+        show(res["python_paths"], "Python (numpy) paths, same run")
         sp = res["speedup"]
         print(f"  ratio: controller {sp['controller_step_p50']:.1f}x, plant "
               f"{sp['plant_step_p50']:.1f}x, ideal eight {sp['ideal_eight']:.1f}x, "

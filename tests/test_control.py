@@ -121,8 +121,6 @@ def test_nullspace_cost_shape_and_gradient():
     for _ in range(50):
         w = np.array([1, -1, 1, -1]) * rng.uniform(1.2 * w_min, 3 * w_rest, 4)
         g = c.grad(w)
-        np.testing.assert_allclose(c.grad_list(w.tolist()), g, rtol=1e-12)
-        assert c.H_list(w.tolist()) == pytest.approx(c.H(w), rel=1e-12)
         for i in range(4):
             dw = np.zeros(4)
             dw[i] = 1e-3 * abs(w[i])

@@ -115,21 +115,6 @@ def test_A_and_b_against_finite_differences():
         np.testing.assert_allclose(pred, fd, rtol=1e-6, atol=1e-6 * np.abs(fd).max())
 
 
-def test_fast_update_matches_reference():
-    dec = Decoupling(P)
-    rng = np.random.default_rng(2)
-    for _ in range(20):
-        alpha, w, R, omega = random_state(rng)
-        dec.update(alpha, w, R, omega)
-        A, b = dec.A.copy(), dec.b.copy()
-        acc = np.concatenate([dec.p_ddot_W, dec.omega_dot_B])
-        dec.update_fast(alpha.tolist(), w.tolist(), R, omega.tolist())
-        np.testing.assert_allclose(dec.A, A, rtol=1e-12, atol=1e-15)
-        np.testing.assert_allclose(dec.b, b, rtol=1e-12, atol=1e-15)
-        np.testing.assert_allclose(np.concatenate([dec.p_ddot_W, dec.omega_dot_B]), acc,
-                                   rtol=1e-12, atol=1e-12)
-
-
 def test_rank_of_A():
     """rank(A) = 6 with all w_i != 0 ([28] in the paper), lower when one w_i = 0."""
     dec = Decoupling(P)
@@ -296,7 +281,8 @@ def test_fixed_step_integrator_matches_solve_ivp():
     np.testing.assert_allclose(plant.y[:21], y_ref[:21], atol=1e-8)
 
 
-def test_fast_plant_step_matches_reference_step():
+def test_plant_step_matches_reference_step():
+    """The compiled step (when built) against the numpy definition."""
     rng = np.random.default_rng(5)
     a, b = Plant(P), Plant(P)
     for pl in (a, b):
@@ -311,16 +297,18 @@ def test_fast_plant_step_matches_reference_step():
     np.testing.assert_allclose(a.y, b.y, rtol=1e-11, atol=1e-12)
 
 
-def test_fast_tilt_jump_matches_reference():
+def test_compiled_tilt_jump_and_impulse_match_reference():
+    body = Plant(P)._native
+    if body is None:
+        pytest.skip("holofc._native not in use: the plant runs the numpy definition")
     m = VehicleModel(P)
-    from holofc.model.fast_dynamics import ScalarDynamics
-
-    fast = ScalarDynamics(m)
     rng = np.random.default_rng(9)
     for _ in range(20):
         alpha = rng.uniform(-2, 2, 4)
         dad = rng.normal(size=4)
-        y = [0.0] * 25
-        y[13:17] = alpha.tolist()
-        np.testing.assert_allclose(fast.tilt_jump(y, dad.tolist()), m.tilt_jump_domega(alpha, dad),
+        np.testing.assert_allclose(body.tilt_jump(alpha, dad), m.tilt_jump_domega(alpha, dad),
                                    rtol=1e-12, atol=1e-18)
+        L = rng.normal(size=3)
+        np.testing.assert_allclose(body.solve_inertia(alpha, L), m.solve_inertia(alpha, L),
+                                   rtol=1e-12, atol=1e-18)
+

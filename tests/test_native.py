@@ -1,5 +1,5 @@
-"""holofc._native (holofc/_native.c) against the Python float paths it transcribes and
-against the numpy reference model; its argument checking; the HOLOFC_NATIVE switch."""
+"""holofc._native (holofc/_native.c) against the numpy definitions it computes (the
+oracle, and what runs without it); its argument checking; the HOLOFC_NATIVE switch."""
 
 import os
 import platform
@@ -11,9 +11,8 @@ from holofc import native as native_sel
 from holofc.control.tracking import SAT_RANK, ControllerInput, Reference, TrackingController
 from holofc.model.actuators import MotorLoop, ServoDynamics
 from holofc.model.decoupling import Decoupling
-from holofc.model.dynamics import VehicleModel
-from holofc.model.fast_dynamics import ScalarDynamics
-from holofc.model.so3 import exp_so3
+from holofc.model.dynamics import BodyState, JointMotion, VehicleModel
+from holofc.model.so3 import exp_so3, quat_to_R
 from holofc.params import Params
 from holofc.sim.closed_loop import SimConfig, run_sim
 from holofc.sim.plant import IDX, Plant
@@ -21,13 +20,13 @@ from holofc.sim.plant import IDX, Plant
 P = Params()
 SIGMA = np.array([1.0, -1.0, 1.0, -1.0])
 nat = native_sel.native
-needs_native = pytest.mark.skipif(nat is None, reason="HOLOFC_NATIVE=0: Python paths only")
+needs_native = pytest.mark.skipif(nat is None, reason="HOLOFC_NATIVE=0: numpy paths only")
 
 
 def test_native_module_is_built():
     """CI builds it (setup.py); a missing module would silently cost 4-10x in speed."""
     if os.environ.get("HOLOFC_NATIVE") == "0":
-        pytest.skip("HOLOFC_NATIVE=0 selects the Python paths on purpose")
+        pytest.skip("HOLOFC_NATIVE=0 selects the numpy paths on purpose")
     assert nat is not None, "holofc._native did not build or import: see pip's build log"
 
 
@@ -51,23 +50,25 @@ def _random_state(rng, n_extra=True):
 
 
 @needs_native
-def test_rhs_equals_the_float_path():
+def test_rhs_equals_the_reference_model():
     m = VehicleModel(P)
-    fast = ScalarDynamics(m)
     body = Plant(P)._native
     rng = np.random.default_rng(3)
     for _ in range(200):
         y = _random_state(rng)
         ad, add, wbd = (rng.normal(scale=s, size=4) for s in (3.0, 50.0, 5e3))
-        out_py = [0.0] * 13
-        fast.rhs(y.tolist(), ad.tolist(), add.tolist(), wbd.tolist(), out_py)
         out_c = np.zeros(13)
         body.rhs(y, ad, add, wbd, out_c)
-        np.testing.assert_allclose(out_c, out_py, rtol=1e-14, atol=1e-14)
+        st = BodyState(y[IDX.p], y[IDX.v], quat_to_R(y[IDX.q]), y[IDX.omega])
+        p_dd, om_d = m.accelerations(st, y[IDX.alpha], y[IDX.wbar], JointMotion(ad, add, wbd))
+        np.testing.assert_allclose(out_c[3:6], p_dd, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(out_c[10:13], om_d, rtol=1e-12,
+                                   atol=1e-12 * np.abs(om_d).max())
+        np.testing.assert_array_equal(out_c[:3], y[IDX.v])
         # and the tilt-rate jump
         d = rng.normal(size=4)
         np.testing.assert_allclose(body.tilt_jump(y[IDX.alpha], d),
-                                   fast.tilt_jump(y.tolist(), d.tolist()), rtol=1e-14,
+                                   m.tilt_jump_domega(y[IDX.alpha], d), rtol=1e-12,
                                    atol=1e-18)
 
 
@@ -81,9 +82,18 @@ def _realistic_plant():
 
 @needs_native
 @pytest.mark.parametrize("realistic", [False, True])
-def test_step_equals_the_float_path(realistic):
-    """Whole RK4 steps: the compiled step against the Python float step (the Plant with its
-    native body removed), inputs that drive the servo into its rate limit and end stops."""
+def test_step_equals_the_reference_step(realistic, monkeypatch):
+    """Whole RK4 steps: the compiled step against the numpy step (the Plant with its
+    native body removed), inputs that drive the servo into its rate limit and end stops.
+    The numpy derivative normalizes each RK4 stage's quaternion before it makes R of it,
+    the compiled one takes it as it is (1e-8 apart per step at the rates flown here, far
+    inside RK4's own error): here the numpy plant takes it as it is too, and each step
+    starts both from the compiled state, so that what is compared is one step's rounding."""
+    import holofc.sim.plant as plant_mod
+    from holofc.model.so3 import quat_to_R_rows
+
+    monkeypatch.setattr(plant_mod, "quat_to_R",
+                        lambda q: np.array(quat_to_R_rows(*map(float, q))).reshape(3, 3))
     rng = np.random.default_rng(11)
     plants = [(_realistic_plant() if realistic else Plant(P)) for _ in range(2)]
     c, py = plants
@@ -93,6 +103,7 @@ def test_step_equals_the_float_path(realistic):
                      [0.3, -0.2, 0.4], [0.4, -0.3, 1.5, -0.1], SIGMA * 470.0)
     saturated = 0
     for k in range(1500):
+        py.y[:] = c.y
         if realistic:
             u = rng.uniform(-2.5, 2.5, 4) if k % 250 == 0 else c.servo_u
             cmd = rng.uniform(300.0, 800.0, 4)
@@ -107,7 +118,7 @@ def test_step_equals_the_float_path(realistic):
                 pl.set_ideal_inputs(wd, wa)
         for pl in plants:
             pl.step(0.002, substeps=2 if k % 2 else 1)
-    np.testing.assert_allclose(c.y, py.y, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(c.y, py.y, rtol=1e-12, atol=1e-12, err_msg=f"step {k}")
     if realistic:
         assert saturated > 0, "the inputs never reached an end stop: the test lost its point"
 
@@ -135,7 +146,7 @@ def test_decoupling_equals_the_reference():
 
 @needs_native
 @pytest.mark.parametrize("weighting", ["w_rest", "unweighted"])
-def test_weighted_solve_equals_python_and_pinv(weighting):
+def test_weighted_solve_equals_lapack_and_pinv(weighting):
     params = P.replace(controller=P.controller.replace(weighting=weighting))
     ctrl = TrackingController(params)
     d = Decoupling(params)
@@ -251,7 +262,7 @@ def test_copied_decoupling_writes_its_own_outputs():
     twin = copy.deepcopy(d)
     ref = Decoupling(P)
     ref.update(np.full(4, 0.3), SIGMA * 2.5e5, np.eye(3), np.zeros(3))
-    updates = [twin.update_fast] + ([twin.update_native] if twin._native is not None else [])
+    updates = [twin.update] + ([twin.update_native] if twin._native is not None else [])
     for update in updates:
         twin.A[:] = 0.0
         update(np.full(4, 0.3), SIGMA * 2.5e5, np.eye(3), np.zeros(3))
@@ -260,7 +271,7 @@ def test_copied_decoupling_writes_its_own_outputs():
 
 
 def _flown_pair(weighting="w_rest", limits=True):
-    """Two controllers, compiled law and Python law, and a state along the eight."""
+    """Two controllers, compiled law and numpy law, and a state along the eight."""
     params = P.replace(controller=P.controller.replace(weighting=weighting))
     c = TrackingController(params, limits=limits)
     with native_sel.python_paths():
@@ -272,10 +283,10 @@ def _flown_pair(weighting="w_rest", limits=True):
 @needs_native
 @pytest.mark.parametrize("weighting,limits", [("w_rest", True), ("unweighted", True),
                                               ("w_rest", False)])
-def test_law_step_equals_the_python_law(weighting, limits):
+def test_law_step_equals_the_numpy_law(weighting, limits):
     """Whole controller steps along random states, references and live changes of the
     gains and of H's weights: the compiled law (Law.control: input side, solve, output
-    side) equals _law_inputs_py and the Python output side, saturation flags included
+    side) equals _law_inputs (numpy) and the Python output side, saturation flags included
     (spins pushed to their limits every 50 steps)."""
     from holofc.control.nullspace import NullspaceCost
     from holofc.control.trajectory import eight_shape

@@ -103,8 +103,8 @@ def test_mass_and_thrust_scales_change_the_hover_acceleration_as_newton_says():
     """Nominal hover thrust m g: with true mass s_m m and thrust s_T T, a_z = g (s_T/s_m - 1)."""
     r = Realism().with_value("body.mass_scale", 1.05).with_value("propeller.thrust_scale", 0.97)
     w, P = _hover_world(r)
-    k = [0.0] * 25
-    w.plant._stage(w.plant.y.tolist(), k)
+    k = np.zeros(25)
+    w.plant.derivative(w.plant.y, k)
     assert k[5] == pytest.approx(P.vehicle.gravity_m_s2 * (0.97 / 1.05 - 1.0), rel=1e-9)
 
 
@@ -121,8 +121,8 @@ def test_per_propeller_thrust_errors_give_the_torque_of_their_arms():
     tau = np.array([L * (f[1] - f[3]), L * (f[2] - f[0]), 0.0])
     m = w.plant.model
     J = m.total_inertia(m.rotors.axes(np.zeros(4))[0])
-    k = [0.0] * 25
-    w.plant._stage(w.plant.y.tolist(), k)
+    k = np.zeros(25)
+    w.plant.derivative(w.plant.y, k)
     expected = np.linalg.solve(J, tau)
     assert np.allclose(k[10:12], expected[:2], rtol=1e-9, atol=1e-12)
 
@@ -137,8 +137,8 @@ def test_com_offset_moves_the_arms_and_the_marker_origin():
     # equal thrusts about an offset CoM: torque = -c x F (F = total thrust along Z_B)
     F = np.array([0.0, 0.0, P.vehicle.mass_kg * P.vehicle.gravity_m_s2])
     pl.set_state(np.zeros(3), np.zeros(3), np.eye(3), np.zeros(3), np.zeros(4), pl.wbar)
-    k = [0.0] * 25
-    pl._stage(pl.y.tolist(), k)
+    k = np.zeros(25)
+    pl.derivative(pl.y, k)
     m = pl.model
     J = m.total_inertia(m.rotors.axes(np.zeros(4))[0])
     tau = -np.cross(np.array(c), F)

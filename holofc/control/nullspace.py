@@ -56,24 +56,3 @@ class NullspaceCost:
             out[:] = g
             return out
         return g
-
-    # float versions for the 500 Hz step (4 entries: numpy's per-call cost dominates)
-    def _h1(self, a: float) -> float:
-        if a <= self.w_rest:
-            return self.k_h1 * math.tan(max(self.gamma1 * a + self.gamma2, self._x_floor)) ** 2
-        return self.k_h2 * (a - self.w_rest) ** 2
-
-    def H_list(self, w) -> float:
-        return sum(self._h1(abs(wi)) for wi in w)
-
-    def grad_list(self, w) -> list[float]:
-        out = []
-        for wi in w:
-            a = abs(wi)
-            if a <= self.w_rest:
-                t = math.tan(max(self.gamma1 * a + self.gamma2, self._x_floor))
-                g = self.k_h1 * 2.0 * t * (1.0 + t * t) * self.gamma1
-            else:
-                g = 2.0 * self.k_h2 * (a - self.w_rest)
-            out.append(g if wi >= 0 else -g)
-        return out

@@ -142,13 +142,12 @@ class TrackingController:
         self._nu = np.zeros(6)
         self._zb = np.zeros(2 * n)
         self._s_inv_w = 1.0 / w_scale
-        self._omega_stack = np.zeros((3, 3))
         self.sigma_l = self.sigma.tolist()
         self._nu_b = np.zeros(6)
         self._rhs = np.zeros(2 * n)
         self._u = np.zeros(2 * n)
-        # the compiled input side of the law when built (Law.step = _law_inputs_py in C,
-        # its solve holofc._native.weighted_solve = _solve_qr)
+        # the compiled law when built (Law.step = _law_inputs in C, its solve
+        # holofc._native.weighted_solve = _solve_qr); else the numpy definition below
         self._law = self._make_law()
         self.reset()
 
@@ -217,8 +216,8 @@ class TrackingController:
     def step(self, dt: float, ref: Reference, x: ControllerInput) -> ControlOutput:
         """One control step; returns self.out (overwritten by the next step).
 
-        Scalar Python where the vectors have 3 or 4 entries (numpy costs ~1 us a call
-        there); numpy for the 6x8 algebra.
+        One compiled call when holofc._native is built; else the numpy definition
+        (_law_inputs, _solve_qr) and the output side below on floats.
         """
         m = self.model
         out = self.out
@@ -244,9 +243,8 @@ class TrackingController:
                 out.H = H
                 return out
         else:
-            if self.use_measured_spin:
-                self._w_eval = w_eval.tolist()
-            info = self._law_inputs_py(ref, x)
+            self._w_eval = np.array(w_eval, dtype=float)
+            info = self._law_inputs(ref, x)
         zb = self._zb
         sat = 0
         if info == 0:
@@ -313,7 +311,7 @@ class TrackingController:
         out.w_dot[:] = w_dot
         out.w_alpha[:] = w_alpha
         out.saturation = sat
-        out.H = self.cost.H_list(w_new) if self._law is None else self._law.H(w_new)
+        out.H = self.cost.H(np.array(w_new)) if self._law is None else self._law.H(w_new)
         return out
 
     def _count(self, sat: int) -> None:
@@ -327,42 +325,30 @@ class TrackingController:
         if sat & SAT_SPIN_HIGH:
             c.spin_high += 1
 
-    def _law_inputs_py(self, ref: Reference, x: ControllerInput) -> int:
-        """(16)-(20), (23) up to the solve, on floats: A, b, (24) into the model, nu - b,
+    def _law_inputs(self, ref: Reference, x: ControllerInput) -> int:
+        """(16)-(20), (23) up to the solve, in numpy: A, b, (24) into the model, nu - b,
         S^-1 z and u into self._nu_b, self._zb, self._u, e_P and e_R into self.out.
-        Returns the solver's info. holofc._native.Law.step is the same code in C."""
-        Kp1, Kp2, Kp3, Kw1, Kw2, Kw3, k_H = self._K
+        Returns the solver's info. holofc._native.Law.step is the same law in C."""
+        Kp1, Kp2, Kp3, Kw1, Kw2, Kw3 = (np.asarray(k) for k in self._K[:6])
+        k_H = self._K[6]
         m = self.model
         n = self.n
         w = self._w_eval
         R = x.R_WB
-        m.update_fast(x.alpha_rad, w, R, x.omega_B)
+        m.update(x.alpha_rad, w, R, x.omega_B)
         # (18): position, with p_dd from (24)
-        pd, vd, ad, jd = ref.p_W.tolist(), ref.v_W.tolist(), ref.a_W.tolist(), ref.j_W.tolist()
-        p, v, pdd = x.p_W.tolist(), x.v_W.tolist(), m.p_ddot_W.tolist()
+        e_p = ref.p_W - x.p_W
         nu = self._nu
-        e_p = [pd[i] - p[i] for i in range(3)]
-        for i in range(3):
-            nu[i] = (jd[i] + Kp1[i] * (ad[i] - pdd[i]) + Kp2[i] * (vd[i] - v[i])
-                     + Kp3[i] * e_p[i])
+        nu[:3] = ref.j_W + Kp1 * (ref.a_W - m.p_ddot_W) + Kp2 * (ref.v_W - x.v_W) + Kp3 * e_p
         # (19)-(20): orientation on SO(3); omega_d and derivatives expressed in B
         R_BD = R.T @ ref.R_WD
-        E = R_BD.tolist()
-        e_R = (0.5 * (E[2][1] - E[1][2]), 0.5 * (E[0][2] - E[2][0]), 0.5 * (E[1][0] - E[0][1]))
-        self._omega_stack[:, 0] = ref.omega_ddot_D
-        self._omega_stack[:, 1] = ref.omega_dot_D
-        self._omega_stack[:, 2] = ref.omega_D
-        W = (R_BD @ self._omega_stack).tolist()
-        od, om = m.omega_dot_B.tolist(), x.omega_B.tolist()
-        for i in range(3):
-            nu[3 + i] = (W[i][0] + Kw1[i] * (W[i][1] - od[i]) + Kw2[i] * (W[i][2] - om[i])
-                         + Kw3[i] * e_R[i])
+        E = R_BD - R_BD.T
+        e_R = 0.5 * np.array([E[2, 1], E[0, 2], E[1, 0]])
+        nu[3:] = (R_BD @ ref.omega_ddot_D + Kw1 * (R_BD @ ref.omega_dot_D - m.omega_dot_B)
+                  + Kw2 * (R_BD @ ref.omega_D - x.omega_B) + Kw3 * e_R)
         # (23): z = -k_H [grad H; 0], and its weighted image S^-1 z
-        gH = self.cost.grad_list(w)
         zb = self._zb
-        s_inv = self._s_inv_w
-        for i in range(n):
-            zb[i] = -k_H * gH[i] * s_inv
+        zb[:n] = -k_H * self.cost.grad(w) * self._s_inv_w
         # (16) with weighting S
         np.subtract(nu, m.b, out=self._nu_b)
         self.out.e_P_W[:] = e_p

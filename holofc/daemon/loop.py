@@ -202,10 +202,10 @@ class Daemon:
         from holofc import native
 
         if not native.native_enabled():
-            # flies, slower: ~2.6x the compiled tick's instructions (README, "Install")
+            # flies, slower: ~3.6x the compiled tick's instructions (README, "Install")
             log.warning("holofc._native is not in use (not built, or HOLOFC_NATIVE=0): the "
-                        "tick runs the Python paths, ~1.1M instructions against ~0.42M")
-            self._event("native", "holofc._native not in use: Python paths")
+                        "tick runs the numpy definitions, ~1.5M instructions against ~0.41M")
+            self._event("native", "holofc._native not in use: numpy paths")
         try:
             await self._done
         finally:

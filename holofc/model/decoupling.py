@@ -18,8 +18,6 @@ Everything here is preallocated: the controller calls it 500 times a second.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from holofc import native as _native_sel
@@ -46,14 +44,14 @@ class Decoupling:
         self._O = self.rotors.O
         self._sigma = self.rotors.sigma
         rs = self.rotors
-        # per-rotor constants as floats for update_fast
+        # per-rotor constants as floats for the compiled update
         self._consts = [(tuple(rs.z0[:, i]), tuple(rs.y0[:, i]), tuple(rs.O_z0[:, i]),
                          tuple(rs.O_y0[:, i]), float(rs.sigma[i])) for i in range(n)]
         self._cT = tuple(float(c) for c in self.maps.c_T)
         self._cQ = tuple(float(c) * self.maps.drag_sign for c in self.maps.c_Q)
         self._IBi = tuple(float(self.I_B_inv[i, i]) for i in range(3))
-        self._A_rows = [[0.0] * (2 * n) for _ in range(6)]
-        # compiled update when built (the controller's Law calls it from C)
+        # compiled update when built (the controller's Law calls it from C); without it
+        # the controller runs update() below
         self._native = self._make_native()
 
     def _views(self) -> None:
@@ -129,87 +127,5 @@ class Decoupling:
         self.omega_dot_B[:] = self.I_B_inv @ tau_B  # (24), second row
 
     def update_native(self, alpha, w, R_WB, omega_B) -> None:
-        """update_fast() in C (holofc._native; tests pin the two together)."""
+        """update() in C (holofc._native; tests pin the two together)."""
         self._native.update(alpha, w, R_WB, omega_B, self._buf)
-
-    def update_fast(self, alpha, w, R_WB, omega_B) -> None:
-        """update() on floats: the same equations, ~4x cheaper (tests pin them together).
-
-        alpha, w: sequences of floats; R_WB: 3x3 array; omega_B: 3 floats.
-        """
-        # numpy scalars would make every float operation below ~10x dearer
-        if isinstance(alpha, np.ndarray):
-            alpha = alpha.tolist()
-        if isinstance(w, np.ndarray):
-            w = w.tolist()
-        if isinstance(omega_B, np.ndarray):
-            omega_B = omega_B.tolist()
-        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R_WB.tolist()
-        c3, c2, c1 = self._cT
-        d3, d2, d1 = self._cQ
-        ix, iy, iz = self._IBi
-        im = 1.0 / self.mass_kg
-        n = self.rotors.n
-        rows = self._A_rows
-        A0, A1, A2, A3, A4, A5 = rows
-        Fx = Fy = Fz = Tx = Ty = Tz = 0.0
-        for i, (z0, y0, oz0, oy0, sg) in enumerate(self._consts):
-            c, s = math.cos(alpha[i]), math.sin(alpha[i])
-            wi = w[i]
-            a = abs(wi)
-            sgn = 1.0 if wi >= 0.0 else -1.0
-            st = sg * sgn * ((c3 * a + c2) * a + c1) * a          # sigma t(w), (25)
-            skf = sg * ((3.0 * c3 * a + 2.0 * c2) * a + c1)       # sigma k_f(w)
-            d = sgn * ((d3 * a + d2) * a + d1) * a                # d(w), (26)
-            km = (3.0 * d3 * a + 2.0 * d2) * a + d1               # k_m(w)
-            zx = z0[0] * c + y0[0] * s
-            zy = z0[1] * c + y0[1] * s
-            zz = z0[2] * c + y0[2] * s
-            dzx = y0[0] * c - z0[0] * s
-            dzy = y0[1] * c - z0[1] * s
-            dzz = y0[2] * c - z0[2] * s
-            ozx = oz0[0] * c + oy0[0] * s
-            ozy = oz0[1] * c + oy0[1] * s
-            ozz = oz0[2] * c + oy0[2] * s
-            odx = oy0[0] * c - oz0[0] * s
-            ody = oy0[1] * c - oz0[1] * s
-            odz = oy0[2] * c - oz0[2] * s
-            Fx += st * zx
-            Fy += st * zy
-            Fz += st * zz
-            Tx += st * ozx - d * zx
-            Ty += st * ozy - d * zy
-            Tz += st * ozz - d * zz
-            # columns of A (14): w_dot part (i), w_alpha part (n + i)
-            ux, uy, uz = zx * skf * im, zy * skf * im, zz * skf * im
-            A0[i] = r00 * ux + r01 * uy + r02 * uz
-            A1[i] = r10 * ux + r11 * uy + r12 * uz
-            A2[i] = r20 * ux + r21 * uy + r22 * uz
-            A3[i] = ix * (ozx * skf - zx * km)
-            A4[i] = iy * (ozy * skf - zy * km)
-            A5[i] = iz * (ozz * skf - zz * km)
-            ux, uy, uz = dzx * st * im, dzy * st * im, dzz * st * im
-            j = n + i
-            A0[j] = r00 * ux + r01 * uy + r02 * uz
-            A1[j] = r10 * ux + r11 * uy + r12 * uz
-            A2[j] = r20 * ux + r21 * uy + r22 * uz
-            A3[j] = ix * (odx * st - dzx * d)
-            A4[j] = iy * (ody * st - dzy * d)
-            A5[j] = iz * (odz * st - dzz * d)
-        self.A[:] = rows
-        wx, wy, wz = omega_B
-        cx, cy, cz = wy * Fz - wz * Fy, wz * Fx - wx * Fz, wx * Fy - wy * Fx
-        b = self.b
-        b[0] = (r00 * cx + r01 * cy + r02 * cz) * im
-        b[1] = (r10 * cx + r11 * cy + r12 * cz) * im
-        b[2] = (r20 * cx + r21 * cy + r22 * cz) * im
-        b[3] = b[4] = b[5] = 0.0
-        pdd = self.p_ddot_W
-        g = self.g_W
-        pdd[0] = g[0] + (r00 * Fx + r01 * Fy + r02 * Fz) * im
-        pdd[1] = g[1] + (r10 * Fx + r11 * Fy + r12 * Fz) * im
-        pdd[2] = g[2] + (r20 * Fx + r21 * Fy + r22 * Fz) * im
-        od = self.omega_dot_B
-        od[0], od[1], od[2] = ix * Tx, iy * Ty, iz * Tz
-        self.F_B[:] = (Fx, Fy, Fz)
-        self.tau_B[:] = (Tx, Ty, Tz)

@@ -102,6 +102,11 @@ class VehicleModel:
         return -np.linalg.solve(self.total_inertia(z),
                                 self.I_P[0] * (self.rotors.x @ delta_alpha_dot))
 
+    def solve_inertia(self, alpha, b) -> np.ndarray:
+        """J(alpha)^-1 b: the body-rate change of an angular impulse b (body frame)."""
+        z, _ = self.rotors.axes(alpha)
+        return np.linalg.solve(self.total_inertia(z), b)
+
     def thrust_N(self, wbar):
         """f_i along Z_Pi (3), (25) (times each rotor's thrust_scale, 1 unless a
         realism profile says otherwise)."""

@@ -24,7 +24,6 @@ import numpy as np
 
 from holofc import native as native_sel
 from holofc.model.dynamics import BodyState, JointMotion, VehicleModel
-from holofc.model.fast_dynamics import ScalarDynamics
 from holofc.model.so3 import R_to_quat, quat_to_R
 from holofc.params import Params
 
@@ -64,8 +63,6 @@ class Plant:
                 aero = RotorAero(params.aero)
             model = VehicleModel(params, aero=aero)
         self.model = model
-        # the scalar fast path has no aero terms: use the numpy reference with them
-        self._use_reference = model.aero is not None
         self.realistic = realistic
         self.servo = servo    # holofc.model.actuators.ServoDynamics (realistic)
         self.motor = motor    # holofc.model.actuators.MotorLoop (realistic)
@@ -92,13 +89,10 @@ class Plant:
         self._body = BodyState(np.zeros(3), np.zeros(3), np.eye(3), np.zeros(3))
         self._k = [np.zeros(IDX.N) for _ in range(4)]
         self._ytmp = np.zeros(IDX.N)
-        self._fast = ScalarDynamics(self.model)
-        # the compiled RK4 step (holofc._native) when built; else the float path below
-        self._native = None if self._use_reference else self._native_body()
-        self._n = n
-        self._zeros_l = [0.0] * n
-        self._w_alpha_l = [0.0] * n
-        self._w_dot_l = [0.0] * n
+        # the compiled RK4 step (holofc._native) when built; else, and with the aero
+        # terms or a non-diagonal I_B (which the compiled body has not), the numpy
+        # definition (step_reference)
+        self._native = self._native_body()
 
     # copies and pickles rebuild the compiled body from the constants (the emulator
     # deep-copies its plant for the warm-up)
@@ -111,13 +105,27 @@ class Plant:
         self.__dict__.update(state)
         self._native = self._native_body() if state["_native"] else None
 
+    @property
+    def _use_reference(self) -> bool:
+        return self._native is None
+
     def _native_body(self):
         nat = native_sel.native
-        if nat is None:
+        m = self.model
+        I_B = m.I_B
+        if nat is None or m.aero is not None or np.any(I_B != np.diag(np.diag(I_B))):
             return None
-        f = self._fast
-        body = nat.Body(f.rotors, (f.Ixx, f.Iyy, f.Izz), (f.IBx, f.IBy, f.IBz), f.inv_m, f.g,
-                        f.cT, f.cQ)
+        rs = m.rotors
+        # one flat tuple of floats per rotor: X_Pi, z0, y0, O x z0, O x y0, and the
+        # thrust's factor sigma_i (times the rotor's thrust_scale, 1 for the nominal model)
+        rotors = [tuple(float(v) for v in (*rs.x[:, i], *rs.z0[:, i], *rs.y0[:, i],
+                                           *rs.O_z0[:, i], *rs.O_y0[:, i],
+                                           rs.sigma[i] * rs.thrust_scale[i]))
+                  for i in range(rs.n)]
+        body = nat.Body(rotors, tuple(float(v) for v in m.I_P),
+                        tuple(float(I_B[i, i]) for i in range(3)), 1.0 / m.mass_kg,
+                        -float(m.g_W[2]), tuple(float(c) for c in m.maps.c_T),
+                        tuple(float(c) * m.maps.drag_sign for c in m.maps.c_Q))
         if self.realistic:
             sv, mo = self.servo, self.motor
             body.set_servo(sv.b1, sv.b0, sv.a1, sv.a0, sv.rate_max_rad_s, sv.alpha_min_rad,
@@ -223,7 +231,7 @@ class Plant:
         """Add a force and a torque held over the coming step as their impulses (N s in W,
         N m s in B): v jumps by I/m, omega_B by J(alpha)^-1 L. First-order splitting of a
         slowly varying disturbance (wind gusts), exact in the limit of short steps; the
-        compiled and float RK4 paths carry no external wrench."""
+        compiled RK4 step carries no external wrench."""
         y = self.y
         m = self.model.mass_kg
         ix, iy, iz = impulse_W
@@ -232,7 +240,10 @@ class Plant:
         y[5] += iz / m
         lx, ly, lz = (float(v) for v in angular_impulse_B)
         if lx or ly or lz:
-            dw = self._fast.solve_inertia(y[IDX.alpha].tolist(), lx, ly, lz)
+            if self._native is not None:
+                dw = self._native.solve_inertia(y[IDX.alpha], (lx, ly, lz))
+            else:
+                dw = self.model.solve_inertia(y[IDX.alpha], np.array([lx, ly, lz]))
             y[10] += dw[0]
             y[11] += dw[1]
             y[12] += dw[2]
@@ -246,13 +257,8 @@ class Plant:
             y = self.y
             if self._use_reference:
                 y[IDX.omega] += self.model.tilt_jump_domega(y[IDX.alpha], delta_alpha_dot)
-            elif self._native is not None:
-                dw = self._native.tilt_jump(y[IDX.alpha], delta_alpha_dot)
-                y[10] += dw[0]
-                y[11] += dw[1]
-                y[12] += dw[2]
             else:
-                dw = self._fast.tilt_jump(y.tolist(), list(delta_alpha_dot))
+                dw = self._native.tilt_jump(y[IDX.alpha], delta_alpha_dot)
                 y[10] += dw[0]
                 y[11] += dw[1]
                 y[12] += dw[2]
@@ -280,64 +286,16 @@ class Plant:
             out[IDX.x2] = 0.0
         return out
 
-    def _stage(self, yl: list, out: list) -> None:
-        """Scalar right-hand side for the RK4 stages (ScalarDynamics + actuators)."""
-        n = self._n
-        if self.realistic:
-            a = np.array(yl[13:13 + n])
-            ad, add, x2d = self.servo.derivatives(a, np.array(yl[21:21 + n]), self.servo_u)
-            wd = self.motor.derivatives(np.array(yl[17:17 + n]), self.motor_cmd)
-            ad, add, x2d, wd = ad.tolist(), add.tolist(), x2d.tolist(), wd.tolist()
-        else:
-            ad = self._w_alpha_l
-            add = self._zeros_l
-            x2d = self._zeros_l
-            wdot = self._w_dot_l
-            wd = [wdot[i] / (2.0 * max(abs(yl[17 + i]), 1e-6)) for i in range(n)]
-        self._fast.rhs(yl, ad, add, wd, out)
-        out[13:13 + n] = ad
-        out[17:17 + n] = wd
-        if self.realistic:
-            out[21:21 + n] = x2d
-
     def step(self, dt: float, substeps: int = 1) -> None:
         """Advance dt with `substeps` classical RK4 steps; inputs held."""
         if self._use_reference:
             self.step_reference(dt, substeps)
             return
-        if self._native is not None:
-            if self.realistic:
-                self._native.step(self.y, self.servo_u, self.motor_cmd, dt, substeps, True)
-                self._clamp_end_stops()
-            else:
-                self._native.step(self.y, self.w_alpha, self.w_dot, dt, substeps, False)
-            self._ground_contact(dt)
-            self.t_s += dt
-            return
-        h = dt / substeps
-        self._w_alpha_l = self.w_alpha.tolist()
-        self._w_dot_l = self.w_dot.tolist()
-        N = IDX.N if self.realistic else IDX.x2.start   # x2 is idle without the servo model
-        y = self.y.tolist()[:N]
-        k1, k2, k3, k4 = ([0.0] * IDX.N for _ in range(4))
-        f = self._stage
-        r = range(N)
-        for _ in range(substeps):
-            h2 = 0.5 * h
-            f(y, k1)
-            f([y[i] + h2 * k1[i] for i in r], k2)
-            f([y[i] + h2 * k2[i] for i in r], k3)
-            f([y[i] + h * k3[i] for i in r], k4)
-            h6 = h / 6.0
-            y = [y[i] + h6 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i]) for i in r]
-            nq = 1.0 / math.sqrt(y[6] * y[6] + y[7] * y[7] + y[8] * y[8] + y[9] * y[9])
-            y[6] *= nq
-            y[7] *= nq
-            y[8] *= nq
-            y[9] *= nq
-        self.y[:N] = y
         if self.realistic:
+            self._native.step(self.y, self.servo_u, self.motor_cmd, dt, substeps, True)
             self._clamp_end_stops()
+        else:
+            self._native.step(self.y, self.w_alpha, self.w_dot, dt, substeps, False)
         self._ground_contact(dt)
         self.t_s += dt
 
@@ -366,17 +324,13 @@ class Plant:
             body.R_WB, body.omega_B = quat_to_R(y[IDX.q]), y[IDX.omega]
             z_ddot = self.model.accelerations(body, y[IDX.alpha], y[IDX.wbar],
                                               self.joint_motion())[0][2]
-        elif self._native is not None:
+        else:
             k = self._k[0]
             if self.realistic:
                 self._native.derivative(y, self.servo_u, self.motor_cmd, True, k)
             else:
                 self._native.derivative(y, self.w_alpha, self.w_dot, False, k)
             z_ddot = k[5]
-        else:
-            out = self._k[0].tolist()
-            self._stage(y.tolist(), out)
-            z_ddot = out[5]
         if y[5] < 0.0:
             # touchdown: the gear stops the descent (inelastic), whatever the thrust does
             y[2] = self.ground_z_m
@@ -407,7 +361,8 @@ class Plant:
         y[IDX.omega] = R.T @ (axis * (rate / s))     # omega_B (body frame)
 
     def step_reference(self, dt: float, substeps: int = 1) -> None:
-        """The same RK4 step on the numpy reference model (tests compare the two)."""
+        """The RK4 step on the numpy definition (VehicleModel): what runs without
+        holofc._native, and what tests compare the compiled step with."""
         h = dt / substeps
         y, yt = self.y, self._ytmp
         k1, k2, k3, k4 = self._k
