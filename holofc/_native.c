@@ -400,6 +400,27 @@ static PyObject *Body_rhs(BodyObject *self, PyObject *const *args, Py_ssize_t na
     Py_RETURN_NONE;
 }
 
+/* Z = sum_i z_i z_i^T (upper triangle xx xy xz yy yz zz), z_i the propeller axis at tilt
+ * alpha_i: the propellers' share of the body inertia J(alpha) that solve_J inverts */
+static void tilt_axes_outer(const BodyObject *self, const double *alpha, double Z[6])
+{
+    for (int k = 0; k < 6; k++)
+        Z[k] = 0.0;
+    for (int i = 0; i < self->n; i++) {
+        const double *z0 = self->z0[i], *y0 = self->y0[i];
+        double c = cos(alpha[i]), s = sin(alpha[i]);
+        double zx = z0[0] * c + y0[0] * s;
+        double zy = z0[1] * c + y0[1] * s;
+        double zz = z0[2] * c + y0[2] * s;
+        Z[0] += zx * zx;
+        Z[1] += zx * zy;
+        Z[2] += zx * zz;
+        Z[3] += zy * zy;
+        Z[4] += zy * zz;
+        Z[5] += zz * zz;
+    }
+}
+
 /* tilt_jump(alpha, delta_alpha_dot) -> (dwx, dwy, dwz):  J d_omega = -I_xx sum X_Pi d_ad */
 static PyObject *Body_tilt_jump(BodyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
@@ -411,23 +432,14 @@ static PyObject *Body_tilt_jump(BodyObject *self, PyObject *const *args, Py_ssiz
         read_doubles(args[1], d, n, "delta_alpha_dot") < 0)
         return NULL;
     double Ixx = self->Ixx, bx = 0, by = 0, bz = 0;
-    double Z[6] = {0, 0, 0, 0, 0, 0};
     for (int i = 0; i < n; i++) {
-        const double *X = self->X[i], *z0 = self->z0[i], *y0 = self->y0[i];
-        double c = cos(alpha[i]), s = sin(alpha[i]);
-        double zx = z0[0] * c + y0[0] * s;
-        double zy = z0[1] * c + y0[1] * s;
-        double zz = z0[2] * c + y0[2] * s;
+        const double *X = self->X[i];
         bx -= Ixx * X[0] * d[i];
         by -= Ixx * X[1] * d[i];
         bz -= Ixx * X[2] * d[i];
-        Z[0] += zx * zx;
-        Z[1] += zx * zy;
-        Z[2] += zx * zz;
-        Z[3] += zy * zy;
-        Z[4] += zy * zz;
-        Z[5] += zz * zz;
     }
+    double Z[6];
+    tilt_axes_outer(self, alpha, Z);
     double x[3];
     solve_J(self, Z, bx, by, bz, x);
     return Py_BuildValue("(ddd)", x[0], x[1], x[2]);
@@ -443,20 +455,8 @@ static PyObject *Body_solve_inertia(BodyObject *self, PyObject *const *args, Py_
     double alpha[MAXR], b[3];
     if (read_doubles(args[0], alpha, n, "alpha") < 0 || read_doubles(args[1], b, 3, "b") < 0)
         return NULL;
-    double Z[6] = {0, 0, 0, 0, 0, 0};
-    for (int i = 0; i < n; i++) {
-        const double *z0 = self->z0[i], *y0 = self->y0[i];
-        double c = cos(alpha[i]), s = sin(alpha[i]);
-        double zx = z0[0] * c + y0[0] * s;
-        double zy = z0[1] * c + y0[1] * s;
-        double zz = z0[2] * c + y0[2] * s;
-        Z[0] += zx * zx;
-        Z[1] += zx * zy;
-        Z[2] += zx * zz;
-        Z[3] += zy * zy;
-        Z[4] += zy * zz;
-        Z[5] += zz * zz;
-    }
+    double Z[6];
+    tilt_axes_outer(self, alpha, Z);
     double x[3];
     solve_J(self, Z, b[0], b[1], b[2], x);
     return Py_BuildValue("(ddd)", x[0], x[1], x[2]);
