@@ -422,7 +422,7 @@ def _bar(k: int, n: int, t0: float) -> None:
 # -- holofc campaign (options: holofc.cli) ----------------------------------------------------
 def cmd_campaign(args, params) -> int:
     from holofc.params import ParamError
-    from holofc.sim.fw_build import FirmwareUnavailableError, missing
+    from holofc.sim.fw_build import INSTALL_HINT, missing
 
     boards, realism = args.boards, args.realism
     if realism is not None:
@@ -434,8 +434,8 @@ def cmd_campaign(args, params) -> int:
             print(f"holofc campaign: {exc}", file=sys.stderr)
             return 2
     if boards == "firmware" and missing("sim"):
-        print(f"holofc campaign: --boards firmware: {FirmwareUnavailableError.__name__}: "
-              f"missing {', '.join(missing('sim'))}", file=sys.stderr)
+        print(f"holofc campaign: --boards firmware needs {', '.join(missing('sim'))}: "
+              f"sudo {INSTALL_HINT}", file=sys.stderr)
         return 1
     if args.only is not None:
         log = None
