@@ -103,3 +103,25 @@ def test_float_paths_match_an_independent_scipy_computation():
     np.testing.assert_allclose(x.R_WB, R_ref, atol=1e-14)
     np.testing.assert_allclose(x.p_W, p[-1] + v_ref * dt, rtol=1e-9, atol=1e-12)
     np.testing.assert_array_equal(x.omega_B, omega)
+
+
+def test_a_pose_captured_before_a_seed_but_after_the_last_pose_is_taken():
+    # dead reckoning seeds the estimate at each tick's time; a pose that comes late is
+    # still newer than the last pose taken: predicted back to from the seed, gated, taken
+    v = np.array((0.3, -0.2, 0.1))
+    est = PoseEstimator()
+    last = feed_line(est, v=v, n=50) - 1 / 200.0
+    t_seed = last + 0.030                      # a 30 ms gap bridged by seeds
+    est.seed(t_seed, v * t_seed, v, np.eye(3))
+    t_pose = last + 0.020                      # captured 10 ms before the seed
+    assert est.on_mocap(t_pose, v * t_pose, Q0)
+    assert est.counters.rejected_out_of_order == 0 and est.counters.after_gap == 1  # > 12.5 ms
+    assert est.t_mocap_s == t_pose             # the estimate is anchored on the pose again
+    x = ControllerInput()
+    est.fill(t_seed, x)
+    np.testing.assert_allclose(x.p_W, v * t_seed, atol=1e-9)
+    # a pose off the seed's prediction by more than the gate is still refused, and the
+    # last pose again is out of order
+    assert not est.on_mocap(t_pose + 0.005, v * (t_pose + 0.005) + (0.5, 0, 0), Q0)
+    assert not est.on_mocap(t_pose, v * t_pose, Q0)
+    assert est.counters.rejected_out_of_order == 1

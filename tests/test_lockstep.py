@@ -105,6 +105,22 @@ def test_one_pose_stamped_an_hour_ahead_changes_nothing(params):
     assert r.outcome == "completed" and r.counters["mocap_rejected"]["stamp"] == 1
 
 
+@pytest.mark.parametrize("lag_s", [0.02, 0.045])
+def test_poses_that_come_late_after_a_gap_are_taken(params, lag_s):
+    """Was (CI on 2fcf51f, the real-time kill and SIGTERM flights): the emulator fell
+    behind, its poses paused and then came lag_s late; dead reckoning bridged the pause
+    and re-seeded the estimator at every tick's time, so every late pose looked older
+    than the estimate and was refused as out of order: no pose for mocap_stale_s, a blind
+    landing with mocap streaming. A pose newer than the last one taken is news, however
+    late (the links refuse beyond 50 ms)."""
+    r = fly(params, scenario="eight", duration=8.0,
+            core_faults=CoreFaults(mocap=(("lag", T_AIR, lag_s, 0.5),)))
+    assert r.outcome == "completed", r.reason
+    assert r.counters["faults"] == []
+    assert r.counters["estimator"]["rejected_out_of_order"] == 0
+    assert r.core.mocap_reseeds >= 1      # dead reckoning bridged the pause, poses took over
+
+
 @pytest.mark.parametrize("step_s", [40.0, -40.0])
 def test_a_step_of_the_mocap_clock_is_followed(params, step_s):
     r = fly(params, core_faults=CoreFaults(mocap=(("clock_step", T_AIR, step_s, 0.0),)))
@@ -283,13 +299,16 @@ def test_an_eight_shorter_than_its_ramp_flies_and_lands(params):
 
 # -- a short campaign ------------------------------------------------------------------------
 def test_a_short_campaign_has_no_defect():
-    from holofc.sim.campaign import run_campaign
+    from holofc.sim.campaign import FAULTS, run_campaign
 
-    rep = run_campaign(50, seed=11, workers=2)
+    # 30 flights of seed 11 draw every one of the 18 fault kinds (holofc.sim.campaign
+    # .FAULTS); the 1000-flight campaign runs with --run-slow
+    rep = run_campaign(30, seed=11, workers=2)
     bad = [(d["index"], d["outcome"], d["reason"], d["allowed"], d["faults"])
            for d in rep["defect_flights"]]
     assert rep["defects"] == 0, bad
-    assert rep["flights"] == 50 and sum(rep["outcomes"].values()) == 50
+    assert rep["flights"] == 30 and sum(rep["outcomes"].values()) == 30
+    assert set(rep["fault_kinds"]) == set(FAULTS)
     assert rep["outcomes"].get("completed", 0) > 0 and rep["outcomes"].get("landed_failsafe", 0) > 0
 
 

@@ -129,7 +129,12 @@ class PoseEstimator:
         if not 0.5 < nq < 1.5:
             c.rejected_invalid += 1
             return False
-        if t_s <= self.t_mocap_s or t_s <= self.t_pose_s:
+        # out of order: not newer than the last pose taken. A seed (dead reckoning
+        # anchors the estimate at each tick's time) is no pose: a pose captured before
+        # it but after the last pose is news, predicted back to from the seed (dt < 0
+        # below, bounded by how late the links let a pose be); refusing it locked mocap
+        # out for as long as the poses came late (tests/test_lockstep.py, "late after")
+        if t_s <= self.t_pose_s:
             c.rejected_out_of_order += 1
             return False
         R = quat_to_R_rows(qw / nq, qx / nq, qy / nq, qz / nq)

@@ -154,6 +154,13 @@ def _stamp(kind):
     return gen
 
 
+def _lag(rng, t):
+    # the poses come lag_s late for d_s (a busy network, a mocap PC behind): the stream
+    # pauses lag_s (< mocap_stale_s), dead reckoning bridges it, then the late poses are
+    # taken (the links take up to 50 ms of lateness)
+    return {"lag_s": _u(rng, 0.005, 0.045), "d_s": _u(rng, 0.1, 1.0)}, "completed", "", 0.0
+
+
 def _simple(params=None):
     def gen(rng, t):
         return dict(params or {}), "completed", "", 0.0
@@ -196,6 +203,7 @@ FAULTS = {
     "clock_step": (1, _stamp("clock_step")),
     "duplicate": (1, _simple()),
     "reorder": (1, _simple()),
+    "mocap_lag": (2, _lag),
     "imu_stall": (2, _imu_stall),
     "ber": (2, _ber),
     "garbage": (1, _garbage),
@@ -280,6 +288,8 @@ def _configure(flight: Flight, log_path: str | None = None, boards: str = "pytho
             core["mocap"].append(("past", t, p["behind_s"], 0.0))
         elif k == "clock_step":
             core["mocap"].append(("clock_step", t, p["step_s"], 0.0))
+        elif k == "mocap_lag":
+            core["mocap"].append(("lag", t, p["lag_s"], p["d_s"]))
         elif k in ("duplicate", "reorder"):
             core["mocap"].append((k, t, 0.0, 0.0))
         elif k == "imu_stall":

@@ -103,6 +103,8 @@ class CoreFaults:
                     future (a = s ahead: one pose stamped in the future, tracking lost),
                     past (a = s behind: one pose stamped in the past),
                     clock_step (a = s: the sender's clock steps by a from t on),
+                    lag (a = s: the poses captured in [t, t + b) leave a s late, as
+                    behind a busy network or a mocap PC that fell behind),
                     duplicate (the pose at t sent twice), reorder (two poses swapped)
     requests        (t, path, payload bytes): extra ground requests (e.g. bad param sets)
     """
@@ -369,6 +371,10 @@ class _MocapFaults:
             if kind == "offset":
                 if t0 <= t_s < t0 + b:
                     out = [(0, _displace(p, a)) for _, p in out]
+                continue
+            if kind == "lag":
+                if t0 <= t_s < t0 + b:
+                    out = [(dt + int(a * 1e9), p) for dt, p in out]
                 continue
             if kind == "clock_step":
                 if t_s >= t0 and not self.clock_step_ns and not getattr(self, "_stepped", 0):
