@@ -287,22 +287,31 @@ def test_a_killed_daemon_stops_the_motors_through_the_boards_timeout(rig_factory
     rig = rig_factory("kill")
     rig.arm()
     assert rig.ask("cmd/fly", {"scenario": "hover", "duration_s": 30.0})["ok"] is True
-    rig.wait(lambda: rig.state() in ("FLYING", "FAILSAFE"), 3, "FLYING")
-    rig.wait(lambda: rig.last().get("phase") == "hover" or flight_ended(rig), 10, "hover phase")
-    # the daemon dies (in flight, unless a stall ended the flight first): the uC board's
-    # 100 ms command timeout stops the motors, counted on emulated time
+    # the daemon dies at the first truth sample that shows the board ARMED with its motors
+    # spinning (the take-off, or a failsafe's landing if a stall of this machine ended the
+    # mission that early: the board's timeout is the same): a later kill would leave a
+    # stall more time to end the flight first (the CI run of 2fcf51f waited for the hover
+    # phase and a 1.2 s stall of the emulator's mocap had landed the vehicle by then)
+    def spinning():
+        tr = rig.truth[-1] if rig.truth else None
+        return (tr is not None and tr.uc_state == UcState.ARMED and min(map(abs, tr.wbar_rad_s)) > 1.0
+                and time.monotonic_ns() - tr.t_ns < 50_000_000 and tr)
+    tr_kill = rig.wait(spinning, 10, "the board ARMED and the motors spinning")
     n0 = len(rig.truth)
-    armed = rig.truth[-1].uc_state == UcState.ARMED
     t_kill = time.monotonic_ns()
     os.kill(rig.daemon.pid, signal.SIGKILL)
     rig.daemon.wait(5)
-    if not armed:
-        pytest.fail(f"the flight had ended before the kill: {rig.tail()}")
-    rig.wait(lambda: any(tr.uc_state == UcState.STOPPED_TIMEOUT for tr in rig.truth[n0:]), 3,
-             "board timeout", daemon_may_exit=True)
-    first = next(tr for tr in rig.truth[n0:] if tr.uc_state == UcState.STOPPED_TIMEOUT)
+    rig.wait(lambda: any(tr.uc_state != UcState.ARMED for tr in rig.truth[n0:]), 3,
+             "the board out of ARMED", daemon_may_exit=True)
+    first = next(tr for tr in rig.truth[n0:] if tr.uc_state != UcState.ARMED)
     dt_ms = (first.t_ns - t_kill) / 1e6
-    print(f"\nmotors stopped {dt_ms:.1f} ms after SIGKILL (first truth sample showing it)")
+    print(f"\nmotors stopped {dt_ms:.1f} ms after SIGKILL (first truth sample showing it; "
+          f"the last one before the kill was {(t_kill - tr_kill.t_ns) / 1e6:.1f} ms old)")
+    # the board timed out: nothing else stops it once the daemon is dead (a STOP the daemon
+    # sent just before would read STOPPED_CMD), and the motors stay stopped
+    assert first.uc_state == UcState.STOPPED_TIMEOUT, first.uc_state
+    time.sleep(0.3)
+    assert all(tr.uc_state == UcState.STOPPED_TIMEOUT for tr in rig.truth[-5:])
     # the board's 100 ms, counted from the last command it read (it dates bytes by when it
     # reads them: an emulator that stalls reads the last ones late, so only the lower
     # bound is exact here; the timing itself is measured in lockstep and under simavr)
@@ -332,8 +341,10 @@ def test_sigterm_in_flight_lands_then_exits_and_talks_to_systemd(rig_factory, tm
         rig.arm()
         assert rig.ask("cmd/fly", {"scenario": "hover", "duration_s": 30.0})["ok"] is True
         rig.wait(lambda: rig.state() in ("FLYING", "FAILSAFE"), 3, "FLYING")
-        rig.wait(lambda: rig.last().get("phase") == "hover" or flight_ended(rig), 10,
-                 "hover phase")
+        # SIGTERM in the hover, or as soon as a failsafe (a stall of this machine) has
+        # taken the flight over: its landing may take longer than the wait
+        rig.wait(lambda: rig.last().get("phase") == "hover" or flight_ended(rig)
+                 or rig.kinds("failsafe"), 10, "hover phase")
         failsafe_first = bool(rig.kinds("failsafe"))  # a stall of this machine, before
         rig.daemon.send_signal(signal.SIGTERM)
         assert rig.daemon.wait(20) == 0
@@ -351,8 +362,12 @@ def test_sigterm_in_flight_lands_then_exits_and_talks_to_systemd(rig_factory, tm
         reader.join(2)
         notify.close()
     assert msgs[0].startswith("READY=1")
-    assert msgs.count("WATCHDOG=1") >= 10  # every 0.5 s of ticks, from the loop
+    # every 0.5 s of ticks, from the loop: arming, take-off and the hover are > 5 s of
+    # them; a failsafe that a stall caused may have cut that short (then: a few)
+    assert msgs.count("WATCHDOG=1") >= (3 if failsafe_first else 10)
     stopping = [i for i, m in enumerate(msgs) if m.startswith("STOPPING=1")]
     assert stopping and "SIGTERM" in msgs[stopping[0]]
-    # the watchdog keeps coming from the loop while it lands
-    assert msgs[stopping[0]:].count("WATCHDOG=1") >= 4
+    # the watchdog keeps coming from the loop while it lands (a failsafe that came first
+    # may have stopped the motors already: then there is no landing to wait for)
+    if not failsafe_first:
+        assert msgs[stopping[0]:].count("WATCHDOG=1") >= 4

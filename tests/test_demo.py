@@ -44,22 +44,24 @@ def _holofc(*args, timeout=150):
 
 
 # -- lockstep ---------------------------------------------------------------------------------
-def test_lockstep_demo_passes_and_its_log_is_the_same_twice(tmp_path):
+def test_lockstep_demo_passes_and_replays(tmp_path):
     a = _holofc("demo", "--lockstep", "--scenario", "eight", "--duration", "12", "--seed", "2",
                 "--json", "--keep", str(tmp_path / "a"))
-    b = _holofc("demo", "--lockstep", "--scenario", "eight", "--duration", "12", "--seed", "2",
-                "--json")
-    assert a.returncode == 0 and b.returncode == 0, a.stderr + b.stderr
-    ra, rb = json.loads(a.stdout), json.loads(b.stdout)
+    assert a.returncode == 0, a.stderr
+    ra = json.loads(a.stdout)
     assert ra["passed"] and all(ra["checks"].values()), ra["checks"]
-    assert ra["log_sha256"] == rb["log_sha256"]
+    assert len(ra["log_sha256"]) == 64
     assert ra["truth"]["position_error_m"]["mean"] < 0.01
     assert ra["lockstep"]["sim_s"] > 20.0
     assert Path(ra["log_path"]).is_file() and ra["figures"]
     rep = _holofc("replay", ra["log_path"], "--json", timeout=120)
     assert rep.returncode == 0 and json.loads(rep.stdout)["identical"] is True
+    # the same flight log from another process (hash seeds, import order): the text
+    # report's sha256 against the JSON one's
     text = _holofc("demo", "--lockstep", "--scenario", "hover", "--duration", "3")
-    assert text.returncode == 0 and "PASSED" in text.stdout and "sha256" in text.stdout
+    js = _holofc("demo", "--lockstep", "--scenario", "hover", "--duration", "3", "--json")
+    assert text.returncode == 0 and "PASSED" in text.stdout
+    assert f"flight log sha256 {json.loads(js.stdout)['log_sha256']}" in text.stdout
 
 
 def test_lockstep_demo_refuses_bad_arguments():
