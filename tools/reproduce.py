@@ -407,7 +407,7 @@ def _realism_rows(w, R) -> None:
 
 
 def _speed_rows(w, quick: bool) -> None:
-    """holofc bench in this run: the compiled inner loops and the Python float paths."""
+    """holofc bench in this run: the compiled paths and the numpy definition."""
     print("  bench (holofc bench --json) ...", file=sys.stderr)
     steps, dur = ("2000", "5") if quick else ("20000", "20")
     r = subprocess.run([sys.executable, "-m", "holofc.cli", "bench", "--json", "--steps", steps,
@@ -425,8 +425,9 @@ def _speed_rows(w, quick: bool) -> None:
       "run. Medians and percentiles; the ratio column compares two paths measured in the same "
       "run. Goals (issue 2): controller step p99 <= 150 us, ideal eight >= 20x real time.\n")
     py = b.get("python_paths")
-    label = "compiled (holofc._native)" if b["native"] else "Python float paths"
-    w(row("quantity", label, "Python float paths" if py else "", "ratio" if py else ""))
+    label = "compiled (holofc._native)" if b["native"] else "numpy definition"
+    w(row("quantity", label, "numpy definition (HOLOFC_NATIVE=0)" if py else "",
+          "ratio" if py else ""))
     w(row("---", "---", "---", "---"))
 
     def pair(get, unit, fmt="{:.1f}"):
