@@ -55,6 +55,16 @@ class Rig:
 
     def __init__(self, tmp: Path, emu_args=(), failsafe=None, mission=None, env=None):
         self.tmp = tmp
+        self.emu = self.daemon = self.session = None
+        self._decl = []
+        try:
+            self._start(emu_args, failsafe, mission, env)
+        except BaseException:
+            self.close()   # a rig that never came up leaves no processes behind
+            raise
+
+    def _start(self, emu_args, failsafe, mission, env):
+        tmp = self.tmp
         self.d_port, self.g_port = free_port(), free_port()
         while self.g_port == self.d_port:
             self.g_port = free_port()
@@ -64,7 +74,6 @@ class Rig:
         self.emu_status = []
         subs = [(K.telemetry("state"), self.states), (K.telemetry("event"), self.events),
                 (K.telemetry("summary"), self.summaries), (status_key(VEHICLE), self.emu_status)]
-        self._decl = []
         for key, sink in subs:
             self._decl.append(self.session.declare_subscriber(
                 key, lambda s, sink=sink: sink.append(json.loads(s.payload.to_bytes()))))
@@ -186,10 +195,11 @@ class Rig:
         return [e for e in self.events if e["kind"] == kind]
 
     def close(self):
-        for proc in (self.daemon, self.emu):
+        procs = [p for p in (self.daemon, self.emu) if p is not None]
+        for proc in procs:
             if proc.poll() is None:
                 proc.send_signal(signal.SIGTERM)
-        for proc in (self.daemon, self.emu):
+        for proc in procs:
             try:
                 proc.wait(15)
             except subprocess.TimeoutExpired:
@@ -197,7 +207,8 @@ class Rig:
                 proc.wait(5)
         for d in self._decl:
             d.undeclare()
-        self.session.close()
+        if self.session is not None:
+            self.session.close()
 
     def stop_daemon(self) -> int:
         self.daemon.send_signal(signal.SIGTERM)
@@ -285,8 +296,6 @@ def test_requests_telemetry_log_and_replay_of_a_real_time_flight(rig_factory):
 
 def test_a_killed_daemon_stops_the_motors_through_the_boards_timeout(rig_factory):
     rig = rig_factory("kill")
-    rig.arm()
-    assert rig.ask("cmd/fly", {"scenario": "hover", "duration_s": 30.0})["ok"] is True
     # the daemon dies at the first truth sample that shows the board ARMED with its motors
     # spinning (the take-off, or a failsafe's landing if a stall of this machine ended the
     # mission that early: the board's timeout is the same): a later kill would leave a
@@ -294,9 +303,40 @@ def test_a_killed_daemon_stops_the_motors_through_the_boards_timeout(rig_factory
     # phase and a 1.2 s stall of the emulator's mocap had landed the vehicle by then)
     def spinning():
         tr = rig.truth[-1] if rig.truth else None
-        return (tr is not None and tr.uc_state == UcState.ARMED and min(map(abs, tr.wbar_rad_s)) > 1.0
+        return (tr is not None and tr.uc_state == UcState.ARMED
+                and min(map(abs, tr.wbar_rad_s)) > 1.0
                 and time.monotonic_ns() - tr.t_ns < 50_000_000 and tr)
-    tr_kill = rig.wait(spinning, 10, "the board ARMED and the motors spinning")
+
+    def spinning_or_stopped():
+        # the spinning truth sample, or "stopped" once a failsafe stopped the motors
+        stopped = rig.kinds("failsafe") and rig.last().get("action") == "STOP"
+        return spinning() or ("stopped" if stopped else None)
+
+    # a take-off that a failsafe stopped before the kill (the board's 100 ms timeout after
+    # a stall: uc_not_armed) is flown again, at most twice, and only when the emulator's
+    # own counter says it missed >= 50 ticks meanwhile: this machine stalled, not the
+    # daemon (printed; three in a row: skipped, with the reason)
+    for attempt in (1, 2, 3):
+        missed0 = rig._emu_missed()
+        rig.arm()
+        assert rig.ask("cmd/fly", {"scenario": "hover", "duration_s": 30.0})["ok"] is True
+        got = rig.wait(spinning_or_stopped, 10, "the board ARMED and the motors spinning")
+        if got != "stopped":
+            tr_kill = got
+            break
+        time.sleep(1.2)                    # the emulator's next 1 Hz status
+        starved = rig._emu_missed() - missed0
+        if starved < 50:
+            pytest.fail(f"no take-off to kill in (emulator missed {starved} ticks): "
+                        f"{rig.tail()}")
+        if attempt == 3:   # not exercised here: said so (lockstep and simavr fly it too)
+            pytest.skip("this machine stalled through 3 take-offs (the emulator missed "
+                        ">= 50 ticks in each): the kill was not flown")
+        print(f"\ntake-off {attempt} lost to this machine: the emulator missed {starved} "
+              "ticks; flying again")
+        rig.events.clear()
+        rig.until_ok("cmd/disarm", {}, 15)
+        rig.wait(lambda: rig.state() == "DISARMED", 5, "DISARMED")
     n0 = len(rig.truth)
     t_kill = time.monotonic_ns()
     os.kill(rig.daemon.pid, signal.SIGKILL)
