@@ -187,7 +187,9 @@ class _Errors:
             self.sat_run = 0
         pW = plant.p_origin_W     # O_B, what the mocap measures (the CoM may be offset)
         e_p = ref.p_W - pW
-        enorm = math.sqrt(float(e_p @ e_p))
+        # norms on floats: numpy's 1-D @ goes to BLAS ddot, whose i386 OpenBLAS kernel
+        # rounds by the arrays' 16-byte alignment: the same run twice differed (deploy/)
+        enorm = math.hypot(*e_p.tolist())
         R_BD = R.T @ ref.R_WD
         e_R = (0.5 * (R_BD[2, 1] - R_BD[1, 2]), 0.5 * (R_BD[0, 2] - R_BD[2, 0]),
                0.5 * (R_BD[1, 0] - R_BD[0, 1]))
@@ -221,7 +223,7 @@ class _Errors:
             row[27:31] = plant.wbar
             row[31] = H
             w_true = plant.wbar * np.abs(plant.wbar)
-            row[32] = math.sqrt(float(w_true @ w_true))
+            row[32] = math.hypot(*w_true.tolist())
             row[33] = sat
             self.n_rec += 1
         self.k += 1

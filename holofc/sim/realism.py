@@ -233,7 +233,7 @@ def load_realism(name_or_path: str | Path | Realism | None) -> Realism:
         return Realism()
     text = str(name_or_path)
     if text in PROFILES:
-        data = resources.files("holofc").joinpath("data", "realism", f"{text}.toml").read_bytes()
+        data = (resources.files("holofc") / "data" / "realism" / f"{text}.toml").read_bytes()
         source = f"realism profile {text}"
     else:
         path = Path(text)
