@@ -18,6 +18,10 @@ if [ ! -x "$C/usr/bin/python3" ]; then
         --include=python3,python3-venv,python3-pip,python3-dev,python3-numpy,python3-scipy,gcc,libc6-dev,valgrind,make,git \
         bookworm "$C" http://deb.debian.org/debian
 fi
+# debootstrap's minbase writes no /etc/hosts (an installed system has one): without it
+# "localhost" does not resolve, and the Zenoh TLS tests connect to it by that name (the
+# certificates' subjectAltName)
+[ -e "$C/etc/hosts" ] || printf '127.0.0.1\tlocalhost\n::1\t\tlocalhost ip6-localhost\n' > "$C/etc/hosts"
 for m in proc sys dev dev/pts; do
     mountpoint -q "$C/$m" && continue
     case $m in proc) mount -t proc proc "$C/proc" ;; sys) mount -t sysfs sys "$C/sys" ;;

@@ -237,22 +237,42 @@ def clean(tmp_path_factory):
 
 
 def test_imu_data_at_250_hz_and_status_at_10_hz(clean):
+    """The rates on the board's own clock (IMU_STATUS's uptime_ms and frames_sent), which
+    a stall of this machine cannot change; the wall-clock rates are printed."""
     emu, host, _ = clean
     t0 = time.monotonic_ns()
+
+    def statuses():   # (index in the frame stream, arrival, message)
+        return [(i, t, f.msg) for i, (t, f, _, _) in enumerate(host.imu_frames)
+                if t >= t0 and isinstance(f.msg, ImuStatus)]
+    # 2 s, and on a stalled machine until the board has counted >= 1.5 s (30 s at most)
     host.run(2.0)
-    t1 = t0 + 2_000_000_000
-    data = [t for t, f, _, _ in host.imu_frames if t0 <= t < t1 and isinstance(f.msg, ImuData)]
-    stat = [t for t, f, _, _ in host.imu_frames if t0 <= t < t1 and isinstance(f.msg, ImuStatus)]
-    print(f"IMU_DATA {len(data) / 2.0:.1f} Hz, IMU_STATUS {len(stat) / 2.0:.1f} Hz over 2 s")
-    assert abs(len(data) - 500) <= 25
-    assert abs(len(stat) - 20) <= 2
+    host.run(28.0, until=lambda h: len(statuses()) >= 16)
+    t1 = time.monotonic_ns()
+    st = statuses()
+    assert len(st) >= 16, f"{len(st)} IMU_STATUS in {(t1 - t0) * 1e-9:.1f} s"
+    (ia, ta, sa), (ib, tb, sb) = st[0], st[-1]
+    up_s = (sb.uptime_ms - sa.uptime_ms) * 1e-3
+    # the frames after the first status up to the last (frames_sent counts those before a
+    # status, the status itself excluded), in stream order: one read may hold several
+    between = host.imu_frames[ia + 1:ib]
+    data = [t for t, f, _, _ in between if isinstance(f.msg, ImuData)]
+    n_sta = len(st) - 1
+    print(f"board clock: IMU_DATA {len(data) / up_s:.1f} Hz, IMU_STATUS {n_sta / up_s:.1f} Hz "
+          f"over {up_s:.2f} s; wall clock: {len(data) / ((tb - ta) * 1e-9):.1f} Hz over "
+          f"{(tb - ta) * 1e-9:.2f} s")
+    # every frame the board counted between the two statuses arrived (data + statuses)
+    assert (sb.frames_sent - sa.frames_sent) & 0xFFFF == len(between) + 1
+    assert len(between) == len(data) + n_sta - 1
+    assert abs(len(data) - 250 * up_s) <= 2       # one frame each way at the two ends
+    assert abs(n_sta - 10 * up_s) <= 1
     c = host.imu_dec.counters
     assert c.crc_errors == 0 and c.lost == 0 and c.garbage_bytes == 0
-    st = [f.msg for _, f, _, _ in host.imu_frames if isinstance(f.msg, ImuStatus)][-1]
-    assert st.reset_cause == RESET_PORF and st.fw_version == 1 and st.uptime_ms > 1000
-    # UC_STATUS at 10 Hz too
-    ucs = [t for t, f in host.uc_frames if t0 <= t < t1]
-    assert abs(len(ucs) - 20) <= 2
+    assert sb.reset_cause == RESET_PORF and sb.fw_version == 1 and sb.uptime_ms > 1000
+    # UC_STATUS at 10 Hz too, on the same emulated clock (its arrivals between the two
+    # IMU statuses: the other pty, so one more or less at each end)
+    ucs = [t for t, f in host.uc_frames if ta < t < tb]
+    assert abs(len(ucs) - 10 * up_s) <= 2
 
 
 def test_frames_agree_with_the_plant_at_rest(clean):
