@@ -165,9 +165,10 @@ class Rig:
     def arm(self):
         """Arm, and see the board ARMED. The emulated board keeps the firmware's 100 ms
         command timeout here, so an emulator starved that long right after ARM times out
-        and the daemon rightly disarms (uc_not_armed): when the emulator's own status
-        says it missed that many ticks, that is this machine, not the daemon, and the
-        rig arms once more (printed). Any other failure to arm fails the test."""
+        and the daemon rightly disarms (uc_not_armed; or mocap_stale, its poses late):
+        when the emulator's own status says it missed that many ticks, that is this
+        machine, not the daemon, and the rig arms once more (printed). Any other failure
+        to arm fails the test."""
         for attempt in (1, 2):
             missed0 = self._emu_missed()
             n_ev = len(self.events)
@@ -179,11 +180,14 @@ class Rig:
             except AssertionError:
                 time.sleep(1.2)            # the emulator's next 1 Hz status
                 starved = self._emu_missed() - missed0
-                lost = any("uc_not_armed" in str(e.get("detail")) for e in self.events[n_ev:])
+                # disarmed by a fault: the board's timeout (uc_not_armed), or the poses a
+                # lagging emulator stamped too late (mocap_stale)
+                lost = any(e["kind"] == "state" and "(fault: " in str(e.get("detail"))
+                           for e in self.events[n_ev:])
                 if attempt == 2 or not (lost and starved >= 50):
                     raise
                 print(f"\narming lost to this machine: the emulator missed {starved} ticks "
-                      "(>= 100 ms) and the board timed out; arming again")
+                      "(>= 100 ms) and a fault disarmed; arming again")
 
     def _emu_missed(self) -> int:
         return int(self.emu_status[-1].get("missed_ticks", 0)) if self.emu_status else 0
