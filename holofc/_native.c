@@ -18,6 +18,9 @@
  *   Smith.step      <- holofc/control/servo.py  SmithPredictor.step (with _advance,
  *                      _substeps, _sat_step and B2's Butterworth2.step_floats); Smith.reset,
  *                      .set_gains <- SmithPredictor.reset, .set_gains
+ *   Stack.step      <- holofc/control/stack.py  FlightStack.step: PoseEstimator.fill, B2 on
+ *                      the measured alpha (Butterworth2), Law.control's computation, (27)
+ *                      (TiltIntegrator.step), Smith.step's, the spins' square roots
  *
  * Where a Python form is on floats (the Smith predictor, the law's output side) the
  * operations are done in its order, and the extension is built with -ffp-contract=off,
@@ -920,38 +923,17 @@ static int Law_init(LawObject *self, PyObject *args, PyObject *kw)
     return 0;
 }
 
-/* step(alpha, w, R_WB, omega_B, dec_out, p_d, v_d, a_d, j_d, R_WD, omega_D, omega_dot_D,
- *      omega_ddot_D, p_W, v_W, nu_b_out, zb_out, u_out, e_p_out, e_R_out) -> info */
-static PyObject *Law_step(LawObject *self, PyObject *const *args, Py_ssize_t nargs)
+/* (16)-(20), (23) up to and with the solve (TrackingController._law_inputs, _solve_qr):
+ * A, b, (24) into dec, nu - b, S^-1 z, u (when solved), e_P, e_R.  Returns the solver's
+ * info (0: solved).  Shared by Law.step, Law.control and Stack.step. */
+static long law_inputs_core(const LawObject *self, const double *alpha, const double *w,
+                            const double *R, const double *om, double *dec, const double *pd,
+                            const double *vd, const double *ad, const double *jd,
+                            const double *Rd, const double *oD, const double *odD,
+                            const double *oddD, const double *p, const double *v, double *nu_b,
+                            double *zb, double *u, double *e_p, double *e_R)
 {
-    if (check_nargs(nargs, 20, "step") < 0)
-        return NULL;
     int n = self->n, m = 2 * n;
-    double alpha[MAXR], w[MAXR], R[9], om[3];
-    double pd[3], vd[3], ad[3], jd[3], Rd[9], oD[3], odD[3], oddD[3], p[3], v[3];
-    if (read_doubles(args[0], alpha, n, "alpha") < 0 || read_doubles(args[1], w, n, "w") < 0 ||
-        read_doubles(args[2], R, 9, "R_WB") < 0 || read_doubles(args[3], om, 3, "omega_B") < 0 ||
-        read_doubles(args[5], pd, 3, "p_d") < 0 || read_doubles(args[6], vd, 3, "v_d") < 0 ||
-        read_doubles(args[7], ad, 3, "a_d") < 0 || read_doubles(args[8], jd, 3, "j_d") < 0 ||
-        read_doubles(args[9], Rd, 9, "R_WD") < 0 || read_doubles(args[10], oD, 3, "omega_D") < 0 ||
-        read_doubles(args[11], odD, 3, "omega_dot_D") < 0 ||
-        read_doubles(args[12], oddD, 3, "omega_ddot_D") < 0 ||
-        read_doubles(args[13], p, 3, "p_W") < 0 || read_doubles(args[14], v, 3, "v_W") < 0)
-        return NULL;
-    Py_buffer vb[6];
-    const char *names[6] = {"dec_out", "nu_b_out", "zb_out", "u_out", "e_p_out", "e_R_out"};
-    const int idx[6] = {4, 15, 16, 17, 18, 19};
-    const Py_ssize_t need[6] = {6 * m + 18, 6, m, m, 3, 3};
-    double *o[6];
-    for (int i = 0; i < 6; i++) {
-        o[i] = get_out(args[idx[i]], &vb[i], need[i], names[i]);
-        if (!o[i]) {
-            for (int k = 0; k < i; k++)
-                PyBuffer_Release(&vb[k]);
-            return NULL;
-        }
-    }
-    double *dec = o[0], *nu_b = o[1], *zb = o[2], *u = o[3], *e_p = o[4], *e_R = o[5];
     dec_update_core(self->dec, alpha, w, R, om, dec);
     const double *A = dec, *b = dec + 6 * m, *pdd = b + 6, *od = pdd + 3;
     const double *Kp1 = self->K, *Kp2 = self->K + 3, *Kp3 = self->K + 6;
@@ -996,6 +978,42 @@ static PyObject *Law_step(LawObject *self, PyObject *const *args, Py_ssize_t nar
     long info = weighted_solve_core(A, m, self->S, nu_b, zb, ut);
     if (!info)
         memcpy(u, ut, (size_t)m * sizeof(double));
+    return info;
+}
+
+/* step(alpha, w, R_WB, omega_B, dec_out, p_d, v_d, a_d, j_d, R_WD, omega_D, omega_dot_D,
+ *      omega_ddot_D, p_W, v_W, nu_b_out, zb_out, u_out, e_p_out, e_R_out) -> info */
+static PyObject *Law_step(LawObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (check_nargs(nargs, 20, "step") < 0)
+        return NULL;
+    int n = self->n, m = 2 * n;
+    double alpha[MAXR], w[MAXR], R[9], om[3];
+    double pd[3], vd[3], ad[3], jd[3], Rd[9], oD[3], odD[3], oddD[3], p[3], v[3];
+    if (read_doubles(args[0], alpha, n, "alpha") < 0 || read_doubles(args[1], w, n, "w") < 0 ||
+        read_doubles(args[2], R, 9, "R_WB") < 0 || read_doubles(args[3], om, 3, "omega_B") < 0 ||
+        read_doubles(args[5], pd, 3, "p_d") < 0 || read_doubles(args[6], vd, 3, "v_d") < 0 ||
+        read_doubles(args[7], ad, 3, "a_d") < 0 || read_doubles(args[8], jd, 3, "j_d") < 0 ||
+        read_doubles(args[9], Rd, 9, "R_WD") < 0 || read_doubles(args[10], oD, 3, "omega_D") < 0 ||
+        read_doubles(args[11], odD, 3, "omega_dot_D") < 0 ||
+        read_doubles(args[12], oddD, 3, "omega_ddot_D") < 0 ||
+        read_doubles(args[13], p, 3, "p_W") < 0 || read_doubles(args[14], v, 3, "v_W") < 0)
+        return NULL;
+    Py_buffer vb[6];
+    const char *names[6] = {"dec_out", "nu_b_out", "zb_out", "u_out", "e_p_out", "e_R_out"};
+    const int idx[6] = {4, 15, 16, 17, 18, 19};
+    const Py_ssize_t need[6] = {6 * m + 18, 6, m, m, 3, 3};
+    double *o[6];
+    for (int i = 0; i < 6; i++) {
+        o[i] = get_out(args[idx[i]], &vb[i], need[i], names[i]);
+        if (!o[i]) {
+            for (int k = 0; k < i; k++)
+                PyBuffer_Release(&vb[k]);
+            return NULL;
+        }
+    }
+    long info = law_inputs_core(self, alpha, w, R, om, o[0], pd, vd, ad, jd, Rd, oD, odD, oddD,
+                                p, v, o[1], o[2], o[3], o[4], o[5]);
     for (int i = 0; i < 6; i++)
         PyBuffer_Release(&vb[i]);
     return PyLong_FromLong(info);
@@ -1041,45 +1059,17 @@ static PyObject *Law_set_limits(LawObject *self, PyObject *args)
  * extension w + w_dot dt kept on its side and in [w_min, w_max] (w_dot made consistent
  * with a clipped w), the flags per propeller, H (21) at the new w.  info != 0 (A lost
  * rank): nothing written after step(); the caller takes its least-squares path. */
-static PyObject *Law_step(LawObject *self, PyObject *const *args, Py_ssize_t nargs);
-
-static PyObject *Law_control(LawObject *self, PyObject *const *args, Py_ssize_t nargs)
+/* The output side of TrackingController.step on a solved u (control() below): u non-finite
+ * -> zeroed and flagged, tilt rates clipped, the dynamic extension integrated and kept in
+ * range; returns the SAT_* bits, H (21) at the new w into *H.  w is copied first: w_out
+ * may be the same array (Stack.step keeps w in ControlOutput.w). */
+static int law_output_core(const LawObject *self, const double *w_in, const double *u,
+                           double dt, double *w_out, double *w_dot_out, double *w_alpha_out,
+                           char *sp, char *tr, double *H)
 {
-    if (check_nargs(nargs, 27, "control") < 0)
-        return NULL;
-    if (!self->has_limits) {
-        PyErr_SetString(PyExc_RuntimeError, "control: set_limits() first");
-        return NULL;
-    }
-    PyObject *r = Law_step(self, args, 20);
-    if (!r)
-        return NULL;
-    long info = PyLong_AsLong(r);
-    Py_DECREF(r);
-    if (info != 0)
-        return Py_BuildValue("(lid)", info, 0, 0.0);
     int n = self->n;
-    double w[MAXR], u[2 * MAXR];
-    if (read_doubles(args[20], w, n, "w") < 0 || read_doubles(args[17], u, 2 * n, "u") < 0)
-        return NULL;
-    double dt = PyFloat_AsDouble(args[21]);
-    if (dt == -1.0 && PyErr_Occurred())
-        return NULL;
-    Py_buffer vb[5];
-    void *o[5];
-    const char kinds[5] = {'d', 'd', 'd', '?', '?'};
-    const char *names[5] = {"w_out", "w_dot_out", "w_alpha_out", "spin_saturated_out",
-                            "tilt_rate_saturated_out"};
-    for (int i = 0; i < 5; i++) {
-        o[i] = get_out_kind(args[22 + i], &vb[i], n, kinds[i], names[i]);
-        if (!o[i]) {
-            for (int k = 0; k < i; k++)
-                PyBuffer_Release(&vb[k]);
-            return NULL;
-        }
-    }
-    double *w_out = o[0], *w_dot_out = o[1], *w_alpha_out = o[2];
-    char *sp = o[3], *tr = o[4];
+    double w[MAXR];
+    memcpy(w, w_in, (size_t)n * sizeof(double));
     double w_dot[MAXR], w_alpha[MAXR];
     int sat = 0, finite = 1;
     for (int i = 0; i < 2 * n; i++)
@@ -1134,7 +1124,49 @@ static PyObject *Law_control(LawObject *self, PyObject *const *args, Py_ssize_t 
         w_dot_out[i] = w_dot[i];
         w_alpha_out[i] = w_alpha[i];
     }
-    double H = law_H(self, w_out);
+    *H = law_H(self, w_out);
+    return sat;
+}
+
+static PyObject *Law_step(LawObject *self, PyObject *const *args, Py_ssize_t nargs);
+
+static PyObject *Law_control(LawObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (check_nargs(nargs, 27, "control") < 0)
+        return NULL;
+    if (!self->has_limits) {
+        PyErr_SetString(PyExc_RuntimeError, "control: set_limits() first");
+        return NULL;
+    }
+    PyObject *r = Law_step(self, args, 20);
+    if (!r)
+        return NULL;
+    long info = PyLong_AsLong(r);
+    Py_DECREF(r);
+    if (info != 0)
+        return Py_BuildValue("(lid)", info, 0, 0.0);
+    int n = self->n;
+    double w[MAXR], u[2 * MAXR];
+    if (read_doubles(args[20], w, n, "w") < 0 || read_doubles(args[17], u, 2 * n, "u") < 0)
+        return NULL;
+    double dt = PyFloat_AsDouble(args[21]);
+    if (dt == -1.0 && PyErr_Occurred())
+        return NULL;
+    Py_buffer vb[5];
+    void *o[5];
+    const char kinds[5] = {'d', 'd', 'd', '?', '?'};
+    const char *names[5] = {"w_out", "w_dot_out", "w_alpha_out", "spin_saturated_out",
+                            "tilt_rate_saturated_out"};
+    for (int i = 0; i < 5; i++) {
+        o[i] = get_out_kind(args[22 + i], &vb[i], n, kinds[i], names[i]);
+        if (!o[i]) {
+            for (int k = 0; k < i; k++)
+                PyBuffer_Release(&vb[k]);
+            return NULL;
+        }
+    }
+    double H;
+    int sat = law_output_core(self, w, u, dt, o[0], o[1], o[2], o[3], o[4], &H);
     for (int i = 0; i < 5; i++)
         PyBuffer_Release(&vb[i]);
     return Py_BuildValue("(lid)", 0L, sat, H);
@@ -1525,23 +1557,12 @@ static int smith_advance(const SmithObject *S, double x1, double x2, double ua, 
     return sat;
 }
 
-/* step(alpha_ref, alpha_meas, servo_sample_due) -> alpha_cmd_rad (the bound array) */
-static PyObject *Smith_step(SmithObject *self, PyObject *const *args, Py_ssize_t nargs)
+/* SmithPredictor.step on r (alpha_ref), y (alpha_meas) into the outputs o[SO_N];
+ * shared by Smith.step and Stack.step */
+static void smith_step_core(SmithObject *self, const double *r, const double *y, int due,
+                            void *const o[SO_N])
 {
-    if (check_nargs(nargs, 3, "step") < 0 || !smith_ready(self))
-        return NULL;
     Py_ssize_t n = self->n;
-    double *r = self->r, *y = self->y;
-    if (read_channels(args[0], r, n, "alpha_ref_rad") < 0 ||
-        read_channels(args[1], y, n, "alpha_meas_rad") < 0)
-        return NULL;
-    int due = PyObject_IsTrue(args[2]);
-    if (due < 0)
-        return NULL;
-    Py_buffer vb[SO_N];
-    void *o[SO_N];
-    if (smith_get_outs(self, vb, o) < 0)
-        return NULL;
     double kp = self->kp, ki = self->ki, kd = self->kd, tf = self->tf;
     double dt = self->dt;
     double lo = self->lo, hi = self->hi;
@@ -1622,6 +1643,26 @@ static PyObject *Smith_step(SmithObject *self, PyObject *const *args, Py_ssize_t
                 count[c] += sat[c];
         }
     }
+}
+
+/* step(alpha_ref, alpha_meas, servo_sample_due) -> alpha_cmd_rad (the bound array) */
+static PyObject *Smith_step(SmithObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (check_nargs(nargs, 3, "step") < 0 || !smith_ready(self))
+        return NULL;
+    Py_ssize_t n = self->n;
+    double *r = self->r, *y = self->y;
+    if (read_channels(args[0], r, n, "alpha_ref_rad") < 0 ||
+        read_channels(args[1], y, n, "alpha_meas_rad") < 0)
+        return NULL;
+    int due = PyObject_IsTrue(args[2]);
+    if (due < 0)
+        return NULL;
+    Py_buffer vb[SO_N];
+    void *o[SO_N];
+    if (smith_get_outs(self, vb, o) < 0)
+        return NULL;
+    smith_step_core(self, r, y, due, o);
     for (int k = 0; k < SO_N; k++)
         PyBuffer_Release(&vb[k]);
     Py_INCREF(self->out[SO_CMD]);
@@ -1864,6 +1905,484 @@ static PyTypeObject SmithType = {
     .tp_methods = Smith_methods,
 };
 
+/* --------------------------------------------------------------------------- Stack */
+
+/* FlightStack.step (holofc/control/stack.py) in one call: the estimate at the tick time
+ * (PoseEstimator.fill: p extrapolated with v, R_WB exp([omega_B dt]x)), B2 on the measured
+ * tilt angles (Butterworth2.step_floats), the measured spins' signed squares, the law
+ * (16)-(23) with its output side (Law: law_inputs_core, law_output_core), (27)
+ * (TiltIntegrator.step), the Smith predictor (smith_step_core) and the spins' signed
+ * square roots.  The float operations are those of the Python forms in their order.
+ *
+ * State: what the Python objects keep as numpy arrays is read and written in place
+ * through buffers bound once at construction (the arrays are preallocated and never
+ * replaced: stack.py, tracking.py); (27)'s alpha_des is TiltIntegrator.alpha_des_rad
+ * itself; the controller's w (the dynamic extension) is ControlOutput.w; B2's z1, z2 live
+ * here (filter_state / set_filter_state carry them to and from Butterworth2 for pickles
+ * and start()).  The Law and the Smith objects are the controller's and the predictor's
+ * own, so that set_gains, a new cost and Smith.set_gains/reset act on this step too.  The
+ * estimator's floats (_p, _v, _R, _w, t_mocap_s, _n_pose) are read from it every step:
+ * on_mocap / on_gyro / seed replace them.  The Reference is the caller's: its 8 arrays
+ * are looked up every step and their buffers rebound when an array is not the one bound
+ * last (a new Reference per flight). */
+
+enum { /* the bound arrays, in the order of Stack(...)'s `arrays` */
+    SA_ALPHA_MEAS, SA_WBAR_MEAS,                          /* FlightStack (n) */
+    SA_X_P, SA_X_V, SA_X_R, SA_X_OM, SA_X_ALPHA, SA_X_WMEAS, /* ControllerInput */
+    SA_DEC, SA_NU_B, SA_ZB, SA_U,                         /* Decoupling._buf, the law's */
+    SA_E_P, SA_E_R, SA_W, SA_W_DOT, SA_W_ALPHA, SA_SPIN_SAT, SA_TR_SAT, /* ControlOutput */
+    SA_TILT_DES, SA_TILT_CLIPPED, SA_TILT_COUNT,          /* TiltIntegrator */
+    SA_FILT_Y,                                            /* Butterworth2.y */
+    SA_ALPHA_DES, SA_ALPHA_CMD, SA_WBAR_CMD,              /* StackOutput */
+    SA_N
+};
+static const char *const stack_array_names[SA_N] = {
+    "alpha_meas_rad", "wbar_meas_rad_s", "x.p_W", "x.v_W", "x.R_WB", "x.omega_B",
+    "x.alpha_rad", "x.w_meas", "Decoupling._buf", "_nu_b", "_zb", "_u", "e_P_W", "e_R", "w",
+    "w_dot", "w_alpha", "spin_saturated", "tilt_rate_saturated", "tilt.alpha_des_rad",
+    "tilt.clipped", "tilt.clip_count", "alpha_filter.y", "alpha_des_rad", "alpha_cmd_rad",
+    "wbar_cmd_rad_s"};
+/* 'd' float64 (at least the length), '?' bool, 'q' int64 (1-d, exactly the length) */
+static const char stack_array_kind[SA_N] = {'d', 'd', 'd', 'd', 'd', 'd', 'd', 'd', 'd', 'd',
+                                            'd', 'd', 'd', 'd', 'd', 'd', 'd', '?', '?', 'd',
+                                            '?', 'q', 'd', 'd', 'd', 'd'};
+
+#define SR_N 8 /* the Reference's arrays */
+static const char *const stack_ref_names[SR_N] = {
+    "p_W", "v_W", "a_W", "j_W", "R_WD", "omega_D", "omega_dot_D", "omega_ddot_D"};
+enum { SE_P, SE_V, SE_R, SE_W, SE_T, SE_N_POSE, SE_N }; /* the estimator's attributes */
+static const char *const stack_est_names[SE_N] = {"_p", "_v", "_R", "_w", "t_mocap_s",
+                                                  "_n_pose"};
+
+typedef struct {
+    PyObject_HEAD
+    LawObject *law;
+    SmithObject *smith; /* NULL: no Smith predictor (controller.smith_predictor off) */
+    PyObject *est, *cout;
+    int n, ok;
+    double dt;                        /* control period [s] */
+    double tilt_lo, tilt_hi;          /* end stops [rad] of (27) */
+    int tilt_clip, meas_alpha, meas_spin_x, meas_spin_law;
+    double bb0, bb1, bb2, ba1, ba2;   /* B2 on measured alpha: (b0, b1, b2), (1, a1, a2) */
+    double bz1[MAXR], bz2[MAXR];      /* its state (Butterworth2._z1, _z2) */
+    double sigma[MAXR];               /* spin signs */
+    Py_buffer ab[SA_N], sb[SO_N];     /* held for the object's life */
+    void *a[SA_N], *so[SO_N];
+    int n_ab, n_sb;                   /* how many of ab, sb are held */
+    PyObject *ref_obj[SR_N];          /* the Reference's arrays bound (NULL: copied) */
+    Py_buffer rb[SR_N];
+    const double *rp[SR_N];
+    double rcopy[SR_N][9];            /* a Reference array that is not a float64 buffer */
+    PyObject *ref_str[SR_N], *est_str[SE_N], *str_H, *str_sat;
+} StackObject;
+
+static void stack_release(StackObject *self)
+{
+    for (int k = 0; k < self->n_ab; k++)
+        PyBuffer_Release(&self->ab[k]);
+    for (int k = 0; k < self->n_sb; k++)
+        PyBuffer_Release(&self->sb[k]);
+    self->n_ab = self->n_sb = 0;
+    for (int k = 0; k < SR_N; k++) {
+        if (self->ref_obj[k]) {
+            PyBuffer_Release(&self->rb[k]);
+            Py_CLEAR(self->ref_obj[k]);
+        }
+    }
+}
+
+static void Stack_dealloc(StackObject *self)
+{
+    stack_release(self);
+    Py_XDECREF(self->law);
+    Py_XDECREF(self->smith);
+    Py_XDECREF(self->est);
+    Py_XDECREF(self->cout);
+    for (int k = 0; k < SR_N; k++)
+        Py_XDECREF(self->ref_str[k]);
+    for (int k = 0; k < SE_N; k++)
+        Py_XDECREF(self->est_str[k]);
+    Py_XDECREF(self->str_H);
+    Py_XDECREF(self->str_sat);
+    Py_TYPE(self)->tp_free((PyObject *)self);
+}
+
+/* Bind one array: float64 C-contiguous of >= len values, or a 1-d bool / int64 of len. */
+static void *stack_bind(PyObject *o, Py_buffer *v, Py_ssize_t len, char kind, const char *what)
+{
+    if (kind == 'd')
+        return get_out(o, v, len, what);
+    return get_out_kind(o, v, len, kind, what);
+}
+
+/* Stack(law, smith or None, estimator, control_output, arrays, consts, flags, sigma)
+ *   arrays: the SA_N arrays above; consts: dt, tilt_min, tilt_max, B2 b0, b1, b2, a1, a2;
+ *   flags: clip_to_end_stops, tilt_feedback measured, spin_feedback measured (stack's,
+ *   controller's); sigma: n spin signs */
+static int Stack_init(StackObject *self, PyObject *args, PyObject *kw)
+{
+    PyObject *law, *smith, *est, *cout, *arrays, *consts, *flags, *sigma;
+    if (!PyArg_ParseTuple(args, "O!OOOOOOO", &LawType, &law, &smith, &est, &cout, &arrays,
+                          &consts, &flags, &sigma))
+        return -1;
+    if (self->law) {
+        PyErr_SetString(PyExc_RuntimeError, "Stack: already initialized");
+        return -1;
+    }
+    if (smith != Py_None && !PyObject_TypeCheck(smith, &SmithType)) {
+        PyErr_SetString(PyExc_TypeError, "Stack: smith must be a Smith or None");
+        return -1;
+    }
+    LawObject *L = (LawObject *)law;
+    if (!L->has_limits) {
+        PyErr_SetString(PyExc_RuntimeError, "Stack: the law's set_limits() first");
+        return -1;
+    }
+    int n = L->n;
+    if (smith != Py_None && (((SmithObject *)smith)->n != n || !((SmithObject *)smith)->mem)) {
+        PyErr_SetString(PyExc_ValueError, "Stack: the Smith predictor's channels != the law's");
+        return -1;
+    }
+    double c[8], f[4];
+    if (read_doubles(consts, c, 8, "consts") < 0 || read_doubles(flags, f, 4, "flags") < 0 ||
+        read_doubles(sigma, self->sigma, n, "sigma") < 0)
+        return -1;
+    if (!(c[0] > 0.0) || !(c[1] < c[2])) {
+        PyErr_SetString(PyExc_ValueError, "Stack: need dt > 0 and tilt_min < tilt_max");
+        return -1;
+    }
+    PyObject *seq = PySequence_Fast(arrays, "arrays: a sequence");
+    if (!seq)
+        return -1;
+    if (PySequence_Fast_GET_SIZE(seq) != SA_N) {
+        Py_DECREF(seq);
+        PyErr_Format(PyExc_ValueError, "arrays: need %d arrays", SA_N);
+        return -1;
+    }
+    for (int k = 0; k < SA_N; k++) {
+        Py_ssize_t len = k == SA_X_R ? 9 : k == SA_X_P || k == SA_X_V || k == SA_X_OM ||
+                                                   k == SA_E_P || k == SA_E_R ? 3
+                         : k == SA_DEC ? 12 * n + 18 : k == SA_NU_B ? 6
+                         : k == SA_ZB || k == SA_U ? 2 * n : n;
+        self->a[k] = stack_bind(PySequence_Fast_GET_ITEM(seq, k), &self->ab[k], len,
+                                stack_array_kind[k], stack_array_names[k]);
+        if (!self->a[k]) {
+            Py_DECREF(seq);
+            stack_release(self);
+            return -1;
+        }
+        self->n_ab = k + 1;
+    }
+    Py_DECREF(seq);
+    if (smith != Py_None) {
+        SmithObject *S = (SmithObject *)smith;
+        for (int k = 0; k < SO_N; k++) {
+            self->so[k] = get_out_kind(S->out[k], &self->sb[k], n, smith_out_kind[k],
+                                       smith_out_names[k]);
+            if (!self->so[k]) {
+                stack_release(self);
+                return -1;
+            }
+            self->n_sb = k + 1;
+        }
+    }
+    for (int k = 0; k < SR_N; k++)
+        if (!(self->ref_str[k] = PyUnicode_InternFromString(stack_ref_names[k])))
+            return -1;
+    for (int k = 0; k < SE_N; k++)
+        if (!(self->est_str[k] = PyUnicode_InternFromString(stack_est_names[k])))
+            return -1;
+    if (!(self->str_H = PyUnicode_InternFromString("H")) ||
+        !(self->str_sat = PyUnicode_InternFromString("saturation")))
+        return -1;
+    self->n = n;
+    self->dt = c[0], self->tilt_lo = c[1], self->tilt_hi = c[2];
+    self->bb0 = c[3], self->bb1 = c[4], self->bb2 = c[5], self->ba1 = c[6], self->ba2 = c[7];
+    self->tilt_clip = f[0] != 0.0, self->meas_alpha = f[1] != 0.0;
+    self->meas_spin_x = f[2] != 0.0, self->meas_spin_law = f[3] != 0.0;
+    memset(self->bz1, 0, sizeof(self->bz1));
+    memset(self->bz2, 0, sizeof(self->bz2));
+    Py_INCREF(law);
+    self->law = L;
+    if (smith != Py_None) {
+        Py_INCREF(smith);
+        self->smith = (SmithObject *)smith;
+    }
+    Py_INCREF(est);
+    self->est = est;
+    Py_INCREF(cout);
+    self->cout = cout;
+    self->ok = 1;
+    return 0;
+}
+
+static int stack_ready(const StackObject *self)
+{
+    if (!self->ok) {
+        PyErr_SetString(PyExc_RuntimeError, "Stack: not initialized");
+        return 0;
+    }
+    return 1;
+}
+
+/* n floats of an attribute: a list of floats (the estimator's) directly, else any
+ * sequence or float64 buffer */
+static int stack_floats(PyObject *o, double *dst, Py_ssize_t n, const char *what)
+{
+    if (PyList_CheckExact(o) && PyList_GET_SIZE(o) == n) {
+        Py_ssize_t i = 0;
+        for (; i < n && PyFloat_CheckExact(PyList_GET_ITEM(o, i)); i++)
+            dst[i] = PyFloat_AS_DOUBLE(PyList_GET_ITEM(o, i));
+        if (i == n)
+            return 0;
+    }
+    return read_doubles(o, dst, n, what);
+}
+
+/* The Reference's 8 arrays: the bound buffers where they are still the same objects */
+static int stack_ref(StackObject *self, PyObject *ref)
+{
+    for (int k = 0; k < SR_N; k++) {
+        PyObject *o = PyObject_GetAttr(ref, self->ref_str[k]);
+        if (!o)
+            return -1;
+        if (o != self->ref_obj[k]) {
+            Py_ssize_t len = k == 4 ? 9 : 3;
+            if (self->ref_obj[k]) {
+                PyBuffer_Release(&self->rb[k]);
+                Py_CLEAR(self->ref_obj[k]);
+            }
+            Py_buffer *v = &self->rb[k];
+            if (PyObject_CheckBuffer(o) &&
+                PyObject_GetBuffer(o, v, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) == 0) {
+                if (is_f64(v) && v->len >= len * (Py_ssize_t)sizeof(double)) {
+                    self->ref_obj[k] = o; /* the buffer's reference keeps o; this one too */
+                    Py_INCREF(o);
+                    self->rp[k] = v->buf;
+                } else {
+                    PyBuffer_Release(v);
+                }
+            } else {
+                PyErr_Clear();
+            }
+            if (!self->ref_obj[k]) { /* not a float64 array: copied every step */
+                if (read_doubles(o, self->rcopy[k], len, stack_ref_names[k]) < 0) {
+                    Py_DECREF(o);
+                    return -1;
+                }
+                self->rp[k] = self->rcopy[k];
+            }
+        }
+        Py_DECREF(o);
+    }
+    return 0;
+}
+
+/* PoseEstimator.fill: the estimate at t_s into x (p, v, R, omega) */
+static int stack_fill(StackObject *self, double t_s)
+{
+    double p[3], v[3], R[9], w[3];
+    PyObject *o[SE_N];
+    int k = 0, rc = -1;
+    for (; k < SE_N; k++)
+        if (!(o[k] = PyObject_GetAttr(self->est, self->est_str[k])))
+            goto done;
+    double t_m = PyFloat_AsDouble(o[SE_T]);
+    if (t_m == -1.0 && PyErr_Occurred())
+        goto done;
+    int has_pose = PyObject_IsTrue(o[SE_N_POSE]);
+    if (has_pose < 0 || stack_floats(o[SE_P], p, 3, "_p") < 0 ||
+        stack_floats(o[SE_V], v, 3, "_v") < 0 || stack_floats(o[SE_R], R, 9, "_R") < 0 ||
+        stack_floats(o[SE_W], w, 3, "_w") < 0)
+        goto done;
+    double d = t_s - t_m;
+    double dt = has_pose && d > 0.0 ? d : 0.0; /* max(0.0, t_s - t_mocap_s) */
+    double *xp = self->a[SA_X_P], *xv = self->a[SA_X_V], *xR = self->a[SA_X_R];
+    double *xw = self->a[SA_X_OM];
+    for (int i = 0; i < 3; i++) {
+        xp[i] = p[i] + v[i] * dt;
+        xv[i] = v[i];
+        xw[i] = w[i];
+    }
+    if (dt > 0.0) {
+        /* exp_so3_rows: Rodrigues, I + a K + b K^2 with K = [omega_B dt]x */
+        double x = w[0] * dt, y = w[1] * dt, z = w[2] * dt;
+        double th2 = x * x + y * y + z * z, a, b;
+        if (th2 < 1e-16) {
+            a = 1.0 - th2 / 6.0, b = 0.5 - th2 / 24.0;
+        } else {
+            double th = sqrt(th2);
+            a = sin(th) / th, b = (1.0 - cos(th)) / th2;
+        }
+        const double E[9] = {1.0 - b * (y * y + z * z), b * x * y - a * z, b * x * z + a * y,
+                             b * x * y + a * z, 1.0 - b * (x * x + z * z), b * y * z - a * x,
+                             b * x * z - a * y, b * y * z + a * x, 1.0 - b * (x * x + y * y)};
+        for (int i = 0; i < 3; i++) /* mul33_rows(R, E) */
+            for (int j = 0; j < 3; j++)
+                xR[3 * i + j] = R[3 * i] * E[j] + R[3 * i + 1] * E[3 + j] + R[3 * i + 2] * E[6 + j];
+    } else {
+        memcpy(xR, R, sizeof(R));
+    }
+    rc = 0;
+done:
+    while (k-- > 0)
+        Py_DECREF(o[k]);
+    return rc;
+}
+
+/* After the law: (27), the Smith predictor, the signed square roots (the end of
+ * FlightStack.step) */
+static void stack_servo(StackObject *self, int due)
+{
+    int n = self->n;
+    const double dt = self->dt, lo = self->tilt_lo, hi = self->tilt_hi;
+    const double *w_alpha = self->a[SA_W_ALPHA], *w = self->a[SA_W];
+    double *a = self->a[SA_TILT_DES]; /* alpha_des of (27), TiltIntegrator's state */
+    unsigned char *clipped = self->a[SA_TILT_CLIPPED];
+    int64_t *count = self->a[SA_TILT_COUNT];
+    double *des = self->a[SA_ALPHA_DES], *cmd = self->a[SA_ALPHA_CMD];
+    double *wbar = self->a[SA_WBAR_CMD];
+    int any = 0;
+    for (int i = 0; i < n; i++) { /* (27): alpha_des += w_alpha dt, clipped to the stops */
+        double v = a[i] + w_alpha[i] * dt;
+        int flag = 0;
+        if (self->tilt_clip) {
+            if (v > hi)
+                v = hi, flag = 1;
+            else if (v < lo)
+                v = lo, flag = 1;
+        }
+        a[i] = v;
+        clipped[i] = (unsigned char)flag;
+        any |= flag;
+    }
+    for (int i = 0; i < n; i++) {
+        if (any)
+            count[i] += clipped[i];
+        des[i] = a[i];
+    }
+    if (self->smith) {
+        smith_step_core(self->smith, a, self->a[SA_ALPHA_MEAS], due, self->so);
+        memcpy(cmd, self->so[SO_CMD], (size_t)n * sizeof(double));
+    } else {
+        memcpy(cmd, a, (size_t)n * sizeof(double));
+    }
+    for (int i = 0; i < n; i++) /* the spins from their signed squares */
+        wbar[i] = w[i] >= 0.0 ? sqrt(w[i]) : -sqrt(-w[i]);
+}
+
+/* step(t_s, ref, tilt_due) -> the saturation bits (>= 0), or -info when A lost rank:
+ * then the law's input side is done and the caller takes tracking.py's least-squares
+ * path and calls servo(tilt_due) */
+static PyObject *Stack_step(StackObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (check_nargs(nargs, 3, "step") < 0 || !stack_ready(self))
+        return NULL;
+    double t_s = PyFloat_AsDouble(args[0]);
+    if (t_s == -1.0 && PyErr_Occurred())
+        return NULL;
+    int due = PyObject_IsTrue(args[2]);
+    if (due < 0 || stack_ref(self, args[1]) < 0 || stack_fill(self, t_s) < 0)
+        return NULL;
+    int n = self->n;
+    void **a = self->a;
+    const double *am = a[SA_ALPHA_MEAS], *wm = a[SA_WBAR_MEAS];
+    double *fy = a[SA_FILT_Y], *xa = a[SA_X_ALPHA], *xwm = a[SA_X_WMEAS];
+    /* B2 on the measured tilt angles (Sect. IV-C) */
+    double b0 = self->bb0, b1 = self->bb1, b2 = self->bb2, a1 = self->ba1, a2 = self->ba2;
+    for (int i = 0; i < n; i++) {
+        double xi = am[i];
+        double yi = b0 * xi + self->bz1[i];
+        self->bz1[i] = b1 * xi - a1 * yi + self->bz2[i];
+        self->bz2[i] = b2 * xi - a2 * yi;
+        fy[i] = yi;
+    }
+    /* the angles A, b, (24) are evaluated at: filtered measured, or (27)'s alpha_des */
+    memcpy(xa, self->meas_alpha ? fy : (double *)a[SA_TILT_DES], (size_t)n * sizeof(double));
+    if (self->meas_spin_x) /* Sect. IV-A: the model at the measured spins */
+        for (int i = 0; i < n; i++)
+            xwm[i] = self->sigma[i] * wm[i] * wm[i];
+    double *w = a[SA_W]; /* the dynamic extension's w (ControlOutput.w) */
+    const double *const *rp = self->rp;
+    long info = law_inputs_core(self->law, xa, self->meas_spin_law ? xwm : w, a[SA_X_R],
+                                a[SA_X_OM], a[SA_DEC], rp[0], rp[1], rp[2], rp[3], rp[4], rp[5],
+                                rp[6], rp[7], a[SA_X_P], a[SA_X_V], a[SA_NU_B], a[SA_ZB],
+                                a[SA_U], a[SA_E_P], a[SA_E_R]);
+    if (info)
+        return PyLong_FromLong(-info);
+    double H;
+    int sat = law_output_core(self->law, w, a[SA_U], self->dt, w, a[SA_W_DOT], a[SA_W_ALPHA],
+                              a[SA_SPIN_SAT], a[SA_TR_SAT], &H);
+    PyObject *Ho = PyFloat_FromDouble(H), *so = PyLong_FromLong(sat);
+    int bad = !Ho || !so || PyObject_SetAttr(self->cout, self->str_H, Ho) < 0 ||
+              PyObject_SetAttr(self->cout, self->str_sat, so) < 0;
+    Py_XDECREF(Ho);
+    if (bad) {
+        Py_XDECREF(so);
+        return NULL;
+    }
+    stack_servo(self, due);
+    return so;
+}
+
+/* servo(tilt_due): (27), the Smith predictor, the spins, after tracking.py's rank-loss path */
+static PyObject *Stack_servo(StackObject *self, PyObject *arg)
+{
+    if (!stack_ready(self))
+        return NULL;
+    int due = PyObject_IsTrue(arg);
+    if (due < 0)
+        return NULL;
+    stack_servo(self, due);
+    Py_RETURN_NONE;
+}
+
+/* filter_state() -> (z1, z2): B2's state as Butterworth2 keeps it */
+static PyObject *Stack_filter_state(StackObject *self, PyObject *unused)
+{
+    if (!stack_ready(self))
+        return NULL;
+    return Py_BuildValue("(NN)", smith_list(self->bz1, self->n), smith_list(self->bz2, self->n));
+}
+
+/* set_filter_state(z1, z2): from Butterworth2 (its reset, a pickle) */
+static PyObject *Stack_set_filter_state(StackObject *self, PyObject *args)
+{
+    PyObject *z1, *z2;
+    double t1[MAXR], t2[MAXR];
+    if (!PyArg_ParseTuple(args, "OO", &z1, &z2) || !stack_ready(self))
+        return NULL;
+    if (read_channels(z1, t1, self->n, "z1") < 0 || read_channels(z2, t2, self->n, "z2") < 0)
+        return NULL;
+    memcpy(self->bz1, t1, sizeof(t1));
+    memcpy(self->bz2, t2, sizeof(t2));
+    Py_RETURN_NONE;
+}
+
+static PyMethodDef Stack_methods[] = {
+    {"step", (PyCFunction)(void (*)(void))Stack_step, METH_FASTCALL,
+     "step(t_s, ref, tilt_due) -> saturation bits, or -info (A lost rank: servo() next)."},
+    {"servo", (PyCFunction)Stack_servo, METH_O,
+     "servo(tilt_due): (27), the Smith predictor and the spins from ControlOutput."},
+    {"filter_state", (PyCFunction)Stack_filter_state, METH_NOARGS,
+     "filter_state() -> (z1, z2) of B2 on the measured alpha."},
+    {"set_filter_state", (PyCFunction)Stack_set_filter_state, METH_VARARGS,
+     "set_filter_state(z1, z2)."},
+    {NULL, NULL, 0, NULL},
+};
+
+static PyTypeObject StackType = {
+    PyVarObject_HEAD_INIT(NULL, 0).tp_name = "holofc._native.Stack",
+    .tp_basicsize = sizeof(StackObject),
+    .tp_flags = Py_TPFLAGS_DEFAULT,
+    .tp_doc = "Stack(law, smith, estimator, control_output, arrays, consts, flags, sigma): "
+              "FlightStack.step in one call.",
+    .tp_new = PyType_GenericNew,
+    .tp_init = (initproc)Stack_init,
+    .tp_dealloc = (destructor)Stack_dealloc,
+    .tp_methods = Stack_methods,
+};
+
 static PyMethodDef module_methods[] = {
     {"weighted_solve", (PyCFunction)(void (*)(void))weighted_solve, METH_FASTCALL,
      "weighted_solve(A, S, nu_minus_b, zb, u_out) -> info: the weighted A^+ step of (16)."},
@@ -1879,7 +2398,8 @@ static struct PyModuleDef native_module = {
 PyMODINIT_FUNC PyInit__native(void)
 {
     if (PyType_Ready(&BodyType) < 0 || PyType_Ready(&DecType) < 0 ||
-        PyType_Ready(&LawType) < 0 || PyType_Ready(&SmithType) < 0)
+        PyType_Ready(&LawType) < 0 || PyType_Ready(&SmithType) < 0 ||
+        PyType_Ready(&StackType) < 0)
         return NULL;
     PyObject *m = PyModule_Create(&native_module);
     if (!m)
@@ -1888,10 +2408,12 @@ PyMODINIT_FUNC PyInit__native(void)
     Py_INCREF(&DecType);
     Py_INCREF(&LawType);
     Py_INCREF(&SmithType);
+    Py_INCREF(&StackType);
     if (PyModule_AddObject(m, "Body", (PyObject *)&BodyType) < 0 ||
         PyModule_AddObject(m, "Decoupling", (PyObject *)&DecType) < 0 ||
         PyModule_AddObject(m, "Law", (PyObject *)&LawType) < 0 ||
-        PyModule_AddObject(m, "Smith", (PyObject *)&SmithType) < 0) {
+        PyModule_AddObject(m, "Smith", (PyObject *)&SmithType) < 0 ||
+        PyModule_AddObject(m, "Stack", (PyObject *)&StackType) < 0) {
         Py_DECREF(m);
         return NULL;
     }

@@ -215,16 +215,24 @@ def test_nonfinite_controller_output(params, ticks, fault, outcome):
     left = {"n": 0}
 
     def hook(core, t_s):
-        est = core.stack.estimator
+        st = core.stack
+        est = st.estimator
         if t_s > T_AIR and left["n"] == 0:
-            fill = est.fill
+            step = st.step
 
-            def broken(t, x):
-                fill(t, x)
-                if left["n"] <= ticks:
-                    left["n"] += 1
-                    x.omega_B[:] = math.nan
-            est.fill = broken
+            # the estimator's rate is NaN while the stack fills the controller's input
+            # (inside the compiled FlightStack step too, which reads est._w)
+            def broken(t, ref, due):
+                if left["n"] > ticks:
+                    return step(t, ref, due)
+                left["n"] += 1
+                saved = est._w
+                est._w = [math.nan] * 3
+                try:
+                    return step(t, ref, due)
+                finally:
+                    est._w = saved
+            st.step = broken
 
     r = fly(params, core_hook=hook)
     assert fault in r.counters["faults"] and r.outcome == outcome, r.reason

@@ -5,6 +5,13 @@ Sect. IV-C ((27), Smith predictor with C(s), Butterworth on measured alpha). The
 offline simulator's realistic mode and the daemon (on emulated boards or in flight)
 step this same object; only who calls on_imu / on_mocap / step, and when, differs
 (ARCHITECTURE.md, "one controller, three clocks").
+
+With holofc._native built (holofc.native, chosen at construction) step() is one
+compiled call, holofc._native.Stack: the estimator's fill, B2 on the measured tilt,
+the law (16)-(23) (the controller's own compiled Law), (27), the Smith predictor (its
+own compiled Smith) and the spins' square roots, in the float order of the Python
+definitions below, which stay the readable form and the fallback (tests/test_native.py
+pins the two together). It writes the same arrays the Python path writes.
 """
 
 from __future__ import annotations
@@ -14,6 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from holofc import native as _native_sel
 from holofc.control.estimator import PoseEstimator
 from holofc.control.servo import Butterworth2, SmithPredictor, TiltIntegrator
 from holofc.control.tracking import ControllerInput, ControlOutput, Reference, TrackingController
@@ -56,6 +64,52 @@ class FlightStack:
         self.t_imu_s = -np.inf
         self.x = ControllerInput()
         self.out = StackOutput(self.controller.out)
+        self._c = self._make_native()
+
+    # -- the compiled step ---------------------------------------------------------------
+    def _make_native(self):
+        """holofc._native.Stack bound to this stack's arrays, or None (the Python path)."""
+        nat = _native_sel.native
+        ctrl, sm = self.controller, self.smith
+        if nat is None or ctrl._law is None or (sm is not None and sm._c is None):
+            return None
+        c = nat.Stack(*self._native_args())
+        c.set_filter_state(self.alpha_filter._z1, self.alpha_filter._z2)
+        return c
+
+    def _native_args(self) -> tuple:
+        ctrl, sm = self.controller, self.smith
+        x, out, cout, t, bw = self.x, self.out, ctrl.out, self.tilt, self.alpha_filter
+        arrays = (self.alpha_meas_rad, self.wbar_meas_rad_s, x.p_W, x.v_W, x.R_WB, x.omega_B,
+                  x.alpha_rad, x.w_meas, ctrl.model._buf, ctrl._nu_b, ctrl._zb, ctrl._u,
+                  cout.e_P_W, cout.e_R, cout.w, cout.w_dot, cout.w_alpha, cout.spin_saturated,
+                  cout.tilt_rate_saturated, t.alpha_des_rad, t.clipped, t.clip_count, bw.y,
+                  out.alpha_des_rad, out.alpha_cmd_rad, out.wbar_cmd_rad_s)
+        return (ctrl._law, None if sm is None else sm._c, self.estimator, cout, arrays,
+                (self.dt_s, t.alpha_min_rad, t.alpha_max_rad, bw.b0, bw.b1, bw.b2, bw.a1, bw.a2),
+                (t.clip_to_end_stops, self.use_measured_alpha, self.use_measured_spin,
+                 ctrl.use_measured_spin), self._sigma)
+
+    def _sync(self) -> None:
+        """The compiled step's state into the Python objects' (B2's z1, z2 and (27)'s
+        float list), as the Python path keeps it."""
+        if self._c is not None:
+            bw = self.alpha_filter
+            bw._z1, bw._z2 = self._c.filter_state()
+            self.tilt._a = self.tilt.alpha_des_rad.tolist()
+
+    # copies and pickles carry the Python path's state and rebuild the compiled object
+    def __getstate__(self) -> dict:
+        self._sync()
+        state = self.__dict__.copy()
+        state["_c"] = self._c is not None
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        state = dict(state)
+        native = state.pop("_c", False)  # absent: a pickle from before the compiled step
+        self.__dict__.update(state)
+        self._c = self._make_native() if native else None
 
     # -- measurements --------------------------------------------------------------------
     def on_imu(self, t_s: float, alpha_rad, wbar_abs_rad_s, omega_B_rad_s) -> None:
@@ -75,12 +129,25 @@ class FlightStack:
         if self.smith is not None:
             self.smith.reset(a0)
         self.alpha_filter.reset(a0)
+        if self._c is not None:
+            self._c.set_filter_state(self.alpha_filter._z1, self.alpha_filter._z2)
         self.controller.reset(w0)
         self.out.alpha_des_rad[:] = a0
         self.out.alpha_cmd_rad[:] = a0
 
     def step(self, t_s: float, ref: Reference, tilt_due: bool) -> StackOutput:
         """One 500 Hz step at time t_s; tilt_due: this step's tilt command is sent."""
+        c = self._c
+        if c is not None:  # one compiled call, the same computation as below
+            sat = c.step(t_s, ref, tilt_due)
+            if sat:
+                if sat < 0:  # A lost rank: tracking.py's least-squares path, then the servos
+                    ctrl = self.controller
+                    ctrl._output_side(-sat, ctrl.w, self.dt_s)
+                    c.servo(tilt_due)
+                else:
+                    self.controller._count(sat)
+            return self.out
         x = self.x
         self.estimator.fill(t_s, x)
         a_filt = self.alpha_filter.step(self.alpha_meas_rad)

@@ -189,7 +189,11 @@ class TrackingController:
         return state
 
     def __setstate__(self, state: dict) -> None:
+        state = dict(state)
+        w = state.pop("w", None)  # a pickle from before w lived in out.w
         self.__dict__.update(state)
+        if w is not None:
+            self.out.w[:] = w
         self._law = self._make_law() if state["_law"] else None
 
     def _make_law(self):
@@ -208,9 +212,18 @@ class TrackingController:
     def reset(self, w0=None) -> None:
         """Start the dynamic extension at w0 (signed squares); default hover w_rest."""
         self.w = (self.sigma * self.w_rest if w0 is None else np.array(w0, dtype=float)).tolist()
-        self.out.w[:] = self.w
         self.out.w_dot[:] = 0.0
         self.out.w_alpha[:] = 0.0
+
+    @property
+    def w(self) -> list[float]:
+        """The dynamic extension's state, signed squares [rad^2/s^2]: kept in out.w (the
+        compiled FlightStack step integrates it there), read as a list of floats."""
+        return self.out.w.tolist()
+
+    @w.setter
+    def w(self, w) -> None:
+        self.out.w[:] = w
 
     # -- the law -------------------------------------------------------------------------
     def step(self, dt: float, ref: Reference, x: ControllerInput) -> ControlOutput:
@@ -238,13 +251,21 @@ class TrackingController:
             if info == 0:
                 if sat:
                     self._count(sat)
-                self.w = out.w.tolist()
-                out.saturation = sat
+                out.saturation = sat  # w: written into out.w
                 out.H = H
                 return out
         else:
             self._w_eval = np.array(w_eval, dtype=float)
             info = self._law_inputs(ref, x)
+        return self._output_side(info, w, dt)
+
+    def _output_side(self, info: int, w: list[float], dt: float) -> ControlOutput:
+        """The rest of step() after the law's input side (info: the solver's): the
+        least-squares path when A lost rank, then the saturation and the dynamic
+        extension on floats. The compiled FlightStack step calls it when A lost rank."""
+        m = self.model
+        out = self.out
+        n = self.n
         zb = self._zb
         sat = 0
         if info == 0:

@@ -1,0 +1,239 @@
+"""holofc._native.Stack, FlightStack.step in one compiled call, against the Python step
+(control/stack.py): the same arrays written, on random measurement streams, with live
+gain, cost and Smith-gain changes, the measured-feedback variants, the rank-loss path,
+and through pickles (FlightCore.snapshot / restore pickle the stack mid-flight)."""
+
+import pickle
+
+import numpy as np
+import pytest
+
+from holofc import native as native_sel
+from holofc.control.nullspace import NullspaceCost
+from holofc.control.servo import PidGains
+from holofc.control.stack import FlightStack
+from holofc.control.tracking import SAT_RANK, Reference
+from holofc.control.trajectory import eight_shape
+from holofc.model.so3 import R_to_quat, exp_so3
+from holofc.params import Params
+
+P = Params()
+nat = native_sel.native
+pytestmark = pytest.mark.skipif(nat is None, reason="HOLOFC_NATIVE=0: numpy paths only")
+
+
+def _params(tilt="desired", spin="integrated", smith=True, stops_rad=None):
+    c = P.controller.replace(tilt_feedback=tilt, spin_feedback=spin, smith_predictor=smith)
+    p = P.replace(controller=c)
+    if stops_rad is not None:
+        p = p.replace(actuators=p.actuators.replace(tilt_min_rad=-stops_rad,
+                                                    tilt_max_rad=stops_rad))
+    return p
+
+
+def _stacks(params):
+    """(compiled step, the Python step on the same compiled Law / Smith, the numpy
+    definitions throughout)."""
+    c = FlightStack(params, params.gains)
+    py = FlightStack(params, params.gains)
+    py._c = None  # stack.py's step around the compiled Law and Smith
+    with native_sel.python_paths():
+        npy = FlightStack(params, params.gains)
+    assert c._c is not None and npy._c is None and npy.controller._law is None
+    return c, py, npy
+
+
+def _arrays(st: FlightStack) -> dict:
+    """Everything a step writes (copies), by name."""
+    x, out, cout, t = st.x, st.out, st.controller.out, st.tilt
+    d = {f"x.{k}": getattr(x, k) for k in ("p_W", "v_W", "R_WB", "omega_B", "alpha_rad",
+                                            "w_meas")}
+    d.update({f"out.{k}": getattr(out, k) for k in ("alpha_des_rad", "alpha_cmd_rad",
+                                                      "wbar_cmd_rad_s")})
+    d.update({f"c.{k}": getattr(cout, k) for k in ("w", "w_dot", "w_alpha", "e_P_W", "e_R",
+                                                     "spin_saturated", "tilt_rate_saturated")})
+    d.update({"c.H": np.array(cout.H), "c.saturation": np.array(cout.saturation),
+              "tilt.clipped": t.clipped, "tilt.clip_count": t.clip_count,
+              "filt.y": st.alpha_filter.y, "model.buf": st.controller.model._buf})
+    if st.smith is not None:
+        sm = st.smith
+        for k in ("alpha_cmd_rad", "predicted_alpha_rad", "mismatch_rad", "saturated",
+                  "saturation_count", "rate_saturated"):
+            d[f"smith.{k}"] = getattr(sm, k)
+    return {k: np.array(v, copy=True) for k, v in d.items()}
+
+
+class _Drive:
+    """A measurement stream along the eight: IMU every other tick, mocap at 200 Hz
+    (every 2.5 ticks), noisy and now and then off (out of the tilt range, the spins near
+    zero, a refused pose), the reference along the trajectory; fed alike to all stacks."""
+
+    def __init__(self, seed: int):
+        self.rng = np.random.default_rng(seed)
+        self.traj = eight_shape()
+        self.ref = Reference()
+        self.k = 0
+
+    def tick(self, stacks) -> tuple[float, Reference, bool]:
+        rng, k = self.rng, self.k
+        self.k += 1
+        t = 0.002 * k
+        self.traj.sample(t, self.ref)
+        if k % 2 == 0:
+            alpha = rng.uniform(-1.2, 1.2, 4) if k % 97 else rng.uniform(-3.0, 3.0, 4)
+            wbar = rng.uniform(300.0, 700.0, 4)
+            omega = rng.normal(scale=0.5, size=3)
+            for st in stacks:
+                st.on_imu(t - 0.0007, alpha, wbar, omega)
+        if k % 5 in (0, 3):
+            p = self.ref.p_W + rng.normal(scale=0.002, size=3)
+            q = R_to_quat(self.ref.R_WD @ exp_so3(rng.normal(scale=0.01, size=3)))
+            for st in stacks:
+                st.on_mocap(t - 0.004, p, q, valid=k % 61 != 0)
+        return t, self.ref, bool(rng.random() < 0.4)
+
+
+def _live_change(k: int, stacks) -> None:
+    """Gains, H's weights and the Smith PID changed at tick boundaries (param/set)."""
+    if k == 120:
+        g = P.gains.replace(K_w3=tuple(1.5 * v for v in P.gains.K_w3))
+        for st in stacks:
+            st.set_gains(g)
+    if k == 240:
+        for st in stacks:
+            c = st.controller
+            c.cost = NullspaceCost(c.w_min, c.w_rest, 9.0, 0.3)
+    if k == 300:
+        for st in stacks:
+            if st.smith is not None:
+                st.smith.set_gains(PidGains(2.0, 5.0, 0.01, 0.02))
+
+
+@pytest.mark.parametrize("tilt,spin,smith", [("desired", "integrated", True),
+                                             ("measured", "measured", True),
+                                             ("desired", "measured", False)])
+def test_compiled_step_equals_the_python_step(tilt, spin, smith):
+    """Bit for bit against stack.py's step on the same compiled Law and Smith: the C code
+    does the Python floats' operations in their order (-ffp-contract=off), so any
+    difference is a transcription error. Against the numpy definitions throughout, to
+    1e-9 relative: the numpy law's solve (LAPACK dgels) rounds differently from the
+    compiled QR by ~1e-13, and (27), the Smith predictor and w integrate that over 400
+    steps; an error in a term would be off by far more than 1e-9."""
+    # end stops at +-0.05 rad: (27) and the Smith predictor clip there now and then
+    c, py, npy = _stacks(_params(tilt, spin, smith, stops_rad=0.05))
+    drive = _Drive(7)
+    for st in (c, py, npy):
+        st.start(np.full(4, 0.02))
+    for k in range(400):
+        _live_change(k, (c, py, npy))
+        t, ref, due = drive.tick((c, py, npy))
+        for st in (c, py, npy):
+            st.step(t, ref, due)
+        ac, ap, an = _arrays(c), _arrays(py), _arrays(npy)
+        for name in ac:
+            np.testing.assert_array_equal(ac[name], ap[name], err_msg=f"tick {k}: {name}")
+            if ac[name].dtype.kind in "bi":
+                np.testing.assert_array_equal(ac[name], an[name], err_msg=f"tick {k}: {name}")
+            elif name != "model.buf":  # A's entries are ~1e5 apart: by rows below
+                b = an[name]
+                np.testing.assert_allclose(ac[name], b, rtol=1e-9,
+                                           atol=1e-9 * (np.abs(b).max() + 1e-12),
+                                           err_msg=f"tick {k}: {name}")
+        np.testing.assert_allclose(c.controller.model.A, npy.controller.model.A, rtol=1e-9,
+                                   atol=1e-12)
+        assert c.controller.counters == py.controller.counters == npy.controller.counters
+    assert c.tilt.clip_total > 0, "the stream should reach the end stops"
+    assert c.controller.counters.tilt_rate > 0
+    # the Python objects' own state, after a sync, is the Python path's
+    c._sync()
+    assert c.alpha_filter._z1 == py.alpha_filter._z1
+    assert c.alpha_filter._z2 == py.alpha_filter._z2
+    assert c.tilt._a == py.tilt._a
+    assert c.controller.w == py.controller.w
+
+
+@pytest.mark.parametrize("native_after", [True, False])
+def test_pickled_mid_flight_continues_identically(native_after):
+    """A snapshot (pickle) mid-flight, restored, flies on as the original: bit for bit
+    with the compiled step; to 1e-9 when restored onto the numpy definitions (the state
+    it carries is the Python path's: B2's z1, z2 and (27)'s floats synced from C)."""
+    params = _params()
+    c = FlightStack(params, params.gains)
+    drive = _Drive(11)
+    c.start(np.full(4, 0.05))
+    for _ in range(150):
+        c.step(*drive.tick([c]))
+    blob = pickle.dumps(c)
+    if native_after:
+        twin = pickle.loads(blob)
+        assert twin._c is not None
+    else:
+        with native_sel.python_paths():
+            twin = pickle.loads(blob)
+        assert twin._c is None
+    for k in range(200):
+        _live_change(k + 150, (c, twin))
+        t, ref, due = drive.tick((c, twin))
+        c.step(t, ref, due)
+        twin.step(t, ref, due)
+        a, b = _arrays(c), _arrays(twin)
+        for name in a:
+            if native_after or a[name].dtype.kind in "bi":
+                np.testing.assert_array_equal(a[name], b[name], err_msg=f"tick {k}: {name}")
+            elif name != "model.buf":
+                np.testing.assert_allclose(a[name], b[name], rtol=1e-9,
+                                           atol=1e-9 * (np.abs(b[name]).max() + 1e-12),
+                                           err_msg=f"tick {k}: {name}")
+
+
+def test_rank_loss_takes_the_least_squares_path():
+    """Arms 1 and 3 stopped with their axes level (A of rank 5): the compiled step hands
+    the tick to tracking.py's least-squares path and finishes the servo side; the same
+    as the Python step, SAT_RANK flagged and counted."""
+    params = _params()
+    c, py, _ = _stacks(params)
+    w = np.array(params.propeller.spin_sign, float) * np.array([0.0, 2.5e5, 0.0, 2.5e5])
+    ref = Reference()
+    for st in (c, py):
+        st.on_imu(0.0, np.zeros(4), np.zeros(4), np.zeros(3))
+        st.on_mocap(0.0, np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]))
+        st.start(np.zeros(4), w)
+        st.step(0.002, ref, True)
+    assert c.out.control.saturation & SAT_RANK
+    assert c.controller.counters == py.controller.counters
+    assert c.controller.counters.rank == 1
+    a, b = _arrays(c), _arrays(py)
+    for name in a:
+        np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+
+
+def test_bad_arguments_raise_clear_errors():
+    st = FlightStack(P, P.gains)
+    args = list(st._native_args())
+    with pytest.raises(TypeError):
+        nat.Stack(None, *args[1:])
+    short = list(args)
+    short[4] = args[4][:-1]
+    with pytest.raises(ValueError, match="need 26 arrays"):
+        nat.Stack(*short)
+    wrong = list(args)
+    wrong[4] = (np.zeros(4, dtype=np.float32),) + args[4][1:]
+    with pytest.raises(TypeError, match="alpha_meas_rad"):
+        nat.Stack(*wrong)
+    with pytest.raises(RuntimeError, match="not initialized"):
+        nat.Stack.__new__(nat.Stack).step(0.0, Reference(), True)
+    with pytest.raises(AttributeError):
+        st._c.step(0.002, object(), True)
+    # a Reference holding sequences instead of float64 arrays is read, not bound
+    ref, lref = Reference(), Reference()
+    eight_shape().sample(1.0, ref)
+    for name in ("p_W", "v_W", "a_W", "j_W", "R_WD", "omega_D", "omega_dot_D",
+                 "omega_ddot_D"):
+        setattr(lref, name, getattr(ref, name).ravel().tolist())
+    twin = FlightStack(P, P.gains)
+    st.step(0.002, ref, True)
+    twin.step(0.002, lref, True)
+    a, b = _arrays(st), _arrays(twin)
+    for name in a:
+        np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+
