@@ -237,3 +237,72 @@ def test_bad_arguments_raise_clear_errors():
     for name in a:
         np.testing.assert_array_equal(a[name], b[name], err_msg=name)
 
+
+# -- the mission's reference, compiled (holofc._native.Mission) ------------------------
+def _missions():
+    from holofc.control.mission import AsIs, Mission, mission_for
+    from holofc.control.trajectory import hover_at_attitude, rotate_sinusoid
+    from holofc.model.so3 import rot_x, rot_y
+
+    tilted = rot_y(0.3) @ rot_x(-0.2)
+    return {
+        "eight": mission_for("eight", [0.3, -0.2, 0.0]),
+        "eight short": mission_for("eight", [0.0, 0.0, 0.0], duration_s=0.5, ramp_s=4.0),
+        "rotate": mission_for("rotate", [0.0, 0.0, 0.05]),
+        "hover tilted": mission_for("hover", [1.0, 0.0, 0.0], attitude=tilted),
+        "as is": Mission([("eight", AsIs(eight_shape())),
+                          ("hover", AsIs(hover_at_attitude(tilted)))]),
+        "rotate as is": Mission([("rotate", AsIs(rotate_sinusoid()))]),
+    }
+
+
+def _sample_times(m, rng):
+    """Across the whole mission and past both ends, every segment's joins exactly and
+    just beside them (the branches of step7, tau and the segment search)."""
+    t = list(rng.uniform(-1.0, m.duration_s + 1.0, 400))
+    for t0 in m.starts + [m.duration_s]:
+        t += [t0, np.nextafter(t0, -np.inf), np.nextafter(t0, np.inf), t0 + 1e-9]
+    for (_, seg), t0 in zip(m.segments, m.starts, strict=True):
+        r = getattr(seg, "ramp_s", None)
+        if r is not None:  # _Warped's ramps
+            t += [t0 + r, t0 + seg.duration_s - r, t0 + 0.5 * r]
+    return t
+
+
+@pytest.mark.parametrize("name", list(_missions()))
+def test_compiled_mission_equals_the_python_mission(name):
+    """Bit for bit (the same float operations in the same order, x ** k as pow()): any
+    difference would be a transcription error, so no tolerance."""
+    import copy
+
+    m = _missions()[name]
+    assert m._c is not None
+    py = copy.copy(m)
+    py._c = None
+    rng = np.random.default_rng(5)
+    rc, rp = Reference(), Reference()
+    for t in _sample_times(m, rng):
+        assert m.sample(t, rc) == py.sample(t, rp), t
+        for k in ("p_W", "v_W", "a_W", "j_W", "R_WD", "omega_D", "omega_dot_D",
+                  "omega_ddot_D"):
+            np.testing.assert_array_equal(getattr(rc, k), getattr(rp, k), err_msg=f"{t} {k}")
+    twin = pickle.loads(pickle.dumps(m))
+    assert twin._c is not None
+    r2 = Reference()
+    for t in (0.5, 9.0, 30.0):
+        assert twin.sample(t, r2) == m.sample(t, rc)
+        np.testing.assert_array_equal(r2.j_W, rc.j_W)
+
+
+def test_mission_with_other_segments_stays_python():
+    """A landing plan (HermiteMove) has no compiled form: the Python path samples it."""
+    from holofc.daemon.reference import land_in_place
+
+    plan = land_in_place(np.zeros(3), np.ones(3), np.eye(3), 0.0, brake_s=1.0,
+                         descent_speed_m_s=0.5, margin_m=0.05)
+    assert plan._c is None
+    assert plan.sample(0.5, Reference()) == "brake"
+    with pytest.raises(TypeError, match="p_W"):  # a Reference of lists: not written
+        ref = Reference()
+        ref.p_W = [0.0, 0.0, 0.0]
+        _missions()["eight"].sample(1.0, ref)

@@ -11,6 +11,12 @@ Time warp t -> tau(t) with tau_dot a smooth step; by the chain rule
   p_d = P(tau), p_d' = P' tau', p_d'' = P'' tau'^2 + P' tau'', p_d''' = P''' tau'^3
   + 3 P'' tau' tau'' + P' tau''' and likewise for omega_d (omega_D(tau) tau' ...).
 Pure: sample(t, ref) with t the mission time in seconds; no clock.
+
+With holofc._native built, a Mission whose segments are all _Move, _Warped or AsIs over
+an EightShape / FixedPoint path and a Sinusoid / SmoothStep / Constant angle (the
+daemon's missions) samples in one compiled call, holofc._native.Mission: these fill
+methods and Trajectory.values transcribed in their float order; the Python below stays
+the definition and the fallback (tests/test_native_stack.py pins the two together).
 """
 
 from __future__ import annotations
@@ -20,8 +26,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from holofc import native as _native_sel
 from holofc.control.tracking import Reference
 from holofc.control.trajectory import (
+    Constant,
+    EightShape,
+    FixedPoint,
+    Sinusoid,
+    SmoothStep,
     Trajectory,
     axis_angle,
     eight_shape,
@@ -56,6 +68,14 @@ class _Move:
         self._p0, self._d = self.p0.tolist(), (self.p1 - self.p0).tolist()
         self._kth = (k * self._th).tolist()
         self._still = self._th == 0.0
+
+    def _native_spec(self) -> tuple:
+        """(kind, consts) of holofc._native.Mission: T, p0, d, still, th, k th, R0, R0 K,
+        R0 K^2."""
+        rows = [float(v) for M in (self.R0, self._R0K, self._R0K2)
+                for v in np.asarray(M, dtype=float).ravel()]
+        return 0, (float(self.duration_s), *self._p0, *self._d, float(self._still),
+                   float(self._th), *self._kth, *rows)
 
     def fill(self, t: float, ref: Reference) -> None:
         T = self.duration_s
@@ -92,6 +112,12 @@ class _Warped:
         self.ramp_s = ramp_s
         # full speed in the middle; the two ramps together lose one ramp of scenario time
         self.duration_s = traj.duration_s + ramp_s
+
+    def _native_spec(self) -> tuple | None:
+        tr = _trajectory_spec(self.traj)
+        if tr is None:
+            return None
+        return 1, (float(self.duration_s), float(self.ramp_s), *self._offset_l, *tr)
 
     def tau(self, t: float) -> tuple[float, float, float, float]:
         Tr, T = self.ramp_s, self.duration_s
@@ -134,8 +160,38 @@ class AsIs:
         self.traj = traj
         self.duration_s = traj.duration_s
 
+    def _native_spec(self) -> tuple | None:
+        tr = _trajectory_spec(self.traj)
+        if tr is None:
+            return None
+        return 2, (float(self.duration_s), 0.0, 0.0, 0.0, 0.0, *tr)
+
     def fill(self, t: float, ref: Reference) -> None:
         self.traj.sample(t, ref)
+
+
+def _trajectory_spec(traj) -> list[float] | None:
+    """The consts of a Trajectory holofc._native.Mission computes (path kind and 5
+    values, angle kind and 3, R0 / R0 K / R0 K^2 per entry, the axis), or None."""
+    if type(traj) is not Trajectory:
+        return None
+    path, ang = traj.path, traj.angle
+    if type(path) is EightShape:
+        pc = [0.0, path.ax_m, path.ay_m, path.wx_rad_s, path.wy_rad_s, path.z_m]
+    elif type(path) is FixedPoint:
+        pc = [1.0, *(float(v) for v in path.p_W), 0.0, 0.0]
+    else:
+        return None
+    if type(ang) is Sinusoid:
+        ac = [0.0, ang.amplitude, ang.omega_rad_s, ang.t0]
+    elif type(ang) is SmoothStep:
+        ac = [1.0, ang.total, ang.t0, ang.duration]
+    elif type(ang) is Constant:
+        ac = [2.0, ang.value, 0.0, 0.0]
+    else:
+        return None
+    return [float(v) for v in pc + ac] + [v for row in traj._rows for v in row] + \
+        list(traj._axis_l)
 
 
 class Mission:
@@ -149,6 +205,33 @@ class Mission:
             self.starts.append(t)
             t += seg.duration_s
         self.duration_s = t
+        self._c = self._make_native()
+
+    def _make_native(self):
+        """holofc._native.Mission over these segments, or None (one has no compiled form)."""
+        nat = _native_sel.native
+        if nat is None:
+            return None
+        specs = []
+        for name, seg in self.segments:
+            spec = getattr(seg, "_native_spec", None)
+            spec = spec() if spec is not None else None
+            if spec is None:
+                return None
+            specs.append((name, *spec))
+        return nat.Mission(specs, [float(t) for t in self.starts])
+
+    # pickles (the core's snapshot holds its plan) rebuild the compiled object
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state["_c"] = state.get("_c") is not None
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        state = dict(state)
+        native = state.pop("_c", False)  # absent: a pickle from before the compiled path
+        self.__dict__.update(state)
+        self._c = self._make_native() if native else None
 
     def phase(self, t: float) -> str:
         for (name, _), t0 in zip(reversed(self.segments), reversed(self.starts), strict=True):
@@ -157,6 +240,9 @@ class Mission:
         return self.segments[0][0]
 
     def sample(self, t: float, ref: Reference) -> str:
+        c = self._c
+        if c is not None:  # one compiled call, the same computation as below
+            return c.sample(t, ref)
         i = len(self.segments) - 1
         while i > 0 and t < self.starts[i]:
             i -= 1
