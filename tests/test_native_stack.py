@@ -3,6 +3,7 @@
 gain, cost and Smith-gain changes, the measured-feedback variants, the rank-loss path,
 and through pickles (FlightCore.snapshot / restore pickle the stack mid-flight)."""
 
+import math
 import pickle
 
 import numpy as np
@@ -12,7 +13,7 @@ from holofc import native as native_sel
 from holofc.control.nullspace import NullspaceCost
 from holofc.control.servo import PidGains
 from holofc.control.stack import FlightStack
-from holofc.control.tracking import SAT_RANK, Reference
+from holofc.control.tracking import SAT_RANK, ControllerInput, Reference
 from holofc.control.trajectory import eight_shape
 from holofc.model.so3 import R_to_quat, exp_so3
 from holofc.params import Params
@@ -306,3 +307,85 @@ def test_mission_with_other_segments_stays_python():
         ref = Reference()
         ref.p_W = [0.0, 0.0, 0.0]
         _missions()["eight"].sample(1.0, ref)
+
+
+# -- the estimator's pose update, compiled (holofc._native.mocap_take) -----------------
+_EST_STATE = ("_p", "_v", "_R", "_w", "_p_pose", "t_mocap_s", "t_pose_s", "t_gyro_s",
+              "_n_pose", "reanchor_jump_m", "last_innovation_m", "counters")
+
+
+def _est_state(e) -> dict:
+    d = {k: getattr(e, k) for k in _EST_STATE}
+    d.update(off=[(t, list(p), list(R)) for t, p, R in e._off], z1=list(e._vfilt._z1),
+             z2=list(e._vfilt._z2), p_W=e.p_W.tolist(), v_W=e.v_W.tolist(),
+             R_WB=e.R_WB.tolist(), omega_B=e.omega_B.tolist())
+    return d
+
+
+def test_compiled_pose_update_equals_the_python_method():
+    """A 200 Hz pose stream along the eight with gyro readings between, and now and then
+    every case on_mocap distinguishes: invalid, non-finite, a non-unit quaternion, out
+    of order, too early, a gap (bridged by a seed), a jump off the gate, a train of them
+    that re-anchors, the first pose after a reset. Each call's result and the whole
+    estimator state after it equal the Python method's bit for bit: the compiled take
+    does the same float operations in the same order, and leaves every other case to
+    the method itself."""
+    from holofc.control.estimator import PoseEstimator
+
+    c = PoseEstimator()
+    with native_sel.python_paths():
+        py = PoseEstimator()
+    assert c._take_c is not None and py._take_c is None
+    rng = np.random.default_rng(3)
+    traj, ref = eight_shape(), Reference()
+    t, taken, kinds = 0.0, 0, set()
+    for k in range(1500):
+        t += 0.005
+        traj.sample(t, ref)
+        p = ref.p_W + rng.normal(scale=2e-4, size=3)
+        q = R_to_quat(ref.R_WD @ exp_so3(rng.normal(scale=1.5e-3, size=3)))
+        w = rng.normal(scale=0.05, size=3) + ref.omega_D
+        for e in (c, py):
+            e.on_gyro(t - 0.002, w)
+        tt, valid, kind = t, True, k % 50
+        if kind == 7:
+            valid = False
+        elif kind == 9:
+            p = p.copy()
+            p[1] = math.nan
+        elif kind == 11:
+            q = q * 1.7
+        elif kind == 13:
+            tt = t - 0.02  # out of order
+        elif kind == 15:
+            tt = t - 0.004  # within half a period of the last pose
+        elif kind == 17:
+            p = p + 0.5  # off the gate
+        elif kind in (20, 21, 22, 23, 24):  # a consistent track off the estimate
+            p = p + 0.3 + 0.001 * kind
+        elif kind == 30:  # a gap bridged by the caller's seed
+            t += 0.05
+            for e in (c, py):
+                e.seed(t - 0.005, ref.p_W, ref.v_W, ref.R_WD)
+            tt = t
+        elif kind == 40 and k % 200 == 40:
+            for e in (c, py):
+                e.reset()
+        args = (tt, p if k % 3 else p.tolist(), q if k % 2 else tuple(q), valid)
+        rc, rp = c.on_mocap(*args), py.on_mocap(*args)
+        assert rc == rp, k
+        kinds.add(kind)
+        taken += rc
+        assert _est_state(c) == _est_state(py), k
+        xc, xp = ControllerInput(), ControllerInput()
+        c.fill(t + 0.001, xc)
+        py.fill(t + 0.001, xp)
+        np.testing.assert_array_equal(xc.R_WB, xp.R_WB)
+    cn = c.counters
+    assert taken > 1000 and cn.reanchored > 0 and cn.after_gap > 0 and cn.rejected_jump > 0
+    assert cn.rejected_early > 0 and cn.rejected_out_of_order > 0 and cn.rejected_invalid > 0
+    assert cn.rejected_nonfinite > 0
+    twin = pickle.loads(pickle.dumps(c))
+    assert twin._take_c is not None
+    with native_sel.python_paths():
+        assert pickle.loads(pickle.dumps(c))._take_c is None

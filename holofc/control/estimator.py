@@ -14,6 +14,11 @@
   gyro rate, so the controller sees the pose at the tick time, not 0-5 ms old.
 
 Nothing here reads a clock: the caller passes sample times.
+
+With holofc._native built (chosen at construction), a pose the gate takes is taken by
+holofc._native.mocap_take: on_mocap's checks, gate and _take transcribed in their float
+order; every other case (a refusal, a gap, the first pose, an off-gate pose that may
+re-anchor) returns to the method below, the definition (tests/test_native_stack.py).
 """
 
 from __future__ import annotations
@@ -23,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from holofc import native as _native_sel
 from holofc.control.servo import Butterworth2
 from holofc.control.tracking import ControllerInput
 from holofc.model.so3 import exp_so3_rows, mul33_rows, quat_to_R_rows
@@ -78,7 +84,21 @@ class PoseEstimator:
                                                                  dw_unc_rad_s2)
         self.gate_max_m, self.gate_max_rad = gate_max_m, gate_max_rad
         self.counters = MocapCounters()
+        self._take_c = None if _native_sel.native is None else _native_sel.native.mocap_take
         self.reset()
+
+    # pickles say whether the compiled take was in use, not which function it was
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state["_take_c"] = state.get("_take_c") is not None
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        state = dict(state)
+        native = state.pop("_take_c", False)  # absent: a pickle from before it
+        self.__dict__.update(state)
+        nat = _native_sel.native
+        self._take_c = nat.mocap_take if native and nat is not None else None
 
     def reset(self) -> None:
         """No estimate: the next pose is taken as it is (start-up, re-acquisition on the
@@ -113,6 +133,8 @@ class PoseEstimator:
     def on_mocap(self, t_s: float, p_W, q_WB, valid: bool = True) -> bool:
         """Feed one pose (q_WB = w, x, y, z); returns whether it was accepted (taken, or
         re-anchored on: then reanchor_jump_m > 0)."""
+        if valid and self._take_c is not None and self._take_c(self, t_s, p_W, q_WB):
+            return True  # taken, as below; otherwise nothing was changed
         c = self.counters
         self.reanchor_jump_m = 0.0
         if not valid:
