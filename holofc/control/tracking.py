@@ -234,7 +234,6 @@ class TrackingController:
         """
         m = self.model
         out = self.out
-        n = self.n
         w = self.w
         # the spins A, b, (24) and grad H are evaluated at (Sect. IV-A)
         w_eval = x.w_meas if self.use_measured_spin else w
