@@ -2871,7 +2871,7 @@ static PyObject *mocap_take(PyObject *mod, PyObject *const *args, Py_ssize_t nar
     double t_m = mocap_float(est, MA_T_MOCAP, &err), t_p = mocap_float(est, MA_T_POSE, &err);
     if (err)
         return NULL;
-    if (t_s <= t_m || t_s <= t_p)
+    if (t_s <= t_p) /* out of order: not newer than the last pose (a seed is no pose) */
         Py_RETURN_NONE;
     PyObject *np_o = PyObject_GetAttr(est, mocap_str[MA_N_POSE]);
     if (!np_o)

@@ -325,8 +325,8 @@ def _est_state(e) -> dict:
 def test_compiled_pose_update_equals_the_python_method():
     """A 200 Hz pose stream along the eight with gyro readings between, and now and then
     every case on_mocap distinguishes: invalid, non-finite, a non-unit quaternion, out
-    of order, too early, a gap (bridged by a seed), a jump off the gate, a train of them
-    that re-anchors, the first pose after a reset. Each call's result and the whole
+    of order, too early, a gap (bridged by a seed), a pose captured just before a seed,
+    a jump off the gate, a train of them that re-anchors, the first pose after a reset. Each call's result and the whole
     estimator state after it equal the Python method's bit for bit: the compiled take
     does the same float operations in the same order, and leaves every other case to
     the method itself."""
@@ -368,12 +368,16 @@ def test_compiled_pose_update_equals_the_python_method():
             for e in (c, py):
                 e.seed(t - 0.005, ref.p_W, ref.v_W, ref.R_WD)
             tt = t
+        elif kind == 35:  # a seed after the pose's capture, no gap: dead reckoning's
+            for e in (c, py):   # seed at the tick time, the pose 1 ms older (dt < 0)
+                e.seed(t + 0.001, ref.p_W, ref.v_W, ref.R_WD)
         elif kind == 40 and k % 200 == 40:
             for e in (c, py):
                 e.reset()
         args = (tt, p if k % 3 else p.tolist(), q if k % 2 else tuple(q), valid)
         rc, rp = c.on_mocap(*args), py.on_mocap(*args)
         assert rc == rp, k
+        assert rc or kind != 35, k   # newer than the last pose: taken, behind a seed too
         kinds.add(kind)
         taken += rc
         assert _est_state(c) == _est_state(py), k
