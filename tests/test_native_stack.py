@@ -5,6 +5,7 @@ and through pickles (FlightCore.snapshot / restore pickle the stack mid-flight).
 
 import math
 import pickle
+import platform
 
 import numpy as np
 import pytest
@@ -21,6 +22,38 @@ from holofc.params import Params
 P = Params()
 nat = native_sel.native
 pytestmark = pytest.mark.skipif(nat is None, reason="HOLOFC_NATIVE=0: numpy paths only")
+
+# CPython on 32-bit x86 (Debian i386) computes on the x87, each operation rounded twice;
+# the compiled paths use SSE2 (setup.py) and round once: there "bit for bit" becomes
+# "within rounding", accumulated over the streams (tests/test_native.py, _X87_PYTHON)
+_X87_PYTHON = platform.machine() in ("i386", "i486", "i586", "i686")
+
+
+def _same(x, y, err_msg=""):
+    """The compiled path against the Python one: bit for bit (within rounding on x87)."""
+    if _X87_PYTHON:
+        np.testing.assert_allclose(np.asarray(x, float), np.asarray(y, float), rtol=1e-9,
+                                   atol=1e-12, err_msg=err_msg)
+    else:
+        np.testing.assert_array_equal(x, y, err_msg=err_msg)
+
+
+def _same_tree(a, b, where=""):
+    """Nested dicts / lists / floats (estimator state), as _same does arrays."""
+    if not _X87_PYTHON:
+        assert a == b, where
+    elif isinstance(a, dict):
+        assert a.keys() == b.keys(), where
+        for k in a:
+            _same_tree(a[k], b[k], f"{where}.{k}")
+    elif isinstance(a, list | tuple):
+        assert len(a) == len(b), where
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            _same_tree(x, y, f"{where}[{i}]")
+    elif isinstance(a, float):
+        assert a == pytest.approx(b, rel=1e-9, abs=1e-12), where
+    else:
+        assert a == b, where
 
 
 def _params(tilt="desired", spin="integrated", smith=True, stops_rad=None):
@@ -132,7 +165,7 @@ def test_compiled_step_equals_the_python_step(tilt, spin, smith):
             st.step(t, ref, due)
         ac, ap, an = _arrays(c), _arrays(py), _arrays(npy)
         for name in ac:
-            np.testing.assert_array_equal(ac[name], ap[name], err_msg=f"tick {k}: {name}")
+            _same(ac[name], ap[name], err_msg=f"tick {k}: {name}")
             if ac[name].dtype.kind in "bi":
                 np.testing.assert_array_equal(ac[name], an[name], err_msg=f"tick {k}: {name}")
             elif name != "model.buf":  # A's entries are ~1e5 apart: by rows below
@@ -147,10 +180,10 @@ def test_compiled_step_equals_the_python_step(tilt, spin, smith):
     assert c.controller.counters.tilt_rate > 0
     # the Python objects' own state, after a sync, is the Python path's
     c._sync()
-    assert c.alpha_filter._z1 == py.alpha_filter._z1
-    assert c.alpha_filter._z2 == py.alpha_filter._z2
-    assert c.tilt._a == py.tilt._a
-    assert c.controller.w == py.controller.w
+    _same_tree(c.alpha_filter._z1, py.alpha_filter._z1)
+    _same_tree(c.alpha_filter._z2, py.alpha_filter._z2)
+    _same_tree(c.tilt._a, py.tilt._a)
+    _same_tree(c.controller.w, py.controller.w)
 
 
 @pytest.mark.parametrize("native_after", [True, False])
@@ -205,7 +238,7 @@ def test_rank_loss_takes_the_least_squares_path():
     assert c.controller.counters.rank == 1
     a, b = _arrays(c), _arrays(py)
     for name in a:
-        np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+        _same(a[name], b[name], err_msg=name)
 
 
 def test_bad_arguments_raise_clear_errors():
@@ -286,7 +319,7 @@ def test_compiled_mission_equals_the_python_mission(name):
         assert m.sample(t, rc) == py.sample(t, rp), t
         for k in ("p_W", "v_W", "a_W", "j_W", "R_WD", "omega_D", "omega_dot_D",
                   "omega_ddot_D"):
-            np.testing.assert_array_equal(getattr(rc, k), getattr(rp, k), err_msg=f"{t} {k}")
+            _same(getattr(rc, k), getattr(rp, k), err_msg=f"{t} {k}")
     twin = pickle.loads(pickle.dumps(m))
     assert twin._c is not None
     r2 = Reference()
@@ -326,8 +359,9 @@ def test_compiled_pose_update_equals_the_python_method():
     """A 200 Hz pose stream along the eight with gyro readings between, and now and then
     every case on_mocap distinguishes: invalid, non-finite, a non-unit quaternion, out
     of order, too early, a gap (bridged by a seed), a pose captured just before a seed,
-    a jump off the gate, a train of them that re-anchors, the first pose after a reset. Each call's result and the whole
-    estimator state after it equal the Python method's bit for bit: the compiled take
+    a jump off the gate, a train of them that re-anchors, the first pose after a reset.
+    Each call's result and the whole estimator state after it equal the Python method's
+    bit for bit (within rounding on x87 Python): the compiled take
     does the same float operations in the same order, and leaves every other case to
     the method itself."""
     from holofc.control.estimator import PoseEstimator
@@ -380,11 +414,11 @@ def test_compiled_pose_update_equals_the_python_method():
         assert rc or kind != 35, k   # newer than the last pose: taken, behind a seed too
         kinds.add(kind)
         taken += rc
-        assert _est_state(c) == _est_state(py), k
+        _same_tree(_est_state(c), _est_state(py), str(k))
         xc, xp = ControllerInput(), ControllerInput()
         c.fill(t + 0.001, xc)
         py.fill(t + 0.001, xp)
-        np.testing.assert_array_equal(xc.R_WB, xp.R_WB)
+        _same(xc.R_WB, xp.R_WB)
     cn = c.counters
     assert taken > 1000 and cn.reanchored > 0 and cn.after_gap > 0 and cn.rejected_jump > 0
     assert cn.rejected_early > 0 and cn.rejected_out_of_order > 0 and cn.rejected_invalid > 0
