@@ -21,6 +21,9 @@
  *   Stack.step      <- holofc/control/stack.py  FlightStack.step: PoseEstimator.fill, B2 on
  *                      the measured alpha (Butterworth2), Law.control's computation, (27)
  *                      (TiltIntegrator.step), Smith.step's, the spins' square roots
+ *   FrameDecoder    <- holofc/protocol/framing.py  FrameDecoder, the boards' own decoder
+ *                      (firmware/common/protocol.c, via _codec.c); feed_si <- links.py
+ *                      ImuInput.on_bytes
  *   mocap_take      <- holofc/control/estimator.py  PoseEstimator.on_mocap, the pose taken
  *                      through the gate (every other case returns to the Python method)
  *   Mission.sample  <- holofc/control/mission.py  Mission.sample over _Move, _Warped, AsIs
@@ -2999,7 +3002,12 @@ done:
     return res;
 }
 
+/* the serial links' codec: the boards' decoder (firmware/common/protocol.c) */
+#include "_codec.c"
+
 static PyMethodDef module_methods[] = {
+    {"codec_register", (PyCFunction)codec_register, METH_VARARGS,
+     "codec_register(Frame, {TYPE: cls}, si_scales): what the compiled FrameDecoder builds."},
     {"weighted_solve", (PyCFunction)(void (*)(void))weighted_solve, METH_FASTCALL,
      "weighted_solve(A, S, nu_minus_b, zb, u_out) -> info: the weighted A^+ step of (16)."},
     {"mocap_take", (PyCFunction)(void (*)(void))mocap_take, METH_FASTCALL,
@@ -3038,6 +3046,10 @@ PyMODINIT_FUNC PyInit__native(void)
         PyModule_AddObject(m, "Smith", (PyObject *)&SmithType) < 0 ||
         PyModule_AddObject(m, "Stack", (PyObject *)&StackType) < 0 ||
         PyModule_AddObject(m, "Mission", (PyObject *)&MissionType) < 0) {
+        Py_DECREF(m);
+        return NULL;
+    }
+    if (codec_init_module(m) < 0) {
         Py_DECREF(m);
         return NULL;
     }

@@ -11,7 +11,14 @@ from __future__ import annotations
 import math
 
 from holofc.control.servo import Butterworth2
-from holofc.protocol.framing import Encoder, FrameDecoder, Link
+from holofc.protocol.framing import (
+    Encoder,
+    FrameDecoder,
+    Link,
+    as_decoder_in_use,
+    as_python_decoder,
+    new_decoder,
+)
 from holofc.protocol.messages import (
     Arm,
     Disarm,
@@ -48,7 +55,10 @@ class ImuInput:
     """IMU board -> latest sample in SI (alpha [rad], |wbar| [rad/s], omega_B [rad/s])."""
 
     def __init__(self) -> None:
-        self.decoder = FrameDecoder()
+        self.decoder = new_decoder()
+        # the compiled decoder puts IMU_DATA straight into the SI lists (on_bytes's loop)
+        self._feed_si = hasattr(self.decoder, "feed_si")
+        self._others: list = []  # feed_si's other frames (IMU_STATUS, wrong TYPE)
         self.alpha_rad = [0.0] * 4
         self.wbar_rad_s = [0.0] * 4
         self.omega_B_rad_s = [0.0] * 3
@@ -61,8 +71,35 @@ class ImuInput:
         self.state_changes = 0
         self.last_reason = ""
 
+    # pickled (FlightCore.snapshot, the flight log's core_state) as before the compiled
+    # decoder: the Python FrameDecoder's state, no feed_si fields; restored as in use here
+    def __getstate__(self) -> dict:
+        d = {k: v for k, v in self.__dict__.items() if k not in ("_feed_si", "_others")}
+        d["decoder"] = as_python_decoder(self.decoder)
+        return d
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self.decoder = as_decoder_in_use(self.decoder)
+        self._feed_si = hasattr(self.decoder, "feed_si")
+        self._others = []
+
     def on_bytes(self, data: bytes, t_ns: int) -> None:
-        for fr in self.decoder.feed(data):
+        if self._feed_si:
+            others = self._others
+            n = self.decoder.feed_si(data, self.alpha_rad, self.wbar_rad_s,
+                                     self.omega_B_rad_s, others)
+            if n:
+                self.t_ns = t_ns
+                self.n_data += n
+            if others:
+                self._on_frames(others, t_ns)
+                others.clear()
+            return
+        self._on_frames(self.decoder.feed(data), t_ns)
+
+    def _on_frames(self, frames, t_ns: int) -> None:
+        for fr in frames:
             t = fr.type
             if t == _IMU_DATA:
                 m = fr.msg

@@ -22,6 +22,8 @@ from dataclasses import dataclass, fields
 from enum import Enum
 from typing import NamedTuple
 
+from holofc import native as _native_sel
+
 from .messages import MAX_PAYLOAD_LEN, MESSAGE_TABLE, Message, PayloadError
 
 SYNC0 = 0xA5
@@ -176,6 +178,21 @@ class FrameDecoder:
         an accepted frame kept because they read SYNC0 [SYNC1], rule 6)."""
         return len(self._buf) - self._shared
 
+    def state(self) -> tuple:
+        """(buffered bytes, hunting, last_seq, shared, counters dict): everything the next
+        feed depends on (what tests compare with the compiled decoder's state())."""
+        return (bytes(self._buf), self._hunting, self._last_seq, self._shared,
+                self.counters.as_dict())
+
+    def set_state(self, state: tuple) -> None:
+        """Inverse of ``state()``."""
+        buf, hunting, last_seq, shared, counts = state
+        self._buf = bytearray(buf)
+        self._hunting = bool(hunting)
+        self._last_seq = last_seq
+        self._shared = shared
+        self.counters = DecoderCounters(**counts)
+
     def reset(self) -> None:
         """Forget buffered bytes and the SEQ history (e.g. after reopening the port)."""
         self._buf.clear()
@@ -314,7 +331,58 @@ class FrameDecoder:
         return out
 
 
+def new_decoder():
+    """A link's receiver: holofc._native.FrameDecoder (the boards' decoder,
+    firmware/common/protocol.c, compiled in) when the compiled paths are in use, else
+    FrameDecoder. Same frames, counters and state on every stream
+    (tests/test_native_codec.py); the compiled one also has feed_si (links.ImuInput)."""
+    mod = _native_sel.native
+    if mod is None:
+        return FrameDecoder()
+    global _registered
+    if not _registered:
+        from .scales import (ALPHA_CODE_OFFSET, ALPHA_LSB_RAD, GYRO_CODE_ZERO,
+                             GYRO_LSB_RAD_S, SPIN_LSB_RAD_S)
+
+        mod.codec_register(Frame, {t: spec.cls for t, spec in MESSAGE_TABLE.items()},
+                           (ALPHA_CODE_OFFSET, ALPHA_LSB_RAD, SPIN_LSB_RAD_S,
+                            GYRO_CODE_ZERO, GYRO_LSB_RAD_S))
+        _registered = True
+    return mod.FrameDecoder()
+
+
+_registered = False
+
+
+def as_python_decoder(dec) -> FrameDecoder:
+    """``dec`` as the Python FrameDecoder with its state (``dec`` itself if it is one): what
+    the links pickle, so that a snapshot (the flight log's core_state) has the same bytes
+    whichever decoder ran."""
+    if type(dec) is FrameDecoder:
+        return dec
+    py = FrameDecoder()
+    py.set_state(dec.state())
+    return py
+
+
+def as_decoder_in_use(dec):
+    """``dec`` (a Python FrameDecoder) as the kind new_decoder() gives, same state."""
+    new = new_decoder()
+    if type(new) is FrameDecoder:
+        return dec
+    new.set_state(dec.state())
+    return new
+
+
+def _decoder_from_state(state: tuple):
+    """Unpickling of a compiled decoder (its __reduce__): the kind new_decoder() gives."""
+    dec = new_decoder()
+    dec.set_state(state)
+    return dec
+
+
 __all__ = [
     "HEADER_LEN", "MAX_FRAME_LEN", "OVERHEAD", "SYNC", "SYNC0", "SYNC1", "VERSION",
     "DecoderCounters", "Encoder", "Frame", "FrameDecoder", "Link", "encode_frame",
+    "as_decoder_in_use", "as_python_decoder", "new_decoder",
 ]
