@@ -10,6 +10,8 @@
  *                          holding the message dataclass (Message.decode_payload's)
  *   FrameDecoder.flush  <- FrameDecoder.flush (the one counter the boards lack: truncated)
  *   FrameDecoder.feed_si <- links.py ImuInput.on_bytes: IMU_DATA straight into SI lists
+ *   cmd_frame           <- scales.spin_cmd_payload / tilt_cmd_payload, then
+ *                          Encoder.encode_payload (the boards' proto_encode_frame)
  *
  * Included by _native.c (one extension module); not compiled on its own.
  */
@@ -21,6 +23,7 @@ static PyObject *codec_frame_cls;
 static PyObject *codec_msg_cls[256];
 static double si_alpha_offset, si_alpha_lsb_rad, si_spin_lsb_rad_s, si_gyro_lsb_rad_s;
 static long si_gyro_zero;
+static double cmd_spin_scale, cmd_alpha_scale, cmd_alpha_offset;
 static int codec_ready;
 
 enum {
@@ -572,14 +575,16 @@ static PyTypeObject CountersType = {
 /* ------------------------------------------------------------ registration */
 
 /* codec_register(Frame, {TYPE: cls}, (alpha_offset, alpha_lsb_rad, spin_lsb_rad_s,
- *                gyro_zero, gyro_lsb_rad_s)) */
+ *                gyro_zero, gyro_lsb_rad_s), (spin_scale, alpha_scale, alpha_offset)):
+ * the scales' figures from holofc/protocol/scales.py, so that C and Python use the same */
 static PyObject *codec_register(PyObject *mod, PyObject *args)
 {
     PyObject *frame, *classes;
     double ao, al, sl, gl;
     long gz;
-    if (!PyArg_ParseTuple(args, "O!O!(dddld)", &PyType_Type, &frame, &PyDict_Type, &classes,
-                          &ao, &al, &sl, &gz, &gl))
+    double css, cas, cao;
+    if (!PyArg_ParseTuple(args, "O!O!(dddld)(ddd)", &PyType_Type, &frame, &PyDict_Type,
+                          &classes, &ao, &al, &sl, &gz, &gl, &css, &cas, &cao))
         return NULL;
     if (!PyType_IsSubtype((PyTypeObject *)frame, &PyTuple_Type))
         return PyErr_Format(PyExc_TypeError, "Frame must be a tuple subclass");
@@ -605,6 +610,9 @@ static PyObject *codec_register(PyObject *mod, PyObject *args)
     si_spin_lsb_rad_s = sl;
     si_gyro_zero = gz;
     si_gyro_lsb_rad_s = gl;
+    cmd_spin_scale = css;
+    cmd_alpha_scale = cas;
+    cmd_alpha_offset = cao;
     codec_ready = 1;
     Py_RETURN_NONE;
 }
@@ -627,4 +635,78 @@ static int codec_init_module(PyObject *m)
         return -1;
     }
     return 0;
+}
+
+/* ------------------------------------------------------------ command frames */
+
+/* cmd_frame(TYPE, values, seq) -> (frame, saturated): SPIN_CMD from 4 signed spin speeds
+ * [rad/s] or TILT_CMD from 4 tilt angles [rad], framed by the boards' proto_encode_frame;
+ * the bytes of Encoder.encode_payload(TYPE, scales.spin_cmd_payload(values)[0]) (resp.
+ * tilt_cmd_payload) at that SEQ. ValueError on a non-finite value or a count other than 4,
+ * as those raise (the uC link counts it refused). */
+static PyObject *cmd_frame(PyObject *mod, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (!codec_ready)
+        return PyErr_Format(PyExc_RuntimeError, "codec_register() not called");
+    if (nargs != 3)
+        return PyErr_Format(PyExc_TypeError, "cmd_frame takes 3 arguments");
+    long type = PyLong_AsLong(args[0]);
+    long seq = PyLong_AsLong(args[2]);
+    if (PyErr_Occurred())
+        return NULL;
+    if ((type != PROTO_T_SPIN_CMD && type != PROTO_T_TILT_CMD) || seq < 0 || seq > 255)
+        return PyErr_Format(PyExc_ValueError, "cmd_frame: SPIN_CMD or TILT_CMD, seq 0..255");
+    Py_ssize_t n = PySequence_Size(args[1]);
+    if (n < 0)
+        return NULL;
+    if (n != 4)
+        return PyErr_Format(PyExc_ValueError, "%zd values, expected 4", n);
+    double x[4];
+    for (int i = 0; i < 4; i++) {
+        PyObject *o = PySequence_GetItem(args[1], i);
+        if (!o)
+            return NULL;
+        x[i] = PyFloat_AsDouble(o); /* float(v), as the Python form converts */
+        Py_DECREF(o);
+        if (x[i] == -1.0 && PyErr_Occurred())
+            return NULL;
+    }
+    proto_msg_t msg;
+    memset(&msg, 0, sizeof msg);
+    msg.type = (uint8_t)type;
+    msg.seq = (uint8_t)seq;
+    int sat = 0;
+    for (int i = 0; i < 4; i++) {
+        if (!isfinite(x[i]))
+            return PyErr_Format(PyExc_ValueError, "%s[%d] is not finite",
+                                type == PROTO_T_SPIN_CMD ? "wbar_rad_s" : "alpha_rad", i);
+        if (type == PROTO_T_SPIN_CMD) {
+            /* floor(|x| * scale + 0.0 + 0.5), saturated at 255: spin_cmd_payload's order */
+            double c = floor(fabs(x[i]) * cmd_spin_scale + 0.0 + 0.5);
+            if (c > 255.0) {
+                c = 255.0;
+                sat = 1;
+            }
+            msg.u.spin_cmd.spin_code[i] = (uint8_t)c;
+        } else {
+            /* floor(x * scale + 511.5 + 0.5) into 0..1023: tilt_cmd_payload's order */
+            double c = floor(x[i] * cmd_alpha_scale + cmd_alpha_offset + 0.5);
+            if (c < 0.0) {
+                c = 0.0;
+                sat = 1;
+            } else if (c > 1023.0) {
+                c = 1023.0;
+                sat = 1;
+            }
+            msg.u.tilt_cmd.alpha_code[i] = (uint16_t)c;
+        }
+    }
+    uint8_t out[PROTO_MAX_FRAME];
+    size_t len = 0;
+    if (proto_encode_frame(&msg, out, sizeof out, &len) != PROTO_OK)
+        return PyErr_Format(PyExc_RuntimeError, "proto_encode_frame failed");
+    PyObject *frame = PyBytes_FromStringAndSize((const char *)out, (Py_ssize_t)len);
+    if (!frame)
+        return NULL;
+    return Py_BuildValue("(NO)", frame, sat ? Py_True : Py_False);
 }

@@ -3007,7 +3007,9 @@ done:
 
 static PyMethodDef module_methods[] = {
     {"codec_register", (PyCFunction)codec_register, METH_VARARGS,
-     "codec_register(Frame, {TYPE: cls}, si_scales): what the compiled FrameDecoder builds."},
+     "codec_register(Frame, {TYPE: cls}, si_scales, cmd_scales): what the codec builds."},
+    {"cmd_frame", (PyCFunction)(void (*)(void))cmd_frame, METH_FASTCALL,
+     "cmd_frame(TYPE, values, seq) -> (frame, saturated): SPIN_CMD / TILT_CMD from SI."},
     {"weighted_solve", (PyCFunction)(void (*)(void))weighted_solve, METH_FASTCALL,
      "weighted_solve(A, S, nu_minus_b, zb, u_out) -> info: the weighted A^+ step of (16)."},
     {"mocap_take", (PyCFunction)(void (*)(void))mocap_take, METH_FASTCALL,

@@ -4,6 +4,7 @@ counters and decoder state, bit for bit, on golden, random and fuzzed byte strea
 random chunks; flush, reset, pickling; ImuInput's feed_si against its Python loop."""
 
 import json
+import math
 import pickle
 import random
 from pathlib import Path
@@ -247,3 +248,93 @@ def test_counters_view_reads_live():
     c.feed(Encoder().encode(Disarm()) + Encoder().encode(Stop()))
     assert v.ok == 2 and v.as_dict()["ok"] == 2 and list(v.as_dict()) == list(
         FrameDecoder().counters.as_dict())
+
+
+def _link_pair():
+    nat_link = UcLink()
+    with native_sel.python_paths():
+        py_link = UcLink()
+    assert nat_link._cmd is not None and py_link._cmd is None
+    for link in (nat_link, py_link):
+        link.write = lambda frames: True
+    return nat_link, py_link
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_command_frames_match_the_python_encoding(seed):
+    import numpy as np
+
+    rng = random.Random(seed)
+    special = [0.0, -0.0, 1.9999999999999998, 2.0, 1018.0, 1022.0, 1e300, -1e300, 0.5,
+               math.pi / 2, -math.pi / 2, math.pi / 2 + 0.002, -math.pi, 5e-324]
+    nat_link, py_link = _link_pair()
+    for k in range(2000):
+        vals = [rng.choice(special) if rng.random() < 0.2 else rng.uniform(-1100, 1100)
+                for _ in range(4)]
+        if rng.random() < 0.5:
+            vals = [v / 700.0 for v in vals]  # tilt-sized
+        if rng.random() < 0.02:
+            vals[rng.randrange(4)] = rng.choice((math.nan, math.inf, -math.inf))
+        if rng.random() < 0.01:
+            vals = vals[:3]
+        arg = np.array(vals) if k % 3 == 0 else vals
+        t = 1000 * k
+        for link in (nat_link, py_link):
+            link.send_spin(arg, t)
+            link.send_tilt(arg)
+            link.send_spin_tilt(arg, arg[::-1], t)
+            link.confirm(True)
+        assert nat_link.counters() == py_link.counters()
+        assert nat_link.encoder.next_seq == py_link.encoder.next_seq
+        assert nat_link.t_spin_ok_ns == py_link.t_spin_ok_ns
+    assert nat_link.encode_refused > 0 and nat_link.spin_saturated > 0
+    assert nat_link.tilt_saturated > 0
+
+
+def test_command_bytes_match():
+    nat_link, py_link = _link_pair()
+    sent_nat, sent_py = [], []
+    nat_link.write = lambda frames: sent_nat.append(frames) or True
+    py_link.write = lambda frames: sent_py.append(frames) or True
+    rng = random.Random(11)
+    for _ in range(500):
+        w = [rng.uniform(-1030, 1030) for _ in range(4)]
+        a = [rng.uniform(-1.6, 1.6) for _ in range(4)]
+        for link in (nat_link, py_link):
+            link.send_spin_tilt(w, a, 0)
+            link.send_spin(w, 0)
+            link.send_arm()
+    assert sent_nat == sent_py and len(sent_nat) == 1500
+
+
+def test_links_pickle_as_the_python_ones():
+    """FlightCore.snapshot (the flight log's core_state) has the same bytes whichever
+    decoder and encoder ran."""
+    rng = random.Random(5)
+    imu_data = _imu_bytes(rng, 40)
+    enc = Encoder(seq=9)
+    uc_data = b"".join(enc.encode(UcStatus(1, 0, 3, 9, 100, 2, 0, 1)) for _ in range(3))
+    links = []
+    for use_native in (True, False):
+        if use_native:
+            imu, uc = ImuInput(), UcLink()
+        else:
+            with native_sel.python_paths():
+                imu, uc = ImuInput(), UcLink()
+        imu.on_bytes(imu_data[:-7], 5)
+        uc.on_bytes(uc_data[:-4], 6)
+        uc.write = None
+        uc.send_spin([100.0, 200.0, 300.0, 400.0], 7)
+        links.append((imu, uc))
+    (imu_n, uc_n), (imu_p, uc_p) = links
+    assert pickle.dumps(imu_n) == pickle.dumps(imu_p)
+    assert pickle.dumps(uc_n) == pickle.dumps(uc_p)
+    imu2, uc2 = pickle.loads(pickle.dumps(imu_n)), pickle.loads(pickle.dumps(uc_n))
+    assert imu2._feed_si and uc2._cmd is not None
+    assert type(imu2.decoder).__module__ == "holofc._native"
+    imu2.on_bytes(imu_data[-7:], 8)
+    imu_p.on_bytes(imu_data[-7:], 8)
+    assert imu2.alpha_rad == imu_p.alpha_rad and imu2.counters() == imu_p.counters()
+    uc2.on_bytes(uc_data[-4:], 9)
+    uc_p.on_bytes(uc_data[-4:], 9)
+    assert uc2.status == uc_p.status and uc2.counters() == uc_p.counters()

@@ -17,6 +17,7 @@ from holofc.protocol.framing import (
     Link,
     as_decoder_in_use,
     as_python_decoder,
+    native_codec,
     new_decoder,
 )
 from holofc.protocol.messages import (
@@ -137,6 +138,8 @@ class UcLink:
     def __init__(self) -> None:
         self.encoder = Encoder(Link.HOST_TO_UC)
         self.decoder = FrameDecoder()
+        # holofc._native (cmd_frame: spin_cmd_payload + encode_payload in one call) or None
+        self._cmd = native_codec()
         self.write = None          # SerialLink.write, set by the loop
         self.up = False
         self.state = -1            # UcState of the last UC_STATUS since the link came up
@@ -157,6 +160,14 @@ class UcLink:
         self._arm = Arm()
         self._disarm = Disarm()
         self._stop = Stop()
+
+    # pickled as before the compiled commands (same snapshot bytes): no _cmd
+    def __getstate__(self) -> dict:
+        return {k: v for k, v in self.__dict__.items() if k != "_cmd"}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._cmd = native_codec()
 
     # -- input -----------------------------------------------------------------------------
     def on_bytes(self, data: bytes, t_ns: int) -> None:
@@ -212,6 +223,8 @@ class UcLink:
             self.frames_failed += n
 
     def _spin_frame(self, wbar_rad_s) -> bytes | None:
+        if self._cmd is not None:
+            return self._cmd_frame(_SPIN_CMD, wbar_rad_s)
         try:
             payload, sat = spin_cmd_payload(wbar_rad_s)
         except ValueError:
@@ -221,7 +234,25 @@ class UcLink:
             self.spin_saturated += 1
         return self.encoder.encode_payload(_SPIN_CMD, payload)
 
+    def _cmd_frame(self, msg_type: int, values) -> bytes | None:
+        """_spin_frame / _tilt_frame's frame in one compiled call (the same bytes)."""
+        enc = self.encoder
+        try:
+            frame, sat = self._cmd.cmd_frame(msg_type, values, enc.next_seq)
+        except ValueError:
+            self.encode_refused += 1
+            return None
+        if sat:
+            if msg_type == _SPIN_CMD:
+                self.spin_saturated += 1
+            else:
+                self.tilt_saturated += 1
+        enc.advance()
+        return frame
+
     def _tilt_frame(self, alpha_rad) -> bytes | None:
+        if self._cmd is not None:
+            return self._cmd_frame(_TILT_CMD, alpha_rad)
         try:
             payload, sat = tilt_cmd_payload(alpha_rad)
         except ValueError:

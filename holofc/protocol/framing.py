@@ -126,6 +126,12 @@ class Encoder:
         self.frames_sent += 1
         return frame
 
+    def advance(self) -> None:
+        """A frame built elsewhere at ``next_seq`` (holofc._native.cmd_frame, the uC link's
+        compiled commands) went out: SEQ and count move on as ``encode`` moves them."""
+        self._seq = (self._seq + 1) & 0xFF
+        self.frames_sent += 1
+
     def encode_payload(self, msg_type: int, payload: bytes) -> bytes:
         """Frame for a payload already packed (e.g. scales.spin_cmd_payload): the same bytes
         as ``encode(msg)`` for the message whose ``encode_payload()`` is ``payload``, without
@@ -331,24 +337,30 @@ class FrameDecoder:
         return out
 
 
+def native_codec():
+    """holofc._native with the codec's classes and scales registered (the decoder builds
+    these Frames and messages; cmd_frame and feed_si use scales.py's figures), or None when
+    the Python paths are in use."""
+    global _registered
+    mod = _native_sel.native
+    if mod is not None and not _registered:
+        from . import scales as sc
+
+        mod.codec_register(Frame, {t: spec.cls for t, spec in MESSAGE_TABLE.items()},
+                           (sc.ALPHA_CODE_OFFSET, sc.ALPHA_LSB_RAD, sc.SPIN_LSB_RAD_S,
+                            sc.GYRO_CODE_ZERO, sc.GYRO_LSB_RAD_S),
+                           (sc._SPIN_SCALE, sc._ALPHA_SCALE, sc.ALPHA_CODE_OFFSET))
+        _registered = True
+    return mod
+
+
 def new_decoder():
     """A link's receiver: holofc._native.FrameDecoder (the boards' decoder,
     firmware/common/protocol.c, compiled in) when the compiled paths are in use, else
     FrameDecoder. Same frames, counters and state on every stream
     (tests/test_native_codec.py); the compiled one also has feed_si (links.ImuInput)."""
-    mod = _native_sel.native
-    if mod is None:
-        return FrameDecoder()
-    global _registered
-    if not _registered:
-        from .scales import (ALPHA_CODE_OFFSET, ALPHA_LSB_RAD, GYRO_CODE_ZERO,
-                             GYRO_LSB_RAD_S, SPIN_LSB_RAD_S)
-
-        mod.codec_register(Frame, {t: spec.cls for t, spec in MESSAGE_TABLE.items()},
-                           (ALPHA_CODE_OFFSET, ALPHA_LSB_RAD, SPIN_LSB_RAD_S,
-                            GYRO_CODE_ZERO, GYRO_LSB_RAD_S))
-        _registered = True
-    return mod.FrameDecoder()
+    mod = native_codec()
+    return FrameDecoder() if mod is None else mod.FrameDecoder()
 
 
 _registered = False
@@ -384,5 +396,5 @@ def _decoder_from_state(state: tuple):
 __all__ = [
     "HEADER_LEN", "MAX_FRAME_LEN", "OVERHEAD", "SYNC", "SYNC0", "SYNC1", "VERSION",
     "DecoderCounters", "Encoder", "Frame", "FrameDecoder", "Link", "encode_frame",
-    "as_decoder_in_use", "as_python_decoder", "new_decoder",
+    "as_decoder_in_use", "as_python_decoder", "native_codec", "new_decoder",
 ]
