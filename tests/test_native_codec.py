@@ -232,6 +232,8 @@ def test_uc_link_flush_if_idle():
     ucs = [UcLink()]
     with native_sel.python_paths():
         ucs.append(UcLink())
+    assert type(ucs[0].decoder).__module__ == "holofc._native"
+    assert type(ucs[1].decoder) is FrameDecoder
     for uc in ucs:
         uc.on_bytes(data[:-3], 0)
         uc.flush_if_idle(10**9, 10**6)
@@ -331,7 +333,7 @@ def test_links_pickle_as_the_python_ones():
     assert pickle.dumps(uc_n) == pickle.dumps(uc_p)
     imu2, uc2 = pickle.loads(pickle.dumps(imu_n)), pickle.loads(pickle.dumps(uc_n))
     assert imu2._feed_si and uc2._cmd is not None
-    assert type(imu2.decoder).__module__ == "holofc._native"
+    assert type(imu2.decoder).__module__ == type(uc2.decoder).__module__ == "holofc._native"
     imu2.on_bytes(imu_data[-7:], 8)
     imu_p.on_bytes(imu_data[-7:], 8)
     assert imu2.alpha_rad == imu_p.alpha_rad and imu2.counters() == imu_p.counters()

@@ -13,7 +13,6 @@ import math
 from holofc.control.servo import Butterworth2
 from holofc.protocol.framing import (
     Encoder,
-    FrameDecoder,
     Link,
     as_decoder_in_use,
     as_python_decoder,
@@ -137,7 +136,7 @@ class UcLink:
 
     def __init__(self) -> None:
         self.encoder = Encoder(Link.HOST_TO_UC)
-        self.decoder = FrameDecoder()
+        self.decoder = new_decoder()
         # holofc._native (cmd_frame: spin_cmd_payload + encode_payload in one call) or None
         self._cmd = native_codec()
         self.write = None          # SerialLink.write, set by the loop
@@ -161,12 +160,16 @@ class UcLink:
         self._disarm = Disarm()
         self._stop = Stop()
 
-    # pickled as before the compiled commands (same snapshot bytes): no _cmd
+    # pickled as before the compiled codec (same snapshot bytes): no _cmd, the Python
+    # FrameDecoder's state; restored as in use here, as ImuInput
     def __getstate__(self) -> dict:
-        return {k: v for k, v in self.__dict__.items() if k != "_cmd"}
+        d = {k: v for k, v in self.__dict__.items() if k != "_cmd"}
+        d["decoder"] = as_python_decoder(self.decoder)
+        return d
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
+        self.decoder = as_decoder_in_use(self.decoder)
         self._cmd = native_codec()
 
     # -- input -----------------------------------------------------------------------------
