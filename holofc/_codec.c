@@ -347,8 +347,13 @@ static PyObject *Codec_state(CodecObject *self, PyObject *unused)
         Py_DECREF(v);
     }
     PyObject *last = d->have_last_seq ? PyLong_FromLong(d->last_seq) : Py_NewRef(Py_None);
-    return Py_BuildValue("(y#OOiN)", (const char *)&d->buf[d->start], (Py_ssize_t)d->len,
-                         d->hunting ? Py_True : Py_False, last ? last : Py_None, d->shared,
+    if (!last) {
+        Py_DECREF(counts);
+        return NULL;
+    }
+    /* N: the tuple takes the new references of last and counts */
+    return Py_BuildValue("(y#ONiN)", (const char *)&d->buf[d->start],
+                         (Py_ssize_t)d->len, d->hunting ? Py_True : Py_False, last, d->shared,
                          counts);
 }
 
