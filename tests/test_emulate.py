@@ -239,7 +239,12 @@ def clean(tmp_path_factory):
 def test_imu_data_at_250_hz_and_status_at_10_hz(clean):
     """The rates on the board's own clock (IMU_STATUS's uptime_ms and frames_sent), which
     a stall of this machine cannot change; the wall-clock rates are printed."""
-    emu, host, _ = clean
+    emu, host, ground = clean
+
+    def emu_missed() -> int:   # the emulator's own count of 2 ms steps it skipped
+        return int(json.loads(ground.status[-1][1]).get("missed_ticks", 0)) \
+            if ground.status else 0
+    missed0 = emu_missed()
     t0 = time.monotonic_ns()
 
     def statuses():   # (index in the frame stream, arrival, message)
@@ -264,8 +269,14 @@ def test_imu_data_at_250_hz_and_status_at_10_hz(clean):
     # every frame the board counted between the two statuses arrived (data + statuses)
     assert (sb.frames_sent - sa.frames_sent) & 0xFFFF == len(between) + 1
     assert len(between) == len(data) + n_sta - 1
-    assert abs(len(data) - 250 * up_s) <= 2       # one frame each way at the two ends
-    assert abs(n_sta - 10 * up_s) <= 1
+    n_st0 = len(ground.status)
+    host.run(1.5, until=lambda h: len(ground.status) > n_st0)   # the next 1 Hz status
+    missed = emu_missed() - missed0
+    print(f"the emulator skipped {missed} steps meanwhile")
+    # one frame each way at the two ends; a stalled emulator skips 2 ms steps (the board's
+    # uptime goes on), each costing at most one frame
+    assert -2 - missed <= len(data) - 250 * up_s <= 2
+    assert -1 - missed <= n_sta - 10 * up_s <= 1
     c = host.imu_dec.counters
     assert c.crc_errors == 0 and c.lost == 0 and c.garbage_bytes == 0
     assert sb.reset_cause == RESET_PORF and sb.fw_version == 1 and sb.uptime_ms > 1000
