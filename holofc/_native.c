@@ -2367,6 +2367,139 @@ static PyObject *Stack_set_filter_state(StackObject *self, PyObject *args)
     Py_RETURN_NONE;
 }
 
+/* row(head, ref, cmd_alpha, cmd_wbar, tail) -> the flight log's row, FlightCore._row's
+ * tuple (holofc/daemon/core.py, the readable form the tests hold this to): head's items,
+ * 49 columns of the estimate, reference, errors, tilt and spin (logrow.GROUPS p .. saturation),
+ * then tail's items.  ref None: a tick without a reference (the estimator's floats, NaN where
+ * the reference would be).  The estimate is the step's input x (flying) or the estimator's
+ * floats _p, _v, _R, _w, which it writes with its arrays.  rpy as so3.rpy_from_rows. */
+static PyObject *row_nan, *row_zero; /* the shared NaN and 0.0 of the idle columns */
+static PyObject *str_rp, *str_rv, *str_rR, *str_rw;
+
+static void row_rpy(const double *R, double *o)
+{
+    double v = -R[6];
+    double m = v < 1.0 ? v : 1.0; /* min(1.0, v), Python's order (NaN -> 1.0) */
+    m = m > -1.0 ? m : -1.0;      /* max(-1.0, m) */
+    o[0] = atan2(R[7], R[8]);
+    o[1] = asin(m);
+    o[2] = atan2(R[3], R[0]);
+}
+
+static int row_put(PyObject *t, Py_ssize_t *k, const double *v, int n)
+{
+    for (int i = 0; i < n; i++) {
+        PyObject *f = PyFloat_FromDouble(v[i]);
+        if (!f)
+            return -1;
+        PyTuple_SET_ITEM(t, (*k)++, f);
+    }
+    return 0;
+}
+
+static void row_same(PyObject *t, Py_ssize_t *k, PyObject *o, int n)
+{
+    for (int i = 0; i < n; i++) {
+        Py_INCREF(o);
+        PyTuple_SET_ITEM(t, (*k)++, o);
+    }
+}
+
+static int row_est(StackObject *self, PyObject *name, double *dst, Py_ssize_t n)
+{
+    PyObject *o = PyObject_GetAttr(self->est, name);
+    if (!o)
+        return -1;
+    int rc = stack_floats(o, dst, n, "estimator floats");
+    Py_DECREF(o);
+    return rc;
+}
+
+static PyObject *Stack_row(StackObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (check_nargs(nargs, 5, "row") < 0 || !stack_ready(self))
+        return NULL;
+    PyObject *head = args[0], *ref = args[1], *tail = args[4];
+    if (!PyTuple_Check(head) || !PyTuple_Check(tail)) {
+        PyErr_SetString(PyExc_TypeError, "row: head and tail must be tuples");
+        return NULL;
+    }
+    if (self->n != 4) {
+        PyErr_SetString(PyExc_ValueError, "row: the log has 4 rotors' columns");
+        return NULL;
+    }
+    int flying = ref != Py_None;
+    double ca[4], cw[4], om[3], est[18], rpy[3];
+    if (stack_floats(args[2], ca, 4, "cmd_alpha") < 0 ||
+        stack_floats(args[3], cw, 4, "cmd_wbar") < 0 || row_est(self, str_rw, om, 3) < 0)
+        return NULL;
+    PyObject *H = NULL, *sat = NULL;
+    if (flying) {
+        if (stack_ref(self, ref) < 0 || !(H = PyObject_GetAttr(self->cout, self->str_H)))
+            return NULL;
+        if (!(sat = PyObject_GetAttr(self->cout, self->str_sat))) {
+            Py_DECREF(H);
+            return NULL;
+        }
+    } else if (row_est(self, str_rp, est, 3) < 0 || row_est(self, str_rv, est + 3, 3) < 0 ||
+               row_est(self, str_rR, est + 6, 9) < 0) {
+        return NULL;
+    }
+    Py_ssize_t nh = PyTuple_GET_SIZE(head), nt = PyTuple_GET_SIZE(tail), k = 0;
+    PyObject *t = PyTuple_New(nh + 49 + nt);
+    if (!t)
+        goto fail;
+    for (Py_ssize_t i = 0; i < nh; i++) {
+        PyObject *o = PyTuple_GET_ITEM(head, i);
+        Py_INCREF(o);
+        PyTuple_SET_ITEM(t, k++, o);
+    }
+    void **a = self->a;
+    if (flying) {
+        const double *const *rp = self->rp;
+        if (row_put(t, &k, a[SA_X_P], 3) < 0 || row_put(t, &k, a[SA_X_V], 3) < 0)
+            goto fail;
+        row_rpy(a[SA_X_R], rpy);
+        if (row_put(t, &k, rpy, 3) < 0 || row_put(t, &k, om, 3) < 0 ||
+            row_put(t, &k, rp[0], 3) < 0 || row_put(t, &k, rp[1], 3) < 0)
+            goto fail;
+        row_rpy(rp[4], rpy);
+        if (row_put(t, &k, rpy, 3) < 0 || row_put(t, &k, a[SA_E_P], 3) < 0 ||
+            row_put(t, &k, a[SA_E_R], 3) < 0 || row_put(t, &k, a[SA_ALPHA_MEAS], 4) < 0 ||
+            row_put(t, &k, a[SA_ALPHA_DES], 4) < 0 || row_put(t, &k, ca, 4) < 0 ||
+            row_put(t, &k, a[SA_WBAR_MEAS], 4) < 0 || row_put(t, &k, cw, 4) < 0)
+            goto fail;
+        PyTuple_SET_ITEM(t, k++, H);
+        PyTuple_SET_ITEM(t, k++, sat);
+        H = sat = NULL;
+    } else {
+        row_rpy(est + 6, rpy);
+        if (row_put(t, &k, est, 6) < 0 || row_put(t, &k, rpy, 3) < 0 ||
+            row_put(t, &k, om, 3) < 0)
+            goto fail;
+        row_same(t, &k, row_nan, 15);
+        if (row_put(t, &k, a[SA_ALPHA_MEAS], 4) < 0)
+            goto fail;
+        row_same(t, &k, row_nan, 4);
+        if (row_put(t, &k, ca, 4) < 0 || row_put(t, &k, a[SA_WBAR_MEAS], 4) < 0)
+            goto fail;
+        row_same(t, &k, row_zero, 4);
+        row_same(t, &k, row_nan, 2);
+    }
+    for (Py_ssize_t i = 0; i < nt; i++) {
+        PyObject *o = PyTuple_GET_ITEM(tail, i);
+        Py_INCREF(o);
+        PyTuple_SET_ITEM(t, k++, o);
+    }
+    return t;
+fail:
+    /* a tuple's unset items are NULL: its dealloc skips them */
+    Py_XDECREF(t);
+    Py_XDECREF(H);
+    Py_XDECREF(sat);
+    return NULL;
+}
+
 static PyMethodDef Stack_methods[] = {
     {"step", (PyCFunction)(void (*)(void))Stack_step, METH_FASTCALL,
      "step(t_s, ref, tilt_due) -> saturation bits, or -info (A lost rank: servo() next)."},
@@ -2376,6 +2509,8 @@ static PyMethodDef Stack_methods[] = {
      "filter_state() -> (z1, z2) of B2 on the measured alpha."},
     {"set_filter_state", (PyCFunction)Stack_set_filter_state, METH_VARARGS,
      "set_filter_state(z1, z2)."},
+    {"row", (PyCFunction)(void (*)(void))Stack_row, METH_FASTCALL,
+     "row(head, ref, cmd_alpha, cmd_wbar, tail) -> the flight log's row (FlightCore._row)."},
     {NULL, NULL, 0, NULL},
 };
 
@@ -2798,6 +2933,16 @@ static int mocap_floats(PyObject *o, int k, double *dst, Py_ssize_t n)
     return rc;
 }
 
+static int mocap_floats_named(PyObject *o, PyObject *name, double *dst, Py_ssize_t n)
+{
+    PyObject *v = PyObject_GetAttr(o, name);
+    if (!v)
+        return -1;
+    int rc = stack_floats(v, dst, n, "estimator floats");
+    Py_DECREF(v);
+    return rc;
+}
+
 static int mocap_set_float(PyObject *o, int k, double d)
 {
     PyObject *v = PyFloat_FromDouble(d);
@@ -3005,6 +3150,269 @@ done:
 /* the serial links' codec: the boards' decoder (firmware/common/protocol.c) */
 #include "_codec.c"
 
+/* ------------------------------------------------------------------ core health */
+
+/* core_health(core, t_ns, missed): FlightCore._update_health (holofc/daemon/core.py, the
+ * readable form the tests hold this to) in one call: the ages of the IMU data, the pose
+ * and the uC link (their int ns as Python's int arithmetic gives them, exact in int64),
+ * and the estimate's height, speed, tilt and rate from the estimator's floats, into
+ * core.health.  Python's float operations in their order; min/max as Python's. */
+enum { CH_HEALTH, CH_IMU, CH_UC, CH_STACK, CH_EST, CH_CFG, CH_FS, CH_STALE, CH_PERIOD,
+       CH_T_GOOD, CH_T_RUN, CH_IMU_T, CH_IMU_N, CH_UC_UP, CH_UC_T_STATUS, CH_UC_STATE,
+       CH_UC_T_SPIN, CH_P, CH_V, CH_R, CH_W,
+       CH_H_IMU_AGE, CH_H_MOCAP_AGE, CH_H_MOCAP_RUN, CH_H_UC_UP, CH_H_UC_STATUS_AGE,
+       CH_H_UC_STATE, CH_H_UC_WRITE_AGE, CH_H_MISSED, CH_H_Z, CH_H_SPEED, CH_H_TILT,
+       CH_H_RATE, CH_H_FINITE, CH_N };
+static const char *const ch_names[CH_N] = {
+    "health", "imu", "uc", "stack", "estimator", "cfg", "failsafe", "mocap_stale_s",
+    "period_ns", "_t_good_mocap_ns", "_t_run_start_ns", "t_ns", "n_data", "up",
+    "t_status_ns", "state", "t_spin_ok_ns", "_p", "_v", "_R", "_w",
+    "imu_age_s", "mocap_age_s", "mocap_run_s", "uc_up", "uc_status_age_s", "uc_state",
+    "uc_write_age_s", "missed", "z_m", "speed_m_s", "tilt_rad", "rate_rad_s", "finite"};
+static PyObject *ch_str[CH_N];
+
+/* an int attribute (-1 with *none set: None) */
+static int ch_ns(PyObject *o, int k, long long *v, int *none)
+{
+    PyObject *a = PyObject_GetAttr(o, ch_str[k]);
+    if (!a)
+        return -1;
+    if (none && a == Py_None) {
+        *none = 1;
+        *v = 0;
+        Py_DECREF(a);
+        return 0;
+    }
+    if (none)
+        *none = 0;
+    int overflow = 0;
+    *v = PyLong_AsLongLongAndOverflow(a, &overflow);
+    Py_DECREF(a);
+    if (overflow || (*v == -1 && PyErr_Occurred())) {
+        if (!PyErr_Occurred())
+            PyErr_Format(PyExc_OverflowError, "core_health: %s beyond int64", ch_names[k]);
+        return -1;
+    }
+    return 0;
+}
+
+static int ch_set(PyObject *h, int k, double d)
+{
+    PyObject *v = PyFloat_FromDouble(d);
+    if (!v)
+        return -1;
+    int rc = PyObject_SetAttr(h, ch_str[k], v);
+    Py_DECREF(v);
+    return rc;
+}
+
+static int ch_copy(PyObject *from, int k_from, PyObject *to, int k_to)
+{
+    PyObject *v = PyObject_GetAttr(from, ch_str[k_from]);
+    if (!v)
+        return -1;
+    int rc = PyObject_SetAttr(to, ch_str[k_to], v);
+    Py_DECREF(v);
+    return rc;
+}
+
+static PyObject *ch_get2(PyObject *o, int k1, int k2)
+{
+    PyObject *a = PyObject_GetAttr(o, ch_str[k1]);
+    if (!a)
+        return NULL;
+    PyObject *b = PyObject_GetAttr(a, ch_str[k2]);
+    Py_DECREF(a);
+    return b;
+}
+
+static PyObject *core_health(PyObject *mod, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (check_nargs(nargs, 3, "core_health") < 0)
+        return NULL;
+    PyObject *core = args[0], *missed_o = args[2];
+    long long t_ns, missed;
+    int overflow = 0;
+    t_ns = PyLong_AsLongLongAndOverflow(args[1], &overflow);
+    if (overflow || (t_ns == -1 && PyErr_Occurred()))
+        goto bad_int;
+    missed = PyLong_AsLongLongAndOverflow(missed_o, &overflow);
+    if (overflow || (missed == -1 && PyErr_Occurred()))
+        goto bad_int;
+    PyObject *h = NULL, *imu = NULL, *uc = NULL, *est = NULL, *fs = NULL, *res = NULL;
+    if (!(h = PyObject_GetAttr(core, ch_str[CH_HEALTH])) ||
+        !(imu = PyObject_GetAttr(core, ch_str[CH_IMU])) ||
+        !(uc = PyObject_GetAttr(core, ch_str[CH_UC])) ||
+        !(est = ch_get2(core, CH_STACK, CH_EST)) || !(fs = ch_get2(core, CH_CFG, CH_FS)))
+        goto done;
+    long long period, imu_t, imu_n, t_good, t_run, t_status, t_spin;
+    int no_good, no_status, no_spin;
+    if (ch_ns(core, CH_PERIOD, &period, NULL) < 0 || ch_ns(imu, CH_IMU_T, &imu_t, NULL) < 0 ||
+        ch_ns(imu, CH_IMU_N, &imu_n, NULL) < 0 ||
+        ch_ns(core, CH_T_GOOD, &t_good, &no_good) < 0 ||
+        ch_ns(core, CH_T_RUN, &t_run, NULL) < 0 ||
+        ch_ns(uc, CH_UC_T_STATUS, &t_status, &no_status) < 0 ||
+        ch_ns(uc, CH_UC_T_SPIN, &t_spin, &no_spin) < 0)
+        goto done;
+    PyObject *so = PyObject_GetAttr(fs, ch_str[CH_STALE]);
+    if (!so)
+        goto done;
+    double stale = PyFloat_AsDouble(so);
+    Py_DECREF(so);
+    if (stale == -1.0 && PyErr_Occurred())
+        goto done;
+    double p[3], v[3], R[9], w[3];
+    if (mocap_floats_named(est, ch_str[CH_P], p, 3) < 0 ||
+        mocap_floats_named(est, ch_str[CH_V], v, 3) < 0 ||
+        mocap_floats_named(est, ch_str[CH_R], R, 9) < 0 ||
+        mocap_floats_named(est, ch_str[CH_W], w, 3) < 0)
+        goto done;
+    long long stall = missed ? missed * period : 0;
+    double imu_age = INFINITY, mocap_age = INFINITY, run = 0.0;
+    if (imu_n) {
+        long long d = t_ns - imu_t - stall;
+        imu_age = (double)(d > 0 ? d : 0) * 1e-9;
+    }
+    if (!no_good) {
+        long long d = t_ns - t_good - stall;
+        mocap_age = (double)(d > 0 ? d : 0) * 1e-9;
+    }
+    if (mocap_age <= stale && !no_good)
+        run = (double)(t_good - t_run) * 1e-9;
+    double st_age = no_status ? INFINITY : (double)(t_ns - t_status) * 1e-9;
+    double wr_age = no_spin ? INFINITY : (double)(t_ns - t_spin) * 1e-9;
+    double speed = sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]);
+    double c = R[8] < 1.0 ? R[8] : 1.0; /* min(1.0, R22) */
+    c = c > -1.0 ? c : -1.0;             /* max(-1.0, .) */
+    double tilt = acos(c);
+    double rate = sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]);
+    int finite = isfinite(p[2] + speed + tilt + (p[0] + p[1]));
+    if (ch_set(h, CH_H_IMU_AGE, imu_age) < 0 || ch_set(h, CH_H_MOCAP_AGE, mocap_age) < 0 ||
+        ch_set(h, CH_H_MOCAP_RUN, run) < 0 || ch_copy(uc, CH_UC_UP, h, CH_H_UC_UP) < 0 ||
+        ch_set(h, CH_H_UC_STATUS_AGE, st_age) < 0 ||
+        ch_copy(uc, CH_UC_STATE, h, CH_H_UC_STATE) < 0 ||
+        ch_set(h, CH_H_UC_WRITE_AGE, wr_age) < 0 ||
+        PyObject_SetAttr(h, ch_str[CH_H_MISSED], missed_o) < 0 || ch_set(h, CH_H_Z, p[2]) < 0 ||
+        ch_set(h, CH_H_SPEED, speed) < 0 || ch_set(h, CH_H_TILT, tilt) < 0 ||
+        ch_set(h, CH_H_RATE, rate) < 0 ||
+        PyObject_SetAttr(h, ch_str[CH_H_FINITE], finite ? Py_True : Py_False) < 0)
+        goto done;
+    res = Py_None;
+    Py_INCREF(res);
+done:
+    Py_XDECREF(h);
+    Py_XDECREF(imu);
+    Py_XDECREF(uc);
+    Py_XDECREF(est);
+    Py_XDECREF(fs);
+    return res;
+bad_int:
+    if (!PyErr_Occurred())
+        PyErr_SetString(PyExc_OverflowError, "core_health: t_ns / missed beyond int64");
+    return NULL;
+}
+
+/* ---------------------------------------------------------------- rate from pose */
+
+/* pose_rate(rfp, t_s, R_WB_rows) : RateFromPose.on_pose (holofc/daemon/links.py, the
+ * readable form) on its attributes: the vee of the relative rotation over 2 dt, then its
+ * Butterworth2 (_filt: b0..a2, _z1, _z2 updated as step_floats does). R_WB_rows: the 9
+ * floats row-major (the estimator's _R). */
+enum { PR_R, PR_T, PR_FILT, PR_OMEGA, PR_SAMPLES, PR_N };
+static const char *const pr_names[PR_N] = {"_R", "_t_s", "_filt", "omega_B_rad_s", "samples"};
+static PyObject *pr_str[PR_N];
+
+static PyObject *pose_rate(PyObject *mod, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (check_nargs(nargs, 3, "pose_rate") < 0)
+        return NULL;
+    PyObject *o = args[0];
+    double t_s = PyFloat_AsDouble(args[1]);
+    if (t_s == -1.0 && PyErr_Occurred())
+        return NULL;
+    double R[9], P[9];
+    if (stack_floats(args[2], R, 9, "R_WB rows") < 0)
+        return NULL;
+    PyObject *prev = PyObject_GetAttr(o, pr_str[PR_R]);
+    if (!prev)
+        return NULL;
+    int have_prev = prev != Py_None;
+    if (have_prev && stack_floats(prev, P, 9, "RateFromPose._R") < 0) {
+        Py_DECREF(prev);
+        return NULL;
+    }
+    Py_DECREF(prev);
+    PyObject *to = PyObject_GetAttr(o, pr_str[PR_T]);
+    if (!to)
+        return NULL;
+    double t_prev = PyFloat_AsDouble(to);
+    Py_DECREF(to);
+    if (t_prev == -1.0 && PyErr_Occurred())
+        return NULL;
+    double dt = t_s - t_prev;
+    PyObject *Rl = smith_list(R, 9), *tso = PyFloat_FromDouble(t_s);
+    int bad = !Rl || !tso || PyObject_SetAttr(o, pr_str[PR_R], Rl) < 0 ||
+              PyObject_SetAttr(o, pr_str[PR_T], tso) < 0;
+    Py_XDECREF(Rl);
+    Py_XDECREF(tso);
+    if (bad)
+        return NULL;
+    if (!have_prev || !(0.0 < dt && dt < 0.1))
+        Py_RETURN_NONE;
+    /* M = P^T R, the six off-diagonal entries: M[i][j] = sum_k P[k][i] R[k][j] */
+#define M_(i, j) (P[(i)] * R[(j)] + P[3 + (i)] * R[3 + (j)] + P[6 + (i)] * R[6 + (j)])
+    double m21 = M_(2, 1), m12 = M_(1, 2), m02 = M_(0, 2), m20 = M_(2, 0), m10 = M_(1, 0),
+           m01 = M_(0, 1);
+#undef M_
+    double dt2 = 2 * dt;
+    double x[3] = {(m21 - m12) / dt2, (m02 - m20) / dt2, (m10 - m01) / dt2};
+    if (!(isfinite(x[0]) && isfinite(x[1]) && isfinite(x[2])))
+        Py_RETURN_NONE;
+    PyObject *filt = PyObject_GetAttr(o, pr_str[PR_FILT]);
+    if (!filt)
+        return NULL;
+    double b[5], z1[3], z2[3];
+    int err = 0;
+    for (int k = 0; k < 5; k++)
+        b[k] = mocap_float(filt, MA_B0 + k, &err);
+    PyObject *z1l = err ? NULL : PyObject_GetAttr(filt, mocap_str[MA_Z1]);
+    PyObject *z2l = z1l ? PyObject_GetAttr(filt, mocap_str[MA_Z2]) : NULL;
+    PyObject *res = NULL;
+    if (!z2l || mocap_zlist(z1l, z1, 0) < 0 || mocap_zlist(z2l, z2, 0) < 0)
+        goto done;
+    double y[3];
+    for (int i = 0; i < 3; i++) { /* Butterworth2.step_floats, in its order */
+        double yi = b[0] * x[i] + z1[i];
+        z1[i] = b[1] * x[i] - b[3] * yi + z2[i];
+        z2[i] = b[2] * x[i] - b[4] * yi;
+        y[i] = yi;
+    }
+    if (mocap_zlist(z1l, z1, 1) < 0 || mocap_zlist(z2l, z2, 1) < 0)
+        goto done;
+    PyObject *yl = smith_list(y, 3);
+    if (!yl || PyObject_SetAttr(o, pr_str[PR_OMEGA], yl) < 0) {
+        Py_XDECREF(yl);
+        goto done;
+    }
+    Py_DECREF(yl);
+    PyObject *n = PyObject_GetAttr(o, pr_str[PR_SAMPLES]);
+    long nv = n ? PyLong_AsLong(n) : -1;
+    Py_XDECREF(n);
+    PyObject *n1 = nv == -1 && PyErr_Occurred() ? NULL : PyLong_FromLong(nv + 1);
+    if (!n1 || PyObject_SetAttr(o, pr_str[PR_SAMPLES], n1) < 0) {
+        Py_XDECREF(n1);
+        goto done;
+    }
+    Py_DECREF(n1);
+    res = Py_None;
+    Py_INCREF(res);
+done:
+    Py_DECREF(filt);
+    Py_XDECREF(z1l);
+    Py_XDECREF(z2l);
+    return res;
+}
+
 static PyMethodDef module_methods[] = {
     {"codec_register", (PyCFunction)codec_register, METH_VARARGS,
      "codec_register(Frame, {TYPE: cls}, si_scales, cmd_scales): what the codec builds."},
@@ -3012,6 +3420,10 @@ static PyMethodDef module_methods[] = {
      "cmd_frame(TYPE, values, seq) -> (frame, saturated): SPIN_CMD / TILT_CMD from SI."},
     {"weighted_solve", (PyCFunction)(void (*)(void))weighted_solve, METH_FASTCALL,
      "weighted_solve(A, S, nu_minus_b, zb, u_out) -> info: the weighted A^+ step of (16)."},
+    {"core_health", (PyCFunction)(void (*)(void))core_health, METH_FASTCALL,
+     "core_health(core, t_ns, missed): FlightCore._update_health in one call."},
+    {"pose_rate", (PyCFunction)(void (*)(void))pose_rate, METH_FASTCALL,
+     "pose_rate(rate_from_pose, t_s, R_WB_rows): RateFromPose.on_pose in one call."},
     {"mocap_take", (PyCFunction)(void (*)(void))mocap_take, METH_FASTCALL,
      "mocap_take(estimator, t_s, p_W, q_WB) -> True (taken as PoseEstimator.on_mocap "
      "takes it) or None (the Python method decides)."},
@@ -3033,6 +3445,19 @@ PyMODINIT_FUNC PyInit__native(void)
     for (int k = 0; k < MA_N; k++)
         if (!mocap_str[k] && !(mocap_str[k] = PyUnicode_InternFromString(mocap_attr_names[k])))
             return NULL;
+    for (int k = 0; k < CH_N; k++)
+        if (!ch_str[k] && !(ch_str[k] = PyUnicode_InternFromString(ch_names[k])))
+            return NULL;
+    for (int k = 0; k < PR_N; k++)
+        if (!pr_str[k] && !(pr_str[k] = PyUnicode_InternFromString(pr_names[k])))
+            return NULL;
+    if (!row_nan && (!(row_nan = PyFloat_FromDouble(Py_NAN)) ||
+                     !(row_zero = PyFloat_FromDouble(0.0)) ||
+                     !(str_rp = PyUnicode_InternFromString("_p")) ||
+                     !(str_rv = PyUnicode_InternFromString("_v")) ||
+                     !(str_rR = PyUnicode_InternFromString("_R")) ||
+                     !(str_rw = PyUnicode_InternFromString("_w"))))
+        return NULL;
     PyObject *m = PyModule_Create(&native_module);
     if (!m)
         return NULL;

@@ -69,10 +69,13 @@ def _dump_total(path: str) -> int:
     return int(tail[k + 7:].split()[0])
 
 
-def _lockstep_cfg(duration_s: float | None, seed: int):
+def _lockstep_cfg(duration_s: float | None, seed: int, log_path: str | None):
+    """The eight with the flight log open, as the daemon flies: the core makes its log
+    row every tick (the shell's writing of it is not the core's and is not counted)."""
     from holofc.sim.lockstep import LockstepConfig
 
-    return LockstepConfig(scenario="eight", duration_s=duration_s, seed=seed)
+    return LockstepConfig(scenario="eight", duration_s=duration_s, seed=seed,
+                          log_path=log_path)
 
 
 def _fly(duration_s, seed, wrap) -> tuple:
@@ -93,7 +96,9 @@ def _fly(duration_s, seed, wrap) -> tuple:
         flying.append(core.sup.state is State.FLYING)
         return False
 
-    res = run_lockstep(_lockstep_cfg(duration_s, seed), core_hook=hook, after_tick=after)
+    with tempfile.TemporaryDirectory(prefix="holofc-tick-") as d:
+        res = run_lockstep(_lockstep_cfg(duration_s, seed, str(Path(d) / "flight.mcap")),
+                           core_hook=hook, after_tick=after)
     return res, flying
 
 
@@ -235,6 +240,112 @@ def count_instructions(duration_s: float | None = None, seed: int = 0, *,
             "total_flying": r["total"], "flying": st}
 
 
+# -- sections -----------------------------------------------------------------------
+# Where a tick's instructions go: one callgrind child per section, in which collection
+# is on only inside that callable (a method of the core or of one of its parts, named
+# by its path from the core: "_on_pose", "stack.step", "sup.update") during FLYING
+# ticks; the total over the flight divided by the FLYING ticks is the section's share
+# of the mean. One section per child because the toggle does not nest. "step" is the
+# whole tick, for the shares to be read against.
+SECTIONS = ("step", "_control", "_row", "_on_pose", "mocap.on_payload", "stack.on_mocap",
+            "rates_from_pose.on_pose", "imu.on_bytes", "stack.on_imu", "_update_health",
+            "sup.update", "_fly_tick", "plan.sample", "stack.step", "_send_commands",
+            "flight.add")
+
+
+def _resolve(core, path: str):
+    *owner_path, name = path.split(".")
+    owner = core
+    for part in owner_path:
+        owner = getattr(owner, part)
+    return owner, name
+
+
+def _child_section(rec_path: str, section: str, out_prefix: str) -> dict:
+    from holofc import _probe
+    from holofc.daemon.core import FlightCore
+
+    if not _probe.on_valgrind():
+        raise RuntimeError("not under valgrind")
+    with open(rec_path, "rb") as f:
+        rec = pickle.load(f)
+    core = FlightCore.restore(rec["snapshot"])
+    inputs = [(t, k, m, pickle.loads(b)) for t, k, m, b in rec["ticks"]]
+    flying = rec["flying"]
+    counted = _probe.counted_call
+    on = [False]
+    calls = [0]
+
+    def install():
+        """At the first FLYING tick (the mission's objects exist by then); an object
+        replaced later (core.plan by a landing) is not counted: calls_per_tick says."""
+        owner, name = _resolve(core, section)
+        inner = getattr(owner, name)
+
+        def measured(*args):
+            if on[0]:
+                calls[0] += 1
+                return counted(inner, *args)
+            return inner(*args)
+
+        setattr(owner, name, measured)   # an instance attribute shadows the method
+
+    gc.collect()
+    _probe.cg_start()
+    _probe.cg_zero()
+    for i, (t_ns, tick, missed, inp) in enumerate(inputs):
+        if flying[i] and not on[0] and not calls[0]:
+            install()
+        on[0] = flying[i]
+        core.step(t_ns, tick, missed, inp)
+    _probe.cg_dump("section")
+    total = _dump_total(f"{out_prefix}.{os.getpid()}.1")
+    return {"section": section, "total": total, "calls": calls[0],
+            "flying_ticks": sum(flying)}
+
+
+def count_sections(sections=SECTIONS, duration_s: float | None = 8.0, seed: int = 0, *,
+                   workers: int | None = None, valgrind: str = "valgrind") -> dict:
+    """Instructions per FLYING tick spent inside each section (see SECTIONS), on one
+    recorded flight; children run in parallel (workers: the CPUs by default)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    if not have_valgrind():
+        raise RuntimeError("needs valgrind and holofc._probe with callgrind's requests")
+    with tempfile.TemporaryDirectory(prefix="holofc-cg-") as d:
+        rec = str(Path(d) / "flight.pickle")
+        info = record_flight(rec, duration_s, seed)
+
+        def one(k_section):
+            k, section = k_section
+            prefix = str(Path(d) / f"cg{k}")
+            result = str(Path(d) / f"result{k}.json")
+            cmd = [valgrind, "--tool=callgrind", "--instr-atstart=no",
+                   "--collect-atstart=no", f"--callgrind-out-file={prefix}.%p",
+                   "--dump-line=no", "--dump-instr=no", sys.executable, "-m",
+                   "holofc.tickcount", "--section", rec, section, prefix, result]
+            p = subprocess.run(cmd, capture_output=True, text=True)
+            if p.returncode != 0 or not Path(result).exists():
+                return {"section": section, "error": f"callgrind run failed "
+                                                     f"({p.returncode}): {p.stderr[-600:]}"}
+            return json.loads(Path(result).read_text())
+
+        with ThreadPoolExecutor(workers or os.cpu_count() or 1) as ex:
+            rows = list(ex.map(one, enumerate(sections)))
+    out = {"scenario": "eight", "duration_s": duration_s, "seed": seed,
+           "outcome": info["outcome"], "ticks": info["ticks"], "sections": {}}
+    for r in rows:
+        if "error" in r:
+            out["sections"][r["section"]] = {"error": r["error"]}
+            continue
+        n = r["flying_ticks"]
+        out["flying_ticks"] = n
+        out["sections"][r["section"]] = {
+            "per_tick": r["total"] / n if n else None, "calls_per_tick": r["calls"] / n,
+            "per_call": r["total"] / r["calls"] if r["calls"] else None}
+    return out
+
+
 # -- the offline simulator ------------------------------------------------------------
 def _child_sim(mode: str, duration_s: float, out_prefix: str) -> dict:
     from holofc import _probe
@@ -349,6 +460,9 @@ if __name__ == "__main__":
     if len(sys.argv) == 7 and sys.argv[1] == "--child":
         r = _child_instructions(sys.argv[2], sys.argv[3], int(sys.argv[5]), int(sys.argv[6]))
         Path(sys.argv[4]).write_text(json.dumps(r))
+    elif len(sys.argv) == 6 and sys.argv[1] == "--section":
+        r = _child_section(sys.argv[2], sys.argv[3], sys.argv[4])
+        Path(sys.argv[5]).write_text(json.dumps(r))
     elif len(sys.argv) == 6 and sys.argv[1] == "--sim":
         r = _child_sim(sys.argv[2], float(sys.argv[3]), sys.argv[4])
         Path(sys.argv[5]).write_text(json.dumps(r))

@@ -155,7 +155,7 @@ def test_rate_from_pose_recovers_a_constant_rate():
     w = np.array([0.4, -0.3, 1.2])
     R = np.eye(3)
     for k in range(200):
-        r.on_pose(k * 0.005, R)
+        r.on_pose(k * 0.005, R.ravel().tolist())
         R = R @ exp_so3(w * 0.005)
     np.testing.assert_allclose(r.omega_B_rad_s, w, atol=1e-4)
 

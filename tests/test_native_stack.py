@@ -427,3 +427,94 @@ def test_compiled_pose_update_equals_the_python_method():
     assert twin._take_c is not None
     with native_sel.python_paths():
         assert pickle.loads(pickle.dumps(c))._take_c is None
+
+
+def test_compiled_log_row_equals_the_python_row(tmp_path):
+    """FlightCore._row: Stack.row against the readable _row_columns, on every logged
+    tick of a short lockstep hover (flying and idle layouts), same values and length."""
+    from holofc.daemon import logrow
+    from holofc.sim.lockstep import LockstepConfig, run_lockstep
+
+    i_missed = logrow.col("missed")
+    seen = {"flying": 0, "idle": 0}
+
+    def after(core, world, t_s, out):
+        row = out.row
+        if row is None:
+            return False
+        st = core.stack
+        assert st._c is not None
+        c, st._c = st._c, None
+        try:
+            ref_row = core._row(row[0], row[1], row[i_missed])
+        finally:
+            st._c = c
+        assert len(row) == len(ref_row) == logrow.CORE_COLUMNS
+        assert [type(v) for v in row] == [type(v) for v in ref_row]
+        _same(np.array(row, float), np.array(ref_row, float), err_msg=f"t = {t_s}")
+        seen["flying" if core.sup.action.flying else "idle"] += 1
+        return False
+
+    res = run_lockstep(LockstepConfig(scenario="hover", duration_s=1.0, seed=3,
+                                      log_path=str(tmp_path / "f.mcap")), after_tick=after)
+    assert res.outcome == "completed"
+    assert seen["flying"] > 1000 and seen["idle"] > 0, seen
+
+
+def test_compiled_health_and_pose_rate_equal_the_python_methods():
+    """core_health against FlightCore._update_health_py and pose_rate against the Python
+    RateFromPose.on_pose, on every tick of a hover with a mocap dropout (dead reckoning,
+    stale ages), an emulator stall (missed deadlines) and the ground before and after."""
+    import copy
+    import dataclasses
+
+    from holofc.daemon.links import RateFromPose
+    from holofc.sim.emu_faults import FaultPlan
+    from holofc.sim.lockstep import LockstepConfig, run_lockstep
+
+    counts = {"health": 0, "pose": 0, "inf_age": 0, "missed": 0}
+
+    def install(core, t_s):
+        if "installed" in counts:
+            return
+        counts["installed"] = True
+        cls = type(core)
+
+        def health(t_ns, missed):
+            cls._update_health(core, t_ns, missed)           # compiled
+            c_vals = dataclasses.astuple(core.health)
+            saved, core.health = core.health, copy.copy(core.health)
+            try:
+                core._update_health_py(t_ns, missed)
+                py_vals = dataclasses.astuple(core.health)
+            finally:
+                core.health = saved
+            assert [type(v) for v in c_vals] == [type(v) for v in py_vals]
+            _same_tree(list(c_vals), list(py_vals), f"health at {t_ns}")
+            counts["health"] += 1
+            counts["inf_age"] += any(isinstance(v, float) and math.isinf(v) for v in c_vals)
+            counts["missed"] += missed > 0
+
+        rfp = core.rates_from_pose
+        twin = copy.deepcopy(rfp)
+        twin._c = False
+
+        def on_pose(t_s, R_rows):
+            RateFromPose.on_pose(rfp, t_s, R_rows)
+            RateFromPose.on_pose(twin, t_s, R_rows)
+            _same_tree(rfp.omega_B_rad_s, twin.omega_B_rad_s, f"rate at {t_s}")
+            _same_tree([rfp._R, rfp._t_s, rfp.samples, rfp._filt._z1, rfp._filt._z2],
+                       [twin._R, twin._t_s, twin.samples, twin._filt._z1, twin._filt._z2])
+            counts["pose"] += 1
+
+        core._update_health = health
+        rfp.on_pose = on_pose
+
+    from holofc.sim.lockstep import CoreFaults
+
+    faults = FaultPlan(mocap_dropouts=((5.0, 0.06),))
+    core_faults = CoreFaults(stalls=((6.0, 0.03),), link_losses=(("uc", 6.5, 0.02),))
+    res = run_lockstep(LockstepConfig(scenario="hover", duration_s=2.0, seed=5, faults=faults,
+                                      core_faults=core_faults), core_hook=install)
+    assert counts["health"] > 2000 and counts["pose"] > 800, counts
+    assert counts["inf_age"] > 0 and counts["missed"] > 0, counts

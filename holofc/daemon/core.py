@@ -40,6 +40,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from holofc import native as _native_sel
 from holofc.control.mission import MISSION_SCENARIOS, Mission, mission_for
 from holofc.control.stack import FlightStack
 from holofc.control.tracking import (
@@ -80,6 +81,8 @@ _LANDING_PHASES = frozenset({"return", "land", "landed", "brake", "descend", "do
 _PHASE_CODES = logrow.PHASE_CODES
 _SHUTDOWN_EXIT_TICKS = 5           # after the exit is allowed: DISARM / STOP reach the wire
 _KILL_EXIT_TICKS = 3
+# members the tick compares with, bound once (State.X is ~0.14 us on CPython 3.11)
+_BLIND, _MISSION = Action.BLIND, Action.MISSION
 
 
 @dataclass(slots=True)
@@ -326,32 +329,7 @@ class FlightCore:
                 self._align_spin(tick)
         for t_arr, payload in inp.mocap:
             self._on_pose(t_ns, t_arr, payload)
-        # -- health. After a stall of the loop itself (missed deadlines) the inputs of the
-        # stall may still wait in the kernel's buffers, read only after this tick: their
-        # ages count from the end of the stall (the overrun failsafe judges the stall).
-        stall_ns = missed * self.period_ns if missed else 0
-        h.imu_age_s = max(0, t_ns - imu.t_ns - stall_ns) * 1e-9 if imu.n_data else math.inf
-        t_good = self._t_good_mocap_ns
-        h.mocap_age_s = (max(0, t_ns - t_good - stall_ns) * 1e-9
-                         if t_good is not None else math.inf)
-        h.mocap_run_s = ((t_good - self._t_run_start_ns) * 1e-9
-                         if h.mocap_age_s <= fs.mocap_stale_s else 0.0)
-        h.uc_up = uc.up
-        h.uc_status_age_s = ((t_ns - uc.t_status_ns) * 1e-9 if uc.t_status_ns is not None
-                             else math.inf)
-        h.uc_state = uc.state
-        h.uc_write_age_s = ((t_ns - uc.t_spin_ok_ns) * 1e-9 if uc.t_spin_ok_ns is not None
-                            else math.inf)
-        h.missed = missed
-        est = st.estimator
-        p = est.p_W.tolist()
-        vx, vy, vz = est.v_W.tolist()
-        h.z_m = p[2]
-        h.speed_m_s = math.sqrt(vx * vx + vy * vy + vz * vz)
-        h.tilt_rad = math.acos(max(-1.0, min(1.0, float(est.R_WB[2, 2]))))
-        wx, wy, wz = est.omega_B.tolist()
-        h.rate_rad_s = math.sqrt(wx ** 2 + wy ** 2 + wz ** 2)
-        h.finite = math.isfinite(h.z_m + h.speed_m_s + h.tilt_rad + (p[0] + p[1]))
+        self._update_health(t_ns, missed)
         if not sup.action.flying:
             if self.stack.estimator.has_pose and h.mocap_age_s > fs.mocap_stale_s:
                 self._reacquire(t_ns)
@@ -381,30 +359,7 @@ class FlightCore:
             spin_due = self.spin_sampler.due(t_s)
         self._spin_sent = self._tilt_sent = 0
         if act.flying:
-            if missed:
-                st.catch_up(missed)  # the servo path over the ticks the stall skipped
-            if act is Action.BLIND or h.mocap_age_s > self._dr_after_s:
-                self._dead_reckon(t_s)
-            if h.imu_age_s > self._gyro_after_s:
-                self._substitute_imu(t_s, h)
-            self.phase = self.plan.sample(t_s - self.plan_t0_s, self.ref)
-            h.reference_done = t_s - self.plan_t0_s >= self.plan.duration_s
-            out = st.step(t_s, self.ref, tilt_due)
-            cout = out.control
-            wc, ac = out.wbar_cmd_rad_s.tolist(), out.alpha_cmd_rad.tolist()
-            # summed in numpy's order for 4 elements (0 + w0 + w1 + w2 + w3)
-            finite = math.isfinite((0.0 + wc[0] + wc[1] + wc[2] + wc[3])
-                                   + (0.0 + ac[0] + ac[1] + ac[2] + ac[3]))
-            h.nonfinite = (not finite) or bool(cout.saturation & SAT_NONFINITE)
-            h.saturated = bool(cout.saturation & _SAT_TRACKING)
-            ex, ey, ez = e = cout.e_P_W.tolist()
-            h.position_error_m = math.sqrt(ex * ex + ey * ey + ez * ez)
-            if finite:  # otherwise the last finite command is sent again
-                self._cmd_wbar = wc
-                self._cmd_alpha = ac
-            self._send_commands(spin_due, tilt_due, self._cmd_wbar, self._cmd_alpha, t_ns)
-            if self.phase == self.scenario and act is Action.MISSION:
-                self.flight.add(t_s, e, cout.e_R.tolist())
+            self._fly_tick(t_s, t_ns, missed, act, spin_due, tilt_due)
         elif act is Action.IDLE:
             self._send_commands(spin_due, tilt_due, _ZERO4, _ZERO4, t_ns)
         elif act is Action.STOP:
@@ -417,6 +372,77 @@ class FlightCore:
             self._ready_sent = True
             self._out.ready = True
             self.event("ready", "both links up")
+
+    def _update_health(self, t_ns: int, missed: int) -> None:
+        """Ages, link states and the estimate into self.health (what the supervisor
+        decides on). After a stall of the loop itself (missed deadlines) the inputs of
+        the stall may still wait in the kernel's buffers, read only after this tick:
+        their ages count from the end of the stall (the overrun failsafe judges it).
+        With holofc._native built, one compiled call (core_health) does the same
+        operations; tests/test_native_stack.py holds the two together."""
+        if self.stack._c is not None:
+            _native_sel.native.core_health(self, t_ns, missed)
+            return
+        self._update_health_py(t_ns, missed)
+
+    def _update_health_py(self, t_ns: int, missed: int) -> None:
+        h = self.health
+        imu = self.imu
+        uc = self.uc
+        fs = self.cfg.failsafe
+        stall_ns = missed * self.period_ns if missed else 0
+        h.imu_age_s = max(0, t_ns - imu.t_ns - stall_ns) * 1e-9 if imu.n_data else math.inf
+        t_good = self._t_good_mocap_ns
+        h.mocap_age_s = (max(0, t_ns - t_good - stall_ns) * 1e-9
+                         if t_good is not None else math.inf)
+        h.mocap_run_s = ((t_good - self._t_run_start_ns) * 1e-9
+                         if h.mocap_age_s <= fs.mocap_stale_s else 0.0)
+        h.uc_up = uc.up
+        h.uc_status_age_s = ((t_ns - uc.t_status_ns) * 1e-9 if uc.t_status_ns is not None
+                             else math.inf)
+        h.uc_state = uc.state
+        h.uc_write_age_s = ((t_ns - uc.t_spin_ok_ns) * 1e-9 if uc.t_spin_ok_ns is not None
+                            else math.inf)
+        h.missed = missed
+        est = self.stack.estimator  # its floats, written with its arrays (estimator.py)
+        p = est._p
+        vx, vy, vz = est._v
+        h.z_m = p[2]
+        h.speed_m_s = math.sqrt(vx * vx + vy * vy + vz * vz)
+        h.tilt_rad = math.acos(max(-1.0, min(1.0, est._R[8])))  # R_WB[2, 2]
+        wx, wy, wz = est._w
+        h.rate_rad_s = math.sqrt(wx ** 2 + wy ** 2 + wz ** 2)
+        h.finite = math.isfinite(h.z_m + h.speed_m_s + h.tilt_rad + (p[0] + p[1]))
+
+    def _fly_tick(self, t_s: float, t_ns: int, missed: int, act: Action, spin_due: bool,
+                  tilt_due: bool) -> None:
+        """The motors run: the reference, the stack's step and the commands due."""
+        st = self.stack
+        h = self.health
+        if missed:
+            st.catch_up(missed)  # the servo path over the ticks the stall skipped
+        if act is _BLIND or h.mocap_age_s > self._dr_after_s:
+            self._dead_reckon(t_s)
+        if h.imu_age_s > self._gyro_after_s:
+            self._substitute_imu(t_s, h)
+        self.phase = self.plan.sample(t_s - self.plan_t0_s, self.ref)
+        h.reference_done = t_s - self.plan_t0_s >= self.plan.duration_s
+        out = st.step(t_s, self.ref, tilt_due)
+        cout = out.control
+        wc, ac = out.wbar_cmd_rad_s.tolist(), out.alpha_cmd_rad.tolist()
+        # summed in numpy's order for 4 elements (0 + w0 + w1 + w2 + w3)
+        finite = math.isfinite((0.0 + wc[0] + wc[1] + wc[2] + wc[3])
+                               + (0.0 + ac[0] + ac[1] + ac[2] + ac[3]))
+        h.nonfinite = (not finite) or bool(cout.saturation & SAT_NONFINITE)
+        h.saturated = bool(cout.saturation & _SAT_TRACKING)
+        ex, ey, ez = e = cout.e_P_W.tolist()
+        h.position_error_m = math.sqrt(ex * ex + ey * ey + ez * ez)
+        if finite:  # otherwise the last finite command is sent again
+            self._cmd_wbar = wc
+            self._cmd_alpha = ac
+        self._send_commands(spin_due, tilt_due, self._cmd_wbar, self._cmd_alpha, t_ns)
+        if self.phase == self.scenario and act is _MISSION:
+            self.flight.add(t_s, e, cout.e_R.tolist())
 
     # -- inputs -------------------------------------------------------------------------
     def _on_link(self, t_ns: int, link: str, up: bool, reason: str) -> None:
@@ -449,7 +475,7 @@ class FlightCore:
             # where mocap says, so that its reference does not lie the jump away)
             self.health.mocap_jump = True
             self.mocap_jumps += 1
-        if self.sup.action is Action.BLIND:
+        if self.sup.action is _BLIND:
             # blind landing: the dead reckoning follows the poses that agree with it (the
             # landing goes on mocap once they have agreed for mocap_recover_s)
             self._last_pose = pose
@@ -457,7 +483,7 @@ class FlightCore:
         elif self.dr.active:
             self.dr.stop()
             self.mocap_reseeds += 1
-        self.rates_from_pose.on_pose(t_pose, est.R_WB)
+        self.rates_from_pose.on_pose(t_pose, est._R)
         self._lat_mocap_ns = t_arr_ns
         last = self._t_good_mocap_ns
         if last is None or t_arr_ns - last > 3 * self._mocap_period_ns:
@@ -886,8 +912,11 @@ class FlightCore:
 
     # -- the flight log's row -----------------------------------------------------------
     def _row(self, t_s: float, tick: int, missed: int) -> tuple:
-        """One row in logrow.GROUPS order, as one tuple (plain floats from tolist(): no
-        numpy scalar per column). The shell's timing columns are its own (FlightLog)."""
+        """One row in logrow.GROUPS order, as one tuple (plain floats: no numpy scalar
+        per column). The shell's timing columns are its own (FlightLog). The 49 columns
+        between head and tail are one compiled call where the stack is compiled
+        (_native.Stack.row); _row_columns is their readable form, held to it by
+        tests/test_native_stack.py."""
         st = self.stack
         sup = self.sup
         act = sup.action
@@ -901,7 +930,16 @@ class FlightCore:
                 h.mocap_age_s * 1e3, dc.ok, dc.crc_errors, dc.lost, ec.accepted,
                 ec.rejected + self.mocap.n_rejected, uc.frames_sent, uc.state,
                 sup.failsafe_events, self.param_gen)
-        if act.flying:
+        c = st._c
+        if c is not None:
+            return c.row(head, self.ref if act.flying else None, self._cmd_alpha,
+                         self._cmd_wbar, tail)
+        return self._row_columns(head, tail, act.flying)
+
+    def _row_columns(self, head: tuple, tail: tuple, flying: bool) -> tuple:
+        st = self.stack
+        est = st.estimator
+        if flying:
             x = st.x
             out = st.out
             c = out.control
@@ -937,6 +975,7 @@ class FlightCore:
         state["_services_counts"] = (self.services.rejected, self.services.refused,
                                      self.services.handled)
         state["uc_write"] = None
+        state.pop("step", None)         # a measuring wrapper (holofc.tickcount), not state
         return state
 
     def __setstate__(self, state: dict) -> None:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 
+from holofc import native as _native_sel
 from holofc.control.servo import Butterworth2
 from holofc.protocol.framing import (
     Encoder,
@@ -440,12 +441,27 @@ class RateFromPose:
     def __init__(self, rate_hz: float = 200.0, cutoff_hz: float = 60.0) -> None:
         self._filt = Butterworth2(cutoff_hz, rate_hz, 3)
         self.omega_B_rad_s = [0.0, 0.0, 0.0]
-        self._R = None
+        self._R: list | None = None   # the last pose's R_WB, 9 floats row-major
         self._t_s = -math.inf
         self.samples = 0
+        self._c = _native_sel.native is not None  # holofc._native.pose_rate: on_pose
 
-    def on_pose(self, t_s: float, R_WB) -> None:
-        R = R_WB.tolist()
+    def __setstate__(self, state: dict) -> None:
+        R = state.get("_R")
+        if R is not None and len(R) == 3:  # a pickle from when R was kept as 3 rows
+            state["_R"] = [v for row in R for v in row]
+        state.setdefault("_c", False)
+        self.__dict__.update(state)
+        self._c = self._c and _native_sel.native is not None
+
+    def on_pose(self, t_s: float, R_rows: list) -> None:
+        """A pose's R_WB as 9 floats row-major (PoseEstimator._R). With holofc._native
+        built this is one compiled call (pose_rate), the same operations as below."""
+        nat = _native_sel.native
+        if self._c and nat is not None:
+            nat.pose_rate(self, t_s, R_rows)
+            return
+        R = list(R_rows)
         P = self._R
         dt = t_s - self._t_s
         self._R = R
@@ -454,8 +470,8 @@ class RateFromPose:
             return
         # M = P^T R, only the six off-diagonal entries the vee needs:
         # M[i][j] = P[0][i] R[0][j] + P[1][i] R[1][j] + P[2][i] R[2][j]
-        (p00, p01, p02), (p10, p11, p12), (p20, p21, p22) = P
-        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R
+        p00, p01, p02, p10, p11, p12, p20, p21, p22 = P
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = R
         m21 = p02 * r01 + p12 * r11 + p22 * r21
         m12 = p01 * r02 + p11 * r12 + p21 * r22
         m02 = p00 * r02 + p10 * r12 + p20 * r22

@@ -41,9 +41,15 @@ class Action(IntEnum):
     BLIND = 4    # the controller on a landing reference, estimate dead-reckoned (no mocap)
     STOP = 5     # SPIN_CMD 0 and STOP on entry, STOP repeated: motors stopped, latched
 
-    @property
-    def flying(self) -> bool:
-        return self in (Action.MISSION, Action.LAND, Action.BLIND)
+    flying: bool  # the controller flies the vehicle (MISSION, LAND, BLIND); set below
+
+
+# A plain attribute of each member, not a property: the tick reads it several times, and
+# on CPython 3.11 a property of an enum member cost 0.8 us (three member lookups through
+# EnumType.__getattr__'s hook, ~0.14 us each), the attribute 0.06 us.
+for _a in Action:
+    _a.flying = _a in (Action.MISSION, Action.LAND, Action.BLIND)
+del _a
 
 
 class Fault(StrEnum):
@@ -82,6 +88,10 @@ FAULT_ACTION: dict[Fault, Action] = {
     Fault.SHUTDOWN_TIMEOUT: Action.STOP,      # SIGTERM landing out of time
 }
 _SEVERITY = {Action.LAND: 1, Action.BLIND: 2, Action.STOP: 3}
+# the members update() compares with every tick, bound once (a member lookup such as
+# State.FLYING is ~0.14 us on CPython 3.11, a global ~0.015 us)
+_ARMED, _FLYING, _FAILSAFE = State.ARMED, State.FLYING, State.FAILSAFE
+_UC_ARMED = int(UcState.ARMED)  # a plain int: the comparison with uc_state is int vs int
 
 #: (from, event) -> to. The only state changes there are.
 TRANSITIONS: dict[tuple[State, str], State] = {
@@ -295,7 +305,7 @@ class Supervisor:
         """Faults present this tick while the motors run (in detection order)."""
         c = self.cfg
         out = []
-        if h.uc_state >= 0 and h.uc_state != UcState.ARMED:
+        if h.uc_state >= 0 and h.uc_state != _UC_ARMED:
             out.append(Fault.UC_NOT_ARMED)
         if h.mocap_age_s > c.mocap_stale_s:
             out.append(Fault.MOCAP_STALE)
@@ -346,7 +356,7 @@ class Supervisor:
         """Decide this tick's state and action from the health snapshot."""
         c = self.cfg
         s = self.state
-        if s is State.ARMED:
+        if s is _ARMED:
             why = None
             if h.mocap_age_s > c.mocap_stale_s:
                 why = Fault.MOCAP_STALE
@@ -354,7 +364,7 @@ class Supervisor:
                 why = Fault.IMU_STALE
             elif not h.uc_up or h.uc_status_age_s > c.uc_status_stale_s:
                 why = Fault.UC_LOST
-            elif t - self.t_armed_s > c.arm_confirm_s and h.uc_state != UcState.ARMED:
+            elif t - self.t_armed_s > c.arm_confirm_s and h.uc_state != _UC_ARMED:
                 why = Fault.UC_NOT_ARMED
             elif t - self.t_state_s > c.armed_idle_s:
                 why = Fault.ARMED_IDLE
@@ -364,7 +374,7 @@ class Supervisor:
             elif self.shutting_down:
                 self._go(t, "disarm", State.DISARMED, Action.OFF, "shutdown")
             return
-        if s is State.FLYING:
+        if s is _FLYING:
             faults = self._flight_faults(t, h)
             if self.shutting_down and t - self.t_shutdown_s > c.shutdown_land_max_s:
                 faults.append(Fault.SHUTDOWN_TIMEOUT)
@@ -382,7 +392,7 @@ class Supervisor:
                     self._go(t, "landed", State.ARMED, Action.IDLE, "mission complete")
                     self.t_armed_s = t
             return
-        if s is State.FAILSAFE and self.action.flying:
+        if s is _FAILSAFE and self.action.flying:
             self._failsafe_tick(t, h)
 
     def _failsafe_tick(self, t: float, h: Health) -> None:
