@@ -436,7 +436,67 @@ def count_memory(duration_s: float | None = None, seed: int = 0) -> dict:
     return {"outcome": res.outcome, "ticks": int(fly.size), "flying_ticks": int(fly.sum()),
             "alloc_blocks_per_tick": stats(g[fly]), "net_blocks_per_tick": stats(n[fly]),
             "net_blocks_flying_total": int(n[fly].sum()),
-            "gc_collections_flying": int(c[fly].sum()), "gc_collections_all": int(c.sum())}
+            "gc_collections_flying": int(c[fly].sum()), "gc_collections_all": int(c.sum()),
+            "retained": count_retained(duration_s, seed)}
+
+
+# the shell's and the world's files: what they allocate is not the core's
+_NOT_CORE = ("/sim/", "/flightlog.py", "/daemon/corelog.py", "/tickcount.py")
+
+
+def count_retained(duration_s: float | None = None, seed: int = 0,
+                   skip_ticks: int = 500) -> dict:
+    """Memory the flight core keeps while FLYING, with tracemalloc: the blocks allocated
+    by holofc's flight-side code (not the lockstep shell, the flight log writer or the
+    emulated world) alive at FLYING tick skip_ticks + 1000 k (the last such) minus those
+    alive at FLYING tick skip_ticks, per FLYING tick between the two. (net_blocks_per_tick counts inside the
+    step only, so it includes the outputs the step hands to the shell, the log row and
+    the uC bytes, which the shell frees after the step.)"""
+    import tracemalloc
+
+    from holofc.daemon.supervisor import State
+    from holofc.sim.lockstep import run_lockstep
+
+    first: list = []     # (FLYING tick, snapshot) at skip_ticks
+    latest: list = []    # the same every 1000 FLYING ticks after it, the last one kept
+    n = [0]
+
+    def after(core, world, t_s, out):
+        if core.sup.state is State.FLYING:
+            n[0] += 1
+            if n[0] == skip_ticks:
+                first[:] = [n[0], tracemalloc.take_snapshot()]
+            elif n[0] > skip_ticks and (n[0] - skip_ticks) % 1000 == 0:
+                latest[:] = [n[0], tracemalloc.take_snapshot()]
+        return False
+
+    was = tracemalloc.is_tracing()
+    tracemalloc.start(1)
+    try:
+        with tempfile.TemporaryDirectory(prefix="holofc-tick-") as d:
+            res = run_lockstep(_lockstep_cfg(duration_s, seed, str(Path(d) / "f.mcap")),
+                               after_tick=after)
+    finally:
+        if not was:
+            tracemalloc.stop()
+    if not latest:
+        return {"outcome": res.outcome, "error": f"fewer than {skip_ticks + 1000} FLYING ticks"}
+    (k0, a), (k1, b) = first, latest
+    blocks = size = 0
+    where: dict[str, int] = {}
+    for st in b.compare_to(a, "lineno"):
+        f = st.traceback[0].filename
+        if "holofc" not in f or any(x in f for x in _NOT_CORE):
+            continue
+        blocks += st.count_diff
+        size += st.size_diff
+        if st.count_diff:
+            key = f"{f.rsplit('holofc', 1)[-1]}:{st.traceback[0].lineno}"
+            where[key] = where.get(key, 0) + st.count_diff
+    ticks = k1 - k0
+    return {"outcome": res.outcome, "flying_ticks_between": ticks, "blocks": blocks,
+            "bytes": size, "blocks_per_tick": blocks / ticks if ticks else None,
+            "largest": sorted(where.items(), key=lambda kv: -abs(kv[1]))[:5]}
 
 
 def count_ticks(duration_s: float | None = None, seed: int = 0, *, native: bool = True,

@@ -345,6 +345,7 @@ class MocapInput:
         self.resync_n = resync_n
         self.drift_gain = drift_gain
         self.rejected = dict.fromkeys(MOCAP_REASONS, 0)
+        self.n_rejected = 0
         self.received = 0
         self.clock_steps = 0
         self.last_error = ""
@@ -355,9 +356,14 @@ class MocapInput:
         self.t_arrival_ns = 0     # arrival of the last sample that passed the checks
         self.t_local_ns = 0       # its capture time on our clock
 
-    @property
-    def n_rejected(self) -> int:
-        return sum(self.rejected.values())
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        if "n_rejected" not in state:  # a pickle from when it was a sum (a property)
+            self.n_rejected = sum(self.rejected.values())
+
+    def _refuse(self, reason: str) -> None:
+        self.rejected[reason] += 1
+        self.n_rejected += 1   # their sum, read every tick (the log row)
 
     def on_payload(self, payload, t_arr_ns: int, t_now_ns: int) -> MocapPose | None:
         """The pose if it passes decode, validity, order and time checks, else None."""
@@ -367,35 +373,35 @@ class MocapInput:
             decode = mocap_from_cdr if payload[:4] == CDR_LE else decode_mocap
             pose = decode(payload)
         except MocapDecodeError as exc:
-            self.rejected["decode"] += 1
+            self._refuse("decode")
             self.last_error = str(exc)
             return None
         except (TypeError, ValueError) as exc:  # not bytes at all
-            self.rejected["decode"] += 1
+            self._refuse("decode")
             self.last_error = f"{type(exc).__name__}: {exc}"
             return None
         if self._last_seq is not None and pose.seq == self._last_seq:
-            self.rejected["duplicate"] += 1
+            self._refuse("duplicate")
             return None
         self._last_seq = pose.seq
         if not pose.valid:  # tracking lost: its stamp and values mean nothing
-            self.rejected["invalid"] += 1
+            self._refuse("invalid")
             return None
         if t_now_ns - t_arr_ns > self.late_ns:  # waited in the queue: the loop was stalled
-            self.rejected["late"] += 1
+            self._refuse("late")
             return None
         d = t_arr_ns - pose.t_ns
         off = self.offset_ns
         if off is not None and not off - self.step_tol_ns <= d <= off + self.late_ns:
             if not self._resync(d):
-                self.rejected["stamp"] += 1
+                self._refuse("stamp")
                 self.last_error = (f"pose seq {pose.seq} stamped {(off - d) * 1e-9:+.3f} s "
                                    "off the sender's clock")
                 return None
         else:
             self._cand.clear()
             if self._last_capture_ns is not None and pose.t_ns <= self._last_capture_ns:
-                self.rejected["out_of_order"] += 1
+                self._refuse("out_of_order")
                 return None
             if off is None:
                 self.offset_ns = d
