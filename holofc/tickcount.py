@@ -135,6 +135,20 @@ def record_flight(path: str | Path, duration_s: float | None = None, seed: int =
     return {"outcome": res.outcome, "sim_s": res.sim_s, "ticks": len(ticks)}
 
 
+def _load_recorded(rec_path: str) -> tuple:
+    """Under callgrind: the recorded flight, the core restored from its snapshot, and
+    the per-tick inputs unpickled."""
+    from holofc import _probe
+    from holofc.daemon.core import FlightCore
+
+    if not _probe.on_valgrind():
+        raise RuntimeError("not under valgrind")
+    with open(rec_path, "rb") as f:
+        rec = pickle.load(f)
+    core = FlightCore.restore(rec["snapshot"])
+    return rec, core, [(t, k, m, pickle.loads(b)) for t, k, m, b in rec["ticks"]]
+
+
 def _child_instructions(rec_path: str, out_prefix: str, sample: int, seed: int) -> dict:
     """Under callgrind: the recorded ticks, FLYING ones counted. A dump costs ~25 ms
     here (callgrind walks every cost centre of the process), the step ~6 ms, so the
@@ -145,14 +159,8 @@ def _child_instructions(rec_path: str, out_prefix: str, sample: int, seed: int) 
     sample <= 0: every FLYING tick on its own."""
     from holofc import _probe
     from holofc import native as native_sel
-    from holofc.daemon.core import FlightCore
 
-    if not _probe.on_valgrind():
-        raise RuntimeError("not under valgrind")
-    with open(rec_path, "rb") as f:
-        rec = pickle.load(f)
-    core = FlightCore.restore(rec["snapshot"])
-    inputs = [(t, k, m, pickle.loads(b)) for t, k, m, b in rec["ticks"]]
+    rec, core, inputs = _load_recorded(rec_path)
     flying = rec["flying"]
     n_fly = sum(flying)
     picked = np.zeros(len(inputs), dtype=bool)
@@ -263,14 +271,8 @@ def _resolve(core, path: str):
 
 def _child_section(rec_path: str, section: str, out_prefix: str) -> dict:
     from holofc import _probe
-    from holofc.daemon.core import FlightCore
 
-    if not _probe.on_valgrind():
-        raise RuntimeError("not under valgrind")
-    with open(rec_path, "rb") as f:
-        rec = pickle.load(f)
-    core = FlightCore.restore(rec["snapshot"])
-    inputs = [(t, k, m, pickle.loads(b)) for t, k, m, b in rec["ticks"]]
+    rec, core, inputs = _load_recorded(rec_path)
     flying = rec["flying"]
     counted = _probe.counted_call
     on = [False]
@@ -449,9 +451,9 @@ def count_retained(duration_s: float | None = None, seed: int = 0,
     """Memory the flight core keeps while FLYING, with tracemalloc: the blocks allocated
     by holofc's flight-side code (not the lockstep shell, the flight log writer or the
     emulated world) alive at FLYING tick skip_ticks + 1000 k (the last such) minus those
-    alive at FLYING tick skip_ticks, per FLYING tick between the two. (net_blocks_per_tick counts inside the
-    step only, so it includes the outputs the step hands to the shell, the log row and
-    the uC bytes, which the shell frees after the step.)"""
+    alive at FLYING tick skip_ticks, per FLYING tick between the two. (net_blocks_per_tick
+    counts inside the step only, so it includes the outputs the step hands to the shell,
+    the log row and the uC bytes, which the shell frees after the step.)"""
     import tracemalloc
 
     from holofc.daemon.supervisor import State
@@ -484,14 +486,15 @@ def count_retained(duration_s: float | None = None, seed: int = 0,
     (k0, a), (k1, b) = first, latest
     blocks = size = 0
     where: dict[str, int] = {}
+    pkg = str(Path(__file__).resolve().parent)
     for st in b.compare_to(a, "lineno"):
         f = st.traceback[0].filename
-        if "holofc" not in f or any(x in f for x in _NOT_CORE):
+        if not f.startswith(pkg) or any(x in f[len(pkg):] for x in _NOT_CORE):
             continue
         blocks += st.count_diff
         size += st.size_diff
         if st.count_diff:
-            key = f"{f.rsplit('holofc', 1)[-1]}:{st.traceback[0].lineno}"
+            key = f"holofc{f[len(pkg):]}:{st.traceback[0].lineno}"
             where[key] = where.get(key, 0) + st.count_diff
     ticks = k1 - k0
     return {"outcome": res.outcome, "flying_ticks_between": ticks, "blocks": blocks,

@@ -514,7 +514,7 @@ def test_compiled_health_and_pose_rate_equal_the_python_methods():
 
     faults = FaultPlan(mocap_dropouts=((5.0, 0.06),))
     core_faults = CoreFaults(stalls=((6.0, 0.03),), link_losses=(("uc", 6.5, 0.02),))
-    res = run_lockstep(LockstepConfig(scenario="hover", duration_s=2.0, seed=5, faults=faults,
-                                      core_faults=core_faults), core_hook=install)
+    run_lockstep(LockstepConfig(scenario="hover", duration_s=2.0, seed=5, faults=faults,
+                                core_faults=core_faults), core_hook=install)
     assert counts["health"] > 2000 and counts["pose"] > 800, counts
     assert counts["inf_age"] > 0 and counts["missed"] > 0, counts

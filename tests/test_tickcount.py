@@ -70,3 +70,26 @@ def test_instruction_count_of_a_flight():
     f = r["flying"]
     assert f["n"] == 50 and 1e3 < f["p50"] <= f["p99"] <= f["max"]
     assert r["total_flying"] == pytest.approx(f["mean"] * r["flying_ticks"])
+
+
+def test_retained_memory_sees_a_leak_in_the_core(monkeypatch):
+    """count_retained: the blocks holofc's flight-side code keeps while FLYING. A core
+    that keeps what a holofc function allocated each tick is seen; the real one keeps
+    nothing (the figure `holofc bench` prints as tick_memory.retained)."""
+    from holofc.daemon import logrow
+    from holofc.daemon.telemetry import FlightStats
+
+    r = tickcount.count_retained(duration_s=0.5, skip_ticks=200)
+    assert r["outcome"] == "completed" and r["flying_ticks_between"] >= 1000
+    assert abs(r["blocks_per_tick"]) < 0.05, r
+    kept = []
+    add = FlightStats.add
+
+    def leaky_add(self, t_s, e_P, e_R):
+        kept.append(logrow.code_tables())   # dicts made in holofc/daemon/logrow.py
+        add(self, t_s, e_P, e_R)
+
+    monkeypatch.setattr(FlightStats, "add", leaky_add)
+    r = tickcount.count_retained(duration_s=0.5, skip_ticks=200)
+    assert r["blocks"] > 1000 and r["blocks_per_tick"] > 0.1, r
+    assert any("logrow.py" in where for where, _ in r["largest"]), r
