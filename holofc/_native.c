@@ -2500,6 +2500,49 @@ fail:
     return NULL;
 }
 
+/* on_imu(t_s, alpha, wbar, omega_B): FlightStack.on_imu's arrays and the estimator's
+ * on_gyro (omega_B[:] = omega_B, _w = its floats, t_gyro_s = t_s) in one call. */
+static PyObject *str_omega_B, *str_t_gyro;
+
+static PyObject *Stack_on_imu(StackObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (check_nargs(nargs, 4, "on_imu") < 0 || !stack_ready(self))
+        return NULL;
+    int n = self->n;
+    double al[MAXR], wb[MAXR], om[3];
+    if (stack_floats(args[1], al, n, "alpha_rad") < 0 ||
+        stack_floats(args[2], wb, n, "wbar_abs_rad_s") < 0 ||
+        stack_floats(args[3], om, 3, "omega_B_rad_s") < 0)
+        return NULL;
+    if (!PyFloat_Check(args[0]) && !PyLong_Check(args[0])) {
+        PyErr_SetString(PyExc_TypeError, "on_imu: t_s must be a number");
+        return NULL;
+    }
+    PyObject *arr = PyObject_GetAttr(self->est, str_omega_B);
+    if (!arr)
+        return NULL;
+    Py_buffer b;
+    double *d = get_out(arr, &b, 3, "estimator.omega_B");
+    Py_DECREF(arr);
+    if (!d)
+        return NULL;
+    PyObject *wl = smith_list(om, 3);
+    if (!wl) {
+        PyBuffer_Release(&b);
+        return NULL;
+    }
+    memcpy(d, om, sizeof(om));
+    PyBuffer_Release(&b);
+    int bad = PyObject_SetAttr(self->est, self->est_str[SE_W], wl) < 0 ||
+              PyObject_SetAttr(self->est, str_t_gyro, args[0]) < 0;
+    Py_DECREF(wl);
+    if (bad)
+        return NULL;
+    memcpy(self->a[SA_ALPHA_MEAS], al, (size_t)n * sizeof(double));
+    memcpy(self->a[SA_WBAR_MEAS], wb, (size_t)n * sizeof(double));
+    Py_RETURN_NONE;
+}
+
 static PyMethodDef Stack_methods[] = {
     {"step", (PyCFunction)(void (*)(void))Stack_step, METH_FASTCALL,
      "step(t_s, ref, tilt_due) -> saturation bits, or -info (A lost rank: servo() next)."},
@@ -2509,6 +2552,8 @@ static PyMethodDef Stack_methods[] = {
      "filter_state() -> (z1, z2) of B2 on the measured alpha."},
     {"set_filter_state", (PyCFunction)Stack_set_filter_state, METH_VARARGS,
      "set_filter_state(z1, z2)."},
+    {"on_imu", (PyCFunction)(void (*)(void))Stack_on_imu, METH_FASTCALL,
+     "on_imu(t_s, alpha, wbar, omega_B): FlightStack.on_imu in one call."},
     {"row", (PyCFunction)(void (*)(void))Stack_row, METH_FASTCALL,
      "row(head, ref, cmd_alpha, cmd_wbar, tail) -> the flight log's row (FlightCore._row)."},
     {NULL, NULL, 0, NULL},
@@ -3456,7 +3501,9 @@ PyMODINIT_FUNC PyInit__native(void)
                      !(str_rp = PyUnicode_InternFromString("_p")) ||
                      !(str_rv = PyUnicode_InternFromString("_v")) ||
                      !(str_rR = PyUnicode_InternFromString("_R")) ||
-                     !(str_rw = PyUnicode_InternFromString("_w"))))
+                     !(str_rw = PyUnicode_InternFromString("_w")) ||
+                     !(str_omega_B = PyUnicode_InternFromString("omega_B")) ||
+                     !(str_t_gyro = PyUnicode_InternFromString("t_gyro_s"))))
         return NULL;
     PyObject *m = PyModule_Create(&native_module);
     if (!m)

@@ -117,6 +117,8 @@ class _Drive:
             alpha = rng.uniform(-1.2, 1.2, 4) if k % 97 else rng.uniform(-3.0, 3.0, 4)
             wbar = rng.uniform(300.0, 700.0, 4)
             omega = rng.normal(scale=0.5, size=3)
+            if k % 4 == 2:  # the daemon's ImuInput hands lists of floats
+                alpha, wbar, omega = alpha.tolist(), wbar.tolist(), omega.tolist()
             for st in stacks:
                 st.on_imu(t - 0.0007, alpha, wbar, omega)
         if k % 5 in (0, 3):
@@ -176,6 +178,8 @@ def test_compiled_step_equals_the_python_step(tilt, spin, smith):
         np.testing.assert_allclose(c.controller.model.A, npy.controller.model.A, rtol=1e-9,
                                    atol=1e-12)
         assert c.controller.counters == py.controller.counters == npy.controller.counters
+        _same_tree(_est_state(c.estimator), _est_state(py.estimator), f"tick {k}: estimator")
+        assert c.t_imu_s == py.t_imu_s
     assert c.tilt.clip_total > 0, "the stream should reach the end stops"
     assert c.controller.counters.tilt_rate > 0
     # the Python objects' own state, after a sync, is the Python path's

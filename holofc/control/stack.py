@@ -113,6 +113,11 @@ class FlightStack:
 
     # -- measurements --------------------------------------------------------------------
     def on_imu(self, t_s: float, alpha_rad, wbar_abs_rad_s, omega_B_rad_s) -> None:
+        c = self._c
+        if c is not None:  # one compiled call, the same as below (estimator.on_gyro too)
+            c.on_imu(t_s, alpha_rad, wbar_abs_rad_s, omega_B_rad_s)
+            self.t_imu_s = t_s
+            return
         self.alpha_meas_rad[:] = alpha_rad
         self.wbar_meas_rad_s[:] = wbar_abs_rad_s
         self.estimator.on_gyro(t_s, omega_B_rad_s)
