@@ -2543,6 +2543,27 @@ static PyObject *Stack_on_imu(StackObject *self, PyObject *const *args, Py_ssize
     Py_RETURN_NONE;
 }
 
+/* outputs() -> (wbar_cmd, alpha_cmd, finite, e_P_W, |e_P_W|, e_R): the step's commands
+ * and errors as FlightCore._fly_tick reads them (lists of floats; finite: the commands'
+ * sum, in numpy's order for 4 elements, is finite; the norm's sum in Python's order). */
+static PyObject *Stack_outputs(StackObject *self, PyObject *unused)
+{
+    if (!stack_ready(self))
+        return NULL;
+    if (self->n != 4) {
+        PyErr_SetString(PyExc_ValueError, "outputs: 4 rotors");
+        return NULL;
+    }
+    const double *wc = self->a[SA_WBAR_CMD], *ac = self->a[SA_ALPHA_CMD];
+    const double *e = self->a[SA_E_P], *eR = self->a[SA_E_R];
+    double sw = 0.0 + wc[0] + wc[1] + wc[2] + wc[3], sa = 0.0 + ac[0] + ac[1] + ac[2] + ac[3];
+    int finite = isfinite(sw + sa);
+    double norm = sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2]);
+    return Py_BuildValue("(NNONdN)", smith_list(wc, 4), smith_list(ac, 4),
+                         finite ? Py_True : Py_False, smith_list(e, 3), norm,
+                         smith_list(eR, 3));
+}
+
 static PyMethodDef Stack_methods[] = {
     {"step", (PyCFunction)(void (*)(void))Stack_step, METH_FASTCALL,
      "step(t_s, ref, tilt_due) -> saturation bits, or -info (A lost rank: servo() next)."},
@@ -2552,6 +2573,8 @@ static PyMethodDef Stack_methods[] = {
      "filter_state() -> (z1, z2) of B2 on the measured alpha."},
     {"set_filter_state", (PyCFunction)Stack_set_filter_state, METH_VARARGS,
      "set_filter_state(z1, z2)."},
+    {"outputs", (PyCFunction)Stack_outputs, METH_NOARGS,
+     "outputs() -> (wbar_cmd, alpha_cmd, finite, e_P_W, |e_P_W|, e_R) as lists / floats."},
     {"on_imu", (PyCFunction)(void (*)(void))Stack_on_imu, METH_FASTCALL,
      "on_imu(t_s, alpha, wbar, omega_B): FlightStack.on_imu in one call."},
     {"row", (PyCFunction)(void (*)(void))Stack_row, METH_FASTCALL,
@@ -3195,6 +3218,82 @@ done:
 /* the serial links' codec: the boards' decoder (firmware/common/protocol.c) */
 #include "_codec.c"
 
+/* ---------------------------------------------------------------- mocap decode */
+
+/* mocap_decode(payload, MocapPose) -> MocapPose, or None: holofc.protocol.mocap.decode
+ * (the readable form, and the one that says what is wrong) for a payload that passes
+ * all of its checks: 44 bytes "<BBHIq3f4f", version 1, no unknown flag, reserved 0,
+ * every value finite, and when valid a quaternion norm within 1e-3 of 1 (its sum in
+ * Python's order).  Any payload it refuses gives None: the caller decodes it in Python
+ * for the error.  The frozen dataclass's fields are set as its __init__ sets them
+ * (object.__setattr__). */
+static PyObject *md_str[5];
+static const char *const md_names[5] = {"seq", "t_ns", "p_W", "q_WB", "valid"};
+
+static uint32_t md_u32(const unsigned char *b)
+{
+    return (uint32_t)b[0] | (uint32_t)b[1] << 8 | (uint32_t)b[2] << 16 | (uint32_t)b[3] << 24;
+}
+
+static PyObject *mocap_decode(PyObject *mod, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (check_nargs(nargs, 2, "mocap_decode") < 0)
+        return NULL;
+    PyObject *cls = args[1];
+    if (!PyType_Check(cls)) {
+        PyErr_SetString(PyExc_TypeError, "mocap_decode: the second argument is the pose class");
+        return NULL;
+    }
+    Py_buffer b;
+    if (PyObject_GetBuffer(args[0], &b, PyBUF_SIMPLE) < 0) {
+        PyErr_Clear();
+        Py_RETURN_NONE; /* not bytes: the Python decode says so */
+    }
+    const unsigned char *d = b.buf;
+    if (b.len != 44 || d[0] != 1 || (d[1] & ~1u) || d[2] || d[3]) {
+        PyBuffer_Release(&b);
+        Py_RETURN_NONE;
+    }
+    uint32_t seq = md_u32(d + 4);
+    uint64_t tu = (uint64_t)md_u32(d + 8) | (uint64_t)md_u32(d + 12) << 32;
+    int64_t t_ns;
+    memcpy(&t_ns, &tu, sizeof t_ns);
+    double v[7];
+    for (int i = 0; i < 7; i++) {
+        uint32_t u = md_u32(d + 16 + 4 * i);
+        float f;
+        memcpy(&f, &u, sizeof f);
+        v[i] = (double)f;
+    }
+    int valid = d[1] & 1;
+    PyBuffer_Release(&b);
+    for (int i = 0; i < 7; i++)
+        if (!isfinite(v[i]))
+            Py_RETURN_NONE;
+    if (valid && fabs(sqrt(v[3] * v[3] + v[4] * v[4] + v[5] * v[5] + v[6] * v[6]) - 1.0) > 1e-3)
+        Py_RETURN_NONE;
+    PyTypeObject *tp = (PyTypeObject *)cls;
+    PyObject *o = tp->tp_alloc(tp, 0);
+    if (!o)
+        return NULL;
+    PyObject *f[5] = {PyLong_FromUnsignedLong(seq), PyLong_FromLongLong(t_ns),
+                      Py_BuildValue("(ddd)", v[0], v[1], v[2]),
+                      Py_BuildValue("(dddd)", v[3], v[4], v[5], v[6]),
+                      valid ? Py_True : Py_False};
+    Py_INCREF(f[4]);
+    int bad = 0;
+    for (int i = 0; i < 5; i++) {
+        if (!f[i] || (!bad && PyObject_GenericSetAttr(o, md_str[i], f[i]) < 0))
+            bad = 1;
+        Py_XDECREF(f[i]);
+    }
+    if (bad) {
+        Py_DECREF(o);
+        return NULL;
+    }
+    return o;
+}
+
 /* ------------------------------------------------------------------ core health */
 
 /* core_health(core, t_ns, missed): FlightCore._update_health (holofc/daemon/core.py, the
@@ -3465,6 +3564,9 @@ static PyMethodDef module_methods[] = {
      "cmd_frame(TYPE, values, seq) -> (frame, saturated): SPIN_CMD / TILT_CMD from SI."},
     {"weighted_solve", (PyCFunction)(void (*)(void))weighted_solve, METH_FASTCALL,
      "weighted_solve(A, S, nu_minus_b, zb, u_out) -> info: the weighted A^+ step of (16)."},
+    {"mocap_decode", (PyCFunction)(void (*)(void))mocap_decode, METH_FASTCALL,
+     "mocap_decode(payload, MocapPose) -> MocapPose, or None (protocol.mocap.decode "
+     "says why)."},
     {"core_health", (PyCFunction)(void (*)(void))core_health, METH_FASTCALL,
      "core_health(core, t_ns, missed): FlightCore._update_health in one call."},
     {"pose_rate", (PyCFunction)(void (*)(void))pose_rate, METH_FASTCALL,
@@ -3495,6 +3597,9 @@ PyMODINIT_FUNC PyInit__native(void)
             return NULL;
     for (int k = 0; k < PR_N; k++)
         if (!pr_str[k] && !(pr_str[k] = PyUnicode_InternFromString(pr_names[k])))
+            return NULL;
+    for (int k = 0; k < 5; k++)
+        if (!md_str[k] && !(md_str[k] = PyUnicode_InternFromString(md_names[k])))
             return NULL;
     if (!row_nan && (!(row_nan = PyFloat_FromDouble(Py_NAN)) ||
                      !(row_zero = PyFloat_FromDouble(0.0)) ||

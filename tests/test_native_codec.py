@@ -340,3 +340,53 @@ def test_links_pickle_as_the_python_ones():
     uc2.on_bytes(uc_data[-4:], 9)
     uc_p.on_bytes(uc_data[-4:], 9)
     assert uc2.status == uc_p.status and uc2.counters() == uc_p.counters()
+
+
+def test_compiled_mocap_decode_equals_the_python_decode():
+    """_native.mocap_decode against protocol.mocap.decode on valid poses, their bytes
+    flipped one at a time, wrong lengths, non-finite values and off-unit quaternions:
+    the same MocapPose where decode accepts, None exactly where it raises."""
+    import struct
+
+    from holofc.protocol import mocap
+    from holofc.protocol.mocap import MocapDecodeError, MocapPose
+
+    rng = random.Random(17)
+    payloads = []
+    for k in range(300):
+        q = [rng.gauss(0, 1) for _ in range(4)]
+        n = math.sqrt(sum(v * v for v in q))
+        q = [v / n for v in q]
+        p = [rng.uniform(-5, 5) for _ in range(3)]
+        good = mocap.encode(rng.randrange(2**32), rng.randrange(-2**63, 2**63), p, q,
+                            valid=k % 7 != 0)
+        payloads.append(good)
+        b = bytearray(good)
+        i = rng.randrange(len(b))
+        b[i] ^= 1 << rng.randrange(8)
+        payloads.append(bytes(b))
+    vals = [0.1, 0.2, 0.3, 1.0, 0.0, 0.0, 0.0]
+    for bad in (math.nan, math.inf, -math.inf, 3.4e38):
+        for i in range(7):
+            v = list(vals)
+            v[i] = bad
+            payloads.append(mocap.FORMAT.pack(1, 1, 0, 5, 6, *v))
+    payloads += [mocap.FORMAT.pack(1, 1, 0, 5, 6, 0, 0, 0, 1.0 + d, 0, 0, 0)
+                 for d in (9.99e-4, 1.001e-3, -1.001e-3, 0.5)]
+    payloads += [b"", b"\x01" * 43, b"\x01" * 45, struct.pack("<BBHIq3f4f", 2, 1, 0, 1, 2,
+                                                              *vals)]
+    accepted = refused = 0
+    for pl in payloads:
+        got = nat.mocap_decode(pl, MocapPose)
+        try:
+            want = mocap.decode(pl)
+        except MocapDecodeError:
+            assert got is None, pl
+            refused += 1
+            continue
+        assert got == want and type(got) is MocapPose, pl
+        assert got.p_W == want.p_W and got.q_WB == want.q_WB  # bit for bit (== on floats)
+        accepted += 1
+    assert accepted > 250 and refused > 50, (accepted, refused)
+    assert nat.mocap_decode(memoryview(payloads[0]), MocapPose) == mocap.decode(payloads[0])
+    assert nat.mocap_decode("not bytes", MocapPose) is None

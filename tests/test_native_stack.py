@@ -179,6 +179,14 @@ def test_compiled_step_equals_the_python_step(tilt, spin, smith):
                                    atol=1e-12)
         assert c.controller.counters == py.controller.counters == npy.controller.counters
         _same_tree(_est_state(c.estimator), _est_state(py.estimator), f"tick {k}: estimator")
+        # Stack.outputs (FlightCore._fly_tick's compiled reading) against its Python form
+        wc, ac, fin, e, e_norm, e_R = c._c.outputs()
+        w_l, a_l = c.out.wbar_cmd_rad_s.tolist(), c.out.alpha_cmd_rad.tolist()
+        assert (wc, ac, e, e_R) == (w_l, a_l, c.controller.out.e_P_W.tolist(),
+                                    c.controller.out.e_R.tolist())
+        assert fin == math.isfinite((0.0 + w_l[0] + w_l[1] + w_l[2] + w_l[3])
+                                    + (0.0 + a_l[0] + a_l[1] + a_l[2] + a_l[3]))
+        assert e_norm == math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
         assert c.t_imu_s == py.t_imu_s
     assert c.tilt.clip_total > 0, "the stream should reach the end stops"
     assert c.controller.counters.tilt_rate > 0

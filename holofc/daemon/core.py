@@ -269,7 +269,8 @@ class FlightCore:
         if self.sup.events:
             out.events.extend(self.sup.events)
             self.sup.events.clear()
-        if self._exit_ticks < 0 and not self._exited and self.sup.shutdown_done:
+        if (self._exit_ticks < 0 and not self._exited and self.sup.shutting_down
+                and self.sup.shutdown_done):
             self._exit_ticks = _SHUTDOWN_EXIT_TICKS
         if self._exit_ticks >= 0:
             self._exit_ticks -= 1
@@ -429,20 +430,26 @@ class FlightCore:
         h.reference_done = t_s - self.plan_t0_s >= self.plan.duration_s
         out = st.step(t_s, self.ref, tilt_due)
         cout = out.control
-        wc, ac = out.wbar_cmd_rad_s.tolist(), out.alpha_cmd_rad.tolist()
-        # summed in numpy's order for 4 elements (0 + w0 + w1 + w2 + w3)
-        finite = math.isfinite((0.0 + wc[0] + wc[1] + wc[2] + wc[3])
-                               + (0.0 + ac[0] + ac[1] + ac[2] + ac[3]))
-        h.nonfinite = (not finite) or bool(cout.saturation & SAT_NONFINITE)
-        h.saturated = bool(cout.saturation & _SAT_TRACKING)
-        ex, ey, ez = e = cout.e_P_W.tolist()
-        h.position_error_m = math.sqrt(ex * ex + ey * ey + ez * ez)
+        c = st._c
+        if c is not None:  # the lines below in one compiled call
+            wc, ac, finite, e, h.position_error_m, e_R = c.outputs()
+        else:
+            wc, ac = out.wbar_cmd_rad_s.tolist(), out.alpha_cmd_rad.tolist()
+            # summed in numpy's order for 4 elements (0 + w0 + w1 + w2 + w3)
+            finite = math.isfinite((0.0 + wc[0] + wc[1] + wc[2] + wc[3])
+                                   + (0.0 + ac[0] + ac[1] + ac[2] + ac[3]))
+            ex, ey, ez = e = cout.e_P_W.tolist()
+            h.position_error_m = math.sqrt(ex * ex + ey * ey + ez * ez)
+            e_R = cout.e_R.tolist()
+        sat = cout.saturation
+        h.nonfinite = (not finite) or bool(sat & SAT_NONFINITE)
+        h.saturated = bool(sat & _SAT_TRACKING)
         if finite:  # otherwise the last finite command is sent again
             self._cmd_wbar = wc
             self._cmd_alpha = ac
         self._send_commands(spin_due, tilt_due, self._cmd_wbar, self._cmd_alpha, t_ns)
         if self.phase == self.scenario and act is _MISSION:
-            self.flight.add(t_s, e, cout.e_R.tolist())
+            self.flight.add(t_s, e, e_R)
 
     # -- inputs -------------------------------------------------------------------------
     def _on_link(self, t_ns: int, link: str, up: bool, reason: str) -> None:

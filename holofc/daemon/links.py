@@ -370,8 +370,12 @@ class MocapInput:
         self.received += 1
         try:
             # a holofc pose is 44 bytes from 0x01; a ROS 2 PoseStamped (CDR) starts 00 01 00 00
-            decode = mocap_from_cdr if payload[:4] == CDR_LE else decode_mocap
-            pose = decode(payload)
+            if payload[:4] == CDR_LE:
+                pose = mocap_from_cdr(payload)
+            else:  # compiled where built (None: refused, and decode says why)
+                nat = _native_sel.native
+                pose = ((nat.mocap_decode(payload, MocapPose) if nat is not None else None)
+                        or decode_mocap(payload))
         except MocapDecodeError as exc:
             self._refuse("decode")
             self.last_error = str(exc)
