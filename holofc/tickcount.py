@@ -284,13 +284,16 @@ def _child_section(rec_path: str, section: str, out_prefix: str) -> dict:
         owner, name = _resolve(core, section)
         inner = getattr(owner, name)
 
-        def measured(*args):
+        def measured(self, *args):
             if on[0]:
                 calls[0] += 1
                 return counted(inner, *args)
             return inner(*args)
 
-        setattr(owner, name, measured)   # an instance attribute shadows the method
+        # a subclass with the method wrapped (the per-tick classes keep their attributes
+        # in __slots__, without an instance dict to shadow a method in)
+        cls = type(owner)
+        owner.__class__ = type(cls.__name__, (cls,), {"__slots__": (), name: measured})
 
     gc.collect()
     _probe.cg_start()

@@ -32,12 +32,13 @@ from holofc import native as _native_sel
 from holofc.control.servo import Butterworth2
 from holofc.control.tracking import ControllerInput
 from holofc.model.so3 import exp_so3_rows, mul33_rows, quat_to_R_rows
+from holofc.slotstate import Slotted, get_state, set_state
 
 __all__ = ["PoseEstimator", "MocapCounters"]
 
 
-@dataclass
-class MocapCounters:
+@dataclass(slots=True)
+class MocapCounters(Slotted):
     accepted: int = 0
     after_gap: int = 0             # accepted after a gap the caller bridged
     rejected_nonfinite: int = 0
@@ -53,7 +54,7 @@ class MocapCounters:
                 + self.rejected_jump + self.rejected_invalid)
 
 
-class PoseEstimator:
+class PoseEstimator(Slotted):
     """Mocap + gyro -> ControllerInput (without alpha, which the servo path provides).
 
     The gate (on_mocap): a pose at t is compared with the estimate's prediction there,
@@ -69,6 +70,13 @@ class PoseEstimator:
     translational authority, Sect. IV-A's 4.1 rad/s servos) with margin."""
 
     TRACK_N = 4    # poses off the gate but consistent with one another: a re-anchoring
+
+    # in slots: read every tick (holofc.slotstate)
+    __slots__ = ("mocap_rate_hz", "min_spacing_s", "_gap_s", "_vfilt", "margin_m", "v_unc_m_s",
+                 "a_unc_m_s2", "margin_rad", "w_unc_rad_s", "dw_unc_rad_s2", "gate_max_m",
+                 "gate_max_rad", "counters", "_take_c", "t_mocap_s", "t_pose_s", "t_gyro_s",
+                 "p_W", "v_W", "R_WB", "omega_B", "_p", "_v", "_R", "_w", "_p_pose", "_n_pose",
+                 "_off", "reanchor_jump_m", "last_innovation_m", "__dict__")
 
     def __init__(self, mocap_rate_hz: float = 200.0, velocity_filter_hz: float = 15.0,
                  margin_m: float = 0.01, v_unc_m_s: float = 0.3, a_unc_m_s2: float = 5.0,
@@ -89,14 +97,14 @@ class PoseEstimator:
 
     # pickles say whether the compiled take was in use, not which function it was
     def __getstate__(self) -> dict:
-        state = self.__dict__.copy()
+        state = get_state(self)
         state["_take_c"] = state.get("_take_c") is not None
         return state
 
     def __setstate__(self, state: dict) -> None:
         state = dict(state)
         native = state.pop("_take_c", False)  # absent: a pickle from before it
-        self.__dict__.update(state)
+        set_state(self, state)
         nat = _native_sel.native
         self._take_c = nat.mocap_take if native and nat is not None else None
 

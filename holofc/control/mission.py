@@ -42,6 +42,7 @@ from holofc.control.trajectory import (
     step7,
     step7_integral,
 )
+from holofc.slotstate import Slotted, get_state, set_state
 
 __all__ = ["Mission", "AsIs", "mission_for", "move_time_s", "MISSION_SCENARIOS"]
 
@@ -194,8 +195,10 @@ def _trajectory_spec(traj) -> list[float] | None:
         list(traj._axis_l)
 
 
-class Mission:
+class Mission(Slotted):
     """Segments back to back; sample(t) fills the reference and names the phase."""
+
+    __slots__ = ("segments", "starts", "duration_s", "_c", "__dict__")
 
     def __init__(self, segments: list[tuple[str, object]]):
         self.segments = segments
@@ -223,14 +226,14 @@ class Mission:
 
     # pickles (the core's snapshot holds its plan) rebuild the compiled object
     def __getstate__(self) -> dict:
-        state = self.__dict__.copy()
+        state = get_state(self)
         state["_c"] = state.get("_c") is not None
         return state
 
     def __setstate__(self, state: dict) -> None:
         state = dict(state)
         native = state.pop("_c", False)  # absent: a pickle from before the compiled path
-        self.__dict__.update(state)
+        set_state(self, state)
         self._c = self._make_native() if native else None
 
     def phase(self, t: float) -> str:

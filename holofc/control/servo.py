@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from holofc import native as _native_sel
+from holofc.slotstate import Slotted
 
 # Eq. (28), normalized: G_est(s) = (b1 s + b0) / (s^2 + a1 s + a0).
 G_EST_B1 = 0.4 / 0.06
@@ -128,12 +129,15 @@ def butterworth2_coefficients(fc_hz: float, fs_hz: float) -> tuple[tuple, tuple]
     return (b0, 2.0 * b0, b0), (1.0, a1, a2)
 
 
-class Butterworth2:
+class Butterworth2(Slotted):
     """2nd-order Butterworth low-pass per channel (Sect. IV-C: 20 Hz on the measured alpha).
 
     Direct form II transposed; reset(value) puts every channel at steady state on value
     so a start-up does not ring.
     """
+
+    __slots__ = ("b0", "b1", "b2", "a1", "a2", "fc_hz", "fs_hz", "n_channels", "y", "_z1",
+                 "_z2", "__dict__")
 
     def __init__(self, fc_hz: float, fs_hz: float, n_channels: int = 4, initial=0.0) -> None:
         (self.b0, self.b1, self.b2), (_, self.a1, self.a2) = butterworth2_coefficients(

@@ -26,12 +26,13 @@ from holofc.control.estimator import PoseEstimator
 from holofc.control.servo import Butterworth2, SmithPredictor, TiltIntegrator
 from holofc.control.tracking import ControllerInput, ControlOutput, Reference, TrackingController
 from holofc.params import Gains, Params
+from holofc.slotstate import Slotted, get_state, set_state
 
 __all__ = ["FlightStack", "StackOutput"]
 
 
-@dataclass
-class StackOutput:
+@dataclass(slots=True)
+class StackOutput(Slotted):
     """Commands of one step (arrays reused by the next step)."""
 
     control: ControlOutput
@@ -40,7 +41,12 @@ class StackOutput:
     wbar_cmd_rad_s: np.ndarray = field(default_factory=lambda: np.zeros(4))  # signed
 
 
-class FlightStack:
+class FlightStack(Slotted):
+    # in slots: read every tick, and pickled at every log open (holofc.slotstate)
+    __slots__ = ("params", "dt_s", "controller", "estimator", "tilt", "smith", "alpha_filter",
+                 "use_measured_alpha", "use_measured_spin", "_sigma", "alpha_meas_rad",
+                 "wbar_meas_rad_s", "t_imu_s", "x", "out", "_c", "__dict__")
+
     def __init__(self, params: Params, gains: Gains | None = None):
         self.params = params
         a, c, r = params.actuators, params.controller, params.rates
@@ -101,14 +107,14 @@ class FlightStack:
     # copies and pickles carry the Python path's state and rebuild the compiled object
     def __getstate__(self) -> dict:
         self._sync()
-        state = self.__dict__.copy()
+        state = get_state(self)
         state["_c"] = self._c is not None
         return state
 
     def __setstate__(self, state: dict) -> None:
         state = dict(state)
         native = state.pop("_c", False)  # absent: a pickle from before the compiled step
-        self.__dict__.update(state)
+        set_state(self, state)
         self._c = self._make_native() if native else None
 
     # -- measurements --------------------------------------------------------------------

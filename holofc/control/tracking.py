@@ -43,6 +43,7 @@ from holofc.control.nullspace import NullspaceCost
 from holofc.model.decoupling import Decoupling
 from holofc.model.propeller import w_rest as compute_w_rest
 from holofc.params import Gains, Params
+from holofc.slotstate import Slotted
 
 __all__ = ["Reference", "ControllerInput", "ControlOutput", "TrackingController",
            "SAT_SPIN_LOW", "SAT_SPIN_HIGH", "SAT_TILT_RATE", "SAT_RANK", "SAT_NONFINITE"]
@@ -59,8 +60,8 @@ def _v3() -> np.ndarray:
     return np.zeros(3)
 
 
-@dataclass
-class Reference:
+@dataclass(slots=True)
+class Reference(Slotted):
     """Desired trajectory sample: p_d and 3 derivatives (W), R_d and omega_d with 2
     derivatives (omega_d = [R_d^T R_d_dot]_v, in the desired frame)."""
 
@@ -74,8 +75,8 @@ class Reference:
     omega_ddot_D: np.ndarray = field(default_factory=_v3)
 
 
-@dataclass
-class ControllerInput:
+@dataclass(slots=True)
+class ControllerInput(Slotted):
     """Estimated state the controller needs (Sect. III-D, items 1-2) and the tilt
     angles it evaluates A, b and (24) at (alpha_des in the paper's scheme, IV-C)."""
 
@@ -88,8 +89,8 @@ class ControllerInput:
     w_meas: np.ndarray = field(default_factory=lambda: np.zeros(4))
 
 
-@dataclass
-class ControlOutput:
+@dataclass(slots=True)
+class ControlOutput(Slotted):
     """What one step produces. The arrays are reused by the next step: copy to keep."""
 
     w: np.ndarray = field(default_factory=lambda: np.zeros(4))        # signed squares

@@ -64,6 +64,7 @@ from holofc.daemon.telemetry import FlightStats
 from holofc.model.actuators import RateSampler
 from holofc.model.so3 import parse_attitude, rpy_from_R, rpy_from_rows
 from holofc.params import ParamError, Params, params_to_toml
+from holofc.slotstate import Slotted, get_state, set_state
 
 __all__ = ["FlightCore", "CoreInput", "CoreOutput", "Request", "SHUTDOWN_PATH",
            "UC_STATE_NAMES"]
@@ -161,8 +162,23 @@ class CoreOutput:
         self.lat_mocap_ns = 0
 
 
-class FlightCore:
+class FlightCore(Slotted):
     """The vehicle's decisions and computations for one tick at a time (module doc)."""
+
+    # in slots: read every tick, and pickled at every log open (holofc.slotstate); the
+    # instance dict stays for what tests and the tick counter patch in
+    __slots__ = ("cfg", "params", "t0_ns", "period_ns", "sup", "health", "imu", "uc", "mocap",
+                 "flight", "services", "stack", "_spin_align", "spin_sampler", "_imu_parity",
+                 "_spin_parity", "spin_rephases", "tilt_sampler", "rates_from_pose",
+                 "_dr_after_s", "_gyro_after_s", "_mocap_period_ns", "ref", "x", "plan",
+                 "plan_t0_s", "phase", "scenario", "hover_p_W", "param_gen", "last_summary",
+                 "internal_errors", "last_internal_error", "logging", "phase_lock", "dr",
+                 "mocap_reseeds", "mocap_reacquired", "mocap_jumps", "_t_pose_seen_ns",
+                 "imu_substituted_ticks", "ticks", "t_s", "_tx", "_rid", "_exited", "_out",
+                 "_prev_action", "_imu_seen", "_lat_imu_ns", "_lat_mocap_ns", "_t_good_mocap_ns",
+                 "_t_run_start_ns", "_cmd_wbar", "_cmd_alpha", "_spin_sent", "_tilt_sent",
+                 "_last_pose", "_next_stop_ns", "_next_tel_ns", "_tel_period_ns", "_ready_sent",
+                 "_exit_ticks", "__dict__")
 
     def __init__(self, cfg: DaemonConfig, params: Params, *, t0_ns: int = 0):
         check_against_params(cfg, params)
@@ -976,7 +992,7 @@ class FlightCore:
         return core
 
     def __getstate__(self) -> dict:
-        state = self.__dict__.copy()
+        state = get_state(self)
         state["_out"] = None            # per-tick scratch
         state["services"] = None        # rebuilt: it holds a reference back to the core
         state["_services_counts"] = (self.services.rejected, self.services.refused,
@@ -988,7 +1004,7 @@ class FlightCore:
     def __setstate__(self, state: dict) -> None:
         counts = state.pop("_services_counts")
         state.pop("uc_write", None)
-        self.__dict__.update(state)
+        set_state(self, state)
         self._out = CoreOutput()
         self.services = Services(self)
         self.services.rejected, self.services.refused, self.services.handled = counts

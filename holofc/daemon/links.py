@@ -42,6 +42,7 @@ from holofc.protocol.scales import (
     spin_cmd_payload,
     tilt_cmd_payload,
 )
+from holofc.slotstate import Slotted, get_state, set_state
 
 __all__ = ["ImuInput", "UcLink", "MocapInput", "RateFromPose", "MOCAP_REASONS"]
 
@@ -52,8 +53,12 @@ _SPIN_CMD = SpinCmd.TYPE
 _TILT_CMD = TiltCmd.TYPE
 
 
-class ImuInput:
+class ImuInput(Slotted):
     """IMU board -> latest sample in SI (alpha [rad], |wbar| [rad/s], omega_B [rad/s])."""
+
+    __slots__ = ("decoder", "_feed_si", "_others", "alpha_rad", "wbar_rad_s", "omega_B_rad_s",
+                 "t_ns", "n_data", "status", "t_status_ns", "wrong_type", "up",
+                 "state_changes", "last_reason", "__dict__")
 
     def __init__(self) -> None:
         self.decoder = new_decoder()
@@ -75,12 +80,12 @@ class ImuInput:
     # pickled (FlightCore.snapshot, the flight log's core_state) as before the compiled
     # decoder: the Python FrameDecoder's state, no feed_si fields; restored as in use here
     def __getstate__(self) -> dict:
-        d = {k: v for k, v in self.__dict__.items() if k not in ("_feed_si", "_others")}
+        d = {k: v for k, v in get_state(self).items() if k not in ("_feed_si", "_others")}
         d["decoder"] = as_python_decoder(self.decoder)
         return d
 
     def __setstate__(self, state: dict) -> None:
-        self.__dict__.update(state)
+        set_state(self, state)
         self.decoder = as_decoder_in_use(self.decoder)
         self._feed_si = hasattr(self.decoder, "feed_si")
         self._others = []
@@ -132,8 +137,14 @@ class ImuInput:
         return d
 
 
-class UcLink:
+class UcLink(Slotted):
     """Commands to the uC board (one Encoder: one SEQ) and its UC_STATUS back."""
+
+    __slots__ = ("encoder", "decoder", "_cmd", "write", "up", "state", "status", "t_status_ns",
+                 "t_rx_ns", "t_spin_ok_ns", "frames_sent", "frames_failed", "_pending",
+                 "_pending_spin_ns", "encode_refused", "wrong_type", "spin_saturated",
+                 "tilt_saturated", "state_changes", "last_reason", "_arm", "_disarm", "_stop",
+                 "__dict__")
 
     def __init__(self) -> None:
         self.encoder = Encoder(Link.HOST_TO_UC)
@@ -164,12 +175,12 @@ class UcLink:
     # pickled as before the compiled codec (same snapshot bytes): no _cmd, the Python
     # FrameDecoder's state; restored as in use here, as ImuInput
     def __getstate__(self) -> dict:
-        d = {k: v for k, v in self.__dict__.items() if k != "_cmd"}
+        d = {k: v for k, v in get_state(self).items() if k != "_cmd"}
         d["decoder"] = as_python_decoder(self.decoder)
         return d
 
     def __setstate__(self, state: dict) -> None:
-        self.__dict__.update(state)
+        set_state(self, state)
         self.decoder = as_decoder_in_use(self.decoder)
         self._cmd = native_codec()
 
@@ -322,7 +333,7 @@ class UcLink:
 MOCAP_REASONS = ("decode", "invalid", "duplicate", "out_of_order", "late", "stamp")
 
 
-class MocapInput:
+class MocapInput(Slotted):
     """Mocap payloads, checked, with their capture time on the receiver's clock.
 
     The sender's clock (the Vicon PC's) is not ours: t_local = t_capture + offset, with
@@ -337,6 +348,10 @@ class MocapInput:
     later pose look out of order. Only when resync_n poses in a row agree on a new offset
     (within 5 ms) is it taken: the sender's clock has stepped (counted in clock_steps).
     """
+
+    __slots__ = ("late_ns", "step_tol_ns", "resync_n", "drift_gain", "rejected", "n_rejected",
+                 "received", "clock_steps", "last_error", "offset_ns", "_last_seq",
+                 "_last_capture_ns", "_cand", "t_arrival_ns", "t_local_ns", "__dict__")
 
     def __init__(self, late_s: float = 0.05, drift_gain: float = 1e-3,
                  step_tol_s: float = 0.02, resync_n: int = 10) -> None:
@@ -357,7 +372,7 @@ class MocapInput:
         self.t_local_ns = 0       # its capture time on our clock
 
     def __setstate__(self, state: dict) -> None:
-        self.__dict__.update(state)
+        set_state(self, state)
         if "n_rejected" not in state:  # a pickle from when it was a sum (a property)
             self.n_rejected = sum(self.rejected.values())
 
@@ -437,7 +452,7 @@ class MocapInput:
         return dict(self.rejected, received=self.received, clock_steps=self.clock_steps)
 
 
-class RateFromPose:
+class RateFromPose(Slotted):
     """Body rate from consecutive poses, for when the gyros are silent (IMU failsafe).
 
     omega_B = vee(R_prev^T R - R^T R_prev) / (2 dt): the small-angle log of the relative
@@ -447,6 +462,8 @@ class RateFromPose:
     loop (realistic gains, one tick of IMU latency), roll std was 0.012 rad with the
     gyros, 0.012 unfiltered, 0.017 at 60 Hz, 0.024 at 40 Hz, 0.044 at 20 Hz.
     """
+
+    __slots__ = ("_filt", "omega_B_rad_s", "_R", "_t_s", "samples", "_c", "__dict__")
 
     def __init__(self, rate_hz: float = 200.0, cutoff_hz: float = 60.0) -> None:
         self._filt = Butterworth2(cutoff_hz, rate_hz, 3)
@@ -461,7 +478,7 @@ class RateFromPose:
         if R is not None and len(R) == 3:  # a pickle from when R was kept as 3 rows
             state["_R"] = [v for row in R for v in row]
         state.setdefault("_c", False)
-        self.__dict__.update(state)
+        set_state(self, state)
         self._c = self._c and _native_sel.native is not None
 
     def on_pose(self, t_s: float, R_rows: list) -> None:
@@ -495,7 +512,7 @@ class RateFromPose:
             self.samples += 1
 
 
-class DeadReckoner:
+class DeadReckoner(Slotted):
     """The pose while mocap is missing: attitude integrated from the gyros, position and
     velocity from the acceleration the model predicts for the commands, (24).
 
@@ -504,6 +521,8 @@ class DeadReckoner:
     position feedback the errors of the thrust model integrate twice: it only bridges
     gaps (failsafe bounds in docs/operations.md). Plain floats: ~5 us a tick.
     """
+
+    __slots__ = ("active", "t_s", "p", "v", "R", "starts", "__dict__")
 
     def __init__(self) -> None:
         self.active = False

@@ -14,10 +14,15 @@ Pure: the caller passes the lags; adjustment() says how far to move the timer.
 
 from __future__ import annotations
 
+from holofc.slotstate import Slotted
+
 __all__ = ["ImuPhaseLock"]
 
 
-class ImuPhaseLock:
+class ImuPhaseLock(Slotted):
+    __slots__ = ("period_ns", "target_ns", "max_step_ns", "every_ticks", "_lags", "_n",
+                 "_ticks", "shifts", "shifted_ns", "last_median_ns", "__dict__")
+
     def __init__(self, period_ns: int, target_ns: int, max_step_ns: int,
                  every_ticks: int = 250, window: int = 63):
         if not 0 <= target_ns < period_ns:

@@ -18,6 +18,7 @@ from enum import IntEnum, StrEnum
 
 from holofc.daemon.config import FailsafeSection
 from holofc.protocol.messages import UcState
+from holofc.slotstate import Slotted
 
 __all__ = ["State", "Action", "Fault", "Health", "Supervisor", "TRANSITIONS", "FAULT_ACTION",
            "Event"]
@@ -149,8 +150,8 @@ class Event:
     state: str
 
 
-@dataclass
-class Supervisor:
+@dataclass(slots=True)
+class Supervisor(Slotted):
     cfg: FailsafeSection
     state: State = State.DISARMED
     action: Action = Action.OFF

@@ -16,6 +16,8 @@ from array import array
 
 import numpy as np
 
+from holofc.slotstate import Slotted
+
 __all__ = ["Ring", "Hist", "TimingStats", "FlightStats", "RateLimitedLog", "pct", "GcWatch"]
 
 
@@ -188,8 +190,11 @@ def _p(h: Hist) -> dict:
     return {"p50": h.percentile_us(50), "p99": h.percentile_us(99), "n": h.n}
 
 
-class FlightStats:
+class FlightStats(Slotted):
     """Tracking errors over the scenario segment (the summary's errors, against the estimate)."""
+
+    __slots__ = ("scenario", "t_start_s", "n", "e_sum", "e_max", "eR_max", "t_scn_start",
+                 "t_scn_end", "start_counts", "__dict__")
 
     def __init__(self) -> None:
         self.reset("", 0.0)

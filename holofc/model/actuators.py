@@ -17,6 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from holofc.slotstate import Slotted
+
 # Eq. (28): G_est(s) = (0.4 s + 6) / (0.06 s^2 + s + 6), identified at hover spin speed.
 G_EST_NUM: tuple[float, float] = (0.4, 6.0)
 G_EST_DEN: tuple[float, float, float] = (0.06, 1.0, 6.0)
@@ -302,13 +304,15 @@ class DelayLine:
         return out
 
 
-class RateSampler:
+class RateSampler(Slotted):
     """Fires once per period of a fixed-rate link (e.g. 55 Hz servo PWM), without drift.
 
     The k-th tick is at phase_s + k / rate_hz, computed from the integer k each time
     (never by accumulating a float period). due(t) is true at the first call with
     t >= the next tick; ticks that fall between two calls are counted in ``missed``.
     """
+
+    __slots__ = ("rate_hz", "phase_s", "tol_s", "_k", "ticks", "missed", "__dict__")
 
     def __init__(self, rate_hz: float, phase_s: float = 0.0, tol_s: float = 1e-9) -> None:
         if not rate_hz > 0.0:

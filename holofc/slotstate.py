@@ -1,0 +1,66 @@
+"""Pickling for the per-tick classes that keep their attributes in __slots__.
+
+Why slots: on CPython 3.11 an attribute read specialises (~30 ns in a loop, measured)
+only while the instance keeps its values inline. Pickling an instance (the flight log's
+snapshot of the core at every log open, i.e. every flight of the daemon) or unpickling
+one (`holofc replay`, the tick counter's restored core) materialises its __dict__, and
+every read after that is ~85 ns. The lockstep eight's tick took 44-45 us (median) on a
+core never pickled against 49-58 us after one pickle.dumps of it. A slot is read the
+same way before and after.
+
+The state moves as a plain {name: value} dict, which is also what these classes pickled
+as before they had slots, so older snapshots still load.
+"""
+
+from __future__ import annotations
+
+import functools
+
+__all__ = ["Slotted", "get_state", "set_state", "slot_names"]
+
+
+@functools.cache
+def slot_names(cls: type) -> tuple[str, ...]:
+    """Every slot along cls's MRO (not __dict__ / __weakref__), base classes first."""
+    names: list[str] = []
+    for c in reversed(cls.__mro__):
+        s = c.__dict__.get("__slots__", ())
+        for n in (s,) if isinstance(s, str) else s:
+            if n not in ("__dict__", "__weakref__") and n not in names:
+                names.append(n)
+    return tuple(names)
+
+
+def get_state(obj) -> dict:
+    """{name: value} of the slots that are set, and of the instance dict if it has one."""
+    state = {}
+    for n in slot_names(type(obj)):
+        try:
+            state[n] = getattr(obj, n)
+        except AttributeError:  # a slot never set
+            pass
+    d = getattr(obj, "__dict__", None)
+    if d:
+        state.update(d)
+    return state
+
+
+def set_state(obj, state) -> None:
+    """The inverse of get_state; also takes object.__getstate__'s (dict, slots) pair."""
+    if isinstance(state, tuple):
+        d, s = state
+        state = {**(d or {}), **(s or {})}
+    for k, v in state.items():
+        object.__setattr__(obj, k, v)
+
+
+class Slotted:
+    """Base of a __slots__ class: pickles its state as a dict (get_state / set_state)."""
+
+    __slots__ = ()
+
+    def __getstate__(self) -> dict:
+        return get_state(self)
+
+    def __setstate__(self, state) -> None:
+        set_state(self, state)
