@@ -17,8 +17,21 @@ counted on its own:
                  domains), net blocks (sys.getallocatedblocks after - before) and GC
                  collections that started inside a FLYING step (gc.callbacks).
 
-count_ticks() returns both; `holofc bench` reports them as tick_instructions and
-tick_memory. HOLOFC_NATIVE=0 in the child's environment counts the numpy paths.
+  retained       tracemalloc snapshots, FLYING ticks apart, of what holofc's flight-side
+                 code allocated and still holds (count_retained): the "0 net
+                 allocations" figure (the step's own net count includes the row and
+                 bytes it hands to the shell, which frees them after the step).
+  sections       where a tick's instructions go (count_sections): one callgrind child
+                 per named callable of the core (its path from the core: "_on_pose",
+                 "stack.step", "sup.update"), collection on only inside it.
+
+The flight is flown with the flight log open, as the daemon flies: the core makes its
+log row every tick. count_ticks() returns instructions and memory; `holofc bench`
+reports them as tick_instructions and tick_memory. HOLOFC_NATIVE=0 in the child's
+environment counts the numpy paths. From the command line:
+
+  python -m holofc.tickcount [DURATION_S]                     count_ticks, JSON
+  python -m holofc.tickcount --sections [DURATION_S [NAMES]]  count_sections, a table
 """
 
 from __future__ import annotations
@@ -532,6 +545,19 @@ if __name__ == "__main__":
     elif len(sys.argv) == 6 and sys.argv[1] == "--sim":
         r = _child_sim(sys.argv[2], float(sys.argv[3]), sys.argv[4])
         Path(sys.argv[5]).write_text(json.dumps(r))
+    elif len(sys.argv) >= 2 and sys.argv[1] == "--sections":
+        dur = float(sys.argv[2]) if len(sys.argv) > 2 else 8.0
+        names = sys.argv[3].split(",") if len(sys.argv) > 3 else SECTIONS
+        r = count_sections(names, dur)
+        print(f"instructions per FLYING tick, eight {dur:g} s in lockstep, "
+              f"{r['flying_ticks']} FLYING ticks of {r['ticks']} ({r['outcome']})")
+        for name, v in r["sections"].items():
+            if "error" in v:
+                print(f"  {name:26s} {v['error']}")
+            else:
+                per_call = f"{v['per_call']:10.0f}" if v["per_call"] is not None else " " * 10
+                print(f"  {name:26s} {v['per_tick']:10.0f} /tick {v['calls_per_tick']:7.3f} "
+                      f"calls/tick {per_call} /call")
     else:
         dur = float(sys.argv[1]) if len(sys.argv) > 1 else None
         print(json.dumps(count_ticks(dur), indent=1))
