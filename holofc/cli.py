@@ -627,6 +627,10 @@ def cmd_bench(args, params) -> int:
                   f"allocated, {tm['net_blocks_per_tick']['mean']:+.2f} net, "
                   f"{tm['gc_collections_flying']} GC collections in "
                   f"{tm['flying_ticks']} FLYING ticks")
+            ret = tm.get("retained") or {}
+            if "blocks" in ret:
+                print(f"  core memory      {ret['blocks']:+d} blocks ({ret['bytes']:+d} bytes) "
+                      f"retained over {ret['flying_ticks_between']} FLYING ticks")
 
     show(res, "compiled inner loops (holofc._native)" if res["native"]
          else "Python (numpy) paths (holofc._native not in use)")

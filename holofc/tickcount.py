@@ -51,6 +51,16 @@ import numpy as np
 __all__ = ["count_ticks", "count_instructions", "count_memory", "stats", "have_valgrind"]
 
 
+def _precompile() -> None:
+    """Byte-compile holofc's modules before a child is counted: a module the child
+    imports lazily whose .pyc is stale would otherwise be compiled under callgrind and
+    counted (a bench right after an edit counted the realistic simulator's 2 s at 11.0G
+    instructions instead of 1.6G)."""
+    import compileall
+
+    compileall.compile_dir(str(Path(__file__).resolve().parent), quiet=2)
+
+
 def have_valgrind() -> bool:
     """valgrind on PATH and holofc._probe built with callgrind's client requests."""
     try:
@@ -234,6 +244,7 @@ def count_instructions(duration_s: float | None = None, seed: int = 0, *,
                            "valgrind/callgrind.h (Debian: apt-get install valgrind)")
     from holofc import native as native_sel
 
+    _precompile()
     with tempfile.TemporaryDirectory(prefix="holofc-cg-") as d:
         rec = str(Path(d) / "flight.pickle")
         if native and native_sel.native_enabled():
@@ -330,6 +341,7 @@ def count_sections(sections=SECTIONS, duration_s: float | None = 8.0, seed: int 
 
     if not have_valgrind():
         raise RuntimeError("needs valgrind and holofc._probe with callgrind's requests")
+    _precompile()
     with tempfile.TemporaryDirectory(prefix="holofc-cg-") as d:
         rec = str(Path(d) / "flight.pickle")
         info = record_flight(rec, duration_s, seed)
@@ -390,6 +402,7 @@ def count_sim_instructions(mode: str, duration_s: float = 5.0, *, native: bool =
     set-up included: everything inside the call), counted under callgrind."""
     if not have_valgrind():
         raise RuntimeError("needs valgrind and holofc._probe with callgrind's requests")
+    _precompile()
     with tempfile.TemporaryDirectory(prefix="holofc-cg-") as d:
         prefix = str(Path(d) / "cg")
         result = str(Path(d) / "result.json")
