@@ -2147,6 +2147,29 @@ static int stack_floats(PyObject *o, double *dst, Py_ssize_t n, const char *what
     return read_doubles(o, dst, n, what);
 }
 
+/* n floats of attribute `name` of o (stack_floats' rules) */
+static int attr_floats(PyObject *o, PyObject *name, double *dst, Py_ssize_t n,
+                       const char *what)
+{
+    PyObject *v = PyObject_GetAttr(o, name);
+    if (!v)
+        return -1;
+    int rc = stack_floats(v, dst, n, what);
+    Py_DECREF(v);
+    return rc;
+}
+
+/* o.name = float(d) */
+static int attr_set_float(PyObject *o, PyObject *name, double d)
+{
+    PyObject *v = PyFloat_FromDouble(d);
+    if (!v)
+        return -1;
+    int rc = PyObject_SetAttr(o, name, v);
+    Py_DECREF(v);
+    return rc;
+}
+
 /* The Reference's 8 arrays: the bound buffers where they are still the same objects */
 static int stack_ref(StackObject *self, PyObject *ref)
 {
@@ -2405,16 +2428,6 @@ static void row_same(PyObject *t, Py_ssize_t *k, PyObject *o, int n)
     }
 }
 
-static int row_est(StackObject *self, PyObject *name, double *dst, Py_ssize_t n)
-{
-    PyObject *o = PyObject_GetAttr(self->est, name);
-    if (!o)
-        return -1;
-    int rc = stack_floats(o, dst, n, "estimator floats");
-    Py_DECREF(o);
-    return rc;
-}
-
 static PyObject *Stack_row(StackObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
     if (check_nargs(nargs, 5, "row") < 0 || !stack_ready(self))
@@ -2431,7 +2444,7 @@ static PyObject *Stack_row(StackObject *self, PyObject *const *args, Py_ssize_t 
     int flying = ref != Py_None;
     double ca[4], cw[4], om[3], est[18], rpy[3];
     if (stack_floats(args[2], ca, 4, "cmd_alpha") < 0 ||
-        stack_floats(args[3], cw, 4, "cmd_wbar") < 0 || row_est(self, str_rw, om, 3) < 0)
+        stack_floats(args[3], cw, 4, "cmd_wbar") < 0 || attr_floats(self->est, str_rw, om, 3, "_w") < 0)
         return NULL;
     PyObject *H = NULL, *sat = NULL;
     if (flying) {
@@ -2441,8 +2454,9 @@ static PyObject *Stack_row(StackObject *self, PyObject *const *args, Py_ssize_t 
             Py_DECREF(H);
             return NULL;
         }
-    } else if (row_est(self, str_rp, est, 3) < 0 || row_est(self, str_rv, est + 3, 3) < 0 ||
-               row_est(self, str_rR, est + 6, 9) < 0) {
+    } else if (attr_floats(self->est, str_rp, est, 3, "_p") < 0 ||
+               attr_floats(self->est, str_rv, est + 3, 3, "_v") < 0 ||
+               attr_floats(self->est, str_rR, est + 6, 9, "_R") < 0) {
         return NULL;
     }
     Py_ssize_t nh = PyTuple_GET_SIZE(head), nt = PyTuple_GET_SIZE(tail), k = 0;
@@ -2564,6 +2578,8 @@ static PyObject *Stack_outputs(StackObject *self, PyObject *unused)
                          smith_list(eR, 3));
 }
 
+static PyObject *Stack_health(StackObject *self, PyObject *const *args, Py_ssize_t nargs);
+
 static PyMethodDef Stack_methods[] = {
     {"step", (PyCFunction)(void (*)(void))Stack_step, METH_FASTCALL,
      "step(t_s, ref, tilt_due) -> saturation bits, or -info (A lost rank: servo() next)."},
@@ -2573,6 +2589,8 @@ static PyMethodDef Stack_methods[] = {
      "filter_state() -> (z1, z2) of B2 on the measured alpha."},
     {"set_filter_state", (PyCFunction)Stack_set_filter_state, METH_VARARGS,
      "set_filter_state(z1, z2)."},
+    {"health", (PyCFunction)(void (*)(void))Stack_health, METH_FASTCALL,
+     "health(core, t_ns, missed): FlightCore._update_health of this stack's core."},
     {"outputs", (PyCFunction)Stack_outputs, METH_NOARGS,
      "outputs() -> (wbar_cmd, alpha_cmd, finite, e_P_W, |e_P_W|, e_R) as lists / floats."},
     {"on_imu", (PyCFunction)(void (*)(void))Stack_on_imu, METH_FASTCALL,
@@ -2993,32 +3011,12 @@ static double mocap_float(PyObject *o, int k, int *err)
 
 static int mocap_floats(PyObject *o, int k, double *dst, Py_ssize_t n)
 {
-    PyObject *v = PyObject_GetAttr(o, mocap_str[k]);
-    if (!v)
-        return -1;
-    int rc = stack_floats(v, dst, n, mocap_attr_names[k]);
-    Py_DECREF(v);
-    return rc;
-}
-
-static int mocap_floats_named(PyObject *o, PyObject *name, double *dst, Py_ssize_t n)
-{
-    PyObject *v = PyObject_GetAttr(o, name);
-    if (!v)
-        return -1;
-    int rc = stack_floats(v, dst, n, "estimator floats");
-    Py_DECREF(v);
-    return rc;
+    return attr_floats(o, mocap_str[k], dst, n, mocap_attr_names[k]);
 }
 
 static int mocap_set_float(PyObject *o, int k, double d)
 {
-    PyObject *v = PyFloat_FromDouble(d);
-    if (!v)
-        return -1;
-    int rc = PyObject_SetAttr(o, mocap_str[k], v);
-    Py_DECREF(v);
-    return rc;
+    return attr_set_float(o, mocap_str[k], d);
 }
 
 /* arr[:] = v for a float64 array attribute */
@@ -3296,19 +3294,19 @@ static PyObject *mocap_decode(PyObject *mod, PyObject *const *args, Py_ssize_t n
 
 /* ------------------------------------------------------------------ core health */
 
-/* core_health(core, t_ns, missed): FlightCore._update_health (holofc/daemon/core.py, the
- * readable form the tests hold this to) in one call: the ages of the IMU data, the pose
+/* Stack.health(core, t_ns, missed): FlightCore._update_health (holofc/daemon/core.py, the
+ * readable form the tests hold this to) in one call, for the core whose stack this is: the ages of the IMU data, the pose
  * and the uC link (their int ns as Python's int arithmetic gives them, exact in int64),
  * and the estimate's height, speed, tilt and rate from the estimator's floats, into
  * core.health.  Python's float operations in their order; min/max as Python's. */
-enum { CH_HEALTH, CH_IMU, CH_UC, CH_STACK, CH_EST, CH_CFG, CH_FS, CH_STALE, CH_PERIOD,
+enum { CH_HEALTH, CH_IMU, CH_UC, CH_CFG, CH_FS, CH_STALE, CH_PERIOD,
        CH_T_GOOD, CH_T_RUN, CH_IMU_T, CH_IMU_N, CH_UC_UP, CH_UC_T_STATUS, CH_UC_STATE,
        CH_UC_T_SPIN, CH_P, CH_V, CH_R, CH_W,
        CH_H_IMU_AGE, CH_H_MOCAP_AGE, CH_H_MOCAP_RUN, CH_H_UC_UP, CH_H_UC_STATUS_AGE,
        CH_H_UC_STATE, CH_H_UC_WRITE_AGE, CH_H_MISSED, CH_H_Z, CH_H_SPEED, CH_H_TILT,
        CH_H_RATE, CH_H_FINITE, CH_N };
 static const char *const ch_names[CH_N] = {
-    "health", "imu", "uc", "stack", "estimator", "cfg", "failsafe", "mocap_stale_s",
+    "health", "imu", "uc", "cfg", "failsafe", "mocap_stale_s",
     "period_ns", "_t_good_mocap_ns", "_t_run_start_ns", "t_ns", "n_data", "up",
     "t_status_ns", "state", "t_spin_ok_ns", "_p", "_v", "_R", "_w",
     "imu_age_s", "mocap_age_s", "mocap_run_s", "uc_up", "uc_status_age_s", "uc_state",
@@ -3334,7 +3332,7 @@ static int ch_ns(PyObject *o, int k, long long *v, int *none)
     Py_DECREF(a);
     if (overflow || (*v == -1 && PyErr_Occurred())) {
         if (!PyErr_Occurred())
-            PyErr_Format(PyExc_OverflowError, "core_health: %s beyond int64", ch_names[k]);
+            PyErr_Format(PyExc_OverflowError, "health: %s beyond int64", ch_names[k]);
         return -1;
     }
     return 0;
@@ -3342,12 +3340,7 @@ static int ch_ns(PyObject *o, int k, long long *v, int *none)
 
 static int ch_set(PyObject *h, int k, double d)
 {
-    PyObject *v = PyFloat_FromDouble(d);
-    if (!v)
-        return -1;
-    int rc = PyObject_SetAttr(h, ch_str[k], v);
-    Py_DECREF(v);
-    return rc;
+    return attr_set_float(h, ch_str[k], d);
 }
 
 static int ch_copy(PyObject *from, int k_from, PyObject *to, int k_to)
@@ -3370,9 +3363,9 @@ static PyObject *ch_get2(PyObject *o, int k1, int k2)
     return b;
 }
 
-static PyObject *core_health(PyObject *mod, PyObject *const *args, Py_ssize_t nargs)
+static PyObject *Stack_health(StackObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
-    if (check_nargs(nargs, 3, "core_health") < 0)
+    if (check_nargs(nargs, 3, "health") < 0 || !stack_ready(self))
         return NULL;
     PyObject *core = args[0], *missed_o = args[2];
     long long t_ns, missed;
@@ -3383,11 +3376,11 @@ static PyObject *core_health(PyObject *mod, PyObject *const *args, Py_ssize_t na
     missed = PyLong_AsLongLongAndOverflow(missed_o, &overflow);
     if (overflow || (missed == -1 && PyErr_Occurred()))
         goto bad_int;
-    PyObject *h = NULL, *imu = NULL, *uc = NULL, *est = NULL, *fs = NULL, *res = NULL;
+    PyObject *h = NULL, *imu = NULL, *uc = NULL, *fs = NULL, *res = NULL;
+    PyObject *est = self->est; /* the core's stack.estimator */
     if (!(h = PyObject_GetAttr(core, ch_str[CH_HEALTH])) ||
         !(imu = PyObject_GetAttr(core, ch_str[CH_IMU])) ||
-        !(uc = PyObject_GetAttr(core, ch_str[CH_UC])) ||
-        !(est = ch_get2(core, CH_STACK, CH_EST)) || !(fs = ch_get2(core, CH_CFG, CH_FS)))
+        !(uc = PyObject_GetAttr(core, ch_str[CH_UC])) || !(fs = ch_get2(core, CH_CFG, CH_FS)))
         goto done;
     long long period, imu_t, imu_n, t_good, t_run, t_status, t_spin;
     int no_good, no_status, no_spin;
@@ -3406,10 +3399,10 @@ static PyObject *core_health(PyObject *mod, PyObject *const *args, Py_ssize_t na
     if (stale == -1.0 && PyErr_Occurred())
         goto done;
     double p[3], v[3], R[9], w[3];
-    if (mocap_floats_named(est, ch_str[CH_P], p, 3) < 0 ||
-        mocap_floats_named(est, ch_str[CH_V], v, 3) < 0 ||
-        mocap_floats_named(est, ch_str[CH_R], R, 9) < 0 ||
-        mocap_floats_named(est, ch_str[CH_W], w, 3) < 0)
+    if (attr_floats(est, ch_str[CH_P], p, 3, "_p") < 0 ||
+        attr_floats(est, ch_str[CH_V], v, 3, "_v") < 0 ||
+        attr_floats(est, ch_str[CH_R], R, 9, "_R") < 0 ||
+        attr_floats(est, ch_str[CH_W], w, 3, "_w") < 0)
         goto done;
     long long stall = missed ? missed * period : 0;
     double imu_age = INFINITY, mocap_age = INFINITY, run = 0.0;
@@ -3447,12 +3440,11 @@ done:
     Py_XDECREF(h);
     Py_XDECREF(imu);
     Py_XDECREF(uc);
-    Py_XDECREF(est);
     Py_XDECREF(fs);
     return res;
 bad_int:
     if (!PyErr_Occurred())
-        PyErr_SetString(PyExc_OverflowError, "core_health: t_ns / missed beyond int64");
+        PyErr_SetString(PyExc_OverflowError, "health: t_ns / missed beyond int64");
     return NULL;
 }
 
@@ -3567,8 +3559,6 @@ static PyMethodDef module_methods[] = {
     {"mocap_decode", (PyCFunction)(void (*)(void))mocap_decode, METH_FASTCALL,
      "mocap_decode(payload, MocapPose) -> MocapPose, or None (protocol.mocap.decode "
      "says why)."},
-    {"core_health", (PyCFunction)(void (*)(void))core_health, METH_FASTCALL,
-     "core_health(core, t_ns, missed): FlightCore._update_health in one call."},
     {"pose_rate", (PyCFunction)(void (*)(void))pose_rate, METH_FASTCALL,
      "pose_rate(rate_from_pose, t_s, R_WB_rows): RateFromPose.on_pose in one call."},
     {"mocap_take", (PyCFunction)(void (*)(void))mocap_take, METH_FASTCALL,

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import functools
 
-__all__ = ["Slotted", "get_state", "set_state", "slot_names"]
+__all__ = ["CompiledSlotted", "Slotted", "get_state", "set_state", "slot_names"]
 
 
 @functools.cache
@@ -64,3 +64,21 @@ class Slotted:
 
     def __setstate__(self, state) -> None:
         set_state(self, state)
+
+
+class CompiledSlotted(Slotted):
+    """A Slotted class with a compiled twin in ``_c`` (made by its ``_make_native()``, None
+    on the Python path): pickled as whether the twin was in use, made again on loading."""
+
+    __slots__ = ()
+
+    def __getstate__(self) -> dict:
+        state = get_state(self)
+        state["_c"] = state.get("_c") is not None
+        return state
+
+    def __setstate__(self, state) -> None:
+        state = dict(state)
+        native = state.pop("_c", False)  # absent: a pickle from before the compiled path
+        set_state(self, state)
+        self._c = self._make_native() if native else None

@@ -55,7 +55,7 @@ def _precompile() -> None:
     """Byte-compile holofc's modules before a child is counted: a module the child
     imports lazily whose .pyc is stale would otherwise be compiled under callgrind and
     counted (a bench right after an edit counted the realistic simulator's 2 s at 11.0G
-    instructions instead of 1.6G)."""
+    instructions instead of 1.0G)."""
     import compileall
 
     compileall.compile_dir(str(Path(__file__).resolve().parent), quiet=2)

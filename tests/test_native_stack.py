@@ -474,7 +474,7 @@ def test_compiled_log_row_equals_the_python_row(tmp_path):
 
 
 def test_compiled_health_and_pose_rate_equal_the_python_methods():
-    """core_health against FlightCore._update_health_py and pose_rate against the Python
+    """Stack.health against FlightCore._update_health_py and pose_rate against the Python
     RateFromPose.on_pose, on every tick of a hover with a mocap dropout (dead reckoning,
     stale ages), an emulator stall (missed deadlines) and the ground before and after."""
     import copy

@@ -42,7 +42,7 @@ from holofc.control.trajectory import (
     step7,
     step7_integral,
 )
-from holofc.slotstate import Slotted, get_state, set_state
+from holofc.slotstate import CompiledSlotted
 
 __all__ = ["Mission", "AsIs", "mission_for", "move_time_s", "MISSION_SCENARIOS"]
 
@@ -195,7 +195,7 @@ def _trajectory_spec(traj) -> list[float] | None:
         list(traj._axis_l)
 
 
-class Mission(Slotted):
+class Mission(CompiledSlotted):
     """Segments back to back; sample(t) fills the reference and names the phase."""
 
     __slots__ = ("segments", "starts", "duration_s", "_c", "__dict__")
@@ -223,18 +223,6 @@ class Mission(Slotted):
                 return None
             specs.append((name, *spec))
         return nat.Mission(specs, [float(t) for t in self.starts])
-
-    # pickles (the core's snapshot holds its plan) rebuild the compiled object
-    def __getstate__(self) -> dict:
-        state = get_state(self)
-        state["_c"] = state.get("_c") is not None
-        return state
-
-    def __setstate__(self, state: dict) -> None:
-        state = dict(state)
-        native = state.pop("_c", False)  # absent: a pickle from before the compiled path
-        set_state(self, state)
-        self._c = self._make_native() if native else None
 
     def phase(self, t: float) -> str:
         for (name, _), t0 in zip(reversed(self.segments), reversed(self.starts), strict=True):

@@ -26,7 +26,7 @@ from holofc.control.estimator import PoseEstimator
 from holofc.control.servo import Butterworth2, SmithPredictor, TiltIntegrator
 from holofc.control.tracking import ControllerInput, ControlOutput, Reference, TrackingController
 from holofc.params import Gains, Params
-from holofc.slotstate import Slotted, get_state, set_state
+from holofc.slotstate import CompiledSlotted, Slotted
 
 __all__ = ["FlightStack", "StackOutput"]
 
@@ -41,7 +41,7 @@ class StackOutput(Slotted):
     wbar_cmd_rad_s: np.ndarray = field(default_factory=lambda: np.zeros(4))  # signed
 
 
-class FlightStack(Slotted):
+class FlightStack(CompiledSlotted):
     # in slots: read every tick, and pickled at every log open (holofc.slotstate)
     __slots__ = ("params", "dt_s", "controller", "estimator", "tilt", "smith", "alpha_filter",
                  "use_measured_alpha", "use_measured_spin", "_sigma", "alpha_meas_rad",
@@ -107,15 +107,7 @@ class FlightStack(Slotted):
     # copies and pickles carry the Python path's state and rebuild the compiled object
     def __getstate__(self) -> dict:
         self._sync()
-        state = get_state(self)
-        state["_c"] = self._c is not None
-        return state
-
-    def __setstate__(self, state: dict) -> None:
-        state = dict(state)
-        native = state.pop("_c", False)  # absent: a pickle from before the compiled step
-        set_state(self, state)
-        self._c = self._make_native() if native else None
+        return super().__getstate__()
 
     # -- measurements --------------------------------------------------------------------
     def on_imu(self, t_s: float, alpha_rad, wbar_abs_rad_s, omega_B_rad_s) -> None:

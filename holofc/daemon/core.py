@@ -40,7 +40,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from holofc import native as _native_sel
 from holofc.control.mission import MISSION_SCENARIOS, Mission, mission_for
 from holofc.control.stack import FlightStack
 from holofc.control.tracking import (
@@ -395,10 +394,11 @@ class FlightCore(Slotted):
         decides on). After a stall of the loop itself (missed deadlines) the inputs of
         the stall may still wait in the kernel's buffers, read only after this tick:
         their ages count from the end of the stall (the overrun failsafe judges it).
-        With holofc._native built, one compiled call (core_health) does the same
+        Where the stack is compiled, one call of it (Stack.health) does the same
         operations; tests/test_native_stack.py holds the two together."""
-        if self.stack._c is not None:
-            _native_sel.native.core_health(self, t_ns, missed)
+        c = self.stack._c
+        if c is not None:
+            c.health(self, t_ns, missed)
             return
         self._update_health_py(t_ns, missed)
 

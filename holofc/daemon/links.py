@@ -351,7 +351,7 @@ class MocapInput(Slotted):
 
     __slots__ = ("late_ns", "step_tol_ns", "resync_n", "drift_gain", "rejected", "n_rejected",
                  "received", "clock_steps", "last_error", "offset_ns", "_last_seq",
-                 "_last_capture_ns", "_cand", "t_arrival_ns", "t_local_ns", "__dict__")
+                 "_last_capture_ns", "_cand", "t_arrival_ns", "t_local_ns", "_c", "__dict__")
 
     def __init__(self, late_s: float = 0.05, drift_gain: float = 1e-3,
                  step_tol_s: float = 0.02, resync_n: int = 10) -> None:
@@ -370,11 +370,13 @@ class MocapInput(Slotted):
         self._cand: list[int] = []   # arrival - capture of consecutive off-offset poses
         self.t_arrival_ns = 0     # arrival of the last sample that passed the checks
         self.t_local_ns = 0       # its capture time on our clock
+        self._c = _native_sel.native is not None  # holofc._native.mocap_decode: decoding
 
     def __setstate__(self, state: dict) -> None:
         set_state(self, state)
         if "n_rejected" not in state:  # a pickle from when it was a sum (a property)
             self.n_rejected = sum(self.rejected.values())
+        self._c = state.get("_c", False) and _native_sel.native is not None
 
     def _refuse(self, reason: str) -> None:
         self.rejected[reason] += 1
@@ -387,9 +389,10 @@ class MocapInput(Slotted):
             # a holofc pose is 44 bytes from 0x01; a ROS 2 PoseStamped (CDR) starts 00 01 00 00
             if payload[:4] == CDR_LE:
                 pose = mocap_from_cdr(payload)
-            else:  # compiled where built (None: refused, and decode says why)
+            else:  # compiled where chosen (None: refused, and decode says why)
                 nat = _native_sel.native
-                pose = ((nat.mocap_decode(payload, MocapPose) if nat is not None else None)
+                pose = ((nat.mocap_decode(payload, MocapPose)
+                         if self._c and nat is not None else None)
                         or decode_mocap(payload))
         except MocapDecodeError as exc:
             self._refuse("decode")
@@ -477,9 +480,8 @@ class RateFromPose(Slotted):
         R = state.get("_R")
         if R is not None and len(R) == 3:  # a pickle from when R was kept as 3 rows
             state["_R"] = [v for row in R for v in row]
-        state.setdefault("_c", False)
         set_state(self, state)
-        self._c = self._c and _native_sel.native is not None
+        self._c = state.get("_c", False) and _native_sel.native is not None
 
     def on_pose(self, t_s: float, R_rows: list) -> None:
         """A pose's R_WB as 9 floats row-major (PoseEstimator._R). With holofc._native
