@@ -548,6 +548,67 @@ def count_ticks(duration_s: float | None = None, seed: int = 0, *, native: bool 
     return out
 
 
+def _check_sections(names) -> None:
+    """ValueError unless each name starts at something a FlightCore has (its parts and
+    methods: "_on_pose", "stack.step"); the rest of a path is looked up in the child."""
+    from holofc.daemon.core import FlightCore
+    from holofc.slotstate import slot_names
+
+    for name in names:
+        head = name.split(".", 1)[0]
+        if not head or not (hasattr(FlightCore, head) or head in slot_names(FlightCore)):
+            raise ValueError(f"section {name!r}: FlightCore has no {head!r} "
+                             f"(e.g. {', '.join(SECTIONS[:4])})")
+
+
+def _main(argv: list[str]) -> int:
+    """python -m holofc.tickcount [DURATION_S] | --sections [DURATION_S [NAMES]]"""
+    import argparse
+    import math
+
+    def seconds(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds") from None
+        if not (math.isfinite(v) and v > 0.0):
+            raise argparse.ArgumentTypeError(f"{text!r}: must be a positive number of seconds")
+        return v
+
+    ap = argparse.ArgumentParser(prog="python -m holofc.tickcount",
+                                 description="the flight core's tick, counted (module doc)")
+    ap.add_argument("--sections", action="store_true",
+                    help="instructions per FLYING tick inside named parts of the core")
+    ap.add_argument("duration_s", nargs="?", type=seconds,
+                    help="seconds of the eight (default: the demo's whole eight; "
+                         "with --sections 8)")
+    ap.add_argument("names", nargs="?", help="with --sections: comma-separated paths from "
+                    f"the core (default: {','.join(SECTIONS)})")
+    a = ap.parse_args(argv)
+    if not a.sections:
+        if a.names is not None:
+            ap.error("NAMES only with --sections")
+        print(json.dumps(count_ticks(a.duration_s), indent=1))
+        return 0
+    dur = 8.0 if a.duration_s is None else a.duration_s
+    names = SECTIONS if a.names is None else [n.strip() for n in a.names.split(",")]
+    try:
+        _check_sections(names)
+    except ValueError as exc:
+        ap.error(str(exc))
+    r = count_sections(names, dur)
+    print(f"instructions per FLYING tick, eight {dur:g} s in lockstep, "
+          f"{r['flying_ticks']} FLYING ticks of {r['ticks']} ({r['outcome']})")
+    for name, v in r["sections"].items():
+        if "error" in v:
+            print(f"  {name:26s} {v['error']}")
+        else:
+            per_call = f"{v['per_call']:10.0f}" if v["per_call"] is not None else " " * 10
+            print(f"  {name:26s} {v['per_tick']:10.0f} /tick {v['calls_per_tick']:7.3f} "
+                  f"calls/tick {per_call} /call")
+    return 0
+
+
 if __name__ == "__main__":
     if len(sys.argv) == 7 and sys.argv[1] == "--child":
         r = _child_instructions(sys.argv[2], sys.argv[3], int(sys.argv[5]), int(sys.argv[6]))
@@ -558,19 +619,5 @@ if __name__ == "__main__":
     elif len(sys.argv) == 6 and sys.argv[1] == "--sim":
         r = _child_sim(sys.argv[2], float(sys.argv[3]), sys.argv[4])
         Path(sys.argv[5]).write_text(json.dumps(r))
-    elif len(sys.argv) >= 2 and sys.argv[1] == "--sections":
-        dur = float(sys.argv[2]) if len(sys.argv) > 2 else 8.0
-        names = sys.argv[3].split(",") if len(sys.argv) > 3 else SECTIONS
-        r = count_sections(names, dur)
-        print(f"instructions per FLYING tick, eight {dur:g} s in lockstep, "
-              f"{r['flying_ticks']} FLYING ticks of {r['ticks']} ({r['outcome']})")
-        for name, v in r["sections"].items():
-            if "error" in v:
-                print(f"  {name:26s} {v['error']}")
-            else:
-                per_call = f"{v['per_call']:10.0f}" if v["per_call"] is not None else " " * 10
-                print(f"  {name:26s} {v['per_tick']:10.0f} /tick {v['calls_per_tick']:7.3f} "
-                      f"calls/tick {per_call} /call")
     else:
-        dur = float(sys.argv[1]) if len(sys.argv) > 1 else None
-        print(json.dumps(count_ticks(dur), indent=1))
+        sys.exit(_main(sys.argv[1:]))

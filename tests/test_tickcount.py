@@ -93,3 +93,16 @@ def test_retained_memory_sees_a_leak_in_the_core(monkeypatch):
     r = tickcount.count_retained(duration_s=0.5, skip_ticks=200)
     assert r["blocks"] > 1000 and r["blocks_per_tick"] > 0.1, r
     assert any("logrow.py" in where for where, _ in r["largest"]), r
+
+
+@pytest.mark.parametrize("argv,says", [
+    (["--sections", "abc"], "'abc' is not a number of seconds"),
+    (["--sections", "-1"], "must be a positive number of seconds"),
+    (["--sections", "3", "nope.step"], "FlightCore has no 'nope'"),
+    (["2", "step"], "NAMES only with --sections"),
+])
+def test_command_line_refuses_bad_arguments_clearly(argv, says, capsys):
+    with pytest.raises(SystemExit) as e:
+        tickcount._main(argv)
+    assert e.value.code == 2
+    assert says in capsys.readouterr().err
