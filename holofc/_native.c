@@ -151,6 +151,84 @@ static int read_records(PyObject *rotors, int width, double out[MAXR][16])
     return (int)n;
 }
 
+/* A buffer held from one call to the next. Acquiring a numpy array's buffer costs
+ * ~600 instructions (numpy builds its format and shape info each time): a method
+ * called every tick with the same arrays keeps each argument's buffer, and acquires
+ * it again only when a different object comes in that place. The reference held keeps
+ * the object alive (its identity cannot be reused) and the export keeps numpy from
+ * resizing it, so the pointer stays valid. */
+typedef struct {
+    PyObject *obj;
+    Py_buffer view;
+    char kind;     /* 'r' read (float64, >= n), 'w' write (float64, >= n), or get_out_kind's */
+    Py_ssize_t n;
+} HeldBuf;
+
+static void held_release(HeldBuf *h)
+{
+    if (h->obj) {
+        PyBuffer_Release(&h->view);
+        Py_CLEAR(h->obj);
+    }
+}
+
+static void *get_out_kind(PyObject *o, Py_buffer *v, Py_ssize_t n, char kind, const char *what);
+
+/* The held pointer for o, acquiring it when o is not the object held (kind as in
+ * HeldBuf; n the values needed). NULL with an exception when o does not qualify; with
+ * kind 'r', NULL without one when o is no C-contiguous float64 buffer (read it as a
+ * sequence instead). */
+static void *held_get(HeldBuf *h, PyObject *o, Py_ssize_t n, char kind, const char *what)
+{
+    if (o == h->obj && n <= h->n && kind == h->kind)
+        return h->view.buf;
+    held_release(h);
+    Py_buffer v;
+    void *p;
+    if (kind == 'r') {
+        if (!PyObject_CheckBuffer(o))
+            return NULL;
+        if (PyObject_GetBuffer(o, &v, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) {
+            PyErr_Clear();
+            return NULL;
+        }
+        if (!is_f64(&v) || v.len < n * (Py_ssize_t)sizeof(double)) {
+            PyBuffer_Release(&v);
+            return NULL;
+        }
+        p = v.buf;
+    } else if (kind == 'w') {
+        p = get_out(o, &v, n, what);
+    } else {
+        p = get_out_kind(o, &v, n, kind, what);
+    }
+    if (!p)
+        return NULL;
+    h->view = v;
+    h->obj = o;
+    Py_INCREF(o);
+    h->kind = kind;
+    h->n = n;
+    return p;
+}
+
+/* read_doubles through a held buffer: numpy arrays once, sequences every time */
+static int held_read(HeldBuf *h, PyObject *o, double *dst, Py_ssize_t n, const char *what)
+{
+    const double *p = held_get(h, o, n, 'r', what);
+    if (p) {
+        memcpy(dst, p, (size_t)n * sizeof(double));
+        return 0;
+    }
+    return read_doubles(o, dst, n, what);
+}
+
+static void held_release_all(HeldBuf *h, int n)
+{
+    for (int i = 0; i < n; i++)
+        held_release(&h[i]);
+}
+
 /* ---------------------------------------------------------------------------- Body */
 
 typedef struct {
@@ -165,7 +243,16 @@ typedef struct {
     double b1, b0, a1, a0, rate_max, alpha_min, alpha_max;
     int has_motor;
     double tau_up, tau_down, wbar_max, dir[MAXR];
+    HeldBuf h_step[3], h_inputs[5], h_rot[2]; /* step's, ideal_inputs' and rotation's */
 } BodyObject;
+
+static void Body_dealloc(BodyObject *self)
+{
+    held_release_all(self->h_step, 3);
+    held_release_all(self->h_inputs, 5);
+    held_release_all(self->h_rot, 2);
+    Py_TYPE(self)->tp_free((PyObject *)self);
+}
 
 static int Body_init(BodyObject *self, PyObject *args, PyObject *kw)
 {
@@ -432,6 +519,9 @@ static void tilt_axes_outer(const BodyObject *self, const double *alpha, double 
     }
 }
 
+static void tilt_jump_into(const BodyObject *self, const double *alpha, const double *d,
+                           double x[3]);
+
 /* tilt_jump(alpha, delta_alpha_dot) -> (dwx, dwy, dwz):  J d_omega = -I_xx sum X_Pi d_ad */
 static PyObject *Body_tilt_jump(BodyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
@@ -442,17 +532,8 @@ static PyObject *Body_tilt_jump(BodyObject *self, PyObject *const *args, Py_ssiz
     if (read_doubles(args[0], alpha, n, "alpha") < 0 ||
         read_doubles(args[1], d, n, "delta_alpha_dot") < 0)
         return NULL;
-    double Ixx = self->Ixx, bx = 0, by = 0, bz = 0;
-    for (int i = 0; i < n; i++) {
-        const double *X = self->X[i];
-        bx -= Ixx * X[0] * d[i];
-        by -= Ixx * X[1] * d[i];
-        bz -= Ixx * X[2] * d[i];
-    }
-    double Z[6];
-    tilt_axes_outer(self, alpha, Z);
     double x[3];
-    solve_J(self, Z, bx, by, bz, x);
+    tilt_jump_into(self, alpha, d, x);
     return Py_BuildValue("(ddd)", x[0], x[1], x[2]);
 }
 
@@ -473,6 +554,86 @@ static PyObject *Body_solve_inertia(BodyObject *self, PyObject *const *args, Py_
     return Py_BuildValue("(ddd)", x[0], x[1], x[2]);
 }
 
+/* tilt_jump's rate change for delta_alpha_dot d at tilts alpha into x (solve_J). */
+static void tilt_jump_into(const BodyObject *self, const double *alpha, const double *d,
+                           double x[3])
+{
+    double Ixx = self->Ixx, bx = 0, by = 0, bz = 0;
+    for (int i = 0; i < self->n; i++) {
+        const double *X = self->X[i];
+        bx -= Ixx * X[0] * d[i];
+        by -= Ixx * X[1] * d[i];
+        bz -= Ixx * X[2] * d[i];
+    }
+    double Z[6];
+    tilt_axes_outer(self, alpha, Z);
+    solve_J(self, Z, bx, by, bz, x);
+}
+
+/* rotation(y, R_out): R_WB of the state's quaternion y[6:10] into the 3x3 R_out
+ * (so3.quat_to_R: normalized first, then the rows formula; Plant.R_WB). */
+static PyObject *Body_rotation(BodyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (check_nargs(nargs, 2, "rotation") < 0)
+        return NULL;
+    double y[10];
+    if (held_read(&self->h_rot[0], args[0], y, 10, "y") < 0)
+        return NULL;
+    double w = y[6], x = y[7], yy = y[8], z = y[9];
+    double *R = held_get(&self->h_rot[1], args[1], 9, 'w', "R_out");
+    if (!R)
+        return NULL;
+    double n = sqrt(w * w + x * x + yy * yy + z * z);
+    w /= n, x /= n, yy /= n, z /= n;
+    R[0] = 1 - 2 * (yy * yy + z * z);
+    R[1] = 2 * (x * yy - w * z);
+    R[2] = 2 * (x * z + w * yy);
+    R[3] = 2 * (x * yy + w * z);
+    R[4] = 1 - 2 * (x * x + z * z);
+    R[5] = 2 * (yy * z - w * x);
+    R[6] = 2 * (x * z - w * yy);
+    R[7] = 2 * (yy * z + w * x);
+    R[8] = 1 - 2 * (x * x + yy * yy);
+    Py_RETURN_NONE;
+}
+
+/* ideal_inputs(y, w_alpha_held, w_dot_held, w_alpha, w_dot): Plant.set_ideal_inputs. The
+ * body rate y[10:13] jumps by tilt_jump(alpha, w_alpha - w_alpha_held) when the tilt rate
+ * steps (and the propellers have inertia), then the new inputs are held. */
+static PyObject *Body_ideal_inputs(BodyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (check_nargs(nargs, 5, "ideal_inputs") < 0)
+        return NULL;
+    int n = self->n;
+    double wa[MAXR], wd[MAXR], d[MAXR];
+    HeldBuf *hb = self->h_inputs;
+    if (held_read(&hb[3], args[3], wa, n, "w_alpha") < 0 ||
+        held_read(&hb[4], args[4], wd, n, "w_dot") < 0)
+        return NULL;
+    double *y = held_get(&hb[0], args[0], 13 + 2 * n, 'w', "y");
+    double *ha = y ? held_get(&hb[1], args[1], n, 'w', "w_alpha_held") : NULL;
+    double *hd = ha ? held_get(&hb[2], args[2], n, 'w', "w_dot_held") : NULL;
+    if (!hd)
+        return NULL;
+    int step = 0;
+    for (int i = 0; i < n; i++) {
+        d[i] = wa[i] - ha[i];
+        step |= d[i] != 0.0;
+    }
+    if (self->Ixx > 0 && step) {
+        double x[3];
+        tilt_jump_into(self, y + 13, d, x);
+        y[10] += x[0];
+        y[11] += x[1];
+        y[12] += x[2];
+    }
+    for (int i = 0; i < n; i++) {
+        ha[i] = wa[i];
+        hd[i] = wd[i];
+    }
+    Py_RETURN_NONE;
+}
+
 /* step(y, u, v, h, substeps, realistic): classical RK4 in place on y (Plant.step). */
 static PyObject *Body_step(BodyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
@@ -480,7 +641,8 @@ static PyObject *Body_step(BodyObject *self, PyObject *const *args, Py_ssize_t n
         return NULL;
     int n = self->n;
     double u[MAXR], v[MAXR];
-    if (read_doubles(args[1], u, n, "u") < 0 || read_doubles(args[2], v, n, "v") < 0)
+    if (held_read(&self->h_step[1], args[1], u, n, "u") < 0 ||
+        held_read(&self->h_step[2], args[2], v, n, "v") < 0)
         return NULL;
     double h = PyFloat_AsDouble(args[3]);
     long substeps = PyLong_AsLong(args[4]);
@@ -496,8 +658,7 @@ static PyObject *Body_step(BodyObject *self, PyObject *const *args, Py_ssize_t n
         return NULL;
     }
     int N = 13 + (realistic ? 3 : 2) * n; /* the servo states x2 only when realistic */
-    Py_buffer vy;
-    double *yb = get_out(args[0], &vy, N, "y");
+    double *yb = held_get(&self->h_step[0], args[0], N, 'w', "y");
     if (!yb)
         return NULL;
     double y[13 + 3 * MAXR], yt[13 + 3 * MAXR];
@@ -526,7 +687,6 @@ static PyObject *Body_step(BodyObject *self, PyObject *const *args, Py_ssize_t n
         y[9] *= nq;
     }
     memcpy(yb, y, (size_t)N * sizeof(double));
-    PyBuffer_Release(&vy);
     Py_RETURN_NONE;
 }
 
@@ -572,6 +732,10 @@ static PyMethodDef Body_methods[] = {
      "solve_inertia(alpha, b) -> J(alpha)^-1 b (3 floats)."},
     {"derivative", (PyCFunction)(void (*)(void))Body_derivative, METH_FASTCALL,
      "derivative(y, u, v, realistic, out): the plant's state derivative (Plant.derivative)."},
+    {"rotation", (PyCFunction)(void (*)(void))Body_rotation, METH_FASTCALL,
+     "rotation(y, R_out): R_WB of y's quaternion (so3.quat_to_R) into R_out."},
+    {"ideal_inputs", (PyCFunction)(void (*)(void))Body_ideal_inputs, METH_FASTCALL,
+     "ideal_inputs(y, w_alpha_held, w_dot_held, w_alpha, w_dot): Plant.set_ideal_inputs."},
     {"step", (PyCFunction)(void (*)(void))Body_step, METH_FASTCALL,
      "step(y, u, v, h, substeps, realistic): RK4 in place on y (Plant.step)."},
     {NULL, NULL, 0, NULL},
@@ -580,6 +744,7 @@ static PyMethodDef Body_methods[] = {
 static PyTypeObject BodyType = {
     PyVarObject_HEAD_INIT(NULL, 0).tp_name = "holofc._native.Body",
     .tp_basicsize = sizeof(BodyObject),
+    .tp_dealloc = (destructor)Body_dealloc,
     .tp_flags = Py_TPFLAGS_DEFAULT,
     .tp_doc = "Body(rotors, I_P, I_B_diag, inv_m, g, c_T, c_Q): the complete model (1')-(5).",
     .tp_new = PyType_GenericNew,
@@ -878,12 +1043,14 @@ typedef struct {
      * clip (1) or only flag (0, the ideal runs) */
     double sigma[MAXR], w_min, w_max, tr_max;
     int clip, has_limits;
+    HeldBuf held[27]; /* control's (and step's) arguments, by position */
 } LawObject;
 
 static void *get_out_kind(PyObject *o, Py_buffer *v, Py_ssize_t n, char kind, const char *what);
 
 static void Law_dealloc(LawObject *self)
 {
+    held_release_all(self->held, 27);
     Py_XDECREF(self->dec);
     Py_TYPE(self)->tp_free((PyObject *)self);
 }
@@ -998,32 +1165,31 @@ static PyObject *Law_step(LawObject *self, PyObject *const *args, Py_ssize_t nar
     int n = self->n, m = 2 * n;
     double alpha[MAXR], w[MAXR], R[9], om[3];
     double pd[3], vd[3], ad[3], jd[3], Rd[9], oD[3], odD[3], oddD[3], p[3], v[3];
-    if (read_doubles(args[0], alpha, n, "alpha") < 0 || read_doubles(args[1], w, n, "w") < 0 ||
-        read_doubles(args[2], R, 9, "R_WB") < 0 || read_doubles(args[3], om, 3, "omega_B") < 0 ||
-        read_doubles(args[5], pd, 3, "p_d") < 0 || read_doubles(args[6], vd, 3, "v_d") < 0 ||
-        read_doubles(args[7], ad, 3, "a_d") < 0 || read_doubles(args[8], jd, 3, "j_d") < 0 ||
-        read_doubles(args[9], Rd, 9, "R_WD") < 0 || read_doubles(args[10], oD, 3, "omega_D") < 0 ||
-        read_doubles(args[11], odD, 3, "omega_dot_D") < 0 ||
-        read_doubles(args[12], oddD, 3, "omega_ddot_D") < 0 ||
-        read_doubles(args[13], p, 3, "p_W") < 0 || read_doubles(args[14], v, 3, "v_W") < 0)
+    HeldBuf *hb = self->held;
+    if (held_read(&hb[0], args[0], alpha, n, "alpha") < 0 ||
+        held_read(&hb[1], args[1], w, n, "w") < 0 ||
+        held_read(&hb[2], args[2], R, 9, "R_WB") < 0 ||
+        held_read(&hb[3], args[3], om, 3, "omega_B") < 0 ||
+        held_read(&hb[5], args[5], pd, 3, "p_d") < 0 ||
+        held_read(&hb[6], args[6], vd, 3, "v_d") < 0 ||
+        held_read(&hb[7], args[7], ad, 3, "a_d") < 0 ||
+        held_read(&hb[8], args[8], jd, 3, "j_d") < 0 ||
+        held_read(&hb[9], args[9], Rd, 9, "R_WD") < 0 ||
+        held_read(&hb[10], args[10], oD, 3, "omega_D") < 0 ||
+        held_read(&hb[11], args[11], odD, 3, "omega_dot_D") < 0 ||
+        held_read(&hb[12], args[12], oddD, 3, "omega_ddot_D") < 0 ||
+        held_read(&hb[13], args[13], p, 3, "p_W") < 0 ||
+        held_read(&hb[14], args[14], v, 3, "v_W") < 0)
         return NULL;
-    Py_buffer vb[6];
     const char *names[6] = {"dec_out", "nu_b_out", "zb_out", "u_out", "e_p_out", "e_R_out"};
     const int idx[6] = {4, 15, 16, 17, 18, 19};
     const Py_ssize_t need[6] = {6 * m + 18, 6, m, m, 3, 3};
     double *o[6];
-    for (int i = 0; i < 6; i++) {
-        o[i] = get_out(args[idx[i]], &vb[i], need[i], names[i]);
-        if (!o[i]) {
-            for (int k = 0; k < i; k++)
-                PyBuffer_Release(&vb[k]);
+    for (int i = 0; i < 6; i++)
+        if (!(o[i] = held_get(&hb[idx[i]], args[idx[i]], need[i], 'w', names[i])))
             return NULL;
-        }
-    }
     long info = law_inputs_core(self, alpha, w, R, om, o[0], pd, vd, ad, jd, Rd, oD, odD, oddD,
                                 p, v, o[1], o[2], o[3], o[4], o[5]);
-    for (int i = 0; i < 6; i++)
-        PyBuffer_Release(&vb[i]);
     return PyLong_FromLong(info);
 }
 
@@ -1155,28 +1321,21 @@ static PyObject *Law_control(LawObject *self, PyObject *const *args, Py_ssize_t 
         return Py_BuildValue("(lid)", info, 0, 0.0);
     int n = self->n;
     double w[MAXR], u[2 * MAXR];
-    if (read_doubles(args[20], w, n, "w") < 0 || read_doubles(args[17], u, 2 * n, "u") < 0)
+    if (held_read(&self->held[20], args[20], w, n, "w") < 0 ||
+        held_read(&self->held[17], args[17], u, 2 * n, "u") < 0)
         return NULL;
     double dt = PyFloat_AsDouble(args[21]);
     if (dt == -1.0 && PyErr_Occurred())
         return NULL;
-    Py_buffer vb[5];
     void *o[5];
     const char kinds[5] = {'d', 'd', 'd', '?', '?'};
     const char *names[5] = {"w_out", "w_dot_out", "w_alpha_out", "spin_saturated_out",
                             "tilt_rate_saturated_out"};
-    for (int i = 0; i < 5; i++) {
-        o[i] = get_out_kind(args[22 + i], &vb[i], n, kinds[i], names[i]);
-        if (!o[i]) {
-            for (int k = 0; k < i; k++)
-                PyBuffer_Release(&vb[k]);
+    for (int i = 0; i < 5; i++)
+        if (!(o[i] = held_get(&self->held[22 + i], args[22 + i], n, kinds[i], names[i])))
             return NULL;
-        }
-    }
     double H;
     int sat = law_output_core(self, w, u, dt, o[0], o[1], o[2], o[3], o[4], &H);
-    for (int i = 0; i < 5; i++)
-        PyBuffer_Release(&vb[i]);
     return Py_BuildValue("(lid)", 0L, sat, H);
 }
 
@@ -2971,6 +3130,129 @@ static PyTypeObject MissionType = {
     .tp_methods = Mission_methods,
 };
 
+/* --------------------------------------------------------------------------- Rows */
+
+/* Rows(block): put(i, *parts) copies the parts (floats, or float64 arrays whose
+ * buffers are held from one call to the next) one after another into row i of the
+ * 2-d float64 array block: the simulator's per-tick record (closed_loop._Errors), one
+ * call where numpy's item assignments cost ~1.5k instructions each. */
+#define ROWS_MAXP 16
+typedef struct {
+    PyObject_HEAD
+    PyObject *block;
+    Py_buffer bv;
+    Py_ssize_t n_rows, width;
+    HeldBuf held[ROWS_MAXP];
+} RowsObject;
+
+static void Rows_dealloc(RowsObject *self)
+{
+    held_release_all(self->held, ROWS_MAXP);
+    if (self->block) {
+        PyBuffer_Release(&self->bv);
+        Py_CLEAR(self->block);
+    }
+    Py_TYPE(self)->tp_free((PyObject *)self);
+}
+
+static int Rows_init(RowsObject *self, PyObject *args, PyObject *kw)
+{
+    PyObject *block;
+    if (kw && PyDict_Size(kw)) {
+        PyErr_SetString(PyExc_TypeError, "Rows() takes no keyword arguments");
+        return -1;
+    }
+    if (!PyArg_ParseTuple(args, "O", &block))
+        return -1;
+    if (self->block) {
+        PyErr_SetString(PyExc_RuntimeError, "Rows: already initialized");
+        return -1;
+    }
+    Py_buffer v;
+    if (PyObject_GetBuffer(block, &v, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | PyBUF_WRITABLE) < 0)
+        return -1;
+    if (!is_f64(&v) || v.ndim != 2) {
+        PyBuffer_Release(&v);
+        PyErr_SetString(PyExc_TypeError, "Rows: need a writable C-contiguous 2-d float64 array");
+        return -1;
+    }
+    self->bv = v;
+    self->n_rows = v.shape[0];
+    self->width = v.shape[1];
+    Py_INCREF(block);
+    self->block = block;
+    return 0;
+}
+
+/* put(i, *parts) */
+static PyObject *Rows_put(RowsObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (!self->block) {
+        PyErr_SetString(PyExc_RuntimeError, "Rows: not initialized");
+        return NULL;
+    }
+    if (nargs < 1 || nargs - 1 > ROWS_MAXP) {
+        PyErr_Format(PyExc_TypeError, "put(i, *parts): 1 to %d parts", ROWS_MAXP);
+        return NULL;
+    }
+    Py_ssize_t i = PyLong_AsSsize_t(args[0]);
+    if (i == -1 && PyErr_Occurred())
+        return NULL;
+    if (i < 0 || i >= self->n_rows) {
+        PyErr_Format(PyExc_IndexError, "put: row %zd of %zd", i, self->n_rows);
+        return NULL;
+    }
+    double *row = (double *)self->bv.buf + i * self->width;
+    Py_ssize_t k = 0;
+    for (Py_ssize_t a = 1; a < nargs; a++) {
+        PyObject *o = args[a];
+        if (PyFloat_Check(o) || PyLong_Check(o)) {
+            double d = PyFloat_AsDouble(o);
+            if (d == -1.0 && PyErr_Occurred())
+                return NULL;
+            if (k >= self->width)
+                goto too_wide;
+            row[k++] = d;
+            continue;
+        }
+        HeldBuf *h = &self->held[a - 1];
+        const double *p = held_get(h, o, 0, 'r', "part");
+        if (!p) {
+            if (!PyErr_Occurred())
+                PyErr_Format(PyExc_TypeError, "put: part %zd is neither a number nor a "
+                             "C-contiguous float64 array", a);
+            return NULL;
+        }
+        Py_ssize_t m = h->view.len / (Py_ssize_t)sizeof(double);
+        if (k + m > self->width)
+            goto too_wide;
+        memcpy(row + k, p, (size_t)m * sizeof(double));
+        k += m;
+    }
+    Py_RETURN_NONE;
+too_wide:
+    PyErr_Format(PyExc_ValueError, "put: the parts are wider than the row's %zd values",
+                 self->width);
+    return NULL;
+}
+
+static PyMethodDef Rows_methods[] = {
+    {"put", (PyCFunction)(void (*)(void))Rows_put, METH_FASTCALL,
+     "put(i, *parts): the parts (numbers, float64 arrays) one after another into row i."},
+    {NULL, NULL, 0, NULL},
+};
+
+static PyTypeObject RowsType = {
+    PyVarObject_HEAD_INIT(NULL, 0).tp_name = "holofc._native.Rows",
+    .tp_basicsize = sizeof(RowsObject),
+    .tp_flags = Py_TPFLAGS_DEFAULT,
+    .tp_doc = "Rows(block): put(i, *parts) into row i of a 2-d float64 array.",
+    .tp_new = PyType_GenericNew,
+    .tp_init = (initproc)Rows_init,
+    .tp_dealloc = (destructor)Rows_dealloc,
+    .tp_methods = Rows_methods,
+};
+
 /* -------------------------------------------------------------------------- mocap */
 
 /* PoseEstimator.on_mocap (holofc/control/estimator.py), the pose the gate takes: valid,
@@ -3577,7 +3859,8 @@ PyMODINIT_FUNC PyInit__native(void)
 {
     if (PyType_Ready(&BodyType) < 0 || PyType_Ready(&DecType) < 0 ||
         PyType_Ready(&LawType) < 0 || PyType_Ready(&SmithType) < 0 ||
-        PyType_Ready(&StackType) < 0 || PyType_Ready(&MissionType) < 0)
+        PyType_Ready(&StackType) < 0 || PyType_Ready(&MissionType) < 0 ||
+        PyType_Ready(&RowsType) < 0)
         return NULL;
     for (int k = 0; k < MA_N; k++)
         if (!mocap_str[k] && !(mocap_str[k] = PyUnicode_InternFromString(mocap_attr_names[k])))
@@ -3609,12 +3892,14 @@ PyMODINIT_FUNC PyInit__native(void)
     Py_INCREF(&SmithType);
     Py_INCREF(&StackType);
     Py_INCREF(&MissionType);
+    Py_INCREF(&RowsType);
     if (PyModule_AddObject(m, "Body", (PyObject *)&BodyType) < 0 ||
         PyModule_AddObject(m, "Decoupling", (PyObject *)&DecType) < 0 ||
         PyModule_AddObject(m, "Law", (PyObject *)&LawType) < 0 ||
         PyModule_AddObject(m, "Smith", (PyObject *)&SmithType) < 0 ||
         PyModule_AddObject(m, "Stack", (PyObject *)&StackType) < 0 ||
-        PyModule_AddObject(m, "Mission", (PyObject *)&MissionType) < 0) {
+        PyModule_AddObject(m, "Mission", (PyObject *)&MissionType) < 0 ||
+        PyModule_AddObject(m, "Rows", (PyObject *)&RowsType) < 0) {
         Py_DECREF(m);
         return NULL;
     }

@@ -51,6 +51,20 @@ import numpy as np
 __all__ = ["count_ticks", "count_instructions", "count_memory", "stats", "have_valgrind"]
 
 
+def _child_env(native: bool | None) -> dict:
+    """A counted child's environment: the paths chosen (None: as in this process) and
+    BLAS on one thread. OpenBLAS's worker threads spin while they wait, and valgrind runs
+    a process's threads one at a time, so a spinning worker's instructions were counted
+    as the simulator's: the realistic run's set-up (one scipy.linalg.expm) counted 0.5G
+    to 27G on the same commit. The flight code's matrices are 6 x 8 at most."""
+    env = dict(os.environ)
+    if native is not None:
+        env["HOLOFC_NATIVE"] = "1" if native else "0"
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        env.setdefault(var, "1")
+    return env
+
+
 def _precompile() -> None:
     """Byte-compile holofc's modules before a child is counted: a module the child
     imports lazily whose .pyc is stale would otherwise be compiled under callgrind and
@@ -254,7 +268,7 @@ def count_instructions(duration_s: float | None = None, seed: int = 0, *,
                 record_flight(rec, duration_s, seed)
         prefix = str(Path(d) / "cg")
         result = str(Path(d) / "result.json")
-        env = dict(os.environ, HOLOFC_NATIVE="1" if native else "0")
+        env = _child_env(native)
         cmd = [valgrind, "--tool=callgrind", "--instr-atstart=no", "--collect-atstart=no",
                f"--callgrind-out-file={prefix}.%p", "--dump-line=no", "--dump-instr=no",
                sys.executable, "-m", "holofc.tickcount", "--child", rec, prefix, result,
@@ -354,7 +368,7 @@ def count_sections(sections=SECTIONS, duration_s: float | None = 8.0, seed: int 
                    "--collect-atstart=no", f"--callgrind-out-file={prefix}.%p",
                    "--dump-line=no", "--dump-instr=no", sys.executable, "-m",
                    "holofc.tickcount", "--section", rec, section, prefix, result]
-            p = subprocess.run(cmd, capture_output=True, text=True)
+            p = subprocess.run(cmd, env=_child_env(None), capture_output=True, text=True)
             if p.returncode != 0 or not Path(result).exists():
                 return {"section": section, "error": f"callgrind run failed "
                                                      f"({p.returncode}): {p.stderr[-600:]}"}
@@ -406,7 +420,7 @@ def count_sim_instructions(mode: str, duration_s: float = 5.0, *, native: bool =
     with tempfile.TemporaryDirectory(prefix="holofc-cg-") as d:
         prefix = str(Path(d) / "cg")
         result = str(Path(d) / "result.json")
-        env = dict(os.environ, HOLOFC_NATIVE="1" if native else "0")
+        env = _child_env(native)
         cmd = [valgrind, "--tool=callgrind", "--collect-atstart=no",
                f"--callgrind-out-file={prefix}.%p", "--dump-line=no", "--dump-instr=no",
                sys.executable, "-m", "holofc.tickcount", "--sim", mode, str(duration_s),

@@ -40,8 +40,9 @@ from holofc.control.trajectory import (
     rotate_sinusoid,
 )
 from holofc.model.so3 import rpy_from_R
+from holofc import native as native_sel
 from holofc.params import GAIN_PRESETS, Params
-from holofc.sim.plant import Plant
+from holofc.sim.plant import IDX, Plant
 
 __all__ = ["SimConfig", "SimResult", "build_trajectory", "run_sim", "SCENARIOS", "MODES"]
 
@@ -152,17 +153,26 @@ def _gains(params: Params, cfg: SimConfig):
 
 
 class _Errors:
-    """True tracking errors and the recorded traces, per control tick (both modes)."""
+    """True tracking errors and the recorded traces, per control tick (both modes).
 
-    def __init__(self, cfg: SimConfig, n_ticks: int, dt: float):
+    add() only copies the tick's state into a block; every BLOCK ticks (and at flush())
+    the block is evaluated in a few array operations: the per-tick cost is the copies,
+    not the errors. A run that diverged is therefore stopped at the end of its block (at
+    most BLOCK - 1 ticks late); its statistics stop exactly at the tick it diverged."""
+
+    BLOCK = 100
+
+    def __init__(self, cfg: SimConfig, n_ticks: int, dt: float, plant):
         self.cfg = cfg
+        self.dt = dt
         self.data = np.full((n_ticks // cfg.record_every + 1, len(COLUMNS)), np.nan)
         self.n_rec = 0
         self.eP_sum = self.eP_sq = self.eP_max = 0.0
         self.eR_max = [0.0, 0.0, 0.0]
         self.n_err = 0
-        self.k = 0
-        self.spin_hist = []           # mean |wbar| over the last second
+        self.k = 0                    # ticks evaluated and kept
+        self.spin_sum = 0.0           # mean |wbar| over the last second: its sum and count
+        self.spin_n = 0
         self.last_second_from = n_ticks - int(round(1.0 / dt))
         self.sat_ticks = 0
         self.sat_run = 0                  # consecutive saturated ticks
@@ -170,66 +180,136 @@ class _Errors:
         self.stable = True
         self.unstable_reason = None       # first criterion that failed, with its time
         self.count_saturation = cfg.mode == "realistic"  # ideal runs clip nothing
+        self.diverged = False
+        # where the mocap markers' origin O_B is from the CoM (the error is O_B's, as
+        # measured; 0 unless a realism profile offsets the CoM)
+        self._offset_B = np.array(plant.marker_offset_B, dtype=float)
+        # the block's columns: t, y, R_WB (row-major), p_d, R_WD, alpha_des, H, saturation
+        ny, na = plant.y.shape[0], len(plant.alpha)
+        widths = (("t", 1), ("y", ny), ("R", 9), ("pd", 3), ("Rd", 9), ("ad", na), ("H", 1),
+                  ("sat", 1))
+        self._col = {}
+        c = 0
+        for name, w in widths:
+            self._col[name] = slice(c, c + w)
+            c += w
+        self._block = np.zeros((self.BLOCK, c))
+        nat = native_sel.native
+        self._put = nat.Rows(self._block).put if nat is not None else self._put_py
+        self._i = 0
+
+    def _put_py(self, i: int, *parts) -> None:
+        """Rows.put on numpy: the parts one after another into row i of the block."""
+        row = self._block[i]
+        k = 0
+        for part in parts:
+            a = np.ravel(part)
+            row[k:k + a.size] = a
+            k += a.size
 
     def _fail(self, t: float, why: str) -> None:
         if self.stable:
             self.stable = False
             self.unstable_reason = f"{why} at t = {t:.3f} s"
 
-    def add(self, t: float, plant, ref: Reference, R, alpha_des, H: float, sat: int) -> bool:
-        """One tick at t (plant before it moves on); False when the run diverged."""
-        if sat:
-            self.sat_ticks += 1
-            self.sat_run += 1
-            if self.count_saturation and self.sat_run > self.sat_run_limit:
-                self._fail(t, f"saturated for more than {SAT_HELD_S:g} s")
-        else:
+    def add(self, t: float, y, R, ref: Reference, alpha_des, H: float, sat: int) -> bool:
+        """One tick at t: the plant's state y and R_WB before it moves on, the reference,
+        the commanded tilts; False when the run diverged (known at the block's end)."""
+        i = self._i
+        self._put(i, t, y, R, ref.p_W, ref.R_WD, alpha_des, H, sat)
+        self._i = i + 1
+        if i + 1 < self.BLOCK:
+            return True
+        return self.flush()
+
+    def flush(self) -> bool:
+        """Evaluate the ticks added since the last block; False when the run diverged."""
+        n = self._i
+        self._i = 0
+        if n == 0 or self.diverged:
+            return not self.diverged
+        b, col = self._block[:n], self._col
+        t, y, pd, ad, H = b[:, 0], b[:, col["y"]], b[:, col["pd"]], b[:, col["ad"]], b[:, col["H"]]
+        R = b[:, col["R"]].reshape(n, 3, 3)
+        Rd = b[:, col["Rd"]].reshape(n, 3, 3)
+        sat = b[:, col["sat"].start].astype(np.int64)
+        pW = y[:, 0:3] + R @ self._offset_B if self._offset_B.any() else y[:, 0:3]
+        e_p = pd - pW
+        enorm = np.sqrt(e_p[:, 0] ** 2 + e_p[:, 1] ** 2 + e_p[:, 2] ** 2)
+        # e_R (19): vee of the skew part of R_BD = R^T R_WD
+        R_BD = np.matmul(R.transpose(0, 2, 1), Rd)
+        e_R = 0.5 * np.stack((R_BD[:, 2, 1] - R_BD[:, 1, 2], R_BD[:, 0, 2] - R_BD[:, 2, 0],
+                              R_BD[:, 1, 0] - R_BD[:, 0, 1]), axis=1)
+        with np.errstate(invalid="ignore"):
+            bad = ~np.isfinite(enorm) | (enorm > DIVERGED_E_P_M)
+        n_keep = int(np.argmax(bad)) if bad.any() else n
+        # saturation runs, tick by tick (rarely any): up to and including a diverged tick
+        n_sat = min(n_keep + 1, n)
+        first = []   # (tick, order, why): the earliest failure is the one reported
+        if not sat[:n_sat].any():
             self.sat_run = 0
-        pW = plant.p_origin_W     # O_B, what the mocap measures (the CoM may be offset)
-        e_p = ref.p_W - pW
-        # norms on floats: numpy's 1-D @ goes to BLAS ddot, whose i386 OpenBLAS kernel
-        # rounds by the arrays' 16-byte alignment: the same run twice differed (deploy/)
-        enorm = math.hypot(*e_p.tolist())
-        R_BD = R.T @ ref.R_WD
-        e_R = (0.5 * (R_BD[2, 1] - R_BD[1, 2]), 0.5 * (R_BD[0, 2] - R_BD[2, 0]),
-               0.5 * (R_BD[1, 0] - R_BD[0, 1]))
-        if not math.isfinite(enorm) or enorm > DIVERGED_E_P_M:
-            self._fail(t, f"diverged (|e_P| > {DIVERGED_E_P_M:g} m)")
-            return False
-        if enorm > UNSTABLE_E_P_M:
-            self._fail(t, f"|e_P| > {UNSTABLE_E_P_M:g} m")
-        if max(abs(e_R[0]), abs(e_R[1]), abs(e_R[2])) > UNSTABLE_E_R_RAD:
-            self._fail(t, f"|e_R| > {UNSTABLE_E_R_RAD:g} rad")
-        self.eP_sum += enorm
-        self.eP_sq += enorm * enorm
-        self.n_err += 1
-        self.eP_max = max(self.eP_max, enorm)
-        for i in range(3):
-            if abs(e_R[i]) > self.eR_max[i]:
-                self.eR_max[i] = abs(e_R[i])
-        if self.k >= self.last_second_from:
-            self.spin_hist.append(float(np.mean(np.abs(plant.wbar))))
-        if self.k % self.cfg.record_every == 0:
+        else:
+            held = None
+            for j, sj in enumerate(sat[:n_sat].tolist()):
+                if sj:
+                    self.sat_ticks += 1
+                    self.sat_run += 1
+                    if held is None and self.sat_run > self.sat_run_limit:
+                        held = j
+                else:
+                    self.sat_run = 0
+            if held is not None and self.count_saturation:
+                first.append((held, 0, f"saturated for more than {SAT_HELD_S:g} s"))
+        if n_keep < n:
+            first.append((n_keep, 1, f"diverged (|e_P| > {DIVERGED_E_P_M:g} m)"))
+        en, eR = enorm[:n_keep], np.abs(e_R[:n_keep])
+        for order, hit, why in ((2, en > UNSTABLE_E_P_M, f"|e_P| > {UNSTABLE_E_P_M:g} m"),
+                                (3, eR.max(axis=1, initial=0.0) > UNSTABLE_E_R_RAD,
+                                 f"|e_R| > {UNSTABLE_E_R_RAD:g} rad")):
+            if hit.any():
+                first.append((int(np.argmax(hit)), order, why))
+        if first:
+            j, _, why = min(first)
+            self._fail(float(t[j]), why)
+        if n_keep:
+            self.eP_sum += float(np.sum(en))
+            self.eP_sq += float(np.sum(en * en))
+            self.eP_max = max(self.eP_max, float(np.max(en)))
+            m = eR.max(axis=0)
+            self.eR_max = [max(self.eR_max[i], float(m[i])) for i in range(3)]
+        k0 = self.k
+        ks = np.arange(k0, k0 + n_keep)
+        last = ks >= self.last_second_from
+        if last.any():
+            self.spin_sum += float(np.sum(np.mean(np.abs(y[:n_keep, 17:21][last]), axis=1)))
+            self.spin_n += int(np.count_nonzero(last))
+        for j in np.flatnonzero(ks % self.cfg.record_every == 0).tolist():
             row = self.data[self.n_rec]
-            row[0] = t
-            row[1:4] = pW
-            row[4:7] = ref.p_W
-            row[7:10] = e_p
-            row[10:13] = e_R
-            row[13:16] = rpy_from_R(R)
-            row[16:19] = rpy_from_R(ref.R_WD)
-            row[19:23] = plant.alpha
-            row[23:27] = alpha_des
-            row[27:31] = plant.wbar
-            row[31] = H
-            w_true = plant.wbar * np.abs(plant.wbar)
+            yj = y[j]
+            row[0] = t[j]
+            row[1:4] = pW[j]
+            row[4:7] = pd[j]
+            row[7:10] = e_p[j]
+            row[10:13] = e_R[j]
+            row[13:16] = rpy_from_R(R[j])
+            row[16:19] = rpy_from_R(Rd[j])
+            row[19:23] = yj[13:17]
+            row[23:27] = ad[j]
+            row[27:31] = yj[17:21]
+            row[31] = H[j, 0]
+            w_true = yj[17:21] * np.abs(yj[17:21])
             row[32] = math.hypot(*w_true.tolist())
-            row[33] = sat
+            row[33] = sat[j]
             self.n_rec += 1
-        self.k += 1
+        self.n_err += n_keep
+        self.k += n_keep
+        if n_keep < n:
+            self.diverged = True
+            return False
         return True
 
     def summary(self, n_ticks: int, dt: float, plant) -> dict:
+        self.flush()
         n = self.n_err
         mean = self.eP_sum / n if n else math.nan
         std = math.sqrt(max(self.eP_sq / n - mean * mean, 0.0)) if n else math.nan
@@ -244,7 +324,7 @@ class _Errors:
                 "orientation_error_rad": {"max_roll": self.eR_max[0],
                                           "max_pitch": self.eR_max[1],
                                           "max_yaw": self.eR_max[2]},
-                "mean_spin_rad_s": float(np.mean(self.spin_hist)) if self.spin_hist else math.nan,
+                "mean_spin_rad_s": self.spin_sum / self.spin_n if self.spin_n else math.nan,
                 "final_alpha_rad": plant.alpha.tolist(),
                 "final_rpy_rad": list(rpy_from_R(plant.R_WB)),
                 "saturated_ticks": self.sat_ticks}
@@ -277,31 +357,36 @@ def _run_ideal(cfg, params, gains, traj, n_ticks, dt):
     # the paper's ideal runs have no actuator limits: nothing clipped; the flags and
     # saturation_counters say where the prototype's limits would have been exceeded
     ctrl = TrackingController(params, gains, limits=False)
+    # the trajectory as the daemon's missions sample it (one compiled call when built)
+    mission = Mission([(cfg.scenario, AsIs(traj))])
     # start on the trajectory (so the eight-shape has no initial velocity error)
     ref = Reference()
-    traj.sample(0.0, ref)
+    mission.sample(0.0, ref)
     wbar0 = np.sqrt(ctrl.w_rest) * ctrl.sigma
     plant.set_state(ref.p_W, ref.v_W, ref.R_WD, ref.omega_D, np.zeros(4), wbar0)
-    err = _Errors(cfg, n_ticks, dt)
+    err = _Errors(cfg, n_ticks, dt, plant)
+    # the controller reads the true state where the plant keeps it: views into y (the
+    # ideal run's measurement is the state), and R_WB written once a tick
+    y = plant.y
     x = ControllerInput()
+    x.p_W, x.v_W, x.omega_B, x.alpha_rad = y[IDX.p], y[IDX.v], y[IDX.omega], y[IDX.alpha]
+    R = x.R_WB
+    measured_spin = ctrl.use_measured_spin
+    substeps = params.rates.plant_substeps
     t_wall0 = time.perf_counter()
     show = cfg.progress and sys.stderr.isatty()
     for k in range(n_ticks):
         t = k * dt
-        traj.sample(t, ref)
-        x.p_W[:] = plant.p_W
-        x.v_W[:] = plant.v_W
-        x.R_WB[:] = R = plant.R_WB
-        x.omega_B[:] = plant.omega_B
-        x.alpha_rad[:] = plant.alpha
-        if ctrl.use_measured_spin:
+        mission.sample(t, ref)
+        plant.rotation_into(R)
+        if measured_spin:
             wb = plant.wbar
             x.w_meas[:] = wb * np.abs(wb)
         cout = ctrl.step(dt, ref, x)
         plant.set_ideal_inputs(cout.w_dot, cout.w_alpha)
-        if not err.add(t, plant, ref, R, plant.alpha, cout.H, cout.saturation):
+        if not err.add(t, y, R, ref, x.alpha_rad, cout.H, cout.saturation):
             break
-        plant.step(dt, params.rates.plant_substeps)
+        plant.step(dt, substeps)
         if show and k % 500 == 0:
             _progress(k / n_ticks, t_wall0)
     if show:
@@ -405,10 +490,10 @@ def _run_realistic(cfg, params, traj, n_ticks, dt):
                           failsafe={"arm_max_height_m": 5.0, "arm_max_speed_m_s": 1.0,
                                     "arm_max_rate_rad_s": 5.0, "arm_max_tilt_rad": 1.0},
                           daemon={"imu_phase_lock": False})
-    err = _Errors(cfg, n_ticks, dt)
     show = cfg.progress and sys.stderr.isatty()
     t_wall0 = time.perf_counter()
-    state = {"k": 0}
+    state = {"k": 0, "err": None,   # the errors are measured on the world's plant
+             "R": np.zeros((3, 3))}
 
     def after_tick(core, world, t_s, out) -> bool:
         if script.state != "flying":
@@ -416,13 +501,19 @@ def _run_realistic(cfg, params, traj, n_ticks, dt):
         k = state["k"]
         if k >= n_ticks:
             return True
+        plant = world.plant
+        err = state["err"]
+        if err is None:
+            err = state["err"] = _Errors(cfg, n_ticks, dt, plant)
         st = core.stack
         c = st.out.control
         state["k"] = k + 1
         if show and k % 500 == 0:
             _progress(k / n_ticks, t_wall0)
-        return not err.add(t_s - t_launch, world.plant, core.ref, world.plant.R_WB,
-                           st.out.alpha_des_rad, c.H, c.saturation)
+        R = state["R"]
+        plant.rotation_into(R)
+        return not err.add(t_s - t_launch, plant.y, R, core.ref, st.out.alpha_des_rad, c.H,
+                           c.saturation)
 
     res = run_lockstep(lcfg, params, script=script, after_tick=after_tick,
                        until_s=t_launch + traj.duration_s + 0.01)
@@ -431,6 +522,9 @@ def _run_realistic(cfg, params, traj, n_ticks, dt):
         sys.stderr.write("\n")
     core = res.core
     st = core.stack
+    err = state["err"]
+    if err is None:
+        raise RuntimeError("the simulated flight never left the rails")
     summary = {
         "H_final": float(st.controller.H()),
         "saturation_counters": vars(st.controller.counters).copy(),

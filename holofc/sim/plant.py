@@ -167,7 +167,19 @@ class Plant:
 
     @property
     def R_WB(self) -> np.ndarray:
-        return quat_to_R(self.y[IDX.q])
+        """R_WB of the state's quaternion: a new array (so3.quat_to_R, compiled when built)."""
+        if self._native is None:
+            return quat_to_R(self.y[IDX.q])
+        R = np.empty((3, 3))
+        self._native.rotation(self.y, R)
+        return R
+
+    def rotation_into(self, R_out: np.ndarray) -> None:
+        """R_WB into the 3x3 float64 array R_out (no allocation when compiled)."""
+        if self._native is None:
+            R_out[:] = quat_to_R(self.y[IDX.q])
+        else:
+            self._native.rotation(self.y, R_out)
 
     @property
     def q_WB(self) -> np.ndarray:
@@ -206,6 +218,9 @@ class Plant:
     # -- inputs ----------------------------------------------------------------------------
     def set_ideal_inputs(self, w_dot, w_alpha) -> None:
         """Ideal actuators: tilt rate w_alpha and spin-square rate w_dot for the next step."""
+        if self._native is not None:  # the same, compiled: one call
+            self._native.ideal_inputs(self.y, self.w_alpha, self.w_dot, w_alpha, w_dot)
+            return
         new = np.asarray(w_alpha, dtype=float)
         self._apply_tilt_rate_jump(new - self.w_alpha)
         self.w_alpha[:] = new
