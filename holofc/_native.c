@@ -686,6 +686,13 @@ static PyObject *Body_step(BodyObject *self, PyObject *const *args, Py_ssize_t n
         y[8] *= nq;
         y[9] *= nq;
     }
+    if (realistic && self->end_stops) /* Plant._clamp_end_stops (np.clip: NaN stays) */
+        for (int i = 0; i < n; i++) {
+            if (y[13 + i] < self->alpha_min)
+                y[13 + i] = self->alpha_min;
+            else if (y[13 + i] > self->alpha_max)
+                y[13 + i] = self->alpha_max;
+        }
     memcpy(yb, y, (size_t)N * sizeof(double));
     Py_RETURN_NONE;
 }
@@ -737,7 +744,8 @@ static PyMethodDef Body_methods[] = {
     {"ideal_inputs", (PyCFunction)(void (*)(void))Body_ideal_inputs, METH_FASTCALL,
      "ideal_inputs(y, w_alpha_held, w_dot_held, w_alpha, w_dot): Plant.set_ideal_inputs."},
     {"step", (PyCFunction)(void (*)(void))Body_step, METH_FASTCALL,
-     "step(y, u, v, h, substeps, realistic): RK4 in place on y (Plant.step)."},
+     "step(y, u, v, h, substeps, realistic): RK4 in place on y, then (realistic) the tilts "
+     "clamped to the end stops (Plant.step)."},
     {NULL, NULL, 0, NULL},
 };
 

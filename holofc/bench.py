@@ -23,7 +23,7 @@ from holofc.sim.plant import Plant
 
 __all__ = ["run_bench"]
 
-SIM_COUNT_S = 2.0   # simulated seconds of each offline eight counted under callgrind
+SIM_COUNT_S = (0.5, 2.0)   # simulated seconds of the offline eights counted (callgrind)
 
 
 def _pct(ns: np.ndarray) -> dict:
@@ -92,11 +92,14 @@ def _ticks(native: bool, duration_s: float, sample: int, instructions: bool) -> 
                               instructions=instructions)
     out = {"tick_memory": r["tick_memory"]}
     if instructions:
-        # the offline simulator's eight, everything inside run_sim counted (2 s of it)
-        out["sim_instructions_per_sim_s"] = {
-            f"{mode}_eight": tickcount.count_sim_instructions(
-                mode, SIM_COUNT_S, native=native)["per_sim_second"]
-            for mode in ("ideal", "realistic")}
+        # the offline simulator's eight, everything inside run_sim counted, 0.5 s and 2 s
+        # of it: the steady state (what each simulated second adds) and the set-up
+        out["sim_instructions"] = {}
+        for mode in ("ideal", "realistic"):
+            c = tickcount.count_sim(mode, SIM_COUNT_S, native=native)
+            out["sim_instructions"][f"{mode}_eight"] = {
+                "per_sim_second": c["per_sim_second"], "per_step": c["per_step"],
+                "setup": c["setup"], "durations_s": c["durations_s"]}
     if "tick_instructions" in r:
         ti = r["tick_instructions"]
         out["tick_instructions"] = dict(ti["flying"], ticks=ti["flying_ticks"],

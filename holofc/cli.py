@@ -617,10 +617,12 @@ def cmd_bench(args, params) -> int:
             print(f"  core tick        mean {ti['mean'] / 1e3:.1f}k  p50 {ti['p50'] / 1e3:.1f}k  "
                   f"p99 {ti['p99'] / 1e3:.1f}k instructions ({ti['ticks']} FLYING ticks, "
                   f"{ti['sampled']} on their own)")
-        si = r.get("sim_instructions_per_sim_s")
+        si = r.get("sim_instructions")
         if si:
-            print(f"  offline sim      ideal eight {si['ideal_eight'] / 1e6:.1f}M, realistic "
-                  f"eight {si['realistic_eight'] / 1e6:.1f}M instructions per simulated s")
+            i, k = si["ideal_eight"], si["realistic_eight"]
+            print(f"  offline sim      ideal eight {i['per_sim_second'] / 1e6:.1f}M, realistic "
+                  f"eight {k['per_sim_second'] / 1e6:.1f}M instructions per simulated s "
+                  f"(steady; set-up {i['setup'] / 1e6:.0f}M and {k['setup'] / 1e6:.0f}M)")
         tm = r.get("tick_memory")
         if tm:
             print(f"  core tick        {tm['alloc_blocks_per_tick']['mean']:.1f} blocks "

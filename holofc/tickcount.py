@@ -32,6 +32,8 @@ environment counts the numpy paths. From the command line:
 
   python -m holofc.tickcount [DURATION_S]                     count_ticks, JSON
   python -m holofc.tickcount --sections [DURATION_S [NAMES]]  count_sections, a table
+  python -m holofc.tickcount --sim MODE [DURATION_S [NAMES]]  count_sim: the offline
+                 simulator's eight, steady state, set-up and per-step sections
 """
 
 from __future__ import annotations
@@ -391,7 +393,33 @@ def count_sections(sections=SECTIONS, duration_s: float | None = 8.0, seed: int 
 
 
 # -- the offline simulator ------------------------------------------------------------
-def _child_sim(mode: str, duration_s: float, out_prefix: str) -> dict:
+#: the offline simulator's parts per step (count_sim): module:Class.method, called once a
+#: 2 ms step (the errors once a flying tick)
+SIM_SECTIONS = ("holofc.sim.world:EmulatedWorld.sense",
+                "holofc.sim.world:EmulatedWorld.actuate",
+                "holofc.daemon.core:FlightCore.step",
+                "holofc.sim.closed_loop:_Errors.add",
+                "holofc.sim.lockstep:_TruthMonitor.after_tick",
+                "holofc.sim.lockstep:_TruthMonitor.after_step")
+
+
+def _sim_section_target(spec: str):
+    import importlib
+
+    mod_name, sep, attr = spec.partition(":")
+    cls_name, dot, meth = attr.partition(".")
+    if not (sep and dot and mod_name and cls_name and meth):
+        raise ValueError(f"section {spec!r}: must be module:Class.method")
+    try:
+        cls = getattr(importlib.import_module(mod_name), cls_name)
+    except (ImportError, AttributeError) as exc:
+        raise ValueError(f"section {spec!r}: {exc}") from None
+    if not callable(getattr(cls, meth, None)):
+        raise ValueError(f"section {spec!r}: {cls_name} has no method {meth!r}")
+    return cls, meth
+
+
+def _child_sim(mode: str, duration_s: float, out_prefix: str, section: str = "") -> dict:
     from holofc import _probe
     from holofc import native as native_sel
     from holofc.sim.closed_loop import SimConfig, run_sim
@@ -401,21 +429,39 @@ def _child_sim(mode: str, duration_s: float, out_prefix: str) -> dict:
     cfg = SimConfig(scenario="eight", mode=mode, duration_s=duration_s)
     import scipy.linalg  # noqa: F401  imported where first used: not counted as the sim's
     import scipy.optimize  # noqa: F401
-    _probe.cg_zero()
-    r = _probe.counted_call(run_sim, cfg)
+    calls = [0]
+    counted = _probe.counted_call
+    if section:
+        # collection on inside the section's method only (wrapped on its class)
+        cls, meth = _sim_section_target(section)
+        inner = getattr(cls, meth)
+
+        def measured(self, *args):
+            calls[0] += 1
+            return counted(inner, self, *args)
+
+        setattr(cls, meth, measured)
+        _probe.cg_zero()
+        r = run_sim(cfg)
+    else:
+        _probe.cg_zero()
+        r = counted(run_sim, cfg)
     _probe.cg_dump("sim")
     ir = _dump_total(f"{out_prefix}.{os.getpid()}.1")
     sim_s = r.summary["realtime_factor"] * r.summary["wall_time_s"]   # the ticks flown
-    return {"mode": mode, "instructions": ir, "sim_s": sim_s,
-            "native": native_sel.native_enabled()}
+    return {"mode": mode, "instructions": ir, "sim_s": sim_s, "section": section,
+            "calls": calls[0], "native": native_sel.native_enabled()}
 
 
 def count_sim_instructions(mode: str, duration_s: float = 5.0, *, native: bool = True,
-                           valgrind: str = "valgrind") -> dict:
-    """Instructions per simulated second of the offline simulator's eight (run_sim,
-    set-up included: everything inside the call), counted under callgrind."""
+                           section: str = "", valgrind: str = "valgrind") -> dict:
+    """Instructions of the offline simulator's eight (run_sim, set-up included:
+    everything inside the call; or inside `section`, a SIM_SECTIONS entry, only),
+    counted under callgrind, and per simulated second."""
     if not have_valgrind():
         raise RuntimeError("needs valgrind and holofc._probe with callgrind's requests")
+    if section:
+        _sim_section_target(section)
     _precompile()
     with tempfile.TemporaryDirectory(prefix="holofc-cg-") as d:
         prefix = str(Path(d) / "cg")
@@ -424,13 +470,48 @@ def count_sim_instructions(mode: str, duration_s: float = 5.0, *, native: bool =
         cmd = [valgrind, "--tool=callgrind", "--collect-atstart=no",
                f"--callgrind-out-file={prefix}.%p", "--dump-line=no", "--dump-instr=no",
                sys.executable, "-m", "holofc.tickcount", "--sim", mode, str(duration_s),
-               prefix, result]
+               prefix, result, section]
         p = subprocess.run(cmd, env=env, capture_output=True, text=True)
         if p.returncode != 0 or not Path(result).exists():
             raise RuntimeError(f"callgrind run failed ({p.returncode}): {p.stderr[-2000:]}")
         r = json.loads(Path(result).read_text())
     r["per_sim_second"] = r["instructions"] / r["sim_s"]
     return r
+
+
+def count_sim(mode: str, durations_s: tuple[float, float] = (0.5, 2.0), *,
+              sections=(), native: bool = True, workers: int | None = None) -> dict:
+    """The simulator's steady state and set-up, from two runs of different length: the
+    instructions per simulated second of the longer minus the shorter (what a longer run
+    adds), and the set-up they leave (construction, imports made inside, the run-up on
+    the rails before t = 0). The same for each section (SIM_SECTIONS entries), per
+    simulated second and per 2 ms step. Children run in parallel."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    t1, t2 = durations_s
+    if not (0 < t1 < t2):
+        raise ValueError(f"durations {durations_s!r}: need 0 < short < long")
+    for sec in sections:
+        _sim_section_target(sec)
+    jobs = [(sec, t) for sec in ("", *sections) for t in (t1, t2)]
+    with ThreadPoolExecutor(max_workers=workers or os.cpu_count() or 1) as ex:
+        runs = list(ex.map(lambda j: count_sim_instructions(mode, j[1], native=native,
+                                                            section=j[0]), jobs))
+    from holofc.params import Params
+
+    steps_per_s = Params().rates.control_hz      # the world's 2 ms steps
+    out: dict = {"mode": mode, "durations_s": [t1, t2], "native": native, "sections": {}}
+    for k, sec in enumerate(("", *sections)):
+        a, b = runs[2 * k], runs[2 * k + 1]
+        steady = (b["instructions"] - a["instructions"]) / (b["sim_s"] - a["sim_s"])
+        fig = {"per_sim_second": steady, "per_step": steady / steps_per_s,
+               "setup": a["instructions"] - steady * a["sim_s"],
+               "instructions": [a["instructions"], b["instructions"]]}
+        if sec:
+            out["sections"][sec] = fig
+        else:
+            out.update(fig)
+    return out
 
 
 # -- allocations and collections (native, no valgrind) ---------------------------------
@@ -576,7 +657,8 @@ def _check_sections(names) -> None:
 
 
 def _main(argv: list[str]) -> int:
-    """python -m holofc.tickcount [DURATION_S] | --sections [DURATION_S [NAMES]]"""
+    """python -m holofc.tickcount [DURATION_S] | --sections [DURATION_S [NAMES]] |
+    --sim MODE [DURATION_S [NAMES]]"""
     import argparse
     import math
 
@@ -593,12 +675,36 @@ def _main(argv: list[str]) -> int:
                                  description="the flight core's tick, counted (module doc)")
     ap.add_argument("--sections", action="store_true",
                     help="instructions per FLYING tick inside named parts of the core")
+    ap.add_argument("--sim", choices=("ideal", "realistic"),
+                    help="the offline simulator's eight instead: instructions per simulated "
+                         "second, steady state and set-up, and per step inside NAMES "
+                         f"(module:Class.method; default: {','.join(SIM_SECTIONS)})")
     ap.add_argument("duration_s", nargs="?", type=seconds,
                     help="seconds of the eight (default: the demo's whole eight; "
                          "with --sections 8)")
     ap.add_argument("names", nargs="?", help="with --sections: comma-separated paths from "
                     f"the core (default: {','.join(SECTIONS)})")
     a = ap.parse_args(argv)
+    if a.sim is not None:
+        if a.sections:
+            ap.error("--sim and --sections: one at a time")
+        t2 = 2.0 if a.duration_s is None else a.duration_s
+        names = SIM_SECTIONS if a.names is None else [n.strip() for n in a.names.split(",")]
+        try:
+            for n in names:
+                _sim_section_target(n)
+            if t2 <= 0.5:
+                raise ValueError(f"duration {t2:g} s: the steady state is the difference "
+                                 "from a 0.5 s run, so more than 0.5 s")
+        except ValueError as exc:
+            ap.error(str(exc))
+        r = count_sim(a.sim, (0.5, t2), sections=names)
+        print(f"offline {a.sim} eight, 0.5 s and {t2:g} s: {r['per_sim_second'] / 1e6:.1f}M "
+              f"instructions per simulated second ({r['per_step'] / 1e3:.1f}k per 2 ms step), "
+              f"set-up {r['setup'] / 1e6:.0f}M")
+        for name, v in r["sections"].items():
+            print(f"  {name:48s} {v['per_step'] / 1e3:8.1f}k /step")
+        return 0
     if not a.sections:
         if a.names is not None:
             ap.error("NAMES only with --sections")
@@ -630,8 +736,8 @@ if __name__ == "__main__":
     elif len(sys.argv) == 6 and sys.argv[1] == "--section":
         r = _child_section(sys.argv[2], sys.argv[3], sys.argv[4])
         Path(sys.argv[5]).write_text(json.dumps(r))
-    elif len(sys.argv) == 6 and sys.argv[1] == "--sim":
-        r = _child_sim(sys.argv[2], float(sys.argv[3]), sys.argv[4])
+    elif len(sys.argv) == 7 and sys.argv[1] == "--sim":
+        r = _child_sim(sys.argv[2], float(sys.argv[3]), sys.argv[4], sys.argv[6])
         Path(sys.argv[5]).write_text(json.dumps(r))
     else:
         sys.exit(_main(sys.argv[1:]))

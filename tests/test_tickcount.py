@@ -100,9 +100,35 @@ def test_retained_memory_sees_a_leak_in_the_core(monkeypatch):
     (["--sections", "-1"], "must be a positive number of seconds"),
     (["--sections", "3", "nope.step"], "FlightCore has no 'nope'"),
     (["2", "step"], "NAMES only with --sections"),
+    (["--sim", "ideal", "0.5"], "more than 0.5 s"),
+    (["--sim", "ideal", "2", "holofc.sim.plant:Plant.nope"], "Plant has no method 'nope'"),
+    (["--sim", "ideal", "2", "holofc.sim.plant.Plant.step"], "must be module:Class.method"),
+    (["--sim", "ideal", "--sections"], "one at a time"),
+    (["--sim", "sideways"], "invalid choice: 'sideways'"),
 ])
 def test_command_line_refuses_bad_arguments_clearly(argv, says, capsys):
     with pytest.raises(SystemExit) as e:
         tickcount._main(argv)
     assert e.value.code == 2
     assert says in capsys.readouterr().err
+
+
+@pytest.mark.skipif(not tickcount.have_valgrind(), reason="needs valgrind")
+def test_simulator_count_splits_steady_state_and_set_up():
+    """count_sim on a short ideal eight: what a longer run adds per simulated second and
+    the set-up both runs share."""
+    r = tickcount.count_sim("ideal", (0.1, 0.3))
+    assert 1e4 < r["per_step"] < 1e6 and r["setup"] > 0, r
+    assert r["instructions"][0] < r["instructions"][1]
+    assert r["per_sim_second"] == pytest.approx(500 * r["per_step"])
+    assert r["setup"] == pytest.approx(r["instructions"][0] - 0.1 * r["per_sim_second"],
+                                       rel=0.02)
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not tickcount.have_valgrind(), reason="needs valgrind")
+def test_simulator_section_is_counted_inside_the_total():
+    sec = "holofc.sim.plant:Plant.step"
+    r = tickcount.count_sim("ideal", (0.1, 0.3), sections=[sec])
+    total, part = r["per_step"], r["sections"][sec]["per_step"]
+    assert 1e3 < part < total < 1e6, r

@@ -110,9 +110,15 @@ def R_to_quat(R: np.ndarray) -> np.ndarray:
     return q if q[0] >= 0 else -q
 
 
-def rpy_from_R(R: np.ndarray) -> tuple[float, float, float]:
-    """Roll, pitch, yaw with R = R_Z(yaw) R_Y(pitch) R_X(roll)."""
-    return rpy_from_rows(np.asarray(R, dtype=float).tolist())
+def rpy_from_R(R: np.ndarray):
+    """Roll, pitch, yaw with R = R_Z(yaw) R_Y(pitch) R_X(roll); of a stack of
+    rotations (n x 3 x 3), an n x 3 array (the simulator's recorded traces)."""
+    R = np.asarray(R, dtype=float)
+    if R.ndim == 3:   # rpy_from_rows' steps on arrays
+        pitch = np.arcsin(np.clip(-R[:, 2, 0], -1.0, 1.0))
+        return np.stack((np.arctan2(R[:, 2, 1], R[:, 2, 2]), pitch,
+                         np.arctan2(R[:, 1, 0], R[:, 0, 0])), axis=1)
+    return rpy_from_rows(R.tolist())
 
 
 def rpy_from_rows(R: list[list[float]]) -> tuple[float, float, float]:

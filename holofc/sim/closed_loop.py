@@ -160,7 +160,7 @@ class _Errors:
     not the errors. A run that diverged is therefore stopped at the end of its block (at
     most BLOCK - 1 ticks late); its statistics stop exactly at the tick it diverged."""
 
-    BLOCK = 100
+    BLOCK = 250
 
     def __init__(self, cfg: SimConfig, n_ticks: int, dt: float, plant):
         self.cfg = cfg
@@ -283,24 +283,24 @@ class _Errors:
         if last.any():
             self.spin_sum += float(np.sum(np.mean(np.abs(y[:n_keep, 17:21][last]), axis=1)))
             self.spin_n += int(np.count_nonzero(last))
-        for j in np.flatnonzero(ks % self.cfg.record_every == 0).tolist():
-            row = self.data[self.n_rec]
-            yj = y[j]
-            row[0] = t[j]
-            row[1:4] = pW[j]
-            row[4:7] = pd[j]
-            row[7:10] = e_p[j]
-            row[10:13] = e_R[j]
-            row[13:16] = rpy_from_R(R[j])
-            row[16:19] = rpy_from_R(Rd[j])
-            row[19:23] = yj[13:17]
-            row[23:27] = ad[j]
-            row[27:31] = yj[17:21]
-            row[31] = H[j, 0]
-            w_true = yj[17:21] * np.abs(yj[17:21])
-            row[32] = math.hypot(*w_true.tolist())
-            row[33] = sat[j]
-            self.n_rec += 1
+        js = np.flatnonzero(ks % self.cfg.record_every == 0)
+        if js.size:
+            rows = self.data[self.n_rec:self.n_rec + js.size]
+            yj = y[js]
+            rows[:, 0] = t[js]
+            rows[:, 1:4] = pW[js]
+            rows[:, 4:7] = pd[js]
+            rows[:, 7:10] = e_p[js]
+            rows[:, 10:13] = e_R[js]
+            rows[:, 13:16] = rpy_from_R(R[js])
+            rows[:, 16:19] = rpy_from_R(Rd[js])
+            rows[:, 19:23] = yj[:, 13:17]
+            rows[:, 23:27] = ad[js]
+            rows[:, 27:31] = yj[:, 17:21]
+            rows[:, 31] = H[js, 0]
+            rows[:, 32] = np.hypot.reduce(yj[:, 17:21] * np.abs(yj[:, 17:21]), axis=1)
+            rows[:, 33] = sat[js]
+            self.n_rec += js.size
         self.n_err += n_keep
         self.k += n_keep
         if n_keep < n:
@@ -435,11 +435,11 @@ class LaunchScript:
             self.arm_refusals.append(obj.get("reason", ""))
 
     def poll(self, t_s: float, core):
+        if self.state != "rails":   # every tick of the flight: nothing more to do
+            return None
         from holofc.daemon.core import Request
         from holofc.protocol.messages import UcState
 
-        if self.state != "rails":
-            return None
         if not self._armed:
             if t_s >= self.t_arm_s and not self._asked:
                 self._asked = True

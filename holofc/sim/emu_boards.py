@@ -48,6 +48,7 @@ _COUNTERS = ("ok", "crc_errors", "resyncs", "garbage_bytes", "lost", "duplicates
              "oversize", "bad_length", "version_mismatch", "unknown_type", "bad_payload")
 
 _LIB: ctypes.CDLL | None = None
+_UC_STATES = {int(s): s for s in UcState}
 
 
 def _lib() -> ctypes.CDLL:
@@ -123,20 +124,24 @@ class UcBoard:
         self._s = ctypes.create_string_buffer(lib.uc_py_size())
         lib.uc_py_init(self._s, reset_cause & RESET_MASK, now_ms & _U32, cmd_timeout_ms)
         self._now_ms = now_ms
-        self._tx = (ctypes.c_uint8 * 4096)()
+        self._tx = (ctypes.c_uint8 * 4096)()     # (the 4096 passed to uc_py_step)
         self._tx_len = ctypes.c_size_t()
         self._flags = ctypes.c_uint8()
         self._motor = (ctypes.c_uint8 * 4)()
         self._alpha = (ctypes.c_uint16 * 4)()
         self._view = (ctypes.c_uint32 * 32)()
+        # bound once: ctypes' byref and attribute lookups cost more than the C they call
+        self._step_c, self._view_c = lib.uc_py_step, lib.uc_py_view
+        self._flags_ref, self._tx_len_ref = ctypes.byref(self._flags), ctypes.byref(self._tx_len)
         self.decoder = _DecoderView()
         self.tilt_code: tuple[int, ...] | None = None  # None: no TILT_CMD since reset
         self._read_view()
 
-    def _read_view(self) -> None:
+    def _read_view(self, decoder: bool = True) -> None:
+        """The C state's fields as attributes; the decoder's only when it read bytes."""
         v = self._view
-        _lib().uc_py_view(self._s, v, len(v))
-        self.state = UcState(v[0])
+        self._view_c(self._s, v, 32)
+        self.state = _UC_STATES.get(v[0]) or UcState(v[0])
         self.reset_cause = v[1]
         self.timeouts = v[2]
         self.last_rx_seq = v[3]
@@ -146,6 +151,8 @@ class UcBoard:
         self.last_cmd_ms = self._now_ms - ((self._now_ms - v[6]) & _U32)
         self.i2c_errors = v[7]
         self.spin_code = (v[8], v[9], v[10], v[11])
+        if not decoder:
+            return
         d = self.decoder
         for k, name in enumerate(_COUNTERS):
             setattr(d.counters, name, v[12 + k])
@@ -154,15 +161,15 @@ class UcBoard:
 
     def step(self, now_ms: int, rx: bytes | bytearray = b"") -> UcOutput:
         """Advance to now_ms and consume rx (uc_step, UC_RX_CHUNK bytes at a time)."""
-        lib = _lib()
         out = UcOutput()
         self._now_ms = now_ms
         data = bytes(rx)
         off = 0
+        step = self._step_c
         while True:
-            used = lib.uc_py_step(self._s, now_ms & _U32, data[off:], len(data) - off,
-                                  ctypes.byref(self._flags), self._motor, self._alpha,
-                                  self._tx, len(self._tx), ctypes.byref(self._tx_len))
+            used = step(self._s, now_ms & _U32, data[off:] if off else data, len(data) - off,
+                        self._flags_ref, self._motor, self._alpha, self._tx, 4096,
+                        self._tx_len_ref)
             off += used
             flags = self._flags.value
             if flags & _WROTE_MOTORS:
@@ -181,7 +188,7 @@ class UcBoard:
             if off >= len(data):
                 break
         out.motor_code = tuple(self._motor)
-        self._read_view()
+        self._read_view(decoder=bool(data))
         return out
 
     def status(self) -> UcStatus:

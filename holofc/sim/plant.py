@@ -306,9 +306,8 @@ class Plant:
         if self._use_reference:
             self.step_reference(dt, substeps)
             return
-        if self.realistic:
+        if self.realistic:   # the end stops' clamp included
             self._native.step(self.y, self.servo_u, self.motor_cmd, dt, substeps, True)
-            self._clamp_end_stops()
         else:
             self._native.step(self.y, self.w_alpha, self.w_dot, dt, substeps, False)
         self._ground_contact(dt)
