@@ -6,7 +6,8 @@ right-hand side and RK4 step (model/dynamics.py, sim/plant.py), Decoupling's A, 
 (control/tracking.py), the tilt servos' Smith predictor with its PID, rate-limited
 model and Butterworth (SmithPredictor, control/servo.py), the flight stack's whole
 step around them (FlightStack.step, control/stack.py) and the mission's reference
-(Mission.sample, control/mission.py) -- and is pinned to their
+(Mission.sample, control/mission.py), and the simulator's per-tick record (Rows,
+sim/closed_loop.py) -- and is pinned to their
 Python definitions (numpy; for the Smith predictor and the law's output side, floats)
 by tests/test_native.py. The Python definitions are the readable form and run where the
 module was not built (slower). Objects consult `native` when they are constructed.
