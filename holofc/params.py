@@ -11,6 +11,7 @@ and the bound.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import tomllib
 import typing
@@ -97,6 +98,13 @@ def _check_scalar(key: str, value: Any, tp: Any, meta: dict) -> Any:
     return value
 
 
+@functools.cache
+def _type_hints(cls: type) -> dict:
+    """The fields' types, evaluated once per class: typing.get_type_hints compiles each
+    string annotation again on every call (a Params() was ~1 ms of it)."""
+    return typing.get_type_hints(cls)
+
+
 class Section:
     """Base of every parameter set: validates its fields when built.
 
@@ -107,7 +115,7 @@ class Section:
     SECTION = ""
 
     def __post_init__(self) -> None:
-        hints = typing.get_type_hints(type(self))
+        hints = _type_hints(type(self))
         for f in dataclasses.fields(self):
             if not f.metadata:
                 continue

@@ -50,6 +50,8 @@ from holofc.sim.emu_faults import FaultPlan
 from holofc.sim.fw_world import BOARDS, make_world
 from holofc.sim.world import STEP_NS, EmulatedWorld
 
+_ARMED = UcState.ARMED   # bound once: an IntEnum member's lookup goes through EnumType
+
 __all__ = ["Transport", "CoreFaults", "LockstepConfig", "LockstepResult", "run_lockstep",
            "GroundScript", "OUTCOMES", "lockstep_daemon_config"]
 
@@ -714,24 +716,22 @@ class _TruthMonitor:
     def after_step(self, t_ns: int) -> None:
         w = self.world
         pl = w.plant
-        z = float(pl.y[2])
+        y = pl.y.tolist()       # floats: one call where each y[i] read costs about as much
+        z = y[2]
         h = z - (self.ground_z if self.ground_z is not None else 0.0)
         if h > 0.05:
             self.airborne = True
         self.max_height = max(self.max_height, h)
-        motors_on = w.uc.state == UcState.ARMED and any(w.uc.spin_code)
+        motors_on = w.uc.state == _ARMED and any(w.uc.spin_code)
         if self.airborne and self.stop is None and not motors_on:
-            v = pl.y[3:6]
-            self.stop = (t_ns * 1e-9, h, float(math.sqrt(float(v @ v))))
+            self.stop = (t_ns * 1e-9, h, math.sqrt(y[3] * y[3] + y[4] * y[4] + y[5] * y[5]))
         if self.ground_z is not None:
             if pl.on_ground and not self._prev_ground:  # touched down in this step
                 self.touchdowns.append((t_ns * 1e-9, -self._prev_vz, self._prev_tilt))
             self._prev_ground = pl.on_ground
-        y = pl.y
-        self._prev_vz = float(y[5])
+        self._prev_vz = y[5]
         # tilt: the angle between Z_B and Z_W, cos = R_33 = 1 - 2 (qx^2 + qy^2)
-        self._prev_tilt = math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * float(y[7] * y[7]
-                                                                         + y[8] * y[8]))))
+        self._prev_tilt = math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (y[7] * y[7] + y[8] * y[8]))))
 
 
 def _judge(cfg, core, world, script, mon, sim_s, event_list, until_s) -> LockstepResult:
