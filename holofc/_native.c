@@ -2144,8 +2144,7 @@ typedef struct {
     Py_buffer ab[SA_N], sb[SO_N];     /* held for the object's life */
     void *a[SA_N], *so[SO_N];
     int n_ab, n_sb;                   /* how many of ab, sb are held */
-    PyObject *ref_obj[SR_N];          /* the Reference's arrays bound (NULL: copied) */
-    Py_buffer rb[SR_N];
+    HeldBuf ref_held[SR_N];           /* the Reference's arrays, held (see HeldBuf) */
     const double *rp[SR_N];
     double rcopy[SR_N][9];            /* a Reference array that is not a float64 buffer */
     PyObject *ref_str[SR_N], *est_str[SE_N], *str_H, *str_sat;
@@ -2158,12 +2157,7 @@ static void stack_release(StackObject *self)
     for (int k = 0; k < self->n_sb; k++)
         PyBuffer_Release(&self->sb[k]);
     self->n_ab = self->n_sb = 0;
-    for (int k = 0; k < SR_N; k++) {
-        if (self->ref_obj[k]) {
-            PyBuffer_Release(&self->rb[k]);
-            Py_CLEAR(self->ref_obj[k]);
-        }
-    }
+    held_release_all(self->ref_held, SR_N);
 }
 
 static void Stack_dealloc(StackObject *self)
@@ -2344,33 +2338,16 @@ static int stack_ref(StackObject *self, PyObject *ref)
         PyObject *o = PyObject_GetAttr(ref, self->ref_str[k]);
         if (!o)
             return -1;
-        if (o != self->ref_obj[k]) {
-            Py_ssize_t len = k == 4 ? 9 : 3;
-            if (self->ref_obj[k]) {
-                PyBuffer_Release(&self->rb[k]);
-                Py_CLEAR(self->ref_obj[k]);
+        Py_ssize_t len = k == 4 ? 9 : 3;
+        const double *p = held_get(&self->ref_held[k], o, len, 'r', stack_ref_names[k]);
+        if (!p) { /* not a float64 array: copied every step */
+            if (read_doubles(o, self->rcopy[k], len, stack_ref_names[k]) < 0) {
+                Py_DECREF(o);
+                return -1;
             }
-            Py_buffer *v = &self->rb[k];
-            if (PyObject_CheckBuffer(o) &&
-                PyObject_GetBuffer(o, v, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) == 0) {
-                if (is_f64(v) && v->len >= len * (Py_ssize_t)sizeof(double)) {
-                    self->ref_obj[k] = o; /* the buffer's reference keeps o; this one too */
-                    Py_INCREF(o);
-                    self->rp[k] = v->buf;
-                } else {
-                    PyBuffer_Release(v);
-                }
-            } else {
-                PyErr_Clear();
-            }
-            if (!self->ref_obj[k]) { /* not a float64 array: copied every step */
-                if (read_doubles(o, self->rcopy[k], len, stack_ref_names[k]) < 0) {
-                    Py_DECREF(o);
-                    return -1;
-                }
-                self->rp[k] = self->rcopy[k];
-            }
+            p = self->rcopy[k];
         }
+        self->rp[k] = p;
         Py_DECREF(o);
     }
     return 0;
@@ -2814,20 +2791,14 @@ typedef struct {
     int nseg;
     MissionSeg *seg;
     PyObject **names;
-    PyObject *ref_obj[SR_N];      /* the Reference's arrays bound */
-    Py_buffer rb[SR_N];
+    HeldBuf held[SR_N];           /* the Reference's arrays, held (see HeldBuf) */
     double *rp[SR_N];
     PyObject *ref_str[SR_N];
 } MissionObject;
 
 static void mission_unbind(MissionObject *self)
 {
-    for (int k = 0; k < SR_N; k++) {
-        if (self->ref_obj[k]) {
-            PyBuffer_Release(&self->rb[k]);
-            Py_CLEAR(self->ref_obj[k]);
-        }
-    }
+    held_release_all(self->held, SR_N);
 }
 
 static void Mission_dealloc(MissionObject *self)
@@ -3095,21 +3066,11 @@ static PyObject *Mission_sample(MissionObject *self, PyObject *const *args, Py_s
         PyObject *o = PyObject_GetAttr(args[1], self->ref_str[k]);
         if (!o)
             return NULL;
-        if (o != self->ref_obj[k]) {
-            if (self->ref_obj[k]) {
-                PyBuffer_Release(&self->rb[k]);
-                Py_CLEAR(self->ref_obj[k]);
-            }
-            double *d = get_out(o, &self->rb[k], k == 4 ? 9 : 3, stack_ref_names[k]);
-            if (!d) {
-                Py_DECREF(o);
-                return NULL;
-            }
-            self->rp[k] = d;
-            self->ref_obj[k] = o;
-            Py_INCREF(o);
-        }
+        double *d = held_get(&self->held[k], o, k == 4 ? 9 : 3, 'w', stack_ref_names[k]);
         Py_DECREF(o);
+        if (!d)
+            return NULL;
+        self->rp[k] = d;
     }
     int i = self->nseg - 1;
     while (i > 0 && t < self->seg[i].start)
