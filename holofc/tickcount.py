@@ -42,6 +42,7 @@ import gc
 import json
 import os
 import pickle
+import platform
 import shutil
 import subprocess
 import sys
@@ -460,6 +461,12 @@ def count_sim_instructions(mode: str, duration_s: float = 5.0, *, native: bool =
     counted under callgrind, and per simulated second."""
     if not have_valgrind():
         raise RuntimeError("needs valgrind and holofc._probe with callgrind's requests")
+    if platform.machine() in ("i386", "i486", "i586", "i686"):
+        # valgrind runs x87 long doubles at double precision, and scipy.special's import
+        # (run_sim needs it: propeller.hover_w) aborts in boost's erfc_inv<long double>
+        raise RuntimeError("the simulator cannot be counted on i386: under valgrind "
+                           "scipy.special's import aborts (x87 long double at double "
+                           "precision); count it on x86-64")
     if section:
         _sim_section_target(section)
     _precompile()

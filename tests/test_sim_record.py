@@ -63,7 +63,7 @@ class _Reference:
         if np.abs(eR).max() > cl.UNSTABLE_E_R_RAD:
             self.fail(t, f"|e_R| > {cl.UNSTABLE_E_R_RAD:g} rad")
         self.eP.append(en)
-        self.eR_max = [max(a, abs(float(b))) for a, b in zip(self.eR_max, eR)]
+        self.eR_max = [max(a, abs(float(b))) for a, b in zip(self.eR_max, eR, strict=True)]
         if self.k >= self.last_from:
             self.spin.append(float(np.mean(np.abs(y[17:21]))))
         if self.k % self.cfg.record_every == 0:

@@ -6,6 +6,7 @@ flight replayed gives the same uC bytes, callgrind's count of a known loop.
 """
 
 import pickle
+import platform
 
 import pytest
 
@@ -113,7 +114,16 @@ def test_command_line_refuses_bad_arguments_clearly(argv, says, capsys):
     assert says in capsys.readouterr().err
 
 
-@pytest.mark.skipif(not tickcount.have_valgrind(), reason="needs valgrind")
+# valgrind runs x87 long doubles at double precision; on i386 scipy.special's import then
+# aborts (boost's erfc_inv<long double> overflows at its table's set-up), and run_sim
+# imports it (propeller.hover_w's brentq): the simulator cannot be counted there
+_X87_ONLY = platform.machine() in ("i386", "i486", "i586", "i686")
+needs_sim_count = pytest.mark.skipif(not tickcount.have_valgrind() or _X87_ONLY,
+                                     reason="needs valgrind, and scipy under valgrind "
+                                            "(not on i386: its x87 emulation aborts it)")
+
+
+@needs_sim_count
 def test_simulator_count_splits_steady_state_and_set_up():
     """count_sim on a short ideal eight: what a longer run adds per simulated second and
     the set-up both runs share."""
@@ -126,7 +136,7 @@ def test_simulator_count_splits_steady_state_and_set_up():
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not tickcount.have_valgrind(), reason="needs valgrind")
+@needs_sim_count
 def test_simulator_section_is_counted_inside_the_total():
     sec = "holofc.sim.plant:Plant.step"
     r = tickcount.count_sim("ideal", (0.1, 0.3), sections=[sec])

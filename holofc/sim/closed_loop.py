@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from holofc import native as native_sel
 from holofc.control.mission import AsIs, Mission
 from holofc.control.tracking import ControllerInput, Reference, TrackingController
 from holofc.control.trajectory import (
@@ -40,7 +41,6 @@ from holofc.control.trajectory import (
     rotate_sinusoid,
 )
 from holofc.model.so3 import rpy_from_R
-from holofc import native as native_sel
 from holofc.params import GAIN_PRESETS, Params
 from holofc.sim.plant import IDX, Plant
 
