@@ -533,16 +533,25 @@ def test_imu_reset_shows_reset_cause_and_sequence_restart(faulty):
 
 
 def test_mocap_dropout_is_a_gap_of_samples(faulty):
+    """The dropout is the one gap in the poses' capture times that their SEQ does not
+    explain. A suppressed pose is not published and takes no SEQ; one Zenoh dropped (the
+    publisher drops rather than block the tick, and a starved machine makes it drop runs
+    of them) is a SEQ skipped, 5 ms a pose (4 or 6 on the 2 ms tick)."""
     _, ground, s, start_ns, _ = faulty
     poses = [mocap.decode(p) for _, p in ground.mocap]
-    t = np.array([p.t_ns for p in poses])
+    t = np.array([p.t_ns for p in poses], dtype=np.int64)
+    seq = np.array([p.seq for p in poses], dtype=np.int64)
     gaps = np.diff(t) / 1e9
-    k = int(np.argmax(gaps))
-    assert abs(gaps[k] - D_DROPOUT) < 0.01
+    dseq = np.diff(seq)
+    assert np.all(dseq >= 1), "poses out of order or repeated"
+    unexplained = gaps - 0.005 * dseq          # what the SEQ numbers do not account for
+    k = int(np.argmax(unexplained))
+    assert abs(unexplained[k] - D_DROPOUT) < 0.01 + 0.001 * dseq[k]
     assert abs(_emu_t(int(t[k]), start_ns) - T_DROPOUT) < 0.01
-    # otherwise every 5 ms (4 or 6 ms on the 2 ms tick); Zenoh may drop the odd sample
-    # under load (the publisher drops rather than block the tick)
-    assert np.sort(gaps)[-2] < 0.05
+    others = np.delete(unexplained, k)
+    assert np.all(np.abs(others) <= 0.001 * np.delete(dseq, k) + 0.0011), others.max()
+    lost = int(np.sum(dseq - 1))
+    print(f"mocap: {len(poses)} poses received, {lost} lost in transport")
     assert abs(s["faults"]["injected"]["mocap_samples_suppressed"] - 100) <= 1
 
 
