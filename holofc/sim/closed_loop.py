@@ -233,13 +233,23 @@ class _Errors:
         R = b[:, col["R"]].reshape(n, 3, 3)
         Rd = b[:, col["Rd"]].reshape(n, 3, 3)
         sat = b[:, col["sat"].start].astype(np.int64)
-        pW = y[:, 0:3] + R @ self._offset_B if self._offset_B.any() else y[:, 0:3]
+        # products written out elementwise, not matmul: numpy hands matmul to BLAS, whose
+        # i386 OpenBLAS kernels round by the arrays' alignment (the same run twice
+        # differed there, deploy/README.md); these are the same operations every run
+        o = self._offset_B
+        pW = y[:, 0:3]
+        if o.any():
+            pW = pW + np.stack([R[:, i, 0] * o[0] + R[:, i, 1] * o[1] + R[:, i, 2] * o[2]
+                                for i in range(3)], axis=1)
         e_p = pd - pW
         enorm = np.sqrt(e_p[:, 0] ** 2 + e_p[:, 1] ** 2 + e_p[:, 2] ** 2)
+
+        def bd(a: int, b: int) -> np.ndarray:   # (R^T R_WD)[a, b] per tick
+            return R[:, 0, a] * Rd[:, 0, b] + R[:, 1, a] * Rd[:, 1, b] + R[:, 2, a] * Rd[:, 2, b]
+
         # e_R (19): vee of the skew part of R_BD = R^T R_WD
-        R_BD = np.matmul(R.transpose(0, 2, 1), Rd)
-        e_R = 0.5 * np.stack((R_BD[:, 2, 1] - R_BD[:, 1, 2], R_BD[:, 0, 2] - R_BD[:, 2, 0],
-                              R_BD[:, 1, 0] - R_BD[:, 0, 1]), axis=1)
+        e_R = 0.5 * np.stack((bd(2, 1) - bd(1, 2), bd(0, 2) - bd(2, 0), bd(1, 0) - bd(0, 1)),
+                             axis=1)
         with np.errstate(invalid="ignore"):
             bad = ~np.isfinite(enorm) | (enorm > DIVERGED_E_P_M)
         n_keep = int(np.argmax(bad)) if bad.any() else n
