@@ -151,6 +151,20 @@ static int read_records(PyObject *rotors, int width, double out[MAXR][16])
     return (int)n;
 }
 
+/* so3.quat_to_R_rows: R of a unit quaternion (w, x, y, z), row-major (no normalizing) */
+static void quat_rows(double w, double x, double y, double z, double R[9])
+{
+    R[0] = 1 - 2 * (y * y + z * z);
+    R[1] = 2 * (x * y - w * z);
+    R[2] = 2 * (x * z + w * y);
+    R[3] = 2 * (x * y + w * z);
+    R[4] = 1 - 2 * (x * x + z * z);
+    R[5] = 2 * (y * z - w * x);
+    R[6] = 2 * (x * z - w * y);
+    R[7] = 2 * (y * z + w * x);
+    R[8] = 1 - 2 * (x * x + y * y);
+}
+
 /* A buffer held from one call to the next. Acquiring a numpy array's buffer costs
  * ~600 instructions (numpy builds its format and shape info each time): a method
  * called every tick with the same arrays keeps each argument's buffer, and acquires
@@ -389,15 +403,10 @@ static void body_rhs(const BodyObject *B, const double *y, const double *ad_in,
     Tz -= wx * IBy * wy - wy * IBx * wx;
     double dw[3];
     solve_J(B, Z, Tx, Ty, Tz, dw);
-    double r00 = 1 - 2 * (qy * qy + qz * qz);
-    double r01 = 2 * (qx * qy - qw * qz);
-    double r02 = 2 * (qx * qz + qw * qy);
-    double r10 = 2 * (qx * qy + qw * qz);
-    double r11 = 1 - 2 * (qx * qx + qz * qz);
-    double r12 = 2 * (qy * qz - qw * qx);
-    double r20 = 2 * (qx * qz - qw * qy);
-    double r21 = 2 * (qy * qz + qw * qx);
-    double r22 = 1 - 2 * (qx * qx + qy * qy);
+    double Rq[9];
+    quat_rows(qw, qx, qy, qz, Rq);
+    double r00 = Rq[0], r01 = Rq[1], r02 = Rq[2], r10 = Rq[3], r11 = Rq[4], r12 = Rq[5];
+    double r20 = Rq[6], r21 = Rq[7], r22 = Rq[8];
     double im = B->inv_m;
     out[0] = y[3];
     out[1] = y[4];
@@ -519,8 +528,21 @@ static void tilt_axes_outer(const BodyObject *self, const double *alpha, double 
     }
 }
 
+/* tilt_jump's rate change for delta_alpha_dot d at tilts alpha into x (solve_J). */
 static void tilt_jump_into(const BodyObject *self, const double *alpha, const double *d,
-                           double x[3]);
+                           double x[3])
+{
+    double Ixx = self->Ixx, bx = 0, by = 0, bz = 0;
+    for (int i = 0; i < self->n; i++) {
+        const double *X = self->X[i];
+        bx -= Ixx * X[0] * d[i];
+        by -= Ixx * X[1] * d[i];
+        bz -= Ixx * X[2] * d[i];
+    }
+    double Z[6];
+    tilt_axes_outer(self, alpha, Z);
+    solve_J(self, Z, bx, by, bz, x);
+}
 
 /* tilt_jump(alpha, delta_alpha_dot) -> (dwx, dwy, dwz):  J d_omega = -I_xx sum X_Pi d_ad */
 static PyObject *Body_tilt_jump(BodyObject *self, PyObject *const *args, Py_ssize_t nargs)
@@ -554,22 +576,6 @@ static PyObject *Body_solve_inertia(BodyObject *self, PyObject *const *args, Py_
     return Py_BuildValue("(ddd)", x[0], x[1], x[2]);
 }
 
-/* tilt_jump's rate change for delta_alpha_dot d at tilts alpha into x (solve_J). */
-static void tilt_jump_into(const BodyObject *self, const double *alpha, const double *d,
-                           double x[3])
-{
-    double Ixx = self->Ixx, bx = 0, by = 0, bz = 0;
-    for (int i = 0; i < self->n; i++) {
-        const double *X = self->X[i];
-        bx -= Ixx * X[0] * d[i];
-        by -= Ixx * X[1] * d[i];
-        bz -= Ixx * X[2] * d[i];
-    }
-    double Z[6];
-    tilt_axes_outer(self, alpha, Z);
-    solve_J(self, Z, bx, by, bz, x);
-}
-
 /* rotation(y, R_out): R_WB of the state's quaternion y[6:10] into the 3x3 R_out
  * (so3.quat_to_R: normalized first, then the rows formula; Plant.R_WB). */
 static PyObject *Body_rotation(BodyObject *self, PyObject *const *args, Py_ssize_t nargs)
@@ -584,16 +590,7 @@ static PyObject *Body_rotation(BodyObject *self, PyObject *const *args, Py_ssize
     if (!R)
         return NULL;
     double n = sqrt(w * w + x * x + yy * yy + z * z);
-    w /= n, x /= n, yy /= n, z /= n;
-    R[0] = 1 - 2 * (yy * yy + z * z);
-    R[1] = 2 * (x * yy - w * z);
-    R[2] = 2 * (x * z + w * yy);
-    R[3] = 2 * (x * yy + w * z);
-    R[4] = 1 - 2 * (x * x + z * z);
-    R[5] = 2 * (yy * z - w * x);
-    R[6] = 2 * (x * z - w * yy);
-    R[7] = 2 * (yy * z + w * x);
-    R[8] = 1 - 2 * (x * x + yy * yy);
+    quat_rows(w / n, x / n, yy / n, z / n, R);
     Py_RETURN_NONE;
 }
 
@@ -3354,10 +3351,8 @@ static PyObject *mocap_take(PyObject *mod, PyObject *const *args, Py_ssize_t nar
     if (dt_pose < min_sp)
         Py_RETURN_NONE;
     /* quat_to_R_rows of the normalized quaternion */
-    double w = q[0] / nq, x = q[1] / nq, y = q[2] / nq, z = q[3] / nq;
-    double R[9] = {1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-                   2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-                   2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)};
+    double R[9];
+    quat_rows(q[0] / nq, q[1] / nq, q[2] / nq, q[3] / nq, R);
     /* the prediction at t_s from the anchor, and the position gate */
     double dt = t_s - t_m, pa[3], va[3], Ra[9], wa[3], pp[3];
     if (mocap_floats(est, MA_P, pa, 3) < 0 || mocap_floats(est, MA_V, va, 3) < 0 ||

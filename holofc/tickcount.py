@@ -454,22 +454,29 @@ def _child_sim(mode: str, duration_s: float, out_prefix: str, section: str = "")
             "calls": calls[0], "native": native_sel.native_enabled()}
 
 
+def sim_countable() -> bool:
+    """Whether the simulator can be counted here. Not on i386: valgrind runs x87 long
+    doubles at double precision, and scipy.special's import (run_sim needs it, through
+    propeller.hover_w) aborts there in boost's erfc_inv<long double>."""
+    return platform.machine() not in ("i386", "i486", "i586", "i686")
+
+
 def count_sim_instructions(mode: str, duration_s: float = 5.0, *, native: bool = True,
-                           section: str = "", valgrind: str = "valgrind") -> dict:
+                           section: str = "", valgrind: str = "valgrind",
+                           precompile: bool = True) -> dict:
     """Instructions of the offline simulator's eight (run_sim, set-up included:
     everything inside the call; or inside `section`, a SIM_SECTIONS entry, only),
     counted under callgrind, and per simulated second."""
     if not have_valgrind():
         raise RuntimeError("needs valgrind and holofc._probe with callgrind's requests")
-    if platform.machine() in ("i386", "i486", "i586", "i686"):
-        # valgrind runs x87 long doubles at double precision, and scipy.special's import
-        # (run_sim needs it: propeller.hover_w) aborts in boost's erfc_inv<long double>
+    if not sim_countable():
         raise RuntimeError("the simulator cannot be counted on i386: under valgrind "
                            "scipy.special's import aborts (x87 long double at double "
                            "precision); count it on x86-64")
     if section:
         _sim_section_target(section)
-    _precompile()
+    if precompile:
+        _precompile()
     with tempfile.TemporaryDirectory(prefix="holofc-cg-") as d:
         prefix = str(Path(d) / "cg")
         result = str(Path(d) / "result.json")
@@ -500,10 +507,12 @@ def count_sim(mode: str, durations_s: tuple[float, float] = (0.5, 2.0), *,
         raise ValueError(f"durations {durations_s!r}: need 0 < short < long")
     for sec in sections:
         _sim_section_target(sec)
+    _precompile()    # once, not by each of the children's threads at the same time
     jobs = [(sec, t) for sec in ("", *sections) for t in (t1, t2)]
     with ThreadPoolExecutor(max_workers=workers or os.cpu_count() or 1) as ex:
         runs = list(ex.map(lambda j: count_sim_instructions(mode, j[1], native=native,
-                                                            section=j[0]), jobs))
+                                                            section=j[0], precompile=False),
+                           jobs))
     from holofc.params import Params
 
     steps_per_s = Params().rates.control_hz      # the world's 2 ms steps

@@ -6,7 +6,6 @@ flight replayed gives the same uC bytes, callgrind's count of a known loop.
 """
 
 import pickle
-import platform
 
 import pytest
 
@@ -114,13 +113,9 @@ def test_command_line_refuses_bad_arguments_clearly(argv, says, capsys):
     assert says in capsys.readouterr().err
 
 
-# valgrind runs x87 long doubles at double precision; on i386 scipy.special's import then
-# aborts (boost's erfc_inv<long double> overflows at its table's set-up), and run_sim
-# imports it (propeller.hover_w's brentq): the simulator cannot be counted there
-_X87_ONLY = platform.machine() in ("i386", "i486", "i586", "i686")
-needs_sim_count = pytest.mark.skipif(not tickcount.have_valgrind() or _X87_ONLY,
-                                     reason="needs valgrind, and scipy under valgrind "
-                                            "(not on i386: its x87 emulation aborts it)")
+needs_sim_count = pytest.mark.skipif(
+    not tickcount.have_valgrind() or not tickcount.sim_countable(),
+    reason="needs valgrind, and scipy under valgrind (not on i386: tickcount.sim_countable)")
 
 
 @needs_sim_count

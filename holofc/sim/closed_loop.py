@@ -164,13 +164,11 @@ class _Errors:
 
     def __init__(self, cfg: SimConfig, n_ticks: int, dt: float, plant):
         self.cfg = cfg
-        self.dt = dt
         self.data = np.full((n_ticks // cfg.record_every + 1, len(COLUMNS)), np.nan)
         self.n_rec = 0
         self.eP_sum = self.eP_sq = self.eP_max = 0.0
         self.eR_max = [0.0, 0.0, 0.0]
-        self.n_err = 0
-        self.k = 0                    # ticks evaluated and kept
+        self.n_err = 0                # ticks evaluated and kept
         self.spin_sum = 0.0           # mean |wbar| over the last second: its sum and count
         self.spin_n = 0
         self.last_second_from = n_ticks - int(round(1.0 / dt))
@@ -287,7 +285,7 @@ class _Errors:
             self.eP_max = max(self.eP_max, float(np.max(en)))
             m = eR.max(axis=0)
             self.eR_max = [max(self.eR_max[i], float(m[i])) for i in range(3)]
-        k0 = self.k
+        k0 = self.n_err
         ks = np.arange(k0, k0 + n_keep)
         last = ks >= self.last_second_from
         if last.any():
@@ -312,7 +310,6 @@ class _Errors:
             rows[:, 33] = sat[js]
             self.n_rec += js.size
         self.n_err += n_keep
-        self.k += n_keep
         if n_keep < n:
             self.diverged = True
             return False

@@ -141,7 +141,8 @@ class UcBoard:
         """The C state's fields as attributes; the decoder's only when it read bytes."""
         v = self._view
         self._view_c(self._s, v, 32)
-        self.state = _UC_STATES.get(v[0]) or UcState(v[0])
+        st = _UC_STATES.get(v[0])   # (DISARMED is 0, falsy: compared with None)
+        self.state = st if st is not None else UcState(v[0])   # unknown: its ValueError
         self.reset_cause = v[1]
         self.timeouts = v[2]
         self.last_rx_seq = v[3]

@@ -167,15 +167,14 @@ class Plant:
 
     @property
     def R_WB(self) -> np.ndarray:
-        """R_WB of the state's quaternion: a new array (so3.quat_to_R, compiled when built)."""
-        if self._native is None:
-            return quat_to_R(self.y[IDX.q])
+        """R_WB of the state's quaternion: a new array (rotation_into)."""
         R = np.empty((3, 3))
-        self._native.rotation(self.y, R)
+        self.rotation_into(R)
         return R
 
     def rotation_into(self, R_out: np.ndarray) -> None:
-        """R_WB into the 3x3 float64 array R_out (no allocation when compiled)."""
+        """R_WB into the 3x3 float64 array R_out (so3.quat_to_R; compiled when built, and
+        then without allocating)."""
         if self._native is None:
             R_out[:] = quat_to_R(self.y[IDX.q])
         else:
