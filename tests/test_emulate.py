@@ -612,9 +612,12 @@ def test_in_process_with_serial_link(tmp_path):
 
     port = free_port()
     listener = open_session(make_config(listen=f"tcp/127.0.0.1:{port}"))
+    # the board's command timeout at its widest: what is tested is that every SPIN_CMD
+    # reaches the board, and a machine that stalls the loop for 100 ms (a clean-clone run
+    # here did) would otherwise end the flight in STOPPED_TIMEOUT
     cfg = EmulatorConfig(imu_port=str(tmp_path / "imu"), uc_port=str(tmp_path / "uc"),
                          vehicle=VEHICLE, zenoh_connect=(f"tcp/127.0.0.1:{port}",),
-                         duration_s=1.5)
+                         duration_s=1.5, uc_cmd_timeout_ms=1000)
     imu_dec, uc_dec = FrameDecoder(), FrameDecoder()
     got = {"imu": [], "uc": []}
 
