@@ -26,6 +26,9 @@
  *                      ImuInput.on_bytes
  *   mocap_take      <- holofc/control/estimator.py  PoseEstimator.on_mocap, the pose taken
  *                      through the gate (every other case returns to the Python method)
+ *   Sensors, Boards, mocap_encode <- the emulated world's sensors, boards and mocap
+ *                      publisher (holofc/sim/sensors_sim.py, emu_boards.py; _world.c's
+ *                      header lists them)
  *   Mission.sample  <- holofc/control/mission.py  Mission.sample over _Move, _Warped, AsIs
  *                      (with Trajectory.values, EightShape / FixedPoint, Sinusoid /
  *                      SmoothStep / Constant, step7, step7_integral: trajectory.py)
@@ -691,7 +694,10 @@ static PyObject *Body_step(BodyObject *self, PyObject *const *args, Py_ssize_t n
                 y[13 + i] = self->alpha_max;
         }
     memcpy(yb, y, (size_t)N * sizeof(double));
-    Py_RETURN_NONE;
+    int finite = 1; /* the state it leaves, all finite (what the emulator checks) */
+    for (int i = 0; i < N; i++)
+        finite &= isfinite(y[i]) != 0;
+    return PyBool_FromLong(finite);
 }
 
 /* derivative(y, u, v, realistic, out): Plant.derivative at y into out[0:N]. */
@@ -3795,6 +3801,8 @@ done:
     return res;
 }
 
+#include "_world.c"
+
 static PyMethodDef module_methods[] = {
     {"codec_register", (PyCFunction)codec_register, METH_VARARGS,
      "codec_register(Frame, {TYPE: cls}, si_scales, cmd_scales): what the codec builds."},
@@ -3807,6 +3815,9 @@ static PyMethodDef module_methods[] = {
      "says why)."},
     {"pose_rate", (PyCFunction)(void (*)(void))pose_rate, METH_FASTCALL,
      "pose_rate(rate_from_pose, t_s, R_WB_rows): RateFromPose.on_pose in one call."},
+    {"mocap_encode", (PyCFunction)(void (*)(void))mocap_encode, METH_FASTCALL,
+     "mocap_encode(seq, t_ns, p_W, q_WB, valid) -> payload, or None (protocol.mocap.encode "
+     "says why)."},
     {"mocap_take", (PyCFunction)(void (*)(void))mocap_take, METH_FASTCALL,
      "mocap_take(estimator, t_s, p_W, q_WB) -> True (taken as PoseEstimator.on_mocap "
      "takes it) or None (the Python method decides)."},
@@ -3824,7 +3835,8 @@ PyMODINIT_FUNC PyInit__native(void)
     if (PyType_Ready(&BodyType) < 0 || PyType_Ready(&DecType) < 0 ||
         PyType_Ready(&LawType) < 0 || PyType_Ready(&SmithType) < 0 ||
         PyType_Ready(&StackType) < 0 || PyType_Ready(&MissionType) < 0 ||
-        PyType_Ready(&RowsType) < 0)
+        PyType_Ready(&RowsType) < 0 || PyType_Ready(&SensorsType) < 0 ||
+        PyType_Ready(&BoardsType) < 0)
         return NULL;
     for (int k = 0; k < MA_N; k++)
         if (!mocap_str[k] && !(mocap_str[k] = PyUnicode_InternFromString(mocap_attr_names[k])))
@@ -3857,13 +3869,17 @@ PyMODINIT_FUNC PyInit__native(void)
     Py_INCREF(&StackType);
     Py_INCREF(&MissionType);
     Py_INCREF(&RowsType);
+    Py_INCREF(&SensorsType);
+    Py_INCREF(&BoardsType);
     if (PyModule_AddObject(m, "Body", (PyObject *)&BodyType) < 0 ||
         PyModule_AddObject(m, "Decoupling", (PyObject *)&DecType) < 0 ||
         PyModule_AddObject(m, "Law", (PyObject *)&LawType) < 0 ||
         PyModule_AddObject(m, "Smith", (PyObject *)&SmithType) < 0 ||
         PyModule_AddObject(m, "Stack", (PyObject *)&StackType) < 0 ||
         PyModule_AddObject(m, "Mission", (PyObject *)&MissionType) < 0 ||
-        PyModule_AddObject(m, "Rows", (PyObject *)&RowsType) < 0) {
+        PyModule_AddObject(m, "Rows", (PyObject *)&RowsType) < 0 ||
+        PyModule_AddObject(m, "Sensors", (PyObject *)&SensorsType) < 0 ||
+        PyModule_AddObject(m, "Boards", (PyObject *)&BoardsType) < 0) {
         Py_DECREF(m);
         return NULL;
     }

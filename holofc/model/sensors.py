@@ -35,6 +35,59 @@ def _check_sigma(name: str, sigma) -> np.ndarray:
     return s
 
 
+class NormalStream:
+    """A Generator's standard normals, drawn a block at a time and read in order.
+
+    Generator.standard_normal fills an array with the same numbers, in the same order, as
+    as many one-at-a-time draws, so that every model reading this stream gets exactly the
+    numbers it would get from the Generator itself. What the block adds is that compiled
+    code can read them too (holofc._native.Sensors reads `block` from index `at[0]`), and
+    a Python model and the compiled path can take turns on one stream.
+
+    Only standard_normal is offered: a stream shared with other kinds of draws would not
+    keep their order."""
+
+    __slots__ = ("rng", "block", "at")
+
+    def __init__(self, rng: np.random.Generator, n_block: int = 4096) -> None:
+        if n_block < 16:
+            raise ValueError(f"NormalStream: n_block={n_block} must be >= 16")
+        self.rng = rng
+        self.block = np.empty(n_block)
+        self.at = np.array([n_block], dtype=np.int64)   # the next unread normal (none yet)
+
+    def refill(self) -> None:
+        """Keep the unread normals, move them to the front and draw behind them."""
+        k, n = int(self.at[0]), len(self.block)
+        left = n - k
+        if left:
+            self.block[:left] = self.block[k:].copy()
+        self.rng.standard_normal(out=self.block[left:])
+        self.at[0] = 0
+
+    def standard_normal(self, size=None, out: np.ndarray | None = None):
+        """As Generator.standard_normal (float64; size an int or None, or out)."""
+        if out is None:
+            m = 1 if size is None else int(size)
+            dst = np.empty(m)
+        else:
+            dst, m = out, out.size
+        n = len(self.block)
+        done = 0
+        while done < m:
+            k = int(self.at[0])
+            if k == n:
+                self.refill()
+                k = 0
+            take = min(m - done, n - k)
+            dst.reshape(-1)[done:done + take] = self.block[k:k + take]
+            self.at[0] = k + take
+            done += take
+        if out is None and size is None:
+            return float(dst[0])
+        return dst
+
+
 class WhiteNoise:
     """Zero-mean Gaussian white noise, per-channel sigma (scalar or length n)."""
 

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import ctypes
 
+from holofc import native as native_sel
 from holofc.protocol.framing import DecoderCounters
 from holofc.protocol.messages import UcState, UcStatus
 from holofc.sim import fw_build
@@ -75,6 +76,28 @@ def _lib() -> ctypes.CDLL:
     return _LIB
 
 
+_BOARDS = None
+
+
+def _boards():
+    """holofc._native.Boards on the library: the same functions called by their
+    addresses, without ctypes' argument conversion (~10 us a uC step); None where the
+    compiled module is not in use (the boards then go through ctypes)."""
+    global _BOARDS
+    if native_sel.native is None:
+        return None
+    if _BOARDS is None:
+        lib = _lib()
+
+        def addr(fn) -> int:
+            return ctypes.cast(fn, ctypes.c_void_p).value
+
+        _BOARDS = native_sel.native.Boards(
+            addr(lib.uc_py_step), addr(lib.uc_py_view), addr(lib.imu_py_tick_due),
+            addr(lib.imu_py_frames), lib.uc_py_size(), lib.imu_py_size(), lib.uc_py_tx_max())
+    return _BOARDS
+
+
 class UcOutput:
     """One step's outputs (uc_out_t)."""
 
@@ -89,14 +112,26 @@ class UcOutput:
 
 
 class _DecoderView:
-    """The board's frame decoder, read-only: its counters and SEQ state."""
+    """The board's frame decoder, read-only: its counters and SEQ state, as of the
+    board's last step."""
 
-    __slots__ = ("counters", "last_seq", "pending")
+    __slots__ = ("_board",)
 
-    def __init__(self) -> None:
-        self.counters = DecoderCounters()
-        self.last_seq: int | None = None
-        self.pending = 0
+    def __init__(self, board: UcBoard) -> None:
+        self._board = board
+
+    @property
+    def counters(self) -> DecoderCounters:
+        return DecoderCounters(**dict(zip(_COUNTERS, self._board._v[12:23], strict=True)))
+
+    @property
+    def last_seq(self) -> int | None:
+        v = self._board._v
+        return v[24] if v[23] else None
+
+    @property
+    def pending(self) -> int:
+        return self._board._v[25]
 
 
 class UcBoard:
@@ -133,35 +168,72 @@ class UcBoard:
         # bound once: ctypes' byref and attribute lookups cost more than the C they call
         self._step_c, self._view_c = lib.uc_py_step, lib.uc_py_view
         self._flags_ref, self._tx_len_ref = ctypes.byref(self._flags), ctypes.byref(self._tx_len)
-        self.decoder = _DecoderView()
+        self._b = _boards()
+        self.decoder = _DecoderView(self)
         self.tilt_code: tuple[int, ...] | None = None  # None: no TILT_CMD since reset
         self._read_view()
 
-    def _read_view(self, decoder: bool = True) -> None:
-        """The C state's fields as attributes; the decoder's only when it read bytes."""
-        v = self._view
-        self._view_c(self._s, v, 32)
-        st = _UC_STATES.get(v[0])   # (DISARMED is 0, falsy: compared with None)
-        self.state = st if st is not None else UcState(v[0])   # unknown: its ValueError
-        self.reset_cause = v[1]
-        self.timeouts = v[2]
-        self.last_rx_seq = v[3]
-        self.state_changes = v[4]
-        self.tx_frames = v[5]
+    def _read_view(self) -> None:
+        """The C state's view (uc_py_view) through ctypes."""
+        self._view_c(self._s, self._view, 32)
+        self._v = tuple(self._view[:26])
+
+    # the C state's fields, from its view at the last step (uc_py_view's order)
+    @property
+    def state(self) -> UcState:
+        st = _UC_STATES.get(self._v[0])   # (DISARMED is 0, falsy: compared with None)
+        return st if st is not None else UcState(self._v[0])   # unknown: its ValueError
+
+    @property
+    def reset_cause(self) -> int:
+        return self._v[1]
+
+    @property
+    def timeouts(self) -> int:
+        return self._v[2]
+
+    @property
+    def last_rx_seq(self) -> int:
+        return self._v[3]
+
+    @property
+    def state_changes(self) -> int:
+        return self._v[4]
+
+    @property
+    def tx_frames(self) -> int:
+        return self._v[5]
+
+    @property
+    def last_cmd_ms(self) -> int:
         # the C clock is a wrapping uint32; back to the caller's (Python int) time
-        self.last_cmd_ms = self._now_ms - ((self._now_ms - v[6]) & _U32)
-        self.i2c_errors = v[7]
-        self.spin_code = (v[8], v[9], v[10], v[11])
-        if not decoder:
-            return
-        d = self.decoder
-        for k, name in enumerate(_COUNTERS):
-            setattr(d.counters, name, v[12 + k])
-        d.last_seq = v[24] if v[23] else None
-        d.pending = v[25]
+        return self._now_ms - ((self._now_ms - self._v[6]) & _U32)
+
+    @property
+    def i2c_errors(self) -> int:
+        return self._v[7]
+
+    @property
+    def spin_code(self) -> tuple[int, int, int, int]:
+        return self._v[8:12]
 
     def step(self, now_ms: int, rx: bytes | bytearray = b"") -> UcOutput:
         """Advance to now_ms and consume rx (uc_step, UC_RX_CHUNK bytes at a time)."""
+        b = self._b
+        if b is None:
+            return self._step_ctypes(now_ms, rx)
+        out = UcOutput()
+        self._now_ms = now_ms
+        flags, out.motor_code, tilt, out.tx, self._v = b.uc_step(self._s, now_ms, rx)
+        if flags & _WROTE_MOTORS:
+            out.write_motors = True
+        if tilt is not None:
+            out.tilt_changed = True
+            out.tilt_code = self.tilt_code = tilt
+        return out
+
+    def _step_ctypes(self, now_ms: int, rx: bytes | bytearray) -> UcOutput:
+        """step through ctypes (without the compiled module): the same C calls."""
         out = UcOutput()
         self._now_ms = now_ms
         data = bytes(rx)
@@ -189,7 +261,7 @@ class UcBoard:
             if off >= len(data):
                 break
         out.motor_code = tuple(self._motor)
-        self._read_view(decoder=bool(data))
+        self._read_view()
         return out
 
     def status(self) -> UcStatus:
@@ -238,6 +310,7 @@ class ImuBoard:
         self._spin = (ctypes.c_uint8 * 4)()
         self._gyro = (ctypes.c_uint16 * 3)()
         self._view = (ctypes.c_uint32 * 6)()
+        self._b = _boards()
 
     @property
     def late_ticks(self) -> int:
@@ -246,10 +319,16 @@ class ImuBoard:
 
     def tick_due(self, now_ms: int) -> bool:
         """True when a 4 ms tick is due (imu_tick_due: skips missed ticks, no burst)."""
+        if self._b is not None:
+            return self._b.imu_tick_due(self._s, now_ms)
         return bool(_lib().imu_py_tick_due(self._s, now_ms & _U32))
 
     def frames(self, now_ms: int, alpha_code, spin_code, gyro_code) -> list[bytes]:
         """This tick's frames: IMU_DATA, and IMU_STATUS when due (imu_tick)."""
+        if self._b is not None:   # the same checks and call, compiled
+            out = self._b.imu_frames(self._s, now_ms, alpha_code, spin_code, gyro_code)
+            self.frames_sent += len(out)
+            return out
         for name, codes, n, top, arr in (("alpha_code", alpha_code, 4, 1023, self._alpha),
                                          ("spin_code", spin_code, 4, 255, self._spin),
                                          ("gyro_code", gyro_code, 3, 1023, self._gyro)):

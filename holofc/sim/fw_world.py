@@ -538,8 +538,7 @@ class FirmwareWorld(EmulatedWorld):
         if self.diverged:
             return
         dt = dt_ns * 1e-9
-        self.plant.step(dt, max(1, math.ceil(self._substeps * dt / self.dt_s - 1e-9)))
-        if not math.isfinite(float(self.plant.y.sum())):
+        if not self.plant.step(dt, max(1, math.ceil(self._substeps * dt / self.dt_s - 1e-9))):
             self.diverged = True
             self.diverged_t_s = self._t_plant_ns * 1e-9
 

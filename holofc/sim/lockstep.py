@@ -43,6 +43,7 @@ from holofc.daemon import corelog, logrow
 from holofc.daemon.config import DaemonConfig, config_from_dict
 from holofc.daemon.core import CoreInput, FlightCore, Request
 from holofc.daemon.supervisor import Action, State
+from holofc.model.so3 import quat_to_R_rows
 from holofc.params import Params, params_to_toml
 from holofc.protocol import mocap
 from holofc.protocol.messages import UcState
@@ -536,8 +537,10 @@ def run_lockstep(cfg: LockstepConfig, params: Params | None = None, *,
                 inp.imu.clear()
             if link_down["uc"]:
                 inp.uc.clear()
-            inp.imu[:] = _join_reads(inp.imu)
-            inp.uc[:] = _join_reads(inp.uc)
+            if len(inp.imu) > 1:
+                inp.imu[:] = _join_reads(inp.imu)
+            if len(inp.uc) > 1:
+                inp.uc[:] = _join_reads(inp.uc)
             moc_p.take(t_tick, inp.mocap, None if late is None else t_tick)
             if len(inp.mocap) > 16:     # the shell's bounded queue (MocapQueue)
                 del inp.mocap[:-16]
@@ -559,7 +562,7 @@ def run_lockstep(cfg: LockstepConfig, params: Params | None = None, *,
                 else:
                     written = 1
                     t_send = t_tick + tr.compute_ns
-                    if not any(a <= t_send < b for a, b in blackouts):
+                    if not blackouts or not any(a <= t_send < b for a, b in blackouts):
                         ucd_p.send(t_send, out.uc_tx)
             if recorder is not None:
                 if out.log_open is not None:
@@ -631,7 +634,7 @@ def run_lockstep(cfg: LockstepConfig, params: Params | None = None, *,
         else:
             rx: list = []
             ucd_p.take(t_w, rx)
-            tx = world.actuate(j, b"".join(d for _, d in rx))
+            tx = world.actuate(j, rx[0][1] if len(rx) == 1 else b"".join(d for _, d in rx))
             if tx and not link_down["uc"]:
                 ucu_p.send(t_w, tx)
         mon.after_step(t_w)
@@ -694,22 +697,30 @@ class _TruthMonitor:
         self._k += 1
         if self._k % 5:          # every 5th tick (100 Hz) is plenty
             return
-        pl = self.world.plant
-        R = pl.R_WB
-        Rd = core.ref.R_WD
-        c = (float(np.vdot(R, Rd)) - 1.0) / 2.0   # cos of the angle of R^T R_d
+        # on floats (so3.quat_to_R_rows): a dozen numpy calls cost more than the sums
+        y = self.world.plant.y.tolist()
+        R = quat_to_R_rows(y[6], y[7], y[8], y[9])
+        ref = core.ref
+        D = ref.R_WD.ravel().tolist()
+        # cos of the angle of R^T R_d: (trace(R^T R_d) - 1) / 2, the trace a sum over R * R_d
+        c = ((R[0] * D[0] + R[1] * D[1] + R[2] * D[2] + R[3] * D[3] + R[4] * D[4]
+              + R[5] * D[5] + R[6] * D[6] + R[7] * D[7] + R[8] * D[8]) - 1.0) / 2.0
         ang = math.acos(max(-1.0, min(1.0, c)))
         if ang > self.max_att_err:
             self.max_att_err = ang
             self.t_max_att_err = t_s
         if core.phase == core.scenario and core.sup.action is Action.MISSION:
-            e = core.ref.p_W - pl.p_W
-            en = math.sqrt(float(e @ e))
+            px, py, pz = ref.p_W.tolist()
+            ex, ey, ez = px - y[0], py - y[1], pz - y[2]
+            en = math.sqrt(ex * ex + ey * ey + ez * ez)
             self.e_sum += en
             self.n += 1
             self.e_max = max(self.e_max, en)
-            M = R.T @ Rd
-            eR = (0.5 * (M[2, 1] - M[1, 2]), 0.5 * (M[0, 2] - M[2, 0]), 0.5 * (M[1, 0] - M[0, 1]))
+
+            def m(a: int, b: int) -> float:   # (R^T R_d)[a, b]
+                return R[a] * D[b] + R[3 + a] * D[3 + b] + R[6 + a] * D[6 + b]
+
+            eR = (0.5 * (m(2, 1) - m(1, 2)), 0.5 * (m(0, 2) - m(2, 0)), 0.5 * (m(1, 0) - m(0, 1)))
             for i in range(3):
                 self.eR_max[i] = max(self.eR_max[i], abs(eR[i]))
 
@@ -725,10 +736,11 @@ class _TruthMonitor:
         motors_on = w.uc.state == _ARMED and any(w.uc.spin_code)
         if self.airborne and self.stop is None and not motors_on:
             self.stop = (t_ns * 1e-9, h, math.sqrt(y[3] * y[3] + y[4] * y[4] + y[5] * y[5]))
-        if self.ground_z is not None:
-            if pl.on_ground and not self._prev_ground:  # touched down in this step
-                self.touchdowns.append((t_ns * 1e-9, -self._prev_vz, self._prev_tilt))
-            self._prev_ground = pl.on_ground
+        if self.ground_z is None:   # free flight: no touchdowns to judge
+            return
+        if pl.on_ground and not self._prev_ground:  # touched down in this step
+            self.touchdowns.append((t_ns * 1e-9, -self._prev_vz, self._prev_tilt))
+        self._prev_ground = pl.on_ground
         self._prev_vz = y[5]
         # tilt: the angle between Z_B and Z_W, cos = R_33 = 1 - 2 (qx^2 + qy^2)
         self._prev_tilt = math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (y[7] * y[7] + y[8] * y[8]))))

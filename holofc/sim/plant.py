@@ -300,17 +300,19 @@ class Plant:
             out[IDX.x2] = 0.0
         return out
 
-    def step(self, dt: float, substeps: int = 1) -> None:
-        """Advance dt with `substeps` classical RK4 steps; inputs held."""
+    def step(self, dt: float, substeps: int = 1) -> bool:
+        """Advance dt with `substeps` classical RK4 steps; inputs held. Returns whether
+        the integration left every state finite (before the ground's contact, which
+        only sets the height and the velocity)."""
         if self._use_reference:
-            self.step_reference(dt, substeps)
-            return
+            return self.step_reference(dt, substeps)
         if self.realistic:   # the end stops' clamp included
-            self._native.step(self.y, self.servo_u, self.motor_cmd, dt, substeps, True)
+            finite = self._native.step(self.y, self.servo_u, self.motor_cmd, dt, substeps, True)
         else:
-            self._native.step(self.y, self.w_alpha, self.w_dot, dt, substeps, False)
+            finite = self._native.step(self.y, self.w_alpha, self.w_dot, dt, substeps, False)
         self._ground_contact(dt)
         self.t_s += dt
+        return finite
 
     # how fast the landing gear rolls a body that touched down tilted onto its feet (rad/s;
     # a ~0.3 m gear under gravity: a 0.1 rad tilt settles in ~30 ms)
@@ -373,9 +375,10 @@ class Plant:
         rate = min(self.GEAR_LEVELLING_RAD_S, tilt / dt)
         y[IDX.omega] = R.T @ (axis * (rate / s))     # omega_B (body frame)
 
-    def step_reference(self, dt: float, substeps: int = 1) -> None:
+    def step_reference(self, dt: float, substeps: int = 1) -> bool:
         """The RK4 step on the numpy definition (VehicleModel): what runs without
-        holofc._native, and what tests compare the compiled step with."""
+        holofc._native, and what tests compare the compiled step with. Returns whether
+        the integrated state (before the ground's contact) is all finite."""
         h = dt / substeps
         y, yt = self.y, self._ytmp
         k1, k2, k3, k4 = self._k
@@ -396,8 +399,10 @@ class Plant:
             q /= math.sqrt(float(q @ q))
         if self.realistic:
             self._clamp_end_stops()
+        finite = bool(np.isfinite(y).all())
         self._ground_contact(dt)
         self.t_s += dt
+        return finite
 
     def _clamp_end_stops(self) -> None:
         lo, hi = self.servo.alpha_min_rad, self.servo.alpha_max_rad

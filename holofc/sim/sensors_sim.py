@@ -11,10 +11,18 @@ import math
 
 import numpy as np
 
-from holofc.model.sensors import GyroModel, MocapNoise, PotentiometerNoise, WhiteNoise
+from holofc import native as native_sel
+from holofc.model.sensors import (
+    GyroModel,
+    MocapNoise,
+    NormalStream,
+    PotentiometerNoise,
+    WhiteNoise,
+)
 from holofc.model.so3 import R_to_quat
 from holofc.params import Params
 from holofc.protocol import scales
+from holofc.sim.plant import IDX, Plant
 
 __all__ = ["SensorSuite", "GYRO_CLIP_RAD_S", "STOPPED_MOTOR_RAD_S"]
 
@@ -25,13 +33,20 @@ STOPPED_MOTOR_RAD_S = 0.5 * scales.SPIN_LSB_RAD_S
 
 
 class SensorSuite:
-    """IMU board (tilt 10 bit, spin 8 bit, gyro 10 bit) and mocap for one plant."""
+    """IMU board (tilt 10 bit, spin 8 bit, gyro 10 bit) and mocap for one plant.
+
+    The models draw from one NormalStream on rng: the same numbers as from rng itself.
+    imu_codes and mocap are compiled (holofc._native.Sensors, which reads the stream's
+    block) where the module is built and the suite is the emulator's (quantized,
+    constructed outside native.python_paths()); the methods below them are their
+    definition."""
 
     def __init__(self, params: Params, rng: np.random.Generator, noise: bool = True,
                  quantization: bool = True, pot_offset_sigma_rad: float = 0.0,
                  gyro_bias_initial_sigma_rad_s: float = 0.0):
         s = params.sensors
         k = 1.0 if noise else 0.0
+        rng = self.normals = NormalStream(rng)
         self.quantization = quantization
         self.imu_dt_s = 1.0 / params.rates.imu_hz
         self.gyro = GyroModel(rng=rng,
@@ -46,10 +61,66 @@ class SensorSuite:
         self.spin = WhiteNoise(k * s.motor_speed_noise_rad_s, 4, rng=rng)
         self.mocap_noise = MocapNoise(rng=rng, sigma_position_m=k * s.mocap_position_noise_m,
                                       sigma_angle_rad=k * s.mocap_angle_noise_rad)
+        # the compiled kernel's type (a type pickles by name, a module would not)
+        self._Sensors = None if native_sel.native is None else native_sel.native.Sensors
+        self._kernel = None
+        self._plant = None   # the plant the kernel was built for
 
-    def imu_codes(self, plant) -> tuple[list[int], list[int], list[int]]:
+    def __getstate__(self) -> dict:
+        st = self.__dict__.copy()
+        st["_kernel"] = st["_plant"] = None   # rebuilt from the models on first use
+        return st
+
+    def _build_kernel(self):
+        """holofc._native.Sensors on this suite's constants (the models' arrays are its
+        state and the stream's block its noise)."""
+        g, dt = self.gyro, self.imu_dt_s
+        a = g_k = g_sigma = 0.0
+        white = g.noise_density * math.sqrt(0.5 / dt) if dt > 0.0 else 0.0
+        if g.bandwidth_hz is not None:   # the values GyroModel.measure computes
+            g_sigma = g.noise_std_rad_s
+            a = math.exp(-2.0 * math.pi * g.bandwidth_hz * dt)
+            g_k = g_sigma * math.sqrt(1.0 - a * a)
+        walk = g.bias.sigma_walk * math.sqrt(dt)
+        m = self.mocap_noise
+        return self._Sensors(
+            len(self.normals.block),
+            (IDX.p.start, IDX.q.start, IDX.omega.start, IDX.alpha.start, IDX.wbar.start),
+            self.pot.noise.sigma, self.pot.offset_rad, self.spin.sigma,
+            (g.bandwidth_hz is not None, g_sigma, a, g_k, white), walk,
+            (m.sigma_position_m, m.sigma_angle_rad), self._plant.marker_offset_B,
+            (1.0 / scales.ALPHA_LSB_RAD, scales.ALPHA_CODE_OFFSET, 1.0 / scales.SPIN_LSB_RAD_S,
+             1.0 / scales.GYRO_LSB_RAD_S, float(scales.GYRO_CODE_ZERO), GYRO_CLIP_RAD_S,
+             STOPPED_MOTOR_RAD_S))
+
+    def _compiled(self, plant) -> bool:
+        """Whether this call runs compiled: the module is there, the codes are quantized
+        and the plant is a sim.plant.Plant. The kernel is built for one plant, reading
+        its marker offset then (the world sets it before the first reading)."""
+        if plant is self._plant:
+            return True
+        if self._Sensors is None or not self.quantization or not isinstance(plant, Plant):
+            return False
+        self._plant = plant
+        self._kernel = self._build_kernel()
+        return True
+
+    def imu_codes(self, plant):
         """IMU_DATA codes as the IMU board would send them (noise, then its ADCs and the
         BL-Ctrls' 8-bit readings): tilt 10 bit, spin 8 bit, gyro 10 bit."""
+        if self._compiled(plant):
+            g, nrm = self.gyro, self.normals
+            first = not g._started
+            r = self._kernel.imu(plant.y, nrm.block, nrm.at, g._y, g._e, g.bias.bias, first)
+            if r is None:
+                nrm.refill()
+                r = self._kernel.imu(plant.y, nrm.block, nrm.at, g._y, g._e, g.bias.bias, first)
+            g._started = True
+            return r
+        return self.imu_codes_reference(plant)
+
+    def imu_codes_reference(self, plant) -> tuple[list[int], list[int], list[int]]:
+        """imu_codes' definition (numpy models, scales' quantization)."""
         a = self.pot.measure(plant.alpha).tolist()
         w = (np.abs(plant.wbar) + self.spin.sample()).tolist()
         g = self.gyro.measure(plant.omega_B, self.imu_dt_s).tolist()
@@ -75,8 +146,19 @@ class SensorSuite:
                 np.array([scales.spin_code_to_rad_s(c) for c in wc]),
                 np.array([scales.gyro_code_to_rad_s(c) for c in gc]))
 
-    def mocap(self, plant) -> tuple[np.ndarray, np.ndarray]:
-        """(p_W, q_WB) with Vicon-like noise."""
+    def mocap(self, plant):
+        """(p_W, q_WB) with Vicon-like noise (tuples of floats where compiled)."""
+        if self._compiled(plant):
+            nrm = self.normals
+            r = self._kernel.mocap(plant.y, nrm.block, nrm.at)
+            if r is None:
+                nrm.refill()
+                r = self._kernel.mocap(plant.y, nrm.block, nrm.at)
+            return r
+        return self.mocap_reference(plant)
+
+    def mocap_reference(self, plant) -> tuple[np.ndarray, np.ndarray]:
+        """mocap's definition: (p_W, q_WB) arrays."""
         p, R = self.mocap_noise.measure(plant.p_origin_W, plant.R_WB)
         return np.array(p), R_to_quat(np.asarray(R))
 

@@ -32,6 +32,7 @@ from collections import deque
 
 import numpy as np
 
+from holofc import native as native_sel
 from holofc.model.actuators import (
     DelayLine,
     MotorLoop,
@@ -61,6 +62,8 @@ class EmulatedWorld:
                  uc_cmd_timeout_ms: int = UcBoard.CMD_TIMEOUT_MS, servo=None,
                  delay_s: float | None = None, realism=None):
         self.params = params
+        # the compiled mocap encoder (a builtin function copies and pickles by name)
+        self._encode_c = None if native_sel.native is None else native_sel.native.mocap_encode
         self.dt_s = STEP_NS / 1e9
         self._seed = seed
         self._sensor_noise = sensor_noise
@@ -263,9 +266,9 @@ class EmulatedWorld:
             p, v, R, w, wbar = self.rails(t + self.dt_s)
             plant.set_state(p, v, R, w, np.zeros(4), wbar)
         elif not self.diverged:
-            self._environment(t)
-            plant.step(self.dt_s, self._substeps)
-            if not math.isfinite(float(plant.y.sum())):
+            if self._sag_per_s > 0.0 or self._gusts:
+                self._environment(t)
+            if not plant.step(self.dt_s, self._substeps):
                 self.diverged = True
                 self.diverged_t_s = t
         return tx
@@ -307,7 +310,11 @@ class EmulatedWorld:
                 payload = mocap.encode(self._mocap_seq, t_ns, (0.0, 0.0, 0.0),
                                        (1.0, 0.0, 0.0, 0.0), valid=False)
             else:
-                payload = mocap.encode(self._mocap_seq, t_ns, p.tolist(), q.tolist())
+                # the compiled encoder, or (where it would refuse) encode, which says why
+                enc = self._encode_c
+                payload = enc(self._mocap_seq, t_ns, p, q, True) if enc is not None else None
+                if payload is None:
+                    payload = mocap.encode(self._mocap_seq, t_ns, p, q)
         except ValueError:
             self.mocap_errors += 1
             return None
