@@ -9,6 +9,8 @@
  *                      (diagonal I_B, no aero terms; J(alpha) solved by cofactors)
  *   Body.tilt_jump  <- VehicleModel.tilt_jump_domega (momentum-conserving rate jump)
  *   Body.solve_inertia <- VehicleModel.solve_inertia (an angular impulse's rate change)
+ *   Body.servo_input <- holofc/sim/plant.py  Plant.set_servo_input (ServoDynamics.velocity_jump,
+ *                      then the tilt jump)
  *   Body.step       <- holofc/sim/plant.py  Plant.step_reference / Plant.derivative (RK4,
  *                      inputs held; servo (28) with rate limit and end stops, BL-Ctrl lag)
  *   Decoupling.update <- holofc/model/decoupling.py  Decoupling.update   (14)-(15), (24)
@@ -261,6 +263,7 @@ typedef struct {
     int has_motor;
     double tau_up, tau_down, wbar_max, dir[MAXR];
     HeldBuf h_step[3], h_inputs[5], h_rot[2]; /* step's, ideal_inputs' and rotation's */
+    HeldBuf h_servo[2];                       /* servo_input's */
 } BodyObject;
 
 static void Body_dealloc(BodyObject *self)
@@ -268,6 +271,7 @@ static void Body_dealloc(BodyObject *self)
     held_release_all(self->h_step, 3);
     held_release_all(self->h_inputs, 5);
     held_release_all(self->h_rot, 2);
+    held_release_all(self->h_servo, 2);
     Py_TYPE(self)->tp_free((PyObject *)self);
 }
 
@@ -562,6 +566,51 @@ static PyObject *Body_tilt_jump(BodyObject *self, PyObject *const *args, Py_ssiz
     return Py_BuildValue("(ddd)", x[0], x[1], x[2]);
 }
 
+/* servo_input(y, servo_u, u) -> bool: Plant.set_servo_input. Where u differs from the
+ * servos' input servo_u: the feedthrough's step of alpha_dot (ServoDynamics.velocity_jump,
+ * rate limit and end stops as servo_rate), the body rate's momentum-conserving jump for
+ * it (tilt_jump, when I_xx > 0 and a step is not 0) into y, and servo_u = u. False when
+ * u equals servo_u (nothing changes). */
+static PyObject *Body_servo_input(BodyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (check_nargs(nargs, 3, "servo_input") < 0)
+        return NULL;
+    if (!self->has_servo) {
+        PyErr_SetString(PyExc_RuntimeError, "servo_input: set_servo first");
+        return NULL;
+    }
+    int n = self->n;
+    double u[MAXR];
+    if (read_doubles(args[2], u, n, "u") < 0)
+        return NULL;
+    double *y = held_get(&self->h_servo[0], args[0], 13 + 3 * n, 'w', "y");
+    double *su = y ? held_get(&self->h_servo[1], args[1], n, 'w', "servo_u") : NULL;
+    if (!su)
+        return NULL;
+    int differ = 0;
+    for (int i = 0; i < n; i++)
+        differ |= u[i] != su[i];
+    if (!differ)
+        Py_RETURN_FALSE;
+    const double *alpha = y + 13, *x2 = y + 13 + 2 * n;
+    double d[MAXR];
+    int sat, any = 0;
+    for (int i = 0; i < n; i++) {
+        d[i] = servo_rate(self, alpha[i], x2[i], u[i], &sat) -
+               servo_rate(self, alpha[i], x2[i], su[i], &sat);
+        any |= d[i] != 0.0;
+    }
+    if (self->Ixx > 0 && any) { /* Plant._apply_tilt_rate_jump */
+        double dw[3];
+        tilt_jump_into(self, alpha, d, dw);
+        y[10] += dw[0];
+        y[11] += dw[1];
+        y[12] += dw[2];
+    }
+    memcpy(su, u, (size_t)n * sizeof(double));
+    Py_RETURN_TRUE;
+}
+
 /* solve_inertia(alpha, b) -> J(alpha)^-1 b: the body-rate change of an angular impulse b
  * (body frame), VehicleModel.solve_inertia */
 static PyObject *Body_solve_inertia(BodyObject *self, PyObject *const *args, Py_ssize_t nargs)
@@ -738,6 +787,8 @@ static PyMethodDef Body_methods[] = {
      "rhs(y, alpha_dot, alpha_ddot, wbar_dot, out): VehicleModel.accelerations into out[0:13]."},
     {"tilt_jump", (PyCFunction)(void (*)(void))Body_tilt_jump, METH_FASTCALL,
      "tilt_jump(alpha, delta_alpha_dot) -> body-rate jump (3 floats)."},
+    {"servo_input", (PyCFunction)(void (*)(void))Body_servo_input, METH_FASTCALL,
+     "servo_input(y, servo_u, u) -> changed: Plant.set_servo_input (the rate's jump)."},
     {"solve_inertia", (PyCFunction)(void (*)(void))Body_solve_inertia, METH_FASTCALL,
      "solve_inertia(alpha, b) -> J(alpha)^-1 b (3 floats)."},
     {"derivative", (PyCFunction)(void (*)(void))Body_derivative, METH_FASTCALL,

@@ -77,12 +77,16 @@ def _plant_times(params: Params, steps: int) -> np.ndarray:
 def _measure(params: Params, steps: int, duration_s: float) -> dict:
     ctrl = _controller_times(params, steps)
     plant = _plant_times(params, steps)
-    rt = {}
+    rt, first = {}, {}
     for mode in ("ideal", "realistic"):
+        # a short run first: the imports and first calls a mode makes once per process
+        # (its wall time is reported beside the factor, not inside it)
+        w = run_sim(SimConfig(scenario="eight", mode=mode, duration_s=0.2), params)
+        first[f"{mode}_eight"] = w.summary["wall_time_s"]
         r = run_sim(SimConfig(scenario="eight", mode=mode, duration_s=duration_s), params)
         rt[f"{mode}_eight"] = r.summary["realtime_factor"]
     return {"controller_step_us": _pct(ctrl), "plant_step_us": _pct(plant),
-            "realtime_factor": rt}
+            "realtime_factor": rt, "first_run_0_2s_wall_s": first}
 
 
 def _ticks(native: bool, duration_s: float, sample: int, instructions: bool) -> dict:

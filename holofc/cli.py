@@ -610,8 +610,11 @@ def cmd_bench(args, params) -> int:
         print(f"  plant step       p50 {p['p50']:.1f} us  p99 {p['p99']:.1f} us  "
               "(ideal, 1 RK4)")
         rt = r["realtime_factor"]
+        fr = r.get("first_run_0_2s_wall_s", {})
         print(f"  real-time factor ideal eight {rt['ideal_eight']:.1f}x, realistic eight "
-              f"{rt['realistic_eight']:.1f}x ({res['duration_s']:.0f} s each)")
+              f"{rt['realistic_eight']:.1f}x ({res['duration_s']:.0f} s each, after a 0.2 s "
+              f"run of each: {fr.get('ideal_eight', math.nan):.2f} s and "
+              f"{fr.get('realistic_eight', math.nan):.2f} s wall)")
         ti = r.get("tick_instructions")
         if ti:
             print(f"  core tick        mean {ti['mean'] / 1e3:.1f}k  p50 {ti['p50'] / 1e3:.1f}k  "

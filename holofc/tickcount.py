@@ -319,10 +319,19 @@ def _child_section(rec_path: str, section: str, out_prefix: str) -> dict:
     on = [False]
     calls = [0]
 
-    def install():
-        """At the first FLYING tick (the mission's objects exist by then); an object
-        replaced later (core.plan by a landing) is not counted: calls_per_tick says."""
-        owner, name = _resolve(core, section)
+    installed = [False]
+
+    def install() -> None:
+        """At the first FLYING tick where the owner exists (core.plan is set inside the
+        first one); an object replaced later (core.plan by a landing) is not counted:
+        calls_per_tick says."""
+        try:
+            owner, name = _resolve(core, section)
+        except AttributeError:
+            return                # not there yet: the next FLYING tick tries again
+        if owner is None:
+            return
+        installed[0] = True
         inner = getattr(owner, name)
 
         def measured(self, *args):
@@ -340,7 +349,7 @@ def _child_section(rec_path: str, section: str, out_prefix: str) -> dict:
     _probe.cg_start()
     _probe.cg_zero()
     for i, (t_ns, tick, missed, inp) in enumerate(inputs):
-        if flying[i] and not on[0] and not calls[0]:
+        if flying[i] and not installed[0]:
             install()
         on[0] = flying[i]
         core.step(t_ns, tick, missed, inp)

@@ -266,3 +266,41 @@ def test_plant_step_says_whether_its_state_stayed_finite():
         plant.y[11] = math.inf
         with np.errstate(invalid="ignore", over="ignore"):   # the numpy model's inf - inf
             assert plant.step(0.002, 2) is False
+
+
+def _realistic_plant() -> Plant:
+    from holofc.model.actuators import MotorLoop, ServoDynamics
+
+    p = Params()
+    a = p.actuators
+    servo = ServoDynamics.from_tf(a.servo_num, a.servo_den, rate_max_rad_s=a.tilt_rate_max_rad_s,
+                                  alpha_min_rad=a.tilt_min_rad, alpha_max_rad=a.tilt_max_rad)
+    motor = MotorLoop(a.motor_tau_s, p.propeller.wbar_max_rad_s, p.propeller.spin_sign)
+    return Plant(p, realistic=True, servo=servo, motor=motor)
+
+
+@needs_native
+def test_compiled_servo_input_equals_its_definition():
+    """Plant.set_servo_input (Body.servo_input) against set_servo_input_reference on
+    random states and commands: rate-limited steps, tilts at the end stops, equal
+    inputs (nothing changes)."""
+    plant = _realistic_plant()
+    ref = copy.deepcopy(plant)
+    assert plant._native is not None
+    rng = np.random.default_rng(8)
+    lo, hi = plant.servo.alpha_min_rad, plant.servo.alpha_max_rad
+    for k in range(2000):
+        y = rng.normal(size=IDX.N)
+        y[IDX.q] /= np.linalg.norm(y[IDX.q])
+        y[IDX.alpha] = rng.uniform(lo - 0.1, hi + 0.1, 4)
+        if k % 4 == 0:
+            y[13] = hi                      # at an end stop
+        u_old = rng.uniform(lo, hi, 4)
+        u = u_old.copy() if k % 9 == 0 else u_old + rng.normal(size=4) * (3.0 if k % 3 else 0.02)
+        for pl in (plant, ref):
+            pl.y[:] = y
+            pl.servo_u[:] = u_old
+        plant.set_servo_input(u.tolist())
+        ref.set_servo_input_reference(u)
+        assert np.array_equal(plant.servo_u, ref.servo_u)
+        np.testing.assert_allclose(plant.y, ref.y, rtol=0, atol=1e-15)

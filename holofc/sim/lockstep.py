@@ -52,6 +52,7 @@ from holofc.sim.fw_world import BOARDS, make_world
 from holofc.sim.world import STEP_NS, EmulatedWorld
 
 _ARMED = UcState.ARMED   # bound once: an IntEnum member's lookup goes through EnumType
+_ZERO4 = (0, 0, 0, 0)      # the boards' spin_code (a tuple) with every motor stopped
 
 __all__ = ["Transport", "CoreFaults", "LockstepConfig", "LockstepResult", "run_lockstep",
            "GroundScript", "OUTCOMES", "lockstep_daemon_config"]
@@ -732,9 +733,10 @@ class _TruthMonitor:
         h = z - (self.ground_z if self.ground_z is not None else 0.0)
         if h > 0.05:
             self.airborne = True
-        self.max_height = max(self.max_height, h)
-        motors_on = w.uc.state == _ARMED and any(w.uc.spin_code)
-        if self.airborne and self.stop is None and not motors_on:
+        if h > self.max_height:
+            self.max_height = h
+        if self.airborne and self.stop is None and not (
+                w.uc.state == _ARMED and w.uc.spin_code != _ZERO4):   # the motors stopped
             self.stop = (t_ns * 1e-9, h, math.sqrt(y[3] * y[3] + y[4] * y[4] + y[5] * y[5]))
         if self.ground_z is None:   # free flight: no touchdowns to judge
             return

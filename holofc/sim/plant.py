@@ -226,7 +226,16 @@ class Plant:
         self.w_dot[:] = w_dot
 
     def set_servo_input(self, u_rad) -> None:
-        """Realistic: the (already delayed) tilt command now seen by the servos."""
+        """Realistic: the (already delayed) tilt command now seen by the servos; a step
+        of it steps alpha_dot through the servo's feedthrough, and the body rate jumps
+        to conserve the momentum (compiled: Body.servo_input, the lines below)."""
+        if self._native is not None and self.realistic:
+            self._native.servo_input(self.y, self.servo_u, u_rad)
+            return
+        self.set_servo_input_reference(u_rad)
+
+    def set_servo_input_reference(self, u_rad) -> None:
+        """set_servo_input's definition (ServoDynamics.velocity_jump, tilt_jump)."""
         u = np.asarray(u_rad, dtype=float)
         if np.any(u != self.servo_u):
             y = self.y
