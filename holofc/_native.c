@@ -3869,6 +3869,8 @@ static PyMethodDef module_methods[] = {
     {"mocap_encode", (PyCFunction)(void (*)(void))mocap_encode, METH_FASTCALL,
      "mocap_encode(seq, t_ns, p_W, q_WB, valid) -> payload, or None (protocol.mocap.encode "
      "says why)."},
+    {"truth_errors", (PyCFunction)(void (*)(void))truth_errors, METH_FASTCALL,
+     "truth_errors(y, R_WD, p_W) -> (angle, |e_P|, e_R): lockstep's truth monitor."},
     {"mocap_take", (PyCFunction)(void (*)(void))mocap_take, METH_FASTCALL,
      "mocap_take(estimator, t_s, p_W, q_WB) -> True (taken as PoseEstimator.on_mocap "
      "takes it) or None (the Python method decides)."},

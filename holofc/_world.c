@@ -8,6 +8,7 @@
  *   Sensors.mocap   <- SensorSuite.mocap: Plant.p_origin_W, MocapNoise.measure, R_to_quat
  *   mocap_encode    <- holofc/protocol/mocap.py encode (None where it would refuse: the
  *                      Python form then says why)
+ *   truth_errors    <- holofc/sim/lockstep.py _truth_errors_py (the truth monitor's errors)
  *   Boards          <- holofc/sim/emu_boards.py's ctypes calls into the boards' own C
  *                      (firmware/sim/logic_py.c): the same functions, called through
  *                      their addresses instead of ctypes' argument conversion
@@ -708,3 +709,30 @@ static PyTypeObject BoardsType = {
     .tp_init = (initproc)Boards_init,
     .tp_methods = Boards_methods,
 };
+
+/* -------------------------------------------------------------- truth errors */
+
+/* truth_errors(y, R_WD, p_W) -> (angle, |e_P|, e_R x, y, z): holofc/sim/lockstep.py
+ * _TruthMonitor's errors on the plant's state y (25 floats) against the reference: the
+ * angle of R_WB^T R_WD from its trace (clipped into acos's domain), |p_W - p| and
+ * e_R = 0.5 vee(M - M^T) of M = R_WB^T R_WD, summed in _truth_errors_py's order. */
+static PyObject *truth_errors(PyObject *mod, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (check_nargs(nargs, 3, "truth_errors") < 0)
+        return NULL;
+    double y[25], D[9], p[3], R[9];
+    if (read_doubles(args[0], y, 25, "y") < 0 || read_doubles(args[1], D, 9, "R_WD") < 0 ||
+        read_doubles(args[2], p, 3, "p_W") < 0)
+        return NULL;
+    quat_rows(y[6], y[7], y[8], y[9], R);
+    double c = ((R[0] * D[0] + R[1] * D[1] + R[2] * D[2] + R[3] * D[3] + R[4] * D[4] +
+                 R[5] * D[5] + R[6] * D[6] + R[7] * D[7] + R[8] * D[8]) - 1.0) / 2.0;
+    double ang = acos(c < -1.0 ? -1.0 : c > 1.0 ? 1.0 : c);
+    double ex = p[0] - y[0], ey = p[1] - y[1], ez = p[2] - y[2];
+    double en = sqrt(ex * ex + ey * ey + ez * ez);
+#define TM(a, b) (R[a] * D[b] + R[3 + (a)] * D[3 + (b)] + R[6 + (a)] * D[6 + (b)])
+    double e0 = 0.5 * (TM(2, 1) - TM(1, 2)), e1 = 0.5 * (TM(0, 2) - TM(2, 0));
+    double e2 = 0.5 * (TM(1, 0) - TM(0, 1));
+#undef TM
+    return Py_BuildValue("(ddddd)", ang, en, e0, e1, e2);
+}

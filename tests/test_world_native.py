@@ -304,3 +304,26 @@ def test_compiled_servo_input_equals_its_definition():
         ref.set_servo_input_reference(u)
         assert np.array_equal(plant.servo_u, ref.servo_u)
         np.testing.assert_allclose(plant.y, ref.y, rtol=0, atol=1e-15)
+
+
+@needs_native
+def test_compiled_truth_errors_equal_their_definition():
+    """The lockstep truth monitor's errors (attitude angle, |e_P|, e_R), compiled and
+    defined, on random states and references: an attitude equal to the reference's
+    (angle 0) and half a turn from it (pi) among them."""
+    from holofc.model.so3 import quat_to_R
+    from holofc.sim.lockstep import _truth_errors_py
+
+    rng = np.random.default_rng(9)
+    for k in range(3000):
+        y = rng.normal(size=IDX.N)
+        y[IDX.q] /= np.linalg.norm(y[IDX.q])
+        q = rng.normal(size=4)
+        q /= np.linalg.norm(q)
+        R_WD = quat_to_R(q if k % 10 else y[IDX.q])   # identical attitude: angle 0
+        if k % 17 == 0:
+            R_WD = quat_to_R(np.array([0.0, *y[7:10]]) / np.linalg.norm(y[7:10])) @ \
+                quat_to_R(y[IDX.q])                     # a half turn: angle pi
+        p_W = rng.normal(size=3)
+        # the same operations in the same order: the same floats
+        assert nat.truth_errors(y, R_WD, p_W) == _truth_errors_py(y, R_WD, p_W)

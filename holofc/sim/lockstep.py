@@ -39,6 +39,7 @@ from typing import Any
 
 import numpy as np
 
+from holofc import native as native_sel
 from holofc.daemon import corelog, logrow
 from holofc.daemon.config import DaemonConfig, config_from_dict
 from holofc.daemon.core import CoreInput, FlightCore, Request
@@ -675,6 +676,8 @@ class _TruthMonitor:
 
     def __init__(self, world: EmulatedWorld, core: FlightCore):
         self.world, self.core = world, core
+        nat = native_sel.native   # the errors compiled, or their definition
+        self._errors = _truth_errors_py if nat is None else nat.truth_errors
         self.ground_z = world.plant.ground_z_m
         self.max_att_err = 0.0
         self.t_max_att_err = None
@@ -698,32 +701,24 @@ class _TruthMonitor:
         self._k += 1
         if self._k % 5:          # every 5th tick (100 Hz) is plenty
             return
-        # on floats (so3.quat_to_R_rows): a dozen numpy calls cost more than the sums
-        y = self.world.plant.y.tolist()
-        R = quat_to_R_rows(y[6], y[7], y[8], y[9])
         ref = core.ref
-        D = ref.R_WD.ravel().tolist()
-        # cos of the angle of R^T R_d: (trace(R^T R_d) - 1) / 2, the trace a sum over R * R_d
-        c = ((R[0] * D[0] + R[1] * D[1] + R[2] * D[2] + R[3] * D[3] + R[4] * D[4]
-              + R[5] * D[5] + R[6] * D[6] + R[7] * D[7] + R[8] * D[8]) - 1.0) / 2.0
-        ang = math.acos(max(-1.0, min(1.0, c)))
+        y = self.world.plant.y
+        e = self._errors(y, ref.R_WD, ref.p_W)
+        ang = e[0]
         if ang > self.max_att_err:
             self.max_att_err = ang
             self.t_max_att_err = t_s
         if core.phase == core.scenario and core.sup.action is Action.MISSION:
-            px, py, pz = ref.p_W.tolist()
-            ex, ey, ez = px - y[0], py - y[1], pz - y[2]
-            en = math.sqrt(ex * ex + ey * ey + ez * ez)
+            en = e[1]
             self.e_sum += en
             self.n += 1
-            self.e_max = max(self.e_max, en)
-
-            def m(a: int, b: int) -> float:   # (R^T R_d)[a, b]
-                return R[a] * D[b] + R[3 + a] * D[3 + b] + R[6 + a] * D[6 + b]
-
-            eR = (0.5 * (m(2, 1) - m(1, 2)), 0.5 * (m(0, 2) - m(2, 0)), 0.5 * (m(1, 0) - m(0, 1)))
+            if en > self.e_max:
+                self.e_max = en
+            m = self.eR_max
             for i in range(3):
-                self.eR_max[i] = max(self.eR_max[i], abs(eR[i]))
+                a = abs(e[2 + i])
+                if a > m[i]:
+                    m[i] = a
 
     def after_step(self, t_ns: int) -> None:
         w = self.world
@@ -746,6 +741,25 @@ class _TruthMonitor:
         self._prev_vz = y[5]
         # tilt: the angle between Z_B and Z_W, cos = R_33 = 1 - 2 (qx^2 + qy^2)
         self._prev_tilt = math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (y[7] * y[7] + y[8] * y[8]))))
+
+
+def _truth_errors_py(y, R_WD, p_W) -> tuple[float, float, float, float, float]:
+    """(angle of R_WB^T R_WD, |p_W - p|, e_R = 0.5 vee(M - M^T) of M = R_WB^T R_WD) on the
+    plant's state y: the truth monitor's errors, the definition of _native.truth_errors."""
+    y = y.tolist()
+    R = quat_to_R_rows(y[6], y[7], y[8], y[9])
+    D = np.ravel(R_WD).tolist()
+    # cos of the angle of R^T R_d: (trace(R^T R_d) - 1) / 2, the trace a sum over R * R_d
+    c = ((R[0] * D[0] + R[1] * D[1] + R[2] * D[2] + R[3] * D[3] + R[4] * D[4]
+          + R[5] * D[5] + R[6] * D[6] + R[7] * D[7] + R[8] * D[8]) - 1.0) / 2.0
+    px, py, pz = np.ravel(p_W).tolist()
+    ex, ey, ez = px - y[0], py - y[1], pz - y[2]
+
+    def m(a: int, b: int) -> float:   # (R^T R_d)[a, b]
+        return R[a] * D[b] + R[3 + a] * D[3 + b] + R[6 + a] * D[6 + b]
+
+    return (math.acos(max(-1.0, min(1.0, c))), math.sqrt(ex * ex + ey * ey + ez * ez),
+            0.5 * (m(2, 1) - m(1, 2)), 0.5 * (m(0, 2) - m(2, 0)), 0.5 * (m(1, 0) - m(0, 1)))
 
 
 def _judge(cfg, core, world, script, mon, sim_s, event_list, until_s) -> LockstepResult:
