@@ -102,10 +102,11 @@ def test_compiled_sensors_equal_their_definition(kw):
             p, q = s.mocap(plant)
             worst = max(worst, np.abs(np.subtract(p, p0)).max(), np.abs(np.subtract(q, q0)).max())
     assert worst < 1e-14
-    # the gyro's filter and bias states are the same arrays, stepped alike
+    # the gyro's filter and bias states are the same arrays, stepped alike: to the bit on
+    # x86-64; on i386 CPython's x87 arithmetic rounds some of numpy's operations twice
     for a, b in ((py.gyro._y, c.gyro._y), (py.gyro._e, c.gyro._e),
                  (py.gyro.bias.bias, c.gyro.bias.bias)):
-        assert np.array_equal(a, b)
+        np.testing.assert_allclose(a, b, rtol=1e-14, atol=0)
     assert c.normals.at[0] != len(c.normals.block) and py.gyro._started and c.gyro._started
 
 
@@ -325,5 +326,9 @@ def test_compiled_truth_errors_equal_their_definition():
             R_WD = quat_to_R(np.array([0.0, *y[7:10]]) / np.linalg.norm(y[7:10])) @ \
                 quat_to_R(y[IDX.q])                     # a half turn: angle pi
         p_W = rng.normal(size=3)
-        # the same operations in the same order: the same floats
-        assert nat.truth_errors(y, R_WD, p_W) == _truth_errors_py(y, R_WD, p_W)
+        # the same operations in the same order: the same floats on x86-64 (SSE2 on both
+        # sides); i386's CPython rounds some of them twice (x87), the last bit apart
+        # (the angle compared by its cosine: near 0, acos turns an ulp into 1e-8 rad)
+        got, want = nat.truth_errors(y, R_WD, p_W), _truth_errors_py(y, R_WD, p_W)
+        assert math.cos(got[0]) == pytest.approx(math.cos(want[0]), rel=0, abs=1e-15)
+        np.testing.assert_allclose(got[1:], want[1:], rtol=1e-14, atol=1e-15)
