@@ -133,13 +133,14 @@ static long quantize(double x, double scale, double offset, long max, const char
     return c < 0.0 ? 0 : c > (double)max ? max : (long)c;
 }
 
-static PyObject *long_tuple(const long *v, int n)
+/* A tuple of n numbers: floats from d, or (d NULL) ints from k. */
+static PyObject *num_tuple(const double *d, const long long *k, int n)
 {
     PyObject *t = PyTuple_New(n);
     if (!t)
         return NULL;
     for (int i = 0; i < n; i++) {
-        PyObject *o = PyLong_FromLong(v[i]);
+        PyObject *o = d ? PyFloat_FromDouble(d[i]) : PyLong_FromLongLong(k[i]);
         if (!o) {
             Py_DECREF(t);
             return NULL;
@@ -196,7 +197,7 @@ static PyObject *Sensors_imu(SensorsObject *self, PyObject *const *args, Py_ssiz
         g[i] = g[i] + gb[i];
     }
     *at += IMU_NORMALS;
-    long ac[4], wc[4], gc[3];
+    long long ac[4], wc[4], gc[3];
     for (int i = 0; i < 4; i++)
         if ((ac[i] = quantize(a[i], self->alpha_scale, self->alpha_offset, 1023,
                               "alpha_rad")) < 0)
@@ -215,8 +216,8 @@ static PyObject *Sensors_imu(SensorsObject *self, PyObject *const *args, Py_ssiz
                               "omega_rad_s")) < 0)
             return NULL;
     }
-    PyObject *ta = long_tuple(ac, 4), *tw = ta ? long_tuple(wc, 4) : NULL;
-    PyObject *tg = tw ? long_tuple(gc, 3) : NULL;
+    PyObject *ta = num_tuple(NULL, ac, 4), *tw = ta ? num_tuple(NULL, wc, 4) : NULL;
+    PyObject *tg = tw ? num_tuple(NULL, gc, 3) : NULL;
     if (!tg) {
         Py_XDECREF(ta);
         Py_XDECREF(tw);
@@ -272,22 +273,6 @@ static void R_to_quat_rows(const double *R, double q[4])
             q[i] = -q[i];
 }
 
-static PyObject *float_tuple(const double *v, int n)
-{
-    PyObject *t = PyTuple_New(n);
-    if (!t)
-        return NULL;
-    for (int i = 0; i < n; i++) {
-        PyObject *o = PyFloat_FromDouble(v[i]);
-        if (!o) {
-            Py_DECREF(t);
-            return NULL;
-        }
-        PyTuple_SET_ITEM(t, i, o);
-    }
-    return t;
-}
-
 /* mocap(y, block, at) -> ((p_W), (q_WB)) or None (the block is short): the origin O_B's
  * position (Plant.p_origin_W) and R_WB with MocapNoise's draws, as a quaternion. */
 static PyObject *Sensors_mocap(SensorsObject *self, PyObject *const *args, Py_ssize_t nargs)
@@ -317,7 +302,7 @@ static PyObject *Sensors_mocap(SensorsObject *self, PyObject *const *args, Py_ss
             Rm[3 * i + j] = R[3 * i] * dR[j] + R[3 * i + 1] * dR[3 + j] + R[3 * i + 2] * dR[6 + j];
     R_to_quat_rows(Rm, qm);
     *at += MOCAP_NORMALS;
-    PyObject *tp = float_tuple(p, 3), *tq = tp ? float_tuple(qm, 4) : NULL;
+    PyObject *tp = num_tuple(p, NULL, 3), *tq = tp ? num_tuple(qm, NULL, 4) : NULL;
     if (!tq) {
         Py_XDECREF(tp);
         return NULL;
@@ -511,18 +496,10 @@ static PyObject *uc_view_tuple(BoardsObject *self, const void *s)
     if (n != UC_VIEW_N)
         return PyErr_Format(PyExc_RuntimeError, "uc_py_view gave %zu values, expected %d", n,
                             UC_VIEW_N);
-    PyObject *t = PyTuple_New(UC_VIEW_N);
-    if (!t)
-        return NULL;
-    for (int i = 0; i < UC_VIEW_N; i++) {
-        PyObject *o = PyLong_FromUnsignedLong(v[i]);
-        if (!o) {
-            Py_DECREF(t);
-            return NULL;
-        }
-        PyTuple_SET_ITEM(t, i, o);
-    }
-    return t;
+    long long k[UC_VIEW_N];
+    for (int i = 0; i < UC_VIEW_N; i++)
+        k[i] = v[i];
+    return num_tuple(NULL, k, UC_VIEW_N);
 }
 
 /* uc_view(state) -> the 26 values of uc_py_view */
@@ -584,10 +561,10 @@ static PyObject *Boards_uc_step(BoardsObject *self, PyObject *const *args, Py_ss
             k = end;
         }
     } while (off < len);
-    long mc[4] = {motor[0], motor[1], motor[2], motor[3]};
-    long ac[4] = {alpha[0], alpha[1], alpha[2], alpha[3]};
-    PyObject *tm = long_tuple(mc, 4);
-    PyObject *ta = tm ? (flags_all & 2 ? long_tuple(ac, 4) : Py_NewRef(Py_None)) : NULL;
+    long long mc[4] = {motor[0], motor[1], motor[2], motor[3]};
+    long long ac[4] = {alpha[0], alpha[1], alpha[2], alpha[3]};
+    PyObject *tm = num_tuple(NULL, mc, 4);
+    PyObject *ta = tm ? (flags_all & 2 ? num_tuple(NULL, ac, 4) : Py_NewRef(Py_None)) : NULL;
     PyObject *vw = ta ? uc_view_tuple(self, s) : NULL;
     if (!vw) {
         Py_XDECREF(tm);

@@ -98,6 +98,11 @@ def _boards():
     return _BOARDS
 
 
+def _view_field(k: int, doc: str) -> property:
+    """UcBoard's field k of uc_py_view, as of its last step."""
+    return property(lambda self: self._v[k], doc=doc)
+
+
 class UcOutput:
     """One step's outputs (uc_out_t)."""
 
@@ -184,34 +189,18 @@ class UcBoard:
         st = _UC_STATES.get(self._v[0])   # (DISARMED is 0, falsy: compared with None)
         return st if st is not None else UcState(self._v[0])   # unknown: its ValueError
 
-    @property
-    def reset_cause(self) -> int:
-        return self._v[1]
-
-    @property
-    def timeouts(self) -> int:
-        return self._v[2]
-
-    @property
-    def last_rx_seq(self) -> int:
-        return self._v[3]
-
-    @property
-    def state_changes(self) -> int:
-        return self._v[4]
-
-    @property
-    def tx_frames(self) -> int:
-        return self._v[5]
+    reset_cause = _view_field(1, "the last reset's MCUSR bits")
+    timeouts = _view_field(2, "command timeouts since reset")
+    last_rx_seq = _view_field(3, "SEQ of the last frame accepted")
+    state_changes = _view_field(4, "state changes since reset")
+    tx_frames = _view_field(5, "UC_STATUS frames sent")
 
     @property
     def last_cmd_ms(self) -> int:
         # the C clock is a wrapping uint32; back to the caller's (Python int) time
         return self._now_ms - ((self._now_ms - self._v[6]) & _U32)
 
-    @property
-    def i2c_errors(self) -> int:
-        return self._v[7]
+    i2c_errors = _view_field(7, "BL-Ctrl write errors")
 
     @property
     def spin_code(self) -> tuple[int, int, int, int]:
