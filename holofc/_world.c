@@ -63,6 +63,12 @@ static int Sensors_init(SensorsObject *self, PyObject *args, PyObject *kw)
         PyErr_SetString(PyExc_ValueError, "Sensors: the block holds fewer normals than a frame");
         return -1;
     }
+    /* the fields read from the 25-value state: p 3, q 4, omega 3, alpha 4, wbar 4 */
+    if (ip < 0 || ip + 3 > 25 || iq < 0 || iq + 4 > 25 || io < 0 || io + 3 > 25 ||
+        ia < 0 || ia + 4 > 25 || iw < 0 || iw + 4 > 25) {
+        PyErr_SetString(PyExc_ValueError, "Sensors: a state index outside the plant's 25 values");
+        return -1;
+    }
     if (read_doubles(pot_s, self->pot_sigma, 4, "pot_sigma") < 0 ||
         read_doubles(pot_o, self->pot_offset, 4, "pot_offset") < 0 ||
         read_doubles(spin_s, self->spin_sigma, 4, "spin_sigma") < 0 ||
@@ -481,12 +487,19 @@ static void *board_state(PyObject *o, Py_buffer *v, size_t size, const char *wha
     return v->buf;
 }
 
-static uint32_t ms32(PyObject *o, int *err)
+/* A Boards call's common arguments: nargs checked, args[1] the ms clock into *now (the
+ * Python int's low 32 bits, as emu_boards' now_ms & 0xFFFFFFFF), args[0] the state held
+ * in *sv (released by the caller). NULL with an exception. */
+static void *board_begin(PyObject *const *args, Py_ssize_t nargs, Py_ssize_t want,
+                         const char *what, size_t size, Py_buffer *sv, uint32_t *now)
 {
-    /* the C clock is the Python int's low 32 bits (emu_boards: now_ms & 0xFFFFFFFF) */
-    unsigned long long u = PyLong_AsUnsignedLongLongMask(o);
-    *err = u == (unsigned long long)-1 && PyErr_Occurred();
-    return (uint32_t)u;
+    if (check_nargs(nargs, want, what) < 0)
+        return NULL;
+    unsigned long long u = PyLong_AsUnsignedLongLongMask(args[1]);
+    if (u == (unsigned long long)-1 && PyErr_Occurred())
+        return NULL;
+    *now = (uint32_t)u;
+    return board_state(args[0], sv, size, what);
 }
 
 static PyObject *uc_view_tuple(BoardsObject *self, const void *s)
@@ -519,14 +532,9 @@ static PyObject *Boards_uc_view(BoardsObject *self, PyObject *st)
  * state's view after it */
 static PyObject *Boards_uc_step(BoardsObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
-    if (check_nargs(nargs, 3, "Boards.uc_step") < 0)
-        return NULL;
-    int err;
-    uint32_t now = ms32(args[1], &err);
-    if (err)
-        return NULL;
     Py_buffer sv, rv;
-    void *s = board_state(args[0], &sv, self->uc_size, "uc_step");
+    uint32_t now;
+    void *s = board_begin(args, nargs, 3, "Boards.uc_step", self->uc_size, &sv, &now);
     if (!s)
         return NULL;
     if (PyObject_GetBuffer(args[2], &rv, PyBUF_SIMPLE) < 0) {
@@ -547,7 +555,7 @@ static PyObject *Boards_uc_step(BoardsObject *self, PyObject *const *args, Py_ss
         off += self->uc_step(s, now, rx + off, len - off, &flags, motor, alpha, tx, BOARD_TX, &n);
         flags_all |= flags;
         for (size_t k = 0; k < n;) { /* UC_STATUS frames, LEN at offset 5 */
-            size_t end = k + 8 + tx[k + 5];
+            size_t end = n - k < 8 ? n + 1 : k + 8 + tx[k + 5];
             if (end > n) {
                 PyErr_SetString(PyExc_RuntimeError, "uc_py_step: a frame runs past its tx");
                 goto done;
@@ -582,14 +590,9 @@ done:
 /* imu_tick_due(state, now_ms) -> bool */
 static PyObject *Boards_imu_tick_due(BoardsObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
-    if (check_nargs(nargs, 2, "Boards.imu_tick_due") < 0)
-        return NULL;
-    int err;
-    uint32_t now = ms32(args[1], &err);
-    if (err)
-        return NULL;
     Py_buffer sv;
-    void *s = board_state(args[0], &sv, self->imu_size, "imu_tick_due");
+    uint32_t now;
+    void *s = board_begin(args, nargs, 2, "Boards.imu_tick_due", self->imu_size, &sv, &now);
     if (!s)
         return NULL;
     int due = self->imu_tick_due(s, now);
@@ -631,27 +634,24 @@ static int board_codes(PyObject *o, long *dst, int n, long top, const char *name
  * [IMU_DATA, IMU_STATUS]: ImuBoard.frames's imu_py_frames call, with its range checks */
 static PyObject *Boards_imu_frames(BoardsObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
-    if (check_nargs(nargs, 5, "Boards.imu_frames") < 0)
-        return NULL;
-    int err;
-    uint32_t now = ms32(args[1], &err);
-    if (err)
+    Py_buffer sv;
+    uint32_t now;
+    void *s = board_begin(args, nargs, 5, "Boards.imu_frames", self->imu_size, &sv, &now);
+    if (!s)
         return NULL;
     long a[4], w[4], g[3];
     if (board_codes(args[2], a, 4, 1023, "alpha_code") < 0 ||
         board_codes(args[3], w, 4, 255, "spin_code") < 0 ||
-        board_codes(args[4], g, 3, 1023, "gyro_code") < 0)
+        board_codes(args[4], g, 3, 1023, "gyro_code") < 0) {
+        PyBuffer_Release(&sv);
         return NULL;
+    }
     uint16_t ac[4], gc[3];
     uint8_t wc[4], tx[96];
     for (int i = 0; i < 4; i++)
         ac[i] = (uint16_t)a[i], wc[i] = (uint8_t)w[i];
     for (int i = 0; i < 3; i++)
         gc[i] = (uint16_t)g[i];
-    Py_buffer sv;
-    void *s = board_state(args[0], &sv, self->imu_size, "imu_frames");
-    if (!s)
-        return NULL;
     size_t n = self->imu_frames(s, now, ac, wc, gc, tx, sizeof tx);
     PyBuffer_Release(&sv);
     if (n < 21 || n > sizeof tx)

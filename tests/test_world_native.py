@@ -54,6 +54,14 @@ def test_normal_stream_is_the_generators_own_sequence():
     assert got == want
     with pytest.raises(ValueError, match="n_block"):
         NormalStream(ref, n_block=4)
+    # an out the Generator would refuse is refused, and nothing is drawn
+    at = int(s.at[0])
+    with pytest.raises(ValueError, match="C-contiguous"):
+        s.standard_normal(out=np.empty((4, 2))[:, 0])
+    with pytest.raises(TypeError, match="float64"):
+        s.standard_normal(out=np.empty(4, dtype=np.float32))
+    assert int(s.at[0]) == at
+    assert s.standard_normal() == ref.standard_normal()
 
 
 def _suite(py: bool, **kw) -> SensorSuite:
@@ -253,6 +261,12 @@ def test_boards_refuse_a_state_of_the_wrong_size():
         b.imu_tick_due(b"read-only", 0)
     with pytest.raises(ValueError, match="NULL"):
         type(b)(0, 1, 1, 1, 1, 1, 1)
+    with pytest.raises(TypeError, match="takes 3 arguments"):
+        b.uc_step(bytearray(4096), 0)
+    # the sensors' kernel refuses a state layout that would read past the plant's 25
+    with pytest.raises(ValueError, match="state index"):
+        nat.Sensors(64, (0, 6, 10, 13, 22), [0] * 4, [0] * 4, [0] * 4, (True, 0, 0, 0, 0),
+                    [0] * 3, (0, 0), [0] * 3, (1, 0, 1, 1, 0, 1, 0))
 
 
 def test_plant_step_says_whether_its_state_stayed_finite():

@@ -70,7 +70,12 @@ class NormalStream:
         if out is None:
             m = 1 if size is None else int(size)
             dst = np.empty(m)
-        else:
+        else:   # as the Generator: a float64, C-contiguous, writable out, or nothing drawn
+            if not isinstance(out, np.ndarray) or out.dtype != np.float64:
+                raise TypeError("NormalStream.standard_normal: out must be a float64 array")
+            if not (out.flags.c_contiguous and out.flags.writeable):
+                raise ValueError("NormalStream.standard_normal: out must be C-contiguous "
+                                 "and writable")
             dst, m = out, out.size
         n = len(self.block)
         done = 0

@@ -107,7 +107,8 @@ class SensorSuite:
 
     def imu_codes(self, plant):
         """IMU_DATA codes as the IMU board would send them (noise, then its ADCs and the
-        BL-Ctrls' 8-bit readings): tilt 10 bit, spin 8 bit, gyro 10 bit."""
+        BL-Ctrls' 8-bit readings): tilt 10 bit, spin 8 bit, gyro 10 bit; three sequences
+        of ints (tuples compiled, lists from imu_codes_reference)."""
         if self._compiled(plant):
             g, nrm = self.gyro, self.normals
             first = not g._started
