@@ -132,7 +132,7 @@ def _fly(mode, n_ticks, diverge_at, sat_runs, offset_B, seed, grow_m=0.6):
     ("ideal", 250, (0.02, 0.0, -0.01), 0.6),      # diverged
 ])
 def test_block_evaluation_equals_the_tick_by_tick_reference(mode, diverge_at, offset, grow_m):
-    n = 1730   # not a multiple of the block: the last one is partial
+    n = 3 * _Errors.BLOCK - 270   # not a multiple of the block: the last one is partial
     runs = [(40, 90), (180, 260), (600, 1150)]   # the last is > 1 s: a failure when realistic
     err, s, ref, stop_block, stop_ref = _fly(mode, n, diverge_at, runs, offset, 5, grow_m)
     assert err.n_err == ref.n_err

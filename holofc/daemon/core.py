@@ -107,11 +107,17 @@ class CoreInput:
     uc_written: int = 0      # the last tick's uc_tx: 1 written, -1 refused, 0 none
 
     def clear(self) -> None:
-        self.imu.clear()
-        self.uc.clear()
-        self.mocap.clear()
-        self.links.clear()
-        self.requests.clear()
+        # (a test of a list costs a fraction of a call; most ticks most lists are empty)
+        if self.imu:
+            self.imu.clear()
+        if self.uc:
+            self.uc.clear()
+        if self.mocap:
+            self.mocap.clear()
+        if self.links:
+            self.links.clear()
+        if self.requests:
+            self.requests.clear()
         self.uc_written = 0
 
     @property
@@ -143,9 +149,12 @@ class CoreOutput:
 
     def clear(self) -> None:
         self.uc_tx = b""
-        self.replies.clear()
-        self.saves.clear()
-        self.events.clear()
+        if self.replies:   # (as CoreInput.clear)
+            self.replies.clear()
+        if self.saves:
+            self.saves.clear()
+        if self.events:
+            self.events.clear()
         self.row = None
         self.log_open = None
         self.log_close = False
@@ -448,13 +457,13 @@ class FlightCore(Slotted):
         cout = out.control
         c = st._c
         if c is not None:  # the lines below in one compiled call
-            wc, ac, finite, e, h.position_error_m, e_R = c.outputs()
+            wc, ac, finite, _, h.position_error_m, e_R = c.outputs()
         else:
             wc, ac = out.wbar_cmd_rad_s.tolist(), out.alpha_cmd_rad.tolist()
             # summed in numpy's order for 4 elements (0 + w0 + w1 + w2 + w3)
             finite = math.isfinite((0.0 + wc[0] + wc[1] + wc[2] + wc[3])
                                    + (0.0 + ac[0] + ac[1] + ac[2] + ac[3]))
-            ex, ey, ez = e = cout.e_P_W.tolist()
+            ex, ey, ez = cout.e_P_W.tolist()
             h.position_error_m = math.sqrt(ex * ex + ey * ey + ez * ez)
             e_R = cout.e_R.tolist()
         sat = cout.saturation
@@ -465,7 +474,7 @@ class FlightCore(Slotted):
             self._cmd_alpha = ac
         self._send_commands(spin_due, tilt_due, self._cmd_wbar, self._cmd_alpha, t_ns)
         if self.phase == self.scenario and act is _MISSION:
-            self.flight.add(t_s, e, e_R)
+            self.flight.add(t_s, h.position_error_m, e_R)
 
     # -- inputs -------------------------------------------------------------------------
     def _on_link(self, t_ns: int, link: str, up: bool, reason: str) -> None:

@@ -210,21 +210,31 @@ class FlightStats(Slotted):
         self.t_scn_end = math.nan
         self.start_counts: dict = {}
 
-    def add(self, t_s: float, e_P, e_R) -> None:
-        """One tick of the scenario; e_P, e_R as float sequences (lists from tolist())."""
-        e = math.sqrt(e_P[0] * e_P[0] + e_P[1] * e_P[1] + e_P[2] * e_P[2])
+    def add(self, t_s: float, e_m: float, e_R) -> None:
+        """One tick of the scenario: |e_P| in m (Health.position_error_m), e_R as 3 floats.
+        Written out (no loop, no abs()): it runs every tick, and each Python operation
+        costs ~50 instructions (docs/operations.md)."""
         if self.n == 0:
             self.t_scn_start = t_s
         self.t_scn_end = t_s
         self.n += 1
-        self.e_sum += e
-        if e > self.e_max:
-            self.e_max = e
+        self.e_sum += e_m
+        if e_m > self.e_max:
+            self.e_max = e_m
         m = self.eR_max
-        for i in range(3):
-            a = abs(e_R[i])
-            if a > m[i]:
-                m[i] = a
+        r0, r1, r2 = e_R
+        if r0 < 0.0:
+            r0 = -r0
+        if r1 < 0.0:
+            r1 = -r1
+        if r2 < 0.0:
+            r2 = -r2
+        if r0 > m[0]:
+            m[0] = r0
+        if r1 > m[1]:
+            m[1] = r1
+        if r2 > m[2]:
+            m[2] = r2
 
     def errors(self) -> dict:
         mean = self.e_sum / self.n if self.n else math.nan

@@ -160,7 +160,7 @@ class _Errors:
     not the errors. A run that diverged is therefore stopped at the end of its block (at
     most BLOCK - 1 ticks late); its statistics stop exactly at the tick it diverged."""
 
-    BLOCK = 250
+    BLOCK = 1000
 
     def __init__(self, cfg: SimConfig, n_ticks: int, dt: float, plant):
         self.cfg = cfg

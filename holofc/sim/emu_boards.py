@@ -50,6 +50,7 @@ _COUNTERS = ("ok", "crc_errors", "resyncs", "garbage_bytes", "lost", "duplicates
 
 _LIB: ctypes.CDLL | None = None
 _UC_STATES = {int(s): s for s in UcState}
+_ARMED_CODE = int(UcState.ARMED)
 
 
 def _lib() -> ctypes.CDLL:
@@ -188,6 +189,12 @@ class UcBoard:
     def state(self) -> UcState:
         st = _UC_STATES.get(self._v[0])   # (DISARMED is 0, falsy: compared with None)
         return st if st is not None else UcState(self._v[0])   # unknown: its ValueError
+
+    def motors_running(self) -> bool:
+        """ARMED with a spin setpoint other than all-stopped, as of the last step (one
+        call for what state and spin_code say: the truth monitor asks every step)."""
+        v = self._v
+        return v[0] == _ARMED_CODE and v[8:12] != _ZERO4
 
     reset_cause = _view_field(1, "the last reset's MCUSR bits")
     timeouts = _view_field(2, "command timeouts since reset")

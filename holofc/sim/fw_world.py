@@ -186,6 +186,10 @@ class FirmwareUcView:
         self.i2c_errors = 0
         self.last_status: UcStatus | None = None
 
+    def motors_running(self) -> bool:
+        """ARMED with a spin setpoint other than all-stopped (UcBoard.motors_running)."""
+        return self.state == UcState.ARMED and self.spin_code != (0, 0, 0, 0)
+
     def on_status(self, st: UcStatus) -> None:
         self.tx_frames += 1
         state = UcState(st.state)

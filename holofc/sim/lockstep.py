@@ -52,9 +52,6 @@ from holofc.sim.emu_faults import FaultPlan
 from holofc.sim.fw_world import BOARDS, make_world
 from holofc.sim.world import STEP_NS, EmulatedWorld
 
-_ARMED = UcState.ARMED   # bound once: an IntEnum member's lookup goes through EnumType
-_ZERO4 = (0, 0, 0, 0)      # the boards' spin_code (a tuple) with every motor stopped
-
 __all__ = ["Transport", "CoreFaults", "LockstepConfig", "LockstepResult", "run_lockstep",
            "GroundScript", "OUTCOMES", "lockstep_daemon_config"]
 
@@ -333,7 +330,9 @@ class _Path:
             self._k += 1
         if self.uart:
             lat += len(data) * _UART_NS_PER_BYTE
-        t_arr = max(self.last, t_ns + lat)
+        t_arr = t_ns + lat
+        if t_arr < self.last:    # FIFO: not before the item ahead of it
+            t_arr = self.last
         self.last = t_arr
         self.q.append((t_arr, data))
 
@@ -468,6 +467,7 @@ def run_lockstep(cfg: LockstepConfig, params: Params | None = None, *,
     mfaults = _MocapFaults(cfg.core_faults.mocap)
     cf = cfg.core_faults
     stalls = sorted((int(t * 1e9), int((t + d) * 1e9)) for t, d in cf.stalls)
+    n_stalls = len(stalls)
     link_ev = deque(sorted([(int(t * 1e9), link, False) for link, t, d in cf.link_losses]
                            + [(int((t + d) * 1e9), link, True) for link, t, d in cf.link_losses],
                            key=lambda e: (e[0], e[1])))
@@ -518,9 +518,9 @@ def run_lockstep(cfg: LockstepConfig, params: Params | None = None, *,
                 break
             # a stall: the deadlines inside it pass; the tick that ends it runs late
             late = None
-            while stall_i < len(stalls) and stalls[stall_i][1] <= t_c:
+            while stall_i < n_stalls and stalls[stall_i][1] <= t_c:
                 stall_i += 1
-            if stall_i < len(stalls) and stalls[stall_i][0] <= t_c < stalls[stall_i][1]:
+            if stall_i < n_stalls and stalls[stall_i][0] <= t_c < stalls[stall_i][1]:
                 late = stalls[stall_i][1]
                 if late > t_w:
                     return         # still stalled at t_w: the world goes on without it
@@ -533,8 +533,11 @@ def run_lockstep(cfg: LockstepConfig, params: Params | None = None, *,
                 link_down[link] = not up
                 inp.links.append((t_ev if late is None else t_tick, link, up,
                                   "reopened" if up else "lost (injected)"))
-            imu_p.take(t_tick, inp.imu, None if late is None else t_tick)
-            ucu_p.take(t_tick, inp.uc, None if late is None else t_tick)
+            stamp = None if late is None else t_tick   # read late: all stamped then
+            if imu_p.q:       # (most ticks find a path empty: no call then)
+                imu_p.take(t_tick, inp.imu, stamp)
+            if ucu_p.q:
+                ucu_p.take(t_tick, inp.uc, stamp)
             if link_down["imu"]:
                 inp.imu.clear()
             if link_down["uc"]:
@@ -543,7 +546,8 @@ def run_lockstep(cfg: LockstepConfig, params: Params | None = None, *,
                 inp.imu[:] = _join_reads(inp.imu)
             if len(inp.uc) > 1:
                 inp.uc[:] = _join_reads(inp.uc)
-            moc_p.take(t_tick, inp.mocap, None if late is None else t_tick)
+            if moc_p.q:
+                moc_p.take(t_tick, inp.mocap, stamp)
             if len(inp.mocap) > 16:     # the shell's bounded queue (MocapQueue)
                 del inp.mocap[:-16]
             t_s = t_tick * 1e-9
@@ -635,7 +639,8 @@ def run_lockstep(cfg: LockstepConfig, params: Params | None = None, *,
             to_host(ucu_p, "uc", world.actuate_timed(j, from_host()))
         else:
             rx: list = []
-            ucd_p.take(t_w, rx)
+            if ucd_p.q:
+                ucd_p.take(t_w, rx)
             tx = world.actuate(j, rx[0][1] if len(rx) == 1 else b"".join(d for _, d in rx))
             if tx and not link_down["uc"]:
                 ucu_p.send(t_w, tx)
@@ -690,7 +695,7 @@ class _TruthMonitor:
         self.stop = None             # (t_s, height_m, speed_m_s) when the motors stopped
         self.touchdowns = []         # (t_s, vertical speed m/s, tilt rad)
         self._prev_vz = 0.0
-        self._prev_tilt = 0.0
+        self._prev_qxy = (0.0, 0.0)    # the quaternion's x, y before this step (its tilt)
         self._prev_ground = True
         self._k = 0
 
@@ -730,17 +735,19 @@ class _TruthMonitor:
             self.airborne = True
         if h > self.max_height:
             self.max_height = h
-        if self.airborne and self.stop is None and not (
-                w.uc.state == _ARMED and w.uc.spin_code != _ZERO4):   # the motors stopped
+        if self.airborne and self.stop is None and not w.uc.motors_running():
             self.stop = (t_ns * 1e-9, h, math.sqrt(y[3] * y[3] + y[4] * y[4] + y[5] * y[5]))
         if self.ground_z is None:   # free flight: no touchdowns to judge
             return
         if pl.on_ground and not self._prev_ground:  # touched down in this step
-            self.touchdowns.append((t_ns * 1e-9, -self._prev_vz, self._prev_tilt))
+            # the tilt before it: the angle between Z_B and Z_W, cos = R_33 = 1 - 2 (qx^2
+            # + qy^2) (worked out here only, not every step)
+            qx, qy = self._prev_qxy
+            tilt = math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (qx * qx + qy * qy))))
+            self.touchdowns.append((t_ns * 1e-9, -self._prev_vz, tilt))
         self._prev_ground = pl.on_ground
         self._prev_vz = y[5]
-        # tilt: the angle between Z_B and Z_W, cos = R_33 = 1 - 2 (qx^2 + qy^2)
-        self._prev_tilt = math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (y[7] * y[7] + y[8] * y[8]))))
+        self._prev_qxy = (y[7], y[8])
 
 
 def _truth_errors_py(y, R_WD, p_W) -> tuple[float, float, float, float, float]:

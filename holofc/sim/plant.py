@@ -93,17 +93,27 @@ class Plant:
         # terms or a non-diagonal I_B (which the compiled body has not), the numpy
         # definition (step_reference)
         self._native = self._native_body()
+        self._motor_put = self._motor_writer()
 
     # copies and pickles rebuild the compiled body from the constants (the emulator
     # deep-copies its plant for the warm-up)
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
         state["_native"] = state["_native"] is not None
+        state.pop("_motor_put", None)
         return state
 
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
         self._native = self._native_body() if state["_native"] else None
+        self._motor_put = self._motor_writer()
+
+    def _motor_writer(self):
+        """put(0, w1, .., wn) into motor_cmd, compiled (holofc._native.Rows on it as one
+        row), or None: set_motor_setpoint's `motor_cmd[:] = list` cost ~4k instructions
+        in numpy's sequence assignment, at the uC board's 250 Hz spin commands."""
+        nat = native_sel.native
+        return None if nat is None else nat.Rows(self.motor_cmd.reshape(1, -1)).put
 
     @property
     def _use_reference(self) -> bool:
@@ -272,8 +282,12 @@ class Plant:
             y[12] += dw[2]
 
     def set_motor_setpoint(self, wbar_cmd_rad_s) -> None:
-        """Realistic: |wbar| setpoints received by the BL-Ctrls."""
-        self.motor_cmd[:] = wbar_cmd_rad_s
+        """Realistic: |wbar| setpoints received by the BL-Ctrls (n numbers)."""
+        put = self._motor_put
+        if put is not None and len(wbar_cmd_rad_s) == self.motor_cmd.shape[0]:
+            put(0, *wbar_cmd_rad_s)
+        else:
+            self.motor_cmd[:] = wbar_cmd_rad_s
 
     def _apply_tilt_rate_jump(self, delta_alpha_dot) -> None:
         if self.model.I_P[0] > 0 and np.any(delta_alpha_dot != 0.0):
@@ -313,12 +327,13 @@ class Plant:
         """Advance dt with `substeps` classical RK4 steps; inputs held. Returns whether
         the integration left every state finite (before the ground's contact, which
         only sets the height and the velocity)."""
-        if self._use_reference:
+        body = self._native   # (None: the reference; _use_reference, read inline here)
+        if body is None:
             return self.step_reference(dt, substeps)
         if self.realistic:   # the end stops' clamp included
-            finite = self._native.step(self.y, self.servo_u, self.motor_cmd, dt, substeps, True)
+            finite = body.step(self.y, self.servo_u, self.motor_cmd, dt, substeps, True)
         else:
-            finite = self._native.step(self.y, self.w_alpha, self.w_dot, dt, substeps, False)
+            finite = body.step(self.y, self.w_alpha, self.w_dot, dt, substeps, False)
         self._ground_contact(dt)
         self.t_s += dt
         return finite
