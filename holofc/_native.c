@@ -50,7 +50,86 @@
 #include <stdint.h>
 #include <string.h>
 
+#include <structmember.h>
+
 #define MAXR 8 /* propeller groups */
+
+/* ---------------------------------------------------------------- attribute access */
+
+/* attr_get / attr_set: PyObject_GetAttr / PyObject_SetAttr, and for an attribute kept in
+ * a __slots__ slot (the per-tick classes: holofc.slotstate) the slot itself, read or
+ * written at its offset.  The generic path costs ~150-250 instructions per attribute
+ * (the type's MRO lookup through its cache, the descriptor call, a float or bool boxed
+ * or looked up); the compiled tick reads and writes ~90 of them (tickcount's profile in
+ * docs/operations.md).  The slot path is taken only where the generic one would reach
+ * the same slot: a type with the generic tp_getattro / tp_setattro whose attribute
+ * resolves to a writable object member descriptor (what __slots__ makes).  Each (type,
+ * name) is looked up once and then checked by the type's version tag, which CPython
+ * changes whenever the type or a base is modified, so a class attribute or property
+ * added later is seen.  An unset slot, or anything else: the generic call (and its
+ * error). */
+#define SLOT_CACHE_N 256 /* direct-mapped; a collision only costs a lookup */
+typedef struct {
+    PyTypeObject *type;   /* not owned: the version tag identifies it (unique per type) */
+    PyObject *name;       /* owned: its address cannot be reused while it is a key */
+    unsigned int version; /* the type's tp_version_tag when the entry was made */
+    Py_ssize_t offset;    /* the slot's offset, or -1: not a slot (the generic call) */
+} SlotEntry;
+static SlotEntry slot_cache[SLOT_CACHE_N];
+
+static Py_ssize_t slot_offset(PyObject *o, PyObject *name)
+{
+    PyTypeObject *t = Py_TYPE(o);
+    uintptr_t h = (((uintptr_t)t >> 4) ^ ((uintptr_t)name >> 3)) * (uintptr_t)0x9E3779B1u;
+    SlotEntry *e = &slot_cache[(h >> 8) & (SLOT_CACHE_N - 1)];
+    if (e->type == t && e->name == name && e->version != 0 && e->version == t->tp_version_tag)
+        return e->offset;
+    if (t->tp_getattro != PyObject_GenericGetAttr || t->tp_setattro != PyObject_GenericSetAttr)
+        return -1;
+    PyObject *d = _PyType_Lookup(t, name); /* borrowed; assigns the version tag */
+    unsigned int version = t->tp_version_tag;
+    if (version == 0 || !PyType_HasFeature(t, Py_TPFLAGS_VALID_VERSION_TAG))
+        return -1; /* (no tag: nothing to validate an entry by) */
+    Py_ssize_t off = -1;
+    if (d && Py_IS_TYPE(d, &PyMemberDescr_Type)) {
+        PyMemberDef *m = ((PyMemberDescrObject *)d)->d_member;
+        if (m->type == T_OBJECT_EX && !(m->flags & READONLY))
+            off = m->offset;
+    }
+    Py_INCREF(name);
+    Py_XSETREF(e->name, name);
+    e->type = t;
+    e->version = version;
+    e->offset = off;
+    return off;
+}
+
+/* o.name, a new reference (NULL with an exception set) */
+static PyObject *attr_get(PyObject *o, PyObject *name)
+{
+    Py_ssize_t off = slot_offset(o, name);
+    if (off >= 0) {
+        PyObject *v = *(PyObject **)((char *)o + off);
+        if (v) {
+            Py_INCREF(v);
+            return v;
+        }
+    }
+    return PyObject_GetAttr(o, name); /* (an unset slot: its AttributeError) */
+}
+
+/* o.name = v (v borrowed), 0 or -1 with an exception set */
+static int attr_set(PyObject *o, PyObject *name, PyObject *v)
+{
+    Py_ssize_t off = slot_offset(o, name);
+    if (off >= 0 && v) {
+        PyObject **slot = (PyObject **)((char *)o + off);
+        Py_INCREF(v);
+        Py_XSETREF(*slot, v);
+        return 0;
+    }
+    return PyObject_SetAttr(o, name, v);
+}
 
 /* ---------------------------------------------------------------- argument helpers */
 
@@ -2366,7 +2445,7 @@ static int stack_floats(PyObject *o, double *dst, Py_ssize_t n, const char *what
 static int attr_floats(PyObject *o, PyObject *name, double *dst, Py_ssize_t n,
                        const char *what)
 {
-    PyObject *v = PyObject_GetAttr(o, name);
+    PyObject *v = attr_get(o, name);
     if (!v)
         return -1;
     int rc = stack_floats(v, dst, n, what);
@@ -2380,7 +2459,7 @@ static int attr_set_float(PyObject *o, PyObject *name, double d)
     PyObject *v = PyFloat_FromDouble(d);
     if (!v)
         return -1;
-    int rc = PyObject_SetAttr(o, name, v);
+    int rc = attr_set(o, name, v);
     Py_DECREF(v);
     return rc;
 }
@@ -2389,7 +2468,7 @@ static int attr_set_float(PyObject *o, PyObject *name, double d)
 static int stack_ref(StackObject *self, PyObject *ref)
 {
     for (int k = 0; k < SR_N; k++) {
-        PyObject *o = PyObject_GetAttr(ref, self->ref_str[k]);
+        PyObject *o = attr_get(ref, self->ref_str[k]);
         if (!o)
             return -1;
         Py_ssize_t len = k == 4 ? 9 : 3;
@@ -2414,7 +2493,7 @@ static int stack_fill(StackObject *self, double t_s)
     PyObject *o[SE_N];
     int k = 0, rc = -1;
     for (; k < SE_N; k++)
-        if (!(o[k] = PyObject_GetAttr(self->est, self->est_str[k])))
+        if (!(o[k] = attr_get(self->est, self->est_str[k])))
             goto done;
     double t_m = PyFloat_AsDouble(o[SE_T]);
     if (t_m == -1.0 && PyErr_Occurred())
@@ -2543,8 +2622,8 @@ static PyObject *Stack_step(StackObject *self, PyObject *const *args, Py_ssize_t
     int sat = law_output_core(self->law, w, a[SA_U], self->dt, w, a[SA_W_DOT], a[SA_W_ALPHA],
                               a[SA_SPIN_SAT], a[SA_TR_SAT], &H);
     PyObject *Ho = PyFloat_FromDouble(H), *so = PyLong_FromLong(sat);
-    int bad = !Ho || !so || PyObject_SetAttr(self->cout, self->str_H, Ho) < 0 ||
-              PyObject_SetAttr(self->cout, self->str_sat, so) < 0;
+    int bad = !Ho || !so || attr_set(self->cout, self->str_H, Ho) < 0 ||
+              attr_set(self->cout, self->str_sat, so) < 0;
     Py_XDECREF(Ho);
     if (bad) {
         Py_XDECREF(so);
@@ -2646,9 +2725,9 @@ static PyObject *Stack_row(StackObject *self, PyObject *const *args, Py_ssize_t 
         return NULL;
     PyObject *H = NULL, *sat = NULL;
     if (flying) {
-        if (stack_ref(self, ref) < 0 || !(H = PyObject_GetAttr(self->cout, self->str_H)))
+        if (stack_ref(self, ref) < 0 || !(H = attr_get(self->cout, self->str_H)))
             return NULL;
-        if (!(sat = PyObject_GetAttr(self->cout, self->str_sat))) {
+        if (!(sat = attr_get(self->cout, self->str_sat))) {
             Py_DECREF(H);
             return NULL;
         }
@@ -2730,7 +2809,7 @@ static PyObject *Stack_on_imu(StackObject *self, PyObject *const *args, Py_ssize
         PyErr_SetString(PyExc_TypeError, "on_imu: t_s must be a number");
         return NULL;
     }
-    PyObject *arr = PyObject_GetAttr(self->est, str_omega_B);
+    PyObject *arr = attr_get(self->est, str_omega_B);
     if (!arr)
         return NULL;
     Py_buffer b;
@@ -2745,8 +2824,8 @@ static PyObject *Stack_on_imu(StackObject *self, PyObject *const *args, Py_ssize
     }
     memcpy(d, om, sizeof(om));
     PyBuffer_Release(&b);
-    int bad = PyObject_SetAttr(self->est, self->est_str[SE_W], wl) < 0 ||
-              PyObject_SetAttr(self->est, str_t_gyro, args[0]) < 0;
+    int bad = attr_set(self->est, self->est_str[SE_W], wl) < 0 ||
+              attr_set(self->est, str_t_gyro, args[0]) < 0;
     Py_DECREF(wl);
     if (bad)
         return NULL;
@@ -3117,7 +3196,7 @@ static PyObject *Mission_sample(MissionObject *self, PyObject *const *args, Py_s
     if (t == -1.0 && PyErr_Occurred())
         return NULL;
     for (int k = 0; k < SR_N; k++) { /* the Reference's arrays: rebound when replaced */
-        PyObject *o = PyObject_GetAttr(args[1], self->ref_str[k]);
+        PyObject *o = attr_get(args[1], self->ref_str[k]);
         if (!o)
             return NULL;
         double *d = held_get(&self->held[k], o, k == 4 ? 9 : 3, 'w', stack_ref_names[k]);
@@ -3302,7 +3381,7 @@ static PyObject *mocap_str[MA_N];
 
 static double mocap_float(PyObject *o, int k, int *err)
 {
-    PyObject *v = PyObject_GetAttr(o, mocap_str[k]);
+    PyObject *v = attr_get(o, mocap_str[k]);
     if (!v) {
         *err = 1;
         return 0.0;
@@ -3327,7 +3406,7 @@ static int mocap_set_float(PyObject *o, int k, double d)
 /* arr[:] = v for a float64 array attribute */
 static int mocap_put(PyObject *o, int k, const double *v, Py_ssize_t n)
 {
-    PyObject *a = PyObject_GetAttr(o, mocap_str[k]);
+    PyObject *a = attr_get(o, mocap_str[k]);
     if (!a)
         return -1;
     Py_buffer b;
@@ -3392,7 +3471,7 @@ static PyObject *mocap_take(PyObject *mod, PyObject *const *args, Py_ssize_t nar
         return NULL;
     if (t_s <= t_p) /* out of order: not newer than the last pose (a seed is no pose) */
         Py_RETURN_NONE;
-    PyObject *np_o = PyObject_GetAttr(est, mocap_str[MA_N_POSE]);
+    PyObject *np_o = attr_get(est, mocap_str[MA_N_POSE]);
     if (!np_o)
         return NULL;
     long n_pose = PyLong_AsLong(np_o);
@@ -3457,11 +3536,11 @@ static PyObject *mocap_take(PyObject *mod, PyObject *const *args, Py_ssize_t nar
     if (dth > (limr < gr ? limr : gr) || dt_pose > gap_s)
         Py_RETURN_NONE; /* off the gate (a re-anchoring?) or a gap: the Python method */
     /* taken: v by differences through B2 (Butterworth2.step_floats), then _take */
-    PyObject *vf = PyObject_GetAttr(est, mocap_str[MA_VFILT]);
+    PyObject *vf = attr_get(est, mocap_str[MA_VFILT]);
     if (!vf)
         return NULL;
-    PyObject *z1l = PyObject_GetAttr(vf, mocap_str[MA_Z1]);
-    PyObject *z2l = z1l ? PyObject_GetAttr(vf, mocap_str[MA_Z2]) : NULL;
+    PyObject *z1l = attr_get(vf, mocap_str[MA_Z1]);
+    PyObject *z2l = z1l ? attr_get(vf, mocap_str[MA_Z2]) : NULL;
     double bb0 = mocap_float(vf, MA_B0, &err), bb1 = mocap_float(vf, MA_B1, &err),
            bb2 = mocap_float(vf, MA_B2, &err), ba1 = mocap_float(vf, MA_A1, &err),
            ba2 = mocap_float(vf, MA_A2, &err);
@@ -3478,9 +3557,9 @@ static PyObject *mocap_take(PyObject *mod, PyObject *const *args, Py_ssize_t nar
         v[i] = yi;
     }
     PyObject *pl = smith_list(p, 3), *vl = smith_list(v, 3), *Rl = smith_list(R, 9);
-    PyObject *off = PyObject_GetAttr(est, mocap_str[MA_OFF]);
-    PyObject *cn = PyObject_GetAttr(est, mocap_str[MA_COUNTERS]);
-    PyObject *acc = cn ? PyObject_GetAttr(cn, mocap_str[MA_ACCEPTED]) : NULL;
+    PyObject *off = attr_get(est, mocap_str[MA_OFF]);
+    PyObject *cn = attr_get(est, mocap_str[MA_COUNTERS]);
+    PyObject *acc = cn ? attr_get(cn, mocap_str[MA_ACCEPTED]) : NULL;
     long n_acc = acc ? PyLong_AsLong(acc) : -1;
     PyObject *acc1 = n_acc == -1 && PyErr_Occurred() ? NULL : PyLong_FromLong(n_acc + 1);
     PyObject *np1 = PyLong_FromLong(n_pose + 1);
@@ -3493,17 +3572,17 @@ static PyObject *mocap_take(PyObject *mod, PyObject *const *args, Py_ssize_t nar
     ok = ok && mocap_set_float(est, MA_REANCHOR, 0.0) == 0 &&
              mocap_set_float(est, MA_INNOV, innov) == 0 &&
              mocap_zlist(z1l, z1, 1) == 0 && mocap_zlist(z2l, z2, 1) == 0 &&
-             PyObject_SetAttr(est, mocap_str[MA_V], vl) == 0 &&
+             attr_set(est, mocap_str[MA_V], vl) == 0 &&
              mocap_put(est, MA_V_W, v, 3) == 0 &&
-             PyObject_SetAttr(est, mocap_str[MA_P], pl) == 0 &&
-             PyObject_SetAttr(est, mocap_str[MA_P_POSE], pl) == 0 &&
-             PyObject_SetAttr(est, mocap_str[MA_R], Rl) == 0 &&
+             attr_set(est, mocap_str[MA_P], pl) == 0 &&
+             attr_set(est, mocap_str[MA_P_POSE], pl) == 0 &&
+             attr_set(est, mocap_str[MA_R], Rl) == 0 &&
              mocap_put(est, MA_P_W, p, 3) == 0 && mocap_put(est, MA_R_WB, R, 9) == 0 &&
-             PyObject_SetAttr(est, mocap_str[MA_T_MOCAP], ts) == 0 &&
-             PyObject_SetAttr(est, mocap_str[MA_T_POSE], ts) == 0 &&
-             PyObject_SetAttr(est, mocap_str[MA_N_POSE], np1) == 0 &&
+             attr_set(est, mocap_str[MA_T_MOCAP], ts) == 0 &&
+             attr_set(est, mocap_str[MA_T_POSE], ts) == 0 &&
+             attr_set(est, mocap_str[MA_N_POSE], np1) == 0 &&
              PyList_SetSlice(off, 0, PyList_GET_SIZE(off), NULL) == 0 &&
-             PyObject_SetAttr(cn, mocap_str[MA_ACCEPTED], acc1) == 0;
+             attr_set(cn, mocap_str[MA_ACCEPTED], acc1) == 0;
     Py_XDECREF(pl), Py_XDECREF(vl), Py_XDECREF(Rl), Py_XDECREF(off), Py_XDECREF(cn);
     Py_XDECREF(acc), Py_XDECREF(acc1), Py_XDECREF(np1), Py_XDECREF(ts);
     if (ok) {
@@ -3619,7 +3698,7 @@ static PyObject *ch_str[CH_N];
 /* an int attribute (-1 with *none set: None) */
 static int ch_ns(PyObject *o, int k, long long *v, int *none)
 {
-    PyObject *a = PyObject_GetAttr(o, ch_str[k]);
+    PyObject *a = attr_get(o, ch_str[k]);
     if (!a)
         return -1;
     if (none && a == Py_None) {
@@ -3648,20 +3727,20 @@ static int ch_set(PyObject *h, int k, double d)
 
 static int ch_copy(PyObject *from, int k_from, PyObject *to, int k_to)
 {
-    PyObject *v = PyObject_GetAttr(from, ch_str[k_from]);
+    PyObject *v = attr_get(from, ch_str[k_from]);
     if (!v)
         return -1;
-    int rc = PyObject_SetAttr(to, ch_str[k_to], v);
+    int rc = attr_set(to, ch_str[k_to], v);
     Py_DECREF(v);
     return rc;
 }
 
 static PyObject *ch_get2(PyObject *o, int k1, int k2)
 {
-    PyObject *a = PyObject_GetAttr(o, ch_str[k1]);
+    PyObject *a = attr_get(o, ch_str[k1]);
     if (!a)
         return NULL;
-    PyObject *b = PyObject_GetAttr(a, ch_str[k2]);
+    PyObject *b = attr_get(a, ch_str[k2]);
     Py_DECREF(a);
     return b;
 }
@@ -3681,9 +3760,9 @@ static PyObject *Stack_health(StackObject *self, PyObject *const *args, Py_ssize
         goto bad_int;
     PyObject *h = NULL, *imu = NULL, *uc = NULL, *fs = NULL, *res = NULL;
     PyObject *est = self->est; /* the core's stack.estimator */
-    if (!(h = PyObject_GetAttr(core, ch_str[CH_HEALTH])) ||
-        !(imu = PyObject_GetAttr(core, ch_str[CH_IMU])) ||
-        !(uc = PyObject_GetAttr(core, ch_str[CH_UC])) || !(fs = ch_get2(core, CH_CFG, CH_FS)))
+    if (!(h = attr_get(core, ch_str[CH_HEALTH])) ||
+        !(imu = attr_get(core, ch_str[CH_IMU])) ||
+        !(uc = attr_get(core, ch_str[CH_UC])) || !(fs = ch_get2(core, CH_CFG, CH_FS)))
         goto done;
     long long period, imu_t, imu_n, t_good, t_run, t_status, t_spin;
     int no_good, no_status, no_spin;
@@ -3694,7 +3773,7 @@ static PyObject *Stack_health(StackObject *self, PyObject *const *args, Py_ssize
         ch_ns(uc, CH_UC_T_STATUS, &t_status, &no_status) < 0 ||
         ch_ns(uc, CH_UC_T_SPIN, &t_spin, &no_spin) < 0)
         goto done;
-    PyObject *so = PyObject_GetAttr(fs, ch_str[CH_STALE]);
+    PyObject *so = attr_get(fs, ch_str[CH_STALE]);
     if (!so)
         goto done;
     double stale = PyFloat_AsDouble(so);
@@ -3732,10 +3811,10 @@ static PyObject *Stack_health(StackObject *self, PyObject *const *args, Py_ssize
         ch_set(h, CH_H_UC_STATUS_AGE, st_age) < 0 ||
         ch_copy(uc, CH_UC_STATE, h, CH_H_UC_STATE) < 0 ||
         ch_set(h, CH_H_UC_WRITE_AGE, wr_age) < 0 ||
-        PyObject_SetAttr(h, ch_str[CH_H_MISSED], missed_o) < 0 || ch_set(h, CH_H_Z, p[2]) < 0 ||
+        attr_set(h, ch_str[CH_H_MISSED], missed_o) < 0 || ch_set(h, CH_H_Z, p[2]) < 0 ||
         ch_set(h, CH_H_SPEED, speed) < 0 || ch_set(h, CH_H_TILT, tilt) < 0 ||
         ch_set(h, CH_H_RATE, rate) < 0 ||
-        PyObject_SetAttr(h, ch_str[CH_H_FINITE], finite ? Py_True : Py_False) < 0)
+        attr_set(h, ch_str[CH_H_FINITE], finite ? Py_True : Py_False) < 0)
         goto done;
     res = Py_None;
     Py_INCREF(res);
@@ -3772,7 +3851,7 @@ static PyObject *pose_rate(PyObject *mod, PyObject *const *args, Py_ssize_t narg
     double R[9], P[9];
     if (stack_floats(args[2], R, 9, "R_WB rows") < 0)
         return NULL;
-    PyObject *prev = PyObject_GetAttr(o, pr_str[PR_R]);
+    PyObject *prev = attr_get(o, pr_str[PR_R]);
     if (!prev)
         return NULL;
     int have_prev = prev != Py_None;
@@ -3781,7 +3860,7 @@ static PyObject *pose_rate(PyObject *mod, PyObject *const *args, Py_ssize_t narg
         return NULL;
     }
     Py_DECREF(prev);
-    PyObject *to = PyObject_GetAttr(o, pr_str[PR_T]);
+    PyObject *to = attr_get(o, pr_str[PR_T]);
     if (!to)
         return NULL;
     double t_prev = PyFloat_AsDouble(to);
@@ -3790,8 +3869,8 @@ static PyObject *pose_rate(PyObject *mod, PyObject *const *args, Py_ssize_t narg
         return NULL;
     double dt = t_s - t_prev;
     PyObject *Rl = smith_list(R, 9), *tso = PyFloat_FromDouble(t_s);
-    int bad = !Rl || !tso || PyObject_SetAttr(o, pr_str[PR_R], Rl) < 0 ||
-              PyObject_SetAttr(o, pr_str[PR_T], tso) < 0;
+    int bad = !Rl || !tso || attr_set(o, pr_str[PR_R], Rl) < 0 ||
+              attr_set(o, pr_str[PR_T], tso) < 0;
     Py_XDECREF(Rl);
     Py_XDECREF(tso);
     if (bad)
@@ -3807,15 +3886,15 @@ static PyObject *pose_rate(PyObject *mod, PyObject *const *args, Py_ssize_t narg
     double x[3] = {(m21 - m12) / dt2, (m02 - m20) / dt2, (m10 - m01) / dt2};
     if (!(isfinite(x[0]) && isfinite(x[1]) && isfinite(x[2])))
         Py_RETURN_NONE;
-    PyObject *filt = PyObject_GetAttr(o, pr_str[PR_FILT]);
+    PyObject *filt = attr_get(o, pr_str[PR_FILT]);
     if (!filt)
         return NULL;
     double b[5], z1[3], z2[3];
     int err = 0;
     for (int k = 0; k < 5; k++)
         b[k] = mocap_float(filt, MA_B0 + k, &err);
-    PyObject *z1l = err ? NULL : PyObject_GetAttr(filt, mocap_str[MA_Z1]);
-    PyObject *z2l = z1l ? PyObject_GetAttr(filt, mocap_str[MA_Z2]) : NULL;
+    PyObject *z1l = err ? NULL : attr_get(filt, mocap_str[MA_Z1]);
+    PyObject *z2l = z1l ? attr_get(filt, mocap_str[MA_Z2]) : NULL;
     PyObject *res = NULL;
     if (!z2l || mocap_zlist(z1l, z1, 0) < 0 || mocap_zlist(z2l, z2, 0) < 0)
         goto done;
@@ -3829,16 +3908,16 @@ static PyObject *pose_rate(PyObject *mod, PyObject *const *args, Py_ssize_t narg
     if (mocap_zlist(z1l, z1, 1) < 0 || mocap_zlist(z2l, z2, 1) < 0)
         goto done;
     PyObject *yl = smith_list(y, 3);
-    if (!yl || PyObject_SetAttr(o, pr_str[PR_OMEGA], yl) < 0) {
+    if (!yl || attr_set(o, pr_str[PR_OMEGA], yl) < 0) {
         Py_XDECREF(yl);
         goto done;
     }
     Py_DECREF(yl);
-    PyObject *n = PyObject_GetAttr(o, pr_str[PR_SAMPLES]);
+    PyObject *n = attr_get(o, pr_str[PR_SAMPLES]);
     long nv = n ? PyLong_AsLong(n) : -1;
     Py_XDECREF(n);
     PyObject *n1 = nv == -1 && PyErr_Occurred() ? NULL : PyLong_FromLong(nv + 1);
-    if (!n1 || PyObject_SetAttr(o, pr_str[PR_SAMPLES], n1) < 0) {
+    if (!n1 || attr_set(o, pr_str[PR_SAMPLES], n1) < 0) {
         Py_XDECREF(n1);
         goto done;
     }
@@ -3854,7 +3933,37 @@ done:
 
 #include "_world.c"
 
+/* getattr_c(o, name) / setattr_c(o, name, v): attr_get / attr_set from Python, so that
+ * the tests can hold the slot path to getattr / setattr (tests/test_native.py) */
+static PyObject *getattr_c(PyObject *mod, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (check_nargs(nargs, 2, "getattr_c") < 0)
+        return NULL;
+    if (!PyUnicode_Check(args[1])) {
+        PyErr_SetString(PyExc_TypeError, "getattr_c: the name must be a str");
+        return NULL;
+    }
+    return attr_get(args[0], args[1]);
+}
+
+static PyObject *setattr_c(PyObject *mod, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (check_nargs(nargs, 3, "setattr_c") < 0)
+        return NULL;
+    if (!PyUnicode_Check(args[1])) {
+        PyErr_SetString(PyExc_TypeError, "setattr_c: the name must be a str");
+        return NULL;
+    }
+    if (attr_set(args[0], args[1], args[2]) < 0)
+        return NULL;
+    Py_RETURN_NONE;
+}
+
 static PyMethodDef module_methods[] = {
+    {"getattr_c", (PyCFunction)(void (*)(void))getattr_c, METH_FASTCALL,
+     "getattr_c(o, name): getattr as the compiled code reads attributes (slots direct)."},
+    {"setattr_c", (PyCFunction)(void (*)(void))setattr_c, METH_FASTCALL,
+     "setattr_c(o, name, v): setattr as the compiled code writes attributes."},
     {"codec_register", (PyCFunction)codec_register, METH_VARARGS,
      "codec_register(Frame, {TYPE: cls}, si_scales, cmd_scales): what the codec builds."},
     {"cmd_frame", (PyCFunction)(void (*)(void))cmd_frame, METH_FASTCALL,

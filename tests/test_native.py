@@ -644,3 +644,66 @@ def test_smith_bad_arguments_raise_clear_errors():
         nat.Smith.__new__(nat.Smith).step(np.zeros(4), np.zeros(4), True)
     with pytest.raises(RuntimeError, match="already initialized"):
         c._c.__init__(4, 9, 10, [0.0] * 31, [1.0, 1.0, 0.0, 0.0], outs)
+
+
+@needs_native
+def test_compiled_attribute_access_is_getattr_and_setattr():
+    """The compiled code reads and writes __slots__ attributes at their offsets
+    (_native.c, attr_get / attr_set): what getattr / setattr give, through a class
+    changed after the first access, a subclass, an unset slot, a property, a
+    __getattr__ hook, a plain instance dict and many types at once (the cache's
+    collisions)."""
+    get, put = nat.getattr_c, nat.setattr_c
+
+    class S:
+        __slots__ = ("a", "b", "__dict__")
+
+    s = S()
+    s.a = 1.5
+    put(s, "b", [1, 2])
+    assert get(s, "a") == 1.5 and s.b == [1, 2] and get(s, "b") is s.b
+    for _ in range(3):          # the second reads come from the cache
+        put(s, "a", get(s, "a") + 1.0)
+    assert s.a == 4.5
+    with pytest.raises(AttributeError):
+        get(S(), "a")            # an unset slot: getattr's error
+    put(s, "c", 7)               # not a slot: the instance dict
+    assert get(s, "c") == 7 and s.__dict__ == {"c": 7}
+    # the class changed after the cache has the slot: a property now answers
+    S.a = property(lambda self: "property", lambda self, v: setattr(self, "b", v))
+    assert get(s, "a") == "property"
+    put(s, "a", 9)
+    assert s.b == 9
+    del S.a                      # the slot's descriptor is gone with it: no attribute
+    with pytest.raises(AttributeError):
+        get(s, "a")
+
+    class T(S):                  # a subclass shadowing a base's slot with a property
+        __slots__ = ()
+        b = property(lambda self: "T.b")
+
+    t = T()
+    assert get(t, "b") == "T.b"
+    with pytest.raises(AttributeError):
+        put(t, "b", 1)           # a read-only property refuses, as setattr does
+
+    class Hook:
+        __slots__ = ("x",)
+
+        def __getattr__(self, name):
+            return f"hook {name}"
+
+    h = Hook()
+    assert get(h, "x") == "hook x" == h.x
+    put(h, "x", 3)
+    assert get(h, "x") == 3
+    # many types and names through the direct-mapped cache, read back and forth
+    types = [type(f"C{i}", (), {"__slots__": ("v", "w")}) for i in range(300)]
+    objs = [c() for c in types]
+    for k in range(2):
+        for i, o in enumerate(objs):
+            put(o, "v" if k == 0 else "w", i + k)
+        for i, o in enumerate(objs):
+            assert (get(o, "v"), get(o, "w") if k else None) == (i, i + 1 if k else None)
+    with pytest.raises(TypeError, match="str"):
+        get(s, 3)
