@@ -3403,19 +3403,20 @@ static int mocap_set_float(PyObject *o, int k, double d)
     return attr_set_float(o, mocap_str[k], d);
 }
 
-/* arr[:] = v for a float64 array attribute */
+/* arr[:] = v for a float64 array attribute (p_W, v_W, R_WB: the estimator's arrays,
+ * the same objects pose after pose, so their buffers are held: see HeldBuf) */
+static HeldBuf mocap_held[MA_N];
+
 static int mocap_put(PyObject *o, int k, const double *v, Py_ssize_t n)
 {
     PyObject *a = attr_get(o, mocap_str[k]);
     if (!a)
         return -1;
-    Py_buffer b;
-    double *d = get_out(a, &b, n, mocap_attr_names[k]);
+    double *d = held_get(&mocap_held[k], a, n, 'w', mocap_attr_names[k]);
     Py_DECREF(a);
     if (!d)
         return -1;
     memcpy(d, v, (size_t)n * sizeof(double));
-    PyBuffer_Release(&b);
     return 0;
 }
 
