@@ -713,5 +713,5 @@ static PyObject *cmd_frame(PyObject *mod, PyObject *const *args, Py_ssize_t narg
     PyObject *frame = PyBytes_FromStringAndSize((const char *)out, (Py_ssize_t)len);
     if (!frame)
         return NULL;
-    return Py_BuildValue("(NO)", frame, sat ? Py_True : Py_False);
+    return tuple_of(2, (PyObject *[]){frame, Py_NewRef(sat ? Py_True : Py_False)});
 }

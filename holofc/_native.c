@@ -54,6 +54,35 @@
 
 #define MAXR 8 /* propeller groups */
 
+/* A tuple of n new references, stolen; NULL (the others released) if any is NULL, with
+ * its exception set. Py_BuildValue's "(N..)" without the format's parsing, which cost
+ * ~400 instructions a call on the per-tick returns (tools/sim_profile.py). */
+static PyObject *tuple_of(Py_ssize_t n, PyObject *const *items)
+{
+    PyObject *t = NULL;
+    for (Py_ssize_t i = 0; i < n; i++)
+        if (!items[i])
+            goto fail;
+    if (!(t = PyTuple_New(n)))
+        goto fail;
+    for (Py_ssize_t i = 0; i < n; i++)
+        PyTuple_SET_ITEM(t, i, items[i]);
+    return t;
+fail:
+    for (Py_ssize_t i = 0; i < n; i++)
+        Py_XDECREF(items[i]);
+    return NULL;
+}
+
+/* (a, b, c[, d[, e]]) of doubles as a tuple of floats */
+static PyObject *float_tuple(const double *v, Py_ssize_t n)
+{
+    PyObject *f[8];
+    for (Py_ssize_t i = 0; i < n; i++)
+        f[i] = PyFloat_FromDouble(v[i]);
+    return tuple_of(n, f);
+}
+
 /* ---------------------------------------------------------------- attribute access */
 
 /* attr_get / attr_set: PyObject_GetAttr / PyObject_SetAttr, and for an attribute kept in
@@ -2850,9 +2879,10 @@ static PyObject *Stack_outputs(StackObject *self, PyObject *unused)
     double sw = 0.0 + wc[0] + wc[1] + wc[2] + wc[3], sa = 0.0 + ac[0] + ac[1] + ac[2] + ac[3];
     int finite = isfinite(sw + sa);
     double norm = sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2]);
-    return Py_BuildValue("(NNONdN)", smith_list(wc, 4), smith_list(ac, 4),
-                         finite ? Py_True : Py_False, smith_list(e, 3), norm,
-                         smith_list(eR, 3));
+    return tuple_of(6, (PyObject *[]){smith_list(wc, 4), smith_list(ac, 4),
+                                       Py_NewRef(finite ? Py_True : Py_False),
+                                       smith_list(e, 3), PyFloat_FromDouble(norm),
+                                       smith_list(eR, 3)});
 }
 
 static PyObject *Stack_health(StackObject *self, PyObject *const *args, Py_ssize_t nargs);
@@ -3658,8 +3688,7 @@ static PyObject *mocap_decode(PyObject *mod, PyObject *const *args, Py_ssize_t n
     if (!o)
         return NULL;
     PyObject *f[5] = {PyLong_FromUnsignedLong(seq), PyLong_FromLongLong(t_ns),
-                      Py_BuildValue("(ddd)", v[0], v[1], v[2]),
-                      Py_BuildValue("(dddd)", v[3], v[4], v[5], v[6]),
+                      float_tuple(v, 3), float_tuple(v + 3, 4),
                       valid ? Py_True : Py_False};
     Py_INCREF(f[4]);
     int bad = 0;

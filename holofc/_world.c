@@ -229,7 +229,7 @@ static PyObject *Sensors_imu(SensorsObject *self, PyObject *const *args, Py_ssiz
         Py_XDECREF(tw);
         return NULL;
     }
-    return Py_BuildValue("(NNN)", ta, tw, tg);
+    return tuple_of(3, (PyObject *[]){ta, tw, tg});
 }
 
 /* sensors.py _exp_so3_into: Rodrigues' formula, row-major */
@@ -313,7 +313,7 @@ static PyObject *Sensors_mocap(SensorsObject *self, PyObject *const *args, Py_ss
         Py_XDECREF(tp);
         return NULL;
     }
-    return Py_BuildValue("(NN)", tp, tq);
+    return tuple_of(2, (PyObject *[]){tp, tq});
 }
 
 static PyMethodDef Sensors_methods[] = {
@@ -579,7 +579,7 @@ static PyObject *Boards_uc_step(BoardsObject *self, PyObject *const *args, Py_ss
         Py_XDECREF(ta);
         goto done;
     }
-    res = Py_BuildValue("(iNNON)", flags_all, tm, ta, frames, vw);
+    res = tuple_of(5, (PyObject *[]){PyLong_FromLong(flags_all), tm, ta, Py_NewRef(frames), vw});
 done:
     Py_XDECREF(frames);
     PyBuffer_Release(&rv);
@@ -711,5 +711,5 @@ static PyObject *truth_errors(PyObject *mod, PyObject *const *args, Py_ssize_t n
     double e0 = 0.5 * (TM(2, 1) - TM(1, 2)), e1 = 0.5 * (TM(0, 2) - TM(2, 0));
     double e2 = 0.5 * (TM(1, 0) - TM(0, 1));
 #undef TM
-    return Py_BuildValue("(ddddd)", ang, en, e0, e1, e2);
+    return float_tuple((const double[]){ang, en, e0, e1, e2}, 5);
 }
