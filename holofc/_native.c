@@ -3965,25 +3965,28 @@ done:
 
 /* getattr_c(o, name) / setattr_c(o, name, v): attr_get / attr_set from Python, so that
  * the tests can hold the slot path to getattr / setattr (tests/test_native.py) */
+static int attr_args(PyObject *const *args, Py_ssize_t nargs, Py_ssize_t want, const char *fn)
+{
+    if (check_nargs(nargs, want, fn) < 0)
+        return -1;
+    if (!PyUnicode_Check(args[1])) {
+        PyErr_Format(PyExc_TypeError, "%s: the name must be a str", fn);
+        return -1;
+    }
+    return 0;
+}
+
 static PyObject *getattr_c(PyObject *mod, PyObject *const *args, Py_ssize_t nargs)
 {
-    if (check_nargs(nargs, 2, "getattr_c") < 0)
+    if (attr_args(args, nargs, 2, "getattr_c") < 0)
         return NULL;
-    if (!PyUnicode_Check(args[1])) {
-        PyErr_SetString(PyExc_TypeError, "getattr_c: the name must be a str");
-        return NULL;
-    }
     return attr_get(args[0], args[1]);
 }
 
 static PyObject *setattr_c(PyObject *mod, PyObject *const *args, Py_ssize_t nargs)
 {
-    if (check_nargs(nargs, 3, "setattr_c") < 0)
+    if (attr_args(args, nargs, 3, "setattr_c") < 0)
         return NULL;
-    if (!PyUnicode_Check(args[1])) {
-        PyErr_SetString(PyExc_TypeError, "setattr_c: the name must be a str");
-        return NULL;
-    }
     if (attr_set(args[0], args[1], args[2]) < 0)
         return NULL;
     Py_RETURN_NONE;

@@ -137,3 +137,33 @@ def test_simulator_section_is_counted_inside_the_total():
     r = tickcount.count_sim("ideal", (0.1, 0.3), sections=[sec])
     total, part = r["per_step"], r["sections"][sec]["per_step"]
     assert 1e3 < part < total < 1e6, r
+
+
+def test_sim_profile_reads_callgrind_annotate():
+    """tools/sim_profile.py's reading of callgrind_annotate's listing (the callgrind runs
+    themselves take a minute: run by hand, docs/operations.md)."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "tools" / "sim_profile.py"
+    spec = importlib.util.spec_from_file_location("sim_profile", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    so = "[/work/main/holofc/_native.cpython-311-x86_64-linux-gnu.so]"
+    build = "/tmp/python-build.20260509073455.222/Python-3.11.7"
+    txt = "\n".join([
+        "Ir                    file:function",
+        "216,619,472 (100.0%)  PROGRAM TOTALS",
+        f" 13,804,649 ( 6.37%)  /work/main/holofc/_native.c:Stack_step {so}",
+        f" 13,800,645 ( 6.37%)  holofc/_native.c:Stack_step {so}",
+        f" 15,997,572 ( 7.39%)  {build}/Objects/object.c:PyObject_GetAttr [/lib/libpython.so]",
+        f"     1,234 ( 0.00%)  {build}/./Include/internal/pycore_call.h:PyObject_Vectorcall [x]",
+        "     10,258 ( 3.55%)  => holofc/_native.c:law_inputs_core (1,102x)",
+        "  some annotated source line, no figure",
+    ])
+    assert mod.parse_annotate(txt) == {
+        "PROGRAM TOTALS": 216_619_472,
+        "holofc/_native.c:Stack_step": 13_804_649,       # one name, the larger figure
+        "Objects/object.c:PyObject_GetAttr": 15_997_572}
+    with pytest.raises(SystemExit):
+        mod.main(["--short", "2", "--long", "1"])       # refused before any run

@@ -56,6 +56,14 @@ def _run(mode: str, duration_s: float, out: str) -> str:
 def _inclusive(dump: str) -> dict[str, int]:
     txt = subprocess.run(["callgrind_annotate", "--inclusive=yes", "--threshold=100", dump],
                          capture_output=True, text=True, check=True).stdout
+    return parse_annotate(txt)
+
+
+def parse_annotate(txt: str) -> dict[str, int]:
+    """{function: inclusive instructions} of callgrind_annotate's listing: one name per
+    function (the build directory and object dropped, holofc's files by their repo
+    path), the largest figure where a name repeats; call-tree lines and inlined header
+    functions left out."""
     costs: dict[str, int] = {}
     for line in txt.splitlines():
         m = _LINE.match(line)
