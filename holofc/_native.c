@@ -55,8 +55,8 @@
 #define MAXR 8 /* propeller groups */
 
 /* A tuple of n new references, stolen; NULL (the others released) if any is NULL, with
- * its exception set. Py_BuildValue's "(N..)" without the format's parsing, which cost
- * ~400 instructions a call on the per-tick returns (tools/sim_profile.py). */
+ * its exception set. Py_BuildValue's "(N..)" without the format's parsing: that cost
+ * 3.1k instructions a realistic step over its ~4.5 calls (tools/sim_profile.py). */
 static PyObject *tuple_of(Py_ssize_t n, PyObject *const *items)
 {
     PyObject *t = NULL;
@@ -74,13 +74,21 @@ fail:
     return NULL;
 }
 
-/* (a, b, c[, d[, e]]) of doubles as a tuple of floats */
-static PyObject *float_tuple(const double *v, Py_ssize_t n)
+/* A tuple of n numbers: floats from d, or (d NULL) ints from k. */
+static PyObject *num_tuple(const double *d, const long long *k, int n)
 {
-    PyObject *f[8];
-    for (Py_ssize_t i = 0; i < n; i++)
-        f[i] = PyFloat_FromDouble(v[i]);
-    return tuple_of(n, f);
+    PyObject *t = PyTuple_New(n);
+    if (!t)
+        return NULL;
+    for (int i = 0; i < n; i++) {
+        PyObject *o = d ? PyFloat_FromDouble(d[i]) : PyLong_FromLongLong(k[i]);
+        if (!o) {
+            Py_DECREF(t);
+            return NULL;
+        }
+        PyTuple_SET_ITEM(t, i, o);
+    }
+    return t;
 }
 
 /* ---------------------------------------------------------------- attribute access */
@@ -3334,33 +3342,35 @@ static PyObject *Rows_put(RowsObject *self, PyObject *const *args, Py_ssize_t na
         PyErr_Format(PyExc_IndexError, "put: row %zd of %zd", i, self->n_rows);
         return NULL;
     }
-    double *row = (double *)self->bv.buf + i * self->width;
-    Py_ssize_t k = 0;
+    /* every part checked before any is written: a refused put leaves the row as it was */
+    double num[ROWS_MAXP];
+    const double *src[ROWS_MAXP];
+    Py_ssize_t len[ROWS_MAXP], k = 0;
     for (Py_ssize_t a = 1; a < nargs; a++) {
         PyObject *o = args[a];
         if (PyFloat_Check(o) || PyLong_Check(o)) {
-            double d = PyFloat_AsDouble(o);
-            if (d == -1.0 && PyErr_Occurred())
+            num[a - 1] = PyFloat_AsDouble(o);
+            if (num[a - 1] == -1.0 && PyErr_Occurred())
                 return NULL;
-            if (k >= self->width)
-                goto too_wide;
-            row[k++] = d;
-            continue;
+            src[a - 1] = &num[a - 1];
+            len[a - 1] = 1;
+        } else {
+            HeldBuf *h = &self->held[a - 1];
+            if (!(src[a - 1] = held_get(h, o, 0, 'r', "part"))) {
+                if (!PyErr_Occurred())
+                    PyErr_Format(PyExc_TypeError, "put: part %zd is neither a number nor a "
+                                 "C-contiguous float64 array", a);
+                return NULL;
+            }
+            len[a - 1] = h->view.len / (Py_ssize_t)sizeof(double);
         }
-        HeldBuf *h = &self->held[a - 1];
-        const double *p = held_get(h, o, 0, 'r', "part");
-        if (!p) {
-            if (!PyErr_Occurred())
-                PyErr_Format(PyExc_TypeError, "put: part %zd is neither a number nor a "
-                             "C-contiguous float64 array", a);
-            return NULL;
-        }
-        Py_ssize_t m = h->view.len / (Py_ssize_t)sizeof(double);
-        if (k + m > self->width)
+        k += len[a - 1];
+        if (k > self->width)
             goto too_wide;
-        memcpy(row + k, p, (size_t)m * sizeof(double));
-        k += m;
     }
+    double *row = (double *)self->bv.buf + i * self->width;
+    for (Py_ssize_t a = 0, at = 0; a < nargs - 1; at += len[a], a++)
+        memcpy(row + at, src[a], (size_t)len[a] * sizeof(double));
     Py_RETURN_NONE;
 too_wide:
     PyErr_Format(PyExc_ValueError, "put: the parts are wider than the row's %zd values",
@@ -3688,7 +3698,7 @@ static PyObject *mocap_decode(PyObject *mod, PyObject *const *args, Py_ssize_t n
     if (!o)
         return NULL;
     PyObject *f[5] = {PyLong_FromUnsignedLong(seq), PyLong_FromLongLong(t_ns),
-                      float_tuple(v, 3), float_tuple(v + 3, 4),
+                      num_tuple(v, NULL, 3), num_tuple(v + 3, NULL, 4),
                       valid ? Py_True : Py_False};
     Py_INCREF(f[4]);
     int bad = 0;

@@ -139,23 +139,6 @@ static long quantize(double x, double scale, double offset, long max, const char
     return c < 0.0 ? 0 : c > (double)max ? max : (long)c;
 }
 
-/* A tuple of n numbers: floats from d, or (d NULL) ints from k. */
-static PyObject *num_tuple(const double *d, const long long *k, int n)
-{
-    PyObject *t = PyTuple_New(n);
-    if (!t)
-        return NULL;
-    for (int i = 0; i < n; i++) {
-        PyObject *o = d ? PyFloat_FromDouble(d[i]) : PyLong_FromLongLong(k[i]);
-        if (!o) {
-            Py_DECREF(t);
-            return NULL;
-        }
-        PyTuple_SET_ITEM(t, i, o);
-    }
-    return t;
-}
-
 /* imu(y, block, at, gyro_y, gyro_e, bias, first) -> ((alpha codes), (spin), (gyro)) or None
  * (the block is short). SensorSuite.imu_codes with the draws in its order: the pots'
  * noise, the spins', the gyro filter's (first: its stationary start), the bias walk's.
@@ -711,5 +694,5 @@ static PyObject *truth_errors(PyObject *mod, PyObject *const *args, Py_ssize_t n
     double e0 = 0.5 * (TM(2, 1) - TM(1, 2)), e1 = 0.5 * (TM(0, 2) - TM(2, 0));
     double e2 = 0.5 * (TM(1, 0) - TM(0, 1));
 #undef TM
-    return float_tuple((const double[]){ang, en, e0, e1, e2}, 5);
+    return num_tuple((const double[]){ang, en, e0, e1, e2}, NULL, 5);
 }

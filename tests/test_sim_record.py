@@ -191,6 +191,13 @@ def test_rows_put_equals_its_numpy_form_and_refuses_bad_parts():
         rows.put(0, np.zeros(3, dtype=np.float32))
     with pytest.raises(TypeError, match="2-d float64"):
         nat.Rows(np.zeros(3))
+    # a refused put writes nothing: the parts before the bad one are not half-written
+    before = block_c.copy()
+    with pytest.raises(TypeError, match="part 3 is neither"):
+        rows.put(1, 9.0, c, "x")
+    with pytest.raises(ValueError, match="wider"):
+        rows.put(2, 9.0, b, b)
+    np.testing.assert_array_equal(block_c, before)
 
 
 @needs_native
