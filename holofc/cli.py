@@ -473,6 +473,10 @@ def _add_run(sub) -> None:
                    help="site configuration (deploy/holofc.toml)")
     p.add_argument("--check", action="store_true",
                    help="validate the configuration and parameters, print them, exit")
+    p.add_argument("--lockstep", metavar="DIR", default=None,
+                   help="take the time and the ticks from DIR's clock and control socket "
+                   "instead of CLOCK_MONOTONIC and a timerfd (holofc bench counts the whole "
+                   "daemon so, under callgrind; never in flight)")
     _params_option(p, "parameter file; overrides [daemon] params of the config")
 
 

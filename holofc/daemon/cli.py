@@ -42,20 +42,36 @@ def cmd_run(args: argparse.Namespace, params) -> int:
         return EXIT_OK
     if source and source != cfg.daemon.params:
         cfg = cfg.replace(daemon=cfg.daemon.replace(params=str(source)))
-    return main_run(cfg, params)
+    return main_run(cfg, params, lockstep=getattr(args, "lockstep", None))
 
 
-def main_run(cfg, params, environ=None) -> int:
-    """Run the daemon until SIGTERM/SIGINT (importable: tests and tools call this)."""
+def main_run(cfg, params, environ=None, lockstep: str | None = None) -> int:
+    """Run the daemon until SIGTERM/SIGINT (importable: tests and tools call this).
+
+    lockstep: a directory whose clock and control socket drive the daemon's time
+    (holofc.io.vclock: holofc bench's count of the whole daemon), not CLOCK_MONOTONIC."""
     from holofc.daemon.loop import Daemon
 
     logging.basicConfig(level=getattr(logging, cfg.log.level.upper()), stream=sys.stderr,
                         format="%(levelname)s %(name)s: %(message)s")
+    kw = {}
+    if lockstep is not None:
+        from pathlib import Path
+
+        from holofc.io import vclock
+
+        clock = vclock.VirtualClock(Path(lockstep) / vclock.CLOCK_FILE).read
+        box = []
+        kw = {"clock": clock, "make_timer": lambda period_s, cb, loop: vclock.LockstepTimer(
+            period_s, cb, loop=loop, control=Path(lockstep) / vclock.CONTROL_SOCKET,
+            clock=clock, report=lambda: box[0].uc_link.bytes_out)}
     try:
-        daemon = Daemon(cfg, params, environ=environ)
+        daemon = Daemon(cfg, params, environ=environ, **kw)
     except ValueError as exc:  # ParamError included: relations between config and params
         _err(str(exc))
         return EXIT_CONFIG
+    if lockstep is not None:
+        box.append(daemon)
     try:
         return asyncio.run(daemon.run())
     except OSError as exc:

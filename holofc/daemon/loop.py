@@ -70,20 +70,21 @@ class MocapQueue:
     samples not yet taken (the loop stalled) the oldest go, counted in overwritten.
     """
 
-    def __init__(self, maxlen: int = 16):
+    def __init__(self, maxlen: int = 16, clock=time.monotonic_ns):
+        self._clock = clock
         self._q: collections.deque = collections.deque(maxlen=maxlen)
         self._puts = itertools.count(1)
         self._n_put = 0
         self._n_taken = 0
 
     def __call__(self, sample) -> None:  # the Zenoh subscriber callback
-        t_ns = time.monotonic_ns()
+        t_ns = self._clock()
         self._q.append((t_ns, sample.payload.to_bytes()))
         self._n_put = next(self._puts)
 
     def put(self, payload: bytes, t_ns: int | None = None) -> None:
         """Store a payload directly (tests, emulators in the same process)."""
-        self._q.append((time.monotonic_ns() if t_ns is None else t_ns, payload))
+        self._q.append((self._clock() if t_ns is None else t_ns, payload))
         self._n_put = next(self._puts)
 
     def drain(self, into: list) -> None:
@@ -98,15 +99,23 @@ class MocapQueue:
 
 
 class Daemon:
-    """`holofc run`: construct with a validated config and parameters, then run()."""
+    """`holofc run`: construct with a validated config and parameters, then run().
 
-    def __init__(self, cfg, params: Params, *, environ: dict[str, str] | None = None):
+    clock (ns) and make_timer(period_s, callback, loop) are CLOCK_MONOTONIC and the
+    timerfd's PeriodicTimer; `holofc run --lockstep` (holofc bench's count of the whole
+    daemon) gives the virtual ones of holofc.io.vclock instead."""
+
+    def __init__(self, cfg, params: Params, *, environ: dict[str, str] | None = None,
+                 clock=time.monotonic_ns, make_timer=None):
         self.cfg = cfg
         self.keys = keys(cfg.daemon.vehicle)
-        self.t0_ns = time.monotonic_ns()
+        self.clock = clock
+        self._make_timer = make_timer or (lambda period_s, cb, loop:
+                                          PeriodicTimer(period_s, cb, loop=loop))
+        self.t0_ns = clock()
         self.core = FlightCore(cfg, params, t0_ns=self.t0_ns)
         self.inp = CoreInput()
-        self.mocap_q = MocapQueue()
+        self.mocap_q = MocapQueue(clock=clock)
         self.timing = TimingStats(cfg.daemon.rate_hz)
         self.gc_watch = GcWatch()
         self.cpu_latency = rt.CpuLatencyRequest()
@@ -145,7 +154,7 @@ class Daemon:
         return self.core.params
 
     def _now_s(self) -> float:
-        return (time.monotonic_ns() - self.t0_ns) * 1e-9
+        return (self.clock() - self.t0_ns) * 1e-9
 
     # -- run -----------------------------------------------------------------------------------
     async def run(self) -> int:
@@ -174,10 +183,12 @@ class Daemon:
         ci, cu = cfg.serial_imu, cfg.serial_uc
         self.imu_link = SerialLink(ci.path, lambda d, t: inp.imu.append((t, d)),
                                    baudrate=ci.baudrate, on_state=self._link_state("imu"),
-                                   loop=loop, reopen_period_s=ci.reopen_period_s, name="imu")
+                                   loop=loop, reopen_period_s=ci.reopen_period_s, name="imu",
+                                   clock=self.clock)
         self.uc_link = SerialLink(cu.path, lambda d, t: inp.uc.append((t, d)),
                                   baudrate=cu.baudrate, on_state=self._link_state("uc"),
-                                  loop=loop, reopen_period_s=cu.reopen_period_s, name="uc")
+                                  loop=loop, reopen_period_s=cu.reopen_period_s, name="uc",
+                                  clock=self.clock)
         self.imu_link.start()
         self.uc_link.start()
         # 4. warm-up: first calls of the tick's code paths, on a copy of the core
@@ -195,7 +206,7 @@ class Daemon:
         self.gc_watch.install()
         for sig in (signal.SIGTERM, signal.SIGINT):
             loop.add_signal_handler(sig, self._on_signal, sig.name)
-        self.timer = PeriodicTimer(1.0 / cfg.daemon.rate_hz, self._tick, loop=loop)
+        self.timer = self._make_timer(1.0 / cfg.daemon.rate_hz, self._tick, loop)
         self.timer.start()
         self._event("start", f"vehicle {cfg.daemon.vehicle}, {cfg.daemon.rate_hz:g} Hz, "
                              f"config {cfg.source}")
@@ -275,7 +286,7 @@ class Daemon:
     # -- inputs (between ticks) -----------------------------------------------------------------
     def _link_state(self, name: str):
         def on_state(up: bool, reason: str) -> None:
-            self.inp.links.append((time.monotonic_ns(), name, up, reason))
+            self.inp.links.append((self.clock(), name, up, reason))
         return on_state
 
     def _on_query(self, query) -> None:
@@ -327,7 +338,7 @@ class Daemon:
         if out.uc_tx:
             written = 1 if self.uc_link.write(out.uc_tx) else -1
             if written > 0 and (out.lat_imu_ns or out.lat_mocap_ns):
-                t_sent = time.monotonic_ns()
+                t_sent = self.clock()
                 if out.lat_imu_ns:
                     timing.add_latency("imu", t_sent - out.lat_imu_ns)
                 if out.lat_mocap_ns:
@@ -370,7 +381,7 @@ class Daemon:
             loop.call_soon(self._after, "log_flush", self._maybe_flush, t_ns)
         if out.exit and not self._done.done():
             self._done.set_result(None)
-        c = time.monotonic_ns() - t_ns
+        c = self.clock() - t_ns
         timing.add_compute(c, time.thread_time_ns() - cpu0)
         self._compute_prev_ns = c
 

@@ -5,7 +5,7 @@ lock); the data path then uses os.read / os.write on its fd directly, because
 pyserial's write() with write_timeout=0 retries EAGAIN in a busy loop, and its
 read() adds a select() per call. The loop wakes us through add_reader on the
 fd; every read takes what the kernel has and hands it to on_bytes(data, t_ns)
-(t_ns: time.monotonic_ns() at wake-up), which should be a pure decoder's feed.
+(t_ns: time.monotonic_ns() at wake-up, or the given clock's), which should be a pure decoder's feed.
 
 Writes never block: what the kernel does not take goes into a bounded output
 buffer drained by add_writer; a frame that does not fit is dropped whole (a
@@ -42,12 +42,14 @@ class SerialLink:
                  read_chunk_bytes: int = 4096,
                  exclusive: bool = True,
                  low_latency: bool = True,
-                 name: str | None = None):
+                 name: str | None = None,
+                 clock: Callable[[], int] = time.monotonic_ns):
         self.path = path
         self.name = name or os.path.basename(path)
         self.baudrate = baudrate
         self._on_bytes = on_bytes
         self._on_state = on_state
+        self._clock = clock
         self._loop = loop
         self.max_out_bytes = max_out_bytes
         self.reopen_period_s = reopen_period_s
@@ -167,7 +169,7 @@ class SerialLink:
     # -- input -------------------------------------------------------------------
 
     def _on_readable(self) -> None:
-        t_ns = time.monotonic_ns()
+        t_ns = self._clock()
         while self._fd >= 0:
             try:
                 data = os.read(self._fd, self._read_chunk)
