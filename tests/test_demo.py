@@ -91,6 +91,12 @@ def test_real_time_demo_smoke_flight_and_its_replay(tmp_path):
     # the flight completed, or a failsafe ended it (a stall of this machine)
     assert rep["checks"]["flew_and_landed"] or rep.get("failsafe_events"), rep["checks"]
     assert rep["imu_frames"]["crc_errors"] == 0
+    # CPU per tick of the flight, the daemon's own clocks; /proc's outside view beside it
+    cpu = rep["cpu_per_tick_us"]
+    print(f"CPU per tick {cpu} us, daemon memory {rep['daemon_rss_mb']} MB, /proc "
+          f"{rep['daemon_proc']}")
+    assert cpu["ticks"] > 500 * 5 and cpu["process"] >= cpu["main_thread"] >= cpu["core_step"] > 0
+    assert rep["daemon_rss_mb"]["rss"] > 10 and rep["daemon_proc"]["cpu_per_2ms_us"] > 0
     assert Path(rep["log_path"]).is_file() and rep["log_kept"] is True
     assert (keep / "daemon.toml").is_file()
     # the core flown again on what the real-time flight received: the same commands

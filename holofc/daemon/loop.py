@@ -333,7 +333,9 @@ class Daemon:
         timing.add_lateness(timer.last_lateness_ns)
         inp = self.inp
         self.mocap_q.drain(inp.mocap)
+        c0 = time.thread_time_ns()
         out = self.core.step(t_ns, tick_index, missed, inp)
+        timing.core_cpu_ns += time.thread_time_ns() - c0
         written = 0
         if out.uc_tx:
             written = 1 if self.uc_link.write(out.uc_tx) else -1
@@ -354,7 +356,7 @@ class Daemon:
         for rid, params, path in out.saves:
             self.executor.submit(self._save, rid, params, path)
         if out.flight_started:
-            timing.start_flight()
+            timing.start_flight(time.process_time_ns(), time.thread_time_ns())
         if out.log_close:
             self._close_log()
         if out.ready:
@@ -465,7 +467,10 @@ class Daemon:
                   "tick_compute_us": rep["tick_compute_us"], "tick_cpu_us": rep["tick_cpu_us"],
                   "deadline_misses": rep["deadline_misses"], "latency_us": rep["latency_us"],
                   "gc": self.gc_watch.report(), "log_path": self.log_path,
-                  "after_tick_max_us": {k: v / 1e3 for k, v in self.after_max_ns.items()}})
+                  "after_tick_max_us": {k: v / 1e3 for k, v in self.after_max_ns.items()},
+                  "cpu_per_tick_us": self.timing.cpu_per_tick(time.process_time_ns(),
+                                                              time.thread_time_ns()),
+                  "daemon_rss_mb": rt.memory_mb()})
         self.last_summary = s
         if self._pubs:
             self._publish("summary", s)

@@ -129,6 +129,8 @@ class TimingStats:
         self.flight_misses = 0
         self.ticks = 0
         self.max_period_error_ns = 0
+        self.core_cpu_ns = 0           # FlightCore.step's thread CPU time, this flight
+        self._cpu0 = (0, 0)            # process and loop-thread CPU time at its start
 
     def add_period(self, err_ns: int) -> None:
         self.period_ring.push(err_ns)
@@ -155,10 +157,25 @@ class TimingStats:
         self.deadline_misses += n
         self.flight_misses += n
 
-    def start_flight(self) -> None:
+    def start_flight(self, process_ns: int = 0, thread_ns: int = 0) -> None:
+        """A flight starts: its histograms from zero; the CPU times (time.process_time_ns,
+        the loop thread's time.thread_time_ns) that cpu_per_tick counts from."""
         for _, fl in self.hists.values():
             fl.reset()
         self.flight_misses = 0
+        self.core_cpu_ns = 0
+        self._cpu0 = (process_ns, thread_ns)
+
+    def cpu_per_tick(self, process_ns: int, thread_ns: int) -> dict:
+        """CPU time per tick of this flight [us], means: the whole process (every thread:
+        Zenoh's, the log writer's), the loop's thread, FlightCore.step within it."""
+        n = self._compute[1].n
+        if not n:
+            return {"process": math.nan, "main_thread": math.nan, "core_step": math.nan,
+                    "ticks": 0}
+        p0, t0 = self._cpu0
+        return {"process": (process_ns - p0) / n / 1e3, "main_thread": (thread_ns - t0) / n / 1e3,
+                "core_step": self.core_cpu_ns / n / 1e3, "ticks": n}
 
     def last_second(self) -> dict:
         pe = self.period_ring.values()

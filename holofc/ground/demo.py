@@ -467,6 +467,7 @@ class _Run:
     steal: StealMeter = field(default_factory=StealMeter)   # over the flight
     steal_report: dict | None = None
     baseline: dict | None = None                            # cyclictest's, --baseline
+    daemon_proc: dict | None = None                         # /proc's view of the daemon
     extra_dirs: list[Path] = field(default_factory=list)    # removed at the end
     closers: list = field(default_factory=list)             # the relay's, the view's close
     relay: Any = None                                       # holofc.ground.mocap_relay
@@ -799,6 +800,7 @@ def _fly(run: _Run, client: GroundClient, obs: Observer, d_ep: str, g_ep: str) -
     client.fly(cfg.scenario, cfg.scenario_s, None, 2.0)
     run.steal.start()
     t_fly = time.monotonic()
+    proc0 = _proc_cpu_s(daemon.proc.pid)
     run.mark("fly")
     say(f"flying {cfg.scenario} ({cfg.scenario_s:.1f} s of scenario, about "
         f"{cfg.expected_flight_s:.0f} s with take-off and landing)")
@@ -842,6 +844,7 @@ def _fly(run: _Run, client: GroundClient, obs: Observer, d_ep: str, g_ep: str) -
     run.wait_for("flight (until landed)", landed, cfg.expected_flight_s + LANDING_MARGIN_S,
                  period_s=0.1, detail=_ready_detail(obs))
     run.mark("landed")
+    run.daemon_proc = _proc_report(daemon.proc.pid, proc0, time.monotonic() - t_fly)
     run.steal_report = run.steal.stop()
     if ct is not None:
         run.baseline = ct.stop()
@@ -878,6 +881,29 @@ def _flight_summary(run: _Run, client: GroundClient, obs: Observer, n_before: in
                         f"{json.dumps(reply)[:300]}")
     run.say("summary taken by query (the put was not received)")
     return reply
+
+
+def _proc_cpu_s(pid: int) -> float | None:
+    """utime + stime of a process from /proc (every thread), in s; None if unreadable."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def _proc_report(pid: int, cpu0_s: float | None, flight_s: float) -> dict:
+    """The daemon over the flight as /proc saw it from outside: its CPU time per 2 ms of
+    the flight (every thread; /proc counts in clock ticks, 10 ms, hence a whole flight)
+    and its memory at the landing, beside the daemon's own cpu_per_tick_us."""
+    from holofc.io.rt import memory_mb
+
+    cpu1 = _proc_cpu_s(pid)
+    per = ((cpu1 - cpu0_s) / (flight_s * 500.0) * 1e6
+           if cpu0_s is not None and cpu1 is not None and flight_s > 0 else None)
+    return {"cpu_per_2ms_us": per, "flight_s": flight_s,
+            "memory_mb": memory_mb(f"/proc/{pid}/status")}
 
 
 def machine_report(report: dict, emu_summary: dict | None, steal: dict | None) -> dict:
@@ -965,6 +991,7 @@ def _report(cfg: DemoConfig, summary: dict, truth: dict, events: list[dict], run
     }
     if run.baseline is not None:
         report["baseline"] = baseline_ratios(run.baseline, summary)
+    report["daemon_proc"] = run.daemon_proc
     return report
 
 
@@ -1166,6 +1193,14 @@ def _g(d: Any, *path, fmt="{:.3g}", scale=1.0) -> str:
     return fmt.format(d * scale)
 
 
+def _ratio(cpu: Any) -> str:
+    if not isinstance(cpu, dict):
+        return "-"
+    p, c = cpu.get("process"), cpu.get("core_step")
+    ok = all(isinstance(v, int | float) and math.isfinite(v) for v in (p, c)) and c > 0
+    return f"{p / c:.1f}x" if ok else "-"
+
+
 def failed_checks(report: dict) -> list[dict]:
     """[{"check", "reason"}] of the report's failed checks, each reason from the report's
     own figures (what `holofc demo --json` adds, so a tool reads why, not only FAILED)."""
@@ -1254,6 +1289,12 @@ def format_report(r: dict) -> str:
         f"{_g(r, 'loop_period_error_us', 'max', fmt=i)} us, tick compute p50 "
         f"{_g(r, 'tick_compute_us', 'p50', fmt=i)} / p99 {_g(r, 'tick_compute_us', 'p99', fmt=i)}"
         f" us, deadline misses {_g(r, 'deadline_misses', fmt=i)}",
+        f"  CPU per tick: process {_g(r, 'cpu_per_tick_us', 'process', fmt=i)} us (main "
+        f"thread {_g(r, 'cpu_per_tick_us', 'main_thread', fmt=i)}, core step "
+        f"{_g(r, 'cpu_per_tick_us', 'core_step', fmt=i)} us; process / core step "
+        f"{_ratio(r.get('cpu_per_tick_us'))}); daemon RSS "
+        f"{_g(r, 'daemon_rss_mb', 'rss', fmt=i)} MB (peak {_g(r, 'daemon_rss_mb', 'hwm', fmt=i)}"
+        f"); /proc: {_g(r, 'daemon_proc', 'cpu_per_2ms_us', fmt=i)} us per 2 ms",
         f"  links: IMU frames ok {_g(r, 'imu_frames', 'ok', fmt=i)}, CRC errors "
         f"{_g(r, 'imu_frames', 'crc_errors', fmt=i)}, lost {_g(r, 'imu_frames', 'lost', fmt=i)};"
         f" uC frames sent {_g(r, 'uc_frames_sent', fmt=i)}; mocap accepted "

@@ -15,6 +15,7 @@ import ctypes
 import ctypes.util
 import errno
 import gc
+import math
 import os
 import resource
 from dataclasses import dataclass
@@ -72,6 +73,22 @@ def lock_memory(future: bool = True) -> RtResult:
     if libc.mlockall(flags) != 0:
         return RtResult(name, False, _errno_reason(ctypes.get_errno()))
     return RtResult(name, True, "MCL_CURRENT|MCL_FUTURE" if future else "MCL_CURRENT")
+
+
+def memory_mb(status: str = "/proc/self/status") -> dict:
+    """This process's resident memory [MB]: now (VmRSS) and its peak (VmHWM); with
+    mlockall, what is locked (VmLck). NaN where /proc does not say."""
+    out = {"rss": math.nan, "hwm": math.nan, "locked": math.nan}
+    names = {"VmRSS:": "rss", "VmHWM:": "hwm", "VmLck:": "locked"}
+    try:
+        with open(status) as f:
+            for line in f:
+                k = names.get(line[:6])
+                if k is not None:
+                    out[k] = int(line.split()[1]) / 1024.0
+    except (OSError, ValueError, IndexError):
+        pass
+    return out
 
 
 def set_fifo_priority(priority: int = 50) -> RtResult:
