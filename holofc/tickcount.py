@@ -21,9 +21,10 @@ counted on its own:
                  code allocated and still holds (count_retained): the "0 net
                  allocations" figure (the step's own net count includes the row and
                  bytes it hands to the shell, which frees them after the step).
-  sections       where a tick's instructions go (count_sections): one callgrind child
-                 per named callable of the core (its path from the core: "_on_pose",
-                 "stack.step", "sup.update"), collection on only inside it.
+  sections       where a tick's instructions go (count_sections): each named callable
+                 of the core (its path from the core: "_on_pose", "stack.step",
+                 "sup.update") through a C function of its own (holofc._probe.Section),
+                 its inclusive cost read from one callgrind child's dump.
 
 The flight is flown with the flight log open, as the daemon flies: the core makes its
 log row every tick. count_ticks() returns instructions and memory; `holofc bench`
@@ -290,12 +291,14 @@ def count_instructions(duration_s: float | None = None, seed: int = 0, *,
 
 
 # -- sections -----------------------------------------------------------------------
-# Where a tick's instructions go: one callgrind child per section, in which collection
-# is on only inside that callable (a method of the core or of one of its parts, named
-# by its path from the core: "_on_pose", "stack.step", "sup.update") during FLYING
-# ticks; the total over the flight divided by the FLYING ticks is the section's share
-# of the mean. One section per child because the toggle does not nest. "step" is the
-# whole tick, for the shares to be read against.
+# Where a tick's instructions go: each section (a method of the core or of one of its
+# parts, named by its path from the core: "_on_pose", "stack.step", "sup.update") is
+# wrapped, on its class, in a holofc._probe.Section, which calls it through a C function
+# of its own (section_<i>); one callgrind child flies the recorded ticks with collection
+# on during FLYING steps only, and each section's inclusive cost in the dump (what its
+# calls cost, callees included) over the FLYING ticks is its share of the mean. "step"
+# is the whole tick, for the shares to be read against. (Until 2026-12-24 each section
+# had a child of its own: 16 callgrind runs for the table.)
 SECTIONS = ("step", "_control", "_row", "_on_pose", "mocap.on_payload", "stack.on_mocap",
             "rates_from_pose.on_pose", "imu.on_bytes", "stack.on_imu", "_update_health",
             "sup.update", "_fly_tick", "plan.sample", "stack.step", "_send_commands",
@@ -310,95 +313,104 @@ def _resolve(core, path: str):
     return owner, name
 
 
-def _child_section(rec_path: str, section: str, out_prefix: str) -> dict:
+def _child_sections(rec_path: str, sections: list[str], out_prefix: str) -> dict:
     from holofc import _probe
+    from holofc.daemoncount import parse_dump
 
     rec, core, inputs = _load_recorded(rec_path)
     flying = rec["flying"]
     counted = _probe.counted_call
-    on = [False]
-    calls = [0]
-
-    installed = [False]
+    if len(sections) > _probe.N_SECTIONS:
+        raise ValueError(f"at most {_probe.N_SECTIONS} sections in one run")
+    pending = dict(enumerate(sections))
+    where: dict[int, str] = {}
 
     def install() -> None:
-        """At the first FLYING tick where the owner exists (core.plan is set inside the
-        first one); an object replaced later (core.plan by a landing) is not counted:
-        calls_per_tick says."""
-        try:
-            owner, name = _resolve(core, section)
-        except AttributeError:
-            return                # not there yet: the next FLYING tick tries again
-        if owner is None:
-            return
-        installed[0] = True
-        inner = getattr(owner, name)
+        """At the FLYING ticks where the owners exist (core.plan is set inside the first
+        one), on their classes (an object replaced later, core.plan by a landing, is of
+        the same class: counted too; calls_per_tick says how often)."""
+        for i, path in list(pending.items()):
+            if path == "step":
+                continue
+            try:
+                owner, name = _resolve(core, path)
+            except AttributeError:
+                continue                # not there yet: the next FLYING tick tries again
+            if owner is None:
+                continue
+            cls = type(owner)
+            inner = getattr(cls, name, None)
+            if inner is None or name in getattr(owner, "__dict__", {}):
+                where[i] = f"{path}: an instance attribute, not a method"
+                del pending[i]
+                continue
+            setattr(cls, name, _probe.Section(i, inner))
+            where[i] = f"{cls.__module__}.{cls.__qualname__}.{name}"
+            del pending[i]
 
-        def measured(self, *args):
-            if on[0]:
-                calls[0] += 1
-                return counted(inner, *args)
-            return inner(*args)
-
-        # a subclass with the method wrapped (the per-tick classes keep their attributes
-        # in __slots__, without an instance dict to shadow a method in)
-        cls = type(owner)
-        owner.__class__ = type(cls.__name__, (cls,), {"__slots__": (), name: measured})
-
+    step_i = sections.index("step") if "step" in sections else None
+    if step_i is not None:
+        pending.pop(step_i)
+        step = _probe.Section(step_i, core.step)
+    else:
+        step = core.step
+    calls = [0] * _probe.N_SECTIONS     # the calls inside FLYING steps (collected)
+    counts = _probe.section_counts
     gc.collect()
     _probe.cg_start()
     _probe.cg_zero()
     for i, (t_ns, tick, missed, inp) in enumerate(inputs):
-        if flying[i] and not installed[0]:
-            install()
-        on[0] = flying[i]
-        core.step(t_ns, tick, missed, inp)
-    _probe.cg_dump("section")
-    total = _dump_total(f"{out_prefix}.{os.getpid()}.1")
-    return {"section": section, "total": total, "calls": calls[0],
-            "flying_ticks": sum(flying)}
+        if flying[i]:
+            if pending:
+                install()
+            c0 = counts()
+            counted(step, t_ns, tick, missed, inp)
+            for k, (a, b) in enumerate(zip(c0, counts(), strict=True)):
+                if b != a:
+                    calls[k] += b - a
+        else:
+            core.step(t_ns, tick, missed, inp)
+    _probe.cg_dump("sections")
+    total, incl = parse_dump(f"{out_prefix}.{os.getpid()}.1")
+    os.unlink(f"{out_prefix}.{os.getpid()}.1")
+    rows = {}
+    for i, path in enumerate(sections):
+        rows[path] = {"total": incl.get(f"section_{i}", 0), "calls": calls[i],
+                      "where": where.get(i, "core.step" if i == step_i else "not found")}
+    return {"total": total, "sections": rows, "flying_ticks": sum(flying)}
 
 
 def count_sections(sections=SECTIONS, duration_s: float | None = 8.0, seed: int = 0, *,
-                   workers: int | None = None, valgrind: str = "valgrind") -> dict:
+                   valgrind: str = "valgrind") -> dict:
     """Instructions per FLYING tick spent inside each section (see SECTIONS), on one
-    recorded flight; children run in parallel (workers: the CPUs by default)."""
-    from concurrent.futures import ThreadPoolExecutor
-
+    recorded flight, in one callgrind child."""
     if not have_valgrind():
         raise RuntimeError("needs valgrind and holofc._probe with callgrind's requests")
     _precompile()
     with tempfile.TemporaryDirectory(prefix="holofc-cg-") as d:
         rec = str(Path(d) / "flight.pickle")
         info = record_flight(rec, duration_s, seed)
-
-        def one(k_section):
-            k, section = k_section
-            prefix = str(Path(d) / f"cg{k}")
-            result = str(Path(d) / f"result{k}.json")
-            cmd = [valgrind, "--tool=callgrind", "--instr-atstart=no",
-                   "--collect-atstart=no", f"--callgrind-out-file={prefix}.%p",
-                   "--dump-line=no", "--dump-instr=no", sys.executable, "-m",
-                   "holofc.tickcount", "--section", rec, section, prefix, result]
-            p = subprocess.run(cmd, env=_child_env(None), capture_output=True, text=True)
-            if p.returncode != 0 or not Path(result).exists():
-                return {"section": section, "error": f"callgrind run failed "
-                                                     f"({p.returncode}): {p.stderr[-600:]}"}
-            return json.loads(Path(result).read_text())
-
-        with ThreadPoolExecutor(workers or os.cpu_count() or 1) as ex:
-            rows = list(ex.map(one, enumerate(sections)))
+        prefix = str(Path(d) / "cg")
+        result = str(Path(d) / "result.json")
+        cmd = [valgrind, "--tool=callgrind", "--instr-atstart=no", "--collect-atstart=no",
+               f"--callgrind-out-file={prefix}.%p", "--dump-line=no", "--dump-instr=no",
+               sys.executable, "-m", "holofc.tickcount", "--section", rec,
+               json.dumps(list(sections)), prefix, result]
+        p = subprocess.run(cmd, env=_child_env(None), capture_output=True, text=True)
+        if p.returncode != 0 or not Path(result).exists():
+            raise RuntimeError(f"callgrind run failed ({p.returncode}): {p.stderr[-2000:]}")
+        r = json.loads(Path(result).read_text())
+    n = r["flying_ticks"]
     out = {"scenario": "eight", "duration_s": duration_s, "seed": seed,
-           "outcome": info["outcome"], "ticks": info["ticks"], "sections": {}}
-    for r in rows:
-        if "error" in r:
-            out["sections"][r["section"]] = {"error": r["error"]}
+           "outcome": info["outcome"], "ticks": info["ticks"], "flying_ticks": n,
+           "total_per_tick": r["total"] / n if n else None, "sections": {}}
+    for path, v in r["sections"].items():
+        if v["where"] == "not found" or v["where"].endswith("not a method"):
+            out["sections"][path] = {"error": v["where"]}
             continue
-        n = r["flying_ticks"]
-        out["flying_ticks"] = n
-        out["sections"][r["section"]] = {
-            "per_tick": r["total"] / n if n else None, "calls_per_tick": r["calls"] / n,
-            "per_call": r["total"] / r["calls"] if r["calls"] else None}
+        out["sections"][path] = {
+            "per_tick": v["total"] / n if n else None, "calls_per_tick": v["calls"] / n,
+            "per_call": v["total"] / v["calls"] if v["calls"] else None, "where": v["where"]}
     return out
 
 
@@ -759,7 +771,7 @@ if __name__ == "__main__":
         r = _child_instructions(sys.argv[2], sys.argv[3], int(sys.argv[5]), int(sys.argv[6]))
         Path(sys.argv[4]).write_text(json.dumps(r))
     elif len(sys.argv) == 6 and sys.argv[1] == "--section":
-        r = _child_section(sys.argv[2], sys.argv[3], sys.argv[4])
+        r = _child_sections(sys.argv[2], json.loads(sys.argv[3]), sys.argv[4])
         Path(sys.argv[5]).write_text(json.dumps(r))
     elif len(sys.argv) == 7 and sys.argv[1] == "--sim":
         r = _child_sim(sys.argv[2], float(sys.argv[3]), sys.argv[4], sys.argv[6])
