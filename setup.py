@@ -23,7 +23,8 @@ setup(
             ["holofc/_native.c"],
             # _native.c includes holofc/_codec.c, which includes the boards' protocol.c
             include_dirs=["firmware/common"],
-            depends=["holofc/_codec.c", "holofc/_world.c", "firmware/common/protocol.c",
+            depends=["holofc/_codec.c", "holofc/_world.c", "holofc/_flightlog.c",
+                     "holofc/_shell.c", "firmware/common/protocol.c",
                      "firmware/common/protocol.h"],
             extra_compile_args=["-O2", "-ffp-contract=off", *_FP, "-std=c11", "-Wall", "-Wextra",
                                 "-Wno-unused-parameter", "-Wno-missing-field-initializers",

@@ -3972,6 +3972,8 @@ done:
 }
 
 #include "_world.c"
+#include "_flightlog.c"
+#include "_shell.c"
 
 /* getattr_c(o, name) / setattr_c(o, name, v): attr_get / attr_set from Python, so that
  * the tests can hold the slot path to getattr / setattr (tests/test_native.py) */
@@ -4088,7 +4090,8 @@ PyMODINIT_FUNC PyInit__native(void)
         Py_DECREF(m);
         return NULL;
     }
-    if (codec_init_module(m) < 0) {
+    if (codec_init_module(m) < 0 || flightlog_init_module(m) < 0 ||
+        shell_init_module(m) < 0) {
         Py_DECREF(m);
         return NULL;
     }

@@ -77,6 +77,8 @@ SECTIONS: tuple[tuple[int, str, str, str], ...] = (
      "Zenoh's thread: a pose into the queue"),
     (14, "queries", "holofc.io.zenoh_session:LoopInbox.__call__",
      "Zenoh's thread: a query to the loop"),
+    (15, "log_writer", "holofc.flightlog:FlightLog._run",
+     "the worker thread: the flight log's chunks compressed and written (1 Hz)"),
     (20, "h_ack", "holofc.io.vclock:LockstepTimer._ack", "harness: the tick's ack"),
     (21, "h_clock", "holofc.io.vclock:VirtualClock._read",
      "harness: the virtual clock's reads (Python: holofc._probe not built)"),
@@ -88,29 +90,55 @@ _STEP_NS = 2_000_000
 
 
 # -- the counted process ----------------------------------------------------------------
-def install_sections() -> list[str]:
-    """Wrap each SECTIONS part (class attribute) in its holofc._probe.Section; the ones
-    that do not exist in this tree are skipped and named."""
+EXTRA_INDICES = (16, 17, 18, 19, 22, 23)   # free section_<i> for --section NAME=TARGET
+
+
+def install_sections(extra: tuple = ()) -> list[str]:
+    """Wrap each SECTIONS part (class attribute) in its holofc._probe.Section, and each
+    (index, name, target, what) of extra; the ones that do not exist in this tree are
+    skipped and named."""
     import importlib
 
     from holofc import _probe
 
     missing = []
-    for index, name, target, _ in SECTIONS:
+    for index, name, target, _ in (*SECTIONS, *extra):
         mod_name, _, attr = target.partition(":")
-        cls_name, _, meth = attr.partition(".")
+        cls_name, dot, meth = attr.partition(".")
         try:
-            cls = getattr(importlib.import_module(mod_name), cls_name)
-            inner = cls.__dict__[meth]
+            owner = importlib.import_module(mod_name)
+            if dot:     # module:Class.attribute
+                owner = getattr(owner, cls_name)
+            else:       # module:function (looked up as a global by its callers)
+                meth = cls_name
+            inner = owner.__dict__[meth]
         except (ImportError, AttributeError, KeyError):
             missing.append(name)
             continue
-        setattr(cls, meth, _probe.Section(index, inner))
+        setattr(owner, meth, _probe.Section(index, inner))
     return missing
 
 
+def _extra_sections(specs) -> tuple:
+    """NAME=module:Class.attribute specs as SECTIONS rows on the free indices."""
+    out = []
+    for k, spec in enumerate(specs):
+        if k >= len(EXTRA_INDICES):
+            raise ValueError(f"at most {len(EXTRA_INDICES)} extra sections")
+        name, sep, target = spec.partition("=")
+        if not (sep and name and ":" in target and target.partition(":")[2]):
+            raise ValueError(f"section {spec!r}: NAME=module:Class.attribute or "
+                             "NAME=module:function")
+        out.append((EXTRA_INDICES[k], name, target, target))
+    return tuple(out)
+
+
 def _child(argv: list[str]) -> int:
-    missing = install_sections()
+    extra = ()
+    if argv and argv[0] == "--sections":
+        extra = _extra_sections(json.loads(argv[1]))
+        argv = argv[2:]
+    missing = install_sections(extra)
     if missing:
         print(f"holofc.daemoncount: sections not in this tree: {', '.join(missing)}",
               file=sys.stderr)
@@ -283,7 +311,7 @@ class _Ground:
 def count_daemon(window_s: float = 2.0, *, seed: int = 0, runs: int = 20, run_len: int = 10,
                  warmup_s: float = 1.5, valgrind: str | None = "valgrind",
                  progress=None, keep_dir: str | None = None,
-                 wait_timeout_s: float = 60.0) -> dict:
+                 wait_timeout_s: float = 60.0, extra_sections=()) -> dict:
     """Count the daemon process over window_s of FLYING ticks in the eight (module doc).
     valgrind=None flies the same lockstep flight with the daemon native (the harness's
     own test; no counts)."""
@@ -313,8 +341,10 @@ def count_daemon(window_s: float = 2.0, *, seed: int = 0, runs: int = 20, run_le
     imu, uc = _Pty(d / "imu"), _Pty(d / "uc")
     if valgrind is not None:
         tickcount._precompile()
-    cmd = [sys.executable, "-m", "holofc.daemoncount", "--child", "run", "--config",
-           str(d / "daemon.toml"), "--lockstep", str(d)]
+    extra = _extra_sections(extra_sections)
+    cmd = [sys.executable, "-m", "holofc.daemoncount", "--child",
+           *(["--sections", json.dumps(list(extra_sections))] if extra else []),
+           "run", "--config", str(d / "daemon.toml"), "--lockstep", str(d)]
     if valgrind is not None:
         cmd = [valgrind, "--tool=callgrind", "--instr-atstart=no", "--collect-atstart=yes",
                f"--callgrind-out-file={d / 'cg'}.%p", "--dump-line=no", "--dump-instr=no",
@@ -526,7 +556,7 @@ def count_daemon(window_s: float = 2.0, *, seed: int = 0, runs: int = 20, run_le
                     samples.append(tot)
                 if not keep_dir:
                     f.unlink()
-            out.update(_figures(total, window, samples, sec))
+            out.update(_figures(total, window, samples, sec, extra))
         return out
     finally:
         if proc.poll() is None:
@@ -565,10 +595,11 @@ def _recv(conn, n: int, alive=None, fail=None) -> bytes:
     return buf
 
 
-def _figures(total: int, window: int, samples: list[int], sec: dict[str, int]) -> dict:
+def _figures(total: int, window: int, samples: list[int], sec: dict[str, int],
+             extra: tuple = ()) -> dict:
     from holofc.tickcount import stats
 
-    by_name = {name: sec.get(f"section_{i}", 0) for i, name, _, _ in SECTIONS}
+    by_name = {name: sec.get(f"section_{i}", 0) for i, name, _, _ in (*SECTIONS, *extra)}
     harness = sum(by_name[h] for h in HARNESS)
     st = stats(samples)
     # the samples carry the harness too: each less the window's mean harness share
@@ -576,7 +607,7 @@ def _figures(total: int, window: int, samples: list[int], sec: dict[str, int]) -
     st_net = stats([s - h_tick for s in samples])
     net = total - harness
     table = {}
-    for _, name, _, what in SECTIONS:
+    for _, name, _, what in (*SECTIONS, *extra):
         table[name] = {"per_tick": by_name[name] / window, "what": what}
     main = by_name["loop"]
     table["other_threads"] = {"per_tick": (total - main) / window,
@@ -610,13 +641,20 @@ def _main(argv: list[str]) -> int:
     ap.add_argument("--no-valgrind", action="store_true",
                     help="fly the lockstep flight with the daemon native (no counts)")
     ap.add_argument("--keep", metavar="DIR", default=None)
+    ap.add_argument("--section", action="append", default=[], metavar="NAME=TARGET",
+                    help="also count module:Class.attribute (or module:function) as NAME (up to "
+                    f"{len(EXTRA_INDICES)})")
     a = ap.parse_args(argv)
+    try:
+        _extra_sections(a.section)
+    except ValueError as exc:
+        ap.error(str(exc))
     t0 = time.monotonic()
 
     def say(msg):
         print(f"[daemoncount {time.monotonic() - t0:6.1f} s] {msg}", file=sys.stderr, flush=True)
     r = count_daemon(a.window_s, valgrind=None if a.no_valgrind else "valgrind", progress=say,
-                     keep_dir=a.keep)
+                     keep_dir=a.keep, extra_sections=a.section)
     if a.json or a.no_valgrind:
         print(json.dumps(r, indent=1))
     else:

@@ -126,7 +126,9 @@ def _compressor(name: str):
         return lz4.frame.compress
     if name == "zstd":
         import zstandard
-        return zstandard.ZstdCompressor().compress
+        # level 1: 2.27x on a second of the demo's records (level 3: 2.33x) for 9.1M
+        # instructions against 12.1M (callgrind, one 416 kB chunk)
+        return zstandard.ZstdCompressor(level=1).compress
     raise ValueError(f"compression {name!r}: one of ['lz4', 'none', 'zstd']")
 
 
@@ -183,12 +185,12 @@ class FlightLog:
 
     def __init__(self, path: str, columns: Sequence[str], *,
                  flush_period_s: float = 1.0, rate_hz: float = 500.0,
-                 compression: str = "none", auto_flush: bool = True,
+                 compression: str = "zstd", auto_flush: bool = True,
                  metadata: dict[str, str] | None = None,
                  channels: Sequence[tuple[str, str, bytes]] = (),
                  clock: str = "monotonic", scene: bool | None = None,
                  scene_hz: float = 50.0, arm_length_m: float | None = None,
-                 strict_names: bool = True):
+                 strict_names: bool = True, executor=None, compiled: bool | None = None):
         self.columns = _check_columns(columns, strict_names)
         has_scene = all(c in self.columns for g in SCENE_COLUMNS.values() for c in g)
         if scene and not has_scene:
@@ -220,6 +222,7 @@ class FlightLog:
         # Room for two flush periods of rows (more is appended when other channels or a
         # late flush need it); a flush empties it.
         self._chunk = bytearray(max(16, int(2 * rate_hz * flush_period_s)) * self._rec_bytes)
+        self._cap = len(self._chunk)
         self._used = 0              # bytes of records in the chunk buffer
         self._n_msgs = 0            # records in the chunk buffer
         self._idx: dict[int, list[int]] = {}  # channel -> [log_time, offset, ...] this chunk
@@ -280,6 +283,22 @@ class FlightLog:
         if scene_on:
             self._scene = _Scene(self, scene_hz, rate_hz,
                                  arm_length_m or _arm_length((metadata or {}).get("params_toml")))
+        # the records made in C (holofc/_flightlog.c: the same bytes as the Python path
+        # below, which stays their definition); compiled=None: where holofc._native is
+        self.chunk = None
+        if compiled is None or compiled:
+            from holofc import native as _native_sel
+
+            nat = _native_sel.native
+            if nat is None and compiled:
+                raise RuntimeError("compiled=True: holofc._native is not in use")
+            if nat is not None:
+                self.chunk = nat.Chunk(len(self._channels), _CHANNEL_ID, n, self.wall_offset_ns)
+                if self._scene is not None:
+                    self._scene.compile(self.chunk)
+        self._executor = executor
+        self._error: BaseException | None = None
+        self._pending = []          # the executor's futures not yet seen done
         meta = {"columns": json.dumps(self.columns), "format": "ros2msg/cdr float64 rows",
                 "wall_offset_ns": str(self.wall_offset_ns), "rate_hz": str(rate_hz),
                 "clock": clock}
@@ -290,8 +309,8 @@ class FlightLog:
         self._pos = 0
         head = MCAP_MAGIC + _record(Header(profile="", library="holofc.flightlog"))
         # Schemas and channels outside chunks, first: a linear reader knows them at once.
-        self._write(head + b"".join(_record(r) for r in self._schemas)
-                    + b"".join(_record(r) for r in self._channels))
+        self._emit(self._write, head + b"".join(_record(r) for r in self._schemas)
+                   + b"".join(_record(r) for r in self._channels))
         self.add_metadata(METADATA_NAME, meta)
         if all(c in self.columns for c in CODED_COLUMNS):
             from holofc.daemon.logrow import code_tables
@@ -304,19 +323,17 @@ class FlightLog:
         return self._index[name]
 
     # -- tick path -----------------------------------------------------------------
+    # With the compiled chunk (self.chunk) the records are made there; below, the Python
+    # path is their definition (the same bytes: tests/test_flightlog.py).
 
     def _room(self, n: int, t_ns: int) -> int:
         """Offset for a record of n bytes in the chunk buffer (grown if it must)."""
         off = self._used
         if off + n > len(self._chunk):
-            if self._n_msgs:  # full: flushed at once, also without auto_flush (a backstop)
-                self._flush(t_ns)
-                off = 0
-            if off + n > len(self._chunk):
-                self._chunk.extend(bytes(max(n, len(self._chunk) // 2)))
+            self._chunk.extend(bytes(max(n, len(self._chunk) // 2)))
         return off
 
-    def _indexed(self, channel: int, log_ns: int, off: int, n: int, t_ns: int) -> None:
+    def _indexed(self, channel: int, log_ns: int, off: int, n: int) -> None:
         lst = self._idx.get(channel)
         if lst is None:
             lst = self._idx[channel] = []
@@ -328,55 +345,70 @@ class FlightLog:
         self._t_last_ns = log_ns
         self._n_msgs += 1
         self._counts[channel] += 1
-        if self._next_flush_ns is None:
-            self._next_flush_ns = t_ns + self.flush_period_ns
-        elif self.auto_flush and t_ns >= self._next_flush_ns:
-            self._flush(t_ns)
 
-    def append(self, t_ns: int, values: Sequence[float]) -> None:
+    def booked(self, t_ns: int) -> None:
+        """After a tick's records: the flush period starts with the first, and with
+        auto_flush the chunk goes out once it has passed (append, commit and write call
+        it themselves unless flush=False: a tick's records stay in one chunk)."""
+        nxt = self._next_flush_ns
+        if nxt is None:
+            self._next_flush_ns = t_ns + self.flush_period_ns
+        elif self.auto_flush and t_ns >= nxt:
+            self._flush(t_ns)
+            return
+        c = self.chunk
+        if (c.used if c is not None else self._used) > self._cap:
+            self._flush(t_ns)   # two periods' room full: out now, also without auto_flush
+
+    def append(self, t_ns: int, values: Sequence[float], flush: bool = True) -> None:
         """Log values (len(columns) floats) for the tick at t_ns (time.monotonic_ns())."""
-        off = self._room(self._rec_bytes, t_ns)
-        log_ns = t_ns + self.wall_offset_ns
-        # struct.error here (wrong number of values) leaves the log as it was.
-        self._full.pack_into(self._chunk, off, Opcode.MESSAGE, self._msg_len, _CHANNEL_ID,
-                             (self.rows_written + 1) & 0xFFFFFFFF, log_ns, t_ns,
-                             _CDR_LE_HEADER, *values)
-        self.rows_written += 1
-        self._indexed(_CHANNEL_ID, log_ns, off, self._rec_bytes, t_ns)
-        sc = self._scene
-        if sc is not None:
-            c = sc.countdown = sc.countdown - 1
-            if c == sc.half or c <= 0:
-                sc.write(t_ns, log_ns, values, c)
+        c = self.chunk
+        if c is not None:
+            c.row(t_ns, values)
+        else:
+            if len(values) != len(self.columns):   # refused before anything is written
+                raise ValueError(f"row: {len(values)} values for {len(self.columns)} columns")
+            off = self._room(self._rec_bytes, t_ns)
+            log_ns = t_ns + self.wall_offset_ns
+            try:
+                self._full.pack_into(self._chunk, off, Opcode.MESSAGE, self._msg_len,
+                                     _CHANNEL_ID, (self.rows_written + 1) & 0xFFFFFFFF, log_ns,
+                                     t_ns, _CDR_LE_HEADER, *values)
+            except struct.error as exc:   # not a number: the row is not booked
+                raise TypeError(f"row: {exc}") from None
+            self.rows_written += 1
+            self._indexed(_CHANNEL_ID, log_ns, off, self._rec_bytes)
+            sc = self._scene
+            if sc is not None:
+                c = sc.countdown = sc.countdown - 1
+                if c == sc.half or c <= 0:
+                    sc.write(t_ns, log_ns, values, c)
+        if flush:
+            self.booked(t_ns)
 
     def commit(self, t_ns: int) -> None:
         """Log the current content of row for the tick at t_ns (time.monotonic_ns())."""
-        off = self._room(self._rec_bytes, t_ns)
-        log_ns = t_ns + self.wall_offset_ns
-        self.rows_written += 1
-        _MSG_HEADER.pack_into(self._chunk, off, Opcode.MESSAGE, self._msg_len, _CHANNEL_ID,
-                              self.rows_written & 0xFFFFFFFF, log_ns, t_ns)
-        self._chunk[off + _MSG_HEADER.size: off + self._rec_bytes] = self._buf
-        self._indexed(_CHANNEL_ID, log_ns, off, self._rec_bytes, t_ns)
-        sc = self._scene
-        if sc is not None:
-            c = sc.countdown = sc.countdown - 1
-            if c == sc.half or c <= 0:
-                sc.write(t_ns, log_ns, self.row.tolist(), c)
+        self.append(t_ns, self.row.tolist())
 
-    def write(self, channel: int, t_ns: int, data: bytes) -> None:
+    def write(self, channel: int, t_ns: int, data: bytes, flush: bool = True) -> None:
         """One encoded message (CDR, with its 4-byte header) on a declared channel."""
         if channel not in self._counts or channel == _CHANNEL_ID:
             raise ValueError(f"channel {channel}: not a declared message channel")
-        n = _MSG_HEADER.size + len(data)
-        off = self._room(n, t_ns)
-        log_ns = t_ns + self.wall_offset_ns
-        seq = self._seq.get(channel, 0) + 1
-        self._seq[channel] = seq
-        _MSG_HEADER.pack_into(self._chunk, off, Opcode.MESSAGE, _MSG_OVERHEAD + len(data),
-                              channel, seq & 0xFFFFFFFF, log_ns, t_ns)
-        self._chunk[off + _MSG_HEADER.size: off + n] = data
-        self._indexed(channel, log_ns, off, n, t_ns)
+        c = self.chunk
+        if c is not None:
+            c.message(channel, t_ns, data)
+        else:
+            n = _MSG_HEADER.size + len(data)
+            off = self._room(n, t_ns)
+            log_ns = t_ns + self.wall_offset_ns
+            seq = self._seq.get(channel, 0) + 1
+            self._seq[channel] = seq
+            _MSG_HEADER.pack_into(self._chunk, off, Opcode.MESSAGE, _MSG_OVERHEAD + len(data),
+                                  channel, seq & 0xFFFFFFFF, log_ns, t_ns)
+            self._chunk[off + _MSG_HEADER.size: off + n] = data
+            self._indexed(channel, log_ns, off, n)
+        if flush:
+            self.booked(t_ns)
 
     def flush_due(self, t_ns: int) -> bool:
         """Whether maybe_flush(t_ns) would write (a cheap test for the tick)."""
@@ -394,80 +426,127 @@ class FlightLog:
     def attach(self, name: str, media_type: str, data: bytes, t_ns: int = 0) -> None:
         """An MCAP attachment (e.g. the flight core's state when the log opened)."""
         log_ns = t_ns + self.wall_offset_ns if t_ns else 0
-        rec = _record(Attachment(log_time=log_ns, create_time=log_ns, name=name,
-                                 media_type=media_type, data=data))
-        off = self._pos
-        self._write(rec)
-        self._attachment_indexes.append(AttachmentIndex(
-            offset=off, length=len(rec), log_time=log_ns, create_time=log_ns,
-            data_size=len(data), name=name, media_type=media_type))
+        self._emit(self._write_indexed, _record(Attachment(
+            log_time=log_ns, create_time=log_ns, name=name, media_type=media_type, data=data)),
+            lambda off, n: self._attachment_indexes.append(AttachmentIndex(
+                offset=off, length=n, log_time=log_ns, create_time=log_ns,
+                data_size=len(data), name=name, media_type=media_type)))
 
     def add_metadata(self, name: str, metadata: dict[str, str]) -> None:
         """A metadata record (str -> str), e.g. the parameters at each change."""
-        rec = _record(Metadata(name=name, metadata=dict(metadata)))
+        self._emit(self._write_indexed, _record(Metadata(name=name, metadata=dict(metadata))),
+                   lambda off, n: self._metadata_indexes.append(
+                       MetadataIndex(offset=off, length=n, name=name)))
+
+    # -- the file: written here, or by the executor's thread in submission order ------
+
+    def _emit(self, fn, *args) -> None:
+        """fn(*args) on the file: at once, or on the executor (then its error, if any,
+        is raised by the next call here, by flush or by close)."""
+        if self._error is not None:
+            err, self._error = self._error, None
+            raise err
+        ex = self._executor
+        if ex is None:
+            fn(*args)
+            return
+        if self._pending:
+            self._pending = [f for f in self._pending if not f.done()]
+        self._pending.append(ex.submit(self._run, fn, args))
+
+    def _run(self, fn, args) -> None:
+        if self._error is not None:
+            return                      # the file failed: what follows is not written
+        try:
+            fn(*args)
+        except BaseException as exc:    # OSError mostly: kept for the loop's next call
+            self._error = exc
+
+    def _wait(self) -> None:
+        """Everything handed to the executor written (close, flush)."""
+        for f in self._pending:
+            f.result()
+        self._pending = []
+        if self._error is not None:
+            err, self._error = self._error, None
+            raise err
+
+    def _write(self, *parts) -> None:
+        for data in parts:
+            view = memoryview(data)
+            while view:
+                n = os.write(self._fd, view)
+                view = view[n:]
+            self._pos += len(data)
+
+    def _write_indexed(self, rec: bytes, index) -> None:
         off = self._pos
         self._write(rec)
-        self._metadata_indexes.append(MetadataIndex(offset=off, length=len(rec), name=name))
-
-    # -- chunks ----------------------------------------------------------------------
-
-    def _write(self, data) -> None:
-        view = memoryview(data)
-        while view:
-            n = os.write(self._fd, view)
-            view = view[n:]
-        self._pos += len(data)
+        index(off, len(rec))
 
     def _flush(self, t_ns: int | None) -> None:
-        """Write the chunk buffer; t_ns (tick time) restarts the flush period."""
+        """Hand the chunk's records over; t_ns (tick time) restarts the flush period."""
         t0 = time.perf_counter_ns()
         if t_ns is not None:
             self._next_flush_ns = t_ns + self.flush_period_ns
-        if self._n_msgs == 0:
-            return
-        used = self._used
-        records = memoryview(self._chunk)[:used]
-        compressed = self._compress(records) if self._compress else records
-        chunk_head = struct.pack("<BQQQQI", Opcode.CHUNK, 0, self._t_first_ns, self._t_last_ns,
-                                 used, zlib.crc32(records))
-        comp = self.compression.encode()
-        chunk_head += struct.pack("<I", len(comp)) + comp + struct.pack("<Q", len(compressed))
-        chunk_len = len(chunk_head) + len(compressed)
-        chunk_head = chunk_head[:1] + struct.pack("<Q", chunk_len - 9) + chunk_head[9:]
-        # Message indexes: (log_time, offset in the chunk's records) per channel.
-        chunk_start = self._pos
-        index_parts = []
-        offsets = {}
-        pos = chunk_start + chunk_len
-        for ch in sorted(self._idx):
-            body = np.array(self._idx[ch], dtype="<u8").tobytes()
-            part = struct.pack("<BQHI", Opcode.MESSAGE_INDEX, 6 + len(body), ch,
-                               len(body)) + body
-            offsets[ch] = pos
-            pos += len(part)
-            index_parts.append(part)
-        index = b"".join(index_parts)
-        self._write(b"".join((chunk_head, compressed, index)))
-        self._chunk_indexes.append(ChunkIndex(
-            message_start_time=self._t_first_ns, message_end_time=self._t_last_ns,
-            chunk_start_offset=chunk_start, chunk_length=chunk_len,
-            message_index_offsets=offsets, message_index_length=len(index),
-            compression=self.compression, compressed_size=len(compressed),
-            uncompressed_size=used))
+        c = self.chunk
+        if c is not None:
+            taken = c.take()
+            if taken is None:
+                return
+            records, idx, _n, t_first, t_last = taken
+        else:
+            if self._n_msgs == 0:
+                return
+            records = bytes(memoryview(self._chunk)[:self._used])
+            idx = tuple((ch, np.array(self._idx[ch], dtype="<u8").tobytes())
+                        for ch in sorted(self._idx))
+            t_first, t_last = self._t_first_ns, self._t_last_ns
+            self._n_msgs = 0
+            self._used = 0
+            self._idx = {}
+        self._emit(self._write_chunk, records, idx, t_first, t_last)
         if not self._msg_start_ns:
-            self._msg_start_ns = self._t_first_ns
-        self._msg_end_ns = self._t_last_ns
-        self._n_msgs = 0
-        self._used = 0
-        self._idx = {}
+            self._msg_start_ns = t_first
+        self._msg_end_ns = t_last
         self.flushes += 1
         self.last_flush_cost_ns = time.perf_counter_ns() - t0
         if self.last_flush_cost_ns > self.max_flush_cost_ns:
             self.max_flush_cost_ns = self.last_flush_cost_ns
 
+    def _write_chunk(self, records: bytes, idx: tuple, t_first: int, t_last: int) -> None:
+        """One Chunk record (compressed) and its MessageIndex records, at the file's end."""
+        compressed = self._compress(records) if self._compress else records
+        comp = self.compression.encode()
+        head = struct.pack("<BQQQQI", Opcode.CHUNK, 0, t_first, t_last, len(records),
+                           zlib.crc32(records))
+        head += struct.pack("<I", len(comp)) + comp + struct.pack("<Q", len(compressed))
+        chunk_len = len(head) + len(compressed)
+        head = head[:1] + struct.pack("<Q", chunk_len - 9) + head[9:]
+        # Message indexes: (log_time, offset in the chunk's records) per channel.
+        chunk_start = self._pos
+        parts = []
+        offsets = {}
+        pos = chunk_start + chunk_len
+        for ch, body in idx:
+            part = struct.pack("<BQHI", Opcode.MESSAGE_INDEX, 6 + len(body), ch,
+                               len(body)) + body
+            offsets[ch] = pos
+            pos += len(part)
+            parts.append(part)
+        index = b"".join(parts)
+        self._write(head, compressed, index)
+        self._chunk_indexes.append(ChunkIndex(
+            message_start_time=t_first, message_end_time=t_last,
+            chunk_start_offset=chunk_start, chunk_length=chunk_len,
+            message_index_offsets=offsets, message_index_length=len(index),
+            compression=self.compression, compressed_size=len(compressed),
+            uncompressed_size=len(records)))
+
     def flush(self) -> None:
         """Write the rows collected so far now (not for the tick path)."""
         self._flush(None)
+        self._wait()
 
     def close(self) -> None:
         """Last chunk, then the summary section and footer (not for the tick path)."""
@@ -476,24 +555,35 @@ class FlightLog:
         self._closed = True
         try:
             self._flush(None)
-            self._write(_record(DataEnd(data_section_crc=0)))
-            self._write_summary()
+            counts = dict(self._counts)
+            if self.chunk is not None:
+                cc = self.chunk.counts()
+                counts = {ch: cc[ch] for ch in counts}
+                self.rows_written = self.chunk.rows
+                if self._scene is not None:
+                    self._scene.skipped = self.chunk.skipped
+            self._emit(self._write_end, counts)
+            self._wait()
         finally:
             os.close(self._fd)
 
-    def _write_summary(self) -> None:
+    def _write_end(self, counts: dict) -> None:
+        self._write(_record(DataEnd(data_section_crc=0)))
+        self._write_summary(counts)
+
+    def _write_summary(self, counts: dict) -> None:
         summary_start = self._pos
         groups = [
             (Opcode.SCHEMA, self._schemas),
             (Opcode.CHANNEL, self._channels),
             (Opcode.STATISTICS, [Statistics(
-                message_count=sum(self._counts.values()), schema_count=len(self._schemas),
+                message_count=sum(counts.values()), schema_count=len(self._schemas),
                 channel_count=len(self._channels),
                 attachment_count=len(self._attachment_indexes),
                 metadata_count=len(self._metadata_indexes),
                 chunk_count=len(self._chunk_indexes),
                 message_start_time=self._msg_start_ns, message_end_time=self._msg_end_ns,
-                channel_message_counts=dict(self._counts))]),
+                channel_message_counts=counts)]),
             (Opcode.CHUNK_INDEX, self._chunk_indexes),
             (Opcode.ATTACHMENT_INDEX, self._attachment_indexes),
             (Opcode.METADATA_INDEX, self._metadata_indexes),
@@ -562,17 +652,31 @@ class _Scene:
         self.ch_ref = fl.channel_ids[REFERENCE_POSE_TOPIC]
         self.skipped = 0                         # rows whose estimate was not finite
 
+    def compile(self, chunk) -> None:
+        """The same scene made by the compiled chunk (holofc/_flightlog.c): the
+        columns, the TFBuilder's and PoseBuilder's message layouts as templates."""
+        from holofc.protocol import ros2
+
+        tf = self.tf
+        pose = ros2.PoseBuilder(WORLD_FRAME)
+        chunk.set_scene(self.ch_tf, self.ch_pose, self.ch_ref, self.every, self.half,
+                        [*self.i_p, *self.i_rpy, *self.i_pd, *self.i_rpyd, *self.i_alpha],
+                        tf.encode(0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0,) * tf.n),
+                        [o for pair in tf.offsets for o in pair],
+                        [v for q in tf._psi for v in q],
+                        pose.encode(0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0)), pose.offsets)
+
     def write(self, t_ns: int, log_ns: int, row: Sequence[float], c: int) -> None:
         fl = self.fl
         if c == self.half:
             p = [row[i] for i in self.i_p]
             rpy = [row[i] for i in self.i_rpy]
             if math.isfinite(sum(p) + sum(rpy)):
-                fl.write(self.ch_pose, t_ns, self.pose(log_ns, p, self.quat(*rpy)))
+                fl.write(self.ch_pose, t_ns, self.pose(log_ns, p, self.quat(*rpy)), False)
             pd = [row[i] for i in self.i_pd]
             rpyd = [row[i] for i in self.i_rpyd]
             if math.isfinite(sum(pd) + sum(rpyd)):
-                fl.write(self.ch_ref, t_ns, self.pose(log_ns, pd, self.quat(*rpyd)))
+                fl.write(self.ch_ref, t_ns, self.pose(log_ns, pd, self.quat(*rpyd)), False)
         if c <= 0:
             self.countdown = self.every
             p = [row[i] for i in self.i_p]
@@ -582,7 +686,7 @@ class _Scene:
                 return
             # an alpha not measured yet (NaN) is drawn untilted rather than not at all
             alpha = [a if math.isfinite(a) else 0.0 for a in (row[i] for i in self.i_alpha)]
-            fl.write(self.ch_tf, t_ns, self.tf.encode(log_ns, p, rpy, alpha))
+            fl.write(self.ch_tf, t_ns, self.tf.encode(log_ns, p, rpy, alpha), False)
 
 
 @dataclass

@@ -14,7 +14,7 @@ from holofc.daemon.core import FlightCore
 from holofc.daemon.links import DeadReckoner, ImuInput, MocapInput, RateFromPose, UcLink
 from holofc.daemon.reference import HermiteMove, land_in_place, return_and_land
 from holofc.daemon.supervisor import Action, State
-from holofc.daemon.telemetry import Hist, Ring, TimingStats
+from holofc.daemon.telemetry import Stat, TimingStats
 from holofc.model.so3 import exp_so3, rot_x, rot_z
 from holofc.params import Params
 from holofc.protocol import mocap
@@ -217,16 +217,18 @@ def test_landing_plans():
 
 
 def test_timing_statistics():
-    ring = Ring(4)
+    st = Stat(4, n_bins=100)
     for v in range(10):
-        ring.push(v)
-    assert sorted(ring.values()) == [6, 7, 8, 9]
-    h = Hist(100)
+        st.add(v)
+    assert sorted(st.ring()) == [6, 7, 8, 9]
+    h = Stat(0, n_bins=100)
     for us in range(1, 101):
         h.add(us * 1000)
     h.add(10**9)  # beyond the last bin: clipped there, max exact
-    assert h.percentile_us(50) == pytest.approx(50.5, abs=1.0)
-    assert h.summary()["max"] == 1e6
+    assert h.percentile_us(50, False) == pytest.approx(50.5, abs=1.0)
+    assert h.summary(False)["max"] == 1e6 and h.summary(True)["max"] == 1e6
+    h.start_flight()
+    assert h.n(True) == 0 and h.n(False) == 101
     ts = TimingStats(500.0)
     ts.add_period(5000)
     ts.add_compute(100_000)
@@ -236,6 +238,55 @@ def test_timing_statistics():
     ts.start_flight()
     assert ts.report(flight=True)["deadline_misses"] == 0
     assert ts.report(flight=False)["deadline_misses"] == 2
+
+
+def test_compiled_stat_add_is_its_definition():
+    """holofc._native.stat_add (holofc/_shell.c) leaves a Stat's buffer as the Python
+    definition does, value for value (ring wrap-around, clipping, negatives skipped)."""
+    from holofc.daemon import telemetry
+
+    nat = pytest.importorskip("holofc._native")
+    rng = np.random.default_rng(4)
+    a, b = Stat(7, n_bins=50), Stat(7, n_bins=50)
+    c, d = Stat(0, n_bins=3), Stat(0, n_bins=3)
+    for v in rng.integers(-2000, 80_000, 500).tolist():
+        nat.stat_add(a.buf, v, c.buf, v // 7)
+        telemetry._stat_add_py(b.buf, v, d.buf, v // 7)
+    assert a.buf == b.buf and c.buf == d.buf
+    with pytest.raises(ValueError):
+        nat.stat_add(bytearray(16), 3)
+    with pytest.raises(TypeError):
+        nat.stat_add(a.buf)
+
+
+def test_compiled_state_json_is_its_definition():
+    """holofc._native.state_json (holofc/_shell.c) writes telemetry/state as its Python
+    definition does; json reads it back, to 9 significant digits."""
+    import json
+    import math
+
+    from holofc.daemon.telemetry import state_json_py
+
+    nat = pytest.importorskip("holofc._native")
+    rng = np.random.default_rng(5)
+    floats = [*(rng.standard_normal(200) * 10.0 ** rng.integers(-12, 12, 200)).tolist(),
+              0.0, -0.0, 1.0, 452.0, 1e16, 1e-320, 5e-324, math.nan, -math.inf]
+    obj = {"f": floats, "n": [0, -3, 2**70, True, False, None], "nested": {"t": (1.5, "a")},
+           "s": "x\n\t\"\\\x01\x7f\u00e9\U0001f600", "np": np.float64(0.1), "arr": np.arange(3)}
+    dflt = lambda o: o.tolist()  # noqa: E731
+    assert nat.state_json(obj, dflt) == state_json_py(obj, dflt)
+    back = json.loads(nat.state_json(obj, dflt))
+    for x, y in zip(back["f"], floats, strict=True):
+        if math.isfinite(y):
+            assert isinstance(x, float) and x == pytest.approx(y, rel=5e-9, abs=0)
+        else:
+            assert x is None
+    assert back["s"] == obj["s"] and back["arr"] == [0, 1, 2]
+    for bad in ({1: 2}, {"x": object()}):
+        with pytest.raises(TypeError):
+            nat.state_json(bad)
+        with pytest.raises(TypeError):
+            state_json_py(bad)
 
 
 def test_log_columns_are_unique_and_grouped():

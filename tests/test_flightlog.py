@@ -144,8 +144,39 @@ def test_bad_columns_are_refused(tmp_path):
             FlightLog(path, bad)
     with pytest.raises(ValueError):
         FlightLog(path, ["a"], compression="bzip2")
-    with FlightLog(path, ["a", "b"]) as log:
-        with pytest.raises(struct.error):
-            log.append(T0_NS, [1.0])  # one value for two columns
-        log.append(T0_NS, [1.0, 2.0])
-    assert read_flightlog(path)["b"].tolist() == [2.0]
+    for compiled in (False, None):   # the Python path, and the compiled one where built
+        with FlightLog(path, ["a", "b"], compiled=compiled) as log:
+            with pytest.raises(ValueError):
+                log.append(T0_NS, [1.0])  # one value for two columns
+            with pytest.raises(TypeError):
+                log.append(T0_NS, [1.0, "x"])
+            log.append(T0_NS, [1.0, 2.0])
+        assert read_flightlog(path)["b"].tolist() == [2.0]
+
+
+def test_compiled_records_are_the_python_paths_bytes(tmp_path, monkeypatch):
+    """holofc._native.Chunk (holofc/_flightlog.c) writes the row, the scene and core_io
+    records of a flight byte for byte as the Python path that defines them: a lockstep
+    hover (the scene's poses, transforms and the reference pose in it, links and
+    requests in core_io) logged both ways gives the same file."""
+    pytest.importorskip("holofc._native")
+    from holofc.daemon.corelog import FlightRecorder
+    from holofc.sim.lockstep import LockstepConfig, run_lockstep
+
+    shas = []
+    for compiled in (None, False):
+        monkeypatch.setattr(FlightRecorder, "compiled", compiled)
+        path = str(tmp_path / f"hover-{compiled}.mcap")
+        res = run_lockstep(LockstepConfig(scenario="hover", duration_s=0.5, seed=3,
+                                          log_path=path,
+                                          mission={"idle_s": 0.2, "takeoff_s": 1.0,
+                                                   "settle_s": 0.2, "ramp_s": 0.5,
+                                                   "land_s": 1.0}))
+        assert res.summary is not None and res.log_sha256
+        shas.append(res.log_sha256)
+    assert shas[0] == shas[1]
+    log = read_flightlog(path)
+    assert len(log) > 1000 and log.complete
+    from holofc.daemon.replay import load_log
+    ticks = load_log(path).ticks      # core_io carried the flight's requests too
+    assert any(t.inp.requests for t in ticks) and any(t.inp.mocap for t in ticks)

@@ -80,19 +80,26 @@ def _chunks(buf: bytearray, items) -> None:
     buf += data
 
 
+def other_json(inp: CoreInput) -> bytes:
+    """The message's `other` string (without its NUL): the tick's link changes and
+    requests as JSON, payloads in hex; b"" when there are none (most ticks)."""
+    if not (inp.links or inp.requests):
+        return b""
+    return json.dumps({
+        "links": [[t, link, bool(up), reason] for t, link, up, reason in inp.links],
+        "requests": [[r.rid, r.path, None if r.payload is None else bytes(r.payload).hex()]
+                     for r in inp.requests]}, separators=(",", ":")).encode()
+
+
 def encode(t_ns: int, tick: int, missed: int, inp: CoreInput, uc_tx: bytes) -> bytes:
-    """The CDR message of one tick (inp as FlightCore.step read it)."""
+    """The CDR message of one tick (inp as FlightCore.step read it). The definition of
+    holofc._native.Chunk.core_io, which writes the same bytes into the flight log's
+    chunk (holofc/_flightlog.c)."""
     buf = bytearray(_HEAD.pack(_CDR_LE, t_ns, tick, missed, inp.uc_written))
     _chunks(buf, inp.imu)
     _chunks(buf, inp.uc)
     _chunks(buf, inp.mocap)
-    other = ""
-    if inp.links or inp.requests:
-        other = json.dumps({
-            "links": [[t, link, bool(up), reason] for t, link, up, reason in inp.links],
-            "requests": [[r.rid, r.path, None if r.payload is None else bytes(r.payload).hex()]
-                         for r in inp.requests]}, separators=(",", ":"))
-    raw = other.encode()
+    raw = other_json(inp)
     _pad(buf, 4)
     buf += struct.pack("<I", len(raw) + 1)
     buf += raw + b"\x00"
@@ -184,16 +191,26 @@ class FlightRecorder:
     tick's core_io, the parameters at each change. The daemon and lockstep both use it.
 
     clock: "monotonic" (the daemon) or "virtual" (lockstep: the file depends on the
-    flight only, so two runs with the same seed give the same bytes).
+    flight only, so two runs with the same seed give the same bytes). executor: where
+    the file is written and the chunks compressed (the daemon's worker thread, so that
+    neither runs on the tick; None: at once, as lockstep does). The chunks are zstd
+    (level 1: 2.3x smaller than the records, ~2.5 ms a second of flight here).
     """
 
+    #: FlightLog's compiled: None where holofc._native is (False: the Python path, which
+    #: writes the same bytes: tests/test_flightlog.py)
+    compiled: bool | None = None
+
     def __init__(self, *, columns, rate_hz: float, flush_period_s: float = 1.0,
-                 clock: str = "monotonic", auto_flush: bool = False):
+                 clock: str = "monotonic", auto_flush: bool = False, executor=None,
+                 compression: str = "zstd"):
         self.columns = columns
         self.rate_hz = rate_hz
         self.flush_period_s = flush_period_s
         self.clock = clock
         self.auto_flush = auto_flush
+        self.executor = executor
+        self.compression = compression
         self.log = None
         self.path = ""
         self._ch = 0
@@ -204,7 +221,9 @@ class FlightRecorder:
 
         fl = FlightLog(path, self.columns, flush_period_s=self.flush_period_s,
                        rate_hz=self.rate_hz, auto_flush=self.auto_flush, metadata=metadata,
-                       channels=[(TOPIC, SCHEMA_NAME, SCHEMA)], clock=self.clock)
+                       channels=[(TOPIC, SCHEMA_NAME, SCHEMA)], clock=self.clock,
+                       compression=self.compression, executor=self.executor,
+                       compiled=self.compiled)
         try:
             fl.attach(SNAPSHOT_NAME, SNAPSHOT_MEDIA_TYPE, snapshot, t_ns)
         except BaseException:
@@ -219,9 +238,18 @@ class FlightRecorder:
         """The row (the core's columns + the shell's timing) and the tick's core_io;
         params_toml(): the parameters in force, called when this tick changed them."""
         fl = self.log
-        if out.row is not None:
-            fl.append(t_ns, out.row + timing)
-        fl.write(self._ch, t_ns, encode(t_ns, tick, missed, inp, out.uc_tx))
+        c = fl.chunk
+        if c is not None:   # compiled: no Python object of the tick's made here
+            if out.row is not None:
+                c.row(t_ns, out.row, *timing)
+            c.core_io(self._ch, t_ns, tick, missed, inp.uc_written, inp.imu, inp.uc,
+                      inp.mocap, other_json(inp) if inp.links or inp.requests else b"",
+                      out.uc_tx)
+        else:
+            if out.row is not None:
+                fl.append(t_ns, out.row + timing, flush=False)
+            fl.write(self._ch, t_ns, encode(t_ns, tick, missed, inp, out.uc_tx), flush=False)
+        fl.booked(t_ns)
         if params_toml is not None:
             for ev in out.events:
                 if ev.kind == "param":

@@ -39,7 +39,7 @@ import numpy as np
 from holofc.daemon import corelog, logrow
 from holofc.daemon.core import SHUTDOWN_PATH, CoreInput, FlightCore, Request
 from holofc.daemon.params_tx import save_params
-from holofc.daemon.telemetry import GcWatch, RateLimitedLog, TimingStats
+from holofc.daemon.telemetry import GcWatch, RateLimitedLog, TimingStats, state_json_fn
 from holofc.io import rt
 from holofc.io.sdnotify import SdNotifier
 from holofc.io.serial_link import SerialLink
@@ -117,12 +117,15 @@ class Daemon:
         self.inp = CoreInput()
         self.mocap_q = MocapQueue(clock=clock)
         self.timing = TimingStats(cfg.daemon.rate_hz)
+        self._state_json = state_json_fn()
         self.gc_watch = GcWatch()
         self.cpu_latency = rt.CpuLatencyRequest()
         self.sd = SdNotifier(environ)
         self.rlog = RateLimitedLog(log, cfg.log.rate_limit_s)
         self.recorder = corelog.FlightRecorder(columns=logrow.COLUMNS, rate_hz=cfg.daemon.rate_hz,
                                                flush_period_s=cfg.log.flush_period_s)
+        # the log's chunks are compressed and written by the worker thread (run() makes
+        # it before any FIFO priority: it stays SCHED_OTHER, below the loop)
         self.log_path = ""
         self.log_failures = 0
         self.last_summary: dict | None = None
@@ -169,6 +172,7 @@ class Daemon:
         # the worker for param/save exists before any FIFO priority: it stays SCHED_OTHER
         self.executor = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="holofc-io")
         self.executor.submit(lambda: None).result()
+        self.recorder.executor = self.executor
         # 2. Zenoh's threads inherit the priority of the thread that opens the session
         if cfg.rt.zenoh_fifo_priority:
             self._rt(rt.set_fifo_priority(cfg.rt.zenoh_fifo_priority))
@@ -280,7 +284,7 @@ class Daemon:
         ref = Reference()
         mission_for("eight", np.zeros(3)).sample(1.0, ref)
         core.stack.step(0.0, ref, True)
-        json.dumps(_clean(core.state_obj()))
+        self._state_json(core.state_obj(), _json_default)
         corelog.encode(t, 0, 0, inp, b"")
 
     # -- inputs (between ticks) -----------------------------------------------------------------
@@ -326,11 +330,6 @@ class Daemon:
         timing = self.timing
         timer = self.timer
         missed = expirations - 1
-        if missed:
-            timing.add_missed(missed)
-        if timer.wakeups > 1:
-            timing.add_period(timer.last_period_error_ns)
-        timing.add_lateness(timer.last_lateness_ns)
         inp = self.inp
         self.mocap_q.drain(inp.mocap)
         c0 = time.thread_time_ns()
@@ -341,10 +340,8 @@ class Daemon:
             written = 1 if self.uc_link.write(out.uc_tx) else -1
             if written > 0 and (out.lat_imu_ns or out.lat_mocap_ns):
                 t_sent = self.clock()
-                if out.lat_imu_ns:
-                    timing.add_latency("imu", t_sent - out.lat_imu_ns)
-                if out.lat_mocap_ns:
-                    timing.add_latency("mocap", t_sent - out.lat_mocap_ns)
+                timing.latency(t_sent - out.lat_imu_ns if out.lat_imu_ns else -1,
+                               t_sent - out.lat_mocap_ns if out.lat_mocap_ns else -1)
         if out.log_open is not None:
             self._open_log(out.log_open, t_ns)
         elif self.recorder.log is not None:
@@ -384,7 +381,8 @@ class Daemon:
         if out.exit and not self._done.done():
             self._done.set_result(None)
         c = self.clock() - t_ns
-        timing.add_compute(c, time.thread_time_ns() - cpu0)
+        timing.tick(missed, timer.last_period_error_ns if timer.wakeups > 1 else -1,
+                    timer.last_lateness_ns, c, time.thread_time_ns() - cpu0)
         self._compute_prev_ns = c
 
     def _after(self, name: str, fn, *args) -> None:
@@ -504,7 +502,11 @@ class Daemon:
     def _publish_state(self) -> None:
         if self._pubs:
             obj = self.state_obj()
-            self._publish("state", obj)
+            try:   # compact, 9 significant digits: docs/zenoh_api.md, "telemetry/state"
+                self._pubs["state"].put(self._state_json(obj, _json_default))
+            except Exception as exc:  # zenoh.ZError: session closing; not JSON
+                self.publish_errors += 1
+                self.rlog.log("publish", logging.WARNING, "publish state: %r", exc)
             if self._ros2 is not None:
                 try:
                     self._ros2.publish(obj)

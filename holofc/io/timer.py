@@ -205,7 +205,11 @@ class PeriodicTimer:
             if e.errno == errno.EINTR:
                 return
             raise
-        expirations = int.from_bytes(raw, "little")
+        self._wake(t_wake_ns, int.from_bytes(raw, "little"))
+
+    def _wake(self, t_wake_ns: int, expirations: int) -> None:
+        """The wake-up's statistics, then the callback (holofc.io.vclock's timer shares
+        them: a lockstep count of the daemon counts this code)."""
         # Lateness of the oldest deadline this wake-up serves (the first missed one).
         late = t_wake_ns - self.start_ns - (self.tick_index + 1) * self.period_ns
         self.last_lateness_ns = late

@@ -35,6 +35,8 @@ import struct
 from collections.abc import Callable
 from pathlib import Path
 
+from holofc.io.timer import PeriodicTimer
+
 __all__ = ["VirtualClock", "LockstepTimer", "CLOCK_FILE", "CONTROL_SOCKET", "TICK", "ACK",
            "START", "ZERO", "DUMP"]
 
@@ -95,8 +97,9 @@ class VirtualClock:
         self._mm.close()
 
 
-class LockstepTimer:
-    """PeriodicTimer's interface, woken by the driver's tick messages (module doc).
+class LockstepTimer(PeriodicTimer):
+    """PeriodicTimer woken by the driver's tick messages instead of a timerfd (module
+    doc): the same statistics and callback (PeriodicTimer._wake), the same shift.
 
     report() -> int: what the ack carries besides the next deadline (the daemon gives
     its uC link's bytes written)."""
@@ -104,37 +107,26 @@ class LockstepTimer:
     def __init__(self, period_s: float, callback: Callable[[int, int, int], None], *,
                  loop: asyncio.AbstractEventLoop, control: str | Path,
                  clock: Callable[[], int], report: Callable[[], int] = lambda: 0):
-        if not period_s > 0.0:
-            raise ValueError(f"period_s must be > 0, got {period_s!r}")
-        self.period_ns = round(period_s * 1e9)
-        self._callback = callback
-        self._loop = loop
+        super().__init__(period_s, callback, loop=loop)
         self._control = str(control)
         self._clock = clock
         self.report = report
         self._sock: socket.socket | None = None
-        self.start_ns = 0
-        self.tick_index = -1
-        self.wakeups = 0
-        self.missed_ticks = 0
-        self.last_wake_ns = 0
-        self.last_period_error_ns = 0
-        self.max_period_error_ns = 0
-        self.last_lateness_ns = 0
-        self.max_lateness_ns = 0
         self._probe = None
 
     @property
     def running(self) -> bool:
         return self._sock is not None
 
-    def deadline_ns(self, tick_index: int) -> int:
-        return self.start_ns + tick_index * self.period_ns
+    def fileno(self) -> int:
+        return self._sock.fileno() if self._sock is not None else -1
 
     def start(self, start_ns: int | None = None) -> None:
         if self._sock is not None:
             raise RuntimeError("LockstepTimer already started")
         self.start_ns = self._clock() + self.period_ns if start_ns is None else start_ns
+        self.tick_index = -1
+        self.last_wake_ns = 0
         s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         try:
             s.connect(self._control)
@@ -148,7 +140,7 @@ class LockstepTimer:
     def shift(self, delta_ns: int) -> None:
         if abs(delta_ns) >= self.period_ns:
             raise ValueError(f"shift {delta_ns} ns: must be below one period")
-        self.start_ns += delta_ns
+        self.start_ns += delta_ns   # the next ack tells the driver the new deadline
 
     def close(self) -> None:
         s, self._sock = self._sock, None
@@ -174,17 +166,7 @@ class LockstepTimer:
                 self._probe.cg_zero()
             if flags & DUMP:
                 self._probe.cg_dump("tick")
-        expirations = max(1, tick_index - self.tick_index)
-        self.missed_ticks += expirations - 1
-        self.last_lateness_ns = t_ns - self.deadline_ns(self.tick_index + 1)
-        self.tick_index = tick_index
-        self.wakeups += 1
-        if self.last_wake_ns:
-            err = abs(t_ns - self.last_wake_ns - self.period_ns)
-            self.last_period_error_ns = err
-            self.max_period_error_ns = max(self.max_period_error_ns, err)
-        self.last_wake_ns = t_ns
-        self._callback(tick_index, expirations, t_ns)
+        self._wake(t_ns, max(1, tick_index - self.tick_index))
         if self._loop._ready:   # what the tick scheduled runs first (call_soon is FIFO)
             self._loop.call_soon(self._ack)
         else:                   # nothing: the loop would wait now, as after a timerfd tick

@@ -419,6 +419,8 @@ class PoseBuilder:
         pad = (-(size - 4)) % 8
         self._raw = raw
         self._struct = struct.Struct(f"<4siII{len(raw)}s{pad}x7d")
+        # where the stamp and the 7 values are (the flight log's compiled scene fills them)
+        self.offsets = (4, size + pad)
 
     def encode(self, t_ns: int, p: Sequence[float], q_xyzw: Sequence[float]) -> bytes:
         sec, nsec = divmod(int(t_ns), 1_000_000_000)
@@ -443,6 +445,9 @@ class TFBuilder:
         self._strings = []
         fmt = ["<4sI"]                       # encapsulation header, sequence count
         size = 8
+        #: per transform, where its stamp and its 7 values are (the flight log's compiled
+        #: scene fills a template of this message)
+        self.offsets: list[tuple[int, int]] = []
 
         def align(k: int) -> None:
             nonlocal size
@@ -454,6 +459,7 @@ class TFBuilder:
         for parent, child in pairs:
             align(4)
             fmt.append("iI")                 # header.stamp
+            stamp_at = size
             size += 8
             for name in (parent, child):     # header.frame_id, child_frame_id
                 raw = name.encode() + b"\x00"
@@ -463,6 +469,7 @@ class TFBuilder:
                 size += 4 + len(raw)
             align(8)
             fmt.append("7d")                 # translation, rotation
+            self.offsets.append((stamp_at, size))
             size += 56
         self._struct = struct.Struct("".join(fmt))
         self.size = self._struct.size

@@ -1,0 +1,273 @@
+/*
+ * The daemon shell's compiled parts (included by _native.c), each with its Python
+ * definition:
+ *
+ *   stat_add     <- holofc/daemon/telemetry.py  _stat_add_py / _add_to (a Stat's ring
+ *                   and 1 us histograms, several figures per call)
+ *   state_json   <- holofc/daemon/telemetry.py  state_json_py (telemetry/state as compact
+ *                   JSON, floats to 9 significant digits, non-finite as null)
+ *
+ * Why (holofc.daemoncount at 2c9dfca, per tick of the eight): the timing statistics'
+ * Python cost 26k instructions a tick, telemetry/state's json.dumps 574k a publish
+ * (57k a tick at 50 Hz), most of it float repr's shortest round-trip digits (dtoa's
+ * bignum arithmetic: ~10k a float).
+ */
+
+/* -- stat_add -------------------------------------------------------------------------- */
+
+enum { ST_RING_SIZE, ST_RING_I, ST_RING_N, ST_N_BINS, ST_RUN_N, ST_RUN_MAX, ST_FL_N,
+       ST_FL_MAX, ST_HEAD };
+
+/* stat_add(buf, v_ns, buf, v_ns, ...): each v_ns >= 0 into its Stat buffer */
+static PyObject *stat_add(PyObject *mod, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs % 2) {
+        PyErr_SetString(PyExc_TypeError, "stat_add(buf, v_ns, ...): pairs");
+        return NULL;
+    }
+    for (Py_ssize_t a = 0; a < nargs; a += 2) {
+        long long v = PyLong_AsLongLong(args[a + 1]);
+        if (v == -1 && PyErr_Occurred())
+            return NULL;
+        if (v < 0)
+            continue;
+        Py_buffer view;
+        if (PyObject_GetBuffer(args[a], &view, PyBUF_WRITABLE) < 0)
+            return NULL;
+        long long *b = (long long *)view.buf;
+        Py_ssize_t n = view.len / 8;
+        if (n < ST_HEAD || (uintptr_t)view.buf % 8 ||
+            n < ST_HEAD + b[ST_RING_SIZE] + 2 * b[ST_N_BINS] || b[ST_RING_SIZE] < 0 ||
+            b[ST_N_BINS] < 1 || b[ST_RING_I] < 0 || b[ST_RING_I] >= (b[ST_RING_SIZE] ? b[ST_RING_SIZE] : 1)) {
+            PyBuffer_Release(&view);
+            PyErr_SetString(PyExc_ValueError, "stat_add: not a Stat buffer");
+            return NULL;
+        }
+        long long rs = b[ST_RING_SIZE];
+        if (rs) {
+            long long i = b[ST_RING_I];
+            b[ST_HEAD + i] = v;
+            b[ST_RING_I] = i + 1 == rs ? 0 : i + 1;
+            if (b[ST_RING_N] < rs)
+                b[ST_RING_N]++;
+        }
+        long long nb = b[ST_N_BINS], k = v / 1000;
+        if (k >= nb)
+            k = nb - 1;
+        long long base = ST_HEAD + rs;
+        b[base + k]++;
+        b[base + nb + k]++;
+        b[ST_RUN_N]++;
+        b[ST_FL_N]++;
+        if (v > b[ST_RUN_MAX])
+            b[ST_RUN_MAX] = v;
+        if (v > b[ST_FL_MAX])
+            b[ST_FL_MAX] = v;
+        PyBuffer_Release(&view);
+    }
+    Py_RETURN_NONE;
+}
+
+/* -- state_json ------------------------------------------------------------------------ */
+
+typedef struct {
+    char *p;
+    Py_ssize_t n, cap;
+    PyObject *dflt;
+} JBuf;
+
+static int jb_room(JBuf *j, Py_ssize_t k)
+{
+    if (j->n + k <= j->cap)
+        return 0;
+    Py_ssize_t cap = j->cap ? j->cap : 4096;
+    while (cap < j->n + k)
+        cap *= 2;
+    char *p = PyMem_Realloc(j->p, (size_t)cap);
+    if (!p) {
+        PyErr_NoMemory();
+        return -1;
+    }
+    j->p = p;
+    j->cap = cap;
+    return 0;
+}
+
+static int jb_put(JBuf *j, const char *s, Py_ssize_t k)
+{
+    if (jb_room(j, k) < 0)
+        return -1;
+    memcpy(j->p + j->n, s, (size_t)k);
+    j->n += k;
+    return 0;
+}
+
+/* a str as json.dumps (ensure_ascii) writes it */
+static int jb_str(JBuf *j, PyObject *s)
+{
+    Py_ssize_t len = PyUnicode_GET_LENGTH(s);
+    int kind = PyUnicode_KIND(s);
+    const void *data = PyUnicode_DATA(s);
+    if (jb_room(j, 2 + 6 * len) < 0)   /* at most \uXXXX per code unit... */
+        return -1;
+    char *o = j->p + j->n;
+    *o++ = '"';
+    static const char hex[] = "0123456789abcdef";
+    for (Py_ssize_t i = 0; i < len; i++) {
+        Py_UCS4 c = PyUnicode_READ(kind, data, i);
+        if (c >= ' ' && c <= '~' && c != '\\' && c != '"') {
+            *o++ = (char)c;
+            continue;
+        }
+        *o++ = '\\';
+        switch (c) {
+        case '\\': *o++ = '\\'; continue;
+        case '"': *o++ = '"'; continue;
+        case '\b': *o++ = 'b'; continue;
+        case '\f': *o++ = 'f'; continue;
+        case '\n': *o++ = 'n'; continue;
+        case '\r': *o++ = 'r'; continue;
+        case '\t': *o++ = 't'; continue;
+        }
+        if (c >= 0x10000) {   /* ...and a surrogate pair (12) for the 2 of a wide one */
+            Py_ssize_t at = o - j->p;
+            j->n = at;
+            if (jb_room(j, 12 + 6 * (len - i)) < 0)
+                return -1;
+            o = j->p + at;
+            Py_UCS4 v = c - 0x10000, hi = 0xd800 | ((v >> 10) & 0x3ff), lo = 0xdc00 | (v & 0x3ff);
+            *o++ = 'u';
+            *o++ = hex[(hi >> 12) & 15]; *o++ = hex[(hi >> 8) & 15];
+            *o++ = hex[(hi >> 4) & 15]; *o++ = hex[hi & 15];
+            *o++ = '\\';
+            c = lo;
+        }
+        *o++ = 'u';
+        *o++ = hex[(c >> 12) & 15]; *o++ = hex[(c >> 8) & 15];
+        *o++ = hex[(c >> 4) & 15]; *o++ = hex[c & 15];
+    }
+    *o++ = '"';
+    j->n = o - j->p;
+    return 0;
+}
+
+static int jb_value(JBuf *j, PyObject *o, int depth);
+
+static int jb_float(JBuf *j, double v)
+{
+    if (!isfinite(v))
+        return jb_put(j, "null", 4);
+    /* format(v, ".9g"), and ".0" where that reads as an int (a float stays a float) */
+    char *s = PyOS_double_to_string(v, 'g', 9, 0, NULL);
+    if (!s)
+        return -1;
+    Py_ssize_t k = (Py_ssize_t)strlen(s);
+    int r = jb_put(j, s, k);
+    if (r == 0 && !strpbrk(s, ".en"))
+        r = jb_put(j, ".0", 2);
+    PyMem_Free(s);
+    return r;
+}
+
+static int jb_value(JBuf *j, PyObject *o, int depth)
+{
+    if (depth > 64) {
+        PyErr_SetString(PyExc_ValueError, "state_json: nested too deep");
+        return -1;
+    }
+    if (o == Py_None)
+        return jb_put(j, "null", 4);
+    if (o == Py_True)
+        return jb_put(j, "true", 4);
+    if (o == Py_False)
+        return jb_put(j, "false", 5);
+    if (PyUnicode_Check(o))
+        return jb_str(j, o);
+    if (PyLong_Check(o)) {   /* int and its subclasses (IntEnum): the number, as json */
+        PyObject *s = PyLong_Type.tp_repr(o);
+        if (!s)
+            return -1;
+        Py_ssize_t k;
+        const char *c = PyUnicode_AsUTF8AndSize(s, &k);
+        int r = c ? jb_put(j, c, k) : -1;
+        Py_DECREF(s);
+        return r;
+    }
+    if (PyFloat_Check(o))
+        return jb_float(j, PyFloat_AS_DOUBLE(o));
+    if (PyList_Check(o) || PyTuple_Check(o)) {
+        PyObject *f = PySequence_Fast(o, "");
+        if (!f)
+            return -1;
+        Py_ssize_t n = PySequence_Fast_GET_SIZE(f);
+        int r = jb_put(j, "[", 1);
+        for (Py_ssize_t i = 0; i < n && r == 0; i++) {
+            if (i)
+                r = jb_put(j, ",", 1);
+            if (r == 0)
+                r = jb_value(j, PySequence_Fast_GET_ITEM(f, i), depth + 1);
+        }
+        Py_DECREF(f);
+        return r < 0 ? -1 : jb_put(j, "]", 1);
+    }
+    if (PyDict_Check(o)) {
+        if (jb_put(j, "{", 1) < 0)
+            return -1;
+        Py_ssize_t pos = 0, i = 0;
+        PyObject *k, *v;
+        while (PyDict_Next(o, &pos, &k, &v)) {
+            if (!PyUnicode_Check(k)) {
+                PyErr_Format(PyExc_TypeError, "state_json: a key that is not a str (%s)",
+                             Py_TYPE(k)->tp_name);
+                return -1;
+            }
+            if ((i++ && jb_put(j, ",", 1) < 0) || jb_str(j, k) < 0 || jb_put(j, ":", 1) < 0)
+                return -1;
+            Py_INCREF(v);    /* the default may run Python code */
+            int r = jb_value(j, v, depth + 1);
+            Py_DECREF(v);
+            if (r < 0)
+                return -1;
+        }
+        return jb_put(j, "}", 1);
+    }
+    if (j->dflt == NULL || j->dflt == Py_None) {
+        PyErr_Format(PyExc_TypeError, "state_json: %s is not JSON", Py_TYPE(o)->tp_name);
+        return -1;
+    }
+    PyObject *d = PyObject_CallOneArg(j->dflt, o);
+    if (!d)
+        return -1;
+    int r = jb_value(j, d, depth + 1);
+    Py_DECREF(d);
+    return r;
+}
+
+/* state_json(obj, default=None) -> bytes */
+static PyObject *state_json(PyObject *mod, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs < 1 || nargs > 2) {
+        PyErr_SetString(PyExc_TypeError, "state_json(obj, default=None)");
+        return NULL;
+    }
+    JBuf j = {NULL, 0, 0, nargs > 1 ? args[1] : NULL};
+    PyObject *out = NULL;
+    if (jb_value(&j, args[0], 0) == 0)
+        out = PyBytes_FromStringAndSize(j.p, j.n);
+    PyMem_Free(j.p);
+    return out;
+}
+
+static PyMethodDef shell_methods[] = {
+    {"stat_add", (PyCFunction)(void (*)(void))stat_add, METH_FASTCALL,
+     "stat_add(buf, v_ns, ...): each v_ns >= 0 into its Stat buffer (telemetry.Stat)."},
+    {"state_json", (PyCFunction)(void (*)(void))state_json, METH_FASTCALL,
+     "state_json(obj, default=None) -> bytes: compact JSON, floats to 9 significant "
+     "digits, non-finite numbers as null (telemetry.state_json_py)."},
+    {NULL, NULL, 0, NULL},
+};
+
+static int shell_init_module(PyObject *m)
+{
+    return PyModule_AddFunctions(m, shell_methods);
+}
