@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 
 __all__ = ["main", "build_parser"]
@@ -103,8 +104,9 @@ def _link_options(timeout_s: float, json_help: str = "print the reply as one JSO
     return p
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """Every verb and option of `holofc`, here and nowhere else."""
+def build_parser(run_only: bool = False) -> argparse.ArgumentParser:
+    """Every verb and option of `holofc`, here and nowhere else (run_only: `holofc run`'s
+    alone, for the daemon's process)."""
     from holofc import __version__
 
     ap = argparse.ArgumentParser(
@@ -119,11 +121,13 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--params", metavar="TOML",
                     help="parameter file (default: built-in); may also follow the verb")
     sub = ap.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    _add_offline(sub)
-    _add_ground(sub)
-    _add_emulate(sub)
+    if not run_only:
+        _add_offline(sub)
+        _add_ground(sub)
+        _add_emulate(sub)
     _add_run(sub)
-    _add_replay(sub)
+    if not run_only:
+        _add_replay(sub)
     return ap
 
 
@@ -727,13 +731,33 @@ def _local_defaults(args) -> None:
         args.zenoh_connect = [local_endpoint(create=False)]
 
 
+def _verb_of(argv: list[str]) -> str | None:
+    """The verb of a command line before it is parsed (global options skipped)."""
+    it = iter(argv)
+    for a in it:
+        if a == "--params":
+            next(it, None)
+        elif not a.startswith("-"):
+            return a
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    verb = _verb_of(argv)
+    if verb == "run":
+        # before numpy loads: BLAS on the loop's thread only. The tick's matrices are 6 x 8
+        # at most; OpenBLAS's own threads would only spin and take CPU from the loop
+        for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+            os.environ.setdefault(var, "1")
     try:  # the environment's choice of inner loops, refused before anything runs
         from holofc import native  # noqa: F401
     except ValueError as exc:
         print(f"holofc: {exc}", file=sys.stderr)
         return 2
-    parser = build_parser()
+    # the daemon's process builds only its own verb: the others' options import the
+    # emulator, the ground tools and scipy with them (holofc run loads none of those)
+    parser = build_parser(run_only=verb == "run")
     extra = _register_modules(parser._subparsers._group_actions[0])
     args = parser.parse_args(argv)
     _settle_params(parser, args)

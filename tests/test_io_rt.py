@@ -129,3 +129,32 @@ def test_affinity_pins_the_threads_already_running():
         t.join(5)
         os.sched_setaffinity(0, set(allowed))
     assert seen["mask"] == target
+
+
+_LOCK_CHILD = textwrap.dedent("""
+    import json, mmap, sys
+    sys.path.insert(0, {repo!r})
+    from holofc.io import rt
+    m = mmap.mmap(-1, 64 << 20)          # mapped, never touched
+    before = rt.memory_mb()["rss"]
+    r = rt.lock_memory(on_fault={on_fault})
+    m[:4096] = b"x" * 4096               # one page touched after the lock
+    print(json.dumps([r.ok, r.reason, rt.memory_mb()["rss"] - before]))
+""")
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="locking 64 MB needs CAP_IPC_LOCK")
+def test_lock_on_fault_leaves_untouched_mappings_out():
+    """rt.lock_memory(on_fault=True): a 64 MB mapping nobody touched stays out of RSS (what
+    made the daemon 450 MB resident: thread stacks, OpenBLAS's buffers); without it the
+    whole mapping is read in at the lock."""
+    grown = {}
+    for on_fault in (True, False):
+        p = subprocess.run([sys.executable, "-c", _LOCK_CHILD.format(repo=str(REPO),
+                                                                     on_fault=on_fault)],
+                           capture_output=True, text=True, timeout=60)
+        assert p.returncode == 0, p.stderr
+        ok, reason, grown[on_fault] = json.loads(p.stdout)
+        assert ok, reason
+        assert ("MCL_ONFAULT" in reason) == on_fault or "refused" in reason
+    assert grown[False] > 60 and grown[True] < 20, grown

@@ -10,7 +10,7 @@ from scipy.integrate import solve_ivp
 from holofc.model.decoupling import Decoupling
 from holofc.model.dynamics import BodyState, JointMotion, VehicleModel
 from holofc.model.geometry import RotorSet, rotors_from_params
-from holofc.model.propeller import PropellerMaps, w_rest
+from holofc.model.propeller import PropellerMaps, brent_root, w_rest
 from holofc.model.so3 import exp_so3, rot_x, rot_z
 from holofc.params import Params
 from holofc.sim.plant import IDX, Plant
@@ -92,6 +92,36 @@ def test_polynomials_and_w_rest():
     p22 = P.replace(propeller=P.propeller.replace(w_rest_rule="eq22"))
     assert math.sqrt(w_rest(p22)) == pytest.approx(441.64, abs=0.01)
     assert 4 * float(maps.thrust(w_rest(P))) == pytest.approx(1.32 * 9.81, rel=1e-10)
+
+
+def test_brent_root_is_scipys_brentq_bit_for_bit():
+    """propeller.brent_root takes scipy.optimize.brentq's steps (the daemon's process does
+    not import scipy.optimize for it): the same root to the last bit on hover-thrust
+    cubics and on a transcendental equation, and the same refusal of a bad bracket."""
+    from scipy.optimize import brentq
+
+    rng = np.random.default_rng(1)
+    for _ in range(3000):
+        c3, c2, c1 = rng.uniform(-1, 1, 3) * 10.0 ** rng.integers(-12, -3, 3)
+        c3, c1 = abs(c3), abs(c1)
+        mg = rng.uniform(0.1, 50)
+
+        def f(a, c3=c3, c2=c2, c1=c1, mg=mg):
+            return 4 * ((c3 * a + c2) * a + c1) * a - mg
+        hi = 1.0
+        while f(hi) < 0:
+            hi *= 2
+        assert brent_root(f, 0.0, hi, xtol=1e-9, rtol=1e-14) == brentq(
+            f, 0.0, hi, xtol=1e-9, rtol=1e-14)
+        k = rng.uniform(0.1, 3)
+        assert brent_root(lambda x, k=k: math.cos(x) - k * x, 0.0, 2.0) == brentq(
+            lambda x, k=k: math.cos(x) - k * x, 0.0, 2.0)
+    with pytest.raises(ValueError):
+        brent_root(lambda x: x * x + 1, -1.0, 1.0)
+    p = Params()
+    maps = PropellerMaps.from_params(p)
+    m, g = p.vehicle.mass_kg, p.vehicle.gravity_m_s2
+    assert 4 * float(maps.thrust(maps.hover_w(m, g))) == pytest.approx(m * g, rel=1e-12)
 
 
 def test_A_and_b_against_finite_differences():

@@ -168,7 +168,7 @@ class Daemon:
         cfg = self.cfg
         # 1. memory locked before any I/O opens (holofc.io.rt: later locking stalls)
         if cfg.rt.lock_memory:
-            self._rt(rt.lock_memory())
+            self._rt(rt.lock_memory(on_fault=cfg.rt.lock_on_fault))
         # the worker for param/save exists before any FIFO priority: it stays SCHED_OTHER
         self.executor = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="holofc-io")
         self.executor.submit(lambda: None).result()

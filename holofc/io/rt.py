@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 MCL_CURRENT = 1
 MCL_FUTURE = 2
+MCL_ONFAULT = 4     # Linux 4.4: lock pages as they are faulted in, do not populate
 _CAP_IPC_LOCK = 14
 _CAP_SYS_NICE = 23
 
@@ -52,8 +53,16 @@ def _errno_reason(e: int) -> str:
     return f"{errno.errorcode.get(e, e)}: {os.strerror(e)}"
 
 
-def lock_memory(future: bool = True) -> RtResult:
-    """mlockall(MCL_CURRENT [| MCL_FUTURE]): no page faults on the tick path.
+def lock_memory(future: bool = True, on_fault: bool = False) -> RtResult:
+    """mlockall(MCL_CURRENT [| MCL_FUTURE] [| MCL_ONFAULT]): no page faults on the tick
+    path once it has run.
+
+    Without on_fault every mapping is made resident at once: every thread's whole stack
+    (8 MB for a pthread), OpenBLAS's 32 MB buffers, every page of every library. With it
+    a page is locked when first touched: what the process uses stays resident, the rest
+    is not read in (the daemon's warm-up touches the tick's paths first; a path touched
+    for the first time later faults once). A kernel without MCL_ONFAULT (before 4.4)
+    refuses it: then everything is locked, as without on_fault.
 
     With MCL_FUTURE under a finite RLIMIT_MEMLOCK and without CAP_IPC_LOCK,
     later allocations (mmap, thread stacks, numpy buffers) would fail with
@@ -70,9 +79,16 @@ def lock_memory(future: bool = True) -> RtResult:
     except OSError as e:
         return RtResult(name, False, f"libc not loadable: {e}")
     flags = MCL_CURRENT | (MCL_FUTURE if future else 0)
+    names = "MCL_CURRENT|MCL_FUTURE" if future else "MCL_CURRENT"
+    if on_fault:
+        if libc.mlockall(flags | MCL_ONFAULT) == 0:
+            return RtResult(name, True, names + "|MCL_ONFAULT")
+        if ctypes.get_errno() != errno.EINVAL:
+            return RtResult(name, False, _errno_reason(ctypes.get_errno()))
+        names += " (MCL_ONFAULT refused by this kernel)"
     if libc.mlockall(flags) != 0:
         return RtResult(name, False, _errno_reason(ctypes.get_errno()))
-    return RtResult(name, True, "MCL_CURRENT|MCL_FUTURE" if future else "MCL_CURRENT")
+    return RtResult(name, True, names)
 
 
 def memory_mb(status: str = "/proc/self/status") -> dict:

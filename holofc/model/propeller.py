@@ -7,13 +7,14 @@ its magnitude is the drag (PAPER_NOTES 2).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from holofc.params import Params
 
-__all__ = ["PropellerMaps", "signed_square", "signed_sqrt", "w_rest"]
+__all__ = ["PropellerMaps", "signed_square", "signed_sqrt", "w_rest", "brent_root"]
 
 
 def signed_square(wbar):
@@ -68,15 +69,64 @@ class PropellerMaps:
 
     def hover_w(self, mass_kg: float, g: float, n: int = 4) -> float:
         """|w| at which n propellers carry m g with the polynomial (25)."""
-        from scipy.optimize import brentq  # at construction only
-
         f = lambda a: n * float(self.thrust(a)) - mass_kg * g  # noqa: E731
         hi = 1.0
         while f(hi) < 0:
             hi *= 2.0
             if hi > 1e9:
                 raise ValueError("thrust polynomial cannot carry the vehicle's weight")
-        return brentq(f, 0.0, hi, xtol=1e-9, rtol=1e-14)
+        return brent_root(f, 0.0, hi, xtol=1e-9, rtol=1e-14)
+
+
+def brent_root(f, xa: float, xb: float, xtol: float = 2e-12, rtol: float = 4 * 2.0 ** -52,
+               maxiter: int = 100) -> float:
+    """A root of f in [xa, xb] (f(xa), f(xb) of opposite signs) by Brent's method: inverse
+    quadratic interpolation or the secant where it steps well inside the bracket,
+    bisection otherwise, to |step| < (xtol + rtol |x|) / 2.
+
+    Here so that the daemon's process need not import scipy.optimize (whose brentq it
+    replaces at the vehicle's construction): it takes the same steps in the same float
+    operations as scipy's (Brent 1973, in the form of scipy/optimize/Zeros/brentq.c), and
+    tests/test_model.py holds it to scipy.optimize.brentq bit for bit."""
+    x_prev, x_cur = float(xa), float(xb)
+    f_prev, f_cur = float(f(x_prev)), float(f(x_cur))
+    if f_prev * f_cur > 0:
+        raise ValueError("brent_root: f(xa) and f(xb) must have opposite signs")
+    if f_prev == 0:
+        return x_prev
+    if f_cur == 0:
+        return x_cur
+    x_blk = f_blk = s_prev = s_cur = 0.0
+    for _ in range(maxiter):
+        if f_prev != 0 and f_cur != 0 and (math.copysign(1.0, f_prev)
+                                           != math.copysign(1.0, f_cur)):
+            x_blk, f_blk = x_prev, f_prev        # the bracket's other end
+            s_prev = s_cur = x_cur - x_prev
+        if abs(f_blk) < abs(f_cur):              # x_cur: the better of the two ends
+            x_prev, x_cur, x_blk = x_cur, x_blk, x_cur
+            f_prev, f_cur, f_blk = f_cur, f_blk, f_cur
+        delta = (xtol + rtol * abs(x_cur)) / 2
+        s_bis = (x_blk - x_cur) / 2
+        if f_cur == 0 or abs(s_bis) < delta:
+            return x_cur
+        if abs(s_prev) > delta and abs(f_cur) < abs(f_prev):
+            if x_prev == x_blk:                  # the secant
+                s_try = -f_cur * (x_cur - x_prev) / (f_cur - f_prev)
+            else:                                # inverse quadratic interpolation
+                d_prev = (f_prev - f_cur) / (x_prev - x_cur)
+                d_blk = (f_blk - f_cur) / (x_blk - x_cur)
+                s_try = -f_cur * (f_blk * d_blk - f_prev * d_prev) / (
+                    d_blk * d_prev * (f_blk - f_prev))
+            if 2 * abs(s_try) < min(abs(s_prev), 3 * abs(s_bis) - delta):
+                s_prev, s_cur = s_cur, s_try     # a good short step
+            else:
+                s_prev = s_cur = s_bis
+        else:
+            s_prev = s_cur = s_bis
+        x_prev, f_prev = x_cur, f_cur
+        x_cur += s_cur if abs(s_cur) > delta else (delta if s_bis > 0 else -delta)
+        f_cur = float(f(x_cur))
+    raise RuntimeError(f"brent_root: no convergence in {maxiter} iterations")
 
 
 def w_rest(params: Params, maps: PropellerMaps | None = None) -> float:
