@@ -1,9 +1,12 @@
-"""`holofc bench`: controller and plant step times and real-time factors, measured here.
+"""`holofc bench`: what the flight code costs, measured here: step times and real-time
+factors (wall clock), the core's tick and the whole daemon's, counted (instructions).
 
-Figures are medians and percentiles over many steps on whatever machine runs it
-(a shared 2-core box in CI): compare ratios measured in one run, not absolute
-numbers across runs. With the compiled inner loops in use (holofc.native), the
-Python (numpy) paths are measured in the same run, for the ratio.
+Wall-clock figures are medians and percentiles over many steps on whatever machine runs
+it (a shared 2-core box in CI): compare ratios measured in one run, not absolute numbers
+across runs. The counts (callgrind; holofc.tickcount, holofc.daemoncount) do not depend
+on the machine's load. With --compare the Python (numpy) paths are measured in the same
+run, for the ratio; with --sim-count the offline simulator is counted too (both take
+minutes; the defaults, ~90 s).
 """
 
 from __future__ import annotations
@@ -89,13 +92,20 @@ def _measure(params: Params, steps: int, duration_s: float) -> dict:
             "realtime_factor": rt, "first_run_0_2s_wall_s": first}
 
 
-def _ticks(native: bool, duration_s: float, sample: int, instructions: bool) -> dict:
+def _ticks(native: bool, duration_s: float, sample: int, instructions: bool,
+           sim: bool = False, say=None) -> dict:
     """The flight core's tick on the eight in lockstep, counted (holofc.tickcount):
-    instructions per FLYING tick (callgrind) and allocations / GC collections."""
-    r = tickcount.count_ticks(duration_s, native=native, sample=sample,
-                              instructions=instructions)
-    out = {"tick_memory": r["tick_memory"]}
+    instructions per FLYING tick (callgrind) and allocations / GC collections; sim: the
+    offline simulator's eights counted too (minutes)."""
+    say = say or (lambda msg: None)
+    out: dict = {}
     if instructions:
+        r = tickcount.count_instructions(duration_s, native=native, sample=sample)
+        out["tick_instructions"] = dict(r["flying"], ticks=r["flying_ticks"],
+                                        sampled=r["sampled"],
+                                        replay_mismatched_ticks=r["uc_tx_mismatched_ticks"])
+        say(f"core tick counted: mean {r['flying']['mean'] / 1e3:.1f}k instructions")
+    if sim and instructions:
         # the offline simulator's eight, everything inside run_sim counted, 0.5 s and 2 s
         # of it: the steady state (what each simulated second adds) and the set-up
         out["sim_instructions"] = {}
@@ -104,34 +114,77 @@ def _ticks(native: bool, duration_s: float, sample: int, instructions: bool) -> 
             out["sim_instructions"][f"{mode}_eight"] = {
                 "per_sim_second": c["per_sim_second"], "per_step": c["per_step"],
                 "setup": c["setup"], "durations_s": c["durations_s"]}
-    if "tick_instructions" in r:
-        ti = r["tick_instructions"]
-        out["tick_instructions"] = dict(ti["flying"], ticks=ti["flying_ticks"],
-                                        sampled=ti["sampled"],
-                                        replay_mismatched_ticks=ti["uc_tx_mismatched_ticks"])
+        say("offline simulator counted")
     return out
 
 
-def run_bench(params: Params | None = None, steps: int = 20000, duration_s: float = 20.0,
-              compare: bool = True, ticks: bool = True, tick_duration_s: float = 4.0,
-              tick_sample: int = 1000) -> dict:
-    """The figures of the paths in use; with compare (and holofc._native in use) also
-    those of the Python (numpy) paths, measured in the same run, and the ratios.
+def _memory(native: bool, duration_s: float) -> dict:
+    """count_memory in a process of its own: its allocation counter and gc callback count
+    whatever their process does, and the other counts run beside it."""
+    import json
+    import subprocess
+    import sys
 
-    ticks: also count the flight core's tick on the eight (tick_duration_s of it, in
-    lockstep, the demo's mission around it): instructions with callgrind where valgrind
-    is installed (tick_sample FLYING ticks on their own; the mean over all), allocations
-    and GC collections always."""
+    p = subprocess.run([sys.executable, "-m", "holofc.tickcount", "--memory", str(duration_s)],
+                       env=tickcount._child_env(native), capture_output=True, text=True)
+    if p.returncode != 0:
+        raise RuntimeError(f"tick memory count failed ({p.returncode}): {p.stderr[-1500:]}")
+    return {"tick_memory": json.loads(p.stdout)}
+
+
+def _daemon(window_s: float, say) -> dict:
+    """The whole daemon process counted (holofc.daemoncount): every thread, per tick."""
+    from holofc import daemoncount
+
+    r = daemoncount.count_daemon(window_s, runs=10, run_len=10,
+                                 progress=lambda m: say(f"daemon: {m}"))
+    say(f"daemon counted: mean {r['daemon_tick_instructions']['mean'] / 1e3:.1f}k "
+        "instructions per tick")
+    return {"daemon_tick_instructions": r["daemon_tick_instructions"],
+            "daemon_sections": {k: round(v["per_tick"]) for k, v in r["sections"].items()},
+            "daemon_count": {"window_ticks": r["window_ticks"], "wall_s": r["wall_s"],
+                             "ticks_flown": r["ticks_flown"]}}
+
+
+def run_bench(params: Params | None = None, steps: int = 5000, duration_s: float = 5.0,
+              compare: bool = False, ticks: bool = True, tick_duration_s: float = 4.0,
+              tick_sample: int = 200, daemon: bool = True, daemon_window_s: float = 2.0,
+              sim_count: bool = False, progress=None) -> dict:
+    """The figures of the paths in use (timed first, alone: they are wall clock), then the
+    counts, which do not depend on the machine's load, side by side: the core's tick
+    (tick_instructions, tick_memory) and the whole daemon (daemon_tick_instructions,
+    daemon_sections) where valgrind is installed. About 90 s with the defaults.
+
+    compare: also the Python (numpy) paths, timed and counted in the same run, and the
+    ratios (several minutes); sim_count: the offline simulator's eights counted
+    (sim_instructions, minutes). progress(msg): where the steps are told."""
+    from concurrent.futures import ThreadPoolExecutor
+
     params = params or Params()
+    t0 = time.monotonic()
+    say = progress or (lambda msg: None)
     load = os.getloadavg()
     res = _measure(params, steps, duration_s)
-    if ticks:
-        cg = tickcount.have_valgrind()
-        res.update(_ticks(True, tick_duration_s, tick_sample, cg))
-        res["tick_flight"] = {"scenario": "eight", "duration_s": tick_duration_s,
-                              "instructions_counted": cg}
+    say(f"steps timed, real-time factors ideal {res['realtime_factor']['ideal_eight']:.0f}x, "
+        f"realistic {res['realtime_factor']['realistic_eight']:.1f}x")
+    cg = tickcount.have_valgrind()
     res.update(native=native_sel.native_enabled(), steps=steps, duration_s=duration_s)
+    if ticks or daemon:
+        jobs = []
+        with ThreadPoolExecutor(3) as ex:   # side by side: no count depends on the load
+            if daemon and cg:
+                jobs.append(ex.submit(_daemon, daemon_window_s, say))
+            if ticks:
+                jobs.append(ex.submit(_ticks, True, tick_duration_s, tick_sample, cg,
+                                      sim_count, say))
+                jobs.append(ex.submit(_memory, True, tick_duration_s))
+            for f in jobs:
+                res.update(f.result())
+        if ticks:
+            res["tick_flight"] = {"scenario": "eight", "duration_s": tick_duration_s,
+                                  "instructions_counted": cg}
     if compare and native_sel.native_enabled():
+        say("the Python (numpy) paths: timed, then counted (minutes)")
         with native_sel.python_paths():
             py = _measure(params, steps, duration_s)
         res["python_paths"] = py
@@ -145,10 +198,12 @@ def run_bench(params: Params | None = None, steps: int = 20000, duration_s: floa
             / py["realtime_factor"]["realistic_eight"]}
         if ticks:
             with native_sel.python_paths():
-                pt = _ticks(False, tick_duration_s, tick_sample, tickcount.have_valgrind())
+                pt = _ticks(False, tick_duration_s, tick_sample, cg, sim_count, say)
+            pt.update(_memory(False, tick_duration_s))
             py.update(pt)
             if "tick_instructions" in pt and "tick_instructions" in res:
                 res["speedup"]["tick_instructions_mean"] = (
                     pt["tick_instructions"]["mean"] / res["tick_instructions"]["mean"])
-    res.update(loadavg=[round(v, 2) for v in load], cpu_count=os.cpu_count())
+    res.update(loadavg=[round(v, 2) for v in load], cpu_count=os.cpu_count(),
+               bench_wall_s=round(time.monotonic() - t0, 1))
     return res

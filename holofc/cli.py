@@ -163,25 +163,38 @@ def _add_offline(sub) -> None:
     s.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     _params_option(s, "parameter file (default: built-in)")
 
-    b = _verb(sub, "bench", "controller and plant step times, real-time factors",
-              "holofc bench --steps 5000 --duration 5 --json")
-    b.add_argument("--steps", type=_int_arg("--steps", 100, 10 ** 7), default=20000,
-                   metavar="N", help="controller and plant steps timed (default 20000)")
-    b.add_argument("--duration", type=_positive_float("--duration", 0.0, 3600.0), default=20.0,
-                   metavar="S", help="simulated seconds of each eight-shape run (default 20)")
-    b.add_argument("--no-compare", action="store_true",
-                   help="skip measuring the Python (numpy) paths beside the compiled ones")
+    b = _verb(sub, "bench", "what the flight code costs here: step times, real-time factors, "
+              "the core's and the whole daemon's instructions per tick",
+              "holofc bench --json\nholofc bench --compare --sim-count   # minutes")
+    b.add_argument("--steps", type=_int_arg("--steps", 100, 10 ** 7), default=5000,
+                   metavar="N", help="controller and plant steps timed (default 5000)")
+    b.add_argument("--duration", type=_positive_float("--duration", 0.0, 3600.0), default=5.0,
+                   metavar="S", help="simulated seconds of each eight-shape run (default 5)")
+    b.add_argument("--compare", action="store_true",
+                   help="also the Python (numpy) paths, timed and counted in the same run, "
+                        "and the ratios (several minutes)")
+    b.add_argument("--no-compare", action="store_true", help=argparse.SUPPRESS)  # the default
+    b.add_argument("--sim-count", action="store_true",
+                   help="also count the offline simulator's eights (instructions per "
+                        "simulated second, set-up; minutes)")
     b.add_argument("--no-ticks", action="store_true",
                    help="skip counting the flight core's tick (instructions under valgrind, "
                         "allocations, GC) on the eight in lockstep")
+    b.add_argument("--no-daemon", action="store_true",
+                   help="skip counting the whole daemon (holofc run under callgrind on a "
+                        "virtual clock: every thread, per tick)")
     b.add_argument("--tick-duration", type=_positive_float("--tick-duration", 0.0, 600.0),
                    default=4.0, metavar="S",
                    help="seconds of the eight in the counted lockstep flight, the demo's "
                         "mission around them (default 4)")
-    b.add_argument("--tick-sample", type=_int_arg("--tick-sample", 0, 10 ** 6), default=1000,
+    b.add_argument("--tick-sample", type=_int_arg("--tick-sample", 0, 10 ** 6), default=200,
                    metavar="N", help="FLYING ticks counted on their own for p50/p99 (the "
                    "mean is over all; 0: every tick, ~30 ms each under callgrind; "
-                   "default 1000)")
+                   "default 200)")
+    b.add_argument("--daemon-window", type=_positive_float("--daemon-window", 0.0, 60.0),
+                   default=2.0, metavar="S",
+                   help="seconds of FLYING ticks of the eight the whole daemon is counted "
+                        "over (default 2; ~10 s of the bench's time per second)")
     b.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     _params_option(b, "parameter file (default: built-in)")
 
@@ -601,11 +614,22 @@ def cmd_sim(args, params) -> int:
 
 
 def cmd_bench(args, params) -> int:
+    import time
+
     from holofc.bench import run_bench
 
+    t0 = time.monotonic()
+
+    def say(msg: str) -> None:   # progress on stderr, the report on stdout
+        print(f"[bench {time.monotonic() - t0:6.1f} s] {msg}", file=sys.stderr, flush=True)
+
+    say("timing the controller and plant steps, the offline eights")
     res = run_bench(params, steps=args.steps, duration_s=args.duration,
-                    compare=not args.no_compare, ticks=not args.no_ticks,
-                    tick_duration_s=args.tick_duration, tick_sample=args.tick_sample)
+                    compare=args.compare and not args.no_compare, ticks=not args.no_ticks,
+                    tick_duration_s=args.tick_duration, tick_sample=args.tick_sample,
+                    daemon=not args.no_daemon, daemon_window_s=args.daemon_window,
+                    sim_count=args.sim_count, progress=say)
+    say("done")
     if args.json:
         print(json.dumps(res))
         return 0
@@ -628,6 +652,14 @@ def cmd_bench(args, params) -> int:
             print(f"  core tick        mean {ti['mean'] / 1e3:.1f}k  p50 {ti['p50'] / 1e3:.1f}k  "
                   f"p99 {ti['p99'] / 1e3:.1f}k instructions ({ti['ticks']} FLYING ticks, "
                   f"{ti['sampled']} on their own)")
+        dt = r.get("daemon_tick_instructions")
+        if dt:
+            print(f"  whole daemon     mean {dt['mean'] / 1e3:.1f}k  p50 {dt['p50'] / 1e3:.1f}k  "
+                  f"p99 {dt['p99'] / 1e3:.1f}k instructions per tick, every thread "
+                  f"({r['daemon_count']['window_ticks']} FLYING ticks, {dt['sampled']} on "
+                  "their own); of it:")
+            for name, v in r["daemon_sections"].items():
+                print(f"    {name:14s} {v / 1e3:8.1f}k")
         si = r.get("sim_instructions")
         if si:
             i, k = si["ideal_eight"], si["realistic_eight"]
@@ -655,9 +687,9 @@ def cmd_bench(args, params) -> int:
               f"realistic eight {sp['realistic_eight']:.1f}x")
     tf = res.get("tick_flight")
     if tf and not tf["instructions_counted"]:
-        print("core tick instructions not counted: valgrind (Debian package) and holofc._probe "
+        print("instructions not counted: valgrind (Debian package) and holofc._probe "
               "built with valgrind/callgrind.h are needed")
-    print(f"load average at start {res['loadavg']}")
+    print(f"load average at start {res['loadavg']}; {res['bench_wall_s']:.0f} s")
     return 0
 
 

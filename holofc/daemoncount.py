@@ -378,7 +378,18 @@ def count_daemon(window_s: float = 2.0, *, seed: int = 0, runs: int = 20, run_le
         say(f"daemon up after {t_ready - t_start:.1f} s; ground session on {ep}")
         session = open_session(make_config(connect=ep, listen=[]))
         ground = _Ground(session, "bench")
-        pub = session.declare_publisher(ground.k.mocap_pose)
+        import zenoh
+
+        # every pose is waited for until the daemon has stamped it: none may be dropped,
+        # not in a full queue, not before the daemon's subscriber is known here
+        pub = session.declare_publisher(ground.k.mocap_pose,
+                                        congestion_control=zenoh.CongestionControl.BLOCK,
+                                        reliability=zenoh.Reliability.RELIABLE)
+        t_end = time.monotonic() + wait_timeout_s
+        while not pub.matching_status.matching:
+            if not alive() or time.monotonic() > t_end:
+                fail("the daemon's mocap subscriber never appeared on the ground session")
+            time.sleep(0.01)
 
         params = Params()
         world = EmulatedWorld(params, seed=seed)

@@ -770,6 +770,8 @@ if __name__ == "__main__":
     if len(sys.argv) == 7 and sys.argv[1] == "--child":
         r = _child_instructions(sys.argv[2], sys.argv[3], int(sys.argv[5]), int(sys.argv[6]))
         Path(sys.argv[4]).write_text(json.dumps(r))
+    elif len(sys.argv) == 3 and sys.argv[1] == "--memory":   # holofc bench's, beside others
+        print(json.dumps(count_memory(float(sys.argv[2]))))
     elif len(sys.argv) == 6 and sys.argv[1] == "--section":
         r = _child_sections(sys.argv[2], json.loads(sys.argv[3]), sys.argv[4])
         Path(sys.argv[5]).write_text(json.dumps(r))
