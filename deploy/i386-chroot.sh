@@ -33,7 +33,8 @@ mkdir -p "$C/root/wheels"
 pip download --no-deps --only-binary=:all: --python-version 3.11 --implementation cp \
     --platform manylinux2014_i686 --platform manylinux_2_17_i686 --platform any \
     -d "$C/root/wheels" eclipse-zenoh mcap 'setuptools>=77' wheel 'packaging>=24.2' \
-    'pytest>=8' pluggy iniconfig 'hypothesis>=6.100' sortedcontainers attrs mcap-ros2-support
+    'pytest>=8' pluggy iniconfig pygments 'hypothesis>=6.100' sortedcontainers attrs \
+    mcap-ros2-support
 [ -x "$C/root/venv/bin/python" ] || run python3 -m venv --system-site-packages /root/venv
 run pip install -q --no-index --find-links /root/wheels 'setuptools>=77' wheel 'packaging>=24.2' \
     eclipse-zenoh mcap pytest hypothesis mcap-ros2-support
