@@ -11,12 +11,13 @@ ticks, whatever arrives is appended to a CoreInput with its arrival time; per ti
   reply     to the queries the core answered; param/save on a worker thread
   log       the row and the tick's inputs (core_io, for `holofc replay`) into the
             in-memory chunk of the flight log; open / close it when the core says
-  after     timing into rings, the watchdog ping, the phase shift; telemetry, events and
-            the log's flush scheduled right after the tick (call_soon), in the slack
-            of the period, so the tick itself stays short.
+  after     timing into rings, the watchdog ping, the phase shift; then, once the tick
+            is timed, telemetry, events and the log's hand-over to the worker, in the
+            slack of the period (the same wake-up: no second pass of the loop).
 
 Nothing here blocks: serial writes are non-blocking, the flight log is an in-memory
-chunk, Zenoh puts happen after the tick, file saves on a worker.
+chunk (compressed and written by the worker), Zenoh puts happen after the tick, file
+saves on the worker.
 """
 
 from __future__ import annotations
@@ -332,9 +333,9 @@ class Daemon:
         missed = expirations - 1
         inp = self.inp
         self.mocap_q.drain(inp.mocap)
-        c0 = time.thread_time_ns()
         out = self.core.step(t_ns, tick_index, missed, inp)
-        timing.core_cpu_ns += time.thread_time_ns() - c0
+        # (the step's CPU with the queue's drain before it: one clock read fewer a tick)
+        timing.core_cpu_ns += time.thread_time_ns() - cpu0
         written = 0
         if out.uc_tx:
             written = 1 if self.uc_link.write(out.uc_tx) else -1
@@ -365,25 +366,31 @@ class Daemon:
         if out.timer_shift_ns:
             timer.shift(out.timer_shift_ns)
         self.sd.watchdog_due(t_ns)
-        loop = self._loop
+        after = None   # what runs once the tick is timed, in this wake-up (no loop pass)
         if out.telemetry_due:
-            loop.call_soon(self._after, "telemetry", self._publish_state)
+            after = [("telemetry", self._publish_state, ())]
         if out.events or self._shell_events:
-            loop.call_soon(self._after, "events", self._publish_events,
-                           [*self._shell_events, *out.events])
+            after = after or []
+            after.append(("events", self._publish_events,
+                          ([*self._shell_events, *out.events],)))
             self._shell_events = []
         if out.summary is not None:
-            loop.call_soon(self._after, "summary", self._end_flight, out.summary)
-        # the log's chunk (~0.3-1 ms) never in the same slack as the telemetry JSON: both
-        # after one tick could outlast the period (the next tick, 2 ms later, flushes)
+            after = after or []
+            after.append(("summary", self._end_flight, (out.summary,)))
+        # the log's chunk never in the same slack as the telemetry JSON: both after one
+        # tick could outlast the period (the next tick, 2 ms later, flushes)
         if self.recorder.flush_due(t_ns) and not out.telemetry_due:
-            loop.call_soon(self._after, "log_flush", self._maybe_flush, t_ns)
+            after = after or []
+            after.append(("log_flush", self._maybe_flush, (t_ns,)))
         if out.exit and not self._done.done():
             self._done.set_result(None)
         c = self.clock() - t_ns
         timing.tick(missed, timer.last_period_error_ns if timer.wakeups > 1 else -1,
                     timer.last_lateness_ns, c, time.thread_time_ns() - cpu0)
         self._compute_prev_ns = c
+        if after is not None:
+            for name, fn, args in after:
+                self._after(name, fn, *args)
 
     def _after(self, name: str, fn, *args) -> None:
         """Work scheduled after a tick, timed: its longest run per kind is in the summary
