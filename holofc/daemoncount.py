@@ -277,6 +277,8 @@ class _Ground:
         self.pending: threading.Thread | None = None
         self.reply: dict | None = None
         self.error: str | None = None
+        self.state = "wait_ready"
+        self._t_next_try = 0
 
     def _on_state(self, sample) -> None:
         try:
@@ -301,11 +303,57 @@ class _Ground:
     def answered(self) -> bool:
         return self.pending is not None and not self.pending.is_alive()
 
+    def step(self, tel: dict, t_ns: int, fly_s: float, fail, say) -> bool:
+        """The demo's ground steps on the latest telemetry/state: arm when both links are
+        up and mocap fresh (again 0.5 s after a refusal), fly the eight once the uC board
+        confirms ARMED; True once the telemetry's phase is the eight."""
+        st = self.state
+        if st == "wait_ready" and t_ns >= self._t_next_try:
+            links = tel.get("links") or {}
+            age = (tel.get("mocap") or {}).get("age_ms")
+            if (tel.get("state") == "DISARMED" and links
+                    and all((v or {}).get("up") for v in links.values())
+                    and isinstance(age, int | float) and age < 50):
+                self.ask("arm")
+                self.state = "arming"
+        elif st == "arming" and self.answered:
+            if self.reply and self.reply.get("ok"):
+                self.state = "wait_uc_armed"
+            else:
+                self.state, self._t_next_try = "wait_ready", t_ns + 500_000_000
+        elif st == "wait_uc_armed":
+            uc_state = ((tel.get("links") or {}).get("uc") or {}).get("state")
+            if tel.get("state") == "ARMED" and uc_state == "ARMED":
+                self.ask("fly", {"scenario": "eight", "duration_s": fly_s})
+                self.state = "flying_asked"
+        elif st == "flying_asked" and self.answered:
+            if not (self.reply and self.reply.get("ok")):
+                fail(f"fly refused: {self.error or self.reply}")
+            self.state = "flying"
+            say("flying")
+        return self.state == "flying" and tel.get("phase") == "eight"
     def close(self) -> None:
         try:
             self._sub.undeclare()
         except Exception:
             pass
+
+
+def _plan_window(start: int, window: int, runs: int, run_len: int, seed: int):
+    """The sampled ticks (runs of run_len consecutive ticks, one at a seeded random place
+    in each of runs equal slots of the window) and the ticks whose wake-up dumps: each
+    sampled tick's, and the one after each run (closing its last tick)."""
+    import numpy as np
+
+    rs = np.random.default_rng([seed, 23])
+    slot = window // max(1, runs) if runs else window
+    sample_ticks: set[int] = set()
+    dumps_at: set[int] = set()
+    for r in range(runs):
+        a = start + r * slot + int(rs.integers(1, max(2, slot - run_len)))
+        sample_ticks.update(range(a, a + run_len))
+        dumps_at.update(range(a, a + run_len + 1))
+    return sample_ticks, dumps_at
 
 
 def count_daemon(window_s: float = 2.0, *, seed: int = 0, runs: int = 20, run_len: int = 10,
@@ -432,9 +480,6 @@ def count_daemon(window_s: float = 2.0, *, seed: int = 0, runs: int = 20, run_le
                     pub.put(data)
                 handed(n0, kind)
 
-        # the ground's steps (the demo's): ready -> arm -> uC armed -> fly -> window
-        state = "wait_ready"
-        t_next_try = 0
         mark_tick = None           # the tick at which the eight was first seen
         window_start = None
         dumps_at: set[int] = set()
@@ -487,47 +532,19 @@ def count_daemon(window_s: float = 2.0, *, seed: int = 0, runs: int = 20, run_le
                     ucd_p.send(deadline + tr.compute_ns, rx)
                 ticks += 1
                 if ticks > max_ticks:
-                    fail(f"no window after {ticks} ticks (ground state {state}, telemetry "
+                    fail(f"no window after {ticks} ticks (ground state {ground.state}, telemetry "
                          f"{json.dumps(ground.latest)[:300] if ground.latest else None})")
                 tel = ground.latest or {}
                 now_t = deadline
                 deadline = nxt
                 if tel.get("state") in ("FAILSAFE", "KILLED"):
                     fail(f"the flight failed: telemetry {json.dumps(tel)[:400]}")
-                if state == "wait_ready" and now_t >= t_next_try:
-                    links = tel.get("links") or {}
-                    age = (tel.get("mocap") or {}).get("age_ms")
-                    if (tel.get("state") == "DISARMED" and links
-                            and all((v or {}).get("up") for v in links.values())
-                            and isinstance(age, int | float) and age < 50):
-                        ground.ask("arm")
-                        state = "arming"
-                elif state == "arming" and ground.answered:
-                    if ground.reply and ground.reply.get("ok"):
-                        state = "wait_uc_armed"
-                    else:
-                        state, t_next_try = "wait_ready", now_t + 500_000_000
-                elif state == "wait_uc_armed":
-                    uc_state = ((tel.get("links") or {}).get("uc") or {}).get("state")
-                    if tel.get("state") == "ARMED" and uc_state == "ARMED":
-                        ground.ask("fly", {"scenario": "eight",
-                                           "duration_s": warmup_s + window_s + 3.0})
-                        state = "flying_asked"
-                elif state == "flying_asked" and ground.answered:
-                    if not (ground.reply and ground.reply.get("ok")):
-                        fail(f"fly refused: {ground.error or ground.reply}")
-                    state = "flying"
-                    say("flying")
-                elif state == "flying" and mark_tick is None and tel.get("phase") == "eight":
+                if ground.step(tel, now_t, warmup_s + window_s + 3.0, fail, say) and \
+                        window_start is None:
                     mark_tick = tick_index
                     window_start = mark_tick + int(round((_MISSION["ramp_s"] + warmup_s) * 500))
-                    rs = np.random.default_rng([seed, 23])
-                    slot = window // max(1, runs) if runs else window
-                    for r in range(runs):
-                        a = window_start + r * slot + int(rs.integers(1, max(2, slot - run_len)))
-                        for i in range(a, a + run_len):
-                            sample_ticks.add(i)
-                        dumps_at.update(range(a, a + run_len + 1))
+                    sample_ticks, dumps_at = _plan_window(window_start, window, runs,
+                                                          run_len, seed)
                     say(f"the eight at tick {mark_tick}; the window starts at tick "
                         f"{window_start} (after the clock ramp and {warmup_s:g} s)")
             if done:
