@@ -52,21 +52,31 @@ static void fl_u32(unsigned char *p, uint32_t v) { memcpy(p, &v, 4); }   /* x86,
 static void fl_u64(unsigned char *p, uint64_t v) { memcpy(p, &v, 8); }
 static void fl_f64(unsigned char *p, double v) { memcpy(p, &v, 8); }
 
-static int chunk_room(ChunkObject *c, Py_ssize_t n)
+/* Room for need bytes in a PyMem buffer of *cap bytes, doubled from first as needed:
+ * 0, or -1 with MemoryError set (the chunk here, the telemetry JSON in _shell.c). */
+static int buf_reserve(void **buf, Py_ssize_t *cap, Py_ssize_t need, Py_ssize_t first)
 {
-    if (c->used + n <= c->cap)
+    if (need <= *cap)
         return 0;
-    Py_ssize_t cap = c->cap ? c->cap : 65536;
-    while (cap < c->used + n)
-        cap *= 2;
-    unsigned char *b = PyMem_Realloc(c->buf, (size_t)cap);
-    if (!b) {
+    Py_ssize_t c = *cap ? *cap : first;
+    while (c < need)
+        c *= 2;
+    void *p = PyMem_Realloc(*buf, (size_t)c);
+    if (!p) {
         PyErr_NoMemory();
         return -1;
     }
-    c->buf = b;
-    c->cap = cap;
+    *buf = p;
+    *cap = c;
     return 0;
+}
+
+static int chunk_room(ChunkObject *c, Py_ssize_t n)
+{
+    void *b = c->buf;
+    int r = buf_reserve(&b, &c->cap, c->used + n, 65536);
+    c->buf = b;
+    return r;
 }
 
 static int chunk_index(ChunkObject *c, int ch, uint64_t log_ns, Py_ssize_t off)

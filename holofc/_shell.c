@@ -78,19 +78,10 @@ typedef struct {
 
 static int jb_room(JBuf *j, Py_ssize_t k)
 {
-    if (j->n + k <= j->cap)
-        return 0;
-    Py_ssize_t cap = j->cap ? j->cap : 4096;
-    while (cap < j->n + k)
-        cap *= 2;
-    char *p = PyMem_Realloc(j->p, (size_t)cap);
-    if (!p) {
-        PyErr_NoMemory();
-        return -1;
-    }
+    void *p = j->p;
+    int r = buf_reserve(&p, &j->cap, j->n + k, 4096);   /* (_flightlog.c) */
     j->p = p;
-    j->cap = cap;
-    return 0;
+    return r;
 }
 
 static int jb_put(JBuf *j, const char *s, Py_ssize_t k)

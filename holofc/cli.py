@@ -173,7 +173,8 @@ def _add_offline(sub) -> None:
     b.add_argument("--compare", action="store_true",
                    help="also the Python (numpy) paths, timed and counted in the same run, "
                         "and the ratios (several minutes)")
-    b.add_argument("--no-compare", action="store_true", help=argparse.SUPPRESS)  # the default
+    b.add_argument("--no-compare", action="store_true",
+                   help="no Python paths (the default now; kept for older scripts)")
     b.add_argument("--sim-count", action="store_true",
                    help="also count the offline simulator's eights (instructions per "
                         "simulated second, set-up; minutes)")
