@@ -36,20 +36,22 @@ apart as in the daemon; "warm" from a tight loop):
   - per-row JSON messages (json/jsonschema): ~35 us per tick warm, 4x the size;
   - a 500-row block as one message: ~1 us per tick, but a block is not a time
     series that Foxglove or PlotJuggler can plot.
-So the tick packs its row, already as an MCAP Message record, straight into a
-preallocated chunk buffer (one struct.pack_into, or a copy of the row that the
-tick filled in place): commit() 1.3 us warm, 6.5-7 us cold (p50; p99 ~15 us),
-and the file stays plottable. Once per flush_period_s of tick time the buffer
-becomes one Chunk record plus its MessageIndex, written by one os.write:
-0.2-0.45 ms uncompressed (lz4 ~0.5 ms, zstd ~1-1.5 ms, and float64 state
-barely compresses; hence compression="none" by default, ~180 kB/s). The
-records follow the MCAP spec; the summary (schemas, channels, statistics,
-chunk and metadata indexes) is written by close(), with mcap.records, and
+So the tick puts its row, already as an MCAP Message record, straight into the
+chunk's buffer, and the file stays plottable. Where holofc._native is built the
+records are made in C (holofc/_flightlog.c: a tick's row, scene and core_io in one
+call, 11k instructions against 102k for this module's Python path, which stays their
+definition and writes the same bytes). Once per flush_period_s of tick time the
+records become one Chunk record plus its MessageIndex records, compressed with zstd
+(level 1: the demo's records 2.27x smaller, 434 kB/s to ~198 kB/s) and written by the
+executor's thread when one is given (the daemon's worker: neither on the tick), else
+at once. The records follow the MCAP spec; the summary (schemas, channels,
+statistics, chunk and metadata indexes) is written by close(), with mcap.records, and
 mcap's own indexed reader reads the files (tests/test_flightlog.py). Call
-commit()/append() after the tick has sent its commands, so that a flush,
-when due, lands in the slack of that period.
+commit()/append() after the tick has sent its commands, so that a flush, when due,
+lands in the slack of that period.
 
-Crash safety: nothing is buffered outside the chunk buffer, so a killed
+Crash safety: nothing is buffered outside the chunk buffer (and, for the
+milliseconds a chunk takes to compress, the executor's queue), so a killed
 process loses at most the last flush_period_s. There is no fsync (it can
 block for tens of ms on flash): after a power cut, what the kernel had not
 yet written back is lost too. A file that was never closed has no summary:
