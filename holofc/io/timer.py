@@ -195,7 +195,6 @@ class PeriodicTimer:
         return self._record[: self._n_recorded].copy()
 
     def _on_readable(self) -> None:
-        t_wake_ns = time.monotonic_ns()
         try:
             raw = os.read(self._fd, 8)
         except BlockingIOError:
@@ -205,7 +204,10 @@ class PeriodicTimer:
             if e.errno == errno.EINTR:
                 return
             raise
-        self._wake(t_wake_ns, int.from_bytes(raw, "little"))
+        # The clock after the read: the count covers every deadline passed before the
+        # read returned, so this time is never before the newest one it reports (read
+        # first, a preemption between the two let a tick look early; seen under load).
+        self._wake(time.monotonic_ns(), int.from_bytes(raw, "little"))
 
     def _wake(self, t_wake_ns: int, expirations: int) -> None:
         """The wake-up's statistics, then the callback (holofc.io.vclock's timer shares
