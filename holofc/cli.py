@@ -235,7 +235,15 @@ def _add_offline(sub) -> None:
     w.add_argument("--worst", type=_int_arg("--worst", 0, 1000), default=5, metavar="K",
                    help="worst runs to list with their reproducer (default 5)")
     w.add_argument("--out", metavar="DIR", help="summary.json, runs.json, figures, the worst "
-                   "runs' profiles")
+                   "runs' profiles (with --map: map.png, map.json; default sweep-map)")
+    w.add_argument("--map", nargs=2, metavar=("KEY1", "KEY2"),
+                   help="fly a grid over two realism fields instead of draws (KEY or "
+                        "KEY=LO:HI:N; e.g. servo.bandwidth_scale mocap.latency_s) and draw "
+                        "the stability region (colour max |e_P|, x where control is lost); "
+                        "--vary and --runs are not used")
+    w.add_argument("--map-controllers", metavar="LIST",
+                   help="with --map: the controllers side by side, of holofc,paper "
+                        "(default: both once the paper's switch exists, else holofc)")
     w.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     _params_option(w, "parameter file (default: built-in)")
 

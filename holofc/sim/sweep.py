@@ -22,9 +22,20 @@ caller's main module again in each worker: a script that calls run_sweep(engine=
 must keep its work under `if __name__ == "__main__":` (the `holofc` command does).
 
 The report (stdout, and summary.json / runs.json / figures under --out) gives the
-distributions of mean and max |e_P| and max |e_R|, the failure rate (stable = false,
-closed_loop's criteria), and the worst runs with the command that flies each again
-(its realism profile written as TOML beside it).
+distributions of mean and max |e_P| and max |e_R|, the failure rate, and the worst runs
+with the command that flies each again (its realism profile written as TOML beside it).
+A run is `stable` only when closed_loop's criteria held and its traces show no growing
+envelope, limit cycle or saturation that does not end (holofc.sim.verdict): a 3 s run of
+a vehicle that diverges slowly is a failure, not `stable`.
+
+`holofc sweep --map KEY1 KEY2` flies a grid over two realism fields instead of draws
+(run_map: every grid point with the same seed for every controller) and draws the
+stability region (map.png: colour max |e_P|, a mark where the verdict is not stable,
+a cross where control is lost) with the numbers in map.json.
+
+`controller` (SweepSpec, run_map) is forwarded untouched to the flight's SimConfig when
+set (None: holofc's controller, SimConfig's default); a SimConfig without that field
+refuses it with a clear error.
 """
 
 from __future__ import annotations
@@ -43,7 +54,8 @@ from holofc.params import ParamError, Params
 from holofc.sim.realism import Realism, load_realism, realism_to_toml
 
 __all__ = ["Dist", "SweepSpec", "run_one", "run_sweep", "SweepResult", "parse_dist",
-           "DEFAULT_VARY", "ENGINES", "cmd_sweep"]
+           "DEFAULT_VARY", "ENGINES", "cmd_sweep", "map_jobs", "run_map", "parse_axis",
+           "MAP_AXES", "controller_kwargs", "MapResult"]
 
 ENGINES = ("local", "dask")
 
@@ -113,8 +125,13 @@ class SweepSpec:
     vary: tuple[tuple[str, Dist], ...] = ()
     servo_rate_hz: float | None = None
     servo_delay_s: float | None = None
+    controller: str | None = None             # forwarded to SimConfig(controller=) when set
+    # explicit values per run (the map's grid) instead of draws from `vary`
+    points: tuple[tuple[tuple[str, float], ...], ...] | None = None
 
     def __post_init__(self) -> None:
+        if self.points is not None and len(self.points) != self.runs:
+            raise ParamError(f"points: {len(self.points)} given for {self.runs} runs")
         if not 1 <= self.runs <= 10 ** 6:
             raise ParamError(f"runs = {self.runs}: must be in [1, 1e6]")
         if not 0 <= self.seed < 4000:
@@ -125,6 +142,8 @@ class SweepSpec:
         return self.seed * 1_000_000 + i
 
     def values(self, i: int) -> dict[str, float]:
+        if self.points is not None:
+            return dict(self.points[i])
         rng = np.random.default_rng([self.seed, i, 5])
         return {k: d.sample(rng) for k, d in self.vary}  # in the spec's order
 
@@ -138,27 +157,54 @@ class SweepSpec:
         return {"scenario": self.scenario, "runs": self.runs, "seed": self.seed,
                 "duration_s": self.duration_s, "base": self.base,
                 "vary": {k: d.text() for k, d in self.vary},
-                "servo_rate_hz": self.servo_rate_hz, "servo_delay_s": self.servo_delay_s}
+                "servo_rate_hz": self.servo_rate_hz, "servo_delay_s": self.servo_delay_s,
+                **({"controller": self.controller} if self.controller is not None else {}),
+                **({"points": [dict(p) for p in self.points]} if self.points is not None
+                   else {})}
+
+
+def controller_kwargs(cls, controller: str | None) -> dict:
+    """{"controller": controller} for a flight config class that has the field; {} for
+    None (the class's default, holofc's controller); a clear error otherwise."""
+    if controller is None:
+        return {}
+    if "controller" not in getattr(cls, "__dataclass_fields__", {}):
+        raise ParamError(f"controller {controller!r}: {cls.__name__} has no controller "
+                         "switch in this build (issue 20, item 5)")
+    return {"controller": controller}
 
 
 def run_one(spec: SweepSpec, i: int, params: Params | None = None) -> dict:
     """Fly run i of the sweep (a pure function of its arguments: any process may run it)."""
     from holofc.sim.closed_loop import SimConfig, run_sim
+    from holofc.sim.verdict import judge_sim
 
     try:
         realism = spec.realism(i)
     except ParamError as exc:  # a draw outside the field's range
         return {"index": i, "seed": spec.run_seed(i), "values": spec.values(i),
-                "stable": False, "unstable_reason": f"draw refused: {exc}", "e_P_mean_m": None,
-                "e_P_max_m": None, "e_R_max_rad": None, "wall_s": 0.0}
+                "stable": False, "verdict": "refused",
+                "unstable_reason": f"draw refused: {exc}", "lost_control": False,
+                "e_P_mean_m": None, "e_P_max_m": None, "e_R_max_rad": None, "wall_s": 0.0}
+    # 100 Hz traces: the verdict judges their trend (a few arrays of 100 Hz rows)
     cfg = SimConfig(scenario=spec.scenario, mode="realistic", duration_s=spec.duration_s,
                     seed=spec.run_seed(i), realism=realism, servo_rate_hz=spec.servo_rate_hz,
-                    servo_delay_s=spec.servo_delay_s, record_every=10 ** 6)
+                    servo_delay_s=spec.servo_delay_s, record_every=5,
+                    **controller_kwargs(SimConfig, spec.controller))
     t0 = time.perf_counter()
-    s = run_sim(cfg, params).summary
+    sim = run_sim(cfg, params)
+    s = sim.summary
+    v = judge_sim(sim)
     o = s["orientation_error_rad"]
     return {"index": i, "seed": spec.run_seed(i), "values": spec.values(i),
-            "stable": s["stable"], "unstable_reason": s["unstable_reason"],
+            "stable": v["verdict"] == "stable", "verdict": v["verdict"],
+            "unstable_reason": v["reason"],
+            # closed_loop's criteria failed: |e_P| > 0.5 m, |e_R| > 0.5 rad, diverged, or
+            # saturated 1 s without a break
+            "lost_control": not s["stable"], "closed_loop_reason": s["unstable_reason"],
+            "growth_e_R": v["growth_e_R"], "growth_e_P": v["growth_e_P"],
+            "osc_amplitude_rad": v["osc_amplitude_rad"],
+            "sat_fraction_late": v["sat_fraction_late"],
             "e_P_mean_m": s["position_error_m"]["mean"], "e_P_max_m": s["position_error_m"]["max"],
             "e_R_max_rad": max(o["max_roll"], o["max_pitch"], o["max_yaw"]),
             "duration_s": s["duration_s"], "wall_s": time.perf_counter() - t0}
@@ -192,24 +238,31 @@ class _Progress:
             sys.stderr.write("\n")
 
 
-def _local(spec, params, workers, progress) -> list[dict]:
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+def map_jobs(fn, jobs: list[tuple], *, engine: str = "local", workers: int | None = None,
+             address: str | None = None, on_result=None, what: str = "holofc sweep"
+             ) -> tuple[list, dict]:
+    """fn(*job) for every job on the engine, results in completion order (the caller
+    sorts them), on_result(r) as each arrives; fn must be a module-level function (it is
+    pickled by name) and each job a pure function of its arguments. Shared by the sweep,
+    the map and the campaign."""
+    if engine not in ENGINES:
+        raise ParamError(f"engine {engine!r}: one of {', '.join(ENGINES)}")
+    workers = workers or os.cpu_count() or 1
+    out: list = []
+    if engine == "local":
+        from concurrent.futures import ProcessPoolExecutor, as_completed
 
-    out = []
-    with ProcessPoolExecutor(max_workers=workers) as ex:
-        futs = [ex.submit(run_one, spec, i, params) for i in range(spec.runs)]
-        for f in as_completed(futs):
-            r = f.result()
-            out.append(r)
-            progress.update(r)
-    return out
-
-
-def _dask(spec, params, workers, progress, address) -> tuple[list[dict], dict]:
+        with ProcessPoolExecutor(max_workers=workers) as ex:
+            for f in as_completed([ex.submit(fn, *j) for j in jobs]):
+                r = f.result()
+                out.append(r)
+                if on_result is not None:
+                    on_result(r)
+        return out, {"workers": workers}
     try:
         from dask.distributed import Client, LocalCluster, as_completed
     except ImportError:
-        raise SystemExit("holofc sweep --engine dask needs dask.distributed: "
+        raise SystemExit(f"{what} --engine dask needs dask.distributed: "
                          "pip install 'holofc[sweep]'") from None
     cluster = None
     if address is None:
@@ -219,16 +272,15 @@ def _dask(spec, params, workers, progress, address) -> tuple[list[dict], dict]:
         client = Client(cluster)
     else:
         client = Client(address)
-    out = []
     try:
         info = {"scheduler": client.scheduler.address,
                 "workers": len(client.scheduler_info()["workers"])}
-        futs = client.map(run_one, [spec] * spec.runs, range(spec.runs), params=params,
-                          pure=False)
+        futs = client.map(fn, *zip(*jobs, strict=True), pure=False) if jobs else []
         for f in as_completed(futs):
             r = f.result()
             out.append(r)
-            progress.update(r)
+            if on_result is not None:
+                on_result(r)
     finally:
         client.close()
         if cluster is not None:
@@ -251,7 +303,7 @@ class SweepResult:
     def per_seed(self) -> list[tuple]:
         """What must agree between engines: every run's seed, draws and results."""
         return [(r["seed"], tuple(sorted(r["values"].items())), r["stable"],
-                 r["unstable_reason"], r["e_P_mean_m"], r["e_P_max_m"], r["e_R_max_rad"])
+                 r.get("verdict"), r["unstable_reason"], r["e_P_mean_m"], r["e_P_max_m"], r["e_R_max_rad"])
                 for r in self.runs]
 
     def worst(self, k: int) -> list[dict]:
@@ -267,30 +319,30 @@ class SweepResult:
             return {"mean": float(v.mean()), "p50": float(np.percentile(v, 50)),
                     "p95": float(np.percentile(v, 95)), "max": float(v.max())}
         n_fail = sum(not r["stable"] for r in self.runs)
+        verdicts: dict[str, int] = {}
+        for r in self.runs:
+            verdicts[r.get("verdict", "?")] = verdicts.get(r.get("verdict", "?"), 0) + 1
         return {"spec": self.spec.as_dict(), "engine": self.engine, **self.engine_info,
-                "runs": len(self.runs), "failed": n_fail,
+                "runs": len(self.runs), "failed": n_fail, "verdicts": verdicts,
+                "lost_control": sum(bool(r.get("lost_control")) for r in self.runs),
                 "failure_rate": n_fail / len(self.runs), "wall_s": self.wall_s,
                 "runs_per_s": self.runs_per_s,
                 "e_P_mean_m": stats("e_P_mean_m"), "e_P_max_m": stats("e_P_max_m"),
                 "e_R_max_rad": stats("e_R_max_rad"),
-                "worst": [{k: r[k] for k in ("index", "seed", "values", "stable",
-                                              "unstable_reason", "e_P_max_m", "e_R_max_rad")}
+                "worst": [{k: r.get(k) for k in ("index", "seed", "values", "stable",
+                                                  "verdict", "unstable_reason", "e_P_max_m",
+                                                  "e_R_max_rad")}
                           for r in self.worst(k_worst)]}
 
 
 def run_sweep(spec: SweepSpec, params: Params | None = None, *, engine: str = "local",
               workers: int | None = None, address: str | None = None,
               progress: bool = False) -> SweepResult:
-    if engine not in ENGINES:
-        raise ParamError(f"engine {engine!r}: one of {', '.join(ENGINES)}")
-    workers = workers or os.cpu_count() or 1
     bar = _Progress(spec.runs, progress)
     t0 = time.perf_counter()
-    info: dict = {"workers": workers}
-    if engine == "local":
-        runs = _local(spec, params, workers, bar)
-    else:
-        runs, info = _dask(spec, params, workers, bar, address)
+    runs, info = map_jobs(run_one, [(spec, i, params) for i in range(spec.runs)],
+                          engine=engine, workers=workers, address=address,
+                          on_result=bar.update)
     wall = time.perf_counter() - t0
     bar.close()
     runs.sort(key=lambda r: r["index"])
@@ -374,10 +426,210 @@ def write_report(res: SweepResult, out_dir: str | Path, params: Params | None = 
     return summary
 
 
+# -- the stability map: a grid over two realism fields ---------------------------------
+#: default ranges of `--map KEY` (lo, hi, points): the issue's envelope
+MAP_AXES = {"servo.bandwidth_scale": (0.6, 1.6, 6), "mocap.latency_s": (0.0, 0.02, 5),
+            "servo.delay_scale": (0.5, 2.0, 4), "body.mass_scale": (0.9, 1.1, 3),
+            "propeller.thrust_scale": (0.9, 1.1, 3)}
+#: the controllers a map can show side by side: "holofc" is SimConfig's default (None);
+#: "paper" needs SimConfig's controller switch (issue 20, item 5)
+MAP_CONTROLLERS = {"holofc": None, "paper": "paper"}
+
+
+def parse_axis(text: str) -> tuple[str, tuple[float, ...]]:
+    """'KEY' (MAP_AXES's range) or 'KEY=LO:HI:N' -> (key, the N grid values)."""
+    key, eq, spec = text.partition("=")
+    key = key.strip()
+    if eq:
+        try:
+            lo, hi, n = spec.split(":")
+            lo, hi, n = float(lo), float(hi), int(n)
+        except ValueError:
+            raise ParamError(f"--map {text!r}: expected KEY or KEY=LO:HI:N, e.g. "
+                             "servo.bandwidth_scale=0.6:1.6:6") from None
+    elif key in MAP_AXES:
+        lo, hi, n = MAP_AXES[key]
+    else:
+        raise ParamError(f"--map {key!r}: no default range; give KEY=LO:HI:N "
+                         f"(defaults for {', '.join(MAP_AXES)})")
+    if not (1 <= n <= 100 and lo <= hi and (n > 1 or lo == hi)):
+        raise ParamError(f"--map {text!r}: need 1 <= N <= 100 and LO <= HI")
+    vals = tuple(float(v) for v in np.linspace(lo, hi, n))
+    for v in (vals[0], vals[-1]):
+        Realism().with_value(key, v)   # the key exists and the range is allowed
+    return key, vals
+
+
+@dataclass
+class MapResult:
+    axes: tuple[tuple[str, tuple[float, ...]], tuple[str, tuple[float, ...]]]
+    controllers: tuple[str, ...]
+    sweeps: dict            # controller name -> SweepResult (run i = grid point i)
+
+    def grid(self, controller: str, name: str) -> np.ndarray:
+        """(len(axis 2), len(axis 1)) array of one run field (None -> nan)."""
+        (_, v1), (_, v2) = self.axes
+        runs = self.sweeps[controller].runs
+        out = np.full((len(v2), len(v1)), np.nan)
+        for r in runs:
+            i = r["index"]
+            x = r.get(name)
+            out[i // len(v1), i % len(v1)] = np.nan if x is None else float(x)
+        return out
+
+    def as_dict(self) -> dict:
+        (k1, v1), (k2, v2) = self.axes
+        any_spec = next(iter(self.sweeps.values())).spec
+        out = {"axes": {k1: list(v1), k2: list(v2)}, "x": k1, "y": k2,
+               "scenario": any_spec.scenario, "duration_s": any_spec.duration_s,
+               "base": any_spec.base, "seed": any_spec.seed, "controllers": {}}
+        for c in self.controllers:
+            res = self.sweeps[c]
+            out["controllers"][c] = {
+                "failed": sum(not r["stable"] for r in res.runs),
+                "lost_control": sum(bool(r.get("lost_control")) for r in res.runs),
+                "wall_s": res.wall_s,
+                "points": [{"index": r["index"], **r["values"], "verdict": r.get("verdict"),
+                            "lost_control": r.get("lost_control"),
+                            "reason": r["unstable_reason"], "e_P_max_m": r["e_P_max_m"],
+                            "e_P_mean_m": r["e_P_mean_m"], "e_R_max_rad": r["e_R_max_rad"]}
+                           for r in res.runs]}
+        return out
+
+
+def run_map(scenario: str, axis1, axis2, *, base: str = "flight", duration_s: float = 20.0,
+            seed: int = 0, controllers=("holofc",), params: Params | None = None,
+            engine: str = "local", workers: int | None = None, address: str | None = None,
+            progress: bool = False) -> MapResult:
+    """Fly every point of axis1 x axis2 (row-major, axis1 fastest) with each controller;
+    grid point i flies seed `seed * 1e6 + i` for every controller (the same runs)."""
+    (k1, v1), (k2, v2) = axis1, axis2
+    if k1 == k2:
+        raise ParamError(f"--map: two different fields, not {k1} twice")
+    pts = tuple(((k1, a), (k2, b)) for b in v2 for a in v1)
+    sweeps = {}
+    for c in controllers:
+        if c not in MAP_CONTROLLERS:
+            raise ParamError(f"controller {c!r}: one of {', '.join(MAP_CONTROLLERS)}")
+        spec = SweepSpec(scenario=scenario, runs=len(pts), seed=seed, duration_s=duration_s,
+                         base=base, points=pts, controller=MAP_CONTROLLERS[c])
+        from holofc.sim.closed_loop import SimConfig
+
+        controller_kwargs(SimConfig, spec.controller)   # refused before any run
+        sweeps[c] = run_sweep(spec, params, engine=engine, workers=workers, address=address,
+                              progress=progress)
+    return MapResult(((k1, v1), (k2, v2)), tuple(controllers), sweeps)
+
+
+def write_map(res: MapResult, out_dir: str | Path) -> dict:
+    """map.png (one panel per controller: colour max |e_P|, 'x' control lost, 'o' another
+    failed verdict) and map.json (the numbers) in out_dir."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import LogNorm
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    d = res.as_dict()
+    (k1, v1), (k2, v2) = res.axes
+    cap_m = DIVERGED_MAP_CAP_M
+    n = len(res.controllers)
+    fig, axs = plt.subplots(1, n, figsize=(5.2 * n + 1.2, 4.4), squeeze=False)
+    norm = LogNorm(vmin=0.005 * 100, vmax=cap_m * 100)
+    im = None
+    for ax, c in zip(axs[0], res.controllers, strict=True):
+        e = np.clip(res.grid(c, "e_P_max_m"), 0.005, cap_m) * 100
+        im = ax.pcolormesh(_edges(v1), _edges(v2), e, cmap="viridis", norm=norm,
+                           shading="flat")
+        runs = {r["index"]: r for r in res.sweeps[c].runs}
+        for i, r in runs.items():
+            x, y = v1[i % len(v1)], v2[i // len(v1)]
+            if r.get("lost_control"):
+                ax.plot(x, y, "x", color="red", ms=12, mew=2.5)
+            elif not r["stable"]:
+                ax.plot(x, y, "o", mfc="none", mec="orange", ms=12, mew=2)
+            emax = r["e_P_max_m"]
+            if emax is not None and not r.get("lost_control"):
+                ax.text(x, y, f"{emax * 100:.1f}", ha="center", va="bottom", fontsize=7,
+                        color="white")
+        nf = d["controllers"][c]["failed"]
+        nl = d["controllers"][c]["lost_control"]
+        ax.set_title(f"{c}: {nf} of {len(runs)} fail ({nl} lose control)", fontsize=9)
+        ax.set_xlabel(k1)
+        ax.set_ylabel(k2)
+    fig.colorbar(im, ax=axs[0].tolist(), label="max |e_P| [cm] (capped)")
+    fig.suptitle(f"stability map: {d['scenario']} {d['duration_s']:g} s on {d['base']}, "
+                 "x = control lost, o = growing / cycling / saturated", fontsize=9)
+    fig.savefig(out / "map.png", dpi=110)
+    plt.close(fig)
+    (out / "map.json").write_text(json.dumps(d, indent=1))
+    d["figures"] = [str(out / "map.png"), str(out / "map.json")]
+    return d
+
+
+DIVERGED_MAP_CAP_M = 0.5    # the colour scale's top: closed_loop's |e_P| failure bound
+
+
+def _edges(v) -> np.ndarray:
+    """Cell edges around grid values (pcolormesh 'flat')."""
+    v = np.asarray(v, dtype=float)
+    if v.size == 1:
+        w = abs(v[0]) * 0.1 or 0.5
+        return np.array([v[0] - w, v[0] + w])
+    mid = 0.5 * (v[1:] + v[:-1])
+    return np.concatenate(([2 * v[0] - mid[0]], mid, [2 * v[-1] - mid[-1]]))
+
+
 # -- CLI (the parser: holofc.cli, verb `sweep`) -----------------------------------------
+def _default_map_controllers() -> str:
+    """holofc's, and the paper's beside it once SimConfig has the switch."""
+    from holofc.sim.closed_loop import SimConfig
+
+    return "holofc,paper" if "controller" in SimConfig.__dataclass_fields__ else "holofc"
+
+
+def cmd_map(args, params) -> int:
+    try:
+        a1, a2 = (parse_axis(a) for a in args.map)
+        load_realism(args.realism)
+        ctrls = tuple(c.strip() for c in (args.map_controllers
+                                          or _default_map_controllers()).split(",") if c.strip())
+        res = run_map(args.scenario, a1, a2, base=args.realism, duration_s=args.duration,
+                      seed=args.seed, controllers=ctrls, params=params, engine=args.engine,
+                      workers=args.workers, address=args.scheduler, progress=True)
+    except ParamError as exc:
+        raise SystemExit(f"holofc: {exc}") from None
+    d = write_map(res, args.out or "sweep-map")
+    if args.json:
+        print(json.dumps(d))
+        return 0
+    (k1, v1), (k2, v2) = res.axes
+    for c in res.controllers:
+        cd = d["controllers"][c]
+        print(f"map {c}: {len(v1)} x {len(v2)} ({k1} x {k2}), {cd['failed']} fail, "
+              f"{cd['lost_control']} lose control, {cd['wall_s']:.0f} s")
+        grid = res.grid(c, "e_P_max_m")
+        print("  max |e_P| [cm], rows " + k2 + ", columns " + k1 + " "
+              + " ".join(f"{v:g}" for v in v1))
+        for j, b in enumerate(v2):
+            cells = []
+            for i in range(len(v1)):
+                r = res.sweeps[c].runs[j * len(v1) + i]
+                mark = "x" if r.get("lost_control") else ("o" if not r["stable"] else " ")
+                cells.append(f"{grid[j, i] * 100:6.1f}{mark}")
+            print(f"  {b:8g} " + " ".join(cells))
+    for f in d["figures"]:
+        print(f"wrote {f}")
+    return 0
+
+
 def cmd_sweep(args, params) -> int:
     if args.scheduler and args.engine != "dask":
         raise SystemExit("holofc: --scheduler needs --engine dask")
+    if getattr(args, "map", None):
+        return cmd_map(args, params)
     try:
         vary = tuple(parse_dist(v) for v in (args.vary or DEFAULT_VARY))
         load_realism(args.realism)
@@ -399,7 +651,9 @@ def cmd_sweep(args, params) -> int:
         return 0
     print(f"sweep {spec.scenario}: {s['runs']} runs on {res.engine} ({s.get('workers')} "
           f"workers), {s['wall_s']:.1f} s, {s['runs_per_s']:.2f} runs/s")
-    print(f"  failed {s['failed']} ({s['failure_rate'] * 100:.1f} %)")
+    print(f"  failed {s['failed']} ({s['failure_rate'] * 100:.1f} %): "
+          + ", ".join(f"{k} {v}" for k, v in sorted(s["verdicts"].items()))
+          + f"; control lost in {s['lost_control']}")
     for name, scale, unit in (("e_P_mean_m", 100, "cm"), ("e_P_max_m", 100, "cm"),
                               ("e_R_max_rad", 1, "rad")):
         st = s[name]
@@ -409,7 +663,8 @@ def cmd_sweep(args, params) -> int:
     for w in s["worst"]:
         emax = "-" if w["e_P_max_m"] is None else f"{w['e_P_max_m'] * 100:.3g} cm"
         print(f"  worst run {w['index']} seed {w['seed']}: "
-              f"{'stable' if w['stable'] else w['unstable_reason']}, max |e_P| {emax}, "
+              f"{'stable' if w['stable'] else w['verdict'] + ': ' + str(w['unstable_reason'])}"
+              f", max |e_P| {emax}, "
               + ", ".join(f"{k}={v:.4g}" for k, v in w["values"].items()))
         if "reproduce" in w:
             print(f"    {w['reproduce']}")
