@@ -542,6 +542,14 @@ def _add_replay(sub) -> None:
                    help="processes (default: one per CPU); results do not depend on it")
     c.add_argument("--keep", default=None, metavar="DIR",
                    help="with --only: write the flight's log (MCAP) in DIR, for holofc replay")
+    c.add_argument("--vary", action="append", metavar="KEY=KIND:A:B",
+                   help="as holofc sweep: each flight draws this realism field from the "
+                        "distribution (repeatable), around --realism; flight I's vehicle "
+                        "depends on the seed, I and the list only")
+    c.add_argument("--engine", choices=("local", "dask"), default="local",
+                   help="local process pool (default) or dask.distributed")
+    c.add_argument("--scheduler", metavar="ADDRESS",
+                   help="with --engine dask: a running scheduler (default: a LocalCluster)")
     _world_options(c, "~6x slower than python")
     c.add_argument("--json", action="store_true", help="the whole report as one JSON object")
 

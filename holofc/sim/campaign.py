@@ -22,7 +22,18 @@ a 0.3 m fall, a diverged plant) always is.
 
 Flight i of a campaign with seed S is flown from the seed SeedSequence([S, i]): the report
 names `holofc campaign --seed S --only i` as its reproducer (--keep DIR writes its flight
-log, which `holofc replay` flies again). Results do not depend on the number of workers.
+log, which `holofc replay` flies again). Results do not depend on the number of workers
+nor on the engine (`--engine dask`: holofc.sim.sweep.map_jobs, as the sweep's).
+
+`--vary KEY=KIND:A:B` (as `holofc sweep`): each flight draws its vehicle from the envelope,
+the base profile (--realism, default datasheet) with the varied fields drawn from the
+generator [S, i, 5]: flight i's vehicle depends on (S, i, the --vary list) only.
+
+The verdict is honest (holofc.sim.verdict): the mission's scenario phase is traced at
+100 Hz (truth |e_P|, e_R, the saturation bits) and a growing envelope, a limit cycle or a
+saturation that does not end is a defect whatever the outcome, judged away from the
+faults (from each fault's start to VERDICT_FAULT_MARGIN_S after its end: a glitch's
+transient is not a trend).
 """
 
 from __future__ import annotations
@@ -51,6 +62,7 @@ SCENARIO_S = 8.0
 T_FLY_S = 1.0                 # the ground script's fly, about (arm at 0.5 s)
 T_FAULT_LO_S = 4.6            # in the air (take-off ends at ~4.5 s) ...
 T_FAULT_HI_S = 12.5           # ... until the scenario's end (the return starts ~14 s)
+VERDICT_FAULT_MARGIN_S = 1.5  # the seconds after a fault left out of the verdict
 
 
 @dataclass(frozen=True)
@@ -316,20 +328,89 @@ def _configure(flight: Flight, log_path: str | None = None, boards: str = "pytho
                           realism=realism)
 
 
+def draw_vehicle(campaign_seed: int, index: int, realism=None, vary=()):
+    """Flight `index`'s vehicle: the base profile (None: as LockstepConfig, datasheet) with
+    each (key, Dist) of `vary` drawn from the generator [campaign_seed, index, 5]; (the
+    realism to fly, the drawn values). No vary: the base as given, no draw."""
+    if not vary:
+        return realism, {}
+    from holofc.sim.realism import load_realism
+
+    rng = np.random.default_rng([campaign_seed, index, 5])
+    values = {k: d.sample(rng) for k, d in vary}
+    r = load_realism(realism if realism is not None else "datasheet")
+    for k, v in values.items():
+        r = r.with_value(k, v)
+    return r.replace(name=f"{r.name}+campaign{campaign_seed}/flight{index}"), values
+
+
+class _Trace:
+    """after_tick: truth |e_P|, e_R and the saturation bits every 5th tick (100 Hz) of the
+    mission's scenario phase, for the verdict (preallocated: no per-tick allocation)."""
+
+    def __init__(self, n_max: int):
+        from holofc.sim.lockstep import _truth_errors_py
+        from holofc import native as native_sel
+
+        nat = native_sel.native
+        self._errors = _truth_errors_py if nat is None else nat.truth_errors
+        self.a = np.full((n_max, 6), np.nan)   # t, |e_P|, e_R x y z, saturation
+        self.n = 0
+        self._k = 0
+
+    def __call__(self, core, world, t_s, out) -> bool:
+        from holofc.daemon.supervisor import Action
+
+        if core.phase != core.scenario or core.sup.action is not Action.MISSION:
+            return False
+        self._k += 1
+        if self._k % 5 or self.n >= self.a.shape[0]:
+            return False
+        ref = core.ref
+        e = self._errors(world.plant.y, ref.R_WD, ref.p_W)
+        row = self.a[self.n]
+        row[0], row[1], row[2], row[3], row[4] = t_s, e[1], e[2], e[3], e[4]
+        row[5] = core.stack.out.control.saturation
+        self.n += 1
+        return False
+
+    def verdict(self, faults) -> dict:
+        from holofc.sim.verdict import judge
+
+        a = self.a[:self.n]
+        t = a[:, 0]
+        mask = np.ones(t.shape, dtype=bool)
+        for f in faults:   # the fault and its aftermath are not a trend
+            d = max(f.dur_s, float(f.params.get("d_s", 0.0)))
+            mask &= ~((t >= f.t_s) & (t < f.t_s + d + VERDICT_FAULT_MARGIN_S))
+        return judge(t, a[:, 1], a[:, 2:5], a[:, 5], mask=mask)
+
+
 def fly(campaign_seed: int, index: int, params=None, log_path: str | None = None,
-        boards: str = "python", realism=None) -> dict:
-    """Fly one flight of the campaign and judge it (boards, realism: LockstepConfig's)."""
+        boards: str = "python", realism=None, vary=(), controller=None) -> dict:
+    """Fly one flight of the campaign and judge it (boards, realism: LockstepConfig's;
+    vary: ((key, Dist), ...) drawn per flight; controller: forwarded to LockstepConfig)."""
     from holofc.params import GAIN_PRESETS, Params
+    from holofc.sim.lockstep import LockstepConfig
+    from holofc.sim.sweep import controller_kwargs
 
     flight = draw_flight(campaign_seed, index)
     if params is None:
         params = Params()
         params = params.replace(controller=params.controller.replace(gains_preset="realistic"),
                                 gains=GAIN_PRESETS["realistic"])
+    base_realism = realism
+    realism, drawn = draw_vehicle(campaign_seed, index, realism, vary)
     cfg = _configure(flight, log_path, boards, realism)
+    ck = controller_kwargs(LockstepConfig, controller)
+    if ck:
+        import dataclasses
+
+        cfg = dataclasses.replace(cfg, **ck)
+    trace = _Trace(int(SCENARIO_S * 100) + 100)
     t0 = time.perf_counter()
     try:
-        res = run_lockstep(cfg, params)
+        res = run_lockstep(cfg, params, after_tick=trace)
         outcome, reason = res.outcome, res.reason
         truth, counters, sim_s = res.truth, res.counters, res.sim_s
     except Exception as exc:  # a crash of the simulation is a defect to report, not hide
@@ -345,12 +426,16 @@ def fly(campaign_seed: int, index: int, params=None, log_path: str | None = None
                                                                               "FAILSAFE")]
     if taken:
         defect, reason = True, f"{reason}; a bad parameter set was taken in flight"
+    v = trace.verdict(flight.faults)
+    if v["verdict"] != "stable" and outcome != "lost_control":
+        defect, reason = True, f"{reason}; {v['verdict']}: {v['reason']}"
     stop = truth.get("motors_stopped") if truth else None
     return {
         "index": index, "seed": flight.seed, "scenario": flight.scenario,
         "faults": [f.as_dict() for f in flight.faults],
         "allowed": sorted(allowed, key=_RANK.get), "outcome": outcome, "reason": reason,
-        "defect": defect,
+        "defect": defect, "verdict": v["verdict"], "verdict_judged_s": v["judged_s"],
+        "vehicle": drawn,
         "motors_stopped": stop,
         "attitude_error_max_rad": truth.get("attitude_error_max_rad") if truth else None,
         "position_error_m": truth.get("position_error_m") if truth else None,
@@ -358,15 +443,17 @@ def fly(campaign_seed: int, index: int, params=None, log_path: str | None = None
         "internal_errors": counters.get("internal_errors"),
         "sim_s": sim_s, "wall_s": wall,
         "reproduce": (f"holofc campaign --seed {campaign_seed} --only {index}"
-                      f"{_variant_args(boards, realism)} --keep DIR"),
+                      f"{_variant_args(boards, base_realism, vary)} --keep DIR"),
     }
 
 
-def _variant_args(boards: str, realism) -> str:
+def _variant_args(boards: str, realism, vary=()) -> str:
     """The command-line options of a campaign that is not the default one."""
     out = f" --boards {boards}" if boards != "python" else ""
     if realism is not None:
         out += f" --realism {realism if isinstance(realism, str) else realism.name}"
+    for k, d in vary:
+        out += f" --vary {k}={d.text()}"
     return out
 
 
@@ -376,15 +463,28 @@ def _fly_star(args):
 
 def run_campaign(n_flights: int, seed: int, *, workers: int | None = None, first: int = 0,
                  progress: bool = False, params=None, boards: str = "python",
-                 realism=None) -> dict:
-    """Fly flights first .. first + n_flights - 1 of campaign `seed`; the report."""
+                 realism=None, vary=(), engine: str = "local", address: str | None = None,
+                 controller=None) -> dict:
+    """Fly flights first .. first + n_flights - 1 of campaign `seed`; the report.
+    engine "dask": holofc.sim.sweep.map_jobs (a LocalCluster, or the one at `address`)."""
     workers = workers or os.cpu_count() or 1
     t0 = time.perf_counter()
-    jobs = [(seed, i, params, None, boards, realism)
+    vary = tuple(vary)
+    jobs = [(seed, i, params, None, boards, realism, vary, controller)
             for i in range(first, first + n_flights)]
     results = []
     show = progress and sys.stderr.isatty()
-    if workers <= 1 or n_flights <= 1:
+    if engine != "local":
+        from holofc.sim.sweep import map_jobs
+
+        def on(r):
+            results.append(r)
+            if show:
+                _bar(len(results), n_flights, t0)
+        _, info = map_jobs(fly, jobs, engine=engine, workers=workers, address=address,
+                           on_result=on, what="holofc campaign")
+        workers = info.get("workers", workers)
+    elif workers <= 1 or n_flights <= 1:
         for j in jobs:
             results.append(fly(*j))
             if show:
@@ -410,12 +510,17 @@ def run_campaign(n_flights: int, seed: int, *, workers: int | None = None, first
             kinds[f["kind"]] = kinds.get(f["kind"], 0) + 1
     defects = [r for r in results if r["defect"]]
     lost = [r for r in results if r["outcome"] == "lost_control"]
+    verdicts: dict[str, int] = {}
+    for r in results:
+        verdicts[r["verdict"]] = verdicts.get(r["verdict"], 0) + 1
     sim_s = sum(r["sim_s"] for r in results)
     return {
         "seed": seed, "boards": boards, "realism": realism if realism is None or
         isinstance(realism, str) else realism.name, "flights": len(results), "first": first,
         "faults": sum(len(r["faults"]) for r in results), "fault_kinds": kinds,
         "outcomes": outcomes, "defects": len(defects), "lost_control": len(lost),
+        "verdicts": verdicts, "engine": engine,
+        "vary": {k: d.text() for k, d in vary},
         "wall_s": wall, "workers": workers, "flights_per_s": len(results) / wall,
         "sim_s": sim_s, "realtime_factor": sim_s / wall if wall > 0 else None,
         "defect_flights": defects, "results": results,
@@ -434,15 +539,22 @@ def cmd_campaign(args, params) -> int:
     from holofc.params import ParamError
     from holofc.sim.fw_build import INSTALL_HINT, missing
 
-    boards, realism = args.boards, args.realism
-    if realism is not None:
-        from holofc.sim.realism import load_realism
+    from holofc.sim.sweep import parse_dist
 
-        try:
+    boards, realism = args.boards, args.realism
+    engine = getattr(args, "engine", "local")
+    if getattr(args, "scheduler", None) and engine != "dask":
+        print("holofc campaign: --scheduler needs --engine dask", file=sys.stderr)
+        return 2
+    try:
+        vary = tuple(parse_dist(v) for v in (getattr(args, "vary", None) or ()))
+        if realism is not None:
+            from holofc.sim.realism import load_realism
+
             load_realism(realism)
-        except ParamError as exc:
-            print(f"holofc campaign: {exc}", file=sys.stderr)
-            return 2
+    except ParamError as exc:
+        print(f"holofc campaign: {exc}", file=sys.stderr)
+        return 2
     if boards == "firmware" and missing("sim"):
         print(f"holofc campaign: --boards firmware needs {', '.join(missing('sim'))}: "
               f"sudo {INSTALL_HINT}", file=sys.stderr)
@@ -452,23 +564,25 @@ def cmd_campaign(args, params) -> int:
         if args.keep:
             os.makedirs(args.keep, exist_ok=True)
             log = os.path.join(args.keep, f"campaign-{args.seed}-{args.only}.mcap")
-        r = fly(args.seed, args.only, log_path=log, boards=boards, realism=realism)
+        r = fly(args.seed, args.only, log_path=log, boards=boards, realism=realism, vary=vary)
         r["log_path"] = log
         print(json.dumps(r, default=str) if args.json else _flight_line(r))
         return 1 if r["defect"] else 0
     rep = run_campaign(args.flights, args.seed, workers=args.workers, progress=True,
-                       boards=boards, realism=realism)
+                       boards=boards, realism=realism, vary=vary, engine=engine,
+                       address=getattr(args, "scheduler", None))
     if args.json:
         print(json.dumps(rep, default=str))
     else:
-        variant = _variant_args(boards, realism)
+        variant = _variant_args(boards, realism, vary)
         print(f"holofc campaign{variant}: seed {rep['seed']}, {rep['flights']} flights, "
               f"{rep['faults']} "
               f"faults, {rep['workers']} workers, {rep['wall_s']:.0f} s "
               f"({rep['flights_per_s']:.2f} flights/s, {rep['realtime_factor']:.1f}x real "
               "time)")
         print("  outcomes: " + ", ".join(f"{k} {v}" for k, v in sorted(rep["outcomes"].items())))
-        print(f"  defects {rep['defects']} (losses of control {rep['lost_control']})")
+        print(f"  defects {rep['defects']} (losses of control {rep['lost_control']}); "
+              "verdicts: " + ", ".join(f"{k} {v}" for k, v in sorted(rep["verdicts"].items())))
         for r in rep["defect_flights"][:20]:
             print("  " + _flight_line(r))
     return 1 if rep["defects"] else 0
@@ -476,6 +590,8 @@ def cmd_campaign(args, params) -> int:
 
 def _flight_line(r: dict) -> str:
     faults = "; ".join(f"{f['kind']}@{f['t_s']:.2f}s {f['params']}" for f in r["faults"])
-    return (f"flight {r['index']} ({r['scenario']}): {r['outcome']} ({r['reason']}), promised "
+    verdict = "" if r.get("verdict", "stable") == "stable" else f" [{r['verdict']}]"
+    return (f"flight {r['index']} ({r['scenario']}): {r['outcome']}{verdict} ({r['reason']}), "
+            "promised "
             f"{'/'.join(r['allowed'])}{' DEFECT' if r['defect'] else ''}; faults: {faults}; "
             f"reproduce: {r['reproduce']}")

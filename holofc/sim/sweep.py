@@ -454,7 +454,7 @@ def parse_axis(text: str) -> tuple[str, tuple[float, ...]]:
                          f"(defaults for {', '.join(MAP_AXES)})")
     if not (1 <= n <= 100 and lo <= hi and (n > 1 or lo == hi)):
         raise ParamError(f"--map {text!r}: need 1 <= N <= 100 and LO <= HI")
-    vals = tuple(float(v) for v in np.linspace(lo, hi, n))
+    vals = tuple(float(f"{v:.12g}") for v in np.linspace(lo, hi, n))   # 1.2, not 1.2000000000000002
     for v in (vals[0], vals[-1]):
         Realism().with_value(key, v)   # the key exists and the range is allowed
     return key, vals

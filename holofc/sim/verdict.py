@@ -64,8 +64,9 @@ def judge(t_s, e_P_m, e_R_rad, sat, *, mask=None) -> dict:
     seconds after each fault). Returns {"verdict", "reason", and the figures}."""
     t = np.asarray(t_s, dtype=float)
     eP = np.asarray(e_P_m, dtype=float)
-    eR = np.asarray(e_R_rad, dtype=float)
-    eR = np.max(np.abs(eR[:, :2]), axis=1) if eR.ndim == 2 else np.abs(eR)
+    eR_xy = np.asarray(e_R_rad, dtype=float)
+    eR_xy = eR_xy[:, :2] if eR_xy.ndim == 2 else eR_xy[:, None]   # signed roll, pitch
+    eR = np.max(np.abs(eR_xy), axis=1)
     s = np.asarray(sat) != 0
     ok = np.isfinite(t) & np.isfinite(eP) & np.isfinite(eR)
     if mask is not None:
@@ -98,7 +99,9 @@ def judge(t_s, e_P_m, e_R_rad, sat, *, mask=None) -> dict:
     dt = float(np.median(np.diff(t[ok]))) if ok.sum() > 1 else 0.01
     n = max(1, int(round(OSC_WINDOW_S / dt)))
     osc = np.zeros_like(eR)
-    osc[ok] = np.abs(eR[ok] - _moving_mean(eR[ok], n))
+    # per signed component (|e_R| would rectify a swing into a mean and half of it)
+    osc[ok] = np.max(np.stack([np.abs(c - _moving_mean(c, n)) for c in eR_xy[ok].T]),
+                     axis=0)
     o_e, o_l = float(osc[early].max()), float(osc[late].max())
     out["osc_amplitude_rad"] = o_l
     if o_l > OSC_AMPLITUDE_RAD and o_l >= o_e:
