@@ -372,8 +372,9 @@ def test_same_inputs_same_bytes(built):
 def test_imu_path_delay(built):
     """How old the body rate is when the host reads it: a 5 Hz sine on the X gyro's
     ADXRS610, read at the host's 2 ms ticks with the IMU board's phase as fw_flight (and
-    the daemon's phase lock) sets it: the 4 ms ADC mean (2 ms), 21 bytes at 250000 baud
-    (0.84 ms), the wait for the tick. The emulated boards have none of it."""
+    the daemon's phase lock) sets it: the latest ADC sweep (0.58 ms each; the 4 ms mean
+    before issue 20 was 2 ms of age, measured 3.x ms here), 21 bytes at 250000 baud
+    (0.84 ms), the wait for the tick. Measured: 1.9 ms."""
     import numpy as np
 
     from holofc.sim.fw_flight import IMU_PHASE_NS
@@ -395,7 +396,7 @@ def test_imu_path_delay(built):
     err = [np.mean((rate - amp * np.sin(2 * math.pi * f * (t_read - d))) ** 2) for d in delays]
     delay_ms = delays[int(np.argmin(err))] * 1e3
     print(f"IMU path delay {delay_ms:.1f} ms (rms {math.sqrt(min(err)):.4f} rad/s)")
-    assert 2.5 <= delay_ms <= 3.6
+    assert 1.5 <= delay_ms <= 2.3
 
 
 def test_hostile_bytes_at_line_rate_do_not_stall_the_board(rig):

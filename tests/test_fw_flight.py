@@ -45,10 +45,10 @@ def test_hover_flown_on_the_firmware_in_the_loop():
 @pytest.mark.slow
 @needs_firmware
 def test_eight_shape_on_the_firmware_beside_the_emulated_boards():
-    """The firmware's IMU path takes 3.1 ms that the emulated boards' does not (its 4 ms
-    ADC mean and 0.84 ms on the wire: tests/test_firmware_sim.py::test_imu_path_delay):
-    the eight tracks within 1.5x of them given one tick of that delay, and no better than
-    them without it."""
+    """The firmware's IMU path takes ~1.9 ms that this loop's emulated boards' does not
+    (its latest ADC sweep and 0.84 ms on the wire: tests/test_firmware_sim.py::
+    test_imu_path_delay): the eight tracks within 1.5x of them given one tick of that
+    delay, and no better than them without it."""
     fw = fly(FlightConfig("eight", None, "firmware"))
     logic = fly(FlightConfig("eight", None, "logic"))
     delayed = fly(FlightConfig("eight", None, "logic", imu_delay_ticks=1))
@@ -241,45 +241,54 @@ def test_faults_act_on_the_firmware_world():
 
 @pytest.mark.firmware
 @needs_firmware
-def test_the_firmware_imu_path_is_longer_than_the_python_boards():
-    """A body rate's way to the host, open loop (the plant on rails at 2 Hz): the python
-    boards send the sample of their 2 ms step at once; the firmware sends the mean of the
-    4 ms of ADC sweeps before its frame (2 ms), 0.84 ms of bytes, and the sensors' 0.5 ms
-    hold of the co-simulation; the gyro model's 40 Hz filter adds 2.3 ms sampled at the
-    python boards' 250 Hz, 3.75 ms sampled every 0.5 ms (nearer the analog filter)."""
+def test_the_python_boards_model_the_firmwares_imu_path():
+    """A body rate's way to the host, open loop (the plant on rails at 2 Hz), issue 20: the
+    firmware sends its latest ADC sweep (not the 4 ms mean: 2 ms older), 0.84 ms of bytes,
+    behind the co-simulation's 0.5 ms input hold (0.25 ms); the python boards' frames leave
+    ImuBoard.PATH_NS after their sample, the firmware's path without that hold. The gyro
+    model's 40 Hz filter, fed a rate linear between samples, lags its analog 3.98 ms at
+    either sample rate (the python boards sampled it at 250 Hz with the rate held: 2.3 ms,
+    the 'instant' path)."""
+    from holofc.sim.emu_boards import ImuBoard
+
     py, fw = imu_path_delay_us("python"), imu_path_delay_us("firmware")
     py_b = imu_path_delay_us("python", gyro_bandwidth_hz=2500.0)
     fw_b = imu_path_delay_us("firmware", gyro_bandwidth_hz=2500.0)
+    old, old_b = (imu_path_delay_us("python", imu_path="instant"),
+                  imu_path_delay_us("python", gyro_bandwidth_hz=2500.0, imu_path="instant"))
     print(f"IMU path delay [us]: python {py} ({py_b} without the gyro filter), firmware {fw} "
-          f"({fw_b})")
-    assert py_b == 0 and 3300 <= fw_b <= 4100
-    assert 2000 <= py <= 2600 and 7000 <= fw <= 8000
+          f"({fw_b}); python instant {old} ({old_b})")
+    # measured: python 5600 (1750), firmware 5850 (1975), instant 2300 (0); the firmware
+    # before issue 20: 7475 (3700)
+    assert 1500 <= fw_b <= 2300                       # was 3700 with the 4 ms ADC mean
+    assert abs(py_b - ImuBoard.PATH_NS / 1000) <= 150     # the 2500 Hz filter: 64 us
+    assert abs((fw_b - 250) - py_b) <= 150 and abs((fw - 250) - py) <= 150
+    assert 5000 <= fw <= 6300
+    assert old_b == 0 and 2000 <= old <= 2600
 
 
 @pytest.mark.firmware
 @pytest.mark.slow
 @needs_firmware
 def test_the_eight_through_the_flight_core_on_the_firmware_beside_the_python_boards():
-    """One lap in lockstep (holofc demo --lockstep [--boards firmware]): the firmware tracks
-    worse than the python boards, by its longer IMU path: given that delay (measured open
-    loop) the python boards come within 1.5x of it."""
-    d = imu_path_delay_us("firmware") - imu_path_delay_us("python")
+    """One lap in lockstep (holofc demo --lockstep [--boards firmware]), issue 20: the
+    firmware in the loop tracks within 1.3x of the python boards modelling its IMU path
+    (truth mean |e_P|; measured 2.80 vs 2.92 mm); the python boards with the instant path
+    of before track better than both (1.56 mm)."""
     fw = lockstep_flight("eight", None, "firmware")
     py = lockstep_flight("eight", None, "python")
-    delayed = lockstep_flight("eight", None, "python", imu_delay_us=d)
-    for r in (fw, py, delayed):
-        print(r["boards"], r["imu_delay_us"], r["outcome"], r["position_error_m"],
+    instant = lockstep_flight("eight", None, "python", imu_path="instant")
+    for r in (fw, py, instant):
+        print(r["boards"], r["imu_path"], r["outcome"], r["position_error_m"],
               r["orientation_error_rad"], r["realtime_factor_cpu"])
         assert r["outcome"] == "completed" and r["failsafe_events"] == 0
         il, ul = r["host_imu_link"], r["host_uc_link"]
         assert il["crc_errors"] == il["lost"] == ul["rx_crc_errors"] == ul["rx_lost"] == 0
         assert ul["board_timeouts"] == ul["board_i2c_errors"] == 0
     assert fw["board"]["imu_board"] == {"i2c_errors": 0, "adc_overruns": 0, "reset_cause": 1}
-    for key in ("position_error_m", "orientation_error_rad"):
-        worst = max(v for v in fw[key].values())
-        assert worst > max(v for v in py[key].values())
-        assert worst <= 1.5 * max(v for v in delayed[key].values())
-    assert fw["position_error_m"]["mean"] <= 1.5 * delayed["position_error_m"]["mean"]
+    m_fw, m_py = fw["position_error_m"]["mean"], py["position_error_m"]["mean"]
+    assert m_fw <= 1.3 * m_py and m_py <= 1.3 * m_fw
+    assert instant["position_error_m"]["mean"] < min(m_fw, m_py)
 
 
 @pytest.mark.firmware

@@ -69,13 +69,22 @@ void hal_i2c_init(void);
 hal_i2c_result_t hal_i2c_write(uint8_t addr7, const uint8_t *buf, uint8_t n);
 hal_i2c_result_t hal_i2c_read(uint8_t addr7, uint8_t *buf, uint8_t n);
 
-/* ---- ADC: free-running interrupt-driven sweeps over HAL_ADC_CHANNELS, summed ---- */
-#define HAL_ADC_MAX_SWEEPS 64u /* 64 * 1023 fits the u16 sums; ~37 ms of sweeps */
+/* ---- ADC: free-running interrupt-driven sweeps over HAL_ADC_CHANNELS ---- */
+#define HAL_ADC_MAX_SWEEPS 64u /* sweeps counted between two takes: more is an overrun (~37 ms) */
+/*
+ * The take's codes are the mean of the latest HAL_ADC_WINDOW_SWEEPS complete sweeps
+ * (0.58 ms each), not of all the sweeps since the previous take: the 4 ms mean cost
+ * the IMU frame 2 ms of age (issue 20). Measured in simavr (lockstep eight, truth mean
+ * |e_P|): the 4 ms mean 4.10 mm, the latest two sweeps 2.93 mm, the latest one 2.79 mm
+ * (the gyros' 40 Hz output filter is their anti-aliasing).
+ */
+#define HAL_ADC_WINDOW_SWEEPS 1u
 void hal_adc_init(void);       /* AVCC reference, ADC clock 156 kHz, starts sweeping */
 /*
- * Mean (rounded) of each channel over the sweeps completed since the previous
- * take; returns their number: 0 = none (codes untouched), HAL_ADC_MAX_SWEEPS =
- * the sums filled up and later sweeps were not counted.
+ * Mean (rounded) of each channel over the latest HAL_ADC_WINDOW_SWEEPS complete sweeps
+ * (fewer right after boot); returns the number of sweeps completed since the previous
+ * take: 0 = none (codes untouched), HAL_ADC_MAX_SWEEPS = that many or more (the loop
+ * was late).
  */
 uint8_t hal_adc_take(uint16_t codes[HAL_ADC_CHANNELS]);
 

@@ -22,7 +22,7 @@
 #define IMU_SERVOS 4u
 #define IMU_GYROS 3u
 #define IMU_ADC_CHANNELS (IMU_SERVOS + IMU_GYROS) /* ADC0..3 pots, ADC4..6 gyro X Y Z */
-#define IMU_ADC_MAX_SWEEPS 64u    /* = HAL_ADC_MAX_SWEEPS: a full accumulator is an overrun */
+#define IMU_ADC_MAX_SWEEPS 64u    /* = HAL_ADC_MAX_SWEEPS: that many sweeps untaken is an overrun */
 #define IMU_TX_MAX (2u * PROTO_MAX_FRAME) /* IMU_DATA + IMU_STATUS in one tick */
 
 /*

@@ -293,6 +293,14 @@ class ImuBoard:
     FW_VERSION = 1
     PERIOD_MS = 4
     STATUS_PERIOD_MS = 100
+    # The real board's IMU path, sample to the last byte of IMU_DATA at the host (issue
+    # 20): the latest ADC sweep's age (0.58 ms sweeps, the gyros last), the take and the
+    # frame's build, 21 bytes at 250000 baud (0.84 ms). Measured in simavr:
+    # fw_flight.imu_path_delay_us("firmware", gyro_bandwidth_hz=2500) = 1900 us, less the
+    # co-simulation's 0.5 ms input hold (250 us on average), which a board does not have.
+    # The python boards' frames leave this late (lockstep: LockstepConfig.imu_path).
+    WIRE_NS = 21 * 40_000                 # IMU_DATA on the line
+    PATH_NS = 1_650_000                   # sample -> last byte at the host, the wire in it
 
     def __init__(self, reset_cause: int = RESET_PORF, now_ms: int = 0):
         lib = _lib()

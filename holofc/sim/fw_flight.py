@@ -278,7 +278,7 @@ def demo_params() -> Params:
 
 def lockstep_flight(scenario: str = "eight", duration_s: float | None = None,
                     boards: str = "firmware", *, seed: int = 0, imu_delay_us: int = 0,
-                    params: Params | None = None) -> dict:
+                    params: Params | None = None, imu_path: str = "real") -> dict:
     """One `holofc demo --lockstep` flight (ground script, FlightCore, the demo's gains) on
     the boards given; imu_delay_us is added to the IMU path's latency (python boards: the
     firmware's own IMU path delay, measured by imu_path_delay_us). Its figures: tracking
@@ -291,14 +291,15 @@ def lockstep_flight(scenario: str = "eight", duration_s: float | None = None,
     if imu_delay_us:
         tr = dataclasses.replace(tr, imu_ns=tr.imu_ns + int(imu_delay_us) * 1000)
     cfg = LockstepConfig(scenario=scenario, duration_s=duration_s, seed=seed, transport=tr,
-                         boards=boards)
+                         boards=boards, imu_path=imu_path)
     wall0, cpu0 = time.perf_counter(), time.process_time()
     res = run_lockstep(cfg, params or demo_params())
     wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
     c = res.counters
     w = c["world"]
     row = {
-        "boards": boards, "imu_delay_us": imu_delay_us, "scenario": scenario, "seed": seed,
+        "boards": boards, "imu_delay_us": imu_delay_us, "imu_path": imu_path,
+        "scenario": scenario, "seed": seed,
         "outcome": res.outcome, "reason": res.reason,
         "position_error_m": res.truth["position_error_m"],
         "orientation_error_rad": res.truth["orientation_error_rad"],
@@ -324,12 +325,14 @@ def lockstep_flight(scenario: str = "eight", duration_s: float | None = None,
 
 
 def imu_path_delay_us(boards: str, *, f_hz: float = 2.0, gyro_bandwidth_hz: float | None = None,
-                      seconds: float = 3.0) -> int:
+                      seconds: float = 3.0, imu_path: str = "real") -> int:
     """How late a body rate reaches the host over the IMU link, open loop: the plant on
     rails turning about x at A sin(2 pi f t), each IMU_DATA decoded when its last byte
     arrives (the firmware: dated by simavr; python: at its 2 ms step), the delay that fits
     the decoded gyro codes best (25 us grid). gyro_bandwidth_hz: the gyro model's output
-    filter (default 40 Hz; 2500 Hz takes it out and leaves the boards' own path)."""
+    filter (default 40 Hz; 2500 Hz takes it out and leaves the boards' own path);
+    imu_path: the world's (EmulatedWorld.imu_path; the python boards' frames leave
+    world.imu_path_ns after their step)."""
     from holofc.protocol.messages import ImuData as _ImuData
     from holofc.sim.fw_world import make_world
 
@@ -345,7 +348,7 @@ def imu_path_delay_us(boards: str, *, f_hz: float = 2.0, gyro_bandwidth_hz: floa
             np.zeros(4)
 
     world = make_world(boards, params, sensor_noise=False, ground_z_m=None,
-                       start_p_W=(0.0, 0.0, 1.0))
+                       start_p_W=(0.0, 0.0, 1.0), imu_path=imu_path)
     world.rails = rails
     dec = FrameDecoder()
     got: list[tuple[float, float]] = []
@@ -353,9 +356,9 @@ def imu_path_delay_us(boards: str, *, f_hz: float = 2.0, gyro_bandwidth_hz: floa
     for j in range(int(seconds / 0.002)):
         if timed:
             chunks, _ = world.sense_timed(j)
-        else:
+        else:   # the python boards' frames leave their own path late (EmulatedWorld)
             data, _ = world.sense(j)
-            chunks = [(j * 2_000_000, data)] if data else []
+            chunks = [(j * 2_000_000 + world.imu_path_ns, data)] if data else []
         for t_ns, data in chunks:
             for f in dec.feed(data):
                 if isinstance(f.msg, _ImuData):
@@ -379,6 +382,8 @@ def compare_table(rows: list[dict]) -> str:
                           r["host_imu_link"], r["host_uc_link"])
         name = r["boards"] + (f" + {r['imu_delay_us'] / 1000:g} ms IMU delay"
                               if r["imu_delay_us"] else "")
+        if r.get("imu_path", "real") != "real":
+            name += f" (IMU path {r['imu_path']})"
         mm = (f"{pe['mean'] * 1e3:.2f} / {pe['max'] * 1e3:.2f}" if pe["mean"] is not None
               else "-")
         lines.append(
@@ -406,20 +411,21 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--imu-delay-us", type=int, default=0, metavar="US",
                    help="--lockstep, python boards: add US to the IMU path's latency")
     p.add_argument("--compare", action="store_true",
-                   help="--lockstep: the firmware, the python boards, and the python boards "
-                   "with the firmware's IMU path delay (measured open loop first): a table")
+                   help="--lockstep: the python boards (IMU path instant, as before issue 20, "
+                   "and real), and the firmware, with the IMU path delays measured open loop "
+                   "first: a table")
+    p.add_argument("--imu-path", default="real", choices=("real", "instant"),
+                   help="--lockstep, python boards: the IMU board's path (default real)")
     args = p.parse_args(argv)
     if args.compare:
-        d_model = imu_path_delay_us("firmware") - imu_path_delay_us("python")
-        d_boards = (imu_path_delay_us("firmware", gyro_bandwidth_hz=2500.0)
-                    - imu_path_delay_us("python", gyro_bandwidth_hz=2500.0))
-        print(json.dumps({"imu_path_delay_extra_us": {"with_gyro_model": d_model,
-                                                       "boards_only": d_boards}}), flush=True)
+        delays = {b: {"with_gyro_model": imu_path_delay_us(b),
+                      "boards_only": imu_path_delay_us(b, gyro_bandwidth_hz=2500.0)}
+                  for b in ("python", "firmware")}
+        print(json.dumps({"imu_path_delay_us": delays}), flush=True)
         rows = []
-        for boards, d in (("python", 0), ("python", d_boards), ("python", d_model),
-                          ("firmware", 0)):
+        for boards, path in (("python", "instant"), ("python", "real"), ("firmware", "real")):
             rows.append(lockstep_flight(args.scenario, args.duration, boards, seed=args.seed,
-                                        imu_delay_us=d))
+                                        imu_path=path))
             print(json.dumps(rows[-1]), flush=True)
         print(compare_table(rows))
         return 0 if all(r["outcome"] == "completed" for r in rows) else 1
@@ -427,7 +433,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.boards not in ("python", "firmware"):
             p.error("--lockstep: --boards python or firmware")
         r = lockstep_flight(args.scenario, args.duration, args.boards, seed=args.seed,
-                            imu_delay_us=args.imu_delay_us)
+                            imu_delay_us=args.imu_delay_us, imu_path=args.imu_path)
         print(json.dumps(r, indent=1))
         return 0 if r["outcome"] == "completed" else 1
     if args.boards == "python":

@@ -253,6 +253,9 @@ class FirmwareWorld(EmulatedWorld):
                              "compiled into the ELF")
         super().__init__(params, uc_phase_ms=uc_phase_ms, uc_cmd_timeout_ms=uc_cmd_timeout_ms,
                          **world_kw)
+        # the ELFs time their own IMU path (ADC, build, UART): nothing to add on the link;
+        # the gyro filter keeps imu_path's hold ("real": linear, the analog lag)
+        self.imu_path_ns = 0
         # the ADC sweeps all the time: the sensors follow the plant every sensor period
         # (the gyro model's filter and bias walk per call)
         self.sensor_period_ns = sensor_period_ns

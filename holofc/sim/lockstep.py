@@ -50,7 +50,8 @@ from holofc.protocol import mocap
 from holofc.protocol.messages import UcState
 from holofc.sim.emu_faults import FaultPlan
 from holofc.sim.fw_world import BOARDS, make_world
-from holofc.sim.world import STEP_NS, EmulatedWorld
+from holofc.sim.emu_boards import ImuBoard
+from holofc.sim.world import IMU_PATHS, STEP_NS, EmulatedWorld
 
 __all__ = ["Transport", "CoreFaults", "LockstepConfig", "LockstepResult", "run_lockstep",
            "GroundScript", "OUTCOMES", "lockstep_daemon_config"]
@@ -157,12 +158,18 @@ class LockstepConfig:
     # behind the links: "python" (EmulatedWorld, the boards' C logic, bytes at each 2 ms
     # step) or "firmware" (FirmwareWorld: both ELFs in simavr, each chunk at its time)
     boards: str = "python"
+    # the IMU board's path (EmulatedWorld.imu_path): "real" (the firmware's: the python
+    # boards' frames reach the link ImuBoard.PATH_NS after their sample, the gyro filter's
+    # analog lag) or "instant" (the frame at the sample: the paper's loop, before issue 20)
+    imu_path: str = "real"
 
     def __post_init__(self) -> None:
         from holofc.control.mission import MISSION_SCENARIOS
 
         if self.boards not in BOARDS:
             raise ValueError(f"boards {self.boards!r}: one of {', '.join(BOARDS)}")
+        if self.imu_path not in IMU_PATHS:
+            raise ValueError(f"imu_path {self.imu_path!r}: one of {', '.join(IMU_PATHS)}")
         if self.boards == "firmware" and self.transport.uart:
             raise ValueError("transport.uart with boards='firmware': simavr times the bytes "
                              "on the wire itself (the path would add them a second time)")
@@ -183,7 +190,8 @@ class LockstepConfig:
                 "daemon": dict(self.daemon), "sensor_noise": self.sensor_noise,
                 "realism": _realism_name(self.realism),
                 # (the Python boards' flight logs stay as they were, byte for byte)
-                **({"boards": self.boards} if self.boards != "python" else {})}
+                **({"boards": self.boards} if self.boards != "python" else {}),
+                **({"imu_path": self.imu_path} if self.imu_path != "real" else {})}
 
 
 def _realism_name(r) -> str | None:
@@ -448,7 +456,8 @@ def run_lockstep(cfg: LockstepConfig, params: Params | None = None, *,
     # the emulated board's command timeout is the one the daemon is told the board has
     world = make_world(cfg.boards, params, seed=cfg.seed, faults=cfg.faults,
                        sensor_noise=cfg.sensor_noise, realism=cfg.realism,
-                       uc_cmd_timeout_ms=round(dcfg.failsafe.uc_board_timeout_s * 1000))
+                       uc_cmd_timeout_ms=round(dcfg.failsafe.uc_board_timeout_s * 1000),
+                       imu_path=cfg.imu_path)
     # a timed world (the firmware) dates each chunk of bytes; EmulatedWorld's come out
     # at the step's instant
     timed = hasattr(world, "sense_timed")
@@ -458,7 +467,12 @@ def run_lockstep(cfg: LockstepConfig, params: Params | None = None, *,
     period = core.period_ns
     phase = (cfg.core_phase_ns if cfg.core_phase_ns is not None
              else int(rng.integers(0, period)))
-    imu_p = _Path(tr.imu_ns, tr.imu_jitter_ns, tr.uart, rng)
+    # the python boards' own IMU path (ImuBoard.PATH_NS, the wire in it unless the
+    # transport's uart adds the bytes' time itself); the firmware times its own
+    board_ns = 0 if timed else world.imu_path_ns
+    if board_ns and tr.uart:
+        board_ns -= ImuBoard.WIRE_NS
+    imu_p = _Path(tr.imu_ns + board_ns, tr.imu_jitter_ns, tr.uart, rng)
     ucd_p = _Path(tr.uc_ns, tr.uc_jitter_ns, tr.uart, rng)    # host -> uC board
     ucu_p = _Path(tr.uc_ns, tr.uc_jitter_ns, tr.uart, rng)    # uC board -> host
     rm = world.realism.mocap  # the mocap system's own latency and jitter (realism)

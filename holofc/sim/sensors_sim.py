@@ -65,6 +65,14 @@ class SensorSuite:
         self._Sensors = None if native_sel.native is None else native_sel.native.Sensors
         self._kernel = None
         self._plant = None   # the plant the kernel was built for
+        # "step": the gyro's output filter sees the true rate held over each sample period
+        # (GyroModel's exact ZOH discretization); "linear": the rate linear between two
+        # samples, the analog filter's lag (1 / (2 pi B) = 3.98 ms at 40 Hz) at any sample
+        # rate. At the IMU board's 4 ms "step" lags 2.30 ms, 1.7 ms less than the chip
+        # (measured, fw_flight.imu_path_delay_us); the worlds set "linear" (issue 20).
+        self.gyro_hold = "step"
+        self._om_prev = None
+        self._foh = (None, 0.0)   # (dt, k) of the pre-adjustment below
 
     def __getstate__(self) -> dict:
         st = self.__dict__.copy()
@@ -105,10 +113,35 @@ class SensorSuite:
         self._kernel = self._build_kernel()
         return True
 
+    def _gyro_linear(self, plant) -> None:
+        """gyro_hold "linear": move the filter's state so that the ZOH update that follows
+        (y = a y + (1 - a) x_k, GyroModel and its compiled twin alike) gives the exact
+        first-order response to a rate linear from x_{k-1} to x_k:
+        y_k = a y_{k-1} + (1 - a) x_k - c (x_k - x_{k-1}), c = (tau / dt)(1 - a) - a;
+        i.e. y_{k-1} -= (c / a) (x_k - x_{k-1}). Three floats per IMU frame."""
+        g = self.gyro
+        om = plant.omega_B
+        if g.bandwidth_hz is None or not g._started or self._om_prev is None:
+            self._om_prev = np.array(om, dtype=float)
+            return
+        dt = self.imu_dt_s
+        if self._foh[0] != dt:
+            tau = 1.0 / (2.0 * math.pi * g.bandwidth_hz)
+            a = math.exp(-dt / tau)
+            self._foh = (dt, ((tau / dt) * (1.0 - a) - a) / a)
+        k = self._foh[1]
+        prev = self._om_prev
+        for i in range(3):
+            x = float(om[i])
+            g._y[i] -= k * (x - prev[i])
+            prev[i] = x
+
     def imu_codes(self, plant):
         """IMU_DATA codes as the IMU board would send them (noise, then its ADCs and the
         BL-Ctrls' 8-bit readings): tilt 10 bit, spin 8 bit, gyro 10 bit; three sequences
         of ints (tuples compiled, lists from imu_codes_reference)."""
+        if self.gyro_hold == "linear":
+            self._gyro_linear(plant)
         if self._compiled(plant):
             g, nrm = self.gyro, self.normals
             first = not g._started
@@ -121,7 +154,8 @@ class SensorSuite:
         return self.imu_codes_reference(plant)
 
     def imu_codes_reference(self, plant) -> tuple[list[int], list[int], list[int]]:
-        """imu_codes' definition (numpy models, scales' quantization)."""
+        """imu_codes' definition (numpy models, scales' quantization; imu_codes moves the
+        gyro filter's state first when gyro_hold is "linear")."""
         a = self.pot.measure(plant.alpha).tolist()
         w = (np.abs(plant.wbar) + self.spin.sample()).tolist()
         g = self.gyro.measure(plant.omega_B, self.imu_dt_s).tolist()
@@ -138,6 +172,8 @@ class SensorSuite:
     def imu(self, plant) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(alpha_rad, |wbar| rad/s, omega_B rad/s) as decoded from an IMU_DATA frame."""
         if not self.quantization:
+            if self.gyro_hold == "linear":
+                self._gyro_linear(plant)
             a = self.pot.measure(plant.alpha)
             w = np.abs(plant.wbar) + self.spin.sample()
             g = self.gyro.measure(plant.omega_B, self.imu_dt_s)

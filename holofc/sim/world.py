@@ -55,13 +55,25 @@ IMU_WDT_MS = 30       # firmware: WDTO_30MS, a hung main loop is reset after 30 
 IMU_BOOT_MS = 1       # fuses: 16K CK + 14 CK start-up, ~1 ms (firmware/README.md, "Flashing")
 
 
+#: EmulatedWorld's IMU path models (its imu_path)
+IMU_PATHS = ("real", "instant")
+
+
 class EmulatedWorld:
     def __init__(self, params: Params, *, seed: int = 0, start_p_W=(0.0, 0.0, 0.0),
                  ground_z_m: float | None = 0.0, sensor_noise: bool = True,
                  faults: FaultPlan | None = None, uc_phase_ms: int = 0,
                  uc_cmd_timeout_ms: int = UcBoard.CMD_TIMEOUT_MS, servo=None,
-                 delay_s: float | None = None, realism=None):
+                 delay_s: float | None = None, realism=None, imu_path: str = "real"):
+        if imu_path not in IMU_PATHS:
+            raise ValueError(f"imu_path {imu_path!r}: one of {', '.join(IMU_PATHS)}")
         self.params = params
+        # "real": the IMU board's path as the firmware has it (issue 20): the gyro filter's
+        # analog lag, and the frames leave ImuBoard.PATH_NS after their sample (the
+        # lockstep adds imu_path_ns to the IMU link); "instant": the frame out at the
+        # sample and the gyro filter at 4 ms steps (the paper's loop, the old emulator)
+        self.imu_path = imu_path
+        self.imu_path_ns = ImuBoard.PATH_NS if imu_path == "real" else 0
         # the compiled mocap encoder (a builtin function copies and pickles by name)
         self._encode_c = None if native_sel.native is None else native_sel.native.mocap_encode
         self.dt_s = STEP_NS / 1e9
@@ -147,6 +159,8 @@ class EmulatedWorld:
             tp, np.random.default_rng(self._seed), noise=noise,
             pot_offset_sigma_rad=r.servo.pot_offset_sigma_rad if noise else 0.0,
             gyro_bias_initial_sigma_rad_s=r.gyro.bias_initial_sigma_rad_s if noise else 0.0)
+        if self.imu_path == "real":
+            self.sensors.gyro_hold = "linear"
         delay_s = (ta.servo_delay_s if self._delay_arg is None
                    else self._delay_arg * r.servo.delay_scale)
         self.delay = DelayLine(4, delay_s, capacity=int(delay_s / self.dt_s) + 64,

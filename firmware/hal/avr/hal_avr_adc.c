@@ -6,17 +6,21 @@
 
 /*
  * ADC clock 20 MHz / 128 = 156 kHz (inside the 50..200 kHz of full 10-bit
- * accuracy); 13 ADC clocks per conversion = 83 us, a 7-channel sweep 582 us:
- * about 6.9 sweeps per 4 ms period, averaged. The average is a 4 ms boxcar
- * in front of the 250 Hz sampling (anti-aliasing for the gyros, at 2 ms of
- * mean delay).
+ * accuracy); 13 ADC clocks per conversion = 83 us, a 7-channel sweep 582 us
+ * (the gyros ADC4..6 last). A take returns the mean of the latest
+ * HAL_ADC_WINDOW_SWEEPS complete sweeps: the 4 ms boxcar over all the sweeps of a
+ * period it replaces was 2 ms of mean age in front of the frame (issue 20; the
+ * gyros' own 40 Hz filter is the anti-aliasing).
  */
 #define ADMUX_REF ((uint8_t)(1u << REFS0)) /* AVCC (5 V) with a capacitor at AREF */
-typedef char sums_fit_u16[HAL_ADC_MAX_SWEEPS * 1023UL + HAL_ADC_MAX_SWEEPS / 2u <= 0xFFFFu ? 1 : -1];
+typedef char window_fits[HAL_ADC_WINDOW_SWEEPS >= 1u && HAL_ADC_WINDOW_SWEEPS <= 8u ? 1 : -1];
 
 static uint16_t sweep[HAL_ADC_CHANNELS];           /* the sweep in progress (ISR only) */
-static volatile uint16_t sums[HAL_ADC_CHANNELS];  /* completed sweeps since the last take */
-static volatile uint8_t sweeps;
+/* the latest complete sweeps, a ring written by the ISR; `head` is the next slot */
+static volatile uint16_t recent[HAL_ADC_WINDOW_SWEEPS][HAL_ADC_CHANNELS];
+static volatile uint8_t head;
+static volatile uint8_t filled;                    /* slots holding a sweep */
+static volatile uint8_t sweeps;                    /* completed since the last take */
 static uint8_t channel;
 
 ISR(ADC_vect)
@@ -24,12 +28,17 @@ ISR(ADC_vect)
     sweep[channel] = ADC;
     if (++channel == HAL_ADC_CHANNELS) {
         channel = 0;
-        /* Only whole sweeps reach the sums: a take between two channels of
+        /* Only whole sweeps reach the ring: a take between two channels of
          * one sweep must not see half of it. */
+        uint8_t h = head;
+        for (uint8_t i = 0; i < HAL_ADC_CHANNELS; ++i) {
+            recent[h][i] = sweep[i];
+        }
+        head = (uint8_t)(h + 1u == HAL_ADC_WINDOW_SWEEPS ? 0u : h + 1u);
+        if (filled < HAL_ADC_WINDOW_SWEEPS) {
+            filled++;
+        }
         if (sweeps < HAL_ADC_MAX_SWEEPS) {
-            for (uint8_t i = 0; i < HAL_ADC_CHANNELS; ++i) {
-                sums[i] = (uint16_t)(sums[i] + sweep[i]);
-            }
             sweeps++;
         }
     }
@@ -49,22 +58,32 @@ void hal_adc_init(void)
 uint8_t hal_adc_take(uint16_t codes[HAL_ADC_CHANNELS])
 {
     uint16_t s[HAL_ADC_CHANNELS];
-    uint8_t n;
+    uint8_t n, m;
     cli();
     n = sweeps;
+    m = filled;
     for (uint8_t i = 0; i < HAL_ADC_CHANNELS; ++i) {
-        s[i] = sums[i];
-        sums[i] = 0;
+        uint16_t acc = 0; /* <= 8 * 1023: 16 bits */
+        for (uint8_t k = 0; k < m; ++k) {
+            acc = (uint16_t)(acc + recent[k][i]);
+        }
+        s[i] = acc;
     }
     sweeps = 0;
     sei();
-    if (n == 0) {
+    if (n == 0 || m == 0) {
         return 0;
     }
-    /* 16-bit: the sums stay below 64 * 1023 + 32; a 32-bit division per channel took
-     * ~650 cycles, 0.23 ms of the IMU frame's latency for the seven */
+    /* one or two sweeps: a copy or a shift, not a 16-bit division per channel (~200
+     * cycles each, in front of every frame) */
     for (uint8_t i = 0; i < HAL_ADC_CHANNELS; ++i) {
-        codes[i] = (uint16_t)((uint16_t)(s[i] + n / 2u) / n);
+        if (m == 1u) {
+            codes[i] = s[i];
+        } else if (m == 2u) {
+            codes[i] = (uint16_t)((uint16_t)(s[i] + 1u) >> 1);
+        } else {
+            codes[i] = (uint16_t)((uint16_t)(s[i] + m / 2u) / m);
+        }
     }
     return n;
 }
