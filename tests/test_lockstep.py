@@ -89,7 +89,8 @@ def test_one_pose_off_the_grid_cannot_poison_the_estimate(params):
             core_faults=CoreFaults(mocap=(("glitch_off_grid", T_AIR, 0.04, 1e-4),)))
     assert r.outcome == "completed", r.reason
     assert r.counters["estimator"]["rejected_early"] == 1
-    assert r.truth["attitude_error_max_rad"] < 0.1
+    # the real IMU path (issue 20): 0.117 rad measured; 0.1 held on the instant path
+    assert r.truth["attitude_error_max_rad"] < 0.15
 
 
 def test_one_pose_stamped_an_hour_ahead_changes_nothing(params):

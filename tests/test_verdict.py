@@ -34,7 +34,7 @@ def test_a_growing_oscillation_is_unstable_a_decaying_one_stable():
 
 
 def test_a_limit_cycle_and_an_unending_saturation_fail():
-    v = judge(*_traces(lambda t: 0.1 + 0.0 * t))              # 0.1 rad, never decays
+    v = judge(*_traces(lambda t: 0.15 + 0.0 * t))             # 0.15 rad, never decays
     assert v["verdict"] == "oscillating", v
     v = judge(*_traces(lambda t: 0.01 + 0.0 * t, sat=lambda t: (t > 2.5).astype(float)))
     assert v["verdict"] == "saturated" and v["sat_fraction_late"] == 1.0, v
@@ -50,20 +50,22 @@ def _eight(k_servo, duration_s):
                              seed=1, realism=r, record_every=5))
 
 
-def test_a_slow_divergence_is_not_stable_in_a_short_run():
-    """Servo 0.6x on `flight`: closed_loop's criteria hold for 3 s (|e_R| > 0.5 rad only at
-    3.39 s, measured), the verdict sees it grow; the nominal vehicle stays stable."""
-    bad = _eight(0.6, 3.0)
+@pytest.mark.parametrize("k_servo, duration_s", [(0.6, 2.0), (0.7, 3.0)])
+def test_a_slow_divergence_is_not_stable_in_a_short_run(k_servo, duration_s):
+    """The servo 0.6x / 0.7x on `flight`: closed_loop's criteria hold for 2 / 3 s (0.7x:
+    saturated for 1 s only at 9.85 s, measured), the verdict sees the saturation that
+    does not end (64 % / 49 % of the last quarter); the nominal vehicle stays stable."""
+    bad = _eight(k_servo, duration_s)
     assert bad.summary["stable"]                       # the old verdict: `stable`
     v = judge_sim(bad)
     assert v["verdict"] in ("unstable", "oscillating", "saturated"), v
-    good = judge_sim(_eight(1.0, 3.0))
+    good = judge_sim(_eight(1.0, duration_s))
     assert good["verdict"] == "stable", good
 
 
 def test_the_sweep_reports_the_honest_verdict():
     spec = SweepSpec(scenario="eight", runs=1, seed=1, duration_s=3.0, base="flight",
-                     vary=(parse_dist("servo.bandwidth_scale=choice:0.6"),))
+                     vary=(parse_dist("servo.bandwidth_scale=choice:0.7"),))
     r = run_one(spec, 0)
     assert not r["stable"] and r["verdict"] != "stable" and not r["lost_control"], r
     assert r["unstable_reason"]
@@ -125,16 +127,17 @@ def test_campaign_vehicles_are_drawn_per_flight_reproducibly():
 
 
 def test_a_campaign_flight_that_completes_saturated_is_a_defect():
-    """Campaign seed 11, flight 3 (a hover) on `flight` with the servo 0.8x: the mission
-    completes, but 43 % of the last quarter is saturated (measured): a defect."""
+    """Campaign seed 11, flight 3 (a hover) on `flight` with the servo 0.85x: the mission
+    completes, but 57 % of the last quarter is saturated (measured): a defect. (Flight 1,
+    an eight, on the same vehicle: saturated too, and control lost in its landing.)"""
     from holofc.sim.campaign import fly
 
-    vary = (parse_dist("servo.bandwidth_scale=choice:0.8"),)
+    vary = (parse_dist("servo.bandwidth_scale=choice:0.85"),)
     r = fly(11, 3, realism="flight", vary=vary)
     assert r["outcome"] == "completed" and r["verdict"] != "stable" and r["defect"], r
-    assert r["vehicle"] == {"servo.bandwidth_scale": 0.8}
+    assert r["vehicle"] == {"servo.bandwidth_scale": 0.85}
     assert r["reproduce"] == ("holofc campaign --seed 11 --only 3 --realism flight --vary "
-                              "servo.bandwidth_scale=choice:0.8 --keep DIR")
+                              "servo.bandwidth_scale=choice:0.85 --keep DIR")
     nominal = fly(11, 3)
     assert nominal["verdict"] == "stable" and not nominal["defect"], nominal
 

@@ -39,7 +39,9 @@ GROWTH_RATIO = 2.0          # late envelope / early envelope
 E_R_FLOOR_RAD = 0.08        # nominal eights on `flight`: max |e_R| 0.05-0.11 rad, 20 s
 E_P_FLOOR_M = 0.04          # nominal: max |e_P| 2-3.5 cm
 OSC_WINDOW_S = 0.5
-OSC_AMPLITUDE_RAD = 0.06
+# nominal: 0.02-0.035 rad on closed_loop's eights, up to 0.065 rad in the lockstep
+# campaign's flights on the real IMU path (the demo's gains); 0.1 rad = 5.7 degrees
+OSC_AMPLITUDE_RAD = 0.1
 SAT_FRACTION = 0.3          # nominal: 0-2 % of the samples of a second; servo 0.74x: 43 %
 MIN_SPAN_S = 0.4            # shorter judged spans: closed_loop's criteria only
 
