@@ -544,15 +544,18 @@ def write_map(res: MapResult, out_dir: str | Path) -> dict:
         im = ax.pcolormesh(_edges(v1), _edges(v2), e, cmap="viridis", norm=norm,
                            shading="flat")
         runs = {r["index"]: r for r in res.sweeps[c].runs}
+        ey = _edges(v2)
         for i, r in runs.items():
             x, y = v1[i % len(v1)], v2[i // len(v1)]
+            j = i // len(v1)
+            y_txt = y - 0.3 * (ey[j + 1] - ey[j])     # the number below the mark
             if r.get("lost_control"):
                 ax.plot(x, y, "x", color="red", ms=12, mew=2.5)
             elif not r["stable"]:
                 ax.plot(x, y, "o", mfc="none", mec="orange", ms=12, mew=2)
             emax = r["e_P_max_m"]
             if emax is not None and not r.get("lost_control"):
-                ax.text(x, y, f"{emax * 100:.1f}", ha="center", va="bottom", fontsize=7,
+                ax.text(x, y_txt, f"{emax * 100:.1f}", ha="center", va="center", fontsize=7,
                         color="white")
         nf = d["controllers"][c]["failed"]
         nl = d["controllers"][c]["lost_control"]
