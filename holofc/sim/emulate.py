@@ -251,6 +251,10 @@ class EmulatedBoards:
                                                   round(rm.jitter_s * 1e9))
         self._mocap_rng = np.random.default_rng([config.seed, 3])
         self._mocap_q: deque = deque()
+        # the python IMU board's own path (EmulatedWorld.imu_path_ns, issue 20): its frames
+        # go onto the pty at the first tick at or after that long past their sample (the
+        # next tick: 2 ms for the 1.65 ms path)
+        self._imu_q: deque = deque()
         self.tick_hz = TICK_HZ
         self.period_ns = round(1e9 / TICK_HZ)
         self.dt_s = self.period_ns / 1e9
@@ -446,7 +450,15 @@ class EmulatedBoards:
         mono_ns = self.start_ns + j * self.period_ns
         w = self.world
         imu_bytes, pose = w.sense(j)                 # 1. IMU board, 2. mocap
-        if imu_bytes and self.imu_port.write(imu_bytes):
+        if w.imu_path_ns:
+            if imu_bytes:
+                self._imu_q.append((mono_ns + w.imu_path_ns, imu_bytes, w.imu_frames_out))
+            iq = self._imu_q
+            while iq and iq[0][0] <= mono_ns:
+                _, data, n_out = iq.popleft()
+                if self.imu_port.write(data):
+                    self.imu_frames_written = n_out
+        elif imu_bytes and self.imu_port.write(imu_bytes):
             self.imu_frames_written = w.imu_frames_out
         if pose is not None:
             if self._mocap_lat_ns or self._mocap_jit_ns:
