@@ -9,8 +9,15 @@ import pytest
 from holofc.params import ParamError
 from holofc.sim.closed_loop import SimConfig, run_sim
 from holofc.sim.realism import load_realism
-from holofc.sim.sweep import (SweepSpec, controller_kwargs, parse_axis, parse_dist, run_map,
-                              run_one, write_map)
+from holofc.sim.sweep import (
+    SweepSpec,
+    controller_kwargs,
+    parse_axis,
+    parse_dist,
+    run_map,
+    run_one,
+    write_map,
+)
 from holofc.sim.verdict import judge, judge_sim
 
 

@@ -349,8 +349,8 @@ class _Trace:
     mission's scenario phase, for the verdict (preallocated: no per-tick allocation)."""
 
     def __init__(self, n_max: int):
-        from holofc.sim.lockstep import _truth_errors_py
         from holofc import native as native_sel
+        from holofc.sim.lockstep import _truth_errors_py
 
         nat = native_sel.native
         self._errors = _truth_errors_py if nat is None else nat.truth_errors
@@ -538,7 +538,6 @@ def _bar(k: int, n: int, t0: float) -> None:
 def cmd_campaign(args, params) -> int:
     from holofc.params import ParamError
     from holofc.sim.fw_build import INSTALL_HINT, missing
-
     from holofc.sim.sweep import parse_dist
 
     boards, realism = args.boards, args.realism

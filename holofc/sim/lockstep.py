@@ -48,9 +48,9 @@ from holofc.model.so3 import quat_to_R_rows
 from holofc.params import Params, params_to_toml
 from holofc.protocol import mocap
 from holofc.protocol.messages import UcState
+from holofc.sim.emu_boards import ImuBoard
 from holofc.sim.emu_faults import FaultPlan
 from holofc.sim.fw_world import BOARDS, make_world
-from holofc.sim.emu_boards import ImuBoard
 from holofc.sim.world import IMU_PATHS, STEP_NS, EmulatedWorld
 
 __all__ = ["Transport", "CoreFaults", "LockstepConfig", "LockstepResult", "run_lockstep",

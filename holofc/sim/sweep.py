@@ -303,7 +303,8 @@ class SweepResult:
     def per_seed(self) -> list[tuple]:
         """What must agree between engines: every run's seed, draws and results."""
         return [(r["seed"], tuple(sorted(r["values"].items())), r["stable"],
-                 r.get("verdict"), r["unstable_reason"], r["e_P_mean_m"], r["e_P_max_m"], r["e_R_max_rad"])
+                 r.get("verdict"), r["unstable_reason"], r["e_P_mean_m"], r["e_P_max_m"],
+                 r["e_R_max_rad"])
                 for r in self.runs]
 
     def worst(self, k: int) -> list[dict]:
