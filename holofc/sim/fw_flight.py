@@ -67,7 +67,7 @@ class FlightConfig:
     seed: int = 0
     noise: bool = True
     # logic boards only: their IMU frames reach the host this many ticks late (the
-    # firmware's IMU path takes 3.1 ms more: its 4 ms ADC mean, 0.84 ms on the wire)
+    # firmware's IMU path takes ~1.9 ms more: its latest ADC sweep, 0.84 ms on the wire)
     imu_delay_ticks: int = 0
 
     def __post_init__(self) -> None:
@@ -206,7 +206,7 @@ def fly(cfg: FlightConfig, params: Params | None = None) -> dict:
         t = k * dt
         traj.sample(t, ref)
         if cfg.boards == "firmware" or imu_s.due(t):
-            # the firmware's ADC sweeps all the time (its IMU_DATA is a 4 ms mean): its
+            # the firmware's ADC sweeps all the time (its IMU_DATA the latest sweep): its
             # inputs follow the plant every tick; the emulated board samples at 250 Hz
             boards.set_imu_codes(*sensors.imu_codes(plant))
         run_boards(t0_ns + k * dt_ns, host, t)

@@ -7,7 +7,7 @@ capture and fault plan, and wires the firmware in where the boards' logic was:
 - the plant follows the boards in sensor periods (0.5 ms): at each period's end the
   SensorSuite's codes of the plant go onto the IMU board's ADC inputs
   (potentiometers, gyros) and BL-Ctrl speed reads, held for the next period (the
-  firmware's ADC sweeps all the time and sends a 4 ms mean);
+  firmware's ADC sweeps all the time and sends its latest sweep);
 - the uC board's BL-Ctrl setpoints go into the plant's motor loop at the time each
   write was acknowledged on the bus (the plant steps in pieces between them);
 - the uC board's servo pulse widths, dated by the firmware's timer-register writes,
