@@ -155,7 +155,7 @@ def test_campaign_on_dask_gives_the_local_flights():
     from holofc.sim.campaign import run_campaign
 
     vary = (parse_dist("body.mass_scale=uniform:0.95:1.05"),)
-    a = run_campaign(2, seed=11, workers=2, vary=vary)
+    a = run_campaign(2, seed=11, workers=1, vary=vary)   # in this process
     b = run_campaign(2, seed=11, workers=2, vary=vary, engine="dask")
     key = lambda rep: [(r["index"], r["outcome"], r["verdict"], r["vehicle"],  # noqa: E731
                         r["attitude_error_max_rad"]) for r in rep["results"]]
