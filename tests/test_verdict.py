@@ -150,7 +150,10 @@ def test_a_campaign_flight_that_completes_saturated_is_a_defect():
 
 
 @pytest.mark.integration
+@pytest.mark.slow
 def test_campaign_on_dask_gives_the_local_flights():
+    """(slow: 20-30 s for the cluster; the default run's tests/test_sweep.py checks the
+    same engine, sweep.map_jobs, on dask)"""
     pytest.importorskip("dask.distributed")
     from holofc.sim.campaign import run_campaign
 
