@@ -107,7 +107,7 @@ def _link_options(timeout_s: float, json_help: str = "print the reply as one JSO
 def build_parser(run_only: bool = False) -> argparse.ArgumentParser:
     """Every verb and option of `holofc`, here and nowhere else (run_only: `holofc run`'s
     alone, for the daemon's process)."""
-    from holofc import __version__
+    from holofc.version import version_string
 
     ap = argparse.ArgumentParser(
         prog="holofc", formatter_class=_FMT,
@@ -116,7 +116,7 @@ def build_parser(run_only: bool = False) -> argparse.ArgumentParser:
         "emulated, and report\n  holofc sim hover --mode realistic\n  holofc run --config "
         "/etc/holofc/holofc.toml\n  holofc param list\n  holofc VERB -h                   "
         "every option of a verb, with an example")
-    ap.add_argument("--version", action="version", version=f"holofc {__version__}",
+    ap.add_argument("--version", action="version", version=f"holofc {version_string()}",
                     help="print the version and exit")
     ap.add_argument("--params", metavar="TOML",
                     help="parameter file (default: built-in); may also follow the verb")

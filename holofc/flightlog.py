@@ -306,10 +306,13 @@ class FlightLog:
                 "clock": clock}
         if wall_ns is not None:
             meta["started_wall_ns"] = str(wall_ns)
+        if self._scene is not None:   # what replay needs to derive the scene again
+            meta["scene_hz"] = repr(float(scene_hz))
+            meta["scene_arm_length_m"] = repr(float(self._scene.tf_arm_length_m))
         meta.update(metadata or {})
         self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_CLOEXEC, 0o644)
         self._pos = 0
-        head = MCAP_MAGIC + _record(Header(profile="", library="holofc.flightlog"))
+        head = MCAP_MAGIC + _record(Header(profile="ros2", library=_library()))
         # Schemas and channels outside chunks, first: a linear reader knows them at once.
         self._emit(self._write, head + b"".join(_record(r) for r in self._schemas)
                    + b"".join(_record(r) for r in self._channels))
@@ -617,6 +620,13 @@ class FlightLog:
         self.close()
 
 
+def _library() -> str:
+    """The Header's library: holofc's version and commit (holofc.version)."""
+    from holofc.version import version_string
+
+    return f"holofc.flightlog {version_string()}"
+
+
 def _arm_length(params_toml: str | None) -> float:
     """vehicle.arm_length_m of the flight's parameters (the metadata's params_toml), or
     the built-in default's."""
@@ -644,6 +654,7 @@ class _Scene:
         self.half = self.every // 2
         self.countdown = 1                       # the first row has its transforms
         self.tf = ros2.TFBuilder(arm_length_m, world=WORLD_FRAME)
+        self.tf_arm_length_m = arm_length_m
         ix = {k: [fl.col(c) for c in cols] for k, cols in SCENE_COLUMNS.items()}
         self.i_p, self.i_rpy, self.i_pd = ix["p"], ix["rpy"], ix["pd"]
         self.i_rpyd, self.i_alpha = ix["rpyd"], ix["alpha"]
@@ -782,3 +793,197 @@ def _columns_from_schema(data: bytes) -> list[str]:
             raise ValueError(f"schema field {name!r}: type {typ}, only float64 is read")
         names.append(name)
     return names
+
+
+# -- integrity: what `holofc replay` checks before it believes a log ----------------------
+@dataclass
+class Gap:
+    """Where a scan lost records: a damaged chunk (skipped) or the stream's end."""
+
+    offset: int                           # byte offset in the file
+    reason: str
+
+
+@dataclass
+class LogScan:
+    """Every record a scan could read, in file order (a Gap where some were lost), and
+    what it found of the file's integrity (scan_flightlog)."""
+
+    records: list = field(default_factory=list)
+    truncated: bool = False               # no valid footer: the writer never finished
+    damage: list = field(default_factory=list)   # one line per damaged part (empty: none)
+    counts: dict | None = None            # channel id -> messages, from the summary
+    chunks: int = 0                       # chunks read whole, CRC checked
+
+    @property
+    def damaged(self) -> bool:
+        return bool(self.damage)
+
+
+def _decompress(compression: str, data: bytes, size: int) -> bytes:
+    if compression == "":
+        return bytes(data)
+    if compression == "zstd":
+        import zstandard
+
+        return zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
+    if compression == "lz4":
+        import lz4.frame
+
+        return lz4.frame.decompress(data)
+    raise ValueError(f"chunk compression {compression!r}")
+
+
+def _read_summary(data: bytes, scan: LogScan) -> None:
+    """The footer, the summary CRC and the Statistics record's message counts."""
+    n = len(data)
+    flen = 1 + 8 + 20
+    if n < len(MCAP_MAGIC) * 2 + flen or data[-len(MCAP_MAGIC):] != MCAP_MAGIC:
+        scan.truncated = True
+        return
+    f0 = n - len(MCAP_MAGIC) - flen
+    op, ln, summary_start, summary_offset_start, crc = struct.unpack_from("<BQQQI", data, f0)
+    if op != Opcode.FOOTER or ln != 20:
+        scan.truncated = True
+        return
+    if not 0 < summary_start <= f0:
+        scan.damage.append(f"footer: summary start {summary_start} outside the file")
+        return
+    if crc and zlib.crc32(data[summary_start:f0 + 1 + 8 + 16]) != crc:
+        scan.damage.append("summary: CRC mismatch")
+        return
+    try:
+        for rec in _parse_records(data[summary_start:f0]):
+            if isinstance(rec, Statistics):
+                scan.counts = dict(rec.channel_message_counts)
+    except (McapError, struct.error, ValueError) as exc:
+        scan.damage.append(f"summary: unreadable: {exc}")
+
+
+def _io_bytes(b: bytes):
+    import io
+
+    return io.BytesIO(b)
+
+
+def _parse_records(buf: bytes) -> list:
+    """The records of buf (whole records, no magic), with mcap's record parser; raises
+    McapError / struct.error / ValueError on a malformed one."""
+    sr = StreamReader(_io_bytes(buf), skip_magic=True)
+    st = sr._stream
+    out = []
+    n = len(buf)
+    while st.count < n:
+        if n - st.count < 9:
+            raise ValueError("record header cut short")
+        op = st.read1()
+        ln = st.read8()
+        if st.count + ln > n:
+            raise ValueError(f"record of {ln} bytes runs past its container")
+        c = st.count
+        rec = sr._read_record(op, ln)
+        pad = ln - (st.count - c)
+        if pad < 0:
+            raise ValueError("record longer than its length")
+        if pad:
+            st.read(pad)
+        if rec is not None:
+            out.append(rec)
+    return out
+
+
+def scan_flightlog(path: str) -> LogScan:
+    """Read a flight log record by record, checking what can be checked: each chunk's
+    CRC (a damaged chunk is reported and skipped, the scan goes on after it), the
+    summary's CRC and counts, and whether the file was closed (its footer). Raises
+    OSError when the file cannot be read, ValueError when it is not an MCAP file."""
+    from mcap.records import Chunk, MessageIndex
+    from mcap.records import DataEnd as _DataEnd
+
+    with open(path, "rb") as f:
+        data = f.read()
+    if data[:len(MCAP_MAGIC)] != MCAP_MAGIC:
+        raise ValueError("not an MCAP file (no magic)")
+    scan = LogScan()
+    _read_summary(data, scan)
+    pos = len(MCAP_MAGIC)
+    end = len(data)
+    ended = False
+    while pos < end:
+        if end - pos < 9:
+            scan.records.append(Gap(pos, "record cut short"))
+            break
+        op, ln = struct.unpack_from("<BQ", data, pos)
+        if pos + 9 + ln > end:
+            scan.records.append(Gap(pos, "record cut short"))
+            if not scan.truncated:
+                scan.damage.append(f"offset {pos}: a record's length runs past the file's end")
+            break
+        body = data[pos:pos + 9 + ln]
+        try:
+            recs = _parse_records(body)
+        except (McapError, struct.error, ValueError, UnicodeDecodeError) as exc:
+            scan.damage.append(f"offset {pos}: unreadable record (opcode {op:#x}): {exc}")
+            scan.records.append(Gap(pos, "unreadable record"))
+            pos += 9 + ln
+            continue
+        for rec in recs:
+            if isinstance(rec, Chunk):
+                try:
+                    raw = _decompress(rec.compression, rec.data, rec.uncompressed_size)
+                    if len(raw) != rec.uncompressed_size:
+                        raise ValueError(f"{len(raw)} bytes, {rec.uncompressed_size} declared")
+                    if rec.uncompressed_crc and zlib.crc32(raw) != rec.uncompressed_crc:
+                        raise ValueError("CRC mismatch")
+                    inner = _parse_records(raw)
+                except Exception as exc:  # noqa: BLE001  any decoder's error is damage
+                    scan.damage.append(f"chunk at offset {pos}: {type(exc).__name__}: {exc}")
+                    scan.records.append(Gap(pos, "damaged chunk"))
+                    continue
+                scan.chunks += 1
+                scan.records.extend(inner)
+            elif isinstance(rec, MessageIndex):
+                continue
+            elif isinstance(rec, _DataEnd):
+                ended = True
+            else:
+                scan.records.append(rec)
+        pos += 9 + ln
+        if ended:
+            break
+    if not ended and not scan.truncated:
+        scan.damage.append("the data section ends without its DataEnd record")
+    if scan.truncated and (not scan.records or not isinstance(scan.records[-1], Gap)):
+        scan.records.append(Gap(pos, "file ends (never closed)"))
+    return scan
+
+
+class SceneCheck:
+    """The scene messages a flight log's rows give (the Python definition, _Scene), to
+    compare with the ones in the log: (topic, publish_time) -> message bytes."""
+
+    def __init__(self, columns: Sequence[str], metadata: dict[str, str]):
+        self.columns = list(columns)
+        self._index = {c: i for i, c in enumerate(self.columns)}
+        self.channel_ids = {TF_TOPIC: 1, POSE_TOPIC: 2, REFERENCE_POSE_TOPIC: 3}
+        self._topic = {v: k for k, v in self.channel_ids.items()}
+        self.wall_offset_ns = int(metadata.get("wall_offset_ns", "0"))
+        rate_hz = float(metadata.get("rate_hz", "500"))
+        scene_hz = float(metadata.get("scene_hz", "50"))
+        self.out: dict[tuple[str, int], bytes] = {}
+        arm = metadata.get("scene_arm_length_m")
+        self._scene = _Scene(self, scene_hz, rate_hz, float(arm) if arm else
+                             _arm_length(metadata.get("params_toml")))
+
+    def col(self, name: str) -> int:
+        return self._index[name]
+
+    def write(self, channel: int, t_ns: int, data: bytes, flush: bool = False) -> None:
+        self.out[(self._topic[channel], t_ns)] = bytes(data)
+
+    def row(self, t_ns: int, values: Sequence[float]) -> None:
+        """The next row appended (in order, every row of the log)."""
+        sc = self._scene
+        c = sc.countdown = sc.countdown - 1
+        if c == sc.half or c <= 0:
+            sc.write(t_ns, t_ns + self.wall_offset_ns, values, c)

@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import re
 import tomllib
 import typing
 from dataclasses import dataclass, field
@@ -433,6 +434,92 @@ def params_from_dict(d: dict, source: str = "<dict>") -> Params:
     return Params(**kwargs)
 
 
+#: the deepest nesting of tables and arrays a holofc TOML file may have (the deepest
+#: holofc writes is 2: a section and an array); deeper is refused before it is parsed
+TOML_MAX_DEPTH = 16
+_CONTROL_RE = re.compile(r"[\x00-\x08\x0a-\x1f\x7f]")
+
+
+def _depth_ok(text: str) -> bool:
+    """Whether the brackets outside strings and comments nest at most TOML_MAX_DEPTH deep
+    (a cheap scan: tomllib recurses per level and a deep file is a RecursionError)."""
+    depth = 0
+    i, n = 0, len(text)
+    while i < n:
+        c = text[i]
+        if c in "\"'":
+            q3 = text[i:i + 3]
+            if q3 in ('"""', "'''"):
+                j = text.find(q3, i + 3)
+                i = n if j < 0 else j + 3
+                continue
+            j = i + 1
+            while j < n and text[j] != c and text[j] != "\n":
+                j += 2 if (c == '"' and text[j] == "\\") else 1
+            i = j + 1
+            continue
+        if c == "#":
+            j = text.find("\n", i)
+            i = n if j < 0 else j
+            continue
+        if c in "[{":
+            depth += 1
+            if depth > TOML_MAX_DEPTH:
+                return False
+        elif c in "]}":
+            depth = max(0, depth - 1)
+        i += 1
+    return True
+
+
+def _check_strings(obj: Any, where: str, source: str) -> None:
+    """No control characters (newline, NUL, ...) in any key or string value."""
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            if _CONTROL_RE.search(k):
+                raise ParamError(f"{source}: key {k!r} in {where or 'the top table'} has a "
+                                 "control character")
+            _check_strings(v, f"{where}.{k}" if where else k, source)
+    elif isinstance(obj, list):
+        for v in obj:
+            _check_strings(v, where, source)
+    elif isinstance(obj, str) and _CONTROL_RE.search(obj):
+        raise ParamError(f"{source}: {where}: a string with a control character "
+                         f"({_CONTROL_RE.search(obj).group()!r})")
+
+
+def read_toml(path: str | Path) -> tuple[dict, str]:
+    """A holofc TOML file (parameters or the daemon's config) as (table, its text);
+    ParamError with one line on anything that is not a sound file: unreadable, not
+    UTF-8, not TOML, an integer too long to read (Python's 4300-digit limit), nesting
+    deeper than TOML_MAX_DEPTH, control characters in keys or strings."""
+    path = Path(path)
+    if "\x00" in str(path):
+        raise ParamError(f"{str(path)!r}: a path with a NUL character")
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise ParamError(f"{path}: cannot read: {exc.strerror or exc}") from exc
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ParamError(f"{path}: not UTF-8 text (byte {exc.start}: "
+                         f"{raw[exc.start:exc.start + 1]!r})") from None
+    if not _depth_ok(text):
+        raise ParamError(f"{path}: not valid TOML here: tables or arrays nested deeper "
+                         f"than {TOML_MAX_DEPTH}")
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ParamError(f"{path}: not valid TOML: {exc}") from exc
+    except ValueError as exc:  # int("9" * 5000): Python's integer string limit
+        raise ParamError(f"{path}: not valid TOML here: {exc}") from None
+    except RecursionError:
+        raise ParamError(f"{path}: not valid TOML here: nested too deep") from None
+    _check_strings(data, "", str(path))
+    return data, text
+
+
 def load_params(path: str | Path | None = None) -> Params:
     """Load a TOML parameter file (sections as in ``holofc/data/default.toml``).
 
@@ -440,25 +527,25 @@ def load_params(path: str | Path | None = None) -> Params:
     """
     if path is None:
         return Params()
-    path = Path(path)
-    try:
-        with path.open("rb") as fh:
-            data = tomllib.load(fh)
-    except OSError as exc:
-        raise ParamError(f"{path}: cannot read: {exc.strerror}") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise ParamError(f"{path}: not valid TOML: {exc}") from exc
-    except UnicodeDecodeError as exc:
-        raise ParamError(f"{path}: not UTF-8 text (byte {exc.start}: "
-                         f"{exc.object[exc.start:exc.start + 1]!r})") from None
+    data, _text = read_toml(path)
     return params_from_dict(data, source=str(path))
+
+
+_TOML_ESC = {"\\": "\\\\", '"': '\\"', "\n": "\\n", "\t": "\\t", "\r": "\\r",
+             "\b": "\\b", "\f": "\\f"}
 
 
 def _toml_value(v: Any) -> str:
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+        # a TOML basic string: backslash, quote and every control character escaped
+        # (a raw newline or NUL would end the string or the file's validity)
+        return '"' + "".join(_TOML_ESC.get(ch) or (f"\\u{ord(ch):04x}" if
+                                                   _CONTROL_RE.match(ch) else ch)
+                             for ch in v) + '"'
+    if isinstance(v, float) and not math.isfinite(v):
+        return "nan" if math.isnan(v) else ("inf" if v > 0 else "-inf")
     if isinstance(v, list | tuple):
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
     return repr(v)

@@ -282,6 +282,7 @@ class DaemonConfig:
     failsafe: FailsafeSection = field(default_factory=FailsafeSection)
     mission: MissionSection = field(default_factory=MissionSection)
     source: str = "<defaults>"
+    source_text: str = field(default="", compare=False, repr=False)  # the file as read (logged)
 
     def replace(self, **changes: Any) -> DaemonConfig:
         return dataclasses.replace(self, **changes)
@@ -325,18 +326,10 @@ def _section(cls: type[Section], table: Any, source: str) -> Any:
 
 def load_config(path: str | Path) -> DaemonConfig:
     """Read and validate a config file; relative paths in it stay as written."""
-    path = Path(path)
-    try:
-        with path.open("rb") as fh:
-            data = tomllib.load(fh)
-    except OSError as exc:
-        raise ParamError(f"{path}: cannot read: {exc.strerror}") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise ParamError(f"{path}: not valid TOML: {exc}") from exc
-    except UnicodeDecodeError as exc:
-        raise ParamError(f"{path}: not UTF-8 text (byte {exc.start}: "
-                         f"{exc.object[exc.start:exc.start + 1]!r})") from None
-    return config_from_dict(data, source=str(path))
+    from holofc.params import read_toml
+
+    data, text = read_toml(path)
+    return dataclasses.replace(config_from_dict(data, source=str(path)), source_text=text)
 
 
 def check_against_params(cfg: DaemonConfig, params: Params) -> None:

@@ -35,11 +35,11 @@ from __future__ import annotations
 
 import json
 import math
-import pickle
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from holofc import corestate
 from holofc.control.mission import MISSION_SCENARIOS, Mission, mission_for
 from holofc.control.stack import FlightStack
 from holofc.control.tracking import (
@@ -841,6 +841,7 @@ class FlightCore(Slotted):
             return
         self.logging = True
         self._out.log_open = {"vehicle": self.cfg.daemon.vehicle, "config": self.cfg.source,
+                              "config_toml": self.cfg.source_text,
                               "params_toml": params_to_toml(self.params),
                               "param_gen": str(self.param_gen)}
 
@@ -989,16 +990,16 @@ class FlightCore(Slotted):
 
     # -- replay ---------------------------------------------------------------------------
     def snapshot(self) -> bytes:
-        """The whole state between two ticks (pickle): a flight log stores it when it
-        opens, and `holofc replay` restores it to fly the logged inputs again."""
-        return pickle.dumps(self, protocol=pickle.HIGHEST_PROTOCOL)
+        """The whole state between two ticks (holofc.corestate: versioned JSON with a
+        SHA-256, no pickle): a flight log stores it when it opens, and `holofc replay`
+        restores it to fly the logged inputs again."""
+        return corestate.dumps(self)
 
     @staticmethod
     def restore(data: bytes) -> FlightCore:
-        core = pickle.loads(data)
-        if not isinstance(core, FlightCore):
-            raise TypeError(f"not a FlightCore snapshot: {type(core).__name__}")
-        return core
+        """A snapshot back into a core; corestate.StateError when data is not one (a
+        crafted or damaged document is refused, and runs nothing)."""
+        return corestate.loads(data, expect=FlightCore)
 
     def __getstate__(self) -> dict:
         state = get_state(self)

@@ -7,9 +7,12 @@ to the uC board. Schema encoding ros2msg, message encoding CDR (little endian, X
 each primitive aligned to its size from the end of the 4-byte header), so generic MCAP
 tools read it; decode() is the reader replay uses. The rare items (link changes,
 requests, whose payloads are arbitrary bytes) go as one JSON string with the payloads in
-hex. The log also carries, as the attachment "core_state", the core's state (pickle)
-from the end of the tick before its first core_io message: replay restores it and feeds
-the messages one by one.
+hex. The log also carries, as the attachment "core_state", the core's state from the end
+of the tick before its first core_io message, as data (holofc.corestate: versioned JSON
+with its SHA-256, media type corestate.MEDIA_TYPE; never pickle, so a log runs no code):
+replay restores it and feeds the messages one by one. The metadata record
+"holofc_software" says what wrote the log: holofc's version and commit, the config
+file's path and content, the parameters at open.
 """
 
 from __future__ import annotations
@@ -17,15 +20,18 @@ from __future__ import annotations
 import json
 import struct
 
+from holofc import corestate
 from holofc.daemon.core import CoreInput, Request
+from holofc.version import commit, version_string
 
 __all__ = ["TOPIC", "SCHEMA_NAME", "SCHEMA", "SNAPSHOT_NAME", "SNAPSHOT_MEDIA_TYPE",
-           "encode", "decode", "CoreIo", "FlightRecorder"]
+           "SOFTWARE_METADATA_NAME", "encode", "decode", "CoreIo", "FlightRecorder"]
 
 TOPIC = "/holofc/core_io"
 SCHEMA_NAME = "holofc_msgs/msg/CoreIo"
 SNAPSHOT_NAME = "core_state"
-SNAPSHOT_MEDIA_TYPE = "application/x-python-pickle"
+SNAPSHOT_MEDIA_TYPE = corestate.MEDIA_TYPE
+SOFTWARE_METADATA_NAME = "holofc_software"
 SCHEMA = b"""# holofc flight core I/O of one tick: what the core received, and the bytes it sent
 # to the uC board (holofc replay feeds the inputs to the core again)
 int64 t_ns            # tick time, the daemon's CLOCK_MONOTONIC (lockstep: virtual) [ns]
@@ -214,17 +220,24 @@ class FlightRecorder:
         self.log = None
         self.path = ""
         self._ch = 0
-
+        self.software = version_string()   # read now: not at the first log open
     def open(self, path: str, metadata: dict, snapshot: bytes, t_ns: int) -> None:
         """A new file; snapshot: FlightCore.snapshot() after the tick that opened it."""
         from holofc.flightlog import FlightLog
 
+        config_toml = metadata.get("config_toml", "")
+        metadata = {k: v for k, v in metadata.items() if k != "config_toml"}
         fl = FlightLog(path, self.columns, flush_period_s=self.flush_period_s,
                        rate_hz=self.rate_hz, auto_flush=self.auto_flush, metadata=metadata,
                        channels=[(TOPIC, SCHEMA_NAME, SCHEMA)], clock=self.clock,
                        compression=self.compression, executor=self.executor,
                        compiled=self.compiled)
         try:
+            fl.add_metadata(SOFTWARE_METADATA_NAME, {
+                "version": self.software, "commit": commit(),
+                "config_path": str(metadata.get("config", "")),
+                "config_toml": str(config_toml),
+                "params_toml": str(metadata.get("params_toml", ""))})
             fl.attach(SNAPSHOT_NAME, SNAPSHOT_MEDIA_TYPE, snapshot, t_ns)
         except BaseException:
             fl.close()
