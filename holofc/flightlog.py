@@ -892,6 +892,20 @@ def _parse_records(buf: bytes) -> list:
     return out
 
 
+def _message_offsets(raw: bytes) -> dict:
+    """channel -> [(log_time, offset)] of the Message records in a chunk's records."""
+    out: dict = {}
+    i, n = 0, len(raw)
+    while i + 9 <= n:
+        op, ln = struct.unpack_from("<BQ", raw, i)
+        if op == Opcode.MESSAGE and i + 23 <= n:
+            ch = struct.unpack_from("<H", raw, i + 9)[0]
+            t = struct.unpack_from("<Q", raw, i + _LOG_TIME_OFFSET)[0]
+            out.setdefault(ch, []).append((t, i))
+        i += 9 + ln
+    return out
+
+
 def scan_flightlog(path: str) -> LogScan:
     """Read a flight log record by record, checking what can be checked: each chunk's
     CRC (a damaged chunk is reported and skipped, the scan goes on after it), the
@@ -909,6 +923,8 @@ def scan_flightlog(path: str) -> LogScan:
     pos = len(MCAP_MAGIC)
     end = len(data)
     ended = False
+    expect_index: dict | None = None      # the last chunk's messages: channel -> [(t, off)]
+    chunk_pos = 0
     while pos < end:
         if end - pos < 9:
             scan.records.append(Gap(pos, "record cut short"))
@@ -942,7 +958,14 @@ def scan_flightlog(path: str) -> LogScan:
                     continue
                 scan.chunks += 1
                 scan.records.extend(inner)
+                expect_index, chunk_pos = _message_offsets(raw), pos
             elif isinstance(rec, MessageIndex):
+                # not covered by any CRC: checked against the chunk it indexes
+                got = [tuple(x) for x in rec.records]
+                if expect_index is None or got != expect_index.get(rec.channel_id):
+                    scan.damage.append(f"message index at offset {pos} (channel "
+                                       f"{rec.channel_id}) does not match the chunk at "
+                                       f"offset {chunk_pos}")
                 continue
             elif isinstance(rec, _DataEnd):
                 ended = True

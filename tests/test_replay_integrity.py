@@ -1,0 +1,196 @@
+"""A flight log that cannot execute and cannot lie (issue 24): the core's state as data
+(holofc.corestate, never pickle), a crafted log runs nothing, a flipped byte and a cut
+log are reported (JSON and exit code), and replay compares the derived channels and
+the timing columns too."""
+
+from __future__ import annotations
+
+import json
+import os
+import pickle
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from holofc import corestate
+from holofc.daemon import corelog
+from holofc.daemon.core import FlightCore
+from holofc.daemon.replay import ReplayError, load_log, replay
+from holofc.flightlog import FlightLog, scan_flightlog
+
+
+@pytest.fixture(scope="module")
+def flight_log(tmp_path_factory) -> str:
+    from holofc.sim.lockstep import LockstepConfig, run_lockstep
+
+    path = str(tmp_path_factory.mktemp("integrity") / "hover.mcap")
+    cfg = LockstepConfig(scenario="hover", duration_s=1.0, seed=7, log_path=path,
+                         mission={"idle_s": 0.5, "takeoff_s": 2.0, "settle_s": 0.5,
+                                  "ramp_s": 1.0, "land_s": 2.0})
+    assert run_lockstep(cfg).summary is not None
+    return path
+
+
+def _replay_cli(path: str) -> tuple[int, dict]:
+    p = subprocess.run([os.path.join(os.path.dirname(sys.executable), "holofc"), "replay", path, "--json"],
+                       capture_output=True, text=True, timeout=120)
+    return p.returncode, (json.loads(p.stdout) if p.stdout.strip() else {"stderr": p.stderr})
+
+
+def test_whole_log_replays_identically_and_completely(flight_log):
+    rc, obj = _replay_cli(flight_log)
+    assert rc == 0, obj
+    assert obj["identical"] and obj["complete"]
+    assert obj["ticks"] == obj["ticks_in_log"] > 2000
+    assert not obj["truncated"] and not obj["damaged"]
+    c = obj["compared"]
+    # every row's values, its timing and the scene were compared, not skipped
+    assert c["rows"] == c["timing"] > 2000 and c["scene"] > 100
+
+
+def test_state_is_data_and_round_trips(flight_log):
+    fl = load_log(flight_log)
+    head = fl.snapshot.split(b"\n", 1)[0]
+    assert json.loads(head)["format"] == "holofc-core-state"
+    core = FlightCore.restore(fl.snapshot)
+    assert core.snapshot() == fl.snapshot          # nothing lost or reordered
+    with pytest.raises(corestate.StateError, match="SHA-256"):
+        FlightCore.restore(fl.snapshot[:-3] + b"1]}")
+
+
+def _doc(body: dict) -> bytes:
+    import hashlib
+
+    raw = json.dumps(body).encode()
+    return json.dumps({"format": corestate.FORMAT, "version": corestate.VERSION,
+                       "sha256": hashlib.sha256(raw).hexdigest()}).encode() + b"\n" + raw
+
+
+@pytest.mark.parametrize("body", [
+    {"o": "os:system", "id": 0, "s": None},
+    {"o": "builtins:eval", "id": 0, "s": None},
+    {"cls": "subprocess:Popen"},
+    {"e": "holofc.daemon.core:os.system", "v": 1},
+    {"m": [{"o": "holofc.daemon.supervisor:Supervisor", "id": 0, "s": None}, "__init__"]},
+    {"nd": ["|O8", [1], "AAAAAAAAAAA="], "id": 0},
+])
+def test_crafted_state_is_refused_and_runs_nothing(body):
+    with pytest.raises(corestate.StateError):
+        corestate.loads(_doc(body))
+
+
+class _Evil:
+    def __init__(self, path):
+        self.path = path
+
+    def __reduce__(self):
+        return (os.system, (f"touch {self.path}",))
+
+
+def test_crafted_log_runs_nothing(tmp_path, flight_log):
+    """A log whose core_state is a pickle that would create a file (as a crafted log
+    did, issue 24) is refused, and the file is never made; so is one whose state names
+    a function instead of a holofc class."""
+    marker = tmp_path / "pwned"
+    for media, data in ((("application/x-python-pickle"), pickle.dumps(_Evil(marker))),
+                        (corelog.SNAPSHOT_MEDIA_TYPE,
+                         _doc({"o": "os:system", "id": 0, "s": ["touch " + str(marker)]}))):
+        path = str(tmp_path / "crafted.mcap")
+        fl = FlightLog(path, ["a"], channels=[(corelog.TOPIC, corelog.SCHEMA_NAME,
+                                               corelog.SCHEMA)], clock="virtual")
+        fl.attach(corelog.SNAPSHOT_NAME, media, data, 1)
+        from holofc.daemon.core import CoreInput
+        fl.write(fl.channel_ids[corelog.TOPIC], 1, corelog.encode(1, 1, 0, CoreInput(), b""))
+        fl.close()
+        with pytest.raises(ReplayError):
+            replay(load_log(path))
+        rc, obj = _replay_cli(path)
+        assert rc == 2 and "holofc replay:" in obj["stderr"]
+        assert not marker.exists()
+
+
+def _chunk_after(data: bytes, at: int) -> int:
+    """Offset of the first Chunk record (opcode 6) at or after byte `at`."""
+    import struct
+
+    pos = 8
+    while pos < len(data):
+        op, ln = struct.unpack_from("<BQ", data, pos)
+        if op == 6 and pos >= at:
+            return pos
+        pos += 9 + ln
+    raise AssertionError("no chunk")
+
+
+@pytest.mark.parametrize("where", ["middle byte", "inside a chunk"])
+def test_flipped_byte_mid_file_is_reported(tmp_path, flight_log, where):
+    bad = tmp_path / "flipped.mcap"
+    data = bytearray(open(flight_log, "rb").read())
+    k = len(data) // 2
+    if where == "inside a chunk":
+        k = _chunk_after(data, k) + 200       # in its compressed records
+    data[k] ^= 0x10
+    bad.write_bytes(data)
+    scan = scan_flightlog(str(bad))
+    assert scan.damaged and not scan.truncated
+    rc, obj = _replay_cli(str(bad))
+    assert rc == 1, obj
+    assert obj["damaged"] and not obj["complete"] and not obj["truncated"]
+    assert obj["damage"]
+    if where == "inside a chunk":   # the ticks after the damage are not replayed ...
+        assert obj["ticks"] < obj["ticks_in_log"]
+    # ... and in no case is it read as an identical flight that is merely shorter
+    assert not (obj["identical"] and obj["complete"])
+
+
+def test_log_cut_in_half_is_read_up_to_the_cut_and_says_so(tmp_path, flight_log):
+    cut = tmp_path / "cut.mcap"
+    data = open(flight_log, "rb").read()
+    cut.write_bytes(data[:len(data) // 2])
+    rc, obj = _replay_cli(str(cut))
+    assert rc == 1, obj
+    assert obj["truncated"] and not obj["complete"]
+    assert obj["identical"]                       # what is there replays as flown
+    full = load_log(flight_log)
+    assert 0 < obj["ticks"] < full.ticks_in_log
+
+
+def test_derived_channels_and_timing_are_compared(tmp_path, flight_log):
+    fl = load_log(flight_log)
+    # one /tf message changed: the replayed rows give the logged one, not this
+    key = next(k for k in sorted(fl.scene, key=lambda k: k[1]) if k[0] == "/tf")
+    fl.scene[key] = fl.scene[key][:-1] + bytes([fl.scene[key][-1] ^ 1])
+    r = replay(fl)
+    assert not r.identical and r.first_difference["field"] == "/tf"
+    # a row's log_time shifted
+    fl = load_log(flight_log)
+    t = sorted(fl.rows)[100]
+    row, lt = fl.rows[t]
+    fl.rows[t] = (row, lt + 1)
+    r = replay(fl)
+    assert not r.identical and r.first_difference["field"] == "log_time"
+    # the period error column
+    fl = load_log(flight_log)
+    t = sorted(fl.rows)[200]
+    row, lt = fl.rows[t]
+    row = np.array(row)
+    row[fl.columns.index("period_error_us")] += 0.5
+    fl.rows[t] = (row, lt)
+    r = replay(fl)
+    assert not r.identical and r.first_difference["field"] == "period_error_us"
+
+
+def test_missing_file_exit_code(tmp_path):
+    rc, obj = _replay_cli(str(tmp_path / "none.mcap"))
+    assert rc == 2 and "cannot read" in obj["stderr"]
+
+
+def test_copy_of_log_is_unchanged_by_replay(tmp_path, flight_log):
+    cp = tmp_path / "copy.mcap"
+    shutil.copy(flight_log, cp)
+    before = cp.read_bytes()
+    replay(load_log(str(cp)))
+    assert cp.read_bytes() == before
