@@ -296,6 +296,10 @@ def test_requests_telemetry_log_and_replay_of_a_real_time_flight(rig_factory):
     rep = replay(load_log(str(logs[-1])))
     assert rep.identical, rep.first_difference
     assert rep.ticks == len(log) + 1  # every tick after the opening one; the last, no row
+    assert rep.complete and rep.ticks == rep.ticks_in_log
+    # a ROS 2 tool opens the real-time flight's log too (issue 24)
+    from test_replay_integrity import anyreader_counts
+    assert anyreader_counts(str(logs[-1]))["/holofc/tick"] == len(log)
 
 
 def test_a_killed_daemon_stops_the_motors_through_the_boards_timeout(rig_factory):

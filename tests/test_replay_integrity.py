@@ -194,3 +194,57 @@ def test_copy_of_log_is_unchanged_by_replay(tmp_path, flight_log):
     before = cp.read_bytes()
     replay(load_log(str(cp)))
     assert cp.read_bytes() == before
+
+
+# -- ROS 2 tools ----------------------------------------------------------------------------
+def anyreader_counts(path: str) -> dict:
+    """Messages per topic as rosbags' AnyReader reads (and deserialises) them: what
+    refused the logs while their header's profile was empty ("Profile is not ros2")."""
+    import collections
+    from pathlib import Path
+
+    rosbags_hl = pytest.importorskip("rosbags.highlevel")
+    from rosbags.typesys import Stores, get_typestore
+
+    counts: collections.Counter = collections.Counter()
+    with rosbags_hl.AnyReader([Path(path)],
+                              default_typestore=get_typestore(Stores.ROS2_JAZZY)) as r:
+        for conn, _t, raw in r.messages():
+            r.deserialize(raw, conn.msgtype)
+            counts[conn.topic] += 1
+    return dict(counts)
+
+
+def test_anyreader_opens_a_lockstep_log(flight_log):
+    from holofc.flightlog import read_flightlog
+
+    c = anyreader_counts(flight_log)
+    assert c["/holofc/tick"] == len(read_flightlog(flight_log))
+    assert c["/holofc/core_io"] == load_log(flight_log).ticks_in_log
+    assert {"/tf", "/holofc/pose", "/holofc/reference_pose"} <= set(c)
+
+
+def test_anyreader_opens_a_campaign_flights_log(tmp_path):
+    from holofc.sim.campaign import fly
+
+    path = str(tmp_path / "campaign.mcap")
+    r = fly(3, 0, log_path=path)
+    assert os.path.exists(path), r
+    assert anyreader_counts(path)["/holofc/tick"] > 1000
+    rep = replay(load_log(path))
+    assert rep.identical and rep.complete, rep.as_dict()
+
+
+def test_software_metadata(flight_log):
+    from mcap.reader import make_reader
+
+    from holofc.version import commit
+
+    with open(flight_log, "rb") as f:
+        reader = make_reader(f)
+        assert reader.get_header().profile == "ros2"
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+    sw = meta[corelog.SOFTWARE_METADATA_NAME]
+    assert sw["commit"] == commit() and sw["commit"] in sw["version"]
+    assert "[gains]" in sw["params_toml"]
+    assert set(sw) == {"version", "commit", "config_path", "config_toml", "params_toml"}
