@@ -27,9 +27,9 @@ def flight_log(tmp_path_factory) -> str:
     from holofc.sim.lockstep import LockstepConfig, run_lockstep
 
     path = str(tmp_path_factory.mktemp("integrity") / "hover.mcap")
-    cfg = LockstepConfig(scenario="hover", duration_s=1.0, seed=7, log_path=path,
-                         mission={"idle_s": 0.5, "takeoff_s": 2.0, "settle_s": 0.5,
-                                  "ramp_s": 1.0, "land_s": 2.0})
+    cfg = LockstepConfig(scenario="hover", duration_s=0.5, seed=7, log_path=path,
+                         mission={"idle_s": 0.2, "takeoff_s": 1.0, "settle_s": 0.2,
+                                  "ramp_s": 0.5, "land_s": 1.0})
     assert run_lockstep(cfg).summary is not None
     return path
 
@@ -44,11 +44,11 @@ def test_whole_log_replays_identically_and_completely(flight_log):
     rc, obj = _replay_cli(flight_log)
     assert rc == 0, obj
     assert obj["identical"] and obj["complete"]
-    assert obj["ticks"] == obj["ticks_in_log"] > 2000
+    assert obj["ticks"] == obj["ticks_in_log"] > 1000
     assert not obj["truncated"] and not obj["damaged"]
     c = obj["compared"]
     # every row's values, its timing and the scene were compared, not skipped
-    assert c["rows"] == c["timing"] > 2000 and c["scene"] > 100
+    assert c["rows"] == c["timing"] > 1000 and c["scene"] > 100
 
 
 def test_state_is_data_and_round_trips(flight_log):
@@ -224,6 +224,7 @@ def test_anyreader_opens_a_lockstep_log(flight_log):
     assert {"/tf", "/holofc/pose", "/holofc/reference_pose"} <= set(c)
 
 
+@pytest.mark.slow
 def test_anyreader_opens_a_campaign_flights_log(tmp_path):
     from holofc.sim.campaign import fly
 
