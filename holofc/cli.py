@@ -279,6 +279,12 @@ def _add_ground(sub) -> None:
     ck = _verb(ps, "check", "validate a parameter file and print it back",
                "holofc param check /etc/holofc/params.toml")
     ck.add_argument("file", metavar="TOML", help="the parameter file to check")
+    df = _verb(ps, "diff", "the parameters that differ between two files (or a file and "
+               "the defaults); exit 1 if any",
+               "holofc param diff old.toml new.toml")
+    df.add_argument("file", metavar="TOML", help="a parameter file")
+    df.add_argument("other", metavar="TOML2", nargs="?", default=None,
+                    help="the other file (default: the built-in defaults)")
 
     c = _verb(sub, "cmd", "arm, disarm, kill, land, status, fly: commands to the daemon",
               "holofc cmd arm && holofc cmd fly eight --duration 30")

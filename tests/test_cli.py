@@ -1,6 +1,7 @@
 """The `holofc` command as a user runs it: exit codes, JSON, bad arguments."""
 
 import json
+import os
 import subprocess
 import sys
 
@@ -96,8 +97,15 @@ def test_every_option_has_help_and_every_verb_an_example():
 def test_version():
     from holofc import __version__
 
+    from holofc.version import commit
+
     r = run("--version")
-    assert r.returncode == 0 and r.stdout.strip() == f"holofc {__version__}"
+    # the version and the commit of the checkout (issue 24)
+    assert r.returncode == 0 and r.stdout.strip() == f"holofc {__version__} (commit {commit()})"
+    head = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                          cwd=os.path.dirname(__file__))
+    if head.returncode == 0:
+        assert commit() == head.stdout.strip()
 
 
 def test_params_may_follow_the_verb_with_the_same_meaning(tmp_path):

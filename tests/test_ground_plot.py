@@ -79,7 +79,7 @@ def test_missing_or_corrupt_file_is_a_clear_error(tmp_path, capsys, content, msg
         path.write_bytes(content)
     with pytest.raises(PlotError, match=msg):
         plot_flightlog(str(path))
-    assert main(["plot", str(path)]) == 1
+    assert main(["plot", str(path)]) == 2
     err = capsys.readouterr().err
     assert msg in err and "Traceback" not in err
 

@@ -58,7 +58,31 @@ def _range(row: dict) -> str:
     return f"[{'' if lo is None else lo:}, {'' if hi is None else hi}]"
 
 
+def _param_diff(args) -> int:
+    """`holofc param diff A [B]`: the keys whose values differ (B: the built-in defaults
+    when left out); exit 0 when none differ, 1 when some do, 2 when a file is refused."""
+    from holofc.daemon.replay import param_changes
+    from holofc.params import ParamError, load_params
+
+    try:
+        a = load_params(args.file)
+        b = load_params(args.other) if args.other else load_params(None)
+    except ParamError as exc:
+        print(f"holofc param diff: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    ch = param_changes(a, b)
+    name_b = args.other or "defaults"
+    for key in sorted(ch):
+        sec, f = key.split(".", 1)
+        va = getattr(getattr(a, sec), f)
+        print(f"{key}: {json.dumps(list(va) if isinstance(va, tuple) else va)} ({args.file}) "
+              f"-> {json.dumps(ch[key])} ({name_b})")
+    return 1 if ch else EXIT_OK
+
+
 def cmd_param(args, params) -> int:
+    if args.param_action == "diff":
+        return _param_diff(args)
     if args.param_action in ("defaults", "check"):  # files: no daemon needed
         from holofc.params import ParamError, load_params, params_to_toml
 
@@ -156,7 +180,7 @@ def cmd_plot(args, params) -> int:
         paths = plot_flightlog(args.log, args.out)
     except PlotError as exc:
         print(f"holofc plot: {exc}", file=sys.stderr)
-        return 1
+        return EXIT_USAGE  # the file refused: 2, as every verb (README)
     for p in paths:
         print(f"wrote {p}")
     return EXIT_OK
