@@ -121,3 +121,17 @@ def test_imu_board_frames_and_refusals():
     clone = copy.deepcopy(imu)
     assert clone.frames(1028, (5,) * 4, (5,) * 4, (5,) * 3) == \
         imu.frames(1028, (5,) * 4, (5,) * 4, (5,) * 3)
+
+
+@pytest.mark.parametrize("junk", [bytes.fromhex("a55a027f0b20"),   # unknown TYPE, LEN 32
+                                  bytes.fromhex("a55a02550b21"),   # LEN 33: impossible
+                                  bytes.fromhex("a55a02ee0b20") + b"\x00\x13"])
+def test_a_junk_header_does_not_swallow_the_stop_behind_it(junk):
+    """Issue 24: a header of an unknown TYPE used to wait for its LEN + 8 bytes, and the
+    STOP behind it (the host's last frame) waited with it: the kill acted through the
+    100 ms timeout. Refused at the header, the STOP acts in the same step."""
+    uc, h = UcBoard(), Host()
+    uc.step(0, h(Arm()))
+    uc.step(1, h(SpinCmd((90, 90, 90, 90))))
+    out = uc.step(2, junk + h(Stop()))
+    assert [s.state for s in statuses(out)] == [UcState.STOPPED_CMD]

@@ -414,3 +414,18 @@ def test_hostile_bytes_at_line_rate_do_not_stall_the_board(rig):
     assert 100.0 <= delay <= 101.5, delay
     assert rig.fw.stats(UC)["loop_max_cycles"] / 20_000 < 5.0
     assert rig.fw.stats(UC)["rx_lost"] == 0
+
+
+@pytest.mark.parametrize("junk", ["a55a027f0b20", "a55a02550b21"])
+def test_a_junk_header_does_not_swallow_the_stop(rig, junk):
+    """Issue 24: a header of an unknown TYPE (LEN 32) or an impossible LEN right before the
+    STOP, and nothing after it: the AVR image refuses the header at once and stops the
+    motors within 10 ms, not through the 100 ms SPIN_CMD timeout."""
+    rig.run(10)
+    arm(rig)
+    rig.run(20, spin=(70, 70, 70, 70))
+    rig.send_raw(bytes.fromhex(junk))
+    rig.send(Stop())
+    t0 = rig.t_ns
+    t_stop, _st = rig.wait_state(UcState.STOPPED_CMD, within_ms=10)
+    print(f"STOP behind junk {junk}: STOPPED_CMD {(t_stop - t0) / MS:.3f} ms after")

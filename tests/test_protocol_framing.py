@@ -203,7 +203,8 @@ def check_bit_errors(msgs, seq0, seed, chunks, ber=1e-3):
     if len(idx) < len(sent):
         assert c.resyncs > 0 or dec.pending > 0
     # Byte accounting: accepted frames + discarded + buffered = everything fed.
-    assert c.unknown_type == 0 and c.bad_payload == 0
+    # (a flipped TYPE bit is an unknown_type header now, refused like a bad LEN: rule 2)
+    assert c.bad_payload == 0
     assert sum(len(encoded[i]) for i in idx) + c.garbage_bytes + dec.pending == len(damaged)
     return len(sent) - len(undamaged), len(got)
 

@@ -258,13 +258,15 @@ def build() -> dict:
     g.stream("wrong_version_0", [a, raw_frame(0, 0x01, 11, 13, payload), c], [a, c],
              ok=2, version_mismatch=1, resyncs=1, lost=1)
 
-    # Unknown TYPE with a good CRC: skipped whole, its SEQ counts as received.
+    # Unknown TYPE: refused at its header whatever its CRC (rule 2: waiting for its LEN + 8
+    # bytes held back the frames behind it, a STOP included, issue 24); its SEQ is not
+    # seen, so the next frame counts one lost.
     g.stream("unknown_type", [a, raw_frame(V, 0x7F, 11, 3, b"\x01\x02\x03"), c], [a, c],
-             ok=2, unknown_type=1)
+             ok=2, unknown_type=1, resyncs=1, lost=1)
     g.stream("unknown_type_max_len", [a, raw_frame(V, 0x55, 11, 32, rng.bytes(32)), c], [a, c],
-             ok=2, unknown_type=1)
+             ok=2, unknown_type=1, resyncs=1, lost=1)
     g.stream("unknown_type_bad_crc", [a, raw_frame(V, 0x7F, 11, 3, b"\x01\x02\x03", False), c],
-             [a, c], ok=2, crc_errors=1, resyncs=1, lost=1)
+             [a, c], ok=2, unknown_type=1, resyncs=1, lost=1)
 
     # Good CRC, payload does not decode (bad_payload): dropped, SEQ counts as received.
     g.stream("imu_data_padding_bits_set",
@@ -326,6 +328,14 @@ def build() -> dict:
     g.stream("ends_a55a_then_frame", [cut2, stop21], [cut2, stop21], ok=2)
     g.stream("ends_a5_then_garbage_then_frame", [cut1, b"\x5a\x07\x07", stop21],
              [cut1, stop21], ok=2, resyncs=1)
+
+    # A junk header (unknown TYPE, or LEN over 32) with the STOP right behind it and nothing
+    # after: the STOP decodes at once, not once LEN + 8 bytes have come (issue 24).
+    stop12 = g.frame("stop_seq_12", Stop(), 12)
+    g.stream("stop_behind_unknown_type_header", [b"\xa5\x5a\x02\x7f\x0b\x20", stop12],
+             [stop12], ok=1, unknown_type=1, resyncs=1)
+    g.stream("stop_behind_oversize_header", [b"\xa5\x5a\x02\x7f\x0b\x21", stop12],
+             [stop12], ok=1, oversize=1, resyncs=1)
 
     return {"version": 1, "crc16": crc16_vectors, "frames": g.frames, "streams": g.streams}
 

@@ -612,7 +612,15 @@ static void dec_parse(proto_decoder_t *d, proto_frame_cb cb, void *ctx)
             continue;
         }
         int want = proto_payload_len(type);
-        if (want >= 0 && (uint8_t)want != len) {
+        if (want < 0) {
+            /* An unknown TYPE is refused at its header, not after LEN + 8 bytes: a junk
+             * header (a bit flip, line noise) waiting for its length would hold back the
+             * frames behind it, a STOP included, until more bytes came; a host that is
+             * stopping sends none (issue 24). Hunt from the next byte at once. */
+            dec_reject(d, &d->c.unknown_type);
+            continue;
+        }
+        if ((uint8_t)want != len) {
             dec_reject(d, &d->c.bad_length);
             continue;
         }

@@ -357,7 +357,9 @@ static void test_unknown_type_and_bad_payload(void)
     uint8_t s[128];
     size_t n = 0;
     const uint8_t junk[6] = {PROTO_SYNC0, PROTO_SYNC1, 1, PROTO_T_STOP, 9, 0}; /* inside! */
-    put_raw_frame(s, &n, 0x7E, 1, junk, sizeof junk);  /* unknown, skipped whole */
+    /* unknown TYPE: refused at its header (issue 24), the hunt goes on inside it and
+     * refuses the false header there too (VERSION 1) */
+    put_raw_frame(s, &n, 0x7E, 1, junk, sizeof junk);
     uint8_t imu[PROTO_LEN_IMU_DATA] = {0};
     imu[12] = 0x40;                                    /* padding bit 102 set */
     put_raw_frame(s, &n, PROTO_T_IMU_DATA, 2, imu, sizeof imu);
@@ -376,7 +378,28 @@ static void test_unknown_type_and_bad_payload(void)
     CHECK_EQ(sink.n, 1);
     CHECK_EQ(sink.msgs[0].type, PROTO_T_DISARM);
     CHECK_EQ(d.c.ok, 1);
-    CHECK_EQ(d.c.resyncs, 0);
+    CHECK_EQ(d.c.version_mismatch, 1);
+    CHECK_EQ(d.c.resyncs, 2);
+}
+
+/* A junk header (unknown TYPE, LEN 32) and the STOP right behind it, nothing after: the
+ * STOP is decoded in the same feed (it used to wait for LEN + 8 bytes; issue 24). */
+static void test_stop_behind_a_junk_header(void)
+{
+    uint8_t s[64];
+    size_t n = 0;
+    const uint8_t hdr[6] = {PROTO_SYNC0, PROTO_SYNC1, PROTO_VERSION, 0x7F, 11, 32};
+    memcpy(s, hdr, sizeof hdr);
+    n += sizeof hdr;
+    n += frame(&s[n], PROTO_T_STOP, 12);
+    proto_decoder_t d;
+    proto_decoder_init(&d);
+    sink_t sink = {.n = 0};
+    proto_decoder_feed(&d, s, n, sink_cb, &sink);
+    CHECK_EQ(sink.n, 1);
+    CHECK_EQ(sink.msgs[0].type, PROTO_T_STOP);
+    CHECK_EQ(d.c.unknown_type, 1);
+    CHECK_EQ(d.c.resyncs, 1);
 }
 
 static void test_sequence_lost_wrap_duplicates(void)
@@ -505,6 +528,7 @@ int main(void)
     RUN(test_bad_crc_drops_only_sync0);
     RUN(test_bad_headers_do_not_swallow);
     RUN(test_unknown_type_and_bad_payload);
+    RUN(test_stop_behind_a_junk_header);
     RUN(test_sequence_lost_wrap_duplicates);
     RUN(test_truncated_frame_then_good);
     RUN(test_stop_and_disarm_are_never_duplicates);

@@ -631,6 +631,9 @@ static void test_250_writes_a_second_with_jittery_commands(void)
  */
 static void test_tx_holds_every_status_of_the_worst_step(void)
 {
+    /* The longest a candidate can be held is a false header of the longest known frame
+     * (IMU_DATA, 21 bytes: an unknown TYPE or a LEN over 32 is refused at its header,
+     * issue 24); the frames held behind it all act in the step that fails its CRC. */
     uc_state_t st;
     seen_t seen;
     uint8_t f[128];
@@ -638,33 +641,32 @@ static void test_tx_holds_every_status_of_the_worst_step(void)
     uc_init(&st, 0, 0);
     size_t n = enc_arm(f);
     step(&st, 0, f, n, &seen); /* ARMED, window open from t = 0 */
+    const size_t held = PROTO_OVERHEAD + PROTO_LEN_IMU_DATA - 1u;
     size_t m = 0;
-    const uint8_t false_header[6] = {PROTO_SYNC0, PROTO_SYNC1, PROTO_VERSION, 0x7E, 0, 32};
-    memcpy(f, false_header, sizeof false_header); /* unknown TYPE, LEN 32: waits for 40 */
+    const uint8_t false_header[6] = {PROTO_SYNC0, PROTO_SYNC1, PROTO_VERSION, PROTO_T_IMU_DATA,
+                                     0, PROTO_LEN_IMU_DATA};
+    memcpy(f, false_header, sizeof false_header); /* a known TYPE: waits for 21 bytes */
     m = sizeof false_header;
     m += enc_stop(&f[m]);
     m += enc_arm(&f[m]);
     m += enc_disarm(&f[m]);
-    m += enc_stop(&f[m]);
-    m += enc_arm(&f[m]);
-    memset(&f[m], 0x11, 5); /* 6 + 44 + 5 = the 39 held bytes + one full chunk */
-    m += 5;
-    CHECK(m == PROTO_MAX_FRAME - 1u + UC_RX_CHUNK);
-    step(&st, 99, f, PROTO_MAX_FRAME - 1u, &seen); /* all held behind the false header */
+    m += enc_stop(&f[m]); /* its first 4 bytes only reach this step */
+    CHECK(m >= held + UC_RX_CHUNK);
+    step(&st, 99, f, held, &seen); /* all held behind the false header */
     CHECK_EQ(st.state, PROTO_UC_ARMED);
     size_t before = seen.nstatus;
     uc_out_t out;
-    size_t used = uc_step(&st, 100, &f[PROTO_MAX_FRAME - 1u], UC_RX_CHUNK, &out);
+    size_t used = uc_step(&st, 100, &f[held], UC_RX_CHUNK, &out);
     CHECK_EQ(used, UC_RX_CHUNK);
     proto_decoder_feed(&seen.dec, out.tx, out.tx_len, status_cb, &seen);
-    /* timeout, STOP, ARM, DISARM, STOP, ARM, the periodic one: all in one step */
-    CHECK_EQ(seen.nstatus - before, 7);
-    CHECK_EQ(out.tx_len, 7u * UC_STATUS_FRAME_LEN);
+    /* timeout, STOP, ARM, DISARM, the periodic one: all in one step */
+    CHECK_EQ(seen.nstatus - before, 5);
+    CHECK_EQ(out.tx_len, 5u * UC_STATUS_FRAME_LEN);
     CHECK_EQ(st.tx_dropped, 0);
     CHECK_EQ(seen.dec.c.lost, 0);
-    CHECK_EQ(st.state, PROTO_UC_ARMED);
+    CHECK_EQ(st.state, PROTO_UC_DISARMED);
     CHECK_EQ(st.timeouts, 1);
-    CHECK(UC_TX_MAX_FRAMES >= 7u);
+    CHECK(UC_TX_MAX_FRAMES >= 5u);
 }
 
 int main(void)

@@ -56,7 +56,7 @@ class DecoderCounters:
     oversize: int = 0  # header with LEN > 32
     bad_length: int = 0  # header of a known TYPE with the wrong LEN
     version_mismatch: int = 0  # header with VERSION != 1
-    unknown_type: int = 0  # CRC-good frame of a TYPE not in the table (skipped)
+    unknown_type: int = 0  # header of a TYPE not in the table (refused at the header)
     bad_payload: int = 0  # CRC-good frame whose payload does not decode (dropped)
     truncated: int = 0  # incomplete frame given up by flush() (line went idle)
 
@@ -284,7 +284,11 @@ class FrameDecoder:
             else:
                 msg_type = buf[i + 3]
                 entry = _DECODE.get(msg_type)
-                if entry is not None and entry[0] != length:
+                if entry is None:
+                    # refused at the header (rule 2): waiting for LEN + 8 bytes of a junk
+                    # header would hold back the STOP behind it (issue 24)
+                    bad = "unknown_type"
+                elif entry[0] != length:
                     bad = "bad_length"
                 else:
                     end = i + OVERHEAD + length
@@ -307,9 +311,6 @@ class FrameDecoder:
                                 c.duplicates += 1
                                 continue
                         self._last_seq = seq
-                        if entry is None:
-                            c.unknown_type += 1
-                            continue
                         try:
                             msg = entry[1](buf[start + HEADER_LEN : end - 2])
                         except PayloadError:
