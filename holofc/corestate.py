@@ -251,7 +251,8 @@ class _Decoder:
                 raise StateError(f"{path}: reference to no earlier node ({x['r']!r})") from None
         if "l" in x:
             out = self._reg(x, [], path)
-            out.extend(self.dec(v, f"{path}[{i}]", d) for i, v in enumerate(self._seq(x["l"], path)))
+            items = self._seq(x["l"], path)
+            out.extend(self.dec(v, f"{path}[{i}]", d) for i, v in enumerate(items))
             return out
         if "d" in x:
             out = self._reg(x, {}, path)
@@ -265,7 +266,8 @@ class _Decoder:
                     raise StateError(f"{path}: unhashable dict key") from None
             return out
         if "set" in x or "fset" in x:
-            items = [self.dec(v, f"{path}{{}}", d) for v in self._seq(x.get("set", x.get("fset")), path)]
+            raw = self._seq(x.get("set", x.get("fset")), path)
+            items = [self.dec(v, f"{path}{{}}", d) for v in raw]
             try:
                 return self._reg(x, set(items), path) if "set" in x else frozenset(items)
             except TypeError:

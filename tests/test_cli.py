@@ -96,7 +96,6 @@ def test_every_option_has_help_and_every_verb_an_example():
 
 def test_version():
     from holofc import __version__
-
     from holofc.version import commit
 
     r = run("--version")

@@ -399,16 +399,19 @@ def test_imu_path_delay(built):
 
 
 def test_hostile_bytes_at_line_rate_do_not_stall_the_board(rig):
-    """The line full of false headers (VERSION right, unknown TYPE, LEN 32, one every 6
-    bytes: each waits for 40 bytes and costs a CRC): the board keeps its loop short and
-    stops the motors 100 ms after the last valid SPIN_CMD."""
+    """The line full of false headers (VERSION right, one every 6 bytes): of an unknown
+    TYPE with LEN 32 (refused at the header since issue 24; each waited for 40 bytes
+    and cost a CRC before) and of IMU_DATA (each waits for 21 bytes and costs a CRC):
+    the board keeps its loop short and stops the motors 100 ms after the last valid
+    SPIN_CMD."""
     rig.run(10)
     arm(rig)
     rig.run(40, spin=(90, 90, 90, 90))
     t_last = rig.spin_in_ns[-1]
-    unit = bytes((0xA5, 0x5A, 0x02, 0x7E, 0x00, 0x20))
-    for _ in range(100):  # 200 ms at 250000 baud: 50 bytes per 2 ms
-        rig.send_raw((unit * 9)[:50])
+    units = (bytes((0xA5, 0x5A, 0x02, 0x7E, 0x00, 0x20)),
+             bytes((0xA5, 0x5A, 0x02, 0x01, 0x00, 0x0D)))
+    for k in range(100):  # 200 ms at 250000 baud: 50 bytes per 2 ms
+        rig.send_raw((units[k // 50] * 9)[:50])
         rig.step()
     delay = rig.stop_delay_ms(t_last)
     assert 100.0 <= delay <= 101.5, delay

@@ -35,8 +35,9 @@ def flight_log(tmp_path_factory) -> str:
 
 
 def _replay_cli(path: str) -> tuple[int, dict]:
-    p = subprocess.run([os.path.join(os.path.dirname(sys.executable), "holofc"), "replay", path, "--json"],
-                       capture_output=True, text=True, timeout=120)
+    exe = os.path.join(os.path.dirname(sys.executable), "holofc")
+    p = subprocess.run([exe, "replay", path, "--json"], capture_output=True, text=True,
+                       timeout=120)
     return p.returncode, (json.loads(p.stdout) if p.stdout.strip() else {"stderr": p.stderr})
 
 

@@ -164,10 +164,7 @@ def isrs() -> dict:
     return out
 
 
-def hostile_bytes(uc_elf: Path | None, host_baud: int | None, version: int) -> dict:
-    """The decoder's share of the uC board's CPU when the line carries, at its full rate,
-    bytes made to cost the most: a false header (VERSION right, unknown TYPE, LEN 32)
-    every 6 bytes, so every candidate waits for 40 bytes and then runs its CRC."""
+def _hostile_share(uc_elf: Path | None, host_baud: int | None, unit: bytes) -> dict:
     kw = {}
     if uc_elf is not None:
         kw["uc_elf"] = uc_elf
@@ -175,7 +172,6 @@ def hostile_bytes(uc_elf: Path | None, host_baud: int | None, version: int) -> d
         kw["host_baud"] = host_baud
     fw = FirmwareBoards(build=False, **kw)
     slot = fw.profile(UC, "proto_decoder_feed")
-    unit = bytes((0xA5, 0x5A, version, 0x7E, 0x00, 0x20))
     baud = host_baud or 250000
     per_tick = baud // 10 // 500  # bytes the line carries in 2 ms
     stream = unit * (per_tick // len(unit) + 1)
@@ -187,7 +183,19 @@ def hostile_bytes(uc_elf: Path | None, host_baud: int | None, version: int) -> d
     share = (cyc - c0) / (0.5 * 20_000_000)
     fw.close()
     return {"decoder_cpu_share": round(share, 4), "bytes_per_s": per_tick * 500,
-            "pattern": unit.hex(" "), "elf": str(uc_elf or "firmware/build/avr/uc_board.elf")}
+            "pattern": unit.hex(" ")}
+
+
+def hostile_bytes(uc_elf: Path | None, host_baud: int | None, version: int) -> dict:
+    """The decoder's share of the uC board's CPU when the line carries, at its full rate,
+    bytes made to cost the most: a false header every 6 bytes. Since issue 24 an unknown
+    TYPE is refused at its header, so the costliest is a known TYPE's header with the
+    longest LEN (IMU_DATA, 13: every candidate waits for 21 bytes, then runs its CRC); the
+    unknown-TYPE pattern (LEN 32, which waited for 40 bytes before) is measured too."""
+    known = _hostile_share(uc_elf, host_baud, bytes((0xA5, 0x5A, version, 0x01, 0x00, 0x0D)))
+    unknown = _hostile_share(uc_elf, host_baud, bytes((0xA5, 0x5A, version, 0x7E, 0x00, 0x20)))
+    return {**known, "unknown_type_pattern": unknown,
+            "elf": str(uc_elf or "firmware/build/avr/uc_board.elf")}
 
 
 def loop_max() -> dict:
