@@ -164,7 +164,9 @@ def test_save_is_atomic_and_reloads_equal(daemon, tmp_path):
     assert ask(rig, "param/save", {"path": other})["ok"] is True
     assert load_params(other) == d.params
     for bad in ("relative.toml", "/etc/holofc-evil.toml", str(tmp_path / "x.txt"),
-                str(tmp_path / "sub" / ".." / "y.toml")):
+                str(tmp_path / "sub" / ".." / "y.toml"),
+                # control characters: a NUL made the worker raise and no reply came (issue 24)
+                str(tmp_path / "a\x00b.toml"), str(tmp_path / "a\nb.toml")):
         r = ask(rig, "param/save", {"path": bad})
         assert r["ok"] is False and r["reason"], bad
         assert not os.path.exists(bad if bad.startswith("/") else tmp_path / bad)

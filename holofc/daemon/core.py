@@ -600,6 +600,9 @@ class FlightCore(Slotted):
             return None, "no params file configured ([daemon] params or params_save)"
         if requested is None:
             return default, ""
+        if any(ord(ch) < 0x20 or ord(ch) == 0x7F for ch in requested):
+            # a NUL made the writer raise on the worker, and no reply came (issue 24)
+            return None, f"path {requested!r}: control characters (NUL, newline, ...) refused"
         if not requested.startswith("/") or not requested.endswith(".toml"):
             return None, f"path {requested!r}: must be an absolute path ending in .toml"
         allowed = default.rsplit("/", 1)[0] or "/"

@@ -453,7 +453,7 @@ class Daemon:
         try:
             save_params(params, path, protect=(self.cfg.source,))
             obj = {"ok": True, "path": path, "reason": ""}
-        except (OSError, ParamError) as exc:
+        except (OSError, ParamError, ValueError) as exc:  # every request gets a reply
             why = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
             obj = {"ok": False, "path": path, "reason": f"cannot write {path}: {why}"}
             self.save_refusals += 1

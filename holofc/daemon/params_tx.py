@@ -142,6 +142,8 @@ def save_params(params: Params, path: str | Path, *, protect: tuple[str, ...] = 
 
     Never over a file holofc did not write as a params file (its first line is not
     PARAMS_HEADER), nor over any path in protect (the daemon's config): ParamError."""
+    if any(ord(ch) < 0x20 or ord(ch) == 0x7F for ch in str(path)):
+        raise ParamError(f"{str(path)!r}: a path with control characters (NUL, newline, ...)")
     path = Path(path)
     for other in protect:
         if other and other[0] != "<" and Path(other).resolve() == path.resolve():
