@@ -84,7 +84,7 @@ def test_make_config_defaults_local_socket_peer_without_scouting(tmp_path, monke
     assert json.loads(conf.get_json("transport/auth/usrpwd/user")) == "ground"
     # A file is the base; only what is passed overrides it.
     conf = make_config(config_file=ONBOARD, mode=None, scouting=None)
-    assert json.loads(conf.get_json("listen/endpoints")) == ["tls/0.0.0.0:7447"]
+    assert json.loads(conf.get_json("listen/endpoints")) == ["tls/0.0.0.0:7448"]
     assert json.loads(conf.get_json("access_control/enabled")) is True
     with pytest.raises(zenoh.ZError):
         make_config(mode="bogus")
@@ -250,7 +250,8 @@ def pki(tmp_path_factory):
 
     ca("ca")
     ca("rogue-ca")
-    for cn in ["holofc-vehicle", "holofc-ground", "holofc-vicon", "holofc-viewer"]:
+    for cn in ["holofc-vehicle", "holofc-ground", "holofc-vicon", "holofc-viewer",
+               "holofc-ros2"]:
         cert(cn)
     cert("holofc-ground-forged", ca_name="rogue-ca")
     return d
@@ -355,12 +356,73 @@ def test_access_control_mtls_only_ground_may_change_params(pki):
     assert anonymous == {"connected": False}
 
 
+def test_access_control_ros2_bridge_sees_holofc_ros2_topics_only(pki):
+    """Issue 24: the shipped ACL let no rmw_zenoh node see anything. A ROS 2 bridge (an
+    rmw_zenohd with the certificate CN holofc-ros2, deploy/zenoh-ros2-bridge.json5) sees
+    the daemon's ROS 2 topics and liveliness tokens, sends the mocap topic, and nothing
+    else: no holofc/** (telemetry JSON, param, cmd), no other node's tokens, no put into
+    holofc's own ROS 2 topics."""
+    from holofc.protocol import ros2
+
+    port = _free_port()
+    vehicle = open_session(_onboard(pki, port))
+    pose_key = ros2.topic_key(0, "/holofc/holo1/pose", ros2.POSE_STAMPED)
+    tf_key = ros2.topic_key(0, "/tf", ros2.TF_MESSAGE)
+    mocap_key = ros2.topic_key(0, "/vrpn_mocap/holo1/pose", ros2.POSE_STAMPED)
+    zid = str(vehicle.info.zid)
+    ours = ros2.liveliness_node(0, zid, 0, "holofc_holo1")
+    other = ros2.liveliness_node(0, zid, 1, "someone_else")
+    got_vehicle: list = []
+    for ke in ("*/vrpn_mocap/**", "*/holofc/**", "holofc/**"):
+        vehicle.declare_subscriber(ke, lambda s: got_vehicle.append(str(s.key_expr)),
+                                   allowed_origin=zenoh.Locality.REMOTE)
+    tokens = [vehicle.liveliness().declare_token(ours),
+              vehicle.liveliness().declare_token(other)]
+    bridge = open_session(_ground(pki, port, "holofc-ros2"))
+    try:
+        assert _wait(lambda: list(bridge.info.routers_zid()) or list(bridge.info.peers_zid()))
+        seen: list = []
+        live: list = []
+        # what rmw_zenoh nodes declare (their topics), and holofc's own keys
+        for ke in ("*/holofc/**", "*/tf/**", "holofc/**"):
+            bridge.declare_subscriber(ke, lambda s: seen.append(str(s.key_expr)),
+                                      allowed_origin=zenoh.Locality.REMOTE)
+        bridge.liveliness().declare_subscriber("@ros2_lv/**", history=True,
+                                               handler=lambda s: live.append(str(s.key_expr)))
+        for _ in range(15):
+            vehicle.put(pose_key, b"p")
+            vehicle.put(tf_key, b"t")
+            vehicle.put("holofc/holo1/telemetry/state", b"{}")
+            bridge.put(mocap_key, b"m")
+            bridge.put(pose_key, b"forged")
+            bridge.put("holofc/holo1/param/k_p", b"1")
+            time.sleep(0.02)
+        replies = [str(r.ok.key_expr) for r in bridge.liveliness().get("@ros2_lv/**",
+                                                                      timeout=0.5)
+                   if r.ok is not None]
+        time.sleep(0.1)
+    finally:
+        bridge.close()
+        for t in tokens:
+            t.undeclare()
+        vehicle.close()
+    assert pose_key in seen and tf_key in seen
+    assert not any(k.startswith("holofc/") for k in seen), seen
+    assert ours in live and other not in live
+    assert ours in replies and other not in replies
+    assert mocap_key in got_vehicle
+    assert pose_key not in got_vehicle and "holofc/holo1/param/k_p" not in got_vehicle
+
+
 def test_access_control_user_password_alternative(tmp_path):
     """The same rules with subjects named by user/password authentication over tcp."""
     (tmp_path / "users.txt").write_text("holofc-ground:g-secret\nholofc-viewer:v-secret\n")
     acl = json.loads(make_config(config_file=ONBOARD).get_json("access_control"))
-    acl["subjects"] = [{"id": "anyone"}, {"id": "ground", "usernames": ["holofc-ground"]},
-                       {"id": "vicon", "usernames": ["holofc-vicon"]}]
+    acl["subjects"] = [{"id": "anyone", "usernames": ["holofc-ground", "holofc-viewer",
+                                                      "holofc-vicon"]},
+                       {"id": "ground", "usernames": ["holofc-ground"]},
+                       {"id": "vicon", "usernames": ["holofc-vicon"]},
+                       {"id": "ros2", "usernames": ["holofc-ros2"]}]
     port = _free_port()
     ep = f"tcp/127.0.0.1:{port}"
     vehicle = _Vehicle(make_config(listen=ep, extra_json5={
