@@ -43,6 +43,7 @@ from __future__ import annotations
 import base64
 import copyreg
 import enum
+import functools
 import hashlib
 import importlib
 import inspect
@@ -94,25 +95,64 @@ class _Encoder:
         self.keep.append(o)
         return n, None
 
-    def enc(self, o, path: str, depth: int = 0):
+    def enc(self, o, path: str | None, depth: int = 0):
+        """The node of o. path: where o is, for the error messages; None on the fast first
+        pass (dumps() walks again with paths only to word an error)."""
+        t = type(o)
+        if t is float:
+            if o - o == 0.0:             # finite (inf - inf and nan - nan are nan)
+                return {"f": o}
+            return {"f": struct.pack(">d", o).hex()}
+        if o is None or t is int or t is str or t is bool:
+            return o
         if depth > _MAX_DEPTH:
             raise StateError(f"{path}: nested deeper than {_MAX_DEPTH}")
         d = depth + 1
-        t = type(o)
-        if o is None or t is bool or t is int or t is str:
-            return o
-        if t is float:
-            if math.isfinite(o):
-                return {"f": o}
-            return {"f": struct.pack(">d", o).hex()}
+        tr = path is not None
         if t is tuple:
-            return [self.enc(v, f"{path}[{i}]", d) for i, v in enumerate(o)]
+            return [self.enc(v, f"{path}[{i}]" if tr else None, d) for i, v in enumerate(o)]
+        if t is dict or t is list or t is np.ndarray or t is bytearray or t is set:
+            n, ref = self._memo(o)
+            if ref is not None:
+                return ref
+            if t is dict:
+                return {"d": [[self.enc(k, f"{path}.key" if tr else None, d),
+                               self.enc(v, f"{path}[{k!r}]" if tr else None, d)]
+                              for k, v in o.items()], "id": n}
+            if t is list:
+                return {"l": [self.enc(v, f"{path}[{i}]" if tr else None, d)
+                              for i, v in enumerate(o)], "id": n}
+            if t is np.ndarray:
+                if o.dtype.kind not in _DTYPE_KINDS or o.dtype.fields is not None:
+                    raise StateError(f"{path}: array of dtype {o.dtype} (only plain numeric "
+                                     "dtypes)")
+                return {"nd": [o.dtype.str, list(o.shape),
+                               base64.b64encode(np.ascontiguousarray(o).tobytes()).decode()],
+                        "ro": not o.flags.writeable, "id": n}
+            if t is bytearray:
+                return {"ba": base64.b64encode(o).decode(), "id": n}
+            return {"set": [self.enc(v, f"{path}{{}}" if tr else None, d) for v in o], "id": n}
         if t is bytes:
             return {"b": base64.b64encode(o).decode()}
         if t is complex:
             return {"c": [self.enc(o.real, path, d), self.enc(o.imag, path, d)]}
         if t is frozenset:
-            return {"fset": [self.enc(v, f"{path}{{}}", d) for v in o]}
+            return {"fset": [self.enc(v, f"{path}{{}}" if tr else None, d) for v in o]}
+        name = _holofc_name(t)
+        if name is not None and not issubclass(t, enum.Enum):
+            if t is not types.MethodType:
+                n, ref = self._memo(o)
+                if ref is not None:
+                    return ref
+                rv = o.__reduce_ex__(4)
+                if (type(rv) is not tuple or len(rv) < 2 or rv[0] is not copyreg.__newobj__
+                        or len(rv[1]) != 1 or rv[1][0] is not t
+                        or any(x is not None for x in rv[3:])):
+                    raise StateError(f"{path}: {name} reduces to something other than its "
+                                     "class and its state")
+                state = rv[2] if len(rv) > 2 else None
+                return {"o": name, "id": n,
+                        "s": self.enc(state, f"{path}.{t.__name__}" if tr else None, d)}
         if isinstance(o, np.generic) and t.__module__ == "numpy":
             if o.dtype.kind not in _DTYPE_KINDS:
                 raise StateError(f"{path}: numpy scalar of dtype {o.dtype} (not numeric)")
@@ -122,52 +162,37 @@ class _Encoder:
                 raise StateError(f"{path}: dtype {o} (only plain numeric dtypes)")
             return {"dt": o.str}
         if isinstance(o, enum.Enum):
-            if not _is_holofc_class(t):
+            if name is None:
                 raise StateError(f"{path}: enum {t.__module__}.{t.__qualname__} is not holofc's")
-            return {"e": _name(t), "v": self.enc(o.value, path, d)}
+            return {"e": name, "v": self.enc(o.value, path, d)}
         if isinstance(o, type):
-            if not _is_holofc_class(o):
+            if _holofc_name(o) is None:
                 raise StateError(f"{path}: class {o.__module__}.{o.__qualname__} is not holofc's")
             return {"cls": _name(o)}
-        n, ref = self._memo(o)
-        if ref is not None:
-            return ref
-        if t is list:
-            return {"l": [self.enc(v, f"{path}[{i}]", d) for i, v in enumerate(o)], "id": n}
-        if t is dict:
-            return {"d": [[self.enc(k, f"{path}.key", d), self.enc(v, f"{path}[{k!r}]", d)]
-                          for k, v in o.items()], "id": n}
-        if t is set:
-            return {"set": [self.enc(v, f"{path}{{}}", d) for v in o], "id": n}
-        if t is bytearray:
-            return {"ba": base64.b64encode(o).decode(), "id": n}
-        if t is np.ndarray:
-            if o.dtype.kind not in _DTYPE_KINDS or o.dtype.fields is not None:
-                raise StateError(f"{path}: array of dtype {o.dtype} (only plain numeric dtypes)")
-            return {"nd": [o.dtype.str, list(o.shape),
-                           base64.b64encode(np.ascontiguousarray(o).tobytes()).decode()],
-                    "ro": not o.flags.writeable, "id": n}
-        if t is types.MethodType and _is_holofc_class(type(o.__self__)):
+        if t is types.MethodType and _holofc_name(type(o.__self__)) is not None:
             # a bound method of a holofc object (the uC link's write -> the core's queue)
-            name = o.__func__.__name__
-            if getattr(type(o.__self__), name, None) is not o.__func__:
-                raise StateError(f"{path}: method {name} is not its class's own")
-            return {"m": [self.enc(o.__self__, path, d), name]}
-        if not _is_holofc_class(t):
-            raise StateError(f"{path}: a {t.__module__}.{t.__qualname__} is not part of a "
-                             "core state this encoding declares")
-        rv = o.__reduce_ex__(4)
-        if (not isinstance(rv, tuple) or len(rv) < 2 or rv[0] is not copyreg.__newobj__
-                or tuple(rv[1]) != (t,) or any(x is not None for x in rv[3:])):
-            raise StateError(f"{path}: {_name(t)} reduces to something other than its "
-                             "class and its state")
-        state = rv[2] if len(rv) > 2 else None
-        return {"o": _name(t), "id": n, "s": self.enc(state, f"{path}.{t.__name__}", d)}
+            fname = o.__func__.__name__
+            if getattr(type(o.__self__), fname, None) is not o.__func__:
+                raise StateError(f"{path}: method {fname} is not its class's own")
+            return {"m": [self.enc(o.__self__, path, d), fname]}
+        raise StateError(f"{path}: a {t.__module__}.{t.__qualname__} is not part of a "
+                         "core state this encoding declares")
+
+
+@functools.lru_cache(maxsize=1024)
+def _holofc_name(cls: type) -> str | None:
+    """"module:qualname" of a holofc class, None for any other type (cached per type)."""
+    return _name(cls) if _is_holofc_class(cls) else None
 
 
 def dumps(obj) -> bytes:
     """The document of obj (a FlightCore, or any holofc state object)."""
-    body = json.dumps(_Encoder().enc(obj, "$"), separators=(",", ":"), allow_nan=False,
+    try:
+        tree = _Encoder().enc(obj, None)
+    except StateError:
+        _Encoder().enc(obj, "$")      # again, to say where (this raises with the path)
+        raise
+    body = json.dumps(tree, separators=(",", ":"), allow_nan=False,
                       ensure_ascii=True).encode()
     head = json.dumps({"format": FORMAT, "version": VERSION,
                        "sha256": hashlib.sha256(body).hexdigest()},

@@ -250,3 +250,12 @@ def test_software_metadata(flight_log):
     assert sw["commit"] == commit() and sw["commit"] in sw["version"]
     assert "[gains]" in sw["params_toml"]
     assert set(sw) == {"version", "commit", "config_path", "config_toml", "params_toml"}
+
+
+def test_state_that_is_not_declared_is_refused_on_encoding_with_its_path():
+    from holofc.daemon.supervisor import Supervisor
+
+    sup = Supervisor.__new__(Supervisor)
+    object.__setattr__(sup, "events", [open])  # a builtin function: not state
+    with pytest.raises(corestate.StateError, match=r"\$\.Supervisor\['events'\]\[0\]"):
+        corestate.dumps(sup)
