@@ -259,3 +259,16 @@ def test_state_that_is_not_declared_is_refused_on_encoding_with_its_path():
     object.__setattr__(sup, "events", [open])  # a builtin function: not state
     with pytest.raises(corestate.StateError, match=r"\$\.Supervisor\['events'\]\[0\]"):
         corestate.dumps(sup)
+
+
+def test_rosbags_convert_takes_the_log(tmp_path, flight_log):
+    """rosbags-convert (a ROS 2 tool) turns the log into a rosbag2 SQLite bag whose every
+    message AnyReader reads back (it refused the log while the profile was empty)."""
+    exe = os.path.join(os.path.dirname(sys.executable), "rosbags-convert")
+    if not os.path.exists(exe):
+        pytest.skip("rosbags-convert not installed (the test extras)")
+    out = tmp_path / "bag"
+    p = subprocess.run([exe, "--src", flight_log, "--dst", str(out), "--dst-storage",
+                        "sqlite3"], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    assert anyreader_counts(str(out)) == anyreader_counts(flight_log)
