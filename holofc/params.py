@@ -134,9 +134,15 @@ class Section:
         if not isinstance(d, dict):
             raise ParamError(f"{where}: expected a table, got {d!r}")
         names = {f.name for f in dataclasses.fields(cls)}
-        for k in d:
+        for k, v in d.items():
             if k not in names:
-                raise ParamError(f"{where}.{k}: unknown key (known: {', '.join(sorted(names))})")
+                shown = repr(k) if _CONTROL_RE.search(str(k)) else k  # one line, always
+                raise ParamError(f"{where}.{shown}: unknown key (known: "
+                                 f"{', '.join(sorted(names))})")
+            for x in (v if isinstance(v, list | tuple) else (v,)):
+                if isinstance(x, str) and _CONTROL_RE.search(x):
+                    raise ParamError(f"{where}.{k} = {x!r}: control characters (newline, NUL, "
+                                     "...) are refused")
         return cls(**d)
 
     def replace(self, **changes: Any) -> Any:

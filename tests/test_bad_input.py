@@ -78,3 +78,15 @@ def test_param_diff(tmp_path):
     r = _run("param", "diff", str(a))
     assert r.returncode == 1
     assert any(ln.startswith("gains.k_H: 0.25 (") for ln in r.stdout.splitlines())
+
+
+def test_control_characters_refused_from_any_table():
+    """Not only from a file: a table built in code (the demo, the emulator) too, and an
+    unknown key with a newline still gives a one-line message."""
+    from holofc.daemon.config import config_from_dict
+
+    with pytest.raises(ParamError, match="control characters"):
+        config_from_dict({"daemon": {"vehicle": "holo\n1"}})
+    with pytest.raises(ParamError) as ei:
+        config_from_dict({"daemon": {"vehi\ncle": "x"}})
+    assert "\n" not in str(ei.value)
