@@ -225,7 +225,6 @@ def test_anyreader_opens_a_lockstep_log(flight_log):
     assert {"/tf", "/holofc/pose", "/holofc/reference_pose"} <= set(c)
 
 
-@pytest.mark.slow
 def test_anyreader_opens_a_campaign_flights_log(tmp_path):
     from holofc.sim.campaign import fly
 
