@@ -107,7 +107,7 @@ def _link_options(timeout_s: float, json_help: str = "print the reply as one JSO
 def build_parser(run_only: bool = False) -> argparse.ArgumentParser:
     """Every verb and option of `holofc`, here and nowhere else (run_only: `holofc run`'s
     alone, for the daemon's process)."""
-    from holofc import __version__
+    from holofc.version import version_string
 
     ap = argparse.ArgumentParser(
         prog="holofc", formatter_class=_FMT,
@@ -116,7 +116,7 @@ def build_parser(run_only: bool = False) -> argparse.ArgumentParser:
         "emulated, and report\n  holofc sim hover --mode realistic\n  holofc run --config "
         "/etc/holofc/holofc.toml\n  holofc param list\n  holofc VERB -h                   "
         "every option of a verb, with an example")
-    ap.add_argument("--version", action="version", version=f"holofc {__version__}",
+    ap.add_argument("--version", action="version", version=f"holofc {version_string()}",
                     help="print the version and exit")
     ap.add_argument("--params", metavar="TOML",
                     help="parameter file (default: built-in); may also follow the verb")
@@ -287,6 +287,12 @@ def _add_ground(sub) -> None:
     ck = _verb(ps, "check", "validate a parameter file and print it back",
                "holofc param check /etc/holofc/params.toml")
     ck.add_argument("file", metavar="TOML", help="the parameter file to check")
+    df = _verb(ps, "diff", "the parameters that differ between two files (or a file and "
+               "the defaults); exit 1 if any",
+               "holofc param diff old.toml new.toml")
+    df.add_argument("file", metavar="TOML", help="a parameter file")
+    df.add_argument("other", metavar="TOML2", nargs="?", default=None,
+                    help="the other file (default: the built-in defaults)")
 
     c = _verb(sub, "cmd", "arm, disarm, kill, land, status, fly: commands to the daemon",
               "holofc cmd arm && holofc cmd fly eight --duration 30")
