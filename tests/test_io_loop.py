@@ -41,7 +41,7 @@ def test_daemon_shaped_loop(tmp_path):
     vehicle = open_session(make_config(listen=f"tcp/127.0.0.1:{port}"))
     mocap = open_session(make_config(connect=f"tcp/127.0.0.1:{port}"))
     n_ticks = 500
-    stats = {"imu_bytes": 0, "poses": 0, "params": [], "states": []}
+    stats = {"imu_bytes": 0, "imu_frames_sent": 0, "poses": 0, "params": [], "states": []}
 
     async def main():
         loop = asyncio.get_running_loop()
@@ -77,9 +77,12 @@ def test_daemon_shaped_loop(tmp_path):
             if tick_index >= n_ticks - 1 and not done.done():
                 done.set_result(None)
 
-        # The emulated IMU board: a 250 Hz frame into the pty, from this loop too.
+        # The emulated IMU board: a 250 Hz frame into the pty, from this loop too; a
+        # stalled loop writes the frames of every expiration it slept through, so the
+        # count below depends on the wall time elapsed, not on the machine's load.
         def imu_board(tick_index, expirations, t_ns):
-            os.write(imu_master, b"\x7e" + bytes(11))
+            os.write(imu_master, (b"\x7e" + bytes(11)) * expirations)
+            stats["imu_frames_sent"] += expirations
 
         pub = mocap.declare_publisher(k.mocap_pose)
         mocap_timer = PeriodicTimer(1 / 200, lambda i, e, t: pub.put(b"pose"))
@@ -108,7 +111,13 @@ def test_daemon_shaped_loop(tmp_path):
         os.close(uc_master)
     # Every deadline accounted for: run, or counted as missed.
     assert timer.wakeups + timer.missed_ticks == timer.tick_index + 1 >= n_ticks
-    assert stats["imu_bytes"] >= 12 * 200  # ~250 frames of 12 bytes in 1 s
+    # >= 1 s of wall time: >= ~250 frames of 12 bytes written; all but the last few
+    # (still in the pty when the loop ended) read
+    sent = stats["imu_frames_sent"]
+    print(f"imu frames sent {sent}, bytes read {stats['imu_bytes']}, "
+          f"missed ticks {timer.missed_ticks}")
+    assert sent >= 240
+    assert 12 * (sent - 4) <= stats["imu_bytes"] <= 12 * sent
     assert stats["poses"] >= 100  # ~200 Hz, the first ones before the link is up
     assert [p[1] for p in stats["params"]] == [b"2.5"]
     assert len(uc_bytes) == 4 * timer.wakeups  # one command frame per tick, none lost
