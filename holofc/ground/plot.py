@@ -1,16 +1,24 @@
-"""`holofc plot LOG`: the paper-style figures of a flight log, drawn by holofc.sim.figures.
+"""`holofc plot LOG`: the paper-style figures of a flight log (Figs. 13-20's quantities).
 
-The simulator's figures read named columns (eP_x, eR_x, alpha_1, H, w_norm, rpy_roll,
-rpyd_roll, p_x, pd_x); a flight log names its columns as the daemon chose. FigureData
-maps the log's columns onto the simulator's names (several spellings accepted, derived
-where the log has the pieces: e_P = p_d - p, |w| from the signed squares or from wbar),
-so there is one plotting code for simulated and flown runs. Logs of both column sets
-are read: the ROS 2-valid names of today (e_p_x, e_r_x, h_cost) and those written before
-them (eP_x, eR_x, H; holofc.daemon.logrow.RENAMED).
+The figures are those of the simulator (holofc.sim.figures: e_P, e_R, alpha_i; H(w), |w|,
+attitude; the eight's path), read through the same column names (eP_x, eR_x, alpha_1, H,
+w_norm, rpy_roll, rpyd_roll, p_x, pd_x). A flight log names its columns as the daemon
+chose; FigureData maps them onto the simulator's names (several spellings accepted,
+derived where the log has the pieces: e_P = p_d - p, |w| from the signed squares or from
+wbar). Logs of both column sets are read: the ROS 2-valid names of today (e_p_x, e_r_x,
+h_cost) and those written before them (eP_x, eR_x, H; holofc.daemon.logrow.RENAMED).
+
+What a flight log adds to the simulator's figures (drawn in holofc.ground.figstyle's
+style): the supervisor's states shaded (ARMED, FLYING, FAILSAFE, KILLED) and the
+reference's phases (takeoff, settle, hover, eight, land, ...) as labelled lines, from
+the log's state and phase columns; and robust y limits (figstyle.robust_limits), so one
+touchdown spike does not squash H(w): the samples left outside are marked on the edge
+and counted in a note on the axis.
 """
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 from types import SimpleNamespace
@@ -19,7 +27,9 @@ import numpy as np
 
 from holofc.flightlog import FlightLogData, read_flightlog
 
-__all__ = ["PlotError", "FigureData", "plot_flightlog"]
+from holofc.ground import figstyle
+
+__all__ = ["PlotError", "FigureData", "flight_phases", "draw_figures", "plot_flightlog"]
 
 _AXES = "xyz"
 _RPY = ("roll", "pitch", "yaw")
@@ -150,6 +160,99 @@ def plot_flightlog(path: str, out_dir: str | None = None, scenario: str | None =
         warn(f"{path}: not in the log, left empty: {', '.join(data.missing)}")
     out = Path(out_dir) if out_dir else p.parent
     out.mkdir(parents=True, exist_ok=True)
-    from holofc.sim.figures import _figures  # the simulator's figures, not a copy of them
+    states, phases = flight_phases(log, str(p))
+    return draw_figures(data, out, p.stem, states, phases)
 
-    return _figures(data, out, p.stem)
+
+def _code_names(path: str | None) -> dict[str, dict[int, str]]:
+    """code -> name of the state and phase columns: the log's own tables (holofc_codes
+    metadata), else today's (holofc.daemon.logrow.code_tables)."""
+    tables: dict[str, dict[str, int]] = {}
+    if path is not None:
+        try:
+            from mcap.reader import make_reader
+
+            from holofc.flightlog import CODES_METADATA_NAME
+
+            with open(path, "rb") as f:
+                for m in make_reader(f).iter_metadata():
+                    if m.name == CODES_METADATA_NAME:
+                        tables = {k: json.loads(v) for k, v in m.metadata.items()}
+        except Exception:  # noqa: BLE001 - a truncated file has no summary: use today's
+            tables = {}
+    if not all(isinstance(tables.get(k), dict) for k in ("state", "phase")):
+        from holofc.daemon.logrow import code_tables
+
+        tables = code_tables()
+    return {k: {int(v): str(n) for n, v in tables[k].items()
+                if isinstance(v, (int, float))} for k in ("state", "phase")}
+
+
+def flight_phases(log: FlightLogData, path: str | None = None):
+    """(states, phases): figstyle.phase_spans of the log's state and phase columns, in
+    seconds since the first row ([] for a log without the column). Phase "none" (no
+    reference: -1) is left out."""
+    names = _code_names(path)
+    t = log.t_s
+    states = (figstyle.phase_spans(t, log.columns["state"], names["state"])
+              if "state" in log.columns else [])
+    phases = (figstyle.phase_spans(t, log.columns["phase"], names["phase"])
+              if "phase" in log.columns else [])
+    return states, [s for s in phases if s[2] != "none"]
+
+
+def draw_figures(r, out: Path, stem: str, states=(), phases=()) -> list[Path]:
+    """The simulator's figures of r (a SimResult or FigureData), in holofc's figure style,
+    with the flight's states and phases marked and robust y limits; return the paths."""
+    c = figstyle.COLORS
+    t = r.col("t")
+    title = f"{r.config.scenario} ({r.config.mode})"
+    paths = []
+
+    def panel(ax, traces, ylabel, scale=1.0, unit="", legend=True):
+        for y, kw in traces:
+            ax.plot(t, y * scale, **kw)
+        figstyle.set_robust_ylim(ax, t, [y * scale for y, _ in traces], scale=scale,
+                                 unit=unit)
+        ax.set_ylabel(ylabel)
+        if legend:
+            ax.legend(loc="upper right")
+
+    fig, ax = figstyle.figure(3, 1, sharex=True)
+    panel(ax[0], [(r.col(f"eP_{a}"), {"color": c[i], "label": a})
+                  for i, a in enumerate("xyz")], "e_P [mm]", 1e3, " mm")
+    panel(ax[1], [(r.col(f"eR_{a}"), {"color": c[i], "label": n})
+                  for i, (a, n) in enumerate(zip("xyz", ("roll", "pitch", "yaw")))],
+          "e_R [rad]", unit=" rad")
+    panel(ax[2], [(r.col(f"alpha_{i}"), {"color": c[i - 1], "label": f"alpha_{i}"})
+                  for i in range(1, 5)], "alpha [rad]", unit=" rad")
+    ax[2].set_xlabel("t [s]")
+    figstyle.mark_phases(ax, states, phases)
+    fig.suptitle(f"{title}: tracking errors and tilt angles")
+    paths.append(figstyle.save(fig, out / f"{stem}_errors.png"))
+
+    fig, ax = figstyle.figure(3, 1, sharex=True)
+    panel(ax[0], [(r.col("H"), {"color": "tab:red"})], "H(w)", legend=False)
+    panel(ax[1], [(r.col("w_norm"), {"color": "tab:red"})], "||w|| [rad^2/s^2]",
+          unit=" rad^2/s^2", legend=False)
+    att = []
+    for i, a in enumerate(("roll", "pitch", "yaw")):
+        att.append((r.col(f"rpy_{a}"), {"color": c[i], "label": a}))
+        att.append((r.col(f"rpyd_{a}"), {"color": c[i], "ls": "--", "lw": 0.8}))
+    panel(ax[2], att, "attitude [rad] (dashed: desired)", unit=" rad")
+    ax[2].set_xlabel("t [s]")
+    figstyle.mark_phases(ax, states, phases)
+    fig.suptitle(f"{title}: H(w), ||w||, attitude")
+    paths.append(figstyle.save(fig, out / f"{stem}_cost.png"))
+
+    if r.config.scenario == "eight":
+        fig, ax = figstyle.figure(figsize=(5.5, 5.5))
+        ax.plot(r.col("pd_x"), r.col("pd_y"), "k--", lw=0.8, label="desired")
+        ax.plot(r.col("p_x"), r.col("p_y"), color=c[0], label="flown")
+        ax.set_xlabel("x [m]")
+        ax.set_ylabel("y [m]")
+        ax.set_aspect("equal")
+        ax.legend()
+        ax.set_title(f"{title}: path")
+        paths.append(figstyle.save(fig, out / f"{stem}_path.png"))
+    return paths
