@@ -8,7 +8,7 @@ import pytest
 
 from holofc.cli import main
 from holofc.flightlog import FlightLog
-from holofc.ground.plot import FigureData, PlotError, plot_flightlog
+from holofc.ground.plot import FigureData, PlotError, flight_phases, plot_flightlog
 
 
 def _write_log(path, columns, n=200, close=True, metadata=None):
@@ -112,3 +112,148 @@ def test_daemon_logs_of_both_column_sets_plot(tmp_path, names):
     np.testing.assert_array_equal(d.col("eP_x"), log[src])
     np.testing.assert_array_equal(d.col("H"), log["h_cost" if names == "today" else "H"])
     assert len(plot_flightlog(str(path), str(tmp_path / "figs"))) == 2
+
+
+# -- phase markers, robust axes, the shared style (issue 24, item 7) ---------------------
+
+from holofc.daemon.logrow import PHASE_CODES  # noqa: E402
+from holofc.ground import figstyle  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def failsafe_log(tmp_path_factory) -> str:
+    """A short lockstep hover (seed 5) whose mocap drops out in flight: ARMED, FLYING,
+    FAILSAFE, and the reference's idle, takeoff, settle, brake, descend, down (4 s wall)."""
+    from holofc.sim.emu_faults import FaultPlan
+    from holofc.sim.lockstep import LockstepConfig, run_lockstep
+
+    path = str(tmp_path_factory.mktemp("plot") / "fs.mcap")
+    cfg = LockstepConfig(scenario="hover", duration_s=1.0, seed=5, log_path=path,
+                         mission={"idle_s": 0.5, "takeoff_s": 2.0, "settle_s": 0.5,
+                                  "ramp_s": 1.0, "land_s": 2.0},
+                         faults=FaultPlan(mocap_dropouts=((4.0, 0.6),)))
+    assert run_lockstep(cfg).summary is not None, "the lockstep flight did not end"
+    return path
+
+
+def _runs(t, codes):
+    """(t_first, code) of each run of equal codes: a plain walk over the rows."""
+    runs = []
+    for ti, c in zip(t, codes, strict=True):
+        if not runs or runs[-1][1] != c:
+            runs.append((ti, c))
+    return runs
+
+
+def test_phase_spans_match_the_logs_state_changes(failsafe_log):
+    from holofc.daemon.supervisor import State
+    from holofc.flightlog import read_flightlog
+
+    log = read_flightlog(failsafe_log)
+    t = log.t_s
+    states, phases = flight_phases(log, failsafe_log)
+    runs = _runs(t.tolist(), log["state"].astype(int).tolist())
+    assert [(s[0], s[2]) for s in states] == [(ti, State(c).name) for ti, c in runs]
+    assert [s[2] for s in states] == ["ARMED", "FLYING", "FAILSAFE"]
+    for a, b in zip(states, states[1:], strict=False):
+        assert a[1] == b[0]          # contiguous: a span ends where the next begins
+    assert states[0][0] == 0.0 and states[-1][1] == t[-1]
+    names = {v: k for k, v in PHASE_CODES.items()}
+    assert [(s[0], s[2]) for s in phases] == [(ti, names[c]) for ti, c in
+                                             _runs(t.tolist(), log["phase"].astype(int))
+                                             if c != -1]
+    assert [s[2] for s in phases] == ["idle", "takeoff", "settle", "brake", "descend",
+                                      "down"]
+
+
+def test_marks_are_drawn_on_every_axis():
+    from matplotlib.patches import Rectangle
+
+    states = [(0.0, 1.0, "ARMED"), (1.0, 3.0, "FLYING"), (3.0, 4.0, "FAILSAFE"),
+              (4.0, 5.0, "DISARMED")]
+    phases = [(0.5, 1.5, "idle"), (1.5, 3.0, "takeoff"), (3.0, 5.0, "brake")]
+    fig, axes = figstyle.figure(2, 1, sharex=True)
+    key = figstyle.mark_phases(axes, states, phases)
+    for ax in axes:
+        spans = sorted((p.get_x(), p.get_x() + p.get_width()) for p in ax.patches
+                       if isinstance(p, Rectangle))
+        assert spans == [(0.0, 1.0), (1.0, 3.0), (3.0, 4.0)]   # DISARMED is not shaded
+        assert [ln.get_xdata()[0] for ln in ax.lines] == [1.5, 3.0]
+    assert [tx.get_text() for tx in key.get_texts()] == ["ARMED", "FLYING", "FAILSAFE"]
+    assert [tx.get_text().strip() for tx in axes[0].texts] == ["idle", "takeoff", "brake"]
+    figstyle.plt().close(fig)
+
+
+def _sine(n=2000):
+    t = np.arange(n) * 0.002
+    return t, 3.0 + np.sin(2 * np.pi * 1.3 * t)
+
+
+def test_a_trace_without_outliers_is_shown_whole():
+    t, y = _sine()
+    lo, hi, n_lo, n_hi = figstyle.robust_limits([y])
+    span = y.max() - y.min()
+    assert (n_lo, n_hi) == (0, 0)
+    assert lo == pytest.approx(y.min() - figstyle.PAD * span)
+    assert hi == pytest.approx(y.max() + figstyle.PAD * span)
+
+
+def test_a_spike_does_not_move_the_axis_beyond_the_percentile_rule():
+    t, y = _sine()
+    clean = figstyle.robust_limits([y])
+    spiked = y.copy()
+    spiked[1500:1505] = 1e4            # a touchdown: 5 of 2000 samples, 10^4 times off
+    lo, hi, n_lo, n_hi = figstyle.robust_limits([spiked])
+    assert (n_lo, n_hi) == (0, 5)
+    # the rule: nothing shown beyond the 99th percentile + MARGIN of the 1-99 span (+ PAD)
+    q1, q99 = np.percentile(spiked, figstyle.PCT)
+    assert hi <= q99 + (figstyle.MARGIN + figstyle.PAD * 2) * (q99 - q1)
+    assert hi < 5.0 and lo == pytest.approx(clean[0], abs=1e-3)
+    assert hi == pytest.approx(clean[1], abs=1e-3)   # as if the spike were not there
+    fig, ax = figstyle.figure()
+    ax.plot(t, spiked)
+    assert figstyle.set_robust_ylim(ax, t, [spiked], unit=" x") == (lo, hi, 0, 5)
+    assert ax.get_ylim() == pytest.approx((lo, hi))
+    edge = [ln for ln in ax.lines if ln.get_marker() == "^"]
+    assert len(edge) == 1 and list(edge[0].get_xdata()) == list(t[1500:1505])
+    assert ax.texts[0].get_text() == "clipped: 5 samples above (to 1e+04 x)"
+    figstyle.plt().close(fig)
+
+
+@pytest.mark.slow
+def test_the_touchdown_spike_of_a_flight_is_clipped_in_h(tmp_path):
+    """The lockstep hover of the demo (seed 5, 42 s simulated, ~5 s wall): at touchdown H
+    reaches 5.1e10, 16x the flight's 99th percentile; the axis follows the flight."""
+    from holofc.flightlog import read_flightlog
+    from holofc.sim.lockstep import LockstepConfig, run_lockstep
+
+    path = str(tmp_path / "hover.mcap")
+    assert run_lockstep(LockstepConfig(scenario="hover", seed=5, log_path=path)).summary
+    log = read_flightlog(path)
+    h, t = log["h_cost"], log.t_s
+    lo, hi, n_lo, n_hi = figstyle.robust_limits([h])
+    q1, q99 = np.nanpercentile(h, figstyle.PCT)
+    assert hi <= q99 + (figstyle.MARGIN + figstyle.PAD * 2) * (q99 - q1)
+    assert np.nanmax(h) > 5 * hi and n_lo == 0 and 0 < n_hi < 0.01 * len(h)
+    above = t[h > hi]
+    land = [s for s in flight_phases(log, path)[1] if s[2] in ("land", "landed")]
+    assert land and above.min() >= land[0][0]   # every clipped sample is the touchdown's
+
+
+def test_every_figure_is_drawn_in_the_style(failsafe_log, tmp_path):
+    from PIL import Image
+
+    paths = plot_flightlog(failsafe_log, str(tmp_path), scenario="eight")
+    assert [p.name for p in paths] == ["fs_errors.png", "fs_cost.png", "fs_path.png"]
+    w, h = figstyle.STYLE["figure.figsize"]
+    for p in paths:
+        im = Image.open(p)
+        assert im.info.get("Software") == figstyle.SOFTWARE
+        assert im.info["dpi"][0] == pytest.approx(figstyle.DPI, abs=0.01)
+    assert Image.open(paths[0]).size == (round(w * figstyle.DPI), round(h * figstyle.DPI))
+    # and a figure made outside the style's context is not stamped (the stamp means it)
+    plt = figstyle.plt()
+    fig = plt.figure()
+    fig.savefig(tmp_path / "plain.png")
+    plt.close(fig)
+    assert Image.open(tmp_path / "plain.png").info.get("Software") != figstyle.SOFTWARE

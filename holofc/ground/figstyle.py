@@ -189,7 +189,7 @@ def phase_spans(t: np.ndarray, codes: np.ndarray, names: dict[int, str]):
     starts = np.concatenate([[0], change])
     ends = np.concatenate([change, [t.size - 1]])
     spans = []
-    for s, e in zip(starts, ends):
+    for s, e in zip(starts, ends, strict=True):
         if not math.isfinite(c[s]):
             continue
         name = names.get(int(c[s]), str(int(c[s])))
@@ -223,7 +223,7 @@ def mark_phases(axes: Sequence, states=(), phases=(), label_axis=None):
             ax.axvspan(t0, t1, color=color, alpha=STATE_ALPHA, lw=0, zorder=0)
         if name not in shown:
             shown.append(name)
-    for t0, _, name in phases[1:]:
+    for t0, _, _ in phases[1:]:
         for ax in axes:
             ax.axvline(t0, color="0.45", ls=":", lw=0.8, zorder=1)
     for t0, _, name in phases:

@@ -26,7 +26,6 @@ from types import SimpleNamespace
 import numpy as np
 
 from holofc.flightlog import FlightLogData, read_flightlog
-
 from holofc.ground import figstyle
 
 __all__ = ["PlotError", "FigureData", "flight_phases", "draw_figures", "plot_flightlog"]
@@ -222,7 +221,7 @@ def draw_figures(r, out: Path, stem: str, states=(), phases=()) -> list[Path]:
     panel(ax[0], [(r.col(f"eP_{a}"), {"color": c[i], "label": a})
                   for i, a in enumerate("xyz")], "e_P [mm]", 1e3, " mm")
     panel(ax[1], [(r.col(f"eR_{a}"), {"color": c[i], "label": n})
-                  for i, (a, n) in enumerate(zip("xyz", ("roll", "pitch", "yaw")))],
+                  for i, (a, n) in enumerate(zip("xyz", _RPY, strict=True))],
           "e_R [rad]", unit=" rad")
     panel(ax[2], [(r.col(f"alpha_{i}"), {"color": c[i - 1], "label": f"alpha_{i}"})
                   for i in range(1, 5)], "alpha [rad]", unit=" rad")
