@@ -91,6 +91,7 @@ def style():
 
 def figure(nrows: int = 1, ncols: int = 1, **kw):
     """(fig, axes) in holofc's style (the style's rcParams at creation and when saved)."""
+    kw.setdefault("layout", "constrained")  # room for the suptitle, state key, notes
     with style() as pyplot:
         fig, ax = pyplot.subplots(nrows, ncols, **kw)
     fig._holofc_style = True  # noqa: SLF001 - save() checks figures were made here
@@ -101,7 +102,8 @@ def save(fig, path: str | Path) -> Path:
     """Write fig as a PNG in holofc's style (tight layout, DPI, Software stamp); close it."""
     p = Path(path)
     with style() as pyplot:
-        fig.tight_layout()
+        if fig.get_layout_engine() is None:  # made elsewhere: matplotlib's tight layout
+            fig.tight_layout()
         fig.savefig(p, dpi=DPI, metadata={"Software": SOFTWARE})
         pyplot.close(fig)
     return p
@@ -209,7 +211,6 @@ def mark_phases(axes: Sequence, states=(), phases=(), label_axis=None):
     vertical line, every phase's name written at its start at the top of label_axis.
     Returns the key (a matplotlib Legend) or None.
     """
-    from matplotlib.legend import Legend
     from matplotlib.patches import Patch
 
     axes = list(axes)
@@ -232,8 +233,12 @@ def mark_phases(axes: Sequence, states=(), phases=(), label_axis=None):
     if not shown:
         return None
     handles = [Patch(color=STATE_COLORS[n], alpha=STATE_ALPHA, label=n) for n in shown]
-    key = Legend(top, handles, shown, loc="lower right", bbox_to_anchor=(1.0, 1.0),
-                 ncol=len(shown), frameon=False, fontsize=7, handlelength=1.2,
-                 borderaxespad=0.1, columnspacing=1.0)
-    top.add_artist(key)
+    # The key is the axis' legend (the layout makes room for that one); the traces'
+    # legend, inside the axis, stays as an extra artist.
+    traces = top.get_legend()
+    key = top.legend(handles, shown, loc="lower right", bbox_to_anchor=(1.0, 1.0),
+                     ncol=len(shown), frameon=False, fontsize=7, handlelength=1.2,
+                     borderaxespad=0.1, columnspacing=1.0)
+    if traces is not None:
+        top.add_artist(traces)
     return key

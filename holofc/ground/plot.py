@@ -246,7 +246,7 @@ def draw_figures(r, out: Path, stem: str, states=(), phases=()) -> list[Path]:
 
     if r.config.scenario == "eight":
         fig, ax = figstyle.figure(figsize=(5.5, 5.5))
-        ax.plot(r.col("pd_x"), r.col("pd_y"), "k--", lw=0.8, label="desired")
+        ax.plot(r.col("pd_x"), r.col("pd_y"), "k--", lw=0.8, label="desired", zorder=3)
         ax.plot(r.col("p_x"), r.col("p_y"), color=c[0], label="flown")
         ax.set_xlabel("x [m]")
         ax.set_ylabel("y [m]")
