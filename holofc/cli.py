@@ -235,7 +235,15 @@ def _add_offline(sub) -> None:
     w.add_argument("--worst", type=_int_arg("--worst", 0, 1000), default=5, metavar="K",
                    help="worst runs to list with their reproducer (default 5)")
     w.add_argument("--out", metavar="DIR", help="summary.json, runs.json, figures, the worst "
-                   "runs' profiles")
+                   "runs' profiles (with --map: map.png, map.json; default sweep-map)")
+    w.add_argument("--map", nargs=2, metavar=("KEY1", "KEY2"),
+                   help="fly a grid over two realism fields instead of draws (KEY or "
+                        "KEY=LO:HI:N; e.g. servo.bandwidth_scale mocap.latency_s) and draw "
+                        "the stability region (colour max |e_P|, x where control is lost); "
+                        "--vary and --runs are not used")
+    w.add_argument("--map-controllers", metavar="LIST",
+                   help="with --map: the controllers side by side, of holofc,paper "
+                        "(default: both once the paper's switch exists, else holofc)")
     w.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     _params_option(w, "parameter file (default: built-in)")
 
@@ -540,6 +548,14 @@ def _add_replay(sub) -> None:
                    help="processes (default: one per CPU); results do not depend on it")
     c.add_argument("--keep", default=None, metavar="DIR",
                    help="with --only: write the flight's log (MCAP) in DIR, for holofc replay")
+    c.add_argument("--vary", action="append", metavar="KEY=KIND:A:B",
+                   help="as holofc sweep: each flight draws this realism field from the "
+                        "distribution (repeatable), around --realism; flight I's vehicle "
+                        "depends on the seed, I and the list only")
+    c.add_argument("--engine", choices=("local", "dask"), default="local",
+                   help="local process pool (default) or dask.distributed")
+    c.add_argument("--scheduler", metavar="ADDRESS",
+                   help="with --engine dask: a running scheduler (default: a LocalCluster)")
     _world_options(c, "~6x slower than python")
     c.add_argument("--json", action="store_true", help="the whole report as one JSON object")
 
