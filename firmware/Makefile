@@ -74,7 +74,8 @@ AVR_LDFLAGS := -mmcu=$(MCU) -Wl,--gc-sections
 AB        := $(BUILD)/avr
 
 HAL_AVR_CORE := hal/avr/hal_avr_core.c hal/avr/hal_avr_uart.c hal/avr/hal_avr_i2c.c
-UC_AVR_SRC   := $(COMMON_SRC) $(UC_SRC) uc_board/main_avr.c $(HAL_AVR_CORE) hal/avr/hal_avr_servo.c
+UC_AVR_SRC   := $(COMMON_SRC) $(UC_SRC) uc_board/main_avr.c $(HAL_AVR_CORE) hal/avr/hal_avr_servo.c \
+                hal/avr/hal_avr_ucin.c
 IMU_AVR_SRC  := $(COMMON_SRC) $(IMU_SRC) imu_board/main_avr.c $(HAL_AVR_CORE) hal/avr/hal_avr_adc.c
 AVR_HDRS     := $(wildcard common/*.h hal/*.h hal/avr/*.h uc_board/*.h imu_board/*.h)
 

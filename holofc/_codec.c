@@ -29,12 +29,12 @@ static int codec_ready;
 enum {
     CS_ALPHA, CS_SPIN, CS_GYRO, CS_RESET_CAUSE, CS_FW_VERSION, CS_UPTIME, CS_I2C, CS_ADC,
     CS_FRAMES_SENT, CS_MAGIC, CS_STATE, CS_LAST_RX_SEQ, CS_RX_OK, CS_RX_CRC, CS_TIMEOUTS,
-    CS_N
+    CS_VBAT, CS_RC_KILL, CS_KILLS, CS_N
 };
 static const char *const codec_attr_names[CS_N] = {
     "alpha_code", "spin_code", "gyro_code", "reset_cause", "fw_version", "uptime_ms",
     "i2c_errors", "adc_overruns", "frames_sent", "magic", "state", "last_rx_seq", "rx_ok",
-    "rx_crc_errors", "timeouts",
+    "rx_crc_errors", "timeouts", "vbat_mv", "rc_kill", "kills",
 };
 static PyObject *codec_str[CS_N];
 
@@ -153,6 +153,9 @@ static PyObject *build_msg(const proto_msg_t *m)
         bad |= set_u(obj, CS_RX_CRC, x->rx_crc_errors);
         bad |= set_u(obj, CS_TIMEOUTS, x->timeouts);
         bad |= set_u(obj, CS_I2C, x->i2c_errors);
+        bad |= set_u(obj, CS_VBAT, x->vbat_mv);
+        bad |= set_u(obj, CS_RC_KILL, x->rc_kill);
+        bad |= set_u(obj, CS_KILLS, x->kills);
         break;
     }
     default:

@@ -37,9 +37,10 @@ messages = st.one_of(
     st.builds(SpinCmd, codes8),
     st.builds(TiltCmd, codes10),
     st.just(Arm()), st.just(Disarm()), st.just(Stop()),
-    st.builds(UcStatus, st.integers(0, 3), st.integers(0, 255), st.integers(0, 255),
+    st.builds(UcStatus, st.integers(0, 4), st.integers(0, 255), st.integers(0, 255),
               st.integers(0, 255), st.integers(0, 65535), st.integers(0, 65535),
-              st.integers(0, 65535)),
+              st.integers(0, 65535), st.integers(0, 65535), st.integers(0, 65535),
+              st.integers(0, 1), st.integers(0, 255)),
 )
 
 
@@ -188,6 +189,10 @@ def check_bit_errors(msgs, seq0, seed, chunks, ber=1e-3):
     data = b"".join(encoded)
     damaged, byte_hit = flip_bits(data, ber, np.random.default_rng(seed))
     got, dec = decode_all(damaged, chunks)
+    # A damaged header's LEN can make the decoder wait for more bytes than the stream
+    # has left, holding back the undamaged frames at its end: the transport's idle flush
+    # gives that candidate up (docs/protocol.md, "flush()").
+    got += dec.flush()
     idx = assert_subsequence(got, sent)
     # Every frame whose bytes were all left alone is recovered.
     k, undamaged = 0, []
@@ -471,7 +476,7 @@ def test_encoder_encode_payload_is_encode_without_the_message():
 
 def test_encode_frame_layout():
     f = encode_frame(SpinCmd([1, 2, 3, 4]), 0x33)
-    assert f[:6] == bytes([SYNC0, 0x5A, 0x02, 0x10, 0x33, 0x04])
+    assert f[:6] == bytes([SYNC0, 0x5A, 0x03, 0x10, 0x33, 0x04])
     assert f[6:10] == b"\x01\x02\x03\x04" and len(f) == 12
     with pytest.raises(ValueError, match="seq = 256"):
         encode_frame(Stop(), 256)

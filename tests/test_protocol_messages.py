@@ -34,10 +34,12 @@ DOC_LAYOUTS = {
     0x20: ("ARM", 2, [("magic", 2, 8, 255)]),
     0x21: ("DISARM", 0, []),
     0x22: ("STOP", 0, []),
-    0x30: ("UC_STATUS", 12, [("state", 1, 8, 3), ("reset_cause", 1, 8, 255),
+    0x30: ("UC_STATUS", 16, [("state", 1, 8, 4), ("reset_cause", 1, 8, 255),
                              ("fw_version", 1, 8, 255), ("last_rx_seq", 1, 8, 255),
                              ("rx_ok", 1, 16, 65535), ("rx_crc_errors", 1, 16, 65535),
-                             ("timeouts", 1, 16, 65535), ("i2c_errors", 1, 16, 65535)]),
+                             ("timeouts", 1, 16, 65535), ("i2c_errors", 1, 16, 65535),
+                             ("vbat_mv", 1, 16, 65535), ("rc_kill", 1, 8, 1),
+                             ("kills", 1, 8, 255)]),
 }
 CONST = {("ARM", "magic"): [0x41, 0x52]}
 
@@ -130,7 +132,8 @@ def test_known_payload_bytes():
     (lambda: ImuData(0, [0] * 4, [0] * 3), r"ImuData.alpha_code must be a sequence"),
     (lambda: SpinCmd([0.5, 0, 0, 0]), r"SpinCmd.spin_code\[0\] = 0.5 is not an integer"),
     (lambda: ImuStatus(0, 0, 2**32, 0, 0, 0), r"ImuStatus.uptime_ms = 4294967296 .*4294967295"),
-    (lambda: UcStatus(4, 0, 0, 0, 0, 0, 0), r"UcStatus.state = 4 out of range 0\.\.3"),
+    (lambda: UcStatus(5, 0, 0, 0, 0, 0, 0), r"UcStatus.state = 5 out of range 0\.\.4"),
+    (lambda: UcStatus(0, 0, 0, 0, 0, 0, 0, rc_kill=2), r"UcStatus.rc_kill = 2 out of range 0\.\.1"),
     (lambda: UcStatus(0, 0, 0, 0, 0, 0, 0, i2c_errors=65536), r"UcStatus.i2c_errors = 65536"),
     (lambda: Arm((0x41, 0x41)), r"Arm.magic = \(65, 65\) must be \(65, 82\)"),
 ])
@@ -158,7 +161,9 @@ def test_numpy_integers_accepted():
     (0x01, bytes(12) + b"\x40"),            # padding bit 102 set
     (0x01, bytes(12)),                      # wrong length
     (0x20, b"AX"),                          # bad magic
-    (0x30, b"\x04" + bytes(11)),            # state 4
+    (0x30, b"\x05" + bytes(15)),            # state 5
+    (0x30, bytes(14) + b"\x02\x00"),        # rc_kill 2
+    (0x30, bytes(12)),                      # the v2 length
     (0x21, b"\x00"),                        # DISARM has no payload
     (0x7F, b""),                            # unknown type
 ])
@@ -169,8 +174,15 @@ def test_decode_refuses(msg_type, payload):
 
 def test_uc_status_i2c_errors_is_the_last_u16():
     # v1 had reserved = 0 here; v2 counts the failed BL-Ctrl transfers
-    msg = decode_payload(0x30, bytes(10) + b"\x02\x01")
+    msg = decode_payload(0x30, bytes(10) + b"\x02\x01" + bytes(4))
     assert msg.i2c_errors == 0x0102 and UcStatus(0, 0, 0, 0, 0, 0, 0).i2c_errors == 0
+
+
+def test_uc_status_v3_battery_and_kill():
+    # v3: vbat_mv u16 LE, rc_kill u8, kills u8 after i2c_errors
+    msg = decode_payload(0x30, b"\x04" + bytes(11) + b"\x82\x3b\x01\x07")
+    assert (msg.state_enum, msg.vbat_mv, msg.rc_kill, msg.kills) == (
+        UcState.STOPPED_KILL, 15234, 1, 7)
 
 
 def test_uc_state_enum():

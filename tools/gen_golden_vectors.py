@@ -175,8 +175,10 @@ def build() -> dict:
     g.frame("disarm", Disarm(), 2)
     g.frame("stop", Stop(), 254)
     g.frame("uc_status_zeros", UcStatus(0, 0, 0, 0, 0, 0, 0), 0)
-    g.frame("uc_status_max", UcStatus(3, 255, 255, 255, 0xFFFF, 0xFFFF, 0xFFFF), 255)
+    g.frame("uc_status_max", UcStatus(4, 255, 255, 255, 0xFFFF, 0xFFFF, 0xFFFF, 0xFFFF, 0xFFFF,
+                                      1, 255), 255)
     g.frame("uc_status_mixed", UcStatus(1, 0x02, 4, 200, 51_234, 3, 1), 31)
+    g.frame("uc_status_rc_kill", UcStatus(4, 0x01, 2, 17, 1234, 0, 0, 5, 15_234, 1, 3), 32)
 
     def imu_seq(seq: int) -> int:
         return g.frame(f"imu_data_seq_{seq}", imu(rng), seq)
@@ -250,10 +252,13 @@ def build() -> dict:
     g.stream("oversize_len_33", [a, raw_frame(V, 0x7E, 11, 33, bytes(33)), c], [a, c],
              ok=2, oversize=1, resyncs=1, lost=1)
 
-    # Version refusal (even with a good CRC); 1 is the protocol before UC_STATUS.i2c_errors.
+    # Version refusal (even with a good CRC); 1 is the protocol before UC_STATUS.i2c_errors,
+    # 2 the one before UC_STATUS.vbat_mv / rc_kill / kills.
     g.stream("wrong_version_1", [a, raw_frame(1, 0x01, 11, 13, payload), c], [a, c],
              ok=2, version_mismatch=1, resyncs=1, lost=1)
-    g.stream("wrong_version_3", [a, raw_frame(3, 0x01, 11, 13, payload), c], [a, c],
+    g.stream("wrong_version_2", [a, raw_frame(2, 0x01, 11, 13, payload), c], [a, c],
+             ok=2, version_mismatch=1, resyncs=1, lost=1)
+    g.stream("wrong_version_4", [a, raw_frame(4, 0x01, 11, 13, payload), c], [a, c],
              ok=2, version_mismatch=1, resyncs=1, lost=1)
     g.stream("wrong_version_0", [a, raw_frame(0, 0x01, 11, 13, payload), c], [a, c],
              ok=2, version_mismatch=1, resyncs=1, lost=1)
@@ -272,7 +277,12 @@ def build() -> dict:
              [a, c], ok=2)
     g.stream("arm_bad_magic", [a, raw_frame(V, 0x20, 11, 2, b"AX"), c], [a, c], ok=2)
     g.stream("uc_status_state_out_of_range",
-             [a, raw_frame(V, 0x30, 11, 12, bytes([4]) + bytes(11)), c], [a, c], ok=2)
+             [a, raw_frame(V, 0x30, 11, 16, bytes([5]) + bytes(15)), c], [a, c], ok=2)
+    g.stream("uc_status_rc_kill_out_of_range",
+             [a, raw_frame(V, 0x30, 11, 16, bytes(14) + bytes([2, 0])), c], [a, c], ok=2)
+    g.stream("uc_status_old_len_12",
+             [a, raw_frame(V, 0x30, 11, 12, bytes(12)), c], [a, c],
+             ok=2, bad_length=1, resyncs=1, lost=1)
     i2c = g.frame("uc_status_i2c_errors_seq_11", UcStatus(1, 0, 2, 9, 100, 0, 0, 0x0102), 11)
     g.stream("uc_status_i2c_errors", [a, i2c, c], [a, i2c, c], ok=3)
 

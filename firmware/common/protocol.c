@@ -30,7 +30,7 @@ static const proto_info_t proto_table[] = {
     [PROTO_IX_ARM] = {PROTO_T_ARM, PROTO_LEN_ARM, 16, "ARM"},
     [PROTO_IX_DISARM] = {PROTO_T_DISARM, PROTO_LEN_DISARM, 0, "DISARM"},
     [PROTO_IX_STOP] = {PROTO_T_STOP, PROTO_LEN_STOP, 0, "STOP"},
-    [PROTO_IX_UC_STATUS] = {PROTO_T_UC_STATUS, PROTO_LEN_UC_STATUS, 96, "UC_STATUS"},
+    [PROTO_IX_UC_STATUS] = {PROTO_T_UC_STATUS, PROTO_LEN_UC_STATUS, 128, "UC_STATUS"},
 };
 
 /* The table has one row per enum entry, and each layout fits its LEN. */
@@ -39,7 +39,7 @@ PROTO_STATIC_ASSERT(sizeof(proto_table) / sizeof(proto_table[0]) == PROTO_IX_COU
 PROTO_STATIC_ASSERT((4 * 10 + 4 * 8 + 3 * 10 + 7) / 8 == PROTO_LEN_IMU_DATA, imu_data_len);
 PROTO_STATIC_ASSERT((4 * 10 + 7) / 8 == PROTO_LEN_TILT_CMD, tilt_cmd_len);
 PROTO_STATIC_ASSERT(PROTO_LEN_IMU_STATUS == 1 + 1 + 4 + 2 + 2 + 2, imu_status_len);
-PROTO_STATIC_ASSERT(PROTO_LEN_UC_STATUS == 4 + 2 + 2 + 2 + 2, uc_status_len);
+PROTO_STATIC_ASSERT(PROTO_LEN_UC_STATUS == 4 + 2 + 2 + 2 + 2 + 2 + 1 + 1, uc_status_len);
 PROTO_STATIC_ASSERT(PROTO_LEN_IMU_DATA <= PROTO_MAX_PAYLOAD, max_payload);
 PROTO_STATIC_ASSERT(PROTO_MAX_FRAME < 256, frame_len_fits_u8);
 PROTO_STATIC_ASSERT(PROTO_DEC_BUF < 256, decoder_offsets_fit_u8);
@@ -250,7 +250,7 @@ proto_result_t proto_encode_payload(const proto_msg_t *msg, uint8_t *payload, ui
         break;
     case PROTO_T_UC_STATUS: {
         const proto_uc_status_t *m = &msg->u.uc_status;
-        if (m->state >= PROTO_UC_STATE_COUNT) {
+        if (m->state >= PROTO_UC_STATE_COUNT || m->rc_kill > 1u) {
             return PROTO_ERR_RANGE;
         }
         proto_bits_put(payload, &pos, m->state, 8);
@@ -261,6 +261,9 @@ proto_result_t proto_encode_payload(const proto_msg_t *msg, uint8_t *payload, ui
         proto_bits_put(payload, &pos, m->rx_crc_errors, 16);
         proto_bits_put(payload, &pos, m->timeouts, 16);
         proto_bits_put(payload, &pos, m->i2c_errors, 16);
+        proto_bits_put(payload, &pos, m->vbat_mv, 16);
+        proto_bits_put(payload, &pos, m->rc_kill, 8);
+        proto_bits_put(payload, &pos, m->kills, 8);
         break;
     }
     default:
@@ -431,7 +434,10 @@ proto_result_t proto_decode_payload(uint8_t type, const uint8_t *payload, uint8_
         m->rx_crc_errors = proto_bits_get(payload, &pos, 16);
         m->timeouts = proto_bits_get(payload, &pos, 16);
         m->i2c_errors = proto_bits_get(payload, &pos, 16);
-        if (m->state >= PROTO_UC_STATE_COUNT) {
+        m->vbat_mv = proto_bits_get(payload, &pos, 16);
+        m->rc_kill = (uint8_t)proto_bits_get(payload, &pos, 8);
+        m->kills = (uint8_t)proto_bits_get(payload, &pos, 8);
+        if (m->state >= PROTO_UC_STATE_COUNT || m->rc_kill > 1u) {
             return PROTO_ERR_RANGE;
         }
         break;

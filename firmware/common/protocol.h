@@ -1,5 +1,5 @@
 /*
- * holofc serial protocol, version 2: the one C implementation shared by the
+ * holofc serial protocol, version 3: the one C implementation shared by the
  * IMU board, the uC board and the host tests. Byte layouts: docs/protocol.md
  * (pinned by tests/golden/protocol_vectors.json, the same vectors the Python
  * codec passes).
@@ -22,7 +22,8 @@
 
 #define PROTO_SYNC0 0xA5u
 #define PROTO_SYNC1 0x5Au
-#define PROTO_VERSION 0x02u       /* 2: UC_STATUS.i2c_errors (v1: reserved = 0) */
+#define PROTO_VERSION 0x03u       /* 3: UC_STATUS vbat_mv, rc_kill, kills, STOPPED_KILL
+                                  * (2: i2c_errors; v1: reserved = 0) */
 #define PROTO_HEADER_LEN 6u      /* SYNC0 SYNC1 VERSION TYPE SEQ LEN */
 #define PROTO_CRC_LEN 2u
 #define PROTO_OVERHEAD (PROTO_HEADER_LEN + PROTO_CRC_LEN)
@@ -69,7 +70,7 @@ typedef enum {
 #define PROTO_LEN_ARM 2u
 #define PROTO_LEN_DISARM 0u
 #define PROTO_LEN_STOP 0u
-#define PROTO_LEN_UC_STATUS 12u
+#define PROTO_LEN_UC_STATUS 16u
 
 #define PROTO_ALPHA_BITS 10u
 #define PROTO_SPIN_BITS 8u
@@ -82,6 +83,7 @@ typedef enum {
     PROTO_UC_ARMED = 1,
     PROTO_UC_STOPPED_TIMEOUT = 2,
     PROTO_UC_STOPPED_CMD = 3,
+    PROTO_UC_STOPPED_KILL = 4, /* the RC kill input: latched until released and ARM */
     PROTO_UC_STATE_COUNT
 } proto_uc_state_t;
 
@@ -128,6 +130,9 @@ typedef struct {
     uint16_t rx_crc_errors;
     uint16_t timeouts;
     uint16_t i2c_errors; /* BL-Ctrl transfers that failed (wraps) */
+    uint16_t vbat_mv;    /* pack voltage, mean over the status period; 0 = not measured */
+    uint8_t rc_kill;     /* 1: the RC kill input is asserted now (debounced), else 0 */
+    uint8_t kills;       /* RC kill events since reset (wraps) */
 } proto_uc_status_t;
 
 /* One decoded message; DISARM and STOP carry no payload. */

@@ -84,4 +84,21 @@ void hal_servo_init(void);
 /* Pulse width in units of 0.1 us (10000 = 1 ms); 0 turns the output off (pin low). */
 void hal_servo_set(uint8_t channel, uint16_t pulse_tenth_us);
 
+/*
+ * ---- uC board only: the RC kill input and the pack voltage ----
+ * Kill: PB0, input with the pull-up on. The RC receiver's kill channel (a switch channel
+ * through an opto-coupler or a relay module, open collector) pulls it low to kill; an
+ * open wire reads "not killed" (the kill is as good as its wiring: docs/operations.md).
+ * Pack voltage: ADC7 (PA7) behind the divider of uc_logic.h, free-running conversions
+ * (83 us each at the 156 kHz ADC clock), interrupt-driven, summed.
+ */
+#define HAL_VBAT_ADC_CHANNEL 7u
+#define HAL_VBAT_MAX_SAMPLES 64u /* 64 * 1023 fits the u16 sum; ~5 ms of conversions */
+void hal_kill_init(void);
+bool hal_kill_asserted(void);   /* PB0 reads low */
+void hal_vbat_init(void);
+/* Mean (rounded) code of the conversions since the previous take into *code; returns
+ * their number (0: none, *code untouched). */
+uint8_t hal_vbat_take(uint16_t *code);
+
 #endif /* HOLOFC_HAL_H */

@@ -13,7 +13,7 @@
 #if GOLDEN_AVAILABLE
 
 enum { F_ALPHA, F_SPIN, F_GYRO, F_MAGIC, F_STATE, F_RESET, F_FW, F_LASTSEQ, F_RXOK, F_RXCRC,
-       F_TIMEOUTS, F_UPTIME, F_I2C, F_ADC, F_SENT, F_COUNT };
+       F_TIMEOUTS, F_UPTIME, F_I2C, F_ADC, F_SENT, F_VBAT, F_RCKILL, F_KILLS, F_COUNT };
 
 /* golden fields -> message; false if the type is not one we know. */
 static bool msg_from_fields(const golden_frame_t *g, proto_msg_t *m)
@@ -66,6 +66,9 @@ static bool msg_from_fields(const golden_frame_t *g, proto_msg_t *m)
         m->u.uc_status.rx_crc_errors = (uint16_t)f->rx_crc_errors;
         m->u.uc_status.timeouts = (uint16_t)f->timeouts;
         m->u.uc_status.i2c_errors = (uint16_t)f->i2c_errors;
+        m->u.uc_status.vbat_mv = (uint16_t)f->vbat_mv;
+        m->u.uc_status.rc_kill = (uint8_t)f->rc_kill;
+        m->u.uc_status.kills = (uint8_t)f->kills;
         return true;
     default:
         return false;

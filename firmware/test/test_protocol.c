@@ -105,20 +105,20 @@ static void test_encode_known_frames(void)
     size_t n = 0;
 
     CHECK_EQ(proto_encode_disarm(0, f, sizeof f, &n), PROTO_OK);
-    CHECK(bytes_eq(f, n, "a5 5a 02 21 00 00 d8 5e"));
+    CHECK(bytes_eq(f, n, "a5 5a 03 21 00 00 ae ea"));
     CHECK_EQ(proto_encode_stop(7, f, sizeof f, &n), PROTO_OK);
-    CHECK(bytes_eq(f, n, "a5 5a 02 22 07 00 18 99"));
+    CHECK(bytes_eq(f, n, "a5 5a 03 22 07 00 6e 2d"));
     CHECK_EQ(proto_encode_arm(255, f, sizeof f, &n), PROTO_OK);
-    CHECK(bytes_eq(f, n, "a5 5a 02 20 ff 02 41 52 ec 6d"));
+    CHECK(bytes_eq(f, n, "a5 5a 03 20 ff 02 41 52 a9 cd"));
 
     /* alpha 1,2,3,4 at bits 0, 10, 20, 30: 01 08 30 00 01 */
     proto_tilt_cmd_t tilt = {{1, 2, 3, 4}};
     CHECK_EQ(proto_encode_tilt_cmd(&tilt, 3, f, sizeof f, &n), PROTO_OK);
-    CHECK(bytes_eq(f, n, "a5 5a 02 11 03 05 01 08 30 00 01 c5 e7"));
+    CHECK(bytes_eq(f, n, "a5 5a 03 11 03 05 01 08 30 00 01 2e c4"));
 
     proto_spin_cmd_t spin = {{10, 20, 30, 255}};
     CHECK_EQ(proto_encode_spin_cmd(&spin, 9, f, sizeof f, &n), PROTO_OK);
-    CHECK(bytes_eq(f, n, "a5 5a 02 10 09 04 0a 14 1e ff 81 83"));
+    CHECK(bytes_eq(f, n, "a5 5a 03 10 09 04 0a 14 1e ff c6 50"));
 
     /* IMU_DATA: alpha0 = 1023 -> bits 0..9; gyro Z = 1023 -> bits 92..101. */
     proto_msg_t m;
@@ -153,8 +153,11 @@ static void test_encode_known_frames(void)
     m.u.uc_status.rx_crc_errors = 2;
     m.u.uc_status.timeouts = 3;
     m.u.uc_status.i2c_errors = 0x0405;
+    m.u.uc_status.vbat_mv = 15234; /* 0x3b82 */
+    m.u.uc_status.rc_kill = 1;
+    m.u.uc_status.kills = 0xFE;
     CHECK_EQ(proto_encode_payload(&m, p, &len), PROTO_OK);
-    CHECK(bytes_eq(p, len, "02 01 01 7f 34 12 02 00 03 00 05 04"));
+    CHECK(bytes_eq(p, len, "02 01 01 7f 34 12 02 00 03 00 05 04 82 3b 01 fe"));
 }
 
 static void test_encode_refuses(void)
@@ -165,7 +168,10 @@ static void test_encode_refuses(void)
     CHECK_EQ(proto_encode_tilt_cmd(&tilt, 0, f, sizeof f, &n), PROTO_ERR_RANGE);
     proto_uc_status_t st;
     memset(&st, 0, sizeof st);
-    st.state = 4;
+    st.state = 5;
+    CHECK_EQ(proto_encode_uc_status(&st, 0, f, sizeof f, &n), PROTO_ERR_RANGE);
+    st.state = PROTO_UC_STOPPED_KILL;
+    st.rc_kill = 2;
     CHECK_EQ(proto_encode_uc_status(&st, 0, f, sizeof f, &n), PROTO_ERR_RANGE);
     CHECK_EQ(proto_encode_disarm(0, f, 7, &n), PROTO_ERR_CAPACITY);
     proto_msg_t m;
@@ -364,7 +370,7 @@ static void test_unknown_type_and_bad_payload(void)
     const uint8_t bad_magic[2] = {'A', 'X'};
     put_raw_frame(s, &n, PROTO_T_ARM, 3, bad_magic, 2);
     uint8_t ucs[PROTO_LEN_UC_STATUS] = {0};
-    ucs[0] = 4;                                        /* state out of range */
+    ucs[0] = 5;                                        /* state out of range */
     put_raw_frame(s, &n, PROTO_T_UC_STATUS, 4, ucs, sizeof ucs);
     n += frame(&s[n], PROTO_T_DISARM, 5);
     proto_decoder_t d;

@@ -667,6 +667,123 @@ static void test_tx_holds_every_status_of_the_worst_step(void)
     CHECK(UC_TX_MAX_FRAMES >= 7u);
 }
 
+
+/* The RC kill: motors at zero within UC_KILL_DEBOUNCE_MS whatever the host streams;
+ * ARM refused while held and for UC_KILL_RELEASE_MS after; DISARM, STOP do not leave it. */
+static void test_rc_kill_stops_whatever_the_host_sends(void)
+{
+    uc_state_t st;
+    seen_t seen;
+    uint8_t f[2 * PROTO_MAX_FRAME];
+    start_armed(&st, &seen);
+    uint32_t t = 1;
+    for (; t < 40; ++t) { /* a 1 kHz SPIN_CMD stream */
+        size_t n = enc_spin(f, 100, 100, 100, 100);
+        step(&st, t, f, n, &seen);
+    }
+    CHECK(motors_are(&seen, 100, 100, 100, 100));
+    uint32_t t_kill = t;
+    uint32_t t_zero = 0;
+    for (; t < t_kill + 30; ++t) {
+        uc_note_kill_input(&st, true);
+        size_t n = enc_spin(f, 100, 100, 100, 100);
+        n += enc_arm(&f[n]); /* and it keeps arming */
+        seen.wrote_motors = false;
+        step(&st, t, f, n, &seen);
+        if (t_zero == 0 && seen.wrote_motors && motors_are(&seen, 0, 0, 0, 0)) {
+            t_zero = t;
+        }
+        if (t_zero != 0) {
+            CHECK(motors_are(&seen, 0, 0, 0, 0));
+        }
+    }
+    CHECK_EQ(t_zero - t_kill, UC_KILL_DEBOUNCE_MS);
+    CHECK_EQ(st.state, PROTO_UC_STOPPED_KILL);
+    CHECK_EQ(last_state(&seen), PROTO_UC_STOPPED_KILL);
+    CHECK_EQ(seen.status[(seen.nstatus - 1) % 32].rc_kill, 1);
+    CHECK_EQ(seen.status[(seen.nstatus - 1) % 32].kills, 1);
+    CHECK(st.arm_refused >= 27);
+    /* DISARM and STOP while held: still killed */
+    size_t n = enc_disarm(f);
+    n += enc_stop(&f[n]);
+    step(&st, t++, f, n, &seen);
+    CHECK_EQ(st.state, PROTO_UC_STOPPED_KILL);
+    /* let go: ARM refused for UC_KILL_RELEASE_MS, then taken */
+    uint32_t t_release = t;
+    for (; t < t_release + UC_KILL_RELEASE_MS + 5; ++t) {
+        uc_note_kill_input(&st, false);
+        n = enc_arm(f);
+        step(&st, t, f, n, &seen);
+        if (t < t_release + UC_KILL_RELEASE_MS) {
+            CHECK_EQ(st.state, PROTO_UC_STOPPED_KILL);
+        }
+    }
+    CHECK_EQ(st.state, PROTO_UC_ARMED);
+    CHECK_EQ(st.rc_kill, false);
+}
+
+/* A glitch shorter than the debounce does nothing. */
+static void test_rc_kill_glitch_is_ignored(void)
+{
+    uc_state_t st;
+    seen_t seen;
+    uint8_t f[PROTO_MAX_FRAME];
+    start_armed(&st, &seen);
+    for (uint32_t t = 1; t < 20; ++t) {
+        uc_note_kill_input(&st, t == 10); /* 1 ms low */
+        size_t n = enc_spin(f, 50, 50, 50, 50);
+        step(&st, t, f, n, &seen);
+    }
+    CHECK_EQ(st.state, PROTO_UC_ARMED);
+    CHECK_EQ(st.kills, 0);
+    CHECK(motors_are(&seen, 50, 50, 50, 50));
+}
+
+/* Pack voltage: the first reading at once, then the period's mean, in mV. */
+static void test_vbat_reported(void)
+{
+    CHECK_EQ(uc_vbat_mv(0), 0);
+    CHECK_EQ(uc_vbat_mv(1023), 28472); /* 1023 * 5000 * 57 / 10240 = 28472.2 */
+    CHECK_EQ(uc_vbat_mv(560), 15586);  /* 560 * 27.832 = 15585.9: a 4S pack */
+    uc_state_t st;
+    seen_t seen;
+    seen_init(&seen);
+    uc_init(&st, 0, 0);
+    step(&st, 0, NULL, 0, &seen);
+    CHECK_EQ(seen.status[0].vbat_mv, 0); /* nothing measured yet */
+    uc_note_vbat(&st, 560, 10);
+    for (uint32_t t = 1; t <= 100; ++t) {
+        if (t > 1) {
+            uc_note_vbat(&st, t <= 50 ? 560 : 540, 10);
+        }
+        step(&st, t, NULL, 0, &seen);
+    }
+    /* the periodic status at 100 ms: mean code of 51 x 560 and 50 x 540 = 550.1 -> 550 */
+    CHECK_EQ(seen.nstatus, 2);
+    CHECK_EQ(seen.status[1].vbat_mv, uc_vbat_mv(550));
+}
+
+/* The app reads PB0 and ADC7 through the HAL. */
+static void test_app_kill_and_vbat(void)
+{
+    fake_reset(PROTO_RESET_PORF);
+    uc_app_init();
+    fake.vbat_code = 560;
+    fake.vbat_samples = 12;
+    app_run(10);
+    app_push(enc_arm);
+    app_push(enc_spin_42);
+    app_run(20);
+    CHECK_EQ(uc_app_state()->state, PROTO_UC_ARMED);
+    CHECK_EQ(uc_app_state()->vbat_mv, uc_vbat_mv(560));
+    fake.kill_low = true;
+    app_push(enc_spin_42);
+    app_run(23);
+    CHECK_EQ(uc_app_state()->state, PROTO_UC_STOPPED_KILL);
+    CHECK_EQ(fake.i2c[0x29].last_written, 0);
+    CHECK(fake.i2c[0x29].last_write_ms <= 20 + UC_KILL_DEBOUNCE_MS + 1);
+}
+
 int main(void)
 {
     RUN(test_reset_keeps_motors_stopped_until_arm);
@@ -685,5 +802,9 @@ int main(void)
     RUN(test_arm_while_armed_does_not_refresh_the_window);
     RUN(test_250_writes_a_second_with_jittery_commands);
     RUN(test_tx_holds_every_status_of_the_worst_step);
+    RUN(test_rc_kill_stops_whatever_the_host_sends);
+    RUN(test_rc_kill_glitch_is_ignored);
+    RUN(test_vbat_reported);
+    RUN(test_app_kill_and_vbat);
     return check_summary("test_uc");
 }

@@ -23,6 +23,7 @@ FIELDS = {
     "state": 1, "reset_cause": 1, "fw_version": 1, "last_rx_seq": 1,
     "rx_ok": 1, "rx_crc_errors": 1, "timeouts": 1,
     "uptime_ms": 1, "i2c_errors": 1, "adc_overruns": 1, "frames_sent": 1,
+    "vbat_mv": 1, "rc_kill": 1, "kills": 1,
 }
 # Same order as proto_counter_names in firmware/common/protocol.c.
 COUNTERS = ["ok", "crc_errors", "resyncs", "garbage_bytes", "lost", "duplicates",

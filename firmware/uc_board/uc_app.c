@@ -17,6 +17,8 @@ void uc_app_init(void)
     hal_uart_init();
     hal_i2c_init();
     hal_servo_init(); /* outputs off: no pulse until the first TILT_CMD */
+    hal_kill_init();
+    hal_vbat_init();
     uc_init(&uc, hal_reset_cause(), hal_millis());
     hal_wdt_enable();
 }
@@ -28,6 +30,10 @@ void uc_app_poll(void)
 
     hal_wdt_kick(); /* the loop runs every < 1 ms; a hang resets within HAL_WDT_TIMEOUT_MS */
     size_t n = hal_uart_read(rx, sizeof rx);
+    uint16_t vbat_code = 0;
+    uint8_t vbat_n = hal_vbat_take(&vbat_code);
+    uc_note_vbat(&uc, vbat_code, vbat_n);
+    uc_note_kill_input(&uc, hal_kill_asserted()); /* judged first in uc_step */
     (void)uc_step(&uc, hal_millis(), rx, n, &out); /* n <= UC_RX_CHUNK: all consumed */
 
     if (out.write_motors) {

@@ -31,6 +31,9 @@ static void emit_status(uc_state_t *s)
     st.rx_crc_errors = (uint16_t)s->dec.c.crc_errors;
     st.timeouts = s->timeouts;
     st.i2c_errors = s->i2c_errors;
+    st.vbat_mv = s->vbat_mv;
+    st.rc_kill = s->rc_kill ? 1u : 0u;
+    st.kills = s->kills;
     uc_out_t *o = s->out;
     size_t n = 0;
     if (proto_encode_uc_status(&st, s->tx_seq, &o->tx[o->tx_len], sizeof o->tx - o->tx_len, &n) ==
@@ -91,17 +94,25 @@ static void on_frame(void *ctx, const proto_msg_t *m)
         s->out->servo_changed = true;
         break;
     case PROTO_T_ARM:
+        /* The kill outranks the host: no ARM while it is held or just let go. */
+        if (s->rc_kill || s->kill_in) {
+            s->arm_refused++;
+            break;
+        }
         /* Only entering ARMED opens the window: a host that retries ARM while armed
          * must not keep the motors on their last setpoints without SPIN_CMD. */
         set_state(s, PROTO_UC_ARMED);
         break;
     case PROTO_T_DISARM:
-        if (s->state != PROTO_UC_STOPPED_CMD) { /* STOP latches until ARM */
+        /* STOP and the kill latch until ARM */
+        if (s->state != PROTO_UC_STOPPED_CMD && s->state != PROTO_UC_STOPPED_KILL) {
             set_state(s, PROTO_UC_DISARMED);
         }
         break;
     case PROTO_T_STOP:
-        set_state(s, PROTO_UC_STOPPED_CMD);
+        if (s->state != PROTO_UC_STOPPED_KILL) { /* stopped already; the kill says why */
+            set_state(s, PROTO_UC_STOPPED_CMD);
+        }
         break;
     default:
         break; /* IMU_* or UC_STATUS on this link: valid frames, not for us */
@@ -118,6 +129,7 @@ void uc_init(uc_state_t *s, uint8_t reset_cause, uint32_t now_ms)
     s->last_cmd_ms = now_ms;
     s->next_motor_ms = now_ms;  /* write zeros at once */
     s->next_status_ms = now_ms; /* tell the host about the reset at once */
+    s->kill_change_ms = now_ms;
 }
 
 /* true when a periodic deadline has come; advances it without bursting after a stall. */
@@ -143,7 +155,24 @@ size_t uc_step(uc_state_t *s, uint32_t now_ms, const uint8_t *rx, size_t rx_len,
     s->out = out;
     s->now_ms = now_ms;
 
-    if (s->state == PROTO_UC_ARMED && (uint32_t)(now_ms - s->last_cmd_ms) >= s->cmd_timeout_ms) {
+    /* The RC kill first: it stops the motors whatever the bytes below say. At most one
+     * of the kill and the timeout changes the state in a step (the kill leaves ARMED),
+     * so the worst step's UC_STATUS count is unchanged. */
+    if (s->kill_in != s->kill_last) {
+        s->kill_last = s->kill_in;
+        s->kill_change_ms = now_ms;
+    }
+    uint32_t kill_held_ms = (uint32_t)(now_ms - s->kill_change_ms);
+    if (s->kill_in && !s->rc_kill && kill_held_ms >= UC_KILL_DEBOUNCE_MS) {
+        s->rc_kill = true;
+        s->kills++;
+    } else if (!s->kill_in && s->rc_kill && kill_held_ms >= UC_KILL_RELEASE_MS) {
+        s->rc_kill = false; /* the state stays STOPPED_KILL until ARM */
+    }
+    if (s->rc_kill && s->state != PROTO_UC_STOPPED_KILL) {
+        set_state(s, PROTO_UC_STOPPED_KILL);
+    } else if (s->state == PROTO_UC_ARMED &&
+               (uint32_t)(now_ms - s->last_cmd_ms) >= s->cmd_timeout_ms) {
         s->timeouts++;
         set_state(s, PROTO_UC_STOPPED_TIMEOUT);
     }
@@ -160,6 +189,11 @@ size_t uc_step(uc_state_t *s, uint32_t now_ms, const uint8_t *rx, size_t rx_len,
         out->write_motors = true;
     }
     if (due(now_ms, &s->next_status_ms, UC_STATUS_PERIOD_MS)) {
+        if (s->vbat_n > 0) { /* the period's mean; none: the last one stays */
+            s->vbat_mv = uc_vbat_mv((uint16_t)((s->vbat_code_sum + s->vbat_n / 2u) / s->vbat_n));
+            s->vbat_code_sum = 0;
+            s->vbat_n = 0;
+        }
         emit_status(s);
     }
 
@@ -182,4 +216,30 @@ void uc_note_i2c_result(uc_state_t *s, bool ok)
 void uc_note_tx_dropped(uc_state_t *s)
 {
     s->tx_dropped++;
+}
+
+void uc_note_kill_input(uc_state_t *s, bool asserted)
+{
+    s->kill_in = asserted;
+}
+
+uint16_t uc_vbat_mv(uint16_t code)
+{
+    if (code > PROTO_CODE10_MAX) {
+        code = PROTO_CODE10_MAX;
+    }
+    uint32_t den = 1024u * UC_VBAT_DIV_DEN;
+    return (uint16_t)(((uint32_t)code * UC_VBAT_REF_MV * UC_VBAT_DIV_NUM + den / 2u) / den);
+}
+
+void uc_note_vbat(uc_state_t *s, uint16_t code, uint16_t samples)
+{
+    if (samples == 0 || s->vbat_n > 0xFFFFu - samples) {
+        return; /* none, or the period's sums are full (> 65535 samples): enough of them */
+    }
+    s->vbat_code_sum += (uint32_t)code * samples;
+    s->vbat_n = (uint16_t)(s->vbat_n + samples);
+    if (s->vbat_mv == 0) { /* the first reading goes out at once, not a period later */
+        s->vbat_mv = uc_vbat_mv(code);
+    }
 }

@@ -11,7 +11,14 @@
  *   STOPPED_TIMEOUT  no accepted SPIN_CMD for UC_CMD_TIMEOUT_MS (the window opens at
  *                    the ARM that entered ARMED; ARM while ARMED does not refresh it).
  *   STOPPED_CMD      after STOP; latched: only ARM leaves it (DISARM does not).
- * Only ARM starts the motors, from every state.
+ *   STOPPED_KILL     the RC receiver's kill input (a GPIO, uc_note_kill_input) has been
+ *                    asserted for UC_KILL_DEBOUNCE_MS, from any state, whatever the host
+ *                    sends; latched: ARM is refused while the input is asserted and for
+ *                    UC_KILL_RELEASE_MS after it is let go, DISARM and STOP do not leave it.
+ * Only ARM starts the motors, from every state but STOPPED_KILL with the kill held.
+ *
+ * The pack voltage: one ADC channel behind a divider (uc_note_vbat), reported in every
+ * UC_STATUS as the mean over the status period; the host decides what is low.
  */
 #ifndef HOLOFC_UC_LOGIC_H
 #define HOLOFC_UC_LOGIC_H
@@ -22,7 +29,7 @@
 
 #include "../common/protocol.h"
 
-#define UC_FW_VERSION 1u
+#define UC_FW_VERSION 2u /* 2: RC kill input, pack voltage (protocol v3) */
 #define UC_MOTORS 4u
 #define UC_CMD_TIMEOUT_MS 100u   /* motor stop without an accepted SPIN_CMD */
 #define UC_MOTOR_PERIOD_MS 4u    /* 250 Hz BL-Ctrl setpoints (paper Sect. IV-B) */
@@ -37,6 +44,19 @@
 #define UC_MOTOR_STREAM_SLACK_MS 3u
 #define UC_MOTOR_DEFER_MS 2u
 #define UC_STATUS_PERIOD_MS 100u /* 10 Hz UC_STATUS */
+/*
+ * RC kill: the level seen this long without a change stops the motors (a contact that
+ * bounces, a glitch on the wire: < 2 ms); the worst case to zeros on the BL-Ctrls is this,
+ * plus a main-loop iteration (< 1 ms) and the 0.8 ms tick, plus four I2C writes (~0.2 ms):
+ * < 4 ms of the 20 ms promised (docs/operations.md, "RC kill").
+ */
+#define UC_KILL_DEBOUNCE_MS 2u
+#define UC_KILL_RELEASE_MS 200u  /* let go this long before ARM is taken again */
+/* Pack voltage: 47 k / 10 k divider into a 10-bit ADC at the 5 V AVCC reference,
+ * V_pack = code * 5 V / 1024 * 57 / 10 (27.8 V full scale: 6S LiPo fits). */
+#define UC_VBAT_REF_MV 5000u
+#define UC_VBAT_DIV_NUM 57u
+#define UC_VBAT_DIV_DEN 10u
 #define UC_RX_CHUNK 16u          /* bytes uc_step consumes per call: bounds the TX burst */
 /*
  * Worst step: the decoder may hold a false candidate of PROTO_MAX_FRAME - 1 bytes whose
@@ -74,6 +94,18 @@ typedef struct {
     uint8_t last_rx_seq;
     uint16_t i2c_errors;      /* failed BL-Ctrl transfers, reported in UC_STATUS */
     uint16_t tx_dropped;      /* frames that did not fit the UART TX ring */
+    /* RC kill input (uc_note_kill_input before each step) */
+    bool kill_in;             /* the raw level: asserted */
+    bool kill_last;           /* kill_in at the last step */
+    uint32_t kill_change_ms;  /* when the raw level last changed */
+    bool rc_kill;             /* debounced: asserted (set after UC_KILL_DEBOUNCE_MS, cleared
+                               * after UC_KILL_RELEASE_MS released) */
+    uint8_t kills;            /* rc_kill rising edges since reset (wraps, in UC_STATUS) */
+    uint16_t arm_refused;     /* ARMs refused because of the kill */
+    /* pack voltage (uc_note_vbat) */
+    uint32_t vbat_code_sum;   /* ADC codes since the last UC_STATUS, times their samples */
+    uint16_t vbat_n;
+    uint16_t vbat_mv;         /* as reported: 0 until the first reading */
     uint32_t state_changes;
     uint32_t tx_frames;       /* UC_STATUS frames made (sent or dropped) */
     /* per-step scratch, filled while the decoder runs */
@@ -111,5 +143,12 @@ uint16_t uc_servo_pulse_tenth_us(uint16_t alpha_code);
 /* The app reports I2C write results here (counted, not acted on: the next write retries). */
 void uc_note_i2c_result(uc_state_t *s, bool ok);
 void uc_note_tx_dropped(uc_state_t *s);
+
+/* The RC kill input's level this main-loop iteration (true: kill), before uc_step. */
+void uc_note_kill_input(uc_state_t *s, bool asserted);
+/* `samples` conversions of the pack-voltage channel with mean ADC code `code`. */
+void uc_note_vbat(uc_state_t *s, uint16_t code, uint16_t samples);
+/* Pack millivolts of a 10-bit ADC code (rounded). */
+uint16_t uc_vbat_mv(uint16_t code);
 
 #endif /* HOLOFC_UC_LOGIC_H */

@@ -29,7 +29,7 @@ from .messages import MAX_PAYLOAD_LEN, MESSAGE_TABLE, Message, PayloadError
 SYNC0 = 0xA5
 SYNC1 = 0x5A
 SYNC = bytes((SYNC0, SYNC1))
-VERSION = 0x02  # 2: UC_STATUS carries i2c_errors where v1 had a reserved zero
+VERSION = 0x03  # 3: UC_STATUS vbat_mv, rc_kill, kills, STOPPED_KILL (2: i2c_errors)
 HEADER_LEN = 6  # SYNC0 SYNC1 VERSION TYPE SEQ LEN
 OVERHEAD = 8  # header + CRC16
 MAX_FRAME_LEN = OVERHEAD + MAX_PAYLOAD_LEN

@@ -34,6 +34,7 @@ class UcState(IntEnum):
     ARMED = 1
     STOPPED_TIMEOUT = 2
     STOPPED_CMD = 3
+    STOPPED_KILL = 4   # the RC kill input: latched until it is let go and ARM comes
 
 
 class Field(NamedTuple):
@@ -231,7 +232,9 @@ class UcStatus(Message):
     """uC board -> onboard computer, 10 Hz and on every state change.
 
     i2c_errors: BL-Ctrl transfers that failed (NACK, lost arbitration, bus stuck and
-    recovered); the u16 counters wrap."""
+    recovered); the u16 counters wrap. vbat_mv: the pack voltage, mean over the status
+    period (0: not measured yet); rc_kill: the RC kill input is asserted now (debounced);
+    kills: RC kill events since reset (u8, wraps)."""
 
     state: int
     reset_cause: int
@@ -241,6 +244,9 @@ class UcStatus(Message):
     rx_crc_errors: int
     timeouts: int
     i2c_errors: int = 0
+    vbat_mv: int = 0
+    rc_kill: int = 0
+    kills: int = 0
     LAYOUT: ClassVar[tuple[Field, ...]] = (
         Field("state", 8, max_code=max(UcState)),
         Field("reset_cause", 8),
@@ -250,6 +256,9 @@ class UcStatus(Message):
         Field("rx_crc_errors", 16),
         Field("timeouts", 16),
         Field("i2c_errors", 16),
+        Field("vbat_mv", 16),
+        Field("rc_kill", 8, max_code=1),
+        Field("kills", 8),
     )
 
     @property
@@ -271,7 +280,7 @@ MESSAGE_TABLE: dict[int, MessageSpec] = {
     0x20: MessageSpec(Arm, 2),
     0x21: MessageSpec(Disarm, 0),
     0x22: MessageSpec(Stop, 0),
-    0x30: MessageSpec(UcStatus, 12),
+    0x30: MessageSpec(UcStatus, 16),
 }
 
 _NAMES = {

@@ -160,3 +160,26 @@ void hal_servo_set(uint8_t channel, uint16_t pulse_tenth_us)
         fake.servo_sets++;
     }
 }
+
+void hal_kill_init(void)
+{
+}
+
+bool hal_kill_asserted(void)
+{
+    return fake.kill_low;
+}
+
+void hal_vbat_init(void)
+{
+}
+
+uint8_t hal_vbat_take(uint16_t *code)
+{
+    uint8_t n = fake.vbat_samples;
+    if (n > 0) {
+        *code = fake.vbat_code;
+    }
+    fake.vbat_samples = 0;
+    return n;
+}

@@ -38,6 +38,10 @@ typedef struct {
     /* ADC */
     uint16_t adc[HAL_ADC_CHANNELS];
     uint8_t adc_sweeps;       /* returned (and cleared) by the next take */
+    /* uC board inputs */
+    bool kill_low;            /* the RC kill pin reads low (kill) */
+    uint16_t vbat_code;       /* the pack-voltage channel's code */
+    uint8_t vbat_samples;     /* returned (and cleared) by the next take */
     /* servo */
     uint16_t servo[HAL_SERVO_CHANNELS];
     uint32_t servo_sets;
