@@ -24,7 +24,8 @@ REPO = Path(__file__).resolve().parents[1]
 
 def good() -> Health:
     return Health(imu_age_s=0.002, mocap_age_s=0.003, mocap_run_s=5.0, uc_up=True,
-                  uc_status_age_s=0.05, uc_state=UcState.DISARMED, uc_write_age_s=0.002)
+                  uc_status_age_s=0.05, uc_state=UcState.DISARMED, uc_write_age_s=0.002,
+                  vbat_V=15.8)
 
 
 class Clock:
@@ -60,6 +61,9 @@ def flying(cfg=None):
     ("tilt_rad", 0.3, "not level"),
     ("speed_m_s", 0.2, "moving"),
     ("rate_rad_s", 0.5, "rotating"),
+    ("vbat_V", 0.0, "no pack voltage measured"),
+    ("vbat_V", 14.7, "battery: pack at 14.70 V, below 14.8 V"),
+    ("rc_kill", True, "RC kill: the kill switch is on"),
 ])
 def test_arm_refused_names_the_failed_check_and_changes_nothing(field, value, match):
     sup = Supervisor(FailsafeSection())
@@ -327,3 +331,52 @@ def test_every_fault_has_an_action_and_the_table_is_documented():
         assert row in text, row
     for f in Fault:
         assert f"`{f.value}`" in text, f.value
+
+
+def test_rc_kill_kills_from_every_state_and_rearm_needs_release_then_disarm():
+    for setup in ("disarmed", "armed", "flying", "failsafe"):
+        sup, clk, h = flying()
+        if setup == "disarmed":
+            sup, h = Supervisor(FailsafeSection()), good()
+        elif setup == "armed":
+            sup, h = Supervisor(FailsafeSection()), good()
+            assert sup.arm(clk.t, h)[0]
+        elif setup == "failsafe":
+            h.imu_age_s = 1.0
+            clk.run(sup, h, DT)
+            h.imu_age_s = 0.002
+        # the board reports the kill (UC_STATUS.rc_kill, state STOPPED_KILL)
+        h.rc_kill, h.uc_state = True, UcState.STOPPED_KILL
+        clk.run(sup, h, DT)
+        assert (sup.state, sup.action) == (State.KILLED, Action.STOP), setup
+        assert sup.fault_counts["rc_kill"] == 1
+        h.z_m = 0.0                       # (it fell)
+        # the operator disarms with the switch still on: DISARMED, and not killed again
+        clk.run(sup, h, 0.5)
+        assert sup.disarm(clk.t) == (True, "")
+        clk.run(sup, h, 0.5)
+        assert sup.state is State.DISARMED
+        ok, why = sup.arm(clk.t, h)
+        assert not ok and "RC kill" in why
+        # switch off: the board still says STOPPED_KILL (ARM clears it): arming is allowed
+        h.rc_kill = False
+        clk.run(sup, h, 0.3)
+        assert sup.arm(clk.t, h) == (True, ""), setup
+        assert sup.table_violations == 0
+
+
+def test_battery_low_sustained_lands_and_a_short_sag_does_not():
+    sup, clk, h = flying()
+    h.vbat_V = 13.0                       # below battery_low_V = 13.6 V
+    clk.run(sup, h, 0.9)                  # under battery_low_s = 1 s
+    h.vbat_V = 15.0
+    clk.run(sup, h, 0.1)
+    assert sup.state is State.FLYING
+    h.vbat_V = 13.0
+    clk.run(sup, h, 0.99)
+    assert sup.state is State.FLYING
+    clk.run(sup, h, 0.02)
+    assert (sup.state, sup.action) == (State.FAILSAFE, Action.LAND)
+    assert "battery_low" in sup.faults
+    clk.run(sup, h, 2.0)                  # still low while landing: it keeps landing
+    assert sup.action is Action.LAND

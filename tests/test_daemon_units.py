@@ -316,7 +316,8 @@ def test_the_core_on_bytes_arms_flies_and_kills():
                 rig.inp.mocap.append((t, mocap.encode(rig.tick, t, [0.0, 0.0, 0.0],
                                                       [1, 0, 0, 0])))
             if rig.tick % 50 == 0:
-                rig.inp.uc.append((t, uc_enc.encode(UcStatus(board_state, 1, 1, 0, 0, 0, 0))))
+                rig.inp.uc.append((t, uc_enc.encode(UcStatus(board_state, 1, 1, 0, 0, 0, 0,
+                                                                    vbat_mv=15800))))
             out = rig.step()
             if out.row is not None:
                 rows.append(out.row)

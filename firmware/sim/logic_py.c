@@ -17,6 +17,9 @@ size_t uc_py_step(uc_state_t *s, uint32_t now_ms, const uint8_t *rx, size_t n, u
                   uint8_t motor_code[4], uint16_t alpha_code[4], uint8_t *tx, size_t tx_cap,
                   size_t *tx_len);
 size_t uc_py_view(const uc_state_t *s, uint32_t *out, size_t cap);
+void uc_py_inputs(uc_state_t *s, int kill_asserted, uint16_t vbat_code, uint16_t samples);
+size_t uc_py_inputs_view(const uc_state_t *s, uint32_t *out, size_t cap);
+uint16_t uc_py_vbat_mv(uint16_t code);
 size_t imu_py_size(void);
 void imu_py_init(imu_state_t *s, uint8_t reset_cause, uint32_t now_ms);
 int imu_py_tick_due(imu_state_t *s, uint32_t now_ms);
@@ -105,6 +108,29 @@ size_t uc_py_view(const uc_state_t *s, uint32_t *out, size_t cap)
     size_t n = k < cap ? k : cap;
     memcpy(out, v, n * sizeof v[0]);
     return k;
+}
+
+/* The RC kill input's level and `samples` pack-voltage conversions of mean code
+ * vbat_code (0 samples: none), as the app notes them before a step. */
+void uc_py_inputs(uc_state_t *s, int kill_asserted, uint16_t vbat_code, uint16_t samples)
+{
+    uc_note_kill_input(s, kill_asserted != 0);
+    uc_note_vbat(s, vbat_code, samples);
+}
+
+/* kill_in, rc_kill, kills, arm_refused, vbat_mv: 5 values (uc_py_view's 26 are fixed
+ * by the compiled Boards). */
+size_t uc_py_inputs_view(const uc_state_t *s, uint32_t *out, size_t cap)
+{
+    uint32_t v[5] = {s->kill_in, s->rc_kill, s->kills, s->arm_refused, s->vbat_mv};
+    size_t n = 5 < cap ? 5 : cap;
+    memcpy(out, v, n * sizeof v[0]);
+    return 5;
+}
+
+uint16_t uc_py_vbat_mv(uint16_t code)
+{
+    return uc_vbat_mv(code);
 }
 
 size_t imu_py_size(void)

@@ -247,9 +247,23 @@ class FailsafeSection(Section):
     shutdown_land_max_s: float = param(12.0, "s", 1.0, 60.0,
                                        "SIGTERM in flight: land, stop motors after this at the "
                                        "latest (below the unit's TimeoutStopSec)")
+    # -- the battery watch (the uC board's UC_STATUS.vbat_mv; docs/operations.md) ----------
+    battery_low_V: float = param(13.6, "V", 0.0, 60.0,
+                                 "pack voltage below this (3.4 V a cell of a 4S pack under the "
+                                 "hover load) for battery_low_s in flight -> landing; 0: off")
+    battery_low_s: float = param(1.0, "s", 0.1, 30.0,
+                                 "how long the pack must stay below battery_low_V: a motor "
+                                 "step sags a pack for ~0.1 s, a worn pack stays low")
+    battery_arm_min_V: float = param(14.8, "V", 0.0, 60.0,
+                                     "arming and fly refused below this (3.7 V a cell at rest) "
+                                     "or with no voltage measured yet; 0: off")
 
 
     def _check_relations(self) -> None:
+        if self.battery_arm_min_V and self.battery_arm_min_V < self.battery_low_V:
+            raise ParamError(f"failsafe.battery_arm_min_V = {self.battery_arm_min_V} V is below "
+                             f"failsafe.battery_low_V = {self.battery_low_V} V: a vehicle "
+                             "could arm on a pack that lands it at once")
         if self.uc_timeout_s > self.uc_board_timeout_s:
             raise ParamError(f"failsafe.uc_timeout_s = {self.uc_timeout_s} s is above "
                              f"failsafe.uc_board_timeout_s = {self.uc_board_timeout_s} s: the "

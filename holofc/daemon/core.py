@@ -69,7 +69,8 @@ __all__ = ["FlightCore", "CoreInput", "CoreOutput", "Request", "SHUTDOWN_PATH",
            "UC_STATE_NAMES"]
 
 SHUTDOWN_PATH = "sys/shutdown"     # a request the shell makes of SIGTERM / SIGINT
-UC_STATE_NAMES = {0: "DISARMED", 1: "ARMED", 2: "STOPPED_TIMEOUT", 3: "STOPPED_CMD"}
+UC_STATE_NAMES = {0: "DISARMED", 1: "ARMED", 2: "STOPPED_TIMEOUT", 3: "STOPPED_CMD",
+                  4: "STOPPED_KILL"}
 
 _SAT_TRACKING = SAT_SPIN_LOW | SAT_SPIN_HIGH | SAT_TILT_RATE | SAT_RANK
 _ZERO4 = [0.0, 0.0, 0.0, 0.0]
@@ -196,6 +197,7 @@ class FlightCore(Slotted):
         self.period_ns = round(1e9 / cfg.daemon.rate_hz)
         self.sup = Supervisor(cfg.failsafe)
         self.health = Health()
+        self._uc_status_seen = None     # the UC_STATUS _board_inputs read last
         self.imu = ImuInput()
         self.uc = UcLink()
         self.uc.write = self._queue_tx
@@ -405,11 +407,21 @@ class FlightCore(Slotted):
         their ages count from the end of the stall (the overrun failsafe judges it).
         Where the stack is compiled, one call of it (Stack.health) does the same
         operations; tests/test_native_stack.py holds the two together."""
+        if self.uc.status is not self._uc_status_seen:  # at 10 Hz: a new UC_STATUS
+            self._board_inputs()
         c = self.stack._c
         if c is not None:
             c.health(self, t_ns, missed)
             return
         self._update_health_py(t_ns, missed)
+
+    def _board_inputs(self) -> None:
+        """The uC board's own inputs from its latest UC_STATUS: the pack voltage and the
+        RC kill (the supervisor's battery watch and kill handling)."""
+        st = self._uc_status_seen = self.uc.status
+        h = self.health
+        h.vbat_V = st.vbat_mv * 1e-3
+        h.rc_kill = bool(st.rc_kill)
 
     def _update_health_py(self, t_ns: int, missed: int) -> None:
         h = self.health
@@ -905,6 +917,8 @@ class FlightCore(Slotted):
         uc_c = self.uc.counters()
         uc_c["up"] = self.uc.up
         uc_c["state"] = UC_STATE_NAMES.get(self.uc.state, "UNKNOWN")
+        uc_c["vbat_V"] = self.health.vbat_V
+        uc_c["rc_kill"] = self.health.rc_kill
         uc_c["spin_rephases"] = self.spin_rephases
         return {
             "t_s": self.t_s,

@@ -69,6 +69,8 @@ class Fault(StrEnum):
     INTERNAL = "internal"
     ARMED_IDLE = "armed_idle"
     SHUTDOWN_TIMEOUT = "shutdown_timeout"
+    BATTERY_LOW = "battery_low"
+    RC_KILL = "rc_kill"
 
 
 #: Action taken in flight for each fault. Order of severity: LAND < BLIND < STOP.
@@ -87,12 +89,15 @@ FAULT_ACTION: dict[Fault, Action] = {
     Fault.LAND_TIMEOUT: Action.STOP,          # a landing that does not end: stop
     Fault.INTERNAL: Action.STOP,              # an exception in the tick: trust nothing
     Fault.SHUTDOWN_TIMEOUT: Action.STOP,      # SIGTERM landing out of time
+    Fault.BATTERY_LOW: Action.LAND,           # the pack sags for good: land while it can
+    Fault.RC_KILL: Action.STOP,               # the uC board stopped the motors (-> KILLED)
 }
 _SEVERITY = {Action.LAND: 1, Action.BLIND: 2, Action.STOP: 3}
 # the members update() compares with every tick, bound once (a member lookup such as
 # State.FLYING is ~0.14 us on CPython 3.11, a global ~0.015 us)
 _ARMED, _FLYING, _FAILSAFE = State.ARMED, State.FLYING, State.FAILSAFE
 _UC_ARMED = int(UcState.ARMED)  # a plain int: the comparison with uc_state is int vs int
+_UC_KILLED = int(UcState.STOPPED_KILL)
 
 #: (from, event) -> to. The only state changes there are.
 TRANSITIONS: dict[tuple[State, str], State] = {
@@ -140,6 +145,9 @@ class Health:
     speed_m_s: float = 0.0
     tilt_rad: float = 0.0
     rate_rad_s: float = 0.0
+    # the uC board's own inputs, from its last UC_STATUS (core._board_inputs)
+    vbat_V: float = 0.0                 # pack voltage; 0: not measured
+    rc_kill: bool = False               # the RC kill input is held
 
 
 @dataclass(slots=True)
@@ -171,6 +179,8 @@ class Supervisor(Slotted):
     _overrun_streak: int = 0
     _nonfinite_streak: int = 0
     _t_sat_start: float = math.inf
+    _t_batt_low: float = math.inf       # since when the pack has been below battery_low_V
+    _kill_seen: bool = False            # the RC kill evidence of the last tick
 
     # -- helpers -------------------------------------------------------------------------
     def _event(self, t: float, kind: str, detail: str) -> None:
@@ -222,7 +232,44 @@ class Supervisor(Slotted):
             return f"moving: speed {h.speed_m_s:.3f} m/s above {c.arm_max_speed_m_s} m/s"
         if h.rate_rad_s > c.arm_max_rate_rad_s:
             return f"rotating: {h.rate_rad_s:.3f} rad/s above {c.arm_max_rate_rad_s} rad/s"
+        return self._board_inputs_check(h)
+
+    # -- the uC board's own inputs: the RC kill and the pack voltage ---------------------
+    def _board_inputs_check(self, h: Health) -> str | None:
+        """Arming and fly: the RC kill let go, a pack voltage measured and high enough."""
+        c = self.cfg
+        if h.rc_kill:   # (a STOPPED_KILL board with the switch let go: ARM clears it)
+            return "RC kill: the kill switch is on (the uC board refuses ARM until it is off)"
+        if c.battery_arm_min_V > 0.0:
+            if h.vbat_V <= 0.0:
+                return "battery: no pack voltage measured by the uC board yet"
+            if h.vbat_V < c.battery_arm_min_V:
+                return (f"battery: pack at {h.vbat_V:.2f} V, below {c.battery_arm_min_V} V "
+                        f"(failsafe.battery_arm_min_V)")
         return None
+
+    def _rc_kill_tick(self, t: float, h: Health) -> bool:
+        """The RC kill (the board's kill input, or its STOPPED_KILL state) as it comes on:
+        KILLED at once, from any state; True when it did. Edge-triggered, so a disarm while
+        the switch is still on is not undone (the arm check refuses instead)."""
+        seen = h.rc_kill or h.uc_state == _UC_KILLED
+        rising = seen and not self._kill_seen
+        self._kill_seen = seen
+        if rising and self.state is not State.KILLED:
+            self.fault_counts[Fault.RC_KILL.value] += 1
+            self.kill(t, "rc kill: the uC board stopped the motors")
+            return True
+        return False
+
+    def _battery_low(self, t: float, h: Health) -> bool:
+        """The pack below battery_low_V for battery_low_s (in flight)."""
+        c = self.cfg
+        if c.battery_low_V <= 0.0 or not 0.0 < h.vbat_V < c.battery_low_V:
+            self._t_batt_low = math.inf
+            return False
+        if self._t_batt_low == math.inf:
+            self._t_batt_low = t
+        return t - self._t_batt_low >= c.battery_low_s
 
     # -- commands (between ticks) --------------------------------------------------------
     def arm(self, t: float, h: Health) -> tuple[bool, str]:
@@ -338,6 +385,8 @@ class Supervisor(Slotted):
             self._t_sat_start = math.inf
         if h.position_error_m > c.position_error_m or not math.isfinite(h.position_error_m):
             out.append(Fault.TRACKING)
+        if self._battery_low(t, h):
+            out.append(Fault.BATTERY_LOW)
         return out
 
     def _worst(self, faults: list[Fault]) -> Action:
@@ -356,6 +405,8 @@ class Supervisor(Slotted):
     def update(self, t: float, h: Health) -> None:
         """Decide this tick's state and action from the health snapshot."""
         c = self.cfg
+        if (h.rc_kill or h.uc_state == _UC_KILLED or self._kill_seen) and self._rc_kill_tick(t, h):
+            return
         s = self.state
         if s is _ARMED:
             why = None

@@ -5,7 +5,8 @@ landing) flown in lockstep (holofc.sim.lockstep) with one to three faults at ran
 times in the air, drawn from FAULTS: mocap dropouts, pose glitches on and off the grid,
 poses stamped in the future or the past, clock steps, duplicated and reordered poses,
 IMU stalls, bit errors and garbage on both links, IMU board resets, uC board timeouts,
-link loss, stalls of the whole loop, bad parameter sets. Each fault kind says what the
+link loss, stalls of the whole loop, bad parameter sets, the RC kill switch, a pack
+voltage drop. Each fault kind says what the
 documented failsafes (docs/operations.md) promise for it:
 
   completed         the fault is absorbed: the mission ends as planned, no failsafe
@@ -188,6 +189,18 @@ _BAD_SETS = [
 ]
 
 
+def _rc_kill(rng, t):
+    # the safety pilot's kill switch, held d_s: the uC board stops the motors (< 4 ms),
+    # the core goes KILLED; the vehicle falls (the promise: motors stopped in the air)
+    return {"d_s": _u(rng, 0.3, 3.0)}, "stopped_failsafe", "", 0.0
+
+
+def _low_battery(rng, t):
+    # the pack drops to `fraction` of its voltage (a weak cell): below battery_low_V
+    # (13.6 V of 16 V) for battery_low_s, the core lands on the weaker motors
+    return {"fraction": _u(rng, 0.70, 0.82)}, "landed_failsafe", "", 0.0
+
+
 def _bad_params(rng, t):
     return {"payload": int(rng.integers(0, len(_BAD_SETS)))}, "completed", "", 0.0
 
@@ -212,6 +225,8 @@ FAULTS = {
     "link_loss": (2, _link_loss),
     "loop_stall": (3, _loop_stall),
     "bad_params": (2, _bad_params),
+    "rc_kill": (1, _rc_kill),
+    "low_battery": (1, _low_battery),
 }
 
 
@@ -271,7 +286,7 @@ def _configure(flight: Flight, log_path: str | None = None, boards: str = "pytho
     """The lockstep configuration that injects the flight's faults."""
     core = {"stalls": [], "link_losses": [], "uc_blackouts": [], "mocap": [], "requests": []}
     world = {"corrupt_rate": 0.0, "garbage_bursts": [], "stalls": [], "imu_resets": [],
-             "mocap_dropouts": []}
+             "mocap_dropouts": [], "rc_kills": [], "battery_drops": []}
     for f in flight.faults:
         t, p = f.t_s, f.params
         k = f.kind
@@ -308,6 +323,10 @@ def _configure(flight: Flight, log_path: str | None = None, boards: str = "pytho
             core["stalls"].append((t, p["d_s"]))
         elif k == "bad_params":
             core["requests"].append((t, "param/set", _BAD_SETS[p["payload"]]))
+        elif k == "rc_kill":
+            world["rc_kills"].append((t, p["d_s"]))
+        elif k == "low_battery":
+            world["battery_drops"].append((t, p["fraction"]))
     return LockstepConfig(scenario=flight.scenario, duration_s=SCENARIO_S, seed=flight.seed,
                           faults=FaultPlan(**{k: tuple(v) if isinstance(v, list) else v
                                               for k, v in world.items()}),

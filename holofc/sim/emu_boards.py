@@ -67,6 +67,9 @@ def _lib() -> ctypes.CDLL:
             "uc_py_step": (sz, [vp, u32, ctypes.c_char_p, sz, u8p, u8p, u16p, u8p, sz,
                                 ctypes.POINTER(sz)]),
             "uc_py_view": (sz, [vp, u32p, sz]),
+            "uc_py_inputs": (None, [vp, ctypes.c_int, ctypes.c_uint16, ctypes.c_uint16]),
+            "uc_py_inputs_view": (sz, [vp, u32p, sz]),
+            "uc_py_vbat_mv": (ctypes.c_uint16, [ctypes.c_uint16]),
             "imu_py_size": (sz, []),
             "imu_py_init": (None, [vp, u8, u32]),
             "imu_py_tick_due": (ctypes.c_int, [vp, u32]),
@@ -146,13 +149,18 @@ class UcBoard:
     DISARMED after any reset and after DISARM; ARMED: motors follow SPIN_CMD (0 until
     the first SPIN_CMD after ARM), written when it arrives and refreshed on a 4 ms grid;
     STOPPED_TIMEOUT: no accepted SPIN_CMD for cmd_timeout_ms (the window opens at the
-    ARM that entered ARMED); STOPPED_CMD after STOP, latched until ARM. Only ARM starts
-    the motors. Leaving ARMED writes zeros at once; UC_STATUS at 10 Hz and on every
+    ARM that entered ARMED); STOPPED_CMD after STOP, latched until ARM; STOPPED_KILL
+    when the RC kill input (set_inputs) has been held 2 ms, latched, ARM refused while
+    held and 200 ms after. Only ARM starts the motors. Leaving ARMED writes zeros at once; UC_STATUS at 10 Hz and on every
     state change.
     """
 
-    FW_VERSION = 1
+    FW_VERSION = 2
     CMD_TIMEOUT_MS = 100
+    KILL_DEBOUNCE_MS = 2      # uc_logic.h UC_KILL_DEBOUNCE_MS
+    KILL_RELEASE_MS = 200     # UC_KILL_RELEASE_MS
+    # the pack-voltage divider and ADC (uc_logic.h): V = code * 5 V / 1024 * 57 / 10
+    VBAT_MV_PER_CODE = 5000.0 * 57.0 / (1024.0 * 10.0)
     MOTOR_PERIOD_MS = 4
     STATUS_PERIOD_MS = 100
 
@@ -213,6 +221,40 @@ class UcBoard:
     def spin_code(self) -> tuple[int, int, int, int]:
         return self._v[8:12]
 
+    # -- the uC board's own inputs: the RC kill channel and the pack voltage ---------------
+    def set_inputs(self, kill: bool, vbat_V: float | None, samples: int = 1) -> None:
+        """The RC kill input's level (True: kill) and the pack voltage (None: no new
+        conversion), as the board's main loop notes them before its next step. The
+        voltage goes through the board's ADC: code = round(V / 27.83 mV), 0..1023."""
+        code = 0
+        if vbat_V is not None and samples > 0:
+            code = min(1023, max(0, int(vbat_V * 1000.0 / self.VBAT_MV_PER_CODE + 0.5)))
+        else:
+            samples = 0
+        _lib().uc_py_inputs(self._s, 1 if kill else 0, code, samples)
+
+    def _inputs_view(self) -> tuple[int, ...]:
+        v = (ctypes.c_uint32 * 5)()
+        _lib().uc_py_inputs_view(self._s, v, 5)
+        return tuple(v)
+
+    @property
+    def rc_kill(self) -> bool:
+        """The debounced kill (as UC_STATUS.rc_kill reports it)."""
+        return bool(self._inputs_view()[1])
+
+    @property
+    def kills(self) -> int:
+        return self._inputs_view()[2]
+
+    @property
+    def arm_refused(self) -> int:
+        return self._inputs_view()[3]
+
+    @property
+    def vbat_mv(self) -> int:
+        return self._inputs_view()[4]
+
     def step(self, now_ms: int, rx: bytes | bytearray = b"") -> UcOutput:
         """Advance to now_ms and consume rx (uc_step, UC_RX_CHUNK bytes at a time)."""
         b = self._b
@@ -266,7 +308,8 @@ class UcBoard:
         return UcStatus(state=int(self.state), reset_cause=self.reset_cause,
                         fw_version=self.FW_VERSION, last_rx_seq=self.last_rx_seq,
                         rx_ok=d.ok & 0xFFFF, rx_crc_errors=d.crc_errors & 0xFFFF,
-                        timeouts=self.timeouts & 0xFFFF, i2c_errors=self.i2c_errors & 0xFFFF)
+                        timeouts=self.timeouts & 0xFFFF, i2c_errors=self.i2c_errors & 0xFFFF,
+                        vbat_mv=self.vbat_mv, rc_kill=int(self.rc_kill), kills=self.kills & 0xFF)
 
     # copy.deepcopy / pickle: the C state is plain bytes (its out pointer is NULL
     # between steps)

@@ -21,6 +21,11 @@ Faults (docs/emulator.md, "Faults"):
 - mocap_dropouts (T, D): no mocap publication in [T, T + D).
 - stuck_servos (I, T): servo I (1..4) stops following commands at T; it keeps the
   command it had then (so its angle settles there).
+- rc_kills (T, D): the RC receiver's kill channel is asserted at the uC board's kill
+  input in [T, T + D) (the safety pilot's switch; the host is not told).
+- battery_drops (T, F): from T the pack voltage is F (0 < F <= 1) times what it was (a
+  weak cell, a loose balance lead): the BL-Ctrls' top speed falls with it, and the uC
+  board's ADC reads it.
 """
 
 from __future__ import annotations
@@ -116,6 +121,8 @@ class FaultPlan:
     imu_resets: tuple[float, ...] = ()
     mocap_dropouts: tuple[tuple[float, float], ...] = ()
     stuck_servos: tuple[tuple[int, float], ...] = ()
+    rc_kills: tuple[tuple[float, float], ...] = ()
+    battery_drops: tuple[tuple[float, float], ...] = ()
 
     def __post_init__(self) -> None:
         for name in ("corrupt_rate", "drop_rate"):
@@ -126,7 +133,10 @@ class FaultPlan:
         for t, n in self.garbage_bursts:
             if not (0.0 <= t <= MAX_TIME_S and 1 <= n <= MAX_GARBAGE_BYTES):
                 raise ValueError(f"FaultPlan.garbage_bursts: ({t}, {n}) out of range")
-        for name in ("stalls", "mocap_dropouts"):
+        for t, fr in self.battery_drops:
+            if not (0.0 <= t <= MAX_TIME_S and 0.0 < fr <= 1.0):
+                raise ValueError(f"FaultPlan.battery_drops: ({t}, {fr}) out of range")
+        for name in ("stalls", "mocap_dropouts", "rc_kills"):
             for t, d in getattr(self, name):
                 if not (0.0 <= t <= MAX_TIME_S and 0.0 < d <= MAX_TIME_S):
                     raise ValueError(f"FaultPlan.{name}: ({t}, {d}) out of range")
@@ -136,7 +146,7 @@ class FaultPlan:
         for i, t in self.stuck_servos:
             if not (1 <= i <= 4 and 0.0 <= t <= MAX_TIME_S):
                 raise ValueError(f"FaultPlan.stuck_servos: ({i}, {t}) out of range")
-        for name in ("garbage_bursts", "stalls", "mocap_dropouts"):
+        for name in ("garbage_bursts", "stalls", "mocap_dropouts", "rc_kills", "battery_drops"):
             object.__setattr__(self, name, tuple(sorted(
                 tuple(x) for x in getattr(self, name))))
         object.__setattr__(self, "stuck_servos", tuple(sorted(
@@ -146,7 +156,8 @@ class FaultPlan:
     @property
     def any(self) -> bool:
         return bool(self.corrupt_rate or self.drop_rate or self.garbage_bursts or self.stalls
-                    or self.imu_resets or self.mocap_dropouts or self.stuck_servos)
+                    or self.imu_resets or self.mocap_dropouts or self.stuck_servos
+                    or self.rc_kills or self.battery_drops)
 
     def as_dict(self) -> dict:
         return {"corrupt_rate": self.corrupt_rate, "drop_rate": self.drop_rate,
@@ -154,7 +165,9 @@ class FaultPlan:
                 "stalls": [list(x) for x in self.stalls],
                 "imu_resets": list(self.imu_resets),
                 "mocap_dropouts": [list(x) for x in self.mocap_dropouts],
-                "stuck_servos": [list(x) for x in self.stuck_servos]}
+                "stuck_servos": [list(x) for x in self.stuck_servos],
+                "rc_kills": [list(x) for x in self.rc_kills],
+                "battery_drops": [list(x) for x in self.battery_drops]}
 
 
 @dataclass
@@ -174,6 +187,8 @@ class FaultCounters:
     imu_frames_missed_in_reset: int = 0  # board hung or booting: not emitted at all
     mocap_samples_suppressed: int = 0
     servos_stuck: list = field(default_factory=list)  # servo numbers 1..4, in order stuck
+    rc_kill_ticks: int = 0             # emulator steps with the kill input asserted
+    battery_drops: int = 0
 
     def as_dict(self) -> dict:
         return dict(vars(self), servos_stuck=list(self.servos_stuck))
@@ -269,6 +284,24 @@ class FaultInjector:
                 self.counters.servos_stuck.append(i)
                 out.append(i)
         return out
+
+    def rc_kill(self, t_s: float) -> bool:
+        """The RC kill input is asserted at t_s."""
+        if self.plan.rc_kills and self.in_window(self.plan.rc_kills, t_s):
+            self.counters.rc_kill_ticks += 1
+            return True
+        return False
+
+    def battery_factor(self, t_s: float) -> float:
+        """The pack voltage's factor from the drops that have happened by t_s."""
+        k = 1.0
+        n = 0
+        for t0, fr in self.plan.battery_drops:
+            if t0 <= t_s:
+                k *= fr
+                n += 1
+        self.counters.battery_drops = max(self.counters.battery_drops, n)
+        return k
 
     def mocap_suppressed(self, t_s: float) -> bool:
         if self.plan.mocap_dropouts and self.in_window(self.plan.mocap_dropouts, t_s):

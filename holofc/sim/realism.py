@@ -147,6 +147,10 @@ class BatteryTruth(Section):
         0.0, "1/min", 0.0, 0.5,
         "fall of the pack voltage per minute of flight, relative: the BL-Ctrl's top speed "
         "falls with it and its speed loop slows as V0/V (not in the paper)")
+    pack_full_V: float = param(
+        16.0, "V", 6.0, 30.0,
+        "pack voltage at the start of a flight under the hover load (a 4S LiPo at 4.0 V a "
+        "cell): V0 of the sag, what the uC board's ADC reads times V/V0")
 
 
 @dataclass(frozen=True)

@@ -166,12 +166,14 @@ class EmulatedWorld:
                                                   strict=True)]
         self._sag_per_s = r.battery.sag_per_min / 60.0
         self._sag_applied = 1.0
+        self._pack_full_V = r.battery.pack_full_V
+        self._board_in: tuple[bool, int] | None = None  # (kill, ADC code) last given the uC
 
     def _environment(self, t: float) -> None:
         """The battery's sag and the wind over the coming step (realism profile)."""
         plant = self.plant
-        if self._sag_per_s > 0.0:
-            v = max(0.5, 1.0 - self._sag_per_s * t)        # V / V0
+        if self._sag_per_s > 0.0 or self.faults.plan.battery_drops:
+            v = self.battery_fraction(t)                    # V / V0
             if abs(v - self._sag_applied) > 1e-3:           # every ~0.1 % of sag
                 m0 = self._motor0
                 plant.set_motor_model(MotorLoop(m0.tau_up_s / v, m0.wbar_max_rad_s * v,
@@ -185,6 +187,27 @@ class EmulatedWorld:
             dt = self.dt_s
             plant.apply_impulse((g[0] * dt, g[1] * dt, g[2] * dt), (g[3] * dt, g[4] * dt,
                                                                      g[5] * dt))
+
+    def battery_fraction(self, t: float) -> float:
+        """V / V0 of the pack at t: the profile's sag and the battery_drops faults."""
+        v = max(0.5, 1.0 - self._sag_per_s * t)
+        if self.faults.plan.battery_drops:
+            v = max(0.3, v * self.faults.battery_factor(t))
+        return v
+
+    def battery_V(self, t: float) -> float:
+        return self._pack_full_V * self.battery_fraction(t)
+
+    def _uc_inputs(self, t: float) -> None:
+        """The uC board's kill input and pack voltage at t, given to the board when they
+        change (its ADC code or the kill level): the board keeps the last."""
+        plan = self.faults.plan
+        kill = bool(plan.rc_kills) and self.faults.rc_kill(t)
+        v = self.battery_V(t)
+        code = min(1023, max(0, int(v * 1000.0 / UcBoard.VBAT_MV_PER_CODE + 0.5)))
+        if self._board_in != (kill, code):
+            self._board_in = (kill, code)
+            self.uc.set_inputs(kill, v)
 
     # -- the two halves of a step ---------------------------------------------------------
     def sense(self, j: int) -> tuple[bytes, bytes | None]:
@@ -225,6 +248,8 @@ class EmulatedWorld:
         plant = self.plant
         if rx and plan.corrupt_rate:
             rx = f.uc_rx_bytes(rx)
+        if self._board_in is None or plan.rc_kills or plan.battery_drops or self._sag_per_s:
+            self._uc_inputs(t)
         out = self.uc.step(now_ms if board_ms is None or board_ms < now_ms else board_ms, rx)
         tx = b""
         if out.tx:
@@ -266,7 +291,7 @@ class EmulatedWorld:
             p, v, R, w, wbar = self.rails(t + self.dt_s)
             plant.set_state(p, v, R, w, np.zeros(4), wbar)
         elif not self.diverged:
-            if self._sag_per_s > 0.0 or self._gusts:
+            if self._sag_per_s > 0.0 or self._gusts or plan.battery_drops:
                 self._environment(t)
             if not plant.step(self.dt_s, self._substeps):
                 self.diverged = True
