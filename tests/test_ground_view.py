@@ -156,7 +156,14 @@ def test_demo_flies_hover_on_ros2_mocap_with_the_view(tmp_path):
 
     def watch():
         try:
-            fx = FoxgloveClient(f"ws://127.0.0.1:{port}", timeout_s=60)
+            from holofc.ground.view_gate import token_path
+
+            tok = token_path("operator")       # the demo's view makes it if it is not there
+            t_end = time.monotonic() + 60
+            while not tok.exists() and time.monotonic() < t_end:
+                time.sleep(0.1)
+            fx = FoxgloveClient(f"ws://127.0.0.1:{port}/?token={tok.read_text().strip()}",
+                                timeout_s=60)
             fx_box.append(fx)
             fx.wait_for(lambda m: len(fx.channels) >= len(TOPICS), 20)
             fx.subscribe({"/tf", "/holofc/scene", "/holofc/telemetry"})
@@ -228,3 +235,137 @@ def test_demo_flies_hover_on_ros2_mocap_with_the_view(tmp_path):
     assert [s["level"] for s in seen["accepted"]["statuses"]] == [0]
     refusal = [s for s in seen["refused"]["statuses"] if s["level"] == 2]
     assert refusal and "not Hurwitz" in refusal[-1]["message"]
+
+
+# -- the gate: a secret, the Origin, roles (issue 21) ---------------------------------------
+NOBODY = 65534
+
+_NOBODY_SCRIPT = r"""
+import json, sys
+from websockets.sync.client import connect
+from websockets.exceptions import InvalidStatus
+gate, inner, token_path = sys.argv[1], sys.argv[2], sys.argv[3]
+out = {}
+try:
+    open(token_path).read()
+    out["token_read"] = True
+except OSError as e:
+    out["token_read"] = type(e).__name__
+try:
+    with connect(gate, subprotocols=["foxglove.sdk.v1"], open_timeout=5):
+        out["gate"] = "connected"
+except InvalidStatus as e:
+    out["gate"] = e.response.status_code
+ws = connect(inner, subprotocols=["foxglove.sdk.v1"], open_timeout=5)
+ws.send(json.dumps({"op": "setParameters", "id": "n1",
+                    "parameters": [{"name": "gains.k_H", "value": 999.0}]}))
+ws.send(json.dumps({"op": "setParameters", "id": "n2",
+                    "parameters": [{"name": "holofc.view.login", "value": "guess"}]}))
+ws.send(json.dumps({"op": "setParameters", "id": "n3",
+                    "parameters": [{"name": "vehicle.mass_kg", "value": 9.0}]}))
+seen = []
+while len([m for m in seen if m.get("op") == "parameterValues"]) < 3:
+    m = ws.recv(timeout=10)
+    if isinstance(m, str):
+        seen.append(json.loads(m))
+out["inner_status"] = [m.get("message") for m in seen if m.get("op") == "status"]
+out["inner_values"] = [m.get("parameters") for m in seen if m.get("op") == "parameterValues"]
+ws.close()
+print(json.dumps(out))
+"""
+
+
+def _connect_status(url, **kw) -> int | str:
+    from websockets.exceptions import InvalidStatus
+    from websockets.sync.client import connect
+
+    try:
+        with connect(url, subprotocols=["foxglove.sdk.v1"], open_timeout=5, **kw):
+            return "connected"
+    except InvalidStatus as exc:
+        return exc.response.status_code
+
+
+def test_view_gate_refuses_a_foreign_origin_another_user_and_a_viewer(idle_daemon, tmp_path):
+    """Without the token, from a foreign Origin, as user nobody (through the gate and
+    straight to the inner server), and with the viewer's token: no parameter set gets
+    through (the daemon's value is unchanged); the operator's token sets."""
+    session = open_ground_session(connect=idle_daemon)
+    client = GroundClient(session, "holo1", idle_daemon)
+    client.command("status", {}, 20.0)
+    tok_dir = Path(tempfile.mkdtemp(prefix="holofc-vt-", dir="/tmp"))
+    tok_dir.chmod(0o711)
+    run = tok_dir / "run"
+    view = View(session, ViewConfig(port=0, token_dir=str(run)), client=client)
+    fx = None
+    try:
+        assert (run / "view-operator.token").stat().st_mode & 0o777 == 0o600
+        assert run.stat().st_mode & 0o777 == 0o700
+        base = f"ws://127.0.0.1:{view.port}/"
+        assert _connect_status(base) == 401
+        assert _connect_status(base + "?token=wrong") == 401
+        assert _connect_status(view.url, additional_headers={"Origin": "https://evil.example"}) \
+            == 403
+        assert _connect_status(view.url, additional_headers={
+            "Origin": "https://app.foxglove.dev"}) == "connected"
+        assert view.counters["gate_refused_token"] == 2
+        assert view.counters["gate_refused_origin"] == 1
+        k_H = client.param_get(["gains.k_H"], 5.0)["values"]["gains.k_H"]
+
+        # the viewer: reads, cannot set
+        fx = FoxgloveClient(view.url_for("viewer"))
+        assert fx.get_parameters(["gains.k_H"], "g")["parameters"][0]["value"] == k_H
+        r = fx.set_parameters({"gains.k_H": 999.0}, "v1")
+        assert "viewer role" in r["statuses"][-1]["message"]
+        fx.close()
+        fx = None
+        assert view.counters["param_refused_role"] == 1
+
+        # user nobody: cannot read the token, the gate refuses it, the inner server does
+        # not let it set (nor log in by guessing)
+        import sysconfig
+
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+            [sysconfig.get_paths()["purelib"], sysconfig.get_paths()["platlib"]]),
+            PYTHONDONTWRITEBYTECODE="1")
+        logins = view.counters["operator_logins"]    # the app.foxglove.dev connection's
+        if os.geteuid() == 0:
+            def as_nobody():
+                os.setgroups([])
+                os.setgid(NOBODY)
+                os.setuid(NOBODY)
+            py = None
+            for cand in ("/usr/bin/python3", os.path.realpath(os.sys.executable)):
+                rr = subprocess.run([cand, "-c", "import websockets.sync.client"], env=env,
+                                    capture_output=True, preexec_fn=as_nobody, timeout=30)
+                if rr.returncode == 0:
+                    py = cand
+                    break
+            if py is None:
+                pytest.skip("no interpreter user nobody may run with websockets")
+            res = subprocess.run([py, "-c", _NOBODY_SCRIPT, base,
+                                  f"ws://127.0.0.1:{view.inner_port}",
+                                  str(run / "view-operator.token")], env=env,
+                                 capture_output=True, text=True, timeout=60,
+                                 preexec_fn=as_nobody, cwd="/tmp")
+            assert res.returncode == 0, res.stderr
+            got = json.loads(res.stdout)
+            print("as nobody:", got)
+            assert got["token_read"] == "PermissionError"
+            assert got["gate"] == 401
+            assert sum("viewer role" in (m or "") for m in got["inner_status"]) == 2
+            assert view.counters["bad_logins"] == 1 and view.counters["operator_logins"] == logins
+        # nothing of the above changed the daemon
+        vals = client.param_get(["gains.k_H", "vehicle.mass_kg"], 5.0)["values"]
+        assert vals["gains.k_H"] == k_H and vals["vehicle.mass_kg"] != 9.0
+        # the operator sets
+        fx = FoxgloveClient(view.url)
+        ok = fx.set_parameters({"gains.K_p1": [31.0, 31.0, 31.0]}, "o1")
+        assert ok["parameters"][0]["value"] == [31.0, 31.0, 31.0], ok
+        assert view.counters["operator_logins"] == logins + 1
+    finally:
+        if fx is not None:
+            fx.close()
+        view.close()
+        session.close()
+        subprocess.run(["rm", "-rf", str(tok_dir)], check=False)

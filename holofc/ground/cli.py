@@ -198,8 +198,13 @@ def cmd_view(args, params) -> int:
             return 1
         from holofc.ground.view import LAYOUT_PATH
 
+        from holofc.ground.view_gate import token_path
+
         print(f"holofc view: Foxglove, open connection {view.url} (layout {LAYOUT_PATH}); "
               f"vehicle {args.vehicle}; Ctrl-C stops", file=sys.stderr, flush=True)
+        print(f"holofc view: that URL carries the operator's token (may set parameters); "
+              f"a viewer's URL: ?token=<{token_path('viewer', view.cfg.token_dir)}>; "
+              f"pages allowed: {', '.join(view.cfg.origins)}", file=sys.stderr, flush=True)
         while not done.wait(5.0):
             if view.counters["telemetry"] == 0:
                 print("holofc view: no telemetry/state yet from the daemon", file=sys.stderr)

@@ -698,7 +698,7 @@ def _extras_report(run: _Run, report: dict) -> None:
                                                and run.ros2_out.counts["pose"] > 0
                                                and run.ros2_out.counts["bad"] == 0)
     if run.view is not None:
-        report["view"] = {"url": run.view.url, "counters": dict(run.view.counters),
+        report["view"] = {"url": run.view.url.split("?")[0], "counters": dict(run.view.counters),
                           "last_problem": run.view.last_error}
 
 

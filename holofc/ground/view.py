@@ -37,8 +37,10 @@ raised into the server's or Zenoh's threads.
 from __future__ import annotations
 
 import collections
+import hmac
 import json
 import math
+import secrets
 import threading
 import time
 from dataclasses import dataclass
@@ -75,6 +77,7 @@ from foxglove.messages import (
 from foxglove.websocket import ServerListener, StatusLevel
 
 from holofc.ground.client import GroundClient, GroundError
+from holofc.ground.view_gate import LOGIN_PARAM, Gate, load_tokens
 from holofc.io.zenoh_session import keys
 from holofc.protocol import ros2
 
@@ -101,6 +104,10 @@ class ViewConfig:
     # the default vehicle hovers at ~450 rad/s: 0.6, a 0.09 m arrow)
     wbar_max_rad_s: float = 750.0
     name: str = "holofc"
+    # the gate (holofc.ground.view_gate): pages allowed to open the view (their Origin),
+    # where the role tokens live (None: the run directory, holofc.io.zenoh_session.run_dir)
+    origins: tuple[str, ...] = ("https://app.foxglove.dev",)
+    token_dir: str | None = None
 
 
 def _ts(t_ns: int) -> Timestamp:
@@ -139,7 +146,13 @@ class _Listener(ServerListener):
         return self.view.get_parameters(param_names)
 
     def on_set_parameters(self, client, parameters, request_id=None):
-        return self.view.set_parameters(parameters)
+        # the role check (view_gate): only a connection the gate logged in as operator sets
+        v = self.view
+        if any(p.name == LOGIN_PARAM for p in parameters):
+            return v.login(client.id, parameters)
+        if client.id not in v.operators:
+            return v.refuse_role(parameters)
+        return v.set_parameters(parameters)
 
 
 class View:
@@ -176,11 +189,20 @@ class View:
         self.ch_tel = foxglove.Channel("/holofc/telemetry", schema={"type": "object"},
                                        context=c)
         self.ch_events = LogChannel("/holofc/events", context=c)
+        # the role tokens first: no server starts without them (view_gate)
+        self.tokens = load_tokens(cfg.token_dir)
+        self._login_secret = secrets.token_urlsafe(32)  # the gate's, in memory only
+        self.operators: set[int] = set()                 # inner client ids logged in
+        # the inner server on an ephemeral loopback port; the gate on the public one
         self.server = foxglove.start_server(
-            name=cfg.name, host=cfg.host, port=cfg.port, context=c,
+            name=cfg.name, host="127.0.0.1", port=0, context=c,
             capabilities=[Capability.Parameters], server_listener=_Listener(self))
         self._subs = []
+        self.gate = None
         try:
+            self.gate = Gate(cfg.host, cfg.port, self.server.port, self.tokens, cfg.origins,
+                             self._login_secret, self.counters,
+                             on_refuse=lambda m: self._log(time.time_ns(), LogLevel.Warning, m))
             from holofc.sim.emulate import decode_truth, truth_key
 
             self._decode_truth = decode_truth
@@ -197,13 +219,48 @@ class View:
 
     @property
     def port(self) -> int:
+        """The public port (the gate's)."""
+        return self.gate.port
+
+    @property
+    def inner_port(self) -> int:
         return self.server.port
+
+    def url_for(self, role: str = "operator") -> str:
+        return f"ws://{self.cfg.host}:{self.port}/?token={self.tokens[role]}"
 
     @property
     def url(self) -> str:
-        return f"ws://{self.cfg.host}:{self.port}"
+        """The operator's URL, token included (what Foxglove's Open connection takes)."""
+        return self.url_for("operator")
+
+    # -- roles (view_gate) ----------------------------------------------------------------
+    def login(self, client_id: int, parameters) -> list[Parameter]:
+        for p in parameters:
+            if p.name == LOGIN_PARAM:
+                try:
+                    ok = hmac.compare_digest(str(p.get_value()).encode(),
+                                             self._login_secret.encode())
+                except Exception:  # noqa: BLE001 - a value the SDK cannot give back
+                    ok = False
+                if ok:
+                    self.operators.add(client_id)
+                    self.counters["operator_logins"] += 1
+                else:
+                    self.counters["bad_logins"] += 1
+        return []
+
+    def refuse_role(self, parameters) -> list[Parameter]:
+        """A set from a connection that is not an operator's: nothing changes."""
+        self.counters["param_refused_role"] += 1
+        self._refuse("refused: this connection may not set parameters (viewer role: "
+                     "connect with the operator token, holofc view prints its URL)")
+        rows = dict(self._rows)
+        return self._current([p.name for p in parameters], rows)
 
     def close(self) -> None:
+        if self.gate is not None:
+            self.gate.close()
         for s in self._subs:
             try:
                 s.undeclare()
