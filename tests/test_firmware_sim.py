@@ -68,7 +68,7 @@ def test_boot_status_baud_and_blctrl_refresh(rig):
     assert len(times) == 10  # 10 Hz, the first at boot
     assert all(abs((b - a) - 100 * MS) < MS for a, b in zip(times, times[1:], strict=False))
     st = rig.statuses[0][1]
-    assert st.state == UcState.DISARMED and st.reset_cause == PORF and st.fw_version == 1
+    assert st.state == UcState.DISARMED and st.reset_cause == PORF and st.fw_version == 2
     assert st.i2c_errors == 0
     # both UARTs at 250000 baud exactly: 10 bit times of 80 cycles (20 MHz / 250000)
     assert rig.fw.stats(UC)["uart_byte_cycles"] == rig.fw.stats(IMU)["uart_byte_cycles"] == 800
@@ -414,3 +414,51 @@ def test_hostile_bytes_at_line_rate_do_not_stall_the_board(rig):
     assert 100.0 <= delay <= 101.5, delay
     assert rig.fw.stats(UC)["loop_max_cycles"] / 20_000 < 5.0
     assert rig.fw.stats(UC)["rx_lost"] == 0
+
+
+def test_rc_kill_stops_the_motors_whatever_the_host_sends(rig):
+    """The RC receiver's kill channel on PB0 (issue 21): the motors at 0 on the BL-Ctrl bus
+    within 20 ms of the pin going low while the host streams SPIN_CMD and ARM at 250 Hz;
+    UC_STATUS says STOPPED_KILL with rc_kill; ARM is refused while the switch is on and
+    for 200 ms after; then ARM is taken."""
+    rig.run(10)
+    arm(rig)
+    rig.run(100, spin=(120, 120, 120, 120))
+    assert rig.motors_at(rig.t_ns) == (120,) * 4
+    delays = []
+    for k in range(5):   # at five phases of the ms tick and the command stream
+        rig.run(0.37 * k + 0.11, spin=(120, 120, 120, 120))
+        t_kill = rig.t_ns
+        rig.fw.set_uc_kill(True)
+        for _ in range(10):
+            rig.send(Arm())
+            rig.run(4, spin=(120, 120, 120, 120))
+        delays.append((rig.first_all_zero_after(t_kill) - t_kill) / MS)
+        kill_st = [st for t, st in rig.statuses if t > t_kill and st.state ==
+                   UcState.STOPPED_KILL]
+        assert kill_st and kill_st[0].rc_kill == 1 and kill_st[0].kills == k + 1
+        assert rig.motors_at(rig.t_ns) == (0, 0, 0, 0)
+        rig.fw.set_uc_kill(False)
+        rig.run(150, spin=(120, 120, 120, 120))
+        rig.send(Arm())
+        rig.run(10, spin=(120, 120, 120, 120))
+        assert rig.statuses[-1][1].state == UcState.STOPPED_KILL   # < 200 ms: still refused
+        rig.run(60, spin=(120, 120, 120, 120))
+        arm(rig)
+        rig.run(20, spin=(120, 120, 120, 120))
+        assert rig.motors_at(rig.t_ns) == (120,) * 4
+    print(f"RC kill to all four BL-Ctrls at 0 (simavr): {min(delays):.3f} .. "
+          f"{max(delays):.3f} ms over {len(delays)} phases")
+    assert max(delays) <= 20.0
+    assert max(delays) < 4.0   # the debounce (2 ms), the ms tick and four I2C writes
+
+
+def test_pack_voltage_in_uc_status(rig):
+    rig.fw.set_uc_vbat(15.2)
+    rig.run(250)
+    st = rig.statuses[-1][1]
+    # 15.2 V -> code round(15200 * 10240 / 285000) = 546 -> 546 * 27.832 mV = 15196 mV
+    assert st.vbat_mv == 15196, st
+    rig.fw.set_uc_vbat(12.0)
+    rig.run(250)
+    assert abs(rig.statuses[-1][1].vbat_mv - 12000) <= 15

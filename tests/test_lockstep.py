@@ -309,9 +309,10 @@ def test_an_eight_shorter_than_its_ramp_flies_and_lands(params):
 def test_a_short_campaign_has_no_defect():
     from holofc.sim.campaign import FAULTS, run_campaign
 
-    # 30 flights of seed 11 draw every one of the 18 fault kinds (holofc.sim.campaign
-    # .FAULTS); the 1000-flight campaign runs with --run-slow
-    rep = run_campaign(30, seed=11, workers=2)
+    # 30 flights of seed 20 draw every one of the 20 fault kinds (holofc.sim.campaign
+    # .FAULTS; seed 11 drew all 18 before rc_kill and low_battery, not low_battery); the
+    # 1000-flight campaign runs with --run-slow
+    rep = run_campaign(30, seed=20, workers=2)
     bad = [(d["index"], d["outcome"], d["reason"], d["allowed"], d["faults"])
            for d in rep["defect_flights"]]
     assert rep["defects"] == 0, bad

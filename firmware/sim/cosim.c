@@ -31,6 +31,7 @@
 #define NEVER UINT64_MAX
 
 /* ATmega1284P data addresses */
+#define PINB_ADDR 0x23u
 #define PINC_ADDR 0x26u
 #define DDRC_ADDR 0x27u
 #define PORTC_ADDR 0x28u
@@ -162,6 +163,8 @@ struct cosim {
     uint64_t now;        /* global cycles reached by the last advance */
     uint64_t host_byte_cycles;
     uint32_t adc_mv[8];
+    int uc_kill;         /* the uC board's PB0 pulled low */
+    uint32_t uc_vbat_pin_mv; /* the uC board's ADC7, after the divider */
     blctrl_t bl[COSIM_BLCTRLS];
     queue_t setpoints;   /* cosim_setpoint_t */
     queue_t resets;      /* cosim_reset_t */
@@ -707,6 +710,24 @@ static void apply_adc(struct cosim *c)
     }
 }
 
+/* The uC board's PB0 and ADC7 (cosim_set_uc_kill, cosim_set_uc_vbat_mv). The pin's level
+ * is the "external" default simavr gives an input (so the firmware's pull-up write does
+ * not lift a killed pin), raised now and written into PINB (a reset cleared it). */
+static void apply_uc_inputs(struct cosim *c)
+{
+    avr_t *avr = c->b[COSIM_UC].avr;
+    uint8_t level = c->uc_kill ? 0u : 1u;
+    avr_ioport_external_t e;
+    memset(&e, 0, sizeof e);
+    e.name = 'B';
+    e.mask = 1u;
+    e.value = level;
+    avr_ioctl(avr, AVR_IOCTL_IOPORT_SET_EXTERNAL('B'), &e);
+    avr_raise_irq(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('B'), 0), level);
+    avr->data[PINB_ADDR] = (uint8_t)((avr->data[PINB_ADDR] & 0xFEu) | level);
+    avr_raise_irq(avr_io_getirq(avr, AVR_IOCTL_ADC_GETIRQ, ADC_IRQ_ADC7), c->uc_vbat_pin_mv);
+}
+
 static int board_open(struct cosim *c, int index, const char *elf, uint64_t power_on, char *err,
                       size_t errlen)
 {
@@ -787,6 +808,7 @@ static void board_reset_bookkeeping(struct cosim *c, board_t *b, uint64_t at, ui
         apply_adc(c);
     } else {
         c->servo_changed_at = at; /* the reset cleared the timers: outputs off */
+        apply_uc_inputs(c);
     }
     rx_byte_t *r = q_front(&b->rx); /* the reset cleared simavr's timers */
     if (r != NULL) {
@@ -930,6 +952,7 @@ cosim_t *cosim_new(const char *uc_elf, const char *imu_elf, const uint64_t power
         c->adc_mv[ch] = 2500; /* mid-scale until the caller says otherwise */
     }
     apply_adc(c);
+    cosim_set_uc_vbat_mv(c, 16000u);
     return c;
 }
 
@@ -983,6 +1006,9 @@ int cosim_advance(cosim_t *c, uint64_t t_ns)
             e->t_ns = ns_of(b->base);
             e->board = (uint8_t)b->index;
             e->mcusr = b->avr->data[MCUSR_ADDR];
+            if (b->index == COSIM_UC) {
+                apply_uc_inputs(c);
+            }
             bus_lines(c);
             continue;
         }
@@ -1039,6 +1065,24 @@ void cosim_set_adc_mv(cosim_t *c, int channel, uint32_t mv)
     c->adc_mv[channel] = mv;
     avr_raise_irq(avr_io_getirq(c->b[COSIM_IMU].avr, AVR_IOCTL_ADC_GETIRQ, ADC_IRQ_ADC0 + channel),
                   mv);
+}
+
+void cosim_set_uc_kill(cosim_t *c, int asserted)
+{
+    c->uc_kill = asserted != 0;
+    apply_uc_inputs(c);
+}
+
+/* The uC board's code is round(pack_mv * 1024 / 5000 * 10 / 57) (uc_logic.h); simavr's ADC
+ * reads mv * 1023 / 5000, truncated: the pin gets the least millivolts that read it. */
+void cosim_set_uc_vbat_mv(cosim_t *c, uint32_t pack_mv)
+{
+    uint64_t code = ((uint64_t)pack_mv * 10240u + 285000u / 2u) / 285000u;
+    if (code > 1023u) {
+        code = 1023u;
+    }
+    c->uc_vbat_pin_mv = (uint32_t)((code * 5000u + 1022u) / 1023u);
+    apply_uc_inputs(c);
 }
 
 void cosim_set_blctrl_speed(cosim_t *c, int motor, uint8_t code)

@@ -10,6 +10,7 @@
  *   - each board's USART0 to the host, bytes timed on the wire at the host's baud
  *     (10 bits a byte, 8N1);
  *   - the IMU board's ADC inputs (millivolts; the caller converts the plant);
+ *   - the uC board's RC kill input (PB0) and pack voltage (ADC7);
  *   - resets (power-on at a given time, external, watchdog) and a main-loop hang.
  *
  * Time is global: cycles of the 20 MHz clock since t = 0 (50 ns each). The caller
@@ -72,6 +73,12 @@ void cosim_set_blctrl_speed(cosim_t *c, int motor, uint8_t code); /* what a read
  * 0 holds SDA low for ever, k > 0 lets go after k SCL clocks (from the next idle bus). */
 void cosim_set_blctrl_fault(cosim_t *c, int motor, int nack, uint32_t stretch_ns,
                             int hold_sda_clocks);
+/* The uC board's own inputs: the RC kill input (PB0; asserted = pulled low, released =
+ * its pull-up, the default) and the pack voltage on ADC7 behind the 47 k / 10 k divider
+ * (pack millivolts; 16000 until the caller says otherwise). Both act from now on and
+ * are held across the board's resets. */
+void cosim_set_uc_kill(cosim_t *c, int asserted);
+void cosim_set_uc_vbat_mv(cosim_t *c, uint32_t pack_mv);
 void cosim_reset(cosim_t *c, int board); /* RESET pin: EXTRF */
 void cosim_hang(cosim_t *c, int board);  /* the main loop stops where it is (rjmp .-2) */
 

@@ -129,6 +129,8 @@ def _lib() -> ctypes.CDLL:
             "cosim_set_adc_mv": (None, [vp, i, ctypes.c_uint32]),
             "cosim_set_blctrl_speed": (None, [vp, i, ctypes.c_uint8]),
             "cosim_set_blctrl_fault": (None, [vp, i, i, ctypes.c_uint32, i]),
+            "cosim_set_uc_kill": (None, [vp, i]),
+            "cosim_set_uc_vbat_mv": (None, [vp, ctypes.c_uint32]),
             "cosim_reset": (None, [vp, i]),
             "cosim_hang": (None, [vp, i]),
             "cosim_take_uart": (sz, [vp, i, ctypes.POINTER(_Byte), sz]),
@@ -288,6 +290,14 @@ class FirmwareBoards:
         = 0) or until it has seen that many SCL clocks (a slave cut off mid-byte)."""
         self._lib.cosim_set_blctrl_fault(self._c, motor, int(nack), int(stretch_ns),
                                          -1 if hold_sda_clocks is None else int(hold_sda_clocks))
+
+    def set_uc_kill(self, asserted: bool) -> None:
+        """The RC receiver's kill channel on the uC board's PB0 (True: pulled low, kill)."""
+        self._lib.cosim_set_uc_kill(self._c, int(bool(asserted)))
+
+    def set_uc_vbat(self, pack_V: float) -> None:
+        """The pack voltage at the uC board's divider (ADC7)."""
+        self._lib.cosim_set_uc_vbat_mv(self._c, max(0, int(round(pack_V * 1000.0))))
 
     def reset(self, board: int) -> None:
         """External reset (RESET pin): the board reboots with EXTRF."""

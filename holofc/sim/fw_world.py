@@ -269,6 +269,15 @@ class FirmwareWorld(EmulatedWorld):
         self._chunker = {IMU: _Chunker(), UC: _Chunker()}
         self._dec = {IMU: FrameDecoder(), UC: FrameDecoder()}  # what the boards sent
         self._resets_ns = [round(t * 1e9) for t in self.faults.plan.imu_resets]
+        # the uC board's own inputs change at these times (kill switch, pack drops)
+        plan = self.faults.plan
+        self._uc_in_ns = sorted({round(t * 1e9) for t, d in plan.rc_kills}
+                                | {round((t + d) * 1e9) for t, d in plan.rc_kills}
+                                | {round(t * 1e9) for t, _ in plan.battery_drops})
+        self._uc_in = (False, -1.0)
+        self.rc_kill_asserted_ns: list[int] = []   # when the kill input went low
+        self.rc_kill_stops_ns: list[int] = []      # when all four BL-Ctrls had 0 after it
+        self._kill_zeroed: dict[int, int] = {}
         self._setpoints: list[tuple[int, int, int]] = []   # this step's (t_ns, motor, code)
         self._servo_rad = [0.0, 0.0, 0.0, 0.0]
         self._tilt_push_ns: deque[int] = deque()           # pushes not yet out of the delay
@@ -276,7 +285,22 @@ class FirmwareWorld(EmulatedWorld):
         self._imu_gap_from_ns: int | None = None           # last IMU_DATA before a reset
         self.uc_rx_bytes = 0
         self.board_resets: list[tuple[int, int, int]] = []  # (t_ns, board, MCUSR)
+        self._uc_inputs_fw(0)
         self._sample_sensors()
+
+    def _uc_inputs_fw(self, t_ns: int) -> None:
+        """The kill input and the pack voltage at t_ns onto the uC board's pins."""
+        t = t_ns * 1e-9
+        kill = bool(self.faults.plan.rc_kills) and self.faults.rc_kill(t)
+        v = round(self.battery_V(t), 3)
+        if (kill, v) != self._uc_in:
+            if kill and not self._uc_in[0]:
+                self.rc_kill_asserted_ns.append(t_ns)
+            if kill != self._uc_in[0]:
+                self.boards.set_uc_kill(kill)
+            if v != self._uc_in[1]:
+                self.boards.set_uc_vbat(v)
+            self._uc_in = (kill, v)
 
     # -- life cycle ----------------------------------------------------------------------------
     def close(self) -> None:
@@ -365,6 +389,8 @@ class FirmwareWorld(EmulatedWorld):
                 t_stop = min(t_stop, _on_cycle(self._host[0][0]))
             if self._resets_ns:
                 t_stop = min(t_stop, _on_cycle(self._resets_ns[0]))
+            if self._uc_in_ns:
+                t_stop = min(t_stop, _on_cycle(self._uc_in_ns[0]))
             self._collect(fw.advance(t_stop))
 
     def _due_now(self) -> None:
@@ -383,6 +409,26 @@ class FirmwareWorld(EmulatedWorld):
             if self._imu_gap_from_ns is None:
                 self._imu_gap_from_ns = self._imu_data_last_ns
             fw.hang(IMU)
+        while self._uc_in_ns and self._uc_in_ns[0] <= now:
+            self._uc_in_ns.pop(0)
+            self._uc_inputs_fw(now)
+
+    def _kill_stop(self, setpoints) -> None:
+        """The first time since the last kill assertion that every BL-Ctrl has been
+        written 0 (the setpoint's I2C byte acknowledged): the kill's time to motors
+        stopped, measured on the firmware's own bus."""
+        t_kill = self.rc_kill_asserted_ns[-1]
+        zeroed = self._kill_zeroed
+        for t_ns, motor, code in setpoints:
+            if t_ns < t_kill:
+                continue
+            if code == 0:
+                zeroed.setdefault(motor, t_ns)
+            else:
+                zeroed.pop(motor, None)
+        if len(zeroed) == 4:
+            self.rc_kill_stops_ns.append(max(zeroed.values()))
+            zeroed.clear()
 
     def _collect(self, step: FwStep) -> None:
         """One advance's outputs: setpoints and servo changes for the plant, resets, the
@@ -390,6 +436,9 @@ class FirmwareWorld(EmulatedWorld):
         if step.setpoints:
             self._setpoints += step.setpoints
             self.uc.spin_code = tuple(self.boards.motor_code)
+            if self.rc_kill_asserted_ns and len(self.rc_kill_stops_ns) < len(
+                    self.rc_kill_asserted_ns):
+                self._kill_stop(step.setpoints)
         for t_ns, pulses in step.servo_changes:
             self._servo_change(t_ns, pulses)
         for r in step.resets:
