@@ -609,6 +609,10 @@ class FirmwareWorld(EmulatedWorld):
                           "adc_overruns": self.imu.adc_overruns,
                           "reset_cause": self.imu.reset_cause},
             "board_resets": [list(r) for r in self.board_resets],
+            # the RC kill's time to motors stopped: kill pin low -> all four BL-Ctrls at 0
+            "rc_kill_stop_ms": [(b - a) / 1e6 for a, b in zip(self.rc_kill_asserted_ns,
+                                                              self.rc_kill_stops_ns,
+                                                              strict=False)],
             "simavr": simavr_counters(uc, imu),
         })
         return c
