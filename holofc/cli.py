@@ -409,6 +409,7 @@ def _add_emulate(sub) -> None:
         parse_time,
         parse_time_count,
         parse_time_duration,
+        parse_time_fraction,
     )
 
     a = em._arg
@@ -477,6 +478,12 @@ def _add_emulate(sub) -> None:
     g.add_argument("--stuck-servo", type=a(parse_servo_time, "--stuck-servo"),
                    action="append", default=[], metavar="I:T",
                    help="servo I (1-4) stops following commands at T (repeatable)")
+    g.add_argument("--rc-kill", type=a(parse_time_duration, "--rc-kill"), action="append",
+                   default=[], metavar="T:D",
+                   help="the RC kill switch on at the uC board from T for D s (repeatable)")
+    g.add_argument("--battery-drop", type=a(parse_time_fraction, "--battery-drop"),
+                   action="append", default=[], metavar="T:F",
+                   help="the pack voltage F (0..1] times what it was from T (repeatable)")
     _params_option(e, "parameter file of the emulated vehicle (default: built-in)")
 
 

@@ -366,16 +366,17 @@ def test_the_firmware_world_flies_the_realism_profiles_environment():
 @pytest.mark.firmware
 @needs_firmware
 def test_a_campaign_flight_stopped_by_the_firmwares_own_command_timeout():
-    """Campaign seed 11, flight 39 on the firmware: the uC link blacked out for 265 ms in
-    the eight; the ELF's own 100 ms timeout stops the motors (UC_STATUS says so, the core
-    goes to FAILSAFE/STOP on uc_not_armed): the outcome the failsafes promise."""
+    """Campaign seed 11, flight 10 on the firmware: the uC link blacked out for 465 ms in
+    the hover; the ELF's own 100 ms timeout stops the motors (UC_STATUS says so, the core
+    goes to FAILSAFE/STOP on uc_not_armed): the outcome the failsafes promise. (Flight 39
+    until the campaign had 20 kinds: adding a kind changes the draws.)"""
     from holofc.sim.campaign import fly
 
-    r = fly(11, 39, boards="firmware")
+    r = fly(11, 10, boards="firmware")
     print(r["outcome"], r["reason"], r["failsafes"], r["motors_stopped"])
     assert not r["defect"], r
     assert r["outcome"] == "stopped_failsafe" and "uc_not_armed" in r["reason"]
-    assert r["reproduce"] == "holofc campaign --seed 11 --only 39 --boards firmware --keep DIR"
+    assert r["reproduce"] == "holofc campaign --seed 11 --only 10 --boards firmware --keep DIR"
 
 
 @pytest.mark.firmware

@@ -97,3 +97,20 @@ def test_rc_kill_on_the_firmware_in_lockstep():
     assert stop["height_m"] > 0.5 and 3.3 <= stop["t_s"] < 3.32
     kills = [e for e in res.events if e[1] == "state" and "rc kill" in e[2]]
     assert len(kills) == 1 and "-> KILLED" in kills[0][2]
+
+
+def test_fault_plan_kinds_are_checked():
+    from holofc.sim.emu_faults import parse_time_fraction
+
+    assert parse_time_fraction("6:0.8") == (6.0, 0.8)
+    for bad, match in (("6:0", "outside"), ("6:1.5", "outside"), ("x:0.5", "not a number"),
+                       ("6", "form T:F")):
+        with pytest.raises(ValueError, match=match):
+            parse_time_fraction(bad)
+    with pytest.raises(ValueError, match="battery_drops"):
+        FaultPlan(battery_drops=((1.0, 0.0),))
+    with pytest.raises(ValueError, match="rc_kills"):
+        FaultPlan(rc_kills=((1.0, -1.0),))
+    p = FaultPlan(rc_kills=((5.0, 1.0), (1.0, 0.5)))
+    assert p.rc_kills == ((1.0, 0.5), (5.0, 1.0)) and p.any
+    assert p.as_dict()["rc_kills"] == [[1.0, 0.5], [5.0, 1.0]]

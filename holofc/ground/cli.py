@@ -197,7 +197,6 @@ def cmd_view(args, params) -> int:
                   file=sys.stderr)
             return 1
         from holofc.ground.view import LAYOUT_PATH
-
         from holofc.ground.view_gate import token_path
 
         print(f"holofc view: Foxglove, open connection {view.url} (layout {LAYOUT_PATH}); "

@@ -1,8 +1,9 @@
 """`holofc view`: the vehicle live in Foxglove (a Foxglove WebSocket server, foxglove-sdk).
 
 Fed from the daemon's Zenoh telemetry (and the emulator's truth and the mocap poses when
-they reach this session); Foxglove connects to ws://HOST:PORT as it is, and the layout in
-deploy/foxglove/holofc.json opens all of it (docs/operations.md, "Live view"):
+they reach this session); Foxglove connects to ws://HOST:PORT/?token=T through the gate
+(holofc.ground.view_gate: the token, the Origin, the operator and viewer roles), and the
+layout in deploy/foxglove/holofc.json opens all of it (docs/operations.md, "Live view"):
 
   /tf                       foxglove.FrameTransforms  world -> base_link (the estimate) ->
                                                       prop1..4 (each group at its arm,

@@ -151,8 +151,8 @@ class UcBoard:
     STOPPED_TIMEOUT: no accepted SPIN_CMD for cmd_timeout_ms (the window opens at the
     ARM that entered ARMED); STOPPED_CMD after STOP, latched until ARM; STOPPED_KILL
     when the RC kill input (set_inputs) has been held 2 ms, latched, ARM refused while
-    held and 200 ms after. Only ARM starts the motors. Leaving ARMED writes zeros at once; UC_STATUS at 10 Hz and on every
-    state change.
+    held and 200 ms after. Only ARM starts the motors. Leaving ARMED writes zeros at once;
+    UC_STATUS at 10 Hz and on every state change.
     """
 
     FW_VERSION = 2

@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 __all__ = ["FaultPlan", "FaultInjector", "parse_time_count", "parse_time_duration",
-           "parse_servo_time", "parse_time", "parse_rate"]
+           "parse_servo_time", "parse_time", "parse_rate", "parse_time_fraction"]
 
 MAX_TIME_S = 1e6          # ~11.5 days: anything later is a typo
 MAX_GARBAGE_BYTES = 65536  # one burst; more would only fill the pty buffer
@@ -96,6 +96,16 @@ def parse_time_duration(text: str, what: str = "--stall") -> tuple[float, float]
     if not 0.0 < d <= MAX_TIME_S:
         raise ValueError(f"{what}: duration {d:g} s is outside (0, {MAX_TIME_S:g}] s")
     return t, d
+
+
+def parse_time_fraction(text: str, what: str = "--battery-drop") -> tuple[float, float]:
+    """'T:F' -> (T seconds, F in (0, 1]): the pack's voltage from T on is F times what it was."""
+    a, b = _split2(text, what, "T:F (seconds:fraction)")
+    t = parse_time(a, what)
+    fr = _finite(b, what)
+    if not 0.0 < fr <= 1.0:
+        raise ValueError(f"{what}: fraction {fr:g} is outside (0, 1]")
+    return t, fr
 
 
 def parse_servo_time(text: str, what: str = "--stuck-servo") -> tuple[int, float]:

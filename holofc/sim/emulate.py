@@ -738,7 +738,8 @@ def config_from_args(args) -> EmulatorConfig:
                      garbage_bursts=tuple(args.garbage_burst), stalls=tuple(args.stall),
                      imu_resets=tuple(args.imu_reset),
                      mocap_dropouts=tuple(args.mocap_dropout),
-                     stuck_servos=tuple(args.stuck_servo))
+                     stuck_servos=tuple(args.stuck_servo),
+                     rc_kills=tuple(args.rc_kill), battery_drops=tuple(args.battery_drop))
     return EmulatorConfig(imu_port=args.imu_port, uc_port=args.uc_port, vehicle=args.vehicle,
                           zenoh_connect=tuple(args.zenoh_connect),
                           zenoh_listen=tuple(args.zenoh_listen), zenoh_config=args.zenoh_config,
