@@ -114,3 +114,21 @@ def test_fault_plan_kinds_are_checked():
     p = FaultPlan(rc_kills=((5.0, 1.0), (1.0, 0.5)))
     assert p.rc_kills == ((1.0, 0.5), (5.0, 1.0)) and p.any
     assert p.as_dict()["rc_kills"] == [[1.0, 0.5], [5.0, 1.0]]
+
+
+@pytest.mark.firmware
+def test_a_campaign_rc_kill_on_the_firmware():
+    """Campaign seed 20, flight 0 through both ELFs: the kill switch held 1.3 s in the
+    hover; the board stops the motors, the core is KILLED: the promised outcome."""
+    from holofc.sim.fw_boards import firmware_missing
+
+    missing = firmware_missing()
+    if missing:
+        pytest.skip(f"firmware in the loop needs: {', '.join(missing)}")
+    from holofc.sim.campaign import fly
+
+    r = fly(20, 0, boards="firmware")
+    print(r["outcome"], r["reason"], r["motors_stopped"])
+    assert not r["defect"], r
+    assert r["outcome"] == "stopped_failsafe" and "rc kill" in r["reason"]
+    assert 9.47 <= r["motors_stopped"]["t_s"] < 9.49 and r["motors_stopped"]["height_m"] > 0.9

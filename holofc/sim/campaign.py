@@ -196,9 +196,13 @@ def _rc_kill(rng, t):
 
 
 def _low_battery(rng, t):
-    # the pack drops to `fraction` of its voltage (a weak cell): below battery_low_V
-    # (13.6 V of 16 V) for battery_low_s, the core lands on the weaker motors
-    return {"fraction": _u(rng, 0.70, 0.82)}, "landed_failsafe", "", 0.0
+    # the pack drops to `fraction` of its full voltage (a weak cell): below battery_low_V
+    # (13.6 V of 16 V) for battery_low_s, the core lands on the weaker motors. Not below
+    # 0.74: the top speed falls with the voltage, and at 0.74 x 750 rad/s the thrust is
+    # 1.5 times the hover's (~450 rad/s); two drops in a flight do not compound (the
+    # lowest holds): 0.80 then 0.71 of the pack compounded was 0.57, and the vehicle fell
+    # (campaign seed 2029, flight 81, before the cap)
+    return {"fraction": _u(rng, 0.74, 0.82)}, "landed_failsafe", "", 0.0
 
 
 def _bad_params(rng, t):

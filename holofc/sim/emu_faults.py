@@ -23,9 +23,10 @@ Faults (docs/emulator.md, "Faults"):
   command it had then (so its angle settles there).
 - rc_kills (T, D): the RC receiver's kill channel is asserted at the uC board's kill
   input in [T, T + D) (the safety pilot's switch; the host is not told).
-- battery_drops (T, F): from T the pack voltage is F (0 < F <= 1) times what it was (a
-  weak cell, a loose balance lead): the BL-Ctrls' top speed falls with it, and the uC
-  board's ADC reads it.
+- battery_drops (T, F): from T the pack voltage is at most F (0 < F <= 1) times its
+  full voltage V0 (a weak cell, a loose balance lead; several drops do not compound, the
+  lowest F reached holds): the BL-Ctrls' top speed falls with it, and the uC board's ADC
+  reads it.
 """
 
 from __future__ import annotations
@@ -303,12 +304,13 @@ class FaultInjector:
         return False
 
     def battery_factor(self, t_s: float) -> float:
-        """The pack voltage's factor from the drops that have happened by t_s."""
+        """The pack voltage's cap (a fraction of V0) from the drops that have happened by
+        t_s: the lowest of them (they do not compound)."""
         k = 1.0
         n = 0
         for t0, fr in self.plan.battery_drops:
             if t0 <= t_s:
-                k *= fr
+                k = min(k, fr)
                 n += 1
         self.counters.battery_drops = max(self.counters.battery_drops, n)
         return k

@@ -192,7 +192,7 @@ class EmulatedWorld:
         """V / V0 of the pack at t: the profile's sag and the battery_drops faults."""
         v = max(0.5, 1.0 - self._sag_per_s * t)
         if self.faults.plan.battery_drops:
-            v = max(0.3, v * self.faults.battery_factor(t))
+            v = min(v, self.faults.battery_factor(t))
         return v
 
     def battery_V(self, t: float) -> float:
