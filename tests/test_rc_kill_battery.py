@@ -131,4 +131,7 @@ def test_a_campaign_rc_kill_on_the_firmware():
     print(r["outcome"], r["reason"], r["motors_stopped"])
     assert not r["defect"], r
     assert r["outcome"] == "stopped_failsafe" and "rc kill" in r["reason"]
-    assert 9.47 <= r["motors_stopped"]["t_s"] < 9.49 and r["motors_stopped"]["height_m"] > 0.9
+    t_kill = r["faults"][0]["t_s"]
+    assert r["faults"][0]["kind"] == "rc_kill"
+    assert 0.0 < r["motors_stopped"]["t_s"] - t_kill < 0.02, (t_kill, r["motors_stopped"])
+    assert r["motors_stopped"]["height_m"] > 0.9
