@@ -7,7 +7,7 @@ capture and fault plan, and wires the firmware in where the boards' logic was:
 - the plant follows the boards in sensor periods (0.5 ms): at each period's end the
   SensorSuite's codes of the plant go onto the IMU board's ADC inputs
   (potentiometers, gyros) and BL-Ctrl speed reads, held for the next period (the
-  firmware's ADC sweeps all the time and sends a 4 ms mean);
+  firmware's ADC sweeps all the time and sends its latest sweep);
 - the uC board's BL-Ctrl setpoints go into the plant's motor loop at the time each
   write was acknowledged on the bus (the plant steps in pieces between them);
 - the uC board's servo pulse widths, dated by the firmware's timer-register writes,
@@ -253,6 +253,9 @@ class FirmwareWorld(EmulatedWorld):
                              "compiled into the ELF")
         super().__init__(params, uc_phase_ms=uc_phase_ms, uc_cmd_timeout_ms=uc_cmd_timeout_ms,
                          **world_kw)
+        # the ELFs time their own IMU path (ADC, build, UART): nothing to add on the link;
+        # the gyro filter keeps imu_path's hold ("real": linear, the analog lag)
+        self.imu_path_ns = 0
         # the ADC sweeps all the time: the sensors follow the plant every sensor period
         # (the gyro model's filter and bias walk per call)
         self.sensor_period_ns = sensor_period_ns
