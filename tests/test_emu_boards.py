@@ -123,9 +123,9 @@ def test_imu_board_frames_and_refusals():
         imu.frames(1028, (5,) * 4, (5,) * 4, (5,) * 3)
 
 
-@pytest.mark.parametrize("junk", [bytes.fromhex("a55a027f0b20"),   # unknown TYPE, LEN 32
-                                  bytes.fromhex("a55a02550b21"),   # LEN 33: impossible
-                                  bytes.fromhex("a55a02ee0b20") + b"\x00\x13"])
+@pytest.mark.parametrize("junk", [bytes.fromhex("a55a037f0b20"),   # unknown TYPE, LEN 32
+                                  bytes.fromhex("a55a03550b21"),   # LEN 33: impossible
+                                  bytes.fromhex("a55a03ee0b20") + b"\x00\x13"])
 def test_a_junk_header_does_not_swallow_the_stop_behind_it(junk):
     """Issue 24: a header of an unknown TYPE used to wait for its LEN + 8 bytes, and the
     STOP behind it (the host's last frame) waited with it: the kill acted through the
