@@ -362,13 +362,11 @@ def cmd_replay(args, params) -> int:
 def _figure(res: ReplayResult, out_dir: str, log: str):
     from pathlib import Path
 
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from holofc import figstyle
 
     d = Path(out_dir)
     d.mkdir(parents=True, exist_ok=True)
-    fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    fig, axes = figstyle.figure(2, 1, figsize=(9, 6), sharex=True)
     names = ["wbar_cmd", "alpha_cmd"]
     units = ["|wbar| command [rad/s]", "tilt command [rad]"]
     for a, (ax, unit) in enumerate(zip(axes, units, strict=True)):
@@ -376,15 +374,13 @@ def _figure(res: ReplayResult, out_dir: str, log: str):
             c = a * 4 + i
             y_f = np.abs(res.commands_flown[:, c]) if a == 0 else res.commands_flown[:, c]
             y_r = np.abs(res.commands_replayed[:, c]) if a == 0 else res.commands_replayed[:, c]
-            ax.plot(res.t_s, y_f, color=f"C{i}", lw=1.0, label=f"{names[a]}_{i + 1} flown")
-            ax.plot(res.t_s, y_r, color=f"C{i}", lw=0.8, ls="--", label="replayed")
+            color = figstyle.COLORS[i]
+            ax.plot(res.t_s, y_f, color=color, label=f"{names[a]}_{i + 1} flown")
+            ax.plot(res.t_s, y_r, color=color, lw=0.8, ls="--", label="replayed")
         ax.set_ylabel(unit)
-        ax.grid(alpha=0.3)
     axes[0].legend(ncol=4, fontsize=7)
     axes[1].set_xlabel("t [s] (the daemon's clock)")
     fig.suptitle(f"replay of {Path(log).name}" + (f": {', '.join(res.changed)}" if res.changed
                                                    else ""), fontsize=9)
     path = d / (Path(log).stem + "_replay.png")
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return figstyle.save(fig, path)

@@ -8,7 +8,7 @@ derived where the log has the pieces: e_P = p_d - p, |w| from the signed squares
 wbar). Logs of both column sets are read: the ROS 2-valid names of today (e_p_x, e_r_x,
 h_cost) and those written before them (eP_x, eR_x, H; holofc.daemon.logrow.RENAMED).
 
-What a flight log adds to the simulator's figures (drawn in holofc.ground.figstyle's
+What a flight log adds to the simulator's figures (drawn in holofc.figstyle's
 style): the supervisor's states shaded (ARMED, FLYING, FAILSAFE, KILLED) and the
 reference's phases (takeoff, settle, hover, eight, land, ...) as labelled lines, from
 the log's state and phase columns; and robust y limits (figstyle.robust_limits), so one
@@ -26,7 +26,8 @@ from types import SimpleNamespace
 import numpy as np
 
 from holofc.flightlog import FlightLogData, read_flightlog
-from holofc.ground import figstyle
+from holofc import figstyle
+from holofc.sim.figures import draw_figures
 
 __all__ = ["PlotError", "FigureData", "flight_phases", "draw_figures", "plot_flightlog"]
 
@@ -198,60 +199,3 @@ def flight_phases(log: FlightLogData, path: str | None = None):
     phases = (figstyle.phase_spans(t, log.columns["phase"], names["phase"])
               if "phase" in log.columns else [])
     return states, [s for s in phases if s[2] != "none"]
-
-
-def draw_figures(r, out: Path, stem: str, states=(), phases=()) -> list[Path]:
-    """The simulator's figures of r (a SimResult or FigureData), in holofc's figure style,
-    with the flight's states and phases marked and robust y limits; return the paths."""
-    c = figstyle.COLORS
-    t = r.col("t")
-    title = f"{r.config.scenario} ({r.config.mode})"
-    paths = []
-
-    def panel(ax, traces, ylabel, scale=1.0, unit="", legend=True):
-        for y, kw in traces:
-            ax.plot(t, y * scale, **kw)
-        figstyle.set_robust_ylim(ax, t, [y * scale for y, _ in traces], scale=scale,
-                                 unit=unit)
-        ax.set_ylabel(ylabel)
-        if legend:
-            ax.legend(loc="upper right")
-
-    fig, ax = figstyle.figure(3, 1, sharex=True)
-    panel(ax[0], [(r.col(f"eP_{a}"), {"color": c[i], "label": a})
-                  for i, a in enumerate("xyz")], "e_P [mm]", 1e3, " mm")
-    panel(ax[1], [(r.col(f"eR_{a}"), {"color": c[i], "label": n})
-                  for i, (a, n) in enumerate(zip("xyz", _RPY, strict=True))],
-          "e_R [rad]", unit=" rad")
-    panel(ax[2], [(r.col(f"alpha_{i}"), {"color": c[i - 1], "label": f"alpha_{i}"})
-                  for i in range(1, 5)], "alpha [rad]", unit=" rad")
-    ax[2].set_xlabel("t [s]")
-    figstyle.mark_phases(ax, states, phases)
-    fig.suptitle(f"{title}: tracking errors and tilt angles")
-    paths.append(figstyle.save(fig, out / f"{stem}_errors.png"))
-
-    fig, ax = figstyle.figure(3, 1, sharex=True)
-    panel(ax[0], [(r.col("H"), {"color": "tab:red"})], "H(w)", legend=False)
-    panel(ax[1], [(r.col("w_norm"), {"color": "tab:red"})], "||w|| [rad^2/s^2]",
-          unit=" rad^2/s^2", legend=False)
-    att = []
-    for i, a in enumerate(("roll", "pitch", "yaw")):
-        att.append((r.col(f"rpy_{a}"), {"color": c[i], "label": a}))
-        att.append((r.col(f"rpyd_{a}"), {"color": c[i], "ls": "--", "lw": 0.8}))
-    panel(ax[2], att, "attitude [rad] (dashed: desired)", unit=" rad")
-    ax[2].set_xlabel("t [s]")
-    figstyle.mark_phases(ax, states, phases)
-    fig.suptitle(f"{title}: H(w), ||w||, attitude")
-    paths.append(figstyle.save(fig, out / f"{stem}_cost.png"))
-
-    if r.config.scenario == "eight":
-        fig, ax = figstyle.figure(figsize=(5.5, 5.5))
-        ax.plot(r.col("pd_x"), r.col("pd_y"), "k--", lw=0.8, label="desired", zorder=3)
-        ax.plot(r.col("p_x"), r.col("p_y"), color=c[0], label="flown")
-        ax.set_xlabel("x [m]")
-        ax.set_ylabel("y [m]")
-        ax.set_aspect("equal")
-        ax.legend()
-        ax.set_title(f"{title}: path")
-        paths.append(figstyle.save(fig, out / f"{stem}_path.png"))
-    return paths

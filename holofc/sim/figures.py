@@ -1,4 +1,8 @@
-"""Figures in the style of the paper's (Figs. 13-20) and the time series on disk."""
+"""Figures in the style of the paper's (Figs. 13-20) and the time series on disk.
+
+draw_figures is the one drawing of a flight's figure set: the offline simulator's runs
+and, through holofc.ground.plot, the flight logs (which add their states and phases).
+"""
 
 from __future__ import annotations
 
@@ -8,18 +12,12 @@ from pathlib import Path
 
 import numpy as np
 
+from holofc import figstyle
 from holofc.sim.closed_loop import SimResult
 
-__all__ = ["write_outputs"]
+__all__ = ["write_outputs", "draw_figures"]
 
-
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")  # files only; no display on the vehicle or in CI
-    import matplotlib.pyplot as plt
-
-    return plt
+_RPY = ("roll", "pitch", "yaw")
 
 
 def write_outputs(result: SimResult, out_dir: str | Path, fmt: str = "csv") -> list[Path]:
@@ -44,66 +42,62 @@ def write_outputs(result: SimResult, out_dir: str | Path, fmt: str = "csv") -> l
     p = out / f"{stem}_summary.json"
     p.write_text(json.dumps(result.summary, indent=2, default=float) + "\n")
     paths.append(p)
-    paths += _figures(result, out, stem)
+    paths += draw_figures(result, out, stem)
     return paths
 
 
-def _figures(r: SimResult, out: Path, stem: str) -> list[Path]:
-    plt = _plt()
+def draw_figures(r, out: Path, stem: str, states=(), phases=()) -> list[Path]:
+    """The simulator's figures of r (a SimResult or FigureData), in holofc's figure style,
+    with the flight's states and phases marked and robust y limits; return the paths."""
+    c = figstyle.COLORS
     t = r.col("t")
-    colors = ("tab:blue", "tab:green", "tab:red", "tab:cyan")
+    title = f"{r.config.scenario} ({r.config.mode})"
     paths = []
 
-    fig, ax = plt.subplots(3, 1, figsize=(7, 8), sharex=True)
-    for i, a in enumerate("xyz"):
-        ax[0].plot(t, r.col(f"eP_{a}") * 1e3, color=colors[i], label=a)
-    ax[0].set_ylabel("e_P [mm]")
-    ax[0].legend(loc="upper right", fontsize=8)
-    for i, a in enumerate(("x", "y", "z")):
-        ax[1].plot(t, r.col(f"eR_{a}"), color=colors[i], label=("roll", "pitch", "yaw")[i])
-    ax[1].set_ylabel("e_R [rad]")
-    ax[1].legend(loc="upper right", fontsize=8)
-    for i in range(4):
-        ax[2].plot(t, r.col(f"alpha_{i + 1}"), color=colors[i], label=f"alpha_{i + 1}")
-    ax[2].set_ylabel("alpha [rad]")
-    ax[2].set_xlabel("t [s]")
-    ax[2].legend(loc="upper right", fontsize=8)
-    fig.suptitle(f"{r.config.scenario} ({r.config.mode}): tracking errors and tilt angles")
-    fig.tight_layout()
-    p = out / f"{stem}_errors.png"
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    paths.append(p)
+    def panel(ax, traces, ylabel, scale=1.0, unit="", legend=True):
+        for y, kw in traces:
+            ax.plot(t, y * scale, **kw)
+        figstyle.set_robust_ylim(ax, t, [y * scale for y, _ in traces], scale=scale,
+                                 unit=unit)
+        ax.set_ylabel(ylabel)
+        if legend:
+            ax.legend(loc="upper right")
 
-    fig, ax = plt.subplots(3, 1, figsize=(7, 8), sharex=True)
-    ax[0].plot(t, r.col("H"), color="tab:red")
-    ax[0].set_ylabel("H(w)")
-    ax[1].plot(t, r.col("w_norm"), color="tab:red")
-    ax[1].set_ylabel("||w|| [rad^2/s^2]")
-    for i, a in enumerate(("roll", "pitch", "yaw")):
-        ax[2].plot(t, r.col(f"rpy_{a}"), color=colors[i], label=a)
-        ax[2].plot(t, r.col(f"rpyd_{a}"), color=colors[i], ls="--", lw=0.8)
-    ax[2].set_ylabel("attitude [rad] (dashed: desired)")
+    fig, ax = figstyle.figure(3, 1, sharex=True)
+    panel(ax[0], [(r.col(f"eP_{a}"), {"color": c[i], "label": a})
+                  for i, a in enumerate("xyz")], "e_P [mm]", 1e3, " mm")
+    panel(ax[1], [(r.col(f"eR_{a}"), {"color": c[i], "label": n})
+                  for i, (a, n) in enumerate(zip("xyz", _RPY, strict=True))],
+          "e_R [rad]", unit=" rad")
+    panel(ax[2], [(r.col(f"alpha_{i}"), {"color": c[i - 1], "label": f"alpha_{i}"})
+                  for i in range(1, 5)], "alpha [rad]", unit=" rad")
     ax[2].set_xlabel("t [s]")
-    ax[2].legend(loc="upper right", fontsize=8)
-    fig.suptitle(f"{r.config.scenario} ({r.config.mode}): H(w), ||w||, attitude")
-    fig.tight_layout()
-    p = out / f"{stem}_cost.png"
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    paths.append(p)
+    figstyle.mark_phases(ax, states, phases)
+    fig.suptitle(f"{title}: tracking errors and tilt angles")
+    paths.append(figstyle.save(fig, out / f"{stem}_errors.png"))
+
+    fig, ax = figstyle.figure(3, 1, sharex=True)
+    panel(ax[0], [(r.col("H"), {"color": "tab:red"})], "H(w)", legend=False)
+    panel(ax[1], [(r.col("w_norm"), {"color": "tab:red"})], "||w|| [rad^2/s^2]",
+          unit=" rad^2/s^2", legend=False)
+    att = []
+    for i, a in enumerate(("roll", "pitch", "yaw")):
+        att.append((r.col(f"rpy_{a}"), {"color": c[i], "label": a}))
+        att.append((r.col(f"rpyd_{a}"), {"color": c[i], "ls": "--", "lw": 0.8}))
+    panel(ax[2], att, "attitude [rad] (dashed: desired)", unit=" rad")
+    ax[2].set_xlabel("t [s]")
+    figstyle.mark_phases(ax, states, phases)
+    fig.suptitle(f"{title}: H(w), ||w||, attitude")
+    paths.append(figstyle.save(fig, out / f"{stem}_cost.png"))
 
     if r.config.scenario == "eight":
-        fig, ax = plt.subplots(figsize=(5, 5))
-        ax.plot(r.col("pd_x"), r.col("pd_y"), "k--", lw=0.8, label="desired")
-        ax.plot(r.col("p_x"), r.col("p_y"), color="tab:blue", lw=1.0, label="flown")
+        fig, ax = figstyle.figure(figsize=(5.5, 5.5))
+        ax.plot(r.col("pd_x"), r.col("pd_y"), "k--", lw=0.8, label="desired", zorder=3)
+        ax.plot(r.col("p_x"), r.col("p_y"), color=c[0], label="flown")
         ax.set_xlabel("x [m]")
         ax.set_ylabel("y [m]")
         ax.set_aspect("equal")
-        ax.legend(fontsize=8)
-        fig.tight_layout()
-        p = out / f"{stem}_path.png"
-        fig.savefig(p, dpi=110)
-        plt.close(fig)
-        paths.append(p)
+        ax.legend()
+        ax.set_title(f"{title}: path")
+        paths.append(figstyle.save(fig, out / f"{stem}_path.png"))
     return paths

@@ -365,11 +365,7 @@ def reproducer(spec: SweepSpec, r: dict, toml_path: str) -> str:
 def write_report(res: SweepResult, out_dir: str | Path, params: Params | None = None,
                  k_worst: int = 5) -> dict:
     """summary.json, runs.json, worst/run_NNNN.toml, histograms.png, worst_traces.png."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    from holofc import figstyle
     from holofc.sim.closed_loop import SimConfig, run_sim
 
     out = Path(out_dir)
@@ -381,20 +377,18 @@ def write_report(res: SweepResult, out_dir: str | Path, params: Params | None = 
         w["profile"] = str(path)
         w["reproduce"] = reproducer(res.spec, w, str(path))
     (out / "runs.json").write_text(json.dumps(res.runs, indent=1))
-    fig, axs = plt.subplots(1, 3, figsize=(13, 3.6))
+    fig, axs = figstyle.figure(1, 3, figsize=(13, 3.6))
     for ax, (name, scale, label) in zip(axs, (("e_P_mean_m", 100, "mean |e_P| [cm]"),
                                               ("e_P_max_m", 100, "max |e_P| [cm]"),
                                               ("e_R_max_rad", 1, "max |e_R| [rad]")),
                                          strict=True):
         v = [r[name] * scale for r in res.runs if r["stable"] and r[name] is not None]
-        ax.hist(v, bins=min(50, max(5, len(v) // 10)), color="tab:blue")
+        ax.hist(v, bins=min(50, max(5, len(v) // 10)), color=figstyle.COLORS[0])
         ax.set_xlabel(label)
         ax.set_ylabel("runs")
     fig.suptitle(f"holofc sweep {res.spec.scenario}: {len(res.runs)} runs, "
                  f"{summary['failed']} failed (base {res.spec.base})")
-    fig.tight_layout()
-    fig.savefig(out / "histograms.png", dpi=110)
-    plt.close(fig)
+    figstyle.save(fig, out / "histograms.png")
     summary["figures"] = [str(out / "histograms.png")]
     if summary["worst"]:
         w = summary["worst"][0]
@@ -404,24 +398,25 @@ def write_report(res: SweepResult, out_dir: str | Path, params: Params | None = 
                         servo_rate_hz=res.spec.servo_rate_hz,
                         servo_delay_s=res.spec.servo_delay_s, record_every=5)
         sim = run_sim(cfg, params)
-        fig, axs = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
+        fig, axs = figstyle.figure(3, 1, sharex=True)
         t = sim.col("t")
-        for a in "xyz":
-            axs[0].plot(t, sim.col(f"eP_{a}") * 100, label=a)
-            axs[1].plot(t, sim.col(f"eR_{a}"), label=a)
-        for i in range(1, 5):
-            axs[2].plot(t, sim.col(f"alpha_{i}"), label=f"alpha_{i}")
+        c = figstyle.COLORS
+        e_p = [sim.col(f"eP_{a}") * 100 for a in "xyz"]
+        e_r = [sim.col(f"eR_{a}") for a in "xyz"]
+        alpha = [sim.col(f"alpha_{i}") for i in range(1, 5)]
+        for ax, ys, labels, unit in ((axs[0], e_p, "xyz", " cm"), (axs[1], e_r, "xyz", " rad"),
+                                     (axs[2], alpha, [f"alpha_{i}" for i in range(1, 5)],
+                                      " rad")):
+            for i, (y, label) in enumerate(zip(ys, labels, strict=True)):
+                ax.plot(t, y, color=c[i], label=label)
+            figstyle.set_robust_ylim(ax, t, ys, unit=unit)
+            ax.legend(loc="upper right")
         axs[0].set_ylabel("e_P [cm]")
         axs[1].set_ylabel("e_R [rad]")
         axs[2].set_ylabel("alpha [rad]")
         axs[2].set_xlabel("t [s]")
-        for ax in axs:
-            ax.legend(loc="upper right", fontsize=7)
-            ax.grid(alpha=0.3)
         fig.suptitle(f"worst run {w['index']} (seed {w['seed']}): {w['reproduce']}", fontsize=8)
-        fig.tight_layout()
-        fig.savefig(out / "worst_traces.png", dpi=110)
-        plt.close(fig)
+        figstyle.save(fig, out / "worst_traces.png")
         summary["figures"].append(str(out / "worst_traces.png"))
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     return summary
@@ -525,11 +520,9 @@ def run_map(scenario: str, axis1, axis2, *, base: str = "flight", duration_s: fl
 def write_map(res: MapResult, out_dir: str | Path) -> dict:
     """map.png (one panel per controller: colour max |e_P|, 'x' control lost, 'o' another
     failed verdict) and map.json (the numbers) in out_dir."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     from matplotlib.colors import LogNorm
+
+    from holofc import figstyle
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -537,7 +530,7 @@ def write_map(res: MapResult, out_dir: str | Path) -> dict:
     (k1, v1), (k2, v2) = res.axes
     cap_m = DIVERGED_MAP_CAP_M
     n = len(res.controllers)
-    fig, axs = plt.subplots(1, n, figsize=(5.2 * n + 1.2, 4.4), squeeze=False)
+    fig, axs = figstyle.figure(1, n, figsize=(5.2 * n + 1.2, 4.4), squeeze=False)
     norm = LogNorm(vmin=0.005 * 100, vmax=cap_m * 100)
     im = None
     for ax, c in zip(axs[0], res.controllers, strict=True):
@@ -566,8 +559,7 @@ def write_map(res: MapResult, out_dir: str | Path) -> dict:
     fig.colorbar(im, ax=axs[0].tolist(), label="max |e_P| [cm] (capped)")
     fig.suptitle(f"stability map: {d['scenario']} {d['duration_s']:g} s on {d['base']}, "
                  "x = control lost, o = growing / cycling / saturated", fontsize=9)
-    fig.savefig(out / "map.png", dpi=110)
-    plt.close(fig)
+    figstyle.save(fig, out / "map.png")
     (out / "map.json").write_text(json.dumps(d, indent=1))
     d["figures"] = [str(out / "map.png"), str(out / "map.json")]
     return d

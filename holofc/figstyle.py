@@ -9,10 +9,11 @@
 - phase_spans() / mark_phases(): the supervisor states of a flight log as shaded spans
   and the reference's phases as labelled vertical lines.
 
-Who uses it: holofc.ground.plot (`holofc plot LOG`). The simulator's figures
-(holofc.sim.figures), the sweep's (holofc.sim.sweep) and replay's difference figure
-(holofc.daemon.replay) are drawn by their own code today; they adopt this style by
-creating their figures with figure() and writing them with save().
+Who uses it: every figure holofc draws: the flight's figure set (holofc.sim.figures,
+for the offline simulator and, through holofc.ground.plot, the flight logs), the sweep's
+histograms, worst traces and stability map (holofc.sim.sweep) and replay's difference
+figure (holofc.daemon.replay). It sits at the top of the package so that sim, ground and
+daemon share it without importing each other.
 """
 
 from __future__ import annotations
