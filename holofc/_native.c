@@ -3410,13 +3410,13 @@ enum { MA_P, MA_V, MA_R, MA_W, MA_P_POSE, MA_T_MOCAP, MA_T_POSE, MA_N_POSE, MA_M
        MA_GAP, MA_MARGIN_M, MA_V_UNC, MA_A_UNC, MA_MARGIN_RAD, MA_W_UNC, MA_DW_UNC,
        MA_GATE_M, MA_GATE_RAD, MA_VFILT, MA_P_W, MA_V_W, MA_R_WB, MA_OFF, MA_COUNTERS,
        MA_REANCHOR, MA_INNOV, MA_Z1, MA_Z2, MA_B0, MA_B1, MA_B2, MA_A1, MA_A2, MA_ACCEPTED,
-       MA_N };
+       MA_INNOV_RAD, MA_N };
 static const char *const mocap_attr_names[MA_N] = {
     "_p", "_v", "_R", "_w", "_p_pose", "t_mocap_s", "t_pose_s", "_n_pose", "min_spacing_s",
     "_gap_s", "margin_m", "v_unc_m_s", "a_unc_m_s2", "margin_rad", "w_unc_rad_s",
     "dw_unc_rad_s2", "gate_max_m", "gate_max_rad", "_vfilt", "p_W", "v_W", "R_WB", "_off",
     "counters", "reanchor_jump_m", "last_innovation_m", "_z1", "_z2", "b0", "b1", "b2", "a1",
-    "a2", "accepted"};
+    "a2", "accepted", "last_innovation_rad"};
 static PyObject *mocap_str[MA_N];
 
 static double mocap_float(PyObject *o, int k, int *err)
@@ -3612,6 +3612,7 @@ static PyObject *mocap_take(PyObject *mod, PyObject *const *args, Py_ssize_t nar
     }
     ok = ok && mocap_set_float(est, MA_REANCHOR, 0.0) == 0 &&
              mocap_set_float(est, MA_INNOV, innov) == 0 &&
+             mocap_set_float(est, MA_INNOV_RAD, dth) == 0 &&
              mocap_zlist(z1l, z1, 1) == 0 && mocap_zlist(z2l, z2, 1) == 0 &&
              attr_set(est, mocap_str[MA_V], vl) == 0 &&
              mocap_put(est, MA_V_W, v, 3) == 0 &&

@@ -131,30 +131,36 @@ def test_a_step_of_the_mocap_clock_is_followed(params, step_s):
 @pytest.mark.parametrize("offset_m", [0.3, 2.0])
 def test_a_persistent_mocap_offset_is_never_taken_silently(params, offset_m):
     """Was: a 0.3 m offset refused three times, then taken with no fault (the estimator
-    restarted from the next pose after 12.5 ms). Now: the estimator re-anchors on the
-    offset track, the supervisor lands on it (mocap_jump), where mocap says it is."""
+    restarted from the next pose after 12.5 ms); then (issue 21) re-anchored on at once
+    whatever it said. Now a jump no acceleration of the vehicle can have made in 20 ms
+    is refused (mocap_inconsistent): dead reckoning holds, then lands blind, within
+    mocap_stale_s (0.1 s) of the first offset pose."""
     r = fly(params, scenario="eight", duration=8.0,
             core_faults=CoreFaults(mocap=(("offset", T_AIR, offset_m, 2.0),)))
     assert r.outcome == "landed_failsafe", r.reason
-    assert "mocap_jump" in r.counters["faults"]
+    assert r.counters["faults"][0] == "mocap_inconsistent"
+    assert r.counters["estimator"]["reanchor_refused"] > 0
     assert r.truth["attitude_error_max_rad"] < 0.2
     fs = events(r, "failsafe")
-    assert fs and fs[0][0] - T_AIR < 0.05  # within 50 ms of the first offset pose
+    assert fs and fs[0][0] - T_AIR < 0.12
 
 
 def test_mocap_back_after_a_blind_stretch_replans_the_landing(params):
     """Campaign seed 2026, flight 418: mocap 1.5 m off (a landing on it), then a 1 s
     dropout in which the offset ended; the true poses re-anchored the dead reckoning
     1.5 m away from the blind landing's reference, which was not planned again: the
-    vehicle chased it, flipped and crashed 6 m away. Now the landing starts again from
-    where mocap says."""
+    vehicle chased it, flipped and crashed 6 m away. Now the offset is refused (no
+    acceleration makes 1.55 m in 20 ms: a blind landing), and the true poses after the
+    dropout, within what the dead reckoning can have drifted, re-anchor it: the landing
+    starts again from where mocap says."""
     r = fly(params, scenario="eight", duration=8.0,
             faults=FaultPlan(mocap_dropouts=((6.74, 0.99),)),
             core_faults=CoreFaults(mocap=(("offset", 5.23, -1.55, 1.58),)))
     assert r.outcome == "landed_failsafe", r.reason
     assert r.truth["attitude_error_max_rad"] < 0.3
     stop = r.truth["motors_stopped"]
-    assert stop["height_m"] < 0.1 and r.core.mocap_jumps >= 2
+    assert stop["height_m"] < 0.1 and r.core.mocap_jumps >= 1
+    assert r.counters["faults"][0] == "mocap_inconsistent"
 
 
 def test_a_glitch_train_between_good_poses_is_refused(params):

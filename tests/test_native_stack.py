@@ -356,7 +356,8 @@ def test_mission_with_other_segments_stays_python():
 
 # -- the estimator's pose update, compiled (holofc._native.mocap_take) -----------------
 _EST_STATE = ("_p", "_v", "_R", "_w", "_p_pose", "t_mocap_s", "t_pose_s", "t_gyro_s",
-              "_n_pose", "reanchor_jump_m", "last_innovation_m", "counters")
+              "_n_pose", "reanchor_jump_m", "last_innovation_m", "last_innovation_rad",
+              "refused_run", "counters", "stats")
 
 
 def _est_state(e) -> dict:
@@ -378,13 +379,19 @@ def test_compiled_pose_update_equals_the_python_method():
     the method itself."""
     from holofc.control.estimator import PoseEstimator
 
-    c = PoseEstimator()
+    # re-anchoring's physics bounds opened (they are tests/test_integrity.py's): the
+    # 0.3 m track below re-anchors, as a track after a long dead-reckoned gap does
+    kw = {"reanchor_a_m_s2": 1e4, "reanchor_max_m": 1.0}
+    c = PoseEstimator(**kw)
     with native_sel.python_paths():
-        py = PoseEstimator()
+        py = PoseEstimator(**kw)
     assert c._take_c is not None and py._take_c is None
+    for e in (c, py):
+        e.in_flight = True
+        e.volume_lo_m, e.volume_hi_m = [-5.0, -5.0, -1.0], [5.0, 5.0, 5.0]
     rng = np.random.default_rng(3)
     traj, ref = eight_shape(), Reference()
-    t, taken, kinds = 0.0, 0, set()
+    t, taken, kinds, last = 0.0, 0, set(), None
     for k in range(1500):
         t += 0.005
         traj.sample(t, ref)
@@ -409,6 +416,14 @@ def test_compiled_pose_update_equals_the_python_method():
             p = p + 0.5  # off the gate
         elif kind in (20, 21, 22, 23, 24):  # a consistent track off the estimate
             p = p + 0.3 + 0.001 * kind
+        elif kind == 26:
+            p, q = np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0])  # an occluded body's zeros
+        elif kind == 27:
+            p = p + 3e38  # absurd
+        elif kind == 28:
+            p = p + np.array([0.0, 9.0, 0.0])  # outside the volume
+        elif kind == 46 and last is not None:
+            tt, p, q = t, last[0], last[1]  # the previous pose bit for bit: frozen
         elif kind == 30:  # a gap bridged by the caller's seed
             t += 0.05
             for e in (c, py):
@@ -421,6 +436,7 @@ def test_compiled_pose_update_equals_the_python_method():
             for e in (c, py):
                 e.reset()
         args = (tt, p if k % 3 else p.tolist(), q if k % 2 else tuple(q), valid)
+        last = (p, q)
         rc, rp = c.on_mocap(*args), py.on_mocap(*args)
         assert rc == rp, k
         assert rc or kind != 35, k   # newer than the last pose: taken, behind a seed too
@@ -435,6 +451,7 @@ def test_compiled_pose_update_equals_the_python_method():
     assert taken > 1000 and cn.reanchored > 0 and cn.after_gap > 0 and cn.rejected_jump > 0
     assert cn.rejected_early > 0 and cn.rejected_out_of_order > 0 and cn.rejected_invalid > 0
     assert cn.rejected_nonfinite > 0
+    assert min(cn.rejected_zero, cn.rejected_absurd, cn.rejected_volume, cn.rejected_frozen) > 0
     twin = pickle.loads(pickle.dumps(c))
     assert twin._take_c is not None
     with native_sel.python_paths():

@@ -34,7 +34,7 @@ from holofc.control.tracking import ControllerInput
 from holofc.model.so3 import exp_so3_rows, mul33_rows, quat_to_R_rows
 from holofc.slotstate import Slotted, get_state, set_state
 
-__all__ = ["PoseEstimator", "MocapCounters"]
+__all__ = ["PoseEstimator", "MocapCounters", "InnovationStats", "ABSURD_M"]
 
 
 @dataclass(slots=True)
@@ -47,11 +47,39 @@ class MocapCounters(Slotted):
     rejected_jump: int = 0         # off the motion model's prediction
     rejected_invalid: int = 0
     reanchored: int = 0            # taken on a consistent track after refusals
+    # values the vehicle's own physics contradicts (issue 21): refused before any gate
+    rejected_absurd: int = 0       # a coordinate beyond ABSURD_M (+-3e38: no room is so big)
+    rejected_volume: int = 0       # outside the declared flight volume and its margin
+    rejected_zero: int = 0         # exactly (0, 0, 0) with the identity (an occluded body)
+    rejected_frozen: int = 0       # bit for bit the previous pose (no real mocap repeats)
+    reanchor_refused: int = 0      # a consistent track the gyros / dead reckoning deny
 
     @property
     def rejected(self) -> int:
         return (self.rejected_nonfinite + self.rejected_out_of_order + self.rejected_early
-                + self.rejected_jump + self.rejected_invalid)
+                + self.rejected_jump + self.rejected_invalid + self.rejected_absurd
+                + self.rejected_volume + self.rejected_zero + self.rejected_frozen)
+
+
+#: a coordinate beyond this is no pose of any lab (a bridge's uninitialised float is 3e38)
+ABSURD_M = 1.0e4
+
+
+@dataclass(slots=True)
+class InnovationStats(Slotted):
+    """The taken poses' innovations and test ratios (innovation / gate) since the last
+    reset_stats (the flight core's: each flight's start), the longest run of refused poses."""
+
+    n: int = 0
+    pos_ratio: float = 0.0
+    att_ratio: float = 0.0
+    max_pos_ratio: float = 0.0
+    max_att_ratio: float = 0.0
+    sum_innov_m: float = 0.0
+    sum_innov_rad: float = 0.0
+    max_innov_m: float = 0.0
+    max_innov_rad: float = 0.0
+    refused_run_max: int = 0
 
 
 class PoseEstimator(Slotted):
@@ -76,13 +104,17 @@ class PoseEstimator(Slotted):
                  "a_unc_m_s2", "margin_rad", "w_unc_rad_s", "dw_unc_rad_s2", "gate_max_m",
                  "gate_max_rad", "counters", "_take_c", "t_mocap_s", "t_pose_s", "t_gyro_s",
                  "p_W", "v_W", "R_WB", "omega_B", "_p", "_v", "_R", "_w", "_p_pose", "_n_pose",
-                 "_off", "reanchor_jump_m", "last_innovation_m", "__dict__")
+                 "_off", "reanchor_jump_m", "last_innovation_m", "last_innovation_rad",
+                 "in_flight", "volume_lo_m", "volume_hi_m", "reanchor_a_m_s2",
+                 "reanchor_max_m", "reanchor_max_rad", "refused_run", "_last_raw",
+                 "_seen_real", "stats", "__dict__")
 
     def __init__(self, mocap_rate_hz: float = 200.0, velocity_filter_hz: float = 15.0,
                  margin_m: float = 0.01, v_unc_m_s: float = 0.3, a_unc_m_s2: float = 5.0,
                  margin_rad: float = 0.05, w_unc_rad_s: float = 1.0,
                  dw_unc_rad_s2: float = 20.0, gate_max_m: float = 0.1,
-                 gate_max_rad: float = 0.3):
+                 gate_max_rad: float = 0.3, reanchor_a_m_s2: float = 1.5,
+                 reanchor_max_m: float = 0.5, reanchor_max_rad: float = 0.2):
         self.mocap_rate_hz = mocap_rate_hz
         self.min_spacing_s = 0.5 / mocap_rate_hz
         self._gap_s = 2.5 / mocap_rate_hz   # beyond: a gap (dead reckoning bridged it)
@@ -91,7 +123,22 @@ class PoseEstimator(Slotted):
         self.margin_rad, self.w_unc_rad_s, self.dw_unc_rad_s2 = (margin_rad, w_unc_rad_s,
                                                                  dw_unc_rad_s2)
         self.gate_max_m, self.gate_max_rad = gate_max_m, gate_max_rad
+        # re-anchoring (_off_gate) also needs the track to agree with the physics: its
+        # position within margin_m + v_unc dt + reanchor_a dt^2 / 2 of the prediction
+        # (the dead reckoning's (24) acceleration error, dt since the last accepted pose)
+        # and never more than reanchor_max_m; its attitude within the gyro bound and
+        # never more than reanchor_max_rad of the gyro-propagated attitude
+        self.reanchor_a_m_s2 = reanchor_a_m_s2
+        self.reanchor_max_m = reanchor_max_m
+        self.reanchor_max_rad = reanchor_max_rad
+        # the flight volume and its margin, [x, y, z] lo / hi in m (None: unbounded);
+        # set by the flight core from [failsafe] (FlightCore._install_stack)
+        self.volume_lo_m: list | None = None
+        self.volume_hi_m: list | None = None
+        self.in_flight = False        # set by the flight core: the motors fly the vehicle
+        self._seen_real = False       # a pose not exactly zero was ever taken (kept by reset)
         self.counters = MocapCounters()
+        self.stats = InnovationStats()
         self._take_c = None if _native_sel.native is None else _native_sel.native.mocap_take
         self.reset()
 
@@ -130,6 +177,9 @@ class PoseEstimator(Slotted):
         self._off: list = []             # the latest poses refused in a row (a track?)
         self.reanchor_jump_m = 0.0       # set by a re-anchoring on_mocap, else 0
         self.last_innovation_m = 0.0
+        self.last_innovation_rad = 0.0
+        self.refused_run = 0             # poses refused in a row since the last one taken
+        self._last_raw = None            # the last finite pose received (p + q floats)
         self._vfilt.reset(0.0)
 
     # -- inputs --------------------------------------------------------------------------
@@ -141,23 +191,37 @@ class PoseEstimator(Slotted):
     def on_mocap(self, t_s: float, p_W, q_WB, valid: bool = True) -> bool:
         """Feed one pose (q_WB = w, x, y, z); returns whether it was accepted (taken, or
         re-anchored on: then reanchor_jump_m > 0)."""
-        if valid and self._take_c is not None and self._take_c(self, t_s, p_W, q_WB):
-            return True  # taken, as below; otherwise nothing was changed
         c = self.counters
-        self.reanchor_jump_m = 0.0
         if not valid:
+            self.reanchor_jump_m = 0.0
             c.rejected_invalid += 1
+            self._refused()
             return False
         p = _floats(p_W, 3)
-        qw, qx, qy, qz = _floats(q_WB, 4)
+        q = _floats(q_WB, 4)
+        qw, qx, qy, qz = q
         isf = math.isfinite
         if not (isf(t_s) and isf(p[0]) and isf(p[1]) and isf(p[2]) and isf(qw) and isf(qx)
                 and isf(qy) and isf(qz)):
+            self.reanchor_jump_m = 0.0
             c.rejected_nonfinite += 1
+            self._refused()
             return False
+        # values no vehicle can have: refused before the gate, whatever it would say
+        # (Python only, once per pose: a few comparisons, not on the 500 Hz tick)
+        if self._screen(p, q):
+            self.reanchor_jump_m = 0.0
+            self._refused()
+            return False
+        tp = self.t_pose_s
+        if self._take_c is not None and self._take_c(self, t_s, p, q):
+            self._accepted(t_s - tp, self.last_innovation_m, self.last_innovation_rad)
+            return True  # taken, as below; otherwise nothing was changed
+        self.reanchor_jump_m = 0.0
         nq = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
         if not 0.5 < nq < 1.5:
             c.rejected_invalid += 1
+            self._refused()
             return False
         # out of order: not newer than the last pose taken. A seed (dead reckoning
         # anchors the estimate at each tick's time) is no pose: a pose captured before
@@ -166,6 +230,7 @@ class PoseEstimator(Slotted):
         # out for as long as the poses came late (tests/test_lockstep.py, "late after")
         if t_s <= self.t_pose_s:
             c.rejected_out_of_order += 1
+            self._refused()
             return False
         R = quat_to_R_rows(qw / nq, qx / nq, qy / nq, qz / nq)
         gap = False
@@ -173,6 +238,7 @@ class PoseEstimator(Slotted):
             dt_pose = t_s - self.t_pose_s
             if dt_pose < self.min_spacing_s:  # no mocap sends twice within half a period
                 c.rejected_early += 1
+                self._refused()
                 return False
             # the prediction at t_s from the anchor (a pose, or the caller's seed)
             dt = t_s - self.t_mocap_s
@@ -180,18 +246,16 @@ class PoseEstimator(Slotted):
             ex, ey, ez = p[0] - (px + vx * dt), p[1] - (py + vy * dt), p[2] - (pz + vz * dt)
             innov = math.sqrt(ex * ex + ey * ey + ez * ez)
             self.last_innovation_m = innov
-            if innov > min(self.gate_max_m, self.margin_m + dt_pose * (
-                    self.v_unc_m_s + 0.5 * self.a_unc_m_s2 * dt_pose)):
-                return self._off_gate(t_s, p, R, innov)
-            wx, wy, wz = self._w
-            P = mul33_rows(self._R, exp_so3_rows(wx * dt, wy * dt, wz * dt))
-            # the angle between prediction and pose: trace(P^T R) = sum of P_ij R_ij
-            tr = (P[0] * R[0] + P[1] * R[1] + P[2] * R[2] + P[3] * R[3] + P[4] * R[4]
-                  + P[5] * R[5] + P[6] * R[6] + P[7] * R[7] + P[8] * R[8])
-            dth = math.acos(max(-1.0, min(1.0, (tr - 1.0) / 2.0)))
-            if dth > min(self.gate_max_rad, self.margin_rad + dt_pose * (
-                    self.w_unc_rad_s + 0.5 * self.dw_unc_rad_s2 * dt_pose)):
-                return self._off_gate(t_s, p, R, innov)
+            lim_m = min(self.gate_max_m, self.margin_m + dt_pose * (
+                self.v_unc_m_s + 0.5 * self.a_unc_m_s2 * dt_pose))
+            if innov > lim_m:
+                return self._off_gate(t_s, p, R, innov, dt, dt_pose, lim_m)
+            dth = self._angle_to_prediction(R, dt)
+            self.last_innovation_rad = dth
+            lim_rad = min(self.gate_max_rad, self.margin_rad + dt_pose * (
+                self.w_unc_rad_s + 0.5 * self.dw_unc_rad_s2 * dt_pose))
+            if dth > lim_rad:
+                return self._off_gate(t_s, p, R, innov, dt, dt_pose, lim_m)
             gap = dt_pose > self._gap_s
             if gap:  # bridged by the caller's seeds: their velocity, the filter from it
                 v = [vx, vy, vz]
@@ -203,10 +267,82 @@ class PoseEstimator(Slotted):
                                              (p[2] - p0[2]) / dt_pose])
             self._v = v
             self.v_W[:] = v
+            self._accepted(dt_pose, innov, dth)
         self._take(t_s, p, R)
         if gap:
             c.after_gap += 1
         return True
+
+    def _screen(self, p: list, q: list) -> bool:
+        """A pose the vehicle cannot have, whatever the estimate: True (counted) to refuse.
+
+        - a coordinate beyond ABSURD_M (+-3e38 from a bridge's uninitialised float);
+        - outside the flight volume and its margin (volume_lo_m / volume_hi_m: the
+          room's walls; the core's failsafe lands before the vehicle gets there);
+        - exactly (0, 0, 0) with the identity quaternion once a real pose was seen (what
+          a bridge forwards for an occluded body; a noise-free simulation may start at
+          the origin exactly, a real pose is never all zero bits);
+        - in flight, the previous pose bit for bit: a frozen stream with fresh stamps
+          (a real pose's noise changes its last bits every sample; a noise-free
+          simulator's vehicle at rest on the ground repeats, hence in flight only)."""
+        c = self.counters
+        a = ABSURD_M
+        if not (-a < p[0] < a and -a < p[1] < a and -a < p[2] < a):
+            c.rejected_absurd += 1
+            return True
+        lo, hi = self.volume_lo_m, self.volume_hi_m
+        if lo is not None and not (lo[0] <= p[0] <= hi[0] and lo[1] <= p[1] <= hi[1]
+                                   and lo[2] <= p[2] <= hi[2]):
+            c.rejected_volume += 1
+            return True
+        if (p[0] == 0.0 and p[1] == 0.0 and p[2] == 0.0 and q[1] == 0.0 and q[2] == 0.0
+                and q[3] == 0.0 and self._seen_real):
+            c.rejected_zero += 1
+            return True
+        raw = (p[0], p[1], p[2], q[0], q[1], q[2], q[3])
+        last, self._last_raw = self._last_raw, raw
+        if self.in_flight and raw == last:
+            c.rejected_frozen += 1
+            return True
+        return False
+
+    def _angle_to_prediction(self, R: list, dt: float) -> float:
+        """The angle between the pose's R and the gyro prediction R0 exp([omega_B dt]x)."""
+        wx, wy, wz = self._w
+        P = mul33_rows(self._R, exp_so3_rows(wx * dt, wy * dt, wz * dt))
+        # trace(P^T R) = sum of P_ij R_ij
+        tr = (P[0] * R[0] + P[1] * R[1] + P[2] * R[2] + P[3] * R[3] + P[4] * R[4]
+              + P[5] * R[5] + P[6] * R[6] + P[7] * R[7] + P[8] * R[8])
+        return math.acos(max(-1.0, min(1.0, (tr - 1.0) / 2.0)))
+
+    def _refused(self) -> None:
+        self.refused_run += 1
+        s = self.stats
+        if self.refused_run > s.refused_run_max:
+            s.refused_run_max = self.refused_run
+
+    def _accepted(self, dt_pose: float, innov_m: float, innov_rad: float) -> None:
+        """Innovation statistics of a pose the gate took (PX4's estimator_status: the
+        innovations and their test ratios, innovation / gate, < 1 when taken)."""
+        self.refused_run = 0
+        s = self.stats
+        s.n += 1
+        lim_m = min(self.gate_max_m, self.margin_m + dt_pose * (
+            self.v_unc_m_s + 0.5 * self.a_unc_m_s2 * dt_pose))
+        lim_rad = min(self.gate_max_rad, self.margin_rad + dt_pose * (
+            self.w_unc_rad_s + 0.5 * self.dw_unc_rad_s2 * dt_pose))
+        s.pos_ratio = r = innov_m / lim_m if lim_m > 0.0 else 0.0
+        s.att_ratio = ra = innov_rad / lim_rad if lim_rad > 0.0 else 0.0
+        s.sum_innov_m += innov_m
+        s.sum_innov_rad += innov_rad
+        if innov_m > s.max_innov_m:
+            s.max_innov_m = innov_m
+        if innov_rad > s.max_innov_rad:
+            s.max_innov_rad = innov_rad
+        if r > s.max_pos_ratio:
+            s.max_pos_ratio = r
+        if ra > s.max_att_ratio:
+            s.max_att_ratio = ra
 
     def _take(self, t_s: float, p: list, R: list) -> None:
         self._p = p
@@ -219,15 +355,29 @@ class PoseEstimator(Slotted):
         self._n_pose += 1
         self._off.clear()
         self.counters.accepted += 1
+        self.refused_run = 0
+        if not self._seen_real and (p[0] != 0.0 or p[1] != 0.0 or p[2] != 0.0):
+            self._seen_real = True
 
-    def _off_gate(self, t_s: float, p: list, R: list, innov_m: float) -> bool:
+    def _off_gate(self, t_s: float, p: list, R: list, innov_m: float, dt: float,
+                  dt_pose: float, lim_m: float) -> bool:
         """A pose off the prediction: refused, unless it completes a track of TRACK_N
         such poses in a row that agree with one another (a constant velocity through
-        them within margin_m, attitude steps within margin_rad): then the estimate was
-        wrong (e.g. a gyro at its full scale during a violent motion), not the poses,
-        and it is re-anchored on the track (reanchor_jump_m says by how much; the flight
-        core lands on it). A single outlier, or a train of them between good poses,
-        never forms such a track."""
+        them within margin_m, attitude steps within margin_rad) AND with the physics:
+        the track's attitude within reanchor_max_rad of what the gyros integrated (they
+        saw every rotation the vehicle made: a yaw offset, a pi flip are not one), its
+        position within what the dead reckoning's acceleration error (24) can have
+        drifted since the last accepted pose, margin_m + v_unc dt + reanchor_a dt^2 / 2
+        (never beyond reanchor_max_m: zeros, a 2 m offset are not taken in the air),
+        its velocity within v_unc + reanchor_a dt of the estimate's. Then the estimate
+        was wrong (a gyro at its full scale during a violent motion, dead reckoning
+        over a gap), not the poses, and it is re-anchored on the track
+        (reanchor_jump_m says by how much; the flight core lands on it). A single
+        outlier, or a train of them between good poses, never forms such a track."""
+        self.refused_run += 1
+        s = self.stats
+        if self.refused_run > s.refused_run_max:
+            s.refused_run_max = self.refused_run
         off = self._off
         if off and not self.min_spacing_s <= t_s - off[-1][0] <= self._gap_s:
             off.clear()
@@ -239,6 +389,20 @@ class PoseEstimator(Slotted):
             return False
         (t0, p0, _), (t1, p1, _) = off[0], off[-1]
         v = [(p1[i] - p0[i]) / (t1 - t0) for i in range(3)]
+        # the physics: attitude vs the gyros, position and velocity vs dead reckoning
+        dth = self._angle_to_prediction(R, dt)
+        self.last_innovation_rad = dth
+        lim_rad = min(self.reanchor_max_rad, self.margin_rad + dt_pose * (
+            self.w_unc_rad_s + 0.5 * self.dw_unc_rad_s2 * dt_pose))
+        a = self.reanchor_a_m_s2
+        lim_p = min(self.reanchor_max_m, self.margin_m + dt_pose * (
+            self.v_unc_m_s + 0.5 * a * dt_pose))
+        ve = self._v
+        dv = math.sqrt((v[0] - ve[0]) ** 2 + (v[1] - ve[1]) ** 2 + (v[2] - ve[2]) ** 2)
+        if dth > lim_rad or innov_m > lim_p or dv > self.v_unc_m_s + a * dt_pose:
+            self.counters.rejected_jump += 1
+            self.counters.reanchor_refused += 1
+            return False
         self._take(t_s, p, R)
         self._v = v
         self.v_W[:] = v
@@ -258,6 +422,26 @@ class PoseEstimator(Slotted):
             if math.acos(max(-1.0, min(1.0, (tr - 1.0) / 2.0))) > self.margin_rad:
                 return False
         return True
+
+    def reset_stats(self) -> None:
+        self.stats = InnovationStats()
+
+    def status(self) -> dict:
+        """estimator_status (telemetry, the flight summary): counters and innovations."""
+        s = self.stats
+        n = max(1, s.n)
+        return {"accepted": self.counters.accepted, "refused_run": self.refused_run,
+                "refused_run_max": s.refused_run_max,
+                "innovation_m": self.last_innovation_m,
+                "innovation_rad": self.last_innovation_rad,
+                "pos_test_ratio": s.pos_ratio, "att_test_ratio": s.att_ratio,
+                "pos_test_ratio_max": s.max_pos_ratio, "att_test_ratio_max": s.max_att_ratio,
+                "innovation_m_mean": s.sum_innov_m / n, "innovation_m_max": s.max_innov_m,
+                "innovation_rad_mean": s.sum_innov_rad / n,
+                "innovation_rad_max": s.max_innov_rad,
+                "rejected": {k: getattr(self.counters, k) for k in (
+                    "rejected_jump", "rejected_absurd", "rejected_volume", "rejected_zero",
+                    "rejected_frozen", "reanchor_refused", "reanchored")}}
 
     def seed(self, t_s: float, p_W, v_W, R_WB) -> None:
         """Anchor the estimate at a known state (dead reckoning, a simulation's start);

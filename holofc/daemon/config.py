@@ -227,6 +227,24 @@ class FailsafeSection(Section):
     landed_height_m: float = param(0.06, "m", 0.01, 0.5,
                                    "landed: within this of the take-off height and slow")
     landed_speed_m_s: float = param(0.15, "m/s", 0.01, 1.0, "landed: slower than this")
+    landed_thrust_frac: float = param(0.95, "-", 0.1, 2.0,
+                                      "landed: the commanded thrust below this fraction of "
+                                      "the weight as well (the ground carries the rest; in "
+                                      "the air less thrust than weight and no descent cannot "
+                                      "be)")
+    # the flight volume (issue 21): a box the vehicle may be in; mocap poses beyond it
+    # by volume_margin_m are refused (the room's walls), an estimate outside it lands,
+    # a mission reference outside it is refused before take-off
+    volume_x_min_m: float = param(-4.0, "m", -1e3, 1e3, "flight volume: x from")
+    volume_x_max_m: float = param(4.0, "m", -1e3, 1e3, "flight volume: x to")
+    volume_y_min_m: float = param(-4.0, "m", -1e3, 1e3, "flight volume: y from")
+    volume_y_max_m: float = param(4.0, "m", -1e3, 1e3, "flight volume: y to")
+    volume_z_min_m: float = param(-1.0, "m", -1e3, 1e3, "flight volume: z from")
+    volume_z_max_m: float = param(4.0, "m", -1e3, 1e3, "flight volume: z to")
+    volume_margin_m: float = param(1.0, "m", 0.0, 100.0,
+                                   "poses this far outside the volume are refused as "
+                                   "impossible (no vehicle gets there before the volume "
+                                   "failsafe lands it)")
     land_max_s: float = param(15.0, "s", 1.0, 120.0,
                               "a failsafe landing that has not landed after this stops motors")
     blind_max_s: float = param(8.0, "s", 0.5, 30.0,
@@ -249,7 +267,28 @@ class FailsafeSection(Section):
                                        "latest (below the unit's TimeoutStopSec)")
 
 
+    @property
+    def volume_lo_m(self) -> tuple[float, float, float]:
+        return (self.volume_x_min_m, self.volume_y_min_m, self.volume_z_min_m)
+
+    @property
+    def volume_hi_m(self) -> tuple[float, float, float]:
+        return (self.volume_x_max_m, self.volume_y_max_m, self.volume_z_max_m)
+
+    def outside_volume(self, p_W, margin_m: float = 0.0) -> str | None:
+        """None if p_W is inside the volume (grown by margin_m), else what is outside."""
+        for i, ax in enumerate("xyz"):
+            lo, hi = self.volume_lo_m[i] - margin_m, self.volume_hi_m[i] + margin_m
+            if not lo <= p_W[i] <= hi:
+                return f"{ax} = {p_W[i]:.3g} m outside [{lo:.3g}, {hi:.3g}] m"
+        return None
+
     def _check_relations(self) -> None:
+        for ax in "xyz":
+            lo, hi = getattr(self, f"volume_{ax}_min_m"), getattr(self, f"volume_{ax}_max_m")
+            if not lo < hi:
+                raise ParamError(f"failsafe.volume_{ax}_min_m = {lo} m must be below "
+                                 f"failsafe.volume_{ax}_max_m = {hi} m")
         if self.uc_timeout_s > self.uc_board_timeout_s:
             raise ParamError(f"failsafe.uc_timeout_s = {self.uc_timeout_s} s is above "
                              f"failsafe.uc_board_timeout_s = {self.uc_board_timeout_s} s: the "

@@ -186,7 +186,7 @@ class FlightCore(Slotted):
                  "_prev_action", "_imu_seen", "_lat_imu_ns", "_lat_mocap_ns", "_t_good_mocap_ns",
                  "_t_run_start_ns", "_cmd_wbar", "_cmd_alpha", "_spin_sent", "_tilt_sent",
                  "_last_pose", "_next_stop_ns", "_next_tel_ns", "_tel_period_ns", "_ready_sent",
-                 "_exit_ticks", "__dict__")
+                 "_exit_ticks", "_w2_hover", "_vol_lo", "_vol_hi", "__dict__")
 
     def __init__(self, cfg: DaemonConfig, params: Params, *, t0_ns: int = 0):
         check_against_params(cfg, params)
@@ -269,6 +269,17 @@ class FlightCore(Slotted):
         self._dr_after_s = 2.5 / r.mocap_hz
         self._gyro_after_s = 2.5 / r.imu_hz  # likewise for the gyros (10 ms at 250 Hz)
         self._mocap_period_ns = 1e9 / r.mocap_hz
+        # issue 21: the flight volume (poses beyond it by its margin are refused by the
+        # estimator; an estimate outside it is the volume failsafe), and the hover's
+        # sum of squared spins (landed's thrust evidence: sum wbar_cmd^2 / this)
+        fs = self.cfg.failsafe
+        m = fs.volume_margin_m
+        est = stack.estimator
+        est.volume_lo_m = [v - m for v in fs.volume_lo_m]
+        est.volume_hi_m = [v + m for v in fs.volume_hi_m]
+        self._vol_lo, self._vol_hi = list(fs.volume_lo_m), list(fs.volume_hi_m)
+        from holofc.model.propeller import w_rest
+        self._w2_hover = 4.0 * w_rest(stack.params)
 
     # -- the step -----------------------------------------------------------------------
     def step(self, t_ns: int, tick: int, missed: int, inp: CoreInput) -> CoreOutput:
@@ -355,6 +366,7 @@ class FlightCore(Slotted):
         for t_arr, payload in inp.mocap:
             self._on_pose(t_ns, t_arr, payload)
         self._update_health(t_ns, missed)
+        self._integrity_health(t_ns)
         if not sup.action.flying:
             if self.stack.estimator.has_pose and h.mocap_age_s > fs.mocap_stale_s:
                 self._reacquire(t_ns)
@@ -410,6 +422,19 @@ class FlightCore(Slotted):
             c.health(self, t_ns, missed)
             return
         self._update_health_py(t_ns, missed)
+
+    def _integrity_health(self, t_ns: int) -> None:
+        """Issue 21's health (Python, a few comparisons a tick): poses arriving and
+        refused (3 in a row, the last one within 3 periods), the estimate outside the
+        flight volume."""
+        h = self.health
+        est = self.stack.estimator
+        seen = self._t_pose_seen_ns
+        h.mocap_refusing = (est.refused_run >= 3 and seen is not None
+                            and t_ns - seen <= 3 * self._mocap_period_ns)
+        p, lo, hi = est._p, self._vol_lo, self._vol_hi
+        h.outside_volume = not (lo[0] <= p[0] <= hi[0] and lo[1] <= p[1] <= hi[1]
+                                and lo[2] <= p[2] <= hi[2])
 
     def _update_health_py(self, t_ns: int, missed: int) -> None:
         h = self.health
@@ -472,6 +497,9 @@ class FlightCore(Slotted):
         if finite:  # otherwise the last finite command is sent again
             self._cmd_wbar = wc
             self._cmd_alpha = ac
+            # landed's evidence: the commanded thrust over the weight (tilts ~0 there)
+            h.thrust_frac = (wc[0] * wc[0] + wc[1] * wc[1] + wc[2] * wc[2]
+                             + wc[3] * wc[3]) / self._w2_hover
         self._send_commands(spin_due, tilt_due, self._cmd_wbar, self._cmd_alpha, t_ns)
         if self.phase == self.scenario and act is _MISSION:
             self.flight.add(t_s, h.position_error_m, e_R)
@@ -667,11 +695,30 @@ class FlightCore(Slotted):
         """Start a flight on a prepared Mission (cmd/fly builds one from the scenario; the
         offline simulator passes the paper's trajectory as it is): the supervisor's fly
         checks, then (27), the Smith predictor and the flight statistics start."""
+        why = self.sup.fly_check(self.health) or self._volume_check(mission)
+        if why:
+            return False, why
         ok, why = self.sup.fly(t_s, self.health)
         if not ok:
             return ok, why
         self._begin_flight(t_s, scenario, mission, hover_p_W)
         return True, ""
+
+    def _volume_check(self, mission: Mission) -> str | None:
+        """The mission's reference inside the flight volume, sampled every 0.1 s (at most
+        2000 samples, ~20 ms for the longest mission): None, or the first point outside."""
+        fs = self.cfg.failsafe
+        dur = mission.duration_s
+        n = max(2, min(2000, int(math.ceil(dur / 0.1)) + 1))
+        ref = Reference()
+        for k in range(n):
+            t = dur * k / (n - 1)
+            mission.sample(t, ref)
+            why = fs.outside_volume(ref.p_W.tolist())
+            if why:
+                return (f"the mission's reference leaves the flight volume at t = {t:.2f} s: "
+                        f"{why} ([failsafe] volume_*)")
+        return None
 
     def _begin_flight(self, t_s: float, scenario: str, mission: Mission, hover_p_W) -> None:
         self.scenario = scenario
@@ -684,6 +731,7 @@ class FlightCore(Slotted):
         self.flight.reset(scenario, t_s)
         dc = self.imu.decoder.counters
         est = st.estimator
+        est.reset_stats()
         self.flight.start_counts = {
             "imu_ok": dc.ok, "imu_data": self.imu.n_data, "imu_crc": dc.crc_errors,
             "imu_lost": dc.lost, "uc_sent": self.uc.frames_sent,
@@ -830,6 +878,8 @@ class FlightCore(Slotted):
                                          margin_m=0.0), t_s)
         if not act.flying:
             self.dr.stop()
+        # in flight a pose repeating the last bit for bit is refused (estimator._screen)
+        st.estimator.in_flight = act.flying
         out.status = f"{self.sup.state.name} {act.name}"
 
     def _set_plan(self, plan_: Mission, t_s: float) -> None:
@@ -879,6 +929,7 @@ class FlightCore(Slotted):
             "faults": sorted(f.value for f in self.sup.faults),
             "final_state": self.sup.state.name,
             "imu_phase": self._phase_report(),
+            "estimator_status": est.status(),
         })
         return s
 
@@ -934,6 +985,7 @@ class FlightCore(Slotted):
                           estimator_invalid=est.counters.rejected_invalid),
                       "age_ms": h.mocap_age_s * 1e3, "reseeded": self.mocap_reseeds,
                       "dead_reckoning": self.dr.active},
+            "estimator_status": est.status(),
             "faults": sorted(f.value for f in sup.faults),
             "failsafe_events": sup.failsafe_events,
             "refused": self.services.refused,

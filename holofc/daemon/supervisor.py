@@ -69,6 +69,9 @@ class Fault(StrEnum):
     INTERNAL = "internal"
     ARMED_IDLE = "armed_idle"
     SHUTDOWN_TIMEOUT = "shutdown_timeout"
+    # issue 21: inputs that are well formed and wrong
+    MOCAP_INCONSISTENT = "mocap_inconsistent"   # poses arrive, the physics refuses them
+    VOLUME = "volume"                           # the estimate left the flight volume
 
 
 #: Action taken in flight for each fault. Order of severity: LAND < BLIND < STOP.
@@ -87,6 +90,10 @@ FAULT_ACTION: dict[Fault, Action] = {
     Fault.LAND_TIMEOUT: Action.STOP,          # a landing that does not end: stop
     Fault.INTERNAL: Action.STOP,              # an exception in the tick: trust nothing
     Fault.SHUTDOWN_TIMEOUT: Action.STOP,      # SIGTERM landing out of time
+    # mocap says what the gyros and the model (24) deny: hold on dead reckoning, land
+    # blind (never a STOP in the air: the poses may be the liars, the IMU is not)
+    Fault.MOCAP_INCONSISTENT: Action.BLIND,
+    Fault.VOLUME: Action.LAND,                # outside the declared box: land where it is
 }
 _SEVERITY = {Action.LAND: 1, Action.BLIND: 2, Action.STOP: 3}
 # the members update() compares with every tick, bound once (a member lookup such as
@@ -140,6 +147,10 @@ class Health:
     speed_m_s: float = 0.0
     tilt_rad: float = 0.0
     rate_rad_s: float = 0.0
+    # issue 21: evidence besides mocap z
+    mocap_refusing: bool = False        # poses arrive and the estimator refuses them
+    outside_volume: bool = False        # the estimate is outside the flight volume
+    thrust_frac: float = 1.0            # commanded thrust / weight (spins^2 / hover's)
 
 
 @dataclass(slots=True)
@@ -195,9 +206,25 @@ class Supervisor(Slotted):
             self.t_action_s = t
 
     def landed(self, h: Health) -> bool:
+        """On the ground: mocap z and speed say so, AND mocap is consistent with the
+        physics (fresh, no pose refused in a row: a frozen or zero stream is not
+        evidence), AND the commanded thrust is below landed_thrust_frac of the weight
+        (in the air a thrust below the weight with no descent is impossible: the ground
+        carries the rest). The descent time is the caller's: landed is asked only once
+        the landing reference, planned from the height the landing started at, is
+        done (update, _failsafe_tick)."""
         c = self.cfg
         return (h.finite and h.z_m - self.home_z_m < c.landed_height_m
-                and h.speed_m_s < c.landed_speed_m_s)
+                and h.speed_m_s < c.landed_speed_m_s and not h.mocap_refusing
+                and h.mocap_age_s <= c.mocap_stale_s and h.thrust_frac < c.landed_thrust_frac)
+
+    def _down(self, h: Health) -> bool:
+        """The reference has held the ground for 3 s: down if consistent mocap puts the
+        vehicle near the take-off height (the speed and thrust of landed() may be
+        noisy there); otherwise the landing's own timeout decides."""
+        c = self.cfg
+        return (h.finite and h.z_m - self.home_z_m < 2.0 * c.landed_height_m
+                and not h.mocap_refusing and h.mocap_age_s <= c.mocap_stale_s)
 
     # -- arming ----------------------------------------------------------------------------
     def arm_check(self, h: Health) -> str | None:
@@ -222,6 +249,10 @@ class Supervisor(Slotted):
             return f"moving: speed {h.speed_m_s:.3f} m/s above {c.arm_max_speed_m_s} m/s"
         if h.rate_rad_s > c.arm_max_rate_rad_s:
             return f"rotating: {h.rate_rad_s:.3f} rad/s above {c.arm_max_rate_rad_s} rad/s"
+        if h.mocap_refusing:
+            return "mocap not consistent: poses arrive and the estimator refuses them"
+        if h.outside_volume:
+            return "outside the flight volume ([failsafe] volume_*)"
         return None
 
     # -- commands (between ticks) --------------------------------------------------------
@@ -309,7 +340,10 @@ class Supervisor(Slotted):
         if h.uc_state >= 0 and h.uc_state != _UC_ARMED:
             out.append(Fault.UC_NOT_ARMED)
         if h.mocap_age_s > c.mocap_stale_s:
-            out.append(Fault.MOCAP_STALE)
+            # stale because poses are refused (the physics denies them) or none arrive
+            out.append(Fault.MOCAP_INCONSISTENT if h.mocap_refusing else Fault.MOCAP_STALE)
+        if h.outside_volume:
+            out.append(Fault.VOLUME)
         if h.mocap_jump:
             out.append(Fault.MOCAP_JUMP)
         if h.imu_age_s > c.imu_stale_s:
@@ -342,7 +376,8 @@ class Supervisor(Slotted):
 
     def _worst(self, faults: list[Fault]) -> Action:
         act = max((FAULT_ACTION[f] for f in faults), key=_SEVERITY.__getitem__)
-        if Fault.MOCAP_STALE in faults and Fault.IMU_STALE in faults:
+        if ((Fault.MOCAP_STALE in faults or Fault.MOCAP_INCONSISTENT in faults)
+                and Fault.IMU_STALE in faults):
             act = Action.STOP  # neither position nor rates: nothing to fly on
         return act
 
@@ -389,7 +424,7 @@ class Supervisor(Slotted):
                 if self.t_ref_done_s == math.inf:
                     self.t_ref_done_s = t
                 # landed, or the reference has held the ground for 3 s: motors to idle
-                if self.landed(h) or t - self.t_ref_done_s > 3.0:
+                if self.landed(h) or (t - self.t_ref_done_s > 3.0 and self._down(h)):
                     self._go(t, "landed", State.ARMED, Action.IDLE, "mission complete")
                     self.t_armed_s = t
             return
@@ -404,7 +439,8 @@ class Supervisor(Slotted):
             # saturation and overruns are expected or moot while landing; a landing that
             # diverges (tracking) has nothing better to fall back on than stopping
             faults = [f for f in faults if f not in (Fault.SATURATION, Fault.OVERRUN,
-                                                     Fault.UC_LOST, Fault.NONFINITE)]
+                                                     Fault.UC_LOST, Fault.NONFINITE,
+                                                     Fault.VOLUME)]
         elif act is Action.BLIND:
             # the estimate is the dead reckoning: tracking and mocap are moot
             faults = [f for f in faults if f in (Fault.UC_NOT_ARMED, Fault.UC_TIMEOUT,
@@ -435,7 +471,8 @@ class Supervisor(Slotted):
             if self.t_ref_done_s == math.inf:
                 self.t_ref_done_s = t
             # BLIND cannot see the ground: its reference ends below it, then stop
-            if act is Action.BLIND or self.landed(h) or t - self.t_ref_done_s > 3.0:
+            if (act is Action.BLIND or self.landed(h)
+                    or (t - self.t_ref_done_s > 3.0 and self._down(h))):
                 self._go(t, "landed", State.FAILSAFE, Action.STOP, "landed: motors stopped")
         else:
             self.t_ref_done_s = math.inf
