@@ -87,13 +87,17 @@ def test_arm_fly_land_mission_complete_disarm():
     assert sup.table_violations == 0 and sup.failsafe_events == 0
 
 
-def test_mission_end_in_the_air_waits_then_idles():
+def test_mission_end_in_the_air_waits_then_lands_never_idles():
+    """Was: 3 s after the mission's end the motors went to idle wherever the vehicle
+    was (zero poses had put it "down" at 1 m: issue 21). Now: not down by consistent
+    mocap after 3 s is a failsafe landing from where it is."""
     sup, clk, h = flying()
     h.reference_done = True
     clk.run(sup, h, 2.9)
     assert sup.state is State.FLYING  # not landed (z = 1 m): hold the last reference
     clk.run(sup, h, 0.2)
-    assert sup.state is State.ARMED
+    assert (sup.state, sup.action) == (State.FAILSAFE, Action.LAND)
+    assert "not_down" in sup.faults
 
 
 def test_uc_board_must_confirm_arming_and_armed_idle_disarms():

@@ -313,7 +313,10 @@ def test_the_core_on_bytes_arms_flies_and_kills():
             if rig.tick % 2 == 0:
                 rig.inp.imu.append((t, imu_enc.encode(msg)))
             if rig.tick % 5 in (1, 3):
-                rig.inp.mocap.append((t, mocap.encode(rig.tick, t, [0.0, 0.0, 0.0],
+                # a pose's last bits change as a real one's do (a frozen stream is
+                # refused in flight: the estimator's _screen)
+                rig.inp.mocap.append((t, mocap.encode(rig.tick, t, [1e-7 * (rig.tick % 13),
+                                                                    0.0, 0.0],
                                                       [1, 0, 0, 0])))
             if rig.tick % 50 == 0:
                 rig.inp.uc.append((t, uc_enc.encode(UcStatus(board_state, 1, 1, 0, 0, 0, 0))))

@@ -53,6 +53,7 @@ class MocapCounters(Slotted):
     rejected_zero: int = 0         # exactly (0, 0, 0) with the identity (an occluded body)
     rejected_frozen: int = 0       # bit for bit the previous pose (no real mocap repeats)
     reanchor_refused: int = 0      # a consistent track the gyros / dead reckoning deny
+    rejected_attitude: int = 0     # in flight: the position taken, the attitude the gyros'
 
     @property
     def rejected(self) -> int:
@@ -107,14 +108,16 @@ class PoseEstimator(Slotted):
                  "_off", "reanchor_jump_m", "last_innovation_m", "last_innovation_rad",
                  "in_flight", "volume_lo_m", "volume_hi_m", "reanchor_a_m_s2",
                  "reanchor_max_m", "reanchor_max_rad", "refused_run", "_last_raw",
-                 "_seen_real", "stats", "__dict__")
+                 "_seen_real", "stats", "t_att_s", "att_refused_run", "gyro_drift_rad_s",
+                 "__dict__")
 
     def __init__(self, mocap_rate_hz: float = 200.0, velocity_filter_hz: float = 15.0,
                  margin_m: float = 0.01, v_unc_m_s: float = 0.3, a_unc_m_s2: float = 5.0,
                  margin_rad: float = 0.05, w_unc_rad_s: float = 1.0,
                  dw_unc_rad_s2: float = 20.0, gate_max_m: float = 0.1,
                  gate_max_rad: float = 0.3, reanchor_a_m_s2: float = 1.5,
-                 reanchor_max_m: float = 0.5, reanchor_max_rad: float = 0.2):
+                 reanchor_max_m: float = 0.5, reanchor_max_rad: float = 0.2,
+                 gyro_drift_rad_s: float = 0.05):
         self.mocap_rate_hz = mocap_rate_hz
         self.min_spacing_s = 0.5 / mocap_rate_hz
         self._gap_s = 2.5 / mocap_rate_hz   # beyond: a gap (dead reckoning bridged it)
@@ -136,6 +139,10 @@ class PoseEstimator(Slotted):
         self.volume_lo_m: list | None = None
         self.volume_hi_m: list | None = None
         self.in_flight = False        # set by the flight core: the motors fly the vehicle
+        # the gyros' attitude drift bound (bias, scale): how far the attitude propagated
+        # on them alone may have gone from the truth per second (the attitude gate grows
+        # by it while poses are taken for their position only)
+        self.gyro_drift_rad_s = gyro_drift_rad_s
         self._seen_real = False       # a pose not exactly zero was ever taken (kept by reset)
         self.counters = MocapCounters()
         self.stats = InnovationStats()
@@ -161,6 +168,8 @@ class PoseEstimator(Slotted):
         self.t_mocap_s = -math.inf   # time of the estimate's anchor (a pose or a seed)
         self.t_pose_s = -math.inf    # capture time of the last accepted pose
         self.t_gyro_s = -math.inf
+        self.t_att_s = -math.inf     # capture time of the last pose whose attitude was taken
+        self.att_refused_run = 0     # poses in a row taken for their position only
         # the estimate as arrays (read by the daemon, the tests) and as floats (the
         # per-tick arithmetic: ~1 us per numpy call on 3-vectors), written together by
         # on_gyro, on_mocap and seed only: the arrays are for reading
@@ -216,6 +225,8 @@ class PoseEstimator(Slotted):
         tp = self.t_pose_s
         if self._take_c is not None and self._take_c(self, t_s, p, q):
             self._accepted(t_s - tp, self.last_innovation_m, self.last_innovation_rad)
+            self.t_att_s = t_s
+            self.att_refused_run = 0
             return True  # taken, as below; otherwise nothing was changed
         self.reanchor_jump_m = 0.0
         nq = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
@@ -250,11 +261,17 @@ class PoseEstimator(Slotted):
                 self.v_unc_m_s + 0.5 * self.a_unc_m_s2 * dt_pose))
             if innov > lim_m:
                 return self._off_gate(t_s, p, R, innov, dt, dt_pose, lim_m)
-            dth = self._angle_to_prediction(R, dt)
+            P = self._prediction_R(dt)
+            dth = _angle_rows(P, R)
             self.last_innovation_rad = dth
+            # the attitude gate: the prediction's step error, and the gyros' drift since
+            # the last pose whose attitude was taken (0 unless poses were taken for
+            # their position only, below)
             lim_rad = min(self.gate_max_rad, self.margin_rad + dt_pose * (
-                self.w_unc_rad_s + 0.5 * self.dw_unc_rad_s2 * dt_pose))
-            if dth > lim_rad:
+                self.w_unc_rad_s + 0.5 * self.dw_unc_rad_s2 * dt_pose)
+                + self.gyro_drift_rad_s * (self.t_pose_s - self.t_att_s))
+            att_ok = dth <= lim_rad
+            if not att_ok and not self.in_flight:
                 return self._off_gate(t_s, p, R, innov, dt, dt_pose, lim_m)
             gap = dt_pose > self._gap_s
             if gap:  # bridged by the caller's seeds: their velocity, the filter from it
@@ -268,7 +285,19 @@ class PoseEstimator(Slotted):
             self._v = v
             self.v_W[:] = v
             self._accepted(dt_pose, innov, dth)
+            if not att_ok:
+                # in flight: the position agrees with the prediction, the attitude is one
+                # the gyros did not see (a yaw offset, a flip): the position is taken,
+                # the attitude stays the gyros' (PX4 fuses them apart too)
+                c.rejected_attitude += 1
+                self.att_refused_run += 1
+                self._take(t_s, p, P)
+                if gap:
+                    c.after_gap += 1
+                return True
         self._take(t_s, p, R)
+        self.t_att_s = t_s
+        self.att_refused_run = 0
         if gap:
             c.after_gap += 1
         return True
@@ -306,14 +335,14 @@ class PoseEstimator(Slotted):
             return True
         return False
 
+    def _prediction_R(self, dt: float) -> list:
+        """The gyro prediction R0 exp([omega_B dt]x), rows."""
+        wx, wy, wz = self._w
+        return mul33_rows(self._R, exp_so3_rows(wx * dt, wy * dt, wz * dt))
+
     def _angle_to_prediction(self, R: list, dt: float) -> float:
         """The angle between the pose's R and the gyro prediction R0 exp([omega_B dt]x)."""
-        wx, wy, wz = self._w
-        P = mul33_rows(self._R, exp_so3_rows(wx * dt, wy * dt, wz * dt))
-        # trace(P^T R) = sum of P_ij R_ij
-        tr = (P[0] * R[0] + P[1] * R[1] + P[2] * R[2] + P[3] * R[3] + P[4] * R[4]
-              + P[5] * R[5] + P[6] * R[6] + P[7] * R[7] + P[8] * R[8])
-        return math.acos(max(-1.0, min(1.0, (tr - 1.0) / 2.0)))
+        return _angle_rows(self._prediction_R(dt), R)
 
     def _refused(self) -> None:
         self.refused_run += 1
@@ -441,7 +470,8 @@ class PoseEstimator(Slotted):
                 "innovation_rad_max": s.max_innov_rad,
                 "rejected": {k: getattr(self.counters, k) for k in (
                     "rejected_jump", "rejected_absurd", "rejected_volume", "rejected_zero",
-                    "rejected_frozen", "reanchor_refused", "reanchored")}}
+                    "rejected_frozen", "reanchor_refused", "reanchored",
+                    "rejected_attitude")}, "attitude_refused_run": self.att_refused_run}
 
     def seed(self, t_s: float, p_W, v_W, R_WB) -> None:
         """Anchor the estimate at a known state (dead reckoning, a simulation's start);
@@ -456,6 +486,7 @@ class PoseEstimator(Slotted):
         if self._n_pose == 0:   # nothing to differentiate against yet: this is the pose
             self._p_pose = list(self._p)
             self.t_pose_s = t_s
+            self.t_att_s = t_s
             self._n_pose = 1
         self._vfilt.reset(np.asarray(v_W, dtype=float))
 
@@ -481,6 +512,13 @@ class PoseEstimator(Slotted):
         else:
             x.R_WB.flat = self._R
         x.omega_B[:] = self._w
+
+
+def _angle_rows(P: list, R: list) -> float:
+    """The angle between two rotations (rows): trace(P^T R) = sum of P_ij R_ij."""
+    tr = (P[0] * R[0] + P[1] * R[1] + P[2] * R[2] + P[3] * R[3] + P[4] * R[4]
+          + P[5] * R[5] + P[6] * R[6] + P[7] * R[7] + P[8] * R[8])
+    return math.acos(max(-1.0, min(1.0, (tr - 1.0) / 2.0)))
 
 
 def _floats(v, n: int) -> list[float]:

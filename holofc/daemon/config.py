@@ -227,11 +227,6 @@ class FailsafeSection(Section):
     landed_height_m: float = param(0.06, "m", 0.01, 0.5,
                                    "landed: within this of the take-off height and slow")
     landed_speed_m_s: float = param(0.15, "m/s", 0.01, 1.0, "landed: slower than this")
-    landed_thrust_frac: float = param(0.95, "-", 0.1, 2.0,
-                                      "landed: the commanded thrust below this fraction of "
-                                      "the weight as well (the ground carries the rest; in "
-                                      "the air less thrust than weight and no descent cannot "
-                                      "be)")
     # the flight volume (issue 21): a box the vehicle may be in; mocap poses beyond it
     # by volume_margin_m are refused (the room's walls), an estimate outside it lands,
     # a mission reference outside it is refused before take-off

@@ -432,6 +432,7 @@ class FlightCore(Slotted):
         seen = self._t_pose_seen_ns
         h.mocap_refusing = (est.refused_run >= 3 and seen is not None
                             and t_ns - seen <= 3 * self._mocap_period_ns)
+        h.mocap_att_refusing = est.att_refused_run >= 3
         p, lo, hi = est._p, self._vol_lo, self._vol_hi
         h.outside_volume = not (lo[0] <= p[0] <= hi[0] and lo[1] <= p[1] <= hi[1]
                                 and lo[2] <= p[2] <= hi[2])

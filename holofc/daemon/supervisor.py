@@ -72,6 +72,8 @@ class Fault(StrEnum):
     # issue 21: inputs that are well formed and wrong
     MOCAP_INCONSISTENT = "mocap_inconsistent"   # poses arrive, the physics refuses them
     VOLUME = "volume"                           # the estimate left the flight volume
+    MOCAP_ATTITUDE = "mocap_attitude"           # positions agree, attitudes the gyros deny
+    NOT_DOWN = "not_down"                       # the mission's landing ended, not down
 
 
 #: Action taken in flight for each fault. Order of severity: LAND < BLIND < STOP.
@@ -94,6 +96,8 @@ FAULT_ACTION: dict[Fault, Action] = {
     # blind (never a STOP in the air: the poses may be the liars, the IMU is not)
     Fault.MOCAP_INCONSISTENT: Action.BLIND,
     Fault.VOLUME: Action.LAND,                # outside the declared box: land where it is
+    Fault.MOCAP_ATTITUDE: Action.LAND,        # land on mocap positions, gyro attitude
+    Fault.NOT_DOWN: Action.LAND,              # never idle in the air: land from where it is
 }
 _SEVERITY = {Action.LAND: 1, Action.BLIND: 2, Action.STOP: 3}
 # the members update() compares with every tick, bound once (a member lookup such as
@@ -149,6 +153,7 @@ class Health:
     rate_rad_s: float = 0.0
     # issue 21: evidence besides mocap z
     mocap_refusing: bool = False        # poses arrive and the estimator refuses them
+    mocap_att_refusing: bool = False    # poses taken for their position only (attitude)
     outside_volume: bool = False        # the estimate is outside the flight volume
     thrust_frac: float = 1.0            # commanded thrust / weight (spins^2 / hover's)
 
@@ -207,16 +212,17 @@ class Supervisor(Slotted):
 
     def landed(self, h: Health) -> bool:
         """On the ground: mocap z and speed say so, AND mocap is consistent with the
-        physics (fresh, no pose refused in a row: a frozen or zero stream is not
-        evidence), AND the commanded thrust is below landed_thrust_frac of the weight
-        (in the air a thrust below the weight with no descent is impossible: the ground
-        carries the rest). The descent time is the caller's: landed is asked only once
-        the landing reference, planned from the height the landing started at, is
-        done (update, _failsafe_tick)."""
+        physics (fresh, no pose refused in a row: a frozen or zero stream, a pose the
+        gyros or the model (24) deny is no evidence), AND the descent time has passed:
+        landed is asked only once the landing reference, planned from the height the
+        landing started at, is done (update, _failsafe_tick). The commanded thrust is
+        no evidence with these references (they end at the take-off height: the
+        controller holds ~1.0 of the weight on the ground as in the air, measured
+        0.99-1.01 in a lockstep hover's last 3 s): it is in Health for telemetry."""
         c = self.cfg
         return (h.finite and h.z_m - self.home_z_m < c.landed_height_m
                 and h.speed_m_s < c.landed_speed_m_s and not h.mocap_refusing
-                and h.mocap_age_s <= c.mocap_stale_s and h.thrust_frac < c.landed_thrust_frac)
+                and h.mocap_age_s <= c.mocap_stale_s)
 
     def _down(self, h: Health) -> bool:
         """The reference has held the ground for 3 s: down if consistent mocap puts the
@@ -344,6 +350,8 @@ class Supervisor(Slotted):
             out.append(Fault.MOCAP_INCONSISTENT if h.mocap_refusing else Fault.MOCAP_STALE)
         if h.outside_volume:
             out.append(Fault.VOLUME)
+        if h.mocap_att_refusing:
+            out.append(Fault.MOCAP_ATTITUDE)
         if h.mocap_jump:
             out.append(Fault.MOCAP_JUMP)
         if h.imu_age_s > c.imu_stale_s:
@@ -427,6 +435,12 @@ class Supervisor(Slotted):
                 if self.landed(h) or (t - self.t_ref_done_s > 3.0 and self._down(h)):
                     self._go(t, "landed", State.ARMED, Action.IDLE, "mission complete")
                     self.t_armed_s = t
+                elif t - self.t_ref_done_s > 3.0:
+                    # not down by consistent mocap 3 s after the landing's end: motors to
+                    # idle here would drop it (issue 21: zero poses "landed" at 1 m)
+                    self.failsafe_events += 1
+                    self._go(t, "fault", State.FAILSAFE, Action.LAND, Fault.NOT_DOWN.value)
+                    self._record(t, [Fault.NOT_DOWN], Action.LAND)
             return
         if s is _FAILSAFE and self.action.flying:
             self._failsafe_tick(t, h)

@@ -107,7 +107,14 @@ class CoreFaults:
                     clock_step (a = s: the sender's clock steps by a from t on),
                     lag (a = s: the poses captured in [t, t + b) leave a s late, as
                     behind a busy network or a mocap PC that fell behind),
-                    duplicate (the pose at t sent twice), reorder (two poses swapped)
+                    duplicate (the pose at t sent twice), reorder (two poses swapped);
+                    values well formed and wrong (issue 21), each for b s from t:
+                    zeros ((0, 0, 0) and the identity, valid: an occluded body),
+                    frozen (the pose at t again and again, fresh seq and stamps),
+                    yaw (a rad about z), flip (a rad about the body's x; pi: upside
+                    down), volume (a m along x: outside the flight volume), absurd
+                    (a m on every axis, e.g. 3e38), second_source (another body a m
+                    along x, its own numbering, captured 2.5 ms after each grid pose)
     requests        (t, path, payload bytes): extra ground requests (e.g. bad param sets)
     """
 
@@ -372,6 +379,10 @@ class _MocapFaults:
         if self.clock_step_ns:
             out = [(0, _restamp(payload, self.clock_step_ns))]
         for kind, t0, a, b in self.specs:
+            if kind in _VALUE_FAULTS:
+                if t0 <= t_s < t0 + b:
+                    out = self._value_fault(kind, a, out, t0)
+                continue
             if kind == "offset":
                 if t0 <= t_s < t0 + b:
                     out = [(0, _displace(p, a)) for _, p in out]
@@ -409,6 +420,47 @@ class _MocapFaults:
             out.append((10_000, self._held))
             self._held = None
         return out
+
+
+    def _value_fault(self, kind: str, a: float, out: list, t0: float) -> list:
+        """Issue 21's value-level faults: poses well formed, fresh and wrong."""
+        if kind == "second_source":
+            _, p = out[-1]
+            return [*out, (2_500_000, _displace(_restamp(p, 2_500_000), a,
+                                                seq_add=_FOREIGN_SEQ))]
+        res = []
+        for dt, p in out:
+            m = mocap.decode(p)
+            pos, q = m.p_W, m.q_WB
+            if kind == "zeros":
+                pos, q = (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0)
+            elif kind == "frozen":
+                held = getattr(self, "_frozen", None)
+                if held is None or held[0] != t0:
+                    self._frozen = held = (t0, pos, q)
+                pos, q = held[1], held[2]
+            elif kind == "yaw":   # q_WB <- q_z(a) q_WB: the world yaw a off
+                q = _qmul((math.cos(a / 2), 0.0, 0.0, math.sin(a / 2)), q)
+            elif kind == "flip":  # q_WB <- q_WB q_x(a): about the body's x
+                q = _qmul(q, (math.cos(a / 2), math.sin(a / 2), 0.0, 0.0))
+            elif kind == "volume":
+                pos = (pos[0] + a, pos[1], pos[2])
+            elif kind == "absurd":
+                pos = (a, -a, a)
+            res.append((dt, mocap.encode(m.seq, m.t_ns, pos, q, m.valid)))
+        self.injected += 1
+        return res
+
+
+_VALUE_FAULTS = frozenset({"zeros", "frozen", "yaw", "flip", "volume", "absurd",
+                           "second_source"})
+
+
+def _qmul(a, b) -> tuple:
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)
 
 
 def _restamp(payload: bytes, dt_ns: int, valid: bool | None = None, seq_add: int = 0) -> bytes:
