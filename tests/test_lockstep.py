@@ -313,7 +313,7 @@ def test_an_eight_shorter_than_its_ramp_flies_and_lands(params):
 
 # -- a short campaign ------------------------------------------------------------------------
 def test_a_short_campaign_has_no_defect():
-    from holofc.sim.campaign import FAULTS, run_campaign
+    from holofc.sim.campaign import FAULTS, INTEGRITY_FAULTS, run_campaign
 
     # 30 flights of seed 11 draw every one of the 18 fault kinds (holofc.sim.campaign
     # .FAULTS); the 1000-flight campaign runs with --run-slow
@@ -322,7 +322,8 @@ def test_a_short_campaign_has_no_defect():
            for d in rep["defect_flights"]]
     assert rep["defects"] == 0, bad
     assert rep["flights"] == 30 and sum(rep["outcomes"].values()) == 30
-    assert set(rep["fault_kinds"]) == set(FAULTS)
+    # (issue 21's kinds come from their own stream: tests/test_integrity.py flies each)
+    assert set(rep["fault_kinds"]) - set(INTEGRITY_FAULTS) == set(FAULTS)
     assert rep["outcomes"].get("completed", 0) > 0 and rep["outcomes"].get("landed_failsafe", 0) > 0
 
 

@@ -192,6 +192,82 @@ def _bad_params(rng, t):
     return {"payload": int(rng.integers(0, len(_BAD_SETS)))}, "completed", "", 0.0
 
 
+# -- values well formed and wrong (issue 21; docs/operations.md, "Flight integrity") ---------
+# Each lies for d_s from t: the estimator refuses what the physics denies, the supervisor
+# lands (blind on dead reckoning for refused positions, on mocap positions with the
+# gyros' attitude for refused attitudes); a second source's poses are refused one by one.
+def _mocap_zeros(rng, t):
+    d = _u(rng, 0.2, 3.0)
+    return {"d_s": d}, "landed_failsafe", "mocap", d
+
+
+def _mocap_frozen(rng, t):
+    d = _u(rng, 0.3, 20.0)
+    return {"d_s": d}, "landed_failsafe", "mocap", d
+
+
+def _mocap_yaw(rng, t):
+    # >= 0.1 rad: off the 0.055 rad attitude gate at once (smaller ones are noise-like)
+    a = _u(rng, 0.1, math.pi) * (1 if rng.random() < 0.5 else -1)
+    return {"rad": a, "d_s": _u(rng, 0.1, 5.0)}, "landed_failsafe", "", 0.0
+
+
+def _mocap_flip(rng, t):
+    return ({"rad": math.pi * _u(rng, 0.5, 1.0), "d_s": _u(rng, 0.1, 2.0)},
+            "landed_failsafe", "", 0.0)
+
+
+def _mocap_volume(rng, t):
+    d = _u(rng, 0.2, 2.0)   # 6-50 m along x: beyond the volume (4 m) and its 1 m margin
+    return ({"offset_m": _u(rng, 6.0, 50.0) * (1 if rng.random() < 0.5 else -1), "d_s": d},
+            "landed_failsafe", "mocap", d)
+
+
+def _mocap_absurd(rng, t):
+    d = _u(rng, 0.2, 2.0)
+    v = [3e38, -3e38, 1e30, 1e6, -1e5][int(rng.integers(0, 5))]
+    return {"value_m": v, "d_s": d}, "landed_failsafe", "mocap", d
+
+
+def _mocap_second_source(rng, t):
+    # another body's poses, 5 cm - 2 m away, 2.5 ms after each of ours: each refused
+    return ({"offset_m": _u(rng, 0.05, 2.0), "d_s": _u(rng, 0.2, 3.0)}, "completed", "",
+            0.0)
+
+
+#: kind -> (campaign kind, the CoreFaults.mocap kind, its a and b from the params)
+_VALUE_KINDS = {
+    "mocap_zeros": ("zeros", lambda p: (0.0, p["d_s"])),
+    "mocap_frozen": ("frozen", lambda p: (0.0, p["d_s"])),
+    "mocap_yaw": ("yaw", lambda p: (p["rad"], p["d_s"])),
+    "mocap_flip": ("flip", lambda p: (p["rad"], p["d_s"])),
+    "mocap_volume": ("volume", lambda p: (p["offset_m"], p["d_s"])),
+    "mocap_absurd": ("absurd", lambda p: (p["value_m"], p["d_s"])),
+    "mocap_second_source": ("second_source", lambda p: (p["offset_m"], p["d_s"])),
+}
+
+
+def _configure_integrity(f: FaultSpec, core: dict) -> bool:
+    """Issue 21's kinds into the lockstep faults; False for any other kind."""
+    v = _VALUE_KINDS.get(f.kind)
+    if v is None:
+        return False
+    kind, ab = v
+    core["mocap"].append((kind, f.t_s, *ab(f.params)))
+    return True
+
+
+INTEGRITY_FAULTS = {
+    "mocap_zeros": (1, _mocap_zeros),
+    "mocap_frozen": (1, _mocap_frozen),
+    "mocap_yaw": (1, _mocap_yaw),
+    "mocap_flip": (1, _mocap_flip),
+    "mocap_volume": (1, _mocap_volume),
+    "mocap_absurd": (1, _mocap_absurd),
+    "mocap_second_source": (1, _mocap_second_source),
+}
+
+
 #: kind -> (weight, generator(rng, t) -> (params, promise, starved input, duration))
 FAULTS = {
     "mocap_dropout": (3, _dropout),
@@ -262,8 +338,34 @@ def draw_flight(campaign_seed: int, index: int) -> Flight:
         kind = kinds[int(rng.choice(len(kinds), p=w / w.sum()))]
         params, promise, inp, dur = FAULTS[kind][1](rng, t)
         faults.append(FaultSpec(kind, t, params, promise, inp, dur))
+    faults += _draw_integrity(ss, times)
     faults.sort(key=lambda f: f.t_s)
     return Flight(index, seed, scenario, faults)
+
+
+#: the share of flights with one of INTEGRITY_FAULTS besides FAULTS' one to three
+INTEGRITY_SHARE = 0.5
+
+
+def _draw_integrity(ss: np.random.SeedSequence, times: list[float]) -> list[FaultSpec]:
+    """Issue 21's kinds from their own stream (the seed's second child): the schedules
+    FAULTS draws stay those of earlier campaigns, flight for flight (their reproducers
+    hold); one flight in two gets one more fault, >= 1.5 s from the others."""
+    rng = np.random.default_rng(ss.spawn(1)[0])
+    if rng.random() >= INTEGRITY_SHARE:
+        return []
+    for _try in range(20):
+        t = _u(rng, T_FAULT_LO_S, T_FAULT_HI_S)
+        if all(abs(t - u) >= 1.5 for u in times):
+            break
+    else:
+        return []
+    kinds = list(INTEGRITY_FAULTS)
+    w = np.array([INTEGRITY_FAULTS[k][0] for k in kinds], dtype=float)
+    kind = kinds[int(rng.choice(len(kinds), p=w / w.sum()))]
+    params, promise, inp, dur = INTEGRITY_FAULTS[kind][1](rng, t)
+    times.append(t)
+    return [FaultSpec(kind, t, params, promise, inp, dur)]
 
 
 def _configure(flight: Flight, log_path: str | None = None, boards: str = "python",
@@ -275,6 +377,8 @@ def _configure(flight: Flight, log_path: str | None = None, boards: str = "pytho
     for f in flight.faults:
         t, p = f.t_s, f.params
         k = f.kind
+        if _configure_integrity(f, core):
+            continue
         if k == "mocap_dropout":
             world["mocap_dropouts"].append((t, p["d_s"]))
         elif k in ("glitch", "glitch_off_grid"):
