@@ -54,7 +54,7 @@ from holofc.control.tracking import (
 from holofc.daemon import logrow
 from holofc.daemon.config import DaemonConfig, check_against_params
 from holofc.daemon.links import DeadReckoner, ImuInput, MocapInput, RateFromPose, UcLink
-from holofc.daemon.params_tx import is_live, plan, prepare
+from holofc.daemon.params_tx import BLEND_S, GainBlend, flight_check, is_live, plan, prepare
 from holofc.daemon.phase import ImuPhaseLock
 from holofc.daemon.reference import Hold, land_in_place, return_and_land
 from holofc.daemon.services import Services
@@ -186,7 +186,7 @@ class FlightCore(Slotted):
                  "_prev_action", "_imu_seen", "_lat_imu_ns", "_lat_mocap_ns", "_t_good_mocap_ns",
                  "_t_run_start_ns", "_cmd_wbar", "_cmd_alpha", "_spin_sent", "_tilt_sent",
                  "_last_pose", "_next_stop_ns", "_next_tel_ns", "_tel_period_ns", "_ready_sent",
-                 "_exit_ticks", "_w2_hover", "_vol_lo", "_vol_hi", "__dict__")
+                 "_exit_ticks", "_w2_hover", "_vol_lo", "_vol_hi", "_blend", "__dict__")
 
     def __init__(self, cfg: DaemonConfig, params: Params, *, t0_ns: int = 0):
         check_against_params(cfg, params)
@@ -248,6 +248,7 @@ class FlightCore(Slotted):
         self._tel_period_ns = int(1e9 / dc.telemetry_hz)
         self._ready_sent = False
         self._exit_ticks = -1
+        self._blend: GainBlend | None = None   # an accepted in-flight set going in
 
     # -- configuration -------------------------------------------------------------------
     def _install_stack(self, stack: FlightStack) -> None:
@@ -377,6 +378,10 @@ class FlightCore(Slotted):
         # -- requests: between the inputs and the decision, at this tick boundary
         for req in inp.requests:
             self._on_request(req)
+        if self._blend is not None:
+            self._blend.step(t_s, st)
+            if self._blend.done:
+                self._blend = None
         # -- decide
         sup.update(t_s, h)
         act = sup.action
@@ -605,21 +610,41 @@ class FlightCore(Slotted):
         return self.sup.state.name
 
     def apply_params(self, changes: dict) -> tuple[bool, str]:
-        """param/set: all changes at this tick boundary, or none."""
+        """param/set: all changes at this tick boundary, or none. Not DISARMED (armed,
+        flying, landing): live keys only, the closed loop they give checked for margins
+        (params_tx.flight_check), and gains and C(s) blended in over BLEND_S."""
         disarmed = self.sup.state is State.DISARMED
+        blend = self._blend
+        if blend is not None and not blend.done:  # a blend under way: from where it is
+            old = blend.current(self.t_s)
+        else:
+            old = self.params
         try:
             new, keys_ = plan(self.params, changes, live_only=not disarmed)
             if disarmed:
                 check_against_params(self.cfg, new)
+            else:
+                why = flight_check(old, new, keys_)
+                if why:
+                    raise ParamError(why)
             rebuild = disarmed and any(not is_live(k) for k in keys_)
             prep = prepare(self.stack, self.params, new, keys_, rebuild=rebuild)
         except ParamError as exc:
             return False, str(exc)
-        prep.commit(self.stack, self._install_stack)
+        if disarmed:
+            prep.commit(self.stack, self._install_stack)
+            self._blend = None
+        else:
+            # the null-space cost at once (its step is the rate k_H, blended as a gain);
+            # gains and C(s) from old to new over BLEND_S
+            prep.gains = prep.pid = None
+            prep.commit(self.stack, self._install_stack)
+            self._blend = GainBlend(old, new, self.t_s)
         self.params = new
         self.param_gen += 1
         self.event("param", f"generation {self.param_gen}: {', '.join(keys_)}"
-                            + (" (controller rebuilt)" if rebuild else ""))
+                            + (" (controller rebuilt)" if rebuild else "")
+                            + ("" if disarmed else f" (blended in over {BLEND_S:g} s)"))
         return True, ""
 
     def save_path(self, requested: str | None) -> tuple[str | None, str]:

@@ -27,7 +27,8 @@ from holofc.control.stack import FlightStack
 from holofc.params import PARAMS_HEADER, ParamError, Params, describe, params_to_toml
 
 __all__ = ["LIVE_SECTIONS", "LIVE_KEYS", "is_live", "plan", "Prepared", "prepare",
-           "param_rows", "param_value", "save_params"]
+           "param_rows", "param_value", "save_params", "flight_check", "blend_params",
+           "GainBlend", "BLEND_S"]
 
 #: sections whose every field may change in flight (docs/zenoh_api.md, "Parameters")
 LIVE_SECTIONS = frozenset({"gains", "nullspace"})
@@ -76,6 +77,8 @@ def plan(params: Params, changes: Mapping, *, live_only: bool) -> tuple[Params, 
     for key, value in changes.items():
         sec, name = _split(key, params)
         if live_only and not is_live(key):
+            # (mass, inertia, geometry, rates build the model (24) and the decoupling:
+            # ground-only, changed while DISARMED; the reply's wording is the API's)
             raise ParamError(f"{key} is not live-settable; edit the file and restart")
         by_section.setdefault(sec, {})[name] = value
     new_sections = {}
@@ -135,6 +138,87 @@ def prepare(stack: FlightStack, old: Params, new: Params, keys: list[str], *,
             (nc.smith_kp, nc.smith_ki, nc.smith_kd, nc.smith_tf_s):
         p.pid = PidGains(nc.smith_kp, nc.smith_ki, nc.smith_kd, nc.smith_tf_s)
     return p
+
+
+# -- in flight (issue 21): a gain set is checked for margins, then blended in -----------------
+#: keys whose change in flight is checked with holofc.control.stability (the loops)
+_LOOP_SECTIONS = frozenset({"gains"})
+BLEND_S = 1.0          # accepted gains go from the old to the new set over this long
+BLEND_EVERY = 10       # ticks between two blend steps (50 Hz at 500 Hz)
+
+
+def flight_check(old: Params, new: Params, keys: list[str]) -> str | None:
+    """None if a set that passed plan() may take effect in flight, else why not: the
+    closed loops it gives (holofc.control.stability: the servo path with the Smith
+    predictor, its delay and hold, 500 Hz, the attitude and position loops, the
+    null-space step) and those of the blend's midpoint keep the required margins.
+    Runs in the parameter transaction (~3-6 ms), not in the control path."""
+    from holofc.control.stability import check_gains
+
+    if not any(k.split(".", 1)[0] in _LOOP_SECTIONS or k in LIVE_KEYS for k in keys):
+        return None
+    reasons, _, _ = check_gains(new)
+    if not reasons:
+        mid = blend_params(old, new, 0.5)
+        if mid != new:
+            reasons = [f"the blend's midpoint: {r}" for r in check_gains(mid)[0]]
+    if reasons:
+        return ("refused in flight, the closed loop would lose its margins: "
+                + "; ".join(reasons))
+    return None
+
+
+def _lerp_gains(a, b, s: float):
+    """Gains from a (s = 0) to b (s = 1): K_* per coefficient geometrically (k1 k2 / k3
+    then moves geometrically too: every intermediate (18), (20) stays Hurwitz), k_H
+    linearly (it may be 0)."""
+    ch = {}
+    for f in dataclasses.fields(a):
+        va, vb = getattr(a, f.name), getattr(b, f.name)
+        if va == vb:
+            continue
+        if isinstance(va, tuple):
+            ch[f.name] = tuple(x ** (1.0 - s) * y ** s for x, y in zip(va, vb, strict=True))
+        else:
+            ch[f.name] = va + (vb - va) * s
+    return a.replace(**ch) if ch else a
+
+
+def blend_params(old: Params, new: Params, s: float) -> Params:
+    """The parameters a blend holds at s in [0, 1]: gains and the Smith C(s) between
+    old and new, everything else new's."""
+    if s >= 1.0:
+        return new
+    oc, nc = old.controller, new.controller
+    ctl = nc.replace(**{k: getattr(oc, k) + (getattr(nc, k) - getattr(oc, k)) * s
+                        for k in ("smith_kp", "smith_ki", "smith_kd", "smith_tf_s")})
+    return new.replace(gains=_lerp_gains(old.gains, new.gains, s), controller=ctl)
+
+
+class GainBlend:
+    """An accepted set's gains going in over BLEND_S: every BLEND_EVERY ticks the stack
+    gets blend_params(old, new, s), s = elapsed / BLEND_S (a step of K_w or of C(s)
+    excites the servo path: the blend keeps each step small)."""
+
+    def __init__(self, old: Params, new: Params, t_s: float):
+        self.old, self.new, self.t0_s = old, new, t_s
+        self.n = 0
+        self.done = False
+
+    def step(self, t_s: float, stack: FlightStack) -> None:
+        self.n += 1
+        if self.n % BLEND_EVERY:
+            return
+        s = min(1.0, (t_s - self.t0_s) / BLEND_S)
+        cur = blend_params(self.old, self.new, s)
+        stack.set_gains(cur.gains)
+        if stack.smith is not None:
+            c = cur.controller
+            stack.smith.set_gains(PidGains(c.smith_kp, c.smith_ki, c.smith_kd, c.smith_tf_s))
+        self.done = s >= 1.0
+
+    def current(self, t_s: float) -> Params:
+        return blend_params(self.old, self.new, min(1.0, (t_s - self.t0_s) / BLEND_S))
 
 
 def save_params(params: Params, path: str | Path, *, protect: tuple[str, ...] = ()) -> Path:

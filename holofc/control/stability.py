@@ -1,0 +1,297 @@
+"""Closed-loop stability margins of a gain set, for parameter sets in flight (issue 21).
+
+A set that passes the range and Hurwitz checks of holofc.params can still lose the
+vehicle: the Hurwitz test of (18) and (20) assumes the commanded jerk acts at once,
+while the tilts reach it through the servo path (Fig. 11): the PID C(s) around the
+servo model G_est of (28) (the Smith predictor), the servo link's 55 Hz hold and its
+transport delay T, the 500 Hz controller. This module builds that loop as a linear
+periodic discrete-time system and measures its margins; params_tx refuses a set in
+flight whose margins are below REQUIRED (and says which and by how much).
+
+Per axis (loop "attitude" for K_w of (20), "position" for K_p of (18)), one controller
+tick dt (k -> k+1), nominal model (the Smith predictor's correction cancels, Fig. 11):
+
+  u_k     = -(k1 a_m + k2 v_m + k3 e_m)      the jerk of (18)/(20) on the measured
+                                             error and its rate, m ticks old (the
+                                             estimate's latency), and the acceleration
+                                             the model gives: from alpha_des = q (the
+                                             default tilt_feedback "desired") or from
+                                             the measured alpha, m ticks old
+  q_k+1   = q_k + dt u_k                     (27): the tilt reference integrates it
+  C(z)    PID on q - y_m exactly as SmithPredictor.step (I forward, D on -y_fb
+          filtered by tf), its output held for HOLD ticks (the 55 Hz link: 9 ticks)
+  G_est   ZOH-discretised (28) driven by the held command: y_m
+  alpha   = y_m delayed by T (the servo's transport delay; + extra ticks for the
+            delay margin), scaled by g (the gain margin: force per tilt, inertia)
+  a, v, e the error's acceleration = alpha, integrated exactly over the tick
+
+The loop is periodic (the hold), so its stability is that of the monodromy matrix
+over one hold period: spectral radius < 1. Margins: the range of g in [g_lo, g_hi]
+where it stays stable (bisection), and the extra delay it takes at g = 1.
+
+The spin path (motor_tau_s ~ 20 ms, no hold) is faster than the tilt path: the tilt
+path is the binding one and the only one checked (docs/operations.md, "Flight integrity").
+
+The null-space step k_H of (23) is a gradient descent at the controller rate on H,
+whose curvature at w_rest is ~2 k_h2: its rate lam = 2 k_H k_h2 must leave the discrete
+step stable (lam dt < 2) with a gain margin of 2 (lam dt <= 1), and stay below the tilt
+path's bandwidth (the null-space motion moves the tilts): lam <= NULLSPACE_MAX_RATE.
+
+Cost: numpy only, ~2-6 ms for a gain set (measured in tests/test_integrity.py); it runs
+in the parameter transaction (param/set while flying), never in a tick's control path.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["LoopMargins", "REQUIRED", "loop_margins", "check_gains", "slowest_pole"]
+
+#: the margins a set must keep in flight: the loop gain may be 2x lower (6 dB) or 1.25x
+#: higher (1.9 dB: the paper's realistic K_w have 1.32x, 2.4 dB, in this model) and the
+#: loop take 10 ms more delay (the realistic K_w: 12 ms); and the attitude loop's slowest
+#: pole of (20) no slower than the position loop's of (18) (the paper's presets: 1.68x
+#: and 1.58x): a slow attitude loop rotates the position loop's force away (K_w =
+#: 1/1/0.5, Hurwitz, crashed at 5.6 m/s)
+REQUIRED = {"gain_lo": 0.5, "gain_hi": 1.25, "delay_s": 0.010, "separation": 1.0}
+#: the null-space step's rate bound [1/s]: the shipped k_H = 1, k_h2 = 5 give 10/s
+NULLSPACE_MAX_RATE = 40.0
+
+
+@dataclass(frozen=True)
+class LoopMargins:
+    loop: str
+    axis: str
+    stable: bool
+    rho: float            # spectral radius of the monodromy at g = 1 (< 1: stable)
+    gain_lo: float        # the smallest loop-gain factor that is still stable
+    gain_hi: float        # the largest
+    delay_s: float        # the extra delay still stable at g = 1
+
+    def failures(self, req: dict | None = None) -> list[str]:
+        req = REQUIRED if req is None else req
+        name = f"{self.loop} loop, axis {self.axis}"
+        if not self.stable:
+            return [f"{name}: unstable (spectral radius {self.rho:.4f} >= 1 with the servo "
+                    "path's delay and hold)"]
+        out = []
+        if self.gain_lo > req["gain_lo"]:
+            out.append(f"{name}: lower gain margin {_db(self.gain_lo):.1f} dB, below "
+                       f"{_db(req['gain_lo']):.1f} dB (unstable with {1 / self.gain_lo:.2f}x "
+                       "less loop gain)")
+        if self.gain_hi < req["gain_hi"]:
+            out.append(f"{name}: upper gain margin {_db(self.gain_hi):.1f} dB, below "
+                       f"{_db(req['gain_hi']):.1f} dB")
+        if self.delay_s < req["delay_s"]:
+            out.append(f"{name}: delay margin {self.delay_s * 1e3:.0f} ms, below "
+                       f"{req['delay_s'] * 1e3:.0f} ms")
+        return out
+
+
+def _db(g: float) -> float:
+    return 20.0 * math.log10(g) if g > 0 else -math.inf
+
+
+def _gest_zoh(params, dt: float):
+    a = params.actuators
+    return _gest_zoh_cached(tuple(a.servo_num), tuple(a.servo_den), dt)
+
+
+@functools.lru_cache(maxsize=8)
+def _gest_zoh_cached(num: tuple, den: tuple, dt: float):
+    """(28) ZOH-discretised, as the Smith predictor's model (expm: ~8 ms, hence cached)."""
+    from holofc.control.servo import _zoh_terms
+
+    b1, b0 = num
+    d2, d1, d0 = den
+    # normalised as holofc.control.servo's G_EST_*: (b1 s + b0) / (s^2 + a1 s + a0)
+    phi, gam = _zoh_terms(d1 / d2, d0 / d2, b1 / d2, b0 / d2, dt)
+    return np.asarray(phi), np.asarray(gam)
+
+
+def _monodromy(k: tuple, g: float, extra: int, *, phi, gam, dt: float, kp: float,
+               ki: float, kd: float, tf: float, hold: int, n_delay: int, m_meas: int,
+               a_desired: bool):
+    """The loop's state transition over one hold period (see the module doc)."""
+    k1, k2, k3 = k
+    nd = n_delay + extra
+    # state: [xm1, xm2, I, D, yprev, uh, q, a, v, e, dl_1..dl_nd (y_m delayed),
+    #         ma_1..ma_m, mv_1..mv_m, me_1..me_m (measurement delays)]
+    ix = {"xm1": 0, "xm2": 1, "I": 2, "D": 3, "yp": 4, "uh": 5, "q": 6, "a": 7, "v": 8,
+          "e": 9}
+    base = 10
+    dl0 = base
+    ma0 = dl0 + nd
+    mv0 = ma0 + m_meas
+    me0 = mv0 + m_meas
+    n = me0 + m_meas
+    d_keep, d_gain = tf / (tf + dt), kd / (tf + dt)
+
+    def tick(sample: bool) -> np.ndarray:
+        T = np.zeros((n, n))
+        # the measured error signals (m ticks old; m = 0: this tick's)
+        def meas(sig: str, d0: int) -> np.ndarray:
+            row = np.zeros(n)
+            if m_meas == 0:
+                row[ix[sig]] = 1.0
+            else:
+                row[d0 + m_meas - 1] = 1.0
+            return row
+        # the acceleration in A, b and (24): alpha_des of (27) (tilt_feedback "desired",
+        # the model's: q itself, no delay, no g) or the measured one
+        a_fb = _unit(n, ix["q"]) if a_desired else meas("a", ma0)
+        u = -(k1 * a_fb + k2 * meas("v", mv0) + k3 * meas("e", me0))
+        # PID on r - y_fb, y_fb = xm1 (nominal): as SmithPredictor.step, this tick
+        r_row = np.zeros(n)
+        r_row[ix["q"]] = 1.0
+        y_row = np.zeros(n)
+        y_row[ix["xm1"]] = 1.0
+        e_row = r_row - y_row
+        d_row = np.zeros(n)
+        d_row[ix["D"]] = d_keep
+        d_row -= d_gain * (y_row - _unit(n, ix["yp"]))
+        v_row = kp * e_row + _unit(n, ix["I"]) + d_row
+        uh_row = v_row if sample else _unit(n, ix["uh"])
+        T[ix["I"]] = _unit(n, ix["I"]) + ki * dt * e_row
+        T[ix["D"]] = d_row
+        T[ix["yp"]] = y_row
+        T[ix["uh"]] = uh_row
+        # the model driven by the held command (the new one on a sample tick)
+        T[ix["xm1"]] = phi[0, 0] * _unit(n, 0) + phi[0, 1] * _unit(n, 1) + gam[0] * uh_row
+        T[ix["xm2"]] = phi[1, 0] * _unit(n, 0) + phi[1, 1] * _unit(n, 1) + gam[1] * uh_row
+        T[ix["q"]] = _unit(n, ix["q"]) + dt * u
+        # the servo's angle: y_m nd ticks old, times g; a := it, v, e integrate it
+        alpha = g * (_unit(n, dl0 + nd - 1) if nd > 0 else _unit(n, 0))
+        T[ix["a"]] = alpha
+        T[ix["v"]] = _unit(n, ix["v"]) + dt * _unit(n, ix["a"])
+        T[ix["e"]] = _unit(n, ix["e"]) + dt * _unit(n, ix["v"]) + 0.5 * dt * dt * _unit(n, ix["a"])
+        for j in range(nd):
+            T[dl0 + j] = _unit(n, 0) if j == 0 else _unit(n, dl0 + j - 1)
+        for sig, d0 in (("a", ma0), ("v", mv0), ("e", me0)):
+            for j in range(m_meas):
+                T[d0 + j] = _unit(n, ix[sig]) if j == 0 else _unit(n, d0 + j - 1)
+        return T
+
+    Ts, Tn = tick(True), tick(False)
+    M = Ts
+    for _ in range(hold - 1):
+        M = Tn @ M
+    return M
+
+
+def _unit(n: int, i: int) -> np.ndarray:
+    v = np.zeros(n)
+    v[i] = 1.0
+    return v
+
+
+def _rho(M: np.ndarray) -> float:
+    ev = np.linalg.eigvals(M)
+    r = float(np.max(np.abs(ev)))
+    return r if math.isfinite(r) else math.inf
+
+
+def _loop_kw(params, m_meas: int) -> dict:
+    dt = 1.0 / params.rates.control_hz
+    c = params.controller
+    phi, gam = _gest_zoh(params, dt)
+    hold = max(1, round(params.rates.control_hz / params.rates.tilt_link_hz))
+    n_delay = max(0, round(params.actuators.servo_delay_s / dt))
+    return dict(phi=phi, gam=gam, dt=dt, kp=c.smith_kp, ki=c.smith_ki, kd=c.smith_kd,
+                tf=c.smith_tf_s, hold=hold, n_delay=n_delay, m_meas=m_meas,
+                a_desired=c.tilt_feedback == "desired")
+
+
+def loop_margins(loop: str, axis: str, k: tuple, params, *, m_meas: int,
+                 req: dict | None = None) -> LoopMargins:
+    """The margins of one axis' loop with gains k = (k1, k2, k3). With req: only whether
+    each required margin holds (4 evaluations, ~2 ms: the flight check), the margins
+    then read as the required value where it holds; else measured by bisection."""
+    kw = _loop_kw(params, m_meas)
+    dt = kw["dt"]
+
+    def stable(g: float, extra: int = 0) -> bool:
+        return _rho(_monodromy(k, g, extra, **kw)) < 1.0
+
+    rho = _rho(_monodromy(k, 1.0, 0, **kw))
+    if not rho < 1.0:
+        return LoopMargins(loop, axis, False, rho, math.nan, math.nan, 0.0)
+    if req is not None:
+        lo, hi, dm = req["gain_lo"], req["gain_hi"], req["delay_s"]
+        n_extra = math.ceil(dm / dt - 1e-9)
+        return LoopMargins(loop, axis, True, rho,
+                           lo if stable(lo) else 1.0, hi if stable(hi) else 1.0,
+                           dm if stable(1.0, n_extra) else 0.0)
+    # gain range by bisection in log g (stable at 1; look down to 1/64 and up to 64)
+    lo = _edge(stable, 1.0, 1.0 / 64.0)
+    hi = _edge(stable, 1.0, 64.0)
+    # delay margin: extra ticks at g = 1 (up to 50 ms)
+    extra = 0
+    while extra < round(0.05 / dt) and stable(1.0, extra + 1):
+        extra += 1
+    return LoopMargins(loop, axis, True, rho, lo, hi, extra * dt)
+
+
+def slowest_pole(k: tuple) -> float:
+    """|Re| of the slowest root of s^3 + k1 s^2 + k2 s + k3 [1/s] (its error dynamics)."""
+    r = np.roots([1.0, k[0], k[1], k[2]])
+    return float(np.min(-r.real))
+
+
+def _edge(stable, g_in: float, g_out: float, iters: int = 8) -> float:
+    """The stable end of [g_in, g_out] nearest the stability edge (log bisection)."""
+    if stable(g_out):
+        return g_out
+    a, b = math.log(g_in), math.log(g_out)
+    for _ in range(iters):
+        m = 0.5 * (a + b)
+        if stable(math.exp(m)):
+            a = m
+        else:
+            b = m
+    return math.exp(a)
+
+
+def check_gains(params, req: dict = REQUIRED, *, measure: bool = False
+                ) -> tuple[list[str], list[LoopMargins], dict]:
+    """(reasons to refuse, the margins of every distinct loop, the other figures) for
+    params' gains, Smith predictor and null-space step. measure: bisect each margin
+    (for the docs and tests; ~20x the flight check's cost)."""
+    g = params.gains
+    margins: list[LoopMargins] = []
+    seen: dict = {}
+    poles = {}
+    # the estimate's latency per loop: attitude from the gyros (250 Hz: ~1 tick),
+    # position from mocap (~5 ms of transport and capture: 3 ticks)
+    for loop, ks, m in (("attitude", (g.K_w1, g.K_w2, g.K_w3), 1),
+                        ("position", (g.K_p1, g.K_p2, g.K_p3), 3)):
+        for i, axis in enumerate("xyz"):
+            kk = (ks[0][i], ks[1][i], ks[2][i])
+            poles[(loop, axis)] = slowest_pole(kk)
+            key = (loop, kk)
+            if key not in seen:
+                seen[key] = loop_margins(loop, axis, kk, params, m_meas=m,
+                                         req=None if measure else req)
+                margins.append(seen[key])
+    reasons = [r for lm in margins for r in lm.failures(req)]
+    sep = min(poles[("attitude", a)] for a in "xyz") / min(poles[("position", a)]
+                                                            for a in "xyz")
+    if sep < req["separation"]:
+        reasons.append(f"the attitude loop's slowest pole ({min(poles[('attitude', a)] for a in 'xyz'):.3g}/s) "
+                       f"is slower than the position loop's ({min(poles[('position', a)] for a in 'xyz'):.3g}/s): "
+                       f"ratio {sep:.2f}, at least {req['separation']:g}")
+    dt = 1.0 / params.rates.control_hz
+    lam = 2.0 * g.k_H * params.nullspace.k_h2
+    figs = {"nullspace_rate_1_s": lam, "nullspace_rate_dt": lam * dt,
+            "nullspace_max_rate_1_s": NULLSPACE_MAX_RATE, "separation": sep}
+    if lam * dt > 1.0:
+        reasons.append(f"null-space step: rate 2 k_H k_h2 = {lam:.4g}/s is {lam * dt:.3g} "
+                       "per tick, above 1 (the gradient step at 500 Hz diverges at 2)")
+    elif lam > NULLSPACE_MAX_RATE:
+        reasons.append(f"null-space step: rate 2 k_H k_h2 = {lam:.4g}/s above "
+                       f"{NULLSPACE_MAX_RATE:g}/s (faster than the tilt servo path follows)")
+    return reasons, margins, figs

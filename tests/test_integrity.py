@@ -1,0 +1,204 @@
+"""Flight integrity (issue 21): inputs that are well formed and wrong, flown in lockstep.
+
+Each case was a loss of the vehicle on main at 2c9dfca (the issue lists them): zero
+poses "landed" it at 1 m, a yaw offset or a flip was taken though the gyros saw no
+rotation, +-3e38 m started a landing at 3e38, a frozen stream drifted it 12 m, four
+refused poses that agreed among themselves re-anchored it anywhere, and parameter sets
+that passed "in range, Hurwitz" crashed it. Now each ends completed or in a safe landing:
+never the motors stopped in the air, a tilt over 0.5 rad, or a crash. A few seconds each.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+
+import pytest
+
+from holofc.control.stability import REQUIRED, check_gains
+from holofc.daemon.config import FailsafeSection
+from holofc.daemon.supervisor import Action, Health, State, Supervisor
+from holofc.params import GAIN_PRESETS, Params
+from holofc.sim.lockstep import CoreFaults, LockstepConfig, run_lockstep
+
+MISSION = {"idle_s": 0.5, "takeoff_s": 2.5, "settle_s": 0.5, "ramp_s": 1.0, "land_s": 2.5}
+T_AIR = 6.0
+
+
+@pytest.fixture(scope="module")
+def params():
+    p = Params()
+    return p.replace(controller=p.controller.replace(gains_preset="realistic"),
+                     gains=GAIN_PRESETS["realistic"])
+
+
+def fly(params, scenario="hover", mocap=(), requests=(), **kw):
+    kw.setdefault("mission", MISSION)
+    return run_lockstep(LockstepConfig(scenario=scenario, duration_s=kw.pop("duration", 6.0),
+                                       seed=kw.pop("seed", 1),
+                                       core_faults=CoreFaults(mocap=mocap, requests=requests),
+                                       **kw), params)
+
+
+def safe(r, max_stop_m=0.05):
+    """Never the motors stopped in the air, a tilt over 0.5 rad, a hard touchdown."""
+    tr = r.truth
+    assert r.outcome in ("completed", "landed_failsafe"), r.reason
+    assert tr["attitude_error_max_rad"] < 0.5
+    assert tr["motors_stopped"]["height_m"] < max_stop_m, tr["motors_stopped"]
+    assert all(t["speed_m_s"] < 1.0 for t in tr["touchdowns"]), tr["touchdowns"]
+
+
+# -- mocap against the vehicle's physics ------------------------------------------------------
+@pytest.mark.parametrize("scenario", ["hover", "eight"])
+def test_zero_poses_are_refused_and_never_land_it_in_the_air(params, scenario):
+    """Was: the estimate jumped to z = 0, the daemon "landed", STOP at 1.0 m."""
+    r = fly(params, scenario, mocap=(("zeros", T_AIR, 0.0, 3.0),), duration=8.0)
+    safe(r)
+    assert r.counters["faults"] == ["mocap_inconsistent"]
+    est = r.counters["estimator"]
+    assert est["rejected_zero"] >= 590 and est["reanchored"] == 1  # the true poses after
+    # the inputs healthy again: it may arm
+    assert r.core.sup.state is State.DISARMED
+    assert r.core.sup.arm_check(r.core.health) is None
+
+
+@pytest.mark.parametrize("kind, rad", [("yaw", 0.5), ("yaw", 3.14159), ("flip", 3.14159)])
+def test_an_attitude_the_gyros_did_not_see_is_refused(params, kind, rad):
+    """Was: a 0.5 rad yaw held, or a pi flip for 0.5 s, taken: STOP at 1.1 m or a flip.
+    Now the poses are taken for their position only (the attitude stays the gyros'), and
+    the vehicle lands on mocap z (mocap_attitude)."""
+    r = fly(params, mocap=((kind, T_AIR, rad, 20.0 if rad < 1 else 0.5),))
+    safe(r, max_stop_m=0.01)
+    assert r.counters["faults"] == ["mocap_attitude"]
+    assert r.counters["estimator"]["rejected_attitude"] > 50
+
+
+def test_absurd_coordinates_are_refused(params):
+    """Was: +-3e38 m taken, a landing planned from z = 3e38, STOP at 1.1 m."""
+    r = fly(params, mocap=(("absurd", T_AIR, 3e38, 2.0),))
+    safe(r)
+    assert r.counters["estimator"]["rejected_absurd"] >= 390
+    assert r.counters["faults"] == ["mocap_inconsistent"]
+
+
+def test_a_frozen_stream_is_stale(params):
+    """Was: the same pose with fresh seq and stamps taken for 20 s, 12 m of drift."""
+    r = fly(params, mocap=(("frozen", T_AIR, 0.0, 20.0),))
+    safe(r, max_stop_m=0.1)   # a blind landing: dead reckoning's drift, 5 cm under ground
+    assert r.counters["estimator"]["rejected_frozen"] > 1000
+    assert r.counters["faults"] == ["mocap_inconsistent"]
+    assert r.truth["position_error_m"]["max"] < 0.5
+
+
+def test_poses_outside_the_volume_are_refused(params):
+    r = fly(params, mocap=(("volume", T_AIR, 10.0, 1.0),))
+    safe(r)
+    assert r.counters["estimator"]["rejected_volume"] >= 190
+
+
+def test_a_second_source_is_refused_pose_by_pose(params):
+    """Another body 0.5 m away, 2.5 ms after each of ours: refused one by one, the
+    flight goes on (no run of refusals: ours are taken between)."""
+    r = fly(params, "eight", mocap=(("second_source", T_AIR, 0.5, 2.0),), duration=8.0)
+    assert r.outcome == "completed", r.reason
+    assert r.core.stack.estimator.stats.refused_run_max <= 2
+
+
+def test_a_jump_no_acceleration_can_make_never_re_anchors(params):
+    """Was: 4 refused poses that agreed with one another re-anchored the estimate on
+    them, whatever they said. A 0.3 m offset held 2 s: refused (dead reckoning cannot
+    have drifted 0.3 m in 20 ms), a blind landing; the true poses after it agree with
+    the dead reckoning and re-anchor it."""
+    r = fly(params, mocap=(("offset", T_AIR, 0.3, 2.0),))
+    safe(r)
+    est = r.counters["estimator"]
+    assert est["reanchor_refused"] > 100 and est["reanchored"] >= 1
+    assert r.core.summary()["estimator_status"]["refused_run_max"] >= 20
+
+
+# -- the flight volume ----------------------------------------------------------------------
+def test_a_mission_outside_the_volume_is_refused_before_take_off(params):
+    r = fly(params, failsafe={"volume_z_max_m": 0.8})
+    assert r.outcome == "not_flown"
+    refusals = [e[2] for e in r.events if e[1] == "cmd" and e[2].startswith("fly: refused")]
+    assert refusals and "leaves the flight volume" in refusals[0]
+    assert "z = 0.8" in refusals[0] or "z = 0.9" in refusals[0] or "z = 1" in refusals[0]
+
+
+def test_leaving_the_volume_is_a_failsafe(params):
+    """The volume ends 5 mm from the hover point; mocap (taken: within the gate) puts
+    the vehicle 8 mm along x: outside, the volume failsafe lands where it is."""
+    r = fly(params, failsafe={"volume_x_max_m": 0.005},
+            mocap=(("offset", T_AIR, 0.008, 0.5),))
+    safe(r)
+    assert r.counters["faults"][0] == "volume"
+    fs = [e for e in r.events if e[1] == "failsafe"]
+    assert fs[0][0] - T_AIR < 0.01
+
+
+# -- landed needs evidence besides mocap z ----------------------------------------------------
+def test_landed_is_not_believed_from_refused_or_stale_poses():
+    sup = Supervisor(FailsafeSection())
+    h = Health(finite=True, z_m=0.0, speed_m_s=0.0, mocap_age_s=0.005)
+    assert sup.landed(h)
+    h.mocap_refusing = True
+    assert not sup.landed(h)
+    h.mocap_refusing, h.mocap_age_s = False, 0.2
+    assert not sup.landed(h)
+
+
+def test_inconsistent_mocap_is_never_a_stop_in_the_air():
+    from holofc.daemon.supervisor import FAULT_ACTION, Fault
+
+    assert FAULT_ACTION[Fault.MOCAP_INCONSISTENT] is Action.BLIND
+    assert FAULT_ACTION[Fault.MOCAP_ATTITUDE] is Action.LAND
+    assert FAULT_ACTION[Fault.VOLUME] is Action.LAND
+
+
+# -- parameter sets in flight -------------------------------------------------------------------
+_KNOWN_BAD = [
+    {"controller.smith_kd": 10.0},
+    {"gains.K_w1": [300.0] * 3, "gains.K_w2": [3e4] * 3, "gains.K_w3": [1e6] * 3},
+    {"gains.K_w1": [1.0] * 3, "gains.K_w2": [1.0] * 3, "gains.K_w3": [0.5] * 3},
+    {"gains.k_H": 1000.0},
+]
+
+
+def test_the_stability_check_refuses_the_known_bad_sets_and_passes_the_presets(params):
+    for name in ("ideal", "realistic"):
+        reasons, margins, _ = check_gains(params.replace(gains=GAIN_PRESETS[name]))
+        assert reasons == [], (name, reasons)
+    for bad in _KNOWN_BAD:
+        by_sec: dict = {}
+        for k, v in bad.items():
+            sec, key = k.split(".")
+            by_sec.setdefault(sec, {})[key] = tuple(v) if isinstance(v, list) else v
+        p = params.replace(**{sec: getattr(params, sec).replace(**ch)
+                              for sec, ch in by_sec.items()})
+        reasons, _, _ = check_gains(p)
+        assert reasons, bad
+    # the realistic preset's own margins (bisection; docs/operations.md quotes them)
+    _, m, figs = check_gains(params, measure=True)
+    att = next(x for x in m if x.loop == "attitude")
+    assert REQUIRED["gain_hi"] <= att.gain_hi < 1.4 and att.delay_s >= REQUIRED["delay_s"]
+    assert figs["separation"] == pytest.approx(1.68, abs=0.01)
+    t0 = time.perf_counter()
+    check_gains(params)
+    assert time.perf_counter() - t0 < 0.05   # in the transaction, ~3 ms
+
+
+def test_known_bad_sets_are_refused_in_flight_and_a_good_one_blends_in(params):
+    reqs = tuple((T_AIR + 0.3 * i, "param/set", json.dumps({"changes": c}).encode())
+                 for i, c in enumerate(_KNOWN_BAD))
+    good = {"gains.K_w1": [45.0] * 3, "gains.K_w2": [675.0] * 3, "gains.K_w3": [3375.0] * 3}
+    reqs += ((T_AIR + 1.5, "param/set", json.dumps({"changes": good}).encode()),)
+    r = fly(params, requests=reqs, duration=8.0)
+    assert r.outcome == "completed", r.reason
+    replies = r.counters["extra_replies"]
+    assert [x["ok"] for x in replies] == [False] * 4 + [True]
+    assert all("margins" in x["reason"] for x in replies[:4])
+    assert "unstable" in replies[0]["reason"] and "null-space" in replies[3]["reason"]
+    assert r.core.stack.controller.gains.K_w1 == (45.0,) * 3   # the blend has ended
+    # (0.15 rad at the touchdown with the softer K_w, 17.7 s; 0.03 without the set)
+    assert r.truth["attitude_error_max_rad"] < 0.2
