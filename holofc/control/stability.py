@@ -242,6 +242,11 @@ def slowest_pole(k: tuple) -> float:
     return float(np.min(-r.real))
 
 
+def fastest_pole(k: tuple) -> float:
+    """|s| of the fastest root of s^3 + k1 s^2 + k2 s + k3 [1/s]."""
+    return float(np.max(np.abs(np.roots([1.0, k[0], k[1], k[2]]))))
+
+
 def _edge(stable, g_in: float, g_out: float, iters: int = 8) -> float:
     """The stable end of [g_in, g_out] nearest the stability edge (log bisection)."""
     if stable(g_out):
@@ -264,7 +269,7 @@ def check_gains(params, req: dict = REQUIRED, *, measure: bool = False
     g = params.gains
     margins: list[LoopMargins] = []
     seen: dict = {}
-    poles = {}
+    poles, fast = {}, {}
     # the estimate's latency per loop: attitude from the gyros (250 Hz: ~1 tick),
     # position from mocap (~5 ms of transport and capture: 3 ticks)
     for loop, ks, m in (("attitude", (g.K_w1, g.K_w2, g.K_w3), 1),
@@ -272,6 +277,7 @@ def check_gains(params, req: dict = REQUIRED, *, measure: bool = False
         for i, axis in enumerate("xyz"):
             kk = (ks[0][i], ks[1][i], ks[2][i])
             poles[(loop, axis)] = slowest_pole(kk)
+            fast[(loop, axis)] = fastest_pole(kk)
             key = (loop, kk)
             if key not in seen:
                 seen[key] = loop_margins(loop, axis, kk, params, m_meas=m,
@@ -284,10 +290,19 @@ def check_gains(params, req: dict = REQUIRED, *, measure: bool = False
         reasons.append(f"the attitude loop's slowest pole ({min(poles[('attitude', a)] for a in 'xyz'):.3g}/s) "
                        f"is slower than the position loop's ({min(poles[('position', a)] for a in 'xyz'):.3g}/s): "
                        f"ratio {sep:.2f}, at least {req['separation']:g}")
+    fa = min(fast[("attitude", a)] for a in "xyz")
+    fp = max(fast[("position", a)] for a in "xyz")
+    if fp > fa:
+        # the linear loop takes it (k1 acts on alpha_des, inside the delay) but the tilt
+        # rates it asks for saturate the servos (4.1 rad/s): K_p = 293/6548/35727,
+        # stable here, flipped the vehicle in 2.6 s in lockstep
+        reasons.append(f"the position loop's fastest pole ({fp:.3g}/s) is faster than the "
+                       f"attitude loop's ({fa:.3g}/s)")
     dt = 1.0 / params.rates.control_hz
     lam = 2.0 * g.k_H * params.nullspace.k_h2
     figs = {"nullspace_rate_1_s": lam, "nullspace_rate_dt": lam * dt,
-            "nullspace_max_rate_1_s": NULLSPACE_MAX_RATE, "separation": sep}
+            "nullspace_max_rate_1_s": NULLSPACE_MAX_RATE, "separation": sep,
+            "fastest_position_1_s": fp, "fastest_attitude_1_s": fa}
     if lam * dt > 1.0:
         reasons.append(f"null-space step: rate 2 k_H k_h2 = {lam:.4g}/s is {lam * dt:.3g} "
                        "per tick, above 1 (the gradient step at 500 Hz diverges at 2)")

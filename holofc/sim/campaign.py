@@ -235,6 +235,31 @@ def _mocap_second_source(rng, t):
             0.0)
 
 
+def _param_draw(rng, t):
+    """A parameter set in flight drawn from the whole space plan() accepts (ranges,
+    Hurwitz), not from known bad ones: a gain triple of (18) or (20) from three real
+    poles in 0.3-300/s, the Smith C(s), the null-space step. The daemon's margins check
+    refuses or blends it in: the flight completes either way."""
+    r = rng.random()
+    if r < 0.5:
+        poles = sorted(_logu(rng, 0.3, 300.0) for _ in range(3))
+        a, b, c = poles
+        k = (a + b + c, a * b + b * c + a * c, a * b * c)   # (s + a)(s + b)(s + c)
+        which = "K_w" if rng.random() < 0.5 else "K_p"
+        ch = {f"gains.{which}{i + 1}": [round(k[i], 6)] * 3 for i in range(3)}
+    elif r < 0.75:
+        ch = {"controller.smith_kp": round(_logu(rng, 0.1, 100.0), 6),
+              "controller.smith_ki": round(_logu(rng, 0.1, 1e4), 6),
+              "controller.smith_kd": 0.0 if rng.random() < 0.3 else round(_logu(rng, 1e-4, 10.0),
+                                                                           8),
+              "controller.smith_tf_s": round(_logu(rng, 1e-4, 1.0), 8)}
+    elif r < 0.9:
+        ch = {"gains.k_H": round(_logu(rng, 1e-3, 1e3), 6)}
+    else:
+        ch = {"nullspace.k_h2": round(_logu(rng, 0.1, 50.0), 6)}
+    return {"changes": ch}, "completed", "", 0.0
+
+
 #: kind -> (campaign kind, the CoreFaults.mocap kind, its a and b from the params)
 _VALUE_KINDS = {
     "mocap_zeros": ("zeros", lambda p: (0.0, p["d_s"])),
@@ -249,6 +274,10 @@ _VALUE_KINDS = {
 
 def _configure_integrity(f: FaultSpec, core: dict) -> bool:
     """Issue 21's kinds into the lockstep faults; False for any other kind."""
+    if f.kind == "param_draw":
+        core["requests"].append((f.t_s, "param/set",
+                                 json.dumps({"changes": f.params["changes"]}).encode()))
+        return True
     v = _VALUE_KINDS.get(f.kind)
     if v is None:
         return False
@@ -265,6 +294,7 @@ INTEGRITY_FAULTS = {
     "mocap_volume": (1, _mocap_volume),
     "mocap_absurd": (1, _mocap_absurd),
     "mocap_second_source": (1, _mocap_second_source),
+    "param_draw": (2, _param_draw),
 }
 
 
@@ -444,9 +474,11 @@ def fly(campaign_seed: int, index: int, params=None, log_path: str | None = None
     defect = outcome not in allowed
     # every bad set answered in flight must have been refused (one sent after the
     # flight ended may be answered on the ground, where e.g. a mass may change)
-    taken = [r for r in counters.get("extra_replies", [])
-             if isinstance(r, dict) and r.get("ok") and r.get("state") in ("FLYING",
-                                                                              "FAILSAFE")]
+    # (the replies come in the requests' order; a drawn set may be taken: param_draw)
+    req_kinds = [f.kind for f in flight.faults if f.kind in ("bad_params", "param_draw")]
+    taken = [r for k, r in zip(req_kinds, counters.get("extra_replies", []))
+             if k == "bad_params" and isinstance(r, dict) and r.get("ok")
+             and r.get("state") in ("FLYING", "FAILSAFE")]
     if taken:
         defect, reason = True, f"{reason}; a bad parameter set was taken in flight"
     stop = truth.get("motors_stopped") if truth else None
