@@ -109,7 +109,7 @@ class PoseEstimator(Slotted):
                  "in_flight", "volume_lo_m", "volume_hi_m", "reanchor_a_m_s2",
                  "reanchor_max_m", "reanchor_max_rad", "refused_run", "_last_raw",
                  "_seen_real", "stats", "t_att_s", "att_refused_run", "gyro_drift_rad_s",
-                 "__dict__")
+                 "gyro_full_scale_rad_s", "_t_gyro_sat_s", "__dict__")
 
     def __init__(self, mocap_rate_hz: float = 200.0, velocity_filter_hz: float = 15.0,
                  margin_m: float = 0.01, v_unc_m_s: float = 0.3, a_unc_m_s2: float = 5.0,
@@ -117,7 +117,7 @@ class PoseEstimator(Slotted):
                  dw_unc_rad_s2: float = 20.0, gate_max_m: float = 0.1,
                  gate_max_rad: float = 0.3, reanchor_a_m_s2: float = 1.5,
                  reanchor_max_m: float = 0.5, reanchor_max_rad: float = 0.2,
-                 gyro_drift_rad_s: float = 0.05):
+                 gyro_drift_rad_s: float = 0.05, gyro_full_scale_rad_s: float = 6.9):
         self.mocap_rate_hz = mocap_rate_hz
         self.min_spacing_s = 0.5 / mocap_rate_hz
         self._gap_s = 2.5 / mocap_rate_hz   # beyond: a gap (dead reckoning bridged it)
@@ -143,6 +143,10 @@ class PoseEstimator(Slotted):
         # on them alone may have gone from the truth per second (the attitude gate grows
         # by it while poses are taken for their position only)
         self.gyro_drift_rad_s = gyro_drift_rad_s
+        # 95 % of the IMU board's gyro range (512 codes of 0.0142 rad/s: 7.27 rad/s):
+        # beyond it the gyro-propagated attitude is the doubtful one
+        self.gyro_full_scale_rad_s = gyro_full_scale_rad_s
+        self._t_gyro_sat_s = -math.inf
         self._seen_real = False       # a pose not exactly zero was ever taken (kept by reset)
         self.counters = MocapCounters()
         self.stats = InnovationStats()
@@ -271,8 +275,15 @@ class PoseEstimator(Slotted):
                 self.w_unc_rad_s + 0.5 * self.dw_unc_rad_s2 * dt_pose)
                 + self.gyro_drift_rad_s * (self.t_pose_s - self.t_att_s))
             att_ok = dth <= lim_rad
-            if not att_ok and not self.in_flight:
-                return self._off_gate(t_s, p, R, innov, dt, dt_pose, lim_m)
+            wx, wy, wz = self._w
+            fs = self.gyro_full_scale_rad_s
+            if abs(wx) >= fs or abs(wy) >= fs or abs(wz) >= fs:
+                self._t_gyro_sat_s = t_s
+            # the gyros at their full scale within the last second: their attitude is the
+            # doubtful one (a violent motion), a consistent track may re-anchor it
+            doubt = t_s - self._t_gyro_sat_s < 1.0
+            if not att_ok and (doubt or not self.in_flight):
+                return self._off_gate(t_s, p, R, innov, dt, dt_pose, lim_m, doubt)
             gap = dt_pose > self._gap_s
             if gap:  # bridged by the caller's seeds: their velocity, the filter from it
                 v = [vx, vy, vz]
@@ -389,7 +400,7 @@ class PoseEstimator(Slotted):
             self._seen_real = True
 
     def _off_gate(self, t_s: float, p: list, R: list, innov_m: float, dt: float,
-                  dt_pose: float, lim_m: float) -> bool:
+                  dt_pose: float, lim_m: float, gyro_doubt: bool = False) -> bool:
         """A pose off the prediction: refused, unless it completes a track of TRACK_N
         such poses in a row that agree with one another (a constant velocity through
         them within margin_m, attitude steps within margin_rad) AND with the physics:
@@ -421,8 +432,9 @@ class PoseEstimator(Slotted):
         # the physics: attitude vs the gyros, position and velocity vs dead reckoning
         dth = self._angle_to_prediction(R, dt)
         self.last_innovation_rad = dth
-        lim_rad = min(self.reanchor_max_rad, self.margin_rad + dt_pose * (
-            self.w_unc_rad_s + 0.5 * self.dw_unc_rad_s2 * dt_pose))
+        lim_rad = math.pi if gyro_doubt else min(self.reanchor_max_rad, self.margin_rad
+                                                 + dt_pose * (self.w_unc_rad_s + 0.5
+                                                              * self.dw_unc_rad_s2 * dt_pose))
         a = self.reanchor_a_m_s2
         lim_p = min(self.reanchor_max_m, self.margin_m + dt_pose * (
             self.v_unc_m_s + 0.5 * a * dt_pose))
