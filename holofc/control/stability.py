@@ -54,11 +54,13 @@ __all__ = ["LoopMargins", "REQUIRED", "loop_margins", "check_gains", "slowest_po
 #: the margins a set must keep in flight: the loop gain may be 2x lower (6 dB) or 1.25x
 #: higher (1.9 dB: the paper's realistic K_w have 1.32x, 2.4 dB, in this model) and the
 #: loop take 10 ms more delay (the realistic K_w: 12 ms); and the attitude loop's slowest
-#: pole of (20) no slower than the position loop's of (18) (the paper's presets: 1.68x
-#: and 1.58x): a slow attitude loop rotates the position loop's force away (K_w =
-#: 1/1/0.5, Hurwitz, crashed at 5.6 m/s)
+#: pole of (20) no slower than the position loop's of (18) (the presets: 1.68x, 1.84x):
+#: a slow attitude loop rotates the position loop's force away (K_w = 1/1/0.5, Hurwitz,
+#: crashed at 5.6 m/s)
 REQUIRED = {"gain_lo": 0.5, "gain_hi": 1.25, "delay_s": 0.010, "separation": 1.0}
-#: the null-space step's rate bound [1/s]: the shipped k_H = 1, k_h2 = 5 give 10/s
+#: the null-space step's rate bound [1/s]: the shipped k_H = 1, k_h2 = 5 give 10/s; in
+#: lockstep (flight realism) k_h2 = 23.8 and 47.5 (47.6/s, 95/s) flipped the vehicle
+#: within 4 s of the set
 NULLSPACE_MAX_RATE = 40.0
 
 

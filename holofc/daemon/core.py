@@ -1012,6 +1012,7 @@ class FlightCore(Slotted):
                       "age_ms": h.mocap_age_s * 1e3, "reseeded": self.mocap_reseeds,
                       "dead_reckoning": self.dr.active},
             "estimator_status": est.status(),
+            "thrust_frac": h.thrust_frac if flying else 0.0,
             "faults": sorted(f.value for f in sup.faults),
             "failsafe_events": sup.failsafe_events,
             "refused": self.services.refused,

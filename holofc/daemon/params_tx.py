@@ -142,7 +142,7 @@ def prepare(stack: FlightStack, old: Params, new: Params, keys: list[str], *,
 
 # -- in flight (issue 21): a gain set is checked for margins, then blended in -----------------
 #: keys whose change in flight is checked with holofc.control.stability (the loops)
-_LOOP_SECTIONS = frozenset({"gains"})
+_LOOP_SECTIONS = frozenset({"gains", "nullspace"})
 BLEND_S = 1.0          # accepted gains go from the old to the new set over this long
 BLEND_EVERY = 10       # ticks between two blend steps (50 Hz at 500 Hz)
 
