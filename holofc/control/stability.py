@@ -57,11 +57,16 @@ __all__ = ["LoopMargins", "REQUIRED", "loop_margins", "check_gains", "slowest_po
 #: pole of (20) no slower than the position loop's of (18) (the presets: 1.68x, 1.84x):
 #: a slow attitude loop rotates the position loop's force away (K_w = 1/1/0.5, Hurwitz,
 #: crashed at 5.6 m/s)
-REQUIRED = {"gain_lo": 0.5, "gain_hi": 1.25, "delay_s": 0.010, "separation": 1.0}
+#: and the position loop's slowest pole at least 1/s: slower ones (K_p 4.5/4.46/1.2,
+#: 8.6/9.2/2.4, 1.68/0.87/0.14: 0.2-0.4/s) ended on the tracking failsafe (1 m) on the
+#: flight profile's vehicle
+REQUIRED = {"gain_lo": 0.5, "gain_hi": 1.25, "delay_s": 0.010, "separation": 1.0,
+            "position_min_pole_1_s": 1.0}
 #: the null-space step's rate bound [1/s]: the shipped k_H = 1, k_h2 = 5 give 10/s; in
 #: lockstep (flight realism) k_h2 = 23.8 and 47.5 (47.6/s, 95/s) flipped the vehicle
-#: within 4 s of the set
-NULLSPACE_MAX_RATE = 40.0
+#: within 4 s of the set, and k_h2 = 11.2 (22/s) at its landing (campaign seed 21,
+#: flight 17): 1.5x the shipped rate
+NULLSPACE_MAX_RATE = 15.0
 
 
 @dataclass(frozen=True)
@@ -292,6 +297,11 @@ def check_gains(params, req: dict = REQUIRED, *, measure: bool = False
         reasons.append(f"the attitude loop's slowest pole ({min(poles[('attitude', a)] for a in 'xyz'):.3g}/s) "
                        f"is slower than the position loop's ({min(poles[('position', a)] for a in 'xyz'):.3g}/s): "
                        f"ratio {sep:.2f}, at least {req['separation']:g}")
+    pmin = min(poles[("position", a)] for a in "xyz")
+    if pmin < req["position_min_pole_1_s"]:
+        reasons.append(f"the position loop's slowest pole ({pmin:.3g}/s) is below "
+                       f"{req['position_min_pole_1_s']:g}/s: it would not hold the "
+                       "reference within the tracking bound")
     fa = min(fast[("attitude", a)] for a in "xyz")
     fp = max(fast[("position", a)] for a in "xyz")
     if fp > fa:
