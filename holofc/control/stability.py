@@ -53,14 +53,14 @@ __all__ = ["LoopMargins", "REQUIRED", "loop_margins", "check_gains", "slowest_po
 
 #: the margins a set must keep in flight: the loop gain may be 2x lower (6 dB) or 1.25x
 #: higher (1.9 dB: the paper's realistic K_w have 1.32x, 2.4 dB, in this model) and the
-#: loop take 10 ms more delay (the realistic K_w: 12 ms); and the attitude loop's slowest
-#: pole of (20) no slower than the position loop's of (18) (the presets: 1.68x, 1.84x):
-#: a slow attitude loop rotates the position loop's force away (K_w = 1/1/0.5, Hurwitz,
-#: crashed at 5.6 m/s)
-#: and the position loop's slowest pole at least 1/s: slower ones (K_p 4.5/4.46/1.2,
-#: 8.6/9.2/2.4, 1.68/0.87/0.14: 0.2-0.4/s) ended on the tracking failsafe (1 m) on the
-#: flight profile's vehicle
-REQUIRED = {"gain_lo": 0.5, "gain_hi": 1.25, "delay_s": 0.010, "separation": 1.0,
+#: loop take 10 ms more delay (the realistic K_w: 12 ms); the attitude loop's slowest
+#: pole of (20) at least 1.4x the position loop's fastest of (18) (the presets: 1.68x,
+#: 1.46x): a slow attitude loop rotates the position loop's force away (K_w = 1/1/0.5,
+#: Hurwitz, crashed at 5.6 m/s; K_p poles 5.9/16.8/17.8 against K_w's 16.8-19.4 flipped
+#: it on the flight profile, K_p 293/6548/35727 on the datasheet one); and the position
+#: loop's slowest pole at least 1/s: slower ones (K_p 4.5/4.46/1.2, 8.6/9.2/2.4,
+#: 1.68/0.87/0.14: 0.2-0.4/s) ended on the tracking failsafe (1 m) on the flight profile
+REQUIRED = {"gain_lo": 0.5, "gain_hi": 1.25, "delay_s": 0.010, "separation": 1.4,
             "position_min_pole_1_s": 1.0}
 #: the null-space step's rate bound [1/s]: the shipped k_H = 1, k_h2 = 5 give 10/s; in
 #: lockstep (flight realism) k_h2 = 23.8 and 47.5 (47.6/s, 95/s) flipped the vehicle
@@ -291,25 +291,20 @@ def check_gains(params, req: dict = REQUIRED, *, measure: bool = False
                                          req=None if measure else req)
                 margins.append(seen[key])
     reasons = [r for lm in margins for r in lm.failures(req)]
-    sep = min(poles[("attitude", a)] for a in "xyz") / min(poles[("position", a)]
-                                                            for a in "xyz")
-    if sep < req["separation"]:
-        reasons.append(f"the attitude loop's slowest pole ({min(poles[('attitude', a)] for a in 'xyz'):.3g}/s) "
-                       f"is slower than the position loop's ({min(poles[('position', a)] for a in 'xyz'):.3g}/s): "
-                       f"ratio {sep:.2f}, at least {req['separation']:g}")
     pmin = min(poles[("position", a)] for a in "xyz")
     if pmin < req["position_min_pole_1_s"]:
         reasons.append(f"the position loop's slowest pole ({pmin:.3g}/s) is below "
                        f"{req['position_min_pole_1_s']:g}/s: it would not hold the "
                        "reference within the tracking bound")
-    fa = min(fast[("attitude", a)] for a in "xyz")
+    # timescale separation: every pole of (20) faster than every pole of (18) by 1.4x
+    amin = min(poles[("attitude", a)] for a in "xyz")
     fp = max(fast[("position", a)] for a in "xyz")
-    if fp > fa:
-        # the linear loop takes it (k1 acts on alpha_des, inside the delay) but the tilt
-        # rates it asks for saturate the servos (4.1 rad/s): K_p = 293/6548/35727,
-        # stable here, flipped the vehicle in 2.6 s in lockstep
-        reasons.append(f"the position loop's fastest pole ({fp:.3g}/s) is faster than the "
-                       f"attitude loop's ({fa:.3g}/s)")
+    fa = min(fast[("attitude", a)] for a in "xyz")
+    sep = amin / fp
+    if sep < req["separation"]:
+        reasons.append(f"the attitude loop's slowest pole ({amin:.3g}/s) is not "
+                       f"{req['separation']:g}x the position loop's fastest ({fp:.3g}/s): "
+                       f"ratio {sep:.2f}")
     dt = 1.0 / params.rates.control_hz
     lam = 2.0 * g.k_H * params.nullspace.k_h2
     figs = {"nullspace_rate_1_s": lam, "nullspace_rate_dt": lam * dt,
