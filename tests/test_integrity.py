@@ -82,6 +82,22 @@ def test_absurd_coordinates_are_refused(params):
     assert r.counters["faults"] == ["mocap_inconsistent"]
 
 
+def test_it_cannot_be_armed_again_while_the_poses_lie(params):
+    """Was: re-armed at once after the zero-pose "landing". Zeros that go on after the
+    blind landing: every pose refused on the ground too, arming refused."""
+    r = fly(params, mocap=(("zeros", T_AIR, 0.0, 60.0),))
+    # a whole blind landing on dead reckoning (5.7 s): it sinks 0.2 m slower than the
+    # vehicle here (seeds 1-3: stopped at 0.03-0.20 m, touchdowns 0.8-2.0 m/s), within
+    # the campaign's bound (0.3 m); docs/operations.md, "Blind landings are dead reckoning's"
+    assert r.outcome == "landed_failsafe", r.reason
+    assert r.truth["motors_stopped"]["height_m"] < 0.3
+    assert r.truth["attitude_error_max_rad"] < 0.1
+    core = r.core
+    assert core.sup.state is State.DISARMED
+    why = core.sup.arm_check(core.health)
+    assert why is not None and why.startswith("mocap not fresh"), why
+
+
 def test_a_frozen_stream_is_stale(params):
     """Was: the same pose with fresh seq and stamps taken for 20 s, 12 m of drift."""
     r = fly(params, mocap=(("frozen", T_AIR, 0.0, 20.0),))
