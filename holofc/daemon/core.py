@@ -609,11 +609,23 @@ class FlightCore(Slotted):
     def state_name(self) -> str:
         return self.sup.state.name
 
-    def apply_params(self, changes: dict) -> tuple[bool, str]:
+    def apply_params(self, changes: dict, *, in_flight_rules: bool = True) -> tuple[bool, str]:
         """param/set: all changes at this tick boundary, or none. Not DISARMED (armed,
         flying, landing): live keys only, the closed loop they give checked for margins
-        (params_tx.flight_check), and gains and C(s) blended in over BLEND_S."""
+        (params_tx.flight_check), and gains and C(s) blended in over BLEND_S.
+        in_flight_rules False (holofc replay's what-if: the set as if it had been in
+        force): live keys only, taken at once, unchecked."""
         disarmed = self.sup.state is State.DISARMED
+        if not in_flight_rules and not disarmed:
+            try:
+                new, keys_ = plan(self.params, changes, live_only=True)
+                prep = prepare(self.stack, self.params, new, keys_, rebuild=False)
+            except ParamError as exc:
+                return False, str(exc)
+            prep.commit(self.stack, self._install_stack)
+            self.params = new
+            self.param_gen += 1
+            return True, ""
         blend = self._blend
         if blend is not None and not blend.done:  # a blend under way: from where it is
             old = blend.current(self.t_s)

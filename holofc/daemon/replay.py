@@ -138,7 +138,7 @@ def replay(flight: LoggedFlight, params: Params | None = None) -> ReplayResult:
                               "live-settable parameters only (gains, nullspace, the Smith "
                               "predictor's C(s)), as a param/set in flight could")
         if ch:
-            ok, why = core.apply_params(ch)
+            ok, why = core.apply_params(ch, in_flight_rules=False)  # a what-if, at once
             if not ok:
                 raise ParamError(why)
             changed = sorted(ch)
