@@ -476,7 +476,7 @@ def fly(campaign_seed: int, index: int, params=None, log_path: str | None = None
     # flight ended may be answered on the ground, where e.g. a mass may change)
     # (the replies come in the requests' order; a drawn set may be taken: param_draw)
     req_kinds = [f.kind for f in flight.faults if f.kind in ("bad_params", "param_draw")]
-    taken = [r for k, r in zip(req_kinds, counters.get("extra_replies", []))
+    taken = [r for k, r in zip(req_kinds, counters.get("extra_replies", []), strict=False)
              if k == "bad_params" and isinstance(r, dict) and r.get("ok")
              and r.get("state") in ("FLYING", "FAILSAFE")]
     if taken:
