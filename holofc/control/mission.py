@@ -44,9 +44,12 @@ from holofc.control.trajectory import (
 )
 from holofc.slotstate import CompiledSlotted
 
-__all__ = ["Mission", "AsIs", "mission_for", "move_time_s", "MISSION_SCENARIOS"]
+__all__ = ["Mission", "AsIs", "mission_for", "move_time_s", "MISSION_SCENARIOS",
+           "mission_for_trajectory", "trajectory_flight", "TRAJECTORY_PHASE"]
 
 MISSION_SCENARIOS = ("hover", "rotate", "eight")
+#: the phase name of a trajectory file's segment (holofc.control.trajfile)
+TRAJECTORY_PHASE = "trajectory"
 
 
 @dataclass
@@ -312,3 +315,66 @@ def mission_for(scenario: str, start_p_W, height_m: float = 1.0, idle_s: float =
         ("landed", _Move(p0, p0, eye, eye, 1.0)),
     ]
     return Mission(segs)
+
+
+def _approach(traj, hover_p_W, ramp_s: float) -> list[tuple[str, object]]:
+    """The move from level hover at hover_p_W to the trajectory's first pose (none when
+    it starts there), within the MOVE_* limits."""
+    first = traj.sample(0.0)
+    hover = np.asarray(hover_p_W, dtype=float)
+    d = float(np.linalg.norm(first.p_W - hover))
+    ang = axis_angle(first.R_WD)[1]
+    if d < 1e-6 and ang < 1e-6:
+        return []
+    return [("approach", _Move(hover, first.p_W.copy(), np.eye(3), first.R_WD.copy(),
+                               move_time_s(d, ang, ramp_s)))]
+
+
+def trajectory_flight(traj, hover_p_W, ramp_s: float = 4.0) -> Mission:
+    """The part of a trajectory flight the feasibility check evaluates: from level hover
+    at hover_p_W, the approach to the first pose, then the trajectory itself."""
+    return Mission([*_approach(traj, hover_p_W, ramp_s), (TRAJECTORY_PHASE, AsIs(traj))])
+
+
+def mission_for_trajectory(traj, start_p_W, height_m: float = 1.0, idle_s: float = 2.0,
+                           takeoff_s: float = 4.0, settle_s: float = 2.0,
+                           ramp_s: float = 4.0, land_s: float = 4.0) -> Mission:
+    """A flight of a trajectory file (world coordinates, at rest at both ends): take off
+    to height_m above start_p_W, settle, approach its first pose, fly it as it is
+    (TRAJECTORY_PHASE), return level to the hover point, land."""
+    p0 = np.array(start_p_W, dtype=float)
+    hover = p0 + np.array([0.0, 0.0, height_m])
+    eye = np.eye(3)
+    end = traj.sample(traj.duration_s)
+    back = float(np.linalg.norm(hover - end.p_W))
+    back_rad = axis_angle(end.R_WD.T)[1]
+    segs: list[tuple[str, object]] = [
+        ("idle", _Move(p0, p0, eye, eye, idle_s)),
+        ("takeoff", _Move(p0, hover, eye, eye, move_time_s(height_m, 0.0, takeoff_s))),
+        ("settle", _Move(hover, hover, eye, eye, settle_s)),
+        *_approach(traj, hover, ramp_s),
+        (TRAJECTORY_PHASE, AsIs(traj)),
+        ("return", _Move(end.p_W.copy(), hover, end.R_WD.copy(), eye,
+                         move_time_s(back, back_rad, ramp_s))),
+        ("land", _Move(hover, p0, eye, eye, move_time_s(height_m, 0.0, land_s))),
+        ("landed", _Move(p0, p0, eye, eye, 1.0)),
+    ]
+    return Mission(segs)
+
+
+def scenario_waypoints(traj, ramp_s: float = 4.0, dt_s: float = 0.1):
+    """A scenario as the daemon's mission flies it (on the warped clock, at rest at both
+    ends, starting at its own p(0)) sampled every dt_s: (t, p_W, rpy) for a trajectory
+    file (holofc/data/trajectories/eight_builtin.csv is eight_shape() so)."""
+    from holofc.model.so3 import rpy_from_R
+    seg = _Warped(traj, np.zeros(3), min(ramp_s, traj.duration_s))
+    n = int(round(seg.duration_s / dt_s))
+    t = np.arange(n + 1) * dt_s
+    t[-1] = seg.duration_s
+    ref = Reference()
+    p, rpy = np.zeros((n + 1, 3)), np.zeros((n + 1, 3))
+    for i, ti in enumerate(t):
+        seg.fill(float(ti), ref)
+        p[i] = ref.p_W
+        rpy[i] = rpy_from_R(ref.R_WD)
+    return t, p, rpy

@@ -103,7 +103,8 @@ def col(group: str) -> int:
 #: reference segment names (mission.py and reference.py) -> code in the log
 PHASE_CODES: dict[str, int] = {
     "idle": 0, "takeoff": 1, "settle": 2, "hover": 3, "rotate": 4, "eight": 5, "return": 6,
-    "land": 7, "landed": 8, "brake": 9, "descend": 10, "down": 11,
+    "land": 7, "landed": 8, "brake": 9, "descend": 10, "down": 11, "approach": 12,
+    "trajectory": 13,
 }
 
 

@@ -1,0 +1,364 @@
+"""Trajectory files: waypoints t,x,y,z,roll,pitch,yaw (+ vx,vy,vz) -> a smooth reference.
+
+File (CSV, docs/trajectories.md): a header naming the columns, then one waypoint a row;
+`#` starts a comment. t in s (strictly increasing, first 0), x y z in m in the world
+frame W (absolute, z up), roll pitch yaw in rad with
+
+    R_WB = R_Z(yaw) R_Y(pitch) R_X(roll)
+
+Optional columns vx vy vz (m/s, all three) give the velocity at the waypoint.
+
+The reference (what (18) and (20) need: p_d with 3 derivatives, R_d with omega_d and 2
+derivatives, continuous):
+
+- position, no velocity columns: the interpolating spline of degree 7 through the
+  waypoints, at rest at both ends (v = a = j = 0): C^6, and the spline that minimises
+  the integral of |snap|^2 among all C^3 interpolants with those ends (the minimum-snap
+  interpolant; de Boor, A Practical Guide to Splines, ch. XIII).
+- position with vx vy vz: per segment the 7th-degree Hermite polynomial through p_i, v_i
+  with a_i, j_i the derivatives of the degree-7 spline through the v_i: C^3.
+- orientation: the waypoints' unit quaternions, each one's sign chosen next to the one
+  before (so yaw 3.1 -> -3.1 is 0.08 rad, not a turn; a yaw ramp through +-pi just goes
+  on), the same degree-7 spline through their 4 components at rest at both ends, then
+  normalised: q_hat = q / |q|. R_d = R(q_hat); omega_d = 2 [q_hat^* (x) q_hat']_v
+  (desired frame), omega_d' = 2 [q_hat^* (x) q_hat'']_v, omega_d'' = 2 [q_hat'^* (x)
+  q_hat'' + q_hat^* (x) q_hat''']_v: C^5, no Euler angle anywhere past the file, so no
+  singularity and no wrap. Consecutive waypoints must be less than 170 deg apart (the
+  short way is taken) and |q| must stay away from 0 (checked: >= 0.5).
+
+Sampling: the pieces are stored as Taylor coefficients per segment (8 x 7 floats); a
+sample finds its segment by bisection and evaluates the 4 derivative rows with one
+4x8 @ 8x7 product, then the quaternion algebra on floats (Python-only, no C twin:
+measured cost in docs/trajectories.md). FileTrajectory has the interface of
+holofc.control.trajectory.Trajectory (values, sample, duration_s, name), so it is a
+mission segment on every clock.
+"""
+
+from __future__ import annotations
+
+import bisect
+import hashlib
+import io
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from holofc.control.tracking import Reference
+from holofc.model.so3 import R_to_quat, rot_x, rot_y, rot_z
+
+__all__ = ["TrajectoryFileError", "Waypoints", "FileTrajectory", "parse_csv", "load",
+           "from_text", "write_csv", "R_from_rpy", "MAX_WAYPOINTS", "MAX_BYTES",
+           "MAX_ROT_STEP_RAD"]
+
+#: what a file may hold (the daemon fits it on its loop thread: docs/trajectories.md)
+MAX_WAYPOINTS = 2000
+MAX_BYTES = 256 * 1024
+MAX_DURATION_S = 3600.0
+#: consecutive waypoints' relative rotation (the short way is taken; near pi it is ambiguous)
+MAX_ROT_STEP_RAD = math.radians(170.0)
+_COLS = ("t", "x", "y", "z", "roll", "pitch", "yaw")
+_VCOLS = ("vx", "vy", "vz")
+_DEG = 7
+
+
+class TrajectoryFileError(ValueError):
+    """A trajectory file that cannot be flown as written (the message says where)."""
+
+
+def R_from_rpy(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """R_WB = R_Z(yaw) R_Y(pitch) R_X(roll) (the file's convention)."""
+    return rot_z(yaw) @ rot_y(pitch) @ rot_x(roll)
+
+
+@dataclass
+class Waypoints:
+    t_s: np.ndarray            # (n,)
+    p_W: np.ndarray            # (n, 3)
+    rpy_rad: np.ndarray        # (n, 3)
+    v_W: np.ndarray | None     # (n, 3) or None
+    name: str = "trajectory"
+    text: str = ""             # the file as read (the flight log keeps it)
+
+    @property
+    def sha256(self) -> str:
+        return hashlib.sha256(self.text.encode()).hexdigest()
+
+
+def parse_csv(text: str, name: str = "trajectory") -> Waypoints:
+    """Waypoints from CSV text; TrajectoryFileError naming the line on anything wrong."""
+    if len(text.encode()) > MAX_BYTES:
+        raise TrajectoryFileError(f"{name}: {len(text.encode())} bytes, more than the limit "
+                                  f"of {MAX_BYTES}")
+    header = None
+    rows: list[list[float]] = []
+    for lineno, raw in enumerate(io.StringIO(text), start=1):
+        line = raw.split("#", 1)[0].strip()
+        if not line:
+            continue
+        cells = [c.strip() for c in line.split(",")]
+        if header is None:
+            header = [c.lower() for c in cells]
+            missing = [c for c in _COLS if c not in header]
+            if missing:
+                raise TrajectoryFileError(
+                    f"{name}:{lineno}: header must name {','.join(_COLS)} (optional "
+                    f"{','.join(_VCOLS)}); missing {','.join(missing)}")
+            unknown = [c for c in header if c not in _COLS + _VCOLS]
+            if unknown:
+                raise TrajectoryFileError(f"{name}:{lineno}: unknown column {unknown[0]!r}")
+            if len(set(header)) != len(header):
+                raise TrajectoryFileError(f"{name}:{lineno}: a column is named twice")
+            nv = sum(c in header for c in _VCOLS)
+            if nv not in (0, 3):
+                raise TrajectoryFileError(f"{name}:{lineno}: velocity columns are vx,vy,vz "
+                                          "all three or none")
+            continue
+        if len(cells) != len(header):
+            raise TrajectoryFileError(f"{name}:{lineno}: {len(cells)} values, the header has "
+                                      f"{len(header)}")
+        try:
+            vals = [float(c) for c in cells]
+        except ValueError:
+            bad = next(c for c in cells if not _is_float(c))
+            raise TrajectoryFileError(f"{name}:{lineno}: {bad!r} is not a number") from None
+        if not all(math.isfinite(v) for v in vals):
+            raise TrajectoryFileError(f"{name}:{lineno}: values must be finite")
+        rows.append(vals)
+        if len(rows) > MAX_WAYPOINTS:
+            raise TrajectoryFileError(f"{name}: more than {MAX_WAYPOINTS} waypoints")
+    if header is None:
+        raise TrajectoryFileError(f"{name}: empty (no header)")
+    if len(rows) < 2:
+        raise TrajectoryFileError(f"{name}: needs at least 2 waypoints, has {len(rows)}")
+    a = np.array(rows)
+    col = {c: a[:, header.index(c)] for c in header}
+    wp = Waypoints(col["t"].copy(), np.stack([col["x"], col["y"], col["z"]], axis=1),
+                   np.stack([col["roll"], col["pitch"], col["yaw"]], axis=1),
+                   np.stack([col["vx"], col["vy"], col["vz"]], axis=1) if "vx" in col else None,
+                   name=name, text=text)
+    _check_times(wp)
+    return wp
+
+
+def _is_float(s: str) -> bool:
+    try:
+        float(s)
+        return True
+    except ValueError:
+        return False
+
+
+def _check_times(wp: Waypoints) -> None:
+    t = wp.t_s
+    if t[0] != 0.0:
+        raise TrajectoryFileError(f"{wp.name}: the first waypoint's t must be 0, is {t[0]!r}")
+    dt = np.diff(t)
+    if np.any(dt <= 0.0):
+        i = int(np.flatnonzero(dt <= 0.0)[0])
+        raise TrajectoryFileError(f"{wp.name}: t must increase: waypoint {i + 2} at "
+                                  f"{t[i + 1]!r} s after {t[i]!r} s")
+    if np.any(dt < 0.01):
+        i = int(np.flatnonzero(dt < 0.01)[0])
+        raise TrajectoryFileError(f"{wp.name}: waypoints {i + 1} and {i + 2} are "
+                                  f"{dt[i]:.4f} s apart (at least 0.01 s)")
+    if t[-1] > MAX_DURATION_S:
+        raise TrajectoryFileError(f"{wp.name}: lasts {t[-1]} s, more than {MAX_DURATION_S} s")
+    if wp.v_W is not None and (np.any(wp.v_W[0] != 0.0) or np.any(wp.v_W[-1] != 0.0)):
+        raise TrajectoryFileError(f"{wp.name}: the first and last waypoints must be at rest "
+                                  "(vx = vy = vz = 0): the flight joins them at rest")
+
+
+def write_csv(path, t_s, p_W, rpy_rad, v_W=None, comment: str = "") -> None:
+    """Write waypoints in the file format (what `holofc plan` reads)."""
+    lines = [f"# {c}" for c in comment.splitlines()] if comment else []
+    lines.append("t,x,y,z,roll,pitch,yaw" + (",vx,vy,vz" if v_W is not None else ""))
+    for i in range(len(t_s)):
+        vals = [t_s[i], *p_W[i], *rpy_rad[i]] + (list(v_W[i]) if v_W is not None else [])
+        lines.append(",".join(f"{float(v):.9g}" for v in vals))
+    with open(path, "w") as fh:
+        fh.write("\n".join(lines) + "\n")
+
+
+# ---- fitting ---------------------------------------------------------------------------
+def _taylor(t: np.ndarray, f) -> np.ndarray:
+    """Taylor coefficients c[i, k, :] = f^(k)(t_i+) / k! of a degree-7 piecewise
+    polynomial f (scipy) on each segment [t_i, t_i+1). Derivatives are taken at the
+    segment's midpoint (no question which side of a knot) and re-expanded at t_i."""
+    t0 = t[:-1]
+    mid = 0.5 * (t[:-1] + t[1:])
+    h = (t0 - mid)[:, None]
+    dm = [f.derivative(k)(mid) if k else f(mid) for k in range(_DEG + 1)]
+    out = np.zeros((len(t0), _DEG + 1) + dm[0].shape[1:])
+    for k in range(_DEG + 1):
+        acc = np.zeros_like(dm[0])
+        for j in range(_DEG + 1 - k):
+            acc = acc + dm[k + j] * (h ** j / math.factorial(j))
+        out[:, k] = acc / math.factorial(k)
+    return out
+
+
+def _spline7(t: np.ndarray, y: np.ndarray):
+    """The degree-7 interpolating spline of y(t), at rest at both ends (3 zero
+    derivatives each side: the (k-1)/2 = 3 conditions a degree-7 spline takes)."""
+    from scipy.interpolate import make_interp_spline
+    z = np.zeros(y.shape[1:])
+    n = len(t)
+    if n < 2:
+        raise TrajectoryFileError("needs at least 2 waypoints")
+    bc = ([(1, z), (2, z), (3, z)], [(1, z), (2, z), (3, z)])
+    return make_interp_spline(t, y, k=_DEG, bc_type=bc)
+
+
+def _hermite7(t: np.ndarray, p: np.ndarray, v: np.ndarray):
+    """The C^3 piecewise degree-7 Hermite through p_i, v_i, with a_i, j_i from the
+    degree-7 spline through the v_i (at rest at both ends)."""
+    from scipy.interpolate import BPoly
+    sv = _spline7(t, v)
+    a, j = sv.derivative(1)(t), sv.derivative(2)(t)
+    a[0] = a[-1] = j[0] = j[-1] = 0.0
+    return BPoly.from_derivatives(t, np.stack([p, v, a, j], axis=1))
+
+
+def _quats(rpy: np.ndarray, name: str) -> np.ndarray:
+    q = np.array([R_to_quat(R_from_rpy(*r)) for r in rpy])
+    for i in range(1, len(q)):
+        if float(q[i] @ q[i - 1]) < 0.0:
+            q[i] = -q[i]   # the same rotation, next to the one before (no wrap)
+        ang = 2.0 * math.acos(min(1.0, abs(float(q[i] @ q[i - 1]))))
+        if ang > MAX_ROT_STEP_RAD:
+            raise TrajectoryFileError(
+                f"{name}: waypoints {i} and {i + 1} are {math.degrees(ang):.1f} deg apart in "
+                f"attitude (at most {math.degrees(MAX_ROT_STEP_RAD):.0f}: add waypoints "
+                "between them; the short way round is taken)")
+    return q
+
+
+class FileTrajectory:
+    """A trajectory from waypoints (module docstring): values(t), sample(t, ref) as
+    holofc.control.trajectory.Trajectory; constant before 0 and after the end."""
+
+    def __init__(self, wp: Waypoints):
+        self.waypoints = wp
+        self.name = "trajectory"
+        t = np.asarray(wp.t_s, float)
+        self.duration_s = float(t[-1])
+        q = _quats(wp.rpy_rad, wp.name)
+        fp = _spline7(t, wp.p_W) if wp.v_W is None else _hermite7(t, wp.p_W, wp.v_W)
+        fq = _spline7(t, q)
+        # per segment: 8 Taylor coefficients x (3 position + 4 quaternion) channels
+        self._C = np.concatenate([_taylor(t, fp), _taylor(t, fq)], axis=2)
+        self._knots = t[:-1].tolist()
+        self._t = t
+        self.continuity = "C3" if wp.v_W is not None else "C6"
+        k = np.arange(_DEG + 1)
+        # derivative d of u^k: k!/(k-d)! u^(k-d) (0 for k < d)
+        self._E = np.array([[max(kk - d, 0) for kk in k] for d in range(4)], dtype=float)
+        self._D = np.array([[math.perm(kk, d) if kk >= d else 0 for kk in k]
+                            for d in range(4)], dtype=float)
+        self._B = np.empty((4, _DEG + 1))
+        self._check_norm()
+
+    def _check_norm(self) -> None:
+        ts = np.linspace(0.0, self.duration_s, max(200, 20 * len(self._t)))
+        qn = min(math.sqrt(sum(c * c for c in self._rows(float(tt))[0][3:])) for tt in ts)
+        self.min_quat_norm = qn
+        if qn < 0.5:
+            raise TrajectoryFileError(
+                f"{self.waypoints.name}: the attitude spline passes near |q| = 0 "
+                f"(min {qn:.2f}): add waypoints where the attitude turns fast")
+
+    @property
+    def sha256(self) -> str:
+        return self.waypoints.sha256
+
+    def _rows(self, t: float) -> list[list[float]]:
+        """[f, f', f'', f'''] at t, each 7 floats (x y z qw qx qy qz)."""
+        knots = self._knots
+        if t <= 0.0:
+            i, u = 0, 0.0
+        elif t >= self.duration_s:
+            i = len(knots) - 1
+            u = self.duration_s - knots[i]
+        else:
+            i = bisect.bisect_right(knots, t) - 1
+            u = t - knots[i]
+        B = self._B
+        np.power(u, self._E, out=B)
+        B *= self._D
+        rows = (B @ self._C[i]).tolist()
+        if t <= 0.0 or t >= self.duration_s:   # held at rest outside [0, T]
+            for r in rows[1:]:
+                r[:] = [0.0] * 7
+        return rows
+
+    def values(self, t: float) -> tuple:
+        """(p, v, a, j, R_WD row-major, omega_D, omega_dot_D, omega_ddot_D) at t."""
+        f0, f1, f2, f3 = self._rows(t)
+        # q_hat = s q with s = g^(-1/2), g = q.q (module docstring), Leibniz to 3rd order
+        q0, q1, q2, q3 = f0[3:], f1[3:], f2[3:], f3[3:]
+        g = sum(a * a for a in q0)
+        g1 = 2.0 * sum(a * b for a, b in zip(q0, q1, strict=True))
+        g2 = 2.0 * (sum(a * a for a in q1) + sum(a * b for a, b in zip(q0, q2, strict=True)))
+        g3 = 2.0 * (3.0 * sum(a * b for a, b in zip(q1, q2, strict=True))
+                    + sum(a * b for a, b in zip(q0, q3, strict=True)))
+        s = g ** -0.5
+        s3, s5, s7 = s ** 3, s ** 5, s ** 7
+        sd = -0.5 * s3 * g1
+        sdd = 0.75 * s5 * g1 * g1 - 0.5 * s3 * g2
+        sddd = -1.875 * s7 * g1 ** 3 + 2.25 * s5 * g1 * g2 - 0.5 * s3 * g3
+        h0 = [s * a for a in q0]
+        h1 = [sd * a + s * b for a, b in zip(q0, q1, strict=True)]
+        h2 = [sdd * a + 2.0 * sd * b + s * c for a, b, c in zip(q0, q1, q2, strict=True)]
+        h3 = [sddd * a + 3.0 * sdd * b + 3.0 * sd * c + s * d
+              for a, b, c, d in zip(q0, q1, q2, q3, strict=True)]
+        w, x, y, z = h0
+        R = [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+             2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+             2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]
+        om = _conj_mul_v(h0, h1)
+        omd = _conj_mul_v(h0, h2)
+        a1, a2 = _conj_mul_v(h1, h2), _conj_mul_v(h0, h3)
+        return (f0[:3], f1[:3], f2[:3], f3[:3], R,
+                (2.0 * om[0], 2.0 * om[1], 2.0 * om[2]),
+                (2.0 * omd[0], 2.0 * omd[1], 2.0 * omd[2]),
+                (2.0 * (a1[0] + a2[0]), 2.0 * (a1[1] + a2[1]), 2.0 * (a1[2] + a2[2])))
+
+    def sample(self, t: float, ref: Reference | None = None) -> Reference:
+        ref = ref if ref is not None else Reference()
+        (ref.p_W[:], ref.v_W[:], ref.a_W[:], ref.j_W[:], ref.R_WD.flat, ref.omega_D[:],
+         ref.omega_dot_D[:], ref.omega_ddot_D[:]) = self.values(t)
+        return ref
+
+    # pickles (the flight log's snapshot of the core) carry the waypoints and refit
+    def __getstate__(self) -> dict:
+        return {"waypoints": self.waypoints}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__init__(state["waypoints"])
+
+
+def _conj_mul_v(a, b) -> tuple[float, float, float]:
+    """Vector part of a^* (x) b (Hamilton, (w, x, y, z))."""
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    # a^* = (aw, -ax, -ay, -az)
+    return (aw * bx - ax * bw - (ay * bz - az * by),
+            aw * by - ay * bw - (az * bx - ax * bz),
+            aw * bz - az * bw - (ax * by - ay * bx))
+
+
+def from_text(text: str, name: str = "trajectory") -> FileTrajectory:
+    """Parse and fit; TrajectoryFileError on anything that cannot be flown as written."""
+    return FileTrajectory(parse_csv(text, name))
+
+
+def load(path) -> FileTrajectory:
+    try:
+        with open(path, encoding="utf-8") as fh:
+            text = fh.read(MAX_BYTES + 1)
+    except OSError as exc:
+        raise TrajectoryFileError(f"{path}: cannot read: {exc.strerror}") from None
+    except UnicodeDecodeError:
+        raise TrajectoryFileError(f"{path}: not UTF-8 text") from None
+    return from_text(text, str(path))
