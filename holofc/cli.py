@@ -133,9 +133,12 @@ def build_parser(run_only: bool = False) -> argparse.ArgumentParser:
 
 def _add_offline(sub) -> None:
     s = _verb(sub, "sim", "offline closed-loop simulation of a scenario of the paper",
-              "holofc sim eight --mode realistic --out out/eight")
-    s.add_argument("scenario", choices=("hover", "rotate", "eight"),
+              "holofc sim eight --mode realistic --out out/eight\n"
+              "holofc sim --trajectory holofc/data/trajectories/eight_builtin.csv")
+    s.add_argument("scenario", choices=("hover", "rotate", "eight"), nargs="?",
                    help="the paper's scenario (Sect. V): hover, rotate or eight")
+    s.add_argument("--trajectory", metavar="FILE",
+                   help="fly a trajectory file (docs/trajectories.md) instead of a scenario")
     s.add_argument("--mode", choices=("ideal", "realistic"), default="ideal",
                    help="ideal actuators (Sect. V-A) or servo rate, delay and noise (V-B); "
                    "default ideal")
@@ -569,8 +572,19 @@ def _load_params(path):
 def cmd_sim(args, params) -> int:
     from holofc.sim.closed_loop import SimConfig, run_sim
 
+    if (args.scenario is None) == (args.trajectory is None):
+        raise SystemExit("holofc: sim needs a scenario (hover, rotate, eight) or "
+                         "--trajectory FILE, not both")
     if args.attitude is not None and args.scenario != "hover":
         raise SystemExit("holofc: --attitude applies to the hover scenario only")
+    traj = None
+    if args.trajectory is not None:
+        from holofc.control.trajfile import TrajectoryFileError, load
+
+        try:
+            traj = load(args.trajectory)
+        except TrajectoryFileError as exc:
+            raise SystemExit(f"holofc: {exc}") from None
     if args.mode == "ideal" and (args.servo_rate or args.servo_delay is not None):
         raise SystemExit("holofc: --servo-rate/--servo-delay apply to --mode realistic "
                          "(the ideal mode has no servo model)")
@@ -584,7 +598,8 @@ def cmd_sim(args, params) -> int:
         realism = load_realism(args.realism)
     except ParamError as exc:
         raise SystemExit(f"holofc: {exc}") from None
-    cfg = SimConfig(scenario=args.scenario, mode=args.mode, duration_s=args.duration,
+    cfg = SimConfig(scenario=args.scenario or "trajectory", trajectory=traj,
+                    mode=args.mode, duration_s=args.duration,
                     realism=realism if args.mode == "realistic" else "datasheet",
                     servo_rate_hz=args.servo_rate,
                     servo_delay_s=None if args.servo_delay is None else args.servo_delay / 1e3,

@@ -242,7 +242,8 @@ class FileTrajectory:
         self.waypoints = wp
         self.name = "trajectory"
         t = np.asarray(wp.t_s, float)
-        self.duration_s = float(t[-1])
+        self.duration_s = float(t[-1])   # a mission may cut it short
+        self._t_end = float(t[-1])       # the spline's end: held at rest after it
         q = _quats(wp.rpy_rad, wp.name)
         fp = _spline7(t, wp.p_W) if wp.v_W is None else _hermite7(t, wp.p_W, wp.v_W)
         fq = _spline7(t, q)
@@ -260,7 +261,7 @@ class FileTrajectory:
         self._check_norm()
 
     def _check_norm(self) -> None:
-        ts = np.linspace(0.0, self.duration_s, max(200, 20 * len(self._t)))
+        ts = np.linspace(0.0, self._t_end, max(200, 20 * len(self._t)))
         qn = min(math.sqrt(sum(c * c for c in self._rows(float(tt))[0][3:])) for tt in ts)
         self.min_quat_norm = qn
         if qn < 0.5:
@@ -277,9 +278,9 @@ class FileTrajectory:
         knots = self._knots
         if t <= 0.0:
             i, u = 0, 0.0
-        elif t >= self.duration_s:
+        elif t >= self._t_end:
             i = len(knots) - 1
-            u = self.duration_s - knots[i]
+            u = self._t_end - knots[i]
         else:
             i = bisect.bisect_right(knots, t) - 1
             u = t - knots[i]
@@ -287,7 +288,7 @@ class FileTrajectory:
         np.power(u, self._E, out=B)
         B *= self._D
         rows = (B @ self._C[i]).tolist()
-        if t <= 0.0 or t >= self.duration_s:   # held at rest outside [0, T]
+        if t <= 0.0 or t >= self._t_end:   # held at rest outside [0, T]
             for r in rows[1:]:
                 r[:] = [0.0] * 7
         return rows

@@ -40,7 +40,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from holofc.control.mission import MISSION_SCENARIOS, Mission, mission_for
+from holofc.control import feasibility, trajfile
+from holofc.control.mission import (
+    MISSION_SCENARIOS,
+    TRAJECTORY_PHASE,
+    Mission,
+    mission_for,
+    mission_for_trajectory,
+    trajectory_flight,
+)
 from holofc.control.stack import FlightStack
 from holofc.control.tracking import (
     SAT_NONFINITE,
@@ -208,6 +216,10 @@ class FlightCore(Slotted):
         self.x = ControllerInput()
         self.plan: Mission | None = None
         self.plan_t0_s = 0.0
+        # a trajectory file being checked before it flies (fly_trajectory): (check,
+        # mission, trajectory, hover point, finish); the trajectory of this flight
+        self._fly_job: tuple | None = None
+        self.trajectory: trajfile.FileTrajectory | None = None
         self.phase = ""
         self.scenario = ""
         self.hover_p_W = np.zeros(3)
@@ -365,6 +377,8 @@ class FlightCore(Slotted):
         # -- requests: between the inputs and the decision, at this tick boundary
         for req in inp.requests:
             self._on_request(req)
+        if self._fly_job is not None:
+            self._advance_fly_job(t_s)
         # -- decide
         sup.update(t_s, h)
         act = sup.action
@@ -663,6 +677,61 @@ class FlightCore(Slotted):
             return False, str(exc)
         return self.fly_mission(t_s, scenario, mission, start + np.array([0.0, 0.0, mc.height_m]))
 
+    def fly_trajectory(self, text: str, finish) -> None:
+        """cmd/fly with a trajectory file (docs/trajectories.md): parse and fit it here,
+        then check it through the model and the allocation (holofc.control.feasibility)
+        over the next ticks, check_samples_per_tick samples a tick, and fly it if it
+        passes; finish(ok, reason, extra) replies then (the reply waits for the check)."""
+        why = self.sup.fly_check(self.health)
+        if not why and self._fly_job is not None:
+            why = "a trajectory is being checked already"
+        mc = self.cfg.mission
+        if not why and len(text.encode()) > mc.max_trajectory_bytes:
+            why = (f"trajectory: {len(text.encode())} bytes, more than "
+                   f"mission.max_trajectory_bytes = {mc.max_trajectory_bytes}")
+        traj = None
+        if not why:
+            try:
+                traj = trajfile.from_text(text, "trajectory")
+            except trajfile.TrajectoryFileError as exc:
+                why = str(exc)
+        if not why and traj.duration_s > mc.max_duration_s:
+            why = (f"trajectory lasts {traj.duration_s} s, more than mission.max_duration_s = "
+                   f"{mc.max_duration_s} s")
+        if why:
+            self.event("cmd", f"fly: refused: {why}")
+            finish(False, why, None)
+            return
+        start = self.stack.estimator.p_W.copy()
+        hover = start + np.array([0.0, 0.0, mc.height_m])
+        mission = mission_for_trajectory(traj, start, height_m=mc.height_m, idle_s=mc.idle_s,
+                                         takeoff_s=mc.takeoff_s, settle_s=mc.settle_s,
+                                         ramp_s=mc.ramp_s, land_s=mc.land_s)
+        flight = trajectory_flight(traj, hover, mc.ramp_s)
+        limits = feasibility.limits_from(self.params, mc.volume_min_m, mc.volume_max_m)
+        check = feasibility.FeasibilityCheck(flight, self.params, limits,
+                                             t_offset_s=flight.starts[-1])
+        self._fly_job = (check, mission, traj, hover, finish)
+        self.event("cmd", f"fly: trajectory {traj.sha256[:12]} ({len(traj.waypoints.t_s)} "
+                          f"waypoints, {traj.duration_s:.1f} s): checking {check.n} samples")
+
+    def _advance_fly_job(self, t_s: float) -> None:
+        check, mission, traj, hover, finish = self._fly_job
+        if not check.advance(self.cfg.mission.check_samples_per_tick):
+            return
+        self._fly_job = None
+        rep = check.report()
+        if not rep.feasible:
+            why = f"infeasible: {rep.reason}"
+            self.event("cmd", f"fly: refused: {why}")
+            finish(False, why, rep.as_dict())
+            return
+        ok, why = self.fly_mission(t_s, TRAJECTORY_PHASE, mission, hover)
+        if ok:
+            self.trajectory = traj
+        self.event("cmd", f"fly: {'ok' if ok else 'refused'}{': ' + why if why else ''}")
+        finish(ok, why, rep.as_dict())
+
     def fly_mission(self, t_s: float, scenario: str, mission: Mission, hover_p_W) -> tuple:
         """Start a flight on a prepared Mission (cmd/fly builds one from the scenario; the
         offline simulator passes the paper's trajectory as it is): the supervisor's fly
@@ -843,6 +912,11 @@ class FlightCore(Slotted):
         self._out.log_open = {"vehicle": self.cfg.daemon.vehicle, "config": self.cfg.source,
                               "params_toml": params_to_toml(self.params),
                               "param_gen": str(self.param_gen)}
+        if self.scenario == TRAJECTORY_PHASE and self.trajectory is not None:
+            # the file flown, as it was sent (docs/trajectories.md: the flight log)
+            wp = self.trajectory.waypoints
+            self._out.log_open.update({"trajectory_csv": wp.text,
+                                       "trajectory_sha256": wp.sha256})
 
     # -- events, summaries, telemetry ------------------------------------------------------
     def event(self, kind: str, detail: str) -> None:
@@ -1003,6 +1077,7 @@ class FlightCore(Slotted):
     def __getstate__(self) -> dict:
         state = get_state(self)
         state["_out"] = None            # per-tick scratch
+        state["_fly_job"] = None        # a check under way replies through a closure
         state["services"] = None        # rebuilt: it holds a reference back to the core
         state["_services_counts"] = (self.services.rejected, self.services.refused,
                                      self.services.handled)

@@ -23,6 +23,10 @@ __all__ = ["RequestError", "parse_object", "Services", "Host", "COMMANDS", "PARA
 COMMANDS = ("arm", "disarm", "kill", "fly", "land", "status")
 PARAM_OPS = ("list", "get", "set", "save")
 
+#: the largest trajectory file cmd/fly takes (holofc.control.trajfile.MAX_BYTES; the
+#: daemon's [mission] max_trajectory_bytes may be lower)
+TRAJECTORY_MAX_BYTES = 256 * 1024
+
 #: fields of each request: name -> required
 _FIELDS: dict[str, dict[str, bool]] = {
     "param/list": {},
@@ -30,7 +34,8 @@ _FIELDS: dict[str, dict[str, bool]] = {
     "param/set": {"changes": True},
     "param/save": {"path": False},
     "cmd/arm": {}, "cmd/disarm": {}, "cmd/kill": {}, "cmd/land": {}, "cmd/status": {},
-    "cmd/fly": {"scenario": True, "duration_s": False, "attitude": False},
+    "cmd/fly": {"scenario": False, "duration_s": False, "attitude": False,
+                "trajectory": False},
 }
 
 
@@ -71,6 +76,7 @@ class Host(Protocol):
     def command(self, name: str, args: dict) -> tuple[bool, str]: ...
     def save_path(self, requested: str | None) -> tuple[str | None, str]: ...
     def save(self, params: Params, path: str) -> None: ...
+    def fly_trajectory(self, text: str, finish: Callable[[bool, str, Any], None]) -> None: ...
 
 
 class Services:
@@ -172,6 +178,18 @@ class Services:
             if why:
                 self._reject(reply, why, "cmd/fly")
                 return
+            if "trajectory" in obj:
+                # parsed, fitted and checked by the host, which replies when it knows
+                def finish(ok: bool, reason: str, feasibility: Any) -> None:
+                    if not ok:
+                        self._refuse(reason)
+                    rep = {"ok": ok, "state": self.host.state_name(), "reason": reason}
+                    if feasibility is not None:
+                        rep["feasibility"] = feasibility
+                    reply(rep)
+
+                self.host.fly_trajectory(obj["trajectory"], finish)
+                return
         ok, reason = self.host.command(name, obj)
         if not ok:
             self._refuse(reason)
@@ -179,9 +197,18 @@ class Services:
 
 
 def _check_fly(obj: dict) -> str | None:
+    if "trajectory" in obj:
+        tr = obj["trajectory"]
+        if "scenario" in obj or "duration_s" in obj or "attitude" in obj:
+            return "trajectory: give a trajectory or a scenario (with duration_s, attitude)"
+        if not isinstance(tr, str) or not tr:
+            return "trajectory: expected the trajectory file's text (CSV, docs/trajectories.md)"
+        if len(tr) > TRAJECTORY_MAX_BYTES:
+            return f"trajectory: {len(tr)} characters, more than {TRAJECTORY_MAX_BYTES}"
+        return None
     sc = obj.get("scenario")
     if not isinstance(sc, str):
-        return "scenario: expected a string (hover, rotate, eight)"
+        return "scenario: expected a string (hover, rotate, eight) or a trajectory"
     d = obj.get("duration_s")
     if d is not None and (isinstance(d, bool) or not isinstance(d, int | float)
                           or not math.isfinite(d) or d <= 0):

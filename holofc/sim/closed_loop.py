@@ -89,9 +89,17 @@ class SimConfig:
     # name (holofc.sim.realism.PROFILES), a TOML path or a Realism; the paper-sim and flight
     # profiles are calibrated in docs/results.md
     realism: object = "datasheet"
+    # a trajectory file (holofc.control.trajfile) flown instead of the scenario: a path
+    # or a FileTrajectory; scenario is then "trajectory" (its phase name)
+    trajectory: object = None
 
     def __post_init__(self) -> None:
-        if self.scenario not in SCENARIOS:
+        if self.trajectory is not None:
+            self.scenario = "trajectory"
+            if self.attitude is not None:
+                raise ValueError("attitude applies to the hover scenario, not to a "
+                                 "trajectory file")
+        elif self.scenario not in SCENARIOS:
             raise ValueError(f"scenario {self.scenario!r}: must be one of {', '.join(SCENARIOS)}")
         if self.mode not in MODES:
             raise ValueError(f"mode {self.mode!r}: must be one of {', '.join(MODES)}")
@@ -127,7 +135,16 @@ class SimResult:
 
 
 def build_trajectory(cfg: SimConfig) -> Trajectory:
-    """The paper's scenario for this mode (Sects. V-A, V-B, VI-A, Table III)."""
+    """The paper's scenario for this mode (Sects. V-A, V-B, VI-A, Table III), or the
+    trajectory file of cfg.trajectory."""
+    if cfg.trajectory is not None:
+        from holofc.control import trajfile
+
+        traj = (cfg.trajectory if isinstance(cfg.trajectory, trajfile.FileTrajectory)
+                else trajfile.load(cfg.trajectory))
+        if cfg.duration_s is not None:
+            traj.duration_s = min(traj.duration_s, cfg.duration_s)
+        return traj
     if cfg.scenario == "eight":
         traj = eight_shape()
     elif cfg.scenario == "rotate":

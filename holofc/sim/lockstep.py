@@ -157,9 +157,12 @@ class LockstepConfig:
     # behind the links: "python" (EmulatedWorld, the boards' C logic, bytes at each 2 ms
     # step) or "firmware" (FirmwareWorld: both ELFs in simavr, each chunk at its time)
     boards: str = "python"
+    # a trajectory file's text (holofc.control.trajfile), flown instead of the scenario
+    # (cmd/fly {"trajectory": ...}); scenario is then "trajectory"
+    trajectory: str | None = None
 
     def __post_init__(self) -> None:
-        from holofc.control.mission import MISSION_SCENARIOS
+        from holofc.control.mission import MISSION_SCENARIOS, TRAJECTORY_PHASE
 
         if self.boards not in BOARDS:
             raise ValueError(f"boards {self.boards!r}: one of {', '.join(BOARDS)}")
@@ -167,7 +170,12 @@ class LockstepConfig:
             raise ValueError("transport.uart with boards='firmware': simavr times the bytes "
                              "on the wire itself (the path would add them a second time)")
 
-        if self.scenario not in MISSION_SCENARIOS:
+        if self.trajectory is not None:
+            object.__setattr__(self, "scenario", TRAJECTORY_PHASE)
+            if self.attitude is not None or self.duration_s is not None:
+                raise ValueError("attitude and duration_s apply to scenarios, not to a "
+                                 "trajectory file (its own times)")
+        elif self.scenario not in MISSION_SCENARIOS:
             raise ValueError(f"scenario {self.scenario!r}: one of {', '.join(MISSION_SCENARIOS)}")
         if not 0 <= self.seed < 2 ** 32:
             raise ValueError(f"seed = {self.seed}: must be in [0, 2**32)")
@@ -183,7 +191,9 @@ class LockstepConfig:
                 "daemon": dict(self.daemon), "sensor_noise": self.sensor_noise,
                 "realism": _realism_name(self.realism),
                 # (the Python boards' flight logs stay as they were, byte for byte)
-                **({"boards": self.boards} if self.boards != "python" else {})}
+                **({"boards": self.boards} if self.boards != "python" else {}),
+                **({"trajectory_sha256": hashlib.sha256(self.trajectory.encode()).hexdigest()}
+                   if self.trajectory is not None else {})}
 
 
 def _realism_name(r) -> str | None:
@@ -229,8 +239,9 @@ class GroundScript:
     through the core's requests (JSON payloads, as Zenoh queries carry them)."""
 
     def __init__(self, scenario: str, duration_s: float | None, attitude: str | None,
-                 start_s: float):
+                 start_s: float, trajectory: str | None = None):
         self.scenario = scenario
+        self.trajectory = trajectory
         self.duration_s = duration_s
         self.attitude = attitude
         self.state = "wait_ready"
@@ -282,7 +293,8 @@ class GroundScript:
                 self.state = "wait_ready"
                 return None
             if core.uc.state == UcState.ARMED:
-                args = {"scenario": self.scenario}
+                args = ({"scenario": self.scenario} if self.trajectory is None
+                        else {"trajectory": self.trajectory})
                 if self.duration_s is not None:
                     args["duration_s"] = self.duration_s
                 if self.attitude is not None:
@@ -424,9 +436,13 @@ def _displace(payload: bytes, dx_m: float, seq_add: int = 0) -> bytes:
 
 
 # -- the run -----------------------------------------------------------------------------------
-def _default_duration(scenario: str) -> float:
+def _default_duration(scenario: str, trajectory: str | None = None) -> float:
     from holofc.ground.demo import DEFAULT_DURATION_S
 
+    if trajectory is not None:
+        from holofc.control.trajfile import parse_csv
+
+        return float(parse_csv(trajectory).t_s[-1])
     return DEFAULT_DURATION_S[scenario]
 
 
@@ -442,7 +458,8 @@ def run_lockstep(cfg: LockstepConfig, params: Params | None = None, *,
     read clocks or draw random numbers. until_s: end there (virtual time)."""
     params = params or Params()
     dcfg = lockstep_daemon_config(cfg)
-    duration = cfg.duration_s if cfg.duration_s is not None else _default_duration(cfg.scenario)
+    duration = (cfg.duration_s if cfg.duration_s is not None
+                else _default_duration(cfg.scenario, cfg.trajectory))
     rng = np.random.default_rng([cfg.seed, 2])   # transport and phase: their own stream
     tr = cfg.transport
     # the emulated board's command timeout is the one the daemon is told the board has
@@ -476,7 +493,8 @@ def run_lockstep(cfg: LockstepConfig, params: Params | None = None, *,
     extra_req = deque(sorted(((int(t * 1e9), path, payload) for t, path, payload in cf.requests),
                              key=lambda r: r[0]))
     if script is None:
-        script = GroundScript(cfg.scenario, cfg.duration_s, cfg.attitude, cfg.start_s)
+        script = GroundScript(cfg.scenario, cfg.duration_s, cfg.attitude, cfg.start_s,
+                              cfg.trajectory)
     inp = CoreInput()
     inp.links.append((0, "imu", True, "opened"))
     inp.links.append((0, "uc", True, "opened"))
