@@ -63,6 +63,19 @@ def _attitude_spec(text: str) -> str:
     return text
 
 
+def _xyz(name: str):
+    def parse(text: str) -> tuple[float, float, float]:
+        parts = text.split(",")
+        try:
+            v = tuple(float(x) for x in parts)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name}: {text!r} is not X,Y,Z in m") from None
+        if len(v) != 3 or not all(math.isfinite(x) for x in v):
+            raise argparse.ArgumentTypeError(f"{name}: {text!r} is not X,Y,Z in m")
+        return v
+    return parse
+
+
 def _port(text: str) -> int:
     return _int_arg("--port", 0, 65535)(text)
 
@@ -165,6 +178,26 @@ def _add_offline(sub) -> None:
                    help="trace format (none: figures and summary only; default csv)")
     s.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     _params_option(s, "parameter file (default: built-in)")
+
+    pl = _verb(sub, "plan", "is a trajectory file flyable? Checked through the model and the "
+               "allocation; where and why not; figures",
+               "holofc plan holofc/data/trajectories/paper_sect2c_eight.csv --out out/plan\n"
+               "holofc plan my.csv --json --config /etc/holofc/holofc.toml",
+               description="Fit the trajectory file (docs/trajectories.md) and fly it, "
+               "predicted, through the controller's law at zero error: tilts, tilt rates, "
+               "spins and their rates, the null-space cost H, the singularity margin of A "
+               "and the flight volume against their limits. Exit 0 feasible, 1 infeasible "
+               "(each reason printed), 2 a file that cannot be read or fitted.")
+    pl.add_argument("file", metavar="FILE", help="trajectory file (CSV t,x,y,z,roll,pitch,yaw)")
+    pl.add_argument("--json", action="store_true", help="print the verdict as one JSON object")
+    pl.add_argument("--out", metavar="DIR", help="write plan_path.png and plan_actuators.png")
+    pl.add_argument("--config", metavar="TOML", help="the daemon's config: its [mission] "
+                    "flight volume (default: the built-in volume)")
+    pl.add_argument("--volume-min", type=_xyz("--volume-min"), metavar="X,Y,Z",
+                    help="flight volume's lower corner [m] (overrides --config)")
+    pl.add_argument("--volume-max", type=_xyz("--volume-max"), metavar="X,Y,Z",
+                    help="flight volume's upper corner [m] (overrides --config)")
+    _params_option(pl, "parameter file (default: built-in)")
 
     b = _verb(sub, "bench", "what the flight code costs here: step times, real-time factors, "
               "the core's and the whole daemon's instructions per tick",
@@ -300,6 +333,14 @@ def _add_ground(sub) -> None:
     f.add_argument("--attitude", type=_attitude_spec, default=None, metavar="SPEC",
                    help="hover attitude, e.g. 'ry:45' (R_Y(45 deg))")
 
+    fl = _verb(sub, "fly", "send a trajectory file to the daemon and fly it (from ARMED)",
+               "holofc cmd arm && holofc fly holofc/data/trajectories/paper_sect2c_eight.csv",
+               description="Upload the file over Zenoh (cmd/fly, at most 256 KiB). The daemon "
+               "fits it, checks it as `holofc plan` does (from its own hover point) and flies "
+               "it, or refuses it with the reason: while not ARMED, or infeasible. Exit "
+               "codes as `holofc cmd`.", parents=[_link_options(30.0)])
+    fl.add_argument("file", metavar="FILE", help="trajectory file (docs/trajectories.md)")
+
     t = _verb(sub, "top", "live view of the daemon's telemetry in the terminal (q or Ctrl-C "
               "quits)", "holofc top --rate 10",
               parents=[_link_options(5.0, "with --once: print the sample as JSON")])
@@ -349,6 +390,9 @@ def _add_ground(sub) -> None:
               "holofc demo --lockstep --seed 3 --json")
     d.add_argument("--scenario", choices=scenarios, default="eight",
                    help="hover, rotate or eight (default eight)")
+    d.add_argument("--trajectory", metavar="FILE", default=None,
+                   help="fly this trajectory file instead of the scenario "
+                   "(docs/trajectories.md)")
     d.add_argument("--duration", type=_number("--duration", 0.0, 600.0), default=None,
                    metavar="S", help="scenario duration (default: eight 46.5 s = one lap, "
                    "hover 20 s, rotate its own)")
@@ -728,6 +772,7 @@ COMMANDS: dict[str, str] = {
     "demo": "holofc.ground.cli:cmd_demo", "emulate": "holofc.sim.emulate:cmd_emulate",
     "run": "holofc.daemon.cli:cmd_run", "replay": "holofc.daemon.replay:cmd_replay",
     "campaign": "holofc.sim.campaign:cmd_campaign",
+    "plan": "holofc.ground.plan:cmd_plan", "fly": "holofc.ground.cli:cmd_fly",
     "sweep": "holofc.sim.sweep:cmd_sweep",
 }
 

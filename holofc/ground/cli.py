@@ -138,6 +138,29 @@ def cmd_cmd(args, params) -> int:
             session.close()
 
 
+def cmd_fly(args, params) -> int:
+    """holofc fly FILE: upload a trajectory file, the daemon checks it and flies it."""
+    session = None
+    try:
+        try:
+            with open(args.file, encoding="utf-8") as fh:
+                text = fh.read()
+        except (OSError, UnicodeDecodeError) as exc:
+            raise UsageError(f"{args.file}: cannot read: {exc}") from None
+        session, client = _client(args)
+        reply = client.fly_trajectory(text, args.timeout)
+        if args.json:
+            _print_json(reply)
+        else:
+            print(f"fly {args.file}: ok, state {reply.get('state', '?')}")
+        return EXIT_OK
+    except GroundError as exc:
+        return _fail(args, exc)
+    finally:
+        if session is not None:
+            session.close()
+
+
 def cmd_top(args, params) -> int:
     from holofc.ground.top import run_top
 

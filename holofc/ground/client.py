@@ -286,3 +286,15 @@ class GroundClient:
         if attitude is not None:
             payload["attitude"] = attitude
         return self.command("fly", payload, timeout_s)
+
+    def fly_trajectory(self, text: str, timeout_s: float) -> dict:
+        """cmd/fly {"trajectory": text}: the daemon replies once it has checked the file
+        (about 1 s per 50 s of trajectory), with its verdict under "feasibility"."""
+        from holofc.daemon.services import TRAJECTORY_MAX_BYTES
+
+        if not isinstance(text, str) or not text:
+            raise UsageError("trajectory: expected the file's text")
+        if len(text) > TRAJECTORY_MAX_BYTES:
+            raise UsageError(f"trajectory: {len(text)} characters, more than the daemon "
+                             f"takes ({TRAJECTORY_MAX_BYTES})")
+        return self.command("fly", {"trajectory": text}, timeout_s)
