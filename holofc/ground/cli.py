@@ -251,9 +251,19 @@ def cmd_demo(args, params) -> int:
                 failsafe[key.strip()] = json.loads(value)
             except ValueError:
                 raise UsageError(f"--failsafe {item!r}: {value!r} is not a number") from None
+        trajectory = None
+        if args.trajectory is not None:
+            from holofc.control.trajfile import TrajectoryFileError, load
+
+            try:
+                trajectory = load(args.trajectory).waypoints.text
+            except TrajectoryFileError as exc:
+                raise UsageError(str(exc)) from None
+        args.trajectory_text = trajectory
         if args.lockstep:
             return _demo_lockstep(args, params, failsafe)
         cfg = DemoConfig(scenario=args.scenario, duration_s=args.duration, keep_dir=args.keep,
+                         trajectory=trajectory,
                          vehicle=args.vehicle, params_path=args.params,
                          rt={"auto": None, "on": True, "off": False}[args.rt],
                          pin_cpus={"auto": None, "on": True, "off": False}[args.pin],
@@ -313,7 +323,7 @@ def _demo_lockstep(args, params, failsafe: dict) -> int:
     try:
         report = lockstep_demo(args.scenario, args.duration, args.seed, params,
                                keep_dir=args.keep, failsafe=failsafe, realism=args.realism,
-                               boards=args.boards)
+                               boards=args.boards, trajectory=args.trajectory_text)
     except ValueError as exc:   # e.g. a --failsafe the firmware's board cannot follow
         print(f"holofc demo: --boards {args.boards}: {exc}", file=sys.stderr)
         return EXIT_USAGE

@@ -165,9 +165,23 @@ class DemoConfig:
     baseline: bool = False
     # the realism profile the emulated boards fly (holofc.sim.realism; None: datasheet)
     realism: str | None = None
+    # a trajectory file's text flown instead of the scenario (holofc fly; scenario is then
+    # "trajectory", the phase it flies in)
+    trajectory: str | None = None
 
     def __post_init__(self) -> None:
-        if self.scenario not in DEMO_SCENARIOS:
+        if self.trajectory is not None:
+            from holofc.control.trajfile import TrajectoryFileError, parse_csv
+
+            try:
+                self._trajectory_s = float(parse_csv(self.trajectory).t_s[-1])
+            except TrajectoryFileError as exc:
+                raise UsageError(str(exc)) from None
+            self.scenario = "trajectory"
+            if self.duration_s is not None:
+                raise UsageError("--duration applies to scenarios (a trajectory file has "
+                                 "its own times)")
+        elif self.scenario not in DEMO_SCENARIOS:
             raise UsageError(f"scenario {self.scenario!r}: one of {', '.join(DEMO_SCENARIOS)}")
         if self.duration_s is not None and not (math.isfinite(self.duration_s)
                                                 and 0 < self.duration_s <= 600):
@@ -237,6 +251,8 @@ class DemoConfig:
 
     @property
     def scenario_s(self) -> float:
+        if self.trajectory is not None:
+            return self._trajectory_s
         return self.duration_s if self.duration_s is not None else DEFAULT_DURATION_S[
             self.scenario]
 
@@ -797,7 +813,10 @@ def _fly(run: _Run, client: GroundClient, obs: Observer, d_ep: str, g_ep: str) -
             ct.start()
         except CyclictestError as exc:
             raise DemoError(f"--baseline: {exc}") from None
-    client.fly(cfg.scenario, cfg.scenario_s, None, 2.0)
+    if cfg.trajectory is not None:   # the daemon checks it first (~1 s per 50 s of it)
+        client.fly_trajectory(cfg.trajectory, 30.0)
+    else:
+        client.fly(cfg.scenario, cfg.scenario_s, None, 2.0)
     run.steal.start()
     t_fly = time.monotonic()
     proc0 = _proc_cpu_s(daemon.proc.pid)

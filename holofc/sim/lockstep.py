@@ -868,9 +868,12 @@ def result_digest(res: LockstepResult) -> str:
 # -- holofc demo --lockstep -------------------------------------------------------------------
 def lockstep_demo(scenario: str, duration_s: float | None, seed: int, params: Params,
                   keep_dir: str | None = None, failsafe: dict | None = None,
-                  realism=None, boards: str = "python") -> dict:
+                  realism=None, boards: str = "python", trajectory: str | None = None) -> dict:
     """The demo's flight in lockstep: the report holofc demo --lockstep prints (the flight
-    log's sha256 in it: the same seed and parameters give the same file)."""
+    log's sha256 in it: the same seed and parameters give the same file). trajectory: a
+    trajectory file's text, flown instead of the scenario (scenario "trajectory")."""
+    if trajectory is not None:
+        scenario, duration_s = "trajectory", None
     import tempfile
     import time
 
@@ -886,7 +889,7 @@ def lockstep_demo(scenario: str, duration_s: float | None, seed: int, params: Pa
     log_path = str(run_dir / f"lockstep-{scenario}-seed{seed}.mcap")
     cfg = LockstepConfig(scenario=scenario, duration_s=duration_s, seed=seed,
                          log_path=log_path, failsafe=dict(failsafe or {}), realism=realism,
-                         boards=boards)
+                         boards=boards, trajectory=trajectory)
     t0 = time.perf_counter()
     cpu0 = time.process_time()
     res = run_lockstep(cfg, params)
@@ -899,7 +902,8 @@ def lockstep_demo(scenario: str, duration_s: float | None, seed: int, params: Pa
     report: dict[str, Any] = {"mode": "lockstep", "boards": boards, "scenario": scenario,
                               "seed": seed, "realism": res.world.realism.name,
                               "scenario_requested_s": duration_s
-                              if duration_s is not None else _default_duration(scenario)}
+                              if duration_s is not None
+                              else _default_duration(scenario, trajectory)}
     report.update(s)
     report.update({
         "outcome": res.outcome, "reason": res.reason, "truth": truth,
