@@ -581,6 +581,10 @@ def _add_replay(sub) -> None:
                    help="processes (default: one per CPU); results do not depend on it")
     c.add_argument("--keep", default=None, metavar="DIR",
                    help="with --only: write the flight's log (MCAP) in DIR, for holofc replay")
+    c.add_argument("--kind", choices=("faults", "trajectories"), default="faults",
+                   help="what each flight flies: faults (the hover or a piece of the eight; "
+                   "default) or trajectories (a random feasible trajectory file, checked and "
+                   "flown as holofc fly does), under the same fault schedules")
     _world_options(c, "~6x slower than python")
     c.add_argument("--json", action="store_true", help="the whole report as one JSON object")
 

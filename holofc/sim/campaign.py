@@ -20,6 +20,10 @@ is not among its faults' promises is a defect; a loss of control (attitude error
 0.5 rad, motors stopped above 0.3 m where a landing was promised, a touchdown faster than
 a 0.3 m fall, a diverged plant) always is.
 
+Campaign kinds (--kind): "faults" flies the hover or the piece of the eight; "trajectories"
+flies, under the same fault schedules, a random feasible trajectory file per flight
+(holofc.sim.trajcampaign), uploaded and checked as `holofc fly` does.
+
 Flight i of a campaign with seed S is flown from the seed SeedSequence([S, i]): the report
 names `holofc campaign --seed S --only i` as its reproducer (--keep DIR writes its flight
 log, which `holofc replay` flies again). Results do not depend on the number of workers.
@@ -43,6 +47,9 @@ __all__ = ["FAULTS", "FaultSpec", "draw_flight", "fly", "run_campaign", "cmd_cam
            "PROMISES"]
 
 PROMISES = ("completed", "landed_failsafe", "stopped_failsafe")
+#: what the flights fly: kind -> description (--kind)
+KINDS = {"faults": "the hover or a piece of the eight",
+         "trajectories": "a random feasible trajectory file (holofc.sim.trajcampaign)"}
 _RANK = {"completed": 0, "landed_failsafe": 1, "stopped_failsafe": 2}
 
 # the campaign's mission: short segments so that a flight is ~16 s of virtual time
@@ -317,8 +324,9 @@ def _configure(flight: Flight, log_path: str | None = None, boards: str = "pytho
 
 
 def fly(campaign_seed: int, index: int, params=None, log_path: str | None = None,
-        boards: str = "python", realism=None) -> dict:
-    """Fly one flight of the campaign and judge it (boards, realism: LockstepConfig's)."""
+        boards: str = "python", realism=None, kind: str = "faults") -> dict:
+    """Fly one flight of the campaign and judge it (boards, realism: LockstepConfig's;
+    kind: KINDS)."""
     from holofc.params import GAIN_PRESETS, Params
 
     flight = draw_flight(campaign_seed, index)
@@ -327,6 +335,17 @@ def fly(campaign_seed: int, index: int, params=None, log_path: str | None = None
         params = params.replace(controller=params.controller.replace(gains_preset="realistic"),
                                 gains=GAIN_PRESETS["realistic"])
     cfg = _configure(flight, log_path, boards, realism)
+    draws = None
+    if kind == "trajectories":
+        import dataclasses
+
+        from holofc.sim.trajcampaign import draw_trajectory
+
+        text, draws = draw_trajectory(campaign_seed, index, params)
+        cfg = dataclasses.replace(cfg, trajectory=text, duration_s=None)
+        flight.scenario = cfg.scenario
+    elif kind != "faults":
+        raise ValueError(f"campaign kind {kind!r}: one of {', '.join(KINDS)}")
     t0 = time.perf_counter()
     try:
         res = run_lockstep(cfg, params)
@@ -357,14 +376,16 @@ def fly(campaign_seed: int, index: int, params=None, log_path: str | None = None
         "failsafes": counters.get("faults", []),
         "internal_errors": counters.get("internal_errors"),
         "sim_s": sim_s, "wall_s": wall,
+        **({"trajectory_draws": draws} if draws is not None else {}),
         "reproduce": (f"holofc campaign --seed {campaign_seed} --only {index}"
-                      f"{_variant_args(boards, realism)} --keep DIR"),
+                      f"{_variant_args(boards, realism, kind)} --keep DIR"),
     }
 
 
-def _variant_args(boards: str, realism) -> str:
+def _variant_args(boards: str, realism, kind: str = "faults") -> str:
     """The command-line options of a campaign that is not the default one."""
-    out = f" --boards {boards}" if boards != "python" else ""
+    out = f" --kind {kind}" if kind != "faults" else ""
+    out += f" --boards {boards}" if boards != "python" else ""
     if realism is not None:
         out += f" --realism {realism if isinstance(realism, str) else realism.name}"
     return out
@@ -376,11 +397,11 @@ def _fly_star(args):
 
 def run_campaign(n_flights: int, seed: int, *, workers: int | None = None, first: int = 0,
                  progress: bool = False, params=None, boards: str = "python",
-                 realism=None) -> dict:
+                 realism=None, kind: str = "faults") -> dict:
     """Fly flights first .. first + n_flights - 1 of campaign `seed`; the report."""
     workers = workers or os.cpu_count() or 1
     t0 = time.perf_counter()
-    jobs = [(seed, i, params, None, boards, realism)
+    jobs = [(seed, i, params, None, boards, realism, kind)
             for i in range(first, first + n_flights)]
     results = []
     show = progress and sys.stderr.isatty()
@@ -412,7 +433,8 @@ def run_campaign(n_flights: int, seed: int, *, workers: int | None = None, first
     lost = [r for r in results if r["outcome"] == "lost_control"]
     sim_s = sum(r["sim_s"] for r in results)
     return {
-        "seed": seed, "boards": boards, "realism": realism if realism is None or
+        "seed": seed, "kind": kind, "boards": boards,
+        "realism": realism if realism is None or
         isinstance(realism, str) else realism.name, "flights": len(results), "first": first,
         "faults": sum(len(r["faults"]) for r in results), "fault_kinds": kinds,
         "outcomes": outcomes, "defects": len(defects), "lost_control": len(lost),
@@ -435,6 +457,7 @@ def cmd_campaign(args, params) -> int:
     from holofc.sim.fw_build import INSTALL_HINT, missing
 
     boards, realism = args.boards, args.realism
+    kind = getattr(args, "kind", "faults")
     if realism is not None:
         from holofc.sim.realism import load_realism
 
@@ -452,16 +475,16 @@ def cmd_campaign(args, params) -> int:
         if args.keep:
             os.makedirs(args.keep, exist_ok=True)
             log = os.path.join(args.keep, f"campaign-{args.seed}-{args.only}.mcap")
-        r = fly(args.seed, args.only, log_path=log, boards=boards, realism=realism)
+        r = fly(args.seed, args.only, log_path=log, boards=boards, realism=realism, kind=kind)
         r["log_path"] = log
         print(json.dumps(r, default=str) if args.json else _flight_line(r))
         return 1 if r["defect"] else 0
     rep = run_campaign(args.flights, args.seed, workers=args.workers, progress=True,
-                       boards=boards, realism=realism)
+                       boards=boards, realism=realism, kind=kind)
     if args.json:
         print(json.dumps(rep, default=str))
     else:
-        variant = _variant_args(boards, realism)
+        variant = _variant_args(boards, realism, kind)
         print(f"holofc campaign{variant}: seed {rep['seed']}, {rep['flights']} flights, "
               f"{rep['faults']} "
               f"faults, {rep['workers']} workers, {rep['wall_s']:.0f} s "
