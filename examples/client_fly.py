@@ -20,7 +20,7 @@ FILE = Path(__file__).resolve().parent.parent / "holofc/data/trajectories/eight_
 
 def fly(v: Vehicle, path=FILE) -> dict:
     v.wait_ready(timeout_s=10.0)
-    v.arm()
+    v.arm(retry_s=5.0)
     v.wait_armed_idle(timeout_s=5.0)
     try:
         reply = v.fly(path)

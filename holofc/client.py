@@ -308,8 +308,17 @@ class Vehicle:
         """The supervisor's state: DISARMED, ARMED, FLYING, FAILSAFE, KILLED."""
         return self._cmd("status")["state"]
 
-    def arm(self) -> dict:
-        return self._cmd("arm")
+    def arm(self, retry_s: float = 0.0) -> dict:
+        """Arm; a refusal is tried again every 0.5 s for retry_s (the checks want fresh
+        IMU frames and poses, level and at rest: docs/operations.md)."""
+        t_end = self.link.now() + retry_s
+        while True:
+            try:
+                return self._cmd("arm")
+            except RefusedError:
+                if self.link.now() + 0.5 > t_end:
+                    raise
+                self.sleep(0.5)
 
     def disarm(self) -> dict:
         return self._cmd("disarm")
@@ -380,7 +389,8 @@ class Vehicle:
         """Both links up and a pose from the motion capture (what arming needs)."""
         def ready(t: dict) -> bool:
             links, moc = t.get("links", {}), t.get("mocap", {})
-            return bool(links.get("imu", {}).get("up") and links.get("uc", {}).get("up")
+            imu = links.get("imu", {})
+            return bool(imu.get("up") and imu.get("ok", 0) > 0 and links.get("uc", {}).get("up")
                         and moc.get("age_ms") is not None and moc["age_ms"] < 50.0)
 
         return self.wait_until(ready, timeout_s, what="ready")

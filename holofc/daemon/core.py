@@ -139,6 +139,7 @@ class CoreOutput:
 
     uc_tx: bytes = b""                # frames for the uC link, to write now
     replies: list = field(default_factory=list)   # (rid, reply object)
+    log_metadata: list = field(default_factory=list)  # (name, {str: str}) for the flight log
     saves: list = field(default_factory=list)     # (rid, Params, path): param/save jobs
     events: list = field(default_factory=list)    # Event, new this tick
     row: tuple | None = None          # the flight-log row of this tick (log open)
@@ -161,6 +162,8 @@ class CoreOutput:
             self.replies.clear()
         if self.saves:
             self.saves.clear()
+        if self.log_metadata:
+            self.log_metadata.clear()
         if self.events:
             self.events.clear()
         self.row = None
@@ -729,6 +732,13 @@ class FlightCore(Slotted):
         ok, why = self.fly_mission(t_s, TRAJECTORY_PHASE, mission, hover)
         if ok:
             self.trajectory = traj
+            # the file flown, as it was sent: a metadata record of the flight log
+            # (docs/trajectories.md); the shell writes it with this tick's row
+            wp = traj.waypoints
+            self._out.log_metadata.append(("holofc_trajectory", {
+                "t_s": repr(t_s), "sha256": wp.sha256, "csv": wp.text,
+                "hover_p_W": json.dumps(np.asarray(hover).tolist()),
+                "feasibility": json.dumps(rep.as_dict())}))
         self.event("cmd", f"fly: {'ok' if ok else 'refused'}{': ' + why if why else ''}")
         finish(ok, why, rep.as_dict())
 
@@ -912,11 +922,7 @@ class FlightCore(Slotted):
         self._out.log_open = {"vehicle": self.cfg.daemon.vehicle, "config": self.cfg.source,
                               "params_toml": params_to_toml(self.params),
                               "param_gen": str(self.param_gen)}
-        if self.scenario == TRAJECTORY_PHASE and self.trajectory is not None:
-            # the file flown, as it was sent (docs/trajectories.md: the flight log)
-            wp = self.trajectory.waypoints
-            self._out.log_open.update({"trajectory_csv": wp.text,
-                                       "trajectory_sha256": wp.sha256})
+
 
     # -- events, summaries, telemetry ------------------------------------------------------
     def event(self, kind: str, detail: str) -> None:

@@ -250,6 +250,8 @@ class FlightRecorder:
                 fl.append(t_ns, out.row + timing, flush=False)
             fl.write(self._ch, t_ns, encode(t_ns, tick, missed, inp, out.uc_tx), flush=False)
         fl.booked(t_ns)
+        for name, md in out.log_metadata:   # e.g. the trajectory file a fly started
+            fl.add_metadata(name, md)
         if params_toml is not None:
             for ev in out.events:
                 if ev.kind == "param":

@@ -1,0 +1,231 @@
+"""Trajectory files (holofc.control.trajfile) and their feasibility check
+(holofc.control.feasibility), against independent computations: finite differences of
+the sampled reference, the built-in eight's analytic reference, the paper's hover limit."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from holofc.control import feasibility, trajfile
+from holofc.control.mission import _Warped, scenario_waypoints, trajectory_flight
+from holofc.control.tracking import Reference
+from holofc.control.trajectory import eight_shape
+from holofc.ground.plan import plan
+from holofc.params import Params
+
+DATA = trajfile.__file__.rsplit("/control/", 1)[0] + "/data/trajectories/"
+VOL = ((-3.0, -3.0, -0.2), (3.0, 3.0, 3.0))
+
+
+def _csv(rows, header="t,x,y,z,roll,pitch,yaw") -> str:
+    return header + "\n" + "\n".join(",".join(repr(float(v)) for v in r) for r in rows) + "\n"
+
+
+def _R(v) -> np.ndarray:
+    return np.array(v[4]).reshape(3, 3)
+
+
+@pytest.mark.parametrize("text, where", [
+    ("", "empty"),
+    ("t,x,y,z,roll,pitch\n0,0,0,1,0,0\n1,0,0,1,0,0\n", "missing yaw"),
+    ("t,x,y,z,roll,pitch,yaw,speed\n", "unknown column 'speed'"),
+    ("t,x,y,z,roll,pitch,yaw,vx\n", "vx,vy,vz all three"),
+    ("t,x,y,z,roll,pitch,yaw\n0,0,0,1,0,0,0\n", "at least 2 waypoints"),
+    ("t,x,y,z,roll,pitch,yaw\n0.5,0,0,1,0,0,0\n1,0,0,1,0,0,0\n", "first waypoint's t must be 0"),
+    ("t,x,y,z,roll,pitch,yaw\n0,0,0,1,0,0,0\n2,0,0,1,0,0,0\n1,0,0,1,0,0,0\n", "t must increase"),
+    ("t,x,y,z,roll,pitch,yaw\n0,0,0,1,0,0,0\n1,0,nan,1,0,0,0\n", "finite"),
+    ("t,x,y,z,roll,pitch,yaw\n0,0,0,1,0,0,0\n1,0,x,1,0,0,0\n", "'x' is not a number"),
+    ("t,x,y,z,roll,pitch,yaw\n0,0,0,1,0,0,0\n1,0,1,0,0,0\n", ":3: 6 values"),
+    ("t,x,y,z,roll,pitch,yaw,vx,vy,vz\n0,0,0,1,0,0,0,0,0,0\n1,1,0,1,0,0,0,0.5,0,0\n",
+     "at rest"),
+    ("t,x,y,z,roll,pitch,yaw\n0,0,0,1,0,0,0\n1,0,0,1,0,0,3.1\n", "deg apart in attitude"),
+])
+def test_bad_files_say_where(text, where):
+    with pytest.raises(trajfile.TrajectoryFileError, match=where.replace("(", r"\(")):
+        trajfile.from_text(text, "f.csv")
+
+
+def test_size_limit():
+    row = "1,0,0,1,0,0,0\n"
+    text = "t,x,y,z,roll,pitch,yaw\n" + row * (trajfile.MAX_BYTES // len(row) + 1)
+    with pytest.raises(trajfile.TrajectoryFileError, match="bytes, more than the limit"):
+        trajfile.parse_csv(text)
+
+
+def _wavy() -> trajfile.FileTrajectory:
+    t = np.arange(0.0, 12.01, 0.75)
+    rows = [(tt, 0.5 * math.sin(0.4 * tt), 0.3 * math.cos(0.3 * tt) - 0.3, 1.0 + 0.1 * tt,
+             0.3 * math.sin(0.5 * tt), -0.2 * math.sin(0.35 * tt), 0.6 * tt) for tt in t]
+    return trajfile.from_text(_csv(rows)), rows
+
+
+def test_spline_interpolates_and_rests_at_both_ends():
+    tr, rows = _wavy()
+    for r in rows:
+        v = tr.values(r[0])
+        np.testing.assert_allclose(v[0], r[1:4], atol=1e-8)
+        np.testing.assert_allclose(_R(v), trajfile.R_from_rpy(*r[4:]), atol=1e-8)
+    for t in (0.0, tr.duration_s, -1.0, tr.duration_s + 3.0):
+        v = tr.values(t)
+        for k in (1, 2, 3, 5, 6, 7):
+            np.testing.assert_allclose(v[k], 0.0, atol=1e-9)
+
+
+def test_derivatives_are_those_of_the_sampled_reference():
+    """v, a, j and omega_d, its two derivatives, against central differences of the
+    sampled p_d and R_d (omega_d = [R_d^T dR_d/dt]_v, desired frame)."""
+    tr, _ = _wavy()
+    h = 1e-5
+    for t in (0.37, 3.3, 6.1, 8.999, 11.2):
+        a, b, c = tr.values(t - h), tr.values(t + h), tr.values(t)
+        for k in range(3):   # p -> v -> a -> j
+            fd = (np.array(b[k]) - np.array(a[k])) / (2 * h)
+            np.testing.assert_allclose(c[k + 1], fd, atol=1e-6)
+        W = _R(c).T @ (_R(b) - _R(a)) / (2 * h)
+        np.testing.assert_allclose(c[5], [W[2, 1], W[0, 2], W[1, 0]], atol=1e-7)
+        for k in (5, 6):
+            fd = (np.array(b[k]) - np.array(a[k])) / (2 * h)
+            np.testing.assert_allclose(c[k + 1], fd, atol=1e-5)
+        np.testing.assert_allclose(_R(c) @ _R(c).T, np.eye(3), atol=1e-12)
+
+
+def test_continuous_across_the_knots():
+    tr, rows = _wavy()
+    e = 1e-9
+    for r in rows[1:-1]:
+        a, b = tr.values(r[0] - e), tr.values(r[0] + e)
+        for va, vb in zip(a, b, strict=True):
+            np.testing.assert_allclose(va, vb, atol=1e-6)
+
+
+def test_no_wrap_at_pi():
+    """yaw 3.0 -> -3.0 is 0.28 rad the short way, not a 6 rad spin; a yaw ramp through
+    +-pi and on to 2.5 pi is as smooth as any other."""
+    tr = trajfile.from_text(_csv([(0, 0, 0, 1, 0, 0, 3.0), (4, 0, 0, 1, 0, 0, -3.0)]))
+    w = max(abs(tr.values(t)[5][2]) for t in np.linspace(0, 4, 81))
+    assert w < 0.2   # 0.283 rad in 4 s: peak 2.19 x 0.283 / 4 = 0.155 rad/s
+    yaws = np.linspace(0.0, 2.5 * math.pi, 9)
+    tr = trajfile.from_text(_csv([(2 * i, 0, 0, 1, 0, 0, y) for i, y in enumerate(yaws)]))
+    ts = np.linspace(0.0, 16.0, 3201)
+    rates = np.array([tr.values(t)[5][2] for t in ts])
+    assert rates[1:-1].min() > 0.0 and rates.max() < 1.0   # one way round
+    # the turn integrates to 2.5 pi: no spin the other way at +-pi (trapezoid, 5 ms)
+    assert float(np.sum((rates[1:] + rates[:-1]) / 2) * 0.005) == pytest.approx(2.5 * math.pi,
+                                                                             abs=1e-4)
+    for i, y in enumerate(yaws):
+        np.testing.assert_allclose(_R(tr.values(2.0 * i)), trajfile.R_from_rpy(0, 0, y),
+                                   atol=1e-8)
+
+
+def test_velocity_columns_are_flown_through():
+    rows = [(0, 0, 0, 1, 0, 0, 0, 0, 0, 0), (2, 1, 0, 1, 0, 0, 0, 0.8, 0.2, 0),
+            (4, 1.5, 1, 1.2, 0, 0.1, 0, 0, 0.5, 0.1), (6, 1, 1.5, 1, 0, 0, 0, 0, 0, 0)]
+    tr = trajfile.from_text(_csv(rows, "t,x,y,z,roll,pitch,yaw,vx,vy,vz"))
+    assert tr.continuity == "C3"
+    for r in rows:
+        v = tr.values(r[0] + (1e-12 if r[0] == 0 else 0))
+        np.testing.assert_allclose(v[0], r[1:4], atol=1e-9)
+        np.testing.assert_allclose(v[1], r[7:10], atol=1e-7)
+    for t in (2.0, 4.0):   # p, v, a, j continuous at the inner knots
+        a, b = tr.values(t - 1e-9), tr.values(t + 1e-9)
+        for k in range(4):
+            np.testing.assert_allclose(a[k], b[k], atol=1e-5)
+
+
+def test_eight_file_is_the_builtin_eight():
+    """eight_builtin.csv regenerates from scenario_waypoints, and its spline is the
+    daemon's warped eight (analytic, holofc.control.trajectory) to within 1e-6 m and
+    1e-6 rad, and to 1e-4 in v, a, j and omega_d."""
+    t, p, rpy = scenario_waypoints(eight_shape(), 4.0, 0.1)
+    shipped = trajfile.load(DATA + "eight_builtin.csv")
+    np.testing.assert_allclose(shipped.waypoints.t_s, t, atol=1e-9)
+    np.testing.assert_allclose(shipped.waypoints.p_W, p, atol=1e-8)
+    np.testing.assert_allclose(shipped.waypoints.rpy_rad, rpy, atol=1e-8)
+    seg = _Warped(eight_shape(), np.zeros(3), 4.0)
+    assert shipped.duration_s == pytest.approx(seg.duration_s)
+    ref = Reference()
+    for tt in np.linspace(0.0, seg.duration_s, 157):
+        seg.fill(float(tt), ref)
+        v = shipped.values(float(tt))
+        np.testing.assert_allclose(v[0], ref.p_W, atol=1e-6)
+        np.testing.assert_allclose(_R(v), ref.R_WD, atol=1e-6)
+        for got, want in ((v[1], ref.v_W), (v[2], ref.a_W), (v[3], ref.j_W),
+                          (v[5], ref.omega_D), (v[6], ref.omega_dot_D)):
+            np.testing.assert_allclose(got, want, atol=1e-4)
+
+
+def test_shipped_examples_parse():
+    for name in ("eight_builtin", "paper_sect2c_eight", "hover_roll80_pitch80", "leaves_volume"):
+        tr = trajfile.load(DATA + name + ".csv")
+        assert tr.duration_s > 0
+
+
+@pytest.fixture(scope="module")
+def params():
+    return Params()
+
+
+def test_refused_hover_roll80_pitch80(params):
+    rep = plan(trajfile.load(DATA + "hover_roll80_pitch80.csv"), params, *VOL)
+    assert not rep.feasible
+    assert rep.violations[0].what == "tilt"
+    assert "beyond its end stop" in rep.reason
+
+
+def test_refused_leaving_the_volume(params):
+    rep = plan(trajfile.load(DATA + "leaves_volume.csv"), params, *VOL)
+    assert not rep.feasible
+    assert [v.what for v in rep.violations] == ["volume"]
+    assert "x = 4.500 m" in rep.reason and "volume [-3, 3] m" in rep.reason
+
+
+def test_hover_limit_is_the_papers_55_deg(params):
+    """The paper (Sect. IV-A): about +-55 deg of roll in hover. The check, through the
+    controller's allocation, says 55 deg holds and 60 deg puts a tilt past its stop."""
+    def hover(deg):
+        r = math.radians(deg)
+        return plan(trajfile.from_text(_csv([(0, 0, 0, 1, r, 0, 0), (5, 0, 0, 1, r, 0, 0)])),
+                    params, *VOL)
+    assert hover(55).feasible
+    rep = hover(60)
+    assert not rep.feasible and rep.violations[0].what == "tilt"
+
+
+def test_paper_eight_feasible_and_check_rate_independent(params):
+    """The Sect. II-C eight is feasible; the check's 100 Hz integration of the law agrees
+    with 500 Hz within 1e-3 rad on the tilts."""
+    tr = trajfile.load(DATA + "eight_builtin.csv")
+    flight = trajectory_flight(tr, tr.sample(0.0).p_W)
+    lim = feasibility.limits_from(params, *VOL)
+    r100 = feasibility.check(flight, params, lim, 100.0)
+    r500 = feasibility.check(flight, params, lim, 500.0)
+    assert r100.feasible and r500.feasible
+    a100 = np.asarray(r100.traces["alpha_rad"])
+    a500 = np.asarray(r500.traces["alpha_rad"])[::5][:len(a100)]
+    assert np.abs(a100 - a500).max() < 1e-3
+    assert 15.0 < r100.maxima["tilt_abs_max_deg"] < 30.0
+
+
+def test_spread_check_equals_one_go(params):
+    tr = trajfile.load(DATA + "leaves_volume.csv")
+    flight = trajectory_flight(tr, tr.sample(0.0).p_W)
+    lim = feasibility.limits_from(params, *VOL)
+    c = feasibility.FeasibilityCheck(flight, params, lim)
+    steps = 0
+    while not c.advance(7):
+        steps += 1
+    assert steps == math.ceil(c.n / 7) - 1
+    a, b = c.report(), feasibility.check(flight, params, lim)
+    assert a.reason == b.reason
+    np.testing.assert_array_equal(a.traces["alpha_rad"], b.traces["alpha_rad"])
+
+
+def test_pickles_refit():
+    import pickle
+
+    tr, _ = _wavy()
+    tr2 = pickle.loads(pickle.dumps(tr))
+    assert tr2.values(3.3) == tr.values(3.3)
