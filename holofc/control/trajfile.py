@@ -296,34 +296,44 @@ class FileTrajectory:
     def values(self, t: float) -> tuple:
         """(p, v, a, j, R_WD row-major, omega_D, omega_dot_D, omega_ddot_D) at t."""
         f0, f1, f2, f3 = self._rows(t)
-        # q_hat = s q with s = g^(-1/2), g = q.q (module docstring), Leibniz to 3rd order
-        q0, q1, q2, q3 = f0[3:], f1[3:], f2[3:], f3[3:]
-        g = sum(a * a for a in q0)
-        g1 = 2.0 * sum(a * b for a, b in zip(q0, q1, strict=True))
-        g2 = 2.0 * (sum(a * a for a in q1) + sum(a * b for a, b in zip(q0, q2, strict=True)))
-        g3 = 2.0 * (3.0 * sum(a * b for a, b in zip(q1, q2, strict=True))
-                    + sum(a * b for a, b in zip(q0, q3, strict=True)))
+        # q_hat = s q with s = g^(-1/2), g = q.q (module docstring), Leibniz to 3rd order;
+        # unrolled on floats (the 500 Hz path: generator sums cost ~1 us each)
+        a0, a1, a2, a3 = f0[3], f0[4], f0[5], f0[6]
+        b0, b1, b2, b3 = f1[3], f1[4], f1[5], f1[6]
+        c0, c1, c2, c3 = f2[3], f2[4], f2[5], f2[6]
+        d0, d1, d2, d3 = f3[3], f3[4], f3[5], f3[6]
+        g = a0 * a0 + a1 * a1 + a2 * a2 + a3 * a3
+        ab = a0 * b0 + a1 * b1 + a2 * b2 + a3 * b3
+        g1 = 2.0 * ab
+        g2 = 2.0 * (b0 * b0 + b1 * b1 + b2 * b2 + b3 * b3 + a0 * c0 + a1 * c1 + a2 * c2
+                    + a3 * c3)
+        g3 = 2.0 * (3.0 * (b0 * c0 + b1 * c1 + b2 * c2 + b3 * c3)
+                    + a0 * d0 + a1 * d1 + a2 * d2 + a3 * d3)
         s = g ** -0.5
-        s3, s5, s7 = s ** 3, s ** 5, s ** 7
+        s3 = s * s * s
+        s5 = s3 * s * s
+        s7 = s5 * s * s
         sd = -0.5 * s3 * g1
         sdd = 0.75 * s5 * g1 * g1 - 0.5 * s3 * g2
-        sddd = -1.875 * s7 * g1 ** 3 + 2.25 * s5 * g1 * g2 - 0.5 * s3 * g3
-        h0 = [s * a for a in q0]
-        h1 = [sd * a + s * b for a, b in zip(q0, q1, strict=True)]
-        h2 = [sdd * a + 2.0 * sd * b + s * c for a, b, c in zip(q0, q1, q2, strict=True)]
-        h3 = [sddd * a + 3.0 * sdd * b + 3.0 * sd * c + s * d
-              for a, b, c, d in zip(q0, q1, q2, q3, strict=True)]
-        w, x, y, z = h0
+        sddd = -1.875 * s7 * g1 * g1 * g1 + 2.25 * s5 * g1 * g2 - 0.5 * s3 * g3
+        sd2, sd3, sdd3 = 2.0 * sd, 3.0 * sd, 3.0 * sdd
+        w, x, y, z = s * a0, s * a1, s * a2, s * a3
+        h1 = (sd * a0 + s * b0, sd * a1 + s * b1, sd * a2 + s * b2, sd * a3 + s * b3)
+        h2 = (sdd * a0 + sd2 * b0 + s * c0, sdd * a1 + sd2 * b1 + s * c1,
+              sdd * a2 + sd2 * b2 + s * c2, sdd * a3 + sd2 * b3 + s * c3)
+        h3 = (sddd * a0 + sdd3 * b0 + sd3 * c0 + s * d0, sddd * a1 + sdd3 * b1 + sd3 * c1 + s * d1,
+              sddd * a2 + sdd3 * b2 + sd3 * c2 + s * d2, sddd * a3 + sdd3 * b3 + sd3 * c3 + s * d3)
+        h0 = (w, x, y, z)
         R = [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
              2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
              2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]
         om = _conj_mul_v(h0, h1)
         omd = _conj_mul_v(h0, h2)
-        a1, a2 = _conj_mul_v(h1, h2), _conj_mul_v(h0, h3)
+        e1, e2 = _conj_mul_v(h1, h2), _conj_mul_v(h0, h3)
         return (f0[:3], f1[:3], f2[:3], f3[:3], R,
                 (2.0 * om[0], 2.0 * om[1], 2.0 * om[2]),
                 (2.0 * omd[0], 2.0 * omd[1], 2.0 * omd[2]),
-                (2.0 * (a1[0] + a2[0]), 2.0 * (a1[1] + a2[1]), 2.0 * (a1[2] + a2[2])))
+                (2.0 * (e1[0] + e2[0]), 2.0 * (e1[1] + e2[1]), 2.0 * (e1[2] + e2[2])))
 
     def sample(self, t: float, ref: Reference | None = None) -> Reference:
         ref = ref if ref is not None else Reference()
