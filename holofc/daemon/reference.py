@@ -22,7 +22,7 @@ from holofc.control.trajectory import axis_angle, step7
 from holofc.model.so3 import rot_z
 
 __all__ = ["HermiteMove", "Hold", "land_in_place", "return_and_land", "descent_time_s",
-           "PEAK_SPEED_FACTOR"]
+           "PEAK_SPEED_FACTOR", "brake_time_s", "LEVEL_RATE_MAX_RAD_S"]
 
 #: peak speed of the 7th-order rest-to-rest step over distance d in time T: 35/16 d/T
 PEAK_SPEED_FACTOR = 35.0 / 16.0
@@ -118,19 +118,40 @@ def descent_time_s(dz_m: float, peak_speed_m_s: float) -> float:
     return max(1.0, PEAK_SPEED_FACTOR * abs(dz_m) / peak_speed_m_s)
 
 
+#: peak rate of the failsafe landing's levelling (the brake's 7th-order step peaks at
+#: 35/16 angle / T): a trajectory file may fly tilted (roll -23 deg, pitch 12 deg in
+#: campaign --kind trajectories seed 23 flight 144), and levelling that in brake_s = 1 s
+#: (peak 1 rad/s, the tilts swinging 45 deg in 0.5 s) while blind let the dead reckoning
+#: drift 7 cm; the mocap's return then drove the tilt rates into saturation and a growing
+#: oscillation (lost in 3 of 4 seeds; 0 of 3 levelling in 2 s)
+LEVEL_RATE_MAX_RAD_S = 0.5
+#: ... but never longer than this: brake + a 1 m descent must stay inside blind_max_s (8 s)
+LEVEL_MAX_S = 3.0
+
+
+def brake_time_s(R_WB, brake_s: float) -> float:
+    """The brake's duration: brake_s, longer for a tilted start (LEVEL_RATE_MAX_RAD_S),
+    at most max(brake_s, LEVEL_MAX_S)."""
+    ang = axis_angle(np.asarray(R_WB, float).T @ _level(np.asarray(R_WB, float)))[1]
+    return max(brake_s, min(LEVEL_MAX_S, PEAK_SPEED_FACTOR * ang / LEVEL_RATE_MAX_RAD_S))
+
+
 def land_in_place(p_W, v_W, R_WB, ground_z_m: float, *, brake_s: float,
                   descent_speed_m_s: float, margin_m: float, hold_s: float = 1.0) -> Mission:
     """Failsafe / shutdown landing: brake to rest, level, descend to below the ground.
 
-    Braking ends at p + v brake_s / 2 (a steady deceleration covers that distance);
-    the descent ends margin_m under ground_z_m so that the vehicle sits down for sure,
-    then holds there for hold_s (0: the plan ends with the descent).
+    The brake lasts brake_time_s (brake_s unless the start is tilted by more than
+    brake_s LEVEL_RATE_MAX_RAD_S / (35/16), 0.23 rad at 1 s) and ends at p + v T / 2 (a
+    steady deceleration covers that distance); the descent ends margin_m under
+    ground_z_m so that the vehicle sits down for sure, then holds there for hold_s (0:
+    the plan ends with the descent).
     """
     p0 = np.asarray(p_W, float)
     v0 = np.asarray(v_W, float)
     R0 = np.asarray(R_WB, float)
     R1 = _level(R0)
     z = np.zeros(3)
+    brake_s = brake_time_s(R0, brake_s)
     p1 = p0 + v0 * (brake_s / 2.0)
     p2 = np.array([p1[0], p1[1], ground_z_m - margin_m])
     segments = [
