@@ -156,3 +156,42 @@ def test_eight_file_tracks_as_the_builtin_eight_in_lockstep():
         ef.append(run_lockstep(LockstepConfig(trajectory=text, seed=seed))
                   .truth["position_error_m"]["mean"])
     assert math.isclose(sum(ef), sum(e8), rel_tol=0.05)
+
+
+# -- over Zenoh: holofc fly FILE and Vehicle.connect against the contract's fake daemon ----
+@pytest.fixture
+def fake_daemon():
+    from test_ground import FakeDaemon
+
+    d = FakeDaemon()
+    yield d
+    d.close()
+
+
+def test_holofc_fly_uploads_the_file(fake_daemon, capsys, tmp_path):
+    from holofc.cli import main
+
+    f = tmp_path / "pass.csv"
+    f.write_text(poses_to_csv(POSES))
+    link = ("--zenoh-connect", fake_daemon.endpoint)
+    assert main(["fly", str(f), *link]) == 1          # DISARMED: refused, the reason
+    assert "fly needs ARMED" in capsys.readouterr().err
+    assert main(["cmd", "arm", *link]) == 0
+    assert main(["fly", str(f), "--json", *link]) == 0
+    assert json.loads(capsys.readouterr().out.splitlines()[-1])["state"] == "FLYING"
+    assert fake_daemon.queries[-1] == ("holofc/holo1/cmd/fly", {"trajectory": f.read_text()})
+    assert main(["fly", str(tmp_path / "none.csv"), *link]) == 2   # unreadable: usage
+
+
+def test_vehicle_over_zenoh(fake_daemon):
+    tel = {"state": "DISARMED", "phase": "", "links": {"imu": {"up": True, "ok": 10},
+                                                       "uc": {"up": True, "state": "ARMED"}},
+           "mocap": {"age_ms": 3.0}}
+    fake_daemon.start_telemetry(payload=tel)
+    with Vehicle.connect(connect=fake_daemon.endpoint) as v:
+        assert v.wait_ready(timeout_s=5.0)["links"]["imu"]["up"]
+        v.arm()
+        assert v.fly_poses(POSES)["state"] == "FLYING"
+        tel["state"] = "FLYING"   # the fake publishes what it is given
+        assert v.wait_until(lambda t: t["state"] == "FLYING", 5.0)["state"] == "FLYING"
+    assert fake_daemon.queries[-1][1] == {"trajectory": poses_to_csv(POSES)}

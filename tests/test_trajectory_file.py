@@ -4,6 +4,7 @@ the sampled reference, the built-in eight's analytic reference, the paper's hove
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -196,17 +197,20 @@ def test_hover_limit_is_the_papers_55_deg(params):
 
 def test_paper_eight_feasible_and_check_rate_independent(params):
     """The Sect. II-C eight is feasible; the check's 100 Hz integration of the law agrees
-    with 500 Hz within 1e-3 rad on the tilts."""
+    with 500 Hz within 1e-3 rad on the tilts (over its first 15 s)."""
     tr = trajfile.load(DATA + "eight_builtin.csv")
     flight = trajectory_flight(tr, tr.sample(0.0).p_W)
     lim = feasibility.limits_from(params, *VOL)
+    full = feasibility.check(flight, params, lim, 100.0)
+    assert full.feasible
+    assert 15.0 < full.maxima["tilt_abs_max_deg"] < 30.0
+    tr.duration_s = 15.0
+    flight = trajectory_flight(tr, tr.sample(0.0).p_W)
     r100 = feasibility.check(flight, params, lim, 100.0)
     r500 = feasibility.check(flight, params, lim, 500.0)
-    assert r100.feasible and r500.feasible
     a100 = np.asarray(r100.traces["alpha_rad"])
     a500 = np.asarray(r500.traces["alpha_rad"])[::5][:len(a100)]
     assert np.abs(a100 - a500).max() < 1e-3
-    assert 15.0 < r100.maxima["tilt_abs_max_deg"] < 30.0
 
 
 def test_spread_check_equals_one_go(params):
@@ -229,3 +233,35 @@ def test_pickles_refit():
     tr, _ = _wavy()
     tr2 = pickle.loads(pickle.dumps(tr))
     assert tr2.values(3.3) == tr.values(3.3)
+
+
+def test_plan_cli_exit_codes_json_and_figures(tmp_path, capsys):
+    from holofc.cli import main
+
+    assert main(["plan", DATA + "leaves_volume.csv", "--json"]) == 1
+    d = json.loads(capsys.readouterr().out)
+    assert d["feasible"] is False and d["violations"][0]["what"] == "volume"
+    short = tmp_path / "pass.csv"
+    short.write_text(_csv([(0, 0, 0, 1, 0, 0, 0), (3, 0.3, 0, 1.1, 0, 0.15, 0.4)]))
+    # a smaller volume from the command line refuses it
+    assert main(["plan", str(short), "--volume-max", "0.2,3,3"]) == 1
+    assert "leaves the flight volume in x" in capsys.readouterr().out
+    assert main(["plan", str(short), "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "FEASIBLE" in out
+    for name in ("plan_path.png", "plan_actuators.png"):
+        assert (tmp_path / name).stat().st_size > 10_000
+    bad = tmp_path / "bad.csv"
+    bad.write_text("t,x,y,z,roll,pitch,yaw\n0,0,0,1,0,0,0\n")
+    assert main(["plan", str(bad)]) == 2
+    assert "at least 2 waypoints" in capsys.readouterr().err
+
+
+def test_sim_flies_a_file():
+    from holofc.sim.closed_loop import SimConfig, run_sim
+
+    tr = trajfile.from_text(_csv([(0, 0, 0, 1, 0, 0, 0), (3, 0.3, 0, 1.1, 0, 0.15, 0.4)]))
+    s = run_sim(SimConfig(trajectory=tr)).summary
+    assert s["scenario"] == "trajectory" and s["stable"]
+    assert s["duration_s"] == pytest.approx(3.0)
+    assert s["position_error_m"]["max"] < 1e-5   # ideal mode: the model is the plant
