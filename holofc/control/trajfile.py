@@ -188,7 +188,7 @@ def _taylor(t: np.ndarray, f) -> np.ndarray:
     t0 = t[:-1]
     mid = 0.5 * (t[:-1] + t[1:])
     h = (t0 - mid)[:, None]
-    dm = [f.derivative(k)(mid) if k else f(mid) for k in range(_DEG + 1)]
+    dm = [f(mid, k) for k in range(_DEG + 1)]     # (BSpline and BPoly take nu)
     out = np.zeros((len(t0), _DEG + 1) + dm[0].shape[1:])
     for k in range(_DEG + 1):
         acc = np.zeros_like(dm[0])
@@ -221,16 +221,26 @@ def _hermite7(t: np.ndarray, p: np.ndarray, v: np.ndarray):
 
 
 def _quats(rpy: np.ndarray, name: str) -> np.ndarray:
-    q = np.array([R_to_quat(R_from_rpy(*r)) for r in rpy])
-    for i in range(1, len(q)):
-        if float(q[i] @ q[i - 1]) < 0.0:
-            q[i] = -q[i]   # the same rotation, next to the one before (no wrap)
-        ang = 2.0 * math.acos(min(1.0, abs(float(q[i] @ q[i - 1]))))
-        if ang > MAX_ROT_STEP_RAD:
-            raise TrajectoryFileError(
-                f"{name}: waypoints {i} and {i + 1} are {math.degrees(ang):.1f} deg apart in "
-                f"attitude (at most {math.degrees(MAX_ROT_STEP_RAD):.0f}: add waypoints "
-                "between them; the short way round is taken)")
+    """Unit quaternions (w, x, y, z) of R_Z(yaw) R_Y(pitch) R_X(roll), each one's sign
+    next to the one before (vectorised: the daemon fits on its loop thread)."""
+    h = 0.5 * np.asarray(rpy, float)
+    cr, sr = np.cos(h[:, 0]), np.sin(h[:, 0])
+    cp, sp = np.cos(h[:, 1]), np.sin(h[:, 1])
+    cy, sy = np.cos(h[:, 2]), np.sin(h[:, 2])
+    q = np.stack([cy * cp * cr + sy * sp * sr, cy * cp * sr - sy * sp * cr,
+                  cy * sp * cr + sy * cp * sr, sy * cp * cr - cy * sp * sr], axis=1)
+    dots = np.einsum("ij,ij->i", q[1:], q[:-1])
+    # the same rotation, next to the one before (no wrap): flip where the dot is negative
+    sign = np.concatenate([[1.0], np.cumprod(np.where(dots < 0.0, -1.0, 1.0))])
+    q *= sign[:, None]
+    ang = 2.0 * np.arccos(np.minimum(1.0, np.abs(dots)))
+    bad = np.flatnonzero(ang > MAX_ROT_STEP_RAD)
+    if bad.size:
+        i = int(bad[0]) + 1
+        raise TrajectoryFileError(
+            f"{name}: waypoints {i} and {i + 1} are {math.degrees(ang[i - 1]):.1f} deg apart "
+            f"in attitude (at most {math.degrees(MAX_ROT_STEP_RAD):.0f}: add waypoints "
+            "between them; the short way round is taken)")
     return q
 
 
@@ -239,6 +249,19 @@ class FileTrajectory:
     holofc.control.trajectory.Trajectory; constant before 0 and after the end."""
 
     def __init__(self, wp: Waypoints):
+        for _ in self._fit(wp):
+            pass
+
+    @classmethod
+    def staged(cls, wp: Waypoints):
+        """(the trajectory, a generator): each next() does one stage of the fit (the
+        quaternions and the position spline, the attitude spline, the Taylor tables, the
+        |q| check), so a loop can spread it over its ticks; the trajectory is usable once
+        the generator is exhausted (TrajectoryFileError from a stage that refuses it)."""
+        obj = cls.__new__(cls)
+        return obj, obj._fit(wp)
+
+    def _fit(self, wp: Waypoints):
         self.waypoints = wp
         self.name = "trajectory"
         t = np.asarray(wp.t_s, float)
@@ -246,9 +269,14 @@ class FileTrajectory:
         self._t_end = float(t[-1])       # the spline's end: held at rest after it
         q = _quats(wp.rpy_rad, wp.name)
         fp = _spline7(t, wp.p_W) if wp.v_W is None else _hermite7(t, wp.p_W, wp.v_W)
+        yield
         fq = _spline7(t, q)
+        yield
         # per segment: 8 Taylor coefficients x (3 position + 4 quaternion) channels
-        self._C = np.concatenate([_taylor(t, fp), _taylor(t, fq)], axis=2)
+        Cp = _taylor(t, fp)
+        yield
+        self._C = np.concatenate([Cp, _taylor(t, fq)], axis=2)
+        yield
         self._knots = t[:-1].tolist()
         self._t = t
         self.continuity = "C3" if wp.v_W is not None else "C6"
@@ -261,8 +289,13 @@ class FileTrajectory:
         self._check_norm()
 
     def _check_norm(self) -> None:
-        ts = np.linspace(0.0, self._t_end, max(200, 20 * len(self._t)))
-        qn = min(math.sqrt(sum(c * c for c in self._rows(float(tt))[0][3:])) for tt in ts)
+        """|q| of the attitude spline on 16 points a segment (the normalisation needs it
+        away from 0), in one numpy evaluation."""
+        h = np.diff(self._t)
+        u = np.linspace(0.0, 1.0, 16)[None, :] * h[:, None]            # (seg, 16)
+        U = u[:, :, None] ** np.arange(_DEG + 1)[None, None, :]          # (seg, 16, 8)
+        q = np.einsum("suk,skc->suc", U, self._C[:, :, 3:])               # (seg, 16, 4)
+        qn = float(np.sqrt((q * q).sum(axis=2)).min())
         self.min_quat_norm = qn
         if qn < 0.5:
             raise TrajectoryFileError(

@@ -681,10 +681,11 @@ class FlightCore(Slotted):
         return self.fly_mission(t_s, scenario, mission, start + np.array([0.0, 0.0, mc.height_m]))
 
     def fly_trajectory(self, text: str, finish) -> None:
-        """cmd/fly with a trajectory file (docs/trajectories.md): parse and fit it here,
-        then check it through the model and the allocation (holofc.control.feasibility)
-        over the next ticks, check_samples_per_tick samples a tick, and fly it if it
-        passes; finish(ok, reason, extra) replies then (the reply waits for the check)."""
+        """cmd/fly with a trajectory file (docs/trajectories.md): parsed here, fitted over
+        the next ticks (one stage a tick: holofc.control.trajfile.FileTrajectory.staged),
+        then checked through the model and the allocation (holofc.control.feasibility),
+        check_samples_per_tick samples a tick, and flown if it passes; finish(ok, reason,
+        verdict) replies then (the reply waits for the check)."""
         why = self.sup.fly_check(self.health)
         if not why and self._fly_job is not None:
             why = "a trajectory is being checked already"
@@ -692,34 +693,52 @@ class FlightCore(Slotted):
         if not why and len(text.encode()) > mc.max_trajectory_bytes:
             why = (f"trajectory: {len(text.encode())} bytes, more than "
                    f"mission.max_trajectory_bytes = {mc.max_trajectory_bytes}")
-        traj = None
+        wp = None
         if not why:
             try:
-                traj = trajfile.from_text(text, "trajectory")
+                wp = trajfile.parse_csv(text, "trajectory")
             except trajfile.TrajectoryFileError as exc:
                 why = str(exc)
-        if not why and traj.duration_s > mc.max_duration_s:
-            why = (f"trajectory lasts {traj.duration_s} s, more than mission.max_duration_s = "
+        if not why and wp.t_s[-1] > mc.max_duration_s:
+            why = (f"trajectory lasts {wp.t_s[-1]} s, more than mission.max_duration_s = "
                    f"{mc.max_duration_s} s")
         if why:
             self.event("cmd", f"fly: refused: {why}")
             finish(False, why, None)
             return
-        start = self.stack.estimator.p_W.copy()
-        hover = start + np.array([0.0, 0.0, mc.height_m])
-        mission = mission_for_trajectory(traj, start, height_m=mc.height_m, idle_s=mc.idle_s,
-                                         takeoff_s=mc.takeoff_s, settle_s=mc.settle_s,
-                                         ramp_s=mc.ramp_s, land_s=mc.land_s)
-        flight = trajectory_flight(traj, hover, mc.ramp_s)
-        limits = feasibility.limits_from(self.params, mc.volume_min_m, mc.volume_max_m)
-        check = feasibility.FeasibilityCheck(flight, self.params, limits,
-                                             t_offset_s=flight.starts[-1])
-        self._fly_job = (check, mission, traj, hover, finish)
-        self.event("cmd", f"fly: trajectory {traj.sha256[:12]} ({len(traj.waypoints.t_s)} "
-                          f"waypoints, {traj.duration_s:.1f} s): checking {check.n} samples")
+        traj, stages = trajfile.FileTrajectory.staged(wp)
+        self._fly_job = ["fit", stages, traj, finish, None, None, None]
+        self.event("cmd", f"fly: trajectory {wp.sha256[:12]} ({len(wp.t_s)} waypoints, "
+                          f"{wp.t_s[-1]:.1f} s): fitting and checking")
 
     def _advance_fly_job(self, t_s: float) -> None:
-        check, mission, traj, hover, finish = self._fly_job
+        job = self._fly_job
+        kind, work, traj, finish = job[0], job[1], job[2], job[3]
+        if kind == "fit":   # one stage of the fit a tick
+            try:
+                next(work)
+                return
+            except StopIteration:
+                pass
+            except trajfile.TrajectoryFileError as exc:
+                self._fly_job = None
+                self.event("cmd", f"fly: refused: {exc}")
+                finish(False, str(exc), None)
+                return
+            mc = self.cfg.mission
+            start = self.stack.estimator.p_W.copy()
+            hover = start + np.array([0.0, 0.0, mc.height_m])
+            mission = mission_for_trajectory(traj, start, height_m=mc.height_m,
+                                             idle_s=mc.idle_s, takeoff_s=mc.takeoff_s,
+                                             settle_s=mc.settle_s, ramp_s=mc.ramp_s,
+                                             land_s=mc.land_s)
+            flight = trajectory_flight(traj, hover, mc.ramp_s)
+            limits = feasibility.limits_from(self.params, mc.volume_min_m, mc.volume_max_m)
+            check = feasibility.FeasibilityCheck(flight, self.params, limits,
+                                                 t_offset_s=flight.starts[-1])
+            self._fly_job = ["check", check, traj, finish, mission, hover, None]
+            return
+        check, mission, hover = work, job[4], job[5]
         if not check.advance(self.cfg.mission.check_samples_per_tick):
             return
         self._fly_job = None
