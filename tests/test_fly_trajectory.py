@@ -195,3 +195,24 @@ def test_vehicle_over_zenoh(fake_daemon):
         tel["state"] = "FLYING"   # the fake publishes what it is given
         assert v.wait_until(lambda t: t["state"] == "FLYING", 5.0)["state"] == "FLYING"
     assert fake_daemon.queries[-1][1] == {"trajectory": poses_to_csv(POSES)}
+
+
+def test_a_bug_in_the_check_refuses_and_keeps_the_loop(monkeypatch):
+    """An exception inside the staged fit or the check (a bug, not a bad file) refuses
+    the fly with the reason, counts an internal error and leaves the vehicle ARMED."""
+    from holofc.control import feasibility
+
+    def broken(self, n):
+        raise ZeroDivisionError("boom")
+
+    monkeypatch.setattr(feasibility.FeasibilityCheck, "advance", broken)
+    with Vehicle.lockstep(seed=5, mission=SHORT) as v:
+        v.wait_ready()
+        v.arm(retry_s=5.0)
+        v.wait_armed_idle()
+        with pytest.raises(RefusedError, match="internal error checking the trajectory: "
+                                               "ZeroDivisionError: boom"):
+            v.fly_poses(POSES)
+        tel = v.telemetry()
+        assert tel["state"] == "ARMED" and tel["internal_errors"] == 1
+        v.disarm()

@@ -712,6 +712,20 @@ class FlightCore(Slotted):
                           f"{wp.t_s[-1]:.1f} s): fitting and checking")
 
     def _advance_fly_job(self, t_s: float) -> None:
+        try:
+            self._fly_job_step(t_s)
+        except Exception as exc:  # a bug in the fit or the check: refused, counted; the
+            # motors stay as they are (an internal error in step() would stop them)
+            finish = self._fly_job[3] if self._fly_job is not None else None
+            self._fly_job = None
+            self.internal_errors += 1
+            self.last_internal_error = f"{type(exc).__name__}: {exc}"
+            why = f"internal error checking the trajectory: {type(exc).__name__}: {exc}"
+            self.event("error", f"fly: {why}")
+            if finish is not None:
+                finish(False, why, None)
+
+    def _fly_job_step(self, t_s: float) -> None:
         job = self._fly_job
         kind, work, traj, finish = job[0], job[1], job[2], job[3]
         if kind == "fit":   # one stage of the fit a tick
