@@ -94,8 +94,8 @@ def test_daemon_refuses_with_the_reason_then_flies():
 
 
 def test_flight_log_records_the_trajectory(tmp_path):
-    from holofc.flightlog import read_flightlog
     from holofc.daemon.logrow import PHASE_CODES
+    from holofc.flightlog import read_flightlog
     from holofc.sim.lockstep import LockstepConfig, run_lockstep
 
     text = poses_to_csv(POSES)

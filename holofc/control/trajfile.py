@@ -45,7 +45,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from holofc.control.tracking import Reference
-from holofc.model.so3 import R_to_quat, rot_x, rot_y, rot_z
+from holofc.model.so3 import rot_x, rot_y, rot_z
 
 __all__ = ["TrajectoryFileError", "Waypoints", "FileTrajectory", "parse_csv", "load",
            "from_text", "write_csv", "R_from_rpy", "MAX_WAYPOINTS", "MAX_BYTES",
