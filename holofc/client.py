@@ -4,7 +4,8 @@
 
     with Vehicle.connect("holo1") as v:            # the daemon over Zenoh
         v.wait_ready()                             # links up, mocap fresh
-        v.arm()
+        v.arm(retry_s=5.0)
+        v.wait_armed_idle()                        # the uC board confirms
         reply = v.fly("holofc/data/trajectories/paper_sect2c_eight.csv")
         print(reply["feasibility"]["maxima"])      # what the daemon checked
         v.wait_for_phase("trajectory")             # taken off, on the trajectory
