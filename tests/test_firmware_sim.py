@@ -372,8 +372,9 @@ def test_same_inputs_same_bytes(built):
 def test_imu_path_delay(built):
     """How old the body rate is when the host reads it: a 5 Hz sine on the X gyro's
     ADXRS610, read at the host's 2 ms ticks with the IMU board's phase as fw_flight (and
-    the daemon's phase lock) sets it: the 4 ms ADC mean (2 ms), 21 bytes at 250000 baud
-    (0.84 ms), the wait for the tick. The emulated boards have none of it."""
+    the daemon's phase lock) sets it: the latest ADC sweep (0.58 ms each; the 4 ms mean
+    before issue 20 was 2 ms of age, measured 3.x ms here), 21 bytes at 250000 baud
+    (0.84 ms), the wait for the tick. Measured: 1.9 ms."""
     import numpy as np
 
     from holofc.sim.fw_flight import IMU_PHASE_NS
@@ -395,22 +396,40 @@ def test_imu_path_delay(built):
     err = [np.mean((rate - amp * np.sin(2 * math.pi * f * (t_read - d))) ** 2) for d in delays]
     delay_ms = delays[int(np.argmin(err))] * 1e3
     print(f"IMU path delay {delay_ms:.1f} ms (rms {math.sqrt(min(err)):.4f} rad/s)")
-    assert 2.5 <= delay_ms <= 3.6
+    assert 1.5 <= delay_ms <= 2.3
 
 
 def test_hostile_bytes_at_line_rate_do_not_stall_the_board(rig):
-    """The line full of false headers (VERSION right, unknown TYPE, LEN 32, one every 6
-    bytes: each waits for 40 bytes and costs a CRC): the board keeps its loop short and
-    stops the motors 100 ms after the last valid SPIN_CMD."""
+    """The line full of false headers (VERSION right, one every 6 bytes): of an unknown
+    TYPE with LEN 32 (refused at the header since issue 24; each waited for 40 bytes
+    and cost a CRC before) and of IMU_DATA (each waits for 21 bytes and costs a CRC):
+    the board keeps its loop short and stops the motors 100 ms after the last valid
+    SPIN_CMD."""
     rig.run(10)
     arm(rig)
     rig.run(40, spin=(90, 90, 90, 90))
     t_last = rig.spin_in_ns[-1]
-    unit = bytes((0xA5, 0x5A, 0x02, 0x7E, 0x00, 0x20))
-    for _ in range(100):  # 200 ms at 250000 baud: 50 bytes per 2 ms
-        rig.send_raw((unit * 9)[:50])
+    units = (bytes((0xA5, 0x5A, 0x02, 0x7E, 0x00, 0x20)),
+             bytes((0xA5, 0x5A, 0x02, 0x01, 0x00, 0x0D)))
+    for k in range(100):  # 200 ms at 250000 baud: 50 bytes per 2 ms
+        rig.send_raw((units[k // 50] * 9)[:50])
         rig.step()
     delay = rig.stop_delay_ms(t_last)
     assert 100.0 <= delay <= 101.5, delay
     assert rig.fw.stats(UC)["loop_max_cycles"] / 20_000 < 5.0
     assert rig.fw.stats(UC)["rx_lost"] == 0
+
+
+@pytest.mark.parametrize("junk", ["a55a027f0b20", "a55a02550b21"])
+def test_a_junk_header_does_not_swallow_the_stop(rig, junk):
+    """Issue 24: a header of an unknown TYPE (LEN 32) or an impossible LEN right before the
+    STOP, and nothing after it: the AVR image refuses the header at once and stops the
+    motors within 10 ms, not through the 100 ms SPIN_CMD timeout."""
+    rig.run(10)
+    arm(rig)
+    rig.run(20, spin=(70, 70, 70, 70))
+    rig.send_raw(bytes.fromhex(junk))
+    rig.send(Stop())
+    t0 = rig.t_ns
+    t_stop, _st = rig.wait_state(UcState.STOPPED_CMD, within_ms=10)
+    print(f"STOP behind junk {junk}: STOPPED_CMD {(t_stop - t0) / MS:.3f} ms after")
