@@ -216,3 +216,28 @@ def test_a_bug_in_the_check_refuses_and_keeps_the_loop(monkeypatch):
         tel = v.telemetry()
         assert tel["state"] == "ARMED" and tel["internal_errors"] == 1
         v.disarm()
+
+
+def test_core_state_mid_trajectory_restores():
+    """The core's state (holofc.corestate, the flight log's snapshot) taken while on a
+    trajectory restores to the same reference (the file is refitted from its waypoints)."""
+    from holofc.control.tracking import Reference
+    from holofc.daemon.core import FlightCore
+    from holofc.sim.lockstep import LockstepConfig, run_lockstep
+
+    got = {}
+
+    def after(core, world, t_s, out):
+        if core.phase == "trajectory" and "snap" not in got:
+            got["snap"], got["t"] = core.snapshot(), t_s - core.plan_t0_s
+            got["p"] = Reference()
+            core.plan.sample(got["t"] + 1.0, got["p"])
+        return False
+
+    run_lockstep(LockstepConfig(trajectory=poses_to_csv(POSES), seed=1, mission=SHORT),
+                 after_tick=after, until_s=8.0)
+    core = FlightCore.restore(got["snap"])
+    r = Reference()
+    assert core.plan.sample(got["t"] + 1.0, r) == "trajectory"
+    assert r.p_W.tolist() == got["p"].p_W.tolist()
+    assert r.omega_ddot_D.tolist() == got["p"].omega_ddot_D.tolist()
