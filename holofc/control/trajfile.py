@@ -47,7 +47,7 @@ import numpy as np
 from holofc.control.tracking import Reference
 from holofc.model.so3 import rot_x, rot_y, rot_z
 
-__all__ = ["TrajectoryFileError", "Waypoints", "FileTrajectory", "parse_csv", "load",
+__all__ = ["preload", "TrajectoryFileError", "Waypoints", "FileTrajectory", "parse_csv", "load",
            "from_text", "write_csv", "R_from_rpy", "MAX_WAYPOINTS", "MAX_BYTES",
            "MAX_ROT_STEP_RAD"]
 
@@ -60,6 +60,14 @@ MAX_ROT_STEP_RAD = math.radians(170.0)
 _COLS = ("t", "x", "y", "z", "roll", "pitch", "yaw")
 _VCOLS = ("vx", "vy", "vz")
 _DEG = 7
+
+
+def preload() -> None:
+    """Import what a fit needs (scipy.interpolate: 0.7 s and 44 MB here) now. The daemon
+    calls it at start-up: imported inside a tick, on the first trajectory after start, it
+    held the loop 0.7 s while ARMED, the uC board's 100 ms command timeout disarmed it
+    (real-time demo: "fault: uc_not_armed" during the check)."""
+    import scipy.interpolate  # noqa: F401
 
 
 class TrajectoryFileError(ValueError):

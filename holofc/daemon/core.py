@@ -223,6 +223,7 @@ class FlightCore(Slotted):
         # mission, trajectory, hover point, finish); the trajectory of this flight
         self._fly_job: tuple | None = None
         self.trajectory: trajfile.FileTrajectory | None = None
+        trajfile.preload()   # not inside a tick: the import alone holds the loop 0.7 s
         self.phase = ""
         self.scenario = ""
         self.hover_p_W = np.zeros(3)
