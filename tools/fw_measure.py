@@ -257,8 +257,8 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--uc-elf", type=Path, default=None)
     p.add_argument("--host-baud", type=int, default=None)
-    p.add_argument("--proto-version", type=int, default=2,
-                   help="VERSION byte of the hostile headers (1 for a v1 ELF)")
+    p.add_argument("--proto-version", type=int, default=3,
+                   help="VERSION byte of the hostile headers (2 for a v2 ELF, 1 for v1)")
     p.add_argument("--json", action="store_true")
     p.add_argument("--only", default=None,
                    help="comma-separated: motor_stop,writes,cycles,isrs,hostile,loop_max,speed")
