@@ -40,7 +40,15 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from holofc import corestate
-from holofc.control.mission import MISSION_SCENARIOS, Mission, mission_for
+from holofc.control import feasibility, trajfile
+from holofc.control.mission import (
+    MISSION_SCENARIOS,
+    TRAJECTORY_PHASE,
+    Mission,
+    mission_for,
+    mission_for_trajectory,
+    trajectory_flight,
+)
 from holofc.control.stack import FlightStack
 from holofc.control.tracking import (
     SAT_NONFINITE,
@@ -132,6 +140,7 @@ class CoreOutput:
 
     uc_tx: bytes = b""                # frames for the uC link, to write now
     replies: list = field(default_factory=list)   # (rid, reply object)
+    log_metadata: list = field(default_factory=list)  # (name, {str: str}) for the flight log
     saves: list = field(default_factory=list)     # (rid, Params, path): param/save jobs
     events: list = field(default_factory=list)    # Event, new this tick
     row: tuple | None = None          # the flight-log row of this tick (log open)
@@ -154,6 +163,8 @@ class CoreOutput:
             self.replies.clear()
         if self.saves:
             self.saves.clear()
+        if self.log_metadata:
+            self.log_metadata.clear()
         if self.events:
             self.events.clear()
         self.row = None
@@ -210,6 +221,11 @@ class FlightCore(Slotted):
         self.x = ControllerInput()
         self.plan: Mission | None = None
         self.plan_t0_s = 0.0
+        # a trajectory file being checked before it flies (fly_trajectory): (check,
+        # mission, trajectory, hover point, finish); the trajectory of this flight
+        self._fly_job: tuple | None = None
+        self.trajectory: trajfile.FileTrajectory | None = None
+        trajfile.preload()   # not inside a tick: the import alone holds the loop 0.7 s
         self.phase = ""
         self.scenario = ""
         self.hover_p_W = np.zeros(3)
@@ -384,6 +400,8 @@ class FlightCore(Slotted):
             self._blend.step(t_s, st)
             if self._blend.done:
                 self._blend = None
+        if self._fly_job is not None:
+            self._advance_fly_job(t_s)
         # -- decide
         sup.update(t_s, h)
         act = sup.action
@@ -744,6 +762,101 @@ class FlightCore(Slotted):
             return False, str(exc)
         return self.fly_mission(t_s, scenario, mission, start + np.array([0.0, 0.0, mc.height_m]))
 
+    def fly_trajectory(self, text: str, finish) -> None:
+        """cmd/fly with a trajectory file (docs/trajectories.md): parsed here, fitted over
+        the next ticks (one stage a tick: holofc.control.trajfile.FileTrajectory.staged),
+        then checked through the model and the allocation (holofc.control.feasibility),
+        check_samples_per_tick samples a tick, and flown if it passes; finish(ok, reason,
+        verdict) replies then (the reply waits for the check)."""
+        why = self.sup.fly_check(self.health)
+        if not why and self._fly_job is not None:
+            why = "a trajectory is being checked already"
+        mc = self.cfg.mission
+        if not why and len(text.encode()) > mc.max_trajectory_bytes:
+            why = (f"trajectory: {len(text.encode())} bytes, more than "
+                   f"mission.max_trajectory_bytes = {mc.max_trajectory_bytes}")
+        wp = None
+        if not why:
+            try:
+                wp = trajfile.parse_csv(text, "trajectory")
+            except trajfile.TrajectoryFileError as exc:
+                why = str(exc)
+        if not why and wp.t_s[-1] > mc.max_duration_s:
+            why = (f"trajectory lasts {wp.t_s[-1]} s, more than mission.max_duration_s = "
+                   f"{mc.max_duration_s} s")
+        if why:
+            self.event("cmd", f"fly: refused: {why}")
+            finish(False, why, None)
+            return
+        traj, stages = trajfile.FileTrajectory.staged(wp)
+        self._fly_job = ["fit", stages, traj, finish, None, None, None]
+        self.event("cmd", f"fly: trajectory {wp.sha256[:12]} ({len(wp.t_s)} waypoints, "
+                          f"{wp.t_s[-1]:.1f} s): fitting and checking")
+
+    def _advance_fly_job(self, t_s: float) -> None:
+        try:
+            self._fly_job_step(t_s)
+        except Exception as exc:  # a bug in the fit or the check: refused, counted; the
+            # motors stay as they are (an internal error in step() would stop them)
+            finish = self._fly_job[3] if self._fly_job is not None else None
+            self._fly_job = None
+            self.internal_errors += 1
+            self.last_internal_error = f"{type(exc).__name__}: {exc}"
+            why = f"internal error checking the trajectory: {type(exc).__name__}: {exc}"
+            self.event("error", f"fly: {why}")
+            if finish is not None:
+                finish(False, why, None)
+
+    def _fly_job_step(self, t_s: float) -> None:
+        job = self._fly_job
+        kind, work, traj, finish = job[0], job[1], job[2], job[3]
+        if kind == "fit":   # one stage of the fit a tick
+            try:
+                next(work)
+                return
+            except StopIteration:
+                pass
+            except trajfile.TrajectoryFileError as exc:
+                self._fly_job = None
+                self.event("cmd", f"fly: refused: {exc}")
+                finish(False, str(exc), None)
+                return
+            mc = self.cfg.mission
+            start = self.stack.estimator.p_W.copy()
+            hover = start + np.array([0.0, 0.0, mc.height_m])
+            mission = mission_for_trajectory(traj, start, height_m=mc.height_m,
+                                             idle_s=mc.idle_s, takeoff_s=mc.takeoff_s,
+                                             settle_s=mc.settle_s, ramp_s=mc.ramp_s,
+                                             land_s=mc.land_s)
+            flight = trajectory_flight(traj, hover, mc.ramp_s)
+            limits = feasibility.limits_from(self.params, mc.volume_min_m, mc.volume_max_m)
+            check = feasibility.FeasibilityCheck(flight, self.params, limits,
+                                                 t_offset_s=flight.starts[-1])
+            self._fly_job = ["check", check, traj, finish, mission, hover, None]
+            return
+        check, mission, hover = work, job[4], job[5]
+        if not check.advance(self.cfg.mission.check_samples_per_tick):
+            return
+        self._fly_job = None
+        rep = check.report()
+        if not rep.feasible:
+            why = f"infeasible: {rep.reason}"
+            self.event("cmd", f"fly: refused: {why}")
+            finish(False, why, rep.as_dict())
+            return
+        ok, why = self.fly_mission(t_s, TRAJECTORY_PHASE, mission, hover)
+        if ok:
+            self.trajectory = traj
+            # the file flown, as it was sent: a metadata record of the flight log
+            # (docs/trajectories.md); the shell writes it with this tick's row
+            wp = traj.waypoints
+            self._out.log_metadata.append(("holofc_trajectory", {
+                "t_s": repr(t_s), "sha256": wp.sha256, "csv": wp.text,
+                "hover_p_W": json.dumps(np.asarray(hover).tolist()),
+                "feasibility": json.dumps(rep.as_dict())}))
+        self.event("cmd", f"fly: {'ok' if ok else 'refused'}{': ' + why if why else ''}")
+        finish(ok, why, rep.as_dict())
+
     def fly_mission(self, t_s: float, scenario: str, mission: Mission, hover_p_W) -> tuple:
         """Start a flight on a prepared Mission (cmd/fly builds one from the scenario; the
         offline simulator passes the paper's trajectory as it is): the supervisor's fly
@@ -948,6 +1061,7 @@ class FlightCore(Slotted):
                               "params_toml": params_to_toml(self.params),
                               "param_gen": str(self.param_gen)}
 
+
     # -- events, summaries, telemetry ------------------------------------------------------
     def event(self, kind: str, detail: str) -> None:
         """An event for telemetry/event and the text log (not for the tick's hot path)."""
@@ -1112,6 +1226,7 @@ class FlightCore(Slotted):
     def __getstate__(self) -> dict:
         state = get_state(self)
         state["_out"] = None            # per-tick scratch
+        state["_fly_job"] = None        # a check under way replies through a closure
         state["services"] = None        # rebuilt: it holds a reference back to the core
         state["_services_counts"] = (self.services.rejected, self.services.refused,
                                      self.services.handled)

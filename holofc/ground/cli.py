@@ -162,6 +162,29 @@ def cmd_cmd(args, params) -> int:
             session.close()
 
 
+def cmd_fly(args, params) -> int:
+    """holofc fly FILE: upload a trajectory file, the daemon checks it and flies it."""
+    session = None
+    try:
+        try:
+            with open(args.file, encoding="utf-8") as fh:
+                text = fh.read()
+        except (OSError, UnicodeDecodeError) as exc:
+            raise UsageError(f"{args.file}: cannot read: {exc}") from None
+        session, client = _client(args)
+        reply = client.fly_trajectory(text, args.timeout)
+        if args.json:
+            _print_json(reply)
+        else:
+            print(f"fly {args.file}: ok, state {reply.get('state', '?')}")
+        return EXIT_OK
+    except GroundError as exc:
+        return _fail(args, exc)
+    finally:
+        if session is not None:
+            session.close()
+
+
 def cmd_top(args, params) -> int:
     from holofc.ground.top import run_top
 
@@ -256,9 +279,19 @@ def cmd_demo(args, params) -> int:
                 failsafe[key.strip()] = json.loads(value)
             except ValueError:
                 raise UsageError(f"--failsafe {item!r}: {value!r} is not a number") from None
+        trajectory = None
+        if args.trajectory is not None:
+            from holofc.control.trajfile import TrajectoryFileError, load
+
+            try:
+                trajectory = load(args.trajectory).waypoints.text
+            except TrajectoryFileError as exc:
+                raise UsageError(str(exc)) from None
+        args.trajectory_text = trajectory
         if args.lockstep:
             return _demo_lockstep(args, params, failsafe)
         cfg = DemoConfig(scenario=args.scenario, duration_s=args.duration, keep_dir=args.keep,
+                         trajectory=trajectory,
                          vehicle=args.vehicle, params_path=args.params,
                          rt={"auto": None, "on": True, "off": False}[args.rt],
                          pin_cpus={"auto": None, "on": True, "off": False}[args.pin],
@@ -318,7 +351,7 @@ def _demo_lockstep(args, params, failsafe: dict) -> int:
     try:
         report = lockstep_demo(args.scenario, args.duration, args.seed, params,
                                keep_dir=args.keep, failsafe=failsafe, realism=args.realism,
-                               boards=args.boards)
+                               boards=args.boards, trajectory=args.trajectory_text)
     except ValueError as exc:   # e.g. a --failsafe the firmware's board cannot follow
         print(f"holofc demo: --boards {args.boards}: {exc}", file=sys.stderr)
         return EXIT_USAGE

@@ -21,6 +21,10 @@ is not among its faults' promises is a defect; a loss of control (attitude error
 0.5 rad, motors stopped above 0.3 m where a landing was promised, a touchdown faster than
 a 0.3 m fall, a diverged plant) always is.
 
+Campaign kinds (--kind): "faults" flies the hover or the piece of the eight; "trajectories"
+flies, under the same fault schedules, a random feasible trajectory file per flight
+(holofc.sim.trajcampaign), uploaded and checked as `holofc fly` does.
+
 Flight i of a campaign with seed S is flown from the seed SeedSequence([S, i]): the report
 names `holofc campaign --seed S --only i` as its reproducer (--keep DIR writes its flight
 log, which `holofc replay` flies again). Results do not depend on the number of workers
@@ -55,6 +59,9 @@ __all__ = ["FAULTS", "FaultSpec", "draw_flight", "fly", "run_campaign", "cmd_cam
            "PROMISES"]
 
 PROMISES = ("completed", "landed_failsafe", "stopped_failsafe")
+#: what the flights fly: kind -> description (--kind)
+KINDS = {"faults": "the hover or a piece of the eight",
+         "trajectories": "a random feasible trajectory file (holofc.sim.trajcampaign)"}
 _RANK = {"completed": 0, "landed_failsafe": 1, "stopped_failsafe": 2}
 
 # the campaign's mission: short segments so that a flight is ~16 s of virtual time
@@ -544,9 +551,11 @@ class _Trace:
 
 
 def fly(campaign_seed: int, index: int, params=None, log_path: str | None = None,
-        boards: str = "python", realism=None, vary=(), controller=None) -> dict:
+        boards: str = "python", realism=None, vary=(), controller=None,
+        kind: str = "faults") -> dict:
     """Fly one flight of the campaign and judge it (boards, realism: LockstepConfig's;
-    vary: ((key, Dist), ...) drawn per flight; controller: forwarded to LockstepConfig)."""
+    vary: ((key, Dist), ...) drawn per flight; controller: forwarded to LockstepConfig;
+    kind: KINDS)."""
     from holofc.params import GAIN_PRESETS, Params
     from holofc.sim.lockstep import LockstepConfig
     from holofc.sim.sweep import controller_kwargs
@@ -564,6 +573,17 @@ def fly(campaign_seed: int, index: int, params=None, log_path: str | None = None
         import dataclasses
 
         cfg = dataclasses.replace(cfg, **ck)
+    draws = None
+    if kind == "trajectories":
+        import dataclasses
+
+        from holofc.sim.trajcampaign import draw_trajectory
+
+        text, draws = draw_trajectory(campaign_seed, index, params)
+        cfg = dataclasses.replace(cfg, trajectory=text, duration_s=None)
+        flight.scenario = cfg.scenario
+    elif kind != "faults":
+        raise ValueError(f"campaign kind {kind!r}: one of {', '.join(KINDS)}")
     trace = _Trace(int(SCENARIO_S * 100) + 100)
     t0 = time.perf_counter()
     try:
@@ -601,14 +621,16 @@ def fly(campaign_seed: int, index: int, params=None, log_path: str | None = None
         "failsafes": counters.get("faults", []),
         "internal_errors": counters.get("internal_errors"),
         "sim_s": sim_s, "wall_s": wall,
+        **({"trajectory_draws": draws} if draws is not None else {}),
         "reproduce": (f"holofc campaign --seed {campaign_seed} --only {index}"
-                      f"{_variant_args(boards, base_realism, vary)} --keep DIR"),
+                      f"{_variant_args(boards, base_realism, vary, kind)} --keep DIR"),
     }
 
 
-def _variant_args(boards: str, realism, vary=()) -> str:
+def _variant_args(boards: str, realism, vary=(), kind: str = "faults") -> str:
     """The command-line options of a campaign that is not the default one."""
-    out = f" --boards {boards}" if boards != "python" else ""
+    out = f" --kind {kind}" if kind != "faults" else ""
+    out += f" --boards {boards}" if boards != "python" else ""
     if realism is not None:
         out += f" --realism {realism if isinstance(realism, str) else realism.name}"
     for k, d in vary:
@@ -623,13 +645,13 @@ def _fly_star(args):
 def run_campaign(n_flights: int, seed: int, *, workers: int | None = None, first: int = 0,
                  progress: bool = False, params=None, boards: str = "python",
                  realism=None, vary=(), engine: str = "local", address: str | None = None,
-                 controller=None) -> dict:
+                 controller=None, kind: str = "faults") -> dict:
     """Fly flights first .. first + n_flights - 1 of campaign `seed`; the report.
     engine "dask": holofc.sim.sweep.map_jobs (a LocalCluster, or the one at `address`)."""
     workers = workers or os.cpu_count() or 1
     t0 = time.perf_counter()
     vary = tuple(vary)
-    jobs = [(seed, i, params, None, boards, realism, vary, controller)
+    jobs = [(seed, i, params, None, boards, realism, vary, controller, kind)
             for i in range(first, first + n_flights)]
     results = []
     show = progress and sys.stderr.isatty()
@@ -674,7 +696,8 @@ def run_campaign(n_flights: int, seed: int, *, workers: int | None = None, first
         verdicts[r["verdict"]] = verdicts.get(r["verdict"], 0) + 1
     sim_s = sum(r["sim_s"] for r in results)
     return {
-        "seed": seed, "boards": boards, "realism": realism if realism is None or
+        "seed": seed, "kind": kind, "boards": boards,
+        "realism": realism if realism is None or
         isinstance(realism, str) else realism.name, "flights": len(results), "first": first,
         "faults": sum(len(r["faults"]) for r in results), "fault_kinds": kinds,
         "outcomes": outcomes, "defects": len(defects), "lost_control": len(lost),
@@ -700,6 +723,7 @@ def cmd_campaign(args, params) -> int:
     from holofc.sim.sweep import parse_dist
 
     boards, realism = args.boards, args.realism
+    kind = getattr(args, "kind", "faults")
     engine = getattr(args, "engine", "local")
     if getattr(args, "scheduler", None) and engine != "dask":
         print("holofc campaign: --scheduler needs --engine dask", file=sys.stderr)
@@ -722,17 +746,18 @@ def cmd_campaign(args, params) -> int:
         if args.keep:
             os.makedirs(args.keep, exist_ok=True)
             log = os.path.join(args.keep, f"campaign-{args.seed}-{args.only}.mcap")
-        r = fly(args.seed, args.only, log_path=log, boards=boards, realism=realism, vary=vary)
+        r = fly(args.seed, args.only, log_path=log, boards=boards, realism=realism, vary=vary,
+                kind=kind)
         r["log_path"] = log
         print(json.dumps(r, default=str) if args.json else _flight_line(r))
         return 1 if r["defect"] else 0
     rep = run_campaign(args.flights, args.seed, workers=args.workers, progress=True,
                        boards=boards, realism=realism, vary=vary, engine=engine,
-                       address=getattr(args, "scheduler", None))
+                       address=getattr(args, "scheduler", None), kind=kind)
     if args.json:
         print(json.dumps(rep, default=str))
     else:
-        variant = _variant_args(boards, realism, vary)
+        variant = _variant_args(boards, realism, vary, kind)
         print(f"holofc campaign{variant}: seed {rep['seed']}, {rep['flights']} flights, "
               f"{rep['faults']} "
               f"faults, {rep['workers']} workers, {rep['wall_s']:.0f} s "
