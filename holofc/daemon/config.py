@@ -316,26 +316,12 @@ class MissionSection(Section):
     ramp_s: float = param(4.0, "s", 0.5, 30.0, "scenario clock ramp; also the return time")
     land_s: float = param(4.0, "s", 1.0, 30.0, "landing (7th-order step in z)")
     max_duration_s: float = param(600.0, "s", 1.0, 3600.0, "longest scenario a fly may ask for")
-    # the flight volume a trajectory file must stay in (holofc.control.feasibility); here
-    # until [failsafe] has its own flight-volume keys (then these should follow them)
-    volume_min_m: tuple[float, float, float] = param((-3.0, -3.0, -0.2), "m", -100.0, 100.0,
-                                "flight volume, lower corner (x, y, z in W): a trajectory "
-                                "leaving it is refused")
-    volume_max_m: tuple[float, float, float] = param((3.0, 3.0, 3.0), "m", -100.0, 100.0,
-                                "flight volume, upper corner (x, y, z in W)")
     max_trajectory_bytes: int = param(262144, "B", 1024, 262144,
                                       "largest trajectory file cmd/fly accepts")
     check_samples_per_tick: int = param(10, "-", 1, 1000,
                                         "feasibility samples (10 ms of trajectory each) "
                                         "evaluated per tick before a trajectory flies: the "
                                         "check is spread over ticks, off the 2 ms budget")
-
-    def _check_relations(self) -> None:
-        for i, ax in enumerate("xyz"):
-            if not self.volume_min_m[i] < self.volume_max_m[i]:
-                raise ParamError(f"mission.volume_min_m[{i}] ({ax}) = {self.volume_min_m[i]} "
-                                 f"must be below mission.volume_max_m[{i}] = "
-                                 f"{self.volume_max_m[i]}")
 
 
 @dataclass(frozen=True)

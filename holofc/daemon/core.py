@@ -829,7 +829,7 @@ class FlightCore(Slotted):
                                              settle_s=mc.settle_s, ramp_s=mc.ramp_s,
                                              land_s=mc.land_s)
             flight = trajectory_flight(traj, hover, mc.ramp_s)
-            limits = feasibility.limits_from(self.params, mc.volume_min_m, mc.volume_max_m)
+            limits = feasibility.limits_from(self.params, self._vol_lo, self._vol_hi)
             check = feasibility.FeasibilityCheck(flight, self.params, limits,
                                                  t_offset_s=flight.starts[-1])
             self._fly_job = ["check", check, traj, finish, mission, hover, None]

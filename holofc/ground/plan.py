@@ -142,14 +142,12 @@ def plot_plan(rep: feasibility.FeasibilityReport, out_dir, name: str = "plan") -
 
 
 def _volume(args) -> tuple[tuple, tuple]:
-    from holofc.daemon.config import MissionSection, load_config
+    from holofc.daemon.config import FailsafeSection, load_config
 
-    if args.config:
-        mc = load_config(args.config).mission
-    else:
-        mc = MissionSection()
-    return (tuple(args.volume_min) if args.volume_min else mc.volume_min_m,
-            tuple(args.volume_max) if args.volume_max else mc.volume_max_m)
+    # the one flight volume: [failsafe] volume_* (the daemon's config, else the defaults)
+    fs = load_config(args.config).failsafe if args.config else FailsafeSection()
+    return (tuple(args.volume_min) if args.volume_min else fs.volume_lo_m,
+            tuple(args.volume_max) if args.volume_max else fs.volume_hi_m)
 
 
 def cmd_plan(args, params) -> int:
