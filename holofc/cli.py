@@ -149,6 +149,10 @@ def _add_offline(sub) -> None:
                    help="realistic: how the simulated vehicle departs from the controller's "
                         "model: ideal, datasheet (default), paper-sim, flight, or a TOML file "
                         "(holofc/data/realism/*.toml are templates)")
+    s.add_argument("--controller", choices=("holofc", "paper"), default="holofc",
+                   help="realistic: the controller flown: holofc's (default: latency "
+                        "compensation, margin on the servo) or the paper's as published "
+                        "(Moore-Penrose allocation, its gains, no tilt-rate clip)")
     s.add_argument("--no-nullspace", action="store_true", help="k_H = 0: no null-space term (23)")
     s.add_argument("--attitude", type=_attitude, metavar="SPEC",
                    help="hover target, a product read left to right: 'ry:90,rz:45' = "
@@ -225,6 +229,10 @@ def _add_offline(sub) -> None:
     w.add_argument("--servo-delay", type=_positive_float("--servo-delay", 0.0, 200.0,
                                                          inclusive_lo=True), metavar="MS",
                    help="servo transport delay of every run (default 18 ms)")
+    w.add_argument("--controller", choices=("holofc", "paper"), default="holofc",
+                   help="realistic: the controller flown: holofc's (default: latency "
+                        "compensation, margin on the servo) or the paper's as published "
+                        "(Moore-Penrose allocation, its gains, no tilt-rate clip)")
     w.add_argument("--engine", choices=("local", "dask"), default="local",
                    help="local process pool (default) or dask.distributed")
     w.add_argument("--scheduler", metavar="ADDRESS",
@@ -801,6 +809,10 @@ def main(argv: list[str] | None = None) -> int:
     # replay's --params are the ones to fly instead (the flight's own otherwise); run
     # loads its own (the config may name them; a refusal is its exit code 2)
     params = _load_params(None if args.command in ("replay", "run") else args.params)
+    if getattr(args, "controller", "holofc") != "holofc":  # sim, sweep: --controller paper
+        from holofc.params import controller_design
+
+        params = controller_design(params, args.controller)
     try:
         return _handler(args.command, extra)(args, params)
     except KeyboardInterrupt:

@@ -34,6 +34,8 @@ __all__ = [
     "ControllerParams",
     "Params",
     "GAIN_PRESETS",
+    "CONTROLLER_DESIGNS",
+    "controller_design",
     "NULLSPACE_PRESETS",
     "load_params",
     "params_from_dict",
@@ -371,12 +373,30 @@ class ControllerParams(Section):
         choices=("integrated", "measured"))
     smith_predictor: bool = param(True, "-", doc="realistic runs: Smith predictor of Fig. 11 on")
     butterworth_hz: float = param(20.0, "Hz", 1.0, 200.0, "cut-off of the filter on measured alpha")
-    smith_kp: float = param(8.0, "-", 0.0, 100.0,
+    smith_kp: float = param(16.0, "-", 0.0, 100.0,
                         "outer PID C(s) of the Smith predictor (Fig. 11), proportional gain; "
-                        "chosen in the realistic eight-shape (docs/servo.md)")
+                        "8 was chosen in the realistic eight-shape (docs/servo.md); 16 keeps "
+                        "control of a servo 0.6x its model and of twice its delay, where 8 "
+                        "loses it (docs/results.md, 'Margin')")
     smith_ki: float = param(15.0, "1/s", 0.0, 1e4, "C(s) integral gain")
     smith_kd: float = param(0.0, "s", 0.0, 10.0, "C(s) derivative gain")
     smith_tf_s: float = param(0.004, "s", 1e-4, 1.0, "C(s) derivative filter time constant")
+    smith_delay_scale: float = param(
+        1.4, "-", 0.1, 5.0,
+        "the Smith predictor's model delay / actuators.servo_delay_s. The 18 ms of Sect. IV-B "
+        "is 'about'; a predictor delay too short by 2x loses control within 2 s, one too long "
+        "by 2x does not: 1.4 (25 ms) centres the mismatch of true delays 0.5-2x the nominal "
+        "in what the loop tolerates (docs/results.md, 'Margin'); the paper: 1")
+    mocap_latency_s: float = param(
+        0.015, "s", 0.0, 0.1,
+        "pose age assumed at its arrival (holofc.control.latency): the pose is predicted "
+        "forward over it with the gyro and the velocity led by the model's acceleration (24). "
+        "Over-compensating is benign, under-compensating is not: 15 ms holds true latencies "
+        "0-25 ms (docs/results.md, 'Margin'); 0: the paper's loop, a pose taken as current")
+    tilt_rate_clip: bool = param(
+        True, "-", doc="clip the tilt rates w_alpha of (16) at actuators.tilt_rate_max_rad_s "
+        "(flagged either way). Not in the paper's controller (`--controller paper` flies "
+        "without it)")
     velocity_filter_hz: float = param(
         15.0, "Hz", 1.0, 100.0,
         "cut-off of the 2nd-order filter on the differentiated mocap position (Sect. IV-B)")
@@ -404,6 +424,33 @@ class Params:
 
     def replace(self, **changes: Any) -> Params:
         return dataclasses.replace(self, **changes)
+
+
+#: `--controller NAME` (holofc sim, holofc sweep): the controller settings of a design,
+#: applied over a parameter set by controller_design(). "holofc": the shipped defaults
+#: (margin: latency compensation, the predictor's delay centred, C(s) at kp 16). "paper":
+#: the paper's controller as published: its Moore-Penrose allocation (16) with the
+#: unweighted law's H weights, the realistic gains of Sects. V-B/VI, the Smith predictor on
+#: the nominal delay with the kp the realistic eight was tuned at, poses taken as current,
+#: no tilt-rate clip.
+CONTROLLER_DESIGNS: dict[str, dict[str, Any]] = {
+    "holofc": {},
+    "paper": {"weighting": "unweighted", "gains_preset": "realistic", "smith_kp": 8.0,
+              "smith_delay_scale": 1.0, "mocap_latency_s": 0.0, "tilt_rate_clip": False},
+}
+
+
+def controller_design(params: Params, name: str) -> Params:
+    """params with the controller of design `name` (CONTROLLER_DESIGNS); "holofc" returns
+    params unchanged. The paper's design also takes its law's H weights and gains."""
+    if name not in CONTROLLER_DESIGNS:
+        raise ParamError(f"controller {name!r}: must be one of {', '.join(CONTROLLER_DESIGNS)}")
+    over = CONTROLLER_DESIGNS[name]
+    if not over:
+        return params
+    c = params.controller.replace(**over)
+    return params.replace(controller=c, nullspace=NULLSPACE_PRESETS[c.weighting],
+                          gains=GAIN_PRESETS[c.gains_preset])
 
 
 _SECTIONS: dict[str, type[Section]] = {

@@ -23,6 +23,7 @@ import numpy as np
 
 from holofc import native as _native_sel
 from holofc.control.estimator import PoseEstimator
+from holofc.control.latency import MocapLatency
 from holofc.control.servo import Butterworth2, SmithPredictor, TiltIntegrator
 from holofc.control.tracking import ControllerInput, ControlOutput, Reference, TrackingController
 from holofc.params import Gains, Params
@@ -45,7 +46,7 @@ class FlightStack(CompiledSlotted):
     # in slots: read every tick, and pickled at every log open (holofc.slotstate)
     __slots__ = ("params", "dt_s", "controller", "estimator", "tilt", "smith", "alpha_filter",
                  "use_measured_alpha", "use_measured_spin", "_sigma", "alpha_meas_rad",
-                 "wbar_meas_rad_s", "t_imu_s", "x", "out", "_c", "__dict__")
+                 "wbar_meas_rad_s", "t_imu_s", "x", "out", "_c", "latency", "__dict__")
 
     def __init__(self, params: Params, gains: Gains | None = None):
         self.params = params
@@ -53,8 +54,11 @@ class FlightStack(CompiledSlotted):
         self.dt_s = 1.0 / r.control_hz
         self.controller = TrackingController(params, gains)
         self.estimator = PoseEstimator(r.mocap_hz, c.velocity_filter_hz)
+        self.latency = MocapLatency(c.mocap_latency_s)
         self.tilt = TiltIntegrator(4, a.tilt_min_rad, a.tilt_max_rad, clip_to_end_stops=True)
-        self.smith = (SmithPredictor(4, dt_s=self.dt_s, delay_s=a.servo_delay_s,
+        # the predictor's delay: the nominal T times smith_delay_scale (params; 'Margin')
+        self.smith = (SmithPredictor(4, dt_s=self.dt_s,
+                                     delay_s=a.servo_delay_s * c.smith_delay_scale,
                                      kp=c.smith_kp, ki=c.smith_ki, kd=c.smith_kd,
                                      tf_s=c.smith_tf_s, butter_fc_hz=c.butterworth_hz,
                                      model_rate_max_rad_s=a.tilt_rate_max_rad_s,
@@ -109,6 +113,11 @@ class FlightStack(CompiledSlotted):
         self._sync()
         return super().__getstate__()
 
+    def __setstate__(self, state) -> None:
+        super().__setstate__(state)
+        if "latency" not in state:  # a pickle from before the latency compensation
+            self.latency = MocapLatency(0.0)
+
     # -- measurements --------------------------------------------------------------------
     def on_imu(self, t_s: float, alpha_rad, wbar_abs_rad_s, omega_B_rad_s) -> None:
         c = self._c
@@ -122,7 +131,14 @@ class FlightStack(CompiledSlotted):
         self.t_imu_s = t_s
 
     def on_mocap(self, t_s: float, p_W, q_WB, valid: bool = True) -> bool:
-        return self.estimator.on_mocap(t_s, p_W, q_WB, valid)
+        """A pose dated t_s on our clock (its arrival, as far as the mocap link can tell):
+        taken as captured controller.mocap_latency_s earlier, its velocity led over that
+        age (holofc.control.latency)."""
+        lat = self.latency
+        ok = self.estimator.on_mocap(lat.capture_time(t_s), p_W, q_WB, valid)
+        if ok:
+            lat.lead_velocity(self.estimator, self.controller.model.p_ddot_W)
+        return ok
 
     # -- control -------------------------------------------------------------------------
     def start(self, alpha_meas_rad=None, w0=None) -> None:

@@ -129,7 +129,10 @@ class TrackingController:
         self._law = None
         self.cost = NullspaceCost(self.w_min, self.w_rest, ns.k_h2, ns.k_h1_ratio)
         self.sigma = np.array(pp.spin_sign)
-        self.tilt_rate_max = params.actuators.tilt_rate_max_rad_s
+        # controller.tilt_rate_clip False (the paper's controller): no clip, and so no flag
+        # either (the compiled law clips and flags at one bound: here +inf)
+        self.tilt_rate_max = (params.actuators.tilt_rate_max_rad_s
+                              if params.controller.tilt_rate_clip else math.inf)
         n = self.model.rotors.n
         self.n = n
         w_scale = self.w_rest if params.controller.weighting == "w_rest" else 1.0

@@ -1,0 +1,80 @@
+"""Mocap latency compensation: the pose is taken as what it is, a picture of the past.
+
+A pose reaches the core L after its capture (exposure, processing, network: several to
+more than 10 ms in a lab). The mocap link (holofc.daemon.links.MocapInput) dates poses
+on our clock by the smallest arrival - capture seen, which makes the transport's
+constant part invisible: without compensation the estimator takes a pose as current at
+its arrival, the controller flies a state L old, and the loop loses phase. Measured
+(docs/results.md, "Margin"): on the `flight` profile a 10 ms latency made a 20 s eight
+diverge; 20 ms within 6 s.
+
+Compensation (controller.mocap_latency_s = L, the pose age assumed at arrival):
+
+- the pose is handed to the estimator stamped t_arrival - L, so that PoseEstimator.fill
+  predicts it forward over its true age: p with v, R_WB with the gyro's rate
+  (exp([omega_B (t - t_pose)]x)), the gyro being the one sensor that is current;
+- the velocity, the numerical derivative of poses L old, is led by the acceleration
+  over L: v(t) ~ v(t - L) + a L, with a = p_ddot_W of (24) + d, d the part of the
+  acceleration the model misses (mass, thrust map), estimated as the 1 s low-pass of the
+  poses' velocity derivative minus (24). Without the lead a 20 ms latency still diverged
+  with the pose stamps shifted; with (24) alone the lead biased the velocity by the
+  model's steady acceleration on a 5 % heavy vehicle (+3 mm of static error, measured).
+
+L is a prior, not a measurement: over-compensating is benign, under-compensating is
+not (one seed, `flight`, 20 s eight: L = 15 ms holds true latencies 0-25 ms at 14.3-17.1
+mm mean |e_P|; L = 10 ms loses the 20 ms vehicle). Every update is finite-only: a
+non-finite acceleration never reaches the velocity.
+"""
+
+from __future__ import annotations
+
+import math
+
+__all__ = ["MocapLatency"]
+
+
+class MocapLatency:
+    """Pose-age compensation at latency_s (0: off, the paper's loop)."""
+
+    __slots__ = ("latency_s", "leads", "skipped", "tau_s", "d_W", "_v_prev", "_t_prev")
+
+    def __init__(self, latency_s: float = 0.0, tau_s: float = 1.0) -> None:
+        if not (math.isfinite(latency_s) and 0.0 <= latency_s <= 0.1):
+            raise ValueError(f"MocapLatency: latency_s={latency_s!r} must be in [0, 0.1] s")
+        self.latency_s = float(latency_s)
+        self.tau_s = float(tau_s)
+        self.leads = 0      # velocity leads applied
+        self.skipped = 0    # leads refused: a non-finite acceleration
+        self.d_W = [0.0, 0.0, 0.0]   # unmodelled acceleration [m/s^2], world frame
+        self._v_prev: list | None = None   # the last pose's velocity before its lead
+        self._t_prev = -math.inf
+
+    def capture_time(self, t_arrival_s: float) -> float:
+        """The pose's capture time on our clock, as far as the prior knows."""
+        return t_arrival_s - self.latency_s
+
+    def lead_velocity(self, est, p_ddot_W) -> None:
+        """After the estimator took a pose: v += (p_ddot_W + d) L (finite-only)."""
+        L = self.latency_s
+        if L <= 0.0:
+            return
+        ax, ay, az = float(p_ddot_W[0]), float(p_ddot_W[1]), float(p_ddot_W[2])
+        v = est._v
+        t = est.t_pose_s
+        if not (math.isfinite(ax) and math.isfinite(ay) and math.isfinite(az)
+                and math.isfinite(v[0]) and math.isfinite(v[1]) and math.isfinite(v[2])):
+            self.skipped += 1
+            return
+        d = self.d_W
+        vp, dt = self._v_prev, t - self._t_prev
+        if vp is not None and 0.0 < dt < 0.05:   # consecutive poses: d's low-pass
+            k = dt / (self.tau_s + dt)
+            a = (ax, ay, az)
+            d = [d[i] + k * ((v[i] - vp[i]) / dt - a[i] - d[i]) for i in range(3)]
+            self.d_W = d
+        self._v_prev, self._t_prev = list(v), t
+        ax, ay, az = ax + d[0], ay + d[1], az + d[2]
+        v = [v[0] + ax * L, v[1] + ay * L, v[2] + az * L]
+        est._v = v
+        est.v_W[:] = v
+        self.leads += 1
