@@ -1,0 +1,104 @@
+"""Margin (issue 20): the controller keeps control over a vehicle unlike its model.
+
+Deterministic (lockstep on a virtual clock, fixed seeds); a few seconds in all.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from holofc.control.estimator import PoseEstimator
+from holofc.control.latency import MocapLatency
+from holofc.control.tracking import ControllerInput, Reference, TrackingController
+from holofc.params import CONTROLLER_DESIGNS, ParamError, Params, controller_design
+from holofc.sim.closed_loop import SimConfig, run_sim
+from holofc.sim.realism import load_realism
+
+
+def _main_controller(P: Params) -> Params:
+    """The controller main flew before the margin work (kp 8, the nominal predictor
+    delay, poses taken as current)."""
+    return P.replace(controller=P.controller.replace(smith_kp=8.0, smith_delay_scale=1.0,
+                                                     mocap_latency_s=0.0))
+
+
+def test_slow_servo_and_late_mocap_keep_control():
+    # the servo 0.7x its model and the poses 15 ms late (on the flight profile): the
+    # controller before the margin work flipped within 3.5 s; this one tracks
+    r = (load_realism("flight").with_value("servo.bandwidth_scale", 0.7)
+         .with_value("mocap.latency_s", 0.015))
+    P = Params()
+    cfg = SimConfig(scenario="eight", mode="realistic", duration_s=6.0, seed=7, realism=r,
+                    record_every=10 ** 6)
+    s = run_sim(cfg, P).summary
+    assert s["stable"], s["unstable_reason"]
+    assert s["position_error_m"]["max"] < 0.06
+    old = run_sim(cfg, _main_controller(P)).summary
+    assert not old["stable"] and "e_R" in old["unstable_reason"]
+
+
+def test_paper_design_flies_without_the_clip():
+    P = Params()
+    pp = controller_design(P, "paper")
+    assert controller_design(P, "holofc") is P
+    c = pp.controller
+    assert (c.weighting, c.tilt_rate_clip, c.mocap_latency_s, c.smith_delay_scale) == \
+        ("unweighted", False, 0.0, 1.0)
+    assert pp.nullspace.k_h2 == 1.0 and pp.gains.K_p3 == (1000.0, 1000.0, 1000.0)
+    with pytest.raises(ParamError):
+        controller_design(P, "nope")
+    assert set(CONTROLLER_DESIGNS) == {"holofc", "paper"}
+    # a demand far beyond the servo's 4.1 rad/s: holofc's law clips, the paper's does not
+    outs = {}
+    for name, p in (("holofc", P), ("paper", pp)):
+        ctrl = TrackingController(p)
+        ref = Reference()
+        ref.R_WD = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])  # 90 deg roll
+        x = ControllerInput()
+        x.omega_B[:] = (10.0, 0.0, 0.0)   # spinning 10 rad/s off the reference
+        outs[name] = np.abs(ctrl.step(0.002, ref, x).w_alpha).max()
+    tr_max = P.actuators.tilt_rate_max_rad_s
+    assert outs["holofc"] == pytest.approx(tr_max)
+    assert outs["paper"] > 2 * tr_max
+
+
+def test_latency_compensation_predicts_the_pose_forward():
+    # a pose 15 ms old of a vehicle moving at 1 m/s: taken at its capture time, the
+    # estimate at arrival is where the vehicle is now, not where it was
+    lat = MocapLatency(0.015)
+    est = PoseEstimator(200.0, 15.0)
+    x = ControllerInput()
+    v = 1.0
+    for k in range(200):
+        t_arr = k * 0.005
+        p = [v * (t_arr - 0.015), 0.0, 1.0]
+        assert est.on_mocap(lat.capture_time(t_arr), p, [1.0, 0.0, 0.0, 0.0])
+        lat.lead_velocity(est, [0.0, 0.0, 0.0])
+    est.fill(t_arr, x)
+    assert x.p_W[0] == pytest.approx(v * t_arr, abs=2e-4)
+    raw = PoseEstimator(200.0, 15.0)
+    for k in range(200):
+        raw.on_mocap(k * 0.005, [v * (k * 0.005 - 0.015), 0.0, 1.0], [1.0, 0.0, 0.0, 0.0])
+    raw.fill(t_arr, x)
+    assert x.p_W[0] == pytest.approx(v * (t_arr - 0.015), abs=2e-4)
+
+
+def test_latency_lead_learns_the_unmodelled_acceleration_and_refuses_nan():
+    # the model says 0.5 m/s^2 up (a heavy vehicle's extra thrust) while the poses hover:
+    # the lead must not turn that into a velocity (d estimates -0.5 within a few tau)
+    lat = MocapLatency(0.015, tau_s=1.0)
+    est = PoseEstimator(200.0, 15.0)
+    for k in range(1200):
+        t = k * 0.005
+        est.on_mocap(lat.capture_time(t), [0.0, 0.0, 1.0], [1.0, 0.0, 0.0, 0.0])
+        lat.lead_velocity(est, [0.0, 0.0, 0.5])
+    assert lat.d_W[2] == pytest.approx(-0.5, abs=0.01)
+    assert abs(est.v_W[2]) < 2e-4
+    n = lat.skipped
+    lat.lead_velocity(est, [math.nan, 0.0, 0.0])
+    assert lat.skipped == n + 1 and all(map(math.isfinite, est.v_W))
+    with pytest.raises(ValueError):
+        MocapLatency(-0.001)
