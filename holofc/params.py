@@ -393,6 +393,12 @@ class ControllerParams(Section):
         "forward over it with the gyro and the velocity led by the model's acceleration (24). "
         "Over-compensating is benign, under-compensating is not: 15 ms holds true latencies "
         "0-25 ms (docs/results.md, 'Margin'); 0: the paper's loop, a pose taken as current")
+    mocap_latency_source: str = param(
+        "stamps", "-", doc="where the pose age comes from: 'stamps' (arrival - capture on a "
+        "common clock, the mocap link's smallest transport seen: the mocap PC synchronised "
+        "to ours, PTP or the simulator; slew-limited, mocap_latency_s until measured and "
+        "whenever the measurement is outside 0-50 ms) or 'prior' (mocap_latency_s always)",
+        choices=("stamps", "prior"))
     tilt_rate_clip: bool = param(
         True, "-", doc="clip the tilt rates w_alpha of (16) at actuators.tilt_rate_max_rad_s "
         "(flagged either way). Not in the paper's controller (`--controller paper` flies "
@@ -436,7 +442,8 @@ class Params:
 CONTROLLER_DESIGNS: dict[str, dict[str, Any]] = {
     "holofc": {},
     "paper": {"weighting": "unweighted", "gains_preset": "realistic", "smith_kp": 8.0,
-              "smith_delay_scale": 1.0, "mocap_latency_s": 0.0, "tilt_rate_clip": False},
+              "smith_delay_scale": 1.0, "mocap_latency_s": 0.0, "mocap_latency_source": "prior",
+              "tilt_rate_clip": False},
 }
 
 

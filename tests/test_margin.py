@@ -22,7 +22,8 @@ def _main_controller(P: Params) -> Params:
     """The controller main flew before the margin work (kp 8, the nominal predictor
     delay, poses taken as current)."""
     return P.replace(controller=P.controller.replace(smith_kp=8.0, smith_delay_scale=1.0,
-                                                     mocap_latency_s=0.0))
+                                                     mocap_latency_s=0.0,
+                                                     mocap_latency_source="prior"))
 
 
 def test_slow_servo_and_late_mocap_keep_control():
@@ -45,8 +46,9 @@ def test_paper_design_flies_without_the_clip():
     pp = controller_design(P, "paper")
     assert controller_design(P, "holofc") is P
     c = pp.controller
-    assert (c.weighting, c.tilt_rate_clip, c.mocap_latency_s, c.smith_delay_scale) == \
-        ("unweighted", False, 0.0, 1.0)
+    assert (c.weighting, c.tilt_rate_clip, c.mocap_latency_s, c.mocap_latency_source,
+            c.smith_delay_scale) == \
+        ("unweighted", False, 0.0, "prior", 1.0)
     assert pp.nullspace.k_h2 == 1.0 and pp.gains.K_p3 == (1000.0, 1000.0, 1000.0)
     with pytest.raises(ParamError):
         controller_design(P, "nope")
@@ -102,3 +104,21 @@ def test_latency_lead_learns_the_unmodelled_acceleration_and_refuses_nan():
     assert lat.skipped == n + 1 and all(map(math.isfinite, est.v_W))
     with pytest.raises(ValueError):
         MocapLatency(-0.001)
+
+
+def test_latency_follows_the_stamps_slew_limited_and_refuses_nonsense():
+    lat = MocapLatency(0.015, from_stamps=True)
+    lat.observe(None)
+    assert lat.latency_s == 0.015 and not lat.measured
+    for _ in range(10):
+        lat.observe(0.005)
+    assert lat.latency_s == pytest.approx(0.015 - 10 * MocapLatency.SLEW_S)
+    for _ in range(200):
+        lat.observe(0.005)
+    assert lat.latency_s == pytest.approx(0.005) and lat.measured
+    for bad in (math.nan, -0.001, 3600.0):
+        lat.observe(bad)
+    assert lat.refused == 3 and lat.latency_s == pytest.approx(0.005)
+    prior = MocapLatency(0.015, from_stamps=False)
+    prior.observe(0.005)
+    assert prior.latency_s == 0.015

@@ -20,8 +20,13 @@ Compensation (controller.mocap_latency_s = L, the pose age assumed at arrival):
   with the pose stamps shifted; with (24) alone the lead biased the velocity by the
   model's steady acceleration on a 5 % heavy vehicle (+3 mm of static error, measured).
 
-L is a prior, not a measurement: over-compensating is benign, under-compensating is
-not (one seed, `flight`, 20 s eight: L = 15 ms holds true latencies 0-25 ms at 14.3-17.1
+L comes from the poses' stamps (controller.mocap_latency_source = "stamps"): with the
+mocap PC's clock synchronised to ours (PTP, or the simulator) the link's offset, the
+smallest arrival - capture seen, is the transport's constant part, the age to
+compensate; it is followed at most SLEW_S per pose (a clock step or a bad stamp moves
+the compensation slowly, never by a jump), and refused outside 0-50 ms (then the prior,
+counted in `refused`). With "prior" L is controller.mocap_latency_s, a prior, not a
+measurement: over-compensating costs some tracking, under-compensating control (one seed, `flight`, 20 s eight: L = 15 ms holds true latencies 0-25 ms at 14.3-17.1
 mm mean |e_P|; L = 10 ms loses the 20 ms vehicle). Every update is finite-only: a
 non-finite acceleration never reaches the velocity.
 """
@@ -36,12 +41,21 @@ __all__ = ["MocapLatency"]
 class MocapLatency:
     """Pose-age compensation at latency_s (0: off, the paper's loop)."""
 
-    __slots__ = ("latency_s", "leads", "skipped", "tau_s", "d_W", "_v_prev", "_t_prev")
+    SLEW_S = 1e-4      # the most the measured age moves the compensation per pose
+    AGE_MAX_S = 0.05   # a measured age beyond this is no latency: the prior is kept
 
-    def __init__(self, latency_s: float = 0.0, tau_s: float = 1.0) -> None:
+    __slots__ = ("latency_s", "prior_s", "from_stamps", "measured", "refused", "leads",
+                 "skipped", "tau_s", "d_W", "_v_prev", "_t_prev")
+
+    def __init__(self, latency_s: float = 0.0, tau_s: float = 1.0,
+                 from_stamps: bool = False) -> None:
         if not (math.isfinite(latency_s) and 0.0 <= latency_s <= 0.1):
             raise ValueError(f"MocapLatency: latency_s={latency_s!r} must be in [0, 0.1] s")
-        self.latency_s = float(latency_s)
+        self.latency_s = float(latency_s)    # the age compensated now
+        self.prior_s = float(latency_s)
+        self.from_stamps = from_stamps
+        self.measured = False                # a measured age has been followed
+        self.refused = 0                     # measured ages outside [0, AGE_MAX_S]
         self.tau_s = float(tau_s)
         self.leads = 0      # velocity leads applied
         self.skipped = 0    # leads refused: a non-finite acceleration
@@ -49,8 +63,22 @@ class MocapLatency:
         self._v_prev: list | None = None   # the last pose's velocity before its lead
         self._t_prev = -math.inf
 
+    def observe(self, age_s: float | None) -> None:
+        """The link's measured pose age (arrival - capture on a common clock; None: not
+        known): followed, slew-limited, when from_stamps."""
+        if not self.from_stamps or age_s is None:
+            return
+        if not (math.isfinite(age_s) and 0.0 <= age_s <= self.AGE_MAX_S):
+            self.refused += 1
+            return
+        L = self.latency_s
+        if not self.measured:   # the first measurement: from the prior, slew-limited too
+            self.measured = True
+        step = self.SLEW_S
+        self.latency_s = L + max(-step, min(step, age_s - L))
+
     def capture_time(self, t_arrival_s: float) -> float:
-        """The pose's capture time on our clock, as far as the prior knows."""
+        """The pose's capture time on our clock, as far as L knows."""
         return t_arrival_s - self.latency_s
 
     def lead_velocity(self, est, p_ddot_W) -> None:

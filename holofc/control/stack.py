@@ -54,7 +54,8 @@ class FlightStack(CompiledSlotted):
         self.dt_s = 1.0 / r.control_hz
         self.controller = TrackingController(params, gains)
         self.estimator = PoseEstimator(r.mocap_hz, c.velocity_filter_hz)
-        self.latency = MocapLatency(c.mocap_latency_s)
+        self.latency = MocapLatency(c.mocap_latency_s,
+                                    from_stamps=c.mocap_latency_source == "stamps")
         self.tilt = TiltIntegrator(4, a.tilt_min_rad, a.tilt_max_rad, clip_to_end_stops=True)
         # the predictor's delay: the nominal T times smith_delay_scale (params; 'Margin')
         self.smith = (SmithPredictor(4, dt_s=self.dt_s,
@@ -130,11 +131,14 @@ class FlightStack(CompiledSlotted):
         self.estimator.on_gyro(t_s, omega_B_rad_s)
         self.t_imu_s = t_s
 
-    def on_mocap(self, t_s: float, p_W, q_WB, valid: bool = True) -> bool:
+    def on_mocap(self, t_s: float, p_W, q_WB, valid: bool = True,
+                 age_s: float | None = None) -> bool:
         """A pose dated t_s on our clock (its arrival, as far as the mocap link can tell):
-        taken as captured controller.mocap_latency_s earlier, its velocity led over that
-        age (holofc.control.latency)."""
+        taken as captured the compensated latency earlier, its velocity led over that age
+        (holofc.control.latency); age_s: the link's measured arrival - capture (None: not
+        known, the prior stays)."""
         lat = self.latency
+        lat.observe(age_s)
         ok = self.estimator.on_mocap(lat.capture_time(t_s), p_W, q_WB, valid)
         if ok:
             lat.lead_velocity(self.estimator, self.controller.model.p_ddot_W)

@@ -499,7 +499,9 @@ class FlightCore(Slotted):
         t_pose = (m.t_local_ns - self.t0_ns) * 1e-9
         # gated against the estimate, which dead reckoning anchors while poses are missing:
         # a pose after a gap must agree with where the vehicle was reckoned to be
-        if not st.on_mocap(t_pose, pose.p_W, pose.q_WB, True):
+        # the pose's age for the latency compensation: the link's smallest arrival -
+        # capture seen (the transport on a common clock; holofc.control.latency)
+        if not st.on_mocap(t_pose, pose.p_W, pose.q_WB, True, m.offset_ns * 1e-9):
             return
         if est.reanchor_jump_m and self.sup.action.flying:
             # the poses agree with one another, not with the estimate: it was wrong (the
