@@ -387,6 +387,10 @@ class ControllerParams(Section):
         "is 'about'; a predictor delay too short by 2x loses control within 2 s, one too long "
         "by 2x does not: 1.4 (25 ms) centres the mismatch of true delays 0.5-2x the nominal "
         "in what the loop tolerates (docs/results.md, 'Margin'); the paper: 1")
+    smith_delay_adapt: bool = param(
+        True, "-", doc="identify the servo's delay online from the tilt readbacks and move "
+        "the Smith predictor's model delay to it, one control tick at a time within "
+        "0.5-2.5x its configured delay (holofc.control.servo_adapt); the paper: off")
     mocap_latency_s: float = param(
         0.015, "s", 0.0, 0.1,
         "pose age assumed at its arrival (holofc.control.latency): the pose is predicted "
@@ -442,7 +446,7 @@ class Params:
 CONTROLLER_DESIGNS: dict[str, dict[str, Any]] = {
     "holofc": {},
     "paper": {"weighting": "unweighted", "gains_preset": "realistic", "smith_kp": 8.0,
-              "smith_delay_scale": 1.0, "mocap_latency_s": 0.0, "mocap_latency_source": "prior",
+              "smith_delay_scale": 1.0, "smith_delay_adapt": False, "mocap_latency_s": 0.0, "mocap_latency_source": "prior",
               "tilt_rate_clip": False},
 }
 

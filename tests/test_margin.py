@@ -122,3 +122,56 @@ def test_latency_follows_the_stamps_slew_limited_and_refuses_nonsense():
     prior = MocapLatency(0.015, from_stamps=False)
     prior.observe(0.005)
     assert prior.latency_s == 0.015
+
+
+def test_delay_identification_finds_a_longer_servo_delay():
+    # a servo 16 ms later than the predictor's model: the readbacks are y_d 16 ms late;
+    # the adapter moves the model's delay to it, a control tick at a time
+    from holofc.control.servo_adapt import ServoDelayAdapter
+
+    ad = ServoDelayAdapter(0.018, 0.002)
+    f = [0.7, 1.1, 1.7, 2.3]                       # a tilt motion per servo [Hz]
+
+    def y(t):
+        return [0.3 * math.sin(2 * math.pi * fi * t + i) for i, fi in enumerate(f)]
+
+    true_extra = 0.016
+    for k in range(250 * 20):                       # 20 s of 250 Hz readings
+        t = k * 0.004
+        extra = true_extra - (ad.delay_s - 0.018)   # the model follows: less is left
+        new = ad.on_imu(t, [v + 0.01 for v in y(t - extra)], y(t))   # 0.01 rad pot offset
+        if new is not None:
+            assert abs(new - 0.018) <= 2.5 * 0.018
+    assert ad.delay_s == pytest.approx(0.018 + true_extra, abs=0.0025)
+    assert ad.rebuilds >= 7
+    n = ad.skipped
+    ad.on_imu(t + 0.004, [math.nan] * 4, y(t))
+    ad.on_imu(t + 0.008, [0.0] * 4, y(t))
+    assert ad.skipped == n + 1
+
+
+@pytest.mark.parametrize("native", [True, False])
+def test_rebuilt_predictor_carries_its_state(native, monkeypatch):
+    # the rebuilt predictor with the same delay steps exactly as the one it replaces
+    from holofc import native as native_sel
+    from holofc.control.servo import SmithPredictor
+    from holofc.control.servo_adapt import rebuild_smith
+
+    if not native:
+        monkeypatch.setattr(native_sel, "native", None)
+    elif native_sel.native is None:
+        pytest.skip("holofc._native not built")
+    a = SmithPredictor(4, delay_s=0.025)
+    rng = np.random.default_rng(3)
+    for k in range(300):
+        a.step(0.3 * np.sin(0.05 * k + np.arange(4)), rng.normal(0, 0.01, 4), k % 9 == 0)
+    b = rebuild_smith(a, 0.025)
+    c = rebuild_smith(a, 0.031)                     # longer: the history re-laid, padded
+    assert (a._c is None) == (not native) and (b._c is None) == (not native)
+    for k in range(300, 400):
+        r, m, due = 0.3 * np.sin(0.05 * k + np.arange(4)), rng.normal(0, 0.01, 4), k % 9 == 0
+        ua, ub = a.step(r, m, due).copy(), b.step(r, m, due).copy()
+        uc = c.step(r, m, due)
+        np.testing.assert_array_equal(ua, ub)
+        assert np.all(np.isfinite(uc)) and np.max(np.abs(uc - ua)) < 0.5
+    assert c.delay_steps == 15 and len(c._hist) == 17

@@ -24,6 +24,7 @@ import numpy as np
 from holofc import native as _native_sel
 from holofc.control.estimator import PoseEstimator
 from holofc.control.latency import MocapLatency
+from holofc.control.servo_adapt import ServoDelayAdapter, rebuild_smith
 from holofc.control.servo import Butterworth2, SmithPredictor, TiltIntegrator
 from holofc.control.tracking import ControllerInput, ControlOutput, Reference, TrackingController
 from holofc.params import Gains, Params
@@ -46,7 +47,8 @@ class FlightStack(CompiledSlotted):
     # in slots: read every tick, and pickled at every log open (holofc.slotstate)
     __slots__ = ("params", "dt_s", "controller", "estimator", "tilt", "smith", "alpha_filter",
                  "use_measured_alpha", "use_measured_spin", "_sigma", "alpha_meas_rad",
-                 "wbar_meas_rad_s", "t_imu_s", "x", "out", "_c", "latency", "__dict__")
+                 "wbar_meas_rad_s", "t_imu_s", "x", "out", "_c", "latency", "servo_adapt",
+                 "__dict__")
 
     def __init__(self, params: Params, gains: Gains | None = None):
         self.params = params
@@ -65,6 +67,8 @@ class FlightStack(CompiledSlotted):
                                      model_rate_max_rad_s=a.tilt_rate_max_rad_s,
                                      alpha_min_rad=a.tilt_min_rad, alpha_max_rad=a.tilt_max_rad)
                       if c.smith_predictor else None)
+        self.servo_adapt = (ServoDelayAdapter(self.smith.delay_s, self.dt_s)
+                            if self.smith is not None and c.smith_delay_adapt else None)
         # measured alpha, filtered (used when controller.tilt_feedback = 'measured')
         self.alpha_filter = Butterworth2(c.butterworth_hz, r.control_hz, 4)
         self.use_measured_alpha = c.tilt_feedback == "measured"
@@ -118,18 +122,27 @@ class FlightStack(CompiledSlotted):
         super().__setstate__(state)
         if "latency" not in state:  # a pickle from before the latency compensation
             self.latency = MocapLatency(0.0)
+        if "servo_adapt" not in state:  # ... and before the delay identification
+            self.servo_adapt = None
 
     # -- measurements --------------------------------------------------------------------
     def on_imu(self, t_s: float, alpha_rad, wbar_abs_rad_s, omega_B_rad_s) -> None:
         c = self._c
         if c is not None:  # one compiled call, the same as below (estimator.on_gyro too)
             c.on_imu(t_s, alpha_rad, wbar_abs_rad_s, omega_B_rad_s)
-            self.t_imu_s = t_s
-            return
-        self.alpha_meas_rad[:] = alpha_rad
-        self.wbar_meas_rad_s[:] = wbar_abs_rad_s
-        self.estimator.on_gyro(t_s, omega_B_rad_s)
+        else:
+            self.alpha_meas_rad[:] = alpha_rad
+            self.wbar_meas_rad_s[:] = wbar_abs_rad_s
+            self.estimator.on_gyro(t_s, omega_B_rad_s)
         self.t_imu_s = t_s
+        ad = self.servo_adapt
+        if ad is not None:  # the servo's delay from the readbacks (servo_adapt)
+            delay = ad.on_imu(t_s, alpha_rad, self.smith.delayed_model_alpha_rad)
+            if delay is not None:
+                self._sync()
+                self.smith = rebuild_smith(self.smith, delay)
+                if self._c is not None:
+                    self._c = self._make_native()
 
     def on_mocap(self, t_s: float, p_W, q_WB, valid: bool = True,
                  age_s: float | None = None) -> bool:
