@@ -13,7 +13,7 @@ over the four servos with exponential forgetting (tau_s). The potentiometers' of
 (a constant e per servo) are taken out by regressing on the deviations from the
 mismatch's own running mean. Once the excitation (sum y_d'^2) suffices and the estimate
 has stood away from the model by more than one control tick for hold_s, the predictor is
-rebuilt one tick further towards it (never outside [lo, hi] x its configured delay), its
+rebuilt half the way towards it (at most MAX_TICKS control ticks) (never outside [lo, hi] x its configured delay), its
 state carried over (models, PID, filters, the command history re-laid for the new
 length) and the sums restarted: the regression is about the model flown.
 
@@ -30,12 +30,14 @@ __all__ = ["ServoDelayAdapter", "rebuild_smith"]
 
 
 class ServoDelayAdapter:
+    MAX_TICKS = 4   # the largest move of the model's delay per rebuild, in control ticks
+
     __slots__ = ("dt_tick_s", "delay_s", "lo_s", "hi_s", "tau_s", "hold_s", "min_excitation",
                  "_see", "_seg", "_sgg", "_sg", "_se", "_sw", "_yd_prev", "_t_prev",
                  "_t_since", "d_hat_s", "rebuilds", "skipped")
 
     def __init__(self, delay_s: float, dt_tick_s: float, lo: float = 0.5, hi: float = 2.5,
-                 tau_s: float = 2.0, hold_s: float = 0.5, min_excitation: float = 2.0):
+                 tau_s: float = 2.0, hold_s: float = 0.25, min_excitation: float = 2.0):
         self.dt_tick_s = dt_tick_s
         self.delay_s = float(delay_s)       # the predictor's delay now
         self.lo_s, self.hi_s = lo * delay_s, hi * delay_s
@@ -84,7 +86,9 @@ class ServoDelayAdapter:
         self.d_hat_s = d
         if self._t_since < self.hold_s or abs(d) < self.dt_tick_s:
             return None
-        step = self.dt_tick_s if d > 0 else -self.dt_tick_s
+        # half the estimate, at most MAX_TICKS control ticks a rebuild
+        lim = self.MAX_TICKS * self.dt_tick_s
+        step = max(-lim, min(lim, 0.5 * d))
         new = min(self.hi_s, max(self.lo_s, self.delay_s + step))
         if new == self.delay_s:
             return None
