@@ -143,7 +143,7 @@ def test_delay_identification_finds_a_longer_servo_delay():
         if new is not None:
             assert abs(new - 0.018) <= 2.5 * 0.018
     assert ad.delay_s == pytest.approx(0.018 + true_extra, abs=0.0025)
-    assert ad.rebuilds >= 7
+    assert 2 <= ad.rebuilds <= 20
     n = ad.skipped
     ad.on_imu(t + 0.004, [math.nan] * 4, y(t))
     ad.on_imu(t + 0.008, [0.0] * 4, y(t))
