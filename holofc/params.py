@@ -391,6 +391,12 @@ class ControllerParams(Section):
         True, "-", doc="identify the servo's delay online from the tilt readbacks and move "
         "the Smith predictor's model delay to it, one control tick at a time within "
         "0.5-2.5x its configured delay (holofc.control.servo_adapt); the paper: off")
+    smith_scale_adapt: bool = param(
+        False, "-", doc="with smith_delay_adapt: identify the servo's time scale k too (G(s) "
+        "= G_est(s / k), 0.4-2) and fly the predictor's model at it (holofc.control."
+        "servo_adapt.ServoModelAdapter). Off: on `flight` it finds a 0.6x servo (0.600) but "
+        "puts the 0.9x one at 0.95-1.5 and a 2x-delayed one at 1.9 (docs/results.md, "
+        "'Margin'); the delay alone keeps the envelope")
     mocap_latency_s: float = param(
         0.015, "s", 0.0, 0.1,
         "pose age assumed at its arrival (holofc.control.latency): the pose is predicted "

@@ -175,3 +175,14 @@ def test_rebuilt_predictor_carries_its_state(native, monkeypatch):
         np.testing.assert_array_equal(ua, ub)
         assert np.all(np.isfinite(uc)) and np.max(np.abs(uc - ua)) < 0.5
     assert c.delay_steps == 15 and len(c._hist) == 17
+
+
+def test_time_scale_identification_finds_a_slow_servo():
+    # controller.smith_scale_adapt (off by default): a servo 0.6x its model, no other
+    # mismatch but the datasheet's noise; k is found within 10 %
+    P = Params()
+    P = P.replace(controller=P.controller.replace(smith_scale_adapt=True))
+    r = load_realism("datasheet").with_value("servo.bandwidth_scale", 0.6)
+    s = run_sim(SimConfig(scenario="eight", mode="realistic", duration_s=8.0, seed=2,
+                          realism=r, record_every=10 ** 6), P).summary
+    assert s["stable"] and s["smith_k"] == pytest.approx(0.6, rel=0.1)

@@ -26,7 +26,7 @@ from __future__ import annotations
 import copy
 import math
 
-__all__ = ["ServoDelayAdapter", "rebuild_smith"]
+__all__ = ["ServoDelayAdapter", "ServoModelAdapter", "rebuild_smith"]
 
 
 class ServoDelayAdapter:
@@ -99,15 +99,18 @@ class ServoDelayAdapter:
         return new
 
 
-def rebuild_smith(old, delay_s: float):
-    """A SmithPredictor like `old` with model delay delay_s, in old's state: its models,
-    PID, filters and counters, the command history re-laid newest first (padded with the
-    oldest command when it grows)."""
+def rebuild_smith(old, delay_s: float, coef: tuple | None = None):
+    """A SmithPredictor like `old` with model delay delay_s (and G_est's normalised
+    coefficients (b1, b0, a1, a0) = coef, None: old's), in old's state: its models, PID,
+    filters and counters, the command history re-laid newest first (padded with the
+    oldest command when it grows). With new coefficients x2 is moved so that the models'
+    outputs keep their slope (x1' = -a1 x1 + x2 + b1 u)."""
     from holofc.control.servo import SmithPredictor
 
     g = old.gains
+    b1, b0, a1, a0 = (old.b1, old.b0, old.a1, old.a0) if coef is None else coef
     new = SmithPredictor(old.n_channels, dt_s=old.dt_s, delay_s=delay_s, kp=g.kp, ki=g.ki,
-                         kd=g.kd, tf_s=g.tf_s, b1=old.b1, b0=old.b0, a1=old.a1, a0=old.a0,
+                         kd=g.kd, tf_s=g.tf_s, b1=b1, b0=b0, a1=a1, a0=a0,
                          model_rate_max_rad_s=old.model_rate_max_rad_s,
                          butter_fc_hz=old.butter_fc_hz, alpha_min_rad=old.alpha_min_rad,
                          alpha_max_rad=old.alpha_max_rad)
@@ -121,8 +124,155 @@ def rebuild_smith(old, delay_s: float):
     chron = (chron + [chron[-1]] * L2)[:L2]
     ring = [chron[(-j) % L2] for j in range(L2)]                     # head at 0
     st["_hist"], st["_head"] = ring, 0
+    if coef is not None:
+        da1, db1, u = a1 - old.a1, b1 - old.b1, st["_u"]
+        for x1, x2 in (("_xm1", "_xm2"), ("_xd1", "_xd2")):
+            st[x2] = [v2 + da1 * v1 - db1 * uc for v1, v2, uc in zip(st[x1], st[x2], u,
+                                                                      strict=True)]
     for name in ("alpha_cmd_rad", "predicted_alpha_rad", "mismatch_rad", "saturated",
                  "saturation_count", "rate_saturated"):
         st[name] = getattr(old, name).copy()
     new.__setstate__(st)
     return new
+
+
+class ServoModelAdapter(ServoDelayAdapter):
+    """The delay and the time scale k of the servo (G(s) = G_est(s / k)) from the
+    readbacks. Beside -y_d' (the delay's regressor) the mismatch is regressed on the
+    time scale's sensitivity sigma = (y_k - y_k(1-eps)) / eps, the difference of two copies
+    of the delayed model at the predictor's k and 5 % slower, driven by the commands sent
+    (sampled at the readings' rate: a regressor, not the predictor's model):
+
+        e = alpha_meas - y_d ~ -dT y_d' + dk/k sigma
+
+    Both are estimated from one 2 x 2 least-squares system (exponential forgetting, the
+    offsets removed) and followed half-way a rebuild (at most MAX_TICKS ticks of delay and
+    K_STEP of k), k within [k_lo, k_hi]."""
+
+    EPS = 0.05
+    K_STEP = 0.05
+
+    __slots__ = ("k", "k_lo", "k_hi", "coef", "_m", "_ucmd", "_sgs", "_sss", "_ses", "_ss",
+                 "_dt_m", "_zoh")
+
+    def __init__(self, delay_s: float, dt_tick_s: float, coef: tuple, k_lo: float = 0.4,
+                 k_hi: float = 2.0, **kw):
+        self.coef = tuple(float(c) for c in coef)   # (b1, b0, a1, a0) of G_est at k = 1
+        self.k, self.k_lo, self.k_hi = 1.0, k_lo, k_hi
+        self._m = None      # the two regressor models' states [[x1, x2] per channel] x 2
+        self._ucmd: list = []   # (t, u) of the commands sent, newest last
+        self._dt_m = 0.0
+        self._zoh = None
+        super().__init__(delay_s, dt_tick_s, **kw)
+
+    def _restart(self) -> None:
+        super()._restart()
+        self._sgs = self._sss = self._ses = self._ss = 0.0
+
+    def _terms(self, dt: float):
+        """ZOH terms of the two regressor models over dt (cached per dt)."""
+        dt = round(dt, 5)   # the readings' spacing to 10 us: one expm per rebuild, not per
+        if self._zoh is not None and self._zoh[0] == dt:   # reading (their times jitter)
+            return self._zoh[1]
+        from holofc.control.servo import _zoh_terms
+
+        b1, b0, a1, a0 = self.coef
+        out = []
+        for k in (self.k, self.k * (1.0 - self.EPS)):
+            phi, gam = _zoh_terms(a1 * k, a0 * k * k, b1 * k, b0 * k * k, dt)
+            out.append((tuple(float(v) for v in phi.ravel()), (float(gam[0]), float(gam[1]))))
+        self._zoh = (dt, out)
+        return out
+
+    def on_imu_cmd(self, t_s: float, alpha_meas, y_d, u_cmd) -> tuple | None:
+        """One reading with the command held at the servos; returns (delay_s, k) when the
+        predictor should change."""
+        uc = self._ucmd
+        uc.append((t_s, [float(v) for v in u_cmd]))
+        horizon = t_s - self.delay_s - 0.05
+        while len(uc) > 2 and uc[1][0] < horizon:
+            del uc[0]
+        yp, dt = self._yd_prev, t_s - self._t_prev
+        yd = [float(v) for v in y_d]
+        am = [float(v) for v in alpha_meas]
+        self._yd_prev, self._t_prev = yd, t_s
+        if yp is None or not 0.0 < dt < 0.05:
+            return None
+        if not (all(map(math.isfinite, am)) and all(map(math.isfinite, yd))
+                and all(map(math.isfinite, uc[-1][1]))):
+            self.skipped += 1
+            return None
+        # the command the servo acts on now: sent delay_s ago
+        td = t_s - self.delay_s
+        u = uc[0][1]
+        for tc, uv in uc:
+            if tc <= td:
+                u = uv
+            else:
+                break
+        b1, b0, a1, a0 = self.coef
+        n = len(yd)
+        if self._m is None:   # at rest on the delayed model's output
+            self._m = [[[v, v * (a1 - b1 * a0 / b0)] for v in yd] for _ in range(2)]
+        (pa, ga), (pb, gb) = self._terms(dt)
+        sig = [0.0] * n
+        for j, (p, g) in enumerate(((pa, ga), (pb, gb))):
+            m = self._m[j]
+            for c in range(n):
+                x1, x2 = m[c]
+                m[c] = [p[0] * x1 + p[1] * x2 + g[0] * u[c], p[2] * x1 + p[3] * x2 + g[1] * u[c]]
+        for c in range(n):
+            sig[c] = (self._m[0][c][0] - self._m[1][c][0]) / self.EPS
+        kf = math.exp(-dt / self.tau_s)
+        seg, sgg, sg, se, sw = (self._seg * kf, self._sgg * kf, self._sg * kf, self._se * kf,
+                                self._sw * kf)
+        sgs, sss, ses, ss = self._sgs * kf, self._sss * kf, self._ses * kf, self._ss * kf
+        for c in range(n):
+            g = (yd[c] - yp[c]) / dt
+            e = am[c] - yd[c]
+            s = sig[c]
+            seg += e * g * dt
+            sgg += g * g * dt
+            sg += g * dt
+            se += e * dt
+            sw += dt
+            sgs += g * s * dt
+            sss += s * s * dt
+            ses += e * s * dt
+            ss += s * dt
+        self._seg, self._sgg, self._sg, self._se, self._sw = seg, sgg, sg, se, sw
+        self._sgs, self._sss, self._ses, self._ss = sgs, sss, ses, ss
+        self._t_since += dt
+        # centred second moments: the pots' offsets out
+        cgg = sgg - sg * sg / sw
+        css = sss - ss * ss / sw
+        cgs = sgs - sg * ss / sw
+        ceg = seg - se * sg / sw
+        ces = ses - se * ss / sw
+        det = cgg * css - cgs * cgs
+        if cgg < self.min_excitation or not det > 1e-3 * cgg * css:
+            return None
+        # [cgg cgs; cgs css] [-dT; dk] = [ceg; ces]
+        m_dT = (ceg * css - cgs * ces) / det
+        dk = (cgg * ces - cgs * ceg) / det
+        dT = -m_dT
+        self.d_hat_s = dT
+        if self._t_since < self.hold_s or (abs(dT) < self.dt_tick_s and abs(dk) < 0.02):
+            return None
+        # the delay first: k only once the delay's estimate is within a tick (the two
+        # regressors are correlated; moved together, a large delay error went into k)
+        lim = self.MAX_TICKS * self.dt_tick_s
+        new_T, new_k = self.delay_s, self.k
+        if abs(dT) >= self.dt_tick_s:
+            new_T = min(self.hi_s, max(self.lo_s, self.delay_s + max(-lim, min(lim, 0.5 * dT))))
+        else:
+            new_k = min(self.k_hi, max(self.k_lo, self.k * (
+                1.0 + max(-self.K_STEP, min(self.K_STEP, 0.5 * dk)))))
+        if new_T == self.delay_s and new_k == self.k:
+            return None
+        self.delay_s, self.k = new_T, new_k
+        self._zoh = None
+        self._t_since = 0.0
+        self._restart()
+        self.rebuilds += 1
+        return new_T, new_k

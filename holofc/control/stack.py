@@ -24,7 +24,7 @@ import numpy as np
 from holofc import native as _native_sel
 from holofc.control.estimator import PoseEstimator
 from holofc.control.latency import MocapLatency
-from holofc.control.servo_adapt import ServoDelayAdapter, rebuild_smith
+from holofc.control.servo_adapt import ServoDelayAdapter, ServoModelAdapter, rebuild_smith
 from holofc.control.servo import Butterworth2, SmithPredictor, TiltIntegrator
 from holofc.control.tracking import ControllerInput, ControlOutput, Reference, TrackingController
 from holofc.params import Gains, Params
@@ -67,8 +67,13 @@ class FlightStack(CompiledSlotted):
                                      model_rate_max_rad_s=a.tilt_rate_max_rad_s,
                                      alpha_min_rad=a.tilt_min_rad, alpha_max_rad=a.tilt_max_rad)
                       if c.smith_predictor else None)
-        self.servo_adapt = (ServoDelayAdapter(self.smith.delay_s, self.dt_s)
-                            if self.smith is not None and c.smith_delay_adapt else None)
+        sm = self.smith
+        self.servo_adapt = None
+        if sm is not None and c.smith_delay_adapt:
+            self.servo_adapt = (ServoModelAdapter(sm.delay_s, self.dt_s,
+                                                  (sm.b1, sm.b0, sm.a1, sm.a0))
+                                if c.smith_scale_adapt else
+                                ServoDelayAdapter(sm.delay_s, self.dt_s))
         # measured alpha, filtered (used when controller.tilt_feedback = 'measured')
         self.alpha_filter = Butterworth2(c.butterworth_hz, r.control_hz, 4)
         self.use_measured_alpha = c.tilt_feedback == "measured"
@@ -137,10 +142,20 @@ class FlightStack(CompiledSlotted):
         self.t_imu_s = t_s
         ad = self.servo_adapt
         if ad is not None:  # the servo's delay from the readbacks (servo_adapt)
-            delay = ad.on_imu(t_s, alpha_rad, self.smith.delayed_model_alpha_rad)
+            sm = self.smith
+            coef = None
+            if isinstance(ad, ServoModelAdapter):
+                new = ad.on_imu_cmd(t_s, alpha_rad, sm.delayed_model_alpha_rad, sm.alpha_cmd_rad)
+                delay = None
+                if new is not None:
+                    delay, k = new
+                    b1, b0, a1, a0 = ad.coef
+                    coef = (b1 * k, b0 * k * k, a1 * k, a0 * k * k)   # G_est(s / k)
+            else:
+                delay = ad.on_imu(t_s, alpha_rad, sm.delayed_model_alpha_rad)
             if delay is not None:
                 self._sync()
-                self.smith = rebuild_smith(self.smith, delay)
+                self.smith = rebuild_smith(sm, delay, coef)
                 if self._c is not None:
                     self._c = self._make_native()
 

@@ -543,6 +543,7 @@ def _run_realistic(cfg, params, traj, n_ticks, dt):
         # the margin's adaptations at the end (holofc.control.latency, servo_adapt)
         "smith_delay_s": None if st.smith is None else st.smith.delay_s,
         "smith_delay_rebuilds": 0 if st.servo_adapt is None else st.servo_adapt.rebuilds,
+        "smith_k": getattr(st.servo_adapt, "k", None),
         "mocap_latency_compensated_s": st.latency.latency_s,
         "latency_ticks": {"imu": cfg.imu_latency_ticks, "mocap": cfg.mocap_latency_ticks,
                           "command": cfg.command_latency_ticks},
