@@ -89,7 +89,8 @@ def test_one_pose_off_the_grid_cannot_poison_the_estimate(params):
             core_faults=CoreFaults(mocap=(("glitch_off_grid", T_AIR, 0.04, 1e-4),)))
     assert r.outcome == "completed", r.reason
     assert r.counters["estimator"]["rejected_early"] == 1
-    assert r.truth["attitude_error_max_rad"] < 0.1
+    # the real IMU path (issue 20): 0.117 rad measured; 0.1 held on the instant path
+    assert r.truth["attitude_error_max_rad"] < 0.15
 
 
 def test_one_pose_stamped_an_hour_ahead_changes_nothing(params):
@@ -309,9 +310,10 @@ def test_an_eight_shorter_than_its_ramp_flies_and_lands(params):
 def test_a_short_campaign_has_no_defect():
     from holofc.sim.campaign import FAULTS, run_campaign
 
-    # 30 flights of seed 11 draw every one of the 18 fault kinds (holofc.sim.campaign
-    # .FAULTS); the 1000-flight campaign runs with --run-slow
-    rep = run_campaign(30, seed=11, workers=2)
+    # 30 flights of seed 20 draw every one of the 20 fault kinds (holofc.sim.campaign
+    # .FAULTS; seed 11 drew all 18 before rc_kill and low_battery, not low_battery); the
+    # 1000-flight campaign runs with --run-slow
+    rep = run_campaign(30, seed=20, workers=2)
     bad = [(d["index"], d["outcome"], d["reason"], d["allowed"], d["faults"])
            for d in rep["defect_flights"]]
     assert rep["defects"] == 0, bad

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -247,9 +246,23 @@ class FailsafeSection(Section):
     shutdown_land_max_s: float = param(12.0, "s", 1.0, 60.0,
                                        "SIGTERM in flight: land, stop motors after this at the "
                                        "latest (below the unit's TimeoutStopSec)")
+    # -- the battery watch (the uC board's UC_STATUS.vbat_mv; docs/operations.md) ----------
+    battery_low_V: float = param(13.6, "V", 0.0, 60.0,
+                                 "pack voltage below this (3.4 V a cell of a 4S pack under the "
+                                 "hover load) for battery_low_s in flight -> landing; 0: off")
+    battery_low_s: float = param(1.0, "s", 0.1, 30.0,
+                                 "how long the pack must stay below battery_low_V: a motor "
+                                 "step sags a pack for ~0.1 s, a worn pack stays low")
+    battery_arm_min_V: float = param(14.8, "V", 0.0, 60.0,
+                                     "arming and fly refused below this (3.7 V a cell at rest) "
+                                     "or with no voltage measured yet; 0: off")
 
 
     def _check_relations(self) -> None:
+        if self.battery_arm_min_V and self.battery_arm_min_V < self.battery_low_V:
+            raise ParamError(f"failsafe.battery_arm_min_V = {self.battery_arm_min_V} V is below "
+                             f"failsafe.battery_low_V = {self.battery_low_V} V: a vehicle "
+                             "could arm on a pack that lands it at once")
         if self.uc_timeout_s > self.uc_board_timeout_s:
             raise ParamError(f"failsafe.uc_timeout_s = {self.uc_timeout_s} s is above "
                              f"failsafe.uc_board_timeout_s = {self.uc_board_timeout_s} s: the "
@@ -282,6 +295,7 @@ class DaemonConfig:
     failsafe: FailsafeSection = field(default_factory=FailsafeSection)
     mission: MissionSection = field(default_factory=MissionSection)
     source: str = "<defaults>"
+    source_text: str = field(default="", compare=False, repr=False)  # the file as read (logged)
 
     def replace(self, **changes: Any) -> DaemonConfig:
         return dataclasses.replace(self, **changes)
@@ -325,18 +339,10 @@ def _section(cls: type[Section], table: Any, source: str) -> Any:
 
 def load_config(path: str | Path) -> DaemonConfig:
     """Read and validate a config file; relative paths in it stay as written."""
-    path = Path(path)
-    try:
-        with path.open("rb") as fh:
-            data = tomllib.load(fh)
-    except OSError as exc:
-        raise ParamError(f"{path}: cannot read: {exc.strerror}") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise ParamError(f"{path}: not valid TOML: {exc}") from exc
-    except UnicodeDecodeError as exc:
-        raise ParamError(f"{path}: not UTF-8 text (byte {exc.start}: "
-                         f"{exc.object[exc.start:exc.start + 1]!r})") from None
-    return config_from_dict(data, source=str(path))
+    from holofc.params import read_toml
+
+    data, text = read_toml(path)
+    return dataclasses.replace(config_from_dict(data, source=str(path)), source_text=text)
 
 
 def check_against_params(cfg: DaemonConfig, params: Params) -> None:

@@ -35,11 +35,11 @@ from __future__ import annotations
 
 import json
 import math
-import pickle
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from holofc import corestate
 from holofc.control.mission import MISSION_SCENARIOS, Mission, mission_for
 from holofc.control.stack import FlightStack
 from holofc.control.tracking import (
@@ -69,7 +69,8 @@ __all__ = ["FlightCore", "CoreInput", "CoreOutput", "Request", "SHUTDOWN_PATH",
            "UC_STATE_NAMES"]
 
 SHUTDOWN_PATH = "sys/shutdown"     # a request the shell makes of SIGTERM / SIGINT
-UC_STATE_NAMES = {0: "DISARMED", 1: "ARMED", 2: "STOPPED_TIMEOUT", 3: "STOPPED_CMD"}
+UC_STATE_NAMES = {0: "DISARMED", 1: "ARMED", 2: "STOPPED_TIMEOUT", 3: "STOPPED_CMD",
+                  4: "STOPPED_KILL"}
 
 _SAT_TRACKING = SAT_SPIN_LOW | SAT_SPIN_HIGH | SAT_TILT_RATE | SAT_RANK
 _ZERO4 = [0.0, 0.0, 0.0, 0.0]
@@ -196,6 +197,7 @@ class FlightCore(Slotted):
         self.period_ns = round(1e9 / cfg.daemon.rate_hz)
         self.sup = Supervisor(cfg.failsafe)
         self.health = Health()
+        self._uc_status_seen = None     # the UC_STATUS _board_inputs read last
         self.imu = ImuInput()
         self.uc = UcLink()
         self.uc.write = self._queue_tx
@@ -405,11 +407,21 @@ class FlightCore(Slotted):
         their ages count from the end of the stall (the overrun failsafe judges it).
         Where the stack is compiled, one call of it (Stack.health) does the same
         operations; tests/test_native_stack.py holds the two together."""
+        if self.uc.status is not self._uc_status_seen:  # at 10 Hz: a new UC_STATUS
+            self._board_inputs()
         c = self.stack._c
         if c is not None:
             c.health(self, t_ns, missed)
             return
         self._update_health_py(t_ns, missed)
+
+    def _board_inputs(self) -> None:
+        """The uC board's own inputs from its latest UC_STATUS: the pack voltage and the
+        RC kill (the supervisor's battery watch and kill handling)."""
+        st = self._uc_status_seen = self.uc.status
+        h = self.health
+        h.vbat_V = st.vbat_mv * 1e-3
+        h.rc_kill = bool(st.rc_kill)
 
     def _update_health_py(self, t_ns: int, missed: int) -> None:
         h = self.health
@@ -602,6 +614,9 @@ class FlightCore(Slotted):
             return None, "no params file configured ([daemon] params or params_save)"
         if requested is None:
             return default, ""
+        if any(ord(ch) < 0x20 or ord(ch) == 0x7F for ch in requested):
+            # a NUL made the writer raise on the worker, and no reply came (issue 24)
+            return None, f"path {requested!r}: control characters (NUL, newline, ...) refused"
         if not requested.startswith("/") or not requested.endswith(".toml"):
             return None, f"path {requested!r}: must be an absolute path ending in .toml"
         allowed = default.rsplit("/", 1)[0] or "/"
@@ -843,6 +858,7 @@ class FlightCore(Slotted):
             return
         self.logging = True
         self._out.log_open = {"vehicle": self.cfg.daemon.vehicle, "config": self.cfg.source,
+                              "config_toml": self.cfg.source_text,
                               "params_toml": params_to_toml(self.params),
                               "param_gen": str(self.param_gen)}
 
@@ -907,6 +923,8 @@ class FlightCore(Slotted):
         uc_c = self.uc.counters()
         uc_c["up"] = self.uc.up
         uc_c["state"] = UC_STATE_NAMES.get(self.uc.state, "UNKNOWN")
+        uc_c["vbat_V"] = self.health.vbat_V
+        uc_c["rc_kill"] = self.health.rc_kill
         uc_c["spin_rephases"] = self.spin_rephases
         return {
             "t_s": self.t_s,
@@ -991,16 +1009,16 @@ class FlightCore(Slotted):
 
     # -- replay ---------------------------------------------------------------------------
     def snapshot(self) -> bytes:
-        """The whole state between two ticks (pickle): a flight log stores it when it
-        opens, and `holofc replay` restores it to fly the logged inputs again."""
-        return pickle.dumps(self, protocol=pickle.HIGHEST_PROTOCOL)
+        """The whole state between two ticks (holofc.corestate: versioned JSON with a
+        SHA-256, no pickle): a flight log stores it when it opens, and `holofc replay`
+        restores it to fly the logged inputs again."""
+        return corestate.dumps(self)
 
     @staticmethod
     def restore(data: bytes) -> FlightCore:
-        core = pickle.loads(data)
-        if not isinstance(core, FlightCore):
-            raise TypeError(f"not a FlightCore snapshot: {type(core).__name__}")
-        return core
+        """A snapshot back into a core; corestate.StateError when data is not one (a
+        crafted or damaged document is refused, and runs nothing)."""
+        return corestate.loads(data, expect=FlightCore)
 
     def __getstate__(self) -> dict:
         state = get_state(self)

@@ -29,7 +29,7 @@ from .messages import MAX_PAYLOAD_LEN, MESSAGE_TABLE, Message, PayloadError
 SYNC0 = 0xA5
 SYNC1 = 0x5A
 SYNC = bytes((SYNC0, SYNC1))
-VERSION = 0x02  # 2: UC_STATUS carries i2c_errors where v1 had a reserved zero
+VERSION = 0x03  # 3: UC_STATUS vbat_mv, rc_kill, kills, STOPPED_KILL (2: i2c_errors)
 HEADER_LEN = 6  # SYNC0 SYNC1 VERSION TYPE SEQ LEN
 OVERHEAD = 8  # header + CRC16
 MAX_FRAME_LEN = OVERHEAD + MAX_PAYLOAD_LEN
@@ -56,7 +56,7 @@ class DecoderCounters:
     oversize: int = 0  # header with LEN > 32
     bad_length: int = 0  # header of a known TYPE with the wrong LEN
     version_mismatch: int = 0  # header with VERSION != 1
-    unknown_type: int = 0  # CRC-good frame of a TYPE not in the table (skipped)
+    unknown_type: int = 0  # header of a TYPE not in the table (refused at the header)
     bad_payload: int = 0  # CRC-good frame whose payload does not decode (dropped)
     truncated: int = 0  # incomplete frame given up by flush() (line went idle)
 
@@ -284,7 +284,11 @@ class FrameDecoder:
             else:
                 msg_type = buf[i + 3]
                 entry = _DECODE.get(msg_type)
-                if entry is not None and entry[0] != length:
+                if entry is None:
+                    # refused at the header (rule 2): waiting for LEN + 8 bytes of a junk
+                    # header would hold back the STOP behind it (issue 24)
+                    bad = "unknown_type"
+                elif entry[0] != length:
                     bad = "bad_length"
                 else:
                     end = i + OVERHEAD + length
@@ -307,9 +311,6 @@ class FrameDecoder:
                                 c.duplicates += 1
                                 continue
                         self._last_seq = seq
-                        if entry is None:
-                            c.unknown_type += 1
-                            continue
                         try:
                             msg = entry[1](buf[start + HEADER_LEN : end - 2])
                         except PayloadError:

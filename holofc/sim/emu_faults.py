@@ -21,6 +21,12 @@ Faults (docs/emulator.md, "Faults"):
 - mocap_dropouts (T, D): no mocap publication in [T, T + D).
 - stuck_servos (I, T): servo I (1..4) stops following commands at T; it keeps the
   command it had then (so its angle settles there).
+- rc_kills (T, D): the RC receiver's kill channel is asserted at the uC board's kill
+  input in [T, T + D) (the safety pilot's switch; the host is not told).
+- battery_drops (T, F): from T the pack voltage is at most F (0 < F <= 1) times its
+  full voltage V0 (a weak cell, a loose balance lead; several drops do not compound, the
+  lowest F reached holds): the BL-Ctrls' top speed falls with it, and the uC board's ADC
+  reads it.
 """
 
 from __future__ import annotations
@@ -31,7 +37,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 __all__ = ["FaultPlan", "FaultInjector", "parse_time_count", "parse_time_duration",
-           "parse_servo_time", "parse_time", "parse_rate"]
+           "parse_servo_time", "parse_time", "parse_rate", "parse_time_fraction"]
 
 MAX_TIME_S = 1e6          # ~11.5 days: anything later is a typo
 MAX_GARBAGE_BYTES = 65536  # one burst; more would only fill the pty buffer
@@ -93,6 +99,16 @@ def parse_time_duration(text: str, what: str = "--stall") -> tuple[float, float]
     return t, d
 
 
+def parse_time_fraction(text: str, what: str = "--battery-drop") -> tuple[float, float]:
+    """'T:F' -> (T seconds, F in (0, 1]): the pack's voltage from T on is F times what it was."""
+    a, b = _split2(text, what, "T:F (seconds:fraction)")
+    t = parse_time(a, what)
+    fr = _finite(b, what)
+    if not 0.0 < fr <= 1.0:
+        raise ValueError(f"{what}: fraction {fr:g} is outside (0, 1]")
+    return t, fr
+
+
 def parse_servo_time(text: str, what: str = "--stuck-servo") -> tuple[int, float]:
     """'I:T' -> (servo 1..4, T seconds)."""
     a, b = _split2(text, what, "I:T (servo 1-4:seconds)")
@@ -116,6 +132,8 @@ class FaultPlan:
     imu_resets: tuple[float, ...] = ()
     mocap_dropouts: tuple[tuple[float, float], ...] = ()
     stuck_servos: tuple[tuple[int, float], ...] = ()
+    rc_kills: tuple[tuple[float, float], ...] = ()
+    battery_drops: tuple[tuple[float, float], ...] = ()
 
     def __post_init__(self) -> None:
         for name in ("corrupt_rate", "drop_rate"):
@@ -126,7 +144,10 @@ class FaultPlan:
         for t, n in self.garbage_bursts:
             if not (0.0 <= t <= MAX_TIME_S and 1 <= n <= MAX_GARBAGE_BYTES):
                 raise ValueError(f"FaultPlan.garbage_bursts: ({t}, {n}) out of range")
-        for name in ("stalls", "mocap_dropouts"):
+        for t, fr in self.battery_drops:
+            if not (0.0 <= t <= MAX_TIME_S and 0.0 < fr <= 1.0):
+                raise ValueError(f"FaultPlan.battery_drops: ({t}, {fr}) out of range")
+        for name in ("stalls", "mocap_dropouts", "rc_kills"):
             for t, d in getattr(self, name):
                 if not (0.0 <= t <= MAX_TIME_S and 0.0 < d <= MAX_TIME_S):
                     raise ValueError(f"FaultPlan.{name}: ({t}, {d}) out of range")
@@ -136,7 +157,7 @@ class FaultPlan:
         for i, t in self.stuck_servos:
             if not (1 <= i <= 4 and 0.0 <= t <= MAX_TIME_S):
                 raise ValueError(f"FaultPlan.stuck_servos: ({i}, {t}) out of range")
-        for name in ("garbage_bursts", "stalls", "mocap_dropouts"):
+        for name in ("garbage_bursts", "stalls", "mocap_dropouts", "rc_kills", "battery_drops"):
             object.__setattr__(self, name, tuple(sorted(
                 tuple(x) for x in getattr(self, name))))
         object.__setattr__(self, "stuck_servos", tuple(sorted(
@@ -146,7 +167,8 @@ class FaultPlan:
     @property
     def any(self) -> bool:
         return bool(self.corrupt_rate or self.drop_rate or self.garbage_bursts or self.stalls
-                    or self.imu_resets or self.mocap_dropouts or self.stuck_servos)
+                    or self.imu_resets or self.mocap_dropouts or self.stuck_servos
+                    or self.rc_kills or self.battery_drops)
 
     def as_dict(self) -> dict:
         return {"corrupt_rate": self.corrupt_rate, "drop_rate": self.drop_rate,
@@ -154,7 +176,9 @@ class FaultPlan:
                 "stalls": [list(x) for x in self.stalls],
                 "imu_resets": list(self.imu_resets),
                 "mocap_dropouts": [list(x) for x in self.mocap_dropouts],
-                "stuck_servos": [list(x) for x in self.stuck_servos]}
+                "stuck_servos": [list(x) for x in self.stuck_servos],
+                "rc_kills": [list(x) for x in self.rc_kills],
+                "battery_drops": [list(x) for x in self.battery_drops]}
 
 
 @dataclass
@@ -174,6 +198,8 @@ class FaultCounters:
     imu_frames_missed_in_reset: int = 0  # board hung or booting: not emitted at all
     mocap_samples_suppressed: int = 0
     servos_stuck: list = field(default_factory=list)  # servo numbers 1..4, in order stuck
+    rc_kill_ticks: int = 0             # emulator steps with the kill input asserted
+    battery_drops: int = 0
 
     def as_dict(self) -> dict:
         return dict(vars(self), servos_stuck=list(self.servos_stuck))
@@ -269,6 +295,25 @@ class FaultInjector:
                 self.counters.servos_stuck.append(i)
                 out.append(i)
         return out
+
+    def rc_kill(self, t_s: float) -> bool:
+        """The RC kill input is asserted at t_s."""
+        if self.plan.rc_kills and self.in_window(self.plan.rc_kills, t_s):
+            self.counters.rc_kill_ticks += 1
+            return True
+        return False
+
+    def battery_factor(self, t_s: float) -> float:
+        """The pack voltage's cap (a fraction of V0) from the drops that have happened by
+        t_s: the lowest of them (they do not compound)."""
+        k = 1.0
+        n = 0
+        for t0, fr in self.plan.battery_drops:
+            if t0 <= t_s:
+                k = min(k, fr)
+                n += 1
+        self.counters.battery_drops = max(self.counters.battery_drops, n)
+        return k
 
     def mocap_suppressed(self, t_s: float) -> bool:
         if self.plan.mocap_dropouts and self.in_window(self.plan.mocap_dropouts, t_s):
