@@ -23,6 +23,8 @@ import numpy as np
 
 from holofc import native as _native_sel
 from holofc.control.estimator import PoseEstimator
+from holofc.control.latency import MocapLatency
+from holofc.control.servo_adapt import ServoDelayAdapter, ServoModelAdapter, rebuild_smith
 from holofc.control.servo import Butterworth2, SmithPredictor, TiltIntegrator
 from holofc.control.tracking import ControllerInput, ControlOutput, Reference, TrackingController
 from holofc.params import Gains, Params
@@ -45,7 +47,8 @@ class FlightStack(CompiledSlotted):
     # in slots: read every tick, and pickled at every log open (holofc.slotstate)
     __slots__ = ("params", "dt_s", "controller", "estimator", "tilt", "smith", "alpha_filter",
                  "use_measured_alpha", "use_measured_spin", "_sigma", "alpha_meas_rad",
-                 "wbar_meas_rad_s", "t_imu_s", "x", "out", "_c", "__dict__")
+                 "wbar_meas_rad_s", "t_imu_s", "x", "out", "_c", "latency", "servo_adapt",
+                 "__dict__")
 
     def __init__(self, params: Params, gains: Gains | None = None):
         self.params = params
@@ -53,13 +56,24 @@ class FlightStack(CompiledSlotted):
         self.dt_s = 1.0 / r.control_hz
         self.controller = TrackingController(params, gains)
         self.estimator = PoseEstimator(r.mocap_hz, c.velocity_filter_hz)
+        self.latency = MocapLatency(c.mocap_latency_s,
+                                    from_stamps=c.mocap_latency_source == "stamps")
         self.tilt = TiltIntegrator(4, a.tilt_min_rad, a.tilt_max_rad, clip_to_end_stops=True)
-        self.smith = (SmithPredictor(4, dt_s=self.dt_s, delay_s=a.servo_delay_s,
+        # the predictor's delay: the nominal T times smith_delay_scale (params; 'Margin')
+        self.smith = (SmithPredictor(4, dt_s=self.dt_s,
+                                     delay_s=a.servo_delay_s * c.smith_delay_scale,
                                      kp=c.smith_kp, ki=c.smith_ki, kd=c.smith_kd,
                                      tf_s=c.smith_tf_s, butter_fc_hz=c.butterworth_hz,
                                      model_rate_max_rad_s=a.tilt_rate_max_rad_s,
                                      alpha_min_rad=a.tilt_min_rad, alpha_max_rad=a.tilt_max_rad)
                       if c.smith_predictor else None)
+        sm = self.smith
+        self.servo_adapt = None
+        if sm is not None and c.smith_delay_adapt:
+            self.servo_adapt = (ServoModelAdapter(sm.delay_s, self.dt_s,
+                                                  (sm.b1, sm.b0, sm.a1, sm.a0))
+                                if c.smith_scale_adapt else
+                                ServoDelayAdapter(sm.delay_s, self.dt_s))
         # measured alpha, filtered (used when controller.tilt_feedback = 'measured')
         self.alpha_filter = Butterworth2(c.butterworth_hz, r.control_hz, 4)
         self.use_measured_alpha = c.tilt_feedback == "measured"
@@ -109,20 +123,54 @@ class FlightStack(CompiledSlotted):
         self._sync()
         return super().__getstate__()
 
+    def __setstate__(self, state) -> None:
+        super().__setstate__(state)
+        if "latency" not in state:  # a pickle from before the latency compensation
+            self.latency = MocapLatency(0.0)
+        if "servo_adapt" not in state:  # ... and before the delay identification
+            self.servo_adapt = None
+
     # -- measurements --------------------------------------------------------------------
     def on_imu(self, t_s: float, alpha_rad, wbar_abs_rad_s, omega_B_rad_s) -> None:
         c = self._c
         if c is not None:  # one compiled call, the same as below (estimator.on_gyro too)
             c.on_imu(t_s, alpha_rad, wbar_abs_rad_s, omega_B_rad_s)
-            self.t_imu_s = t_s
-            return
-        self.alpha_meas_rad[:] = alpha_rad
-        self.wbar_meas_rad_s[:] = wbar_abs_rad_s
-        self.estimator.on_gyro(t_s, omega_B_rad_s)
+        else:
+            self.alpha_meas_rad[:] = alpha_rad
+            self.wbar_meas_rad_s[:] = wbar_abs_rad_s
+            self.estimator.on_gyro(t_s, omega_B_rad_s)
         self.t_imu_s = t_s
+        ad = self.servo_adapt
+        if ad is not None:  # the servo's delay from the readbacks (servo_adapt)
+            sm = self.smith
+            coef = None
+            if isinstance(ad, ServoModelAdapter):
+                new = ad.on_imu_cmd(t_s, alpha_rad, sm.delayed_model_alpha_rad, sm.alpha_cmd_rad)
+                delay = None
+                if new is not None:
+                    delay, k = new
+                    b1, b0, a1, a0 = ad.coef
+                    coef = (b1 * k, b0 * k * k, a1 * k, a0 * k * k)   # G_est(s / k)
+            else:
+                delay = ad.on_imu(t_s, alpha_rad, sm.delayed_model_alpha_rad)
+            if delay is not None:
+                self._sync()
+                self.smith = rebuild_smith(sm, delay, coef)
+                if self._c is not None:
+                    self._c = self._make_native()
 
-    def on_mocap(self, t_s: float, p_W, q_WB, valid: bool = True) -> bool:
-        return self.estimator.on_mocap(t_s, p_W, q_WB, valid)
+    def on_mocap(self, t_s: float, p_W, q_WB, valid: bool = True,
+                 age_s: float | None = None) -> bool:
+        """A pose dated t_s on our clock (its arrival, as far as the mocap link can tell):
+        taken as captured the compensated latency earlier, its velocity led over that age
+        (holofc.control.latency); age_s: the link's measured arrival - capture (None: not
+        known, the prior stays)."""
+        lat = self.latency
+        lat.observe(age_s)
+        ok = self.estimator.on_mocap(lat.capture_time(t_s), p_W, q_WB, valid)
+        if ok:
+            lat.lead_velocity(self.estimator, self.controller.model.p_ddot_W)
+        return ok
 
     # -- control -------------------------------------------------------------------------
     def start(self, alpha_meas_rad=None, w0=None) -> None:

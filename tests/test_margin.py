@@ -1,0 +1,190 @@
+"""Margin (issue 20): the controller keeps control over a vehicle unlike its model.
+
+Deterministic (lockstep on a virtual clock, fixed seeds); a few seconds in all.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from holofc.control.estimator import PoseEstimator
+from holofc.control.latency import MocapLatency
+from holofc.control.tracking import ControllerInput, Reference, TrackingController
+from holofc.params import CONTROLLER_DESIGNS, ParamError, Params, controller_design
+from holofc.sim.closed_loop import SimConfig, run_sim
+from holofc.sim.realism import load_realism
+
+
+def _main_controller(P: Params) -> Params:
+    """The controller main flew before the margin work (kp 8, the nominal predictor
+    delay, poses taken as current)."""
+    return P.replace(controller=P.controller.replace(smith_kp=8.0, smith_delay_scale=1.0,
+                                                     mocap_latency_s=0.0,
+                                                     mocap_latency_source="prior"))
+
+
+def test_slow_servo_and_late_mocap_keep_control():
+    # the servo 0.7x its model and the poses 15 ms late (on the flight profile): the
+    # controller before the margin work flipped within 3.5 s; this one tracks
+    r = (load_realism("flight").with_value("servo.bandwidth_scale", 0.7)
+         .with_value("mocap.latency_s", 0.015))
+    P = Params()
+    cfg = SimConfig(scenario="eight", mode="realistic", duration_s=6.0, seed=7, realism=r,
+                    record_every=10 ** 6)
+    s = run_sim(cfg, P).summary
+    assert s["stable"], s["unstable_reason"]
+    assert s["position_error_m"]["max"] < 0.06
+    old = run_sim(cfg, _main_controller(P)).summary
+    assert not old["stable"] and "e_R" in old["unstable_reason"]
+
+
+def test_paper_design_flies_without_the_clip():
+    P = Params()
+    pp = controller_design(P, "paper")
+    assert controller_design(P, "holofc") is P
+    c = pp.controller
+    assert (c.weighting, c.tilt_rate_clip, c.mocap_latency_s, c.mocap_latency_source,
+            c.smith_delay_scale) == \
+        ("unweighted", False, 0.0, "prior", 1.0)
+    assert pp.nullspace.k_h2 == 1.0 and pp.gains.K_p3 == (1000.0, 1000.0, 1000.0)
+    with pytest.raises(ParamError):
+        controller_design(P, "nope")
+    assert set(CONTROLLER_DESIGNS) == {"holofc", "paper"}
+    # a demand far beyond the servo's 4.1 rad/s: holofc's law clips, the paper's does not
+    outs = {}
+    for name, p in (("holofc", P), ("paper", pp)):
+        ctrl = TrackingController(p)
+        ref = Reference()
+        ref.R_WD = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])  # 90 deg roll
+        x = ControllerInput()
+        x.omega_B[:] = (10.0, 0.0, 0.0)   # spinning 10 rad/s off the reference
+        outs[name] = np.abs(ctrl.step(0.002, ref, x).w_alpha).max()
+    tr_max = P.actuators.tilt_rate_max_rad_s
+    assert outs["holofc"] == pytest.approx(tr_max)
+    assert outs["paper"] > 2 * tr_max
+
+
+def test_latency_compensation_predicts_the_pose_forward():
+    # a pose 15 ms old of a vehicle moving at 1 m/s: taken at its capture time, the
+    # estimate at arrival is where the vehicle is now, not where it was
+    lat = MocapLatency(0.015)
+    est = PoseEstimator(200.0, 15.0)
+    x = ControllerInput()
+    v = 1.0
+    for k in range(200):
+        t_arr = k * 0.005
+        p = [v * (t_arr - 0.015), 0.0, 1.0]
+        assert est.on_mocap(lat.capture_time(t_arr), p, [1.0, 0.0, 0.0, 0.0])
+        lat.lead_velocity(est, [0.0, 0.0, 0.0])
+    est.fill(t_arr, x)
+    assert x.p_W[0] == pytest.approx(v * t_arr, abs=2e-4)
+    raw = PoseEstimator(200.0, 15.0)
+    for k in range(200):
+        raw.on_mocap(k * 0.005, [v * (k * 0.005 - 0.015), 0.0, 1.0], [1.0, 0.0, 0.0, 0.0])
+    raw.fill(t_arr, x)
+    assert x.p_W[0] == pytest.approx(v * (t_arr - 0.015), abs=2e-4)
+
+
+def test_latency_lead_learns_the_unmodelled_acceleration_and_refuses_nan():
+    # the model says 0.5 m/s^2 up (a heavy vehicle's extra thrust) while the poses hover:
+    # the lead must not turn that into a velocity (d estimates -0.5 within a few tau)
+    lat = MocapLatency(0.015, tau_s=1.0)
+    est = PoseEstimator(200.0, 15.0)
+    for k in range(1200):
+        t = k * 0.005
+        est.on_mocap(lat.capture_time(t), [0.0, 0.0, 1.0], [1.0, 0.0, 0.0, 0.0])
+        lat.lead_velocity(est, [0.0, 0.0, 0.5])
+    assert lat.d_W[2] == pytest.approx(-0.5, abs=0.01)
+    assert abs(est.v_W[2]) < 2e-4
+    n = lat.skipped
+    lat.lead_velocity(est, [math.nan, 0.0, 0.0])
+    assert lat.skipped == n + 1 and all(map(math.isfinite, est.v_W))
+    with pytest.raises(ValueError):
+        MocapLatency(-0.001)
+
+
+def test_latency_follows_the_stamps_slew_limited_and_refuses_nonsense():
+    lat = MocapLatency(0.015, from_stamps=True)
+    lat.observe(None)
+    assert lat.latency_s == 0.015 and not lat.measured
+    for _ in range(10):
+        lat.observe(0.005)
+    assert lat.latency_s == pytest.approx(0.015 - 10 * MocapLatency.SLEW_S)
+    for _ in range(200):
+        lat.observe(0.005)
+    assert lat.latency_s == pytest.approx(0.005) and lat.measured
+    for bad in (math.nan, -0.001, 3600.0):
+        lat.observe(bad)
+    assert lat.refused == 3 and lat.latency_s == pytest.approx(0.005)
+    prior = MocapLatency(0.015, from_stamps=False)
+    prior.observe(0.005)
+    assert prior.latency_s == 0.015
+
+
+def test_delay_identification_finds_a_longer_servo_delay():
+    # a servo 16 ms later than the predictor's model: the readbacks are y_d 16 ms late;
+    # the adapter moves the model's delay to it, a control tick at a time
+    from holofc.control.servo_adapt import ServoDelayAdapter
+
+    ad = ServoDelayAdapter(0.018, 0.002)
+    f = [0.7, 1.1, 1.7, 2.3]                       # a tilt motion per servo [Hz]
+
+    def y(t):
+        return [0.3 * math.sin(2 * math.pi * fi * t + i) for i, fi in enumerate(f)]
+
+    true_extra = 0.016
+    for k in range(250 * 20):                       # 20 s of 250 Hz readings
+        t = k * 0.004
+        extra = true_extra - (ad.delay_s - 0.018)   # the model follows: less is left
+        new = ad.on_imu(t, [v + 0.01 for v in y(t - extra)], y(t))   # 0.01 rad pot offset
+        if new is not None:
+            assert abs(new - 0.018) <= 2.5 * 0.018
+    assert ad.delay_s == pytest.approx(0.018 + true_extra, abs=0.0025)
+    assert 2 <= ad.rebuilds <= 20
+    n = ad.skipped
+    ad.on_imu(t + 0.004, [math.nan] * 4, y(t))
+    ad.on_imu(t + 0.008, [0.0] * 4, y(t))
+    assert ad.skipped == n + 1
+
+
+@pytest.mark.parametrize("native", [True, False])
+def test_rebuilt_predictor_carries_its_state(native, monkeypatch):
+    # the rebuilt predictor with the same delay steps exactly as the one it replaces
+    from holofc import native as native_sel
+    from holofc.control.servo import SmithPredictor
+    from holofc.control.servo_adapt import rebuild_smith
+
+    if not native:
+        monkeypatch.setattr(native_sel, "native", None)
+    elif native_sel.native is None:
+        pytest.skip("holofc._native not built")
+    a = SmithPredictor(4, delay_s=0.025)
+    rng = np.random.default_rng(3)
+    for k in range(300):
+        a.step(0.3 * np.sin(0.05 * k + np.arange(4)), rng.normal(0, 0.01, 4), k % 9 == 0)
+    b = rebuild_smith(a, 0.025)
+    c = rebuild_smith(a, 0.031)                     # longer: the history re-laid, padded
+    assert (a._c is None) == (not native) and (b._c is None) == (not native)
+    for k in range(300, 400):
+        r, m, due = 0.3 * np.sin(0.05 * k + np.arange(4)), rng.normal(0, 0.01, 4), k % 9 == 0
+        ua, ub = a.step(r, m, due).copy(), b.step(r, m, due).copy()
+        uc = c.step(r, m, due)
+        np.testing.assert_array_equal(ua, ub)
+        assert np.all(np.isfinite(uc)) and np.max(np.abs(uc - ua)) < 0.5
+    assert c.delay_steps == 15 and len(c._hist) == 17
+
+
+def test_time_scale_identification_finds_a_slow_servo():
+    # controller.smith_scale_adapt (off by default): a servo 0.6x its model, no other
+    # mismatch but the datasheet's noise; k moves from 1 most of the way to it (0.600 on
+    # the IMU path before main's 4 ms ADC averaging, 0.70 with it: the longer path's lag
+    # is taken partly as time scale)
+    P = Params()
+    P = P.replace(controller=P.controller.replace(smith_scale_adapt=True))
+    r = load_realism("datasheet").with_value("servo.bandwidth_scale", 0.6)
+    s = run_sim(SimConfig(scenario="eight", mode="realistic", duration_s=8.0, seed=2,
+                          realism=r, record_every=10 ** 6), P).summary
+    assert s["stable"] and 0.55 < s["smith_k"] < 0.75
