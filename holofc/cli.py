@@ -287,7 +287,7 @@ def _add_offline(sub) -> None:
                         "--vary and --runs are not used")
     w.add_argument("--map-controllers", metavar="LIST",
                    help="with --map: the controllers side by side, of holofc,paper "
-                        "(default: both once the paper's switch exists, else holofc)")
+                        "(default: both)")
     w.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     _params_option(w, "parameter file (default: built-in)")
 

@@ -190,7 +190,9 @@ def test_demo_flies_hover_on_ros2_mocap_with_the_view(tmp_path):
             # the parameter path first, once the daemon's telemetry comes (armed or not): a
             # stall may end the flight early
             fx.wait_for(lambda m: m[0] == "data" and m[1] == "/holofc/telemetry", 30)
-            seen["accepted"] = fx.set_parameters({"gains.K_p1": [31.0, 31.0, 31.0]}, "a")
+            # a set the in-flight margin check takes too (the set may arrive armed): K_p3
+            # 1000 -> 990 keeps the position loop's poles 1.4x under the attitude loop's
+            seen["accepted"] = fx.set_parameters({"gains.K_p3": [990.0, 990.0, 990.0]}, "a")
             seen["refused"] = fx.set_parameters({"gains.K_p3": [20000.0] * 3}, "r")
             fx.wait_for(flying, 60)
         except Exception as exc:  # noqa: BLE001 - reported by the test
@@ -231,7 +233,7 @@ def test_demo_flies_hover_on_ros2_mocap_with_the_view(tmp_path):
     assert r2["mocap_relay"]["relayed"] > 500 and r2["mocap_relay"]["refused"] == 0
     assert report["mocap_samples"]["accepted"] > 500
     assert r2["daemon_out"]["bad"] == 0 and r2["daemon_out"]["tf"] > 50
-    assert seen["accepted"]["parameters"][0]["value"] == [31.0, 31.0, 31.0]
+    assert seen["accepted"]["parameters"][0]["value"] == [990.0, 990.0, 990.0]
     assert [s["level"] for s in seen["accepted"]["statuses"]] == [0]
     refusal = [s for s in seen["refused"]["statuses"] if s["level"] == 2]
     assert refusal and "not Hurwitz" in refusal[-1]["message"]

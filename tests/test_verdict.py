@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from holofc.params import ParamError
+from holofc.params import ParamError, Params, controller_design
 from holofc.sim.closed_loop import SimConfig, run_sim
 from holofc.sim.realism import load_realism
 from holofc.sim.sweep import (
@@ -51,18 +51,23 @@ def test_a_limit_cycle_and_an_unending_saturation_fail():
 
 
 # -- flights: a vehicle known to diverge slowly, and a nominal one --------------------------
-def _eight(k_servo, duration_s):
+#: the paper's controller as published (holofc.params.CONTROLLER_DESIGNS): the vehicle
+#: that diverges slowly on a slow servo (holofc's controller holds 0.6x; test_margin.py)
+PAPER = controller_design(Params(), "paper")
+
+
+def _eight(k_servo, duration_s, params=None):
     r = load_realism("flight").with_value("servo.bandwidth_scale", k_servo)
     return run_sim(SimConfig(scenario="eight", mode="realistic", duration_s=duration_s,
-                             seed=1, realism=r, record_every=5))
+                             seed=1, realism=r, record_every=5), params)
 
 
-@pytest.mark.parametrize("k_servo, duration_s", [(0.6, 2.0), (0.7, 3.0)])
+@pytest.mark.parametrize("k_servo, duration_s", [(0.6, 2.5), (0.7, 3.0)])
 def test_a_slow_divergence_is_not_stable_in_a_short_run(k_servo, duration_s):
-    """The servo 0.6x / 0.7x on `flight`: closed_loop's criteria hold for 2 / 3 s (0.7x:
-    saturated for 1 s only at 9.85 s, measured), the verdict sees the saturation that
-    does not end (64 % / 49 % of the last quarter); the nominal vehicle stays stable."""
-    bad = _eight(k_servo, duration_s)
+    """The servo 0.6x / 0.7x on `flight`, the paper's controller: closed_loop's criteria
+    hold for 2.5 / 3 s (measured), the verdict sees the divergence; the nominal vehicle
+    stays stable."""
+    bad = _eight(k_servo, duration_s, PAPER)
     assert bad.summary["stable"]                       # the old verdict: `stable`
     v = judge_sim(bad)
     assert v["verdict"] in ("unstable", "oscillating", "saturated"), v
@@ -73,7 +78,7 @@ def test_a_slow_divergence_is_not_stable_in_a_short_run(k_servo, duration_s):
 def test_the_sweep_reports_the_honest_verdict():
     spec = SweepSpec(scenario="eight", runs=1, seed=1, duration_s=3.0, base="flight",
                      vary=(parse_dist("servo.bandwidth_scale=choice:0.7"),))
-    r = run_one(spec, 0)
+    r = run_one(spec, 0, PAPER)
     assert not r["stable"] and r["verdict"] != "stable" and not r["lost_control"], r
     assert r["unstable_reason"]
 
@@ -101,7 +106,8 @@ def test_map_axes_are_parsed_and_checked():
 def test_a_2x2_map_of_short_runs(tmp_path):
     a1 = parse_axis("servo.bandwidth_scale=0.6:1.0:2")
     a2 = parse_axis("mocap.latency_s=0:0.015:2")
-    res = run_map("eight", a1, a2, base="flight", duration_s=3.0, seed=1, workers=2)
+    res = run_map("eight", a1, a2, base="flight", duration_s=3.0, seed=1, workers=2,
+                  controllers=("holofc", "paper"))
     d = write_map(res, tmp_path)
     assert (tmp_path / "map.png").stat().st_size > 10_000
     assert json.loads((tmp_path / "map.json").read_text()) == json.loads(json.dumps(
@@ -109,8 +115,11 @@ def test_a_2x2_map_of_short_runs(tmp_path):
     pts = d["controllers"]["holofc"]["points"]
     assert [(p["servo.bandwidth_scale"], p["mocap.latency_s"]) for p in pts] == [
         (0.6, 0.0), (1.0, 0.0), (0.6, 0.015), (1.0, 0.015)]
-    # the slow servo fails at both latencies, the nominal one holds at both (3 s runs)
-    assert [p["verdict"] == "stable" for p in pts] == [False, True, False, True], pts
+    # the paper's controller: the slow servo fails at both latencies, the nominal one
+    # holds at both (3 s runs); holofc's holds all four, on the same runs (seeds)
+    paper = d["controllers"]["paper"]["points"]
+    assert [p["verdict"] == "stable" for p in paper] == [False, True, False, True], paper
+    assert [p["verdict"] for p in pts] == ["stable"] * 4, pts
     # each point is the run flown alone: the same seed and values
     r = run_one(res.sweeps["holofc"].spec, 2)
     assert r["e_P_max_m"] == pts[2]["e_P_max_m"] and r["seed"] == 1_000_002
@@ -133,24 +142,20 @@ def test_campaign_vehicles_are_drawn_per_flight_reproducibly():
     assert draw_vehicle(7, 3, "flight", ()) == ("flight", {})
 
 
-def test_a_campaign_flight_that_completes_saturated_is_a_defect():
-    """Campaign seed 11, flight 3 (a hover) on `flight` with the servo 0.85x: the mission
-    completes, but 57 % of the last quarter is saturated (measured): a defect. (Flight 1,
-    an eight, on the same vehicle: saturated too, and control lost in its landing.)"""
+def test_a_campaign_flight_on_a_drawn_vehicle_is_judged_by_controller():
+    """Campaign seed 11, flight 3 (a hover) on `flight` with the servo 0.85x: the paper's
+    controller loses it (a defect); holofc's completes it, stable (measured)."""
     from holofc.sim.campaign import fly
-
     vary = (parse_dist("servo.bandwidth_scale=choice:0.85"),)
-    r = fly(11, 3, realism="flight", vary=vary)
-    assert r["outcome"] == "completed" and r["verdict"] != "stable" and r["defect"], r
+    r = fly(11, 3, realism="flight", vary=vary, controller="paper")
+    assert r["outcome"] == "lost_control" and r["defect"], r
     assert r["vehicle"] == {"servo.bandwidth_scale": 0.85}
     assert r["reproduce"] == ("holofc campaign --seed 11 --only 3 --realism flight --vary "
                               "servo.bandwidth_scale=choice:0.85 --keep DIR")
-    nominal = fly(11, 3)
-    assert nominal["verdict"] == "stable" and not nominal["defect"], nominal
+    ours = fly(11, 3, realism="flight", vary=vary)
+    assert ours["outcome"] == "completed" and ours["verdict"] == "stable", ours
+    assert not ours["defect"], ours
 
-
-@pytest.mark.integration
-@pytest.mark.slow
 def test_campaign_on_dask_gives_the_local_flights():
     """(slow: 20-30 s for the cluster; the default run's tests/test_sweep.py checks the
     same engine, sweep.map_jobs, on dask)"""

@@ -554,12 +554,10 @@ def fly(campaign_seed: int, index: int, params=None, log_path: str | None = None
         boards: str = "python", realism=None, vary=(), controller=None,
         kind: str = "faults") -> dict:
     """Fly one flight of the campaign and judge it (boards, realism: LockstepConfig's;
-    vary: ((key, Dist), ...) drawn per flight; controller: forwarded to LockstepConfig;
+    vary: ((key, Dist), ...) drawn per flight; controller: a design of
+    holofc.params.CONTROLLER_DESIGNS applied to params (None: params as given);
     kind: KINDS)."""
     from holofc.params import GAIN_PRESETS, Params
-    from holofc.sim.lockstep import LockstepConfig
-    from holofc.sim.sweep import controller_kwargs
-
     flight = draw_flight(campaign_seed, index)
     if params is None:
         params = Params()
@@ -568,11 +566,10 @@ def fly(campaign_seed: int, index: int, params=None, log_path: str | None = None
     base_realism = realism
     realism, drawn = draw_vehicle(campaign_seed, index, realism, vary)
     cfg = _configure(flight, log_path, boards, realism)
-    ck = controller_kwargs(LockstepConfig, controller)
-    if ck:
-        import dataclasses
+    if controller is not None:   # a design of holofc.params.CONTROLLER_DESIGNS
+        from holofc.params import controller_design
 
-        cfg = dataclasses.replace(cfg, **ck)
+        params = controller_design(params, controller)
     draws = None
     if kind == "trajectories":
         import dataclasses

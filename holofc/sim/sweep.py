@@ -427,9 +427,10 @@ def write_report(res: SweepResult, out_dir: str | Path, params: Params | None = 
 MAP_AXES = {"servo.bandwidth_scale": (0.6, 1.6, 6), "mocap.latency_s": (0.0, 0.02, 5),
             "servo.delay_scale": (0.5, 2.0, 4), "body.mass_scale": (0.9, 1.1, 3),
             "propeller.thrust_scale": (0.9, 1.1, 3)}
-#: the controllers a map can show side by side: "holofc" is SimConfig's default (None);
-#: "paper" needs SimConfig's controller switch (issue 20, item 5)
-MAP_CONTROLLERS = {"holofc": None, "paper": "paper"}
+#: the controllers a map can show side by side: the designs of holofc.params
+#: CONTROLLER_DESIGNS ("holofc": the parameters as given; "paper": the paper's controller
+#: as published, applied to them by controller_design)
+MAP_CONTROLLERS = ("holofc", "paper")
 
 
 def parse_axis(text: str) -> tuple[str, tuple[float, ...]]:
@@ -504,16 +505,16 @@ def run_map(scenario: str, axis1, axis2, *, base: str = "flight", duration_s: fl
         raise ParamError(f"--map: two different fields, not {k1} twice")
     pts = tuple(((k1, a), (k2, b)) for b in v2 for a in v1)
     sweeps = {}
+    from holofc.params import controller_design
+
     for c in controllers:
         if c not in MAP_CONTROLLERS:
             raise ParamError(f"controller {c!r}: one of {', '.join(MAP_CONTROLLERS)}")
+    for c in controllers:
         spec = SweepSpec(scenario=scenario, runs=len(pts), seed=seed, duration_s=duration_s,
-                         base=base, points=pts, controller=MAP_CONTROLLERS[c])
-        from holofc.sim.closed_loop import SimConfig
-
-        controller_kwargs(SimConfig, spec.controller)   # refused before any run
-        sweeps[c] = run_sweep(spec, params, engine=engine, workers=workers, address=address,
-                              progress=progress)
+                         base=base, points=pts)
+        sweeps[c] = run_sweep(spec, controller_design(params or Params(), c), engine=engine,
+                              workers=workers, address=address, progress=progress)
     return MapResult(((k1, v1), (k2, v2)), tuple(controllers), sweeps)
 
 
@@ -580,10 +581,8 @@ def _edges(v) -> np.ndarray:
 
 # -- CLI (the parser: holofc.cli, verb `sweep`) -----------------------------------------
 def _default_map_controllers() -> str:
-    """holofc's, and the paper's beside it once SimConfig has the switch."""
-    from holofc.sim.closed_loop import SimConfig
-
-    return "holofc,paper" if "controller" in SimConfig.__dataclass_fields__ else "holofc"
+    """holofc's, and the paper's beside it."""
+    return ",".join(MAP_CONTROLLERS)
 
 
 def cmd_map(args, params) -> int:
