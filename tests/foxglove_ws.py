@@ -18,12 +18,13 @@ OP_MESSAGE_DATA = 0x01
 
 
 class FoxgloveClient:
-    def __init__(self, url: str, timeout_s: float = 10.0):
+    def __init__(self, url: str, timeout_s: float = 10.0, subprotocols=None):
         self.ws = None
         t_end = time.monotonic() + timeout_s
         while True:
             try:
-                self.ws = connect(url, subprotocols=SUBPROTOCOLS, open_timeout=2.0,
+                self.ws = connect(url, subprotocols=list(subprotocols or SUBPROTOCOLS),
+                                  open_timeout=2.0,
                                   max_size=None).__enter__()
                 break
             except OSError:

@@ -369,3 +369,68 @@ def test_view_gate_refuses_a_foreign_origin_another_user_and_a_viewer(idle_daemo
         view.close()
         session.close()
         subprocess.run(["rm", "-rf", str(tok_dir)], check=False)
+
+
+# -- both subprotocol names through the gate (issue 24, item 3) ----------------------------
+
+
+def test_gate_serves_both_subprotocol_names(tmp_path):
+    """A client offering only foxglove.sdk.v1 (Foxglove >= 2.x, Lichtblick since #819) or
+    only foxglove.websocket.v1 (Foxglove Studio before the SDK, Lichtblick before #819)
+    gets the handshake with its own name, the serverInfo, the advertisement and a message
+    through the gate; the inner foxglove-sdk server alone refuses the old name (HTTP 400,
+    which is why the gate translates). A name of neither kind is refused."""
+    import collections
+
+    import foxglove
+
+    from holofc.ground.view_gate import INNER_SUBPROTOCOL, SUBPROTOCOLS, Gate, load_tokens
+
+    ctx = foxglove.Context()
+    ch = foxglove.Channel("/probe", schema={"type": "object", "properties": {
+        "n": {"type": "integer"}}}, context=ctx)
+    server = foxglove.start_server(name="probe", host="127.0.0.1", port=0, context=ctx)
+    counters = collections.Counter()
+    tokens = load_tokens(tmp_path / "run")
+    gate = Gate("127.0.0.1", 0, server.port, tokens, ("https://app.foxglove.dev",),
+                "s" * 32, counters)
+    try:
+        assert INNER_SUBPROTOCOL == "foxglove.sdk.v1"
+        # the SDK's server by itself: the old name is refused (the issue's finding)
+        assert _connect_status(f"ws://127.0.0.1:{server.port}/") == "connected"
+        from websockets.exceptions import InvalidStatus
+        from websockets.sync.client import connect
+
+        with pytest.raises(InvalidStatus) as ei:
+            connect(f"ws://127.0.0.1:{server.port}/",
+                    subprotocols=["foxglove.websocket.v1"], open_timeout=5)
+        assert ei.value.response.status_code == 400
+        url = f"ws://127.0.0.1:{gate.port}/?token={tokens['viewer']}"
+        for n, name in enumerate(SUBPROTOCOLS):
+            fx = FoxgloveClient(url, subprotocols=[name])
+            try:
+                assert fx.ws.subprotocol == name
+                fx.wait_for(lambda m: len(fx.channels) >= 1, 10)
+                assert fx.server_info["name"] == "probe"
+                fx.subscribe({"/probe"})
+
+                # logged until the subscription is in place (a message before it is
+                # not sent to this client)
+                data, t_end = None, time.monotonic() + 10
+                while data is None and time.monotonic() < t_end:
+                    ch.log({"n": n})
+                    m = fx.pump(0.05)
+                    while m is not None and data is None:
+                        data = m if m[0] == "data" else None
+                        m = None if data else fx.pump(0.0)
+                assert data is not None and data[1] == "/probe" and data[2] == {"n": n}
+            finally:
+                fx.close()
+        assert counters["gate_subprotocol_foxglove.sdk.v1"] == 1
+        assert counters["gate_subprotocol_foxglove.websocket.v1"] == 1
+        with pytest.raises(InvalidStatus) as ei:
+            connect(url, subprotocols=["foxglove.websocket.v2"], open_timeout=5)
+        assert ei.value.response.status_code == 400
+    finally:
+        gate.close()
+        server.stop()

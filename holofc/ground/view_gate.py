@@ -25,6 +25,14 @@ ephemeral loopback port:
   not logged in. A local user who finds the inner port and connects to it directly can
   read the telemetry but not set anything.
 
+**Subprotocols.** foxglove-sdk's server accepts only `foxglove.sdk.v1` (HTTP 400 for
+anything else); Foxglove Studio before the SDK, foxglove_bridge 0.x and Lichtblick before
+its PR #819 offer only `foxglove.websocket.v1`. The two names are one protocol (the
+ws-protocol v1 spec; Foxglove's discussion #1131, quoted in lichtblick#819: "currently
+this subprotocol is identical to foxglove.websocket.v1"), so the gate accepts either
+name from the client and always speaks `foxglove.sdk.v1` to the inner server, passing
+the frames as they are (tests/test_ground_view.py speaks both).
+
 Every refusal is counted (View.counters: gate_refused_origin, gate_refused_token,
 param_refused_role) and logged on /holofc/events for the connections it reaches.
 """
@@ -41,14 +49,18 @@ import threading
 from pathlib import Path
 from urllib.parse import parse_qs, urlsplit
 
-__all__ = ["ROLES", "TOKEN_FILES", "DEFAULT_ORIGINS", "LOGIN_PARAM", "load_tokens",
-           "token_path", "Gate"]
+__all__ = ["ROLES", "TOKEN_FILES", "DEFAULT_ORIGINS", "LOGIN_PARAM", "SUBPROTOCOLS",
+           "INNER_SUBPROTOCOL", "load_tokens", "token_path", "Gate"]
 
 ROLES = ("operator", "viewer")
 TOKEN_FILES = {"operator": "view-operator.token", "viewer": "view-viewer.token"}
 DEFAULT_ORIGINS = ("https://app.foxglove.dev",)
 LOGIN_PARAM = "holofc.view.login"     # the gate's login to the inner server (never listed)
 _LOGIN_ID = "holofc-gate-login"
+#: the names a client may offer (the first it offers of these is chosen, websockets'
+#: rule), and the one the inner foxglove-sdk server speaks (module doc, "Subprotocols")
+SUBPROTOCOLS = ("foxglove.sdk.v1", "foxglove.websocket.v1")
+INNER_SUBPROTOCOL = "foxglove.sdk.v1"
 
 
 def token_path(role: str, directory: str | Path | None = None) -> Path:
@@ -152,10 +164,13 @@ class Gate:
 
         role = self._roles.pop(id(ws), "viewer")
         self.counters[f"gate_{role}"] += 1
-        sub = ws.subprotocol
+        # The client's name for the protocol (SUBPROTOCOLS) was agreed in the handshake;
+        # the inner server (foxglove-sdk >= 0.2x) accepts only INNER_SUBPROTOCOL. The two
+        # names are one wire format (module doc), so the relay passes frames unchanged.
+        self.counters[f"gate_subprotocol_{ws.subprotocol}"] += 1
         try:
             inner = await connect(f"ws://127.0.0.1:{self.inner_port}",
-                                  subprotocols=[sub] if sub else None, max_size=None,
+                                  subprotocols=[INNER_SUBPROTOCOL], max_size=None,
                                   open_timeout=5.0)
         except Exception as exc:  # noqa: BLE001 - told to the client by the close
             await ws.close(1011, f"inner server: {type(exc).__name__}")
@@ -201,7 +216,7 @@ class Gate:
             try:
                 self._server = await serve(
                     self._handler, self.host, port, process_request=self._process_request,
-                    subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"],
+                    subprotocols=list(SUBPROTOCOLS),
                     max_size=None, compression=None)
             except BaseException as exc:  # noqa: BLE001 - re-raised in the constructor
                 self._error = exc
