@@ -24,6 +24,7 @@ import idle_daemon as idle_daemon_proc  # noqa: E402
 from foxglove_ws import FoxgloveClient  # noqa: E402
 
 from holofc.ground.client import GroundClient, open_ground_session  # noqa: E402
+from holofc.ground.telemetry_schema import telemetry_schema, validate  # noqa: E402
 from holofc.ground.view import LAYOUT_PATH, TOPICS, View, ViewConfig, build_layout  # noqa: E402
 from holofc.io.zenoh_session import keys, local_endpoint  # noqa: E402
 
@@ -83,6 +84,15 @@ def test_view_protocol_against_the_daemon(idle_daemon):
                 got.setdefault(m[1], m[2])
             return {"/tf", "/holofc/scene", "/holofc/pose", "/holofc/telemetry"} <= set(got)
         fx.wait_for(all_topics, 15)
+        # the telemetry channel's schema is the real one, and the daemon's messages meet it
+        tel_ch = next(c for c in fx.channels.values() if c["topic"] == "/holofc/telemetry")
+        assert tel_ch["schemaEncoding"] == "jsonschema"
+        assert json.loads(tel_ch["schema"]) == telemetry_schema()
+        tels = [got["/holofc/telemetry"]]
+        fx.wait_for(lambda m: m[0] == "data" and m[1] == "/holofc/telemetry"
+                    and (tels.append(m[2]) or len(tels) >= 5), 10)
+        for t in tels:
+            assert validate(t, telemetry_schema()) == [], t
         tf = got["/tf"]["transforms"]
         assert [(t["parent_frame_id"], t["child_frame_id"]) for t in tf[:5]] == \
             [("world", "base_link")] + [("base_link", f"prop{i}") for i in range(1, 5)]
@@ -168,12 +178,16 @@ def test_demo_flies_hover_on_ros2_mocap_with_the_view(tmp_path):
             fx.wait_for(lambda m: len(fx.channels) >= len(TOPICS), 20)
             fx.subscribe({"/tf", "/holofc/scene", "/holofc/telemetry"})
             state = {"flying": False}
+            schema = telemetry_schema()
 
             def flying(m):
                 if m[0] != "data":
                     return False
                 if m[1] == "/holofc/telemetry":
                     state["flying"] = m[2].get("phase") == "hover"
+                    errs = validate(m[2], schema)
+                    if errs:
+                        seen["errors"].append(f"telemetry off its schema: {errs[:3]}")
                 elif m[1] == "/tf" and state["flying"] and len(m[2]["transforms"]) >= 5:
                     seen["flying_tf"] += 1
                     if seen["flying_tf"] == 1:

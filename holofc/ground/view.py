@@ -18,8 +18,8 @@ layout in deploy/foxglove/holofc.json opens all of it (docs/operations.md, "Live
   /holofc/reference_path    foxglove.PosesInFrame     p_d over the last 60 s (2 Hz)
   /holofc/mocap_pose        foxglove.PoseInFrame      what motion capture sends (20 Hz)
   /holofc/truth_pose        foxglove.PoseInFrame      the emulator's true pose (20 Hz)
-  /holofc/telemetry         JSON                      telemetry/state as it is: plots of
-                                                      e_P_W, e_R, alpha, alpha_des, wbar,
+  /holofc/telemetry         JSON (its JSON Schema:    telemetry/state as it is: plots of
+  holofc.ground.telemetry_schema)                     e_P_W, e_R, alpha, alpha_des, wbar,
                                                       wbar_cmd, H, loop, links, mocap
   /holofc/events            foxglove.Log              events, state changes, parameter
                                                       sets accepted and refused
@@ -78,6 +78,7 @@ from foxglove.messages import (
 from foxglove.websocket import ServerListener, StatusLevel
 
 from holofc.ground.client import GroundClient, GroundError
+from holofc.ground.telemetry_schema import telemetry_schema
 from holofc.ground.view_gate import LOGIN_PARAM, Gate, load_tokens
 from holofc.io.zenoh_session import keys
 from holofc.protocol import ros2
@@ -187,7 +188,8 @@ class View:
         self.ch_path = PosesInFrameChannel("/holofc/reference_path", context=c)
         self.ch_mocap = PoseInFrameChannel("/holofc/mocap_pose", context=c)
         self.ch_truth = PoseInFrameChannel("/holofc/truth_pose", context=c)
-        self.ch_tel = foxglove.Channel("/holofc/telemetry", schema={"type": "object"},
+        # the real schema (holofc.ground.telemetry_schema): Foxglove completes plot paths
+        self.ch_tel = foxglove.Channel("/holofc/telemetry", schema=telemetry_schema(),
                                        context=c)
         self.ch_events = LogChannel("/holofc/events", context=c)
         # the role tokens first: no server starts without them (view_gate)
