@@ -12,9 +12,11 @@ PlotJuggler and `ros2 bag` open the file as it is, with no ROS installed.
                  the header's end, so no padding);
   the scene, for 3D playback (when the columns have the pose groups, as the daemon's
   do; scene_hz, default 50 Hz, every rate_hz / scene_hz rows):
-  /tf                      tf2_msgs/msg/TFMessage: world -> base_link (the estimate),
-                           base_link -> prop1..prop4 (each group at its arm, tilted by its
-                           measured alpha: holofc.protocol.ros2.TFBuilder);
+  /tf                      tf2_msgs/msg/TFMessage: world -> <v>/base_link (the estimate),
+                           <v>/base_link -> <v>/prop1..prop4 (each group at its arm,
+                           tilted by its measured alpha: holofc.protocol.ros2.TFBuilder);
+                           <v>/ is frame_prefix (the daemon's: ros2.frame_prefix of the
+                           vehicle, "holo1/"; metadata scene_frame_prefix), "" by default;
   /holofc/pose             geometry_msgs/msg/PoseStamped, the estimate in "world";
   /holofc/reference_pose   geometry_msgs/msg/PoseStamped, p_d and R_d while the controller
                            runs;
@@ -192,7 +194,8 @@ class FlightLog:
                  channels: Sequence[tuple[str, str, bytes]] = (),
                  clock: str = "monotonic", scene: bool | None = None,
                  scene_hz: float = 50.0, arm_length_m: float | None = None,
-                 strict_names: bool = True, executor=None, compiled: bool | None = None):
+                 strict_names: bool = True, executor=None, compiled: bool | None = None,
+                 frame_prefix: str = ""):
         self.columns = _check_columns(columns, strict_names)
         has_scene = all(c in self.columns for g in SCENE_COLUMNS.values() for c in g)
         if scene and not has_scene:
@@ -284,7 +287,8 @@ class FlightLog:
         self._scene = None
         if scene_on:
             self._scene = _Scene(self, scene_hz, rate_hz,
-                                 arm_length_m or _arm_length((metadata or {}).get("params_toml")))
+                                 arm_length_m or _arm_length((metadata or {}).get("params_toml")),
+                                 frame_prefix)
         # the records made in C (holofc/_flightlog.c: the same bytes as the Python path
         # below, which stays their definition); compiled=None: where holofc._native is
         self.chunk = None
@@ -309,6 +313,7 @@ class FlightLog:
         if self._scene is not None:   # what replay needs to derive the scene again
             meta["scene_hz"] = repr(float(scene_hz))
             meta["scene_arm_length_m"] = repr(float(self._scene.tf_arm_length_m))
+            meta["scene_frame_prefix"] = frame_prefix
         meta.update(metadata or {})
         self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_CLOEXEC, 0o644)
         self._pos = 0
@@ -644,7 +649,8 @@ def _arm_length(params_toml: str | None) -> float:
 class _Scene:
     """The 3D playback channels, made from the row every `every` rows (see module doc)."""
 
-    def __init__(self, fl: FlightLog, scene_hz: float, rate_hz: float, arm_length_m: float):
+    def __init__(self, fl: FlightLog, scene_hz: float, rate_hz: float, arm_length_m: float,
+                 frame_prefix: str = ""):
         from holofc.protocol import ros2
 
         self.fl = fl
@@ -653,7 +659,7 @@ class _Scene:
         self.every = max(1, round(rate_hz / scene_hz))
         self.half = self.every // 2
         self.countdown = 1                       # the first row has its transforms
-        self.tf = ros2.TFBuilder(arm_length_m, world=WORLD_FRAME)
+        self.tf = ros2.TFBuilder(arm_length_m, world=WORLD_FRAME, prefix=frame_prefix)
         self.tf_arm_length_m = arm_length_m
         ix = {k: [fl.col(c) for c in cols] for k, cols in SCENE_COLUMNS.items()}
         self.i_p, self.i_rpy, self.i_pd = ix["p"], ix["rpy"], ix["pd"]
@@ -995,8 +1001,10 @@ class SceneCheck:
         scene_hz = float(metadata.get("scene_hz", "50"))
         self.out: dict[tuple[str, int], bytes] = {}
         arm = metadata.get("scene_arm_length_m")
+        # the logs before per-vehicle frames have no scene_frame_prefix: base_link, prop1..
         self._scene = _Scene(self, scene_hz, rate_hz, float(arm) if arm else
-                             _arm_length(metadata.get("params_toml")))
+                             _arm_length(metadata.get("params_toml")),
+                             metadata.get("scene_frame_prefix", ""))
 
     def col(self, name: str) -> int:
         return self._index[name]

@@ -92,8 +92,9 @@ def test_scene_matches_the_row(flight_log):
     for t, tfm in msgs[TF_TOPIC]:
         i = by_log_time[t]
         names = [(x.header.frame_id, x.child_frame_id) for x in tfm.transforms]
-        assert names == [("world", "base_link")] + [("base_link", f"prop{k}")
-                                                    for k in range(1, 5)]
+        # the vehicle's frames (lockstep's vehicle: "lockstep"), "world" shared
+        assert names == [("world", "lockstep/base_link")] + [
+            ("lockstep/base_link", f"lockstep/prop{k}") for k in range(1, 5)]
         body = tfm.transforms[0].transform
         p = [log[f"p_{a}"][i] for a in "xyz"]
         assert [body.translation.x, body.translation.y, body.translation.z] == p

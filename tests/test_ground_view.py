@@ -95,7 +95,8 @@ def test_view_protocol_against_the_daemon(idle_daemon):
             assert validate(t, telemetry_schema()) == [], t
         tf = got["/tf"]["transforms"]
         assert [(t["parent_frame_id"], t["child_frame_id"]) for t in tf[:5]] == \
-            [("world", "base_link")] + [("base_link", f"prop{i}") for i in range(1, 5)]
+            [("world", "holo1/base_link")] + [("holo1/base_link", f"holo1/prop{i}")
+                                              for i in range(1, 5)]
         assert {e["id"] for e in got["/holofc/scene"]["entities"]} == \
             {"body", "prop1", "prop2", "prop3", "prop4"}
         assert got["/holofc/telemetry"]["state"] == "DISARMED"
@@ -448,3 +449,66 @@ def test_gate_serves_both_subprotocol_names(tmp_path):
     finally:
         gate.close()
         server.stop()
+
+
+# -- per-vehicle frames (issue 24, item 3) --------------------------------------------------
+
+
+class _NoZenoh:
+    """A session with nothing behind it: the view's subscriptions are declared and never
+    fire (these tests feed View.publish_state themselves)."""
+
+    class _Sub:
+        def undeclare(self):
+            pass
+
+    def declare_subscriber(self, key, cb):
+        return self._Sub()
+
+
+HOVER_TEL = {"state": "FLYING", "phase": "hover", "p_W": [0.1, -0.2, 1.0],
+             "rpy": [0.01, -0.02, 0.3], "alpha": [0.2, -0.2, 0.1, -0.1],
+             "wbar": [450.0, 450.0, 460.0, 460.0], "p_d_W": [0.0, 0.0, 1.0],
+             "rpy_d": [0.0, 0.0, 0.3]}
+
+
+def _first_messages(view: View, topics: set, tel: dict) -> dict:
+    """The first message of each topic a Foxglove client gets from view (publish_state
+    of tel repeated until the subscriptions are in place)."""
+    fx = FoxgloveClient(view.url_for("viewer"))
+    try:
+        fx.wait_for(lambda m: len(fx.channels) >= len(TOPICS), 10)
+        fx.subscribe(topics)
+        got: dict = {}
+        t_end = time.monotonic() + 10
+        while set(got) < topics and time.monotonic() < t_end:
+            view.publish_state(tel, time.time_ns())
+            m = fx.pump(0.05)
+            while m is not None:
+                if m[0] == "data":
+                    got.setdefault(m[1], m[2])
+                m = fx.pump(0.0)
+        return got
+    finally:
+        fx.close()
+
+
+def test_two_vehicles_frames_do_not_collide(tmp_path):
+    """holo1's and holo2's views name their frames holo1/... and holo2/...: the /tf trees
+    share only "world" (the mocap's); the scene's entities hang on the prefixed frames."""
+    trees = {}
+    for v in ("holo1", "holo2"):
+        view = View(_NoZenoh(), ViewConfig(vehicle=v, port=0, token_dir=str(tmp_path / v)),
+                    client=object())
+        try:
+            got = _first_messages(view, {"/tf", "/holofc/scene"}, HOVER_TEL)
+        finally:
+            view.close()
+        pairs = [(t["parent_frame_id"], t["child_frame_id"]) for t in got["/tf"]["transforms"]]
+        assert pairs == [("world", f"{v}/base_link")] + [
+            (f"{v}/base_link", f"{v}/prop{i}") for i in range(1, 5)] + [
+            ("world", f"{v}/reference")], pairs
+        assert {e["frame_id"] for e in got["/holofc/scene"]["entities"]} == \
+            {f"{v}/base_link"} | {f"{v}/prop{i}" for i in range(1, 5)}
+        trees[v] = {f for p in pairs for f in p}
+    assert trees["holo1"] & trees["holo2"] == {"world"}

@@ -76,6 +76,26 @@ def test_tf_message_bytes_are_rosbags(t, p, rpy, alpha):
     assert generic == ours
 
 
+def test_vehicle_frames_carry_the_vehicle_prefix():
+    """Per-vehicle frames (issue 24): <v>/base_link, <v>/prop1..4 under the shared world,
+    bytes still what rosbags reads and writes; the prefix is a ROS 2 name token."""
+    assert ros2.frame_prefix("holo1") == "holo1/"
+    assert ros2.frame_prefix("9 lab-b") == "_9_lab_b/"
+    assert ros2.frame_prefix("") == ""
+    tf = ros2.TFBuilder(0.3, prefix=ros2.frame_prefix("holo2"))
+    ours = tf.encode(123_000_000_456, (1.0, 2.0, 3.0), (0.1, 0.2, 0.3), (0.1, -0.1, 0.2, 0.0))
+    msg = STORE.deserialize_cdr(ours, "tf2_msgs/msg/TFMessage")
+    assert STORE.serialize_cdr(msg, "tf2_msgs/msg/TFMessage") == ours
+    assert [(x.header.frame_id, x.child_frame_id) for x in msg.transforms] == \
+        [("world", "holo2/base_link")] + [("holo2/base_link", f"holo2/prop{i}")
+                                          for i in range(1, 5)]
+    # the same transforms as the unprefixed builder, names aside
+    plain = STORE.deserialize_cdr(ros2.TFBuilder(0.3).encode(
+        123_000_000_456, (1.0, 2.0, 3.0), (0.1, 0.2, 0.3), (0.1, -0.1, 0.2, 0.0)),
+        "tf2_msgs/msg/TFMessage")
+    assert [x.transform for x in msg.transforms] == [x.transform for x in plain.transforms]
+
+
 def test_quaternions_are_the_rotation_matrices_of_the_model():
     from holofc.model.so3 import quat_to_R, rot_x, rot_y, rot_z
 

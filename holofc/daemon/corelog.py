@@ -22,6 +22,7 @@ import struct
 
 from holofc import corestate
 from holofc.daemon.core import CoreInput, Request
+from holofc.protocol import ros2
 from holofc.version import commit, version_string
 
 __all__ = ["TOPIC", "SCHEMA_NAME", "SCHEMA", "SNAPSHOT_NAME", "SNAPSHOT_MEDIA_TYPE",
@@ -231,7 +232,9 @@ class FlightRecorder:
                        rate_hz=self.rate_hz, auto_flush=self.auto_flush, metadata=metadata,
                        channels=[(TOPIC, SCHEMA_NAME, SCHEMA)], clock=self.clock,
                        compression=self.compression, executor=self.executor,
-                       compiled=self.compiled)
+                       compiled=self.compiled,
+                       # the vehicle's frames, as the view and the daemon's ROS 2 /tf name them
+                       frame_prefix=ros2.frame_prefix(str(metadata.get("vehicle", ""))))
         try:
             fl.add_metadata(SOFTWARE_METADATA_NAME, {
                 "version": self.software, "commit": commit(),

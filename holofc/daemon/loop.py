@@ -595,7 +595,8 @@ class Ros2Out:
 
       /holofc/<v>/pose            geometry_msgs/PoseStamped   the estimate, frame "world"
       /holofc/<v>/reference_pose  geometry_msgs/PoseStamped   p_d, R_d (while flying)
-      /tf                         tf2_msgs/TFMessage          world -> base_link -> prop1..4
+      /tf                         tf2_msgs/TFMessage          world -> <v>/base_link ->
+                                                              <v>/prop1..4
       /holofc/<v>/state           diagnostic_msgs/DiagnosticStatus  state, action, phase, ...
 
     header.stamp is the wall clock (ROS's convention). Measured with the loopback test's
@@ -610,7 +611,8 @@ class Ros2Out:
         self.ref = node.publisher(f"/holofc/{v}/reference_pose", ros2.POSE_STAMPED)
         self.tf = node.publisher("/tf", ros2.TF_MESSAGE)
         self.state = node.publisher(f"/holofc/{v}/state", ros2.DIAGNOSTIC_STATUS)
-        self.tf_builder = ros2.TFBuilder(arm_length_m)
+        # the vehicle's frames as in the view and the flight log (<v>/base_link, ...)
+        self.tf_builder = ros2.TFBuilder(arm_length_m, prefix=ros2.frame_prefix(vehicle))
         self.pose_builder = ros2.PoseBuilder("world")
         self.published = 0
 

@@ -5,10 +5,13 @@ they reach this session); Foxglove connects to ws://HOST:PORT/?token=T through t
 (holofc.ground.view_gate: the token, the Origin, the operator and viewer roles), and the
 layout in deploy/foxglove/holofc.json opens all of it (docs/operations.md, "Live view"):
 
-  /tf                       foxglove.FrameTransforms  world -> base_link (the estimate) ->
-                                                      prop1..4 (each group at its arm,
-                                                      tilted by its measured alpha);
-                                                      world -> reference, world -> truth
+  /tf                       foxglove.FrameTransforms  world -> <v>/base_link (the
+                                                      estimate) -> <v>/prop1..4 (each
+                                                      group at its arm, tilted by its
+                                                      measured alpha); world ->
+                                                      <v>/reference, world -> <v>/truth
+                                                      (<v>/: ros2.frame_prefix(vehicle),
+                                                      "holo1/": per-vehicle frames)
   /holofc/scene             foxglove.SceneUpdate      the body and arms; each propeller a
                                                       disc coloured by |w| and an arrow
                                                       along its thrust axis, as long as
@@ -89,7 +92,7 @@ LAYOUT_PATH = Path(__file__).resolve().parents[2] / "deploy" / "foxglove" / "hol
 TOPICS = ("/tf", "/holofc/scene", "/holofc/pose", "/holofc/reference_pose",
           "/holofc/reference_path", "/holofc/mocap_pose", "/holofc/truth_pose",
           "/holofc/telemetry", "/holofc/events")
-WORLD, BODY = "world", "base_link"
+WORLD = "world"             # shared by every vehicle (the mocap's); theirs are prefixed
 THRUST_ARROW_M = 0.25       # arrow length at propeller.wbar_max_rad_s
 PATH_S, PATH_HZ = 60.0, 10.0
 SIDE_HZ = 20.0              # mocap and truth poses (they come at 200 and 50 Hz)
@@ -178,7 +181,13 @@ class View:
         self._next_path_pub_ns = 0
         self._next_side_ns = {"mocap": 0, "truth": 0}
         self._last_state = None
-        self._tf = ros2.TFBuilder(cfg.arm_length_m)
+        # the vehicle's frames, <vehicle>/base_link ... (ros2.frame_prefix): two vehicles'
+        # /tf do not collide; the same names as the daemon's ROS 2 /tf and its flight log
+        pre = ros2.frame_prefix(cfg.vehicle)
+        self._tf = ros2.TFBuilder(cfg.arm_length_m, world=WORLD, prefix=pre)
+        self.frames = {"world": WORLD, "body": self._tf.frames[1],
+                       "props": self._tf.frames[2:], "reference": pre + "reference",
+                       "truth": pre + "truth"}
         self.ctx = foxglove.Context()
         c = self.ctx
         self.ch_tf = FrameTransformsChannel("/tf", context=c)
@@ -318,12 +327,14 @@ class View:
         wbar = _vec(tel.get("wbar"), 4) or [0.0] * 4
         ts = _ts(t_ns)
         qs = self._tf.quats(rpy, alpha)
-        tfs = [FrameTransform(timestamp=ts, parent_frame_id=WORLD, child_frame_id=BODY,
+        fr = self.frames
+        body = fr["body"]
+        tfs = [FrameTransform(timestamp=ts, parent_frame_id=WORLD, child_frame_id=body,
                               translation=_v(p), rotation=_q(qs[0]))]
         for i in range(4):
             x, y = self._tf.arm[i]
-            tfs.append(FrameTransform(timestamp=ts, parent_frame_id=BODY,
-                                      child_frame_id=f"prop{i + 1}",
+            tfs.append(FrameTransform(timestamp=ts, parent_frame_id=body,
+                                      child_frame_id=fr["props"][i],
                                       translation=Vector3(x=x, y=y, z=0.0),
                                       rotation=_q(qs[1 + i])))
         self.ch_pose.log(PoseInFrame(timestamp=ts, frame_id=WORLD,
@@ -333,7 +344,7 @@ class View:
         if pd is not None:
             qd = ros2.quat_from_rpy(*rpyd) if rpyd is not None else (0.0, 0.0, 0.0, 1.0)
             tfs.append(FrameTransform(timestamp=ts, parent_frame_id=WORLD,
-                                      child_frame_id="reference", translation=_v(pd),
+                                      child_frame_id=fr["reference"], translation=_v(pd),
                                       rotation=_q(qd)))
             self.ch_ref.log(PoseInFrame(timestamp=ts, frame_id=WORLD,
                                         pose=Pose(position=_v(pd), orientation=_q(qd))),
@@ -352,7 +363,7 @@ class View:
         L = self.cfg.arm_length_m
         grey = Color(r=0.25, g=0.25, b=0.28, a=1.0)
         body = SceneEntity(
-            timestamp=ts, frame_id=BODY, id="body", frame_locked=True,
+            timestamp=ts, frame_id=self.frames["body"], id="body", frame_locked=True,
             cubes=[CubePrimitive(pose=Pose(position=Vector3(), orientation=_q((0, 0, 0, 1))),
                                  size=Vector3(x=0.12, y=0.12, z=0.04), color=grey)]
             + [CubePrimitive(pose=Pose(position=Vector3(x=L / 2 * c, y=L / 2 * s, z=0.0),
@@ -367,7 +378,8 @@ class View:
             frac = min(1.0, (w / w_max) ** 2)   # thrust ~ w^2 (25)
             col = _heat(w, w_max)
             ents.append(SceneEntity(
-                timestamp=ts, frame_id=f"prop{i + 1}", id=f"prop{i + 1}", frame_locked=True,
+                timestamp=ts, frame_id=self.frames["props"][i], id=f"prop{i + 1}",
+                frame_locked=True,
                 cylinders=[CylinderPrimitive(
                     pose=Pose(position=Vector3(z=0.03), orientation=_q((0, 0, 0, 1))),
                     size=Vector3(x=0.2, y=0.2, z=0.008), bottom_scale=1.0, top_scale=1.0,
@@ -439,7 +451,7 @@ class View:
                                       pose=Pose(position=_v(tr.p_W), orientation=q)),
                           log_time=t)
         self.ch_tf.log(FrameTransforms(transforms=[FrameTransform(
-            timestamp=ts, parent_frame_id=WORLD, child_frame_id="truth",
+            timestamp=ts, parent_frame_id=WORLD, child_frame_id=self.frames["truth"],
             translation=_v(tr.p_W), rotation=q)]), log_time=t)
 
     # -- parameters ---------------------------------------------------------------------

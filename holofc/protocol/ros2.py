@@ -38,7 +38,7 @@ __all__ = [
     "encode_tf_message", "encode_diagnostic_status", "topic_key", "topic_key_any_hash",
     "attachment", "decode_attachment", "liveliness_node", "liveliness_publisher",
     "liveliness_subscriber", "gid", "quat_from_rpy", "quat_mul", "quat_about_x", "quat_about_z",
-    "stamp", "TFBuilder", "PoseBuilder",
+    "stamp", "TFBuilder", "PoseBuilder", "frame_prefix",
 ]
 
 CDR_LE = b"\x00\x01\x00\x00"
@@ -409,6 +409,18 @@ def quat_about_z(angle: float) -> tuple[float, float, float, float]:
     return (0.0, 0.0, math.sin(angle / 2), math.cos(angle / 2))
 
 
+def frame_prefix(vehicle: str) -> str:
+    """The prefix of a vehicle's frame ids, "<vehicle>/" (tf's convention for several
+    robots in one world: holo1/base_link, holo1/prop1; "world" is shared, the mocap's),
+    so that two vehicles' /tf, live or in two logs opened together, do not collide. The
+    name as a ROS 2 name token (holofc.io.zenoh_session.ros2_name's rule: letters, digits,
+    '_', not starting with a digit); "" for no vehicle."""
+    if not vehicle:
+        return ""
+    out = "".join(c if c.isascii() and (c.isalnum() or c == "_") else "_" for c in vehicle)
+    return (out if not out[0].isdigit() else f"_{out}") + "/"
+
+
 class PoseBuilder:
     """geometry_msgs/msg/PoseStamped in one fixed frame, as one struct pack (the same bytes
     as encode_pose_stamped: the daemon and the flight log build them at a low rate)."""
@@ -435,8 +447,10 @@ class TFBuilder:
     """
 
     def __init__(self, arm_length_m: float, world: str = "world", body: str = "base_link",
-                 prop: str = "prop{}", n: int = 4):
-        self.frames = [world, body] + [prop.format(i + 1) for i in range(n)]
+                 prop: str = "prop{}", n: int = 4, prefix: str = ""):
+        # the vehicle's own frames carry its prefix (frame_prefix), the world does not
+        body = prefix + body
+        self.frames = [world, body] + [prefix + prop.format(i + 1) for i in range(n)]
         self.n = n
         self.arm = [(arm_length_m * round(math.cos(i * math.pi / 2), 15),
                      arm_length_m * round(math.sin(i * math.pi / 2), 15)) for i in range(n)]
