@@ -5,6 +5,7 @@ refused (issue 13). The flight test also flies the demo on a ROS 2 mocap pose.""
 
 from __future__ import annotations
 
+import collections
 import json
 import os
 import socket
@@ -42,7 +43,8 @@ def test_committed_layout_is_the_generated_one():
     for needle in ("/holofc/telemetry.e_P_W[0]", "/holofc/telemetry.e_R[2]",
                    "/holofc/telemetry.alpha_des[3]", "/holofc/telemetry.wbar_cmd[0]",
                    "/holofc/telemetry.H", "/holofc/telemetry.loop.period_error_us.p99",
-                   "/holofc/telemetry.links.imu.crc_errors"):
+                   "/holofc/telemetry.links.imu.crc_errors", "/holofc/tick.e_p_x",
+                   "/holofc/tick.h_cost"):
         assert needle in text, needle
 
 
@@ -512,3 +514,103 @@ def test_two_vehicles_frames_do_not_collide(tmp_path):
             {f"{v}/base_link"} | {f"{v}/prop{i}" for i in range(1, 5)}
         trees[v] = {f for p in pairs for f in p}
     assert trees["holo1"] & trees["holo2"] == {"world"}
+
+
+# -- the layout, live and on a recorded log (issue 24, item 3) ------------------------------
+
+
+def _layout_panels(node) -> list[dict]:
+    if isinstance(node, dict):
+        if node.get("type") == "panel":
+            return [node]
+        return [p for v in node.values() for p in _layout_panels(v)]
+    if isinstance(node, list):
+        return [p for v in node for p in _layout_panels(v)]
+    return []
+
+
+def _schema_has_path(schema: dict, path: str) -> bool:
+    """Whether a Foxglove message path (a.b[1].c) names a field of the JSON schema."""
+    import re
+
+    node = schema
+    for name, index in re.findall(r"([A-Za-z_][A-Za-z0-9_]*)((?:\[\d+\])*)", path):
+        node = (node.get("properties") or {}).get(name)
+        if node is None:
+            return False
+        for i in re.findall(r"\[(\d+)\]", index):
+            if "items" not in node or int(i) >= node.get("maxItems", 0):
+                return False
+            node = node["items"]
+    return True
+
+
+def test_layout_fits_the_live_view_and_a_recorded_log(tmp_path):
+    """The shipped layout against both sources: a lockstep hover's flight log (the
+    daemon's FlightCore and log writer) and the live view's channels. In playback the 3D
+    panel's display frame is in the log's /tf, the vehicle's frames chain to it, the pose
+    topics it shows are in the log (in that frame), and every plot has a series of the
+    log's row that names a column of it; live, every plot path is a field of the
+    telemetry schema and every 3D topic one the view advertises."""
+    from mcap.reader import make_reader
+
+    mcap_ros2 = pytest.importorskip("mcap_ros2.decoder")
+    from holofc.flightlog import read_flightlog
+    from holofc.ground.view import LOG_TOPICS
+    from holofc.sim.lockstep import LockstepConfig, run_lockstep
+
+    path = str(tmp_path / "hover.mcap")
+    res = run_lockstep(LockstepConfig(scenario="hover", duration_s=0.5, seed=3, log_path=path,
+                                      mission={"idle_s": 0.5, "takeoff_s": 1.0,
+                                               "settle_s": 0.5, "ramp_s": 0.5,
+                                               "land_s": 1.0}))
+    assert res.summary is not None
+    factory = mcap_ros2.DecoderFactory()
+    channels, tf_pairs, pose_frames = {}, set(), collections.defaultdict(set)
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        for schema, ch, msg in reader.iter_messages(topics=["/tf", "/holofc/pose",
+                                                            "/holofc/reference_pose"]):
+            channels[ch.topic] = schema.name
+            m = factory.decoder_for("cdr", schema)(msg.data)
+            if ch.topic == "/tf":
+                tf_pairs |= {(t.header.frame_id, t.child_frame_id) for t in m.transforms}
+            else:
+                pose_frames[ch.topic].add(m.header.frame_id)
+        summary = reader.get_summary()
+    log_topics = {c.topic for c in summary.channels.values()}
+    assert set(LOG_TOPICS) <= log_topics
+    columns = set(read_flightlog(path).columns)
+
+    layout = json.loads(LAYOUT_PATH.read_text())
+    panels = _layout_panels(layout)
+    (three,) = [p for p in panels if p["panelType"] == "ThreeDee"]
+    cfg = three["config"]
+    shown = {t for t, s in cfg["topics"].items() if s.get("visible")}
+    # playback: the display frame, the vehicle's frames under it, the poses in it
+    display = cfg["followTf"]
+    v = "lockstep"        # lockstep's vehicle name: its frames are lockstep/...
+    assert tf_pairs == {(display, f"{v}/base_link")} | {(f"{v}/base_link", f"{v}/prop{i}")
+                                                         for i in range(1, 5)}
+    in_log = shown & log_topics
+    assert in_log == {"/holofc/pose", "/holofc/reference_pose"}
+    for t in in_log:
+        assert channels[t] == "geometry_msgs/msg/PoseStamped" and pose_frames[t] == {display}
+    assert cfg["scene"]["transforms"]["visible"] is True     # the /tf frames drawn
+    # live: every 3D topic is one the view advertises
+    assert shown <= set(TOPICS) and "/holofc/scene" in shown
+    # the plots: a log series and a live series in each, each naming a real field
+    schema = telemetry_schema()
+    assert _schema_has_path(schema, "e_P_W[2]") and _schema_has_path(schema, "links.imu.lost")
+    assert not _schema_has_path(schema, "e_P_W[3]")        # the resolver can say no
+    assert not _schema_has_path(schema, "loop.bogus")
+    plots = [p for p in panels if p["panelType"] == "Plot"]
+    assert len(plots) == 7
+    for p in plots:
+        vals = [s["value"] for s in p["config"]["paths"]]
+        live = [x.split(".", 1)[1] for x in vals if x.startswith("/holofc/telemetry.")]
+        logged = [x.split(".", 1)[1] for x in vals if x.startswith("/holofc/tick.")]
+        assert len(live) + len(logged) == len(vals), vals
+        assert live and logged, p["title"]
+        assert [x for x in live if not _schema_has_path(schema, x)] == [], p["title"]
+        assert set(logged) <= columns, (p["title"], set(logged) - columns)

@@ -86,7 +86,7 @@ from holofc.ground.view_gate import LOGIN_PARAM, Gate, load_tokens
 from holofc.io.zenoh_session import keys
 from holofc.protocol import ros2
 
-__all__ = ["View", "ViewConfig", "LAYOUT_PATH", "TOPICS", "build_layout"]
+__all__ = ["View", "ViewConfig", "LAYOUT_PATH", "TOPICS", "LOG_TOPICS", "build_layout"]
 
 LAYOUT_PATH = Path(__file__).resolve().parents[2] / "deploy" / "foxglove" / "holofc.json"
 TOPICS = ("/tf", "/holofc/scene", "/holofc/pose", "/holofc/reference_pose",
@@ -561,41 +561,78 @@ class View:
 # -- the layout -----------------------------------------------------------------------------
 
 
+#: the flight log's topics the layout reads (holofc.flightlog: the row, /tf and the poses);
+#: a live view's are TOPICS. Each plot has a live series (/holofc/telemetry, its JSON
+#: schema) and the same figure from the log's row (/holofc/tick, holofc.daemon.logrow), so
+#: one layout shows a flight live and in playback (tests/test_ground_view.py checks both).
+LOG_TOPICS = ("/holofc/tick", "/tf", "/holofc/pose", "/holofc/reference_pose")
+
+
 def build_layout() -> str:
-    """The layout of deploy/foxglove/holofc.json (foxglove-sdk's foxglove.layouts)."""
+    """The layout of deploy/foxglove/holofc.json (foxglove-sdk's foxglove.layouts): the 3D
+    scene (live: the body, arms and propellers of /holofc/scene; live and in playback: the
+    /tf frames, world -> <v>/base_link -> <v>/prop1..4 as axes, the estimate's and the
+    reference's poses as arrows), plots, parameters, events."""
     import foxglove.layouts as fl
 
-    def plot(title: str, paths: list[tuple[str, str]]) -> Any:
-        return fl.PlotPanel(title=title, config=fl.PlotConfig(
-            paths=[fl.PlotSeries(value=f"/holofc/telemetry.{p}", label=lab)
-                   for p, lab in paths]))
+    def plot(title: str, series: list[tuple[str | None, str | None, str]]) -> Any:
+        """series: (telemetry path, log column, label); None: not in that source."""
+        paths = []
+        for live, col, lab in series:
+            if live is not None:
+                paths.append(fl.PlotSeries(value=f"/holofc/telemetry.{live}", label=lab))
+            if col is not None:
+                paths.append(fl.PlotSeries(value=f"/holofc/tick.{col}", label=f"{lab} (log)",
+                                           line_style="dashed"))
+        return fl.PlotPanel(title=title, config=fl.PlotConfig(paths=paths))
 
     xyz = "xyz"
+    pose = fl.BaseRendererPoseTopicSettings
     three = fl.ThreeDeePanel(title="holocopter", config=fl.ThreeDeeConfig(
-        follow_tf=WORLD, follow_mode="follow-position"))
+        follow_tf=WORLD, follow_mode="follow-position",
+        # the arms are 0.3 m: frame axes of 0.1 m, small labels
+        scene=fl.BaseRendererSceneSettings(transforms=fl.BaseRendererTransforms(
+            visible=True, show_label=True, axis_size=0.1, label_size=0.05)),
+        topics={
+            "/holofc/scene": fl.BaseRendererSceneUpdateTopicSettings(visible=True),
+            "/holofc/pose": pose(visible=True, type="arrow", color="#2b8cbe"),
+            "/holofc/reference_pose": pose(visible=True, type="arrow", color="#31a354"),
+            "/holofc/mocap_pose": pose(visible=True, type="axis", axis_scale=0.5),
+            "/holofc/truth_pose": pose(visible=True, type="arrow", color="#de2d26"),
+            "/holofc/reference_path": fl.BaseRendererPosesTopicSettings(
+                visible=True, type="line", line_width=0.01)}))
     plots = fl.TabContainer(tabs=[
         fl.TabItem(title="errors", content=fl.SplitContainer(direction="column", items=[
-            fl.SplitItem(content=plot("e_P [m] (18)", [(f"e_P_W[{i}]", f"e_P {a}")
+            fl.SplitItem(content=plot("e_P [m] (18)", [(f"e_P_W[{i}]", f"e_p_{a}", f"e_P {a}")
                                                        for i, a in enumerate(xyz)])),
-            fl.SplitItem(content=plot("e_R [rad] (19)", [(f"e_R[{i}]", f"e_R {a}")
+            fl.SplitItem(content=plot("e_R [rad] (19)", [(f"e_R[{i}]", f"e_r_{a}", f"e_R {a}")
                                                          for i, a in enumerate(xyz)]))])),
         fl.TabItem(title="tilts", content=plot(
-            "alpha, alpha_des [rad]", [(f"alpha[{i}]", f"alpha {i + 1}") for i in range(4)]
-            + [(f"alpha_des[{i}]", f"alpha_des {i + 1}") for i in range(4)])),
+            "alpha, alpha_des [rad]",
+            [(f"alpha[{i}]", f"alpha_{i + 1}", f"alpha {i + 1}") for i in range(4)]
+            + [(f"alpha_des[{i}]", f"alpha_des_{i + 1}", f"alpha_des {i + 1}")
+               for i in range(4)])),
         fl.TabItem(title="spin", content=fl.SplitContainer(direction="column", items=[
             fl.SplitItem(content=plot(
-                "w, w_des [rad/s]", [(f"wbar[{i}]", f"w {i + 1}") for i in range(4)]
-                + [(f"wbar_cmd[{i}]", f"w_des {i + 1}") for i in range(4)])),
-            fl.SplitItem(content=plot("H(w) (21)", [("H", "H")]))])),
+                "w, w_des [rad/s]",
+                [(f"wbar[{i}]", f"wbar_{i + 1}", f"w {i + 1}") for i in range(4)]
+                + [(f"wbar_cmd[{i}]", f"wbar_cmd_{i + 1}", f"w_des {i + 1}")
+                   for i in range(4)])),
+            fl.SplitItem(content=plot("H(w) (21)", [("H", "h_cost", "H")]))])),
+        # live: the last second's percentiles; the log: each tick's own figure
         fl.TabItem(title="loop", content=plot("loop [us]", [
-            ("loop.period_error_us.p99", "period error p99"),
-            ("loop.period_error_us.max", "period error max"),
-            ("loop.tick_compute_us.p99", "tick compute p99"),
-            ("loop.deadline_misses", "deadline misses")])),
+            ("loop.period_error_us.p99", None, "period error p99"),
+            ("loop.period_error_us.max", "period_error_us", "period error max"),
+            ("loop.tick_compute_us.p99", "compute_prev_us", "tick compute p99"),
+            ("loop.deadline_misses", None, "deadline misses"),
+            (None, "missed", "deadlines missed before the tick")])),
         fl.TabItem(title="links", content=plot("link counters", [
-            ("links.imu.crc_errors", "IMU CRC errors"), ("links.imu.lost", "IMU lost"),
-            ("mocap.accepted", "mocap accepted"), ("mocap.rejected", "mocap rejected"),
-            ("mocap.age_ms", "mocap age [ms]"), ("zenoh_rejected", "Zenoh rejected")])),
+            ("links.imu.crc_errors", "imu_crc_errors", "IMU CRC errors"),
+            ("links.imu.lost", "imu_lost", "IMU lost"),
+            ("mocap.accepted", "mocap_accepted", "mocap accepted"),
+            ("mocap.rejected", "mocap_rejected", "mocap rejected"),
+            ("mocap.age_ms", "mocap_age_ms", "mocap age [ms]"),
+            ("zenoh_rejected", None, "Zenoh rejected")])),
     ])
     side = fl.SplitContainer(direction="column", items=[
         fl.SplitItem(proportion=2, content=fl.ParametersPanel(title="parameters")),
