@@ -427,7 +427,7 @@ def test_gate_serves_both_subprotocol_names(tmp_path):
             fx = FoxgloveClient(url, subprotocols=[name])
             try:
                 assert fx.ws.subprotocol == name
-                fx.wait_for(lambda m: len(fx.channels) >= 1, 10)
+                fx.wait_for(lambda m, fx=fx: len(fx.channels) >= 1, 10)
                 assert fx.server_info["name"] == "probe"
                 fx.subscribe({"/probe"})
 
