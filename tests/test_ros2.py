@@ -228,3 +228,38 @@ def test_ros2_node_on_zenoh_tokens_keys_attachment_and_encoding(tmp_path):
             node.close()
         b.close()
         a.close()
+
+
+def test_daemon_ros2_tf_names_the_vehicles_frames():
+    """The daemon's ROS 2 output (holofc.daemon.loop.Ros2Out) puts /tf with the vehicle's
+    frames: two daemons on one ROS domain give one tree, joined at world."""
+    from holofc.daemon.loop import Ros2Out
+
+    class _Pub:
+        def __init__(self, topic):
+            self.topic, self.data = topic, []
+
+        def put(self, data):
+            self.data.append(bytes(data))
+
+    class _Node:
+        def __init__(self):
+            self.pubs = {}
+
+        def publisher(self, topic, typ):
+            return self.pubs.setdefault(topic, _Pub(topic))
+
+    frames = {}
+    for v in ("holo1", "lab-b 2"):
+        node = _Node()
+        Ros2Out(node, v, 0.3).publish({
+            "p_W": [0.0, 0.0, 1.0], "rpy": [0.0, 0.1, 0.2], "alpha": [0.1, 0.2, 0.3, 0.4],
+            "p_d_W": None, "state": "FLYING", "links": {}, "mocap": {}})
+        (tf,) = node.pubs["/tf"].data
+        msg = STORE.deserialize_cdr(tf, "tf2_msgs/msg/TFMessage")
+        frames[v] = [(x.header.frame_id, x.child_frame_id) for x in msg.transforms]
+    assert frames["holo1"] == [("world", "holo1/base_link")] + [
+        ("holo1/base_link", f"holo1/prop{i}") for i in range(1, 5)]
+    assert frames["lab-b 2"][0] == ("world", "lab_b_2/base_link")
+    assert {f for p in frames["holo1"] for f in p} & {f for p in frames["lab-b 2"]
+                                                      for f in p} == {"world"}
