@@ -5,6 +5,7 @@ refused (issue 13). The flight test also flies the demo on a ROS 2 mocap pose.""
 
 from __future__ import annotations
 
+import collections
 import json
 import os
 import socket
@@ -24,6 +25,7 @@ import idle_daemon as idle_daemon_proc  # noqa: E402
 from foxglove_ws import FoxgloveClient  # noqa: E402
 
 from holofc.ground.client import GroundClient, open_ground_session  # noqa: E402
+from holofc.ground.telemetry_schema import telemetry_schema, validate  # noqa: E402
 from holofc.ground.view import LAYOUT_PATH, TOPICS, View, ViewConfig, build_layout  # noqa: E402
 from holofc.io.zenoh_session import keys, local_endpoint  # noqa: E402
 
@@ -41,7 +43,8 @@ def test_committed_layout_is_the_generated_one():
     for needle in ("/holofc/telemetry.e_P_W[0]", "/holofc/telemetry.e_R[2]",
                    "/holofc/telemetry.alpha_des[3]", "/holofc/telemetry.wbar_cmd[0]",
                    "/holofc/telemetry.H", "/holofc/telemetry.loop.period_error_us.p99",
-                   "/holofc/telemetry.links.imu.crc_errors"):
+                   "/holofc/telemetry.links.imu.crc_errors", "/holofc/tick.e_p_x",
+                   "/holofc/tick.h_cost"):
         assert needle in text, needle
 
 
@@ -83,9 +86,19 @@ def test_view_protocol_against_the_daemon(idle_daemon):
                 got.setdefault(m[1], m[2])
             return {"/tf", "/holofc/scene", "/holofc/pose", "/holofc/telemetry"} <= set(got)
         fx.wait_for(all_topics, 15)
+        # the telemetry channel's schema is the real one, and the daemon's messages meet it
+        tel_ch = next(c for c in fx.channels.values() if c["topic"] == "/holofc/telemetry")
+        assert tel_ch["schemaEncoding"] == "jsonschema"
+        assert json.loads(tel_ch["schema"]) == telemetry_schema()
+        tels = [got["/holofc/telemetry"]]
+        fx.wait_for(lambda m: m[0] == "data" and m[1] == "/holofc/telemetry"
+                    and (tels.append(m[2]) or len(tels) >= 5), 10)
+        for t in tels:
+            assert validate(t, telemetry_schema()) == [], t
         tf = got["/tf"]["transforms"]
         assert [(t["parent_frame_id"], t["child_frame_id"]) for t in tf[:5]] == \
-            [("world", "base_link")] + [("base_link", f"prop{i}") for i in range(1, 5)]
+            [("world", "holo1/base_link")] + [("holo1/base_link", f"holo1/prop{i}")
+                                              for i in range(1, 5)]
         assert {e["id"] for e in got["/holofc/scene"]["entities"]} == \
             {"body", "prop1", "prop2", "prop3", "prop4"}
         assert got["/holofc/telemetry"]["state"] == "DISARMED"
@@ -168,12 +181,16 @@ def test_demo_flies_hover_on_ros2_mocap_with_the_view(tmp_path):
             fx.wait_for(lambda m: len(fx.channels) >= len(TOPICS), 20)
             fx.subscribe({"/tf", "/holofc/scene", "/holofc/telemetry"})
             state = {"flying": False}
+            schema = telemetry_schema()
 
             def flying(m):
                 if m[0] != "data":
                     return False
                 if m[1] == "/holofc/telemetry":
                     state["flying"] = m[2].get("phase") == "hover"
+                    errs = validate(m[2], schema)
+                    if errs:
+                        seen["errors"].append(f"telemetry off its schema: {errs[:3]}")
                 elif m[1] == "/tf" and state["flying"] and len(m[2]["transforms"]) >= 5:
                     seen["flying_tf"] += 1
                     if seen["flying_tf"] == 1:
@@ -371,3 +388,231 @@ def test_view_gate_refuses_a_foreign_origin_another_user_and_a_viewer(idle_daemo
         view.close()
         session.close()
         subprocess.run(["rm", "-rf", str(tok_dir)], check=False)
+
+
+# -- both subprotocol names through the gate (issue 24, item 3) ----------------------------
+
+
+def test_gate_serves_both_subprotocol_names(tmp_path):
+    """A client offering only foxglove.sdk.v1 (Foxglove >= 2.x, Lichtblick since #819) or
+    only foxglove.websocket.v1 (Foxglove Studio before the SDK, Lichtblick before #819)
+    gets the handshake with its own name, the serverInfo, the advertisement and a message
+    through the gate; the inner foxglove-sdk server alone refuses the old name (HTTP 400,
+    which is why the gate translates). A name of neither kind is refused."""
+    import collections
+
+    import foxglove
+
+    from holofc.ground.view_gate import INNER_SUBPROTOCOL, SUBPROTOCOLS, Gate, load_tokens
+
+    ctx = foxglove.Context()
+    ch = foxglove.Channel("/probe", schema={"type": "object", "properties": {
+        "n": {"type": "integer"}}}, context=ctx)
+    server = foxglove.start_server(name="probe", host="127.0.0.1", port=0, context=ctx)
+    counters = collections.Counter()
+    tokens = load_tokens(tmp_path / "run")
+    gate = Gate("127.0.0.1", 0, server.port, tokens, ("https://app.foxglove.dev",),
+                "s" * 32, counters)
+    try:
+        assert INNER_SUBPROTOCOL == "foxglove.sdk.v1"
+        # the SDK's server by itself: the old name is refused (the issue's finding)
+        assert _connect_status(f"ws://127.0.0.1:{server.port}/") == "connected"
+        from websockets.exceptions import InvalidStatus
+        from websockets.sync.client import connect
+
+        with pytest.raises(InvalidStatus) as ei:
+            connect(f"ws://127.0.0.1:{server.port}/",
+                    subprotocols=["foxglove.websocket.v1"], open_timeout=5)
+        assert ei.value.response.status_code == 400
+        url = f"ws://127.0.0.1:{gate.port}/?token={tokens['viewer']}"
+        for n, name in enumerate(SUBPROTOCOLS):
+            fx = FoxgloveClient(url, subprotocols=[name])
+            try:
+                assert fx.ws.subprotocol == name
+                fx.wait_for(lambda m, fx=fx: len(fx.channels) >= 1, 10)
+                assert fx.server_info["name"] == "probe"
+                fx.subscribe({"/probe"})
+
+                # logged until the subscription is in place (a message before it is
+                # not sent to this client)
+                data, t_end = None, time.monotonic() + 10
+                while data is None and time.monotonic() < t_end:
+                    ch.log({"n": n})
+                    m = fx.pump(0.05)
+                    while m is not None and data is None:
+                        data = m if m[0] == "data" else None
+                        m = None if data else fx.pump(0.0)
+                assert data is not None and data[1] == "/probe" and data[2] == {"n": n}
+            finally:
+                fx.close()
+        assert counters["gate_subprotocol_foxglove.sdk.v1"] == 1
+        assert counters["gate_subprotocol_foxglove.websocket.v1"] == 1
+        with pytest.raises(InvalidStatus) as ei:
+            connect(url, subprotocols=["foxglove.websocket.v2"], open_timeout=5)
+        assert ei.value.response.status_code == 400
+    finally:
+        gate.close()
+        server.stop()
+
+
+# -- per-vehicle frames (issue 24, item 3) --------------------------------------------------
+
+
+class _NoZenoh:
+    """A session with nothing behind it: the view's subscriptions are declared and never
+    fire (these tests feed View.publish_state themselves)."""
+
+    class _Sub:
+        def undeclare(self):
+            pass
+
+    def declare_subscriber(self, key, cb):
+        return self._Sub()
+
+
+HOVER_TEL = {"state": "FLYING", "phase": "hover", "p_W": [0.1, -0.2, 1.0],
+             "rpy": [0.01, -0.02, 0.3], "alpha": [0.2, -0.2, 0.1, -0.1],
+             "wbar": [450.0, 450.0, 460.0, 460.0], "p_d_W": [0.0, 0.0, 1.0],
+             "rpy_d": [0.0, 0.0, 0.3]}
+
+
+def _first_messages(view: View, topics: set, tel: dict) -> dict:
+    """The first message of each topic a Foxglove client gets from view (publish_state
+    of tel repeated until the subscriptions are in place)."""
+    fx = FoxgloveClient(view.url_for("viewer"))
+    try:
+        fx.wait_for(lambda m: len(fx.channels) >= len(TOPICS), 10)
+        fx.subscribe(topics)
+        got: dict = {}
+        t_end = time.monotonic() + 10
+        while set(got) < topics and time.monotonic() < t_end:
+            view.publish_state(tel, time.time_ns())
+            m = fx.pump(0.05)
+            while m is not None:
+                if m[0] == "data":
+                    got.setdefault(m[1], m[2])
+                m = fx.pump(0.0)
+        return got
+    finally:
+        fx.close()
+
+
+def test_two_vehicles_frames_do_not_collide(tmp_path):
+    """holo1's and holo2's views name their frames holo1/... and holo2/...: the /tf trees
+    share only "world" (the mocap's); the scene's entities hang on the prefixed frames."""
+    trees = {}
+    for v in ("holo1", "holo2"):
+        view = View(_NoZenoh(), ViewConfig(vehicle=v, port=0, token_dir=str(tmp_path / v)),
+                    client=object())
+        try:
+            got = _first_messages(view, {"/tf", "/holofc/scene"}, HOVER_TEL)
+        finally:
+            view.close()
+        pairs = [(t["parent_frame_id"], t["child_frame_id"]) for t in got["/tf"]["transforms"]]
+        assert pairs == [("world", f"{v}/base_link")] + [
+            (f"{v}/base_link", f"{v}/prop{i}") for i in range(1, 5)] + [
+            ("world", f"{v}/reference")], pairs
+        assert {e["frame_id"] for e in got["/holofc/scene"]["entities"]} == \
+            {f"{v}/base_link"} | {f"{v}/prop{i}" for i in range(1, 5)}
+        trees[v] = {f for p in pairs for f in p}
+    assert trees["holo1"] & trees["holo2"] == {"world"}
+
+
+# -- the layout, live and on a recorded log (issue 24, item 3) ------------------------------
+
+
+def _layout_panels(node) -> list[dict]:
+    if isinstance(node, dict):
+        if node.get("type") == "panel":
+            return [node]
+        return [p for v in node.values() for p in _layout_panels(v)]
+    if isinstance(node, list):
+        return [p for v in node for p in _layout_panels(v)]
+    return []
+
+
+def _schema_has_path(schema: dict, path: str) -> bool:
+    """Whether a Foxglove message path (a.b[1].c) names a field of the JSON schema."""
+    import re
+
+    node = schema
+    for name, index in re.findall(r"([A-Za-z_][A-Za-z0-9_]*)((?:\[\d+\])*)", path):
+        node = (node.get("properties") or {}).get(name)
+        if node is None:
+            return False
+        for i in re.findall(r"\[(\d+)\]", index):
+            if "items" not in node or int(i) >= node.get("maxItems", 0):
+                return False
+            node = node["items"]
+    return True
+
+
+def test_layout_fits_the_live_view_and_a_recorded_log(tmp_path):
+    """The shipped layout against both sources: a lockstep hover's flight log (the
+    daemon's FlightCore and log writer) and the live view's channels. In playback the 3D
+    panel's display frame is in the log's /tf, the vehicle's frames chain to it, the pose
+    topics it shows are in the log (in that frame), and every plot has a series of the
+    log's row that names a column of it; live, every plot path is a field of the
+    telemetry schema and every 3D topic one the view advertises."""
+    from mcap.reader import make_reader
+
+    mcap_ros2 = pytest.importorskip("mcap_ros2.decoder")
+    from holofc.flightlog import read_flightlog
+    from holofc.ground.view import LOG_TOPICS
+    from holofc.sim.lockstep import LockstepConfig, run_lockstep
+
+    path = str(tmp_path / "hover.mcap")
+    res = run_lockstep(LockstepConfig(scenario="hover", duration_s=0.5, seed=3, log_path=path,
+                                      mission={"idle_s": 0.5, "takeoff_s": 1.0,
+                                               "settle_s": 0.5, "ramp_s": 0.5,
+                                               "land_s": 1.0}))
+    assert res.summary is not None
+    factory = mcap_ros2.DecoderFactory()
+    channels, tf_pairs, pose_frames = {}, set(), collections.defaultdict(set)
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        for schema, ch, msg in reader.iter_messages(topics=["/tf", "/holofc/pose",
+                                                            "/holofc/reference_pose"]):
+            channels[ch.topic] = schema.name
+            m = factory.decoder_for("cdr", schema)(msg.data)
+            if ch.topic == "/tf":
+                tf_pairs |= {(t.header.frame_id, t.child_frame_id) for t in m.transforms}
+            else:
+                pose_frames[ch.topic].add(m.header.frame_id)
+        summary = reader.get_summary()
+    log_topics = {c.topic for c in summary.channels.values()}
+    assert set(LOG_TOPICS) <= log_topics
+    columns = set(read_flightlog(path).columns)
+
+    layout = json.loads(LAYOUT_PATH.read_text())
+    panels = _layout_panels(layout)
+    (three,) = [p for p in panels if p["panelType"] == "ThreeDee"]
+    cfg = three["config"]
+    shown = {t for t, s in cfg["topics"].items() if s.get("visible")}
+    # playback: the display frame, the vehicle's frames under it, the poses in it
+    display = cfg["followTf"]
+    v = "lockstep"        # lockstep's vehicle name: its frames are lockstep/...
+    assert tf_pairs == {(display, f"{v}/base_link")} | {(f"{v}/base_link", f"{v}/prop{i}")
+                                                         for i in range(1, 5)}
+    in_log = shown & log_topics
+    assert in_log == {"/holofc/pose", "/holofc/reference_pose"}
+    for t in in_log:
+        assert channels[t] == "geometry_msgs/msg/PoseStamped" and pose_frames[t] == {display}
+    assert cfg["scene"]["transforms"]["visible"] is True     # the /tf frames drawn
+    # live: every 3D topic is one the view advertises
+    assert shown <= set(TOPICS) and "/holofc/scene" in shown
+    # the plots: a log series and a live series in each, each naming a real field
+    schema = telemetry_schema()
+    assert _schema_has_path(schema, "e_P_W[2]") and _schema_has_path(schema, "links.imu.lost")
+    assert not _schema_has_path(schema, "e_P_W[3]")        # the resolver can say no
+    assert not _schema_has_path(schema, "loop.bogus")
+    plots = [p for p in panels if p["panelType"] == "Plot"]
+    assert len(plots) == 7
+    for p in plots:
+        vals = [s["value"] for s in p["config"]["paths"]]
+        live = [x.split(".", 1)[1] for x in vals if x.startswith("/holofc/telemetry.")]
+        logged = [x.split(".", 1)[1] for x in vals if x.startswith("/holofc/tick.")]
+        assert len(live) + len(logged) == len(vals), vals
+        assert live and logged, p["title"]
+        assert [x for x in live if not _schema_has_path(schema, x)] == [], p["title"]
+        assert set(logged) <= columns, (p["title"], set(logged) - columns)

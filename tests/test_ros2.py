@@ -76,6 +76,26 @@ def test_tf_message_bytes_are_rosbags(t, p, rpy, alpha):
     assert generic == ours
 
 
+def test_vehicle_frames_carry_the_vehicle_prefix():
+    """Per-vehicle frames (issue 24): <v>/base_link, <v>/prop1..4 under the shared world,
+    bytes still what rosbags reads and writes; the prefix is a ROS 2 name token."""
+    assert ros2.frame_prefix("holo1") == "holo1/"
+    assert ros2.frame_prefix("9 lab-b") == "_9_lab_b/"
+    assert ros2.frame_prefix("") == ""
+    tf = ros2.TFBuilder(0.3, prefix=ros2.frame_prefix("holo2"))
+    ours = tf.encode(123_000_000_456, (1.0, 2.0, 3.0), (0.1, 0.2, 0.3), (0.1, -0.1, 0.2, 0.0))
+    msg = STORE.deserialize_cdr(ours, "tf2_msgs/msg/TFMessage")
+    assert STORE.serialize_cdr(msg, "tf2_msgs/msg/TFMessage") == ours
+    assert [(x.header.frame_id, x.child_frame_id) for x in msg.transforms] == \
+        [("world", "holo2/base_link")] + [("holo2/base_link", f"holo2/prop{i}")
+                                          for i in range(1, 5)]
+    # the same transforms as the unprefixed builder, names aside
+    plain = STORE.deserialize_cdr(ros2.TFBuilder(0.3).encode(
+        123_000_000_456, (1.0, 2.0, 3.0), (0.1, 0.2, 0.3), (0.1, -0.1, 0.2, 0.0)),
+        "tf2_msgs/msg/TFMessage")
+    assert [x.transform for x in msg.transforms] == [x.transform for x in plain.transforms]
+
+
 def test_quaternions_are_the_rotation_matrices_of_the_model():
     from holofc.model.so3 import quat_to_R, rot_x, rot_y, rot_z
 
@@ -208,3 +228,38 @@ def test_ros2_node_on_zenoh_tokens_keys_attachment_and_encoding(tmp_path):
             node.close()
         b.close()
         a.close()
+
+
+def test_daemon_ros2_tf_names_the_vehicles_frames():
+    """The daemon's ROS 2 output (holofc.daemon.loop.Ros2Out) puts /tf with the vehicle's
+    frames: two daemons on one ROS domain give one tree, joined at world."""
+    from holofc.daemon.loop import Ros2Out
+
+    class _Pub:
+        def __init__(self, topic):
+            self.topic, self.data = topic, []
+
+        def put(self, data):
+            self.data.append(bytes(data))
+
+    class _Node:
+        def __init__(self):
+            self.pubs = {}
+
+        def publisher(self, topic, typ):
+            return self.pubs.setdefault(topic, _Pub(topic))
+
+    frames = {}
+    for v in ("holo1", "lab-b 2"):
+        node = _Node()
+        Ros2Out(node, v, 0.3).publish({
+            "p_W": [0.0, 0.0, 1.0], "rpy": [0.0, 0.1, 0.2], "alpha": [0.1, 0.2, 0.3, 0.4],
+            "p_d_W": None, "state": "FLYING", "links": {}, "mocap": {}})
+        (tf,) = node.pubs["/tf"].data
+        msg = STORE.deserialize_cdr(tf, "tf2_msgs/msg/TFMessage")
+        frames[v] = [(x.header.frame_id, x.child_frame_id) for x in msg.transforms]
+    assert frames["holo1"] == [("world", "holo1/base_link")] + [
+        ("holo1/base_link", f"holo1/prop{i}") for i in range(1, 5)]
+    assert frames["lab-b 2"][0] == ("world", "lab_b_2/base_link")
+    assert {f for p in frames["holo1"] for f in p} & {f for p in frames["lab-b 2"]
+                                                      for f in p} == {"world"}

@@ -5,10 +5,13 @@ they reach this session); Foxglove connects to ws://HOST:PORT/?token=T through t
 (holofc.ground.view_gate: the token, the Origin, the operator and viewer roles), and the
 layout in deploy/foxglove/holofc.json opens all of it (docs/operations.md, "Live view"):
 
-  /tf                       foxglove.FrameTransforms  world -> base_link (the estimate) ->
-                                                      prop1..4 (each group at its arm,
-                                                      tilted by its measured alpha);
-                                                      world -> reference, world -> truth
+  /tf                       foxglove.FrameTransforms  world -> <v>/base_link (the
+                                                      estimate) -> <v>/prop1..4 (each
+                                                      group at its arm, tilted by its
+                                                      measured alpha); world ->
+                                                      <v>/reference, world -> <v>/truth
+                                                      (<v>/: ros2.frame_prefix(vehicle),
+                                                      "holo1/": per-vehicle frames)
   /holofc/scene             foxglove.SceneUpdate      the body and arms; each propeller a
                                                       disc coloured by |w| and an arrow
                                                       along its thrust axis, as long as
@@ -18,8 +21,8 @@ layout in deploy/foxglove/holofc.json opens all of it (docs/operations.md, "Live
   /holofc/reference_path    foxglove.PosesInFrame     p_d over the last 60 s (2 Hz)
   /holofc/mocap_pose        foxglove.PoseInFrame      what motion capture sends (20 Hz)
   /holofc/truth_pose        foxglove.PoseInFrame      the emulator's true pose (20 Hz)
-  /holofc/telemetry         JSON                      telemetry/state as it is: plots of
-                                                      e_P_W, e_R, alpha, alpha_des, wbar,
+  /holofc/telemetry         JSON (its JSON Schema:    telemetry/state as it is: plots of
+  holofc.ground.telemetry_schema)                     e_P_W, e_R, alpha, alpha_des, wbar,
                                                       wbar_cmd, H, loop, links, mocap
   /holofc/events            foxglove.Log              events, state changes, parameter
                                                       sets accepted and refused
@@ -78,17 +81,18 @@ from foxglove.messages import (
 from foxglove.websocket import ServerListener, StatusLevel
 
 from holofc.ground.client import GroundClient, GroundError
+from holofc.ground.telemetry_schema import telemetry_schema
 from holofc.ground.view_gate import LOGIN_PARAM, Gate, load_tokens
 from holofc.io.zenoh_session import keys
 from holofc.protocol import ros2
 
-__all__ = ["View", "ViewConfig", "LAYOUT_PATH", "TOPICS", "build_layout"]
+__all__ = ["View", "ViewConfig", "LAYOUT_PATH", "TOPICS", "LOG_TOPICS", "build_layout"]
 
 LAYOUT_PATH = Path(__file__).resolve().parents[2] / "deploy" / "foxglove" / "holofc.json"
 TOPICS = ("/tf", "/holofc/scene", "/holofc/pose", "/holofc/reference_pose",
           "/holofc/reference_path", "/holofc/mocap_pose", "/holofc/truth_pose",
           "/holofc/telemetry", "/holofc/events")
-WORLD, BODY = "world", "base_link"
+WORLD = "world"             # shared by every vehicle (the mocap's); theirs are prefixed
 THRUST_ARROW_M = 0.25       # arrow length at propeller.wbar_max_rad_s
 PATH_S, PATH_HZ = 60.0, 10.0
 SIDE_HZ = 20.0              # mocap and truth poses (they come at 200 and 50 Hz)
@@ -177,7 +181,13 @@ class View:
         self._next_path_pub_ns = 0
         self._next_side_ns = {"mocap": 0, "truth": 0}
         self._last_state = None
-        self._tf = ros2.TFBuilder(cfg.arm_length_m)
+        # the vehicle's frames, <vehicle>/base_link ... (ros2.frame_prefix): two vehicles'
+        # /tf do not collide; the same names as the daemon's ROS 2 /tf and its flight log
+        pre = ros2.frame_prefix(cfg.vehicle)
+        self._tf = ros2.TFBuilder(cfg.arm_length_m, world=WORLD, prefix=pre)
+        self.frames = {"world": WORLD, "body": self._tf.frames[1],
+                       "props": self._tf.frames[2:], "reference": pre + "reference",
+                       "truth": pre + "truth"}
         self.ctx = foxglove.Context()
         c = self.ctx
         self.ch_tf = FrameTransformsChannel("/tf", context=c)
@@ -187,7 +197,8 @@ class View:
         self.ch_path = PosesInFrameChannel("/holofc/reference_path", context=c)
         self.ch_mocap = PoseInFrameChannel("/holofc/mocap_pose", context=c)
         self.ch_truth = PoseInFrameChannel("/holofc/truth_pose", context=c)
-        self.ch_tel = foxglove.Channel("/holofc/telemetry", schema={"type": "object"},
+        # the real schema (holofc.ground.telemetry_schema): Foxglove completes plot paths
+        self.ch_tel = foxglove.Channel("/holofc/telemetry", schema=telemetry_schema(),
                                        context=c)
         self.ch_events = LogChannel("/holofc/events", context=c)
         # the role tokens first: no server starts without them (view_gate)
@@ -316,12 +327,14 @@ class View:
         wbar = _vec(tel.get("wbar"), 4) or [0.0] * 4
         ts = _ts(t_ns)
         qs = self._tf.quats(rpy, alpha)
-        tfs = [FrameTransform(timestamp=ts, parent_frame_id=WORLD, child_frame_id=BODY,
+        fr = self.frames
+        body = fr["body"]
+        tfs = [FrameTransform(timestamp=ts, parent_frame_id=WORLD, child_frame_id=body,
                               translation=_v(p), rotation=_q(qs[0]))]
         for i in range(4):
             x, y = self._tf.arm[i]
-            tfs.append(FrameTransform(timestamp=ts, parent_frame_id=BODY,
-                                      child_frame_id=f"prop{i + 1}",
+            tfs.append(FrameTransform(timestamp=ts, parent_frame_id=body,
+                                      child_frame_id=fr["props"][i],
                                       translation=Vector3(x=x, y=y, z=0.0),
                                       rotation=_q(qs[1 + i])))
         self.ch_pose.log(PoseInFrame(timestamp=ts, frame_id=WORLD,
@@ -331,7 +344,7 @@ class View:
         if pd is not None:
             qd = ros2.quat_from_rpy(*rpyd) if rpyd is not None else (0.0, 0.0, 0.0, 1.0)
             tfs.append(FrameTransform(timestamp=ts, parent_frame_id=WORLD,
-                                      child_frame_id="reference", translation=_v(pd),
+                                      child_frame_id=fr["reference"], translation=_v(pd),
                                       rotation=_q(qd)))
             self.ch_ref.log(PoseInFrame(timestamp=ts, frame_id=WORLD,
                                         pose=Pose(position=_v(pd), orientation=_q(qd))),
@@ -350,7 +363,7 @@ class View:
         L = self.cfg.arm_length_m
         grey = Color(r=0.25, g=0.25, b=0.28, a=1.0)
         body = SceneEntity(
-            timestamp=ts, frame_id=BODY, id="body", frame_locked=True,
+            timestamp=ts, frame_id=self.frames["body"], id="body", frame_locked=True,
             cubes=[CubePrimitive(pose=Pose(position=Vector3(), orientation=_q((0, 0, 0, 1))),
                                  size=Vector3(x=0.12, y=0.12, z=0.04), color=grey)]
             + [CubePrimitive(pose=Pose(position=Vector3(x=L / 2 * c, y=L / 2 * s, z=0.0),
@@ -365,7 +378,8 @@ class View:
             frac = min(1.0, (w / w_max) ** 2)   # thrust ~ w^2 (25)
             col = _heat(w, w_max)
             ents.append(SceneEntity(
-                timestamp=ts, frame_id=f"prop{i + 1}", id=f"prop{i + 1}", frame_locked=True,
+                timestamp=ts, frame_id=self.frames["props"][i], id=f"prop{i + 1}",
+                frame_locked=True,
                 cylinders=[CylinderPrimitive(
                     pose=Pose(position=Vector3(z=0.03), orientation=_q((0, 0, 0, 1))),
                     size=Vector3(x=0.2, y=0.2, z=0.008), bottom_scale=1.0, top_scale=1.0,
@@ -437,7 +451,7 @@ class View:
                                       pose=Pose(position=_v(tr.p_W), orientation=q)),
                           log_time=t)
         self.ch_tf.log(FrameTransforms(transforms=[FrameTransform(
-            timestamp=ts, parent_frame_id=WORLD, child_frame_id="truth",
+            timestamp=ts, parent_frame_id=WORLD, child_frame_id=self.frames["truth"],
             translation=_v(tr.p_W), rotation=q)]), log_time=t)
 
     # -- parameters ---------------------------------------------------------------------
@@ -547,41 +561,78 @@ class View:
 # -- the layout -----------------------------------------------------------------------------
 
 
+#: the flight log's topics the layout reads (holofc.flightlog: the row, /tf and the poses);
+#: a live view's are TOPICS. Each plot has a live series (/holofc/telemetry, its JSON
+#: schema) and the same figure from the log's row (/holofc/tick, holofc.daemon.logrow), so
+#: one layout shows a flight live and in playback (tests/test_ground_view.py checks both).
+LOG_TOPICS = ("/holofc/tick", "/tf", "/holofc/pose", "/holofc/reference_pose")
+
+
 def build_layout() -> str:
-    """The layout of deploy/foxglove/holofc.json (foxglove-sdk's foxglove.layouts)."""
+    """The layout of deploy/foxglove/holofc.json (foxglove-sdk's foxglove.layouts): the 3D
+    scene (live: the body, arms and propellers of /holofc/scene; live and in playback: the
+    /tf frames, world -> <v>/base_link -> <v>/prop1..4 as axes, the estimate's and the
+    reference's poses as arrows), plots, parameters, events."""
     import foxglove.layouts as fl
 
-    def plot(title: str, paths: list[tuple[str, str]]) -> Any:
-        return fl.PlotPanel(title=title, config=fl.PlotConfig(
-            paths=[fl.PlotSeries(value=f"/holofc/telemetry.{p}", label=lab)
-                   for p, lab in paths]))
+    def plot(title: str, series: list[tuple[str | None, str | None, str]]) -> Any:
+        """series: (telemetry path, log column, label); None: not in that source."""
+        paths = []
+        for live, col, lab in series:
+            if live is not None:
+                paths.append(fl.PlotSeries(value=f"/holofc/telemetry.{live}", label=lab))
+            if col is not None:
+                paths.append(fl.PlotSeries(value=f"/holofc/tick.{col}", label=f"{lab} (log)",
+                                           line_style="dashed"))
+        return fl.PlotPanel(title=title, config=fl.PlotConfig(paths=paths))
 
     xyz = "xyz"
+    pose = fl.BaseRendererPoseTopicSettings
     three = fl.ThreeDeePanel(title="holocopter", config=fl.ThreeDeeConfig(
-        follow_tf=WORLD, follow_mode="follow-position"))
+        follow_tf=WORLD, follow_mode="follow-position",
+        # the arms are 0.3 m: frame axes of 0.1 m, small labels
+        scene=fl.BaseRendererSceneSettings(transforms=fl.BaseRendererTransforms(
+            visible=True, show_label=True, axis_size=0.1, label_size=0.05)),
+        topics={
+            "/holofc/scene": fl.BaseRendererSceneUpdateTopicSettings(visible=True),
+            "/holofc/pose": pose(visible=True, type="arrow", color="#2b8cbe"),
+            "/holofc/reference_pose": pose(visible=True, type="arrow", color="#31a354"),
+            "/holofc/mocap_pose": pose(visible=True, type="axis", axis_scale=0.5),
+            "/holofc/truth_pose": pose(visible=True, type="arrow", color="#de2d26"),
+            "/holofc/reference_path": fl.BaseRendererPosesTopicSettings(
+                visible=True, type="line", line_width=0.01)}))
     plots = fl.TabContainer(tabs=[
         fl.TabItem(title="errors", content=fl.SplitContainer(direction="column", items=[
-            fl.SplitItem(content=plot("e_P [m] (18)", [(f"e_P_W[{i}]", f"e_P {a}")
+            fl.SplitItem(content=plot("e_P [m] (18)", [(f"e_P_W[{i}]", f"e_p_{a}", f"e_P {a}")
                                                        for i, a in enumerate(xyz)])),
-            fl.SplitItem(content=plot("e_R [rad] (19)", [(f"e_R[{i}]", f"e_R {a}")
+            fl.SplitItem(content=plot("e_R [rad] (19)", [(f"e_R[{i}]", f"e_r_{a}", f"e_R {a}")
                                                          for i, a in enumerate(xyz)]))])),
         fl.TabItem(title="tilts", content=plot(
-            "alpha, alpha_des [rad]", [(f"alpha[{i}]", f"alpha {i + 1}") for i in range(4)]
-            + [(f"alpha_des[{i}]", f"alpha_des {i + 1}") for i in range(4)])),
+            "alpha, alpha_des [rad]",
+            [(f"alpha[{i}]", f"alpha_{i + 1}", f"alpha {i + 1}") for i in range(4)]
+            + [(f"alpha_des[{i}]", f"alpha_des_{i + 1}", f"alpha_des {i + 1}")
+               for i in range(4)])),
         fl.TabItem(title="spin", content=fl.SplitContainer(direction="column", items=[
             fl.SplitItem(content=plot(
-                "w, w_des [rad/s]", [(f"wbar[{i}]", f"w {i + 1}") for i in range(4)]
-                + [(f"wbar_cmd[{i}]", f"w_des {i + 1}") for i in range(4)])),
-            fl.SplitItem(content=plot("H(w) (21)", [("H", "H")]))])),
+                "w, w_des [rad/s]",
+                [(f"wbar[{i}]", f"wbar_{i + 1}", f"w {i + 1}") for i in range(4)]
+                + [(f"wbar_cmd[{i}]", f"wbar_cmd_{i + 1}", f"w_des {i + 1}")
+                   for i in range(4)])),
+            fl.SplitItem(content=plot("H(w) (21)", [("H", "h_cost", "H")]))])),
+        # live: the last second's percentiles; the log: each tick's own figure
         fl.TabItem(title="loop", content=plot("loop [us]", [
-            ("loop.period_error_us.p99", "period error p99"),
-            ("loop.period_error_us.max", "period error max"),
-            ("loop.tick_compute_us.p99", "tick compute p99"),
-            ("loop.deadline_misses", "deadline misses")])),
+            ("loop.period_error_us.p99", None, "period error p99"),
+            ("loop.period_error_us.max", "period_error_us", "period error max"),
+            ("loop.tick_compute_us.p99", "compute_prev_us", "tick compute p99"),
+            ("loop.deadline_misses", None, "deadline misses"),
+            (None, "missed", "deadlines missed before the tick")])),
         fl.TabItem(title="links", content=plot("link counters", [
-            ("links.imu.crc_errors", "IMU CRC errors"), ("links.imu.lost", "IMU lost"),
-            ("mocap.accepted", "mocap accepted"), ("mocap.rejected", "mocap rejected"),
-            ("mocap.age_ms", "mocap age [ms]"), ("zenoh_rejected", "Zenoh rejected")])),
+            ("links.imu.crc_errors", "imu_crc_errors", "IMU CRC errors"),
+            ("links.imu.lost", "imu_lost", "IMU lost"),
+            ("mocap.accepted", "mocap_accepted", "mocap accepted"),
+            ("mocap.rejected", "mocap_rejected", "mocap rejected"),
+            ("mocap.age_ms", "mocap_age_ms", "mocap age [ms]"),
+            ("zenoh_rejected", None, "Zenoh rejected")])),
     ])
     side = fl.SplitContainer(direction="column", items=[
         fl.SplitItem(proportion=2, content=fl.ParametersPanel(title="parameters")),
