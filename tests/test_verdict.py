@@ -38,6 +38,11 @@ def test_a_growing_oscillation_is_unstable_a_decaying_one_stable():
     # growth of an error still below the floor is noise, not a divergence
     v = judge(*_traces(lambda t: 0.001 * np.exp(0.6 * t)))
     assert v["verdict"] == "stable", v
+    # nor is growth over a span no longer than a run-up (1.5 s judged: 1.6 s less 0.16 s)
+    v = judge(*_traces(lambda t: 0.0135 * np.exp(1.2 * t), T=1.6))   # to 0.092 rad
+    assert v["growth_e_R"] > 2 and v["verdict"] == "stable", v
+    v = judge(*_traces(lambda t: 0.0135 * np.exp(1.2 * t), T=2.5))
+    assert v["verdict"] == "unstable", v
 
 
 def test_a_limit_cycle_and_an_unending_saturation_fail():

@@ -8,8 +8,8 @@ meets none of them in a 3 s run (measured: servo 0.6x on `flight`, the eight: ma
 3.39 s). This module judges the trend in the traces instead:
 
   unstable     the envelope grows: max |e_R| (roll, pitch) or max |e_P| over the last
-               quarter of the judged span is more than GROWTH_RATIO times the one over its
-               first half, and above a floor (E_R_FLOOR_RAD / E_P_FLOOR_M: growth of an
+               quarter of the judged span (at least MIN_GROWTH_SPAN_S long) is more than
+               GROWTH_RATIO times the one over its first half, and above a floor (E_R_FLOOR_RAD / E_P_FLOOR_M: growth of an
                error that is still small is noise, not divergence)
   oscillating  a limit cycle: the attitude error's fast part (e_R minus its centred
                OSC_WINDOW_S moving mean) swings by more than OSC_AMPLITUDE_RAD in the last
@@ -44,6 +44,10 @@ OSC_WINDOW_S = 0.5
 OSC_AMPLITUDE_RAD = 0.1
 SAT_FRACTION = 0.3          # nominal: 0-2 % of the samples of a second; servo 0.74x: 43 %
 MIN_SPAN_S = 0.4            # shorter judged spans: closed_loop's criteria only
+# growth is a trend only over a span longer than the eight's run-up: its reference
+# accelerates for ramp_s (4 s), and its error envelope with it (campaign seed 1234 flight
+# 55 on `flight`: max |e_R| 0.042 -> 0.0995 rad over the 1.06 s judged before a fault)
+MIN_GROWTH_SPAN_S = 2.0
 
 
 def _moving_mean(x: np.ndarray, n: int) -> np.ndarray:
@@ -94,7 +98,7 @@ def judge(t_s, e_P_m, e_R_rad, sat, *, mask=None) -> dict:
         a_e, a_l = float(x[early].max()), float(x[late].max())
         g = a_l / a_e if a_e > 0 else math.inf
         out[f"growth_{name}"] = g
-        if g > GROWTH_RATIO and a_l > floor:
+        if g > GROWTH_RATIO and a_l > floor and span >= MIN_GROWTH_SPAN_S:
             reasons.append(("unstable", f"max |{name}| grows {g:.1f}x ({a_e:.3g} -> "
                             f"{a_l:.3g}) by t = {t_end:.2f} s"))
     # limit cycle: the fast part of the attitude error
