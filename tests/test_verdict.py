@@ -38,11 +38,13 @@ def test_a_growing_oscillation_is_unstable_a_decaying_one_stable():
     # growth of an error still below the floor is noise, not a divergence
     v = judge(*_traces(lambda t: 0.001 * np.exp(0.6 * t)))
     assert v["verdict"] == "stable", v
-    # nor is growth over a span no longer than a run-up (1.5 s judged: 1.6 s less 0.16 s)
-    v = judge(*_traces(lambda t: 0.0135 * np.exp(1.2 * t), T=1.6))   # to 0.092 rad
-    assert v["growth_e_R"] > 2 and v["verdict"] == "stable", v
-    v = judge(*_traces(lambda t: 0.0135 * np.exp(1.2 * t), T=2.5))
-    assert v["verdict"] == "unstable", v
+    # nor is growth over a span no longer than a run-up: |e_P| 0.015 -> 0.08 m (above
+    # its floor) judged over 1.44 s is stable, over 2.25 s unstable
+    for T, want in ((1.6, "stable"), (2.5, "unstable")):
+        t = np.arange(0.0, T, 0.01)
+        v = judge(t, 0.015 * np.exp(0.67 * t * 2.5 / T), np.zeros((t.size, 3)),
+                  np.zeros(t.size))
+        assert v["growth_e_P"] > 2 and v["verdict"] == want, (T, v)
 
 
 def test_a_limit_cycle_and_an_unending_saturation_fail():

@@ -36,7 +36,7 @@ VERDICTS = ("stable", "unstable", "oscillating", "saturated")
 SETTLE_FRACTION = 0.1
 SETTLE_MAX_S = 1.0
 GROWTH_RATIO = 2.0          # late envelope / early envelope
-E_R_FLOOR_RAD = 0.08        # nominal eights on `flight`: max |e_R| 0.05-0.11 rad, 20 s
+E_R_FLOOR_RAD = 0.12        # nominal eights on `flight`: max |e_R| 0.05-0.11 rad, 20 s
 E_P_FLOOR_M = 0.04          # nominal: max |e_P| 2-3.5 cm
 OSC_WINDOW_S = 0.5
 # nominal: 0.02-0.035 rad on closed_loop's eights, up to 0.065 rad in the lockstep
