@@ -131,7 +131,9 @@ class Section:
         """Constraints between fields (overridden where there are any)."""
 
     @classmethod
-    def from_dict(cls, d: dict, where: str | None = None) -> Any:
+    def from_dict(cls, d: dict, where: str | None = None, base: Any = None) -> Any:
+        """The section of table d: the keys d names, the others from base (a section of
+        this class; None: the fields' defaults). Unknown keys are refused."""
         where = where or cls.SECTION
         if not isinstance(d, dict):
             raise ParamError(f"{where}: expected a table, got {d!r}")
@@ -145,7 +147,8 @@ class Section:
                 if isinstance(x, str) and _CONTROL_RE.search(x):
                     raise ParamError(f"{where}.{k} = {x!r}: control characters (newline, NUL, "
                                      "...) are refused")
-        return cls(**d)
+        # replace() builds through __init__: the whole section is validated again
+        return cls(**d) if base is None else dataclasses.replace(base, **d)
 
     def replace(self, **changes: Any) -> Any:
         return dataclasses.replace(self, **changes)
@@ -297,8 +300,9 @@ class NullspaceParams(Section):
         "gives 516), the one parameter set from the paper's results (docs/results.md)")
 
 
-#: H's weights (21) per allocation law (controller.weighting), used when a parameter set
-#: has no [nullspace] section. The shipped k_h2 = 5, ratio 0.1 suit the w_rest-weighted
+#: H's weights (21) per allocation law (controller.weighting): a parameter set's
+#: [nullspace] starts from them (flown as they are without the section; a partial
+#: section changes only the keys it names, see params_from_dict). The shipped k_h2 = 5, ratio 0.1 suit the w_rest-weighted
 #: inverse; with the paper's unweighted inverse they make the ideal pi flip diverge at
 #: 10.4 s (e_P 5 m), while k_h2 = 1, ratio 1 (h twice differentiable at w_rest) flies it
 #: (docs/results.md, "Weights per law"; tests/test_sim_realism.py).
@@ -313,6 +317,9 @@ class Gains(Section):
     """Gains of (18) and (20), diagonal per axis, and the null-space step k_H of (23).
 
     Immutable: live retuning swaps one Gains object between two controller steps.
+    The fields' defaults are the ideal preset (Sect. V-A); what a parameter set flies by
+    default is GAIN_PRESETS[controller.gains_preset] (realistic), and a [gains] table
+    changes that preset's keys, not these defaults (params_from_dict).
     """
 
     SECTION = "gains"
@@ -361,7 +368,8 @@ GAIN_PRESETS: dict[str, Gains] = {
 class ControllerParams(Section):
     SECTION = "controller"
     gains_preset: str = param(
-        "realistic", "-", doc="gains flown when [gains] is not given: 'realistic' (Sects. V-B "
+        "realistic", "-", doc="the gains [gains] starts from (flown as they are without "
+        "[gains]; a partial [gains] changes only the keys it names): 'realistic' (Sects. V-B "
         "and VI, tuned on the prototype) or 'ideal' (Sect. V-A); `holofc sim` picks the preset "
         "of its --mode", choices=("ideal", "realistic"))
     weighting: str = param(
@@ -484,23 +492,40 @@ _SECTIONS: dict[str, type[Section]] = {
 }
 
 
+def _preset_bases(ctrl: ControllerParams) -> dict[str, Section]:
+    """What [gains] and [nullspace] start from under these controller settings: the
+    presets Params() flies without the sections."""
+    return {"gains": GAIN_PRESETS[ctrl.gains_preset],
+            "nullspace": NULLSPACE_PRESETS[ctrl.weighting]}
+
+
 def params_from_dict(d: dict, source: str = "<dict>") -> Params:
-    """Build :class:`Params` from nested tables; unknown sections or keys are refused."""
+    """Build :class:`Params` from nested tables; unknown sections or keys are refused.
+
+    Every key left out keeps the value Params() gives it under the same [controller]:
+    in [gains] and [nullspace] that is the preset controller.gains_preset and
+    controller.weighting select (GAIN_PRESETS, NULLSPACE_PRESETS), whether the table is
+    absent or names some keys only. So {} and a table naming only defaults give Params().
+    """
     if not isinstance(d, dict):
         raise ParamError(f"{source}: expected a table of sections")
-    kwargs: dict[str, Any] = {}
-    for name, table in d.items():
-        cls = _SECTIONS.get(name)
-        if cls is None:
+    for name in d:
+        if name not in _SECTIONS:
             raise ParamError(f"{source}: unknown section [{name}] (known: "
                              f"{', '.join(_SECTIONS)})")
-        try:
-            kwargs[name] = cls.from_dict(table)
-        except TypeError as exc:  # pragma: no cover - from_dict checks keys first
-            raise ParamError(f"{source}: [{name}]: {exc}") from exc
-    if "gains" not in kwargs:
-        ctrl = kwargs.get("controller", ControllerParams())
-        kwargs["gains"] = GAIN_PRESETS[ctrl.gains_preset]
+    kwargs: dict[str, Any] = {}
+    try:
+        # [controller] first, whatever the file's order: it picks the presets' bases
+        if "controller" in d:
+            kwargs["controller"] = ControllerParams.from_dict(d["controller"])
+        bases = _preset_bases(kwargs.get("controller") or ControllerParams())
+        for name, table in d.items():
+            if name != "controller":
+                kwargs[name] = _SECTIONS[name].from_dict(table, base=bases.get(name))
+    except TypeError as exc:  # pragma: no cover - from_dict checks keys first
+        raise ParamError(f"{source}: {exc}") from exc
+    for name, base in bases.items():
+        kwargs.setdefault(name, base)
     return Params(**kwargs)
 
 
@@ -593,7 +618,8 @@ def read_toml(path: str | Path) -> tuple[dict, str]:
 def load_params(path: str | Path | None = None) -> Params:
     """Load a TOML parameter file (sections as in ``holofc/data/default.toml``).
 
-    Keys left out keep their defaults. None gives the defaults.
+    Keys left out keep their defaults (in [gains] and [nullspace]: the presets the
+    file's [controller] selects; params_from_dict). None gives the defaults, Params().
     """
     if path is None:
         return Params()

@@ -76,8 +76,8 @@ def test_param_diff(tmp_path):
     r = _run("param", "diff", str(a), str(a))
     assert r.returncode == 0 and r.stdout == ""
     r = _run("param", "diff", str(a))
-    assert r.returncode == 1
-    assert any(ln.startswith("gains.k_H: 0.25 (") for ln in r.stdout.splitlines())
+    assert r.returncode == 1   # the K_* keep the preset's values: k_H alone differs
+    assert r.stdout.splitlines() == [f"gains.k_H: 0.25 ({a}) -> 1.0 (defaults)"]
 
 
 def test_control_characters_refused_from_any_table():

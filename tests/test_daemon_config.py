@@ -95,7 +95,7 @@ def test_cli_refuses_bad_config_with_a_message_and_exit_2(tmp_path):
     good = tmp_path / "good.toml"
     good.write_text('[daemon]\nvehicle = "t1"\n')
     params = tmp_path / "p.toml"
-    params.write_text("[gains]\nK_p1 = [1.0, 1.0, 1.0]\n")  # k1 k2 = 271 < k3 = 857
+    params.write_text("[gains]\nK_p1 = [1.0, 1.0, 1.0]\n")  # k1 k2 = 300 < k3 = 1000
     proc = _run("--config", str(good), "--params", str(params))
     assert proc.returncode == 2 and "not Hurwitz" in proc.stderr
     proc = _run("--config", str(good), "--check")

@@ -65,3 +65,85 @@ def test_gains_are_immutable():
     g = Gains()
     with pytest.raises(AttributeError):
         g.k_H = 2.0  # type: ignore[misc]
+
+
+# -- a partial [gains] / [nullspace] starts from the preset [controller] selects --------
+# The paper's realistic gains (Sects. V-B, VI: triple poles at 10 and 18.5) and ideal
+# ones (Sect. V-A1: poles at 9.5 and 15), written out here, not taken from GAIN_PRESETS.
+REALISTIC = dict(K_p1=(30.0,) * 3, K_p2=(300.0,) * 3, K_p3=(1000.0,) * 3,
+                 K_w1=(55.5,) * 3, K_w2=(1027.0,) * 3, K_w3=(6331.0,) * 3, k_H=1.0)
+IDEAL = dict(K_p1=(28.5,) * 3, K_p2=(271.0,) * 3, K_p3=(857.0,) * 3,
+             K_w1=(45.0,) * 3, K_w2=(675.0,) * 3, K_w3=(3375.0,) * 3, k_H=1.0)
+
+
+def _changes(a, b):
+    from holofc.daemon.replay import param_changes
+    return param_changes(a, b)
+
+
+def test_no_file_empty_file_and_defaults_named_are_one_set(tmp_path):
+    from holofc.params import params_from_dict
+
+    P = Params()
+    assert P.gains == Gains(**REALISTIC)
+    assert load_params(write(tmp_path, "")) == P
+    assert params_from_dict({}) == P
+    named = ('[gains]\nk_H = 1.0\nK_w3 = [6331.0, 6331.0, 6331.0]\n'
+             '[nullspace]\nk_h2 = 5.0\n'
+             '[controller]\ngains_preset = "realistic"\nweighting = "w_rest"\n'
+             '[vehicle]\nmass_kg = 1.32\n')
+    assert load_params(write(tmp_path, named)) == P
+    assert load_params(write(tmp_path, "[gains]\n[nullspace]\n")) == P
+
+
+def test_every_key_named_alone_at_its_default_gives_the_defaults():
+    from holofc.params import describe, params_from_dict
+
+    P = Params()
+    for row in describe(P):
+        sec, name = row["key"].split(".")
+        assert params_from_dict({sec: {name: row["value"]}}) == P, row["key"]
+
+
+def test_partial_gains_change_only_the_keys_they_name(tmp_path):
+    P = load_params(write(tmp_path, "[gains]\nk_H = 0.25\n"))
+    assert P.gains == Gains(**{**REALISTIC, "k_H": 0.25})
+    assert _changes(Params(), P) == {"gains.k_H": 0.25}
+    P = load_params(write(tmp_path, "[gains]\nK_p1 = [31.0, 30.0, 30.0]\n"))
+    assert _changes(Params(), P) == {"gains.K_p1": [31.0, 30.0, 30.0]}
+
+
+@pytest.mark.parametrize("order", ["controller first", "gains first"])
+def test_partial_gains_start_from_the_files_preset(tmp_path, order):
+    ctrl, gains = '[controller]\ngains_preset = "ideal"\n', "[gains]\nk_H = 0.25\n"
+    text = ctrl + gains if order == "controller first" else gains + ctrl
+    P = load_params(write(tmp_path, text))
+    assert P.gains == Gains(**{**IDEAL, "k_H": 0.25})
+    assert load_params(write(tmp_path, ctrl)).gains == Gains(**IDEAL)
+
+
+def test_partial_nullspace_starts_from_the_weightings_preset(tmp_path):
+    # unweighted law: k_h2 = 1, ratio 1 (docs/results.md, "Weights per law")
+    P = load_params(write(tmp_path, '[nullspace]\nk_h2 = 2.0\n[controller]\n'
+                                    'weighting = "unweighted"\n'))
+    assert (P.nullspace.k_h2, P.nullspace.k_h1_ratio) == (2.0, 1.0)
+    P = load_params(write(tmp_path, "[nullspace]\nk_h2 = 2.0\n"))
+    assert (P.nullspace.k_h2, P.nullspace.k_h1_ratio) == (2.0, 0.1)
+
+
+def test_partial_gains_are_checked_as_a_whole(tmp_path):
+    # 30 * 300 = 9000 < 1e4 with the realistic K_p1, K_p2 the file leaves out
+    with pytest.raises(ParamError, match=r"9000 vs 10000"):
+        load_params(write(tmp_path, "[gains]\nK_p3 = [1e4, 1e4, 1e4]\n"))
+    with pytest.raises(ParamError, match=r"gains\.k_Hx: unknown key"):
+        load_params(write(tmp_path, "[gains]\nk_Hx = 1.0\n"))
+
+
+def test_shipped_default_file_is_what_param_defaults_writes():
+    """default.toml (installed as /etc/holofc/params.toml) carries the current docs."""
+    from pathlib import Path
+
+    import holofc
+
+    path = Path(holofc.__file__).parent / "data" / "default.toml"
+    assert path.read_text() == params_to_toml(Params())
