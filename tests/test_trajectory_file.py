@@ -265,3 +265,86 @@ def test_sim_flies_a_file():
     assert s["scenario"] == "trajectory" and s["stable"]
     assert s["duration_s"] == pytest.approx(3.0)
     assert s["position_error_m"]["max"] < 1e-5   # ideal mode: the model is the plant
+
+
+# ---- the numpy fit is scipy's spline; the daemon's process loads no scipy (issue 22) --
+def _scipy_ref(t, y, v=None):
+    from scipy.interpolate import BPoly, make_interp_spline
+    def spl(t, y):
+        z = np.zeros(y.shape[1:])
+        return make_interp_spline(t, y, k=7, bc_type=([(1, z), (2, z), (3, z)],) * 2)
+    if v is None:
+        return spl(t, y)
+    sv = spl(t, v)
+    a, j = sv.derivative(1)(t), sv.derivative(2)(t)
+    a[0] = a[-1] = j[0] = j[-1] = 0.0
+    return BPoly.from_derivatives(t, np.stack([y, v, a, j], axis=1))
+
+
+def _fit_vs_scipy(t, y, v=None) -> float:
+    """max over derivatives 0..3 of |ours - scipy| / max|scipy| on 20 samples a segment."""
+    import math
+    from holofc.control import trajfile as tf
+    ours = tf._spline7(t, y) if v is None else tf._hermite7(t, y, v)
+    ref = _scipy_ref(t, y, v)
+    ts = np.linspace(0.0, t[-1], 20 * len(t))
+    i = np.clip(np.searchsorted(t, ts, side="right") - 1, 0, len(t) - 2)
+    u = ts - t[i]
+    worst = 0.0
+    for d in range(4):
+        k = np.arange(d, 8)
+        fac = np.array([math.perm(kk, d) for kk in k], float)
+        o = np.einsum("sk,skc->sc", fac * u[:, None] ** (k - d), ours.coef[i][:, d:, :])
+        r = ref(ts, d)
+        scale = max(np.abs(r).max(), np.abs(ref(ts, 0)).max())  # constant channels: |y|
+        worst = max(worst, float(np.abs(o - r).max() / scale))
+    return worst
+
+
+def test_numpy_fit_is_scipys_spline_on_shipped_files():
+    from holofc.control import trajfile as tf
+    import glob
+    for f in sorted(glob.glob(DATA + "*.csv")):
+        wp = tf.parse_csv(open(f).read(), f)
+        # measured 2e-9 (position) and 3e-8..3e-7 (quaternions, eights); tolerance 1e-6
+        assert _fit_vs_scipy(wp.t_s, wp.p_W, wp.v_W) < 1e-6, f
+        assert _fit_vs_scipy(wp.t_s, tf._quats(wp.rpy_rad, f)) < 1e-6, f
+
+
+def test_numpy_fit_is_scipys_spline_on_random_waypoints():
+    rng = np.random.default_rng(23)
+    for n in (2, 3, 4, 5, 9, 60):
+        t = np.cumsum(np.r_[0.0, rng.uniform(0.05, 0.5, n - 1)])
+        y = np.cumsum(rng.normal(0.0, 0.1, (n, 3)), axis=0)
+        v = rng.normal(0.0, 0.3, (n, 3))
+        v[0] = v[-1] = 0.0
+        assert _fit_vs_scipy(t, y) < 1e-9, n
+        assert _fit_vs_scipy(t, y, v) < 1e-9, n
+
+
+def test_daemon_modules_and_a_fit_load_no_scipy():
+    import subprocess
+    import sys
+    code = ("import sys; import holofc.daemon.core; from holofc.control import trajfile, "
+            "feasibility; tr = trajfile.load(%r); tr.sample(1.0); "
+            "print(sorted(m for m in sys.modules if m.split('.')[0] == 'scipy'))"
+            % (DATA + "eight_builtin.csv"))
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout.strip()
+    assert out == "[]", out
+
+
+def test_parse_staged_bounds_lines_per_stage():
+    from holofc.control import trajfile as tf
+    text = open(DATA + "eight_builtin.csv").read()
+    gen = tf.parse_staged(text, "eight", lines_per_stage=100)
+    stages = 0
+    while True:
+        try:
+            next(gen)
+            stages += 1
+        except StopIteration as stop:
+            wp = stop.value
+            break
+    assert stages == text.count("\n") // 100
+    assert np.array_equal(wp.p_W, tf.parse_csv(text).p_W)

@@ -47,8 +47,8 @@ import numpy as np
 from holofc.control.tracking import Reference
 from holofc.model.so3 import rot_x, rot_y, rot_z
 
-__all__ = ["preload", "TrajectoryFileError", "Waypoints", "FileTrajectory", "parse_csv", "load",
-           "from_text", "write_csv", "R_from_rpy", "MAX_WAYPOINTS", "MAX_BYTES",
+__all__ = ["TrajectoryFileError", "Waypoints", "FileTrajectory", "parse_csv", "load",
+           "from_text", "parse_staged", "write_csv", "R_from_rpy", "MAX_WAYPOINTS", "MAX_BYTES",
            "MAX_ROT_STEP_RAD"]
 
 #: what a file may hold (the daemon fits it on its loop thread: docs/trajectories.md)
@@ -60,14 +60,6 @@ MAX_ROT_STEP_RAD = math.radians(170.0)
 _COLS = ("t", "x", "y", "z", "roll", "pitch", "yaw")
 _VCOLS = ("vx", "vy", "vz")
 _DEG = 7
-
-
-def preload() -> None:
-    """Import what a fit needs (scipy.interpolate: 0.7 s and 44 MB here) now. The daemon
-    calls it at start-up: imported inside a tick, on the first trajectory after start, it
-    held the loop 0.7 s while ARMED, the uC board's 100 ms command timeout disarmed it
-    (real-time demo: "fault: uc_not_armed" during the check)."""
-    import scipy.interpolate  # noqa: F401
 
 
 class TrajectoryFileError(ValueError):
@@ -93,14 +85,33 @@ class Waypoints:
         return hashlib.sha256(self.text.encode()).hexdigest()
 
 
+#: lines parsed per stage of parse_staged (~0.6 ms here: a 2000-line file in 8 ticks)
+PARSE_LINES_PER_STAGE = 250
+
+
 def parse_csv(text: str, name: str = "trajectory") -> Waypoints:
     """Waypoints from CSV text; TrajectoryFileError naming the line on anything wrong."""
+    gen = parse_staged(text, name)
+    while True:
+        try:
+            next(gen)
+        except StopIteration as stop:
+            return stop.value
+
+
+def parse_staged(text: str, name: str = "trajectory",
+                 lines_per_stage: int = PARSE_LINES_PER_STAGE):
+    """parse_csv as a generator: each next() parses at most lines_per_stage lines (so the
+    daemon spreads a 2000-line file over its ticks, like the fit); the Waypoints are the
+    StopIteration's value (`return`), TrajectoryFileError from the stage that refuses."""
     if len(text.encode()) > MAX_BYTES:
         raise TrajectoryFileError(f"{name}: {len(text.encode())} bytes, more than the limit "
                                   f"of {MAX_BYTES}")
     header = None
     rows: list[list[float]] = []
     for lineno, raw in enumerate(io.StringIO(text), start=1):
+        if lineno % lines_per_stage == 0:
+            yield
         line = raw.split("#", 1)[0].strip()
         if not line:
             continue
@@ -188,44 +199,150 @@ def write_csv(path, t_s, p_W, rpy_rad, v_W=None, comment: str = "") -> None:
         fh.write("\n".join(lines) + "\n")
 
 
-# ---- fitting ---------------------------------------------------------------------------
-def _taylor(t: np.ndarray, f) -> np.ndarray:
-    """Taylor coefficients c[i, k, :] = f^(k)(t_i+) / k! of a degree-7 piecewise
-    polynomial f (scipy) on each segment [t_i, t_i+1). Derivatives are taken at the
-    segment's midpoint (no question which side of a knot) and re-expanded at t_i."""
-    t0 = t[:-1]
-    mid = 0.5 * (t[:-1] + t[1:])
-    h = (t0 - mid)[:, None]
-    dm = [f(mid, k) for k in range(_DEG + 1)]     # (BSpline and BPoly take nu)
-    out = np.zeros((len(t0), _DEG + 1) + dm[0].shape[1:])
-    for k in range(_DEG + 1):
-        acc = np.zeros_like(dm[0])
-        for j in range(_DEG + 1 - k):
-            acc = acc + dm[k + j] * (h ** j / math.factorial(j))
-        out[:, k] = acc / math.factorial(k)
-    return out
+# ---- fitting (numpy only: the daemon must not load scipy, issue 22) -------------------
+def _unit_hermite() -> tuple[np.ndarray, np.ndarray]:
+    """On u in [0, 1]: Minv, the map from the Hermite data z = [g, g', g'', g''' at 0,
+    the same at 1] to the coefficients of g(u) = sum_k c_k u^k (k <= 7), and K1, the
+    Gram matrix of the snap energy int_0^1 g''''(u)^2 du in terms of z (z^T K1 z)."""
+    M = np.zeros((8, 8))
+    for d in range(4):
+        M[d, d] = math.factorial(d)                        # g^(d)(0) = d! c_d
+        for k in range(d, 8):
+            M[4 + d, k] = math.perm(k, d)                  # g^(d)(1) = sum k!/(k-d)! c_k
+    Q = np.zeros((8, 8))
+    for j in range(4, 8):
+        for k in range(4, 8):
+            Q[j, k] = math.perm(j, 4) * math.perm(k, 4) / (j + k - 7)
+    Minv = np.linalg.inv(M)
+    return Minv, Minv.T @ Q @ Minv
 
 
-def _spline7(t: np.ndarray, y: np.ndarray):
+_MINV, _K1 = _unit_hermite()
+_K1L = _K1.astype(np.longdouble)
+_REFINE_STEPS = 3
+_POW = np.array([0, 1, 2, 3, 0, 1, 2, 3])
+
+
+def _block_tridiag_solve(Dg: np.ndarray, Up: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """x of the symmetric positive definite block-tridiagonal system (3x3 blocks)
+    Dg[i] x_i + Up[i] x_i+1 + Up[i-1]^T x_i-1 = b_i (b (m, 3, C)), by block cyclic
+    reduction: eliminate the odd-indexed unknowns (a symmetric permutation: each Schur
+    complement stays SPD, so no pivoting is needed), recurse on the even ones, back
+    substitute; log2(m) vectorised levels, no Python loop over the knots. m is padded
+    with decoupled identity blocks to 2^k + 1 so every odd unknown has two neighbours."""
+    m = len(Dg)
+    size = 2
+    while size < m:
+        size = 2 * size - 1      # 2, 3, 5, 9, 17, ...: 2^k + 1
+    if size > m:
+        pad = size - m
+        Dg = np.concatenate([Dg, np.broadcast_to(np.eye(3), (pad, 3, 3))])
+        Up = np.concatenate([Up, np.zeros((pad, 3, 3))])
+        b = np.concatenate([b, np.zeros((pad,) + b.shape[1:])])
+    Up = Up[:size - 1]
+    return _cyclic_reduce(Dg, Up, b)[:m]
+
+
+def _cyclic_reduce(Dg, Up, b):
+    m = len(Dg)
+    if m == 2:
+        A = np.block([[Dg[0], Up[0]], [Up[0].T, Dg[1]]])
+        return np.linalg.solve(A, b.reshape(6, -1)).reshape(b.shape)
+    Do = Dg[1::2]                       # odd rows j: neighbours j-1, j+1 (both even)
+    Ul = Up[0::2]                       # A[j-1, j] (so A[j, j-1] = Ul^T)
+    Ur = Up[1::2]                       # A[j, j+1]
+    UlT = np.swapaxes(Ul, 1, 2)
+    # Do^-1 [A[j, j-1], A[j, j+1], b_j] in one batched solve
+    sol = np.linalg.solve(Do, np.concatenate([UlT, Ur, b[1::2]], axis=2))
+    XL, XR, XB = sol[:, :, :3], sol[:, :, 3:6], sol[:, :, 6:]
+    De = Dg[0::2].copy()
+    be = b[0::2].copy()
+    # even i = j-1 (left of odd j) loses A[i, j] Do^-1 A[j, i..]: A[i, j] = Ul[j]
+    De[:-1] -= Ul @ XL
+    be[:-1] -= Ul @ XB
+    # even i = j+1 (right of odd j) loses A[i, j] Do^-1 ...: A[i, j] = Ur^T
+    UrT = np.swapaxes(Ur, 1, 2)
+    De[1:] -= UrT @ XR
+    be[1:] -= UrT @ XB
+    Ue = -(Ul @ XR)                     # new A[j-1, j+1]
+    xe = _cyclic_reduce(De, Ue, be)
+    xo = XB - XL @ xe[:-1] - XR @ xe[1:]
+    x = np.empty_like(b)
+    x[0::2], x[1::2] = xe, xo
+    return x
+
+
+class _Spline7:
+    """The degree-7 interpolating spline of y(t) (y (n, C)) with the 1st to 3rd
+    derivatives given at every knot (dy (n, 3, C): dy[:, d-1] = y^(d)), as Taylor
+    coefficients coef[i, k, c] = y_c^(k)(t_i) / k! on each segment [t_i, t_i+1)."""
+
+    def __init__(self, t: np.ndarray, y: np.ndarray, dy: np.ndarray):
+        h = np.diff(t)
+        S = h[:, None] ** _POW[None, :]                                  # (seg, 8)
+        z = np.concatenate([y[:-1, None], dy[:-1], y[1:, None], dy[1:]], axis=1)
+        g = np.einsum("kj,sjc->skc", _MINV, S[:, :, None] * z)          # g(u), u = s/h
+        self.coef = g / (h[:, None] ** np.arange(8)[None, :])[:, :, None]
+        self.dy = dy
+
+
+def _spline7(t: np.ndarray, y: np.ndarray) -> _Spline7:
     """The degree-7 interpolating spline of y(t), at rest at both ends (3 zero
-    derivatives each side: the (k-1)/2 = 3 conditions a degree-7 spline takes)."""
-    from scipy.interpolate import make_interp_spline
-    z = np.zeros(y.shape[1:])
+    derivatives each side: the (k-1)/2 = 3 conditions a degree-7 spline takes), C^6: the
+    minimiser of int |y''''|^2 among the C^3 interpolants with those ends, so its knot
+    derivatives (1st to 3rd) solve the stationarity equations of that energy (the jumps
+    of y^(4), y^(5), y^(6) vanish: C^6), a block-tridiagonal SPD system. The same spline
+    as scipy.interpolate.make_interp_spline(t, y, k=7, bc_type=((1,0),(2,0),(3,0)) both
+    ends) (tests/test_trajectory_file.py compares them)."""
+    t = np.asarray(t, float)
+    y = np.asarray(y, float)
     n = len(t)
     if n < 2:
         raise TrajectoryFileError("needs at least 2 waypoints")
-    bc = ([(1, z), (2, z), (3, z)], [(1, z), (2, z), (3, z)])
-    return make_interp_spline(t, y, k=_DEG, bc_type=bc)
+    C = y.shape[1]
+    dy = np.zeros((n, 3, C))
+    if n > 2:
+        # assembled in extended precision (np.longdouble: 80-bit on x86) for the
+        # residual of the iterative refinement below; solved in float64
+        h = np.diff(t).astype(np.longdouble)
+        yl = y.astype(np.longdouble)
+        # per segment K = h^-7 S K1 S (S = diag(h^d), d the derivative order of z)
+        S = h[:, None] ** _POW[None, :]
+        K = _K1L[None] * S[:, :, None] * S[:, None, :] / h[:, None, None] ** 7
+        Lx, Rx = slice(1, 4), slice(5, 8)
+        # unknowns x_i = dy_i at the interior knots i = 1..n-2; scaled x = P xh with
+        # P_i = diag(hbar_i^(3.5 - d)) so every block is O(1) whatever h (conditioning)
+        hbar = 0.5 * (h[:-1] + h[1:])                                    # (n-2,)
+        P = hbar[:, None] ** (3.5 - np.arange(1, 4)[None, :])            # (n-2, 3)
+        Dg = K[:-1, Rx, Rx] + K[1:, Lx, Lx]
+        Up = K[1:-1, Lx, Rx]
+        b = -(K[:-1, Rx, 0, None] * yl[:-2, None] + (K[:-1, Rx, 4] + K[1:, Lx, 0])[:, :, None]
+              * yl[1:-1, None] + K[1:, Lx, 4, None] * yl[2:, None])     # (n-2, 3, C)
+        Dg = P[:, :, None] * Dg * P[:, None, :]
+        Up = P[:-1, :, None] * Up * P[1:, None, :]
+        b = P[:, :, None] * b
+        D64, U64 = Dg.astype(float), Up.astype(float)
+        xh = _block_tridiag_solve(D64, U64, b.astype(float)).astype(np.longdouble)
+        # this system's condition number reaches ~1e8-1e10 (the Hermite data of degree
+        # 7 are a poorer basis than scipy's B-splines): float64 alone left 1e-7 relative
+        # differences to scipy; refinement with the residual in long double brings them
+        # to ~1e-12 (where long double is float64, e.g. macOS arm64, it does not help)
+        UpT = np.swapaxes(Up, 1, 2)
+        for _ in range(_REFINE_STEPS):
+            r = b - Dg @ xh
+            r[:-1] -= Up @ xh[1:]
+            r[1:] -= UpT @ xh[:-1]
+            xh += _block_tridiag_solve(D64, U64, r.astype(float))
+        dy[1:-1] = (P[:, :, None] * xh).astype(float)
+    return _Spline7(t, y, dy)
 
 
-def _hermite7(t: np.ndarray, p: np.ndarray, v: np.ndarray):
+def _hermite7(t: np.ndarray, p: np.ndarray, v: np.ndarray) -> _Spline7:
     """The C^3 piecewise degree-7 Hermite through p_i, v_i, with a_i, j_i from the
     degree-7 spline through the v_i (at rest at both ends)."""
-    from scipy.interpolate import BPoly
     sv = _spline7(t, v)
-    a, j = sv.derivative(1)(t), sv.derivative(2)(t)
-    a[0] = a[-1] = j[0] = j[-1] = 0.0
-    return BPoly.from_derivatives(t, np.stack([p, v, a, j], axis=1))
+    dp = np.stack([v, sv.dy[:, 0], sv.dy[:, 1]], axis=1)     # v, a = v', j = v''
+    return _Spline7(np.asarray(t, float), np.asarray(p, float), dp)
 
 
 def _quats(rpy: np.ndarray, name: str) -> np.ndarray:
@@ -281,9 +398,7 @@ class FileTrajectory:
         fq = _spline7(t, q)
         yield
         # per segment: 8 Taylor coefficients x (3 position + 4 quaternion) channels
-        Cp = _taylor(t, fp)
-        yield
-        self._C = np.concatenate([Cp, _taylor(t, fq)], axis=2)
+        self._C = np.concatenate([fp.coef, fq.coef], axis=2)
         yield
         self._knots = t[:-1].tolist()
         self._t = t

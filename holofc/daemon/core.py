@@ -225,7 +225,6 @@ class FlightCore(Slotted):
         # mission, trajectory, hover point, finish); the trajectory of this flight
         self._fly_job: tuple | None = None
         self.trajectory: trajfile.FileTrajectory | None = None
-        trajfile.preload()   # not inside a tick: the import alone holds the loop 0.7 s
         self.phase = ""
         self.scenario = ""
         self.hover_p_W = np.zeros(3)
@@ -777,16 +776,22 @@ class FlightCore(Slotted):
         if not why and len(text.encode()) > mc.max_trajectory_bytes:
             why = (f"trajectory: {len(text.encode())} bytes, more than "
                    f"mission.max_trajectory_bytes = {mc.max_trajectory_bytes}")
-        wp = None
-        if not why:
-            try:
-                wp = trajfile.parse_csv(text, "trajectory")
-            except trajfile.TrajectoryFileError as exc:
-                why = str(exc)
-        if not why and wp.t_s[-1] > mc.max_duration_s:
+        if why:
+            self.event("cmd", f"fly: refused: {why}")
+            finish(False, why, None)
+            return
+        # parsed over the next ticks too (trajfile.PARSE_LINES_PER_STAGE lines a tick:
+        # a 2000-line file parsed in one tick held it ~6-8 ms)
+        self._fly_job = ["parse", trajfile.parse_staged(text, "trajectory"), None, finish,
+                         None, None, None]
+
+    def _start_fit(self, wp, finish) -> None:
+        """The parse is done: the duration limit, then the fit over the next ticks."""
+        mc = self.cfg.mission
+        if wp.t_s[-1] > mc.max_duration_s:
+            self._fly_job = None
             why = (f"trajectory lasts {wp.t_s[-1]} s, more than mission.max_duration_s = "
                    f"{mc.max_duration_s} s")
-        if why:
             self.event("cmd", f"fly: refused: {why}")
             finish(False, why, None)
             return
@@ -812,6 +817,18 @@ class FlightCore(Slotted):
     def _fly_job_step(self, t_s: float) -> None:
         job = self._fly_job
         kind, work, traj, finish = job[0], job[1], job[2], job[3]
+        if kind == "parse":   # one stage of the parse a tick
+            try:
+                next(work)
+                return
+            except StopIteration as stop:
+                self._start_fit(stop.value, finish)
+                return
+            except trajfile.TrajectoryFileError as exc:
+                self._fly_job = None
+                self.event("cmd", f"fly: refused: {exc}")
+                finish(False, str(exc), None)
+                return
         if kind == "fit":   # one stage of the fit a tick
             try:
                 next(work)
