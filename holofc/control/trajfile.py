@@ -218,12 +218,19 @@ def _unit_hermite() -> tuple[np.ndarray, np.ndarray]:
 
 
 _MINV, _K1 = _unit_hermite()
-_K1L = _K1.astype(np.longdouble)
-_REFINE_STEPS = 3
 _POW = np.array([0, 1, 2, 3, 0, 1, 2, 3])
 
 
-def _block_tridiag_solve(Dg: np.ndarray, Up: np.ndarray, b: np.ndarray) -> np.ndarray:
+def _drain(gen):
+    """Run a staged computation to its end; its return value."""
+    while True:
+        try:
+            next(gen)
+        except StopIteration as stop:
+            return stop.value
+
+
+def _block_tridiag_solve(Dg: np.ndarray, Up: np.ndarray, b: np.ndarray):
     """x of the symmetric positive definite block-tridiagonal system (3x3 blocks)
     Dg[i] x_i + Up[i] x_i+1 + Up[i-1]^T x_i-1 = b_i (b (m, 3, C)), by block cyclic
     reduction: eliminate the odd-indexed unknowns (a symmetric permutation: each Schur
@@ -240,10 +247,13 @@ def _block_tridiag_solve(Dg: np.ndarray, Up: np.ndarray, b: np.ndarray) -> np.nd
         Up = np.concatenate([Up, np.zeros((pad, 3, 3))])
         b = np.concatenate([b, np.zeros((pad,) + b.shape[1:])])
     Up = Up[:size - 1]
-    return _cyclic_reduce(Dg, Up, b)[:m]
+    x = yield from _cyclic_reduce(Dg, Up, b)
+    return x[:m]
 
 
 def _cyclic_reduce(Dg, Up, b):
+    """A generator (one next() a level, so the daemon spreads the solve over its ticks);
+    the solution is its return value."""
     m = len(Dg)
     if m == 2:
         A = np.block([[Dg[0], Up[0]], [Up[0].T, Dg[1]]])
@@ -265,7 +275,9 @@ def _cyclic_reduce(Dg, Up, b):
     De[1:] -= UrT @ XR
     be[1:] -= UrT @ XB
     Ue = -(Ul @ XR)                     # new A[j-1, j+1]
-    xe = _cyclic_reduce(De, Ue, be)
+    yield
+    xe = yield from _cyclic_reduce(De, Ue, be)
+    yield
     xo = XB - XL @ xe[:-1] - XR @ xe[1:]
     x = np.empty_like(b)
     x[0::2], x[1::2] = xe, xo
@@ -281,12 +293,16 @@ class _Spline7:
         h = np.diff(t)
         S = h[:, None] ** _POW[None, :]                                  # (seg, 8)
         z = np.concatenate([y[:-1, None], dy[:-1], y[1:, None], dy[1:]], axis=1)
-        g = np.einsum("kj,sjc->skc", _MINV, S[:, :, None] * z)          # g(u), u = s/h
+        g = _MINV @ (S[:, :, None] * z)          # g(u), u = s/h
         self.coef = g / (h[:, None] ** np.arange(8)[None, :])[:, :, None]
         self.dy = dy
 
 
 def _spline7(t: np.ndarray, y: np.ndarray) -> _Spline7:
+    return _drain(_spline7_staged(t, y))
+
+
+def _spline7_staged(t: np.ndarray, y: np.ndarray):
     """The degree-7 interpolating spline of y(t), at rest at both ends (3 zero
     derivatives each side: the (k-1)/2 = 3 conditions a degree-7 spline takes), C^6: the
     minimiser of int |y''''|^2 among the C^3 interpolants with those ends, so its knot
@@ -302,13 +318,11 @@ def _spline7(t: np.ndarray, y: np.ndarray) -> _Spline7:
     C = y.shape[1]
     dy = np.zeros((n, 3, C))
     if n > 2:
-        # assembled in extended precision (np.longdouble: 80-bit on x86) for the
-        # residual of the iterative refinement below; solved in float64
-        h = np.diff(t).astype(np.longdouble)
-        yl = y.astype(np.longdouble)
+        h = np.diff(t)
         # per segment K = h^-7 S K1 S (S = diag(h^d), d the derivative order of z)
         S = h[:, None] ** _POW[None, :]
-        K = _K1L[None] * S[:, :, None] * S[:, None, :] / h[:, None, None] ** 7
+        K = _K1[None] * S[:, :, None] * S[:, None, :] / h[:, None, None] ** 7
+        yield
         Lx, Rx = slice(1, 4), slice(5, 8)
         # unknowns x_i = dy_i at the interior knots i = 1..n-2; scaled x = P xh with
         # P_i = diag(hbar_i^(3.5 - d)) so every block is O(1) whatever h (conditioning)
@@ -316,31 +330,29 @@ def _spline7(t: np.ndarray, y: np.ndarray) -> _Spline7:
         P = hbar[:, None] ** (3.5 - np.arange(1, 4)[None, :])            # (n-2, 3)
         Dg = K[:-1, Rx, Rx] + K[1:, Lx, Lx]
         Up = K[1:-1, Lx, Rx]
-        b = -(K[:-1, Rx, 0, None] * yl[:-2, None] + (K[:-1, Rx, 4] + K[1:, Lx, 0])[:, :, None]
-              * yl[1:-1, None] + K[1:, Lx, 4, None] * yl[2:, None])     # (n-2, 3, C)
+        b = -(K[:-1, Rx, 0, None] * y[:-2, None] + (K[:-1, Rx, 4] + K[1:, Lx, 0])[:, :, None]
+              * y[1:-1, None] + K[1:, Lx, 4, None] * y[2:, None])     # (n-2, 3, C)
         Dg = P[:, :, None] * Dg * P[:, None, :]
         Up = P[:-1, :, None] * Up * P[1:, None, :]
         b = P[:, :, None] * b
-        D64, U64 = Dg.astype(float), Up.astype(float)
-        xh = _block_tridiag_solve(D64, U64, b.astype(float)).astype(np.longdouble)
-        # this system's condition number reaches ~1e8-1e10 (the Hermite data of degree
-        # 7 are a poorer basis than scipy's B-splines): float64 alone left 1e-7 relative
-        # differences to scipy; refinement with the residual in long double brings them
-        # to ~1e-12 (where long double is float64, e.g. macOS arm64, it does not help)
-        UpT = np.swapaxes(Up, 1, 2)
-        for _ in range(_REFINE_STEPS):
-            r = b - Dg @ xh
-            r[:-1] -= Up @ xh[1:]
-            r[1:] -= UpT @ xh[:-1]
-            xh += _block_tridiag_solve(D64, U64, r.astype(float))
-        dy[1:-1] = (P[:, :, None] * xh).astype(float)
+        # (the system's condition number is large for degree 7: measured differences to
+        # scipy's B-spline solve in docs/trajectories.md; refinement with a long-double
+        # residual was tried and did not change them)
+        yield
+        xh = yield from _block_tridiag_solve(Dg, Up, b)
+        dy[1:-1] = P[:, :, None] * xh
+        yield
     return _Spline7(t, y, dy)
 
 
 def _hermite7(t: np.ndarray, p: np.ndarray, v: np.ndarray) -> _Spline7:
+    return _drain(_hermite7_staged(t, p, v))
+
+
+def _hermite7_staged(t: np.ndarray, p: np.ndarray, v: np.ndarray):
     """The C^3 piecewise degree-7 Hermite through p_i, v_i, with a_i, j_i from the
     degree-7 spline through the v_i (at rest at both ends)."""
-    sv = _spline7(t, v)
+    sv = yield from _spline7_staged(t, v)
     dp = np.stack([v, sv.dy[:, 0], sv.dy[:, 1]], axis=1)     # v, a = v', j = v''
     return _Spline7(np.asarray(t, float), np.asarray(p, float), dp)
 
@@ -393,9 +405,14 @@ class FileTrajectory:
         self.duration_s = float(t[-1])   # a mission may cut it short
         self._t_end = float(t[-1])       # the spline's end: held at rest after it
         q = _quats(wp.rpy_rad, wp.name)
-        fp = _spline7(t, wp.p_W) if wp.v_W is None else _hermite7(t, wp.p_W, wp.v_W)
         yield
-        fq = _spline7(t, q)
+        if wp.v_W is None:   # one solve for the 7 channels (the matrix depends on t only)
+            f = yield from _spline7_staged(t, np.concatenate([wp.p_W, q], axis=1))
+            fp, fq = _Spline7.__new__(_Spline7), _Spline7.__new__(_Spline7)
+            fp.coef, fq.coef = f.coef[:, :, :3], f.coef[:, :, 3:]
+        else:
+            fp = yield from _hermite7_staged(t, wp.p_W, wp.v_W)
+            fq = yield from _spline7_staged(t, q)
         yield
         # per segment: 8 Taylor coefficients x (3 position + 4 quaternion) channels
         self._C = np.concatenate([fp.coef, fq.coef], axis=2)
@@ -409,16 +426,21 @@ class FileTrajectory:
         self._D = np.array([[math.perm(kk, d) if kk >= d else 0 for kk in k]
                             for d in range(4)], dtype=float)
         self._B = np.empty((4, _DEG + 1))
-        self._check_norm()
+        yield from self._check_norm()
 
-    def _check_norm(self) -> None:
+    def _check_norm(self, segments_per_stage: int = 400):
         """|q| of the attitude spline on 16 points a segment (the normalisation needs it
-        away from 0), in one numpy evaluation."""
+        away from 0), numpy evaluations of segments_per_stage segments a stage."""
         h = np.diff(self._t)
-        u = np.linspace(0.0, 1.0, 16)[None, :] * h[:, None]            # (seg, 16)
-        U = u[:, :, None] ** np.arange(_DEG + 1)[None, None, :]          # (seg, 16, 8)
-        q = np.einsum("suk,skc->suc", U, self._C[:, :, 3:])               # (seg, 16, 4)
-        qn = float(np.sqrt((q * q).sum(axis=2)).min())
+        qn = math.inf
+        for a in range(0, len(h), segments_per_stage):
+            if a:
+                yield
+            hs = h[a:a + segments_per_stage]
+            u = np.linspace(0.0, 1.0, 16)[None, :] * hs[:, None]         # (seg, 16)
+            U = u[:, :, None] ** np.arange(_DEG + 1)[None, None, :]       # (seg, 16, 8)
+            q = np.einsum("suk,skc->suc", U, self._C[a:a + len(hs), :, 3:])  # (seg, 16, 4)
+            qn = min(qn, float(np.sqrt((q * q).sum(axis=2)).min()))
         self.min_quat_norm = qn
         if qn < 0.5:
             raise TrajectoryFileError(
