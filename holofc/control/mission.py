@@ -302,19 +302,28 @@ def mission_for(scenario: str, start_p_W, height_m: float = 1.0, idle_s: float =
     scn = _Warped(traj, offset, min(ramp_s, traj.duration_s))
     end = Reference()
     scn.fill(scn.duration_s, end)
+    return _around(p0, hover, height_m, [(scenario, scn)], end, idle_s, takeoff_s, settle_s,
+                   ramp_s, land_s)
+
+
+def _around(p0, hover, height_m: float, middle: list, end, idle_s: float, takeoff_s: float,
+            settle_s: float, ramp_s: float, land_s: float) -> Mission:
+    """A flight from p0 on the ground: idle, take off to hover (height_m above p0),
+    settle, the middle segments (ending at the reference `end`), return level to hover,
+    land, landed."""
+    eye = np.eye(3)
     back = float(np.linalg.norm(hover - end.p_W))
     back_rad = axis_angle(end.R_WD.T)[1]
-    segs: list[tuple[str, object]] = [
+    return Mission([
         ("idle", _Move(p0, p0, eye, eye, idle_s)),
         ("takeoff", _Move(p0, hover, eye, eye, move_time_s(height_m, 0.0, takeoff_s))),
         ("settle", _Move(hover, hover, eye, eye, settle_s)),
-        (scenario, scn),
+        *middle,
         ("return", _Move(end.p_W.copy(), hover, end.R_WD.copy(), eye,
                          move_time_s(back, back_rad, ramp_s))),
         ("land", _Move(hover, p0, eye, eye, move_time_s(height_m, 0.0, land_s))),
         ("landed", _Move(p0, p0, eye, eye, 1.0)),
-    ]
-    return Mission(segs)
+    ])
 
 
 def _approach(traj, hover_p_W, ramp_s: float) -> list[tuple[str, object]]:
@@ -344,22 +353,9 @@ def mission_for_trajectory(traj, start_p_W, height_m: float = 1.0, idle_s: float
     (TRAJECTORY_PHASE), return level to the hover point, land."""
     p0 = np.array(start_p_W, dtype=float)
     hover = p0 + np.array([0.0, 0.0, height_m])
-    eye = np.eye(3)
-    end = traj.sample(traj.duration_s)
-    back = float(np.linalg.norm(hover - end.p_W))
-    back_rad = axis_angle(end.R_WD.T)[1]
-    segs: list[tuple[str, object]] = [
-        ("idle", _Move(p0, p0, eye, eye, idle_s)),
-        ("takeoff", _Move(p0, hover, eye, eye, move_time_s(height_m, 0.0, takeoff_s))),
-        ("settle", _Move(hover, hover, eye, eye, settle_s)),
-        *_approach(traj, hover, ramp_s),
-        (TRAJECTORY_PHASE, AsIs(traj)),
-        ("return", _Move(end.p_W.copy(), hover, end.R_WD.copy(), eye,
-                         move_time_s(back, back_rad, ramp_s))),
-        ("land", _Move(hover, p0, eye, eye, move_time_s(height_m, 0.0, land_s))),
-        ("landed", _Move(p0, p0, eye, eye, 1.0)),
-    ]
-    return Mission(segs)
+    middle = [*_approach(traj, hover, ramp_s), (TRAJECTORY_PHASE, AsIs(traj))]
+    return _around(p0, hover, height_m, middle, traj.sample(traj.duration_s), idle_s,
+                   takeoff_s, settle_s, ramp_s, land_s)
 
 
 def scenario_waypoints(traj, ramp_s: float = 4.0, dt_s: float = 0.1):

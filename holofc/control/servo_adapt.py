@@ -13,8 +13,8 @@ over the four servos with exponential forgetting (tau_s). The potentiometers' of
 (a constant e per servo) are taken out by regressing on the deviations from the
 mismatch's own running mean. Once the excitation (sum y_d'^2) suffices and the estimate
 has stood away from the model by more than one control tick for hold_s, the predictor is
-rebuilt half the way towards it (at most MAX_TICKS control ticks) (never outside [lo, hi] x its configured delay), its
-state carried over (models, PID, filters, the command history re-laid for the new
+rebuilt half the way towards it (at most MAX_TICKS control ticks; never outside [lo, hi]
+x its configured delay), its state carried over (models, PID, filters, the command history re-laid for the new
 length) and the sums restarted: the regression is about the model flown.
 
 Cost: a few float operations per IMU sample (250 Hz); a rebuild (three matrix
@@ -54,17 +54,28 @@ class ServoDelayAdapter:
     def _restart(self) -> None:
         self._seg = self._sgg = self._sg = self._se = self._sw = self._see = 0.0
 
-    def on_imu(self, t_s: float, alpha_meas, y_d) -> float | None:
-        """One tilt reading; returns the predictor's new delay when it should change."""
+    def _reading(self, t_s: float, alpha_meas, y_d, u=()):
+        """(y_d before, y_d, alpha_meas, dt) of one reading as floats, or None: the first,
+        one after a gap (dt outside (0, 50 ms)), or one not finite (counted in skipped;
+        u: the command's values, checked too)."""
         yp, dt = self._yd_prev, t_s - self._t_prev
         yd = [float(v) for v in y_d]
         am = [float(v) for v in alpha_meas]
         self._yd_prev, self._t_prev = yd, t_s
         if yp is None or not 0.0 < dt < 0.05:
             return None
-        if not (all(map(math.isfinite, am)) and all(map(math.isfinite, yd))):
+        if not (all(map(math.isfinite, am)) and all(map(math.isfinite, yd))
+                and all(map(math.isfinite, u))):
             self.skipped += 1
             return None
+        return yp, yd, am, dt
+
+    def on_imu(self, t_s: float, alpha_meas, y_d) -> float | None:
+        """One tilt reading; returns the predictor's new delay when it should change."""
+        got = self._reading(t_s, alpha_meas, y_d)
+        if got is None:
+            return None
+        yp, yd, am, dt = got
         k = math.exp(-dt / self.tau_s)
         seg, sgg, sg, se, sw = (self._seg * k, self._sgg * k, self._sg * k, self._se * k,
                                 self._sw * k)
@@ -192,16 +203,10 @@ class ServoModelAdapter(ServoDelayAdapter):
         horizon = t_s - self.delay_s - 0.05
         while len(uc) > 2 and uc[1][0] < horizon:
             del uc[0]
-        yp, dt = self._yd_prev, t_s - self._t_prev
-        yd = [float(v) for v in y_d]
-        am = [float(v) for v in alpha_meas]
-        self._yd_prev, self._t_prev = yd, t_s
-        if yp is None or not 0.0 < dt < 0.05:
+        got = self._reading(t_s, alpha_meas, y_d, uc[-1][1])
+        if got is None:
             return None
-        if not (all(map(math.isfinite, am)) and all(map(math.isfinite, yd))
-                and all(map(math.isfinite, uc[-1][1]))):
-            self.skipped += 1
-            return None
+        yp, yd, am, dt = got
         # the command the servo acts on now: sent delay_s ago
         td = t_s - self.delay_s
         u = uc[0][1]
