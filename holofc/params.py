@@ -302,7 +302,8 @@ class NullspaceParams(Section):
 
 #: H's weights (21) per allocation law (controller.weighting): a parameter set's
 #: [nullspace] starts from them (flown as they are without the section; a partial
-#: section changes only the keys it names, see params_from_dict). The shipped k_h2 = 5, ratio 0.1 suit the w_rest-weighted
+#: section changes only the keys it names, see params_from_dict). The shipped k_h2 = 5, ratio 0.1
+#: suit the w_rest-weighted
 #: inverse; with the paper's unweighted inverse they make the ideal pi flip diverge at
 #: 10.4 s (e_P 5 m), while k_h2 = 1, ratio 1 (h twice differentiable at w_rest) flies it
 #: (docs/results.md, "Weights per law"; tests/test_sim_realism.py).
@@ -467,7 +468,8 @@ class Params:
 CONTROLLER_DESIGNS: dict[str, dict[str, Any]] = {
     "holofc": {},
     "paper": {"weighting": "unweighted", "gains_preset": "realistic", "smith_kp": 8.0,
-              "smith_delay_scale": 1.0, "smith_delay_adapt": False, "mocap_latency_s": 0.0, "mocap_latency_source": "prior",
+              "smith_delay_scale": 1.0, "smith_delay_adapt": False, "mocap_latency_s": 0.0,
+              "mocap_latency_source": "prior",
               "tilt_rate_clip": False},
 }
 

@@ -116,8 +116,8 @@ def test_daemon_logs_of_both_column_sets_plot(tmp_path, names):
 
 # -- phase markers, robust axes, the shared style (issue 24, item 7) ---------------------
 
-from holofc.daemon.logrow import PHASE_CODES  # noqa: E402
 from holofc import figstyle  # noqa: E402
+from holofc.daemon.logrow import PHASE_CODES  # noqa: E402
 
 
 @pytest.fixture(scope="module")

@@ -284,6 +284,7 @@ def _scipy_ref(t, y, v=None):
 def _fit_vs_scipy(t, y, v=None) -> float:
     """max over derivatives 0..3 of |ours - scipy| / max|scipy| on 20 samples a segment."""
     import math
+
     from holofc.control import trajfile as tf
     ours = tf._spline7(t, y) if v is None else tf._hermite7(t, y, v)
     ref = _scipy_ref(t, y, v)
@@ -302,8 +303,9 @@ def _fit_vs_scipy(t, y, v=None) -> float:
 
 
 def test_numpy_fit_is_scipys_spline_on_shipped_files():
-    from holofc.control import trajfile as tf
     import glob
+
+    from holofc.control import trajfile as tf
     for f in sorted(glob.glob(DATA + "*.csv")):
         wp = tf.parse_csv(open(f).read(), f)
         # measured 2e-9 (position) and 3e-8..3e-7 (quaternions, eights); tolerance 1e-6

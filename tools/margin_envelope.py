@@ -53,7 +53,8 @@ def main(argv=None) -> int:
         if ok:
             worst = max(worst, r["e_P_max_m"])
         mm = lambda x: math.nan if x is None else 1e3 * x  # noqa: E731
-        print(f"{k:24s} {v:6.3f} seed {s}  {'ok  ' if ok else 'FAIL'}  mean {mm(r['e_P_mean_m']):7.2f}"
+        print(f"{k:24s} {v:6.3f} seed {s}  {'ok  ' if ok else 'FAIL'}  "
+              f"mean {mm(r['e_P_mean_m']):7.2f}"
               f"  max {mm(r['e_P_max_m']):8.2f} mm  {'' if ok else r['unstable_reason']}")
     print(f"{a.controller} on {a.realism}: {n_fail} of {len(res)} fail; worst max |e_P| of the "
           f"others {worst * 1e3:.1f} mm; wall {time.time() - t0:.0f} s")

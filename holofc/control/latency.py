@@ -26,7 +26,8 @@ smallest arrival - capture seen, is the transport's constant part, the age to
 compensate; it is followed at most SLEW_S per pose (a clock step or a bad stamp moves
 the compensation slowly, never by a jump), and refused outside 0-50 ms (then the prior,
 counted in `refused`). With "prior" L is controller.mocap_latency_s, a prior, not a
-measurement: over-compensating costs some tracking, under-compensating control (one seed, `flight`, 20 s eight: L = 15 ms holds true latencies 0-25 ms at 14.3-17.1
+measurement: over-compensating costs some tracking, under-compensating control (one seed, `flight`,
+20 s eight: L = 15 ms holds true latencies 0-25 ms at 14.3-17.1
 mm mean |e_P|; L = 10 ms loses the 20 ms vehicle). Every update is finite-only: a
 non-finite acceleration never reaches the velocity.
 """

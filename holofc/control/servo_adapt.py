@@ -14,7 +14,8 @@ over the four servos with exponential forgetting (tau_s). The potentiometers' of
 mismatch's own running mean. Once the excitation (sum y_d'^2) suffices and the estimate
 has stood away from the model by more than one control tick for hold_s, the predictor is
 rebuilt half the way towards it (at most MAX_TICKS control ticks; never outside [lo, hi]
-x its configured delay), its state carried over (models, PID, filters, the command history re-laid for the new
+x its configured delay), its state carried over (models, PID, filters, the command history re-laid
+for the new
 length) and the sums restarted: the regression is about the model flown.
 
 Cost: a few float operations per IMU sample (250 Hz); a rebuild (three matrix

@@ -24,8 +24,8 @@ import numpy as np
 from holofc import native as _native_sel
 from holofc.control.estimator import PoseEstimator
 from holofc.control.latency import MocapLatency
-from holofc.control.servo_adapt import ServoDelayAdapter, ServoModelAdapter, rebuild_smith
 from holofc.control.servo import Butterworth2, SmithPredictor, TiltIntegrator
+from holofc.control.servo_adapt import ServoDelayAdapter, ServoModelAdapter, rebuild_smith
 from holofc.control.tracking import ControllerInput, ControlOutput, Reference, TrackingController
 from holofc.params import Gains, Params
 from holofc.slotstate import CompiledSlotted, Slotted

@@ -394,7 +394,8 @@ class FileTrajectory:
         """(the trajectory, a generator): each next() does one stage of the fit (the
         quaternions, the spline system's assembly, one level of its cyclic reduction
         down and up, the Taylor tables, the |q| check 400 segments a stage: ~33 stages,
-        each <= ~3 ms, for 2000 waypoints), so a loop can spread it over its ticks; the trajectory is usable once
+        each <= ~3 ms, for 2000 waypoints), so a loop can spread it over its ticks; the trajectory
+        is usable once
         the generator is exhausted (TrajectoryFileError from a stage that refuses it)."""
         obj = cls.__new__(cls)
         return obj, obj._fit(wp)

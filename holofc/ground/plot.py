@@ -25,8 +25,8 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from holofc.flightlog import FlightLogData, read_flightlog
 from holofc import figstyle
+from holofc.flightlog import FlightLogData, read_flightlog
 from holofc.sim.figures import draw_figures
 
 __all__ = ["PlotError", "FigureData", "flight_phases", "draw_figures", "plot_flightlog"]

@@ -9,7 +9,8 @@ meets none of them in a 3 s run (measured: servo 0.6x on `flight`, the eight: ma
 
   unstable     the envelope grows: max |e_R| (roll, pitch) or max |e_P| over the last
                quarter of the judged span (at least MIN_GROWTH_SPAN_S long) is more than
-               GROWTH_RATIO times the one over its first half, and above a floor (E_R_FLOOR_RAD / E_P_FLOOR_M: growth of an
+               GROWTH_RATIO times the one over its first half, and above a floor (E_R_FLOOR_RAD /
+               E_P_FLOOR_M: growth of an
                error that is still small is noise, not divergence)
   oscillating  a limit cycle: the attitude error's fast part (e_R minus its centred
                OSC_WINDOW_S moving mean) swings by more than OSC_AMPLITUDE_RAD in the last
