@@ -64,6 +64,8 @@ def test_same_seed_same_flight_log_and_replay_is_bit_identical(params, tmp_path)
     assert a.outcome == b.outcome == c.outcome == "completed"
     assert a.log_sha256 == b.log_sha256 != c.log_sha256
     assert a.log_sha256 == hashlib.sha256((tmp_path / "a.mcap").read_bytes()).hexdigest()
+    # the rows' digest: the same flight, whatever the metadata (it names the commit)
+    assert a.rows_sha256 == b.rows_sha256 != c.rows_sha256
     r = replay(load_log(str(tmp_path / "a.mcap")))
     assert r.identical and r.first_difference is None and r.ticks > 5000
     # other gains change the commands; replay says where first

@@ -237,6 +237,9 @@ class LockstepResult:
     sim_s: float
     log_path: str | None = None
     log_sha256: str | None = None
+    # the rows alone (times and columns): the file's sha256 also covers the metadata,
+    # which names the commit, so only this one can show that a change kept the flight
+    rows_sha256: str | None = None
     config: dict = field(default_factory=dict)
     core: Any = field(default=None, repr=False)    # the core and the world as they ended
     world: Any = field(default=None, repr=False)
@@ -245,6 +248,7 @@ class LockstepResult:
         return {"outcome": self.outcome, "reason": self.reason, "summary": self.summary,
                 "truth": self.truth, "events": self.events, "counters": self.counters,
                 "sim_s": self.sim_s, "log_path": self.log_path, "log_sha256": self.log_sha256,
+                "rows_sha256": self.rows_sha256,
                 "config": self.config}
 
 
@@ -746,7 +750,19 @@ def run_lockstep(cfg: LockstepConfig, params: Params | None = None, *,
     if cfg.log_path is not None and Path(cfg.log_path).exists():
         res.log_path = cfg.log_path
         res.log_sha256 = hashlib.sha256(Path(cfg.log_path).read_bytes()).hexdigest()
+        res.rows_sha256 = rows_sha256(cfg.log_path)
     return res
+
+
+def rows_sha256(log_path: str) -> str:
+    """sha256 of a flight log's rows: tick times, then each column (name, dtype, bytes)."""
+    from holofc.flightlog import read_flightlog
+    data = read_flightlog(log_path)
+    h = hashlib.sha256(data.t_ns.astype("<i8").tobytes())
+    for name in sorted(data.columns):
+        col = data.columns[name]
+        h.update(name.encode() + str(col.dtype).encode() + col.tobytes())
+    return h.hexdigest()
 
 
 def _mission_overhead_s(dcfg: DaemonConfig) -> float:
@@ -981,6 +997,7 @@ def lockstep_demo(scenario: str, duration_s: float | None, seed: int, params: Pa
                      "realtime_factor": res.sim_s / wall if wall > 0 else None,
                      "realtime_factor_cpu": res.sim_s / cpu if cpu > 0 else None},
         "log_path": log_path if keep_dir else None, "log_sha256": res.log_sha256,
+        "rows_sha256": res.rows_sha256,
         "checks": {
             "flew_and_landed": res.outcome == "completed",
             "no_failsafe": not res.counters["faults"] and res.counters["failsafe_events"] == 0,
@@ -1055,7 +1072,7 @@ def format_lockstep_report(r: dict) -> str:
         f"  virtual time {ls['sim_s']:.1f} s in {ls['wall_s']:.1f} s wall "
         f"({ls['cpu_s']:.1f} s CPU): {ls['realtime_factor']:.1f}x real time "
         f"({ls['realtime_factor_cpu']:.1f}x by CPU time)",
-        f"  flight log sha256 {r['log_sha256']}"
+        f"  flight log sha256 {r['log_sha256']} (rows {r.get('rows_sha256')})"
         + (f" ({r['log_path']})" if r.get("log_path") else " (removed: --keep DIR keeps it)"),
     ]
     if r.get("figures"):
