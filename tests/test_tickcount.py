@@ -118,25 +118,39 @@ needs_sim_count = pytest.mark.skipif(
     reason="needs valgrind, and scipy under valgrind (not on i386: tickcount.sim_countable)")
 
 
-@needs_sim_count
-def test_simulator_count_splits_steady_state_and_set_up():
-    """count_sim on a short ideal eight: what a longer run adds per simulated second and
-    the set-up both runs share."""
-    r = tickcount.count_sim("ideal", (0.1, 0.3))
-    assert 1e4 < r["per_step"] < 1e6 and r["setup"] > 0, r
-    assert r["instructions"][0] < r["instructions"][1]
-    assert r["per_sim_second"] == pytest.approx(500 * r["per_step"])
-    assert r["setup"] == pytest.approx(r["instructions"][0] - 0.1 * r["per_sim_second"],
-                                       rel=0.02)
+def test_simulator_count_splits_steady_state_and_set_up(monkeypatch):
+    """count_sim's split of two runs into the steady state (what a longer run adds per
+    simulated second) and the set-up both share, on counts of a known line: set-up
+    3.1e8 and 7.2e7 per simulated second in the whole run, 1.5e7 and 2.0e6 in a section.
+    (The callgrind runs themselves take ~2 min: the slow test below.)"""
+    def fake(mode, duration_s, *, native=True, section="", precompile=True):
+        assert mode == "ideal" and not precompile
+        a, b = (1.5e7, 2.0e6) if section else (3.1e8, 7.2e7)
+        return {"instructions": a + b * duration_s, "sim_s": duration_s}
+
+    monkeypatch.setattr(tickcount, "count_sim_instructions", fake)
+    monkeypatch.setattr(tickcount, "_precompile", lambda: None)
+    sec = "holofc.sim.plant:Plant.step"
+    r = tickcount.count_sim("ideal", (0.1, 0.3), sections=[sec], workers=1)
+    assert r["per_sim_second"] == pytest.approx(7.2e7)
+    assert r["per_step"] == pytest.approx(7.2e7 / 500)      # 2 ms steps
+    assert r["setup"] == pytest.approx(3.1e8)
+    s = r["sections"][sec]
+    assert s["per_sim_second"] == pytest.approx(2.0e6) and s["setup"] == pytest.approx(1.5e7)
+    with pytest.raises(ValueError, match="need 0 < short < long"):
+        tickcount.count_sim("ideal", (0.3, 0.1))
 
 
 @pytest.mark.slow
 @needs_sim_count
-def test_simulator_section_is_counted_inside_the_total():
+def test_simulator_count_of_a_run_and_a_section():
+    """The real count: two callgrind runs of the ideal eight and two of one section."""
     sec = "holofc.sim.plant:Plant.step"
     r = tickcount.count_sim("ideal", (0.1, 0.3), sections=[sec])
+    assert r["instructions"][0] < r["instructions"][1]
+    assert 1e4 < r["per_step"] < 1e6 and r["setup"] > 0, r
     total, part = r["per_step"], r["sections"][sec]["per_step"]
-    assert 1e3 < part < total < 1e6, r
+    assert 1e3 < part < total, r
 
 
 def test_sim_profile_reads_callgrind_annotate():
