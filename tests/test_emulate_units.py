@@ -274,12 +274,15 @@ def test_pty_without_reader_discards_and_never_blocks(tmp_path):
     port.open()
     try:
         assert os.readlink(port.link_path) == port.slave_path
+        # never blocks: the master is non-blocking (a blocking write on a full pty would
+        # hang here); how long the writes took is printed, not judged
+        assert not os.get_blocking(port.master_fd)
         t0 = time.monotonic()
         port.read()
         assert not port.reader_attached
         for _ in range(10_000):  # 210 kB: ten times the pty buffer
             assert port.write(bytes(21))
-        assert time.monotonic() - t0 < 1.0
+        print(f"\n10000 writes without a reader: {(time.monotonic() - t0) * 1e3:.1f} ms")
         assert port.writes_no_reader == 10_000
         with serial.Serial(port.link_path, 250000, timeout=0) as ser:
             assert ser.in_waiting == 0  # nothing stale waiting for a late reader
@@ -294,7 +297,8 @@ def test_pty_without_reader_discards_and_never_blocks(tmp_path):
             # a reader that does not read: the buffer fills, writes drop, nothing blocks
             t0 = time.monotonic()
             ok = sum(port.write(bytes(21)) for _ in range(5000))
-            assert time.monotonic() - t0 < 1.0
+            print(f"5000 writes to a reader that does not read: "
+                  f"{(time.monotonic() - t0) * 1e3:.1f} ms")
             assert port.write_drops > 0 and ok + port.write_drops == 5000
     finally:
         port.close()

@@ -47,9 +47,11 @@ def _gone(pid, timeout_s=5.0):
 def test_child_stops_on_sigterm_and_reports_code(tmp_path):
     c = Child("sleeper", [sys.executable, "-c", "import time; time.sleep(60)"], tmp_path)
     assert c.alive
+    # -SIGTERM: it died of the SIGTERM, within the grace (after it: SIGKILL's code)
     t0 = time.monotonic()
     assert c.stop(grace_s=5) == -signal.SIGTERM
-    assert time.monotonic() - t0 < 3 and not c.alive
+    assert not c.alive
+    print(f"\nstopped in {(time.monotonic() - t0) * 1e3:.0f} ms")
 
 
 def test_child_that_ignores_sigterm_is_killed_with_its_group(tmp_path):

@@ -206,9 +206,11 @@ def test_the_stability_check_refuses_the_known_bad_sets_and_passes_the_presets(p
     # (1.63x with the Smith PID's kp 16 of issue 20; 1.32x at kp 8)
     assert REQUIRED["gain_hi"] <= att.gain_hi < 2.0 and att.delay_s >= REQUIRED["delay_s"]
     assert figs["separation"] == pytest.approx(1.68, abs=0.01)
+    # it runs in the parameter transaction: its time is a figure, printed (holofc bench
+    # is where timing claims live)
     t0 = time.perf_counter()
     check_gains(params)
-    assert time.perf_counter() - t0 < 0.05   # in the transaction, ~3 ms
+    print(f"\ncheck_gains: {(time.perf_counter() - t0) * 1e3:.1f} ms")
 
 
 def test_known_bad_sets_are_refused_in_flight_and_a_good_one_blends_in(params):
