@@ -8,7 +8,9 @@ and replies, telemetry, the flight log and its replay, signals and sd_notify, a 
 daemon. The flights' outcomes under faults are tested in lockstep (test_lockstep.py,
 deterministic); on this shared machine a stall of tens of ms trips the deployed bounds
 (docs/operations.md), so these tests assert only what such a stall cannot change, and
-print the loop's timing.
+print the loop's timing. Each flight is flown once: when a failsafe took it over and the
+machine measurably stalled meanwhile (STALL_MS), the test cannot judge what it is about
+and is skipped with the measured stall in the reason; a failsafe without a stall fails.
 """
 
 from __future__ import annotations
@@ -38,6 +40,10 @@ pytestmark = pytest.mark.integration
 VEHICLE = "lb1"
 K = keys(VEHICLE)
 MISSION = {"idle_s": 0.5, "takeoff_s": 2.5, "settle_s": 1.0, "ramp_s": 2.0, "land_s": 2.5}
+# the deployed bounds a stall of this machine trips first: IMU stale after 50 ms, overrun
+# after 25 missed 2 ms ticks (docs/operations.md, "Failsafes")
+STALL_MS = 50.0
+EMU_TICK_MS = 2.0
 
 
 def free_port() -> int:
@@ -163,31 +169,45 @@ class Rig:
             raise AssertionError(f"{path} refused: {last.get('reason')}") from exc
 
     def arm(self):
-        """Arm, and see the board ARMED. The emulated board keeps the firmware's 100 ms
+        """Arm once, and see the board ARMED. The emulated board keeps the firmware's 100 ms
         command timeout here, so an emulator starved that long right after ARM times out
         and the daemon rightly disarms (uc_not_armed; or mocap_stale, its poses late):
-        when the emulator's own status says it missed that many ticks, that is this
-        machine, not the daemon, and the rig arms once more (printed). Any other failure
-        to arm fails the test."""
-        for attempt in (1, 2):
-            missed0 = self._emu_missed()
-            n_ev = len(self.events)
-            self.until_ok("cmd/arm", {}, 15)
-            try:
-                self.wait(lambda: self.last().get("links", {}).get("uc", {}).get("state")
-                          == "ARMED", 5, "uC board ARMED")
-                return
-            except AssertionError:
-                time.sleep(1.2)            # the emulator's next 1 Hz status
-                starved = self._emu_missed() - missed0
-                # disarmed by a fault: the board's timeout (uc_not_armed), or the poses a
-                # lagging emulator stamped too late (mocap_stale)
-                lost = any(e["kind"] == "state" and "(fault: " in str(e.get("detail"))
-                           for e in self.events[n_ev:])
-                if attempt == 2 or not (lost and starved >= 50):
-                    raise
-                print(f"\narming lost to this machine: the emulator missed {starved} ticks "
-                      "(>= 100 ms) and a fault disarmed; arming again")
+        when the machine measurably stalled meanwhile, the test is skipped with the stall
+        (Rig.skip_if_stalled); any other failure to arm fails it."""
+        mark = self.mark()
+        self.until_ok("cmd/arm", {}, 15)
+        try:
+            self.wait(lambda: self.last().get("links", {}).get("uc", {}).get("state")
+                      == "ARMED", 5, "uC board ARMED")
+        except AssertionError as exc:
+            self.skip_if_stalled(mark, "arming was lost")
+            raise AssertionError(f"not ARMED, and the machine did not stall "
+                                 f"({self.stall(mark)})") from exc
+
+    def mark(self) -> tuple[int, int]:
+        """Where a stall measurement starts: the emulator's missed ticks, the states seen."""
+        return self._emu_missed(), len(self.states)
+
+    def stall(self, mark: tuple[int, int]) -> dict:
+        """What this machine took from both processes since `mark`: the emulator's own
+        count of 2 ms steps it missed (waiting for its next 1 Hz status), and the daemon's
+        worst period error in the last-second windows of its states since."""
+        missed0, n0 = mark
+        time.sleep(1.2)                    # the emulator's next 1 Hz status
+        emu_ms = (self._emu_missed() - missed0) * EMU_TICK_MS
+        daemon_ms = max((float(s.get("loop", {}).get("period_error_us", {}).get("max") or 0.0)
+                         for s in self.states[n0:]), default=0.0) / 1e3
+        return {"emulator_missed_ms": emu_ms, "daemon_period_error_max_ms": daemon_ms,
+                "stalled": max(emu_ms, daemon_ms) >= STALL_MS}
+
+    def skip_if_stalled(self, mark: tuple[int, int], what: str) -> None:
+        """Skip, with the measured stall, when the machine stalled >= STALL_MS since mark."""
+        st = self.stall(mark)
+        if st["stalled"]:
+            pytest.skip(f"{what} to this machine, not judged: it stalled (emulator missed "
+                        f"{st['emulator_missed_ms']:.0f} ms of ticks, daemon period error up "
+                        f"to {st['daemon_period_error_max_ms']:.1f} ms; >= {STALL_MS:.0f} ms "
+                        "trips the deployed bounds)")
 
     def _emu_missed(self) -> int:
         return int(self.emu_status[-1].get("missed_ticks", 0)) if self.emu_status else 0
@@ -320,31 +340,17 @@ def test_a_killed_daemon_stops_the_motors_through_the_boards_timeout(rig_factory
         stopped = rig.kinds("failsafe") and rig.last().get("action") == "STOP"
         return spinning() or ("stopped" if stopped else None)
 
-    # a take-off that a failsafe stopped before the kill (the board's 100 ms timeout after
-    # a stall: uc_not_armed) is flown again, at most twice, and only when the emulator's
-    # own counter says it missed >= 50 ticks meanwhile: this machine stalled, not the
-    # daemon (printed; three in a row: skipped, with the reason)
-    for attempt in (1, 2, 3):
-        missed0 = rig._emu_missed()
-        rig.arm()
-        assert rig.ask("cmd/fly", {"scenario": "hover", "duration_s": 30.0})["ok"] is True
-        got = rig.wait(spinning_or_stopped, 10, "the board ARMED and the motors spinning")
-        if got != "stopped":
-            tr_kill = got
-            break
-        time.sleep(1.2)                    # the emulator's next 1 Hz status
-        starved = rig._emu_missed() - missed0
-        if starved < 50:
-            pytest.fail(f"no take-off to kill in (emulator missed {starved} ticks): "
-                        f"{rig.tail()}")
-        if attempt == 3:   # not exercised here: said so (lockstep and simavr fly it too)
-            pytest.skip("this machine stalled through 3 take-offs (the emulator missed "
-                        ">= 50 ticks in each): the kill was not flown")
-        print(f"\ntake-off {attempt} lost to this machine: the emulator missed {starved} "
-              "ticks; flying again")
-        rig.events.clear()
-        rig.until_ok("cmd/disarm", {}, 15)
-        rig.wait(lambda: rig.state() == "DISARMED", 5, "DISARMED")
+    # flown once: a take-off that a failsafe stopped before the kill (the board's 100 ms
+    # timeout after a stall: uc_not_armed) is skipped with the measured stall, or fails
+    rig.arm()
+    mark = rig.mark()
+    assert rig.ask("cmd/fly", {"scenario": "hover", "duration_s": 30.0})["ok"] is True
+    got = rig.wait(spinning_or_stopped, 10, "the board ARMED and the motors spinning")
+    if got == "stopped":
+        rig.skip_if_stalled(mark, "the take-off was lost")
+        pytest.fail(f"a failsafe stopped the take-off and the machine did not stall "
+                    f"({rig.stall(mark)}): {rig.tail()}")
+    tr_kill = got
     n0 = len(rig.truth)
     t_kill = time.monotonic_ns()
     os.kill(rig.daemon.pid, signal.SIGKILL)
@@ -387,20 +393,18 @@ def test_sigterm_in_flight_lands_then_exits_and_talks_to_systemd(rig_factory, tm
         rig = rig_factory("sigterm", env={"NOTIFY_SOCKET": str(tmp_path / "notify"),
                                           "WATCHDOG_USEC": "1000000"})
         rig.arm()
+        mark = rig.mark()
         assert rig.ask("cmd/fly", {"scenario": "hover", "duration_s": 30.0})["ok"] is True
         rig.wait(lambda: rig.state() in ("FLYING", "FAILSAFE"), 3, "FLYING")
         # SIGTERM in the hover, or as soon as a failsafe (a stall of this machine) has
         # taken the flight over: its landing may take longer than the wait
         rig.wait(lambda: rig.last().get("phase") == "hover" or flight_ended(rig)
                  or rig.kinds("failsafe"), 10, "hover phase")
-        failsafe_first = bool(rig.kinds("failsafe"))  # a stall of this machine, before
+        failsafe_first = bool(rig.kinds("failsafe"))
         rig.daemon.send_signal(signal.SIGTERM)
         assert rig.daemon.wait(20) == 0
         kinds = [e["kind"] for e in rig.events]
         assert "shutdown" in kinds
-        if not failsafe_first:
-            assert any(e["detail"].startswith("SIGTERM in FLYING: landing")
-                       for e in rig.kinds("shutdown"))
         tr = rig.truth[-1]
         assert tr.uc_state in (UcState.DISARMED, UcState.STOPPED_CMD)
         assert rig.flight_log().complete  # closed on the way out
@@ -410,12 +414,16 @@ def test_sigterm_in_flight_lands_then_exits_and_talks_to_systemd(rig_factory, tm
         reader.join(2)
         notify.close()
     assert msgs[0].startswith("READY=1")
-    # every 0.5 s of ticks, from the loop: arming, take-off and the hover are > 5 s of
-    # them; a failsafe that a stall caused may have cut that short (then: a few)
-    assert msgs.count("WATCHDOG=1") >= (3 if failsafe_first else 10)
     stopping = [i for i, m in enumerate(msgs) if m.startswith("STOPPING=1")]
     assert stopping and "SIGTERM" in msgs[stopping[0]]
-    # the watchdog keeps coming from the loop while it lands (a failsafe that came first
-    # may have stopped the motors already: then there is no landing to wait for)
-    if not failsafe_first:
-        assert msgs[stopping[0]:].count("WATCHDOG=1") >= 4
+    # a failsafe before the SIGTERM: there was no landing in FLYING to judge
+    if failsafe_first:
+        rig.skip_if_stalled(mark, "the hover was lost")
+        pytest.fail(f"a failsafe took the hover over and the machine did not stall "
+                    f"({rig.stall(mark)}): {rig.tail()}")
+    assert any(e["detail"].startswith("SIGTERM in FLYING: landing")
+               for e in rig.kinds("shutdown"))
+    # every 0.5 s of ticks, from the loop: arming, take-off and the hover are > 5 s of them
+    assert msgs.count("WATCHDOG=1") >= 10
+    # the watchdog keeps coming from the loop while it lands
+    assert msgs[stopping[0]:].count("WATCHDOG=1") >= 4

@@ -161,7 +161,7 @@ def test_demo_flies_hover_on_ros2_mocap_with_the_view(tmp_path):
     hovers on a ROS 2 PoseStamped fed over Zenoh; a Foxglove protocol client watches the
     tilting groups and sets a gain (accepted) and an unstable one (refused).
     The flight's verdict is the lockstep demo's."""
-    from holofc.ground.demo import DemoConfig, run_demo
+    from holofc.ground.demo import MACHINE_STALL_MS, DemoConfig, run_demo
 
     port = _free_port()
     seen = {"flying_tf": 0, "hot_prop": False, "errors": []}
@@ -215,13 +215,31 @@ def test_demo_flies_hover_on_ros2_mocap_with_the_view(tmp_path):
         except Exception as exc:  # noqa: BLE001 - reported by the test
             seen["errors"].append(repr(exc))
 
+    # the ROS 2 mocap relay runs in this process (beside the view and the client above): a
+    # stall of it starves the daemon's mocap, which the demo's machine report (the daemon's
+    # and the emulator's wake-ups) does not see; this probe measures it
+    probe = {"max_gap_s": 0.0, "stop": False}
+
+    def stall_probe():
+        last = time.monotonic()
+        while not probe["stop"]:
+            time.sleep(0.005)
+            now = time.monotonic()
+            probe["max_gap_s"] = max(probe["max_gap_s"], now - last - 0.005)
+            last = now
+
     t = threading.Thread(target=watch, daemon=True)
     t.start()
+    tp = threading.Thread(target=stall_probe, daemon=True)
+    tp.start()
     cfg = DemoConfig(scenario="hover", duration_s=4.0, keep_dir=str(tmp_path / "demo"),
                      shared_machine=True, mocap="ros2", ros2_mocap_topic="/mocap/holo1/pose",
                      view_port=port, progress=False)
     report = run_demo(cfg)
+    probe["stop"] = True
     t.join(10)
+    tp.join(1)
+    ground_ms = probe["max_gap_s"] * 1e3
     for fx in fx_box:
         print("\n".join(fx.transcript))
         fx.close()
@@ -229,31 +247,36 @@ def test_demo_flies_hover_on_ros2_mocap_with_the_view(tmp_path):
     print(f"\nview demo: passed {report['passed']}, checks {report['checks']}, failsafes "
           f"{report.get('failsafe_events')}, loop period error "
           f"{report.get('loop_period_error_us')} us, machine wake-up delays "
-          f"{m.get('wakeup_delay_max_ms')} ms, steal {m.get('steal_max_ms')} ms")
+          f"{m.get('wakeup_delay_max_ms')} ms, steal {m.get('steal_max_ms')} ms, the ground "
+          f"process (relay, view) {ground_ms:.1f} ms")
+    for e in report.get("events") or []:
+        if e.get("kind") in ("failsafe", "state"):
+            print(f"  event {e.get('t_s')} {e.get('kind')}: {e.get('detail')}")
+    # What a stall of this machine cannot change: the parameter path through the view
+    assert "accepted" in seen and "refused" in seen, seen["errors"]
+    assert seen["accepted"]["parameters"][0]["value"] == [990.0, 990.0, 990.0], seen["errors"]
+    assert [s["level"] for s in seen["accepted"]["statuses"]] == [0]
+    refusal = [s for s in seen["refused"]["statuses"] if s["level"] == 2]
+    assert refusal and "not Hurwitz" in refusal[-1]["message"]
     # A real-time flight on this shared machine: a stall of tens of ms may end it on a
-    # failsafe (as in test_demo's smoke flight), so the flight's verdict is not asserted
-    # here; what the view, the ROS 2 relay and the parameter path do is. If a failsafe
-    # ended the flight before the hover, the view's hover checks cannot be made: said,
-    # and the rest still asserted.
-    assert report["checks"]["flew_and_landed"] or report.get("failsafe_events"), \
-        report["checks"]
-    hover_seen = seen["flying_tf"] >= 20 and seen["hot_prop"]
-    if not hover_seen and report.get("failsafe_events"):
-        print(f"a failsafe ended the flight before the view saw the hover: "
-              f"{report.get('failed_checks') or report['checks']}; client: {seen['errors']}")
-        assert "accepted" in seen and "refused" in seen, seen["errors"]
-    else:
-        assert not seen["errors"], seen["errors"]
-        assert hover_seen
+    # failsafe (as in test_demo's smoke flight). Then the view's hover checks cannot be
+    # made: skipped with the stall the demo measured; a failsafe without a stall fails.
+    if report.get("failsafe_events"):
+        if m.get("stalled") or ground_ms >= MACHINE_STALL_MS:
+            pytest.skip(f"a failsafe ended the flight, and the machine stalled (wake-up "
+                        f"delays {m.get('wakeup_delay_max_ms')} ms, the ground process's "
+                        f"{ground_ms:.0f} ms, CPU steal up to {m.get('steal_max_ms')} ms in "
+                        "0.2 s): the hover was not judged")
+        pytest.fail(f"failsafe events {report.get('failsafe_events')} and the machine did "
+                    f"not stall ({m}): {report.get('failed_checks') or report['checks']}")
+    assert report["checks"]["flew_and_landed"], report["checks"]
+    assert not seen["errors"], seen["errors"]
+    assert seen["flying_tf"] >= 20 and seen["hot_prop"], seen
     assert report["checks"]["ros2_mocap_flew"]
     r2 = report["ros2"]
     assert r2["mocap_relay"]["relayed"] > 500 and r2["mocap_relay"]["refused"] == 0
     assert report["mocap_samples"]["accepted"] > 500
     assert r2["daemon_out"]["bad"] == 0 and r2["daemon_out"]["tf"] > 50
-    assert seen["accepted"]["parameters"][0]["value"] == [990.0, 990.0, 990.0]
-    assert [s["level"] for s in seen["accepted"]["statuses"]] == [0]
-    refusal = [s for s in seen["refused"]["statuses"] if s["level"] == 2]
-    assert refusal and "not Hurwitz" in refusal[-1]["message"]
 
 
 # -- the gate: a secret, the Origin, roles (issue 21) ---------------------------------------
