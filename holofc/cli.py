@@ -892,7 +892,7 @@ def main(argv: list[str] | None = None) -> int:
     # the daemon's process builds only its own verb: the others' options import the
     # emulator, the ground tools and scipy with them (holofc run loads none of those)
     parser = build_parser(run_only=verb == "run")
-    extra = _register_modules(parser._subparsers._group_actions[0])
+    extra = _register_modules(parser._subparsers._group_actions[0])  # type: ignore[union-attr]
     args = parser.parse_args(argv)
     _settle_params(parser, args)
     _local_defaults(args)

@@ -127,6 +127,7 @@ class ZenohLink:
     def telemetry(self, timeout_s: float = 2.0) -> dict:
         if not self._got.wait(timeout_s):
             raise NoReplyError(f"no telemetry/state within {timeout_s:g} s")
+        assert self._state is not None     # _got is set with it
         return dict(self._state)
 
     def sleep(self, s: float) -> None:

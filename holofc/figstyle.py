@@ -154,13 +154,13 @@ def set_robust_ylim(ax, t: np.ndarray, ys: Sequence[np.ndarray], scale: float = 
     for n, edge, pick, mark in ((n_hi, hi, np.greater, "^"), (n_lo, lo, np.less, "v")):
         if n == 0:
             continue
-        ts, ext = [], []
+        t_parts, y_parts = [], []
         for y in ys:
             y = np.asarray(y, dtype=float)
             m = pick(y, edge) & np.isfinite(y)
-            ts.append(np.asarray(t)[m])
-            ext.append(y[m])
-        ts, ext = np.concatenate(ts), np.concatenate(ext)
+            t_parts.append(np.asarray(t)[m])
+            y_parts.append(y[m])
+        ts, ext = np.concatenate(t_parts), np.concatenate(y_parts)
         ax.plot(ts, np.full(ts.shape, edge), ls="none", marker=mark, ms=4, color="k",
                 clip_on=False, zorder=5)
         worst = ext.max() if mark == "^" else ext.min()
@@ -191,7 +191,7 @@ def phase_spans(t: np.ndarray, codes: np.ndarray, names: dict[int, str]):
     change = np.flatnonzero(np.diff(c) != 0) + 1  # NaN != NaN: every NaN row its own run
     starts = np.concatenate([[0], change])
     ends = np.concatenate([change, [t.size - 1]])
-    spans = []
+    spans: list = []
     for s, e in zip(starts, ends, strict=True):
         if not math.isfinite(c[s]):
             continue

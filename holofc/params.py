@@ -16,6 +16,7 @@ import math
 import re
 import tomllib
 import typing
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -56,7 +57,7 @@ def param(default: Any, unit: str, lo: float | None = None, hi: float | None = N
                                             "choices": choices})
 
 
-def _check_value(where: str, name: str, value: Any, tp: Any, meta: dict) -> Any:
+def _check_value(where: str, name: str, value: Any, tp: Any, meta: Mapping[str, Any]) -> Any:
     """Check type and range of one value; return it normalized (lists -> tuples)."""
     key = f"{where}.{name}"
     origin = typing.get_origin(tp)
@@ -68,7 +69,7 @@ def _check_value(where: str, name: str, value: Any, tp: Any, meta: dict) -> Any:
     return _check_scalar(key, value, tp, meta)
 
 
-def _check_scalar(key: str, value: Any, tp: Any, meta: dict) -> Any:
+def _check_scalar(key: str, value: Any, tp: Any, meta: Mapping[str, Any]) -> Any:
     if tp is bool:
         if not isinstance(value, bool):
             raise ParamError(f"{key}: expected true/false, got {value!r}")
@@ -108,6 +109,12 @@ def _type_hints(cls: type) -> dict:
     return typing.get_type_hints(cls)
 
 
+# Section is the base of the sections' dataclasses, not one itself: its methods reach
+# dataclasses' functions through these names (typed for any of its subclasses)
+_fields: Any = dataclasses.fields
+_replace: Any = dataclasses.replace
+
+
 class Section:
     """Base of every parameter set: validates its fields when built.
 
@@ -118,8 +125,9 @@ class Section:
     SECTION = ""
 
     def __post_init__(self) -> None:
-        hints = _type_hints(type(self))
-        for f in dataclasses.fields(self):
+        cls: type = type(self)
+        hints = _type_hints(cls)
+        for f in _fields(self):
             if not f.metadata:
                 continue
             v = _check_value(self.SECTION, f.name, getattr(self, f.name), hints[f.name],
@@ -137,7 +145,7 @@ class Section:
         where = where or cls.SECTION
         if not isinstance(d, dict):
             raise ParamError(f"{where}: expected a table, got {d!r}")
-        names = {f.name for f in dataclasses.fields(cls)}
+        names = {f.name for f in _fields(cls)}
         for k, v in d.items():
             if k not in names:
                 shown = repr(k) if _CONTROL_RE.search(str(k)) else k  # one line, always
@@ -148,14 +156,14 @@ class Section:
                     raise ParamError(f"{where}.{k} = {x!r}: control characters (newline, NUL, "
                                      "...) are refused")
         # replace() builds through __init__: the whole section is validated again
-        return cls(**d) if base is None else dataclasses.replace(base, **d)
+        return cls(**d) if base is None else _replace(base, **d)
 
     def replace(self, **changes: Any) -> Any:
-        return dataclasses.replace(self, **changes)
+        return _replace(self, **changes)
 
     def to_dict(self) -> dict:
         return {f.name: (list(v) if isinstance(v := getattr(self, f.name), tuple) else v)
-                for f in dataclasses.fields(self)}
+                for f in _fields(self)}
 
 
 # --------------------------------------------------------------------------------------
@@ -581,8 +589,10 @@ def _check_strings(obj: Any, where: str, source: str) -> None:
         for v in obj:
             _check_strings(v, where, source)
     elif isinstance(obj, str) and _CONTROL_RE.search(obj):
+        bad = _CONTROL_RE.search(obj)
+        assert bad is not None
         raise ParamError(f"{source}: {where}: a string with a control character "
-                         f"({_CONTROL_RE.search(obj).group()!r})")
+                         f"({bad.group()!r})")
 
 
 def read_toml(path: str | Path) -> tuple[dict, str]:

@@ -15,6 +15,7 @@ as before they had slots, so older snapshots still load.
 from __future__ import annotations
 
 import functools
+from typing import Any
 
 __all__ = ["CompiledSlotted", "Slotted", "get_state", "set_state", "slot_names"]
 
@@ -34,7 +35,8 @@ def slot_names(cls: type) -> tuple[str, ...]:
 def get_state(obj) -> dict:
     """{name: value} of the slots that are set, and of the instance dict if it has one."""
     state = {}
-    for n in slot_names(type(obj)):
+    cls: type = type(obj)
+    for n in slot_names(cls):
         try:
             state[n] = getattr(obj, n)
         except AttributeError:  # a slot never set
@@ -71,6 +73,10 @@ class CompiledSlotted(Slotted):
     on the Python path): pickled as whether the twin was in use, made again on loading."""
 
     __slots__ = ()
+    _c: Any                     # a slot of the subclass that has the twin
+
+    def _make_native(self) -> object:      # the subclass's
+        raise NotImplementedError
 
     def __getstate__(self) -> dict:
         state = get_state(self)

@@ -126,7 +126,7 @@ def _fly(duration_s, seed, wrap) -> tuple:
     from holofc.sim.lockstep import run_lockstep
 
     flying: list[bool] = []
-    installed = []
+    installed: list = []
 
     def hook(core, t_s):
         if not installed:
@@ -666,7 +666,7 @@ def count_retained(duration_s: float | None = None, seed: int = 0,
 def count_ticks(duration_s: float | None = None, seed: int = 0, *, native: bool = True,
                 instructions: bool = True, sample: int = 1000) -> dict:
     """tick_instructions (callgrind) and tick_memory (native) of the same flight."""
-    out = {"scenario": "eight", "duration_s": duration_s, "seed": seed}
+    out: dict = {"scenario": "eight", "duration_s": duration_s, "seed": seed}
     if instructions:
         out["tick_instructions"] = count_instructions(duration_s, seed, native=native,
                                                       sample=sample)
@@ -726,7 +726,8 @@ def _main(argv: list[str]) -> int:
         if a.sections:
             ap.error("--sim and --sections: one at a time")
         t2 = 2.0 if a.duration_s is None else a.duration_s
-        names = SIM_SECTIONS if a.names is None else [n.strip() for n in a.names.split(",")]
+        names: tuple[str, ...] | list[str] = (
+            SIM_SECTIONS if a.names is None else [n.strip() for n in a.names.split(",")])
         try:
             for n in names:
                 _sim_section_target(n)

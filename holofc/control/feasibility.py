@@ -65,12 +65,18 @@ def limits_from(params: Params, volume_min_m=(-3.0, -3.0, -0.2),
     """The vehicle's limits from its parameters, and a flight volume."""
     from holofc.model.propeller import w_rest
     a, pp, ns = params.actuators, params.propeller, params.nullspace
+    assert ns is not None          # Params.__post_init__ fills it from the presets
     wr = w_rest(params)
     cost = NullspaceCost(pp.wbar_min_rad_s ** 2, wr, ns.k_h2, ns.k_h1_ratio)
     H_max = cost.H(np.array([(1.25 * pp.wbar_min_rad_s) ** 2, wr, wr, wr]))
     return Limits(a.tilt_min_rad, a.tilt_max_rad, a.tilt_rate_max_rad_s, pp.wbar_min_rad_s,
                   pp.wbar_max_rad_s, spin_rate_max_rad_s2, float(H_max), sigma_ratio_min,
-                  tuple(float(v) for v in volume_min_m), tuple(float(v) for v in volume_max_m))
+                  _xyz(volume_min_m), _xyz(volume_max_m))
+
+
+def _xyz(v) -> tuple[float, float, float]:
+    x, y, z = (float(c) for c in v)
+    return (x, y, z)
 
 
 @dataclass

@@ -143,6 +143,7 @@ class FlightStack(CompiledSlotted):
         ad = self.servo_adapt
         if ad is not None:  # the servo's delay from the readbacks (servo_adapt)
             sm = self.smith
+            assert sm is not None      # an adapter is made only with the Smith predictor
             coef = None
             if isinstance(ad, ServoModelAdapter):
                 new = ad.on_imu_cmd(t_s, alpha_rad, sm.delayed_model_alpha_rad, sm.alpha_cmd_rad)

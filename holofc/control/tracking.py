@@ -126,6 +126,7 @@ class TrackingController:
         self.w_min = pp.wbar_min_rad_s ** 2
         self.w_max = pp.wbar_max_rad_s ** 2
         ns = params.nullspace
+        assert ns is not None          # Params.__post_init__ fills it from the presets
         self._law = None
         self.cost = NullspaceCost(self.w_min, self.w_rest, ns.k_h2, ns.k_h1_ratio)
         self.sigma = np.array(pp.spin_sign)
@@ -140,7 +141,9 @@ class TrackingController:
         self.S_inv = 1.0 / self.S
         self.counters = SaturationCounters()
         self.out = ControlOutput()
-        self._gains = gains if gains is not None else params.gains
+        gains = gains if gains is not None else params.gains
+        assert gains is not None        # Params.__post_init__ fills it from the presets
+        self._gains = gains
         self._K = self._gain_arrays(self._gains)
         # preallocated work arrays
         self._nu = np.zeros(6)
@@ -179,8 +182,9 @@ class TrackingController:
     @cost.setter
     def cost(self, cost: NullspaceCost) -> None:
         self._cost = cost
-        if getattr(self, "_law", None) is not None:
-            self._law.set_cost(*self._cost_consts(cost))
+        law = getattr(self, "_law", None)
+        if law is not None:
+            law.set_cost(*self._cost_consts(cost))
 
     @staticmethod
     def _cost_consts(c: NullspaceCost) -> tuple:

@@ -224,7 +224,7 @@ class Trajectory:
 
     def sample(self, t: float, ref: Reference | None = None) -> Reference:
         ref = ref if ref is not None else Reference()
-        (ref.p_W[:], ref.v_W[:], ref.a_W[:], ref.j_W[:], ref.R_WD.flat, ref.omega_D[:],
+        (ref.p_W[:], ref.v_W[:], ref.a_W[:], ref.j_W[:], ref.R_WD.reshape(-1)[:], ref.omega_D[:],
          ref.omega_dot_D[:], ref.omega_ddot_D[:]) = self.values(t)
         return ref
 

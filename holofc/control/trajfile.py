@@ -517,7 +517,7 @@ class FileTrajectory:
 
     def sample(self, t: float, ref: Reference | None = None) -> Reference:
         ref = ref if ref is not None else Reference()
-        (ref.p_W[:], ref.v_W[:], ref.a_W[:], ref.j_W[:], ref.R_WD.flat, ref.omega_D[:],
+        (ref.p_W[:], ref.v_W[:], ref.a_W[:], ref.j_W[:], ref.R_WD.reshape(-1)[:], ref.omega_D[:],
          ref.omega_dot_D[:], ref.omega_ddot_D[:]) = self.values(t)
         return ref
 
@@ -526,7 +526,7 @@ class FileTrajectory:
         return {"waypoints": self.waypoints}
 
     def __setstate__(self, state: dict) -> None:
-        self.__init__(state["waypoints"])
+        type(self).__init__(self, state["waypoints"])
 
 
 def _conj_mul_v(a, b) -> tuple[float, float, float]:

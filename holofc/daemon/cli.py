@@ -61,7 +61,7 @@ def main_run(cfg, params, environ=None, lockstep: str | None = None) -> int:
         from holofc.io import vclock
 
         clock = vclock.VirtualClock(Path(lockstep) / vclock.CLOCK_FILE).read
-        box = []
+        box: list = []
         kw = {"clock": clock, "make_timer": lambda period_s, cb, loop: vclock.LockstepTimer(
             period_s, cb, loop=loop, control=Path(lockstep) / vclock.CONTROL_SOCKET,
             clock=clock, report=lambda: box[0].uc_link.bytes_out)}

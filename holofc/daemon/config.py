@@ -362,7 +362,7 @@ def config_from_dict(d: dict, source: str = "<dict>") -> DaemonConfig:
                                      "serial.imu, serial.uc)")
                 kw[f"serial_{link}"] = _section(cls, sub, source)
             continue
-        cls = _TOP.get(name)
+        cls = _TOP.get(name)  # type: ignore[assignment]  # one Section class or another
         if cls is None:
             raise ParamError(f"{source}: unknown section [{name}] (known: "
                              f"{', '.join([*_TOP, 'serial.imu', 'serial.uc'])})")

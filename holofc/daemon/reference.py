@@ -154,7 +154,7 @@ def land_in_place(p_W, v_W, R_WB, ground_z_m: float, *, brake_s: float,
     brake_s = brake_time_s(R0, brake_s)
     p1 = p0 + v0 * (brake_s / 2.0)
     p2 = np.array([p1[0], p1[1], ground_z_m - margin_m])
-    segments = [
+    segments: list[tuple[str, object]] = [
         ("brake", HermiteMove(p0, v0, z, z, p1, R0, R1, brake_s)),
         ("descend", HermiteMove(p1, z, z, z, p2, R1, R1,
                                 descent_time_s(p1[2] - p2[2], descent_speed_m_s))),

@@ -259,6 +259,7 @@ def replay(flight: LoggedFlight, params: Params | None = None) -> ReplayResult:
             diff = d("row", "logged" if logged is not None else "none",
                      "made" if row is not None else "none")
         elif logged is not None:
+            assert row is not None      # both or neither (the branch above)
             compared["rows"] += 1
             for k in range(_ROW_N):
                 if changed and k == _PARAM_GEN:  # --params bumped the generation
@@ -296,14 +297,14 @@ def replay(flight: LoggedFlight, params: Params | None = None) -> ReplayResult:
         logged_sc = {k: v for k, v in flight.scene.items() if t_beg <= k[1] <= t_end}
         for key in sorted(set(logged_sc) | set(scene.out), key=lambda k: (k[1], k[0])):
             compared["scene"] += 1
-            a, b = logged_sc.get(key), scene.out.get(key)
-            if a != b:
+            m_flown, m_replayed = logged_sc.get(key), scene.out.get(key)
+            if m_flown != m_replayed:
                 differing += 1
                 if first is None:
                     first = {"tick": None, "t_s": (key[1] - core.t0_ns) * 1e-9,
                              "field": key[0],
-                             "flown": "none" if a is None else a.hex(),
-                             "replayed": "none" if b is None else b.hex()}
+                             "flown": "none" if m_flown is None else m_flown.hex(),
+                             "replayed": "none" if m_replayed is None else m_replayed.hex()}
     for j, name in enumerate(logrow.COLUMNS[k] for k in _CMD):
         dd = np.abs(flown[:, j] - again[:, j])
         dd = dd[np.isfinite(dd)]
@@ -336,12 +337,13 @@ def cmd_replay(args, params) -> int:
     else:
         what = ("the flight's parameters" if not res.changed
                 else f"{args.replay_params} ({', '.join(res.changed)})")
+        fd = res.first_difference or {}
         print(f"holofc replay: {res.ticks} ticks with {what}: "
               + ("commands identical on every tick replayed" if res.identical else
                  f"{res.differing_ticks} ticks differ; first at tick "
-                 f"{res.first_difference['tick']} (t = {res.first_difference['t_s']:.3f} s), "
-                 f"{res.first_difference['field']}: flown {res.first_difference['flown']}, "
-                 f"replayed {res.first_difference['replayed']}"))
+                 f"{fd['tick']} (t = {fd['t_s']:.3f} s), "
+                 f"{fd['field']}: flown {fd['flown']}, "
+                 f"replayed {fd['replayed']}"))
         if not res.complete:
             print(f"  the log is not whole: {res.ticks} of {res.ticks_in_log} ticks replayed"
                   + ("; it was never closed (cut: power loss or kill), read up to the cut"

@@ -151,14 +151,16 @@ def render(tel: dict | None, age_s: float | None, events=(), *, vehicle: str = "
         f"H       {_num(tel.get('H'), '{:.4g}')}   saturation {_fmt_any(tel.get('saturation'))}",
         "",
     ]
-    loop = tel.get("loop") if isinstance(tel.get("loop"), dict) else {}
+    loop_ = tel.get("loop")
+    loop: dict = loop_ if isinstance(loop_, dict) else {}
     pe, tc = loop.get("period_error_us") or {}, loop.get("tick_compute_us") or {}
     lines.append(f"loop    period error p50 {_num(_get(pe, 'p50'), '{:.0f}')}  "
                  f"p99 {_num(_get(pe, 'p99'), '{:.0f}')}  max {_num(_get(pe, 'max'), '{:.0f}')} us"
                  f"   compute p50 {_num(_get(tc, 'p50'), '{:.0f}')}  "
                  f"p99 {_num(_get(tc, 'p99'), '{:.0f}')} us"
                  f"   deadline misses {_fmt_any(loop.get('deadline_misses', '-'))}")
-    links = tel.get("links") if isinstance(tel.get("links"), dict) else {}
+    links_ = tel.get("links")
+    links: dict = links_ if isinstance(links_, dict) else {}
     for name in sorted(links) or ["imu", "uc"]:
         lines.append(f"{name:<7} {_counters(links.get(name))}")
     mocap = tel.get("mocap")
@@ -197,6 +199,7 @@ def run_top(vehicle: str = "holo1", connect: str | None = None, config_file: str
                 extra = f" ({watch.bad} samples did not parse)" if watch.bad else ""
                 raise NoReplyError(f"no telemetry on {watch.keys.telemetry('state')} within "
                               f"{timeout_s:g} s{extra}: is `holofc run` up at {where}?")
+            assert watch.latest is not None     # got_state is set with it
             tel, t_recv = watch.latest
             if as_json:
                 print(json.dumps(tel))

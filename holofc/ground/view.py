@@ -47,6 +47,7 @@ import math
 import secrets
 import threading
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -172,7 +173,7 @@ class View:
         self.session = session
         self.keys = keys(cfg.vehicle)
         self.client = client or GroundClient(session, cfg.vehicle)
-        self.counters = collections.Counter()
+        self.counters: collections.Counter[str] = collections.Counter()
         self.last_error = ""
         self._lock = threading.Lock()        # the param cache, between the server's threads
         self._rows: dict[str, dict] = {}     # param/list rows by key
@@ -185,7 +186,7 @@ class View:
         # /tf do not collide; the same names as the daemon's ROS 2 /tf and its flight log
         pre = ros2.frame_prefix(cfg.vehicle)
         self._tf = ros2.TFBuilder(cfg.arm_length_m, world=WORLD, prefix=pre)
-        self.frames = {"world": WORLD, "body": self._tf.frames[1],
+        self.frames: dict[str, Any] = {"world": WORLD, "body": self._tf.frames[1],
                        "props": self._tf.frames[2:], "reference": pre + "reference",
                        "truth": pre + "truth"}
         self.ctx = foxglove.Context()
@@ -232,6 +233,8 @@ class View:
     @property
     def port(self) -> int:
         """The public port (the gate's)."""
+        if self.gate is None:
+            raise RuntimeError("the view is not started")
         return self.gate.port
 
     @property
@@ -575,7 +578,7 @@ def build_layout() -> str:
     reference's poses as arrows), plots, parameters, events."""
     import foxglove.layouts as fl
 
-    def plot(title: str, series: list[tuple[str | None, str | None, str]]) -> Any:
+    def plot(title: str, series: Sequence[tuple[str | None, str | None, str]]) -> Any:
         """series: (telemetry path, log column, label); None: not in that source."""
         paths = []
         for live, col, lab in series:

@@ -49,6 +49,8 @@ import threading
 from pathlib import Path
 from urllib.parse import parse_qs, urlsplit
 
+from websockets.typing import Subprotocol
+
 __all__ = ["ROLES", "TOKEN_FILES", "DEFAULT_ORIGINS", "LOGIN_PARAM", "SUBPROTOCOLS",
            "INNER_SUBPROTOCOL", "load_tokens", "token_path", "Gate"]
 
@@ -125,6 +127,8 @@ class Gate:
 
     @property
     def port(self) -> int:
+        if self._server is None:
+            raise RuntimeError("the view's gate is not started")
         return self._server.sockets[0].getsockname()[1]
 
     # -- the decision, on the HTTP upgrade request ------------------------------------------
@@ -170,7 +174,7 @@ class Gate:
         self.counters[f"gate_subprotocol_{ws.subprotocol}"] += 1
         try:
             inner = await connect(f"ws://127.0.0.1:{self.inner_port}",
-                                  subprotocols=[INNER_SUBPROTOCOL], max_size=None,
+                                  subprotocols=[Subprotocol(INNER_SUBPROTOCOL)], max_size=None,
                                   open_timeout=5.0)
         except Exception as exc:  # noqa: BLE001 - told to the client by the close
             await ws.close(1011, f"inner server: {type(exc).__name__}")

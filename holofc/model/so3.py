@@ -106,8 +106,8 @@ def R_to_quat(R: np.ndarray) -> np.ndarray:
     else:
         s = math.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1]) * 2
         q = [(R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s]
-    q = np.array(q)
-    return q if q[0] >= 0 else -q
+    qa = np.array(q)
+    return qa if qa[0] >= 0 else -qa
 
 
 def rpy_from_R(R: np.ndarray):

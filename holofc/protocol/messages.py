@@ -46,7 +46,7 @@ class Field(NamedTuple):
 
     name: str
     width: int
-    count: int = 1
+    count: int = 1              # type: ignore[assignment]  # a field, over tuple.count
     max_code: int | None = None
     const: int | tuple[int, ...] | None = None
 
@@ -123,11 +123,13 @@ class Message:
         setattr_ = object.__setattr__
         for name, width, count, max_code, const in cls.LAYOUT:
             mask = (1 << width) - 1
+            value: int | tuple[int, ...]
             if count == 1:
-                value: int | tuple[int, ...] = acc & mask
+                code = acc & mask
                 acc >>= width
-                if max_code is not None and value > max_code:
-                    raise PayloadError(f"{cls.NAME}.{name} = {value} out of range 0..{max_code}")
+                if max_code is not None and code > max_code:
+                    raise PayloadError(f"{cls.NAME}.{name} = {code} out of range 0..{max_code}")
+                value = code
             else:
                 vals = []
                 for _ in range(count):

@@ -283,8 +283,8 @@ def mocap_from_cdr(data: bytes | bytearray | memoryview) -> MocapPose:
         raise Ros2DecodeError("PoseStamped has non-finite position or orientation")
     t_ns = sec * 1_000_000_000 + nsec
     if qx == qy == qz == qw == 0.0:
-        return MocapPose((t_ns // 1000) & 0xFFFF_FFFF, t_ns, tuple(p), (1.0, 0.0, 0.0, 0.0),
-                         False)
+        return MocapPose((t_ns // 1000) & 0xFFFF_FFFF, t_ns, (p[0], p[1], p[2]),
+                         (1.0, 0.0, 0.0, 0.0), False)
     err = abs(math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw) - 1.0)
     if err > QUAT_NORM_TOL:
         raise Ros2DecodeError(f"PoseStamped orientation norm off by {err:.3g} > "

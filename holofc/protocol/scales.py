@@ -114,7 +114,9 @@ def gyro_code_to_rad_s(code: Any) -> Any:
     return _dequantize(code, GYRO_LSB_RAD_S, GYRO_CODE_ZERO, GYRO_CODE_MAX, "gyro_code")
 
 
-def _codes(fn: Any, values: Sequence[float], n: int, name: str) -> tuple[list[int], tuple]:
+def _codes(fn: Any, values: Sequence[float], n: int, name: str) -> tuple[Any, tuple]:
+    # the codes as a list of n ints, which the messages' fixed-length fields take as they
+    # are (Any: a list is not the tuple type the fields declare)
     values = list(values)
     if len(values) != n:
         raise ValueError(f"{name} has {len(values)} values, expected {n}")
