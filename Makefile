@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-all lint bench results firmware clean
+.PHONY: demo test test-all check lint types test-numpy bench results firmware clean
 
 $(STAMP): pyproject.toml setup.py holofc/_native.c holofc/_codec.c holofc/_world.c holofc/_flightlog.c holofc/_shell.c holofc/_probe.c \
           firmware/common/protocol.c firmware/common/protocol.h
@@ -30,8 +30,23 @@ test-all: $(STAMP)
 	@$(BIN)/python tools/firmware_env.py
 	$(BIN)/python -m pytest -q --run-slow
 
+# CI's habits (.ci/run runs `make check` beside `make test`): lint, types, numpy paths
+check: lint types test-numpy
+
 lint: $(STAMP)
 	$(BIN)/ruff check holofc tests tools
+
+# mypy on holofc/ (config and the per-module overrides: pyproject.toml [tool.mypy])
+types: $(STAMP)
+	$(BIN)/mypy
+
+# a sampled pass on the numpy definitions the compiled holofc._native is held to
+# (HOLOFC_NATIVE=0: holofc/native.py): the model, the law, the servo path, the mission.
+# tests/test_control.py's 34 s linearization check is left to the default run (compiled).
+NUMPY_TESTS := tests/test_model.py tests/test_control.py tests/test_servo.py tests/test_mission.py
+test-numpy: $(STAMP)
+	HOLOFC_NATIVE=0 $(BIN)/python -m pytest -q -p no:cacheprovider $(NUMPY_TESTS) \
+	  --deselect tests/test_control.py::test_law_linearizes_the_output_dynamics
 
 bench: $(STAMP)
 	$(BIN)/holofc bench
