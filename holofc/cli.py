@@ -230,7 +230,7 @@ def _add_offline(sub) -> None:
                         "mission around them (default 4)")
     b.add_argument("--tick-sample", type=_int_arg("--tick-sample", 0, 10 ** 6), default=200,
                    metavar="N", help="FLYING ticks counted on their own for p50/p99 (the "
-                   "mean is over all; 0: every tick, ~30 ms each under callgrind; "
+                   "mean is over all; 0: every tick, each dump slow under callgrind; "
                    "default 200)")
     b.add_argument("--daemon-window", type=_positive_float("--daemon-window", 0.0, 60.0),
                    default=2.0, metavar="S",
@@ -622,7 +622,7 @@ def _add_replay(sub) -> None:
                    help="local process pool (default) or dask.distributed")
     c.add_argument("--scheduler", metavar="ADDRESS",
                    help="with --engine dask: a running scheduler (default: a LocalCluster)")
-    _world_options(c, "~6x slower than python")
+    _world_options(c, "slower than python: docs/emulator.md")
     c.add_argument("--json", action="store_true", help="the whole report as one JSON object")
 
 

@@ -105,7 +105,7 @@ def _check_scalar(key: str, value: Any, tp: Any, meta: Mapping[str, Any]) -> Any
 @functools.cache
 def _type_hints(cls: type) -> dict:
     """The fields' types, evaluated once per class: typing.get_type_hints compiles each
-    string annotation again on every call (a Params() was ~1 ms of it)."""
+    string annotation again on every call (most of a Params()'s construction before)."""
     return typing.get_type_hints(cls)
 
 

@@ -1,12 +1,11 @@
 """Pickling for the per-tick classes that keep their attributes in __slots__.
 
-Why slots: on CPython 3.11 an attribute read specialises (~30 ns in a loop, measured)
-only while the instance keeps its values inline. Pickling an instance (the flight log's
-snapshot of the core at every log open, i.e. every flight of the daemon) or unpickling
-one (`holofc replay`, the tick counter's restored core) materialises its __dict__, and
-every read after that is ~85 ns. The lockstep eight's tick took 44-45 us (median) on a
-core never pickled against 49-58 us after one pickle.dumps of it. A slot is read the
-same way before and after.
+Why slots: on CPython 3.11 an attribute read specialises only while the instance keeps
+its values inline. Pickling an instance (the flight log's snapshot of the core at every
+log open, i.e. every flight of the daemon) or unpickling one (`holofc replay`, the tick
+counter's restored core) materialises its __dict__, and every read after that takes the
+slow path: the tick got slower after one pickle.dumps of the core (docs/performance.md).
+A slot is read the same way before and after.
 
 The state moves as a plain {name: value} dict, which is also what these classes pickled
 as before they had slots, so older snapshots still load.

@@ -191,8 +191,8 @@ def _load_recorded(rec_path: str) -> tuple:
 
 
 def _child_instructions(rec_path: str, out_prefix: str, sample: int, seed: int) -> dict:
-    """Under callgrind: the recorded ticks, FLYING ones counted. A dump costs ~25 ms
-    here (callgrind walks every cost centre of the process), the step ~6 ms, so the
+    """Under callgrind: the recorded ticks, FLYING ones counted. A dump costs several
+    steps (callgrind walks every cost centre of the process; docs/performance.md), so the
     per-tick figures come from a sample of FLYING ticks drawn at random (seeded: a
     fixed stride would alias with the 2-tick spin, 2.5-tick mocap and ~9-tick tilt
     periods), each closed by a dump of its own; the ticks between two samples are

@@ -154,8 +154,8 @@ class RtSection(Section):
     lock_memory: bool = param(True, "-", doc="mlockall before the links open (holofc.io.rt)")
     lock_on_fault: bool = param(True, "-", doc="with lock_memory: lock each page when it is "
                                 "first touched (MCL_ONFAULT), not every mapping at once "
-                                "(thread stacks, OpenBLAS's 32 MB buffers: 450 MB resident, "
-                                "docs/operations.md); the start-up's warm-up touches the tick")
+                                "(thread stacks, OpenBLAS's buffers; the resident sizes are in "
+                                "docs/performance.md); the start-up's warm-up touches the tick")
     fifo_priority: int = param(50, "-", 0, 99, "SCHED_FIFO priority of the loop after start-up; "
                                "0: stay SCHED_OTHER")
     zenoh_fifo_priority: int = param(40, "-", 0, 99,

@@ -2,9 +2,9 @@
 
 The daemon's timer and the IMU board's clock are independent, so the time from an
 IMU_DATA's arrival to the tick that uses it is any of 0-2 ms and drifts. Its SPIN_CMD then
-reaches the uC board's next read one read period later when the tick comes late: in the
-emulated flights a tick 1.5-1.9 ms after the frame doubled the attitude error (e_R max
-0.052 rad against 0.027-0.030; issue 4). The lock measures that lag on every tick that
+reaches the uC board's next read one read period later when the tick comes late, and the
+emulated flights' attitude error grew with it (measured: docs/performance.md, "Phase lock
+to the IMU frames"; issue 4). The lock measures that lag on every tick that
 consumes a new frame and, twice a second, moves the timer's phase by at most max_step
 toward target: a moved deadline lengthens or shortens one period by the step (kept small
 and rare so the period-error statistics keep their meaning; each move is counted).

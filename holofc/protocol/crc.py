@@ -5,8 +5,8 @@ Check value: crc16(b"123456789") == 0x29B1. This is what avr-libc's
 this module agree without a table on the AVR side.
 
 ``crc16`` is the one the codec calls: CPython's ``binascii.crc_hqx`` computes
-exactly this CRC (table-driven, in C) and costs ~0.1 us per frame, against
-~2 us for the pure-Python table loop. ``crc16_table`` is the same algorithm
+exactly this CRC (table-driven, in C), far cheaper than a pure-Python table loop
+(its cost in the codec's: tools/bench_codec.py). ``crc16_table`` is the same algorithm
 written out table-driven in Python, as the C codec writes it; the tests check
 that the two agree.
 """

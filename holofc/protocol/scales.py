@@ -1,6 +1,6 @@
 """SI <-> wire codes (docs/protocol.md, "Scales"). SI at the edge of the codec.
 
-Every function takes a Python scalar (fast path through ``math``, ~0.3 us) or
+Every function takes a Python scalar (fast path through ``math``) or
 anything array-like (numpy path, same shape out). SI -> code rounds half up,
 ``floor(x + 0.5)``, the same in Python and C, then saturates to the code range;
 it returns ``(code, saturated)`` so that a clipped command is never silent.
