@@ -451,7 +451,7 @@ def _add_ground(sub) -> None:
                    help="run cyclictest (rt-tests) beside the flight with the daemon's period, "
                    "policy, priority and CPUs, and report the daemon's wake-up lateness and "
                    "period error as ratios to it: how close the loop comes to this machine's "
-                   "floor (docs/operations.md, \"The tick\")")
+                   "floor (docs/performance.md, \"The tick, and what it costs\")")
     d.add_argument("--shared-machine", action="store_true",
                    help="widen the bounds a stall of a shared, non-real-time machine trips: "
                    "overrun 200 ms, IMU stale 0.2 s, mocap stale 0.3 s, uC command timeout "

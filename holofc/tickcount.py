@@ -1,9 +1,9 @@
 """What one tick of the flight core costs, counted: instructions, allocations, collections.
 
-Wall time on a shared VM says little about the Atom Z5xx the vehicle carries (README,
-docs/operations.md); instructions do not depend on the machine's load or clock. The
-harness is the lockstep flight (holofc.sim.lockstep): the eight-shape flown from the
-ground, start to disarm, with the emulated boards. Each call of FlightCore.step is
+Wall time on a shared VM says little about the Atom Z5xx the vehicle carries
+(docs/performance.md, "Counted, not timed"); instructions do not depend on the machine's
+load or clock. The harness is the lockstep flight (holofc.sim.lockstep): the eight-shape
+flown from the ground, start to disarm, with the emulated boards. Each call of FlightCore.step is
 counted on its own:
 
   instructions   the flight is flown natively and the core's inputs recorded; a child

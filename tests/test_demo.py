@@ -2,10 +2,10 @@
 
 The real-time demo is the smoke flight of the emulated hardware as `make demo` runs it, with
 the deployed failsafe bounds: on this shared machine a stall of tens of ms may end it on
-a failsafe (docs/operations.md, "The tick"), so it asserts only what such a stall cannot
-change (the demo ends, reports, leaves nothing running, the failsafes act) and prints the
-loop's timing; and that `holofc replay` of its flight log gives the flown commands bit for
-bit. The flights' verdicts (tracking, no failsafe) are the lockstep demo's.
+a failsafe (docs/performance.md, "The tick, and what it costs"), so it asserts only what
+such a stall cannot change (the demo ends, reports, leaves nothing running, the failsafes
+act) and prints the loop's timing; and that `holofc replay` of its flight log gives the
+flown commands bit for bit. The flights' verdicts (tracking, no failsafe) are the lockstep demo's.
 """
 
 import json

@@ -7,8 +7,9 @@ Two measurements side by side, each line timestamped, for as long as asked:
          grew by --steal-ms or more within one 50 ms sample: the hypervisor did not run
          that vCPU for that long.
 A gap with steal beside it is the hypervisor; a gap without steal is something else (the
-guest's own scheduling, or steal that was not accounted). docs/operations.md, "The tick",
-has what this gave on 2026-12-13. At the end: counts, and the steal per CPU over the run.
+guest's own scheduling, or steal that was not accounted). docs/performance.md, "The tick,
+and what it costs", has what this gave on 2026-12-13. At the end: counts, and the steal per
+CPU over the run.
 
     python tools/stall_probe.py --seconds 600
     python tools/stall_probe.py --seconds 60 --gap-ms 5 --steal-ms 20
