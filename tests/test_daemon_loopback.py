@@ -41,8 +41,11 @@ VEHICLE = "lb1"
 K = keys(VEHICLE)
 MISSION = {"idle_s": 0.5, "takeoff_s": 2.5, "settle_s": 1.0, "ramp_s": 2.0, "land_s": 2.5}
 # the deployed bounds a stall of this machine trips first: IMU stale after 50 ms, overrun
-# after 25 missed 2 ms ticks (docs/operations.md, "Failsafes")
+# after 25 missed 2 ms ticks (docs/operations.md, "Failsafes"): judged on the daemon's worst
+# period error (one contiguous gap); the emulator's count of missed ticks is a sum over the
+# window, judged against the uC board's 100 ms command timeout
 STALL_MS = 50.0
+EMU_STALL_MS = 100.0
 EMU_TICK_MS = 2.0
 
 
@@ -198,16 +201,16 @@ class Rig:
         daemon_ms = max((float(s.get("loop", {}).get("period_error_us", {}).get("max") or 0.0)
                          for s in self.states[n0:]), default=0.0) / 1e3
         return {"emulator_missed_ms": emu_ms, "daemon_period_error_max_ms": daemon_ms,
-                "stalled": max(emu_ms, daemon_ms) >= STALL_MS}
+                "stalled": daemon_ms >= STALL_MS or emu_ms >= EMU_STALL_MS}
 
     def skip_if_stalled(self, mark: tuple[int, int], what: str) -> None:
         """Skip, with the measured stall, when the machine stalled >= STALL_MS since mark."""
         st = self.stall(mark)
         if st["stalled"]:
-            pytest.skip(f"{what} to this machine, not judged: it stalled (emulator missed "
-                        f"{st['emulator_missed_ms']:.0f} ms of ticks, daemon period error up "
-                        f"to {st['daemon_period_error_max_ms']:.1f} ms; >= {STALL_MS:.0f} ms "
-                        "trips the deployed bounds)")
+            pytest.skip(f"{what} to this machine, not judged: it stalled (daemon period "
+                        f"error up to {st['daemon_period_error_max_ms']:.1f} ms, >= "
+                        f"{STALL_MS:.0f} ms trips the deployed bounds; the emulator missed "
+                        f"{st['emulator_missed_ms']:.0f} ms of ticks in all)")
 
     def _emu_missed(self) -> int:
         return int(self.emu_status[-1].get("missed_ticks", 0)) if self.emu_status else 0
