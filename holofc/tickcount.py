@@ -180,7 +180,7 @@ def _load_recorded(rec_path: str) -> tuple:
     """Under callgrind: the recorded flight, the core restored from its snapshot, and
     the per-tick inputs unpickled."""
     from holofc import _probe
-    from holofc.daemon.core import FlightCore
+    from holofc.core.pipeline import FlightCore
 
     if not _probe.on_valgrind():
         raise RuntimeError("not under valgrind")
@@ -419,7 +419,7 @@ def count_sections(sections=SECTIONS, duration_s: float | None = 8.0, seed: int 
 #: 2 ms step (the errors once a flying tick)
 SIM_SECTIONS = ("holofc.sim.world:EmulatedWorld.sense",
                 "holofc.sim.world:EmulatedWorld.actuate",
-                "holofc.daemon.core:FlightCore.step",
+                "holofc.core.pipeline:FlightCore.step",
                 "holofc.sim.closed_loop:_Errors.add",
                 "holofc.sim.lockstep:_TruthMonitor.after_tick",
                 "holofc.sim.lockstep:_TruthMonitor.after_step")
@@ -604,7 +604,7 @@ def count_memory(duration_s: float | None = None, seed: int = 0) -> dict:
 
 
 # the shell's and the world's files: what they allocate is not the core's
-_NOT_CORE = ("/sim/", "/flightlog.py", "/daemon/corelog.py", "/tickcount.py")
+_NOT_CORE = ("/sim/", "/flightlog.py", "/core/corelog.py", "/tickcount.py")
 
 
 def count_retained(duration_s: float | None = None, seed: int = 0,
@@ -683,7 +683,7 @@ def count_ticks(duration_s: float | None = None, seed: int = 0, *, native: bool 
 def _check_sections(names) -> None:
     """ValueError unless each name starts at something a FlightCore has (its parts and
     methods: "_on_pose", "stack.step"); the rest of a path is looked up in the child."""
-    from holofc.daemon.core import FlightCore
+    from holofc.core.pipeline import FlightCore
     from holofc.slotstate import slot_names
 
     for name in names:

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import json
 
-from holofc.daemon.core import CoreInput, FlightCore, Request
+from holofc.core.pipeline import CoreInput, FlightCore, Request
 from holofc.daemon.params_tx import save_params
 from holofc.params import ParamError
 

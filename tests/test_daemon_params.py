@@ -9,8 +9,8 @@ import os
 import pytest
 from core_rig import CoreRig
 
+from holofc.core.pipeline import FlightCore
 from holofc.daemon.config import config_from_dict
-from holofc.daemon.core import FlightCore
 from holofc.daemon.params_tx import is_live, param_rows, plan, save_params
 from holofc.daemon.services import RequestError, parse_object
 from holofc.daemon.supervisor import Action, State

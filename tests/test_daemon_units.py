@@ -8,9 +8,9 @@ import pytest
 from core_rig import CoreRig
 
 from holofc.control.tracking import Reference
+from holofc.core.pipeline import FlightCore
 from holofc.daemon import logrow
 from holofc.daemon.config import config_from_dict
-from holofc.daemon.core import FlightCore
 from holofc.daemon.links import DeadReckoner, ImuInput, MocapInput, RateFromPose, UcLink
 from holofc.daemon.reference import HermiteMove, land_in_place, return_and_land
 from holofc.daemon.supervisor import Action, State

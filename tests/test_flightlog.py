@@ -160,7 +160,7 @@ def test_compiled_records_are_the_python_paths_bytes(tmp_path, monkeypatch):
     hover (the scene's poses, transforms and the reference pose in it, links and
     requests in core_io) logged both ways gives the same file."""
     pytest.importorskip("holofc._native")
-    from holofc.daemon.corelog import FlightRecorder
+    from holofc.core.corelog import FlightRecorder
     from holofc.sim.lockstep import LockstepConfig, run_lockstep
 
     shas = []

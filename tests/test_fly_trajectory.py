@@ -219,10 +219,10 @@ def test_a_bug_in_the_check_refuses_and_keeps_the_loop(monkeypatch):
 
 
 def test_core_state_mid_trajectory_restores():
-    """The core's state (holofc.corestate, the flight log's snapshot) taken while on a
+    """The core's state (holofc.core.corestate, the flight log's snapshot) taken while on a
     trajectory restores to the same reference (the file is refitted from its waypoints)."""
     from holofc.control.tracking import Reference
-    from holofc.daemon.core import FlightCore
+    from holofc.core.pipeline import FlightCore
     from holofc.sim.lockstep import LockstepConfig, run_lockstep
 
     got = {}

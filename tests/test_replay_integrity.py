@@ -1,5 +1,5 @@
 """A flight log that cannot execute and cannot lie (issue 24): the core's state as data
-(holofc.corestate, never pickle), a crafted log runs nothing, a flipped byte and a cut
+(holofc.core.corestate, never pickle), a crafted log runs nothing, a flipped byte and a cut
 log are reported (JSON and exit code), and replay compares the derived channels and
 the timing columns too."""
 
@@ -15,9 +15,8 @@ import sys
 import numpy as np
 import pytest
 
-from holofc import corestate
-from holofc.daemon import corelog
-from holofc.daemon.core import FlightCore
+from holofc.core import corelog, corestate
+from holofc.core.pipeline import FlightCore
 from holofc.daemon.replay import ReplayError, load_log, replay
 from holofc.flightlog import FlightLog, scan_flightlog
 
@@ -74,7 +73,7 @@ def _doc(body: dict) -> bytes:
     {"o": "os:system", "id": 0, "s": None},
     {"o": "builtins:eval", "id": 0, "s": None},
     {"cls": "subprocess:Popen"},
-    {"e": "holofc.daemon.core:os.system", "v": 1},
+    {"e": "holofc.core.pipeline:os.system", "v": 1},
     {"m": [{"o": "holofc.daemon.supervisor:Supervisor", "id": 0, "s": None}, "__init__"]},
     {"nd": ["|O8", [1], "AAAAAAAAAAA="], "id": 0},
 ])
@@ -103,7 +102,7 @@ def test_crafted_log_runs_nothing(tmp_path, flight_log):
         fl = FlightLog(path, ["a"], channels=[(corelog.TOPIC, corelog.SCHEMA_NAME,
                                                corelog.SCHEMA)], clock="virtual")
         fl.attach(corelog.SNAPSHOT_NAME, media, data, 1)
-        from holofc.daemon.core import CoreInput
+        from holofc.core.pipeline import CoreInput
         fl.write(fl.channel_ids[corelog.TOPIC], 1, corelog.encode(1, 1, 0, CoreInput(), b""))
         fl.close()
         with pytest.raises(ReplayError):

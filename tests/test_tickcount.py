@@ -10,7 +10,7 @@ import pickle
 import pytest
 
 from holofc import tickcount
-from holofc.daemon.core import FlightCore
+from holofc.core.pipeline import FlightCore
 
 probe = pytest.importorskip("holofc._probe")
 

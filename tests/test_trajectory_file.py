@@ -327,7 +327,7 @@ def test_numpy_fit_is_scipys_spline_on_random_waypoints():
 def test_daemon_modules_and_a_fit_load_no_scipy():
     import subprocess
     import sys
-    code = ("import sys; import holofc.daemon.core; from holofc.control import trajfile, "
+    code = ("import sys; import holofc.core.pipeline; from holofc.control import trajfile, "
             "feasibility; tr = trajfile.load(%r); tr.sample(1.0); "
             "print(sorted(m for m in sys.modules if m.split('.')[0] == 'scipy'))"
             % (DATA + "eight_builtin.csv"))

@@ -1,7 +1,7 @@
 """The flight core's three inputs/outputs, between bytes and SI: IMU link, uC link, mocap.
 
 Each class is fed the bytes (serial reads, Zenoh payloads) with their arrival times by
-the flight core (holofc.daemon.core) and read by its tick; none of them reads a clock or
+the flight core (holofc.core.pipeline) and read by its tick; none of them reads a clock or
 touches a port. All of them count what they refuse, by reason, and never raise on bad
 input.
 """

@@ -1,6 +1,6 @@
 """The daemon: the asyncio shell around the flight core (docs/operations.md).
 
-Everything the vehicle decides is in holofc.daemon.core.FlightCore; this module only
+Everything the vehicle decides is in holofc.core.pipeline.FlightCore; this module only
 moves bytes and reads the clock. One asyncio loop on one thread runs the timerfd tick
 (holofc.io.timer), the two serial links (add_reader) and the Zenoh queries handed over
 by LoopInbox; Zenoh's own threads only append mocap payloads to a bounded queue. Between
@@ -37,8 +37,9 @@ from pathlib import Path
 
 import numpy as np
 
-from holofc.daemon import corelog, logrow
-from holofc.daemon.core import SHUTDOWN_PATH, CoreInput, FlightCore, Request
+from holofc.core import corelog
+from holofc.core.pipeline import SHUTDOWN_PATH, CoreInput, FlightCore, Request
+from holofc.daemon import logrow
 from holofc.daemon.params_tx import save_params
 from holofc.daemon.telemetry import GcWatch, RateLimitedLog, TimingStats, state_json_fn
 from holofc.io import rt

@@ -2,7 +2,7 @@
 
 The log holds the core's state when it opened (attachment "core_state") and, per tick,
 everything the core received and the bytes it sent (channel /holofc/core_io,
-holofc.daemon.corelog). Replay restores the state and steps a core on each tick's
+holofc.core.corelog). Replay restores the state and steps a core on each tick's
 inputs with the tick's own time, index and missed deadlines. With the flight's own
 parameters the commands must come out bit for bit as flown: every tick's uC bytes and
 every column of the core's row are compared, and the first difference is reported.
@@ -20,8 +20,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from holofc.daemon import corelog, logrow
-from holofc.daemon.core import FlightCore
+from holofc.core import corelog
+from holofc.core.pipeline import FlightCore
+from holofc.daemon import logrow
 from holofc.daemon.params_tx import is_live
 from holofc.params import ParamError, Params
 

@@ -2,7 +2,7 @@
 /holofc/telemetry channel: Foxglove completes plot paths from it (`/holofc/telemetry.
 loop.period_error_us.p99`), and tests hold the daemon's output to it.
 
-Derived from what the daemon publishes: FlightCore.state_obj (holofc/daemon/core.py) and
+Derived from what the daemon publishes: FlightCore.state_obj (holofc/core/pipeline.py) and
 Daemon.state_obj's additions (holofc/daemon/loop.py: t_s, loop, gc, log_path, rpy_d,
 alpha_des, mocap.overwritten); the names of states, actions, phases, uC states, faults and
 counters are read from the code that makes them, so the schema follows a rename. Every
@@ -54,7 +54,7 @@ def _pct(*names: str) -> dict:
 
 def telemetry_schema() -> dict:
     """The schema (a dict, as foxglove.Channel takes it)."""
-    from holofc.daemon.core import UC_STATE_NAMES
+    from holofc.core.pipeline import UC_STATE_NAMES
     from holofc.daemon.links import MOCAP_REASONS
     from holofc.daemon.logrow import PHASE_CODES
     from holofc.daemon.supervisor import Action, Fault, State

@@ -5,7 +5,7 @@ Two modes (Sect. V):
 - ideal (V-A): the TrackingController at 500 Hz on the true state of the complete
   model (1)-(5); ideal actuators (alpha_dot = w_alpha, w integrated exactly); no
   noise, no delays, no end stops.
-- realistic (V-B): the flight core the daemon runs (holofc.daemon.core.FlightCore:
+- realistic (V-B): the flight core the daemon runs (holofc.core.pipeline.FlightCore:
   estimator, controller, (27), Smith predictor, and the supervisor with its failsafes)
   in lockstep with the emulated boards (holofc.sim.lockstep): sensors at their rates
   and resolutions through the boards' serial frames (mocap 200 Hz with noise, IMU
@@ -461,7 +461,7 @@ class LaunchScript:
     def poll(self, t_s: float, core):
         if self.state != "rails":   # every tick of the flight: nothing more to do
             return None
-        from holofc.daemon.core import Request
+        from holofc.core.pipeline import Request
         from holofc.protocol.messages import UcState
 
         if not self._armed:

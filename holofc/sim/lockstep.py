@@ -40,9 +40,10 @@ from typing import Any
 import numpy as np
 
 from holofc import native as native_sel
-from holofc.daemon import corelog, logrow
+from holofc.core import corelog
+from holofc.core.pipeline import CoreInput, FlightCore, Request
+from holofc.daemon import logrow
 from holofc.daemon.config import DaemonConfig, config_from_dict
-from holofc.daemon.core import CoreInput, FlightCore, Request
 from holofc.daemon.supervisor import Action, State
 from holofc.model.so3 import quat_to_R_rows
 from holofc.params import Params, params_to_toml

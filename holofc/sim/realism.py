@@ -1,6 +1,6 @@
 """Realism profiles: how the simulated vehicle differs from the model the controller flies.
 
-The controller (holofc.daemon.core.FlightCore) is built from the nominal Params; the
+The controller (holofc.core.pipeline.FlightCore) is built from the nominal Params; the
 emulated world (holofc.sim.world.EmulatedWorld) builds its plant, servos, motors and
 sensors from the same Params *and* a Realism profile, which says, source by source, how
 the truth departs from the nominal values. With every scale 1 and every offset 0

@@ -8,7 +8,7 @@ each primitive aligned to its size from the end of the 4-byte header), so generi
 tools read it; decode() is the reader replay uses. The rare items (link changes,
 requests, whose payloads are arbitrary bytes) go as one JSON string with the payloads in
 hex. The log also carries, as the attachment "core_state", the core's state from the end
-of the tick before its first core_io message, as data (holofc.corestate: versioned JSON
+of the tick before its first core_io message, as data (holofc.core.corestate: versioned JSON
 with its SHA-256, media type corestate.MEDIA_TYPE; never pickle, so a log runs no code):
 replay restores it and feeds the messages one by one. The metadata record
 "holofc_software" says what wrote the log: holofc's version and commit, the config
@@ -20,8 +20,8 @@ from __future__ import annotations
 import json
 import struct
 
-from holofc import corestate
-from holofc.daemon.core import CoreInput, Request
+from holofc.core import corestate
+from holofc.core.pipeline import CoreInput, Request
 from holofc.protocol import ros2
 from holofc.version import commit, version_string
 

@@ -39,7 +39,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from holofc import corestate
 from holofc.control import feasibility, trajfile
 from holofc.control.mission import (
     MISSION_SCENARIOS,
@@ -59,6 +58,7 @@ from holofc.control.tracking import (
     ControllerInput,
     Reference,
 )
+from holofc.core import corestate
 from holofc.daemon import logrow
 from holofc.daemon.config import DaemonConfig, check_against_params
 from holofc.daemon.links import DeadReckoner, ImuInput, MocapInput, RateFromPose, UcLink
@@ -1231,7 +1231,7 @@ class FlightCore(Slotted):
 
     # -- replay ---------------------------------------------------------------------------
     def snapshot(self) -> bytes:
-        """The whole state between two ticks (holofc.corestate: versioned JSON with a
+        """The whole state between two ticks (holofc.core.corestate: versioned JSON with a
         SHA-256, no pickle): a flight log stores it when it opens, and `holofc replay`
         restores it to fly the logged inputs again."""
         return corestate.dumps(self)
