@@ -187,7 +187,7 @@ class _Bridge:
                 self.flew = True
 
     def poll(self, t_s: float, core):
-        from holofc.core.pipeline import Request
+        from holofc.core.inout import Request
 
         self._t = t_s
         if self._closed or self._waiting:

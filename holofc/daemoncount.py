@@ -60,7 +60,7 @@ SECTIONS: tuple[tuple[int, str, str, str], ...] = (
     (2, "timer", "holofc.io.vclock:LockstepTimer._on_readable",
      "the timer's wake-up (the timerfd read's counterpart), the tick inside it"),
     (3, "tick", "holofc.daemon.loop:Daemon._tick", "Daemon._tick: the whole tick"),
-    (4, "core", "holofc.core.pipeline:FlightCore.step", "FlightCore.step (tick_instructions)"),
+    (4, "core", "holofc.core.pipeline:FlightCore.run_step", "FlightCore.step (tick_instructions)"),
     (5, "log", "holofc.core.corelog:FlightRecorder.tick",
      "the flight log: row and core_io into the chunk"),
     (6, "uc_write", "holofc.io.serial_link:SerialLink.write", "the uC link's write"),

@@ -419,7 +419,7 @@ def count_sections(sections=SECTIONS, duration_s: float | None = 8.0, seed: int 
 #: 2 ms step (the errors once a flying tick)
 SIM_SECTIONS = ("holofc.sim.world:EmulatedWorld.sense",
                 "holofc.sim.world:EmulatedWorld.actuate",
-                "holofc.core.pipeline:FlightCore.step",
+                "holofc.core.pipeline:FlightCore.run_step",
                 "holofc.sim.closed_loop:_Errors.add",
                 "holofc.sim.lockstep:_TruthMonitor.after_tick",
                 "holofc.sim.lockstep:_TruthMonitor.after_step")

@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import json
 
-from holofc.core.pipeline import CoreInput, FlightCore, Request
+from holofc.core.inout import CoreInput, Request
+from holofc.core.pipeline import FlightCore
 from holofc.daemon.params_tx import save_params
 from holofc.params import ParamError
 

@@ -326,25 +326,25 @@ def test_the_core_on_bytes_arms_flies_and_kills():
                 rows.append(out.row)
 
     ticks(50, board_state=0)
-    assert d.command("arm", {}) == (True, "")
+    assert d.requests.command("arm", {}) == (True, "")
     ticks(1)
     assert d.logging and rig.out.row is not None
     ticks(50)  # the board reports ARMED
-    assert d.command("fly", {"scenario": "hover", "duration_s": 2.0}) == (True, "")
+    assert d.requests.command("fly", {"scenario": "hover", "duration_s": 2.0}) == (True, "")
     rig.tx.clear()
     ticks(500)  # one second
     assert d.sup.state is State.FLYING and d.phase in ("idle", "takeoff")
     frames = FrameDecoder().feed(b"".join(b for _, b in rig.tx))
     kinds = [type(f.msg).__name__ for f in frames]
     assert kinds.count("SpinCmd") == 250 and 54 <= kinds.count("TiltCmd") <= 56
-    assert d.command("kill", {}) == (True, "")
+    assert d.requests.command("kill", {}) == (True, "")
     rig.tx.clear()
     ticks(1)
     kinds = [type(f.msg).__name__ for f in FrameDecoder().feed(rig.tx[0][1])]
     assert kinds == ["SpinCmd", "Stop"]  # at the next tick: spin 0, then STOP
     assert FrameDecoder().feed(rig.tx[0][1])[0].msg.spin_code == (0, 0, 0, 0)
     assert d.sup.action is Action.STOP
-    assert d.command("disarm", {})[0] is True
+    assert d.requests.command("disarm", {})[0] is True
     ticks(1)
     assert not d.logging and rig.out.log_close
     assert all(len(r) == logrow.CORE_COLUMNS for r in rows)

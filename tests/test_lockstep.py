@@ -15,7 +15,7 @@ import math
 import numpy as np
 import pytest
 
-from holofc.core.pipeline import SHUTDOWN_PATH
+from holofc.core.inout import SHUTDOWN_PATH
 from holofc.daemon.replay import load_log, replay
 from holofc.daemon.supervisor import Action, State
 from holofc.params import GAIN_PRESETS, Params

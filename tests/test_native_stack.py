@@ -490,7 +490,7 @@ def test_compiled_log_row_equals_the_python_row(tmp_path):
     assert seen["flying"] > 1000 and seen["idle"] > 0, seen
 
 
-def test_compiled_health_and_pose_rate_equal_the_python_methods():
+def test_compiled_health_and_pose_rate_equal_the_python_methods(monkeypatch):
     """Stack.health against FlightCore._update_health_py and pose_rate against the Python
     RateFromPose.on_pose, on every tick of a hover with a mocap dropout (dead reckoning,
     stale ages), an emulator stall (missed deadlines) and the ground before and after."""
@@ -509,8 +509,13 @@ def test_compiled_health_and_pose_rate_equal_the_python_methods():
         counts["installed"] = True
         cls = type(core)
 
-        def health(t_ns, missed):
-            cls._update_health(core, t_ns, missed)           # compiled
+        compiled = cls._update_health
+
+        def health(self, t_ns, missed):
+            if self is not core:
+                compiled(self, t_ns, missed)
+                return
+            compiled(core, t_ns, missed)                     # compiled
             c_vals = dataclasses.astuple(core.health)
             saved, core.health = core.health, copy.copy(core.health)
             try:
@@ -536,7 +541,8 @@ def test_compiled_health_and_pose_rate_equal_the_python_methods():
                        [twin._R, twin._t_s, twin.samples, twin._filt._z1, twin._filt._z2])
             counts["pose"] += 1
 
-        core._update_health = health
+        # on the class (the core has no instance dict), for this test only
+        monkeypatch.setattr(cls, "_update_health", health)
         rfp.on_pose = on_pose
 
     from holofc.sim.lockstep import CoreFaults

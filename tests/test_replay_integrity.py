@@ -102,7 +102,7 @@ def test_crafted_log_runs_nothing(tmp_path, flight_log):
         fl = FlightLog(path, ["a"], channels=[(corelog.TOPIC, corelog.SCHEMA_NAME,
                                                corelog.SCHEMA)], clock="virtual")
         fl.attach(corelog.SNAPSHOT_NAME, media, data, 1)
-        from holofc.core.pipeline import CoreInput
+        from holofc.core.inout import CoreInput
         fl.write(fl.channel_ids[corelog.TOPIC], 1, corelog.encode(1, 1, 0, CoreInput(), b""))
         fl.close()
         with pytest.raises(ReplayError):

@@ -21,7 +21,7 @@ import json
 import struct
 
 from holofc.core import corestate
-from holofc.core.pipeline import CoreInput, Request
+from holofc.core.inout import CoreInput, Request
 from holofc.protocol import ros2
 from holofc.version import commit, version_string
 

@@ -201,11 +201,18 @@ def dumps(obj) -> bytes:
 
 
 # -- decoding ----------------------------------------------------------------------------
+#: classes that moved, by their old name: a snapshot written before the move still loads
+#: (the flight core left holofc.daemon.core for holofc.core.pipeline in 12-2026; its
+#: __setstate__ takes the state as that version kept it)
+MOVED = {"holofc.daemon.core:FlightCore": "holofc.core.pipeline:FlightCore"}
+
+
 def _class(name, path: str) -> type:
     """A holofc class by "module:qualname": only modules of the holofc package are
     imported (holofc's own code), and only a class is returned."""
     if not isinstance(name, str) or name.count(":") != 1:
         raise StateError(f"{path}: class name {name!r} is not module:qualname")
+    name = MOVED.get(name, name)
     mod, qual = name.split(":")
     if not _MODULE_RE.match(mod) or not _QUALNAME_RE.match(qual):
         raise StateError(f"{path}: {name!r} does not name a holofc class")

@@ -38,7 +38,8 @@ from pathlib import Path
 import numpy as np
 
 from holofc.core import corelog
-from holofc.core.pipeline import SHUTDOWN_PATH, CoreInput, FlightCore, Request
+from holofc.core.inout import SHUTDOWN_PATH, CoreInput, Request
+from holofc.core.pipeline import FlightCore
 from holofc.daemon import logrow
 from holofc.daemon.params_tx import save_params
 from holofc.daemon.telemetry import GcWatch, RateLimitedLog, TimingStats, state_json_fn

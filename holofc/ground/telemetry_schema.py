@@ -54,7 +54,7 @@ def _pct(*names: str) -> dict:
 
 def telemetry_schema() -> dict:
     """The schema (a dict, as foxglove.Channel takes it)."""
-    from holofc.core.pipeline import UC_STATE_NAMES
+    from holofc.core.inout import UC_STATE_NAMES
     from holofc.daemon.links import MOCAP_REASONS
     from holofc.daemon.logrow import PHASE_CODES
     from holofc.daemon.supervisor import Action, Fault, State

@@ -461,7 +461,7 @@ class LaunchScript:
     def poll(self, t_s: float, core):
         if self.state != "rails":   # every tick of the flight: nothing more to do
             return None
-        from holofc.core.pipeline import Request
+        from holofc.core.inout import Request
         from holofc.protocol.messages import UcState
 
         if not self._armed:

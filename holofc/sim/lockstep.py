@@ -41,7 +41,8 @@ import numpy as np
 
 from holofc import native as native_sel
 from holofc.core import corelog
-from holofc.core.pipeline import CoreInput, FlightCore, Request
+from holofc.core.inout import CoreInput, Request
+from holofc.core.pipeline import FlightCore
 from holofc.daemon import logrow
 from holofc.daemon.config import DaemonConfig, config_from_dict
 from holofc.daemon.supervisor import Action, State

@@ -1,0 +1,239 @@
+"""Ground requests of the flight core: commands, parameter transactions, shutdown.
+
+GroundRequests is the host of holofc.daemon.services (which parses and words the
+replies): it decides, on the tick's health, at the tick boundary between the inputs and
+the supervisor (holofc.core.pipeline, "requests"). A parameter set takes effect at one
+tick boundary, or not at all (holofc.daemon.params_tx); in flight its gains go in over
+a blend (GainBlend), which this object holds and steps every tick.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from holofc.control.mission import Mission
+from holofc.core.inout import SHUTDOWN_PATH, Request
+from holofc.daemon.config import check_against_params
+from holofc.daemon.params_tx import BLEND_S, GainBlend, flight_check, is_live, plan, prepare
+from holofc.daemon.reference import Hold, land_in_place, return_and_land
+from holofc.daemon.services import Services
+from holofc.daemon.supervisor import State
+from holofc.params import ParamError, Params
+from holofc.slotstate import Slotted, get_state, set_state
+
+__all__ = ["GroundRequests", "LANDING_PHASES"]
+
+LANDING_PHASES = frozenset({"return", "land", "landed", "brake", "descend", "down"})
+_SHUTDOWN_EXIT_TICKS = 5           # after the exit is allowed: DISARM / STOP reach the wire
+_KILL_EXIT_TICKS = 3
+
+
+class GroundRequests(Slotted):
+    """The requests of one core (holofc.daemon.services.Host): its own state is the
+    services' counters, the request being handled and the gain blend under way."""
+
+    __slots__ = ("core", "services", "rid", "blend")
+
+    def __init__(self, core):
+        self.core = core                      # the FlightCore these requests act on
+        self.services = Services(self)
+        self.rid = -1                         # the request being handled (param/save)
+        self.blend: GainBlend | None = None   # an accepted in-flight set going in
+
+    # -- per tick ----------------------------------------------------------------------
+    def handle(self, req: Request) -> None:
+        """One request, decided now; its reply goes into the tick's CoreOutput."""
+        core = self.core
+        replies = core._out.replies
+        rid = req.rid
+        if req.path == SHUTDOWN_PATH:
+            self._shutdown(req.payload)
+            return
+
+        def reply(obj, _rid=rid) -> None:
+            replies.append((_rid, obj))
+
+        self.rid = rid
+        try:
+            self.services.handle(req.path, req.payload, reply)
+        except Exception as exc:  # a bug in a handler must not end the loop
+            core.internal_errors += 1
+            core.last_internal_error = f"{type(exc).__name__}: {exc}"
+            reply({"ok": False, "reason": f"internal error: {type(exc).__name__}: {exc}"})
+
+    def step_blend(self, t_s: float) -> None:
+        """The accepted in-flight set's next blend step (every tick while one runs)."""
+        blend = self.blend
+        blend.step(t_s, self.core.stack)
+        if blend.done:
+            self.blend = None
+
+    # -- Services' host interface (holofc.daemon.services.Host) ---------------------------
+    @property
+    def params(self) -> Params:
+        return self.core.params
+
+    def state_name(self) -> str:
+        return self.core.sup.state.name
+
+    def fly_trajectory(self, text: str, finish) -> None:
+        self.core.flights.fly_trajectory(text, finish)
+
+    def apply_params(self, changes: dict, *, in_flight_rules: bool = True) -> tuple[bool, str]:
+        """param/set: all changes at this tick boundary, or none. Not DISARMED (armed,
+        flying, landing): live keys only, the closed loop they give checked for margins
+        (params_tx.flight_check), and gains and C(s) blended in over BLEND_S.
+        in_flight_rules False (holofc replay's what-if: the set as if it had been in
+        force): live keys only, taken at once, unchecked."""
+        core = self.core
+        disarmed = core.sup.state is State.DISARMED
+        if not in_flight_rules and not disarmed:
+            try:
+                new, keys_ = plan(core.params, changes, live_only=True)
+                prep = prepare(core.stack, core.params, new, keys_, rebuild=False)
+            except ParamError as exc:
+                return False, str(exc)
+            prep.commit(core.stack, core._install_stack)
+            core.params = new
+            core.param_gen += 1
+            return True, ""
+        blend = self.blend
+        if blend is not None and not blend.done:  # a blend under way: from where it is
+            old = blend.current(core.t_s)
+        else:
+            old = core.params
+        try:
+            new, keys_ = plan(core.params, changes, live_only=not disarmed)
+            if disarmed:
+                check_against_params(core.cfg, new)
+            else:
+                why = flight_check(old, new, keys_)
+                if why:
+                    raise ParamError(why)
+            rebuild = disarmed and any(not is_live(k) for k in keys_)
+            prep = prepare(core.stack, core.params, new, keys_, rebuild=rebuild)
+        except ParamError as exc:
+            return False, str(exc)
+        if disarmed:
+            prep.commit(core.stack, core._install_stack)
+            self.blend = None
+        else:
+            # the null-space cost at once (its step is the rate k_H, blended as a gain);
+            # gains and C(s) from old to new over BLEND_S
+            prep.gains = prep.pid = None
+            prep.commit(core.stack, core._install_stack)
+            self.blend = GainBlend(old, new, core.t_s)
+        core.params = new
+        core.param_gen += 1
+        core.event("param", f"generation {core.param_gen}: {', '.join(keys_)}"
+                            + (" (controller rebuilt)" if rebuild else "")
+                            + ("" if disarmed else f" (blended in over {BLEND_S:g} s)"))
+        return True, ""
+
+    def save_path(self, requested: str | None) -> tuple[str | None, str]:
+        d = self.core.cfg.daemon
+        default = d.params_save or d.params
+        if not default:
+            return None, "no params file configured ([daemon] params or params_save)"
+        if requested is None:
+            return default, ""
+        if any(ord(ch) < 0x20 or ord(ch) == 0x7F for ch in requested):
+            # a NUL made the writer raise on the worker, and no reply came (issue 24)
+            return None, f"path {requested!r}: control characters (NUL, newline, ...) refused"
+        if not requested.startswith("/") or not requested.endswith(".toml"):
+            return None, f"path {requested!r}: must be an absolute path ending in .toml"
+        allowed = default.rsplit("/", 1)[0] or "/"
+        parent = requested.rsplit("/", 1)[0] or "/"
+        if parent != allowed or "/../" in requested or "/./" in requested:
+            return None, f"path {requested!r}: only files in {allowed} may be written"
+        return requested, ""
+
+    def save(self, params: Params, path: str) -> None:
+        """param/save: the shell writes the file (I/O) and replies to the request."""
+        self.core._out.saves.append((self.rid, params, path))
+
+    def command(self, name: str, args: dict) -> tuple[bool, str]:
+        core = self.core
+        t_s = core.t_s
+        sup = core.sup
+        if name == "status":
+            return True, ""
+        if name == "arm":
+            ok, why = sup.arm(t_s, core.health)
+        elif name == "disarm":
+            ok, why = sup.disarm(t_s)
+        elif name == "kill":
+            ok, why = sup.kill(t_s)
+        elif name == "fly":
+            ok, why = core.flights.cmd_fly(t_s, args)
+        elif name == "land":
+            ok, why = self._land(t_s)
+        else:  # pragma: no cover - services checks the names
+            return False, f"unknown command {name!r}"
+        core.event("cmd", f"{name}: {'ok' if ok else 'refused'}{': ' + why if why else ''}")
+        return ok, why
+
+    # -- commands ------------------------------------------------------------------------
+    def _land(self, t_s: float) -> tuple[bool, str]:
+        core = self.core
+        sup = core.sup
+        if sup.state is State.FLYING and core.phase in LANDING_PHASES:
+            return True, "already landing"
+        ok, why = sup.land(t_s)
+        if not ok or sup.state is not State.FLYING:
+            return ok, why
+        if core.phase == "idle":  # still on the ground: end the mission here
+            core._set_plan(Mission([("landed", Hold(core.ref.p_W.copy(), np.eye(3), 1.0))]),
+                           t_s)
+        else:
+            mc = core.cfg.mission
+            core._set_plan(return_and_land(core.ref, core.hover_p_W, sup.home_z_m,
+                                           return_s=mc.ramp_s, land_s=mc.land_s), t_s)
+        return True, ""
+
+    def _shutdown(self, payload: bytes | None) -> None:
+        """SIGTERM / SIGINT (via the shell): land if flying, then exit; a second: kill."""
+        try:
+            name = json.loads(payload or b"{}").get("signal", "signal")
+        except (ValueError, AttributeError):
+            name = "signal"
+        core = self.core
+        t_s = core.t_s
+        sup = core.sup
+        if sup.shutting_down:
+            core.event("shutdown", f"second {name}: motors stopped, exiting")
+            if sup.state is not State.KILLED:
+                sup.kill(t_s, f"second {name}")
+            core._exit_ticks = max(core._exit_ticks, _KILL_EXIT_TICKS)
+            return
+        core._out.stopping = f"{name}: {'landing' if sup.action.flying else 'exiting'}"
+        was_flying = sup.state is State.FLYING
+        sup.request_shutdown(t_s)
+        if was_flying and core.phase not in LANDING_PHASES:
+            fs = core.cfg.failsafe
+            ref = core.ref
+            core._set_plan(land_in_place(ref.p_W, ref.v_W, ref.R_WD, sup.home_z_m,
+                                         brake_s=fs.brake_s,
+                                         descent_speed_m_s=fs.descent_speed_m_s,
+                                         margin_m=0.0), t_s)
+        core.event("shutdown", f"{name} in {sup.state.name}: "
+                               + ("landing first" if sup.action.flying else "exiting"))
+
+    # -- state (holofc.core.corestate) ---------------------------------------------------
+    def __getstate__(self) -> dict:
+        state = get_state(self)
+        del state["core"]               # set again by the core's __setstate__
+        # rebuilt: the services hold a reference back; their counters are state
+        s = state.pop("services")
+        state["services_counts"] = (s.rejected, s.refused, s.handled)
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        state = dict(state)
+        counts = state.pop("services_counts")
+        set_state(self, state)
+        self.core = None                # the core's __setstate__ sets it
+        self.services = Services(self)
+        self.services.rejected, self.services.refused, self.services.handled = counts
