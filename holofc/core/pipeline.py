@@ -77,6 +77,7 @@ from holofc.daemon.config import DaemonConfig, check_against_params
 from holofc.daemon.links import DeadReckoner, ImuInput, MocapInput, RateFromPose, UcLink
 from holofc.daemon.phase import ImuPhaseLock
 from holofc.daemon.reference import land_in_place
+from holofc.daemon.services import CheckWorker
 from holofc.daemon.supervisor import Action, Event, Health, Supervisor
 from holofc.daemon.telemetry import FlightStats
 from holofc.model.actuators import RateSampler
@@ -117,7 +118,8 @@ class FlightCore(Slotted):
     # these names; tests/test_native_stack.py calls the readable health and row)
     _on_pose, _update_health_py, _row = on_pose, update_health_py, row
 
-    def __init__(self, cfg: DaemonConfig, params: Params, *, t0_ns: int = 0):
+    def __init__(self, cfg: DaemonConfig, params: Params, *, t0_ns: int = 0,
+                 check_worker: CheckWorker | None = None):
         check_against_params(cfg, params)
         self.cfg = cfg
         self.params = params
@@ -131,7 +133,8 @@ class FlightCore(Slotted):
         self.uc.write = self._queue_tx
         self.mocap = MocapInput()
         self.flight = FlightStats()
-        self.requests = GroundRequests(self)   # commands, parameter transactions
+        # commands, parameter transactions (check_worker: where in-flight sets are checked)
+        self.requests = GroundRequests(self, check_worker)
         self.flights = FlyJobs(self)           # cmd/fly: scenarios, trajectory checks
         self.stack: FlightStack
         self._install_stack(FlightStack(params, params.gains))
@@ -310,8 +313,8 @@ class FlightCore(Slotted):
         rq = self.requests
         for req in inp.requests:
             rq.handle(req)
-        if rq.blend is not None:
-            rq.step_blend(t_s)
+        if rq.busy:   # a blend under way, or an in-flight set's check
+            rq.tick(t_s)
         if self.flights.job is not None:
             self.flights.advance(t_s)
         # -- decide

@@ -5,6 +5,12 @@ replies): it decides, on the tick's health, at the tick boundary between the inp
 the supervisor (holofc.core.pipeline, "requests"). A parameter set takes effect at one
 tick boundary, or not at all (holofc.daemon.params_tx); in flight its gains go in over
 a blend (GainBlend), which this object holds and steps every tick.
+
+In flight a set's closed-loop margins are checked (params_tx.flight_check, 1.5-3 ms,
+~54 ms seen under load) off the tick, on the services' CheckWorker thread. The core
+takes the verdict CHECK_S (50 ticks) after the request, on every clock (waiting
+there only if the check is not done yet), and applies or refuses the set and replies
+then: a given seed gives one flight in lockstep, and `holofc replay` flies the same.
 """
 
 from __future__ import annotations
@@ -18,12 +24,16 @@ from holofc.core.inout import SHUTDOWN_PATH, Request
 from holofc.daemon.config import check_against_params
 from holofc.daemon.params_tx import BLEND_S, GainBlend, flight_check, is_live, plan, prepare
 from holofc.daemon.reference import Hold, land_in_place, return_and_land
-from holofc.daemon.services import Services
+from holofc.daemon.services import CheckWorker, Services
 from holofc.daemon.supervisor import State
 from holofc.params import ParamError, Params
 from holofc.slotstate import Slotted, get_state, set_state
 
-__all__ = ["GroundRequests", "LANDING_PHASES"]
+__all__ = ["GroundRequests", "LANDING_PHASES", "CHECK_S"]
+
+#: an in-flight set's verdict is taken this long after its request (50 ticks at 500
+#: Hz): the check's 1.5-3 ms, and a loaded machine's 30-120 ms (measured), fit in it
+CHECK_S = 0.1
 
 LANDING_PHASES = frozenset({"return", "land", "landed", "brake", "descend", "down"})
 _SHUTDOWN_EXIT_TICKS = 5           # after the exit is allowed: DISARM / STOP reach the wire
@@ -34,13 +44,20 @@ class GroundRequests(Slotted):
     """The requests of one core (holofc.daemon.services.Host): its own state is the
     services' counters, the request being handled and the gain blend under way."""
 
-    __slots__ = ("core", "services", "rid", "blend")
+    __slots__ = ("core", "services", "rid", "blend", "worker", "pending", "busy",
+                 "check_ticks")
 
-    def __init__(self, core):
+    def __init__(self, core, worker: CheckWorker | None = None):
         self.core = core                      # the FlightCore these requests act on
         self.services = Services(self)
         self.rid = -1                         # the request being handled (param/save)
         self.blend: GainBlend | None = None   # an accepted in-flight set going in
+        self.worker = worker or CheckWorker()   # a seam: tests may pass their own
+        # an in-flight set being checked: (future, due tick, old, new, keys, prepared,
+        # done); a blend under way takes no step meanwhile (the check starts from it)
+        self.pending: tuple | None = None
+        self.busy = False                     # blend or pending: tick() has work
+        self.check_ticks = max(1, round(CHECK_S * core.cfg.daemon.rate_hz))
 
     # -- per tick ----------------------------------------------------------------------
     def handle(self, req: Request) -> None:
@@ -63,12 +80,38 @@ class GroundRequests(Slotted):
             core.last_internal_error = f"{type(exc).__name__}: {exc}"
             reply({"ok": False, "reason": f"internal error: {type(exc).__name__}: {exc}"})
 
-    def step_blend(self, t_s: float) -> None:
-        """The accepted in-flight set's next blend step (every tick while one runs)."""
+    def tick(self, t_s: float) -> None:
+        """Every tick while busy: a pending check's verdict when due, else the blend's
+        next step."""
+        core = self.core
+        if self.pending is not None:
+            if core.ticks >= self.pending[1]:
+                self._decide()
+            return
         blend = self.blend
-        blend.step(t_s, self.core.stack)
+        blend.step(t_s, core.stack)
         if blend.done:
             self.blend = None
+            self.busy = False
+
+    def _decide(self) -> None:
+        """The pending set's verdict (waited for if the worker is not done: a loaded
+        machine), then the set blended in, or refused; the reply goes out now."""
+        fut, _, old, new, keys_, prep, done = self.pending
+        self.pending = None
+        self.busy = self.blend is not None
+        try:
+            why = fut.result()
+        except Exception as exc:  # a bug in the check: refused, counted
+            core = self.core
+            core.internal_errors += 1
+            core.last_internal_error = f"{type(exc).__name__}: {exc}"
+            why = f"internal error checking the set: {type(exc).__name__}: {exc}"
+        if why:
+            done(False, why)
+            return
+        self._blend_in(old, new, keys_, prep)
+        done(True, "")
 
     # -- Services' host interface (holofc.daemon.services.Host) ---------------------------
     @property
@@ -80,6 +123,28 @@ class GroundRequests(Slotted):
 
     def fly_trajectory(self, text: str, finish) -> None:
         self.core.flights.fly_trajectory(text, finish)
+
+    def set_params(self, changes: dict, done) -> None:
+        """param/set (Services): DISARMED, decided now (apply_params); otherwise the
+        set is planned now and its margins checked on the worker, done(ok, reason)
+        called at the tick the verdict is taken (module doc)."""
+        core = self.core
+        if self.pending is not None:
+            done(False, "a parameter set is being checked already; send it again")
+            return
+        if core.sup.state is State.DISARMED:
+            done(*self.apply_params(changes))
+            return
+        old = self._blend_base()
+        try:
+            new, keys_ = plan(core.params, changes, live_only=True)
+            prep = prepare(core.stack, core.params, new, keys_, rebuild=False)
+        except ParamError as exc:
+            done(False, str(exc))
+            return
+        fut = self.worker.submit(flight_check, old, new, keys_)
+        self.pending = (fut, core.ticks + self.check_ticks, old, new, keys_, prep, done)
+        self.busy = True
 
     def apply_params(self, changes: dict, *, in_flight_rules: bool = True) -> tuple[bool, str]:
         """param/set: all changes at this tick boundary, or none. Not DISARMED (armed,
@@ -99,11 +164,7 @@ class GroundRequests(Slotted):
             core.params = new
             core.param_gen += 1
             return True, ""
-        blend = self.blend
-        if blend is not None and not blend.done:  # a blend under way: from where it is
-            old = blend.current(core.t_s)
-        else:
-            old = core.params
+        old = self._blend_base()
         try:
             new, keys_ = plan(core.params, changes, live_only=not disarmed)
             if disarmed:
@@ -116,21 +177,37 @@ class GroundRequests(Slotted):
             prep = prepare(core.stack, core.params, new, keys_, rebuild=rebuild)
         except ParamError as exc:
             return False, str(exc)
-        if disarmed:
-            prep.commit(core.stack, core._install_stack)
-            self.blend = None
-        else:
-            # the null-space cost at once (its step is the rate k_H, blended as a gain);
-            # gains and C(s) from old to new over BLEND_S
-            prep.gains = prep.pid = None
-            prep.commit(core.stack, core._install_stack)
-            self.blend = GainBlend(old, new, core.t_s)
+        if not disarmed:
+            self._blend_in(old, new, keys_, prep)
+            return True, ""
+        prep.commit(core.stack, core._install_stack)
+        self.blend = None
+        self.busy = self.pending is not None
         core.params = new
         core.param_gen += 1
         core.event("param", f"generation {core.param_gen}: {', '.join(keys_)}"
-                            + (" (controller rebuilt)" if rebuild else "")
-                            + ("" if disarmed else f" (blended in over {BLEND_S:g} s)"))
+                            + (" (controller rebuilt)" if rebuild else ""))
         return True, ""
+
+    def _blend_base(self) -> Params:
+        """Where a new in-flight set starts from: a blend under way where it is."""
+        blend = self.blend
+        if blend is not None and not blend.done:
+            return blend.current(self.core.t_s)
+        return self.core.params
+
+    def _blend_in(self, old: Params, new: Params, keys_: list, prep) -> None:
+        """An accepted in-flight set: the null-space cost at once (its step is the rate
+        k_H, blended as a gain); gains and C(s) from old to new over BLEND_S."""
+        core = self.core
+        prep.gains = prep.pid = None
+        prep.commit(core.stack, core._install_stack)
+        self.blend = GainBlend(old, new, core.t_s)
+        self.busy = True
+        core.params = new
+        core.param_gen += 1
+        core.event("param", f"generation {core.param_gen}: {', '.join(keys_)}"
+                            f" (blended in over {BLEND_S:g} s)")
 
     def save_path(self, requested: str | None) -> tuple[str | None, str]:
         d = self.core.cfg.daemon
@@ -225,6 +302,11 @@ class GroundRequests(Slotted):
     def __getstate__(self) -> dict:
         state = get_state(self)
         del state["core"]               # set again by the core's __setstate__
+        del state["worker"]             # a thread: a new one where the state is loaded
+        # a check under way replies through a closure (a log opens DISARMED, where
+        # sets are decided at once: it has none)
+        state["pending"] = None
+        state["busy"] = self.blend is not None
         # rebuilt: the services hold a reference back; their counters are state
         s = state.pop("services")
         state["services_counts"] = (s.rejected, s.refused, s.handled)
@@ -233,7 +315,11 @@ class GroundRequests(Slotted):
     def __setstate__(self, state: dict) -> None:
         state = dict(state)
         counts = state.pop("services_counts")
+        state.setdefault("pending", None)
+        state.setdefault("busy", state.get("blend") is not None)
+        state.setdefault("check_ticks", round(CHECK_S * 500))
         set_state(self, state)
         self.core = None                # the core's __setstate__ sets it
+        self.worker = CheckWorker()
         self.services = Services(self)
         self.services.rejected, self.services.refused, self.services.handled = counts

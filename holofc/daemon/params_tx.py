@@ -152,7 +152,8 @@ def flight_check(old: Params, new: Params, keys: list[str]) -> str | None:
     closed loops it gives (holofc.control.stability: the servo path with the Smith
     predictor, its delay and hold, 500 Hz, the attitude and position loops, the
     null-space step) and those of the blend's midpoint keep the required margins.
-    Runs in the parameter transaction (~3-6 ms), not in the control path."""
+    In flight it runs on the services' CheckWorker thread, off the tick (1.5-3 ms on a
+    quiet machine; holofc.core.requests takes its verdict CHECK_S after the request)."""
     from holofc.control.stability import check_gains
 
     if not any(k.split(".", 1)[0] in _LOOP_SECTIONS or k in LIVE_KEYS for k in keys):

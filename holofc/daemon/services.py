@@ -6,19 +6,25 @@ does not parse, is not an object, or has unknown or missing fields is refused wi
 the host's (the FlightCore's): services only parse, check shapes and format replies, so
 they are tested with a fake host. param/save hands the file to the host, whose shell
 writes it on a worker thread (fsync may block for tens of ms) and replies from there.
+param/set in flight: the host checks the set's closed-loop margins on a CheckWorker
+(holofc.control.stability, 1.5-3 ms, ~54 ms seen under load: not in a tick) and replies
+when it has decided (host.set_params calls done(ok, reason) then).
 """
 
 from __future__ import annotations
 
+import concurrent.futures
 import json
 import math
+import sys
 from collections.abc import Callable
 from typing import Any, Protocol
 
 from holofc.daemon.params_tx import param_rows, param_value
 from holofc.params import ParamError, Params
 
-__all__ = ["RequestError", "parse_object", "Services", "Host", "COMMANDS", "PARAM_OPS"]
+__all__ = ["RequestError", "parse_object", "Services", "Host", "CheckWorker", "COMMANDS",
+           "PARAM_OPS"]
 
 COMMANDS = ("arm", "disarm", "kill", "fly", "land", "status")
 PARAM_OPS = ("list", "get", "set", "save")
@@ -66,13 +72,51 @@ def parse_object(payload: bytes | None, fields: dict[str, bool]) -> dict:
     return obj
 
 
+#: the interpreter's switch interval while a check runs on the worker: the tick's thread,
+#: waking from its timer, waits this long at most for the GIL (CPython's default, 5 ms,
+#: made the ticks during a check late by the check's whole 2-5 ms: nothing gained)
+CHECK_SWITCH_INTERVAL_S = 0.0002
+
+
+class CheckWorker:
+    """One thread for the checks a request needs that are too slow for a tick (the
+    in-flight margin check of a param/set): submit(fn, *args) -> a Future. The thread
+    starts at the first submit (a daemon that never sets a parameter in flight has none)
+    and ends with the process (or close())."""
+
+    def __init__(self):
+        self._ex: concurrent.futures.ThreadPoolExecutor | None = None
+
+    def submit(self, fn: Callable, *args) -> concurrent.futures.Future:
+        if self._ex is None:
+            self._ex = concurrent.futures.ThreadPoolExecutor(
+                1, thread_name_prefix="holofc-check")
+        return self._ex.submit(_yielding, fn, args)
+
+    def close(self) -> None:
+        if self._ex is not None:
+            self._ex.shutdown(wait=True)
+            self._ex = None
+
+
+def _yielding(fn: Callable, args: tuple):
+    """fn(*args) with the GIL handed back to the tick's thread within
+    CHECK_SWITCH_INTERVAL_S (the previous interval again afterwards)."""
+    prev = sys.getswitchinterval()
+    sys.setswitchinterval(CHECK_SWITCH_INTERVAL_S)
+    try:
+        return fn(*args)
+    finally:
+        sys.setswitchinterval(prev)
+
+
 class Host(Protocol):
     """What the services need from the daemon."""
 
     params: Params
 
     def state_name(self) -> str: ...
-    def apply_params(self, changes: dict) -> tuple[bool, str]: ...
+    def set_params(self, changes: dict, done: Callable[[bool, str], None]) -> None: ...
     def command(self, name: str, args: dict) -> tuple[bool, str]: ...
     def save_path(self, requested: str | None) -> tuple[str | None, str]: ...
     def save(self, params: Params, path: str) -> None: ...
@@ -150,13 +194,16 @@ class Services:
         if not isinstance(changes, dict) or not changes:
             self._reject(reply, "changes: expected a non-empty object {key: value}", "param/set")
             return
-        ok, reason = self.host.apply_params(changes)
-        if not ok:
-            self._refuse(reason)
-            reply({"ok": False, "in_force": {}, "reason": reason})
-            return
-        in_force = {k: param_value(self.host.params, k) for k in changes}
-        reply({"ok": True, "in_force": in_force, "reason": ""})
+
+        def done(ok: bool, reason: str) -> None:   # now, or when the host has decided
+            if not ok:
+                self._refuse(reason)
+                reply({"ok": False, "in_force": {}, "reason": reason})
+                return
+            in_force = {k: param_value(self.host.params, k) for k in changes}
+            reply({"ok": True, "in_force": in_force, "reason": ""})
+
+        self.host.set_params(changes, done)
 
     def _param_save(self, obj: dict, reply) -> None:
         requested = obj.get("path")
