@@ -98,7 +98,8 @@ def main() -> None:
         return f"n {len(xs)} p50 {np.median(xs):.0f} us max {xs.max():.0f} us"
 
     print("outcome", r.outcome, "rows_sha256", r.rows_sha256)
-    print("request ticks:", stats([d for d, q, _, _ in times if q]))
+    print("request ticks:", stats([d for d, q, _, _ in times if q]),
+          "each (us):", [round(d / 1e3) for d, q, _, _ in times if q])
     if verdict_ticks:
         print("verdict ticks:", stats([d for d, _, _, t in times if t in verdict_ticks]))
     print("other flying ticks:", stats([d for d, q, f, t in times

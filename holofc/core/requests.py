@@ -19,6 +19,10 @@ import json
 
 import numpy as np
 
+# loaded here, not by the first check on the worker: the first in-flight set's request
+# tick took 21 ms with the import on the worker, 7.6 ms without (the rest is the worker
+# thread's start; tools/param_set_tick.py --pace on the shared 2-CPU machine)
+import holofc.control.stability  # noqa: F401
 from holofc.control.mission import Mission
 from holofc.core.inout import SHUTDOWN_PATH, Request
 from holofc.daemon.config import check_against_params
