@@ -1,8 +1,8 @@
 # holofc firmware: host tests, AVR images, simavr co-simulation.
 #   make test     host gcc build of the logic + fakes, runs the unit tests
-#   make logic    the boards' logic as a host shared library (holofc/sim/emu_boards.py)
+#   make logic    the boards' logic as a host shared library (holofc/sim/world/emu_boards.py)
 #   make avr      both ELFs for the ATmega1284P at 20 MHz, with a size report
-#   make sim      the co-simulation library + both ELFs (holofc/sim/fw_boards.py),
+#   make sim      the co-simulation library + both ELFs (holofc/sim/world/fw_boards.py),
 #                 needs avr-gcc, libsimavr-dev, libelf-dev
 #   make flash-uc / flash-imu   avrdude, see README.md
 

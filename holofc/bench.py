@@ -21,8 +21,8 @@ from holofc import tickcount
 from holofc.control.tracking import ControllerInput, TrackingController
 from holofc.control.trajectory import eight_shape
 from holofc.params import Params
-from holofc.sim.closed_loop import SimConfig, run_sim
-from holofc.sim.plant import Plant
+from holofc.sim.plant.closed_loop import SimConfig, run_sim
+from holofc.sim.plant.plant import Plant
 
 __all__ = ["run_bench"]
 

@@ -471,8 +471,8 @@ def _add_ground(sub) -> None:
 
 
 def _add_emulate(sub) -> None:
-    from holofc.sim import emulate as em
-    from holofc.sim.emu_faults import (
+    from holofc.sim.world import emulate as em
+    from holofc.sim.world.emu_faults import (
         parse_rate,
         parse_servo_time,
         parse_time,
@@ -630,12 +630,12 @@ def _realism_option(p) -> None:
     p.add_argument("--realism", default=None, metavar="PROFILE",
                    help="the vehicle's departure from the nominal model: a profile (ideal, "
                    "datasheet, paper-sim, flight) or a TOML file (holofc/data/realism/; "
-                   "default datasheet; holofc.sim.realism)")
+                   "default datasheet; holofc.sim.plant.realism)")
 
 
 def _world_options(p, boards_note: str) -> None:
     """--realism and --boards: the vehicle and the boards a world flies (demo, campaign)."""
-    from holofc.sim.fw_world import BOARDS
+    from holofc.sim.world.fw_world import BOARDS
 
     _realism_option(p)
     p.add_argument("--boards", choices=BOARDS, default="python",
@@ -655,7 +655,7 @@ def _load_params(path):
 
 
 def cmd_sim(args, params) -> int:
-    from holofc.sim.closed_loop import SimConfig, run_sim
+    from holofc.sim.plant.closed_loop import SimConfig, run_sim
 
     if (args.scenario is None) == (args.trajectory is None):
         raise SystemExit("holofc: sim needs a scenario (hover, rotate, eight) or "
@@ -677,7 +677,7 @@ def cmd_sim(args, params) -> int:
         raise SystemExit("holofc: --realism applies to --mode realistic (the ideal mode has "
                          "no plant mismatch)")
     from holofc.params import ParamError
-    from holofc.sim.realism import load_realism
+    from holofc.sim.plant.realism import load_realism
 
     try:
         realism = load_realism(args.realism)
@@ -692,7 +692,7 @@ def cmd_sim(args, params) -> int:
                     progress=True)
     result = run_sim(cfg, params)
     if args.out:
-        from holofc.sim.figures import write_outputs
+        from holofc.sim.plant.figures import write_outputs
 
         paths = write_outputs(result, args.out, args.format)
         if not args.json:
@@ -810,11 +810,11 @@ COMMANDS: dict[str, str] = {
     "params": "holofc.cli:cmd_params", "param": "holofc.ground.cli:cmd_param",
     "cmd": "holofc.ground.cli:cmd_cmd", "top": "holofc.ground.cli:cmd_top",
     "view": "holofc.ground.cli:cmd_view", "plot": "holofc.ground.cli:cmd_plot",
-    "demo": "holofc.ground.cli:cmd_demo", "emulate": "holofc.sim.emulate:cmd_emulate",
+    "demo": "holofc.ground.cli:cmd_demo", "emulate": "holofc.sim.world.emulate:cmd_emulate",
     "run": "holofc.daemon.cli:cmd_run", "replay": "holofc.daemon.replay:cmd_replay",
-    "campaign": "holofc.sim.campaign:cmd_campaign",
+    "campaign": "holofc.sim.campaign.campaign:cmd_campaign",
     "plan": "holofc.ground.plan:cmd_plan", "fly": "holofc.ground.cli:cmd_fly",
-    "sweep": "holofc.sim.sweep:cmd_sweep",
+    "sweep": "holofc.sim.campaign.sweep:cmd_sweep",
 }
 
 #: Modules that bring verbs of their own: register(subparsers) -> {name: handler}. New

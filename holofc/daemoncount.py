@@ -8,7 +8,7 @@ daemon's own process is counted, not a model of it:
                (--instr-atstart=no until the window, then every thread), with its
                clock and timer driven from DIR (holofc.io.vclock): the same shell, the
                same links on ptys, the same Zenoh session, the same flight log;
-  the driver   this process (not counted): the emulated world (holofc.sim.world, as
+  the driver   this process (not counted): the emulated world (holofc.sim.world.world, as
                lockstep flies it: the plant, the sensors, the boards' logic, the paths'
                latencies), the pty masters, a ground Zenoh session that publishes the
                poses, follows telemetry/state and arms, flies the eight and counts.
@@ -370,7 +370,7 @@ def count_daemon(window_s: float = 2.0, *, seed: int = 0, runs: int = 20, run_le
     from holofc.io.zenoh_session import make_config, open_session
     from holofc.params import Params
     from holofc.sim.lockstep import Transport, _Path
-    from holofc.sim.world import EmulatedWorld
+    from holofc.sim.world.world import EmulatedWorld
 
     say = progress or (lambda msg: None)
     if valgrind is not None and not tickcount.have_valgrind():

@@ -9,9 +9,9 @@
 - phase_spans() / mark_phases(): the supervisor states of a flight log as shaded spans
   and the reference's phases as labelled vertical lines.
 
-Who uses it: every figure holofc draws: the flight's figure set (holofc.sim.figures,
+Who uses it: every figure holofc draws: the flight's figure set (holofc.sim.plant.figures,
 for the offline simulator and, through holofc.ground.plot, the flight logs), the sweep's
-histograms, worst traces and stability map (holofc.sim.sweep) and replay's difference
+histograms, worst traces and stability map (holofc.sim.campaign.sweep) and replay's difference
 figure (holofc.daemon.replay). It sits at the top of the package so that sim, ground and
 daemon share it without importing each other.
 """

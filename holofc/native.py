@@ -1,13 +1,13 @@
 """Which inner loops run: the compiled holofc._native or the numpy definitions.
 
 holofc._native (holofc/_native.c) computes the hot paths -- the complete model's
-right-hand side and RK4 step (model/dynamics.py, sim/plant.py), Decoupling's A, b, (24)
+right-hand side and RK4 step (model/dynamics.py, sim/plant/plant.py), Decoupling's A, b, (24)
 (model/decoupling.py), the law up to the solve and the weighted A^+ solve of (16)
 (control/tracking.py), the tilt servos' Smith predictor with its PID, rate-limited
 model and Butterworth (SmithPredictor, control/servo.py), the flight stack's whole
 step around them (FlightStack.step, control/stack.py) and the mission's reference
 (Mission.sample, control/mission.py), and the simulator's per-tick record (Rows,
-sim/closed_loop.py) -- and is pinned to their
+sim/plant/closed_loop.py) -- and is pinned to their
 Python definitions (numpy; for the Smith predictor and the law's output side, floats)
 by tests/test_native.py. The Python definitions are the readable form and run where the
 module was not built (slower). Objects consult `native` when they are constructed.

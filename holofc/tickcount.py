@@ -417,10 +417,10 @@ def count_sections(sections=SECTIONS, duration_s: float | None = 8.0, seed: int 
 # -- the offline simulator ------------------------------------------------------------
 #: the offline simulator's parts per step (count_sim): module:Class.method, called once a
 #: 2 ms step (the errors once a flying tick)
-SIM_SECTIONS = ("holofc.sim.world:EmulatedWorld.sense",
-                "holofc.sim.world:EmulatedWorld.actuate",
+SIM_SECTIONS = ("holofc.sim.world.world:EmulatedWorld.sense",
+                "holofc.sim.world.world:EmulatedWorld.actuate",
                 "holofc.daemon.core:FlightCore.step",
-                "holofc.sim.closed_loop:_Errors.add",
+                "holofc.sim.plant.closed_loop:_Errors.add",
                 "holofc.sim.lockstep:_TruthMonitor.after_tick",
                 "holofc.sim.lockstep:_TruthMonitor.after_step")
 
@@ -444,7 +444,7 @@ def _sim_section_target(spec: str):
 def _child_sim(mode: str, duration_s: float, out_prefix: str, section: str = "") -> dict:
     from holofc import _probe
     from holofc import native as native_sel
-    from holofc.sim.closed_loop import SimConfig, run_sim
+    from holofc.sim.plant.closed_loop import SimConfig, run_sim
 
     if not _probe.on_valgrind():
         raise RuntimeError("not under valgrind")

@@ -6,7 +6,7 @@ from holofc.control.tracking import ControllerInput, TrackingController
 from holofc.control.trajectory import eight_shape
 from holofc.model.aero import RotorAero
 from holofc.params import Params
-from holofc.sim.plant import Plant
+from holofc.sim.plant.plant import Plant
 
 
 def test_fig5_ratios_along_the_eight_shape():
@@ -44,7 +44,7 @@ def test_fig5_ratios_along_the_eight_shape():
 
 def test_aero_terms_perturb_the_ideal_run_only_slightly():
     """With (6)-(9) in the plant the ideal hover still holds: the forces are small."""
-    from holofc.sim.closed_loop import SimConfig, run_sim
+    from holofc.sim.plant.closed_loop import SimConfig, run_sim
 
     P = Params()
     Pa = P.replace(aero=P.aero.replace(enabled=True))

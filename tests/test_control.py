@@ -132,7 +132,7 @@ def test_nullspace_cost_shape_and_gradient():
 def flown_state(params, t_end, rng):
     """Fly the ideal eight-shape to t_end, then perturb the state a little: a state that
     is consistent (tilts and spins where the trajectory needs them) but not exact (mm, mrad)."""
-    from holofc.sim.plant import Plant
+    from holofc.sim.plant.plant import Plant
 
     traj = eight_shape()
     ctrl = TrackingController(params)

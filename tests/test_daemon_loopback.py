@@ -31,7 +31,7 @@ from holofc.daemon.replay import load_log, replay
 from holofc.flightlog import read_flightlog
 from holofc.io.zenoh_session import keys, make_config, open_session
 from holofc.protocol.messages import UcState
-from holofc.sim.emulate import decode_truth, status_key, truth_key
+from holofc.sim.world.emulate import decode_truth, status_key, truth_key
 
 pytestmark = pytest.mark.integration
 

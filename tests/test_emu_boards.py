@@ -1,4 +1,4 @@
-"""The emulated boards are the firmware's own C logic (holofc.sim.emu_boards over
+"""The emulated boards are the firmware's own C logic (holofc.sim.world.emu_boards over
 libholofc_logic.so): what the Python interface adds (int time, copies, counters) and the
 issue-10 rules seen through it. The board rules themselves are tested in C
 (firmware/test/test_uc.c, test_imu.c) and in tests/test_emulate_units.py."""
@@ -12,7 +12,7 @@ import pytest
 
 from holofc.protocol.framing import Encoder, FrameDecoder, Link, encode_frame
 from holofc.protocol.messages import Arm, Disarm, ImuData, SpinCmd, Stop, TiltCmd, UcState
-from holofc.sim.emu_boards import RESET_EXTRF, ImuBoard, UcBoard
+from holofc.sim.world.emu_boards import RESET_EXTRF, ImuBoard, UcBoard
 
 SPIN = SpinCmd((100, 101, 102, 103))
 

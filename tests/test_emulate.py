@@ -45,8 +45,8 @@ from holofc.protocol.messages import (
     UcStatus,
 )
 from holofc.protocol.scales import ALPHA_LSB_RAD, alpha_rad_to_code
-from holofc.sim.emu_boards import RESET_PORF, RESET_WDRF
-from holofc.sim.emulate import (
+from holofc.sim.world.emu_boards import RESET_PORF, RESET_WDRF
+from holofc.sim.world.emulate import (
     EmulatedBoards,
     EmulatorConfig,
     decode_truth,

@@ -22,16 +22,16 @@ from holofc.protocol.messages import (
     UcState,
     UcStatus,
 )
-from holofc.sim.emu_boards import RESET_PORF, RESET_WDRF, ImuBoard, UcBoard
-from holofc.sim.emu_faults import (
+from holofc.sim.world.emu_boards import RESET_PORF, RESET_WDRF, ImuBoard, UcBoard
+from holofc.sim.world.emu_faults import (
     FaultInjector,
     FaultPlan,
     parse_servo_time,
     parse_time_count,
     parse_time_duration,
 )
-from holofc.sim.emu_pty import PortError, PtyPort
-from holofc.sim.emulate import EmulatorConfig, decode_truth, encode_truth
+from holofc.sim.world.emu_pty import PortError, PtyPort
+from holofc.sim.world.emulate import EmulatorConfig, decode_truth, encode_truth
 
 
 def statuses(out):
@@ -320,7 +320,7 @@ def test_pty_replaces_a_stale_link_and_refuses_other_files(tmp_path):
 # -- EmulatedBoards stepped by hand (ptys, no timer, no Zenoh) ---------------------------------
 def _hand_stepped(tmp_path, **kw):
     from holofc.params import Params
-    from holofc.sim.emulate import EmulatedBoards
+    from holofc.sim.world.emulate import EmulatedBoards
 
     emu = EmulatedBoards(Params(), EmulatorConfig(str(tmp_path / "imu"), str(tmp_path / "uc"),
                                                   **kw))
@@ -443,7 +443,7 @@ def test_start_freezes_the_start_up_objects_before_the_timer_is_armed(tmp_path, 
     import holofc.io.rt as rt
     from holofc.io.rt import RtResult
     from holofc.params import Params
-    from holofc.sim.emulate import EmulatedBoards
+    from holofc.sim.world.emulate import EmulatedBoards
 
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -473,8 +473,8 @@ def test_a_tilted_touchdown_rolls_level_on_the_gear_with_its_heading_and_gyro():
 
     from holofc.model.so3 import exp_so3, rot_z
     from holofc.params import Params
-    from holofc.sim.plant import Plant
-    from holofc.sim.world import EmulatedWorld
+    from holofc.sim.plant.plant import Plant
+    from holofc.sim.world.world import EmulatedWorld
 
     plant = EmulatedWorld(Params(), sensor_noise=False).plant
     plant.ground_z_m = 0.0

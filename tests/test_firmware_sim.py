@@ -1,4 +1,4 @@
-"""Firmware in the loop: both boards' AVR ELFs, as flashed, in simavr (holofc.sim.fw_boards).
+"""Firmware in the loop: both boards' AVR ELFs, as flashed, in simavr (holofc.sim.world.fw_boards).
 
 The host side of each test is a few lines of Python on a simulated clock: it hands
 bytes to the uC board's UART, reads what both boards send, and watches the BL-Ctrl
@@ -16,7 +16,7 @@ import math
 import pytest
 
 from holofc.protocol import scales
-from holofc.sim.fw_boards import IMU, UC, firmware_missing
+from holofc.sim.world.fw_boards import IMU, UC, firmware_missing
 
 _missing = firmware_missing()
 pytestmark = [
@@ -38,8 +38,8 @@ if not _missing:
         UcState,
     )
     from holofc.protocol.framing import encode_frame
-    from holofc.sim.fw_boards import FirmwareBoards, build_firmware
-    from holofc.sim.fw_host import MS, HostRig
+    from holofc.sim.world.fw_boards import FirmwareBoards, build_firmware
+    from holofc.sim.world.fw_host import MS, HostRig
 
 PORF, EXTRF, WDRF = 0x01, 0x02, 0x08
 
@@ -340,7 +340,7 @@ def test_imu_board_stream_from_the_adc_and_the_blctrls(rig):
 
 
 def test_servo_pulses_follow_tilt_cmd(rig):
-    from holofc.sim.fw_boards import servo_alpha_rad
+    from holofc.sim.world.fw_boards import servo_alpha_rad
     rig.run(20)
     assert rig.fw.servo_pulse_us() == (0.0, 0.0, 0.0, 0.0)  # no pulse before a TILT_CMD
     rig.send(TiltCmd((0, 1023, 511, 512)))
@@ -377,7 +377,7 @@ def test_imu_path_delay(built):
     (0.84 ms), the wait for the tick. Measured: 1.9 ms."""
     import numpy as np
 
-    from holofc.sim.fw_flight import IMU_PHASE_NS
+    from holofc.sim.world.fw_flight import IMU_PHASE_NS
 
     amp, f = 3.0, 5.0
     with FirmwareBoards(build=False, imu_power_on_ns=IMU_PHASE_NS) as fw:

@@ -1,13 +1,13 @@
 """Closed loop on the firmware: the FlightStack flies the plant through both AVR ELFs in
-simavr (holofc.sim.fw_flight), beside the same flight on the emulated boards."""
+simavr (holofc.sim.world.fw_flight), beside the same flight on the emulated boards."""
 
 from __future__ import annotations
 
 import pytest
 
 from holofc.protocol.messages import UcState
-from holofc.sim.fw_boards import firmware_missing
-from holofc.sim.fw_flight import FlightConfig, fly
+from holofc.sim.world.fw_boards import firmware_missing
+from holofc.sim.world.fw_flight import FlightConfig, fly
 
 _missing = firmware_missing()
 needs_firmware = pytest.mark.skipif(bool(_missing), reason="firmware in the loop needs: "
@@ -63,16 +63,16 @@ def test_eight_shape_on_the_firmware_beside_the_emulated_boards():
         assert worst >= max(logic[key].values())
 
 
-# -- the daemon's flight core on the firmware, in lockstep (holofc.sim.fw_world) -----------
+# -- the daemon's flight core on the firmware, in lockstep (holofc.sim.world.fw_world) -----------
 if not _missing:
     from holofc.params import Params
     from holofc.protocol import Arm, Disarm, Encoder, FrameDecoder, Link, SpinCmd, TiltCmd
     from holofc.protocol.messages import ImuData, ImuStatus, UcStatus
-    from holofc.sim.emu_faults import FaultPlan
-    from holofc.sim.fw_boards import IMU
-    from holofc.sim.fw_flight import demo_params, imu_path_delay_us, lockstep_flight
-    from holofc.sim.fw_world import FirmwareWorld
     from holofc.sim.lockstep import LockstepConfig, result_digest, run_lockstep
+    from holofc.sim.world.emu_faults import FaultPlan
+    from holofc.sim.world.fw_boards import IMU
+    from holofc.sim.world.fw_flight import demo_params, imu_path_delay_us, lockstep_flight
+    from holofc.sim.world.fw_world import FirmwareWorld
 
 MS = 1_000_000
 STEP = 2 * MS
@@ -249,7 +249,7 @@ def test_the_python_boards_model_the_firmwares_imu_path():
     model's 40 Hz filter, fed a rate linear between samples, lags its analog 3.98 ms at
     either sample rate (the python boards sampled it at 250 Hz with the rate held: 2.3 ms,
     the 'instant' path)."""
-    from holofc.sim.emu_boards import ImuBoard
+    from holofc.sim.world.emu_boards import ImuBoard
 
     py, fw = imu_path_delay_us("python"), imu_path_delay_us("firmware")
     py_b = imu_path_delay_us("python", gyro_bandwidth_hz=2500.0)
@@ -304,7 +304,7 @@ def test_holofc_emulate_on_the_firmware_a_late_wakeup_times_the_board_out_by_its
 
     import serial
 
-    from holofc.sim.emulate import EmulatedBoards, EmulatorConfig
+    from holofc.sim.world.emulate import EmulatedBoards, EmulatorConfig
 
     emu = EmulatedBoards(Params(), EmulatorConfig(str(tmp_path / "imu"), str(tmp_path / "uc"),
                                                   boards="firmware"))
@@ -353,7 +353,7 @@ def test_the_firmware_world_flies_the_realism_profiles_environment():
     import numpy as np
 
     from holofc.params import Params
-    from holofc.sim.fw_world import FirmwareWorld
+    from holofc.sim.world.fw_world import FirmwareWorld
 
     def drift(realism: str) -> np.ndarray:
         w = FirmwareWorld(Params(), seed=4, ground_z_m=None, realism=realism)
@@ -379,7 +379,7 @@ def test_a_campaign_flight_stopped_by_the_firmwares_own_command_timeout():
     the hover; the ELF's own 100 ms timeout stops the motors (UC_STATUS says so, the core
     goes to FAILSAFE/STOP on uc_not_armed): the outcome the failsafes promise. (Flight 39
     until the campaign had 20 kinds: adding a kind changes the draws.)"""
-    from holofc.sim.campaign import fly
+    from holofc.sim.campaign.campaign import fly
 
     r = fly(11, 10, boards="firmware")
     print(r["outcome"], r["reason"], r["failsafes"], r["motors_stopped"])
@@ -394,7 +394,7 @@ def test_a_campaign_flight_stopped_by_the_firmwares_own_command_timeout():
 def test_a_firmware_campaign_has_no_defect():
     """30 campaign flights through both ELFs (bit errors on both links, the IMU board's
     watchdog resets, uC blackouts, loop stalls, ...): every outcome the promised one."""
-    from holofc.sim.campaign import run_campaign
+    from holofc.sim.campaign.campaign import run_campaign
 
     rep = run_campaign(30, seed=11, workers=2, boards="firmware")
     print({k: rep[k] for k in ("flights", "faults", "outcomes", "wall_s", "flights_per_s")})

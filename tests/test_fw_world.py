@@ -15,10 +15,10 @@ from holofc.ground.demo import SHARED_MACHINE_FAILSAFE, DemoConfig
 from holofc.params import Params
 from holofc.protocol.framing import Encoder, FrameDecoder, Link
 from holofc.protocol.messages import ImuData, ImuStatus, UcState, UcStatus
-from holofc.sim import fw_build
-from holofc.sim.emulate import EmulatorConfig
-from holofc.sim.fw_world import FirmwareUcView, FirmwareWorld, _Chunker, make_world
 from holofc.sim.lockstep import LockstepConfig, Transport
+from holofc.sim.world import fw_build
+from holofc.sim.world.emulate import EmulatorConfig
+from holofc.sim.world.fw_world import FirmwareUcView, FirmwareWorld, _Chunker, make_world
 
 BYTE_NS = 40_000   # 250000 baud, 10 bits
 

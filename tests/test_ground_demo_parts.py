@@ -185,7 +185,7 @@ def test_demo_default_durations_make_a_sensible_run():
 def test_save_truth_writes_the_samples_as_arrays(tmp_path):
     from holofc.ground.demo import save_truth
     from holofc.protocol.messages import UcState
-    from holofc.sim.emulate import Truth as EmuTruth
+    from holofc.sim.world.emulate import Truth as EmuTruth
 
     samples = [EmuTruth(seq=i, t_ns=10**9 + i * 20_000_000, t_emu_s=0.02 * i,
                         uc_state=UcState.ARMED, on_ground=i == 0, diverged=False,

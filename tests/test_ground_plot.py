@@ -124,8 +124,8 @@ from holofc.daemon.logrow import PHASE_CODES  # noqa: E402
 def failsafe_log(tmp_path_factory) -> str:
     """A short lockstep hover (seed 5) whose mocap drops out in flight: ARMED, FLYING,
     FAILSAFE, and the reference's idle, takeoff, settle, brake, descend, down (4 s wall)."""
-    from holofc.sim.emu_faults import FaultPlan
     from holofc.sim.lockstep import LockstepConfig, run_lockstep
+    from holofc.sim.world.emu_faults import FaultPlan
 
     path = str(tmp_path_factory.mktemp("plot") / "fs.mcap")
     cfg = LockstepConfig(scenario="hover", duration_s=1.0, seed=5, log_path=path,

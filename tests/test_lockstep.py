@@ -19,8 +19,8 @@ from holofc.daemon.core import SHUTDOWN_PATH
 from holofc.daemon.replay import load_log, replay
 from holofc.daemon.supervisor import Action, State
 from holofc.params import GAIN_PRESETS, Params
-from holofc.sim.emu_faults import FaultPlan
 from holofc.sim.lockstep import CoreFaults, LockstepConfig, run_lockstep
+from holofc.sim.world.emu_faults import FaultPlan
 
 MISSION = {"idle_s": 0.5, "takeoff_s": 2.5, "settle_s": 0.5, "ramp_s": 1.0, "land_s": 2.5}
 T_AIR = 6.0     # a time in the scenario (fly at ~1 s, take-off until ~4.5 s)
@@ -46,7 +46,7 @@ def events(res, kind=None):
 
 
 def test_the_realism_profiles_mocap_latency_reaches_the_core(params):
-    # the flight profile's mocap system takes 5 ms plus up to 2 ms more (holofc.sim.realism);
+    # the flight profile's mocap system takes 5 ms plus up to 2 ms more (holofc.sim.plant.realism);
     # the core's clock-offset estimate (the fastest arrival - capture seen) grows by the 5 ms
     offsets = {}
     for realism in ("datasheet", "flight"):
@@ -316,9 +316,9 @@ def test_an_eight_shorter_than_its_ramp_flies_and_lands(params):
 
 # -- a short campaign ------------------------------------------------------------------------
 def test_a_short_campaign_has_no_defect():
-    from holofc.sim.campaign import FAULTS, INTEGRITY_FAULTS, run_campaign
+    from holofc.sim.campaign.campaign import FAULTS, INTEGRITY_FAULTS, run_campaign
 
-    # 30 flights of seed 20 draw every one of the 20 fault kinds (holofc.sim.campaign
+    # 30 flights of seed 20 draw every one of the 20 fault kinds (holofc.sim.campaign.campaign
     # .FAULTS; seed 11 drew all 18 before rc_kill and low_battery, not low_battery); the
     # 1000-flight campaign runs with --run-slow
     rep = run_campaign(30, seed=20, workers=2)
@@ -333,7 +333,7 @@ def test_a_short_campaign_has_no_defect():
 
 @pytest.mark.slow
 def test_a_long_campaign_has_no_defect():
-    from holofc.sim.campaign import run_campaign
+    from holofc.sim.campaign.campaign import run_campaign
 
     rep = run_campaign(1000, seed=9)
     assert rep["defects"] == 0, [(d["index"], d["reason"]) for d in rep["defect_flights"]]

@@ -14,8 +14,8 @@ from holofc.control.estimator import PoseEstimator
 from holofc.control.latency import MocapLatency
 from holofc.control.tracking import ControllerInput, Reference, TrackingController
 from holofc.params import CONTROLLER_DESIGNS, ParamError, Params, controller_design
-from holofc.sim.closed_loop import SimConfig, run_sim
-from holofc.sim.realism import load_realism
+from holofc.sim.plant.closed_loop import SimConfig, run_sim
+from holofc.sim.plant.realism import load_realism
 
 
 def _main_controller(P: Params) -> Params:

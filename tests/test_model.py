@@ -13,7 +13,7 @@ from holofc.model.geometry import RotorSet, rotors_from_params
 from holofc.model.propeller import PropellerMaps, brent_root, w_rest
 from holofc.model.so3 import exp_so3, rot_x, rot_z
 from holofc.params import Params
-from holofc.sim.plant import IDX, Plant
+from holofc.sim.plant.plant import IDX, Plant
 
 P = Params()
 SIGMA = np.array([1.0, -1.0, 1.0, -1.0])

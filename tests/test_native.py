@@ -14,8 +14,8 @@ from holofc.model.decoupling import Decoupling
 from holofc.model.dynamics import BodyState, JointMotion, VehicleModel
 from holofc.model.so3 import exp_so3, quat_to_R
 from holofc.params import Params
-from holofc.sim.closed_loop import SimConfig, run_sim
-from holofc.sim.plant import IDX, Plant
+from holofc.sim.plant.closed_loop import SimConfig, run_sim
+from holofc.sim.plant.plant import IDX, Plant
 
 P = Params()
 SIGMA = np.array([1.0, -1.0, 1.0, -1.0])
@@ -89,7 +89,7 @@ def test_step_equals_the_reference_step(realistic, monkeypatch):
     the compiled one takes it as it is (1e-8 apart per step at the rates flown here, far
     inside RK4's own error): here the numpy plant takes it as it is too, and each step
     starts both from the compiled state, so that what is compared is one step's rounding."""
-    import holofc.sim.plant as plant_mod
+    import holofc.sim.plant.plant as plant_mod
     from holofc.model.so3 import quat_to_R_rows
 
     monkeypatch.setattr(plant_mod, "quat_to_R",

@@ -498,8 +498,8 @@ def test_compiled_health_and_pose_rate_equal_the_python_methods():
     import dataclasses
 
     from holofc.daemon.links import RateFromPose
-    from holofc.sim.emu_faults import FaultPlan
     from holofc.sim.lockstep import LockstepConfig, run_lockstep
+    from holofc.sim.world.emu_faults import FaultPlan
 
     counts = {"health": 0, "pose": 0, "inf_age": 0, "missed": 0}
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from holofc.model.so3 import parse_attitude
-from holofc.sim.closed_loop import SimConfig, run_sim
+from holofc.sim.plant.closed_loop import SimConfig, run_sim
 
 
 @pytest.mark.parametrize("spec,paper", [(None, 450.0), ("ry:45", 504.0), ("ry:90", 465.0),

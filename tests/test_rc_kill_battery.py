@@ -7,8 +7,8 @@ from __future__ import annotations
 import pytest
 
 from holofc.params import GAIN_PRESETS, Params
-from holofc.sim.emu_faults import FaultPlan
 from holofc.sim.lockstep import LockstepConfig, run_lockstep
+from holofc.sim.world.emu_faults import FaultPlan
 
 MISSION = {"idle_s": 0.5, "takeoff_s": 2.5, "settle_s": 0.5, "ramp_s": 1.0, "land_s": 2.5}
 
@@ -60,7 +60,7 @@ def test_low_battery_lands_and_the_core_will_not_arm_on_it(params):
 def test_the_realism_sag_drives_the_battery_watch(params):
     from dataclasses import replace
 
-    from holofc.sim.realism import load_realism
+    from holofc.sim.plant.realism import load_realism
 
     r = load_realism("datasheet")
     r = replace(r, name="sag", battery=replace(r.battery, sag_per_min=0.5))
@@ -75,12 +75,12 @@ def test_the_realism_sag_drives_the_battery_watch(params):
 
 @pytest.mark.firmware
 def test_rc_kill_on_the_firmware_in_lockstep():
-    from holofc.sim.fw_boards import firmware_missing
+    from holofc.sim.world.fw_boards import firmware_missing
 
     missing = firmware_missing()
     if missing:
         pytest.skip(f"firmware in the loop needs: {', '.join(missing)}")
-    from holofc.sim.fw_flight import demo_params
+    from holofc.sim.world.fw_flight import demo_params
 
     res = run_lockstep(LockstepConfig(scenario="hover", duration_s=2.0, seed=0,
                                       boards="firmware",
@@ -100,7 +100,7 @@ def test_rc_kill_on_the_firmware_in_lockstep():
 
 
 def test_fault_plan_kinds_are_checked():
-    from holofc.sim.emu_faults import parse_time_fraction
+    from holofc.sim.world.emu_faults import parse_time_fraction
 
     assert parse_time_fraction("6:0.8") == (6.0, 0.8)
     for bad, match in (("6:0", "outside"), ("6:1.5", "outside"), ("x:0.5", "not a number"),
@@ -120,12 +120,12 @@ def test_fault_plan_kinds_are_checked():
 def test_a_campaign_rc_kill_on_the_firmware():
     """Campaign seed 20, flight 0 through both ELFs: the kill switch held 1.3 s in the
     hover; the board stops the motors, the core is KILLED: the promised outcome."""
-    from holofc.sim.fw_boards import firmware_missing
+    from holofc.sim.world.fw_boards import firmware_missing
 
     missing = firmware_missing()
     if missing:
         pytest.skip(f"firmware in the loop needs: {', '.join(missing)}")
-    from holofc.sim.campaign import fly
+    from holofc.sim.campaign.campaign import fly
 
     r = fly(20, 0, boards="firmware")
     print(r["outcome"], r["reason"], r["motors_stopped"])

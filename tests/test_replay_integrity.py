@@ -226,7 +226,7 @@ def test_anyreader_opens_a_lockstep_log(flight_log):
 
 
 def test_anyreader_opens_a_campaign_flights_log(tmp_path):
-    from holofc.sim.campaign import fly
+    from holofc.sim.campaign.campaign import fly
 
     path = str(tmp_path / "campaign.mcap")
     r = fly(3, 0, log_path=path)

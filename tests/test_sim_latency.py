@@ -11,7 +11,7 @@ add. The attitude error grows with it.
 import numpy as np
 import pytest
 
-from holofc.sim.closed_loop import SimConfig, run_sim
+from holofc.sim.plant.closed_loop import SimConfig, run_sim
 
 
 def _rms_eR(res):

@@ -1,4 +1,4 @@
-"""Realism profiles (holofc.sim.realism) and the mismatch they put into the emulated world,
+"""Realism profiles (holofc.sim.plant.realism) and the mismatch they put into the emulated world,
 each source checked against an independent computation; and the issue-12 defects."""
 
 import dataclasses
@@ -10,8 +10,8 @@ import pytest
 from holofc.model.actuators import ServoLinkage
 from holofc.model.aero import RotorAero
 from holofc.params import ParamError, Params, params_from_dict
-from holofc.sim.closed_loop import SimConfig, run_sim
-from holofc.sim.realism import (
+from holofc.sim.plant.closed_loop import SimConfig, run_sim
+from holofc.sim.plant.realism import (
     PROFILES,
     Realism,
     check_sections_documented,
@@ -20,7 +20,7 @@ from holofc.sim.realism import (
     realism_to_toml,
     truth_params,
 )
-from holofc.sim.world import EmulatedWorld
+from holofc.sim.world.world import EmulatedWorld
 
 
 # -- profiles ----------------------------------------------------------------------------

@@ -12,9 +12,9 @@ from holofc import native as native_sel
 from holofc.control.tracking import ControllerInput, Reference, TrackingController
 from holofc.model.so3 import exp_so3, quat_to_R, rpy_from_R
 from holofc.params import Params
-from holofc.sim import closed_loop as cl
-from holofc.sim.closed_loop import COLUMNS, SimConfig, _Errors
-from holofc.sim.plant import IDX, Plant
+from holofc.sim.plant import closed_loop as cl
+from holofc.sim.plant.closed_loop import COLUMNS, SimConfig, _Errors
+from holofc.sim.plant.plant import IDX, Plant
 
 P = Params()
 nat = native_sel.native

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from holofc.params import ParamError
-from holofc.sim.closed_loop import SimConfig, run_sim
-from holofc.sim.realism import load_realism
-from holofc.sim.sweep import Dist, SweepSpec, parse_dist, run_one, run_sweep, write_report
+from holofc.sim.campaign.sweep import Dist, SweepSpec, parse_dist, run_one, run_sweep, write_report
+from holofc.sim.plant.closed_loop import SimConfig, run_sim
+from holofc.sim.plant.realism import load_realism
 
 SPEC = SweepSpec(scenario="hover", runs=3, seed=7, duration_s=1.0,
                  vary=(parse_dist("body.mass_scale=uniform:0.95:1.05"),

@@ -101,8 +101,8 @@ def test_retained_memory_sees_a_leak_in_the_core(monkeypatch):
     (["--sections", "3", "nope.step"], "FlightCore has no 'nope'"),
     (["2", "step"], "NAMES only with --sections"),
     (["--sim", "ideal", "0.5"], "more than 0.5 s"),
-    (["--sim", "ideal", "2", "holofc.sim.plant:Plant.nope"], "Plant has no method 'nope'"),
-    (["--sim", "ideal", "2", "holofc.sim.plant.Plant.step"], "must be module:Class.method"),
+    (["--sim", "ideal", "2", "holofc.sim.plant.plant:Plant.nope"], "Plant has no method 'nope'"),
+    (["--sim", "ideal", "2", "holofc.sim.plant.plant.Plant.step"], "must be module:Class.method"),
     (["--sim", "ideal", "--sections"], "one at a time"),
     (["--sim", "sideways"], "invalid choice: 'sideways'"),
 ])
@@ -133,7 +133,7 @@ def test_simulator_count_splits_steady_state_and_set_up():
 @pytest.mark.slow
 @needs_sim_count
 def test_simulator_section_is_counted_inside_the_total():
-    sec = "holofc.sim.plant:Plant.step"
+    sec = "holofc.sim.plant.plant:Plant.step"
     r = tickcount.count_sim("ideal", (0.1, 0.3), sections=[sec])
     total, part = r["per_step"], r["sections"][sec]["per_step"]
     assert 1e3 < part < total < 1e6, r

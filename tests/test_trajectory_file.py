@@ -258,7 +258,7 @@ def test_plan_cli_exit_codes_json_and_figures(tmp_path, capsys):
 
 
 def test_sim_flies_a_file():
-    from holofc.sim.closed_loop import SimConfig, run_sim
+    from holofc.sim.plant.closed_loop import SimConfig, run_sim
 
     tr = trajfile.from_text(_csv([(0, 0, 0, 1, 0, 0, 0), (3, 0.3, 0, 1.1, 0, 0.15, 0.4)]))
     s = run_sim(SimConfig(trajectory=tr)).summary

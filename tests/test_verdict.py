@@ -1,4 +1,4 @@
-"""Honest verdicts (holofc.sim.verdict), the sweep's map and the campaign on any vehicle
+"""Honest verdicts (holofc.verdicts), the sweep's map and the campaign on any vehicle
 (issue 20, items 3 and 4): deterministic runs, small sizes."""
 
 import json
@@ -7,9 +7,7 @@ import numpy as np
 import pytest
 
 from holofc.params import ParamError, Params, controller_design
-from holofc.sim.closed_loop import SimConfig, run_sim
-from holofc.sim.realism import load_realism
-from holofc.sim.sweep import (
+from holofc.sim.campaign.sweep import (
     SweepSpec,
     controller_kwargs,
     parse_axis,
@@ -18,7 +16,9 @@ from holofc.sim.sweep import (
     run_one,
     write_map,
 )
-from holofc.sim.verdict import judge, judge_sim
+from holofc.sim.plant.closed_loop import SimConfig, run_sim
+from holofc.sim.plant.realism import load_realism
+from holofc.verdicts import judge, judge_sim
 
 
 # -- judge() on synthetic traces (the definitions, independent of any flight) ------------
@@ -136,7 +136,7 @@ def test_a_2x2_map_of_short_runs(tmp_path):
 
 # -- the campaign on any vehicle --------------------------------------------------------------
 def test_campaign_vehicles_are_drawn_per_flight_reproducibly():
-    from holofc.sim.campaign import draw_vehicle
+    from holofc.sim.campaign.campaign import draw_vehicle
 
     vary = (parse_dist("servo.bandwidth_scale=uniform:0.6:1.6"),
             parse_dist("mocap.latency_s=uniform:0:0.02"))
@@ -152,7 +152,7 @@ def test_campaign_vehicles_are_drawn_per_flight_reproducibly():
 def test_a_campaign_flight_on_a_drawn_vehicle_is_judged_by_controller():
     """Campaign seed 11, flight 3 (a hover) on `flight` with the servo 0.85x: the paper's
     controller loses it (a defect); holofc's completes it, stable (measured)."""
-    from holofc.sim.campaign import fly
+    from holofc.sim.campaign.campaign import fly
     vary = (parse_dist("servo.bandwidth_scale=choice:0.85"),)
     r = fly(11, 3, realism="flight", vary=vary, controller="paper")
     assert r["outcome"] == "lost_control" and r["defect"], r
@@ -167,7 +167,7 @@ def test_campaign_on_dask_gives_the_local_flights():
     """(slow: 20-30 s for the cluster; the default run's tests/test_sweep.py checks the
     same engine, sweep.map_jobs, on dask)"""
     pytest.importorskip("dask.distributed")
-    from holofc.sim.campaign import run_campaign
+    from holofc.sim.campaign.campaign import run_campaign
 
     vary = (parse_dist("body.mass_scale=uniform:0.95:1.05"),)
     a = run_campaign(2, seed=11, workers=1, vary=vary)   # in this process

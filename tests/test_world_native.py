@@ -20,10 +20,10 @@ from holofc.params import Params
 from holofc.protocol import mocap
 from holofc.protocol.framing import Encoder, Link
 from holofc.protocol.messages import Arm, Disarm, SpinCmd, Stop, TiltCmd
-from holofc.sim import emu_boards
-from holofc.sim.emu_boards import RESET_WDRF, ImuBoard, UcBoard
-from holofc.sim.plant import IDX, Plant
-from holofc.sim.sensors_sim import SensorSuite
+from holofc.sim.plant.plant import IDX, Plant
+from holofc.sim.plant.sensors_sim import SensorSuite
+from holofc.sim.world import emu_boards
+from holofc.sim.world.emu_boards import RESET_WDRF, ImuBoard, UcBoard
 
 nat = native_sel.native
 needs_native = pytest.mark.skipif(nat is None, reason="holofc._native is not built")

@@ -17,7 +17,7 @@ REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
-from holofc.sim.fw_build import INSTALL_HINT, missing  # noqa: E402
+from holofc.sim.world.fw_build import INSTALL_HINT, missing  # noqa: E402
 
 SIMAVR_TESTS = ["tests/test_firmware_sim.py", "tests/test_fw_flight.py"]
 

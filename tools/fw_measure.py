@@ -1,6 +1,6 @@
 """The firmware's figures in simavr (firmware/README.md, "Measured in simavr"): one command.
 
-Runs both AVR ELFs in the co-simulation (holofc.sim.fw_boards) through scripted host
+Runs both AVR ELFs in the co-simulation (holofc.sim.world.fw_boards) through scripted host
 traffic and faults, and prints each figure with what produced it: motor stop after
 the last valid command (silence, a stream of bad-CRC frames, a BL-Ctrl holding SDA
 low), BL-Ctrl writes per second, CPU cycles per SPIN_CMD and per IMU frame, the CRC
@@ -28,8 +28,8 @@ if str(REPO) not in sys.path:
     sys.path.insert(0, str(REPO))
 
 from holofc.protocol import SpinCmd, TiltCmd  # noqa: E402
-from holofc.sim.fw_boards import IMU, UC, FirmwareBoards, build_firmware  # noqa: E402
-from holofc.sim.fw_host import MS, HostRig  # noqa: E402
+from holofc.sim.world.fw_boards import IMU, UC, FirmwareBoards, build_firmware  # noqa: E402
+from holofc.sim.world.fw_host import MS, HostRig  # noqa: E402
 
 CYCLES_PER_MS = 20_000
 
@@ -244,7 +244,7 @@ def speed() -> dict:
     rig.run(10)
     rig.arm()
     out["spin_250_hz_x_realtime"] = timed(lambda: rig.run(2000, spin=(100, 100, 100, 100)), 2.0)
-    from holofc.sim.fw_flight import FlightConfig, fly
+    from holofc.sim.world.fw_flight import FlightConfig, fly
 
     c0 = time.process_time()
     s = fly(FlightConfig("hover", 4.0, "firmware"))

@@ -17,7 +17,7 @@ import time
 from multiprocessing import Pool
 
 from holofc.params import Params, controller_design
-from holofc.sim.sweep import SweepSpec, parse_dist, run_one
+from holofc.sim.campaign.sweep import SweepSpec, parse_dist, run_one
 
 AXES = {"servo.bandwidth_scale": [0.6, 0.7, 0.8, 1.2, 1.6],
         "servo.delay_scale": [0.5, 1.0, 1.5, 2.0],

@@ -23,8 +23,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from holofc.model.so3 import parse_attitude  # noqa: E402
 from holofc.params import Params  # noqa: E402
-from holofc.sim.closed_loop import SimConfig, run_sim  # noqa: E402
-from holofc.sim.figures import write_outputs  # noqa: E402
+from holofc.sim.plant.closed_loop import SimConfig, run_sim  # noqa: E402
+from holofc.sim.plant.figures import write_outputs  # noqa: E402
 
 SWEEP_HZ = (55.0, 70.0, 100.0, 200.0, 300.0, 500.0)
 TABLE_III = (("level", "level", 450.0), ("ry:45", "theta = pi/4", 504.0),
@@ -345,7 +345,7 @@ def _realism_rows(w, R) -> None:
                                                  seed=k, duration_s=8.0 if q else None).summary
                                           for k in seeds]
     w("## Model mismatch: realism profiles against the paper's realistic runs and flights\n")
-    w("`holofc sim SCENARIO --mode realistic --realism PROFILE` (holofc.sim.realism, "
+    w("`holofc sim SCENARIO --mode realistic --realism PROFILE` (holofc.sim.plant.realism, "
       "holofc/data/realism/*.toml; docs/servo.md, 'Model mismatch'). `datasheet` is the "
       "realistic mode as it was (servo = G_est, data-sheet noise). `paper-sim` was "
       "calibrated on the paper's realistic rotation on the spot (Fig. 17) and `flight` on "

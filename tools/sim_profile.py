@@ -26,7 +26,7 @@ import sys
 import scipy.linalg, scipy.optimize  # imported where first used: not the sim's step
 from holofc import _probe
 from holofc.params import Params
-from holofc.sim.closed_loop import SimConfig, run_sim
+from holofc.sim.plant.closed_loop import SimConfig, run_sim
 p = Params()
 run_sim(SimConfig(scenario="eight", mode=sys.argv[1], duration_s=0.2), p)  # first calls
 cfg = SimConfig(scenario="eight", mode=sys.argv[1], duration_s=float(sys.argv[2]))

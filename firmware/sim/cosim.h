@@ -16,7 +16,7 @@
  * Time is global: cycles of the 20 MHz clock since t = 0 (50 ns each). The caller
  * steps it with cosim_advance(t_ns); inputs given between two calls act from the
  * time of the first one. Outputs are queues the caller drains.
- * The Python side is holofc/sim/fw_boards.py (ctypes); keep the two in step.
+ * The Python side is holofc/sim/world/fw_boards.py (ctypes); keep the two in step.
  */
 #ifndef HOLOFC_COSIM_H
 #define HOLOFC_COSIM_H

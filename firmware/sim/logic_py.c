@@ -1,6 +1,6 @@
 /*
  * The boards' logic (uc_logic.c, imu_logic.c, protocol.c: the files the AVRs run) as
- * a host library for the emulated boards of holofc/sim/emu_boards.py (ctypes). The
+ * a host library for the emulated boards of holofc/sim/world/emu_boards.py (ctypes). The
  * states are opaque byte blobs on the Python side; these functions are the only
  * view into them, so no struct layout is written twice.
  */

@@ -336,7 +336,7 @@ def _demo_lockstep(args, params, failsafe: dict) -> int:
         print(f"holofc demo: --failsafe: {exc}", file=sys.stderr)
         return EXIT_USAGE
     if args.realism is not None:
-        from holofc.sim.realism import load_realism
+        from holofc.sim.plant.realism import load_realism
 
         try:
             load_realism(args.realism)
@@ -346,7 +346,7 @@ def _demo_lockstep(args, params, failsafe: dict) -> int:
     if not args.params:  # as the real-time demo: the realistic gain preset (Sect. V-B)
         params = params.replace(controller=params.controller.replace(gains_preset="realistic"),
                                 gains=GAIN_PRESETS["realistic"])
-    from holofc.sim.fw_build import FirmwareUnavailableError
+    from holofc.sim.world.fw_build import FirmwareUnavailableError
 
     try:
         report = lockstep_demo(args.scenario, args.duration, args.seed, params,

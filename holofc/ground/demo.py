@@ -52,7 +52,7 @@ from holofc.ground.client import (
 )
 from holofc.io.steal import StealMeter
 from holofc.io.zenoh_session import keys, local_endpoint
-from holofc.sim.fw_world import BOARDS, FW_CMD_TIMEOUT_MS
+from holofc.sim.world.fw_world import BOARDS, FW_CMD_TIMEOUT_MS
 
 __all__ = ["DemoConfig", "DemoError", "run_demo", "format_report", "json_safe", "DEMO_SCENARIOS",
            "missing_components", "failed_checks"]
@@ -112,7 +112,7 @@ class DemoError(Exception):
 def missing_components() -> list[str]:
     """Modules the demo needs that are not installed (the daemon, the emulator)."""
     need = {"holofc.daemon.cli": "the daemon (holofc run)",
-            "holofc.sim.emulate": "the emulator (holofc emulate)"}
+            "holofc.sim.world.emulate": "the emulator (holofc emulate)"}
     out = []
     for mod, what in need.items():
         try:
@@ -163,7 +163,7 @@ class DemoConfig:
     # cyclictest (rt-tests) beside the flight with the daemon's period, policy, priority and
     # CPUs: the daemon's timing as ratios to this machine's floor (holofc.io.cyclictest)
     baseline: bool = False
-    # the realism profile the emulated boards fly (holofc.sim.realism; None: datasheet)
+    # the realism profile the emulated boards fly (holofc.sim.plant.realism; None: datasheet)
     realism: str | None = None
     # a trajectory file's text flown instead of the scenario (holofc fly; scenario is then
     # "trajectory", the phase it flies in)
@@ -197,7 +197,7 @@ class DemoConfig:
         if self.view_port is not None and not 0 <= self.view_port <= 65535:
             raise UsageError(f"view port {self.view_port}: must be in [0, 65535]")
         if self.realism is not None:
-            from holofc.sim.realism import load_realism
+            from holofc.sim.plant.realism import load_realism
 
             try:
                 load_realism(self.realism)
@@ -358,14 +358,14 @@ class Observer:
     """Everything the demo subscribes to, stored by the Zenoh threads (append is atomic)."""
 
     def __init__(self, session, vehicle: str):
-        from holofc.sim.emulate import decode_truth, status_key, truth_key
+        from holofc.sim.world.emulate import decode_truth, status_key, truth_key
 
         self._decode_truth = decode_truth
         k = keys(vehicle)
         self.states: list[tuple[float, dict]] = []     # (receive monotonic s, telemetry)
         self.events: list[dict] = []
         self.summaries: list[dict] = []
-        self.truth: list = []                          # holofc.sim.emulate.Truth
+        self.truth: list = []                          # holofc.sim.world.emulate.Truth
         self.emu_status: dict | None = None
         self.bad = {"state": 0, "event": 0, "summary": 0, "truth": 0, "status": 0}
         self._subs = [

@@ -1,6 +1,6 @@
 """`holofc plot LOG`: the paper-style figures of a flight log (Figs. 13-20's quantities).
 
-The figures are those of the simulator (holofc.sim.figures: e_P, e_R, alpha_i; H(w), |w|,
+The figures are those of the simulator (holofc.sim.plant.figures: e_P, e_R, alpha_i; H(w), |w|,
 attitude; the eight's path), read through the same column names (eP_x, eR_x, alpha_1, H,
 w_norm, rpy_roll, rpyd_roll, p_x, pd_x). A flight log names its columns as the daemon
 chose; FigureData maps them onto the simulator's names (several spellings accepted,
@@ -27,7 +27,7 @@ import numpy as np
 
 from holofc import figstyle
 from holofc.flightlog import FlightLogData, read_flightlog
-from holofc.sim.figures import draw_figures
+from holofc.sim.plant.figures import draw_figures
 
 __all__ = ["PlotError", "FigureData", "flight_phases", "draw_figures", "plot_flightlog"]
 
@@ -58,7 +58,7 @@ def _spellings(kind: str, i: int) -> list[str]:
 
 
 class FigureData:
-    """A flight log seen through the SimResult interface that holofc.sim.figures draws."""
+    """A flight log seen through the SimResult interface that holofc.sim.plant.figures draws."""
 
     def __init__(self, log: FlightLogData, scenario: str, label: str):
         self.config = SimpleNamespace(scenario=scenario, mode=label)

@@ -215,7 +215,7 @@ class View:
             self.gate = Gate(cfg.host, cfg.port, self.server.port, self.tokens, cfg.origins,
                              self._login_secret, self.counters,
                              on_refuse=lambda m: self._log(time.time_ns(), LogLevel.Warning, m))
-            from holofc.sim.emulate import decode_truth, truth_key
+            from holofc.sim.world.emulate import decode_truth, truth_key
 
             self._decode_truth = decode_truth
             k = self.keys

@@ -173,7 +173,7 @@ class ServoDynamics:
 
 class ServoLinkage:
     """Dead band and backlash between the tilt command a servo receives and the angle its
-    propeller group is driven to (the simulator's model mismatch, holofc.sim.realism).
+    propeller group is driven to (the simulator's model mismatch, holofc.sim.plant.realism).
 
     dead band d: the servo's position loop ignores a new command within d of the target
     it holds (a digital servo's dead band, a few us of pulse width);

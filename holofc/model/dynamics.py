@@ -78,7 +78,7 @@ class VehicleModel:
             raise ValueError("vehicle.I_P_diag_kg_m2: the propeller group must be axisymmetric "
                              "about Z_Pi (I_xx == I_yy)")
         # rotors: the records as built from params, or given (a realism profile's shifted
-        # centre of mass and per-propeller thrust errors, holofc.sim.realism)
+        # centre of mass and per-propeller thrust errors, holofc.sim.plant.realism)
         self.rotors = rotors if rotors is not None else RotorSet(rotors_from_params(params))
         self.maps = PropellerMaps.from_params(params)
         self.aero = aero  # optional hub force / rolling moment (6)-(9)

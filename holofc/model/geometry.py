@@ -33,7 +33,7 @@ class Rotor:
     thrust_axis0_B: tuple[float, float, float]  # Z_Pi at alpha_i = 0 (unit, normal to X_Pi)
     spin_sign: float                          # sigma_i: sign of wbar_i in hover
     thrust_scale: float = 1.0                 # true thrust / map (25): the simulator's
-                                              # model mismatch (holofc.sim.realism)
+                                              # model mismatch (holofc.sim.plant.realism)
 
 
 def rotors_from_params(params: Params) -> tuple[Rotor, ...]:

@@ -1,5 +1,5 @@
 """The emulated vehicle flown by the real firmware: EmulatedWorld with its two boards
-replaced by both AVR ELFs under simavr (holofc.sim.fw_boards.FirmwareBoards).
+replaced by both AVR ELFs under simavr (holofc.sim.world.fw_boards.FirmwareBoards).
 
 FirmwareWorld keeps EmulatedWorld's plant, sensor models, servo delay line, motion
 capture and fault plan, and wires the firmware in where the boards' logic was:
@@ -56,9 +56,9 @@ import numpy as np
 from holofc.protocol.framing import HEADER_LEN, MAX_FRAME_LEN, OVERHEAD, SYNC0, SYNC1, FrameDecoder
 from holofc.protocol.messages import ImuData, ImuStatus, UcState, UcStatus
 from holofc.protocol.scales import SPIN_LSB_RAD_S
-from holofc.sim.emu_boards import RESET_PORF
-from holofc.sim.fw_boards import IMU, UC, FirmwareBoards, FwStep, servo_alpha_rad
-from holofc.sim.world import STEP_NS, EmulatedWorld
+from holofc.sim.world.emu_boards import RESET_PORF
+from holofc.sim.world.fw_boards import IMU, UC, FirmwareBoards, FwStep, servo_alpha_rad
+from holofc.sim.world.world import STEP_NS, EmulatedWorld
 
 __all__ = ["FirmwareWorld", "FW_CMD_TIMEOUT_MS", "BOARDS", "SENSOR_PERIOD_NS", "make_world"]
 

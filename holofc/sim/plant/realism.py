@@ -1,7 +1,7 @@
 """Realism profiles: how the simulated vehicle differs from the model the controller flies.
 
 The controller (holofc.daemon.core.FlightCore) is built from the nominal Params; the
-emulated world (holofc.sim.world.EmulatedWorld) builds its plant, servos, motors and
+emulated world (holofc.sim.world.world.EmulatedWorld) builds its plant, servos, motors and
 sensors from the same Params *and* a Realism profile, which says, source by source, how
 the truth departs from the nominal values. With every scale 1 and every offset 0
 (profile "datasheet") the world is the one holofc always had: the servo is G_est (28),
@@ -257,7 +257,8 @@ def load_realism(name_or_path: str | Path | Realism | None) -> Realism:
 
 def realism_to_toml(r: Realism, with_docs: bool = True) -> str:
     """The profile as TOML, each field with its unit, range and source (a lab's template)."""
-    out = ["# holofc realism profile (holofc/sim/realism.py; docs/servo.md, 'Model mismatch')",
+    out = ["# holofc realism profile (holofc/sim/plant/realism.py; docs/servo.md, "
+           "'Model mismatch')",
            f"name = {_toml_value(r.name)}", f"description = {_toml_value(r.description)}",
            f"noise = {_toml_value(r.noise)}", ""]
     for sec in _SECTIONS:

@@ -42,7 +42,7 @@ from holofc.control.trajectory import (
 )
 from holofc.model.so3 import rpy_from_R
 from holofc.params import GAIN_PRESETS, Params
-from holofc.sim.plant import IDX, Plant
+from holofc.sim.plant.plant import IDX, Plant
 
 __all__ = ["SimConfig", "SimResult", "build_trajectory", "run_sim", "SCENARIOS", "MODES"]
 
@@ -86,7 +86,7 @@ class SimConfig:
     mocap_latency_ticks: int = 0          # a pose reaches it N ticks after capture
     command_latency_ticks: int = 0        # SPIN_CMD/TILT_CMD reach the uC board N ticks later
     # realistic: how the simulated vehicle departs from the controller's model: a profile
-    # name (holofc.sim.realism.PROFILES), a TOML path or a Realism; the paper-sim and flight
+    # name (holofc.sim.plant.realism.PROFILES), a TOML path or a Realism; the paper-sim and flight
     # profiles are calibrated in docs/results.md
     realism: object = "datasheet"
     # a trajectory file (holofc.control.trajfile) flown instead of the scenario: a path
@@ -484,7 +484,7 @@ class LaunchScript:
 
 def _run_realistic(cfg, params, traj, n_ticks, dt):
     from holofc.sim.lockstep import LockstepConfig, Transport, run_lockstep
-    from holofc.sim.realism import load_realism
+    from holofc.sim.plant.realism import load_realism
 
     realism = load_realism(cfg.realism)
     a = params.actuators

@@ -23,18 +23,18 @@ a 0.3 m fall, a diverged plant) always is.
 
 Campaign kinds (--kind): "faults" flies the hover or the piece of the eight; "trajectories"
 flies, under the same fault schedules, a random feasible trajectory file per flight
-(holofc.sim.trajcampaign), uploaded and checked as `holofc fly` does.
+(holofc.sim.campaign.trajcampaign), uploaded and checked as `holofc fly` does.
 
 Flight i of a campaign with seed S is flown from the seed SeedSequence([S, i]): the report
 names `holofc campaign --seed S --only i` as its reproducer (--keep DIR writes its flight
 log, which `holofc replay` flies again). Results do not depend on the number of workers
-nor on the engine (`--engine dask`: holofc.sim.sweep.map_jobs, as the sweep's).
+nor on the engine (`--engine dask`: holofc.sim.campaign.sweep.map_jobs, as the sweep's).
 
 `--vary KEY=KIND:A:B` (as `holofc sweep`): each flight draws its vehicle from the envelope,
 the base profile (--realism, default datasheet) with the varied fields drawn from the
 generator [S, i, 5]: flight i's vehicle depends on (S, i, the --vary list) only.
 
-The verdict is honest (holofc.sim.verdict): the mission's scenario phase is traced at
+The verdict is honest (holofc.verdicts): the mission's scenario phase is traced at
 100 Hz (truth |e_P|, e_R, the saturation bits) and a growing envelope, a limit cycle or a
 saturation that does not end is a defect whatever the outcome, judged away from the
 faults (from each fault's start to VERDICT_FAULT_MARGIN_S after its end: a glitch's
@@ -52,8 +52,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from holofc.sim.emu_faults import FaultPlan
 from holofc.sim.lockstep import CoreFaults, LockstepConfig, run_lockstep
+from holofc.sim.world.emu_faults import FaultPlan
 
 __all__ = ["FAULTS", "FaultSpec", "draw_flight", "fly", "run_campaign", "cmd_campaign",
            "PROMISES"]
@@ -61,7 +61,7 @@ __all__ = ["FAULTS", "FaultSpec", "draw_flight", "fly", "run_campaign", "cmd_cam
 PROMISES = ("completed", "landed_failsafe", "stopped_failsafe")
 #: what the flights fly: kind -> description (--kind)
 KINDS = {"faults": "the hover or a piece of the eight",
-         "trajectories": "a random feasible trajectory file (holofc.sim.trajcampaign)"}
+         "trajectories": "a random feasible trajectory file (holofc.sim.campaign.trajcampaign)"}
 _RANK = {"completed": 0, "landed_failsafe": 1, "stopped_failsafe": 2}
 
 # the campaign's mission: short segments so that a flight is ~16 s of virtual time
@@ -498,7 +498,7 @@ def draw_vehicle(campaign_seed: int, index: int, realism=None, vary=()):
     realism to fly, the drawn values). No vary: the base as given, no draw."""
     if not vary:
         return realism, {}
-    from holofc.sim.realism import load_realism
+    from holofc.sim.plant.realism import load_realism
 
     rng = np.random.default_rng([campaign_seed, index, 5])
     values = {k: d.sample(rng) for k, d in vary}
@@ -539,7 +539,7 @@ class _Trace:
         return False
 
     def verdict(self, faults) -> dict:
-        from holofc.sim.verdict import judge
+        from holofc.verdicts import judge
 
         a = self.a[:self.n]
         t = a[:, 0]
@@ -574,7 +574,7 @@ def fly(campaign_seed: int, index: int, params=None, log_path: str | None = None
     if kind == "trajectories":
         import dataclasses
 
-        from holofc.sim.trajcampaign import draw_trajectory
+        from holofc.sim.campaign.trajcampaign import draw_trajectory
 
         text, draws = draw_trajectory(campaign_seed, index, params)
         cfg = dataclasses.replace(cfg, trajectory=text, duration_s=None)
@@ -644,7 +644,7 @@ def run_campaign(n_flights: int, seed: int, *, workers: int | None = None, first
                  realism=None, vary=(), engine: str = "local", address: str | None = None,
                  controller=None, kind: str = "faults") -> dict:
     """Fly flights first .. first + n_flights - 1 of campaign `seed`; the report.
-    engine "dask": holofc.sim.sweep.map_jobs (a LocalCluster, or the one at `address`)."""
+    engine "dask": holofc.sim.campaign.sweep.map_jobs (a LocalCluster, or the one at `address`)."""
     workers = workers or os.cpu_count() or 1
     t0 = time.perf_counter()
     vary = tuple(vary)
@@ -653,7 +653,7 @@ def run_campaign(n_flights: int, seed: int, *, workers: int | None = None, first
     results = []
     show = progress and sys.stderr.isatty()
     if engine != "local":
-        from holofc.sim.sweep import map_jobs
+        from holofc.sim.campaign.sweep import map_jobs
 
         def on(r):
             results.append(r)
@@ -716,8 +716,8 @@ def _bar(k: int, n: int, t0: float) -> None:
 # -- holofc campaign (options: holofc.cli) ----------------------------------------------------
 def cmd_campaign(args, params) -> int:
     from holofc.params import ParamError
-    from holofc.sim.fw_build import INSTALL_HINT, missing
-    from holofc.sim.sweep import parse_dist
+    from holofc.sim.campaign.sweep import parse_dist
+    from holofc.sim.world.fw_build import INSTALL_HINT, missing
 
     boards, realism = args.boards, args.realism
     kind = getattr(args, "kind", "faults")
@@ -728,7 +728,7 @@ def cmd_campaign(args, params) -> int:
     try:
         vary = tuple(parse_dist(v) for v in (getattr(args, "vary", None) or ()))
         if realism is not None:
-            from holofc.sim.realism import load_realism
+            from holofc.sim.plant.realism import load_realism
 
             load_realism(realism)
     except ParamError as exc:

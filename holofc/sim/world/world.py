@@ -2,7 +2,7 @@
 
 EmulatedWorld is what sits behind the serial links and the mocap stream: the plant
 (complete model, servo with transport delay, BL-Ctrl speed loop), the sensor models,
-the two boards' logic (holofc.sim.emu_boards: the firmware's state machines), the motion
+the two boards' logic (holofc.sim.world.emu_boards: the firmware's state machines), the motion
 capture publisher and the fault injector. One step is 2 ms of emulated time, in two
 halves so that a caller can put the flight core between them:
 
@@ -15,11 +15,11 @@ halves so that a caller can put the flight core between them:
                     then the plant moves on to t_j + 2 ms
 
 The vehicle departs from the nominal params as a realism profile says (realism=,
-holofc.sim.realism; default "datasheet": servo = G_est (28), data-sheet noise, no
+holofc.sim.plant.realism; default "datasheet": servo = G_est (28), data-sheet noise, no
 mismatch): true mass, inertia, CoM, propeller maps, servo dynamics, dead band and
 backlash, motor lag, sensor noise and offsets, battery sag, wind gusts.
 
-holofc emulate (holofc.sim.emulate) steps it from a timerfd in real time and carries the
+holofc emulate (holofc.sim.world.emulate) steps it from a timerfd in real time and carries the
 bytes over pseudo-terminals and Zenoh; holofc.sim.lockstep steps it on one virtual
 clock with the flight core. Same seed, same faults, same bytes.
 """
@@ -43,10 +43,10 @@ from holofc.model.actuators import (
 from holofc.params import Params
 from holofc.protocol import mocap
 from holofc.protocol.scales import ALPHA_CODE_OFFSET, ALPHA_LSB_RAD, SPIN_LSB_RAD_S
-from holofc.sim.emu_boards import RESET_PORF, RESET_WDRF, ImuBoard, UcBoard
-from holofc.sim.emu_faults import FaultInjector, FaultPlan
-from holofc.sim.plant import Plant
-from holofc.sim.sensors_sim import SensorSuite
+from holofc.sim.plant.plant import Plant
+from holofc.sim.plant.sensors_sim import SensorSuite
+from holofc.sim.world.emu_boards import RESET_PORF, RESET_WDRF, ImuBoard, UcBoard
+from holofc.sim.world.emu_faults import FaultInjector, FaultPlan
 
 __all__ = ["EmulatedWorld", "STEP_NS", "IMU_WDT_MS", "IMU_BOOT_MS"]
 
@@ -81,7 +81,7 @@ class EmulatedWorld:
         self._sensor_noise = sensor_noise
         self._servo_arg, self._delay_arg = servo, delay_s
         # the vehicle itself (plant, servos, motors, sensors, servo delay): the nominal
-        # params as the realism profile departs from them (holofc.sim.realism)
+        # params as the realism profile departs from them (holofc.sim.plant.realism)
         self._build_vehicle(realism)
         # faults draw from their own stream: the same seed gives the same sensor noise
         # whichever faults are on
@@ -123,7 +123,7 @@ class EmulatedWorld:
         servo dynamics / is scaled by its delay_scale."""
         from holofc.model.dynamics import VehicleModel
         from holofc.model.geometry import RotorSet, rotors_from_params
-        from holofc.sim import realism as rz
+        from holofc.sim.plant import realism as rz
 
         r = self.realism = rz.load_realism(realism)
         tp = self.truth_params = rz.truth_params(self.params, r)

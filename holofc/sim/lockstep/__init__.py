@@ -23,7 +23,7 @@ A stall of the loop (CoreFaults.stalls) is the daemon not running: its deadlines
 what arrives meanwhile waits in the kernel's buffers and is read, stamped with the
 wake-up time, by the tick that ends the stall (missed > 0), as on the real machine.
 
-run_lockstep(LockstepConfig, params) -> LockstepResult; holofc.sim.campaign flies many.
+run_lockstep(LockstepConfig, params) -> LockstepResult; holofc.sim.campaign.campaign flies many.
 """
 
 from __future__ import annotations
@@ -48,10 +48,10 @@ from holofc.model.so3 import quat_to_R_rows
 from holofc.params import Params, params_to_toml
 from holofc.protocol import mocap
 from holofc.protocol.messages import UcState
-from holofc.sim.emu_boards import ImuBoard
-from holofc.sim.emu_faults import FaultPlan
-from holofc.sim.fw_world import BOARDS, make_world
-from holofc.sim.world import IMU_PATHS, STEP_NS, EmulatedWorld
+from holofc.sim.world.emu_boards import ImuBoard
+from holofc.sim.world.emu_faults import FaultPlan
+from holofc.sim.world.fw_world import BOARDS, make_world
+from holofc.sim.world.world import IMU_PATHS, STEP_NS, EmulatedWorld
 
 __all__ = ["Transport", "CoreFaults", "LockstepConfig", "LockstepResult", "run_lockstep",
            "GroundScript", "OUTCOMES", "lockstep_daemon_config"]
@@ -59,7 +59,7 @@ __all__ = ["Transport", "CoreFaults", "LockstepConfig", "LockstepResult", "run_l
 _UART_NS_PER_BYTE = 40_000   # 250000 baud 8N1: 10 bits per byte
 _FOREIGN_SEQ = 0x4000_0000   # an injected pose's seq: another sender's numbering
 
-#: flight outcomes (holofc.sim.campaign judges them against the faults flown)
+#: flight outcomes (holofc.sim.campaign.campaign judges them against the faults flown)
 OUTCOMES = ("completed", "landed_failsafe", "stopped_failsafe", "not_flown", "lost_control")
 
 
@@ -155,7 +155,7 @@ class LockstepConfig:
     mission: dict = field(default_factory=dict)    # [mission] overrides
     daemon: dict = field(default_factory=dict)     # [daemon] overrides
     sensor_noise: bool = True
-    # the vehicle's departure from the nominal model (holofc.sim.realism: a profile name,
+    # the vehicle's departure from the nominal model (holofc.sim.plant.realism: a profile name,
     # a TOML path or a Realism; None: "datasheet"); its mocap latency and jitter are added
     # to the mocap path's
     realism: Any = None

@@ -12,7 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from holofc.protocol import Arm, Encoder, FrameDecoder, Link, SpinCmd, UcState
-from holofc.sim.fw_boards import HOST_BAUD, FirmwareBoards
+from holofc.sim.world.fw_boards import HOST_BAUD, FirmwareBoards
 
 __all__ = ["HostRig", "MS", "TICK_NS", "BYTE_NS"]
 

@@ -18,7 +18,7 @@ from pathlib import Path
 __all__ = ["FIRMWARE", "BUILD", "FirmwareUnavailableError", "build", "missing", "ensure",
            "load_library"]
 
-FIRMWARE = Path(__file__).resolve().parents[2] / "firmware"
+FIRMWARE = Path(__file__).resolve().parents[3] / "firmware"
 BUILD = FIRMWARE / "build"
 INSTALL_HINT = "apt-get install gcc-avr avr-libc simavr libsimavr-dev libelf-dev"
 

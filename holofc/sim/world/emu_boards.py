@@ -18,7 +18,7 @@ Differences from the boards themselves, and why they do not matter to the host:
   models) where the board reads ADC sweeps and the BL-Ctrls: every BL-Ctrl
   answers, every period has fresh sweeps, so i2c_errors and adc_overruns stay 0.
 The boards' HAL and timing are exercised by the firmware in the loop instead
-(holofc.sim.fw_boards).
+(holofc.sim.world.fw_boards).
 
 Both boards' states are plain C structs: copy.deepcopy and pickle copy their bytes.
 """
@@ -30,7 +30,7 @@ import ctypes
 from holofc import native as native_sel
 from holofc.protocol.framing import DecoderCounters
 from holofc.protocol.messages import UcState, UcStatus
-from holofc.sim import fw_build
+from holofc.sim.world import fw_build
 
 __all__ = ["RESET_PORF", "RESET_EXTRF", "RESET_BORF", "RESET_WDRF", "RESET_MASK",
            "UcBoard", "UcOutput", "ImuBoard"]

@@ -3,18 +3,18 @@
 Two ways. `fly` is a small 500 Hz loop on one virtual clock around the FlightStack (the
 controller alone), the first proof of the firmware in the loop. `lockstep_flight` flies
 the daemon's whole flight core (holofc.sim.lockstep, as `holofc demo --lockstep`) on
-holofc.sim.fw_world.FirmwareWorld or on the python boards, and `imu_path_delay_us`
+holofc.sim.world.fw_world.FirmwareWorld or on the python boards, and `imu_path_delay_us`
 measures how late each world's IMU link delivers a body rate; `--compare` puts the
 eight-shape's figures side by side (firmware/README.md, docs/emulator.md):
 
-    python -m holofc.sim.fw_flight --lockstep --compare --scenario eight
+    python -m holofc.sim.world.fw_flight --lockstep --compare --scenario eight
 
 `fly`, per tick t = k * 2 ms:
 
 1. the boards run to t: with ``boards="firmware"`` both ELFs in simavr
-   (holofc.sim.fw_boards) with the sensor codes sampled at the IMU rate held on
+   (holofc.sim.world.fw_boards) with the sensor codes sampled at the IMU rate held on
    their inputs and the host's bytes of the last tick on the uC board's wire; with
-   ``boards="logic"`` the emulated boards (holofc.sim.emu_boards, the firmware's C
+   ``boards="logic"`` the emulated boards (holofc.sim.world.emu_boards, the firmware's C
    logic, bytes delivered at once, as holofc emulate does);
 2. the host decodes IMU_DATA into the FlightStack, mocap at 200 Hz;
 3. FlightStack.step; SPIN_CMD at 250 Hz and TILT_CMD at the servo rate encoded for
@@ -26,7 +26,7 @@ eight-shape's figures side by side (firmware/README.md, docs/emulator.md):
 Before t = 0 the boards boot and arm for ``PREFLIGHT_MS`` with the plant held at
 the start pose (as on a stand); errors are the true state against the reference.
 
-    python -m holofc.sim.fw_flight --scenario hover --duration 5 --boards firmware
+    python -m holofc.sim.world.fw_flight --scenario hover --duration 5 --boards firmware
 """
 
 from __future__ import annotations
@@ -46,11 +46,11 @@ from holofc.model.actuators import DelayLine, MotorLoop, RateSampler, ServoDynam
 from holofc.params import GAIN_PRESETS, Params
 from holofc.protocol import Arm, Disarm, Encoder, FrameDecoder, Link, scales
 from holofc.protocol.messages import ImuData, ImuStatus, SpinCmd, TiltCmd, UcState, UcStatus
-from holofc.sim.closed_loop import SimConfig, build_trajectory
-from holofc.sim.emu_boards import ImuBoard, UcBoard
-from holofc.sim.fw_boards import IMU, UC, FirmwareBoards, servo_alpha_rad
-from holofc.sim.plant import Plant
-from holofc.sim.sensors_sim import SensorSuite
+from holofc.sim.plant.closed_loop import SimConfig, build_trajectory
+from holofc.sim.plant.plant import Plant
+from holofc.sim.plant.sensors_sim import SensorSuite
+from holofc.sim.world.emu_boards import ImuBoard, UcBoard
+from holofc.sim.world.fw_boards import IMU, UC, FirmwareBoards, servo_alpha_rad
 
 __all__ = ["FlightConfig", "fly", "PREFLIGHT_MS"]
 
@@ -334,7 +334,7 @@ def imu_path_delay_us(boards: str, *, f_hz: float = 2.0, gyro_bandwidth_hz: floa
     imu_path: the world's (EmulatedWorld.imu_path; the python boards' frames leave
     world.imu_path_ns after their step)."""
     from holofc.protocol.messages import ImuData as _ImuData
-    from holofc.sim.fw_world import make_world
+    from holofc.sim.world.fw_world import make_world
 
     params = Params()
     if gyro_bandwidth_hz is not None:

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from holofc import figstyle
-from holofc.sim.closed_loop import SimResult
+from holofc.sim.plant.closed_loop import SimResult
 
 __all__ = ["write_outputs", "draw_figures"]
 

@@ -1,7 +1,7 @@
 """Monte Carlo sweeps of the realistic simulation: `holofc sweep`.
 
 N runs of one scenario, each with its own seed and its own draw of the varied realism
-fields (holofc.sim.realism) from their distributions, e.g.
+fields (holofc.sim.plant.realism) from their distributions, e.g.
 
     holofc sweep eight --runs 1000 --duration 5 \\
         --vary body.mass_scale=uniform:0.95:1.05 \\
@@ -25,7 +25,7 @@ The report (stdout, and summary.json / runs.json / figures under --out) gives th
 distributions of mean and max |e_P| and max |e_R|, the failure rate, and the worst runs
 with the command that flies each again (its realism profile written as TOML beside it).
 A run is `stable` only when closed_loop's criteria held and its traces show no growing
-envelope, limit cycle or saturation that does not end (holofc.sim.verdict): a 3 s run of
+envelope, limit cycle or saturation that does not end (holofc.verdicts): a 3 s run of
 a vehicle that diverges slowly is a failure, not `stable`.
 
 `holofc sweep --map KEY1 KEY2` flies a grid over two realism fields instead of draws
@@ -51,7 +51,7 @@ from pathlib import Path
 import numpy as np
 
 from holofc.params import ParamError, Params
-from holofc.sim.realism import Realism, load_realism, realism_to_toml
+from holofc.sim.plant.realism import Realism, load_realism, realism_to_toml
 
 __all__ = ["Dist", "SweepSpec", "run_one", "run_sweep", "SweepResult", "parse_dist",
            "DEFAULT_VARY", "ENGINES", "cmd_sweep", "map_jobs", "run_map", "parse_axis",
@@ -176,8 +176,8 @@ def controller_kwargs(cls, controller: str | None) -> dict:
 
 def run_one(spec: SweepSpec, i: int, params: Params | None = None) -> dict:
     """Fly run i of the sweep (a pure function of its arguments: any process may run it)."""
-    from holofc.sim.closed_loop import SimConfig, run_sim
-    from holofc.sim.verdict import judge_sim
+    from holofc.sim.plant.closed_loop import SimConfig, run_sim
+    from holofc.verdicts import judge_sim
 
     try:
         realism = spec.realism(i)
@@ -366,7 +366,7 @@ def write_report(res: SweepResult, out_dir: str | Path, params: Params | None = 
                  k_worst: int = 5) -> dict:
     """summary.json, runs.json, worst/run_NNNN.toml, histograms.png, worst_traces.png."""
     from holofc import figstyle
-    from holofc.sim.closed_loop import SimConfig, run_sim
+    from holofc.sim.plant.closed_loop import SimConfig, run_sim
 
     out = Path(out_dir)
     (out / "worst").mkdir(parents=True, exist_ok=True)

@@ -22,7 +22,7 @@ from holofc.model.sensors import (
 from holofc.model.so3 import R_to_quat
 from holofc.params import Params
 from holofc.protocol import scales
-from holofc.sim.plant import IDX, Plant
+from holofc.sim.plant.plant import IDX, Plant
 
 __all__ = ["SensorSuite", "GYRO_CLIP_RAD_S", "STOPPED_MOTOR_RAD_S"]
 

@@ -17,7 +17,7 @@ caller gives. Around them, the vehicle's parts:
   potentiometers, ADC0..3) and body rates (ADXRS610, ADC4..6);
 - the uC board's servo outputs, read from its timer compare registers.
 
-Interface for a 500 Hz loop that steps ``holofc.sim.plant.Plant``::
+Interface for a 500 Hz loop that steps ``holofc.sim.plant.plant.Plant``::
 
     fw = FirmwareBoards(imu_power_on_ns=1_850_000)  # builds the ELFs if needed; the
                                                     # IMU phase of fw_flight.IMU_PHASE_NS
@@ -38,14 +38,14 @@ Times are ns since both boards' t = 0 (their power-on; a board given a later
 ``*_power_on_ns`` stays in reset until then); ``advance`` only moves forward.
 Inputs set between two calls act from the first one (zero-order hold).
 ``set_imu_codes(alpha_code, spin_code, gyro_code)`` takes the sensor codes of
-``holofc.sim.sensors_sim.SensorSuite.imu_codes`` instead of SI values (noise
+``holofc.sim.plant.sensors_sim.SensorSuite.imu_codes`` instead of SI values (noise
 and quantization as the emulated IMU board), ``set_adc_mv`` a raw voltage.
 ``reset(board)``, ``hang(board)``, ``set_blctrl_fault`` inject faults;
 ``stats(board)``, ``profile(board, symbol)`` measure (cycles per call of a
 firmware function, main-loop maximum between watchdog kicks, deepest stack).
 Everything is deterministic: the same calls give the same bytes at the same
-times. ``holofc.sim.fw_host.HostRig`` is a host side for tests (encodes,
-decodes, keeps everything with its time); ``holofc.sim.fw_flight`` flies the
+times. ``holofc.sim.world.fw_host.HostRig`` is a host side for tests (encodes,
+decodes, keeps everything with its time); ``holofc.sim.world.fw_flight`` flies the
 FlightStack on it.
 
 Speed (``python tools/fw_measure.py --only speed``, simulated seconds per CPU
@@ -64,7 +64,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from holofc.protocol import scales
-from holofc.sim.fw_build import BUILD, FirmwareUnavailableError, build, load_library, missing
+from holofc.sim.world.fw_build import BUILD, FirmwareUnavailableError, build, load_library, missing
 
 __all__ = ["FirmwareBoards", "FirmwareUnavailableError", "FwStep", "UC", "IMU", "HOST_BAUD",
            "build_firmware", "firmware_missing", "servo_alpha_rad", "adc_mv_for_code"]

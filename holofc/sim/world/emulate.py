@@ -4,7 +4,7 @@ The flight daemon opens the two published pty paths with pyserial exactly as it
 opens the real boards' adapters and reads mocap poses from Zenoh, so it runs
 unchanged with no hardware (ARCHITECTURE.md, "one controller, three clocks").
 Behind the ptys runs the same plant and the same sensor models as the offline
-simulator (holofc.sim.closed_loop.run_sim, realistic mode): Plant with the
+simulator (holofc.sim.plant.closed_loop.run_sim, realistic mode): Plant with the
 servo (28) and the BL-Ctrl speed loop, the 18 ms tilt DelayLine, SensorSuite
 for IMU readings (noise, 10/8-bit codes) and mocap noise. Only the clock
 differs: a timerfd at 500 Hz with absolute deadlines (holofc.io.timer).
@@ -16,7 +16,7 @@ run_sim's order:
  2. mocap (200 Hz, RateSampler as run_sim): pose with Vicon noise published on
     holofc/<vehicle>/mocap/pose, t_ns = the monotonic time the pose is true for;
  3. uC board: the bytes the host wrote since the last tick go through the
-    firmware's state machine (holofc.sim.emu_boards.UcBoard); BL-Ctrl setpoints
+    firmware's state machine (holofc.sim.world.emu_boards.UcBoard); BL-Ctrl setpoints
     (written at 250 Hz, zeros at once when leaving ARMED) go to the motor loop,
     TILT_CMD angles through the DelayLine to the servo input;
  4. truth at 50 Hz, status at 1 Hz on Zenoh;
@@ -50,16 +50,16 @@ from holofc.model.actuators import RateSampler
 from holofc.params import Params
 from holofc.protocol import mocap
 from holofc.protocol.messages import UcState
-from holofc.sim.emu_boards import ImuBoard, UcBoard
-from holofc.sim.emu_faults import (
+from holofc.sim.world.emu_boards import ImuBoard, UcBoard
+from holofc.sim.world.emu_faults import (
     FaultInjector,
     FaultPlan,
     parse_time,
 )
-from holofc.sim.emu_pty import PortError, PtyPort
-from holofc.sim.fw_build import FirmwareUnavailableError
-from holofc.sim.fw_world import BOARDS, FW_CMD_TIMEOUT_MS, FirmwareWorld, make_world
-from holofc.sim.world import IMU_BOOT_MS, IMU_WDT_MS, EmulatedWorld  # noqa: F401
+from holofc.sim.world.emu_pty import PortError, PtyPort
+from holofc.sim.world.fw_build import FirmwareUnavailableError
+from holofc.sim.world.fw_world import BOARDS, FW_CMD_TIMEOUT_MS, FirmwareWorld, make_world
+from holofc.sim.world.world import IMU_BOOT_MS, IMU_WDT_MS, EmulatedWorld  # noqa: F401
 
 __all__ = ["EmulatorConfig", "EmulatedBoards", "EmulatorError", "Truth", "TRUTH_FORMAT",
            "decode_truth", "encode_truth", "truth_key", "status_key", "cmd_emulate"]
@@ -121,7 +121,7 @@ class Truth(NamedTuple):
 
 def encode_truth(seq: int, t_ns: int, t_emu_s: float, uc_state: int, on_ground: bool,
                  diverged: bool, y) -> bytes:
-    """Truth payload from the plant's state vector y (holofc.sim.plant.IDX order)."""
+    """Truth payload from the plant's state vector y (holofc.sim.plant.plant.IDX order)."""
     flags = (1 if on_ground else 0) | (2 if diverged else 0)
     return TRUTH_FORMAT.pack(TRUTH_VERSION, int(uc_state), flags, 0, seq & 0xFFFFFFFF, t_ns,
                              t_emu_s, *y[0:21])
@@ -168,12 +168,12 @@ class EmulatorConfig:
     # times out as it would for a host stalled that long; a machine known to stall longer
     # than 100 ms widens it (with the daemon's failsafe.uc_timeout_s) to test the rest.
     uc_cmd_timeout_ms: int = UcBoard.CMD_TIMEOUT_MS
-    # the vehicle's departure from the nominal model (holofc.sim.realism: a profile name or
+    # the vehicle's departure from the nominal model (holofc.sim.plant.realism: a profile name or
     # a TOML path; None: "datasheet"); its mocap latency and jitter delay the poses
     realism: str | None = None
     # behind the ptys: "python" (the boards' C logic through ctypes, bytes at each 2 ms
     # tick) or "firmware" (both AVR ELFs in simavr, its cycle clock on the emulator's
-    # time: holofc.sim.fw_world)
+    # time: holofc.sim.world.fw_world)
     boards: str = "python"
 
     def __post_init__(self) -> None:
@@ -203,7 +203,7 @@ class EmulatorConfig:
         if os.path.abspath(self.imu_port) == os.path.abspath(self.uc_port):
             raise ValueError("imu_port and uc_port must be different paths")
         if self.realism is not None:
-            from holofc.sim.realism import load_realism
+            from holofc.sim.plant.realism import load_realism
 
             load_realism(self.realism)  # ParamError (a ValueError) naming the profile or field
         object.__setattr__(self, "zenoh_connect", tuple(self.zenoh_connect))
@@ -232,8 +232,8 @@ class EmulatedBoards:
     def __init__(self, params: Params, config: EmulatorConfig, *, session=None):
         self.params = params
         self.config = config
-        # the vehicle and the boards: holofc.sim.world, or the firmware in simavr
-        # (holofc.sim.fw_world; FirmwareUnavailableError without its toolchain); lockstep
+        # the vehicle and the boards: holofc.sim.world.world, or the firmware in simavr
+        # (holofc.sim.world.fw_world; FirmwareUnavailableError without its toolchain); lockstep
         # steps the same worlds
         self.world = make_world(config.boards, params, seed=config.seed,
                                 start_p_W=config.start_p_W, ground_z_m=config.ground_z_m,
