@@ -1,5 +1,9 @@
-"""Honest verdicts on a flight's traces: `stable` only when nothing is growing, cycling or
-held in saturation at the end, however short the run (issue 20, item 3).
+"""What a flight must show, in one module both the simulator and the ground station import.
+
+The demo's verdicts: its scenario lengths and the truth's bounds on tracking and attitude
+(holofc demo, in real time and in lockstep). Below them, honest verdicts on a flight's
+traces: `stable` only when nothing is growing, cycling or held in saturation at the end,
+however short the run (issue 20, item 3).
 
 closed_loop's own criteria (|e_P| > 0.5 m, |e_R| > 0.5 rad, saturation held 1 s without a
 break, divergence) judge the run by what already happened; a vehicle that diverges slowly
@@ -30,7 +34,21 @@ import math
 
 import numpy as np
 
-__all__ = ["VERDICTS", "judge", "judge_sim", "GROWTH_RATIO", "SAT_FRACTION"]
+__all__ = ["DEFAULT_DURATION_S", "TRACKING_LIMIT_M", "ATTITUDE_LIMIT_RAD", "VERDICTS", "judge",
+           "judge_sim", "GROWTH_RATIO", "SAT_FRACTION"]
+
+# -- what a demo flight must show (holofc demo, real time and lockstep) -----------------------
+# The demo's scenario lengths: eight one lap (the trajectory's own 2 pi / 0.135 s), hover
+# the mission's 20 s, rotate one period of the Sect. V-B1 sinusoid (2 pi 0.436 / 0.07 s).
+_EIGHT_LAP_S = 2 * math.pi / 0.135
+DEFAULT_DURATION_S = {"eight": _EIGHT_LAP_S, "hover": 20.0,
+                      "rotate": 2 * math.pi * 0.436 / 0.07}
+TRACKING_LIMIT_M = 0.05      # a demo flight that tracks worse than 5 cm (mean, truth) fails
+# ... or whose true attitude is ever this far from R_d (the eight's own pitch swing is 0.17
+# rad; the offline realistic runs stay below 0.02 rad): a stable flight stays well inside
+ATTITUDE_LIMIT_RAD = 0.1
+
+# -- honest growth verdicts on a flight's traces (closed_loop, sweep, campaign) ---------------
 
 VERDICTS = ("stable", "unstable", "oscillating", "saturated")
 

@@ -324,8 +324,8 @@ def cmd_demo(args, params) -> int:
 
 def _demo_lockstep(args, params, failsafe: dict) -> int:
     from holofc.daemon.config import FailsafeSection
+    from holofc.ground.demo_lockstep import format_lockstep_report, json_safe, lockstep_demo
     from holofc.params import GAIN_PRESETS, ParamError
-    from holofc.sim.lockstep import _json_safe, format_lockstep_report, lockstep_demo
 
     if not 0 <= args.seed < 2 ** 32:
         print(f"holofc demo: --seed {args.seed}: must be in [0, 2**32)", file=sys.stderr)
@@ -362,7 +362,7 @@ def _demo_lockstep(args, params, failsafe: dict) -> int:
 
     report["failed_checks"] = failed_checks(report)
     if args.json:
-        print(json.dumps(_json_safe(report), allow_nan=False))
+        print(json.dumps(json_safe(report), allow_nan=False))
     else:
         print(format_lockstep_report(report))
     return EXIT_OK if report["passed"] else 1

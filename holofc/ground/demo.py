@@ -53,26 +53,18 @@ from holofc.ground.client import (
 from holofc.io.steal import StealMeter
 from holofc.io.zenoh_session import keys, local_endpoint
 from holofc.sim.world.fw_world import BOARDS, FW_CMD_TIMEOUT_MS
+from holofc.verdicts import ATTITUDE_LIMIT_RAD, DEFAULT_DURATION_S, TRACKING_LIMIT_M
 
 __all__ = ["DemoConfig", "DemoError", "run_demo", "format_report", "json_safe", "DEMO_SCENARIOS",
            "missing_components", "failed_checks"]
 
 DEMO_SCENARIOS = ("hover", "rotate", "eight")
-# The demo's scenario lengths: eight one lap (the trajectory's own 2 pi / 0.135 s), hover
-# the mission's 20 s, rotate one period of the Sect. V-B1 sinusoid (2 pi 0.436 / 0.07 s).
-_EIGHT_LAP_S = 2 * math.pi / 0.135
-DEFAULT_DURATION_S = {"eight": _EIGHT_LAP_S, "hover": 20.0,
-                      "rotate": 2 * math.pi * 0.436 / 0.07}
 # Mission segments around the scenario with the daemon's [mission] defaults: idle 2,
 # take-off 4, settle 2, clock ramp 4 (added to the scenario), return 4, land 4, s.
 MISSION_OVERHEAD_S = 2 + 4 + 2 + 4 + 4 + 4
 LANDING_MARGIN_S = 30.0      # beyond the expected flight time before the demo gives up
 GRACE_S = 10.0               # SIGTERM to SIGKILL: the daemon closes its flight log meanwhile
 MOCAP_FRESH_MS = 50.0        # "mocap fresh" for readiness: 10 periods at 200 Hz
-TRACKING_LIMIT_M = 0.05      # a demo flight that tracks worse than 5 cm (mean, truth) fails
-# ... or whose true attitude is ever this far from R_d (the eight's own pitch swing is 0.17
-# rad; the offline realistic runs stay below 0.02 rad): a stable flight stays well inside
-ATTITUDE_LIMIT_RAD = 0.1
 # The machine took a CPU away (CPU steal, holofc.io.steal) or stopped the daemon and the
 # emulator alike for this long: a failsafe that followed was the failsafe doing its job
 MACHINE_STALL_MS = 50.0
