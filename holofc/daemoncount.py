@@ -369,7 +369,8 @@ def count_daemon(window_s: float = 2.0, *, seed: int = 0, runs: int = 20, run_le
     from holofc.io import vclock
     from holofc.io.zenoh_session import make_config, open_session
     from holofc.params import Params
-    from holofc.sim.lockstep import Transport, _Path
+    from holofc.sim.lockstep import LinkPath as _Path
+    from holofc.sim.lockstep import Transport
     from holofc.sim.world.world import EmulatedWorld
 
     say = progress or (lambda msg: None)

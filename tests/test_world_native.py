@@ -327,7 +327,7 @@ def test_compiled_truth_errors_equal_their_definition():
     defined, on random states and references: an attitude equal to the reference's
     (angle 0) and half a turn from it (pi) among them."""
     from holofc.model.so3 import quat_to_R
-    from holofc.sim.lockstep import _truth_errors_py
+    from holofc.sim.lockstep import truth_errors_py
 
     rng = np.random.default_rng(9)
     for k in range(3000):
@@ -343,6 +343,6 @@ def test_compiled_truth_errors_equal_their_definition():
         # the same operations in the same order: the same floats on x86-64 (SSE2 on both
         # sides); i386's CPython rounds some of them twice (x87), the last bit apart
         # (the angle compared by its cosine: near 0, acos turns an ulp into 1e-8 rad)
-        got, want = nat.truth_errors(y, R_WD, p_W), _truth_errors_py(y, R_WD, p_W)
+        got, want = nat.truth_errors(y, R_WD, p_W), truth_errors_py(y, R_WD, p_W)
         assert math.cos(got[0]) == pytest.approx(math.cos(want[0]), rel=0, abs=1e-15)
         np.testing.assert_allclose(got[1:], want[1:], rtol=1e-14, atol=1e-15)

@@ -514,7 +514,7 @@ class _Trace:
 
     def __init__(self, n_max: int):
         from holofc import native as native_sel
-        from holofc.sim.lockstep import _truth_errors_py
+        from holofc.sim.lockstep import truth_errors_py as _truth_errors_py
 
         nat = native_sel.native
         self._errors = _truth_errors_py if nat is None else nat.truth_errors
