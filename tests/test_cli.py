@@ -174,7 +174,7 @@ def test_no_text_names_a_verb_or_flag_that_does_not_exist():
 
 
 def test_failed_checks_say_why():
-    from holofc.ground.demo import failed_checks
+    from holofc.ground.demo_report import failed_checks
 
     rep = {"checks": {"flew_and_landed": True, "tracking_truth": False, "clean_exit": False},
            "truth": {"position_error_m": {"mean": 0.062, "max": 0.1}},

@@ -16,13 +16,9 @@ import numpy as np
 import pytest
 
 from holofc.ground.client import UsageError
-from holofc.ground.demo import (
-    Child,
-    DemoConfig,
-    ReferenceTrack,
-    _daemon_config,
-    truth_errors,
-)
+from holofc.ground.demo import DemoConfig, _daemon_config
+from holofc.ground.demo_procs import Child
+from holofc.ground.demo_truth import ReferenceTrack, truth_errors
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -77,7 +73,7 @@ def test_children_die_with_a_killed_demo(tmp_path):
         import sys, time
         sys.path.insert(0, {str(REPO)!r})
         from pathlib import Path
-        from holofc.ground.demo import Child
+        from holofc.ground.demo_procs import Child
         c = Child("sleeper", [sys.executable, "-c", "import time; time.sleep(60)"],
                   Path({str(tmp_path)!r}))
         time.sleep(0.5)  # let the wrapper exec
@@ -183,7 +179,7 @@ def test_demo_default_durations_make_a_sensible_run():
 
 
 def test_save_truth_writes_the_samples_as_arrays(tmp_path):
-    from holofc.ground.demo import save_truth
+    from holofc.ground.demo_truth import save_truth
     from holofc.protocol.messages import UcState
     from holofc.sim.world.emulate import Truth as EmuTruth
 
@@ -204,7 +200,7 @@ def test_reference_from_log_skips_rows_without_a_reference(tmp_path):
     rows are not the reference (they made the demo's truth errors NaN, reported as null)."""
     from holofc.daemon.logrow import COLUMNS, PHASE_CODES
     from holofc.flightlog import FlightLog
-    from holofc.ground.demo import reference_from_log
+    from holofc.ground.demo_truth import reference_from_log
 
     path = str(tmp_path / "f.mcap")
     ix = {c: i for i, c in enumerate(COLUMNS)}
@@ -271,12 +267,12 @@ def test_demo_cli_passes_pin_and_emulator_args(monkeypatch):
 def test_signals_during_the_clean_up_are_held_then_raised():
     """A second SIGTERM/Ctrl-C must not cut the demo's clean-up short (a Zenoh subscriber
     left declared keeps a thread that stops the interpreter from exiting)."""
-    from holofc.ground.demo import _signals_deferred
+    from holofc.ground.demo_procs import signals_deferred
 
     before = signal.getsignal(signal.SIGTERM)
     steps = []
     with pytest.raises(KeyboardInterrupt):
-        with _signals_deferred():
+        with signals_deferred():
             os.kill(os.getpid(), signal.SIGTERM)
             os.kill(os.getpid(), signal.SIGINT)
             steps.append("after the signals")   # the block ran on
@@ -284,10 +280,10 @@ def test_signals_during_the_clean_up_are_held_then_raised():
     assert signal.getsignal(signal.SIGTERM) is before
     # an exception already on its way is the one that leaves the block
     with pytest.raises(RuntimeError):
-        with _signals_deferred():
+        with signals_deferred():
             os.kill(os.getpid(), signal.SIGTERM)
             raise RuntimeError("clean-up failed")
-    with _signals_deferred():  # no signal: nothing raised
+    with signals_deferred():  # no signal: nothing raised
         pass
 
 
@@ -296,7 +292,7 @@ def test_a_stall_of_the_machine_is_named_in_the_report():
     emulator's worst lateness 117 ms, then uc_timeout: the report says the machine stalled
     the flight. So does steal time >= 50 ms in 0.2 s on one CPU alone; a late wake-up of
     one process alone, with no steal, is not called the machine's."""
-    from holofc.ground.demo import format_report, machine_report
+    from holofc.ground.demo_report import format_report, machine_report
 
     emu = {"ticks": {"max_lateness_us": 116615.2}}
     late = {"loop_period_error_us": {"max": 123000.0}}

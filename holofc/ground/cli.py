@@ -312,7 +312,7 @@ def cmd_demo(args, params) -> int:
             _print_json({"scenario": args.scenario, "passed": False, "error": str(exc),
                          "failed_checks": [{"check": "completed", "reason": str(exc)}]})
         return exc.exit_code
-    from holofc.ground.demo import failed_checks, format_report, json_safe
+    from holofc.ground.demo_report import failed_checks, format_report, json_safe
 
     report["failed_checks"] = failed_checks(report)
     if args.json:
@@ -358,7 +358,7 @@ def _demo_lockstep(args, params, failsafe: dict) -> int:
     except FirmwareUnavailableError as exc:
         print(f"holofc demo: --boards firmware: {exc}", file=sys.stderr)
         return 1
-    from holofc.ground.demo import failed_checks
+    from holofc.ground.demo_report import failed_checks
 
     report["failed_checks"] = failed_checks(report)
     if args.json:

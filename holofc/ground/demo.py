@@ -24,23 +24,18 @@ the child's last stderr lines.
 
 from __future__ import annotations
 
-import atexit
 import contextlib
 import importlib.util
 import json
 import math
 import os
 import shutil
-import signal
-import subprocess
 import sys
 import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
-
-import numpy as np
 
 from holofc.ground.client import (
     GroundClient,
@@ -50,24 +45,42 @@ from holofc.ground.client import (
     UsageError,
     open_ground_session,
 )
+from holofc.ground.demo_procs import (
+    Child,
+    holofc_argv,
+    install_signal_handlers,
+    proc_cpu_s,
+    proc_report,
+    restore_signal_handlers,
+    signals_deferred,
+)
+from holofc.ground.demo_report import (
+    attitude_ok,
+    cpu_list,
+    flight_figures,
+    flight_report,
+    machine_report,
+    tracking_ok,
+)
+from holofc.ground.demo_truth import (
+    reference_from_log,
+    reference_from_telemetry,
+    save_truth,
+    truth_errors,
+)
 from holofc.io.steal import StealMeter
 from holofc.io.zenoh_session import keys, local_endpoint
 from holofc.sim.world.fw_world import BOARDS, FW_CMD_TIMEOUT_MS
-from holofc.verdicts import ATTITUDE_LIMIT_RAD, DEFAULT_DURATION_S, TRACKING_LIMIT_M
+from holofc.verdicts import DEFAULT_DURATION_S
 
-__all__ = ["DemoConfig", "DemoError", "run_demo", "format_report", "json_safe", "DEMO_SCENARIOS",
-           "missing_components", "failed_checks"]
+__all__ = ["DemoConfig", "DemoError", "run_demo", "DEMO_SCENARIOS", "missing_components"]
 
 DEMO_SCENARIOS = ("hover", "rotate", "eight")
 # Mission segments around the scenario with the daemon's [mission] defaults: idle 2,
 # take-off 4, settle 2, clock ramp 4 (added to the scenario), return 4, land 4, s.
 MISSION_OVERHEAD_S = 2 + 4 + 2 + 4 + 4 + 4
 LANDING_MARGIN_S = 30.0      # beyond the expected flight time before the demo gives up
-GRACE_S = 10.0               # SIGTERM to SIGKILL: the daemon closes its flight log meanwhile
 MOCAP_FRESH_MS = 50.0        # "mocap fresh" for readiness: 10 periods at 200 Hz
-# The machine took a CPU away (CPU steal, holofc.io.steal) or stopped the daemon and the
-# emulator alike for this long: a failsafe that followed was the failsafe doing its job
-MACHINE_STALL_MS = 50.0
 # --shared-machine: the bounds a stall of a shared, non-real-time machine trips (this VM:
 # 50-160 ms, CPU steal), widened so that the demo tests the flight, not the machine; the
 # deployed bounds (docs/operations.md) are tested on an injected clock
@@ -76,23 +89,6 @@ SHARED_MACHINE_FAILSAFE = {"overrun_ticks": 100, "imu_stale_s": 0.2, "mocap_stal
 SHARED_MACHINE_UC_TIMEOUT_MS = 300   # the emulated board's, with failsafe.uc_timeout_s
 # the two of them the firmware's board cannot follow (its timeout is in the ELF)
 SHARED_MACHINE_UC_KEYS = ("uc_timeout_s", "uc_board_timeout_s")
-
-# Runs a child with PR_SET_PDEATHSIG, then execs it: if the demo is killed (even SIGKILL)
-# the kernel sends SIGTERM to the child. The ppid check closes the race with a demo that
-# died before prctl.
-_WRAPPER = (
-    "import ctypes, os, signal, sys\n"
-    "try:\n"
-    "    ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM))\n"
-    "except (OSError, AttributeError):\n"
-    "    pass\n"
-    "if os.getppid() != int(sys.argv[1]):\n"
-    "    sys.exit(70)\n"
-    # the CPUs the child runs on (inherited by all its threads and kept across exec)
-    "if sys.argv[2]:\n"
-    "    os.sched_setaffinity(0, [int(c) for c in sys.argv[2].split(',')])\n"
-    "os.execv(sys.argv[3], sys.argv[3:])\n"
-)
 
 
 class DemoError(Exception):
@@ -266,81 +262,6 @@ def _endpoints(run) -> tuple[str, str]:
         run.extra_dirs.append(d)
     return (local_endpoint(d, "daemon.sock", create=False),
             local_endpoint(d, "ground.sock", create=False))
-
-
-class Child:
-    """One `holofc ...` subprocess in its own process group, output to files in the run dir."""
-
-    def __init__(self, name: str, argv: list[str], run_dir: Path,
-                 cpus: tuple[int, ...] = ()):  # (): wherever the scheduler puts it
-        self.name = name
-        self.stderr_path = run_dir / f"{name}.stderr.txt"
-        self.stdout_path = run_dir / f"{name}.stdout.txt"
-        self.argv = argv
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
-        with open(self.stdout_path, "wb") as out, open(self.stderr_path, "wb") as err:
-            self.proc = subprocess.Popen(
-                [sys.executable, "-c", _WRAPPER, str(os.getpid()),
-                 ",".join(map(str, cpus)), *argv],
-                stdin=subprocess.DEVNULL, stdout=out, stderr=err, env=env, cwd=run_dir,
-                start_new_session=True, close_fds=True)
-        self.pgid = self.proc.pid  # start_new_session: the child leads its own group
-        _LIVE.add(self)
-
-    @property
-    def alive(self) -> bool:
-        return self.proc.poll() is None
-
-    def tail(self, n: int = 15) -> str:
-        try:
-            lines = self.stderr_path.read_text(errors="replace").splitlines()
-        except OSError:
-            return "(no stderr)"
-        return "\n".join(f"    {line}" for line in lines[-n:]) or "    (stderr empty)"
-
-    def died_message(self) -> str:
-        return (f"{self.name} exited early with code {self.proc.returncode}; its last stderr "
-                f"lines:\n{self.tail()}")
-
-    def stop(self, grace_s: float = GRACE_S) -> int | None:
-        """SIGTERM to the group, SIGKILL after grace_s; the exit code (None if it had to be
-        killed)."""
-        code = self.proc.poll()
-        if code is None:
-            self._signal(signal.SIGTERM)
-            try:
-                code = self.proc.wait(grace_s)
-            except subprocess.TimeoutExpired:
-                code = None
-        self._signal(signal.SIGKILL)  # whatever of its group is left
-        if code is None:
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                self.proc.wait(5)
-        _LIVE.discard(self)
-        return code
-
-    def _signal(self, sig: int) -> None:
-        with contextlib.suppress(ProcessLookupError, PermissionError):
-            os.killpg(self.pgid, sig)
-
-
-def holofc_argv(args: list[str], params_path: str | None = None) -> list[str]:
-    """`holofc ARGS` with this interpreter (the venv's, whatever PATH says)."""
-    argv = [sys.executable, "-m", "holofc.cli"]
-    if params_path:
-        argv += ["--params", params_path]
-    return argv + list(args)
-
-
-_LIVE: set[Child] = set()
-
-
-def _kill_leftovers() -> None:
-    for c in list(_LIVE):
-        c.stop(grace_s=2.0)
-
-
-atexit.register(_kill_leftovers)
 
 
 # -- what the ground session hears ----------------------------------------------------------
@@ -542,7 +463,7 @@ def run_demo(cfg: DemoConfig) -> dict:
         run_dir = Path(tempfile.mkdtemp(prefix="holofc-demo-"))
     run = _Run(cfg, say, run_dir, rt=cfg.use_rt)
     run.daemon_cpus, run.world_cpus = cfg.cpu_plan()
-    old_handlers = _install_signal_handlers()
+    old_handlers = install_signal_handlers()
     old_affinity = os.sched_getaffinity(0)
     session = obs = client = None
     failed = True
@@ -552,8 +473,8 @@ def run_demo(cfg: DemoConfig) -> dict:
         d_ep, g_ep = _endpoints(run)
         say(f"run directory {run_dir}; daemon Zenoh {d_ep}, ground {g_ep}; real-time "
             f"scheduling {'on' if run.rt else 'off'}; "
-            + (f"daemon on CPU {_cpus(run.daemon_cpus)}, emulator and ground on CPU "
-               f"{_cpus(run.world_cpus)}" if run.daemon_cpus else "CPUs not pinned"))
+            + (f"daemon on CPU {cpu_list(run.daemon_cpus)}, emulator and ground on CPU "
+               f"{cpu_list(run.world_cpus)}" if run.daemon_cpus else "CPUs not pinned"))
         session = open_ground_session(connect=d_ep, listen=g_ep)
         obs = Observer(session, cfg.vehicle)
         client = GroundClient(session, cfg.vehicle, d_ep)
@@ -567,7 +488,7 @@ def run_demo(cfg: DemoConfig) -> dict:
         # Ctrl-C / SIGTERM mid-flight: stop the motors now (it is an emulated vehicle)
         # rather than wait for the daemon's shutdown landing (up to 12 s) to end.
         if client is not None:
-            with _signals_deferred():
+            with signals_deferred():
                 for name in ("kill", "disarm"):
                     with contextlib.suppress(GroundError):
                         client.command(name, {}, 1.0)
@@ -576,7 +497,7 @@ def run_demo(cfg: DemoConfig) -> dict:
     finally:
         # A second signal must not cut the clean-up short: a Zenoh subscriber left
         # declared keeps its callback thread, and the interpreter then never exits.
-        with _signals_deferred():
+        with signals_deferred():
             if run.steal_report is None:  # the flight did not land: stop the sampler
                 run.steal.stop()
             codes = _stop_all(run)
@@ -589,7 +510,7 @@ def run_demo(cfg: DemoConfig) -> dict:
             if session is not None:
                 with contextlib.suppress(Exception):
                     session.close()
-            _restore_signal_handlers(old_handlers)
+            restore_signal_handlers(old_handlers)
             with contextlib.suppress(OSError):
                 os.sched_setaffinity(0, old_affinity)
             if failed and not cfg.keep_dir:  # what the children wrote is the evidence
@@ -616,9 +537,9 @@ def _finish(report: dict, run: _Run, codes: dict, emu_summary: dict | None,
     ref = reference_from_log(report["log_path"], cfg.scenario) if report.get("log_path") else None
     if ref is not None:
         report["truth"] = truth_errors(ref, obs.truth, cfg.scenario)
-        report["checks"]["tracking_truth"] = _tracking_ok(report["truth"])
-        report["checks"]["attitude_truth"] = _attitude_ok(report["truth"])
-    _figures(report, cfg, say)
+        report["checks"]["tracking_truth"] = tracking_ok(report["truth"])
+        report["checks"]["attitude_truth"] = attitude_ok(report["truth"])
+    flight_figures(report, cfg, say)
     bad_exit = {k: v for k, v in codes.items() if v != 0}
     report["checks"]["clean_exit"] = not bad_exit
     report["passed"] = all(report["checks"].values())
@@ -811,7 +732,7 @@ def _fly(run: _Run, client: GroundClient, obs: Observer, d_ep: str, g_ep: str) -
         client.fly(cfg.scenario, cfg.scenario_s, None, 2.0)
     run.steal.start()
     t_fly = time.monotonic()
-    proc0 = _proc_cpu_s(daemon.proc.pid)
+    proc0 = proc_cpu_s(daemon.proc.pid)
     run.mark("fly")
     say(f"flying {cfg.scenario} ({cfg.scenario_s:.1f} s of scenario, about "
         f"{cfg.expected_flight_s:.0f} s with take-off and landing)")
@@ -855,7 +776,7 @@ def _fly(run: _Run, client: GroundClient, obs: Observer, d_ep: str, g_ep: str) -
     run.wait_for("flight (until landed)", landed, cfg.expected_flight_s + LANDING_MARGIN_S,
                  period_s=0.1, detail=_ready_detail(obs))
     run.mark("landed")
-    run.daemon_proc = _proc_report(daemon.proc.pid, proc0, time.monotonic() - t_fly)
+    run.daemon_proc = proc_report(daemon.proc.pid, proc0, time.monotonic() - t_fly)
     run.steal_report = run.steal.stop()
     if ct is not None:
         run.baseline = ct.stop()
@@ -874,7 +795,7 @@ def _fly(run: _Run, client: GroundClient, obs: Observer, d_ep: str, g_ep: str) -
     truth = truth_errors(reference_from_telemetry(obs.states, cfg.scenario), obs.truth,
                          cfg.scenario)
     events = obs.events[n_events_before:]
-    return _report(cfg, summary, truth, events, run, seen, obs)
+    return flight_report(cfg, summary, truth, events, run, seen, obs)
 
 
 def _flight_summary(run: _Run, client: GroundClient, obs: Observer, n_before: int) -> dict:
@@ -894,118 +815,6 @@ def _flight_summary(run: _Run, client: GroundClient, obs: Observer, n_before: in
     return reply
 
 
-def _proc_cpu_s(pid: int) -> float | None:
-    """utime + stime of a process from /proc (every thread), in s; None if unreadable."""
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            fields = f.read().rsplit(")", 1)[1].split()
-        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-    except (OSError, ValueError, IndexError):
-        return None
-
-
-def _proc_report(pid: int, cpu0_s: float | None, flight_s: float) -> dict:
-    """The daemon over the flight as /proc saw it from outside: its CPU time per 2 ms of
-    the flight (every thread; /proc counts in clock ticks, 10 ms, hence a whole flight)
-    and its memory at the landing, beside the daemon's own cpu_per_tick_us."""
-    from holofc.io.rt import memory_mb
-
-    cpu1 = _proc_cpu_s(pid)
-    per = ((cpu1 - cpu0_s) / (flight_s * 500.0) * 1e6
-           if cpu0_s is not None and cpu1 is not None and flight_s > 0 else None)
-    return {"cpu_per_2ms_us": per, "flight_s": flight_s,
-            "memory_mb": memory_mb(f"/proc/{pid}/status")}
-
-
-def machine_report(report: dict, emu_summary: dict | None, steal: dict | None) -> dict:
-    """What the machine did to the flight: each process's longest wake-up delay (ms: the
-    daemon's worst period error, the emulator's worst timer lateness) and the CPU steal
-    over the flight (holofc.io.steal). `stalled`: a CPU was taken away for MACHINE_STALL_MS
-    within 0.2 s, or both processes woke that late; a failsafe that followed (overrun, a
-    stale link, the uC board's timeout) is then the failsafe doing its job."""
-    d = (report.get("loop_period_error_us") or {}).get("max")
-    e = ((emu_summary or {}).get("ticks") or {}).get("max_lateness_us")
-    delays = {"daemon": float(d) / 1e3 if isinstance(d, (int, float)) else None,
-              "emulator": float(e) / 1e3 if isinstance(e, (int, float)) else None}
-    windows = (steal or {}).get("max_in_window_ms") or {}
-    steal_max = max(windows.values(), default=None)
-    both = all(v is not None and v >= MACHINE_STALL_MS for v in delays.values())
-    stolen = steal_max is not None and steal_max >= MACHINE_STALL_MS
-    return {"wakeup_delay_max_ms": delays, "steal": steal,
-            "steal_max_ms": steal_max, "stalled": bool(both or stolen)}
-
-
-def _cpus(cpus: tuple[int, ...]) -> str:
-    return ",".join(map(str, cpus))
-
-
-def _tracking_ok(truth: dict) -> bool:
-    tp = truth.get("position_error_m") or {}
-    return isinstance(tp.get("mean"), float) and tp["mean"] < TRACKING_LIMIT_M
-
-
-def _attitude_ok(truth: dict) -> bool:
-    eR = truth.get("orientation_error_rad")
-    if not isinstance(eR, dict):
-        return True  # not computed (telemetry has no R_d): the note in "truth" says so
-    return max(eR.values()) < ATTITUDE_LIMIT_RAD
-
-
-def baseline_ratios(ct: dict, summary: dict) -> dict:
-    """The daemon's flight timing beside cyclictest's in the same run, and their ratios
-    (daemon / cyclictest; None where cyclictest's figure is 0 or missing)."""
-    late = summary.get("loop_lateness_us") or {}
-    per = summary.get("loop_period_error_us") or {}
-
-    def ratio(a, b):
-        return (a / b) if isinstance(a, int | float) and isinstance(b, int | float) and b > 0 \
-            else None
-
-    return {"cyclictest_us": ct, "daemon_lateness_us": late, "daemon_period_error_us": per,
-            "lateness_ratio": {k: ratio(late.get(k), ct.get(k)) for k in ("p50", "p99", "max")},
-            "period_error_ratio": {k: ratio(per.get(k), ct.get(k))
-                                   for k in ("p50", "p99", "max")}}
-
-
-def _report(cfg: DemoConfig, summary: dict, truth: dict, events: list[dict], run: _Run,
-            seen: dict, obs: Observer) -> dict:
-    report: dict[str, Any] = {"scenario": cfg.scenario, "duration_s": cfg.scenario_s}
-    report.update(summary)  # the daemon's summary keys, as docs/zenoh_api.md names them
-    report["scenario"] = summary.get("scenario", cfg.scenario)
-    report["scenario_requested_s"] = cfg.scenario_s  # the daemon's duration_s is the flight's
-    report["truth"] = truth
-    report["events"] = events
-    report["emulator"] = {"status": obs.emu_status, "truth_samples": len(obs.truth),
-                          "unparsable": obs.bad}
-    m = run.marks
-    report["realtime"] = run.rt
-    report["boards"] = cfg.boards
-    report["shared_machine"] = cfg.shared_machine
-    report["failsafe_overrides"] = cfg.daemon_failsafe
-    report["cpus"] = {"daemon": list(run.daemon_cpus), "world": list(run.world_cpus)}
-    report["params"] = cfg.params_path or "built-in, controller.gains_preset = realistic"
-    report["timing_s"] = {"emulator_ready": m.get("emulator_ready"),
-                          "daemon_ready": m.get("daemon_ready"),
-                          "armed": m.get("armed"),
-                          "flight": (round(m["landed"] - m["fly"], 2)
-                                     if "landed" in m and "fly" in m else None)}
-    if cfg.keep_dir:
-        report["run_dir"] = str(run.run_dir)
-    failsafe = summary.get("failsafe_events")
-    n_failsafe = (failsafe if isinstance(failsafe, int) else
-                  len(failsafe) if isinstance(failsafe, list) else None)
-    report["checks"] = {
-        "flew_and_landed": bool(seen["flying"]) and not seen["failsafe"],
-        "no_failsafe": n_failsafe == 0 and not seen["failsafe"],
-        "tracking_truth": _tracking_ok(truth),
-        "attitude_truth": _attitude_ok(truth),
-    }
-    if run.baseline is not None:
-        report["baseline"] = baseline_ratios(run.baseline, summary)
-    report["daemon_proc"] = run.daemon_proc
-    return report
-
-
 def _emulator_summary(run: _Run) -> dict | None:
     """The emulator's own accounting (--status-json prints it on exit), if it printed one."""
     for c in run.children:
@@ -1017,348 +826,3 @@ def _emulator_summary(run: _Run) -> dict | None:
         except (OSError, ValueError):
             return None
     return None
-
-
-def _figures(report: dict, cfg: DemoConfig, say: _Progress) -> None:
-    """With --keep: the paper-style figures of the flight log next to it."""
-    log = report.get("log_path")
-    if not cfg.keep_dir:
-        report["log_kept"] = False  # the run directory is gone: use --keep DIR to keep it
-        return
-    report["log_kept"] = bool(log) and Path(log).is_file()
-    if not report["log_kept"]:
-        return
-    from holofc.ground.plot import PlotError, plot_flightlog
-
-    try:
-        paths = plot_flightlog(log, str(Path(cfg.keep_dir).resolve() / "figures"),
-                               scenario=cfg.scenario)
-        report["figures"] = [str(p) for p in paths]
-    except PlotError as exc:
-        say(f"figures not drawn: {exc}")
-
-
-# -- truth vs reference -------------------------------------------------------------------
-
-
-def _vec3(v: Any) -> list[float] | None:
-    if isinstance(v, list) and len(v) == 3 and all(isinstance(x, int | float) for x in v):
-        return [float(x) for x in v]
-    return None
-
-
-@dataclass
-class ReferenceTrack:
-    """The daemon's reference over the scenario segment, on CLOCK_MONOTONIC seconds."""
-
-    t_s: np.ndarray
-    p_d_W: np.ndarray                  # (n, 3)
-    R_d: np.ndarray | None             # (n, 3, 3), or None when the source has no attitude
-    source: str
-
-
-def _R_from_rpy(rpy: np.ndarray) -> np.ndarray:
-    """R = R_z(yaw) R_y(pitch) R_x(roll) for each row (the log's and rpy_from_R's order)."""
-    from holofc.model.so3 import rot_x, rot_y, rot_z
-
-    return np.array([rot_z(y) @ rot_y(p) @ rot_x(r) for r, p, y in rpy])
-
-
-def reference_from_log(path: str, scenario: str) -> ReferenceTrack | None:
-    """The reference from the daemon's flight log (500 Hz, p_d and R_d, tick times)."""
-    from holofc.daemon.logrow import PHASE_CODES
-    from holofc.flightlog import read_flightlog
-
-    try:
-        log = read_flightlog(path)
-        p_d = np.column_stack([log[f"pd_{a}"] for a in "xyz"])
-        rpy_d = np.column_stack([log[f"rpyd_{a}"] for a in ("roll", "pitch", "yaw")])
-        # the scenario's rows that have a reference: after a failsafe STOP the phase name
-        # stays but p_d is NaN, which made every error NaN (reported as null)
-        sel = ((log["phase"] == PHASE_CODES[scenario]) & np.all(np.isfinite(p_d), axis=1)
-               & np.all(np.isfinite(rpy_d), axis=1))
-        p_d, rpy_d = p_d[sel], rpy_d[sel]
-    except (OSError, ValueError, KeyError):
-        return None
-    if sel.sum() < 2:
-        return None
-    return ReferenceTrack(log.t_ns[sel] / 1e9, p_d, _R_from_rpy(rpy_d), "flight log")
-
-
-def reference_from_telemetry(states: list[tuple[float, dict]],
-                             scenario: str) -> ReferenceTrack | None:
-    """The reference from telemetry/state (50 Hz p_d_W), timed by when it arrived here:
-    on the loopback that is within a fraction of a millisecond of the tick."""
-    rows = [(t_recv, _vec3(tel.get("p_d_W"))) for t_recv, tel in states
-            if tel.get("phase") == scenario]
-    rows = [r for r in rows if r[1] is not None]
-    if len(rows) < 2:
-        return None
-    return ReferenceTrack(np.array([r[0] for r in rows]), np.array([r[1] for r in rows]),
-                          None, "telemetry")
-
-
-def truth_errors(ref: ReferenceTrack | None, truth: list, scenario: str) -> dict:
-    """Errors of the emulator's true pose against the daemon's reference, over the scenario.
-
-    Truth t_ns and the reference's times are both CLOCK_MONOTONIC: p_d is interpolated
-    linearly at each truth instant (the reference is C^3 and sampled at 50-500 Hz, so the
-    chord error is far below a millimetre); e_R (19) uses the nearest R_d.
-    """
-    out: dict[str, Any] = {"samples": 0, "position_error_m": None,
-                           "orientation_error_rad": None,
-                           "reference": None if ref is None else ref.source}
-    if ref is None or not truth:
-        out["note"] = (f"no {scenario} segment in the daemon's reference" if ref is None
-                       else "no truth samples received")
-        return out
-    t_tr = np.array([s.t_ns / 1e9 for s in truth])
-    idx = np.nonzero((t_tr >= ref.t_s[0]) & (t_tr <= ref.t_s[-1]))[0]
-    if idx.size == 0:
-        out["note"] = "truth and reference times do not overlap"
-        return out
-    p_tr = np.array([truth[i].p_W for i in idx])
-    p_d = np.column_stack([np.interp(t_tr[idx], ref.t_s, ref.p_d_W[:, a]) for a in range(3)])
-    e = np.linalg.norm(p_d - p_tr, axis=1)
-    out["samples"] = int(idx.size)
-    out["position_error_m"] = {"mean": float(e.mean()), "max": float(e.max())}
-    if ref.R_d is None:
-        out["note"] = "this reference has no attitude: orientation vs truth not computed"
-        return out
-    from holofc.model.so3 import quat_to_R
-
-    j = np.clip(np.searchsorted(ref.t_s, t_tr[idx]), 0, len(ref.t_s) - 1)
-    eR = np.empty((idx.size, 3))
-    for n, (i, k) in enumerate(zip(idx, j, strict=True)):
-        R, Rd = quat_to_R(truth[i].q_WB), ref.R_d[k]
-        E = R.T @ Rd - Rd.T @ R  # (19): e_R = 1/2 [R^T R_d - R_d^T R]_v
-        eR[n] = (0.5 * E[2, 1], 0.5 * E[0, 2], 0.5 * E[1, 0])
-    m = np.abs(eR).max(axis=0)
-    out["orientation_error_rad"] = {"max_roll": float(m[0]), "max_pitch": float(m[1]),
-                                    "max_yaw": float(m[2])}
-    return out
-
-
-def save_truth(path: Path, truth: list) -> str:
-    """The emulator's truth samples as arrays (t_ns, t_emu_s, p_W, v_W, q_WB, omega_B,
-    alpha_rad, wbar_rad_s, uc_state, on_ground), for analysis next to the flight log."""
-    np.savez(path, t_ns=np.array([s.t_ns for s in truth], dtype=np.int64),
-             t_emu_s=np.array([s.t_emu_s for s in truth]),
-             p_W=np.array([s.p_W for s in truth]), v_W=np.array([s.v_W for s in truth]),
-             q_WB=np.array([s.q_WB for s in truth]),
-             omega_B=np.array([s.omega_B for s in truth]),
-             alpha_rad=np.array([s.alpha_rad for s in truth]),
-             wbar_rad_s=np.array([s.wbar_rad_s for s in truth]),
-             uc_state=np.array([int(s.uc_state) for s in truth]),
-             on_ground=np.array([s.on_ground for s in truth]))
-    return str(path)
-
-
-# -- signals --------------------------------------------------------------------------------
-
-
-def _on_signal(signum, frame):
-    raise KeyboardInterrupt(f"signal {signum}")
-
-
-@contextlib.contextmanager
-def _signals_deferred():
-    """SIGINT, SIGTERM and SIGHUP are held while the block runs (it is bounded: children
-    get SIGKILL after their grace time); one that came is raised at its end, unless an
-    exception is on its way already."""
-    got: list[int] = []
-    old = {}
-    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
-        with contextlib.suppress(ValueError):  # not the main thread
-            old[sig] = signal.signal(sig, lambda signum, _frame: got.append(signum))
-    try:
-        yield
-    finally:
-        _restore_signal_handlers(old)
-    if got:
-        raise KeyboardInterrupt(f"signal {got[0]}")
-
-
-def _install_signal_handlers():
-    old = {}
-    for sig in (signal.SIGTERM, signal.SIGHUP):
-        with contextlib.suppress(ValueError):  # not the main thread: atexit still cleans up
-            old[sig] = signal.signal(sig, _on_signal)
-    return old
-
-
-def _restore_signal_handlers(old) -> None:
-    for sig, h in old.items():
-        with contextlib.suppress(ValueError):
-            signal.signal(sig, h)
-
-
-# -- text report ----------------------------------------------------------------------------
-
-
-def _g(d: Any, *path, fmt="{:.3g}", scale=1.0) -> str:
-    for p in path:
-        d = d.get(p) if isinstance(d, dict) else None
-    if isinstance(d, bool) or not isinstance(d, int | float):
-        return "-" if d is None else str(d)
-    return fmt.format(d * scale)
-
-
-def _ratio(cpu: Any) -> str:
-    if not isinstance(cpu, dict):
-        return "-"
-    p, c = cpu.get("process"), cpu.get("core_step")
-    ok = all(isinstance(v, int | float) and math.isfinite(v) for v in (p, c)) and c > 0
-    return f"{p / c:.1f}x" if ok else "-"
-
-
-def failed_checks(report: dict) -> list[dict]:
-    """[{"check", "reason"}] of the report's failed checks, each reason from the report's
-    own figures (what `holofc demo --json` adds, so a tool reads why, not only FAILED)."""
-    checks = report.get("checks") or {}
-    truth = report.get("truth") or {}
-    tp = truth.get("position_error_m") if isinstance(truth.get("position_error_m"), dict) \
-        else None
-    eR = truth.get("orientation_error_rad")
-
-    def reason(name: str) -> str:
-        if name == "flew_and_landed":
-            st = report.get("final_state")
-            return (f"the flight did not fly and land (final state {st}, failsafe events "
-                    f"{report.get('failsafe_events')})")
-        if name == "no_failsafe":
-            return f"failsafe events: {json.dumps(report.get('failsafe_events'))}"
-        if name == "tracking_truth":
-            if not tp or not isinstance(tp.get("mean"), float):
-                return f"position error vs truth not computed ({truth.get('note', '?')})"
-            return (f"mean position error vs truth {tp['mean'] * 1e3:.1f} mm, limit "
-                    f"{TRACKING_LIMIT_M * 1e3:.0f} mm")
-        if name == "attitude_truth" and isinstance(eR, dict):
-            return (f"largest orientation error vs truth {max(eR.values()):.3f} rad, limit "
-                    f"{ATTITUDE_LIMIT_RAD} rad")
-        if name == "clean_exit":
-            bad = {k: v for k, v in (report.get("exit_codes") or {}).items() if v != 0}
-            return f"exit codes {json.dumps(bad)} (None: killed after the grace period)"
-        if name == "ros2_mocap_flew":
-            return f"ROS 2 mocap and output: {json.dumps(report.get('ros2'))}"
-        return "see the report's figures"
-    return [{"check": k, "reason": reason(k)} for k, v in checks.items() if not v]
-
-
-def json_safe(obj: Any) -> Any:
-    """obj with NaN/inf as null (strict JSON for other tools; the daemon's summary may hold
-    NaN for an empty statistic) and numpy scalars as Python numbers."""
-    if isinstance(obj, dict):
-        return {str(k): json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [json_safe(v) for v in obj]
-    if isinstance(obj, np.generic):
-        obj = obj.item()
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
-
-
-def firmware_line(fw: dict | None) -> str:
-    """One line of the firmware world's counters (holofc emulate's summary["firmware"],
-    lockstep's counters["world"])."""
-    if not fw:
-        return "firmware in simavr (no counters: the emulator printed no summary)"
-    sa, ub, ib = fw.get("simavr") or {}, fw.get("uc_board") or {}, fw.get("imu_board") or {}
-    n = "{:.0f}"
-    return (f"firmware in simavr: main loop max uC {_g(sa, 'uc_loop_max_ms', fmt='{:.2f}')} / "
-            f"IMU {_g(sa, 'imu_loop_max_ms', fmt='{:.2f}')} ms (watchdog 30), BL-Ctrl writes "
-            f"{_g(sa, 'blctrl_writes', fmt='{:.0f}')}, reads {_g(sa, 'blctrl_reads', fmt='{:.0f}')}"
-            f", bus contests {_g(sa, 'bus_contests', fmt='{:.0f}')}; I2C errors uC "
-            f"{_g(ub, 'i2c_errors', fmt='{:.0f}')} / IMU {_g(ib, 'i2c_errors', fmt='{:.0f}')}, "
-            f"ADC overruns {_g(ib, 'adc_overruns', fmt='{:.0f}')}, uC rx CRC errors "
-            f"{_g(ub, 'rx_crc_errors', fmt='{:.0f}')}, watchdog resets uC "
-            f"{_g(sa, 'uc_wdt_resets', fmt=n)} / IMU {_g(sa, 'imu_wdt_resets', fmt=n)}")
-
-
-def format_report(r: dict) -> str:
-    t = r.get("truth") or {}
-    failed = [k for k, v in (r.get("checks") or {}).items() if not v]
-    i = "{:.0f}"
-    lines = [
-        f"holofc demo: {r.get('scenario')}, {_g(r, 'scenario_requested_s', fmt='{:.1f}')} s of "
-        f"scenario in a {_g(r, 'duration_s', fmt='{:.1f}')} s flight: "
-        + ("PASSED" if r.get("passed") else f"FAILED ({', '.join(failed)})"),
-        "  tracking over the scenario      estimate          truth (emulator)",
-    ]
-    for stat in ("mean", "max"):
-        est = _g(r, "position_error_m", stat, fmt="{:.1f}", scale=1e3)
-        tru = _g(t, "position_error_m", stat, fmt="{:.1f}", scale=1e3)
-        lines.append(f"    position error {stat:<4} [mm]     {est:<17} {tru}")
-    for axis in ("roll", "pitch", "yaw"):
-        lines.append(f"    orientation error [rad] {axis:<5} "
-                     f"{_g(r, 'orientation_error_rad', 'max_' + axis, fmt='{:.3f}'):<17} "
-                     f"{_g(t, 'orientation_error_rad', 'max_' + axis, fmt='{:.3f}')}")
-    lines += [
-        f"  loop: period error p50 {_g(r, 'loop_period_error_us', 'p50', fmt=i)} / p99 "
-        f"{_g(r, 'loop_period_error_us', 'p99', fmt=i)} / max "
-        f"{_g(r, 'loop_period_error_us', 'max', fmt=i)} us, tick compute p50 "
-        f"{_g(r, 'tick_compute_us', 'p50', fmt=i)} / p99 {_g(r, 'tick_compute_us', 'p99', fmt=i)}"
-        f" us, deadline misses {_g(r, 'deadline_misses', fmt=i)}",
-        f"  CPU per tick: process {_g(r, 'cpu_per_tick_us', 'process', fmt=i)} us (main "
-        f"thread {_g(r, 'cpu_per_tick_us', 'main_thread', fmt=i)}, core step "
-        f"{_g(r, 'cpu_per_tick_us', 'core_step', fmt=i)} us; process / core step "
-        f"{_ratio(r.get('cpu_per_tick_us'))}); daemon RSS "
-        f"{_g(r, 'daemon_rss_mb', 'rss', fmt=i)} MB (peak {_g(r, 'daemon_rss_mb', 'hwm', fmt=i)}"
-        f"); /proc: {_g(r, 'daemon_proc', 'cpu_per_2ms_us', fmt=i)} us per 2 ms",
-        f"  links: IMU frames ok {_g(r, 'imu_frames', 'ok', fmt=i)}, CRC errors "
-        f"{_g(r, 'imu_frames', 'crc_errors', fmt=i)}, lost {_g(r, 'imu_frames', 'lost', fmt=i)};"
-        f" uC frames sent {_g(r, 'uc_frames_sent', fmt=i)}; mocap accepted "
-        f"{_g(r, 'mocap_samples', 'accepted', fmt=i)}, rejected "
-        f"{_g(r, 'mocap_samples', 'rejected', fmt=i)}",
-        f"  failsafe events {json.dumps(r.get('failsafe_events'))}; CPUs: "
-        + (f"daemon {_cpus(cp['daemon'])}, emulator and ground {_cpus(cp['world'])}"
-           if (cp := r.get("cpus") or {}).get("daemon") else "not pinned"),
-        f"  time: daemon ready after {_g(r, 'timing_s', 'daemon_ready', fmt='{:.1f}')} s, flight "
-        f"{_g(r, 'timing_s', 'flight', fmt='{:.1f}')} s, total "
-        f"{_g(r, 'timing_s', 'total', fmt='{:.1f}')} s",
-        f"  flight log {r.get('log_path')}" + ("" if r.get("log_kept") else
-                                               " (removed with the run directory: --keep DIR)"),
-    ]
-    if r.get("boards") == "firmware":
-        lines.append("  boards: " + firmware_line(((r.get("emulator") or {}).get("summary")
-                                                  or {}).get("firmware")))
-    if r.get("figures"):
-        lines.append(f"  figures {', '.join(r['figures'])}")
-    if r.get("ros2"):
-        rl, out = r["ros2"]["mocap_relay"], r["ros2"]["daemon_out"]
-        lines.append(f"  ROS 2: {rl['relayed']} PoseStamped relayed on {rl['topic']} "
-                     f"({rl['refused']} refused); the daemon's pose {out['pose']}, tf "
-                     f"{out['tf']}, state {out['state']} samples ({out['bad']} bad)")
-    if r.get("view"):
-        v = r["view"]
-        lines.append(f"  Foxglove view {v['url']}: {json.dumps(v['counters'])}"
-                     + (f"; last problem {v['last_problem']}" if v.get("last_problem") else ""))
-    for f in r.get("failed_checks") or []:
-        lines.append(f"  failed {f['check']}: {f['reason']}")
-    m = r.get("machine") or {}
-    if m:
-        lines.append(f"  machine: longest wake-up delay daemon "
-                     f"{_g(m, 'wakeup_delay_max_ms', 'daemon', fmt='{:.1f}')} ms, emulator "
-                     f"{_g(m, 'wakeup_delay_max_ms', 'emulator', fmt='{:.1f}')} ms; CPU steal "
-                     f"at most {_g(m, 'steal_max_ms', fmt=i)} ms in 0.2 s"
-                     + ("; the bounds for a shared machine" if r.get("shared_machine") else ""))
-    if m.get("stalled"):
-        lines.append("  the machine stalled the flight (>= 50 ms)"
-                     + (": a failsafe after such a stall is the failsafe doing its job "
-                        "(README, 'holofc demo')" if failed else ""))
-    b = r.get("baseline")
-    if b:
-        def trio(d):
-            return " / ".join("-" if d.get(k) is None else f"{d[k]:.0f}" for k in
-                              ("p50", "p99", "max"))
-
-        def rat(d):
-            return " / ".join("-" if d.get(k) is None else f"{d[k]:.2f}" for k in
-                              ("p50", "p99", "max"))
-        lines.append(f"  baseline (cyclictest, same run) wake-up lateness p50 / p99 / max: "
-                     f"{trio(b['cyclictest_us'])} us; daemon {trio(b['daemon_lateness_us'])} "
-                     f"us, ratio {rat(b['lateness_ratio'])}; daemon period error "
-                     f"{trio(b['daemon_period_error_us'])} us, "
-                     f"ratio {rat(b['period_error_ratio'])}")
-    return "\n".join(lines)

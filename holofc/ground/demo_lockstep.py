@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from holofc.ground.demo import firmware_line
+from holofc.ground.demo_report import firmware_line
 from holofc.ground.plot import PlotError, plot_flightlog
 from holofc.params import Params
 from holofc.sim.lockstep import LockstepConfig, default_duration_s, run_lockstep
