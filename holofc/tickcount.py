@@ -421,8 +421,8 @@ SIM_SECTIONS = ("holofc.sim.world.world:EmulatedWorld.sense",
                 "holofc.sim.world.world:EmulatedWorld.actuate",
                 "holofc.daemon.core:FlightCore.step",
                 "holofc.sim.plant.closed_loop:_Errors.add",
-                "holofc.sim.lockstep:_TruthMonitor.after_tick",
-                "holofc.sim.lockstep:_TruthMonitor.after_step")
+                "holofc.sim.lockstep.judge:TruthMonitor.after_tick",
+                "holofc.sim.lockstep.judge:TruthMonitor.after_step")
 
 
 def _sim_section_target(spec: str):

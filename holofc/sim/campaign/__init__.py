@@ -1,0 +1,1 @@
+"""Many lockstep flights: fault campaigns (holofc campaign) and sweeps (holofc sweep)."""

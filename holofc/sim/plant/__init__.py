@@ -1,0 +1,1 @@
+"""The plant and the offline loop: model, actuators, sensors, realism, closed_loop."""

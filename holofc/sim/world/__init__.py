@@ -1,0 +1,1 @@
+"""The emulated world and boards (python and firmware in simavr), holofc emulate."""
