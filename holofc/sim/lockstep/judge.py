@@ -11,7 +11,7 @@ import math
 import numpy as np
 
 from holofc import native as native_sel
-from holofc.daemon.core import FlightCore
+from holofc.core.pipeline import FlightCore
 from holofc.daemon.supervisor import Action
 from holofc.model.so3 import quat_to_R_rows
 from holofc.sim.lockstep.config import LockstepResult

@@ -14,8 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
-from holofc.daemon import corelog, logrow
-from holofc.daemon.core import CoreInput, FlightCore
+from holofc.core import corelog
+from holofc.core.inout import CoreInput
+from holofc.core.pipeline import FlightCore
+from holofc.daemon import logrow
 from holofc.params import Params, params_to_toml
 from holofc.sim.lockstep.clock import VirtualClock
 from holofc.sim.lockstep.config import (

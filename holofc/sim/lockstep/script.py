@@ -6,7 +6,8 @@ from __future__ import annotations
 import json
 from collections import deque
 
-from holofc.daemon.core import FlightCore, Request
+from holofc.core.inout import Request
+from holofc.core.pipeline import FlightCore
 from holofc.daemon.supervisor import Action, State
 from holofc.protocol.messages import UcState
 
