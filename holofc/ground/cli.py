@@ -312,7 +312,7 @@ def cmd_demo(args, params) -> int:
             _print_json({"scenario": args.scenario, "passed": False, "error": str(exc),
                          "failed_checks": [{"check": "completed", "reason": str(exc)}]})
         return exc.exit_code
-    from holofc.ground.demo import failed_checks, format_report, json_safe
+    from holofc.ground.demo_report import failed_checks, format_report, json_safe
 
     report["failed_checks"] = failed_checks(report)
     if args.json:
@@ -324,8 +324,8 @@ def cmd_demo(args, params) -> int:
 
 def _demo_lockstep(args, params, failsafe: dict) -> int:
     from holofc.daemon.config import FailsafeSection
+    from holofc.ground.demo_lockstep import format_lockstep_report, json_safe, lockstep_demo
     from holofc.params import GAIN_PRESETS, ParamError
-    from holofc.sim.lockstep import _json_safe, format_lockstep_report, lockstep_demo
 
     if not 0 <= args.seed < 2 ** 32:
         print(f"holofc demo: --seed {args.seed}: must be in [0, 2**32)", file=sys.stderr)
@@ -336,7 +336,7 @@ def _demo_lockstep(args, params, failsafe: dict) -> int:
         print(f"holofc demo: --failsafe: {exc}", file=sys.stderr)
         return EXIT_USAGE
     if args.realism is not None:
-        from holofc.sim.realism import load_realism
+        from holofc.sim.plant.realism import load_realism
 
         try:
             load_realism(args.realism)
@@ -346,7 +346,7 @@ def _demo_lockstep(args, params, failsafe: dict) -> int:
     if not args.params:  # as the real-time demo: the realistic gain preset (Sect. V-B)
         params = params.replace(controller=params.controller.replace(gains_preset="realistic"),
                                 gains=GAIN_PRESETS["realistic"])
-    from holofc.sim.fw_build import FirmwareUnavailableError
+    from holofc.sim.world.fw_build import FirmwareUnavailableError
 
     try:
         report = lockstep_demo(args.scenario, args.duration, args.seed, params,
@@ -358,11 +358,11 @@ def _demo_lockstep(args, params, failsafe: dict) -> int:
     except FirmwareUnavailableError as exc:
         print(f"holofc demo: --boards firmware: {exc}", file=sys.stderr)
         return 1
-    from holofc.ground.demo import failed_checks
+    from holofc.ground.demo_report import failed_checks
 
     report["failed_checks"] = failed_checks(report)
     if args.json:
-        print(json.dumps(_json_safe(report), allow_nan=False))
+        print(json.dumps(json_safe(report), allow_nan=False))
     else:
         print(format_lockstep_report(report))
     return EXIT_OK if report["passed"] else 1
