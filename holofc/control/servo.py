@@ -201,9 +201,71 @@ class PidGains:
 DEFAULT_PID = PidGains(kp=3.25, ki=30.0, kd=0.0, tf_s=0.004)
 
 
+# Pade coefficients b_0..b_m of r_m(x) = p_m(x) / p_m(-x), and the largest 1-norms for
+# which r_m is accurate to double precision (Higham 2005, "The scaling and squaring
+# method for the matrix exponential revisited", Table 2.3 and eq. (2.1)).
+_PADE = {
+    3: (120.0, 60.0, 12.0, 1.0),
+    5: (30240.0, 15120.0, 3360.0, 420.0, 30.0, 1.0),
+    7: (17297280.0, 8648640.0, 1995840.0, 277200.0, 25200.0, 1512.0, 56.0, 1.0),
+    9: (17643225600.0, 8821612800.0, 2075673600.0, 302702400.0, 30270240.0,
+        2162160.0, 110880.0, 3960.0, 90.0, 1.0),
+    13: (64764752532480000.0, 32382376266240000.0, 7771770303897600.0,
+         1187353796428800.0, 129060195264000.0, 10559470521600.0, 670442572800.0,
+         33522128640.0, 1323241920.0, 40840800.0, 960960.0, 16380.0, 182.0, 1.0),
+}
+_THETA = ((3, 1.495585217958292e-2), (5, 2.539398330063230e-1),
+          (7, 9.504178996162932e-1), (9, 2.097847961257068e0))
+_THETA13 = 5.371920351148152
+
+
+def expm(a: np.ndarray) -> np.ndarray:
+    """Matrix exponential e^a of a real square matrix: scaling and squaring with a
+    diagonal Pade approximant of degree 3, 5, 7, 9 or 13 chosen by ||a||_1 (Higham
+    2005, Algorithm 2.3, the algorithm of scipy.linalg.expm before 1.9). numpy only: the
+    daemon's process (`holofc run`) loads no scipy. tests/test_servo_expm.py holds it to
+    scipy.linalg.expm within 1e-12 on the servo models (the ZOH terms below)."""
+    a = np.asarray(a, dtype=float)
+    n = a.shape[0]
+    if a.ndim != 2 or a.shape[1] != n:
+        raise ValueError(f"expm: a square matrix is needed, got shape {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError("expm: the matrix has a NaN or an infinite entry")
+    eye = np.eye(n)
+    norm1 = float(np.abs(a).sum(axis=0).max()) if n else 0.0
+    a2 = a @ a
+    for m, theta in _THETA:
+        if norm1 <= theta:
+            b = _PADE[m]
+            u = b[1] * eye
+            v = b[0] * eye
+            ak = eye
+            for k in range(1, m // 2 + 1):   # even powers a^2k, shared by u and v
+                ak = ak @ a2
+                u = u + b[2 * k + 1] * ak
+                v = v + b[2 * k] * ak
+            u = a @ u
+            return np.linalg.solve(v - u, v + u)
+    # degree 13 on a / 2^s, then s squarings
+    s = max(0, int(math.ceil(math.log2(norm1 / _THETA13))))
+    a = a / 2.0 ** s
+    a2 = a2 / 4.0 ** s
+    a4 = a2 @ a2
+    a6 = a4 @ a2
+    b = _PADE[13]
+    u = a @ (a6 @ (b[13] * a6 + b[11] * a4 + b[9] * a2)
+             + b[7] * a6 + b[5] * a4 + b[3] * a2 + b[1] * eye)
+    v = (a6 @ (b[12] * a6 + b[10] * a4 + b[8] * a2)
+         + b[6] * a6 + b[4] * a4 + b[2] * a2 + b[0] * eye)
+    r = np.linalg.solve(v - u, v + u)
+    for _ in range(s):
+        r = r @ r
+    return r
+
+
 def _zoh_terms(a1: float, a0: float, b1: float, b0: float, t_s: float):
-    """(Phi, Gamma) of x' = A x + B u over t_s with u held: exact ZOH discretization."""
-    from scipy.linalg import expm  # at construction only: a restored core needs no scipy
+    """(Phi, Gamma) of x' = A x + B u over t_s with u held: exact ZOH discretization,
+    from e^(M t_s) with M = [[A, B], [0, 0]] (Van Loan's block form)."""
     m = np.zeros((3, 3))
     m[0, 0], m[0, 1], m[0, 2] = -a1, 1.0, b1
     m[1, 0], m[1, 2] = -a0, b0
