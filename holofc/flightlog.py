@@ -130,9 +130,11 @@ def _compressor(name: str):
         return lz4.frame.compress
     if name == "zstd":
         import zstandard
-        # level 1: 2.27x on a second of the demo's records (level 3: 2.33x) for 9.1M
-        # instructions against 12.1M (callgrind, one 416 kB chunk)
-        return zstandard.ZstdCompressor(level=1).compress
+        # level -1 (zstd's fast mode): a 1 s chunk of the eight's log (409 kB, 74 of a
+        # demo's) in 2.38 ms against level 1's 3.63 ms (level -3: 1.90 ms), 2.23x smaller
+        # against 2.28x (2.08x): the writer's CPU (issue 22). Level 3 was 2.33x for 12.1M
+        # instructions against level 1's 9.1M (callgrind, one 416 kB chunk).
+        return zstandard.ZstdCompressor(level=-1).compress
     raise ValueError(f"compression {name!r}: one of ['lz4', 'none', 'zstd']")
 
 

@@ -46,6 +46,7 @@ from holofc.io.sdnotify import SdNotifier
 from holofc.io.serial_link import SerialLink
 from holofc.io.timer import PeriodicTimer
 from holofc.io.zenoh_session import (
+    DAEMON_ZENOH_RUNTIME,
     JSON,
     LoopInbox,
     Ros2Node,
@@ -242,6 +243,8 @@ class Daemon:
 
     def _open_zenoh(self, loop) -> None:
         z = self.cfg.zenoh
+        # read by Zenoh when it builds its pools, at the session's open (the first here)
+        os.environ.setdefault("ZENOH_RUNTIME", DAEMON_ZENOH_RUNTIME)
         conf = make_config(mode=z.mode, listen=list(z.listen) or None,
                            connect=list(z.connect) or None, scouting=None if z.config else False,
                            config_file=z.config or None)

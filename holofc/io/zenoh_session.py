@@ -194,6 +194,20 @@ def make_config(mode: str | None = "peer",
     return conf
 
 
+#: Zenoh's thread pools in the daemon's process (its ZENOH_RUNTIME unless the environment
+#: sets one): one worker each for receiving, sending and the rest (acceptor, network
+#: housekeeping handed over to it), where Zenoh's defaults make 2 rx workers and separate
+#: acc and net pools. The daemon has one peer (the ground or the emulator's router) and
+#: ~200 poses a second: more workers only wake each other (futexes, context switches).
+#: Measured (`holofc demo --json --shared-machine`, load 5-10): the process / core step
+#: 3.41x and 3.71x with Zenoh's defaults, 3.07x with this (issue 22). The subscribers'
+#: callbacks stay indirect (zenoh-python's own Python thread per callback): run on the
+#: receiving thread (indirect=False) they cost that thread ~65 us of CPU a tick more
+#: (a Python thread state made and dropped for every sample), 3.33x.
+DAEMON_ZENOH_RUNTIME = ("(rx: (worker_threads: 1), tx: (worker_threads: 1), "
+                        "app: (worker_threads: 1), acc: (handover: app), net: (handover: app))")
+
+
 def open_session(conf: zenoh.Config, log_level: str = "error") -> zenoh.Session:
     """zenoh.open with Zenoh's own logging routed once (RUST_LOG overrides log_level); the
     Unix sockets it listens on made 0600 (restrict_sockets)."""
