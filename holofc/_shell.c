@@ -144,16 +144,129 @@ static int jb_str(JBuf *j, PyObject *s)
 
 static int jb_value(JBuf *j, PyObject *o, int depth);
 
+/* format(v, ".9g") without dtoa where one rounding decides it: s = |v| 10^(8 - e) is one
+ * correctly rounded product or quotient (10^k exact for k <= 22), so within 2^-53
+ * relative, i.e. 1.2e-7 absolute below 1e9, of the exact |v| 10^(8 - e); away from a
+ * tie (|frac(s) - 1/2| > 1e-6) its nearest integer is the exact value's, the 9 digits
+ * that dtoa's correct rounding gives. Else (near a tie, e out of 10^+-22, 0, subnormal
+ * or huge) -1: the caller asks dtoa. Why: PyOS_double_to_string(v, 'g', 9) is ~1k
+ * instructions a float (dtoa's multiple precision), telemetry/state has ~100 floats
+ * at 50 Hz; this is ~100. tests/test_telemetry_schema.py holds it to format() on
+ * millions of doubles of every exponent and on ties. */
+static const double g9_p10[23] = {1e0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9, 1e10,
+                                  1e11, 1e12, 1e13, 1e14, 1e15, 1e16, 1e17, 1e18, 1e19,
+                                  1e20, 1e21, 1e22};
+
+static double g9_scale(double a, int p)
+{
+    return p >= 0 ? a * g9_p10[p] : a / g9_p10[-p];
+}
+
+static int g9_fast(double v, char *out)
+{
+    double a = fabs(v);
+    if (!(a >= 1e-280 && a <= 1e280))
+        return -1;
+    int e = (int)floor(log10(a));
+    int p = 8 - e;
+    if (p > 22 || p < -22)
+        return -1;
+    double s = g9_scale(a, p);
+    if (s >= 1e9 || s < 1e8) {   /* log10's floor one off: once more, else dtoa */
+        e += s >= 1e9 ? 1 : -1;
+        p = 8 - e;
+        if (p > 22 || p < -22)
+            return -1;
+        s = g9_scale(a, p);
+        if (s >= 1e9 || s < 1e8)
+            return -1;
+    }
+    double fl = floor(s), fr = s - fl;   /* exact: s < 2^30 */
+    if (fabs(fr - 0.5) <= 1e-6)
+        return -1;
+    long long d = (long long)fl + (fr > 0.5);
+    if (d == 1000000000LL) {   /* 999999999.5...: 1.00000000 of the next decade */
+        d = 100000000LL;
+        e++;
+    }
+    char dig[9];
+    for (int i = 8; i >= 0; i--) {
+        dig[i] = (char)('0' + d % 10);
+        d /= 10;
+    }
+    int nd = 9;   /* trailing zeros go ('g' without '#') */
+    while (nd > 1 && dig[nd - 1] == '0')
+        nd--;
+    char *o = out;
+    if (v < 0)
+        *o++ = '-';
+    if (e >= -4 && e < 9) {   /* fixed: P - 1 - e decimals, stripped */
+        if (e >= 0) {
+            for (int i = 0; i <= e; i++)
+                *o++ = dig[i];
+            if (nd > e + 1) {
+                *o++ = '.';
+                for (int i = e + 1; i < nd; i++)
+                    *o++ = dig[i];
+            }
+        } else {
+            *o++ = '0';
+            *o++ = '.';
+            for (int i = 0; i < -e - 1; i++)
+                *o++ = '0';
+            for (int i = 0; i < nd; i++)
+                *o++ = dig[i];
+        }
+    } else {                  /* d.dddddddde+XX, the exponent at least 2 digits */
+        *o++ = dig[0];
+        if (nd > 1) {
+            *o++ = '.';
+            for (int i = 1; i < nd; i++)
+                *o++ = dig[i];
+        }
+        *o++ = 'e';
+        *o++ = e < 0 ? '-' : '+';
+        int x = e < 0 ? -e : e;
+        if (x >= 100)
+            *o++ = (char)('0' + x / 100);
+        *o++ = (char)('0' + x / 10 % 10);
+        *o++ = (char)('0' + x % 10);
+    }
+    *o = 0;
+    return (int)(o - out);
+}
+
+/* g9(v) -> str: the fast path alone (None where it gives way to dtoa), for the tests */
+static PyObject *g9(PyObject *mod, PyObject *arg)
+{
+    double v = PyFloat_AsDouble(arg);
+    if (v == -1.0 && PyErr_Occurred())
+        return NULL;
+    char buf[32];
+    int k = g9_fast(v, buf);
+    if (k < 0)
+        Py_RETURN_NONE;
+    return PyUnicode_FromStringAndSize(buf, k);
+}
+
 static int jb_float(JBuf *j, double v)
 {
     if (!isfinite(v))
         return jb_put(j, "null", 4);
     /* format(v, ".9g"), and ".0" where that reads as an int (a float stays a float) */
+    char buf[32];
+    int k = g9_fast(v, buf);
+    if (k >= 0) {
+        int r = jb_put(j, buf, k);
+        if (r == 0 && !strpbrk(buf, ".en"))
+            r = jb_put(j, ".0", 2);
+        return r;
+    }
     char *s = PyOS_double_to_string(v, 'g', 9, 0, NULL);
     if (!s)
         return -1;
-    Py_ssize_t k = (Py_ssize_t)strlen(s);
-    int r = jb_put(j, s, k);
+    Py_ssize_t ks = (Py_ssize_t)strlen(s);
+    int r = jb_put(j, s, ks);
     if (r == 0 && !strpbrk(s, ".en"))
         r = jb_put(j, ".0", 2);
     PyMem_Free(s);
@@ -250,6 +363,8 @@ static PyObject *state_json(PyObject *mod, PyObject *const *args, Py_ssize_t nar
 }
 
 static PyMethodDef shell_methods[] = {
+    {"g9", (PyCFunction)g9, METH_O,
+     "g9(v) -> str | None: format(v, '.9g') by state_json's fast path (None: dtoa's)."},
     {"stat_add", (PyCFunction)(void (*)(void))stat_add, METH_FASTCALL,
      "stat_add(buf, v_ns, ...): each v_ns >= 0 into its Stat buffer (telemetry.Stat)."},
     {"state_json", (PyCFunction)(void (*)(void))state_json, METH_FASTCALL,
