@@ -100,6 +100,7 @@ def _ticks(native: bool, duration_s: float, sample: int, instructions: bool,
     say = say or (lambda msg: None)
     out: dict = {}
     if instructions:
+        say("core tick: the eight recorded in lockstep, then replayed under callgrind")
         r = tickcount.count_instructions(duration_s, native=native, sample=sample)
         out["tick_instructions"] = dict(r["flying"], ticks=r["flying_ticks"],
                                         sampled=r["sampled"],
@@ -132,6 +133,14 @@ def _memory(native: bool, duration_s: float) -> dict:
     return {"tick_memory": json.loads(p.stdout)}
 
 
+def _memory_said(native: bool, duration_s: float, say) -> dict:
+    say("core tick: allocations and GC counted (a process of its own)")
+    r = _memory(native, duration_s)
+    say(f"core tick: {r['tick_memory']['alloc_blocks_per_tick']['mean']:.1f} blocks "
+        "allocated per FLYING tick")
+    return r
+
+
 def _daemon(window_s: float, say) -> dict:
     """The whole daemon process counted (holofc.daemoncount): every thread, per tick."""
     from holofc import daemoncount
@@ -148,7 +157,7 @@ def _daemon(window_s: float, say) -> dict:
 
 def run_bench(params: Params | None = None, steps: int = 5000, duration_s: float = 5.0,
               compare: bool = False, ticks: bool = True, tick_duration_s: float = 4.0,
-              tick_sample: int = 200, daemon: bool = True, daemon_window_s: float = 2.0,
+              tick_sample: int = 100, daemon: bool = True, daemon_window_s: float = 2.0,
               sim_count: bool = False, progress=None) -> dict:
     """The figures of the paths in use (timed first, alone: they are wall clock), then the
     counts, which do not depend on the machine's load, side by side: the core's tick
@@ -171,13 +180,18 @@ def run_bench(params: Params | None = None, steps: int = 5000, duration_s: float
     res.update(native=native_sel.native_enabled(), steps=steps, duration_s=duration_s)
     if ticks or daemon:
         jobs = []
-        with ThreadPoolExecutor(3) as ex:   # side by side: no count depends on the load
-            if daemon and cg:
-                jobs.append(ex.submit(_daemon, daemon_window_s, say))
+        # side by side (no count depends on the load), two at a time on the two CPUs the
+        # bench is planned for: the core's tick (the longest) and the daemon first, the
+        # memory count (~13 s) when one of them is done. Three at once made the core's
+        # count the last by ~60 s (122 s in all at load 6-7, 2026-12-25).
+        with ThreadPoolExecutor(2) as ex:
             if ticks:
                 jobs.append(ex.submit(_ticks, True, tick_duration_s, tick_sample, cg,
                                       sim_count, say))
-                jobs.append(ex.submit(_memory, True, tick_duration_s))
+            if daemon and cg:
+                jobs.append(ex.submit(_daemon, daemon_window_s, say))
+            if ticks:
+                jobs.append(ex.submit(_memory_said, True, tick_duration_s, say))
             for f in jobs:
                 res.update(f.result())
         if ticks:

@@ -228,10 +228,10 @@ def _add_offline(sub) -> None:
                    default=4.0, metavar="S",
                    help="seconds of the eight in the counted lockstep flight, the demo's "
                         "mission around them (default 4)")
-    b.add_argument("--tick-sample", type=_int_arg("--tick-sample", 0, 10 ** 6), default=200,
+    b.add_argument("--tick-sample", type=_int_arg("--tick-sample", 0, 10 ** 6), default=100,
                    metavar="N", help="FLYING ticks counted on their own for p50/p99 (the "
                    "mean is over all; 0: every tick, ~30 ms each under callgrind; "
-                   "default 200)")
+                   "default 100)")
     b.add_argument("--daemon-window", type=_positive_float("--daemon-window", 0.0, 60.0),
                    default=2.0, metavar="S",
                    help="seconds of FLYING ticks of the eight the whole daemon is counted "
