@@ -53,7 +53,7 @@ def test_g9_ties_decades_and_short_decimals():
         vals += [x, math.nextafter(x, 0.0), math.nextafter(x, math.inf)]
     rng = np.random.default_rng(5)
     vals += [round(x, n) for x, n in zip(rng.uniform(-1000, 1000, 20_000),
-                                          rng.integers(0, 9, 20_000))]
+                                          rng.integers(0, 9, 20_000), strict=True)]
     vals += list(rng.integers(-10**12, 10**12, 5_000).astype(float))
     vals += [0.0, -0.0, 5e-324, 2.2250738585072014e-308, 1.7976931348623157e308, 1e-5,
              1e-4, 9.9999999995e-5, 123456789.0, 1234567890.0, 0.1, 0.2, 0.3]

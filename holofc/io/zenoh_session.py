@@ -195,17 +195,18 @@ def make_config(mode: str | None = "peer",
 
 
 #: Zenoh's thread pools in the daemon's process (its ZENOH_RUNTIME unless the environment
-#: sets one): one worker each for receiving, sending and the rest (acceptor, network
-#: housekeeping handed over to it), where Zenoh's defaults make 2 rx workers and separate
-#: acc and net pools. The daemon has one peer (the ground or the emulator's router) and
-#: ~200 poses a second: more workers only wake each other (futexes, context switches).
-#: Measured (`holofc demo --json --shared-machine`, load 5-10): the process / core step
-#: 3.41x and 3.71x with Zenoh's defaults, 3.07x with this (issue 22). The subscribers'
-#: callbacks stay indirect (zenoh-python's own Python thread per callback): run on the
-#: receiving thread (indirect=False) they cost that thread ~65 us of CPU a tick more
-#: (a Python thread state made and dropped for every sample), 3.33x.
-DAEMON_ZENOH_RUNTIME = ("(rx: (worker_threads: 1), tx: (worker_threads: 1), "
-                        "app: (worker_threads: 1), acc: (handover: app), net: (handover: app))")
+#: sets one): one Tokio worker, rx-0, for every pool (tx, app, acc, net handed over to
+#: rx), where Zenoh's defaults make six threads (rx-0, rx-1, tx-0, acc-0, net-0, app-0).
+#: The daemon has one peer and ~200 poses a second in, 50 telemetry puts out: more
+#: workers only hand each message from one to the next (a futex wake-up and a context
+#: switch each). The subscribers' callbacks stay indirect (zenoh-python's own Python
+#: thread), so rx-0 never waits for the GIL; run on rx-0 itself (indirect=False) they
+#: cost it ~65 us of CPU a tick more (a Python thread state made for every sample).
+#: Measured (`holofc demo --json --shared-machine`, process / core step, load 5-11):
+#: Zenoh's defaults 3.71x, 3.41x; rx, tx, app with one worker each 3.07x (3.42x, 3.33x
+#: with the log at zstd -1); this 3.03x and in the commit (issue 22).
+DAEMON_ZENOH_RUNTIME = ("(rx: (worker_threads: 1), tx: (handover: rx), app: (handover: rx), "
+                        "acc: (handover: rx), net: (handover: rx))")
 
 
 def open_session(conf: zenoh.Config, log_level: str = "error") -> zenoh.Session:
