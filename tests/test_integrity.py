@@ -113,6 +113,35 @@ def test_a_frozen_stream_is_stale(params):
     assert r.truth["position_error_m"]["max"] < 0.5
 
 
+def test_it_cannot_be_armed_on_a_frozen_stream(params):
+    """A frozen stream that goes on after the blind landing: on the ground its poses are
+    not refused (a noise-free simulator at rest repeats its pose), but arming on them is,
+    with a reply that names it."""
+    r = fly(params, mocap=(("frozen", T_AIR, 0.0, 60.0),), duration=6.0)
+    assert r.outcome in ("completed", "landed_failsafe"), r.reason
+    core = r.core
+    assert core.sup.state is State.DISARMED
+    why = core.sup.arm_check(core.health)
+    assert why is not None and why.startswith("mocap frozen"), why
+    ok, reply = core.sup.arm(99.0, core.health)
+    assert not ok and "bit for bit" in reply
+
+
+def test_the_frozen_arm_check_needs_a_run_of_repeats():
+    """One repeated pose is not a frozen stream; FROZEN_ARM_N in a row are."""
+    from holofc.control.estimator import FROZEN_ARM_N, PoseEstimator
+    est = PoseEstimator()
+    q = (1.0, 0.0, 0.0, 0.0)
+    for k in range(30):   # moving: the last bits change
+        est.on_mocap(k * 0.005, (0.1, 0.2, 0.01 + 1e-7 * k), q)
+    assert est.frozen_run == 0
+    for k in range(30, 30 + FROZEN_ARM_N):
+        est.on_mocap(k * 0.005, (0.1, 0.2, 0.5), q)
+    assert est.frozen_run == FROZEN_ARM_N - 1
+    est.on_mocap(0.5, (0.1, 0.2, 0.5), q)
+    assert est.frozen_run >= FROZEN_ARM_N
+
+
 def test_poses_outside_the_volume_are_refused(params):
     r = fly(params, mocap=(("volume", T_AIR, 10.0, 1.0),))
     safe(r)

@@ -34,7 +34,13 @@ from holofc.control.tracking import ControllerInput
 from holofc.model.so3 import exp_so3_rows, mul33_rows, quat_to_R_rows
 from holofc.slotstate import Slotted, get_state, set_state
 
-__all__ = ["PoseEstimator", "MocapCounters", "InnovationStats", "ABSURD_M"]
+#: poses in a row equal bit for bit that refuse arming (0.1 s at 200 Hz): no real mocap
+#: repeats a pose (its noise changes the last bits every sample); a frozen tracker or
+#: bridge with fresh seq and stamps does (issue 21). Not a refusal of the poses on the
+#: ground (a noise-free simulator at rest repeats them), only of arming on them.
+FROZEN_ARM_N = 20
+
+__all__ = ["PoseEstimator", "FROZEN_ARM_N", "MocapCounters", "InnovationStats", "ABSURD_M"]
 
 
 @dataclass(slots=True)
@@ -109,7 +115,7 @@ class PoseEstimator(Slotted):
                  "in_flight", "volume_lo_m", "volume_hi_m", "reanchor_a_m_s2",
                  "reanchor_max_m", "reanchor_max_rad", "refused_run", "_last_raw",
                  "_seen_real", "stats", "t_att_s", "att_refused_run", "gyro_drift_rad_s",
-                 "gyro_full_scale_rad_s", "_t_gyro_sat_s", "__dict__")
+                 "gyro_full_scale_rad_s", "_t_gyro_sat_s", "frozen_run", "__dict__")
 
     def __init__(self, mocap_rate_hz: float = 200.0, velocity_filter_hz: float = 15.0,
                  margin_m: float = 0.01, v_unc_m_s: float = 0.3, a_unc_m_s2: float = 5.0,
@@ -193,6 +199,7 @@ class PoseEstimator(Slotted):
         self.last_innovation_rad = 0.0
         self.refused_run = 0             # poses refused in a row since the last one taken
         self._last_raw = None            # the last finite pose received (p + q floats)
+        self.frozen_run = 0              # poses in a row equal bit for bit to the one before
         self._vfilt.reset(0.0)
 
     # -- inputs --------------------------------------------------------------------------
@@ -341,6 +348,8 @@ class PoseEstimator(Slotted):
             return True
         raw = (p[0], p[1], p[2], q[0], q[1], q[2], q[3])
         last, self._last_raw = self._last_raw, raw
+        # counted on the ground too: arming needs a stream that moves (FROZEN_ARM_N)
+        self.frozen_run = self.frozen_run + 1 if raw == last else 0
         if self.in_flight and raw == last:
             c.rejected_frozen += 1
             return True

@@ -49,6 +49,7 @@ from holofc.control.mission import (
     mission_for_trajectory,
     trajectory_flight,
 )
+from holofc.control.estimator import FROZEN_ARM_N as _FROZEN_ARM_N
 from holofc.control.stack import FlightStack
 from holofc.control.tracking import (
     SAT_NONFINITE,
@@ -467,6 +468,7 @@ class FlightCore(Slotted):
         h.mocap_refusing = (est.refused_run >= 3 and seen is not None
                             and t_ns - seen <= 3 * self._mocap_period_ns)
         h.mocap_att_refusing = est.att_refused_run >= 3
+        h.mocap_frozen = est.frozen_run >= _FROZEN_ARM_N
         p, lo, hi = est._p, self._vol_lo, self._vol_hi
         h.outside_volume = not (lo[0] <= p[0] <= hi[0] and lo[1] <= p[1] <= hi[1]
                                 and lo[2] <= p[2] <= hi[2])

@@ -164,6 +164,7 @@ class Health:
     mocap_att_refusing: bool = False    # poses taken for their position only (attitude)
     outside_volume: bool = False        # the estimate is outside the flight volume
     thrust_frac: float = 1.0            # commanded thrust / weight (spins^2 / hover's)
+    mocap_frozen: bool = False          # the poses repeat bit for bit (FROZEN_ARM_N)
 
 
 @dataclass(slots=True)
@@ -255,6 +256,9 @@ class Supervisor(Slotted):
         if h.mocap_age_s > c.mocap_stale_s:
             return f"mocap not fresh (last pose {h.mocap_age_s:.3g} s ago, bound " \
                    f"{c.mocap_stale_s} s)"
+        if h.mocap_frozen:
+            return ("mocap frozen: the poses repeat bit for bit with fresh seq and stamps "
+                    "(a stalled tracker or bridge; real poses' noise changes every sample)")
         if not h.finite:
             return "estimate not finite"
         if h.z_m > c.arm_max_height_m:
