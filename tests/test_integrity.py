@@ -88,11 +88,11 @@ def test_it_cannot_be_armed_again_while_the_poses_lie(params):
     """Was: re-armed at once after the zero-pose "landing". Zeros that go on after the
     blind landing: every pose refused on the ground too, arming refused."""
     r = fly(params, mocap=(("zeros", T_AIR, 0.0, 60.0),))
-    # a whole blind landing on dead reckoning (5.7 s): it sinks 0.2 m slower than the
-    # vehicle here (seeds 1-3: stopped at 0.03-0.20 m, touchdowns 0.8-2.0 m/s), within
-    # the campaign's bound (0.3 m); docs/operations.md, "Blind landings are dead reckoning's"
+    # a whole blind landing on dead reckoning (6.6 s). With the constant-speed touchdown
+    # (reference.BLIND_TOUCHDOWN_M_S) seed 1 stops at 0.003 m, touching down at 0.13 m/s
+    # (seeds 1-6: <= 0.003 m, <= 0.22 m/s); before it 0.03-0.20 m and 0.8-2.0 m/s
     assert r.outcome == "landed_failsafe", r.reason
-    assert r.truth["motors_stopped"]["height_m"] < 0.3
+    safe(r, max_stop_m=0.02, max_touchdown_m_s=0.35)
     assert r.truth["attitude_error_max_rad"] < 0.1
     core = r.core
     assert core.sup.state is State.DISARMED
@@ -103,14 +103,28 @@ def test_it_cannot_be_armed_again_while_the_poses_lie(params):
 def test_a_frozen_stream_is_stale(params):
     """Was: the same pose with fresh seq and stamps taken for 20 s, 12 m of drift."""
     r = fly(params, mocap=(("frozen", T_AIR, 0.0, 20.0),))
-    # a blind landing on dead reckoning for 20 s: its drift left the motors stopped 0.10 m
-    # up, a 1.42 m/s touchdown (measured with issue 20's controller; 0.016 m before it).
-    # Inside the campaign's bound (a fall under 0.3 m, 2.4 m/s), not "on the ground":
-    # dead reckoning's drift is issue 21's open item
-    safe(r, max_stop_m=0.15, max_touchdown_m_s=2.4)
+    # a whole blind landing on dead reckoning. Its descent used to decelerate to rest
+    # 5 cm under the take-off height: the vehicle, down 0.9 s before the reference,
+    # was lifted 0.10 m off the ground again and fell from there when the motors
+    # stopped (1.42 m/s). Now it goes through the ground at a constant 0.25 m/s
+    # (reference.BLIND_TOUCHDOWN_M_S): stopped at 0.000 m, touchdowns 0.00 and 0.05 m/s
+    # (seeds 1-6: stopped <= 0.014 m, touchdowns <= 0.52 m/s)
+    safe(r, max_stop_m=0.02, max_touchdown_m_s=0.35)
     assert r.counters["estimator"]["rejected_frozen"] > 1000
     assert r.counters["faults"] == ["mocap_inconsistent"]
     assert r.truth["position_error_m"]["max"] < 0.5
+
+
+def test_a_frozen_stream_on_the_flight_profile(params):
+    """The same on the `flight` vehicle, whose hover needs ~1.04-1.1 of the model's
+    thrust (thrust map -2 %, mass +2 %, gusts): dead reckoning takes the model's
+    acceleration for the truth, the controller holds the model's weight and the
+    vehicle sinks, down within 2 s of the fault at 1.12 m/s (seeds 1-6: 0.83-1.14 m/s),
+    before the descent's touchdown phase. A bound a regression breaks, not the 0.5 m/s
+    promised: what is left of issue 21 item 1 (docs/operations.md)."""
+    r = fly(params, mocap=(("frozen", T_AIR, 0.0, 20.0),), realism="flight")
+    safe(r, max_stop_m=0.02, max_touchdown_m_s=1.3)
+    assert r.counters["faults"] == ["mocap_inconsistent"]
 
 
 def test_it_cannot_be_armed_on_a_frozen_stream(params):

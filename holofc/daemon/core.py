@@ -1049,7 +1049,8 @@ class FlightCore(Slotted):
             self._set_plan(land_in_place(dr.p, dr.v, dr.R, self.sup.home_z_m,
                                          brake_s=fs.brake_s,
                                          descent_speed_m_s=fs.descent_speed_m_s,
-                                         margin_m=fs.touchdown_margin_m, hold_s=0.0), t_s)
+                                         margin_m=fs.touchdown_margin_m, hold_s=0.0,
+                                         blind=True), t_s)
         elif act is Action.LAND:
             if prev is Action.BLIND and self._last_pose is not None:
                 # mocap is back (poses that agreed with the dead reckoning, which has

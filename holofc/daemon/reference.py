@@ -37,9 +37,10 @@ _END_INV = np.linalg.inv(_END)
 
 
 class HermiteMove:
-    """From (p0, v0, a0, j0, R0) to (p1, R1) at rest, over duration_s."""
+    """From (p0, v0, a0, j0, R0) to (p1, R1) at rest (or moving at v1, with no
+    acceleration or jerk), over duration_s."""
 
-    def __init__(self, p0, v0, a0, j0, p1, R0, R1, duration_s: float):
+    def __init__(self, p0, v0, a0, j0, p1, R0, R1, duration_s: float, v1=None):
         if not duration_s > 0.0:
             raise ValueError(f"duration_s = {duration_s!r} must be > 0")
         T = float(duration_s)
@@ -50,9 +51,10 @@ class HermiteMove:
         c[1] = np.asarray(v0, float) * T
         c[2] = np.asarray(a0, float) * T * T / 2.0
         c[3] = np.asarray(j0, float) * T ** 3 / 6.0
-        # what c4..c7 must add at u = 1 so that p = p1 and v = a = j = 0 there
+        # what c4..c7 must add at u = 1 so that p = p1, v = v1 (0) and a = j = 0 there
         head = np.array([[1, 1, 1, 1], [0, 1, 2, 3], [0, 0, 2, 6], [0, 0, 0, 6]], float)
-        need = np.stack([p1, np.zeros(3), np.zeros(3), np.zeros(3)]) - head @ c[:4]
+        v_end = np.zeros(3) if v1 is None else np.asarray(v1, float) * T
+        need = np.stack([p1, v_end, np.zeros(3), np.zeros(3)]) - head @ c[:4]
         c[4:] = _END_INV @ need
         # per derivative order d and axis: coefficients of the u-polynomial, highest first
         # (d/du^d of sum c_k u^k), for Horner on plain floats in fill()
@@ -136,8 +138,23 @@ def brake_time_s(R_WB, brake_s: float) -> float:
     return max(brake_s, min(LEVEL_MAX_S, PEAK_SPEED_FACTOR * ang / LEVEL_RATE_MAX_RAD_S))
 
 
+#: the blind landing's touchdown (issue 21 item 1): from BLIND_TOUCHDOWN_ABOVE_M above
+#: the take-off height (by dead reckoning) the descent goes on at a constant
+#: BLIND_TOUCHDOWN_M_S, to margin_m + BLIND_TOUCHDOWN_BELOW_M below it, with no
+#: deceleration at the end. Why: dead reckoning's z is off by 0.1-0.5 m after a whole
+#: blind landing; a descent that decelerates to rest at its end (the 7th-order step)
+#: lifted a vehicle that had already touched down off the ground again (thrust 1.03 of
+#: the weight: 0.10 m up when the motors stopped, a 1.42 m/s fall; 20 s frozen stream,
+#: datasheet, seed 1), and one that was still above reached the ground at the step's
+#: peak speed instead of a slow one.
+BLIND_TOUCHDOWN_M_S = 0.25
+BLIND_TOUCHDOWN_ABOVE_M = 0.25
+BLIND_TOUCHDOWN_BELOW_M = 0.25
+
+
 def land_in_place(p_W, v_W, R_WB, ground_z_m: float, *, brake_s: float,
-                  descent_speed_m_s: float, margin_m: float, hold_s: float = 1.0) -> Mission:
+                  descent_speed_m_s: float, margin_m: float, hold_s: float = 1.0,
+                  blind: bool = False) -> Mission:
     """Failsafe / shutdown landing: brake to rest, level, descend to below the ground.
 
     The brake lasts brake_time_s (brake_s unless the start is tilted by more than
@@ -154,11 +171,23 @@ def land_in_place(p_W, v_W, R_WB, ground_z_m: float, *, brake_s: float,
     brake_s = brake_time_s(R0, brake_s)
     p1 = p0 + v0 * (brake_s / 2.0)
     p2 = np.array([p1[0], p1[1], ground_z_m - margin_m])
-    segments = [
-        ("brake", HermiteMove(p0, v0, z, z, p1, R0, R1, brake_s)),
-        ("descend", HermiteMove(p1, z, z, z, p2, R1, R1,
-                                descent_time_s(p1[2] - p2[2], descent_speed_m_s))),
-    ]
+    segments = [("brake", HermiteMove(p0, v0, z, z, p1, R0, R1, brake_s))]
+    if blind and p1[2] > ground_z_m + BLIND_TOUCHDOWN_ABOVE_M:
+        # down to BLIND_TOUCHDOWN_ABOVE_M arriving at -BLIND_TOUCHDOWN_M_S, then on at
+        # that speed through the ground (see BLIND_TOUCHDOWN_M_S)
+        vt = np.array([0.0, 0.0, -BLIND_TOUCHDOWN_M_S])
+        pa = np.array([p1[0], p1[1], ground_z_m + BLIND_TOUCHDOWN_ABOVE_M])
+        pb = np.array([p1[0], p1[1], ground_z_m - margin_m - BLIND_TOUCHDOWN_BELOW_M])
+        t_down = descent_time_s(p1[2] - pa[2], descent_speed_m_s)
+        segments.append(("descend", HermiteMove(p1, z, z, z, pa, R1, R1, t_down, v1=vt)))
+        # (named "descend" too: the flight log's PHASE_CODES has no other name for it)
+        segments.append(("descend", HermiteMove(pa, vt, z, z, pb, R1, R1,
+                                                  (pa[2] - pb[2]) / BLIND_TOUCHDOWN_M_S,
+                                                  v1=vt)))
+    else:
+        segments.append(("descend", HermiteMove(p1, z, z, z, p2, R1, R1,
+                                                descent_time_s(p1[2] - p2[2],
+                                                               descent_speed_m_s))))
     if hold_s > 0.0:
         segments.append(("down", Hold(p2, R1, hold_s)))
     return Mission(segments)
