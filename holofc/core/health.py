@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import math
 
+from holofc.control.estimator import FROZEN_ARM_N as _FROZEN_ARM_N
+
 __all__ = ["board_inputs", "integrity_health", "update_health_py"]
 
 
@@ -26,14 +28,15 @@ def board_inputs(core) -> None:
 
 def integrity_health(core, t_ns: int) -> None:
     """Issue 21's health (Python, a few comparisons a tick): poses arriving and
-    refused (3 in a row, the last one within 3 periods), the estimate outside the
-    flight volume."""
+    refused (3 in a row, the last one within 3 periods), a frozen stream (arming only),
+    the estimate outside the flight volume."""
     h = core.health
     est = core.stack.estimator
     seen = core._t_pose_seen_ns
     h.mocap_refusing = (est.refused_run >= 3 and seen is not None
                         and t_ns - seen <= 3 * core._mocap_period_ns)
     h.mocap_att_refusing = est.att_refused_run >= 3
+    h.mocap_frozen = est.frozen_run >= _FROZEN_ARM_N   # poses repeating: no arming
     p, lo, hi = est._p, core._vol_lo, core._vol_hi
     h.outside_volume = not (lo[0] <= p[0] <= hi[0] and lo[1] <= p[1] <= hi[1]
                             and lo[2] <= p[2] <= hi[2])
