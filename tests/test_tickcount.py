@@ -101,8 +101,8 @@ def test_retained_memory_sees_a_leak_in_the_core(monkeypatch):
     (["--sections", "3", "nope.step"], "FlightCore has no 'nope'"),
     (["2", "step"], "NAMES only with --sections"),
     (["--sim", "ideal", "0.5"], "more than 0.5 s"),
-    (["--sim", "ideal", "2", "holofc.sim.plant:Plant.nope"], "Plant has no method 'nope'"),
-    (["--sim", "ideal", "2", "holofc.sim.plant.Plant.step"], "must be module:Class.method"),
+    (["--sim", "ideal", "2", "holofc.sim.plant.plant:Plant.nope"], "Plant has no method 'nope'"),
+    (["--sim", "ideal", "2", "holofc.sim.plant.plant.Plant.step"], "must be module:Class.method"),
     (["--sim", "ideal", "--sections"], "one at a time"),
     (["--sim", "sideways"], "invalid choice: 'sideways'"),
 ])
@@ -130,7 +130,7 @@ def test_simulator_count_splits_steady_state_and_set_up(monkeypatch):
 
     monkeypatch.setattr(tickcount, "count_sim_instructions", fake)
     monkeypatch.setattr(tickcount, "_precompile", lambda: None)
-    sec = "holofc.sim.plant:Plant.step"
+    sec = "holofc.sim.plant.plant:Plant.step"
     r = tickcount.count_sim("ideal", (0.1, 0.3), sections=[sec], workers=1)
     assert r["per_sim_second"] == pytest.approx(7.2e7)
     assert r["per_step"] == pytest.approx(7.2e7 / 500)      # 2 ms steps
@@ -145,7 +145,7 @@ def test_simulator_count_splits_steady_state_and_set_up(monkeypatch):
 @needs_sim_count
 def test_simulator_count_of_a_run_and_a_section():
     """The real count: two callgrind runs of the ideal eight and two of one section."""
-    sec = "holofc.sim.plant:Plant.step"
+    sec = "holofc.sim.plant.plant:Plant.step"
     r = tickcount.count_sim("ideal", (0.1, 0.3), sections=[sec])
     assert r["instructions"][0] < r["instructions"][1]
     assert 1e4 < r["per_step"] < 1e6 and r["setup"] > 0, r
