@@ -162,7 +162,8 @@ def test_demo_flies_hover_on_ros2_mocap_with_the_view(tmp_path):
     hovers on a ROS 2 PoseStamped fed over Zenoh; a Foxglove protocol client watches the
     tilting groups and sets a gain (accepted) and an unstable one (refused).
     The flight's verdict is the lockstep demo's."""
-    from holofc.ground.demo import MACHINE_STALL_MS, DemoConfig, run_demo
+    from holofc.ground.demo import DemoConfig, run_demo
+    from holofc.ground.demo_report import MACHINE_STALL_MS
 
     port = _free_port()
     seen = {"flying_tf": 0, "hot_prop": False, "errors": []}
