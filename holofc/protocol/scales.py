@@ -1,6 +1,6 @@
 """SI <-> wire codes (docs/protocol.md, "Scales"). SI at the edge of the codec.
 
-Every function takes a Python scalar (fast path through ``math``, ~0.3 us) or
+Every function takes a Python scalar (fast path through ``math``) or
 anything array-like (numpy path, same shape out). SI -> code rounds half up,
 ``floor(x + 0.5)``, the same in Python and C, then saturates to the code range;
 it returns ``(code, saturated)`` so that a clipped command is never silent.
@@ -114,7 +114,9 @@ def gyro_code_to_rad_s(code: Any) -> Any:
     return _dequantize(code, GYRO_LSB_RAD_S, GYRO_CODE_ZERO, GYRO_CODE_MAX, "gyro_code")
 
 
-def _codes(fn: Any, values: Sequence[float], n: int, name: str) -> tuple[list[int], tuple]:
+def _codes(fn: Any, values: Sequence[float], n: int, name: str) -> tuple[Any, tuple]:
+    # the codes as a list of n ints, which the messages' fixed-length fields take as they
+    # are (Any: a list is not the tuple type the fields declare)
     values = list(values)
     if len(values) != n:
         raise ValueError(f"{name} has {len(values)} values, expected {n}")
