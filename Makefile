@@ -43,7 +43,7 @@ types: $(STAMP)
 # a sampled pass on the numpy definitions the compiled holofc._native is held to
 # (HOLOFC_NATIVE=0: holofc/native.py): the model, the law, the servo path, the mission.
 # tests/test_control.py's 34 s linearization check is left to the default run (compiled).
-NUMPY_TESTS := tests/test_model.py tests/test_control.py tests/test_servo.py tests/test_mission.py
+NUMPY_TESTS := tests/test_model.py tests/test_control.py tests/test_servo.py tests/test_mission.py tests/test_estimator.py
 test-numpy: $(STAMP)
 	HOLOFC_NATIVE=0 $(BIN)/python -m pytest -q -p no:cacheprovider $(NUMPY_TESTS) \
 	  --deselect tests/test_control.py::test_law_linearizes_the_output_dynamics

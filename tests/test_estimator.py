@@ -51,12 +51,25 @@ def test_out_of_order_and_duplicate_timestamps_are_rejected():
     est = PoseEstimator()
     feed_line(est, n=10)
     last = 9 / 200.0
-    assert not est.on_mocap(last, (0, 0, 0), Q0)              # the last one again
-    assert not est.on_mocap(last - 0.5, (0, 0, 0), Q0)        # older
+    p_last = np.array((0.3, -0.2, 0.1)) * last   # (all zero would be the zero screen's)
+    assert not est.on_mocap(last, p_last, Q0)              # the last one again
+    assert not est.on_mocap(last - 0.5, p_last, Q0)        # older
     assert est.counters.rejected_out_of_order == 2
-    assert not est.on_mocap(last + 0.005, (0, 0, 0), Q0, valid=False)   # tracking lost
+    assert not est.on_mocap(last + 0.005, p_last, Q0, valid=False)   # tracking lost
     assert est.counters.rejected_invalid == 1
     assert est.counters.accepted == 10
+
+
+def test_zero_pose_is_screened_on_both_paths_once_a_real_pose_was_taken():
+    # an occluded body's bridge sends (0, 0, 0) and the identity: refused after a real
+    # pose, on the compiled take path as on the readable one (_seen_real on both)
+    est = PoseEstimator()
+    t = feed_line(est, n=20)
+    assert not est.on_mocap(t, (0.0, 0.0, 0.0), Q0)
+    assert est.counters.rejected_zero == 1
+    # not the identity: no zero pose, the norm decides (rejected_invalid)
+    assert not est.on_mocap(t + 0.005, (0.0, 0.0, 0.0), (3.0, 0.0, 0.0, 0.0))
+    assert est.counters.rejected_zero == 1 and est.counters.rejected_invalid == 1
 
 
 def test_attitude_jump_is_rejected_and_gyro_propagates_between_samples():

@@ -235,6 +235,9 @@ class PoseEstimator(Slotted):
             return False
         tp = self.t_pose_s
         if self._take_c is not None and self._take_c(self, t_s, p, q):
+            # the compiled take skips _take: what the zero screen needs is kept here
+            if not self._seen_real and (p[0] != 0.0 or p[1] != 0.0 or p[2] != 0.0):
+                self._seen_real = True
             self._accepted(t_s - tp, self.last_innovation_m, self.last_innovation_rad)
             self.t_att_s = t_s
             self.att_refused_run = 0
@@ -342,8 +345,8 @@ class PoseEstimator(Slotted):
                                    and lo[2] <= p[2] <= hi[2]):
             c.rejected_volume += 1
             return True
-        if (p[0] == 0.0 and p[1] == 0.0 and p[2] == 0.0 and q[1] == 0.0 and q[2] == 0.0
-                and q[3] == 0.0 and self._seen_real):
+        if (p[0] == 0.0 and p[1] == 0.0 and p[2] == 0.0 and q[0] == 1.0 and q[1] == 0.0
+                and q[2] == 0.0 and q[3] == 0.0 and self._seen_real):
             c.rejected_zero += 1
             return True
         raw = (p[0], p[1], p[2], q[0], q[1], q[2], q[3])
