@@ -49,7 +49,11 @@ def _has_capability(bit: int) -> bool:
     return False
 
 
-def _errno_reason(e: int) -> str:
+def _errno_reason(e: int | None) -> str:
+    # OSError.errno is None when Python code raises OSError(msg): os.strerror(None)
+    # would raise TypeError out of the reason we report
+    if e is None:
+        return "OSError without errno"
     return f"{errno.errorcode.get(e, e)}: {os.strerror(e)}"
 
 

@@ -52,10 +52,11 @@ class SdNotifier:
 
     def notify(self, state: str) -> bool:
         """Send one state string (lines KEY=VALUE); False if not sent."""
-        if self._sock is None:
+        sock, addr = self._sock, self._addr   # both set, or both None (__init__)
+        if sock is None or addr is None:
             return False
         try:
-            self._sock.sendto(state.encode(), self._addr)
+            sock.sendto(state.encode(), addr)
         except OSError:
             self.send_errors += 1
             return False

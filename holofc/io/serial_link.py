@@ -149,6 +149,7 @@ class SerialLink:
 
     def _arm_writer(self) -> None:
         if not self._writer_armed:
+            assert self._loop is not None   # set by start()
             self._loop.add_writer(self._fd, self._on_writable)
             self._writer_armed = True
 
@@ -163,6 +164,7 @@ class SerialLink:
         self.bytes_out += n
         del self._out[:n]
         if not self._out:
+            assert self._loop is not None   # set by start()
             self._loop.remove_writer(self._fd)
             self._writer_armed = False
 
@@ -217,6 +219,7 @@ class SerialLink:
         self._fd = ser.fileno()
         self._out.clear()
         self._writer_armed = False
+        assert self._loop is not None   # set by start()
         self._loop.add_reader(self._fd, self._on_readable)
         self.last_error = ""
         if self._on_state is not None:
@@ -224,6 +227,7 @@ class SerialLink:
 
     def _schedule_reopen(self) -> None:
         if not self._closed and self._reopen_handle is None:
+            assert self._loop is not None   # set by start()
             self._reopen_handle = self._loop.call_later(self.reopen_period_s, self._try_open)
 
     def _teardown(self) -> None:

@@ -176,6 +176,7 @@ class PeriodicTimer:
         if self._fd < 0:
             return
         fd, self._fd = self._fd, -1
+        assert self._loop is not None   # a timerfd (fd >= 0) was added to it by start()
         try:
             self._loop.remove_reader(fd)
         except (RuntimeError, ValueError):  # loop already closed

@@ -34,6 +34,7 @@ import socket
 import struct
 from collections.abc import Callable
 from pathlib import Path
+from types import ModuleType
 
 from holofc.io.timer import PeriodicTimer
 
@@ -104,6 +105,8 @@ class LockstepTimer(PeriodicTimer):
     report() -> int: what the ack carries besides the next deadline (the daemon gives
     its uC link's bytes written)."""
 
+    _loop: asyncio.AbstractEventLoop   # required here (PeriodicTimer's may be None)
+
     def __init__(self, period_s: float, callback: Callable[[int, int, int], None], *,
                  loop: asyncio.AbstractEventLoop, control: str | Path,
                  clock: Callable[[], int], report: Callable[[], int] = lambda: 0):
@@ -112,7 +115,7 @@ class LockstepTimer(PeriodicTimer):
         self._clock = clock
         self.report = report
         self._sock: socket.socket | None = None
-        self._probe = None
+        self._probe: ModuleType | None = None   # holofc._probe, on the first flags
 
     @property
     def running(self) -> bool:
@@ -152,6 +155,7 @@ class LockstepTimer(PeriodicTimer):
             s.close()
 
     def _on_readable(self) -> None:
+        assert self._sock is not None   # the reader is removed before the socket goes
         msg = self._sock.recv(TICK.size, socket.MSG_WAITALL)
         if len(msg) < TICK.size:
             os._exit(0)   # the driver is gone: nothing to flush or land, it was a bench
@@ -167,7 +171,9 @@ class LockstepTimer(PeriodicTimer):
             if flags & DUMP:
                 self._probe.cg_dump("tick")
         self._wake(t_ns, max(1, tick_index - self.tick_index))
-        if self._loop._ready:   # what the tick scheduled runs first (call_soon is FIFO)
+        # what the tick scheduled runs first (call_soon is FIFO); _ready: the private
+        # queue of asyncio's BaseEventLoop, not in AbstractEventLoop's type
+        if self._loop._ready:  # type: ignore[attr-defined]
             self._loop.call_soon(self._ack)
         else:                   # nothing: the loop would wait now, as after a timerfd tick
             self._ack()
