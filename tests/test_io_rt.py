@@ -77,6 +77,15 @@ def test_affinity_to_the_current_set_and_result_text():
     assert not rt.set_cpu_affinity(set()).ok
 
 
+def test_an_oserror_without_errno_is_a_failed_result(monkeypatch):
+    # OSError(msg) has errno None: the reason names it instead of raising TypeError
+    def no_errno(pid):
+        raise OSError("raised without an errno")
+    monkeypatch.setattr(rt.os, "sched_getaffinity", no_errno)
+    r = rt.set_cpu_affinity({0})
+    assert not r.ok and r.reason == "OSError without errno"
+
+
 def test_cpu_latency_request_writes_the_bound_and_holds_the_file(tmp_path):
     from holofc.io.rt import CpuLatencyRequest
 
