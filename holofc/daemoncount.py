@@ -435,7 +435,8 @@ def count_daemon(window_s: float = 2.0, *, seed: int = 0, runs: int = 20, run_le
                                         congestion_control=zenoh.CongestionControl.BLOCK,
                                         reliability=zenoh.Reliability.RELIABLE)
         t_end = time.monotonic() + wait_timeout_s
-        while not pub.matching_status.matching:
+        # zenoh 1.x's stub types matching_status as bool; it is a MatchingStatus
+        while not pub.matching_status.matching:  # type: ignore[attr-defined]
             if not alive() or time.monotonic() > t_end:
                 fail("the daemon's mocap subscriber never appeared on the ground session")
             time.sleep(0.01)

@@ -72,6 +72,7 @@ import time
 import zlib
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 from mcap.data_stream import RecordBuilder
@@ -93,6 +94,9 @@ from mcap.records import (
     SummaryOffset,
 )
 from mcap.stream_reader import StreamReader
+
+if TYPE_CHECKING:
+    from concurrent.futures import Future
 
 TOPIC = "/holofc/tick"
 SCHEMA_NAME = "holofc_msgs/msg/TickRow"
@@ -306,7 +310,7 @@ class FlightLog:
                     self._scene.compile(self.chunk)
         self._executor = executor
         self._error: BaseException | None = None
-        self._pending = []          # the executor's futures not yet seen done
+        self._pending: list[Future[None]] = []   # the executor's futures not yet seen done
         meta = {"columns": json.dumps(self.columns), "format": "ros2msg/cdr float64 rows",
                 "wall_offset_ns": str(self.wall_offset_ns), "rate_hz": str(rate_hz),
                 "clock": clock}
@@ -585,7 +589,7 @@ class FlightLog:
 
     def _write_summary(self, counts: dict) -> None:
         summary_start = self._pos
-        groups = [
+        groups: list[tuple[Opcode, Sequence[object]]] = [
             (Opcode.SCHEMA, self._schemas),
             (Opcode.CHANNEL, self._channels),
             (Opcode.STATISTICS, [Statistics(
@@ -651,8 +655,8 @@ def _arm_length(params_toml: str | None) -> float:
 class _Scene:
     """The 3D playback channels, made from the row every `every` rows (see module doc)."""
 
-    def __init__(self, fl: FlightLog, scene_hz: float, rate_hz: float, arm_length_m: float,
-                 frame_prefix: str = ""):
+    def __init__(self, fl: FlightLog | SceneCheck, scene_hz: float, rate_hz: float,
+                 arm_length_m: float, frame_prefix: str = ""):
         from holofc.protocol import ros2
 
         self.fl = fl

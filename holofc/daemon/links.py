@@ -435,6 +435,7 @@ class MocapInput(Slotted):
                 self.offset_ns = off + int((d - off) * self.drift_gain)
         self._last_capture_ns = pose.t_ns
         self.t_arrival_ns = t_arr_ns
+        assert self.offset_ns is not None   # set above, or by _resync
         self.t_local_ns = pose.t_ns + self.offset_ns
         return pose
 

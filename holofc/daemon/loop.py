@@ -33,7 +33,9 @@ import math
 import os
 import signal
 import time
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING, Any, TypeGuard
 
 import numpy as np
 
@@ -60,6 +62,9 @@ from holofc.io.zenoh_session import (
 from holofc.model.so3 import rpy_from_R
 from holofc.params import ParamError, Params, params_to_toml
 from holofc.protocol import ros2
+
+if TYPE_CHECKING:
+    import zenoh
 
 __all__ = ["Daemon", "MocapQueue"]
 
@@ -144,7 +149,7 @@ class Daemon:
         self._compute_prev_ns = 0
         self._loop: asyncio.AbstractEventLoop | None = None
         self._done: asyncio.Future | None = None
-        self._session = None
+        self._session: zenoh.Session | None = None
         self._inbox: LoopInbox | None = None
         self._pubs: dict = {}
         self._decls: list = []
@@ -263,12 +268,14 @@ class Daemon:
             self._ros2_node = Ros2Node(s, f"holofc_{ros2_name(self.cfg.daemon.vehicle)}",
                                        z.ros2_domain_id)
         if z.mocap_topic:  # a ROS 2 PoseStamped: the same queue, the same checks
+            assert self._ros2_node is not None   # made just above
             self._ros2_node.subscriber(z.mocap_topic, ros2.POSE_STAMPED, self.mocap_q)
         else:
             self._decls.append(s.declare_subscriber(k.mocap_pose, self.mocap_q))
         self._pubs = {n: s.declare_publisher(k.telemetry(n), encoding=JSON)
                       for n in ("state", "event", "summary")}
         if z.ros2:
+            assert self._ros2_node is not None   # made just above
             self._ros2 = Ros2Out(self._ros2_node, self.cfg.daemon.vehicle,
                                  self.params.vehicle.arm_length_m)
 
@@ -335,6 +342,7 @@ class Daemon:
         cpu0 = time.thread_time_ns()  # CPU time vs wall time tells preemption from work
         timing = self.timing
         timer = self.timer
+        assert timer is not None   # it is what calls this tick
         missed = expirations - 1
         inp = self.inp
         self.mocap_q.drain(inp.mocap)
@@ -343,6 +351,7 @@ class Daemon:
         timing.core_cpu_ns += time.thread_time_ns() - cpu0
         written = 0
         if out.uc_tx:
+            assert self.uc_link is not None   # opened by run() before the timer starts
             written = 1 if self.uc_link.write(out.uc_tx) else -1
             if written > 0 and (out.lat_imu_ns or out.lat_mocap_ns):
                 t_sent = self.clock()
@@ -357,6 +366,7 @@ class Daemon:
         for rid, obj in out.replies:
             self._reply_rid(rid, obj)
         for rid, params, path in out.saves:
+            assert self.executor is not None   # made by run() before the timer starts
             self.executor.submit(self._save, rid, params, path)
         if out.flight_started:
             timing.start_flight(time.process_time_ns(), time.thread_time_ns())
@@ -371,7 +381,8 @@ class Daemon:
         if out.timer_shift_ns:
             timer.shift(out.timer_shift_ns)
         self.sd.watchdog_due(t_ns)
-        after = None   # what runs once the tick is timed, in this wake-up (no loop pass)
+        # what runs once the tick is timed, in this wake-up (no loop pass)
+        after: list[tuple[str, Callable[..., None], tuple[Any, ...]]] | None = None
         if out.telemetry_due:
             after = [("telemetry", self._publish_state, ())]
         if out.events or self._shell_events:
@@ -387,8 +398,10 @@ class Daemon:
         if self.recorder.flush_due(t_ns) and not out.telemetry_due:
             after = after or []
             after.append(("log_flush", self._maybe_flush, (t_ns,)))
-        if out.exit and not self._done.done():
-            self._done.set_result(None)
+        if out.exit:
+            assert self._done is not None   # made by run() before the timer starts
+            if not self._done.done():
+                self._done.set_result(None)
         c = self.clock() - t_ns
         timing.tick(missed, timer.last_period_error_ns if timer.wakeups > 1 else -1,
                     timer.last_lateness_ns, c, time.thread_time_ns() - cpu0)
@@ -411,6 +424,7 @@ class Daemon:
     # -- flight log ----------------------------------------------------------------------------
     def _log(self, t_ns: int, tick: int, missed: int, out) -> None:
         try:
+            assert self.timer is not None   # it is what calls the tick that logs
             self.recorder.tick(t_ns, tick, missed, self.inp, out,
                                (self.timer.last_period_error_ns * 1e-3,
                                 self._compute_prev_ns * 1e-3),
@@ -462,6 +476,7 @@ class Daemon:
             why = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
             obj = {"ok": False, "path": path, "reason": f"cannot write {path}: {why}"}
             self.save_refusals += 1
+        assert self._loop is not None   # set by run() before any save is submitted
         try:
             self._loop.call_soon_threadsafe(self._reply_rid, rid, obj)
         except RuntimeError:  # pragma: no cover - loop closed: shutting down
@@ -647,7 +662,7 @@ class Ros2Out:
         self.published += 1
 
 
-def _finite(v) -> bool:
+def _finite(v: object) -> TypeGuard[Sequence[float]]:
     return isinstance(v, list | tuple) and len(v) == 3 and all(
         isinstance(x, int | float) and math.isfinite(x) for x in v)
 

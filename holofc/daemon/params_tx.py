@@ -128,9 +128,10 @@ def prepare(stack: FlightStack, old: Params, new: Params, keys: list[str], *,
         p.gains = new.gains
     if new.nullspace != old.nullspace:
         c = stack.controller
+        ns = new.nullspace
+        assert ns is not None   # Params.__post_init__ fills it from the presets
         try:
-            p.cost = NullspaceCost(c.w_min, c.w_rest, new.nullspace.k_h2,
-                                   new.nullspace.k_h1_ratio)
+            p.cost = NullspaceCost(c.w_min, c.w_rest, ns.k_h2, ns.k_h1_ratio)
         except (ValueError, ArithmeticError) as exc:
             raise ParamError(f"nullspace: {exc}") from None
     oc, nc = old.controller, new.controller
@@ -212,6 +213,7 @@ class GainBlend:
             return
         s = min(1.0, (t_s - self.t0_s) / BLEND_S)
         cur = blend_params(self.old, self.new, s)
+        assert cur.gains is not None   # Params.__post_init__ fills it from the presets
         stack.set_gains(cur.gains)
         if stack.smith is not None:
             c = cur.controller

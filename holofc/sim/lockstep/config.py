@@ -6,7 +6,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
 from holofc.daemon.config import DaemonConfig, config_from_dict
 from holofc.sim.world.emu_faults import FaultPlan
@@ -36,6 +36,11 @@ class Transport:
     mocap_jitter_ns: int = 100_000
     compute_ns: int = 150_000      # tick wake-up to the uC write (the daemon's p50 ~130 us)
     uart: bool = False             # add the bytes' transmission time at 250000 baud
+
+    # the named transports, set below the class (ClassVar: not dataclass fields)
+    PTY: ClassVar[Transport]
+    UART: ClassVar[Transport]
+    PAPER: ClassVar[Transport]
 
     def as_dict(self) -> dict:
         return dataclasses.asdict(self)
