@@ -19,11 +19,15 @@ from __future__ import annotations
 
 import json
 import struct
+from typing import TYPE_CHECKING
 
 from holofc.core import corestate
 from holofc.core.inout import CoreInput, Request
 from holofc.protocol import ros2
 from holofc.version import commit, version_string
+
+if TYPE_CHECKING:
+    from holofc.flightlog import FlightLog
 
 __all__ = ["TOPIC", "SCHEMA_NAME", "SCHEMA", "SNAPSHOT_NAME", "SNAPSHOT_MEDIA_TYPE",
            "SOFTWARE_METADATA_NAME", "encode", "decode", "CoreIo", "FlightRecorder"]
@@ -218,7 +222,7 @@ class FlightRecorder:
         self.auto_flush = auto_flush
         self.executor = executor
         self.compression = compression
-        self.log = None
+        self.log: FlightLog | None = None   # open(): the flight log being written
         self.path = ""
         self._ch = 0
         self.software = version_string()   # read now: not at the first log open
@@ -254,6 +258,7 @@ class FlightRecorder:
         """The row (the core's columns + the shell's timing) and the tick's core_io;
         params_toml(): the parameters in force, called when this tick changed them."""
         fl = self.log
+        assert fl is not None   # called only while a log is open (open())
         c = fl.chunk
         if c is not None:   # compiled: no Python object of the tick's made here
             if out.row is not None:

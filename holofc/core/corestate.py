@@ -98,7 +98,7 @@ class _Encoder:
     def enc(self, o, path: str | None, depth: int = 0):
         """The node of o. path: where o is, for the error messages; None on the fast first
         pass (dumps() walks again with paths only to word an error)."""
-        t = type(o)
+        t: type = type(o)
         if t is float:
             if o - o == 0.0:             # finite (inf - inf and nan - nan are nan)
                 return {"f": o}
@@ -145,7 +145,9 @@ class _Encoder:
                 if ref is not None:
                     return ref
                 rv = o.__reduce_ex__(4)
-                if (type(rv) is not tuple or len(rv) < 2 or rv[0] is not copyreg.__newobj__
+                # copyreg.__newobj__ (what protocol 2+ reduces to) is not in typeshed's stub
+                if (type(rv) is not tuple or len(rv) < 2
+                        or rv[0] is not copyreg.__newobj__  # type: ignore[attr-defined]
                         or len(rv[1]) != 1 or rv[1][0] is not t
                         or any(x is not None for x in rv[3:])):
                     raise StateError(f"{path}: {name} reduces to something other than its "
@@ -169,7 +171,8 @@ class _Encoder:
             if _holofc_name(o) is None:
                 raise StateError(f"{path}: class {o.__module__}.{o.__qualname__} is not holofc's")
             return {"cls": _name(o)}
-        if t is types.MethodType and _holofc_name(type(o.__self__)) is not None:
+        # (mypy does not see type[Any], the class of an untyped object, as Hashable)
+        if t is types.MethodType and _holofc_name(type(o.__self__)) is not None:  # type: ignore[arg-type]
             # a bound method of a holofc object (the uC link's write -> the core's queue)
             fname = o.__func__.__name__
             if getattr(type(o.__self__), fname, None) is not o.__func__:
@@ -220,7 +223,7 @@ def _class(name, path: str) -> type:
         m = sys.modules.get(mod) or importlib.import_module(mod)
     except ImportError:
         raise StateError(f"{path}: no module {mod} in this holofc") from None
-    cls = m
+    cls: object = m
     for part in qual.split("."):
         cls = getattr(cls, part, None)
     if not isinstance(cls, type) or cls.__module__ != mod:
@@ -298,8 +301,8 @@ class _Decoder:
                     raise StateError(f"{path}: unhashable dict key") from None
             return out
         if "set" in x or "fset" in x:
-            raw = self._seq(x.get("set", x.get("fset")), path)
-            items = [self.dec(v, f"{path}{{}}", d) for v in raw]
+            members = self._seq(x.get("set", x.get("fset")), path)
+            items = [self.dec(v, f"{path}{{}}", d) for v in members]
             try:
                 return self._reg(x, set(items), path) if "set" in x else frozenset(items)
             except TypeError:
