@@ -113,12 +113,12 @@ def flight_report(cfg: DemoConfig, summary: dict, truth: dict, events: list[dict
 
 def flight_figures(report: dict, cfg: DemoConfig, say: _Progress) -> None:
     """With --keep: the paper-style figures of the flight log next to it."""
-    log = report.get("log_path")
+    log: str | None = report.get("log_path")
     if not cfg.keep_dir:
         report["log_kept"] = False  # the run directory is gone: use --keep DIR to keep it
         return
-    report["log_kept"] = bool(log) and Path(log).is_file()
-    if not report["log_kept"]:
+    report["log_kept"] = bool(log and Path(log).is_file())
+    if not log or not report["log_kept"]:
         return
     from holofc.ground.plot import PlotError, plot_flightlog
 
@@ -145,8 +145,10 @@ def _ratio(cpu: Any) -> str:
     if not isinstance(cpu, dict):
         return "-"
     p, c = cpu.get("process"), cpu.get("core_step")
-    ok = all(isinstance(v, int | float) and math.isfinite(v) for v in (p, c)) and c > 0
-    return f"{p / c:.1f}x" if ok else "-"
+    if (isinstance(p, int | float) and math.isfinite(p)
+            and isinstance(c, int | float) and math.isfinite(c) and c > 0):
+        return f"{p / c:.1f}x"
+    return "-"
 
 
 def failed_checks(report: dict) -> list[dict]:

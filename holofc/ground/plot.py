@@ -97,11 +97,13 @@ class FigureData:
                     cols[name] = log.columns[sp]
                     break
         if "w_norm" not in cols:
-            if all(x is not None for x in w):
-                cols["w_norm"] = np.linalg.norm(np.column_stack(w), axis=1)
-            elif all(x is not None for x in wbar):
+            w_found = [x for x in w if x is not None]
+            wbar_found = [x for x in wbar if x is not None]
+            if len(w_found) == len(w):
+                cols["w_norm"] = np.linalg.norm(np.column_stack(w_found), axis=1)
+            elif len(wbar_found) == len(wbar):
                 # w_i = wbar_i |wbar_i|: the signed squares (25)
-                cols["w_norm"] = np.linalg.norm(np.column_stack(wbar) ** 2, axis=1)
+                cols["w_norm"] = np.linalg.norm(np.column_stack(wbar_found) ** 2, axis=1)
         wanted = ([f"{k}_{a}" for k in ("eP", "eR") for a in _AXES]
                   + [f"alpha_{i}" for i in range(1, 5)] + ["H", "w_norm"]
                   + [f"{k}_{r}" for k in ("rpy", "rpyd") for r in _RPY])

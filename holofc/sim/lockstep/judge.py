@@ -46,15 +46,16 @@ class TruthMonitor:
         self._errors = truth_errors_py if nat is None else nat.truth_errors
         self.ground_z = world.plant.ground_z_m
         self.max_att_err = 0.0
-        self.t_max_att_err = None
+        self.t_max_att_err: float | None = None
         self.e_sum = 0.0
         self.e_max = 0.0
         self.n = 0
         self.eR_max = [0.0, 0.0, 0.0]
         self.airborne = False
         self.max_height = 0.0
-        self.stop = None             # (t_s, height_m, speed_m_s) when the motors stopped
-        self.touchdowns = []         # (t_s, vertical speed m/s, tilt rad)
+        # (t_s, height_m, speed_m_s) when the motors stopped
+        self.stop: tuple[float, float, float] | None = None
+        self.touchdowns: list[tuple[float, float, float]] = []  # (t_s, vz m/s, tilt rad)
         self._prev_vz = 0.0
         self._prev_qxy = (0.0, 0.0)    # the quaternion's x, y before this step (its tilt)
         self._prev_ground = True

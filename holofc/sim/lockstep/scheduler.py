@@ -11,6 +11,7 @@ from __future__ import annotations
 import hashlib
 import json
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 
@@ -31,7 +32,7 @@ from holofc.sim.lockstep.judge import TruthMonitor, judge, rows_sha256
 from holofc.sim.lockstep.script import GroundRequests, GroundScript
 from holofc.sim.lockstep.transport import Links
 from holofc.sim.world.emu_boards import ImuBoard
-from holofc.sim.world.fw_world import make_world
+from holofc.sim.world.fw_world import FirmwareWorld, make_world
 from holofc.sim.world.world import STEP_NS
 
 __all__ = ["Lockstep", "run_lockstep"]
@@ -116,6 +117,7 @@ class Lockstep:
         if rec is not None:
             cfg = self.cfg
             if out.log_open is not None:
+                assert cfg.log_path is not None   # the recorder is made only with a path
                 rec.open(cfg.log_path, dict(out.log_open, seed=str(cfg.seed),
                                             lockstep=json.dumps(cfg.as_dict())),
                          core.snapshot(), t_tick)
@@ -149,8 +151,8 @@ class Lockstep:
         world, links = self.world, self.links
         t_w = j * STEP_NS
         # 1. the world's outputs at t_j
-        if self.timed:
-            imu_chunks, pose = world.sense_timed(j)
+        if self.timed:   # (the world is a FirmwareWorld: __init__'s self.timed)
+            imu_chunks, pose = cast(FirmwareWorld, world).sense_timed(j)
             links.to_host(links.imu, "imu", imu_chunks)
             links.pose(t_w, pose)
         else:
@@ -163,12 +165,13 @@ class Lockstep:
             # the boards stop at each of the core's ticks inside the step: the tick reads
             # what they sent by then, its bytes reach the board when they arrive
             t_end = t_w + STEP_NS
+            fw = cast(FirmwareWorld, world)
             while (t_next := self.clock.next_tick_ns()) < t_end:
-                imu_chunks, uc_chunks = world.run_boards(t_next, links.from_host())
+                imu_chunks, uc_chunks = fw.run_boards(t_next, links.from_host())
                 links.to_host(links.imu, "imu", imu_chunks)
                 links.to_host(links.uc_up, "uc", uc_chunks)
                 self.run_ticks(t_next)
-            links.to_host(links.uc_up, "uc", world.actuate_timed(j, links.from_host()))
+            links.to_host(links.uc_up, "uc", fw.actuate_timed(j, links.from_host()))
         else:
             links.from_board(t_w, world.actuate(j, links.to_board(t_w)))
         self.monitor.after_step(t_w)

@@ -71,8 +71,9 @@ class GroundScript:
                 self.state = "wait_ready"
                 return None
             if core.uc.state == UcState.ARMED:
-                args = ({"scenario": self.scenario} if self.trajectory is None
-                        else {"trajectory": self.trajectory})
+                args: dict[str, object] = (
+                    {"scenario": self.scenario} if self.trajectory is None
+                    else {"trajectory": self.trajectory})
                 if self.duration_s is not None:
                     args["duration_s"] = self.duration_s
                 if self.attitude is not None:

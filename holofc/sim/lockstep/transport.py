@@ -68,7 +68,7 @@ class MocapFaults:
     def __init__(self, specs: tuple):
         self.specs = sorted(specs, key=lambda s: s[1])
         self.clock_step_ns = 0
-        self._held = None
+        self._held: bytes | None = None   # a "reorder" pose, sent after the next one
         self.injected = 0
 
     def apply(self, t_s: float, payload: bytes, t_cap_ns: int) -> list[tuple[int, bytes]]:
