@@ -27,6 +27,7 @@ import math
 import sys
 import time
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -43,6 +44,9 @@ from holofc.control.trajectory import (
 from holofc.model.so3 import rpy_from_R
 from holofc.params import GAIN_PRESETS, Params
 from holofc.sim.plant.plant import IDX, Plant
+
+if TYPE_CHECKING:
+    from holofc.control.trajfile import FileTrajectory
 
 __all__ = ["SimConfig", "SimResult", "build_trajectory", "run_sim", "SCENARIOS", "MODES"]
 
@@ -134,17 +138,18 @@ class SimResult:
         return self.data[:, self.columns.index(name)]
 
 
-def build_trajectory(cfg: SimConfig) -> Trajectory:
+def build_trajectory(cfg: SimConfig) -> Trajectory | FileTrajectory:
     """The paper's scenario for this mode (Sects. V-A, V-B, VI-A, Table III), or the
     trajectory file of cfg.trajectory."""
     if cfg.trajectory is not None:
         from holofc.control import trajfile
 
-        traj = (cfg.trajectory if isinstance(cfg.trajectory, trajfile.FileTrajectory)
-                else trajfile.load(cfg.trajectory))
+        ftraj = (cfg.trajectory if isinstance(cfg.trajectory, trajfile.FileTrajectory)
+                 else trajfile.load(cfg.trajectory))
         if cfg.duration_s is not None:
-            traj.duration_s = min(traj.duration_s, cfg.duration_s)
-        return traj
+            ftraj.duration_s = min(ftraj.duration_s, cfg.duration_s)
+        return ftraj
+    traj: Trajectory
     if cfg.scenario == "eight":
         traj = eight_shape()
     elif cfg.scenario == "rotate":
@@ -193,7 +198,7 @@ class _Errors:
         self.sat_run = 0                  # consecutive saturated ticks
         self.sat_run_limit = int(round(SAT_HELD_S / dt))
         self.stable = True
-        self.unstable_reason = None       # first criterion that failed, with its time
+        self.unstable_reason: str | None = None   # first criterion that failed, with its time
         self.count_saturation = cfg.mode == "realistic"  # ideal runs clip nothing
         self.diverged = False
         # where the mocap markers' origin O_B is from the CoM (the error is O_B's, as
@@ -367,7 +372,7 @@ def run_sim(cfg: SimConfig, params: Params | None = None) -> SimResult:
     else:
         summary, err, plant = _run_ideal(cfg, params, gains, traj, n_ticks, dt)
     wall = time.perf_counter() - t_wall0
-    out = {"scenario": cfg.scenario, "mode": cfg.mode}
+    out: dict[str, Any] = {"scenario": cfg.scenario, "mode": cfg.mode}
     out.update(err.summary(n_ticks, dt, plant))
     out.update(summary)
     sim_time = err.n_err * dt

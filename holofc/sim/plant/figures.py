@@ -80,7 +80,7 @@ def draw_figures(r, out: Path, stem: str, states=(), phases=()) -> list[Path]:
     panel(ax[0], [(r.col("H"), {"color": "tab:red"})], "H(w)", legend=False)
     panel(ax[1], [(r.col("w_norm"), {"color": "tab:red"})], "||w|| [rad^2/s^2]",
           unit=" rad^2/s^2", legend=False)
-    att = []
+    att: list[tuple[np.ndarray, dict[str, object]]] = []   # (column, plot keywords)
     for i, a in enumerate(("roll", "pitch", "yaw")):
         att.append((r.col(f"rpy_{a}"), {"color": c[i], "label": a}))
         att.append((r.col(f"rpyd_{a}"), {"color": c[i], "ls": "--", "lw": 0.8}))

@@ -287,8 +287,8 @@ def draw(r: Realism, seed: int) -> Draws:
     rng = np.random.default_rng([seed, 3])
     e = rng.standard_normal(4)
     p = r.propeller
-    scales = tuple(float(p.thrust_scale * (1.0 + p.thrust_sigma * x)) for x in e)
-    return Draws(thrust_scale=scales, wind_rng_seed=(seed, 4))
+    s1, s2, s3, s4 = (float(p.thrust_scale * (1.0 + p.thrust_sigma * x)) for x in e)
+    return Draws(thrust_scale=(s1, s2, s3, s4), wind_rng_seed=(seed, 4))
 
 
 def truth_params(params: Params, r: Realism) -> Params:
@@ -329,7 +329,8 @@ def check_sections_documented() -> list[str]:
     """Fields without a unit or a description (tests keep this list empty)."""
     bad = []
     for name, cls in _SECTIONS.items():
-        for f in dataclasses.fields(cls):
+        # (every Section subclass is a dataclass, Section itself is not: no type says both)
+        for f in dataclasses.fields(cls):  # type: ignore[arg-type]
             if not f.metadata.get("doc") or not f.metadata.get("unit"):
                 bad.append(f"{name}.{f.name}")
     return bad

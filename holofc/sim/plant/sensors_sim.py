@@ -46,33 +46,38 @@ class SensorSuite:
                  gyro_bias_initial_sigma_rad_s: float = 0.0):
         s = params.sensors
         k = 1.0 if noise else 0.0
-        rng = self.normals = NormalStream(rng)
+        # the models take any standard_normal source; holofc.model.sensors types their
+        # rng as a Generator, which NormalStream stands in for (the ignores below)
+        normals = self.normals = NormalStream(rng)
         self.quantization = quantization
         self.imu_dt_s = 1.0 / params.rates.imu_hz
-        self.gyro = GyroModel(rng=rng,
+        self.gyro = GyroModel(rng=normals,  # type: ignore[arg-type]
                               noise_density_rad_s_sqrt_hz=k * s.gyro_noise_density_rad_s_sqrt_hz,
                               bandwidth_hz=s.gyro_bandwidth_hz,
                               bias_walk_rad_s_sqrt_s=k * s.gyro_bias_walk_rad_s_sqrt_s,
                               bias_initial_sigma_rad_s=gyro_bias_initial_sigma_rad_s)
         # the offsets and the turn-on bias are drawn in every case (zero sigma: zero), so
         # the noise that follows is the same numbers whatever they are
-        self.pot = PotentiometerNoise(rng=rng, sigma_rad=k * s.pot_noise_rad,
+        self.pot = PotentiometerNoise(rng=normals,  # type: ignore[arg-type]
+                                      sigma_rad=k * s.pot_noise_rad,
                                       offset_sigma_rad=pot_offset_sigma_rad)
-        self.spin = WhiteNoise(k * s.motor_speed_noise_rad_s, 4, rng=rng)
-        self.mocap_noise = MocapNoise(rng=rng, sigma_position_m=k * s.mocap_position_noise_m,
+        self.spin = WhiteNoise(k * s.motor_speed_noise_rad_s, 4,
+                               rng=normals)  # type: ignore[arg-type]
+        self.mocap_noise = MocapNoise(rng=normals,  # type: ignore[arg-type]
+                                      sigma_position_m=k * s.mocap_position_noise_m,
                                       sigma_angle_rad=k * s.mocap_angle_noise_rad)
         # the compiled kernel's type (a type pickles by name, a module would not)
         self._Sensors = None if native_sel.native is None else native_sel.native.Sensors
         self._kernel = None
-        self._plant = None   # the plant the kernel was built for
+        self._plant: Plant | None = None   # the plant the kernel was built for
         # "step": the gyro's output filter sees the true rate held over each sample period
         # (GyroModel's exact ZOH discretization); "linear": the rate linear between two
         # samples, the analog filter's lag (1 / (2 pi B) = 3.98 ms at 40 Hz) at any sample
         # rate. At the IMU board's 4 ms "step" lags 2.30 ms, 1.7 ms less than the chip
         # (measured, fw_flight.imu_path_delay_us); the worlds set "linear" (issue 20).
         self.gyro_hold = "step"
-        self._om_prev = None
-        self._foh = (None, 0.0)   # (dt, k) of the pre-adjustment below
+        self._om_prev: np.ndarray | None = None
+        self._foh: tuple[float | None, float] = (None, 0.0)   # (dt, k) of the pre-adjustment below
 
     def __getstate__(self) -> dict:
         st = self.__dict__.copy()
