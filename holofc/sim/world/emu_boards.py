@@ -94,7 +94,9 @@ def _boards():
         lib = _lib()
 
         def addr(fn) -> int:
-            return ctypes.cast(fn, ctypes.c_void_p).value
+            a = ctypes.cast(fn, ctypes.c_void_p).value
+            assert a is not None   # a symbol of the loaded library: never NULL
+            return a
 
         _BOARDS = native_sel.native.Boards(
             addr(lib.uc_py_step), addr(lib.uc_py_view), addr(lib.imu_py_tick_due),
@@ -218,7 +220,7 @@ class UcBoard:
     i2c_errors = _view_field(7, "BL-Ctrl write errors")
 
     @property
-    def spin_code(self) -> tuple[int, int, int, int]:
+    def spin_code(self) -> tuple[int, ...]:   # 4 codes
         return self._v[8:12]
 
     # -- the uC board's own inputs: the RC kill channel and the pack voltage ---------------
@@ -318,7 +320,7 @@ class UcBoard:
                 "timeout": self.cmd_timeout_ms}
 
     def __setstate__(self, st: dict) -> None:
-        self.__init__(RESET_PORF, st["now_ms"], st["timeout"])
+        type(self).__init__(self, RESET_PORF, st["now_ms"], st["timeout"])
         ctypes.memmove(self._s, st["s"], len(st["s"]))
         self.tilt_code = st["tilt"]
         self._read_view()
@@ -399,6 +401,6 @@ class ImuBoard:
                 "sent": self.frames_sent}
 
     def __setstate__(self, st: dict) -> None:
-        self.__init__(st["cause"], st["boot"])
+        type(self).__init__(self, st["cause"], st["boot"])
         ctypes.memmove(self._s, st["s"], len(st["s"]))
         self.frames_sent = st["sent"]

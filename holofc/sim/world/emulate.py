@@ -42,7 +42,7 @@ import time
 import traceback
 from collections import deque
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple, cast
 
 import numpy as np
 
@@ -60,6 +60,9 @@ from holofc.sim.world.emu_pty import PortError, PtyPort
 from holofc.sim.world.fw_build import FirmwareUnavailableError
 from holofc.sim.world.fw_world import BOARDS, FW_CMD_TIMEOUT_MS, FirmwareWorld, make_world
 from holofc.sim.world.world import IMU_BOOT_MS, IMU_WDT_MS, EmulatedWorld  # noqa: F401
+
+if TYPE_CHECKING:
+    from holofc.io.timer import PeriodicTimer
 
 __all__ = ["EmulatorConfig", "EmulatedBoards", "EmulatorError", "Truth", "TRUTH_FORMAT",
            "decode_truth", "encode_truth", "truth_key", "status_key", "cmd_emulate"]
@@ -243,7 +246,7 @@ class EmulatedBoards:
                                 realism=config.realism)
         self._fw = isinstance(self.world, FirmwareWorld)
         self._uc_watched = False     # the uC pty's fd is in the loop (firmware world)
-        self._loop = None
+        self._loop: asyncio.AbstractEventLoop | None = None
         self.uc_reads_early = 0      # host bytes taken between ticks (firmware world)
         # the mocap system's own latency (realism), in whole steps: poses wait here
         rm = self.world.realism.mocap
@@ -266,7 +269,7 @@ class EmulatedBoards:
         self._own_session = session is None
         self._pubs: list = []
         self._pub_mocap = self._pub_truth = self._pub_status = None
-        self.timer = None
+        self.timer: PeriodicTimer | None = None
         self.start_ns = 0
         self._next_j = 0
         self._t_emu_s = 0.0
@@ -496,7 +499,7 @@ class EmulatedBoards:
         t = j * self.dt_s
         self._t_emu_s = t
         mono_ns = self.start_ns + j * self.period_ns
-        w = self.world
+        w = cast(FirmwareWorld, self.world)   # the firmware's step (self._fw)
         p0 = time.perf_counter_ns()
         imu_chunks, pose = w.sense_timed(j)
         t_rx = j * self.period_ns if board_ms is None else max(j * self.period_ns,
@@ -537,7 +540,9 @@ class EmulatedBoards:
             # boards, the plant and the poses through the stall in order
             t_ns = min(time.monotonic_ns() - self.start_ns, self._next_j * self.period_ns)
             self.uc_reads_early += 1
-            imu_chunks, uc_chunks = self.world.run_boards(t_ns, [(t_ns, rx)])
+            # (watched in the firmware world only: _step_firmware)
+            fw = cast(FirmwareWorld, self.world)
+            imu_chunks, uc_chunks = fw.run_boards(t_ns, [(t_ns, rx)])
             self._write_chunks(imu_chunks, uc_chunks)
         except Exception as exc:  # as in the tick: counted, shown once, the loop goes on
             self.tick_errors += 1
@@ -547,6 +552,7 @@ class EmulatedBoards:
 
     def _unwatch_uc(self) -> None:
         if self._uc_watched:
+            assert self._loop is not None   # watched from the loop's tick (_step_firmware)
             self._loop.remove_reader(self.uc_port.master_fd)
             self._uc_watched = False
 

@@ -231,8 +231,8 @@ class FirmwareBoards:
         self._servos = (_Servo * 64)()
         self._pulse = (ctypes.c_uint32 * 4)()
         self._period = ctypes.c_uint32()
-        self._adc = [None] * 8
-        self._speeds = [None] * 4
+        self._adc: list[int | None] = [None] * 8      # None: not set yet
+        self._speeds: list[int | None] = [None] * 4
         self.motor_code = [0, 0, 0, 0]  # the last setpoint each BL-Ctrl got
 
     # -- life cycle --------------------------------------------------------------------------
@@ -334,9 +334,9 @@ class FirmwareBoards:
             if n < len(self._resets):
                 break
         while n := self._lib.cosim_take_servos(self._c, self._servos, len(self._servos)):
-            for e in self._servos[:n]:
-                p = e.pulse_ns
-                step.servo_changes.append((e.t_ns, (p[0] / 1000.0, p[1] / 1000.0,
+            for sv in self._servos[:n]:
+                p = sv.pulse_ns
+                step.servo_changes.append((sv.t_ns, (p[0] / 1000.0, p[1] / 1000.0,
                                                     p[2] / 1000.0, p[3] / 1000.0)))
             if n < len(self._servos):
                 break

@@ -37,6 +37,7 @@ import json
 import math
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -83,7 +84,7 @@ class _LogicBoards:
     def __init__(self, imu_delay_ticks: int = 0) -> None:
         self.uc, self.imu = UcBoard(), ImuBoard()
         self.imu_queue = [b""] * imu_delay_ticks  # bytes per tick, oldest first
-        self.codes = None
+        self.codes: tuple | None = None   # set_imu_codes' (alpha, spin, gyro)
         self.motor_code = [0, 0, 0, 0]
         self.tilt_code: tuple[int, ...] | None = None
 
@@ -94,6 +95,7 @@ class _LogicBoards:
         now_ms = t_ns // 1_000_000
         imu = b""
         if self.imu.tick_due(now_ms):
+            assert self.codes is not None   # fly sets the codes before the first advance
             imu = b"".join(self.imu.frames(now_ms, *self.codes))
         if self.imu_queue:
             self.imu_queue.append(imu)
@@ -130,6 +132,7 @@ def fly(cfg: FlightConfig, params: Params | None = None) -> dict:
         sensors.imu_dt_s = dt  # sampled every tick (the gyro model's bias walk per call)
     delay = DelayLine(4, a.servo_delay_s, capacity=int(a.servo_delay_s / dt) + 64, initial=0.0)
 
+    boards: FirmwareBoards | _LogicBoards
     if cfg.boards == "firmware":
         # the IMU board's 4 ms frames complete 1.8-2.0 ms after a host tick when both
         # boards boot at 0 (the ms tick, 21 bytes at 250000 baud), some just after the
@@ -140,12 +143,13 @@ def fly(cfg: FlightConfig, params: Params | None = None) -> dict:
         boards = _LogicBoards(cfg.imu_delay_ticks)
     enc = Encoder(Link.HOST_TO_UC)
     imu_dec, uc_dec = FrameDecoder(), FrameDecoder()
-    last = {"uc": None, "imu": None, "imu_data": 0, "not_armed_ticks": 0}
-    servo_cmd = [None]
+    last: dict[str, Any] = {"uc": None, "imu": None, "imu_data": 0, "not_armed_ticks": 0}
+    servo_cmd: list[tuple[float | None, ...] | None] = [None]
 
     def run_boards(t_ns: int, host: bytes, t_s: float, flying: bool = True) -> None:
         """Boards to t_ns (their clock), host time t_s; IMU_DATA to the stack if flying."""
-        if cfg.boards == "firmware":
+        cmd: tuple[float | None, ...] | None
+        if isinstance(boards, FirmwareBoards):   # cfg.boards == "firmware"
             step = boards.advance(t_ns, host)
             imu_bytes, uc_bytes = step.imu_bytes, step.uc_bytes
             cmd = tuple(servo_alpha_rad(p) for p in step.servo_pulse_us)
@@ -168,7 +172,7 @@ def fly(cfg: FlightConfig, params: Params | None = None) -> dict:
             if isinstance(f.msg, UcStatus):
                 last["uc"] = f.msg
         plant.set_motor_setpoint([c * scales.SPIN_LSB_RAD_S for c in motor_code])
-        if cmd != servo_cmd[0] and None not in cmd:
+        if cmd is not None and cmd != servo_cmd[0] and None not in cmd:
             servo_cmd[0] = cmd
             delay.push(t_s, list(cmd))
 
@@ -255,7 +259,7 @@ def fly(cfg: FlightConfig, params: Params | None = None) -> dict:
         "imu_status": None if last["imu"] is None else last["imu"].fields(),
         "wall_s": round(wall_s, 3), "realtime_factor": round(sim_s / wall_s, 3) if wall_s else None,
     }
-    if cfg.boards == "firmware":
+    if isinstance(boards, FirmwareBoards):   # cfg.boards == "firmware"
         uc, imu = boards.stats(UC), boards.stats(IMU)
         summary["simavr"] = {
             "uc_loop_max_ms": uc["loop_max_cycles"] / 20_000,
@@ -334,7 +338,7 @@ def imu_path_delay_us(boards: str, *, f_hz: float = 2.0, gyro_bandwidth_hz: floa
     imu_path: the world's (EmulatedWorld.imu_path; the python boards' frames leave
     world.imu_path_ns after their step)."""
     from holofc.protocol.messages import ImuData as _ImuData
-    from holofc.sim.world.fw_world import make_world
+    from holofc.sim.world.fw_world import FirmwareWorld, make_world
 
     params = Params()
     if gyro_bandwidth_hz is not None:
@@ -352,10 +356,10 @@ def imu_path_delay_us(boards: str, *, f_hz: float = 2.0, gyro_bandwidth_hz: floa
     world.rails = rails
     dec = FrameDecoder()
     got: list[tuple[float, float]] = []
-    timed = hasattr(world, "sense_timed")
+    fw = world if isinstance(world, FirmwareWorld) else None   # timed: its chunks dated
     for j in range(int(seconds / 0.002)):
-        if timed:
-            chunks, _ = world.sense_timed(j)
+        if fw is not None:
+            chunks, _ = fw.sense_timed(j)
         else:   # the python boards' frames leave their own path late (EmulatedWorld)
             data, _ = world.sense(j)
             chunks = [(j * 2_000_000 + world.imu_path_ns, data)] if data else []
@@ -363,9 +367,9 @@ def imu_path_delay_us(boards: str, *, f_hz: float = 2.0, gyro_bandwidth_hz: floa
             for f in dec.feed(data):
                 if isinstance(f.msg, _ImuData):
                     got.append((t_ns * 1e-9, scales.gyro_code_to_rad_s(f.msg.gyro_code[0])))
-        world.actuate_timed(j) if timed else world.actuate(j)
-    if timed:
-        world.close()
+        fw.actuate_timed(j) if fw is not None else world.actuate(j)
+    if fw is not None:
+        fw.close()
     a = np.array(got[len(got) // 10:])   # after the filter's start
     best = min(range(0, 15000, 25), key=lambda d_us: float(np.mean(
         (a[:, 1] - amp * np.sin(2 * math.pi * f_hz * (a[:, 0] - d_us * 1e-6))) ** 2)))

@@ -177,7 +177,7 @@ class FirmwareUcView:
         self.state = UcState.DISARMED       # boots DISARMED (firmware/README.md)
         self.reset_cause = RESET_PORF
         self.last_rx_seq = 0
-        self.spin_code = (0, 0, 0, 0)       # what each BL-Ctrl was last told
+        self.spin_code: tuple[int, ...] = (0, 0, 0, 0)   # what each BL-Ctrl was last told
         self.state_changes = 0
         self.tx_frames = 0                  # UC_STATUS frames the board sent
         self.decoder = _ReportedDecoder()
@@ -239,6 +239,11 @@ class FirmwareImuView:
 class FirmwareWorld(EmulatedWorld):
     """EmulatedWorld with both boards' ELFs in simavr (module docstring)."""
 
+    # the boards as their status frames tell them: views that answer what EmulatedWorld
+    # reads of a UcBoard / ImuBoard, not subclasses of them (hence the ignores)
+    uc: FirmwareUcView  # type: ignore[assignment]
+    imu: FirmwareImuView  # type: ignore[assignment]
+
     def __init__(self, params, *, uc_phase_ms: int = 0,
                  uc_cmd_timeout_ms: int = FW_CMD_TIMEOUT_MS, imu_power_on_ns: int | None = None,
                  sensor_period_ns: int = SENSOR_PERIOD_NS, firmware_build: bool = True,
@@ -268,7 +273,8 @@ class FirmwareWorld(EmulatedWorld):
         self.uc = FirmwareUcView()
         self.imu = FirmwareImuView()
         self._host: deque[tuple[int, bytes]] = deque()     # host -> uC, by arrival time
-        self._out = {IMU: deque(), UC: deque()}            # (t_ns, bytes) after faults
+        # (t_ns, bytes) after faults
+        self._out: dict[int, deque[tuple[int, bytes]]] = {IMU: deque(), UC: deque()}
         self._chunker = {IMU: _Chunker(), UC: _Chunker()}
         self._dec = {IMU: FrameDecoder(), UC: FrameDecoder()}  # what the boards sent
         self._resets_ns = [round(t * 1e9) for t in self.faults.plan.imu_resets]

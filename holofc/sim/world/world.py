@@ -29,6 +29,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections import deque
+from collections.abc import Callable
 
 import numpy as np
 
@@ -57,6 +58,12 @@ IMU_BOOT_MS = 1       # fuses: 16K CK + 14 CK start-up, ~1 ms (firmware/README.m
 
 #: EmulatedWorld's IMU path models (its imu_path)
 IMU_PATHS = ("real", "instant")
+
+
+def _minus3(a, b: np.ndarray) -> tuple[float, float, float]:
+    """a - b for 3-vectors, as a tuple of Python floats."""
+    x, y, z = (float(v) for v in np.array(a) - b)
+    return (x, y, z)
 
 
 class EmulatedWorld:
@@ -96,7 +103,7 @@ class EmulatedWorld:
         # rails(t_s) -> (p_W, v_W, R_WB, omega_B, wbar): the plant is moved along a given
         # motion instead of by its dynamics (the offline simulator's run-up before the
         # paper's trajectory starts); None: free
-        self.rails = None
+        self.rails: Callable[[float], tuple] | None = None
         self._imu_boot_ms: int | None = None   # set while the IMU board hangs / reboots
         self._stuck: list[float | None] = [None, None, None, None]
         self._servo_u = np.zeros(4)
@@ -142,8 +149,7 @@ class EmulatedWorld:
         self.draws = rz.draw(r, self._seed)
         com = np.array(r.body.com_offset_m, dtype=float)
         rotors = RotorSet(tuple(
-            dataclasses.replace(rot, position_B_m=tuple(float(v) for v in
-                                                         np.array(rot.position_B_m) - com),
+            dataclasses.replace(rot, position_B_m=_minus3(rot.position_B_m, com),
                                 thrust_scale=self.draws.thrust_scale[i])
             for i, rot in enumerate(rotors_from_params(tp))))
         aero = None
@@ -271,6 +277,7 @@ class EmulatedWorld:
             tx = (b"".join(f.uc_tx_frame(fr) for fr in out.tx) if plan.corrupt_rate
                   else b"".join(out.tx))
         if out.tilt_changed:
+            assert out.tilt_code is not None   # set with tilt_changed (a TILT_CMD)
             self.delay.push(t, [(c - ALPHA_CODE_OFFSET) * ALPHA_LSB_RAD for c in out.tilt_code])
             self._tilt_pending.append(t)
         if out.write_motors:
@@ -345,6 +352,7 @@ class EmulatedWorld:
             if self.faults.plan.mocap_dropouts and self.faults.mocap_suppressed(t):
                 return None
             t_ns = self.mocap_clock_ns + j * STEP_NS
+            payload: bytes | None
             if self.diverged:
                 payload = mocap.encode(self._mocap_seq, t_ns, (0.0, 0.0, 0.0),
                                        (1.0, 0.0, 0.0, 0.0), valid=False)
