@@ -49,6 +49,7 @@ import os
 import sys
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -439,9 +440,12 @@ def _draw_integrity(ss: np.random.SeedSequence, times: list[float]) -> list[Faul
 def _configure(flight: Flight, log_path: str | None = None, boards: str = "python",
                realism=None) -> LockstepConfig:
     """The lockstep configuration that injects the flight's faults."""
-    core = {"stalls": [], "link_losses": [], "uc_blackouts": [], "mocap": [], "requests": []}
-    world = {"corrupt_rate": 0.0, "garbage_bursts": [], "stalls": [], "imu_resets": [],
-             "mocap_dropouts": [], "rc_kills": [], "battery_drops": []}
+    # CoreFaults' and FaultPlan's fields, as lists (tuples when built)
+    core: dict[str, list[tuple]] = {"stalls": [], "link_losses": [], "uc_blackouts": [],
+                                    "mocap": [], "requests": []}
+    world: dict[str, Any] = {"corrupt_rate": 0.0, "garbage_bursts": [], "stalls": [],
+                             "imu_resets": [], "mocap_dropouts": [], "rc_kills": [],
+                             "battery_drops": []}
     for f in flight.faults:
         t, p = f.t_s, f.params
         k = f.kind
@@ -484,9 +488,9 @@ def _configure(flight: Flight, log_path: str | None = None, boards: str = "pytho
             world["rc_kills"].append((t, p["d_s"]))
         elif k == "low_battery":
             world["battery_drops"].append((t, p["fraction"]))
+    plan: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in world.items()}
     return LockstepConfig(scenario=flight.scenario, duration_s=SCENARIO_S, seed=flight.seed,
-                          faults=FaultPlan(**{k: tuple(v) if isinstance(v, list) else v
-                                              for k, v in world.items()}),
+                          faults=FaultPlan(**plan),
                           core_faults=CoreFaults(**{k: tuple(v) for k, v in core.items()}),
                           mission=dict(MISSION), log_path=log_path, boards=boards,
                           realism=realism)
@@ -609,7 +613,8 @@ def fly(campaign_seed: int, index: int, params=None, log_path: str | None = None
     return {
         "index": index, "seed": flight.seed, "scenario": flight.scenario,
         "faults": [f.as_dict() for f in flight.faults],
-        "allowed": sorted(allowed, key=_RANK.get), "outcome": outcome, "reason": reason,
+        # (Flight.allowed holds _RANK's keys only)
+        "allowed": sorted(allowed, key=_RANK.__getitem__), "outcome": outcome, "reason": reason,
         "defect": defect, "verdict": v["verdict"], "verdict_judged_s": v["judged_s"],
         "vehicle": drawn,
         "motors_stopped": stop,

@@ -260,7 +260,8 @@ def map_jobs(fn, jobs: list[tuple], *, engine: str = "local", workers: int | Non
                     on_result(r)
         return out, {"workers": workers}
     try:
-        from dask.distributed import Client, LocalCluster, as_completed
+        from dask.distributed import Client, LocalCluster
+        from dask.distributed import as_completed as dask_as_completed
     except ImportError:
         raise SystemExit(f"{what} --engine dask needs dask.distributed: "
                          "pip install 'holofc[sweep]'") from None
@@ -276,7 +277,7 @@ def map_jobs(fn, jobs: list[tuple], *, engine: str = "local", workers: int | Non
         info = {"scheduler": client.scheduler.address,
                 "workers": len(client.scheduler_info()["workers"])}
         futs = client.map(fn, *zip(*jobs, strict=True), pure=False) if jobs else []
-        for f in as_completed(futs):
+        for f in dask_as_completed(futs):
             r = f.result()
             out.append(r)
             if on_result is not None:
@@ -439,8 +440,8 @@ def parse_axis(text: str) -> tuple[str, tuple[float, ...]]:
     key = key.strip()
     if eq:
         try:
-            lo, hi, n = spec.split(":")
-            lo, hi, n = float(lo), float(hi), int(n)
+            lo_s, hi_s, n_s = spec.split(":")
+            lo, hi, n = float(lo_s), float(hi_s), int(n_s)
         except ValueError:
             raise ParamError(f"--map {text!r}: expected KEY or KEY=LO:HI:N, e.g. "
                              "servo.bandwidth_scale=0.6:1.6:6") from None
