@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 
 .PHONY: demo test test-all lint bench results firmware clean
 
-$(STAMP): pyproject.toml setup.py holofc/_native.c holofc/_codec.c holofc/_world.c holofc/_flightlog.c holofc/_shell.c holofc/_probe.c \
+$(STAMP): pyproject.toml setup.py $(wildcard holofc/_native_src/*.c) holofc/_codec.c holofc/_world.c holofc/_flightlog.c holofc/_shell.c holofc/_probe.c \
           firmware/common/protocol.c firmware/common/protocol.h
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip

@@ -1,4 +1,11 @@
-"""Build of the one compiled module, holofc._native (the metadata is in pyproject.toml).
+"""Build of the compiled modules, holofc._native and holofc._probe (the metadata is in
+pyproject.toml).
+
+holofc._native's sources are holofc/_native_src/*.c, one file per package it accelerates
+(model_*, control_*, daemon_*, ...) and the binding layer (bind_*, module.c);
+module.c includes them into one translation unit, so that the small helpers inline
+across files as they did in the single file (the tick's instruction count) and the
+statics stay private to the module.
 
 The module is optional: where it cannot be compiled, pip still installs holofc and the
 Python definitions it computes (numpy) run instead (slower; `holofc bench` says which
@@ -8,6 +15,7 @@ alike (tests/test_native.py compares them).
 """
 
 import platform
+from pathlib import Path
 
 from setuptools import Extension, setup
 
@@ -20,10 +28,12 @@ setup(
     ext_modules=[
         Extension(
             "holofc._native",
-            ["holofc/_native.c"],
-            # _native.c includes holofc/_codec.c, which includes the boards' protocol.c
-            include_dirs=["firmware/common"],
-            depends=["holofc/_codec.c", "holofc/_world.c", "holofc/_flightlog.c",
+            ["holofc/_native_src/module.c"],
+            # module.c includes the files of holofc/_native_src and holofc/_codec.c (which
+            # includes the boards' protocol.c), _world.c, _flightlog.c, _shell.c
+            include_dirs=["holofc", "firmware/common"],
+            depends=[*sorted(str(p) for p in Path("holofc/_native_src").glob("*.c")),
+                     "holofc/_codec.c", "holofc/_world.c", "holofc/_flightlog.c",
                      "holofc/_shell.c", "firmware/common/protocol.c",
                      "firmware/common/protocol.h"],
             extra_compile_args=["-O2", "-ffp-contract=off", *_FP, "-std=c11", "-Wall", "-Wextra",

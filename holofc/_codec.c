@@ -13,7 +13,7 @@
  *   cmd_frame           <- scales.spin_cmd_payload / tilt_cmd_payload, then
  *                          Encoder.encode_payload (the boards' proto_encode_frame)
  *
- * Included by _native.c (one extension module); not compiled on its own.
+ * Included by _native_src/module.c (one extension module); not compiled on its own.
  */
 #include "protocol.c"
 

@@ -1,5 +1,5 @@
 /*
- * The emulated world's per-step calls, compiled (included by _native.c). Each has a
+ * The emulated world's per-step calls, compiled (included by _native_src/module.c). Each has a
  * Python form that stays the readable definition and the fallback:
  *
  *   Sensors.imu     <- holofc/sim/sensors_sim.py SensorSuite.imu_codes: PotentiometerNoise,

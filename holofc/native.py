@@ -1,6 +1,6 @@
 """Which inner loops run: the compiled holofc._native or the numpy definitions.
 
-holofc._native (holofc/_native.c) computes the hot paths -- the complete model's
+holofc._native (holofc/_native_src/*.c) computes the hot paths -- the complete model's
 right-hand side and RK4 step (model/dynamics.py, sim/plant.py), Decoupling's A, b, (24)
 (model/decoupling.py), the law up to the solve and the weighted A^+ solve of (16)
 (control/tracking.py), the tilt servos' Smith predictor with its PID, rate-limited

@@ -1,4 +1,4 @@
-"""holofc._native (holofc/_native.c) against the numpy definitions it computes (the
+"""holofc._native (holofc/_native_src/*.c) against the numpy definitions it computes (the
 oracle, and what runs without it); its argument checking; the HOLOFC_NATIVE switch."""
 
 import os
