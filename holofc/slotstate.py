@@ -10,13 +10,25 @@ same way before and after.
 
 The state moves as a plain {name: value} dict, which is also what these classes pickled
 as before they had slots, so older snapshots still load.
+
+The compiled code (holofc._native) reads and writes these classes' slots at their
+offsets, without the generic attribute lookup; it does so only for the classes
+registered with it, which SlotMeta (the metaclass of Slotted) does when each class is
+created. The rule that keeps the offsets right: a Slotted class is changed after its
+creation only through setattr / delattr on it (SlotMeta's, which tell the compiled code
+to look its offsets up again), never through type.__setattr__ directly.
 """
 
 from __future__ import annotations
 
 import functools
 
-__all__ = ["CompiledSlotted", "Slotted", "get_state", "set_state", "slot_names"]
+from holofc import native as _native_sel
+
+__all__ = ["CompiledSlotted", "SlotMeta", "Slotted", "get_state", "set_state", "slot_names"]
+
+# the compiled module when it is built and not ruled out (HOLOFC_NATIVE=0), else None
+_C = _native_sel.load()
 
 
 @functools.cache
@@ -54,7 +66,28 @@ def set_state(obj, state) -> None:
         object.__setattr__(obj, k, v)
 
 
-class Slotted:
+class SlotMeta(type):
+    """Registers each class with the compiled code's slot access (holofc._native's
+    register_slots), and tells it when a class attribute is set or deleted (a property
+    or a monkeypatch may now answer where a slot did): see the module's docstring."""
+
+    def __init__(cls, name, bases, namespace, **kw):
+        super().__init__(name, bases, namespace, **kw)
+        if _C is not None:
+            _C.register_slots(cls)
+
+    def __setattr__(cls, name, value):
+        super().__setattr__(name, value)
+        if _C is not None:
+            _C.slots_changed()
+
+    def __delattr__(cls, name):
+        super().__delattr__(name)
+        if _C is not None:
+            _C.slots_changed()
+
+
+class Slotted(metaclass=SlotMeta):
     """Base of a __slots__ class: pickles its state as a dict (get_state / set_state)."""
 
     __slots__ = ()

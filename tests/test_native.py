@@ -648,17 +648,21 @@ def test_smith_bad_arguments_raise_clear_errors():
 
 @needs_native
 def test_compiled_attribute_access_is_getattr_and_setattr():
-    """The compiled code reads and writes __slots__ attributes at their offsets
-    (_native.c, attr_get / attr_set): what getattr / setattr give, through a class
-    changed after the first access, a subclass, an unset slot, a property, a
-    __getattr__ hook, a plain instance dict and many types at once (the cache's
-    collisions)."""
-    get, put = nat.getattr_c, nat.setattr_c
+    """The compiled code reads and writes the __slots__ attributes of registered classes
+    (holofc.slotstate's SlotMeta registers every Slotted class) at their offsets
+    (_native_src/bind_attr.c, attr_get / attr_set): what getattr / setattr give, through
+    a class changed after the first access, a subclass, an unset slot, a property, a
+    __getattr__ hook, a plain instance dict, an unregistered class and many types at
+    once (the cache's collisions). slot_offset_c says which path was taken."""
+    from holofc.slotstate import Slotted, SlotMeta
 
-    class S:
+    get, put, off = nat.getattr_c, nat.setattr_c, nat.slot_offset_c
+
+    class S(Slotted):
         __slots__ = ("a", "b", "__dict__")
 
     s = S()
+    assert off(s, "a") >= 0 and off(s, "b") >= 0 and off(s, "c") == -1
     s.a = 1.5
     put(s, "b", [1, 2])
     assert get(s, "a") == 1.5 and s.b == [1, 2] and get(s, "b") is s.b
@@ -669,9 +673,10 @@ def test_compiled_attribute_access_is_getattr_and_setattr():
         get(S(), "a")            # an unset slot: getattr's error
     put(s, "c", 7)               # not a slot: the instance dict
     assert get(s, "c") == 7 and s.__dict__ == {"c": 7}
-    # the class changed after the cache has the slot: a property now answers
+    # the class changed after the cache has the slot (SlotMeta tells the compiled code):
+    # a property now answers
     S.a = property(lambda self: "property", lambda self, v: setattr(self, "b", v))
-    assert get(s, "a") == "property"
+    assert off(s, "a") == -1 and get(s, "a") == "property"
     put(s, "a", 9)
     assert s.b == 9
     del S.a                      # the slot's descriptor is gone with it: no attribute
@@ -683,27 +688,36 @@ def test_compiled_attribute_access_is_getattr_and_setattr():
         b = property(lambda self: "T.b")
 
     t = T()
-    assert get(t, "b") == "T.b"
+    assert off(t, "b") == -1 and get(t, "b") == "T.b"
     with pytest.raises(AttributeError):
         put(t, "b", 1)           # a read-only property refuses, as setattr does
 
-    class Hook:
+    class Hook(Slotted):
         __slots__ = ("x",)
 
         def __getattr__(self, name):
             return f"hook {name}"
 
     h = Hook()
+    assert off(h, "x") == -1     # not the generic getattr: the generic call
     assert get(h, "x") == "hook x" == h.x
     put(h, "x", 3)
     assert get(h, "x") == 3
+
+    class Plain:                 # not registered: always the generic call, same answers
+        __slots__ = ("a",)
+
+    p = Plain()
+    put(p, "a", 2.5)
+    assert off(p, "a") == -1 and get(p, "a") == 2.5 == p.a
     # many types and names through the direct-mapped cache, read back and forth
-    types = [type(f"C{i}", (), {"__slots__": ("v", "w")}) for i in range(300)]
+    types = [SlotMeta(f"C{i}", (Slotted,), {"__slots__": ("v", "w")}) for i in range(300)]
     objs = [c() for c in types]
     for k in range(2):
         for i, o in enumerate(objs):
             put(o, "v" if k == 0 else "w", i + k)
         for i, o in enumerate(objs):
             assert (get(o, "v"), get(o, "w") if k else None) == (i, i + 1 if k else None)
+    assert all(off(o, "v") >= 0 for o in objs)
     with pytest.raises(TypeError, match="str"):
         get(s, 3)

@@ -87,8 +87,16 @@ static PyObject *Stack_health(StackObject *self, PyObject *const *args, Py_ssize
         goto bad_int;
     PyObject *h = NULL, *imu = NULL, *uc = NULL, *fs = NULL, *res = NULL;
     PyObject *est = self->est; /* the core's stack.estimator */
-    if (!(h = attr_get(core, ch_str[CH_HEALTH])) ||
-        !(imu = attr_get(core, ch_str[CH_IMU])) ||
+    /* the health record's class: registered for the slot path (bind_attr.c's rule) */
+    static PyTypeObject *health_type; /* (registered types are kept: not dangling) */
+    if (!(h = attr_get(core, ch_str[CH_HEALTH])))
+        goto done;
+    if (Py_TYPE(h) != health_type) {
+        if (slot_register_type(Py_TYPE(h)) < 0)
+            goto done;
+        health_type = Py_TYPE(h);
+    }
+    if (!(imu = attr_get(core, ch_str[CH_IMU])) ||
         !(uc = attr_get(core, ch_str[CH_UC])) || !(fs = ch_get2(core, CH_CFG, CH_FS)))
         goto done;
     long long period, imu_t, imu_n, t_good, t_run, t_status, t_spin;

@@ -112,6 +112,14 @@ static PyObject *setattr_c(PyObject *mod, PyObject *const *args, Py_ssize_t narg
 }
 
 static PyMethodDef module_methods[] = {
+    {"register_slots", (PyCFunction)register_slots, METH_O,
+     "register_slots(cls): the compiled code reads and writes cls's __slots__ at their "
+     "offsets (holofc.slotstate.SlotMeta registers every Slotted class)."},
+    {"slots_changed", (PyCFunction)slots_changed, METH_NOARGS,
+     "slots_changed(): a registered class changed; its slots are looked up again."},
+    {"slot_offset_c", (PyCFunction)(void (*)(void))slot_offset_c, METH_FASTCALL,
+     "slot_offset_c(o, name): the slot offset the compiled code uses for o.name, or -1 "
+     "(getattr / setattr)."},
     {"getattr_c", (PyCFunction)(void (*)(void))getattr_c, METH_FASTCALL,
      "getattr_c(o, name): getattr as the compiled code reads attributes (slots direct)."},
     {"setattr_c", (PyCFunction)(void (*)(void))setattr_c, METH_FASTCALL,
