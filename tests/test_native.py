@@ -654,7 +654,7 @@ def test_compiled_attribute_access_is_getattr_and_setattr():
     a class changed after the first access, a subclass, an unset slot, a property, a
     __getattr__ hook, a plain instance dict, an unregistered class and many types at
     once (the cache's collisions). slot_offset_c says which path was taken."""
-    from holofc.slotstate import Slotted, SlotMeta
+    from holofc.slotstate import SlotMeta, Slotted
 
     get, put, off = nat.getattr_c, nat.setattr_c, nat.slot_offset_c
 

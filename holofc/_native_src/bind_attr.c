@@ -26,8 +26,11 @@
  * with the generic tp_getattro / tp_setattro whose attribute resolves (type lookup, the
  * MRO) to a writable object member descriptor of a base of the type (what __slots__
  * makes).  Each (type, name) is resolved once and cached; an unset slot, or anything
- * else: the generic call (and its error). */
-#define SLOT_CACHE_N 256 /* direct-mapped; a collision only costs a lookup */
+ * else: the generic call (and its error).  The cache's size: a lockstep eight's tick and
+ * world make ~240 attr_get / attr_set calls on some 200 (type, name) pairs; with 256
+ * entries 33 of them per tick collided (a resolution each), with 4096 the whole flight
+ * had 86 misses (the first sight of each pair). */
+#define SLOT_CACHE_N 4096 /* direct-mapped; a collision costs a lookup (~0.5k instructions) */
 typedef struct {
     PyTypeObject *type; /* owned: its address cannot be reused while it is a key */
     PyObject *name;     /* owned, likewise */
