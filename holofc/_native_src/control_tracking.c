@@ -181,7 +181,7 @@ static int Law_init(LawObject *self, PyObject *args, PyObject *kw)
         return -1;
     Py_INCREF(dec);
     Py_XSETREF(self->dec, (DecObject *)dec);
-    self->n = self->dec->n;
+    self->n = self->dec->m.n;
     if (read_doubles(S, self->S, 2 * self->n, "S") < 0)
         return -1;
     self->s_inv_w = s_inv_w;
@@ -207,7 +207,7 @@ static long law_inputs_core(const LawObject *self, const double *alpha, const do
                             double *zb, double *u, double *e_p, double *e_R)
 {
     int n = self->n, m = 2 * n;
-    dec_update_core(self->dec, alpha, w, R, om, dec);
+    dec_update_core(&self->dec->m, alpha, w, R, om, dec);
     const double *A = dec, *b = dec + 6 * m, *pdd = b + 6, *od = pdd + 3;
     const double *Kp1 = self->K, *Kp2 = self->K + 3, *Kp3 = self->K + 6;
     const double *Kw1 = self->K + 9, *Kw2 = self->K + 12, *Kw3 = self->K + 15;

@@ -1,10 +1,11 @@
 /* holofc/_native_src/model_body.c: the vehicle model (1')-(5) and the plant's RK4 step
- * (mirrors holofc/model/dynamics.py, holofc/sim/plant.py; included by module.c, one translation unit). */
+ * (mirrors holofc/model/dynamics.py, holofc/sim/plant.py; included by module.c, one
+ * translation unit). Plain C on the model's constants (BodyModel) and double arrays;
+ * its Python type, holofc._native.Body, is in bind_model.c. */
 
 /* ---------------------------------------------------------------------------- Body */
 
 typedef struct {
-    PyObject_HEAD
     int n;
     /* per rotor: X_Pi, z0, y0, O x z0, O x y0 (B frame), sigma */
     double X[MAXR][3], z0[MAXR][3], y0[MAXR][3], oz0[MAXR][3], oy0[MAXR][3], sigma[MAXR];
@@ -15,82 +16,9 @@ typedef struct {
     double b1, b0, a1, a0, rate_max, alpha_min, alpha_max;
     int has_motor;
     double tau_up, tau_down, wbar_max, dir[MAXR];
-    HeldBuf h_step[3], h_inputs[5], h_rot[2]; /* step's, ideal_inputs' and rotation's */
-    HeldBuf h_servo[2];                       /* servo_input's */
-} BodyObject;
+} BodyModel;
 
-static void Body_dealloc(BodyObject *self)
-{
-    held_release_all(self->h_step, 3);
-    held_release_all(self->h_inputs, 5);
-    held_release_all(self->h_rot, 2);
-    held_release_all(self->h_servo, 2);
-    Py_TYPE(self)->tp_free((PyObject *)self);
-}
-
-static int Body_init(BodyObject *self, PyObject *args, PyObject *kw)
-{
-    PyObject *rotors, *I_P, *I_B, *cT, *cQ;
-    double inv_m, g;
-    if (!PyArg_ParseTuple(args, "OOOddOO", &rotors, &I_P, &I_B, &inv_m, &g, &cT, &cQ))
-        return -1;
-    double r[MAXR][16];
-    int n = read_records(rotors, 16, r);
-    if (n < 0)
-        return -1;
-    for (int i = 0; i < n; i++) {
-        for (int k = 0; k < 3; k++) {
-            self->X[i][k] = r[i][k];
-            self->z0[i][k] = r[i][3 + k];
-            self->y0[i][k] = r[i][6 + k];
-            self->oz0[i][k] = r[i][9 + k];
-            self->oy0[i][k] = r[i][12 + k];
-        }
-        self->sigma[i] = r[i][15];
-    }
-    self->n = n;
-    double ip[3], ib[3], t[3], q[3];
-    if (read_doubles(I_P, ip, 3, "I_P") < 0 || read_doubles(I_B, ib, 3, "I_B") < 0 ||
-        read_doubles(cT, t, 3, "c_T") < 0 || read_doubles(cQ, q, 3, "c_Q") < 0)
-        return -1;
-    self->Ixx = ip[0], self->Iyy = ip[1], self->Izz = ip[2];
-    self->IBx = ib[0], self->IBy = ib[1], self->IBz = ib[2];
-    self->inv_m = inv_m, self->g = g;
-    self->c3 = t[0], self->c2 = t[1], self->c1 = t[2];
-    self->d3 = q[0], self->d2 = q[1], self->d1 = q[2];
-    self->has_servo = self->has_motor = 0;
-    return 0;
-}
-
-static PyObject *Body_set_servo(BodyObject *self, PyObject *args)
-{
-    double b1, b0, a1, a0, rmax, amin, amax;
-    int rl, es, hold;
-    if (!PyArg_ParseTuple(args, "dddddddppp", &b1, &b0, &a1, &a0, &rmax, &amin, &amax, &rl,
-                          &es, &hold))
-        return NULL;
-    self->b1 = b1, self->b0 = b0, self->a1 = a1, self->a0 = a0;
-    self->rate_max = rmax, self->alpha_min = amin, self->alpha_max = amax;
-    self->rate_limit = rl, self->end_stops = es, self->hold_x2 = hold;
-    self->has_servo = 1;
-    Py_RETURN_NONE;
-}
-
-static PyObject *Body_set_motor(BodyObject *self, PyObject *args)
-{
-    double tu, td, wmax;
-    PyObject *dirs;
-    if (!PyArg_ParseTuple(args, "dddO", &tu, &td, &wmax, &dirs))
-        return NULL;
-    if (read_doubles(dirs, self->dir, self->n, "directions") < 0)
-        return NULL;
-    self->tau_up = tu, self->tau_down = td, self->wbar_max = wmax;
-    self->has_motor = 1;
-    Py_RETURN_NONE;
-}
-
-/* J(alpha) x = b, J = I_B + n I_xx I + (I_zz - I_xx) Z Z^T, by cofactors (_solve_J). */
-static void solve_J(const BodyObject *B, const double Z[6], double bx, double by, double bz,
+static void solve_J(const BodyModel *B, const double Z[6], double bx, double by, double bz,
                     double x[3])
 {
     double Ixx = B->Ixx, base = B->n * Ixx, k = B->Izz - Ixx;
@@ -110,8 +38,7 @@ static void solve_J(const BodyObject *B, const double Z[6], double bx, double by
     x[2] = (c13 * bx + c23 * by + c33 * bz) * inv_det;
 }
 
-/* VehicleModel.accelerations: out[0:13] = (v_W, p_ddot_W, q_dot, omega_dot_B). */
-static void body_rhs(const BodyObject *B, const double *y, const double *ad_in,
+static void body_rhs(const BodyModel *B, const double *y, const double *ad_in,
                      const double *add_in, const double *wbd_in, double *out)
 {
     double qw = y[6], qx = y[7], qy = y[8], qz = y[9];
@@ -183,8 +110,7 @@ static void body_rhs(const BodyObject *B, const double *y, const double *ad_in,
     out[12] = dw[2];
 }
 
-/* ServoDynamics._rate: alpha_dot for one channel and its saturation sign. */
-static double servo_rate(const BodyObject *B, double alpha, double x2, double u, int *sat)
+static double servo_rate(const BodyModel *B, double alpha, double x2, double u, int *sat)
 {
     double v = -B->a1 * alpha + x2 + B->b1 * u;
     *sat = 0;
@@ -204,10 +130,7 @@ static double servo_rate(const BodyObject *B, double alpha, double x2, double u,
     return v;
 }
 
-/* Plant.derivative: the whole state derivative k[0:N] at y.  Ideal actuators: u = w_alpha
- * (tilt rate), v = w_dot (d/dt of the signed square).  Realistic: u = servo input
- * [rad], v = |wbar| setpoint [rad/s]. */
-static void stage(const BodyObject *B, int realistic, const double *y, const double *u,
+static void stage(const BodyModel *B, int realistic, const double *y, const double *u,
                   const double *v, double *k)
 {
     int n = B->n;
@@ -246,35 +169,12 @@ static void stage(const BodyObject *B, int realistic, const double *y, const dou
     }
 }
 
-/* rhs(y, alpha_dot, alpha_ddot, wbar_dot, out) */
-static PyObject *Body_rhs(BodyObject *self, PyObject *const *args, Py_ssize_t nargs)
-{
-    if (check_nargs(nargs, 5, "rhs") < 0)
-        return NULL;
-    int n = self->n;
-    double y[13 + 2 * MAXR], ad[MAXR], add[MAXR], wbd[MAXR];
-    if (read_doubles(args[0], y, 13 + 2 * n, "y") < 0 ||
-        read_doubles(args[1], ad, n, "alpha_dot") < 0 ||
-        read_doubles(args[2], add, n, "alpha_ddot") < 0 ||
-        read_doubles(args[3], wbd, n, "wbar_dot") < 0)
-        return NULL;
-    Py_buffer vo;
-    double *out = get_out(args[4], &vo, 13, "out");
-    if (!out)
-        return NULL;
-    body_rhs(self, y, ad, add, wbd, out);
-    PyBuffer_Release(&vo);
-    Py_RETURN_NONE;
-}
-
-/* Z = sum_i z_i z_i^T (upper triangle xx xy xz yy yz zz), z_i the propeller axis at tilt
- * alpha_i: the propellers' share of the body inertia J(alpha) that solve_J inverts */
-static void tilt_axes_outer(const BodyObject *self, const double *alpha, double Z[6])
+static void tilt_axes_outer(const BodyModel *B, const double *alpha, double Z[6])
 {
     for (int k = 0; k < 6; k++)
         Z[k] = 0.0;
-    for (int i = 0; i < self->n; i++) {
-        const double *z0 = self->z0[i], *y0 = self->y0[i];
+    for (int i = 0; i < B->n; i++) {
+        const double *z0 = B->z0[i], *y0 = B->y0[i];
         double c = cos(alpha[i]), s = sin(alpha[i]);
         double zx = z0[0] * c + y0[0] * s;
         double zy = z0[1] * c + y0[1] * s;
@@ -288,143 +188,69 @@ static void tilt_axes_outer(const BodyObject *self, const double *alpha, double 
     }
 }
 
-/* tilt_jump's rate change for delta_alpha_dot d at tilts alpha into x (solve_J). */
-static void tilt_jump_into(const BodyObject *self, const double *alpha, const double *d,
+static void tilt_jump_into(const BodyModel *B, const double *alpha, const double *d,
                            double x[3])
 {
-    double Ixx = self->Ixx, bx = 0, by = 0, bz = 0;
-    for (int i = 0; i < self->n; i++) {
-        const double *X = self->X[i];
+    double Ixx = B->Ixx, bx = 0, by = 0, bz = 0;
+    for (int i = 0; i < B->n; i++) {
+        const double *X = B->X[i];
         bx -= Ixx * X[0] * d[i];
         by -= Ixx * X[1] * d[i];
         bz -= Ixx * X[2] * d[i];
     }
     double Z[6];
-    tilt_axes_outer(self, alpha, Z);
-    solve_J(self, Z, bx, by, bz, x);
+    tilt_axes_outer(B, alpha, Z);
+    solve_J(B, Z, bx, by, bz, x);
 }
 
-/* tilt_jump(alpha, delta_alpha_dot) -> (dwx, dwy, dwz):  J d_omega = -I_xx sum X_Pi d_ad */
-static PyObject *Body_tilt_jump(BodyObject *self, PyObject *const *args, Py_ssize_t nargs)
-{
-    if (check_nargs(nargs, 2, "tilt_jump") < 0)
-        return NULL;
-    int n = self->n;
-    double alpha[MAXR], d[MAXR];
-    if (read_doubles(args[0], alpha, n, "alpha") < 0 ||
-        read_doubles(args[1], d, n, "delta_alpha_dot") < 0)
-        return NULL;
-    double x[3];
-    tilt_jump_into(self, alpha, d, x);
-    return Py_BuildValue("(ddd)", x[0], x[1], x[2]);
-}
-
-/* servo_input(y, servo_u, u) -> bool: Plant.set_servo_input. Where u differs from the
- * servos' input servo_u: the feedthrough's step of alpha_dot (ServoDynamics.velocity_jump,
+/* Plant.set_servo_input on the state y (13 + 3n) and the servos' input su (n): where u
+ * differs from su, the feedthrough's step of alpha_dot (ServoDynamics.velocity_jump,
  * rate limit and end stops as servo_rate), the body rate's momentum-conserving jump for
- * it (tilt_jump, when I_xx > 0 and a step is not 0) into y, and servo_u = u. False when
- * u equals servo_u (nothing changes). */
-static PyObject *Body_servo_input(BodyObject *self, PyObject *const *args, Py_ssize_t nargs)
+ * it (tilt_jump, when I_xx > 0 and a step is not 0) into y, and su = u. 0 when u equals
+ * su (nothing changes), else 1. */
+static int body_servo_input(const BodyModel *B, double *y, double *su, const double *u)
 {
-    if (check_nargs(nargs, 3, "servo_input") < 0)
-        return NULL;
-    if (!self->has_servo) {
-        PyErr_SetString(PyExc_RuntimeError, "servo_input: set_servo first");
-        return NULL;
-    }
-    int n = self->n;
-    double u[MAXR];
-    if (read_doubles(args[2], u, n, "u") < 0)
-        return NULL;
-    double *y = held_get(&self->h_servo[0], args[0], 13 + 3 * n, 'w', "y");
-    double *su = y ? held_get(&self->h_servo[1], args[1], n, 'w', "servo_u") : NULL;
-    if (!su)
-        return NULL;
+    int n = B->n;
     int differ = 0;
     for (int i = 0; i < n; i++)
         differ |= u[i] != su[i];
     if (!differ)
-        Py_RETURN_FALSE;
+        return 0;
     const double *alpha = y + 13, *x2 = y + 13 + 2 * n;
     double d[MAXR];
     int sat, any = 0;
     for (int i = 0; i < n; i++) {
-        d[i] = servo_rate(self, alpha[i], x2[i], u[i], &sat) -
-               servo_rate(self, alpha[i], x2[i], su[i], &sat);
+        d[i] = servo_rate(B, alpha[i], x2[i], u[i], &sat) -
+               servo_rate(B, alpha[i], x2[i], su[i], &sat);
         any |= d[i] != 0.0;
     }
-    if (self->Ixx > 0 && any) { /* Plant._apply_tilt_rate_jump */
+    if (B->Ixx > 0 && any) { /* Plant._apply_tilt_rate_jump */
         double dw[3];
-        tilt_jump_into(self, alpha, d, dw);
+        tilt_jump_into(B, alpha, d, dw);
         y[10] += dw[0];
         y[11] += dw[1];
         y[12] += dw[2];
     }
     memcpy(su, u, (size_t)n * sizeof(double));
-    Py_RETURN_TRUE;
+    return 1;
 }
 
-/* solve_inertia(alpha, b) -> J(alpha)^-1 b: the body-rate change of an angular impulse b
- * (body frame), VehicleModel.solve_inertia */
-static PyObject *Body_solve_inertia(BodyObject *self, PyObject *const *args, Py_ssize_t nargs)
+/* Plant.set_ideal_inputs on the state y (13 + 2n) and the held inputs ha, hd (n each): the
+ * body rate y[10:13] jumps by tilt_jump(alpha, wa - ha) when the tilt rate steps (and
+ * the propellers have inertia), then ha = wa, hd = wd. */
+static void body_ideal_inputs(const BodyModel *B, double *y, double *ha, double *hd,
+                              const double *wa, const double *wd)
 {
-    if (check_nargs(nargs, 2, "solve_inertia") < 0)
-        return NULL;
-    int n = self->n;
-    double alpha[MAXR], b[3];
-    if (read_doubles(args[0], alpha, n, "alpha") < 0 || read_doubles(args[1], b, 3, "b") < 0)
-        return NULL;
-    double Z[6];
-    tilt_axes_outer(self, alpha, Z);
-    double x[3];
-    solve_J(self, Z, b[0], b[1], b[2], x);
-    return Py_BuildValue("(ddd)", x[0], x[1], x[2]);
-}
-
-/* rotation(y, R_out): R_WB of the state's quaternion y[6:10] into the 3x3 R_out
- * (so3.quat_to_R: normalized first, then the rows formula; Plant.R_WB). */
-static PyObject *Body_rotation(BodyObject *self, PyObject *const *args, Py_ssize_t nargs)
-{
-    if (check_nargs(nargs, 2, "rotation") < 0)
-        return NULL;
-    double y[10];
-    if (held_read(&self->h_rot[0], args[0], y, 10, "y") < 0)
-        return NULL;
-    double w = y[6], x = y[7], yy = y[8], z = y[9];
-    double *R = held_get(&self->h_rot[1], args[1], 9, 'w', "R_out");
-    if (!R)
-        return NULL;
-    double n = sqrt(w * w + x * x + yy * yy + z * z);
-    quat_rows(w / n, x / n, yy / n, z / n, R);
-    Py_RETURN_NONE;
-}
-
-/* ideal_inputs(y, w_alpha_held, w_dot_held, w_alpha, w_dot): Plant.set_ideal_inputs. The
- * body rate y[10:13] jumps by tilt_jump(alpha, w_alpha - w_alpha_held) when the tilt rate
- * steps (and the propellers have inertia), then the new inputs are held. */
-static PyObject *Body_ideal_inputs(BodyObject *self, PyObject *const *args, Py_ssize_t nargs)
-{
-    if (check_nargs(nargs, 5, "ideal_inputs") < 0)
-        return NULL;
-    int n = self->n;
-    double wa[MAXR], wd[MAXR], d[MAXR];
-    HeldBuf *hb = self->h_inputs;
-    if (held_read(&hb[3], args[3], wa, n, "w_alpha") < 0 ||
-        held_read(&hb[4], args[4], wd, n, "w_dot") < 0)
-        return NULL;
-    double *y = held_get(&hb[0], args[0], 13 + 2 * n, 'w', "y");
-    double *ha = y ? held_get(&hb[1], args[1], n, 'w', "w_alpha_held") : NULL;
-    double *hd = ha ? held_get(&hb[2], args[2], n, 'w', "w_dot_held") : NULL;
-    if (!hd)
-        return NULL;
+    int n = B->n;
+    double d[MAXR];
     int step = 0;
     for (int i = 0; i < n; i++) {
         d[i] = wa[i] - ha[i];
         step |= d[i] != 0.0;
     }
-    if (self->Ixx > 0 && step) {
+    if (B->Ixx > 0 && step) {
         double x[3];
-        tilt_jump_into(self, y + 13, d, x);
+        tilt_jump_into(B, y + 13, d, x);
         y[10] += x[0];
         y[11] += x[1];
         y[12] += x[2];
@@ -433,52 +259,31 @@ static PyObject *Body_ideal_inputs(BodyObject *self, PyObject *const *args, Py_s
         ha[i] = wa[i];
         hd[i] = wd[i];
     }
-    Py_RETURN_NONE;
 }
 
-/* step(y, u, v, h, substeps, realistic): classical RK4 in place on y (Plant.step). */
-static PyObject *Body_step(BodyObject *self, PyObject *const *args, Py_ssize_t nargs)
+/* Plant.step: classical RK4 in place on the state y (13 + 2n, realistic 13 + 3n: the
+ * servo states x2 too), the inputs u, v held, substeps steps of h / substeps; then
+ * (realistic) the tilts clamped to the end stops (Plant._clamp_end_stops, np.clip: NaN
+ * stays). Returns whether the state it leaves is all finite (what the emulator checks). */
+static int body_step(const BodyModel *B, int realistic, double *y, const double *u,
+                     const double *v, double h, long substeps)
 {
-    if (check_nargs(nargs, 6, "step") < 0)
-        return NULL;
-    int n = self->n;
-    double u[MAXR], v[MAXR];
-    if (held_read(&self->h_step[1], args[1], u, n, "u") < 0 ||
-        held_read(&self->h_step[2], args[2], v, n, "v") < 0)
-        return NULL;
-    double h = PyFloat_AsDouble(args[3]);
-    long substeps = PyLong_AsLong(args[4]);
-    int realistic = PyObject_IsTrue(args[5]);
-    if (PyErr_Occurred() || realistic < 0)
-        return NULL;
-    if (substeps < 1) {
-        PyErr_SetString(PyExc_ValueError, "substeps must be >= 1");
-        return NULL;
-    }
-    if (realistic && !(self->has_servo && self->has_motor)) {
-        PyErr_SetString(PyExc_RuntimeError, "realistic step: set_servo and set_motor first");
-        return NULL;
-    }
-    int N = 13 + (realistic ? 3 : 2) * n; /* the servo states x2 only when realistic */
-    double *yb = held_get(&self->h_step[0], args[0], N, 'w', "y");
-    if (!yb)
-        return NULL;
-    double y[13 + 3 * MAXR], yt[13 + 3 * MAXR];
+    int n = B->n, N = 13 + (realistic ? 3 : 2) * n;
+    double yt[13 + 3 * MAXR];
     double k1[13 + 3 * MAXR], k2[13 + 3 * MAXR], k3[13 + 3 * MAXR], k4[13 + 3 * MAXR];
-    memcpy(y, yb, (size_t)N * sizeof(double));
     double hs = h / (double)substeps;
     for (long s = 0; s < substeps; s++) {
         double h2 = 0.5 * hs;
-        stage(self, realistic, y, u, v, k1);
+        stage(B, realistic, y, u, v, k1);
         for (int i = 0; i < N; i++)
             yt[i] = y[i] + h2 * k1[i];
-        stage(self, realistic, yt, u, v, k2);
+        stage(B, realistic, yt, u, v, k2);
         for (int i = 0; i < N; i++)
             yt[i] = y[i] + h2 * k2[i];
-        stage(self, realistic, yt, u, v, k3);
+        stage(B, realistic, yt, u, v, k3);
         for (int i = 0; i < N; i++)
             yt[i] = y[i] + hs * k3[i];
-        stage(self, realistic, yt, u, v, k4);
+        stage(B, realistic, yt, u, v, k4);
         double h6 = hs / 6.0;
         for (int i = 0; i < N; i++)
             y[i] = y[i] + h6 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i]);
@@ -488,81 +293,15 @@ static PyObject *Body_step(BodyObject *self, PyObject *const *args, Py_ssize_t n
         y[8] *= nq;
         y[9] *= nq;
     }
-    if (realistic && self->end_stops) /* Plant._clamp_end_stops (np.clip: NaN stays) */
+    if (realistic && B->end_stops) /* Plant._clamp_end_stops (np.clip: NaN stays) */
         for (int i = 0; i < n; i++) {
-            if (y[13 + i] < self->alpha_min)
-                y[13 + i] = self->alpha_min;
-            else if (y[13 + i] > self->alpha_max)
-                y[13 + i] = self->alpha_max;
+            if (y[13 + i] < B->alpha_min)
+                y[13 + i] = B->alpha_min;
+            else if (y[13 + i] > B->alpha_max)
+                y[13 + i] = B->alpha_max;
         }
-    memcpy(yb, y, (size_t)N * sizeof(double));
     int finite = 1; /* the state it leaves, all finite (what the emulator checks) */
     for (int i = 0; i < N; i++)
         finite &= isfinite(y[i]) != 0;
-    return PyBool_FromLong(finite);
+    return finite;
 }
-
-/* derivative(y, u, v, realistic, out): Plant.derivative at y into out[0:N]. */
-static PyObject *Body_derivative(BodyObject *self, PyObject *const *args, Py_ssize_t nargs)
-{
-    if (check_nargs(nargs, 5, "derivative") < 0)
-        return NULL;
-    int n = self->n;
-    int realistic = PyObject_IsTrue(args[3]);
-    if (realistic < 0)
-        return NULL;
-    if (realistic && !(self->has_servo && self->has_motor)) {
-        PyErr_SetString(PyExc_RuntimeError, "realistic: set_servo and set_motor first");
-        return NULL;
-    }
-    int N = 13 + (realistic ? 3 : 2) * n;
-    double y[13 + 3 * MAXR], u[MAXR], v[MAXR], k[13 + 3 * MAXR];
-    if (read_doubles(args[0], y, N, "y") < 0 || read_doubles(args[1], u, n, "u") < 0 ||
-        read_doubles(args[2], v, n, "v") < 0)
-        return NULL;
-    Py_buffer vo;
-    double *out = get_out(args[4], &vo, N, "out");
-    if (!out)
-        return NULL;
-    stage(self, realistic, y, u, v, k);
-    memcpy(out, k, (size_t)N * sizeof(double));
-    PyBuffer_Release(&vo);
-    Py_RETURN_NONE;
-}
-
-static PyMethodDef Body_methods[] = {
-    {"set_servo", (PyCFunction)Body_set_servo, METH_VARARGS,
-     "set_servo(b1, b0, a1, a0, rate_max, alpha_min, alpha_max, rate_limit, end_stops, "
-     "hold_x2): the servo (28) of the realistic step (ServoDynamics)."},
-    {"set_motor", (PyCFunction)Body_set_motor, METH_VARARGS,
-     "set_motor(tau_up, tau_down, wbar_max, directions): the BL-Ctrl lag (MotorLoop)."},
-    {"rhs", (PyCFunction)(void (*)(void))Body_rhs, METH_FASTCALL,
-     "rhs(y, alpha_dot, alpha_ddot, wbar_dot, out): VehicleModel.accelerations into out[0:13]."},
-    {"tilt_jump", (PyCFunction)(void (*)(void))Body_tilt_jump, METH_FASTCALL,
-     "tilt_jump(alpha, delta_alpha_dot) -> body-rate jump (3 floats)."},
-    {"servo_input", (PyCFunction)(void (*)(void))Body_servo_input, METH_FASTCALL,
-     "servo_input(y, servo_u, u) -> changed: Plant.set_servo_input (the rate's jump)."},
-    {"solve_inertia", (PyCFunction)(void (*)(void))Body_solve_inertia, METH_FASTCALL,
-     "solve_inertia(alpha, b) -> J(alpha)^-1 b (3 floats)."},
-    {"derivative", (PyCFunction)(void (*)(void))Body_derivative, METH_FASTCALL,
-     "derivative(y, u, v, realistic, out): the plant's state derivative (Plant.derivative)."},
-    {"rotation", (PyCFunction)(void (*)(void))Body_rotation, METH_FASTCALL,
-     "rotation(y, R_out): R_WB of y's quaternion (so3.quat_to_R) into R_out."},
-    {"ideal_inputs", (PyCFunction)(void (*)(void))Body_ideal_inputs, METH_FASTCALL,
-     "ideal_inputs(y, w_alpha_held, w_dot_held, w_alpha, w_dot): Plant.set_ideal_inputs."},
-    {"step", (PyCFunction)(void (*)(void))Body_step, METH_FASTCALL,
-     "step(y, u, v, h, substeps, realistic): RK4 in place on y, then (realistic) the tilts "
-     "clamped to the end stops (Plant.step)."},
-    {NULL, NULL, 0, NULL},
-};
-
-static PyTypeObject BodyType = {
-    PyVarObject_HEAD_INIT(NULL, 0).tp_name = "holofc._native.Body",
-    .tp_basicsize = sizeof(BodyObject),
-    .tp_dealloc = (destructor)Body_dealloc,
-    .tp_flags = Py_TPFLAGS_DEFAULT,
-    .tp_doc = "Body(rotors, I_P, I_B_diag, inv_m, g, c_T, c_Q): the complete model (1')-(5).",
-    .tp_new = PyType_GenericNew,
-    .tp_init = (initproc)Body_init,
-    .tp_methods = Body_methods,
-};

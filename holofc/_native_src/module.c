@@ -67,6 +67,7 @@
 #include "bind_args.c"
 #include "model_body.c"
 #include "model_decoupling.c"
+#include "bind_model.c"
 #include "control_tracking.c"
 #include "control_servo.c"
 #include "control_stack.c"
