@@ -124,12 +124,12 @@ static int Stack_init(StackObject *self, PyObject *args, PyObject *kw)
         return -1;
     }
     LawObject *L = (LawObject *)law;
-    if (!L->has_limits) {
+    if (!L->l.has_limits) {
         PyErr_SetString(PyExc_RuntimeError, "Stack: the law's set_limits() first");
         return -1;
     }
-    int n = L->n;
-    if (smith != Py_None && (((SmithObject *)smith)->n != n || !((SmithObject *)smith)->mem)) {
+    int n = L->l.n;
+    if (smith != Py_None && (((SmithObject *)smith)->s.n != n || !((SmithObject *)smith)->s.mem)) {
         PyErr_SetString(PyExc_ValueError, "Stack: the Smith predictor's channels != the law's");
         return -1;
     }
@@ -358,7 +358,7 @@ static void stack_servo(StackObject *self, int due)
         des[i] = a[i];
     }
     if (self->smith) {
-        smith_step_core(self->smith, a, self->a[SA_ALPHA_MEAS], due, self->so);
+        smith_step_core(&self->smith->s, a, self->a[SA_ALPHA_MEAS], due, self->so);
         memcpy(cmd, self->so[SO_CMD], (size_t)n * sizeof(double));
     } else {
         memcpy(cmd, a, (size_t)n * sizeof(double));
@@ -400,14 +400,14 @@ static PyObject *Stack_step(StackObject *self, PyObject *const *args, Py_ssize_t
             xwm[i] = self->sigma[i] * wm[i] * wm[i];
     double *w = a[SA_W]; /* the dynamic extension's w (ControlOutput.w) */
     const double *const *rp = self->rp;
-    long info = law_inputs_core(self->law, xa, self->meas_spin_law ? xwm : w, a[SA_X_R],
+    long info = law_inputs_core(&self->law->l, xa, self->meas_spin_law ? xwm : w, a[SA_X_R],
                                 a[SA_X_OM], a[SA_DEC], rp[0], rp[1], rp[2], rp[3], rp[4], rp[5],
                                 rp[6], rp[7], a[SA_X_P], a[SA_X_V], a[SA_NU_B], a[SA_ZB],
                                 a[SA_U], a[SA_E_P], a[SA_E_R]);
     if (info)
         return PyLong_FromLong(-info);
     double H;
-    int sat = law_output_core(self->law, w, a[SA_U], self->dt, w, a[SA_W_DOT], a[SA_W_ALPHA],
+    int sat = law_output_core(&self->law->l, w, a[SA_U], self->dt, w, a[SA_W_DOT], a[SA_W_ALPHA],
                               a[SA_SPIN_SAT], a[SA_TR_SAT], &H);
     PyObject *Ho = PyFloat_FromDouble(H), *so = PyLong_FromLong(sat);
     int bad = !Ho || !so || attr_set(self->cout, self->str_H, Ho) < 0 ||

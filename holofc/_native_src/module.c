@@ -70,6 +70,7 @@
 #include "bind_model.c"
 #include "control_tracking.c"
 #include "control_servo.c"
+#include "bind_control.c"
 #include "control_stack.c"
 #include "control_mission.c"
 #include "sim_rows.c"
