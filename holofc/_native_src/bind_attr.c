@@ -28,9 +28,13 @@
  * makes).  Each (type, name) is resolved once and cached; an unset slot, or anything
  * else: the generic call (and its error).  The cache's size: a lockstep eight's tick and
  * world make ~240 attr_get / attr_set calls on some 200 (type, name) pairs; with 256
- * entries 33 of them per tick collided (a resolution each), with 4096 the whole flight
- * had 86 misses (the first sight of each pair). */
-#define SLOT_CACHE_N 4096 /* direct-mapped; a collision costs a lookup (~0.5k instructions) */
+ * direct-mapped entries 33 of them per tick collided (a resolution each, ~0.5k
+ * instructions), with 4096 the whole flight had 86 misses, but which pairs collide
+ * depends on where the objects are (the tick's count moved by ~1k between builds that
+ * did not touch its code); two ways per set keep any two colliding pairs resident. */
+#define SLOT_SETS 4096 /* sets of SLOT_WAYS entries; a miss costs a lookup */
+#define SLOT_WAYS 2
+#define SLOT_CACHE_N (SLOT_SETS * SLOT_WAYS)
 typedef struct {
     PyTypeObject *type; /* owned: its address cannot be reused while it is a key */
     PyObject *name;     /* owned, likewise */
@@ -93,17 +97,21 @@ static Py_ssize_t slot_offset(PyObject *o, PyObject *name)
 {
     PyTypeObject *t = Py_TYPE(o);
     uintptr_t h = (((uintptr_t)t >> 4) ^ ((uintptr_t)name >> 3)) * (uintptr_t)0x9E3779B1u;
-    SlotEntry *e = &slot_cache[(h >> 8) & (SLOT_CACHE_N - 1)];
-    if (e->type == t && e->name == name)
-        return e->offset;
+    SlotEntry *e = &slot_cache[((h >> 8) & (SLOT_SETS - 1)) * SLOT_WAYS];
+    if (e[0].type == t && e[0].name == name)
+        return e[0].offset;
+    if (e[1].type == t && e[1].name == name)
+        return e[1].offset;
     Py_ssize_t off = slot_resolve(t, name);
-    PyTypeObject *old_t = e->type;
-    PyObject *old_n = e->name;
+    /* the newest in way 0, way 0's in way 1, way 1's out */
+    PyTypeObject *old_t = e[1].type;
+    PyObject *old_n = e[1].name;
+    e[1] = e[0];
     Py_INCREF(t);
     Py_INCREF(name);
-    e->type = t;
-    e->name = name;
-    e->offset = off;
+    e[0].type = t;
+    e[0].name = name;
+    e[0].offset = off;
     /* released last: a type's dealloc may run code that comes back here */
     Py_XDECREF(old_n);
     Py_XDECREF(old_t);
