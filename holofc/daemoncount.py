@@ -8,7 +8,7 @@ daemon's own process is counted, not a model of it:
                (--instr-atstart=no until the window, then every thread), with its
                clock and timer driven from DIR (holofc.io.vclock): the same shell, the
                same links on ptys, the same Zenoh session, the same flight log;
-  the driver   this process (not counted): the emulated world (holofc.sim.world, as
+  the driver   this process (not counted): the emulated world (holofc.sim.world.world, as
                lockstep flies it: the plant, the sensors, the boards' logic, the paths'
                latencies), the pty masters, a ground Zenoh session that publishes the
                poses, follows telemetry/state and arms, flies the eight and counts.
@@ -60,8 +60,8 @@ SECTIONS: tuple[tuple[int, str, str, str], ...] = (
     (2, "timer", "holofc.io.vclock:LockstepTimer._on_readable",
      "the timer's wake-up (the timerfd read's counterpart), the tick inside it"),
     (3, "tick", "holofc.daemon.loop:Daemon._tick", "Daemon._tick: the whole tick"),
-    (4, "core", "holofc.daemon.core:FlightCore.step", "FlightCore.step (tick_instructions)"),
-    (5, "log", "holofc.daemon.corelog:FlightRecorder.tick",
+    (4, "core", "holofc.core.pipeline:FlightCore.run_step", "FlightCore.step (tick_instructions)"),
+    (5, "log", "holofc.core.corelog:FlightRecorder.tick",
      "the flight log: row and core_io into the chunk"),
     (6, "uc_write", "holofc.io.serial_link:SerialLink.write", "the uC link's write"),
     (7, "after", "holofc.daemon.loop:Daemon._after", "work scheduled after the tick"),
@@ -369,8 +369,9 @@ def count_daemon(window_s: float = 2.0, *, seed: int = 0, runs: int = 20, run_le
     from holofc.io import vclock
     from holofc.io.zenoh_session import make_config, open_session
     from holofc.params import Params
-    from holofc.sim.lockstep import Transport, _Path
-    from holofc.sim.world import EmulatedWorld
+    from holofc.sim.lockstep import LinkPath as _Path
+    from holofc.sim.lockstep import Transport
+    from holofc.sim.world.world import EmulatedWorld
 
     say = progress or (lambda msg: None)
     if valgrind is not None and not tickcount.have_valgrind():

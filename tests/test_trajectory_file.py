@@ -258,7 +258,7 @@ def test_plan_cli_exit_codes_json_and_figures(tmp_path, capsys):
 
 
 def test_sim_flies_a_file():
-    from holofc.sim.closed_loop import SimConfig, run_sim
+    from holofc.sim.plant.closed_loop import SimConfig, run_sim
 
     tr = trajfile.from_text(_csv([(0, 0, 0, 1, 0, 0, 0), (3, 0.3, 0, 1.1, 0, 0.15, 0.4)]))
     s = run_sim(SimConfig(trajectory=tr)).summary
@@ -327,7 +327,7 @@ def test_numpy_fit_is_scipys_spline_on_random_waypoints():
 def test_daemon_modules_and_a_fit_load_no_scipy():
     import subprocess
     import sys
-    code = ("import sys; import holofc.daemon.core; from holofc.control import trajfile, "
+    code = ("import sys; import holofc.core.pipeline; from holofc.control import trajfile, "
             "feasibility; tr = trajfile.load(%r); tr.sample(1.0); "
             "print(sorted(m for m in sys.modules if m.split('.')[0] == 'scipy'))"
             % (DATA + "eight_builtin.csv"))

@@ -1,6 +1,6 @@
 """The daemon: the asyncio shell around the flight core (docs/operations.md).
 
-Everything the vehicle decides is in holofc.daemon.core.FlightCore; this module only
+Everything the vehicle decides is in holofc.core.pipeline.FlightCore; this module only
 moves bytes and reads the clock. One asyncio loop on one thread runs the timerfd tick
 (holofc.io.timer), the two serial links (add_reader) and the Zenoh queries handed over
 by LoopInbox; Zenoh's own threads only append mocap payloads to a bounded queue. Between
@@ -37,8 +37,10 @@ from pathlib import Path
 
 import numpy as np
 
-from holofc.daemon import corelog, logrow
-from holofc.daemon.core import SHUTDOWN_PATH, CoreInput, FlightCore, Request
+from holofc.core import corelog
+from holofc.core.inout import SHUTDOWN_PATH, CoreInput, Request
+from holofc.core.pipeline import FlightCore
+from holofc.daemon import logrow
 from holofc.daemon.params_tx import save_params
 from holofc.daemon.telemetry import GcWatch, RateLimitedLog, TimingStats, state_json_fn
 from holofc.io import rt
@@ -46,6 +48,7 @@ from holofc.io.sdnotify import SdNotifier
 from holofc.io.serial_link import SerialLink
 from holofc.io.timer import PeriodicTimer
 from holofc.io.zenoh_session import (
+    DAEMON_ZENOH_RUNTIME,
     JSON,
     LoopInbox,
     Ros2Node,
@@ -242,6 +245,8 @@ class Daemon:
 
     def _open_zenoh(self, loop) -> None:
         z = self.cfg.zenoh
+        # read by Zenoh when it builds its pools, at the session's open (the first here)
+        os.environ.setdefault("ZENOH_RUNTIME", DAEMON_ZENOH_RUNTIME)
         conf = make_config(mode=z.mode, listen=list(z.listen) or None,
                            connect=list(z.connect) or None, scouting=None if z.config else False,
                            config_file=z.config or None)
