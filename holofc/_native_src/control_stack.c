@@ -456,7 +456,7 @@ static PyObject *Stack_set_filter_state(StackObject *self, PyObject *args)
 }
 
 /* row(head, ref, cmd_alpha, cmd_wbar, tail) -> the flight log's row, FlightCore._row's
- * tuple (holofc/daemon/core.py, the readable form the tests hold this to): head's items,
+ * tuple (holofc/core/row.py, the readable form the tests hold this to): head's items,
  * 49 columns of the estimate, reference, errors, tilt and spin (logrow.GROUPS p .. saturation),
  * then tail's items.  ref None: a tick without a reference (the estimator's floats, NaN where
  * the reference would be).  The estimate is the step's input x (flying) or the estimator's

@@ -1,5 +1,5 @@
 /* holofc/_native_src/model_body.c: the vehicle model (1')-(5) and the plant's RK4 step
- * (mirrors holofc/model/dynamics.py, holofc/sim/plant.py; included by module.c, one
+ * (mirrors holofc/model/dynamics.py, holofc/sim/plant/plant.py; included by module.c, one
  * translation unit). Plain C on the model's constants (BodyModel) and double arrays;
  * its Python type, holofc._native.Body, is in bind_model.c. */
 

@@ -9,9 +9,9 @@
  *                      (diagonal I_B, no aero terms; J(alpha) solved by cofactors)
  *   Body.tilt_jump  <- VehicleModel.tilt_jump_domega (momentum-conserving rate jump)
  *   Body.solve_inertia <- VehicleModel.solve_inertia (an angular impulse's rate change)
- *   Body.servo_input <- holofc/sim/plant.py  Plant.set_servo_input (ServoDynamics.velocity_jump,
+ *   Body.servo_input <- holofc/sim/plant/plant.py  Plant.set_servo_input (ServoDynamics.velocity_jump,
  *                      then the tilt jump)
- *   Body.step       <- holofc/sim/plant.py  Plant.step_reference / Plant.derivative (RK4,
+ *   Body.step       <- holofc/sim/plant/plant.py  Plant.step_reference / Plant.derivative (RK4,
  *                      inputs held; servo (28) with rate limit and end stops, BL-Ctrl lag)
  *   Decoupling.update <- holofc/model/decoupling.py  Decoupling.update   (14)-(15), (24)
  *   weighted_solve  <- TrackingController._solve_qr, the A^+ step of (16), (23)
@@ -78,7 +78,7 @@
 /* the serial links' codec: the boards' decoder (firmware/common/protocol.c) */
 #include "_codec.c"
 #include "protocol_mocap.c"
-#include "daemon_health.c"
+#include "core_health.c"
 #include "daemon_links.c"
 #include "_world.c"
 #include "_flightlog.c"

@@ -1,5 +1,5 @@
 /* holofc/_native_src/sim_rows.c: the simulator's per-tick record rows
- * (mirrors holofc/sim/closed_loop.py; included by module.c, one translation unit). */
+ * (mirrors holofc/sim/plant/closed_loop.py; included by module.c, one translation unit). */
 
 /* --------------------------------------------------------------------------- Rows */
 

@@ -1,9 +1,9 @@
-/* holofc/_native_src/daemon_health.c: the flight core's health record
- * (mirrors holofc/daemon/core.py _update_health; included by module.c, one translation unit). */
+/* holofc/_native_src/core_health.c: the flight core's health record
+ * (mirrors holofc/core/health.py update_health_py; included by module.c, one translation unit). */
 
 /* ------------------------------------------------------------------ core health */
 
-/* Stack.health(core, t_ns, missed): FlightCore._update_health (holofc/daemon/core.py, the
+/* Stack.health(core, t_ns, missed): update_health_py (holofc/core/health.py, the
  * readable form the tests hold this to) in one call, for the core whose stack this is: the ages of the IMU data, the pose
  * and the uC link (their int ns as Python's int arithmetic gives them, exact in int64),
  * and the estimate's height, speed, tilt and rate from the estimator's floats, into
