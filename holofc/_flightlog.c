@@ -1,6 +1,6 @@
 /*
  * holofc._native.Chunk: the flight log's records of one chunk, made in one call per tick.
- * Included by _native.c; its Python definition is holofc/flightlog.py's FlightLog chunk
+ * Included by _native_src/module.c; its Python definition is holofc/flightlog.py's FlightLog chunk
  * path (append / commit / write, _Scene.write, with holofc/protocol/ros2.py's
  * TFBuilder.encode, PoseBuilder.encode, quat_from_rpy, quat_mul, quat_about_x) and
  * holofc/daemon/corelog.py's encode: the same bytes, byte for byte (tests/test_flightlog.py

@@ -1,5 +1,5 @@
 /*
- * The daemon shell's compiled parts (included by _native.c), each with its Python
+ * The daemon shell's compiled parts (included by _native_src/module.c), each with its Python
  * definition:
  *
  *   stat_add     <- holofc/daemon/telemetry.py  _stat_add_py / _add_to (a Stat's ring
