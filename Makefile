@@ -43,7 +43,12 @@ types: $(STAMP)
 # a sampled pass on the numpy definitions the compiled holofc._native is held to
 # (HOLOFC_NATIVE=0: holofc/native.py): the model, the law, the servo path, the mission.
 # tests/test_control.py's 34 s linearization check is left to the default run (compiled).
+# Replay on the numpy path: a lockstep log flown and replayed bit for bit (~13 s).
 NUMPY_TESTS := tests/test_model.py tests/test_control.py tests/test_servo.py tests/test_mission.py tests/test_estimator.py
+REPLAY_T := tests/test_replay_integrity.py
+NUMPY_TESTS += $(REPLAY_T)::test_whole_log_replays_identically_and_completely \
+  $(REPLAY_T)::test_state_is_data_and_round_trips $(REPLAY_T)::test_arrays_keep_their_memory_order \
+  $(REPLAY_T)::test_restored_numpy_decoupling_computes_the_same_bits
 test-numpy: $(STAMP)
 	HOLOFC_NATIVE=0 $(BIN)/python -m pytest -q -p no:cacheprovider $(NUMPY_TESTS) \
 	  --deselect tests/test_control.py::test_law_linearizes_the_output_dynamics

@@ -61,6 +61,60 @@ def test_state_is_data_and_round_trips(flight_log):
         FlightCore.restore(fl.snapshot[:-3] + b"1]}")
 
 
+def _memory_order(a: np.ndarray) -> list[int]:
+    """a's axes by decreasing stride: the order its memory runs in."""
+    return sorted(range(a.ndim), key=lambda i: -abs(a.strides[i]))
+
+
+def test_arrays_keep_their_memory_order():
+    """An F-ordered matrix, a permuted 3-D array and a strided view come back with their
+    values and their layout (numpy's last bits depend on it); C-ordered ones are written
+    as before (no "ax": older documents read the same)."""
+    base = np.arange(24.0).reshape(2, 3, 4)
+    arrays = [np.asfortranarray(np.arange(12.0).reshape(3, 4)), base.transpose(2, 0, 1),
+              base[:, ::2, :].transpose(1, 2, 0), np.arange(6.0).reshape(2, 3)]
+    doc = corestate.dumps(arrays)
+    body = json.loads(doc.split(b"\n", 1)[1])
+    assert [("ax" in n) for n in body["l"]] == [True, True, True, False]
+    back = corestate.loads(doc)
+    for a, b in zip(arrays, back, strict=True):
+        assert b.shape == a.shape and np.array_equal(a, b)
+        assert _memory_order(b) == _memory_order(a)
+    assert back[0].flags.f_contiguous and not back[0].flags.c_contiguous
+    assert back[3].flags.c_contiguous
+    assert corestate.dumps(back) == doc
+
+
+def test_restored_numpy_decoupling_computes_the_same_bits():
+    """The cause of a numpy-path replay that flew apart from tick 501 on (alpha_des_2 in
+    the last bit, then ~1 rad of alpha_cmd): the rotors' geometry is F-ordered
+    (RotorSet: np.array(...).T) and a C-ordered copy of it makes Decoupling.update's
+    matmuls round differently (on this machine's BLAS 122 of 200 states differ). A
+    restored one must give the original's bits."""
+    from holofc import native
+    from holofc.model.decoupling import Decoupling
+    from holofc.params import Params
+
+    with native.python_paths():
+        dec = Decoupling(Params())
+    assert dec._native is None and dec.rotors.z0.flags.f_contiguous
+
+    def run(d) -> np.ndarray:
+        rng = np.random.default_rng(1)
+        out = []
+        for _ in range(200):
+            alpha = rng.uniform(-1.0, 1.0, 4)
+            w = rng.uniform(200.0, 900.0, 4) * np.array([1.0, -1.0, 1.0, -1.0])
+            R_WB = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+            d.update(alpha, w, R_WB, rng.normal(size=3))
+            out.append(d._buf.copy())
+        return np.array(out)
+
+    again = corestate.loads(corestate.dumps(dec))
+    assert again._native is None
+    assert run(again).tobytes() == run(dec).tobytes()
+
+
 def _doc(body: dict) -> bytes:
     import hashlib
 
@@ -76,6 +130,10 @@ def _doc(body: dict) -> bytes:
     {"e": "holofc.core.pipeline:os.system", "v": 1},
     {"m": [{"o": "holofc.daemon.supervisor:Supervisor", "id": 0, "s": None}, "__init__"]},
     {"nd": ["|O8", [1], "AAAAAAAAAAA="], "id": 0},
+    {"nd": ["<f8", [1, 1], "AAAAAAAAAAA="], "ax": [0, 0], "id": 0},   # not a permutation
+    {"nd": ["<f8", [1, 1], "AAAAAAAAAAA="], "ax": [1, True], "id": 0},
+    {"nd": ["<f8", [1], "AAAAAAAAAAA="], "ax": [1, 0], "id": 0},      # axes of another ndim
+    {"f": 1.0, "ax": [1, 0]},                                         # axes of no array
 ])
 def test_crafted_state_is_refused_and_runs_nothing(body):
     with pytest.raises(corestate.StateError):

@@ -25,6 +25,10 @@ the bytes parsed). A node is one of
   {"c": [re, im]}                                   complex
   {"nd": [dtype, shape, base64], "ro": bool, "id": n}  numpy array (C order, numeric
                                                     dtypes only, never object)
+  {"nd": [...], "ax": [axis, ...], "ro": .., "id": n}  one that is not C-ordered (a
+                                                    Fortran-ordered 3x4): its axes from
+                                                    the largest stride down, the data in
+                                                    that order; restored in that layout
   {"ns": [dtype, base64]}                           numpy scalar
   {"dt": dtype}                                     numpy dtype
   {"e": "module:Qualname", "v": node}               an Enum member of a holofc class
@@ -36,6 +40,13 @@ the bytes parsed). A node is one of
   {"r": n}                                          the node with that id again (shared
                                                     references and cycles keep their shape)
 Anything else is refused, with its path in the document, on encoding and decoding.
+
+Why an array keeps its memory order: numpy's results depend on it in the last bit (a
+Fortran-ordered 3 x 4 times a vector runs another BLAS kernel than its C-ordered copy;
+elementwise results inherit the layout), so a core restored with C-ordered copies of the
+rotors' F-ordered geometry (holofc.model.geometry.RotorSet: np.array(...).T) flew the numpy
+path's replay apart from the flight from its first tilt command. "ax" is written only for
+such arrays: a document without it reads as before.
 """
 
 from __future__ import annotations
@@ -126,9 +137,14 @@ class _Encoder:
                 if o.dtype.kind not in _DTYPE_KINDS or o.dtype.fields is not None:
                     raise StateError(f"{path}: array of dtype {o.dtype} (only plain numeric "
                                      "dtypes)")
-                return {"nd": [o.dtype.str, list(o.shape),
-                               base64.b64encode(np.ascontiguousarray(o).tobytes()).decode()],
+                ax = _axes(o)
+                data = o if ax is None else o.transpose(ax)   # C order of the layout's
+                node = {"nd": [o.dtype.str, list(o.shape),
+                               base64.b64encode(np.ascontiguousarray(data).tobytes()).decode()],
                         "ro": not o.flags.writeable, "id": n}
+                if ax is not None:
+                    node["ax"] = ax
+                return node
             if t is bytearray:
                 return {"ba": base64.b64encode(o).decode(), "id": n}
             return {"set": [self.enc(v, f"{path}{{}}" if tr else None, d) for v in o], "id": n}
@@ -177,6 +193,15 @@ class _Encoder:
             return {"m": [self.enc(o.__self__, path, d), fname]}
         raise StateError(f"{path}: a {t.__module__}.{t.__qualname__} is not part of a "
                          "core state this encoding declares")
+
+
+def _axes(a: np.ndarray) -> list[int] | None:
+    """a's axes from the largest stride to the smallest (the order its memory runs in),
+    None when that is C order (the node's default)."""
+    if a.ndim < 2 or a.flags.c_contiguous:
+        return None
+    ax = sorted(range(a.ndim), key=lambda i: -abs(a.strides[i]))   # stable on ties
+    return None if ax == list(range(a.ndim)) else ax
 
 
 @functools.lru_cache(maxsize=1024)
@@ -264,8 +289,9 @@ class _Decoder:
             return tuple(self.dec(v, f"{path}[{i}]", d) for i, v in enumerate(x))
         if type(x) is not dict:
             raise StateError(f"{path}: a {type(x).__name__} is not a node")
-        keys = set(x) - {"id", "ro"}
-        if len(keys) != 1 and not (keys == {"e", "v"} or keys == {"o", "s"}):
+        keys = set(x) - {"id", "ro", "ax"}
+        if (len(keys) != 1 and not (keys == {"e", "v"} or keys == {"o", "s"})) \
+                or ("ax" in x and "nd" not in x):
             raise StateError(f"{path}: node with keys {sorted(x)}")
         if "f" in x:
             v = x["f"]
@@ -329,7 +355,16 @@ class _Decoder:
             if len(raw) != dt.itemsize * math.prod(shape):
                 raise StateError(f"{path}: array data of {len(raw)} bytes for shape {shape} "
                                  f"of {dt}")
-            arr = np.frombuffer(bytearray(raw), dtype=dt).reshape(shape)
+            ax = x.get("ax")
+            if ax is None:
+                arr = np.frombuffer(bytearray(raw), dtype=dt).reshape(shape)
+            else:                   # the data in ax's order: the flight's layout again
+                if type(ax) is not list or any(type(i) is not int for i in ax) \
+                        or sorted(ax) != list(range(len(shape))):
+                    raise StateError(f"{path}: array axes {ax!r} are not a permutation of "
+                                     f"{len(shape)} axes")
+                arr = np.frombuffer(bytearray(raw), dtype=dt).reshape(
+                    [shape[i] for i in ax]).transpose(np.argsort(ax))
             if x.get("ro") is True:
                 arr.flags.writeable = False
             return self._reg(x, arr, path)
