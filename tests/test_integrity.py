@@ -270,3 +270,18 @@ def test_known_bad_sets_are_refused_in_flight_and_a_good_one_blends_in(params):
     assert r.core.stack.controller.gains.K_w1 == (45.0,) * 3   # the blend has ended
     # (0.15 rad at the touchdown with the softer K_w, 17.7 s; 0.03 without the set)
     assert r.truth["attitude_error_max_rad"] < 0.25   # 0.215 rad measured (0.5: lost)
+
+
+def test_frozen_arming_check_is_off_only_for_noise_free_poses():
+    """Noise-free poses repeat bit for bit at rest: lockstep turns the frozen-stream
+    arming check off for them (else no noise-free flight could arm), and only for them."""
+    from holofc.control.estimator import FROZEN_ARM_N
+    from holofc.sim.lockstep.config import LockstepConfig, lockstep_daemon_config
+
+    def n(**kw):
+        return lockstep_daemon_config(LockstepConfig(**kw)).failsafe.arm_frozen_poses
+
+    assert n() == FROZEN_ARM_N == 20
+    assert n(realism="flight") == FROZEN_ARM_N
+    assert n(sensor_noise=False) == 0 and n(realism="ideal") == 0
+    assert n(sensor_noise=False, failsafe={"arm_frozen_poses": 5}) == 5

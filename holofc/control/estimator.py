@@ -34,7 +34,8 @@ from holofc.control.tracking import ControllerInput
 from holofc.model.so3 import exp_so3_rows, mul33_rows, quat_to_R_rows
 from holofc.slotstate import Slotted, get_state, set_state
 
-#: poses in a row equal bit for bit that refuse arming (0.1 s at 200 Hz): no real mocap
+#: the default of [failsafe] arm_frozen_poses: poses in a row equal bit for bit that
+#: refuse arming (0.1 s at 200 Hz): no real mocap
 #: repeats a pose (its noise changes the last bits every sample); a frozen tracker or
 #: bridge with fresh seq and stamps does (issue 21). Not a refusal of the poses on the
 #: ground (a noise-free simulator at rest repeats them), only of arming on them.

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import math
 
-from holofc.control.estimator import FROZEN_ARM_N as _FROZEN_ARM_N
 
 __all__ = ["board_inputs", "integrity_health", "update_health_py"]
 
@@ -36,7 +35,8 @@ def integrity_health(core, t_ns: int) -> None:
     h.mocap_refusing = (est.refused_run >= 3 and seen is not None
                         and t_ns - seen <= 3 * core._mocap_period_ns)
     h.mocap_att_refusing = est.att_refused_run >= 3
-    h.mocap_frozen = est.frozen_run >= _FROZEN_ARM_N   # poses repeating: no arming
+    n_frozen = core.cfg.failsafe.arm_frozen_poses    # poses repeating: no arming
+    h.mocap_frozen = n_frozen > 0 and est.frozen_run >= n_frozen
     p, lo, hi = est._p, core._vol_lo, core._vol_hi
     h.outside_volume = not (lo[0] <= p[0] <= hi[0] and lo[1] <= p[1] <= hi[1]
                             and lo[2] <= p[2] <= hi[2])

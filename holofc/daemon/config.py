@@ -252,6 +252,10 @@ class FailsafeSection(Section):
     arm_max_tilt_rad: float = param(0.17, "rad", 0.0, 1.0, "arming: level within 10 deg")
     arm_max_speed_m_s: float = param(0.1, "m/s", 0.0, 1.0, "arming: at rest")
     arm_max_rate_rad_s: float = param(0.3, "rad/s", 0.0, 5.0, "arming: gyro rates at rest")
+    arm_frozen_poses: int = param(20, "poses", 0, 10000,
+                                  "arming: refused after this many poses in a row equal bit "
+                                  "for bit (no real mocap repeats one); 0: off, for a "
+                                  "noise-free simulator only")
     arm_confirm_s: float = param(0.5, "s", 0.1, 5.0,
                                  "the uC board must report ARMED within this after ARM")
     armed_idle_s: float = param(30.0, "s", 1.0, 3600.0,

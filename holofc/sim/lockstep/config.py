@@ -9,6 +9,7 @@ from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 from holofc.daemon.config import DaemonConfig, config_from_dict
+from holofc.sim.plant.realism import load_realism
 from holofc.sim.world.emu_faults import FaultPlan
 from holofc.sim.world.fw_world import BOARDS
 from holofc.sim.world.world import IMU_PATHS
@@ -183,6 +184,10 @@ def lockstep_daemon_config(cfg: LockstepConfig, vehicle: str = "lockstep") -> Da
                 "gc_freeze": False, "cpu_dma_latency_us": -1},
          "log": {"enabled": cfg.log_path is not None, "dir": "/nonexistent"},
          "failsafe": dict(cfg.failsafe), "mission": dict(cfg.mission)}
+    if not cfg.sensor_noise or not load_realism(cfg.realism).noise:
+        # noise-free poses repeat bit for bit at rest: the frozen-stream arming check
+        # would refuse every noise-free flight (a real mocap's noise never repeats)
+        d["failsafe"].setdefault("arm_frozen_poses", 0)
     return config_from_dict(d, source="<lockstep>")
 
 
