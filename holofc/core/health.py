@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import math
 
-
 __all__ = ["board_inputs", "integrity_health", "update_health_py"]
 
 
