@@ -70,6 +70,7 @@ class MocapCounters(Slotted):
 
 #: a coordinate beyond this is no pose of any lab (a bridge's uninitialised float is 3e38)
 ABSURD_M = 1.0e4
+_ABSURD_LO = -ABSURD_M
 
 
 @dataclass(slots=True)
@@ -217,11 +218,22 @@ class PoseEstimator(Slotted):
             c.rejected_invalid += 1
             self._refused()
             return False
-        p = _floats(p_W, 3)
-        q = _floats(q_WB, 4)
+        # the links' poses are tuples: their floats without _floats' comprehension (per
+        # pose, 200 Hz; ~0.8 us less here), the same float() of each element
+        if type(p_W) is tuple and len(p_W) == 3:
+            px, py, pz = p_W
+            p = [float(px), float(py), float(pz)]
+        else:
+            p = _floats(p_W, 3)
+        if type(q_WB) is tuple and len(q_WB) == 4:
+            qw, qx, qy, qz = q_WB
+            q = [float(qw), float(qx), float(qy), float(qz)]
+        else:
+            q = _floats(q_WB, 4)
+        px, py, pz = p
         qw, qx, qy, qz = q
         isf = math.isfinite
-        if not (isf(t_s) and isf(p[0]) and isf(p[1]) and isf(p[2]) and isf(qw) and isf(qx)
+        if not (isf(t_s) and isf(px) and isf(py) and isf(pz) and isf(qw) and isf(qx)
                 and isf(qy) and isf(qz)):
             self.reanchor_jump_m = 0.0
             c.rejected_nonfinite += 1
@@ -333,24 +345,26 @@ class PoseEstimator(Slotted):
           (a real pose's noise changes its last bits every sample; a noise-free
           simulator's vehicle at rest on the ground repeats, hence in flight only)."""
         c = self.counters
-        a = ABSURD_M
-        if not (-a < p[0] < a and -a < p[1] < a and -a < p[2] < a):
+        px, py, pz = p
+        if not (_ABSURD_LO < px < ABSURD_M and _ABSURD_LO < py < ABSURD_M
+                and _ABSURD_LO < pz < ABSURD_M):
             c.rejected_absurd += 1
             return True
         lo, hi = self.volume_lo_m, self.volume_hi_m
-        if lo is not None and not (lo[0] <= p[0] <= hi[0] and lo[1] <= p[1] <= hi[1]
-                                   and lo[2] <= p[2] <= hi[2]):
+        if lo is not None and not (lo[0] <= px <= hi[0] and lo[1] <= py <= hi[1]
+                                   and lo[2] <= pz <= hi[2]):
             c.rejected_volume += 1
             return True
-        if (p[0] == 0.0 and p[1] == 0.0 and p[2] == 0.0 and q[1] == 0.0 and q[2] == 0.0
+        if (px == 0.0 and py == 0.0 and pz == 0.0 and q[1] == 0.0 and q[2] == 0.0
                 and q[3] == 0.0 and self._seen_real):
             c.rejected_zero += 1
             return True
-        raw = (p[0], p[1], p[2], q[0], q[1], q[2], q[3])
-        last, self._last_raw = self._last_raw, raw
+        raw = (*p, *q)
+        same = raw == self._last_raw
+        self._last_raw = raw
         # counted on the ground too: arming needs a stream that moves (FROZEN_ARM_N)
-        self.frozen_run = self.frozen_run + 1 if raw == last else 0
-        if self.in_flight and raw == last:
+        self.frozen_run = self.frozen_run + 1 if same else 0
+        if same and self.in_flight:
             c.rejected_frozen += 1
             return True
         return False
@@ -376,10 +390,17 @@ class PoseEstimator(Slotted):
         self.refused_run = 0
         s = self.stats
         s.n += 1
-        lim_m = min(self.gate_max_m, self.margin_m + dt_pose * (
-            self.v_unc_m_s + 0.5 * self.a_unc_m_s2 * dt_pose))
-        lim_rad = min(self.gate_max_rad, self.margin_rad + dt_pose * (
-            self.w_unc_rad_s + 0.5 * self.dw_unc_rad_s2 * dt_pose))
+        # min(gate, bound) as comparisons (per pose: no builtins' calls), the gates of
+        # on_mocap and of the compiled take
+        g = self.gate_max_m
+        lim_m = self.margin_m + dt_pose * (self.v_unc_m_s + 0.5 * self.a_unc_m_s2 * dt_pose)
+        if not lim_m < g:
+            lim_m = g
+        g = self.gate_max_rad
+        lim_rad = self.margin_rad + dt_pose * (self.w_unc_rad_s
+                                               + 0.5 * self.dw_unc_rad_s2 * dt_pose)
+        if not lim_rad < g:
+            lim_rad = g
         s.pos_ratio = r = innov_m / lim_m if lim_m > 0.0 else 0.0
         s.att_ratio = ra = innov_rad / lim_rad if lim_rad > 0.0 else 0.0
         s.sum_innov_m += innov_m

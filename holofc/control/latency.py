@@ -73,37 +73,52 @@ class MocapLatency:
             self.refused += 1
             return
         L = self.latency_s
-        if not self.measured:   # the first measurement: from the prior, slew-limited too
-            self.measured = True
+        self.measured = True    # the first measurement: from the prior, slew-limited too
+        # L + max(-step, min(step, age_s - L)) without the builtins' calls (per pose)
         step = self.SLEW_S
-        self.latency_s = L + max(-step, min(step, age_s - L))
+        e = age_s - L
+        if e > step:
+            e = step
+        elif e < -step:
+            e = -step
+        self.latency_s = L + e
 
     def capture_time(self, t_arrival_s: float) -> float:
         """The pose's capture time on our clock, as far as L knows."""
         return t_arrival_s - self.latency_s
 
     def lead_velocity(self, est, p_ddot_W) -> None:
-        """After the estimator took a pose: v += (p_ddot_W + d) L (finite-only)."""
+        """After the estimator took a pose: v += (p_ddot_W + d) L (finite-only).
+
+        Once per accepted pose (200 Hz): plain floats, no numpy indexing (a numpy scalar
+        read and an array slice assignment cost ~2-5k instructions each, counted by
+        holofc.tickcount --sections); the arithmetic is the 3-vector expressions'
+        element by element, in their order (bit for bit the same)."""
         L = self.latency_s
         if L <= 0.0:
             return
-        ax, ay, az = float(p_ddot_W[0]), float(p_ddot_W[1]), float(p_ddot_W[2])
-        v = est._v
+        try:        # the controller model's float64 array: its floats in one call
+            ax, ay, az = p_ddot_W.tolist()
+        except AttributeError:  # a sequence (tests)
+            ax, ay, az = float(p_ddot_W[0]), float(p_ddot_W[1]), float(p_ddot_W[2])
+        v0, v1, v2 = est._v
         t = est.t_pose_s
-        if not (math.isfinite(ax) and math.isfinite(ay) and math.isfinite(az)
-                and math.isfinite(v[0]) and math.isfinite(v[1]) and math.isfinite(v[2])):
+        isf = math.isfinite
+        if not (isf(ax) and isf(ay) and isf(az) and isf(v0) and isf(v1) and isf(v2)):
             self.skipped += 1
             return
         d = self.d_W
         vp, dt = self._v_prev, t - self._t_prev
         if vp is not None and 0.0 < dt < 0.05:   # consecutive poses: d's low-pass
             k = dt / (self.tau_s + dt)
-            a = (ax, ay, az)
-            d = [d[i] + k * ((v[i] - vp[i]) / dt - a[i] - d[i]) for i in range(3)]
-            self.d_W = d
-        self._v_prev, self._t_prev = list(v), t
+            d0, d1, d2 = d
+            d = self.d_W = [d0 + k * ((v0 - vp[0]) / dt - ax - d0),
+                            d1 + k * ((v1 - vp[1]) / dt - ay - d1),
+                            d2 + k * ((v2 - vp[2]) / dt - az - d2)]
+        self._v_prev, self._t_prev = [v0, v1, v2], t
         ax, ay, az = ax + d[0], ay + d[1], az + d[2]
-        v = [v[0] + ax * L, v[1] + ay * L, v[2] + az * L]
-        est._v = v
-        est.v_W[:] = v
+        v0, v1, v2 = v0 + ax * L, v1 + ay * L, v2 + az * L
+        est._v = [v0, v1, v2]
+        m = est.v_W.data     # est.v_W[:] = v without numpy's indexing (a float64 3-vector)
+        m[0], m[1], m[2] = v0, v1, v2
         self.leads += 1

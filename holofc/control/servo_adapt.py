@@ -73,6 +73,38 @@ class ServoDelayAdapter:
 
     def on_imu(self, t_s: float, alpha_meas, y_d) -> float | None:
         """One tilt reading; returns the predictor's new delay when it should change."""
+        if not (type(y_d) is list and type(alpha_meas) is list and len(y_d) == 4
+                and len(alpha_meas) == 4):
+            return self._on_imu_n(t_s, alpha_meas, y_d)
+        # four servos, the readings as lists of floats (the IMU decoder's, the Smith
+        # predictor's): _reading and the channel loop below unrolled, the same operations
+        # in the same order (per IMU sample, 250 Hz: no comprehension, map or tuple)
+        yp, dt = self._yd_prev, t_s - self._t_prev
+        self._yd_prev, self._t_prev = y_d[:], t_s
+        if yp is None or not 0.0 < dt < 0.05:
+            return None
+        a0, a1, a2, a3 = alpha_meas
+        y0, y1, y2, y3 = y_d
+        isf = math.isfinite
+        if not (isf(a0) and isf(a1) and isf(a2) and isf(a3) and isf(y0) and isf(y1)
+                and isf(y2) and isf(y3)):
+            self.skipped += 1
+            return None
+        g0, g1 = (y0 - yp[0]) / dt, (y1 - yp[1]) / dt           # y_d'
+        g2, g3 = (y2 - yp[2]) / dt, (y3 - yp[3]) / dt
+        e0, e1, e2, e3 = a0 - y0, a1 - y1, a2 - y2, a3 - y3     # the mismatch (+ offset)
+        k = math.exp(-dt / self.tau_s)
+        self._seg = seg = (self._seg * k + e0 * g0 * dt + e1 * g1 * dt + e2 * g2 * dt
+                           + e3 * g3 * dt)
+        self._sgg = sgg = (self._sgg * k + g0 * g0 * dt + g1 * g1 * dt + g2 * g2 * dt
+                           + g3 * g3 * dt)
+        self._sg = sg = self._sg * k + g0 * dt + g1 * dt + g2 * dt + g3 * dt
+        self._se = se = self._se * k + e0 * dt + e1 * dt + e2 * dt + e3 * dt
+        self._sw = sw = self._sw * k + dt + dt + dt + dt
+        return self._follow(dt, seg, sgg, sg, se, sw)
+
+    def _on_imu_n(self, t_s: float, alpha_meas, y_d) -> float | None:
+        """on_imu for any number of channels and any sequences."""
         got = self._reading(t_s, alpha_meas, y_d)
         if got is None:
             return None
@@ -89,6 +121,11 @@ class ServoDelayAdapter:
             se += e * dt
             sw += dt
         self._seg, self._sgg, self._sg, self._se, self._sw = seg, sgg, sg, se, sw
+        return self._follow(dt, seg, sgg, sg, se, sw)
+
+    def _follow(self, dt: float, seg: float, sgg: float, sg: float, se: float,
+                sw: float) -> float | None:
+        """The slope from the sums, and the predictor's new delay when it should move."""
         # the slope on the deviations from the means: cov(e, g) / var(g)
         var = sgg - sg * sg / sw
         self._t_since += dt
