@@ -101,7 +101,16 @@ class ServoDelayAdapter:
         self._sg = sg = self._sg * k + g0 * dt + g1 * dt + g2 * dt + g3 * dt
         self._se = se = self._se * k + e0 * dt + e1 * dt + e2 * dt + e3 * dt
         self._sw = sw = self._sw * k + dt + dt + dt + dt
-        return self._follow(dt, seg, sgg, sg, se, sw)
+        # _follow's tests inline (most samples end at them)
+        var = sgg - sg * sg / sw
+        self._t_since += dt
+        if var < self.min_excitation:
+            return None
+        d = -(seg - se * sg / sw) / var
+        self.d_hat_s = d
+        if self._t_since < self.hold_s or abs(d) < self.dt_tick_s:
+            return None
+        return self._move(d)
 
     def _on_imu_n(self, t_s: float, alpha_meas, y_d) -> float | None:
         """on_imu for any number of channels and any sequences."""
@@ -135,6 +144,10 @@ class ServoDelayAdapter:
         self.d_hat_s = d
         if self._t_since < self.hold_s or abs(d) < self.dt_tick_s:
             return None
+        return self._move(d)
+
+    def _move(self, d: float) -> float | None:
+        """The predictor's delay half the way towards the estimate d (or None)."""
         # half the estimate, at most MAX_TICKS control ticks a rebuild
         lim = self.MAX_TICKS * self.dt_tick_s
         step = max(-lim, min(lim, 0.5 * d))

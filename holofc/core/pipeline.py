@@ -394,12 +394,9 @@ class FlightCore(Slotted):
         sat = cout.saturation
         h.nonfinite = (not finite) or bool(sat & SAT_NONFINITE)
         h.saturated = bool(sat & _SAT_TRACKING)
-        if finite:  # otherwise the last finite command is sent again
-            self._cmd_wbar = wc
-            self._cmd_alpha = ac
-            # landed's evidence: the commanded thrust over the weight (tilts ~0 there)
-            h.thrust_frac = (wc[0] * wc[0] + wc[1] * wc[1] + wc[2] * wc[2]
-                             + wc[3] * wc[3]) / self._w2_hover
+        if finite:  # otherwise the last finite command is sent again (its thrust over
+            self._cmd_wbar = wc   # the weight, Health.thrust_frac, is telemetry's only:
+            self._cmd_alpha = ac  # computed there from _cmd_wbar, report.state_obj)
         self._send_commands(spin_due, tilt_due, self._cmd_wbar, self._cmd_alpha, t_ns)
         if self.phase == self.scenario and act is _MISSION:
             self.flight.add(t_s, h.position_error_m, e_R)

@@ -107,7 +107,7 @@ def state_obj(core) -> dict:
                   "age_ms": h.mocap_age_s * 1e3, "reseeded": core.mocap_reseeds,
                   "dead_reckoning": core.dr.active},
         "estimator_status": est.status(),
-        "thrust_frac": h.thrust_frac if flying else 0.0,
+        "thrust_frac": _thrust_frac(core) if flying else 0.0,
         "faults": sorted(f.value for f in sup.faults),
         "failsafe_events": sup.failsafe_events,
         "refused": core.requests.services.refused,
@@ -115,3 +115,14 @@ def state_obj(core) -> dict:
         "param_gen": core.param_gen,
         "internal_errors": core.internal_errors,
     }
+
+
+def _thrust_frac(core) -> float:
+    """The last finite command's thrust over the weight (sum wbar_cmd^2 / the hover's;
+    tilts ~0 on the ground) into core.health.thrust_frac: for telemetry only (the
+    supervisor does not read it), so at telemetry's rate, not on every tick."""
+    wc = core._cmd_wbar
+    h = core.health
+    h.thrust_frac = (wc[0] * wc[0] + wc[1] * wc[1] + wc[2] * wc[2]
+                     + wc[3] * wc[3]) / core._w2_hover
+    return h.thrust_frac
