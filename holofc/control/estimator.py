@@ -247,6 +247,9 @@ class PoseEstimator(Slotted):
             return False
         tp = self.t_pose_s
         if self._take_c is not None and self._take_c(self, t_s, p, q):
+            # the compiled take skips _take: what the zero screen needs is kept here
+            if not self._seen_real and (px != 0.0 or py != 0.0 or pz != 0.0):
+                self._seen_real = True
             self._accepted(t_s - tp, self.last_innovation_m, self.last_innovation_rad)
             self.t_att_s = t_s
             self.att_refused_run = 0
@@ -355,8 +358,8 @@ class PoseEstimator(Slotted):
                                    and lo[2] <= pz <= hi[2]):
             c.rejected_volume += 1
             return True
-        if (px == 0.0 and py == 0.0 and pz == 0.0 and q[1] == 0.0 and q[2] == 0.0
-                and q[3] == 0.0 and self._seen_real):
+        if (px == 0.0 and py == 0.0 and pz == 0.0 and q[0] == 1.0 and q[1] == 0.0
+                and q[2] == 0.0 and q[3] == 0.0 and self._seen_real):
             c.rejected_zero += 1
             return True
         raw = (*p, *q)
