@@ -31,6 +31,9 @@
  *   Sensors, Boards, mocap_encode <- the emulated world's sensors, boards and mocap
  *                      publisher (holofc/sim/sensors_sim.py, emu_boards.py; _world.c's
  *                      header lists them)
+ *   servo_delay_imu <- holofc/control/servo_adapt.py  ServoDelayAdapter.on_imu (four servos,
+ *                      lists of floats; the rebuild's _move stays the Python method's)
+ *   latency_lead    <- holofc/control/latency.py  MocapLatency.lead_velocity
  *   Mission.sample  <- holofc/control/mission.py  Mission.sample over _Move, _Warped, AsIs
  *                      (with Trajectory.values, EightShape / FixedPoint, Sinusoid /
  *                      SmoothStep / Constant, step7, step7_integral: trajectory.py)
@@ -75,6 +78,7 @@
 #include "control_mission.c"
 #include "sim_rows.c"
 #include "control_estimator.c"
+#include "control_adapt.c"
 /* the serial links' codec: the boards' decoder (firmware/common/protocol.c) */
 #include "_codec.c"
 #include "protocol_mocap.c"
@@ -145,6 +149,12 @@ static PyMethodDef module_methods[] = {
     {"mocap_take", (PyCFunction)(void (*)(void))mocap_take, METH_FASTCALL,
      "mocap_take(estimator, t_s, p_W, q_WB) -> True (taken as PoseEstimator.on_mocap "
      "takes it) or None (the Python method decides)."},
+    {"servo_delay_imu", (PyCFunction)(void (*)(void))servo_delay_imu, METH_FASTCALL,
+     "servo_delay_imu(adapter, t_s, alpha_meas, y_d) -> ServoDelayAdapter.on_imu's result, "
+     "or NotImplemented (nothing done: the Python method decides)."},
+    {"latency_lead", (PyCFunction)(void (*)(void))latency_lead, METH_FASTCALL,
+     "latency_lead(latency, estimator, p_ddot_W) -> None (MocapLatency.lead_velocity done) "
+     "or NotImplemented (nothing done: the Python method decides)."},
     {NULL, NULL, 0, NULL},
 };
 
@@ -161,6 +171,8 @@ PyMODINIT_FUNC PyInit__native(void)
         PyType_Ready(&StackType) < 0 || PyType_Ready(&MissionType) < 0 ||
         PyType_Ready(&RowsType) < 0 || PyType_Ready(&SensorsType) < 0 ||
         PyType_Ready(&BoardsType) < 0)
+        return NULL;
+    if (ad_init_names() < 0)
         return NULL;
     for (int k = 0; k < MA_N; k++)
         if (!mocap_str[k] && !(mocap_str[k] = PyUnicode_InternFromString(mocap_attr_names[k])))

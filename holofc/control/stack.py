@@ -30,6 +30,12 @@ from holofc.control.tracking import ControllerInput, ControlOutput, Reference, T
 from holofc.params import Gains, Params
 from holofc.slotstate import CompiledSlotted, Slotted
 
+try:    # the per-sample twins (used where the compiled Stack is, self._c)
+    from holofc._native import latency_lead as _lead_c
+    from holofc._native import servo_delay_imu as _servo_imu_c
+except ImportError:     # not built: self._c is None, the Python methods run
+    _lead_c = _servo_imu_c = None
+
 __all__ = ["FlightStack", "StackOutput"]
 
 
@@ -145,7 +151,15 @@ class FlightStack(CompiledSlotted):
             sm = self.smith
             assert sm is not None      # an adapter is made only with the Smith predictor
             coef = None
-            if isinstance(ad, ServoModelAdapter):
+            if type(ad) is ServoDelayAdapter:   # (exactly: a subclass has its own on_imu)
+                # compiled with the stack (holofc._native.servo_delay_imu, the same floats
+                # in on_imu's order); NotImplemented: a case it leaves to the method
+                yd = sm.delayed_model_alpha_rad
+                delay = (NotImplemented if self._c is None else
+                         _servo_imu_c(ad, t_s, alpha_rad, yd))
+                if delay is NotImplemented:
+                    delay = ad.on_imu(t_s, alpha_rad, yd)
+            elif isinstance(ad, ServoModelAdapter):
                 new = ad.on_imu_cmd(t_s, alpha_rad, sm.delayed_model_alpha_rad, sm.alpha_cmd_rad)
                 delay = None
                 if new is not None:
@@ -170,7 +184,12 @@ class FlightStack(CompiledSlotted):
         lat.observe(age_s)
         ok = self.estimator.on_mocap(lat.capture_time(t_s), p_W, q_WB, valid)
         if ok:
-            lat.lead_velocity(self.estimator, self.controller.model.p_ddot_W)
+            est, pdd = self.estimator, self.controller.model.p_ddot_W
+            # compiled with the stack (holofc._native.latency_lead, lead_velocity's floats
+            # in its order); NotImplemented: a case it leaves to the method
+            if (self._c is None or type(lat) is not MocapLatency
+                    or _lead_c(lat, est, pdd) is NotImplemented):
+                lat.lead_velocity(est, pdd)
         return ok
 
     # -- control -------------------------------------------------------------------------
