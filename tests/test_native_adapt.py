@@ -188,3 +188,70 @@ def test_stack_wiring_against_python_paths():
     assert sc.latency.leads > 100
     assert _bits(sc.estimator._v) == _bits(sp.estimator._v)
     assert sc.estimator.v_W.tobytes() == sp.estimator.v_W.tobytes()
+
+
+def _sup_fields(sup):
+    import dataclasses
+    return {f.name: _bits(getattr(sup, f.name)) if f.name != "events" else
+            [repr(e) for e in sup.events] for f in dataclasses.fields(sup)}
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_sup_quiet_is_update(seed):
+    """sup_quiet against Supervisor.update on random health records around the
+    thresholds: where it takes the tick, the same state; elsewhere nothing written."""
+    import copy
+
+    from holofc.daemon.config import FailsafeSection
+    from holofc.daemon.supervisor import _UC_ARMED, _UC_KILLED, Health, State, Supervisor
+    from holofc.protocol.messages import UcState
+
+    rng = np.random.default_rng(seed)
+    cfg = FailsafeSection()
+    sup = Supervisor(cfg)
+    t = 100.0
+    h = Health(imu_age_s=0.002, mocap_age_s=0.003, mocap_run_s=5.0, uc_up=True,
+               uc_status_age_s=0.05, uc_state=int(UcState.DISARMED), uc_write_age_s=0.002,
+               vbat_V=15.8)
+    assert sup.arm(t, h) == (True, "")
+    h.uc_state = _UC_ARMED
+    for _ in range(50):
+        t += 0.002
+        sup.update(t, h)
+    assert sup.fly(t, h) == (True, "")
+    taken = fell = 0
+    for i in range(3000):
+        if sup.state is not State.FLYING:     # a fault ended the flight: fly again
+            sup = Supervisor(cfg)
+            h = Health(imu_age_s=0.002, mocap_age_s=0.003, mocap_run_s=5.0, uc_up=True,
+                       uc_status_age_s=0.05, uc_state=_UC_ARMED, uc_write_age_s=0.002,
+                       vbat_V=15.8)
+            sup.state = State.FLYING
+        t += 0.002
+        r = rng.random(12)
+        h.z_m = float(rng.uniform(0.0, 1.5))
+        h.saturated = bool(r[0] < 0.3)
+        h.vbat_V = float(rng.choice([15.8, 13.0, 0.0])) if r[1] < 0.05 else h.vbat_V
+        h.missed = int(rng.integers(1, 3)) if r[2] < 0.05 else 0
+        h.position_error_m = float(rng.uniform(0.0, 0.3)) if r[3] < 0.1 else 0.01
+        h.mocap_age_s = float(rng.uniform(0.0, 0.2)) if r[4] < 0.02 else 0.003
+        h.nonfinite = bool(r[5] < 0.005)
+        h.reference_done = bool(r[6] < 0.005)
+        h.uc_state = _UC_ARMED if r[7] > 0.003 else int(rng.choice([_UC_KILLED, 0, -1]))
+        h.mocap_jump = bool(r[8] < 0.003)
+        if r[9] < 0.002:
+            sup.shutting_down, sup.t_shutdown_s = True, t
+        a, b = copy.deepcopy(sup), copy.deepcopy(sup)
+        before = _sup_fields(a)
+        got = nat.sup_quiet(a, t, h, State.FLYING, _UC_ARMED, _UC_KILLED)
+        if got is NotImplemented:
+            assert _sup_fields(a) == before, i
+            a.update(t, h)
+            fell += 1
+        else:
+            assert got is None
+            taken += 1
+        b.update(t, h)
+        assert _sup_fields(a) == _sup_fields(b), i
+        sup = b
+    assert taken > 1000 and fell > 30

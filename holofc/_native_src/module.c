@@ -34,6 +34,8 @@
  *   servo_delay_imu <- holofc/control/servo_adapt.py  ServoDelayAdapter.on_imu (four servos,
  *                      lists of floats; the rebuild's _move stays the Python method's)
  *   latency_lead    <- holofc/control/latency.py  MocapLatency.lead_velocity
+ *   sup_quiet       <- holofc/daemon/supervisor.py  Supervisor.update on a quiet FLYING
+ *                      tick (_flight_faults, _battery_low; every other tick: the method)
  *   Mission.sample  <- holofc/control/mission.py  Mission.sample over _Move, _Warped, AsIs
  *                      (with Trajectory.values, EightShape / FixedPoint, Sinusoid /
  *                      SmoothStep / Constant, step7, step7_integral: trajectory.py)
@@ -79,6 +81,7 @@
 #include "sim_rows.c"
 #include "control_estimator.c"
 #include "control_adapt.c"
+#include "daemon_supervisor.c"
 /* the serial links' codec: the boards' decoder (firmware/common/protocol.c) */
 #include "_codec.c"
 #include "protocol_mocap.c"
@@ -155,6 +158,9 @@ static PyMethodDef module_methods[] = {
     {"latency_lead", (PyCFunction)(void (*)(void))latency_lead, METH_FASTCALL,
      "latency_lead(latency, estimator, p_ddot_W) -> None (MocapLatency.lead_velocity done) "
      "or NotImplemented (nothing done: the Python method decides)."},
+    {"sup_quiet", (PyCFunction)(void (*)(void))sup_quiet, METH_FASTCALL,
+     "sup_quiet(sup, t, h, FLYING, uc_armed, uc_killed) -> None (Supervisor.update done: "
+     "a quiet flying tick) or NotImplemented (nothing done: the method decides)."},
     {NULL, NULL, 0, NULL},
 };
 
@@ -172,7 +178,7 @@ PyMODINIT_FUNC PyInit__native(void)
         PyType_Ready(&RowsType) < 0 || PyType_Ready(&SensorsType) < 0 ||
         PyType_Ready(&BoardsType) < 0)
         return NULL;
-    if (ad_init_names() < 0)
+    if (ad_init_names() < 0 || sv_init_names() < 0)
         return NULL;
     for (int k = 0; k < MA_N; k++)
         if (!mocap_str[k] && !(mocap_str[k] = PyUnicode_InternFromString(mocap_attr_names[k])))

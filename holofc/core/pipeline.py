@@ -78,11 +78,24 @@ from holofc.daemon.links import DeadReckoner, ImuInput, MocapInput, RateFromPose
 from holofc.daemon.phase import ImuPhaseLock
 from holofc.daemon.reference import land_in_place
 from holofc.daemon.services import CheckWorker
-from holofc.daemon.supervisor import Action, Event, Health, Supervisor
+from holofc.daemon.supervisor import (
+    _UC_ARMED,
+    _UC_KILLED,
+    Action,
+    Event,
+    Health,
+    State,
+    Supervisor,
+)
 from holofc.daemon.telemetry import FlightStats
 from holofc.model.actuators import RateSampler
 from holofc.params import Params
 from holofc.slotstate import Slotted, get_state, set_state
+
+try:    # the supervisor's quiet tick, compiled (used where the compiled Stack is)
+    from holofc._native import sup_quiet as _sup_quiet_c
+except ImportError:     # not built: stack._c is None, Supervisor.update runs
+    _sup_quiet_c = None
 
 __all__ = ["FlightCore"]
 
@@ -317,8 +330,12 @@ class FlightCore(Slotted):
             rq.tick(t_s)
         if self.flights.job is not None:
             self.flights.advance(t_s)
-        # -- decide
-        sup.update(t_s, h)
+        # -- decide (a quiet flying tick compiled where the stack is: sup_quiet, the same
+        # decisions; NotImplemented: any other tick, Supervisor.update's)
+        if (self.stack._c is None or type(sup) is not Supervisor
+                or _sup_quiet_c(sup, t_s, h, State.FLYING, _UC_ARMED, _UC_KILLED)
+                is NotImplemented):
+            sup.update(t_s, h)
         act = sup.action
         if act is not self._prev_action:
             self._enter(act, self._prev_action, t_s, t_ns)
