@@ -12,8 +12,10 @@ name: holofc.core.health).
 from __future__ import annotations
 
 from holofc.daemon.supervisor import Action, State
+from holofc.slotstate import Slotted
 
-__all__ = ["on_link", "on_pose", "reacquire", "align_spin", "substitute_imu", "dead_reckon"]
+__all__ = ["on_link", "on_pose", "reacquire", "align_spin", "substitute_imu", "imu_returned",
+           "ImuStandIn", "soft_attitude_gains", "dead_reckon"]
 
 _BLIND = Action.BLIND
 
@@ -99,6 +101,105 @@ def align_spin(core, tick: int) -> None:
     core.spin_rephases += 1
 
 
+#: the attitude loop's poles (20) per body axis x, y, z while the IMU is substituted, over
+#: the nominal ones (K_w1 x l, K_w2 x l^2, K_w3 x l^3: a triple pole p goes to l p,
+#: Hurwitz whatever l > 0). Yaw only: softening roll and pitch too lost more flights on
+#: tools/imu_substitute_bench.py (seeds 0-35: all axes 0.6 27/36, 0.85 11/36, 1.2
+#: 17/36, against 2/36 nominal); yaw 0.6 lost 3/72 against 10/72 nominal.
+SOFT_ATTITUDE_SCALE = (1.0, 1.0, 0.6)
+#: after the IMU returns, the nominal gains come back over this time, a step every
+#: SOFT_BLEND_EVERY_S (a step of K_w excites the servo path; params_tx blends the same way)
+SOFT_BLEND_S = 0.5
+SOFT_BLEND_EVERY_S = 0.02
+#: no flying tick for this long: the flight ended softened, the nominal gains at once
+_FLIGHT_GAP_S = 0.1
+
+
+def soft_attitude_gains(g, scale):
+    """g with the attitude law's (20) poles scaled per body axis by scale (3 floats);
+    position (18) and k_H unchanged."""
+    def sc(K, n):
+        return tuple(k * l ** n for k, l in zip(K, scale, strict=True))
+    return g.replace(K_w1=sc(g.K_w1, 1), K_w2=sc(g.K_w2, 2), K_w3=sc(g.K_w3, 3))
+
+
+def _toward(scale, s: float) -> tuple:
+    """The scale a blend holds at s in [0, 1] (per axis, linear in the pole)."""
+    return tuple(l + s * (1.0 - l) for l in scale)
+
+
+class ImuStandIn(Slotted):
+    """The attitude gains while the IMU is substituted (issue 21, campaign 21/112).
+
+    On pose rates (12-18 ms late, 0.25 rad/s rms noise against the gyro's 0.024) and
+    modelled tilts, the nominal attitude poles (18.5 /s) grow a yaw oscillation (2.2 Hz,
+    to 3.2 rad/s at 0.82x pack voltage) that flips the vehicle after the IMU is back.
+    Softer poles while substituted, blended back to the nominal ones once it returns.
+    nominal is None when nothing is softened. A set the ground sends meanwhile (the
+    controller's gains are then not the ones this object applied) wins: softening
+    ends, or starts again from the new set."""
+
+    __slots__ = ("scale", "blend_s", "nominal", "applied", "t_back_s", "t_last_s",
+                 "_t_next_s", "softened")
+
+    def __init__(self, scale=None, blend_s: float = SOFT_BLEND_S):
+        self.scale = tuple(float(v) for v in (SOFT_ATTITUDE_SCALE if scale is None else scale))
+        self.blend_s = blend_s
+        self.nominal = None        # the gains to return to (None: not softened)
+        self.applied = None        # the Gains object this object last set
+        self.t_back_s = None       # when the IMU returned (None: still substituted)
+        self.t_last_s = 0.0        # the last flying tick seen
+        self._t_next_s = 0.0       # next blend step
+        self.softened = 0          # stalls flown on softened gains
+
+    def on_substituted(self, ctrl, t_s: float) -> None:
+        if self.scale == (1.0, 1.0, 1.0):
+            return
+        g = ctrl.gains
+        if self.nominal is None or g is not self.applied:
+            self.nominal = g       # first substituted tick, or a new set from the ground
+            self.softened += 1
+            self._set(ctrl, soft_attitude_gains(g, self.scale))
+        elif self.t_back_s is not None:  # back to the soft gains in a new stall
+            self._set(ctrl, soft_attitude_gains(self.nominal, self.scale))
+        self.t_back_s = None
+        self.t_last_s = t_s
+
+    def on_fresh(self, ctrl, t_s: float) -> None:
+        """The IMU is fresh on a flying tick while softened: blend back."""
+        if ctrl.gains is not self.applied:     # the ground set gains: theirs stand
+            self.nominal = None
+            return
+        if t_s - self.t_last_s > _FLIGHT_GAP_S:  # a new flight: nominal at once
+            self._end(ctrl)
+            return
+        self.t_last_s = t_s
+        if self.t_back_s is None:
+            self.t_back_s = t_s
+            self._t_next_s = t_s
+        if t_s < self._t_next_s:
+            return
+        self._t_next_s = t_s + SOFT_BLEND_EVERY_S
+        s = (t_s - self.t_back_s) / self.blend_s if self.blend_s > 0.0 else 1.0
+        if s >= 1.0:
+            self._end(ctrl)
+            return
+        self._set(ctrl, soft_attitude_gains(self.nominal, _toward(self.scale, s)))
+
+    def _set(self, ctrl, g) -> None:
+        ctrl.set_gains(g)
+        self.applied = g
+
+    def _end(self, ctrl) -> None:
+        self._set(ctrl, self.nominal)
+        self.nominal = None
+
+
+def imu_returned(core) -> None:
+    """A flying tick on a fresh IMU after a substitution: the gains blend back."""
+    core.imu_standin.on_fresh(core.stack.controller, core.t_s)
+
+
 def substitute_imu(core, t_s: float, h) -> None:
     """The IMU is late: body rates from the poses, tilt angles from the servo model.
 
@@ -114,6 +215,7 @@ def substitute_imu(core, t_s: float, h) -> None:
     y_d = sm.delayed_model_alpha_rad if sm is not None else None  # y_d of Fig. 11
     st.alpha_meas_rad[:] = y_d if y_d is not None else st.out.alpha_des_rad
     core.imu_substituted_ticks += 1
+    core.imu_standin.on_substituted(st.controller, t_s)
 
 
 def dead_reckon(core, t_s: float) -> None:

@@ -64,8 +64,10 @@ from holofc.core.flights import FlyJobs
 from holofc.core.health import board_inputs, integrity_health, update_health_py
 from holofc.core.inout import CoreInput, CoreOutput
 from holofc.core.inputs import (
+    ImuStandIn,
     align_spin,
     dead_reckon,
+    imu_returned,
     on_link,
     on_pose,
     reacquire,
@@ -108,7 +110,8 @@ class FlightCore(Slotted):
                  "x", "plan", "plan_t0_s", "phase", "scenario", "hover_p_W", "param_gen",
                  "last_summary", "internal_errors", "last_internal_error", "logging",
                  "phase_lock", "dr", "mocap_reseeds", "mocap_reacquired", "mocap_jumps",
-                 "_t_pose_seen_ns", "imu_substituted_ticks", "ticks", "t_s", "_tx", "_exited",
+                 "_t_pose_seen_ns", "imu_substituted_ticks", "imu_standin", "ticks", "t_s",
+                 "_tx", "_exited",
                  "_out", "_prev_action", "_imu_seen", "_lat_imu_ns", "_lat_mocap_ns",
                  "_t_good_mocap_ns", "_t_run_start_ns", "_cmd_wbar", "_cmd_alpha",
                  "_spin_sent", "_tilt_sent", "_last_pose", "_next_stop_ns", "_next_tel_ns",
@@ -160,6 +163,7 @@ class FlightCore(Slotted):
         self.mocap_jumps = 0               # re-anchored on mocap in flight (-> landing)
         self._t_pose_seen_ns: int | None = None  # arrival of the last pose MocapInput passed
         self.imu_substituted_ticks = 0     # ticks flown on pose rates and modelled tilts
+        self.imu_standin = ImuStandIn()    # softer attitude gains while substituted
         self.ticks = 0
         self.t_s = 0.0                     # time of the current / last tick
         self._tx = bytearray()            # this tick's frames for the uC link
@@ -376,6 +380,8 @@ class FlightCore(Slotted):
             dead_reckon(self, t_s)
         if h.imu_age_s > self._gyro_after_s:
             substitute_imu(self, t_s, h)
+        elif self.imu_standin.nominal is not None:
+            imu_returned(self)  # the gains softened while substituted blend back
         self.phase = self.plan.sample(t_s - self.plan_t0_s, self.ref)
         h.reference_done = t_s - self.plan_t0_s >= self.plan.duration_s
         out = st.step(t_s, self.ref, tilt_due)

@@ -1,0 +1,105 @@
+"""Issue 21, campaign 21 flight 112: an IMU stall during a low-battery landing, flown on
+pose rates and modelled tilts, flipped the vehicle. While the IMU is substituted the
+yaw attitude poles are softened (holofc.core.inputs.ImuStandIn), blended back after.
+
+The bench (tools/imu_substitute_bench.py) re-flies the flight's faults on other world
+seeds in lockstep; the default run flies the campaign's own seed with and without the
+softening, the 72-seed bench is behind --run-slow."""
+
+import importlib.util
+import pathlib
+
+import numpy as np
+import pytest
+
+from holofc.core import inputs
+from holofc.params import GAIN_PRESETS
+
+_TOOL = pathlib.Path(__file__).resolve().parents[1] / "tools" / "imu_substitute_bench.py"
+
+
+def _bench():
+    spec = importlib.util.spec_from_file_location("imu_substitute_bench", _TOOL)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _poles(g, ax):
+    r = np.roots([1.0, g.K_w1[ax], g.K_w2[ax], g.K_w3[ax]])
+    return r[np.lexsort((r.imag, r.real))]
+
+
+def test_soft_gains_move_the_yaw_poles_only():
+    g = GAIN_PRESETS["realistic"]   # (55.5, 1027, 6331): a triple pole near -18.5
+    s = inputs.soft_attitude_gains(g, (1.0, 1.0, 0.6))
+    for ax, lam in ((0, 1.0), (1, 1.0), (2, 0.6)):
+        assert np.allclose(_poles(s, ax), lam * _poles(g, ax), rtol=1e-6), ax
+        assert np.all(_poles(s, ax).real < -10.0)    # Hurwitz, yaw at ~ -11.1 /s
+    assert (s.K_p1, s.K_p2, s.K_p3, s.k_H) == (g.K_p1, g.K_p2, g.K_p3, g.k_H)
+
+
+class _Ctrl:
+    def __init__(self, g):
+        self.gains = g
+        self.sets = 0
+
+    def set_gains(self, g):
+        self.gains = g
+        self.sets += 1
+
+
+def test_stand_in_blends_back_to_the_nominal_gains():
+    g = GAIN_PRESETS["realistic"]
+    c = _Ctrl(g)
+    si = inputs.ImuStandIn((1.0, 1.0, 0.6), blend_s=0.5)
+    dt = 0.002
+    for k in range(100):                    # 0.2 s substituted
+        si.on_substituted(c, k * dt)
+    assert c.gains.K_w3[2] == pytest.approx(6331.0 * 0.6 ** 3)
+    assert c.sets == 1                      # set once, not every tick
+    yaw, t = [], 0.2
+    while si.nominal is not None:
+        si.on_fresh(c, t)
+        yaw.append(c.gains.K_w1[2])
+        t += dt
+    assert c.gains is g                     # the very nominal object back
+    assert 0.5 <= t - 0.2 <= 0.5 + 0.02 + 2 * dt
+    assert all(b >= a for a, b in zip(yaw, yaw[1:], strict=False))   # monotone blend
+    assert c.sets <= 0.5 / inputs.SOFT_BLEND_EVERY_S + 2
+
+
+def test_a_set_from_the_ground_wins_over_the_softening():
+    g = GAIN_PRESETS["realistic"]
+    c = _Ctrl(g)
+    si = inputs.ImuStandIn((1.0, 1.0, 0.6))
+    si.on_substituted(c, 0.0)
+    new = GAIN_PRESETS["ideal"]
+    c.set_gains(new)                        # e.g. a GainBlend step of requests
+    si.on_fresh(c, 0.002)
+    assert si.nominal is None and c.gains is new
+
+
+def test_a_new_flight_starts_on_the_nominal_gains():
+    g = GAIN_PRESETS["realistic"]
+    c = _Ctrl(g)
+    si = inputs.ImuStandIn((1.0, 1.0, 0.6))
+    si.on_substituted(c, 1.0)               # the flight ended while substituted
+    si.on_fresh(c, 5.0)                     # the next flight's first fresh tick
+    assert si.nominal is None and c.gains is g
+
+
+def test_flight_112_kept_with_the_yaw_softened(monkeypatch):
+    b = _bench()
+    r = b.fly_seed(0)
+    assert r["imu_substituted_ticks"] > 100
+    assert r["outcome"] != "lost_control", r
+    monkeypatch.setattr(inputs, "SOFT_ATTITUDE_SCALE", (1.0, 1.0, 1.0))
+    before = b.fly_seed(0)                   # nominal gains: the campaign's loss
+    assert before["outcome"] == "lost_control", before
+
+
+@pytest.mark.slow
+def test_bench_72_seeds():
+    lost = [r["k"] for r in _bench().bench(72) if r["outcome"] == "lost_control"]
+    assert len(lost) <= 4, lost             # measured 3/72 (nominal gains: 10/72)
