@@ -1,6 +1,7 @@
 """Issue 21, campaign 21 flight 112: an IMU stall during a low-battery landing, flown on
 pose rates and modelled tilts, flipped the vehicle. While the IMU is substituted the
-yaw attitude poles are softened (holofc.core.inputs.ImuStandIn), blended back after.
+yaw attitude and the position poles are softened (holofc.core.inputs.ImuStandIn),
+blended back after.
 
 The bench (tools/imu_substitute_bench.py) re-flies the flight's faults on other world
 seeds in lockstep; the default run flies the campaign's own seed with and without the
@@ -25,18 +26,21 @@ def _bench():
     return mod
 
 
-def _poles(g, ax):
-    r = np.roots([1.0, g.K_w1[ax], g.K_w2[ax], g.K_w3[ax]])
-    return r[np.lexsort((r.imag, r.real))]
+def _coeffs(g, name, ax):
+    return [1.0] + [getattr(g, f"{name}{i}")[ax] for i in (1, 2, 3)]
 
 
-def test_soft_gains_move_the_yaw_poles_only():
-    g = GAIN_PRESETS["realistic"]   # (55.5, 1027, 6331): a triple pole near -18.5
-    s = inputs.soft_attitude_gains(g, (1.0, 1.0, 0.6))
-    for ax, lam in ((0, 1.0), (1, 1.0), (2, 0.6)):
-        assert np.allclose(_poles(s, ax), lam * _poles(g, ax), rtol=1e-6), ax
-        assert np.all(_poles(s, ax).real < -10.0)    # Hurwitz, yaw at ~ -11.1 /s
-    assert (s.K_p1, s.K_p2, s.K_p3, s.k_H) == (g.K_p1, g.K_p2, g.K_p3, g.k_H)
+def test_soft_gains_scale_the_yaw_and_position_poles():
+    g = GAIN_PRESETS["realistic"]   # K_w: a triple pole near -18.5, K_p: -10
+    s = inputs.soft_gains(g, (1.0, 1.0, 0.6, 0.7))
+    for name, lams in (("K_w", (1.0, 1.0, 0.6)), ("K_p", (0.7, 0.7, 0.7))):
+        for ax, lam in enumerate(lams):
+            # the polynomial whose roots are lam x the nominal roots (numpy, not the code)
+            want = np.real(np.poly(lam * np.roots(_coeffs(g, name, ax))))
+            assert np.allclose(_coeffs(s, name, ax), want, rtol=1e-6), (name, ax)
+    assert np.all(np.roots(_coeffs(s, "K_w", 2)).real < -10.0)  # Hurwitz, yaw ~ -11.1 /s
+    assert np.all(np.roots(_coeffs(s, "K_p", 0)).real < -6.5)   # position ~ -7 /s
+    assert s.k_H == g.k_H
 
 
 class _Ctrl:
@@ -52,11 +56,12 @@ class _Ctrl:
 def test_stand_in_blends_back_to_the_nominal_gains():
     g = GAIN_PRESETS["realistic"]
     c = _Ctrl(g)
-    si = inputs.ImuStandIn((1.0, 1.0, 0.6), blend_s=0.5)
+    si = inputs.ImuStandIn((1.0, 1.0, 0.6, 0.7), blend_s=0.5)
     dt = 0.002
     for k in range(100):                    # 0.2 s substituted
         si.on_substituted(c, k * dt)
     assert c.gains.K_w3[2] == pytest.approx(6331.0 * 0.6 ** 3)
+    assert c.gains.K_p3[0] == pytest.approx(1000.0 * 0.7 ** 3)
     assert c.sets == 1                      # set once, not every tick
     yaw, t = [], 0.2
     while si.nominal is not None:
@@ -72,7 +77,7 @@ def test_stand_in_blends_back_to_the_nominal_gains():
 def test_a_set_from_the_ground_wins_over_the_softening():
     g = GAIN_PRESETS["realistic"]
     c = _Ctrl(g)
-    si = inputs.ImuStandIn((1.0, 1.0, 0.6))
+    si = inputs.ImuStandIn((1.0, 1.0, 0.6, 0.7))
     si.on_substituted(c, 0.0)
     new = GAIN_PRESETS["ideal"]
     c.set_gains(new)                        # e.g. a GainBlend step of requests
@@ -83,18 +88,19 @@ def test_a_set_from_the_ground_wins_over_the_softening():
 def test_a_new_flight_starts_on_the_nominal_gains():
     g = GAIN_PRESETS["realistic"]
     c = _Ctrl(g)
-    si = inputs.ImuStandIn((1.0, 1.0, 0.6))
+    si = inputs.ImuStandIn((1.0, 1.0, 0.6, 0.7))
     si.on_substituted(c, 1.0)               # the flight ended while substituted
     si.on_fresh(c, 5.0)                     # the next flight's first fresh tick
     assert si.nominal is None and c.gains is g
 
 
-def test_flight_112_kept_with_the_yaw_softened(monkeypatch):
+def test_flight_112_kept_with_yaw_and_position_softened(monkeypatch):
     b = _bench()
     r = b.fly_seed(0)
     assert r["imu_substituted_ticks"] > 100
     assert r["outcome"] != "lost_control", r
     monkeypatch.setattr(inputs, "SOFT_ATTITUDE_SCALE", (1.0, 1.0, 1.0))
+    monkeypatch.setattr(inputs, "SOFT_POSITION_SCALE", 1.0)
     before = b.fly_seed(0)                   # nominal gains: the campaign's loss
     assert before["outcome"] == "lost_control", before
 
@@ -102,4 +108,4 @@ def test_flight_112_kept_with_the_yaw_softened(monkeypatch):
 @pytest.mark.slow
 def test_bench_72_seeds():
     lost = [r["k"] for r in _bench().bench(72) if r["outcome"] == "lost_control"]
-    assert len(lost) <= 4, lost             # measured 3/72 (nominal gains: 10/72)
+    assert len(lost) <= 2, lost             # measured 0/72 (nominal gains: 10/72)

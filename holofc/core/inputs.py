@@ -15,7 +15,7 @@ from holofc.daemon.supervisor import Action, State
 from holofc.slotstate import Slotted
 
 __all__ = ["on_link", "on_pose", "reacquire", "align_spin", "substitute_imu", "imu_returned",
-           "ImuStandIn", "soft_attitude_gains", "dead_reckon"]
+           "ImuStandIn", "soft_gains", "dead_reckon"]
 
 _BLIND = Action.BLIND
 
@@ -104,9 +104,12 @@ def align_spin(core, tick: int) -> None:
 #: the attitude loop's poles (20) per body axis x, y, z while the IMU is substituted, over
 #: the nominal ones (K_w1 x l, K_w2 x l^2, K_w3 x l^3: a triple pole p goes to l p,
 #: Hurwitz whatever l > 0). Yaw only: softening roll and pitch too lost more flights on
-#: tools/imu_substitute_bench.py (seeds 0-35: all axes 0.6 27/36, 0.85 11/36, 1.2
-#: 17/36, against 2/36 nominal); yaw 0.6 lost 3/72 against 10/72 nominal.
+#: tools/imu_substitute_bench.py (seeds 0-35, position nominal: all axes 0.6 27/36,
+#: 0.85 11/36, 1.2 17/36, against 2/36 nominal); yaw 0.6 lost 3/72 against 10/72.
 SOFT_ATTITUDE_SCALE = (1.0, 1.0, 0.6)
+#: the position loop's poles (18) likewise (attitude before position: the position loop
+#: asks for less tilt while the attitude runs on stand-ins): with yaw 0.6, 0/72 lost
+SOFT_POSITION_SCALE = 0.7
 #: after the IMU returns, the nominal gains come back over this time, a step every
 #: SOFT_BLEND_EVERY_S (a step of K_w excites the servo path; params_tx blends the same way)
 SOFT_BLEND_S = 0.5
@@ -115,26 +118,29 @@ SOFT_BLEND_EVERY_S = 0.02
 _FLIGHT_GAP_S = 0.1
 
 
-def soft_attitude_gains(g, scale):
-    """g with the attitude law's (20) poles scaled per body axis by scale (3 floats);
-    position (18) and k_H unchanged."""
-    def sc(K, n):
-        return tuple(k * l ** n for k, l in zip(K, scale, strict=True))
-    return g.replace(K_w1=sc(g.K_w1, 1), K_w2=sc(g.K_w2, 2), K_w3=sc(g.K_w3, 3))
+def soft_gains(g, scale):
+    """g with the attitude law's (20) poles scaled per body axis by scale[0:3] and the
+    position law's (18) by scale[3] (all axes); k_H unchanged."""
+    def sc(K, ls, n):
+        return tuple(k * l ** n for k, l in zip(K, ls, strict=True))
+    w, p = scale[0:3], (scale[3],) * 3
+    return g.replace(K_w1=sc(g.K_w1, w, 1), K_w2=sc(g.K_w2, w, 2), K_w3=sc(g.K_w3, w, 3),
+                     K_p1=sc(g.K_p1, p, 1), K_p2=sc(g.K_p2, p, 2), K_p3=sc(g.K_p3, p, 3))
 
 
 def _toward(scale, s: float) -> tuple:
-    """The scale a blend holds at s in [0, 1] (per axis, linear in the pole)."""
+    """The scale a blend holds at s in [0, 1] (per loop and axis, linear in the pole)."""
     return tuple(l + s * (1.0 - l) for l in scale)
 
 
 class ImuStandIn(Slotted):
-    """The attitude gains while the IMU is substituted (issue 21, campaign 21/112).
+    """The gains while the IMU is substituted (issue 21, campaign 21/112).
 
     On pose rates (12-18 ms late, 0.25 rad/s rms noise against the gyro's 0.024) and
     modelled tilts, the nominal attitude poles (18.5 /s) grow a yaw oscillation (2.2 Hz,
     to 3.2 rad/s at 0.82x pack voltage) that flips the vehicle after the IMU is back.
-    Softer poles while substituted, blended back to the nominal ones once it returns.
+    Softer yaw and position poles while substituted (attitude before position),
+    blended back to the nominal ones once it returns.
     nominal is None when nothing is softened. A set the ground sends meanwhile (the
     controller's gains are then not the ones this object applied) wins: softening
     ends, or starts again from the new set."""
@@ -143,7 +149,10 @@ class ImuStandIn(Slotted):
                  "_t_next_s", "softened")
 
     def __init__(self, scale=None, blend_s: float = SOFT_BLEND_S):
-        self.scale = tuple(float(v) for v in (SOFT_ATTITUDE_SCALE if scale is None else scale))
+        """scale: (x, y, z attitude, position) pole factors (None: the module's)."""
+        if scale is None:
+            scale = (*SOFT_ATTITUDE_SCALE, SOFT_POSITION_SCALE)
+        self.scale = tuple(float(v) for v in scale)
         self.blend_s = blend_s
         self.nominal = None        # the gains to return to (None: not softened)
         self.applied = None        # the Gains object this object last set
@@ -153,15 +162,15 @@ class ImuStandIn(Slotted):
         self.softened = 0          # stalls flown on softened gains
 
     def on_substituted(self, ctrl, t_s: float) -> None:
-        if self.scale == (1.0, 1.0, 1.0):
+        if self.scale == (1.0, 1.0, 1.0, 1.0):
             return
         g = ctrl.gains
         if self.nominal is None or g is not self.applied:
             self.nominal = g       # first substituted tick, or a new set from the ground
             self.softened += 1
-            self._set(ctrl, soft_attitude_gains(g, self.scale))
+            self._set(ctrl, soft_gains(g, self.scale))
         elif self.t_back_s is not None:  # back to the soft gains in a new stall
-            self._set(ctrl, soft_attitude_gains(self.nominal, self.scale))
+            self._set(ctrl, soft_gains(self.nominal, self.scale))
         self.t_back_s = None
         self.t_last_s = t_s
 
@@ -184,7 +193,7 @@ class ImuStandIn(Slotted):
         if s >= 1.0:
             self._end(ctrl)
             return
-        self._set(ctrl, soft_attitude_gains(self.nominal, _toward(self.scale, s)))
+        self._set(ctrl, soft_gains(self.nominal, _toward(self.scale, s)))
 
     def _set(self, ctrl, g) -> None:
         ctrl.set_gains(g)
