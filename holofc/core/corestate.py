@@ -25,6 +25,10 @@ the bytes parsed). A node is one of
   {"c": [re, im]}                                   complex
   {"nd": [dtype, shape, base64], "ro": bool, "id": n}  numpy array (C order, numeric
                                                     dtypes only, never object)
+  {"nd": [...], "ax": [axis, ...], "ro": .., "id": n}  one that is not C-ordered (a
+                                                    Fortran-ordered 3x4): its axes from
+                                                    the largest stride down, the data in
+                                                    that order; restored in that layout
   {"ns": [dtype, base64]}                           numpy scalar
   {"dt": dtype}                                     numpy dtype
   {"e": "module:Qualname", "v": node}               an Enum member of a holofc class
@@ -36,6 +40,13 @@ the bytes parsed). A node is one of
   {"r": n}                                          the node with that id again (shared
                                                     references and cycles keep their shape)
 Anything else is refused, with its path in the document, on encoding and decoding.
+
+Why an array keeps its memory order: numpy's results depend on it in the last bit (a
+Fortran-ordered 3 x 4 times a vector runs another BLAS kernel than its C-ordered copy;
+elementwise results inherit the layout), so a core restored with C-ordered copies of the
+rotors' F-ordered geometry (holofc.model.geometry.RotorSet: np.array(...).T) flew the numpy
+path's replay apart from the flight from its first tilt command. "ax" is written only for
+such arrays: a document without it reads as before.
 """
 
 from __future__ import annotations
@@ -98,7 +109,7 @@ class _Encoder:
     def enc(self, o, path: str | None, depth: int = 0):
         """The node of o. path: where o is, for the error messages; None on the fast first
         pass (dumps() walks again with paths only to word an error)."""
-        t = type(o)
+        t: type = type(o)
         if t is float:
             if o - o == 0.0:             # finite (inf - inf and nan - nan are nan)
                 return {"f": o}
@@ -126,9 +137,14 @@ class _Encoder:
                 if o.dtype.kind not in _DTYPE_KINDS or o.dtype.fields is not None:
                     raise StateError(f"{path}: array of dtype {o.dtype} (only plain numeric "
                                      "dtypes)")
-                return {"nd": [o.dtype.str, list(o.shape),
-                               base64.b64encode(np.ascontiguousarray(o).tobytes()).decode()],
+                ax = _axes(o)
+                data = o if ax is None else o.transpose(ax)   # C order of the layout's
+                node = {"nd": [o.dtype.str, list(o.shape),
+                               base64.b64encode(np.ascontiguousarray(data).tobytes()).decode()],
                         "ro": not o.flags.writeable, "id": n}
+                if ax is not None:
+                    node["ax"] = ax
+                return node
             if t is bytearray:
                 return {"ba": base64.b64encode(o).decode(), "id": n}
             return {"set": [self.enc(v, f"{path}{{}}" if tr else None, d) for v in o], "id": n}
@@ -145,7 +161,9 @@ class _Encoder:
                 if ref is not None:
                     return ref
                 rv = o.__reduce_ex__(4)
-                if (type(rv) is not tuple or len(rv) < 2 or rv[0] is not copyreg.__newobj__
+                # copyreg.__newobj__ (what protocol 2+ reduces to) is not in typeshed's stub
+                if (type(rv) is not tuple or len(rv) < 2
+                        or rv[0] is not copyreg.__newobj__  # type: ignore[attr-defined]
                         or len(rv[1]) != 1 or rv[1][0] is not t
                         or any(x is not None for x in rv[3:])):
                     raise StateError(f"{path}: {name} reduces to something other than its "
@@ -169,7 +187,8 @@ class _Encoder:
             if _holofc_name(o) is None:
                 raise StateError(f"{path}: class {o.__module__}.{o.__qualname__} is not holofc's")
             return {"cls": _name(o)}
-        if t is types.MethodType and _holofc_name(type(o.__self__)) is not None:
+        # (mypy does not see type[Any], the class of an untyped object, as Hashable)
+        if t is types.MethodType and _holofc_name(type(o.__self__)) is not None:  # type: ignore[arg-type]
             # a bound method of a holofc object (the uC link's write -> the core's queue)
             fname = o.__func__.__name__
             if getattr(type(o.__self__), fname, None) is not o.__func__:
@@ -177,6 +196,15 @@ class _Encoder:
             return {"m": [self.enc(o.__self__, path, d), fname]}
         raise StateError(f"{path}: a {t.__module__}.{t.__qualname__} is not part of a "
                          "core state this encoding declares")
+
+
+def _axes(a: np.ndarray) -> list[int] | None:
+    """a's axes from the largest stride to the smallest (the order its memory runs in),
+    None when that is C order (the node's default)."""
+    if a.ndim < 2 or a.flags.c_contiguous:
+        return None
+    ax = sorted(range(a.ndim), key=lambda i: -abs(a.strides[i]))   # stable on ties
+    return None if ax == list(range(a.ndim)) else ax
 
 
 @functools.lru_cache(maxsize=1024)
@@ -220,7 +248,7 @@ def _class(name, path: str) -> type:
         m = sys.modules.get(mod) or importlib.import_module(mod)
     except ImportError:
         raise StateError(f"{path}: no module {mod} in this holofc") from None
-    cls = m
+    cls: object = m
     for part in qual.split("."):
         cls = getattr(cls, part, None)
     if not isinstance(cls, type) or cls.__module__ != mod:
@@ -264,8 +292,9 @@ class _Decoder:
             return tuple(self.dec(v, f"{path}[{i}]", d) for i, v in enumerate(x))
         if type(x) is not dict:
             raise StateError(f"{path}: a {type(x).__name__} is not a node")
-        keys = set(x) - {"id", "ro"}
-        if len(keys) != 1 and not (keys == {"e", "v"} or keys == {"o", "s"}):
+        keys = set(x) - {"id", "ro", "ax"}
+        if (len(keys) != 1 and not (keys == {"e", "v"} or keys == {"o", "s"})) \
+                or ("ax" in x and "nd" not in x):
             raise StateError(f"{path}: node with keys {sorted(x)}")
         if "f" in x:
             v = x["f"]
@@ -298,8 +327,8 @@ class _Decoder:
                     raise StateError(f"{path}: unhashable dict key") from None
             return out
         if "set" in x or "fset" in x:
-            raw = self._seq(x.get("set", x.get("fset")), path)
-            items = [self.dec(v, f"{path}{{}}", d) for v in raw]
+            members = self._seq(x.get("set", x.get("fset")), path)
+            items = [self.dec(v, f"{path}{{}}", d) for v in members]
             try:
                 return self._reg(x, set(items), path) if "set" in x else frozenset(items)
             except TypeError:
@@ -329,7 +358,16 @@ class _Decoder:
             if len(raw) != dt.itemsize * math.prod(shape):
                 raise StateError(f"{path}: array data of {len(raw)} bytes for shape {shape} "
                                  f"of {dt}")
-            arr = np.frombuffer(bytearray(raw), dtype=dt).reshape(shape)
+            ax = x.get("ax")
+            if ax is None:
+                arr = np.frombuffer(bytearray(raw), dtype=dt).reshape(shape)
+            else:                   # the data in ax's order: the flight's layout again
+                if type(ax) is not list or any(type(i) is not int for i in ax) \
+                        or sorted(ax) != list(range(len(shape))):
+                    raise StateError(f"{path}: array axes {ax!r} are not a permutation of "
+                                     f"{len(shape)} axes")
+                arr = np.frombuffer(bytearray(raw), dtype=dt).reshape(
+                    [shape[i] for i in ax]).transpose(np.argsort(ax))
             if x.get("ro") is True:
                 arr.flags.writeable = False
             return self._reg(x, arr, path)
