@@ -12,6 +12,7 @@ name: holofc.core.health).
 from __future__ import annotations
 
 from holofc.daemon.supervisor import Action, State
+from holofc.params import Gains
 from holofc.slotstate import Slotted
 
 __all__ = ["on_link", "on_pose", "reacquire", "align_spin", "substitute_imu", "imu_returned",
@@ -118,7 +119,7 @@ SOFT_BLEND_EVERY_S = 0.02
 _FLIGHT_GAP_S = 0.1
 
 
-def soft_gains(g, scale):
+def soft_gains(g: Gains, scale) -> Gains:
     """g with the attitude law's (20) poles scaled per body axis by scale[0:3] and the
     position law's (18) by scale[3] (all axes); k_H unchanged."""
     def sc(K, ls, n):
@@ -154,9 +155,9 @@ class ImuStandIn(Slotted):
             scale = (*SOFT_ATTITUDE_SCALE, SOFT_POSITION_SCALE)
         self.scale = tuple(float(v) for v in scale)
         self.blend_s = blend_s
-        self.nominal = None        # the gains to return to (None: not softened)
-        self.applied = None        # the Gains object this object last set
-        self.t_back_s = None       # when the IMU returned (None: still substituted)
+        self.nominal: Gains | None = None   # the gains to return to (None: not softened)
+        self.applied: Gains | None = None   # the Gains object this object last set
+        self.t_back_s: float | None = None  # when the IMU returned (None: substituted)
         self.t_last_s = 0.0        # the last flying tick seen
         self._t_next_s = 0.0       # next blend step
         self.softened = 0          # stalls flown on softened gains
@@ -176,6 +177,9 @@ class ImuStandIn(Slotted):
 
     def on_fresh(self, ctrl, t_s: float) -> None:
         """The IMU is fresh on a flying tick while softened: blend back."""
+        nom = self.nominal
+        if nom is None:
+            return
         if ctrl.gains is not self.applied:     # the ground set gains: theirs stand
             self.nominal = None
             return
@@ -193,14 +197,15 @@ class ImuStandIn(Slotted):
         if s >= 1.0:
             self._end(ctrl)
             return
-        self._set(ctrl, soft_gains(self.nominal, _toward(self.scale, s)))
+        self._set(ctrl, soft_gains(nom, _toward(self.scale, s)))
 
     def _set(self, ctrl, g) -> None:
         ctrl.set_gains(g)
         self.applied = g
 
     def _end(self, ctrl) -> None:
-        self._set(ctrl, self.nominal)
+        if self.nominal is not None:
+            self._set(ctrl, self.nominal)
         self.nominal = None
 
 
