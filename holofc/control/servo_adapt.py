@@ -27,7 +27,8 @@ from __future__ import annotations
 import copy
 import math
 
-__all__ = ["ServoDelayAdapter", "ServoModelAdapter", "rebuild_smith"]
+__all__ = ["ServoDelayAdapter", "ServoModelAdapter", "ServoPreflightIdent", "fit_servo_response",
+           "rebuild_smith"]
 
 
 class ServoDelayAdapter:
@@ -282,3 +283,187 @@ class ServoModelAdapter(ServoDelayAdapter):
         self._restart()
         self.rebuilds += 1
         return new_T, new_k
+
+
+# -- the pre-takeoff identification (issue 20, the envelope's slow-and-late corner) ------
+
+class ServoPreflightIdent:
+    """Identify the servo's time scale k (G(s) = G_est(s / k)) and its delay T (command
+    sent -> potentiometer reading) on the ground, armed and idle, before take-off.
+
+    The servos fly a doublet, the same on all four: 0 for HOLD_S, +A for STEP_S, -A for
+    STEP_S, 0 for STEP_S (a ~0.2 rad tilt with no lift: the props at idle). The readings
+    (250 Hz) are fitted by least squares to the model's response, superposed steps
+
+        alpha_c(t_i) = y0_c + sum_j du_jc s_1(k (t_i - t_j - T))                 (28)
+
+    with s_1 G_est's unit step response, t_j the sends where the command changed and y0_c
+    a free offset per servo (the potentiometers' calibration); (k, T) from a coarse grid,
+    then a finer one around its best. Why: on a servo 0.6-0.7x as fast as its model and
+    1.7-2x as late, the loop tuned for the model loses control however well the Smith
+    predictor follows (measured: the true model set in the predictor still lost 3 of 3,
+    docs/results.md); the attitude and position poles scaled by k keep it.
+
+    Cost: the fit is one numpy computation after the doublet (~tens of ms, measured in
+    tests/test_servo_preflight.py), on the ground with the motors idle; the per-reading
+    work is two list appends."""
+
+    HOLD_S = 0.25
+    STEP_S = 0.5
+    AMPLITUDE_RAD = 0.2
+    K_RANGE = (0.6, 1.6)        # the envelope of issue 20; outside: take-off refused
+    DELAY_RANGE = (0.5, 2.0)    # x actuators.servo_delay_s, plus PATH_ALLOW_S
+    PATH_ALLOW_S = 0.010        # the readings' own path (IMU board, link) on top
+    TOLERANCE = 0.05            # a fit this far outside a range is clamped, not refused
+    RMS_MAX = 0.12              # residual rms / AMPLITUDE_RAD above this: a poor fit
+
+    def __init__(self, coef: tuple, delay_nominal_s: float):
+        self.coef = tuple(float(c) for c in coef)   # (b1, b0, a1, a0) of G_est
+        self.delay_nominal_s = float(delay_nominal_s)
+        self.t0_s: float | None = None
+        self.sends: list = []     # (t_s, [alpha_cmd x 4]) of the TILT_CMDs sent
+        self.reads: list = []     # (t_s, [alpha_meas x 4])
+        self.result: dict | None = None
+
+    @property
+    def duration_s(self) -> float:
+        return self.HOLD_S + 3 * self.STEP_S
+
+    @property
+    def done(self) -> bool:
+        return self.result is not None
+
+    @property
+    def ok(self) -> bool:
+        return self.result is not None and self.result["ok"]
+
+    def command(self, t_s: float) -> float:
+        """The doublet's tilt command [rad] at t_s (starting the schedule at the first)."""
+        if self.t0_s is None:
+            self.t0_s = t_s
+        u = t_s - self.t0_s - self.HOLD_S
+        if u < 0.0 or u >= 3 * self.STEP_S:
+            return 0.0
+        return self.AMPLITUDE_RAD if u < self.STEP_S else (
+            -self.AMPLITUDE_RAD if u < 2 * self.STEP_S else 0.0)
+
+    def on_sent(self, t_s: float, alpha_cmd) -> None:
+        self.sends.append((t_s, [float(v) for v in alpha_cmd]))
+
+    def on_reading(self, t_s: float, alpha_meas) -> None:
+        if self.t0_s is not None:
+            self.reads.append((t_s, [float(v) for v in alpha_meas]))
+
+    def finished(self, t_s: float) -> bool:
+        """The doublet is over (and the servos settled a step's length after it)."""
+        return self.t0_s is not None and t_s - self.t0_s >= self.duration_s
+
+    def fit(self) -> dict:
+        """(k, delay_s, rms) of the readings; result["ok"] False with a reason when the fit
+        is poor or outside the envelope."""
+        self.result = r = fit_servo_response(self.sends, self.reads, self.coef)
+        if not r["ok"]:
+            return r
+        k_lo, k_hi = self.K_RANGE
+        d_lo = self.DELAY_RANGE[0] * self.delay_nominal_s
+        d_hi = self.DELAY_RANGE[1] * self.delay_nominal_s + self.PATH_ALLOW_S
+        tol = self.TOLERANCE
+        if r["rms_rad"] > self.RMS_MAX * self.AMPLITUDE_RAD:
+            r["ok"], r["reason"] = False, (
+                f"servo identification: poor fit (rms {r['rms_rad'] * 1e3:.1f} mrad > "
+                f"{self.RMS_MAX * self.AMPLITUDE_RAD * 1e3:.1f} mrad of a "
+                f"{self.AMPLITUDE_RAD} rad doublet)")
+        elif not k_lo * (1 - tol) <= r["k"] <= k_hi * (1 + tol):
+            r["ok"], r["reason"] = False, (
+                f"servo identification: time scale {r['k']:.2f} outside the envelope "
+                f"{k_lo}-{k_hi} x the model")
+        elif not d_lo * (1 - tol) <= r["delay_s"] <= d_hi * (1 + tol):
+            r["ok"], r["reason"] = False, (
+                f"servo identification: delay {r['delay_s'] * 1e3:.1f} ms outside "
+                f"{d_lo * 1e3:.1f}-{d_hi * 1e3:.1f} ms")
+        r["k"] = min(k_hi, max(k_lo, r["k"]))
+        r["delay_s"] = min(d_hi, max(d_lo, r["delay_s"]))
+        return r
+
+
+_STEP_TABLE: dict = {}
+
+
+def _step_response(coef: tuple, dt_s: float = 2.5e-4, t_max_s: float = 4.0):
+    """G_est's unit step response on a grid (exact ZOH steps; cached per coef)."""
+    key = (coef, dt_s, t_max_s)
+    tab = _STEP_TABLE.get(key)
+    if tab is None:
+        import numpy as np
+
+        from holofc.control.servo import _zoh_terms
+
+        b1, b0, a1, a0 = coef
+        phi, gam = _zoh_terms(a1, a0, b1, b0, dt_s)
+        p00, p01, p10, p11 = (float(v) for v in phi.ravel())
+        g0, g1 = float(gam[0]), float(gam[1])
+        n = int(t_max_s / dt_s) + 1
+        y = [0.0] * n
+        x1 = x2 = 0.0
+        for i in range(1, n):
+            x1, x2 = p00 * x1 + p01 * x2 + g0, p10 * x1 + p11 * x2 + g1
+            y[i] = x1
+        tab = _STEP_TABLE[key] = (dt_s, np.asarray(y))
+    return tab
+
+
+def fit_servo_response(sends, reads, coef: tuple, k_grid=None, delay_grid_s=None) -> dict:
+    """Least-squares (k, T) of the readings against (28)'s superposed steps (see
+    ServoPreflightIdent); dict with ok, reason, k, delay_s, rms_rad, n_reads."""
+    import numpy as np
+
+    out = {"ok": False, "reason": "", "k": math.nan, "delay_s": math.nan,
+           "rms_rad": math.nan, "n_reads": len(reads)}
+    if len(reads) < 50 or len(sends) < 2:
+        out["reason"] = (f"servo identification: too few samples ({len(reads)} readings, "
+                         f"{len(sends)} commands)")
+        return out
+    ts = np.array([t for t, _ in sends])
+    us = np.array([u for _, u in sends])
+    tr = np.array([t for t, _ in reads])
+    ar = np.array([a for _, a in reads])
+    if not (np.isfinite(us).all() and np.isfinite(ar).all() and np.isfinite(tr).all()):
+        out["reason"] = "servo identification: non-finite readings or commands"
+        return out
+    du = np.diff(us, axis=0, prepend=us[:1] * 0.0)
+    # the servo held us[0] before the first send: at rest there (the offset takes it)
+    du[0] = 0.0
+    keep = np.abs(du).max(axis=1) > 0.0
+    tj, du = ts[keep], du[keep]
+    if len(tj) < 2:
+        out["reason"] = "servo identification: the command did not move"
+        return out
+    dt_tab, s1 = _step_response(tuple(float(c) for c in coef))
+    lag = tr[:, None] - tj[None, :]                  # (N, J) reading - send [s]
+
+    def cost(k: float, T: np.ndarray) -> np.ndarray:
+        tau = k * (lag[None, :, :] - T[:, None, None])            # (nT, N, J)
+        s = np.interp(tau.ravel(), np.arange(len(s1)) * dt_tab, s1, left=0.0,
+                      right=s1[-1]).reshape(tau.shape)
+        y = s @ du                                                 # (nT, N, 4)
+        r = ar[None] - y
+        r -= r.mean(axis=1, keepdims=True)                         # y0_c: the offsets
+        return (r * r).mean(axis=(1, 2))
+
+    kg = np.arange(0.4, 2.0001, 0.05) if k_grid is None else np.asarray(k_grid)
+    Tg = np.arange(0.0, 0.0801, 0.001) if delay_grid_s is None else np.asarray(delay_grid_s)
+    best = (math.inf, 0.0, 0.0)
+    for k in kg:
+        c = cost(float(k), Tg)
+        i = int(np.argmin(c))
+        if c[i] < best[0]:
+            best = (float(c[i]), float(k), float(Tg[i]))
+    _, k0, T0 = best
+    for k in np.arange(k0 - 0.05, k0 + 0.0501, 0.005):
+        Tf = np.arange(max(0.0, T0 - 0.002), T0 + 0.00201, 0.00025)
+        c = cost(float(k), Tf)
+        i = int(np.argmin(c))
+        if c[i] < best[0]:
+            best = (float(c[i]), float(k), float(Tf[i]))
+    out.update(ok=True, k=best[1], delay_s=best[2], rms_rad=math.sqrt(best[0]))
+    return out
