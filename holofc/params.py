@@ -413,6 +413,14 @@ class ControllerParams(Section):
         "servo_adapt.ServoModelAdapter). Off: on `flight` it finds a 0.6x servo (0.600) but "
         "puts the 0.9x one at 0.95-1.5 and a 2x-delayed one at 1.9 (docs/results.md, "
         "'Margin'); the delay alone keeps the envelope")
+    smith_preflight_ident: bool = param(
+        True, "-", doc="armed on the ground and idle, fly a 0.2 rad tilt doublet and fit "
+        "the servo's time scale k and delay from the potentiometers (holofc.control."
+        "servo_adapt.ServoPreflightIdent); the Smith predictor's model is set to them and "
+        "the attitude and position poles scaled by min(1, k); take-off is refused until it "
+        "is done, or when the fit is poor or outside k 0.6-1.6, delay 0.5-2x (+10 ms of "
+        "the readings' path). Keeps a 0.6-0.7x, 1.7-2x-delayed servo (docs/results.md, "
+        "'Margin'); the paper: off")
     mocap_latency_s: float = param(
         0.015, "s", 0.0, 0.1,
         "pose age assumed at its arrival (holofc.control.latency): the pose is predicted "
@@ -468,7 +476,8 @@ class Params:
 CONTROLLER_DESIGNS: dict[str, dict[str, Any]] = {
     "holofc": {},
     "paper": {"weighting": "unweighted", "gains_preset": "realistic", "smith_kp": 8.0,
-              "smith_delay_scale": 1.0, "smith_delay_adapt": False, "mocap_latency_s": 0.0,
+              "smith_delay_scale": 1.0, "smith_delay_adapt": False,
+              "smith_preflight_ident": False, "mocap_latency_s": 0.0,
               "mocap_latency_source": "prior",
               "tilt_rate_clip": False},
 }

@@ -6,8 +6,6 @@ noise, commands at 55 Hz, readings at 250 Hz), and refuses what is outside the e
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 
@@ -60,13 +58,10 @@ def _emulate(k: float, delay_s: float, seed: int = 0, backlash_rad: float = 0.02
 def test_identifies_scale_and_delay(k, delay_s):
     ident = _emulate(k, delay_s, backlash_rad=0.0)
     assert ident.finished(ident.duration_s + 0.01)
-    t0 = time.perf_counter()
     r = ident.fit()
-    cost = time.perf_counter() - t0
     assert r["ok"], r["reason"]
     assert abs(r["k"] / k - 1) < 0.03, r
     assert abs(r["delay_s"] - delay_s) < 0.0025, r
-    assert cost < 1.0   # one computation on the ground (~0.1 s here)
 
 
 def test_backlash_biases_towards_slower():

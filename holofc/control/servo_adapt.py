@@ -314,7 +314,9 @@ class ServoPreflightIdent:
     K_RANGE = (0.6, 1.6)        # the envelope of issue 20; outside: take-off refused
     DELAY_RANGE = (0.5, 2.0)    # x actuators.servo_delay_s, plus PATH_ALLOW_S
     PATH_ALLOW_S = 0.010        # the readings' own path (IMU board, link) on top
-    TOLERANCE = 0.05            # a fit this far outside a range is clamped, not refused
+    TOLERANCE = 0.10            # a fit this far outside a range is clamped, not refused
+                                # (the 0.02 rad backlash of `flight` puts a 0.6x servo at
+                                # 0.57x, measured)
     RMS_MAX = 0.12              # residual rms / AMPLITUDE_RAD above this: a poor fit
 
     def __init__(self, coef: tuple, delay_nominal_s: float):
@@ -450,20 +452,52 @@ def fit_servo_response(sends, reads, coef: tuple, k_grid=None, delay_grid_s=None
         r -= r.mean(axis=1, keepdims=True)                         # y0_c: the offsets
         return (r * r).mean(axis=(1, 2))
 
-    kg = np.arange(0.4, 2.0001, 0.05) if k_grid is None else np.asarray(k_grid)
-    Tg = np.arange(0.0, 0.0801, 0.001) if delay_grid_s is None else np.asarray(delay_grid_s)
+    kg = np.arange(0.4, 2.0001, 0.1) if k_grid is None else np.asarray(k_grid)
+    Tg = np.arange(0.0, 0.0801, 0.002) if delay_grid_s is None else np.asarray(delay_grid_s)
     best = (math.inf, 0.0, 0.0)
     for k in kg:
         c = cost(float(k), Tg)
         i = int(np.argmin(c))
         if c[i] < best[0]:
             best = (float(c[i]), float(k), float(Tg[i]))
-    _, k0, T0 = best
-    for k in np.arange(k0 - 0.05, k0 + 0.0501, 0.005):
-        Tf = np.arange(max(0.0, T0 - 0.002), T0 + 0.00201, 0.00025)
-        c = cost(float(k), Tf)
-        i = int(np.argmin(c))
-        if c[i] < best[0]:
-            best = (float(c[i]), float(k), float(Tf[i]))
+    # finer around the best, twice (coarse: 17 x 41 candidates, then 11 x 9 and 9 x 5)
+    for dk, nk, dT, nT in ((0.02, 5, 0.0005, 4), (0.005, 4, 0.00025, 2)):
+        _, k0, T0 = best
+        Tf = np.maximum(0.0, T0 + dT * np.arange(-nT, nT + 1))
+        for k in k0 + dk * np.arange(-nk, nk + 1):
+            c = cost(float(k), Tf)
+            i = int(np.argmin(c))
+            if c[i] < best[0]:
+                best = (float(c[i]), float(k), float(Tf[i]))
     out.update(ok=True, k=best[1], delay_s=best[2], rms_rad=math.sqrt(best[0]))
     return out
+
+
+def servo_phase_lag_rad(w_rad_s: float, coef: tuple, k: float, delay_s: float) -> float:
+    """The phase lag [rad] of e^(-s T) G_est(s / k) at s = j w (G_est = (b1 s + b0) /
+    (s^2 + a1 s + a0), coef = (b1, b0, a1, a0))."""
+    import cmath
+
+    b1, b0, a1, a0 = coef
+    s = 1j * w_rad_s / k
+    return w_rad_s * delay_s - cmath.phase((b1 * s + b0) / (s * s + a1 * s + a0))
+
+
+def pole_scale(coef: tuple, k: float, delay_s: float, delay_ref_s: float, w_c_rad_s: float,
+               lag_ratio: float = 1.05) -> float:
+    """The factor f <= 1 on the loop's poles that keeps the servo's phase lag at the
+    crossover f w_c within lag_ratio x the model's (k = 1, delay_ref_s) at w_c: a slower
+    and later servo gets a slower loop, one within 5 % of the model's lag the tuned one.
+    (Measured on `flight` eights: 0.62-0.71x servos 1.7-1.9x late, lost at 1.00, kept at
+    0.70; a 0.7x one with its nominal delay keeps 0.88.)"""
+    ref = lag_ratio * servo_phase_lag_rad(w_c_rad_s, coef, 1.0, delay_ref_s)
+    if servo_phase_lag_rad(w_c_rad_s, coef, k, delay_s) <= ref:
+        return 1.0
+    lo, hi = 0.2, 1.0
+    for _ in range(40):   # the lag rises with w: bisection
+        m = 0.5 * (lo + hi)
+        if servo_phase_lag_rad(m * w_c_rad_s, coef, k, delay_s) > ref:
+            hi = m
+        else:
+            lo = m
+    return lo

@@ -25,12 +25,24 @@ from holofc import native as _native_sel
 from holofc.control.estimator import PoseEstimator
 from holofc.control.latency import MocapLatency
 from holofc.control.servo import Butterworth2, SmithPredictor, TiltIntegrator
-from holofc.control.servo_adapt import ServoDelayAdapter, ServoModelAdapter, rebuild_smith
+from holofc.control.servo_adapt import (
+    ServoDelayAdapter,
+    ServoModelAdapter,
+    pole_scale,
+    rebuild_smith,
+)
 from holofc.control.tracking import ControllerInput, ControlOutput, Reference, TrackingController
 from holofc.params import Gains, Params
 from holofc.slotstate import CompiledSlotted, Slotted
 
 __all__ = ["FlightStack", "StackOutput"]
+
+
+def _G_EST(params: Params) -> tuple:
+    """(b1, b0, a1, a0) of (28) normalised."""
+    from holofc.model.actuators import normalized_servo_tf
+    a = params.actuators
+    return tuple(float(c) for c in normalized_servo_tf(a.servo_num, a.servo_den))
 
 
 @dataclass(slots=True)
@@ -235,3 +247,39 @@ class FlightStack(CompiledSlotted):
 
     def set_gains(self, gains: Gains) -> None:
         self.controller.set_gains(gains)
+
+    def apply_servo_ident(self, k: float, delay_s: float) -> None:
+        """The pre-takeoff identification's servo (servo_adapt.ServoPreflightIdent): the
+        Smith predictor's model G_est(s / k) delayed delay_s, the online adaptation
+        restarted from it, and the poles of (18) and (20) scaled by f <= 1 (the gains
+        by f, f^2, f^3; servo_adapt.pole_scale: the servo's phase lag at the crossover
+        kept within 5 % of the model's). Measured: 0.62-0.71x servos with 1.7-1.9x
+        delays are lost with the predictor's model right, kept with the poles at 0.7x."""
+        sm = self.smith
+        if sm is not None:
+            b1, b0, a1, a0 = self._servo_coef0 = getattr(self, "_servo_coef0", None) or (
+                sm.b1, sm.b0, sm.a1, sm.a0)
+            self._sync()
+            self.smith = rebuild_smith(sm, delay_s, (b1 * k, b0 * k * k, a1 * k, a0 * k * k))
+            ad = self.servo_adapt
+            if ad is not None:
+                ad.delay_s = delay_s
+                if isinstance(ad, ServoModelAdapter):
+                    ad.k = k
+                    ad._zoh = None
+                ad._restart()
+            if self._c is not None:
+                self._c = self._make_native()
+        # the poles: the attitude loop's crossover ~ its triple pole K_w1 / 3 (20); the
+        # model's lag at the nominal delay + 2 ms of the readings' path as the reference
+        g = self._gains0 = getattr(self, "_gains0", None) or self.controller._gains
+        coef0 = getattr(self, "_servo_coef0", None) or _G_EST(self.params)
+        self.ident_pole_scale = f = pole_scale(
+            coef0, k, delay_s, self.params.actuators.servo_delay_s + 0.002,
+            min(g.K_w1) / 3.0)
+        if f < 1.0:
+            def sc(v, n):
+                return tuple(x * f ** n for x in v)
+            self.controller.set_gains(g.replace(
+                K_p1=sc(g.K_p1, 1), K_p2=sc(g.K_p2, 2), K_p3=sc(g.K_p3, 3),
+                K_w1=sc(g.K_w1, 1), K_w2=sc(g.K_w2, 2), K_w3=sc(g.K_w3, 3)))

@@ -197,7 +197,8 @@ class FlyJobs(Slotted):
         offline simulator passes the paper's trajectory as it is): the supervisor's fly
         checks, then (27), the Smith predictor and the flight statistics start."""
         core = self.core
-        why = core.sup.fly_check(core.health) or self._volume_check(mission)
+        why = (core.sup.fly_check(core.health) or core.servo_ident_refusal()
+               or self._volume_check(mission))
         if why:
             return False, why
         ok, why = core.sup.fly(t_s, core.health)

@@ -49,6 +49,7 @@ import math
 import numpy as np
 
 from holofc.control.mission import Mission
+from holofc.control.servo_adapt import ServoPreflightIdent
 from holofc.control.stack import FlightStack
 from holofc.control.tracking import (
     SAT_NONFINITE,
@@ -113,7 +114,7 @@ class FlightCore(Slotted):
                  "_t_good_mocap_ns", "_t_run_start_ns", "_cmd_wbar", "_cmd_alpha",
                  "_spin_sent", "_tilt_sent", "_last_pose", "_next_stop_ns", "_next_tel_ns",
                  "_tel_period_ns", "_ready_sent", "_exit_ticks", "_w2_hover", "_vol_lo",
-                 "_vol_hi", "_uc_status_seen", "step")
+                 "_vol_hi", "_uc_status_seen", "servo_ident", "step")
     # stages kept in their modules, bound as methods (holofc.tickcount counts them by
     # these names; tests/test_native_stack.py calls the readable health and row)
     _on_pose, _update_health_py, _row = on_pose, update_health_py, row
@@ -136,6 +137,8 @@ class FlightCore(Slotted):
         # commands, parameter transactions (check_worker: where in-flight sets are checked)
         self.requests = GroundRequests(self, check_worker)
         self.flights = FlyJobs(self)           # cmd/fly: scenarios, trajectory checks
+        # the pre-takeoff servo identification of this arming (servo_adapt), or None
+        self.servo_ident: ServoPreflightIdent | None = None
         self.stack: FlightStack
         self._install_stack(FlightStack(params, params.gains))
         self.ref = Reference()
@@ -187,6 +190,9 @@ class FlightCore(Slotted):
     # -- configuration -------------------------------------------------------------------
     def _install_stack(self, stack: FlightStack) -> None:
         self.stack = stack
+        si = getattr(self, "servo_ident", None)
+        if si is not None and si.ok:  # a new parameter set flies the identified servo too
+            stack.apply_servo_ident(si.result["k"], si.result["delay_s"])
         r = stack.params.rates
         # SPIN_CMD on the ticks right after an IMU frame (both 250 Hz, every other tick at
         # 500 Hz): the spin command then answers the newest gyro reading ~1 ms after it
@@ -293,6 +299,9 @@ class FlightCore(Slotted):
             self._imu_seen = imu.n_data
             st.on_imu((imu.t_ns - self.t0_ns) * 1e-9, imu.alpha_rad, imu.wbar_rad_s,
                       imu.omega_B_rad_s)
+            si = self.servo_ident
+            if si is not None and si.result is None:
+                si.on_reading((imu.t_ns - self.t0_ns) * 1e-9, imu.alpha_rad)
             self._lat_imu_ns = imu.t_ns
             if self.phase_lock is not None:
                 self.phase_lock.on_frame(t_ns - imu.t_ns)
@@ -338,7 +347,11 @@ class FlightCore(Slotted):
         if act.flying:
             self._fly_tick(t_s, t_ns, missed, act, spin_due, tilt_due)
         elif act is Action.IDLE:
-            self._send_commands(spin_due, tilt_due, _ZERO4, _ZERO4, t_ns)
+            si = self.servo_ident
+            if si is not None and si.result is None:
+                self._servo_ident_tick(si, t_s, t_ns, spin_due, tilt_due)
+            else:
+                self._send_commands(spin_due, tilt_due, _ZERO4, _ZERO4, t_ns)
         elif act is Action.STOP:
             if t_ns >= self._next_stop_ns:
                 self._next_stop_ns = t_ns + _STOP_REPEAT_NS
@@ -404,6 +417,39 @@ class FlightCore(Slotted):
         if self.phase == self.scenario and act is _MISSION:
             self.flight.add(t_s, h.position_error_m, e_R)
 
+    def _servo_ident_tick(self, si: ServoPreflightIdent, t_s: float, t_ns: int,
+                          spin_due: bool, tilt_due: bool) -> None:
+        """Armed and idle on the ground: the identification's doublet to the servos (the
+        spins at zero), then its fit once, applied to the stack (servo_adapt)."""
+        if si.finished(t_s):
+            r = si.fit()
+            if r["ok"]:
+                self.stack.apply_servo_ident(r["k"], r["delay_s"])
+                self.event("servo_ident", f"k {r['k']:.3f}, delay {r['delay_s'] * 1e3:.2f} ms, "
+                                          f"rms {r['rms_rad'] * 1e3:.1f} mrad")
+            else:
+                self.event("servo_ident", r["reason"])
+            self._send_commands(spin_due, tilt_due, _ZERO4, _ZERO4, t_ns)
+            return
+        u = si.command(t_s)
+        alpha = [u, u, u, u]
+        self._send_commands(spin_due, tilt_due, _ZERO4, alpha, t_ns)
+        if self._tilt_sent == 1:
+            si.on_sent(t_s, alpha)
+
+    def servo_ident_refusal(self) -> str | None:
+        """Why a take-off must wait or is refused by the servo identification, or None."""
+        si = self.servo_ident
+        if not self.stack.params.controller.smith_preflight_ident or self.stack.smith is None:
+            return None
+        if si is None or si.result is None:
+            return ("servo identification under way (armed and idle: a "
+                    f"{ServoPreflightIdent.AMPLITUDE_RAD} rad tilt doublet, "
+                    f"{ServoPreflightIdent.HOLD_S + 3 * ServoPreflightIdent.STEP_S:.2f} s)")
+        if not si.ok:
+            return si.result["reason"]
+        return None
+
     # -- inputs -------------------------------------------------------------------------
     @property
     def shutdown_done(self) -> bool:
@@ -442,6 +488,12 @@ class FlightCore(Slotted):
                 out.log_close = True
         elif act is Action.IDLE:
             if prev is Action.OFF:
+                sm = st.smith
+                self.servo_ident = None
+                if sm is not None and st.params.controller.smith_preflight_ident:
+                    coef = getattr(st, "_servo_coef0", None) or (sm.b1, sm.b0, sm.a1, sm.a0)
+                    self.servo_ident = ServoPreflightIdent(
+                        coef, st.params.actuators.servo_delay_s)
                 open_log(self)
                 # ARM opens the board's 100 ms command window: a SPIN_CMD follows at once
                 uc.send_arm()
@@ -536,6 +588,7 @@ class FlightCore(Slotted):
         state.pop("uc_write", None)
         if "_services_counts" in state:  # a snapshot of before the split (holofc 12-2026)
             _state_before_split(state)
+        state.setdefault("servo_ident", None)   # a snapshot of before the identification
         set_state(self, state)
         self._out = CoreOutput()
         self.requests.core = self.flights.core = self

@@ -70,6 +70,9 @@ class GroundScript:
             if sup.state is not State.ARMED:   # disarmed meanwhile (a fault): try again
                 self.state = "wait_ready"
                 return None
+            si = core.servo_ident
+            if si is not None and si.result is None:   # the pre-takeoff identification
+                return None
             if core.uc.state == UcState.ARMED:
                 args = ({"scenario": self.scenario} if self.trajectory is None
                         else {"trajectory": self.trajectory})

@@ -32,6 +32,7 @@ import numpy as np
 
 from holofc import native as native_sel
 from holofc.control.mission import AsIs, Mission
+from holofc.control.servo_adapt import ServoPreflightIdent
 from holofc.control.tracking import ControllerInput, Reference, TrackingController
 from holofc.control.trajectory import (
     Trajectory,
@@ -506,7 +507,12 @@ def _run_realistic(cfg, params, traj, n_ticks, dt):
     if math.acos(max(-1.0, min(1.0, float(ref0.R_WD[2, 2])))) > 1.0:
         raise ValueError("realistic runs arm as the daemon does: the trajectory must start "
                          "within 1 rad of level")
-    script = LaunchScript(traj, cfg.scenario, wbar0)
+    # armed on the rails, the servos' pre-takeoff identification first (its doublet,
+    # then the launch; holofc.control.servo_adapt.ServoPreflightIdent)
+    c = params.controller
+    t_ident = (ServoPreflightIdent.HOLD_S + 3 * ServoPreflightIdent.STEP_S + 0.05
+               if c.smith_preflight_ident and c.smith_predictor else 0.0)
+    script = LaunchScript(traj, cfg.scenario, wbar0, t_launch_s=0.4 + t_ident)
     t_launch = script.t_launch_s
     lcfg = LockstepConfig(scenario="hover", seed=cfg.seed, transport=transport,
                           core_phase_ns=0, sensor_noise=cfg.noise, realism=realism,

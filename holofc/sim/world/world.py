@@ -43,6 +43,7 @@ from holofc.model.actuators import (
 from holofc.params import Params
 from holofc.protocol import mocap
 from holofc.protocol.scales import ALPHA_CODE_OFFSET, ALPHA_LSB_RAD, SPIN_LSB_RAD_S
+from holofc.sim.plant.plant import IDX as _IDX
 from holofc.sim.plant.plant import Plant
 from holofc.sim.plant.sensors_sim import SensorSuite
 from holofc.sim.world.emu_boards import RESET_PORF, RESET_WDRF, ImuBoard, UcBoard
@@ -303,7 +304,14 @@ class EmulatedWorld:
             plant.set_servo_input(u)
         if self.rails is not None:
             p, v, R, w, wbar = self.rails(t + self.dt_s)
-            plant.set_state(p, v, R, w, np.zeros(4), wbar)
+            # the body moved along the rails; the servos follow their commands (the
+            # pre-takeoff identification's doublet: holofc.control.servo_adapt)
+            plant.step(self.dt_s, self._substeps)
+            y = plant.y
+            a, x2, u = y[_IDX.alpha].copy(), y[_IDX.x2].copy(), plant.servo_u.copy()
+            plant.set_state(p, v, R, w, a, wbar)
+            y[_IDX.x2] = x2
+            plant.servo_u[:] = u
         elif not self.diverged:
             if self._sag_per_s > 0.0 or self._gusts or plan.battery_drops:
                 self._environment(t)
