@@ -397,9 +397,11 @@ class Vehicle:
         return self.wait_until(ready, timeout_s, what="ready")
 
     def wait_armed_idle(self, timeout_s: float = 5.0) -> dict:
-        """ARMED and the uC board's motors armed (a fly is taken from here)."""
+        """ARMED, the uC board's motors armed and the pre-takeoff servo identification
+        over (a fly is taken from here)."""
         return self.wait_until(lambda t: t.get("state") == "ARMED"
-                               and t.get("links", {}).get("uc", {}).get("state") == "ARMED",
+                               and t.get("links", {}).get("uc", {}).get("state") == "ARMED"
+                               and t.get("servo_ident", {}).get("state") != "running",
                                timeout_s,
                                every_s=0.05, what="armed")
 

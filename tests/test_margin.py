@@ -20,10 +20,11 @@ from holofc.sim.plant.realism import load_realism
 
 def _main_controller(P: Params) -> Params:
     """The controller main flew before the margin work (kp 8, the nominal predictor
-    delay, poses taken as current)."""
+    delay, poses taken as current, no pre-takeoff servo identification)."""
     return P.replace(controller=P.controller.replace(smith_kp=8.0, smith_delay_scale=1.0,
                                                      mocap_latency_s=0.0,
-                                                     mocap_latency_source="prior"))
+                                                     mocap_latency_source="prior",
+                                                     smith_preflight_ident=False))
 
 
 def test_slow_servo_and_late_mocap_keep_control():

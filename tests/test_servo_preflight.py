@@ -65,14 +65,15 @@ def test_identifies_scale_and_delay(k, delay_s):
 
 
 def test_backlash_biases_towards_slower():
-    """The flight profile's 0.02 rad play (not in the fitted model) makes the servo look
-    slower and later (measured: 1.0x -> 0.915x, 0.62x/36 ms -> 0.60x/43 ms): the biased
-    side, lower poles and a longer predictor delay."""
+    """A 0.02 rad play on the servo's output (not in the fitted model) makes it look a
+    little slower and later (measured: 1.0x/18 ms -> 0.97x/23.5 ms, 0.62x/36 ms ->
+    0.60x/44.5 ms): the benign side, lower poles and a longer predictor delay."""
     for k, d in ((1.0, 0.018), (0.62, 0.036)):
         r = _emulate(k, d, backlash_rad=0.02).fit()
         assert r["ok"], r["reason"]
-        assert 0.85 * k <= r["k"] <= 1.01 * k, r
-        assert d - 0.001 <= r["delay_s"] <= d + 0.008, r
+        assert 0.9 * k <= r["k"] <= 1.01 * k, r
+        assert d - 0.001 <= r["delay_s"] <= d + 0.010, r
+        assert 0.85 < r["gain"] < 1.0, r
 
 
 def test_refuses_outside_the_envelope():
@@ -90,4 +91,29 @@ def test_refuses_a_servo_that_does_not_follow():
         ident.on_sent(t, [ident.command(t)] * 4)
         ident.on_reading(t, rng.normal(0.0, 0.05, 4))   # a stuck servo, noisy pots
     r = ident.fit()
-    assert not r["ok"] and "poor fit" in r["reason"], r
+    assert not r["ok"] and "moved" in r["reason"], r
+
+
+def _corner_flight(ident: bool):
+    from holofc.sim.plant.closed_loop import SimConfig, run_sim
+    from holofc.sim.plant.realism import load_realism
+
+    r = (load_realism("flight").with_value("servo.bandwidth_scale", 0.70)
+         .with_value("servo.delay_scale", 1.82))
+    p = Params()
+    p = p.replace(controller=p.controller.replace(smith_preflight_ident=ident))
+    cfg = SimConfig(scenario="eight", mode="realistic", duration_s=6.0, seed=5000006,
+                    realism=r, record_every=10 ** 6)
+    return run_sim(cfg, p)
+
+
+def test_the_corner_flight_completes():
+    """The envelope's corner (issue 20): a servo 0.70x its model and 1.82x late, the
+    `flight` eight. Without the identification it is lost (saturated > 1 s at 3.0 s);
+    with it, it completes (measured: max |e_P| 4-6 cm over 20 s)."""
+    s = _corner_flight(False).summary
+    assert not s["stable"], s["position_error_m"]
+    sim = _corner_flight(True)
+    s = sim.summary
+    assert s["stable"], s["unstable_reason"]
+    assert s["position_error_m"]["max"] < 0.08

@@ -297,9 +297,10 @@ class ServoPreflightIdent:
 
         alpha_c(t_i) = y0_c + sum_j du_jc s_1(k (t_i - t_j - T))                 (28)
 
-    with s_1 G_est's unit step response, t_j the sends where the command changed and y0_c
-    a free offset per servo (the potentiometers' calibration); (k, T) from a coarse grid,
-    then a finer one around its best. Why: on a servo 0.6-0.7x as fast as its model and
+    with s_1 G_est's unit step response, t_j the sends where the command changed, y0_c
+    a free offset per servo (the potentiometers' calibration) and the steps times a free
+    gain (a play in the linkage takes part of each reversal); (k, T) from a coarse grid,
+    then finer ones around its best. Why: on a servo 0.6-0.7x as fast as its model and
     1.7-2x as late, the loop tuned for the model loses control however well the Smith
     predictor follows (measured: the true model set in the predictor still lost 3 of 3,
     docs/results.md); the attitude and position poles scaled by k keep it.
@@ -314,10 +315,14 @@ class ServoPreflightIdent:
     K_RANGE = (0.6, 1.6)        # the envelope of issue 20; outside: take-off refused
     DELAY_RANGE = (0.5, 2.0)    # x actuators.servo_delay_s, plus PATH_ALLOW_S
     PATH_ALLOW_S = 0.010        # the readings' own path (IMU board, link) on top
+    GAIN_RANGE = (0.7, 1.3)     # the fitted step gain (1: the model's DC gain; a play
+                                # of 0.02 rad on the 0.2 rad doublet: ~0.95)
     TOLERANCE = 0.10            # a fit this far outside a range is clamped, not refused
                                 # (the 0.02 rad backlash of `flight` puts a 0.6x servo at
                                 # 0.57x, measured)
-    RMS_MAX = 0.12              # residual rms / AMPLITUDE_RAD above this: a poor fit
+    RMS_MAX = 0.3               # residual rms / AMPLITUDE_RAD above this: a poor fit (a
+                                # stuck servo: ~0.75; the emulated one 0.03; a real-time
+                                # daemon on a loaded machine, ms stalls: 0.19, measured)
 
     def __init__(self, coef: tuple, delay_nominal_s: float):
         self.coef = tuple(float(c) for c in coef)   # (b1, b0, a1, a0) of G_est
@@ -326,6 +331,12 @@ class ServoPreflightIdent:
         self.sends: list = []     # (t_s, [alpha_cmd x 4]) of the TILT_CMDs sent
         self.reads: list = []     # (t_s, [alpha_meas x 4])
         self.result: dict | None = None
+        self._stages = None       # the staged fit under way
+
+    def __getstate__(self) -> dict:   # a snapshot mid-fit restarts the fit (a generator
+        st = dict(self.__dict__)      # does not pickle)
+        st["_stages"] = None
+        return st
 
     @property
     def duration_s(self) -> float:
@@ -363,14 +374,39 @@ class ServoPreflightIdent:
     def fit(self) -> dict:
         """(k, delay_s, rms) of the readings; result["ok"] False with a reason when the fit
         is poor or outside the envelope."""
-        self.result = r = fit_servo_response(self.sends, self.reads, self.coef)
+        while not self.fit_stage():
+            pass
+        return self.result
+
+    def fit_stage(self) -> bool:
+        """One stage of the fit (the flight core: one a tick, ~0.2 s in all); True once
+        the result is set."""
+        if self.result is not None:
+            return True
+        if self._stages is None:
+            self._stages = fit_servo_response_staged(self.sends, self.reads, self.coef)
+        try:
+            next(self._stages)
+            return False
+        except StopIteration as stop:
+            self._stages = None
+            self._judge(stop.value)
+            return True
+
+    def _judge(self, r: dict) -> dict:
+        self.result = r
         if not r["ok"]:
             return r
         k_lo, k_hi = self.K_RANGE
         d_lo = self.DELAY_RANGE[0] * self.delay_nominal_s
         d_hi = self.DELAY_RANGE[1] * self.delay_nominal_s + self.PATH_ALLOW_S
         tol = self.TOLERANCE
-        if r["rms_rad"] > self.RMS_MAX * self.AMPLITUDE_RAD:
+        g_lo, g_hi = self.GAIN_RANGE
+        if not g_lo <= r["gain"] <= g_hi:
+            r["ok"], r["reason"] = False, (
+                f"servo identification: the servos moved {r['gain']:.2f} x the doublet "
+                f"(expected {g_lo}-{g_hi}: stuck, disconnected or a wrong sign)")
+        elif r["rms_rad"] > self.RMS_MAX * self.AMPLITUDE_RAD:
             r["ok"], r["reason"] = False, (
                 f"servo identification: poor fit (rms {r['rms_rad'] * 1e3:.1f} mrad > "
                 f"{self.RMS_MAX * self.AMPLITUDE_RAD * 1e3:.1f} mrad of a "
@@ -398,29 +434,45 @@ def _step_response(coef: tuple, dt_s: float = 2.5e-4, t_max_s: float = 4.0):
     if tab is None:
         import numpy as np
 
-        from holofc.control.servo import _zoh_terms
-
+        # x' = A x + B u, y = x1 (the observable form of servo.py): the unit step's
+        # x(t) = A^-1 (e^(A t) - I) B, e^(A t) = V e^(w t) V^-1 (A's eigenvalues w; a
+        # repeated pair would need the Jordan form: nudged apart, 1e-9 relative)
         b1, b0, a1, a0 = coef
-        phi, gam = _zoh_terms(a1, a0, b1, b0, dt_s)
-        p00, p01, p10, p11 = (float(v) for v in phi.ravel())
-        g0, g1 = float(gam[0]), float(gam[1])
-        n = int(t_max_s / dt_s) + 1
-        y = [0.0] * n
-        x1 = x2 = 0.0
-        for i in range(1, n):
-            x1, x2 = p00 * x1 + p01 * x2 + g0, p10 * x1 + p11 * x2 + g1
-            y[i] = x1
-        tab = _STEP_TABLE[key] = (dt_s, np.asarray(y))
+        A = np.array([[-a1, 1.0], [-a0, 0.0]])
+        if abs(a1 * a1 - 4.0 * a0) < 1e-9 * a1 * a1:
+            A[1, 0] *= 1.0 + 1e-8
+        w, V = np.linalg.eig(A)
+        AiB = np.linalg.solve(A, np.array([b1, b0]))
+        c = np.linalg.solve(V, AiB.astype(complex))
+        t = np.arange(int(t_max_s / dt_s) + 1) * dt_s
+        y = (np.exp(np.outer(t, w)) @ (V[0] * c)).real - AiB[0]
+        tab = _STEP_TABLE[key] = (dt_s, y)
     return tab
 
 
-def fit_servo_response(sends, reads, coef: tuple, k_grid=None, delay_grid_s=None) -> dict:
+def fit_servo_response(sends, reads, coef: tuple) -> dict:
     """Least-squares (k, T) of the readings against (28)'s superposed steps (see
     ServoPreflightIdent); dict with ok, reason, k, delay_s, rms_rad, n_reads."""
+    gen = fit_servo_response_staged(sends, reads, coef)
+    while True:
+        try:
+            next(gen)
+        except StopIteration as stop:
+            return stop.value
+
+
+#: delay candidates evaluated per stage of the staged fit (~25k interpolations: well
+#: under a control tick, so that the loop keeps its period while it fits)
+FIT_T_PER_STAGE = 8
+
+
+def fit_servo_response_staged(sends, reads, coef: tuple):
+    """fit_servo_response as a generator: one stage (FIT_T_PER_STAGE delay candidates of
+    one k) per next(); its result is StopIteration's value."""
     import numpy as np
 
     out = {"ok": False, "reason": "", "k": math.nan, "delay_s": math.nan,
-           "rms_rad": math.nan, "n_reads": len(reads)}
+           "rms_rad": math.nan, "gain": math.nan, "n_reads": len(reads)}
     if len(reads) < 50 or len(sends) < 2:
         out["reason"] = (f"servo identification: too few samples ({len(reads)} readings, "
                          f"{len(sends)} commands)")
@@ -442,34 +494,41 @@ def fit_servo_response(sends, reads, coef: tuple, k_grid=None, delay_grid_s=None
         return out
     dt_tab, s1 = _step_response(tuple(float(c) for c in coef))
     lag = tr[:, None] - tj[None, :]                  # (N, J) reading - send [s]
+    ac = ar - ar.mean(axis=0)                        # the readings, centred per servo
 
     def cost(k: float, T: np.ndarray) -> np.ndarray:
         tau = k * (lag[None, :, :] - T[:, None, None])            # (nT, N, J)
         s = np.interp(tau.ravel(), np.arange(len(s1)) * dt_tab, s1, left=0.0,
                       right=s1[-1]).reshape(tau.shape)
         y = s @ du                                                 # (nT, N, 4)
-        r = ar[None] - y
-        r -= r.mean(axis=1, keepdims=True)                         # y0_c: the offsets
-        return (r * r).mean(axis=(1, 2))
+        y -= y.mean(axis=1, keepdims=True)                         # y0_c: the offsets
+        # a gain g on the steps (a play in the linkage takes part of each reversal): the
+        # least-squares g of the centred readings on the centred model, pooled
+        g = (y * ac[None]).sum(axis=(1, 2)) / np.maximum((y * y).sum(axis=(1, 2)), 1e-30)
+        r = ac[None] - g[:, None, None] * y
+        return (r * r).mean(axis=(1, 2)), g
 
-    kg = np.arange(0.4, 2.0001, 0.1) if k_grid is None else np.asarray(k_grid)
-    Tg = np.arange(0.0, 0.0801, 0.002) if delay_grid_s is None else np.asarray(delay_grid_s)
-    best = (math.inf, 0.0, 0.0)
-    for k in kg:
-        c = cost(float(k), Tg)
-        i = int(np.argmin(c))
-        if c[i] < best[0]:
-            best = (float(c[i]), float(k), float(Tg[i]))
+    kg = np.arange(0.4, 2.0001, 0.1)
+    Tg = np.arange(0.0, 0.0801, 0.002)
+    best = [math.inf, 0.0, 0.0, 0.0]
+
+    def search(ks, Ts):
+        for k in ks:
+            for j in range(0, len(Ts), FIT_T_PER_STAGE):
+                Tc = Ts[j:j + FIT_T_PER_STAGE]
+                c, g = cost(float(k), Tc)
+                i = int(np.argmin(c))
+                if c[i] < best[0]:
+                    best[:] = float(c[i]), float(k), float(Tc[i]), float(g[i])
+                yield
+
+    yield from search(kg, Tg)
     # finer around the best, twice (coarse: 17 x 41 candidates, then 11 x 9 and 9 x 5)
     for dk, nk, dT, nT in ((0.02, 5, 0.0005, 4), (0.005, 4, 0.00025, 2)):
-        _, k0, T0 = best
-        Tf = np.maximum(0.0, T0 + dT * np.arange(-nT, nT + 1))
-        for k in k0 + dk * np.arange(-nk, nk + 1):
-            c = cost(float(k), Tf)
-            i = int(np.argmin(c))
-            if c[i] < best[0]:
-                best = (float(c[i]), float(k), float(Tf[i]))
-    out.update(ok=True, k=best[1], delay_s=best[2], rms_rad=math.sqrt(best[0]))
+        _, k0, T0, _ = best
+        yield from search(k0 + dk * np.arange(-nk, nk + 1),
+                          np.maximum(0.0, T0 + dT * np.arange(-nT, nT + 1)))
+    out.update(ok=True, k=best[1], delay_s=best[2], rms_rad=math.sqrt(best[0]), gain=best[3])
     return out
 
 

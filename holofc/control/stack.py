@@ -257,13 +257,19 @@ class FlightStack(CompiledSlotted):
         delays are lost with the predictor's model right, kept with the poles at 0.7x."""
         sm = self.smith
         if sm is not None:
+            # never below the configured delay: a predictor late is benign, one early by
+            # the fit's error is not (smith_delay_scale's reason; measured: the datasheet
+            # eight at the identified ~19 ms flew 19 % worse at its max than at 25 ms)
+            self._delay0_s = getattr(self, "_delay0_s", None) or sm.delay_s
+            delay_pred_s = max(delay_s, self._delay0_s)
             b1, b0, a1, a0 = self._servo_coef0 = getattr(self, "_servo_coef0", None) or (
                 sm.b1, sm.b0, sm.a1, sm.a0)
             self._sync()
-            self.smith = rebuild_smith(sm, delay_s, (b1 * k, b0 * k * k, a1 * k, a0 * k * k))
+            self.smith = rebuild_smith(sm, delay_pred_s,
+                                       (b1 * k, b0 * k * k, a1 * k, a0 * k * k))
             ad = self.servo_adapt
             if ad is not None:
-                ad.delay_s = delay_s
+                ad.delay_s = delay_pred_s
                 if isinstance(ad, ServoModelAdapter):
                     ad.k = k
                     ad._zoh = None

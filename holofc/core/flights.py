@@ -129,10 +129,24 @@ class FlyJobs(Slotted):
             if finish is not None:
                 finish(False, why, None)
 
+    def fly_after_ident(self, args: dict, finish) -> None:
+        """cmd/fly with a scenario while the pre-takeoff servo identification runs: taken
+        (and replied to) at the tick it ends (servo_adapt.ServoPreflightIdent)."""
+        self.job = ["ident", args, None, finish, None, None, None]
+
     def _job_step(self, t_s: float) -> None:
         core = self.core
         job = self.job
         kind, work, traj, finish = job[0], job[1], job[2], job[3]
+        if kind == "ident":   # waiting for the servo identification (fly_after_ident)
+            si = core.servo_ident
+            if si is not None and si.result is None and core.sup.state.name == "ARMED":
+                return
+            self.job = None
+            ok, why = self.cmd_fly(t_s, work)
+            core.event("cmd", f"fly: {'ok' if ok else 'refused'}{': ' + why if why else ''}")
+            finish(ok, why, None)
+            return
         if kind == "parse":   # one stage of the parse a tick
             try:
                 next(work)

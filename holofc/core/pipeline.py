@@ -420,9 +420,12 @@ class FlightCore(Slotted):
     def _servo_ident_tick(self, si: ServoPreflightIdent, t_s: float, t_ns: int,
                           spin_due: bool, tilt_due: bool) -> None:
         """Armed and idle on the ground: the identification's doublet to the servos (the
-        spins at zero), then its fit once, applied to the stack (servo_adapt)."""
+        spins at zero), then its fit (one stage a tick), applied to the stack."""
         if si.finished(t_s):
-            r = si.fit()
+            if not si.fit_stage():   # one stage a tick: the loop keeps its period
+                self._send_commands(spin_due, tilt_due, _ZERO4, _ZERO4, t_ns)
+                return
+            r = si.result
             if r["ok"]:
                 self.stack.apply_servo_ident(r["k"], r["delay_s"])
                 self.event("servo_ident", f"k {r['k']:.3f}, delay {r['delay_s'] * 1e3:.2f} ms, "

@@ -114,4 +114,20 @@ def state_obj(core) -> dict:
         "zenoh_rejected": core.requests.services.rejected,
         "param_gen": core.param_gen,
         "internal_errors": core.internal_errors,
+        "servo_ident": servo_ident_obj(core),
     }
+
+
+def servo_ident_obj(core) -> dict:
+    """The pre-takeoff servo identification of this arming (holofc.control.servo_adapt):
+    state "off" (none), "running", "ok" or "refused", with its fit."""
+    si = core.servo_ident
+    if si is None:
+        return {"state": "off"}
+    r = si.result
+    if r is None:
+        return {"state": "running"}
+    return {"state": "ok" if r["ok"] else "refused", "k": r["k"],
+            "delay_ms": r["delay_s"] * 1e3, "rms_mrad": r["rms_rad"] * 1e3,
+            "pole_scale": getattr(core.stack, "ident_pole_scale", None),
+            "reason": r["reason"]}

@@ -128,6 +128,14 @@ class GroundRequests(Slotted):
     def fly_trajectory(self, text: str, finish) -> None:
         self.core.flights.fly_trajectory(text, finish)
 
+    def fly_waits(self) -> bool:
+        """A scenario's cmd/fly now waits for the pre-takeoff servo identification."""
+        si = self.core.servo_ident
+        return (si is not None and si.result is None and self.core.flights.job is None)
+
+    def fly_after_ident(self, args: dict, finish) -> None:
+        self.core.flights.fly_after_ident(args, finish)
+
     def set_params(self, changes: dict, done) -> None:
         """param/set (Services): DISARMED, decided now (apply_params); otherwise the
         set is planned now and its margins checked on the worker, done(ok, reason)

@@ -225,17 +225,22 @@ class Services:
             if why:
                 self._reject(reply, why, "cmd/fly")
                 return
-            if "trajectory" in obj:
-                # parsed, fitted and checked by the host, which replies when it knows
-                def finish(ok: bool, reason: str, feasibility: Any) -> None:
-                    if not ok:
-                        self._refuse(reason)
-                    rep = {"ok": ok, "state": self.host.state_name(), "reason": reason}
-                    if feasibility is not None:
-                        rep["feasibility"] = feasibility
-                    reply(rep)
+            # parsed, fitted and checked by the host, which replies when it knows; a
+            # scenario while the servos are identified: replied when that ends
+            def finish(ok: bool, reason: str, feasibility: Any) -> None:
+                if not ok:
+                    self._refuse(reason)
+                rep = {"ok": ok, "state": self.host.state_name(), "reason": reason}
+                if feasibility is not None:
+                    rep["feasibility"] = feasibility
+                reply(rep)
 
+            if "trajectory" in obj:
                 self.host.fly_trajectory(obj["trajectory"], finish)
+                return
+            waits = getattr(self.host, "fly_waits", None)
+            if waits is not None and waits():
+                self.host.fly_after_ident(obj, finish)
                 return
         ok, reason = self.host.command(name, obj)
         if not ok:
