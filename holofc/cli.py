@@ -230,7 +230,7 @@ def _add_offline(sub) -> None:
                         "mission around them (default 4)")
     b.add_argument("--tick-sample", type=_int_arg("--tick-sample", 0, 10 ** 6), default=100,
                    metavar="N", help="FLYING ticks counted on their own for p50/p99 (the "
-                   "mean is over all; 0: every tick, ~30 ms each under callgrind; "
+                   "mean is over all; 0: every tick, each dump slow under callgrind; "
                    "default 100)")
     b.add_argument("--daemon-window", type=_positive_float("--daemon-window", 0.0, 60.0),
                    default=2.0, metavar="S",
@@ -451,7 +451,7 @@ def _add_ground(sub) -> None:
                    help="run cyclictest (rt-tests) beside the flight with the daemon's period, "
                    "policy, priority and CPUs, and report the daemon's wake-up lateness and "
                    "period error as ratios to it: how close the loop comes to this machine's "
-                   "floor (docs/operations.md, \"The tick\")")
+                   "floor (docs/performance.md, \"The tick, and what it costs\")")
     d.add_argument("--shared-machine", action="store_true",
                    help="widen the bounds a stall of a shared, non-real-time machine trips: "
                    "overrun 200 ms, IMU stale 0.2 s, mocap stale 0.3 s, uC command timeout "
@@ -622,7 +622,7 @@ def _add_replay(sub) -> None:
                    help="local process pool (default) or dask.distributed")
     c.add_argument("--scheduler", metavar="ADDRESS",
                    help="with --engine dask: a running scheduler (default: a LocalCluster)")
-    _world_options(c, "~6x slower than python")
+    _world_options(c, "slower than python: docs/emulator.md")
     c.add_argument("--json", action="store_true", help="the whole report as one JSON object")
 
 
@@ -892,7 +892,7 @@ def main(argv: list[str] | None = None) -> int:
     # the daemon's process builds only its own verb: the others' options import the
     # emulator, the ground tools and scipy with them (holofc run loads none of those)
     parser = build_parser(run_only=verb == "run")
-    extra = _register_modules(parser._subparsers._group_actions[0])
+    extra = _register_modules(parser._subparsers._group_actions[0])  # type: ignore[union-attr]
     args = parser.parse_args(argv)
     _settle_params(parser, args)
     _local_defaults(args)

@@ -1,9 +1,9 @@
 """What one tick of the flight core costs, counted: instructions, allocations, collections.
 
-Wall time on a shared VM says little about the Atom Z5xx the vehicle carries (README,
-docs/operations.md); instructions do not depend on the machine's load or clock. The
-harness is the lockstep flight (holofc.sim.lockstep): the eight-shape flown from the
-ground, start to disarm, with the emulated boards. Each call of FlightCore.step is
+Wall time on a shared VM says little about the Atom Z5xx the vehicle carries
+(docs/performance.md, "Counted, not timed"); instructions do not depend on the machine's
+load or clock. The harness is the lockstep flight (holofc.sim.lockstep): the eight-shape
+flown from the ground, start to disarm, with the emulated boards. Each call of FlightCore.step is
 counted on its own:
 
   instructions   the flight is flown natively and the core's inputs recorded; a child
@@ -126,7 +126,7 @@ def _fly(duration_s, seed, wrap) -> tuple:
     from holofc.sim.lockstep import run_lockstep
 
     flying: list[bool] = []
-    installed = []
+    installed: list = []
 
     def hook(core, t_s):
         if not installed:
@@ -191,8 +191,8 @@ def _load_recorded(rec_path: str) -> tuple:
 
 
 def _child_instructions(rec_path: str, out_prefix: str, sample: int, seed: int) -> dict:
-    """Under callgrind: the recorded ticks, FLYING ones counted. A dump costs ~25 ms
-    here (callgrind walks every cost centre of the process), the step ~6 ms, so the
+    """Under callgrind: the recorded ticks, FLYING ones counted. A dump costs several
+    steps (callgrind walks every cost centre of the process; docs/performance.md), so the
     per-tick figures come from a sample of FLYING ticks drawn at random (seeded: a
     fixed stride would alias with the 2-tick spin, 2.5-tick mocap and ~9-tick tilt
     periods), each closed by a dump of its own; the ticks between two samples are
@@ -666,7 +666,7 @@ def count_retained(duration_s: float | None = None, seed: int = 0,
 def count_ticks(duration_s: float | None = None, seed: int = 0, *, native: bool = True,
                 instructions: bool = True, sample: int = 1000) -> dict:
     """tick_instructions (callgrind) and tick_memory (native) of the same flight."""
-    out = {"scenario": "eight", "duration_s": duration_s, "seed": seed}
+    out: dict = {"scenario": "eight", "duration_s": duration_s, "seed": seed}
     if instructions:
         out["tick_instructions"] = count_instructions(duration_s, seed, native=native,
                                                       sample=sample)
@@ -726,7 +726,8 @@ def _main(argv: list[str]) -> int:
         if a.sections:
             ap.error("--sim and --sections: one at a time")
         t2 = 2.0 if a.duration_s is None else a.duration_s
-        names = SIM_SECTIONS if a.names is None else [n.strip() for n in a.names.split(",")]
+        names: tuple[str, ...] | list[str] = (
+            SIM_SECTIONS if a.names is None else [n.strip() for n in a.names.split(",")])
         try:
             for n in names:
                 _sim_section_target(n)

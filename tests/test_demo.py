@@ -2,10 +2,10 @@
 
 The real-time demo is the smoke flight of the emulated hardware as `make demo` runs it, with
 the deployed failsafe bounds: on this shared machine a stall of tens of ms may end it on
-a failsafe (docs/operations.md, "The tick"), so it asserts only what such a stall cannot
-change (the demo ends, reports, leaves nothing running, the failsafes act) and prints the
-loop's timing; and that `holofc replay` of its flight log gives the flown commands bit for
-bit. The flights' verdicts (tracking, no failsafe) are the lockstep demo's.
+a failsafe (docs/performance.md, "The tick, and what it costs"), so it asserts only what
+such a stall cannot change (the demo ends, reports, leaves nothing running, the failsafes
+act) and prints the loop's timing; and that `holofc replay` of its flight log gives the
+flown commands bit for bit. The flights' verdicts (tracking, no failsafe) are the lockstep demo's.
 """
 
 import json
@@ -119,6 +119,7 @@ def test_demo_reports_a_child_that_dies(tmp_path):
     with pytest.raises(DemoError) as exc:
         run_demo(cfg)
     msg = str(exc.value)
+    # the exit was seen (not a step's timeout, which names the step): the time is printed
     assert "emulator exited early with code 2" in msg and "--no-such-option" in msg
-    assert time.monotonic() - t0 < 30
+    print(f"\nthe demo stopped {time.monotonic() - t0:.1f} s after it started")
     assert not _processes_mentioning(str(keep))

@@ -74,8 +74,9 @@ class GroundScript:
             if si is not None and si.result is None:   # the pre-takeoff identification
                 return None
             if core.uc.state == UcState.ARMED:
-                args = ({"scenario": self.scenario} if self.trajectory is None
-                        else {"trajectory": self.trajectory})
+                args: dict[str, object] = (
+                    {"scenario": self.scenario} if self.trajectory is None
+                    else {"trajectory": self.trajectory})
                 if self.duration_s is not None:
                     args["duration_s"] = self.duration_s
                 if self.attitude is not None:
