@@ -376,6 +376,7 @@ class ServoPreflightIdent:
         is poor or outside the envelope."""
         while not self.fit_stage():
             pass
+        assert self.result is not None
         return self.result
 
     def fit_stage(self) -> bool:
@@ -383,10 +384,12 @@ class ServoPreflightIdent:
         the result is set."""
         if self.result is not None:
             return True
-        if self._stages is None:
-            self._stages = fit_servo_response_staged(self.sends, self.reads, self.coef)
+        stages = self._stages
+        if stages is None:
+            stages = self._stages = fit_servo_response_staged(self.sends, self.reads,
+                                                              self.coef)
         try:
-            next(self._stages)
+            next(stages)
             return False
         except StopIteration as stop:
             self._stages = None
@@ -496,7 +499,7 @@ def fit_servo_response_staged(sends, reads, coef: tuple):
     lag = tr[:, None] - tj[None, :]                  # (N, J) reading - send [s]
     ac = ar - ar.mean(axis=0)                        # the readings, centred per servo
 
-    def cost(k: float, T: np.ndarray) -> np.ndarray:
+    def cost(k: float, T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         tau = k * (lag[None, :, :] - T[:, None, None])            # (nT, N, J)
         s = np.interp(tau.ravel(), np.arange(len(s1)) * dt_tab, s1, left=0.0,
                       right=s1[-1]).reshape(tau.shape)

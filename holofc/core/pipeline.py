@@ -426,6 +426,7 @@ class FlightCore(Slotted):
                 self._send_commands(spin_due, tilt_due, _ZERO4, _ZERO4, t_ns)
                 return
             r = si.result
+            assert r is not None   # fit_stage() set it
             if r["ok"]:
                 self.stack.apply_servo_ident(r["k"], r["delay_s"])
                 self.event("servo_ident", f"k {r['k']:.3f}, delay {r['delay_s'] * 1e3:.2f} ms, "

@@ -121,6 +121,8 @@ class Host(Protocol):
     def save_path(self, requested: str | None) -> tuple[str | None, str]: ...
     def save(self, params: Params, path: str) -> None: ...
     def fly_trajectory(self, text: str, finish: Callable[[bool, str, Any], None]) -> None: ...
+    def fly_waits(self) -> bool: ...
+    def fly_after_ident(self, args: dict, finish: Callable[[bool, str, Any], None]) -> None: ...
 
 
 class Services:
@@ -238,8 +240,8 @@ class Services:
             if "trajectory" in obj:
                 self.host.fly_trajectory(obj["trajectory"], finish)
                 return
-            waits = getattr(self.host, "fly_waits", None)
-            if waits is not None and waits():
+            waits = getattr(self.host, "fly_waits", None)   # (hosts without the servo
+            if waits is not None and waits():                 # identification: never)
                 self.host.fly_after_ident(obj, finish)
                 return
         ok, reason = self.host.command(name, obj)
