@@ -27,7 +27,8 @@ from __future__ import annotations
 import copy
 import math
 
-__all__ = ["ServoDelayAdapter", "ServoModelAdapter", "rebuild_smith"]
+__all__ = ["ServoDelayAdapter", "ServoModelAdapter", "ServoPreflightIdent", "fit_servo_response",
+           "rebuild_smith"]
 
 
 class ServoDelayAdapter:
@@ -332,3 +333,283 @@ class ServoModelAdapter(ServoDelayAdapter):
         self._restart()
         self.rebuilds += 1
         return new_T, new_k
+
+
+# -- the pre-takeoff identification (issue 20, the envelope's slow-and-late corner) ------
+
+class ServoPreflightIdent:
+    """Identify the servo's time scale k (G(s) = G_est(s / k)) and its delay T (command
+    sent -> potentiometer reading) on the ground, armed and idle, before take-off.
+
+    The servos fly a doublet, the same on all four: 0 for HOLD_S, +A for STEP_S, -A for
+    STEP_S, 0 for STEP_S (a ~0.2 rad tilt with no lift: the props at idle). The readings
+    (250 Hz) are fitted by least squares to the model's response, superposed steps
+
+        alpha_c(t_i) = y0_c + sum_j du_jc s_1(k (t_i - t_j - T))                 (28)
+
+    with s_1 G_est's unit step response, t_j the sends where the command changed, y0_c
+    a free offset per servo (the potentiometers' calibration) and the steps times a free
+    gain (a play in the linkage takes part of each reversal); (k, T) from a coarse grid,
+    then finer ones around its best. Why: on a servo 0.6-0.7x as fast as its model and
+    1.7-2x as late, the loop tuned for the model loses control however well the Smith
+    predictor follows (measured: the true model set in the predictor still lost 3 of 3,
+    docs/results.md); the attitude and position poles scaled by k keep it.
+
+    Cost: the fit is one numpy computation after the doublet (~tens of ms, measured in
+    tests/test_servo_preflight.py), on the ground with the motors idle; the per-reading
+    work is two list appends."""
+
+    HOLD_S = 0.25
+    STEP_S = 0.5
+    AMPLITUDE_RAD = 0.2
+    K_RANGE = (0.6, 1.6)        # the envelope of issue 20; outside: take-off refused
+    DELAY_RANGE = (0.5, 2.0)    # x actuators.servo_delay_s, plus PATH_ALLOW_S
+    PATH_ALLOW_S = 0.010        # the readings' own path (IMU board, link) on top
+    GAIN_RANGE = (0.7, 1.3)     # the fitted step gain (1: the model's DC gain; a play
+                                # of 0.02 rad on the 0.2 rad doublet: ~0.95)
+    TOLERANCE = 0.10            # a fit this far outside a range is clamped, not refused
+                                # (the 0.02 rad backlash of `flight` puts a 0.6x servo at
+                                # 0.57x, measured)
+    RMS_MAX = 0.3               # residual rms / AMPLITUDE_RAD above this: a poor fit (a
+                                # stuck servo: ~0.75; the emulated one 0.03; a real-time
+                                # daemon on a loaded machine, ms stalls: 0.19, measured)
+
+    def __init__(self, coef: tuple, delay_nominal_s: float):
+        self.coef = tuple(float(c) for c in coef)   # (b1, b0, a1, a0) of G_est
+        self.delay_nominal_s = float(delay_nominal_s)
+        self.t0_s: float | None = None
+        self.sends: list = []     # (t_s, [alpha_cmd x 4]) of the TILT_CMDs sent
+        self.reads: list = []     # (t_s, [alpha_meas x 4])
+        self.result: dict | None = None
+        self._stages = None       # the staged fit under way
+
+    def __getstate__(self) -> dict:   # a snapshot mid-fit restarts the fit (a generator
+        st = dict(self.__dict__)      # does not pickle)
+        st["_stages"] = None
+        return st
+
+    @property
+    def duration_s(self) -> float:
+        return self.HOLD_S + 3 * self.STEP_S
+
+    @property
+    def done(self) -> bool:
+        return self.result is not None
+
+    @property
+    def ok(self) -> bool:
+        return self.result is not None and self.result["ok"]
+
+    def command(self, t_s: float) -> float:
+        """The doublet's tilt command [rad] at t_s (starting the schedule at the first)."""
+        if self.t0_s is None:
+            self.t0_s = t_s
+        u = t_s - self.t0_s - self.HOLD_S
+        if u < 0.0 or u >= 3 * self.STEP_S:
+            return 0.0
+        return self.AMPLITUDE_RAD if u < self.STEP_S else (
+            -self.AMPLITUDE_RAD if u < 2 * self.STEP_S else 0.0)
+
+    def on_sent(self, t_s: float, alpha_cmd) -> None:
+        self.sends.append((t_s, [float(v) for v in alpha_cmd]))
+
+    def on_reading(self, t_s: float, alpha_meas) -> None:
+        if self.t0_s is not None:
+            self.reads.append((t_s, [float(v) for v in alpha_meas]))
+
+    def finished(self, t_s: float) -> bool:
+        """The doublet is over (and the servos settled a step's length after it)."""
+        return self.t0_s is not None and t_s - self.t0_s >= self.duration_s
+
+    def fit(self) -> dict:
+        """(k, delay_s, rms) of the readings; result["ok"] False with a reason when the fit
+        is poor or outside the envelope."""
+        while not self.fit_stage():
+            pass
+        assert self.result is not None
+        return self.result
+
+    def fit_stage(self) -> bool:
+        """One stage of the fit (the flight core: one a tick, ~0.2 s in all); True once
+        the result is set."""
+        if self.result is not None:
+            return True
+        stages = self._stages
+        if stages is None:
+            stages = self._stages = fit_servo_response_staged(self.sends, self.reads,
+                                                              self.coef)
+        try:
+            next(stages)
+            return False
+        except StopIteration as stop:
+            self._stages = None
+            self._judge(stop.value)
+            return True
+
+    def _judge(self, r: dict) -> dict:
+        self.result = r
+        if not r["ok"]:
+            return r
+        k_lo, k_hi = self.K_RANGE
+        d_lo = self.DELAY_RANGE[0] * self.delay_nominal_s
+        d_hi = self.DELAY_RANGE[1] * self.delay_nominal_s + self.PATH_ALLOW_S
+        tol = self.TOLERANCE
+        g_lo, g_hi = self.GAIN_RANGE
+        if not g_lo <= r["gain"] <= g_hi:
+            r["ok"], r["reason"] = False, (
+                f"servo identification: the servos moved {r['gain']:.2f} x the doublet "
+                f"(expected {g_lo}-{g_hi}: stuck, disconnected or a wrong sign)")
+        elif r["rms_rad"] > self.RMS_MAX * self.AMPLITUDE_RAD:
+            r["ok"], r["reason"] = False, (
+                f"servo identification: poor fit (rms {r['rms_rad'] * 1e3:.1f} mrad > "
+                f"{self.RMS_MAX * self.AMPLITUDE_RAD * 1e3:.1f} mrad of a "
+                f"{self.AMPLITUDE_RAD} rad doublet)")
+        elif not k_lo * (1 - tol) <= r["k"] <= k_hi * (1 + tol):
+            r["ok"], r["reason"] = False, (
+                f"servo identification: time scale {r['k']:.2f} outside the envelope "
+                f"{k_lo}-{k_hi} x the model")
+        elif not d_lo * (1 - tol) <= r["delay_s"] <= d_hi * (1 + tol):
+            r["ok"], r["reason"] = False, (
+                f"servo identification: delay {r['delay_s'] * 1e3:.1f} ms outside "
+                f"{d_lo * 1e3:.1f}-{d_hi * 1e3:.1f} ms")
+        r["k"] = min(k_hi, max(k_lo, r["k"]))
+        r["delay_s"] = min(d_hi, max(d_lo, r["delay_s"]))
+        return r
+
+
+_STEP_TABLE: dict = {}
+
+
+def _step_response(coef: tuple, dt_s: float = 2.5e-4, t_max_s: float = 4.0):
+    """G_est's unit step response on a grid (exact ZOH steps; cached per coef)."""
+    key = (coef, dt_s, t_max_s)
+    tab = _STEP_TABLE.get(key)
+    if tab is None:
+        import numpy as np
+
+        # x' = A x + B u, y = x1 (the observable form of servo.py): the unit step's
+        # x(t) = A^-1 (e^(A t) - I) B, e^(A t) = V e^(w t) V^-1 (A's eigenvalues w; a
+        # repeated pair would need the Jordan form: nudged apart, 1e-9 relative)
+        b1, b0, a1, a0 = coef
+        A = np.array([[-a1, 1.0], [-a0, 0.0]])
+        if abs(a1 * a1 - 4.0 * a0) < 1e-9 * a1 * a1:
+            A[1, 0] *= 1.0 + 1e-8
+        w, V = np.linalg.eig(A)
+        AiB = np.linalg.solve(A, np.array([b1, b0]))
+        c = np.linalg.solve(V, AiB.astype(complex))
+        t = np.arange(int(t_max_s / dt_s) + 1) * dt_s
+        y = (np.exp(np.outer(t, w)) @ (V[0] * c)).real - AiB[0]
+        tab = _STEP_TABLE[key] = (dt_s, y)
+    return tab
+
+
+def fit_servo_response(sends, reads, coef: tuple) -> dict:
+    """Least-squares (k, T) of the readings against (28)'s superposed steps (see
+    ServoPreflightIdent); dict with ok, reason, k, delay_s, rms_rad, n_reads."""
+    gen = fit_servo_response_staged(sends, reads, coef)
+    while True:
+        try:
+            next(gen)
+        except StopIteration as stop:
+            return stop.value
+
+
+#: delay candidates evaluated per stage of the staged fit (~25k interpolations: well
+#: under a control tick, so that the loop keeps its period while it fits)
+FIT_T_PER_STAGE = 8
+
+
+def fit_servo_response_staged(sends, reads, coef: tuple):
+    """fit_servo_response as a generator: one stage (FIT_T_PER_STAGE delay candidates of
+    one k) per next(); its result is StopIteration's value."""
+    import numpy as np
+
+    out = {"ok": False, "reason": "", "k": math.nan, "delay_s": math.nan,
+           "rms_rad": math.nan, "gain": math.nan, "n_reads": len(reads)}
+    if len(reads) < 50 or len(sends) < 2:
+        out["reason"] = (f"servo identification: too few samples ({len(reads)} readings, "
+                         f"{len(sends)} commands)")
+        return out
+    ts = np.array([t for t, _ in sends])
+    us = np.array([u for _, u in sends])
+    tr = np.array([t for t, _ in reads])
+    ar = np.array([a for _, a in reads])
+    if not (np.isfinite(us).all() and np.isfinite(ar).all() and np.isfinite(tr).all()):
+        out["reason"] = "servo identification: non-finite readings or commands"
+        return out
+    du = np.diff(us, axis=0, prepend=us[:1] * 0.0)
+    # the servo held us[0] before the first send: at rest there (the offset takes it)
+    du[0] = 0.0
+    keep = np.abs(du).max(axis=1) > 0.0
+    tj, du = ts[keep], du[keep]
+    if len(tj) < 2:
+        out["reason"] = "servo identification: the command did not move"
+        return out
+    dt_tab, s1 = _step_response(tuple(float(c) for c in coef))
+    lag = tr[:, None] - tj[None, :]                  # (N, J) reading - send [s]
+    ac = ar - ar.mean(axis=0)                        # the readings, centred per servo
+
+    def cost(k: float, T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        tau = k * (lag[None, :, :] - T[:, None, None])            # (nT, N, J)
+        s = np.interp(tau.ravel(), np.arange(len(s1)) * dt_tab, s1, left=0.0,
+                      right=s1[-1]).reshape(tau.shape)
+        y = s @ du                                                 # (nT, N, 4)
+        y -= y.mean(axis=1, keepdims=True)                         # y0_c: the offsets
+        # a gain g on the steps (a play in the linkage takes part of each reversal): the
+        # least-squares g of the centred readings on the centred model, pooled
+        g = (y * ac[None]).sum(axis=(1, 2)) / np.maximum((y * y).sum(axis=(1, 2)), 1e-30)
+        r = ac[None] - g[:, None, None] * y
+        return (r * r).mean(axis=(1, 2)), g
+
+    kg = np.arange(0.4, 2.0001, 0.1)
+    Tg = np.arange(0.0, 0.0801, 0.002)
+    best = [math.inf, 0.0, 0.0, 0.0]
+
+    def search(ks, Ts):
+        for k in ks:
+            for j in range(0, len(Ts), FIT_T_PER_STAGE):
+                Tc = Ts[j:j + FIT_T_PER_STAGE]
+                c, g = cost(float(k), Tc)
+                i = int(np.argmin(c))
+                if c[i] < best[0]:
+                    best[:] = float(c[i]), float(k), float(Tc[i]), float(g[i])
+                yield
+
+    yield from search(kg, Tg)
+    # finer around the best, twice (coarse: 17 x 41 candidates, then 11 x 9 and 9 x 5)
+    for dk, nk, dT, nT in ((0.02, 5, 0.0005, 4), (0.005, 4, 0.00025, 2)):
+        _, k0, T0, _ = best
+        yield from search(k0 + dk * np.arange(-nk, nk + 1),
+                          np.maximum(0.0, T0 + dT * np.arange(-nT, nT + 1)))
+    out.update(ok=True, k=best[1], delay_s=best[2], rms_rad=math.sqrt(best[0]), gain=best[3])
+    return out
+
+
+def servo_phase_lag_rad(w_rad_s: float, coef: tuple, k: float, delay_s: float) -> float:
+    """The phase lag [rad] of e^(-s T) G_est(s / k) at s = j w (G_est = (b1 s + b0) /
+    (s^2 + a1 s + a0), coef = (b1, b0, a1, a0))."""
+    import cmath
+
+    b1, b0, a1, a0 = coef
+    s = 1j * w_rad_s / k
+    return w_rad_s * delay_s - cmath.phase((b1 * s + b0) / (s * s + a1 * s + a0))
+
+
+def pole_scale(coef: tuple, k: float, delay_s: float, delay_ref_s: float, w_c_rad_s: float,
+               lag_ratio: float = 1.05) -> float:
+    """The factor f <= 1 on the loop's poles that keeps the servo's phase lag at the
+    crossover f w_c within lag_ratio x the model's (k = 1, delay_ref_s) at w_c: a slower
+    and later servo gets a slower loop, one within 5 % of the model's lag the tuned one.
+    (Measured on `flight` eights: 0.62-0.71x servos 1.7-1.9x late, lost at 1.00, kept at
+    0.70; a 0.7x one with its nominal delay keeps 0.88.)"""
+    ref = lag_ratio * servo_phase_lag_rad(w_c_rad_s, coef, 1.0, delay_ref_s)
+    if servo_phase_lag_rad(w_c_rad_s, coef, k, delay_s) <= ref:
+        return 1.0
+    lo, hi = 0.2, 1.0
+    for _ in range(40):   # the lag rises with w: bisection
+        m = 0.5 * (lo + hi)
+        if servo_phase_lag_rad(m * w_c_rad_s, coef, k, delay_s) > ref:
+            hi = m
+        else:
+            lo = m
+    return lo

@@ -121,6 +121,8 @@ class Host(Protocol):
     def save_path(self, requested: str | None) -> tuple[str | None, str]: ...
     def save(self, params: Params, path: str) -> None: ...
     def fly_trajectory(self, text: str, finish: Callable[[bool, str, Any], None]) -> None: ...
+    def fly_waits(self) -> bool: ...
+    def fly_after_ident(self, args: dict, finish: Callable[[bool, str, Any], None]) -> None: ...
 
 
 class Services:
@@ -225,17 +227,22 @@ class Services:
             if why:
                 self._reject(reply, why, "cmd/fly")
                 return
-            if "trajectory" in obj:
-                # parsed, fitted and checked by the host, which replies when it knows
-                def finish(ok: bool, reason: str, feasibility: Any) -> None:
-                    if not ok:
-                        self._refuse(reason)
-                    rep = {"ok": ok, "state": self.host.state_name(), "reason": reason}
-                    if feasibility is not None:
-                        rep["feasibility"] = feasibility
-                    reply(rep)
+            # parsed, fitted and checked by the host, which replies when it knows; a
+            # scenario while the servos are identified: replied when that ends
+            def finish(ok: bool, reason: str, feasibility: Any) -> None:
+                if not ok:
+                    self._refuse(reason)
+                rep = {"ok": ok, "state": self.host.state_name(), "reason": reason}
+                if feasibility is not None:
+                    rep["feasibility"] = feasibility
+                reply(rep)
 
+            if "trajectory" in obj:
                 self.host.fly_trajectory(obj["trajectory"], finish)
+                return
+            waits = getattr(self.host, "fly_waits", None)   # (hosts without the servo
+            if waits is not None and waits():                 # identification: never)
+                self.host.fly_after_ident(obj, finish)
                 return
         ok, reason = self.host.command(name, obj)
         if not ok:
