@@ -537,7 +537,16 @@ def test_stall_is_a_gap_and_the_board_kept_counting(faulty):
     print(f"\nIMU stall of {D_STALL} s seen by the host as a {gap_ns / 1e9:.4f} s gap "
           f"(tolerance on a quiet machine {0.01 + HOST_SLACK_S} s)")
     assert D_STALL / 2 < gap_ns / 1e9 < D_STALL + 1.0
-    assert abs(_emu_t(data[k][0], start_ns) - T_STALL) < 0.5
+    # when: by the board's own count (250 Hz frames before the gap), not this host's
+    # clock, which a stalled machine moves by seconds (2.6 s seen under load)
+    t_board_s = (data[k][1].seq - data[0][1].seq) % 256 / 250.0 + 256 / 250.0 * (
+        sum(1 for j in range(k) if data[j + 1][1].seq < data[j][1].seq))
+    print(f"stall began at {t_board_s:.3f} s of the board's frames after the first one "
+          f"(host clock {_emu_t(data[k][0], start_ns):.3f} s after start; injected at "
+          f"{T_STALL} s)")
+    # (its frames from the first one read, near the start; the seq also counts the
+    # IMU_STATUS frames, hence the loose bound)
+    assert abs(t_board_s - T_STALL) < 0.5
     stalled = s["faults"]["injected"]["imu_frames_stalled"]
     assert abs(stalled - (D_STALL * 250 + 3)) <= 2  # IMU_DATA and IMU_STATUS not sent
     assert (data[k + 1][1].seq - data[k][1].seq - 1) % 256 == stalled
