@@ -200,7 +200,7 @@ class PoseEstimator(Slotted):
         self.last_innovation_m = 0.0
         self.last_innovation_rad = 0.0
         self.refused_run = 0             # poses refused in a row since the last one taken
-        self._last_raw = None            # the last finite pose received (p + q floats)
+        self._last_raw: tuple | None = None   # the last finite pose received (p + q floats)
         self.frozen_run = 0              # poses in a row equal bit for bit to the one before
         self._vfilt.reset(0.0)
 
@@ -355,7 +355,7 @@ class PoseEstimator(Slotted):
             c.rejected_absurd += 1
             return True
         lo, hi = self.volume_lo_m, self.volume_hi_m
-        if lo is not None and not (lo[0] <= px <= hi[0] and lo[1] <= py <= hi[1]
+        if lo is not None and hi is not None and not (lo[0] <= px <= hi[0] and lo[1] <= py <= hi[1]
                                    and lo[2] <= pz <= hi[2]):
             c.rejected_volume += 1
             return True
@@ -423,7 +423,7 @@ class PoseEstimator(Slotted):
         self._p_pose = p
         self._R = R
         self.p_W[:] = p
-        self.R_WB.flat = R
+        self.R_WB.flat = R  # type: ignore[misc,assignment]  # numpy's flat setter
         self.t_mocap_s = t_s
         self.t_pose_s = t_s
         self._n_pose += 1
@@ -554,9 +554,10 @@ class PoseEstimator(Slotted):
         x.v_W[:] = self._v
         if dt > 0.0:
             wx, wy, wz = self._w
-            x.R_WB.flat = mul33_rows(self._R, exp_so3_rows(wx * dt, wy * dt, wz * dt))
+            R_now = mul33_rows(self._R, exp_so3_rows(wx * dt, wy * dt, wz * dt))
+            x.R_WB.flat = R_now  # type: ignore[misc,assignment]  # numpy's flat setter
         else:
-            x.R_WB.flat = self._R
+            x.R_WB.flat = self._R  # type: ignore[misc,assignment]  # numpy's flat setter
         x.omega_B[:] = self._w
 
 

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -150,7 +151,7 @@ class _Warped:
         ref.a_W[:] = (ax * td2 + vx * tdd, ay * td2 + vy * tdd, az * td2 + vz * tdd)
         ref.j_W[:] = (jx * td3 + c3 * ax + vx * tddd, jy * td3 + c3 * ay + vy * tddd,
                       jz * td3 + c3 * az + vz * tddd)
-        ref.R_WD.flat = R_WD
+        ref.R_WD.flat = R_WD  # type: ignore[misc]  # numpy's flat setter
         ref.omega_D[:] = (wx * td, wy * td, wz * td)
         ref.omega_dot_D[:] = (dx * td2 + wx * tdd, dy * td2 + wy * tdd, dz * td2 + wz * tdd)
         ref.omega_ddot_D[:] = (ex * td3 + c3 * dx + wx * tddd, ey * td3 + c3 * dy + wy * tddd,
@@ -198,12 +199,20 @@ def _trajectory_spec(traj) -> list[float] | None:
         list(traj._axis_l)
 
 
+
+class Segment(Protocol):
+    """What a mission segment is to the mission: its length and its reference at a time."""
+
+    duration_s: float
+
+    def fill(self, t_s: float, ref: Reference) -> None: ...
+
 class Mission(CompiledSlotted):
     """Segments back to back; sample(t) fills the reference and names the phase."""
 
     __slots__ = ("segments", "starts", "duration_s", "_c", "__dict__")
 
-    def __init__(self, segments: list[tuple[str, object]]):
+    def __init__(self, segments: list[tuple[str, Segment]]):
         self.segments = segments
         self.starts = []
         t = 0.0
@@ -326,7 +335,7 @@ def _around(p0, hover, height_m: float, middle: list, end, idle_s: float, takeof
     ])
 
 
-def _approach(traj, hover_p_W, ramp_s: float) -> list[tuple[str, object]]:
+def _approach(traj, hover_p_W, ramp_s: float) -> list[tuple[str, Segment]]:
     """The move from level hover at hover_p_W to the trajectory's first pose (none when
     it starts there), within the MOVE_* limits."""
     first = traj.sample(0.0)

@@ -222,10 +222,11 @@ class ServoModelAdapter(ServoDelayAdapter):
                  k_hi: float = 2.0, **kw):
         self.coef = tuple(float(c) for c in coef)   # (b1, b0, a1, a0) of G_est at k = 1
         self.k, self.k_lo, self.k_hi = 1.0, k_lo, k_hi
-        self._m = None      # the two regressor models' states [[x1, x2] per channel] x 2
+        # the two regressor models' states [[x1, x2] per channel] x 2
+        self._m: list | None = None
         self._ucmd: list = []   # (t, u) of the commands sent, newest last
         self._dt_m = 0.0
-        self._zoh = None
+        self._zoh: tuple | None = None     # (dt, the ZOH terms at k and k (1 - EPS))
         super().__init__(delay_s, dt_tick_s, **kw)
 
     def _restart(self) -> None:

@@ -137,6 +137,7 @@ class FlyJobs(Slotted):
     def _job_step(self, t_s: float) -> None:
         core = self.core
         job = self.job
+        assert job is not None   # (called only while a job runs)
         kind, work, traj, finish = job[0], job[1], job[2], job[3]
         if kind == "ident":   # waiting for the servo identification (fly_after_ident)
             si = core.servo_ident

@@ -395,8 +395,9 @@ class FlightCore(Slotted):
             substitute_imu(self, t_s, h)
         elif self.imu_standin.nominal is not None:
             imu_returned(self)  # the gains softened while substituted blend back
-        self.phase = self.plan.sample(t_s - self.plan_t0_s, self.ref)
-        h.reference_done = t_s - self.plan_t0_s >= self.plan.duration_s
+        plan = self.plan   # (FLYING: a plan is set)
+        self.phase = plan.sample(t_s - self.plan_t0_s, self.ref)  # type: ignore[union-attr]
+        h.reference_done = t_s - self.plan_t0_s >= plan.duration_s  # type: ignore[union-attr]
         out = st.step(t_s, self.ref, tilt_due)
         cout = out.control
         c = st._c

@@ -93,6 +93,7 @@ class GroundRequests(Slotted):
                 self._decide()
             return
         blend = self.blend
+        assert blend is not None   # busy: a pending check, or a blend
         blend.step(t_s, core.stack)
         if blend.done:
             self.blend = None
@@ -101,6 +102,7 @@ class GroundRequests(Slotted):
     def _decide(self) -> None:
         """The pending set's verdict (waited for if the worker is not done: a loaded
         machine), then the set blended in, or refused; the reply goes out now."""
+        assert self.pending is not None
         fut, _, old, new, keys_, prep, done = self.pending
         self.pending = None
         self.busy = self.blend is not None

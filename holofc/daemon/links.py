@@ -9,6 +9,7 @@ input.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 from holofc import native as _native_sel
 from holofc.control.servo import Butterworth2
@@ -151,7 +152,7 @@ class UcLink(Slotted):
         self.decoder = new_decoder()
         # holofc._native (cmd_frame: spin_cmd_payload + encode_payload in one call) or None
         self._cmd = native_codec()
-        self.write = None          # SerialLink.write, set by the loop
+        self.write: Callable[[bytes], bool] | None = None   # SerialLink.write, by the loop
         self.up = False
         self.state = -1            # UcState of the last UC_STATUS since the link came up
         self.status: UcStatus | None = None

@@ -16,7 +16,7 @@ import math
 
 import numpy as np
 
-from holofc.control.mission import Mission, move_time_s
+from holofc.control.mission import Mission, Segment, move_time_s
 from holofc.control.tracking import Reference
 from holofc.control.trajectory import axis_angle, step7
 from holofc.model.so3 import rot_z
@@ -171,7 +171,7 @@ def land_in_place(p_W, v_W, R_WB, ground_z_m: float, *, brake_s: float,
     brake_s = brake_time_s(R0, brake_s)
     p1 = p0 + v0 * (brake_s / 2.0)
     p2 = np.array([p1[0], p1[1], ground_z_m - margin_m])
-    segments: list[tuple[str, object]] = [
+    segments: list[tuple[str, Segment]] = [
         ("brake", HermiteMove(p0, v0, z, z, p1, R0, R1, brake_s))]
     if blind and p1[2] > ground_z_m + BLIND_TOUCHDOWN_ABOVE_M:
         # down to BLIND_TOUCHDOWN_ABOVE_M arriving at -BLIND_TOUCHDOWN_M_S, then on at

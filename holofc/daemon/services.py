@@ -113,7 +113,8 @@ def _yielding(fn: Callable, args: tuple):
 class Host(Protocol):
     """What the services need from the daemon."""
 
-    params: Params
+    @property
+    def params(self) -> Params: ...
 
     def state_name(self) -> str: ...
     def set_params(self, changes: dict, done: Callable[[bool, str], None]) -> None: ...
