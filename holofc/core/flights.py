@@ -129,10 +129,25 @@ class FlyJobs(Slotted):
             if finish is not None:
                 finish(False, why, None)
 
+    def fly_after_ident(self, args: dict, finish) -> None:
+        """cmd/fly with a scenario while the pre-takeoff servo identification runs: taken
+        (and replied to) at the tick it ends (servo_adapt.ServoPreflightIdent)."""
+        self.job = ["ident", args, None, finish, None, None, None]
+
     def _job_step(self, t_s: float) -> None:
         core = self.core
         job = self.job
+        assert job is not None   # (called only while a job runs)
         kind, work, traj, finish = job[0], job[1], job[2], job[3]
+        if kind == "ident":   # waiting for the servo identification (fly_after_ident)
+            si = core.servo_ident
+            if si is not None and si.result is None and core.sup.state.name == "ARMED":
+                return
+            self.job = None
+            ok, why = self.cmd_fly(t_s, work)
+            core.event("cmd", f"fly: {'ok' if ok else 'refused'}{': ' + why if why else ''}")
+            finish(ok, why, None)
+            return
         if kind == "parse":   # one stage of the parse a tick
             try:
                 next(work)
@@ -197,7 +212,8 @@ class FlyJobs(Slotted):
         offline simulator passes the paper's trajectory as it is): the supervisor's fly
         checks, then (27), the Smith predictor and the flight statistics start."""
         core = self.core
-        why = core.sup.fly_check(core.health) or self._volume_check(mission)
+        why = (core.sup.fly_check(core.health) or core.servo_ident_refusal()
+               or self._volume_check(mission))
         if why:
             return False, why
         ok, why = core.sup.fly(t_s, core.health)

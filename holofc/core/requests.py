@@ -93,6 +93,7 @@ class GroundRequests(Slotted):
                 self._decide()
             return
         blend = self.blend
+        assert blend is not None   # busy: a pending check, or a blend
         blend.step(t_s, core.stack)
         if blend.done:
             self.blend = None
@@ -101,6 +102,7 @@ class GroundRequests(Slotted):
     def _decide(self) -> None:
         """The pending set's verdict (waited for if the worker is not done: a loaded
         machine), then the set blended in, or refused; the reply goes out now."""
+        assert self.pending is not None
         fut, _, old, new, keys_, prep, done = self.pending
         self.pending = None
         self.busy = self.blend is not None
@@ -127,6 +129,14 @@ class GroundRequests(Slotted):
 
     def fly_trajectory(self, text: str, finish) -> None:
         self.core.flights.fly_trajectory(text, finish)
+
+    def fly_waits(self) -> bool:
+        """A scenario's cmd/fly now waits for the pre-takeoff servo identification."""
+        si = self.core.servo_ident
+        return (si is not None and si.result is None and self.core.flights.job is None)
+
+    def fly_after_ident(self, args: dict, finish) -> None:
+        self.core.flights.fly_after_ident(args, finish)
 
     def set_params(self, changes: dict, done) -> None:
         """param/set (Services): DISARMED, decided now (apply_params); otherwise the
