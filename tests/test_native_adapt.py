@@ -255,3 +255,33 @@ def test_sup_quiet_is_update(seed):
         assert _sup_fields(a) == _sup_fields(b), i
         sup = b
     assert taken > 1000 and fell > 30
+
+
+def test_sup_quiet_config_by_object():
+    """The thresholds are read once per config object (a frozen dataclass): a new config
+    (dataclasses.replace) is read anew; a config that is not frozen is the method's."""
+    import dataclasses
+
+    from holofc.daemon.config import FailsafeSection
+    from holofc.daemon.supervisor import _UC_ARMED, _UC_KILLED, Health, State, Supervisor
+
+    cfg = FailsafeSection()
+    sup = Supervisor(cfg, state=State.FLYING)
+    h = Health(imu_age_s=0.002, mocap_age_s=0.003, uc_up=True, uc_status_age_s=0.05,
+               uc_state=_UC_ARMED, uc_write_age_s=0.002, position_error_m=0.08, z_m=1.0)
+    args = (State.FLYING, _UC_ARMED, _UC_KILLED)
+    assert nat.sup_quiet(sup, 1.0, h, *args) is None
+    assert cfg.position_error_m > 0.08
+    sup.cfg = dataclasses.replace(cfg, position_error_m=0.05)   # TRACKING now
+    assert nat.sup_quiet(sup, 1.002, h, *args) is NotImplemented
+    sup.cfg = cfg
+    assert nat.sup_quiet(sup, 1.004, h, *args) is None
+
+    @dataclasses.dataclass
+    class Loose:      # the same thresholds, not frozen
+        pass
+    loose = Loose()
+    for f in dataclasses.fields(cfg):
+        setattr(loose, f.name, getattr(cfg, f.name))
+    sup.cfg = loose
+    assert nat.sup_quiet(sup, 1.006, h, *args) is NotImplemented

@@ -112,6 +112,45 @@ static int sv_set_float(PyObject *o, int k, double v)
     return r;
 }
 
+/* The config's thresholds, read once per config object: the supervisor's cfg is a
+ * FailsafeSection, a frozen dataclass, whose values are fixed once it is made (a new
+ * config is a new object: dataclasses.replace, a reload).  The object is held, so that
+ * its address cannot be reused by another while it is the key. */
+#define SV_NCFG (SC_SHUT_MAX - SC_MOCAP_STALE + 1)
+static PyObject *sv_cfg_obj;
+static double sv_cfg_val[SV_NCFG];
+
+/* sv_cfg_val for c: 1, 0 (a threshold not a number: the method's), -1 an error */
+static int sv_cfg(PyObject *c)
+{
+    if (c == sv_cfg_obj)
+        return 1;
+    PyObject *fp = PyObject_GetAttrString((PyObject *)Py_TYPE(c), "__dataclass_params__");
+    if (!fp) {
+        PyErr_Clear();
+        return 0;
+    }
+    PyObject *fr = PyObject_GetAttrString(fp, "frozen");
+    Py_DECREF(fp);
+    int frozen = fr ? PyObject_IsTrue(fr) : -1;
+    Py_XDECREF(fr);
+    if (frozen <= 0) { /* not frozen: read per tick by the method */
+        PyErr_Clear();
+        return 0;
+    }
+    double v[SV_NCFG];
+    for (int k = 0; k < SV_NCFG; k++) {
+        int r = sv_num(c, SC_MOCAP_STALE + k, &v[k]);
+        if (r <= 0)
+            return r;
+    }
+    memcpy(sv_cfg_val, v, sizeof v);
+    Py_INCREF(c);
+    Py_XSETREF(sv_cfg_obj, c);
+    return 1;
+}
+#define SVC(k) (sv_cfg_val[(k) - SC_MOCAP_STALE])
+
 #define SV_TRY(x)                                                                         \
     do {                                                                                  \
         int r_ = (x);                                                                     \
@@ -160,24 +199,29 @@ static PyObject *sup_quiet(PyObject *mod, PyObject *const *args, Py_ssize_t narg
     PyObject *c = attr_get(sup, sv_str[SV_CFG]);
     if (!c)
         return NULL;
-    Py_DECREF(c); /* (the supervisor holds its config during the call) */
+    int cr = sv_cfg(c);
+    Py_DECREF(c); /* (held by sv_cfg_obj from now on) */
+    if (cr < 0)
+        return NULL;
+    if (cr == 0)
+        Py_RETURN_NOTIMPLEMENTED;
     /* _flight_faults, in its order; any fault: the method's */
     if (uc_state >= 0 && uc_state != uc_armed)
         Py_RETURN_NOTIMPLEMENTED;
     double a, b;
     SV_TRY(sv_num(h, SH_MOCAP_AGE, &a));
-    SV_TRY(sv_num(c, SC_MOCAP_STALE, &b));
+    b = SVC(SC_MOCAP_STALE);
     if (a > b)
         Py_RETURN_NOTIMPLEMENTED;
     SV_NOT(sv_truth(h, SH_OUTSIDE));
     SV_NOT(sv_truth(h, SH_ATT_REF));
     SV_NOT(sv_truth(h, SH_JUMP));
     SV_TRY(sv_num(h, SH_IMU_AGE, &a));
-    SV_TRY(sv_num(c, SC_IMU_STALE, &b));
+    b = SVC(SC_IMU_STALE);
     if (a > b)
         Py_RETURN_NOTIMPLEMENTED;
     SV_TRY(sv_num(h, SH_UC_WRITE_AGE, &a));
-    SV_TRY(sv_num(c, SC_UC_TIMEOUT, &b));
+    b = SVC(SC_UC_TIMEOUT);
     if (a > b)
         Py_RETURN_NOTIMPLEMENTED;
     int up = sv_truth(h, SH_UC_UP);
@@ -186,27 +230,27 @@ static PyObject *sup_quiet(PyObject *mod, PyObject *const *args, Py_ssize_t narg
     if (!up)
         Py_RETURN_NOTIMPLEMENTED;
     SV_TRY(sv_num(h, SH_UC_STATUS_AGE, &a));
-    SV_TRY(sv_num(c, SC_UC_STATUS_STALE, &b));
+    b = SVC(SC_UC_STATUS_STALE);
     if (a > b)
         Py_RETURN_NOTIMPLEMENTED;
     /* self._overrun_streak = self._overrun_streak + h.missed if h.missed else 0 */
     SV_TRY(sv_int(h, SH_MISSED, &missed));
     SV_TRY(sv_int(sup, SV_OVERRUN, &ovr));
     ovr = missed ? ovr + missed : 0;
-    SV_TRY(sv_num(c, SC_OVERRUN_TICKS, &b));
+    b = SVC(SC_OVERRUN_TICKS);
     if ((double)ovr >= b)
         Py_RETURN_NOTIMPLEMENTED;
     /* the non-finite streak: any non-finite output is a fault (NONFINITE or _PERSISTENT) */
     SV_NOT(sv_truth(h, SH_NONFIN));
     nonfin = 0;
-    SV_TRY(sv_num(c, SC_NONFIN_TICKS, &b));
+    b = SVC(SC_NONFIN_TICKS);
     if ((double)nonfin >= b)
         Py_RETURN_NOTIMPLEMENTED;
     /* saturation while airborne, held for saturation_s */
     double z, home, lh, tss;
     SV_TRY(sv_num(h, SH_Z, &z));
     SV_TRY(sv_num(sup, SV_HOME_Z, &home));
-    SV_TRY(sv_num(c, SC_LANDED_H, &lh));
+    lh = SVC(SC_LANDED_H);
     SV_TRY(sv_num(sup, SV_T_SAT, &tss));
     int airborne = z - home > lh, sat = sv_truth(h, SH_SAT);
     if (sat < 0)
@@ -217,17 +261,17 @@ static PyObject *sup_quiet(PyObject *mod, PyObject *const *args, Py_ssize_t narg
             tss = t;
             sat_set = 1;
         }
-        SV_TRY(sv_num(c, SC_SAT_S, &b));
+        b = SVC(SC_SAT_S);
         if (t - tss >= b)
             Py_RETURN_NOTIMPLEMENTED;
     }
     SV_TRY(sv_num(h, SH_POS_ERR, &a));
-    SV_TRY(sv_num(c, SC_POS_ERR, &b));
+    b = SVC(SC_POS_ERR);
     if (a > b || !isfinite(a))
         Py_RETURN_NOTIMPLEMENTED;
     /* _battery_low */
     double bv, vbat, tbl;
-    SV_TRY(sv_num(c, SC_BATT_V, &bv));
+    bv = SVC(SC_BATT_V);
     SV_TRY(sv_num(h, SH_VBAT, &vbat));
     SV_TRY(sv_num(sup, SV_T_BATT, &tbl));
     int batt_timing = !(bv <= 0.0 || !(0.0 < vbat && vbat < bv)), batt_set = 0;
@@ -236,7 +280,7 @@ static PyObject *sup_quiet(PyObject *mod, PyObject *const *args, Py_ssize_t narg
             tbl = t;
             batt_set = 1;
         }
-        SV_TRY(sv_num(c, SC_BATT_S, &b));
+        b = SVC(SC_BATT_S);
         if (t - tbl >= b)
             Py_RETURN_NOTIMPLEMENTED;
     }
@@ -247,7 +291,7 @@ static PyObject *sup_quiet(PyObject *mod, PyObject *const *args, Py_ssize_t narg
     if (shut) {
         double ts, sm;
         SV_TRY(sv_num(sup, SV_T_SHUTDOWN, &ts));
-        SV_TRY(sv_num(c, SC_SHUT_MAX, &sm));
+        sm = SVC(SC_SHUT_MAX);
         if (t - ts > sm)
             Py_RETURN_NOTIMPLEMENTED;
     }
