@@ -120,6 +120,21 @@ static int ad_count(PyObject *o, int k)
     return r;
 }
 
+/* The adapter's and the compensation's classes are registered for the slot path on first
+ * sight (bind_attr.c's rule, as core_health.c does the health record's): plain __slots__
+ * classes, their instances' attributes set, the classes never changed at run time.  Their
+ * generic getattr from C cost more than the Python's specialised LOAD_ATTR (measured). */
+static int ad_register(PyObject *o, PyTypeObject **seen)
+{
+    if (Py_TYPE(o) == *seen)
+        return 0;
+    if (slot_register_type(Py_TYPE(o)) < 0)
+        return -1;
+    *seen = Py_TYPE(o); /* (registered types are kept: not dangling) */
+    return 0;
+}
+static PyTypeObject *ad_type_seen, *lt_type_seen, *est_type_seen;
+
 #define AD_TRY(x)                                                                         \
     do {                                                                                  \
         int r_ = (x);                                                                     \
@@ -138,6 +153,8 @@ static PyObject *servo_delay_imu(PyObject *mod, PyObject *const *args, Py_ssize_
     if (check_nargs(nargs, 4, "servo_delay_imu") < 0)
         return NULL;
     PyObject *ad = args[0], *t_o = args[1], *am_o = args[2], *yd_o = args[3];
+    if (ad_register(ad, &ad_type_seen) < 0)
+        return NULL;
     double am[4], yd[4], yp[4] = {0.0, 0.0, 0.0, 0.0}, t_prev;
     if (!PyFloat_CheckExact(t_o) || !ad_list_floats(am_o, 4, am) || !ad_list_floats(yd_o, 4, yd))
         Py_RETURN_NOTIMPLEMENTED;
@@ -253,6 +270,9 @@ static PyObject *latency_lead(PyObject *mod, PyObject *const *args, Py_ssize_t n
     if (check_nargs(nargs, 3, "latency_lead") < 0)
         return NULL;
     PyObject *lat = args[0], *est = args[1], *pdd = args[2];
+    if (ad_register(lat, &lt_type_seen) < 0)
+        return NULL;
+    (void)est_type_seen; /* (the estimator: a Slotted class, registered by SlotMeta) */
     double L;
     AD_TRY(ad_float(lat, LT_L, &L));
     if (L <= 0.0)
