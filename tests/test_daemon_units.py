@@ -300,7 +300,11 @@ def test_the_core_on_bytes_arms_flies_and_kills():
     """The core's ticks on real frames: IMU_DATA every other tick, a pose every 2.5 ticks,
     UC_STATUS at 10 Hz; the bytes it sends decode to ARM, SPIN_CMD at 250 Hz, TILT_CMD at
     55 Hz, STOP; the rows it makes fill the flight log's columns."""
-    rig = CoreRig(FlightCore(config_from_dict({"log": {"dir": "/nonexistent"}}), Params()))
+    # the rig's tilt readings are constant: no pre-takeoff servo identification on them
+    # (tests/test_servo_preflight.py flies that)
+    p = Params()
+    p = p.replace(controller=p.controller.replace(smith_preflight_ident=False))
+    rig = CoreRig(FlightCore(config_from_dict({"log": {"dir": "/nonexistent"}}), p))
     d = rig.core
     imu_enc, uc_enc = Encoder(Link.IMU_TO_HOST), Encoder(Link.UC_TO_HOST)
     msg, _ = imu_data_from_si([0.0] * 4, [450.0] * 4, [0.0] * 3)

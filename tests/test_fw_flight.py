@@ -99,10 +99,13 @@ def test_the_flight_core_takes_off_hovers_and_lands_on_the_firmware_in_lockstep(
     # the links: every frame whole, none lost, both directions
     imu, uc = c["imu_decoder"], c["uc"]
     assert imu["crc_errors"] == imu["lost"] == imu["garbage_bytes"] == 0
-    assert imu["ok"] == w["imu_data_emitted"] + w["imu_status_emitted"] == w["imu_frames_out"]
+    # every frame the board sent was decoded, but for one still on the wire when the run
+    # ended (a 15-byte frame is 0.6 ms of the 250 kbaud line)
+    emitted = w["imu_data_emitted"] + w["imu_status_emitted"]
+    assert emitted == w["imu_frames_out"] and 0 <= emitted - imu["ok"] <= 1
     assert abs(w["imu_data_emitted"] - res.sim_s * 250) <= 2
     assert uc["rx_crc_errors"] == uc["rx_lost"] == uc["frames_failed"] == 0
-    assert uc["rx_ok"] == w["uc_status_out"] > 0
+    assert 0 <= w["uc_status_out"] - uc["rx_ok"] <= 1 and uc["rx_ok"] > 0   # (one on the wire)
     # the boards as they report themselves: every command taken, nothing timed out
     assert uc["board_timeouts"] == uc["board_rx_crc_errors"] == uc["board_i2c_errors"] == 0
     assert uc["frames_sent"] - 40 <= uc["board_rx_ok"] <= uc["frames_sent"]

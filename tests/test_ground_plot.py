@@ -132,7 +132,12 @@ def failsafe_log(tmp_path_factory) -> str:
                          mission={"idle_s": 0.5, "takeoff_s": 2.0, "settle_s": 0.5,
                                   "ramp_s": 1.0, "land_s": 2.0},
                          faults=FaultPlan(mocap_dropouts=((4.0, 0.6),)))
-    assert run_lockstep(cfg).summary is not None, "the lockstep flight did not end"
+    # without the pre-takeoff servo identification: its 2 s would put the dropout in the
+    # take-off, not the settle this test's phases need
+    from holofc.params import Params
+    p = Params()
+    p = p.replace(controller=p.controller.replace(smith_preflight_ident=False))
+    assert run_lockstep(cfg, p).summary is not None, "the lockstep flight did not end"
     return path
 
 

@@ -96,16 +96,21 @@ def test_a_new_flight_starts_on_the_nominal_gains():
 
 def test_flight_112_kept_with_yaw_and_position_softened(monkeypatch):
     b = _bench()
-    r = b.fly_seed(0)
+    r = b.fly_seed(0)                        # as deployed (servo identification on)
     assert r["imu_substituted_ticks"] > 100
+    assert r["outcome"] != "lost_control", r
+    # the controller the campaign lost it with (no pre-takeoff identification, which
+    # since then also keeps this seed): kept by the softening alone
+    r = b.fly_seed(0, ident=False)
     assert r["outcome"] != "lost_control", r
     monkeypatch.setattr(inputs, "SOFT_ATTITUDE_SCALE", (1.0, 1.0, 1.0))
     monkeypatch.setattr(inputs, "SOFT_POSITION_SCALE", 1.0)
-    before = b.fly_seed(0)                   # nominal gains: the campaign's loss
+    before = b.fly_seed(0, ident=False)      # nominal gains: the campaign's loss
     assert before["outcome"] == "lost_control", before
 
 
 @pytest.mark.slow
 def test_bench_72_seeds():
-    lost = [r["k"] for r in _bench().bench(72) if r["outcome"] == "lost_control"]
+    # (measured without the later servo identification, as the fix was made)
+    lost = [r["k"] for r in _bench().bench(72, ident=False) if r["outcome"] == "lost_control"]
     assert len(lost) <= 2, lost             # measured 0/72 (nominal gains: 10/72)

@@ -13,6 +13,12 @@ from holofc.sim.world.emu_faults import FaultPlan
 MISSION = {"idle_s": 0.5, "takeoff_s": 2.5, "settle_s": 0.5, "ramp_s": 1.0, "land_s": 2.5}
 
 
+def _no_ident(p):
+    """The pre-takeoff servo identification off: the kill times below are set for a
+    take-off right after arming (tests/test_servo_preflight.py flies the identification)."""
+    return p.replace(controller=p.controller.replace(smith_preflight_ident=False))
+
+
 @pytest.fixture(scope="module")
 def params():
     p = Params()
@@ -88,7 +94,7 @@ def test_rc_kill_on_the_firmware_in_lockstep():
                                       mission={"idle_s": 0.5, "takeoff_s": 2.0,
                                                "settle_s": 0.5, "ramp_s": 0.5,
                                                "land_s": 2.0}),
-                       demo_params(), until_s=3.6)
+                       _no_ident(demo_params()), until_s=3.6)
     w = res.counters["world"]
     stop = res.truth["motors_stopped"]
     print(f"simavr lockstep RC kill: all four BL-Ctrls at 0 {w['rc_kill_stop_ms']} ms after "

@@ -18,8 +18,10 @@ import sys
 CAMPAIGN_SEED, INDEX = 21, 112
 
 
-def fly_seed(k: int, realism: str = "flight") -> dict:
-    """Flight 112's faults on world seed base + k (k = 0: the campaign's own flight)."""
+def fly_seed(k: int, realism: str = "flight", ident: bool = True) -> dict:
+    """Flight 112's faults on world seed base + k (k = 0: the campaign's own flight);
+    ident False: without the pre-takeoff servo identification (the controller the
+    campaign lost it with)."""
     from holofc.params import GAIN_PRESETS, Params
     from holofc.sim.campaign.campaign import _configure, draw_flight
     from holofc.sim.lockstep import run_lockstep
@@ -30,6 +32,7 @@ def fly_seed(k: int, realism: str = "flight") -> dict:
     params = Params()
     params = params.replace(controller=params.controller.replace(gains_preset="realistic"),
                             gains=GAIN_PRESETS["realistic"])
+    params = params.replace(controller=params.controller.replace(smith_preflight_ident=ident))
     res = run_lockstep(cfg, params)
     t = res.truth or {}
     return {"k": k, "seed": cfg.seed, "outcome": res.outcome, "reason": res.reason,
@@ -37,8 +40,9 @@ def fly_seed(k: int, realism: str = "flight") -> dict:
             "imu_substituted_ticks": (res.counters or {}).get("imu_substituted_ticks")}
 
 
-def bench(n_seeds: int, realism: str = "flight", first: int = 0) -> list[dict]:
-    return [fly_seed(k, realism) for k in range(first, first + n_seeds)]
+def bench(n_seeds: int, realism: str = "flight", first: int = 0,
+          ident: bool = True) -> list[dict]:
+    return [fly_seed(k, realism, ident) for k in range(first, first + n_seeds)]
 
 
 def main(argv=None) -> int:
@@ -47,8 +51,10 @@ def main(argv=None) -> int:
     ap.add_argument("--first", type=int, default=0)
     ap.add_argument("--realism", default="flight")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--no-ident", action="store_true",
+                    help="without the pre-takeoff servo identification")
     a = ap.parse_args(argv)
-    rows = bench(a.seeds, a.realism, a.first)
+    rows = bench(a.seeds, a.realism, a.first, ident=not a.no_ident)
     lost = [r for r in rows if r["outcome"] == "lost_control"]
     if a.json:
         print(json.dumps({"rows": rows, "lost": len(lost), "n": len(rows)}))

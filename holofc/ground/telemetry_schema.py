@@ -107,6 +107,13 @@ def telemetry_schema() -> dict:
         "links": _obj({"imu": imu, "uc": uc}),
         "mocap": mocap,
         "estimator_status": estimator,
+        # the pre-takeoff servo identification (holofc.core.report.servo_ident_obj):
+        # "off" and "running" carry the state alone, "ok"/"refused" the fit too
+        "servo_ident": {**_obj({"state": {"type": "string",
+                                          "enum": ["off", "running", "ok", "refused"]},
+                                "k": _num(), "delay_ms": _num(), "rms_mrad": _num(),
+                                "pole_scale": _num(), "reason": {"type": ["string", "null"]}},
+                               required=False), "required": ["state"]},
         "faults": {"type": "array", "items": {"type": "string",
                                               "enum": [f.value for f in Fault]}},
         "failsafe_events": _int(), "refused": _int(), "zenoh_rejected": _int(),
