@@ -145,6 +145,26 @@ static int attr_set(PyObject *o, PyObject *name, PyObject *v)
     return PyObject_SetAttr(o, name, v);
 }
 
+/* o.name = float(d) */
+static int attr_set_float(PyObject *o, PyObject *name, double d)
+{
+    PyObject *v = PyFloat_FromDouble(d);
+    if (!v)
+        return -1;
+    int rc = attr_set(o, name, v);
+    Py_DECREF(v);
+    return rc;
+}
+
+/* strs[k] = the interned names[k], for the k not yet made (0, or -1 with an error) */
+static int intern_names(const char *const *names, PyObject **strs, int n)
+{
+    for (int k = 0; k < n; k++)
+        if (!strs[k] && !(strs[k] = PyUnicode_InternFromString(names[k])))
+            return -1;
+    return 0;
+}
+
 /* Register t (a borrowed reference kept: registered types live on); 0 or -1. */
 static int slot_register_type(PyTypeObject *t)
 {

@@ -23,10 +23,7 @@ static PyObject *ad_str[AD_N];
 
 static int ad_init_names(void)
 {
-    for (int k = 0; k < AD_N; k++)
-        if (!ad_str[k] && !(ad_str[k] = PyUnicode_InternFromString(ad_names[k])))
-            return -1;
-    return 0;
+    return intern_names(ad_names, ad_str, AD_N);
 }
 
 /* o.name as a double: a float or an int (what the Python arithmetic would take); 1 ok,
@@ -95,12 +92,7 @@ static PyObject *ad_new_list(const double *v, Py_ssize_t n)
 /* o.name = a new float (0 or -1) */
 static int ad_set_float(PyObject *o, int k, double v)
 {
-    PyObject *f = PyFloat_FromDouble(v);
-    if (!f)
-        return -1;
-    int r = attr_set(o, ad_str[k], f);
-    Py_DECREF(f);
-    return r;
+    return attr_set_float(o, ad_str[k], v);
 }
 
 /* o.name += 1 on an int counter (0 or -1) */

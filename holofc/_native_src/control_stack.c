@@ -241,17 +241,6 @@ static int attr_floats(PyObject *o, PyObject *name, double *dst, Py_ssize_t n,
     return rc;
 }
 
-/* o.name = float(d) */
-static int attr_set_float(PyObject *o, PyObject *name, double d)
-{
-    PyObject *v = PyFloat_FromDouble(d);
-    if (!v)
-        return -1;
-    int rc = attr_set(o, name, v);
-    Py_DECREF(v);
-    return rc;
-}
-
 /* The Reference's 8 arrays: the bound buffers where they are still the same objects */
 static int stack_ref(StackObject *self, PyObject *ref)
 {

@@ -31,10 +31,7 @@ static PyObject *sv_str[SV_N];
 
 static int sv_init_names(void)
 {
-    for (int k = 0; k < SV_N; k++)
-        if (!sv_str[k] && !(sv_str[k] = PyUnicode_InternFromString(sv_names[k])))
-            return -1;
-    return 0;
+    return intern_names(sv_names, sv_str, SV_N);
 }
 
 /* o.name's truth (Python's `if o.name:`): 1 / 0, -1 an error */
@@ -104,12 +101,7 @@ static int sv_set_int(PyObject *o, int k, long long v)
 
 static int sv_set_float(PyObject *o, int k, double v)
 {
-    PyObject *f = PyFloat_FromDouble(v);
-    if (!f)
-        return -1;
-    int r = attr_set(o, sv_str[k], f);
-    Py_DECREF(f);
-    return r;
+    return attr_set_float(o, sv_str[k], v);
 }
 
 /* The config's thresholds, read once per config object: the supervisor's cfg is a

@@ -180,18 +180,10 @@ PyMODINIT_FUNC PyInit__native(void)
         return NULL;
     if (ad_init_names() < 0 || sv_init_names() < 0)
         return NULL;
-    for (int k = 0; k < MA_N; k++)
-        if (!mocap_str[k] && !(mocap_str[k] = PyUnicode_InternFromString(mocap_attr_names[k])))
-            return NULL;
-    for (int k = 0; k < CH_N; k++)
-        if (!ch_str[k] && !(ch_str[k] = PyUnicode_InternFromString(ch_names[k])))
-            return NULL;
-    for (int k = 0; k < PR_N; k++)
-        if (!pr_str[k] && !(pr_str[k] = PyUnicode_InternFromString(pr_names[k])))
-            return NULL;
-    for (int k = 0; k < 5; k++)
-        if (!md_str[k] && !(md_str[k] = PyUnicode_InternFromString(md_names[k])))
-            return NULL;
+    if (intern_names(mocap_attr_names, mocap_str, MA_N) < 0 ||
+        intern_names(ch_names, ch_str, CH_N) < 0 || intern_names(pr_names, pr_str, PR_N) < 0 ||
+        intern_names(md_names, md_str, 5) < 0)
+        return NULL;
     if (!row_nan && (!(row_nan = PyFloat_FromDouble(Py_NAN)) ||
                      !(row_zero = PyFloat_FromDouble(0.0)) ||
                      !(str_rp = PyUnicode_InternFromString("_p")) ||
