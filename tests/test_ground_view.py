@@ -410,8 +410,12 @@ def test_view_gate_refuses_a_foreign_origin_another_user_and_a_viewer(idle_daemo
                 os.setuid(NOBODY)
             py = None
             for cand in ("/usr/bin/python3", os.path.realpath(os.sys.executable)):
-                rr = subprocess.run([cand, "-c", "import websockets.sync.client"], env=env,
-                                    capture_output=True, preexec_fn=as_nobody, timeout=30)
+                try:
+                    rr = subprocess.run([cand, "-c", "import websockets.sync.client"],
+                                        env=env, capture_output=True, preexec_fn=as_nobody,
+                                        timeout=30)
+                except OSError:   # nobody may not run it (an interpreter under /root)
+                    continue
                 if rr.returncode == 0:
                     py = cand
                     break
