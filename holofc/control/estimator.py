@@ -61,6 +61,10 @@ class MocapCounters(Slotted):
     rejected_frozen: int = 0       # bit for bit the previous pose (no real mocap repeats)
     reanchor_refused: int = 0      # a consistent track the gyros / dead reckoning deny
     rejected_attitude: int = 0     # in flight: the position taken, the attitude the gyros'
+    # the IMU lost while attitudes are refused: the pose's tilt taken with the gyros' yaw
+    # (tilt_taken), or nothing measures the attitude (tilt_refused: tilt off the gate too)
+    tilt_taken: int = 0
+    tilt_refused: int = 0
 
     @property
     def rejected(self) -> int:
@@ -107,6 +111,9 @@ class PoseEstimator(Slotted):
     translational authority, Sect. IV-A's 4.1 rad/s servos) with margin."""
 
     TRACK_N = 4    # poses off the gate but consistent with one another: a re-anchoring
+    #: a pose captured this long after the last tick that stood in for the gyros still
+    #: finds them missing (a pose is 0-20 ms old when the tick takes it)
+    GYRO_LOST_WINDOW_S = 0.02
 
     # in slots: read every tick (holofc.slotstate)
     __slots__ = ("mocap_rate_hz", "min_spacing_s", "_gap_s", "_vfilt", "margin_m", "v_unc_m_s",
@@ -117,7 +124,8 @@ class PoseEstimator(Slotted):
                  "in_flight", "volume_lo_m", "volume_hi_m", "reanchor_a_m_s2",
                  "reanchor_max_m", "reanchor_max_rad", "refused_run", "_last_raw",
                  "_seen_real", "stats", "t_att_s", "att_refused_run", "gyro_drift_rad_s",
-                 "gyro_full_scale_rad_s", "_t_gyro_sat_s", "frozen_run", "__dict__")
+                 "gyro_full_scale_rad_s", "_t_gyro_sat_s", "frozen_run", "t_gyro_lost_s",
+                 "_yaw_off_rad", "__dict__")
 
     def __init__(self, mocap_rate_hz: float = 200.0, velocity_filter_hz: float = 15.0,
                  margin_m: float = 0.01, v_unc_m_s: float = 0.3, a_unc_m_s2: float = 5.0,
@@ -155,6 +163,11 @@ class PoseEstimator(Slotted):
         # beyond it the gyro-propagated attitude is the doubtful one
         self.gyro_full_scale_rad_s = gyro_full_scale_rad_s
         self._t_gyro_sat_s = -math.inf
+        # the last tick on which the flight core stood in for the gyros with pose rates
+        # (holofc.core.inputs.substitute_imu): an attitude-refused pose captured within
+        # GYRO_LOST_WINDOW_S of it gives its tilt (_tilt_only)
+        self.t_gyro_lost_s = -math.inf
+        self._yaw_off_rad: float | None = None   # the pose's world yaw over the estimate's
         self._seen_real = False       # a pose not exactly zero was ever taken (kept by reset)
         self.counters = MocapCounters()
         self.stats = InnovationStats()
@@ -324,7 +337,12 @@ class PoseEstimator(Slotted):
                 # the gyros did not see (a yaw offset, a flip): the position is taken,
                 # the attitude stays the gyros' (PX4 fuses them apart too)
                 c.rejected_attitude += 1
+                if self.att_refused_run == 0:
+                    self._yaw_off_rad = None   # a new run of refusals: learn the offset again
                 self.att_refused_run += 1
+                if t_s - self.t_gyro_lost_s <= self.GYRO_LOST_WINDOW_S:
+                    # no gyros: without the pose's tilt nothing would measure the attitude
+                    P = self._tilt_only(P, R, lim_rad)
                 self._take(t_s, p, P)
                 if gap:
                     c.after_gap += 1
@@ -372,6 +390,43 @@ class PoseEstimator(Slotted):
             c.rejected_frozen += 1
             return True
         return False
+
+    def _tilt_only(self, P: list, R: list, lim_rad: float) -> list:
+        """The attitude to take from an attitude-refused pose while the gyros are lost
+        (issue 21, campaign 2026 flights 14, 144, 811: a yaw lie, then the IMU lost).
+
+        The attitude otherwise stays the prediction P, propagated on pose rates that are
+        themselves differences of P: nothing measures it, the rates freeze at their last
+        value and the vehicle flips (measured: 0.1 rad/s held 0.9 s, tilt 2.7 rad). The
+        lies a world-frame yaw offset or a wrong heading make leave the tilt alone: the
+        third row of R_WB (the world's z in the body) of q_z(a) R is R's. So when the
+        pose's tilt agrees with P's within the attitude gate lim_rad, its attitude is
+        taken with its world yaw brought back by the offset psi (R P^T's yaw) learned at
+        the first such pose and held while it stays within lim_rad of the pose's (the
+        estimate's yaw then follows the mocap's yaw rotation, not its offset): the pose
+        rates from it are the vehicle's. A pose whose tilt differs too (a flip about a
+        body axis) is not taken: P, counted as tilt_refused (nothing measures attitude;
+        the landing that the attitude refusal started goes on)."""
+        c = self.counters
+        tc = P[6] * R[6] + P[7] * R[7] + P[8] * R[8]   # cos of the angle between the tilts
+        if math.acos(max(-1.0, min(1.0, tc))) > lim_rad:
+            c.tilt_refused += 1
+            return P
+        # D = R P^T (world frame, P to R): rows 0 and 1 of R against rows 0 and 1 of P
+        d00 = R[0] * P[0] + R[1] * P[1] + R[2] * P[2]
+        d01 = R[0] * P[3] + R[1] * P[4] + R[2] * P[5]
+        d10 = R[3] * P[0] + R[4] * P[1] + R[5] * P[2]
+        d11 = R[3] * P[3] + R[4] * P[4] + R[5] * P[5]
+        psi = math.atan2(d10 - d01, d00 + d11)
+        held = self._yaw_off_rad
+        if held is None or abs(math.remainder(psi - held, math.tau)) > lim_rad:
+            held = self._yaw_off_rad = psi   # (a new lie, or the old one changed)
+        ch, sh = math.cos(held), math.sin(held)
+        c.tilt_taken += 1
+        # q_z(-psi) R: its rows 0 and 1 rotated about the world z, row 2 (the tilt) kept
+        return [ch * R[0] + sh * R[3], ch * R[1] + sh * R[4], ch * R[2] + sh * R[5],
+                ch * R[3] - sh * R[0], ch * R[4] - sh * R[1], ch * R[5] - sh * R[2],
+                R[6], R[7], R[8]]
 
     def _prediction_R(self, dt: float) -> list:
         """The gyro prediction R0 exp([omega_B dt]x), rows."""

@@ -228,6 +228,7 @@ def substitute_imu(core, t_s: float, h) -> None:
     sm = st.smith
     y_d = sm.delayed_model_alpha_rad if sm is not None else None  # y_d of Fig. 11
     st.alpha_meas_rad[:] = y_d if y_d is not None else st.out.alpha_des_rad
+    st.estimator.t_gyro_lost_s = t_s   # attitude-refused poses give their tilt meanwhile
     core.imu_substituted_ticks += 1
     core.imu_standin.on_substituted(st.controller, t_s)
 
