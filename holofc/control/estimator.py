@@ -125,7 +125,7 @@ class PoseEstimator(Slotted):
                  "reanchor_max_m", "reanchor_max_rad", "refused_run", "_last_raw",
                  "_seen_real", "stats", "t_att_s", "att_refused_run", "gyro_drift_rad_s",
                  "gyro_full_scale_rad_s", "_t_gyro_sat_s", "frozen_run", "t_gyro_lost_s",
-                 "_yaw_off_rad", "__dict__")
+                 "_yaw_off_rad", "att_step", "__dict__")
 
     def __init__(self, mocap_rate_hz: float = 200.0, velocity_filter_hz: float = 15.0,
                  margin_m: float = 0.01, v_unc_m_s: float = 0.3, a_unc_m_s2: float = 5.0,
@@ -168,6 +168,9 @@ class PoseEstimator(Slotted):
         # GYRO_LOST_WINDOW_S of it gives its tilt (_tilt_only)
         self.t_gyro_lost_s = -math.inf
         self._yaw_off_rad: float | None = None   # the pose's world yaw over the estimate's
+        # _tilt_only stepped the attitude (the gyros' drifted tilt to the pose's): the
+        # caller's pose rates must not differentiate across it (cleared by the caller)
+        self.att_step = False
         self._seen_real = False       # a pose not exactly zero was ever taken (kept by reset)
         self.counters = MocapCounters()
         self.stats = InnovationStats()
@@ -313,7 +316,11 @@ class PoseEstimator(Slotted):
             att_ok = dth <= lim_rad
             wx, wy, wz = self._w
             fs = self.gyro_full_scale_rad_s
-            if abs(wx) >= fs or abs(wy) >= fs or abs(wz) >= fs:
+            # (rates the core made from poses while the IMU is lost are no gyro's: a step
+            # of their differences is no violent motion; taken for one, it re-anchored a
+            # lying track, a 2 rad yaw offset)
+            substituted = t_s - self.t_gyro_lost_s <= self.GYRO_LOST_WINDOW_S
+            if (abs(wx) >= fs or abs(wy) >= fs or abs(wz) >= fs) and not substituted:
                 self._t_gyro_sat_s = t_s
             # the gyros at their full scale within the last second: their attitude is the
             # doubtful one (a violent motion), a consistent track may re-anchor it
@@ -340,7 +347,7 @@ class PoseEstimator(Slotted):
                 if self.att_refused_run == 0:
                     self._yaw_off_rad = None   # a new run of refusals: learn the offset again
                 self.att_refused_run += 1
-                if t_s - self.t_gyro_lost_s <= self.GYRO_LOST_WINDOW_S:
+                if substituted:
                     # no gyros: without the pose's tilt nothing would measure the attitude
                     P = self._tilt_only(P, R, lim_rad)
                 self._take(t_s, p, P)
@@ -421,6 +428,7 @@ class PoseEstimator(Slotted):
         held = self._yaw_off_rad
         if held is None or abs(math.remainder(psi - held, math.tau)) > lim_rad:
             held = self._yaw_off_rad = psi   # (a new lie, or the old one changed)
+            self.att_step = True
         ch, sh = math.cos(held), math.sin(held)
         c.tilt_taken += 1
         # q_z(-psi) R: its rows 0 and 1 rotated about the world z, row 2 (the tilt) kept

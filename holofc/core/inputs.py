@@ -62,6 +62,9 @@ def on_pose(core, t_ns: int, t_arr_ns: int, payload) -> None:
     elif core.dr.active:
         core.dr.stop()
         core.mocap_reseeds += 1
+    if est.att_step:   # the tilt taken again with the IMU lost: no rate across the step
+        est.att_step = False
+        core.rates_from_pose._R = None
     core.rates_from_pose.on_pose(t_pose, est._R)
     core._lat_mocap_ns = t_arr_ns
     last = core._t_good_mocap_ns
