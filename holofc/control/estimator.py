@@ -125,7 +125,7 @@ class PoseEstimator(Slotted):
                  "reanchor_max_m", "reanchor_max_rad", "refused_run", "_last_raw",
                  "_seen_real", "stats", "t_att_s", "att_refused_run", "gyro_drift_rad_s",
                  "gyro_full_scale_rad_s", "_t_gyro_sat_s", "frozen_run", "t_gyro_lost_s",
-                 "_yaw_off_rad", "att_step", "__dict__")
+                 "_yaw_off_rad", "att_step", "t_att_unmeasured_s", "__dict__")
 
     def __init__(self, mocap_rate_hz: float = 200.0, velocity_filter_hz: float = 15.0,
                  margin_m: float = 0.01, v_unc_m_s: float = 0.3, a_unc_m_s2: float = 5.0,
@@ -171,6 +171,9 @@ class PoseEstimator(Slotted):
         # _tilt_only stepped the attitude (the gyros' drifted tilt to the pose's): the
         # caller's pose rates must not differentiate across it (cleared by the caller)
         self.att_step = False
+        # the last pose whose attitude and tilt were both refused with the IMU lost:
+        # nothing measures the attitude (the core's stand-in rates come from the model)
+        self.t_att_unmeasured_s = -math.inf
         self._seen_real = False       # a pose not exactly zero was ever taken (kept by reset)
         self.counters = MocapCounters()
         self.stats = InnovationStats()
@@ -349,7 +352,7 @@ class PoseEstimator(Slotted):
                 self.att_refused_run += 1
                 if substituted:
                     # no gyros: without the pose's tilt nothing would measure the attitude
-                    P = self._tilt_only(P, R, lim_rad)
+                    P = self._tilt_only(t_s, P, R, lim_rad)
                 self._take(t_s, p, P)
                 if gap:
                     c.after_gap += 1
@@ -398,7 +401,7 @@ class PoseEstimator(Slotted):
             return True
         return False
 
-    def _tilt_only(self, P: list, R: list, lim_rad: float) -> list:
+    def _tilt_only(self, t_s: float, P: list, R: list, lim_rad: float) -> list:
         """The attitude to take from an attitude-refused pose while the gyros are lost
         (issue 21, campaign 2026 flights 14, 144, 811: a yaw lie, then the IMU lost).
 
@@ -412,12 +415,14 @@ class PoseEstimator(Slotted):
         the first such pose and held while it stays within lim_rad of the pose's (the
         estimate's yaw then follows the mocap's yaw rotation, not its offset): the pose
         rates from it are the vehicle's. A pose whose tilt differs too (a flip about a
-        body axis) is not taken: P, counted as tilt_refused (nothing measures attitude;
+        body axis) is not taken: P, counted as tilt_refused (nothing measures attitude:
+        the core's stand-in rates then come from the model (24), holofc.core.inputs;
         the landing that the attitude refusal started goes on)."""
         c = self.counters
         tc = P[6] * R[6] + P[7] * R[7] + P[8] * R[8]   # cos of the angle between the tilts
         if math.acos(max(-1.0, min(1.0, tc))) > lim_rad:
             c.tilt_refused += 1
+            self.t_att_unmeasured_s = t_s
             return P
         # D = R P^T (world frame, P to R): rows 0 and 1 of R against rows 0 and 1 of P
         d00 = R[0] * P[0] + R[1] * P[1] + R[2] * P[2]

@@ -226,8 +226,17 @@ def substitute_imu(core, t_s: float, h) -> None:
     0.009 rad with the model's delayed output, y_d of Fig. 11, in its place).
     """
     st = core.stack
-    if h.mocap_age_s <= core._dr_after_s:
-        st.estimator.on_gyro(t_s, core.rates_from_pose.omega_B_rad_s)
+    est = st.estimator
+    if t_s - est.t_att_unmeasured_s <= 0.05:
+        # the poses' attitude and tilt refused: their rates are differences of the
+        # estimate itself (frozen at their last value); the model's (24) angular
+        # acceleration from the commands propagates the last rates instead
+        dt = core.period_ns * 1e-9
+        wx, wy, wz = est._w
+        ax, ay, az = st.controller.model.omega_dot_B.tolist()
+        est.on_gyro(t_s, (wx + ax * dt, wy + ay * dt, wz + az * dt))
+    elif h.mocap_age_s <= core._dr_after_s:
+        est.on_gyro(t_s, core.rates_from_pose.omega_B_rad_s)
     sm = st.smith
     y_d = sm.delayed_model_alpha_rad if sm is not None else None  # y_d of Fig. 11
     st.alpha_meas_rad[:] = y_d if y_d is not None else st.out.alpha_des_rad
