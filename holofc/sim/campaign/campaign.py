@@ -596,6 +596,10 @@ def fly(campaign_seed: int, index: int, params=None, log_path: str | None = None
         truth, counters, sim_s = {}, {}, 0.0
     wall = time.perf_counter() - t0
     allowed = flight.allowed()
+    kills = [f for f in flight.faults if f.kind == "rc_kill"]
+    if kills and outcome == "lost_control" and truth:
+        outcome, reason = _judge_kill(kills[0], outcome, reason, truth,
+                                      res.events if truth else [])
     defect = outcome not in allowed
     # every bad set answered in flight must have been refused (one sent after the
     # flight ended may be answered on the ground, where e.g. a mass may change)
@@ -627,6 +631,45 @@ def fly(campaign_seed: int, index: int, params=None, log_path: str | None = None
         "reproduce": (f"holofc campaign --seed {campaign_seed} --only {index}"
                       f"{_variant_args(boards, base_realism, vary, kind)} --keep DIR"),
     }
+
+
+#: the RC kill's promise (docs/operations.md, "Campaign promises"): the motors at 0 within
+#: this of the kill (the uC board's own input: < 4 ms measured), whatever the host sends
+KILL_STOP_S = 0.02
+
+
+def _judge_kill(kill: FaultSpec, outcome: str, reason: str, truth: dict,
+                events) -> tuple[str, str]:
+    """An RC kill in the air drops the vehicle by design: the switch is the safety
+    pilot's. What the kill promises is judged instead of the fall: the motors at 0
+    within KILL_STOP_S of it, and never re-armed before the switch is let go and the
+    vehicle disarmed and armed again. Only a crash touchdown after that stop becomes
+    the kill's (stopped_failsafe, as a stop above the 0.3 m bound already is); a loss
+    before it (an attitude error in flight is judged first, while the motors fly), a
+    stop late or missing, or a re-arm broken, stays lost_control with the reason."""
+    stop = truth.get("motors_stopped")
+    if not reason.startswith("crash:"):
+        return outcome, reason
+    if stop is None or not 0.0 <= stop["t_s"] - kill.t_s <= KILL_STOP_S:
+        return outcome, f"{reason}; rc kill at {kill.t_s:.2f} s: motors not stopped " \
+                        f"within {KILL_STOP_S * 1e3:.0f} ms ({stop})"
+    if any(t["t_s"] < stop["t_s"] for t in truth.get("touchdowns", [])
+           if t["speed_m_s"] > 2.5 or t["tilt_rad"] > 0.5):
+        return outcome, reason   # a crash before the kill's stop is no fall of the kill's
+    released = kill.t_s + float(kill.params.get("d_s", 0.0))
+    disarmed = False
+    for t, kind, detail, _state in events:
+        if kind != "state" or t < kill.t_s:
+            continue
+        if "-> DISARMED" in detail:
+            disarmed = True
+        elif "-> ARMED" in detail and (t < released or not disarmed):
+            return outcome, f"{reason}; re-armed at {t:.2f} s after the rc kill at " \
+                            f"{kill.t_s:.2f} s (released {released:.2f} s, disarmed {disarmed})"
+    dt_ms = (stop["t_s"] - kill.t_s) * 1e3
+    return "stopped_failsafe", (f"rc kill at {kill.t_s:.2f} s: motors stopped {dt_ms:.1f} ms "
+                                f"later at {stop['height_m']:.2f} m; the fall is the kill's "
+                                f"({reason})")
 
 
 def _variant_args(boards: str, realism, vary=(), kind: str = "faults") -> str:
