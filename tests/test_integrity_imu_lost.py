@@ -131,3 +131,30 @@ def test_the_fall_after_a_kill_is_the_kills():
 def test_a_kill_hides_no_other_loss(truth, events, reason):
     out, _ = _judge_kill(KILL, "lost_control", reason, truth, events)
     assert out == "lost_control"
+
+
+# -- a blind landing's end with the poses saying airborne (campaign 2026 flight 710) ---------
+def test_a_blind_landing_that_ends_in_the_air_lands_on_the_poses(params):
+    """A 1.86 s volume lie in the flight profile's gusts: dead reckoning 0.7 m off when it
+    ended, the true poses refused at reanchor_max_m to the blind landing's end, which
+    stopped the motors 0.91 m up (4 m from dead reckoning). Now it lands on them."""
+    from holofc.sim.campaign.campaign import _configure, draw_flight
+
+    r = run_lockstep(_configure(draw_flight(2026, 710), realism="flight"), params)
+    assert r.outcome == "landed_failsafe", r.reason
+    assert r.truth["motors_stopped"]["height_m"] < 0.05, r.truth["motors_stopped"]
+    assert all(t["speed_m_s"] < 1.0 for t in r.truth["touchdowns"]), r.truth["touchdowns"]
+    assert r.counters["estimator"]["blind_end_taken"] == 1
+    assert any("say airborne" in e[2] for e in r.events)
+
+
+def test_a_refused_track_is_taken_only_current_and_airborne():
+    est = PoseEstimator()
+    I = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
+    est.refused_track = (1.0, [0.5, 0.2, 0.05], I, [0.0, 0.0, 0.0], 0.7)
+    assert not est.take_refused_track(1.0, 0.12)       # down by the poses: stop as planned
+    est.refused_track = (1.0, [0.5, 0.2, 0.9], I, [0.0, 0.0, 0.1], 0.7)
+    assert not est.take_refused_track(1.1, 0.12)       # not current (over a gap)
+    assert est.take_refused_track(1.005, 0.12)
+    assert est.p_W.tolist() == [0.5, 0.2, 0.9] and est.reanchor_jump_m == 0.7
+    assert est.refused_track is None and est.counters.blind_end_taken == 1

@@ -61,6 +61,7 @@ class MocapCounters(Slotted):
     rejected_frozen: int = 0       # bit for bit the previous pose (no real mocap repeats)
     reanchor_refused: int = 0      # a consistent track the gyros / dead reckoning deny
     rejected_attitude: int = 0     # in flight: the position taken, the attitude the gyros'
+    blind_end_taken: int = 0       # a refused track taken at a blind landing's end
     # the IMU lost while attitudes are refused: the pose's tilt taken with the gyros' yaw
     # (tilt_taken), or nothing measures the attitude (tilt_refused: tilt off the gate too)
     tilt_taken: int = 0
@@ -125,7 +126,8 @@ class PoseEstimator(Slotted):
                  "reanchor_max_m", "reanchor_max_rad", "refused_run", "_last_raw",
                  "_seen_real", "stats", "t_att_s", "att_refused_run", "gyro_drift_rad_s",
                  "gyro_full_scale_rad_s", "_t_gyro_sat_s", "frozen_run", "t_gyro_lost_s",
-                 "_yaw_off_rad", "att_step", "t_att_unmeasured_s", "__dict__")
+                 "_yaw_off_rad", "att_step", "t_att_unmeasured_s", "refused_track",
+                 "__dict__")
 
     def __init__(self, mocap_rate_hz: float = 200.0, velocity_filter_hz: float = 15.0,
                  margin_m: float = 0.01, v_unc_m_s: float = 0.3, a_unc_m_s2: float = 5.0,
@@ -174,6 +176,10 @@ class PoseEstimator(Slotted):
         # the last pose whose attitude and tilt were both refused with the IMU lost:
         # nothing measures the attitude (the core's stand-in rates come from the model)
         self.t_att_unmeasured_s = -math.inf
+        # the last track of poses consistent with one another and with the gyros whose
+        # position only the dead reckoning denied: (t_s, p, R, v, innovation m), or None
+        # (take_refused_track: the blind landing's end, the poses saying it is airborne)
+        self.refused_track: tuple | None = None
         self._seen_real = False       # a pose not exactly zero was ever taken (kept by reset)
         self.counters = MocapCounters()
         self.stats = InnovationStats()
@@ -545,6 +551,8 @@ class PoseEstimator(Slotted):
         if dth > lim_rad or innov_m > lim_p or dv > self.v_unc_m_s + a * dt_pose:
             self.counters.rejected_jump += 1
             self.counters.reanchor_refused += 1
+            if dth <= lim_rad:   # the gyros agree: only dead reckoning denies it
+                self.refused_track = (t_s, p, R, v, innov_m)
             return False
         self._take(t_s, p, R)
         self._v = v
@@ -552,6 +560,31 @@ class PoseEstimator(Slotted):
         self._vfilt.reset(np.asarray(v))
         self.reanchor_jump_m = innov_m
         self.counters.reanchored += 1
+        return True
+
+    def take_refused_track(self, t_s: float, min_z_m: float) -> bool:
+        """Re-anchor on the last refused track (refused_track) if it is current (its last
+        pose within a gap of t_s) and puts the vehicle above min_z_m; True when taken
+        (reanchor_jump_m says by how much). The flight core asks this only at a blind
+        landing's end (holofc.core.inputs.on_pose), where the alternative is to stop the
+        motors where dead reckoning believes the vehicle down (campaign 2026 flight 710:
+        gusts blew it 0.7 m off dead reckoning during a 1.86 s volume lie, the true poses
+        after it were refused at reanchor_max_m, the blind landing ended and stopped the
+        motors 0.91 m up, 4 m from dead reckoning). If the track is the liar (an offset
+        lie at the landing's end, the vehicle down), the landing planned from it pushes
+        into the ground until its timeout stops the motors there: no fall either way."""
+        tr = self.refused_track
+        if tr is None or not 0.0 <= t_s - tr[0] <= self._gap_s or tr[1][2] <= min_z_m:
+            return False
+        tp, p, R, v, innov = tr
+        self.refused_track = None
+        self._take(tp, p, R)
+        self._v = list(v)
+        self.v_W[:] = v
+        self._vfilt.reset(np.asarray(v))
+        self.reanchor_jump_m = max(innov, 1e-9)
+        self.counters.reanchored += 1
+        self.counters.blind_end_taken += 1
         return True
 
     def _consistent(self, off: list) -> bool:

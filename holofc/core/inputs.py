@@ -19,6 +19,9 @@ __all__ = ["on_link", "on_pose", "reacquire", "align_spin", "substitute_imu", "i
            "ImuStandIn", "soft_gains", "dead_reckon"]
 
 _BLIND = Action.BLIND
+#: a blind landing this close to its end (s: more than two mocap periods at 200 Hz, so a
+#: pose arrives in it) may be landed on a refused track instead (on_pose)
+_BLIND_END_S = 0.012
 
 
 def on_link(core, t_ns: int, link: str, up: bool, reason: str) -> None:
@@ -47,7 +50,20 @@ def on_pose(core, t_ns: int, t_arr_ns: int, payload) -> None:
     # the pose's age for the latency compensation: the link's smallest arrival -
     # capture seen (the transport on a common clock; holofc.control.latency)
     if not st.on_mocap(t_pose, pose.p_W, pose.q_WB, True, m.offset_ns * 1e-9):
-        return
+        if core.sup.action is not _BLIND or core.plan is None:
+            return
+        t_tick = (t_ns - core.t0_ns) * 1e-9
+        if t_tick < core.plan_t0_s + core.plan.duration_s - _BLIND_END_S:
+            return
+        # the blind landing ends here (the supervisor stops the motors on this tick): if
+        # poses consistent with one another and with the gyros say the vehicle is still
+        # in the air, it is landed on them instead (PoseEstimator.take_refused_track)
+        fs = core.cfg.failsafe
+        if not est.take_refused_track(t_pose, core.sup.home_z_m + 2.0 * fs.landed_height_m):
+            return
+        core.health.reference_done = False   # the landing is planned again from them
+        core.event("mocap", f"blind landing's end: poses {est.reanchor_jump_m:.2f} m from "
+                            "dead reckoning say airborne: landing on them")
     if est.reanchor_jump_m and core.sup.action.flying:
         # the poses agree with one another, not with the estimate: it was wrong (the
         # supervisor lands on it; a landing already under way is planned again from
