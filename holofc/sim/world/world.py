@@ -226,7 +226,12 @@ class EmulatedWorld:
         kill = bool(plan.rc_kills) and self.faults.rc_kill(t)
         v = self.battery_V(t)
         code = min(1023, max(0, int(v * 1000.0 / UcBoard.VBAT_MV_PER_CODE + 0.5)))
-        if self._board_in != (kill, code):
+        # while the voltage is modelled, one conversion a step as the board's ADC makes
+        # them continuously: its UC_STATUS reports the mean of a period's conversions and
+        # keeps the last mean when a period has none, so a conversion on change only froze
+        # a mean across a drop (15.92 V and 12.44 V: 14.17 V reported for good, over
+        # battery_low_V; campaign 2026 flight 423 on `flight` never landed on its drop)
+        if self._board_in != (kill, code) or plan.battery_drops or self._sag_per_s:
             self._board_in = (kill, code)
             self.uc.set_inputs(kill, v)
 
