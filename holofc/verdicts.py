@@ -12,7 +12,8 @@ meets none of them in a 3 s run (measured: servo 0.6x on `flight`, the eight: ma
 3.39 s). This module judges the trend in the traces instead:
 
   unstable     the envelope grows: max |e_R| (roll, pitch) or max |e_P| over the last
-               quarter of the judged span (at least MIN_GROWTH_SPAN_S long) is more than
+               quarter of the judged span (at least MIN_GROWTH_SPAN_S long; no more of
+               its judged samples than the first half has, the last ones) is more than
                GROWTH_RATIO times the one over its first half, and above a floor (E_R_FLOOR_RAD /
                E_P_FLOOR_M: growth of an
                error that is still small is noise, not divergence)
@@ -112,9 +113,19 @@ def judge(t_s, e_P_m, e_R_rad, sat, *, mask=None) -> dict:
     if not early.any() or not late.any():
         return out
     reasons = []
-    # growth of the envelope
+    # growth of the envelope, the two maxima over as many judged samples: a maximum grows
+    # with the time it is taken over (gusts wander), and where faults leave little of the
+    # first half to judge, the last quarter's max over more samples "grew" from noise
+    # (campaign 2026 flight 687 on `flight`: 0.5 s judged early against 1.3 s late, |e_P|
+    # 2.1 -> 4.4 cm while it wandered 1.3-5.2 cm and ended at 1.5 cm): the late window is
+    # then its last judged samples, as many as the early one has
+    n_e = int(early.sum())
+    late_g = late
+    if int(late.sum()) > n_e:
+        late_g = np.zeros_like(late)
+        late_g[np.flatnonzero(late)[-n_e:]] = True
     for name, x, floor in (("e_R", eR, E_R_FLOOR_RAD), ("e_P", eP, E_P_FLOOR_M)):
-        a_e, a_l = float(x[early].max()), float(x[late].max())
+        a_e, a_l = float(x[early].max()), float(x[late_g].max())
         g = a_l / a_e if a_e > 0 else math.inf
         out[f"growth_{name}"] = g
         if g > GROWTH_RATIO and a_l > floor and span >= MIN_GROWTH_SPAN_S:

@@ -158,3 +158,24 @@ def test_a_refused_track_is_taken_only_current_and_airborne():
     assert est.take_refused_track(1.005, 0.12)
     assert est.p_W.tolist() == [0.5, 0.2, 0.9] and est.reanchor_jump_m == 0.7
     assert est.refused_track is None and est.counters.blind_end_taken == 1
+
+
+# -- the growth verdict over a masked span (campaign 2026 flight 687) -------------------------
+def test_growth_compares_maxima_over_as_many_judged_samples():
+    import numpy as np
+
+    from holofc.verdicts import judge
+
+    t = np.arange(0.0, 10.0, 0.01)
+    mask = ~((t >= 1.5) & (t < 7.0))   # faults leave 0.5 s of the first half to judge
+    # a wander (gusts): 2 cm early, a 5 cm excursion in the last quarter, 1.5 cm at the end
+    e_P = np.full(t.size, 0.02)
+    e_P[(t >= 8.0) & (t < 9.4)] = 0.05
+    e_P[t >= 9.5] = 0.015
+    e_R = np.full((t.size, 3), 0.01)
+    sat = np.zeros(t.size)
+    v = judge(t, e_P, e_R, sat, mask=mask)
+    assert v["verdict"] == "stable", v     # was: "grows 2.5x" (0.5 s against 2.25 s)
+    # a real growth is still one, however short the baseline
+    v = judge(t, 0.01 * np.exp(0.35 * t), e_R, sat, mask=mask)
+    assert v["verdict"] == "unstable", v
