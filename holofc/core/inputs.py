@@ -19,6 +19,9 @@ __all__ = ["on_link", "on_pose", "reacquire", "align_spin", "substitute_imu", "i
            "ImuStandIn", "soft_gains", "dead_reckon"]
 
 _BLIND = Action.BLIND
+#: a pose refused in attitude and tilt with the IMU lost this recently (s: ten mocap
+#: periods): nothing measures the attitude, the stand-in rates come from the model
+_UNMEASURED_S = 0.05
 #: a blind landing this close to its end (s: more than two mocap periods at 200 Hz, so a
 #: pose arrives in it) may be landed on a refused track instead (on_pose)
 _BLIND_END_S = 0.012
@@ -243,7 +246,7 @@ def substitute_imu(core, t_s: float, h) -> None:
     """
     st = core.stack
     est = st.estimator
-    if t_s - est.t_att_unmeasured_s <= 0.05:
+    if t_s - est.t_att_unmeasured_s <= _UNMEASURED_S:
         # the poses' attitude and tilt refused: their rates are differences of the
         # estimate itself (frozen at their last value); the model's (24) angular
         # acceleration from the commands propagates the last rates instead
@@ -256,7 +259,7 @@ def substitute_imu(core, t_s: float, h) -> None:
     sm = st.smith
     y_d = sm.delayed_model_alpha_rad if sm is not None else None  # y_d of Fig. 11
     st.alpha_meas_rad[:] = y_d if y_d is not None else st.out.alpha_des_rad
-    st.estimator.t_gyro_lost_s = t_s   # attitude-refused poses give their tilt meanwhile
+    est.t_gyro_lost_s = t_s   # attitude-refused poses give their tilt meanwhile
     core.imu_substituted_ticks += 1
     core.imu_standin.on_substituted(st.controller, t_s)
 
