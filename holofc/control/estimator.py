@@ -213,6 +213,10 @@ class PoseEstimator(Slotted):
     def on_mocap(self, t_s: float, p_W, q_WB, valid: bool = True) -> bool:
         """Feed one pose (q_WB = w, x, y, z); returns whether it was accepted (taken, or
         re-anchored on: then reanchor_jump_m > 0)."""
+        # compiled (holofc._native.mocap_take with valid): this whole method for a pose
+        # it takes (checks, _screen, gate, _take, _accepted); None: nothing was changed
+        if self._take_c is not None and self._take_c(self, t_s, p_W, q_WB, valid):
+            return True
         c = self.counters
         if not valid:
             self.reanchor_jump_m = 0.0
