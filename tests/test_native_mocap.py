@@ -14,8 +14,8 @@ import pytest
 
 from holofc import native as native_sel
 from holofc.control.estimator import PoseEstimator
-from holofc.control.trajectory import eight_shape
 from holofc.control.tracking import Reference
+from holofc.control.trajectory import eight_shape
 from holofc.model.so3 import R_to_quat, exp_so3
 
 nat = native_sel.native
@@ -69,7 +69,8 @@ def _compare(c, py, args, where):
     else:
         sc, sp = _state(c), _state(py)
         for k in sp:
-            assert sc[k] == sp[k], f"{where}: {k} {getattr(c, k, None)!r} vs {getattr(py, k, None)!r}"
+            assert sc[k] == sp[k], (f"{where}: {k} {getattr(c, k, None)!r} vs "
+                                    f"{getattr(py, k, None)!r}")
     return rp
 
 
