@@ -97,6 +97,22 @@ static int jb_put(JBuf *j, const char *s, Py_ssize_t k)
 static int jb_str(JBuf *j, PyObject *s)
 {
     Py_ssize_t len = PyUnicode_GET_LENGTH(s);
+    if (PyUnicode_IS_ASCII(s)) {   /* (the keys, the states' names) nothing to escape: */
+        const unsigned char *a = PyUnicode_1BYTE_DATA(s);   /* the bytes as they are */
+        Py_ssize_t i = 0;
+        while (i < len && a[i] >= ' ' && a[i] <= '~' && a[i] != '\\' && a[i] != '"')
+            i++;
+        if (i == len) {
+            if (jb_room(j, 2 + len) < 0)
+                return -1;
+            char *o = j->p + j->n;
+            *o++ = '"';
+            memcpy(o, a, (size_t)len);
+            o[len] = '"';
+            j->n += 2 + len;
+            return 0;
+        }
+    }
     int kind = PyUnicode_KIND(s);
     const void *data = PyUnicode_DATA(s);
     if (jb_room(j, 2 + 6 * len) < 0)   /* at most \uXXXX per code unit... */
@@ -288,6 +304,20 @@ static int jb_value(JBuf *j, PyObject *o, int depth)
     if (PyUnicode_Check(o))
         return jb_str(j, o);
     if (PyLong_Check(o)) {   /* int and its subclasses (IntEnum): the number, as json */
+        int ovf = 0;
+        long long v = PyLong_AsLongLongAndOverflow(o, &ovf);
+        if (!ovf && !(v == -1 && PyErr_Occurred())) {   /* int.__repr__'s digits, here */
+            char d[24], *e = d + sizeof d, *p = e;
+            unsigned long long u = v < 0 ? 0ULL - (unsigned long long)v : (unsigned long long)v;
+            do {
+                *--p = (char)('0' + u % 10);
+                u /= 10;
+            } while (u);
+            if (v < 0)
+                *--p = '-';
+            return jb_put(j, p, e - p);
+        }
+        PyErr_Clear();
         PyObject *s = PyLong_Type.tp_repr(o);
         if (!s)
             return -1;
