@@ -27,7 +27,8 @@
  *                      (firmware/common/protocol.c, via _codec.c); feed_si <- links.py
  *                      ImuInput.on_bytes
  *   mocap_take      <- holofc/control/estimator.py  PoseEstimator.on_mocap, the pose taken
- *                      through the gate (every other case returns to the Python method)
+ *                      through the gate, with valid from the method's start (its checks,
+ *                      _screen, _take, _accepted); every other case returns to the method
  *   Sensors, Boards, mocap_encode <- the emulated world's sensors, boards and mocap
  *                      publisher (holofc/sim/sensors_sim.py, emu_boards.py; _world.c's
  *                      header lists them)
@@ -150,8 +151,9 @@ static PyMethodDef module_methods[] = {
     {"truth_errors", (PyCFunction)(void (*)(void))truth_errors, METH_FASTCALL,
      "truth_errors(y, R_WD, p_W) -> (angle, |e_P|, e_R): lockstep's truth monitor."},
     {"mocap_take", (PyCFunction)(void (*)(void))mocap_take, METH_FASTCALL,
-     "mocap_take(estimator, t_s, p_W, q_WB) -> True (taken as PoseEstimator.on_mocap "
-     "takes it) or None (the Python method decides)."},
+     "mocap_take(estimator, t_s, p_W, q_WB[, valid]) -> True (taken as "
+     "PoseEstimator.on_mocap takes it; with valid, the whole method: _screen, the gates, "
+     "_take, _accepted) or None (nothing changed: the Python method decides)."},
     {"servo_delay_imu", (PyCFunction)(void (*)(void))servo_delay_imu, METH_FASTCALL,
      "servo_delay_imu(adapter, t_s, alpha_meas, y_d) -> ServoDelayAdapter.on_imu's result, "
      "or NotImplemented (nothing done: the Python method decides)."},
