@@ -100,18 +100,38 @@ def _e_P(profile, scenario, **kw):
 
 
 def test_profiles_order_the_errors_short():
-    """8 s of the realistic rotation: ideal < datasheet < paper-sim (more mismatch, more
-    error), and paper-sim's error is centimetres, as the paper's."""
+    """8 s of the realistic rotation: ideal < datasheet < paper-sim (paper-sim adds the
+    actuators' noise, a 0.1 N body force, to the data-sheet vehicle)."""
     e = {p: _e_P(p, "rotate", duration_s=8.0) for p in ("ideal", "datasheet", "paper-sim")}
     assert e["ideal"][0] < e["datasheet"][0] < e["paper-sim"][0]
-    assert e["paper-sim"][1] > 0.01
+
+
+def _paper_ctrl_e_P(profile, scenario, rate_hz=55.0, **kw):
+    from holofc.params import Params, controller_design
+    cfg = SimConfig(scenario=scenario, mode="realistic", realism=profile, servo_rate_hz=rate_hz,
+                    servo_delay_s=0.018 * 55.0 / rate_hz, **kw)
+    s = run_sim(cfg, controller_design(Params(), "paper")).summary
+    assert s["stable"], s["unstable_reason"]
+    return s["position_error_m"]["mean"], s["position_error_m"]["max"]
 
 
 @pytest.mark.slow
 def test_paper_sim_profile_matches_its_calibration_row():
-    """paper-sim was calibrated on Fig. 17: mean/max |e_P| 1.6/4.4 cm within +-30 %."""
-    mean, mx = _e_P("paper-sim", "rotate")
-    assert mean == pytest.approx(0.016, rel=0.3) and mx == pytest.approx(0.044, rel=0.3)
+    """paper-sim's one calibrated magnitude (the actuators' noise) was set on Fig. 19's
+    500 Hz point: the paper's controller, eight, 500 Hz / 1.98 ms: mean |e_P| 0.3 cm +-30 %."""
+    mean, _ = _paper_ctrl_e_P("paper-sim", "eight", rate_hz=500.0)
+    assert mean == pytest.approx(0.003, rel=0.3)
+
+
+@pytest.mark.slow
+def test_paper_sim_does_not_reach_the_papers_realistic_runs():
+    """What docs/results.md ("paper-sim") states: on the profile the paper describes, its
+    controller at 55 Hz flies the eight and the rotation at millimetres, not Fig. 17/18's
+    centimetres (3.4 / 1.6 cm mean): no modelled mechanism makes centimetres in a stable
+    regime. A change that gets there must update the documentation."""
+    for scenario, paper_mean in (("eight", 0.034), ("rotate", 0.016)):
+        mean, _ = _paper_ctrl_e_P("paper-sim", scenario)
+        assert mean < 0.4 * paper_mean, scenario
 
 
 @pytest.mark.slow
