@@ -22,8 +22,9 @@ def _tool():
 
 
 def test_delay_is_one_pwm_frame():
-    """T(f) = 18 ms at 55 Hz, one frame: 1/f within 1.5 % (18 ms against 18.2 ms) at every rate (an independent
-    reading of the paper's 'correspondingly decreasing delays')."""
+    """T(f) = 18 ms at 55 Hz, one frame: 1/f within 1.5 % (18 ms against 18.2 ms) at
+    every rate (an independent reading of the paper's 'correspondingly decreasing
+    delays')."""
     st = _tool()
     assert st.delay_for_rate(55.0) == pytest.approx(0.018)
     for f in (70.0, 100.0, 250.0, 500.0):

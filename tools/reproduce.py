@@ -322,12 +322,32 @@ def _demo_rows(w, offline: dict) -> None:
 PAPER_ERRORS = {"rotate": ((0.016, 0.044), (None, 0.062)),   # Fig. 17; Sect. VI-B, Fig. 22
                 "eight": ((0.034, 0.050), (0.022, 0.039)),   # Fig. 18; Sect. VI-C, Fig. 25
                 "hover": ((None, None), (0.017, 0.047))}     # Sect. VI-A, Fig. 21
-#: which paper number each profile was calibrated on; every other one is a prediction
-CALIBRATED_ON = {"paper-sim": "rotate", "flight": "eight"}
+#: which paper number each profile was calibrated on, among the rows of the profile table
+#: (holofc's controller); every other one is a prediction. paper-sim's one calibrated
+#: magnitude was set on Fig. 19's 500 Hz point with the paper's controller (the servo
+#: study below), so all its rows here are predictions.
+CALIBRATED_ON = {"flight": "eight"}
+#: the servo study's rates and seeds (Fig. 19; tools/servo_study.py)
+STUDY_HZ = (55.0, 70.0, 100.0, 250.0, 500.0)
+STUDY_SEEDS = (0, 1, 2)
+
+
+def _servo_study_module():
+    import importlib.util
+
+    path = Path(__file__).with_name("servo_study.py")
+    spec = importlib.util.spec_from_file_location("servo_study", path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["servo_study"] = mod
+    spec.loader.exec_module(mod)
+    return mod
 
 
 def _realism_rows(w, R) -> None:
-    """Model mismatch (issue 12): the profiles against the paper's realistic runs and flights."""
+    """Model mismatch (issue 12): the profiles against the paper's realistic runs and
+    flights; then the servo study (Fig. 19) for both controllers on paper-sim (issue 20)."""
+    from holofc.params import controller_design
+
     q = R.quick
     profiles = ("datasheet", "paper-sim", "flight")
     res: dict = {}
@@ -346,11 +366,13 @@ def _realism_rows(w, R) -> None:
                                           for k in seeds]
     w("## Model mismatch: realism profiles against the paper's realistic runs and flights\n")
     w("`holofc sim SCENARIO --mode realistic --realism PROFILE` (holofc.sim.plant.realism, "
-      "holofc/data/realism/*.toml; docs/servo.md, 'Model mismatch'). `datasheet` is the "
-      "realistic mode as it was (servo = G_est, data-sheet noise). `paper-sim` was "
-      "calibrated on the paper's realistic rotation on the spot (Fig. 17) and `flight` on "
-      "the eight-shape flight (Fig. 25); the rows marked *predicted* were not used to set "
-      "anything. Seed 0 unless said; the calibrated rows give seeds 0-2.\n")
+      "holofc/data/realism/*.toml; docs/servo.md, 'Model mismatch'), holofc's controller. "
+      "`datasheet` is the realistic mode as it was (servo = G_est, data-sheet noise). "
+      "`paper-sim` is the paper's realistic simulation as Sect. V-B describes it, with one "
+      "magnitude (the actuators' noise) calibrated on Fig. 19's 500 Hz point with the "
+      "paper's controller (the servo study below): all its rows here are predictions. "
+      "`flight` was calibrated on the eight-shape flight (Fig. 25); the rows marked "
+      "*predicted* were not used to set anything. Seed 0 unless said.\n")
     w(row("scenario, mean / max ‖e_P‖", "paper sim", "paper flight", "datasheet",
           "paper-sim", "flight", "command"))
     w(row(*["---"] * 7))
@@ -382,28 +404,36 @@ def _realism_rows(w, R) -> None:
         f"{prof} {sc} {_rpy3(res[prof, sc]['orientation_error_rad'])}"
         for prof in profiles for sc in ("rotate", "eight")) + " (paper sim: rotate 0.240 / "
         "0.079 / 0.144, eight 0.097 / 0.061 / 0.039; flight eight 0.10 / 0.06 / 0.15).\n")
-    # the servo-rate study (Fig. 19) with paper-sim: a prediction
-    w("### Servo update rate with `paper-sim` (Fig. 19, predicted)\n")
-    w(row("servo rate", "delay", "paper mean ‖e_P‖", "paper-sim mean / std", "command"))
+    # the paper's realistic runs with the paper's controller on paper-sim (55 Hz, 18 ms)
+    pp = controller_design(R.params, "paper")
+    w("### The paper's controller on `paper-sim` (Figs. 17, 18: predicted)\n")
+    w(row("scenario", "paper sim mean / max", "`--controller paper` mean / max",
+          "max roll / pitch / yaw", "command"))
     w(row(*["---"] * 5))
-    means = []
-    for f in SWEEP_HZ:
-        T = 0.018 * 55.0 / f
-        kw = dict(scenario="eight", mode="realistic", realism="paper-sim", servo_rate_hz=f,
-                  servo_delay_s=T)
-        if q:
-            kw["duration_s"] = 8.0
-        s = R.run(f"servo_{int(f)}hz_paper-sim", figures=False, **kw).summary
+    for sc in ("rotate", "eight"):
+        s = R.run(f"{sc}_realistic_paper-sim_paperctrl", params=pp, figures=False,
+                  scenario=sc, mode="realistic", realism="paper-sim",
+                  duration_s=8.0 if q else None).summary
         e = s["position_error_m"]
-        means.append(e["mean"] if s["stable"] else float("nan"))
-        paper = {55.0: "4.2 cm", 500.0: "0.3 cm"}.get(f, "(Fig. 19)")
-        w(row(f"{f:.0f} Hz", f"{T * 1e3:.1f} ms", paper,
-              f"{cm(e['mean'])} / {cm(e['std'])}" if s["stable"] else "unstable",
-              f"`holofc sim eight --mode realistic --realism paper-sim --servo-rate {f:g} "
-              f"--servo-delay {T * 1e3:.2f}`"))
-    mono = all(a >= b for a, b in zip(means, means[1:], strict=False))
-    w(f"\n55 Hz / 500 Hz ratio of the mean: {means[0] / means[-1]:.2f} (paper: 14); monotone "
-      f"from 55 to 500 Hz: {'yes' if mono else 'no'}.\n")
+        txt = pair((e["mean"], e["max"])) if s["stable"] else f"unstable ({s['unstable_reason']})"
+        w(row(sc, pair(PAPER_ERRORS[sc][0]), txt, _rpy3(s["orientation_error_rad"]),
+              f"`holofc sim {sc} --mode realistic --realism paper-sim --controller paper`"))
+    w("")
+    # the servo-rate study (Fig. 19), both controllers, on paper-sim
+    st = _servo_study_module()
+    seeds = (0,) if q else STUDY_SEEDS
+    study = st.study(rates=STUDY_HZ, controllers=("paper", "holofc"), seeds=seeds,
+                     realism="paper-sim", duration_s=8.0 if q else None, workers=2)
+    w("### Servo update rate with `paper-sim` (Fig. 19), both controllers\n")
+    w(f"`python tools/servo_study.py --seeds {','.join(map(str, seeds))} --workers 2 --out "
+      "docs/figures/servo_study` (the eight, 46.5 s; T = 18 ms x 55 Hz / f for the servo and "
+      "the predictor; mean over the seeds of each run's mean / std, the largest max; "
+      "failed runs left out of the means).\n")
+    w(st.table(study))
+    w("")
+    if R.fig_dir is not None:
+        st.figure(study, R.fig_dir / "servo_study" / "servo_study.png")
+        w("Figure: docs/figures/servo_study/servo_study.png.\n")
 
 
 def _speed_rows(w, quick: bool) -> None:

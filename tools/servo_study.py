@@ -76,6 +76,10 @@ def fly(run: Run) -> dict:
                             for k in ("max_roll", "max_pitch", "max_yaw")]}
 
 
+def _mean(runs: list[dict], key: str) -> float:
+    return sum(r[key] for r in runs) / len(runs) if runs else math.nan
+
+
 def study(rates=RATES_HZ, controllers=CONTROLLERS, seeds=(0,), scenario: str = "eight",
           realism: str = "paper-sim", duration_s: float | None = None,
           workers: int = 1) -> dict:
@@ -94,10 +98,9 @@ def study(rates=RATES_HZ, controllers=CONTROLLERS, seeds=(0,), scenario: str = "
         for f in rates:
             rs = [r for r in flown if r["controller"] == c and r["rate_hz"] == float(f)]
             ok = [r for r in rs if r["stable"]]
-            mean = (lambda k: sum(r[k] for r in ok) / len(ok) if ok else math.nan)  # noqa: E731
             rows.append({"controller": c, "rate_hz": float(f), "delay_s": delay_for_rate(f),
                          "runs": len(rs), "failed": len(rs) - len(ok),
-                         "mean_m": mean("mean_m"), "std_m": mean("std_m"),
+                         "mean_m": _mean(ok, "mean_m"), "std_m": _mean(ok, "std_m"),
                          "max_m": max((r["max_m"] for r in ok), default=math.nan),
                          "paper_mean_m": PAPER_MEAN_M.get(float(f))})
     ratio = {}
@@ -133,6 +136,8 @@ def table(res: dict) -> str:
                          f"({r['failed']} of {r['runs']})")
         out.append("| " + " | ".join(cells) + " |")
     lo, hi = min(res["rates_hz"]), max(res["rates_hz"])
+    if lo == hi:
+        return "\n".join(out)
     out.append("")
     out.append(f"{lo:g}/{hi:g} Hz ratio of the mean ||e_P||: " + ", ".join(
         f"{c} {res['ratio_lo_hi'][c]:.2f}" for c in cs) + " (paper, 55/500 Hz: 14).")
@@ -176,7 +181,8 @@ def _floats(text: str) -> tuple[float, ...]:
     try:
         v = tuple(float(x) for x in text.split(",") if x.strip())
     except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected numbers separated by commas")
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: expected numbers separated by commas") from None
     if not v or not all(1.0 <= x <= 2000.0 for x in v):
         raise argparse.ArgumentTypeError(f"{text!r}: rates in [1, 2000] Hz")
     return v
@@ -186,7 +192,8 @@ def _ints(text: str) -> tuple[int, ...]:
     try:
         v = tuple(int(x) for x in text.split(",") if x.strip())
     except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected integers separated by commas")
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: expected integers separated by commas") from None
     if not v or not all(0 <= x <= 3999 for x in v):
         raise argparse.ArgumentTypeError(f"{text!r}: seeds in [0, 3999]")
     return v
