@@ -162,10 +162,15 @@ def figure(res: dict, path: str | Path) -> Path:
     pf = sorted(PAPER_MEAN_M)
     ax.plot(pf, [PAPER_MEAN_M[f] * 100 for f in pf], "k*", ms=11,
             label="paper, Fig. 19 (mean, as stated)")
+    from matplotlib.ticker import FormatStrFormatter, NullFormatter
+
     ax.set_xscale("log")
     ax.set_yscale("log")
+    ax.xaxis.set_minor_formatter(NullFormatter())
     ax.set_xticks(res["rates_hz"])
     ax.set_xticklabels([f"{f:g}" for f in res["rates_hz"]])
+    ax.yaxis.set_major_formatter(FormatStrFormatter("%g"))
+    ax.yaxis.set_minor_formatter(FormatStrFormatter("%g"))
     ax.set_xlabel("servo PWM rate [Hz] (delay 18 ms x 55 Hz / rate)")
     ax.set_ylabel("||e_P|| [cm]")
     ax.set_title(f"servo-rate study, {res['scenario']}, --realism {res['realism']}, "
