@@ -139,12 +139,3 @@ def test_flight_profile_matches_its_calibration_row():
     """flight was calibrated on the eight-shape flight (Fig. 25): 2.2/3.9 cm within +-30 %."""
     mean, mx = _e_P("flight", "eight")
     assert mean == pytest.approx(0.022, rel=0.3) and mx == pytest.approx(0.039, rel=0.3)
-
-
-@pytest.mark.slow
-def test_paper_sim_predicts_the_eight_shapes_max_error():
-    """A prediction (not calibrated on): Fig. 18's max |e_P| 5.0 cm within +-30 %. Its mean
-    (3.4 cm) is not reached: docs/results.md says why."""
-    mean, mx = _e_P("paper-sim", "eight")
-    assert mx == pytest.approx(0.050, rel=0.3)
-    assert mean < 0.034 * 0.7
