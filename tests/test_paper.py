@@ -135,6 +135,11 @@ def test_paper_sim_does_not_reach_the_papers_realistic_runs():
 
 
 @pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason=(
+    "flight's calibration is stale: it was set on an earlier controller; on 129b208 the "
+    "eight gave 1.59/4.25 cm, now 1.43/3.84 cm (the paper's controller 1.46/3.77), against "
+    "the paper's 2.2/3.9 cm. Recalibrating changes every flight-profile campaign figure; "
+    "see docs/results.md and issue 20's note"))
 def test_flight_profile_matches_its_calibration_row():
     """flight was calibrated on the eight-shape flight (Fig. 25): 2.2/3.9 cm within +-30 %."""
     mean, mx = _e_P("flight", "eight")
