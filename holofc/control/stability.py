@@ -37,8 +37,18 @@ whose curvature at w_rest is ~2 k_h2: its rate lam = 2 k_H k_h2 must leave the d
 step stable (lam dt < 2) with a gain margin of 2 (lam dt <= 1), and stay below the tilt
 path's bandwidth (the null-space motion moves the tilts): lam <= NULLSPACE_MAX_RATE.
 
-Cost: numpy only, ~2-6 ms for a gain set (measured in tests/test_integrity.py); it runs
-in the parameter transaction (param/set while flying), never in a tick's control path.
+Large signal (tilt_pulse): the linear margins say nothing about the limits. The attitude
+loop is also flown through a 0.8 rad tilt pulse (TILT_PULSE) in the same loop with the
+real nonlinearities -- the flight's SmithPredictor (its PID, anti-windup, 55 Hz hold,
+rate-limited model and end stops), the jerk command clipped at the servo's 4.1 rad/s
+(controller.tilt_rate_clip) and (27) clipped at the end stops -- and must settle. It is
+what refuses C(s) = 3.0 + 2.0/s + 2.55 s/(0.70 s + 1) (campaign seed 2026, flight 590:
+linear margins 0.19x-2.7x and 36 ms, lost 8 s after the set).
+
+Cost: numpy and one scalar loop, ~2-6 ms for the linear margins and ~2 ms (min; 5-7 ms
+median on the loaded 2-CPU machine) per distinct (K_w, C(s)) for the pulse, which is
+cached; it runs in the parameter transaction (param/set while flying, on the services'
+worker), never in a tick's control path.
 """
 
 from __future__ import annotations
@@ -49,7 +59,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["LoopMargins", "REQUIRED", "loop_margins", "check_gains", "slowest_pole"]
+__all__ = ["LoopMargins", "REQUIRED", "loop_margins", "check_gains", "slowest_pole",
+           "TILT_PULSE", "PulseResult", "tilt_pulse", "pulse_reference"]
 
 #: the margins a set must keep in flight: the loop gain may be 2x lower (6 dB) or 1.25x
 #: higher (1.9 dB: the paper's realistic K_w have 1.32x, 2.4 dB, in this model) and the
@@ -268,11 +279,218 @@ def _edge(stable, g_in: float, g_out: float, iters: int = 8) -> float:
     return math.exp(a)
 
 
-def check_gains(params, req: dict = REQUIRED, *, measure: bool = False
-                ) -> tuple[list[str], list[LoopMargins], dict]:
+# -- large signal: a tilt manoeuvre through the real limits ----------------------------------
+#: the tilt manoeuvre every in-flight set must fly through in the nonlinear servo-path
+#: model (tilt_pulse): the reference tilt goes 0 -> A -> 0 (targets, in units of A),
+#: each move a raised cosine of peak rate rate_rad_s, hold_s after each, then settle_s;
+#: by the end the tilt error must be within settled_rad and the loop off the tilt-rate
+#: limit and the end stops over the last tail_s. A = 0.8 rad at 3 rad/s is the flight's
+#: size: the realistic eight on the flight profile tilts to 0.80 rad at up to 3.8 rad/s
+#: (99th percentile of the 20 ms mean rate; campaign seed 2026 flight 590 with the
+#: shipped C(s)). C(s) = 3.0 + 2.0/s + 2.55 s/(0.70 s + 1) passed the linear margins
+#: (0.19x-2.7x, 36 ms) and lost that flight 8 s after the set, in its 0.8 rad tilt: the
+#: D term on the measured side (kd/tf = 3.6 above 1/tf) takes back most of the tilt the
+#: PID asks for, so (20) asks for 2x the tilt at more than the servo's 4.1 rad/s, and
+#: the jerk loop, a triple integrator, winds up against the rate limit and the end stops
+#: (docs/operations.md, "Parameter sets in flight").
+TILT_PULSE = {"amplitude_rad": 0.8, "rate_rad_s": 2.7, "hold_s": 0.2, "settle_s": 0.6,
+           "settled_rad": 0.1, "tail_s": 0.3, "targets": (1.0, 0.0)}
+
+
+@dataclass(frozen=True)
+class PulseResult:
+    loop: str
+    axis: str
+    settled: bool
+    err_end_rad: float     # max |alpha - r| over the last tail_s (the settled test)
+    err_max_rad: float     # max |alpha - r| over the whole run
+    demand_max_rad: float  # max |alpha_des|: the tilt the loop asked for (A: the need)
+    rate_limit_s: float    # time the tilt-rate command spent at the limit
+    end_stop_s: float      # time alpha_des spent at an end stop
+    tail_limited: bool     # at the rate limit or an end stop in the last tail_s
+
+    def failures(self, pulse: dict | None = None) -> list[str]:
+        d = TILT_PULSE if pulse is None else pulse
+        if self.settled:
+            return []
+        lim = []
+        if self.rate_limit_s > 0.0:
+            lim.append(f"{self.rate_limit_s:.2f} s at the tilt-rate limit")
+        if self.end_stop_s > 0.0:
+            lim.append(f"{self.end_stop_s:.2f} s at an end stop")
+        how = (f"it asks for up to {self.demand_max_rad:.2f} rad of tilt"
+               + (f" ({', '.join(lim)})" if lim else ""))
+        return [f"{self.loop} loop, axis {self.axis}: a {d['amplitude_rad']:g} rad tilt "
+                f"pulse at {d['rate_rad_s']:g} rad/s (the flight's size) does not settle "
+                f"through the servo path's limits: {how}; the tilt error is "
+                f"{self.err_end_rad:.2f} rad {d['settle_s']:g} s after it (limit "
+                f"{d['settled_rad']:g} rad)" + (", still at a limit" if self.tail_limited
+                                               else "")]
+
+
+@functools.lru_cache(maxsize=8)
+def pulse_reference(dt: float, amplitude_rad: float, rate_rad_s: float, hold_s: float,
+                    settle_s: float, targets: tuple = (1.0, 0.0)) -> tuple[tuple, tuple]:
+    """(r, r_dot) per tick of the pulse (TILT_PULSE): the reference tilt from 0 through
+    targets (in units of the amplitude), each move a raised cosine of peak rate
+    rate_rad_s, hold_s after each, settle_s after the last; one tick at rest first."""
+    r, rd = [0.0], [0.0]
+    a0 = 0.0
+    for tgt in targets:
+        a1 = amplitude_rad * tgt
+        rise = abs(a1 - a0) * math.pi / (2.0 * rate_rad_s)   # raised cosine: peak rate R
+        n_rise = max(1, round(rise / dt))
+        w = math.pi / n_rise
+        for j in range(n_rise):
+            r.append(a0 + (a1 - a0) * 0.5 * (1.0 - math.cos(w * j)))
+            rd.append((a1 - a0) * 0.5 * w / dt * math.sin(w * j))
+        n_hold = round(hold_s / dt)
+        r += [a1] * n_hold
+        rd += [0.0] * n_hold
+        a0 = a1
+    n_settle = round(settle_s / dt)
+    r += [a0] * n_settle
+    rd += [0.0] * n_settle
+    return tuple(r), tuple(rd)
+
+
+def _servo_path(dt, num, den, delay_s, kp, ki, kd, tf_s, rate_max, bw_hz, lo, hi):
+    """The flight's Smith predictor (holofc.control.servo.SmithPredictor, one channel) with
+    the set's C(s), the model's rate limit and end stops: what flies, not a re-derivation."""
+    from holofc.control.servo import SmithPredictor
+    from holofc.model.actuators import normalized_servo_tf
+
+    b1, b0, a1, a0 = normalized_servo_tf(num, den)
+    return SmithPredictor(1, dt_s=dt, delay_s=delay_s, kp=kp, ki=ki, kd=kd, tf_s=tf_s,
+                          b1=b1, b0=b0, a1=a1, a0=a0, model_rate_max_rad_s=rate_max,
+                          butter_fc_hz=bw_hz, alpha_min_rad=lo, alpha_max_rad=hi)
+
+
+def tilt_pulse(loop: str, axis: str, k: tuple, params, *, m_meas: int,
+               pulse: dict | None = None, trace: list | None = None) -> PulseResult:
+    """One axis' loop (gains k of (18)/(20)) flying the tilt pulse TILT_PULSE through the
+    servo path's real limits, per 500 Hz tick in the flight stack's order:
+
+      w       = r_dot - (k1 (q - r) + k2 v_m + k3 e_m)   the jerk of (18)/(20): the
+                model's acceleration from alpha_des = q (tilt_feedback "desired") against
+                the reference's r, the error's rate and value m ticks old; clipped at
+                actuators.tilt_rate_max_rad_s (controller.tilt_rate_clip, (16))
+      q       = q + dt w, clipped at the end stops        (27), TiltIntegrator
+      servo   SmithPredictor.step(q, ...), sent at the 55 Hz hold: its PID with
+              anti-windup, its output clipped at the end stops, its model G_est with the
+              rate limit; the servo nominal (its measured tilt the model's delayed one:
+              the B2 mismatch path cancels exactly, as in the linear check)
+      alpha   the model's tilt y_m delayed by the servo's transport delay T
+      a, v, e the error's acceleration alpha - r, integrated exactly over the tick
+
+    loop_margins checks this loop without the limits (and with the PID on the tick's q
+    before its update). trace: a list to append (t, r, q, alpha, w) per tick to."""
+    d = TILT_PULSE if pulse is None else pulse
+    key = _servo_key(params)
+    kk = tuple(float(x) for x in k)
+    dd = tuple(sorted((n, tuple(v) if isinstance(v, list) else v) for n, v in d.items()))
+    if trace is None:   # a pure function of these: a k_H-only set costs nothing more
+        return _pulse_cached(loop, axis, kk, key, int(m_meas), dd)
+    return _pulse(loop, axis, kk, key, int(m_meas), dd, trace)
+
+
+def _servo_key(params) -> tuple:
+    """What tilt_pulse reads of params (its cache key)."""
+    a, c, r = params.actuators, params.controller, params.rates
+    return (r.control_hz, r.tilt_link_hz, tuple(a.servo_num), tuple(a.servo_den),
+            a.servo_delay_s, c.smith_delay_scale, c.smith_kp, c.smith_ki, c.smith_kd,
+            c.smith_tf_s, c.butterworth_hz, a.tilt_rate_max_rad_s, c.tilt_rate_clip,
+            a.tilt_min_rad, a.tilt_max_rad)
+
+
+@functools.lru_cache(maxsize=64)
+def _pulse_cached(loop: str, axis: str, k: tuple, key: tuple, m_meas: int,
+                  d: tuple) -> PulseResult:
+    return _pulse(loop, axis, k, key, m_meas, d, None)
+
+
+def _pulse(loop: str, axis: str, k: tuple, key: tuple, m_meas: int, d_items: tuple,
+           trace: list | None) -> PulseResult:
+    (control_hz, link_hz, num, den, delay_s, delay_scale, kp, ki, kd, tf, bw_hz, rate_max,
+     rate_clip, lo, hi) = key
+    d = dict(d_items)
+    dt = 1.0 / control_hz
+    hold = max(1, round(control_hz / link_hz))
+    nd = max(0, round(delay_s / dt))
+    rmax = rate_max if rate_clip else math.inf
+    k1, k2, k3 = k
+    R, RD = pulse_reference(dt, d["amplitude_rad"], d["rate_rad_s"], d["hold_s"],
+                            d["settle_s"], tuple(d["targets"]))
+    n = len(R)
+    i_tail = n - max(1, round(d["tail_s"] / dt))
+    sm = _servo_path(dt, num, den, delay_s * delay_scale, kp, ki, kd, tf, rate_max, bw_hz,
+                     lo, hi)
+    step = sm.step
+    pred = sm.predicted_alpha_rad          # the model's y_m(t_k + dt) after each step
+    ym = [0.0] * (n + nd + 1)              # y_m per tick, nd ticks of rest before
+    m = max(0, int(m_meas))
+    vh, eh = [0.0] * max(1, m), [0.0] * max(1, m)   # the measurement's delay rings
+    q = v = e = 0.0
+    qin, yin = [0.0], [0.0]
+    err_max = err_end = demand = 0.0
+    n_rate = n_stop = 0
+    tail_lim = False
+    half_dt2 = 0.5 * dt * dt
+    for i in range(n):
+        r = R[i]
+        ae = ym[i] - r                     # ym[i]: y_m(t_i - T) (offset by nd)
+        if m:
+            j = i % m
+            vm, em = vh[j], eh[j]
+            vh[j], eh[j] = v, e
+        else:
+            vm, em = v, e
+        w = RD[i] - (k1 * (q - r) + k2 * vm + k3 * em)
+        lim = False
+        if w > rmax:
+            w, lim = rmax, True
+            n_rate += 1
+        elif w < -rmax:
+            w, lim = -rmax, True
+            n_rate += 1
+        q += dt * w
+        if q > hi:
+            q, lim = hi, True
+            n_stop += 1
+        elif q < lo:
+            q, lim = lo, True
+            n_stop += 1
+        qin[0] = q
+        yin[0] = sm.delayed_model_alpha_rad[0]
+        step(qin, yin, i % hold == 0)
+        ym[i + nd + 1] = pred[0]
+        e += dt * v + half_dt2 * ae
+        v += dt * ae
+        if ae < 0.0:
+            ae = -ae
+        if ae > err_max:
+            err_max = ae
+        if q > demand or -q > demand:
+            demand = abs(q)
+        if i >= i_tail:
+            if ae > err_end:
+                err_end = ae
+            if lim:
+                tail_lim = True
+        if trace is not None:
+            trace.append((i * dt, r, q, ym[i], w))
+    settled = err_end <= d["settled_rad"] and not tail_lim   # (NaN: not settled)
+    return PulseResult(loop, axis, settled, err_end, err_max, demand, n_rate * dt,
+                       n_stop * dt, tail_lim)
+
+
+def check_gains(params, req: dict = REQUIRED, *, measure: bool = False,
+                pulse: dict | None = None) -> tuple[list[str], list[LoopMargins], dict]:
     """(reasons to refuse, the margins of every distinct loop, the other figures) for
-    params' gains, Smith predictor and null-space step. measure: bisect each margin
-    (for the docs and tests; ~20x the flight check's cost)."""
+    params' gains, Smith predictor and null-space step, and, when those hold, the
+    attitude loop's tilt pulse through the servo path's limits (tilt_pulse; figs
+    "pulse"). measure: bisect each margin and run the pulse whatever the rest says (for
+    the docs and tests; ~20x the flight check's cost). pulse: TILT_PULSE's replacement."""
     g = params.gains
     margins: list[LoopMargins] = []
     seen: dict = {}
@@ -307,13 +525,26 @@ def check_gains(params, req: dict = REQUIRED, *, measure: bool = False
                        f"ratio {sep:.2f}")
     dt = 1.0 / params.rates.control_hz
     lam = 2.0 * g.k_H * params.nullspace.k_h2
-    figs = {"nullspace_rate_1_s": lam, "nullspace_rate_dt": lam * dt,
-            "nullspace_max_rate_1_s": NULLSPACE_MAX_RATE, "separation": sep,
-            "fastest_position_1_s": fp, "fastest_attitude_1_s": fa}
     if lam * dt > 1.0:
         reasons.append(f"null-space step: rate 2 k_H k_h2 = {lam:.4g}/s is {lam * dt:.3g} "
                        "per tick, above 1 (the gradient step at 500 Hz diverges at 2)")
     elif lam > NULLSPACE_MAX_RATE:
         reasons.append(f"null-space step: rate 2 k_H k_h2 = {lam:.4g}/s above "
                        f"{NULLSPACE_MAX_RATE:g}/s (faster than the tilt servo path follows)")
+    # large signal: the attitude loop through the servo path's limits (tilt_pulse),
+    # once every other check holds (a set they refuse is refused for them)
+    pulses: list[PulseResult] = []
+    if measure or not reasons:
+        done: set = set()
+        for i, axis in enumerate("xyz"):
+            kk = (g.K_w1[i], g.K_w2[i], g.K_w3[i])
+            if kk not in done:
+                done.add(kk)
+                pulses.append(tilt_pulse("attitude", axis, kk, params, m_meas=1,
+                                         pulse=pulse))
+        if not reasons:
+            reasons += [r for pr in pulses for r in pr.failures(pulse)]
+    figs = {"nullspace_rate_1_s": lam, "nullspace_rate_dt": lam * dt,
+            "nullspace_max_rate_1_s": NULLSPACE_MAX_RATE, "separation": sep,
+            "fastest_position_1_s": fp, "fastest_attitude_1_s": fa, "pulse": pulses}
     return reasons, margins, figs

@@ -152,9 +152,12 @@ def flight_check(old: Params, new: Params, keys: list[str]) -> str | None:
     """None if a set that passed plan() may take effect in flight, else why not: the
     closed loops it gives (holofc.control.stability: the servo path with the Smith
     predictor, its delay and hold, 500 Hz, the attitude and position loops, the
-    null-space step) and those of the blend's midpoint keep the required margins.
+    null-space step) and those of the blend's midpoint keep the required margins, and
+    the attitude loop settles after a 0.8 rad tilt pulse through the servo path's rate
+    limits and end stops (stability.tilt_pulse).
     In flight it runs on the services' CheckWorker thread, off the tick (1.5-3 ms on a
-    quiet machine; holofc.core.requests takes its verdict CHECK_S after the request)."""
+    quiet machine, + ~2 ms per new (K_w, C(s)) for the pulse, new set and midpoint;
+    holofc.core.requests takes its verdict CHECK_S after the request)."""
     from holofc.control.stability import check_gains
 
     if not any(k.split(".", 1)[0] in _LOOP_SECTIONS or k in LIVE_KEYS for k in keys):
