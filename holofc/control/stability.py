@@ -284,15 +284,17 @@ def _edge(stable, g_in: float, g_out: float, iters: int = 8) -> float:
 #: model (tilt_pulse): the reference tilt goes 0 -> A -> 0 (targets, in units of A),
 #: each move a raised cosine of peak rate rate_rad_s, hold_s after each, then settle_s;
 #: by the end the tilt error must be within settled_rad and the loop off the tilt-rate
-#: limit and the end stops over the last tail_s. A = 0.8 rad at 3 rad/s is the flight's
-#: size: the realistic eight on the flight profile tilts to 0.80 rad at up to 3.8 rad/s
-#: (99th percentile of the 20 ms mean rate; campaign seed 2026 flight 590 with the
-#: shipped C(s)). C(s) = 3.0 + 2.0/s + 2.55 s/(0.70 s + 1) passed the linear margins
-#: (0.19x-2.7x, 36 ms) and lost that flight 8 s after the set, in its 0.8 rad tilt: the
-#: D term on the measured side (kd/tf = 3.6 above 1/tf) takes back most of the tilt the
-#: PID asks for, so (20) asks for 2x the tilt at more than the servo's 4.1 rad/s, and
-#: the jerk loop, a triple integrator, winds up against the rate limit and the end stops
-#: (docs/operations.md, "Parameter sets in flight").
+#: limit and the end stops over the last tail_s. A = 0.8 rad is the flight's size (the
+#: realistic eight on the flight profile tilts to 0.80 rad, at up to 3.8 rad/s: 99th
+#: percentile of the 20 ms mean rate; campaign seed 2026 flight 590, shipped C(s)). The
+#: rate is calibrated on C(s) sets flown on that flight's schedule (flight profile, each
+#: taken): the 6 lost fail the pulse from 1.6-2.6 rad/s on, the 15 that flew only from
+#: 2.8-4.15 rad/s, the shipped set from 4.55. C(s) = 3.0 + 2.0/s + 2.55 s/(0.70 s + 1)
+#: passed the linear margins (0.19x-2.7x, 36 ms) and lost flight 590 8 s after the set,
+#: in its 0.8 rad tilt: the D term on the measured side (kd/tf = 3.6 above 1/tf) takes
+#: back most of the tilt the PID asks for, so (20) asks for 2x the tilt at more than
+#: the servo's 4.1 rad/s, and the jerk loop, a triple integrator, winds up against the
+#: rate limit and the end stops (docs/operations.md, "Parameter sets in flight").
 TILT_PULSE = {"amplitude_rad": 0.8, "rate_rad_s": 2.7, "hold_s": 0.2, "settle_s": 0.6,
            "settled_rad": 0.1, "tail_s": 0.3, "targets": (1.0, 0.0)}
 
