@@ -179,3 +179,31 @@ def test_growth_compares_maxima_over_as_many_judged_samples():
     # a real growth is still one, however short the baseline
     v = judge(t, 0.01 * np.exp(0.35 * t), e_R, sat, mask=mask)
     assert v["verdict"] == "unstable", v
+
+
+@pytest.mark.parametrize("compiled", [False, True])
+def test_pose_rates_are_no_gyro_at_full_scale(compiled):
+    """A pose taken while the core stands in for the gyros (t_gyro_lost_s recent) does
+    not mark them saturated, however fast the stand-in rates; the compiled take
+    (holofc._native.mocap_take) and the method agree."""
+    from holofc import native as native_sel
+
+    if compiled and native_sel.native is None:
+        pytest.skip("holofc._native not built")
+    out = []
+    for lost in (False, True):
+        est = PoseEstimator()
+        if not compiled:
+            est._take_c = None
+        est.in_flight = True
+        w = 8.0                                   # rad/s about z, over the 6.9 full scale
+        for k in range(6):
+            t = 1.0 + k * 0.005
+            est.on_gyro(t, [0.0, 0.0, w])
+            if lost:
+                est.t_gyro_lost_s = t
+            y = w * (t - 1.0)
+            q = (math.cos(y / 2), 0.0, 0.0, math.sin(y / 2))
+            assert est.on_mocap(t, (0.1 * k * 0.005, 0.0, 1.0), q)
+        out.append(est._t_gyro_sat_s)
+    assert out[0] > 1.0 and out[1] == -math.inf, out

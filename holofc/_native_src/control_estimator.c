@@ -19,7 +19,8 @@ enum { MA_P, MA_V, MA_R, MA_W, MA_P_POSE, MA_T_MOCAP, MA_T_POSE, MA_N_POSE, MA_M
        MA_INNOV_RAD, MA_IN_FLIGHT, MA_VOL_LO, MA_VOL_HI, MA_LAST_RAW, MA_FROZEN_RUN,
        MA_SEEN_REAL, MA_REFUSED_RUN, MA_STATS, MA_T_ATT, MA_ATT_RUN, MA_DRIFT, MA_GYRO_FS,
        MA_T_GYRO_SAT, MA_S_N, MA_S_POS_RATIO, MA_S_ATT_RATIO, MA_S_MAX_POS_RATIO,
-       MA_S_MAX_ATT_RATIO, MA_S_SUM_M, MA_S_SUM_RAD, MA_S_MAX_M, MA_S_MAX_RAD, MA_N };
+       MA_S_MAX_ATT_RATIO, MA_S_SUM_M, MA_S_SUM_RAD, MA_S_MAX_M, MA_S_MAX_RAD,
+       MA_T_GYRO_LOST, MA_N };
 static const char *const mocap_attr_names[MA_N] = {
     "_p", "_v", "_R", "_w", "_p_pose", "t_mocap_s", "t_pose_s", "_n_pose", "min_spacing_s",
     "_gap_s", "margin_m", "v_unc_m_s", "a_unc_m_s2", "margin_rad", "w_unc_rad_s",
@@ -29,7 +30,10 @@ static const char *const mocap_attr_names[MA_N] = {
     "_last_raw", "frozen_run", "_seen_real", "refused_run", "stats", "t_att_s",
     "att_refused_run", "gyro_drift_rad_s", "gyro_full_scale_rad_s", "_t_gyro_sat_s", "n",
     "pos_ratio", "att_ratio", "max_pos_ratio", "max_att_ratio", "sum_innov_m",
-    "sum_innov_rad", "max_innov_m", "max_innov_rad"};
+    "sum_innov_rad", "max_innov_m", "max_innov_rad", "t_gyro_lost_s"};
+/* PoseEstimator.GYRO_LOST_WINDOW_S: a pose this soon after a tick that stood in for the
+ * gyros with pose rates finds them missing (those rates are no gyro at its full scale) */
+#define MOCAP_GYRO_LOST_WINDOW_S 0.02
 static PyObject *mocap_str[MA_N];
 
 static double mocap_float(PyObject *o, int k, int *err)
@@ -317,6 +321,7 @@ static PyObject *mocap_take(PyObject *mod, PyObject *const *args, Py_ssize_t nar
            wu = mocap_float(est, MA_W_UNC, &err), du = mocap_float(est, MA_DW_UNC, &err);
     double gap_s = mocap_float(est, MA_GAP, &err), t_att = mocap_float(est, MA_T_ATT, &err);
     double drift = mocap_float(est, MA_DRIFT, &err), fs = mocap_float(est, MA_GYRO_FS, &err);
+    double t_lost = mocap_float(est, MA_T_GYRO_LOST, &err);
     if (err)
         return NULL;
     double lim = mm + dt_pose * (vu + 0.5 * au * dt_pose);
@@ -354,7 +359,8 @@ static PyObject *mocap_take(PyObject *mod, PyObject *const *args, Py_ssize_t nar
     limr0 = limr0 < gr ? limr0 : gr;
     if (!(dth <= limr) || dt_pose > gap_s)
         Py_RETURN_NONE; /* off the gate (a re-anchoring?), the attitude refused, or a gap */
-    const int sat = fabs(wa[0]) >= fs || fabs(wa[1]) >= fs || fabs(wa[2]) >= fs;
+    const int sat = (fabs(wa[0]) >= fs || fabs(wa[1]) >= fs || fabs(wa[2]) >= fs) &&
+                    !(t_s - t_lost <= MOCAP_GYRO_LOST_WINDOW_S);
     /* taken: v by differences through B2 (Butterworth2.step_floats), then _take */
     PyObject *vf = attr_get(est, mocap_str[MA_VFILT]);
     if (!vf)
