@@ -103,9 +103,15 @@ def test_flight_112_kept_with_yaw_and_position_softened(monkeypatch):
     # since then also keeps this seed): kept by the softening alone
     r = b.fly_seed(0, ident=False)
     assert r["outcome"] != "lost_control", r
+    # the counterfactual on world seed base + 4: since the emulated board's ADC converts
+    # every step (holofc/sim/world/world.py _uc_inputs; it had reported a sag step and
+    # the drop's mean for good), seed 0 keeps nominal gains too (landed_failsafe on
+    # battery_low); of seeds 0-23, 4, 8, 12 and 14 lose on nominal gains, none softened
+    r = b.fly_seed(4, ident=False)
+    assert r["outcome"] != "lost_control", r
     monkeypatch.setattr(inputs, "SOFT_ATTITUDE_SCALE", (1.0, 1.0, 1.0))
     monkeypatch.setattr(inputs, "SOFT_POSITION_SCALE", 1.0)
-    before = b.fly_seed(0, ident=False)      # nominal gains: the campaign's loss
+    before = b.fly_seed(4, ident=False)      # nominal gains: lost
     assert before["outcome"] == "lost_control", before
 
 
