@@ -19,6 +19,12 @@ __all__ = ["on_link", "on_pose", "reacquire", "align_spin", "substitute_imu", "i
            "ImuStandIn", "soft_gains", "dead_reckon"]
 
 _BLIND = Action.BLIND
+#: a pose refused in attitude and tilt with the IMU lost this recently (s: ten mocap
+#: periods): nothing measures the attitude, the stand-in rates come from the model
+_UNMEASURED_S = 0.05
+#: a blind landing this close to its end (s: more than two mocap periods at 200 Hz, so a
+#: pose arrives in it) may be landed on a refused track instead (on_pose)
+_BLIND_END_S = 0.012
 
 
 def on_link(core, t_ns: int, link: str, up: bool, reason: str) -> None:
@@ -47,7 +53,20 @@ def on_pose(core, t_ns: int, t_arr_ns: int, payload) -> None:
     # the pose's age for the latency compensation: the link's smallest arrival -
     # capture seen (the transport on a common clock; holofc.control.latency)
     if not st.on_mocap(t_pose, pose.p_W, pose.q_WB, True, m.offset_ns * 1e-9):
-        return
+        if core.sup.action is not _BLIND or core.plan is None:
+            return
+        t_tick = (t_ns - core.t0_ns) * 1e-9
+        if t_tick < core.plan_t0_s + core.plan.duration_s - _BLIND_END_S:
+            return
+        # the blind landing ends here (the supervisor stops the motors on this tick): if
+        # poses consistent with one another and with the gyros say the vehicle is still
+        # in the air, it is landed on them instead (PoseEstimator.take_refused_track)
+        fs = core.cfg.failsafe
+        if not est.take_refused_track(t_pose, core.sup.home_z_m + 2.0 * fs.landed_height_m):
+            return
+        core.health.reference_done = False   # the landing is planned again from them
+        core.event("mocap", f"blind landing's end: poses {est.reanchor_jump_m:.2f} m from "
+                            "dead reckoning say airborne: landing on them")
     if est.reanchor_jump_m and core.sup.action.flying:
         # the poses agree with one another, not with the estimate: it was wrong (the
         # supervisor lands on it; a landing already under way is planned again from
@@ -62,6 +81,9 @@ def on_pose(core, t_ns: int, t_arr_ns: int, payload) -> None:
     elif core.dr.active:
         core.dr.stop()
         core.mocap_reseeds += 1
+    if est.att_step:   # the tilt taken again with the IMU lost: no rate across the step
+        est.att_step = False
+        core.rates_from_pose._R = None
     core.rates_from_pose.on_pose(t_pose, est._R)
     core._lat_mocap_ns = t_arr_ns
     last = core._t_good_mocap_ns
@@ -223,11 +245,21 @@ def substitute_imu(core, t_s: float, h) -> None:
     0.009 rad with the model's delayed output, y_d of Fig. 11, in its place).
     """
     st = core.stack
-    if h.mocap_age_s <= core._dr_after_s:
-        st.estimator.on_gyro(t_s, core.rates_from_pose.omega_B_rad_s)
+    est = st.estimator
+    if t_s - est.t_att_unmeasured_s <= _UNMEASURED_S:
+        # the poses' attitude and tilt refused: their rates are differences of the
+        # estimate itself (frozen at their last value); the model's (24) angular
+        # acceleration from the commands propagates the last rates instead
+        dt = core.period_ns * 1e-9
+        wx, wy, wz = est._w
+        ax, ay, az = st.controller.model.omega_dot_B.tolist()
+        est.on_gyro(t_s, (wx + ax * dt, wy + ay * dt, wz + az * dt))
+    elif h.mocap_age_s <= core._dr_after_s:
+        est.on_gyro(t_s, core.rates_from_pose.omega_B_rad_s)
     sm = st.smith
     y_d = sm.delayed_model_alpha_rad if sm is not None else None  # y_d of Fig. 11
     st.alpha_meas_rad[:] = y_d if y_d is not None else st.out.alpha_des_rad
+    est.t_gyro_lost_s = t_s   # attitude-refused poses give their tilt meanwhile
     core.imu_substituted_ticks += 1
     core.imu_standin.on_substituted(st.controller, t_s)
 
