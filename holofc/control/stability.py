@@ -71,8 +71,19 @@ __all__ = ["LoopMargins", "REQUIRED", "loop_margins", "check_gains", "slowest_po
 #: it on the flight profile, K_p 293/6548/35727 on the datasheet one); and the position
 #: loop's slowest pole at least 1/s: slower ones (K_p 4.5/4.46/1.2, 8.6/9.2/2.4,
 #: 1.68/0.87/0.14: 0.2-0.4/s) ended on the tracking failsafe (1 m) on the flight profile
+#: The position loop's static offset per model acceleration error, K_p1/K_p3 [s^2], at
+#: most 0.1 s^2: (18) takes the error's acceleration from the model (alpha_des), so a
+#: model that is wrong by da (mass, thrust map) balances at k1 da + k3 e = 0, a standing
+#: e = (K_p1/K_p3) da. Measured (lockstep, datasheet, K_p 8.04/18.8/13.7 from 11.2 s,
+#: e_z at 15 s): body.mass_scale 1.04 -> 0.224 m, 1.08 -> 0.446 m against 0.588 s^2 x
+#: g (1 - 1/m) = 0.222, 0.427 m; on the flight profile (+2 % mass, -2 % thrust) that set
+#: sagged 0.37 m (campaign seed 7 flight 812, verdict unstable). 0.1 s^2 keeps a 10 %
+#: model error (0.98 m/s^2) within 0.1 m and the flight profile's (0.385 m/s^2) within
+#: 3.9 cm, under the demo's 5 cm mean tracking limit (verdicts.TRACKING_LIMIT_M); the
+#: presets have 0.030 (realistic), 0.033 (ideal). Seed 7 flight 230's set (0.24 s^2)
+#: flew 6.9 cm mean, 11.9 cm max when taken (1.25 / 2.5 cm refused).
 REQUIRED = {"gain_lo": 0.5, "gain_hi": 1.25, "delay_s": 0.010, "separation": 1.4,
-            "position_min_pole_1_s": 1.0}
+            "position_min_pole_1_s": 1.0, "position_offset_s2": 0.1}
 #: the null-space step's rate bound [1/s]: the shipped k_H = 1, k_h2 = 5 give 10/s; in
 #: lockstep (flight realism) k_h2 = 23.8 and 47.5 (47.6/s, 95/s) flipped the vehicle
 #: within 4 s of the set, and k_h2 = 11.2 (22/s) at its landing (campaign seed 21,
@@ -516,6 +527,13 @@ def check_gains(params, req: dict = REQUIRED, *, measure: bool = False,
         reasons.append(f"the position loop's slowest pole ({pmin:.3g}/s) is below "
                        f"{req['position_min_pole_1_s']:g}/s: it would not hold the "
                        "reference within the tracking bound")
+    # the standing offset a model acceleration error leaves (REQUIRED's comment)
+    off = max(g.K_p1[i] / g.K_p3[i] if g.K_p3[i] > 0.0 else math.inf for i in range(3))
+    off_max = req.get("position_offset_s2", math.inf)
+    if off > off_max:
+        reasons.append(f"the position loop's offset per model acceleration error K_p1/K_p3 "
+                       f"({off:.3g} s^2) is above {off_max:g} s^2: a 10 % thrust or mass "
+                       f"error would hold it {off * 0.981:.2f} m off the reference")
     # timescale separation: every pole of (20) faster than every pole of (18) by 1.4x
     amin = min(poles[("attitude", a)] for a in "xyz")
     fp = max(fast[("position", a)] for a in "xyz")
@@ -548,5 +566,6 @@ def check_gains(params, req: dict = REQUIRED, *, measure: bool = False,
             reasons += [r for pr in pulses for r in pr.failures(pulse)]
     figs = {"nullspace_rate_1_s": lam, "nullspace_rate_dt": lam * dt,
             "nullspace_max_rate_1_s": NULLSPACE_MAX_RATE, "separation": sep,
-            "fastest_position_1_s": fp, "fastest_attitude_1_s": fa, "pulse": pulses}
+            "fastest_position_1_s": fp, "fastest_attitude_1_s": fa,
+            "position_offset_s2": off, "pulse": pulses}
     return reasons, margins, figs
