@@ -7,7 +7,6 @@ e = (K_p1/K_p3) da (0.588 s^2 x 0.385 m/s^2 = 0.23 m). The check now bounds K_p1
 
 from __future__ import annotations
 
-
 import pytest
 
 from holofc.control.stability import REQUIRED, check_gains
