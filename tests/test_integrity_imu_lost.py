@@ -207,3 +207,18 @@ def test_pose_rates_are_no_gyro_at_full_scale(compiled):
             assert est.on_mocap(t, (0.1 * k * 0.005, 0.0, 1.0), q)
         out.append(est._t_gyro_sat_s)
     assert out[0] > 1.0 and out[1] == -math.inf, out
+
+
+# -- a blind landing that touched down long before its reckoning (campaign 7 flight 113) -----
+def test_a_blind_landing_down_before_its_reckoning_stays_down(params):
+    """An 18 s frozen stream on `flight`: blind on dead reckoning alone, down at 15.2 s
+    while the reckoning was 0.68 m up; on the model's weight and an upward gust it lifted
+    off again and the blind landing's end stopped the motors 0.34 m up (0.32 m/s). Past
+    the reckoned touchdown the reckoning now takes lift off (core.inputs.BLIND_LIFT_M_S3):
+    it sinks back, stopped on the ground. Fails with BLIND_LIFT_M_S3 = 0 (or 1.0)."""
+    from holofc.sim.campaign.campaign import _configure, draw_flight
+
+    r = run_lockstep(_configure(draw_flight(7, 113), realism="flight"), params)
+    assert r.outcome == "landed_failsafe", r.reason
+    assert r.truth["motors_stopped"]["height_m"] < 0.02, r.truth["motors_stopped"]
+    assert all(t["speed_m_s"] < 1.1 for t in r.truth["touchdowns"]), r.truth["touchdowns"]

@@ -25,6 +25,16 @@ _UNMEASURED_S = 0.05
 #: a blind landing this close to its end (s: more than two mocap periods at 200 Hz, so a
 #: pose arrives in it) may be landed on a refused track instead (on_pose)
 _BLIND_END_S = 0.012
+#: a blind landing whose dead reckoning is below the take-off height (+ _BLIND_LOW_M)
+#: reckons extra lift growing at BLIND_LIFT_M_S3 to BLIND_LIFT_MAX_M_S2 (20 % of g) (why:
+#: dead_reckon). Campaign seed 7 flight 113 (`flight`, an 18 s frozen stream): down at
+#: 15.2 s, 2.4 s before the reckoning, lifted off again on the model's weight and an
+#: upward gust, motors stopped 0.34 m up; 1.5 m/s^3 lands it (1.0: stopped 0.10 m up).
+#: Lockstep seeds 1-6, 20 s frozen / 60 s zeros on `datasheet`: touchdowns <= 0.37 m/s
+#: (were <= 0.43), motors stopped at 0.000 m (were <= 0.011 m); `flight` unchanged
+_BLIND_LOW_M = 0.0
+BLIND_LIFT_M_S3 = 1.5
+BLIND_LIFT_MAX_M_S2 = 2.0
 
 
 def on_link(core, t_ns: int, link: str, up: bool, reason: str) -> None:
@@ -272,5 +282,17 @@ def dead_reckon(core, t_s: float) -> None:
         st.estimator.fill(t_s, core.x)  # extrapolated over the gap so far (< 13 ms)
         dr.start(t_s, core.x.p_W, core.x.v_W, core.x.R_WB)
     else:
-        dr.advance(t_s, st.estimator.omega_B, st.controller.model.p_ddot_W)
+        a_W = st.controller.model.p_ddot_W
+        if core.sup.action is _BLIND and dr.p[2] < core.sup.home_z_m + _BLIND_LOW_M:
+            # a blind landing past its reckoned touchdown: the reckoning takes lift the
+            # model does not give, growing at BLIND_LIFT_M_S3, so the position loop takes
+            # that much thrust off and a vehicle the reckoning has lost (gusts, the
+            # thrust map) sinks instead of climbing on the model's weight. A correct
+            # reckoning is down already: its touchdown is unchanged
+            t_low = dr.__dict__.setdefault("t_low_s", t_s)
+            lift = min(BLIND_LIFT_M_S3 * (t_s - t_low), BLIND_LIFT_MAX_M_S2)
+            a_W = (float(a_W[0]), float(a_W[1]), float(a_W[2]) + lift)
+        elif "t_low_s" in dr.__dict__:
+            del dr.__dict__["t_low_s"]
+        dr.advance(t_s, st.estimator.omega_B, a_W)
     st.estimator.seed(t_s, dr.p, dr.v, dr.R)
