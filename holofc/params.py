@@ -426,8 +426,8 @@ class ControllerParams(Section):
         "the servo's time scale k and delay from the potentiometers (holofc.control."
         "servo_adapt.ServoPreflightIdent); the Smith predictor's model is set to them and "
         "the attitude and position poles scaled by min(1, k); take-off is refused until it "
-        "is done, or when the fit is poor or outside k 0.6-1.6, delay 0.5-2x (+10 ms of "
-        "the readings' path). Keeps a 0.6-0.7x, 1.7-2x-delayed servo (docs/results.md, "
+        "is done, or when the fit is poor or outside k 0.6-1.6 or the delay above 2x (+10 ms "
+        "of the readings' path). Keeps a 0.6-0.7x, 1.7-2x-delayed servo (docs/results.md, "
         "'Margin'); the paper: off")
     mocap_latency_s: float = param(
         0.015, "s", 0.0, 0.1,
@@ -441,6 +441,11 @@ class ControllerParams(Section):
         "to ours, PTP or the simulator; slew-limited, mocap_latency_s until measured and "
         "whenever the measurement is outside 0-50 ms) or 'prior' (mocap_latency_s always)",
         choices=("stamps", "prior"))
+    lift_bias: bool = param(
+        True, "-", doc="estimate the vertical acceleration the model (24) misses (thrust map, "
+        "mass: 0.3 s low-pass of the poses' vertical velocity derivative minus (24)) and "
+        "compare p_dd_d with (24)'s p_dd plus it in (18) (holofc.control.latency.LiftBias): "
+        "without it a thrust / weight 10 % off settles 3 cm low or high; the paper: off")
     tilt_rate_clip: bool = param(
         True, "-", doc="clip the tilt rates w_alpha of (16) at actuators.tilt_rate_max_rad_s "
         "(flagged either way). Not in the paper's controller (`--controller paper` flies "
@@ -487,7 +492,7 @@ CONTROLLER_DESIGNS: dict[str, dict[str, Any]] = {
               "smith_delay_scale": 1.0, "smith_delay_adapt": False,
               "smith_preflight_ident": False, "mocap_latency_s": 0.0,
               "mocap_latency_source": "prior",
-              "tilt_rate_clip": False},
+              "tilt_rate_clip": False, "lift_bias": False},
 }
 
 

@@ -83,6 +83,20 @@ def test_refuses_outside_the_envelope():
     assert not r["ok"] and "delay" in r["reason"], r
 
 
+def test_a_short_delay_is_flown_not_refused():
+    """A delay below the envelope is no fault (the predictor never goes below its
+    configured delay): a slow servo with a short delay is accepted, its delay clamped to
+    the envelope's 0.5x (the sweep's runs 112, 122 of seed 99 were refused before)."""
+    r = _emulate(0.65, 0.002, backlash_rad=0.0).fit()
+    assert r["ok"], r["reason"]
+    assert 0.5 * A.servo_delay_s <= r["delay_s"] < 0.015, r
+    # the sweep's fit (0.62x / 6.5 ms), judged: flown at 9 ms
+    r = ServoPreflightIdent(COEF, A.servo_delay_s)._judge(
+        {"ok": True, "reason": "", "k": 0.62, "delay_s": 0.0065, "rms_rad": 0.0056,
+         "gain": 0.98, "n_reads": 438})
+    assert r["ok"] and r["delay_s"] == 0.5 * A.servo_delay_s, r
+
+
 def test_refuses_a_servo_that_does_not_follow():
     ident = ServoPreflightIdent(COEF, A.servo_delay_s)
     rng = np.random.default_rng(1)

@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["MocapLatency"]
+__all__ = ["MocapLatency", "LiftBias"]
 
 
 class MocapLatency:
@@ -122,3 +122,68 @@ class MocapLatency:
         m = est.v_W.data     # est.v_W[:] = v without numpy's indexing (a float64 3-vector)
         m[0], m[1], m[2] = v0, v1, v2
         self.leads += 1
+
+
+class LiftBias:
+    """The vertical acceleration the model (24) misses, b_z = LP_tau(v_z' - p_ddot_z), for
+    (18) (issue 20, "Margin": the envelope's thrust map and mass).
+
+    A vehicle whose true thrust / weight is r x the model's (mass +-10 %, thrust map (25)
+    +-10 %: r 0.82-1.22) accelerates (r - 1)(p_ddot_z + g) more than (24) says. (18)
+    compares p_dd_d with (24)'s p_dd, not with the true one, so the loop settles where
+    K_p1 (r - 1) g = K_p3 e_z: e_z = K_p1 (r - 1) g / K_p3, 2.9 cm per 10 % with the
+    realistic gains, / f^2 with the poles scaled by f (servo_adapt.pole_scale). Measured
+    (sweep seed 99, 200 runs of the envelope): the mean |e_P| rose 0.29 m per unit of
+    |log r| (correlation 0.89), the worst max 11.1 cm at r = 1.18, f = 0.75. (18) with
+    p_dd = (24) + b_z e_z has the paper's error dynamics on the true acceleration at low
+    frequency and (24)'s above 1 / tau: the static error is gone, the poles stay.
+
+    Vertical only: the horizontal part of (24)'s miss is mostly the servo's lag behind
+    alpha_des (the tilts (24) is evaluated at), a loop-internal signal; fed back it raised
+    the attitude swings (measured: max |e_R| 0.108 -> 0.149 rad, one run `oscillating`),
+    the vertical one did not. tau 0.3 s: 1 s left a 6 cm launch transient (the estimate
+    starts at 0), 0.1-0.25 s of the full 3-vector lost control (the derivative's noise
+    and lag inside the loop).
+
+    Per accepted pose (200 Hz): a few float operations. Samples after a gap (dt outside
+    (0, 50 ms)), non-finite ones and ones whose miss exceeds OUTLIER_M_S2 (a re-anchored
+    or reset velocity: a step, not an acceleration) are skipped and counted; the estimate
+    is clamped to +-B_MAX_M_S2 (a thrust / weight 30 % off is no model error to fly on)."""
+
+    TAU_S = 0.3
+    B_MAX_M_S2 = 0.3 * 9.81
+    OUTLIER_M_S2 = 2.0 * 9.81
+
+    __slots__ = ("tau_s", "b_z_m_s2", "skipped", "clamped", "_vz_prev", "_t_prev")
+
+    def __init__(self, tau_s: float = TAU_S) -> None:
+        if not (math.isfinite(tau_s) and tau_s > 0.0):
+            raise ValueError(f"LiftBias: tau_s={tau_s!r} must be > 0")
+        self.tau_s = float(tau_s)
+        self.skipped = 0
+        self.clamped = 0
+        self.reset()
+
+    def reset(self) -> None:
+        """At the start of a flight: the estimate from 0, the derivative restarted."""
+        self.b_z_m_s2 = 0.0
+        self._vz_prev = math.nan
+        self._t_prev = -math.inf
+
+    def on_pose(self, t_pose_s: float, v_z_m_s: float, a_z_model_m_s2: float) -> None:
+        """One accepted pose: its capture time, the estimator's vertical velocity (before
+        the latency lead) and (24)'s vertical acceleration now."""
+        vp, dt = self._vz_prev, t_pose_s - self._t_prev
+        self._vz_prev, self._t_prev = v_z_m_s, t_pose_s
+        if not 0.0 < dt < 0.05 or vp != vp:     # the first, or after a gap (vp: NaN)
+            return
+        miss = (v_z_m_s - vp) / dt - a_z_model_m_s2
+        if not (math.isfinite(miss) and -self.OUTLIER_M_S2 < miss < self.OUTLIER_M_S2):
+            self.skipped += 1
+            return
+        b = self.b_z_m_s2 + dt / (self.tau_s + dt) * (miss - self.b_z_m_s2)
+        lim = self.B_MAX_M_S2
+        if b > lim or b < -lim:
+            self.clamped += 1
+            b = lim if b > 0.0 else -lim
+        self.b_z_m_s2 = b

@@ -364,7 +364,8 @@ class ServoPreflightIdent:
     STEP_S = 0.5
     AMPLITUDE_RAD = 0.2
     K_RANGE = (0.6, 1.6)        # the envelope of issue 20; outside: take-off refused
-    DELAY_RANGE = (0.5, 2.0)    # x actuators.servo_delay_s, plus PATH_ALLOW_S
+    DELAY_RANGE = (0.5, 2.0)    # x actuators.servo_delay_s, plus PATH_ALLOW_S (refused
+                                # above; below: clamped, benign)
     PATH_ALLOW_S = 0.010        # the readings' own path (IMU board, link) on top
     GAIN_RANGE = (0.7, 1.3)     # the fitted step gain (1: the model's DC gain; a play
                                 # of 0.02 rad on the 0.2 rad doublet: ~0.95)
@@ -469,10 +470,14 @@ class ServoPreflightIdent:
             r["ok"], r["reason"] = False, (
                 f"servo identification: time scale {r['k']:.2f} outside the envelope "
                 f"{k_lo}-{k_hi} x the model")
-        elif not d_lo * (1 - tol) <= r["delay_s"] <= d_hi * (1 + tol):
+        elif r["delay_s"] > d_hi * (1 + tol):
+            # (a delay below the envelope is benign, no fault: flown at d_lo below, the
+            # predictor never below its configured delay. Refusing it refused vehicles of
+            # the envelope: a 0.66x servo 0.59x late fitted 0.62x / 6.5 ms, sweep seed
+            # 99 runs 112 and 122)
             r["ok"], r["reason"] = False, (
-                f"servo identification: delay {r['delay_s'] * 1e3:.1f} ms outside "
-                f"{d_lo * 1e3:.1f}-{d_hi * 1e3:.1f} ms")
+                f"servo identification: delay {r['delay_s'] * 1e3:.1f} ms above "
+                f"{d_hi * 1e3:.1f} ms")
         r["k"] = min(k_hi, max(k_lo, r["k"]))
         r["delay_s"] = min(d_hi, max(d_lo, r["delay_s"]))
         return r

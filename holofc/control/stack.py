@@ -23,7 +23,7 @@ import numpy as np
 
 from holofc import native as _native_sel
 from holofc.control.estimator import PoseEstimator
-from holofc.control.latency import MocapLatency
+from holofc.control.latency import LiftBias, MocapLatency
 from holofc.control.servo import Butterworth2, SmithPredictor, TiltIntegrator
 from holofc.control.servo_adapt import (
     ServoDelayAdapter,
@@ -66,7 +66,7 @@ class FlightStack(CompiledSlotted):
     __slots__ = ("params", "dt_s", "controller", "estimator", "tilt", "smith", "alpha_filter",
                  "use_measured_alpha", "use_measured_spin", "_sigma", "alpha_meas_rad",
                  "wbar_meas_rad_s", "t_imu_s", "x", "out", "_c", "latency", "servo_adapt",
-                 "__dict__")
+                 "lift", "_ref_lift", "_ref_lift_a", "__dict__")
 
     def __init__(self, params: Params, gains: Gains | None = None):
         self.params = params
@@ -76,6 +76,12 @@ class FlightStack(CompiledSlotted):
         self.estimator = PoseEstimator(r.mocap_hz, c.velocity_filter_hz)
         self.latency = MocapLatency(c.mocap_latency_s,
                                     from_stamps=c.mocap_latency_source == "stamps")
+        # the vertical acceleration (24) misses, in (18) (holofc.control.latency.LiftBias):
+        # the law is handed the reference with p_dd_d,z - b_z, i.e. (18)'s K_p1 term on
+        # (24)'s p_dd + b_z (a copy of the reference that shares all but a_W)
+        self.lift = LiftBias() if c.lift_bias else None
+        self._ref_lift = Reference()
+        self._ref_lift_a = self._ref_lift.a_W.data   # its a_W written without numpy indexing
         self.tilt = TiltIntegrator(4, a.tilt_min_rad, a.tilt_max_rad, clip_to_end_stops=True)
         # the predictor's delay: the nominal T times smith_delay_scale (params; 'Margin')
         self.smith = (SmithPredictor(4, dt_s=self.dt_s,
@@ -139,7 +145,9 @@ class FlightStack(CompiledSlotted):
     # copies and pickles carry the Python path's state and rebuild the compiled object
     def __getstate__(self) -> dict:
         self._sync()
-        return super().__getstate__()
+        state = super().__getstate__()
+        state.pop("_ref_lift_a", None)   # a memoryview of _ref_lift.a_W: made on loading
+        return state
 
     def __setstate__(self, state) -> None:
         super().__setstate__(state)
@@ -147,6 +155,11 @@ class FlightStack(CompiledSlotted):
             self.latency = MocapLatency(0.0)
         if "servo_adapt" not in state:  # ... and before the delay identification
             self.servo_adapt = None
+        if "lift" not in state:  # ... and before the lift bias
+            self.lift = None
+        if "_ref_lift" not in state:
+            self._ref_lift = Reference()
+        self._ref_lift_a = self._ref_lift.a_W.data
 
     # -- measurements --------------------------------------------------------------------
     def on_imu(self, t_s: float, alpha_rad, wbar_abs_rad_s, omega_B_rad_s) -> None:
@@ -197,6 +210,9 @@ class FlightStack(CompiledSlotted):
         ok = self.estimator.on_mocap(lat.capture_time(t_s), p_W, q_WB, valid)
         if ok:
             est, pdd = self.estimator, self.controller.model.p_ddot_W
+            lb = self.lift
+            if lb is not None:   # (the velocity before the latency lead below)
+                lb.on_pose(est.t_pose_s, est._v[2], float(pdd[2]))
             # compiled with the stack (holofc._native.latency_lead, lead_velocity's floats
             # in its order); NotImplemented: a case it leaves to the method
             if (self._c is None or type(lat) is not MocapLatency
@@ -215,11 +231,23 @@ class FlightStack(CompiledSlotted):
         if self._c is not None:
             self._c.set_filter_state(self.alpha_filter._z1, self.alpha_filter._z2)
         self.controller.reset(w0)
+        if self.lift is not None:
+            self.lift.reset()
         self.out.alpha_des_rad[:] = a0
         self.out.alpha_cmd_rad[:] = a0
 
     def step(self, t_s: float, ref: Reference, tilt_due: bool) -> StackOutput:
         """One 500 Hz step at time t_s; tilt_due: this step's tilt command is sent."""
+        lb = self.lift
+        if lb is not None:   # (18) on (24) + b_z: the reference's p_dd_d,z - b_z
+            sh = self._ref_lift
+            sh.p_W, sh.v_W, sh.j_W, sh.R_WD = ref.p_W, ref.v_W, ref.j_W, ref.R_WD
+            sh.omega_D, sh.omega_dot_D, sh.omega_ddot_D = (ref.omega_D, ref.omega_dot_D,
+                                                           ref.omega_ddot_D)
+            ax, ay, az = ref.a_W.tolist()
+            m = self._ref_lift_a
+            m[0], m[1], m[2] = ax, ay, az - lb.b_z_m_s2
+            ref = sh
         c = self._c
         if c is not None:  # one compiled call, the same computation as below
             sat = c.step(t_s, ref, tilt_due)

@@ -49,7 +49,8 @@ from holofc.sim.plant.plant import IDX, Plant
 if TYPE_CHECKING:
     from holofc.control.trajfile import FileTrajectory
 
-__all__ = ["SimConfig", "SimResult", "build_trajectory", "run_sim", "SCENARIOS", "MODES"]
+__all__ = ["SimConfig", "SimResult", "build_trajectory", "run_sim", "SCENARIOS", "MODES",
+           "LaunchRefused"]
 
 SCENARIOS = ("hover", "rotate", "eight")
 
@@ -427,6 +428,11 @@ def _run_ideal(cfg, params, gains, traj, n_ticks, dt):
              "servo_rate_hz": None, "servo_delay_s": None, "realism": None}, err, plant)
 
 
+class LaunchRefused(RuntimeError):
+    """The core refused the realistic run's launch (its reason in the message: e.g. the
+    pre-takeoff servo identification's); a sweep counts the run as refused."""
+
+
 class LaunchScript:
     """The paper's run-up (module doc): arm on rails, release and fly at t_launch_s.
 
@@ -481,7 +487,7 @@ class LaunchScript:
             mission = Mission([(self.scenario, AsIs(self.traj))])
             ok, why = core.fly_mission(t_s, self.scenario, mission, self.rails(t_s)[0])
             if not ok:
-                raise RuntimeError(f"the simulator's launch was refused: {why}")
+                raise LaunchRefused(f"the simulator's launch was refused: {why}")
             self.world.rails = None
             self.state = "flying"
             self.flew = True
