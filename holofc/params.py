@@ -443,7 +443,7 @@ class ControllerParams(Section):
         choices=("stamps", "prior"))
     lift_bias: bool = param(
         True, "-", doc="estimate the vertical acceleration the model (24) misses (thrust map, "
-        "mass: 0.3 s low-pass of the poses' vertical velocity derivative minus (24)) and "
+        "mass: a low-pass of the poses' vertical velocity derivative minus (24)) and "
         "compare p_dd_d with (24)'s p_dd plus it in (18) (holofc.control.latency.LiftBias): "
         "without it a thrust / weight 10 % off settles 3 cm low or high; the paper: off")
     tilt_rate_clip: bool = param(

@@ -141,20 +141,26 @@ class LiftBias:
     Vertical only: the horizontal part of (24)'s miss is mostly the servo's lag behind
     alpha_des (the tilts (24) is evaluated at), a loop-internal signal; fed back it raised
     the attitude swings (measured: max |e_R| 0.108 -> 0.149 rad, one run `oscillating`),
-    the vertical one did not. tau 0.3 s: 1 s left a 6 cm launch transient (the estimate
-    starts at 0), 0.1-0.25 s of the full 3-vector lost control (the derivative's noise
-    and lag inside the loop).
+    the vertical one did not. The low-pass's memory grows with the estimate's age, from
+    TAU0_S to TAU_S: the mean of the samples since the reset first, so that the launch's
+    dip is short, then a slow low-pass, so that a vehicle the model fits gets little
+    noise. Measured (20 s eights, `flight` envelope runs 99/136, 99/20, 7/194, 7/102 and
+    the datasheet eight over seeds 0-11): a fixed 1 s low-pass left 6 cm dips after the
+    launch; a fixed 0.3 s one 5.3-6.0 cm and +7.9 % on the datasheet mean (1.296 ->
+    1.398 mm); 0.1-0.25 s on all three axes lost control (the derivative's noise and lag
+    inside the loop); growing 0.05 -> 2 s: dips 4.0-5.2 cm, datasheet 1.326 mm (+2.3 %).
 
     Per accepted pose (200 Hz): a few float operations. Samples after a gap (dt outside
     (0, 50 ms)), non-finite ones and ones whose miss exceeds OUTLIER_M_S2 (a re-anchored
     or reset velocity: a step, not an acceleration) are skipped and counted; the estimate
     is clamped to +-B_MAX_M_S2 (a thrust / weight 30 % off is no model error to fly on)."""
 
-    TAU_S = 0.3
+    TAU_S = 2.0
+    TAU0_S = 0.05
     B_MAX_M_S2 = 0.3 * 9.81
     OUTLIER_M_S2 = 2.0 * 9.81
 
-    __slots__ = ("tau_s", "b_z_m_s2", "skipped", "clamped", "_vz_prev", "_t_prev")
+    __slots__ = ("tau_s", "b_z_m_s2", "skipped", "clamped", "_vz_prev", "_t_prev", "_age_s")
 
     def __init__(self, tau_s: float = TAU_S) -> None:
         if not (math.isfinite(tau_s) and tau_s > 0.0):
@@ -167,6 +173,7 @@ class LiftBias:
     def reset(self) -> None:
         """At the start of a flight: the estimate from 0, the derivative restarted."""
         self.b_z_m_s2 = 0.0
+        self._age_s = 0.0
         self._vz_prev = math.nan
         self._t_prev = -math.inf
 
@@ -181,7 +188,11 @@ class LiftBias:
         if not (math.isfinite(miss) and -self.OUTLIER_M_S2 < miss < self.OUTLIER_M_S2):
             self.skipped += 1
             return
-        b = self.b_z_m_s2 + dt / (self.tau_s + dt) * (miss - self.b_z_m_s2)
+        # the low-pass's memory grows with the estimate's age up to tau: the mean of the
+        # samples since the reset first (the launch's transient), then the low-pass
+        age = self._age_s = self._age_s + dt
+        tau = self.tau_s if age >= self.tau_s else (age if age > self.TAU0_S else self.TAU0_S)
+        b = self.b_z_m_s2 + dt / (tau + dt) * (miss - self.b_z_m_s2)
         lim = self.B_MAX_M_S2
         if b > lim or b < -lim:
             self.clamped += 1
