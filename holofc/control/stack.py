@@ -244,7 +244,9 @@ class FlightStack(CompiledSlotted):
             sh.p_W, sh.v_W, sh.j_W, sh.R_WD = ref.p_W, ref.v_W, ref.j_W, ref.R_WD
             sh.omega_D, sh.omega_dot_D, sh.omega_ddot_D = (ref.omega_D, ref.omega_dot_D,
                                                            ref.omega_ddot_D)
-            ax, ay, az = ref.a_W.tolist()
+            a = ref.a_W
+            ax, ay, az = (a.tolist() if type(a) is np.ndarray else   # (or a sequence)
+                          (float(a[0]), float(a[1]), float(a[2])))
             m = self._ref_lift_a
             m[0], m[1], m[2] = ax, ay, az - lb.b_z_m_s2
             ref = sh
