@@ -189,3 +189,62 @@ def test_time_scale_identification_finds_a_slow_servo():
     s = run_sim(SimConfig(scenario="eight", mode="realistic", duration_s=8.0, seed=2,
                           realism=r, record_every=10 ** 6), P).summary
     assert s["stable"] and 0.55 < s["smith_k"] < 0.75
+
+
+# -- the lift bias (holofc.control.latency.LiftBias) -----------------------------------------
+def test_lift_bias_learns_the_vertical_miss_and_skips_bad_samples():
+    from holofc.control.latency import LiftBias
+
+    lb = LiftBias()
+    # a vehicle falling 0.9 m/s^2 faster than (24) says, poses at 200 Hz: v_z = v0 + a t
+    # with (24)'s a_z = -0.2 and the truth -1.1 (independent: the mean of a constant)
+    dt, a_model, a_true = 0.005, -0.2, -1.1
+    miss = a_true - a_model
+    for n in range(61):
+        lb.on_pose(n * dt, 0.3 + a_true * n * dt, a_model)
+    # 0.3 s of samples: most of the way already (the memory growing from TAU0_S: the
+    # prior 0 weighs as ~TAU0_S of samples), from the side of 0
+    assert 0.85 < lb.b_z_m_s2 / miss < 0.95
+    for n in range(61, 2001):
+        lb.on_pose(n * dt, 0.3 + a_true * n * dt, a_model)
+    assert lb.b_z_m_s2 == pytest.approx(miss, abs=1e-3)   # 10 s: e^-4 of 0.07 left
+    # after a gap no derivative; a velocity step (a re-anchor) and NaN are skipped
+    b = lb.b_z_m_s2
+    lb.on_pose(11.0, 5.0, a_model)
+    lb.on_pose(11.005, 50.0, a_model)
+    lb.on_pose(11.010, math.nan, a_model)
+    assert lb.b_z_m_s2 == b and lb.skipped == 2
+    # clamped at B_MAX_M_S2: a thrust/weight 30 % off is no model error
+    lb.reset()
+    assert lb.b_z_m_s2 == 0.0
+    for n in range(400):
+        lb.on_pose(n * dt, -5.0 * n * dt, 0.0)
+    assert lb.b_z_m_s2 == -LiftBias.B_MAX_M_S2 and lb.clamped > 0
+    with pytest.raises(ValueError):
+        LiftBias(tau_s=0.0)
+
+
+def _heavy_eight(lift_bias: bool):
+    # 10 % heavy and 10 % short of thrust: thrust / weight 0.82x the model's
+    r = (load_realism("flight").with_value("body.mass_scale", 1.1)
+         .with_value("propeller.thrust_scale", 0.9))
+    P = Params()
+    P = P.replace(controller=P.controller.replace(lift_bias=lift_bias))
+    cfg = SimConfig(scenario="eight", mode="realistic", duration_s=4.0, seed=3, realism=r)
+    sim = run_sim(cfg, P)
+    t = sim.col("t")
+    return sim.summary, float(np.abs(sim.col("eP_z")[t > 2.0]).mean())
+
+
+def test_lift_bias_removes_the_static_error_of_a_heavy_vehicle():
+    """(18) with (24)'s p_dd settles K_p1 (r - 1) g / K_p3 off (r the thrust / weight
+    against the model's: 0.82 -> 5.3 cm at f = 1); with the lift bias it does not
+    (measured: mean |e_z| over 2-4 s 7.55 cm without, 0.92 cm with; max |e_P| 9.2 / 2.9
+    cm)."""
+    s0, ez0 = _heavy_eight(False)
+    s1, ez1 = _heavy_eight(True)
+    assert s0["stable"] and s1["stable"]
+    assert ez0 > 0.05
+    assert ez1 < 0.015
+    assert s1["position_error_m"]["max"] < 0.5 * s0["position_error_m"]["max"]
+    assert not controller_design(Params(), "paper").controller.lift_bias
