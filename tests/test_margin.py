@@ -248,3 +248,24 @@ def test_lift_bias_removes_the_static_error_of_a_heavy_vehicle():
     assert ez1 < 0.015
     assert s1["position_error_m"]["max"] < 0.5 * s0["position_error_m"]["max"]
     assert not controller_design(Params(), "paper").controller.lift_bias
+
+
+ENVELOPE = ("servo.bandwidth_scale=uniform:0.6:1.6", "servo.delay_scale=uniform:0.5:2",
+            "mocap.latency_s=uniform:0:0.02", "body.mass_scale=uniform:0.9:1.1",
+            "propeller.thrust_scale=uniform:0.9:1.1")
+
+
+@pytest.mark.parametrize("index, max_m", [(184, 0.045), (112, 0.04)])
+def test_envelope_runs_that_were_worst_or_refused(index, max_m):
+    """Runs of the envelope sweep (docs/results.md, seed 99), 4 s instead of 20: 184
+    (servo 0.73x, 1.77x late, thrust / weight 1.18x) was the worst of 200 at 11.1 cm
+    (measured in 4 s: max 9.6 cm without the lift bias, 2.9 cm with); 112 (0.66x, 0.59x
+    late) was refused by the servo identification (a fitted 6.5 ms) and crashed the
+    sweep (now 1.9 cm)."""
+    from holofc.sim.campaign.sweep import SweepSpec, parse_dist, run_one
+
+    spec = SweepSpec(scenario="eight", runs=200, seed=99, duration_s=4.0, base="flight",
+                     vary=tuple(parse_dist(v) for v in ENVELOPE))
+    r = run_one(spec, index)
+    assert r["verdict"] == "stable", r
+    assert r["e_P_max_m"] < max_m, r
