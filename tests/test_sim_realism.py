@@ -181,15 +181,23 @@ def test_the_realism_reaches_the_realistic_closed_loop():
     """The same seed, one mismatch: a 5 % heavier vehicle sits lower. In equilibrium the
     thrust carries the true weight, so the model (24) predicts a_m = (s_m - 1) g upward
     while the vehicle stands still, and (18) without integral action settles at
-    K_p1 (0 - a_m) + K_p3 e_z = 0: e_z = K_p1 (s_m - 1) g / K_p3."""
+    K_p1 (0 - a_m) + K_p3 e_z = 0: e_z = K_p1 (s_m - 1) g / K_p3 (the paper's (18):
+    controller.lift_bias off; holofc's lift bias takes the miss out, to < 1 mm)."""
+    from holofc.params import Params
+
+    P = Params()
+    paper18 = P.replace(controller=P.controller.replace(lift_bias=False))
     cfg = dict(scenario="hover", mode="realistic", duration_s=6.0, noise=False)
-    base = run_sim(SimConfig(**cfg, realism="ideal"))
-    heavy = run_sim(SimConfig(**cfg, realism=load_realism("ideal").with_value(
-        "body.mass_scale", 1.05)))
+    heavy_r = load_realism("ideal").with_value("body.mass_scale", 1.05)
+    base = run_sim(SimConfig(**cfg, realism="ideal"), paper18)
+    heavy = run_sim(SimConfig(**cfg, realism=heavy_r), paper18)
     assert base.summary["realism"] == "ideal" and heavy.summary["stable"]
     expected = 30.0 * 0.05 * 9.81 / 1000.0          # realistic gains K_p1 = 30, K_p3 = 1000
     ez = heavy.col("eP_z")[-50:].mean() - base.col("eP_z")[-50:].mean()
     assert ez == pytest.approx(expected, rel=0.05)
+    lifted = run_sim(SimConfig(**cfg, realism=heavy_r), P)
+    assert lifted.summary["stable"]
+    assert abs(lifted.col("eP_z")[-50:].mean() - base.col("eP_z")[-50:].mean()) < 0.001
 
 
 # -- the defects of issue 12 --------------------------------------------------------------
