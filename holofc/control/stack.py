@@ -62,6 +62,7 @@ class StackOutput(Slotted):
 
 
 class FlightStack(CompiledSlotted):
+    ATT_POLE_RATIO = 1.1   # attitude / position pole scale after the servo identification
     # in slots: read every tick, and pickled at every log open (holofc.slotstate)
     __slots__ = ("params", "dt_s", "controller", "estimator", "tilt", "smith", "alpha_filter",
                  "use_measured_alpha", "use_measured_spin", "_sigma", "alpha_meas_rad",
@@ -334,8 +335,15 @@ class FlightStack(CompiledSlotted):
             coef0, k, delay_s, self.params.actuators.servo_delay_s + 0.002,
             min(g.K_w1) / 3.0)
         if f < 1.0:
-            def sc(v, n):
-                return tuple(x * f ** n for x in v)
+            # the attitude poles less slowed than the position's (f_w = min(1, 1.1 f)): the
+            # cascade keeps its separation. Measured (envelope runs 99/911, 99/744: servo
+            # 0.61x / 0.68x, 1.97x / 1.91x late, f 0.65): f on both oscillated (0.132 rad
+            # swings) / 8.0 cm max; 0.9 f on attitude lost 911; 1.1 f: stable, 6.7 / 6.4 cm
+            f_w = min(1.0, self.ATT_POLE_RATIO * f)
+            self.ident_pole_scale_att = f_w
+
+            def sc(v, n, x):
+                return tuple(y * x ** n for y in v)
             self.controller.set_gains(g.replace(
-                K_p1=sc(g.K_p1, 1), K_p2=sc(g.K_p2, 2), K_p3=sc(g.K_p3, 3),
-                K_w1=sc(g.K_w1, 1), K_w2=sc(g.K_w2, 2), K_w3=sc(g.K_w3, 3)))
+                K_p1=sc(g.K_p1, 1, f), K_p2=sc(g.K_p2, 2, f), K_p3=sc(g.K_p3, 3, f),
+                K_w1=sc(g.K_w1, 1, f_w), K_w2=sc(g.K_w2, 2, f_w), K_w3=sc(g.K_w3, 3, f_w)))
