@@ -255,17 +255,41 @@ ENVELOPE = ("servo.bandwidth_scale=uniform:0.6:1.6", "servo.delay_scale=uniform:
             "propeller.thrust_scale=uniform:0.9:1.1")
 
 
-@pytest.mark.parametrize("index, max_m", [(184, 0.045), (112, 0.04)])
-def test_envelope_runs_that_were_worst_or_refused(index, max_m):
+@pytest.mark.parametrize("index, duration_s, max_m", [(184, 4.0, 0.045), (112, 4.0, 0.04),
+                                                     (911, 20.0, 0.075)])
+def test_envelope_runs_that_were_worst_or_refused(index, duration_s, max_m):
     """Runs of the envelope sweep (docs/results.md, seed 99), 4 s instead of 20: 184
     (servo 0.73x, 1.77x late, thrust / weight 1.18x) was the worst of 200 at 11.1 cm
     (measured in 4 s: max 9.6 cm without the lift bias, 2.9 cm with); 112 (0.66x, 0.59x
     late) was refused by the servo identification (a fitted 6.5 ms) and crashed the
-    sweep (now 1.9 cm)."""
+    sweep (now 1.9 cm); 911 (0.61x, 1.97x late, 20 s) was the one failure of 1000 with
+    the attitude poles scaled like the position's (`oscillating`, 0.132 rad swings; at
+    1.1 f: stable, 6.7 cm)."""
     from holofc.sim.campaign.sweep import SweepSpec, parse_dist, run_one
 
-    spec = SweepSpec(scenario="eight", runs=200, seed=99, duration_s=4.0, base="flight",
-                     vary=tuple(parse_dist(v) for v in ENVELOPE))
+    spec = SweepSpec(scenario="eight", runs=1000, seed=99, duration_s=duration_s,
+                     base="flight", vary=tuple(parse_dist(v) for v in ENVELOPE))
     r = run_one(spec, index)
     assert r["verdict"] == "stable", r
     assert r["e_P_max_m"] < max_m, r
+
+
+def test_servo_identification_scales_position_by_f_attitude_less():
+    """apply_servo_ident on a slow, late servo: the position poles by f (gains f, f^2,
+    f^3), the attitude poles by min(1, 1.1 f); a servo like the model's leaves both."""
+    from holofc.control.stack import FlightStack
+
+    P = Params()
+    st = FlightStack(P)
+    g0 = st.controller.gains
+    st.apply_servo_ident(0.6, 0.0355)
+    f, fw = st.ident_pole_scale, st.ident_pole_scale_att
+    assert 0.5 < f < 0.8 and fw == pytest.approx(1.1 * f)
+    g = st.controller.gains
+    for n, (a, b) in enumerate(((g.K_p1, g0.K_p1), (g.K_p2, g0.K_p2), (g.K_p3, g0.K_p3)), 1):
+        assert a == pytest.approx(tuple(x * f ** n for x in b))
+    for n, (a, b) in enumerate(((g.K_w1, g0.K_w1), (g.K_w2, g0.K_w2), (g.K_w3, g0.K_w3)), 1):
+        assert a == pytest.approx(tuple(x * fw ** n for x in b))
+    st2 = FlightStack(P)
+    st2.apply_servo_ident(1.0, P.actuators.servo_delay_s)
+    assert st2.ident_pole_scale == 1.0 and st2.controller.gains == g0
