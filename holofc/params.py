@@ -425,7 +425,8 @@ class ControllerParams(Section):
         True, "-", doc="armed on the ground and idle, fly a 0.2 rad tilt doublet and fit "
         "the servo's time scale k and delay from the potentiometers (holofc.control."
         "servo_adapt.ServoPreflightIdent); the Smith predictor's model is set to them and "
-        "the attitude and position poles scaled by min(1, k); take-off is refused until it "
+        "the position poles scaled by f <= 1 (servo_adapt.pole_scale) and the attitude poles by "
+        "min(1, 1.1 f); take-off is refused until it "
         "is done, or when the fit is poor or outside k 0.6-1.6 or the delay above 2x (+10 ms "
         "of the readings' path). Keeps a 0.6-0.7x, 1.7-2x-delayed servo (docs/results.md, "
         "'Margin'); the paper: off")

@@ -249,7 +249,7 @@ class FlightStack(CompiledSlotted):
             ax, ay, az = (a.tolist() if type(a) is np.ndarray else   # (or a sequence)
                           (float(a[0]), float(a[1]), float(a[2])))
             m = self._ref_lift_a
-            m[0], m[1], m[2] = ax, ay, az - lb.b_z_m_s2
+            m[0], m[1], m[2] = ax, ay, az - lb.b_z_m_s2  # type: ignore[assignment]  # float64
             ref = sh
         c = self._c
         if c is not None:  # one compiled call, the same computation as below

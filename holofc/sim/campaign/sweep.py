@@ -176,7 +176,7 @@ def controller_kwargs(cls, controller: str | None) -> dict:
 
 def run_one(spec: SweepSpec, i: int, params: Params | None = None) -> dict:
     """Fly run i of the sweep (a pure function of its arguments: any process may run it)."""
-    from holofc.sim.plant.closed_loop import LaunchRefused, SimConfig, run_sim
+    from holofc.sim.plant.closed_loop import LaunchRefusedError, SimConfig, run_sim
     from holofc.verdicts import judge_sim
 
     try:
@@ -194,7 +194,7 @@ def run_one(spec: SweepSpec, i: int, params: Params | None = None) -> dict:
     t0 = time.perf_counter()
     try:
         sim = run_sim(cfg, params)
-    except LaunchRefused as exc:  # e.g. the servo identification's: a failed run, not a crash
+    except LaunchRefusedError as exc:  # e.g. the servo identification's: a failed run, not a crash
         return {"index": i, "seed": spec.run_seed(i), "values": spec.values(i),
                 "stable": False, "verdict": "refused", "unstable_reason": str(exc),
                 "lost_control": False, "e_P_mean_m": None, "e_P_max_m": None,

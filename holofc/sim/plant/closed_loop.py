@@ -50,7 +50,7 @@ if TYPE_CHECKING:
     from holofc.control.trajfile import FileTrajectory
 
 __all__ = ["SimConfig", "SimResult", "build_trajectory", "run_sim", "SCENARIOS", "MODES",
-           "LaunchRefused"]
+           "LaunchRefusedError"]
 
 SCENARIOS = ("hover", "rotate", "eight")
 
@@ -428,7 +428,7 @@ def _run_ideal(cfg, params, gains, traj, n_ticks, dt):
              "servo_rate_hz": None, "servo_delay_s": None, "realism": None}, err, plant)
 
 
-class LaunchRefused(RuntimeError):
+class LaunchRefusedError(RuntimeError):
     """The core refused the realistic run's launch (its reason in the message: e.g. the
     pre-takeoff servo identification's); a sweep counts the run as refused."""
 
@@ -487,7 +487,7 @@ class LaunchScript:
             mission = Mission([(self.scenario, AsIs(self.traj))])
             ok, why = core.fly_mission(t_s, self.scenario, mission, self.rails(t_s)[0])
             if not ok:
-                raise LaunchRefused(f"the simulator's launch was refused: {why}")
+                raise LaunchRefusedError(f"the simulator's launch was refused: {why}")
             self.world.rails = None
             self.state = "flying"
             self.flew = True
