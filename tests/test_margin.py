@@ -293,3 +293,24 @@ def test_servo_identification_scales_position_by_f_attitude_less():
     st2 = FlightStack(P)
     st2.apply_servo_ident(1.0, P.actuators.servo_delay_s)
     assert st2.ident_pole_scale == 1.0 and st2.controller.gains == g0
+
+
+def test_gains_set_in_flight_keep_the_identified_pole_scales():
+    """A parameter set in flight (params_tx: stack.set_gains with tuned gains) keeps the
+    identification's scaling: the gains installed are the new tuned ones scaled."""
+    from holofc.control.stack import FlightStack
+
+    P = Params()
+    st = FlightStack(P)
+    st.apply_servo_ident(0.6, 0.0355)
+    f, fw = st.ident_pole_scale, st.ident_pole_scale_att
+    assert f < 1.0
+    new = P.gains.replace(k_H=2.0, K_p1=(20.0, 20.0, 20.0))
+    st.set_gains(new)
+    g = st.controller.gains
+    assert g.k_H == 2.0
+    assert g.K_p1 == pytest.approx((20.0 * f,) * 3)
+    assert g.K_w3 == pytest.approx(tuple(x * fw ** 3 for x in new.K_w3))
+    st2 = FlightStack(P)                # no identification: installed as given
+    st2.set_gains(new)
+    assert st2.controller.gains == new

@@ -297,7 +297,28 @@ class FlightStack(CompiledSlotted):
             sm.step(a_des, a_meas, False)
 
     def set_gains(self, gains: Gains) -> None:
-        self.controller.set_gains(gains)
+        """The law's gains, tuned values: the pre-takeoff identification's pole scales
+        (apply_servo_ident) stay applied on them. (A parameter set in flight names the
+        tuned gains; installed as they are it undid the scaling: measured, campaign seed
+        2026 flights 231 and 452 on the envelope, a k_H or K_p set on a 1.9x-late servo
+        lost control or saturated.)"""
+        if "_gains0" in self.__dict__:
+            self._gains0 = gains
+        self.controller.set_gains(self._pole_scaled(gains))
+
+    def _pole_scaled(self, g: Gains) -> Gains:
+        """g with the position poles of (18) scaled by ident_pole_scale f and those of (20)
+        by ident_pole_scale_att (gains x f, f^2, f^3); g itself when both are 1."""
+        f = getattr(self, "ident_pole_scale", 1.0)
+        f_w = getattr(self, "ident_pole_scale_att", 1.0)
+        if f == 1.0 and f_w == 1.0:
+            return g
+
+        def sc(v, n, x):
+            return tuple(y * x ** n for y in v)
+        return g.replace(K_p1=sc(g.K_p1, 1, f), K_p2=sc(g.K_p2, 2, f), K_p3=sc(g.K_p3, 3, f),
+                         K_w1=sc(g.K_w1, 1, f_w), K_w2=sc(g.K_w2, 2, f_w),
+                         K_w3=sc(g.K_w3, 3, f_w))
 
     def apply_servo_ident(self, k: float, delay_s: float) -> None:
         """The pre-takeoff identification's servo (servo_adapt.ServoPreflightIdent): the
@@ -334,16 +355,10 @@ class FlightStack(CompiledSlotted):
         self.ident_pole_scale = f = pole_scale(
             coef0, k, delay_s, self.params.actuators.servo_delay_s + 0.002,
             min(g.K_w1) / 3.0)
+        # the attitude poles less slowed than the position's (f_w = min(1, 1.1 f)): the
+        # cascade keeps its separation. Measured (envelope runs 99/911, 99/744: servo
+        # 0.61x / 0.68x, 1.97x / 1.91x late, f 0.65): f on both oscillated (0.132 rad
+        # swings) / 8.0 cm max; 0.9 f on attitude lost 911; 1.1 f: stable, 6.7 / 6.4 cm
+        self.ident_pole_scale_att = min(1.0, self.ATT_POLE_RATIO * f)
         if f < 1.0:
-            # the attitude poles less slowed than the position's (f_w = min(1, 1.1 f)): the
-            # cascade keeps its separation. Measured (envelope runs 99/911, 99/744: servo
-            # 0.61x / 0.68x, 1.97x / 1.91x late, f 0.65): f on both oscillated (0.132 rad
-            # swings) / 8.0 cm max; 0.9 f on attitude lost 911; 1.1 f: stable, 6.7 / 6.4 cm
-            f_w = min(1.0, self.ATT_POLE_RATIO * f)
-            self.ident_pole_scale_att = f_w
-
-            def sc(v, n, x):
-                return tuple(y * x ** n for y in v)
-            self.controller.set_gains(g.replace(
-                K_p1=sc(g.K_p1, 1, f), K_p2=sc(g.K_p2, 2, f), K_p3=sc(g.K_p3, 3, f),
-                K_w1=sc(g.K_w1, 1, f_w), K_w2=sc(g.K_w2, 2, f_w), K_w3=sc(g.K_w3, 3, f_w)))
+            self.controller.set_gains(self._pole_scaled(g))
