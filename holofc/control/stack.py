@@ -23,7 +23,7 @@ import numpy as np
 
 from holofc import native as _native_sel
 from holofc.control.estimator import PoseEstimator
-from holofc.control.latency import MocapLatency
+from holofc.control.latency import LiftBias, MocapLatency
 from holofc.control.servo import Butterworth2, SmithPredictor, TiltIntegrator
 from holofc.control.servo_adapt import (
     ServoDelayAdapter,
@@ -62,11 +62,12 @@ class StackOutput(Slotted):
 
 
 class FlightStack(CompiledSlotted):
+    ATT_POLE_RATIO = 1.1   # attitude / position pole scale after the servo identification
     # in slots: read every tick, and pickled at every log open (holofc.slotstate)
     __slots__ = ("params", "dt_s", "controller", "estimator", "tilt", "smith", "alpha_filter",
                  "use_measured_alpha", "use_measured_spin", "_sigma", "alpha_meas_rad",
                  "wbar_meas_rad_s", "t_imu_s", "x", "out", "_c", "latency", "servo_adapt",
-                 "__dict__")
+                 "lift", "_ref_lift", "_ref_lift_a", "__dict__")
 
     def __init__(self, params: Params, gains: Gains | None = None):
         self.params = params
@@ -76,6 +77,12 @@ class FlightStack(CompiledSlotted):
         self.estimator = PoseEstimator(r.mocap_hz, c.velocity_filter_hz)
         self.latency = MocapLatency(c.mocap_latency_s,
                                     from_stamps=c.mocap_latency_source == "stamps")
+        # the vertical acceleration (24) misses, in (18) (holofc.control.latency.LiftBias):
+        # the law is handed the reference with p_dd_d,z - b_z, i.e. (18)'s K_p1 term on
+        # (24)'s p_dd + b_z (a copy of the reference that shares all but a_W)
+        self.lift = LiftBias() if c.lift_bias else None
+        self._ref_lift = Reference()
+        self._ref_lift_a = self._ref_lift.a_W.data   # its a_W written without numpy indexing
         self.tilt = TiltIntegrator(4, a.tilt_min_rad, a.tilt_max_rad, clip_to_end_stops=True)
         # the predictor's delay: the nominal T times smith_delay_scale (params; 'Margin')
         self.smith = (SmithPredictor(4, dt_s=self.dt_s,
@@ -139,7 +146,9 @@ class FlightStack(CompiledSlotted):
     # copies and pickles carry the Python path's state and rebuild the compiled object
     def __getstate__(self) -> dict:
         self._sync()
-        return super().__getstate__()
+        state = super().__getstate__()
+        state.pop("_ref_lift_a", None)   # a memoryview of _ref_lift.a_W: made on loading
+        return state
 
     def __setstate__(self, state) -> None:
         super().__setstate__(state)
@@ -147,6 +156,11 @@ class FlightStack(CompiledSlotted):
             self.latency = MocapLatency(0.0)
         if "servo_adapt" not in state:  # ... and before the delay identification
             self.servo_adapt = None
+        if "lift" not in state:  # ... and before the lift bias
+            self.lift = None
+        if "_ref_lift" not in state:
+            self._ref_lift = Reference()
+        self._ref_lift_a = self._ref_lift.a_W.data
 
     # -- measurements --------------------------------------------------------------------
     def on_imu(self, t_s: float, alpha_rad, wbar_abs_rad_s, omega_B_rad_s) -> None:
@@ -197,6 +211,9 @@ class FlightStack(CompiledSlotted):
         ok = self.estimator.on_mocap(lat.capture_time(t_s), p_W, q_WB, valid)
         if ok:
             est, pdd = self.estimator, self.controller.model.p_ddot_W
+            lb = self.lift
+            if lb is not None:   # (the velocity before the latency lead below)
+                lb.on_pose(est.t_pose_s, est._v[2], float(pdd[2]))
             # compiled with the stack (holofc._native.latency_lead, lead_velocity's floats
             # in its order); NotImplemented: a case it leaves to the method
             if (self._c is None or type(lat) is not MocapLatency
@@ -215,11 +232,25 @@ class FlightStack(CompiledSlotted):
         if self._c is not None:
             self._c.set_filter_state(self.alpha_filter._z1, self.alpha_filter._z2)
         self.controller.reset(w0)
+        if self.lift is not None:
+            self.lift.reset()
         self.out.alpha_des_rad[:] = a0
         self.out.alpha_cmd_rad[:] = a0
 
     def step(self, t_s: float, ref: Reference, tilt_due: bool) -> StackOutput:
         """One 500 Hz step at time t_s; tilt_due: this step's tilt command is sent."""
+        lb = self.lift
+        if lb is not None:   # (18) on (24) + b_z: the reference's p_dd_d,z - b_z
+            sh = self._ref_lift
+            sh.p_W, sh.v_W, sh.j_W, sh.R_WD = ref.p_W, ref.v_W, ref.j_W, ref.R_WD
+            sh.omega_D, sh.omega_dot_D, sh.omega_ddot_D = (ref.omega_D, ref.omega_dot_D,
+                                                           ref.omega_ddot_D)
+            a = ref.a_W
+            ax, ay, az = (a.tolist() if type(a) is np.ndarray else   # (or a sequence)
+                          (float(a[0]), float(a[1]), float(a[2])))
+            m = self._ref_lift_a
+            m[0], m[1], m[2] = ax, ay, az - lb.b_z_m_s2  # type: ignore[assignment]  # float64
+            ref = sh
         c = self._c
         if c is not None:  # one compiled call, the same computation as below
             sat = c.step(t_s, ref, tilt_due)
@@ -266,7 +297,28 @@ class FlightStack(CompiledSlotted):
             sm.step(a_des, a_meas, False)
 
     def set_gains(self, gains: Gains) -> None:
-        self.controller.set_gains(gains)
+        """The law's gains, tuned values: the pre-takeoff identification's pole scales
+        (apply_servo_ident) stay applied on them. (A parameter set in flight names the
+        tuned gains; installed as they are it undid the scaling: measured, campaign seed
+        2026 flights 231 and 452 on the envelope, a k_H or K_p set on a 1.9x-late servo
+        lost control or saturated.)"""
+        if "_gains0" in self.__dict__:
+            self._gains0 = gains
+        self.controller.set_gains(self._pole_scaled(gains))
+
+    def _pole_scaled(self, g: Gains) -> Gains:
+        """g with the position poles of (18) scaled by ident_pole_scale f and those of (20)
+        by ident_pole_scale_att (gains x f, f^2, f^3); g itself when both are 1."""
+        f = getattr(self, "ident_pole_scale", 1.0)
+        f_w = getattr(self, "ident_pole_scale_att", 1.0)
+        if f == 1.0 and f_w == 1.0:
+            return g
+
+        def sc(v, n, x):
+            return tuple(y * x ** n for y in v)
+        return g.replace(K_p1=sc(g.K_p1, 1, f), K_p2=sc(g.K_p2, 2, f), K_p3=sc(g.K_p3, 3, f),
+                         K_w1=sc(g.K_w1, 1, f_w), K_w2=sc(g.K_w2, 2, f_w),
+                         K_w3=sc(g.K_w3, 3, f_w))
 
     def apply_servo_ident(self, k: float, delay_s: float) -> None:
         """The pre-takeoff identification's servo (servo_adapt.ServoPreflightIdent): the
@@ -303,9 +355,10 @@ class FlightStack(CompiledSlotted):
         self.ident_pole_scale = f = pole_scale(
             coef0, k, delay_s, self.params.actuators.servo_delay_s + 0.002,
             min(g.K_w1) / 3.0)
+        # the attitude poles less slowed than the position's (f_w = min(1, 1.1 f)): the
+        # cascade keeps its separation. Measured (envelope runs 99/911, 99/744: servo
+        # 0.61x / 0.68x, 1.97x / 1.91x late, f 0.65): f on both oscillated (0.132 rad
+        # swings) / 8.0 cm max; 0.9 f on attitude lost 911; 1.1 f: stable, 6.7 / 6.4 cm
+        self.ident_pole_scale_att = min(1.0, self.ATT_POLE_RATIO * f)
         if f < 1.0:
-            def sc(v, n):
-                return tuple(x * f ** n for x in v)
-            self.controller.set_gains(g.replace(
-                K_p1=sc(g.K_p1, 1), K_p2=sc(g.K_p2, 2), K_p3=sc(g.K_p3, 3),
-                K_w1=sc(g.K_w1, 1), K_w2=sc(g.K_w2, 2), K_w3=sc(g.K_w3, 3)))
+            self.controller.set_gains(self._pole_scaled(g))
