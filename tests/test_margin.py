@@ -189,3 +189,128 @@ def test_time_scale_identification_finds_a_slow_servo():
     s = run_sim(SimConfig(scenario="eight", mode="realistic", duration_s=8.0, seed=2,
                           realism=r, record_every=10 ** 6), P).summary
     assert s["stable"] and 0.55 < s["smith_k"] < 0.75
+
+
+# -- the lift bias (holofc.control.latency.LiftBias) -----------------------------------------
+def test_lift_bias_learns_the_vertical_miss_and_skips_bad_samples():
+    from holofc.control.latency import LiftBias
+
+    lb = LiftBias()
+    # a vehicle falling 0.9 m/s^2 faster than (24) says, poses at 200 Hz: v_z = v0 + a t
+    # with (24)'s a_z = -0.2 and the truth -1.1 (independent: the mean of a constant)
+    dt, a_model, a_true = 0.005, -0.2, -1.1
+    miss = a_true - a_model
+    for n in range(61):
+        lb.on_pose(n * dt, 0.3 + a_true * n * dt, a_model)
+    # 0.3 s of samples: most of the way already (the memory growing from TAU0_S: the
+    # prior 0 weighs as ~TAU0_S of samples), from the side of 0
+    assert 0.85 < lb.b_z_m_s2 / miss < 0.95
+    for n in range(61, 2001):
+        lb.on_pose(n * dt, 0.3 + a_true * n * dt, a_model)
+    assert lb.b_z_m_s2 == pytest.approx(miss, abs=1e-3)   # 10 s: e^-4 of 0.07 left
+    # after a gap no derivative; a velocity step (a re-anchor) and NaN are skipped
+    b = lb.b_z_m_s2
+    lb.on_pose(11.0, 5.0, a_model)
+    lb.on_pose(11.005, 50.0, a_model)
+    lb.on_pose(11.010, math.nan, a_model)
+    assert lb.b_z_m_s2 == b and lb.skipped == 2
+    # clamped at B_MAX_M_S2: a thrust/weight 30 % off is no model error
+    lb.reset()
+    assert lb.b_z_m_s2 == 0.0
+    for n in range(400):
+        lb.on_pose(n * dt, -5.0 * n * dt, 0.0)
+    assert lb.b_z_m_s2 == -LiftBias.B_MAX_M_S2 and lb.clamped > 0
+    with pytest.raises(ValueError):
+        LiftBias(tau_s=0.0)
+
+
+def _heavy_eight(lift_bias: bool):
+    # 10 % heavy and 10 % short of thrust: thrust / weight 0.82x the model's
+    r = (load_realism("flight").with_value("body.mass_scale", 1.1)
+         .with_value("propeller.thrust_scale", 0.9))
+    P = Params()
+    P = P.replace(controller=P.controller.replace(lift_bias=lift_bias))
+    cfg = SimConfig(scenario="eight", mode="realistic", duration_s=4.0, seed=3, realism=r)
+    sim = run_sim(cfg, P)
+    t = sim.col("t")
+    return sim.summary, float(np.abs(sim.col("eP_z")[t > 2.0]).mean())
+
+
+def test_lift_bias_removes_the_static_error_of_a_heavy_vehicle():
+    """(18) with (24)'s p_dd settles K_p1 (r - 1) g / K_p3 off (r the thrust / weight
+    against the model's: 0.82 -> 5.3 cm at f = 1); with the lift bias it does not
+    (measured: mean |e_z| over 2-4 s 7.55 cm without, 0.92 cm with; max |e_P| 9.2 / 2.9
+    cm)."""
+    s0, ez0 = _heavy_eight(False)
+    s1, ez1 = _heavy_eight(True)
+    assert s0["stable"] and s1["stable"]
+    assert ez0 > 0.05
+    assert ez1 < 0.015
+    assert s1["position_error_m"]["max"] < 0.5 * s0["position_error_m"]["max"]
+    assert not controller_design(Params(), "paper").controller.lift_bias
+
+
+ENVELOPE = ("servo.bandwidth_scale=uniform:0.6:1.6", "servo.delay_scale=uniform:0.5:2",
+            "mocap.latency_s=uniform:0:0.02", "body.mass_scale=uniform:0.9:1.1",
+            "propeller.thrust_scale=uniform:0.9:1.1")
+
+
+@pytest.mark.parametrize("index, duration_s, max_m", [(184, 4.0, 0.045), (112, 4.0, 0.04),
+                                                     (911, 20.0, 0.075)])
+def test_envelope_runs_that_were_worst_or_refused(index, duration_s, max_m):
+    """Runs of the envelope sweep (docs/results.md, seed 99), 4 s instead of 20: 184
+    (servo 0.73x, 1.77x late, thrust / weight 1.18x) was the worst of 200 at 11.1 cm
+    (measured in 4 s: max 9.6 cm without the lift bias, 2.9 cm with); 112 (0.66x, 0.59x
+    late) was refused by the servo identification (a fitted 6.5 ms) and crashed the
+    sweep (now 1.9 cm); 911 (0.61x, 1.97x late, 20 s) was the one failure of 1000 with
+    the attitude poles scaled like the position's (`oscillating`, 0.132 rad swings; at
+    1.1 f: stable, 6.7 cm)."""
+    from holofc.sim.campaign.sweep import SweepSpec, parse_dist, run_one
+
+    spec = SweepSpec(scenario="eight", runs=1000, seed=99, duration_s=duration_s,
+                     base="flight", vary=tuple(parse_dist(v) for v in ENVELOPE))
+    r = run_one(spec, index)
+    assert r["verdict"] == "stable", r
+    assert r["e_P_max_m"] < max_m, r
+
+
+def test_servo_identification_scales_position_by_f_attitude_less():
+    """apply_servo_ident on a slow, late servo: the position poles by f (gains f, f^2,
+    f^3), the attitude poles by min(1, 1.1 f); a servo like the model's leaves both."""
+    from holofc.control.stack import FlightStack
+
+    P = Params()
+    st = FlightStack(P)
+    g0 = st.controller.gains
+    st.apply_servo_ident(0.6, 0.0355)
+    f, fw = st.ident_pole_scale, st.ident_pole_scale_att
+    assert 0.5 < f < 0.8 and fw == pytest.approx(1.1 * f)
+    g = st.controller.gains
+    for n, (a, b) in enumerate(((g.K_p1, g0.K_p1), (g.K_p2, g0.K_p2), (g.K_p3, g0.K_p3)), 1):
+        assert a == pytest.approx(tuple(x * f ** n for x in b))
+    for n, (a, b) in enumerate(((g.K_w1, g0.K_w1), (g.K_w2, g0.K_w2), (g.K_w3, g0.K_w3)), 1):
+        assert a == pytest.approx(tuple(x * fw ** n for x in b))
+    st2 = FlightStack(P)
+    st2.apply_servo_ident(1.0, P.actuators.servo_delay_s)
+    assert st2.ident_pole_scale == 1.0 and st2.controller.gains == g0
+
+
+def test_gains_set_in_flight_keep_the_identified_pole_scales():
+    """A parameter set in flight (params_tx: stack.set_gains with tuned gains) keeps the
+    identification's scaling: the gains installed are the new tuned ones scaled."""
+    from holofc.control.stack import FlightStack
+
+    P = Params()
+    st = FlightStack(P)
+    st.apply_servo_ident(0.6, 0.0355)
+    f, fw = st.ident_pole_scale, st.ident_pole_scale_att
+    assert f < 1.0
+    new = P.gains.replace(k_H=2.0, K_p1=(20.0, 20.0, 20.0))
+    st.set_gains(new)
+    g = st.controller.gains
+    assert g.k_H == 2.0
+    assert g.K_p1 == pytest.approx((20.0 * f,) * 3)
+    assert g.K_w3 == pytest.approx(tuple(x * fw ** 3 for x in new.K_w3))
+    st2 = FlightStack(P)                # no identification: installed as given
+    st2.set_gains(new)
+    assert st2.controller.gains == new
