@@ -108,10 +108,8 @@ def test_a_frozen_stream_is_stale(params):
     # was lifted 0.10 m off the ground again and fell from there when the motors
     # stopped (1.42 m/s). Now it goes through the ground at a constant 0.25 m/s
     # (reference.BLIND_TOUCHDOWN_M_S): stopped at 0.000 m, touchdowns 0.00 and 0.05 m/s
-    # (seeds 1-6: stopped <= 0.014 m, touchdowns <= 0.52 m/s). Past the reckoned
-    # touchdown the reckoning takes lift off (core.inputs.BLIND_LIFT_M_S3): seed 1's
-    # late touchdown 0.21 -> 0.37 m/s (seeds 1-6, frozen and zeros: <= 0.37, were <= 0.43)
-    safe(r, max_stop_m=0.02, max_touchdown_m_s=0.42)
+    # (seeds 1-6: stopped <= 0.014 m, touchdowns <= 0.52 m/s)
+    safe(r, max_stop_m=0.02, max_touchdown_m_s=0.35)
     assert r.counters["estimator"]["rejected_frozen"] > 1000
     assert r.counters["faults"] == ["mocap_inconsistent"]
     assert r.truth["position_error_m"]["max"] < 0.5

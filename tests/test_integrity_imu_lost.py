@@ -213,9 +213,9 @@ def test_pose_rates_are_no_gyro_at_full_scale(compiled):
 def test_a_blind_landing_down_before_its_reckoning_stays_down(params):
     """An 18 s frozen stream on `flight`: blind on dead reckoning alone, down at 15.2 s
     while the reckoning was 0.68 m up; on the model's weight and an upward gust it lifted
-    off again and the blind landing's end stopped the motors 0.34 m up (0.32 m/s). Past
+    off again and the blind landing's end stopped the motors 0.36 m up (0.35 m/s). Past
     the reckoned touchdown the reckoning now takes lift off (core.inputs.BLIND_LIFT_M_S3):
-    it sinks back, stopped on the ground. Fails with BLIND_LIFT_M_S3 = 0 (or 1.0)."""
+    it sinks back, stopped on the ground. Fails with BLIND_LIFT_M_S3 = 0 (or 1.5)."""
     from holofc.sim.campaign.campaign import _configure, draw_flight
 
     r = run_lockstep(_configure(draw_flight(7, 113), realism="flight"), params)

@@ -28,12 +28,13 @@ _BLIND_END_S = 0.012
 #: a blind landing whose dead reckoning is below the take-off height (+ _BLIND_LOW_M)
 #: reckons extra lift growing at BLIND_LIFT_M_S3 to BLIND_LIFT_MAX_M_S2 (20 % of g) (why:
 #: dead_reckon). Campaign seed 7 flight 113 (`flight`, an 18 s frozen stream): down at
-#: 15.2 s, 2.4 s before the reckoning, lifted off again on the model's weight and an
-#: upward gust, motors stopped 0.34 m up; 1.5 m/s^3 lands it (1.0: stopped 0.10 m up).
-#: Lockstep seeds 1-6, 20 s frozen / 60 s zeros on `datasheet`: touchdowns <= 0.37 m/s
-#: (were <= 0.43), motors stopped at 0.000 m (were <= 0.011 m); `flight` unchanged
+#: 15.3 s, 2.4 s before the reckoning, lifted off again on the model's weight and an
+#: upward gust, motors stopped 0.36 m up; 2 m/s^3 lands it, touching down again at 0.90
+#: m/s (1.5: stopped 0.05 m up at 0.81 m/s). Lockstep seeds 1-6, 20 s frozen / 60 s
+#: zeros on `datasheet`: touchdowns <= 0.32 m/s (were <= 0.28), motors stopped at 0.000 m
+#: (were <= 0.004 m); `flight` unchanged
 _BLIND_LOW_M = 0.0
-BLIND_LIFT_M_S3 = 1.5
+BLIND_LIFT_M_S3 = 2.0
 BLIND_LIFT_MAX_M_S2 = 2.0
 
 
