@@ -6,8 +6,9 @@ the supervisor (holofc.core.pipeline, "requests"). A parameter set takes effect 
 tick boundary, or not at all (holofc.daemon.params_tx); in flight its gains go in over
 a blend (GainBlend), which this object holds and steps every tick.
 
-In flight a set's closed-loop margins are checked (params_tx.flight_check, 1.5-3 ms,
-~54 ms seen under load) off the tick, on the services' CheckWorker thread. The core
+In flight a set's closed-loop margins are checked (params_tx.flight_check: 1.5-3 ms
+quiet before the tilt pulse; 6-70 ms with it at load 7.6, measured) off the tick, on
+the services' CheckWorker thread. The core
 takes the verdict CHECK_S (50 ticks) after the request, on every clock (waiting
 there only if the check is not done yet), and applies or refuses the set and replies
 then: a given seed gives one flight in lockstep, and `holofc replay` flies the same.
@@ -36,7 +37,8 @@ from holofc.slotstate import Slotted, get_state, set_state
 __all__ = ["GroundRequests", "LANDING_PHASES", "CHECK_S"]
 
 #: an in-flight set's verdict is taken this long after its request (50 ticks at 500
-#: Hz): the check's 1.5-3 ms, and a loaded machine's 30-120 ms (measured), fit in it
+#: Hz): the check's 6-70 ms with the tilt pulse at load 7.6 (tools/param_set_tick.py
+#: --pace) fit in it; a longer one makes the verdict's tick wait (one of 28 ms was seen)
 CHECK_S = 0.1
 
 LANDING_PHASES = frozenset({"return", "land", "landed", "brake", "descend", "down"})
