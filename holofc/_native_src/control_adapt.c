@@ -72,23 +72,6 @@ static int ad_list_floats(PyObject *l, Py_ssize_t n, double *out)
     return 1;
 }
 
-/* a new list of n floats */
-static PyObject *ad_new_list(const double *v, Py_ssize_t n)
-{
-    PyObject *l = PyList_New(n);
-    if (!l)
-        return NULL;
-    for (Py_ssize_t i = 0; i < n; i++) {
-        PyObject *f = PyFloat_FromDouble(v[i]);
-        if (!f) {
-            Py_DECREF(l);
-            return NULL;
-        }
-        PyList_SET_ITEM(l, i, f);
-    }
-    return l;
-}
-
 /* o.name = a new float (0 or -1) */
 static int ad_set_float(PyObject *o, int k, double v)
 {
@@ -337,7 +320,7 @@ static PyObject *latency_lead(PyObject *mod, PyObject *const *args, Py_ssize_t n
         nd[0] = d[0] + k * ((v[0] - vp[0]) / dt - a[0] - d[0]);
         nd[1] = d[1] + k * ((v[1] - vp[1]) / dt - a[1] - d[1]);
         nd[2] = d[2] + k * ((v[2] - vp[2]) / dt - a[2] - d[2]);
-        PyObject *nl = ad_new_list(nd, 3);
+        PyObject *nl = smith_list(nd, 3);
         if (!nl)
             goto done;
         r = attr_set(lat, ad_str[LT_D_W], nl);
@@ -346,7 +329,7 @@ static PyObject *latency_lead(PyObject *mod, PyObject *const *args, Py_ssize_t n
             goto done;
         d[0] = nd[0], d[1] = nd[1], d[2] = nd[2];
     }
-    PyObject *vl = ad_new_list(v, 3);
+    PyObject *vl = smith_list(v, 3);
     if (!vl)
         goto done;
     r = attr_set(lat, ad_str[LT_V_PREV], vl);
@@ -355,7 +338,7 @@ static PyObject *latency_lead(PyObject *mod, PyObject *const *args, Py_ssize_t n
         goto done;
     double ax = a[0] + d[0], ay = a[1] + d[1], az = a[2] + d[2];
     double nv[3] = {v[0] + ax * L, v[1] + ay * L, v[2] + az * L};
-    PyObject *nvl = ad_new_list(nv, 3);
+    PyObject *nvl = smith_list(nv, 3);
     if (!nvl)
         goto done;
     r = attr_set(est, ad_str[LT_V], nvl);
